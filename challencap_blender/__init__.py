@@ -1,0 +1,1 @@
+"""ChallenCap for Blender."""

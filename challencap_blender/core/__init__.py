@@ -1,0 +1,1 @@
+"""Pure numpy/scipy/torch core of ChallenCap; never imports bpy or mathutils."""

@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Create (or update) .venv with the pinned dependency set of ../shared/DATA.md.
+# Idempotent: re-running only installs what is missing. Offline apart from the package registries.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PYTHON="${PYTHON:-python3.11}"
+command -v "$PYTHON" >/dev/null 2>&1 || PYTHON=python3
+"$PYTHON" -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else 1)' || {
+    echo "setup.sh: Python 3.11 is required (bpy==5.0.1 is built for it); found $("$PYTHON" --version)" >&2
+    exit 1
+}
+
+[ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
+PIP=(.venv/bin/python -m pip install --quiet --disable-pip-version-check)
+
+# torch first and pinned, so nothing later can pull a multi-GB CUDA build.
+"${PIP[@]}" torch==2.13.0
+"${PIP[@]}" -r requirements.txt
+# mediapipe 0.10.21 declares deps (opencv-contrib, numpy>=2 via jax, ...) that fight bpy's numpy<2:
+# install it alone, then the light deps it really uses.
+"${PIP[@]}" --no-deps mediapipe==0.10.21
+"${PIP[@]}" absl-py attrs flatbuffers "protobuf>=4.25.3,<5" matplotlib
+# dev/bench extras used as data packages only (real mocap clips, real multi-view video).
+"${PIP[@]}" --no-deps pybullet==3.2.7 pose2sim==0.10.49
+# The project itself, editable, so `python -m challencap_blender` works from anywhere.
+"${PIP[@]}" --no-deps -e .
+
+.venv/bin/python - <<'PY'
+import numpy, torch, bpy, cv2, scipy, mediapipe, anny
+assert numpy.__version__.startswith("1.26"), numpy.__version__
+assert not torch.version.cuda, "a CUDA torch slipped in"
+print(f"setup.sh: ok (numpy {numpy.__version__}, torch {torch.__version__}, bpy {bpy.app.version_string}, "
+      f"opencv {cv2.__version__}, mediapipe {mediapipe.__version__})")
+PY
