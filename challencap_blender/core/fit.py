@@ -1,0 +1,489 @@
+"""Initial skeletal fit (the paper's preprocessing stage: MonoPerfCap's 2D term only).
+
+Per frame, find the root rotation R, root translation t and joint angles theta (inside the
+limits table) whose projected joints match the confident 2D keypoints:
+
+    E(S_t) = sum_views sum_j  c_j · huber(|| Pi_v(J_j(S_t)) - p_j || / f_v)  +  sigma_pose^2 ||theta||^2
+
+Residuals are in units of the focal length (≈ radians of view), so the weights mean the same
+for any resolution. The solver is Levenberg-Marquardt with analytic kinematic Jacobians,
+batched over frames (and over several root-orientation starts per frame): every frame is a small
+28-parameter problem, and numpy solves all of them at once. Joint limits are enforced by
+projection after each step. Frames are then warm-started from their neighbours' solutions
+(forward and backward sweeps) and keep whichever solution explains their keypoints better, so
+the fit is consistent frame to frame. Leaf joints (wrists, ankles) are unobservable from 15
+joints and stay at rest.
+
+The multi-view variant takes N calibrated cameras (world -> camera R, t) and fits in the world
+frame, starting from a triangulation; the sparse-view reference of HybridNet uses it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .camera import Camera
+from .skeleton import (
+    BODY_PARTS, DOF_JOINT, DOF_NAMES, DOF_LOWER, DOF_UPPER, JOINT_DOF_START, JOINT_INDEX, JOINT_NUM_DOF, NUM_DOF, NUM_JOINTS,
+    OBSERVABLE_DOF, PARENTS, Skeleton, _axis_rotmats, rotmat_to_rotvec, rotvec_to_rotmat,
+)
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass
+class FitOptions:
+    """Weights and solver settings of the initial fit (units: residuals are pixels / focal)."""
+
+    min_confidence: float = 0.3  # keypoints below this are ignored
+    min_joints: int = 6  # frames with fewer confident joints are interpolated
+    pose_prior: float = 3e-3  # sigma_pose: per-radian cost of leaving the rest pose
+    huber: float = 0.03  # robust loss threshold (~50 px at f = 1700 px)
+    start_iterations: int = 8  # LM iterations from each cold start, before keeping the best
+    iterations: int = 20  # further iterations from the best start
+    sweep_iterations: int = 8
+    sweeps: int = 2  # forward+backward neighbour warm-start sweeps
+    yaw_starts: int = 2  # root orientations tried per frame on a cold start
+    depth_flip: bool = True  # also try each solution's torso mirrored in depth (monocular)
+
+
+@dataclass
+class FitResult:
+    """theta (T, 30) radians, root_rotvec (T, 3), root_t (T, 3) metres (camera frame for a
+    monocular fit, world frame for multi-view), cost (T,) final energy, fitted (T,) False where
+    the frame had too few keypoints and was interpolated."""
+
+    theta: np.ndarray
+    root_rotvec: np.ndarray
+    root_t: np.ndarray
+    cost: np.ndarray
+    fitted: np.ndarray
+
+    def quats(self, skeleton: Skeleton) -> np.ndarray:
+        """The quaternion motion map Q_init (T, 15, 4) wxyz."""
+        return skeleton.angles_to_quats(self.theta, self.root_rotvec)
+
+
+# --- kinematics with Jacobians ------------------------------------------------------------------
+
+_OBS = OBSERVABLE_DOF
+#: Per-DoF multipliers of the pose prior: twists about a limb's own axis and the neck's
+#: pitch (which moves no keypoint) are the least observable, so they cost more to use.
+PRIOR_SCALE = np.ones(NUM_DOF)
+for _name, _scale in (("neck.x", 10.0), ("l_shoulder.y", 3.0), ("r_shoulder.y", 3.0),
+                      ("l_hip.y", 3.0), ("r_hip.y", 3.0), ("spine.y", 2.0), ("neck.y", 2.0),
+                      ("spine.x", 5.0), ("l_hip.x", 3.0), ("r_hip.x", 3.0),
+                      ("l_shoulder.x", 2.0), ("r_shoulder.x", 2.0)):
+    PRIOR_SCALE[DOF_NAMES.index(_name)] = _scale
+_NP = 6 + len(_OBS)  # parameters per problem: root rotation increment, translation, angles
+_DESCENDANT = np.zeros((NUM_JOINTS, NUM_JOINTS), dtype=bool)  # [k, j]: k is below j
+for _k in range(NUM_JOINTS):
+    _a = PARENTS[_k]
+    while _a >= 0:
+        _DESCENDANT[_k, _a] = True
+        _a = PARENTS[_a]
+
+
+def _fk_with_axes(skeleton: Skeleton, R: np.ndarray, t: np.ndarray, theta: np.ndarray):
+    """Positions (B, 15, 3) and the world axis (B, 30, 3) of every DoF."""
+    B = len(R)
+    offsets = skeleton.offsets
+    glob = np.empty((B, NUM_JOINTS, 3, 3))
+    pos = np.empty((B, NUM_JOINTS, 3))
+    axes = np.zeros((B, NUM_DOF, 3))
+    glob[:, 0], pos[:, 0] = R, t
+    for j in range(1, NUM_JOINTS):
+        p = PARENTS[j]
+        pos[:, j] = pos[:, p] + glob[:, p] @ offsets[j]
+        frame = glob[:, p] @ skeleton.bases[j]  # parent rotation times DoF basis
+        start = JOINT_DOF_START[j]
+        for k in range(JOINT_NUM_DOF[j]):
+            axes[:, start + k] = frame[:, :, k]
+            frame = frame @ _axis_rotmats(theta[:, start + k], k)
+        glob[:, j] = frame @ skeleton.bases[j].T
+    return pos, axes
+
+
+def _pose_jacobian(pos: np.ndarray, axes: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """d position / d parameters (B, 15, 3, P)."""
+    B = len(pos)
+    J = np.zeros((B, NUM_JOINTS, 3, _NP))
+    rel_root = pos - t[:, None]
+    for i in range(3):  # root rotation increment about world axis i: e_i x (p - t)
+        e = np.zeros(3)
+        e[i] = 1.0
+        J[:, :, :, i] = np.cross(e, rel_root)
+    J[:, :, :, 3:6] = np.eye(3)
+    for c, d in enumerate(_OBS):
+        j = DOF_JOINT[d]
+        mask = _DESCENDANT[:, j]
+        J[..., 6 + c][:, mask] = np.cross(axes[:, d][:, None], pos[:, mask] - pos[:, j][:, None])
+    return J
+
+
+@dataclass
+class _Views:
+    """Stacked cameras: R (V, 3, 3), t (V, 3), fx, fy, cx, cy (V,)."""
+
+    R: np.ndarray
+    t: np.ndarray
+    f: np.ndarray  # (V, 2)
+    c: np.ndarray  # (V, 2)
+
+    @classmethod
+    def from_cameras(cls, cams: Sequence[Camera]) -> "_Views":
+        return cls(np.stack([c.R for c in cams]), np.stack([c.t for c in cams]),
+                   np.stack([c.K[[0, 1], [0, 1]] for c in cams]), np.stack([c.K[[0, 1], [2, 2]] for c in cams]))
+
+
+@dataclass
+class _State:
+    """A batch of B candidate poses and everything the solver derives from them."""
+
+    R: np.ndarray  # (B, 3, 3)
+    t: np.ndarray  # (B, 3)
+    theta: np.ndarray  # (B, 30)
+    pos: np.ndarray  # (B, 15, 3) world
+    axes: np.ndarray  # (B, 30, 3) world DoF axes
+    cam: np.ndarray  # (B, V, 15, 3) camera-frame joints
+    err: np.ndarray  # (B, V, 15, 2) reprojection error in focal units
+    cost: np.ndarray  # (B,)
+
+    def take(self, mask: np.ndarray, other: "_State") -> None:
+        """Replace the rows where ``mask`` is True by ``other``'s."""
+        for name in self.__dataclass_fields__:
+            getattr(self, name)[mask] = getattr(other, name)[mask]
+
+
+def _prior_cost(theta: np.ndarray, opts: FitOptions) -> np.ndarray:
+    """(B,) pose prior energy of joint angles (B, 30)."""
+    return ((opts.pose_prior * PRIOR_SCALE[_OBS] * theta[:, _OBS]) ** 2).sum(1)
+
+
+def _huber(norm: np.ndarray, delta: float) -> np.ndarray:
+    return np.where(norm <= delta, norm ** 2, 2 * delta * norm - delta ** 2)
+
+
+def _evaluate(views: _Views, skeleton: Skeleton, R, t, theta, kp, conf, opts: FitOptions) -> _State:
+    """FK, projection and energy of B poses against kp (B, V, 15, 2) px, conf (B, V, 15)."""
+    pos, axes = _fk_with_axes(skeleton, R, t, theta)
+    cam = pos[:, None] @ np.swapaxes(views.R, 1, 2)[None] + views.t[None, :, None]
+    z = np.maximum(cam[..., 2], 1e-3)
+    err = cam[..., :2] / z[..., None] + (views.c[None, :, None] - kp) / views.f[None, :, None]
+    norm = np.sqrt((err ** 2).sum(-1))
+    cost = (conf * _huber(norm, opts.huber)).sum(axis=(1, 2)) + _prior_cost(theta, opts)
+    return _State(R, t, theta, pos, axes, cam, err, cost)
+
+
+def _normal_equations(s: _State, views: _Views, conf, opts: FitOptions, n_active: int):
+    """Gauss-Newton normal equations (B, n, n), (B, n) of the robust energy (IRLS weights)."""
+    norm = np.sqrt((s.err ** 2).sum(-1))
+    w = conf * np.where(norm <= opts.huber, 1.0, opts.huber / np.maximum(norm, 1e-12))
+    inv_z = 1.0 / np.maximum(s.cam[..., 2], 1e-3)
+    dproj = np.zeros(s.cam.shape[:-1] + (2, 3))
+    dproj[..., 0, 0] = inv_z
+    dproj[..., 1, 1] = inv_z
+    dproj[..., :, 2] = -s.cam[..., :2] * (inv_z ** 2)[..., None]
+    dproj = dproj @ views.R[None, :, None]  # d err / d world position (B, V, 15, 2, 3)
+    J = (dproj @ _pose_jacobian(s.pos, s.axes, s.t)[:, None, ..., :n_active])  # (B, V, 15, 2, n)
+    J = J.reshape(len(J), -1, n_active)
+    wr = np.repeat(w.reshape(len(w), -1), 2, axis=1)  # per residual row
+    Jt_w = np.swapaxes(J, 1, 2) * wr[:, None]
+    JtJ = Jt_w @ J
+    g = (Jt_w @ s.err.reshape(len(J), -1, 1))[..., 0]
+    if n_active > 6:  # the pose prior on the observable angles
+        idx = 6 + np.arange(len(_OBS))
+        weight = (opts.pose_prior * PRIOR_SCALE[_OBS]) ** 2
+        JtJ[:, idx, idx] += weight
+        g[:, 6:] += weight * s.theta[:, _OBS]
+    return JtJ, g
+
+
+def _levenberg_marquardt(views, skeleton, R, t, theta, kp, conf, opts, iterations, root_only=False):
+    """Batched LM over B independent problems; returns their improved _State.
+    ``root_only`` solves for the root rotation and translation alone (pose held)."""
+    state = _evaluate(views, skeleton, R.copy(), t.copy(), theta.copy(), kp, conf, opts)
+    mu = np.full(len(R), 1e-3)
+    n_active = 6 if root_only else _NP
+    eye = np.eye(n_active)
+    for _ in range(iterations):
+        JtJ, g = _normal_equations(state, views, conf, opts, n_active)
+        diag = np.einsum("bii->bi", JtJ)
+        # Marquardt scaling, floored: a DoF the keypoints barely see (tiny diagonal) must not
+        # get an undamped, huge step
+        diag = np.maximum(diag, 1e-3 * diag.mean(axis=1, keepdims=True))
+        A = JtJ + mu[:, None, None] * (diag[:, :, None] * eye)
+        step = -np.linalg.solve(A, g[..., None])[..., 0]
+        theta_new = state.theta.copy()
+        if not root_only:
+            theta_new[:, _OBS] = np.clip(state.theta[:, _OBS] + step[:, 6:], DOF_LOWER[_OBS], DOF_UPPER[_OBS])
+        cand = _evaluate(views, skeleton, rotvec_to_rotmat(step[:, :3]) @ state.R, state.t + step[:, 3:6],
+                         theta_new, kp, conf, opts)
+        better = cand.cost < state.cost
+        state.take(better, cand)
+        mu = np.clip(np.where(better, mu / 3.0, mu * 4.0), 1e-7, 1e7)
+    return state
+
+
+# --- initialisation -----------------------------------------------------------------------------
+
+_FACING_CAMERA = np.diag([1.0, -1.0, -1.0])  # body (x left, y up, z fwd) -> camera, facing it
+_SCALE_BONES = [("pelvis", "neck"), ("l_shoulder", "r_shoulder"), ("l_hip", "r_hip"),
+                ("l_hip", "l_knee"), ("r_hip", "r_knee"), ("l_knee", "l_ankle"), ("r_knee", "r_ankle"),
+                ("l_shoulder", "l_elbow"), ("r_shoulder", "r_elbow")]
+
+
+_TORSO_MASK = np.isin(np.arange(NUM_JOINTS), [JOINT_INDEX[n] for n in (
+    "pelvis", "spine", "neck", "l_shoulder", "r_shoulder", "l_hip", "r_hip")]).astype(float)
+
+
+# Cold starts bend elbows and knees a little: at exactly straight, a hinge moves its child
+# along the view ray, the 2D gradient is zero and LM could never discover the flexion.
+_COLD_START_THETA = np.zeros(NUM_DOF)
+for _name, _angle in (("l_elbow", 0.5), ("r_elbow", 0.5), ("l_knee", 0.3), ("r_knee", 0.3)):
+    _COLD_START_THETA[JOINT_DOF_START[JOINT_INDEX[_name]]] = _angle
+
+
+def _limb_starts() -> np.ndarray:
+    """(L, 30) start poses; start k sets every arm and leg to its k-th configuration."""
+    arm = [(0.0, 0.0), (0.0, 1.5), (-1.5, 0.0), (-2.6, 0.6), (0.7, 0.3)]  # shoulder (x, z)
+    leg = [(0.0, 0.0), (0.0, 0.8), (-1.3, 0.0), (-1.8, 0.4), (0.4, 0.2)]  # hip (x, z)
+    starts = np.tile(_COLD_START_THETA, (len(arm), 1))
+    for k, ((ax, az), (lx, lz)) in enumerate(zip(arm, leg)):
+        for side in ("l_", "r_"):
+            for joint, (x, z) in ((side + "shoulder", (ax, az)), (side + "hip", (lx, lz))):
+                start = JOINT_DOF_START[JOINT_INDEX[joint]]
+                starts[k, start], starts[k, start + 2] = x, z
+    return starts
+
+
+_LIMB_STARTS = _limb_starts()
+_LIMBS = []
+for _part in ("left_arm", "right_arm", "left_leg", "right_leg"):
+    _joints = np.array(BODY_PARTS[_part])
+    _LIMBS.append((_joints, np.flatnonzero(np.isin(DOF_JOINT, _joints))))
+
+
+def _bone_length(skeleton: Skeleton, a: str, b: str) -> float:
+    return float(np.linalg.norm(skeleton.rest_joints[JOINT_INDEX[a]] - skeleton.rest_joints[JOINT_INDEX[b]]))
+
+
+def _monocular_starts(skeleton: Skeleton, K: np.ndarray, kp: np.ndarray, conf: np.ndarray, opts: FitOptions):
+    """Cold starts (T, S): root rotations (T, S, 3, 3) and translations (T, S, 3)."""
+    T = len(kp)
+    ok = conf >= opts.min_confidence
+    P, N = JOINT_INDEX["pelvis"], JOINT_INDEX["neck"]
+    torso = kp[:, N] - kp[:, P]
+    roll = np.where(ok[:, P] & ok[:, N], np.arctan2(torso[:, 0], -torso[:, 1]), 0.0)
+    roll_R = _axis_rotmats(roll, 2)
+    # depth: a bone can only look shorter than it is, so the tightest f·L/l bound wins
+    f = K[0, 0]
+    depth = np.full(T, np.inf)
+    for a, b in _SCALE_BONES:
+        ia, ib = JOINT_INDEX[a], JOINT_INDEX[b]
+        length_px = np.linalg.norm(kp[:, ia] - kp[:, ib], axis=-1)
+        valid = ok[:, ia] & ok[:, ib] & (length_px > 2.0)
+        depth = np.where(valid, np.minimum(depth, f * _bone_length(skeleton, a, b) / np.maximum(length_px, 1e-6)), depth)
+    depth = np.where(np.isfinite(depth), depth, 3.0)
+    # pelvis position from the pelvis keypoint (or the mean of the confident ones)
+    w = ok.astype(float)
+    centre = np.where(ok[:, P, None], kp[:, P], (kp * w[..., None]).sum(1) / np.maximum(w.sum(1), 1)[:, None])
+    ray = np.concatenate([(centre - K[:2, 2]) / K[[0, 1], [0, 1]], np.ones((T, 1))], axis=1)
+    t0 = ray * depth[:, None]
+    yaws = np.arange(opts.yaw_starts) * (2 * np.pi / opts.yaw_starts)
+    yaw_R = _axis_rotmats(yaws, 1)  # about the body's up axis
+    R0 = roll_R[:, None] @ _FACING_CAMERA @ yaw_R[None]
+    return R0, np.repeat(t0[:, None], opts.yaw_starts, axis=1)
+
+
+def triangulate(cams: Sequence[Camera], kp: np.ndarray, conf: np.ndarray, min_confidence: float = 0.3):
+    """DLT triangulation: kp (T, V, 15, 2) px, conf (T, V, 15) -> points (T, 15, 3) world and the
+    number of views used (T, 15); points seen by fewer than 2 views are NaN."""
+    P = np.stack([c.K @ np.concatenate([c.R, c.t[:, None]], axis=1) for c in cams])  # (V, 3, 4)
+    w = np.where(conf >= min_confidence, conf, 0.0)
+    rows_x = kp[..., 0, None] * P[None, :, None, 2] - P[None, :, None, 0]
+    rows_y = kp[..., 1, None] * P[None, :, None, 2] - P[None, :, None, 1]
+    A = np.concatenate([rows_x * w[..., None], rows_y * w[..., None]], axis=1)  # (T, 2V, 15, 4)
+    A = np.moveaxis(A, 2, 1)  # (T, 15, 2V, 4)
+    _, _, vt = np.linalg.svd(A)
+    X = vt[..., -1, :]
+    pts = X[..., :3] / np.where(np.abs(X[..., 3:]) > 1e-12, X[..., 3:], np.nan)
+    views = (w > 0).sum(axis=1)
+    pts[views < 2] = np.nan
+    return pts, views
+
+
+def _kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Rotations (T, 3, 3) best mapping centred src (N, 3) onto dst (T, N, 3)."""
+    w = weights[..., None]
+    src_c = src - (w * src).sum(1, keepdims=True) / np.maximum(w.sum(1, keepdims=True), 1e-9)
+    dst_c = dst - (w * dst).sum(1, keepdims=True) / np.maximum(w.sum(1, keepdims=True), 1e-9)
+    H = np.einsum("tni,tnj->tij", w * src_c, dst_c)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)))
+    D = np.tile(np.eye(3), (len(H), 1, 1))
+    D[:, 2, 2] = d
+    return np.swapaxes(Vt, 1, 2) @ D @ np.swapaxes(U, 1, 2)
+
+
+# --- the fits -----------------------------------------------------------------------------------
+
+def _interpolate_missing(values: np.ndarray, fitted: np.ndarray) -> np.ndarray:
+    """Linear interpolation over time of rows (T, ...) where ``fitted`` is False (held at ends)."""
+    if fitted.all():
+        return values
+    idx = np.flatnonzero(fitted)
+    flat = values.reshape(len(values), -1)
+    out = np.empty_like(flat)
+    for c in range(flat.shape[1]):
+        out[:, c] = np.interp(np.arange(len(values)), idx, flat[idx, c])
+    return out.reshape(values.shape)
+
+
+def _tile(x: np.ndarray, k: int) -> np.ndarray:
+    """Repeat every row k times: (n, ...) -> (n * k, ...), row i*k + j = x[i]."""
+    return np.repeat(x, k, axis=0)
+
+
+def _per_joint_cost(state: _State, conf: np.ndarray, opts: FitOptions) -> np.ndarray:
+    """(B, 15) robust 2D energy of each joint, summed over views."""
+    return (conf * _huber(np.sqrt((state.err ** 2).sum(-1)), opts.huber)).sum(axis=1)
+
+
+def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions) -> _State:
+    """Solve n frames from scratch. R0 (n, S, 3, 3), t0 (n, S, 3): root starts per frame.
+
+    1) The rest torso is placed rigidly (root only, torso keypoints) from each root start, and
+       the best placement - plus, monocularly, its mirror image in depth - is kept.
+    2) From each kept root, every limb starts from each of LIMB_STARTS (all solved together).
+       Limbs only interact through the torso, so each limb keeps its own best start.
+    3) The composed poses are refined, and the better root candidate wins."""
+    n, S = R0.shape[:2]
+    theta0 = np.tile(_COLD_START_THETA, (n * S, 1))
+    placed = _levenberg_marquardt(views, skeleton, R0.reshape(-1, 3, 3), t0.reshape(-1, 3), theta0,
+                                  _tile(kp, S), _tile(conf, S) * _TORSO_MASK, opts, opts.start_iterations,
+                                  root_only=True)
+    best = placed.cost.reshape(n, S).argmin(axis=1) + np.arange(n) * S
+    roots_R, roots_t = [placed.R[best]], [placed.t[best]]
+    if opts.depth_flip and len(views.R) == 1:
+        # The torso's joints are nearly coplanar, so its orientation mirrored in depth (turned
+        # towards vs away from the camera) projects almost the same: LM cannot cross from one
+        # to the other, so both are tried.
+        flip = np.diag([1.0, 1.0, -1.0])
+        roots_R.append(flip @ placed.R[best] @ flip)
+        roots_t.append(placed.t[best])
+    L = len(_LIMB_STARTS)
+    result = None
+    for R, t in zip(roots_R, roots_t):
+        starts = np.tile(_LIMB_STARTS, (n, 1))  # (n * L, 30)
+        trials = _levenberg_marquardt(views, skeleton, _tile(R, L), _tile(t, L), starts, _tile(kp, L),
+                                      _tile(conf, L), opts, opts.start_iterations)
+        joint_cost = _per_joint_cost(trials, _tile(conf, L), opts).reshape(n, L, NUM_JOINTS)
+        theta = trials.theta.reshape(n, L, NUM_DOF)
+        composed = theta[np.arange(n), trials.cost.reshape(n, L).argmin(axis=1)].copy()
+        for part_joints, part_dofs in _LIMBS:
+            prior = ((opts.pose_prior * PRIOR_SCALE[part_dofs] * theta[..., part_dofs]) ** 2).sum(-1)
+            pick = (joint_cost[..., part_joints].sum(-1) + prior).argmin(axis=1)
+            composed[:, part_dofs] = theta[np.arange(n), pick][:, part_dofs]
+        whole = trials.cost.reshape(n, L).argmin(axis=1) + np.arange(n) * L
+        refined = _levenberg_marquardt(views, skeleton, trials.R[whole], trials.t[whole], composed, kp, conf,
+                                       opts, opts.iterations)
+        if result is None:
+            result = refined
+        else:
+            result.take(refined.cost < result.cost, refined)
+    return result
+
+
+def _solve(views: _Views, skeleton: Skeleton, kp: np.ndarray, conf: np.ndarray, R0, t0,
+           opts: FitOptions, progress: Progress | None) -> FitResult:
+    """kp (T, V, 15, 2), conf (T, V, 15) already thresholded; R0 (T, S, 3, 3), t0 (T, S, 3)."""
+    T, S = R0.shape[:2]
+    fitted = (conf > 0).any(axis=1).sum(axis=1) >= opts.min_joints
+    if not fitted.any():
+        raise ValueError(f"no frame has {opts.min_joints} or more confident keypoints: nobody to fit")
+    sel = np.flatnonzero(fitted)
+    n = len(sel)
+    total_steps = 1 + 2 * opts.sweeps
+    if progress:
+        progress(0, total_steps)
+    kp_f, conf_f = kp[sel], conf[sel]
+    state = _cold_start(views, skeleton, kp_f, conf_f, R0[sel], t0[sel], opts)
+    done = 1
+    if progress:
+        progress(done, total_steps)
+    # warm starts from the neighbouring frame's solution, forward then backward
+    for _ in range(opts.sweeps):
+        for shift in (1, -1):
+            if n < 2:
+                break
+            src = np.clip(np.arange(n) - shift, 0, n - 1)
+            warm = _levenberg_marquardt(views, skeleton, state.R[src], state.t[src], state.theta[src],
+                                        kp_f, conf_f, opts, opts.sweep_iterations)
+            state.take(warm.cost < state.cost - 1e-12, warm)
+            done += 1
+            if progress:
+                progress(done, total_steps)
+    full_theta = np.zeros((T, NUM_DOF))
+    full_rv = np.zeros((T, 3))
+    full_t = np.zeros((T, 3))
+    full_cost = np.full(T, np.nan)
+    full_theta[sel], full_rv[sel], full_t[sel], full_cost[sel] = state.theta, rotmat_to_rotvec(state.R), state.t, state.cost
+    if not fitted.all():
+        from scipy.spatial.transform import Rotation, Slerp
+
+        full_theta = _interpolate_missing(full_theta, fitted)
+        full_t = _interpolate_missing(full_t, fitted)
+        times = np.clip(np.arange(T), sel[0], sel[-1])
+        full_rv = Slerp(sel, Rotation.from_rotvec(full_rv[sel]))(times).as_rotvec() if n > 1 \
+            else np.repeat(full_rv[sel], T, axis=0)
+    return FitResult(full_theta, full_rv, full_t, full_cost, fitted)
+
+
+def fit_monocular(skeleton: Skeleton, K: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray,
+                  options: FitOptions | None = None, progress: Progress | None = None) -> FitResult:
+    """Initial monocular fit. keypoints (T, 15, 2) px (undistorted), confidence (T, 15), K (3, 3).
+    Result in the camera frame (OpenCV axes). Frames with too few keypoints are interpolated."""
+    opts = options or FitOptions()
+    kp = np.asarray(keypoints, dtype=np.float64)
+    conf = np.where(np.asarray(confidence, dtype=np.float64) >= opts.min_confidence, confidence, 0.0)
+    _check_shapes(kp, conf, 3)
+    R0, t0 = _monocular_starts(skeleton, np.asarray(K, float), kp, conf, opts)
+    views = _Views(np.eye(3)[None], np.zeros((1, 3)), np.asarray(K, float)[[0, 1], [0, 1]][None],
+                   np.asarray(K, float)[[0, 1], [2, 2]][None])
+    return _solve(views, skeleton, kp[:, None], conf[:, None], R0, t0, opts, progress)
+
+
+def fit_multiview(skeleton: Skeleton, cameras: Sequence[Camera], keypoints: np.ndarray, confidence: np.ndarray,
+                  options: FitOptions | None = None, progress: Progress | None = None) -> FitResult:
+    """Multi-view fit in the world frame. keypoints (T, V, 15, 2) px (undistorted) and
+    confidence (T, V, 15) for V calibrated cameras (world -> camera R, t)."""
+    opts = options or FitOptions()
+    kp = np.asarray(keypoints, dtype=np.float64)
+    conf = np.where(np.asarray(confidence, dtype=np.float64) >= opts.min_confidence, confidence, 0.0)
+    if kp.ndim != 4 or kp.shape[1] != len(cameras):
+        raise ValueError(f"keypoints must be (T, {len(cameras)}, 15, 2) for {len(cameras)} cameras, got {kp.shape}")
+    _check_shapes(kp.reshape(-1, NUM_JOINTS, 2), conf.reshape(-1, NUM_JOINTS), 3)
+    pts, nviews = triangulate(cameras, kp, conf, opts.min_confidence)
+    good = nviews >= 2
+    rest = skeleton.rest_joints - skeleton.rest_joints[0]
+    torso = [JOINT_INDEX[n] for n in ("pelvis", "neck", "l_shoulder", "r_shoulder", "l_hip", "r_hip", "spine")]
+    w = good[:, torso].astype(float)
+    R0 = _kabsch(rest[torso], np.nan_to_num(pts[:, torso]), w)
+    centre_src = (w[..., None] * rest[torso]).sum(1) / np.maximum(w.sum(1), 1e-9)[:, None]
+    centre_dst = (w[..., None] * np.nan_to_num(pts[:, torso])).sum(1) / np.maximum(w.sum(1), 1e-9)[:, None]
+    t0 = centre_dst - np.einsum("tab,tb->ta", R0, centre_src)
+    views = _Views.from_cameras(cameras)
+    single = FitOptions(**{**opts.__dict__, "yaw_starts": 1})
+    return _solve(views, skeleton, kp, conf, R0[:, None], t0[:, None], single, progress)
+
+
+def _check_shapes(kp: np.ndarray, conf: np.ndarray, _):
+    if kp.ndim != 3 or kp.shape[1:] != (NUM_JOINTS, 2):
+        raise ValueError(f"keypoints must be (T, 15, 2) pixels, got {kp.shape}")
+    if conf.shape != kp.shape[:2]:
+        raise ValueError(f"confidence must be (T, 15) matching the keypoints, got {conf.shape}")
+    if not np.all(np.isfinite(kp[conf > 0])):
+        raise ValueError("keypoints with a confidence above zero must be finite")

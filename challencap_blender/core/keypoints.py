@@ -1,0 +1,261 @@
+"""2D keypoints on the 15 capture joints (pixels + a confidence in [0, 1] per joint).
+
+Sources: mediapipe pose (legacy ``solutions.pose``, video mode, ``model_complexity=1``, whose model
+ships inside the wheel - fully offline) and OpenPose BODY_25 per-frame JSON folders.
+
+Mapping to the capture joints (the same definitions body.py uses for the template):
+  shoulders, elbows, wrists, hips, knees, ankles: the detector's landmarks of those names;
+  pelvis = midpoint of the hips (OpenPose: its MidHip), confidence = the lower hip confidence;
+  neck = midpoint of the shoulders (OpenPose: its Neck), confidence likewise;
+  spine = midpoint of pelvis and neck, confidence = SPINE_CONFIDENCE_SCALE x the lower of the two
+    (it is a derived point that is off when the back bends, so it counts less).
+A frame without a person has confidence 0 on every joint (keypoints 0): never an error.
+Several people: the main subject - at the start the largest, most confident person - is kept,
+and later frames take whoever overlaps that subject's last box (SubjectTracker).
+"""
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .skeleton import JOINT_INDEX, NUM_JOINTS
+
+SPINE_CONFIDENCE_SCALE = 0.5
+#: below this a keypoint is treated as not detected (for boxes and subject tracking)
+MIN_KEYPOINT_CONFIDENCE = 0.2
+
+MEDIAPIPE_LANDMARKS = {
+    "l_shoulder": 11, "r_shoulder": 12, "l_elbow": 13, "r_elbow": 14, "l_wrist": 15, "r_wrist": 16,
+    "l_hip": 23, "r_hip": 24, "l_knee": 25, "r_knee": 26, "l_ankle": 27, "r_ankle": 28,
+}
+BODY25 = {
+    "neck": 1, "r_shoulder": 2, "r_elbow": 3, "r_wrist": 4, "l_shoulder": 5, "l_elbow": 6,
+    "l_wrist": 7, "pelvis": 8, "r_hip": 9, "r_knee": 10, "r_ankle": 11, "l_hip": 12, "l_knee": 13,
+    "l_ankle": 14,
+}
+_J = JOINT_INDEX
+
+
+def complete_torso(kp: np.ndarray, conf: np.ndarray, have_pelvis: bool = False, have_neck: bool = False):
+    """Fill pelvis, neck and spine of keypoints (..., 15, 2) / confidences (..., 15) in place
+    from hips and shoulders (module docstring); ``have_*``: the source measured that joint."""
+    for joint, (a, b), have in (("pelvis", ("l_hip", "r_hip"), have_pelvis),
+                                ("neck", ("l_shoulder", "r_shoulder"), have_neck)):
+        if not have:
+            kp[..., _J[joint], :] = 0.5 * (kp[..., _J[a], :] + kp[..., _J[b], :])
+            conf[..., _J[joint]] = np.minimum(conf[..., _J[a]], conf[..., _J[b]])
+    kp[..., _J["spine"], :] = 0.5 * (kp[..., _J["pelvis"], :] + kp[..., _J["neck"], :])
+    conf[..., _J["spine"]] = SPINE_CONFIDENCE_SCALE * np.minimum(conf[..., _J["pelvis"]], conf[..., _J["neck"]])
+    return kp, conf
+
+
+def from_landmarks(points: np.ndarray, scores: np.ndarray, mapping: dict[str, int],
+                   have_pelvis: bool = False, have_neck: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """A detector's landmarks (N, 2) px + scores (N,) -> capture keypoints (15, 2), conf (15,)."""
+    kp = np.zeros((NUM_JOINTS, 2))
+    conf = np.zeros(NUM_JOINTS)
+    for joint, i in mapping.items():
+        kp[_J[joint]] = points[i]
+        conf[_J[joint]] = scores[i]
+    conf = np.clip(np.nan_to_num(conf), 0.0, 1.0)
+    return complete_torso(kp, conf, have_pelvis, have_neck)
+
+
+def bounding_box(kp: np.ndarray, conf: np.ndarray) -> np.ndarray | None:
+    """(x0, y0, x1, y1) px of the confident keypoints (15, 2), or None with fewer than 3."""
+    ok = conf >= MIN_KEYPOINT_CONFIDENCE
+    if ok.sum() < 3:
+        return None
+    p = kp[ok]
+    return np.concatenate([p.min(0), p.max(0)])
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    lo = np.maximum(a[:2], b[:2])
+    hi = np.minimum(a[2:], b[2:])
+    inter = float(np.prod(np.clip(hi - lo, 0, None)))
+    area = lambda r: float(np.prod(np.clip(r[2:] - r[:2], 0, None)))  # noqa: E731
+    union = area(a) + area(b) - inter
+    return inter / union if union > 0 else 0.0
+
+
+@dataclass
+class SubjectTracker:
+    """Keeps the main subject across frames: the first pick is the largest x most confident
+    person; afterwards the candidate overlapping the subject's last box (IoU >= min_iou, or a
+    centre within one box height) wins, and a frame with only other people gets none."""
+
+    min_iou: float = 0.1
+    last_box: np.ndarray | None = field(default=None, repr=False)
+
+    def choose(self, candidates: list[tuple[np.ndarray, np.ndarray]]) -> int | None:
+        """Index of the subject among (keypoints (15, 2), conf (15,)) candidates, or None."""
+        boxes = [bounding_box(kp, c) for kp, c in candidates]
+        scored = []
+        for i, (box, (_, c)) in enumerate(zip(boxes, candidates)):
+            if box is None:
+                continue
+            size = float(np.sqrt(np.prod(box[2:] - box[:2]) + 1e-9))
+            if self.last_box is None:
+                scored.append((size * float(c.mean()), i))
+                continue
+            iou = box_iou(box, self.last_box)
+            height = float(self.last_box[3] - self.last_box[1])
+            dist = float(np.linalg.norm((box[:2] + box[2:]) / 2 - (self.last_box[:2] + self.last_box[2:]) / 2))
+            if iou >= self.min_iou or dist <= height:
+                scored.append((iou - dist / max(height, 1.0), i))
+        if not scored:
+            return None
+        best = max(scored)[1]
+        self.last_box = boxes[best]
+        return best
+
+
+class MediaPipeDetector:
+    """mediapipe pose in video mode, tracking the main subject (see SubjectTracker).
+
+    When the video-mode tracker jumps to someone else, or loses the subject, the region around
+    the subject's last box is searched again with a still-image detector, so a bystander never
+    replaces the performer."""
+
+    def __init__(self, min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5):
+        import mediapipe as mp
+
+        self._mp_pose = mp.solutions.pose
+        self._kwargs = dict(model_complexity=1, smooth_landmarks=True,
+                            min_detection_confidence=min_detection_confidence,
+                            min_tracking_confidence=min_tracking_confidence)
+        self._video = self._mp_pose.Pose(static_image_mode=False, **self._kwargs)
+        self._still = None
+        self.tracker = SubjectTracker()
+        self.redetections = 0
+
+    def close(self) -> None:
+        self._video.close()
+        if self._still is not None:
+            self._still.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    @staticmethod
+    def _convert(result, width: int, height: int, offset=(0.0, 0.0), scale=(1.0, 1.0)):
+        if result is None or result.pose_landmarks is None:
+            return None
+        lm = result.pose_landmarks.landmark
+        pts = np.array([[p.x * width * scale[0] + offset[0], p.y * height * scale[1] + offset[1]] for p in lm])
+        vis = np.array([p.visibility for p in lm])
+        return from_landmarks(pts, vis, MEDIAPIPE_LANDMARKS)
+
+    def detect(self, frame_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One RGB frame (H, W, 3) uint8 -> keypoints (15, 2) px, conf (15,) (zeros: nobody)."""
+        h, w = frame_rgb.shape[:2]
+        candidates = []
+        tracked = self._convert(self._video.process(frame_rgb), w, h)
+        if tracked is not None:
+            candidates.append(tracked)
+        previous = self.tracker.last_box
+        pick = self.tracker.choose(candidates) if candidates else None
+        if pick is None and previous is not None:
+            found = self._search_near(frame_rgb, previous)
+            if found is not None:
+                candidates.append(found)
+                pick = self.tracker.choose([found])
+                pick = None if pick is None else len(candidates) - 1
+        if pick is None:
+            return np.zeros((NUM_JOINTS, 2)), np.zeros(NUM_JOINTS)
+        return candidates[pick]
+
+    def _search_near(self, frame_rgb: np.ndarray, box: np.ndarray):
+        h, w = frame_rgb.shape[:2]
+        centre = (box[:2] + box[2:]) / 2
+        half = 0.8 * max(box[2] - box[0], box[3] - box[1]) + 20
+        x0, y0 = (max(int(centre[i] - half), 0) for i in (0, 1))
+        x1, y1 = min(int(centre[0] + half), w), min(int(centre[1] + half), h)
+        if x1 - x0 < 32 or y1 - y0 < 32:
+            return None
+        if self._still is None:
+            self._still = self._mp_pose.Pose(static_image_mode=True, **self._kwargs)
+        self.redetections += 1
+        crop = np.ascontiguousarray(frame_rgb[y0:y1, x0:x1])
+        return self._convert(self._still.process(crop), x1 - x0, y1 - y0, offset=(x0, y0))
+
+
+# --- OpenPose BODY_25 JSON --------------------------------------------------------------------
+
+_FRAME_NUMBER = re.compile(r"(\d+)(?=_keypoints\.json$)")
+
+
+def _openpose_files(folder: Path) -> list[Path]:
+    if not folder.is_dir():
+        raise FileNotFoundError(f"OpenPose keypoint folder not found: {folder}")
+    files = sorted(folder.glob("*.json"), key=lambda p: (int(m.group(1)) if (m := _FRAME_NUMBER.search(p.name)) else -1, p.name))
+    if not files:
+        raise ValueError(f"{folder}: no OpenPose *.json files")
+    return files
+
+
+def _read_people(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    try:
+        people = json.loads(path.read_text()).get("people", [])
+    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError) as exc:
+        raise ValueError(f"{path}: not an OpenPose JSON file ({exc})") from None
+    out = []
+    for person in people:
+        flat = np.asarray(person.get("pose_keypoints_2d", []), dtype=np.float64)
+        if flat.size < 75:
+            if flat.size:
+                raise ValueError(f"{path}: pose_keypoints_2d has {flat.size} numbers, BODY_25 needs 75")
+            continue
+        arr = flat[:75].reshape(25, 3)
+        kp, conf = from_landmarks(arr[:, :2], arr[:, 2], BODY25, have_pelvis=True, have_neck=True)
+        out.append((kp, conf))
+    return out
+
+
+def load_openpose(folder: str | Path, frames: range | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """An OpenPose BODY_25 JSON folder (one ``*_keypoints.json`` per frame, in frame order) ->
+    keypoints (T, 15, 2) px, conf (T, 15); ``frames`` picks frames by their position in the
+    folder. The main subject is kept when several people are in a frame."""
+    files = _openpose_files(Path(folder))
+    if frames is not None:
+        if frames.stop > len(files):
+            raise ValueError(f"{folder}: {len(files)} keypoint files, but frames up to {frames.stop - 1} were asked for")
+        files = [files[i] for i in frames]
+    tracker = SubjectTracker()
+    kp = np.zeros((len(files), NUM_JOINTS, 2))
+    conf = np.zeros((len(files), NUM_JOINTS))
+    for t, path in enumerate(files):
+        people = _read_people(path)
+        pick = tracker.choose(people) if people else None
+        if pick is not None:
+            kp[t], conf[t] = people[pick]
+    return kp, conf
+
+
+def save_openpose(folder: str | Path, people_per_frame: list[list[tuple[np.ndarray, np.ndarray]]],
+                  stem: str = "frame") -> list[Path]:
+    """Write BODY_25 JSON files (``{stem}_{t:012d}_keypoints.json``) for lists of
+    (keypoints (15, 2), conf (15,)) people per frame; joints BODY_25 has but the capture
+    skeleton lacks (face, feet) are written as 0."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for t, people in enumerate(people_per_frame):
+        entries = []
+        for kp, conf in people:
+            arr = np.zeros((25, 3))
+            for joint, i in BODY25.items():
+                arr[i] = (*kp[_J[joint]], conf[_J[joint]])
+            entries.append({"person_id": [-1], "pose_keypoints_2d": arr.ravel().round(4).tolist()})
+        path = folder / f"{stem}_{t:012d}_keypoints.json"
+        path.write_text(json.dumps({"version": 1.3, "people": entries}))
+        paths.append(path)
+    return paths
