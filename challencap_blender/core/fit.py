@@ -41,10 +41,13 @@ class FitOptions:
     min_joints: int = 6  # frames with fewer confident joints are interpolated
     pose_prior: float = 3e-3  # sigma_pose: per-radian cost of leaving the rest pose
     huber: float = 0.03  # robust loss threshold (~50 px at f = 1700 px)
-    start_iterations: int = 8  # LM iterations from each cold start, before keeping the best
+    tolerance: float = 1e-3  # a problem stops when a step gains less than this fraction
+    start_iterations: int = 6  # LM iterations from each cold start, before keeping the best
     iterations: int = 20  # further iterations from the best start
     sweep_iterations: int = 8
-    sweeps: int = 2  # forward+backward neighbour warm-start sweeps
+    sweeps: int = 1  # forward+backward neighbour warm-start sweeps
+    keyframe_step: int = 4  # cold-start every k-th frame; the others warm-start from neighbours
+    restart_error: float = 0.02  # ... unless their RMS error exceeds this fraction of body height
     yaw_starts: int = 2  # root orientations tried per frame on a cold start
     depth_flip: bool = True  # also try each solution's torso mirrored in depth (monocular)
 
@@ -156,6 +159,13 @@ class _State:
         for name in self.__dataclass_fields__:
             getattr(self, name)[mask] = getattr(other, name)[mask]
 
+    def subset(self, rows: np.ndarray) -> "_State":
+        return _State(**{name: getattr(self, name)[rows] for name in self.__dataclass_fields__})
+
+    def put(self, rows: np.ndarray, other: "_State") -> None:
+        for name in self.__dataclass_fields__:
+            getattr(self, name)[rows] = getattr(other, name)
+
 
 def _prior_cost(theta: np.ndarray, opts: FitOptions) -> np.ndarray:
     """(B,) pose prior energy of joint angles (B, 30)."""
@@ -203,27 +213,38 @@ def _normal_equations(s: _State, views: _Views, conf, opts: FitOptions, n_active
 
 def _levenberg_marquardt(views, skeleton, R, t, theta, kp, conf, opts, iterations, root_only=False):
     """Batched LM over B independent problems; returns their improved _State.
-    ``root_only`` solves for the root rotation and translation alone (pose held)."""
+    ``root_only`` solves for the root rotation and translation alone (pose held). A problem
+    stops once a step gains less than ``opts.tolerance`` of its energy (or damping saturates),
+    and later iterations only work on the ones still moving."""
     state = _evaluate(views, skeleton, R.copy(), t.copy(), theta.copy(), kp, conf, opts)
     mu = np.full(len(R), 1e-3)
     n_active = 6 if root_only else _NP
     eye = np.eye(n_active)
+    active = np.arange(len(R))
     for _ in range(iterations):
-        JtJ, g = _normal_equations(state, views, conf, opts, n_active)
+        if not len(active):
+            break
+        sub = state.subset(active)
+        k, c = kp[active], conf[active]
+        JtJ, g = _normal_equations(sub, views, c, opts, n_active)
         diag = np.einsum("bii->bi", JtJ)
         # Marquardt scaling, floored: a DoF the keypoints barely see (tiny diagonal) must not
         # get an undamped, huge step
         diag = np.maximum(diag, 1e-3 * diag.mean(axis=1, keepdims=True))
-        A = JtJ + mu[:, None, None] * (diag[:, :, None] * eye)
+        A = JtJ + mu[active, None, None] * (diag[:, :, None] * eye)
         step = -np.linalg.solve(A, g[..., None])[..., 0]
-        theta_new = state.theta.copy()
+        theta_new = sub.theta.copy()
         if not root_only:
-            theta_new[:, _OBS] = np.clip(state.theta[:, _OBS] + step[:, 6:], DOF_LOWER[_OBS], DOF_UPPER[_OBS])
-        cand = _evaluate(views, skeleton, rotvec_to_rotmat(step[:, :3]) @ state.R, state.t + step[:, 3:6],
-                         theta_new, kp, conf, opts)
-        better = cand.cost < state.cost
-        state.take(better, cand)
-        mu = np.clip(np.where(better, mu / 3.0, mu * 4.0), 1e-7, 1e7)
+            theta_new[:, _OBS] = np.clip(sub.theta[:, _OBS] + step[:, 6:], DOF_LOWER[_OBS], DOF_UPPER[_OBS])
+        cand = _evaluate(views, skeleton, rotvec_to_rotmat(step[:, :3]) @ sub.R, sub.t + step[:, 3:6],
+                         theta_new, k, c, opts)
+        better = cand.cost < sub.cost
+        gain = (sub.cost - cand.cost) / np.maximum(sub.cost, 1e-300)
+        sub.take(better, cand)
+        state.put(active, sub)
+        mu[active] = np.clip(np.where(better, mu[active] / 3.0, mu[active] * 4.0), 1e-7, 1e7)
+        done = (better & (gain < opts.tolerance)) | (mu[active] >= 1e4)
+        active = active[~done]
     return state
 
 
@@ -342,6 +363,30 @@ def _interpolate_missing(values: np.ndarray, fitted: np.ndarray) -> np.ndarray:
     return out.reshape(values.shape)
 
 
+class _Ticker:
+    """Reports solver stages to a progress(done, total) callback."""
+
+    def __init__(self, progress: Progress | None, total: int):
+        self.progress, self.total, self.done = progress, total, 0
+        if progress:
+            progress(0, total)
+
+    def __call__(self) -> None:
+        self.done = min(self.done + 1, self.total)
+        if self.progress:
+            self.progress(self.done, self.total)
+
+
+def _relative_rms(state: _State, conf: np.ndarray, views: _Views, kp: np.ndarray) -> np.ndarray:
+    """(B,) confidence-weighted RMS reprojection error relative to the person's 2D height."""
+    err_px = state.err * views.f[None, :, None]
+    rms = np.sqrt((conf * (err_px ** 2).sum(-1)).sum((1, 2)) / np.maximum(conf.sum((1, 2)), 1e-9))
+    present = conf > 0
+    y = np.where(present, kp[..., 1], np.nan)
+    height = np.nanmax(np.nanmax(y, axis=2) - np.nanmin(y, axis=2), axis=1)
+    return rms / np.maximum(np.nan_to_num(height, nan=1.0), 1.0)
+
+
 def _tile(x: np.ndarray, k: int) -> np.ndarray:
     """Repeat every row k times: (n, ...) -> (n * k, ...), row i*k + j = x[i]."""
     return np.repeat(x, k, axis=0)
@@ -406,15 +451,32 @@ def _solve(views: _Views, skeleton: Skeleton, kp: np.ndarray, conf: np.ndarray, 
         raise ValueError(f"no frame has {opts.min_joints} or more confident keypoints: nobody to fit")
     sel = np.flatnonzero(fitted)
     n = len(sel)
-    total_steps = 1 + 2 * opts.sweeps
-    if progress:
-        progress(0, total_steps)
     kp_f, conf_f = kp[sel], conf[sel]
-    state = _cold_start(views, skeleton, kp_f, conf_f, R0[sel], t0[sel], opts)
-    done = 1
-    if progress:
-        progress(done, total_steps)
-    # warm starts from the neighbouring frame's solution, forward then backward
+    step = max(1, opts.keyframe_step)
+    keys = np.unique(np.r_[np.arange(0, n, step), n - 1])
+    total_steps = 3 + 2 * opts.sweeps
+    tick = _Ticker(progress, total_steps)
+    # 1) cold starts on keyframes
+    state = _cold_start(views, skeleton, kp_f[keys], conf_f[keys], R0[sel][keys], t0[sel][keys], opts)
+    # every frame starts as a copy of the keyframe at or before it
+    state = state.subset(np.searchsorted(keys, np.arange(n), side="right") - 1)
+    tick()
+    # 2) frames between keyframes, warm-started from their predecessor (vectorized across gaps)
+    for offset in range(1, step):
+        rows = (keys[:-1] + offset)[(keys[:-1] + offset) < keys[1:]]
+        if len(rows):
+            warm = _levenberg_marquardt(views, skeleton, state.R[rows - 1], state.t[rows - 1],
+                                        state.theta[rows - 1], kp_f[rows], conf_f[rows], opts, opts.iterations)
+            state.put(rows, warm)
+    # 3) frames the warm start explains badly (a jump, a new pose) get a cold start too
+    bad = np.flatnonzero(_relative_rms(state, conf_f, views, kp_f) > opts.restart_error)
+    bad = bad[~np.isin(bad, keys)]
+    if len(bad):
+        cold = _cold_start(views, skeleton, kp_f[bad], conf_f[bad], R0[sel][bad], t0[sel][bad], opts)
+        better = cold.cost < state.cost[bad]
+        state.put(bad[better], cold.subset(np.flatnonzero(better)))
+    tick()
+    # 4) sweeps: every frame also tries its neighbours' solutions, forward then backward
     for _ in range(opts.sweeps):
         for shift in (1, -1):
             if n < 2:
@@ -423,9 +485,8 @@ def _solve(views: _Views, skeleton: Skeleton, kp: np.ndarray, conf: np.ndarray, 
             warm = _levenberg_marquardt(views, skeleton, state.R[src], state.t[src], state.theta[src],
                                         kp_f, conf_f, opts, opts.sweep_iterations)
             state.take(warm.cost < state.cost - 1e-12, warm)
-            done += 1
-            if progress:
-                progress(done, total_steps)
+            tick()
+    tick()
     full_theta = np.zeros((T, NUM_DOF))
     full_rv = np.zeros((T, 3))
     full_t = np.zeros((T, 3))
