@@ -89,40 +89,63 @@ for _k in range(NUM_JOINTS):
         _a = PARENTS[_a]
 
 
+_AXIS_OF_DOF = np.array([d - JOINT_DOF_START[DOF_JOINT[d]] for d in range(NUM_DOF)])
+_NONLEAF = [j for j in range(1, NUM_JOINTS) if j in PARENTS]
+_OBS_MASK = _DESCENDANT[:, DOF_JOINT[_OBS]].astype(float)  # (15, 22): DoF moves joint
+# (cos, -sin, +sin, cos) entries of the rotation about each axis
+_ROT_INDEX = {0: ((1, 1), (1, 2), (2, 1), (2, 2)), 1: ((0, 0), (2, 0), (0, 2), (2, 2)),
+              2: ((0, 0), (0, 1), (1, 0), (1, 1))}
+
+
+def _dof_rotations(theta: np.ndarray) -> np.ndarray:
+    """(B, 30, 3, 3): each DoF's rotation about its basis axis (x, y or z of its joint)."""
+    c, s = np.cos(theta), np.sin(theta)
+    rot = np.zeros(theta.shape + (3, 3))
+    for axis, ((a0, a1), (b0, b1), (c0, c1), (d0, d1)) in _ROT_INDEX.items():
+        d = _AXIS_OF_DOF == axis
+        rot[:, d, axis, axis] = 1.0
+        rot[:, d, a0, a1] = c[:, d]
+        rot[:, d, b0, b1] = -s[:, d]
+        rot[:, d, c0, c1] = s[:, d]
+        rot[:, d, d0, d1] = c[:, d]
+    return rot
+
+
 def _fk_with_axes(skeleton: Skeleton, R: np.ndarray, t: np.ndarray, theta: np.ndarray):
-    """Positions (B, 15, 3) and the world axis (B, 30, 3) of every DoF."""
+    """Positions (B, 15, 3) and the world axis (B, 30, 3) of every non-leaf DoF (leaf joints
+    move no capture joint, so their axes stay zero)."""
     B = len(R)
     offsets = skeleton.offsets
     glob = np.empty((B, NUM_JOINTS, 3, 3))
     pos = np.empty((B, NUM_JOINTS, 3))
     axes = np.zeros((B, NUM_DOF, 3))
+    rots = _dof_rotations(theta)
     glob[:, 0], pos[:, 0] = R, t
     for j in range(1, NUM_JOINTS):
         p = PARENTS[j]
         pos[:, j] = pos[:, p] + glob[:, p] @ offsets[j]
+        if j not in _NONLEAF:
+            continue
         frame = glob[:, p] @ skeleton.bases[j]  # parent rotation times DoF basis
         start = JOINT_DOF_START[j]
         for k in range(JOINT_NUM_DOF[j]):
             axes[:, start + k] = frame[:, :, k]
-            frame = frame @ _axis_rotmats(theta[:, start + k], k)
+            frame = frame @ rots[:, start + k]
         glob[:, j] = frame @ skeleton.bases[j].T
     return pos, axes
 
 
 def _pose_jacobian(pos: np.ndarray, axes: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """d position / d parameters (B, 15, 3, P)."""
+    """d position / d parameters (B, 15, 3, P): a rotation about world axis w through joint j
+    moves every joint k below j by w x (p_k - p_j)."""
     B = len(pos)
-    J = np.zeros((B, NUM_JOINTS, 3, _NP))
+    J = np.empty((B, NUM_JOINTS, 3, _NP))
     rel_root = pos - t[:, None]
-    for i in range(3):  # root rotation increment about world axis i: e_i x (p - t)
-        e = np.zeros(3)
-        e[i] = 1.0
-        J[:, :, :, i] = np.cross(e, rel_root)
-    J[:, :, :, 3:6] = np.eye(3)
-    for c, d in enumerate(_OBS):
-        j = DOF_JOINT[d]
-        mask = _DESCENDANT[:, j]
-        J[..., 6 + c][:, mask] = np.cross(axes[:, d][:, None], pos[:, mask] - pos[:, j][:, None])
+    J[..., 0:3] = np.cross(np.eye(3)[None, None], rel_root[:, :, None]).swapaxes(2, 3)
+    J[..., 3:6] = np.eye(3)
+    rel = pos[:, :, None] - pos[:, DOF_JOINT[_OBS]][:, None]  # (B, 15, 22, 3)
+    cols = np.cross(axes[:, _OBS][:, None], rel) * _OBS_MASK[None, :, :, None]
+    J[..., 6:] = cols.swapaxes(2, 3)
     return J
 
 

@@ -1,0 +1,110 @@
+"""Command line: ``python -m challencap_blender capture VIDEO --out DIR`` (or ``--demo``)."""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+STAGE_UNITS = {"detect": "frame", "fit": "stage", "overlay": "frame"}
+
+
+class TerminalProgress:
+    """A tqdm bar per pipeline stage on stderr: stage name, frames done / total, frames/s."""
+
+    def __init__(self, enabled: bool = True):
+        self.enabled = enabled
+        self._bar = None
+        self._stage = None
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+
+        if stage != self._stage:
+            self.close()
+            self._stage = stage
+            self._bar = tqdm(total=total, desc=f"{stage:>8}", unit=STAGE_UNITS.get(stage, "it"),
+                             file=sys.stderr, dynamic_ncols=True, leave=True)
+        self._bar.n = done
+        self._bar.refresh()
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m challencap_blender",
+                                     description="ChallenCap: monocular capture of challenging human motion.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    cap = sub.add_parser("capture", help="capture a motion from a video",
+                         description="Capture a 3D skeletal motion from one RGB video.")
+    cap.add_argument("video", nargs="?", type=Path, help="input video (any format OpenCV reads)")
+    cap.add_argument("--demo", action="store_true",
+                     help="use the built-in demo clip (pose2sim Demo_SinglePerson cam01, calibrated)")
+    cap.add_argument("--out", type=Path, required=True, help="output folder (created if missing)")
+    cap.add_argument("--template", default="anny", help="'anny' (default body) or a saved template .npz")
+    cam = cap.add_mutually_exclusive_group()
+    cam.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view of the image width")
+    cam.add_argument("--focal-mm", type=float, metavar="F", help="lens focal length in mm (with --sensor-mm)")
+    cam.add_argument("--intrinsics", metavar="FX,FY,CX,CY", help="calibrated intrinsics in pixels")
+    cap.add_argument("--sensor-mm", type=float, metavar="S",
+                     help="sensor width in mm, spanning the longer image side (Blender's AUTO fit)")
+    cap.add_argument("--frames", metavar="A:B", help="frame range, Python slice style (B exclusive)")
+    cap.add_argument("--keypoints", type=Path, metavar="OPENPOSE_DIR",
+                     help="use OpenPose BODY_25 JSON files instead of running mediapipe")
+    cap.add_argument("--quiet", action="store_true", help="no progress bars")
+    return parser
+
+
+def run_capture(args: argparse.Namespace) -> int:
+    from .core.pipeline import CaptureCancelled, CaptureOptions, capture, demo_clip, write_outputs
+
+    if args.demo == (args.video is not None):
+        raise ValueError("give a VIDEO or --demo (not both)")
+    if args.sensor_mm is not None and args.focal_mm is None:
+        raise ValueError("--sensor-mm needs --focal-mm")
+    calibrated = None
+    video = args.video
+    if args.demo:
+        video, calibrated = demo_clip()
+    options = CaptureOptions(template=args.template, fov_deg=args.fov, focal_mm=args.focal_mm,
+                             sensor_mm=args.sensor_mm if args.focal_mm is not None else None,
+                             intrinsics=args.intrinsics, frames=args.frames,
+                             keypoints_dir=str(args.keypoints) if args.keypoints else None)
+    if args.focal_mm is not None and args.sensor_mm is None:
+        options.sensor_mm = 36.0  # Blender's default sensor width
+    progress = TerminalProgress(enabled=not args.quiet)
+    start = time.perf_counter()
+    try:
+        result = capture(video, options, progress=progress, calibrated_camera=calibrated)
+        paths = write_outputs(result, args.out, progress=progress)
+    except (KeyboardInterrupt, CaptureCancelled):
+        progress.close()
+        print("cancelled: nothing new was written", file=sys.stderr)
+        return 130
+    finally:
+        progress.close()
+    t = result.timings
+    n = len(result.motion)
+    print(f"captured {n} frames of {video.name} in {time.perf_counter() - start:.1f} s "
+          f"(fit {1000 * t['fit'] / n:.1f} ms/frame); wrote:", file=sys.stderr)
+    for p in paths.values():
+        print(f"  {p}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "capture":
+            return run_capture(args)
+    except (FileNotFoundError, ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    parser.error(f"unknown command {args.command}")
+    return 2

@@ -1,0 +1,214 @@
+"""The capture pipeline: video -> 2D keypoints -> initial fit -> Motion (+ check outputs).
+
+Every stage is a function of arrays with a ``progress(stage, done, total)`` callback and a
+``cancel()`` check (raise CaptureCancelled); nothing here touches Blender.
+"""
+from __future__ import annotations
+
+import importlib.util
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .body import Template, load_template
+from .camera import Camera, intrinsics_from_fov, intrinsics_from_lens, load_qualisys_calibration, parse_intrinsics
+from .fit import FitOptions, FitResult, fit_monocular
+from .keypoints import MediaPipeDetector, load_openpose
+from .motion import Motion
+from .skeleton import NUM_JOINTS
+from .video import VideoInfo, iter_frames, parse_frame_range, probe
+
+ProgressFn = Callable[[str, int, int], None]
+CancelFn = Callable[[], bool]
+
+
+class CaptureCancelled(Exception):
+    """The user cancelled; nothing was written."""
+
+
+@dataclass
+class CaptureOptions:
+    """What ``capture`` needs besides the video. Camera: at most one of ``fov_deg`` (horizontal
+    field of view of the image width), ``focal_mm`` + ``sensor_mm`` (Blender's convention) or
+    ``intrinsics`` ('FX,FY,CX,CY' px); none -> DEFAULT_LONG_SIDE_FOV_DEG (camera.py)."""
+
+    template: str = "anny"
+    fov_deg: float | None = None
+    focal_mm: float | None = None
+    sensor_mm: float | None = None
+    intrinsics: str | None = None
+    frames: str | None = None
+    keypoints_dir: str | None = None
+    fit: FitOptions = field(default_factory=FitOptions)
+
+
+@dataclass
+class CaptureResult:
+    motion: Motion
+    template: Template
+    camera: Camera
+    video: VideoInfo
+    frames: range
+    fit: FitResult
+    timings: dict[str, float]  # seconds per stage
+
+
+def _noop_progress(stage: str, done: int, total: int) -> None:
+    pass
+
+
+def _check(cancel: CancelFn | None) -> None:
+    if cancel is not None and cancel():
+        raise CaptureCancelled("capture cancelled")
+
+
+def resolve_camera(info: VideoInfo, options: CaptureOptions, calibrated: Camera | None = None) -> Camera:
+    """The capture camera from the options (or a calibrated one), for the video's size."""
+    given = [options.fov_deg is not None, options.focal_mm is not None or options.sensor_mm is not None,
+             options.intrinsics is not None]
+    if sum(given) > 1:
+        raise ValueError("give at most one of --fov, --focal-mm/--sensor-mm and --intrinsics")
+    w, h = info.width, info.height
+    if options.intrinsics is not None:
+        K = parse_intrinsics(options.intrinsics, w, h)
+    elif options.focal_mm is not None or options.sensor_mm is not None:
+        if options.focal_mm is None or options.sensor_mm is None:
+            raise ValueError("--focal-mm and --sensor-mm go together")
+        K = intrinsics_from_lens(w, h, options.focal_mm, options.sensor_mm)
+    elif options.fov_deg is not None:
+        K = intrinsics_from_fov(w, h, options.fov_deg)
+    elif calibrated is not None:
+        return Camera(K=calibrated.K, width=w, height=h, dist=calibrated.dist, name=calibrated.name)
+    else:
+        K = intrinsics_from_fov(w, h, None)
+    return Camera(K=K, width=w, height=h)
+
+
+def demo_clip() -> tuple[Path, Camera]:
+    """The built-in demo: pose2sim's Demo_SinglePerson cam01 (real 1080x1920 60 fps video of a
+    person doing lunges and arm swings, a bystander behind) and its calibrated camera."""
+    spec = importlib.util.find_spec("Pose2Sim")
+    if spec is None or not spec.submodule_search_locations:
+        raise FileNotFoundError("the demo needs the pose2sim data package: run scripts/setup.sh")
+    root = Path(list(spec.submodule_search_locations)[0]) / "Demo_SinglePerson"
+    video = root / "videos" / "cam01.mp4"
+    calib = root / "calibration" / "Calib.qca.txt"
+    if not video.is_file() or not calib.is_file():
+        raise FileNotFoundError(f"pose2sim's demo data is incomplete under {root}")
+    return video, load_qualisys_calibration(calib)["cam01"]
+
+
+def detect_keypoints(video: Path, frames: range, progress: ProgressFn = _noop_progress,
+                     cancel: CancelFn | None = None) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+    """mediapipe keypoints for ``frames`` of ``video``: (T, 15, 2) px, (T, 15), and the seconds
+    spent decoding and detecting."""
+    kp = np.zeros((len(frames), NUM_JOINTS, 2))
+    conf = np.zeros((len(frames), NUM_JOINTS))
+    timings = {"decode": 0.0, "detect": 0.0}
+    with MediaPipeDetector() as detector:
+        progress("detect", 0, len(frames))
+        t = 0
+        tick = time.perf_counter()
+        for t, (_, frame) in enumerate(iter_frames(video, frames)):
+            now = time.perf_counter()
+            timings["decode"] += now - tick
+            _check(cancel)
+            kp[t], conf[t] = detector.detect(frame)
+            tick = time.perf_counter()
+            timings["detect"] += tick - now
+            progress("detect", t + 1, len(frames))
+    return kp, conf, timings
+
+
+def capture(video: str | Path, options: CaptureOptions | None = None, progress: ProgressFn | None = None,
+            cancel: CancelFn | None = None, calibrated_camera: Camera | None = None,
+            template: Template | None = None) -> CaptureResult:
+    """Capture a motion from a monocular video: keypoints (mediapipe, or an OpenPose folder),
+    then the initial fit. Returns the Motion in the camera frame with everything that made it."""
+    options = options or CaptureOptions()
+    progress = progress or _noop_progress
+    video = Path(video)
+    info = probe(video)
+    frames = parse_frame_range(options.frames, info.frame_count)
+    camera = resolve_camera(info, options, calibrated_camera)
+    _check(cancel)
+    timings: dict[str, float] = {}
+    tick = time.perf_counter()
+    template = template or load_template(options.template)
+    timings["template"] = time.perf_counter() - tick
+    if options.keypoints_dir:
+        tick = time.perf_counter()
+        kp_raw, conf = load_openpose(options.keypoints_dir, frames)
+        timings["keypoints"] = time.perf_counter() - tick
+    else:
+        kp_raw, conf, t = detect_keypoints(video, frames, progress, cancel)
+        timings.update(t)
+        frames = frames[:len(kp_raw)]
+    _check(cancel)
+    if not (conf > 0).any():
+        raise ValueError(f"{video}: no person was detected in frames {frames.start}:{frames.stop}")
+    kp = camera.undistort_pixels(kp_raw)
+    tick = time.perf_counter()
+    result = fit_monocular(template.skeleton, camera.K, kp, conf, options.fit,
+                           progress=lambda d, n: progress("fit", d, n))
+    timings["fit"] = time.perf_counter() - tick
+    _check(cancel)
+    motion = Motion(quats=result.quats(template.skeleton), root_t=result.root_t, conf=conf,
+                    fps=info.fps / frames.step, rest_joints=template.joints, K=camera.K,
+                    keypoints2d=kp_raw, keypoints_conf=conf, frame_indices=np.array(frames),
+                    image_size=(info.width, info.height), dist=camera.dist,
+                    extras={"fitted": result.fitted, "fit_cost": result.cost,
+                            "source_video": np.array(str(video.resolve()))})
+    return CaptureResult(motion, template, camera, info, frames, result, timings)
+
+
+def write_outputs(result: CaptureResult, out_dir: str | Path, progress: ProgressFn | None = None,
+                  cancel: CancelFn | None = None, sheet_frames: int = 12, overlay_max_side: int = 1280) -> dict[str, Path]:
+    """Write motion.npz, overlay.mp4 (fitted skeleton over the video, longer side at most
+    ``overlay_max_side`` px) and contact_sheet.png into ``out_dir``. Each file appears only when
+    complete; a cancel leaves earlier files of a previous run untouched."""
+    import cv2
+
+    from .overlay import VideoWriter, contact_sheet, draw_skeleton, fit_within
+
+    progress = progress or _noop_progress
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    motion, camera = result.motion, result.camera
+    joints_px = camera.project(motion.joints3d(), distort=True)
+    T = len(motion)
+    sheet_at = set(np.linspace(0, T - 1, min(sheet_frames, T)).round().astype(int).tolist())
+    tiles = []
+    writer = None
+    try:
+        progress("overlay", 0, T)
+        for t, (index, frame) in enumerate(iter_frames(result.video.path, result.frames, rgb=False)):
+            if t >= T:
+                break
+            _check(cancel)
+            drawn = draw_skeleton(frame, joints_px[t], motion.keypoints2d[t], motion.keypoints_conf[t],
+                                  label=f"frame {index}")
+            small = fit_within(drawn, overlay_max_side)
+            if writer is None:
+                writer = VideoWriter(out / "overlay.mp4", motion.fps, (small.shape[1], small.shape[0]))
+            writer.write(small)
+            if t in sheet_at:
+                tiles.append(small)
+            progress("overlay", t + 1, T)
+        if writer is None:
+            raise ValueError("no frames to draw")
+        # the motion last, so a complete motion.npz means a complete run
+        sheet_tmp = out / "contact_sheet.part.png"
+        cv2.imwrite(str(sheet_tmp), contact_sheet(tiles))
+        writer.close(keep=True)
+        writer = None
+        sheet_tmp.replace(out / "contact_sheet.png")
+        motion.save(out / "motion.npz")
+    finally:
+        if writer is not None:
+            writer.close(keep=False)
+        (out / "contact_sheet.part.png").unlink(missing_ok=True)
+    return {"motion": out / "motion.npz", "overlay": out / "overlay.mp4", "contact_sheet": out / "contact_sheet.png"}
