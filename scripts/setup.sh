@@ -12,7 +12,7 @@ command -v "$PYTHON" >/dev/null 2>&1 || PYTHON=python3
 }
 
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
-PIP=(.venv/bin/python -m pip install --quiet --disable-pip-version-check)
+PIP=(.venv/bin/python -m pip install --quiet --disable-pip-version-check --no-warn-script-location)
 
 # torch first and pinned, so nothing later can pull a multi-GB CUDA build.
 "${PIP[@]}" torch==2.13.0
@@ -25,6 +25,13 @@ PIP=(.venv/bin/python -m pip install --quiet --disable-pip-version-check)
 "${PIP[@]}" --no-deps pybullet==3.2.7 pose2sim==0.10.49
 # The project itself, editable, so `python -m challencap_blender` works from anywhere.
 "${PIP[@]}" --no-deps -e .
+
+# anny builds its model cache on first use (minutes); do it now, once, not inside a test.
+.venv/bin/python -c "from challencap_blender.core.body import anny_template; anny_template()" >/dev/null 2>&1 || {
+    echo "setup.sh: building the anny body failed; rerun to see why:" >&2
+    echo "  .venv/bin/python -c 'from challencap_blender.core.body import anny_template; anny_template()'" >&2
+    exit 1
+}
 
 .venv/bin/python - <<'PY'
 import numpy, torch, bpy, cv2, scipy, mediapipe, anny

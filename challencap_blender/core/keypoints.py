@@ -86,14 +86,19 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> float:
 @dataclass
 class SubjectTracker:
     """Keeps the main subject across frames: the first pick is the largest x most confident
-    person; afterwards the candidate overlapping the subject's last box (IoU >= min_iou, or a
-    centre within one box height) wins, and a frame with only other people gets none."""
+    person; afterwards only a candidate of similar size (0.5-2x) overlapping the subject's last
+    box (IoU >= min_iou, or a centre within half a box height) can be the subject, and a frame
+    with only other people gets none."""
 
     min_iou: float = 0.1
+    max_missed: int = 30  # frames without the subject before the largest person is taken again
     last_box: np.ndarray | None = field(default=None, repr=False)
+    missed: int = 0
 
     def choose(self, candidates: list[tuple[np.ndarray, np.ndarray]]) -> int | None:
         """Index of the subject among (keypoints (15, 2), conf (15,)) candidates, or None."""
+        if self.missed >= self.max_missed:
+            self.last_box, self.missed = None, 0
         boxes = [bounding_box(kp, c) for kp, c in candidates]
         scored = []
         for i, (box, (_, c)) in enumerate(zip(boxes, candidates)):
@@ -104,14 +109,17 @@ class SubjectTracker:
                 scored.append((size * float(c.mean()), i))
                 continue
             iou = box_iou(box, self.last_box)
-            height = float(self.last_box[3] - self.last_box[1])
+            height = max(float(self.last_box[3] - self.last_box[1]), 1.0)
+            last_size = float(np.sqrt(np.prod(self.last_box[2:] - self.last_box[:2]) + 1e-9))
             dist = float(np.linalg.norm((box[:2] + box[2:]) / 2 - (self.last_box[:2] + self.last_box[2:]) / 2))
-            if iou >= self.min_iou or dist <= height:
-                scored.append((iou - dist / max(height, 1.0), i))
+            similar_size = 0.5 <= size / max(last_size, 1e-6) <= 2.0
+            if similar_size and (iou >= self.min_iou or dist <= 0.5 * height):
+                scored.append((iou - dist / height, i))
         if not scored:
+            self.missed += 1
             return None
         best = max(scored)[1]
-        self.last_box = boxes[best]
+        self.last_box, self.missed = boxes[best], 0
         return best
 
 
@@ -193,13 +201,18 @@ class MediaPipeDetector:
 _FRAME_NUMBER = re.compile(r"(\d+)(?=_keypoints\.json$)")
 
 
-def _openpose_files(folder: Path) -> list[Path]:
+def _openpose_files(folder: Path) -> dict[int, Path]:
+    """Frame number -> file. OpenPose names files ``<name>_<frame:012d>_keypoints.json``; for
+    other names the sorted position is the frame number."""
     if not folder.is_dir():
         raise FileNotFoundError(f"OpenPose keypoint folder not found: {folder}")
-    files = sorted(folder.glob("*.json"), key=lambda p: (int(m.group(1)) if (m := _FRAME_NUMBER.search(p.name)) else -1, p.name))
+    files = sorted(folder.glob("*.json"))
     if not files:
         raise ValueError(f"{folder}: no OpenPose *.json files")
-    return files
+    numbers = [_FRAME_NUMBER.search(p.name) for p in files]
+    if all(numbers) and len({int(m.group(1)) for m in numbers}) == len(files):
+        return dict(sorted((int(m.group(1)), p) for m, p in zip(numbers, files)))
+    return dict(enumerate(files))
 
 
 def _read_people(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -221,19 +234,21 @@ def _read_people(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def load_openpose(folder: str | Path, frames: range | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """An OpenPose BODY_25 JSON folder (one ``*_keypoints.json`` per frame, in frame order) ->
-    keypoints (T, 15, 2) px, conf (T, 15); ``frames`` picks frames by their position in the
-    folder. The main subject is kept when several people are in a frame."""
-    files = _openpose_files(Path(folder))
-    if frames is not None:
-        if frames.stop > len(files):
-            raise ValueError(f"{folder}: {len(files)} keypoint files, but frames up to {frames.stop - 1} were asked for")
-        files = [files[i] for i in frames]
+    """An OpenPose BODY_25 JSON folder (one ``*_keypoints.json`` per frame) -> keypoints
+    (T, 15, 2) px, conf (T, 15) for the video frames ``frames`` (default: every file). Files are
+    matched to frames by the frame number in their name (OpenPose's own naming), else by order;
+    a frame without a file has nobody in it. The main subject is kept when several people are
+    in a frame."""
+    by_frame = _openpose_files(Path(folder))
+    wanted = list(frames) if frames is not None else list(by_frame)
+    if not any(f in by_frame for f in wanted):
+        raise ValueError(f"{folder}: no keypoint file for frames {wanted[0]}..{wanted[-1]} "
+                         f"(files cover {min(by_frame)}..{max(by_frame)})")
     tracker = SubjectTracker()
-    kp = np.zeros((len(files), NUM_JOINTS, 2))
-    conf = np.zeros((len(files), NUM_JOINTS))
-    for t, path in enumerate(files):
-        people = _read_people(path)
+    kp = np.zeros((len(wanted), NUM_JOINTS, 2))
+    conf = np.zeros((len(wanted), NUM_JOINTS))
+    for t, frame in enumerate(wanted):
+        people = _read_people(by_frame[frame]) if frame in by_frame else []
         pick = tracker.choose(people) if people else None
         if pick is not None:
             kp[t], conf[t] = people[pick]
@@ -241,10 +256,10 @@ def load_openpose(folder: str | Path, frames: range | None = None) -> tuple[np.n
 
 
 def save_openpose(folder: str | Path, people_per_frame: list[list[tuple[np.ndarray, np.ndarray]]],
-                  stem: str = "frame") -> list[Path]:
-    """Write BODY_25 JSON files (``{stem}_{t:012d}_keypoints.json``) for lists of
-    (keypoints (15, 2), conf (15,)) people per frame; joints BODY_25 has but the capture
-    skeleton lacks (face, feet) are written as 0."""
+                  stem: str = "frame", first_frame: int = 0) -> list[Path]:
+    """Write BODY_25 JSON files (``{stem}_{frame:012d}_keypoints.json``, frames numbered from
+    ``first_frame``) for lists of (keypoints (15, 2), conf (15,)) people per frame; joints
+    BODY_25 has but the capture skeleton lacks (face, feet) are written as 0."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -255,7 +270,7 @@ def save_openpose(folder: str | Path, people_per_frame: list[list[tuple[np.ndarr
             for joint, i in BODY25.items():
                 arr[i] = (*kp[_J[joint]], conf[_J[joint]])
             entries.append({"person_id": [-1], "pose_keypoints_2d": arr.ravel().round(4).tolist()})
-        path = folder / f"{stem}_{t:012d}_keypoints.json"
+        path = folder / f"{stem}_{first_frame + t:012d}_keypoints.json"
         path.write_text(json.dumps({"version": 1.3, "people": entries}))
         paths.append(path)
     return paths

@@ -1,0 +1,77 @@
+import numpy as np
+import pytest
+
+from challencap_blender.cli import main
+from challencap_blender.core.motion import REQUIRED_KEYS, Motion
+
+
+@pytest.fixture(scope="module")
+def demo_capture(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    code = main(["capture", "--demo", "--out", str(out), "--frames", "40:50", "--quiet"])
+    assert code == 0
+    return out
+
+
+def test_capture_demo_writes_every_output_with_finite_values(demo_capture, template):
+    out = demo_capture
+    for name in ("motion.npz", "overlay.mp4", "contact_sheet.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0
+    assert not list(out.glob("*.part*"))
+    with np.load(out / "motion.npz") as data:
+        for key in REQUIRED_KEYS:
+            assert key in data
+            if data[key].dtype.kind == "f":
+                assert np.isfinite(data[key]).all(), key
+        T = 10
+        assert data["joints3d_cam"].shape == (T, 15, 3) and data["quats"].shape == (T, 15, 4)
+        assert data["root_t"].shape == (T, 3) and data["conf"].shape == (T, 15)
+        assert data["keypoints2d"].shape == (T, 15, 2) and data["keypoints_conf"].shape == (T, 15)
+        assert data["K"].shape == (3, 3) and float(data["fps"]) == 60.0
+        assert list(data["frame_indices"]) == list(range(40, 50))
+        # the performer stands 2-5 m in front of the calibrated camera
+        assert 2.0 < data["root_t"][:, 2].mean() < 5.0
+        np.testing.assert_allclose(np.linalg.norm(data["quats"], axis=-1), 1.0, atol=1e-9)
+    motion = Motion.load(out / "motion.npz")
+    np.testing.assert_allclose(motion.joints3d(), np.load(out / "motion.npz")["joints3d_cam"], atol=1e-12)
+    # the fitted skeleton reprojects onto the detections
+    from challencap_blender.core.camera import project_points
+
+    reproj = np.linalg.norm(project_points(motion.joints3d(), motion.K) - motion.keypoints2d, axis=-1)
+    confident = motion.keypoints_conf > 0.5
+    assert np.median(reproj[confident]) < 15.0
+    import cv2
+
+    cap = cv2.VideoCapture(str(out / "overlay.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 10
+    cap.release()
+
+
+def test_capture_with_openpose_keypoints(tmp_path, demo_capture):
+    from challencap_blender.core.keypoints import save_openpose
+
+    motion = Motion.load(demo_capture / "motion.npz")
+    folder = tmp_path / "openpose"
+    save_openpose(folder, [[(k, c)] for k, c in zip(motion.keypoints2d, motion.keypoints_conf)], first_frame=40)
+    from challencap_blender.core.pipeline import demo_clip
+
+    video, _ = demo_clip()
+    code = main(["capture", str(video), "--out", str(tmp_path / "op"), "--frames", "40:50",
+                 "--keypoints", str(folder), "--fov", "35", "--quiet"])
+    assert code == 0
+    # files are matched to video frames by the frame number OpenPose puts in their names
+    op = Motion.load(tmp_path / "op" / "motion.npz")
+    np.testing.assert_allclose(op.keypoints2d, motion.keypoints2d, atol=1e-3)
+    assert op.K[0, 0] != motion.K[0, 0]  # --fov replaced the calibrated intrinsics
+
+
+def test_capture_bad_inputs_are_clear_errors(tmp_path, capsys):
+    assert main(["capture", str(tmp_path / "missing.mp4"), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert "video not found" in capsys.readouterr().err
+    bad = tmp_path / "bad.mp4"
+    bad.write_text("nope")
+    assert main(["capture", str(bad), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert "cannot open" in capsys.readouterr().err or "no decodable" in capsys.readouterr().err
+    assert main(["capture", "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert "VIDEO or --demo" in capsys.readouterr().err
+    assert not (tmp_path / "o" / "motion.npz").exists()

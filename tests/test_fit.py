@@ -1,0 +1,107 @@
+import numpy as np
+import pytest
+
+from challencap_blender.core import synthetic
+from challencap_blender.core.camera import project_points
+from challencap_blender.core.fit import FitOptions, fit_monocular, fit_multiview, triangulate
+
+
+def root_aligned_mpjpe(a, b):
+    return float(np.linalg.norm((a - a[:, :1]) - (b - b[:, :1]), axis=-1).mean())
+
+
+def _frontal_sequence(skeleton, rng, T=120):
+    keys = synthetic.frontal_poses(rng, T // 15 + 2)
+    theta = synthetic.smooth_motion(keys, 15)[:T]
+    yaw = np.interp(np.arange(T), np.arange(len(keys)) * 15, rng.uniform(-0.3, 0.3, len(keys)))
+    root = synthetic.facing_camera(yaw)
+    t = np.stack([np.linspace(-0.2, 0.2, T), np.full(T, 0.1), np.linspace(2.6, 3.2, T)], 1)
+    return skeleton.joints_from_angles(theta, root, t), theta
+
+
+def test_monocular_fit_recovers_frontal_motion(skeleton, rng):
+    joints, _ = _frontal_sequence(skeleton, rng)
+    cam = synthetic.portrait_camera()
+    kp = project_points(joints, cam.K) + rng.normal(0, 2.0, joints.shape[:2] + (2,))
+    result = fit_monocular(skeleton, cam.K, kp, np.ones(joints.shape[:2]))
+    fitted = skeleton.joints_from_angles(result.theta, result.root_rotvec, result.root_t)
+    assert root_aligned_mpjpe(fitted, joints) < 0.025
+    # the absolute position is right too (depth from the template's bone lengths)
+    assert np.abs(fitted[:, 0] - joints[:, 0]).mean() < 0.08
+    assert result.fitted.all()
+    quats = result.quats(skeleton)
+    assert quats.shape == (len(joints), 15, 4)
+    np.testing.assert_allclose(np.linalg.norm(quats, axis=-1), 1.0, atol=1e-9)
+
+
+def test_monocular_fit_of_unrelated_frames_from_cold_starts(skeleton, rng):
+    theta = synthetic.frontal_poses(rng, 60)
+    root = synthetic.facing_camera(rng.uniform(-0.3, 0.3, 60))
+    t = np.stack([rng.uniform(-0.3, 0.3, 60), rng.uniform(-0.2, 0.2, 60), rng.uniform(2.5, 3.5, 60)], 1)
+    joints = skeleton.joints_from_angles(theta, root, t)
+    cam = synthetic.portrait_camera()
+    kp = project_points(joints, cam.K) + rng.normal(0, 2.0, joints.shape[:2] + (2,))
+    result = fit_monocular(skeleton, cam.K, kp, np.ones((60, 15)), FitOptions(keyframe_step=1))
+    fitted = skeleton.joints_from_angles(result.theta, result.root_rotvec, result.root_t)
+    assert root_aligned_mpjpe(fitted, joints) < 0.025
+
+
+def test_fit_respects_joint_limits_and_ignores_unconfident_joints(skeleton, rng):
+    from challencap_blender.core.skeleton import DOF_LOWER, DOF_UPPER, JOINT_INDEX
+
+    joints, _ = _frontal_sequence(skeleton, rng, T=30)
+    cam = synthetic.portrait_camera()
+    kp = project_points(joints, cam.K)
+    conf = np.ones((30, 15))
+    wrist = JOINT_INDEX["l_wrist"]
+    kp[:, wrist] += 400.0  # a wild detection ...
+    conf[:, wrist] = 0.1  # ... that the detector itself doubts
+    result = fit_monocular(skeleton, cam.K, kp, conf)
+    assert np.all(result.theta >= DOF_LOWER - 1e-12) and np.all(result.theta <= DOF_UPPER + 1e-12)
+    fitted = skeleton.joints_from_angles(result.theta, result.root_rotvec, result.root_t)
+    others = [j for j in range(15) if j != wrist]
+    reproj = np.linalg.norm(project_points(fitted, cam.K)[:, others] - kp[:, others], axis=-1)
+    assert reproj.mean() < 2.0
+
+
+def test_frames_without_a_person_are_interpolated_and_flagged(skeleton, rng):
+    joints, _ = _frontal_sequence(skeleton, rng, T=40)
+    cam = synthetic.portrait_camera()
+    kp = project_points(joints, cam.K)
+    conf = np.ones((40, 15))
+    conf[10:14] = 0.0
+    result = fit_monocular(skeleton, cam.K, kp, conf)
+    assert not result.fitted[10:14].any() and result.fitted[:10].all() and result.fitted[14:].all()
+    fitted = skeleton.joints_from_angles(result.theta, result.root_rotvec, result.root_t)
+    assert np.isfinite(fitted).all()
+    # interpolated pelvis lies between its neighbours
+    assert np.linalg.norm(fitted[12, 0] - joints[12, 0]) < 0.1
+
+
+def test_fit_with_nobody_is_a_clear_error(skeleton):
+    with pytest.raises(ValueError, match="nobody to fit"):
+        fit_monocular(skeleton, synthetic.portrait_camera().K, np.zeros((5, 15, 2)), np.zeros((5, 15)))
+    with pytest.raises(ValueError, match=r"\(T, 15, 2\)"):
+        fit_monocular(skeleton, synthetic.portrait_camera().K, np.zeros((5, 14, 2)), np.zeros((5, 14)))
+
+
+def test_multiview_fit_is_accurate(skeleton, rng):
+    from challencap_blender.core.skeleton import DOF_LOWER, DOF_UPPER
+
+    cams = synthetic.ring_of_cameras(4)
+    theta = synthetic.random_poses(rng, 40)  # general poses: no frontal restriction needed
+    root = synthetic.facing_camera(rng.uniform(-np.pi, np.pi, 40))
+    t = np.stack([rng.uniform(-0.2, 0.2, 40), np.zeros(40), rng.uniform(2.8, 3.2, 40)], 1)
+    joints = skeleton.joints_from_angles(theta, root, t)
+    kp = np.stack([c.project(joints) for c in cams], 1) + rng.normal(0, 2.0, (40, 4, 15, 2))
+    conf = np.ones((40, 4, 15))
+    conf[:, 1, 5] = 0.0  # one view misses a wrist: the others still see it
+    result = fit_multiview(skeleton, cams, kp, conf)
+    fitted = skeleton.joints_from_angles(result.theta, result.root_rotvec, result.root_t)
+    assert root_aligned_mpjpe(fitted, joints) < 0.010
+    assert np.linalg.norm(fitted - joints, axis=-1).mean() < 0.010
+    assert np.all(result.theta >= DOF_LOWER - 1e-12) and np.all(result.theta <= DOF_UPPER + 1e-12)
+    # triangulation on its own agrees with the truth to a few mm
+    pts, views = triangulate(cams, kp, conf)
+    assert views[:, 5].min() == 3
+    assert np.nanmean(np.linalg.norm(pts - joints, axis=-1)) < 0.01

@@ -1,0 +1,108 @@
+import json
+
+import numpy as np
+import pytest
+
+from challencap_blender.core.keypoints import (
+    SPINE_CONFIDENCE_SCALE, MediaPipeDetector, SubjectTracker, load_openpose, save_openpose,
+)
+from challencap_blender.core.skeleton import JOINT_INDEX, NUM_JOINTS
+
+J = JOINT_INDEX
+
+
+def _person(rng, centre, height):
+    """A plausible standing person's 15 keypoints (px) around ``centre``, ``height`` px tall."""
+    base = np.array([[0, 0], [0, -0.15], [0, -0.3], [0.1, -0.3], [0.15, -0.15], [0.18, 0], [-0.1, -0.3],
+                     [-0.15, -0.15], [-0.18, 0], [0.06, 0], [0.07, 0.25], [0.07, 0.5], [-0.06, 0],
+                     [-0.07, 0.25], [-0.07, 0.5]])
+    kp = np.asarray(centre) + base * height + rng.normal(0, 1, (15, 2))
+    kp[J["pelvis"]] = 0.5 * (kp[J["l_hip"]] + kp[J["r_hip"]])
+    kp[J["neck"]] = 0.5 * (kp[J["l_shoulder"]] + kp[J["r_shoulder"]])
+    kp[J["spine"]] = 0.5 * (kp[J["pelvis"]] + kp[J["neck"]])
+    return kp, rng.uniform(0.6, 1.0, 15)
+
+
+def test_openpose_round_trip(tmp_path, rng):
+    people = [_person(rng, (500 + 3 * t, 600), 800) for t in range(6)]
+    save_openpose(tmp_path, [[p] for p in people])
+    kp, conf = load_openpose(tmp_path)
+    assert kp.shape == (6, NUM_JOINTS, 2) and conf.shape == (6, NUM_JOINTS)
+    for t, (k, c) in enumerate(people):
+        direct = [i for i in range(NUM_JOINTS) if i != J["spine"]]
+        np.testing.assert_allclose(kp[t, direct], k[direct], atol=1e-3)
+        np.testing.assert_allclose(conf[t, direct], c[direct], atol=1e-4)
+        # spine: midpoint of the measured pelvis and neck, at reduced confidence
+        np.testing.assert_allclose(kp[t, J["spine"]], 0.5 * (kp[t, J["pelvis"]] + kp[t, J["neck"]]))
+        assert conf[t, J["spine"]] == pytest.approx(SPINE_CONFIDENCE_SCALE * min(conf[t, J["pelvis"]], conf[t, J["neck"]]))
+    # a frame range picks files by the frame number in their names; missing frames are empty
+    sub, sub_conf = load_openpose(tmp_path, range(2, 8))
+    np.testing.assert_allclose(sub[:4], kp[2:6])
+    assert (sub_conf[4:] == 0).all()
+    with pytest.raises(ValueError, match="no keypoint file"):
+        load_openpose(tmp_path, range(100, 110))
+
+
+def test_openpose_keeps_the_main_subject_not_the_bystander(tmp_path, rng):
+    frames = []
+    for t in range(8):
+        subject = _person(rng, (500 + 5 * t, 700), 900)
+        bystander = _person(rng, (150, 400), 300)
+        people = [bystander, subject] if t % 2 else [subject, bystander]
+        if t == 4:
+            people = [bystander]  # the subject is hidden: nobody, rather than the bystander
+        if t == 5:
+            people = []
+        frames.append(people)
+    save_openpose(tmp_path, frames)
+    kp, conf = load_openpose(tmp_path)
+    for t in range(8):
+        if t in (4, 5):
+            assert (conf[t] == 0).all()
+        else:
+            assert abs(kp[t, J["pelvis"], 0] - (500 + 5 * t)) < 10
+
+
+def test_openpose_errors(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        load_openpose(tmp_path / "missing")
+    with pytest.raises(ValueError, match="no OpenPose"):
+        load_openpose(tmp_path)
+    (tmp_path / "f_000000000000_keypoints.json").write_text("{not json")
+    with pytest.raises(ValueError, match="not an OpenPose JSON"):
+        load_openpose(tmp_path)
+    (tmp_path / "f_000000000000_keypoints.json").write_text(json.dumps({"people": [{"pose_keypoints_2d": [1, 2, 3]}]}))
+    with pytest.raises(ValueError, match="BODY_25 needs 75"):
+        load_openpose(tmp_path)
+
+
+def test_subject_tracker_first_pick_is_the_largest_person(rng):
+    tracker = SubjectTracker()
+    small, big = _person(rng, (100, 300), 200), _person(rng, (600, 700), 900)
+    assert tracker.choose([small, big]) == 1
+    assert tracker.choose([_person(rng, (610, 700), 900), small][::-1]) == 1
+
+
+@pytest.fixture(scope="module")
+def demo_frames():
+    from challencap_blender.core.pipeline import demo_clip
+    from challencap_blender.core.video import iter_frames
+
+    video, _ = demo_clip()
+    return [f for _, f in iter_frames(video, range(0, 6))]
+
+
+def test_mediapipe_finds_the_performer_and_nobody_in_a_blank_frame(demo_frames):
+    with MediaPipeDetector() as det:
+        results = [det.detect(f) for f in demo_frames]
+        blank_kp, blank_conf = det.detect(np.zeros_like(demo_frames[0]))
+    for kp, conf in results:
+        assert (conf[[J["l_shoulder"], J["r_hip"], J["l_knee"]]] > 0.8).all()
+        # the performer stands in the middle of the portrait frame (the bystander is at x < 200)
+        assert 300 < kp[J["pelvis"], 0] < 700 and 500 < kp[J["pelvis"], 1] < 1000
+        assert kp[J["neck"], 1] < kp[J["pelvis"], 1] < kp[J["l_ankle"], 1]
+        # facing the camera: the left shoulder is on the image's right
+        assert kp[J["l_shoulder"], 0] > kp[J["r_shoulder"], 0]
+    with MediaPipeDetector() as det:
+        kp, conf = det.detect(np.zeros_like(demo_frames[0]))
+    assert (conf == 0).all() and np.isfinite(kp).all()
