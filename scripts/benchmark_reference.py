@@ -1,0 +1,86 @@
+#!/usr/bin/env python
+"""The paper's reference-view check on real video: capture the demo from camera 1 alone, and
+compare with a 3D reference triangulated from all four calibrated, synchronized views.
+
+    .venv/bin/python scripts/benchmark_reference.py [--frames A:B]
+
+Prints MPJPE (absolute, root-aligned, Procrustes-aligned) of the monocular capture against the
+triangulated reference (14 joints; spine excluded, being a derived point), and the median
+reprojection error of the capture in the three views it never saw."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from challencap_blender.core.camera import load_qualisys_calibration  # noqa: E402
+from challencap_blender.core.fit import triangulate  # noqa: E402
+from challencap_blender.core.pipeline import CaptureOptions, capture, demo_clip, detect_keypoints  # noqa: E402
+from challencap_blender.core.skeleton import JOINT_INDEX  # noqa: E402
+from challencap_blender.core.video import parse_frame_range, probe  # noqa: E402
+
+
+def procrustes_aligned(pred: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Per-frame similarity (rotation, scale, translation) alignment of pred (T, J, 3) to ref."""
+    out = np.empty_like(pred)
+    for t in range(len(pred)):
+        p, r = pred[t] - pred[t].mean(0), ref[t] - ref[t].mean(0)
+        U, S, Vt = np.linalg.svd(p.T @ r)
+        d = np.sign(np.linalg.det(U @ Vt))
+        D = np.diag([1, 1, d])
+        R = U @ D @ Vt
+        s = (S * np.diag(D)).sum() / (p ** 2).sum()
+        out[t] = s * p @ R + ref[t].mean(0)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", default=None)
+    args = parser.parse_args()
+    video, _ = demo_clip()
+    cams = load_qualisys_calibration(video.parent.parent / "calibration" / "Calib.qca.txt")
+    names = list(cams)
+    frames = parse_frame_range(args.frames, probe(video).frame_count)
+    kp, conf = [], []
+    for name in names:
+        k, c, _ = detect_keypoints(video.parent / f"{name}.mp4", frames)
+        kp.append(cams[name].undistort_pixels(k))
+        conf.append(c)
+    kp, conf = np.stack(kp, 1), np.stack(conf, 1)
+    ref, views = triangulate(list(cams.values()), kp, conf, 0.5)
+    mono = capture(video, CaptureOptions(frames=args.frames), calibrated_camera=cams["cam01"])
+    c1 = cams["cam01"]
+    pred = (mono.motion.joints3d() - c1.t) @ c1.R  # camera 1 frame -> world
+    joints = [j for j in range(15) if j != JOINT_INDEX["spine"]]
+    ok = np.all(views[:, joints] >= 3, axis=1)
+    P, Rf = pred[ok][:, joints], ref[ok][:, joints]
+    pelvis = joints.index(JOINT_INDEX["pelvis"])
+    mpjpe = 1000 * np.linalg.norm(P - Rf, axis=-1).mean()
+    ra = 1000 * np.linalg.norm((P - P[:, pelvis:pelvis + 1]) - (Rf - Rf[:, pelvis:pelvis + 1]), axis=-1).mean()
+    pa = 1000 * np.linalg.norm(procrustes_aligned(P, Rf) - Rf, axis=-1).mean()
+    ref_reproj = []
+    for v, name in enumerate(names):
+        e = np.linalg.norm(cams[name].project(ref) - kp[:, v], axis=-1)
+        ref_reproj.append(np.nanmedian(np.where(conf[:, v] > 0.5, e, np.nan)))
+    print(f"demo: {len(frames)} frames, {ok.sum()} with every joint seen by 3+ views; "
+          f"reference reprojects to {np.mean(ref_reproj):.1f} px (median) in the 4 views\n")
+    print("| capture (cam01 only) vs triangulated 4-view reference | value |")
+    print("|---|---:|")
+    print(f"| MPJPE (mm) | {mpjpe:.0f} |")
+    print(f"| root-aligned MPJPE (mm) | {ra:.0f} |")
+    print(f"| PA-MPJPE (mm) | {pa:.0f} |")
+    for v, name in enumerate(names[1:], start=1):
+        e = np.linalg.norm(cams[name].project(pred) - kp[:, v], axis=-1)
+        print(f"| median reprojection in unseen {name} (px) | {np.nanmedian(np.where(conf[:, v] > 0.5, e, np.nan)):.0f} |")
+    ratio = np.linalg.norm(Rf[:, joints.index(JOINT_INDEX['neck'])] - Rf[:, pelvis], axis=-1).mean() / \
+        np.linalg.norm(P[:, joints.index(JOINT_INDEX['neck'])] - P[:, pelvis], axis=-1).mean()
+    print(f"| performer torso / template torso | {ratio:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
