@@ -147,6 +147,12 @@ def _check_phenotype(values: dict[str, float]) -> dict[str, float]:
 @lru_cache(maxsize=1)
 def _anny_model():
     os.environ.setdefault("ANNY_CACHE_DIR", str(Path.home() / ".cache" / "challencap" / "anny"))
+    try:  # anny skins with NVIDIA warp, which announces itself (and the missing GPU) on stdout
+        import warp
+
+        warp.config.quiet = True
+    except ImportError:
+        pass
     import anny  # heavy (torch, warp); the first construction builds anny's cache (minutes)
 
     return anny.Anny()

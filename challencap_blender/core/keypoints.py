@@ -16,6 +16,7 @@ and later frames take whoever overlaps that subject's last box (SubjectTracker).
 from __future__ import annotations
 
 import json
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -131,6 +132,8 @@ class MediaPipeDetector:
     replaces the performer."""
 
     def __init__(self, min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5):
+        os.environ.setdefault("GLOG_minloglevel", "2")  # mediapipe's C++ info/warning chatter
+        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
         import mediapipe as mp
 
         self._mp_pose = mp.solutions.pose
