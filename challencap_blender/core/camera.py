@@ -122,13 +122,14 @@ def intrinsics_from_lens(width: int, height: int, focal_mm: float, sensor_mm: fl
 def lens_from_intrinsics(K: np.ndarray, width: int, height: int, sensor_mm: float = 36.0) -> dict:
     """Blender camera settings reproducing K (3, 3) for a ``width`` x ``height`` image: lens (mm),
     sensor width (mm, sensor_fit AUTO), and shift_x / shift_y for an off-centre principal point
-    (Blender shifts are in units of the longer image side; its y axis points up)."""
+    (Blender shifts are in units of the longer image side; a positive shift moves the frame
+    right / up, so the optical axis lands left of / below the image centre)."""
     span = max(width, height)
     return {
         "lens": float(K[0, 0]) / span * sensor_mm,
         "sensor_width": sensor_mm,
         "sensor_fit": "AUTO",
-        "shift_x": (width / 2 - float(K[0, 2])) / span * -1.0,
+        "shift_x": (width / 2 - float(K[0, 2])) / span,
         "shift_y": (float(K[1, 2]) - height / 2) / span,
         "pixel_aspect_y_over_x": float(K[0, 0]) / float(K[1, 1]),
     }

@@ -1,0 +1,1 @@
+"""Blender glue (bpy only here): armature, bake, camera/check renders, exports."""

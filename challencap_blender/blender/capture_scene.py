@@ -1,0 +1,88 @@
+"""A capture as a Blender scene: rigged template, baked action, capture camera over the video,
+check renders, and the .blend / FBX / glTF / BVH files."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..core.blender_space import ground_camera_matrix
+from ..core.pipeline import CaptureResult
+from ..core.skeleton import JOINT_INDEX
+from .armature import build_rig
+from .bake import bake_motion
+from .export import export_bvh, export_fbx, export_gltf
+from .scene import add_capture_camera, render_check_frames
+
+
+def template_foot_height(template) -> float:
+    """Ankle height above the soles of the rest template (m)."""
+    ankle = template.joints[[JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]], 1].mean()
+    return float(ankle - template.vertices[:, 1].min())
+
+
+def build_capture_scene(result: CaptureResult, name: str | None = None, scene=None):
+    """Rig, bake and camera for a capture in the current scene; returns (armature, mesh, camera,
+    action). The performer stands on the ground plane; the camera sees them as the video did."""
+    import bpy
+
+    scene = scene or bpy.context.scene
+    name = name or result.video.path.stem
+    motion = result.motion
+    camera_matrix = ground_camera_matrix(motion.joints3d(), template_foot_height(result.template))
+    arm, mesh = build_rig(result.template, name=name, collection=scene.collection)
+    action = bake_motion(arm, motion, camera_matrix, name=name, frame_start=1, scene=scene)
+    cam = add_capture_camera(result.camera, camera_matrix, result.video.path, scene_frame_start=1,
+                             first_video_frame=result.frames.start, name=f"{name}_camera", scene=scene)
+    return arm, mesh, cam, action
+
+
+def _atomic(path: Path, write) -> Path:
+    tmp = path.with_name(path.stem + ".part" + path.suffix)
+    try:
+        write(tmp)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def write_blender_outputs(result: CaptureResult, out_dir: str | Path, fbx_preset: str = "unity",
+                          checks: int = 4, progress=None) -> dict[str, Path]:
+    """In a fresh empty scene: build the capture scene, render ``checks`` check frames of the
+    skinned mesh over the video (check_*.png) and write capture.blend/.fbx/.glb/.bvh."""
+    import bpy
+
+    from ..core.video import iter_frames
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    arm, mesh, cam, action = build_capture_scene(result, scene=scene)
+    T = len(result.motion)
+    steps = ["checks", "blend", "fbx", "glb", "bvh"]
+    report = progress or (lambda *a: None)
+    report("blender", 0, len(steps))
+    picks = sorted(set(np.linspace(0, T - 1, min(checks, T)).round().astype(int).tolist()))
+    wanted = {result.frames[i]: i for i in picks}
+    backgrounds = {}
+    for index, frame in iter_frames(result.video.path, result.frames, rgb=False):
+        if index in wanted:
+            backgrounds[wanted[index]] = frame
+        if len(backgrounds) == len(wanted):
+            break
+    picks = [p for p in picks if p in backgrounds]
+    paths = {"checks": render_check_frames([1 + p for p in picks], [backgrounds[p] for p in picks],
+                                           [out / f"check_{result.frames[p]:05d}.png" for p in picks], scene=scene)}
+    report("blender", 1, len(steps))
+    paths["blend"] = _atomic(out / "capture.blend",
+                             lambda p: bpy.ops.wm.save_as_mainfile(filepath=str(p), copy=True, check_existing=False))
+    report("blender", 2, len(steps))
+    paths["fbx"] = _atomic(out / "capture.fbx", lambda p: export_fbx(p, arm, mesh, fbx_preset))
+    report("blender", 3, len(steps))
+    paths["glb"] = _atomic(out / "capture.glb", lambda p: export_gltf(p, arm, mesh))
+    report("blender", 4, len(steps))
+    paths["bvh"] = _atomic(out / "capture.bvh", lambda p: export_bvh(p, arm, scene.frame_start, scene.frame_end))
+    report("blender", 5, len(steps))
+    return paths

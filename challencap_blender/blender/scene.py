@@ -1,0 +1,82 @@
+"""The capture camera in Blender (intrinsics, pose, the video as background) and check renders."""
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..core.camera import Camera, lens_from_intrinsics
+
+
+def add_capture_camera(camera: Camera, matrix_world: np.ndarray, video: Path | None = None,
+                       scene_frame_start: int = 1, first_video_frame: int = 0, name: str = "CaptureCamera",
+                       scene=None):
+    """A Blender camera reproducing ``camera``'s intrinsics at ``matrix_world`` (4, 4), with the
+    video as its background so the capture overlays the footage in the viewport; it becomes
+    the scene camera and sets the render resolution to the video's."""
+    import bpy
+    from mathutils import Matrix
+
+    scene = scene or bpy.context.scene
+    data = bpy.data.cameras.new(name)
+    lens = lens_from_intrinsics(camera.K, camera.width, camera.height)
+    data.lens, data.sensor_width, data.sensor_fit = lens["lens"], lens["sensor_width"], lens["sensor_fit"]
+    data.shift_x, data.shift_y = lens["shift_x"], lens["shift_y"]
+    data.clip_start, data.clip_end = 0.05, 200.0
+    obj = bpy.data.objects.new(name, data)
+    scene.collection.objects.link(obj)
+    obj.matrix_world = Matrix(np.asarray(matrix_world).tolist())
+    scene.camera = obj
+    scene.render.resolution_x, scene.render.resolution_y = camera.width, camera.height
+    scene.render.resolution_percentage = 100
+    aspect = lens["pixel_aspect_y_over_x"]
+    scene.render.pixel_aspect_x, scene.render.pixel_aspect_y = (1.0, aspect) if aspect >= 1 else (1 / aspect, 1.0)
+    if video is not None:
+        clip = bpy.data.movieclips.load(str(video), check_existing=True)
+        clip.frame_start = scene_frame_start - first_video_frame
+        bg = data.background_images.new()
+        bg.source = "MOVIE_CLIP"
+        bg.clip = clip
+        bg.alpha = 1.0
+        data.show_background_images = True
+    return obj
+
+
+def render_check_frames(scene_frames: list[int], backgrounds_bgr: list[np.ndarray], out_paths: list[Path],
+                        scale: float = 0.5, scene=None) -> list[Path]:
+    """Render the scene camera (Workbench, headless) at ``scene_frames`` and composite each
+    render over its video frame (BGR, full size); writes the PNGs ``out_paths``."""
+    import bpy
+    import cv2
+
+    scene = scene or bpy.context.scene
+    render = scene.render
+    saved = (render.engine, render.film_transparent, render.resolution_percentage, render.filepath,
+             render.image_settings.file_format, render.image_settings.color_mode, scene.frame_current)
+    render.engine = "BLENDER_WORKBENCH"
+    render.film_transparent = True
+    render.resolution_percentage = int(round(100 * scale))
+    render.image_settings.file_format = "PNG"
+    render.image_settings.color_mode = "RGBA"
+    shading = scene.display.shading
+    shading.light, shading.color_type = "STUDIO", "SINGLE"
+    shading.single_color = (0.35, 0.75, 0.95)
+    written = []
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for frame, bg, out in zip(scene_frames, backgrounds_bgr, out_paths):
+                scene.frame_set(frame)
+                render.filepath = str(Path(tmp) / f"r{frame}.png")
+                bpy.ops.render.render(write_still=True)
+                rgba = cv2.imread(render.filepath, cv2.IMREAD_UNCHANGED)
+                base = cv2.resize(bg, (rgba.shape[1], rgba.shape[0]), interpolation=cv2.INTER_AREA)
+                alpha = rgba[..., 3:4].astype(np.float32) / 255.0 * 0.7
+                comp = (rgba[..., :3] * alpha + base * (1 - alpha)).astype(np.uint8)
+                cv2.imwrite(str(out), comp)
+                written.append(Path(out))
+    finally:
+        (render.engine, render.film_transparent, render.resolution_percentage, render.filepath,
+         render.image_settings.file_format, render.image_settings.color_mode, frame_now) = saved
+        scene.frame_set(frame_now)
+    return written

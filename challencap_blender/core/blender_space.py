@@ -1,0 +1,59 @@
+"""Pure maths for placing a capture in Blender's world (no bpy): the body frame's axes in
+Blender, the ground frame of a capture, and the conversion of rotations to bone space.
+
+Blender armature space: Z up, the character facing -Y (Blender's front view), its left at +X.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import CV_TO_BLENDER_CAMERA
+from .skeleton import JOINT_INDEX, hemisphere_continuous, quat_to_rotmat, rotmat_to_quat
+
+#: body frame (x left, y up, z forward) -> Blender armature space (x, -z, y)
+BODY_TO_BLENDER = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+
+
+def ground_camera_matrix(joints_cam: np.ndarray, foot_height: float = 0.0) -> np.ndarray:
+    """Blender ``matrix_world`` (4, 4) of the capture camera such that the performer stands on
+    Blender's ground plane (Z up) near the origin, with the camera looking along +Y.
+
+    joints_cam (T, 15, 3): the capture in the OpenCV camera frame. "Up" is the mean torso
+    direction (pelvis -> neck); the ground is the 2nd-percentile ankle height minus
+    ``foot_height`` (the template's ankle height above its soles), metres."""
+    pelvis, neck = joints_cam[:, JOINT_INDEX["pelvis"]], joints_cam[:, JOINT_INDEX["neck"]]
+    torso = neck - pelvis
+    up = np.mean(torso / np.maximum(np.linalg.norm(torso, axis=-1, keepdims=True), 1e-9), axis=0)
+    if np.linalg.norm(up) < 0.3:  # rolling on the floor: no dominant torso direction
+        up = np.array([0.0, -1.0, 0.0])
+    up /= np.linalg.norm(up)
+    view = np.array([0.0, 0.0, 1.0])
+    forward = view - up * up.dot(view)
+    if np.linalg.norm(forward) < 1e-6:  # camera looking straight down
+        forward = np.array([0.0, -1.0, 0.0]) - up * up.dot([0.0, -1.0, 0.0])
+    forward /= np.linalg.norm(forward)
+    M = np.stack([np.cross(forward, up), forward, up])  # rows: world x, y, z in camera coords
+    ankles = joints_cam[:, [JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]]].reshape(-1, 3) @ up
+    ground = np.percentile(ankles, 2) - foot_height
+    centre = np.median(pelvis, axis=0)
+    origin = centre - up * (centre.dot(up) - ground)
+    out = np.eye(4)
+    out[:3, :3] = M @ CV_TO_BLENDER_CAMERA
+    out[:3, 3] = -M @ origin
+    return out
+
+
+def bone_space_quats(quats: np.ndarray, bone_rest: np.ndarray, camera_matrix: np.ndarray) -> np.ndarray:
+    """Capture quats (T, 15, 4) -> pose-bone ``rotation_quaternion`` values (T, 15, 4) wxyz.
+
+    bone_rest (15, 3, 3): each bone's rest rotation in armature space (``matrix_local``);
+    camera_matrix (4, 4): the capture camera's Blender ``matrix_world`` (armature at identity).
+    Local joints: R_b^T · A q A^T · R_b; the root: R_b^T · (world <- camera) · q_root · A^T · R_b.
+    Hemisphere-continuous over time."""
+    A = BODY_TO_BLENDER
+    mats = quat_to_rotmat(quats)
+    world_from_cam = camera_matrix[:3, :3] @ CV_TO_BLENDER_CAMERA
+    arm = A @ mats @ A.T
+    arm[:, 0] = world_from_cam @ mats[:, 0] @ A.T
+    local = np.swapaxes(bone_rest, -1, -2)[None] @ arm @ bone_rest[None]
+    return hemisphere_continuous(rotmat_to_quat(local))
