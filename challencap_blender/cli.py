@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-STAGE_UNITS = {"detect": "frame", "fit": "stage", "overlay": "frame"}
+STAGE_UNITS = {"detect": "frame", "fit": "stage", "overlay": "frame", "blender": "file"}
 
 
 class TerminalProgress:
@@ -56,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
     cap.add_argument("--frames", metavar="A:B", help="frame range, Python slice style (B exclusive)")
     cap.add_argument("--keypoints", type=Path, metavar="OPENPOSE_DIR",
                      help="use OpenPose BODY_25 JSON files instead of running mediapipe")
+    cap.add_argument("--fbx-preset", choices=("unity", "unreal"), default="unity",
+                     help="axes and scale of capture.fbx (default: unity)")
+    cap.add_argument("--no-blender", action="store_true",
+                     help="skip the Blender scene, check renders and FBX/glTF/BVH exports")
     cap.add_argument("--quiet", action="store_true", help="no progress bars")
     return parser
 
@@ -82,6 +86,12 @@ def run_capture(args: argparse.Namespace) -> int:
     try:
         result = capture(video, options, progress=progress, calibrated_camera=calibrated)
         paths = write_outputs(result, args.out, progress=progress)
+        if not args.no_blender:
+            from .blender.capture_scene import write_blender_outputs
+
+            blender_paths = write_blender_outputs(result, args.out, fbx_preset=args.fbx_preset, progress=progress)
+            paths.update({k: v for k, v in blender_paths.items() if k != "checks"})
+            paths.update({p.stem: p for p in blender_paths["checks"]})
     except (KeyboardInterrupt, CaptureCancelled):
         progress.close()
         print("cancelled: nothing new was written", file=sys.stderr)

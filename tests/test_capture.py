@@ -15,8 +15,11 @@ def demo_capture(tmp_path_factory):
 
 def test_capture_demo_writes_every_output_with_finite_values(demo_capture, template):
     out = demo_capture
-    for name in ("motion.npz", "overlay.mp4", "contact_sheet.png"):
-        assert (out / name).is_file() and (out / name).stat().st_size > 0
+    for name in ("motion.npz", "overlay.mp4", "contact_sheet.png", "capture.blend", "capture.fbx",
+                 "capture.glb", "capture.bvh"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    checks = sorted(out.glob("check_*.png"))
+    assert len(checks) == 4
     assert not list(out.glob("*.part*"))
     with np.load(out / "motion.npz") as data:
         for key in REQUIRED_KEYS:
@@ -57,12 +60,36 @@ def test_capture_with_openpose_keypoints(tmp_path, demo_capture):
 
     video, _ = demo_clip()
     code = main(["capture", str(video), "--out", str(tmp_path / "op"), "--frames", "40:50",
-                 "--keypoints", str(folder), "--fov", "35", "--quiet"])
+                 "--keypoints", str(folder), "--fov", "35", "--quiet", "--no-blender"])
     assert code == 0
     # files are matched to video frames by the frame number OpenPose puts in their names
     op = Motion.load(tmp_path / "op" / "motion.npz")
     np.testing.assert_allclose(op.keypoints2d, motion.keypoints2d, atol=1e-3)
     assert op.K[0, 0] != motion.K[0, 0]  # --fov replaced the calibrated intrinsics
+
+
+def test_check_renders_overlay_the_performer(demo_capture):
+    """The skinned mesh in the check renders covers the performer's detected torso joints, and
+    leaves most of the frame (the background) as the video."""
+    import cv2
+
+    from challencap_blender.core.pipeline import demo_clip
+    from challencap_blender.core.video import iter_frames
+
+    motion = Motion.load(demo_capture / "motion.npz")
+    video, _ = demo_clip()
+    checks = {int(p.stem.split("_")[1]): p for p in demo_capture.glob("check_*.png")}
+    frames = dict(f for f in iter_frames(video, range(min(checks), max(checks) + 1), rgb=False) if f[0] in checks)
+    for frame, path in checks.items():
+        image = cv2.imread(str(path)).astype(int)
+        original = cv2.resize(frames[frame], (image.shape[1], image.shape[0]), interpolation=cv2.INTER_AREA)
+        covered = np.abs(image - original).sum(-1) > 40  # where the mesh was drawn
+        assert 0.02 < covered.mean() < 0.4
+        t = list(motion.frame_indices).index(frame)
+        scale = image.shape[1] / motion.image_size[0]
+        for j in (0, 1, 2, 9, 12):  # pelvis, spine, neck, hips
+            u, v = (motion.keypoints2d[t, j] * scale).astype(int)
+            assert covered[max(v - 4, 0):v + 5, max(u - 4, 0):u + 5].mean() > 0.5, (path.name, j)
 
 
 def test_capture_bad_inputs_are_clear_errors(tmp_path, capsys):

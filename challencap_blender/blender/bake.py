@@ -41,14 +41,30 @@ class _ChannelBag:
 
 
 def write_fcurve(fcurve, frames: np.ndarray, values: np.ndarray) -> None:
-    """Fill an empty F-curve with (frames, values) in one go, linear interpolation."""
+    """Fill an empty F-curve with (frames, values) in one go. The keys take the interpolation
+    of new keyframes (``linear_keys`` makes it LINEAR, as mocap wants)."""
     n = len(frames)
     fcurve.keyframe_points.add(n)
     co = np.empty(2 * n, dtype=np.float32)
     co[0::2], co[1::2] = frames, values
     fcurve.keyframe_points.foreach_set("co", co)
-    fcurve.keyframe_points.foreach_set("interpolation", np.ones(n, dtype=np.int32))  # LINEAR
     fcurve.update()
+
+
+class linear_keys:
+    """Context manager: new keyframes are LINEAR (Blender's preference, restored afterwards) -
+    cheaper than rewriting every key's interpolation."""
+
+    def __enter__(self):
+        import bpy
+
+        self._edit = bpy.context.preferences.edit
+        self._saved = self._edit.keyframe_new_interpolation_type
+        self._edit.keyframe_new_interpolation_type = "LINEAR"
+        return self
+
+    def __exit__(self, *exc):
+        self._edit.keyframe_new_interpolation_type = self._saved
 
 
 def _stash(obj) -> None:
@@ -102,11 +118,12 @@ def bake_motion(arm_obj, motion: Motion, camera_matrix: np.ndarray, name: str = 
     action.use_fake_user = True
     bag = _ChannelBag(action, arm_obj)
     frames = frame_start + np.arange(T, dtype=np.float64)
-    for j, bone in enumerate(BONES):
-        path = f'pose.bones["{bone}"].rotation_quaternion'
-        for c in range(4):
-            write_fcurve(bag.new(path, c, bone), frames, rot[:, j, c])
-    for c in range(3):
-        write_fcurve(bag.new(f'pose.bones["{BONES[0]}"].location', c, BONES[0]), frames, root_loc[:, c])
+    with linear_keys():
+        for j, bone in enumerate(BONES):
+            path = f'pose.bones["{bone}"].rotation_quaternion'
+            for c in range(4):
+                write_fcurve(bag.new(path, c, bone), frames, rot[:, j, c])
+        for c in range(3):
+            write_fcurve(bag.new(f'pose.bones["{BONES[0]}"].location', c, BONES[0]), frames, root_loc[:, c])
     set_scene_timing(scene, motion.fps, frame_start, T)
     return action

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .camera import CV_TO_BLENDER_CAMERA
-from .skeleton import JOINT_INDEX, hemisphere_continuous, quat_to_rotmat, rotmat_to_quat
+from .skeleton import JOINT_INDEX, hemisphere_continuous, quat_multiply, rotmat_to_quat
 
 #: body frame (x left, y up, z forward) -> Blender armature space (x, -z, y)
 BODY_TO_BLENDER = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
@@ -47,13 +47,15 @@ def bone_space_quats(quats: np.ndarray, bone_rest: np.ndarray, camera_matrix: np
     """Capture quats (T, 15, 4) -> pose-bone ``rotation_quaternion`` values (T, 15, 4) wxyz.
 
     bone_rest (15, 3, 3): each bone's rest rotation in armature space (``matrix_local``);
-    camera_matrix (4, 4): the capture camera's Blender ``matrix_world`` (armature at identity).
-    Local joints: R_b^T · A q A^T · R_b; the root: R_b^T · (world <- camera) · q_root · A^T · R_b.
-    Hemisphere-continuous over time."""
+    camera_matrix (4, 4): the capture camera's Blender matrix_world (armature at identity).
+    Local joints: R_b^T · A q A^T · R_b; the root: R_b^T · (world <- camera) · q_root · A^T · R_b,
+    done as quaternion products (A = BODY_TO_BLENDER). Hemisphere-continuous over time."""
     A = BODY_TO_BLENDER
-    mats = quat_to_rotmat(quats)
     world_from_cam = camera_matrix[:3, :3] @ CV_TO_BLENDER_CAMERA
-    arm = A @ mats @ A.T
-    arm[:, 0] = world_from_cam @ mats[:, 0] @ A.T
-    local = np.swapaxes(bone_rest, -1, -2)[None] @ arm @ bone_rest[None]
-    return hemisphere_continuous(rotmat_to_quat(local))
+    rest_t = np.swapaxes(bone_rest, -1, -2)
+    left = rest_t @ A
+    left[0] = rest_t[0] @ world_from_cam
+    right = A.T @ bone_rest
+    local = quat_multiply(quat_multiply(rotmat_to_quat(left)[None], quats), rotmat_to_quat(right)[None])
+    local /= np.linalg.norm(local, axis=-1, keepdims=True)
+    return hemisphere_continuous(local)

@@ -1,0 +1,191 @@
+"""Blender glue, headless (bpy module): rig, bake round trip, actions kept, exports re-imported."""
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from challencap_blender.blender.armature import BONES, WEIGHT_STEPS, build_rig  # noqa: E402
+from challencap_blender.blender.bake import STASH_TRACK, bake_motion, set_scene_timing  # noqa: E402
+from challencap_blender.blender.capture_scene import template_foot_height  # noqa: E402
+from challencap_blender.blender.export import export_bvh, export_fbx, export_gltf  # noqa: E402
+from challencap_blender.core import synthetic  # noqa: E402
+from challencap_blender.core.blender_space import ground_camera_matrix  # noqa: E402
+from challencap_blender.core.camera import camera_to_blender_world  # noqa: E402
+from challencap_blender.core.motion import Motion  # noqa: E402
+
+FPS = 30.0
+
+
+@pytest.fixture
+def empty_scene():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return bpy.context.scene
+
+
+@pytest.fixture(scope="module")
+def motion(template):
+    rng = np.random.default_rng(7)
+    skeleton = template.skeleton
+    keys = synthetic.random_poses(rng, 5, fraction=0.5)
+    theta = synthetic.smooth_motion(keys, 10)  # 41 frames
+    T = len(theta)
+    root = synthetic.facing_camera(np.linspace(-0.5, 2.0, T))
+    t = np.stack([np.linspace(-0.3, 0.3, T), np.full(T, 0.2), np.linspace(3.0, 3.6, T)], 1)
+    quats = skeleton.angles_to_quats(theta, root)
+    return Motion(quats=quats, root_t=t, conf=np.ones((T, 15)), fps=FPS, rest_joints=template.joints,
+                  K=synthetic.portrait_camera().K)
+
+
+def _world_joints(motion, template):
+    cam = ground_camera_matrix(motion.joints3d(), template_foot_height(template))
+    return cam, camera_to_blender_world(motion.joints3d(), cam)
+
+
+def _heads(arm, names, frames, scene):
+    out = []
+    for f in frames:
+        scene.frame_set(int(f))
+        out.append([np.array(arm.matrix_world @ arm.pose.bones[n].head) for n in names])
+    return np.array(out)
+
+
+def test_baked_armature_reproduces_the_motion(empty_scene, template, motion):
+    arm, mesh = build_rig(template)
+    cam, expected = _world_joints(motion, template)
+    action = bake_motion(arm, motion, cam, name="clip")
+    assert all(pb.rotation_mode == "QUATERNION" for pb in arm.pose.bones)
+    heads = _heads(arm, BONES, range(1, len(motion) + 1), empty_scene)
+    assert np.abs(heads - expected).max() < 1e-3
+    assert empty_scene.render.fps == 30 and (empty_scene.frame_start, empty_scene.frame_end) == (1, len(motion))
+    assert action.name == "clip" and action.use_fake_user
+    # whole F-curves: 15 bones x 4 quaternion channels + root location, one key per frame, LINEAR
+    bag = action.layers[0].strips[0].channelbag(arm.animation_data.action_slot)
+    assert len(bag.fcurves) == 63
+    for fc in bag.fcurves:
+        assert len(fc.keyframe_points) == len(motion)
+        assert {k.interpolation for k in fc.keyframe_points} == {"LINEAR"}
+    assert bpy.context.preferences.edit.keyframe_new_interpolation_type == "BEZIER"  # restored
+    # quaternion keys are hemisphere-continuous
+    for bone in BONES:
+        q = np.array([[bag.fcurves.find(f'pose.bones["{bone}"].rotation_quaternion', index=c).keyframe_points[t].co[1]
+                       for c in range(4)] for t in range(len(motion))])
+        assert (np.sum(q[1:] * q[:-1], axis=1) > 0).all()
+
+
+def test_vertex_groups_weight_every_vertex_to_one(empty_scene, template):
+    arm, mesh = build_rig(template)
+    assert [g.name for g in mesh.vertex_groups] == list(BONES)
+    sums = np.zeros(len(mesh.data.vertices))
+    counts = np.zeros(len(mesh.data.vertices), int)
+    for v in mesh.data.vertices:
+        for g in v.groups:
+            sums[v.index] += g.weight
+            counts[v.index] += 1
+    assert (counts > 0).all()
+    np.testing.assert_allclose(sums, 1.0, atol=1e-6)
+    # quantized to 1/WEIGHT_STEPS, within half a step of the template's weights
+    w = np.zeros_like(template.weights)
+    for v in mesh.data.vertices[:500]:
+        for g in v.groups:
+            w[v.index, g.group] = g.weight
+    assert np.abs(w[:500] - template.weights[:500]).max() <= 1.0 / WEIGHT_STEPS
+    assert mesh.parent == arm and mesh.modifiers["Armature"].object == arm
+
+
+def test_baking_twice_keeps_every_action(empty_scene, template, motion):
+    arm, _ = build_rig(template)
+    cam, expected = _world_joints(motion, template)
+    first = bake_motion(arm, motion, cam, name="clip")
+    second = bake_motion(arm, motion, cam, name="clip")
+    assert first.name == "clip" and second.name != "clip" and second.name.startswith("clip")
+    assert arm.animation_data.action == second
+    assert first.name in bpy.data.actions and first.use_fake_user
+    stash = arm.animation_data.nla_tracks[STASH_TRACK]
+    assert stash.mute and any(s.action == first for s in stash.strips)
+    # the new action drives the armature, the stashed one does not interfere
+    heads = _heads(arm, BONES, [1, len(motion)], empty_scene)
+    assert np.abs(heads - expected[[0, -1]]).max() < 1e-3
+
+
+def test_baking_onto_an_armature_with_its_own_action_keeps_it(empty_scene, template, motion):
+    arm, _ = build_rig(template)
+    handmade = bpy.data.actions.new("handmade")
+    arm.animation_data_create().action = handmade
+    arm.keyframe_insert("location", frame=1)
+    cam, _ = _world_joints(motion, template)
+    bake_motion(arm, motion, cam, name="clip")
+    assert "handmade" in bpy.data.actions and bpy.data.actions["handmade"].use_fake_user
+
+
+def test_fractional_frame_rates(empty_scene):
+    set_scene_timing(empty_scene, 29.97, 1, 100)
+    assert empty_scene.render.fps == 30
+    assert empty_scene.render.fps / empty_scene.render.fps_base == pytest.approx(29.97)
+
+
+def _reimport(importer, path, fps=None):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    if fps is not None:
+        scene.render.fps = int(fps)
+    importer(filepath=str(path))
+    arms = [o for o in scene.objects if o.type == "ARMATURE"]
+    assert len(arms) == 1
+    return scene, arms[0]
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory, template, motion):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    arm, mesh = build_rig(template)
+    cam, expected = _world_joints(motion, template)
+    bake_motion(arm, motion, cam, name="clip")
+    out = tmp_path_factory.mktemp("exports")
+    paths = {"fbx": export_fbx(out / "c.fbx", arm, mesh, "unity"),
+             "fbx_unreal": export_fbx(out / "u.fbx", arm, mesh, "unreal"),
+             "glb": export_gltf(out / "c.glb", arm, mesh),
+             "bvh": export_bvh(out / "c.bvh", arm, scene.frame_start, scene.frame_end)}
+    return paths, expected
+
+
+SAMPLES = [0, 13, 27, 40]
+
+
+def test_gltf_round_trip(exported, motion):
+    paths, expected = exported
+    scene, arm = _reimport(bpy.ops.import_scene.gltf, paths["glb"], fps=FPS)
+    action = arm.animation_data.action
+    start, end = (int(round(v)) for v in action.frame_range)
+    assert end - start + 1 == len(motion)
+    heads = _heads(arm, BONES, [start + s for s in SAMPLES], scene)
+    assert np.abs(heads - expected[SAMPLES]).max() < 1e-3
+
+
+def test_bvh_round_trip(exported, motion):
+    paths, expected = exported
+    text = paths["bvh"].read_text()
+    assert f"Frames: {len(motion)}" in text
+    frame_time = float(text.split("Frame Time:")[1].split()[0])
+    assert 1.0 / frame_time == pytest.approx(FPS, rel=1e-4)
+    scene, arm = _reimport(lambda filepath: bpy.ops.import_anim.bvh(filepath=filepath, update_scene_fps=True,
+                                                                    update_scene_duration=True,
+                                                                    axis_forward="Y", axis_up="Z"), paths["bvh"])
+    # BVH stores the frame time with 6 decimals (0.033333 s)
+    assert scene.render.fps / scene.render.fps_base == pytest.approx(FPS, rel=1e-4)
+    start = scene.frame_start
+    heads = _heads(arm, BONES, [start + s for s in SAMPLES], scene)
+    assert np.abs(heads - expected[SAMPLES]).max() < 1e-3
+
+
+@pytest.mark.parametrize("which", ["fbx", "fbx_unreal"])
+def test_fbx_round_trip(exported, motion, which):
+    paths, expected = exported
+    scene, arm = _reimport(bpy.ops.import_scene.fbx, paths[which])
+    assert scene.render.fps / scene.render.fps_base == pytest.approx(FPS)
+    action = arm.animation_data.action
+    start, end = (int(round(v)) for v in action.frame_range)
+    assert end - start + 1 == len(motion)
+    assert sorted(b.name for b in arm.data.bones) == sorted(BONES)  # no leaf bones
+    heads = _heads(arm, BONES, [start + s for s in SAMPLES], scene)
+    assert np.abs(heads - expected[SAMPLES]).max() < 5e-3
