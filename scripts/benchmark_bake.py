@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import bpy  # noqa: E402
 
 from challencap_blender.blender.armature import BONES, build_rig  # noqa: E402
-from challencap_blender.blender.bake import bake_motion, linear_keys, write_fcurve  # noqa: E402
+from challencap_blender.blender.bake import bake_motion, write_fcurve  # noqa: E402
 from challencap_blender.core import synthetic  # noqa: E402
 from challencap_blender.core.blender_space import ground_camera_matrix  # noqa: E402
 from challencap_blender.core.body import anny_template  # noqa: E402
@@ -57,9 +57,8 @@ def raw_write(template, T: int) -> float:
     frames = np.arange(1, T + 1, dtype=np.float64)
     values = np.random.default_rng(0).normal(size=(len(curves), T))
     tick = time.perf_counter()
-    with linear_keys():
-        for fc, v in zip(curves, values):
-            write_fcurve(fc, frames, v)
+    for fc, v in zip(curves, values):
+        write_fcurve(fc, frames, v)
     return time.perf_counter() - tick
 
 

@@ -64,7 +64,6 @@ def test_baked_armature_reproduces_the_motion(empty_scene, template, motion):
     for fc in bag.fcurves:
         assert len(fc.keyframe_points) == len(motion)
         assert {k.interpolation for k in fc.keyframe_points} == {"LINEAR"}
-    assert bpy.context.preferences.edit.keyframe_new_interpolation_type == "BEZIER"  # restored
     # quaternion keys are hemisphere-continuous
     for bone in BONES:
         q = np.array([[bag.fcurves.find(f'pose.bones["{bone}"].rotation_quaternion', index=c).keyframe_points[t].co[1]

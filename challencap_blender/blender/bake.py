@@ -17,9 +17,11 @@ class _ChannelBag:
     before (5.0 removed it)."""
 
     def __init__(self, action, obj):
+        import bpy
+
         anim = obj.animation_data or obj.animation_data_create()
         anim.action = action
-        if hasattr(action, "layers"):
+        if bpy.app.version >= (4, 4, 0):
             slot = action.slots.new(id_type="OBJECT", name=obj.name)
             anim.action_slot = slot
             strip = action.layers.new("Capture").strips.new(type="KEYFRAME")
@@ -41,30 +43,19 @@ class _ChannelBag:
 
 
 def write_fcurve(fcurve, frames: np.ndarray, values: np.ndarray) -> None:
-    """Fill an empty F-curve with (frames, values) in one go. The keys take the interpolation
-    of new keyframes (``linear_keys`` makes it LINEAR, as mocap wants)."""
+    """Fill an empty F-curve with (frames, values) in one go, LINEAR keys (mocap is sampled
+    every frame; linear keeps sub-frame evaluation between the samples)."""
     n = len(frames)
     fcurve.keyframe_points.add(n)
     co = np.empty(2 * n, dtype=np.float32)
     co[0::2], co[1::2] = frames, values
     fcurve.keyframe_points.foreach_set("co", co)
+    # uint8 is the enum's storage type: any other dtype is converted key by key (~20x slower)
+    fcurve.keyframe_points.foreach_set("interpolation", np.full(n, _LINEAR, dtype=np.uint8))
     fcurve.update()
 
 
-class linear_keys:
-    """Context manager: new keyframes are LINEAR (Blender's preference, restored afterwards) -
-    cheaper than rewriting every key's interpolation."""
-
-    def __enter__(self):
-        import bpy
-
-        self._edit = bpy.context.preferences.edit
-        self._saved = self._edit.keyframe_new_interpolation_type
-        self._edit.keyframe_new_interpolation_type = "LINEAR"
-        return self
-
-    def __exit__(self, *exc):
-        self._edit.keyframe_new_interpolation_type = self._saved
+_LINEAR = 1  # index of 'LINEAR' in Keyframe.interpolation (CONSTANT, LINEAR, BEZIER, ...)
 
 
 def _stash(obj) -> None:
@@ -118,12 +109,11 @@ def bake_motion(arm_obj, motion: Motion, camera_matrix: np.ndarray, name: str = 
     action.use_fake_user = True
     bag = _ChannelBag(action, arm_obj)
     frames = frame_start + np.arange(T, dtype=np.float64)
-    with linear_keys():
-        for j, bone in enumerate(BONES):
-            path = f'pose.bones["{bone}"].rotation_quaternion'
-            for c in range(4):
-                write_fcurve(bag.new(path, c, bone), frames, rot[:, j, c])
-        for c in range(3):
-            write_fcurve(bag.new(f'pose.bones["{BONES[0]}"].location', c, BONES[0]), frames, root_loc[:, c])
+    for j, bone in enumerate(BONES):
+        path = f'pose.bones["{bone}"].rotation_quaternion'
+        for c in range(4):
+            write_fcurve(bag.new(path, c, bone), frames, rot[:, j, c])
+    for c in range(3):
+        write_fcurve(bag.new(f'pose.bones["{BONES[0]}"].location', c, BONES[0]), frames, root_loc[:, c])
     set_scene_timing(scene, motion.fps, frame_start, T)
     return action
