@@ -158,6 +158,23 @@ def _anny_model():
     return anny.Anny()
 
 
+def anny_model():
+    """The shared anny model (built once per process; its first build fills anny's cache)."""
+    return _anny_model()
+
+
+def anny_capture_weights(model) -> np.ndarray:
+    """(V, 15) anny's skin weights summed onto the capture joints (rows sum to 1)."""
+    labels = list(model.bone_labels)
+    owner = bone_to_joint_map(labels, list(model.bone_parents))
+    bone_idx = model.vertex_bone_indices.cpu().numpy()
+    bone_w = model.vertex_bone_weights.cpu().numpy()
+    weights = np.zeros((len(bone_idx), NUM_JOINTS))
+    rows = np.repeat(np.arange(len(bone_idx)), bone_idx.shape[1])
+    np.add.at(weights, (rows, owner[bone_idx.ravel()]), bone_w.ravel())
+    return weights / weights.sum(1, keepdims=True)
+
+
 def anny_template(gender: float = 0.5, age: float = 0.5, muscle: float = 0.5, weight: float = 0.5,
                   height: float = 0.5, proportions: float = 0.5) -> Template:
     """The default template: anny's body for the given phenotype sliders (each in [0, 1]; 0.5 is
@@ -174,13 +191,7 @@ def anny_template(gender: float = 0.5, age: float = 0.5, muscle: float = 0.5, we
     labels = list(model.bone_labels)
     joints = capture_joints_from_bones({name: heads[i] for i, name in enumerate(labels)})
 
-    owner = bone_to_joint_map(labels, list(model.bone_parents))
-    bone_idx = model.vertex_bone_indices.cpu().numpy()
-    bone_w = model.vertex_bone_weights.cpu().numpy()
-    weights = np.zeros((len(vertices), NUM_JOINTS))
-    rows = np.repeat(np.arange(len(vertices)), bone_idx.shape[1])
-    np.add.at(weights, (rows, owner[bone_idx.ravel()]), bone_w.ravel())
-    weights /= weights.sum(1, keepdims=True)
+    weights = anny_capture_weights(model)
     faces = model.get_triangular_faces().cpu().numpy()
     return Template(vertices, faces, joints, weights, name="anny", phenotype=phenotype)
 

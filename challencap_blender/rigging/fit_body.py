@@ -1,0 +1,235 @@
+"""Fit the anny body to a scan: scale, heading, rotation, translation, phenotype and pose.
+
+Energy: a robust (Geman-McClure) two-way point-to-point distance - scan points to their nearest
+body vertex and body vertices to their nearest scan point - plus a weak pose prior. The nearest
+neighbours come from scipy KD-trees and are refreshed every few steps (ICP); torch (through
+anny's differentiable forward pass) gives the gradients; Adam steps. Coarse to fine:
+  1. rigid + scale only, from 4 headings x {A-pose, T-pose} (the rest shape is fixed, so cheap);
+  2. + phenotype sliders and the pose of 11 bones, on a few thousand points;
+  3. the same on more points with a tighter robust scale.
+All in anny's frame (Z up, facing -Y, metres); scan.to_anny maps the scan's axes there.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..core.body import ANNY_JOINT_BONES, PHENOTYPES, anny_capture_weights, anny_model, capture_joints_from_bones
+
+POSE_BONES = ("spine03", "spine01", "neck01", "upperarm01.L", "upperarm01.R", "lowerarm01.L",
+              "lowerarm01.R", "upperleg01.L", "upperleg01.R", "lowerleg01.L", "lowerleg01.R")
+#: anny 'local-ref' rotation vectors that raise the A-pose arms to a T-pose
+T_POSE = {"upperarm01.L": (0.0, -0.78, 0.0), "upperarm01.R": (0.0, 0.78, 0.0)}
+
+
+@dataclass
+class FitOptions:
+    stage1_steps: int = 40
+    stage2_steps: int = 120
+    stage3_steps: int = 60
+    refresh_every: int = 4
+    points_coarse: int = 3000
+    points_fine: int = 10000
+    body_points: int = 3000
+    sigma_coarse: float = 0.05  # m, robust scale of stages 1-2
+    sigma_fine: float = 0.02  # m, stage 3
+    pose_prior: float = 1e-3
+    seed: int = 0
+
+
+@dataclass
+class FittedBody:
+    """The fitted anny body in anny's frame: posed vertices (Vb, 3), faces, capture joints
+    (15, 3) of the posed body, capture weights (Vb, 15), parameters and the fit report."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    joints: np.ndarray
+    weights: np.ndarray
+    scale: float
+    rotation: np.ndarray  # (3, 3)
+    translation: np.ndarray  # (3,)
+    phenotype: dict[str, float]
+    pose: dict[str, list[float]]
+    report: dict = field(default_factory=dict)
+
+
+def _rotvec_to_matrix(rv):
+    import torch
+
+    theta = torch.linalg.norm(rv, dim=-1, keepdim=True).clamp_min(1e-12)
+    k = rv / theta
+    K = torch.zeros(rv.shape[:-1] + (3, 3), dtype=rv.dtype)
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    K = K - K.transpose(-1, -2)
+    eye = torch.eye(3, dtype=rv.dtype).expand_as(K)
+    s, c = torch.sin(theta)[..., None], torch.cos(theta)[..., None]
+    return eye + s * K + (1 - c) * (K @ K)
+
+
+def _pose_dict(model, rotvecs):
+    import torch
+
+    out = {}
+    for i, bone in enumerate(POSE_BONES):
+        M = torch.eye(4, dtype=model.dtype)[None].repeat(1, 1, 1)
+        M = torch.cat([torch.cat([_rotvec_to_matrix(rotvecs[i])[None], torch.zeros(1, 3, 1, dtype=model.dtype)], 2),
+                       M[:, 3:]], 1)
+        out[bone] = M
+    return out
+
+
+def _posed_heads(out) -> np.ndarray:
+    """(B, 3) posed bone heads: each rest head moved by its own bone's skinning transform."""
+    import torch
+
+    rest_inv = torch.linalg.inv(out["rest_bone_poses"][0])
+    moved = out["bone_poses"][0] @ rest_inv
+    heads = out["rest_bone_heads"][0]
+    return (moved[:, :3, :3] @ heads[:, :, None])[..., 0] + moved[:, :3, 3]
+
+
+class _Correspondences:
+    def __init__(self, points: np.ndarray, rng: np.random.Generator):
+        self.points = points
+        self.tree = cKDTree(points)
+        self.rng = rng
+
+    def sample(self, n: int) -> np.ndarray:
+        return self.points if len(self.points) <= n else self.points[self.rng.choice(len(self.points), n, replace=False)]
+
+
+def _gm(d2, sigma):
+    return d2 / (d2 + sigma ** 2)
+
+
+def fit_anny(points: np.ndarray, options: FitOptions | None = None, progress=None) -> FittedBody:
+    """Fit anny to scan points (N, 3) given in anny's frame (Z up), metres."""
+    import torch
+
+    opts = options or FitOptions()
+    started = time.perf_counter()
+    rng = np.random.default_rng(opts.seed)
+    model = anny_model()
+    dtype = model.dtype
+    scan = _Correspondences(np.asarray(points, dtype=np.float64), rng)
+    height = np.ptp(scan.points[:, 2])
+    report = progress or (lambda *a: None)
+
+    def run(phenotype_logits, pose_rv):
+        ph = {k: torch.sigmoid(phenotype_logits[i])[None] for i, k in enumerate(PHENOTYPES)}
+        return model(pose_parameters=_pose_dict(model, pose_rv), phenotype_kwargs=ph)
+
+    # -- stage 1: rigid + scale from 4 headings x 2 arm poses, on the fixed rest shape ----------
+    zero_logits = torch.zeros(len(PHENOTYPES), dtype=dtype)
+    candidates = []
+    for pose_name in ("A", "T"):
+        rv = torch.zeros(len(POSE_BONES), 3, dtype=dtype)
+        if pose_name == "T":
+            for bone, v in T_POSE.items():
+                rv[POSE_BONES.index(bone)] = torch.tensor(v, dtype=dtype)
+        with torch.no_grad():
+            verts0 = run(zero_logits, rv)["vertices"][0]
+        for yaw in np.arange(4) * np.pi / 2:
+            candidates.append((pose_name, yaw, rv, verts0))
+    best = None
+    for k, (pose_name, yaw, rv, verts0) in enumerate(candidates):
+        state = _rigid_fit(verts0, scan, yaw, height, opts, rng)
+        if best is None or state["loss"] < best["loss"]:
+            best = dict(state, pose_name=pose_name, rv=rv)
+        report("fit body", k + 1, len(candidates) + opts.stage2_steps + opts.stage3_steps)
+
+    # -- stages 2-3: everything, coarse then fine ----------------------------------------------
+    log_s = torch.tensor(best["log_s"], dtype=dtype, requires_grad=True)
+    rot = torch.tensor(best["rot"], dtype=dtype, requires_grad=True)
+    trans = torch.tensor(best["trans"], dtype=dtype, requires_grad=True)
+    logits = torch.zeros(len(PHENOTYPES), dtype=dtype, requires_grad=True)
+    pose = best["rv"].clone().requires_grad_(True)
+    optim = torch.optim.Adam([{"params": [log_s, rot, trans], "lr": 0.005},
+                              {"params": [pose], "lr": 0.02}, {"params": [logits], "lr": 0.05}])
+    steps = [(opts.points_coarse, opts.sigma_coarse)] * opts.stage2_steps + \
+            [(opts.points_fine, opts.sigma_fine)] * opts.stage3_steps
+    nn_scan = nn_body = sample = body_idx = None
+    done = len(candidates)
+    for step, (n_points, sigma) in enumerate(steps):
+        out = run(logits, pose)
+        body = _transform(out["vertices"][0], log_s, rot, trans)
+        if step % opts.refresh_every == 0 or step == opts.stage2_steps:
+            with torch.no_grad():
+                body_np = body.numpy()
+            sample = scan.sample(n_points)
+            nn_body = cKDTree(body_np).query(sample)[1]
+            body_idx = rng.choice(len(body_np), min(opts.body_points, len(body_np)), replace=False)
+            nn_scan = scan.tree.query(body_np[body_idx])[1]
+        d_sb = ((torch.from_numpy(sample) - body[nn_body]) ** 2).sum(-1)
+        d_bs = ((body[body_idx] - torch.from_numpy(scan.points[nn_scan])) ** 2).sum(-1)
+        loss = _gm(d_sb, sigma).mean() + _gm(d_bs, sigma).mean() + opts.pose_prior * (pose ** 2).sum()
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+        done += 1
+        report("fit body", done, len(candidates) + len(steps))
+
+    with torch.no_grad():
+        out = run(logits, pose)
+        s = float(torch.exp(log_s))
+        R = _rotvec_to_matrix(rot).numpy()
+        t = trans.numpy().copy()
+        vertices = s * out["vertices"][0].numpy() @ R.T + t
+        heads = s * _posed_heads(out).numpy() @ R.T + t
+    labels = list(model.bone_labels)
+    joints = capture_joints_from_bones({b: heads[labels.index(b)] for b in ANNY_JOINT_BONES.values()})
+    d_scan = cKDTree(vertices).query(scan.points)[0]
+    d_body = scan.tree.query(vertices)[0]
+    phenotype = {k: float(torch.sigmoid(logits[i])) for i, k in enumerate(PHENOTYPES)}
+    return FittedBody(
+        vertices=vertices, faces=model.get_triangular_faces().cpu().numpy(), joints=joints,
+        weights=anny_capture_weights(model), scale=s, rotation=R, translation=t, phenotype=phenotype,
+        pose={b: pose[i].detach().numpy().round(4).tolist() for i, b in enumerate(POSE_BONES)},
+        report={"start_pose": best["pose_name"], "heading_deg": round(float(np.degrees(best["yaw"])), 1),
+                "scan_to_body_mean_m": float(d_scan.mean()), "scan_to_body_p90_m": float(np.percentile(d_scan, 90)),
+                "body_to_scan_mean_m": float(d_body.mean()), "seconds": round(time.perf_counter() - started, 2)})
+
+
+def _transform(v, log_s, rot, trans):
+    import torch
+
+    return torch.exp(log_s) * v @ _rotvec_to_matrix(rot).T + trans
+
+
+def _rigid_fit(verts0, scan: _Correspondences, yaw: float, height: float, opts: FitOptions, rng) -> dict:
+    """Scale, rotation (starting at ``yaw`` about Z) and translation of a fixed body shape."""
+    import torch
+
+    dtype = verts0.dtype
+    v0 = verts0.numpy()
+    s0 = height / np.ptp(v0[:, 2])
+    c, sn = np.cos(yaw), np.sin(yaw)
+    Rz = np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1.0]])
+    placed = s0 * v0 @ Rz.T
+    t0 = np.r_[np.median(scan.points[:, :2], 0) - np.median(placed[:, :2], 0),
+               scan.points[:, 2].min() - placed[:, 2].min()]
+    log_s = torch.tensor(np.log(s0), dtype=dtype, requires_grad=True)
+    rot = torch.tensor(yaw * np.array([0, 0, 1.0]), dtype=dtype, requires_grad=True)
+    trans = torch.tensor(t0, dtype=dtype, requires_grad=True)
+    optim = torch.optim.Adam([log_s, rot, trans], lr=0.01)
+    loss = torch.tensor(np.inf)
+    for step in range(opts.stage1_steps):
+        body = _transform(verts0, log_s, rot, trans)
+        if step % opts.refresh_every == 0:
+            body_np = body.detach().numpy()
+            sample = scan.sample(opts.points_coarse)
+            nn_body = cKDTree(body_np).query(sample)[1]
+            body_idx = rng.choice(len(body_np), min(opts.body_points, len(body_np)), replace=False)
+            nn_scan = scan.tree.query(body_np[body_idx])[1]
+        d_sb = ((torch.from_numpy(sample) - body[nn_body]) ** 2).sum(-1)
+        d_bs = ((body[body_idx] - torch.from_numpy(scan.points[nn_scan])) ** 2).sum(-1)
+        loss = _gm(d_sb, opts.sigma_coarse).mean() + _gm(d_bs, opts.sigma_coarse).mean()
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+    return {"loss": float(loss.detach()), "log_s": float(log_s.detach()), "rot": rot.detach().numpy().copy(),
+            "trans": trans.detach().numpy().copy(), "yaw": yaw}

@@ -1,0 +1,136 @@
+"""Loading and normalizing scans: units, up axis, sanity checks.
+
+Heuristics (each overridable):
+  units: the longest bounding-box side is a person's height or arm span, 0.5-3 m. In file units
+    it reads 0.5-3 -> metres, 50-300 -> centimetres, 500-3000 -> millimetres; anything else is
+    an error asking for --units.
+  up: of the y and z axes (the two conventions tools use), the longer extent is up (a standing
+    person is taller than deep; in a T-pose the arm span lies along x). The +axis is up.
+  facing: decided later, by fitting the body in four headings and keeping the best (fit_body).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+UNIT_SCALES = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+UP_AXES = ("y", "z", "-y", "-z", "x", "-x")
+MIN_VERTICES = 500
+MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
+
+
+class ScanError(ValueError):
+    """A mesh that cannot be a body scan (no faces, too few vertices, absurd size, ...)."""
+
+
+@dataclass(eq=False)
+class Scan:
+    """A scan in metres, in its own axes: vertices (V, 3), faces (F, 3); ``to_anny`` (3, 3)
+    rotates its axes so that up is +Z (anny's frame); ``units`` and ``up`` say what was used."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    units: str
+    up: str
+    to_anny: np.ndarray
+    source: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def height(self) -> float:
+        """Extent along the up axis, metres."""
+        return float(np.ptp(self.vertices @ self.to_anny[2]))
+
+
+def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) in file units and triangles (F, 3) of an OBJ / PLY / glTF / GLB / STL / OFF
+    file (all meshes of a scene merged, with their node transforms applied)."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"scan not found: {path}")
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise ScanError(f"{path.name}: unsupported mesh format {path.suffix!r} here "
+                        f"(use {', '.join(MESH_SUFFIXES)}; FBX goes through Blender)")
+    try:
+        loaded = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for broken files
+        raise ScanError(f"{path.name}: cannot read the mesh ({exc})") from None
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
+    return vertices, faces
+
+
+def up_rotation(up: str) -> np.ndarray:
+    """Rotation (3, 3) taking the ``up`` axis of a scan to +Z."""
+    axis = {"x": 0, "y": 1, "z": 2}[up[-1]]
+    sign = -1.0 if up.startswith("-") else 1.0
+    target = np.zeros(3)
+    target[axis] = sign
+    z = np.array([0.0, 0.0, 1.0])
+    v = np.cross(target, z)
+    c = float(target @ z)
+    if np.linalg.norm(v) < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1 + c)
+
+
+def normalize_scan(vertices: np.ndarray, faces: np.ndarray, units: str | None = None, up: str | None = None,
+                   source: str = "") -> Scan:
+    """Check a raw mesh and bring it to metres with a known up axis (module heuristics)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    name = source or "scan"
+    if f.size == 0 or f.ndim != 2 or f.shape[1] != 3:
+        raise ScanError(f"{name}: the mesh has no triangles (a point cloud is not a scan)")
+    if len(v) < MIN_VERTICES:
+        raise ScanError(f"{name}: only {len(v)} vertices; a body scan has thousands")
+    if not np.isfinite(v).all():
+        raise ScanError(f"{name}: vertex coordinates are not all finite")
+    if f.min() < 0 or f.max() >= len(v):
+        raise ScanError(f"{name}: faces index vertices that do not exist")
+    notes = []
+    extent = float(np.ptp(v, axis=0).max())
+    if units is None:
+        for unit, (lo, hi) in (("m", (0.5, 3.0)), ("cm", (50.0, 300.0)), ("mm", (500.0, 3000.0))):
+            if lo <= extent <= hi:
+                units = unit
+                break
+        else:
+            raise ScanError(f"{name}: its longest side is {extent:g} file units - not a person in m, cm or mm; "
+                            "give the units (--units m|cm|mm)")
+        notes.append(f"units: {units} (longest side {extent:g} file units)")
+    elif units not in UNIT_SCALES:
+        raise ScanError(f"units must be one of {', '.join(UNIT_SCALES)}, got {units!r}")
+    v = v * UNIT_SCALES[units]
+    size = float(np.ptp(v, axis=0).max())
+    if not 0.3 <= size <= 3.5:
+        raise ScanError(f"{name}: {size:.2f} m across in {units} - not a plausible person")
+    if up is None:
+        ext = np.ptp(v, axis=0)
+        up = "y" if ext[1] >= ext[2] else "z"
+        notes.append(f"up: +{up} (extents x {ext[0]:.2f}, y {ext[1]:.2f}, z {ext[2]:.2f} m)")
+    elif up not in UP_AXES:
+        raise ScanError(f"up must be one of {', '.join(UP_AXES)}, got {up!r}")
+    return Scan(v, f, units, up, up_rotation(up), source, notes)
+
+
+def load_scan(path: str | Path, units: str | None = None, up: str | None = None) -> Scan:
+    """Read and normalize a scan file (see the module docstring for the heuristics)."""
+    vertices, faces = read_mesh(path)
+    return normalize_scan(vertices, faces, units, up, source=Path(path).name)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) area-weighted unit vertex normals (zero for unreferenced vertices)."""
+    tri = vertices[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(n, faces[:, k], fn)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
