@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-STAGE_UNITS = {"detect": "frame", "fit": "stage", "overlay": "frame", "blender": "file"}
+STAGE_UNITS = {"detect": "frame", "fit": "stage", "overlay": "frame", "blender": "file", "fit body": "step"}
 
 
 class TerminalProgress:
@@ -61,7 +61,49 @@ def build_parser() -> argparse.ArgumentParser:
     cap.add_argument("--no-blender", action="store_true",
                      help="skip the Blender scene, check renders and FBX/glTF/BVH exports")
     cap.add_argument("--quiet", action="store_true", help="no progress bars")
+
+    rig = sub.add_parser("rig", help="rig a scan: fit the anny body and transfer its skin weights",
+                         description="Rig a scanned template (OBJ, PLY, glTF/GLB, STL, OFF or FBX) "
+                                     "to the capture skeleton.")
+    rig.add_argument("scan", type=Path, help="the scan mesh")
+    rig.add_argument("--out", type=Path, required=True, help="rig file to write (.npz)")
+    rig.add_argument("--units", choices=("m", "cm", "mm"), help="scan units (default: detected from its size)")
+    rig.add_argument("--up", choices=("y", "z", "-y", "-z", "x", "-x"),
+                     help="the scan's up axis (default: the longer of y and z)")
+    rig.add_argument("--max-influences", type=int, default=None, metavar="N",
+                     help="keep at most N weights per vertex (e.g. 4 for game engines)")
+    rig.add_argument("--quiet", action="store_true", help="no progress bars")
     return parser
+
+
+def run_rig(args: argparse.Namespace) -> int:
+    from .rigging.rig import load_any_scan, rig_scan
+    from .rigging.transfer import TransferOptions
+
+    if args.out.suffix != ".npz":
+        raise ValueError(f"--out must be a .npz file, got {args.out}")
+    if args.max_influences is not None and not 1 <= args.max_influences <= 15:
+        raise ValueError("--max-influences must be between 1 and 15")
+    progress = TerminalProgress(enabled=not args.quiet)
+    start = time.perf_counter()
+    try:
+        scan = load_any_scan(args.scan, args.units, args.up)
+        for note in scan.notes:
+            print(f"{args.scan.name}: {note}", file=sys.stderr)
+        rig = rig_scan(scan, transfer=TransferOptions(max_influences=args.max_influences), progress=progress)
+    except KeyboardInterrupt:
+        progress.close()
+        print("cancelled: nothing was written", file=sys.stderr)
+        return 130
+    finally:
+        progress.close()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    rig.save(args.out)
+    r = rig.report
+    print(f"rigged {args.scan.name} ({r['vertices']} vertices) in {time.perf_counter() - start:.1f} s: "
+          f"body fit {1000 * r['scan_to_body_mean_m']:.1f} mm mean, {100 * r['accepted_fraction']:.0f}% of "
+          f"vertices weighted directly, the rest inpainted; wrote {args.out}", file=sys.stderr)
+    return 0
 
 
 def run_capture(args: argparse.Namespace) -> int:
@@ -113,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "capture":
             return run_capture(args)
+        if args.command == "rig":
+            return run_rig(args)
     except (FileNotFoundError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

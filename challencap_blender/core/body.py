@@ -197,17 +197,26 @@ def anny_template(gender: float = 0.5, age: float = 0.5, muscle: float = 0.5, we
 
 
 def load_template(spec: str = "anny", **phenotype: float) -> Template:
-    """A template by name: 'anny' (default body, phenotype sliders as keyword arguments) or the
-    path of a saved template (.npz written by Template.save)."""
+    """A template by name: 'anny' (default body, phenotype sliders as keyword arguments), a rig
+    file (RIG.npz from ``rig``), a saved Template (.npz), or a scan (OBJ/PLY/glTF/GLB/FBX),
+    rigged on the fly and cached by file hash."""
     if spec == "anny":
         return anny_template(**phenotype)
     path = Path(spec)
-    if path.suffix == ".npz" and path.is_file():
-        return Template.load(path)
     if not path.exists():
         raise FileNotFoundError(f"template {spec!r}: no such file (use 'anny' for the default body)")
-    raise ValueError(f"template {spec!r}: only 'anny' and saved .npz templates are supported here; "
-                     "rig a scan (OBJ/PLY/glTF/FBX) first")
+    if path.suffix.lower() == ".npz":
+        with np.load(path, allow_pickle=False) as data:
+            is_rig = "to_body" in data
+        if not is_rig:
+            return Template.load(path)
+        from ..rigging.rig import RiggedScan
+
+        return RiggedScan.load(path).template(name=path.stem)
+    # a scan: rig it (cached by file hash)
+    from ..rigging.rig import rig_file_cached
+
+    return rig_file_cached(path).template(name=path.stem)
 
 
 __all__ = ["Template", "anny_template", "load_template", "capture_joints_from_bones", "JOINT_NAMES"]

@@ -184,7 +184,7 @@ def fit_anny(points: np.ndarray, options: FitOptions | None = None, progress=Non
     joints = capture_joints_from_bones({b: heads[labels.index(b)] for b in ANNY_JOINT_BONES.values()})
     d_scan = cKDTree(vertices).query(scan.points)[0]
     d_body = scan.tree.query(vertices)[0]
-    phenotype = {k: float(torch.sigmoid(logits[i])) for i, k in enumerate(PHENOTYPES)}
+    phenotype = {k: float(torch.sigmoid(logits[i]).detach()) for i, k in enumerate(PHENOTYPES)}
     return FittedBody(
         vertices=vertices, faces=model.get_triangular_faces().cpu().numpy(), joints=joints,
         weights=anny_capture_weights(model), scale=s, rotation=R, translation=t, phenotype=phenotype,

@@ -1,0 +1,113 @@
+"""Scan -> rigged template, and the rig file (``RIG.npz``).
+
+RIG.npz (in the scan's own axes, metres): vertices (V, 3), faces (F, 3), weights (V, 15),
+joints (15, 3), joint_names (15,), to_body (3, 3) and to_body_offset (3,) mapping the scan's
+axes to the capture body frame (x left, y up, z forward), report (JSON text).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..core.body import ANNY_TO_BODY, Template
+from ..core.skeleton import JOINT_NAMES
+from .fit_body import FitOptions, fit_anny
+from .scan import Scan, vertex_normals
+from .transfer import TransferOptions, transfer_weights
+
+
+@dataclass(eq=False)
+class RiggedScan:
+    vertices: np.ndarray
+    faces: np.ndarray
+    weights: np.ndarray
+    joints: np.ndarray
+    to_body: np.ndarray
+    to_body_offset: np.ndarray
+    report: dict = field(default_factory=dict)
+
+    def template(self, name: str = "scan") -> Template:
+        """The rig as a capture template, in the body frame."""
+        return Template(self.vertices @ self.to_body.T + self.to_body_offset, self.faces,
+                        self.joints @ self.to_body.T + self.to_body_offset, self.weights, name=name)
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        tmp = path.with_name(path.name + ".part.npz")
+        np.savez_compressed(tmp, vertices=self.vertices, faces=self.faces, weights=self.weights,
+                            joints=self.joints, joint_names=np.array(JOINT_NAMES), to_body=self.to_body,
+                            to_body_offset=self.to_body_offset, report=np.array(json.dumps(self.report)))
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "RiggedScan":
+        with np.load(path, allow_pickle=False) as d:
+            if "to_body" not in d:
+                raise ValueError(f"{path}: not a rig file (no to_body)")
+            return cls(d["vertices"], d["faces"], d["weights"], d["joints"], d["to_body"],
+                       d["to_body_offset"], json.loads(str(d["report"])))
+
+
+def rig_scan(scan: Scan, fit: FitOptions | None = None, transfer: TransferOptions | None = None,
+             progress=None) -> RiggedScan:
+    """Fit anny to the scan, transfer its weights, and take the skeleton from the fitted body."""
+    to_anny = scan.to_anny
+    body = fit_anny(scan.vertices @ to_anny.T, fit, progress)
+    # the fitted body back in the scan's axes
+    body_vertices = body.vertices @ to_anny
+    joints = body.joints @ to_anny
+    weights, accepted = transfer_weights(scan.vertices, scan.faces, vertex_normals(scan.vertices, scan.faces),
+                                         body_vertices, body.faces, vertex_normals(body_vertices, body.faces),
+                                         body.weights, transfer)
+    # scan axes -> anny canonical (undo the fit's rotation, keep metres) -> body frame
+    to_body = ANNY_TO_BODY @ body.rotation.T @ to_anny
+    to_body_offset = -ANNY_TO_BODY @ body.rotation.T @ body.translation
+    report = dict(body.report, units=scan.units, up=scan.up, notes=scan.notes, scale=body.scale,
+                  phenotype=body.phenotype, accepted_fraction=float(accepted.mean()),
+                  vertices=int(len(scan.vertices)))
+    return RiggedScan(scan.vertices, scan.faces, weights, joints, to_body, to_body_offset, report)
+
+
+def file_digest(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:20]
+
+
+def rig_cache_dir() -> Path:
+    return Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap")) / "rigs"
+
+
+def rig_file_cached(path: str | Path, units: str | None = None, up: str | None = None, progress=None) -> RiggedScan:
+    """Rig a scan file, reusing an earlier rig of the same bytes and options."""
+    from .scan import load_scan
+
+    key = f"{file_digest(path)}_{units or 'auto'}_{up or 'auto'}"
+    cached = rig_cache_dir() / f"{key}.npz"
+    if cached.is_file():
+        return RiggedScan.load(cached)
+    scan = load_any_scan(path, units, up)
+    rig = rig_scan(scan, progress=progress)
+    cached.parent.mkdir(parents=True, exist_ok=True)
+    rig.save(cached)
+    return rig
+
+
+def load_any_scan(path: str | Path, units: str | None = None, up: str | None = None) -> Scan:
+    """A scan from OBJ / PLY / glTF / GLB / STL / OFF (trimesh) or FBX (Blender's importer)."""
+    from .scan import load_scan, normalize_scan
+
+    if Path(path).suffix.lower() == ".fbx":
+        from ..blender.scan_import import read_fbx_mesh  # bpy, imported only for FBX
+
+        vertices, faces = read_fbx_mesh(path)
+        return normalize_scan(vertices, faces, units or "m", up or "z", source=Path(path).name)
+    return load_scan(path, units, up)

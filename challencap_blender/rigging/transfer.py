@@ -1,0 +1,135 @@
+"""Skin-weight transfer from a fitted body to a scan (robust transfer via inpainting).
+
+1. Each scan vertex takes the weights at its closest point on the fitted body - accepted only
+   if that point is within ``max_distance`` and the surface normals agree within
+   ``max_angle_deg`` (Abdrashitov et al. 2023, "Robust skin weights transfer via weight
+   inpainting").
+2. The other vertices (clothes, hair, holes, extremities the body does not reach) get weights by
+   inpainting: a harmonic (cotangent-Laplacian) solve on the scan's own mesh with the accepted
+   vertices held fixed, so weights diffuse smoothly over the scan's surface. Parts with no
+   accepted vertex at all fall back to their nearest accepted vertex (a tiny screening term).
+3. Clip to [0, 1], keep at most ``max_influences`` per vertex (optional), renormalize.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+from scipy.spatial import cKDTree
+
+
+@dataclass
+class TransferOptions:
+    max_distance: float = 0.05  # m (~3% of a person's height)
+    max_angle_deg: float = 35.0
+    max_influences: int | None = None
+    candidates: int = 8  # nearest triangles tested per point
+
+
+def closest_points(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, k: int = 8):
+    """Closest points of ``points`` (N, 3) on a triangle mesh: (face index (N,), barycentric
+    coordinates (N, 3), distance (N,)). Exact among the ``k`` triangles nearest by centroid."""
+    tri = vertices[faces]
+    centroids = tri.mean(1)
+    _, cand = cKDTree(centroids).query(points, k=min(k, len(faces)))
+    cand = cand.reshape(len(points), -1)
+    a, b, c = (tri[cand, i] for i in range(3))  # (N, k, 3)
+    closest, bary = _closest_on_triangles(points[:, None], a, b, c)
+    dist = np.linalg.norm(closest - points[:, None], axis=-1)
+    best = dist.argmin(1)
+    rows = np.arange(len(points))
+    return cand[rows, best], bary[rows, best], dist[rows, best]
+
+
+def _closest_on_triangles(p, a, b, c):
+    """Vectorized closest point on triangles (Ericson, Real-Time Collision Detection 5.1.5)."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
+    bp = p - b
+    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
+    cp = p - c
+    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    denom = va + vb + vc
+    safe = np.where(np.abs(denom) > 1e-30, denom, 1.0)
+    v, w = vb / safe, vc / safe
+    bary = np.stack([1 - v - w, v, w], -1)
+    # regions, most specific last so they override the face interior
+    def setb(mask, u, vv, ww):
+        bary[mask] = np.stack([u, vv, ww], -1)[mask]
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_ab = np.clip(d1 / (d1 - d3), 0, 1)
+        t_ac = np.clip(d2 / (d2 - d6), 0, 1)
+        t_bc = np.clip((d4 - d3) / ((d4 - d3) + (d5 - d6)), 0, 1)
+    one, zero = np.ones_like(d1), np.zeros_like(d1)
+    setb((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), zero, 1 - t_bc, t_bc)
+    setb((vb <= 0) & (d2 >= 0) & (d6 <= 0), 1 - t_ac, zero, t_ac)
+    setb((vc <= 0) & (d1 >= 0) & (d3 <= 0), 1 - t_ab, t_ab, zero)
+    setb((d6 >= 0) & (d5 <= d6), zero, zero, one)
+    setb((d3 >= 0) & (d4 <= d3), zero, one, zero)
+    setb((d1 <= 0) & (d2 <= 0), one, zero, zero)
+    bary = np.nan_to_num(bary, nan=1.0 / 3)
+    closest = bary[..., 0:1] * a + bary[..., 1:2] * b + bary[..., 2:3] * c
+    return closest, bary
+
+
+def cotangent_laplacian(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
+    """Symmetric positive semi-definite cotangent Laplacian (V, V); cotangents clamped at 0 so
+    badly shaped triangles cannot make weights overshoot."""
+    V = len(vertices)
+    rows, cols, vals = [], [], []
+    tri = vertices[faces]
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        u, v = tri[:, j] - tri[:, i], tri[:, k] - tri[:, i]
+        cot = (u * v).sum(1) / np.maximum(np.linalg.norm(np.cross(u, v), axis=1), 1e-12)
+        w = 0.5 * np.clip(cot, 0.0, 1e3)
+        rows += [faces[:, j], faces[:, k]]
+        cols += [faces[:, k], faces[:, j]]
+        vals += [w, w]
+    W = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(V, V)).tocsr()
+    W = W + sp.coo_matrix((np.full(V, 1e-12), (np.arange(V), np.arange(V))), shape=(V, V))
+    return (sp.diags(np.asarray(W.sum(1)).ravel()) - W).tocsr()
+
+
+def transfer_weights(scan_vertices: np.ndarray, scan_faces: np.ndarray, scan_normals: np.ndarray,
+                     body_vertices: np.ndarray, body_faces: np.ndarray, body_normals: np.ndarray,
+                     body_weights: np.ndarray, options: TransferOptions | None = None):
+    """Weights (V, J) for the scan and the mask (V,) of vertices taken directly from the body."""
+    opts = options or TransferOptions()
+    face, bary, dist = closest_points(scan_vertices, body_vertices, body_faces, opts.candidates)
+    corners = body_faces[face]
+    w_close = np.einsum("nk,nkj->nj", bary, body_weights[corners])
+    n_close = np.einsum("nk,nkd->nd", bary, body_normals[corners])
+    n_close /= np.maximum(np.linalg.norm(n_close, axis=1, keepdims=True), 1e-12)
+    agree = (n_close * scan_normals).sum(1) >= np.cos(np.radians(opts.max_angle_deg))
+    known = (dist <= opts.max_distance) & agree
+    if not known.any():
+        raise ValueError("no scan vertex lies on the fitted body: the body fit failed")
+    weights = np.empty_like(w_close)
+    weights[known] = w_close[known]
+    unknown = np.flatnonzero(~known)
+    if len(unknown):
+        L = cotangent_laplacian(scan_vertices, scan_faces)
+        kn = np.flatnonzero(known)
+        L_uu = L[unknown][:, unknown]
+        L_uk = L[unknown][:, kn]
+        # screening towards the nearest accepted vertex: negligible where the harmonic solve is
+        # well posed, decisive for parts with no accepted vertex
+        nearest = kn[cKDTree(scan_vertices[kn]).query(scan_vertices[unknown])[1]]
+        eps = 1e-6 * max(float(np.abs(L.diagonal()).mean()), 1e-12)
+        A = (L_uu + eps * sp.identity(len(unknown))).tocsc()
+        rhs = -(L_uk @ weights[kn]) + eps * weights[nearest]
+        weights[unknown] = splu(A).solve(np.asarray(rhs))
+    weights = np.clip(weights, 0.0, None)
+    if opts.max_influences:
+        drop = np.argsort(weights, axis=1)[:, :-opts.max_influences]
+        np.put_along_axis(weights, drop, 0.0, axis=1)
+    total = weights.sum(1, keepdims=True)
+    weights = np.where(total > 1e-12, weights / np.maximum(total, 1e-12), w_close)
+    return weights, known
