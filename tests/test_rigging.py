@@ -1,0 +1,181 @@
+"""Rigging scans: held-out synthetic scans made here (anny bodies of varied phenotypes, voxel
+re-meshed by Blender, some with a clothing layer, noise and holes, in A- and T-pose, in other
+units and up axes)."""
+import numpy as np
+import pytest
+
+pytest.importorskip("bpy")
+
+from challencap_blender.blender.synthetic_scans import make_scan  # noqa: E402
+from challencap_blender.core import synthetic  # noqa: E402
+from challencap_blender.core.body import ANNY_TO_BODY, Template, load_template  # noqa: E402
+from challencap_blender.rigging.rig import RiggedScan, rig_scan  # noqa: E402
+from challencap_blender.rigging.scan import ScanError, normalize_scan, up_rotation  # noqa: E402
+from challencap_blender.rigging.transfer import TransferOptions, closest_points, transfer_weights  # noqa: E402
+
+Z_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+
+
+def _heading(deg):
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+
+
+CASES = {
+    # name: (phenotype, pose, scan options, axes (anny frame -> file axes), file units)
+    "short_clothed_A_mm_yup": (dict(gender=0.2, age=0.4, muscle=0.4, weight=0.7, height=0.3, proportions=0.6), "A",
+                               dict(voxel_size=0.01, cloth=0.015, noise=0.002, holes=5), Z_TO_Y_UP, 1000.0),
+    "tall_T_cm_zup_turned": (dict(gender=0.9, age=0.6, muscle=0.7, weight=0.4, height=0.8, proportions=0.4), "T",
+                             dict(voxel_size=0.012, decimate=0.5), _heading(90), 100.0),
+    "average_A_m_facing_away": (dict(gender=0.5, age=0.5, muscle=0.5, weight=0.5, height=0.5, proportions=0.5), "A",
+                                dict(voxel_size=0.009, noise=0.001), Z_TO_Y_UP @ _heading(180), 1.0),
+}
+
+
+@pytest.fixture(scope="module", params=list(CASES))
+def rigged(request):
+    phenotype, pose, scan_opts, axes, units = CASES[request.param]
+    s = make_scan(phenotype, pose, seed=3, **scan_opts)
+    scan = normalize_scan(s.vertices @ axes.T * units, s.faces, source=request.param)
+    rig = rig_scan(scan)
+    return request.param, s, axes, rig
+
+
+def test_fitted_joints_are_within_2cm(rigged):
+    name, s, axes, rig = rigged
+    err = np.linalg.norm(rig.joints - s.true_joints @ axes.T, axis=1)
+    assert err.mean() < 0.02, (name, err.round(3))
+
+
+def test_weights_cover_every_vertex_and_sum_to_one(rigged):
+    _, s, _, rig = rigged
+    assert rig.weights.shape == (len(s.vertices), 15)
+    assert (rig.weights >= 0).all()
+    np.testing.assert_allclose(rig.weights.sum(1), 1.0, atol=1e-9)
+    assert (rig.weights.max(1) > 0).all()
+
+
+def test_skinning_the_scan_follows_the_true_body(rigged):
+    """Over a set of poses, each scan vertex moves like its closest point on the true body
+    (mean displacement error under 1 cm)."""
+    name, s, axes, rig = rigged
+    truth = Template(s.true_vertices @ ANNY_TO_BODY.T, s.true_faces, s.true_joints @ ANNY_TO_BODY.T, s.true_weights)
+    scan_t = rig.template()
+    face, bary, _ = closest_points(s.vertices, s.true_vertices, s.true_faces)
+    theta = synthetic.frontal_poses(np.random.default_rng(0), 6, out_of_plane=0.3)
+    moved_truth = truth.skin(truth.skeleton.angles_to_quats(theta, np.zeros((6, 3))), np.repeat(truth.joints[:1], 6, 0))
+    moved_scan = scan_t.skin(scan_t.skeleton.angles_to_quats(theta, np.zeros((6, 3))),
+                             np.repeat(scan_t.joints[:1], 6, 0))
+    # body frame -> anny frame (row vectors: b @ ANNY_TO_BODY), then the case's file axes
+    disp_truth = np.einsum("nk,tnkd->tnd", bary,
+                           (moved_truth @ ANNY_TO_BODY - s.true_vertices)[:, s.true_faces[face]])
+    disp_scan = (moved_scan - rig.to_body_offset) @ rig.to_body - rig.vertices
+    err = np.linalg.norm(disp_scan - disp_truth @ axes.T, axis=-1)
+    assert err.mean() < 0.01, (name, err.mean())
+
+
+def test_report_says_what_was_detected(rigged):
+    name, _, _, rig = rigged
+    r = rig.report
+    expected_units = {"short_clothed_A_mm_yup": "mm", "tall_T_cm_zup_turned": "cm", "average_A_m_facing_away": "m"}
+    assert r["units"] == expected_units[name]
+    expected_up = {"short_clothed_A_mm_yup": "y", "tall_T_cm_zup_turned": "z", "average_A_m_facing_away": "y"}
+    assert r["up"] == expected_up[name]
+    assert 0.8 < r["accepted_fraction"] <= 1.0 and r["scan_to_body_mean_m"] < 0.02
+
+
+def test_units_up_and_bad_meshes():
+    rng = np.random.default_rng(0)
+    v = rng.uniform(-0.5, 0.5, (1000, 3)) * [0.45, 1.7, 0.25]  # a standing person's box, metres
+    f = rng.integers(0, 1000, (2000, 3))
+    scan = normalize_scan(v * 100, f)
+    assert scan.units == "cm" and scan.up == "y"
+    np.testing.assert_allclose(up_rotation("y") @ [0, 1, 0], [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(up_rotation("-z") @ [0, 0, -1], [0, 0, 1], atol=1e-12)
+    with pytest.raises(ScanError, match="no triangles"):
+        normalize_scan(v, np.zeros((0, 3), int))
+    with pytest.raises(ScanError, match="only 10 vertices"):
+        normalize_scan(v[:10], f[:5] % 10)
+    with pytest.raises(ScanError, match="--units"):
+        normalize_scan(v * 1e5, f)
+    with pytest.raises(ScanError, match="plausible"):
+        normalize_scan(v * 0.01, f, units="m")
+
+
+def test_closest_points_match_brute_force():
+    rng = np.random.default_rng(1)
+    verts = rng.normal(size=(60, 3))
+    faces = rng.integers(0, 60, (80, 3))
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    pts = rng.normal(size=(200, 3)) * 1.5
+    _, bary, dist = closest_points(pts, verts, faces, k=len(faces))
+    assert np.all(bary >= -1e-9) and np.allclose(bary.sum(1), 1)
+    # brute force over dense barycentric samples of every triangle never beats it
+    s = np.stack(np.meshgrid(np.linspace(0, 1, 30), np.linspace(0, 1, 30)), -1).reshape(-1, 2)
+    s = s[s.sum(1) <= 1]
+    samples = (verts[faces][:, None, 0] * (1 - s.sum(1))[None, :, None] + verts[faces][:, None, 1] * s[None, :, :1]
+               + verts[faces][:, None, 2] * s[None, :, 1:]).reshape(-1, 3)
+    brute = np.linalg.norm(pts[:, None] - samples[None], axis=-1).min(1)
+    assert np.all(dist <= brute + 1e-9) and np.all(dist >= brute - 0.15)
+
+
+def test_inpainting_fills_what_the_body_does_not_reach():
+    """A flap sticking out of a surface gets smooth weights from where it is attached."""
+    n = 30
+    x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    grid = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], 1)
+    quads = np.array([[i * n + j, i * n + j + 1, (i + 1) * n + j] for i in range(n - 1) for j in range(n - 1)]
+                     + [[i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j] for i in range(n - 1) for j in range(n - 1)])
+    scan = grid.copy()
+    scan[:, 2] = np.where(grid[:, 0] > 0.7, (grid[:, 0] - 0.7) * 2.0, 0.0)  # the flap leaves the body
+    body_w = np.zeros((n * n, 15))
+    body_w[:, 0] = 1 - grid[:, 1]
+    body_w[:, 1] = grid[:, 1]
+    normals = np.tile([0.0, 0, 1], (n * n, 1))
+    from challencap_blender.rigging.scan import vertex_normals
+
+    w, known = transfer_weights(scan, quads, vertex_normals(scan, quads), grid, quads, normals, body_w,
+                                TransferOptions(max_distance=0.05))
+    assert known[grid[:, 0] < 0.6].all() and not known[grid[:, 0] > 0.9].any()
+    np.testing.assert_allclose(w.sum(1), 1.0, atol=1e-9)
+    # harmonic: smooth across the attachment (no seam) and bounded by the weights at the root
+    # (maximum principle); by symmetry the flap averages the two joints
+    row = w[:, 1].reshape(n, n)
+    assert np.abs(np.diff(row[5:-5], axis=1)).max() < 0.08  # the known part changes 0.034 per column
+    flap = grid[:, 0] > 0.9
+    assert abs(w[flap, 1].mean() - 0.5) < 0.02
+    assert (w[flap, 1].max() < 1.0) and (w[flap, 1].min() > 0.0)
+    w4, _ = transfer_weights(scan, quads, vertex_normals(scan, quads), grid, quads, normals, body_w,
+                             TransferOptions(max_influences=1))
+    assert ((w4 > 0).sum(1) == 1).all()
+
+
+def test_rig_cli_and_capture_with_a_scan_template(tmp_path, monkeypatch):
+    import trimesh
+
+    from challencap_blender.cli import main
+
+    monkeypatch.setenv("CHALLENCAP_CACHE", str(tmp_path / "cache"))
+    s = make_scan(dict(gender=0.7, age=0.5, muscle=0.5, weight=0.5, height=0.6, proportions=0.5), "A", voxel_size=0.012)
+    obj = tmp_path / "performer.obj"
+    trimesh.Trimesh(s.vertices @ Z_TO_Y_UP.T, s.faces, process=False).export(obj)
+    assert main(["rig", str(obj), "--out", str(tmp_path / "rig.npz"), "--max-influences", "4", "--quiet"]) == 0
+    rig = RiggedScan.load(tmp_path / "rig.npz")
+    assert ((rig.weights > 0).sum(1) <= 4).all() and rig.report["up"] == "y"
+    with np.load(tmp_path / "rig.npz") as data:
+        for key in ("vertices", "faces", "weights", "joints", "joint_names", "report"):
+            assert key in data
+    # capture with the rig file: the skeleton has the scan's proportions
+    out = tmp_path / "cap"
+    assert main(["capture", "--demo", "--out", str(out), "--frames", "0:4", "--template", str(tmp_path / "rig.npz"),
+                 "--quiet", "--no-blender"]) == 0
+    from challencap_blender.core.motion import Motion
+
+    motion = Motion.load(out / "motion.npz")
+    np.testing.assert_allclose(motion.rest_joints, rig.template().joints)
+    # a scan path rigs on the fly once, then comes from the cache
+    first = load_template(str(obj))
+    assert len(list((tmp_path / "cache" / "rigs").glob("*.npz"))) == 1
+    second = load_template(str(obj))
+    np.testing.assert_array_equal(first.weights, second.weights)
+    assert main(["rig", str(tmp_path / "nothing.obj"), "--out", str(tmp_path / "x.npz"), "--quiet"]) == 2
