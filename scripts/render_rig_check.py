@@ -35,7 +35,9 @@ def main() -> None:
     import cv2
     from mathutils import Vector
 
-    from challencap_blender.blender.armature import build_rig
+    from challencap_blender.blender.armature import BONES, bone_rest_rotations, build_rig
+    from challencap_blender.core.blender_space import BODY_TO_BLENDER, bone_space_quats
+    from challencap_blender.core.camera import CV_TO_BLENDER_CAMERA
     from challencap_blender.core.skeleton import DOF_NAMES, NUM_DOF
     from challencap_blender.rigging.rig import RiggedScan, rig_scan
 
@@ -59,14 +61,10 @@ def main() -> None:
             for name, value in pose.items():
                 theta[DOF_NAMES.index(name)] = value
             quats = template.skeleton.angles_to_quats(theta, np.zeros(3))
-            from challencap_blender.core.blender_space import BODY_TO_BLENDER
-            from challencap_blender.blender.armature import BONES, bone_rest_rotations
-            from challencap_blender.core.skeleton import quat_multiply, rotmat_to_quat
-
-            rest = bone_rest_rotations(arm)
-            left = rotmat_to_quat(np.swapaxes(rest, 1, 2) @ BODY_TO_BLENDER)
-            right = rotmat_to_quat(BODY_TO_BLENDER.T @ rest)
-            local = quat_multiply(quat_multiply(left, quats), right)
+            # a "camera" whose frame is the body frame: the root stays upright, facing -Y
+            body_camera = np.eye(4)
+            body_camera[:3, :3] = BODY_TO_BLENDER @ CV_TO_BLENDER_CAMERA
+            local = bone_space_quats(quats[None], bone_rest_rotations(arm), body_camera)[0]
             for j, bone in enumerate(BONES):
                 pb = arm.pose.bones[bone]
                 pb.rotation_mode = "QUATERNION"

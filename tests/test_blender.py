@@ -88,7 +88,7 @@ def test_vertex_groups_weight_every_vertex_to_one(empty_scene, template):
         for g in v.groups:
             w[v.index, g.group] = g.weight
     assert np.abs(w[:500] - template.weights[:500]).max() <= 1.0 / WEIGHT_STEPS
-    assert mesh.parent == arm and mesh.modifiers["Armature"].object == arm
+    assert mesh.parent == arm and mesh.modifiers["ChallenCap Armature"].object == arm
 
 
 def test_baking_twice_keeps_every_action(empty_scene, template, motion):

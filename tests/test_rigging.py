@@ -179,3 +179,48 @@ def test_rig_cli_and_capture_with_a_scan_template(tmp_path, monkeypatch):
     second = load_template(str(obj))
     np.testing.assert_array_equal(first.weights, second.weights)
     assert main(["rig", str(tmp_path / "nothing.obj"), "--out", str(tmp_path / "x.npz"), "--quiet"]) == 2
+
+
+def test_rig_template_operator_rigs_the_selected_mesh():
+    import bpy
+
+    import challencap_blender
+    from challencap_blender.blender.armature import BONES
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    challencap_blender.register()
+    try:
+        s = make_scan(dict(gender=0.5, age=0.5, muscle=0.5, weight=0.5, height=0.5, proportions=0.5), "A",
+                      voxel_size=0.013)
+        mesh = bpy.data.meshes.new("performer")
+        mesh.from_pydata(s.vertices.tolist(), [], s.faces.tolist())
+        obj = bpy.data.objects.new("performer", mesh)
+        bpy.context.scene.collection.objects.link(obj)
+        obj.location = (2.0, 1.0, 0.0)  # anywhere in the scene
+        bpy.context.view_layer.objects.active = obj
+        obj.select_set(True)
+        bpy.context.view_layer.update()
+        before = np.array([obj.matrix_world @ v.co for v in mesh.vertices])
+        assert bpy.ops.challencap.rig_template(max_influences=4) == {"FINISHED"}
+        arm = obj.parent
+        assert arm is not None and arm.type == "ARMATURE" and sorted(b.name for b in arm.data.bones) == sorted(BONES)
+        assert [g.name for g in obj.vertex_groups] == list(BONES)
+        bpy.context.view_layer.update()
+        after = np.array([obj.matrix_world @ v.co for v in mesh.vertices])
+        np.testing.assert_allclose(after, before, atol=1e-6)  # parenting kept the mesh in place
+        # the armature's joints sit inside the mesh where the true joints are
+        heads = np.array([arm.matrix_world @ arm.data.bones[b].head_local for b in BONES])
+        assert np.linalg.norm(heads - (s.true_joints + [2.0, 1.0, 0.0]), axis=1).mean() < 0.02
+        # posing the left elbow moves the forearm only
+        arm.pose.bones["forearm.L"].rotation_mode = "XYZ"
+        arm.pose.bones["forearm.L"].rotation_euler = (1.2, 0, 0)
+        deps = bpy.context.evaluated_depsgraph_get()
+        deps.update()
+        posed = obj.evaluated_get(deps).to_mesh()
+        moved = np.linalg.norm(np.array([obj.matrix_world @ v.co for v in posed.vertices]) - before, axis=1) > 1e-4
+        obj.evaluated_get(deps).to_mesh_clear()
+        near_left_hand = np.linalg.norm(before - (s.true_joints[5] + [2.0, 1.0, 0.0]), axis=1) < 0.08
+        near_pelvis = np.linalg.norm(before - (s.true_joints[0] + [2.0, 1.0, 0.0]), axis=1) < 0.15
+        assert moved[near_left_hand].mean() > 0.95 and moved[near_pelvis].mean() < 0.05
+    finally:
+        challencap_blender.unregister()

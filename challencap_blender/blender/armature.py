@@ -60,17 +60,9 @@ def build_rig(template: Template, name: str = "ChallenCap", collection=None):
     import bpy
 
     collection = collection or bpy.context.scene.collection
-    A = BODY_TO_BLENDER
-    heads = template.joints @ A.T
-    tails = bone_tails(template) @ A.T
-    arm_data = bpy.data.armatures.new(name)
-    arm_obj = bpy.data.objects.new(name, arm_data)
-    collection.objects.link(arm_obj)
-    arm_data.display_type = "STICK"
-    _edit_bones(arm_obj, heads, tails)
-
+    arm_obj = build_armature(template, name, collection)
     mesh = bpy.data.meshes.new(f"{name}_body")
-    verts = (template.vertices @ A.T).astype(np.float32)
+    verts = (template.vertices @ BODY_TO_BLENDER.T).astype(np.float32)
     faces = template.faces.astype(np.int32)
     mesh.vertices.add(len(verts))
     mesh.vertices.foreach_set("co", verts.ravel())
@@ -83,12 +75,39 @@ def build_rig(template: Template, name: str = "ChallenCap", collection=None):
     mesh.validate()
     mesh_obj = bpy.data.objects.new(f"{name}_body", mesh)
     collection.objects.link(mesh_obj)
-    mesh_obj.parent = arm_obj
-    _skin(mesh_obj, template.weights)
-    mod = mesh_obj.modifiers.new("Armature", "ARMATURE")
-    mod.object = arm_obj
-    arm_obj["challencap_rest_joints"] = template.joints.ravel().tolist()
+    skin_mesh(mesh_obj, arm_obj, template.weights)
     return arm_obj, mesh_obj
+
+
+def build_armature(template: Template, name: str = "ChallenCap", collection=None):
+    """An armature object whose 15 bones sit on the template's joints (armature space = the
+    body frame turned Z up, facing -Y), at the identity transform."""
+    import bpy
+
+    collection = collection or bpy.context.scene.collection
+    heads = template.joints @ BODY_TO_BLENDER.T
+    tails = bone_tails(template) @ BODY_TO_BLENDER.T
+    arm_data = bpy.data.armatures.new(name)
+    arm_obj = bpy.data.objects.new(name, arm_data)
+    collection.objects.link(arm_obj)
+    arm_data.display_type = "STICK"
+    _edit_bones(arm_obj, heads, tails)
+    arm_obj["challencap_rest_joints"] = template.joints.ravel().tolist()
+    return arm_obj
+
+
+def skin_mesh(mesh_obj, arm_obj, weights: np.ndarray) -> None:
+    """Parent ``mesh_obj`` to the armature keeping its world placement, fill one vertex group
+    per bone from ``weights`` (V, 15) and add an Armature modifier."""
+    world = mesh_obj.matrix_world.copy()
+    mesh_obj.parent = arm_obj
+    mesh_obj.matrix_parent_inverse = arm_obj.matrix_world.inverted()
+    mesh_obj.matrix_world = world
+    for group in [g for g in mesh_obj.vertex_groups if g.name in BONES]:
+        mesh_obj.vertex_groups.remove(group)
+    _skin(mesh_obj, weights)
+    mod = mesh_obj.modifiers.new("ChallenCap Armature", "ARMATURE")
+    mod.object = arm_obj
 
 
 def _edit_bones(arm_obj, heads: np.ndarray, tails: np.ndarray) -> None:

@@ -6,10 +6,20 @@ from pathlib import Path
 import numpy as np
 
 
-def mesh_arrays(obj) -> tuple[np.ndarray, np.ndarray]:
-    """World-space vertices (V, 3) and triangles (F, 3) of a mesh object, modifiers applied."""
+def mesh_arrays(obj, evaluated: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """World-space vertices (V, 3) and triangles (F, 3) of a mesh object: with its modifiers
+    applied, or (``evaluated=False``) of its own mesh data, in its own vertex order."""
     import bpy
 
+    if not evaluated:
+        mesh = obj.data
+        mesh.calc_loop_triangles()
+        co = np.empty(len(mesh.vertices) * 3, dtype=np.float64)
+        mesh.vertices.foreach_get("co", co)
+        tris = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
+        mesh.loop_triangles.foreach_get("vertices", tris)
+        M = np.array(obj.matrix_world)
+        return co.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3], tris.reshape(-1, 3)
     depsgraph = bpy.context.evaluated_depsgraph_get()
     evaluated = obj.evaluated_get(depsgraph)
     mesh = evaluated.to_mesh()
