@@ -60,7 +60,7 @@ def test_skinning_the_scan_follows_the_true_body(rigged):
     (mean displacement error under 1 cm)."""
     name, s, axes, rig = rigged
     truth = Template(s.true_vertices @ ANNY_TO_BODY.T, s.true_faces, s.true_joints @ ANNY_TO_BODY.T, s.true_weights)
-    scan_t = rig.template()
+    scan_t = rig.posed_template()
     face, bary, _ = closest_points(s.vertices, s.true_vertices, s.true_faces)
     theta = synthetic.frontal_poses(np.random.default_rng(0), 6, out_of_plane=0.3)
     moved_truth = truth.skin(truth.skeleton.angles_to_quats(theta, np.zeros((6, 3))), np.repeat(truth.joints[:1], 6, 0))
@@ -72,6 +72,38 @@ def test_skinning_the_scan_follows_the_true_body(rigged):
     disp_scan = (moved_scan - rig.to_body_offset) @ rig.to_body - rig.vertices
     err = np.linalg.norm(disp_scan - disp_truth @ axes.T, axis=-1)
     assert err.mean() < 0.01, (name, err.mean())
+
+
+def _kabsch(src, dst):
+    """Rotation R, translation t minimizing |src @ R.T + t - dst|."""
+    cs, cd = src.mean(0), dst.mean(0)
+    U, _, Vt = np.linalg.svd((src - cs).T @ (dst - cd))
+    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return R, cd - cs @ R.T
+
+
+def test_the_capture_template_is_the_scan_unposed_to_the_canonical_rest(rigged):
+    """Scanned in a T-pose or an A-pose, the capture template stands in anny's A-pose: up to a
+    rigid placement (the fit may lean the pelvis a few degrees), its joints and surface match
+    the true body's canonical rest."""
+    from challencap_blender.blender.synthetic_scans import posed_anny
+
+    name, s, axes, rig = rigged
+    phenotype = CASES[name][0]
+    true_v, true_f, _, true_j = posed_anny(phenotype, "A")
+    tpl = rig.template()
+    R, t = _kabsch(tpl.joints, true_j @ ANNY_TO_BODY.T)
+    err = np.linalg.norm(tpl.joints @ R.T + t - true_j @ ANNY_TO_BODY.T, axis=1)
+    assert err.mean() < 0.02, (name, err.round(3))
+    _, _, dist = closest_points(tpl.vertices @ R.T + t, true_v @ ANNY_TO_BODY.T, true_f)
+    cloth = CASES[name][2].get("cloth", 0.0)
+    assert np.median(dist) < 0.01 + cloth, (name, np.median(dist))
+    # the arms hang in the A-pose: wrists below the shoulders by over half the arm's length
+    # (sin 45 deg ~ 0.7 of it; ~0 in a T-pose)
+    for shoulder, wrist in ((3, 5), (6, 8)):
+        arm = np.linalg.norm(tpl.joints[wrist] - tpl.joints[shoulder])
+        assert tpl.joints[shoulder, 1] - tpl.joints[wrist, 1] > 0.5 * arm
 
 
 def test_report_says_what_was_detected(rigged):

@@ -32,7 +32,7 @@ def apply_rig(mesh_obj, rig, collection=None):
     from .armature import build_armature, skin_mesh
 
     unit = bpy.context.scene.unit_settings.scale_length or 1.0
-    template = rig.template(name=mesh_obj.name)
+    template = rig.posed_template(name=mesh_obj.name)  # the mesh stays as it is
     arm = build_armature(template, f"{mesh_obj.name}_rig", collection or mesh_obj.users_collection[0])
     # armature space = body frame turned by BODY_TO_BLENDER; world = to_body^T (body - offset)
     R = rig.to_body.T @ BODY_TO_BLENDER.T
@@ -44,6 +44,8 @@ def apply_rig(mesh_obj, rig, collection=None):
     arm.matrix_world = Matrix(M.tolist())
     skin_mesh(mesh_obj, arm, rig.weights)
     arm["challencap_rig_report"] = str(rig.report)
+    # the armature's rest is the scan's pose; captures are relative to the canonical A-pose
+    arm["challencap_rest_to_scan_quats"] = rig.rest_to_scan_quats.ravel().tolist()
     return arm
 
 

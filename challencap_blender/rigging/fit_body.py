@@ -18,6 +18,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..core.body import ANNY_JOINT_BONES, PHENOTYPES, anny_capture_weights, anny_model, capture_joints_from_bones
+from ..core.skeleton import JOINT_NAMES
+
+#: the anny bone whose skinning transform a capture joint's region follows
+JOINT_DRIVER_BONES = {"pelvis": "root", "spine": "spine02", "neck": "neck01", **ANNY_JOINT_BONES}
 
 POSE_BONES = ("spine03", "spine01", "neck01", "upperarm01.L", "upperarm01.R", "lowerarm01.L",
               "lowerarm01.R", "upperleg01.L", "upperleg01.R", "lowerleg01.L", "lowerleg01.R")
@@ -54,6 +58,8 @@ class FittedBody:
     translation: np.ndarray  # (3,)
     phenotype: dict[str, float]
     pose: dict[str, list[float]]
+    joint_transforms: np.ndarray = None  # (15, 4, 4) canonical anny frame: rest A-pose -> fitted pose
+    rest_joints: np.ndarray = None  # (15, 3) canonical anny frame (unscaled), zero pose
     report: dict = field(default_factory=dict)
 
 
@@ -180,8 +186,12 @@ def fit_anny(points: np.ndarray, options: FitOptions | None = None, progress=Non
         t = trans.numpy().copy()
         vertices = s * out["vertices"][0].numpy() @ R.T + t
         heads = s * _posed_heads(out).numpy() @ R.T + t
+        skinning = (out["bone_poses"][0] @ torch.linalg.inv(out["rest_bone_poses"][0])).numpy()
+        rest_heads = out["rest_bone_heads"][0].numpy()
     labels = list(model.bone_labels)
     joints = capture_joints_from_bones({b: heads[labels.index(b)] for b in ANNY_JOINT_BONES.values()})
+    rest_joints = capture_joints_from_bones({b: rest_heads[labels.index(b)] for b in ANNY_JOINT_BONES.values()})
+    joint_transforms = np.stack([skinning[labels.index(JOINT_DRIVER_BONES[j])] for j in JOINT_NAMES])
     d_scan = cKDTree(vertices).query(scan.points)[0]
     d_body = scan.tree.query(vertices)[0]
     phenotype = {k: float(torch.sigmoid(logits[i]).detach()) for i, k in enumerate(PHENOTYPES)}
@@ -189,6 +199,7 @@ def fit_anny(points: np.ndarray, options: FitOptions | None = None, progress=Non
         vertices=vertices, faces=model.get_triangular_faces().cpu().numpy(), joints=joints,
         weights=anny_capture_weights(model), scale=s, rotation=R, translation=t, phenotype=phenotype,
         pose={b: pose[i].detach().numpy().round(4).tolist() for i, b in enumerate(POSE_BONES)},
+        joint_transforms=joint_transforms, rest_joints=rest_joints,
         report={"start_pose": best["pose_name"], "heading_deg": round(float(np.degrees(best["yaw"])), 1),
                 "scan_to_body_mean_m": float(d_scan.mean()), "scan_to_body_p90_m": float(np.percentile(d_scan, 90)),
                 "body_to_scan_mean_m": float(d_body.mean()), "seconds": round(time.perf_counter() - started, 2)})

@@ -2,7 +2,13 @@
 
 RIG.npz (in the scan's own axes, metres): vertices (V, 3), faces (F, 3), weights (V, 15),
 joints (15, 3), joint_names (15,), to_body (3, 3) and to_body_offset (3,) mapping the scan's
-axes to the capture body frame (x left, y up, z forward), report (JSON text).
+axes to the capture body frame (x left, y up, z forward), report (JSON text); and the scan
+unposed to the canonical rest pose (anny's A-pose) in the body frame - rest_vertices (V, 3),
+rest_joints (15, 3) - with rest_to_scan_quats (15, 4): each joint's local rotation (wxyz, body
+frame) from the canonical rest to the scan's pose.
+
+Captures use the canonical rest (``template()``): the joint-limit table and the motion's
+angles are relative to it, whatever pose the performer was scanned in.
 """
 from __future__ import annotations
 
@@ -29,10 +35,17 @@ class RiggedScan:
     joints: np.ndarray
     to_body: np.ndarray
     to_body_offset: np.ndarray
+    rest_vertices: np.ndarray
+    rest_joints: np.ndarray
+    rest_to_scan_quats: np.ndarray
     report: dict = field(default_factory=dict)
 
     def template(self, name: str = "scan") -> Template:
-        """The rig as a capture template, in the body frame."""
+        """The capture template: the scan unposed to the canonical rest pose, body frame."""
+        return Template(self.rest_vertices, self.faces, self.rest_joints, self.weights, name=name)
+
+    def posed_template(self, name: str = "scan") -> Template:
+        """The scan as scanned (its pose is the rest pose), in the body frame."""
         return Template(self.vertices @ self.to_body.T + self.to_body_offset, self.faces,
                         self.joints @ self.to_body.T + self.to_body_offset, self.weights, name=name)
 
@@ -41,7 +54,9 @@ class RiggedScan:
         tmp = path.with_name(path.name + ".part.npz")
         np.savez_compressed(tmp, vertices=self.vertices, faces=self.faces, weights=self.weights,
                             joints=self.joints, joint_names=np.array(JOINT_NAMES), to_body=self.to_body,
-                            to_body_offset=self.to_body_offset, report=np.array(json.dumps(self.report)))
+                            to_body_offset=self.to_body_offset, rest_vertices=self.rest_vertices,
+                            rest_joints=self.rest_joints, rest_to_scan_quats=self.rest_to_scan_quats,
+                            report=np.array(json.dumps(self.report)))
         tmp.replace(path)
         return path
 
@@ -51,7 +66,8 @@ class RiggedScan:
             if "to_body" not in d:
                 raise ValueError(f"{path}: not a rig file (no to_body)")
             return cls(d["vertices"], d["faces"], d["weights"], d["joints"], d["to_body"],
-                       d["to_body_offset"], json.loads(str(d["report"])))
+                       d["to_body_offset"], d["rest_vertices"], d["rest_joints"], d["rest_to_scan_quats"],
+                       json.loads(str(d["report"])))
 
 
 def rig_scan(scan: Scan, fit: FitOptions | None = None, transfer: TransferOptions | None = None,
@@ -68,10 +84,30 @@ def rig_scan(scan: Scan, fit: FitOptions | None = None, transfer: TransferOption
     # scan axes -> anny canonical (undo the fit's rotation, keep metres) -> body frame
     to_body = ANNY_TO_BODY @ body.rotation.T @ to_anny
     to_body_offset = -ANNY_TO_BODY @ body.rotation.T @ body.translation
+    rest_vertices, rest_joints, rest_quats = _unpose(scan, body, weights)
     report = dict(body.report, units=scan.units, up=scan.up, notes=scan.notes, scale=body.scale,
                   phenotype=body.phenotype, accepted_fraction=float(accepted.mean()),
                   vertices=int(len(scan.vertices)))
-    return RiggedScan(scan.vertices, scan.faces, weights, joints, to_body, to_body_offset, report)
+    return RiggedScan(scan.vertices, scan.faces, weights, joints, to_body, to_body_offset, rest_vertices,
+                      rest_joints, rest_quats, report)
+
+
+def _unpose(scan: Scan, body, weights: np.ndarray):
+    """The scan moved from its pose to the fitted body's canonical rest (inverse linear blend
+    skinning with the transferred weights), in the body frame, metres; and the per-joint local
+    rotations (15, 4) wxyz from that rest to the scan's pose."""
+    from ..core.skeleton import PARENTS, rotmat_to_quat
+
+    q = scan.vertices @ scan.to_anny.T
+    canonical = (q - body.translation) @ body.rotation / body.scale  # the fit's frame, unscaled
+    blend = np.einsum("vj,jab->vab", weights, body.joint_transforms)  # (V, 4, 4)
+    A, b = blend[:, :3, :3], blend[:, :3, 3]
+    rest = np.linalg.solve(A, (canonical - b)[..., None])[..., 0]
+    rest_vertices = body.scale * rest @ ANNY_TO_BODY.T
+    rest_joints = body.scale * body.rest_joints @ ANNY_TO_BODY.T
+    glob = ANNY_TO_BODY @ body.joint_transforms[:, :3, :3] @ ANNY_TO_BODY.T
+    local = np.array([glob[j] if PARENTS[j] < 0 else glob[PARENTS[j]].T @ glob[j] for j in range(len(glob))])
+    return rest_vertices, rest_joints, rotmat_to_quat(local)
 
 
 def file_digest(path: str | Path) -> str:
