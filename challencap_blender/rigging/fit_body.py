@@ -99,13 +99,30 @@ def _posed_heads(out) -> np.ndarray:
 
 
 class _Correspondences:
+    """Nearest-neighbour pairs between the scan and the current body, refreshed now and then."""
+
     def __init__(self, points: np.ndarray, rng: np.random.Generator):
         self.points = points
         self.tree = cKDTree(points)
         self.rng = rng
+        self.sample = self.nn_body = self.body_idx = self.nn_scan = None
 
-    def sample(self, n: int) -> np.ndarray:
-        return self.points if len(self.points) <= n else self.points[self.rng.choice(len(self.points), n, replace=False)]
+    def refresh(self, body_vertices: np.ndarray, n_scan: int, n_body: int) -> None:
+        """Pair a sample of scan points with their nearest body vertices, and a sample of body
+        vertices with their nearest scan points."""
+        pts = self.points
+        self.sample = pts if len(pts) <= n_scan else pts[self.rng.choice(len(pts), n_scan, replace=False)]
+        self.nn_body = cKDTree(body_vertices).query(self.sample)[1]
+        self.body_idx = self.rng.choice(len(body_vertices), min(n_body, len(body_vertices)), replace=False)
+        self.nn_scan = self.tree.query(body_vertices[self.body_idx])[1]
+
+    def loss(self, body, sigma: float):
+        """Robust two-way distance of the (torch) body vertices to the scan."""
+        import torch
+
+        d_sb = ((torch.from_numpy(self.sample) - body[self.nn_body]) ** 2).sum(-1)
+        d_bs = ((body[self.body_idx] - torch.from_numpy(self.points[self.nn_scan])) ** 2).sum(-1)
+        return _gm(d_sb, sigma).mean() + _gm(d_bs, sigma).mean()
 
 
 def _gm(d2, sigma):
@@ -143,7 +160,7 @@ def fit_anny(points: np.ndarray, options: FitOptions | None = None, progress=Non
             candidates.append((pose_name, yaw, rv, verts0))
     best = None
     for k, (pose_name, yaw, rv, verts0) in enumerate(candidates):
-        state = _rigid_fit(verts0, scan, yaw, height, opts, rng)
+        state = _rigid_fit(verts0, scan, yaw, height, opts)
         if best is None or state["loss"] < best["loss"]:
             best = dict(state, pose_name=pose_name, rv=rv)
         report("fit body", k + 1, len(candidates) + opts.stage2_steps + opts.stage3_steps)
@@ -158,21 +175,13 @@ def fit_anny(points: np.ndarray, options: FitOptions | None = None, progress=Non
                               {"params": [pose], "lr": 0.02}, {"params": [logits], "lr": 0.05}])
     steps = [(opts.points_coarse, opts.sigma_coarse)] * opts.stage2_steps + \
             [(opts.points_fine, opts.sigma_fine)] * opts.stage3_steps
-    nn_scan = nn_body = sample = body_idx = None
     done = len(candidates)
     for step, (n_points, sigma) in enumerate(steps):
         out = run(logits, pose)
         body = _transform(out["vertices"][0], log_s, rot, trans)
         if step % opts.refresh_every == 0 or step == opts.stage2_steps:
-            with torch.no_grad():
-                body_np = body.numpy()
-            sample = scan.sample(n_points)
-            nn_body = cKDTree(body_np).query(sample)[1]
-            body_idx = rng.choice(len(body_np), min(opts.body_points, len(body_np)), replace=False)
-            nn_scan = scan.tree.query(body_np[body_idx])[1]
-        d_sb = ((torch.from_numpy(sample) - body[nn_body]) ** 2).sum(-1)
-        d_bs = ((body[body_idx] - torch.from_numpy(scan.points[nn_scan])) ** 2).sum(-1)
-        loss = _gm(d_sb, sigma).mean() + _gm(d_bs, sigma).mean() + opts.pose_prior * (pose ** 2).sum()
+            scan.refresh(body.detach().numpy(), n_points, opts.body_points)
+        loss = scan.loss(body, sigma) + opts.pose_prior * (pose ** 2).sum()
         optim.zero_grad()
         loss.backward()
         optim.step()
@@ -211,7 +220,7 @@ def _transform(v, log_s, rot, trans):
     return torch.exp(log_s) * v @ _rotvec_to_matrix(rot).T + trans
 
 
-def _rigid_fit(verts0, scan: _Correspondences, yaw: float, height: float, opts: FitOptions, rng) -> dict:
+def _rigid_fit(verts0, scan: _Correspondences, yaw: float, height: float, opts: FitOptions) -> dict:
     """Scale, rotation (starting at ``yaw`` about Z) and translation of a fixed body shape."""
     import torch
 
@@ -231,14 +240,8 @@ def _rigid_fit(verts0, scan: _Correspondences, yaw: float, height: float, opts: 
     for step in range(opts.stage1_steps):
         body = _transform(verts0, log_s, rot, trans)
         if step % opts.refresh_every == 0:
-            body_np = body.detach().numpy()
-            sample = scan.sample(opts.points_coarse)
-            nn_body = cKDTree(body_np).query(sample)[1]
-            body_idx = rng.choice(len(body_np), min(opts.body_points, len(body_np)), replace=False)
-            nn_scan = scan.tree.query(body_np[body_idx])[1]
-        d_sb = ((torch.from_numpy(sample) - body[nn_body]) ** 2).sum(-1)
-        d_bs = ((body[body_idx] - torch.from_numpy(scan.points[nn_scan])) ** 2).sum(-1)
-        loss = _gm(d_sb, opts.sigma_coarse).mean() + _gm(d_bs, opts.sigma_coarse).mean()
+            scan.refresh(body.detach().numpy(), opts.points_coarse, opts.body_points)
+        loss = scan.loss(body, opts.sigma_coarse)
         optim.zero_grad()
         loss.backward()
         optim.step()
