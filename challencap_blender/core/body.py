@@ -144,8 +144,8 @@ def _check_phenotype(values: dict[str, float]) -> dict[str, float]:
     return out
 
 
-@lru_cache(maxsize=1)
-def _anny_model():
+@lru_cache(maxsize=2)
+def _anny_model(local_changes: bool = False):
     os.environ.setdefault("ANNY_CACHE_DIR", str(Path.home() / ".cache" / "challencap" / "anny"))
     try:  # anny skins with NVIDIA warp, which announces itself (and the missing GPU) on stdout
         import warp
@@ -155,12 +155,13 @@ def _anny_model():
         pass
     import anny  # heavy (torch, warp); the first construction builds anny's cache (minutes)
 
-    return anny.Anny()
+    return anny.Anny(local_changes="default" if local_changes else "none")
 
 
-def anny_model():
-    """The shared anny model (built once per process; its first build fills anny's cache)."""
-    return _anny_model()
+def anny_model(local_changes: bool = False):
+    """The shared anny model (built once per process; its first build fills anny's cache);
+    ``local_changes`` adds anny's 254 per-region shape parameters (fitting scans uses them)."""
+    return _anny_model(local_changes)
 
 
 def anny_capture_weights(model) -> np.ndarray:

@@ -6,7 +6,8 @@ neighbours come from scipy KD-trees and are refreshed every few steps (ICP); tor
 anny's differentiable forward pass) gives the gradients; Adam steps. Coarse to fine:
   1. rigid + scale only, from 4 headings x {A-pose, T-pose} (the rest shape is fixed, so cheap);
   2. + phenotype sliders and the pose of 11 bones, on a few thousand points;
-  3. the same on more points with a tighter robust scale.
+  3. + anny's 254 local-change (per-region shape) parameters, lightly regularized, on more
+     points with a tighter robust scale.
 All in anny's frame (Z up, facing -Y, metres); scan.to_anny maps the scan's axes there.
 """
 from __future__ import annotations
@@ -41,6 +42,8 @@ class FitOptions:
     sigma_coarse: float = 0.05  # m, robust scale of stages 1-2
     sigma_fine: float = 0.02  # m, stage 3
     pose_prior: float = 1e-3
+    local_changes: bool = True  # also fit anny's per-region shape parameters (stage 3)
+    local_prior: float = 1e-3  # L2 pull of the local changes towards 0
     seed: int = 0
 
 
@@ -136,15 +139,17 @@ def fit_anny(points: np.ndarray, options: FitOptions | None = None, progress=Non
     opts = options or FitOptions()
     started = time.perf_counter()
     rng = np.random.default_rng(opts.seed)
-    model = anny_model()
+    model = anny_model(local_changes=opts.local_changes)
     dtype = model.dtype
+    n_local = len(model.local_change_labels)
     scan = _Correspondences(np.asarray(points, dtype=np.float64), rng)
     height = np.ptp(scan.points[:, 2])
     report = progress or (lambda *a: None)
 
-    def run(phenotype_logits, pose_rv):
+    def run(phenotype_logits, pose_rv, local=None):
         ph = {k: torch.sigmoid(phenotype_logits[i])[None] for i, k in enumerate(PHENOTYPES)}
-        return model(pose_parameters=_pose_dict(model, pose_rv), phenotype_kwargs=ph)
+        lc = torch.tanh(local)[None] if local is not None and n_local else None
+        return model(pose_parameters=_pose_dict(model, pose_rv), phenotype_kwargs=ph, local_changes_kwargs=lc)
 
     # -- stage 1: rigid + scale from 4 headings x 2 arm poses, on the fixed rest shape ----------
     zero_logits = torch.zeros(len(PHENOTYPES), dtype=dtype)
@@ -171,17 +176,22 @@ def fit_anny(points: np.ndarray, options: FitOptions | None = None, progress=Non
     trans = torch.tensor(best["trans"], dtype=dtype, requires_grad=True)
     logits = torch.zeros(len(PHENOTYPES), dtype=dtype, requires_grad=True)
     pose = best["rv"].clone().requires_grad_(True)
+    local = torch.zeros(max(n_local, 1), dtype=dtype, requires_grad=True)
     optim = torch.optim.Adam([{"params": [log_s, rot, trans], "lr": 0.005},
-                              {"params": [pose], "lr": 0.02}, {"params": [logits], "lr": 0.05}])
+                              {"params": [pose], "lr": 0.02}, {"params": [logits], "lr": 0.05},
+                              {"params": [local], "lr": 0.01}])
     steps = [(opts.points_coarse, opts.sigma_coarse)] * opts.stage2_steps + \
             [(opts.points_fine, opts.sigma_fine)] * opts.stage3_steps
     done = len(candidates)
     for step, (n_points, sigma) in enumerate(steps):
-        out = run(logits, pose)
+        fine = step >= opts.stage2_steps  # local changes only once the body is roughly in place
+        out = run(logits, pose, local if fine and n_local else None)
         body = _transform(out["vertices"][0], log_s, rot, trans)
         if step % opts.refresh_every == 0 or step == opts.stage2_steps:
             scan.refresh(body.detach().numpy(), n_points, opts.body_points)
         loss = scan.loss(body, sigma) + opts.pose_prior * (pose ** 2).sum()
+        if fine and n_local:
+            loss = loss + opts.local_prior * (torch.tanh(local) ** 2).sum()
         optim.zero_grad()
         loss.backward()
         optim.step()
@@ -189,7 +199,7 @@ def fit_anny(points: np.ndarray, options: FitOptions | None = None, progress=Non
         report("fit body", done, len(candidates) + len(steps))
 
     with torch.no_grad():
-        out = run(logits, pose)
+        out = run(logits, pose, local if n_local else None)
         s = float(torch.exp(log_s))
         R = _rotvec_to_matrix(rot).numpy()
         t = trans.numpy().copy()
@@ -209,7 +219,8 @@ def fit_anny(points: np.ndarray, options: FitOptions | None = None, progress=Non
         weights=anny_capture_weights(model), scale=s, rotation=R, translation=t, phenotype=phenotype,
         pose={b: pose[i].detach().numpy().round(4).tolist() for i, b in enumerate(POSE_BONES)},
         joint_transforms=joint_transforms, rest_joints=rest_joints,
-        report={"start_pose": best["pose_name"], "heading_deg": round(float(np.degrees(best["yaw"])), 1),
+        report={"start_pose": best["pose_name"], "local_changes_used": int(n_local),
+                "local_changes_max": float(torch.tanh(local.detach()).abs().max()) if n_local else 0.0, "heading_deg": round(float(np.degrees(best["yaw"])), 1),
                 "scan_to_body_mean_m": float(d_scan.mean()), "scan_to_body_p90_m": float(np.percentile(d_scan, 90)),
                 "body_to_scan_mean_m": float(d_body.mean()), "seconds": round(time.perf_counter() - started, 2)})
 
