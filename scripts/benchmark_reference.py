@@ -19,23 +19,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.camera import load_qualisys_calibration  # noqa: E402
 from challencap_blender.core.fit import triangulate  # noqa: E402
+from challencap_blender.core.metrics import mpjpe as mean_error, pa_mpjpe  # noqa: E402
 from challencap_blender.core.pipeline import CaptureOptions, capture, demo_clip, detect_keypoints  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_INDEX  # noqa: E402
 from challencap_blender.core.video import parse_frame_range, probe  # noqa: E402
-
-
-def procrustes_aligned(pred: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """Per-frame similarity (rotation, scale, translation) alignment of pred (T, J, 3) to ref."""
-    out = np.empty_like(pred)
-    for t in range(len(pred)):
-        p, r = pred[t] - pred[t].mean(0), ref[t] - ref[t].mean(0)
-        U, S, Vt = np.linalg.svd(p.T @ r)
-        d = np.sign(np.linalg.det(U @ Vt))
-        D = np.diag([1, 1, d])
-        R = U @ D @ Vt
-        s = (S * np.diag(D)).sum() / (p ** 2).sum()
-        out[t] = s * p @ R + ref[t].mean(0)
-    return out
 
 
 def main() -> None:
@@ -60,9 +47,9 @@ def main() -> None:
     ok = np.all(views[:, joints] >= 3, axis=1)
     P, Rf = pred[ok][:, joints], ref[ok][:, joints]
     pelvis = joints.index(JOINT_INDEX["pelvis"])
-    mpjpe = 1000 * np.linalg.norm(P - Rf, axis=-1).mean()
-    ra = 1000 * np.linalg.norm((P - P[:, pelvis:pelvis + 1]) - (Rf - Rf[:, pelvis:pelvis + 1]), axis=-1).mean()
-    pa = 1000 * np.linalg.norm(procrustes_aligned(P, Rf) - Rf, axis=-1).mean()
+    mpjpe = 1000 * mean_error(P, Rf, root=None)
+    ra = 1000 * mean_error(P, Rf, root=pelvis)
+    pa = 1000 * pa_mpjpe(P, Rf)
     ref_reproj = []
     for v, name in enumerate(names):
         e = np.linalg.norm(cams[name].project(ref) - kp[:, v], axis=-1)

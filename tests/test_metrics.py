@@ -1,0 +1,56 @@
+import numpy as np
+import pytest
+
+from challencap_blender.core import metrics
+from challencap_blender.core.skeleton import rotvec_to_rotmat
+
+
+def test_mpjpe_hand_checked():
+    ref = np.zeros((2, 15, 3))
+    pred = ref.copy()
+    pred[:, 3] = [0.03, 0.04, 0.0]  # 5 cm on one joint of 15
+    assert metrics.mpjpe(pred, ref) == pytest.approx(0.05 / 15)
+    # a shift of everything is invisible root-aligned, not absolute
+    assert metrics.mpjpe(ref + 1.0, ref) == pytest.approx(0.0)
+    assert metrics.mpjpe(ref + [0.3, 0.4, 0], ref, root=None) == pytest.approx(0.5)
+
+
+def test_pa_mpjpe_removes_similarity_transforms(rng):
+    ref = rng.normal(size=(5, 15, 3))
+    R = rotvec_to_rotmat(rng.normal(size=(5, 3)))
+    pred = 1.7 * ref @ np.swapaxes(R, 1, 2) + rng.normal(size=(5, 1, 3))
+    assert metrics.pa_mpjpe(pred, ref) == pytest.approx(0.0, abs=1e-9)
+    assert metrics.mpjpe(pred, ref) > 0.1
+    # a reflection is not a rotation: it stays an error
+    assert metrics.pa_mpjpe(ref * [-1, 1, 1], ref) > 0.05
+
+
+def test_pck_counts_joints_within_a_torso_fraction():
+    ref = np.zeros((1, 15, 3))
+    ref[0, 2] = [0, 0.5, 0]  # neck 0.5 m above the pelvis: torso = 0.5
+    pred = ref.copy()
+    pred[0, 5] += [0.2, 0, 0]  # 0.4 torso off: inside @0.5, outside @0.3
+    pred[0, 8] += [0.3, 0, 0]  # 0.6 torso off: outside both
+    assert metrics.pck(pred, ref, 0.5) == pytest.approx(100 * 14 / 15)
+    assert metrics.pck(pred, ref, 0.3) == pytest.approx(100 * 13 / 15)
+
+
+def test_acceleration_foot_sliding_and_iou():
+    t = np.arange(10.0)
+    ref = np.zeros((10, 15, 3))
+    ref[..., 0] = t[:, None]  # constant velocity: no acceleration
+    jitter = ref.copy()
+    jitter[5, :, 0] += 0.1
+    assert metrics.acceleration_error(ref, ref) == 0.0
+    # the error (0.1 at frame 5) has second differences +0.1, -0.2, +0.1 among 8 frames
+    assert metrics.acceleration_error(jitter, ref) == pytest.approx((0.1 + 0.2 + 0.1) / 8)
+    walk = np.zeros((4, 15, 3))
+    walk[:, 2] = [0, 1, 0]  # neck up: up = +y
+    walk[:, 11, 0] = [0, 0.01, 0.02, 0.02]  # left ankle slides 1 cm twice while planted
+    contact = np.array([[True, True]] * 4)
+    assert metrics.foot_sliding(walk, contact) == pytest.approx((0.01 + 0.01 + 0 + 0 + 0 + 0) / 6)
+    a = np.zeros((1, 4, 4), bool)
+    b = a.copy()
+    a[0, :2] = True
+    b[0, 1:3] = True
+    assert metrics.mask_iou(a, b) == pytest.approx(100 * 4 / 12)
