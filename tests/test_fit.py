@@ -57,7 +57,7 @@ def test_fit_respects_joint_limits_and_ignores_unconfident_joints(skeleton, rng)
     kp[:, wrist] += 400.0  # a wild detection ...
     conf[:, wrist] = 0.1  # ... that the detector itself doubts
     result = fit_monocular(skeleton, cam.K, kp, conf)
-    assert np.all(result.theta >= DOF_LOWER - 1e-12) and np.all(result.theta <= DOF_UPPER + 1e-12)
+    assert np.all(result.theta >= skeleton.lower - 1e-12) and np.all(result.theta <= skeleton.upper + 1e-12)
     fitted = skeleton.joints_from_angles(result.theta, result.root_rotvec, result.root_t)
     others = [j for j in range(15) if j != wrist]
     reproj = np.linalg.norm(project_points(fitted, cam.K)[:, others] - kp[:, others], axis=-1)
@@ -100,7 +100,7 @@ def test_multiview_fit_is_accurate(skeleton, rng):
     fitted = skeleton.joints_from_angles(result.theta, result.root_rotvec, result.root_t)
     assert root_aligned_mpjpe(fitted, joints) < 0.010
     assert np.linalg.norm(fitted - joints, axis=-1).mean() < 0.010
-    assert np.all(result.theta >= DOF_LOWER - 1e-12) and np.all(result.theta <= DOF_UPPER + 1e-12)
+    assert np.all(result.theta >= skeleton.lower - 1e-12) and np.all(result.theta <= skeleton.upper + 1e-12)
     # triangulation on its own agrees with the truth to a few mm
     pts, views = triangulate(cams, kp, conf)
     assert views[:, 5].min() == 3

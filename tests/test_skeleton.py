@@ -115,3 +115,20 @@ def test_hemisphere_continuity_removes_sign_flips(rng):
 def test_skeleton_rejects_bad_rest_joints():
     with pytest.raises(ValueError, match="15, 3"):
         Skeleton(np.zeros((14, 3)))
+
+
+def test_hinge_limits_are_anatomical_whatever_the_rest_bend(skeleton):
+    """anny's rest pose bends the elbows ~40 deg: the limits still let the arm straighten and
+    stop it from hyperextending, because the table's hinge zero is the straight limb."""
+    bend = skeleton.rest_bend
+    for hinge, parent, child in (("l_elbow", "l_shoulder", "l_wrist"), ("r_knee", "r_hip", "r_ankle")):
+        d = sk.JOINT_DOF_START[JOINT_INDEX[hinge]]
+        assert bend[d] > 0.05  # the template's rest limb is bent a little or a lot
+        theta = np.zeros(NUM_DOF)
+        theta[d] = -bend[d]  # straight
+        assert skeleton.lower[d] <= theta[d] <= skeleton.upper[d]
+        j = skeleton.joints_from_angles(theta, np.zeros(3), np.zeros(3))
+        u = j[JOINT_INDEX[hinge]] - j[JOINT_INDEX[parent]]
+        f = j[JOINT_INDEX[child]] - j[JOINT_INDEX[hinge]]
+        assert np.dot(u, f) / np.linalg.norm(u) / np.linalg.norm(f) > 0.9999
+        assert skeleton.lower[d] == pytest.approx(sk.DOF_LOWER[d] - bend[d])

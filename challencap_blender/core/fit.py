@@ -26,7 +26,7 @@ import numpy as np
 
 from .camera import Camera
 from .skeleton import (
-    BODY_PARTS, DOF_JOINT, DOF_NAMES, DOF_LOWER, DOF_UPPER, JOINT_DOF_START, JOINT_INDEX, JOINT_NUM_DOF, NUM_DOF, NUM_JOINTS,
+    BODY_PARTS, DOF_JOINT, DOF_NAMES, JOINT_DOF_START, JOINT_INDEX, JOINT_NUM_DOF, NUM_DOF, NUM_JOINTS,
     OBSERVABLE_DOF, PARENTS, Skeleton, _axis_rotmats, rotmat_to_rotvec, rotvec_to_rotmat,
 )
 
@@ -244,6 +244,7 @@ def _levenberg_marquardt(views, skeleton, R, t, theta, kp, conf, opts, iteration
     n_active = 6 if root_only else _NP
     eye = np.eye(n_active)
     active = np.arange(len(R))
+    lower, upper = skeleton.lower[_OBS], skeleton.upper[_OBS]
     for _ in range(iterations):
         if not len(active):
             break
@@ -258,7 +259,7 @@ def _levenberg_marquardt(views, skeleton, R, t, theta, kp, conf, opts, iteration
         step = -np.linalg.solve(A, g[..., None])[..., 0]
         theta_new = sub.theta.copy()
         if not root_only:
-            theta_new[:, _OBS] = np.clip(sub.theta[:, _OBS] + step[:, 6:], DOF_LOWER[_OBS], DOF_UPPER[_OBS])
+            theta_new[:, _OBS] = np.clip(sub.theta[:, _OBS] + step[:, 6:], lower, upper)
         cand = _evaluate(views, skeleton, rotvec_to_rotmat(step[:, :3]) @ sub.R, sub.t + step[:, 3:6],
                          theta_new, k, c, opts)
         better = cand.cost < sub.cost
@@ -285,16 +286,23 @@ _TORSO_MASK = np.isin(np.arange(NUM_JOINTS), [JOINT_INDEX[n] for n in (
 
 # Cold starts bend elbows and knees a little: at exactly straight, a hinge moves its child
 # along the view ray, the 2D gradient is zero and LM could never discover the flexion.
-_COLD_START_THETA = np.zeros(NUM_DOF)
-for _name, _angle in (("l_elbow", 0.5), ("r_elbow", 0.5), ("l_knee", 0.3), ("r_knee", 0.3)):
-    _COLD_START_THETA[JOINT_DOF_START[JOINT_INDEX[_name]]] = _angle
+_START_FLEXION = {"l_elbow": 1.0, "r_elbow": 1.0, "l_knee": 0.3, "r_knee": 0.3}  # from straight
 
 
-def _limb_starts() -> np.ndarray:
+def _cold_start_theta(skeleton: Skeleton) -> np.ndarray:
+    """(30,) the rest pose with the hinges bent _START_FLEXION from straight."""
+    theta = np.zeros(NUM_DOF)
+    for name, angle in _START_FLEXION.items():
+        d = JOINT_DOF_START[JOINT_INDEX[name]]
+        theta[d] = angle - skeleton.rest_bend[d]
+    return theta
+
+
+def _limb_starts(skeleton: Skeleton) -> np.ndarray:
     """(L, 30) start poses; start k sets every arm and leg to its k-th configuration."""
     arm = [(0.0, 0.0), (0.0, 1.5), (-1.5, 0.0), (-2.6, 0.6), (0.7, 0.3)]  # shoulder (x, z)
     leg = [(0.0, 0.0), (0.0, 0.8), (-1.3, 0.0), (-1.8, 0.4), (0.4, 0.2)]  # hip (x, z)
-    starts = np.tile(_COLD_START_THETA, (len(arm), 1))
+    starts = np.tile(_cold_start_theta(skeleton), (len(arm), 1))
     for k, ((ax, az), (lx, lz)) in enumerate(zip(arm, leg)):
         for side in ("l_", "r_"):
             for joint, (x, z) in ((side + "shoulder", (ax, az)), (side + "hip", (lx, lz))):
@@ -303,7 +311,6 @@ def _limb_starts() -> np.ndarray:
     return starts
 
 
-_LIMB_STARTS = _limb_starts()
 _LIMBS = []
 for _part in ("left_arm", "right_arm", "left_leg", "right_leg"):
     _joints = np.array(BODY_PARTS[_part])
@@ -429,7 +436,8 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions) -> _State:
        Limbs only interact through the torso, so each limb keeps its own best start.
     3) The composed poses are refined, and the better root candidate wins."""
     n, S = R0.shape[:2]
-    theta0 = np.tile(_COLD_START_THETA, (n * S, 1))
+    theta0 = np.tile(_cold_start_theta(skeleton), (n * S, 1))
+    limb_starts = _limb_starts(skeleton)
     placed = _levenberg_marquardt(views, skeleton, R0.reshape(-1, 3, 3), t0.reshape(-1, 3), theta0,
                                   _tile(kp, S), _tile(conf, S) * _TORSO_MASK, opts, opts.start_iterations,
                                   root_only=True)
@@ -442,10 +450,10 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions) -> _State:
         flip = np.diag([1.0, 1.0, -1.0])
         roots_R.append(flip @ placed.R[best] @ flip)
         roots_t.append(placed.t[best])
-    L = len(_LIMB_STARTS)
+    L = len(limb_starts)
     result = None
     for R, t in zip(roots_R, roots_t):
-        starts = np.tile(_LIMB_STARTS, (n, 1))  # (n * L, 30)
+        starts = np.tile(limb_starts, (n, 1))  # (n * L, 30)
         trials = _levenberg_marquardt(views, skeleton, _tile(R, L), _tile(t, L), starts, _tile(kp, L),
                                       _tile(conf, L), opts, opts.start_iterations)
         joint_cost = _per_joint_cost(trials, _tile(conf, L), opts).reshape(n, L, NUM_JOINTS)

@@ -51,7 +51,9 @@ LEAF_JOINTS = tuple(j for j in range(NUM_JOINTS) if j not in PARENTS)
 #     the arm / leg BACKWARD, so flexion is negative), y = up (twist), z = forward (+ raises the
 #     left arm / leg sideways = abduction; mirrored on the right).
 #   elbows, knees: the hinge axis; + is flexion (elbows bend the forearm forward, knees the shank
-#     backward), 0 is the rest (straight) limb.
+#     backward). For hinges the table's 0 is the STRAIGHT limb: a template whose rest pose has
+#     bent elbows (anny's A-pose bends them ~35 deg) gets its rest bend subtracted
+#     (Skeleton.lower / Skeleton.upper), so the limits mean the same anatomy for every template.
 #   wrists: flex = about the elbow's hinge axis, dev = radial/ulnar deviation.
 #   ankles: x = left (+ points the toes down = plantar flexion), z = forward (inversion).
 # Ranges are generous (ChallenCap targets yoga, kicks, cartwheels) but physically plausible,
@@ -100,6 +102,8 @@ JOINT_DOF_START = np.array([int(np.argmax(DOF_JOINT == j)) if j else -1 for j in
 #: the DoF a 2D joint fit can observe (all but the leaf joints')
 OBSERVABLE_DOF = np.array([d for d in range(NUM_DOF) if DOF_JOINT[d] not in LEAF_JOINTS])
 
+HINGE_JOINTS = tuple(JOINT_INDEX[n] for n in ("l_elbow", "r_elbow", "l_knee", "r_knee"))
+
 MIRROR = np.diag([-1.0, 1.0, 1.0])  # reflection through the body's sagittal plane
 _MIRROR_BASIS = np.diag([1.0, -1.0, -1.0])  # = -MIRROR: how a left basis maps to a right one
 FORWARD = np.array([0.0, 0.0, 1.0])
@@ -109,11 +113,18 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _hinge_basis(upper: np.ndarray, lower_dir_sign: float) -> np.ndarray:
-    """Basis whose x column is a hinge axis perpendicular to the limb ``upper`` and to forward.
+def _hinge_basis(upper: np.ndarray, lower_dir_sign: float, lower: np.ndarray | None = None) -> np.ndarray:
+    """Basis whose x column is a hinge axis perpendicular to the limb ``upper``: the plane in
+    which the rest limb is bent (``lower``: the next segment) when it is visibly bent, otherwise
+    the plane of ``upper`` and forward.
 
     ``lower_dir_sign`` = +1 for elbows (flexion bends forward) and -1 for knees (backward)."""
     axis = _unit(np.cross(upper, FORWARD)) * lower_dir_sign
+    if lower is not None:
+        bend = np.cross(upper, lower)
+        if np.linalg.norm(bend) > np.sin(np.radians(2)) * np.linalg.norm(upper) * np.linalg.norm(lower):
+            bend = _unit(bend)
+            axis = bend if bend.dot(axis) >= 0 else -bend
     along = _unit(upper - axis * axis.dot(upper))
     return np.stack([axis, along, np.cross(axis, along)], axis=1)
 
@@ -123,11 +134,15 @@ def _left_limb_bases(joints: np.ndarray, side: dict[str, int]) -> dict[str, np.n
     upper_arm = joints[side["elbow"]] - joints[side["shoulder"]]
     forearm = joints[side["wrist"]] - joints[side["elbow"]]
     thigh = joints[side["knee"]] - joints[side["hip"]]
-    elbow = _hinge_basis(upper_arm, 1.0)
+    shank = joints[side["ankle"]] - joints[side["knee"]]
+    elbow = _hinge_basis(upper_arm, 1.0, forearm)
     wrist = _hinge_basis(forearm, 1.0)
-    # wrist: flex about the hinge axis, deviation about the axis perpendicular to hand & hinge
-    wrist = np.stack([wrist[:, 0], wrist[:, 2], np.cross(wrist[:, 0], wrist[:, 2])], axis=1)
-    knee = _hinge_basis(thigh, -1.0)
+    # wrist: flex about the elbow's hinge axis, deviation about the axis across hand and hinge
+    flex = elbow[:, 0] - forearm * elbow[:, 0].dot(forearm) / forearm.dot(forearm)
+    flex = _unit(flex) if np.linalg.norm(flex) > 1e-9 else wrist[:, 0]
+    dev = _unit(np.cross(forearm, flex))
+    wrist = np.stack([flex, dev, np.cross(flex, dev)], axis=1)
+    knee = _hinge_basis(thigh, -1.0, shank)
     ankle = np.stack([np.array([1.0, 0, 0]), FORWARD, np.cross([1.0, 0, 0], FORWARD)], axis=1)
     return {"elbow": elbow, "wrist": wrist, "knee": knee, "ankle": ankle}
 
@@ -257,6 +272,32 @@ class Skeleton:
         object.__setattr__(self, "rest_joints", rest)
         object.__setattr__(self, "bases", dof_bases(rest))
 
+    @property
+    def rest_bend(self) -> np.ndarray:
+        """(30,) flexion of each hinge DoF in the rest pose (radians, + = flexed); 0 elsewhere."""
+        bend = np.zeros(NUM_DOF)
+        for j in HINGE_JOINTS:
+            child = PARENTS.index(j)
+            upper = self.rest_joints[j] - self.rest_joints[PARENTS[j]]
+            lower = self.rest_joints[child] - self.rest_joints[j]
+            axis = self.bases[j][:, 0]
+            bend[JOINT_DOF_START[j]] = np.arctan2(axis.dot(np.cross(upper, lower)), upper.dot(lower))
+        return bend
+
+    @property
+    def lower(self) -> np.ndarray:
+        """(30,) lower joint limits relative to this skeleton's rest pose (radians)."""
+        return DOF_LOWER - self.rest_bend
+
+    @property
+    def upper(self) -> np.ndarray:
+        """(30,) upper joint limits relative to this skeleton's rest pose (radians)."""
+        return DOF_UPPER - self.rest_bend
+
+    def clip(self, theta):
+        """Joint angles (..., 30) clipped to this skeleton's limits."""
+        return np.clip(theta, self.lower, self.upper)
+
     names = JOINT_NAMES
     parents = PARENTS
 
@@ -367,6 +408,3 @@ class Skeleton:
         return self.rest_joints - self.rest_joints[0]
 
 
-def clip_to_limits(theta):
-    """Clip joint angles (..., 30) to the limits table."""
-    return np.clip(theta, DOF_LOWER, DOF_UPPER)

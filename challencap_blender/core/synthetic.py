@@ -15,17 +15,21 @@ FRONTAL_RANGES = {
 }
 
 
-def frontal_poses(rng: np.random.Generator, n: int, out_of_plane: float = 0.0) -> np.ndarray:
-    """(n, 30) joint angles of frontal poses (FRONTAL_RANGES); leaf joints at rest."""
+def frontal_poses(rng: np.random.Generator, n: int, out_of_plane: float = 0.0, skeleton=None) -> np.ndarray:
+    """(n, 30) joint angles (relative to the rest pose) of frontal poses (FRONTAL_RANGES),
+    inside ``skeleton``'s limits when given; leaf joints at rest."""
     theta = rng.uniform(-out_of_plane, out_of_plane, (n, NUM_DOF))
     for name, (lo, hi) in FRONTAL_RANGES.items():
         theta[:, DOF_NAMES.index(name)] = rng.uniform(lo, hi, n)
-    return _leaf_rest(np.clip(theta, DOF_LOWER, DOF_UPPER))
+    lower, upper = (skeleton.lower, skeleton.upper) if skeleton is not None else (DOF_LOWER, DOF_UPPER)
+    return _leaf_rest(np.clip(theta, lower, upper))
 
 
-def random_poses(rng: np.random.Generator, n: int, fraction: float = 0.4) -> np.ndarray:
-    """(n, 30) joint angles uniform in ``fraction`` of every limit (general, not frontal)."""
-    return _leaf_rest(rng.uniform(DOF_LOWER * fraction, DOF_UPPER * fraction, (n, NUM_DOF)))
+def random_poses(rng: np.random.Generator, n: int, fraction: float = 0.4, skeleton=None) -> np.ndarray:
+    """(n, 30) joint angles uniform in ``fraction`` of every limit (general, not frontal):
+    ``skeleton``'s limits (relative to its rest) when given, else the table's."""
+    lower, upper = (skeleton.lower, skeleton.upper) if skeleton is not None else (DOF_LOWER, DOF_UPPER)
+    return _leaf_rest(rng.uniform(lower * fraction, upper * fraction, (n, NUM_DOF)))
 
 
 def _leaf_rest(theta: np.ndarray) -> np.ndarray:
