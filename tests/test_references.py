@@ -1,0 +1,46 @@
+import numpy as np
+import pytest
+
+from challencap_blender.references.deepmimic import CLIPS, load_clip, to_capture_joints
+from challencap_blender.references.retarget import direction_targets, retarget
+
+
+def test_every_deepmimic_clip_loads_standing_on_the_ground():
+    for name in CLIPS:
+        clip = load_clip(name)
+        assert clip.positions.shape[1:] == (15, 3) and np.isfinite(clip.positions).all()
+        assert 10 < clip.fps < 130
+        joints = to_capture_joints(clip)
+        # Y up: the lowest ankle touches the floor at some point, the neck is above the pelvis at the start
+        assert joints[..., 1].min() < 0.15
+        if name not in ("getup_facedown", "getup_faceup", "crawl", "roll"):
+            assert joints[0, 2, 1] > joints[0, 0, 1] + 0.3
+            # body frame: the left shoulder is at +x at the start (the humanoid faces +z here)
+            assert joints[0, 3, 0] > joints[0, 6, 0]
+
+
+def test_bad_clip_files_are_clear_errors(tmp_path):
+    with pytest.raises(ValueError, match="unknown DeepMimic clip"):
+        from challencap_blender.references.deepmimic import clip_path
+
+        clip_path("moonwalk")
+    bad = tmp_path / "x.txt"
+    bad.write_text('{"Frames": [[1, 2, 3]]}')
+    with pytest.raises(ValueError, match="44 values"):
+        load_clip(bad)
+
+
+@pytest.mark.parametrize("name", ["walk", "cartwheel", "backflip"])
+def test_retargeted_clips_follow_the_source(skeleton, name):
+    clip = load_clip(name)
+    source = to_capture_joints(clip)
+    motion = retarget(source, skeleton, clip.fps, name=name)
+    assert len(motion) == len(source) and motion.fps == pytest.approx(clip.fps)
+    joints = motion.joints3d()
+    targets = direction_targets(source, skeleton)
+    err = np.linalg.norm((joints - joints[:, :1]) - targets, axis=-1)
+    assert err.mean() < 0.01, err.mean()
+    theta, _ = motion.angles()
+    assert np.all(theta >= skeleton.lower - 1e-9) and np.all(theta <= skeleton.upper + 1e-9)
+    # bone directions are the source's; lengths the template's
+    np.testing.assert_allclose(np.linalg.norm(targets[:, 4] - targets[:, 3], axis=-1), skeleton.bone_lengths[4])
