@@ -188,3 +188,19 @@ def test_fbx_round_trip(exported, motion, which):
     assert sorted(b.name for b in arm.data.bones) == sorted(BONES)  # no leaf bones
     heads = _heads(arm, BONES, [start + s for s in SAMPLES], scene)
     assert np.abs(heads - expected[SAMPLES]).max() < 5e-3
+
+
+def test_our_bvh_reads_back_as_a_reference(exported, motion):
+    """The references' BVH reader recovers the exported joints (Blender writes Z up, metres)."""
+    from challencap_blender.references.bvh import load_bvh, to_capture_joints
+
+    paths, expected = exported
+    bvh = load_bvh(paths["bvh"], scale=1.0, up="z")
+    assert bvh.fps == pytest.approx(FPS, rel=1e-4) and len(bvh.positions) == len(motion)
+    joints, conf = to_capture_joints(bvh)
+    assert (conf == 1).all()
+    to_y_up = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+    truth = expected @ to_y_up.T
+    # the spine of other rigs is not ours: the reader derives it as mid pelvis-neck
+    truth[:, 1] = 0.5 * (truth[:, 0] + truth[:, 2])
+    np.testing.assert_allclose(joints, truth, atol=1e-3)

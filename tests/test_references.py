@@ -44,3 +44,23 @@ def test_retargeted_clips_follow_the_source(skeleton, name):
     assert np.all(theta >= skeleton.lower - 1e-9) and np.all(theta <= skeleton.upper + 1e-9)
     # bone directions are the source's; lengths the template's
     np.testing.assert_allclose(np.linalg.norm(targets[:, 4] - targets[:, 3], axis=-1), skeleton.bone_lengths[4])
+
+
+def test_augmentations():
+    from challencap_blender.references.augment import mirror, time_warp, turn
+
+    clip = load_clip("kick")
+    j = to_capture_joints(clip)
+    np.testing.assert_allclose(mirror(mirror(j)), j)
+    m = mirror(j)
+    np.testing.assert_allclose(m[:, 3, 0], -j[:, 6, 0])  # the left shoulder is the old right one, mirrored
+    bone = lambda x: np.linalg.norm(x[:, 4] - x[:, 3], axis=-1)  # noqa: E731
+    np.testing.assert_allclose(bone(turn(j, 1.3)), bone(j))
+    np.testing.assert_allclose(turn(j, 0.7)[..., 1], j[..., 1])  # heights unchanged
+    fast = time_warp(j, speed=2.0)
+    assert len(fast) == (len(j) - 1) // 2 + 1 and np.allclose(fast[0], j[0]) and np.allclose(fast[-1], j[-1])
+    warped = time_warp(j, wobble=0.4, rng=np.random.default_rng(0))
+    assert len(warped) == len(j) and np.allclose(warped[[0, -1]], j[[0, -1]])
+    assert not np.allclose(warped, j)
+    with pytest.raises(ValueError, match="speed"):
+        time_warp(j, speed=0)

@@ -1,0 +1,48 @@
+"""Augmenting reference joint trajectories (T, 15, 3), Y up, before retargeting: mirroring,
+heading, speed and smooth time-warps. Body shape is augmented by retargeting onto templates of
+other phenotypes (retarget.py)."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.skeleton import JOINT_NAMES
+
+_SWAP = np.array([JOINT_NAMES.index("r_" + n[2:]) if n.startswith("l_") else
+                  JOINT_NAMES.index("l_" + n[2:]) if n.startswith("r_") else i for i, n in enumerate(JOINT_NAMES)])
+
+
+def mirror(joints: np.ndarray, confidence: np.ndarray | None = None):
+    """Left-right mirror image (x -> -x, left and right joints swapped)."""
+    out = np.asarray(joints, dtype=np.float64)[:, _SWAP] * np.array([-1.0, 1.0, 1.0])
+    return out if confidence is None else (out, np.asarray(confidence)[:, _SWAP])
+
+
+def turn(joints: np.ndarray, heading: float) -> np.ndarray:
+    """Rotate the whole motion by ``heading`` radians about the vertical (Y) axis."""
+    c, s = np.cos(heading), np.sin(heading)
+    R = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    return np.asarray(joints, dtype=np.float64) @ R.T
+
+
+def time_warp(joints: np.ndarray, speed: float = 1.0, wobble: float = 0.0,
+              rng: np.random.Generator | None = None) -> np.ndarray:
+    """Resample in time: ``speed`` > 1 plays faster (fewer frames at the same fps); ``wobble``
+    (0-0.5) adds a smooth random, strictly monotone warp, as a performer re-performing a clip
+    would - so a re-performance never lines up with its marker reference."""
+    src = np.asarray(joints, dtype=np.float64)
+    T = len(src)
+    if speed <= 0:
+        raise ValueError(f"speed must be positive, got {speed}")
+    if not 0.0 <= wobble <= 0.5:
+        raise ValueError(f"wobble must be within [0, 0.5] (larger could run time backwards), got {wobble}")
+    n = max(2, int(round((T - 1) / speed)) + 1)
+    u = np.linspace(0.0, 1.0, n)
+    if wobble:
+        rng = rng or np.random.default_rng()
+        k = np.arange(1, 4)
+        amp = rng.uniform(-1, 1, 3) * wobble / (np.pi * k * 3)  # keeps the derivative > 0
+        u = u + (amp[None] * np.sin(np.pi * k[None] * u[:, None])).sum(1)
+    t = np.clip(u, 0.0, 1.0) * (T - 1)
+    i0 = np.floor(t).astype(int).clip(0, T - 2)
+    w = (t - i0)[:, None, None]
+    return (1 - w) * src[i0] + w * src[i0 + 1]
