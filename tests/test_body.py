@@ -47,8 +47,6 @@ def test_bending_an_elbow_moves_only_forearm_and_hand(template, skeleton):
 
 
 def test_skinning_is_batched_over_frames(template, skeleton, rng):
-    from challencap_blender.core.skeleton import DOF_LOWER, DOF_UPPER
-
     theta = rng.uniform(skeleton.lower, skeleton.upper, (3, NUM_DOF)) * 0.5
     quats = skeleton.angles_to_quats(theta, rng.normal(size=(3, 3)))
     t = rng.normal(size=(3, 3))

@@ -47,7 +47,7 @@ def test_monocular_fit_of_unrelated_frames_from_cold_starts(skeleton, rng):
 
 
 def test_fit_respects_joint_limits_and_ignores_unconfident_joints(skeleton, rng):
-    from challencap_blender.core.skeleton import DOF_LOWER, DOF_UPPER, JOINT_INDEX
+    from challencap_blender.core.skeleton import JOINT_INDEX
 
     joints, _ = _frontal_sequence(skeleton, rng, T=30)
     cam = synthetic.portrait_camera()
@@ -86,8 +86,6 @@ def test_fit_with_nobody_is_a_clear_error(skeleton):
 
 
 def test_multiview_fit_is_accurate(skeleton, rng):
-    from challencap_blender.core.skeleton import DOF_LOWER, DOF_UPPER
-
     cams = synthetic.ring_of_cameras(4)
     theta = synthetic.random_poses(rng, 40)  # general poses: no frontal restriction needed
     root = synthetic.facing_camera(rng.uniform(-np.pi, np.pi, 40))

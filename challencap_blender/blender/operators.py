@@ -1,8 +1,6 @@
 """Operators. Long work runs in a worker thread polled by a modal timer, so the UI never
 blocks; Esc cancels and leaves the scene unchanged. In background mode (``blender -b``,
 scripts) ``execute`` runs the same work synchronously."""
-from __future__ import annotations
-
 import threading
 from concurrent.futures import ThreadPoolExecutor
 

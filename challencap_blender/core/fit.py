@@ -541,7 +541,7 @@ def fit_monocular(skeleton: Skeleton, K: np.ndarray, keypoints: np.ndarray, conf
     opts = options or FitOptions()
     kp = np.asarray(keypoints, dtype=np.float64)
     conf = np.where(np.asarray(confidence, dtype=np.float64) >= opts.min_confidence, confidence, 0.0)
-    _check_shapes(kp, conf, 3)
+    _check_shapes(kp, conf)
     R0, t0 = _monocular_starts(skeleton, np.asarray(K, float), kp, conf, opts)
     views = _Views(np.eye(3)[None], np.zeros((1, 3)), np.asarray(K, float)[[0, 1], [0, 1]][None],
                    np.asarray(K, float)[[0, 1], [2, 2]][None])
@@ -557,7 +557,7 @@ def fit_multiview(skeleton: Skeleton, cameras: Sequence[Camera], keypoints: np.n
     conf = np.where(np.asarray(confidence, dtype=np.float64) >= opts.min_confidence, confidence, 0.0)
     if kp.ndim != 4 or kp.shape[1] != len(cameras):
         raise ValueError(f"keypoints must be (T, {len(cameras)}, 15, 2) for {len(cameras)} cameras, got {kp.shape}")
-    _check_shapes(kp.reshape(-1, NUM_JOINTS, 2), conf.reshape(-1, NUM_JOINTS), 3)
+    _check_shapes(kp.reshape(-1, NUM_JOINTS, 2), conf.reshape(-1, NUM_JOINTS))
     pts, nviews = triangulate(cameras, kp, conf, opts.min_confidence)
     good = nviews >= 2
     rest = skeleton.rest_joints - skeleton.rest_joints[0]
@@ -572,7 +572,7 @@ def fit_multiview(skeleton: Skeleton, cameras: Sequence[Camera], keypoints: np.n
     return _solve(views, skeleton, kp, conf, R0[:, None], t0[:, None], single, progress)
 
 
-def _check_shapes(kp: np.ndarray, conf: np.ndarray, _):
+def _check_shapes(kp: np.ndarray, conf: np.ndarray) -> None:
     if kp.ndim != 3 or kp.shape[1:] != (NUM_JOINTS, 2):
         raise ValueError(f"keypoints must be (T, 15, 2) pixels, got {kp.shape}")
     if conf.shape != kp.shape[:2]:

@@ -124,8 +124,6 @@ def rig_cache_dir() -> Path:
 
 def rig_file_cached(path: str | Path, units: str | None = None, up: str | None = None, progress=None) -> RiggedScan:
     """Rig a scan file, reusing an earlier rig of the same bytes and options."""
-    from .scan import load_scan
-
     key = f"{file_digest(path)}_{units or 'auto'}_{up or 'auto'}"
     cached = rig_cache_dir() / f"{key}.npz"
     if cached.is_file():
