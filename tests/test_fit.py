@@ -103,3 +103,14 @@ def test_multiview_fit_is_accurate(skeleton, rng):
     pts, views = triangulate(cams, kp, conf)
     assert views[:, 5].min() == 3
     assert np.nanmean(np.linalg.norm(pts - joints, axis=-1)) < 0.01
+
+
+def test_solving_in_blocks_changes_nothing(skeleton, rng):
+    """Long videos are solved in blocks of max_batch problems (bounded memory): same answer."""
+    joints, _ = _frontal_sequence(skeleton, rng, T=30)
+    cam = synthetic.portrait_camera()
+    kp = project_points(joints, cam.K) + rng.normal(0, 2.0, joints.shape[:2] + (2,))
+    whole = fit_monocular(skeleton, cam.K, kp, np.ones((30, 15)))
+    blocks = fit_monocular(skeleton, cam.K, kp, np.ones((30, 15)), FitOptions(max_batch=7))
+    np.testing.assert_allclose(blocks.theta, whole.theta, atol=1e-10)
+    np.testing.assert_allclose(blocks.root_t, whole.root_t, atol=1e-10)

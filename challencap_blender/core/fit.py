@@ -49,6 +49,7 @@ class FitOptions:
     keyframe_step: int = 4  # cold-start every k-th frame; the others warm-start from neighbours
     restart_error: float = 0.02  # ... unless their RMS error exceeds this fraction of body height
     yaw_starts: int = 2  # root orientations tried per frame on a cold start
+    max_batch: int = 2048  # problems solved at once (memory grows linearly with it)
     depth_flip: bool = True  # also try each solution's torso mirrored in depth (monocular)
 
 
@@ -239,6 +240,13 @@ def _levenberg_marquardt(views, skeleton, R, t, theta, kp, conf, opts, iteration
     ``root_only`` solves for the root rotation and translation alone (pose held). A problem
     stops once a step gains less than ``opts.tolerance`` of its energy (or damping saturates),
     and later iterations only work on the ones still moving."""
+    if len(R) > opts.max_batch:  # bounded memory on long videos: solve in blocks
+        parts = [_levenberg_marquardt(views, skeleton, R[i:i + opts.max_batch], t[i:i + opts.max_batch],
+                                      theta[i:i + opts.max_batch], kp[i:i + opts.max_batch],
+                                      conf[i:i + opts.max_batch], opts, iterations, root_only)
+                 for i in range(0, len(R), opts.max_batch)]
+        return _State(**{name: np.concatenate([getattr(p, name) for p in parts])
+                         for name in _State.__dataclass_fields__})
     state = _evaluate(views, skeleton, R.copy(), t.copy(), theta.copy(), kp, conf, opts)
     mu = np.full(len(R), 1e-3)
     n_active = 6 if root_only else _NP
