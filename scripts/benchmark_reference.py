@@ -4,8 +4,9 @@ compare with a 3D reference triangulated from all four calibrated, synchronized 
 
     .venv/bin/python scripts/benchmark_reference.py [--frames A:B]
 
-Prints MPJPE (absolute, root-aligned, Procrustes-aligned) of the monocular capture against the
-triangulated reference (14 joints; spine excluded, being a derived point), and the median
+Each view's detections get capture's left/right flip correction; the reference is a
+triangulation robust to one bad view. Prints MPJPE (absolute, root-aligned, Procrustes-aligned)
+of the monocular capture against the triangulated reference (14 joints; spine excluded, being a derived point), and the median
 reprojection error of the capture in the three views it never saw."""
 from __future__ import annotations
 
@@ -18,11 +19,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.camera import load_qualisys_calibration  # noqa: E402
-from challencap_blender.core.fit import triangulate  # noqa: E402
+from challencap_blender.core.keypoints import fix_label_flips  # noqa: E402
 from challencap_blender.core.metrics import mpjpe as mean_error, pa_mpjpe  # noqa: E402
 from challencap_blender.core.pipeline import CaptureOptions, capture, demo_clip, detect_keypoints  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_INDEX  # noqa: E402
 from challencap_blender.core.video import parse_frame_range, probe  # noqa: E402
+from challencap_blender.references.detector_model import robust_triangulation  # noqa: E402
 
 
 def main() -> None:
@@ -36,15 +38,16 @@ def main() -> None:
     kp, conf = [], []
     for name in names:
         k, c, _ = detect_keypoints(video.parent / f"{name}.mp4", frames)
+        k, c, _ = fix_label_flips(k, c)  # as capture does; cam02 flips for ~30 frames
         kp.append(cams[name].undistort_pixels(k))
         conf.append(c)
     kp, conf = np.stack(kp, 1), np.stack(conf, 1)
-    ref, views = triangulate(list(cams.values()), kp, conf, 0.5)
+    ref, views = robust_triangulation(list(cams.values()), kp, conf, 0.5)
     mono = capture(video, CaptureOptions(frames=args.frames), calibrated_camera=cams["cam01"])
     c1 = cams["cam01"]
     pred = (mono.motion.joints3d() - c1.t) @ c1.R  # camera 1 frame -> world
     joints = [j for j in range(15) if j != JOINT_INDEX["spine"]]
-    ok = np.all(views[:, joints] >= 3, axis=1)
+    ok = np.all(views[:, joints] >= 2, axis=1)
     P, Rf = pred[ok][:, joints], ref[ok][:, joints]
     pelvis = joints.index(JOINT_INDEX["pelvis"])
     mpjpe = 1000 * mean_error(P, Rf, root=None)
@@ -54,7 +57,7 @@ def main() -> None:
     for v, name in enumerate(names):
         e = np.linalg.norm(cams[name].project(ref) - kp[:, v], axis=-1)
         ref_reproj.append(np.nanmedian(np.where(conf[:, v] > 0.5, e, np.nan)))
-    print(f"demo: {len(frames)} frames, {ok.sum()} with every joint seen by 3+ views; "
+    print(f"demo: {len(frames)} frames, {ok.sum()} with every joint triangulated from 2+ views; "
           f"reference reprojects to {np.mean(ref_reproj):.1f} px (median) in the 4 views\n")
     print("| capture (cam01 only) vs triangulated 4-view reference | value |")
     print("|---|---:|")

@@ -106,3 +106,26 @@ def test_mediapipe_finds_the_performer_and_nobody_in_a_blank_frame(demo_frames):
     with MediaPipeDetector() as det:
         kp, conf = det.detect(np.zeros_like(demo_frames[0]))
     assert (conf == 0).all() and np.isfinite(kp).all()
+
+
+def test_whole_body_label_flips_are_undone_but_real_turns_kept(rng):
+    from challencap_blender.core.keypoints import fix_label_flips
+
+    T = 60
+    frames = [_person(rng, (500 + 2 * t, 700), 900) for t in range(T)]
+    kp = np.stack([k for k, _ in frames])
+    conf = np.stack([c for _, c in frames])
+    swap = np.array([J["r_" + n[2:]] if n.startswith("l_") else J["l_" + n[2:]] if n.startswith("r_") else i
+                     for i, n in enumerate(J)])
+    bad = kp.copy()
+    bad[20:35] = bad[20:35][:, swap]  # the detector flips every label for 15 frames
+    fixed, _, flipped = fix_label_flips(bad, conf)
+    np.testing.assert_allclose(fixed, kp)
+    assert flipped[20] and not flipped[:20].any()
+    # a performer turning round slowly: left and right genuinely change sides, nothing is flipped
+    angles = np.linspace(0, np.pi, T)
+    turning = kp.copy()
+    centre = turning[:, :1, 0]
+    turning[..., 0] = centre + (turning[..., 0] - centre) * np.cos(angles)[:, None]
+    _, _, flipped = fix_label_flips(turning, conf)
+    assert not flipped.any()

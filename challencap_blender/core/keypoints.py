@@ -10,6 +10,8 @@ Mapping to the capture joints (the same definitions body.py uses for the templat
   spine = midpoint of pelvis and neck, confidence = SPINE_CONFIDENCE_SCALE x the lower of the two
     (it is a derived point that is off when the back bends, so it counts less).
 A frame without a person has confidence 0 on every joint (keypoints 0): never an error.
+Whole-body left/right label flips (mediapipe mistaking the performer's back for their front)
+are undone by ``fix_label_flips``, which capture applies to every source.
 Several people: the main subject - at the start the largest, most confident person - is kept,
 and later frames take whoever overlaps that subject's last box (SubjectTracker).
 """
@@ -197,6 +199,42 @@ class MediaPipeDetector:
         self.redetections += 1
         crop = np.ascontiguousarray(frame_rgb[y0:y1, x0:x1])
         return self._convert(self._still.process(crop), x1 - x0, y1 - y0, offset=(x0, y0))
+
+
+# --- temporal label consistency ---------------------------------------------------------------
+
+_LR_SWAP = np.array([JOINT_INDEX["r_" + n[2:]] if n.startswith("l_") else JOINT_INDEX["l_" + n[2:]] if n.startswith("r_")
+                     else i for i, n in enumerate(JOINT_INDEX)])
+
+
+def fix_label_flips(kp: np.ndarray, conf: np.ndarray, ratio: float = 0.5, min_jump: float = 0.15):
+    """Undo whole-body left/right label flips of a 2D detector (mediapipe flips every label
+    when it mistakes a performer's back for their front). A flip is an instant jump: the frame
+    is far from the previous one (median joint distance > ``min_jump`` torso lengths) while its
+    mirror labelling is close (< ``ratio`` of that). A real turn is gradual and never triggers.
+    Returns corrected keypoints (T, 15, 2), confidences (T, 15) and the flipped mask (T,)."""
+    kp = np.array(kp, dtype=np.float64, copy=True)
+    conf = np.array(conf, dtype=np.float64, copy=True)
+    flipped = np.zeros(len(kp), bool)
+    prev = None
+    P, N = JOINT_INDEX["pelvis"], JOINT_INDEX["neck"]
+    for t in range(len(kp)):
+        ok = conf[t] > MIN_KEYPOINT_CONFIDENCE
+        if ok.sum() < 6:
+            continue
+        if prev is not None:
+            pk, pc = prev
+            torso = max(np.linalg.norm(pk[N] - pk[P]), 1.0)
+            both = ok & (pc > MIN_KEYPOINT_CONFIDENCE)
+            swapped_ok = ok[_LR_SWAP] & (pc > MIN_KEYPOINT_CONFIDENCE)
+            if both.sum() >= 6 and swapped_ok.sum() >= 6:
+                same = np.median(np.linalg.norm(kp[t] - pk, axis=-1)[both]) / torso
+                mirror = np.median(np.linalg.norm(kp[t][_LR_SWAP] - pk, axis=-1)[swapped_ok]) / torso
+                if same > min_jump and mirror < ratio * same:
+                    kp[t], conf[t] = kp[t][_LR_SWAP], conf[t][_LR_SWAP]
+                    flipped[t] = True
+        prev = (kp[t].copy(), conf[t].copy())
+    return kp, conf, flipped
 
 
 # --- OpenPose BODY_25 JSON --------------------------------------------------------------------

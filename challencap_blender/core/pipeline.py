@@ -16,7 +16,7 @@ import numpy as np
 from .body import Template, load_template
 from .camera import Camera, intrinsics_from_fov, intrinsics_from_lens, load_qualisys_calibration, parse_intrinsics
 from .fit import FitOptions, FitResult, fit_monocular
-from .keypoints import MediaPipeDetector, load_openpose
+from .keypoints import MediaPipeDetector, fix_label_flips, load_openpose
 from .motion import Motion
 from .skeleton import NUM_JOINTS
 from .video import VideoInfo, iter_frames, parse_frame_range, probe
@@ -42,6 +42,7 @@ class CaptureOptions:
     intrinsics: str | None = None
     frames: str | None = None
     keypoints_dir: str | None = None
+    fix_label_flips: bool = True  # undo the detector's whole-body left/right flips (keypoints.py)
     fit: FitOptions = field(default_factory=FitOptions)
 
 
@@ -150,6 +151,10 @@ def capture(video: str | Path, options: CaptureOptions | None = None, progress: 
     _check(cancel)
     if not (conf > 0).any():
         raise ValueError(f"{video}: no person was detected in frames {frames.start}:{frames.stop}")
+    if options.fix_label_flips:
+        kp_raw, conf, flips = fix_label_flips(kp_raw, conf)
+    else:
+        flips = np.zeros(len(kp_raw), bool)
     kp = camera.undistort_pixels(kp_raw)
     tick = time.perf_counter()
     result = fit_monocular(template.skeleton, camera.K, kp, conf, options.fit,
@@ -160,7 +165,7 @@ def capture(video: str | Path, options: CaptureOptions | None = None, progress: 
                     fps=info.fps / frames.step, rest_joints=template.joints, K=camera.K,
                     keypoints2d=kp_raw, keypoints_conf=conf, frame_indices=np.array(frames),
                     image_size=(info.width, info.height), dist=camera.dist,
-                    extras={"fitted": result.fitted, "fit_cost": result.cost,
+                    extras={"fitted": result.fitted, "fit_cost": result.cost, "label_flips": flips,
                             "source_video": np.array(str(video.resolve()))})
     return CaptureResult(motion, template, camera, info, frames, result, timings)
 
