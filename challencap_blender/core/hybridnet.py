@@ -1,0 +1,135 @@
+"""HybridNet (paper Sec. 4.1, Fig. 3): generator G and motion discriminator D.
+
+G takes the motion map Q (B, T, 4*15) - wxyz quaternions of the 15 joints - concatenated with
+the confidence map C (B, T, 15), and returns a corrected motion map Q_hat (B, T, 60):
+  * global branch: three Conv1d (kernel 7) over time on the whole map, BatchNorm + ELU after
+    the first two (the last feeds the decoder unactivated, as in the paper);
+  * local branch: each joint's quaternion + confidence track encoded by its own Conv1d
+    (grouped convolution), then hierarchical attention pooling - element-wise addition of
+    adjacent joints' features, level by level along each of the five body parts (torso, two
+    arms, two legs: skeleton.BODY_PARTS), each level a Conv1d + BatchNorm + ELU - into five
+    part codes;
+  * decoder: the global code and the part codes, concatenated, through a two-layer GRU (dropout
+    0.1) and three linear layers to 60 numbers per frame (quaternions, normalized at inference).
+D maps a motion map (B, T, 60) to a probability in [0, 1] that it is a real (marker) motion:
+a GRU over time, mean-pooled, two linear layers and a sigmoid (after VIBE's motion
+discriminator).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from .skeleton import BODY_PARTS, NUM_JOINTS
+
+QUAT_DIM = 4 * NUM_JOINTS
+
+
+def _conv(cin: int, cout: int, groups: int = 1, act: bool = True) -> nn.Sequential:
+    layers = [nn.Conv1d(cin, cout, kernel_size=7, padding=3, groups=groups)]
+    if act:
+        layers += [nn.BatchNorm1d(cout), nn.ELU()]
+    return nn.Sequential(*layers)
+
+
+class HybridGenerator(nn.Module):
+    """G: (Q (B, T, 60), C (B, T, 15)) -> Q_hat (B, T, 60). ``attention_pooling=False`` gives
+    the ablation without the local branch's hierarchical pooling (the joints' features are
+    concatenated instead)."""
+
+    def __init__(self, global_channels: int = 128, joint_channels: int = 32, hidden: int = 256,
+                 attention_pooling: bool = True, dropout: float = 0.1):
+        super().__init__()
+        self.attention_pooling = attention_pooling
+        cin = QUAT_DIM + NUM_JOINTS
+        self.global_branch = nn.Sequential(_conv(cin, global_channels), _conv(global_channels, global_channels),
+                                           _conv(global_channels, global_channels, act=False))
+        # each joint: its 4 quaternion numbers + its confidence, own weights (groups = joints)
+        self.joint_encoder = _conv(5 * NUM_JOINTS, joint_channels * NUM_JOINTS, groups=NUM_JOINTS)
+        self.joint_channels = joint_channels
+        if attention_pooling:
+            self.pool = nn.ModuleDict({
+                part: nn.ModuleList([_conv(joint_channels, joint_channels) for _ in range(len(joints) - 1)])
+                for part, joints in BODY_PARTS.items()})
+            local_dim = joint_channels * len(BODY_PARTS)
+        else:
+            local_dim = joint_channels * NUM_JOINTS
+        self.gru = nn.GRU(global_channels + local_dim, hidden, num_layers=2, batch_first=True, dropout=dropout)
+        self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.ELU(), nn.Linear(hidden, hidden), nn.ELU(),
+                                  nn.Linear(hidden, QUAT_DIM))
+
+    def forward(self, quats: torch.Tensor, conf: torch.Tensor) -> torch.Tensor:
+        B, T, _ = quats.shape
+        x = torch.cat([quats, conf], dim=-1).transpose(1, 2)  # (B, 75, T)
+        g = self.global_branch(x)
+        per_joint = torch.cat([quats.reshape(B, T, NUM_JOINTS, 4), conf[..., None]], dim=-1)  # (B, T, 15, 5)
+        local = self.joint_encoder(per_joint.reshape(B, T, -1).transpose(1, 2))  # (B, 15*C, T)
+        feats = local.reshape(B, NUM_JOINTS, self.joint_channels, T)
+        if self.attention_pooling:
+            codes = []
+            for part, joints in BODY_PARTS.items():
+                h = feats[:, joints[0]]
+                for level, j in enumerate(joints[1:]):
+                    h = self.pool[part][level](h + feats[:, j])  # adjacent joints, added
+                codes.append(h)
+            local_code = torch.cat(codes, dim=1)
+        else:
+            local_code = local
+        z = torch.cat([g, local_code], dim=1).transpose(1, 2)  # (B, T, F)
+        h, _ = self.gru(z)
+        # a residual on the input map: G learns the correction
+        return quats + self.head(h)
+
+
+class MotionDiscriminator(nn.Module):
+    """D: motion map (B, T, 60) -> (B,) probability of being a real (marker-based) motion."""
+
+    def __init__(self, hidden: int = 256):
+        super().__init__()
+        self.gru = nn.GRU(QUAT_DIM, hidden, num_layers=2, batch_first=True)
+        self.head = nn.Sequential(nn.Linear(hidden, hidden // 2), nn.ELU(), nn.Linear(hidden // 2, 1))
+
+    def forward(self, quats: torch.Tensor) -> torch.Tensor:
+        h, _ = self.gru(quats)
+        return torch.sigmoid(self.head(h.mean(dim=1)))[:, 0]
+
+
+def normalize_quats(motion_map: torch.Tensor) -> torch.Tensor:
+    """(..., 60) -> the same with each joint's quaternion at unit norm."""
+    q = motion_map.reshape(*motion_map.shape[:-1], NUM_JOINTS, 4)
+    return (q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8)).reshape(motion_map.shape)
+
+
+@torch.no_grad()
+def infer(model: HybridGenerator, quats: np.ndarray, conf: np.ndarray, window: int = 64, overlap: int = 16) -> np.ndarray:
+    """Run G on a motion of any length: quats (T, 15, 4) wxyz, conf (T, 15) -> (T, 15, 4) unit
+    quaternions. Windows of ``window`` frames overlapping by ``overlap`` are blended with linear
+    cross-fades; deterministic (eval mode). A motion shorter than a window is one window."""
+    model.eval()
+    T = len(quats)
+    q = torch.as_tensor(np.asarray(quats, np.float32).reshape(T, QUAT_DIM))
+    c = torch.as_tensor(np.asarray(conf, np.float32))
+    if T <= window:
+        return normalize_quats(model(q[None], c[None])[0]).numpy().reshape(T, NUM_JOINTS, 4).astype(np.float64)
+    step = window - overlap
+    starts = list(range(0, T - window + 1, step))
+    if starts[-1] != T - window:
+        starts.append(T - window)
+    out = torch.zeros(T, QUAT_DIM)
+    weight = torch.zeros(T, 1)
+    ramp = torch.ones(window, 1)
+    if overlap:
+        ramp[:overlap, 0] = torch.linspace(1.0 / (overlap + 1), 1.0, overlap)
+        ramp[-overlap:, 0] = torch.linspace(1.0, 1.0 / (overlap + 1), overlap)
+    batch = torch.stack([q[s:s + window] for s in starts]), torch.stack([c[s:s + window] for s in starts])
+    pred = model(*batch)
+    for i, s in enumerate(starts):
+        w = ramp.clone()
+        if s == 0:
+            w[:overlap] = 1.0
+        if s + window == T:
+            w[-overlap:] = 1.0
+        out[s:s + window] += w * pred[i]
+        weight[s:s + window] += w
+    return normalize_quats(out / weight).numpy().reshape(T, NUM_JOINTS, 4).astype(np.float64)

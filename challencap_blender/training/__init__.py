@@ -1,0 +1,1 @@
+"""HybridNet training: losses, data, loop (pure torch; never imports bpy)."""
