@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .skeleton import JOINT_INDEX, NUM_JOINTS
+from .skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, NUM_JOINTS
 
 SPINE_CONFIDENCE_SCALE = 0.5
 #: below this a keypoint is treated as not detected (for boxes and subject tracking)
@@ -203,10 +203,6 @@ class MediaPipeDetector:
 
 # --- temporal label consistency ---------------------------------------------------------------
 
-_LR_SWAP = np.array([JOINT_INDEX["r_" + n[2:]] if n.startswith("l_") else JOINT_INDEX["l_" + n[2:]] if n.startswith("r_")
-                     else i for i, n in enumerate(JOINT_INDEX)])
-
-
 def fix_label_flips(kp: np.ndarray, conf: np.ndarray, ratio: float = 0.5, min_jump: float = 0.15):
     """Undo whole-body left/right label flips of a 2D detector (mediapipe flips every label
     when it mistakes a performer's back for their front). A flip is an instant jump: the frame
@@ -226,12 +222,12 @@ def fix_label_flips(kp: np.ndarray, conf: np.ndarray, ratio: float = 0.5, min_ju
             pk, pc = prev
             torso = max(np.linalg.norm(pk[N] - pk[P]), 1.0)
             both = ok & (pc > MIN_KEYPOINT_CONFIDENCE)
-            swapped_ok = ok[_LR_SWAP] & (pc > MIN_KEYPOINT_CONFIDENCE)
+            swapped_ok = ok[LEFT_RIGHT_SWAP] & (pc > MIN_KEYPOINT_CONFIDENCE)
             if both.sum() >= 6 and swapped_ok.sum() >= 6:
                 same = np.median(np.linalg.norm(kp[t] - pk, axis=-1)[both]) / torso
-                mirror = np.median(np.linalg.norm(kp[t][_LR_SWAP] - pk, axis=-1)[swapped_ok]) / torso
+                mirror = np.median(np.linalg.norm(kp[t][LEFT_RIGHT_SWAP] - pk, axis=-1)[swapped_ok]) / torso
                 if same > min_jump and mirror < ratio * same:
-                    kp[t], conf[t] = kp[t][_LR_SWAP], conf[t][_LR_SWAP]
+                    kp[t], conf[t] = kp[t][LEFT_RIGHT_SWAP], conf[t][LEFT_RIGHT_SWAP]
                     flipped[t] = True
         prev = (kp[t].copy(), conf[t].copy())
     return kp, conf, flipped

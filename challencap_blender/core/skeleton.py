@@ -102,6 +102,11 @@ JOINT_DOF_START = np.array([int(np.argmax(DOF_JOINT == j)) if j else -1 for j in
 #: the DoF a 2D joint fit can observe (all but the leaf joints')
 OBSERVABLE_DOF = np.array([d for d in range(NUM_DOF) if DOF_JOINT[d] not in LEAF_JOINTS])
 
+#: joint index permutation exchanging left and right (l_elbow <-> r_elbow, ...)
+LEFT_RIGHT_SWAP = np.array([JOINT_INDEX["r_" + n[2:]] if n.startswith("l_") else
+                            JOINT_INDEX["l_" + n[2:]] if n.startswith("r_") else i
+                            for i, n in enumerate(JOINT_NAMES)])
+
 HINGE_JOINTS = tuple(JOINT_INDEX[n] for n in ("l_elbow", "r_elbow", "l_knee", "r_knee"))
 
 MIRROR = np.diag([-1.0, 1.0, 1.0])  # reflection through the body's sagittal plane

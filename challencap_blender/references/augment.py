@@ -5,10 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.skeleton import JOINT_NAMES
-
-_SWAP = np.array([JOINT_NAMES.index("r_" + n[2:]) if n.startswith("l_") else
-                  JOINT_NAMES.index("l_" + n[2:]) if n.startswith("r_") else i for i, n in enumerate(JOINT_NAMES)])
+from ..core.skeleton import LEFT_RIGHT_SWAP as _SWAP
 
 
 def mirror(joints: np.ndarray, confidence: np.ndarray | None = None):
