@@ -111,7 +111,6 @@ def detect_keypoints(video: Path, frames: range, progress: ProgressFn = _noop_pr
     timings = {"decode": 0.0, "detect": 0.0}
     with MediaPipeDetector() as detector:
         progress("detect", 0, len(frames))
-        t = 0
         tick = time.perf_counter()
         for t, (_, frame) in enumerate(iter_frames(video, frames)):
             now = time.perf_counter()

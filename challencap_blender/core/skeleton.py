@@ -52,7 +52,7 @@ LEAF_JOINTS = tuple(j for j in range(NUM_JOINTS) if j not in PARENTS)
 #     left arm / leg sideways = abduction; mirrored on the right).
 #   elbows, knees: the hinge axis; + is flexion (elbows bend the forearm forward, knees the shank
 #     backward). For hinges the table's 0 is the STRAIGHT limb: a template whose rest pose has
-#     bent elbows (anny's A-pose bends them ~35 deg) gets its rest bend subtracted
+#     bent elbows (anny's A-pose bends them ~43 deg) gets its rest bend subtracted
 #     (Skeleton.lower / Skeleton.upper), so the limits mean the same anatomy for every template.
 #   wrists: flex = about the elbow's hinge axis, dev = radial/ulnar deviation.
 #   ankles: x = left (+ points the toes down = plantar flexion), z = forward (inversion).
@@ -269,6 +269,8 @@ class Skeleton:
 
     rest_joints: np.ndarray
     bases: np.ndarray = field(init=False)
+    #: (30,) each hinge's flexion in the rest pose (radians, + = flexed), 0 for other DoF
+    rest_bend: np.ndarray = field(init=False)
 
     def __post_init__(self):
         rest = np.asarray(self.rest_joints, dtype=np.float64)
@@ -276,9 +278,9 @@ class Skeleton:
             raise ValueError(f"rest_joints must be a finite (15, 3) array, got {rest.shape}")
         object.__setattr__(self, "rest_joints", rest)
         object.__setattr__(self, "bases", dof_bases(rest))
+        object.__setattr__(self, "rest_bend", self._rest_bend())
 
-    @property
-    def rest_bend(self) -> np.ndarray:
+    def _rest_bend(self) -> np.ndarray:
         """(30,) flexion of each hinge DoF in the rest pose (radians, + = flexed); 0 elsewhere."""
         bend = np.zeros(NUM_DOF)
         for j in HINGE_JOINTS:
@@ -298,10 +300,6 @@ class Skeleton:
     def upper(self) -> np.ndarray:
         """(30,) upper joint limits relative to this skeleton's rest pose (radians)."""
         return DOF_UPPER - self.rest_bend
-
-    def clip(self, theta):
-        """Joint angles (..., 30) clipped to this skeleton's limits."""
-        return np.clip(theta, self.lower, self.upper)
 
     names = JOINT_NAMES
     parents = PARENTS
@@ -407,9 +405,5 @@ class Skeleton:
     def joints_from_quats(self, quats, root_t):
         """Joint positions (..., 15, 3) for quats (..., 15, 4) wxyz and root translation (..., 3)."""
         return self.forward(quat_to_rotmat(quats), root_t)[0]
-
-    def rest_pose_joints(self) -> np.ndarray:
-        """The rest skeleton with the pelvis at the origin (15, 3)."""
-        return self.rest_joints - self.rest_joints[0]
 
 
