@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-STAGE_UNITS = {"detect": "frame", "fit": "stage", "overlay": "frame", "blender": "file", "fit body": "step"}
+STAGE_UNITS = {"detect": "frame", "fit": "stage", "refine": "pass", "overlay": "frame", "blender": "file", "fit body": "step"}
 
 
 class TerminalProgress:
@@ -56,12 +56,25 @@ def build_parser() -> argparse.ArgumentParser:
     cap.add_argument("--frames", metavar="A:B", help="frame range, Python slice style (B exclusive)")
     cap.add_argument("--keypoints", type=Path, metavar="OPENPOSE_DIR",
                      help="use OpenPose BODY_25 JSON files instead of running mediapipe")
+    cap.add_argument("--no-refine", action="store_true",
+                     help="skip HybridNet: keep the initial monocular fit as the result")
+    cap.add_argument("--weights", type=Path, metavar="PT",
+                     help="HybridNet weights to refine with (default: the shipped model)")
     cap.add_argument("--fbx-preset", choices=("unity", "unreal"), default="unity",
                      help="axes and scale of capture.fbx (default: unity)")
     cap.add_argument("--no-blender", action="store_true",
                      help="skip the Blender scene, check renders and FBX/glTF/BVH exports")
     cap.add_argument("--quiet", action="store_true", help="no progress bars")
 
+    tr = sub.add_parser("train", help="train HybridNet on synthetic multi-modal takes",
+                        description="Build the synthetic takes (cached) and train HybridNet's generator "
+                                    "and motion discriminator.")
+    tr.add_argument("--config", type=Path, default=None, help="TOML config (default: challencap_blender/training/configs/hybridnet.toml)")
+    tr.add_argument("--out", type=Path, required=True, help="weights file to write (.pt)")
+    tr.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    tr.add_argument("--workers", type=int, default=2, help="processes synthesizing takes (default 2)")
+    tr.add_argument("--resume", action="store_true", help="continue from OUT.ckpt if it exists")
+    tr.add_argument("--quiet", action="store_true", help="no progress bars")
     rig = sub.add_parser("rig", help="rig a scan: fit the anny body and transfer its skin weights",
                          description="Rig a scanned template (OBJ, PLY, glTF/GLB, STL, OFF or FBX) "
                                      "to the capture skeleton.")
@@ -106,6 +119,25 @@ def run_rig(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_train(args: argparse.Namespace) -> int:
+    from .training.dataset import load_or_build
+    from .training.train import DEFAULT_CONFIG, _bar, load_config, train
+
+    config = load_config(args.config or DEFAULT_CONFIG)
+    start = time.perf_counter()
+    data = load_or_build("train", config.data, workers=args.workers, progress=_bar("takes", not args.quiet))
+    print(f"{len(data)} training takes, {data.offsets[-1]} frames, {len(data.markers)} marker frames "
+          f"({time.perf_counter() - start:.0f} s)", file=sys.stderr)
+    try:
+        out = train(config, args.out, device=args.device, resume=args.resume, data=data, progress=not args.quiet,
+                    log=lambda m: print(m, file=sys.stderr))
+    except KeyboardInterrupt:
+        print(f"interrupted: the last finished epoch is in {args.out}.ckpt (continue with --resume)", file=sys.stderr)
+        return 130
+    print(f"trained in {time.perf_counter() - start:.0f} s; wrote {out}", file=sys.stderr)
+    return 0
+
+
 def run_capture(args: argparse.Namespace) -> int:
     from .core.pipeline import CaptureCancelled, CaptureOptions, capture, demo_clip, write_outputs
 
@@ -120,7 +152,8 @@ def run_capture(args: argparse.Namespace) -> int:
     options = CaptureOptions(template=args.template, fov_deg=args.fov, focal_mm=args.focal_mm,
                              sensor_mm=args.sensor_mm if args.focal_mm is not None else None,
                              intrinsics=args.intrinsics, frames=args.frames,
-                             keypoints_dir=str(args.keypoints) if args.keypoints else None)
+                             keypoints_dir=str(args.keypoints) if args.keypoints else None,
+                             refine=not args.no_refine, weights=str(args.weights) if args.weights else None)
     if args.focal_mm is not None and args.sensor_mm is None:
         options.sensor_mm = 36.0  # Blender's default sensor width
     progress = TerminalProgress(enabled=not args.quiet)
@@ -157,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
             return run_capture(args)
         if args.command == "rig":
             return run_rig(args)
+        if args.command == "train":
+            return run_train(args)
     except (FileNotFoundError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -6,8 +6,9 @@ compare with a 3D reference triangulated from all four calibrated, synchronized 
 
 Each view's detections get capture's left/right flip correction; the reference is a
 triangulation robust to one bad view. Prints MPJPE (absolute, root-aligned, Procrustes-aligned)
-of the monocular capture against the triangulated reference (14 joints; spine excluded, being a derived point), and the median
-reprojection error of the capture in the three views it never saw."""
+of the monocular capture - its initial fit and HybridNet's refinement - against the triangulated
+reference (14 joints; spine excluded, being a derived point), and the median reprojection error
+of the capture in the three views it never saw."""
 from __future__ import annotations
 
 import argparse
@@ -45,28 +46,35 @@ def main() -> None:
     ref, views = robust_triangulation(list(cams.values()), kp, conf, 0.5)
     mono = capture(video, CaptureOptions(frames=args.frames), calibrated_camera=cams["cam01"])
     c1 = cams["cam01"]
-    pred = (mono.motion.joints3d() - c1.t) @ c1.R  # camera 1 frame -> world
     joints = [j for j in range(15) if j != JOINT_INDEX["spine"]]
     ok = np.all(views[:, joints] >= 2, axis=1)
-    P, Rf = pred[ok][:, joints], ref[ok][:, joints]
     pelvis = joints.index(JOINT_INDEX["pelvis"])
-    mpjpe = 1000 * mean_error(P, Rf, root=None)
-    ra = 1000 * mean_error(P, Rf, root=pelvis)
-    pa = 1000 * pa_mpjpe(P, Rf)
+    motion = mono.motion
+    columns = {"initial fit": motion.skeleton.joints_from_quats(motion.extras["quats_init"], motion.root_t),
+               "+ HybridNet": motion.joints3d()}
+    table = {}
+    for col, cam_pts in columns.items():
+        pred = (cam_pts - c1.t) @ c1.R  # camera 1 frame -> world
+        P, Rf = pred[ok][:, joints], ref[ok][:, joints]
+        rows = {"MPJPE (mm)": 1000 * mean_error(P, Rf, root=None),
+                "root-aligned MPJPE (mm)": 1000 * mean_error(P, Rf, root=pelvis),
+                "PA-MPJPE (mm)": 1000 * pa_mpjpe(P, Rf)}
+        for v, name in enumerate(names[1:], start=1):
+            e = np.linalg.norm(cams[name].project(pred) - kp[:, v], axis=-1)
+            rows[f"median reprojection in unseen {name} (px)"] = np.nanmedian(np.where(conf[:, v] > 0.5, e, np.nan))
+        table[col] = rows
     ref_reproj = []
     for v, name in enumerate(names):
         e = np.linalg.norm(cams[name].project(ref) - kp[:, v], axis=-1)
         ref_reproj.append(np.nanmedian(np.where(conf[:, v] > 0.5, e, np.nan)))
     print(f"demo: {len(frames)} frames, {ok.sum()} with every joint triangulated from 2+ views; "
           f"reference reprojects to {np.mean(ref_reproj):.1f} px (median) in the 4 views\n")
-    print("| capture (cam01 only) vs triangulated 4-view reference | value |")
-    print("|---|---:|")
-    print(f"| MPJPE (mm) | {mpjpe:.0f} |")
-    print(f"| root-aligned MPJPE (mm) | {ra:.0f} |")
-    print(f"| PA-MPJPE (mm) | {pa:.0f} |")
-    for v, name in enumerate(names[1:], start=1):
-        e = np.linalg.norm(cams[name].project(pred) - kp[:, v], axis=-1)
-        print(f"| median reprojection in unseen {name} (px) | {np.nanmedian(np.where(conf[:, v] > 0.5, e, np.nan)):.0f} |")
+    print("| capture (cam01 only) vs triangulated 4-view reference | " + " | ".join(table) + " |")
+    print("|---|" + "---:|" * len(table))
+    for key in table["initial fit"]:
+        print(f"| {key} | " + " | ".join(f"{table[c][key]:.0f}" for c in table) + " |")
+    P = ((columns["initial fit"] - c1.t) @ c1.R)[ok][:, joints]
+    Rf = ref[ok][:, joints]
     ratio = np.linalg.norm(Rf[:, joints.index(JOINT_INDEX['neck'])] - Rf[:, pelvis], axis=-1).mean() / \
         np.linalg.norm(P[:, joints.index(JOINT_INDEX['neck'])] - P[:, pelvis], axis=-1).mean()
     print(f"| performer torso / template torso | {ratio:.2f} |")

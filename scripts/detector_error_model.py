@@ -3,7 +3,7 @@
 
     .venv/bin/python scripts/detector_error_model.py [--out challencap_blender/references/detector_model.json]
 
-mediapipe runs on all four calibrated views; each view's detections are compared with the
+mediapipe runs on all four calibrated views (whole-body label flips undone, as in capture); each view's detections are compared with the
 leave-one-out triangulation of the other three; visibility comes from a depth test against the
 anny body fitted to all views (its height slider matched to the triangulated torso). Prints the
 real residuals and the fitted statistics side by side, and writes the model as JSON."""
@@ -21,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from challencap_blender.core.body import anny_template  # noqa: E402
 from challencap_blender.core.camera import load_qualisys_calibration  # noqa: E402
 from challencap_blender.core.fit import fit_multiview, triangulate  # noqa: E402
+from challencap_blender.core.keypoints import fix_label_flips  # noqa: E402
 from challencap_blender.core.pipeline import demo_clip, detect_keypoints  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_INDEX, JOINT_NAMES  # noqa: E402
 from challencap_blender.core.video import probe  # noqa: E402
@@ -43,6 +44,7 @@ def main() -> None:
     kp, conf = [], []
     for name in names:
         k, c, _ = detect_keypoints(video.parent / f"{name}.mp4", frames)
+        k, c, _ = fix_label_flips(k, c)  # as capture does: the model describes what the fit sees
         kp.append(cams[name].undistort_pixels(k))
         conf.append(c)
     kp, conf = np.stack(kp, 1), np.stack(conf, 1)
@@ -76,7 +78,14 @@ def main() -> None:
               f"{100 * model.outlier_rate[j]:.1f} |")
     print()
     print(model.table())
-    args.out.write_text(json.dumps(model.to_dict(), indent=1))
+    # the real residuals the model was fitted to, in torso lengths, for benchmark_accuracy.py
+    rel = res / np.maximum(torso_px[..., None], 1.0)
+    real = {"median": [], "p90": []}
+    for j in range(len(JOINT_NAMES)):
+        r = rel[..., j][np.isfinite(rel[..., j]) & (conf[..., j] >= 0.3)]
+        real["median"].append(float(np.median(r)) if r.size else None)
+        real["p90"].append(float(np.percentile(r, 90)) if r.size else None)
+    args.out.write_text(json.dumps({**model.to_dict(), "real_residuals": real}, indent=1))
     print(f"\nwrote {args.out}")
 
 

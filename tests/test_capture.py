@@ -40,9 +40,15 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
     # the fitted skeleton reprojects onto the detections
     from challencap_blender.core.camera import project_points
 
-    reproj = np.linalg.norm(project_points(motion.joints3d(), motion.K) - motion.keypoints2d, axis=-1)
     confident = motion.keypoints_conf > 0.5
+    init = motion.skeleton.joints_from_quats(motion.extras["quats_init"], motion.root_t)
+    reproj = np.linalg.norm(project_points(init, motion.K) - motion.keypoints2d, axis=-1)
     assert np.median(reproj[confident]) < 15.0
+    # HybridNet's refinement is saved next to the initial fit, and stays near the image evidence
+    assert motion.extras["quats_init"].shape == motion.quats.shape
+    assert not np.allclose(motion.extras["quats_init"], motion.quats)
+    reproj = np.linalg.norm(project_points(motion.joints3d(), motion.K) - motion.keypoints2d, axis=-1)
+    assert np.median(reproj[confident]) < 40.0
     import cv2
 
     cap = cv2.VideoCapture(str(out / "overlay.mp4"))

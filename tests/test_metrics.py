@@ -54,3 +54,29 @@ def test_acceleration_foot_sliding_and_iou():
     a[0, :2] = True
     b[0, 1:3] = True
     assert metrics.mask_iou(a, b) == pytest.approx(100 * 4 / 12)
+
+
+def test_one_euro_smooths_noise_and_follows_a_step():
+    from challencap_blender.core.filters import one_euro, one_euro_quats
+
+    rng = np.random.default_rng(0)
+    t = np.arange(300) / 30.0
+    clean = np.sin(t)[:, None]
+    noisy = clean + rng.normal(scale=0.05, size=clean.shape)
+    smooth = one_euro(noisy, 30.0, min_cutoff=0.5)
+    assert np.abs(smooth - clean)[30:].mean() < 0.5 * np.abs(noisy - clean)[30:].mean()
+    # a step: a large beta follows it faster than none
+    step = np.r_[np.zeros(30), np.ones(30)][:, None]
+    slow, fast = one_euro(step, 30.0, 0.5, 0.0), one_euro(step, 30.0, 0.5, 10.0)
+    assert fast[35, 0] > slow[35, 0] + 0.1
+    # quaternions: unit, sign flips in the input don't matter
+    q = rng.normal(size=(40, 15, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    q = np.cumsum(q * 0.05, 0) + np.array([1.0, 0, 0, 0])
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    signs = rng.choice([-1.0, 1.0], (40, 15, 1))
+    a, b = one_euro_quats(q, 30.0), one_euro_quats(q * signs, 30.0)
+    np.testing.assert_allclose(np.linalg.norm(a, axis=-1), 1.0)
+    np.testing.assert_allclose(np.abs((a * b).sum(-1)), 1.0, atol=1e-9)
+    with pytest.raises(ValueError):
+        one_euro(noisy, 30.0, min_cutoff=0.0)

@@ -17,13 +17,18 @@ discriminator).
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 from torch import nn
 
-from .skeleton import BODY_PARTS, NUM_JOINTS
+from .skeleton import BODY_PARTS, NUM_JOINTS, hemisphere_continuous
 
 QUAT_DIM = 4 * NUM_JOINTS
+WEIGHTS_FORMAT = "challencap-hybridnet/1"
+#: the weights shipped with the add-on (scripts: `python -m challencap_blender train`)
+SHIPPED_WEIGHTS = Path(__file__).resolve().parent.parent / "weights" / "hybridnet.pt"
 
 
 def _conv(cin: int, cout: int, groups: int = 1, act: bool = True) -> nn.Sequential:
@@ -133,3 +138,53 @@ def infer(model: HybridGenerator, quats: np.ndarray, conf: np.ndarray, window: i
         out[s:s + window] += w * pred[i]
         weight[s:s + window] += w
     return normalize_quats(out / weight).numpy().reshape(T, NUM_JOINTS, 4).astype(np.float64)
+
+
+def canonical_hemisphere(quats: np.ndarray) -> np.ndarray:
+    """(T, 15, 4) wxyz -> the same rotations in HybridNet's sign convention: w >= 0 for every
+    joint but the root, whose track is made continuous in time instead (a full turn passes
+    through w < 0), starting with w >= 0. Inputs and targets must share it: L_sv compares
+    quaternions, not rotations."""
+    q = np.array(quats, dtype=np.float64, copy=True)
+    q[:, 1:] *= np.where(q[:, 1:, :1] < 0, -1.0, 1.0)
+    root = hemisphere_continuous(q[:, 0])
+    q[:, 0] = -root if len(root) and root[0, 0] < 0 else root
+    return q
+
+
+def align_hemisphere(quats: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Flip each quaternion of ``quats`` (..., 4) into the hemisphere of ``reference`` (..., 4)."""
+    q = np.asarray(quats, dtype=np.float64)
+    return q * np.where((q * reference).sum(-1, keepdims=True) < 0, -1.0, 1.0)
+
+
+def load_generator(path: str | Path = SHIPPED_WEIGHTS) -> tuple[HybridGenerator, dict]:
+    """A trained generator (eval mode, CPU) and the metadata saved with it (``config``: the
+    training configuration; ``window``: its training window length in frames)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no HybridNet weights (train them: python -m challencap_blender train)")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # torch raises many kinds on a corrupt or foreign file
+        raise ValueError(f"{path}: not a readable HybridNet weights file ({exc})") from None
+    if not isinstance(state, dict) or state.get("format") != WEIGHTS_FORMAT:
+        raise ValueError(f"{path}: not a ChallenCap HybridNet weights file")
+    settings = state["config"]["model"]
+    model = HybridGenerator(settings["global_channels"], settings["joint_channels"], settings["hidden"],
+                            settings["attention_pooling"], settings["dropout"])
+    model.load_state_dict(state["generator"])
+    return model.eval(), {k: v for k, v in state.items() if k != "generator"}
+
+
+def refine(quats_init: np.ndarray, conf: np.ndarray, model: HybridGenerator | None = None,
+           window: int = 32, overlap: int = 8) -> np.ndarray:
+    """HybridNet's correction of an initial motion map: quats (T, 15, 4) wxyz and confidences
+    (T, 15) -> refined (T, 15, 4) unit quaternions, hemisphere-continuous in time. ``model``
+    defaults to the shipped weights (with their training window)."""
+    if model is None:
+        model, meta = load_generator()
+        window = int(meta["config"]["train"]["window"])
+        overlap = max(1, window // 4)
+    q = infer(model, canonical_hemisphere(quats_init), conf, window=window, overlap=overlap)
+    return hemisphere_continuous(q)

@@ -43,6 +43,8 @@ class CaptureOptions:
     frames: str | None = None
     keypoints_dir: str | None = None
     fix_label_flips: bool = True  # undo the detector's whole-body left/right flips (keypoints.py)
+    refine: bool = True  # run HybridNet on the initial fit (False: the initial fit is the result)
+    weights: str | None = None  # HybridNet weights (.pt); None: the shipped ones
     fit: FitOptions = field(default_factory=FitOptions)
 
 
@@ -123,6 +125,16 @@ def detect_keypoints(video: Path, frames: range, progress: ProgressFn = _noop_pr
     return kp, conf, timings
 
 
+def refine_with_hybridnet(quats_init: np.ndarray, conf: np.ndarray, weights: str | None = None) -> np.ndarray:
+    """HybridNet's refined motion map (T, 15, 4) wxyz for an initial fit's (T, 15, 4) and its
+    keypoint confidences (T, 15); ``weights`` a .pt file, None for the shipped model."""
+    from .hybridnet import SHIPPED_WEIGHTS, load_generator, refine
+
+    model, meta = load_generator(weights or SHIPPED_WEIGHTS)
+    window = int(meta["config"]["train"]["window"])
+    return refine(quats_init, conf, model, window=window, overlap=max(1, window // 4))
+
+
 def capture(video: str | Path, options: CaptureOptions | None = None, progress: ProgressFn | None = None,
             cancel: CancelFn | None = None, calibrated_camera: Camera | None = None,
             template: Template | None = None) -> CaptureResult:
@@ -160,12 +172,23 @@ def capture(video: str | Path, options: CaptureOptions | None = None, progress: 
                            progress=lambda d, n: progress("fit", d, n))
     timings["fit"] = time.perf_counter() - tick
     _check(cancel)
-    motion = Motion(quats=result.quats(template.skeleton), root_t=result.root_t, conf=conf,
+    quats_init = result.quats(template.skeleton)
+    quats = quats_init
+    extras = {}
+    if options.refine:
+        progress("refine", 0, 1)
+        tick = time.perf_counter()
+        quats = refine_with_hybridnet(quats_init, conf, options.weights)
+        timings["refine"] = time.perf_counter() - tick
+        extras["quats_init"] = quats_init
+        progress("refine", 1, 1)
+    _check(cancel)
+    motion = Motion(quats=quats, root_t=result.root_t, conf=conf,
                     fps=info.fps / frames.step, rest_joints=template.joints, K=camera.K,
                     keypoints2d=kp_raw, keypoints_conf=conf, frame_indices=np.array(frames),
                     image_size=(info.width, info.height), dist=camera.dist,
                     extras={"fitted": result.fitted, "fit_cost": result.cost, "label_flips": flips,
-                            "source_video": np.array(str(video.resolve()))})
+                            "source_video": np.array(str(video.resolve())), **extras})
     return CaptureResult(motion, template, camera, info, frames, result, timings)
 
 

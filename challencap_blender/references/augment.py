@@ -1,5 +1,5 @@
 """Augmenting reference joint trajectories (T, 15, 3), Y up, before retargeting: mirroring,
-heading, speed and smooth time-warps. Body shape is augmented by retargeting onto templates of
+heading, speed, smooth time-warps and tumbling. Body shape is augmented by retargeting onto templates of
 other phenotypes (retarget.py)."""
 from __future__ import annotations
 
@@ -43,3 +43,29 @@ def time_warp(joints: np.ndarray, speed: float = 1.0, wobble: float = 0.0,
     i0 = np.floor(t).astype(int).clip(0, T - 2)
     w = (t - i0)[:, None, None]
     return (1 - w) * src[i0] + w * src[i0 + 1]
+
+
+def tumble(joints: np.ndarray, rate: float, rng: np.random.Generator, root: int = 0) -> np.ndarray:
+    """Turn the whole body about its pelvis along a smooth random rotation path: a random start
+    orientation, then an angular velocity of up to ``rate`` radians per frame about a slowly
+    wandering axis (backflips and cartwheels turn ~0.2 rad a frame at 30 fps). Marker clips are
+    mostly upright; tumbling shows the network inverted and rolling bodies doing every move."""
+    from scipy.spatial.transform import Rotation
+
+    src = np.asarray(joints, dtype=np.float64)
+    T = len(src)
+    n_keys = max(2, T // 20 + 2)
+    axes = rng.normal(size=(n_keys, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    axes = np.cumsum(axes, axis=0)  # a random walk: the axis drifts instead of jumping
+    axes /= np.maximum(np.linalg.norm(axes, axis=1, keepdims=True), 1e-9)
+    speed = rng.uniform(0.0, rate)
+    x = np.linspace(0, T - 1, n_keys)
+    omega = np.stack([np.interp(np.arange(T), x, axes[:, d]) for d in range(3)], 1)
+    omega *= speed / np.maximum(np.linalg.norm(omega, axis=1, keepdims=True), 1e-9)
+    R = [Rotation.random(random_state=rng)]
+    for t in range(1, T):
+        R.append(Rotation.from_rotvec(omega[t]) * R[-1])
+    mats = Rotation.concatenate(R).as_matrix()
+    pelvis = src[:, root:root + 1]
+    return pelvis + np.einsum("tab,tjb->tja", mats, src - pelvis)

@@ -1,0 +1,221 @@
+"""Synthetic multi-modal takes that rebuild the paper's capture setup (Sec. 4, Fig. 2) from real
+ingredients: a marker clip re-performed by a template body, seen by one main camera and three
+reference cameras, detected through the detector error model measured on real video.
+
+A take holds, all in the MAIN camera's frame (OpenCV axes, metres), at 30 fps:
+  * ``quats_init`` (T, 15, 4) and ``conf`` (T, 15): the monocular initial fit on the main view
+    and its detection confidences (HybridNet's input);
+  * ``quats_sv`` (T, 15, 4): the multi-view fit on all four views (L_sv's supervision);
+  * ``quats_gt`` (T, 15, 4), ``root_t_gt`` (T, 3): the performance itself (evaluation only);
+  * ``rest_joints`` (15, 3): the body's skeleton.
+Quaternions are wxyz in one hemisphere convention (``canonical_hemisphere``), the targets
+aligned to the input frame by frame, so L_sv never pays for a sign.
+
+Marker references (``marker_motion``) are the clips retargeted without the performance's
+time-warp and perturbation, seen from a random virtual main camera: unpaired with any take.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..core.body import Template
+from ..core.camera import Camera
+from ..core.fit import fit_monocular, fit_multiview
+from ..core.hybridnet import align_hemisphere, canonical_hemisphere
+from ..core.skeleton import (
+    JOINT_INDEX, quat_multiply, rotmat_to_quat,
+)
+from . import augment
+from .deepmimic import load_clip, to_capture_joints
+from .detector_model import DetectorErrorModel, visibility
+from .retarget import retarget
+
+FPS = 30.0
+DETECTOR_MODEL = Path(__file__).resolve().parent / "detector_model.json"
+UP = np.array([0.0, 1.0, 0.0])
+
+
+def load_detector_model(path: str | Path = DETECTOR_MODEL) -> DetectorErrorModel:
+    """The detector error model (JSON written by scripts/detector_error_model.py)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no detector error model; run scripts/detector_error_model.py")
+    d = json.loads(path.read_text())
+    d.pop("real_residuals", None)  # the measurements it was fitted to, kept for the benchmark
+    return DetectorErrorModel.from_dict(d)
+
+
+def look_at(position: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World (Y up) -> OpenCV camera (x right, y down, z forward) rotation R and translation t
+    of a camera at ``position`` looking at ``target``."""
+    z = np.asarray(target, float) - np.asarray(position, float)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, UP)
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    return R, -R @ np.asarray(position, float)
+
+
+@dataclass
+class RigSpec:
+    """Ranges of the capture rig (metres, pixels): one main camera, three reference cameras
+    spread around the performer."""
+
+    main_distance: tuple[float, float] = (3.0, 5.0)
+    ref_distance: tuple[float, float] = (3.0, 6.0)
+    height: tuple[float, float] = (0.8, 2.2)
+    focal: tuple[float, float] = (1100.0, 2200.0)
+    ref_azimuth_jitter: float = np.radians(25)
+    fill: float = 0.85  # the whole performance fits this share of the image
+
+
+def camera_rig(rng: np.random.Generator, joints_world: np.ndarray, spec: RigSpec = RigSpec()) -> list[Camera]:
+    """Four cameras (main first) around a performance ``joints_world`` (T, 15, 3), Y up: the main
+    camera in front (-Z side is arbitrary: the performance's heading is randomized), references at
+    ~90, 180 and 270 degrees, random distance, height and focal length, portrait or landscape;
+    each focal length reduced where needed so the whole performance stays in frame."""
+    centre = joints_world.reshape(-1, 3).mean(0)
+    target = np.array([centre[0], 0.9 * centre[1] + 0.1, centre[2]])
+    cams = []
+    for k, base in enumerate((0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi)):
+        az = base + (0.0 if k == 0 else rng.uniform(-1, 1) * spec.ref_azimuth_jitter)
+        dist = rng.uniform(*(spec.main_distance if k == 0 else spec.ref_distance))
+        pos = target + np.array([dist * np.sin(az), 0.0, dist * np.cos(az)])
+        pos[1] = rng.uniform(*spec.height)
+        R, t = look_at(pos, target)
+        portrait = k == 0 or rng.random() < 0.5
+        w, h = (1080, 1920) if portrait else (1920, 1080)
+        cam_pts = joints_world.reshape(-1, 3) @ R.T + t
+        z = np.maximum(cam_pts[:, 2], 0.3)
+        # the focal length that keeps every joint within `fill` of the half-image around the centre
+        need = np.minimum(spec.fill * 0.5 * w / np.maximum(np.abs(cam_pts[:, 0] / z), 1e-6),
+                          spec.fill * 0.5 * h / np.maximum(np.abs(cam_pts[:, 1] / z), 1e-6)).min()
+        f = min(rng.uniform(*spec.focal), need)
+        K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
+        cams.append(Camera(K=K, width=w, height=h, R=R, t=t, name="main" if k == 0 else f"ref{k}"))
+    return cams
+
+
+def relative_to(cams: list[Camera], main: Camera) -> list[Camera]:
+    """The cameras re-expressed with ``main``'s camera frame as the world."""
+    out = []
+    for c in cams:
+        R = c.R @ main.R.T
+        out.append(Camera(K=c.K, width=c.width, height=c.height, R=R, t=c.t - R @ main.t, name=c.name))
+    return out
+
+
+def perturb(quats: np.ndarray, skeleton, rng: np.random.Generator, sigma: float = 0.08,
+            period_frames: float = 30.0) -> np.ndarray:
+    """A re-performance's own style: smooth random offsets (std ``sigma`` rad, varying over
+    ~``period_frames``) added to every joint angle, kept inside the joint limits."""
+    theta, rootvec = skeleton.quats_to_angles(quats)
+    T = len(theta)
+    n_keys = max(2, int(np.ceil(T / period_frames)) + 2)
+    keys = rng.normal(scale=sigma, size=(n_keys, theta.shape[1]))
+    x = np.linspace(0, T - 1, n_keys)
+    noise = np.stack([np.interp(np.arange(T), x, keys[:, d]) for d in range(theta.shape[1])], 1)
+    theta = np.clip(theta + noise, skeleton.lower, skeleton.upper)
+    return skeleton.angles_to_quats(theta, rootvec)
+
+
+@dataclass
+class TakeSpec:
+    """How one take re-performs its clip."""
+
+    clip: str
+    seed: int
+    mirror: bool = False
+    heading: float = 0.0  # radians
+    speed: float = 1.0  # relative to the clip's own tempo
+    wobble: float = 0.3  # time-warp strength (augment.time_warp)
+    perturb_sigma: float = 0.08  # radians
+    tumble: float = 0.0  # max angular speed (rad/frame) of augment.tumble; 0: the clip's own root path
+    phenotype: dict[str, float] = field(default_factory=dict)
+
+
+def source_joints(clip_name: str, speed: float, wobble: float, mirror: bool, heading: float,
+                  rng: np.random.Generator, tumble: float = 0.0) -> np.ndarray:
+    """The clip's capture-joint trajectories (T, 15, 3), Y up, resampled to 30 fps at ``speed``,
+    time-warped, mirrored, tumbled (when ``tumble`` > 0) and turned."""
+    clip = load_clip(clip_name)
+    joints = to_capture_joints(clip)
+    joints = augment.time_warp(joints, speed=speed * clip.fps / FPS, wobble=wobble, rng=rng)
+    if mirror:
+        joints = augment.mirror(joints)
+    if tumble > 0:
+        joints = augment.tumble(joints, tumble, rng)
+        # lift the tumbling body so no joint goes below the floor (cameras aim at its middle)
+        joints[..., 1] += max(0.0, 0.1 - joints[..., 1].min())
+    return augment.turn(joints, heading)
+
+
+def _to_main(quats: np.ndarray, root_t: np.ndarray, main: Camera) -> tuple[np.ndarray, np.ndarray]:
+    q = np.array(quats, copy=True)
+    q[:, 0] = quat_multiply(rotmat_to_quat(main.R)[None], q[:, 0])
+    return q, root_t @ main.R.T + main.t
+
+
+def _detections(template: Template, quats, root_t, cams: list[Camera], model: DetectorErrorModel,
+                rng: np.random.Generator):
+    """Per view (T, V, 15, 2) px and (T, V, 15) confidences, plus visibility (T, V, 15)."""
+    skeleton = template.skeleton
+    joints = skeleton.joints_from_quats(quats, root_t)
+    verts = template.skin(quats, root_t)
+    kps, confs, vis_all = [], [], []
+    for c in cams:
+        jc, vc = c.world_to_camera(joints), c.world_to_camera(verts)
+        vis = visibility(vc, jc, c.K, (c.width, c.height))
+        uv = c.project(joints)
+        torso = np.linalg.norm(uv[:, JOINT_INDEX["neck"]] - uv[:, JOINT_INDEX["pelvis"]], axis=-1)
+        kp, conf = model.apply(uv, vis, np.maximum(torso, 5.0), rng)
+        inside = (uv[..., 0] >= 0) & (uv[..., 0] < c.width) & (uv[..., 1] >= 0) & (uv[..., 1] < c.height) \
+            & (jc[..., 2] > 0.1)
+        conf = np.where(inside, conf, 0.0)
+        kps.append(kp)
+        confs.append(conf)
+        vis_all.append(vis)
+    return np.stack(kps, 1), np.stack(confs, 1), np.stack(vis_all, 1)
+
+
+def make_take(spec: TakeSpec, template: Template, model: DetectorErrorModel, rig: RigSpec = RigSpec()) -> dict:
+    """One synthetic take (see module docstring) as a dict of arrays."""
+    rng = np.random.default_rng(spec.seed)
+    skeleton = template.skeleton
+    src = source_joints(spec.clip, spec.speed, spec.wobble, spec.mirror, spec.heading, rng, spec.tumble)
+    performance = retarget(src, skeleton, FPS, name=spec.clip)
+    quats_world = perturb(performance.quats, skeleton, rng, spec.perturb_sigma)
+    joints_world = skeleton.joints_from_quats(quats_world, performance.root_t)
+    cams = camera_rig(rng, joints_world, rig)
+    main = cams[0]
+    quats_gt, root_t_gt = _to_main(quats_world, performance.root_t, main)
+    local_cams = relative_to(cams, main)
+    kp, conf, vis = _detections(template, quats_gt, root_t_gt, local_cams, model, rng)
+    init = fit_monocular(skeleton, local_cams[0].K, kp[:, 0], conf[:, 0])
+    sv = fit_multiview(skeleton, local_cams, kp, conf)
+    quats_init = canonical_hemisphere(init.quats(skeleton))
+    return dict(
+        quats_init=quats_init, conf=conf[:, 0], root_t_init=init.root_t,
+        quats_sv=align_hemisphere(canonical_hemisphere(sv.quats(skeleton)), quats_init),
+        root_t_sv=sv.root_t,
+        quats_gt=align_hemisphere(canonical_hemisphere(quats_gt), quats_init), root_t_gt=root_t_gt,
+        rest_joints=skeleton.rest_joints, visible=vis[:, 0], clip=np.array(spec.clip),
+        K=local_cams[0].K, image_size=np.array([main.width, main.height]),
+        phenotype=np.array([spec.phenotype.get(k, 0.5) for k in sorted(spec.phenotype)]),
+    )
+
+
+def marker_motion(clip_name: str, template: Template, rng: np.random.Generator, speed: float = 1.0) -> np.ndarray:
+    """(T, 15, 4) an unpaired marker reference: the clip (mirrored at random, any heading, at
+    ``speed``) retargeted onto ``template`` and seen from a random main camera, canonical
+    hemisphere."""
+    src = source_joints(clip_name, speed, 0.0, bool(rng.random() < 0.5), rng.uniform(0, 2 * np.pi), rng)
+    motion = retarget(src, template.skeleton, FPS, name=clip_name)
+    joints = template.skeleton.joints_from_quats(motion.quats, motion.root_t)
+    main = camera_rig(rng, joints)[0]
+    quats, _ = _to_main(motion.quats, motion.root_t, main)
+    return canonical_hemisphere(quats)

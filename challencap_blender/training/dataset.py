@@ -1,0 +1,223 @@
+"""The training and held-out sets of synthetic takes (takes.py), built reproducibly from a seed.
+
+Split: whole clips and whole body shapes. HELD_OUT_CLIPS (backflip, cartwheel, roll, spinkick)
+and TEST_BODIES never appear in training, neither as takes nor as marker references; training
+uses the other eleven DeepMimic clips on TRAIN_BODIES (drawn from the seed, kept away from the
+test bodies' slider corners).
+
+A set is stored as one .npz: every take's arrays concatenated along time, with ``offsets``
+(n + 1,) marking where each take starts; ``markers`` likewise for the marker references.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..references.deepmimic import CLIPS
+
+HELD_OUT_CLIPS = ("backflip", "cartwheel", "roll", "spinkick")
+TRAIN_CLIPS = tuple(c for c in CLIPS if c not in HELD_OUT_CLIPS)
+#: body shapes of the held-out set: a tall heavy man, a short slim woman, an older muscular body
+TEST_BODIES = (
+    dict(gender=1.0, age=0.5, muscle=0.5, weight=0.85, height=0.95, proportions=0.5),
+    dict(gender=0.0, age=0.4, muscle=0.3, weight=0.15, height=0.05, proportions=0.5),
+    dict(gender=0.7, age=0.9, muscle=0.9, weight=0.6, height=0.5, proportions=0.3),
+)
+TAKE_KEYS = ("quats_init", "conf", "root_t_init", "quats_sv", "root_t_sv", "quats_gt", "root_t_gt", "visible")
+
+
+@dataclass
+class DataConfig:
+    """How many takes, and their augmentation ranges."""
+
+    seed: int = 0
+    train_bodies: int = 8
+    takes_per_clip: int = 40  # training takes per training clip
+    test_takes_per_clip_body: int = 2  # held-out takes per (held-out clip, test body)
+    markers_per_clip: int = 8
+    speed: tuple[float, float] = (0.6, 1.4)
+    wobble: float = 0.3
+    perturb_sigma: float = 0.08
+    tumble_share: float = 0.5  # training takes whose body also tumbles (augment.tumble)
+    tumble_rate: float = 0.15  # their max angular speed, rad/frame
+
+    def key(self) -> str:
+        """A short hash naming the sets this config builds (plus the detector model's)."""
+        from ..references.takes import load_detector_model
+
+        blob = json.dumps(asdict(self), sort_keys=True) + json.dumps(load_detector_model().to_dict(), sort_keys=True)
+        return hashlib.sha1(blob.encode()).hexdigest()[:10]
+
+
+def train_bodies(config: DataConfig) -> list[dict[str, float]]:
+    """Phenotype sliders of the training bodies: the default body, then draws from the seed
+    within [0.2, 0.8] (the test bodies sit at the ranges' corners)."""
+    rng = np.random.default_rng(config.seed + 1000)
+    keys = ("gender", "age", "muscle", "weight", "height", "proportions")
+    bodies = [dict.fromkeys(keys, 0.5)]
+    while len(bodies) < config.train_bodies:
+        bodies.append({k: float(rng.uniform(0.2, 0.8)) if k != "gender" else float(rng.uniform(0, 1)) for k in keys})
+    return bodies
+
+
+def take_specs(split: str, config: DataConfig):
+    """[(TakeSpec, phenotype)] for 'train' or 'test'."""
+    from ..references.takes import TakeSpec
+
+    rng = np.random.default_rng(config.seed + (0 if split == "train" else 1))
+    if split == "train":
+        bodies = train_bodies(config)
+        plan = [(clip, bodies[int(rng.integers(len(bodies)))]) for clip in TRAIN_CLIPS
+                for _ in range(config.takes_per_clip)]
+    elif split == "test":
+        plan = [(clip, body) for clip in HELD_OUT_CLIPS for body in TEST_BODIES
+                for _ in range(config.test_takes_per_clip_body)]
+    else:
+        raise ValueError(f"split must be 'train' or 'test', got {split!r}")
+    specs = []
+    for clip, body in plan:
+        tumbles = split == "train" and rng.random() < config.tumble_share
+        specs.append((TakeSpec(clip=clip, seed=int(rng.integers(2 ** 31)), mirror=bool(rng.random() < 0.5),
+                               heading=float(rng.uniform(0, 2 * np.pi)), speed=float(rng.uniform(*config.speed)),
+                               wobble=config.wobble, perturb_sigma=config.perturb_sigma,
+                               tumble=config.tumble_rate if tumbles else 0.0, phenotype=body), body))
+    return specs
+
+
+_TEMPLATES: dict = {}
+
+
+def _template(phenotype: dict[str, float]):
+    from ..core.body import anny_template
+
+    key = tuple(sorted(phenotype.items()))
+    if key not in _TEMPLATES:
+        _TEMPLATES[key] = anny_template(**phenotype)
+    return _TEMPLATES[key]
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _make_take(args):
+    from ..references.takes import load_detector_model, make_take
+
+    spec, body = args
+    return make_take(spec, _template(body), load_detector_model())
+
+
+def _make_marker(args):
+    from ..references.takes import marker_motion
+
+    clip, body, seed, speed = args
+    return marker_motion(clip, _template(body), np.random.default_rng(seed), speed)
+
+
+@dataclass
+class TakeSet:
+    """Takes concatenated along time (see module docstring)."""
+
+    arrays: dict[str, np.ndarray]
+    offsets: np.ndarray
+    clips: list[str]
+    rest_joints: np.ndarray  # (n, 15, 3)
+    markers: np.ndarray = field(default_factory=lambda: np.zeros((0, 15, 4)))
+    marker_offsets: np.ndarray = field(default_factory=lambda: np.zeros(1, int))
+
+    def __len__(self) -> int:
+        return len(self.clips)
+
+    def take(self, i: int) -> dict[str, np.ndarray]:
+        a, b = self.offsets[i], self.offsets[i + 1]
+        out = {k: v[a:b] for k, v in self.arrays.items()}
+        out["rest_joints"] = self.rest_joints[i]
+        out["clip"] = self.clips[i]
+        return out
+
+    def windows(self, length: int) -> np.ndarray:
+        """(N, 2) [take, start] of every window of ``length`` frames inside one take."""
+        rows = [(i, s) for i in range(len(self)) for s in range(self.offsets[i + 1] - self.offsets[i] - length + 1)]
+        return np.array(rows, dtype=np.int64).reshape(-1, 2)
+
+    def marker_windows(self, length: int) -> np.ndarray:
+        """(N,) global start frames of every marker window of ``length`` frames."""
+        o = self.marker_offsets
+        return np.concatenate([np.arange(o[i], o[i + 1] - length + 1) for i in range(len(o) - 1)]
+                              + [np.zeros(0, np.int64)]).astype(np.int64)
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".part.npz")
+        np.savez_compressed(tmp, offsets=self.offsets, clips=np.array(self.clips), rest_joints=self.rest_joints,
+                            markers=self.markers, marker_offsets=self.marker_offsets, **self.arrays)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TakeSet":
+        with np.load(path, allow_pickle=False) as d:
+            return cls({k: d[k] for k in TAKE_KEYS}, d["offsets"], d["clips"].tolist(), d["rest_joints"],
+                       d["markers"], d["marker_offsets"])
+
+
+def build_split(split: str, config: DataConfig, workers: int = 2,
+                progress: Callable[[int, int], None] | None = None) -> TakeSet:
+    """Synthesize every take of ``split`` (and, for 'train', the marker references)."""
+    specs = take_specs(split, config)
+    jobs_markers = []
+    if split == "train":
+        rng = np.random.default_rng(config.seed + 2)
+        bodies = train_bodies(config)
+        jobs_markers = [(clip, bodies[int(rng.integers(len(bodies)))], int(rng.integers(2 ** 31)),
+                         float(rng.uniform(*config.speed))) for clip in TRAIN_CLIPS
+                        for _ in range(config.markers_per_clip)]
+    total = len(specs) + len(jobs_markers)
+    done = 0
+    takes, markers = [], []
+    import multiprocessing as mp
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
+        for take in pool.map(_make_take, specs, chunksize=2):
+            takes.append(take)
+            done += 1
+            if progress:
+                progress(done, total)
+        for m in pool.map(_make_marker, jobs_markers, chunksize=2):
+            markers.append(m)
+            done += 1
+            if progress:
+                progress(done, total)
+    lengths = [len(t["quats_init"]) for t in takes]
+    mlen = [len(m) for m in markers]
+    return TakeSet({k: np.concatenate([t[k] for t in takes]) for k in TAKE_KEYS},
+                   np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64), [str(t["clip"]) for t in takes],
+                   np.stack([t["rest_joints"] for t in takes]),
+                   np.concatenate(markers) if markers else np.zeros((0, 15, 4)),
+                   np.concatenate([[0], np.cumsum(mlen)]).astype(np.int64))
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap")) / "takes"
+
+
+def load_or_build(split: str, config: DataConfig, workers: int = 2,
+                  progress: Callable[[int, int], None] | None = None) -> TakeSet:
+    """The cached set for ``config`` (keyed by its hash), built on first use."""
+    path = cache_dir() / f"{split}-{config.key()}.npz"
+    if path.exists():
+        return TakeSet.load(path)
+    data = build_split(split, config, workers, progress)
+    data.save(path)
+    return data

@@ -1,0 +1,252 @@
+"""Training HybridNet (paper Sec. 4.1) on the synthetic takes: G supervised by the sparse-view
+fits (L_sv) and, adversarially, by the unpaired marker references (L_adv, L_D).
+
+Adam, lr 1e-3 for G and 1e-2 for D, both decayed by 0.1 for the last fifth of the epochs; batches
+of 32 fixed-length windows; fixed seeds; a checkpoint after every epoch (``--resume`` picks it
+up); the configuration is a TOML file (training/configs/hybridnet.toml) with [data], [model], [train].
+"""
+from __future__ import annotations
+
+import time
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ..core.hybridnet import WEIGHTS_FORMAT, HybridGenerator, MotionDiscriminator, normalize_quats
+from .dataset import DataConfig, TakeSet, load_or_build
+from .losses import discriminator_loss, generator_loss, sparse_view_loss
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "hybridnet.toml"
+
+
+@dataclass
+class ModelConfig:
+    global_channels: int = 128
+    joint_channels: int = 32
+    hidden: int = 256
+    attention_pooling: bool = True
+    dropout: float = 0.1
+    discriminator_hidden: int = 128
+
+
+@dataclass
+class TrainConfig:
+    seed: int = 0
+    epochs: int = 30
+    iterations_per_epoch: int = 100
+    batch: int = 32
+    window: int = 32  # frames per training window (inference blends windows of this length)
+    lr_generator: float = 1e-3
+    lr_discriminator: float = 1e-2
+    lr_decay: float = 0.1  # applied for the last fifth of the epochs
+    use_sv: bool = True
+    use_adv: bool = True
+    roll_share: float = 0.5  # windows whose camera is rolled about its optical axis (see _roll)
+    threads: int = 0  # torch CPU threads (0: torch's default)
+
+
+@dataclass
+class Config:
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Config":
+        def build(kind, values):
+            known = {f.name for f in fields(kind)}
+            unknown = set(values) - known
+            if unknown:
+                raise ValueError(f"unknown {kind.__name__} settings: {', '.join(sorted(unknown))}")
+            return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+        unknown = set(d) - {"data", "model", "train"}
+        if unknown:
+            raise ValueError(f"unknown config sections: {', '.join(sorted(unknown))} (expected data, model, train)")
+        return cls(build(DataConfig, d.get("data", {})), build(ModelConfig, d.get("model", {})),
+                   build(TrainConfig, d.get("train", {})))
+
+
+def load_config(path: str | Path = DEFAULT_CONFIG, **overrides) -> Config:
+    """Read a TOML config; ``overrides`` like ``train={"use_adv": False}`` replace settings."""
+    d = tomllib.loads(Path(path).read_text())
+    for section, values in overrides.items():
+        d.setdefault(section, {}).update(values)
+    return Config.from_dict(d)
+
+
+def build_generator(model: ModelConfig) -> HybridGenerator:
+    return HybridGenerator(model.global_channels, model.joint_channels, model.hidden, model.attention_pooling,
+                           model.dropout)
+
+
+class _Batches:
+    """Random fixed-length windows of the training takes and the marker references."""
+
+    def __init__(self, data: TakeSet, window: int, rng: np.random.Generator):
+        self.rng = rng
+        self.window = window
+        self.rows = data.windows(window)
+        self.mwin = data.marker_windows(window)
+        if not len(self.rows):
+            raise ValueError(f"no training take is {window} frames long")
+        start = data.offsets[self.rows[:, 0]] + self.rows[:, 1]
+        self.start = start
+        f32 = lambda a: torch.as_tensor(a.reshape(len(a), -1), dtype=torch.float32)  # noqa: E731
+        self.q_init, self.conf = f32(data.arrays["quats_init"]), f32(data.arrays["conf"])
+        self.q_sv = f32(data.arrays["quats_sv"])
+        self.q_mb = f32(data.markers) if len(data.markers) else None
+        self.idx = torch.arange(window)
+
+    def sample(self, batch: int, roll_share: float = 0.0):
+        s = torch.as_tensor(self.start[self.rng.integers(len(self.start), size=batch)])[:, None] + self.idx
+        roll = self._roll_angles(batch, roll_share)
+        out = [_roll(self.q_init[s], roll), self.conf[s], _roll(self.q_sv[s], roll)]
+        if self.q_mb is not None and len(self.mwin):
+            m = torch.as_tensor(self.mwin[self.rng.integers(len(self.mwin), size=batch)])[:, None] + self.idx
+            out.append(_roll(self.q_mb[m], self._roll_angles(batch, roll_share)))
+        else:
+            out.append(None)
+        return out
+
+    def _roll_angles(self, batch: int, share: float) -> torch.Tensor:
+        angles = self.rng.uniform(-np.pi, np.pi, batch) * (self.rng.random(batch) < share)
+        return torch.as_tensor(angles, dtype=torch.float32)
+
+
+def _roll(motion_map: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
+    """Roll the camera of each window (B, W, 60) by ``angles`` (B,) radians about its optical
+    axis: only the root's (camera-frame) rotation changes, q_root <- q_z(angle) * q_root. A
+    monocular fit's errors (depth along the optical axis) roll with the camera, so this is an
+    exact symmetry of the problem; it shows the network bodies at every in-image angle, as a
+    cartwheel seen from the front."""
+    if not torch.any(angles != 0):
+        return motion_map
+    out = motion_map.clone()
+    w, z = torch.cos(angles / 2)[:, None], torch.sin(angles / 2)[:, None]
+    qw, qx, qy, qz = (motion_map[..., k] for k in range(4))
+    out[..., 0] = w * qw - z * qz
+    out[..., 1] = w * qx - z * qy
+    out[..., 2] = w * qy + z * qx
+    out[..., 3] = w * qz + z * qw
+    return out
+
+
+def train(config: Config, out: str | Path, device: str = "cpu", resume: bool = False,
+          data: TakeSet | None = None, progress: bool = True, log: Callable[[str], None] = print) -> Path:
+    """Train G (and D when ``use_adv``) and write the generator to ``out`` (.pt): its weights,
+    the config, and the training log. Checkpoints go next to it (``out`` + '.ckpt')."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    tc = config.train
+    if device == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("--device cuda: no CUDA device is available to torch")
+    if tc.threads:
+        torch.set_num_threads(tc.threads)
+    torch.manual_seed(tc.seed)
+    rng = np.random.default_rng(tc.seed)
+    if data is None:
+        data = load_or_build("train", config.data, progress=_bar("takes", progress))
+    batches = _Batches(data, tc.window, rng)
+    if tc.use_adv and batches.q_mb is None:
+        raise ValueError("adversarial training needs marker references in the training set")
+    G = build_generator(config.model).to(device)
+    D = MotionDiscriminator(config.model.discriminator_hidden).to(device)
+    opt_g = torch.optim.Adam(G.parameters(), lr=tc.lr_generator)
+    opt_d = torch.optim.Adam(D.parameters(), lr=tc.lr_discriminator)
+    ckpt = out.with_name(out.name + ".ckpt")
+    start_epoch, history = 0, []
+    if resume and ckpt.exists():
+        state = torch.load(ckpt, map_location=device, weights_only=False)
+        G.load_state_dict(state["generator"])
+        D.load_state_dict(state["discriminator"])
+        opt_g.load_state_dict(state["opt_g"])
+        opt_d.load_state_dict(state["opt_d"])
+        start_epoch, history = state["epoch"], state["history"]
+        rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        log(f"resumed from {ckpt} after epoch {start_epoch}")
+    decay_from = int(np.ceil(0.8 * tc.epochs))
+    tick = time.perf_counter()
+    bar = tqdm(total=tc.epochs * tc.iterations_per_epoch, initial=start_epoch * tc.iterations_per_epoch,
+               desc="train", unit="it", disable=not progress, dynamic_ncols=True)
+    for epoch in range(start_epoch, tc.epochs):
+        scale = tc.lr_decay if epoch >= decay_from else 1.0
+        for g in opt_g.param_groups:
+            g["lr"] = tc.lr_generator * scale
+        for g in opt_d.param_groups:
+            g["lr"] = tc.lr_discriminator * scale
+        G.train()
+        D.train()
+        sums = np.zeros(3)
+        for _ in range(tc.iterations_per_epoch):
+            q_init, conf, q_sv, q_mb = (x.to(device) if x is not None else None for x in batches.sample(tc.batch, tc.roll_share))
+            q_hat = G(q_init, conf)
+            loss_d = torch.zeros(())
+            if tc.use_adv:
+                d_loss = discriminator_loss(D(q_mb), D(normalize_quats(q_hat).detach()))
+                opt_d.zero_grad()
+                d_loss.backward()
+                opt_d.step()
+                loss_d = d_loss.detach()
+            d_fake = D(normalize_quats(q_hat)) if tc.use_adv else None
+            loss_g = generator_loss(q_hat, q_sv, d_fake, use_sv=tc.use_sv, use_adv=tc.use_adv)
+            opt_g.zero_grad()
+            loss_g.backward()
+            opt_g.step()
+            with torch.no_grad():
+                sums += [sparse_view_loss(q_hat, q_sv).item(), loss_g.item(), loss_d.item()]
+            bar.update()
+            bar.set_postfix(epoch=epoch + 1, L_sv=f"{sums[0] / max(bar.n % tc.iterations_per_epoch or tc.iterations_per_epoch, 1):.3f}")
+        mean = sums / tc.iterations_per_epoch
+        history.append({"epoch": epoch + 1, "L_sv": float(mean[0]), "L_G": float(mean[1]), "L_D": float(mean[2]),
+                        "seconds": time.perf_counter() - tick})
+        log(f"epoch {epoch + 1}/{tc.epochs}: L_sv {mean[0]:.4f}  L_G {mean[1]:.4f}  L_D {mean[2]:.4f}")
+        torch.save({"generator": G.state_dict(), "discriminator": D.state_dict(), "opt_g": opt_g.state_dict(),
+                    "opt_d": opt_d.state_dict(), "epoch": epoch + 1, "history": history,
+                    "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                    "config": config.to_dict()}, _tmp(ckpt))
+        _tmp(ckpt).replace(ckpt)
+    bar.close()
+    save_generator(G, config, history, out)
+    return out
+
+
+def _tmp(path: Path) -> Path:
+    return path.with_name(path.name + ".part")
+
+
+def _bar(desc: str, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    state = {}
+
+    def update(done: int, total: int) -> None:
+        if "bar" not in state:
+            state["bar"] = tqdm(total=total, desc=desc, unit="take", dynamic_ncols=True)
+        state["bar"].update(done - state["bar"].n)
+        if done >= total:
+            state["bar"].close()
+
+    return update
+
+
+def save_generator(G: HybridGenerator, config: Config, history: list, path: str | Path) -> Path:
+    """Write the generator's weights (float32, CPU), its config and training log to ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu().float() if v.is_floating_point() else v.cpu() for k, v in G.state_dict().items()}
+    torch.save({"format": WEIGHTS_FORMAT, "generator": state, "config": config.to_dict(),
+                "history": history, "data_key": config.data.key()}, _tmp(path))
+    _tmp(path).replace(path)
+    return path

@@ -1,0 +1,165 @@
+"""Synthetic multi-modal takes, the data split, the training loop and the shipped weights."""
+import numpy as np
+import pytest
+import torch
+
+from challencap_blender.core.hybridnet import (
+    SHIPPED_WEIGHTS, align_hemisphere, canonical_hemisphere, load_generator, refine,
+)
+from challencap_blender.core.metrics import mpjpe
+from challencap_blender.core.skeleton import quat_to_rotmat
+from challencap_blender.training import dataset
+from challencap_blender.training.dataset import DataConfig, TakeSet
+from challencap_blender.references.takes import TakeSpec, camera_rig, load_detector_model, make_take
+from challencap_blender.training.train import Config, TrainConfig, load_config, train
+
+
+@pytest.fixture(scope="module")
+def takes(template):
+    model = load_detector_model()
+    return [make_take(TakeSpec("kick", seed=s, speed=1.5, heading=0.7 * s, mirror=bool(s % 2)), template, model)
+            for s in range(3)]
+
+
+def _joints(skeleton, quats):
+    return skeleton.joints_from_quats(quats, np.zeros((len(quats), 3)))
+
+
+def test_take_views_agree_and_the_monocular_fit_is_the_weak_one(takes, skeleton):
+    for take in takes:
+        gt = _joints(skeleton, take["quats_gt"])
+        sv = mpjpe(_joints(skeleton, take["quats_sv"]), gt)
+        init = mpjpe(_joints(skeleton, take["quats_init"]), gt)
+        assert sv < 0.05, f"4-view fit {1000 * sv:.0f} mm from the truth"
+        assert init > 1.5 * sv
+        # every joint of the main view lies inside its image and the detector saw most of them
+        assert (take["conf"] > 0.3).mean() > 0.8
+        T = len(take["quats_gt"])
+        for key in ("quats_init", "quats_sv", "quats_gt"):
+            assert take[key].shape == (T, 15, 4)
+            np.testing.assert_allclose(np.linalg.norm(take[key], axis=-1), 1.0, atol=1e-9)
+        # targets share the input's hemisphere, frame by frame (L_sv compares quaternions)
+        assert ((take["quats_sv"] * take["quats_init"]).sum(-1) >= 0).all()
+
+
+def test_canonical_hemisphere_keeps_rotations_and_a_continuous_root(rng):
+    q = rng.normal(size=(50, 15, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    # a root turning smoothly through a full revolution
+    angle = np.linspace(0, 2 * np.pi, 50)
+    q[:, 0] = np.stack([np.cos(angle / 2), 0 * angle, np.sin(angle / 2), 0 * angle], -1) * rng.choice([-1, 1], (50, 1))
+    c = canonical_hemisphere(q)
+    np.testing.assert_allclose(quat_to_rotmat(c), quat_to_rotmat(q), atol=1e-12)
+    assert (c[:, 1:, 0] >= 0).all()
+    assert ((c[1:, 0] * c[:-1, 0]).sum(-1) > 0).all() and c[0, 0, 0] >= 0
+    flipped = align_hemisphere(-c, c)
+    np.testing.assert_allclose(flipped, c)
+
+
+def test_camera_rig_frames_the_whole_performance(rng):
+    joints = rng.uniform(-1, 1, (40, 15, 3)) + np.array([0.0, 1.0, 0.0])
+    cams = camera_rig(rng, joints)
+    assert len(cams) == 4
+    for c in cams:
+        uv = c.project(joints)
+        assert (uv[..., 0] > 0).all() and (uv[..., 0] < c.width).all()
+        assert (uv[..., 1] > 0).all() and (uv[..., 1] < c.height).all()
+        assert (c.world_to_camera(joints)[..., 2] > 0).all()
+
+
+def test_the_split_holds_out_whole_clips_and_body_shapes():
+    config = DataConfig()
+    train_specs, test_specs = dataset.take_specs("train", config), dataset.take_specs("test", config)
+    train_clips = {s.clip for s, _ in train_specs}
+    test_clips = {s.clip for s, _ in test_specs}
+    assert {"backflip", "cartwheel", "roll", "spinkick"} <= test_clips
+    assert not train_clips & test_clips
+    train_bodies = {tuple(sorted(b.items())) for _, b in train_specs}
+    test_bodies = {tuple(sorted(b.items())) for _, b in test_specs}
+    assert not train_bodies & test_bodies and len(test_bodies) == 3
+    # reproducible from the seed
+    assert [s.seed for s, _ in dataset.take_specs("train", config)] == [s.seed for s, _ in train_specs]
+    with pytest.raises(ValueError, match="split"):
+        dataset.take_specs("validation", config)
+
+
+def _takeset(takes, markers):
+    keys = dataset.TAKE_KEYS
+    lengths = [len(t["quats_init"]) for t in takes]
+    return TakeSet({k: np.concatenate([t[k] for t in takes]) for k in keys},
+                   np.concatenate([[0], np.cumsum(lengths)]), [str(t["clip"]) for t in takes],
+                   np.stack([t["rest_joints"] for t in takes]), markers,
+                   np.array([0, len(markers)]))
+
+
+def test_takeset_round_trip_and_windows(tmp_path, takes):
+    data = _takeset(takes, takes[0]["quats_gt"])
+    back = TakeSet.load(data.save(tmp_path / "set.npz"))
+    assert back.clips == data.clips
+    np.testing.assert_array_equal(back.take(1)["quats_sv"], takes[1]["quats_sv"])
+    w = back.windows(10)
+    assert len(w) == sum(len(t["quats_init"]) - 9 for t in takes)
+    assert (w[:, 1] + 10 <= np.diff(back.offsets)[w[:, 0]]).all()
+    assert len(back.marker_windows(10)) == len(takes[0]["quats_gt"]) - 9
+
+
+def test_config_rejects_unknown_settings(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[train]\nepochz = 3\n")
+    with pytest.raises(ValueError, match="epochz"):
+        load_config(bad)
+    cfg = load_config()  # the shipped config parses
+    assert cfg.train.batch == 32 and cfg.train.lr_generator == 1e-3 and cfg.train.lr_discriminator == 1e-2
+
+
+def test_training_writes_loadable_weights_and_resumes(tmp_path, takes):
+    data = _takeset(takes, np.concatenate([t["quats_gt"] for t in takes]))
+    cfg = Config(train=TrainConfig(epochs=2, iterations_per_epoch=3, batch=4, window=12))
+    cfg.model.global_channels, cfg.model.joint_channels, cfg.model.hidden = 16, 4, 32
+    out = train(cfg, tmp_path / "g.pt", data=data, progress=False, log=lambda m: None)
+    G, meta = load_generator(out)
+    assert len(meta["history"]) == 2 and meta["config"]["train"]["window"] == 12
+    q = refine(takes[0]["quats_init"], takes[0]["conf"], G, window=12, overlap=3)
+    np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
+    # resuming a finished run trains nothing more and reproduces the same weights
+    again = train(cfg, tmp_path / "g.pt", data=data, resume=True, progress=False, log=lambda m: None)
+    G2, _ = load_generator(again)
+    for a, b in zip(G.state_dict().values(), G2.state_dict().values()):
+        assert torch.equal(a, b)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not weights")
+    with pytest.raises(ValueError, match="not a readable"):
+        load_generator(bad)
+    with pytest.raises(FileNotFoundError, match="train"):
+        load_generator(tmp_path / "missing.pt")
+
+
+def test_shipped_weights_are_small_and_improve_a_held_out_take(template):
+    """The shipped model on a fresh held-out take (clip and body never seen in training)."""
+    from challencap_blender.core.body import anny_template
+
+    assert SHIPPED_WEIGHTS.stat().st_size < 20e6
+    body = anny_template(**dataset.TEST_BODIES[0])
+    take = make_take(TakeSpec("cartwheel", seed=99, heading=2.0, phenotype=dataset.TEST_BODIES[0]),
+                     body, load_detector_model())
+    sk = body.skeleton
+    gt = _joints(sk, take["quats_gt"])
+    refined = refine(take["quats_init"], take["conf"])
+    assert mpjpe(_joints(sk, refined), gt) < mpjpe(_joints(sk, take["quats_init"]), gt)
+
+
+def test_camera_roll_turns_only_the_root_about_the_optical_axis(rng, skeleton):
+    from challencap_blender.training.train import _roll
+
+    q = rng.normal(size=(2, 5, 15, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    angles = torch.tensor([0.7, -2.0])
+    rolled = _roll(torch.as_tensor(q.reshape(2, 5, 60), dtype=torch.float64), angles.double()).numpy().reshape(q.shape)
+    np.testing.assert_allclose(rolled[..., 1:, :], q[..., 1:, :])
+    # joints of the rolled motion = the original joints rotated about the camera's z axis
+    sk = skeleton
+    for b, a in enumerate(angles.numpy()):
+        Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        j0 = sk.joints_from_quats(q[b], np.zeros((5, 3)))
+        j1 = sk.joints_from_quats(rolled[b], np.zeros((5, 3)))
+        np.testing.assert_allclose(j1, j0 @ Rz.T, atol=1e-6)
