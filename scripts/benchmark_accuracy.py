@@ -2,7 +2,7 @@
 """HybridNet against its baselines and ablations on the held-out synthetic takes (paper Tab. 3).
 
     .venv/bin/python scripts/benchmark_accuracy.py [--config challencap_blender/training/configs/hybridnet.toml]
-        [--weights challencap_blender/weights/hybridnet.pt] [--ablations out/ablations] [--retrain]
+        [--weights challencap_blender/weights/hybridnet.pt] [--ablations out/ablations] [--retrain] [--jobs 2]
 
 Held out: whole clips (backflip, cartwheel, roll, spinkick) on body shapes never seen in
 training (training/dataset.py). Rows: the initial monocular fit; the same + One-Euro smoothing
@@ -61,20 +61,42 @@ def tune_one_euro(train_takes: list[dict]) -> tuple[float, float]:
     return best
 
 
-def ablation_weights(config_path: Path, folder: Path, retrain: bool, data) -> dict[str, Path]:
-    out = {}
+def _same_run(a: dict, b: dict) -> bool:
+    """Configs equal up to settings that only change speed (CPU threads)."""
+    strip = lambda c: {**c, "train": {k: v for k, v in c["train"].items() if k != "threads"}}  # noqa: E731
+    return strip(a) == strip(b)
+
+
+def _train_ablation(job) -> Path:
+    config, path = job
+    import torch
+
+    torch.set_num_threads(config.train.threads or torch.get_num_threads())
+    return train(config, path, progress=False, log=lambda m: print(f"{path.stem}: {m}", file=sys.stderr))
+
+
+def ablation_weights(config_path: Path, folder: Path, retrain: bool, jobs: int) -> dict[str, Path]:
+    """The ablations' weights, trained (``jobs`` at a time) where missing or stale."""
+    out, todo = {}, []
     for name, overrides in ABLATIONS.items():
         config = load_config(config_path, **overrides)
         slug = name.split(",")[-1].strip().replace(" ", "-").replace("/", "")
         path = folder / f"{slug}.pt"
-        meta_ok = False
-        if path.exists() and not retrain:
-            _, meta = load_generator(path)
-            meta_ok = meta["config"] == config.to_dict()
-        if not meta_ok:
+        if retrain or not path.exists() or not _same_run(load_generator(path)[1]["config"], config.to_dict()):
+            if jobs > 1:
+                config.train.threads = 1
+            todo.append((config, path))
             print(f"training the ablation '{name}' -> {path}", file=sys.stderr)
-            train(config, path, data=data, progress=True, log=lambda m: print(m, file=sys.stderr))
         out[name] = path
+    if jobs > 1 and len(todo) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+            list(pool.map(_train_ablation, todo))
+    else:
+        for job in todo:
+            _train_ablation(job)
     return out
 
 
@@ -99,7 +121,8 @@ def main() -> None:
     parser.add_argument("--weights", type=Path, default=SHIPPED_WEIGHTS)
     parser.add_argument("--ablations", type=Path, default=ROOT / "out" / "ablations")
     parser.add_argument("--retrain", action="store_true", help="retrain the ablations even if cached")
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--workers", type=int, default=2, help="processes building takes if not cached")
+    parser.add_argument("--jobs", type=int, default=1, help="ablations trained at once (1 CPU thread each)")
     args = parser.parse_args()
     config = load_config(args.config)
     tick = time.perf_counter()
@@ -114,7 +137,7 @@ def main() -> None:
     rows = {"initial fit (monocular)": [t["quats_init"] for t in takes],
             f"initial fit + One-Euro (min cutoff {cutoff} Hz, beta {beta})":
                 [one_euro_quats(t["quats_init"], FPS, cutoff, beta) for t in takes]}
-    models = ablation_weights(args.config, args.ablations, args.retrain, train_set)
+    models = ablation_weights(args.config, args.ablations, args.retrain, args.jobs)
     models["HybridNet, L_sv + L_adv (shipped)"] = args.weights
     timing = {}
     for name, path in models.items():

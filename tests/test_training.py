@@ -134,18 +134,24 @@ def test_training_writes_loadable_weights_and_resumes(tmp_path, takes):
         load_generator(tmp_path / "missing.pt")
 
 
-def test_shipped_weights_are_small_and_improve_a_held_out_take(template):
-    """The shipped model on a fresh held-out take (clip and body never seen in training)."""
+def test_shipped_weights_are_small_and_improve_held_out_takes():
+    """The shipped model on fresh takes of the four held-out clips by a held-out body (neither
+    seen in training; seeds unlike the benchmark's)."""
     from challencap_blender.core.body import anny_template
 
     assert SHIPPED_WEIGHTS.stat().st_size < 20e6
     body = anny_template(**dataset.TEST_BODIES[0])
-    take = make_take(TakeSpec("cartwheel", seed=99, heading=2.0, phenotype=dataset.TEST_BODIES[0]),
-                     body, load_detector_model())
-    sk = body.skeleton
-    gt = _joints(sk, take["quats_gt"])
-    refined = refine(take["quats_init"], take["conf"])
-    assert mpjpe(_joints(sk, refined), gt) < mpjpe(_joints(sk, take["quats_init"]), gt)
+    sk, model = body.skeleton, load_detector_model()
+    init, refined, truth = [], [], []
+    for k, clip in enumerate(dataset.HELD_OUT_CLIPS):
+        take = make_take(TakeSpec(clip, seed=900 + k, heading=1.3 * k, phenotype=dataset.TEST_BODIES[0]), body, model)
+        truth.append(_joints(sk, take["quats_gt"]))
+        init.append(_joints(sk, take["quats_init"]))
+        q = refine(take["quats_init"], take["conf"])
+        np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
+        refined.append(_joints(sk, q))
+    truth, init, refined = (np.concatenate(x) for x in (truth, init, refined))
+    assert mpjpe(refined, truth) < 0.95 * mpjpe(init, truth)
 
 
 def test_camera_roll_turns_only_the_root_about_the_optical_axis(rng, skeleton):
@@ -163,3 +169,22 @@ def test_camera_roll_turns_only_the_root_about_the_optical_axis(rng, skeleton):
         j0 = sk.joints_from_quats(q[b], np.zeros((5, 3)))
         j1 = sk.joints_from_quats(rolled[b], np.zeros((5, 3)))
         np.testing.assert_allclose(j1, j0 @ Rz.T, atol=1e-6)
+
+
+def test_augmentations_keep_the_body_rigid(rng, skeleton):
+    from challencap_blender.references.augment import tumble
+    from challencap_blender.references.takes import random_performance
+
+    joints = skeleton.joints_from_quats(np.tile([1.0, 0, 0, 0], (40, 15, 1)), np.zeros((40, 3)))
+    tumbled = tumble(joints, 0.15, rng)
+    np.testing.assert_allclose(tumbled[:, 0], joints[:, 0])  # about the pelvis
+    # every frame is a rotation of the rest pose: bone lengths unchanged, steps at most the rate
+    np.testing.assert_allclose(np.linalg.norm(tumbled - tumbled[:, :1], axis=-1),
+                               np.linalg.norm(joints - joints[:, :1], axis=-1), atol=1e-12)
+    quats, root_t = random_performance(skeleton, rng, tumble=0.15)
+    T = len(quats)
+    assert 60 <= T < 120 and root_t.shape == (T, 3)
+    theta, _ = skeleton.quats_to_angles(quats)
+    assert (theta >= skeleton.lower - 1e-6).all() and (theta <= skeleton.upper + 1e-6).all()
+    step = 2 * np.arccos(np.clip(np.abs((quats[1:, 0] * quats[:-1, 0]).sum(-1)), 0, 1))
+    assert step.max() < 0.15 * 5  # a smooth path: rates are N(0, 0.15^2) per axis

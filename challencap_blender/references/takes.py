@@ -154,6 +154,41 @@ def source_joints(clip_name: str, speed: float, wobble: float, mirror: bool, hea
     return augment.turn(joints, heading)
 
 
+RANDOM_CLIP = "random"
+
+
+def random_performance(skeleton, rng: np.random.Generator, tumble: float = 0.0, frames: tuple[int, int] = (60, 120),
+                       fraction: float = 0.6) -> tuple[np.ndarray, np.ndarray]:
+    """A motion that is no mocap clip: (T, 15, 4) quaternions and (T, 3) root positions, Y up -
+    cubic splines through random poses within ``fraction`` of every joint limit (a key every
+    8-20 frames), the root wandering over the floor and, when ``tumble`` > 0, turning through
+    any orientation from a random start (angular velocity interpolated between keys drawn per
+    axis from N(0, tumble^2) rad/frame). Widens the poses HybridNet sees beyond the clips'."""
+    from scipy.spatial.transform import Rotation
+
+    from ..core.synthetic import random_poses, smooth_motion
+
+    T = int(rng.integers(*frames))
+    step = int(rng.integers(8, 21))
+    keys = random_poses(rng, T // step + 2, fraction, skeleton=skeleton)
+    theta = np.clip(smooth_motion(keys, step)[:T], skeleton.lower, skeleton.upper)
+    # the root's orientation path: upright and turning about the vertical, or tumbling
+    yaw = Rotation.from_rotvec([0.0, rng.uniform(0, 2 * np.pi), 0.0])
+    rates = rng.normal(size=(T // 20 + 2, 3)) * (tumble if tumble > 0 else 0.0)
+    if tumble <= 0:
+        rates[:, 1] = rng.normal(size=len(rates)) * 0.05  # heading changes only
+    x = np.linspace(0, T - 1, len(rates))
+    omega = np.stack([np.interp(np.arange(T), x, rates[:, d]) for d in range(3)], 1)
+    R = [Rotation.random(random_state=rng) if tumble > 0 else yaw]
+    for t in range(1, T):
+        R.append(Rotation.from_rotvec(omega[t]) * R[-1])
+    root_rotvec = Rotation.concatenate(R).as_rotvec()
+    velocity = rng.normal(scale=0.01, size=(T // 20 + 2, 3)) * np.array([1.0, 0.0, 1.0])  # m/frame
+    drift = np.cumsum(np.stack([np.interp(np.arange(T), x, velocity[:, d]) for d in range(3)], 1), axis=0)
+    root_t = drift + np.array([0.0, 1.0, 0.0])
+    return skeleton.angles_to_quats(theta, root_rotvec), root_t
+
+
 def _to_main(quats: np.ndarray, root_t: np.ndarray, main: Camera) -> tuple[np.ndarray, np.ndarray]:
     q = np.array(quats, copy=True)
     q[:, 0] = quat_multiply(rotmat_to_quat(main.R)[None], q[:, 0])
@@ -186,13 +221,17 @@ def make_take(spec: TakeSpec, template: Template, model: DetectorErrorModel, rig
     """One synthetic take (see module docstring) as a dict of arrays."""
     rng = np.random.default_rng(spec.seed)
     skeleton = template.skeleton
-    src = source_joints(spec.clip, spec.speed, spec.wobble, spec.mirror, spec.heading, rng, spec.tumble)
-    performance = retarget(src, skeleton, FPS, name=spec.clip)
-    quats_world = perturb(performance.quats, skeleton, rng, spec.perturb_sigma)
-    joints_world = skeleton.joints_from_quats(quats_world, performance.root_t)
+    if spec.clip == RANDOM_CLIP:
+        quats_world, root_t_world = random_performance(skeleton, rng, spec.tumble)
+    else:
+        src = source_joints(spec.clip, spec.speed, spec.wobble, spec.mirror, spec.heading, rng, spec.tumble)
+        performance = retarget(src, skeleton, FPS, name=spec.clip)
+        quats_world = perturb(performance.quats, skeleton, rng, spec.perturb_sigma)
+        root_t_world = performance.root_t
+    joints_world = skeleton.joints_from_quats(quats_world, root_t_world)
     cams = camera_rig(rng, joints_world, rig)
     main = cams[0]
-    quats_gt, root_t_gt = _to_main(quats_world, performance.root_t, main)
+    quats_gt, root_t_gt = _to_main(quats_world, root_t_world, main)
     local_cams = relative_to(cams, main)
     kp, conf, vis = _detections(template, quats_gt, root_t_gt, local_cams, model, rng)
     init = fit_monocular(skeleton, local_cams[0].K, kp[:, 0], conf[:, 0])

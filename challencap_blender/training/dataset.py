@@ -47,6 +47,7 @@ class DataConfig:
     perturb_sigma: float = 0.08
     tumble_share: float = 0.5  # training takes whose body also tumbles (augment.tumble)
     tumble_rate: float = 0.15  # their max angular speed, rad/frame
+    random_takes: int = 120  # extra training takes of random spline motions (takes.random_performance)
 
     def key(self) -> str:
         """A short hash naming the sets this config builds (plus the detector model's)."""
@@ -69,13 +70,14 @@ def train_bodies(config: DataConfig) -> list[dict[str, float]]:
 
 def take_specs(split: str, config: DataConfig):
     """[(TakeSpec, phenotype)] for 'train' or 'test'."""
-    from ..references.takes import TakeSpec
+    from ..references.takes import RANDOM_CLIP, TakeSpec
 
     rng = np.random.default_rng(config.seed + (0 if split == "train" else 1))
     if split == "train":
         bodies = train_bodies(config)
         plan = [(clip, bodies[int(rng.integers(len(bodies)))]) for clip in TRAIN_CLIPS
                 for _ in range(config.takes_per_clip)]
+        plan += [(RANDOM_CLIP, bodies[int(rng.integers(len(bodies)))]) for _ in range(config.random_takes)]
     elif split == "test":
         plan = [(clip, body) for clip in HELD_OUT_CLIPS for body in TEST_BODIES
                 for _ in range(config.test_takes_per_clip_body)]
