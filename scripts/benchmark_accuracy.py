@@ -8,7 +8,8 @@ Held out: whole clips (backflip, cartwheel, roll, spinkick) on body shapes never
 training (training/dataset.py). Rows: the initial monocular fit; the same + One-Euro smoothing
 (its two parameters chosen by grid search on training takes, the best a VIBE/ROMP user could
 tune); an encoder-decoder without attention pooling; HybridNet trained with L_sv only, with
-L_adv only, and with both (the shipped weights). The ablations train with the shipped config
+L_adv only, and with both (the shipped weights), all with the symmetry ensemble
+(core/hybridnet.refine), and the shipped weights in a single pass. The ablations train with the shipped config
 (only the ablated setting changed) and are cached under --ablations. The 4-view fit that
 supervises L_sv is listed as the reference it learns from. Metrics on root-aligned joints of
 the true skeleton: MPJPE and PA-MPJPE (mm), PCK@0.5 / PCK@0.3 (% of joints within that share
@@ -146,6 +147,9 @@ def main() -> None:
         start = time.perf_counter()
         rows[name] = [refine(t["quats_init"], t["conf"], G, window=w, overlap=max(1, w // 4)) for t in takes]
         timing[name] = (time.perf_counter() - start) / test.offsets[-1]
+        if path == args.weights:
+            rows["HybridNet (shipped), one pass: no symmetry ensemble"] = [
+                refine(t["quats_init"], t["conf"], G, window=w, overlap=max(1, w // 4), ensemble=False) for t in takes]
     rows["(reference: 4-view fit, the L_sv supervision)"] = [t["quats_sv"] for t in takes]
 
     base = scores(takes, rows["initial fit (monocular)"])["MPJPE"]
@@ -168,6 +172,17 @@ def main() -> None:
         print(f"| {clip} | {sum(len(t['quats_gt']) for t in sub)} | " + " | ".join(f"{v:.1f}" for v in vals) + " |")
     print()
     shipped = "HybridNet, L_sv + L_adv (shipped)"
+    G, meta = load_generator(args.weights)
+    w = int(meta["config"]["train"]["window"])
+    seen = {"initial fit": [t["quats_init"] for t in tuning],
+            "one pass": [refine(t["quats_init"], t["conf"], G, window=w, overlap=w // 4, ensemble=False) for t in tuning],
+            "ensemble": [refine(t["quats_init"], t["conf"], G, window=w, overlap=w // 4) for t in tuning]}
+    seen_mpjpe = {k: scores(tuning, v)["MPJPE"] for k, v in seen.items()}
+    print(f"In distribution, on {len(tuning)} training takes (every 8th): MPJPE initial fit "
+          f"{seen_mpjpe['initial fit']:.1f} mm, shipped HybridNet one pass {seen_mpjpe['one pass']:.1f} "
+          f"({100 * (seen_mpjpe['one pass'] / seen_mpjpe['initial fit'] - 1):+.0f}%), ensemble "
+          f"{seen_mpjpe['ensemble']:.1f} ({100 * (seen_mpjpe['ensemble'] / seen_mpjpe['initial fit'] - 1):+.0f}%)")
+    print()
     print(f"HybridNet inference: {1000 * timing[shipped]:.2f} ms/frame on this CPU")
     print()
     print("Detector error model (mediapipe on the 4 real pose2sim views):")

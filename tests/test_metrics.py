@@ -60,11 +60,11 @@ def test_one_euro_smooths_noise_and_follows_a_step():
     from challencap_blender.core.filters import one_euro, one_euro_quats
 
     rng = np.random.default_rng(0)
-    t = np.arange(300) / 30.0
-    clean = np.sin(t)[:, None]
+    # a still signal: the noise is smoothed away (a 0.5 Hz first-order low-pass keeps ~1/4 of it)
+    clean = np.full((300, 1), 0.7)
     noisy = clean + rng.normal(scale=0.05, size=clean.shape)
     smooth = one_euro(noisy, 30.0, min_cutoff=0.5)
-    assert np.abs(smooth - clean)[30:].mean() < 0.5 * np.abs(noisy - clean)[30:].mean()
+    assert np.abs(smooth - clean)[30:].mean() < 0.4 * np.abs(noisy - clean)[30:].mean()
     # a step: a large beta follows it faster than none
     step = np.r_[np.zeros(30), np.ones(30)][:, None]
     slow, fast = one_euro(step, 30.0, 0.5, 0.0), one_euro(step, 30.0, 0.5, 10.0)

@@ -79,6 +79,12 @@ def test_the_split_holds_out_whole_clips_and_body_shapes():
     assert not train_bodies & test_bodies and len(test_bodies) == 3
     # reproducible from the seed
     assert [s.seed for s, _ in dataset.take_specs("train", config)] == [s.seed for s, _ in train_specs]
+    # adding random-motion takes leaves the clips' takes (and their cached synthesis) unchanged
+    import dataclasses
+
+    fewer = dataset.take_specs("train", dataclasses.replace(config, random_takes=0))
+    assert [s for s, _ in fewer] == [s for s, _ in train_specs[:len(fewer)]]
+    assert {s.clip for s, _ in train_specs[len(fewer):]} == {"random"}
     with pytest.raises(ValueError, match="split"):
         dataset.take_specs("validation", config)
 
@@ -108,8 +114,12 @@ def test_config_rejects_unknown_settings(tmp_path):
     bad.write_text("[train]\nepochz = 3\n")
     with pytest.raises(ValueError, match="epochz"):
         load_config(bad)
-    cfg = load_config()  # the shipped config parses
+    cfg = load_config()  # the shipped config parses, and is the code's defaults
+    assert cfg == Config()
     assert cfg.train.batch == 32 and cfg.train.lr_generator == 1e-3 and cfg.train.lr_discriminator == 1e-2
+    # the shipped weights were trained from it
+    _, meta = load_generator(SHIPPED_WEIGHTS)
+    assert Config.from_dict(meta["config"]) == cfg
 
 
 def test_training_writes_loadable_weights_and_resumes(tmp_path, takes):
@@ -188,3 +198,27 @@ def test_augmentations_keep_the_body_rigid(rng, skeleton):
     assert (theta >= skeleton.lower - 1e-6).all() and (theta <= skeleton.upper + 1e-6).all()
     step = 2 * np.arccos(np.clip(np.abs((quats[1:, 0] * quats[:-1, 0]).sum(-1)), 0, 1))
     assert step.max() < 0.15 * 5  # a smooth path: rates are N(0, 0.15^2) per axis
+
+
+def test_the_symmetry_ensemble_is_equivariant(rng, skeleton):
+    from challencap_blender.core.hybridnet import HybridGenerator, mirror_camera, roll_camera
+    from challencap_blender.core.skeleton import LEFT_RIGHT_SWAP
+
+    # mirroring a motion map mirrors the body (the anny skeleton is left-right symmetric)
+    q = rng.normal(size=(20, 15, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    j = _joints(skeleton, q)
+    jm = _joints(skeleton, mirror_camera(q))
+    np.testing.assert_allclose(jm[:, LEFT_RIGHT_SWAP] * np.array([-1.0, 1.0, 1.0]), j, atol=1e-9)
+    # the ensemble commutes with every symmetry it averages over
+    torch.manual_seed(0)
+    G = HybridGenerator(16, 4, 32).eval()
+    conf = rng.uniform(0.3, 1.0, (20, 15))
+    same = lambda a, b: np.testing.assert_allclose(np.abs((a * b).sum(-1)), 1.0, atol=1e-5)  # noqa: E731
+    out = refine(q, conf, G, window=12, overlap=3)
+    same(refine(mirror_camera(q), conf[:, LEFT_RIGHT_SWAP], G, window=12, overlap=3), mirror_camera(out))
+    same(refine(roll_camera(q, np.pi / 2), conf, G, window=12, overlap=3), roll_camera(out, np.pi / 2))
+    same(refine(q[::-1], conf[::-1], G, window=12, overlap=3), out[::-1])
+    # a single pass is not (so the ensemble is doing the averaging)
+    single = refine(q, conf, G, window=12, overlap=3, ensemble=False)
+    assert np.abs(np.abs((single * out).sum(-1)) - 1).max() > 1e-3

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .skeleton import BODY_PARTS, NUM_JOINTS, hemisphere_continuous
+from .skeleton import BODY_PARTS, LEFT_RIGHT_SWAP, NUM_JOINTS, hemisphere_continuous, quat_multiply
 
 QUAT_DIM = 4 * NUM_JOINTS
 WEIGHTS_FORMAT = "challencap-hybridnet/1"
@@ -177,14 +177,61 @@ def load_generator(path: str | Path = SHIPPED_WEIGHTS) -> tuple[HybridGenerator,
     return model.eval(), {k: v for k, v in state.items() if k != "generator"}
 
 
+#: the camera rolls of the symmetry ensemble (a group: multiples of 90 degrees)
+ENSEMBLE_ROLLS = (0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi)
+_MIRROR_SIGNS = np.array([1.0, 1.0, -1.0, -1.0])
+
+
+def roll_camera(quats: np.ndarray, angles) -> np.ndarray:
+    """The motion map (..., 15, 4) wxyz seen by a camera rolled by ``angles`` radians about its
+    optical axis (a scalar, or an array broadcasting against the map's leading axes): the
+    camera-frame root rotation turns, q_root <- q_z(angle) * q_root; the local joint rotations
+    are unchanged. The joints turn about the camera's z axis."""
+    q = np.array(quats, dtype=np.float64, copy=True)
+    half = 0.5 * np.asarray(angles, dtype=np.float64)
+    qz = np.stack([np.cos(half), 0 * half, 0 * half, np.sin(half)], axis=-1)
+    q[..., 0, :] = quat_multiply(qz, q[..., 0, :])
+    return q
+
+
+def mirror_camera(quats: np.ndarray) -> np.ndarray:
+    """The motion map (T, 15, 4) wxyz mirrored left-right in the image (camera x -> -x): left and
+    right joints exchange their rotations, each reflected, (w, x, y, z) -> (w, x, -y, -z). For a
+    left-right symmetric skeleton the joints are the mirror image (tests/test_training.py)."""
+    return np.asarray(quats, dtype=np.float64)[:, LEFT_RIGHT_SWAP] * _MIRROR_SIGNS
+
+
 def refine(quats_init: np.ndarray, conf: np.ndarray, model: HybridGenerator | None = None,
-           window: int = 32, overlap: int = 8) -> np.ndarray:
+           window: int = 32, overlap: int = 8, ensemble: bool = True) -> np.ndarray:
     """HybridNet's correction of an initial motion map: quats (T, 15, 4) wxyz and confidences
     (T, 15) -> refined (T, 15, 4) unit quaternions, hemisphere-continuous in time. ``model``
-    defaults to the shipped weights (with their training window)."""
+    defaults to the shipped weights (with their training window).
+
+    ``ensemble`` runs G on the 16 versions of the input that the monocular problem cannot tell
+    apart - 4 camera rolls about the optical axis x mirrored or not x played forwards or
+    backwards - maps each output back and averages them: deterministic, equivariant to those
+    symmetries, and ~16 % less error on held-out clips than one pass (README benchmark)."""
     if model is None:
         model, meta = load_generator()
         window = int(meta["config"]["train"]["window"])
         overlap = max(1, window // 4)
-    q = infer(model, canonical_hemisphere(quats_init), conf, window=window, overlap=overlap)
+    base = canonical_hemisphere(quats_init)
+    conf = np.asarray(conf, dtype=np.float64)
+    variants = [(m, r, a) for r in (False, True) for m in (False, True) for a in ENSEMBLE_ROLLS] if ensemble \
+        else [(False, False, 0.0)]
+    total = np.zeros_like(base)
+    reference = None
+    for mirrored, reverse, angle in variants:
+        q, c = (mirror_camera(base), conf[:, LEFT_RIGHT_SWAP]) if mirrored else (base, conf)
+        if reverse:
+            q, c = q[::-1], c[::-1]
+        out = infer(model, canonical_hemisphere(roll_camera(q, angle)), c, window=window, overlap=overlap)
+        out = roll_camera(out, -angle)
+        if reverse:
+            out = out[::-1]
+        if mirrored:
+            out = mirror_camera(out)
+        reference = out if reference is None else reference
+        total += align_hemisphere(out, reference)
+    q = total / np.linalg.norm(total, axis=-1, keepdims=True)  # unit to float64 precision
     return hemisphere_continuous(q)

@@ -69,7 +69,16 @@ def train_bodies(config: DataConfig) -> list[dict[str, float]]:
 
 
 def take_specs(split: str, config: DataConfig):
-    """[(TakeSpec, phenotype)] for 'train' or 'test'."""
+    """[(TakeSpec, phenotype)] for 'train' or 'test': the clips' takes, then (training) the
+    random-motion takes. The clips' takes do not depend on how many random ones follow, so
+    changing ``random_takes`` keeps them (and their cached synthesis) as they were."""
+    specs = _specs(split, config, random_takes=0)
+    if split == "train" and config.random_takes:
+        specs += _specs(split, config, config.random_takes)[-config.random_takes:]
+    return specs
+
+
+def _specs(split: str, config: DataConfig, random_takes: int):
     from ..references.takes import RANDOM_CLIP, TakeSpec
 
     rng = np.random.default_rng(config.seed + (0 if split == "train" else 1))
@@ -77,7 +86,7 @@ def take_specs(split: str, config: DataConfig):
         bodies = train_bodies(config)
         plan = [(clip, bodies[int(rng.integers(len(bodies)))]) for clip in TRAIN_CLIPS
                 for _ in range(config.takes_per_clip)]
-        plan += [(RANDOM_CLIP, bodies[int(rng.integers(len(bodies)))]) for _ in range(config.random_takes)]
+        plan += [(RANDOM_CLIP, bodies[int(rng.integers(len(bodies)))]) for _ in range(random_takes)]
     elif split == "test":
         plan = [(clip, body) for clip in HELD_OUT_CLIPS for body in TEST_BODIES
                 for _ in range(config.test_takes_per_clip_body)]

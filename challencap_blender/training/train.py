@@ -16,7 +16,8 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ..core.hybridnet import WEIGHTS_FORMAT, HybridGenerator, MotionDiscriminator, normalize_quats
+from ..core.hybridnet import WEIGHTS_FORMAT, HybridGenerator, MotionDiscriminator, normalize_quats, roll_camera
+from ..core.skeleton import NUM_JOINTS
 from .dataset import DataConfig, TakeSet, load_or_build
 from .losses import discriminator_loss, generator_loss, sparse_view_loss
 
@@ -25,9 +26,9 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "hybridnet.toml"
 
 @dataclass
 class ModelConfig:
-    global_channels: int = 128
-    joint_channels: int = 32
-    hidden: int = 256
+    global_channels: int = 96
+    joint_channels: int = 24
+    hidden: int = 192
     attention_pooling: bool = True
     dropout: float = 0.1
     discriminator_hidden: int = 128
@@ -123,20 +124,15 @@ class _Batches:
 
 def _roll(motion_map: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
     """Roll the camera of each window (B, W, 60) by ``angles`` (B,) radians about its optical
-    axis: only the root's (camera-frame) rotation changes, q_root <- q_z(angle) * q_root. A
-    monocular fit's errors (depth along the optical axis) roll with the camera, so this is an
-    exact symmetry of the problem; it shows the network bodies at every in-image angle, as a
-    cartwheel seen from the front."""
+    axis (core.hybridnet.roll_camera). A monocular fit's errors (depth along the optical axis)
+    roll with the camera, so this is an exact symmetry of the problem; it shows the network
+    bodies at every in-image angle, as a cartwheel seen from the front."""
     if not torch.any(angles != 0):
         return motion_map
-    out = motion_map.clone()
-    w, z = torch.cos(angles / 2)[:, None], torch.sin(angles / 2)[:, None]
-    qw, qx, qy, qz = (motion_map[..., k] for k in range(4))
-    out[..., 0] = w * qw - z * qz
-    out[..., 1] = w * qx - z * qy
-    out[..., 2] = w * qy + z * qx
-    out[..., 3] = w * qz + z * qw
-    return out
+    B, W, _ = motion_map.shape
+    q = roll_camera(motion_map.detach().cpu().numpy().reshape(B, W, NUM_JOINTS, 4),
+                    angles.detach().cpu().numpy()[:, None])
+    return torch.as_tensor(q.reshape(B, W, -1), dtype=motion_map.dtype)
 
 
 def train(config: Config, out: str | Path, device: str = "cpu", resume: bool = False,
@@ -146,6 +142,7 @@ def train(config: Config, out: str | Path, device: str = "cpu", resume: bool = F
     from tqdm import tqdm
 
     out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     tc = config.train
     if device == "cuda" and not torch.cuda.is_available():
         raise RuntimeError("--device cuda: no CUDA device is available to torch")
@@ -187,7 +184,7 @@ def train(config: Config, out: str | Path, device: str = "cpu", resume: bool = F
         G.train()
         D.train()
         sums = np.zeros(3)
-        for _ in range(tc.iterations_per_epoch):
+        for it in range(tc.iterations_per_epoch):
             q_init, conf, q_sv, q_mb = (x.to(device) if x is not None else None for x in batches.sample(tc.batch, tc.roll_share))
             q_hat = G(q_init, conf)
             loss_d = torch.zeros(())
@@ -205,7 +202,7 @@ def train(config: Config, out: str | Path, device: str = "cpu", resume: bool = F
             with torch.no_grad():
                 sums += [sparse_view_loss(q_hat, q_sv).item(), loss_g.item(), loss_d.item()]
             bar.update()
-            bar.set_postfix(epoch=epoch + 1, L_sv=f"{sums[0] / max(bar.n % tc.iterations_per_epoch or tc.iterations_per_epoch, 1):.3f}")
+            bar.set_postfix(epoch=epoch + 1, L_sv=f"{sums[0] / (it + 1):.3f}")  # this epoch's running mean
         mean = sums / tc.iterations_per_epoch
         history.append({"epoch": epoch + 1, "L_sv": float(mean[0]), "L_G": float(mean[1]), "L_D": float(mean[2]),
                         "seconds": time.perf_counter() - tick})
