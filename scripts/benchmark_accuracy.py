@@ -142,14 +142,13 @@ def main() -> None:
     models["HybridNet, L_sv + L_adv (shipped)"] = args.weights
     timing = {}
     for name, path in models.items():
-        G, meta = load_generator(path)
-        w = int(meta["config"]["train"]["window"])
+        G, _ = load_generator(path)
         start = time.perf_counter()
-        rows[name] = [refine(t["quats_init"], t["conf"], G, window=w, overlap=max(1, w // 4)) for t in takes]
+        rows[name] = [refine(t["quats_init"], t["conf"], G) for t in takes]
         timing[name] = (time.perf_counter() - start) / test.offsets[-1]
         if path == args.weights:
             rows["HybridNet (shipped), one pass: no symmetry ensemble"] = [
-                refine(t["quats_init"], t["conf"], G, window=w, overlap=max(1, w // 4), ensemble=False) for t in takes]
+                refine(t["quats_init"], t["conf"], G, ensemble=False) for t in takes]
     rows["(reference: 4-view fit, the L_sv supervision)"] = [t["quats_sv"] for t in takes]
 
     base = scores(takes, rows["initial fit (monocular)"])["MPJPE"]
@@ -172,11 +171,10 @@ def main() -> None:
         print(f"| {clip} | {sum(len(t['quats_gt']) for t in sub)} | " + " | ".join(f"{v:.1f}" for v in vals) + " |")
     print()
     shipped = "HybridNet, L_sv + L_adv (shipped)"
-    G, meta = load_generator(args.weights)
-    w = int(meta["config"]["train"]["window"])
+    G, _ = load_generator(args.weights)
     seen = {"initial fit": [t["quats_init"] for t in tuning],
-            "one pass": [refine(t["quats_init"], t["conf"], G, window=w, overlap=w // 4, ensemble=False) for t in tuning],
-            "ensemble": [refine(t["quats_init"], t["conf"], G, window=w, overlap=w // 4) for t in tuning]}
+            "one pass": [refine(t["quats_init"], t["conf"], G, ensemble=False) for t in tuning],
+            "ensemble": [refine(t["quats_init"], t["conf"], G) for t in tuning]}
     seen_mpjpe = {k: scores(tuning, v)["MPJPE"] for k, v in seen.items()}
     print(f"In distribution, on {len(tuning)} training takes (every 8th): MPJPE initial fit "
           f"{seen_mpjpe['initial fit']:.1f} mm, shipped HybridNet one pass {seen_mpjpe['one pass']:.1f} "

@@ -174,6 +174,7 @@ def load_generator(path: str | Path = SHIPPED_WEIGHTS) -> tuple[HybridGenerator,
     model = HybridGenerator(settings["global_channels"], settings["joint_channels"], settings["hidden"],
                             settings["attention_pooling"], settings["dropout"])
     model.load_state_dict(state["generator"])
+    model.training_window = int(state["config"]["train"]["window"])  # refine's default window
     return model.eval(), {k: v for k, v in state.items() if k != "generator"}
 
 
@@ -202,19 +203,20 @@ def mirror_camera(quats: np.ndarray) -> np.ndarray:
 
 
 def refine(quats_init: np.ndarray, conf: np.ndarray, model: HybridGenerator | None = None,
-           window: int = 32, overlap: int = 8, ensemble: bool = True) -> np.ndarray:
+           window: int | None = None, overlap: int | None = None, ensemble: bool = True) -> np.ndarray:
     """HybridNet's correction of an initial motion map: quats (T, 15, 4) wxyz and confidences
     (T, 15) -> refined (T, 15, 4) unit quaternions, hemisphere-continuous in time. ``model``
-    defaults to the shipped weights (with their training window).
+    defaults to the shipped weights; ``window`` to the model's training window (32 frames for
+    a model not loaded from a file), ``overlap`` to a quarter of it.
 
     ``ensemble`` runs G on the 16 versions of the input that the monocular problem cannot tell
     apart - 4 camera rolls about the optical axis x mirrored or not x played forwards or
     backwards - maps each output back and averages them: deterministic, equivariant to those
     symmetries, and ~16 % less error on held-out clips than one pass (README benchmark)."""
     if model is None:
-        model, meta = load_generator()
-        window = int(meta["config"]["train"]["window"])
-        overlap = max(1, window // 4)
+        model, _ = load_generator()
+    window = window or getattr(model, "training_window", 32)
+    overlap = max(1, window // 4) if overlap is None else overlap
     base = canonical_hemisphere(quats_init)
     conf = np.asarray(conf, dtype=np.float64)
     variants = [(m, r, a) for r in (False, True) for m in (False, True) for a in ENSEMBLE_ROLLS] if ensemble \

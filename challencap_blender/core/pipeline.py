@@ -130,9 +130,8 @@ def refine_with_hybridnet(quats_init: np.ndarray, conf: np.ndarray, weights: str
     keypoint confidences (T, 15); ``weights`` a .pt file, None for the shipped model."""
     from .hybridnet import SHIPPED_WEIGHTS, load_generator, refine
 
-    model, meta = load_generator(weights or SHIPPED_WEIGHTS)
-    window = int(meta["config"]["train"]["window"])
-    return refine(quats_init, conf, model, window=window, overlap=max(1, window // 4))
+    model, _ = load_generator(weights or SHIPPED_WEIGHTS)
+    return refine(quats_init, conf, model)
 
 
 def capture(video: str | Path, options: CaptureOptions | None = None, progress: ProgressFn | None = None,
