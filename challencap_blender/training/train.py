@@ -93,13 +93,11 @@ class _Batches:
 
     def __init__(self, data: TakeSet, window: int, rng: np.random.Generator):
         self.rng = rng
-        self.window = window
-        self.rows = data.windows(window)
-        self.mwin = data.marker_windows(window)
-        if not len(self.rows):
+        rows = data.windows(window)
+        if not len(rows):
             raise ValueError(f"no training take is {window} frames long")
-        start = data.offsets[self.rows[:, 0]] + self.rows[:, 1]
-        self.start = start
+        self.start = data.offsets[rows[:, 0]] + rows[:, 1]  # global first frame of every window
+        self.mwin = data.marker_windows(window)
         f32 = lambda a: torch.as_tensor(a.reshape(len(a), -1), dtype=torch.float32)  # noqa: E731
         self.q_init, self.conf = f32(data.arrays["quats_init"]), f32(data.arrays["conf"])
         self.q_sv = f32(data.arrays["quats_sv"])
