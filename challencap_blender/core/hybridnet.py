@@ -159,8 +159,9 @@ def align_hemisphere(quats: np.ndarray, reference: np.ndarray) -> np.ndarray:
 
 
 def load_generator(path: str | Path = SHIPPED_WEIGHTS) -> tuple[HybridGenerator, dict]:
-    """A trained generator (eval mode, CPU) and the metadata saved with it (``config``: the
-    training configuration; ``window``: its training window length in frames)."""
+    """A trained generator (eval mode, CPU; ``training_window``: the window length in frames it
+    was trained on, refine's default) and the metadata saved with it (``config``: the training
+    configuration, ``history``: the per-epoch losses, ``data_key``: the training set's hash)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no HybridNet weights (train them: python -m challencap_blender train)")
@@ -212,7 +213,7 @@ def refine(quats_init: np.ndarray, conf: np.ndarray, model: HybridGenerator | No
     ``ensemble`` runs G on the 16 versions of the input that the monocular problem cannot tell
     apart - 4 camera rolls about the optical axis x mirrored or not x played forwards or
     backwards - maps each output back and averages them: deterministic, equivariant to those
-    symmetries, and ~16 % less error on held-out clips than one pass (README benchmark)."""
+    symmetries; on the held-out clips 90 mm MPJPE where one pass gives 108 (README benchmark)."""
     if model is None:
         model, _ = load_generator()
     window = window or getattr(model, "training_window", 32)

@@ -60,12 +60,27 @@ def tumble(joints: np.ndarray, rate: float, rng: np.random.Generator, root: int 
     axes = np.cumsum(axes, axis=0)  # a random walk: the axis drifts instead of jumping
     axes /= np.maximum(np.linalg.norm(axes, axis=1, keepdims=True), 1e-9)
     speed = rng.uniform(0.0, rate)
-    x = np.linspace(0, T - 1, n_keys)
-    omega = np.stack([np.interp(np.arange(T), x, axes[:, d]) for d in range(3)], 1)
+    omega = key_track(axes, T)
     omega *= speed / np.maximum(np.linalg.norm(omega, axis=1, keepdims=True), 1e-9)
-    R = [Rotation.random(random_state=rng)]
-    for t in range(1, T):
-        R.append(Rotation.from_rotvec(omega[t]) * R[-1])
-    mats = Rotation.concatenate(R).as_matrix()
+    mats = rotation_path(Rotation.random(random_state=rng), omega).as_matrix()
     pelvis = src[:, root:root + 1]
     return pelvis + np.einsum("tab,tjb->tja", mats, src - pelvis)
+
+
+def key_track(keys: np.ndarray, frames: int) -> np.ndarray:
+    """(frames, D): linear interpolation between the K keys (K, D), spread evenly from the first
+    frame to the last - a smooth random track from a few random keys."""
+    keys = np.asarray(keys, dtype=np.float64)
+    x = np.linspace(0, frames - 1, len(keys))
+    return np.stack([np.interp(np.arange(frames), x, keys[:, d]) for d in range(keys.shape[1])], 1)
+
+
+def rotation_path(start, omega: np.ndarray):
+    """The scipy Rotation (T,) that starts at ``start`` and turns by the rotation vector
+    ``omega[t]`` (T, 3), world frame, between frames t-1 and t (omega[0] is unused)."""
+    from scipy.spatial.transform import Rotation
+
+    path = [start]
+    for t in range(1, len(omega)):
+        path.append(Rotation.from_rotvec(omega[t]) * path[-1])
+    return Rotation.concatenate(path)

@@ -116,9 +116,7 @@ def perturb(quats: np.ndarray, skeleton, rng: np.random.Generator, sigma: float 
     theta, rootvec = skeleton.quats_to_angles(quats)
     T = len(theta)
     n_keys = max(2, int(np.ceil(T / period_frames)) + 2)
-    keys = rng.normal(scale=sigma, size=(n_keys, theta.shape[1]))
-    x = np.linspace(0, T - 1, n_keys)
-    noise = np.stack([np.interp(np.arange(T), x, keys[:, d]) for d in range(theta.shape[1])], 1)
+    noise = augment.key_track(rng.normal(scale=sigma, size=(n_keys, theta.shape[1])), T)
     theta = np.clip(theta + noise, skeleton.lower, skeleton.upper)
     return skeleton.angles_to_quats(theta, rootvec)
 
@@ -177,14 +175,10 @@ def random_performance(skeleton, rng: np.random.Generator, tumble: float = 0.0, 
     rates = rng.normal(size=(T // 20 + 2, 3)) * (tumble if tumble > 0 else 0.0)
     if tumble <= 0:
         rates[:, 1] = rng.normal(size=len(rates)) * 0.05  # heading changes only
-    x = np.linspace(0, T - 1, len(rates))
-    omega = np.stack([np.interp(np.arange(T), x, rates[:, d]) for d in range(3)], 1)
-    R = [Rotation.random(random_state=rng) if tumble > 0 else yaw]
-    for t in range(1, T):
-        R.append(Rotation.from_rotvec(omega[t]) * R[-1])
-    root_rotvec = Rotation.concatenate(R).as_rotvec()
+    start = Rotation.random(random_state=rng) if tumble > 0 else yaw
+    root_rotvec = augment.rotation_path(start, augment.key_track(rates, T)).as_rotvec()
     velocity = rng.normal(scale=0.01, size=(T // 20 + 2, 3)) * np.array([1.0, 0.0, 1.0])  # m/frame
-    drift = np.cumsum(np.stack([np.interp(np.arange(T), x, velocity[:, d]) for d in range(3)], 1), axis=0)
+    drift = np.cumsum(augment.key_track(velocity, T), axis=0)
     root_t = drift + np.array([0.0, 1.0, 0.0])
     return skeleton.angles_to_quats(theta, root_rotvec), root_t
 
