@@ -1,0 +1,550 @@
+"""Robust motion optimization (the paper's Sec. 4.2): refine HybridNet's motion against the video.
+
+    E_total = E_3D + λ_2D·E_2D + λ_T·E_T + λ_S·E_S          (defaults λ_2D 1.0, λ_T 20.0, λ_S 0.3)
+
+over the skeletal poses S_t = (θ_t, R_t, t_t) of all T frames at once (camera frame, OpenCV axes):
+
+* E_3D = Σ_t ‖S_t − M(Q̂_t, t_t)‖²: stay with the network's motion (joint angles and the root
+  rotation, chordal distance); residuals in units of ``sigma_angle`` radians.
+* E_2D = Σ_t 1/|C_t| Σ_{i∈C_t} ‖Π(J_i(S_t)) − p_t^i‖²: reprojection onto the keypoints with
+  confidence ≥ 0.8 (C_t); residuals in units of ``sigma_2d`` × the person's median 2D height.
+* E_T = Σ_t ‖S_t − S_{t+1}‖²: adjacent frames close (angles and root rotation in ``sigma_angle``
+  radians, translation in ``sigma_translation`` metres).
+* E_S (MonoPerfCap's silhouette term, both directions, 2D units as E_2D): boundary vertices of the
+  posed template - those whose normal is perpendicular to the view ray - against the detected
+  mask's distance transform, and points sampled along the mask's contour against the contour line
+  through their nearest model boundary vertex (point to line, so sparse vertices slide along). Boundaries and matches are re-selected once per LM round (ICP-style).
+
+Each term is a per-frame energy (the paper divides E_2D by T; here no term does, so the weights
+mean the same for a 10-frame and a 10,000-frame capture). Joint angles stay inside the
+skeleton's limits (projected after every step). Flip-flop as in the paper: the global
+translation of all frames first (pose held), then the whole pose. The solver is
+Levenberg-Marquardt with analytic Jacobians; E_T couples only neighbouring frames, so the normal
+equations are block-tridiagonal and one banded Cholesky (scipy.linalg.solveh_banded) solves all
+frames together: the cost is linear in T.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from scipy.linalg import solveh_banded
+
+from .fit import _DESCENDANT, _NP, _OBS, _fk_with_axes, _pose_jacobian
+from .silhouette import Silhouettes
+from .skeleton import DOF_JOINT, NUM_DOF, NUM_JOINTS, Skeleton, rotmat_to_rotvec, rotvec_to_rotmat
+
+Progress = Callable[[int, int], None]
+TERMS = ("3d", "2d", "temporal", "silhouette")
+
+
+@dataclass
+class RefineOptions:
+    """Weights, units and solver settings of the robust optimization (see the module docstring)."""
+
+    lambda_2d: float = 1.0
+    lambda_t: float = 20.0
+    lambda_s: float = 0.3
+    min_confidence: float = 0.8  # keypoints below this are left to E_3D (the paper's thred)
+    sigma_angle: float = 0.1  # radians: unit of the E_3D and E_T angle residuals
+    sigma_translation: float = 0.05  # metres: unit of E_T's translation residuals
+    sigma_2d: float = 0.01  # share of the person's 2D height: unit of E_2D and E_S
+    translation_iterations: int = 6  # flip-flop stage 1: translation of all frames
+    pose_iterations: int = 12  # stage 2: the whole pose
+    silhouette_rounds: int = 2  # boundary re-selections per stage (LM iterations split among them)
+    boundary_vertices: int = 64  # model boundary vertices per frame
+    contour_points: int = 48  # mask contour samples per frame
+    surface_vertices: int = 800  # template vertices the boundary is chosen from
+    silhouette_cutoff: float = 0.15  # share of 2D height: farther silhouette residuals are ignored
+    terms: tuple[str, ...] = TERMS  # switch terms off for ablations
+
+    def __post_init__(self):
+        unknown = set(self.terms) - set(TERMS)
+        if unknown:
+            raise ValueError(f"unknown refinement terms {sorted(unknown)}; choose from {TERMS}")
+        for name in ("lambda_2d", "lambda_t", "lambda_s", "sigma_angle", "sigma_translation", "sigma_2d"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass
+class RefineResult:
+    """quats (T, 15, 4) wxyz, root_t (T, 3) m, theta (T, 30) rad, root_rotvec (T, 3); energies:
+    each term's value (weighted) before and after, e.g. energies['2d'] = (start, end)."""
+
+    quats: np.ndarray
+    root_t: np.ndarray
+    theta: np.ndarray
+    root_rotvec: np.ndarray
+    energies: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+
+# --- the silhouette model: a vertex subset of the template, LBS on its top-4 bones ---------------
+
+@dataclass
+class SurfaceModel:
+    """The template's surface as E_S sees it: ``rest`` (N, 3) vertices of the body frame,
+    ``normals`` (N, 3) rest normals, ``bones`` (N, 4) and ``weights`` (N, 4) their four largest
+    skin weights (renormalized)."""
+
+    rest: np.ndarray
+    normals: np.ndarray
+    bones: np.ndarray
+    weights: np.ndarray
+    rest_joints: np.ndarray
+
+    @classmethod
+    def from_template(cls, template, count: int = 1500) -> "SurfaceModel":
+        """Every k-th vertex of ``template`` (about ``count`` of them) with area-weighted normals."""
+        v, f = template.vertices, template.faces
+        face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        normals = np.zeros_like(v)
+        for k in range(3):
+            np.add.at(normals, f[:, k], face_n)
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        pick = np.arange(0, len(v), max(1, len(v) // count))
+        w = template.weights[pick]
+        bones = np.argsort(-w, axis=1)[:, :4]
+        top = np.take_along_axis(w, bones, axis=1)
+        return cls(v[pick], normals[pick], bones, top / top.sum(1, keepdims=True), template.joints)
+
+    def pose_all(self, glob: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posed vertices (T, N, 3) and normals (T, N, 3) for global joint rotations
+        (T, 15, 3, 3) and positions (T, 15, 3): LBS as one matrix product over the bones."""
+        T = len(glob)
+        dense = np.zeros((len(self.rest), NUM_JOINTS))
+        np.put_along_axis(dense, self.bones, self.weights, axis=1)
+        trans = pos - np.einsum("tjab,jb->tja", glob, self.rest_joints)
+        affine = np.concatenate([glob, trans[..., None]], axis=-1).reshape(T, NUM_JOINTS, 12)
+        A = np.matmul(dense[None], affine).reshape(T, -1, 3, 4)
+        verts = (A[..., :3] * self.rest[None, :, None]).sum(-1) + A[..., 3]
+        normals = (A[..., :3] * self.normals[None, :, None]).sum(-1)
+        normals /= np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-12)
+        return verts, normals
+
+    def pose_rows(self, glob: np.ndarray, pos: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posed copies per bone (T, n, 4, 3) and blended vertices (T, n, 3) of the vertices
+        ``rows`` (T, n) of each frame."""
+        bones, w = self.bones[rows], self.weights[rows]  # (T, n, 4)
+        tt = np.arange(len(glob))[:, None, None]
+        local = self.rest[rows][:, :, None] - self.rest_joints[bones]
+        copies = (glob[tt, bones] * local[..., None, :]).sum(-1) + pos[tt, bones]
+        return copies, (w[..., None] * copies).sum(2)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (broadcasting), faster than np.cross on big batches."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
+# a vertex skinned to bone j moves with DoF d if j is d's joint or below it
+_MOVES_VERTEX = (_DESCENDANT[:, DOF_JOINT[_OBS]] | (np.arange(NUM_JOINTS)[:, None] == DOF_JOINT[_OBS][None])).astype(float)
+
+
+def _vertex_jacobian(copies, weights, bones, verts, t, pos, axes) -> np.ndarray:
+    """d vertex / d parameters (T, n, 3, 28) for posed copies (T, n, 4, 3), their weights and
+    bones (T, n, 4), blended vertices (T, n, 3), root translation (T, 3), joint positions
+    (T, 15, 3) and DoF axes (T, 30, 3)."""
+    T, n = verts.shape[:2]
+    J = np.empty((T, n, 3, _NP))
+    rel_root = verts - t[:, None]
+    J[..., 0:3] = np.cross(np.eye(3)[None, None], rel_root[:, :, None]).swapaxes(2, 3)
+    J[..., 3:6] = np.eye(3)
+    wm = weights[..., None] * _MOVES_VERTEX[bones]  # (T, n, 4, 22)
+    moved = np.matmul(wm.swapaxes(-1, -2), copies) - wm.sum(2)[..., None] * pos[:, DOF_JOINT[_OBS]][:, None]
+    J[..., 6:] = _cross(axes[:, _OBS][:, None], moved).swapaxes(2, 3)
+    return J
+
+
+def _projection_jacobian(X: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (..., 2) of camera-frame points X (..., 3) and d pixel / d X (..., 2, 3)."""
+    z = np.maximum(X[..., 2], 1e-3)
+    f, c = K[[0, 1], [0, 1]], K[:2, 2]
+    uv = X[..., :2] / z[..., None] * f + c
+    D = np.zeros(X.shape[:-1] + (2, 3))
+    D[..., 0, 0] = f[0] / z
+    D[..., 1, 1] = f[1] / z
+    D[..., :, 2] = -(uv - c) / z[..., None]
+    return uv, D
+
+
+def _bilinear(img: np.ndarray, grid_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear samples of images (T, h, w) at (T, n, 2) pixel positions and their exact
+    gradient (T, n, 2) (clamped at the border)."""
+    T, h, w = img.shape
+    x = np.clip(grid_xy[..., 0], 0, w - 1.000001)
+    y = np.clip(grid_xy[..., 1], 0, h - 1.000001)
+    inside_x = (grid_xy[..., 0] >= 0) & (grid_xy[..., 0] <= w - 1.000001)
+    inside_y = (grid_xy[..., 1] >= 0) & (grid_xy[..., 1] <= h - 1.000001)
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    tt = np.arange(T)[:, None]
+    a, b = img[tt, y0, x0], img[tt, y0, x0 + 1]
+    c, d = img[tt, y0 + 1, x0], img[tt, y0 + 1, x0 + 1]
+    val = a * (1 - fx) * (1 - fy) + b * fx * (1 - fy) + c * (1 - fx) * fy + d * fx * fy
+    gx = ((b - a) * (1 - fy) + (d - c) * fy) * inside_x
+    gy = ((c - a) * (1 - fx) + (d - b) * fx) * inside_y
+    return val, np.stack([gx, gy], -1)
+
+
+@dataclass
+class _Problem:
+    """Everything fixed during one refinement: targets, observations, units."""
+
+    skeleton: Skeleton
+    K: np.ndarray
+    R_hat: np.ndarray  # (T, 3, 3)
+    theta_hat: np.ndarray  # (T, 30), inside the limits
+    kp: np.ndarray  # (T, 15, 2) px
+    w2d: np.ndarray  # (T, 15) per-joint weights of E_2D (0 or 1/|C_t|)
+    unit_px: float
+    opts: RefineOptions
+    surface: SurfaceModel | None = None
+    distance: np.ndarray | None = None  # (T, h, w) float: distance outside the mask, mask px
+    mask_scale: float = 1.0
+    contour: np.ndarray | None = None  # (T, M, 2) px
+    sil_ok: np.ndarray | None = None  # (T,) frames with a silhouette
+    boundary: np.ndarray | None = None  # (T, n) selected surface vertices (re-selected per round)
+    matches: np.ndarray | None = None  # (T, M) boundary slot matched to each contour point
+    match_ok: np.ndarray | None = None  # (T, M)
+    match_normal: np.ndarray | None = None  # (T, M, 2) model contour normal at the match
+
+    def uses(self, term: str) -> bool:
+        weight = {"3d": 1.0, "2d": self.opts.lambda_2d, "temporal": self.opts.lambda_t,
+                  "silhouette": self.opts.lambda_s}[term]
+        if term == "silhouette" and self.surface is None:
+            return False
+        return term in self.opts.terms and weight > 0
+
+
+@dataclass
+class _Pose:
+    R: np.ndarray  # (T, 3, 3)
+    t: np.ndarray  # (T, 3)
+    theta: np.ndarray  # (T, 30)
+
+    def step(self, delta: np.ndarray, skeleton: Skeleton) -> "_Pose":
+        """The pose moved by delta (T, 28) = (root rotation increment, translation, angles), clipped to the limits."""
+        theta = self.theta.copy()
+        theta[:, _OBS] = np.clip(theta[:, _OBS] + delta[:, 6:], skeleton.lower[_OBS], skeleton.upper[_OBS])
+        return _Pose(rotvec_to_rotmat(delta[:, :3]) @ self.R, self.t + delta[:, 3:6], theta)
+
+
+def _skew_columns(R: np.ndarray) -> np.ndarray:
+    """d vec(exp(δ)R) / dδ at δ = 0, (T, 9, 3): column k is vec([e_k]x R) (row-major)."""
+    out = np.empty(R.shape[:-2] + (9, 3))
+    for k, e in enumerate(np.eye(3)):
+        out[..., k] = np.cross(e, np.swapaxes(R, -1, -2)).swapaxes(-1, -2).reshape(*R.shape[:-2], 9)
+    return out
+
+
+def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
+    """Residuals and Jacobians of every active term: (per-frame blocks [(name, r (T, m), J (T, m, 28))],
+    coupled blocks [(name, r (T-1, m), Ja, Jb)] with Ja/Jb the Jacobians wrt frames t and t+1).
+    ``jac``: "pose" (all 28 columns), "translation" (only columns 3:6 are filled; cheaper for
+    the silhouette) or None (residuals only; Jacobians are None)."""
+    o = p.opts
+    T = len(pose.R)
+    single, coupled = [], []
+    s_ang = 1.0 / o.sigma_angle
+    if p.uses("3d"):
+        r = np.concatenate([(pose.theta[:, _OBS] - p.theta_hat[:, _OBS]) * s_ang,
+                            (pose.R - p.R_hat).reshape(T, 9) * s_ang], axis=1)
+        J = None
+        if jac:
+            J = np.zeros((T, r.shape[1], _NP))
+            J[:, np.arange(len(_OBS)), 6 + np.arange(len(_OBS))] = s_ang
+            J[:, len(_OBS):, 0:3] = _skew_columns(pose.R) * s_ang
+        single.append(("3d", r, J))
+    need_fk = p.uses("2d") or p.uses("silhouette")
+    if need_fk:
+        pos, axes = _fk_with_axes(p.skeleton, pose.R, pose.t, pose.theta)
+    if p.uses("2d"):
+        uv, D = _projection_jacobian(pos, p.K)
+        scale = np.sqrt(o.lambda_2d * p.w2d)[..., None] / p.unit_px  # (T, 15, 1)
+        r = ((uv - p.kp) * scale).reshape(T, -1)
+        J = None
+        if jac:
+            J = ((D @ _pose_jacobian(pos, axes, pose.t)) * scale[..., None]).reshape(T, -1, _NP)
+        single.append(("2d", r, J))
+    if p.uses("silhouette"):
+        single.extend(_silhouette_terms(p, pose, pos, axes, jac))
+    if p.uses("temporal") and T > 1:
+        s_t = 1.0 / o.sigma_translation
+        lam = np.sqrt(o.lambda_t)
+        r = lam * np.concatenate([(pose.theta[:-1, _OBS] - pose.theta[1:, _OBS]) * s_ang,
+                                  (pose.R[:-1] - pose.R[1:]).reshape(T - 1, 9) * s_ang,
+                                  (pose.t[:-1] - pose.t[1:]) * s_t], axis=1)
+        Ja = Jb = None
+        if jac:
+            m, n_obs = r.shape[1], len(_OBS)
+            dR = _skew_columns(pose.R)  # (T, 9, 3)
+            Ja, Jb = np.zeros((T - 1, m, _NP)), np.zeros((T - 1, m, _NP))
+            Ja[:, np.arange(n_obs), 6 + np.arange(n_obs)] = lam * s_ang
+            Jb[:, np.arange(n_obs), 6 + np.arange(n_obs)] = -lam * s_ang
+            Ja[:, n_obs:n_obs + 9, 0:3] = lam * s_ang * dR[:-1]
+            Jb[:, n_obs:n_obs + 9, 0:3] = -lam * s_ang * dR[1:]
+            Ja[:, n_obs + 9 + np.arange(3), 3 + np.arange(3)] = lam * s_t
+            Jb[:, n_obs + 9 + np.arange(3), 3 + np.arange(3)] = -lam * s_t
+        coupled.append(("temporal", r, Ja, Jb))
+    return single, coupled
+
+
+def _select_boundary(p: _Problem, pose: _Pose) -> None:
+    """Choose each frame's model boundary vertices (normal most perpendicular to the view ray)
+    and match every mask contour sample to its nearest projected boundary vertex."""
+    local = p.skeleton.local_rotations(pose.theta)
+    local = np.array(local)
+    local[:, 0] = pose.R
+    pos, glob = p.skeleton.forward(local, pose.t)
+    verts, normals = p.surface.pose_all(glob, pos)
+    view = verts / np.maximum(np.linalg.norm(verts, axis=-1, keepdims=True), 1e-9)
+    grazing = np.abs((normals * view).sum(-1))
+    n = min(p.opts.boundary_vertices, verts.shape[1])
+    p.boundary = np.argpartition(grazing, n - 1, axis=1)[:, :n]
+    chosen = np.take_along_axis(verts, p.boundary[..., None], axis=1)
+    uv, D = _projection_jacobian(chosen, p.K)
+    # the image-space outward normal of the model contour at each boundary vertex
+    n2d = (D @ np.take_along_axis(normals, p.boundary[..., None], axis=1)[..., None])[..., 0]
+    n2d /= np.maximum(np.linalg.norm(n2d, axis=-1, keepdims=True), 1e-12)
+    d = np.linalg.norm(p.contour[:, :, None] - uv[:, None], axis=-1)  # (T, M, n)
+    p.matches = d.argmin(axis=2)
+    p.match_normal = np.take_along_axis(n2d, p.matches[..., None], axis=1)
+    p.match_ok = (d.min(axis=2) <= p.opts.silhouette_cutoff * p.unit_px / p.opts.sigma_2d) & p.sil_ok[:, None]
+
+
+def _silhouette_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None = "pose"):
+    """E_S's two directions for the current boundary selection."""
+    o = p.opts
+    T = len(pose.R)
+    local = np.array(p.skeleton.local_rotations(pose.theta))
+    local[:, 0] = pose.R
+    _, glob = p.skeleton.forward(local, pose.t)
+    rows = p.boundary
+    copies, verts = p.surface.pose_rows(glob, pos, rows)
+    uv, D = _projection_jacobian(verts, p.K)  # (T, n, 2), (T, n, 2, 3)
+    Juv = None
+    if jac == "pose":
+        Jv = _vertex_jacobian(copies, p.surface.weights[rows], p.surface.bones[rows], verts, pose.t, pos, axes)
+        Juv = D @ Jv  # (T, n, 2, 28)
+    elif jac:
+        Juv = np.zeros(D.shape[:-1] + (_NP,))
+        Juv[..., 3:6] = D  # a translation moves every vertex rigidly
+    cutoff = o.silhouette_cutoff * p.unit_px / o.sigma_2d  # px
+    # model -> mask: distance (image px) of each boundary vertex outside the detected mask
+    dist, grad = _bilinear(p.distance, (uv + 0.5) * p.mask_scale - 0.5)
+    dist = dist / p.mask_scale
+    use = p.sil_ok[:, None] & (dist < cutoff)
+    w1 = np.sqrt(o.lambda_s / rows.shape[1]) / p.unit_px * use
+    r1 = dist * w1
+    # mask -> model: each contour sample to its matched boundary vertex
+    w2 = np.sqrt(o.lambda_s / p.contour.shape[1]) / p.unit_px * p.match_ok
+    tt = np.arange(T)[:, None]
+    r2 = ((uv[tt, p.matches] - p.contour) * p.match_normal).sum(-1) * w2  # point to contour line
+    J1 = J2 = None
+    if Juv is not None:
+        J1 = np.einsum("tnc,tncp->tnp", grad, Juv) * w1[..., None]
+        J2 = np.einsum("tmc,tmcp->tmp", p.match_normal, Juv[tt, p.matches]) * w2[..., None]
+    return [("silhouette", r1, J1), ("silhouette", r2, J2)]
+
+
+def _energies(single, coupled) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for name, r, *_ in single + coupled:
+        out[name] = out.get(name, 0.0) + float((r ** 2).sum())
+    return out
+
+
+def _normal_equations(single, coupled, cols: np.ndarray, T: int):
+    """Block-tridiagonal Gauss-Newton system on the active parameter columns: diagonal blocks
+    (T, n, n), off-diagonal blocks (T-1, n, n) between frames t and t+1, gradient (T, n)."""
+    n = len(cols)
+    D = np.zeros((T, n, n))
+    B = np.zeros((max(T - 1, 0), n, n))
+    g = np.zeros((T, n))
+    for _, r, J in single:
+        Jc = J[..., cols]
+        D += np.einsum("tmi,tmj->tij", Jc, Jc)
+        g += np.einsum("tmi,tm->ti", Jc, r)
+    for _, r, Ja, Jb in coupled:
+        A, Bm = Ja[..., cols], Jb[..., cols]
+        D[:-1] += np.einsum("tmi,tmj->tij", A, A)
+        D[1:] += np.einsum("tmi,tmj->tij", Bm, Bm)
+        B += np.einsum("tmi,tmj->tij", A, Bm)
+        g[:-1] += np.einsum("tmi,tm->ti", A, r)
+        g[1:] += np.einsum("tmi,tm->ti", Bm, r)
+    return D, B, g
+
+
+def _solve_banded(D: np.ndarray, B: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Solve the symmetric block-tridiagonal system [D, B] x = g in one banded Cholesky."""
+    T, n, _ = D.shape
+    u = 2 * n - 1 if T > 1 else n - 1
+    ab = np.zeros((u + 1, T * n))
+    ia, ib = np.triu_indices(n)
+    frames = np.arange(T)[:, None] * n
+    ab[(u + ia - ib)[None], frames + ib[None]] = D[:, ia, ib]
+    if T > 1:
+        a, b = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        a, b = a.ravel(), b.ravel()
+        ab[(u + a - b - n)[None], frames[:-1] + n + b[None]] = B[:, a, b]
+    return solveh_banded(ab, g.reshape(-1), lower=False, check_finite=False).reshape(T, n)
+
+
+def _levenberg_marquardt(p: _Problem, pose: _Pose, cols: np.ndarray, iterations: int,
+                         tick: Callable[[], None]) -> _Pose:
+    """Projected LM on the parameter columns ``cols`` of every frame at once."""
+    T = len(pose.R)
+    mode = "translation" if set(cols.tolist()) <= {3, 4, 5} else "pose"
+    single, coupled = _terms(p, pose, mode)
+    cost = sum(_energies(single, coupled).values())
+    mu = 1e-3
+    idx = np.arange(len(cols))
+    for _ in range(iterations):
+        D, B, g = _normal_equations(single, coupled, cols, T)
+        diag = np.einsum("tii->ti", D)
+        floor = 1e-6 * max(float(diag.mean()), 1e-12)
+        D[:, idx, idx] += mu * np.maximum(diag, floor) + 1e-12
+        try:
+            step = -_solve_banded(D, B, g)
+        except np.linalg.LinAlgError:
+            mu *= 10
+            tick()
+            continue
+        delta = np.zeros((T, _NP))
+        delta[:, cols] = step
+        cand = pose.step(delta, p.skeleton)
+        c_cost = sum(_energies(*_terms(p, cand, None)).values())
+        tick()
+        if c_cost < cost:
+            gain = (cost - c_cost) / max(cost, 1e-300)
+            pose, cost = cand, c_cost
+            mu = max(mu / 3, 1e-9)
+            if gain < 1e-5:
+                break
+            single, coupled = _terms(p, pose, mode)
+        else:
+            mu *= 4
+            if mu > 1e6:
+                break
+    return pose
+
+
+def person_height_px(kp: np.ndarray, conf: np.ndarray, min_confidence: float = 0.3) -> float:
+    """Median over frames of the vertical extent (px) of the confident keypoints (T, 15, 2)."""
+    y = np.where(conf >= min_confidence, kp[..., 1], np.nan)
+    with np.errstate(all="ignore"):
+        ext = np.nanmax(y, axis=1) - np.nanmin(y, axis=1)
+    ext = ext[np.isfinite(ext) & (ext > 0)]
+    return float(np.median(ext)) if len(ext) else 100.0
+
+
+def _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o: RefineOptions) -> _Problem:
+    theta_hat, rv_hat = skeleton.quats_to_angles(quats_hat)
+    theta_hat = np.clip(theta_hat, skeleton.lower, skeleton.upper)
+    use = (conf >= o.min_confidence) & np.isfinite(kp).all(-1)
+    w2d = np.where(use, 1.0 / np.maximum(use.sum(1, keepdims=True), 1), 0.0)
+    p = _Problem(skeleton, np.asarray(K, float), rotvec_to_rotmat(rv_hat), theta_hat, np.nan_to_num(kp), w2d,
+                 o.sigma_2d * person_height_px(kp, conf), o)
+    if silhouettes is not None and template is not None and "silhouette" in o.terms and o.lambda_s > 0:
+        p.surface = SurfaceModel.from_template(template, o.surface_vertices)
+        p.distance = silhouettes.distance_outside()
+        p.mask_scale = silhouettes.scale
+        p.contour, ok = silhouettes.contour_points(o.contour_points)
+        p.sil_ok = ok & silhouettes.valid
+    return p
+
+
+def refine_motion(skeleton: Skeleton, K: np.ndarray, quats_hat: np.ndarray, root_t: np.ndarray,
+                  keypoints: np.ndarray, confidence: np.ndarray, silhouettes: Silhouettes | None = None,
+                  template=None, options: RefineOptions | None = None,
+                  progress: Progress | None = None) -> RefineResult:
+    """Robust optimization of a motion against its video.
+
+    quats_hat (T, 15, 4) wxyz: HybridNet's motion map (the E_3D target and the start);
+    root_t (T, 3) m: the initial fit's translation (camera frame); keypoints (T, 15, 2) px
+    (undistorted) with confidence (T, 15); K (3, 3). ``silhouettes`` (one per frame) and the
+    ``template`` whose surface they are compared with enable E_S; without them it is off."""
+    o = options or RefineOptions()
+    quats_hat = np.asarray(quats_hat, float)
+    T = len(quats_hat)
+    kp = np.asarray(keypoints, float)
+    conf = np.asarray(confidence, float)
+    root_t = np.asarray(root_t, float)
+    if quats_hat.shape != (T, NUM_JOINTS, 4) or root_t.shape != (T, 3) or kp.shape != (T, NUM_JOINTS, 2) \
+            or conf.shape != (T, NUM_JOINTS):
+        raise ValueError(f"refine_motion needs quats (T, 15, 4), root_t (T, 3), keypoints (T, 15, 2) and "
+                         f"confidence (T, 15) for the same T; got {quats_hat.shape}, {root_t.shape}, "
+                         f"{kp.shape}, {conf.shape}")
+    if T == 0:
+        raise ValueError("nothing to refine: the motion has no frames")
+    if silhouettes is not None and len(silhouettes) != T:
+        raise ValueError(f"{len(silhouettes)} silhouettes for {T} frames")
+    p = _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o)
+    pose = _Pose(p.R_hat.copy(), root_t.copy(), p.theta_hat.copy())
+    if p.surface is not None:
+        _select_boundary(p, pose)
+    start = _energies(*_terms(p, pose, None))
+    rounds = o.silhouette_rounds if p.surface is not None else 1
+    total = o.translation_iterations + o.pose_iterations
+    done = [0]
+
+    def tick():
+        done[0] += 1
+        if progress:
+            progress(min(done[0], total), total)
+
+    if progress:
+        progress(0, total)
+    first = True
+    for cols, iterations in ((np.arange(3, 6), o.translation_iterations), (np.arange(_NP), o.pose_iterations)):
+        per_round = [iterations // rounds + (k < iterations % rounds) for k in range(rounds)]
+        for its in per_round:
+            if its == 0:
+                continue
+            if p.surface is not None and not first:
+                _select_boundary(p, pose)
+            first = False
+            before = done[0]
+            pose = _levenberg_marquardt(p, pose, cols, its, tick)
+            done[0] = before + its
+    end = _energies(*_terms(p, pose, None))  # with the last round's boundary
+    rotvec = rotmat_to_rotvec(pose.R)
+    return RefineResult(skeleton.angles_to_quats(pose.theta, rotvec), pose.t, pose.theta, rotvec,
+                        {k: (start.get(k, 0.0), end.get(k, 0.0)) for k in TERMS if p.uses(k)})
+
+
+def energy_terms(skeleton: Skeleton, K: np.ndarray, quats_hat: np.ndarray, keypoints: np.ndarray,
+                 confidence: np.ndarray, pose: tuple[np.ndarray, np.ndarray, np.ndarray],
+                 silhouettes: Silhouettes | None = None, template=None, options: RefineOptions | None = None,
+                 boundary_from=None):
+    """The refinement's residual vector and Jacobian per term at ``pose`` = (theta (T, 30),
+    root_rotvec (T, 3), root_t (T, 3)), for checks: {term: (residuals (m,), Jacobian (m, T*28))}
+    with the Jacobian w.r.t. (root rotation increment, translation, observable angles) per frame.
+    The silhouette boundary is selected at ``boundary_from`` (a pose tuple; default ``pose``)."""
+    o = options or RefineOptions()
+    p = _build_problem(skeleton, K, np.asarray(quats_hat, float), np.asarray(keypoints, float),
+                       np.asarray(confidence, float), silhouettes, template, o)
+    theta, rv, t = pose
+    state = _Pose(rotvec_to_rotmat(np.asarray(rv, float)), np.asarray(t, float), np.asarray(theta, float))
+    if p.surface is not None:
+        b = boundary_from or pose
+        _select_boundary(p, _Pose(rotvec_to_rotmat(np.asarray(b[1], float)), np.asarray(b[2], float),
+                                  np.asarray(b[0], float)))
+    single, coupled = _terms(p, state)
+    T = len(state.R)
+    out: dict[str, list] = {}
+    for name, r, J in single:
+        m = r.shape[1]
+        full = np.zeros((T, m, T, _NP))
+        full[np.arange(T), :, np.arange(T)] = J
+        out.setdefault(name, []).append((r.reshape(-1), full.reshape(T * m, T * _NP)))
+    for name, r, Ja, Jb in coupled:
+        m = r.shape[1]
+        full = np.zeros((T - 1, m, T, _NP))
+        full[np.arange(T - 1), :, np.arange(T - 1)] = Ja
+        full[np.arange(T - 1), :, np.arange(1, T)] = Jb
+        out.setdefault(name, []).append((r.reshape(-1), full.reshape((T - 1) * m, T * _NP)))
+    return {k: (np.concatenate([a for a, _ in v]), np.concatenate([b for _, b in v])) for k, v in out.items()}

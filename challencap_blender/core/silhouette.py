@@ -1,0 +1,155 @@
+"""Person silhouettes: masks from the detector (mediapipe's segmentation) or from background
+subtraction (OpenCV MOG2, the fallback), at reduced resolution, with what the silhouette term of
+the refinement needs (distance transforms, contour samples), and a rasterizer for the posed
+template's own mask (silhouette IoU, synthetic masks, tests).
+
+Masks are stored at ``MASK_MAX_SIDE`` pixels on the longer side: a 1000-frame capture keeps its
+silhouettes in ~60 MB, and the boundary term is a few-pixel alignment in any case. ``scale`` is
+mask pixels per image pixel.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+MASK_MAX_SIDE = 256
+
+
+def mask_shape(image_size: tuple[int, int], max_side: int = MASK_MAX_SIDE) -> tuple[tuple[int, int], float]:
+    """((h, w), scale) of the stored masks for an image of ``image_size`` = (width, height) px."""
+    width, height = int(image_size[0]), int(image_size[1])
+    scale = min(1.0, max_side / max(width, height))
+    return (max(1, round(height * scale)), max(1, round(width * scale))), scale
+
+
+def downsample_mask(mask: np.ndarray, max_side: int = MASK_MAX_SIDE, threshold: float = 0.5) -> np.ndarray:
+    """A full-resolution mask (H, W) (bool or a [0, 1] probability) -> bool (h, w) at the stored size."""
+    import cv2
+
+    (h, w), _ = mask_shape((mask.shape[1], mask.shape[0]), max_side)
+    small = cv2.resize(np.asarray(mask, np.float32), (w, h), interpolation=cv2.INTER_AREA)
+    return small >= threshold
+
+
+@dataclass
+class Silhouettes:
+    """masks (T, h, w) bool at ``scale`` mask px per image px of an image ``image_size`` =
+    (width, height); ``valid`` (T,) False where the frame has no silhouette (nobody detected)."""
+
+    masks: np.ndarray
+    scale: float
+    image_size: tuple[int, int]
+    valid: np.ndarray | None = None
+
+    def __post_init__(self):
+        self.masks = np.asarray(self.masks, bool)
+        if self.masks.ndim != 3:
+            raise ValueError(f"masks must be (T, h, w), got {self.masks.shape}")
+        if self.valid is None:
+            self.valid = self.masks.any(axis=(1, 2))
+        self.valid = np.asarray(self.valid, bool) & self.masks.any(axis=(1, 2))
+
+    def __len__(self) -> int:
+        return len(self.masks)
+
+    def subset(self, rows) -> "Silhouettes":
+        return Silhouettes(self.masks[rows], self.scale, self.image_size, self.valid[rows])
+
+    def distance_outside(self) -> np.ndarray:
+        """(T, h, w) float32: distance (mask px) from each pixel to the nearest mask pixel (0 inside)."""
+        import cv2
+
+        out = np.zeros(self.masks.shape, np.float32)
+        for t, m in enumerate(self.masks):
+            if self.valid[t]:
+                out[t] = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 5)
+        return out
+
+    def contour_points(self, count: int = 64) -> tuple[np.ndarray, np.ndarray]:
+        """Points evenly spaced along each frame's outer contours: (T, count, 2) image px and
+        (T,) whether the frame has any."""
+        import cv2
+
+        pts = np.zeros((len(self), count, 2))
+        ok = np.zeros(len(self), bool)
+        for t, m in enumerate(self.masks):
+            if not self.valid[t]:
+                continue
+            contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            if not contours:
+                continue
+            ring = np.concatenate([c[:, 0] for c in contours]).astype(float)
+            if len(ring) < 3:
+                continue
+            pick = np.linspace(0, len(ring), count, endpoint=False).astype(int)
+            pts[t] = (ring[pick] + 0.5) / self.scale - 0.5  # mask pixel centres -> image px
+            ok[t] = True
+        return pts, ok
+
+    def save(self, path: str | Path) -> None:
+        np.savez_compressed(path, masks=np.packbits(self.masks, axis=-1), shape=np.array(self.masks.shape),
+                            scale=self.scale, image_size=np.array(self.image_size), valid=self.valid)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Silhouettes":
+        with np.load(path) as d:
+            shape = tuple(d["shape"])
+            masks = np.unpackbits(d["masks"], axis=-1)[..., :shape[-1]].astype(bool)
+            return cls(masks, float(d["scale"]), tuple(int(v) for v in d["image_size"]), d["valid"])
+
+
+def render_masks(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, image_size: tuple[int, int],
+                 max_side: int = MASK_MAX_SIDE) -> Silhouettes:
+    """Rasterize posed meshes: vertices (T, V, 3) camera frame (OpenCV axes, metres), faces
+    (F, 3), K (3, 3) -> their silhouettes at the stored size."""
+    import cv2
+
+    (h, w), scale = mask_shape(image_size, max_side)
+    verts = np.asarray(vertices, float)
+    if verts.ndim == 2:
+        verts = verts[None]
+    masks = np.zeros((len(verts), h, w), np.uint8)
+    for t, v in enumerate(verts):
+        z = v[:, 2]
+        uv = (v[:, :2] / np.maximum(z, 1e-6)[:, None]) * K[[0, 1], [0, 1]] + K[:2, 2]
+        front = (z[faces] > 1e-3).all(axis=1)
+        tri = np.round(((uv[faces[front]] + 0.5) * scale - 0.5) * 16).astype(np.int32)  # 4 bits sub-pixel
+        cv2.fillPoly(masks[t], list(tri), 1, lineType=cv2.LINE_8, shift=4)
+    return Silhouettes(masks.astype(bool), scale, (int(image_size[0]), int(image_size[1])))
+
+
+def masks_from_background(video: str | Path, frames: range, max_side: int = MASK_MAX_SIDE, history: int = 120,
+                          progress=None, cancel=None) -> Silhouettes:
+    """Fallback silhouettes by background subtraction (OpenCV MOG2, two passes so the first
+    frames also see a learnt background), keeping the largest moving blob per frame. Works for
+    a static camera; needs no detector."""
+    import cv2
+
+    from .video import iter_frames, probe
+
+    info = probe(video)
+    (h, w), scale = mask_shape((info.width, info.height), max_side)
+    subtractor = cv2.createBackgroundSubtractorMOG2(history=history, detectShadows=True)
+    small_frames = []
+    for t, (_, frame) in enumerate(iter_frames(video, frames, rgb=False)):
+        if cancel is not None and cancel():
+            raise InterruptedError("cancelled")
+        small = cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA)
+        small_frames.append(small)
+        subtractor.apply(small)
+        if progress:
+            progress(t + 1, 2 * len(frames))
+    masks = np.zeros((len(small_frames), h, w), bool)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+    for t, small in enumerate(small_frames):
+        fg = subtractor.apply(small, learningRate=0) == 255  # 127 = shadow
+        fg = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, kernel)
+        fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, kernel)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg)
+        if n > 1:
+            masks[t] = labels == 1 + np.argmax(stats[1:, cv2.CC_STAT_AREA])
+        if progress:
+            progress(len(frames) + t + 1, 2 * len(frames))
+    return Silhouettes(masks, scale, (info.width, info.height))
