@@ -432,13 +432,21 @@ def _levenberg_marquardt(p: _Problem, pose: _Pose, cols: np.ndarray, iterations:
     return pose
 
 
-def person_height_px(kp: np.ndarray, conf: np.ndarray, min_confidence: float = 0.3) -> float:
-    """Median over frames of the vertical extent (px) of the confident keypoints (T, 15, 2)."""
+def person_height_px(kp: np.ndarray, conf: np.ndarray, min_confidence: float = 0.3,
+                     silhouettes: Silhouettes | None = None) -> float:
+    """Median over frames of the person's vertical extent in pixels: from the confident
+    keypoints (T, 15, 2), else from the silhouettes, else 100."""
     y = np.where(conf >= min_confidence, kp[..., 1], np.nan)
-    with np.errstate(all="ignore"):
-        ext = np.nanmax(y, axis=1) - np.nanmin(y, axis=1)
-    ext = ext[np.isfinite(ext) & (ext > 0)]
-    return float(np.median(ext)) if len(ext) else 100.0
+    seen = np.isfinite(y).sum(1) >= 2
+    ext = np.nanmax(y[seen], axis=1) - np.nanmin(y[seen], axis=1) if seen.any() else np.zeros(0)
+    ext = ext[ext > 0]
+    if len(ext):
+        return float(np.median(ext))
+    if silhouettes is not None and silhouettes.valid.any():
+        rows = silhouettes.masks[silhouettes.valid].any(axis=2)  # (n, h)
+        top, bottom = rows.argmax(1), rows.shape[1] - rows[:, ::-1].argmax(1)
+        return float(np.median(bottom - top) / silhouettes.scale)
+    return 100.0
 
 
 def _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o: RefineOptions) -> _Problem:
@@ -447,7 +455,7 @@ def _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o: R
     use = (conf >= o.min_confidence) & np.isfinite(kp).all(-1)
     w2d = np.where(use, 1.0 / np.maximum(use.sum(1, keepdims=True), 1), 0.0)
     p = _Problem(skeleton, np.asarray(K, float), rotvec_to_rotmat(rv_hat), theta_hat, np.nan_to_num(kp), w2d,
-                 o.sigma_2d * person_height_px(kp, conf), o)
+                 o.sigma_2d * person_height_px(kp, conf, silhouettes=silhouettes), o)
     if silhouettes is not None and template is not None and "silhouette" in o.terms and o.lambda_s > 0:
         p.surface = SurfaceModel.from_template(template, o.surface_vertices)
         p.distance = silhouettes.distance_outside()

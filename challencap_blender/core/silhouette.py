@@ -120,36 +120,40 @@ def render_masks(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, image_s
     return Silhouettes(masks.astype(bool), scale, (int(image_size[0]), int(image_size[1])))
 
 
-def masks_from_background(video: str | Path, frames: range, max_side: int = MASK_MAX_SIDE, history: int = 120,
-                          progress=None, cancel=None) -> Silhouettes:
-    """Fallback silhouettes by background subtraction (OpenCV MOG2, two passes so the first
-    frames also see a learnt background), keeping the largest moving blob per frame. Works for
-    a static camera; needs no detector."""
+def masks_from_background(video: str | Path, frames: range, max_side: int = MASK_MAX_SIDE,
+                          learning_rate: float = 0.002, progress=None, cancel=None) -> Silhouettes:
+    """Fallback silhouettes by background subtraction, for a static camera and no detector:
+    OpenCV's MOG2 seeded with the per-pixel temporal median of the clip (so a performer who
+    never leaves the frame is not learnt as background), then run over the frames with a slow
+    learning rate; the largest foreground blob per frame is kept. progress(done, total)."""
     import cv2
 
     from .video import iter_frames, probe
 
     info = probe(video)
     (h, w), scale = mask_shape((info.width, info.height), max_side)
-    subtractor = cv2.createBackgroundSubtractorMOG2(history=history, detectShadows=True)
     small_frames = []
     for t, (_, frame) in enumerate(iter_frames(video, frames, rgb=False)):
         if cancel is not None and cancel():
             raise InterruptedError("cancelled")
-        small = cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA)
-        small_frames.append(small)
-        subtractor.apply(small)
+        small_frames.append(cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA))
         if progress:
             progress(t + 1, 2 * len(frames))
-    masks = np.zeros((len(small_frames), h, w), bool)
+    if not small_frames:
+        raise ValueError(f"{video}: no frames in {frames.start}:{frames.stop}")
+    stack = np.stack(small_frames)
+    background = np.median(stack[np.linspace(0, len(stack) - 1, min(len(stack), 60)).astype(int)], axis=0)
+    subtractor = cv2.createBackgroundSubtractorMOG2(detectShadows=True)
+    for _ in range(30):
+        subtractor.apply(background.astype(np.uint8), learningRate=0.1)
+    masks = np.zeros((len(stack), h, w), bool)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
-    for t, small in enumerate(small_frames):
-        fg = subtractor.apply(small, learningRate=0) == 255  # 127 = shadow
-        fg = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, kernel)
-        fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, kernel)
+    for t, small in enumerate(stack):
+        fg = (subtractor.apply(small, learningRate=learning_rate) == 255).astype(np.uint8)  # 127 = shadow
+        fg = cv2.morphologyEx(cv2.morphologyEx(fg, cv2.MORPH_OPEN, kernel), cv2.MORPH_CLOSE, kernel)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(fg)
         if n > 1:
             masks[t] = labels == 1 + np.argmax(stats[1:, cv2.CC_STAT_AREA])
         if progress:
-            progress(len(frames) + t + 1, 2 * len(frames))
+            progress(len(stack) + t + 1, 2 * len(stack))
     return Silhouettes(masks, scale, (info.width, info.height))

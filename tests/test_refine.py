@@ -1,0 +1,166 @@
+"""Robust motion optimization (core/refine.py) and silhouettes (core/silhouette.py)."""
+import numpy as np
+import pytest
+
+from challencap_blender.core import synthetic
+from challencap_blender.core.fit import _OBS
+from challencap_blender.core.metrics import mpjpe
+from challencap_blender.core.refine import RefineOptions, energy_terms, refine_motion
+from challencap_blender.core.silhouette import Silhouettes, masks_from_background, render_masks
+from challencap_blender.core.skeleton import rotmat_to_rotvec, rotvec_to_rotmat
+
+
+def _scene(skeleton, rng, T, out_of_plane=0.2, yaw=0.3):
+    theta = synthetic.smooth_motion(synthetic.frontal_poses(rng, T // 10 + 2, out_of_plane, skeleton), 10)[:T]
+    rv = synthetic.facing_camera(np.linspace(0, yaw, T))
+    t = np.array([0.0, 0.1, 3.5]) + np.linspace(0, 0.2, T)[:, None] * np.array([1.0, 0, 0.5])
+    cam = synthetic.portrait_camera()
+    quats = skeleton.angles_to_quats(theta, rv)
+    return theta, rv, t, cam, quats
+
+
+@pytest.fixture(scope="module")
+def small_scene(template):
+    rng = np.random.default_rng(7)
+    sk = template.skeleton
+    theta, rv, t, cam, quats = _scene(sk, rng, 3)
+    kp = cam.project(sk.joints_from_quats(quats, t))
+    sil = render_masks(template.skin(quats, t), template.faces, cam.K, (cam.width, cam.height))
+    pose = (np.clip(theta + rng.normal(0, 0.05, theta.shape), sk.lower, sk.upper),
+            rv + rng.normal(0, 0.05, rv.shape), t + rng.normal(0, 0.03, t.shape))
+    quats_hat = sk.angles_to_quats(np.clip(theta + rng.normal(0, 0.05, theta.shape), sk.lower, sk.upper), rv + 0.02)
+    return sk, cam, kp, np.full((3, 15), 0.9), sil, pose, quats_hat
+
+
+def _moved(pose, k, eps):
+    """The pose with parameter k (frame-major, 28 per frame) moved by eps."""
+    theta, rv, t = (a.copy() for a in pose)
+    frame, col = divmod(k, 28)
+    if col < 3:
+        d = np.zeros(3)
+        d[col] = eps
+        rv[frame] = rotmat_to_rotvec(rotvec_to_rotmat(d) @ rotvec_to_rotmat(rv[frame]))
+    elif col < 6:
+        t[frame, col - 3] += eps
+    else:
+        theta[frame, _OBS[col - 6]] += eps
+    return theta, rv, t
+
+
+@pytest.mark.parametrize("term", ["3d", "2d", "temporal", "silhouette"])
+def test_each_energy_gradient_matches_finite_differences(template, small_scene, term):
+    sk, cam, kp, conf, sil, pose, quats_hat = small_scene
+    terms = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template)
+    r, J = terms[term]
+    assert np.abs(r).sum() > 0  # the check is not vacuous
+    grad = 2 * J.T @ r
+    eps = 1e-6
+    fd = np.empty_like(grad)
+    for k in range(len(grad)):
+        # the silhouette boundary stays the one selected at ``pose`` (fixed correspondences)
+        plus = energy_terms(sk, cam.K, quats_hat, kp, conf, _moved(pose, k, eps), sil, template, boundary_from=pose)
+        minus = energy_terms(sk, cam.K, quats_hat, kp, conf, _moved(pose, k, -eps), sil, template, boundary_from=pose)
+        fd[k] = ((plus[term][0] ** 2).sum() - (minus[term][0] ** 2).sum()) / (2 * eps)
+    np.testing.assert_allclose(grad, fd, atol=1e-6 * np.abs(fd).max())
+
+
+def test_refinement_recovers_a_perturbed_ground_truth_motion(skeleton, rng):
+    T = 60
+    theta, rv, t, cam, quats = _scene(skeleton, rng, T)
+    joints = skeleton.joints_from_quats(quats, t)
+    kp = cam.project(joints) + rng.normal(0, 2.0, (T, 15, 2))
+    conf = np.full((T, 15), 0.9)
+    wobble = 0.15 * np.sin(np.arange(T)[:, None] / 6 + rng.uniform(0, 6, 30))
+    quats_hat = skeleton.angles_to_quats(np.clip(theta + wobble, skeleton.lower, skeleton.upper), rv + 0.05)
+    t0 = t + np.array([0.05, -0.04, 0.25])
+    before = mpjpe(skeleton.joints_from_quats(quats_hat, t0), joints, root=None)
+    result = refine_motion(skeleton, cam.K, quats_hat, t0, kp, conf)
+    after = mpjpe(skeleton.joints_from_quats(result.quats, result.root_t), joints, root=None)
+    assert before > 0.25 and after < 0.2 * before, (before, after)
+    aligned_before = mpjpe(skeleton.joints_from_quats(quats_hat, t0), joints)
+    aligned_after = mpjpe(skeleton.joints_from_quats(result.quats, result.root_t), joints)
+    assert aligned_after < 0.6 * aligned_before, (aligned_before, aligned_after)
+    for name, (start, end) in result.energies.items():
+        assert np.isfinite(start) and np.isfinite(end), name
+    assert result.energies["2d"][1] < 0.1 * result.energies["2d"][0]
+
+
+def test_joint_limits_are_never_violated(skeleton, rng):
+    T = 20
+    theta, rv, t, cam, quats = _scene(skeleton, rng, T)
+    # keypoints of a body bent far beyond its limits, and a network target beyond them too
+    wild = theta.copy()
+    wild[:, _OBS] = np.where(rng.random((T, len(_OBS))) < 0.5, skeleton.lower[_OBS] - 1.0, skeleton.upper[_OBS] + 1.0)
+    kp = cam.project(skeleton.joints_from_angles(wild, rv, t))
+    quats_hat = skeleton.angles_to_quats(wild, rv)
+    result = refine_motion(skeleton, cam.K, quats_hat, t, kp, np.full((T, 15), 0.95))
+    assert np.all(result.theta >= skeleton.lower - 1e-9) and np.all(result.theta <= skeleton.upper + 1e-9)
+    back, _ = skeleton.quats_to_angles(result.quats)
+    assert np.all(back[:, _OBS] >= skeleton.lower[_OBS] - 1e-6) and np.all(back[:, _OBS] <= skeleton.upper[_OBS] + 1e-6)
+
+
+def test_silhouette_term_moves_a_shifted_model_back_onto_its_mask(template, rng):
+    sk = template.skeleton
+    T = 6
+    theta, rv, t, cam, quats = _scene(sk, rng, T)
+    t[:] = t[0]  # standing in place: E_T on the translation has nothing to smooth away
+    sil = render_masks(template.skin(quats, t), template.faces, cam.K, (cam.width, cam.height))
+    shift = np.array([0.06, -0.04, 0.0])
+    # no keypoints at all: only the silhouette can tell where the body is
+    options = RefineOptions(terms=("3d", "silhouette", "temporal"), pose_iterations=0, translation_iterations=12,
+                            silhouette_rounds=3)
+    no_keypoints = np.zeros((T, 15))
+    result = refine_motion(sk, cam.K, quats, t + shift, cam.project(sk.joints_from_quats(quats, t)), no_keypoints,
+                           sil, template, options)
+    error = np.linalg.norm(result.root_t[:, :2] - t[:, :2], axis=1)  # in the image plane
+    assert error.max() < 0.2 * np.linalg.norm(shift[:2]), error
+    refit = render_masks(template.skin(result.quats, result.root_t), template.faces, cam.K, (cam.width, cam.height))
+    shifted = render_masks(template.skin(quats, t + shift), template.faces, cam.K, (cam.width, cam.height))
+    from challencap_blender.core.metrics import mask_iou
+
+    assert mask_iou(refit.masks, sil.masks) > mask_iou(shifted.masks, sil.masks) + 10
+
+
+def test_bad_input_is_a_clear_error(skeleton):
+    K = synthetic.portrait_camera().K
+    with pytest.raises(ValueError, match="same T"):
+        refine_motion(skeleton, K, np.zeros((5, 15, 4)), np.zeros((4, 3)), np.zeros((5, 15, 2)), np.zeros((5, 15)))
+    with pytest.raises(ValueError, match="unknown refinement terms"):
+        RefineOptions(terms=("3d", "silhuette"))
+    with pytest.raises(ValueError, match="lambda_t"):
+        RefineOptions(lambda_t=-1)
+
+
+def test_silhouette_helpers_on_known_shapes(tmp_path):
+    import cv2
+
+    h, w = 120, 200
+    disk = np.zeros((2, h, w), bool)
+    yy, xx = np.mgrid[:h, :w]
+    disk[0] = (xx - 100) ** 2 + (yy - 60) ** 2 <= 40 ** 2
+    sil = Silhouettes(disk, 1.0, (w, h))
+    assert sil.valid.tolist() == [True, False]
+    pts, ok = sil.contour_points(32)
+    assert ok.tolist() == [True, False]
+    radius = np.linalg.norm(pts[0] - [100, 60], axis=1)
+    assert np.all(np.abs(radius - 40) < 1.5)
+    dist = sil.distance_outside()
+    assert dist[0, 60, 100] == 0 and abs(dist[0, 60, 160] - 20) < 1.0
+    sil.save(tmp_path / "s.npz")
+    back = Silhouettes.load(tmp_path / "s.npz")
+    assert np.array_equal(back.masks, sil.masks) and back.scale == 1.0 and back.valid.tolist() == [True, False]
+    # background subtraction finds a moving block on a static textured background
+    rng = np.random.default_rng(0)
+    background = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+    path = tmp_path / "moving.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25, (w, h))
+    for f in range(40):
+        frame = background.copy()
+        frame[30:90, 20 + 3 * f:60 + 3 * f] = (20, 200, 20)
+        writer.write(frame)
+    writer.release()
+    masks = masks_from_background(path, range(40))
+    truth = np.zeros((h, w), bool)
+    truth[30:90, 20 + 3 * 30:60 + 3 * 30] = True
+    inter, union = (masks.masks[30] & truth).sum(), (masks.masks[30] | truth).sum()
+    assert inter / union > 0.7
