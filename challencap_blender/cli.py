@@ -6,7 +6,8 @@ import sys
 import time
 from pathlib import Path
 
-STAGE_UNITS = {"detect": "frame", "fit": "stage", "refine": "pass", "overlay": "frame", "blender": "file", "fit body": "step"}
+STAGE_UNITS = {"detect": "frame", "fit": "stage", "hybrid": "pass", "refine": "iteration", "silhouettes": "step",
+               "overlay": "frame", "blender": "file", "fit body": "step"}
 
 
 class TerminalProgress:
@@ -56,10 +57,13 @@ def build_parser() -> argparse.ArgumentParser:
     cap.add_argument("--frames", metavar="A:B", help="frame range, Python slice style (B exclusive)")
     cap.add_argument("--keypoints", type=Path, metavar="OPENPOSE_DIR",
                      help="use OpenPose BODY_25 JSON files instead of running mediapipe")
-    cap.add_argument("--no-refine", action="store_true",
-                     help="skip HybridNet: keep the initial monocular fit as the result")
+    cap.add_argument("--stages", default="init,hybrid,refine", metavar="LIST",
+                     help="stages to run, comma-separated: init (initial fit, always), hybrid (HybridNet), "
+                          "refine (robust optimization against keypoints and silhouettes); default all")
+    cap.add_argument("--no-silhouettes", action="store_true",
+                     help="refine without the silhouette term (no person masks are computed)")
     cap.add_argument("--weights", type=Path, metavar="PT",
-                     help="HybridNet weights to refine with (default: the shipped model)")
+                     help="HybridNet weights (default: the shipped model)")
     cap.add_argument("--fbx-preset", choices=("unity", "unreal"), default="unity",
                      help="axes and scale of capture.fbx (default: unity)")
     cap.add_argument("--no-blender", action="store_true",
@@ -153,7 +157,8 @@ def run_capture(args: argparse.Namespace) -> int:
                              sensor_mm=args.sensor_mm if args.focal_mm is not None else None,
                              intrinsics=args.intrinsics, frames=args.frames,
                              keypoints_dir=str(args.keypoints) if args.keypoints else None,
-                             refine=not args.no_refine, weights=str(args.weights) if args.weights else None)
+                             stages=args.stages, silhouettes=not args.no_silhouettes,
+                             weights=str(args.weights) if args.weights else None)
     if args.focal_mm is not None and args.sensor_mm is None:
         options.sensor_mm = 36.0  # Blender's default sensor width
     progress = TerminalProgress(enabled=not args.quiet)

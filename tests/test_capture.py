@@ -41,19 +41,42 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
     from challencap_blender.core.camera import project_points
 
     confident = motion.keypoints_conf > 0.5
-    init = motion.skeleton.joints_from_quats(motion.extras["quats_init"], motion.root_t)
-    reproj = np.linalg.norm(project_points(init, motion.K) - motion.keypoints2d, axis=-1)
-    assert np.median(reproj[confident]) < 15.0
-    # HybridNet's refinement is saved next to the initial fit, and stays near the image evidence
-    assert motion.extras["quats_init"].shape == motion.quats.shape
-    assert not np.allclose(motion.extras["quats_init"], motion.quats)
-    reproj = np.linalg.norm(project_points(motion.joints3d(), motion.K) - motion.keypoints2d, axis=-1)
-    assert np.median(reproj[confident]) < 40.0
+    assert str(motion.extras["stages"]) == "init,hybrid,refine"
+    root_init = motion.extras["root_t_init"]
+
+    def reprojection(quats, root_t):
+        joints = motion.skeleton.joints_from_quats(quats, root_t)
+        return np.median(np.linalg.norm(project_points(joints, motion.K) - motion.keypoints2d, axis=-1)[confident])
+
+    # each stage is saved; the initial fit reprojects onto the detections, HybridNet stays near
+    # them, and the robust optimization (E_2D) brings the motion back onto them
+    init = reprojection(motion.extras["quats_init"], root_init)
+    hybrid = reprojection(motion.extras["quats_hybrid"], root_init)
+    final = reprojection(motion.quats, motion.root_t)
+    assert init < 15.0 and hybrid < 40.0
+    assert not np.allclose(motion.extras["quats_init"], motion.extras["quats_hybrid"])
+    assert final < hybrid and final < 20.0, (init, hybrid, final)
     import cv2
 
     cap = cv2.VideoCapture(str(out / "overlay.mp4"))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 10
     cap.release()
+
+
+def test_capture_stages_choose_what_runs(tmp_path):
+    from challencap_blender.core.pipeline import parse_stages
+
+    assert parse_stages("refine, init") == ("init", "refine")
+    with pytest.raises(ValueError, match="include 'init'"):
+        parse_stages("hybrid,refine")
+    with pytest.raises(ValueError, match="unknown stage.*hybird"):
+        parse_stages("init,hybird")
+    code = main(["capture", "--demo", "--out", str(tmp_path), "--frames", "40:45", "--stages", "init", "--quiet",
+                 "--no-blender"])
+    assert code == 0
+    motion = Motion.load(tmp_path / "motion.npz")
+    np.testing.assert_array_equal(motion.quats, motion.extras["quats_init"])
+    assert "quats_hybrid" not in motion.extras and str(motion.extras["stages"]) == "init"
 
 
 def test_capture_with_openpose_keypoints(tmp_path, demo_capture):

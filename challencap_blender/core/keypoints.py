@@ -58,8 +58,8 @@ def complete_torso(kp: np.ndarray, conf: np.ndarray, have_pelvis: bool = False, 
 
 def from_landmarks(points: np.ndarray, scores: np.ndarray, mapping: dict[str, int],
                    have_pelvis: bool = False, have_neck: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """A detector's landmarks (N, 2) px + scores (N,) -> capture keypoints (15, 2), conf (15,)."""
-    kp = np.zeros((NUM_JOINTS, 2))
+    """A detector's landmarks (N, D) (2D px or 3D m) + scores (N,) -> capture keypoints (15, D), conf (15,)."""
+    kp = np.zeros((NUM_JOINTS, points.shape[1]))
     conf = np.zeros(NUM_JOINTS)
     for joint, i in mapping.items():
         kp[_J[joint]] = points[i]
@@ -133,19 +133,25 @@ class MediaPipeDetector:
     the subject's last box is searched again with a still-image detector, so a bystander never
     replaces the performer."""
 
-    def __init__(self, min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5):
+    def __init__(self, min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
+                 segmentation: bool = True):
         os.environ.setdefault("GLOG_minloglevel", "2")  # mediapipe's C++ info/warning chatter
         os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
         import mediapipe as mp
 
         self._mp_pose = mp.solutions.pose
-        self._kwargs = dict(model_complexity=1, smooth_landmarks=True,
+        self._kwargs = dict(model_complexity=1, smooth_landmarks=True, enable_segmentation=segmentation,
                             min_detection_confidence=min_detection_confidence,
                             min_tracking_confidence=min_tracking_confidence)
         self._video = self._mp_pose.Pose(static_image_mode=False, **self._kwargs)
         self._still = None
         self.tracker = SubjectTracker()
         self.redetections = 0
+        #: after each detect(): the subject's mask (h, w) bool at silhouette.MASK_MAX_SIDE (None
+        #: without segmentation or nobody), and mediapipe's own 3D joints (15, 3) m, hip-centred,
+        #: camera-aligned axes (what BlendArMocap bakes; NaN when nobody)
+        self.last_mask: np.ndarray | None = None
+        self.last_world = np.full((NUM_JOINTS, 3), np.nan)
 
     def close(self) -> None:
         self._video.close()
@@ -159,32 +165,53 @@ class MediaPipeDetector:
         self.close()
 
     @staticmethod
-    def _convert(result, width: int, height: int, offset=(0.0, 0.0), scale=(1.0, 1.0)):
+    def _convert(result, width: int, height: int, offset=(0.0, 0.0), frame_size=None):
+        """(keypoints, conf, mask, world) of a mediapipe result, or None if nobody; ``offset`` and
+        ``frame_size`` (w, h) place a crop's result in the whole frame."""
         if result is None or result.pose_landmarks is None:
             return None
         lm = result.pose_landmarks.landmark
-        pts = np.array([[p.x * width * scale[0] + offset[0], p.y * height * scale[1] + offset[1]] for p in lm])
+        pts = np.array([[p.x * width + offset[0], p.y * height + offset[1]] for p in lm])
         vis = np.array([p.visibility for p in lm])
-        return from_landmarks(pts, vis, MEDIAPIPE_LANDMARKS)
+        kp, conf = from_landmarks(pts, vis, MEDIAPIPE_LANDMARKS)
+        world = np.full((NUM_JOINTS, 3), np.nan)
+        if result.pose_world_landmarks is not None:
+            wl = np.array([[p.x, p.y, p.z] for p in result.pose_world_landmarks.landmark])
+            world, _ = from_landmarks(wl, vis, MEDIAPIPE_LANDMARKS)
+        mask = None
+        if getattr(result, "segmentation_mask", None) is not None:
+            from .silhouette import downsample_mask
+
+            seg = result.segmentation_mask
+            if frame_size is not None:  # a crop: paste it into the whole frame
+                full = np.zeros((frame_size[1], frame_size[0]), np.float32)
+                x0, y0 = int(offset[0]), int(offset[1])
+                full[y0:y0 + seg.shape[0], x0:x0 + seg.shape[1]] = seg
+                seg = full
+            mask = downsample_mask(seg)
+        return kp, conf, mask, world
 
     def detect(self, frame_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One RGB frame (H, W, 3) uint8 -> keypoints (15, 2) px, conf (15,) (zeros: nobody)."""
+        """One RGB frame (H, W, 3) uint8 -> keypoints (15, 2) px, conf (15,) (zeros: nobody).
+        Also sets ``last_mask`` and ``last_world``."""
         h, w = frame_rgb.shape[:2]
         candidates = []
         tracked = self._convert(self._video.process(frame_rgb), w, h)
         if tracked is not None:
             candidates.append(tracked)
         previous = self.tracker.last_box
-        pick = self.tracker.choose(candidates) if candidates else None
+        pick = self.tracker.choose([c[:2] for c in candidates]) if candidates else None
         if pick is None and previous is not None:
             found = self._search_near(frame_rgb, previous)
             if found is not None:
                 candidates.append(found)
-                pick = self.tracker.choose([found])
+                pick = self.tracker.choose([found[:2]])
                 pick = None if pick is None else len(candidates) - 1
         if pick is None:
+            self.last_mask, self.last_world = None, np.full((NUM_JOINTS, 3), np.nan)
             return np.zeros((NUM_JOINTS, 2)), np.zeros(NUM_JOINTS)
-        return candidates[pick]
+        kp, conf, self.last_mask, self.last_world = candidates[pick]
+        return kp, conf
 
     def _search_near(self, frame_rgb: np.ndarray, box: np.ndarray):
         h, w = frame_rgb.shape[:2]
@@ -198,7 +225,7 @@ class MediaPipeDetector:
             self._still = self._mp_pose.Pose(static_image_mode=True, **self._kwargs)
         self.redetections += 1
         crop = np.ascontiguousarray(frame_rgb[y0:y1, x0:x1])
-        return self._convert(self._still.process(crop), x1 - x0, y1 - y0, offset=(x0, y0))
+        return self._convert(self._still.process(crop), x1 - x0, y1 - y0, offset=(x0, y0), frame_size=(w, h))
 
 
 # --- temporal label consistency ---------------------------------------------------------------

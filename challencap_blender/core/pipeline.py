@@ -1,4 +1,5 @@
-"""The capture pipeline: video -> 2D keypoints -> initial fit -> Motion (+ check outputs).
+"""The capture pipeline: video -> 2D keypoints + silhouettes -> initial fit -> HybridNet ->
+robust optimization -> Motion (+ check outputs).
 
 Every stage is a function of arrays with a ``progress(stage, done, total)`` callback and a
 ``cancel()`` check (raise CaptureCancelled); nothing here touches Blender.
@@ -18,6 +19,8 @@ from .camera import Camera, intrinsics_from_fov, intrinsics_from_lens, load_qual
 from .fit import FitOptions, FitResult, fit_monocular
 from .keypoints import MediaPipeDetector, fix_label_flips, load_openpose
 from .motion import Motion
+from .refine import RefineOptions, RefineResult, refine_motion
+from .silhouette import Silhouettes, mask_shape, masks_from_background
 from .skeleton import NUM_JOINTS
 from .video import VideoInfo, iter_frames, parse_frame_range, probe
 
@@ -25,8 +28,23 @@ ProgressFn = Callable[[str, int, int], None]
 CancelFn = Callable[[], bool]
 
 
+STAGES = ("init", "hybrid", "refine")
+
+
 class CaptureCancelled(Exception):
     """The user cancelled; nothing was written."""
+
+
+def parse_stages(text: str | tuple | list) -> tuple[str, ...]:
+    """'init,hybrid,refine' (or a sequence) -> the validated stage tuple, in pipeline order.
+    The initial fit always runs; 'refine' without 'hybrid' refines the initial fit itself."""
+    names = [n.strip() for n in (text.split(",") if isinstance(text, str) else text) if n.strip()]
+    unknown = [n for n in names if n not in STAGES]
+    if unknown:
+        raise ValueError(f"unknown stage(s) {', '.join(unknown)}: choose from {', '.join(STAGES)}")
+    if "init" not in names:
+        raise ValueError("the stages must include 'init' (the initial fit every later stage starts from)")
+    return tuple(n for n in STAGES if n in names)
 
 
 @dataclass
@@ -43,9 +61,14 @@ class CaptureOptions:
     frames: str | None = None
     keypoints_dir: str | None = None
     fix_label_flips: bool = True  # undo the detector's whole-body left/right flips (keypoints.py)
-    refine: bool = True  # run HybridNet on the initial fit (False: the initial fit is the result)
+    stages: tuple[str, ...] = STAGES  # initial fit, HybridNet, robust optimization (parse_stages)
     weights: str | None = None  # HybridNet weights (.pt); None: the shipped ones
+    silhouettes: bool = True  # E_S: masks from mediapipe (or background subtraction for a keypoint folder)
     fit: FitOptions = field(default_factory=FitOptions)
+    refinement: RefineOptions = field(default_factory=RefineOptions)
+
+    def __post_init__(self):
+        self.stages = parse_stages(self.stages)
 
 
 @dataclass
@@ -57,6 +80,9 @@ class CaptureResult:
     frames: range
     fit: FitResult
     timings: dict[str, float]  # seconds per stage
+    silhouettes: Silhouettes | None = None
+    refinement: RefineResult | None = None
+    world_landmarks: np.ndarray | None = None  # (T, 15, 3) mediapipe's own 3D joints (peer baseline)
 
 
 def _noop_progress(stage: str, done: int, total: int) -> None:
@@ -104,25 +130,48 @@ def demo_clip() -> tuple[Path, Camera]:
     return video, load_qualisys_calibration(calib)["cam01"]
 
 
+@dataclass
+class Detections:
+    """What the detection pass over a video found: keypoints (T, 15, 2) px, confidence (T, 15),
+    silhouettes (None without segmentation), mediapipe's world joints (T, 15, 3) m (NaN where
+    nobody), and the seconds spent decoding and detecting."""
+
+    keypoints: np.ndarray
+    confidence: np.ndarray
+    silhouettes: Silhouettes | None
+    world: np.ndarray
+    timings: dict[str, float]
+
+
 def detect_keypoints(video: Path, frames: range, progress: ProgressFn = _noop_progress,
-                     cancel: CancelFn | None = None) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
-    """mediapipe keypoints for ``frames`` of ``video``: (T, 15, 2) px, (T, 15), and the seconds
-    spent decoding and detecting."""
-    kp = np.zeros((len(frames), NUM_JOINTS, 2))
-    conf = np.zeros((len(frames), NUM_JOINTS))
+                     cancel: CancelFn | None = None, segmentation: bool = True) -> Detections:
+    """mediapipe keypoints (and, with ``segmentation``, the subject's masks) for ``frames`` of ``video``."""
+    info = probe(video)
+    T = len(frames)
+    kp = np.zeros((T, NUM_JOINTS, 2))
+    conf = np.zeros((T, NUM_JOINTS))
+    world = np.full((T, NUM_JOINTS, 3), np.nan)
+    (h, w), scale = mask_shape((info.width, info.height))
+    masks = np.zeros((T, h, w), bool) if segmentation else None
     timings = {"decode": 0.0, "detect": 0.0}
-    with MediaPipeDetector() as detector:
-        progress("detect", 0, len(frames))
+    count = 0
+    with MediaPipeDetector(segmentation=segmentation) as detector:
+        progress("detect", 0, T)
         tick = time.perf_counter()
         for t, (_, frame) in enumerate(iter_frames(video, frames)):
             now = time.perf_counter()
             timings["decode"] += now - tick
             _check(cancel)
             kp[t], conf[t] = detector.detect(frame)
+            world[t] = detector.last_world
+            if masks is not None and detector.last_mask is not None:
+                masks[t] = detector.last_mask
+            count = t + 1
             tick = time.perf_counter()
             timings["detect"] += tick - now
-            progress("detect", t + 1, len(frames))
-    return kp, conf, timings
+            progress("detect", t + 1, T)
+    sil = None if masks is None else Silhouettes(masks[:count], scale, (info.width, info.height))
+    return Detections(kp[:count], conf[:count], sil, world[:count], timings)
 
 
 def refine_with_hybridnet(quats_init: np.ndarray, conf: np.ndarray, weights: str | None = None) -> np.ndarray:
@@ -137,8 +186,9 @@ def refine_with_hybridnet(quats_init: np.ndarray, conf: np.ndarray, weights: str
 def capture(video: str | Path, options: CaptureOptions | None = None, progress: ProgressFn | None = None,
             cancel: CancelFn | None = None, calibrated_camera: Camera | None = None,
             template: Template | None = None) -> CaptureResult:
-    """Capture a motion from a monocular video: keypoints (mediapipe, or an OpenPose folder),
-    then the initial fit. Returns the Motion in the camera frame with everything that made it."""
+    """Capture a motion from a monocular video: keypoints (mediapipe, or an OpenPose folder) and
+    silhouettes, the initial fit, HybridNet, the robust optimization (``options.stages``).
+    Returns the Motion in the camera frame with everything that made it."""
     options = options or CaptureOptions()
     progress = progress or _noop_progress
     video = Path(video)
@@ -150,13 +200,16 @@ def capture(video: str | Path, options: CaptureOptions | None = None, progress: 
     tick = time.perf_counter()
     template = template or load_template(options.template)
     timings["template"] = time.perf_counter() - tick
+    want_masks = options.silhouettes and "refine" in options.stages
+    silhouettes, world = None, None
     if options.keypoints_dir:
         tick = time.perf_counter()
         kp_raw, conf = load_openpose(options.keypoints_dir, frames)
         timings["keypoints"] = time.perf_counter() - tick
     else:
-        kp_raw, conf, t = detect_keypoints(video, frames, progress, cancel)
-        timings.update(t)
+        found = detect_keypoints(video, frames, progress, cancel, segmentation=want_masks)
+        kp_raw, conf, silhouettes, world = found.keypoints, found.confidence, found.silhouettes, found.world
+        timings.update(found.timings)
         frames = frames[:len(kp_raw)]
     _check(cancel)
     if not (conf > 0).any():
@@ -171,24 +224,47 @@ def capture(video: str | Path, options: CaptureOptions | None = None, progress: 
                            progress=lambda d, n: progress("fit", d, n))
     timings["fit"] = time.perf_counter() - tick
     _check(cancel)
-    quats_init = result.quats(template.skeleton)
-    quats = quats_init
-    extras = {}
-    if options.refine:
-        progress("refine", 0, 1)
+    quats = quats_init = result.quats(template.skeleton)
+    root_t = result.root_t
+    extras = {"quats_init": quats_init, "root_t_init": result.root_t}
+    if "hybrid" in options.stages:
+        progress("hybrid", 0, 1)
         tick = time.perf_counter()
         quats = refine_with_hybridnet(quats_init, conf, options.weights)
+        timings["hybrid"] = time.perf_counter() - tick
+        extras["quats_hybrid"] = quats
+        progress("hybrid", 1, 1)
+        _check(cancel)
+    refinement = None
+    if "refine" in options.stages:
+        if want_masks and silhouettes is None:
+            tick = time.perf_counter()
+            silhouettes = masks_from_background(video, frames, progress=lambda d, n: progress("silhouettes", d, n),
+                                                cancel=cancel)
+            timings["silhouettes"] = time.perf_counter() - tick
+        if silhouettes is not None and camera.has_distortion:
+            silhouettes = silhouettes.undistort(camera.K, camera.dist)  # into the keypoints' pixel space
+
+        def refine_progress(done: int, total: int) -> None:
+            _check(cancel)
+            progress("refine", done, total)
+
+        tick = time.perf_counter()
+        refinement = refine_motion(template.skeleton, camera.K, quats, root_t, kp, conf, silhouettes, template,
+                                   options.refinement, progress=refine_progress)
         timings["refine"] = time.perf_counter() - tick
-        extras["quats_init"] = quats_init
-        progress("refine", 1, 1)
+        quats, root_t = refinement.quats, refinement.root_t
+        extras["refine_energies"] = np.array([[*refinement.energies.get(k, (0.0, 0.0))] for k in
+                                              ("3d", "2d", "temporal", "silhouette")])
     _check(cancel)
-    motion = Motion(quats=quats, root_t=result.root_t, conf=conf,
+    motion = Motion(quats=quats, root_t=root_t, conf=conf,
                     fps=info.fps / frames.step, rest_joints=template.joints, K=camera.K,
                     keypoints2d=kp_raw, keypoints_conf=conf, frame_indices=np.array(frames),
                     image_size=(info.width, info.height), dist=camera.dist,
                     extras={"fitted": result.fitted, "fit_cost": result.cost, "label_flips": flips,
-                            "source_video": np.array(str(video.resolve())), **extras})
-    return CaptureResult(motion, template, camera, info, frames, result, timings)
+                            "source_video": np.array(str(video.resolve())),
+                            "stages": np.array(",".join(options.stages)), **extras})
+    return CaptureResult(motion, template, camera, info, frames, result, timings, silhouettes, refinement, world)
 
 
 def write_outputs(result: CaptureResult, out_dir: str | Path, progress: ProgressFn | None = None,

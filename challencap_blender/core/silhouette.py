@@ -88,6 +88,19 @@ class Silhouettes:
             ok[t] = True
         return pts, ok
 
+    def undistort(self, K: np.ndarray, dist: np.ndarray) -> "Silhouettes":
+        """The masks moved into undistorted pixel space of camera K (3, 3) with OpenCV
+        distortion coefficients ``dist`` (the space undistorted keypoints live in)."""
+        import cv2
+
+        h, w = self.masks.shape[1:]
+        Ks = np.asarray(K, float).copy()
+        Ks[:2] *= self.scale
+        Ks[:2, 2] += 0.5 * self.scale - 0.5  # pixel centres
+        mx, my = cv2.initUndistortRectifyMap(Ks, np.asarray(dist, float), None, Ks, (w, h), cv2.CV_32FC1)
+        out = np.stack([cv2.remap(m.astype(np.uint8), mx, my, cv2.INTER_NEAREST) for m in self.masks]).astype(bool)
+        return Silhouettes(out, self.scale, self.image_size, self.valid)
+
     def save(self, path: str | Path) -> None:
         np.savez_compressed(path, masks=np.packbits(self.masks, axis=-1), shape=np.array(self.masks.shape),
                             scale=self.scale, image_size=np.array(self.image_size), valid=self.valid)

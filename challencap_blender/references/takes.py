@@ -211,8 +211,12 @@ def _detections(template: Template, quats, root_t, cams: list[Camera], model: De
     return np.stack(kps, 1), np.stack(confs, 1), np.stack(vis_all, 1)
 
 
-def make_take(spec: TakeSpec, template: Template, model: DetectorErrorModel, rig: RigSpec = RigSpec()) -> dict:
-    """One synthetic take (see module docstring) as a dict of arrays."""
+def make_take(spec: TakeSpec, template: Template, model: DetectorErrorModel, rig: RigSpec = RigSpec(),
+              silhouettes: bool = False) -> dict:
+    """One synthetic take (see module docstring) as a dict of arrays, with the main view's
+    detections (``keypoints`` (T, 15, 2) px) and, if ``silhouettes``, its true person masks
+    (``masks`` (T, h, w) bool at ``mask_scale`` mask px per image px: the template rasterized
+    at the true pose, i.e. a perfect segmentation)."""
     rng = np.random.default_rng(spec.seed)
     skeleton = template.skeleton
     if spec.clip == RANDOM_CLIP:
@@ -231,7 +235,13 @@ def make_take(spec: TakeSpec, template: Template, model: DetectorErrorModel, rig
     init = fit_monocular(skeleton, local_cams[0].K, kp[:, 0], conf[:, 0])
     sv = fit_multiview(skeleton, local_cams, kp, conf)
     quats_init = canonical_hemisphere(init.quats(skeleton))
-    return dict(
+    video = {"keypoints": kp[:, 0]}
+    if silhouettes:
+        from ..core.silhouette import render_masks
+
+        sil = render_masks(template.skin(quats_gt, root_t_gt), template.faces, main.K, (main.width, main.height))
+        video.update(masks=sil.masks, mask_scale=np.array(sil.scale))
+    return dict(**video,
         quats_init=quats_init, conf=conf[:, 0], root_t_init=init.root_t,
         quats_sv=align_hemisphere(canonical_hemisphere(sv.quats(skeleton)), quats_init),
         root_t_sv=sv.root_t,

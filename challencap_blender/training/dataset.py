@@ -20,6 +20,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..core.body import PHENOTYPES as PHENOTYPE_ORDER
 from ..references.deepmimic import CLIPS
 
 HELD_OUT_CLIPS = ("backflip", "cartwheel", "roll", "spinkick")
@@ -128,6 +129,15 @@ def _make_take(args):
     return make_take(spec, _template(body), load_detector_model())
 
 
+def _make_video_take(args):
+    from ..references.takes import load_detector_model, make_take
+
+    spec, body = args
+    take = make_take(spec, _template(body), load_detector_model(), silhouettes=True)
+    take["phenotype"] = np.array([body.get(k, 0.5) for k in PHENOTYPE_ORDER])
+    return take
+
+
 def _make_marker(args):
     from ..references.takes import marker_motion
 
@@ -217,6 +227,28 @@ def build_split(split: str, config: DataConfig, workers: int = 2,
                    np.stack([t["rest_joints"] for t in takes]),
                    np.concatenate(markers) if markers else np.zeros((0, 15, 4)),
                    np.concatenate([[0], np.cumsum(mlen)]).astype(np.int64))
+
+
+def load_or_build_video_takes(split: str, config: DataConfig, workers: int = 2) -> list[dict]:
+    """The takes of ``split`` with what the robust optimization needs besides the motion maps:
+    the main view's keypoints and true silhouettes (references.takes.make_take), and the body's
+    phenotype (``anny_template(**dict(zip(PHENOTYPE_ORDER, take['phenotype'])))`` rebuilds it).
+    Synthesized again from the same seeds (the motion maps equal the cached set's), cached."""
+    path = cache_dir() / f"{split}-video-{config.key()}.npz"
+    if path.exists():
+        with np.load(path) as d:
+            n = int(d["count"])
+            return [{k[len(f"{i}/"):]: d[k] for k in d.files if k.startswith(f"{i}/")} for i in range(n)]
+    import multiprocessing as mp
+
+    specs = take_specs(split, config)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
+        takes = list(pool.map(_make_video_take, specs))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".part.npz")
+    np.savez_compressed(tmp, count=len(takes), **{f"{i}/{k}": v for i, t in enumerate(takes) for k, v in t.items()})
+    tmp.replace(path)
+    return takes
 
 
 def cache_dir() -> Path:
