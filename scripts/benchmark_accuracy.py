@@ -1,8 +1,10 @@
 #!/usr/bin/env python
-"""HybridNet against its baselines and ablations on the held-out synthetic takes (paper Tab. 3).
+"""The whole pipeline against its baselines and ablations on the held-out synthetic takes
+(the paper's Tab. 2 and 3), written to out/benchmark/accuracy.md (+ a plot per clip).
 
     .venv/bin/python scripts/benchmark_accuracy.py [--config challencap_blender/training/configs/hybridnet.toml]
         [--weights challencap_blender/weights/hybridnet.pt] [--ablations out/ablations] [--retrain] [--jobs 2]
+        [--out out/benchmark]
 
 Held out: whole clips (backflip, cartwheel, roll, spinkick) on body shapes never seen in
 training (training/dataset.py). Rows: the initial monocular fit; the same + One-Euro smoothing
@@ -14,6 +16,13 @@ L_adv only, and with both (the shipped weights), all with the symmetry ensemble
 supervises L_sv is listed as the reference it learns from. Metrics on root-aligned joints of
 the true skeleton: MPJPE and PA-MPJPE (mm), PCK@0.5 / PCK@0.3 (% of joints within that share
 of the torso length). Also prints the detector error model next to the real residuals.
+
+Second table, the robust optimization (core/refine.py) on HybridNet's output with the main
+view's keypoints and silhouettes (perfect masks: the true body rasterized, so E_S is an upper
+bound here), with each energy term switched off in turn, and without HybridNet. Metrics there
+also need the global position: absolute MPJPE (no alignment), acceleration error (mm/frame^2),
+foot sliding (mm/frame on frames where the true ankle moves under 0.5 cm/frame) and silhouette
+IoU against the true mask.
 """
 from __future__ import annotations
 
@@ -29,9 +38,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.filters import one_euro_quats  # noqa: E402
 from challencap_blender.core.hybridnet import SHIPPED_WEIGHTS, load_generator, refine  # noqa: E402
-from challencap_blender.core.metrics import mpjpe, pa_mpjpe, pck  # noqa: E402
+from challencap_blender.core.body import anny_template  # noqa: E402
+from challencap_blender.core.metrics import acceleration_error, foot_sliding, mask_iou, mpjpe, pa_mpjpe, pck  # noqa: E402
+from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
+from challencap_blender.core.silhouette import Silhouettes, render_masks  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_NAMES, Skeleton  # noqa: E402
-from challencap_blender.training.dataset import load_or_build  # noqa: E402
+from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build, load_or_build_video_takes  # noqa: E402
 from challencap_blender.references.takes import DETECTOR_MODEL, FPS, load_detector_model  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config, train  # noqa: E402
 
@@ -40,6 +52,14 @@ ABLATIONS = {
     "enc-dec w/o attention pooling": {"model": {"attention_pooling": False}},
     "HybridNet, L_sv only": {"train": {"use_adv": False}},
     "HybridNet, L_adv only": {"train": {"use_sv": False}},
+}
+OPTIMIZATION_ROWS = {
+    "HybridNet + robust optimization (full pipeline)": ("hybrid", {}),
+    "  without E_2D": ("hybrid", {"terms": ("3d", "temporal", "silhouette")}),
+    "  without E_T": ("hybrid", {"terms": ("3d", "2d", "silhouette")}),
+    "  without E_S": ("hybrid", {"terms": ("3d", "2d", "temporal")}),
+    "  without E_3D": ("hybrid", {"terms": ("2d", "temporal", "silhouette")}),
+    "initial fit + robust optimization (no HybridNet)": ("init", {}),
 }
 EULER_GRID = [(c, b) for c in (0.25, 0.5, 1.0, 2.0, 4.0) for b in (0.0, 0.05, 0.3, 1.0)]
 
@@ -54,6 +74,105 @@ def scores(takes: list[dict], preds: list[np.ndarray]) -> dict[str, float]:
     g = np.concatenate([joints(t, t["quats_gt"]) for t in takes])
     return {"MPJPE": 1000 * mpjpe(p, g), "PA-MPJPE": 1000 * pa_mpjpe(p, g), "PCK@0.5": pck(p, g, 0.5),
             "PCK@0.3": pck(p, g, 0.3)}
+
+
+def _template_of(take: dict, cache: dict):
+    key = tuple(np.asarray(take["phenotype"]).tolist())
+    if key not in cache:
+        cache[key] = anny_template(**dict(zip(PHENOTYPE_ORDER, key)))
+    return cache[key]
+
+
+def full_scores(takes: list[dict], templates: dict, motions: list[tuple[np.ndarray, np.ndarray]],
+                iou: bool) -> dict[str, float]:
+    """Metrics that need the global position too, pooled over the takes' frames."""
+    abs_err, acc, slide, ious, n = [], [], [], [], []
+    for take, (q, t) in zip(takes, motions):
+        tpl = _template_of(take, templates)
+        sk = tpl.skeleton
+        pred, gt = sk.joints_from_quats(q, t), sk.joints_from_quats(take["quats_gt"], take["root_t_gt"])
+        abs_err.append(np.linalg.norm(pred - gt, axis=-1).mean())
+        rel = lambda x: x - x[:, :1]  # noqa: E731
+        acc.append(acceleration_error(rel(pred), rel(gt)))
+        ankles = gt[:, [11, 14]]
+        contact = np.zeros((len(gt), 2), bool)
+        contact[1:] = np.linalg.norm(np.diff(ankles, axis=0), axis=-1) < 0.005
+        slide.append(foot_sliding(pred, contact) if contact[1:].any() else np.nan)
+        if iou:
+            masks = render_masks(tpl.skin(q, t), tpl.faces, take["K"], tuple(take["image_size"]))
+            ious.append(mask_iou(masks.masks, take["masks"]))
+        n.append(len(gt))
+    w = np.array(n, float)
+    avg = lambda v: float(np.nansum(np.array(v) * w) / w[np.isfinite(v)].sum())  # noqa: E731
+    out = {"abs MPJPE": 1000 * avg(abs_err), "accel": 1000 * avg(acc), "foot sliding": 1000 * avg(slide)}
+    if iou:
+        out["IoU"] = avg(ious)
+    return out
+
+
+def optimization_table(video_takes: list[dict], hybrid: list[np.ndarray]) -> tuple[str, dict]:
+    """The robust optimization's table (module docstring) and each row's motions."""
+    templates: dict = {}
+    rows: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {
+        "initial fit": [(t["quats_init"], t["root_t_init"]) for t in video_takes],
+        "HybridNet (shipped)": [(q, t["root_t_init"]) for t, q in zip(video_takes, hybrid)],
+    }
+    timing = {}
+    for name, (start, overrides) in OPTIMIZATION_ROWS.items():
+        options = RefineOptions(**overrides)
+        motions = []
+        tick, frames = time.perf_counter(), 0
+        for take, q_h in zip(video_takes, hybrid):
+            tpl = _template_of(take, templates)
+            sil = Silhouettes(take["masks"], float(take["mask_scale"]), tuple(int(v) for v in take["image_size"]))
+            q0 = q_h if start == "hybrid" else take["quats_init"]
+            r = refine_motion(tpl.skeleton, take["K"], q0, take["root_t_init"], take["keypoints"], take["conf"],
+                              sil, tpl, options)
+            motions.append((r.quats, r.root_t))
+            frames += len(q0)
+        timing[name] = (time.perf_counter() - tick) / frames
+        rows[name] = motions
+        print(f"optimization row '{name.strip()}' done", file=sys.stderr)
+    base = None
+    lines = ["| method | MPJPE (mm) | vs initial | PA-MPJPE (mm) | PCK@0.5 (%) | absolute MPJPE (mm) | "
+             "accel error (mm/frame^2) | foot sliding (mm/frame) | silhouette IoU (%) | refine ms/frame |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    with_iou = ("initial fit", "HybridNet (shipped)", "HybridNet + robust optimization (full pipeline)", "  without E_S")
+    for name, motions in rows.items():
+        s = scores(video_takes, [q for q, _ in motions])
+        f = full_scores(video_takes, templates, motions, iou=name in with_iou)
+        base = base or s["MPJPE"]
+        cells = [f"{s['MPJPE']:.1f}", f"{100 * (s['MPJPE'] / base - 1):+.0f}%", f"{s['PA-MPJPE']:.1f}",
+                 f"{s['PCK@0.5']:.1f}", f"{f['abs MPJPE']:.1f}", f"{f['accel']:.1f}", f"{f['foot sliding']:.1f}",
+                 f"{f['IoU']:.1f}" if "IoU" in f else "-", f"{1000 * timing[name]:.1f}" if name in timing else "-"]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines), rows
+
+
+def plot_clips(takes: list[dict], rows: dict, path: Path) -> None:
+    """Per-clip MPJPE bars of the main rows (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    clips = sorted({str(t["clip"]) for t in takes})
+    names = list(rows)
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    width = 0.8 / len(names)
+    for k, name in enumerate(names):
+        vals = []
+        for clip in clips:
+            idx = [i for i, t in enumerate(takes) if str(t["clip"]) == clip]
+            vals.append(scores([takes[i] for i in idx], [rows[name][i] for i in idx])["MPJPE"])
+        ax.bar(np.arange(len(clips)) + k * width, vals, width, label=name)
+    ax.set_xticks(np.arange(len(clips)) + 0.4 - width / 2, clips)
+    ax.set_ylabel("MPJPE (mm, root-aligned)")
+    ax.set_title("held-out clips and bodies")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def tune_one_euro(train_takes: list[dict]) -> tuple[float, float]:
@@ -124,7 +243,14 @@ def main() -> None:
     parser.add_argument("--retrain", action="store_true", help="retrain the ablations even if cached")
     parser.add_argument("--workers", type=int, default=2, help="processes building takes if not cached")
     parser.add_argument("--jobs", type=int, default=1, help="ablations trained at once (1 CPU thread each)")
+    parser.add_argument("--out", type=Path, default=ROOT / "out" / "benchmark", help="where accuracy.md and plots go")
     args = parser.parse_args()
+    report: list[str] = []
+
+    def emit(line: str = "") -> None:
+        print(line)
+        report.append(line)
+
     config = load_config(args.config)
     tick = time.perf_counter()
     test = load_or_build("test", config.data, workers=args.workers)
@@ -152,39 +278,57 @@ def main() -> None:
     rows["(reference: 4-view fit, the L_sv supervision)"] = [t["quats_sv"] for t in takes]
 
     base = scores(takes, rows["initial fit (monocular)"])["MPJPE"]
-    print("| method | MPJPE (mm) | vs initial | PA-MPJPE (mm) | PCK@0.5 (%) | PCK@0.3 (%) |")
-    print("|---|---:|---:|---:|---:|---:|")
+    emit("| method | MPJPE (mm) | vs initial | PA-MPJPE (mm) | PCK@0.5 (%) | PCK@0.3 (%) |")
+    emit("|---|---:|---:|---:|---:|---:|")
     for name, preds in rows.items():
         s = scores(takes, preds)
-        print(f"| {name} | {s['MPJPE']:.1f} | {100 * (s['MPJPE'] / base - 1):+.0f}% | {s['PA-MPJPE']:.1f} | "
+        emit(f"| {name} | {s['MPJPE']:.1f} | {100 * (s['MPJPE'] / base - 1):+.0f}% | {s['PA-MPJPE']:.1f} | "
               f"{s['PCK@0.5']:.1f} | {s['PCK@0.3']:.1f} |")
-    print()
-    print("Per held-out clip, MPJPE (mm):")
+    emit()
+    video_takes = load_or_build_video_takes("test", config.data, workers=args.workers)
+    if not all(np.array_equal(a["quats_init"], b["quats_init"]) for a, b in zip(takes, video_takes)):
+        raise RuntimeError("the held-out takes with keypoints and masks differ from the cached set: clear the cache")
+    for take, video in zip(takes, video_takes):
+        video["clip"] = take["clip"]
+    shipped = "HybridNet, L_sv + L_adv (shipped)"
+    table, opt_rows = optimization_table(video_takes, rows[shipped])
+    emit("Robust optimization on the held-out takes (main view's keypoints + true silhouettes):")
+    emit()
+    emit(table)
+    emit()
+    full = "HybridNet + robust optimization (full pipeline)"
+    rows[full] = [q for q, _ in opt_rows[full]]
+    emit("Per held-out clip, MPJPE (mm):")
     clips = sorted(set(test.clips))
-    show = ["initial fit (monocular)", next(k for k in rows if "One-Euro" in k), "HybridNet, L_sv + L_adv (shipped)"]
-    print("| clip | frames | " + " | ".join(show) + " |")
-    print("|---|---:|" + "---:|" * len(show))
+    show = ["initial fit (monocular)", next(k for k in rows if "One-Euro" in k), shipped, full]
+    emit("| clip | frames | " + " | ".join(show) + " |")
+    emit("|---|---:|" + "---:|" * len(show))
     for clip in clips:
         idx = [i for i, t in enumerate(takes) if t["clip"] == clip]
         sub = [takes[i] for i in idx]
         vals = [scores(sub, [rows[k][i] for i in idx])["MPJPE"] for k in show]
-        print(f"| {clip} | {sum(len(t['quats_gt']) for t in sub)} | " + " | ".join(f"{v:.1f}" for v in vals) + " |")
-    print()
-    shipped = "HybridNet, L_sv + L_adv (shipped)"
+        emit(f"| {clip} | {sum(len(t['quats_gt']) for t in sub)} | " + " | ".join(f"{v:.1f}" for v in vals) + " |")
+    emit()
+    args.out.mkdir(parents=True, exist_ok=True)
+    plot_clips(takes, {k: rows[k] for k in show}, args.out / "accuracy_per_clip.png")
+    emit(f"(plot: {args.out / 'accuracy_per_clip.png'})")
+    emit()
     G, _ = load_generator(args.weights)
     seen = {"initial fit": [t["quats_init"] for t in tuning],
             "one pass": [refine(t["quats_init"], t["conf"], G, ensemble=False) for t in tuning],
             "ensemble": [refine(t["quats_init"], t["conf"], G) for t in tuning]}
     seen_mpjpe = {k: scores(tuning, v)["MPJPE"] for k, v in seen.items()}
-    print(f"In distribution, on {len(tuning)} training takes (every 8th): MPJPE initial fit "
+    emit(f"In distribution, on {len(tuning)} training takes (every 8th): MPJPE initial fit "
           f"{seen_mpjpe['initial fit']:.1f} mm, shipped HybridNet one pass {seen_mpjpe['one pass']:.1f} "
           f"({100 * (seen_mpjpe['one pass'] / seen_mpjpe['initial fit'] - 1):+.0f}%), ensemble "
           f"{seen_mpjpe['ensemble']:.1f} ({100 * (seen_mpjpe['ensemble'] / seen_mpjpe['initial fit'] - 1):+.0f}%)")
-    print()
-    print(f"HybridNet inference: {1000 * timing[shipped]:.2f} ms/frame on this CPU")
-    print()
-    print("Detector error model (mediapipe on the 4 real pose2sim views):")
-    print(detector_table())
+    emit()
+    emit(f"HybridNet inference: {1000 * timing[shipped]:.2f} ms/frame on this CPU")
+    emit()
+    emit("Detector error model (mediapipe on the 4 real pose2sim views):")
+    emit(detector_table())
+    (args.out / "accuracy.md").write_text("\n".join(report) + "\n")
+    print(f"wrote {args.out / 'accuracy.md'}", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -1,83 +1,145 @@
 #!/usr/bin/env python
-"""The paper's reference-view check on real video: capture the demo from camera 1 alone, and
-compare with a 3D reference triangulated from all four calibrated, synchronized views.
+"""Real video, the paper's reference-view check: capture pose2sim's Demo_SinglePerson from each
+of its four calibrated views alone, and score it against a 3D reference triangulated from all four.
 
-    .venv/bin/python scripts/benchmark_reference.py [--frames A:B]
+    .venv/bin/python scripts/benchmark_reference.py [--frames A:B] [--views cam01,cam02,...]
 
-Each view's detections get capture's left/right flip correction; the reference is a
-triangulation robust to one bad view. Prints MPJPE (absolute, root-aligned, Procrustes-aligned)
-of the monocular capture - its initial fit and HybridNet's refinement - against the triangulated
-reference (14 joints; spine excluded, being a derived point), and the median reprojection error
-of the capture in the three views it never saw."""
+Every view's mediapipe detections (+ capture's left/right flip fix) and segmentation masks are
+computed once. The reference is a triangulation of all four views that drops a view when
+leaving it out explains the rest far better (robust to one bad view). Then each view in turn is
+the monocular input, and each method is scored on the frames where every joint was triangulated
+from 2+ views (14 joints; the spine is a derived point):
+
+* MPJPE root-aligned in that camera's frame, PA-MPJPE (per-frame similarity alignment), both mm;
+* acceleration error of the root-aligned joints (mm/frame^2, the jitter an animator cleans up);
+* PCK@0.3 of its reprojection in the 3 views it never saw, against their detections (the
+  paper's reference-view verification; needs a global position);
+* silhouette IoU in its own view: the posed template's rasterized mask vs mediapipe's mask.
+
+Methods: mediapipe's own ``pose_world_landmarks`` from that view (hip-centred metric 3D in
+camera-aligned axes: what BlendArMocap bakes; given capture's flip fix too), our initial fit,
++ HybridNet, + robust optimization (the shipped pipeline), and the full pipeline without the
+silhouette term. The template is the default anny body, not the performer's scan."""
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from challencap_blender.core.body import load_template  # noqa: E402
 from challencap_blender.core.camera import load_qualisys_calibration  # noqa: E402
 from challencap_blender.core.keypoints import fix_label_flips  # noqa: E402
-from challencap_blender.core.metrics import mpjpe as mean_error, pa_mpjpe  # noqa: E402
-from challencap_blender.core.pipeline import CaptureOptions, capture, demo_clip, detect_keypoints  # noqa: E402
-from challencap_blender.core.skeleton import JOINT_INDEX  # noqa: E402
+from challencap_blender.core.metrics import acceleration_error, mask_iou, mpjpe, pa_mpjpe, pck  # noqa: E402
+from challencap_blender.core.pipeline import CaptureOptions, demo_clip, detect_keypoints, solve_stages  # noqa: E402
+from challencap_blender.core.refine import RefineOptions  # noqa: E402
+from challencap_blender.core.silhouette import render_masks  # noqa: E402
+from challencap_blender.core.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP  # noqa: E402
 from challencap_blender.core.video import parse_frame_range, probe  # noqa: E402
 from challencap_blender.references.detector_model import robust_triangulation  # noqa: E402
+
+JOINTS = [j for j in range(15) if j != JOINT_INDEX["spine"]]
+PELVIS = JOINTS.index(JOINT_INDEX["pelvis"])
+METHODS = ("mediapipe world landmarks (BlendArMocap)", "initial fit", "+ HybridNet",
+           "+ robust optimization (ours)", "ours without E_S")
+
+
+def detections(cams, frames):
+    out = {}
+    for name, cam in cams.items():
+        found = detect_keypoints(cams_video(name), frames)
+        kp, conf, flips = fix_label_flips(found.keypoints, found.confidence)
+        world = found.world.copy()
+        world[flips] = world[flips][:, LEFT_RIGHT_SWAP]  # the same fix for the peer
+        out[name] = dict(kp_raw=kp, kp=cam.undistort_pixels(kp), conf=conf, sil=found.silhouettes, world=world)
+    return out
+
+
+def cams_video(name: str) -> Path:
+    video, _ = demo_clip()
+    return video.parent / f"{name}.mp4"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", default=None)
+    parser.add_argument("--views", default=None, help="comma-separated views to capture from (default: all 4)")
     args = parser.parse_args()
     video, _ = demo_clip()
     cams = load_qualisys_calibration(video.parent.parent / "calibration" / "Calib.qca.txt")
     names = list(cams)
     frames = parse_frame_range(args.frames, probe(video).frame_count)
-    kp, conf = [], []
-    for name in names:
-        k, c, _ = detect_keypoints(video.parent / f"{name}.mp4", frames)
-        k, c, _ = fix_label_flips(k, c)  # as capture does; cam02 flips for ~30 frames
-        kp.append(cams[name].undistort_pixels(k))
-        conf.append(c)
-    kp, conf = np.stack(kp, 1), np.stack(conf, 1)
-    ref, views = robust_triangulation(list(cams.values()), kp, conf, 0.5)
-    mono = capture(video, CaptureOptions(frames=args.frames), calibrated_camera=cams["cam01"])
-    c1 = cams["cam01"]
-    joints = [j for j in range(15) if j != JOINT_INDEX["spine"]]
-    ok = np.all(views[:, joints] >= 2, axis=1)
-    pelvis = joints.index(JOINT_INDEX["pelvis"])
-    motion = mono.motion
-    columns = {"initial fit": motion.skeleton.joints_from_quats(motion.extras["quats_init"], motion.root_t),
-               "+ HybridNet": motion.joints3d()}
-    table = {}
-    for col, cam_pts in columns.items():
-        pred = (cam_pts - c1.t) @ c1.R  # camera 1 frame -> world
-        P, Rf = pred[ok][:, joints], ref[ok][:, joints]
-        rows = {"MPJPE (mm)": 1000 * mean_error(P, Rf, root=None),
-                "root-aligned MPJPE (mm)": 1000 * mean_error(P, Rf, root=pelvis),
-                "PA-MPJPE (mm)": 1000 * pa_mpjpe(P, Rf)}
-        for v, name in enumerate(names[1:], start=1):
-            e = np.linalg.norm(cams[name].project(pred) - kp[:, v], axis=-1)
-            rows[f"median reprojection in unseen {name} (px)"] = np.nanmedian(np.where(conf[:, v] > 0.5, e, np.nan))
-        table[col] = rows
-    ref_reproj = []
-    for v, name in enumerate(names):
-        e = np.linalg.norm(cams[name].project(ref) - kp[:, v], axis=-1)
-        ref_reproj.append(np.nanmedian(np.where(conf[:, v] > 0.5, e, np.nan)))
-    print(f"demo: {len(frames)} frames, {ok.sum()} with every joint triangulated from 2+ views; "
-          f"reference reprojects to {np.mean(ref_reproj):.1f} px (median) in the 4 views\n")
-    print("| capture (cam01 only) vs triangulated 4-view reference | " + " | ".join(table) + " |")
-    print("|---|" + "---:|" * len(table))
-    for key in table["initial fit"]:
-        print(f"| {key} | " + " | ".join(f"{table[c][key]:.0f}" for c in table) + " |")
-    P = ((columns["initial fit"] - c1.t) @ c1.R)[ok][:, joints]
-    Rf = ref[ok][:, joints]
-    ratio = np.linalg.norm(Rf[:, joints.index(JOINT_INDEX['neck'])] - Rf[:, pelvis], axis=-1).mean() / \
-        np.linalg.norm(P[:, joints.index(JOINT_INDEX['neck'])] - P[:, pelvis], axis=-1).mean()
-    print(f"| performer torso / template torso | {ratio:.2f} |")
+    tick = time.perf_counter()
+    det = detections(cams, frames)
+    print(f"detected 4 views x {len(frames)} frames in {time.perf_counter() - tick:.0f} s", file=sys.stderr)
+    kp = np.stack([det[n]["kp"] for n in names], 1)
+    conf = np.stack([det[n]["conf"] for n in names], 1)
+    ref, used = robust_triangulation(list(cams.values()), kp, conf, 0.5)
+    ok = np.all(used[:, JOINTS] >= 2, axis=1)
+    template = load_template("anny")
+    views = args.views.split(",") if args.views else names
+    table: dict[str, dict[str, list[float]]] = {m: {} for m in METHODS}
+    for name in views:
+        cam = cams[name]
+        d = det[name]
+        ref_cam = cam.world_to_camera(ref)  # the reference in this view's camera frame
+        full = solve_stages(template, cam, d["kp"], d["conf"], d["sil"], CaptureOptions())
+        no_sil = solve_stages(template, cam, d["kp"], d["conf"], d["sil"],
+                              CaptureOptions(refinement=RefineOptions(terms=("3d", "2d", "temporal"))))
+        skel = template.skeleton
+        motions = {
+            "initial fit": (full.extras["quats_init"], full.extras["root_t_init"]),
+            "+ HybridNet": (full.extras["quats_hybrid"], full.extras["root_t_init"]),
+            "+ robust optimization (ours)": (full.quats, full.root_t),
+            "ours without E_S": (no_sil.quats, no_sil.root_t),
+        }
+        sil = d["sil"].undistort(cam.K, cam.dist) if cam.has_distortion else d["sil"]
+        for method in METHODS:
+            if method in motions:
+                q, t = motions[method]
+                pred_cam = skel.joints_from_quats(q, t)
+            else:
+                pred_cam = d["world"]  # hip-centred, camera-aligned axes
+            valid = ok & np.isfinite(pred_cam).all(axis=(1, 2))
+            P = pred_cam[valid][:, JOINTS]
+            R = ref_cam[valid][:, JOINTS]
+            row = table[method]
+            row.setdefault("MPJPE root-aligned (mm)", []).append(1000 * mpjpe(P, R, root=PELVIS))
+            row.setdefault("PA-MPJPE (mm)", []).append(1000 * pa_mpjpe(P, R))
+            rel = lambda x: x - x[:, PELVIS:PELVIS + 1]  # noqa: E731
+            row.setdefault("accel error (mm/frame^2)", []).append(1000 * acceleration_error(rel(P), rel(R)))
+            if method in motions:
+                world_pts = (pred_cam - cam.t) @ cam.R  # camera -> world
+                scores = []
+                for other in names:
+                    if other == name:
+                        continue
+                    uv = cams[other].project(world_pts)
+                    seen = det[other]["conf"] > 0.5
+                    scores.append(pck(uv, det[other]["kp"], 0.3, root=None, visible=seen & ok[:, None]))
+                row.setdefault("reprojection PCK@0.3 in the 3 unseen views (%)", []).append(float(np.mean(scores)))
+                masks = render_masks(template.skin(*motions[method]), template.faces, cam.K, (cam.width, cam.height))
+                both = sil.valid
+                row.setdefault("silhouette IoU, own view (%)", []).append(mask_iou(masks.masks[both], sil.masks[both]))
+        print(f"{name}: done ({ok.sum()} scored frames)", file=sys.stderr)
+    metrics = list(table["+ robust optimization (ours)"])
+    print(f"demo: {len(frames)} frames x {len(views)} views ({', '.join(views)}) each captured alone; "
+          f"{ok.sum()} frames with every joint triangulated from 2+ views. Mean over views:\n")
+    print("| method | " + " | ".join(metrics) + " |")
+    print("|---|" + "---:|" * len(metrics))
+    for method in METHODS:
+        cells = [f"{np.mean(table[method][m]):.1f}" if m in table[method] else "-" for m in metrics]
+        print(f"| {method} | " + " | ".join(cells) + " |")
+    print()
+    print("Per view, PA-MPJPE (mm):")
+    print("| method | " + " | ".join(views) + " |")
+    print("|---|" + "---:|" * len(views))
+    for method in METHODS:
+        print(f"| {method} | " + " | ".join(f"{v:.1f}" for v in table[method]["PA-MPJPE (mm)"]) + " |")
 
 
 if __name__ == "__main__":

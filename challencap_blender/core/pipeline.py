@@ -183,6 +183,65 @@ def refine_with_hybridnet(quats_init: np.ndarray, conf: np.ndarray, weights: str
     return refine(quats_init, conf, model)
 
 
+@dataclass
+class StageResult:
+    """The motion after the chosen stages: quats (T, 15, 4) wxyz and root_t (T, 3) m in the
+    camera frame; the initial fit; the refinement (None if not run); per-stage motions in
+    ``extras`` (quats_init, root_t_init, quats_hybrid, refine_energies); seconds per stage."""
+
+    quats: np.ndarray
+    root_t: np.ndarray
+    fit: FitResult
+    refinement: RefineResult | None
+    extras: dict[str, np.ndarray]
+    timings: dict[str, float]
+
+
+def solve_stages(template: Template, camera: Camera, keypoints: np.ndarray, confidence: np.ndarray,
+                 silhouettes: Silhouettes | None, options: CaptureOptions, progress: ProgressFn | None = None,
+                 cancel: CancelFn | None = None) -> StageResult:
+    """The capture's solving stages on detections: keypoints (T, 15, 2) px, undistorted, with
+    confidence (T, 15); silhouettes (in distorted image space, as detected) or None."""
+    progress = progress or _noop_progress
+    timings: dict[str, float] = {}
+    tick = time.perf_counter()
+    result = fit_monocular(template.skeleton, camera.K, keypoints, confidence, options.fit,
+                           progress=lambda d, n: progress("fit", d, n))
+    timings["fit"] = time.perf_counter() - tick
+    _check(cancel)
+    quats = quats_init = result.quats(template.skeleton)
+    root_t = result.root_t
+    extras = {"quats_init": quats_init, "root_t_init": result.root_t}
+    if "hybrid" in options.stages:
+        progress("hybrid", 0, 1)
+        tick = time.perf_counter()
+        quats = refine_with_hybridnet(quats_init, confidence, options.weights)
+        timings["hybrid"] = time.perf_counter() - tick
+        extras["quats_hybrid"] = quats
+        progress("hybrid", 1, 1)
+        _check(cancel)
+    refinement = None
+    if "refine" in options.stages:
+        if not options.silhouettes:
+            silhouettes = None
+        if silhouettes is not None and camera.has_distortion:
+            silhouettes = silhouettes.undistort(camera.K, camera.dist)  # into the keypoints' pixel space
+
+        def refine_progress(done: int, total: int) -> None:
+            _check(cancel)
+            progress("refine", done, total)
+
+        tick = time.perf_counter()
+        refinement = refine_motion(template.skeleton, camera.K, quats, root_t, keypoints, confidence, silhouettes,
+                                   template, options.refinement, progress=refine_progress)
+        timings["refine"] = time.perf_counter() - tick
+        quats, root_t = refinement.quats, refinement.root_t
+        extras["refine_energies"] = np.array([[*refinement.energies.get(k, (0.0, 0.0))] for k in
+                                              ("3d", "2d", "temporal", "silhouette")])
+    _check(cancel)
+    return StageResult(quats, root_t, result, refinement, extras, timings)
+
+
 def capture(video: str | Path, options: CaptureOptions | None = None, progress: ProgressFn | None = None,
             cancel: CancelFn | None = None, calibrated_camera: Camera | None = None,
             template: Template | None = None) -> CaptureResult:
@@ -218,45 +277,17 @@ def capture(video: str | Path, options: CaptureOptions | None = None, progress: 
         kp_raw, conf, flips = fix_label_flips(kp_raw, conf)
     else:
         flips = np.zeros(len(kp_raw), bool)
-    kp = camera.undistort_pixels(kp_raw)
-    tick = time.perf_counter()
-    result = fit_monocular(template.skeleton, camera.K, kp, conf, options.fit,
-                           progress=lambda d, n: progress("fit", d, n))
-    timings["fit"] = time.perf_counter() - tick
-    _check(cancel)
-    quats = quats_init = result.quats(template.skeleton)
-    root_t = result.root_t
-    extras = {"quats_init": quats_init, "root_t_init": result.root_t}
-    if "hybrid" in options.stages:
-        progress("hybrid", 0, 1)
+    if want_masks and silhouettes is None:
         tick = time.perf_counter()
-        quats = refine_with_hybridnet(quats_init, conf, options.weights)
-        timings["hybrid"] = time.perf_counter() - tick
-        extras["quats_hybrid"] = quats
-        progress("hybrid", 1, 1)
-        _check(cancel)
-    refinement = None
-    if "refine" in options.stages:
-        if want_masks and silhouettes is None:
-            tick = time.perf_counter()
-            silhouettes = masks_from_background(video, frames, progress=lambda d, n: progress("silhouettes", d, n),
-                                                cancel=cancel)
-            timings["silhouettes"] = time.perf_counter() - tick
-        if silhouettes is not None and camera.has_distortion:
-            silhouettes = silhouettes.undistort(camera.K, camera.dist)  # into the keypoints' pixel space
-
-        def refine_progress(done: int, total: int) -> None:
-            _check(cancel)
-            progress("refine", done, total)
-
-        tick = time.perf_counter()
-        refinement = refine_motion(template.skeleton, camera.K, quats, root_t, kp, conf, silhouettes, template,
-                                   options.refinement, progress=refine_progress)
-        timings["refine"] = time.perf_counter() - tick
-        quats, root_t = refinement.quats, refinement.root_t
-        extras["refine_energies"] = np.array([[*refinement.energies.get(k, (0.0, 0.0))] for k in
-                                              ("3d", "2d", "temporal", "silhouette")])
-    _check(cancel)
+        silhouettes = masks_from_background(video, frames, progress=lambda d, n: progress("silhouettes", d, n),
+                                            cancel=cancel)
+        timings["silhouettes"] = time.perf_counter() - tick
+    solved = solve_stages(template, camera, camera.undistort_pixels(kp_raw), conf, silhouettes, options,
+                          progress, cancel)
+    timings.update(solved.timings)
+    quats, root_t = solved.quats, solved.root_t
+    result, refinement = solved.fit, solved.refinement
+    extras = dict(solved.extras)
     motion = Motion(quats=quats, root_t=root_t, conf=conf,
                     fps=info.fps / frames.step, rest_joints=template.joints, K=camera.K,
                     keypoints2d=kp_raw, keypoints_conf=conf, frame_indices=np.array(frames),

@@ -33,7 +33,7 @@ from scipy.linalg import solveh_banded
 
 from .fit import _DESCENDANT, _NP, _OBS, _fk_with_axes, _pose_jacobian
 from .silhouette import Silhouettes
-from .skeleton import DOF_JOINT, NUM_DOF, NUM_JOINTS, Skeleton, rotmat_to_rotvec, rotvec_to_rotmat
+from .skeleton import DOF_JOINT, NUM_JOINTS, Skeleton, rotmat_to_rotvec, rotvec_to_rotmat
 
 Progress = Callable[[int, int], None]
 TERMS = ("3d", "2d", "temporal", "silhouette")
@@ -47,9 +47,9 @@ class RefineOptions:
     lambda_t: float = 20.0
     lambda_s: float = 0.3
     min_confidence: float = 0.8  # keypoints below this are left to E_3D (the paper's thred)
-    sigma_angle: float = 0.1  # radians: unit of the E_3D and E_T angle residuals
+    sigma_angle: float = 0.2  # radians: unit of the E_3D and E_T angle residuals
     sigma_translation: float = 0.05  # metres: unit of E_T's translation residuals
-    sigma_2d: float = 0.01  # share of the person's 2D height: unit of E_2D and E_S
+    sigma_2d: float = 0.005  # share of the person's 2D height: unit of E_2D and E_S
     translation_iterations: int = 6  # flip-flop stage 1: translation of all frames
     pose_iterations: int = 12  # stage 2: the whole pose
     silhouette_rounds: int = 2  # boundary re-selections per stage (LM iterations split among them)

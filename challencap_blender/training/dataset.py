@@ -229,19 +229,20 @@ def build_split(split: str, config: DataConfig, workers: int = 2,
                    np.concatenate([[0], np.cumsum(mlen)]).astype(np.int64))
 
 
-def load_or_build_video_takes(split: str, config: DataConfig, workers: int = 2) -> list[dict]:
+def load_or_build_video_takes(split: str, config: DataConfig, workers: int = 2, every: int = 1) -> list[dict]:
     """The takes of ``split`` with what the robust optimization needs besides the motion maps:
     the main view's keypoints and true silhouettes (references.takes.make_take), and the body's
     phenotype (``anny_template(**dict(zip(PHENOTYPE_ORDER, take['phenotype'])))`` rebuilds it).
-    Synthesized again from the same seeds (the motion maps equal the cached set's), cached."""
-    path = cache_dir() / f"{split}-video-{config.key()}.npz"
+    Synthesized again from the same seeds (the motion maps equal the cached set's), cached;
+    ``every`` k-th take only (e.g. a tuning subset of the training takes)."""
+    path = cache_dir() / f"{split}-video{'' if every == 1 else f'-every{every}'}-{config.key()}.npz"
     if path.exists():
         with np.load(path) as d:
             n = int(d["count"])
             return [{k[len(f"{i}/"):]: d[k] for k in d.files if k.startswith(f"{i}/")} for i in range(n)]
     import multiprocessing as mp
 
-    specs = take_specs(split, config)
+    specs = take_specs(split, config)[::every]
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
         takes = list(pool.map(_make_video_take, specs))
     path.parent.mkdir(parents=True, exist_ok=True)

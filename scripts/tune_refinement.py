@@ -1,0 +1,68 @@
+#!/usr/bin/env python
+"""Choose the robust optimization's residual units on TRAINING takes (never the held-out ones).
+
+    .venv/bin/python scripts/tune_refinement.py [--every 16] [--grid sigma_angle=0.05,0.1,0.2 sigma_2d=0.005,0.01]
+
+The paper's weights (λ_2D 1, λ_T 20, λ_S 0.3) stay; what a reimplementation must choose is the
+unit each residual is measured in (core/refine.py). Every ``--every``-th training take is
+synthesized with its keypoints and silhouettes, HybridNet (shipped) refines it, and each grid
+point's robust optimization is scored: root-aligned and absolute MPJPE (mm)."""
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from challencap_blender.core.body import anny_template  # noqa: E402
+from challencap_blender.core.hybridnet import load_generator, refine  # noqa: E402
+from challencap_blender.core.metrics import mpjpe  # noqa: E402
+from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
+from challencap_blender.core.silhouette import Silhouettes  # noqa: E402
+from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes  # noqa: E402
+from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--every", type=int, default=16)
+    parser.add_argument("--grid", nargs="*", default=["sigma_angle=0.05,0.1,0.2", "sigma_2d=0.005,0.01,0.02"])
+    args = parser.parse_args()
+    takes = load_or_build_video_takes("train", load_config(DEFAULT_CONFIG).data, every=args.every)
+    G, _ = load_generator()
+    templates = {}
+    prepared = []
+    for t in takes:
+        key = tuple(t["phenotype"].tolist())
+        if key not in templates:
+            templates[key] = anny_template(**dict(zip(PHENOTYPE_ORDER, key)))
+        tpl = templates[key]
+        sil = Silhouettes(t["masks"], float(t["mask_scale"]), tuple(int(v) for v in t["image_size"]))
+        gt = tpl.skeleton.joints_from_quats(t["quats_gt"], t["root_t_gt"])
+        prepared.append((t, tpl, sil, refine(t["quats_init"], t["conf"], G), gt))
+    gts = np.concatenate([p[4] for p in prepared])
+    fields = RefineOptions.__dataclass_fields__
+    names, values = zip(*[(g.split("=")[0], [fields[g.split("=")[0]].type == "int" and int(v) or float(v)
+                                             for v in g.split("=")[1].split(",")]) for g in args.grid])
+    print(f"{len(takes)} training takes ({len(gts)} frames)")
+    hybrid = np.concatenate([tpl.skeleton.joints_from_quats(q, t["root_t_init"]) for t, tpl, _, q, _ in prepared])
+    print(f"HybridNet alone: MPJPE {1000 * mpjpe(hybrid, gts):.1f}, absolute {1000 * mpjpe(hybrid, gts, None):.1f}")
+    print("| " + " | ".join(names) + " | MPJPE (mm) | absolute MPJPE (mm) |")
+    print("|" + "---:|" * (len(names) + 2))
+    for combo in itertools.product(*values):
+        options = RefineOptions(**dict(zip(names, combo)))
+        preds = []
+        for t, tpl, sil, q, _ in prepared:
+            r = refine_motion(tpl.skeleton, t["K"], q, t["root_t_init"], t["keypoints"], t["conf"], sil, tpl, options)
+            preds.append(tpl.skeleton.joints_from_quats(r.quats, r.root_t))
+        p = np.concatenate(preds)
+        print("| " + " | ".join(f"{v:g}" for v in combo) + f" | {1000 * mpjpe(p, gts):.1f} | "
+              f"{1000 * mpjpe(p, gts, None):.1f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
