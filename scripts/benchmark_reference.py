@@ -19,7 +19,8 @@ from 2+ views (14 joints; the spine is a derived point):
 Methods: mediapipe's own ``pose_world_landmarks`` from that view (hip-centred metric 3D in
 camera-aligned axes: what BlendArMocap bakes; given capture's flip fix too), our initial fit,
 + HybridNet, + robust optimization (the shipped pipeline), and the full pipeline without the
-silhouette term. The template is the default anny body, not the performer's scan."""
+silhouette term. The template is the default anny body, not the performer's scan; the last
+row fits it to all four views, the floor its joint definitions and proportions allow."""
 from __future__ import annotations
 
 import argparse
@@ -33,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.body import load_template  # noqa: E402
 from challencap_blender.core.camera import load_qualisys_calibration  # noqa: E402
+from challencap_blender.core.fit import fit_multiview  # noqa: E402
 from challencap_blender.core.keypoints import fix_label_flips  # noqa: E402
 from challencap_blender.core.metrics import acceleration_error, mask_iou, mpjpe, pa_mpjpe, pck  # noqa: E402
 from challencap_blender.core.pipeline import CaptureOptions, demo_clip, detect_keypoints, solve_stages  # noqa: E402
@@ -44,8 +46,9 @@ from challencap_blender.references.detector_model import robust_triangulation  #
 
 JOINTS = [j for j in range(15) if j != JOINT_INDEX["spine"]]
 PELVIS = JOINTS.index(JOINT_INDEX["pelvis"])
+FLOOR = "(floor: the same template fitted to all 4 views)"
 METHODS = ("mediapipe world landmarks (BlendArMocap)", "initial fit", "+ HybridNet",
-           "+ robust optimization (ours)", "ours without E_S")
+           "+ robust optimization (ours)", "ours without E_S", FLOOR)
 
 
 def detections(cams, frames):
@@ -81,6 +84,10 @@ def main() -> None:
     ref, used = robust_triangulation(list(cams.values()), kp, conf, 0.5)
     ok = np.all(used[:, JOINTS] >= 2, axis=1)
     template = load_template("anny")
+    # how close this template's skeleton can get at all: its multi-view fit to the 4 views
+    # (joint definitions and proportions differ from mediapipe's, which the reference is made of)
+    multi = fit_multiview(template.skeleton, list(cams.values()), kp, conf)
+    floor_world = template.skeleton.joints_from_angles(multi.theta, multi.root_rotvec, multi.root_t)
     views = args.views.split(",") if args.views else names
     table: dict[str, dict[str, list[float]]] = {m: {} for m in METHODS}
     for name in views:
@@ -102,6 +109,8 @@ def main() -> None:
             if method in motions:
                 q, t = motions[method]
                 pred_cam = skel.joints_from_quats(q, t)
+            elif method == FLOOR:
+                pred_cam = cam.world_to_camera(floor_world)
             else:
                 pred_cam = d["world"]  # hip-centred, camera-aligned axes
             valid = ok & np.isfinite(pred_cam).all(axis=(1, 2))
@@ -122,7 +131,7 @@ def main() -> None:
                     seen = det[other]["conf"] > 0.5
                     scores.append(pck(uv, det[other]["kp"], 0.3, root=None, visible=seen & ok[:, None]))
                 row.setdefault("reprojection PCK@0.3 in the 3 unseen views (%)", []).append(float(np.mean(scores)))
-                masks = render_masks(template.skin(*motions[method]), template.faces, cam.K, (cam.width, cam.height))
+                masks = render_masks(template.skin(*motions[method]), template.faces, cam.K, sil.image_size)
                 both = sil.valid
                 row.setdefault("silhouette IoU, own view (%)", []).append(mask_iou(masks.masks[both], sil.masks[both]))
         print(f"{name}: done ({ok.sum()} scored frames)", file=sys.stderr)

@@ -1,11 +1,15 @@
 #!/usr/bin/env python
-"""ms/frame of each capture stage (decode, detect, fit, HybridNet refine, overlay) on the demo clip.
+"""Time of every capture stage on the demo clip, the whole capture in frames/s, and its ratio to
+detection alone; plus the robust optimization on 1,000 frames.
 
     .venv/bin/python scripts/benchmark_speed.py [--frames A:B] [--repeats N]
 
-Decode and detect are timed inside one streaming pass (mediapipe, model_complexity=1); the fit
-and HybridNet's refinement (the 16-pass symmetry ensemble, shipped weights) are timed on the
-detected keypoints, best of N repeats (both are deterministic)."""
+decode and detect are timed inside one streaming pass (mediapipe, model_complexity=1, with
+segmentation masks as capture runs it), and once more without segmentation (keypoints only:
+what a keypoint-only tool such as BlendArMocap pays). fit, hybrid (HybridNet's 16-pass symmetry
+ensemble, shipped weights) and refine (robust optimization with silhouettes) are timed on the
+detections, best of N repeats (all deterministic). The 1,000-frame row refines the demo's
+detections and masks repeated to 1,000 frames."""
 from __future__ import annotations
 
 import argparse
@@ -16,52 +20,80 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.fit import fit_monocular  # noqa: E402
 from challencap_blender.core.pipeline import (  # noqa: E402
-    CaptureOptions, capture, demo_clip, refine_with_hybridnet, write_outputs,
+    CaptureOptions, capture, demo_clip, detect_keypoints, refine_with_hybridnet, write_outputs,
 )
+from challencap_blender.core.refine import refine_motion  # noqa: E402
+from challencap_blender.core.silhouette import Silhouettes  # noqa: E402
+
+
+def best_of(repeats: int, fn) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        tick = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - tick)
+    return best
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", default=None, help="frame range of the demo clip (default: all 100)")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     video, camera = demo_clip()
     result = capture(video, CaptureOptions(frames=args.frames), calibrated_camera=camera)
-    T = len(result.motion)
+    motion, template = result.motion, result.template
+    T = len(motion)
     t = dict(result.timings)
-    kp = camera.undistort_pixels(result.motion.keypoints2d)
-    best = float("inf")
-    for _ in range(args.repeats):
-        tick = time.perf_counter()
-        fit_monocular(result.template.skeleton, camera.K, kp, result.motion.keypoints_conf)
-        best = min(best, time.perf_counter() - tick)
-    t["fit"] = best
-    best = float("inf")
-    for _ in range(args.repeats):
-        tick = time.perf_counter()
-        refine_with_hybridnet(result.motion.extras["quats_init"], result.motion.conf)
-        best = min(best, time.perf_counter() - tick)
-    t["refine"] = best
+    plain = detect_keypoints(video, result.frames, segmentation=False)
+    t["detect (keypoints only)"] = plain.timings["detect"]
+    kp = camera.undistort_pixels(motion.keypoints2d)
+    conf = motion.keypoints_conf
+    sil = result.silhouettes.undistort(camera.K, camera.dist) if camera.has_distortion else result.silhouettes
+    quats_hybrid, root_init = motion.extras["quats_hybrid"], motion.extras["root_t_init"]
+    t["fit"] = best_of(args.repeats, lambda: fit_monocular(template.skeleton, camera.K, kp, conf))
+    t["hybrid"] = best_of(args.repeats, lambda: refine_with_hybridnet(motion.extras["quats_init"], conf))
+    t["refine"] = best_of(args.repeats, lambda: refine_motion(template.skeleton, camera.K, quats_hybrid, root_init,
+                                                              kp, conf, sil, template))
     with tempfile.TemporaryDirectory() as tmp:
         tick = time.perf_counter()
         write_outputs(result, tmp)
         t["overlay"] = time.perf_counter() - tick
+    # 1,000 frames: the demo's detections and masks, repeated (there and back, so it stays smooth)
+    order = np.concatenate([np.arange(T), np.arange(T)[::-1]])
+    idx = np.resize(order, 1000)
+    long_sil = Silhouettes(sil.masks[idx], sil.scale, sil.image_size, sil.valid[idx])
+    t_long = best_of(1, lambda: refine_motion(template.skeleton, camera.K, quats_hybrid[idx], root_init[idx], kp[idx],
+                                              conf[idx], long_sil, template))
+    t_long_nosil = best_of(1, lambda: refine_motion(template.skeleton, camera.K, quats_hybrid[idx], root_init[idx],
+                                                    kp[idx], conf[idx]))
+
     print(f"demo clip: {video.name}, {T} frames {result.video.width}x{result.video.height}; "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
     print()
     print("| stage | ms/frame | frames/s |")
     print("|---|---:|---:|")
-    for stage in ("decode", "detect", "fit", "refine", "overlay"):
-        print(f"| {stage} | {1000 * t[stage] / T:.1f} | {T / t[stage]:.0f} |")
-    total = sum(t[s] for s in ("decode", "detect", "fit", "refine"))
-    print(f"| capture (decode+detect+fit+refine) | {1000 * total / T:.1f} | {T / total:.0f} |")
+    for stage in ("decode", "detect", "detect (keypoints only)", "fit", "hybrid", "refine", "overlay"):
+        label = {"detect": "detect (keypoints + masks, as capture runs it)", "hybrid": "HybridNet (16-pass ensemble)",
+                 "refine": "robust optimization (with silhouettes)"}.get(stage, stage)
+        print(f"| {label} | {1000 * t[stage] / T:.1f} | {T / t[stage]:.0f} |")
+    whole = sum(t[s] for s in ("decode", "detect", "fit", "hybrid", "refine"))
+    print(f"| **whole capture** (decode + detect + fit + HybridNet + optimization) | {1000 * whole / T:.1f} | "
+          f"{T / whole:.1f} |")
     print()
-    print(f"(template load, once per run: {t['template']:.2f} s; fit and refine: best of {args.repeats}; "
-          f"refine includes loading the weights)")
+    alone = t["decode"] + t["detect"]
+    alone_plain = t["decode"] + t["detect (keypoints only)"]
+    print(f"whole capture / detection alone: {whole / alone:.2f}x (detection with masks, decode included); "
+          f"{whole / alone_plain:.2f}x against keypoint-only detection")
+    print(f"robust optimization of 1,000 frames: {t_long:.1f} s with silhouettes, {t_long_nosil:.1f} s without")
+    print(f"(template load, once per run: {t['template']:.2f} s; fit, hybrid and refine: best of {args.repeats}; "
+          f"hybrid includes loading the weights)")
 
 
 if __name__ == "__main__":

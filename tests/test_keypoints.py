@@ -106,6 +106,27 @@ def test_mediapipe_finds_the_performer_and_nobody_in_a_blank_frame(demo_frames):
     with MediaPipeDetector() as det:
         kp, conf = det.detect(np.zeros_like(demo_frames[0]))
     assert (conf == 0).all() and np.isfinite(kp).all()
+    assert det.last_mask is None and np.isnan(det.last_world).all()
+
+
+def test_mediapipe_mask_and_world_joints_belong_to_the_performer(demo_frames):
+    from challencap_blender.core.silhouette import mask_shape
+
+    h, w = demo_frames[0].shape[:2]
+    (mh, mw), scale = mask_shape((w, h))
+    with MediaPipeDetector() as det:
+        for frame in demo_frames[:3]:
+            kp, conf = det.detect(frame)
+            mask, world = det.last_mask, det.last_world
+            assert mask.shape == (mh, mw) and 0.02 < mask.mean() < 0.4
+            for j in ("pelvis", "neck", "l_knee"):  # the subject's joints are inside the mask
+                u, v = ((kp[J[j]] + 0.5) * scale - 0.5).round().astype(int)
+                assert mask[v, u], j
+            # the bystander (x < 200 px) is not in the subject's mask
+            assert not mask[:, : int(150 * scale)].any()
+            # metric, hip-centred, y down: the neck is 0.4-0.7 m above the pelvis
+            assert np.linalg.norm(world[J["pelvis"]]) < 0.02
+            assert 0.4 < world[J["pelvis"], 1] - world[J["neck"], 1] < 0.7
 
 
 def test_whole_body_label_flips_are_undone_but_real_turns_kept(rng):
