@@ -56,6 +56,7 @@ class RefineOptions:
     boundary_vertices: int = 64  # model boundary vertices per frame
     contour_points: int = 48  # mask contour samples per frame
     surface_vertices: int = 800  # template vertices the boundary is chosen from
+    silhouette_stride: int = 2  # E_S on every k-th frame (E_T carries it to the others)
     silhouette_cutoff: float = 0.15  # share of 2D height: farther silhouette residuals are ignored
     terms: tuple[str, ...] = TERMS  # switch terms off for ablations
 
@@ -66,6 +67,8 @@ class RefineOptions:
         for name in ("lambda_2d", "lambda_t", "lambda_s", "sigma_angle", "sigma_translation", "sigma_2d"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.silhouette_stride < 1:
+            raise ValueError(f"silhouette_stride must be >= 1, got {self.silhouette_stride}")
 
 
 @dataclass
@@ -202,10 +205,10 @@ class _Problem:
     unit_px: float
     opts: RefineOptions
     surface: SurfaceModel | None = None
-    distance: np.ndarray | None = None  # (T, h, w) float: distance outside the mask, mask px
+    distance: np.ndarray | None = None  # (S, h, w) float: distance outside the mask, mask px
     mask_scale: float = 1.0
-    contour: np.ndarray | None = None  # (T, M, 2) px
-    sil_ok: np.ndarray | None = None  # (T,) frames with a silhouette
+    contour: np.ndarray | None = None  # (S, M, 2) px
+    sil_frames: np.ndarray | None = None  # (S,) frames E_S looks at (with a silhouette)
     boundary: np.ndarray | None = None  # (T, n) selected surface vertices (re-selected per round)
     matches: np.ndarray | None = None  # (T, M) boundary slot matched to each contour point
     match_ok: np.ndarray | None = None  # (T, M)
@@ -295,10 +298,10 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
 def _select_boundary(p: _Problem, pose: _Pose) -> None:
     """Choose each frame's model boundary vertices (normal most perpendicular to the view ray)
     and match every mask contour sample to its nearest projected boundary vertex."""
-    local = p.skeleton.local_rotations(pose.theta)
-    local = np.array(local)
-    local[:, 0] = pose.R
-    pos, glob = p.skeleton.forward(local, pose.t)
+    S = p.sil_frames
+    local = np.array(p.skeleton.local_rotations(pose.theta[S]))
+    local[:, 0] = pose.R[S]
+    pos, glob = p.skeleton.forward(local, pose.t[S])
     verts, normals = p.surface.pose_all(glob, pos)
     view = verts / np.maximum(np.linalg.norm(verts, axis=-1, keepdims=True), 1e-9)
     grazing = np.abs((normals * view).sum(-1))
@@ -312,23 +315,26 @@ def _select_boundary(p: _Problem, pose: _Pose) -> None:
     d = np.linalg.norm(p.contour[:, :, None] - uv[:, None], axis=-1)  # (T, M, n)
     p.matches = d.argmin(axis=2)
     p.match_normal = np.take_along_axis(n2d, p.matches[..., None], axis=1)
-    p.match_ok = (d.min(axis=2) <= p.opts.silhouette_cutoff * p.unit_px / p.opts.sigma_2d) & p.sil_ok[:, None]
+    p.match_ok = d.min(axis=2) <= p.opts.silhouette_cutoff * p.unit_px / p.opts.sigma_2d
 
 
 def _silhouette_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None = "pose"):
-    """E_S's two directions for the current boundary selection."""
+    """E_S's two directions for the current boundary selection (on the frames p.sil_frames;
+    the other frames' rows are zero)."""
     o = p.opts
     T = len(pose.R)
-    local = np.array(p.skeleton.local_rotations(pose.theta))
-    local[:, 0] = pose.R
-    _, glob = p.skeleton.forward(local, pose.t)
+    S = p.sil_frames
+    local = np.array(p.skeleton.local_rotations(pose.theta[S]))
+    local[:, 0] = pose.R[S]
+    _, glob = p.skeleton.forward(local, pose.t[S])
+    pos, axes, t = pos[S], axes[S], pose.t[S]
     rows = p.boundary
     copies, verts = p.surface.pose_rows(glob, pos, rows)
-    uv, D = _projection_jacobian(verts, p.K)  # (T, n, 2), (T, n, 2, 3)
+    uv, D = _projection_jacobian(verts, p.K)  # (S, n, 2), (S, n, 2, 3)
     Juv = None
     if jac == "pose":
-        Jv = _vertex_jacobian(copies, p.surface.weights[rows], p.surface.bones[rows], verts, pose.t, pos, axes)
-        Juv = D @ Jv  # (T, n, 2, 28)
+        Jv = _vertex_jacobian(copies, p.surface.weights[rows], p.surface.bones[rows], verts, t, pos, axes)
+        Juv = D @ Jv  # (S, n, 2, 28)
     elif jac:
         Juv = np.zeros(D.shape[:-1] + (_NP,))
         Juv[..., 3:6] = D  # a translation moves every vertex rigidly
@@ -336,17 +342,18 @@ def _silhouette_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarra
     # model -> mask: distance (image px) of each boundary vertex outside the detected mask
     dist, grad = _bilinear(p.distance, (uv + 0.5) * p.mask_scale - 0.5)
     dist = dist / p.mask_scale
-    use = p.sil_ok[:, None] & (dist < cutoff)
-    w1 = np.sqrt(o.lambda_s / rows.shape[1]) / p.unit_px * use
-    r1 = dist * w1
-    # mask -> model: each contour sample to its matched boundary vertex
+    w1 = np.sqrt(o.lambda_s / rows.shape[1]) / p.unit_px * (dist < cutoff)
+    # mask -> model: each contour sample to its matched boundary vertex, point to contour line
     w2 = np.sqrt(o.lambda_s / p.contour.shape[1]) / p.unit_px * p.match_ok
-    tt = np.arange(T)[:, None]
-    r2 = ((uv[tt, p.matches] - p.contour) * p.match_normal).sum(-1) * w2  # point to contour line
+    ss = np.arange(len(S))[:, None]
+    r1, r2 = np.zeros((T, rows.shape[1])), np.zeros((T, p.contour.shape[1]))
+    r1[S] = dist * w1
+    r2[S] = ((uv[ss, p.matches] - p.contour) * p.match_normal).sum(-1) * w2
     J1 = J2 = None
     if Juv is not None:
-        J1 = np.einsum("tnc,tncp->tnp", grad, Juv) * w1[..., None]
-        J2 = np.einsum("tmc,tmcp->tmp", p.match_normal, Juv[tt, p.matches]) * w2[..., None]
+        J1, J2 = np.zeros(r1.shape + (_NP,)), np.zeros(r2.shape + (_NP,))
+        J1[S] = np.matmul(grad[..., None, :], Juv)[..., 0, :] * w1[..., None]
+        J2[S] = np.matmul(p.match_normal[..., None, :], Juv[ss, p.matches])[..., 0, :] * w2[..., None]
     return [("silhouette", r1, J1), ("silhouette", r2, J2)]
 
 
@@ -361,20 +368,20 @@ def _normal_equations(single, coupled, cols: np.ndarray, T: int):
     """Block-tridiagonal Gauss-Newton system on the active parameter columns: diagonal blocks
     (T, n, n), off-diagonal blocks (T-1, n, n) between frames t and t+1, gradient (T, n)."""
     n = len(cols)
-    D = np.zeros((T, n, n))
     B = np.zeros((max(T - 1, 0), n, n))
-    g = np.zeros((T, n))
-    for _, r, J in single:
-        Jc = J[..., cols]
-        D += np.einsum("tmi,tmj->tij", Jc, Jc)
-        g += np.einsum("tmi,tm->ti", Jc, r)
+    J = np.concatenate([J[..., cols] for _, _, J in single], axis=1) if single else np.zeros((T, 0, n))
+    r = np.concatenate([r for _, r, _ in single], axis=1) if single else np.zeros((T, 0))
+    Jt = J.transpose(0, 2, 1)
+    D = np.matmul(Jt, J)  # batched BLAS, much faster than einsum here
+    g = np.matmul(Jt, r[..., None])[..., 0]
     for _, r, Ja, Jb in coupled:
         A, Bm = Ja[..., cols], Jb[..., cols]
-        D[:-1] += np.einsum("tmi,tmj->tij", A, A)
-        D[1:] += np.einsum("tmi,tmj->tij", Bm, Bm)
-        B += np.einsum("tmi,tmj->tij", A, Bm)
-        g[:-1] += np.einsum("tmi,tm->ti", A, r)
-        g[1:] += np.einsum("tmi,tm->ti", Bm, r)
+        At, Bt = A.transpose(0, 2, 1), Bm.transpose(0, 2, 1)
+        D[:-1] += np.matmul(At, A)
+        D[1:] += np.matmul(Bt, Bm)
+        B += np.matmul(At, Bm)
+        g[:-1] += np.matmul(At, r[..., None])[..., 0]
+        g[1:] += np.matmul(Bt, r[..., None])[..., 0]
     return D, B, g
 
 
@@ -457,11 +464,14 @@ def _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o: R
     p = _Problem(skeleton, np.asarray(K, float), rotvec_to_rotmat(rv_hat), theta_hat, np.nan_to_num(kp), w2d,
                  o.sigma_2d * person_height_px(kp, conf, silhouettes=silhouettes), o)
     if silhouettes is not None and template is not None and "silhouette" in o.terms and o.lambda_s > 0:
-        p.surface = SurfaceModel.from_template(template, o.surface_vertices)
-        p.distance = silhouettes.distance_outside()
-        p.mask_scale = silhouettes.scale
-        p.contour, ok = silhouettes.contour_points(o.contour_points)
-        p.sil_ok = ok & silhouettes.valid
+        contour, ok = silhouettes.contour_points(o.contour_points)
+        frames = np.flatnonzero(ok & silhouettes.valid & (np.arange(len(silhouettes)) % o.silhouette_stride == 0))
+        if len(frames):
+            p.surface = SurfaceModel.from_template(template, o.surface_vertices)
+            p.sil_frames = frames
+            p.distance = silhouettes.subset(frames).distance_outside()
+            p.mask_scale = silhouettes.scale
+            p.contour = contour[frames]
     return p
 
 
