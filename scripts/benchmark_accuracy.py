@@ -158,7 +158,7 @@ def plot_clips(takes: list[dict], rows: dict, path: Path) -> None:
 
     clips = sorted({str(t["clip"]) for t in takes})
     names = list(rows)
-    fig, ax = plt.subplots(figsize=(8, 3.5))
+    fig, ax = plt.subplots(figsize=(8, 4.2))
     width = 0.8 / len(names)
     for k, name in enumerate(names):
         vals = []
@@ -169,7 +169,7 @@ def plot_clips(takes: list[dict], rows: dict, path: Path) -> None:
     ax.set_xticks(np.arange(len(clips)) + 0.4 - width / 2, clips)
     ax.set_ylabel("MPJPE (mm, root-aligned)")
     ax.set_title("held-out clips and bodies")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
