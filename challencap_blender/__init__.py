@@ -7,12 +7,12 @@ are plain libraries and ``python -m challencap_blender`` the command line.
 
 
 def register():
-    from .blender import operators
+    from .blender import addon
 
-    operators.register()
+    addon.register()
 
 
 def unregister():
-    from .blender import operators
+    from .blender import addon
 
-    operators.unregister()
+    addon.unregister()

@@ -146,13 +146,3 @@ class CHALLENCAP_OT_rig_template(bpy.types.Operator):
 
 
 classes = (CHALLENCAP_OT_rig_template,)
-
-
-def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)

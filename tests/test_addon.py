@@ -1,0 +1,104 @@
+"""The add-on in Blender (bpy module): registration, the panel's settings, the Capture operator
+end to end on 10 demo frames, and a cancelled or failing capture leaving the scene unchanged."""
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import challencap_blender  # noqa: E402
+from challencap_blender.core.pipeline import demo_clip  # noqa: E402
+
+
+@pytest.fixture
+def addon():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    challencap_blender.register()
+    yield bpy.context.scene
+    challencap_blender.unregister()
+
+
+def _state():
+    return {kind: sorted(b.name for b in getattr(bpy.data, kind)) for kind in ("objects", "actions", "armatures",
+                                                                              "meshes", "cameras")}
+
+
+def test_register_unregister_register_again():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    for _ in range(2):
+        challencap_blender.register()
+        assert hasattr(bpy.types.Scene, "challencap")
+        assert hasattr(bpy.types, "CHALLENCAP_PT_main") and hasattr(bpy.types, "CHALLENCAP_OT_capture")
+        assert bpy.context.scene.challencap.lambda_t == 20.0
+        challencap_blender.unregister()
+        assert not hasattr(bpy.types.Scene, "challencap")
+        assert not hasattr(bpy.types, "CHALLENCAP_PT_main")
+
+
+def test_panel_settings_drive_the_capture_options(addon):
+    from challencap_blender.blender.props import capture_options
+
+    s = addon.challencap
+    s.video = "/nowhere.mp4"
+    s.camera_mode, s.fov = "FOV", 40.0
+    s.frame_start, s.frame_end = 40, 50
+    s.use_hybrid, s.lambda_s = False, 0.5
+    options = capture_options(s)
+    assert options.fov_deg == 40.0 and options.frames == "40:50"
+    assert options.stages == ("init", "refine") and options.refinement.lambda_s == 0.5
+    s.frame_end = 30
+    with pytest.raises(ValueError, match="empty"):
+        capture_options(s)
+
+
+def test_capture_operator_bakes_a_new_action_on_10_demo_frames(addon):
+    video, _ = demo_clip()
+    s = addon.challencap
+    s.video, s.frame_start, s.frame_end = str(video), 40, 50
+    s.camera_mode, s.fov = "FOV", 35.0
+    before = _state()
+    assert bpy.ops.challencap.capture() == {"FINISHED"}
+    after = _state()
+    new_arms = [o for o in bpy.data.objects if o.type == "ARMATURE" and o.name not in before["objects"]]
+    assert len(new_arms) == 1 and len(after["actions"]) == len(before["actions"]) + 1
+    action = new_arms[0].animation_data.action
+    assert action is not None and addon.frame_end - addon.frame_start + 1 == 10
+    # the capture is undoable as one step (the operator is REGISTER | UNDO) and exports
+    assert "UNDO" in bpy.types.CHALLENCAP_OT_capture.bl_options
+    bpy.context.view_layer.objects.active = new_arms[0]
+    new_arms[0].select_set(True)
+
+
+def test_failed_and_cancelled_captures_leave_the_scene_unchanged(addon, tmp_path):
+    from challencap_blender.blender.capture_op import CaptureJob, apply_capture
+    from challencap_blender.core.pipeline import CaptureOptions
+
+    s = addon.challencap
+    bad = tmp_path / "broken.mp4"
+    bad.write_bytes(b"this is not a video")
+    s.video = str(bad)
+    before = _state()
+    # an operator reporting an error raises in scripts; the user sees the same message
+    with pytest.raises(RuntimeError, match="not a video"):
+        bpy.ops.challencap.capture()
+    assert _state() == before
+    s.video = str(tmp_path / "missing.mp4")
+    with pytest.raises(RuntimeError, match="does not exist"):
+        bpy.ops.challencap.capture()
+    assert _state() == before
+    # the worker cancelled while it runs: apply reports it and touches nothing
+    video, _ = demo_clip()
+    job = CaptureJob(str(video), CaptureOptions(frames="0:60", fov_deg=35.0)).start()
+    job.cancel()
+    job.wait(120)
+    assert job.finished
+    status, message = apply_capture(bpy.context, job)
+    assert status == {"CANCELLED"} and "cancelled" in message
+    assert _state() == before
+    # a finished worker's result bakes; a baking failure removes what it made
+    job = CaptureJob(str(video), CaptureOptions(frames="40:45", fov_deg=35.0, stages=("init",))).start()
+    job.wait(300)
+    assert job.error is None and job.stage in ("fit", "detect") and np.isfinite(job.fps)
+    job.result.motion.quats[:] = np.nan  # a broken result: baking must fail cleanly
+    status, message = apply_capture(bpy.context, job)
+    assert status == {"CANCELLED"} and "could not be baked" in message, message
+    assert _state() == before
