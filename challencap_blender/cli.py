@@ -79,6 +79,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--workers", type=int, default=2, help="processes synthesizing takes (default 2)")
     tr.add_argument("--resume", action="store_true", help="continue from OUT.ckpt if it exists")
     tr.add_argument("--quiet", action="store_true", help="no progress bars")
+    bake = sub.add_parser("bake", help="batch: capture every take of a jobs file into .blend/.fbx/.glb/.bvh",
+                          description="Headless batch capture (challencap_blender/batch.py documents the jobs file).")
+    bake.add_argument("--jobs", type=Path, required=True, help="the jobs file (TOML)")
+    bake.add_argument("--workers", type=int, default=None, help="takes at once, each in its own process")
+    bake.add_argument("--limit", type=int, default=None, help="capture at most N takes this run")
+    bake.add_argument("--force", action="store_true", help="redo takes that are already done")
     rig = sub.add_parser("rig", help="rig a scan: fit the anny body and transfer its skin weights",
                          description="Rig a scanned template (OBJ, PLY, glTF/GLB, STL, OFF or FBX) "
                                      "to the capture skeleton.")
@@ -197,6 +203,12 @@ def main(argv: list[str] | None = None) -> int:
             return run_rig(args)
         if args.command == "train":
             return run_train(args)
+        if args.command == "bake":
+            from .batch import main as bake_main
+
+            return bake_main(["--jobs", str(args.jobs)] + (["--workers", str(args.workers)] if args.workers else [])
+                             + (["--limit", str(args.limit)] if args.limit is not None else [])
+                             + (["--force"] if args.force else []))
     except (FileNotFoundError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
