@@ -102,3 +102,62 @@ def test_failed_and_cancelled_captures_leave_the_scene_unchanged(addon, tmp_path
     status, message = apply_capture(bpy.context, job)
     assert status == {"CANCELLED"} and "could not be baked" in message, message
     assert _state() == before
+
+
+def test_built_extension_registers_under_blenders_extension_namespace(tmp_path):
+    """scripts/build_extension.py's zip (code only here; the wheels are the same pip set) holds
+    a valid manifest, and the package registers from it as bl_ext.<repo>.challencap_blender."""
+    import importlib
+    import subprocess
+    import sys
+    import tomllib
+    import types
+    import zipfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    subprocess.run([sys.executable, str(root / "scripts" / "build_extension.py"), "--out", str(tmp_path),
+                    "--no-wheels"], check=True, capture_output=True)
+    (zip_path,) = tmp_path.glob("challencap_blender-*-nowheels.zip")
+    with zipfile.ZipFile(zip_path) as zf:
+        names = zf.namelist()
+        manifest = tomllib.loads(zf.read("blender_manifest.toml").decode())
+        zf.extractall(tmp_path / "user_default" / "challencap_blender")
+    assert "__init__.py" in names and "weights/hybridnet.pt" in names and "blender/ui.py" in names
+    assert not any("__pycache__" in n for n in names)
+    source = tomllib.loads((root / "addon_manifest.toml").read_text())
+    assert manifest["schema_version"] == "1.0.0" and manifest["id"] == source["id"] == "challencap_blender"
+    assert manifest["blender_version_min"] == "4.2.0" and isinstance(manifest["permissions"], dict)
+    # Blender imports an installed extension as bl_ext.<repository>.<id>
+    for name, path in (("bl_ext", tmp_path), ("bl_ext.user_default", tmp_path / "user_default")):
+        module = types.ModuleType(name)
+        module.__path__ = [str(path)]
+        sys.modules[name] = module
+    try:
+        ext = importlib.import_module("bl_ext.user_default.challencap_blender")
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        for _ in range(2):
+            ext.register()
+            assert hasattr(bpy.types.Scene, "challencap") and hasattr(bpy.ops.challencap, "capture")
+            props = importlib.import_module("bl_ext.user_default.challencap_blender.blender.props")
+            assert props.CHALLENCAP_AP_preferences.bl_idname == "bl_ext.user_default.challencap_blender"
+            ext.unregister()
+            assert not hasattr(bpy.types.Scene, "challencap")
+    finally:
+        for name in [n for n in sys.modules if n == "bl_ext" or n.startswith("bl_ext.")]:
+            del sys.modules[name]
+
+
+def test_in_blender_runner_passes_pytest_arguments_and_exit_code():
+    """tests/run_in_blender.py (what `blender -b -P` runs) hands its arguments after `--` to
+    pytest and exits with pytest's code; run here with this Python instead of Blender's."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    runner = Path(__file__).resolve().parent / "run_in_blender.py"
+    ok = subprocess.run([sys.executable, str(runner), "--", "-q", "tests/test_metrics.py"], capture_output=True, text=True)
+    assert ok.returncode == 0 and "passed" in ok.stdout, ok.stdout[-2000:]
+    bad = subprocess.run([sys.executable, str(runner), "--", "-q", "tests/test_metrics.py", "-k", "no_such_test"],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0

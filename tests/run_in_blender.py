@@ -1,0 +1,20 @@
+"""Run the test suite inside an installed Blender (its Python needs the pinned set + pytest):
+
+    blender -b --factory-startup --python-exit-code 1 -P tests/run_in_blender.py -- [pytest args]
+
+The same tests the README's command runs under pip's bpy; here `import bpy` is the real
+Blender's. The exit code is pytest's (Blender passes it on with --python-exit-code)."""
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+os.chdir(ROOT)
+
+import pytest  # noqa: E402
+
+args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
+code = pytest.main(args or ["-q", "tests"])
+if code:
+    sys.exit(int(code))
