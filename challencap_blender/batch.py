@@ -8,7 +8,7 @@ The jobs file (TOML; paths relative to it)::
     out = "captures"            # one folder per take under it
     workers = 2                 # takes captured at once, each in its own process (default 1)
     [defaults]                  # any capture option: template, fov, focal_mm, sensor_mm,
-    fov = 60                    #   intrinsics, frames, stages, silhouettes, weights, fbx_preset
+    fov = 60                    #   intrinsics, frames, stages, silhouettes, weights, device, fbx_preset
     [[take]]
     video = "clips/kick.mp4"
     name = "kick"               # default: the video's name
@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 OPTION_KEYS = {"template", "fov", "focal_mm", "sensor_mm", "intrinsics", "frames", "stages", "silhouettes",
-               "weights", "fbx_preset"}
+               "weights", "device", "fbx_preset"}
 VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm"}
 
 

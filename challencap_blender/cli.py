@@ -64,6 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="refine without the silhouette term (no person masks are computed)")
     cap.add_argument("--weights", type=Path, metavar="PT",
                      help="HybridNet weights (default: the shipped model)")
+    cap.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where HybridNet runs (default cpu)")
     cap.add_argument("--fbx-preset", choices=("unity", "unreal"), default="unity",
                      help="axes and scale of capture.fbx (default: unity)")
     cap.add_argument("--no-blender", action="store_true",
@@ -164,7 +165,7 @@ def run_capture(args: argparse.Namespace) -> int:
                              intrinsics=args.intrinsics, frames=args.frames,
                              keypoints_dir=str(args.keypoints) if args.keypoints else None,
                              stages=args.stages, silhouettes=not args.no_silhouettes,
-                             weights=str(args.weights) if args.weights else None)
+                             weights=str(args.weights) if args.weights else None, device=args.device)
     if args.focal_mm is not None and args.sensor_mm is None:
         options.sensor_mm = 36.0  # Blender's default sensor width
     progress = TerminalProgress(enabled=not args.quiet)

@@ -131,3 +131,20 @@ def test_capture_bad_inputs_are_clear_errors(tmp_path, capsys):
     assert main(["capture", "--out", str(tmp_path / "o"), "--quiet"]) == 2
     assert "VIDEO or --demo" in capsys.readouterr().err
     assert not (tmp_path / "o" / "motion.npz").exists()
+
+
+def test_hybridnet_device_choice():
+    import torch
+
+    from challencap_blender.core.pipeline import refine_with_hybridnet
+
+    q = np.tile(np.array([1.0, 0, 0, 0]), (8, 15, 1))
+    conf = np.ones((8, 15))
+    with pytest.raises(ValueError, match="device must be"):
+        refine_with_hybridnet(q, conf, device="tpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="sees no CUDA GPU"):
+            refine_with_hybridnet(q, conf, device="cuda")
+    else:  # the same answer on the GPU, to float32 precision
+        np.testing.assert_allclose(refine_with_hybridnet(q, conf, device="cuda"), refine_with_hybridnet(q, conf),
+                                   atol=1e-4)

@@ -106,7 +106,8 @@ def capture_options(settings, prefs=None):
     elif settings.camera_mode == "LENS":
         kwargs.update(focal_mm=settings.focal_mm, sensor_mm=settings.sensor_mm)
     weights = bpy.path.abspath(prefs.weights) if prefs is not None and prefs.weights else None
-    return CaptureOptions(template=template, frames=frames, stages=tuple(stages), weights=weights,
+    device = prefs.device if prefs is not None else "cpu"
+    return CaptureOptions(template=template, frames=frames, stages=tuple(stages), weights=weights, device=device,
                           silhouettes=settings.use_silhouettes,
                           refinement=RefineOptions(lambda_2d=settings.lambda_2d, lambda_t=settings.lambda_t,
                                                    lambda_s=settings.lambda_s), **kwargs)

@@ -112,11 +112,12 @@ def infer(model: HybridGenerator, quats: np.ndarray, conf: np.ndarray, window: i
     quaternions. Windows of ``window`` frames overlapping by ``overlap`` are blended with linear
     cross-fades; deterministic (eval mode). A motion shorter than a window is one window."""
     model.eval()
+    device = next(model.parameters()).device
     T = len(quats)
-    q = torch.as_tensor(np.asarray(quats, np.float32).reshape(T, QUAT_DIM))
-    c = torch.as_tensor(np.asarray(conf, np.float32))
+    q = torch.as_tensor(np.asarray(quats, np.float32).reshape(T, QUAT_DIM), device=device)
+    c = torch.as_tensor(np.asarray(conf, np.float32), device=device)
     if T <= window:
-        return normalize_quats(model(q[None], c[None])[0]).numpy().reshape(T, NUM_JOINTS, 4).astype(np.float64)
+        return normalize_quats(model(q[None], c[None])[0]).cpu().numpy().reshape(T, NUM_JOINTS, 4).astype(np.float64)
     step = window - overlap
     starts = list(range(0, T - window + 1, step))
     if starts[-1] != T - window:
@@ -128,7 +129,7 @@ def infer(model: HybridGenerator, quats: np.ndarray, conf: np.ndarray, window: i
         ramp[:overlap, 0] = torch.linspace(1.0 / (overlap + 1), 1.0, overlap)
         ramp[-overlap:, 0] = torch.linspace(1.0, 1.0 / (overlap + 1), overlap)
     batch = torch.stack([q[s:s + window] for s in starts]), torch.stack([c[s:s + window] for s in starts])
-    pred = model(*batch)
+    pred = model(*batch).cpu()
     for i, s in enumerate(starts):
         w = ramp.clone()
         if s == 0:

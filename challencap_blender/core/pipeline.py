@@ -63,6 +63,7 @@ class CaptureOptions:
     fix_label_flips: bool = True  # undo the detector's whole-body left/right flips (keypoints.py)
     stages: tuple[str, ...] = STAGES  # initial fit, HybridNet, robust optimization (parse_stages)
     weights: str | None = None  # HybridNet weights (.pt); None: the shipped ones
+    device: str = "cpu"  # where HybridNet runs: "cpu" or "cuda"
     silhouettes: bool = True  # E_S: masks from mediapipe (or background subtraction for a keypoint folder)
     fit: FitOptions = field(default_factory=FitOptions)
     refinement: RefineOptions = field(default_factory=RefineOptions)
@@ -174,13 +175,21 @@ def detect_keypoints(video: Path, frames: range, progress: ProgressFn = _noop_pr
     return Detections(kp[:count], conf[:count], sil, world[:count], timings)
 
 
-def refine_with_hybridnet(quats_init: np.ndarray, conf: np.ndarray, weights: str | None = None) -> np.ndarray:
+def refine_with_hybridnet(quats_init: np.ndarray, conf: np.ndarray, weights: str | None = None,
+                          device: str = "cpu") -> np.ndarray:
     """HybridNet's refined motion map (T, 15, 4) wxyz for an initial fit's (T, 15, 4) and its
-    keypoint confidences (T, 15); ``weights`` a .pt file, None for the shipped model."""
+    keypoint confidences (T, 15); ``weights`` a .pt file, None for the shipped model; ``device``
+    'cpu' or 'cuda' (a clear error where torch sees no GPU)."""
+    import torch
+
     from .hybridnet import SHIPPED_WEIGHTS, load_generator, refine
 
+    if device not in ("cpu", "cuda"):
+        raise ValueError(f"device must be 'cpu' or 'cuda', got {device!r}")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device 'cuda' was asked for, but this torch sees no CUDA GPU (a CPU build, or no driver)")
     model, _ = load_generator(weights or SHIPPED_WEIGHTS)
-    return refine(quats_init, conf, model)
+    return refine(quats_init, conf, model.to(device))
 
 
 @dataclass
@@ -215,7 +224,7 @@ def solve_stages(template: Template, camera: Camera, keypoints: np.ndarray, conf
     if "hybrid" in options.stages:
         progress("hybrid", 0, 1)
         tick = time.perf_counter()
-        quats = refine_with_hybridnet(quats_init, confidence, options.weights)
+        quats = refine_with_hybridnet(quats_init, confidence, options.weights, options.device)
         timings["hybrid"] = time.perf_counter() - tick
         extras["quats_hybrid"] = quats
         progress("hybrid", 1, 1)
