@@ -71,13 +71,16 @@ class CaptureJob:
         return f"ChallenCap: {self.stage} {self.done}/{self.total}{rate} - Esc to cancel"
 
 
+#: the datablock kinds a capture creates (build_capture_scene): what a failed bake removes
+CREATED_KINDS = ("objects", "actions", "armatures", "meshes", "cameras", "images", "movieclips", "materials")
+
+
 def _datablocks() -> dict[str, set]:
-    return {kind: set(getattr(bpy.data, kind)) for kind in ("objects", "actions", "armatures", "meshes", "cameras",
-                                                          "images", "movieclips", "materials")}
+    return {kind: set(getattr(bpy.data, kind)) for kind in CREATED_KINDS}
 
 
 def _remove_new(before: dict[str, set]) -> None:
-    for kind in ("objects", "actions", "armatures", "meshes", "cameras", "images", "movieclips", "materials"):
+    for kind in CREATED_KINDS:
         data = getattr(bpy.data, kind)
         for block in set(data) - before[kind]:
             data.remove(block)
