@@ -50,7 +50,7 @@ def test_panel_settings_drive_the_capture_options(addon):
         capture_options(s)
 
 
-def test_capture_operator_bakes_a_new_action_on_10_demo_frames(addon):
+def test_capture_operator_bakes_a_new_action_on_10_demo_frames(addon, tmp_path):
     video, _ = demo_clip()
     s = addon.challencap
     s.video, s.frame_start, s.frame_end = str(video), 40, 50
@@ -66,6 +66,13 @@ def test_capture_operator_bakes_a_new_action_on_10_demo_frames(addon):
     assert "UNDO" in bpy.types.CHALLENCAP_OT_capture.bl_options
     bpy.context.view_layer.objects.active = new_arms[0]
     new_arms[0].select_set(True)
+    # Export writes the active armature and its mesh in the three formats
+    s.output_dir = str(tmp_path)
+    assert "fbx_preset" in [p.identifier for p in bpy.ops.challencap.export.get_rna_type().properties]
+    assert bpy.ops.challencap.export(fbx_preset="unreal") == {"FINISHED"}
+    for suffix in (".fbx", ".glb", ".bvh"):
+        path = tmp_path / f"{new_arms[0].name}{suffix}"
+        assert path.is_file() and path.stat().st_size > 0, suffix
 
 
 def test_failed_and_cancelled_captures_leave_the_scene_unchanged(addon, tmp_path):
