@@ -5,6 +5,8 @@ only then); as a Python package, ``challencap_blender.core`` and ``challencap_bl
 are plain libraries and ``python -m challencap_blender`` the command line.
 """
 
+__version__ = "0.1.0"  # also in pyproject.toml and addon_manifest.toml (a test keeps them equal)
+
 
 def register():
     from .blender import addon

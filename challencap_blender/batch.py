@@ -7,8 +7,9 @@ The jobs file (TOML; paths relative to it)::
 
     out = "captures"            # one folder per take under it
     workers = 2                 # takes captured at once, each in its own process (default 1)
-    [defaults]                  # any capture option: template, fov, focal_mm, sensor_mm,
-    fov = 60                    #   intrinsics, frames, stages, silhouettes, weights, device, fbx_preset
+    [defaults]                  # any capture option by its key (core/options.py; the same names as
+    fov_deg = 60                #   the CLI flags with '_' for '-'), flat or as a group table
+    lambda_t = 10.0             #   such as [defaults.optimization]
     [[take]]
     video = "clips/kick.mp4"
     name = "kick"               # default: the video's name
@@ -20,7 +21,8 @@ The jobs file (TOML; paths relative to it)::
 Resumable: a take whose folder holds ``take.json`` (written last) is skipped, every output is
 written under a temporary name and renamed, so an interrupted take is simply redone. The run
 ends with ``summary.json`` and ``summary.csv`` in ``out``: status, seconds, frames and fit
-quality (median reprojection error of the final motion, px) of every take.
+quality (median reprojection error of the final motion, px) of every take. Each take.json also
+keeps the capture's provenance (``options``: resolved options, version, HybridNet weights hash).
 """
 from __future__ import annotations
 
@@ -33,14 +35,16 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-OPTION_KEYS = {"template", "fov", "focal_mm", "sensor_mm", "intrinsics", "frames", "stages", "silhouettes",
-               "weights", "device", "fbx_preset"}
+#: options that are paths: relative to the jobs file
+PATH_OPTIONS = ("template", "keypoints_dir", "weights")
+SUMMARY_FIELDS = ("take", "video", "status", "frames", "seconds", "median_reprojection_px", "stages", "error")
 VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm"}
 
 
 @dataclass
-class Take:
-    """One video to capture, its output folder name and its capture options."""
+class TakeJob:
+    """One take of a batch: the video to capture, its output folder name and its capture options
+    (CaptureOptions keys, as written in the jobs file, with paths resolved)."""
 
     video: Path
     name: str
@@ -50,16 +54,38 @@ class Take:
 @dataclass
 class Batch:
     out: Path
-    takes: list[Take]
+    takes: list[TakeJob]
     workers: int = 1
 
 
-def _check_options(where: str, options: dict) -> dict:
-    unknown = set(options) - OPTION_KEYS
-    if unknown:
-        raise ValueError(f"{where}: unknown option(s) {', '.join(sorted(unknown))}; "
-                         f"known: {', '.join(sorted(OPTION_KEYS))}")
+def summary_row(take: TakeJob, status: str, frames: int = 0, seconds: float = 0.0,
+                median_reprojection_px: float | None = None, stages: str = "", error: str = "") -> dict:
+    """One row of summary.json/.csv (SUMMARY_FIELDS), for any outcome of a take."""
+    return {"take": take.name, "video": str(take.video), "status": status, "frames": frames, "seconds": seconds,
+            "median_reprojection_px": median_reprojection_px, "stages": stages, "error": error}
+
+
+def _check_options(where: str, options: dict, base: Path) -> dict:
+    """The entry's options, checked against the schema (a clear error names the entry and the
+    bad key), with path options made absolute relative to the jobs file."""
+    from .core.options import CaptureOptions
+
+    options = dict(options)
+    for key in PATH_OPTIONS:
+        if isinstance(options.get(key), str) and options[key] and options[key] != "anny":
+            options[key] = str((base / options[key]).resolve())
+    try:
+        CaptureOptions.from_dict(options)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
     return options
+
+
+def capture_options(take: TakeJob):
+    """The take's resolved CaptureOptions."""
+    from .core.options import CaptureOptions
+
+    return CaptureOptions.from_dict(take.options)
 
 
 def load_jobs(path: str | Path) -> Batch:
@@ -76,15 +102,15 @@ def load_jobs(path: str | Path) -> Batch:
     unknown = set(data) - {"out", "workers", "defaults", "take", "folder"}
     if unknown:
         raise ValueError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}")
-    defaults = _check_options(f"{path} [defaults]", dict(data.get("defaults", {})))
-    takes: list[Take] = []
+    defaults = _check_options(f"{path} [defaults]", dict(data.get("defaults", {})), base)
+    takes: list[TakeJob] = []
     for i, entry in enumerate(data.get("take", [])):
         entry = dict(entry)
         if "video" not in entry:
             raise ValueError(f"{path}: take {i + 1} has no video")
         video = (base / entry.pop("video")).resolve()
         name = entry.pop("name", video.stem)
-        takes.append(Take(video, name, {**defaults, **_check_options(f"{path} take {name!r}", entry)}))
+        takes.append(TakeJob(video, name, _check_options(f"{path} take {name!r}", {**defaults, **entry}, base)))
     for entry in data.get("folder", []):
         folder = (base / entry["path"]).resolve()
         if not folder.is_dir():
@@ -92,8 +118,9 @@ def load_jobs(path: str | Path) -> Batch:
         pattern = entry.get("pattern")
         videos = sorted(folder.glob(pattern)) if pattern else sorted(p for p in folder.iterdir()
                                                                       if p.suffix.lower() in VIDEO_SUFFIXES)
-        extra = _check_options(f"{path} folder {folder}", {k: v for k, v in entry.items() if k not in ("path", "pattern")})
-        takes.extend(Take(v, v.stem, {**defaults, **extra}) for v in videos)
+        extra = {k: v for k, v in entry.items() if k not in ("path", "pattern")}
+        options = _check_options(f"{path} folder {folder}", {**defaults, **extra}, base)
+        takes.extend(TakeJob(v, v.stem, options) for v in videos)
     if not takes:
         raise ValueError(f"{path}: no takes (add [[take]] or [[folder]] entries)")
     names = [t.name for t in takes]
@@ -106,36 +133,32 @@ def load_jobs(path: str | Path) -> Batch:
     return Batch((base / data.get("out", "captures")).resolve(), takes, int(data.get("workers", 1)))
 
 
-def run_take(take: Take, out: Path, base_weights: str | None = None) -> dict:
+def run_take(take: TakeJob, out: Path) -> dict:
     """Capture one take into ``out / take.name`` (motion.npz, overlay, .blend/.fbx/.glb/.bvh);
     returns its summary row. Runs in a worker process: everything it needs is in its arguments."""
     import numpy as np
 
     from .blender.capture_scene import write_blender_outputs
+    from .blender.scan_import import scan_readers
     from .core.camera import project_points
-    from .core.pipeline import CaptureOptions, capture, write_outputs
+    from .core.files import atomic_write_text
+    from .core.pipeline import capture, write_outputs
+    from .templates import template_resolver
 
     folder = out / take.name
-    opts = dict(take.options)
-    preset = opts.pop("fbx_preset", "unity")
-    names = {"fov": "fov_deg"}
-    options = CaptureOptions(**{names.get(k, k): v for k, v in opts.items()})
-    if options.focal_mm is not None and options.sensor_mm is None:
-        options.sensor_mm = 36.0
+    options = capture_options(take)
     start = time.perf_counter()
-    result = capture(take.video, options)
+    result = capture(take.video, options, resolve_template=template_resolver(options.body.phenotype(), scan_readers()))
     write_outputs(result, folder)
-    write_blender_outputs(result, folder, fbx_preset=preset)
+    if options.export.blender:
+        write_blender_outputs(result, folder, fbx_preset=options.export.fbx_preset)
     motion = result.motion
     ok = motion.keypoints_conf > 0.5
     err = np.linalg.norm(project_points(motion.joints3d(), motion.K, motion.dist) - motion.keypoints2d, axis=-1)
-    row = {"take": take.name, "video": str(take.video), "status": "done", "frames": len(motion),
-           "seconds": round(time.perf_counter() - start, 2),
-           "median_reprojection_px": round(float(np.median(err[ok])), 2) if ok.any() else None,
-           "stages": ",".join(options.stages), "error": ""}
-    tmp = folder / "take.part.json"
-    tmp.write_text(json.dumps(row, indent=2))
-    tmp.replace(folder / "take.json")  # last: a take.json means a complete take
+    row = summary_row(take, "done", len(motion), round(time.perf_counter() - start, 2),
+                      round(float(np.median(err[ok])), 2) if ok.any() else None, ",".join(options.stages))
+    # last: a take.json means a complete take; it keeps the provenance beside the summary row
+    atomic_write_text(folder / "take.json", json.dumps({**row, "options": result.provenance}, indent=2))
     return row
 
 
@@ -144,8 +167,7 @@ def _run_take_safe(args) -> dict:
     try:
         return run_take(take, out)
     except Exception as exc:  # one bad take never stops the batch
-        return {"take": take.name, "video": str(take.video), "status": "failed", "frames": 0, "seconds": 0.0,
-                "median_reprojection_px": None, "stages": "", "error": f"{type(exc).__name__}: {exc}"}
+        return summary_row(take, "failed", error=f"{type(exc).__name__}: {exc}")
 
 
 def _worker_init() -> None:
@@ -164,7 +186,8 @@ def run_batch(batch: Batch, workers: int | None = None, limit: int | None = None
     for take in batch.takes:
         marker = batch.out / take.name / "take.json"
         if marker.is_file() and not force:
-            rows[take.name] = {**json.loads(marker.read_text()), "status": "skipped (done before)"}
+            done = json.loads(marker.read_text())
+            rows[take.name] = {**{k: done.get(k) for k in SUMMARY_FIELDS}, "status": "skipped (done before)"}
         else:
             todo.append(take)
     if limit is not None:
@@ -188,23 +211,19 @@ def run_batch(batch: Batch, workers: int | None = None, limit: int | None = None
     ordered = [rows[t.name] for t in batch.takes if t.name in rows]
     for t in batch.takes:
         if t.name not in rows:
-            ordered.append({"take": t.name, "video": str(t.video), "status": "pending", "frames": 0, "seconds": 0.0,
-                            "median_reprojection_px": None, "stages": "", "error": ""})
+            ordered.append(summary_row(t, "pending"))
     _write_summary(batch.out, ordered)
     return ordered
 
 
 def _write_summary(out: Path, rows: list[dict]) -> None:
-    fields = ["take", "video", "status", "frames", "seconds", "median_reprojection_px", "stages", "error"]
-    tmp = out / "summary.part.json"
-    tmp.write_text(json.dumps(rows, indent=2))
-    tmp.replace(out / "summary.json")
-    tmp = out / "summary.part.csv"
-    with tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+    from .core.files import atomic_write, atomic_write_text
+
+    atomic_write_text(out / "summary.json", json.dumps(rows, indent=2))
+    with atomic_write(out / "summary.csv") as tmp, tmp.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=SUMMARY_FIELDS, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
-    tmp.replace(out / "summary.csv")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -6,35 +6,45 @@ import sys
 import time
 from pathlib import Path
 
-STAGE_UNITS = {"detect": "frame", "fit": "stage", "hybrid": "pass", "refine": "iteration", "silhouettes": "step",
-               "overlay": "frame", "blender": "file", "fit body": "step"}
+from .core.progress import TerminalProgress
 
 
-class TerminalProgress:
-    """A tqdm bar per pipeline stage on stderr: stage name, frames done / total, frames/s."""
+def add_option_flags(parser: argparse.ArgumentParser) -> None:
+    """One flag per capture option, generated from the schema (core/options.py), grouped as the
+    schema groups them. Every flag defaults to 'not given', so only what the user typed overrides
+    the defaults or ``--options-from``; values are checked by the schema, not by argparse."""
+    from .core.options import option_leaves
+    from .core.schema import groups
 
-    def __init__(self, enabled: bool = True):
-        self.enabled = enabled
-        self._bar = None
-        self._stage = None
+    from .core.options import CaptureOptions
 
-    def __call__(self, stage: str, done: int, total: int) -> None:
-        if not self.enabled:
-            return
-        from tqdm import tqdm
+    titles = {name: g["help"] for name, g in groups(CaptureOptions).items()}
+    arg_groups = {"": parser.add_argument_group("capture options")}
+    for leaf in option_leaves():
+        if leaf.group not in arg_groups:
+            arg_groups[leaf.group] = parser.add_argument_group(f"{leaf.group} options", titles[leaf.group])
+        flag = leaf.meta["flag"] or "--" + leaf.key.replace("_", "-")
+        shown = leaf.default if not isinstance(leaf.default, tuple) else ",".join(leaf.default)
+        help_text = f"{leaf.help} (default: {'none' if shown is None else shown})"
+        kwargs = dict(dest=leaf.key, default=argparse.SUPPRESS, help=help_text)
+        if leaf.kind == "bool":
+            arg_groups[leaf.group].add_argument(flag, action=argparse.BooleanOptionalAction, **kwargs)
+        else:
+            if leaf.meta["choices"] is not None and leaf.kind != "strs":
+                kwargs["choices"] = leaf.meta["choices"]
+            kwargs["metavar"] = leaf.meta["metavar"] or ("N" if leaf.kind in ("int", "float") else None)
+            if kwargs["metavar"] is None:
+                kwargs.pop("metavar")
+            arg_groups[leaf.group].add_argument(flag, **kwargs)
 
-        if stage != self._stage:
-            self.close()
-            self._stage = stage
-            self._bar = tqdm(total=total, desc=f"{stage:>8}", unit=STAGE_UNITS.get(stage, "it"),
-                             file=sys.stderr, dynamic_ncols=True, leave=True)
-        self._bar.n = done
-        self._bar.refresh()
 
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
-            self._bar = None
+def options_from_args(args: argparse.Namespace, base=None):
+    """CaptureOptions from ``base`` (default: the defaults) and the option flags given on the
+    command line."""
+    from .core.options import CaptureOptions, option_leaves
+
+    given = {leaf.key: getattr(args, leaf.key) for leaf in option_leaves() if hasattr(args, leaf.key)}
+    return CaptureOptions.from_dict(given, base=base)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,28 +57,10 @@ def build_parser() -> argparse.ArgumentParser:
     cap.add_argument("--demo", action="store_true",
                      help="use the built-in demo clip (pose2sim Demo_SinglePerson cam01, calibrated)")
     cap.add_argument("--out", type=Path, required=True, help="output folder (created if missing)")
-    cap.add_argument("--template", default="anny", help="'anny' (default body) or a saved template .npz")
-    cam = cap.add_mutually_exclusive_group()
-    cam.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view of the image width")
-    cam.add_argument("--focal-mm", type=float, metavar="F", help="lens focal length in mm (with --sensor-mm)")
-    cam.add_argument("--intrinsics", metavar="FX,FY,CX,CY", help="calibrated intrinsics in pixels")
-    cap.add_argument("--sensor-mm", type=float, metavar="S",
-                     help="sensor width in mm, spanning the longer image side (Blender's AUTO fit)")
-    cap.add_argument("--frames", metavar="A:B", help="frame range, Python slice style (B exclusive)")
-    cap.add_argument("--keypoints", type=Path, metavar="OPENPOSE_DIR",
-                     help="use OpenPose BODY_25 JSON files instead of running mediapipe")
-    cap.add_argument("--stages", default="init,hybrid,refine", metavar="LIST",
-                     help="stages to run, comma-separated: init (initial fit, always), hybrid (HybridNet), "
-                          "refine (robust optimization against keypoints and silhouettes); default all")
-    cap.add_argument("--no-silhouettes", action="store_true",
-                     help="refine without the silhouette term (no person masks are computed)")
-    cap.add_argument("--weights", type=Path, metavar="PT",
-                     help="HybridNet weights (default: the shipped model)")
-    cap.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where HybridNet runs (default cpu)")
-    cap.add_argument("--fbx-preset", choices=("unity", "unreal"), default="unity",
-                     help="axes and scale of capture.fbx (default: unity)")
-    cap.add_argument("--no-blender", action="store_true",
-                     help="skip the Blender scene, check renders and FBX/glTF/BVH exports")
+    cap.add_argument("--options-from", type=Path, metavar="MOTION_NPZ",
+                     help="rerun with the options saved in a capture's motion.npz or take.json (its video too, "
+                          "unless VIDEO is given); flags given beside it override")
+    add_option_flags(cap)
     cap.add_argument("--quiet", action="store_true", help="no progress bars")
 
     tr = sub.add_parser("train", help="train HybridNet on synthetic multi-modal takes",
@@ -111,7 +103,9 @@ def run_rig(args: argparse.Namespace) -> int:
     progress = TerminalProgress(enabled=not args.quiet)
     start = time.perf_counter()
     try:
-        scan = load_any_scan(args.scan, args.units, args.up)
+        from .blender.scan_import import scan_readers
+
+        scan = load_any_scan(args.scan, args.units, args.up, readers=scan_readers())
         for note in scan.notes:
             print(f"{args.scan.name}: {note}", file=sys.stderr)
         rig = rig_scan(scan, transfer=TransferOptions(max_influences=args.max_influences), progress=progress)
@@ -132,11 +126,13 @@ def run_rig(args: argparse.Namespace) -> int:
 
 def run_train(args: argparse.Namespace) -> int:
     from .training.dataset import load_or_build
-    from .training.train import DEFAULT_CONFIG, _bar, load_config, train
+    from .training.train import DEFAULT_CONFIG, load_config, train
 
     config = load_config(args.config or DEFAULT_CONFIG)
     start = time.perf_counter()
-    data = load_or_build("train", config.data, workers=args.workers, progress=_bar("takes", not args.quiet))
+    bar = TerminalProgress(enabled=not args.quiet)
+    data = load_or_build("train", config.data, workers=args.workers, progress=bar.stage("takes"))
+    bar.close()
     print(f"{len(data)} training takes, {data.offsets[-1]} frames, {len(data.markers)} marker frames "
           f"({time.perf_counter() - start:.0f} s)", file=sys.stderr)
     try:
@@ -150,36 +146,42 @@ def run_train(args: argparse.Namespace) -> int:
 
 
 def run_capture(args: argparse.Namespace) -> int:
-    from .core.pipeline import CaptureCancelled, CaptureOptions, capture, demo_clip, write_outputs
+    from .core.options import load_provenance
+    from .core.pipeline import Cancelled, CaptureOptions, capture, demo_clip, write_outputs
+    from .templates import template_resolver
 
-    if args.demo == (args.video is not None):
+    base, video, demo = None, args.video, args.demo
+    if args.options_from is not None:
+        record = load_provenance(args.options_from)
+        base = CaptureOptions.from_dict(record["options"])
+        if video is None and not demo:
+            demo = bool(record.get("demo"))
+            if not demo:
+                if not record.get("video"):
+                    raise ValueError(f"{args.options_from} names no video: give VIDEO")
+                video = Path(record["video"])
+    if demo == (video is not None):
         raise ValueError("give a VIDEO or --demo (not both)")
-    if args.sensor_mm is not None and args.focal_mm is None:
-        raise ValueError("--sensor-mm needs --focal-mm")
+    options = options_from_args(args, base)
     calibrated = None
-    video = args.video
-    if args.demo:
+    if demo:
         video, calibrated = demo_clip()
-    options = CaptureOptions(template=args.template, fov_deg=args.fov, focal_mm=args.focal_mm,
-                             sensor_mm=args.sensor_mm if args.focal_mm is not None else None,
-                             intrinsics=args.intrinsics, frames=args.frames,
-                             keypoints_dir=str(args.keypoints) if args.keypoints else None,
-                             stages=args.stages, silhouettes=not args.no_silhouettes,
-                             weights=str(args.weights) if args.weights else None, device=args.device)
-    if args.focal_mm is not None and args.sensor_mm is None:
-        options.sensor_mm = 36.0  # Blender's default sensor width
     progress = TerminalProgress(enabled=not args.quiet)
     start = time.perf_counter()
     try:
-        result = capture(video, options, progress=progress, calibrated_camera=calibrated)
+        from .blender.scan_import import scan_readers
+
+        resolver = template_resolver(options.body.phenotype(), scan_readers(), progress)
+        result = capture(video, options, progress=progress, calibrated_camera=calibrated, resolve_template=resolver)
         paths = write_outputs(result, args.out, progress=progress)
-        if not args.no_blender:
+        if options.export.blender:
             from .blender.capture_scene import write_blender_outputs
 
-            blender_paths = write_blender_outputs(result, args.out, fbx_preset=args.fbx_preset, progress=progress)
+            blender_paths = write_blender_outputs(result, args.out, fbx_preset=options.export.fbx_preset,
+                                                  progress=progress)
             paths.update({k: v for k, v in blender_paths.items() if k != "checks"})
             paths.update({p.stem: p for p in blender_paths["checks"]})
-    except (KeyboardInterrupt, CaptureCancelled):
+    except (KeyboardInterrupt, Cancelled):
         progress.close()
         print("cancelled: nothing new was written", file=sys.stderr)
         return 130

@@ -11,7 +11,7 @@ training (training/dataset.py). Rows: the initial monocular fit; the same + One-
 (its two parameters chosen by grid search on training takes, the best a VIBE/ROMP user could
 tune); an encoder-decoder without attention pooling; HybridNet trained with L_sv only, with
 L_adv only, and with both (the shipped weights), all with the symmetry ensemble
-(core/hybridnet.refine), and the shipped weights in a single pass. The ablations train with the shipped config
+(core/hybridnet.correct_motion), and the shipped weights in a single pass. The ablations train with the shipped config
 (only the ablated setting changed) and are cached under --ablations. The 4-view fit that
 supervises L_sv is listed as the reference it learns from. Metrics on root-aligned joints of
 the true skeleton: MPJPE and PA-MPJPE (mm), PCK@0.5 / PCK@0.3 (% of joints within that share
@@ -37,14 +37,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.filters import one_euro_quats  # noqa: E402
-from challencap_blender.core.hybridnet import SHIPPED_WEIGHTS, load_generator, refine  # noqa: E402
+from challencap_blender.core.hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator  # noqa: E402
 from challencap_blender.core.body import anny_template  # noqa: E402
 from challencap_blender.core.metrics import acceleration_error, foot_sliding, mask_iou, mpjpe, pa_mpjpe, pck  # noqa: E402
 from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
 from challencap_blender.core.silhouette import Silhouettes, render_masks  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_NAMES, Skeleton  # noqa: E402
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build, load_or_build_video_takes  # noqa: E402
-from challencap_blender.references.takes import DETECTOR_MODEL, FPS, load_detector_model  # noqa: E402
+from challencap_blender.references.synthetic_takes import DETECTOR_MODEL, FPS, load_detector_model  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -270,11 +270,11 @@ def main() -> None:
     for name, path in models.items():
         G, _ = load_generator(path)
         start = time.perf_counter()
-        rows[name] = [refine(t["quats_init"], t["conf"], G) for t in takes]
+        rows[name] = [correct_motion(t["quats_init"], t["conf"], G) for t in takes]
         timing[name] = (time.perf_counter() - start) / test.offsets[-1]
         if path == args.weights:
             rows["HybridNet (shipped), one pass: no symmetry ensemble"] = [
-                refine(t["quats_init"], t["conf"], G, ensemble=False) for t in takes]
+                correct_motion(t["quats_init"], t["conf"], G, ensemble=False) for t in takes]
     rows["(reference: 4-view fit, the L_sv supervision)"] = [t["quats_sv"] for t in takes]
 
     base = scores(takes, rows["initial fit (monocular)"])["MPJPE"]
@@ -315,8 +315,8 @@ def main() -> None:
     emit()
     G, _ = load_generator(args.weights)
     seen = {"initial fit": [t["quats_init"] for t in tuning],
-            "one pass": [refine(t["quats_init"], t["conf"], G, ensemble=False) for t in tuning],
-            "ensemble": [refine(t["quats_init"], t["conf"], G) for t in tuning]}
+            "one pass": [correct_motion(t["quats_init"], t["conf"], G, ensemble=False) for t in tuning],
+            "ensemble": [correct_motion(t["quats_init"], t["conf"], G) for t in tuning]}
     seen_mpjpe = {k: scores(tuning, v)["MPJPE"] for k, v in seen.items()}
     emit(f"In distribution, on {len(tuning)} training takes (every 8th): MPJPE initial fit "
           f"{seen_mpjpe['initial fit']:.1f} mm, shipped HybridNet one pass {seen_mpjpe['one pass']:.1f} "

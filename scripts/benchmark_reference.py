@@ -32,13 +32,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.body import load_template  # noqa: E402
+from challencap_blender.templates import resolve_template  # noqa: E402
 from challencap_blender.core.camera import load_qualisys_calibration  # noqa: E402
 from challencap_blender.core.fit import fit_multiview  # noqa: E402
 from challencap_blender.core.keypoints import fix_label_flips  # noqa: E402
 from challencap_blender.core.metrics import acceleration_error, mask_iou, mpjpe, pa_mpjpe, pck  # noqa: E402
 from challencap_blender.core.pipeline import CaptureOptions, demo_clip, detect_keypoints, solve_stages  # noqa: E402
-from challencap_blender.core.refine import RefineOptions  # noqa: E402
 from challencap_blender.core.silhouette import render_masks  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP  # noqa: E402
 from challencap_blender.core.video import parse_frame_range, probe  # noqa: E402
@@ -83,7 +82,7 @@ def main() -> None:
     conf = np.stack([det[n]["conf"] for n in names], 1)
     ref, used = robust_triangulation(list(cams.values()), kp, conf, 0.5)
     ok = np.all(used[:, JOINTS] >= 2, axis=1)
-    template = load_template("anny")
+    template = resolve_template("anny")
     # how close this template's skeleton can get at all: its multi-view fit to the 4 views
     # (joint definitions and proportions differ from mediapipe's, which the reference is made of)
     multi = fit_multiview(template.skeleton, list(cams.values()), kp, conf)
@@ -96,7 +95,7 @@ def main() -> None:
         ref_cam = cam.world_to_camera(ref)  # the reference in this view's camera frame
         full = solve_stages(template, cam, d["kp"], d["conf"], d["sil"], CaptureOptions())
         no_sil = solve_stages(template, cam, d["kp"], d["conf"], d["sil"],
-                              CaptureOptions(refinement=RefineOptions(terms=("3d", "2d", "temporal"))))
+                              CaptureOptions.from_dict({"terms": ("3d", "2d", "temporal")}))
         skel = template.skeleton
         motions = {
             "initial fit": (full.extras["quats_init"], full.extras["root_t_init"]),

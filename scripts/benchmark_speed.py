@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.fit import fit_monocular  # noqa: E402
 from challencap_blender.core.pipeline import (  # noqa: E402
-    CaptureOptions, capture, demo_clip, detect_keypoints, refine_with_hybridnet, write_outputs,
+    CaptureOptions, capture, demo_clip, detect_keypoints, run_hybridnet, write_outputs,
 )
 from challencap_blender.core.refine import refine_motion  # noqa: E402
 from challencap_blender.core.silhouette import Silhouettes  # noqa: E402
@@ -47,7 +47,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     video, camera = demo_clip()
-    result = capture(video, CaptureOptions(frames=args.frames), calibrated_camera=camera)
+    result = capture(video, CaptureOptions.from_dict({"frames": args.frames}), calibrated_camera=camera)
     motion, template = result.motion, result.template
     T = len(motion)
     t = dict(result.timings)
@@ -58,7 +58,7 @@ def main() -> None:
     sil = result.silhouettes.undistort(camera.K, camera.dist) if camera.has_distortion else result.silhouettes
     quats_hybrid, root_init = motion.extras["quats_hybrid"], motion.extras["root_t_init"]
     t["fit"] = best_of(args.repeats, lambda: fit_monocular(template.skeleton, camera.K, kp, conf))
-    t["hybrid"] = best_of(args.repeats, lambda: refine_with_hybridnet(motion.extras["quats_init"], conf))
+    t["hybrid"] = best_of(args.repeats, lambda: run_hybridnet(motion.extras["quats_init"], conf))
     t["refine"] = best_of(args.repeats, lambda: refine_motion(template.skeleton, camera.K, quats_hybrid, root_init,
                                                               kp, conf, sil, template))
     with tempfile.TemporaryDirectory() as tmp:

@@ -19,7 +19,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.body import anny_template  # noqa: E402
-from challencap_blender.core.hybridnet import load_generator, refine  # noqa: E402
+from challencap_blender.core.hybridnet import correct_motion, load_generator  # noqa: E402
 from challencap_blender.core.metrics import mpjpe  # noqa: E402
 from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
 from challencap_blender.core.silhouette import Silhouettes  # noqa: E402
@@ -43,7 +43,7 @@ def main() -> None:
         tpl = templates[key]
         sil = Silhouettes(t["masks"], float(t["mask_scale"]), tuple(int(v) for v in t["image_size"]))
         gt = tpl.skeleton.joints_from_quats(t["quats_gt"], t["root_t_gt"])
-        prepared.append((t, tpl, sil, refine(t["quats_init"], t["conf"], G), gt))
+        prepared.append((t, tpl, sil, correct_motion(t["quats_init"], t["conf"], G), gt))
     gts = np.concatenate([p[4] for p in prepared])
     fields = RefineOptions.__dataclass_fields__
     names, values = zip(*[(g.split("=")[0], [fields[g.split("=")[0]].type == "int" and int(v) or float(v)

@@ -39,22 +39,23 @@ def test_panel_settings_drive_the_capture_options(addon):
 
     s = addon.challencap
     s.video = "/nowhere.mp4"
-    s.camera_mode, s.fov = "FOV", 40.0
+    s.camera_mode, s.fov_deg = "FOV", 40.0
     s.frame_start, s.frame_end = 40, 50
     s.use_hybrid, s.lambda_s = False, 0.5
     options = capture_options(s)
-    assert options.fov_deg == 40.0 and options.frames == "40:50"
-    assert options.stages == ("init", "refine") and options.refinement.lambda_s == 0.5
+    assert options.camera.fov_deg == 40.0 and options.frames == "40:50"
+    assert options.stages == ("init", "refine") and options.optimization.lambda_s == 0.5
     s.frame_end = 30
     with pytest.raises(ValueError, match="empty"):
         capture_options(s)
 
 
+@pytest.mark.slow
 def test_capture_operator_bakes_a_new_action_on_10_demo_frames(addon, tmp_path):
     video, _ = demo_clip()
     s = addon.challencap
     s.video, s.frame_start, s.frame_end = str(video), 40, 50
-    s.camera_mode, s.fov = "FOV", 35.0
+    s.camera_mode, s.fov_deg = "FOV", 35.0
     before = _state()
     assert bpy.ops.challencap.capture() == {"FINISHED"}
     after = _state()
@@ -75,9 +76,10 @@ def test_capture_operator_bakes_a_new_action_on_10_demo_frames(addon, tmp_path):
         assert path.is_file() and path.stat().st_size > 0, suffix
 
 
+@pytest.mark.slow
 def test_failed_and_cancelled_captures_leave_the_scene_unchanged(addon, tmp_path):
-    from challencap_blender.blender.capture_op import CaptureJob, apply_capture
-    from challencap_blender.core.pipeline import CaptureOptions
+    from challencap_blender.blender.capture_op import apply_capture, capture_job
+    from challencap_blender.core.options import CaptureOptions
 
     s = addon.challencap
     bad = tmp_path / "broken.mp4"
@@ -94,7 +96,7 @@ def test_failed_and_cancelled_captures_leave_the_scene_unchanged(addon, tmp_path
     assert _state() == before
     # the worker cancelled while it runs: apply reports it and touches nothing
     video, _ = demo_clip()
-    job = CaptureJob(str(video), CaptureOptions(frames="0:60", fov_deg=35.0)).start()
+    job = capture_job(str(video), CaptureOptions.from_dict({"frames": "0:60", "fov_deg": 35.0})).start()
     job.cancel()
     job.wait(120)
     assert job.finished
@@ -102,7 +104,7 @@ def test_failed_and_cancelled_captures_leave_the_scene_unchanged(addon, tmp_path
     assert status == {"CANCELLED"} and "cancelled" in message
     assert _state() == before
     # a finished worker's result bakes; a baking failure removes what it made
-    job = CaptureJob(str(video), CaptureOptions(frames="40:45", fov_deg=35.0, stages=("init",))).start()
+    job = capture_job(str(video), CaptureOptions.from_dict({"frames": "40:45", "fov_deg": 35.0, "stages": "init"})).start()
     job.wait(300)
     assert job.error is None and job.stage in ("fit", "detect") and np.isfinite(job.fps)
     job.result.motion.quats[:] = np.nan  # a broken result: baking must fail cleanly

@@ -5,6 +5,8 @@ import json
 
 import pytest
 
+pytestmark = pytest.mark.slow  # end to end on the real demo video
+
 pytest.importorskip("bpy")
 
 from challencap_blender.batch import load_jobs, run_batch  # noqa: E402

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from challencap_blender.core.body import anny_template, load_template
+from challencap_blender.core.body import anny_template
+from challencap_blender.templates import resolve_template
 from challencap_blender.core.skeleton import JOINT_DOF_START, JOINT_INDEX, NUM_DOF
 
 
@@ -70,13 +71,13 @@ def test_bad_phenotype_and_template_are_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="outside"):
         anny_template(height=1.5)
     with pytest.raises(FileNotFoundError, match="no such file"):
-        load_template(str(tmp_path / "scan.obj"))
+        resolve_template(str(tmp_path / "scan.obj"))
 
 
 def test_template_save_load_round_trip(template, tmp_path):
     path = tmp_path / "t.npz"
     template.save(path)
-    back = load_template(str(path))
+    back = resolve_template(str(path))
     np.testing.assert_array_equal(back.vertices, template.vertices)
     np.testing.assert_array_equal(back.weights, template.weights)
     assert back.phenotype == template.phenotype

@@ -5,14 +5,7 @@ from challencap_blender.cli import main
 from challencap_blender.core.motion import REQUIRED_KEYS, Motion
 
 
-@pytest.fixture(scope="module")
-def demo_capture(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo")
-    code = main(["capture", "--demo", "--out", str(out), "--frames", "40:50", "--quiet"])
-    assert code == 0
-    return out
-
-
+@pytest.mark.slow
 def test_capture_demo_writes_every_output_with_finite_values(demo_capture, template):
     out = demo_capture
     for name in ("motion.npz", "overlay.mp4", "contact_sheet.png", "capture.blend", "capture.fbx",
@@ -63,7 +56,7 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
     cap.release()
 
 
-def test_capture_stages_choose_what_runs(tmp_path):
+def test_capture_stages_are_validated_and_ordered():
     from challencap_blender.core.pipeline import parse_stages
 
     assert parse_stages("refine, init") == ("init", "refine")
@@ -71,14 +64,10 @@ def test_capture_stages_choose_what_runs(tmp_path):
         parse_stages("hybrid,refine")
     with pytest.raises(ValueError, match="unknown stage.*hybird"):
         parse_stages("init,hybird")
-    code = main(["capture", "--demo", "--out", str(tmp_path), "--frames", "40:45", "--stages", "init", "--quiet",
-                 "--no-blender"])
-    assert code == 0
-    motion = Motion.load(tmp_path / "motion.npz")
-    np.testing.assert_array_equal(motion.quats, motion.extras["quats_init"])
-    assert "quats_hybrid" not in motion.extras and str(motion.extras["stages"]) == "init"
+    # a capture with --stages init: test_options' rerun from the saved options
 
 
+@pytest.mark.slow
 def test_capture_with_openpose_keypoints(tmp_path, demo_capture):
     from challencap_blender.core.keypoints import save_openpose
 
@@ -97,6 +86,7 @@ def test_capture_with_openpose_keypoints(tmp_path, demo_capture):
     assert op.K[0, 0] != motion.K[0, 0]  # --fov replaced the calibrated intrinsics
 
 
+@pytest.mark.slow
 def test_check_renders_overlay_the_performer(demo_capture):
     """The skinned mesh in the check renders covers the performer's detected torso joints, and
     leaves most of the frame (the background) as the video."""
@@ -136,15 +126,15 @@ def test_capture_bad_inputs_are_clear_errors(tmp_path, capsys):
 def test_hybridnet_device_choice():
     import torch
 
-    from challencap_blender.core.pipeline import refine_with_hybridnet
+    from challencap_blender.core.pipeline import run_hybridnet
 
     q = np.tile(np.array([1.0, 0, 0, 0]), (8, 15, 1))
     conf = np.ones((8, 15))
     with pytest.raises(ValueError, match="device must be"):
-        refine_with_hybridnet(q, conf, device="tpu")
+        run_hybridnet(q, conf, device="tpu")
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="sees no CUDA GPU"):
-            refine_with_hybridnet(q, conf, device="cuda")
+            run_hybridnet(q, conf, device="cuda")
     else:  # the same answer on the GPU, to float32 precision
-        np.testing.assert_allclose(refine_with_hybridnet(q, conf, device="cuda"), refine_with_hybridnet(q, conf),
+        np.testing.assert_allclose(run_hybridnet(q, conf, device="cuda"), run_hybridnet(q, conf),
                                    atol=1e-4)

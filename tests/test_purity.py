@@ -1,33 +1,103 @@
-"""The pure packages never import Blender: they must run (and be tested) without bpy."""
+"""The layers hold: the pure packages never import Blender, and every import (absolute or
+relative) points down the layer table of DESIGN.md."""
 import ast
 from pathlib import Path
 
+import pytest
+
 PACKAGE = Path(__file__).resolve().parent.parent / "challencap_blender"
-PURE = ["core", "rigging", "references", "training"]
+PURE = ["core", "rigging", "references", "training", "templates"]
 FORBIDDEN = {"bpy", "mathutils", "bmesh", "gpu", "bl_math"}
+#: what each part of the package may import from the package (besides itself and the root
+#: package's ``__version__``): core is the bottom; blender, batch and cli the top
+ALLOWED = {
+    "core": set(),
+    "rigging": {"core"},
+    "references": {"core"},
+    "training": {"core", "references"},
+    "templates": {"core", "rigging"},
+    "blender": {"core", "rigging", "references", "templates"},
+    "batch": {"core", "rigging", "references", "templates", "blender"},
+    "cli": {"core", "rigging", "references", "training", "templates", "blender", "batch"},
+    "__main__": {"cli"},
+    "__init__": {"blender"},
+}
+
+
+def _part(path: Path) -> str:
+    """The layer-table entry a file belongs to: 'core', 'cli', ..."""
+    rel = path.relative_to(PACKAGE)
+    return rel.parts[0] if len(rel.parts) > 1 else rel.stem
 
 
 def _imports(path: Path):
+    """(top-level module, in-package part or None) of every import in a file, relative ones
+    resolved against the file's own package."""
     tree = ast.parse(path.read_text(), filename=str(path))
+    package = list(path.relative_to(PACKAGE.parent).with_suffix("").parts[:-1])
+    if path.name == "__init__.py":
+        package = list(path.relative_to(PACKAGE.parent).parts[:-1])
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            yield from (a.name.split(".")[0] for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            yield node.module.split(".")[0]
+            for a in node.names:
+                parts = a.name.split(".")
+                yield parts[0], parts[1] if parts[0] == PACKAGE.name and len(parts) > 1 else None
+        elif isinstance(node, ast.ImportFrom):
+            if node.level == 0:
+                parts = (node.module or "").split(".")
+            else:
+                base = package[:len(package) - (node.level - 1)] if node.level > 1 else package
+                parts = base + (node.module.split(".") if node.module else [])
+            if parts[0] != PACKAGE.name:
+                yield parts[0], None
+            elif len(parts) > 1:
+                yield PACKAGE.name, parts[1]
+            else:  # "from .. import x": the names are modules of the root package (or __version__)
+                for a in node.names:
+                    yield PACKAGE.name, None if a.name == "__version__" else a.name
 
 
-def test_pure_packages_do_not_import_blender():
-    folders = [PACKAGE / name for name in PURE if (PACKAGE / name).is_dir()]
-    assert PACKAGE / "core" in folders
-    offenders = {str(p.relative_to(PACKAGE)): sorted(set(_imports(p)) & FORBIDDEN)
-                 for folder in folders for p in folder.rglob("*.py") if set(_imports(p)) & FORBIDDEN}
-    assert not offenders, f"Blender imports in pure code: {offenders}"
+def _violations(files) -> dict[str, list[str]]:
+    out = {}
+    for path in files:
+        part = _part(path)
+        bad = []
+        for top, inner in _imports(path):
+            if part in PURE and top in FORBIDDEN:
+                bad.append(top)
+            if inner is not None and inner != part and inner not in ALLOWED.get(part, set()):
+                bad.append(f"{PACKAGE.name}.{inner}")
+        if bad:
+            out[str(path.relative_to(PACKAGE))] = sorted(set(bad))
+    return out
 
 
-def test_the_purity_check_catches_an_import(tmp_path):
-    bad = tmp_path / "bad.py"
-    bad.write_text("import os\nfrom mathutils import Matrix\n")
-    assert set(_imports(bad)) & FORBIDDEN == {"mathutils"}
+def test_every_part_of_the_package_is_in_the_layer_table():
+    parts = {_part(p) for p in PACKAGE.rglob("*.py")}
+    assert parts <= set(ALLOWED), parts - set(ALLOWED)
+
+
+def test_imports_point_down_the_layer_table():
+    violations = _violations(sorted(PACKAGE.rglob("*.py")))
+    assert not violations, f"imports against the layer table: {violations}"
+
+
+@pytest.mark.parametrize("source, part, offender", [
+    ("from mathutils import Matrix\n", "core", "mathutils"),
+    ("import bpy\n", "rigging", "bpy"),
+    ("from ..rigging.rig import RiggedScan\n", "core", "challencap_blender.rigging"),
+    ("from ..blender.scan_import import read_fbx_mesh\n", "rigging", "challencap_blender.blender"),
+    ("from challencap_blender.cli import main\n", "core", "challencap_blender.cli"),
+    ("from .. import batch\n", "training", "challencap_blender.batch"),
+    ("from ..training import train\n", "references", "challencap_blender.training"),
+])
+def test_the_layer_check_catches_a_violation(tmp_path, monkeypatch, source, part, offender):
+    fake = tmp_path / PACKAGE.name
+    (fake / part).mkdir(parents=True)
+    bad = fake / part / "bad.py"
+    bad.write_text("import os\n" + source)
+    monkeypatch.setattr(__import__(__name__), "PACKAGE", fake)
+    assert _violations([bad]) == {f"{part}/bad.py": [offender]}
 
 
 def test_core_imports_without_blender():
@@ -35,5 +105,6 @@ def test_core_imports_without_blender():
     import sys
 
     code = ("import sys; sys.modules['bpy'] = None; sys.modules['mathutils'] = None\n"
-            "import challencap_blender.core.pipeline, challencap_blender.core.fit, challencap_blender.cli")
+            "import challencap_blender.core.pipeline, challencap_blender.core.fit, challencap_blender.cli, "
+            "challencap_blender.templates, challencap_blender.batch")
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from challencap_blender.core import synthetic
-from challencap_blender.core.fit import _OBS
+from challencap_blender.core.skeleton import OBSERVABLE_DOF
 from challencap_blender.core.metrics import mpjpe
 from challencap_blender.core.refine import RefineOptions, energy_terms, refine_motion
 from challencap_blender.core.silhouette import Silhouettes, masks_from_background, render_masks
@@ -43,7 +43,7 @@ def _moved(pose, k, eps):
     elif col < 6:
         t[frame, col - 3] += eps
     else:
-        theta[frame, _OBS[col - 6]] += eps
+        theta[frame, OBSERVABLE_DOF[col - 6]] += eps
     return theta, rv, t
 
 
@@ -90,13 +90,13 @@ def test_joint_limits_are_never_violated(skeleton, rng):
     theta, rv, t, cam, quats = _scene(skeleton, rng, T)
     # keypoints of a body bent far beyond its limits, and a network target beyond them too
     wild = theta.copy()
-    wild[:, _OBS] = np.where(rng.random((T, len(_OBS))) < 0.5, skeleton.lower[_OBS] - 1.0, skeleton.upper[_OBS] + 1.0)
+    wild[:, OBSERVABLE_DOF] = np.where(rng.random((T, len(OBSERVABLE_DOF))) < 0.5, skeleton.lower[OBSERVABLE_DOF] - 1.0, skeleton.upper[OBSERVABLE_DOF] + 1.0)
     kp = cam.project(skeleton.joints_from_angles(wild, rv, t))
     quats_hat = skeleton.angles_to_quats(wild, rv)
     result = refine_motion(skeleton, cam.K, quats_hat, t, kp, np.full((T, 15), 0.95))
     assert np.all(result.theta >= skeleton.lower - 1e-9) and np.all(result.theta <= skeleton.upper + 1e-9)
     back, _ = skeleton.quats_to_angles(result.quats)
-    assert np.all(back[:, _OBS] >= skeleton.lower[_OBS] - 1e-6) and np.all(back[:, _OBS] <= skeleton.upper[_OBS] + 1e-6)
+    assert np.all(back[:, OBSERVABLE_DOF] >= skeleton.lower[OBSERVABLE_DOF] - 1e-6) and np.all(back[:, OBSERVABLE_DOF] <= skeleton.upper[OBSERVABLE_DOF] + 1e-6)
 
 
 def test_silhouette_term_moves_a_shifted_model_back_onto_its_mask(template, rng):
@@ -125,7 +125,7 @@ def test_bad_input_is_a_clear_error(skeleton):
     K = synthetic.portrait_camera().K
     with pytest.raises(ValueError, match="same T"):
         refine_motion(skeleton, K, np.zeros((5, 15, 4)), np.zeros((4, 3)), np.zeros((5, 15, 2)), np.zeros((5, 15)))
-    with pytest.raises(ValueError, match="unknown refinement terms"):
+    with pytest.raises(ValueError, match="not one of"):
         RefineOptions(terms=("3d", "silhuette"))
     with pytest.raises(ValueError, match="lambda_t"):
         RefineOptions(lambda_t=-1)

@@ -8,7 +8,8 @@ pytest.importorskip("bpy")
 
 from challencap_blender.blender.synthetic_scans import make_scan  # noqa: E402
 from challencap_blender.core import synthetic  # noqa: E402
-from challencap_blender.core.body import ANNY_TO_BODY, Template, load_template  # noqa: E402
+from challencap_blender.core.body import ANNY_TO_BODY, Template  # noqa: E402
+from challencap_blender.templates import resolve_template  # noqa: E402
 from challencap_blender.rigging.rig import RiggedScan, rig_scan  # noqa: E402
 from challencap_blender.rigging.scan import ScanError, normalize_scan, up_rotation  # noqa: E402
 from challencap_blender.rigging.transfer import TransferOptions, closest_points, transfer_weights  # noqa: E402
@@ -41,12 +42,14 @@ def rigged(request):
     return request.param, s, axes, rig
 
 
+@pytest.mark.slow
 def test_fitted_joints_are_within_2cm(rigged):
     name, s, axes, rig = rigged
     err = np.linalg.norm(rig.joints - s.true_joints @ axes.T, axis=1)
     assert err.mean() < 0.02, (name, err.round(3))
 
 
+@pytest.mark.slow
 def test_weights_cover_every_vertex_and_sum_to_one(rigged):
     _, s, _, rig = rigged
     assert rig.weights.shape == (len(s.vertices), 15)
@@ -55,6 +58,7 @@ def test_weights_cover_every_vertex_and_sum_to_one(rigged):
     assert (rig.weights.max(1) > 0).all()
 
 
+@pytest.mark.slow
 def test_skinning_the_scan_follows_the_true_body(rigged):
     """Over a set of poses, each scan vertex moves like its closest point on the true body
     (mean displacement error under 1 cm)."""
@@ -83,6 +87,7 @@ def _kabsch(src, dst):
     return R, cd - cs @ R.T
 
 
+@pytest.mark.slow
 def test_the_capture_template_is_the_scan_unposed_to_the_canonical_rest(rigged):
     """Scanned in a T-pose or an A-pose, the capture template stands in anny's A-pose: up to a
     rigid placement (the fit may lean the pelvis a few degrees), its joints and surface match
@@ -106,6 +111,7 @@ def test_the_capture_template_is_the_scan_unposed_to_the_canonical_rest(rigged):
         assert tpl.joints[shoulder, 1] - tpl.joints[wrist, 1] > 0.5 * arm
 
 
+@pytest.mark.slow
 def test_report_says_what_was_detected(rigged):
     name, _, _, rig = rigged
     r = rig.report
@@ -182,6 +188,7 @@ def test_inpainting_fills_what_the_body_does_not_reach():
     assert ((w4 > 0).sum(1) == 1).all()
 
 
+@pytest.mark.slow
 def test_rig_cli_and_capture_with_a_scan_template(tmp_path, monkeypatch):
     import trimesh
 
@@ -206,13 +213,14 @@ def test_rig_cli_and_capture_with_a_scan_template(tmp_path, monkeypatch):
     motion = Motion.load(out / "motion.npz")
     np.testing.assert_allclose(motion.rest_joints, rig.template().joints)
     # a scan path rigs on the fly once, then comes from the cache
-    first = load_template(str(obj))
+    first = resolve_template(str(obj))
     assert len(list((tmp_path / "cache" / "rigs").glob("*.npz"))) == 1
-    second = load_template(str(obj))
+    second = resolve_template(str(obj))
     np.testing.assert_array_equal(first.weights, second.weights)
     assert main(["rig", str(tmp_path / "nothing.obj"), "--out", str(tmp_path / "x.npz"), "--quiet"]) == 2
 
 
+@pytest.mark.slow
 def test_rig_template_operator_rigs_the_selected_mesh():
     import bpy
 

@@ -4,20 +4,20 @@ import pytest
 import torch
 
 from challencap_blender.core.hybridnet import (
-    SHIPPED_WEIGHTS, align_hemisphere, canonical_hemisphere, load_generator, refine,
+    SHIPPED_WEIGHTS, align_hemisphere, canonical_hemisphere, correct_motion, load_generator,
 )
 from challencap_blender.core.metrics import mpjpe
 from challencap_blender.core.skeleton import quat_to_rotmat
 from challencap_blender.training import dataset
 from challencap_blender.training.dataset import DataConfig, TakeSet
-from challencap_blender.references.takes import TakeSpec, camera_rig, load_detector_model, make_take
+from challencap_blender.references.synthetic_takes import SyntheticTakeSpec, camera_rig, load_detector_model, make_synthetic_take
 from challencap_blender.training.train import Config, TrainConfig, load_config, train
 
 
 @pytest.fixture(scope="module")
 def takes(template):
     model = load_detector_model()
-    return [make_take(TakeSpec("kick", seed=s, speed=1.5, heading=0.7 * s, mirror=bool(s % 2)), template, model)
+    return [make_synthetic_take(SyntheticTakeSpec("kick", seed=s, speed=1.5, heading=0.7 * s, mirror=bool(s % 2)), template, model)
             for s in range(3)]
 
 
@@ -129,7 +129,7 @@ def test_training_writes_loadable_weights_and_resumes(tmp_path, takes):
     out = train(cfg, tmp_path / "g.pt", data=data, progress=False, log=lambda m: None)
     G, meta = load_generator(out)
     assert len(meta["history"]) == 2 and meta["config"]["train"]["window"] == 12
-    q = refine(takes[0]["quats_init"], takes[0]["conf"], G, window=12, overlap=3)
+    q = correct_motion(takes[0]["quats_init"], takes[0]["conf"], G, window=12, overlap=3)
     np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
     # resuming a finished run trains nothing more and reproduces the same weights
     again = train(cfg, tmp_path / "g.pt", data=data, resume=True, progress=False, log=lambda m: None)
@@ -144,6 +144,7 @@ def test_training_writes_loadable_weights_and_resumes(tmp_path, takes):
         load_generator(tmp_path / "missing.pt")
 
 
+@pytest.mark.slow
 def test_shipped_weights_are_small_and_improve_held_out_takes():
     """The shipped model on fresh takes of the four held-out clips by a held-out body (neither
     seen in training; seeds unlike the benchmark's)."""
@@ -154,10 +155,10 @@ def test_shipped_weights_are_small_and_improve_held_out_takes():
     sk, model = body.skeleton, load_detector_model()
     init, refined, truth = [], [], []
     for k, clip in enumerate(dataset.HELD_OUT_CLIPS):
-        take = make_take(TakeSpec(clip, seed=900 + k, heading=1.3 * k, phenotype=dataset.TEST_BODIES[0]), body, model)
+        take = make_synthetic_take(SyntheticTakeSpec(clip, seed=900 + k, heading=1.3 * k, phenotype=dataset.TEST_BODIES[0]), body, model)
         truth.append(_joints(sk, take["quats_gt"]))
         init.append(_joints(sk, take["quats_init"]))
-        q = refine(take["quats_init"], take["conf"])
+        q = correct_motion(take["quats_init"], take["conf"])
         np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
         refined.append(_joints(sk, q))
     truth, init, refined = (np.concatenate(x) for x in (truth, init, refined))
@@ -183,7 +184,7 @@ def test_camera_roll_turns_only_the_root_about_the_optical_axis(rng, skeleton):
 
 def test_augmentations_keep_the_body_rigid(rng, skeleton):
     from challencap_blender.references.augment import tumble
-    from challencap_blender.references.takes import random_performance
+    from challencap_blender.references.synthetic_takes import random_performance
 
     joints = skeleton.joints_from_quats(np.tile([1.0, 0, 0, 0], (40, 15, 1)), np.zeros((40, 3)))
     tumbled = tumble(joints, 0.15, rng)
@@ -215,10 +216,10 @@ def test_the_symmetry_ensemble_is_equivariant(rng, skeleton):
     G = HybridGenerator(16, 4, 32).eval()
     conf = rng.uniform(0.3, 1.0, (20, 15))
     same = lambda a, b: np.testing.assert_allclose(np.abs((a * b).sum(-1)), 1.0, atol=1e-5)  # noqa: E731
-    out = refine(q, conf, G, window=12, overlap=3)
-    same(refine(mirror_camera(q), conf[:, LEFT_RIGHT_SWAP], G, window=12, overlap=3), mirror_camera(out))
-    same(refine(roll_camera(q, np.pi / 2), conf, G, window=12, overlap=3), roll_camera(out, np.pi / 2))
-    same(refine(q[::-1], conf[::-1], G, window=12, overlap=3), out[::-1])
+    out = correct_motion(q, conf, G, window=12, overlap=3)
+    same(correct_motion(mirror_camera(q), conf[:, LEFT_RIGHT_SWAP], G, window=12, overlap=3), mirror_camera(out))
+    same(correct_motion(roll_camera(q, np.pi / 2), conf, G, window=12, overlap=3), roll_camera(out, np.pi / 2))
+    same(correct_motion(q[::-1], conf[::-1], G, window=12, overlap=3), out[::-1])
     # a single pass is not (so the ensemble is doing the averaging)
-    single = refine(q, conf, G, window=12, overlap=3, ensemble=False)
+    single = correct_motion(q, conf, G, window=12, overlap=3, ensemble=False)
     assert np.abs(np.abs((single * out).sum(-1)) - 1).max() > 1e-3

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.blender_space import ground_camera_matrix
+from ..core.files import atomic_write
 from ..core.pipeline import CaptureResult
 from ..core.skeleton import JOINT_INDEX
 from .armature import build_rig
@@ -38,12 +39,8 @@ def build_capture_scene(result: CaptureResult, name: str | None = None, scene=No
 
 
 def _atomic(path: Path, write) -> Path:
-    tmp = path.with_name(path.stem + ".part" + path.suffix)
-    try:
+    with atomic_write(path) as tmp:
         write(tmp)
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

@@ -1,77 +1,113 @@
 """The add-on's settings: a PropertyGroup on the scene (what the panel edits) and the add-on
-preferences (device, weights, threads), and the one function that turns them into the pure
-pipeline's CaptureOptions."""
+preferences (device, weights, threads), both generated from the options schema
+(core/options.py), and the one function that turns them into the pipeline's CaptureOptions.
+
+Every capture option becomes a property of its own key (``fov_deg``, ``lambda_t``,
+``fit_iterations``...), except the few that core.options.FRONT_ENDS['panel'] maps onto the
+panel's own controls (template source, frame range, stage toggles, camera mode) or onto the
+preferences (device, weights)."""
 import bpy
 
-from ..core.body import PHENOTYPES
+from ..core.options import FRONT_ENDS, UNREACHABLE, option_leaves
 
 ADDON_PACKAGE = __package__.rpartition(".")[0]  # "challencap_blender", or bl_ext.<repo>.challencap_blender
+#: options kept in the add-on preferences (machine settings, not per scene)
+PREFERENCE_KEYS = ("weights", "device")
+#: options the panel sets through its own controls, with no property of their own key
+COMPOSITE_KEYS = ("template", "frames", "stages")
+#: optional camera values: a property holds the value, camera_mode says which one is used
+CAMERA_MODES = {"FOV": ("fov_deg",), "LENS": ("focal_mm", "sensor_mm"), "INTRINSICS": ("intrinsics",)}
+PATH_KEYS = {"keypoints_dir": "DIR_PATH", "weights": "FILE_PATH"}
 
 
-def _phenotype_prop(name: str):
-    return bpy.props.FloatProperty(name=name.title(), default=0.5, min=0.0, max=1.0,
-                                   description=f"anny's {name} slider (0-1) for the default body")
+def _title(key: str) -> str:
+    return key.replace("_", " ").title().replace("Deg", "(deg)").replace("Mm", "(mm)").replace(" 2D", " 2D")
 
 
-class CHALLENCAP_PG_settings(bpy.types.PropertyGroup):
-    """What one capture needs: template, video, camera, frames, stages, energy weights."""
-
-    template_source: bpy.props.EnumProperty(
-        name="Template", default="ANNY",
-        items=[("ANNY", "Default Body", "the open anny body, shaped by the phenotype sliders"),
-               ("OBJECT", "Selected Mesh", "rig the chosen mesh (a scan) on the fly and capture onto it"),
-               ("FILE", "Template File", "a rigged template (.npz from Rig Template / `rig`) or a scan file")])
-    template_object: bpy.props.PointerProperty(name="Mesh", type=bpy.types.Object,
-                                               poll=lambda self, obj: obj.type == "MESH")
-    template_file: bpy.props.StringProperty(name="File", subtype="FILE_PATH")
-    gender: _phenotype_prop("gender")
-    age: _phenotype_prop("age")
-    muscle: _phenotype_prop("muscle")
-    weight: _phenotype_prop("weight")
-    height: _phenotype_prop("height")
-    proportions: _phenotype_prop("proportions")
-    video: bpy.props.StringProperty(name="Video", subtype="FILE_PATH", description="the performance, any format OpenCV reads")
-    camera_mode: bpy.props.EnumProperty(
-        name="Camera", default="DEFAULT",
-        items=[("DEFAULT", "Phone (60°)", "assume a phone's main camera: 60° across the longer image side"),
-               ("FOV", "Field of View", "horizontal field of view of the image width"),
-               ("LENS", "Focal Length", "lens focal length and sensor width, Blender's convention")])
-    fov: bpy.props.FloatProperty(name="FOV", default=60.0, min=1.0, max=170.0, description="degrees, across the image width")
-    focal_mm: bpy.props.FloatProperty(name="Focal Length", default=26.0, min=1.0, max=5000.0, unit="CAMERA")
-    sensor_mm: bpy.props.FloatProperty(name="Sensor", default=36.0, min=1.0, max=100.0, unit="CAMERA")
-    frame_start: bpy.props.IntProperty(name="Start", default=0, min=0, description="first video frame")
-    frame_end: bpy.props.IntProperty(name="End", default=0, min=0, description="last video frame, exclusive (0: to the end)")
-    use_hybrid: bpy.props.BoolProperty(name="HybridNet", default=True, description="refine the initial fit with HybridNet")
-    use_refine: bpy.props.BoolProperty(name="Robust Optimization", default=True,
-                                       description="solve the motion against keypoints and silhouettes")
-    use_silhouettes: bpy.props.BoolProperty(name="Silhouettes", default=True, description="use the silhouette term")
-    lambda_2d: bpy.props.FloatProperty(name="2D", default=1.0, min=0.0, description="weight of the keypoint term")
-    lambda_t: bpy.props.FloatProperty(name="Temporal", default=20.0, min=0.0, description="weight of the smoothness term")
-    lambda_s: bpy.props.FloatProperty(name="Silhouette", default=0.3, min=0.0, description="weight of the silhouette term")
-    output_dir: bpy.props.StringProperty(name="Export To", subtype="DIR_PATH", default="//challencap",
-                                         description="folder for Export (FBX, glTF, BVH)")
-    # status shown by the panel while a capture runs
-    status: bpy.props.StringProperty(name="Status", default="")
+def _property(leaf):
+    """The bpy property for one schema option (type, default, range, help from the schema)."""
+    meta, name = leaf.meta, _title(leaf.key)
+    default = leaf.default if leaf.default is not None else meta["panel_default"]
+    if meta["choices"] is not None and leaf.kind == "str":
+        items = [(c, c.upper() if len(c) <= 4 else c.title(), f"{leaf.help}: {c}") for c in meta["choices"]]
+        return bpy.props.EnumProperty(name=name, description=leaf.help, items=items, default=leaf.default)
+    if leaf.kind == "strs":
+        items = [(c, c, c) for c in meta["choices"]]
+        return bpy.props.EnumProperty(name=name, description=leaf.help, items=items, options={"ENUM_FLAG"},
+                                      default=set(leaf.default))
+    if leaf.kind == "bool":
+        return bpy.props.BoolProperty(name=name, description=leaf.help, default=leaf.default)
+    if leaf.kind == "str":
+        return bpy.props.StringProperty(name=name, description=leaf.help, default=leaf.default or "",
+                                        subtype=PATH_KEYS.get(leaf.key, "NONE"))
+    limits = {k: meta[k] for k in ("min", "max") if meta[k] is not None}
+    if leaf.kind == "int":
+        return bpy.props.IntProperty(name=name, description=leaf.help, default=default, **limits)
+    return bpy.props.FloatProperty(name=name, description=leaf.help, default=default, precision=4, **limits)
 
 
-class CHALLENCAP_AP_preferences(bpy.types.AddonPreferences):
-    """Where the capture runs and with which weights."""
+def panel_leaves():
+    """The schema options that are scene properties of their own key."""
+    skip = set(PREFERENCE_KEYS) | set(COMPOSITE_KEYS) | set(UNREACHABLE["panel"])
+    return [leaf for leaf in option_leaves() if leaf.key not in skip]
 
-    bl_idname = ADDON_PACKAGE
 
-    device: bpy.props.EnumProperty(name="Device", default="cpu",
-                                   items=[("cpu", "CPU", "run HybridNet on the CPU"),
-                                          ("cuda", "CUDA", "run HybridNet on an NVIDIA GPU where torch sees one")])
-    weights: bpy.props.StringProperty(name="HybridNet Weights", subtype="FILE_PATH",
-                                      description="a .pt trained with `python -m challencap_blender train` (empty: the shipped one)")
-    threads: bpy.props.IntProperty(name="Threads", default=0, min=0, max=256,
-                                   description="CPU threads for torch (0: all)")
+def _settings_annotations() -> dict:
+    notes = {leaf.key: _property(leaf) for leaf in panel_leaves()}
+    notes.update(
+        template_source=bpy.props.EnumProperty(
+            name="Template", default="ANNY",
+            items=[("ANNY", "Default Body", "the open anny body, shaped by the phenotype sliders"),
+                   ("OBJECT", "Selected Mesh", "rig the chosen mesh (a scan) inside the capture job"),
+                   ("FILE", "Template File", "a rigged template (.npz from Rig Template / `rig`) or a scan file")]),
+        template_object=bpy.props.PointerProperty(name="Mesh", type=bpy.types.Object,
+                                                  poll=lambda self, obj: obj.type == "MESH"),
+        template_file=bpy.props.StringProperty(name="File", subtype="FILE_PATH"),
+        video=bpy.props.StringProperty(name="Video", subtype="FILE_PATH",
+                                       description="the performance, any format OpenCV reads"),
+        camera_mode=bpy.props.EnumProperty(
+            name="Camera", default="DEFAULT",
+            items=[("DEFAULT", "Phone (60°)", "assume a phone's main camera: 60° across the longer image side"),
+                   ("FOV", "Field of View", "horizontal field of view of the image width"),
+                   ("LENS", "Focal Length", "lens focal length and sensor width, Blender's convention"),
+                   ("INTRINSICS", "Intrinsics", "calibrated intrinsics in pixels")]),
+        frame_start=bpy.props.IntProperty(name="Start", default=0, min=0, description="first video frame"),
+        frame_end=bpy.props.IntProperty(name="End", default=0, min=0,
+                                        description="last video frame, exclusive (0: to the end)"),
+        use_hybrid=bpy.props.BoolProperty(name="HybridNet", default=True, description="correct the initial fit with HybridNet"),
+        use_refine=bpy.props.BoolProperty(name="Robust Optimization", default=True,
+                                          description="solve the motion against keypoints and silhouettes"),
+        show_advanced=bpy.props.BoolProperty(name="Advanced", default=False,
+                                             description="the solvers' settings (initial fit, optimization)"),
+        output_dir=bpy.props.StringProperty(name="Export To", subtype="DIR_PATH", default="//challencap",
+                                            description="folder for Export (FBX, glTF, BVH)"),
+        status=bpy.props.StringProperty(name="Status", default=""),  # shown by the panel while a job runs
+    )
+    return notes
 
-    def draw(self, context):
-        layout = self.layout
-        layout.prop(self, "device")
-        layout.prop(self, "weights")
-        layout.prop(self, "threads")
+
+CHALLENCAP_PG_settings = type("CHALLENCAP_PG_settings", (bpy.types.PropertyGroup,), {
+    "__doc__": "What one capture needs: template, video, camera, frames, stages, every option of the schema.",
+    "__annotations__": _settings_annotations(),
+})
+
+
+def _draw_preferences(self, context):
+    layout = self.layout
+    for key in (*PREFERENCE_KEYS, "threads"):
+        layout.prop(self, key)
+
+
+CHALLENCAP_AP_preferences = type("CHALLENCAP_AP_preferences", (bpy.types.AddonPreferences,), {
+    "__doc__": "Where the capture runs and with which weights.",
+    "bl_idname": ADDON_PACKAGE,
+    "draw": _draw_preferences,
+    "__annotations__": {
+        **{leaf.key: _property(leaf) for leaf in option_leaves() if leaf.key in PREFERENCE_KEYS},
+        "threads": bpy.props.IntProperty(name="Threads", default=0, min=0, max=256,
+                                         description="CPU threads for torch (0: all)"),
+    },
+})
 
 
 def preferences(context=None):
@@ -81,42 +117,47 @@ def preferences(context=None):
     return addon.preferences if addon else None
 
 
-def capture_options(settings, prefs=None):
-    """CaptureOptions (core.pipeline) from the panel's settings and the preferences."""
-    from ..core.pipeline import CaptureOptions
-    from ..core.refine import RefineOptions
+def _value(leaf, prop):
+    if leaf.kind == "strs":
+        return tuple(c for c in leaf.meta["choices"] if c in prop)
+    if leaf.kind == "str" and leaf.key in PATH_KEYS:
+        return bpy.path.abspath(prop) if prop else None
+    if leaf.kind == "str" and leaf.optional and prop == "":
+        return None
+    return prop
 
-    if settings.template_source == "ANNY":
-        template = "anny"
-    elif settings.template_source == "FILE":
+
+def capture_options(settings, prefs=None):
+    """CaptureOptions (core.options) from the panel's settings and the preferences."""
+    from ..core.options import CaptureOptions
+
+    values = {}
+    for leaf in panel_leaves():
+        values[leaf.key] = _value(leaf, getattr(settings, leaf.key))
+    for mode, keys in CAMERA_MODES.items():  # the camera values count only in their mode
+        if settings.camera_mode != mode:
+            for key in keys:
+                values.pop(key)
+    if prefs is not None:
+        for leaf in option_leaves():
+            if leaf.key in PREFERENCE_KEYS:
+                values[leaf.key] = _value(leaf, getattr(prefs, leaf.key))
+    if settings.template_source == "FILE":
         if not settings.template_file:
             raise ValueError("choose a template file, or another template source")
-        template = bpy.path.abspath(settings.template_file)
+        values["template"] = bpy.path.abspath(settings.template_file)
     else:
-        template = "anny"  # the selected mesh is rigged by the operator and passed as a Template
-    stages = ["init"] + (["hybrid"] if settings.use_hybrid else []) + (["refine"] if settings.use_refine else [])
-    frames = None
+        values["template"] = "anny"  # a selected mesh is rigged inside the job and passed as a Template
+    values["stages"] = ("init",) + (("hybrid",) if settings.use_hybrid else ()) + (("refine",) if settings.use_refine else ())
     if settings.frame_start or settings.frame_end:
         if settings.frame_end and settings.frame_end <= settings.frame_start:
             raise ValueError(f"the frame range {settings.frame_start}:{settings.frame_end} is empty")
-        frames = f"{settings.frame_start}:{settings.frame_end or ''}"
-    kwargs = {}
-    if settings.camera_mode == "FOV":
-        kwargs["fov_deg"] = settings.fov
-    elif settings.camera_mode == "LENS":
-        kwargs.update(focal_mm=settings.focal_mm, sensor_mm=settings.sensor_mm)
-    weights = bpy.path.abspath(prefs.weights) if prefs is not None and prefs.weights else None
-    device = prefs.device if prefs is not None else "cpu"
-    return CaptureOptions(template=template, frames=frames, stages=tuple(stages), weights=weights, device=device,
-                          silhouettes=settings.use_silhouettes,
-                          refinement=RefineOptions(lambda_2d=settings.lambda_2d, lambda_t=settings.lambda_t,
-                                                   lambda_s=settings.lambda_s), **kwargs)
+        values["frames"] = f"{settings.frame_start}:{settings.frame_end or ''}"
+    values["blender"] = False  # the scene is the output; files come from Export
+    return CaptureOptions.from_dict(values)
 
 
-def phenotype(settings) -> dict:
-    """The anny phenotype sliders as keyword arguments."""
-    return {name: getattr(settings, name) for name in PHENOTYPES}
-
+assert set(FRONT_ENDS["panel"]) <= {leaf.key for leaf in option_leaves()}
 
 classes = (CHALLENCAP_PG_settings, CHALLENCAP_AP_preferences)
 

@@ -65,3 +65,8 @@ def read_fbx_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         if window_scene is not None:
             bpy.context.window.scene = window_scene
         bpy.data.scenes.remove(scene)
+
+
+def scan_readers() -> dict:
+    """The scan readers Blender adds to rigging's own (trimesh) formats: FBX."""
+    return {".fbx": read_fbx_mesh}

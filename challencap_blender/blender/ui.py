@@ -1,11 +1,20 @@
-"""The ChallenCap panel in the 3D viewport's sidebar (N panel, "ChallenCap" tab)."""
+"""The ChallenCap panel in the 3D viewport's sidebar (N panel, "ChallenCap" tab). Its option
+rows come from the options schema (core/options.py), so a new option shows up here by itself."""
 import bpy
 
-from ..core.body import PHENOTYPES
+from ..core.options import option_leaves
+from .props import panel_leaves
+
+#: options drawn in the main boxes, in this order; every other panel option goes under Advanced
+_MAIN = {"video": ("keypoints_dir", "fix_label_flips"), "stages": ("silhouettes", "lambda_2d", "lambda_t", "lambda_s")}
+
+
+def _leaves(group: str):
+    return [leaf for leaf in option_leaves() if leaf.group == group]
 
 
 class CHALLENCAP_PT_main(bpy.types.Panel):
-    """Template, video, camera, frames, stages; Rig Template, Capture, Export."""
+    """Template, video, camera, frames, stages, advanced settings; Rig Template, Capture, Export."""
 
     bl_label = "ChallenCap"
     bl_idname = "CHALLENCAP_PT_main"
@@ -21,8 +30,8 @@ class CHALLENCAP_PT_main(bpy.types.Panel):
         box.prop(s, "template_source", text="")
         if s.template_source == "ANNY":
             col = box.column(align=True)
-            for name in PHENOTYPES:
-                col.prop(s, name, slider=True)
+            for leaf in _leaves("body"):
+                col.prop(s, leaf.key, slider=True)
         elif s.template_source == "OBJECT":
             box.prop(s, "template_object")
             box.operator("challencap.rig_template", icon="ARMATURE_DATA")
@@ -33,30 +42,46 @@ class CHALLENCAP_PT_main(bpy.types.Panel):
         box.prop(s, "video", text="")
         box.prop(s, "camera_mode")
         if s.camera_mode == "FOV":
-            box.prop(s, "fov")
+            box.prop(s, "fov_deg")
         elif s.camera_mode == "LENS":
             row = box.row(align=True)
             row.prop(s, "focal_mm")
             row.prop(s, "sensor_mm")
+        elif s.camera_mode == "INTRINSICS":
+            box.prop(s, "intrinsics")
         row = box.row(align=True)
         row.prop(s, "frame_start")
         row.prop(s, "frame_end")
+        for key in _MAIN["video"]:
+            box.prop(s, key)
         box = layout.box()
         box.label(text="Stages", icon="MODIFIER")
         box.prop(s, "use_hybrid")
         box.prop(s, "use_refine")
         if s.use_refine:
-            box.prop(s, "use_silhouettes")
+            box.prop(s, "silhouettes")
             col = box.column(align=True)
             col.label(text="Energy weights")
-            col.prop(s, "lambda_2d")
-            col.prop(s, "lambda_t")
-            col.prop(s, "lambda_s")
+            for key in _MAIN["stages"][1:]:
+                col.prop(s, key)
+        box = layout.box()
+        box.prop(s, "show_advanced", icon="TRIA_DOWN" if s.show_advanced else "TRIA_RIGHT", emboss=False)
+        if s.show_advanced:
+            shown = {k for keys in _MAIN.values() for k in keys}
+            group = None
+            for leaf in panel_leaves():
+                if leaf.key in shown or leaf.group in ("body", "camera", "export") or not leaf.meta["advanced"]:
+                    continue
+                if leaf.group != group:
+                    group = leaf.group
+                    box.label(text={"fit": "Initial fit", "optimization": "Robust optimization"}.get(group, group))
+                box.prop(s, leaf.key)
         if s.status:
             layout.label(text=s.status, icon="TIME")
         layout.operator("challencap.capture", icon="REC")
         col = layout.column(align=True)
         col.prop(s, "output_dir")
+        col.prop(s, "fbx_preset")
         col.operator("challencap.export", icon="EXPORT")
 
 

@@ -197,27 +197,4 @@ def anny_template(gender: float = 0.5, age: float = 0.5, muscle: float = 0.5, we
     return Template(vertices, faces, joints, weights, name="anny", phenotype=phenotype)
 
 
-def load_template(spec: str = "anny", **phenotype: float) -> Template:
-    """A template by name: 'anny' (default body, phenotype sliders as keyword arguments), a rig
-    file (RIG.npz from ``rig``), a saved Template (.npz), or a scan (OBJ/PLY/glTF/GLB/FBX),
-    rigged on the fly and cached by file hash."""
-    if spec == "anny":
-        return anny_template(**phenotype)
-    path = Path(spec)
-    if not path.exists():
-        raise FileNotFoundError(f"template {spec!r}: no such file (use 'anny' for the default body)")
-    if path.suffix.lower() == ".npz":
-        with np.load(path, allow_pickle=False) as data:
-            is_rig = "to_body" in data
-        if not is_rig:
-            return Template.load(path)
-        from ..rigging.rig import RiggedScan
-
-        return RiggedScan.load(path).template(name=path.stem)
-    # a scan: rig it (cached by file hash)
-    from ..rigging.rig import rig_file_cached
-
-    return rig_file_cached(path).template(name=path.stem)
-
-
-__all__ = ["Template", "anny_template", "load_template", "capture_joints_from_bones", "JOINT_NAMES"]
+__all__ = ["Template", "anny_template", "capture_joints_from_bones", "JOINT_NAMES"]

@@ -19,15 +19,29 @@ frame, starting from a triangulation; the sparse-view reference of HybridNet use
 """
 from __future__ import annotations
 
+import contextvars
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
 
 from .camera import Camera
+from .kinematics import POSE_PARAMS, fk_with_axes, pose_jacobian
+from .progress import CancelFn, check_cancel
+from .schema import option, validate
 from .skeleton import (
-    BODY_PARTS, DOF_JOINT, DOF_NAMES, JOINT_DOF_START, JOINT_INDEX, JOINT_NUM_DOF, NUM_DOF, NUM_JOINTS,
-    OBSERVABLE_DOF, PARENTS, Skeleton, _axis_rotmats, rotmat_to_rotvec, rotvec_to_rotmat,
+    BODY_PARTS,
+    DOF_JOINT,
+    DOF_NAMES,
+    JOINT_DOF_START,
+    JOINT_INDEX,
+    NUM_DOF,
+    NUM_JOINTS,
+    OBSERVABLE_DOF,
+    Skeleton,
+    _axis_rotmats,
+    rotmat_to_rotvec,
+    rotvec_to_rotmat,
 )
 
 Progress = Callable[[int, int], None]
@@ -37,20 +51,33 @@ Progress = Callable[[int, int], None]
 class FitOptions:
     """Weights and solver settings of the initial fit (units: residuals are pixels / focal)."""
 
-    min_confidence: float = 0.3  # keypoints below this are ignored
-    min_joints: int = 6  # frames with fewer confident joints are interpolated
-    pose_prior: float = 3e-3  # sigma_pose: per-radian cost of leaving the rest pose
-    huber: float = 0.03  # robust loss threshold (~50 px at f = 1700 px)
-    tolerance: float = 1e-3  # a problem stops when a step gains less than this fraction
-    start_iterations: int = 6  # LM iterations from each cold start, before keeping the best
-    iterations: int = 20  # further iterations from the best start
-    sweep_iterations: int = 8
-    sweeps: int = 1  # forward+backward neighbour warm-start sweeps
-    keyframe_step: int = 4  # cold-start every k-th frame; the others warm-start from neighbours
-    restart_error: float = 0.02  # ... unless their RMS error exceeds this fraction of body height
-    yaw_starts: int = 2  # root orientations tried per frame on a cold start
-    max_batch: int = 2048  # problems solved at once (memory grows linearly with it)
-    depth_flip: bool = True  # also try each solution's torso mirrored in depth (monocular)
+    min_confidence: float = option(0.3, help="keypoints below this confidence are ignored", min=0.0, max=1.0,
+                                   advanced=True)
+    min_joints: int = option(6, help="frames with fewer confident joints are interpolated", min=1, max=15,
+                             advanced=True)
+    pose_prior: float = option(3e-3, help="sigma_pose: per-radian cost of leaving the rest pose", min=0.0,
+                               advanced=True)
+    huber: float = option(0.03, help="robust loss threshold, in focal lengths (~50 px at f = 1700 px)", min=0.0,
+                          advanced=True)
+    tolerance: float = option(1e-3, help="a problem stops when a step gains less than this fraction", min=0.0,
+                              advanced=True)
+    start_iterations: int = option(6, help="LM iterations from each cold start, before keeping the best", min=0,
+                                   advanced=True)
+    iterations: int = option(20, help="further LM iterations from the best start", min=0, advanced=True)
+    sweep_iterations: int = option(8, help="LM iterations of each neighbour warm start", min=0, advanced=True)
+    sweeps: int = option(1, help="forward+backward neighbour warm-start sweeps", min=0, advanced=True)
+    keyframe_step: int = option(4, help="cold-start every k-th frame; the others warm-start from neighbours",
+                                min=1, advanced=True)
+    restart_error: float = option(0.02, help="... unless their RMS error exceeds this share of body height",
+                                  min=0.0, advanced=True)
+    yaw_starts: int = option(2, help="root orientations tried per frame on a cold start", min=1, advanced=True)
+    max_batch: int = option(2048, help="problems solved at once (memory grows linearly with it)", min=1,
+                            advanced=True)
+    depth_flip: bool = option(True, help="also try each solution's torso mirrored in depth (monocular)",
+                              advanced=True)
+
+    def __post_init__(self):
+        validate(self)
 
 
 @dataclass
@@ -70,9 +97,6 @@ class FitResult:
         return skeleton.angles_to_quats(self.theta, self.root_rotvec)
 
 
-# --- kinematics with Jacobians ------------------------------------------------------------------
-
-_OBS = OBSERVABLE_DOF
 #: Per-DoF multipliers of the pose prior: twists about a limb's own axis and the neck's
 #: pitch (which moves no keypoint) are the least observable, so they cost more to use.
 PRIOR_SCALE = np.ones(NUM_DOF)
@@ -81,74 +105,6 @@ for _name, _scale in (("neck.x", 10.0), ("l_shoulder.y", 3.0), ("r_shoulder.y", 
                       ("spine.x", 5.0), ("l_hip.x", 3.0), ("r_hip.x", 3.0),
                       ("l_shoulder.x", 2.0), ("r_shoulder.x", 2.0)):
     PRIOR_SCALE[DOF_NAMES.index(_name)] = _scale
-_NP = 6 + len(_OBS)  # parameters per problem: root rotation increment, translation, angles
-_DESCENDANT = np.zeros((NUM_JOINTS, NUM_JOINTS), dtype=bool)  # [k, j]: k is below j
-for _k in range(NUM_JOINTS):
-    _a = PARENTS[_k]
-    while _a >= 0:
-        _DESCENDANT[_k, _a] = True
-        _a = PARENTS[_a]
-
-
-_AXIS_OF_DOF = np.array([d - JOINT_DOF_START[DOF_JOINT[d]] for d in range(NUM_DOF)])
-_NONLEAF = [j for j in range(1, NUM_JOINTS) if j in PARENTS]
-_OBS_MASK = _DESCENDANT[:, DOF_JOINT[_OBS]].astype(float)  # (15, 22): DoF moves joint
-# (cos, -sin, +sin, cos) entries of the rotation about each axis
-_ROT_INDEX = {0: ((1, 1), (1, 2), (2, 1), (2, 2)), 1: ((0, 0), (2, 0), (0, 2), (2, 2)),
-              2: ((0, 0), (0, 1), (1, 0), (1, 1))}
-
-
-def _dof_rotations(theta: np.ndarray) -> np.ndarray:
-    """(B, 30, 3, 3): each DoF's rotation about its basis axis (x, y or z of its joint)."""
-    c, s = np.cos(theta), np.sin(theta)
-    rot = np.zeros(theta.shape + (3, 3))
-    for axis, ((a0, a1), (b0, b1), (c0, c1), (d0, d1)) in _ROT_INDEX.items():
-        d = _AXIS_OF_DOF == axis
-        rot[:, d, axis, axis] = 1.0
-        rot[:, d, a0, a1] = c[:, d]
-        rot[:, d, b0, b1] = -s[:, d]
-        rot[:, d, c0, c1] = s[:, d]
-        rot[:, d, d0, d1] = c[:, d]
-    return rot
-
-
-def _fk_with_axes(skeleton: Skeleton, R: np.ndarray, t: np.ndarray, theta: np.ndarray):
-    """Positions (B, 15, 3) and the world axis (B, 30, 3) of every non-leaf DoF (leaf joints
-    move no capture joint, so their axes stay zero)."""
-    B = len(R)
-    offsets = skeleton.offsets
-    glob = np.empty((B, NUM_JOINTS, 3, 3))
-    pos = np.empty((B, NUM_JOINTS, 3))
-    axes = np.zeros((B, NUM_DOF, 3))
-    rots = _dof_rotations(theta)
-    glob[:, 0], pos[:, 0] = R, t
-    for j in range(1, NUM_JOINTS):
-        p = PARENTS[j]
-        pos[:, j] = pos[:, p] + glob[:, p] @ offsets[j]
-        if j not in _NONLEAF:
-            continue
-        frame = glob[:, p] @ skeleton.bases[j]  # parent rotation times DoF basis
-        start = JOINT_DOF_START[j]
-        for k in range(JOINT_NUM_DOF[j]):
-            axes[:, start + k] = frame[:, :, k]
-            frame = frame @ rots[:, start + k]
-        glob[:, j] = frame @ skeleton.bases[j].T
-    return pos, axes
-
-
-def _pose_jacobian(pos: np.ndarray, axes: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """d position / d parameters (B, 15, 3, P): a rotation about world axis w through joint j
-    moves every joint k below j by w x (p_k - p_j)."""
-    B = len(pos)
-    J = np.empty((B, NUM_JOINTS, 3, _NP))
-    rel_root = pos - t[:, None]
-    J[..., 0:3] = np.cross(np.eye(3)[None, None], rel_root[:, :, None]).swapaxes(2, 3)
-    J[..., 3:6] = np.eye(3)
-    rel = pos[:, :, None] - pos[:, DOF_JOINT[_OBS]][:, None]  # (B, 15, 22, 3)
-    cols = np.cross(axes[:, _OBS][:, None], rel) * _OBS_MASK[None, :, :, None]
-    J[..., 6:] = cols.swapaxes(2, 3)
-    return J
-
 
 @dataclass
 class _Views:
@@ -193,7 +149,7 @@ class _State:
 
 def _prior_cost(theta: np.ndarray, opts: FitOptions) -> np.ndarray:
     """(B,) pose prior energy of joint angles (B, 30)."""
-    return ((opts.pose_prior * PRIOR_SCALE[_OBS] * theta[:, _OBS]) ** 2).sum(1)
+    return ((opts.pose_prior * PRIOR_SCALE[OBSERVABLE_DOF] * theta[:, OBSERVABLE_DOF]) ** 2).sum(1)
 
 
 def _huber(norm: np.ndarray, delta: float) -> np.ndarray:
@@ -202,7 +158,7 @@ def _huber(norm: np.ndarray, delta: float) -> np.ndarray:
 
 def _evaluate(views: _Views, skeleton: Skeleton, R, t, theta, kp, conf, opts: FitOptions) -> _State:
     """FK, projection and energy of B poses against kp (B, V, 15, 2) px, conf (B, V, 15)."""
-    pos, axes = _fk_with_axes(skeleton, R, t, theta)
+    pos, axes = fk_with_axes(skeleton, R, t, theta)
     cam = pos[:, None] @ np.swapaxes(views.R, 1, 2)[None] + views.t[None, :, None]
     z = np.maximum(cam[..., 2], 1e-3)
     err = cam[..., :2] / z[..., None] + (views.c[None, :, None] - kp) / views.f[None, :, None]
@@ -221,17 +177,17 @@ def _normal_equations(s: _State, views: _Views, conf, opts: FitOptions, n_active
     dproj[..., 1, 1] = inv_z
     dproj[..., :, 2] = -s.cam[..., :2] * (inv_z ** 2)[..., None]
     dproj = dproj @ views.R[None, :, None]  # d err / d world position (B, V, 15, 2, 3)
-    J = (dproj @ _pose_jacobian(s.pos, s.axes, s.t)[:, None, ..., :n_active])  # (B, V, 15, 2, n)
+    J = (dproj @ pose_jacobian(s.pos, s.axes, s.t)[:, None, ..., :n_active])  # (B, V, 15, 2, n)
     J = J.reshape(len(J), -1, n_active)
     wr = np.repeat(w.reshape(len(w), -1), 2, axis=1)  # per residual row
     Jt_w = np.swapaxes(J, 1, 2) * wr[:, None]
     JtJ = Jt_w @ J
     g = (Jt_w @ s.err.reshape(len(J), -1, 1))[..., 0]
     if n_active > 6:  # the pose prior on the observable angles
-        idx = 6 + np.arange(len(_OBS))
-        weight = (opts.pose_prior * PRIOR_SCALE[_OBS]) ** 2
+        idx = 6 + np.arange(len(OBSERVABLE_DOF))
+        weight = (opts.pose_prior * PRIOR_SCALE[OBSERVABLE_DOF]) ** 2
         JtJ[:, idx, idx] += weight
-        g[:, 6:] += weight * s.theta[:, _OBS]
+        g[:, 6:] += weight * s.theta[:, OBSERVABLE_DOF]
     return JtJ, g
 
 
@@ -249,13 +205,14 @@ def _levenberg_marquardt(views, skeleton, R, t, theta, kp, conf, opts, iteration
                          for name in _State.__dataclass_fields__})
     state = _evaluate(views, skeleton, R.copy(), t.copy(), theta.copy(), kp, conf, opts)
     mu = np.full(len(R), 1e-3)
-    n_active = 6 if root_only else _NP
+    n_active = 6 if root_only else POSE_PARAMS
     eye = np.eye(n_active)
     active = np.arange(len(R))
-    lower, upper = skeleton.lower[_OBS], skeleton.upper[_OBS]
+    lower, upper = skeleton.lower[OBSERVABLE_DOF], skeleton.upper[OBSERVABLE_DOF]
     for _ in range(iterations):
         if not len(active):
             break
+        check_cancel(_CANCEL.get())  # one iteration of one block takes well under a second
         sub = state.subset(active)
         k, c = kp[active], conf[active]
         JtJ, g = _normal_equations(sub, views, c, opts, n_active)
@@ -267,7 +224,7 @@ def _levenberg_marquardt(views, skeleton, R, t, theta, kp, conf, opts, iteration
         step = -np.linalg.solve(A, g[..., None])[..., 0]
         theta_new = sub.theta.copy()
         if not root_only:
-            theta_new[:, _OBS] = np.clip(sub.theta[:, _OBS] + step[:, 6:], lower, upper)
+            theta_new[:, OBSERVABLE_DOF] = np.clip(sub.theta[:, OBSERVABLE_DOF] + step[:, 6:], lower, upper)
         cand = _evaluate(views, skeleton, rotvec_to_rotmat(step[:, :3]) @ sub.R, sub.t + step[:, 3:6],
                          theta_new, k, c, opts)
         better = cand.cost < sub.cost
@@ -399,6 +356,11 @@ def _interpolate_missing(values: np.ndarray, fitted: np.ndarray) -> np.ndarray:
     for c in range(flat.shape[1]):
         out[:, c] = np.interp(np.arange(len(values)), idx, flat[idx, c])
     return out.reshape(values.shape)
+
+
+#: the running fit's cancel check, seen by every LM iteration without threading it through each
+#: helper; set by fit_monocular / fit_multiview for the duration of their call (per thread)
+_CANCEL: contextvars.ContextVar[CancelFn | None] = contextvars.ContextVar("fit_cancel", default=None)
 
 
 class _Ticker:
@@ -543,9 +505,19 @@ def _solve(views: _Views, skeleton: Skeleton, kp: np.ndarray, conf: np.ndarray, 
 
 
 def fit_monocular(skeleton: Skeleton, K: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray,
-                  options: FitOptions | None = None, progress: Progress | None = None) -> FitResult:
+                  options: FitOptions | None = None, progress: Progress | None = None,
+                  cancel: CancelFn | None = None) -> FitResult:
     """Initial monocular fit. keypoints (T, 15, 2) px (undistorted), confidence (T, 15), K (3, 3).
-    Result in the camera frame (OpenCV axes). Frames with too few keypoints are interpolated."""
+    Result in the camera frame (OpenCV axes). Frames with too few keypoints are interpolated.
+    ``cancel`` is checked every LM iteration (core.progress.Cancelled)."""
+    token = _CANCEL.set(cancel)
+    try:
+        return _fit_monocular(skeleton, K, keypoints, confidence, options, progress)
+    finally:
+        _CANCEL.reset(token)
+
+
+def _fit_monocular(skeleton, K, keypoints, confidence, options, progress) -> FitResult:
     opts = options or FitOptions()
     kp = np.asarray(keypoints, dtype=np.float64)
     conf = np.where(np.asarray(confidence, dtype=np.float64) >= opts.min_confidence, confidence, 0.0)
@@ -557,9 +529,19 @@ def fit_monocular(skeleton: Skeleton, K: np.ndarray, keypoints: np.ndarray, conf
 
 
 def fit_multiview(skeleton: Skeleton, cameras: Sequence[Camera], keypoints: np.ndarray, confidence: np.ndarray,
-                  options: FitOptions | None = None, progress: Progress | None = None) -> FitResult:
+                  options: FitOptions | None = None, progress: Progress | None = None,
+                  cancel: CancelFn | None = None) -> FitResult:
     """Multi-view fit in the world frame. keypoints (T, V, 15, 2) px (undistorted) and
-    confidence (T, V, 15) for V calibrated cameras (world -> camera R, t)."""
+    confidence (T, V, 15) for V calibrated cameras (world -> camera R, t); ``cancel`` as in
+    fit_monocular."""
+    token = _CANCEL.set(cancel)
+    try:
+        return _fit_multiview(skeleton, cameras, keypoints, confidence, options, progress)
+    finally:
+        _CANCEL.reset(token)
+
+
+def _fit_multiview(skeleton, cameras, keypoints, confidence, options, progress) -> FitResult:
     opts = options or FitOptions()
     kp = np.asarray(keypoints, dtype=np.float64)
     conf = np.where(np.asarray(confidence, dtype=np.float64) >= opts.min_confidence, confidence, 0.0)

@@ -23,7 +23,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from .skeleton import BODY_PARTS, LEFT_RIGHT_SWAP, NUM_JOINTS, hemisphere_continuous, quat_multiply
+from .progress import check_cancel
+from .skeleton import (
+    BODY_PARTS,
+    LEFT_RIGHT_SWAP,
+    NUM_JOINTS,
+    hemisphere_continuous,
+    quat_multiply,
+)
 
 QUAT_DIM = 4 * NUM_JOINTS
 WEIGHTS_FORMAT = "challencap-hybridnet/1"
@@ -106,11 +113,17 @@ def normalize_quats(motion_map: torch.Tensor) -> torch.Tensor:
     return (q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8)).reshape(motion_map.shape)
 
 
+#: windows G runs on at once: bounds memory and the time between cancel checks on long takes
+WINDOW_BATCH = 512
+
+
 @torch.no_grad()
-def infer(model: HybridGenerator, quats: np.ndarray, conf: np.ndarray, window: int = 64, overlap: int = 16) -> np.ndarray:
+def infer(model: HybridGenerator, quats: np.ndarray, conf: np.ndarray, window: int = 64, overlap: int = 16,
+          cancel=None) -> np.ndarray:
     """Run G on a motion of any length: quats (T, 15, 4) wxyz, conf (T, 15) -> (T, 15, 4) unit
     quaternions. Windows of ``window`` frames overlapping by ``overlap`` are blended with linear
-    cross-fades; deterministic (eval mode). A motion shorter than a window is one window."""
+    cross-fades; deterministic (eval mode). A motion shorter than a window is one window.
+    ``cancel`` is checked before every WINDOW_BATCH windows (core.progress.Cancelled)."""
     model.eval()
     device = next(model.parameters()).device
     T = len(quats)
@@ -128,8 +141,12 @@ def infer(model: HybridGenerator, quats: np.ndarray, conf: np.ndarray, window: i
     if overlap:
         ramp[:overlap, 0] = torch.linspace(1.0 / (overlap + 1), 1.0, overlap)
         ramp[-overlap:, 0] = torch.linspace(1.0, 1.0 / (overlap + 1), overlap)
-    batch = torch.stack([q[s:s + window] for s in starts]), torch.stack([c[s:s + window] for s in starts])
-    pred = model(*batch).cpu()
+    preds = []
+    for first in range(0, len(starts), WINDOW_BATCH):
+        check_cancel(cancel)
+        chunk = starts[first:first + WINDOW_BATCH]
+        preds.append(model(torch.stack([q[s:s + window] for s in chunk]), torch.stack([c[s:s + window] for s in chunk])))
+    pred = torch.cat(preds).cpu()
     for i, s in enumerate(starts):
         w = ramp.clone()
         if s == 0:
@@ -204,12 +221,14 @@ def mirror_camera(quats: np.ndarray) -> np.ndarray:
     return np.asarray(quats, dtype=np.float64)[:, LEFT_RIGHT_SWAP] * _MIRROR_SIGNS
 
 
-def refine(quats_init: np.ndarray, conf: np.ndarray, model: HybridGenerator | None = None,
-           window: int | None = None, overlap: int | None = None, ensemble: bool = True) -> np.ndarray:
+def correct_motion(quats_init: np.ndarray, conf: np.ndarray, model: HybridGenerator | None = None,
+                   window: int | None = None, overlap: int | None = None, ensemble: bool = True,
+                   cancel=None) -> np.ndarray:
     """HybridNet's correction of an initial motion map: quats (T, 15, 4) wxyz and confidences
-    (T, 15) -> refined (T, 15, 4) unit quaternions, hemisphere-continuous in time. ``model``
+    (T, 15) -> corrected (T, 15, 4) unit quaternions, hemisphere-continuous in time. ``model``
     defaults to the shipped weights; ``window`` to the model's training window (32 frames for
-    a model not loaded from a file), ``overlap`` to a quarter of it.
+    a model not loaded from a file), ``overlap`` to a quarter of it; ``cancel`` is checked
+    before every pass (core.progress.Cancelled).
 
     ``ensemble`` runs G on the 16 versions of the input that the monocular problem cannot tell
     apart - 4 camera rolls about the optical axis x mirrored or not x played forwards or
@@ -226,10 +245,12 @@ def refine(quats_init: np.ndarray, conf: np.ndarray, model: HybridGenerator | No
     total = np.zeros_like(base)
     reference = None
     for mirrored, reverse, angle in variants:
+        check_cancel(cancel)
         q, c = (mirror_camera(base), conf[:, LEFT_RIGHT_SWAP]) if mirrored else (base, conf)
         if reverse:
             q, c = q[::-1], c[::-1]
-        out = infer(model, canonical_hemisphere(roll_camera(q, angle)), c, window=window, overlap=overlap)
+        out = infer(model, canonical_hemisphere(roll_camera(q, angle)), c, window=window, overlap=overlap,
+                    cancel=cancel)
         out = roll_camera(out, -angle)
         if reverse:
             out = out[::-1]

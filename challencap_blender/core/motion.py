@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .files import atomic_write
 from .skeleton import JOINT_NAMES, NUM_JOINTS, Skeleton, hemisphere_continuous
 
 REQUIRED_KEYS = ("joints3d_cam", "quats", "root_t", "conf", "joint_names", "fps", "K",
@@ -85,9 +86,8 @@ class Motion:
             image_size=np.asarray(self.image_size, dtype=np.int64), dist=np.asarray(self.dist, float),
             theta=theta, root_rotvec=root_rotvec, **self.extras,
         )
-        tmp = path.with_name(path.name + ".part.npz")
-        np.savez_compressed(tmp, **arrays)
-        tmp.replace(path)
+        with atomic_write(path) as tmp:
+            np.savez_compressed(tmp, **arrays)
         return path
 
     @classmethod

@@ -1,10 +1,12 @@
 """Pictures a person checks: the fitted skeleton drawn over video frames, and a contact sheet."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 
+from .files import part_path
 from .skeleton import NUM_JOINTS, PARENTS
 
 # BGR colours: torso white, left limbs blue-ish, right limbs orange (the usual mocap convention)
@@ -74,14 +76,14 @@ def contact_sheet(tiles: list[np.ndarray], columns: int = 4, tile_height: int = 
 
 
 class VideoWriter:
-    """An mp4 writer (OpenCV, mp4v) that writes to ``path + '.part'`` and renames on close, so a
-    crash or cancel never leaves a truncated file under the final name."""
+    """An mp4 writer (OpenCV, mp4v) that writes to ``files.part_path(path)`` and renames on close,
+    so a crash or cancel never leaves a truncated file under the final name."""
 
     def __init__(self, path: str | Path, fps: float, size: tuple[int, int]):
         import cv2
 
         self.path = Path(path)
-        self.tmp = self.path.with_name(self.path.stem + ".part" + self.path.suffix)
+        self.tmp = part_path(self.path)
         self._writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
         if not self._writer.isOpened():
             raise OSError(f"cannot write video {self.tmp}")
@@ -97,6 +99,6 @@ class VideoWriter:
     def close(self, keep: bool = True) -> None:
         self._writer.release()
         if keep:
-            self.tmp.replace(self.path)
+            os.replace(self.tmp, self.path)
         else:
             self.tmp.unlink(missing_ok=True)

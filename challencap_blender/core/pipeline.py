@@ -2,74 +2,32 @@
 robust optimization -> Motion (+ check outputs).
 
 Every stage is a function of arrays with a ``progress(stage, done, total)`` callback and a
-``cancel()`` check (raise CaptureCancelled); nothing here touches Blender.
+``cancel()`` check (core.progress: raise Cancelled); nothing here touches Blender.
 """
 from __future__ import annotations
 
 import importlib.util
+import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from .body import Template, load_template
+from .body import Template, anny_template
 from .camera import Camera, intrinsics_from_fov, intrinsics_from_lens, load_qualisys_calibration, parse_intrinsics
-from .fit import FitOptions, FitResult, fit_monocular
+from .files import atomic_write
+from .fit import FitResult, fit_monocular
 from .keypoints import MediaPipeDetector, fix_label_flips, load_openpose
 from .motion import Motion
-from .refine import RefineOptions, RefineResult, refine_motion
+from .options import STAGES, CaptureOptions, parse_stages, provenance
+from .progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress, stage_progress
+from .refine import RefineResult, refine_motion
 from .silhouette import Silhouettes, mask_shape, masks_from_background
 from .skeleton import NUM_JOINTS
 from .video import VideoInfo, iter_frames, parse_frame_range, probe
 
-ProgressFn = Callable[[str, int, int], None]
-CancelFn = Callable[[], bool]
-
-
-STAGES = ("init", "hybrid", "refine")
-
-
-class CaptureCancelled(Exception):
-    """The user cancelled; nothing was written."""
-
-
-def parse_stages(text: str | tuple | list) -> tuple[str, ...]:
-    """'init,hybrid,refine' (or a sequence) -> the validated stage tuple, in pipeline order.
-    The initial fit always runs; 'refine' without 'hybrid' refines the initial fit itself."""
-    names = [n.strip() for n in (text.split(",") if isinstance(text, str) else text) if n.strip()]
-    unknown = [n for n in names if n not in STAGES]
-    if unknown:
-        raise ValueError(f"unknown stage(s) {', '.join(unknown)}: choose from {', '.join(STAGES)}")
-    if "init" not in names:
-        raise ValueError("the stages must include 'init' (the initial fit every later stage starts from)")
-    return tuple(n for n in STAGES if n in names)
-
-
-@dataclass
-class CaptureOptions:
-    """What ``capture`` needs besides the video. Camera: at most one of ``fov_deg`` (horizontal
-    field of view of the image width), ``focal_mm`` + ``sensor_mm`` (Blender's convention) or
-    ``intrinsics`` ('FX,FY,CX,CY' px); none -> DEFAULT_LONG_SIDE_FOV_DEG (camera.py)."""
-
-    template: str = "anny"
-    fov_deg: float | None = None
-    focal_mm: float | None = None
-    sensor_mm: float | None = None
-    intrinsics: str | None = None
-    frames: str | None = None
-    keypoints_dir: str | None = None
-    fix_label_flips: bool = True  # undo the detector's whole-body left/right flips (keypoints.py)
-    stages: tuple[str, ...] = STAGES  # initial fit, HybridNet, robust optimization (parse_stages)
-    weights: str | None = None  # HybridNet weights (.pt); None: the shipped ones
-    device: str = "cpu"  # where HybridNet runs: "cpu" or "cuda"
-    silhouettes: bool = True  # E_S: masks from mediapipe (or background subtraction for a keypoint folder)
-    fit: FitOptions = field(default_factory=FitOptions)
-    refinement: RefineOptions = field(default_factory=RefineOptions)
-
-    def __post_init__(self):
-        self.stages = parse_stages(self.stages)
+__all__ = ["STAGES", "CaptureOptions", "Cancelled", "parse_stages", "capture", "solve_stages", "write_outputs"]
 
 
 @dataclass
@@ -84,32 +42,19 @@ class CaptureResult:
     silhouettes: Silhouettes | None = None
     refinement: RefineResult | None = None
     world_landmarks: np.ndarray | None = None  # (T, 15, 3) mediapipe's own 3D joints (peer baseline)
-
-
-def _noop_progress(stage: str, done: int, total: int) -> None:
-    pass
-
-
-def _check(cancel: CancelFn | None) -> None:
-    if cancel is not None and cancel():
-        raise CaptureCancelled("capture cancelled")
+    provenance: dict | None = None  # options.provenance: resolved options, version, weights hash
 
 
 def resolve_camera(info: VideoInfo, options: CaptureOptions, calibrated: Camera | None = None) -> Camera:
     """The capture camera from the options (or a calibrated one), for the video's size."""
-    given = [options.fov_deg is not None, options.focal_mm is not None or options.sensor_mm is not None,
-             options.intrinsics is not None]
-    if sum(given) > 1:
-        raise ValueError("give at most one of --fov, --focal-mm/--sensor-mm and --intrinsics")
+    cam = options.camera  # CameraOptions has checked that at most one of these is given
     w, h = info.width, info.height
-    if options.intrinsics is not None:
-        K = parse_intrinsics(options.intrinsics, w, h)
-    elif options.focal_mm is not None or options.sensor_mm is not None:
-        if options.focal_mm is None or options.sensor_mm is None:
-            raise ValueError("--focal-mm and --sensor-mm go together")
-        K = intrinsics_from_lens(w, h, options.focal_mm, options.sensor_mm)
-    elif options.fov_deg is not None:
-        K = intrinsics_from_fov(w, h, options.fov_deg)
+    if cam.intrinsics is not None:
+        K = parse_intrinsics(cam.intrinsics, w, h)
+    elif cam.focal_mm is not None:
+        K = intrinsics_from_lens(w, h, cam.focal_mm, cam.sensor_mm)
+    elif cam.fov_deg is not None:
+        K = intrinsics_from_fov(w, h, cam.fov_deg)
     elif calibrated is not None:
         return Camera(K=calibrated.K, width=w, height=h, dist=calibrated.dist, name=calibrated.name)
     else:
@@ -144,7 +89,7 @@ class Detections:
     timings: dict[str, float]
 
 
-def detect_keypoints(video: Path, frames: range, progress: ProgressFn = _noop_progress,
+def detect_keypoints(video: Path, frames: range, progress: ProgressFn = no_progress,
                      cancel: CancelFn | None = None, segmentation: bool = True) -> Detections:
     """mediapipe keypoints (and, with ``segmentation``, the subject's masks) for ``frames`` of ``video``."""
     info = probe(video)
@@ -162,7 +107,7 @@ def detect_keypoints(video: Path, frames: range, progress: ProgressFn = _noop_pr
         for t, (_, frame) in enumerate(iter_frames(video, frames)):
             now = time.perf_counter()
             timings["decode"] += now - tick
-            _check(cancel)
+            check_cancel(cancel)
             kp[t], conf[t] = detector.detect(frame)
             world[t] = detector.last_world
             if masks is not None and detector.last_mask is not None:
@@ -175,21 +120,27 @@ def detect_keypoints(video: Path, frames: range, progress: ProgressFn = _noop_pr
     return Detections(kp[:count], conf[:count], sil, world[:count], timings)
 
 
-def refine_with_hybridnet(quats_init: np.ndarray, conf: np.ndarray, weights: str | None = None,
-                          device: str = "cpu") -> np.ndarray:
-    """HybridNet's refined motion map (T, 15, 4) wxyz for an initial fit's (T, 15, 4) and its
-    keypoint confidences (T, 15); ``weights`` a .pt file, None for the shipped model; ``device``
-    'cpu' or 'cuda' (a clear error where torch sees no GPU)."""
-    import torch
-
-    from .hybridnet import SHIPPED_WEIGHTS, load_generator, refine
-
+def check_device(device: str) -> None:
+    """ValueError unless ``device`` is 'cpu', or 'cuda' with a GPU torch can use."""
     if device not in ("cpu", "cuda"):
         raise ValueError(f"device must be 'cpu' or 'cuda', got {device!r}")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("device 'cuda' was asked for, but this torch sees no CUDA GPU (a CPU build, or no driver)")
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ValueError("device 'cuda' was asked for, but this torch sees no CUDA GPU (a CPU build, or no driver)")
+
+
+def run_hybridnet(quats_init: np.ndarray, conf: np.ndarray, weights: str | None = None, device: str = "cpu",
+                  cancel: CancelFn | None = None) -> np.ndarray:
+    """HybridNet's corrected motion map (T, 15, 4) wxyz for an initial fit's (T, 15, 4) and its
+    keypoint confidences (T, 15); ``weights`` a .pt file, None for the shipped model; ``device``
+    'cpu' or 'cuda' (a clear error where torch sees no GPU); ``cancel`` checked between passes."""
+    from .hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator
+
+    check_device(device)
     model, _ = load_generator(weights or SHIPPED_WEIGHTS)
-    return refine(quats_init, conf, model.to(device))
+    return correct_motion(quats_init, conf, model.to(device), cancel=cancel)
 
 
 @dataclass
@@ -211,24 +162,24 @@ def solve_stages(template: Template, camera: Camera, keypoints: np.ndarray, conf
                  cancel: CancelFn | None = None) -> StageResult:
     """The capture's solving stages on detections: keypoints (T, 15, 2) px, undistorted, with
     confidence (T, 15); silhouettes (in distorted image space, as detected) or None."""
-    progress = progress or _noop_progress
+    progress = progress or no_progress
     timings: dict[str, float] = {}
     tick = time.perf_counter()
     result = fit_monocular(template.skeleton, camera.K, keypoints, confidence, options.fit,
-                           progress=lambda d, n: progress("fit", d, n))
+                           progress=stage_progress(progress, "fit", cancel), cancel=cancel)
     timings["fit"] = time.perf_counter() - tick
-    _check(cancel)
+    check_cancel(cancel)
     quats = quats_init = result.quats(template.skeleton)
     root_t = result.root_t
     extras = {"quats_init": quats_init, "root_t_init": result.root_t}
     if "hybrid" in options.stages:
         progress("hybrid", 0, 1)
         tick = time.perf_counter()
-        quats = refine_with_hybridnet(quats_init, confidence, options.weights, options.device)
+        quats = run_hybridnet(quats_init, confidence, options.hybridnet.weights, options.hybridnet.device, cancel)
         timings["hybrid"] = time.perf_counter() - tick
         extras["quats_hybrid"] = quats
         progress("hybrid", 1, 1)
-        _check(cancel)
+        check_cancel(cancel)
     refinement = None
     if "refine" in options.stages:
         if not options.silhouettes:
@@ -236,38 +187,62 @@ def solve_stages(template: Template, camera: Camera, keypoints: np.ndarray, conf
         if silhouettes is not None and camera.has_distortion:
             silhouettes = silhouettes.undistort(camera.K, camera.dist)  # into the keypoints' pixel space
 
-        def refine_progress(done: int, total: int) -> None:
-            _check(cancel)
-            progress("refine", done, total)
-
         tick = time.perf_counter()
         refinement = refine_motion(template.skeleton, camera.K, quats, root_t, keypoints, confidence, silhouettes,
-                                   template, options.refinement, progress=refine_progress)
+                                   template, options.optimization,
+                                   progress=stage_progress(progress, "refine", cancel))
         timings["refine"] = time.perf_counter() - tick
         quats, root_t = refinement.quats, refinement.root_t
         extras["refine_energies"] = np.array([[*refinement.energies.get(k, (0.0, 0.0))] for k in
                                               ("3d", "2d", "temporal", "silhouette")])
-    _check(cancel)
+    check_cancel(cancel)
     return StageResult(quats, root_t, result, refinement, extras, timings)
+
+
+def preflight(options: CaptureOptions) -> None:
+    """Check what would otherwise fail only after detection and the fit: the HybridNet device
+    and weights file (when the stage runs) and the keypoint folder (clear errors)."""
+    if "hybrid" in options.stages:
+        check_device(options.hybridnet.device)
+        if options.hybridnet.weights is not None and not Path(options.hybridnet.weights).is_file():
+            raise FileNotFoundError(f"HybridNet weights {options.hybridnet.weights}: no such file")
+    if options.keypoints_dir is not None and not Path(options.keypoints_dir).is_dir():
+        raise FileNotFoundError(f"keypoint folder {options.keypoints_dir}: no such folder")
+
+
+def default_body(options: CaptureOptions):
+    """A ``spec -> Template`` resolver that knows only the default body ('anny', shaped by
+    ``options.body``); the front ends pass templates.template_resolver for files and scans."""
+
+    def resolve(spec: str) -> Template:
+        if spec != "anny":
+            raise ValueError(f"template {spec!r}: this caller resolves only 'anny' (pass a template resolver)")
+        return anny_template(**options.body.phenotype())
+
+    return resolve
 
 
 def capture(video: str | Path, options: CaptureOptions | None = None, progress: ProgressFn | None = None,
             cancel: CancelFn | None = None, calibrated_camera: Camera | None = None,
-            template: Template | None = None) -> CaptureResult:
+            template: Template | None = None, resolve_template=None) -> CaptureResult:
     """Capture a motion from a monocular video: keypoints (mediapipe, or an OpenPose folder) and
     silhouettes, the initial fit, HybridNet, the robust optimization (``options.stages``).
-    Returns the Motion in the camera frame with everything that made it."""
+    ``template`` a ready Template, else ``resolve_template(options.template)`` (default: the
+    anny body only; see templates.py). Returns the Motion in the camera frame with everything
+    that made it; its extras hold the provenance (resolved options, version, weights hash)."""
     options = options or CaptureOptions()
-    progress = progress or _noop_progress
+    progress = progress or no_progress
     video = Path(video)
     info = probe(video)
     frames = parse_frame_range(options.frames, info.frame_count)
     camera = resolve_camera(info, options, calibrated_camera)
-    _check(cancel)
+    preflight(options)
+    check_cancel(cancel)
     timings: dict[str, float] = {}
     tick = time.perf_counter()
-    template = template or load_template(options.template)
+    template = template or (resolve_template or default_body(options))(options.template)
     timings["template"] = time.perf_counter() - tick
+    check_cancel(cancel)
     want_masks = options.silhouettes and "refine" in options.stages
     silhouettes, world = None, None
     if options.keypoints_dir:
@@ -279,7 +254,7 @@ def capture(video: str | Path, options: CaptureOptions | None = None, progress: 
         kp_raw, conf, silhouettes, world = found.keypoints, found.confidence, found.silhouettes, found.world
         timings.update(found.timings)
         frames = frames[:len(kp_raw)]
-    _check(cancel)
+    check_cancel(cancel)
     if not (conf > 0).any():
         raise ValueError(f"{video}: no person was detected in frames {frames.start}:{frames.stop}")
     if options.fix_label_flips:
@@ -297,14 +272,17 @@ def capture(video: str | Path, options: CaptureOptions | None = None, progress: 
     quats, root_t = solved.quats, solved.root_t
     result, refinement = solved.fit, solved.refinement
     extras = dict(solved.extras)
+    record = provenance(options, video, demo=calibrated_camera is not None)
     motion = Motion(quats=quats, root_t=root_t, conf=conf,
                     fps=info.fps / frames.step, rest_joints=template.joints, K=camera.K,
                     keypoints2d=kp_raw, keypoints_conf=conf, frame_indices=np.array(frames),
                     image_size=(info.width, info.height), dist=camera.dist,
                     extras={"fitted": result.fitted, "fit_cost": result.cost, "label_flips": flips,
                             "source_video": np.array(str(video.resolve())),
-                            "stages": np.array(",".join(options.stages)), **extras})
-    return CaptureResult(motion, template, camera, info, frames, result, timings, silhouettes, refinement, world)
+                            "stages": np.array(",".join(options.stages)),
+                            "options": np.array(json.dumps(record)), **extras})
+    return CaptureResult(motion, template, camera, info, frames, result, timings, silhouettes, refinement, world,
+                         record)
 
 
 def write_outputs(result: CaptureResult, out_dir: str | Path, progress: ProgressFn | None = None,
@@ -316,7 +294,7 @@ def write_outputs(result: CaptureResult, out_dir: str | Path, progress: Progress
 
     from .overlay import VideoWriter, contact_sheet, draw_skeleton, fit_within
 
-    progress = progress or _noop_progress
+    progress = progress or no_progress
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     motion, camera = result.motion, result.camera
@@ -330,7 +308,7 @@ def write_outputs(result: CaptureResult, out_dir: str | Path, progress: Progress
         for t, (index, frame) in enumerate(iter_frames(result.video.path, result.frames, rgb=False)):
             if t >= T:
                 break
-            _check(cancel)
+            check_cancel(cancel)
             drawn = draw_skeleton(frame, joints_px[t], motion.keypoints2d[t], motion.keypoints_conf[t],
                                   label=f"frame {index}")
             small = fit_within(drawn, overlay_max_side)
@@ -343,14 +321,12 @@ def write_outputs(result: CaptureResult, out_dir: str | Path, progress: Progress
         if writer is None:
             raise ValueError("no frames to draw")
         # the motion last, so a complete motion.npz means a complete run
-        sheet_tmp = out / "contact_sheet.part.png"
-        cv2.imwrite(str(sheet_tmp), contact_sheet(tiles))
-        writer.close(keep=True)
-        writer = None
-        sheet_tmp.replace(out / "contact_sheet.png")
+        with atomic_write(out / "contact_sheet.png") as sheet_tmp:
+            cv2.imwrite(str(sheet_tmp), contact_sheet(tiles))
+            writer.close(keep=True)
+            writer = None
         motion.save(out / "motion.npz")
     finally:
         if writer is not None:
             writer.close(keep=False)
-        (out / "contact_sheet.part.png").unlink(missing_ok=True)
     return {"motion": out / "motion.npz", "overlay": out / "overlay.mp4", "contact_sheet": out / "contact_sheet.png"}

@@ -31,9 +31,17 @@ from typing import Callable
 import numpy as np
 from scipy.linalg import solveh_banded
 
-from .fit import _DESCENDANT, _NP, _OBS, _fk_with_axes, _pose_jacobian
+from .kinematics import DESCENDANT, POSE_PARAMS, fk_with_axes, pose_jacobian
+from .schema import option, validate
 from .silhouette import Silhouettes
-from .skeleton import DOF_JOINT, NUM_JOINTS, Skeleton, rotmat_to_rotvec, rotvec_to_rotmat
+from .skeleton import (
+    DOF_JOINT,
+    NUM_JOINTS,
+    OBSERVABLE_DOF,
+    Skeleton,
+    rotmat_to_rotvec,
+    rotvec_to_rotmat,
+)
 
 Progress = Callable[[int, int], None]
 TERMS = ("3d", "2d", "temporal", "silhouette")
@@ -43,32 +51,34 @@ TERMS = ("3d", "2d", "temporal", "silhouette")
 class RefineOptions:
     """Weights, units and solver settings of the robust optimization (see the module docstring)."""
 
-    lambda_2d: float = 1.0
-    lambda_t: float = 20.0
-    lambda_s: float = 0.3
-    min_confidence: float = 0.8  # keypoints below this are left to E_3D (the paper's thred)
-    sigma_angle: float = 0.2  # radians: unit of the E_3D and E_T angle residuals
-    sigma_translation: float = 0.05  # metres: unit of E_T's translation residuals
-    sigma_2d: float = 0.005  # share of the person's 2D height: unit of E_2D and E_S
-    translation_iterations: int = 6  # flip-flop stage 1: translation of all frames
-    pose_iterations: int = 12  # stage 2: the whole pose
-    silhouette_rounds: int = 2  # boundary re-selections per stage (LM iterations split among them)
-    boundary_vertices: int = 64  # model boundary vertices per frame
-    contour_points: int = 48  # mask contour samples per frame
-    surface_vertices: int = 800  # template vertices the boundary is chosen from
-    silhouette_stride: int = 2  # E_S on every k-th frame (E_T carries it to the others)
-    silhouette_cutoff: float = 0.15  # share of 2D height: farther silhouette residuals are ignored
-    terms: tuple[str, ...] = TERMS  # switch terms off for ablations
+    lambda_2d: float = option(1.0, help="weight of E_2D, the reprojection onto the keypoints", min=0.0)
+    lambda_t: float = option(20.0, help="weight of E_T, the temporal smoothness", min=0.0)
+    lambda_s: float = option(0.3, help="weight of E_S, the silhouette term", min=0.0)
+    min_confidence: float = option(0.8, help="keypoints below this confidence are left to E_3D (the paper's thred)",
+                                   min=0.0, max=1.0, advanced=True)
+    sigma_angle: float = option(0.2, help="radians: unit of the E_3D and E_T angle residuals", min=1e-9,
+                                advanced=True)
+    sigma_translation: float = option(0.05, help="metres: unit of E_T's translation residuals", min=1e-9,
+                                      advanced=True)
+    sigma_2d: float = option(0.005, help="share of the person's 2D height: unit of E_2D and E_S", min=1e-9,
+                             advanced=True)
+    translation_iterations: int = option(6, help="LM iterations of stage 1: the translation of all frames", min=0,
+                                         advanced=True)
+    pose_iterations: int = option(12, help="LM iterations of stage 2: the whole pose", min=0, advanced=True)
+    silhouette_rounds: int = option(2, help="boundary re-selections per stage (LM iterations split among them)",
+                                    min=1, advanced=True)
+    boundary_vertices: int = option(64, help="model boundary vertices per frame (E_S)", min=1, advanced=True)
+    contour_points: int = option(48, help="mask contour samples per frame (E_S)", min=1, advanced=True)
+    surface_vertices: int = option(800, help="template vertices the boundary is chosen from", min=1, advanced=True)
+    silhouette_stride: int = option(2, help="E_S on every k-th frame (E_T carries it to the others)", min=1,
+                                    advanced=True)
+    silhouette_cutoff: float = option(0.15, help="share of 2D height: farther silhouette residuals are ignored",
+                                      min=0.0, advanced=True)
+    terms: tuple[str, ...] = option(TERMS, help="energy terms used (switch terms off for ablations)",
+                                    choices=TERMS, advanced=True)
 
     def __post_init__(self):
-        unknown = set(self.terms) - set(TERMS)
-        if unknown:
-            raise ValueError(f"unknown refinement terms {sorted(unknown)}; choose from {TERMS}")
-        for name in ("lambda_2d", "lambda_t", "lambda_s", "sigma_angle", "sigma_translation", "sigma_2d"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.silhouette_stride < 1:
-            raise ValueError(f"silhouette_stride must be >= 1, got {self.silhouette_stride}")
+        validate(self)
 
 
 @dataclass
@@ -143,7 +153,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 # a vertex skinned to bone j moves with DoF d if j is d's joint or below it
-_MOVES_VERTEX = (_DESCENDANT[:, DOF_JOINT[_OBS]] | (np.arange(NUM_JOINTS)[:, None] == DOF_JOINT[_OBS][None])).astype(float)
+_MOVES_VERTEX = (DESCENDANT[:, DOF_JOINT[OBSERVABLE_DOF]] | (np.arange(NUM_JOINTS)[:, None] == DOF_JOINT[OBSERVABLE_DOF][None])).astype(float)
 
 
 def _vertex_jacobian(copies, weights, bones, verts, t, pos, axes) -> np.ndarray:
@@ -151,13 +161,13 @@ def _vertex_jacobian(copies, weights, bones, verts, t, pos, axes) -> np.ndarray:
     bones (T, n, 4), blended vertices (T, n, 3), root translation (T, 3), joint positions
     (T, 15, 3) and DoF axes (T, 30, 3)."""
     T, n = verts.shape[:2]
-    J = np.empty((T, n, 3, _NP))
+    J = np.empty((T, n, 3, POSE_PARAMS))
     rel_root = verts - t[:, None]
     J[..., 0:3] = np.cross(np.eye(3)[None, None], rel_root[:, :, None]).swapaxes(2, 3)
     J[..., 3:6] = np.eye(3)
     wm = weights[..., None] * _MOVES_VERTEX[bones]  # (T, n, 4, 22)
-    moved = np.matmul(wm.swapaxes(-1, -2), copies) - wm.sum(2)[..., None] * pos[:, DOF_JOINT[_OBS]][:, None]
-    J[..., 6:] = _cross(axes[:, _OBS][:, None], moved).swapaxes(2, 3)
+    moved = np.matmul(wm.swapaxes(-1, -2), copies) - wm.sum(2)[..., None] * pos[:, DOF_JOINT[OBSERVABLE_DOF]][:, None]
+    J[..., 6:] = _cross(axes[:, OBSERVABLE_DOF][:, None], moved).swapaxes(2, 3)
     return J
 
 
@@ -231,7 +241,7 @@ class _Pose:
     def step(self, delta: np.ndarray, skeleton: Skeleton) -> "_Pose":
         """The pose moved by delta (T, 28) = (root rotation increment, translation, angles), clipped to the limits."""
         theta = self.theta.copy()
-        theta[:, _OBS] = np.clip(theta[:, _OBS] + delta[:, 6:], skeleton.lower[_OBS], skeleton.upper[_OBS])
+        theta[:, OBSERVABLE_DOF] = np.clip(theta[:, OBSERVABLE_DOF] + delta[:, 6:], skeleton.lower[OBSERVABLE_DOF], skeleton.upper[OBSERVABLE_DOF])
         return _Pose(rotvec_to_rotmat(delta[:, :3]) @ self.R, self.t + delta[:, 3:6], theta)
 
 
@@ -253,38 +263,38 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
     single, coupled = [], []
     s_ang = 1.0 / o.sigma_angle
     if p.uses("3d"):
-        r = np.concatenate([(pose.theta[:, _OBS] - p.theta_hat[:, _OBS]) * s_ang,
+        r = np.concatenate([(pose.theta[:, OBSERVABLE_DOF] - p.theta_hat[:, OBSERVABLE_DOF]) * s_ang,
                             (pose.R - p.R_hat).reshape(T, 9) * s_ang], axis=1)
         J = None
         if jac:
-            J = np.zeros((T, r.shape[1], _NP))
-            J[:, np.arange(len(_OBS)), 6 + np.arange(len(_OBS))] = s_ang
-            J[:, len(_OBS):, 0:3] = _skew_columns(pose.R) * s_ang
+            J = np.zeros((T, r.shape[1], POSE_PARAMS))
+            J[:, np.arange(len(OBSERVABLE_DOF)), 6 + np.arange(len(OBSERVABLE_DOF))] = s_ang
+            J[:, len(OBSERVABLE_DOF):, 0:3] = _skew_columns(pose.R) * s_ang
         single.append(("3d", r, J))
     need_fk = p.uses("2d") or p.uses("silhouette")
     if need_fk:
-        pos, axes = _fk_with_axes(p.skeleton, pose.R, pose.t, pose.theta)
+        pos, axes = fk_with_axes(p.skeleton, pose.R, pose.t, pose.theta)
     if p.uses("2d"):
         uv, D = _projection_jacobian(pos, p.K)
         scale = np.sqrt(o.lambda_2d * p.w2d)[..., None] / p.unit_px  # (T, 15, 1)
         r = ((uv - p.kp) * scale).reshape(T, -1)
         J = None
         if jac:
-            J = ((D @ _pose_jacobian(pos, axes, pose.t)) * scale[..., None]).reshape(T, -1, _NP)
+            J = ((D @ pose_jacobian(pos, axes, pose.t)) * scale[..., None]).reshape(T, -1, POSE_PARAMS)
         single.append(("2d", r, J))
     if p.uses("silhouette"):
         single.extend(_silhouette_terms(p, pose, pos, axes, jac))
     if p.uses("temporal") and T > 1:
         s_t = 1.0 / o.sigma_translation
         lam = np.sqrt(o.lambda_t)
-        r = lam * np.concatenate([(pose.theta[:-1, _OBS] - pose.theta[1:, _OBS]) * s_ang,
+        r = lam * np.concatenate([(pose.theta[:-1, OBSERVABLE_DOF] - pose.theta[1:, OBSERVABLE_DOF]) * s_ang,
                                   (pose.R[:-1] - pose.R[1:]).reshape(T - 1, 9) * s_ang,
                                   (pose.t[:-1] - pose.t[1:]) * s_t], axis=1)
         Ja = Jb = None
         if jac:
-            m, n_obs = r.shape[1], len(_OBS)
+            m, n_obs = r.shape[1], len(OBSERVABLE_DOF)
             dR = _skew_columns(pose.R)  # (T, 9, 3)
-            Ja, Jb = np.zeros((T - 1, m, _NP)), np.zeros((T - 1, m, _NP))
+            Ja, Jb = np.zeros((T - 1, m, POSE_PARAMS)), np.zeros((T - 1, m, POSE_PARAMS))
             Ja[:, np.arange(n_obs), 6 + np.arange(n_obs)] = lam * s_ang
             Jb[:, np.arange(n_obs), 6 + np.arange(n_obs)] = -lam * s_ang
             Ja[:, n_obs:n_obs + 9, 0:3] = lam * s_ang * dR[:-1]
@@ -336,7 +346,7 @@ def _silhouette_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarra
         Jv = _vertex_jacobian(copies, p.surface.weights[rows], p.surface.bones[rows], verts, t, pos, axes)
         Juv = D @ Jv  # (S, n, 2, 28)
     elif jac:
-        Juv = np.zeros(D.shape[:-1] + (_NP,))
+        Juv = np.zeros(D.shape[:-1] + (POSE_PARAMS,))
         Juv[..., 3:6] = D  # a translation moves every vertex rigidly
     cutoff = o.silhouette_cutoff * p.unit_px / o.sigma_2d  # px
     # model -> mask: distance (image px) of each boundary vertex outside the detected mask
@@ -351,7 +361,7 @@ def _silhouette_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarra
     r2[S] = ((uv[ss, p.matches] - p.contour) * p.match_normal).sum(-1) * w2
     J1 = J2 = None
     if Juv is not None:
-        J1, J2 = np.zeros(r1.shape + (_NP,)), np.zeros(r2.shape + (_NP,))
+        J1, J2 = np.zeros(r1.shape + (POSE_PARAMS,)), np.zeros(r2.shape + (POSE_PARAMS,))
         J1[S] = np.matmul(grad[..., None, :], Juv)[..., 0, :] * w1[..., None]
         J2[S] = np.matmul(p.match_normal[..., None, :], Juv[ss, p.matches])[..., 0, :] * w2[..., None]
     return [("silhouette", r1, J1), ("silhouette", r2, J2)]
@@ -420,7 +430,7 @@ def _levenberg_marquardt(p: _Problem, pose: _Pose, cols: np.ndarray, iterations:
             mu *= 10
             tick()
             continue
-        delta = np.zeros((T, _NP))
+        delta = np.zeros((T, POSE_PARAMS))
         delta[:, cols] = step
         cand = pose.step(delta, p.skeleton)
         c_cost = sum(_energies(*_terms(p, cand, None)).values())
@@ -517,7 +527,7 @@ def refine_motion(skeleton: Skeleton, K: np.ndarray, quats_hat: np.ndarray, root
     if progress:
         progress(0, total)
     first = True
-    for cols, iterations in ((np.arange(3, 6), o.translation_iterations), (np.arange(_NP), o.pose_iterations)):
+    for cols, iterations in ((np.arange(3, 6), o.translation_iterations), (np.arange(POSE_PARAMS), o.pose_iterations)):
         per_round = [iterations // rounds + (k < iterations % rounds) for k in range(rounds)]
         for its in per_round:
             if its == 0:
@@ -556,13 +566,13 @@ def energy_terms(skeleton: Skeleton, K: np.ndarray, quats_hat: np.ndarray, keypo
     out: dict[str, list] = {}
     for name, r, J in single:
         m = r.shape[1]
-        full = np.zeros((T, m, T, _NP))
+        full = np.zeros((T, m, T, POSE_PARAMS))
         full[np.arange(T), :, np.arange(T)] = J
-        out.setdefault(name, []).append((r.reshape(-1), full.reshape(T * m, T * _NP)))
+        out.setdefault(name, []).append((r.reshape(-1), full.reshape(T * m, T * POSE_PARAMS)))
     for name, r, Ja, Jb in coupled:
         m = r.shape[1]
-        full = np.zeros((T - 1, m, T, _NP))
+        full = np.zeros((T - 1, m, T, POSE_PARAMS))
         full[np.arange(T - 1), :, np.arange(T - 1)] = Ja
         full[np.arange(T - 1), :, np.arange(1, T)] = Jb
-        out.setdefault(name, []).append((r.reshape(-1), full.reshape((T - 1) * m, T * _NP)))
+        out.setdefault(name, []).append((r.reshape(-1), full.reshape((T - 1) * m, T * POSE_PARAMS)))
     return {k: (np.concatenate([a for a, _ in v]), np.concatenate([b for _, b in v])) for k, v in out.items()}

@@ -4,7 +4,15 @@ from __future__ import annotations
 import numpy as np
 
 from .camera import Camera
-from .skeleton import DOF_LOWER, DOF_NAMES, DOF_UPPER, NUM_DOF, OBSERVABLE_DOF, rotmat_to_rotvec, _axis_rotmats
+from .skeleton import (
+    DOF_LOWER,
+    DOF_NAMES,
+    DOF_UPPER,
+    NUM_DOF,
+    OBSERVABLE_DOF,
+    _axis_rotmats,
+    rotmat_to_rotvec,
+)
 
 #: In-plane (coronal) DoF ranges of "frontal" poses: arms and legs raised sideways, side bends,
 #: moderate elbow / knee bends; every other DoF stays within +-out_of_plane.

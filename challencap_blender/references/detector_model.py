@@ -25,8 +25,6 @@ import numpy as np
 
 from ..core.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS
 
-SWAP_PAIRS = (("l_shoulder", "r_shoulder"), ("l_elbow", "r_elbow"), ("l_wrist", "r_wrist"),
-              ("l_hip", "r_hip"), ("l_knee", "r_knee"), ("l_ankle", "r_ankle"))
 LIMBS = {"arms": ("shoulder", "elbow", "wrist"), "legs": ("hip", "knee", "ankle")}
 CONF_BINS = np.linspace(0.0, 1.0, 11)
 OUTLIER_FACTOR = 4.0  # residuals beyond this many inlier stds are outliers

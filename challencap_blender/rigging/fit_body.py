@@ -31,7 +31,9 @@ T_POSE = {"upperarm01.L": (0.0, -0.78, 0.0), "upperarm01.R": (0.0, 0.78, 0.0)}
 
 
 @dataclass
-class FitOptions:
+class BodyFitOptions:
+    """Steps, sample counts and robust scales of fitting anny to a scan (fit_anny)."""
+
     stage1_steps: int = 40
     stage2_steps: int = 120
     stage3_steps: int = 60
@@ -132,11 +134,11 @@ def _gm(d2, sigma):
     return d2 / (d2 + sigma ** 2)
 
 
-def fit_anny(points: np.ndarray, options: FitOptions | None = None, progress=None) -> FittedBody:
+def fit_anny(points: np.ndarray, options: BodyFitOptions | None = None, progress=None) -> FittedBody:
     """Fit anny to scan points (N, 3) given in anny's frame (Z up), metres."""
     import torch
 
-    opts = options or FitOptions()
+    opts = options or BodyFitOptions()
     started = time.perf_counter()
     rng = np.random.default_rng(opts.seed)
     model = anny_model(local_changes=opts.local_changes)
@@ -231,7 +233,7 @@ def _transform(v, log_s, rot, trans):
     return torch.exp(log_s) * v @ _rotvec_to_matrix(rot).T + trans
 
 
-def _rigid_fit(verts0, scan: _Correspondences, yaw: float, height: float, opts: FitOptions) -> dict:
+def _rigid_fit(verts0, scan: _Correspondences, yaw: float, height: float, opts: BodyFitOptions) -> dict:
     """Scale, rotation (starting at ``yaw`` about Z) and translation of a fixed body shape."""
     import torch
 

@@ -17,12 +17,15 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from ..core.body import ANNY_TO_BODY, Template
+from ..core.files import atomic_write
+from ..core.progress import CancelFn, ProgressFn, check_cancel, no_progress
 from ..core.skeleton import JOINT_NAMES
-from .fit_body import FitOptions, fit_anny
+from .fit_body import BodyFitOptions, fit_anny
 from .scan import Scan, vertex_normals
 from .transfer import TransferOptions, transfer_weights
 
@@ -51,13 +54,12 @@ class RiggedScan:
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
-        tmp = path.with_name(path.name + ".part.npz")
-        np.savez_compressed(tmp, vertices=self.vertices, faces=self.faces, weights=self.weights,
-                            joints=self.joints, joint_names=np.array(JOINT_NAMES), to_body=self.to_body,
-                            to_body_offset=self.to_body_offset, rest_vertices=self.rest_vertices,
-                            rest_joints=self.rest_joints, rest_to_scan_quats=self.rest_to_scan_quats,
-                            report=np.array(json.dumps(self.report)))
-        tmp.replace(path)
+        with atomic_write(path) as tmp:
+            np.savez_compressed(tmp, vertices=self.vertices, faces=self.faces, weights=self.weights,
+                                joints=self.joints, joint_names=np.array(JOINT_NAMES), to_body=self.to_body,
+                                to_body_offset=self.to_body_offset, rest_vertices=self.rest_vertices,
+                                rest_joints=self.rest_joints, rest_to_scan_quats=self.rest_to_scan_quats,
+                                report=np.array(json.dumps(self.report)))
         return path
 
     @classmethod
@@ -70,11 +72,20 @@ class RiggedScan:
                        json.loads(str(d["report"])))
 
 
-def rig_scan(scan: Scan, fit: FitOptions | None = None, transfer: TransferOptions | None = None,
-             progress=None) -> RiggedScan:
-    """Fit anny to the scan, transfer its weights, and take the skeleton from the fitted body."""
+def rig_scan(scan: Scan, fit: BodyFitOptions | None = None, transfer: TransferOptions | None = None,
+             progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> RiggedScan:
+    """Fit anny to the scan, transfer its weights, and take the skeleton from the fitted body.
+    ``progress('fit body', done, total)`` after every fitting step; ``cancel`` is checked there
+    (Cancelled, nothing kept)."""
+    progress = progress or no_progress
+
+    def report(stage: str, done: int, total: int) -> None:
+        check_cancel(cancel)
+        progress(stage, done, total)
+
     to_anny = scan.to_anny
-    body = fit_anny(scan.vertices @ to_anny.T, fit, progress)
+    body = fit_anny(scan.vertices @ to_anny.T, fit, report)
+    check_cancel(cancel)
     # the fitted body back in the scan's axes
     body_vertices = body.vertices @ to_anny
     joints = body.joints @ to_anny
@@ -122,26 +133,41 @@ def rig_cache_dir() -> Path:
     return Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap")) / "rigs"
 
 
-def rig_file_cached(path: str | Path, units: str | None = None, up: str | None = None, progress=None) -> RiggedScan:
+#: readers for scan formats trimesh cannot open: suffix ('.fbx') -> reader(path) -> (vertices
+#: (V, 3), faces (F, 3)) in metres, Z up. Blender's FBX importer is one (blender/scan_import.py);
+#: the front ends pass it in, so rigging/ never imports Blender.
+ScanReaders = dict[str, Callable[[Path], tuple[np.ndarray, np.ndarray]]]
+
+
+def rig_file_cached(path: str | Path, units: str | None = None, up: str | None = None,
+                    progress: ProgressFn | None = None, readers: ScanReaders | None = None,
+                    cancel: CancelFn | None = None) -> RiggedScan:
     """Rig a scan file, reusing an earlier rig of the same bytes and options."""
     key = f"{file_digest(path)}_{units or 'auto'}_{up or 'auto'}"
     cached = rig_cache_dir() / f"{key}.npz"
     if cached.is_file():
         return RiggedScan.load(cached)
-    scan = load_any_scan(path, units, up)
-    rig = rig_scan(scan, progress=progress)
+    scan = load_any_scan(path, units, up, readers)
+    rig = rig_scan(scan, progress=progress, cancel=cancel)
     cached.parent.mkdir(parents=True, exist_ok=True)
     rig.save(cached)
     return rig
 
 
-def load_any_scan(path: str | Path, units: str | None = None, up: str | None = None) -> Scan:
-    """A scan from OBJ / PLY / glTF / GLB / STL / OFF (trimesh) or FBX (Blender's importer)."""
+def load_any_scan(path: str | Path, units: str | None = None, up: str | None = None,
+                  readers: ScanReaders | None = None) -> Scan:
+    """A scan from OBJ / PLY / glTF / GLB / STL / OFF (trimesh), or from a format one of
+    ``readers`` opens (FBX through Blender's importer: the front ends pass it)."""
     from .scan import load_scan, normalize_scan
 
-    if Path(path).suffix.lower() == ".fbx":
-        from ..blender.scan_import import read_fbx_mesh  # bpy, imported only for FBX
-
-        vertices, faces = read_fbx_mesh(path)
+    suffix = Path(path).suffix.lower()
+    reader = (readers or {}).get(suffix)
+    if reader is not None:
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"scan {path}: no such file")
+        vertices, faces = reader(Path(path))
         return normalize_scan(vertices, faces, units or "m", up or "z", source=Path(path).name)
+    if suffix == ".fbx":
+        raise ValueError(f"{path}: FBX scans are read through Blender's importer; pass it as a reader "
+                         "(the command line and the add-on do) or export the scan as OBJ/PLY/glTF")
     return load_scan(path, units, up)

@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from ..core.body import PHENOTYPES as PHENOTYPE_ORDER
+from ..core.files import atomic_write
 from ..references.deepmimic import CLIPS
 
 HELD_OUT_CLIPS = ("backflip", "cartwheel", "roll", "spinkick")
@@ -52,7 +53,7 @@ class DataConfig:
 
     def key(self) -> str:
         """A short hash naming the sets this config builds (plus the detector model's)."""
-        from ..references.takes import load_detector_model
+        from ..references.synthetic_takes import load_detector_model
 
         blob = json.dumps(asdict(self), sort_keys=True) + json.dumps(load_detector_model().to_dict(), sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:10]
@@ -70,7 +71,7 @@ def train_bodies(config: DataConfig) -> list[dict[str, float]]:
 
 
 def take_specs(split: str, config: DataConfig):
-    """[(TakeSpec, phenotype)] for 'train' or 'test': the clips' takes, then (training) the
+    """[(SyntheticTakeSpec, phenotype)] for 'train' or 'test': the clips' takes, then (training) the
     random-motion takes. The clips' takes do not depend on how many random ones follow, so
     changing ``random_takes`` keeps them (and their cached synthesis) as they were."""
     specs = _specs(split, config, random_takes=0)
@@ -80,7 +81,7 @@ def take_specs(split: str, config: DataConfig):
 
 
 def _specs(split: str, config: DataConfig, random_takes: int):
-    from ..references.takes import RANDOM_CLIP, TakeSpec
+    from ..references.synthetic_takes import RANDOM_CLIP, SyntheticTakeSpec
 
     rng = np.random.default_rng(config.seed + (0 if split == "train" else 1))
     if split == "train":
@@ -96,7 +97,7 @@ def _specs(split: str, config: DataConfig, random_takes: int):
     specs = []
     for clip, body in plan:
         tumbles = split == "train" and rng.random() < config.tumble_share
-        specs.append((TakeSpec(clip=clip, seed=int(rng.integers(2 ** 31)), mirror=bool(rng.random() < 0.5),
+        specs.append((SyntheticTakeSpec(clip=clip, seed=int(rng.integers(2 ** 31)), mirror=bool(rng.random() < 0.5),
                                heading=float(rng.uniform(0, 2 * np.pi)), speed=float(rng.uniform(*config.speed)),
                                wobble=config.wobble, perturb_sigma=config.perturb_sigma,
                                tumble=config.tumble_rate if tumbles else 0.0, phenotype=body), body))
@@ -123,23 +124,23 @@ def _init_worker() -> None:
 
 
 def _make_take(args):
-    from ..references.takes import load_detector_model, make_take
+    from ..references.synthetic_takes import load_detector_model, make_synthetic_take
 
     spec, body = args
-    return make_take(spec, _template(body), load_detector_model())
+    return make_synthetic_take(spec, _template(body), load_detector_model())
 
 
 def _make_video_take(args):
-    from ..references.takes import load_detector_model, make_take
+    from ..references.synthetic_takes import load_detector_model, make_synthetic_take
 
     spec, body = args
-    take = make_take(spec, _template(body), load_detector_model(), silhouettes=True)
+    take = make_synthetic_take(spec, _template(body), load_detector_model(), silhouettes=True)
     take["phenotype"] = np.array([body.get(k, 0.5) for k in PHENOTYPE_ORDER])
     return take
 
 
 def _make_marker(args):
-    from ..references.takes import marker_motion
+    from ..references.synthetic_takes import marker_motion
 
     clip, body, seed, speed = args
     return marker_motion(clip, _template(body), np.random.default_rng(seed), speed)
@@ -179,11 +180,9 @@ class TakeSet:
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".part.npz")
-        np.savez_compressed(tmp, offsets=self.offsets, clips=np.array(self.clips), rest_joints=self.rest_joints,
-                            markers=self.markers, marker_offsets=self.marker_offsets, **self.arrays)
-        tmp.replace(path)
+        with atomic_write(path) as tmp:
+            np.savez_compressed(tmp, offsets=self.offsets, clips=np.array(self.clips), rest_joints=self.rest_joints,
+                                markers=self.markers, marker_offsets=self.marker_offsets, **self.arrays)
         return path
 
     @classmethod
@@ -231,7 +230,7 @@ def build_split(split: str, config: DataConfig, workers: int = 2,
 
 def load_or_build_video_takes(split: str, config: DataConfig, workers: int = 2, every: int = 1) -> list[dict]:
     """The takes of ``split`` with what the robust optimization needs besides the motion maps:
-    the main view's keypoints and true silhouettes (references.takes.make_take), and the body's
+    the main view's keypoints and true silhouettes (references.synthetic_takes.make_synthetic_take), and the body's
     phenotype (``anny_template(**dict(zip(PHENOTYPE_ORDER, take['phenotype'])))`` rebuilds it).
     Synthesized again from the same seeds (the motion maps equal the cached set's), cached;
     ``every`` k-th take only (e.g. a tuning subset of the training takes)."""
@@ -245,10 +244,9 @@ def load_or_build_video_takes(split: str, config: DataConfig, workers: int = 2, 
     specs = take_specs(split, config)[::every]
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
         takes = list(pool.map(_make_video_take, specs))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".part.npz")
-    np.savez_compressed(tmp, count=len(takes), **{f"{i}/{k}": v for i, t in enumerate(takes) for k, v in t.items()})
-    tmp.replace(path)
+    with atomic_write(path) as tmp:
+        np.savez_compressed(tmp, count=len(takes),
+                            **{f"{i}/{k}": v for i, t in enumerate(takes) for k, v in t.items()})
     return takes
 
 

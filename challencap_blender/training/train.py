@@ -17,6 +17,8 @@ import numpy as np
 import torch
 
 from ..core.hybridnet import WEIGHTS_FORMAT, HybridGenerator, MotionDiscriminator, normalize_quats, roll_camera
+from ..core.files import atomic_write
+from ..core.progress import TerminalProgress
 from ..core.skeleton import NUM_JOINTS
 from .dataset import DataConfig, TakeSet, load_or_build
 from .losses import discriminator_loss, generator_loss, sparse_view_loss
@@ -149,7 +151,9 @@ def train(config: Config, out: str | Path, device: str = "cpu", resume: bool = F
     torch.manual_seed(tc.seed)
     rng = np.random.default_rng(tc.seed)
     if data is None:
-        data = load_or_build("train", config.data, progress=_bar("takes", progress))
+        bar = TerminalProgress(enabled=progress)
+        data = load_or_build("train", config.data, progress=bar.stage("takes"))
+        bar.close()
     batches = _Batches(data, tc.window, rng)
     if tc.use_adv and batches.q_mb is None:
         raise ValueError("adversarial training needs marker references in the training set")
@@ -205,35 +209,14 @@ def train(config: Config, out: str | Path, device: str = "cpu", resume: bool = F
         history.append({"epoch": epoch + 1, "L_sv": float(mean[0]), "L_G": float(mean[1]), "L_D": float(mean[2]),
                         "seconds": time.perf_counter() - tick})
         log(f"epoch {epoch + 1}/{tc.epochs}: L_sv {mean[0]:.4f}  L_G {mean[1]:.4f}  L_D {mean[2]:.4f}")
-        torch.save({"generator": G.state_dict(), "discriminator": D.state_dict(), "opt_g": opt_g.state_dict(),
-                    "opt_d": opt_d.state_dict(), "epoch": epoch + 1, "history": history,
-                    "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                    "config": config.to_dict()}, _tmp(ckpt))
-        _tmp(ckpt).replace(ckpt)
+        with atomic_write(ckpt) as tmp:
+            torch.save({"generator": G.state_dict(), "discriminator": D.state_dict(), "opt_g": opt_g.state_dict(),
+                        "opt_d": opt_d.state_dict(), "epoch": epoch + 1, "history": history,
+                        "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                        "config": config.to_dict()}, tmp)
     bar.close()
     save_generator(G, config, history, out)
     return out
-
-
-def _tmp(path: Path) -> Path:
-    return path.with_name(path.name + ".part")
-
-
-def _bar(desc: str, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    state = {}
-
-    def update(done: int, total: int) -> None:
-        if "bar" not in state:
-            state["bar"] = tqdm(total=total, desc=desc, unit="take", dynamic_ncols=True)
-        state["bar"].update(done - state["bar"].n)
-        if done >= total:
-            state["bar"].close()
-
-    return update
 
 
 def save_generator(G: HybridGenerator, config: Config, history: list, path: str | Path) -> Path:
@@ -241,7 +224,7 @@ def save_generator(G: HybridGenerator, config: Config, history: list, path: str 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().float() if v.is_floating_point() else v.cpu() for k, v in G.state_dict().items()}
-    torch.save({"format": WEIGHTS_FORMAT, "generator": state, "config": config.to_dict(),
-                "history": history, "data_key": config.data.key()}, _tmp(path))
-    _tmp(path).replace(path)
+    with atomic_write(path) as tmp:
+        torch.save({"format": WEIGHTS_FORMAT, "generator": state, "config": config.to_dict(),
+                    "history": history, "data_key": config.data.key()}, tmp)
     return path

@@ -122,7 +122,7 @@ def perturb(quats: np.ndarray, skeleton, rng: np.random.Generator, sigma: float 
 
 
 @dataclass
-class TakeSpec:
+class SyntheticTakeSpec:
     """How one take re-performs its clip."""
 
     clip: str
@@ -211,7 +211,7 @@ def _detections(template: Template, quats, root_t, cams: list[Camera], model: De
     return np.stack(kps, 1), np.stack(confs, 1), np.stack(vis_all, 1)
 
 
-def make_take(spec: TakeSpec, template: Template, model: DetectorErrorModel, rig: RigSpec = RigSpec(),
+def make_synthetic_take(spec: SyntheticTakeSpec, template: Template, model: DetectorErrorModel, rig: RigSpec = RigSpec(),
               silhouettes: bool = False) -> dict:
     """One synthetic take (see module docstring) as a dict of arrays, with the main view's
     detections (``keypoints`` (T, 15, 2) px) and, if ``silhouettes``, its true person masks

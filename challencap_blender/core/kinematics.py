@@ -1,0 +1,93 @@
+"""Forward kinematics of the capture skeleton with analytic Jacobians, shared by the initial
+fit (core/fit.py) and the robust optimization (core/refine.py).
+
+A pose is the root rotation R (B, 3, 3), the root translation t (B, 3) metres and the joint
+angles theta (B, 30) radians (skeleton.DOF_NAMES). The solvers' parameter vector per frame has
+POSE_PARAMS entries: a root rotation increment (3, radians, world axes), the translation (3,
+metres) and the observable joint angles (skeleton.OBSERVABLE_DOF; leaf joints move no capture
+joint and are not solved for).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .skeleton import (
+    DOF_JOINT,
+    JOINT_DOF_START,
+    JOINT_NUM_DOF,
+    NUM_DOF,
+    NUM_JOINTS,
+    OBSERVABLE_DOF,
+    PARENTS,
+    Skeleton,
+)
+
+#: parameters per frame: root rotation increment, translation, observable joint angles
+POSE_PARAMS = 6 + len(OBSERVABLE_DOF)
+#: DESCENDANT[k, j]: joint k is below joint j in the tree
+DESCENDANT = np.zeros((NUM_JOINTS, NUM_JOINTS), dtype=bool)
+for _k in range(NUM_JOINTS):
+    _a = PARENTS[_k]
+    while _a >= 0:
+        DESCENDANT[_k, _a] = True
+        _a = PARENTS[_a]
+
+
+_AXIS_OF_DOF = np.array([d - JOINT_DOF_START[DOF_JOINT[d]] for d in range(NUM_DOF)])
+_NONLEAF = [j for j in range(1, NUM_JOINTS) if j in PARENTS]
+_OBSERVED_MOVES = DESCENDANT[:, DOF_JOINT[OBSERVABLE_DOF]].astype(float)  # (15, 22): DoF moves joint
+# (cos, -sin, +sin, cos) entries of the rotation about each axis
+_ROT_INDEX = {0: ((1, 1), (1, 2), (2, 1), (2, 2)), 1: ((0, 0), (2, 0), (0, 2), (2, 2)),
+              2: ((0, 0), (0, 1), (1, 0), (1, 1))}
+
+
+def dof_rotations(theta: np.ndarray) -> np.ndarray:
+    """(B, 30, 3, 3): each DoF's rotation about its basis axis (x, y or z of its joint)."""
+    c, s = np.cos(theta), np.sin(theta)
+    rot = np.zeros(theta.shape + (3, 3))
+    for axis, ((a0, a1), (b0, b1), (c0, c1), (d0, d1)) in _ROT_INDEX.items():
+        d = _AXIS_OF_DOF == axis
+        rot[:, d, axis, axis] = 1.0
+        rot[:, d, a0, a1] = c[:, d]
+        rot[:, d, b0, b1] = -s[:, d]
+        rot[:, d, c0, c1] = s[:, d]
+        rot[:, d, d0, d1] = c[:, d]
+    return rot
+
+
+def fk_with_axes(skeleton: Skeleton, R: np.ndarray, t: np.ndarray, theta: np.ndarray):
+    """Positions (B, 15, 3) and the world axis (B, 30, 3) of every non-leaf DoF (leaf joints
+    move no capture joint, so their axes stay zero)."""
+    B = len(R)
+    offsets = skeleton.offsets
+    glob = np.empty((B, NUM_JOINTS, 3, 3))
+    pos = np.empty((B, NUM_JOINTS, 3))
+    axes = np.zeros((B, NUM_DOF, 3))
+    rots = dof_rotations(theta)
+    glob[:, 0], pos[:, 0] = R, t
+    for j in range(1, NUM_JOINTS):
+        p = PARENTS[j]
+        pos[:, j] = pos[:, p] + glob[:, p] @ offsets[j]
+        if j not in _NONLEAF:
+            continue
+        frame = glob[:, p] @ skeleton.bases[j]  # parent rotation times DoF basis
+        start = JOINT_DOF_START[j]
+        for k in range(JOINT_NUM_DOF[j]):
+            axes[:, start + k] = frame[:, :, k]
+            frame = frame @ rots[:, start + k]
+        glob[:, j] = frame @ skeleton.bases[j].T
+    return pos, axes
+
+
+def pose_jacobian(pos: np.ndarray, axes: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """d position / d parameters (B, 15, 3, P): a rotation about world axis w through joint j
+    moves every joint k below j by w x (p_k - p_j)."""
+    B = len(pos)
+    J = np.empty((B, NUM_JOINTS, 3, POSE_PARAMS))
+    rel_root = pos - t[:, None]
+    J[..., 0:3] = np.cross(np.eye(3)[None, None], rel_root[:, :, None]).swapaxes(2, 3)
+    J[..., 3:6] = np.eye(3)
+    rel = pos[:, :, None] - pos[:, DOF_JOINT[OBSERVABLE_DOF]][:, None]  # (B, 15, 22, 3)
+    cols = np.cross(axes[:, OBSERVABLE_DOF][:, None], rel) * _OBSERVED_MOVES[None, :, :, None]
+    J[..., 6:] = cols.swapaxes(2, 3)
+    return J

@@ -1,0 +1,214 @@
+"""CaptureOptions: the one schema of every capture option.
+
+Each option is declared once here (or in the option groups of fit.py and refine.py) with its
+type, default, range and help. The command line (``capture`` flags), the batch jobs file (keys)
+and the add-on (scene properties and preferences) are generated from it; ``FRONT_ENDS`` below
+says how each front end reaches the few options it does not expose under their own key. The
+resolved options are saved with every capture (``provenance``: motion.npz and take.json).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from . import schema
+from .body import PHENOTYPES
+from .fit import FitOptions
+from .refine import RefineOptions
+from .schema import group, option, validate
+
+#: the solving stages in pipeline order: initial fit, HybridNet, robust optimization
+STAGES = ("init", "hybrid", "refine")
+#: Blender's default sensor width (mm), used with a focal length when no sensor is given
+BLENDER_SENSOR_MM = 36.0
+
+
+def parse_stages(text: str | tuple | list) -> tuple[str, ...]:
+    """'init,hybrid,refine' (or a sequence) -> the validated stage tuple, in pipeline order.
+    The initial fit always runs; 'refine' without 'hybrid' refines the initial fit itself."""
+    names = [n.strip() for n in (text.split(",") if isinstance(text, str) else text) if n.strip()]
+    unknown = [n for n in names if n not in STAGES]
+    if unknown:
+        raise ValueError(f"unknown stage(s) {', '.join(unknown)}: choose from {', '.join(STAGES)}")
+    if "init" not in names:
+        raise ValueError("the stages must include 'init' (the initial fit every later stage starts from)")
+    return tuple(n for n in STAGES if n in names)
+
+
+@dataclass
+class BodyOptions:
+    """anny's phenotype sliders for the default body (each 0-1; 0.5 is anny's average adult)."""
+
+    gender: float = option(0.5, help="anny's gender slider (0 female - 1 male)", min=0.0, max=1.0)
+    age: float = option(0.5, help="anny's age slider", min=0.0, max=1.0)
+    muscle: float = option(0.5, help="anny's muscle slider", min=0.0, max=1.0)
+    weight: float = option(0.5, help="anny's weight slider", min=0.0, max=1.0)
+    height: float = option(0.5, help="anny's height slider (0 short - 1 tall)", min=0.0, max=1.0)
+    proportions: float = option(0.5, help="anny's proportions slider", min=0.0, max=1.0)
+
+    def __post_init__(self):
+        validate(self)
+
+    def phenotype(self) -> dict[str, float]:
+        """The sliders as anny_template's keyword arguments."""
+        return {name: getattr(self, name) for name in PHENOTYPES}
+
+
+@dataclass
+class CameraOptions:
+    """The capture camera: at most one of ``fov_deg``, ``focal_mm`` (with ``sensor_mm``) or
+    ``intrinsics``; none -> the calibrated camera where there is one (the demo), else a phone's
+    60 degrees across the longer side (camera.DEFAULT_LONG_SIDE_FOV_DEG)."""
+
+    fov_deg: float | None = option(None, help="horizontal field of view of the image width, degrees",
+                                   min=1.0, max=179.0, flag="--fov", metavar="DEG", aliases=("fov",),
+                                   panel_default=60.0)
+    focal_mm: float | None = option(None, help="lens focal length in mm (Blender's convention, with sensor_mm)",
+                                    min=0.1, max=10000.0, metavar="F", panel_default=26.0)
+    sensor_mm: float = option(BLENDER_SENSOR_MM, help="sensor width in mm across the longer image side "
+                              "(Blender's AUTO fit); used with focal_mm", min=0.1, max=1000.0, metavar="S")
+    intrinsics: str | None = option(None, help="calibrated intrinsics in pixels, 'FX,FY,CX,CY'",
+                                    metavar="FX,FY,CX,CY")
+
+    def __post_init__(self):
+        validate(self)
+        given = [name for name in ("fov_deg", "focal_mm", "intrinsics") if getattr(self, name) is not None]
+        if len(given) > 1:
+            raise ValueError(f"give at most one of fov, focal_mm (with sensor_mm) and intrinsics; got {', '.join(given)}")
+
+
+@dataclass
+class HybridNetOptions:
+    """Where HybridNet runs and with which weights."""
+
+    weights: str | None = option(None, help="HybridNet weights (.pt from `train`); empty: the shipped model",
+                                 metavar="PT")
+    device: str = option("cpu", help="where HybridNet runs", choices=("cpu", "cuda"))
+
+    def __post_init__(self):
+        validate(self)
+
+
+@dataclass
+class ExportOptions:
+    """Files a headless capture writes besides motion.npz and the overlay."""
+
+    fbx_preset: str = option("unity", help="axes and scale of capture.fbx", choices=("unity", "unreal"))
+    blender: bool = option(True, help="write the Blender scene, check renders and FBX/glTF/BVH exports")
+
+    def __post_init__(self):
+        validate(self)
+
+
+@dataclass
+class CaptureOptions:
+    """Everything ``capture`` needs besides the video: the input, the template, the camera, the
+    stages, and each stage's settings (module docstring)."""
+
+    template: str = option("anny", help="'anny' (the default body), a rig/template .npz or a scan file")
+    frames: str | None = option(None, help="frame range, Python slice style 'A:B' (B exclusive)", metavar="A:B")
+    keypoints_dir: str | None = option(None, help="an OpenPose BODY_25 JSON folder to use instead of mediapipe",
+                                       flag="--keypoints", metavar="OPENPOSE_DIR", aliases=("keypoints",))
+    fix_label_flips: bool = option(True, help="undo the detector's whole-body left/right label flips")
+    stages: tuple[str, ...] = option(STAGES, help="stages to run: init (initial fit, always), hybrid (HybridNet), "
+                                     "refine (robust optimization)", choices=STAGES, metavar="LIST")
+    silhouettes: bool = option(True, help="use E_S: person masks from mediapipe (or background subtraction "
+                               "for a keypoint folder)")
+    body: BodyOptions = group(BodyOptions, help="the default body's shape (anny's phenotype sliders)", prefix="body_")
+    camera: CameraOptions = group(CameraOptions, help="the capture camera")
+    hybridnet: HybridNetOptions = group(HybridNetOptions, help="HybridNet")
+    fit: FitOptions = group(FitOptions, help="the initial monocular fit (solver settings)", prefix="fit_")
+    optimization: RefineOptions = group(RefineOptions, help="the robust optimization: energy weights and solver")
+    export: ExportOptions = group(ExportOptions, help="headless outputs")
+
+    def __post_init__(self):
+        validate(self)
+        self.stages = parse_stages(self.stages)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], base: "CaptureOptions | None" = None) -> "CaptureOptions":
+        """Options from flat keys or nested groups over ``base`` (default: the defaults); an
+        unknown key is an error naming it and listing the allowed ones (schema.from_dict)."""
+        return schema.from_dict(cls, data, base)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved options as nested plain data (what motion.npz and take.json keep)."""
+        return schema.to_dict(self)
+
+
+def option_leaves() -> list[schema.Leaf]:
+    """Every capture option (schema.Leaf), in declaration order."""
+    return schema.leaves(CaptureOptions)
+
+
+#: How each front end reaches the options it does not expose as a control of the option's own
+#: key, and why an option is not reachable from one at all. The schema test walks every option
+#: against this table.
+FRONT_ENDS: dict[str, dict[str, str]] = {
+    "cli": {},
+    "batch": {},
+    "panel": {
+        "template": "template_source with template_file, or template_object (a mesh rigged inside the job)",
+        "frames": "frame_start / frame_end",
+        "stages": "use_hybrid / use_refine",
+        "fov_deg": "camera_mode FOV with the fov_deg value",
+        "focal_mm": "camera_mode LENS with the focal_mm value",
+        "sensor_mm": "camera_mode LENS with the sensor_mm value",
+        "intrinsics": "camera_mode INTRINSICS with the intrinsics value",
+        "weights": "the add-on preferences (a machine setting)",
+        "device": "the add-on preferences (a machine setting)",
+    },
+}
+#: Options a front end cannot set, with the reason.
+UNREACHABLE: dict[str, dict[str, str]] = {
+    "panel": {"blender": "the panel bakes into the open scene; its Export button writes the files"},
+}
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def provenance(options: CaptureOptions, video: str | Path | None = None, demo: bool = False) -> dict[str, Any]:
+    """What made a capture: the resolved options, the package version, the HybridNet weights
+    file and its SHA-256, and the input video (``demo``: the built-in calibrated demo clip)."""
+    from .. import __version__
+    from .hybridnet import SHIPPED_WEIGHTS
+
+    weights = Path(options.hybridnet.weights or SHIPPED_WEIGHTS)
+    return {"options": options.to_dict(), "version": __version__,
+            "hybridnet_weights": str(weights.resolve()) if options.hybridnet.weights else "shipped",
+            "hybridnet_weights_sha256": file_sha256(weights) if weights.is_file() else None,
+            "video": str(Path(video).resolve()) if video is not None else None, "demo": bool(demo)}
+
+
+def load_provenance(path: str | Path) -> dict[str, Any]:
+    """The provenance saved with a capture: ``path`` is its motion.npz, its take.json, or a folder
+    holding either (ValueError where none is saved)."""
+    import numpy as np
+
+    path = Path(path)
+    if path.is_dir():
+        path = next((path / n for n in ("motion.npz", "take.json") if (path / n).is_file()), path / "motion.npz")
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file (give a capture's motion.npz or take.json)")
+    if path.suffix == ".npz":
+        with np.load(path, allow_pickle=False) as data:
+            if "options" not in data:
+                raise ValueError(f"{path} has no saved options (captured before they were recorded)")
+            return json.loads(str(data["options"]))
+    try:
+        record = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not a motion.npz or take.json ({exc})") from None
+    if not isinstance(record, dict) or not isinstance(record.get("options"), dict):
+        raise ValueError(f"{path} has no saved options")
+    return record["options"]
