@@ -24,6 +24,7 @@ ends with ``summary.json`` and ``summary.csv`` in ``out``: status, seconds, fram
 quality (median reprojection error of the final motion, px) of every take. Each take.json also
 keeps the capture's provenance (``options``: resolved options, version, HybridNet weights hash).
 """
+
 from __future__ import annotations
 
 import csv
@@ -58,11 +59,26 @@ class Batch:
     workers: int = 1
 
 
-def summary_row(take: TakeJob, status: str, frames: int = 0, seconds: float = 0.0,
-                median_reprojection_px: float | None = None, stages: str = "", error: str = "") -> dict:
+def summary_row(
+    take: TakeJob,
+    status: str,
+    frames: int = 0,
+    seconds: float = 0.0,
+    median_reprojection_px: float | None = None,
+    stages: str = "",
+    error: str = "",
+) -> dict:
     """One row of summary.json/.csv (SUMMARY_FIELDS), for any outcome of a take."""
-    return {"take": take.name, "video": str(take.video), "status": status, "frames": frames, "seconds": seconds,
-            "median_reprojection_px": median_reprojection_px, "stages": stages, "error": error}
+    return {
+        "take": take.name,
+        "video": str(take.video),
+        "status": status,
+        "frames": frames,
+        "seconds": seconds,
+        "median_reprojection_px": median_reprojection_px,
+        "stages": stages,
+        "error": error,
+    }
 
 
 def _check_options(where: str, options: dict, base: Path) -> dict:
@@ -116,8 +132,11 @@ def load_jobs(path: str | Path) -> Batch:
         if not folder.is_dir():
             raise FileNotFoundError(f"{path}: folder {folder} does not exist")
         pattern = entry.get("pattern")
-        videos = sorted(folder.glob(pattern)) if pattern else sorted(p for p in folder.iterdir()
-                                                                      if p.suffix.lower() in VIDEO_SUFFIXES)
+        videos = (
+            sorted(folder.glob(pattern))
+            if pattern
+            else sorted(p for p in folder.iterdir() if p.suffix.lower() in VIDEO_SUFFIXES)
+        )
         extra = {k: v for k, v in entry.items() if k not in ("path", "pattern")}
         options = _check_options(f"{path} folder {folder}", {**defaults, **extra}, base)
         takes.extend(TakeJob(v, v.stem, options) for v in videos)
@@ -155,8 +174,14 @@ def run_take(take: TakeJob, out: Path) -> dict:
     motion = result.motion
     ok = motion.keypoints_conf > 0.5
     err = np.linalg.norm(project_points(motion.joints3d(), motion.K, motion.dist) - motion.keypoints2d, axis=-1)
-    row = summary_row(take, "done", len(motion), round(time.perf_counter() - start, 2),
-                      round(float(np.median(err[ok])), 2) if ok.any() else None, ",".join(options.stages))
+    row = summary_row(
+        take,
+        "done",
+        len(motion),
+        round(time.perf_counter() - start, 2),
+        round(float(np.median(err[ok])), 2) if ok.any() else None,
+        ",".join(options.stages),
+    )
     # last: a take.json means a complete take; it keeps the provenance beside the summary row
     atomic_write_text(folder / "take.json", json.dumps({**row, "options": result.provenance}, indent=2))
     return row
@@ -176,8 +201,9 @@ def _worker_init() -> None:
     sys.path[:] = [p for p in sys.path if f"{os.sep}bpy{os.sep}" not in p]
 
 
-def run_batch(batch: Batch, workers: int | None = None, limit: int | None = None, force: bool = False,
-              log=print) -> list[dict]:
+def run_batch(
+    batch: Batch, workers: int | None = None, limit: int | None = None, force: bool = False, log=print
+) -> list[dict]:
     """Capture every take not yet done (``force``: redo all), ``workers`` at a time, at most
     ``limit`` of them this run; write summary.json/.csv; return the summary rows."""
     batch.out.mkdir(parents=True, exist_ok=True)
@@ -198,8 +224,9 @@ def run_batch(batch: Batch, workers: int | None = None, limit: int | None = None
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                 initializer=_worker_init) as pool:
+        with ProcessPoolExecutor(
+            max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init
+        ) as pool:
             for row in pool.map(_run_take_safe, [(t, batch.out) for t in todo]):
                 rows[row["take"]] = row
                 log(f"{row['take']}: {row['status']} {row['error']}".rstrip())

@@ -1,4 +1,5 @@
 """Command line: ``python -m challencap_blender capture VIDEO --out DIR`` (or ``--demo``)."""
+
 from __future__ import annotations
 
 import argparse
@@ -13,10 +14,8 @@ def add_option_flags(parser: argparse.ArgumentParser) -> None:
     """One flag per capture option, generated from the schema (core/options.py), grouped as the
     schema groups them. Every flag defaults to 'not given', so only what the user typed overrides
     the defaults or ``--options-from``; values are checked by the schema, not by argparse."""
-    from .core.options import option_leaves
+    from .core.options import CaptureOptions, option_leaves
     from .core.schema import groups
-
-    from .core.options import CaptureOptions
 
     titles = {name: g["help"] for name, g in groups(CaptureOptions).items()}
     arg_groups = {"": parser.add_argument_group("capture options")}
@@ -48,46 +47,71 @@ def options_from_args(args: argparse.Namespace, base=None):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m challencap_blender",
-                                     description="ChallenCap: monocular capture of challenging human motion.")
+    parser = argparse.ArgumentParser(
+        prog="python -m challencap_blender", description="ChallenCap: monocular capture of challenging human motion."
+    )
     sub = parser.add_subparsers(dest="command", required=True)
-    cap = sub.add_parser("capture", help="capture a motion from a video",
-                         description="Capture a 3D skeletal motion from one RGB video.")
+    cap = sub.add_parser(
+        "capture", help="capture a motion from a video", description="Capture a 3D skeletal motion from one RGB video."
+    )
     cap.add_argument("video", nargs="?", type=Path, help="input video (any format OpenCV reads)")
-    cap.add_argument("--demo", action="store_true",
-                     help="use the built-in demo clip (pose2sim Demo_SinglePerson cam01, calibrated)")
+    cap.add_argument(
+        "--demo", action="store_true", help="use the built-in demo clip (pose2sim Demo_SinglePerson cam01, calibrated)"
+    )
     cap.add_argument("--out", type=Path, required=True, help="output folder (created if missing)")
-    cap.add_argument("--options-from", type=Path, metavar="MOTION_NPZ",
-                     help="rerun with the options saved in a capture's motion.npz or take.json (its video too, "
-                          "unless VIDEO is given); flags given beside it override")
+    cap.add_argument(
+        "--options-from",
+        type=Path,
+        metavar="MOTION_NPZ",
+        help="rerun with the options saved in a capture's motion.npz or take.json (its video too, "
+        "unless VIDEO is given); flags given beside it override",
+    )
     add_option_flags(cap)
     cap.add_argument("--quiet", action="store_true", help="no progress bars")
 
-    tr = sub.add_parser("train", help="train HybridNet on synthetic multi-modal takes",
-                        description="Build the synthetic takes (cached) and train HybridNet's generator "
-                                    "and motion discriminator.")
-    tr.add_argument("--config", type=Path, default=None, help="TOML config (default: challencap_blender/training/configs/hybridnet.toml)")
+    tr = sub.add_parser(
+        "train",
+        help="train HybridNet on synthetic multi-modal takes",
+        description="Build the synthetic takes (cached) and train HybridNet's generator and motion discriminator.",
+    )
+    tr.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="TOML config (default: challencap_blender/training/configs/hybridnet.toml)",
+    )
     tr.add_argument("--out", type=Path, required=True, help="weights file to write (.pt)")
     tr.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     tr.add_argument("--workers", type=int, default=2, help="processes synthesizing takes (default 2)")
     tr.add_argument("--resume", action="store_true", help="continue from OUT.ckpt if it exists")
     tr.add_argument("--quiet", action="store_true", help="no progress bars")
-    bake = sub.add_parser("bake", help="batch: capture every take of a jobs file into .blend/.fbx/.glb/.bvh",
-                          description="Headless batch capture (challencap_blender/batch.py documents the jobs file).")
+    bake = sub.add_parser(
+        "bake",
+        help="batch: capture every take of a jobs file into .blend/.fbx/.glb/.bvh",
+        description="Headless batch capture (challencap_blender/batch.py documents the jobs file).",
+    )
     bake.add_argument("--jobs", type=Path, required=True, help="the jobs file (TOML)")
     bake.add_argument("--workers", type=int, default=None, help="takes at once, each in its own process")
     bake.add_argument("--limit", type=int, default=None, help="capture at most N takes this run")
     bake.add_argument("--force", action="store_true", help="redo takes that are already done")
-    rig = sub.add_parser("rig", help="rig a scan: fit the anny body and transfer its skin weights",
-                         description="Rig a scanned template (OBJ, PLY, glTF/GLB, STL, OFF or FBX) "
-                                     "to the capture skeleton.")
+    rig = sub.add_parser(
+        "rig",
+        help="rig a scan: fit the anny body and transfer its skin weights",
+        description="Rig a scanned template (OBJ, PLY, glTF/GLB, STL, OFF or FBX) to the capture skeleton.",
+    )
     rig.add_argument("scan", type=Path, help="the scan mesh")
     rig.add_argument("--out", type=Path, required=True, help="rig file to write (.npz)")
     rig.add_argument("--units", choices=("m", "cm", "mm"), help="scan units (default: detected from its size)")
-    rig.add_argument("--up", choices=("y", "z", "-y", "-z", "x", "-x"),
-                     help="the scan's up axis (default: the longer of y and z)")
-    rig.add_argument("--max-influences", type=int, default=None, metavar="N",
-                     help="keep at most N weights per vertex (e.g. 4 for game engines)")
+    rig.add_argument(
+        "--up", choices=("y", "z", "-y", "-z", "x", "-x"), help="the scan's up axis (default: the longer of y and z)"
+    )
+    rig.add_argument(
+        "--max-influences",
+        type=int,
+        default=None,
+        metavar="N",
+        help="keep at most N weights per vertex (e.g. 4 for game engines)",
+    )
     rig.add_argument("--quiet", action="store_true", help="no progress bars")
     return parser
 
@@ -118,9 +142,12 @@ def run_rig(args: argparse.Namespace) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     rig.save(args.out)
     r = rig.report
-    print(f"rigged {args.scan.name} ({r['vertices']} vertices) in {time.perf_counter() - start:.1f} s: "
-          f"body fit {1000 * r['scan_to_body_mean_m']:.1f} mm mean, {100 * r['accepted_fraction']:.0f}% of "
-          f"vertices weighted directly, the rest inpainted; wrote {args.out}", file=sys.stderr)
+    print(
+        f"rigged {args.scan.name} ({r['vertices']} vertices) in {time.perf_counter() - start:.1f} s: "
+        f"body fit {1000 * r['scan_to_body_mean_m']:.1f} mm mean, {100 * r['accepted_fraction']:.0f}% of "
+        f"vertices weighted directly, the rest inpainted; wrote {args.out}",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -133,11 +160,21 @@ def run_train(args: argparse.Namespace) -> int:
     bar = TerminalProgress(enabled=not args.quiet)
     data = load_or_build("train", config.data, workers=args.workers, progress=bar.stage("takes"))
     bar.close()
-    print(f"{len(data)} training takes, {data.offsets[-1]} frames, {len(data.markers)} marker frames "
-          f"({time.perf_counter() - start:.0f} s)", file=sys.stderr)
+    print(
+        f"{len(data)} training takes, {data.offsets[-1]} frames, {len(data.markers)} marker frames "
+        f"({time.perf_counter() - start:.0f} s)",
+        file=sys.stderr,
+    )
     try:
-        out = train(config, args.out, device=args.device, resume=args.resume, data=data, progress=not args.quiet,
-                    log=lambda m: print(m, file=sys.stderr))
+        out = train(
+            config,
+            args.out,
+            device=args.device,
+            resume=args.resume,
+            data=data,
+            progress=not args.quiet,
+            log=lambda m: print(m, file=sys.stderr),
+        )
     except KeyboardInterrupt:
         print(f"interrupted: the last finished epoch is in {args.out}.ckpt (continue with --resume)", file=sys.stderr)
         return 130
@@ -177,8 +214,9 @@ def run_capture(args: argparse.Namespace) -> int:
         if options.export.blender:
             from .blender.capture_scene import write_blender_outputs
 
-            blender_paths = write_blender_outputs(result, args.out, fbx_preset=options.export.fbx_preset,
-                                                  progress=progress)
+            blender_paths = write_blender_outputs(
+                result, args.out, fbx_preset=options.export.fbx_preset, progress=progress
+            )
             paths.update({k: v for k, v in blender_paths.items() if k != "checks"})
             paths.update({p.stem: p for p in blender_paths["checks"]})
     except (KeyboardInterrupt, Cancelled):
@@ -189,8 +227,11 @@ def run_capture(args: argparse.Namespace) -> int:
         progress.close()
     t = result.timings
     n = len(result.motion)
-    print(f"captured {n} frames of {video.name} in {time.perf_counter() - start:.1f} s "
-          f"(fit {1000 * t['fit'] / n:.1f} ms/frame); wrote:", file=sys.stderr)
+    print(
+        f"captured {n} frames of {video.name} in {time.perf_counter() - start:.1f} s "
+        f"(fit {1000 * t['fit'] / n:.1f} ms/frame); wrote:",
+        file=sys.stderr,
+    )
     for p in paths.values():
         print(f"  {p}")
     return 0
@@ -209,9 +250,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "bake":
             from .batch import main as bake_main
 
-            return bake_main(["--jobs", str(args.jobs)] + (["--workers", str(args.workers)] if args.workers else [])
-                             + (["--limit", str(args.limit)] if args.limit is not None else [])
-                             + (["--force"] if args.force else []))
+            return bake_main(
+                ["--jobs", str(args.jobs)]
+                + (["--workers", str(args.workers)] if args.workers else [])
+                + (["--limit", str(args.limit)] if args.limit is not None else [])
+                + (["--force"] if args.force else [])
+            )
     except (FileNotFoundError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

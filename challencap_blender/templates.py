@@ -6,6 +6,7 @@ and cached by file hash). Formats that need another reader - FBX through Blender
 come in as ``scan_readers``: this module sits above core/ and rigging/ and below blender/, so
 the front ends (cli, batch, the add-on) pass Blender's reader in.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -16,8 +17,13 @@ from .core.body import Template, anny_template
 from .rigging.rig import RiggedScan, ScanReaders, rig_file_cached
 
 
-def resolve_template(spec: str = "anny", phenotype: dict[str, float] | None = None,
-                     scan_readers: ScanReaders | None = None, progress=None, cancel=None) -> Template:
+def resolve_template(
+    spec: str = "anny",
+    phenotype: dict[str, float] | None = None,
+    scan_readers: ScanReaders | None = None,
+    progress=None,
+    cancel=None,
+) -> Template:
     """The Template for ``spec`` (module docstring); ``phenotype`` the anny sliders (each in [0, 1])
     for 'anny'; ``scan_readers`` maps a suffix ('.fbx') to ``reader(path) -> (vertices (V, 3),
     faces (F, 3))`` in metres, Z up; ``progress``/``cancel`` reach the rigging of a scan."""
@@ -35,8 +41,9 @@ def resolve_template(spec: str = "anny", phenotype: dict[str, float] | None = No
     return rig_file_cached(path, readers=scan_readers, progress=progress, cancel=cancel).template(name=path.stem)
 
 
-def template_resolver(phenotype: dict[str, float] | None = None, scan_readers: ScanReaders | None = None,
-                      progress=None, cancel=None):
+def template_resolver(
+    phenotype: dict[str, float] | None = None, scan_readers: ScanReaders | None = None, progress=None, cancel=None
+):
     """``resolve_template`` with these arguments bound: the ``spec -> Template`` callable that
     core.pipeline.capture takes."""
     return lambda spec: resolve_template(spec, phenotype, scan_readers, progress, cancel)

@@ -3,6 +3,7 @@
 The same as `python -m challencap_blender bake` (challencap_blender/batch.py), run by an
 installed Blender's Python (which needs the pinned set). Takes run one after another here
 (Blender's Python rarely has room for a process pool); the exit code is 1 if a take failed."""
+
 import sys
 from pathlib import Path
 
@@ -10,7 +11,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.batch import main  # noqa: E402
 
-argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
+argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else []
 code = main(argv)
 if code:
     sys.exit(code)

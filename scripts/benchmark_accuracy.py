@@ -1,9 +1,11 @@
 #!/usr/bin/env python
 """The whole pipeline against its baselines and ablations on the held-out synthetic takes
-(the paper's Tab. 2 and 3), written to out/benchmark/accuracy.md (+ a plot per clip).
+(the kind of comparison of the paper's Tab. 3; the second table is our per-term ablation, not
+the paper's Tab. 2), written to out/benchmark/accuracy.md (+ a plot per clip).
 
     .venv/bin/python scripts/benchmark_accuracy.py [--config challencap_blender/training/configs/hybridnet.toml]
         [--weights challencap_blender/weights/hybridnet.pt] [--ablations out/ablations] [--retrain] [--jobs 2]
+        [--skip-ablations]
         [--out out/benchmark]
 
 Held out: whole clips (backflip, cartwheel, roll, spinkick) on body shapes never seen in
@@ -24,6 +26,7 @@ also need the global position: absolute MPJPE (no alignment), acceleration error
 foot sliding (mm/frame on frames where the true ankle moves under 0.5 cm/frame) and silhouette
 IoU against the true mask.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,15 +39,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from challencap_blender.core.body import anny_template  # noqa: E402
 from challencap_blender.core.filters import one_euro_quats  # noqa: E402
 from challencap_blender.core.hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator  # noqa: E402
-from challencap_blender.core.body import anny_template  # noqa: E402
 from challencap_blender.core.metrics import acceleration_error, foot_sliding, mask_iou, mpjpe, pa_mpjpe, pck  # noqa: E402
 from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
 from challencap_blender.core.silhouette import Silhouettes, render_masks  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_NAMES, Skeleton  # noqa: E402
-from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build, load_or_build_video_takes  # noqa: E402
 from challencap_blender.references.synthetic_takes import DETECTOR_MODEL, FPS, load_detector_model  # noqa: E402
+from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build, load_or_build_video_takes  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -72,8 +75,12 @@ def scores(takes: list[dict], preds: list[np.ndarray]) -> dict[str, float]:
     """Metrics pooled over every frame of every take."""
     p = np.concatenate([joints(t, q) for t, q in zip(takes, preds)])
     g = np.concatenate([joints(t, t["quats_gt"]) for t in takes])
-    return {"MPJPE": 1000 * mpjpe(p, g), "PA-MPJPE": 1000 * pa_mpjpe(p, g), "PCK@0.5": pck(p, g, 0.5),
-            "PCK@0.3": pck(p, g, 0.3)}
+    return {
+        "MPJPE": 1000 * mpjpe(p, g),
+        "PA-MPJPE": 1000 * pa_mpjpe(p, g),
+        "PCK@0.5": pck(p, g, 0.5),
+        "PCK@0.3": pck(p, g, 0.3),
+    }
 
 
 def _template_of(take: dict, cache: dict):
@@ -83,8 +90,9 @@ def _template_of(take: dict, cache: dict):
     return cache[key]
 
 
-def full_scores(takes: list[dict], templates: dict, motions: list[tuple[np.ndarray, np.ndarray]],
-                iou: bool) -> dict[str, float]:
+def full_scores(
+    takes: list[dict], templates: dict, motions: list[tuple[np.ndarray, np.ndarray]], iou: bool
+) -> dict[str, float]:
     """Metrics that need the global position too, pooled over the takes' frames."""
     abs_err, acc, slide, ious, n = [], [], [], [], []
     for take, (q, t) in zip(takes, motions):
@@ -126,25 +134,41 @@ def optimization_table(video_takes: list[dict], hybrid: list[np.ndarray]) -> tup
             tpl = _template_of(take, templates)
             sil = Silhouettes(take["masks"], float(take["mask_scale"]), tuple(int(v) for v in take["image_size"]))
             q0 = q_h if start == "hybrid" else take["quats_init"]
-            r = refine_motion(tpl.skeleton, take["K"], q0, take["root_t_init"], take["keypoints"], take["conf"],
-                              sil, tpl, options)
+            r = refine_motion(
+                tpl.skeleton, take["K"], q0, take["root_t_init"], take["keypoints"], take["conf"], sil, tpl, options
+            )
             motions.append((r.quats, r.root_t))
             frames += len(q0)
         timing[name] = (time.perf_counter() - tick) / frames
         rows[name] = motions
         print(f"optimization row '{name.strip()}' done", file=sys.stderr)
     base = None
-    lines = ["| method | MPJPE (mm) | vs initial | PA-MPJPE (mm) | PCK@0.5 (%) | absolute MPJPE (mm) | "
-             "accel error (mm/frame^2) | foot sliding (mm/frame) | silhouette IoU (%) | refine ms/frame |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    with_iou = ("initial fit", "HybridNet (shipped)", "HybridNet + robust optimization (full pipeline)", "  without E_S")
+    lines = [
+        "| method | MPJPE (mm) | vs initial | PA-MPJPE (mm) | PCK@0.5 (%) | absolute MPJPE (mm) | "
+        "accel error (mm/frame^2) | foot sliding (mm/frame) | silhouette IoU (%) | refine ms/frame |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    with_iou = (
+        "initial fit",
+        "HybridNet (shipped)",
+        "HybridNet + robust optimization (full pipeline)",
+        "  without E_S",
+    )
     for name, motions in rows.items():
         s = scores(video_takes, [q for q, _ in motions])
         f = full_scores(video_takes, templates, motions, iou=name in with_iou)
         base = base or s["MPJPE"]
-        cells = [f"{s['MPJPE']:.1f}", f"{100 * (s['MPJPE'] / base - 1):+.0f}%", f"{s['PA-MPJPE']:.1f}",
-                 f"{s['PCK@0.5']:.1f}", f"{f['abs MPJPE']:.1f}", f"{f['accel']:.1f}", f"{f['foot sliding']:.1f}",
-                 f"{f['IoU']:.1f}" if "IoU" in f else "-", f"{1000 * timing[name]:.1f}" if name in timing else "-"]
+        cells = [
+            f"{s['MPJPE']:.1f}",
+            f"{100 * (s['MPJPE'] / base - 1):+.0f}%",
+            f"{s['PA-MPJPE']:.1f}",
+            f"{s['PCK@0.5']:.1f}",
+            f"{f['abs MPJPE']:.1f}",
+            f"{f['accel']:.1f}",
+            f"{f['foot sliding']:.1f}",
+            f"{f['IoU']:.1f}" if "IoU" in f else "-",
+            f"{1000 * timing[name]:.1f}" if name in timing else "-",
+        ]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines), rows
 
@@ -176,8 +200,10 @@ def plot_clips(takes: list[dict], rows: dict, path: Path) -> None:
 
 
 def tune_one_euro(train_takes: list[dict]) -> tuple[float, float]:
-    best = min(EULER_GRID, key=lambda cb: scores(train_takes, [one_euro_quats(t["quats_init"], FPS, *cb)
-                                                               for t in train_takes])["MPJPE"])
+    best = min(
+        EULER_GRID,
+        key=lambda cb: scores(train_takes, [one_euro_quats(t["quats_init"], FPS, *cb) for t in train_takes])["MPJPE"],
+    )
     return best
 
 
@@ -223,15 +249,23 @@ def ablation_weights(config_path: Path, folder: Path, retrain: bool, jobs: int) 
 def detector_table() -> str:
     model = load_detector_model()
     real = json.loads(DETECTOR_MODEL.read_text()).get("real_residuals")
-    rows = ["| joint | real residual median / p90 (torso) | fitted noise std (torso) | outliers (%) | "
-            "outlier scale (torso) |", "|---|---:|---:|---:|---:|"]
+    rows = [
+        "| joint | real residual median / p90 (torso) | fitted noise std (torso) | outliers (%) | "
+        "outlier scale (torso) |",
+        "|---|---:|---:|---:|---:|",
+    ]
     for j, name in enumerate(JOINT_NAMES):
         r = f"{real['median'][j]:.3f} / {real['p90'][j]:.3f}" if real and real["median"][j] is not None else "-"
-        rows.append(f"| {name} | {r} | {model.noise_std[j]:.4f} | {100 * model.outlier_rate[j]:.1f} | "
-                    f"{model.outlier_scale[j]:.3f} |")
+        rows.append(
+            f"| {name} | {r} | {model.noise_std[j]:.4f} | {100 * model.outlier_rate[j]:.1f} | "
+            f"{model.outlier_scale[j]:.3f} |"
+        )
     rows.append("")
-    rows.append("left/right swaps: " + ", ".join(f"{k} {100 * v:.2f}%" for k, v in model.swap_rate.items())
-                + f"; fitted on {model.samples} real detections (scripts/detector_error_model.py)")
+    rows.append(
+        "left/right swaps: "
+        + ", ".join(f"{k} {100 * v:.2f}%" for k, v in model.swap_rate.items())
+        + f"; fitted on {model.samples} real detections (scripts/detector_error_model.py)"
+    )
     return "\n".join(rows)
 
 
@@ -241,6 +275,11 @@ def main() -> None:
     parser.add_argument("--weights", type=Path, default=SHIPPED_WEIGHTS)
     parser.add_argument("--ablations", type=Path, default=ROOT / "out" / "ablations")
     parser.add_argument("--retrain", action="store_true", help="retrain the ablations even if cached")
+    parser.add_argument(
+        "--skip-ablations",
+        action="store_true",
+        help="leave out the rows of the trained ablations (no training: a quick rerun)",
+    )
     parser.add_argument("--workers", type=int, default=2, help="processes building takes if not cached")
     parser.add_argument("--jobs", type=int, default=1, help="ablations trained at once (1 CPU thread each)")
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "benchmark", help="where accuracy.md and plots go")
@@ -257,14 +296,20 @@ def main() -> None:
     train_set = load_or_build("train", config.data, workers=args.workers)
     takes = [test.take(i) for i in range(len(test))]
     tuning = [train_set.take(i) for i in range(0, len(train_set), 8)]
-    print(f"{len(takes)} held-out takes ({test.offsets[-1]} frames, clips {', '.join(sorted(set(test.clips)))}); "
-          f"data ready in {time.perf_counter() - tick:.0f} s", file=sys.stderr)
+    print(
+        f"{len(takes)} held-out takes ({test.offsets[-1]} frames, clips {', '.join(sorted(set(test.clips)))}); "
+        f"data ready in {time.perf_counter() - tick:.0f} s",
+        file=sys.stderr,
+    )
 
     cutoff, beta = tune_one_euro(tuning)
-    rows = {"initial fit (monocular)": [t["quats_init"] for t in takes],
-            f"initial fit + One-Euro (min cutoff {cutoff} Hz, beta {beta})":
-                [one_euro_quats(t["quats_init"], FPS, cutoff, beta) for t in takes]}
-    models = ablation_weights(args.config, args.ablations, args.retrain, args.jobs)
+    rows = {
+        "initial fit (monocular)": [t["quats_init"] for t in takes],
+        f"initial fit + One-Euro (min cutoff {cutoff} Hz, beta {beta})": [
+            one_euro_quats(t["quats_init"], FPS, cutoff, beta) for t in takes
+        ],
+    }
+    models = {} if args.skip_ablations else ablation_weights(args.config, args.ablations, args.retrain, args.jobs)
     models["HybridNet, L_sv + L_adv (shipped)"] = args.weights
     timing = {}
     for name, path in models.items():
@@ -274,7 +319,8 @@ def main() -> None:
         timing[name] = (time.perf_counter() - start) / test.offsets[-1]
         if path == args.weights:
             rows["HybridNet (shipped), one pass: no symmetry ensemble"] = [
-                correct_motion(t["quats_init"], t["conf"], G, ensemble=False) for t in takes]
+                correct_motion(t["quats_init"], t["conf"], G, ensemble=False) for t in takes
+            ]
     rows["(reference: 4-view fit, the L_sv supervision)"] = [t["quats_sv"] for t in takes]
 
     base = scores(takes, rows["initial fit (monocular)"])["MPJPE"]
@@ -282,8 +328,10 @@ def main() -> None:
     emit("|---|---:|---:|---:|---:|---:|")
     for name, preds in rows.items():
         s = scores(takes, preds)
-        emit(f"| {name} | {s['MPJPE']:.1f} | {100 * (s['MPJPE'] / base - 1):+.0f}% | {s['PA-MPJPE']:.1f} | "
-              f"{s['PCK@0.5']:.1f} | {s['PCK@0.3']:.1f} |")
+        emit(
+            f"| {name} | {s['MPJPE']:.1f} | {100 * (s['MPJPE'] / base - 1):+.0f}% | {s['PA-MPJPE']:.1f} | "
+            f"{s['PCK@0.5']:.1f} | {s['PCK@0.3']:.1f} |"
+        )
     emit()
     video_takes = load_or_build_video_takes("test", config.data, workers=args.workers)
     if not all(np.array_equal(a["quats_init"], b["quats_init"]) for a, b in zip(takes, video_takes)):
@@ -314,14 +362,18 @@ def main() -> None:
     emit(f"(plot: {args.out / 'accuracy_per_clip.png'})")
     emit()
     G, _ = load_generator(args.weights)
-    seen = {"initial fit": [t["quats_init"] for t in tuning],
-            "one pass": [correct_motion(t["quats_init"], t["conf"], G, ensemble=False) for t in tuning],
-            "ensemble": [correct_motion(t["quats_init"], t["conf"], G) for t in tuning]}
+    seen = {
+        "initial fit": [t["quats_init"] for t in tuning],
+        "one pass": [correct_motion(t["quats_init"], t["conf"], G, ensemble=False) for t in tuning],
+        "ensemble": [correct_motion(t["quats_init"], t["conf"], G) for t in tuning],
+    }
     seen_mpjpe = {k: scores(tuning, v)["MPJPE"] for k, v in seen.items()}
-    emit(f"In distribution, on {len(tuning)} training takes (every 8th): MPJPE initial fit "
-          f"{seen_mpjpe['initial fit']:.1f} mm, shipped HybridNet one pass {seen_mpjpe['one pass']:.1f} "
-          f"({100 * (seen_mpjpe['one pass'] / seen_mpjpe['initial fit'] - 1):+.0f}%), ensemble "
-          f"{seen_mpjpe['ensemble']:.1f} ({100 * (seen_mpjpe['ensemble'] / seen_mpjpe['initial fit'] - 1):+.0f}%)")
+    emit(
+        f"In distribution, on {len(tuning)} training takes (every 8th): MPJPE initial fit "
+        f"{seen_mpjpe['initial fit']:.1f} mm, shipped HybridNet one pass {seen_mpjpe['one pass']:.1f} "
+        f"({100 * (seen_mpjpe['one pass'] / seen_mpjpe['initial fit'] - 1):+.0f}%), ensemble "
+        f"{seen_mpjpe['ensemble']:.1f} ({100 * (seen_mpjpe['ensemble'] / seen_mpjpe['initial fit'] - 1):+.0f}%)"
+    )
     emit()
     emit(f"HybridNet inference: {1000 * timing[shipped]:.2f} ms/frame on this CPU")
     emit()

@@ -7,6 +7,7 @@ Rows: the full ``bake_motion`` (bone-space conversion, root, action/slot/channel
 63 F-curves: 15 bones x 4 quaternion channels + root location) at 1k, 3k and 10k frames; the
 raw bulk write of 60 F-curves alone at 10k; and the per-key ``keyframe_insert`` loop on the
 same data at 1k and 3k frames (it grows quadratically)."""
+
 from __future__ import annotations
 
 import sys
@@ -32,8 +33,13 @@ def make_motion(template, T: int) -> Motion:
     theta = synthetic.smooth_motion(synthetic.random_poses(rng, T // 30 + 2), 30)[:T]
     root = synthetic.facing_camera(np.linspace(0, 6, T))
     t = np.stack([np.sin(np.linspace(0, 9, T)), np.zeros(T), 3 + np.cos(np.linspace(0, 9, T))], 1)
-    return Motion(quats=template.skeleton.angles_to_quats(theta, root), root_t=t, conf=np.ones((T, 15)),
-                  fps=30.0, rest_joints=template.joints)
+    return Motion(
+        quats=template.skeleton.angles_to_quats(theta, root),
+        root_t=t,
+        conf=np.ones((T, 15)),
+        fps=30.0,
+        rest_joints=template.joints,
+    )
 
 
 def fresh_rig(template):
@@ -82,7 +88,9 @@ def insert_loop(template, motion) -> float:
 def main() -> None:
     template = anny_template()
     print(f"Blender {bpy.app.version_string} (bpy module), headless\n")
-    print("| frames | bulk bake_motion (s) | raw bulk write, 60 F-curves (s) | keyframe_insert loop (s) | loop / bulk |")
+    print(
+        "| frames | bulk bake_motion (s) | raw bulk write, 60 F-curves (s) | keyframe_insert loop (s) | loop / bulk |"
+    )
     print("|---:|---:|---:|---:|---:|")
     for T in (1000, 3000, 10000):
         motion = make_motion(template, T)

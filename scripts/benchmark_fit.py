@@ -8,6 +8,7 @@ of every joint limit), as smooth motions (cubic splines through a key pose every
 as unrelated frames; a 1080x1920 f=1700 px portrait camera, the subject 2.5-3.5 m away,
 Gaussian pixel noise. Multi-view: four such cameras in a ring. Reports root-aligned MPJPE,
 absolute MPJPE and the fit's speed."""
+
 from __future__ import annotations
 
 import argparse
@@ -66,7 +67,10 @@ def main() -> None:
             r = fit_monocular(skeleton, cam.K, kp, np.ones(truth.shape[:2]), opts)
             dt = time.perf_counter() - tick
             ra, ab = errors(skeleton.joints_from_angles(r.theta, r.root_rotvec, r.root_t), truth)
-            print(f"| monocular | {kind} | {'smooth' if smooth else 'unrelated frames'} | {ra:.1f} | {ab:.1f} | {T / dt:.0f} |")
+            print(
+                f"| monocular | {kind} | {'smooth' if smooth else 'unrelated frames'} "
+                f"| {ra:.1f} | {ab:.1f} | {T / dt:.0f} |"
+            )
     cams = synthetic.ring_of_cameras(4)
     for kind in ("frontal", "general"):
         rng = np.random.default_rng(args.seed)

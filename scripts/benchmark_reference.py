@@ -21,6 +21,7 @@ camera-aligned axes: what BlendArMocap bakes; given capture's flip fix too), our
 + HybridNet, + robust optimization (the shipped pipeline), and the full pipeline without the
 silhouette term. The template is the default anny body, not the performer's scan; the last
 row fits it to all four views, the floor its joint definitions and proportions allow."""
+
 from __future__ import annotations
 
 import argparse
@@ -32,7 +33,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.templates import resolve_template  # noqa: E402
 from challencap_blender.core.camera import load_qualisys_calibration  # noqa: E402
 from challencap_blender.core.fit import fit_multiview  # noqa: E402
 from challencap_blender.core.keypoints import fix_label_flips  # noqa: E402
@@ -42,12 +42,19 @@ from challencap_blender.core.silhouette import render_masks  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP  # noqa: E402
 from challencap_blender.core.video import parse_frame_range, probe  # noqa: E402
 from challencap_blender.references.detector_model import robust_triangulation  # noqa: E402
+from challencap_blender.templates import resolve_template  # noqa: E402
 
 JOINTS = [j for j in range(15) if j != JOINT_INDEX["spine"]]
 PELVIS = JOINTS.index(JOINT_INDEX["pelvis"])
 FLOOR = "(floor: the same template fitted to all 4 views)"
-METHODS = ("mediapipe world landmarks (BlendArMocap)", "initial fit", "+ HybridNet",
-           "+ robust optimization (ours)", "ours without E_S", FLOOR)
+METHODS = (
+    "mediapipe world landmarks (BlendArMocap)",
+    "initial fit",
+    "+ HybridNet",
+    "+ robust optimization (ours)",
+    "ours without E_S",
+    FLOOR,
+)
 
 
 def detections(cams, frames):
@@ -94,8 +101,9 @@ def main() -> None:
         d = det[name]
         ref_cam = cam.world_to_camera(ref)  # the reference in this view's camera frame
         full = solve_stages(template, cam, d["kp"], d["conf"], d["sil"], CaptureOptions())
-        no_sil = solve_stages(template, cam, d["kp"], d["conf"], d["sil"],
-                              CaptureOptions.from_dict({"terms": ("3d", "2d", "temporal")}))
+        no_sil = solve_stages(
+            template, cam, d["kp"], d["conf"], d["sil"], CaptureOptions.from_dict({"terms": ("3d", "2d", "temporal")})
+        )
         skel = template.skeleton
         motions = {
             "initial fit": (full.extras["quats_init"], full.extras["root_t_init"]),
@@ -118,7 +126,7 @@ def main() -> None:
             row = table[method]
             row.setdefault("MPJPE root-aligned (mm)", []).append(1000 * mpjpe(P, R, root=PELVIS))
             row.setdefault("PA-MPJPE (mm)", []).append(1000 * pa_mpjpe(P, R))
-            rel = lambda x: x - x[:, PELVIS:PELVIS + 1]  # noqa: E731
+            rel = lambda x: x - x[:, PELVIS : PELVIS + 1]  # noqa: E731
             row.setdefault("accel error (mm/frame^2)", []).append(1000 * acceleration_error(rel(P), rel(R)))
             if method in motions:
                 world_pts = (pred_cam - cam.t) @ cam.R  # camera -> world
@@ -135,8 +143,10 @@ def main() -> None:
                 row.setdefault("silhouette IoU, own view (%)", []).append(mask_iou(masks.masks[both], sil.masks[both]))
         print(f"{name}: done ({ok.sum()} scored frames)", file=sys.stderr)
     metrics = list(table["+ robust optimization (ours)"])
-    print(f"demo: {len(frames)} frames x {len(views)} views ({', '.join(views)}) each captured alone; "
-          f"{ok.sum()} frames with every joint triangulated from 2+ views. Mean over views:\n")
+    print(
+        f"demo: {len(frames)} frames x {len(views)} views ({', '.join(views)}) each captured alone; "
+        f"{ok.sum()} frames with every joint triangulated from 2+ views. Mean over views:\n"
+    )
     print("| method | " + " | ".join(metrics) + " |")
     print("|---|" + "---:|" * len(metrics))
     for method in METHODS:

@@ -9,7 +9,9 @@ segmentation masks as capture runs it), and once more without segmentation (keyp
 what a keypoint-only tool such as BlendArMocap pays). fit, hybrid (HybridNet's 16-pass symmetry
 ensemble, shipped weights) and refine (robust optimization with silhouettes) are timed on the
 detections, best of N repeats (all deterministic). The 1,000-frame row refines the demo's
-detections and masks repeated to 1,000 frames."""
+detections and masks repeated to 1,000 frames. Last, the cancel latency of every long stage:
+seconds from the cancel flag, raised halfway through the stage, to the stage stopping."""
+
 from __future__ import annotations
 
 import argparse
@@ -17,6 +19,7 @@ import os
 import platform
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -26,10 +29,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.fit import fit_monocular  # noqa: E402
 from challencap_blender.core.pipeline import (  # noqa: E402
-    CaptureOptions, capture, demo_clip, detect_keypoints, run_hybridnet, write_outputs,
+    CaptureOptions,
+    capture,
+    demo_clip,
+    detect_keypoints,
+    run_hybridnet,
+    write_outputs,
 )
+from challencap_blender.core.progress import Cancelled, stage_progress  # noqa: E402
 from challencap_blender.core.refine import refine_motion  # noqa: E402
 from challencap_blender.core.silhouette import Silhouettes  # noqa: E402
+from challencap_blender.rigging.rig import rig_scan  # noqa: E402
+from challencap_blender.rigging.scan import normalize_scan  # noqa: E402
 
 
 def best_of(repeats: int, fn) -> float:
@@ -39,6 +50,24 @@ def best_of(repeats: int, fn) -> float:
         fn()
         best = min(best, time.perf_counter() - tick)
     return best
+
+
+def cancel_latency(run, stage: str) -> float:
+    """Seconds from the cancel flag (raised halfway through ``stage``, as a user pressing Esc)
+    to the stage raising Cancelled; ``run(progress, cancel)`` runs the work."""
+    flag = threading.Event()
+    raised_at = {}
+
+    def progress(name: str, done: int, total: int) -> None:
+        if name == stage and not flag.is_set() and done >= total / 2:
+            raised_at["t"] = time.perf_counter()
+            flag.set()
+
+    try:
+        run(progress, flag.is_set)
+    except Cancelled:
+        return time.perf_counter() - raised_at["t"]
+    raise RuntimeError(f"{stage} finished without honouring the cancel")
 
 
 def main() -> None:
@@ -59,8 +88,10 @@ def main() -> None:
     quats_hybrid, root_init = motion.extras["quats_hybrid"], motion.extras["root_t_init"]
     t["fit"] = best_of(args.repeats, lambda: fit_monocular(template.skeleton, camera.K, kp, conf))
     t["hybrid"] = best_of(args.repeats, lambda: run_hybridnet(motion.extras["quats_init"], conf))
-    t["refine"] = best_of(args.repeats, lambda: refine_motion(template.skeleton, camera.K, quats_hybrid, root_init,
-                                                              kp, conf, sil, template))
+    t["refine"] = best_of(
+        args.repeats,
+        lambda: refine_motion(template.skeleton, camera.K, quats_hybrid, root_init, kp, conf, sil, template),
+    )
     with tempfile.TemporaryDirectory() as tmp:
         tick = time.perf_counter()
         write_outputs(result, tmp)
@@ -69,31 +100,81 @@ def main() -> None:
     order = np.concatenate([np.arange(T), np.arange(T)[::-1]])
     idx = np.resize(order, 1000)
     long_sil = Silhouettes(sil.masks[idx], sil.scale, sil.image_size, sil.valid[idx])
-    t_long = best_of(1, lambda: refine_motion(template.skeleton, camera.K, quats_hybrid[idx], root_init[idx], kp[idx],
-                                              conf[idx], long_sil, template))
-    t_long_nosil = best_of(1, lambda: refine_motion(template.skeleton, camera.K, quats_hybrid[idx], root_init[idx],
-                                                    kp[idx], conf[idx]))
+    t_long = best_of(
+        1,
+        lambda: refine_motion(
+            template.skeleton, camera.K, quats_hybrid[idx], root_init[idx], kp[idx], conf[idx], long_sil, template
+        ),
+    )
+    t_long_nosil = best_of(
+        1, lambda: refine_motion(template.skeleton, camera.K, quats_hybrid[idx], root_init[idx], kp[idx], conf[idx])
+    )
 
-    print(f"demo clip: {video.name}, {T} frames {result.video.width}x{result.video.height}; "
-          f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
+    # cancel: from Esc (the flag raised halfway through a stage) to the stage stopping
+    latency = {}
+    for stage in ("detect", "fit", "hybrid", "refine"):
+        latency[stage] = cancel_latency(
+            lambda progress, cancel: capture(
+                video, CaptureOptions.from_dict({"frames": args.frames}), progress, cancel, camera, template
+            ),
+            stage,
+        )
+    latency["refine, 1,000 frames"] = cancel_latency(
+        lambda progress, cancel: refine_motion(
+            template.skeleton,
+            camera.K,
+            quats_hybrid[idx],
+            root_init[idx],
+            kp[idx],
+            conf[idx],
+            long_sil,
+            template,
+            progress=stage_progress(progress, "refine", cancel),
+        ),
+        "refine",
+    )
+    scan = normalize_scan(template.vertices, template.faces, units="m", up="y")
+    latency["rigging a scan (body fit)"] = cancel_latency(
+        lambda progress, cancel: rig_scan(scan, progress=progress, cancel=cancel), "fit body"
+    )
+
+    print(
+        f"demo clip: {video.name}, {T} frames {result.video.width}x{result.video.height}; "
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    )
     print()
     print("| stage | ms/frame | frames/s |")
     print("|---|---:|---:|")
     for stage in ("decode", "detect", "detect (keypoints only)", "fit", "hybrid", "refine", "overlay"):
-        label = {"detect": "detect (keypoints + masks, as capture runs it)", "hybrid": "HybridNet (16-pass ensemble)",
-                 "refine": "robust optimization (with silhouettes)"}.get(stage, stage)
+        label = {
+            "detect": "detect (keypoints + masks, as capture runs it)",
+            "hybrid": "HybridNet (16-pass ensemble)",
+            "refine": "robust optimization (with silhouettes)",
+        }.get(stage, stage)
         print(f"| {label} | {1000 * t[stage] / T:.1f} | {T / t[stage]:.0f} |")
     whole = sum(t[s] for s in ("decode", "detect", "fit", "hybrid", "refine"))
-    print(f"| **whole capture** (decode + detect + fit + HybridNet + optimization) | {1000 * whole / T:.1f} | "
-          f"{T / whole:.1f} |")
+    print(
+        f"| **whole capture** (decode + detect + fit + HybridNet + optimization) | {1000 * whole / T:.1f} | "
+        f"{T / whole:.1f} |"
+    )
     print()
     alone = t["decode"] + t["detect"]
     alone_plain = t["decode"] + t["detect (keypoints only)"]
-    print(f"whole capture / detection alone: {whole / alone:.2f}x (detection with masks, decode included); "
-          f"{whole / alone_plain:.2f}x against keypoint-only detection")
+    print(
+        f"whole capture / detection alone: {whole / alone:.2f}x (detection with masks, decode included); "
+        f"{whole / alone_plain:.2f}x against keypoint-only detection"
+    )
     print(f"robust optimization of 1,000 frames: {t_long:.1f} s with silhouettes, {t_long_nosil:.1f} s without")
-    print(f"(template load, once per run: {t['template']:.2f} s; fit, hybrid and refine: best of {args.repeats}; "
-          f"hybrid includes loading the weights)")
+    print()
+    print("| cancelled during | seconds from Esc to stop |")
+    print("|---|---:|")
+    for stage, seconds in latency.items():
+        print(f"| {stage} | {seconds:.3f} |")
+    print()
+    print(
+        f"(template load, once per run: {t['template']:.2f} s; fit, hybrid and refine: best of {args.repeats}; "
+        f"hybrid includes loading the weights)"
+    )
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@
 
 Install: Blender → Edit → Preferences → Get Extensions → ⌄ → Install from Disk → the zip.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,8 +32,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "challencap_blender"
 #: what the add-on imports at run time, pinned as scripts/setup.sh installs it (no numpy, bpy)
-RUNTIME = ["torch==2.13.0", "opencv-python-headless==4.11.0.86", "scipy==1.17.1", "anny==0.6.2", "tqdm",
-           "absl-py", "attrs", "flatbuffers", "protobuf>=4.25.3,<5", "matplotlib"]
+RUNTIME = [
+    "torch==2.13.0",
+    "opencv-python-headless==4.11.0.86",
+    "scipy==1.17.1",
+    "anny==0.6.2",
+    "tqdm",
+    "absl-py",
+    "attrs",
+    "flatbuffers",
+    "protobuf>=4.25.3,<5",
+    "matplotlib",
+]
 NO_DEPS = ["mediapipe==0.10.21"]
 SKIP_WHEELS = ("numpy-",)  # Blender's own
 EXCLUDE = ("__pycache__", ".pyc", ".ckpt", ".part")
@@ -71,11 +82,30 @@ def write_manifest(source: Path, target: Path, wheels: list[str], platforms: lis
 def gather_wheels(folder: Path, platform: str, python: str = "3.11") -> list[str]:
     """pip download the runtime set for ``platform`` into ``folder``; returns the wheel names."""
     folder.mkdir(parents=True, exist_ok=True)
-    base = [sys.executable, "-m", "pip", "download", "--quiet", "--disable-pip-version-check", "--only-binary=:all:",
-            "--python-version", python, "--platform", PLATFORM_TAGS[platform], "-d", str(folder)]
+    base = [
+        sys.executable,
+        "-m",
+        "pip",
+        "download",
+        "--quiet",
+        "--disable-pip-version-check",
+        "--only-binary=:all:",
+        "--python-version",
+        python,
+        "--platform",
+        PLATFORM_TAGS[platform],
+        "-d",
+        str(folder),
+    ]
     if platform == "linux-x64":  # manylinux wheels come under several tags
-        base[-2:-2] = ["--platform", "manylinux_2_28_x86_64", "--platform", "manylinux_2_17_x86_64",
-                       "--platform", "linux_x86_64"]
+        base[-2:-2] = [
+            "--platform",
+            "manylinux_2_28_x86_64",
+            "--platform",
+            "manylinux_2_17_x86_64",
+            "--platform",
+            "linux_x86_64",
+        ]
     with tempfile.NamedTemporaryFile("w", suffix=".txt", delete=False) as constraints:
         constraints.write("numpy==1.26.4\n")
     subprocess.run(base + ["-c", constraints.name] + RUNTIME, check=True)
@@ -93,16 +123,20 @@ def build(out: Path, platform: str, with_wheels: bool = True, log=print) -> Path
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         stage = Path(tmp) / "challencap_blender"
-        shutil.copytree(PACKAGE, stage, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.ckpt", "*.part*",
-                                                                     "blender_manifest.toml"))
+        shutil.copytree(
+            PACKAGE,
+            stage,
+            ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.ckpt", "*.part*", "blender_manifest.toml"),
+        )
         wheels = []
         if with_wheels:
             tick = time.perf_counter()
             wheels = gather_wheels(stage / "wheels", platform)
             size = sum(p.stat().st_size for p in (stage / "wheels").glob("*.whl")) / 1e6
             log(f"gathered {len(wheels)} wheels ({size:.0f} MB) in {time.perf_counter() - tick:.0f} s")
-        manifest = write_manifest(ROOT / "addon_manifest.toml", stage / "blender_manifest.toml", wheels,
-                                  [platform] if with_wheels else None)
+        manifest = write_manifest(
+            ROOT / "addon_manifest.toml", stage / "blender_manifest.toml", wheels, [platform] if with_wheels else None
+        )
         shutil.copy(stage / "blender_manifest.toml", PACKAGE / "blender_manifest.toml")
         name = f"{manifest['id']}-{version}-{platform if with_wheels else 'nowheels'}.zip"
         target = out / name

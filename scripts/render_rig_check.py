@@ -6,6 +6,7 @@ cloth.
     .venv/bin/python scripts/render_rig_check.py --out check.png [--rig RIG.npz]
 
 Without --rig a synthetic clothed, voxel-remeshed scan is made and rigged first."""
+
 from __future__ import annotations
 
 import argparse
@@ -18,11 +19,29 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 POSES = {
-    "crouch, arms folded": {"spine.x": 0.5, "l_shoulder.x": -1.4, "r_shoulder.x": -1.4, "l_elbow.hinge": 2.3,
-                            "r_elbow.hinge": 2.3, "l_hip.x": -1.6, "r_hip.x": -1.6, "l_knee.hinge": 2.2,
-                            "r_knee.hinge": 2.2},
-    "kick, twist": {"spine.y": 0.6, "spine.z": 0.3, "l_shoulder.z": 2.2, "r_shoulder.y": 1.2, "r_elbow.hinge": 1.8,
-                    "l_hip.x": -1.9, "l_knee.hinge": 0.4, "r_knee.hinge": 1.2, "r_hip.z": 0.6, "neck.y": 0.5},
+    "crouch, arms folded": {
+        "spine.x": 0.5,
+        "l_shoulder.x": -1.4,
+        "r_shoulder.x": -1.4,
+        "l_elbow.hinge": 2.3,
+        "r_elbow.hinge": 2.3,
+        "l_hip.x": -1.6,
+        "r_hip.x": -1.6,
+        "l_knee.hinge": 2.2,
+        "r_knee.hinge": 2.2,
+    },
+    "kick, twist": {
+        "spine.y": 0.6,
+        "spine.z": 0.3,
+        "l_shoulder.z": 2.2,
+        "r_shoulder.y": 1.2,
+        "r_elbow.hinge": 1.8,
+        "l_hip.x": -1.9,
+        "l_knee.hinge": 0.4,
+        "r_knee.hinge": 1.2,
+        "r_hip.z": 0.6,
+        "neck.y": 0.5,
+    },
 }
 
 
@@ -47,8 +66,13 @@ def main() -> None:
         from challencap_blender.blender.synthetic_scans import make_scan
         from challencap_blender.rigging.scan import normalize_scan
 
-        s = make_scan(dict(gender=0.4, age=0.5, muscle=0.5, weight=0.6, height=0.5, proportions=0.5), "A",
-                      voxel_size=0.008, cloth=0.015, noise=0.001)
+        s = make_scan(
+            dict(gender=0.4, age=0.5, muscle=0.5, weight=0.6, height=0.5, proportions=0.5),
+            "A",
+            voxel_size=0.008,
+            cloth=0.015,
+            noise=0.001,
+        )
         rig = rig_scan(normalize_scan(s.vertices, s.faces, units="m", up="z"))
     template = rig.template()
     tiles = []

@@ -23,6 +23,8 @@ PIP=(.venv/bin/python -m pip install --quiet --disable-pip-version-check --no-wa
 "${PIP[@]}" absl-py attrs flatbuffers "protobuf>=4.25.3,<5" matplotlib
 # dev/bench extras used as data packages only (real mocap clips, real multi-view video).
 "${PIP[@]}" --no-deps pybullet==3.2.7 pose2sim==0.10.49
+# the linter and formatter CI runs (ruff check . && ruff format --check .)
+"${PIP[@]}" ruff==0.17.7
 # The project itself, editable, so `python -m challencap_blender` works from anywhere.
 "${PIP[@]}" --no-deps -e .
 

@@ -7,6 +7,7 @@ The paper's weights (λ_2D 1, λ_T 20, λ_S 0.3) stay; what a reimplementation m
 unit each residual is measured in (core/refine.py). Every ``--every``-th training take is
 synthesized with its keypoints and silhouettes, HybridNet (shipped) refines it, and each grid
 point's robust optimization is scored: root-aligned and absolute MPJPE (mm)."""
+
 from __future__ import annotations
 
 import argparse
@@ -46,8 +47,15 @@ def main() -> None:
         prepared.append((t, tpl, sil, correct_motion(t["quats_init"], t["conf"], G), gt))
     gts = np.concatenate([p[4] for p in prepared])
     fields = RefineOptions.__dataclass_fields__
-    names, values = zip(*[(g.split("=")[0], [fields[g.split("=")[0]].type == "int" and int(v) or float(v)
-                                             for v in g.split("=")[1].split(",")]) for g in args.grid])
+    names, values = zip(
+        *[
+            (
+                g.split("=")[0],
+                [fields[g.split("=")[0]].type == "int" and int(v) or float(v) for v in g.split("=")[1].split(",")],
+            )
+            for g in args.grid
+        ]
+    )
     print(f"{len(takes)} training takes ({len(gts)} frames)")
     hybrid = np.concatenate([tpl.skeleton.joints_from_quats(q, t["root_t_init"]) for t, tpl, _, q, _ in prepared])
     print(f"HybridNet alone: MPJPE {1000 * mpjpe(hybrid, gts):.1f}, absolute {1000 * mpjpe(hybrid, gts, None):.1f}")
@@ -60,8 +68,11 @@ def main() -> None:
             r = refine_motion(tpl.skeleton, t["K"], q, t["root_t_init"], t["keypoints"], t["conf"], sil, tpl, options)
             preds.append(tpl.skeleton.joints_from_quats(r.quats, r.root_t))
         p = np.concatenate(preds)
-        print("| " + " | ".join(f"{v:g}" for v in combo) + f" | {1000 * mpjpe(p, gts):.1f} | "
-              f"{1000 * mpjpe(p, gts, None):.1f} |", flush=True)
+        print(
+            "| " + " | ".join(f"{v:g}" for v in combo) + f" | {1000 * mpjpe(p, gts):.1f} | "
+            f"{1000 * mpjpe(p, gts, None):.1f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

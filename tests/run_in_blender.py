@@ -4,6 +4,7 @@
 
 The same tests the README's command runs under pip's bpy; here `import bpy` is the real
 Blender's. The exit code is pytest's (Blender passes it on with --python-exit-code)."""
+
 import os
 import sys
 from pathlib import Path
@@ -14,7 +15,7 @@ os.chdir(ROOT)
 
 import pytest  # noqa: E402
 
-args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
+args = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else []
 code = pytest.main(args or ["-q", "tests"])
 if code:
     sys.exit(int(code))

@@ -1,5 +1,6 @@
 """The add-on in Blender (bpy module): registration, the panel's settings, the Capture operator
 end to end on 10 demo frames, and a cancelled or failing capture leaving the scene unchanged."""
+
 import numpy as np
 import pytest
 
@@ -18,8 +19,10 @@ def addon():
 
 
 def _state():
-    return {kind: sorted(b.name for b in getattr(bpy.data, kind)) for kind in ("objects", "actions", "armatures",
-                                                                              "meshes", "cameras")}
+    return {
+        kind: sorted(b.name for b in getattr(bpy.data, kind))
+        for kind in ("objects", "actions", "armatures", "meshes", "cameras")
+    }
 
 
 def test_register_unregister_register_again():
@@ -104,7 +107,9 @@ def test_failed_and_cancelled_captures_leave_the_scene_unchanged(addon, tmp_path
     assert status == {"CANCELLED"} and "cancelled" in message
     assert _state() == before
     # a finished worker's result bakes; a baking failure removes what it made
-    job = capture_job(str(video), CaptureOptions.from_dict({"frames": "40:45", "fov_deg": 35.0, "stages": "init"})).start()
+    job = capture_job(
+        str(video), CaptureOptions.from_dict({"frames": "40:45", "fov_deg": 35.0, "stages": "init"})
+    ).start()
     job.wait(300)
     assert job.error is None and job.stage in ("fit", "detect") and np.isfinite(job.fps)
     job.result.motion.quats[:] = np.nan  # a broken result: baking must fail cleanly
@@ -125,8 +130,11 @@ def test_built_extension_registers_under_blenders_extension_namespace(tmp_path):
     from pathlib import Path
 
     root = Path(__file__).resolve().parent.parent
-    subprocess.run([sys.executable, str(root / "scripts" / "build_extension.py"), "--out", str(tmp_path),
-                    "--no-wheels"], check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, str(root / "scripts" / "build_extension.py"), "--out", str(tmp_path), "--no-wheels"],
+        check=True,
+        capture_output=True,
+    )
     (zip_path,) = tmp_path.glob("challencap_blender-*-nowheels.zip")
     with zipfile.ZipFile(zip_path) as zf:
         names = zf.namelist()
@@ -165,8 +173,13 @@ def test_in_blender_runner_passes_pytest_arguments_and_exit_code():
     from pathlib import Path
 
     runner = Path(__file__).resolve().parent / "run_in_blender.py"
-    ok = subprocess.run([sys.executable, str(runner), "--", "-q", "tests/test_metrics.py"], capture_output=True, text=True)
+    ok = subprocess.run(
+        [sys.executable, str(runner), "--", "-q", "tests/test_metrics.py"], capture_output=True, text=True
+    )
     assert ok.returncode == 0 and "passed" in ok.stdout, ok.stdout[-2000:]
-    bad = subprocess.run([sys.executable, str(runner), "--", "-q", "tests/test_metrics.py", "-k", "no_such_test"],
-                         capture_output=True, text=True)
+    bad = subprocess.run(
+        [sys.executable, str(runner), "--", "-q", "tests/test_metrics.py", "-k", "no_such_test"],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode != 0

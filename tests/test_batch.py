@@ -1,5 +1,6 @@
 """Headless batch capture: jobs file validation, two takes with one interrupted and resumed,
 a process pool, and the summary."""
+
 import csv
 import json
 
@@ -37,7 +38,9 @@ def test_jobs_file_errors_are_clear(tmp_path):
 
 def test_two_takes_one_interrupted_then_resumed(tmp_path):
     video, _ = demo_clip()
-    jobs = _jobs(tmp_path, f'''out = "captures"
+    jobs = _jobs(
+        tmp_path,
+        f'''out = "captures"
 [defaults]
 fov = 35.0
 stages = "init"
@@ -49,7 +52,8 @@ frames = "40:45"
 video = "{video}"
 name = "second"
 frames = "45:50"
-''')
+''',
+    )
     batch = load_jobs(jobs)
     rows = run_batch(batch, limit=1, log=lambda m: None)  # the run stops after one take
     assert [r["status"] for r in rows] == ["done", "pending"]

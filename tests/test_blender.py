@@ -1,4 +1,5 @@
 """Blender glue, headless (bpy module): rig, bake round trip, actions kept, exports re-imported."""
+
 import numpy as np
 import pytest
 
@@ -32,8 +33,14 @@ def motion(template):
     root = synthetic.facing_camera(np.linspace(-0.5, 2.0, T))
     t = np.stack([np.linspace(-0.3, 0.3, T), np.full(T, 0.2), np.linspace(3.0, 3.6, T)], 1)
     quats = skeleton.angles_to_quats(theta, root)
-    return Motion(quats=quats, root_t=t, conf=np.ones((T, 15)), fps=FPS, rest_joints=template.joints,
-                  K=synthetic.portrait_camera().K)
+    return Motion(
+        quats=quats,
+        root_t=t,
+        conf=np.ones((T, 15)),
+        fps=FPS,
+        rest_joints=template.joints,
+        K=synthetic.portrait_camera().K,
+    )
 
 
 def _world_joints(motion, template):
@@ -66,8 +73,15 @@ def test_baked_armature_reproduces_the_motion(empty_scene, template, motion):
         assert {k.interpolation for k in fc.keyframe_points} == {"LINEAR"}
     # quaternion keys are hemisphere-continuous
     for bone in BONES:
-        q = np.array([[bag.fcurves.find(f'pose.bones["{bone}"].rotation_quaternion', index=c).keyframe_points[t].co[1]
-                       for c in range(4)] for t in range(len(motion))])
+        q = np.array(
+            [
+                [
+                    bag.fcurves.find(f'pose.bones["{bone}"].rotation_quaternion', index=c).keyframe_points[t].co[1]
+                    for c in range(4)
+                ]
+                for t in range(len(motion))
+            ]
+        )
         assert (np.sum(q[1:] * q[:-1], axis=1) > 0).all()
 
 
@@ -141,10 +155,12 @@ def exported(tmp_path_factory, template, motion):
     cam, expected = _world_joints(motion, template)
     bake_motion(arm, motion, cam, name="clip")
     out = tmp_path_factory.mktemp("exports")
-    paths = {"fbx": export_fbx(out / "c.fbx", arm, mesh, "unity"),
-             "fbx_unreal": export_fbx(out / "u.fbx", arm, mesh, "unreal"),
-             "glb": export_gltf(out / "c.glb", arm, mesh),
-             "bvh": export_bvh(out / "c.bvh", arm, scene.frame_start, scene.frame_end)}
+    paths = {
+        "fbx": export_fbx(out / "c.fbx", arm, mesh, "unity"),
+        "fbx_unreal": export_fbx(out / "u.fbx", arm, mesh, "unreal"),
+        "glb": export_gltf(out / "c.glb", arm, mesh),
+        "bvh": export_bvh(out / "c.bvh", arm, scene.frame_start, scene.frame_end),
+    }
     return paths, expected
 
 
@@ -167,9 +183,12 @@ def test_bvh_round_trip(exported, motion):
     assert f"Frames: {len(motion)}" in text
     frame_time = float(text.split("Frame Time:")[1].split()[0])
     assert 1.0 / frame_time == pytest.approx(FPS, rel=1e-4)
-    scene, arm = _reimport(lambda filepath: bpy.ops.import_anim.bvh(filepath=filepath, update_scene_fps=True,
-                                                                    update_scene_duration=True,
-                                                                    axis_forward="Y", axis_up="Z"), paths["bvh"])
+    scene, arm = _reimport(
+        lambda filepath: bpy.ops.import_anim.bvh(
+            filepath=filepath, update_scene_fps=True, update_scene_duration=True, axis_forward="Y", axis_up="Z"
+        ),
+        paths["bvh"],
+    )
     # BVH stores the frame time with 6 decimals (0.033333 s)
     assert scene.render.fps / scene.render.fps_base == pytest.approx(FPS, rel=1e-4)
     start = scene.frame_start

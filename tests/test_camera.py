@@ -4,8 +4,14 @@ import numpy as np
 import pytest
 
 from challencap_blender.core.camera import (
-    Camera, DEFAULT_LONG_SIDE_FOV_DEG, camera_to_blender_world, intrinsics_from_fov, intrinsics_from_lens,
-    lens_from_intrinsics, parse_intrinsics, project_points,
+    DEFAULT_LONG_SIDE_FOV_DEG,
+    Camera,
+    camera_to_blender_world,
+    intrinsics_from_fov,
+    intrinsics_from_lens,
+    lens_from_intrinsics,
+    parse_intrinsics,
+    project_points,
 )
 
 
@@ -45,8 +51,9 @@ def test_projection_and_distortion():
 
 
 def test_parse_intrinsics_errors():
-    np.testing.assert_allclose(parse_intrinsics("1000,1001,500,400", 1000, 800)[[0, 1, 0, 1], [0, 1, 2, 2]],
-                               [1000, 1001, 500, 400])
+    np.testing.assert_allclose(
+        parse_intrinsics("1000,1001,500,400", 1000, 800)[[0, 1, 0, 1], [0, 1, 2, 2]], [1000, 1001, 500, 400]
+    )
     with pytest.raises(ValueError, match="FX,FY,CX,CY"):
         parse_intrinsics("1000,500", 1000, 800)
 

@@ -2,20 +2,25 @@
 check - within one unit of its work (a frame, an LM iteration, a HybridNet pass, a body-fit
 step) - raises Cancelled, and nothing after it runs. (The seconds that unit takes are measured
 in scripts/benchmark_speed.py, not asserted here.)"""
+
 import threading
 
 import pytest
-
-pytestmark = pytest.mark.slow  # end to end on the real demo video
 
 from challencap_blender.core import fit, hybridnet, keypoints, refine
 from challencap_blender.core.options import CaptureOptions
 from challencap_blender.core.pipeline import capture, demo_clip
 from challencap_blender.core.progress import Cancelled
 
+pytestmark = pytest.mark.slow  # end to end on the real demo video
+
 #: the stage, and the function one unit of its work calls once (counted after the cancel)
-UNITS = {"detect": (keypoints.MediaPipeDetector, "detect"), "fit": (fit, "_levenberg_marquardt"),
-         "hybrid": (hybridnet, "infer"), "refine": (refine, "_normal_equations")}
+UNITS = {
+    "detect": (keypoints.MediaPipeDetector, "detect"),
+    "fit": (fit, "_levenberg_marquardt"),
+    "hybrid": (hybridnet, "infer"),
+    "refine": (refine, "_normal_equations"),
+}
 
 
 def _count_calls(monkeypatch, owner, name, flag: threading.Event) -> list:

@@ -8,8 +8,15 @@ from challencap_blender.core.motion import REQUIRED_KEYS, Motion
 @pytest.mark.slow
 def test_capture_demo_writes_every_output_with_finite_values(demo_capture, template):
     out = demo_capture
-    for name in ("motion.npz", "overlay.mp4", "contact_sheet.png", "capture.blend", "capture.fbx",
-                 "capture.glb", "capture.bvh"):
+    for name in (
+        "motion.npz",
+        "overlay.mp4",
+        "contact_sheet.png",
+        "capture.blend",
+        "capture.fbx",
+        "capture.glb",
+        "capture.bvh",
+    ):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     checks = sorted(out.glob("check_*.png"))
     assert len(checks) == 4
@@ -77,8 +84,22 @@ def test_capture_with_openpose_keypoints(tmp_path, demo_capture):
     from challencap_blender.core.pipeline import demo_clip
 
     video, _ = demo_clip()
-    code = main(["capture", str(video), "--out", str(tmp_path / "op"), "--frames", "40:50",
-                 "--keypoints", str(folder), "--fov", "35", "--quiet", "--no-blender"])
+    code = main(
+        [
+            "capture",
+            str(video),
+            "--out",
+            str(tmp_path / "op"),
+            "--frames",
+            "40:50",
+            "--keypoints",
+            str(folder),
+            "--fov",
+            "35",
+            "--quiet",
+            "--no-blender",
+        ]
+    )
     assert code == 0
     # files are matched to video frames by the frame number OpenPose puts in their names
     op = Motion.load(tmp_path / "op" / "motion.npz")
@@ -108,7 +129,7 @@ def test_check_renders_overlay_the_performer(demo_capture):
         scale = image.shape[1] / motion.image_size[0]
         for j in (0, 1, 2, 9, 12):  # pelvis, spine, neck, hips
             u, v = (motion.keypoints2d[t, j] * scale).astype(int)
-            assert covered[max(v - 4, 0):v + 5, max(u - 4, 0):u + 5].mean() > 0.5, (path.name, j)
+            assert covered[max(v - 4, 0) : v + 5, max(u - 4, 0) : u + 5].mean() > 0.5, (path.name, j)
 
 
 def test_capture_bad_inputs_are_clear_errors(tmp_path, capsys):
@@ -136,5 +157,4 @@ def test_hybridnet_device_choice():
         with pytest.raises(ValueError, match="sees no CUDA GPU"):
             run_hybridnet(q, conf, device="cuda")
     else:  # the same answer on the GPU, to float32 precision
-        np.testing.assert_allclose(run_hybridnet(q, conf, device="cuda"), run_hybridnet(q, conf),
-                                   atol=1e-4)
+        np.testing.assert_allclose(run_hybridnet(q, conf, device="cuda"), run_hybridnet(q, conf), atol=1e-4)

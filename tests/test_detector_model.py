@@ -1,13 +1,12 @@
 """The detector error model measures what it is given: apply known statistics to synthetic
 multi-view detections, measure them back."""
+
 import numpy as np
+import pytest
 
 from challencap_blender.core import synthetic
 from challencap_blender.core.skeleton import JOINT_INDEX
 from challencap_blender.references.detector_model import DetectorErrorModel, measure, visibility
-
-
-import pytest
 
 
 @pytest.mark.parametrize("outliers", [0.0, 0.1])
@@ -20,10 +19,15 @@ def test_measure_recovers_the_statistics_it_was_given(skeleton, template, outlie
     joints = skeleton.joints_from_angles(theta, root, t)
     cams = synthetic.ring_of_cameras(4)
     truth = DetectorErrorModel(
-        noise_std=np.full(15, 0.02), outlier_rate=np.full(15, outliers), outlier_scale=np.full(15, 0.5),
-        dropout_visible=np.full(15, 0.02), dropout_occluded=np.full(15, 0.3),
-        conf_hist_visible=np.r_[np.zeros(8), 0.3, 0.7], conf_hist_occluded=np.r_[np.zeros(4), np.ones(6) / 6],
-        swap_rate={"arms": 0.0, "legs": 0.0})
+        noise_std=np.full(15, 0.02),
+        outlier_rate=np.full(15, outliers),
+        outlier_scale=np.full(15, 0.5),
+        dropout_visible=np.full(15, 0.02),
+        dropout_occluded=np.full(15, 0.3),
+        conf_hist_visible=np.r_[np.zeros(8), 0.3, 0.7],
+        conf_hist_occluded=np.r_[np.zeros(4), np.ones(6) / 6],
+        swap_rate={"arms": 0.0, "legs": 0.0},
+    )
     kp, conf, torso = [], [], []
     verts = template.skin(skeleton.angles_to_quats(theta, root), t)
     vis = []

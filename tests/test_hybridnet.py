@@ -4,7 +4,10 @@ import torch
 
 from challencap_blender.core.hybridnet import HybridGenerator, MotionDiscriminator, infer, normalize_quats
 from challencap_blender.training.losses import (
-    adversarial_loss, discriminator_loss, generator_loss, sparse_view_loss,
+    adversarial_loss,
+    discriminator_loss,
+    generator_loss,
+    sparse_view_loss,
 )
 
 

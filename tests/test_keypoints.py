@@ -4,7 +4,11 @@ import numpy as np
 import pytest
 
 from challencap_blender.core.keypoints import (
-    SPINE_CONFIDENCE_SCALE, MediaPipeDetector, SubjectTracker, load_openpose, save_openpose,
+    SPINE_CONFIDENCE_SCALE,
+    MediaPipeDetector,
+    SubjectTracker,
+    load_openpose,
+    save_openpose,
 )
 from challencap_blender.core.skeleton import JOINT_INDEX, NUM_JOINTS
 
@@ -13,9 +17,25 @@ J = JOINT_INDEX
 
 def _person(rng, centre, height):
     """A plausible standing person's 15 keypoints (px) around ``centre``, ``height`` px tall."""
-    base = np.array([[0, 0], [0, -0.15], [0, -0.3], [0.1, -0.3], [0.15, -0.15], [0.18, 0], [-0.1, -0.3],
-                     [-0.15, -0.15], [-0.18, 0], [0.06, 0], [0.07, 0.25], [0.07, 0.5], [-0.06, 0],
-                     [-0.07, 0.25], [-0.07, 0.5]])
+    base = np.array(
+        [
+            [0, 0],
+            [0, -0.15],
+            [0, -0.3],
+            [0.1, -0.3],
+            [0.15, -0.15],
+            [0.18, 0],
+            [-0.1, -0.3],
+            [-0.15, -0.15],
+            [-0.18, 0],
+            [0.06, 0],
+            [0.07, 0.25],
+            [0.07, 0.5],
+            [-0.06, 0],
+            [-0.07, 0.25],
+            [-0.07, 0.5],
+        ]
+    )
     kp = np.asarray(centre) + base * height + rng.normal(0, 1, (15, 2))
     kp[J["pelvis"]] = 0.5 * (kp[J["l_hip"]] + kp[J["r_hip"]])
     kp[J["neck"]] = 0.5 * (kp[J["l_shoulder"]] + kp[J["r_shoulder"]])
@@ -34,7 +54,9 @@ def test_openpose_round_trip(tmp_path, rng):
         np.testing.assert_allclose(conf[t, direct], c[direct], atol=1e-4)
         # spine: midpoint of the measured pelvis and neck, at reduced confidence
         np.testing.assert_allclose(kp[t, J["spine"]], 0.5 * (kp[t, J["pelvis"]] + kp[t, J["neck"]]))
-        assert conf[t, J["spine"]] == pytest.approx(SPINE_CONFIDENCE_SCALE * min(conf[t, J["pelvis"]], conf[t, J["neck"]]))
+        assert conf[t, J["spine"]] == pytest.approx(
+            SPINE_CONFIDENCE_SCALE * min(conf[t, J["pelvis"]], conf[t, J["neck"]])
+        )
     # a frame range picks files by the frame number in their names; missing frames are empty
     sub, sub_conf = load_openpose(tmp_path, range(2, 8))
     np.testing.assert_allclose(sub[:4], kp[2:6])
@@ -136,8 +158,12 @@ def test_whole_body_label_flips_are_undone_but_real_turns_kept(rng):
     frames = [_person(rng, (500 + 2 * t, 700), 900) for t in range(T)]
     kp = np.stack([k for k, _ in frames])
     conf = np.stack([c for _, c in frames])
-    swap = np.array([J["r_" + n[2:]] if n.startswith("l_") else J["l_" + n[2:]] if n.startswith("r_") else i
-                     for i, n in enumerate(J)])
+    swap = np.array(
+        [
+            J["r_" + n[2:]] if n.startswith("l_") else J["l_" + n[2:]] if n.startswith("r_") else i
+            for i, n in enumerate(J)
+        ]
+    )
     bad = kp.copy()
     bad[20:35] = bad[20:35][:, swap]  # the detector flips every label for 15 frames
     fixed, _, flipped = fix_label_flips(bad, conf)

@@ -1,5 +1,6 @@
 """The options schema: strict parsing, round trips, and every option reachable from the three
 front ends (command line, batch jobs file, the add-on's panel and preferences)."""
+
 import json
 import tomllib
 from pathlib import Path
@@ -43,7 +44,11 @@ def test_keys_are_unique_and_every_option_documents_itself():
         assert leaf.help and not leaf.help.endswith("."), leaf.key  # a phrase, as argparse shows it
     # defaults are the pipeline's: the paper's weights, every stage
     options = CaptureOptions()
-    assert (options.optimization.lambda_2d, options.optimization.lambda_t, options.optimization.lambda_s) == (1.0, 20.0, 0.3)
+    assert (options.optimization.lambda_2d, options.optimization.lambda_t, options.optimization.lambda_s) == (
+        1.0,
+        20.0,
+        0.3,
+    )
     assert options.stages == ("init", "hybrid", "refine") and options.camera.sensor_mm == 36.0
 
 
@@ -64,8 +69,14 @@ def test_from_dict_is_strict_and_round_trips():
         CaptureOptions.from_dict({"stages": "hybrid"})
     # flat keys, aliases and nested groups mean the same
     a = CaptureOptions.from_dict({"fov": 40, "lambda_t": 10, "fit_iterations": 5, "stages": "init,refine"})
-    b = CaptureOptions.from_dict({"camera": {"fov_deg": 40.0}, "optimization": {"lambda_t": 10.0},
-                                  "fit": {"iterations": 5}, "stages": ["init", "refine"]})
+    b = CaptureOptions.from_dict(
+        {
+            "camera": {"fov_deg": 40.0},
+            "optimization": {"lambda_t": 10.0},
+            "fit": {"iterations": 5},
+            "stages": ["init", "refine"],
+        }
+    )
     assert a == b and a.camera.fov_deg == 40.0 and a.fit.iterations == 5
     back = CaptureOptions.from_dict(json.loads(json.dumps(a.to_dict())))
     assert back == a
@@ -99,7 +110,8 @@ def test_every_option_reaches_the_batch_jobs_file(tmp_path):
             continue
         value = _sample(leaf, tmp_path)
         jobs = tmp_path / "jobs.toml"
-        text = f'[[take]]\nvideo = "clip.mp4"\n{leaf.key} = {json.dumps(list(value) if isinstance(value, tuple) else value)}\n'
+        toml_value = json.dumps(list(value) if isinstance(value, tuple) else value)
+        text = f'[[take]]\nvideo = "clip.mp4"\n{leaf.key} = {toml_value}\n'
         tomllib.loads(text)
         jobs.write_text(text)
         batch = load_jobs(jobs)
@@ -168,8 +180,22 @@ def test_motion_keeps_its_provenance_and_reruns_from_it(demo_capture, tmp_path):
     assert record["options"]["frames"] == "40:50" and record["options"]["export"]["blender"] is True
     # rerun from the saved options: the same settings, a flag given beside them wins
     out = tmp_path / "again"
-    assert main(["capture", "--options-from", str(demo_capture / "motion.npz"), "--out", str(out),
-                 "--stages", "init", "--no-blender", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "capture",
+                "--options-from",
+                str(demo_capture / "motion.npz"),
+                "--out",
+                str(out),
+                "--stages",
+                "init",
+                "--no-blender",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     again = json.loads(str(Motion.load(out / "motion.npz").extras["options"]))
     expected = dict(record["options"], stages=["init"], export={**record["options"]["export"], "blender": False})
     assert again["options"] == expected and again["demo"] is True

@@ -1,5 +1,6 @@
 """The layers hold: the pure packages never import Blender, and every import (absolute or
 relative) points down the layer table of DESIGN.md."""
+
 import ast
 from pathlib import Path
 
@@ -46,7 +47,7 @@ def _imports(path: Path):
             if node.level == 0:
                 parts = (node.module or "").split(".")
             else:
-                base = package[:len(package) - (node.level - 1)] if node.level > 1 else package
+                base = package[: len(package) - (node.level - 1)] if node.level > 1 else package
                 parts = base + (node.module.split(".") if node.module else [])
             if parts[0] != PACKAGE.name:
                 yield parts[0], None
@@ -82,15 +83,18 @@ def test_imports_point_down_the_layer_table():
     assert not violations, f"imports against the layer table: {violations}"
 
 
-@pytest.mark.parametrize("source, part, offender", [
-    ("from mathutils import Matrix\n", "core", "mathutils"),
-    ("import bpy\n", "rigging", "bpy"),
-    ("from ..rigging.rig import RiggedScan\n", "core", "challencap_blender.rigging"),
-    ("from ..blender.scan_import import read_fbx_mesh\n", "rigging", "challencap_blender.blender"),
-    ("from challencap_blender.cli import main\n", "core", "challencap_blender.cli"),
-    ("from .. import batch\n", "training", "challencap_blender.batch"),
-    ("from ..training import train\n", "references", "challencap_blender.training"),
-])
+@pytest.mark.parametrize(
+    "source, part, offender",
+    [
+        ("from mathutils import Matrix\n", "core", "mathutils"),
+        ("import bpy\n", "rigging", "bpy"),
+        ("from ..rigging.rig import RiggedScan\n", "core", "challencap_blender.rigging"),
+        ("from ..blender.scan_import import read_fbx_mesh\n", "rigging", "challencap_blender.blender"),
+        ("from challencap_blender.cli import main\n", "core", "challencap_blender.cli"),
+        ("from .. import batch\n", "training", "challencap_blender.batch"),
+        ("from ..training import train\n", "references", "challencap_blender.training"),
+    ],
+)
 def test_the_layer_check_catches_a_violation(tmp_path, monkeypatch, source, part, offender):
     fake = tmp_path / PACKAGE.name
     (fake / part).mkdir(parents=True)
@@ -104,7 +108,9 @@ def test_core_imports_without_blender():
     import subprocess
     import sys
 
-    code = ("import sys; sys.modules['bpy'] = None; sys.modules['mathutils'] = None\n"
-            "import challencap_blender.core.pipeline, challencap_blender.core.fit, challencap_blender.cli, "
-            "challencap_blender.templates, challencap_blender.batch")
+    code = (
+        "import sys; sys.modules['bpy'] = None; sys.modules['mathutils'] = None\n"
+        "import challencap_blender.core.pipeline, challencap_blender.core.fit, challencap_blender.cli, "
+        "challencap_blender.templates, challencap_blender.batch"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)

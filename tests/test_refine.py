@@ -1,13 +1,13 @@
 """Robust motion optimization (core/refine.py) and silhouettes (core/silhouette.py)."""
+
 import numpy as np
 import pytest
 
 from challencap_blender.core import synthetic
-from challencap_blender.core.skeleton import OBSERVABLE_DOF
 from challencap_blender.core.metrics import mpjpe
 from challencap_blender.core.refine import RefineOptions, energy_terms, refine_motion
 from challencap_blender.core.silhouette import Silhouettes, masks_from_background, render_masks
-from challencap_blender.core.skeleton import rotmat_to_rotvec, rotvec_to_rotmat
+from challencap_blender.core.skeleton import OBSERVABLE_DOF, rotmat_to_rotvec, rotvec_to_rotmat
 
 
 def _scene(skeleton, rng, T, out_of_plane=0.2, yaw=0.3):
@@ -26,8 +26,11 @@ def small_scene(template):
     theta, rv, t, cam, quats = _scene(sk, rng, 3)
     kp = cam.project(sk.joints_from_quats(quats, t))
     sil = render_masks(template.skin(quats, t), template.faces, cam.K, (cam.width, cam.height))
-    pose = (np.clip(theta + rng.normal(0, 0.05, theta.shape), sk.lower, sk.upper),
-            rv + rng.normal(0, 0.05, rv.shape), t + rng.normal(0, 0.03, t.shape))
+    pose = (
+        np.clip(theta + rng.normal(0, 0.05, theta.shape), sk.lower, sk.upper),
+        rv + rng.normal(0, 0.05, rv.shape),
+        t + rng.normal(0, 0.03, t.shape),
+    )
     quats_hat = sk.angles_to_quats(np.clip(theta + rng.normal(0, 0.05, theta.shape), sk.lower, sk.upper), rv + 0.02)
     return sk, cam, kp, np.full((3, 15), 0.9), sil, pose, quats_hat
 
@@ -90,13 +93,19 @@ def test_joint_limits_are_never_violated(skeleton, rng):
     theta, rv, t, cam, quats = _scene(skeleton, rng, T)
     # keypoints of a body bent far beyond its limits, and a network target beyond them too
     wild = theta.copy()
-    wild[:, OBSERVABLE_DOF] = np.where(rng.random((T, len(OBSERVABLE_DOF))) < 0.5, skeleton.lower[OBSERVABLE_DOF] - 1.0, skeleton.upper[OBSERVABLE_DOF] + 1.0)
+    wild[:, OBSERVABLE_DOF] = np.where(
+        rng.random((T, len(OBSERVABLE_DOF))) < 0.5,
+        skeleton.lower[OBSERVABLE_DOF] - 1.0,
+        skeleton.upper[OBSERVABLE_DOF] + 1.0,
+    )
     kp = cam.project(skeleton.joints_from_angles(wild, rv, t))
     quats_hat = skeleton.angles_to_quats(wild, rv)
     result = refine_motion(skeleton, cam.K, quats_hat, t, kp, np.full((T, 15), 0.95))
     assert np.all(result.theta >= skeleton.lower - 1e-9) and np.all(result.theta <= skeleton.upper + 1e-9)
     back, _ = skeleton.quats_to_angles(result.quats)
-    assert np.all(back[:, OBSERVABLE_DOF] >= skeleton.lower[OBSERVABLE_DOF] - 1e-6) and np.all(back[:, OBSERVABLE_DOF] <= skeleton.upper[OBSERVABLE_DOF] + 1e-6)
+    assert np.all(back[:, OBSERVABLE_DOF] >= skeleton.lower[OBSERVABLE_DOF] - 1e-6) and np.all(
+        back[:, OBSERVABLE_DOF] <= skeleton.upper[OBSERVABLE_DOF] + 1e-6
+    )
 
 
 def test_silhouette_term_moves_a_shifted_model_back_onto_its_mask(template, rng):
@@ -107,11 +116,13 @@ def test_silhouette_term_moves_a_shifted_model_back_onto_its_mask(template, rng)
     sil = render_masks(template.skin(quats, t), template.faces, cam.K, (cam.width, cam.height))
     shift = np.array([0.06, -0.04, 0.0])
     # no keypoints at all: only the silhouette can tell where the body is
-    options = RefineOptions(terms=("3d", "silhouette", "temporal"), pose_iterations=0, translation_iterations=12,
-                            silhouette_rounds=3)
+    options = RefineOptions(
+        terms=("3d", "silhouette", "temporal"), pose_iterations=0, translation_iterations=12, silhouette_rounds=3
+    )
     no_keypoints = np.zeros((T, 15))
-    result = refine_motion(sk, cam.K, quats, t + shift, cam.project(sk.joints_from_quats(quats, t)), no_keypoints,
-                           sil, template, options)
+    result = refine_motion(
+        sk, cam.K, quats, t + shift, cam.project(sk.joints_from_quats(quats, t)), no_keypoints, sil, template, options
+    )
     error = np.linalg.norm(result.root_t[:, :2] - t[:, :2], axis=1)  # in the image plane
     assert error.max() < 0.2 * np.linalg.norm(shift[:2]), error
     refit = render_masks(template.skin(result.quats, result.root_t), template.faces, cam.K, (cam.width, cam.height))
@@ -137,7 +148,7 @@ def test_silhouette_helpers_on_known_shapes(tmp_path):
     h, w = 120, 200
     disk = np.zeros((2, h, w), bool)
     yy, xx = np.mgrid[:h, :w]
-    disk[0] = (xx - 100) ** 2 + (yy - 60) ** 2 <= 40 ** 2
+    disk[0] = (xx - 100) ** 2 + (yy - 60) ** 2 <= 40**2
     sil = Silhouettes(disk, 1.0, (w, h))
     assert sil.valid.tolist() == [True, False]
     pts, ok = sil.contour_points(32)
@@ -156,11 +167,11 @@ def test_silhouette_helpers_on_known_shapes(tmp_path):
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25, (w, h))
     for f in range(40):
         frame = background.copy()
-        frame[30:90, 20 + 3 * f:60 + 3 * f] = (20, 200, 20)
+        frame[30:90, 20 + 3 * f : 60 + 3 * f] = (20, 200, 20)
         writer.write(frame)
     writer.release()
     masks = masks_from_background(path, range(40))
     truth = np.zeros((h, w), bool)
-    truth[30:90, 20 + 3 * 30:60 + 3 * 30] = True
+    truth[30:90, 20 + 3 * 30 : 60 + 3 * 30] = True
     inter, union = (masks.masks[30] & truth).sum(), (masks.masks[30] | truth).sum()
     assert inter / union > 0.7

@@ -1,6 +1,7 @@
 """Rigging scans: held-out synthetic scans made here (anny bodies of varied phenotypes, voxel
 re-meshed by Blender, some with a clothing layer, noise and holes, in A- and T-pose, in other
 units and up axes)."""
+
 import numpy as np
 import pytest
 
@@ -9,10 +10,10 @@ pytest.importorskip("bpy")
 from challencap_blender.blender.synthetic_scans import make_scan  # noqa: E402
 from challencap_blender.core import synthetic  # noqa: E402
 from challencap_blender.core.body import ANNY_TO_BODY, Template  # noqa: E402
-from challencap_blender.templates import resolve_template  # noqa: E402
 from challencap_blender.rigging.rig import RiggedScan, rig_scan  # noqa: E402
 from challencap_blender.rigging.scan import ScanError, normalize_scan, up_rotation  # noqa: E402
 from challencap_blender.rigging.transfer import TransferOptions, closest_points, transfer_weights  # noqa: E402
+from challencap_blender.templates import resolve_template  # noqa: E402
 
 Z_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
 
@@ -24,12 +25,27 @@ def _heading(deg):
 
 CASES = {
     # name: (phenotype, pose, scan options, axes (anny frame -> file axes), file units)
-    "short_clothed_A_mm_yup": (dict(gender=0.2, age=0.4, muscle=0.4, weight=0.7, height=0.3, proportions=0.6), "A",
-                               dict(voxel_size=0.01, cloth=0.015, noise=0.002, holes=5), Z_TO_Y_UP, 1000.0),
-    "tall_T_cm_zup_turned": (dict(gender=0.9, age=0.6, muscle=0.7, weight=0.4, height=0.8, proportions=0.4), "T",
-                             dict(voxel_size=0.012, decimate=0.5), _heading(90), 100.0),
-    "average_A_m_facing_away": (dict(gender=0.5, age=0.5, muscle=0.5, weight=0.5, height=0.5, proportions=0.5), "A",
-                                dict(voxel_size=0.009, noise=0.001), Z_TO_Y_UP @ _heading(180), 1.0),
+    "short_clothed_A_mm_yup": (
+        dict(gender=0.2, age=0.4, muscle=0.4, weight=0.7, height=0.3, proportions=0.6),
+        "A",
+        dict(voxel_size=0.01, cloth=0.015, noise=0.002, holes=5),
+        Z_TO_Y_UP,
+        1000.0,
+    ),
+    "tall_T_cm_zup_turned": (
+        dict(gender=0.9, age=0.6, muscle=0.7, weight=0.4, height=0.8, proportions=0.4),
+        "T",
+        dict(voxel_size=0.012, decimate=0.5),
+        _heading(90),
+        100.0,
+    ),
+    "average_A_m_facing_away": (
+        dict(gender=0.5, age=0.5, muscle=0.5, weight=0.5, height=0.5, proportions=0.5),
+        "A",
+        dict(voxel_size=0.009, noise=0.001),
+        Z_TO_Y_UP @ _heading(180),
+        1.0,
+    ),
 }
 
 
@@ -68,11 +84,11 @@ def test_skinning_the_scan_follows_the_true_body(rigged):
     face, bary, _ = closest_points(s.vertices, s.true_vertices, s.true_faces)
     theta = synthetic.frontal_poses(np.random.default_rng(0), 6, out_of_plane=0.3)
     moved_truth = truth.skin(truth.skeleton.angles_to_quats(theta, np.zeros((6, 3))), np.repeat(truth.joints[:1], 6, 0))
-    moved_scan = scan_t.skin(scan_t.skeleton.angles_to_quats(theta, np.zeros((6, 3))),
-                             np.repeat(scan_t.joints[:1], 6, 0))
+    moved_scan = scan_t.skin(
+        scan_t.skeleton.angles_to_quats(theta, np.zeros((6, 3))), np.repeat(scan_t.joints[:1], 6, 0)
+    )
     # body frame -> anny frame (row vectors: b @ ANNY_TO_BODY), then the case's file axes
-    disp_truth = np.einsum("nk,tnkd->tnd", bary,
-                           (moved_truth @ ANNY_TO_BODY - s.true_vertices)[:, s.true_faces[face]])
+    disp_truth = np.einsum("nk,tnkd->tnd", bary, (moved_truth @ ANNY_TO_BODY - s.true_vertices)[:, s.true_faces[face]])
     disp_scan = (moved_scan - rig.to_body_offset) @ rig.to_body - rig.vertices
     err = np.linalg.norm(disp_scan - disp_truth @ axes.T, axis=-1)
     assert err.mean() < 0.01, (name, err.mean())
@@ -151,8 +167,11 @@ def test_closest_points_match_brute_force():
     # brute force over dense barycentric samples of every triangle never beats it
     s = np.stack(np.meshgrid(np.linspace(0, 1, 30), np.linspace(0, 1, 30)), -1).reshape(-1, 2)
     s = s[s.sum(1) <= 1]
-    samples = (verts[faces][:, None, 0] * (1 - s.sum(1))[None, :, None] + verts[faces][:, None, 1] * s[None, :, :1]
-               + verts[faces][:, None, 2] * s[None, :, 1:]).reshape(-1, 3)
+    samples = (
+        verts[faces][:, None, 0] * (1 - s.sum(1))[None, :, None]
+        + verts[faces][:, None, 1] * s[None, :, :1]
+        + verts[faces][:, None, 2] * s[None, :, 1:]
+    ).reshape(-1, 3)
     brute = np.linalg.norm(pts[:, None] - samples[None], axis=-1).min(1)
     assert np.all(dist <= brute + 1e-9) and np.all(dist >= brute - 0.15)
 
@@ -162,8 +181,10 @@ def test_inpainting_fills_what_the_body_does_not_reach():
     n = 30
     x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
     grid = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], 1)
-    quads = np.array([[i * n + j, i * n + j + 1, (i + 1) * n + j] for i in range(n - 1) for j in range(n - 1)]
-                     + [[i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j] for i in range(n - 1) for j in range(n - 1)])
+    quads = np.array(
+        [[i * n + j, i * n + j + 1, (i + 1) * n + j] for i in range(n - 1) for j in range(n - 1)]
+        + [[i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j] for i in range(n - 1) for j in range(n - 1)]
+    )
     scan = grid.copy()
     scan[:, 2] = np.where(grid[:, 0] > 0.7, (grid[:, 0] - 0.7) * 2.0, 0.0)  # the flap leaves the body
     body_w = np.zeros((n * n, 15))
@@ -172,8 +193,9 @@ def test_inpainting_fills_what_the_body_does_not_reach():
     normals = np.tile([0.0, 0, 1], (n * n, 1))
     from challencap_blender.rigging.scan import vertex_normals
 
-    w, known = transfer_weights(scan, quads, vertex_normals(scan, quads), grid, quads, normals, body_w,
-                                TransferOptions(max_distance=0.05))
+    w, known = transfer_weights(
+        scan, quads, vertex_normals(scan, quads), grid, quads, normals, body_w, TransferOptions(max_distance=0.05)
+    )
     assert known[grid[:, 0] < 0.6].all() and not known[grid[:, 0] > 0.9].any()
     np.testing.assert_allclose(w.sum(1), 1.0, atol=1e-9)
     # harmonic: smooth across the attachment (no seam) and bounded by the weights at the root
@@ -183,8 +205,9 @@ def test_inpainting_fills_what_the_body_does_not_reach():
     flap = grid[:, 0] > 0.9
     assert abs(w[flap, 1].mean() - 0.5) < 0.02
     assert (w[flap, 1].max() < 1.0) and (w[flap, 1].min() > 0.0)
-    w4, _ = transfer_weights(scan, quads, vertex_normals(scan, quads), grid, quads, normals, body_w,
-                             TransferOptions(max_influences=1))
+    w4, _ = transfer_weights(
+        scan, quads, vertex_normals(scan, quads), grid, quads, normals, body_w, TransferOptions(max_influences=1)
+    )
     assert ((w4 > 0).sum(1) == 1).all()
 
 
@@ -206,8 +229,23 @@ def test_rig_cli_and_capture_with_a_scan_template(tmp_path, monkeypatch):
             assert key in data
     # capture with the rig file: the skeleton has the scan's proportions
     out = tmp_path / "cap"
-    assert main(["capture", "--demo", "--out", str(out), "--frames", "0:4", "--template", str(tmp_path / "rig.npz"),
-                 "--quiet", "--no-blender"]) == 0
+    assert (
+        main(
+            [
+                "capture",
+                "--demo",
+                "--out",
+                str(out),
+                "--frames",
+                "0:4",
+                "--template",
+                str(tmp_path / "rig.npz"),
+                "--quiet",
+                "--no-blender",
+            ]
+        )
+        == 0
+    )
     from challencap_blender.core.motion import Motion
 
     motion = Motion.load(out / "motion.npz")
@@ -230,8 +268,9 @@ def test_rig_template_operator_rigs_the_selected_mesh():
     bpy.ops.wm.read_factory_settings(use_empty=True)
     challencap_blender.register()
     try:
-        s = make_scan(dict(gender=0.5, age=0.5, muscle=0.5, weight=0.5, height=0.5, proportions=0.5), "A",
-                      voxel_size=0.013)
+        s = make_scan(
+            dict(gender=0.5, age=0.5, muscle=0.5, weight=0.5, height=0.5, proportions=0.5), "A", voxel_size=0.013
+        )
         mesh = bpy.data.meshes.new("performer")
         mesh.from_pydata(s.vertices.tolist(), [], s.faces.tolist())
         obj = bpy.data.objects.new("performer", mesh)

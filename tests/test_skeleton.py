@@ -3,7 +3,14 @@ import pytest
 
 from challencap_blender.core import skeleton as sk
 from challencap_blender.core.skeleton import (
-    DOF_LOWER, DOF_UPPER, JOINT_INDEX, MIRROR, NUM_DOF, Skeleton, hemisphere_continuous, rotvec_to_rotmat,
+    DOF_LOWER,
+    DOF_UPPER,
+    JOINT_INDEX,
+    MIRROR,
+    NUM_DOF,
+    Skeleton,
+    hemisphere_continuous,
+    rotvec_to_rotmat,
 )
 
 
@@ -54,15 +61,20 @@ def test_angles_quats_angles_round_trip_inside_limits(skeleton, rng):
     np.testing.assert_allclose(rotvec_to_rotmat(root2), rotvec_to_rotmat(root), atol=1e-9)
     # and FK agrees between the two representations
     t = rng.normal(size=(2000, 3))
-    np.testing.assert_allclose(skeleton.joints_from_quats(quats, t), skeleton.joints_from_angles(theta, root, t),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        skeleton.joints_from_quats(quats, t), skeleton.joints_from_angles(theta, root, t), atol=1e-12
+    )
 
 
 def test_hinges_bend_the_natural_way(skeleton):
     """+ elbow flexion folds the wrist forward (+z) towards the shoulder, + knee flexion folds
     the ankle backward towards the hip."""
-    for hinge, child, sign in (("l_elbow", "l_wrist", 1), ("r_elbow", "r_wrist", 1),
-                               ("l_knee", "l_ankle", -1), ("r_knee", "r_ankle", -1)):
+    for hinge, child, sign in (
+        ("l_elbow", "l_wrist", 1),
+        ("r_elbow", "r_wrist", 1),
+        ("l_knee", "l_ankle", -1),
+        ("r_knee", "r_ankle", -1),
+    ):
         grand = sk.PARENTS[JOINT_INDEX[hinge]]
         theta = np.zeros(NUM_DOF)
         theta[sk.JOINT_DOF_START[JOINT_INDEX[hinge]]] = 1.0
@@ -83,10 +95,12 @@ def test_mirrored_angles_give_the_mirrored_pose(template, rng):
     names = list(sk.DOF_NAMES)
     swap = [names.index(n.replace("l_", "#").replace("r_", "l_").replace("#", "r_")) for n in names]
     joints = symmetric.joints_from_angles(theta, np.zeros((20, 3)), np.zeros((20, 3)))
-    mirrored = symmetric.joints_from_angles(theta[:, swap] * np.where(np.isin(sk.DOF_JOINT, [0, 1, 2])
-                                                                      & np.isin([n[-1] for n in names], ["y", "z"]),
-                                                                      -1.0, 1.0),
-                                            np.zeros((20, 3)), np.zeros((20, 3)))
+    mirrored = symmetric.joints_from_angles(
+        theta[:, swap]
+        * np.where(np.isin(sk.DOF_JOINT, [0, 1, 2]) & np.isin([n[-1] for n in names], ["y", "z"]), -1.0, 1.0),
+        np.zeros((20, 3)),
+        np.zeros((20, 3)),
+    )
     np.testing.assert_allclose(mirrored, (joints @ MIRROR.T)[:, perm], atol=1e-9)
 
 

@@ -1,24 +1,38 @@
 """Synthetic multi-modal takes, the data split, the training loop and the shipped weights."""
+
 import numpy as np
 import pytest
 import torch
 
 from challencap_blender.core.hybridnet import (
-    SHIPPED_WEIGHTS, align_hemisphere, canonical_hemisphere, correct_motion, load_generator,
+    SHIPPED_WEIGHTS,
+    align_hemisphere,
+    canonical_hemisphere,
+    correct_motion,
+    load_generator,
 )
 from challencap_blender.core.metrics import mpjpe
 from challencap_blender.core.skeleton import quat_to_rotmat
+from challencap_blender.references.synthetic_takes import (
+    SyntheticTakeSpec,
+    camera_rig,
+    load_detector_model,
+    make_synthetic_take,
+)
 from challencap_blender.training import dataset
 from challencap_blender.training.dataset import DataConfig, TakeSet
-from challencap_blender.references.synthetic_takes import SyntheticTakeSpec, camera_rig, load_detector_model, make_synthetic_take
 from challencap_blender.training.train import Config, TrainConfig, load_config, train
 
 
 @pytest.fixture(scope="module")
 def takes(template):
     model = load_detector_model()
-    return [make_synthetic_take(SyntheticTakeSpec("kick", seed=s, speed=1.5, heading=0.7 * s, mirror=bool(s % 2)), template, model)
-            for s in range(3)]
+    return [
+        make_synthetic_take(
+            SyntheticTakeSpec("kick", seed=s, speed=1.5, heading=0.7 * s, mirror=bool(s % 2)), template, model
+        )
+        for s in range(3)
+    ]
 
 
 def _joints(skeleton, quats):
@@ -83,8 +97,8 @@ def test_the_split_holds_out_whole_clips_and_body_shapes():
     import dataclasses
 
     fewer = dataset.take_specs("train", dataclasses.replace(config, random_takes=0))
-    assert [s for s, _ in fewer] == [s for s, _ in train_specs[:len(fewer)]]
-    assert {s.clip for s, _ in train_specs[len(fewer):]} == {"random"}
+    assert [s for s, _ in fewer] == [s for s, _ in train_specs[: len(fewer)]]
+    assert {s.clip for s, _ in train_specs[len(fewer) :]} == {"random"}
     with pytest.raises(ValueError, match="split"):
         dataset.take_specs("validation", config)
 
@@ -92,10 +106,14 @@ def test_the_split_holds_out_whole_clips_and_body_shapes():
 def _takeset(takes, markers):
     keys = dataset.TAKE_KEYS
     lengths = [len(t["quats_init"]) for t in takes]
-    return TakeSet({k: np.concatenate([t[k] for t in takes]) for k in keys},
-                   np.concatenate([[0], np.cumsum(lengths)]), [str(t["clip"]) for t in takes],
-                   np.stack([t["rest_joints"] for t in takes]), markers,
-                   np.array([0, len(markers)]))
+    return TakeSet(
+        {k: np.concatenate([t[k] for t in takes]) for k in keys},
+        np.concatenate([[0], np.cumsum(lengths)]),
+        [str(t["clip"]) for t in takes],
+        np.stack([t["rest_joints"] for t in takes]),
+        markers,
+        np.array([0, len(markers)]),
+    )
 
 
 def test_takeset_round_trip_and_windows(tmp_path, takes):
@@ -155,7 +173,9 @@ def test_shipped_weights_are_small_and_improve_held_out_takes():
     sk, model = body.skeleton, load_detector_model()
     init, refined, truth = [], [], []
     for k, clip in enumerate(dataset.HELD_OUT_CLIPS):
-        take = make_synthetic_take(SyntheticTakeSpec(clip, seed=900 + k, heading=1.3 * k, phenotype=dataset.TEST_BODIES[0]), body, model)
+        take = make_synthetic_take(
+            SyntheticTakeSpec(clip, seed=900 + k, heading=1.3 * k, phenotype=dataset.TEST_BODIES[0]), body, model
+        )
         truth.append(_joints(sk, take["quats_gt"]))
         init.append(_joints(sk, take["quats_init"]))
         q = correct_motion(take["quats_init"], take["conf"])
@@ -190,8 +210,9 @@ def test_augmentations_keep_the_body_rigid(rng, skeleton):
     tumbled = tumble(joints, 0.15, rng)
     np.testing.assert_allclose(tumbled[:, 0], joints[:, 0])  # about the pelvis
     # every frame is a rotation of the rest pose: bone lengths unchanged, steps at most the rate
-    np.testing.assert_allclose(np.linalg.norm(tumbled - tumbled[:, :1], axis=-1),
-                               np.linalg.norm(joints - joints[:, :1], axis=-1), atol=1e-12)
+    np.testing.assert_allclose(
+        np.linalg.norm(tumbled - tumbled[:, :1], axis=-1), np.linalg.norm(joints - joints[:, :1], axis=-1), atol=1e-12
+    )
     quats, root_t = random_performance(skeleton, rng, tumble=0.15)
     T = len(quats)
     assert 60 <= T < 120 and root_t.shape == (T, 3)

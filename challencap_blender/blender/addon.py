@@ -1,5 +1,6 @@
 """register()/unregister() of the whole add-on: settings and preferences first, then the
 operators and the panel (MolecularNodes-style: each module lists its classes)."""
+
 import bpy
 
 from . import capture_op, operators, props, ui

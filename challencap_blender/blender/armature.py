@@ -1,4 +1,5 @@
 """An armature for a template: 15 bones named the Blender way, the mesh skinned to it."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -9,11 +10,21 @@ from ..core.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS
 
 #: capture joint -> bone name (Blender/Rigify style; .L/.R so X-mirror tools work)
 BONE_NAMES = {
-    "pelvis": "pelvis", "spine": "spine", "neck": "neck",
-    "l_shoulder": "upper_arm.L", "l_elbow": "forearm.L", "l_wrist": "hand.L",
-    "r_shoulder": "upper_arm.R", "r_elbow": "forearm.R", "r_wrist": "hand.R",
-    "l_hip": "thigh.L", "l_knee": "shin.L", "l_ankle": "foot.L",
-    "r_hip": "thigh.R", "r_knee": "shin.R", "r_ankle": "foot.R",
+    "pelvis": "pelvis",
+    "spine": "spine",
+    "neck": "neck",
+    "l_shoulder": "upper_arm.L",
+    "l_elbow": "forearm.L",
+    "l_wrist": "hand.L",
+    "r_shoulder": "upper_arm.R",
+    "r_elbow": "forearm.R",
+    "r_wrist": "hand.R",
+    "l_hip": "thigh.L",
+    "l_knee": "shin.L",
+    "l_ankle": "foot.L",
+    "r_hip": "thigh.R",
+    "r_knee": "shin.R",
+    "r_ankle": "foot.R",
 }
 BONES = tuple(BONE_NAMES[j] for j in JOINT_NAMES)
 #: vertex weights are stored as multiples of 1/WEIGHT_STEPS (exact in float32, sums exactly 1)
@@ -49,7 +60,7 @@ def quantized_weights(weights: np.ndarray) -> np.ndarray:
     order = np.argsort(-(weights * WEIGHT_STEPS - q), axis=1)  # largest remainders first
     rows = np.arange(len(q))
     for k in range(weights.shape[1]):
-        q[rows, order[:, k]] += (short > k)
+        q[rows, order[:, k]] += short > k
     return q
 
 

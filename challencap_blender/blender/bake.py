@@ -1,4 +1,5 @@
 """Bake a Motion onto an armature as quaternion keyframes, whole F-curves at a time."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -88,8 +89,9 @@ def set_scene_timing(scene, fps: float, frame_start: int, frame_count: int) -> N
     scene.frame_end = frame_start + frame_count - 1
 
 
-def bake_motion(arm_obj, motion: Motion, camera_matrix: np.ndarray, name: str = "capture",
-                frame_start: int = 1, scene=None):
+def bake_motion(
+    arm_obj, motion: Motion, camera_matrix: np.ndarray, name: str = "capture", frame_start: int = 1, scene=None
+):
     """Write ``motion`` onto ``arm_obj`` (built by build_rig, at the identity transform) as a new
     action named ``name`` (Blender makes it unique); the previous action is stashed, never lost.
     camera_matrix (4, 4): the capture camera's Blender matrix_world. Returns the action."""

@@ -3,6 +3,7 @@
 optimization all run in the worker and honour Esc; ``apply_capture`` bakes a finished job into
 the scene (a new armature, mesh, action and camera) and removes whatever it created if baking
 fails, so an error, like a cancel, leaves the scene as it was."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -12,8 +13,9 @@ import bpy
 from .jobs import BackgroundJob, JobOperator, datablocks, remove_new, unsuccessful
 
 
-def capture_job(video: str, options, template=None, scan=None, template_name: str = "template",
-                name: str = "capture") -> BackgroundJob:
+def capture_job(
+    video: str, options, template=None, scan=None, template_name: str = "template", name: str = "capture"
+) -> BackgroundJob:
     """A job capturing ``video`` with ``options`` (core.options.CaptureOptions) onto ``template``
     (a core.body.Template), or onto ``scan`` (a rigging.scan.Scan) rigged first inside the job,
     or onto the template ``options`` name; the result is a core.pipeline.CaptureResult."""
@@ -107,9 +109,12 @@ class CHALLENCAP_OT_export(bpy.types.Operator):
     bl_label = "Export"
     bl_options = {"REGISTER"}
 
-    fbx_preset: bpy.props.EnumProperty(name="FBX", default="unity",
-                                       items=[("unity", "Unity", "Y up, -Z forward"), ("unreal", "Unreal", "Z up, X forward")],
-                                       description="axes and scale of the FBX (default: the panel's FBX Preset)")
+    fbx_preset: bpy.props.EnumProperty(
+        name="FBX",
+        default="unity",
+        items=[("unity", "Unity", "Y up, -Z forward"), ("unreal", "Unreal", "Z up, X forward")],
+        description="axes and scale of the FBX (default: the panel's FBX Preset)",
+    )
 
     @classmethod
     def poll(cls, context):
@@ -129,9 +134,11 @@ class CHALLENCAP_OT_export(bpy.types.Operator):
         out = Path(bpy.path.abspath(settings.output_dir))
         out.mkdir(parents=True, exist_ok=True)
         scene = context.scene
-        paths = [export_fbx(out / f"{arm.name}.fbx", arm, meshes[0], preset),
-                 export_gltf(out / f"{arm.name}.glb", arm, meshes[0]),
-                 export_bvh(out / f"{arm.name}.bvh", arm, scene.frame_start, scene.frame_end)]
+        paths = [
+            export_fbx(out / f"{arm.name}.fbx", arm, meshes[0], preset),
+            export_gltf(out / f"{arm.name}.glb", arm, meshes[0]),
+            export_bvh(out / f"{arm.name}.bvh", arm, scene.frame_start, scene.frame_end),
+        ]
         self.report({"INFO"}, "Exported " + ", ".join(p.name for p in paths) + f" to {out}")
         return {"FINISHED"}
 

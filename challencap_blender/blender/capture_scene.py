@@ -1,5 +1,6 @@
 """A capture as a Blender scene: rigged template, baked action, capture camera over the video,
 check renders, and the .blend / FBX / glTF / BVH files."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -33,8 +34,15 @@ def build_capture_scene(result: CaptureResult, name: str | None = None, scene=No
     camera_matrix = ground_camera_matrix(motion.joints3d(), template_foot_height(result.template))
     arm, mesh = build_rig(result.template, name=name, collection=scene.collection)
     action = bake_motion(arm, motion, camera_matrix, name=name, frame_start=1, scene=scene)
-    cam = add_capture_camera(result.camera, camera_matrix, result.video.path, scene_frame_start=1,
-                             first_video_frame=result.frames.start, name=f"{name}_camera", scene=scene)
+    cam = add_capture_camera(
+        result.camera,
+        camera_matrix,
+        result.video.path,
+        scene_frame_start=1,
+        first_video_frame=result.frames.start,
+        name=f"{name}_camera",
+        scene=scene,
+    )
     return arm, mesh, cam, action
 
 
@@ -44,8 +52,9 @@ def _atomic(path: Path, write) -> Path:
     return path
 
 
-def write_blender_outputs(result: CaptureResult, out_dir: str | Path, fbx_preset: str = "unity",
-                          checks: int = 4, progress=None) -> dict[str, Path]:
+def write_blender_outputs(
+    result: CaptureResult, out_dir: str | Path, fbx_preset: str = "unity", checks: int = 4, progress=None
+) -> dict[str, Path]:
     """In a fresh empty scene: build the capture scene, render ``checks`` check frames of the
     skinned mesh over the video (check_*.png) and write capture.blend/.fbx/.glb/.bvh."""
     import bpy
@@ -70,11 +79,18 @@ def write_blender_outputs(result: CaptureResult, out_dir: str | Path, fbx_preset
         if len(backgrounds) == len(wanted):
             break
     picks = [p for p in picks if p in backgrounds]
-    paths = {"checks": render_check_frames([1 + p for p in picks], [backgrounds[p] for p in picks],
-                                           [out / f"check_{result.frames[p]:05d}.png" for p in picks], scene=scene)}
+    paths = {
+        "checks": render_check_frames(
+            [1 + p for p in picks],
+            [backgrounds[p] for p in picks],
+            [out / f"check_{result.frames[p]:05d}.png" for p in picks],
+            scene=scene,
+        )
+    }
     report("blender", 1, len(steps))
-    paths["blend"] = _atomic(out / "capture.blend",
-                             lambda p: bpy.ops.wm.save_as_mainfile(filepath=str(p), copy=True, check_existing=False))
+    paths["blend"] = _atomic(
+        out / "capture.blend", lambda p: bpy.ops.wm.save_as_mainfile(filepath=str(p), copy=True, check_existing=False)
+    )
     report("blender", 2, len(steps))
     paths["fbx"] = _atomic(out / "capture.fbx", lambda p: export_fbx(p, arm, mesh, fbx_preset))
     report("blender", 3, len(steps))

@@ -1,4 +1,5 @@
 """Exports through Blender's own exporters, with presets that suit game engines and DCCs."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,11 +8,21 @@ from pathlib import Path
 #: baked at every frame without simplification (Blender's defaults would export every action,
 #: NLA strips and extra leaf bones, and thin out the keys).
 FBX_COMMON = dict(
-    object_types={"ARMATURE", "MESH"}, use_selection=True, add_leaf_bones=False, bake_anim=True,
-    bake_anim_use_all_bones=True, bake_anim_use_nla_strips=False, bake_anim_use_all_actions=False,
-    bake_anim_force_startend_keying=True, bake_anim_step=1.0, bake_anim_simplify_factor=0.0,
-    use_armature_deform_only=True, primary_bone_axis="Y", secondary_bone_axis="X",
-    use_mesh_modifiers=False, mesh_smooth_type="FACE",
+    object_types={"ARMATURE", "MESH"},
+    use_selection=True,
+    add_leaf_bones=False,
+    bake_anim=True,
+    bake_anim_use_all_bones=True,
+    bake_anim_use_nla_strips=False,
+    bake_anim_use_all_actions=False,
+    bake_anim_force_startend_keying=True,
+    bake_anim_step=1.0,
+    bake_anim_simplify_factor=0.0,
+    use_armature_deform_only=True,
+    primary_bone_axis="Y",
+    secondary_bone_axis="X",
+    use_mesh_modifiers=False,
+    mesh_smooth_type="FACE",
 )
 FBX_PRESETS = {
     # Unity: Y up, -Z forward, 1 unit = 1 m with the unit scale applied to the transforms
@@ -47,13 +58,23 @@ def export_gltf(path: str | Path, arm_obj, mesh_obj) -> Path:
     import bpy
 
     _select_only([arm_obj, mesh_obj])
-    bpy.ops.export_scene.gltf(filepath=str(path), export_format="GLB", use_selection=True,
-                              export_animations=True, export_animation_mode="ACTIVE_ACTIONS",
-                              export_anim_single_armature=False, export_bake_animation=True,
-                              export_frame_range=True, export_force_sampling=True,
-                              export_optimize_animation_size=False, export_anim_slide_to_zero=False,
-                              export_skins=True, export_def_bones=True, export_apply=False,
-                              export_yup=True)
+    bpy.ops.export_scene.gltf(
+        filepath=str(path),
+        export_format="GLB",
+        use_selection=True,
+        export_animations=True,
+        export_animation_mode="ACTIVE_ACTIONS",
+        export_anim_single_armature=False,
+        export_bake_animation=True,
+        export_frame_range=True,
+        export_force_sampling=True,
+        export_optimize_animation_size=False,
+        export_anim_slide_to_zero=False,
+        export_skins=True,
+        export_def_bones=True,
+        export_apply=False,
+        export_yup=True,
+    )
     return Path(path)
 
 
@@ -62,6 +83,7 @@ def export_bvh(path: str | Path, arm_obj, frame_start: int, frame_end: int) -> P
     import bpy
 
     _select_only([arm_obj])
-    bpy.ops.export_anim.bvh(filepath=str(path), frame_start=frame_start, frame_end=frame_end,
-                            rotate_mode="NATIVE", root_transform_only=True)
+    bpy.ops.export_anim.bvh(
+        filepath=str(path), frame_start=frame_start, frame_end=frame_end, rotate_mode="NATIVE", root_transform_only=True
+    )
     return Path(path)

@@ -5,6 +5,7 @@ cancel flag (every stage checks it at least once a second and raises core.progre
 Only a finished job's result is applied to the scene, and an apply that fails removes whatever
 it created, so a cancel or an error leaves the scene as it was. Under ``blender -b`` (no timers
 while a script runs) ``execute`` runs the same job synchronously."""
+
 from __future__ import annotations
 
 import threading

@@ -1,6 +1,7 @@
 """The Rig Template operator and the armature it places on a rigged mesh. Rigging runs as a
 BackgroundJob (blender/jobs.py): the UI never blocks, Esc cancels within a body-fit step and
 leaves the scene unchanged; in background mode ``execute`` runs the same job synchronously."""
+
 import bpy
 import numpy as np
 from mathutils import Matrix
@@ -42,15 +43,16 @@ def apply_rig(mesh_obj, rig, collection=None):
 
 
 class CHALLENCAP_OT_rig_template(JobOperator, bpy.types.Operator):
-    """Fit the body model to the selected mesh and rig it to the capture skeleton (runs in the background; Esc cancels)"""
+    """Fit the body model to the selected mesh and rig it to the capture skeleton (Esc cancels)"""
 
     bl_idname = "challencap.rig_template"
     bl_label = "Rig Template"
     bl_options = {"REGISTER", "UNDO"}
     job_label = "Rig Template"
 
-    max_influences: bpy.props.IntProperty(name="Max Influences", default=4, min=0, max=15,
-                                          description="Weights kept per vertex (0: no limit)")
+    max_influences: bpy.props.IntProperty(
+        name="Max Influences", default=4, min=0, max=15, description="Weights kept per vertex (0: no limit)"
+    )
 
     @classmethod
     def poll(cls, context):
@@ -65,8 +67,11 @@ class CHALLENCAP_OT_rig_template(JobOperator, bpy.types.Operator):
         scan = scan_from_object(obj)  # read here: bpy stays on the main thread
         transfer = TransferOptions(max_influences=self.max_influences or None)
         self._object_name = obj.name
-        return BackgroundJob(lambda progress, cancel: rig_scan(scan, transfer=transfer, progress=progress,
-                                                               cancel=cancel), "Rig Template", "rig")
+        return BackgroundJob(
+            lambda progress, cancel: rig_scan(scan, transfer=transfer, progress=progress, cancel=cancel),
+            "Rig Template",
+            "rig",
+        )
 
     def apply(self, context, job: BackgroundJob) -> tuple[set, str]:
         obj = bpy.data.objects.get(self._object_name)
@@ -74,8 +79,10 @@ class CHALLENCAP_OT_rig_template(JobOperator, bpy.types.Operator):
             return {"CANCELLED"}, "the mesh was deleted while it was being rigged"
         rig = job.result
         apply_rig(obj, rig)
-        return {"FINISHED"}, (f"Rigged {obj.name}: {100 * rig.report['accepted_fraction']:.0f}% of vertices "
-                              "weighted from the fitted body, the rest inpainted")
+        return {"FINISHED"}, (
+            f"Rigged {obj.name}: {100 * rig.report['accepted_fraction']:.0f}% of vertices "
+            "weighted from the fitted body, the rest inpainted"
+        )
 
 
 classes = (CHALLENCAP_OT_rig_template,)

@@ -6,6 +6,7 @@ Every capture option becomes a property of its own key (``fov_deg``, ``lambda_t`
 ``fit_iterations``...), except the few that core.options.FRONT_ENDS['panel'] maps onto the
 panel's own controls (template source, frame range, stage toggles, camera mode) or onto the
 preferences (device, weights)."""
+
 import bpy
 
 from ..core.options import FRONT_ENDS, UNREACHABLE, option_leaves
@@ -33,13 +34,15 @@ def _property(leaf):
         return bpy.props.EnumProperty(name=name, description=leaf.help, items=items, default=leaf.default)
     if leaf.kind == "strs":
         items = [(c, c, c) for c in meta["choices"]]
-        return bpy.props.EnumProperty(name=name, description=leaf.help, items=items, options={"ENUM_FLAG"},
-                                      default=set(leaf.default))
+        return bpy.props.EnumProperty(
+            name=name, description=leaf.help, items=items, options={"ENUM_FLAG"}, default=set(leaf.default)
+        )
     if leaf.kind == "bool":
         return bpy.props.BoolProperty(name=name, description=leaf.help, default=leaf.default)
     if leaf.kind == "str":
-        return bpy.props.StringProperty(name=name, description=leaf.help, default=leaf.default or "",
-                                        subtype=PATH_KEYS.get(leaf.key, "NONE"))
+        return bpy.props.StringProperty(
+            name=name, description=leaf.help, default=leaf.default or "", subtype=PATH_KEYS.get(leaf.key, "NONE")
+        )
     limits = {k: meta[k] for k in ("min", "max") if meta[k] is not None}
     if leaf.kind == "int":
         return bpy.props.IntProperty(name=name, description=leaf.help, default=default, **limits)
@@ -56,40 +59,63 @@ def _settings_annotations() -> dict:
     notes = {leaf.key: _property(leaf) for leaf in panel_leaves()}
     notes.update(
         template_source=bpy.props.EnumProperty(
-            name="Template", default="ANNY",
-            items=[("ANNY", "Default Body", "the open anny body, shaped by the phenotype sliders"),
-                   ("OBJECT", "Selected Mesh", "rig the chosen mesh (a scan) inside the capture job"),
-                   ("FILE", "Template File", "a rigged template (.npz from Rig Template / `rig`) or a scan file")]),
-        template_object=bpy.props.PointerProperty(name="Mesh", type=bpy.types.Object,
-                                                  poll=lambda self, obj: obj.type == "MESH"),
+            name="Template",
+            default="ANNY",
+            items=[
+                ("ANNY", "Default Body", "the open anny body, shaped by the phenotype sliders"),
+                ("OBJECT", "Selected Mesh", "rig the chosen mesh (a scan) inside the capture job"),
+                ("FILE", "Template File", "a rigged template (.npz from Rig Template / `rig`) or a scan file"),
+            ],
+        ),
+        template_object=bpy.props.PointerProperty(
+            name="Mesh", type=bpy.types.Object, poll=lambda self, obj: obj.type == "MESH"
+        ),
         template_file=bpy.props.StringProperty(name="File", subtype="FILE_PATH"),
-        video=bpy.props.StringProperty(name="Video", subtype="FILE_PATH",
-                                       description="the performance, any format OpenCV reads"),
+        video=bpy.props.StringProperty(
+            name="Video", subtype="FILE_PATH", description="the performance, any format OpenCV reads"
+        ),
         camera_mode=bpy.props.EnumProperty(
-            name="Camera", default="DEFAULT",
-            items=[("DEFAULT", "Phone (60°)", "assume a phone's main camera: 60° across the longer image side"),
-                   ("FOV", "Field of View", "horizontal field of view of the image width"),
-                   ("LENS", "Focal Length", "lens focal length and sensor width, Blender's convention"),
-                   ("INTRINSICS", "Intrinsics", "calibrated intrinsics in pixels")]),
+            name="Camera",
+            default="DEFAULT",
+            items=[
+                ("DEFAULT", "Phone (60°)", "assume a phone's main camera: 60° across the longer image side"),
+                ("FOV", "Field of View", "horizontal field of view of the image width"),
+                ("LENS", "Focal Length", "lens focal length and sensor width, Blender's convention"),
+                ("INTRINSICS", "Intrinsics", "calibrated intrinsics in pixels"),
+            ],
+        ),
         frame_start=bpy.props.IntProperty(name="Start", default=0, min=0, description="first video frame"),
-        frame_end=bpy.props.IntProperty(name="End", default=0, min=0,
-                                        description="last video frame, exclusive (0: to the end)"),
-        use_hybrid=bpy.props.BoolProperty(name="HybridNet", default=True, description="correct the initial fit with HybridNet"),
-        use_refine=bpy.props.BoolProperty(name="Robust Optimization", default=True,
-                                          description="solve the motion against keypoints and silhouettes"),
-        show_advanced=bpy.props.BoolProperty(name="Advanced", default=False,
-                                             description="the solvers' settings (initial fit, optimization)"),
-        output_dir=bpy.props.StringProperty(name="Export To", subtype="DIR_PATH", default="//challencap",
-                                            description="folder for Export (FBX, glTF, BVH)"),
+        frame_end=bpy.props.IntProperty(
+            name="End", default=0, min=0, description="last video frame, exclusive (0: to the end)"
+        ),
+        use_hybrid=bpy.props.BoolProperty(
+            name="HybridNet", default=True, description="correct the initial fit with HybridNet"
+        ),
+        use_refine=bpy.props.BoolProperty(
+            name="Robust Optimization", default=True, description="solve the motion against keypoints and silhouettes"
+        ),
+        show_advanced=bpy.props.BoolProperty(
+            name="Advanced", default=False, description="the solvers' settings (initial fit, optimization)"
+        ),
+        output_dir=bpy.props.StringProperty(
+            name="Export To",
+            subtype="DIR_PATH",
+            default="//challencap",
+            description="folder for Export (FBX, glTF, BVH)",
+        ),
         status=bpy.props.StringProperty(name="Status", default=""),  # shown by the panel while a job runs
     )
     return notes
 
 
-CHALLENCAP_PG_settings = type("CHALLENCAP_PG_settings", (bpy.types.PropertyGroup,), {
-    "__doc__": "What one capture needs: template, video, camera, frames, stages, every option of the schema.",
-    "__annotations__": _settings_annotations(),
-})
+CHALLENCAP_PG_settings = type(
+    "CHALLENCAP_PG_settings",
+    (bpy.types.PropertyGroup,),
+    {
+        "__doc__": "What one capture needs: template, video, camera, frames, stages, every option of the schema.",
+        "__annotations__": _settings_annotations(),
+    },
+)
 
 
 def _draw_preferences(self, context):
@@ -98,16 +124,21 @@ def _draw_preferences(self, context):
         layout.prop(self, key)
 
 
-CHALLENCAP_AP_preferences = type("CHALLENCAP_AP_preferences", (bpy.types.AddonPreferences,), {
-    "__doc__": "Where the capture runs and with which weights.",
-    "bl_idname": ADDON_PACKAGE,
-    "draw": _draw_preferences,
-    "__annotations__": {
-        **{leaf.key: _property(leaf) for leaf in option_leaves() if leaf.key in PREFERENCE_KEYS},
-        "threads": bpy.props.IntProperty(name="Threads", default=0, min=0, max=256,
-                                         description="CPU threads for torch (0: all)"),
+CHALLENCAP_AP_preferences = type(
+    "CHALLENCAP_AP_preferences",
+    (bpy.types.AddonPreferences,),
+    {
+        "__doc__": "Where the capture runs and with which weights.",
+        "bl_idname": ADDON_PACKAGE,
+        "draw": _draw_preferences,
+        "__annotations__": {
+            **{leaf.key: _property(leaf) for leaf in option_leaves() if leaf.key in PREFERENCE_KEYS},
+            "threads": bpy.props.IntProperty(
+                name="Threads", default=0, min=0, max=256, description="CPU threads for torch (0: all)"
+            ),
+        },
     },
-})
+)
 
 
 def preferences(context=None):
@@ -148,7 +179,9 @@ def capture_options(settings, prefs=None):
         values["template"] = bpy.path.abspath(settings.template_file)
     else:
         values["template"] = "anny"  # a selected mesh is rigged inside the job and passed as a Template
-    values["stages"] = ("init",) + (("hybrid",) if settings.use_hybrid else ()) + (("refine",) if settings.use_refine else ())
+    values["stages"] = (
+        ("init",) + (("hybrid",) if settings.use_hybrid else ()) + (("refine",) if settings.use_refine else ())
+    )
     if settings.frame_start or settings.frame_end:
         if settings.frame_end and settings.frame_end <= settings.frame_start:
             raise ValueError(f"the frame range {settings.frame_start}:{settings.frame_end} is empty")

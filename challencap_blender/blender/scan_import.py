@@ -1,4 +1,5 @@
 """FBX scans through Blender's own importer (the one format trimesh cannot read)."""
+
 from __future__ import annotations
 
 from pathlib import Path

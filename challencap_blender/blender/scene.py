@@ -1,4 +1,5 @@
 """The capture camera in Blender (intrinsics, pose, the video as background) and check renders."""
+
 from __future__ import annotations
 
 import tempfile
@@ -9,9 +10,15 @@ import numpy as np
 from ..core.camera import Camera, lens_from_intrinsics
 
 
-def add_capture_camera(camera: Camera, matrix_world: np.ndarray, video: Path | None = None,
-                       scene_frame_start: int = 1, first_video_frame: int = 0, name: str = "CaptureCamera",
-                       scene=None):
+def add_capture_camera(
+    camera: Camera,
+    matrix_world: np.ndarray,
+    video: Path | None = None,
+    scene_frame_start: int = 1,
+    first_video_frame: int = 0,
+    name: str = "CaptureCamera",
+    scene=None,
+):
     """A Blender camera reproducing ``camera``'s intrinsics at ``matrix_world`` (4, 4), with the
     video as its background so the capture overlays the footage in the viewport; it becomes
     the scene camera and sets the render resolution to the video's."""
@@ -43,8 +50,9 @@ def add_capture_camera(camera: Camera, matrix_world: np.ndarray, video: Path | N
     return obj
 
 
-def render_check_frames(scene_frames: list[int], backgrounds_bgr: list[np.ndarray], out_paths: list[Path],
-                        scale: float = 0.5, scene=None) -> list[Path]:
+def render_check_frames(
+    scene_frames: list[int], backgrounds_bgr: list[np.ndarray], out_paths: list[Path], scale: float = 0.5, scene=None
+) -> list[Path]:
     """Render the scene camera (Workbench, headless) at ``scene_frames`` and composite each
     render over its video frame (BGR, full size); writes the PNGs ``out_paths``."""
     import bpy
@@ -52,8 +60,15 @@ def render_check_frames(scene_frames: list[int], backgrounds_bgr: list[np.ndarra
 
     scene = scene or bpy.context.scene
     render = scene.render
-    saved = (render.engine, render.film_transparent, render.resolution_percentage, render.filepath,
-             render.image_settings.file_format, render.image_settings.color_mode, scene.frame_current)
+    saved = (
+        render.engine,
+        render.film_transparent,
+        render.resolution_percentage,
+        render.filepath,
+        render.image_settings.file_format,
+        render.image_settings.color_mode,
+        scene.frame_current,
+    )
     render.engine = "BLENDER_WORKBENCH"
     render.film_transparent = True
     render.resolution_percentage = int(round(100 * scale))
@@ -76,7 +91,14 @@ def render_check_frames(scene_frames: list[int], backgrounds_bgr: list[np.ndarra
                 cv2.imwrite(str(out), comp)
                 written.append(Path(out))
     finally:
-        (render.engine, render.film_transparent, render.resolution_percentage, render.filepath,
-         render.image_settings.file_format, render.image_settings.color_mode, frame_now) = saved
+        (
+            render.engine,
+            render.film_transparent,
+            render.resolution_percentage,
+            render.filepath,
+            render.image_settings.file_format,
+            render.image_settings.color_mode,
+            frame_now,
+        ) = saved
         scene.frame_set(frame_now)
     return written

@@ -1,6 +1,7 @@
 """Synthetic scans for tests and benchmarks: anny bodies of chosen phenotype and pose, re-meshed
 by Blender (voxel remesh, decimation) so their topology is nothing like anny's, optionally with
 a clothing-like offset layer, noise and holes. Also returns the ground truth."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -35,13 +36,14 @@ def posed_anny(phenotype: dict[str, float], pose: str = "A"):
         for bone, v in T_POSE.items():
             rv[POSE_BONES.index(bone)] = torch.tensor(v, dtype=model.dtype)
     with torch.no_grad():
-        out = model(pose_parameters=_pose_dict(model, rv),
-                    phenotype_kwargs={k: torch.tensor([v], dtype=model.dtype) for k, v in phenotype.items()})
+        out = model(
+            pose_parameters=_pose_dict(model, rv),
+            phenotype_kwargs={k: torch.tensor([v], dtype=model.dtype) for k, v in phenotype.items()},
+        )
         heads = _posed_heads(out).numpy()
     labels = list(model.bone_labels)
     joints = capture_joints_from_bones({b: heads[labels.index(b)] for b in ANNY_JOINT_BONES.values()})
-    return (out["vertices"][0].numpy(), model.get_triangular_faces().cpu().numpy(),
-            anny_capture_weights(model), joints)
+    return (out["vertices"][0].numpy(), model.get_triangular_faces().cpu().numpy(), anny_capture_weights(model), joints)
 
 
 def remesh(vertices: np.ndarray, faces: np.ndarray, voxel_size: float, decimate: float | None = None):
@@ -66,9 +68,16 @@ def remesh(vertices: np.ndarray, faces: np.ndarray, voxel_size: float, decimate:
         bpy.data.meshes.remove(mesh)
 
 
-def make_scan(phenotype: dict[str, float], pose: str = "A", voxel_size: float = 0.01,
-              decimate: float | None = None, cloth: float = 0.0, noise: float = 0.0, holes: int = 0,
-              seed: int = 0) -> SyntheticScan:
+def make_scan(
+    phenotype: dict[str, float],
+    pose: str = "A",
+    voxel_size: float = 0.01,
+    decimate: float | None = None,
+    cloth: float = 0.0,
+    noise: float = 0.0,
+    holes: int = 0,
+    seed: int = 0,
+) -> SyntheticScan:
     """A synthetic scan. ``cloth`` (m): the torso, upper arms and thighs pushed out along their
     normals like a garment; ``noise`` (m): Gaussian jitter; ``holes``: patches of ~4 cm removed."""
     rng = np.random.default_rng(seed)
@@ -77,8 +86,9 @@ def make_scan(phenotype: dict[str, float], pose: str = "A", voxel_size: float = 
     if cloth:
         from ..core.skeleton import JOINT_INDEX
 
-        clothed = w[:, [JOINT_INDEX[j] for j in ("pelvis", "spine", "neck", "l_hip", "r_hip",
-                                                  "l_shoulder", "r_shoulder")]].sum(1)
+        clothed = w[
+            :, [JOINT_INDEX[j] for j in ("pelvis", "spine", "neck", "l_hip", "r_hip", "l_shoulder", "r_shoulder")]
+        ].sum(1)
         shell = v + cloth * np.clip(clothed, 0, 1)[:, None] * vertex_normals(v, f)
     sv, sf = remesh(shell, f, voxel_size, decimate)
     if noise:

@@ -3,6 +3,7 @@ Blender, the ground frame of a capture, and the conversion of rotations to bone 
 
 Blender armature space: Z up, the character facing -Y (Blender's front view), its left at +X.
 """
+
 from __future__ import annotations
 
 import numpy as np

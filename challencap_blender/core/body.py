@@ -14,6 +14,7 @@ Skin weights: every anny bone drives one capture joint (ANNY_BONE_TO_JOINT; bone
 fingers, toes, eyes, neck02, ... - follow their nearest listed ancestor); a vertex's weight on a
 capture joint is the sum of its anny weights on the bones that joint drives, so rows sum to 1.
 """
+
 from __future__ import annotations
 
 import os
@@ -28,17 +29,32 @@ from .skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, Skeleton, quat_to_ro
 ANNY_TO_BODY = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # (x, y, z)_anny -> (x, z, -y)
 
 ANNY_JOINT_BONES = {
-    "l_shoulder": "upperarm01.L", "l_elbow": "lowerarm01.L", "l_wrist": "wrist.L",
-    "r_shoulder": "upperarm01.R", "r_elbow": "lowerarm01.R", "r_wrist": "wrist.R",
-    "l_hip": "upperleg01.L", "l_knee": "lowerleg01.L", "l_ankle": "foot.L",
-    "r_hip": "upperleg01.R", "r_knee": "lowerleg01.R", "r_ankle": "foot.R",
+    "l_shoulder": "upperarm01.L",
+    "l_elbow": "lowerarm01.L",
+    "l_wrist": "wrist.L",
+    "r_shoulder": "upperarm01.R",
+    "r_elbow": "lowerarm01.R",
+    "r_wrist": "wrist.R",
+    "l_hip": "upperleg01.L",
+    "l_knee": "lowerleg01.L",
+    "l_ankle": "foot.L",
+    "r_hip": "upperleg01.R",
+    "r_knee": "lowerleg01.R",
+    "r_ankle": "foot.R",
 }
 
 ANNY_BONE_TO_JOINT = {
-    "root": "pelvis", "pelvis.L": "pelvis", "pelvis.R": "pelvis",
-    "spine05": "pelvis", "spine04": "pelvis", "spine03": "pelvis",
-    "spine02": "spine", "spine01": "spine",
-    "neck01": "neck", "clavicle.L": "neck", "clavicle.R": "neck",
+    "root": "pelvis",
+    "pelvis.L": "pelvis",
+    "pelvis.R": "pelvis",
+    "spine05": "pelvis",
+    "spine04": "pelvis",
+    "spine03": "pelvis",
+    "spine02": "spine",
+    "spine01": "spine",
+    "neck01": "neck",
+    "clavicle.L": "neck",
+    "clavicle.R": "neck",
     **{bone: joint for joint, bone in ANNY_JOINT_BONES.items()},
 }
 
@@ -88,25 +104,37 @@ class Template:
         skeleton = self.skeleton
         out = np.empty((len(quats), len(self.vertices), 3))
         for s in range(0, len(quats), chunk):
-            pos, glob = skeleton.forward(quat_to_rotmat(quats[s:s + chunk]), root_t[s:s + chunk])
+            pos, glob = skeleton.forward(quat_to_rotmat(quats[s : s + chunk]), root_t[s : s + chunk])
             # per-joint affine map x -> G_j (x - rest_j) + p_j, blended by the weights
             trans = pos - np.einsum("tjab,jb->tja", glob, self.joints)
             blended_rot = np.einsum("vj,tjab->tvab", self.weights, glob)
             blended_t = np.einsum("vj,tja->tva", self.weights, trans)
-            out[s:s + chunk] = np.einsum("tvab,vb->tva", blended_rot, self.vertices) + blended_t
+            out[s : s + chunk] = np.einsum("tvab,vb->tva", blended_rot, self.vertices) + blended_t
         return out[0] if single else out
 
     def save(self, path: str | Path) -> None:
-        np.savez_compressed(path, vertices=self.vertices, faces=self.faces, joints=self.joints,
-                            weights=self.weights, name=self.name,
-                            phenotype_keys=np.array(list(self.phenotype), dtype=str),
-                            phenotype_values=np.array(list(self.phenotype.values()), dtype=float))
+        np.savez_compressed(
+            path,
+            vertices=self.vertices,
+            faces=self.faces,
+            joints=self.joints,
+            weights=self.weights,
+            name=self.name,
+            phenotype_keys=np.array(list(self.phenotype), dtype=str),
+            phenotype_values=np.array(list(self.phenotype.values()), dtype=float),
+        )
 
     @classmethod
     def load(cls, path: str | Path) -> "Template":
         with np.load(path, allow_pickle=False) as d:
-            return cls(d["vertices"], d["faces"], d["joints"], d["weights"], str(d["name"]),
-                       dict(zip(d["phenotype_keys"].tolist(), d["phenotype_values"].tolist())))
+            return cls(
+                d["vertices"],
+                d["faces"],
+                d["joints"],
+                d["weights"],
+                str(d["name"]),
+                dict(zip(d["phenotype_keys"].tolist(), d["phenotype_values"].tolist())),
+            )
 
 
 def capture_joints_from_bones(bone_heads: dict[str, np.ndarray]) -> np.ndarray:
@@ -176,14 +204,21 @@ def anny_capture_weights(model) -> np.ndarray:
     return weights / weights.sum(1, keepdims=True)
 
 
-def anny_template(gender: float = 0.5, age: float = 0.5, muscle: float = 0.5, weight: float = 0.5,
-                  height: float = 0.5, proportions: float = 0.5) -> Template:
+def anny_template(
+    gender: float = 0.5,
+    age: float = 0.5,
+    muscle: float = 0.5,
+    weight: float = 0.5,
+    height: float = 0.5,
+    proportions: float = 0.5,
+) -> Template:
     """The default template: anny's body for the given phenotype sliders (each in [0, 1]; 0.5 is
     anny's average adult; ``height`` 0 -> short, 1 -> tall). Rest pose is anny's A-pose."""
     import torch
 
-    phenotype = _check_phenotype(dict(gender=gender, age=age, muscle=muscle, weight=weight,
-                                      height=height, proportions=proportions))
+    phenotype = _check_phenotype(
+        dict(gender=gender, age=age, muscle=muscle, weight=weight, height=height, proportions=proportions)
+    )
     model = _anny_model()
     with torch.no_grad():
         out = model(phenotype_kwargs={k: torch.tensor([v], dtype=model.dtype) for k, v in phenotype.items()})

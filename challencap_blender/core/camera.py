@@ -4,6 +4,7 @@ the one conversion between the OpenCV camera frame and Blender's Z-up world.
 Camera frame = OpenCV's: x right, y down, z forward (into the scene), metres. Pixels: (u, v),
 u to the right, v down, OpenCV's convention (pixel centres at integer coordinates).
 """
+
 from __future__ import annotations
 
 import math
@@ -86,7 +87,7 @@ def _distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
     k3 = dist[4] if dist.size > 4 else 0.0
     x, y = xy[..., 0], xy[..., 1]
     r2 = x * x + y * y
-    radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 ** 3
+    radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2**3
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
     return np.stack([xd, yd], axis=-1)
@@ -105,8 +106,9 @@ def intrinsics_from_fov(width: int, height: int, fov_deg: float | None = None) -
     return np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
 
 
-def intrinsics_from_lens(width: int, height: int, focal_mm: float, sensor_mm: float,
-                         sensor_fit: str = "AUTO") -> np.ndarray:
+def intrinsics_from_lens(
+    width: int, height: int, focal_mm: float, sensor_mm: float, sensor_fit: str = "AUTO"
+) -> np.ndarray:
     """K (3, 3) from Blender's camera convention: lens ``focal_mm`` and sensor ``sensor_mm``;
     ``sensor_fit`` 'AUTO' (Blender's default: the sensor spans the longer image side),
     'HORIZONTAL' (spans the width) or 'VERTICAL' (spans the height)."""
@@ -175,11 +177,24 @@ def load_qualisys_calibration(path: str | Path) -> dict[str, Camera]:
         left, top = float(fov["left"]), float(fov["top"])
         width = int(float(fov["right"]) - left + 1)
         height = int(float(fov["bottom"]) - top + 1)
-        K = np.array([[float(intr["focalLengthU"]) / 64, 0, float(intr["centerPointU"]) / 64 - left],
-                      [0, float(intr["focalLengthV"]) / 64, float(intr["centerPointV"]) / 64 - top],
-                      [0, 0, 1.0]])
-        dist = np.array([float(intr["radialDistortion1"]), float(intr["radialDistortion2"]),
-                         float(intr["tangentalDistortion1"]), float(intr["tangentalDistortion2"])]) / 64
+        K = np.array(
+            [
+                [float(intr["focalLengthU"]) / 64, 0, float(intr["centerPointU"]) / 64 - left],
+                [0, float(intr["focalLengthV"]) / 64, float(intr["centerPointV"]) / 64 - top],
+                [0, 0, 1.0],
+            ]
+        )
+        dist = (
+            np.array(
+                [
+                    float(intr["radialDistortion1"]),
+                    float(intr["radialDistortion2"]),
+                    float(intr["tangentalDistortion1"]),
+                    float(intr["tangentalDistortion2"]),
+                ]
+            )
+            / 64
+        )
         # r11..r33 read row by row is already the world -> camera rotation (Qualisys stores the
         # camera-to-world matrix column by column)
         world_to_cam = np.array([[float(tr[f"r{i}{j}"]) for j in (1, 2, 3)] for i in (1, 2, 3)])

@@ -1,5 +1,6 @@
 """Writing files so that a crash, a cancel or a full disk never leaves a truncated file under
 the final name: write ``NAME.part.SUFFIX`` beside it, then rename (atomic on one filesystem)."""
+
 from __future__ import annotations
 
 import os

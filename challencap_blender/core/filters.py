@@ -1,5 +1,6 @@
 """Temporal filters on motion tracks: the One-Euro filter (Casiez et al., CHI 2012), the
 smoothing VIBE/ROMP users apply to per-frame estimates - the baseline HybridNet must beat."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -12,8 +13,9 @@ def _alpha(cutoff: np.ndarray, fps: float) -> np.ndarray:
     return 1.0 / (1.0 + tau * fps)
 
 
-def one_euro(x: np.ndarray, fps: float, min_cutoff: float = 1.0, beta: float = 0.0, d_cutoff: float = 1.0,
-             group: int = 1) -> np.ndarray:
+def one_euro(
+    x: np.ndarray, fps: float, min_cutoff: float = 1.0, beta: float = 0.0, d_cutoff: float = 1.0, group: int = 1
+) -> np.ndarray:
     """One-Euro filter of a track x (T, ..., D) sampled at ``fps``: a low-pass whose cutoff
     (Hz) rises from ``min_cutoff`` with the filtered speed (``beta`` per unit/s), so slow motion
     is smoothed and fast motion keeps up. The speed is the norm over the last axis, taken in

@@ -17,8 +17,10 @@ joints and stay at rest.
 The multi-view variant takes N calibrated cameras (world -> camera R, t) and fits in the world
 frame, starting from a triangulation; the sparse-view reference of HybridNet uses it.
 """
+
 from __future__ import annotations
 
+import contextlib
 import contextvars
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -51,30 +53,36 @@ Progress = Callable[[int, int], None]
 class FitOptions:
     """Weights and solver settings of the initial fit (units: residuals are pixels / focal)."""
 
-    min_confidence: float = option(0.3, help="keypoints below this confidence are ignored", min=0.0, max=1.0,
-                                   advanced=True)
-    min_joints: int = option(6, help="frames with fewer confident joints are interpolated", min=1, max=15,
-                             advanced=True)
-    pose_prior: float = option(3e-3, help="sigma_pose: per-radian cost of leaving the rest pose", min=0.0,
-                               advanced=True)
-    huber: float = option(0.03, help="robust loss threshold, in focal lengths (~50 px at f = 1700 px)", min=0.0,
-                          advanced=True)
-    tolerance: float = option(1e-3, help="a problem stops when a step gains less than this fraction", min=0.0,
-                              advanced=True)
-    start_iterations: int = option(6, help="LM iterations from each cold start, before keeping the best", min=0,
-                                   advanced=True)
+    min_confidence: float = option(
+        0.3, help="keypoints below this confidence are ignored", min=0.0, max=1.0, advanced=True
+    )
+    min_joints: int = option(
+        6, help="frames with fewer confident joints are interpolated", min=1, max=15, advanced=True
+    )
+    pose_prior: float = option(
+        3e-3, help="sigma_pose: per-radian cost of leaving the rest pose", min=0.0, advanced=True
+    )
+    huber: float = option(
+        0.03, help="robust loss threshold, in focal lengths (~50 px at f = 1700 px)", min=0.0, advanced=True
+    )
+    tolerance: float = option(
+        1e-3, help="a problem stops when a step gains less than this fraction", min=0.0, advanced=True
+    )
+    start_iterations: int = option(
+        6, help="LM iterations from each cold start, before keeping the best", min=0, advanced=True
+    )
     iterations: int = option(20, help="further LM iterations from the best start", min=0, advanced=True)
     sweep_iterations: int = option(8, help="LM iterations of each neighbour warm start", min=0, advanced=True)
     sweeps: int = option(1, help="forward+backward neighbour warm-start sweeps", min=0, advanced=True)
-    keyframe_step: int = option(4, help="cold-start every k-th frame; the others warm-start from neighbours",
-                                min=1, advanced=True)
-    restart_error: float = option(0.02, help="... unless their RMS error exceeds this share of body height",
-                                  min=0.0, advanced=True)
+    keyframe_step: int = option(
+        4, help="cold-start every k-th frame; the others warm-start from neighbours", min=1, advanced=True
+    )
+    restart_error: float = option(
+        0.02, help="... unless their RMS error exceeds this share of body height", min=0.0, advanced=True
+    )
     yaw_starts: int = option(2, help="root orientations tried per frame on a cold start", min=1, advanced=True)
-    max_batch: int = option(2048, help="problems solved at once (memory grows linearly with it)", min=1,
-                            advanced=True)
-    depth_flip: bool = option(True, help="also try each solution's torso mirrored in depth (monocular)",
-                              advanced=True)
+    max_batch: int = option(2048, help="problems solved at once (memory grows linearly with it)", min=1, advanced=True)
+    depth_flip: bool = option(True, help="also try each solution's torso mirrored in depth (monocular)", advanced=True)
 
     def __post_init__(self):
         validate(self)
@@ -100,11 +108,22 @@ class FitResult:
 #: Per-DoF multipliers of the pose prior: twists about a limb's own axis and the neck's
 #: pitch (which moves no keypoint) are the least observable, so they cost more to use.
 PRIOR_SCALE = np.ones(NUM_DOF)
-for _name, _scale in (("neck.x", 10.0), ("l_shoulder.y", 3.0), ("r_shoulder.y", 3.0),
-                      ("l_hip.y", 3.0), ("r_hip.y", 3.0), ("spine.y", 2.0), ("neck.y", 2.0),
-                      ("spine.x", 5.0), ("l_hip.x", 3.0), ("r_hip.x", 3.0),
-                      ("l_shoulder.x", 2.0), ("r_shoulder.x", 2.0)):
+for _name, _scale in (
+    ("neck.x", 10.0),
+    ("l_shoulder.y", 3.0),
+    ("r_shoulder.y", 3.0),
+    ("l_hip.y", 3.0),
+    ("r_hip.y", 3.0),
+    ("spine.y", 2.0),
+    ("neck.y", 2.0),
+    ("spine.x", 5.0),
+    ("l_hip.x", 3.0),
+    ("r_hip.x", 3.0),
+    ("l_shoulder.x", 2.0),
+    ("r_shoulder.x", 2.0),
+):
     PRIOR_SCALE[DOF_NAMES.index(_name)] = _scale
+
 
 @dataclass
 class _Views:
@@ -117,8 +136,12 @@ class _Views:
 
     @classmethod
     def from_cameras(cls, cams: Sequence[Camera]) -> "_Views":
-        return cls(np.stack([c.R for c in cams]), np.stack([c.t for c in cams]),
-                   np.stack([c.K[[0, 1], [0, 1]] for c in cams]), np.stack([c.K[[0, 1], [2, 2]] for c in cams]))
+        return cls(
+            np.stack([c.R for c in cams]),
+            np.stack([c.t for c in cams]),
+            np.stack([c.K[[0, 1], [0, 1]] for c in cams]),
+            np.stack([c.K[[0, 1], [2, 2]] for c in cams]),
+        )
 
 
 @dataclass
@@ -153,7 +176,7 @@ def _prior_cost(theta: np.ndarray, opts: FitOptions) -> np.ndarray:
 
 
 def _huber(norm: np.ndarray, delta: float) -> np.ndarray:
-    return np.where(norm <= delta, norm ** 2, 2 * delta * norm - delta ** 2)
+    return np.where(norm <= delta, norm**2, 2 * delta * norm - delta**2)
 
 
 def _evaluate(views: _Views, skeleton: Skeleton, R, t, theta, kp, conf, opts: FitOptions) -> _State:
@@ -162,22 +185,22 @@ def _evaluate(views: _Views, skeleton: Skeleton, R, t, theta, kp, conf, opts: Fi
     cam = pos[:, None] @ np.swapaxes(views.R, 1, 2)[None] + views.t[None, :, None]
     z = np.maximum(cam[..., 2], 1e-3)
     err = cam[..., :2] / z[..., None] + (views.c[None, :, None] - kp) / views.f[None, :, None]
-    norm = np.sqrt((err ** 2).sum(-1))
+    norm = np.sqrt((err**2).sum(-1))
     cost = (conf * _huber(norm, opts.huber)).sum(axis=(1, 2)) + _prior_cost(theta, opts)
     return _State(R, t, theta, pos, axes, cam, err, cost)
 
 
 def _normal_equations(s: _State, views: _Views, conf, opts: FitOptions, n_active: int):
     """Gauss-Newton normal equations (B, n, n), (B, n) of the robust energy (IRLS weights)."""
-    norm = np.sqrt((s.err ** 2).sum(-1))
+    norm = np.sqrt((s.err**2).sum(-1))
     w = conf * np.where(norm <= opts.huber, 1.0, opts.huber / np.maximum(norm, 1e-12))
     inv_z = 1.0 / np.maximum(s.cam[..., 2], 1e-3)
     dproj = np.zeros(s.cam.shape[:-1] + (2, 3))
     dproj[..., 0, 0] = inv_z
     dproj[..., 1, 1] = inv_z
-    dproj[..., :, 2] = -s.cam[..., :2] * (inv_z ** 2)[..., None]
+    dproj[..., :, 2] = -s.cam[..., :2] * (inv_z**2)[..., None]
     dproj = dproj @ views.R[None, :, None]  # d err / d world position (B, V, 15, 2, 3)
-    J = (dproj @ pose_jacobian(s.pos, s.axes, s.t)[:, None, ..., :n_active])  # (B, V, 15, 2, n)
+    J = dproj @ pose_jacobian(s.pos, s.axes, s.t)[:, None, ..., :n_active]  # (B, V, 15, 2, n)
     J = J.reshape(len(J), -1, n_active)
     wr = np.repeat(w.reshape(len(w), -1), 2, axis=1)  # per residual row
     Jt_w = np.swapaxes(J, 1, 2) * wr[:, None]
@@ -197,12 +220,24 @@ def _levenberg_marquardt(views, skeleton, R, t, theta, kp, conf, opts, iteration
     stops once a step gains less than ``opts.tolerance`` of its energy (or damping saturates),
     and later iterations only work on the ones still moving."""
     if len(R) > opts.max_batch:  # bounded memory on long videos: solve in blocks
-        parts = [_levenberg_marquardt(views, skeleton, R[i:i + opts.max_batch], t[i:i + opts.max_batch],
-                                      theta[i:i + opts.max_batch], kp[i:i + opts.max_batch],
-                                      conf[i:i + opts.max_batch], opts, iterations, root_only)
-                 for i in range(0, len(R), opts.max_batch)]
-        return _State(**{name: np.concatenate([getattr(p, name) for p in parts])
-                         for name in _State.__dataclass_fields__})
+        parts = [
+            _levenberg_marquardt(
+                views,
+                skeleton,
+                R[i : i + opts.max_batch],
+                t[i : i + opts.max_batch],
+                theta[i : i + opts.max_batch],
+                kp[i : i + opts.max_batch],
+                conf[i : i + opts.max_batch],
+                opts,
+                iterations,
+                root_only,
+            )
+            for i in range(0, len(R), opts.max_batch)
+        ]
+        return _State(
+            **{name: np.concatenate([getattr(p, name) for p in parts]) for name in _State.__dataclass_fields__}
+        )
     state = _evaluate(views, skeleton, R.copy(), t.copy(), theta.copy(), kp, conf, opts)
     mu = np.full(len(R), 1e-3)
     n_active = 6 if root_only else POSE_PARAMS
@@ -225,8 +260,9 @@ def _levenberg_marquardt(views, skeleton, R, t, theta, kp, conf, opts, iteration
         theta_new = sub.theta.copy()
         if not root_only:
             theta_new[:, OBSERVABLE_DOF] = np.clip(sub.theta[:, OBSERVABLE_DOF] + step[:, 6:], lower, upper)
-        cand = _evaluate(views, skeleton, rotvec_to_rotmat(step[:, :3]) @ sub.R, sub.t + step[:, 3:6],
-                         theta_new, k, c, opts)
+        cand = _evaluate(
+            views, skeleton, rotvec_to_rotmat(step[:, :3]) @ sub.R, sub.t + step[:, 3:6], theta_new, k, c, opts
+        )
         better = cand.cost < sub.cost
         gain = (sub.cost - cand.cost) / np.maximum(sub.cost, 1e-300)
         sub.take(better, cand)
@@ -240,13 +276,23 @@ def _levenberg_marquardt(views, skeleton, R, t, theta, kp, conf, opts, iteration
 # --- initialisation -----------------------------------------------------------------------------
 
 _FACING_CAMERA = np.diag([1.0, -1.0, -1.0])  # body (x left, y up, z fwd) -> camera, facing it
-_SCALE_BONES = [("pelvis", "neck"), ("l_shoulder", "r_shoulder"), ("l_hip", "r_hip"),
-                ("l_hip", "l_knee"), ("r_hip", "r_knee"), ("l_knee", "l_ankle"), ("r_knee", "r_ankle"),
-                ("l_shoulder", "l_elbow"), ("r_shoulder", "r_elbow")]
+_SCALE_BONES = [
+    ("pelvis", "neck"),
+    ("l_shoulder", "r_shoulder"),
+    ("l_hip", "r_hip"),
+    ("l_hip", "l_knee"),
+    ("r_hip", "r_knee"),
+    ("l_knee", "l_ankle"),
+    ("r_knee", "r_ankle"),
+    ("l_shoulder", "l_elbow"),
+    ("r_shoulder", "r_elbow"),
+]
 
 
-_TORSO_MASK = np.isin(np.arange(NUM_JOINTS), [JOINT_INDEX[n] for n in (
-    "pelvis", "spine", "neck", "l_shoulder", "r_shoulder", "l_hip", "r_hip")]).astype(float)
+_TORSO_MASK = np.isin(
+    np.arange(NUM_JOINTS),
+    [JOINT_INDEX[n] for n in ("pelvis", "spine", "neck", "l_shoulder", "r_shoulder", "l_hip", "r_hip")],
+).astype(float)
 
 
 # Cold starts bend elbows and knees a little: at exactly straight, a hinge moves its child
@@ -301,7 +347,9 @@ def _monocular_starts(skeleton: Skeleton, K: np.ndarray, kp: np.ndarray, conf: n
         ia, ib = JOINT_INDEX[a], JOINT_INDEX[b]
         length_px = np.linalg.norm(kp[:, ia] - kp[:, ib], axis=-1)
         valid = ok[:, ia] & ok[:, ib] & (length_px > 2.0)
-        depth = np.where(valid, np.minimum(depth, f * _bone_length(skeleton, a, b) / np.maximum(length_px, 1e-6)), depth)
+        depth = np.where(
+            valid, np.minimum(depth, f * _bone_length(skeleton, a, b) / np.maximum(length_px, 1e-6)), depth
+        )
     depth = np.where(np.isfinite(depth), depth, 3.0)
     # pelvis position from the pelvis keypoint (or the mean of the confident ones)
     w = ok.astype(float)
@@ -346,6 +394,7 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray) -> np.ndarray
 
 # --- the fits -----------------------------------------------------------------------------------
 
+
 def _interpolate_missing(values: np.ndarray, fitted: np.ndarray) -> np.ndarray:
     """Linear interpolation over time of rows (T, ...) where ``fitted`` is False (held at ends)."""
     if fitted.all():
@@ -361,6 +410,16 @@ def _interpolate_missing(values: np.ndarray, fitted: np.ndarray) -> np.ndarray:
 #: the running fit's cancel check, seen by every LM iteration without threading it through each
 #: helper; set by fit_monocular / fit_multiview for the duration of their call (per thread)
 _CANCEL: contextvars.ContextVar[CancelFn | None] = contextvars.ContextVar("fit_cancel", default=None)
+
+
+@contextlib.contextmanager
+def _cancel_checks(cancel: CancelFn | None):
+    """Every LM iteration inside the block checks ``cancel``."""
+    token = _CANCEL.set(cancel)
+    try:
+        yield
+    finally:
+        _CANCEL.reset(token)
 
 
 class _Ticker:
@@ -380,7 +439,7 @@ class _Ticker:
 def _relative_rms(state: _State, conf: np.ndarray, views: _Views, kp: np.ndarray) -> np.ndarray:
     """(B,) confidence-weighted RMS reprojection error relative to the person's 2D height."""
     err_px = state.err * views.f[None, :, None]
-    rms = np.sqrt((conf * (err_px ** 2).sum(-1)).sum((1, 2)) / np.maximum(conf.sum((1, 2)), 1e-9))
+    rms = np.sqrt((conf * (err_px**2).sum(-1)).sum((1, 2)) / np.maximum(conf.sum((1, 2)), 1e-9))
     present = conf > 0
     y = np.where(present, kp[..., 1], np.nan)
     height = np.nanmax(np.nanmax(y, axis=2) - np.nanmin(y, axis=2), axis=1)
@@ -394,7 +453,7 @@ def _tile(x: np.ndarray, k: int) -> np.ndarray:
 
 def _per_joint_cost(state: _State, conf: np.ndarray, opts: FitOptions) -> np.ndarray:
     """(B, 15) robust 2D energy of each joint, summed over views."""
-    return (conf * _huber(np.sqrt((state.err ** 2).sum(-1)), opts.huber)).sum(axis=1)
+    return (conf * _huber(np.sqrt((state.err**2).sum(-1)), opts.huber)).sum(axis=1)
 
 
 def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions) -> _State:
@@ -408,9 +467,18 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions) -> _State:
     n, S = R0.shape[:2]
     theta0 = np.tile(_cold_start_theta(skeleton), (n * S, 1))
     limb_starts = _limb_starts(skeleton)
-    placed = _levenberg_marquardt(views, skeleton, R0.reshape(-1, 3, 3), t0.reshape(-1, 3), theta0,
-                                  _tile(kp, S), _tile(conf, S) * _TORSO_MASK, opts, opts.start_iterations,
-                                  root_only=True)
+    placed = _levenberg_marquardt(
+        views,
+        skeleton,
+        R0.reshape(-1, 3, 3),
+        t0.reshape(-1, 3),
+        theta0,
+        _tile(kp, S),
+        _tile(conf, S) * _TORSO_MASK,
+        opts,
+        opts.start_iterations,
+        root_only=True,
+    )
     best = placed.cost.reshape(n, S).argmin(axis=1) + np.arange(n) * S
     roots_R, roots_t = [placed.R[best]], [placed.t[best]]
     if opts.depth_flip and len(views.R) == 1:
@@ -424,8 +492,9 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions) -> _State:
     result = None
     for R, t in zip(roots_R, roots_t):
         starts = np.tile(limb_starts, (n, 1))  # (n * L, 30)
-        trials = _levenberg_marquardt(views, skeleton, _tile(R, L), _tile(t, L), starts, _tile(kp, L),
-                                      _tile(conf, L), opts, opts.start_iterations)
+        trials = _levenberg_marquardt(
+            views, skeleton, _tile(R, L), _tile(t, L), starts, _tile(kp, L), _tile(conf, L), opts, opts.start_iterations
+        )
         joint_cost = _per_joint_cost(trials, _tile(conf, L), opts).reshape(n, L, NUM_JOINTS)
         theta = trials.theta.reshape(n, L, NUM_DOF)
         composed = theta[np.arange(n), trials.cost.reshape(n, L).argmin(axis=1)].copy()
@@ -434,8 +503,9 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions) -> _State:
             pick = (joint_cost[..., part_joints].sum(-1) + prior).argmin(axis=1)
             composed[:, part_dofs] = theta[np.arange(n), pick][:, part_dofs]
         whole = trials.cost.reshape(n, L).argmin(axis=1) + np.arange(n) * L
-        refined = _levenberg_marquardt(views, skeleton, trials.R[whole], trials.t[whole], composed, kp, conf,
-                                       opts, opts.iterations)
+        refined = _levenberg_marquardt(
+            views, skeleton, trials.R[whole], trials.t[whole], composed, kp, conf, opts, opts.iterations
+        )
         if result is None:
             result = refined
         else:
@@ -443,8 +513,16 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions) -> _State:
     return result
 
 
-def _solve(views: _Views, skeleton: Skeleton, kp: np.ndarray, conf: np.ndarray, R0, t0,
-           opts: FitOptions, progress: Progress | None) -> FitResult:
+def _solve(
+    views: _Views,
+    skeleton: Skeleton,
+    kp: np.ndarray,
+    conf: np.ndarray,
+    R0,
+    t0,
+    opts: FitOptions,
+    progress: Progress | None,
+) -> FitResult:
     """kp (T, V, 15, 2), conf (T, V, 15) already thresholded; R0 (T, S, 3, 3), t0 (T, S, 3)."""
     T, S = R0.shape[:2]
     fitted = (conf > 0).any(axis=1).sum(axis=1) >= opts.min_joints
@@ -466,8 +544,17 @@ def _solve(views: _Views, skeleton: Skeleton, kp: np.ndarray, conf: np.ndarray, 
     for offset in range(1, step):
         rows = (keys[:-1] + offset)[(keys[:-1] + offset) < keys[1:]]
         if len(rows):
-            warm = _levenberg_marquardt(views, skeleton, state.R[rows - 1], state.t[rows - 1],
-                                        state.theta[rows - 1], kp_f[rows], conf_f[rows], opts, opts.iterations)
+            warm = _levenberg_marquardt(
+                views,
+                skeleton,
+                state.R[rows - 1],
+                state.t[rows - 1],
+                state.theta[rows - 1],
+                kp_f[rows],
+                conf_f[rows],
+                opts,
+                opts.iterations,
+            )
             state.put(rows, warm)
     # 3) frames the warm start explains badly (a jump, a new pose) get a cold start too
     bad = np.flatnonzero(_relative_rms(state, conf_f, views, kp_f) > opts.restart_error)
@@ -483,8 +570,9 @@ def _solve(views: _Views, skeleton: Skeleton, kp: np.ndarray, conf: np.ndarray, 
             if n < 2:
                 break
             src = np.clip(np.arange(n) - shift, 0, n - 1)
-            warm = _levenberg_marquardt(views, skeleton, state.R[src], state.t[src], state.theta[src],
-                                        kp_f, conf_f, opts, opts.sweep_iterations)
+            warm = _levenberg_marquardt(
+                views, skeleton, state.R[src], state.t[src], state.theta[src], kp_f, conf_f, opts, opts.sweep_iterations
+            )
             state.take(warm.cost < state.cost - 1e-12, warm)
             tick()
     tick()
@@ -492,56 +580,65 @@ def _solve(views: _Views, skeleton: Skeleton, kp: np.ndarray, conf: np.ndarray, 
     full_rv = np.zeros((T, 3))
     full_t = np.zeros((T, 3))
     full_cost = np.full(T, np.nan)
-    full_theta[sel], full_rv[sel], full_t[sel], full_cost[sel] = state.theta, rotmat_to_rotvec(state.R), state.t, state.cost
+    full_theta[sel], full_rv[sel], full_t[sel], full_cost[sel] = (
+        state.theta,
+        rotmat_to_rotvec(state.R),
+        state.t,
+        state.cost,
+    )
     if not fitted.all():
         from scipy.spatial.transform import Rotation, Slerp
 
         full_theta = _interpolate_missing(full_theta, fitted)
         full_t = _interpolate_missing(full_t, fitted)
         times = np.clip(np.arange(T), sel[0], sel[-1])
-        full_rv = Slerp(sel, Rotation.from_rotvec(full_rv[sel]))(times).as_rotvec() if n > 1 \
+        full_rv = (
+            Slerp(sel, Rotation.from_rotvec(full_rv[sel]))(times).as_rotvec()
+            if n > 1
             else np.repeat(full_rv[sel], T, axis=0)
+        )
     return FitResult(full_theta, full_rv, full_t, full_cost, fitted)
 
 
-def fit_monocular(skeleton: Skeleton, K: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray,
-                  options: FitOptions | None = None, progress: Progress | None = None,
-                  cancel: CancelFn | None = None) -> FitResult:
+def fit_monocular(
+    skeleton: Skeleton,
+    K: np.ndarray,
+    keypoints: np.ndarray,
+    confidence: np.ndarray,
+    options: FitOptions | None = None,
+    progress: Progress | None = None,
+    cancel: CancelFn | None = None,
+) -> FitResult:
     """Initial monocular fit. keypoints (T, 15, 2) px (undistorted), confidence (T, 15), K (3, 3).
     Result in the camera frame (OpenCV axes). Frames with too few keypoints are interpolated.
     ``cancel`` is checked every LM iteration (core.progress.Cancelled)."""
-    token = _CANCEL.set(cancel)
-    try:
-        return _fit_monocular(skeleton, K, keypoints, confidence, options, progress)
-    finally:
-        _CANCEL.reset(token)
-
-
-def _fit_monocular(skeleton, K, keypoints, confidence, options, progress) -> FitResult:
     opts = options or FitOptions()
     kp = np.asarray(keypoints, dtype=np.float64)
     conf = np.where(np.asarray(confidence, dtype=np.float64) >= opts.min_confidence, confidence, 0.0)
     _check_shapes(kp, conf)
     R0, t0 = _monocular_starts(skeleton, np.asarray(K, float), kp, conf, opts)
-    views = _Views(np.eye(3)[None], np.zeros((1, 3)), np.asarray(K, float)[[0, 1], [0, 1]][None],
-                   np.asarray(K, float)[[0, 1], [2, 2]][None])
-    return _solve(views, skeleton, kp[:, None], conf[:, None], R0, t0, opts, progress)
+    views = _Views(
+        np.eye(3)[None],
+        np.zeros((1, 3)),
+        np.asarray(K, float)[[0, 1], [0, 1]][None],
+        np.asarray(K, float)[[0, 1], [2, 2]][None],
+    )
+    with _cancel_checks(cancel):
+        return _solve(views, skeleton, kp[:, None], conf[:, None], R0, t0, opts, progress)
 
 
-def fit_multiview(skeleton: Skeleton, cameras: Sequence[Camera], keypoints: np.ndarray, confidence: np.ndarray,
-                  options: FitOptions | None = None, progress: Progress | None = None,
-                  cancel: CancelFn | None = None) -> FitResult:
+def fit_multiview(
+    skeleton: Skeleton,
+    cameras: Sequence[Camera],
+    keypoints: np.ndarray,
+    confidence: np.ndarray,
+    options: FitOptions | None = None,
+    progress: Progress | None = None,
+    cancel: CancelFn | None = None,
+) -> FitResult:
     """Multi-view fit in the world frame. keypoints (T, V, 15, 2) px (undistorted) and
     confidence (T, V, 15) for V calibrated cameras (world -> camera R, t); ``cancel`` as in
     fit_monocular."""
-    token = _CANCEL.set(cancel)
-    try:
-        return _fit_multiview(skeleton, cameras, keypoints, confidence, options, progress)
-    finally:
-        _CANCEL.reset(token)
-
-
-def _fit_multiview(skeleton, cameras, keypoints, confidence, options, progress) -> FitResult:
     opts = options or FitOptions()
     kp = np.asarray(keypoints, dtype=np.float64)
     conf = np.where(np.asarray(confidence, dtype=np.float64) >= opts.min_confidence, confidence, 0.0)
@@ -559,7 +656,8 @@ def _fit_multiview(skeleton, cameras, keypoints, confidence, options, progress) 
     t0 = centre_dst - np.einsum("tab,tb->ta", R0, centre_src)
     views = _Views.from_cameras(cameras)
     single = FitOptions(**{**opts.__dict__, "yaw_starts": 1})
-    return _solve(views, skeleton, kp, conf, R0[:, None], t0[:, None], single, progress)
+    with _cancel_checks(cancel):
+        return _solve(views, skeleton, kp, conf, R0[:, None], t0[:, None], single, progress)
 
 
 def _check_shapes(kp: np.ndarray, conf: np.ndarray) -> None:

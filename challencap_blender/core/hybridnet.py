@@ -15,6 +15,7 @@ D maps a motion map (B, T, 60) to a probability in [0, 1] that it is a real (mar
 a GRU over time, mean-pooled, two linear layers and a sigmoid (after VIBE's motion
 discriminator).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -50,26 +51,39 @@ class HybridGenerator(nn.Module):
     the ablation without the local branch's hierarchical pooling (the joints' features are
     concatenated instead)."""
 
-    def __init__(self, global_channels: int = 128, joint_channels: int = 32, hidden: int = 256,
-                 attention_pooling: bool = True, dropout: float = 0.1):
+    def __init__(
+        self,
+        global_channels: int = 128,
+        joint_channels: int = 32,
+        hidden: int = 256,
+        attention_pooling: bool = True,
+        dropout: float = 0.1,
+    ):
         super().__init__()
         self.attention_pooling = attention_pooling
         cin = QUAT_DIM + NUM_JOINTS
-        self.global_branch = nn.Sequential(_conv(cin, global_channels), _conv(global_channels, global_channels),
-                                           _conv(global_channels, global_channels, act=False))
+        self.global_branch = nn.Sequential(
+            _conv(cin, global_channels),
+            _conv(global_channels, global_channels),
+            _conv(global_channels, global_channels, act=False),
+        )
         # each joint: its 4 quaternion numbers + its confidence, own weights (groups = joints)
         self.joint_encoder = _conv(5 * NUM_JOINTS, joint_channels * NUM_JOINTS, groups=NUM_JOINTS)
         self.joint_channels = joint_channels
         if attention_pooling:
-            self.pool = nn.ModuleDict({
-                part: nn.ModuleList([_conv(joint_channels, joint_channels) for _ in range(len(joints) - 1)])
-                for part, joints in BODY_PARTS.items()})
+            self.pool = nn.ModuleDict(
+                {
+                    part: nn.ModuleList([_conv(joint_channels, joint_channels) for _ in range(len(joints) - 1)])
+                    for part, joints in BODY_PARTS.items()
+                }
+            )
             local_dim = joint_channels * len(BODY_PARTS)
         else:
             local_dim = joint_channels * NUM_JOINTS
         self.gru = nn.GRU(global_channels + local_dim, hidden, num_layers=2, batch_first=True, dropout=dropout)
-        self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.ELU(), nn.Linear(hidden, hidden), nn.ELU(),
-                                  nn.Linear(hidden, QUAT_DIM))
+        self.head = nn.Sequential(
+            nn.Linear(hidden, hidden), nn.ELU(), nn.Linear(hidden, hidden), nn.ELU(), nn.Linear(hidden, QUAT_DIM)
+        )
 
     def forward(self, quats: torch.Tensor, conf: torch.Tensor) -> torch.Tensor:
         B, T, _ = quats.shape
@@ -118,8 +132,9 @@ WINDOW_BATCH = 512
 
 
 @torch.no_grad()
-def infer(model: HybridGenerator, quats: np.ndarray, conf: np.ndarray, window: int = 64, overlap: int = 16,
-          cancel=None) -> np.ndarray:
+def infer(
+    model: HybridGenerator, quats: np.ndarray, conf: np.ndarray, window: int = 64, overlap: int = 16, cancel=None
+) -> np.ndarray:
     """Run G on a motion of any length: quats (T, 15, 4) wxyz, conf (T, 15) -> (T, 15, 4) unit
     quaternions. Windows of ``window`` frames overlapping by ``overlap`` are blended with linear
     cross-fades; deterministic (eval mode). A motion shorter than a window is one window.
@@ -144,8 +159,10 @@ def infer(model: HybridGenerator, quats: np.ndarray, conf: np.ndarray, window: i
     preds = []
     for first in range(0, len(starts), WINDOW_BATCH):
         check_cancel(cancel)
-        chunk = starts[first:first + WINDOW_BATCH]
-        preds.append(model(torch.stack([q[s:s + window] for s in chunk]), torch.stack([c[s:s + window] for s in chunk])))
+        chunk = starts[first : first + WINDOW_BATCH]
+        preds.append(
+            model(torch.stack([q[s : s + window] for s in chunk]), torch.stack([c[s : s + window] for s in chunk]))
+        )
     pred = torch.cat(preds).cpu()
     for i, s in enumerate(starts):
         w = ramp.clone()
@@ -153,8 +170,8 @@ def infer(model: HybridGenerator, quats: np.ndarray, conf: np.ndarray, window: i
             w[:overlap] = 1.0
         if s + window == T:
             w[-overlap:] = 1.0
-        out[s:s + window] += w * pred[i]
-        weight[s:s + window] += w
+        out[s : s + window] += w * pred[i]
+        weight[s : s + window] += w
     return normalize_quats(out / weight).numpy().reshape(T, NUM_JOINTS, 4).astype(np.float64)
 
 
@@ -190,8 +207,13 @@ def load_generator(path: str | Path = SHIPPED_WEIGHTS) -> tuple[HybridGenerator,
     if not isinstance(state, dict) or state.get("format") != WEIGHTS_FORMAT:
         raise ValueError(f"{path}: not a ChallenCap HybridNet weights file")
     settings = state["config"]["model"]
-    model = HybridGenerator(settings["global_channels"], settings["joint_channels"], settings["hidden"],
-                            settings["attention_pooling"], settings["dropout"])
+    model = HybridGenerator(
+        settings["global_channels"],
+        settings["joint_channels"],
+        settings["hidden"],
+        settings["attention_pooling"],
+        settings["dropout"],
+    )
     model.load_state_dict(state["generator"])
     model.training_window = int(state["config"]["train"]["window"])  # refine's default window
     return model.eval(), {k: v for k, v in state.items() if k != "generator"}
@@ -221,9 +243,15 @@ def mirror_camera(quats: np.ndarray) -> np.ndarray:
     return np.asarray(quats, dtype=np.float64)[:, LEFT_RIGHT_SWAP] * _MIRROR_SIGNS
 
 
-def correct_motion(quats_init: np.ndarray, conf: np.ndarray, model: HybridGenerator | None = None,
-                   window: int | None = None, overlap: int | None = None, ensemble: bool = True,
-                   cancel=None) -> np.ndarray:
+def correct_motion(
+    quats_init: np.ndarray,
+    conf: np.ndarray,
+    model: HybridGenerator | None = None,
+    window: int | None = None,
+    overlap: int | None = None,
+    ensemble: bool = True,
+    cancel=None,
+) -> np.ndarray:
     """HybridNet's correction of an initial motion map: quats (T, 15, 4) wxyz and confidences
     (T, 15) -> corrected (T, 15, 4) unit quaternions, hemisphere-continuous in time. ``model``
     defaults to the shipped weights; ``window`` to the model's training window (32 frames for
@@ -240,8 +268,11 @@ def correct_motion(quats_init: np.ndarray, conf: np.ndarray, model: HybridGenera
     overlap = max(1, window // 4) if overlap is None else overlap
     base = canonical_hemisphere(quats_init)
     conf = np.asarray(conf, dtype=np.float64)
-    variants = [(m, r, a) for r in (False, True) for m in (False, True) for a in ENSEMBLE_ROLLS] if ensemble \
+    variants = (
+        [(m, r, a) for r in (False, True) for m in (False, True) for a in ENSEMBLE_ROLLS]
+        if ensemble
         else [(False, False, 0.0)]
+    )
     total = np.zeros_like(base)
     reference = None
     for mirrored, reverse, angle in variants:
@@ -249,8 +280,9 @@ def correct_motion(quats_init: np.ndarray, conf: np.ndarray, model: HybridGenera
         q, c = (mirror_camera(base), conf[:, LEFT_RIGHT_SWAP]) if mirrored else (base, conf)
         if reverse:
             q, c = q[::-1], c[::-1]
-        out = infer(model, canonical_hemisphere(roll_camera(q, angle)), c, window=window, overlap=overlap,
-                    cancel=cancel)
+        out = infer(
+            model, canonical_hemisphere(roll_camera(q, angle)), c, window=window, overlap=overlap, cancel=cancel
+        )
         out = roll_camera(out, -angle)
         if reverse:
             out = out[::-1]

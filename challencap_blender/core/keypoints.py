@@ -15,6 +15,7 @@ are undone by ``fix_label_flips``, which capture applies to every source.
 Several people: the main subject - at the start the largest, most confident person - is kept,
 and later frames take whoever overlaps that subject's last box (SubjectTracker).
 """
+
 from __future__ import annotations
 
 import json
@@ -32,12 +33,33 @@ SPINE_CONFIDENCE_SCALE = 0.5
 MIN_KEYPOINT_CONFIDENCE = 0.2
 
 MEDIAPIPE_LANDMARKS = {
-    "l_shoulder": 11, "r_shoulder": 12, "l_elbow": 13, "r_elbow": 14, "l_wrist": 15, "r_wrist": 16,
-    "l_hip": 23, "r_hip": 24, "l_knee": 25, "r_knee": 26, "l_ankle": 27, "r_ankle": 28,
+    "l_shoulder": 11,
+    "r_shoulder": 12,
+    "l_elbow": 13,
+    "r_elbow": 14,
+    "l_wrist": 15,
+    "r_wrist": 16,
+    "l_hip": 23,
+    "r_hip": 24,
+    "l_knee": 25,
+    "r_knee": 26,
+    "l_ankle": 27,
+    "r_ankle": 28,
 }
 BODY25 = {
-    "neck": 1, "r_shoulder": 2, "r_elbow": 3, "r_wrist": 4, "l_shoulder": 5, "l_elbow": 6,
-    "l_wrist": 7, "pelvis": 8, "r_hip": 9, "r_knee": 10, "r_ankle": 11, "l_hip": 12, "l_knee": 13,
+    "neck": 1,
+    "r_shoulder": 2,
+    "r_elbow": 3,
+    "r_wrist": 4,
+    "l_shoulder": 5,
+    "l_elbow": 6,
+    "l_wrist": 7,
+    "pelvis": 8,
+    "r_hip": 9,
+    "r_knee": 10,
+    "r_ankle": 11,
+    "l_hip": 12,
+    "l_knee": 13,
     "l_ankle": 14,
 }
 _J = JOINT_INDEX
@@ -46,8 +68,10 @@ _J = JOINT_INDEX
 def complete_torso(kp: np.ndarray, conf: np.ndarray, have_pelvis: bool = False, have_neck: bool = False):
     """Fill pelvis, neck and spine of keypoints (..., 15, 2) / confidences (..., 15) in place
     from hips and shoulders (module docstring); ``have_*``: the source measured that joint."""
-    for joint, (a, b), have in (("pelvis", ("l_hip", "r_hip"), have_pelvis),
-                                ("neck", ("l_shoulder", "r_shoulder"), have_neck)):
+    for joint, (a, b), have in (
+        ("pelvis", ("l_hip", "r_hip"), have_pelvis),
+        ("neck", ("l_shoulder", "r_shoulder"), have_neck),
+    ):
         if not have:
             kp[..., _J[joint], :] = 0.5 * (kp[..., _J[a], :] + kp[..., _J[b], :])
             conf[..., _J[joint]] = np.minimum(conf[..., _J[a]], conf[..., _J[b]])
@@ -56,8 +80,9 @@ def complete_torso(kp: np.ndarray, conf: np.ndarray, have_pelvis: bool = False, 
     return kp, conf
 
 
-def from_landmarks(points: np.ndarray, scores: np.ndarray, mapping: dict[str, int],
-                   have_pelvis: bool = False, have_neck: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def from_landmarks(
+    points: np.ndarray, scores: np.ndarray, mapping: dict[str, int], have_pelvis: bool = False, have_neck: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """A detector's landmarks (N, D) (2D px or 3D m) + scores (N,) -> capture keypoints (15, D), conf (15,)."""
     kp = np.zeros((NUM_JOINTS, points.shape[1]))
     conf = np.zeros(NUM_JOINTS)
@@ -133,16 +158,21 @@ class MediaPipeDetector:
     the subject's last box is searched again with a still-image detector, so a bystander never
     replaces the performer."""
 
-    def __init__(self, min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
-                 segmentation: bool = True):
+    def __init__(
+        self, min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5, segmentation: bool = True
+    ):
         os.environ.setdefault("GLOG_minloglevel", "2")  # mediapipe's C++ info/warning chatter
         os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
         import mediapipe as mp
 
         self._mp_pose = mp.solutions.pose
-        self._kwargs = dict(model_complexity=1, smooth_landmarks=True, enable_segmentation=segmentation,
-                            min_detection_confidence=min_detection_confidence,
-                            min_tracking_confidence=min_tracking_confidence)
+        self._kwargs = dict(
+            model_complexity=1,
+            smooth_landmarks=True,
+            enable_segmentation=segmentation,
+            min_detection_confidence=min_detection_confidence,
+            min_tracking_confidence=min_tracking_confidence,
+        )
         self._video = self._mp_pose.Pose(static_image_mode=False, **self._kwargs)
         self._still = None
         self.tracker = SubjectTracker()
@@ -186,7 +216,7 @@ class MediaPipeDetector:
             if frame_size is not None:  # a crop: paste it into the whole frame
                 full = np.zeros((frame_size[1], frame_size[0]), np.float32)
                 x0, y0 = int(offset[0]), int(offset[1])
-                full[y0:y0 + seg.shape[0], x0:x0 + seg.shape[1]] = seg
+                full[y0 : y0 + seg.shape[0], x0 : x0 + seg.shape[1]] = seg
                 seg = full
             mask = downsample_mask(seg)
         return kp, conf, mask, world
@@ -229,6 +259,7 @@ class MediaPipeDetector:
 
 
 # --- temporal label consistency ---------------------------------------------------------------
+
 
 def fix_label_flips(kp: np.ndarray, conf: np.ndarray, ratio: float = 0.5, min_jump: float = 0.15):
     """Undo whole-body left/right label flips of a 2D detector (mediapipe flips every label
@@ -306,8 +337,10 @@ def load_openpose(folder: str | Path, frames: range | None = None) -> tuple[np.n
     by_frame = _openpose_files(Path(folder))
     wanted = list(frames) if frames is not None else list(by_frame)
     if not any(f in by_frame for f in wanted):
-        raise ValueError(f"{folder}: no keypoint file for frames {wanted[0]}..{wanted[-1]} "
-                         f"(files cover {min(by_frame)}..{max(by_frame)})")
+        raise ValueError(
+            f"{folder}: no keypoint file for frames {wanted[0]}..{wanted[-1]} "
+            f"(files cover {min(by_frame)}..{max(by_frame)})"
+        )
     tracker = SubjectTracker()
     kp = np.zeros((len(wanted), NUM_JOINTS, 2))
     conf = np.zeros((len(wanted), NUM_JOINTS))
@@ -319,8 +352,12 @@ def load_openpose(folder: str | Path, frames: range | None = None) -> tuple[np.n
     return kp, conf
 
 
-def save_openpose(folder: str | Path, people_per_frame: list[list[tuple[np.ndarray, np.ndarray]]],
-                  stem: str = "frame", first_frame: int = 0) -> list[Path]:
+def save_openpose(
+    folder: str | Path,
+    people_per_frame: list[list[tuple[np.ndarray, np.ndarray]]],
+    stem: str = "frame",
+    first_frame: int = 0,
+) -> list[Path]:
     """Write BODY_25 JSON files (``{stem}_{frame:012d}_keypoints.json``, frames numbered from
     ``first_frame``) for lists of (keypoints (15, 2), conf (15,)) people per frame; joints
     BODY_25 has but the capture skeleton lacks (face, feet) are written as 0."""

@@ -7,6 +7,7 @@ POSE_PARAMS entries: a root rotation increment (3, radians, world axes), the tra
 metres) and the observable joint angles (skeleton.OBSERVABLE_DOF; leaf joints move no capture
 joint and are not solved for).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -37,8 +38,11 @@ _AXIS_OF_DOF = np.array([d - JOINT_DOF_START[DOF_JOINT[d]] for d in range(NUM_DO
 _NONLEAF = [j for j in range(1, NUM_JOINTS) if j in PARENTS]
 _OBSERVED_MOVES = DESCENDANT[:, DOF_JOINT[OBSERVABLE_DOF]].astype(float)  # (15, 22): DoF moves joint
 # (cos, -sin, +sin, cos) entries of the rotation about each axis
-_ROT_INDEX = {0: ((1, 1), (1, 2), (2, 1), (2, 2)), 1: ((0, 0), (2, 0), (0, 2), (2, 2)),
-              2: ((0, 0), (0, 1), (1, 0), (1, 1))}
+_ROT_INDEX = {
+    0: ((1, 1), (1, 2), (2, 1), (2, 2)),
+    1: ((0, 0), (2, 0), (0, 2), (2, 2)),
+    2: ((0, 0), (0, 1), (1, 0), (1, 1)),
+}
 
 
 def dof_rotations(theta: np.ndarray) -> np.ndarray:

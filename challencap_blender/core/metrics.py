@@ -3,6 +3,7 @@
 Shapes: predictions and references (T, J, 3) metres (or (T, J, 2) pixels for PCK in 2D).
 The root for alignment is joint 0 (the pelvis of the capture skeleton) unless given.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -15,8 +16,8 @@ def mpjpe(pred: np.ndarray, ref: np.ndarray, root: int | None = 0) -> float:
     joint first (root-aligned MPJPE), ``None`` compares absolute positions."""
     pred, ref = np.asarray(pred, float), np.asarray(ref, float)
     if root is not None:
-        pred = pred - pred[:, root:root + 1]
-        ref = ref - ref[:, root:root + 1]
+        pred = pred - pred[:, root : root + 1]
+        ref = ref - ref[:, root : root + 1]
     return float(np.linalg.norm(pred - ref, axis=-1).mean())
 
 
@@ -31,7 +32,7 @@ def procrustes_align(pred: np.ndarray, ref: np.ndarray) -> np.ndarray:
     D = np.ones_like(S)
     D[:, -1] = d
     R = U @ (D[..., None] * Vt)
-    scale = (S * D).sum(1) / np.maximum((p ** 2).sum((1, 2)), 1e-12)
+    scale = (S * D).sum(1) / np.maximum((p**2).sum((1, 2)), 1e-12)
     return scale[:, None, None] * p @ R + mu_r
 
 
@@ -45,14 +46,15 @@ def torso_size(ref: np.ndarray) -> np.ndarray:
     return np.linalg.norm(ref[:, JOINT_INDEX["neck"]] - ref[:, JOINT_INDEX["pelvis"]], axis=-1)
 
 
-def pck(pred: np.ndarray, ref: np.ndarray, threshold: float = 0.5, root: int | None = 0,
-        visible: np.ndarray | None = None) -> float:
+def pck(
+    pred: np.ndarray, ref: np.ndarray, threshold: float = 0.5, root: int | None = 0, visible: np.ndarray | None = None
+) -> float:
     """Percentage (0-100) of joints within ``threshold`` x torso size of the reference
     (PCK@0.5, PCK@0.3 with threshold 0.3). 3D or 2D; ``visible`` (T, J) restricts the count."""
     pred, ref = np.asarray(pred, float), np.asarray(ref, float)
     if root is not None:
-        pred = pred - pred[:, root:root + 1]
-        ref = ref - ref[:, root:root + 1]
+        pred = pred - pred[:, root : root + 1]
+        ref = ref - ref[:, root : root + 1]
     err = np.linalg.norm(pred - ref, axis=-1)
     ok = err <= threshold * torso_size(ref)[:, None]
     if visible is not None:
@@ -63,7 +65,7 @@ def pck(pred: np.ndarray, ref: np.ndarray, threshold: float = 0.5, root: int | N
 def acceleration_error(pred: np.ndarray, ref: np.ndarray, fps: float = 1.0) -> float:
     """Mean norm of the difference of second finite differences (jitter); units/s^2 when
     ``fps`` is the frame rate, units/frame^2 with the default 1."""
-    acc = lambda x: (x[2:] - 2 * x[1:-1] + x[:-2]) * fps ** 2  # noqa: E731
+    acc = lambda x: (x[2:] - 2 * x[1:-1] + x[:-2]) * fps**2  # noqa: E731
     return float(np.linalg.norm(acc(np.asarray(pred, float)) - acc(np.asarray(ref, float)), axis=-1).mean())
 
 

@@ -10,6 +10,7 @@ Keys every ``motion.npz`` has (later stages add keys, never rename these):
 Also written: rest_joints (15, 3) body frame, frame_indices (T,), image_size (2,) = (width,
 height) px, dist (k,) OpenCV distortion, theta (T, 30) joint angles, root_rotvec (T, 3).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -20,8 +21,7 @@ import numpy as np
 from .files import atomic_write
 from .skeleton import JOINT_NAMES, NUM_JOINTS, Skeleton, hemisphere_continuous
 
-REQUIRED_KEYS = ("joints3d_cam", "quats", "root_t", "conf", "joint_names", "fps", "K",
-                 "keypoints2d", "keypoints_conf")
+REQUIRED_KEYS = ("joints3d_cam", "quats", "root_t", "conf", "joint_names", "fps", "K", "keypoints2d", "keypoints_conf")
 
 
 @dataclass(eq=False)
@@ -49,8 +49,9 @@ class Motion:
         if self.quats.shape != (T, NUM_JOINTS, 4):
             raise ValueError(f"quats must be (T, 15, 4), got {self.quats.shape}")
         if self.root_t.shape != (T, 3) or self.conf.shape != (T, NUM_JOINTS):
-            raise ValueError(f"root_t must be (T, 3) and conf (T, 15) for T={T}, "
-                             f"got {self.root_t.shape} and {self.conf.shape}")
+            raise ValueError(
+                f"root_t must be (T, 3) and conf (T, 15) for T={T}, got {self.root_t.shape} and {self.conf.shape}"
+            )
         if not self.fps or self.fps <= 0:
             raise ValueError(f"fps must be positive, got {self.fps}")
         if self.keypoints2d is None:
@@ -79,12 +80,22 @@ class Motion:
         path = Path(path)
         theta, root_rotvec = self.angles()
         arrays = dict(
-            joints3d_cam=self.joints3d(), quats=self.quats, root_t=self.root_t, conf=self.conf,
-            joint_names=np.array(JOINT_NAMES), fps=np.float64(self.fps), K=np.asarray(self.K, float),
-            keypoints2d=np.asarray(self.keypoints2d, float), keypoints_conf=np.asarray(self.keypoints_conf, float),
-            rest_joints=self.rest_joints, frame_indices=np.asarray(self.frame_indices),
-            image_size=np.asarray(self.image_size, dtype=np.int64), dist=np.asarray(self.dist, float),
-            theta=theta, root_rotvec=root_rotvec, **self.extras,
+            joints3d_cam=self.joints3d(),
+            quats=self.quats,
+            root_t=self.root_t,
+            conf=self.conf,
+            joint_names=np.array(JOINT_NAMES),
+            fps=np.float64(self.fps),
+            K=np.asarray(self.K, float),
+            keypoints2d=np.asarray(self.keypoints2d, float),
+            keypoints_conf=np.asarray(self.keypoints_conf, float),
+            rest_joints=self.rest_joints,
+            frame_indices=np.asarray(self.frame_indices),
+            image_size=np.asarray(self.image_size, dtype=np.int64),
+            dist=np.asarray(self.dist, float),
+            theta=theta,
+            root_rotvec=root_rotvec,
+            **self.extras,
         )
         with atomic_write(path) as tmp:
             np.savez_compressed(tmp, **arrays)
@@ -99,14 +110,27 @@ class Motion:
                 raise ValueError(f"{path}: not a ChallenCap motion file, missing {', '.join(missing)}")
             if tuple(data["joint_names"]) != JOINT_NAMES:
                 raise ValueError(f"{path}: joint names {tuple(data['joint_names'])} are not the capture skeleton's")
-            known = set(REQUIRED_KEYS) | {"rest_joints", "frame_indices", "image_size", "dist",
-                                          "theta", "root_rotvec", "joints3d_cam"}
+            known = set(REQUIRED_KEYS) | {
+                "rest_joints",
+                "frame_indices",
+                "image_size",
+                "dist",
+                "theta",
+                "root_rotvec",
+                "joints3d_cam",
+            }
             extras = {k: data[k] for k in data.files if k not in known}
-            return cls(quats=data["quats"], root_t=data["root_t"], conf=data["conf"],
-                       fps=float(data["fps"]), rest_joints=data["rest_joints"], K=data["K"],
-                       keypoints2d=data["keypoints2d"], keypoints_conf=data["keypoints_conf"],
-                       frame_indices=data["frame_indices"] if "frame_indices" in data else None,
-                       image_size=tuple(int(v) for v in data["image_size"]) if "image_size" in data else (0, 0),
-                       dist=data["dist"] if "dist" in data else np.zeros(0), extras=extras)
-
-
+            return cls(
+                quats=data["quats"],
+                root_t=data["root_t"],
+                conf=data["conf"],
+                fps=float(data["fps"]),
+                rest_joints=data["rest_joints"],
+                K=data["K"],
+                keypoints2d=data["keypoints2d"],
+                keypoints_conf=data["keypoints_conf"],
+                frame_indices=data["frame_indices"] if "frame_indices" in data else None,
+                image_size=tuple(int(v) for v in data["image_size"]) if "image_size" in data else (0, 0),
+                dist=data["dist"] if "dist" in data else np.zeros(0),
+                extras=extras,
+            )

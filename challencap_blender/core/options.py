@@ -6,6 +6,7 @@ and the add-on (scene properties and preferences) are generated from it; ``FRONT
 says how each front end reaches the few options it does not expose under their own key. The
 resolved options are saved with every capture (``provenance``: motion.npz and take.json).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -63,29 +64,49 @@ class CameraOptions:
     ``intrinsics``; none -> the calibrated camera where there is one (the demo), else a phone's
     60 degrees across the longer side (camera.DEFAULT_LONG_SIDE_FOV_DEG)."""
 
-    fov_deg: float | None = option(None, help="horizontal field of view of the image width, degrees",
-                                   min=1.0, max=179.0, flag="--fov", metavar="DEG", aliases=("fov",),
-                                   panel_default=60.0)
-    focal_mm: float | None = option(None, help="lens focal length in mm (Blender's convention, with sensor_mm)",
-                                    min=0.1, max=10000.0, metavar="F", panel_default=26.0)
-    sensor_mm: float = option(BLENDER_SENSOR_MM, help="sensor width in mm across the longer image side "
-                              "(Blender's AUTO fit); used with focal_mm", min=0.1, max=1000.0, metavar="S")
-    intrinsics: str | None = option(None, help="calibrated intrinsics in pixels, 'FX,FY,CX,CY'",
-                                    metavar="FX,FY,CX,CY")
+    fov_deg: float | None = option(
+        None,
+        help="horizontal field of view of the image width, degrees",
+        min=1.0,
+        max=179.0,
+        flag="--fov",
+        metavar="DEG",
+        aliases=("fov",),
+        panel_default=60.0,
+    )
+    focal_mm: float | None = option(
+        None,
+        help="lens focal length in mm (Blender's convention, with sensor_mm)",
+        min=0.1,
+        max=10000.0,
+        metavar="F",
+        panel_default=26.0,
+    )
+    sensor_mm: float = option(
+        BLENDER_SENSOR_MM,
+        help="sensor width in mm across the longer image side (Blender's AUTO fit); used with focal_mm",
+        min=0.1,
+        max=1000.0,
+        metavar="S",
+    )
+    intrinsics: str | None = option(None, help="calibrated intrinsics in pixels, 'FX,FY,CX,CY'", metavar="FX,FY,CX,CY")
 
     def __post_init__(self):
         validate(self)
         given = [name for name in ("fov_deg", "focal_mm", "intrinsics") if getattr(self, name) is not None]
         if len(given) > 1:
-            raise ValueError(f"give at most one of fov, focal_mm (with sensor_mm) and intrinsics; got {', '.join(given)}")
+            raise ValueError(
+                f"give at most one of fov, focal_mm (with sensor_mm) and intrinsics; got {', '.join(given)}"
+            )
 
 
 @dataclass
 class HybridNetOptions:
     """Where HybridNet runs and with which weights."""
 
-    weights: str | None = option(None, help="HybridNet weights (.pt from `train`); empty: the shipped model",
-                                 metavar="PT")
+    weights: str | None = option(
+        None, help="HybridNet weights (.pt from `train`); empty: the shipped model", metavar="PT"
+    )
     device: str = option("cpu", help="where HybridNet runs", choices=("cpu", "cuda"))
 
     def __post_init__(self):
@@ -110,13 +131,23 @@ class CaptureOptions:
 
     template: str = option("anny", help="'anny' (the default body), a rig/template .npz or a scan file")
     frames: str | None = option(None, help="frame range, Python slice style 'A:B' (B exclusive)", metavar="A:B")
-    keypoints_dir: str | None = option(None, help="an OpenPose BODY_25 JSON folder to use instead of mediapipe",
-                                       flag="--keypoints", metavar="OPENPOSE_DIR", aliases=("keypoints",))
+    keypoints_dir: str | None = option(
+        None,
+        help="an OpenPose BODY_25 JSON folder to use instead of mediapipe",
+        flag="--keypoints",
+        metavar="OPENPOSE_DIR",
+        aliases=("keypoints",),
+    )
     fix_label_flips: bool = option(True, help="undo the detector's whole-body left/right label flips")
-    stages: tuple[str, ...] = option(STAGES, help="stages to run: init (initial fit, always), hybrid (HybridNet), "
-                                     "refine (robust optimization)", choices=STAGES, metavar="LIST")
-    silhouettes: bool = option(True, help="use E_S: person masks from mediapipe (or background subtraction "
-                               "for a keypoint folder)")
+    stages: tuple[str, ...] = option(
+        STAGES,
+        help="stages to run: init (initial fit, always), hybrid (HybridNet), refine (robust optimization)",
+        choices=STAGES,
+        metavar="LIST",
+    )
+    silhouettes: bool = option(
+        True, help="use E_S: person masks from mediapipe (or background subtraction for a keypoint folder)"
+    )
     body: BodyOptions = group(BodyOptions, help="the default body's shape (anny's phenotype sliders)", prefix="body_")
     camera: CameraOptions = group(CameraOptions, help="the capture camera")
     hybridnet: HybridNetOptions = group(HybridNetOptions, help="HybridNet")
@@ -184,10 +215,14 @@ def provenance(options: CaptureOptions, video: str | Path | None = None, demo: b
     from .hybridnet import SHIPPED_WEIGHTS
 
     weights = Path(options.hybridnet.weights or SHIPPED_WEIGHTS)
-    return {"options": options.to_dict(), "version": __version__,
-            "hybridnet_weights": str(weights.resolve()) if options.hybridnet.weights else "shipped",
-            "hybridnet_weights_sha256": file_sha256(weights) if weights.is_file() else None,
-            "video": str(Path(video).resolve()) if video is not None else None, "demo": bool(demo)}
+    return {
+        "options": options.to_dict(),
+        "version": __version__,
+        "hybridnet_weights": str(weights.resolve()) if options.hybridnet.weights else "shipped",
+        "hybridnet_weights_sha256": file_sha256(weights) if weights.is_file() else None,
+        "video": str(Path(video).resolve()) if video is not None else None,
+        "demo": bool(demo),
+    }
 
 
 def load_provenance(path: str | Path) -> dict[str, Any]:

@@ -1,4 +1,5 @@
 """Pictures a person checks: the fitted skeleton drawn over video frames, and a contact sheet."""
+
 from __future__ import annotations
 
 import os
@@ -17,8 +18,14 @@ def _bone_colour(joint_name: str):
     return _COLOURS.get(joint_name[:1], _COLOURS["torso"]) if joint_name[1:2] == "_" else _COLOURS["torso"]
 
 
-def draw_skeleton(image_bgr: np.ndarray, joints_px: np.ndarray, detections_px: np.ndarray | None = None,
-                  detections_conf: np.ndarray | None = None, joint_names=None, label: str | None = None) -> np.ndarray:
+def draw_skeleton(
+    image_bgr: np.ndarray,
+    joints_px: np.ndarray,
+    detections_px: np.ndarray | None = None,
+    detections_conf: np.ndarray | None = None,
+    joint_names=None,
+    label: str | None = None,
+) -> np.ndarray:
     """Draw the skeleton (15, 2) px onto a copy of ``image_bgr``; detections (15, 2) as small red
     crosses where their confidence is above 0.3."""
     import cv2
@@ -42,8 +49,16 @@ def draw_skeleton(image_bgr: np.ndarray, joints_px: np.ndarray, detections_px: n
         for j in range(NUM_JOINTS):
             cv2.circle(out, tuple(int(v) for v in np.round(joints_px[j])), thick + 1, (60, 220, 60), -1, cv2.LINE_AA)
     if label:
-        cv2.putText(out, label, (int(10 * scale), int(40 * scale)), cv2.FONT_HERSHEY_SIMPLEX, 1.2 * scale,
-                    (255, 255, 255), max(1, thick // 2), cv2.LINE_AA)
+        cv2.putText(
+            out,
+            label,
+            (int(10 * scale), int(40 * scale)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            1.2 * scale,
+            (255, 255, 255),
+            max(1, thick // 2),
+            cv2.LINE_AA,
+        )
     return out
 
 
@@ -64,14 +79,16 @@ def contact_sheet(tiles: list[np.ndarray], columns: int = 4, tile_height: int = 
 
     if not tiles:
         raise ValueError("contact sheet needs at least one frame")
-    scaled = [cv2.resize(t, (int(round(t.shape[1] * tile_height / t.shape[0])), tile_height),
-                         interpolation=cv2.INTER_AREA) for t in tiles]
+    scaled = [
+        cv2.resize(t, (int(round(t.shape[1] * tile_height / t.shape[0])), tile_height), interpolation=cv2.INTER_AREA)
+        for t in tiles
+    ]
     width = max(t.shape[1] for t in scaled)
     rows = -(-len(scaled) // columns)
     sheet = np.zeros((rows * tile_height, columns * width, 3), dtype=np.uint8)
     for i, t in enumerate(scaled):
         r, c = divmod(i, columns)
-        sheet[r * tile_height:(r + 1) * tile_height, c * width:c * width + t.shape[1]] = t
+        sheet[r * tile_height : (r + 1) * tile_height, c * width : c * width + t.shape[1]] = t
     return sheet
 
 

@@ -4,6 +4,7 @@ robust optimization -> Motion (+ check outputs).
 Every stage is a function of arrays with a ``progress(stage, done, total)`` callback and a
 ``cancel()`` check (core.progress: raise Cancelled); nothing here touches Blender.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -89,8 +90,13 @@ class Detections:
     timings: dict[str, float]
 
 
-def detect_keypoints(video: Path, frames: range, progress: ProgressFn = no_progress,
-                     cancel: CancelFn | None = None, segmentation: bool = True) -> Detections:
+def detect_keypoints(
+    video: Path,
+    frames: range,
+    progress: ProgressFn = no_progress,
+    cancel: CancelFn | None = None,
+    segmentation: bool = True,
+) -> Detections:
     """mediapipe keypoints (and, with ``segmentation``, the subject's masks) for ``frames`` of ``video``."""
     info = probe(video)
     T = len(frames)
@@ -131,8 +137,13 @@ def check_device(device: str) -> None:
             raise ValueError("device 'cuda' was asked for, but this torch sees no CUDA GPU (a CPU build, or no driver)")
 
 
-def run_hybridnet(quats_init: np.ndarray, conf: np.ndarray, weights: str | None = None, device: str = "cpu",
-                  cancel: CancelFn | None = None) -> np.ndarray:
+def run_hybridnet(
+    quats_init: np.ndarray,
+    conf: np.ndarray,
+    weights: str | None = None,
+    device: str = "cpu",
+    cancel: CancelFn | None = None,
+) -> np.ndarray:
     """HybridNet's corrected motion map (T, 15, 4) wxyz for an initial fit's (T, 15, 4) and its
     keypoint confidences (T, 15); ``weights`` a .pt file, None for the shipped model; ``device``
     'cpu' or 'cuda' (a clear error where torch sees no GPU); ``cancel`` checked between passes."""
@@ -157,16 +168,30 @@ class StageResult:
     timings: dict[str, float]
 
 
-def solve_stages(template: Template, camera: Camera, keypoints: np.ndarray, confidence: np.ndarray,
-                 silhouettes: Silhouettes | None, options: CaptureOptions, progress: ProgressFn | None = None,
-                 cancel: CancelFn | None = None) -> StageResult:
+def solve_stages(
+    template: Template,
+    camera: Camera,
+    keypoints: np.ndarray,
+    confidence: np.ndarray,
+    silhouettes: Silhouettes | None,
+    options: CaptureOptions,
+    progress: ProgressFn | None = None,
+    cancel: CancelFn | None = None,
+) -> StageResult:
     """The capture's solving stages on detections: keypoints (T, 15, 2) px, undistorted, with
     confidence (T, 15); silhouettes (in distorted image space, as detected) or None."""
     progress = progress or no_progress
     timings: dict[str, float] = {}
     tick = time.perf_counter()
-    result = fit_monocular(template.skeleton, camera.K, keypoints, confidence, options.fit,
-                           progress=stage_progress(progress, "fit", cancel), cancel=cancel)
+    result = fit_monocular(
+        template.skeleton,
+        camera.K,
+        keypoints,
+        confidence,
+        options.fit,
+        progress=stage_progress(progress, "fit", cancel),
+        cancel=cancel,
+    )
     timings["fit"] = time.perf_counter() - tick
     check_cancel(cancel)
     quats = quats_init = result.quats(template.skeleton)
@@ -188,13 +213,23 @@ def solve_stages(template: Template, camera: Camera, keypoints: np.ndarray, conf
             silhouettes = silhouettes.undistort(camera.K, camera.dist)  # into the keypoints' pixel space
 
         tick = time.perf_counter()
-        refinement = refine_motion(template.skeleton, camera.K, quats, root_t, keypoints, confidence, silhouettes,
-                                   template, options.optimization,
-                                   progress=stage_progress(progress, "refine", cancel))
+        refinement = refine_motion(
+            template.skeleton,
+            camera.K,
+            quats,
+            root_t,
+            keypoints,
+            confidence,
+            silhouettes,
+            template,
+            options.optimization,
+            progress=stage_progress(progress, "refine", cancel),
+        )
         timings["refine"] = time.perf_counter() - tick
         quats, root_t = refinement.quats, refinement.root_t
-        extras["refine_energies"] = np.array([[*refinement.energies.get(k, (0.0, 0.0))] for k in
-                                              ("3d", "2d", "temporal", "silhouette")])
+        extras["refine_energies"] = np.array(
+            [[*refinement.energies.get(k, (0.0, 0.0))] for k in ("3d", "2d", "temporal", "silhouette")]
+        )
     check_cancel(cancel)
     return StageResult(quats, root_t, result, refinement, extras, timings)
 
@@ -222,9 +257,15 @@ def default_body(options: CaptureOptions):
     return resolve
 
 
-def capture(video: str | Path, options: CaptureOptions | None = None, progress: ProgressFn | None = None,
-            cancel: CancelFn | None = None, calibrated_camera: Camera | None = None,
-            template: Template | None = None, resolve_template=None) -> CaptureResult:
+def capture(
+    video: str | Path,
+    options: CaptureOptions | None = None,
+    progress: ProgressFn | None = None,
+    cancel: CancelFn | None = None,
+    calibrated_camera: Camera | None = None,
+    template: Template | None = None,
+    resolve_template=None,
+) -> CaptureResult:
     """Capture a motion from a monocular video: keypoints (mediapipe, or an OpenPose folder) and
     silhouettes, the initial fit, HybridNet, the robust optimization (``options.stages``).
     ``template`` a ready Template, else ``resolve_template(options.template)`` (default: the
@@ -253,7 +294,7 @@ def capture(video: str | Path, options: CaptureOptions | None = None, progress: 
         found = detect_keypoints(video, frames, progress, cancel, segmentation=want_masks)
         kp_raw, conf, silhouettes, world = found.keypoints, found.confidence, found.silhouettes, found.world
         timings.update(found.timings)
-        frames = frames[:len(kp_raw)]
+        frames = frames[: len(kp_raw)]
     check_cancel(cancel)
     if not (conf > 0).any():
         raise ValueError(f"{video}: no person was detected in frames {frames.start}:{frames.stop}")
@@ -263,30 +304,53 @@ def capture(video: str | Path, options: CaptureOptions | None = None, progress: 
         flips = np.zeros(len(kp_raw), bool)
     if want_masks and silhouettes is None:
         tick = time.perf_counter()
-        silhouettes = masks_from_background(video, frames, progress=lambda d, n: progress("silhouettes", d, n),
-                                            cancel=cancel)
+        silhouettes = masks_from_background(
+            video, frames, progress=lambda d, n: progress("silhouettes", d, n), cancel=cancel
+        )
         timings["silhouettes"] = time.perf_counter() - tick
-    solved = solve_stages(template, camera, camera.undistort_pixels(kp_raw), conf, silhouettes, options,
-                          progress, cancel)
+    solved = solve_stages(
+        template, camera, camera.undistort_pixels(kp_raw), conf, silhouettes, options, progress, cancel
+    )
     timings.update(solved.timings)
     quats, root_t = solved.quats, solved.root_t
     result, refinement = solved.fit, solved.refinement
     extras = dict(solved.extras)
     record = provenance(options, video, demo=calibrated_camera is not None)
-    motion = Motion(quats=quats, root_t=root_t, conf=conf,
-                    fps=info.fps / frames.step, rest_joints=template.joints, K=camera.K,
-                    keypoints2d=kp_raw, keypoints_conf=conf, frame_indices=np.array(frames),
-                    image_size=(info.width, info.height), dist=camera.dist,
-                    extras={"fitted": result.fitted, "fit_cost": result.cost, "label_flips": flips,
-                            "source_video": np.array(str(video.resolve())),
-                            "stages": np.array(",".join(options.stages)),
-                            "options": np.array(json.dumps(record)), **extras})
-    return CaptureResult(motion, template, camera, info, frames, result, timings, silhouettes, refinement, world,
-                         record)
+    motion = Motion(
+        quats=quats,
+        root_t=root_t,
+        conf=conf,
+        fps=info.fps / frames.step,
+        rest_joints=template.joints,
+        K=camera.K,
+        keypoints2d=kp_raw,
+        keypoints_conf=conf,
+        frame_indices=np.array(frames),
+        image_size=(info.width, info.height),
+        dist=camera.dist,
+        extras={
+            "fitted": result.fitted,
+            "fit_cost": result.cost,
+            "label_flips": flips,
+            "source_video": np.array(str(video.resolve())),
+            "stages": np.array(",".join(options.stages)),
+            "options": np.array(json.dumps(record)),
+            **extras,
+        },
+    )
+    return CaptureResult(
+        motion, template, camera, info, frames, result, timings, silhouettes, refinement, world, record
+    )
 
 
-def write_outputs(result: CaptureResult, out_dir: str | Path, progress: ProgressFn | None = None,
-                  cancel: CancelFn | None = None, sheet_frames: int = 12, overlay_max_side: int = 1280) -> dict[str, Path]:
+def write_outputs(
+    result: CaptureResult,
+    out_dir: str | Path,
+    progress: ProgressFn | None = None,
+    cancel: CancelFn | None = None,
+    sheet_frames: int = 12,
+    overlay_max_side: int = 1280,
+) -> dict[str, Path]:
     """Write motion.npz, overlay.mp4 (fitted skeleton over the video, longer side at most
     ``overlay_max_side`` px) and contact_sheet.png into ``out_dir``. Each file appears only when
     complete; a cancel leaves earlier files of a previous run untouched."""
@@ -309,8 +373,9 @@ def write_outputs(result: CaptureResult, out_dir: str | Path, progress: Progress
             if t >= T:
                 break
             check_cancel(cancel)
-            drawn = draw_skeleton(frame, joints_px[t], motion.keypoints2d[t], motion.keypoints_conf[t],
-                                  label=f"frame {index}")
+            drawn = draw_skeleton(
+                frame, joints_px[t], motion.keypoints2d[t], motion.keypoints_conf[t], label=f"frame {index}"
+            )
             small = fit_within(drawn, overlay_max_side)
             if writer is None:
                 writer = VideoWriter(out / "overlay.mp4", motion.fps, (small.shape[1], small.shape[0]))

@@ -6,6 +6,7 @@ returns True once the user pressed Esc (Blender) and the stage raises ``Cancelle
 arrives as KeyboardInterrupt on the command line. ``ProgressState`` keeps the latest report
 and formats it for Blender's status bar; ``TerminalProgress`` draws it as a bar on stderr.
 """
+
 from __future__ import annotations
 
 import sys
@@ -16,8 +17,18 @@ ProgressFn = Callable[[str, int, int], None]
 CancelFn = Callable[[], bool]
 
 #: the unit each stage counts in, for bars and status text
-STAGE_UNITS = {"detect": "frame", "fit": "block", "hybrid": "pass", "refine": "iteration", "silhouettes": "frame",
-               "overlay": "frame", "blender": "file", "fit body": "step", "takes": "take", "rig": "step"}
+STAGE_UNITS = {
+    "detect": "frame",
+    "fit": "block",
+    "hybrid": "pass",
+    "refine": "iteration",
+    "silhouettes": "frame",
+    "overlay": "frame",
+    "blender": "file",
+    "fit body": "step",
+    "takes": "take",
+    "rig": "step",
+}
 
 
 class Cancelled(Exception):
@@ -34,7 +45,9 @@ def no_progress(stage: str, done: int, total: int) -> None:
     """A progress callback that ignores every report."""
 
 
-def stage_progress(progress: ProgressFn | None, stage: str, cancel: CancelFn | None = None) -> Callable[[int, int], None]:
+def stage_progress(
+    progress: ProgressFn | None, stage: str, cancel: CancelFn | None = None
+) -> Callable[[int, int], None]:
     """A ``(done, total)`` callback for a function that knows no stage names: reports under
     ``stage`` and checks ``cancel`` on every call."""
     progress = progress or no_progress
@@ -90,8 +103,14 @@ class TerminalProgress:
         if stage != self._stage:
             self.close()
             self._stage = stage
-            self._bar = tqdm(total=total, desc=f"{stage:>8}", unit=STAGE_UNITS.get(stage, "it"),
-                             file=sys.stderr, dynamic_ncols=True, leave=True)
+            self._bar = tqdm(
+                total=total,
+                desc=f"{stage:>8}",
+                unit=STAGE_UNITS.get(stage, "it"),
+                file=sys.stderr,
+                dynamic_ncols=True,
+                leave=True,
+            )
         self._bar.total = total
         self._bar.n = done
         self._bar.refresh()

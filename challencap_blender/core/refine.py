@@ -2,18 +2,25 @@
 
     E_total = E_3D + λ_2D·E_2D + λ_T·E_T + λ_S·E_S          (defaults λ_2D 1.0, λ_T 20.0, λ_S 0.3)
 
+The λ defaults are the paper's in name only: the terms differ from the paper's by their residual
+units (``sigma_*``, chosen on synthetic training takes), by the dropped 1/T, by E_T smoothing the
+optimized motion rather than HybridNet's, by E_S's two-sided form and by its every-second-frame
+stride (``silhouette_stride``); README "How we differ from the paper".
+
 over the skeletal poses S_t = (θ_t, R_t, t_t) of all T frames at once (camera frame, OpenCV axes):
 
 * E_3D = Σ_t ‖S_t − M(Q̂_t, t_t)‖²: stay with the network's motion (joint angles and the root
   rotation, chordal distance); residuals in units of ``sigma_angle`` radians.
-* E_2D = Σ_t 1/|C_t| Σ_{i∈C_t} ‖Π(J_i(S_t)) − p_t^i‖²: reprojection onto the keypoints with
-  confidence ≥ 0.8 (C_t); residuals in units of ``sigma_2d`` × the person's median 2D height.
+* E_2D = Σ_t 1/|C_t| Σ_{i∈C_t} ‖Π(J_i(S_t)) − p_t^i‖²: reprojection onto the keypoints whose
+  detector confidence (mediapipe's visibility score: in view or not, not a position error) is
+  ≥ 0.8 (C_t); residuals in units of ``sigma_2d`` × the person's median 2D height.
 * E_T = Σ_t ‖S_t − S_{t+1}‖²: adjacent frames close (angles and root rotation in ``sigma_angle``
   radians, translation in ``sigma_translation`` metres).
 * E_S (MonoPerfCap's silhouette term, both directions, 2D units as E_2D): boundary vertices of the
   posed template - those whose normal is perpendicular to the view ray - against the detected
   mask's distance transform, and points sampled along the mask's contour against the contour line
-  through their nearest model boundary vertex (point to line, so sparse vertices slide along). Boundaries and matches are re-selected once per LM round (ICP-style).
+  through their nearest model boundary vertex (point to line, so sparse vertices slide along).
+  Boundaries and matches are re-selected once per LM round (ICP-style).
 
 Each term is a per-frame energy (the paper divides E_2D by T; here no term does, so the weights
 mean the same for a 10-frame and a 10,000-frame capture). Joint angles stay inside the
@@ -23,6 +30,7 @@ Levenberg-Marquardt with analytic Jacobians; E_T couples only neighbouring frame
 equations are block-tridiagonal and one banded Cholesky (scipy.linalg.solveh_banded) solves all
 frames together: the cost is linear in T.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -54,28 +62,37 @@ class RefineOptions:
     lambda_2d: float = option(1.0, help="weight of E_2D, the reprojection onto the keypoints", min=0.0)
     lambda_t: float = option(20.0, help="weight of E_T, the temporal smoothness", min=0.0)
     lambda_s: float = option(0.3, help="weight of E_S, the silhouette term", min=0.0)
-    min_confidence: float = option(0.8, help="keypoints below this confidence are left to E_3D (the paper's thred)",
-                                   min=0.0, max=1.0, advanced=True)
-    sigma_angle: float = option(0.2, help="radians: unit of the E_3D and E_T angle residuals", min=1e-9,
-                                advanced=True)
-    sigma_translation: float = option(0.05, help="metres: unit of E_T's translation residuals", min=1e-9,
-                                      advanced=True)
-    sigma_2d: float = option(0.005, help="share of the person's 2D height: unit of E_2D and E_S", min=1e-9,
-                             advanced=True)
-    translation_iterations: int = option(6, help="LM iterations of stage 1: the translation of all frames", min=0,
-                                         advanced=True)
+    min_confidence: float = option(
+        0.8,
+        help="keypoints below this confidence are left to E_3D (the paper's thred)",
+        min=0.0,
+        max=1.0,
+        advanced=True,
+    )
+    sigma_angle: float = option(0.2, help="radians: unit of the E_3D and E_T angle residuals", min=1e-9, advanced=True)
+    sigma_translation: float = option(0.05, help="metres: unit of E_T's translation residuals", min=1e-9, advanced=True)
+    sigma_2d: float = option(
+        0.005, help="share of the person's 2D height: unit of E_2D and E_S", min=1e-9, advanced=True
+    )
+    translation_iterations: int = option(
+        6, help="LM iterations of stage 1: the translation of all frames", min=0, advanced=True
+    )
     pose_iterations: int = option(12, help="LM iterations of stage 2: the whole pose", min=0, advanced=True)
-    silhouette_rounds: int = option(2, help="boundary re-selections per stage (LM iterations split among them)",
-                                    min=1, advanced=True)
+    silhouette_rounds: int = option(
+        2, help="boundary re-selections per stage (LM iterations split among them)", min=1, advanced=True
+    )
     boundary_vertices: int = option(64, help="model boundary vertices per frame (E_S)", min=1, advanced=True)
     contour_points: int = option(48, help="mask contour samples per frame (E_S)", min=1, advanced=True)
     surface_vertices: int = option(800, help="template vertices the boundary is chosen from", min=1, advanced=True)
-    silhouette_stride: int = option(2, help="E_S on every k-th frame (E_T carries it to the others)", min=1,
-                                    advanced=True)
-    silhouette_cutoff: float = option(0.15, help="share of 2D height: farther silhouette residuals are ignored",
-                                      min=0.0, advanced=True)
-    terms: tuple[str, ...] = option(TERMS, help="energy terms used (switch terms off for ablations)",
-                                    choices=TERMS, advanced=True)
+    silhouette_stride: int = option(
+        2, help="E_S on every k-th frame (E_T carries it to the others)", min=1, advanced=True
+    )
+    silhouette_cutoff: float = option(
+        0.15, help="share of 2D height: farther silhouette residuals are ignored", min=0.0, advanced=True
+    )
+    terms: tuple[str, ...] = option(
+        TERMS, help="energy terms used (switch terms off for ablations)", choices=TERMS, advanced=True
+    )
 
     def __post_init__(self):
         validate(self)
@@ -94,6 +111,7 @@ class RefineResult:
 
 
 # --- the silhouette model: a vertex subset of the template, LBS on its top-4 bones ---------------
+
 
 @dataclass
 class SurfaceModel:
@@ -148,12 +166,20 @@ class SurfaceModel:
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b over the last axis (broadcasting), faster than np.cross on big batches."""
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+    return np.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
 
 
 # a vertex skinned to bone j moves with DoF d if j is d's joint or below it
-_MOVES_VERTEX = (DESCENDANT[:, DOF_JOINT[OBSERVABLE_DOF]] | (np.arange(NUM_JOINTS)[:, None] == DOF_JOINT[OBSERVABLE_DOF][None])).astype(float)
+_MOVES_VERTEX = (
+    DESCENDANT[:, DOF_JOINT[OBSERVABLE_DOF]] | (np.arange(NUM_JOINTS)[:, None] == DOF_JOINT[OBSERVABLE_DOF][None])
+).astype(float)
 
 
 def _vertex_jacobian(copies, weights, bones, verts, t, pos, axes) -> np.ndarray:
@@ -225,8 +251,12 @@ class _Problem:
     match_normal: np.ndarray | None = None  # (T, M, 2) model contour normal at the match
 
     def uses(self, term: str) -> bool:
-        weight = {"3d": 1.0, "2d": self.opts.lambda_2d, "temporal": self.opts.lambda_t,
-                  "silhouette": self.opts.lambda_s}[term]
+        weight = {
+            "3d": 1.0,
+            "2d": self.opts.lambda_2d,
+            "temporal": self.opts.lambda_t,
+            "silhouette": self.opts.lambda_s,
+        }[term]
         if term == "silhouette" and self.surface is None:
             return False
         return term in self.opts.terms and weight > 0
@@ -241,7 +271,9 @@ class _Pose:
     def step(self, delta: np.ndarray, skeleton: Skeleton) -> "_Pose":
         """The pose moved by delta (T, 28) = (root rotation increment, translation, angles), clipped to the limits."""
         theta = self.theta.copy()
-        theta[:, OBSERVABLE_DOF] = np.clip(theta[:, OBSERVABLE_DOF] + delta[:, 6:], skeleton.lower[OBSERVABLE_DOF], skeleton.upper[OBSERVABLE_DOF])
+        theta[:, OBSERVABLE_DOF] = np.clip(
+            theta[:, OBSERVABLE_DOF] + delta[:, 6:], skeleton.lower[OBSERVABLE_DOF], skeleton.upper[OBSERVABLE_DOF]
+        )
         return _Pose(rotvec_to_rotmat(delta[:, :3]) @ self.R, self.t + delta[:, 3:6], theta)
 
 
@@ -263,13 +295,18 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
     single, coupled = [], []
     s_ang = 1.0 / o.sigma_angle
     if p.uses("3d"):
-        r = np.concatenate([(pose.theta[:, OBSERVABLE_DOF] - p.theta_hat[:, OBSERVABLE_DOF]) * s_ang,
-                            (pose.R - p.R_hat).reshape(T, 9) * s_ang], axis=1)
+        r = np.concatenate(
+            [
+                (pose.theta[:, OBSERVABLE_DOF] - p.theta_hat[:, OBSERVABLE_DOF]) * s_ang,
+                (pose.R - p.R_hat).reshape(T, 9) * s_ang,
+            ],
+            axis=1,
+        )
         J = None
         if jac:
             J = np.zeros((T, r.shape[1], POSE_PARAMS))
             J[:, np.arange(len(OBSERVABLE_DOF)), 6 + np.arange(len(OBSERVABLE_DOF))] = s_ang
-            J[:, len(OBSERVABLE_DOF):, 0:3] = _skew_columns(pose.R) * s_ang
+            J[:, len(OBSERVABLE_DOF) :, 0:3] = _skew_columns(pose.R) * s_ang
         single.append(("3d", r, J))
     need_fk = p.uses("2d") or p.uses("silhouette")
     if need_fk:
@@ -287,9 +324,14 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
     if p.uses("temporal") and T > 1:
         s_t = 1.0 / o.sigma_translation
         lam = np.sqrt(o.lambda_t)
-        r = lam * np.concatenate([(pose.theta[:-1, OBSERVABLE_DOF] - pose.theta[1:, OBSERVABLE_DOF]) * s_ang,
-                                  (pose.R[:-1] - pose.R[1:]).reshape(T - 1, 9) * s_ang,
-                                  (pose.t[:-1] - pose.t[1:]) * s_t], axis=1)
+        r = lam * np.concatenate(
+            [
+                (pose.theta[:-1, OBSERVABLE_DOF] - pose.theta[1:, OBSERVABLE_DOF]) * s_ang,
+                (pose.R[:-1] - pose.R[1:]).reshape(T - 1, 9) * s_ang,
+                (pose.t[:-1] - pose.t[1:]) * s_t,
+            ],
+            axis=1,
+        )
         Ja = Jb = None
         if jac:
             m, n_obs = r.shape[1], len(OBSERVABLE_DOF)
@@ -297,8 +339,8 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
             Ja, Jb = np.zeros((T - 1, m, POSE_PARAMS)), np.zeros((T - 1, m, POSE_PARAMS))
             Ja[:, np.arange(n_obs), 6 + np.arange(n_obs)] = lam * s_ang
             Jb[:, np.arange(n_obs), 6 + np.arange(n_obs)] = -lam * s_ang
-            Ja[:, n_obs:n_obs + 9, 0:3] = lam * s_ang * dR[:-1]
-            Jb[:, n_obs:n_obs + 9, 0:3] = -lam * s_ang * dR[1:]
+            Ja[:, n_obs : n_obs + 9, 0:3] = lam * s_ang * dR[:-1]
+            Jb[:, n_obs : n_obs + 9, 0:3] = -lam * s_ang * dR[1:]
             Ja[:, n_obs + 9 + np.arange(3), 3 + np.arange(3)] = lam * s_t
             Jb[:, n_obs + 9 + np.arange(3), 3 + np.arange(3)] = -lam * s_t
         coupled.append(("temporal", r, Ja, Jb))
@@ -370,7 +412,7 @@ def _silhouette_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarra
 def _energies(single, coupled) -> dict[str, float]:
     out: dict[str, float] = {}
     for name, r, *_ in single + coupled:
-        out[name] = out.get(name, 0.0) + float((r ** 2).sum())
+        out[name] = out.get(name, 0.0) + float((r**2).sum())
     return out
 
 
@@ -410,8 +452,9 @@ def _solve_banded(D: np.ndarray, B: np.ndarray, g: np.ndarray) -> np.ndarray:
     return solveh_banded(ab, g.reshape(-1), lower=False, check_finite=False).reshape(T, n)
 
 
-def _levenberg_marquardt(p: _Problem, pose: _Pose, cols: np.ndarray, iterations: int,
-                         tick: Callable[[], None]) -> _Pose:
+def _levenberg_marquardt(
+    p: _Problem, pose: _Pose, cols: np.ndarray, iterations: int, tick: Callable[[], None]
+) -> _Pose:
     """Projected LM on the parameter columns ``cols`` of every frame at once."""
     T = len(pose.R)
     mode = "translation" if set(cols.tolist()) <= {3, 4, 5} else "pose"
@@ -449,8 +492,9 @@ def _levenberg_marquardt(p: _Problem, pose: _Pose, cols: np.ndarray, iterations:
     return pose
 
 
-def person_height_px(kp: np.ndarray, conf: np.ndarray, min_confidence: float = 0.3,
-                     silhouettes: Silhouettes | None = None) -> float:
+def person_height_px(
+    kp: np.ndarray, conf: np.ndarray, min_confidence: float = 0.3, silhouettes: Silhouettes | None = None
+) -> float:
     """Median over frames of the person's vertical extent in pixels: from the confident
     keypoints (T, 15, 2), else from the silhouettes, else 100."""
     y = np.where(conf >= min_confidence, kp[..., 1], np.nan)
@@ -471,8 +515,16 @@ def _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o: R
     theta_hat = np.clip(theta_hat, skeleton.lower, skeleton.upper)
     use = (conf >= o.min_confidence) & np.isfinite(kp).all(-1)
     w2d = np.where(use, 1.0 / np.maximum(use.sum(1, keepdims=True), 1), 0.0)
-    p = _Problem(skeleton, np.asarray(K, float), rotvec_to_rotmat(rv_hat), theta_hat, np.nan_to_num(kp), w2d,
-                 o.sigma_2d * person_height_px(kp, conf, silhouettes=silhouettes), o)
+    p = _Problem(
+        skeleton,
+        np.asarray(K, float),
+        rotvec_to_rotmat(rv_hat),
+        theta_hat,
+        np.nan_to_num(kp),
+        w2d,
+        o.sigma_2d * person_height_px(kp, conf, silhouettes=silhouettes),
+        o,
+    )
     if silhouettes is not None and template is not None and "silhouette" in o.terms and o.lambda_s > 0:
         contour, ok = silhouettes.contour_points(o.contour_points)
         frames = np.flatnonzero(ok & silhouettes.valid & (np.arange(len(silhouettes)) % o.silhouette_stride == 0))
@@ -485,10 +537,18 @@ def _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o: R
     return p
 
 
-def refine_motion(skeleton: Skeleton, K: np.ndarray, quats_hat: np.ndarray, root_t: np.ndarray,
-                  keypoints: np.ndarray, confidence: np.ndarray, silhouettes: Silhouettes | None = None,
-                  template=None, options: RefineOptions | None = None,
-                  progress: Progress | None = None) -> RefineResult:
+def refine_motion(
+    skeleton: Skeleton,
+    K: np.ndarray,
+    quats_hat: np.ndarray,
+    root_t: np.ndarray,
+    keypoints: np.ndarray,
+    confidence: np.ndarray,
+    silhouettes: Silhouettes | None = None,
+    template=None,
+    options: RefineOptions | None = None,
+    progress: Progress | None = None,
+) -> RefineResult:
     """Robust optimization of a motion against its video.
 
     quats_hat (T, 15, 4) wxyz: HybridNet's motion map (the E_3D target and the start);
@@ -501,11 +561,17 @@ def refine_motion(skeleton: Skeleton, K: np.ndarray, quats_hat: np.ndarray, root
     kp = np.asarray(keypoints, float)
     conf = np.asarray(confidence, float)
     root_t = np.asarray(root_t, float)
-    if quats_hat.shape != (T, NUM_JOINTS, 4) or root_t.shape != (T, 3) or kp.shape != (T, NUM_JOINTS, 2) \
-            or conf.shape != (T, NUM_JOINTS):
-        raise ValueError(f"refine_motion needs quats (T, 15, 4), root_t (T, 3), keypoints (T, 15, 2) and "
-                         f"confidence (T, 15) for the same T; got {quats_hat.shape}, {root_t.shape}, "
-                         f"{kp.shape}, {conf.shape}")
+    if (
+        quats_hat.shape != (T, NUM_JOINTS, 4)
+        or root_t.shape != (T, 3)
+        or kp.shape != (T, NUM_JOINTS, 2)
+        or conf.shape != (T, NUM_JOINTS)
+    ):
+        raise ValueError(
+            f"refine_motion needs quats (T, 15, 4), root_t (T, 3), keypoints (T, 15, 2) and "
+            f"confidence (T, 15) for the same T; got {quats_hat.shape}, {root_t.shape}, "
+            f"{kp.shape}, {conf.shape}"
+        )
     if T == 0:
         raise ValueError("nothing to refine: the motion has no frames")
     if silhouettes is not None and len(silhouettes) != T:
@@ -540,27 +606,49 @@ def refine_motion(skeleton: Skeleton, K: np.ndarray, quats_hat: np.ndarray, root
             done[0] = before + its
     end = _energies(*_terms(p, pose, None))  # with the last round's boundary
     rotvec = rotmat_to_rotvec(pose.R)
-    return RefineResult(skeleton.angles_to_quats(pose.theta, rotvec), pose.t, pose.theta, rotvec,
-                        {k: (start.get(k, 0.0), end.get(k, 0.0)) for k in TERMS if p.uses(k)})
+    return RefineResult(
+        skeleton.angles_to_quats(pose.theta, rotvec),
+        pose.t,
+        pose.theta,
+        rotvec,
+        {k: (start.get(k, 0.0), end.get(k, 0.0)) for k in TERMS if p.uses(k)},
+    )
 
 
-def energy_terms(skeleton: Skeleton, K: np.ndarray, quats_hat: np.ndarray, keypoints: np.ndarray,
-                 confidence: np.ndarray, pose: tuple[np.ndarray, np.ndarray, np.ndarray],
-                 silhouettes: Silhouettes | None = None, template=None, options: RefineOptions | None = None,
-                 boundary_from=None):
+def energy_terms(
+    skeleton: Skeleton,
+    K: np.ndarray,
+    quats_hat: np.ndarray,
+    keypoints: np.ndarray,
+    confidence: np.ndarray,
+    pose: tuple[np.ndarray, np.ndarray, np.ndarray],
+    silhouettes: Silhouettes | None = None,
+    template=None,
+    options: RefineOptions | None = None,
+    boundary_from=None,
+):
     """The refinement's residual vector and Jacobian per term at ``pose`` = (theta (T, 30),
     root_rotvec (T, 3), root_t (T, 3)), for checks: {term: (residuals (m,), Jacobian (m, T*28))}
     with the Jacobian w.r.t. (root rotation increment, translation, observable angles) per frame.
     The silhouette boundary is selected at ``boundary_from`` (a pose tuple; default ``pose``)."""
     o = options or RefineOptions()
-    p = _build_problem(skeleton, K, np.asarray(quats_hat, float), np.asarray(keypoints, float),
-                       np.asarray(confidence, float), silhouettes, template, o)
+    p = _build_problem(
+        skeleton,
+        K,
+        np.asarray(quats_hat, float),
+        np.asarray(keypoints, float),
+        np.asarray(confidence, float),
+        silhouettes,
+        template,
+        o,
+    )
     theta, rv, t = pose
     state = _Pose(rotvec_to_rotmat(np.asarray(rv, float)), np.asarray(t, float), np.asarray(theta, float))
     if p.surface is not None:
         b = boundary_from or pose
-        _select_boundary(p, _Pose(rotvec_to_rotmat(np.asarray(b[1], float)), np.asarray(b[2], float),
-                                  np.asarray(b[0], float)))
+        _select_boundary(
+            p, _Pose(rotvec_to_rotmat(np.asarray(b[1], float)), np.asarray(b[2], float), np.asarray(b[0], float))
+        )
     single, coupled = _terms(p, state)
     T = len(state.R)
     out: dict[str, list] = {}

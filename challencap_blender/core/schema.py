@@ -6,6 +6,7 @@ An option is a dataclass field made with ``option(...)``; a group is a field who
 another options dataclass, made with ``group(...)``. Each leaf has one flat *key*: the group's
 ``prefix`` plus the field name ('fit_iterations'); keys are unique across the whole schema.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -15,15 +16,34 @@ from dataclasses import MISSING, dataclass
 from typing import Any
 
 
-def option(default: Any = MISSING, *, help: str, min: float | None = None, max: float | None = None,
-           choices: tuple | None = None, flag: str | None = None, metavar: str | None = None,
-           aliases: tuple[str, ...] = (), panel_default: Any = None, advanced: bool = False):
+def option(
+    default: Any = MISSING,
+    *,
+    help: str,
+    min: float | None = None,
+    max: float | None = None,
+    choices: tuple | None = None,
+    flag: str | None = None,
+    metavar: str | None = None,
+    aliases: tuple[str, ...] = (),
+    panel_default: Any = None,
+    advanced: bool = False,
+):
     """A schema field: ``default``, one-line ``help`` (units included), an inclusive ``min``/``max``
     range, ``choices``; ``flag`` overrides the CLI flag ('--fov'), ``aliases`` are older key names
     still accepted, ``panel_default`` the add-on's value for an optional (None-default) number,
     ``advanced`` puts it under the panel's Advanced box."""
-    meta = {"help": help, "min": min, "max": max, "choices": choices, "flag": flag, "metavar": metavar,
-            "aliases": tuple(aliases), "panel_default": panel_default, "advanced": advanced}
+    meta = {
+        "help": help,
+        "min": min,
+        "max": max,
+        "choices": choices,
+        "flag": flag,
+        "metavar": metavar,
+        "aliases": tuple(aliases),
+        "panel_default": panel_default,
+        "advanced": advanced,
+    }
     if isinstance(default, (list, dict, set)):
         raise TypeError("use a tuple for a sequence default")
     return dataclasses.field(default=default, metadata={"option": meta})
@@ -62,7 +82,16 @@ class Leaf:
                 raise ValueError(f"{where} needs a value")
             return None
         if self.kind == "bool":
-            if isinstance(value, str) and value.strip().lower() in ("true", "yes", "on", "1", "false", "no", "off", "0"):
+            if isinstance(value, str) and value.strip().lower() in (
+                "true",
+                "yes",
+                "on",
+                "1",
+                "false",
+                "no",
+                "off",
+                "0",
+            ):
                 value = value.strip().lower() in ("true", "yes", "on", "1")
             if not isinstance(value, bool):
                 raise ValueError(f"{where} is true or false, got {value!r}")
@@ -134,8 +163,9 @@ def leaves(cls, _path: tuple[str, ...] = (), _prefix: str = "", _group: str = ""
             out += leaves(hints[f.name], _path + (f.name,), _prefix + f.metadata["group"]["prefix"], f.name)
         elif "option" in f.metadata:
             kind, optional = _kind(hints[f.name])
-            out.append(Leaf(_prefix + f.name, _path + (f.name,), kind, optional, f.default, f.metadata["option"],
-                            _group))
+            out.append(
+                Leaf(_prefix + f.name, _path + (f.name,), kind, optional, f.default, f.metadata["option"], _group)
+            )
         else:
             raise TypeError(f"{cls.__name__}.{f.name} is neither an option() nor a group()")
     keys = [leaf.key for leaf in out]

@@ -7,6 +7,7 @@ Masks are stored at ``MASK_MAX_SIDE`` pixels on the longer side: a 1000-frame ca
 silhouettes in ~60 MB, and the boundary term is a few-pixel alignment in any case. ``scale`` is
 mask pixels per image pixel.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -102,19 +103,26 @@ class Silhouettes:
         return Silhouettes(out, self.scale, self.image_size, self.valid)
 
     def save(self, path: str | Path) -> None:
-        np.savez_compressed(path, masks=np.packbits(self.masks, axis=-1), shape=np.array(self.masks.shape),
-                            scale=self.scale, image_size=np.array(self.image_size), valid=self.valid)
+        np.savez_compressed(
+            path,
+            masks=np.packbits(self.masks, axis=-1),
+            shape=np.array(self.masks.shape),
+            scale=self.scale,
+            image_size=np.array(self.image_size),
+            valid=self.valid,
+        )
 
     @classmethod
     def load(cls, path: str | Path) -> "Silhouettes":
         with np.load(path) as d:
             shape = tuple(d["shape"])
-            masks = np.unpackbits(d["masks"], axis=-1)[..., :shape[-1]].astype(bool)
+            masks = np.unpackbits(d["masks"], axis=-1)[..., : shape[-1]].astype(bool)
             return cls(masks, float(d["scale"]), tuple(int(v) for v in d["image_size"]), d["valid"])
 
 
-def render_masks(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, image_size: tuple[int, int],
-                 max_side: int = MASK_MAX_SIDE) -> Silhouettes:
+def render_masks(
+    vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, image_size: tuple[int, int], max_side: int = MASK_MAX_SIDE
+) -> Silhouettes:
     """Rasterize posed meshes: vertices (T, V, 3) camera frame (OpenCV axes, metres), faces
     (F, 3), K (3, 3) -> their silhouettes at the stored size."""
     import cv2
@@ -133,8 +141,14 @@ def render_masks(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, image_s
     return Silhouettes(masks.astype(bool), scale, (int(image_size[0]), int(image_size[1])))
 
 
-def masks_from_background(video: str | Path, frames: range, max_side: int = MASK_MAX_SIDE,
-                          learning_rate: float = 0.002, progress=None, cancel=None) -> Silhouettes:
+def masks_from_background(
+    video: str | Path,
+    frames: range,
+    max_side: int = MASK_MAX_SIDE,
+    learning_rate: float = 0.002,
+    progress=None,
+    cancel=None,
+) -> Silhouettes:
     """Fallback silhouettes by background subtraction, for a static camera and no detector:
     OpenCV's MOG2 seeded with the per-pixel temporal median of the clip (so a performer who
     never leaves the frame is not learnt as background), then run over the frames with a slow

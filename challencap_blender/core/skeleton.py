@@ -13,6 +13,7 @@ missing ones are zero). Left-side bases come from the template's geometry; a rig
 the mirror image of its left twin (``diag(1,-1,-1) · B``, built from the right limb's own
 geometry), so ONE limits table serves both sides and a mirrored pose has identical angles.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -21,11 +22,21 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 JOINT_NAMES: tuple[str, ...] = (
-    "pelvis", "spine", "neck",
-    "l_shoulder", "l_elbow", "l_wrist",
-    "r_shoulder", "r_elbow", "r_wrist",
-    "l_hip", "l_knee", "l_ankle",
-    "r_hip", "r_knee", "r_ankle",
+    "pelvis",
+    "spine",
+    "neck",
+    "l_shoulder",
+    "l_elbow",
+    "l_wrist",
+    "r_shoulder",
+    "r_elbow",
+    "r_wrist",
+    "l_hip",
+    "l_knee",
+    "l_ankle",
+    "r_hip",
+    "r_knee",
+    "r_ankle",
 )
 NUM_JOINTS = len(JOINT_NAMES)
 JOINT_INDEX = {name: i for i, name in enumerate(JOINT_NAMES)}
@@ -103,9 +114,12 @@ JOINT_DOF_START = np.array([int(np.argmax(DOF_JOINT == j)) if j else -1 for j in
 OBSERVABLE_DOF = np.array([d for d in range(NUM_DOF) if DOF_JOINT[d] not in LEAF_JOINTS])
 
 #: joint index permutation exchanging left and right (l_elbow <-> r_elbow, ...)
-LEFT_RIGHT_SWAP = np.array([JOINT_INDEX["r_" + n[2:]] if n.startswith("l_") else
-                            JOINT_INDEX["l_" + n[2:]] if n.startswith("r_") else i
-                            for i, n in enumerate(JOINT_NAMES)])
+LEFT_RIGHT_SWAP = np.array(
+    [
+        JOINT_INDEX["r_" + n[2:]] if n.startswith("l_") else JOINT_INDEX["l_" + n[2:]] if n.startswith("r_") else i
+        for i, n in enumerate(JOINT_NAMES)
+    ]
+)
 
 HINGE_JOINTS = tuple(JOINT_INDEX[n] for n in ("l_elbow", "r_elbow", "l_knee", "r_knee"))
 
@@ -172,6 +186,7 @@ def dof_bases(rest_joints: np.ndarray) -> np.ndarray:
 
 # --- rotations (numpy via scipy; torch for training and differentiable refinement) -------------
 
+
 def quat_to_rotmat(quats):
     """wxyz unit quaternions (..., 4) -> rotation matrices (..., 3, 3); numpy or torch."""
     if _is_torch(quats):
@@ -180,9 +195,15 @@ def quat_to_rotmat(quats):
         q = quats / quats.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         w, x, y, z = q.unbind(-1)
         rows = [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
         ]
         return torch.stack(rows, dim=-1).reshape(*q.shape[:-1], 3, 3)
     q = np.asarray(quats, dtype=np.float64)
@@ -217,10 +238,15 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of wxyz quaternions (..., 4), broadcasting: the rotation b, then a."""
     aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
     bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
 
 
 def hemisphere_continuous(quats: np.ndarray) -> np.ndarray:
@@ -365,7 +391,7 @@ class Skeleton:
                 theta[:, start] = 2.0 * np.arctan2(qb[:, 1], qb[:, 0])
             else:
                 euler = Rotation.from_matrix(in_basis).as_euler("XYZ")
-                theta[:, start:start + n] = euler[:, :n]
+                theta[:, start : start + n] = euler[:, :n]
         theta = (theta + np.pi) % (2 * np.pi) - np.pi
         root = rotmat_to_rotvec(mats[:, 0])
         return theta.reshape(*lead, NUM_DOF), root.reshape(*lead, 3)
@@ -405,5 +431,3 @@ class Skeleton:
     def joints_from_quats(self, quats, root_t):
         """Joint positions (..., 15, 3) for quats (..., 15, 4) wxyz and root translation (..., 3)."""
         return self.forward(quat_to_rotmat(quats), root_t)[0]
-
-

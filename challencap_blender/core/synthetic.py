@@ -1,4 +1,5 @@
 """Synthetic ground truth for tests and benchmarks: plausible poses, smooth motions, cameras."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -17,9 +18,15 @@ from .skeleton import (
 #: In-plane (coronal) DoF ranges of "frontal" poses: arms and legs raised sideways, side bends,
 #: moderate elbow / knee bends; every other DoF stays within +-out_of_plane.
 FRONTAL_RANGES = {
-    "l_shoulder.z": (-0.5, 1.5), "r_shoulder.z": (-0.5, 1.5), "l_hip.z": (-0.3, 0.6), "r_hip.z": (-0.3, 0.6),
-    "l_elbow.hinge": (0.0, 1.2), "r_elbow.hinge": (0.0, 1.2), "l_knee.hinge": (0.0, 0.8),
-    "r_knee.hinge": (0.0, 0.8), "spine.z": (-0.3, 0.3),
+    "l_shoulder.z": (-0.5, 1.5),
+    "r_shoulder.z": (-0.5, 1.5),
+    "l_hip.z": (-0.3, 0.6),
+    "r_hip.z": (-0.3, 0.6),
+    "l_elbow.hinge": (0.0, 1.2),
+    "r_elbow.hinge": (0.0, 1.2),
+    "l_knee.hinge": (0.0, 0.8),
+    "r_knee.hinge": (0.0, 0.8),
+    "spine.z": (-0.3, 0.3),
 }
 
 

@@ -1,4 +1,5 @@
 """Video input: metadata and frame streaming with bounded memory (one frame at a time)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -94,7 +95,9 @@ def iter_frames(path: str | Path, frames: range | None = None, rgb: bool = True)
                 yielded += 1
             index += 1
         if yielded == 0:
-            raise VideoError(f"{path}: no frames could be decoded"
-                             + (f" in the range {frames.start}:{frames.stop}" if frames is not None else ""))
+            raise VideoError(
+                f"{path}: no frames could be decoded"
+                + (f" in the range {frames.start}:{frames.stop}" if frames is not None else "")
+            )
     finally:
         cap.release()

@@ -1,6 +1,7 @@
 """Augmenting reference joint trajectories (T, 15, 3), Y up, before retargeting: mirroring,
 heading, speed, smooth time-warps and tumbling. Body shape is augmented by retargeting onto templates of
 other phenotypes (retarget.py)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -21,8 +22,9 @@ def turn(joints: np.ndarray, heading: float) -> np.ndarray:
     return np.asarray(joints, dtype=np.float64) @ R.T
 
 
-def time_warp(joints: np.ndarray, speed: float = 1.0, wobble: float = 0.0,
-              rng: np.random.Generator | None = None) -> np.ndarray:
+def time_warp(
+    joints: np.ndarray, speed: float = 1.0, wobble: float = 0.0, rng: np.random.Generator | None = None
+) -> np.ndarray:
     """Resample in time: ``speed`` > 1 plays faster (fewer frames at the same fps); ``wobble``
     (0-0.5) adds a smooth random, strictly monotone warp, as a performer re-performing a clip
     would - so a re-performance never lines up with its marker reference."""
@@ -63,7 +65,7 @@ def tumble(joints: np.ndarray, rate: float, rng: np.random.Generator, root: int 
     omega = key_track(axes, T)
     omega *= speed / np.maximum(np.linalg.norm(omega, axis=1, keepdims=True), 1e-9)
     mats = rotation_path(Rotation.random(random_state=rng), omega).as_matrix()
-    pelvis = src[:, root:root + 1]
+    pelvis = src[:, root : root + 1]
     return pelvis + np.einsum("tab,tjb->tja", mats, src - pelvis)
 
 

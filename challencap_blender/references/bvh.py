@@ -6,6 +6,7 @@ Mixamo/CMU/Rokoko conventions and this add-on's own bone names); pelvis, neck an
 derived as in core/body.py when the file lacks them. Joints no alias matches are reported as
 missing (confidence 0), and stay at rest when retargeted.
 """
+
 from __future__ import annotations
 
 import re
@@ -79,11 +80,11 @@ def load_bvh(path: str | Path, scale: float | None = None, up: str = "y") -> Bvh
             i += 1
         elif tok == "OFFSET":
             if stack and stack[-1] is not None:
-                offsets[stack[-1]] = np.array([float(v) for v in tokens[i + 1:i + 4]])
+                offsets[stack[-1]] = np.array([float(v) for v in tokens[i + 1 : i + 4]])
             i += 4
         elif tok == "CHANNELS":
             n = int(tokens[i + 1])
-            channels[stack[-1]] = [c.lower() for c in tokens[i + 2:i + 2 + n]]
+            channels[stack[-1]] = [c.lower() for c in tokens[i + 2 : i + 2 + n]]
             i += 2 + n
         else:
             i += 1
@@ -93,13 +94,13 @@ def load_bvh(path: str | Path, scale: float | None = None, up: str = "y") -> Bvh
     time_m = re.search(r"Frame Time:\s*([0-9.eE+-]+)", motion)
     if not frames_m or not time_m:
         raise ValueError(f"{path}: the MOTION section lacks 'Frames:' or 'Frame Time:'")
-    body = motion[time_m.end():]
+    body = motion[time_m.end() :]
     values = np.array(body.split(), dtype=np.float64)
     width = sum(len(c) for c in channels)
     T = int(frames_m.group(1))
     if width == 0 or values.size < T * width:
         raise ValueError(f"{path}: {values.size} motion values, {T} frames x {width} channels expected")
-    values = values[:T * width].reshape(T, width)
+    values = values[: T * width].reshape(T, width)
     offsets = np.array(offsets)
     if scale is None:
         rest_height = np.abs(offsets[[j for j in range(len(names)) if parents[j] >= 0], :]).sum(0).max()

@@ -7,6 +7,7 @@ shoulder, left elbow. The humanoid is Y up, faces +X, its right side is +Z; its 
 the arms hanging down. Bone offsets are those of pybullet's humanoid.urdf (at 1/4 scale, the
 scale pybullet's DeepMimic environment loads it with).
 """
+
 from __future__ import annotations
 
 import json
@@ -15,8 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.skeleton import quat_to_rotmat
-from ..core.skeleton import _axis_rotmats
+from ..core.skeleton import _axis_rotmats, quat_to_rotmat
 
 #: joint -> (parent, rest offset from the parent in metres, humanoid frame)
 SKELETON = {
@@ -37,13 +37,41 @@ SKELETON = {
     "left_wrist": ("left_elbow", (0.0, -0.258947, 0.0)),
 }
 #: the frame layout after the duration: (joint, number of values)
-LAYOUT = (("root_pos", 3), ("root", 4), ("chest", 4), ("neck", 4), ("right_hip", 4), ("right_knee", 1),
-          ("right_ankle", 4), ("right_shoulder", 4), ("right_elbow", 1), ("left_hip", 4), ("left_knee", 1),
-          ("left_ankle", 4), ("left_shoulder", 4), ("left_elbow", 1))
+LAYOUT = (
+    ("root_pos", 3),
+    ("root", 4),
+    ("chest", 4),
+    ("neck", 4),
+    ("right_hip", 4),
+    ("right_knee", 1),
+    ("right_ankle", 4),
+    ("right_shoulder", 4),
+    ("right_elbow", 1),
+    ("left_hip", 4),
+    ("left_knee", 1),
+    ("left_ankle", 4),
+    ("left_shoulder", 4),
+    ("left_elbow", 1),
+)
 #: the humanoid's axes (x forward, y up, z right) -> the body frame (x left, y up, z forward)
 TO_BODY_FRAME = np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]])
-CLIPS = ("backflip", "cartwheel", "crawl", "dance_a", "dance_b", "getup_facedown", "getup_faceup", "jump",
-         "kick", "punch", "roll", "run", "spin", "spinkick", "walk")
+CLIPS = (
+    "backflip",
+    "cartwheel",
+    "crawl",
+    "dance_a",
+    "dance_b",
+    "getup_facedown",
+    "getup_faceup",
+    "jump",
+    "kick",
+    "punch",
+    "roll",
+    "run",
+    "spin",
+    "spinkick",
+    "walk",
+)
 
 
 @dataclass
@@ -84,7 +112,7 @@ def load_clip(path_or_name: str | Path) -> Clip:
     fps = 1.0 / float(np.median(frames[:, 0]))
     values, col = {}, 1
     for name, n in LAYOUT:
-        values[name] = frames[:, col:col + n]
+        values[name] = frames[:, col : col + n]
         col += n
     T = len(frames)
     rot, pos = {}, {}
@@ -113,10 +141,20 @@ def to_capture_joints(clip: Clip) -> np.ndarray:
 
     src = {n: clip.positions[:, i] for i, n in enumerate(clip.joint_names)}
     out = np.zeros((len(clip.positions), NUM_JOINTS, 3))
-    for ours, theirs in (("l_shoulder", "left_shoulder"), ("l_elbow", "left_elbow"), ("l_wrist", "left_wrist"),
-                         ("r_shoulder", "right_shoulder"), ("r_elbow", "right_elbow"), ("r_wrist", "right_wrist"),
-                         ("l_hip", "left_hip"), ("l_knee", "left_knee"), ("l_ankle", "left_ankle"),
-                         ("r_hip", "right_hip"), ("r_knee", "right_knee"), ("r_ankle", "right_ankle")):
+    for ours, theirs in (
+        ("l_shoulder", "left_shoulder"),
+        ("l_elbow", "left_elbow"),
+        ("l_wrist", "left_wrist"),
+        ("r_shoulder", "right_shoulder"),
+        ("r_elbow", "right_elbow"),
+        ("r_wrist", "right_wrist"),
+        ("l_hip", "left_hip"),
+        ("l_knee", "left_knee"),
+        ("l_ankle", "left_ankle"),
+        ("r_hip", "right_hip"),
+        ("r_knee", "right_knee"),
+        ("r_ankle", "right_ankle"),
+    ):
         out[:, JOINT_INDEX[ours]] = src[theirs]
     out[:, JOINT_INDEX["pelvis"]] = 0.5 * (src["left_hip"] + src["right_hip"])
     out[:, JOINT_INDEX["neck"]] = 0.5 * (src["left_shoulder"] + src["right_shoulder"])

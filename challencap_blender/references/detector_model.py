@@ -17,6 +17,7 @@ whose reference carries its own error: outliers in the other views, and frames w
 leaves two nearly opposite views (an ill-conditioned reference), inflate the outlier rate by up
 to ~10 points (tests/test_detector_model.py bounds it).
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
@@ -52,8 +53,9 @@ class DetectorErrorModel:
     def from_dict(cls, d: dict) -> "DetectorErrorModel":
         return cls(**{k: (np.asarray(v) if isinstance(v, list) else v) for k, v in d.items()})
 
-    def apply(self, keypoints: np.ndarray, visible: np.ndarray, torso_px: np.ndarray,
-              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    def apply(
+        self, keypoints: np.ndarray, visible: np.ndarray, torso_px: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Detections (T, 15, 2) px and confidences (T, 15) for true 2D joints (T, 15, 2) px,
         their visibility (T, 15) bool and the torso length (T,) px."""
         kp = np.array(keypoints, dtype=np.float64, copy=True)
@@ -67,20 +69,27 @@ class DetectorErrorModel:
             for part in parts:
                 a, b = JOINT_INDEX["l_" + part], JOINT_INDEX["r_" + part]
                 kp[swap, a], kp[swap, b] = kp[swap, b].copy(), kp[swap, a].copy()
-        conf = np.where(visible, _draw(self.conf_hist_visible, (T, NUM_JOINTS), rng),
-                        _draw(self.conf_hist_occluded, (T, NUM_JOINTS), rng))
+        conf = np.where(
+            visible,
+            _draw(self.conf_hist_visible, (T, NUM_JOINTS), rng),
+            _draw(self.conf_hist_occluded, (T, NUM_JOINTS), rng),
+        )
         drop = rng.random((T, NUM_JOINTS)) < np.where(visible, self.dropout_visible, self.dropout_occluded)
         conf = np.where(drop, rng.uniform(0.0, DROPOUT_CONFIDENCE, conf.shape), conf)
         return kp, conf
 
     def table(self) -> str:
         """Markdown table of the per-joint statistics."""
-        rows = ["| joint | noise std (torso) | outliers (%) | outlier scale (torso) | drop-out visible / occluded (%) |",
-                "|---|---:|---:|---:|---:|"]
+        rows = [
+            "| joint | noise std (torso) | outliers (%) | outlier scale (torso) | drop-out visible / occluded (%) |",
+            "|---|---:|---:|---:|---:|",
+        ]
         for j, name in enumerate(JOINT_NAMES):
-            rows.append(f"| {name} | {self.noise_std[j]:.4f} | {100 * self.outlier_rate[j]:.1f} | "
-                        f"{self.outlier_scale[j]:.3f} | {100 * self.dropout_visible[j]:.1f} / "
-                        f"{100 * self.dropout_occluded[j]:.1f} |")
+            rows.append(
+                f"| {name} | {self.noise_std[j]:.4f} | {100 * self.outlier_rate[j]:.1f} | "
+                f"{self.outlier_scale[j]:.3f} | {100 * self.dropout_visible[j]:.1f} / "
+                f"{100 * self.dropout_occluded[j]:.1f} |"
+            )
         rows.append("")
         rows.append("left/right swaps: " + ", ".join(f"{k} {100 * v:.2f}%" for k, v in self.swap_rate.items()))
         return "\n".join(rows)
@@ -181,18 +190,35 @@ def measure(cams, kp: np.ndarray, conf: np.ndarray, visible: np.ndarray, torso_p
         straight = np.nansum(e[..., idx_l] + e[..., idx_r], axis=-1)
         # residual if the detector had swapped: detection of left vs projection of right
         proj = kp - res
-        swapped = (np.linalg.norm(kp[..., idx_l, :] - proj[..., idx_r, :], axis=-1)
-                   + np.linalg.norm(kp[..., idx_r, :] - proj[..., idx_l, :], axis=-1)).sum(-1)
+        swapped = (
+            np.linalg.norm(kp[..., idx_l, :] - proj[..., idx_r, :], axis=-1)
+            + np.linalg.norm(kp[..., idx_r, :] - proj[..., idx_l, :], axis=-1)
+        ).sum(-1)
         valid = np.isfinite(swapped) & np.isfinite(e[..., idx_l + idx_r]).all(-1)
         width = np.linalg.norm(proj[..., idx_l, :] - proj[..., idx_r, :], axis=-1).mean(-1)
         clear = valid & (width > 0.2 * torso_px)  # where left and right are far enough apart to tell
         swaps[limb] = float((swapped[clear] < 0.5 * straight[clear]).mean()) if clear.any() else 0.0
-    return DetectorErrorModel(noise, out_rate, out_scale, drop_v, drop_o, hist_v / max(hist_v.sum(), 1),
-                              hist_o / max(hist_o.sum(), 1), swaps, int(has.sum()))
+    return DetectorErrorModel(
+        noise,
+        out_rate,
+        out_scale,
+        drop_v,
+        drop_o,
+        hist_v / max(hist_v.sum(), 1),
+        hist_o / max(hist_o.sum(), 1),
+        swaps,
+        int(has.sum()),
+    )
 
 
-def visibility(vertices_cam: np.ndarray, joints_cam: np.ndarray, K: np.ndarray, image_size: tuple[int, int],
-               margin: float = 0.08, cell: int = 8) -> np.ndarray:
+def visibility(
+    vertices_cam: np.ndarray,
+    joints_cam: np.ndarray,
+    K: np.ndarray,
+    image_size: tuple[int, int],
+    margin: float = 0.08,
+    cell: int = 8,
+) -> np.ndarray:
     """(T, 15) whether each joint is visible: its depth against a coarse z-buffer of the posed
     body's vertices (T, V, 3) in the camera frame; a joint lies under the skin, so it counts as
     hidden only behind more than ``margin`` metres of body."""

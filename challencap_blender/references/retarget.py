@@ -8,6 +8,7 @@ multi-view fit seen by six virtual cameras around the pelvis (joint limits respe
 gives joint angles and quaternions on the capture skeleton. Joints a source lacks can be given
 confidence 0: they stay at rest.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -21,8 +22,15 @@ _LEG = [("l_hip", "l_knee"), ("l_knee", "l_ankle")]
 
 
 def _leg_length(joints: np.ndarray) -> float:
-    return float(np.mean([np.linalg.norm(joints[..., JOINT_INDEX[b], :] - joints[..., JOINT_INDEX[a], :], axis=-1).mean()
-                          for a, b in _LEG]) * 2)
+    return float(
+        np.mean(
+            [
+                np.linalg.norm(joints[..., JOINT_INDEX[b], :] - joints[..., JOINT_INDEX[a], :], axis=-1).mean()
+                for a, b in _LEG
+            ]
+        )
+        * 2
+    )
 
 
 def direction_targets(source: np.ndarray, skeleton: Skeleton) -> np.ndarray:
@@ -56,8 +64,9 @@ def _virtual_cameras(n: int = 6, radius: float = 3.5) -> list[Camera]:
     return cams
 
 
-def retarget(source: np.ndarray, skeleton: Skeleton, fps: float, confidence: np.ndarray | None = None,
-             name: str = "reference") -> Motion:
+def retarget(
+    source: np.ndarray, skeleton: Skeleton, fps: float, confidence: np.ndarray | None = None, name: str = "reference"
+) -> Motion:
     """A Motion of the capture skeleton following source joint positions (T, 15, 3) (Y up,
     metres). ``confidence`` (T, 15) marks joints the source has (0: keep at rest).
     The Motion's frame is the source's world (Y up), not a camera's."""
@@ -67,10 +76,16 @@ def retarget(source: np.ndarray, skeleton: Skeleton, fps: float, confidence: np.
     conf = np.ones((T, NUM_JOINTS)) if confidence is None else np.asarray(confidence, dtype=np.float64)
     cams = _virtual_cameras()
     kp = np.stack([c.project(targets) for c in cams], axis=1)
-    result = fit_multiview(skeleton, cams, kp, np.repeat(conf[:, None], len(cams), axis=1),
-                           FitOptions(pose_prior=1e-4, min_joints=3))
+    result = fit_multiview(
+        skeleton, cams, kp, np.repeat(conf[:, None], len(cams), axis=1), FitOptions(pose_prior=1e-4, min_joints=3)
+    )
     scale = _leg_length(skeleton.rest_joints[None]) / max(_leg_length(src), 1e-9)
     root_t = src[:, JOINT_INDEX["pelvis"]] * scale + (result.root_t - targets[:, JOINT_INDEX["pelvis"]])
-    return Motion(quats=result.quats(skeleton), root_t=root_t, conf=conf, fps=fps,
-                  rest_joints=skeleton.rest_joints,
-                  extras={"reference_name": np.array(name), "frame": np.array("world, Y up")})
+    return Motion(
+        quats=result.quats(skeleton),
+        root_t=root_t,
+        conf=conf,
+        fps=fps,
+        rest_joints=skeleton.rest_joints,
+        extras={"reference_name": np.array(name), "frame": np.array("world, Y up")},
+    )

@@ -14,6 +14,7 @@ aligned to the input frame by frame, so L_sv never pays for a sign.
 Marker references (``marker_motion``) are the clips retargeted without the performance's
 time-warp and perturbation, seen from a random virtual main camera: unpaired with any take.
 """
+
 from __future__ import annotations
 
 import json
@@ -27,7 +28,9 @@ from ..core.camera import Camera
 from ..core.fit import fit_monocular, fit_multiview
 from ..core.hybridnet import align_hemisphere, canonical_hemisphere
 from ..core.skeleton import (
-    JOINT_INDEX, quat_multiply, rotmat_to_quat,
+    JOINT_INDEX,
+    quat_multiply,
+    rotmat_to_quat,
 )
 from . import augment
 from .deepmimic import load_clip, to_capture_joints
@@ -92,8 +95,10 @@ def camera_rig(rng: np.random.Generator, joints_world: np.ndarray, spec: RigSpec
         cam_pts = joints_world.reshape(-1, 3) @ R.T + t
         z = np.maximum(cam_pts[:, 2], 0.3)
         # the focal length that keeps every joint within `fill` of the half-image around the centre
-        need = np.minimum(spec.fill * 0.5 * w / np.maximum(np.abs(cam_pts[:, 0] / z), 1e-6),
-                          spec.fill * 0.5 * h / np.maximum(np.abs(cam_pts[:, 1] / z), 1e-6)).min()
+        need = np.minimum(
+            spec.fill * 0.5 * w / np.maximum(np.abs(cam_pts[:, 0] / z), 1e-6),
+            spec.fill * 0.5 * h / np.maximum(np.abs(cam_pts[:, 1] / z), 1e-6),
+        ).min()
         f = min(rng.uniform(*spec.focal), need)
         K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
         cams.append(Camera(K=K, width=w, height=h, R=R, t=t, name="main" if k == 0 else f"ref{k}"))
@@ -109,8 +114,9 @@ def relative_to(cams: list[Camera], main: Camera) -> list[Camera]:
     return out
 
 
-def perturb(quats: np.ndarray, skeleton, rng: np.random.Generator, sigma: float = 0.08,
-            period_frames: float = 30.0) -> np.ndarray:
+def perturb(
+    quats: np.ndarray, skeleton, rng: np.random.Generator, sigma: float = 0.08, period_frames: float = 30.0
+) -> np.ndarray:
     """A re-performance's own style: smooth random offsets (std ``sigma`` rad, varying over
     ~``period_frames``) added to every joint angle, kept inside the joint limits."""
     theta, rootvec = skeleton.quats_to_angles(quats)
@@ -136,8 +142,15 @@ class SyntheticTakeSpec:
     phenotype: dict[str, float] = field(default_factory=dict)
 
 
-def source_joints(clip_name: str, speed: float, wobble: float, mirror: bool, heading: float,
-                  rng: np.random.Generator, tumble: float = 0.0) -> np.ndarray:
+def source_joints(
+    clip_name: str,
+    speed: float,
+    wobble: float,
+    mirror: bool,
+    heading: float,
+    rng: np.random.Generator,
+    tumble: float = 0.0,
+) -> np.ndarray:
     """The clip's capture-joint trajectories (T, 15, 3), Y up, resampled to 30 fps at ``speed``,
     time-warped, mirrored, tumbled (when ``tumble`` > 0) and turned."""
     clip = load_clip(clip_name)
@@ -155,8 +168,9 @@ def source_joints(clip_name: str, speed: float, wobble: float, mirror: bool, hea
 RANDOM_CLIP = "random"
 
 
-def random_performance(skeleton, rng: np.random.Generator, tumble: float = 0.0, frames: tuple[int, int] = (60, 120),
-                       fraction: float = 0.6) -> tuple[np.ndarray, np.ndarray]:
+def random_performance(
+    skeleton, rng: np.random.Generator, tumble: float = 0.0, frames: tuple[int, int] = (60, 120), fraction: float = 0.6
+) -> tuple[np.ndarray, np.ndarray]:
     """A motion that is no mocap clip: (T, 15, 4) quaternions and (T, 3) root positions, Y up -
     cubic splines through random poses within ``fraction`` of every joint limit (a key every
     8-20 frames), the root wandering over the floor and, when ``tumble`` > 0, turning through
@@ -189,8 +203,9 @@ def _to_main(quats: np.ndarray, root_t: np.ndarray, main: Camera) -> tuple[np.nd
     return q, root_t @ main.R.T + main.t
 
 
-def _detections(template: Template, quats, root_t, cams: list[Camera], model: DetectorErrorModel,
-                rng: np.random.Generator):
+def _detections(
+    template: Template, quats, root_t, cams: list[Camera], model: DetectorErrorModel, rng: np.random.Generator
+):
     """Per view (T, V, 15, 2) px and (T, V, 15) confidences, plus visibility (T, V, 15)."""
     skeleton = template.skeleton
     joints = skeleton.joints_from_quats(quats, root_t)
@@ -202,8 +217,13 @@ def _detections(template: Template, quats, root_t, cams: list[Camera], model: De
         uv = c.project(joints)
         torso = np.linalg.norm(uv[:, JOINT_INDEX["neck"]] - uv[:, JOINT_INDEX["pelvis"]], axis=-1)
         kp, conf = model.apply(uv, vis, np.maximum(torso, 5.0), rng)
-        inside = (uv[..., 0] >= 0) & (uv[..., 0] < c.width) & (uv[..., 1] >= 0) & (uv[..., 1] < c.height) \
+        inside = (
+            (uv[..., 0] >= 0)
+            & (uv[..., 0] < c.width)
+            & (uv[..., 1] >= 0)
+            & (uv[..., 1] < c.height)
             & (jc[..., 2] > 0.1)
+        )
         conf = np.where(inside, conf, 0.0)
         kps.append(kp)
         confs.append(conf)
@@ -211,8 +231,13 @@ def _detections(template: Template, quats, root_t, cams: list[Camera], model: De
     return np.stack(kps, 1), np.stack(confs, 1), np.stack(vis_all, 1)
 
 
-def make_synthetic_take(spec: SyntheticTakeSpec, template: Template, model: DetectorErrorModel, rig: RigSpec = RigSpec(),
-              silhouettes: bool = False) -> dict:
+def make_synthetic_take(
+    spec: SyntheticTakeSpec,
+    template: Template,
+    model: DetectorErrorModel,
+    rig: RigSpec = RigSpec(),
+    silhouettes: bool = False,
+) -> dict:
     """One synthetic take (see module docstring) as a dict of arrays, with the main view's
     detections (``keypoints`` (T, 15, 2) px) and, if ``silhouettes``, its true person masks
     (``masks`` (T, h, w) bool at ``mask_scale`` mask px per image px: the template rasterized
@@ -241,13 +266,20 @@ def make_synthetic_take(spec: SyntheticTakeSpec, template: Template, model: Dete
 
         sil = render_masks(template.skin(quats_gt, root_t_gt), template.faces, main.K, (main.width, main.height))
         video.update(masks=sil.masks, mask_scale=np.array(sil.scale))
-    return dict(**video,
-        quats_init=quats_init, conf=conf[:, 0], root_t_init=init.root_t,
+    return dict(
+        **video,
+        quats_init=quats_init,
+        conf=conf[:, 0],
+        root_t_init=init.root_t,
         quats_sv=align_hemisphere(canonical_hemisphere(sv.quats(skeleton)), quats_init),
         root_t_sv=sv.root_t,
-        quats_gt=align_hemisphere(canonical_hemisphere(quats_gt), quats_init), root_t_gt=root_t_gt,
-        rest_joints=skeleton.rest_joints, visible=vis[:, 0], clip=np.array(spec.clip),
-        K=local_cams[0].K, image_size=np.array([main.width, main.height]),
+        quats_gt=align_hemisphere(canonical_hemisphere(quats_gt), quats_init),
+        root_t_gt=root_t_gt,
+        rest_joints=skeleton.rest_joints,
+        visible=vis[:, 0],
+        clip=np.array(spec.clip),
+        K=local_cams[0].K,
+        image_size=np.array([main.width, main.height]),
         phenotype=np.array([spec.phenotype.get(k, 0.5) for k in sorted(spec.phenotype)]),
     )
 

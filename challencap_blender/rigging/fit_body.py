@@ -10,6 +10,7 @@ anny's differentiable forward pass) gives the gradients; Adam steps. Coarse to f
      points with a tighter robust scale.
 All in anny's frame (Z up, facing -Y, metres); scan.to_anny maps the scan's axes there.
 """
+
 from __future__ import annotations
 
 import time
@@ -24,8 +25,19 @@ from ..core.skeleton import JOINT_NAMES
 #: the anny bone whose skinning transform a capture joint's region follows
 JOINT_DRIVER_BONES = {"pelvis": "root", "spine": "spine02", "neck": "neck01", **ANNY_JOINT_BONES}
 
-POSE_BONES = ("spine03", "spine01", "neck01", "upperarm01.L", "upperarm01.R", "lowerarm01.L",
-              "lowerarm01.R", "upperleg01.L", "upperleg01.R", "lowerleg01.L", "lowerleg01.R")
+POSE_BONES = (
+    "spine03",
+    "spine01",
+    "neck01",
+    "upperarm01.L",
+    "upperarm01.R",
+    "lowerarm01.L",
+    "lowerarm01.R",
+    "upperleg01.L",
+    "upperleg01.R",
+    "lowerleg01.L",
+    "lowerleg01.R",
+)
 #: anny 'local-ref' rotation vectors that raise the A-pose arms to a T-pose
 T_POSE = {"upperarm01.L": (0.0, -0.78, 0.0), "upperarm01.R": (0.0, 0.78, 0.0)}
 
@@ -87,8 +99,9 @@ def _pose_dict(model, rotvecs):
     out = {}
     for i, bone in enumerate(POSE_BONES):
         M = torch.eye(4, dtype=model.dtype)[None].repeat(1, 1, 1)
-        M = torch.cat([torch.cat([_rotvec_to_matrix(rotvecs[i])[None], torch.zeros(1, 3, 1, dtype=model.dtype)], 2),
-                       M[:, 3:]], 1)
+        M = torch.cat(
+            [torch.cat([_rotvec_to_matrix(rotvecs[i])[None], torch.zeros(1, 3, 1, dtype=model.dtype)], 2), M[:, 3:]], 1
+        )
         out[bone] = M
     return out
 
@@ -131,7 +144,7 @@ class _Correspondences:
 
 
 def _gm(d2, sigma):
-    return d2 / (d2 + sigma ** 2)
+    return d2 / (d2 + sigma**2)
 
 
 def fit_anny(points: np.ndarray, options: BodyFitOptions | None = None, progress=None) -> FittedBody:
@@ -179,11 +192,17 @@ def fit_anny(points: np.ndarray, options: BodyFitOptions | None = None, progress
     logits = torch.zeros(len(PHENOTYPES), dtype=dtype, requires_grad=True)
     pose = best["rv"].clone().requires_grad_(True)
     local = torch.zeros(max(n_local, 1), dtype=dtype, requires_grad=True)
-    optim = torch.optim.Adam([{"params": [log_s, rot, trans], "lr": 0.005},
-                              {"params": [pose], "lr": 0.02}, {"params": [logits], "lr": 0.05},
-                              {"params": [local], "lr": 0.01}])
-    steps = [(opts.points_coarse, opts.sigma_coarse)] * opts.stage2_steps + \
-            [(opts.points_fine, opts.sigma_fine)] * opts.stage3_steps
+    optim = torch.optim.Adam(
+        [
+            {"params": [log_s, rot, trans], "lr": 0.005},
+            {"params": [pose], "lr": 0.02},
+            {"params": [logits], "lr": 0.05},
+            {"params": [local], "lr": 0.01},
+        ]
+    )
+    steps = [(opts.points_coarse, opts.sigma_coarse)] * opts.stage2_steps + [
+        (opts.points_fine, opts.sigma_fine)
+    ] * opts.stage3_steps
     done = len(candidates)
     for step, (n_points, sigma) in enumerate(steps):
         fine = step >= opts.stage2_steps  # local changes only once the body is roughly in place
@@ -191,7 +210,7 @@ def fit_anny(points: np.ndarray, options: BodyFitOptions | None = None, progress
         body = _transform(out["vertices"][0], log_s, rot, trans)
         if step % opts.refresh_every == 0 or step == opts.stage2_steps:
             scan.refresh(body.detach().numpy(), n_points, opts.body_points)
-        loss = scan.loss(body, sigma) + opts.pose_prior * (pose ** 2).sum()
+        loss = scan.loss(body, sigma) + opts.pose_prior * (pose**2).sum()
         if fine and n_local:
             loss = loss + opts.local_prior * (torch.tanh(local) ** 2).sum()
         optim.zero_grad()
@@ -217,14 +236,28 @@ def fit_anny(points: np.ndarray, options: BodyFitOptions | None = None, progress
     d_body = scan.tree.query(vertices)[0]
     phenotype = {k: float(torch.sigmoid(logits[i]).detach()) for i, k in enumerate(PHENOTYPES)}
     return FittedBody(
-        vertices=vertices, faces=model.get_triangular_faces().cpu().numpy(), joints=joints,
-        weights=anny_capture_weights(model), scale=s, rotation=R, translation=t, phenotype=phenotype,
+        vertices=vertices,
+        faces=model.get_triangular_faces().cpu().numpy(),
+        joints=joints,
+        weights=anny_capture_weights(model),
+        scale=s,
+        rotation=R,
+        translation=t,
+        phenotype=phenotype,
         pose={b: pose[i].detach().numpy().round(4).tolist() for i, b in enumerate(POSE_BONES)},
-        joint_transforms=joint_transforms, rest_joints=rest_joints,
-        report={"start_pose": best["pose_name"], "local_changes_used": int(n_local),
-                "local_changes_max": float(torch.tanh(local.detach()).abs().max()) if n_local else 0.0, "heading_deg": round(float(np.degrees(best["yaw"])), 1),
-                "scan_to_body_mean_m": float(d_scan.mean()), "scan_to_body_p90_m": float(np.percentile(d_scan, 90)),
-                "body_to_scan_mean_m": float(d_body.mean()), "seconds": round(time.perf_counter() - started, 2)})
+        joint_transforms=joint_transforms,
+        rest_joints=rest_joints,
+        report={
+            "start_pose": best["pose_name"],
+            "local_changes_used": int(n_local),
+            "local_changes_max": float(torch.tanh(local.detach()).abs().max()) if n_local else 0.0,
+            "heading_deg": round(float(np.degrees(best["yaw"])), 1),
+            "scan_to_body_mean_m": float(d_scan.mean()),
+            "scan_to_body_p90_m": float(np.percentile(d_scan, 90)),
+            "body_to_scan_mean_m": float(d_body.mean()),
+            "seconds": round(time.perf_counter() - started, 2),
+        },
+    )
 
 
 def _transform(v, log_s, rot, trans):
@@ -243,8 +276,9 @@ def _rigid_fit(verts0, scan: _Correspondences, yaw: float, height: float, opts: 
     c, sn = np.cos(yaw), np.sin(yaw)
     Rz = np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1.0]])
     placed = s0 * v0 @ Rz.T
-    t0 = np.r_[np.median(scan.points[:, :2], 0) - np.median(placed[:, :2], 0),
-               scan.points[:, 2].min() - placed[:, 2].min()]
+    t0 = np.r_[
+        np.median(scan.points[:, :2], 0) - np.median(placed[:, :2], 0), scan.points[:, 2].min() - placed[:, 2].min()
+    ]
     log_s = torch.tensor(np.log(s0), dtype=dtype, requires_grad=True)
     rot = torch.tensor(yaw * np.array([0, 0, 1.0]), dtype=dtype, requires_grad=True)
     trans = torch.tensor(t0, dtype=dtype, requires_grad=True)
@@ -258,5 +292,10 @@ def _rigid_fit(verts0, scan: _Correspondences, yaw: float, height: float, opts: 
         optim.zero_grad()
         loss.backward()
         optim.step()
-    return {"loss": float(loss.detach()), "log_s": float(log_s.detach()), "rot": rot.detach().numpy().copy(),
-            "trans": trans.detach().numpy().copy(), "yaw": yaw}
+    return {
+        "loss": float(loss.detach()),
+        "log_s": float(log_s.detach()),
+        "rot": rot.detach().numpy().copy(),
+        "trans": trans.detach().numpy().copy(),
+        "yaw": yaw,
+    }

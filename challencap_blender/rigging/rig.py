@@ -10,6 +10,7 @@ frame) from the canonical rest to the scan's pose.
 Captures use the canonical rest (``template()``): the joint-limit table and the motion's
 angles are relative to it, whatever pose the performer was scanned in.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -49,17 +50,31 @@ class RiggedScan:
 
     def posed_template(self, name: str = "scan") -> Template:
         """The scan as scanned (its pose is the rest pose), in the body frame."""
-        return Template(self.vertices @ self.to_body.T + self.to_body_offset, self.faces,
-                        self.joints @ self.to_body.T + self.to_body_offset, self.weights, name=name)
+        return Template(
+            self.vertices @ self.to_body.T + self.to_body_offset,
+            self.faces,
+            self.joints @ self.to_body.T + self.to_body_offset,
+            self.weights,
+            name=name,
+        )
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
         with atomic_write(path) as tmp:
-            np.savez_compressed(tmp, vertices=self.vertices, faces=self.faces, weights=self.weights,
-                                joints=self.joints, joint_names=np.array(JOINT_NAMES), to_body=self.to_body,
-                                to_body_offset=self.to_body_offset, rest_vertices=self.rest_vertices,
-                                rest_joints=self.rest_joints, rest_to_scan_quats=self.rest_to_scan_quats,
-                                report=np.array(json.dumps(self.report)))
+            np.savez_compressed(
+                tmp,
+                vertices=self.vertices,
+                faces=self.faces,
+                weights=self.weights,
+                joints=self.joints,
+                joint_names=np.array(JOINT_NAMES),
+                to_body=self.to_body,
+                to_body_offset=self.to_body_offset,
+                rest_vertices=self.rest_vertices,
+                rest_joints=self.rest_joints,
+                rest_to_scan_quats=self.rest_to_scan_quats,
+                report=np.array(json.dumps(self.report)),
+            )
         return path
 
     @classmethod
@@ -67,13 +82,27 @@ class RiggedScan:
         with np.load(path, allow_pickle=False) as d:
             if "to_body" not in d:
                 raise ValueError(f"{path}: not a rig file (no to_body)")
-            return cls(d["vertices"], d["faces"], d["weights"], d["joints"], d["to_body"],
-                       d["to_body_offset"], d["rest_vertices"], d["rest_joints"], d["rest_to_scan_quats"],
-                       json.loads(str(d["report"])))
+            return cls(
+                d["vertices"],
+                d["faces"],
+                d["weights"],
+                d["joints"],
+                d["to_body"],
+                d["to_body_offset"],
+                d["rest_vertices"],
+                d["rest_joints"],
+                d["rest_to_scan_quats"],
+                json.loads(str(d["report"])),
+            )
 
 
-def rig_scan(scan: Scan, fit: BodyFitOptions | None = None, transfer: TransferOptions | None = None,
-             progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> RiggedScan:
+def rig_scan(
+    scan: Scan,
+    fit: BodyFitOptions | None = None,
+    transfer: TransferOptions | None = None,
+    progress: ProgressFn | None = None,
+    cancel: CancelFn | None = None,
+) -> RiggedScan:
     """Fit anny to the scan, transfer its weights, and take the skeleton from the fitted body.
     ``progress('fit body', done, total)`` after every fitting step; ``cancel`` is checked there
     (Cancelled, nothing kept)."""
@@ -89,18 +118,42 @@ def rig_scan(scan: Scan, fit: BodyFitOptions | None = None, transfer: TransferOp
     # the fitted body back in the scan's axes
     body_vertices = body.vertices @ to_anny
     joints = body.joints @ to_anny
-    weights, accepted = transfer_weights(scan.vertices, scan.faces, vertex_normals(scan.vertices, scan.faces),
-                                         body_vertices, body.faces, vertex_normals(body_vertices, body.faces),
-                                         body.weights, transfer)
+    weights, accepted = transfer_weights(
+        scan.vertices,
+        scan.faces,
+        vertex_normals(scan.vertices, scan.faces),
+        body_vertices,
+        body.faces,
+        vertex_normals(body_vertices, body.faces),
+        body.weights,
+        transfer,
+    )
     # scan axes -> anny canonical (undo the fit's rotation, keep metres) -> body frame
     to_body = ANNY_TO_BODY @ body.rotation.T @ to_anny
     to_body_offset = -ANNY_TO_BODY @ body.rotation.T @ body.translation
     rest_vertices, rest_joints, rest_quats = _unpose(scan, body, weights)
-    report = dict(body.report, units=scan.units, up=scan.up, notes=scan.notes, scale=body.scale,
-                  phenotype=body.phenotype, accepted_fraction=float(accepted.mean()),
-                  vertices=int(len(scan.vertices)))
-    return RiggedScan(scan.vertices, scan.faces, weights, joints, to_body, to_body_offset, rest_vertices,
-                      rest_joints, rest_quats, report)
+    report = dict(
+        body.report,
+        units=scan.units,
+        up=scan.up,
+        notes=scan.notes,
+        scale=body.scale,
+        phenotype=body.phenotype,
+        accepted_fraction=float(accepted.mean()),
+        vertices=int(len(scan.vertices)),
+    )
+    return RiggedScan(
+        scan.vertices,
+        scan.faces,
+        weights,
+        joints,
+        to_body,
+        to_body_offset,
+        rest_vertices,
+        rest_joints,
+        rest_quats,
+        report,
+    )
 
 
 def _unpose(scan: Scan, body, weights: np.ndarray):
@@ -139,9 +192,14 @@ def rig_cache_dir() -> Path:
 ScanReaders = dict[str, Callable[[Path], tuple[np.ndarray, np.ndarray]]]
 
 
-def rig_file_cached(path: str | Path, units: str | None = None, up: str | None = None,
-                    progress: ProgressFn | None = None, readers: ScanReaders | None = None,
-                    cancel: CancelFn | None = None) -> RiggedScan:
+def rig_file_cached(
+    path: str | Path,
+    units: str | None = None,
+    up: str | None = None,
+    progress: ProgressFn | None = None,
+    readers: ScanReaders | None = None,
+    cancel: CancelFn | None = None,
+) -> RiggedScan:
     """Rig a scan file, reusing an earlier rig of the same bytes and options."""
     key = f"{file_digest(path)}_{units or 'auto'}_{up or 'auto'}"
     cached = rig_cache_dir() / f"{key}.npz"
@@ -154,8 +212,9 @@ def rig_file_cached(path: str | Path, units: str | None = None, up: str | None =
     return rig
 
 
-def load_any_scan(path: str | Path, units: str | None = None, up: str | None = None,
-                  readers: ScanReaders | None = None) -> Scan:
+def load_any_scan(
+    path: str | Path, units: str | None = None, up: str | None = None, readers: ScanReaders | None = None
+) -> Scan:
     """A scan from OBJ / PLY / glTF / GLB / STL / OFF (trimesh), or from a format one of
     ``readers`` opens (FBX through Blender's importer: the front ends pass it)."""
     from .scan import load_scan, normalize_scan
@@ -168,6 +227,8 @@ def load_any_scan(path: str | Path, units: str | None = None, up: str | None = N
         vertices, faces = reader(Path(path))
         return normalize_scan(vertices, faces, units or "m", up or "z", source=Path(path).name)
     if suffix == ".fbx":
-        raise ValueError(f"{path}: FBX scans are read through Blender's importer; pass it as a reader "
-                         "(the command line and the add-on do) or export the scan as OBJ/PLY/glTF")
+        raise ValueError(
+            f"{path}: FBX scans are read through Blender's importer; pass it as a reader "
+            "(the command line and the add-on do) or export the scan as OBJ/PLY/glTF"
+        )
     return load_scan(path, units, up)

@@ -8,6 +8,7 @@ Heuristics (each overridable):
     person is taller than deep; in a T-pose the arm span lies along x). The +axis is up.
   facing: decided later, by fitting the body in four headings and keeping the best (fit_body).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -53,8 +54,10 @@ def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     if not path.is_file():
         raise FileNotFoundError(f"scan not found: {path}")
     if path.suffix.lower() not in MESH_SUFFIXES:
-        raise ScanError(f"{path.name}: unsupported mesh format {path.suffix!r} here "
-                        f"(use {', '.join(MESH_SUFFIXES)}; FBX goes through Blender)")
+        raise ScanError(
+            f"{path.name}: unsupported mesh format {path.suffix!r} here "
+            f"(use {', '.join(MESH_SUFFIXES)}; FBX goes through Blender)"
+        )
     try:
         loaded = trimesh.load(str(path), force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types for broken files
@@ -79,8 +82,9 @@ def up_rotation(up: str) -> np.ndarray:
     return np.eye(3) + vx + vx @ vx / (1 + c)
 
 
-def normalize_scan(vertices: np.ndarray, faces: np.ndarray, units: str | None = None, up: str | None = None,
-                   source: str = "") -> Scan:
+def normalize_scan(
+    vertices: np.ndarray, faces: np.ndarray, units: str | None = None, up: str | None = None, source: str = ""
+) -> Scan:
     """Check a raw mesh and bring it to metres with a known up axis (module heuristics)."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
@@ -101,8 +105,10 @@ def normalize_scan(vertices: np.ndarray, faces: np.ndarray, units: str | None = 
                 units = unit
                 break
         else:
-            raise ScanError(f"{name}: its longest side is {extent:g} file units - not a person in m, cm or mm; "
-                            "give the units (--units m|cm|mm)")
+            raise ScanError(
+                f"{name}: its longest side is {extent:g} file units - not a person in m, cm or mm; "
+                "give the units (--units m|cm|mm)"
+            )
         notes.append(f"units: {units} (longest side {extent:g} file units)")
     elif units not in UNIT_SCALES:
         raise ScanError(f"units must be one of {', '.join(UNIT_SCALES)}, got {units!r}")

@@ -10,6 +10,7 @@
    accepted vertex at all fall back to their nearest accepted vertex (a tiny screening term).
 3. Clip to [0, 1], keep at most ``max_influences`` per vertex (optional), renormalize.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -58,6 +59,7 @@ def _closest_on_triangles(p, a, b, c):
     safe = np.where(np.abs(denom) > 1e-30, denom, 1.0)
     v, w = vb / safe, vc / safe
     bary = np.stack([1 - v - w, v, w], -1)
+
     # regions, most specific last so they override the face interior
     def setb(mask, u, vv, ww):
         bary[mask] = np.stack([u, vv, ww], -1)[mask]
@@ -97,9 +99,16 @@ def cotangent_laplacian(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matri
     return (sp.diags(np.asarray(W.sum(1)).ravel()) - W).tocsr()
 
 
-def transfer_weights(scan_vertices: np.ndarray, scan_faces: np.ndarray, scan_normals: np.ndarray,
-                     body_vertices: np.ndarray, body_faces: np.ndarray, body_normals: np.ndarray,
-                     body_weights: np.ndarray, options: TransferOptions | None = None):
+def transfer_weights(
+    scan_vertices: np.ndarray,
+    scan_faces: np.ndarray,
+    scan_normals: np.ndarray,
+    body_vertices: np.ndarray,
+    body_faces: np.ndarray,
+    body_normals: np.ndarray,
+    body_weights: np.ndarray,
+    options: TransferOptions | None = None,
+):
     """Weights (V, J) for the scan and the mask (V,) of vertices taken directly from the body."""
     opts = options or TransferOptions()
     face, bary, dist = closest_points(scan_vertices, body_vertices, body_faces, opts.candidates)
@@ -128,7 +137,7 @@ def transfer_weights(scan_vertices: np.ndarray, scan_faces: np.ndarray, scan_nor
         weights[unknown] = splu(A).solve(np.asarray(rhs))
     weights = np.clip(weights, 0.0, None)
     if opts.max_influences:
-        drop = np.argsort(weights, axis=1)[:, :-opts.max_influences]
+        drop = np.argsort(weights, axis=1)[:, : -opts.max_influences]
         np.put_along_axis(weights, drop, 0.0, axis=1)
     total = weights.sum(1, keepdims=True)
     weights = np.where(total > 1e-12, weights / np.maximum(total, 1e-12), w_close)

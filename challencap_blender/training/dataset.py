@@ -8,6 +8,7 @@ test bodies' slider corners).
 A set is stored as one .npz: every take's arrays concatenated along time, with ``offsets``
 (n + 1,) marking where each take starts; ``markers`` likewise for the marker references.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -76,7 +77,7 @@ def take_specs(split: str, config: DataConfig):
     changing ``random_takes`` keeps them (and their cached synthesis) as they were."""
     specs = _specs(split, config, random_takes=0)
     if split == "train" and config.random_takes:
-        specs += _specs(split, config, config.random_takes)[-config.random_takes:]
+        specs += _specs(split, config, config.random_takes)[-config.random_takes :]
     return specs
 
 
@@ -86,21 +87,38 @@ def _specs(split: str, config: DataConfig, random_takes: int):
     rng = np.random.default_rng(config.seed + (0 if split == "train" else 1))
     if split == "train":
         bodies = train_bodies(config)
-        plan = [(clip, bodies[int(rng.integers(len(bodies)))]) for clip in TRAIN_CLIPS
-                for _ in range(config.takes_per_clip)]
+        plan = [
+            (clip, bodies[int(rng.integers(len(bodies)))]) for clip in TRAIN_CLIPS for _ in range(config.takes_per_clip)
+        ]
         plan += [(RANDOM_CLIP, bodies[int(rng.integers(len(bodies)))]) for _ in range(random_takes)]
     elif split == "test":
-        plan = [(clip, body) for clip in HELD_OUT_CLIPS for body in TEST_BODIES
-                for _ in range(config.test_takes_per_clip_body)]
+        plan = [
+            (clip, body)
+            for clip in HELD_OUT_CLIPS
+            for body in TEST_BODIES
+            for _ in range(config.test_takes_per_clip_body)
+        ]
     else:
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
     specs = []
     for clip, body in plan:
         tumbles = split == "train" and rng.random() < config.tumble_share
-        specs.append((SyntheticTakeSpec(clip=clip, seed=int(rng.integers(2 ** 31)), mirror=bool(rng.random() < 0.5),
-                               heading=float(rng.uniform(0, 2 * np.pi)), speed=float(rng.uniform(*config.speed)),
-                               wobble=config.wobble, perturb_sigma=config.perturb_sigma,
-                               tumble=config.tumble_rate if tumbles else 0.0, phenotype=body), body))
+        specs.append(
+            (
+                SyntheticTakeSpec(
+                    clip=clip,
+                    seed=int(rng.integers(2**31)),
+                    mirror=bool(rng.random() < 0.5),
+                    heading=float(rng.uniform(0, 2 * np.pi)),
+                    speed=float(rng.uniform(*config.speed)),
+                    wobble=config.wobble,
+                    perturb_sigma=config.perturb_sigma,
+                    tumble=config.tumble_rate if tumbles else 0.0,
+                    phenotype=body,
+                ),
+                body,
+            )
+        )
     return specs
 
 
@@ -175,34 +193,51 @@ class TakeSet:
     def marker_windows(self, length: int) -> np.ndarray:
         """(N,) global start frames of every marker window of ``length`` frames."""
         o = self.marker_offsets
-        return np.concatenate([np.arange(o[i], o[i + 1] - length + 1) for i in range(len(o) - 1)]
-                              + [np.zeros(0, np.int64)]).astype(np.int64)
+        return np.concatenate(
+            [np.arange(o[i], o[i + 1] - length + 1) for i in range(len(o) - 1)] + [np.zeros(0, np.int64)]
+        ).astype(np.int64)
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
         with atomic_write(path) as tmp:
-            np.savez_compressed(tmp, offsets=self.offsets, clips=np.array(self.clips), rest_joints=self.rest_joints,
-                                markers=self.markers, marker_offsets=self.marker_offsets, **self.arrays)
+            np.savez_compressed(
+                tmp,
+                offsets=self.offsets,
+                clips=np.array(self.clips),
+                rest_joints=self.rest_joints,
+                markers=self.markers,
+                marker_offsets=self.marker_offsets,
+                **self.arrays,
+            )
         return path
 
     @classmethod
     def load(cls, path: str | Path) -> "TakeSet":
         with np.load(path, allow_pickle=False) as d:
-            return cls({k: d[k] for k in TAKE_KEYS}, d["offsets"], d["clips"].tolist(), d["rest_joints"],
-                       d["markers"], d["marker_offsets"])
+            return cls(
+                {k: d[k] for k in TAKE_KEYS},
+                d["offsets"],
+                d["clips"].tolist(),
+                d["rest_joints"],
+                d["markers"],
+                d["marker_offsets"],
+            )
 
 
-def build_split(split: str, config: DataConfig, workers: int = 2,
-                progress: Callable[[int, int], None] | None = None) -> TakeSet:
+def build_split(
+    split: str, config: DataConfig, workers: int = 2, progress: Callable[[int, int], None] | None = None
+) -> TakeSet:
     """Synthesize every take of ``split`` (and, for 'train', the marker references)."""
     specs = take_specs(split, config)
     jobs_markers = []
     if split == "train":
         rng = np.random.default_rng(config.seed + 2)
         bodies = train_bodies(config)
-        jobs_markers = [(clip, bodies[int(rng.integers(len(bodies)))], int(rng.integers(2 ** 31)),
-                         float(rng.uniform(*config.speed))) for clip in TRAIN_CLIPS
-                        for _ in range(config.markers_per_clip)]
+        jobs_markers = [
+            (clip, bodies[int(rng.integers(len(bodies)))], int(rng.integers(2**31)), float(rng.uniform(*config.speed)))
+            for clip in TRAIN_CLIPS
+            for _ in range(config.markers_per_clip)
+        ]
     total = len(specs) + len(jobs_markers)
     done = 0
     takes, markers = [], []
@@ -221,11 +256,14 @@ def build_split(split: str, config: DataConfig, workers: int = 2,
                 progress(done, total)
     lengths = [len(t["quats_init"]) for t in takes]
     mlen = [len(m) for m in markers]
-    return TakeSet({k: np.concatenate([t[k] for t in takes]) for k in TAKE_KEYS},
-                   np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64), [str(t["clip"]) for t in takes],
-                   np.stack([t["rest_joints"] for t in takes]),
-                   np.concatenate(markers) if markers else np.zeros((0, 15, 4)),
-                   np.concatenate([[0], np.cumsum(mlen)]).astype(np.int64))
+    return TakeSet(
+        {k: np.concatenate([t[k] for t in takes]) for k in TAKE_KEYS},
+        np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+        [str(t["clip"]) for t in takes],
+        np.stack([t["rest_joints"] for t in takes]),
+        np.concatenate(markers) if markers else np.zeros((0, 15, 4)),
+        np.concatenate([[0], np.cumsum(mlen)]).astype(np.int64),
+    )
 
 
 def load_or_build_video_takes(split: str, config: DataConfig, workers: int = 2, every: int = 1) -> list[dict]:
@@ -238,15 +276,14 @@ def load_or_build_video_takes(split: str, config: DataConfig, workers: int = 2, 
     if path.exists():
         with np.load(path) as d:
             n = int(d["count"])
-            return [{k[len(f"{i}/"):]: d[k] for k in d.files if k.startswith(f"{i}/")} for i in range(n)]
+            return [{k[len(f"{i}/") :]: d[k] for k in d.files if k.startswith(f"{i}/")} for i in range(n)]
     import multiprocessing as mp
 
     specs = take_specs(split, config)[::every]
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
         takes = list(pool.map(_make_video_take, specs))
     with atomic_write(path) as tmp:
-        np.savez_compressed(tmp, count=len(takes),
-                            **{f"{i}/{k}": v for i, t in enumerate(takes) for k, v in t.items()})
+        np.savez_compressed(tmp, count=len(takes), **{f"{i}/{k}": v for i, t in enumerate(takes) for k, v in t.items()})
     return takes
 
 
@@ -254,8 +291,9 @@ def cache_dir() -> Path:
     return Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap")) / "takes"
 
 
-def load_or_build(split: str, config: DataConfig, workers: int = 2,
-                  progress: Callable[[int, int], None] | None = None) -> TakeSet:
+def load_or_build(
+    split: str, config: DataConfig, workers: int = 2, progress: Callable[[int, int], None] | None = None
+) -> TakeSet:
     """The cached set for ``config`` (keyed by its hash), built on first use."""
     path = cache_dir() / f"{split}-{config.key()}.npz"
     if path.exists():

@@ -6,6 +6,7 @@ L_D   = E[(D(Q_mb) - 1)^2] + E[D(Q_hat)^2]
 L_G   = L_sv + L_adv
 Sums run over frames and joints, averaged over the batch.
 """
+
 from __future__ import annotations
 
 import torch
@@ -28,7 +29,7 @@ def adversarial_loss(d_fake: torch.Tensor) -> torch.Tensor:
 
 def discriminator_loss(d_real: torch.Tensor, d_fake: torch.Tensor) -> torch.Tensor:
     """L_D = E[(D(Q_mb) - 1)^2] + E[D(Q_hat)^2]."""
-    return ((d_real - 1.0) ** 2).mean() + (d_fake ** 2).mean()
+    return ((d_real - 1.0) ** 2).mean() + (d_fake**2).mean()
 
 
 def generator_loss(q_hat, q_sv, d_fake, use_sv: bool = True, use_adv: bool = True) -> torch.Tensor:

@@ -5,6 +5,7 @@ Adam, lr 1e-3 for G and 1e-2 for D, both decayed by 0.1 for the last fifth of th
 of 32 fixed-length windows; fixed seeds; a checkpoint after every epoch (``--resume`` picks it
 up); the configuration is a TOML file (training/configs/hybridnet.toml) with [data], [model], [train].
 """
+
 from __future__ import annotations
 
 import time
@@ -16,8 +17,8 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ..core.hybridnet import WEIGHTS_FORMAT, HybridGenerator, MotionDiscriminator, normalize_quats, roll_camera
 from ..core.files import atomic_write
+from ..core.hybridnet import WEIGHTS_FORMAT, HybridGenerator, MotionDiscriminator, normalize_quats, roll_camera
 from ..core.progress import TerminalProgress
 from ..core.skeleton import NUM_JOINTS
 from .dataset import DataConfig, TakeSet, load_or_build
@@ -73,8 +74,11 @@ class Config:
         unknown = set(d) - {"data", "model", "train"}
         if unknown:
             raise ValueError(f"unknown config sections: {', '.join(sorted(unknown))} (expected data, model, train)")
-        return cls(build(DataConfig, d.get("data", {})), build(ModelConfig, d.get("model", {})),
-                   build(TrainConfig, d.get("train", {})))
+        return cls(
+            build(DataConfig, d.get("data", {})),
+            build(ModelConfig, d.get("model", {})),
+            build(TrainConfig, d.get("train", {})),
+        )
 
 
 def load_config(path: str | Path = DEFAULT_CONFIG, **overrides) -> Config:
@@ -86,8 +90,9 @@ def load_config(path: str | Path = DEFAULT_CONFIG, **overrides) -> Config:
 
 
 def build_generator(model: ModelConfig) -> HybridGenerator:
-    return HybridGenerator(model.global_channels, model.joint_channels, model.hidden, model.attention_pooling,
-                           model.dropout)
+    return HybridGenerator(
+        model.global_channels, model.joint_channels, model.hidden, model.attention_pooling, model.dropout
+    )
 
 
 class _Batches:
@@ -130,13 +135,21 @@ def _roll(motion_map: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
     if not torch.any(angles != 0):
         return motion_map
     B, W, _ = motion_map.shape
-    q = roll_camera(motion_map.detach().cpu().numpy().reshape(B, W, NUM_JOINTS, 4),
-                    angles.detach().cpu().numpy()[:, None])
+    q = roll_camera(
+        motion_map.detach().cpu().numpy().reshape(B, W, NUM_JOINTS, 4), angles.detach().cpu().numpy()[:, None]
+    )
     return torch.as_tensor(q.reshape(B, W, -1), dtype=motion_map.dtype)
 
 
-def train(config: Config, out: str | Path, device: str = "cpu", resume: bool = False,
-          data: TakeSet | None = None, progress: bool = True, log: Callable[[str], None] = print) -> Path:
+def train(
+    config: Config,
+    out: str | Path,
+    device: str = "cpu",
+    resume: bool = False,
+    data: TakeSet | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> Path:
     """Train G (and D when ``use_adv``) and write the generator to ``out`` (.pt): its weights,
     the config, and the training log. Checkpoints go next to it (``out`` + '.ckpt')."""
     from tqdm import tqdm
@@ -175,8 +188,14 @@ def train(config: Config, out: str | Path, device: str = "cpu", resume: bool = F
         log(f"resumed from {ckpt} after epoch {start_epoch}")
     decay_from = int(np.ceil(0.8 * tc.epochs))
     tick = time.perf_counter()
-    bar = tqdm(total=tc.epochs * tc.iterations_per_epoch, initial=start_epoch * tc.iterations_per_epoch,
-               desc="train", unit="it", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=tc.epochs * tc.iterations_per_epoch,
+        initial=start_epoch * tc.iterations_per_epoch,
+        desc="train",
+        unit="it",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
     for epoch in range(start_epoch, tc.epochs):
         scale = tc.lr_decay if epoch >= decay_from else 1.0
         for g in opt_g.param_groups:
@@ -187,7 +206,9 @@ def train(config: Config, out: str | Path, device: str = "cpu", resume: bool = F
         D.train()
         sums = np.zeros(3)
         for it in range(tc.iterations_per_epoch):
-            q_init, conf, q_sv, q_mb = (x.to(device) if x is not None else None for x in batches.sample(tc.batch, tc.roll_share))
+            q_init, conf, q_sv, q_mb = (
+                x.to(device) if x is not None else None for x in batches.sample(tc.batch, tc.roll_share)
+            )
             q_hat = G(q_init, conf)
             loss_d = torch.zeros(())
             if tc.use_adv:
@@ -206,14 +227,31 @@ def train(config: Config, out: str | Path, device: str = "cpu", resume: bool = F
             bar.update()
             bar.set_postfix(epoch=epoch + 1, L_sv=f"{sums[0] / (it + 1):.3f}")  # this epoch's running mean
         mean = sums / tc.iterations_per_epoch
-        history.append({"epoch": epoch + 1, "L_sv": float(mean[0]), "L_G": float(mean[1]), "L_D": float(mean[2]),
-                        "seconds": time.perf_counter() - tick})
+        history.append(
+            {
+                "epoch": epoch + 1,
+                "L_sv": float(mean[0]),
+                "L_G": float(mean[1]),
+                "L_D": float(mean[2]),
+                "seconds": time.perf_counter() - tick,
+            }
+        )
         log(f"epoch {epoch + 1}/{tc.epochs}: L_sv {mean[0]:.4f}  L_G {mean[1]:.4f}  L_D {mean[2]:.4f}")
         with atomic_write(ckpt) as tmp:
-            torch.save({"generator": G.state_dict(), "discriminator": D.state_dict(), "opt_g": opt_g.state_dict(),
-                        "opt_d": opt_d.state_dict(), "epoch": epoch + 1, "history": history,
-                        "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                        "config": config.to_dict()}, tmp)
+            torch.save(
+                {
+                    "generator": G.state_dict(),
+                    "discriminator": D.state_dict(),
+                    "opt_g": opt_g.state_dict(),
+                    "opt_d": opt_d.state_dict(),
+                    "epoch": epoch + 1,
+                    "history": history,
+                    "rng": rng.bit_generator.state,
+                    "torch_rng": torch.get_rng_state(),
+                    "config": config.to_dict(),
+                },
+                tmp,
+            )
     bar.close()
     save_generator(G, config, history, out)
     return out
@@ -225,6 +263,14 @@ def save_generator(G: HybridGenerator, config: Config, history: list, path: str 
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().float() if v.is_floating_point() else v.cpu() for k, v in G.state_dict().items()}
     with atomic_write(path) as tmp:
-        torch.save({"format": WEIGHTS_FORMAT, "generator": state, "config": config.to_dict(),
-                    "history": history, "data_key": config.data.key()}, tmp)
+        torch.save(
+            {
+                "format": WEIGHTS_FORMAT,
+                "generator": state,
+                "config": config.to_dict(),
+                "history": history,
+                "data_key": config.data.key(),
+            },
+            tmp,
+        )
     return path
