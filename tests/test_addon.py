@@ -183,3 +183,50 @@ def test_in_blender_runner_passes_pytest_arguments_and_exit_code():
         text=True,
     )
     assert bad.returncode != 0
+
+
+def _wait_for_stage(job, stage: str, timeout: float = 120.0) -> None:
+    import time
+
+    start = time.monotonic()
+    while job.stage != stage and not job.finished and time.monotonic() - start < timeout:
+        time.sleep(0.05)
+    assert job.stage == stage, (job.stage, job.error)
+
+
+@pytest.mark.slow
+def test_a_selected_mesh_is_rigged_inside_the_capture_job_and_esc_stops_it(addon, template):
+    """Rigging the template mesh is the capture job's first stage, not work on the UI thread;
+    a cancel during it leaves the scene as it was. Rig Template's job cancels the same way."""
+    from challencap_blender.blender.capture_op import _job_from_settings
+    from challencap_blender.blender.jobs import BackgroundJob, unsuccessful
+    from challencap_blender.blender.operators import scan_from_object
+    from challencap_blender.rigging.rig import rig_scan
+
+    mesh = bpy.data.meshes.new("performer")
+    mesh.from_pydata(template.vertices[:, [0, 2, 1]].tolist(), [], template.faces.tolist())  # Z up
+    obj = bpy.data.objects.new("performer", mesh)
+    addon.collection.objects.link(obj)
+    video, _ = demo_clip()
+    s = addon.challencap
+    s.video, s.frame_start, s.frame_end = str(video), 40, 50
+    s.template_source, s.template_object = "OBJECT", obj
+    before = _state()
+    job = _job_from_settings(bpy.context)
+    assert job.stage == "starting"  # preparing the job rigged nothing
+    job.start()
+    _wait_for_stage(job, "fit body")
+    job.cancel()
+    job.wait(60)
+    assert job.finished and job.cancelled
+    assert unsuccessful(job, "Capture") == ({"CANCELLED"}, "Capture cancelled; the scene is unchanged")
+    assert _state() == before
+    # Rig Template's job: the same class, the same cancel
+    scan = scan_from_object(obj)
+    rig = BackgroundJob(lambda progress, cancel: rig_scan(scan, progress=progress, cancel=cancel), "Rig Template")
+    rig.start()
+    _wait_for_stage(rig, "fit body")
+    assert rig.status().startswith("Rig Template: fit body") and rig.status().endswith("Esc to cancel")
+    rig.cancel()
+    rig.wait(60)
+    assert rig.finished and rig.cancelled and _state() == before

@@ -128,8 +128,17 @@ class JobOperator:
             return None
 
     def finish(self, context, job: BackgroundJob) -> tuple[set, str]:
-        """The outcome of a job that has stopped: cancelled, failed, or applied."""
-        return unsuccessful(job, self.job_label) or self.apply(context, job)
+        """The outcome of a job that has stopped: cancelled, failed, or applied; an apply that
+        raises has what it created removed, so the scene is as it was."""
+        outcome = unsuccessful(job, self.job_label)
+        if outcome is not None:
+            return outcome
+        before = datablocks()
+        try:
+            return self.apply(context, job)
+        except Exception as exc:
+            remove_new(before)
+            return {"CANCELLED"}, f"{self.job_label} could not be applied: {exc}"
 
     def _report(self, job: BackgroundJob, status: set, message: str) -> set:
         level = "INFO" if "FINISHED" in status else "WARNING" if job.cancelled else "ERROR"
