@@ -158,3 +158,30 @@ def test_hybridnet_device_choice():
             run_hybridnet(q, conf, device="cuda")
     else:  # the same answer on the GPU, to float32 precision
         np.testing.assert_allclose(run_hybridnet(q, conf, device="cuda"), run_hybridnet(q, conf), atol=1e-4)
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_command_line_capture_and_writes_nothing(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "challencap_blender", "capture", "--demo", "--out", str(out)],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    seen = ""
+    while "detect" not in seen and proc.poll() is None:  # the progress bars go to stderr
+        seen += proc.stderr.read(1)
+    time.sleep(1.0)  # well inside the 100-frame detection
+    start = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    rest = proc.communicate(timeout=60)[1]
+    stopped_after = time.monotonic() - start
+    assert proc.returncode == 130, seen + rest
+    assert "cancelled: nothing new was written" in rest and "Traceback" not in rest
+    assert not (out / "motion.npz").exists() and not list(out.glob("*.part*"))
+    print(f"Ctrl-C to exit: {stopped_after:.2f} s")

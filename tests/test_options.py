@@ -14,6 +14,8 @@ from challencap_blender.core.options import FRONT_ENDS, UNREACHABLE, CaptureOpti
 from challencap_blender.core.schema import flatten
 
 ROOT = Path(__file__).resolve().parent.parent
+#: options that are only valid together with another one
+COMPANIONS = {"sensor_mm": {"focal_mm": 26.0}}
 
 
 def _sample(leaf, tmp_path: Path):
@@ -49,7 +51,7 @@ def test_keys_are_unique_and_every_option_documents_itself():
         20.0,
         0.3,
     )
-    assert options.stages == ("init", "hybrid", "refine") and options.camera.sensor_mm == 36.0
+    assert options.stages == ("init", "hybrid", "refine") and options.camera.sensor_mm is None
 
 
 def test_from_dict_is_strict_and_round_trips():
@@ -63,6 +65,8 @@ def test_from_dict_is_strict_and_round_trips():
         CaptureOptions.from_dict({"fit_iterations": 2.5})
     with pytest.raises(ValueError, match="'device'.*not one of cpu, cuda"):
         CaptureOptions.from_dict({"device": "tpu"})
+    with pytest.raises(ValueError, match="sensor_mm goes with focal_mm"):
+        CaptureOptions.from_dict({"sensor_mm": 24})
     with pytest.raises(ValueError, match="at most one of fov"):
         CaptureOptions.from_dict({"fov_deg": 40, "focal_mm": 30})
     with pytest.raises(ValueError, match="must include 'init'"):
@@ -96,6 +100,8 @@ def test_every_option_reaches_the_command_line(tmp_path):
             argv = [flag if value else "--no-" + flag[2:]]
         else:
             argv = [flag, ",".join(value) if isinstance(value, tuple) else str(value)]
+        for key, other in COMPANIONS.get(leaf.key, {}).items():
+            argv += ["--" + key.replace("_", "-"), str(other)]
         args = parser.parse_args(["capture", "--demo", "--out", str(tmp_path), *argv])
         assert flatten(options_from_args(args))[leaf.key] == value, leaf.key
 
@@ -112,6 +118,7 @@ def test_every_option_reaches_the_batch_jobs_file(tmp_path):
         jobs = tmp_path / "jobs.toml"
         toml_value = json.dumps(list(value) if isinstance(value, tuple) else value)
         text = f'[[take]]\nvideo = "clip.mp4"\n{leaf.key} = {toml_value}\n'
+        text += "".join(f"{key} = {json.dumps(other)}\n" for key, other in COMPANIONS.get(leaf.key, {}).items())
         tomllib.loads(text)
         jobs.write_text(text)
         batch = load_jobs(jobs)

@@ -82,18 +82,22 @@ class CameraOptions:
         metavar="F",
         panel_default=26.0,
     )
-    sensor_mm: float = option(
-        BLENDER_SENSOR_MM,
-        help="sensor width in mm across the longer image side (Blender's AUTO fit); used with focal_mm",
+    sensor_mm: float | None = option(
+        None,
+        help="sensor width in mm across the longer image side (Blender's AUTO fit), with focal_mm; "
+        "none: Blender's 36 mm",
         min=0.1,
         max=1000.0,
         metavar="S",
+        panel_default=BLENDER_SENSOR_MM,
     )
     intrinsics: str | None = option(None, help="calibrated intrinsics in pixels, 'FX,FY,CX,CY'", metavar="FX,FY,CX,CY")
 
     def __post_init__(self):
         validate(self)
         given = [name for name in ("fov_deg", "focal_mm", "intrinsics") if getattr(self, name) is not None]
+        if self.sensor_mm is not None and self.focal_mm is None:
+            raise ValueError("sensor_mm goes with focal_mm (the sensor alone says nothing of the lens)")
         if len(given) > 1:
             raise ValueError(
                 f"give at most one of fov, focal_mm (with sensor_mm) and intrinsics; got {', '.join(given)}"

@@ -21,7 +21,7 @@ from .files import atomic_write
 from .fit import FitResult, fit_monocular
 from .keypoints import MediaPipeDetector, fix_label_flips, load_openpose
 from .motion import Motion
-from .options import STAGES, CaptureOptions, parse_stages, provenance
+from .options import BLENDER_SENSOR_MM, STAGES, CaptureOptions, parse_stages, provenance
 from .progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress, stage_progress
 from .refine import RefineResult, refine_motion
 from .silhouette import Silhouettes, mask_shape, masks_from_background
@@ -53,7 +53,7 @@ def resolve_camera(info: VideoInfo, options: CaptureOptions, calibrated: Camera 
     if cam.intrinsics is not None:
         K = parse_intrinsics(cam.intrinsics, w, h)
     elif cam.focal_mm is not None:
-        K = intrinsics_from_lens(w, h, cam.focal_mm, cam.sensor_mm)
+        K = intrinsics_from_lens(w, h, cam.focal_mm, cam.sensor_mm or BLENDER_SENSOR_MM)
     elif cam.fov_deg is not None:
         K = intrinsics_from_fov(w, h, cam.fov_deg)
     elif calibrated is not None:
