@@ -230,3 +230,43 @@ def test_a_selected_mesh_is_rigged_inside_the_capture_job_and_esc_stops_it(addon
     rig.cancel()
     rig.wait(60)
     assert rig.finished and rig.cancelled and _state() == before
+
+
+class _Layout:
+    """Stands in for bpy's UILayout: records what the panel draws and fails on a property the
+    settings do not have (Blender would draw an error row there)."""
+
+    def __init__(self, drawn: list):
+        self.drawn = drawn
+
+    def box(self, **kwargs):
+        return self
+
+    column = row = box
+
+    def label(self, **kwargs):
+        pass
+
+    def operator(self, idname, **kwargs):
+        self.drawn.append(idname)
+
+    def prop(self, data, name, **kwargs):
+        assert name in data.bl_rna.properties, name
+        self.drawn.append(name)
+
+
+def test_the_panel_draws_every_generated_option(addon):
+    from types import SimpleNamespace
+
+    from challencap_blender.blender.props import panel_leaves
+    from challencap_blender.blender.ui import CHALLENCAP_PT_main
+
+    s = addon.challencap
+    drawn: list = []
+    s.show_advanced = True
+    for source in ("ANNY", "OBJECT", "FILE"):
+        for mode in ("DEFAULT", "FOV", "LENS", "INTRINSICS"):
+            s.template_source, s.camera_mode = source, mode
+            CHALLENCAP_PT_main.draw(SimpleNamespace(layout=_Layout(drawn)), bpy.context)
+    assert {leaf.key for leaf in panel_leaves()} <= set(drawn)
+    assert {"challencap.capture", "challencap.export", "challencap.rig_template"} <= set(drawn)
