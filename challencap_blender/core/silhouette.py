@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .progress import check_cancel
+
 MASK_MAX_SIDE = 256
 
 
@@ -161,8 +163,7 @@ def masks_from_background(
     (h, w), scale = mask_shape((info.width, info.height), max_side)
     small_frames = []
     for t, (_, frame) in enumerate(iter_frames(video, frames, rgb=False)):
-        if cancel is not None and cancel():
-            raise InterruptedError("cancelled")
+        check_cancel(cancel)
         small_frames.append(cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA))
         if progress:
             progress(t + 1, 2 * len(frames))
@@ -181,6 +182,7 @@ def masks_from_background(
         n, labels, stats, _ = cv2.connectedComponentsWithStats(fg)
         if n > 1:
             masks[t] = labels == 1 + np.argmax(stats[1:, cv2.CC_STAT_AREA])
+        check_cancel(cancel)
         if progress:
             progress(len(stack) + t + 1, 2 * len(stack))
     return Silhouettes(masks, scale, (info.width, info.height))
