@@ -126,21 +126,19 @@ def render_masks(
     vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, image_size: tuple[int, int], max_side: int = MASK_MAX_SIDE
 ) -> Silhouettes:
     """Rasterize posed meshes: vertices (T, V, 3) camera frame (OpenCV axes, metres), faces
-    (F, 3), K (3, 3) -> their silhouettes at the stored size."""
-    import cv2
+    (F, 3), K (3, 3) -> their silhouettes at the stored size (core.raster's z-buffer coverage;
+    a single cv2.fillPoly of all triangles would fill overlapping ones even-odd, with holes)."""
+    from .raster import project, rasterize
 
     (h, w), scale = mask_shape(image_size, max_side)
     verts = np.asarray(vertices, float)
     if verts.ndim == 2:
         verts = verts[None]
-    masks = np.zeros((len(verts), h, w), np.uint8)
+    masks = np.zeros((len(verts), h, w), bool)
     for t, v in enumerate(verts):
-        z = v[:, 2]
-        uv = (v[:, :2] / np.maximum(z, 1e-6)[:, None]) * K[[0, 1], [0, 1]] + K[:2, 2]
-        front = (z[faces] > 1e-3).all(axis=1)
-        tri = np.round(((uv[faces[front]] + 0.5) * scale - 0.5) * 16).astype(np.int32)  # 4 bits sub-pixel
-        cv2.fillPoly(masks[t], list(tri), 1, lineType=cv2.LINE_8, shift=4)
-    return Silhouettes(masks.astype(bool), scale, (int(image_size[0]), int(image_size[1])))
+        uv, z = project(v, K)
+        masks[t] = rasterize((uv + 0.5) * scale - 0.5, z, faces, (w, h)).mask  # pixel centres at the mask's scale
+    return Silhouettes(masks, scale, (int(image_size[0]), int(image_size[1])))
 
 
 def masks_from_background(
