@@ -116,3 +116,43 @@ def test_a_detector_finds_the_rendered_person_where_the_joints_project(template,
                 (np.linalg.norm(k - truth, axis=1)[sure] / torso for k in (kp, kp[LEFT_RIGHT_SWAP])), key=np.median
             )
             assert np.median(err) < 0.12 and np.max(err) < 0.35, (seed, err.round(2))
+
+
+@pytest.mark.slow
+def test_a_synthetic_take_seen_by_the_real_detector(template):
+    """detector='render': the main view is rendered and detected by capture's own pass; its
+    keypoints land on the true joints where the detector is right, the extra streams (world
+    landmarks, label flips, masks) come along, and the reference views stay on the model."""
+    from challencap_blender.core.metrics import mpjpe
+    from challencap_blender.core.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, Skeleton
+    from challencap_blender.references.synthetic_takes import (
+        SyntheticTakeSpec,
+        load_detector_model,
+        make_synthetic_take,
+    )
+
+    spec = SyntheticTakeSpec("walk", seed=5, speed=1.4, wobble=0.0)
+    take = make_synthetic_take(spec, template, load_detector_model(), detector="render")
+    T = len(take["quats_gt"])
+    assert take["keypoints"].shape == (T, 15, 2) and take["conf"].shape == (T, 15)
+    assert take["world"].shape == (T, 15, 3) and take["label_flips"].shape == (T,)
+    assert take["detected_masks"].shape[0] == T and take["detected_masks"].any(axis=(1, 2)).mean() > 0.9
+    skeleton = Skeleton(take["rest_joints"])
+    joints = skeleton.joints_from_quats(take["quats_gt"], take["root_t_gt"])
+    K = take["K"]
+    uv = joints[..., :2] / joints[..., 2:] * K[[0, 1], [0, 1]] + K[:2, 2]
+    torso = np.linalg.norm(uv[:, JOINT_INDEX["neck"]] - uv[:, JOINT_INDEX["pelvis"]], axis=-1)[:, None]
+    found = take["conf"] > 0.5
+    err = (
+        np.minimum(
+            np.linalg.norm(take["keypoints"] - uv, axis=-1),
+            np.linalg.norm(take["keypoints"][:, LEFT_RIGHT_SWAP] - uv, axis=-1),
+        )
+        / torso
+    )
+    assert found.mean() > 0.8 and np.median(err[found]) < 0.15
+    zero = np.zeros((T, 3))
+    sv = mpjpe(skeleton.joints_from_quats(take["quats_sv"], zero), skeleton.joints_from_quats(take["quats_gt"], zero))
+    assert sv < 0.05  # L_sv's 4-view reference, from the error model, as before
+    with pytest.raises(ValueError, match="'model' or 'render'"):
+        make_synthetic_take(spec, template, load_detector_model(), detector="blender")

@@ -12,6 +12,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterable
 
 import numpy as np
 
@@ -99,18 +100,35 @@ def detect_keypoints(
 ) -> Detections:
     """mediapipe keypoints (and, with ``segmentation``, the subject's masks) for ``frames`` of ``video``."""
     info = probe(video)
-    T = len(frames)
+    images = (frame for _, frame in iter_frames(video, frames))
+    return detect_frames(images, len(frames), (info.width, info.height), progress, cancel, segmentation)
+
+
+def detect_frames(
+    images: Iterable[np.ndarray],
+    count: int,
+    image_size: tuple[int, int],
+    progress: ProgressFn = no_progress,
+    cancel: CancelFn | None = None,
+    segmentation: bool = True,
+) -> Detections:
+    """Capture's detection pass on RGB frames (H, W, 3) uint8 of ``image_size`` = (width,
+    height): at most ``count`` of them, in order (mediapipe's video-mode tracking). The time
+    spent waiting for the next frame is reported as 'decode'."""
+    T = count
     kp = np.zeros((T, NUM_JOINTS, 2))
     conf = np.zeros((T, NUM_JOINTS))
     world = np.full((T, NUM_JOINTS, 3), np.nan)
-    (h, w), scale = mask_shape((info.width, info.height))
+    (h, w), scale = mask_shape(image_size)
     masks = np.zeros((T, h, w), bool) if segmentation else None
     timings = {"decode": 0.0, "detect": 0.0}
-    count = 0
+    n = 0
     with MediaPipeDetector(segmentation=segmentation) as detector:
         progress("detect", 0, T)
         tick = time.perf_counter()
-        for t, (_, frame) in enumerate(iter_frames(video, frames)):
+        for t, frame in enumerate(images):
+            if t >= T:
+                break
             now = time.perf_counter()
             timings["decode"] += now - tick
             check_cancel(cancel)
@@ -118,12 +136,12 @@ def detect_keypoints(
             world[t] = detector.last_world
             if masks is not None and detector.last_mask is not None:
                 masks[t] = detector.last_mask
-            count = t + 1
+            n = t + 1
             tick = time.perf_counter()
             timings["detect"] += tick - now
             progress("detect", t + 1, T)
-    sil = None if masks is None else Silhouettes(masks[:count], scale, (info.width, info.height))
-    return Detections(kp[:count], conf[:count], sil, world[:count], timings)
+    sil = None if masks is None else Silhouettes(masks[:n], scale, (int(image_size[0]), int(image_size[1])))
+    return Detections(kp[:n], conf[:n], sil, world[:n], timings)
 
 
 def check_device(device: str) -> None:

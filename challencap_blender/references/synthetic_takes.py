@@ -231,17 +231,55 @@ def _detections(
     return np.stack(kps, 1), np.stack(confs, 1), np.stack(vis_all, 1)
 
 
+#: long side (px) the main view is rendered at for the real detector (mediapipe sees it well)
+RENDER_LONG_SIDE = 720
+
+
+def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, main: Camera, seed: int,
+                    long_side: int = RENDER_LONG_SIDE) -> dict:  # fmt: skip
+    """The main view rendered (references/render.py, a random look from ``seed``) at
+    ``long_side`` px and seen by capture's own detection pass (core.pipeline.detect_frames:
+    mediapipe with segmentation) and its label-flip fix. quats (T, 15, 4), root_t (T, 3) in
+    ``main``'s frame. Returns keypoints (T, 15, 2) in ``main``'s pixels, conf (T, 15), world
+    (T, 15, 3) mediapipe's world landmarks (NaN where nobody), label_flips (T,) bool, and the
+    detector's masks (T, h, w) bool at MASK_MAX_SIDE."""
+    from ..core.keypoints import fix_label_flips
+    from ..core.pipeline import detect_frames
+    from .render import PersonRenderer, random_appearance
+
+    scale = long_side / max(main.width, main.height)
+    size = (int(round(main.width * scale)), int(round(main.height * scale)))
+    K = main.K.copy()
+    K[:2, :2] *= scale
+    K[:2, 2] = (K[:2, 2] + 0.5) * scale - 0.5  # pixel centres stay pixel centres
+    look = random_appearance(np.random.default_rng(seed))
+    renderer = PersonRenderer(template, K, size, look, seed)
+    vertices = template.skin(quats, root_t)
+    frames = (renderer.render(v)[0] for v in vertices)
+    found = detect_frames(frames, len(vertices), size)
+    kp = (found.keypoints + 0.5) / scale - 0.5
+    kp, conf, flips = fix_label_flips(kp, found.confidence)
+    return {"keypoints": kp, "conf": conf, "world": found.world, "label_flips": flips,
+            "detected_masks": found.silhouettes.masks, "background": np.array(look.background)}  # fmt: skip
+
+
 def make_synthetic_take(
     spec: SyntheticTakeSpec,
     template: Template,
     model: DetectorErrorModel,
     rig: RigSpec = RigSpec(),
     silhouettes: bool = False,
+    detector: str = "model",
 ) -> dict:
     """One synthetic take (see module docstring) as a dict of arrays, with the main view's
     detections (``keypoints`` (T, 15, 2) px) and, if ``silhouettes``, its true person masks
     (``masks`` (T, h, w) bool at ``mask_scale`` mask px per image px: the template rasterized
-    at the true pose, i.e. a perfect segmentation)."""
+    at the true pose, i.e. a perfect segmentation). ``detector`` 'model' draws the main view's
+    detections from the error model; 'render' renders the main view and runs the real detector
+    on it (detect_rendered; also adds world, label_flips, detected_masks). The reference views
+    of L_sv stay on the error model either way."""
+    if detector not in ("model", "render"):
+        raise ValueError(f"detector must be 'model' or 'render', got {detector!r}")
     rng = np.random.default_rng(spec.seed)
     skeleton = template.skeleton
     if spec.clip == RANDOM_CLIP:
@@ -257,6 +295,10 @@ def make_synthetic_take(
     quats_gt, root_t_gt = _to_main(quats_world, root_t_world, main)
     local_cams = relative_to(cams, main)
     kp, conf, vis = _detections(template, quats_gt, root_t_gt, local_cams, model, rng)
+    real = {}
+    if detector == "render":
+        real = detect_rendered(template, quats_gt, root_t_gt, local_cams[0], spec.seed)
+        kp[:, 0], conf[:, 0] = real.pop("keypoints"), real.pop("conf")
     init = fit_monocular(skeleton, local_cams[0].K, kp[:, 0], conf[:, 0])
     sv = fit_multiview(skeleton, local_cams, kp, conf)
     quats_init = canonical_hemisphere(init.quats(skeleton))
@@ -268,6 +310,7 @@ def make_synthetic_take(
         video.update(masks=sil.masks, mask_scale=np.array(sil.scale))
     return dict(
         **video,
+        **real,
         quats_init=quats_init,
         conf=conf[:, 0],
         root_t_init=init.root_t,

@@ -51,12 +51,17 @@ class DataConfig:
     tumble_share: float = 0.5  # training takes whose body also tumbles (augment.tumble)
     tumble_rate: float = 0.15  # their max angular speed, rad/frame
     random_takes: int = 120  # extra training takes of random spline motions (takes.random_performance)
+    #: the main view's detections: 'model' (the error model) or 'render' (rendered, real detector)
+    detector: str = "model"
 
     def key(self) -> str:
         """A short hash naming the sets this config builds (plus the detector model's)."""
         from ..references.synthetic_takes import load_detector_model
 
-        blob = json.dumps(asdict(self), sort_keys=True) + json.dumps(load_detector_model().to_dict(), sort_keys=True)
+        fields = asdict(self)
+        if fields["detector"] == "model":  # the sets built before the choice existed keep their name
+            del fields["detector"]
+        blob = json.dumps(fields, sort_keys=True) + json.dumps(load_detector_model().to_dict(), sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:10]
 
 
@@ -144,8 +149,8 @@ def _init_worker() -> None:
 def _make_take(args):
     from ..references.synthetic_takes import load_detector_model, make_synthetic_take
 
-    spec, body = args
-    return make_synthetic_take(spec, _template(body), load_detector_model())
+    spec, body, detector = args
+    return make_synthetic_take(spec, _template(body), load_detector_model(), detector=detector)
 
 
 def _make_video_take(args):
@@ -244,7 +249,7 @@ def build_split(
     import multiprocessing as mp
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
-        for take in pool.map(_make_take, specs, chunksize=2):
+        for take in pool.map(_make_take, [(s, b, config.detector) for s, b in specs], chunksize=2):
             takes.append(take)
             done += 1
             if progress:
