@@ -156,8 +156,8 @@ def _make_take(args):
 def _make_video_take(args):
     from ..references.synthetic_takes import load_detector_model, make_synthetic_take
 
-    spec, body = args
-    take = make_synthetic_take(spec, _template(body), load_detector_model(), silhouettes=True)
+    spec, body, detector = args
+    take = make_synthetic_take(spec, _template(body), load_detector_model(), silhouettes=True, detector=detector)
     take["phenotype"] = np.array([body.get(k, 0.5) for k in PHENOTYPE_ORDER])
     return take
 
@@ -287,7 +287,7 @@ def load_or_build_video_takes(split: str, config: DataConfig, workers: int = 2, 
 
     specs = take_specs(split, config)[::every]
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
-        takes = list(pool.map(_make_video_take, specs))
+        takes = list(pool.map(_make_video_take, [(s, b, config.detector) for s, b in specs]))
     with atomic_write(path) as tmp:
         np.savez_compressed(tmp, count=len(takes), **{f"{i}/{k}": v for i, t in enumerate(takes) for k, v in t.items()})
     return takes
