@@ -22,7 +22,8 @@ PATH_KEYS = {"keypoints_dir": "DIR_PATH", "weights": "FILE_PATH"}
 
 
 def _title(key: str) -> str:
-    return key.replace("_", " ").title().replace("Deg", "(deg)").replace("Mm", "(mm)").replace(" 2D", " 2D")
+    """'focal_mm' -> 'Focal (mm)', 'lambda_2d' -> 'Lambda 2D': a property's label from its key."""
+    return key.replace("_", " ").title().replace("Deg", "(deg)").replace("Mm", "(mm)")
 
 
 def _property(leaf):
