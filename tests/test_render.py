@@ -156,3 +156,22 @@ def test_a_synthetic_take_seen_by_the_real_detector(template):
     assert sv < 0.05  # L_sv's 4-view reference, from the error model, as before
     with pytest.raises(ValueError, match="'model' or 'render'"):
         make_synthetic_take(spec, template, load_detector_model(), detector="blender")
+
+
+def test_a_take_the_real_detector_cannot_see_is_skipped_with_a_warning(template, monkeypatch):
+    from challencap_blender.references import synthetic_takes
+    from challencap_blender.references.synthetic_takes import NobodyDetected, SyntheticTakeSpec
+    from challencap_blender.training import dataset
+
+    def nobody(template, quats, root_t, main, seed):
+        T = len(quats)
+        return {"keypoints": np.zeros((T, 15, 2)), "conf": np.zeros((T, 15)), "world": np.full((T, 15, 3), np.nan),
+                "label_flips": np.zeros(T, bool)}  # fmt: skip
+
+    monkeypatch.setattr(synthetic_takes, "detect_rendered", nobody)
+    spec = SyntheticTakeSpec("walk", seed=3, wobble=0.0)
+    with pytest.raises(NobodyDetected, match="walk take"):
+        synthetic_takes.make_synthetic_take(spec, template, synthetic_takes.load_detector_model(), detector="render")
+    monkeypatch.setattr(dataset, "_template", lambda body: template)
+    with pytest.warns(UserWarning, match="skipped: walk take"):
+        assert dataset._make_take((spec, {}, "render")) is None

@@ -231,6 +231,10 @@ def _detections(
     return np.stack(kps, 1), np.stack(confs, 1), np.stack(vis_all, 1)
 
 
+class NobodyDetected(ValueError):
+    """The real detector found too little of the rendered performer to fit: the take is unusable."""
+
+
 #: long side (px) the main view is rendered at for the real detector (mediapipe sees it well)
 RENDER_LONG_SIDE = 720
 
@@ -299,7 +303,12 @@ def make_synthetic_take(
     if detector == "render":
         real = detect_rendered(template, quats_gt, root_t_gt, local_cams[0], spec.seed)
         kp[:, 0], conf[:, 0] = real.pop("keypoints"), real.pop("conf")
-    init = fit_monocular(skeleton, local_cams[0].K, kp[:, 0], conf[:, 0])
+    try:
+        init = fit_monocular(skeleton, local_cams[0].K, kp[:, 0], conf[:, 0])
+    except ValueError as exc:
+        if detector != "render":
+            raise
+        raise NobodyDetected(f"{spec.clip} take (seed {spec.seed}): {exc}") from None
     sv = fit_multiview(skeleton, local_cams, kp, conf)
     quats_init = canonical_hemisphere(init.quats(skeleton))
     video = {"keypoints": kp[:, 0]}

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -147,17 +148,26 @@ def _init_worker() -> None:
 
 
 def _make_take(args):
-    from ..references.synthetic_takes import load_detector_model, make_synthetic_take
+    """One take, or None where the real detector found nobody to fit (detector 'render')."""
+    from ..references.synthetic_takes import NobodyDetected, load_detector_model, make_synthetic_take
 
     spec, body, detector = args
-    return make_synthetic_take(spec, _template(body), load_detector_model(), detector=detector)
+    try:
+        return make_synthetic_take(spec, _template(body), load_detector_model(), detector=detector)
+    except NobodyDetected as exc:
+        warnings.warn(f"skipped: {exc}", stacklevel=1)
+        return None
 
 
 def _make_video_take(args):
-    from ..references.synthetic_takes import load_detector_model, make_synthetic_take
+    from ..references.synthetic_takes import NobodyDetected, load_detector_model, make_synthetic_take
 
     spec, body, detector = args
-    take = make_synthetic_take(spec, _template(body), load_detector_model(), silhouettes=True, detector=detector)
+    try:
+        take = make_synthetic_take(spec, _template(body), load_detector_model(), silhouettes=True, detector=detector)
+    except NobodyDetected as exc:
+        warnings.warn(f"skipped: {exc}", stacklevel=1)
+        return None
     take["phenotype"] = np.array([body.get(k, 0.5) for k in PHENOTYPE_ORDER])
     return take
 
@@ -250,7 +260,8 @@ def build_split(
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
         for take in pool.map(_make_take, [(s, b, config.detector) for s, b in specs], chunksize=2):
-            takes.append(take)
+            if take is not None:  # None: the real detector found nobody (a warning says which)
+                takes.append(take)
             done += 1
             if progress:
                 progress(done, total)
@@ -287,7 +298,7 @@ def load_or_build_video_takes(split: str, config: DataConfig, workers: int = 2, 
 
     specs = take_specs(split, config)[::every]
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
-        takes = list(pool.map(_make_video_take, [(s, b, config.detector) for s, b in specs]))
+        takes = [t for t in pool.map(_make_video_take, [(s, b, config.detector) for s, b in specs]) if t is not None]
     with atomic_write(path) as tmp:
         np.savez_compressed(tmp, count=len(takes), **{f"{i}/{k}": v for i, t in enumerate(takes) for k, v in t.items()})
     return takes
