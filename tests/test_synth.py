@@ -9,7 +9,7 @@ from challencap_blender.cli import main
 pytestmark = pytest.mark.slow  # renders, detects and captures
 
 
-def _write_bvh(path, names, fps=60.0, frames=40):
+def _write_bvh(path, names, fps=60.0, frames=40, z_up=False):
     """A small humanoid BVH (cm, Y up, ZXY rotations) with swinging legs and arms, its joints
     named by ``names`` (a dict from our roles to the file's names)."""
     n = names
@@ -57,6 +57,8 @@ def _write_bvh(path, names, fps=60.0, frames=40):
                  "r_leg": (0, 25 * (1 - s), 0), "l_arm": (-60, 0, 0), "r_arm": (60, 0, 0),
                  "l_forearm": (0, 0, -30 * (1 + s)), "r_forearm": (0, 0, 30 * (1 - s))}  # fmt: skip
         values = [2.0 * t, 95.0, 0.0, 0.0, 0.0, 0.0]
+        if z_up:  # the same performance in a Z-up file: the root turned +90 degrees about x
+            values = [2.0 * t, 0.0, 95.0, 0.0, 90.0, 0.0]
         for role in order[1:]:
             values += list(swing.get(role, (0, 0, 0)))
         lines.append(" ".join(f"{v:.4f}" for v in values))
@@ -150,6 +152,16 @@ def test_a_mixamo_bvh_at_60_fps_films_at_30(tmp_path):
         # the hips' 2 cm a frame forward (60 fps) is the truth's 4 cm a frame (30 fps), in some direction
         step = np.linalg.norm(np.diff(truth["root_t"], axis=0), axis=1)
         assert 0.02 < np.median(step) < 0.08
+
+
+def test_a_z_up_bvh_stands_upright(tmp_path):
+    bvh = _write_bvh(tmp_path / "zup.bvh", MIXAMO, fps=30.0, frames=12, z_up=True)
+    clip = tmp_path / "zup_clip"
+    assert main(["synth", "--bvh", str(bvh), "--out", str(clip), "--size", "320x240", "--quiet"]) == 0
+    with np.load(clip / "truth.npz") as truth:
+        j, K = truth["joints3d_cam"], truth["K"]
+        v = j[..., 1] / j[..., 2] * K[1, 1] + K[1, 2]
+        assert (v[:, 2] < v[:, 0]).all()  # the neck above the pelvis in the image (y down)
 
 
 def test_bad_synth_input_is_a_clear_error(tmp_path, capsys):

@@ -119,6 +119,10 @@ def load_source(clip: str | None = None, bvh: str | Path | None = None) -> tuple
         raise FileNotFoundError(f"BVH file {path}: no such file")
     motion = load_bvh(path)
     joints, conf = to_capture_joints(motion)
+    torso = (joints[:, JOINT_INDEX["neck"]] - joints[:, JOINT_INDEX["pelvis"]]).mean(0)
+    if conf[0, JOINT_INDEX["neck"]] and abs(torso[2]) > 2 * abs(torso[1]):  # a Z-up file (Blender's, 3ds Max's)
+        motion = load_bvh(path, up="z")
+        joints, conf = to_capture_joints(motion)
     needed = ("pelvis", "l_hip", "r_hip", "l_knee", "r_knee", "l_shoulder", "r_shoulder")
     missing = [n for n in needed if not conf[0, JOINT_INDEX[n]]]
     if missing:
