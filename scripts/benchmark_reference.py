@@ -77,6 +77,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", default=None)
     parser.add_argument("--views", default=None, help="comma-separated views to capture from (default: all 4)")
+    parser.add_argument("--weights", default=None, help="HybridNet weights (default: the shipped ones)")
     args = parser.parse_args()
     video, _ = demo_clip()
     cams = load_qualisys_calibration(video.parent.parent / "calibration" / "Calib.qca.txt")
@@ -100,9 +101,15 @@ def main() -> None:
         cam = cams[name]
         d = det[name]
         ref_cam = cam.world_to_camera(ref)  # the reference in this view's camera frame
-        full = solve_stages(template, cam, d["kp"], d["conf"], d["sil"], CaptureOptions())
+        options = CaptureOptions.from_dict({"weights": args.weights})
+        full = solve_stages(template, cam, d["kp"], d["conf"], d["sil"], options)
         no_sil = solve_stages(
-            template, cam, d["kp"], d["conf"], d["sil"], CaptureOptions.from_dict({"terms": ("3d", "2d", "temporal")})
+            template,
+            cam,
+            d["kp"],
+            d["conf"],
+            d["sil"],
+            CaptureOptions.from_dict({"terms": ("3d", "2d", "temporal")}, options),
         )
         skel = template.skeleton
         motions = {
