@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from .core.progress import TerminalProgress
+from .core.progress import Cancelled, TerminalProgress
 
 
 def add_option_flags(parser: argparse.ArgumentParser) -> None:
@@ -173,7 +173,6 @@ def run_rig(args: argparse.Namespace) -> int:
 
 
 def run_synth(args: argparse.Namespace) -> int:
-    from .core.progress import Cancelled
     from .references.synth import SynthOptions, load_source, parse_body, parse_camera, synthesize, write_synth
 
     try:
@@ -191,13 +190,9 @@ def run_synth(args: argparse.Namespace) -> int:
     joints, conf, fps, name = load_source(args.clip, args.bvh)
     progress = TerminalProgress(enabled=not args.quiet)
     start = time.perf_counter()
-    try:
+    try:  # a cancel (Ctrl-C) reaches main(), which says so and exits 130
         film = synthesize(joints, conf, fps, options, progress)
         paths = write_synth(film, args.out)
-    except (KeyboardInterrupt, Cancelled):
-        progress.close()
-        print("cancelled: nothing new was written", file=sys.stderr)
-        return 130
     finally:
         progress.close()
     seconds = time.perf_counter() - start
@@ -240,7 +235,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 def run_capture(args: argparse.Namespace) -> int:
     from .core.options import load_provenance
-    from .core.pipeline import Cancelled, CaptureOptions, capture, demo_clip, write_outputs
+    from .core.pipeline import CaptureOptions, capture, demo_clip, write_outputs
     from .templates import template_resolver
 
     base, video, demo = None, args.video, args.demo
@@ -275,10 +270,6 @@ def run_capture(args: argparse.Namespace) -> int:
             )
             paths.update({k: v for k, v in blender_paths.items() if k != "checks"})
             paths.update({p.stem: p for p in blender_paths["checks"]})
-    except (KeyboardInterrupt, Cancelled):
-        progress.close()
-        print("cancelled: nothing new was written", file=sys.stderr)
-        return 130
     finally:
         progress.close()
     t = result.timings
@@ -314,6 +305,9 @@ def main(argv: list[str] | None = None) -> int:
                 + (["--limit", str(args.limit)] if args.limit is not None else [])
                 + (["--force"] if args.force else [])
             )
+    except (KeyboardInterrupt, Cancelled):  # the run's finally closed its bars; its outputs are atomic
+        print("cancelled: nothing new was written", file=sys.stderr)
+        return 130
     except (FileNotFoundError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -30,7 +30,7 @@ import numpy as np
 from .camera import Camera
 from .kinematics import POSE_PARAMS, fk_with_axes, pose_jacobian
 from .progress import CancelFn, check_cancel
-from .schema import option, validate
+from .schema import OptionGroup, option
 from .skeleton import (
     BODY_PARTS,
     DOF_JOINT,
@@ -50,7 +50,7 @@ Progress = Callable[[int, int], None]
 
 
 @dataclass
-class FitOptions:
+class FitOptions(OptionGroup):
     """Weights and solver settings of the initial fit (units: residuals are pixels / focal)."""
 
     min_confidence: float = option(
@@ -83,9 +83,6 @@ class FitOptions:
     yaw_starts: int = option(2, help="root orientations tried per frame on a cold start", min=1, advanced=True)
     max_batch: int = option(2048, help="problems solved at once (memory grows linearly with it)", min=1, advanced=True)
     depth_flip: bool = option(True, help="also try each solution's torso mirrored in depth (monocular)", advanced=True)
-
-    def __post_init__(self):
-        validate(self)
 
 
 @dataclass

@@ -19,7 +19,7 @@ from . import schema
 from .body import PHENOTYPES
 from .fit import FitOptions
 from .refine import RefineOptions
-from .schema import group, option, validate
+from .schema import OptionGroup, group, option
 
 #: the solving stages in pipeline order: initial fit, HybridNet, robust optimization
 STAGES = ("init", "hybrid", "refine")
@@ -40,7 +40,7 @@ def parse_stages(text: str | tuple | list) -> tuple[str, ...]:
 
 
 @dataclass
-class BodyOptions:
+class BodyOptions(OptionGroup):
     """anny's phenotype sliders for the default body (each 0-1; 0.5 is anny's average adult)."""
 
     gender: float = option(0.5, help="anny's gender slider (0 female - 1 male)", min=0.0, max=1.0)
@@ -50,16 +50,13 @@ class BodyOptions:
     height: float = option(0.5, help="anny's height slider (0 short - 1 tall)", min=0.0, max=1.0)
     proportions: float = option(0.5, help="anny's proportions slider", min=0.0, max=1.0)
 
-    def __post_init__(self):
-        validate(self)
-
     def phenotype(self) -> dict[str, float]:
         """The sliders as anny_template's keyword arguments."""
         return {name: getattr(self, name) for name in PHENOTYPES}
 
 
 @dataclass
-class CameraOptions:
+class CameraOptions(OptionGroup):
     """The capture camera: at most one of ``fov_deg``, ``focal_mm`` (with ``sensor_mm``) or
     ``intrinsics``; none -> the calibrated camera where there is one (the demo), else a phone's
     60 degrees across the longer side (camera.DEFAULT_LONG_SIDE_FOV_DEG)."""
@@ -94,7 +91,7 @@ class CameraOptions:
     intrinsics: str | None = option(None, help="calibrated intrinsics in pixels, 'FX,FY,CX,CY'", metavar="FX,FY,CX,CY")
 
     def __post_init__(self):
-        validate(self)
+        super().__post_init__()
         given = [name for name in ("fov_deg", "focal_mm", "intrinsics") if getattr(self, name) is not None]
         if self.sensor_mm is not None and self.focal_mm is None:
             raise ValueError("sensor_mm goes with focal_mm (the sensor alone says nothing of the lens)")
@@ -105,7 +102,7 @@ class CameraOptions:
 
 
 @dataclass
-class HybridNetOptions:
+class HybridNetOptions(OptionGroup):
     """Where HybridNet runs and with which weights."""
 
     weights: str | None = option(
@@ -113,23 +110,17 @@ class HybridNetOptions:
     )
     device: str = option("cpu", help="where HybridNet runs", choices=("cpu", "cuda"))
 
-    def __post_init__(self):
-        validate(self)
-
 
 @dataclass
-class ExportOptions:
+class ExportOptions(OptionGroup):
     """Files a headless capture writes besides motion.npz and the overlay."""
 
     fbx_preset: str = option("unity", help="axes and scale of capture.fbx", choices=("unity", "unreal"))
     blender: bool = option(True, help="write the Blender scene, check renders and FBX/glTF/BVH exports")
 
-    def __post_init__(self):
-        validate(self)
-
 
 @dataclass
-class CaptureOptions:
+class CaptureOptions(OptionGroup):
     """Everything ``capture`` needs besides the video: the input, the template, the camera, the
     stages, and each stage's settings (module docstring)."""
 
@@ -160,7 +151,7 @@ class CaptureOptions:
     export: ExportOptions = group(ExportOptions, help="headless outputs")
 
     def __post_init__(self):
-        validate(self)
+        super().__post_init__()
         self.stages = parse_stages(self.stages)
 
     @classmethod

@@ -40,7 +40,7 @@ import numpy as np
 from scipy.linalg import solveh_banded
 
 from .kinematics import DESCENDANT, POSE_PARAMS, fk_with_axes, pose_jacobian
-from .schema import option, validate
+from .schema import OptionGroup, option
 from .silhouette import Silhouettes
 from .skeleton import (
     DOF_JOINT,
@@ -56,7 +56,7 @@ TERMS = ("3d", "2d", "temporal", "silhouette")
 
 
 @dataclass
-class RefineOptions:
+class RefineOptions(OptionGroup):
     """Weights, units and solver settings of the robust optimization (see the module docstring)."""
 
     lambda_2d: float = option(1.0, help="weight of E_2D, the reprojection onto the keypoints", min=0.0)
@@ -93,9 +93,6 @@ class RefineOptions:
     terms: tuple[str, ...] = option(
         TERMS, help="energy terms used (switch terms off for ablations)", choices=TERMS, advanced=True
     )
-
-    def __post_init__(self):
-        validate(self)
 
 
 @dataclass

@@ -246,6 +246,14 @@ def _build(cls, values: dict[str, Any], _prefix: str = ""):
     return cls(**kwargs)
 
 
+class OptionGroup:
+    """Base of the options dataclasses: every field is checked on construction (``validate``);
+    a subclass with cross-field checks calls ``super().__post_init__()`` first."""
+
+    def __post_init__(self):
+        validate(self)
+
+
 def validate(obj) -> None:
     """Check every option of ``obj`` (its own level, groups check themselves): for __post_init__."""
     hints = typing.get_type_hints(type(obj))

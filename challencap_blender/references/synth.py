@@ -150,7 +150,8 @@ def _place_camera(joints_world: np.ndarray, root_rot0: np.ndarray, cam: SynthCam
     centre = 0.5 * (joints_world.reshape(-1, 3).min(0) + joints_world.reshape(-1, 3).max(0))
     forward = root_rot0 @ np.array([0.0, 0.0, 1.0])  # the body's z axis: where it faces
     forward = np.array([forward[0], 0.0, forward[2]])
-    forward = forward / max(np.linalg.norm(forward), 1e-9) if np.linalg.norm(forward) > 1e-6 else np.array([0, 0, 1.0])
+    length = np.linalg.norm(forward)
+    forward = forward / length if length > 1e-6 else np.array([0.0, 0.0, 1.0])  # lying flat: face the default way
     distance = cam.distance
     if distance is None:  # fit the performance's extent into 80 % of the frame
         pts = joints_world.reshape(-1, 3) - centre

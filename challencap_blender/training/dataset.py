@@ -147,28 +147,29 @@ def _init_worker() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def _make_take(args):
-    """One take, or None where the real detector found nobody to fit (detector 'render')."""
+def _take_or_skip(spec, body, detector: str, silhouettes: bool = False) -> dict | None:
+    """One take, or None (with a warning naming it) where the real detector found nobody to
+    fit (detector 'render')."""
     from ..references.synthetic_takes import NobodyDetected, load_detector_model, make_synthetic_take
 
-    spec, body, detector = args
     try:
-        return make_synthetic_take(spec, _template(body), load_detector_model(), detector=detector)
+        return make_synthetic_take(
+            spec, _template(body), load_detector_model(), silhouettes=silhouettes, detector=detector
+        )
     except NobodyDetected as exc:
         warnings.warn(f"skipped: {exc}", stacklevel=1)
         return None
+
+
+def _make_take(args):
+    return _take_or_skip(*args)
 
 
 def _make_video_take(args):
-    from ..references.synthetic_takes import NobodyDetected, load_detector_model, make_synthetic_take
-
     spec, body, detector = args
-    try:
-        take = make_synthetic_take(spec, _template(body), load_detector_model(), silhouettes=True, detector=detector)
-    except NobodyDetected as exc:
-        warnings.warn(f"skipped: {exc}", stacklevel=1)
-        return None
-    take["phenotype"] = np.array([body.get(k, 0.5) for k in PHENOTYPE_ORDER])
+    take = _take_or_skip(spec, body, detector, silhouettes=True)
+    if take is not None:
+        take["phenotype"] = np.array([body.get(k, 0.5) for k in PHENOTYPE_ORDER])
     return take
 
 
