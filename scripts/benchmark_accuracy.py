@@ -5,7 +5,10 @@ the paper's Tab. 2), written to out/benchmark/accuracy.md (+ a plot per clip).
 
     .venv/bin/python scripts/benchmark_accuracy.py [--config challencap_blender/training/configs/hybridnet.toml]
         [--weights challencap_blender/weights/hybridnet.pt] [--ablations out/ablations] [--retrain] [--jobs 2]
-        [--skip-ablations]
+        [--skip-ablations] [--skip-detector]
+        [--detector-config challencap_blender/training/configs/hybridnet_detector.toml]
+        [--detector-weights challencap_blender/weights/hybridnet_detector.pt]
+        [--detector-visibility-weights out/ablations/detector-visibility.pt]
         [--out out/benchmark]
 
 Held out: whole clips (backflip, cartwheel, roll, spinkick) on body shapes never seen in
@@ -25,6 +28,15 @@ bound here), with each energy term switched off in turn, and without HybridNet. 
 also need the global position: absolute MPJPE (no alignment), acceleration error (mm/frame^2),
 foot sliding (mm/frame on frames where the true ankle moves under 0.5 cm/frame) and silhouette
 IoU against the true mask.
+
+Third table, the same held-out takes with their main view rendered and seen by the real
+detector (synthetic_takes.detect_rendered: mediapipe, the label-flip fix, the calibrated
+confidence of core/confidence.py): the initial fit with mediapipe's visibility or the
+calibrated confidence as C; HybridNet trained on the error model's takes (``--weights``, fed
+visibility as it was trained), on detector takes with visibility as C
+(``--detector-visibility-weights``, if present: the detector config with ``confidence =
+"visibility"``), and on detector takes with the calibrated C (``--detector-weights``); and the
+robust optimization after each (true silhouettes).
 """
 
 from __future__ import annotations
@@ -47,7 +59,12 @@ from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa:
 from challencap_blender.core.silhouette import Silhouettes, render_masks  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_NAMES, Skeleton  # noqa: E402
 from challencap_blender.references.synthetic_takes import DETECTOR_MODEL, FPS, load_detector_model  # noqa: E402
-from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build, load_or_build_video_takes  # noqa: E402
+from challencap_blender.training.dataset import (  # noqa: E402
+    PHENOTYPE_ORDER,
+    DataConfig,
+    load_or_build,
+    load_or_build_video_takes,
+)
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -269,6 +286,67 @@ def detector_table() -> str:
     return "\n".join(rows)
 
 
+def _refined(take: dict, quats: np.ndarray, conf: np.ndarray, templates: dict) -> tuple[np.ndarray, np.ndarray]:
+    tpl = _template_of(take, templates)
+    sil = Silhouettes(take["masks"], float(take["mask_scale"]), tuple(int(v) for v in take["image_size"]))
+    r = refine_motion(tpl.skeleton, take["K"], quats, take["root_t_init"], take["keypoints"], conf, sil, tpl)
+    return r.quats, r.root_t
+
+
+def detector_section(args, emit) -> None:
+    """The third table (module docstring)."""
+    calibrated_config = load_config(args.detector_config).data
+    visibility_config = DataConfig(**{**calibrated_config.__dict__, "confidence": "visibility"})
+    cal = load_or_build("test", calibrated_config, workers=args.workers)
+    vis = load_or_build("test", visibility_config, workers=args.workers)
+    if cal.clips != vis.clips or not np.array_equal(cal.offsets, vis.offsets):
+        raise RuntimeError("the detector takes with visibility and with the calibrated confidence differ")
+    cal_takes = [cal.take(i) for i in range(len(cal))]
+    vis_takes = [vis.take(i) for i in range(len(vis))]
+    video = load_or_build_video_takes("test", calibrated_config, workers=args.workers)
+    if not all(np.array_equal(a["quats_init"], b["quats_init"]) for a, b in zip(cal_takes, video)):
+        raise RuntimeError("the rendered held-out takes with keypoints and masks differ from the cached set")
+    for take, v in zip(cal_takes, video):
+        v["clip"] = take["clip"]
+    rows = {
+        "initial fit, C = mediapipe visibility": ([t["quats_init"] for t in vis_takes], None),
+        "initial fit, C = calibrated": ([t["quats_init"] for t in cal_takes], None),
+    }
+    nets = [("HybridNet trained on error-model takes", args.weights, cal_takes, "visibility", "conf")]
+    if args.detector_visibility_weights.exists():
+        nets.append(("HybridNet trained on detector takes, C = visibility", args.detector_visibility_weights,
+                     vis_takes, "visibility", "visibility"))  # fmt: skip
+    nets.append(
+        ("HybridNet trained on detector takes, C = calibrated", args.detector_weights, cal_takes, "conf", "conf")
+    )
+    templates: dict = {}
+    for name, path, takes, c_net, c_2d in nets:
+        G, _ = load_generator(path)
+        preds = [correct_motion(t["quats_init"], t[c_net], G) for t in takes]
+        rows[name] = (preds, None)
+        refined = [_refined(v, q, v[c_2d], templates) for v, q in zip(video, preds)]
+        rows[f"  + robust optimization (E_2D with C = {'calibrated' if c_2d == 'conf' else 'visibility'})"] = (
+            [q for q, _ in refined], refined)  # fmt: skip
+        print(f"detector rows of '{name}' done", file=sys.stderr)
+    base = scores(cal_takes, rows["initial fit, C = mediapipe visibility"][0])["MPJPE"]
+    emit(f"Held-out takes seen by the real detector ({len(cal_takes)} takes, {cal.offsets[-1]} frames; main view "
+         "rendered, mediapipe, label-flip fix; true silhouettes for E_S):")  # fmt: skip
+    emit()
+    emit(
+        "| method | MPJPE (mm) | vs initial | PA-MPJPE (mm) | PCK@0.5 (%) | absolute MPJPE (mm) | accel (mm/frame^2) |"
+    )
+    emit("|---|---:|---:|---:|---:|---:|---:|")
+    for name, (preds, motions) in rows.items():
+        s = scores(cal_takes, preds)
+        f = full_scores(video, templates, motions, iou=False) if motions else {}
+        absolute = f"{f['abs MPJPE']:.1f}" if f else "-"
+        accel = f"{f['accel']:.1f}" if f else "-"
+        change = 100 * (s["MPJPE"] / base - 1)
+        emit(f"| {name} | {s['MPJPE']:.1f} | {change:+.0f}% | {s['PA-MPJPE']:.1f} | {s['PCK@0.5']:.1f} | "
+             f"{absolute} | {accel} |")  # fmt: skip
+    emit()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
@@ -279,6 +357,18 @@ def main() -> None:
         "--skip-ablations",
         action="store_true",
         help="leave out the rows of the trained ablations (no training: a quick rerun)",
+    )
+    parser.add_argument("--skip-detector", action="store_true", help="leave out the detector takes' table")
+    parser.add_argument(
+        "--detector-config",
+        type=Path,
+        default=ROOT / "challencap_blender" / "training" / "configs" / "hybridnet_detector.toml",
+    )
+    parser.add_argument(
+        "--detector-weights", type=Path, default=ROOT / "challencap_blender" / "weights" / "hybridnet_detector.pt"
+    )
+    parser.add_argument(
+        "--detector-visibility-weights", type=Path, default=ROOT / "out" / "ablations" / "detector-visibility.pt"
     )
     parser.add_argument("--workers", type=int, default=2, help="processes building takes if not cached")
     parser.add_argument("--jobs", type=int, default=1, help="ablations trained at once (1 CPU thread each)")
@@ -375,6 +465,8 @@ def main() -> None:
         f"{seen_mpjpe['ensemble']:.1f} ({100 * (seen_mpjpe['ensemble'] / seen_mpjpe['initial fit'] - 1):+.0f}%)"
     )
     emit()
+    if not args.skip_detector:
+        detector_section(args, emit)
     emit(f"HybridNet inference: {1000 * timing[shipped]:.2f} ms/frame on this CPU")
     emit()
     emit("Detector error model (mediapipe on the 4 real pose2sim views):")

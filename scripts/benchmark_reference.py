@@ -34,12 +34,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.camera import load_qualisys_calibration  # noqa: E402
+from challencap_blender.core.confidence import calibrated_confidence, mirror_world  # noqa: E402
 from challencap_blender.core.fit import fit_multiview  # noqa: E402
 from challencap_blender.core.keypoints import fix_label_flips  # noqa: E402
 from challencap_blender.core.metrics import acceleration_error, mask_iou, mpjpe, pa_mpjpe, pck  # noqa: E402
 from challencap_blender.core.pipeline import CaptureOptions, demo_clip, detect_keypoints, solve_stages  # noqa: E402
 from challencap_blender.core.silhouette import render_masks  # noqa: E402
-from challencap_blender.core.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP  # noqa: E402
+from challencap_blender.core.skeleton import JOINT_INDEX  # noqa: E402
 from challencap_blender.core.video import parse_frame_range, probe  # noqa: E402
 from challencap_blender.references.detector_model import robust_triangulation  # noqa: E402
 from challencap_blender.templates import resolve_template  # noqa: E402
@@ -62,9 +63,10 @@ def detections(cams, frames):
     for name, cam in cams.items():
         found = detect_keypoints(cams_video(name), frames)
         kp, conf, flips = fix_label_flips(found.keypoints, found.confidence)
-        world = found.world.copy()
-        world[flips] = world[flips][:, LEFT_RIGHT_SWAP]  # the same fix for the peer
-        out[name] = dict(kp_raw=kp, kp=cam.undistort_pixels(kp), conf=conf, sil=found.silhouettes, world=world)
+        world = mirror_world(found.world, flips)  # the same fix for the peer
+        calibrated = calibrated_confidence(kp, conf, world, flips, found.silhouettes)
+        out[name] = dict(kp_raw=kp, kp=cam.undistort_pixels(kp), conf=conf, calibrated=calibrated,
+                         sil=found.silhouettes, world=world)  # fmt: skip
     return out
 
 
@@ -78,6 +80,8 @@ def main() -> None:
     parser.add_argument("--frames", default=None)
     parser.add_argument("--views", default=None, help="comma-separated views to capture from (default: all 4)")
     parser.add_argument("--weights", default=None, help="HybridNet weights (default: the shipped ones)")
+    parser.add_argument("--confidence", default="calibrated", choices=("calibrated", "visibility"),
+                        help="capture's keypoint confidence (reference and scoring use visibility)")  # fmt: skip
     args = parser.parse_args()
     video, _ = demo_clip()
     cams = load_qualisys_calibration(video.parent.parent / "calibration" / "Calib.qca.txt")
@@ -101,15 +105,17 @@ def main() -> None:
         cam = cams[name]
         d = det[name]
         ref_cam = cam.world_to_camera(ref)  # the reference in this view's camera frame
-        options = CaptureOptions.from_dict({"weights": args.weights})
-        full = solve_stages(template, cam, d["kp"], d["conf"], d["sil"], options)
+        options = CaptureOptions.from_dict({"weights": args.weights, "confidence": args.confidence})
+        c = d["calibrated"] if args.confidence == "calibrated" else d["conf"]
+        full = solve_stages(template, cam, d["kp"], c, d["sil"], options, visibility=d["conf"])
         no_sil = solve_stages(
             template,
             cam,
             d["kp"],
-            d["conf"],
+            c,
             d["sil"],
             CaptureOptions.from_dict({"terms": ("3d", "2d", "temporal")}, options),
+            visibility=d["conf"],
         )
         skel = template.skeleton
         motions = {

@@ -21,25 +21,15 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import rankdata
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.body import anny_template  # noqa: E402
-from challencap_blender.core.metrics import mpjpe  # noqa: E402
+from challencap_blender.core.metrics import mpjpe, roc_auc  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, Skeleton  # noqa: E402
 from challencap_blender.references.synthetic_takes import load_detector_model, make_synthetic_take  # noqa: E402
 from challencap_blender.training.dataset import DataConfig, take_specs  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402
-
-
-def roc_auc(scores: np.ndarray, positive: np.ndarray) -> float:
-    """P(score of a positive > score of a negative), ties counted half (Mann-Whitney)."""
-    pos, neg = int(positive.sum()), int((~positive).sum())
-    if not pos or not neg:
-        return float("nan")
-    ranks = rankdata(scores)
-    return float((ranks[positive].sum() - pos * (pos + 1) / 2) / (pos * neg))
 
 
 def main() -> None:

@@ -2,11 +2,14 @@
 """Choose the robust optimization's residual units on TRAINING takes (never the held-out ones).
 
     .venv/bin/python scripts/tune_refinement.py [--every 16] [--grid sigma_angle=0.05,0.1,0.2 sigma_2d=0.005,0.01]
+        [--config challencap_blender/training/configs/hybridnet_detector.toml] [--weights PT]
 
 The paper's weights (λ_2D 1, λ_T 20, λ_S 0.3) stay; what a reimplementation must choose is the
 unit each residual is measured in (core/refine.py). Every ``--every``-th training take is
 synthesized with its keypoints and silhouettes, HybridNet (shipped) refines it, and each grid
-point's robust optimization is scored: root-aligned and absolute MPJPE (mm)."""
+point's robust optimization is scored: root-aligned and absolute MPJPE (mm). ``--config``
+picks the takes (its [data]: e.g. rendered and seen by the real detector, with the calibrated
+confidence), ``--weights`` the HybridNet (fed the confidence it was trained on)."""
 
 from __future__ import annotations
 
@@ -20,7 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.body import anny_template  # noqa: E402
-from challencap_blender.core.hybridnet import correct_motion, load_generator  # noqa: E402
+from challencap_blender.core.hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator, trained_confidence  # noqa: E402,E501
 from challencap_blender.core.metrics import mpjpe  # noqa: E402
 from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
 from challencap_blender.core.silhouette import Silhouettes  # noqa: E402
@@ -32,9 +35,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--every", type=int, default=16)
     parser.add_argument("--grid", nargs="*", default=["sigma_angle=0.05,0.1,0.2", "sigma_2d=0.005,0.01,0.02"])
+    parser.add_argument("--config", default=DEFAULT_CONFIG, help="the training config whose takes to tune on")
+    parser.add_argument("--weights", default=SHIPPED_WEIGHTS, help="HybridNet weights")
     args = parser.parse_args()
-    takes = load_or_build_video_takes("train", load_config(DEFAULT_CONFIG).data, every=args.every)
-    G, _ = load_generator()
+    takes = load_or_build_video_takes("train", load_config(args.config).data, every=args.every)
+    G, meta = load_generator(args.weights)
+    hybrid_conf = "conf" if trained_confidence(meta) == "calibrated" else "visibility"
     templates = {}
     prepared = []
     for t in takes:
@@ -44,7 +50,8 @@ def main() -> None:
         tpl = templates[key]
         sil = Silhouettes(t["masks"], float(t["mask_scale"]), tuple(int(v) for v in t["image_size"]))
         gt = tpl.skeleton.joints_from_quats(t["quats_gt"], t["root_t_gt"])
-        prepared.append((t, tpl, sil, correct_motion(t["quats_init"], t["conf"], G), gt))
+        c = t.get(hybrid_conf, t["conf"])  # error-model takes have only their simulated visibility
+        prepared.append((t, tpl, sil, correct_motion(t["quats_init"], c, G), gt))
     gts = np.concatenate([p[4] for p in prepared])
     fields = RefineOptions.__dataclass_fields__
     names, values = zip(

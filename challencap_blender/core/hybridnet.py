@@ -219,6 +219,14 @@ def load_generator(path: str | Path = SHIPPED_WEIGHTS) -> tuple[HybridGenerator,
     return model.eval(), {k: v for k, v in state.items() if k != "generator"}
 
 
+def trained_confidence(meta: dict) -> str:
+    """The kind of keypoint confidence a generator was trained on, from its metadata
+    (load_generator): 'calibrated' for rendered takes with the calibrated confidence
+    (core/confidence.py), else 'visibility' (mediapipe's score, or the error model's imitation)."""
+    data = meta.get("config", {}).get("data", {})
+    return "calibrated" if data.get("detector") == "render" and data.get("confidence") == "calibrated" else "visibility"
+
+
 #: the camera rolls of the symmetry ensemble (a group: multiples of 90 degrees)
 ENSEMBLE_ROLLS = (0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi)
 _MIRROR_SIGNS = np.array([1.0, 1.0, -1.0, -1.0])

@@ -94,3 +94,29 @@ def mask_iou(pred: np.ndarray, ref: np.ndarray) -> float:
     inter = (pred & ref).sum((-2, -1))
     union = (pred | ref).sum((-2, -1))
     return float(100.0 * np.where(union > 0, inter / np.maximum(union, 1), 1.0).mean())
+
+
+def roc_auc(scores: np.ndarray, positive: np.ndarray) -> float:
+    """ROC AUC: P(score of a positive > score of a negative), ties counted half (Mann-Whitney);
+    NaN without both classes. scores (N,), positive (N,) bool."""
+    from scipy.stats import rankdata
+
+    positive = np.asarray(positive, bool)
+    pos, neg = int(positive.sum()), int((~positive).sum())
+    if not pos or not neg:
+        return float("nan")
+    ranks = rankdata(scores)
+    return float((ranks[positive].sum() - pos * (pos + 1) / 2) / (pos * neg))
+
+
+def expected_calibration_error(probability: np.ndarray, outcome: np.ndarray, bins: int = 10) -> float:
+    """Mean |predicted - observed frequency| over equal-width probability bins, weighted by the
+    bins' counts. probability (N,) in [0, 1], outcome (N,) bool."""
+    probability, outcome = np.asarray(probability, float), np.asarray(outcome, float)
+    which = np.minimum((probability * bins).astype(int), bins - 1)
+    total = 0.0
+    for b in range(bins):
+        inside = which == b
+        if inside.any():
+            total += inside.sum() * abs(probability[inside].mean() - outcome[inside].mean())
+    return float(total / max(len(probability), 1))

@@ -134,6 +134,13 @@ class CaptureOptions(OptionGroup):
         aliases=("keypoints",),
     )
     fix_label_flips: bool = option(True, help="undo the detector's whole-body left/right label flips")
+    confidence: str = option(
+        "calibrated",
+        help="keypoint confidence C: 'calibrated' (P(keypoint right) from mediapipe's cues, core/confidence.py) "
+        "or 'visibility' (mediapipe's score); an OpenPose folder keeps its own scores",
+        choices=("calibrated", "visibility"),
+        advanced=True,
+    )
     stages: tuple[str, ...] = option(
         STAGES,
         help="stages to run: init (initial fit, always), hybrid (HybridNet), refine (robust optimization)",

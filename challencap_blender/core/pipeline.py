@@ -18,6 +18,7 @@ import numpy as np
 
 from .body import Template, anny_template
 from .camera import Camera, intrinsics_from_fov, intrinsics_from_lens, load_qualisys_calibration, parse_intrinsics
+from .confidence import calibrated_confidence, mirror_world
 from .files import atomic_write
 from .fit import FitResult, fit_monocular
 from .keypoints import MediaPipeDetector, fix_label_flips, load_openpose
@@ -161,14 +162,20 @@ def run_hybridnet(
     weights: str | None = None,
     device: str = "cpu",
     cancel: CancelFn | None = None,
+    visibility: np.ndarray | None = None,
 ) -> np.ndarray:
     """HybridNet's corrected motion map (T, 15, 4) wxyz for an initial fit's (T, 15, 4) and its
     keypoint confidences (T, 15); ``weights`` a .pt file, None for the shipped model; ``device``
-    'cpu' or 'cuda' (a clear error where torch sees no GPU); ``cancel`` checked between passes."""
-    from .hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator
+    'cpu' or 'cuda' (a clear error where torch sees no GPU); ``cancel`` checked between passes.
+    The network's C input is the kind of confidence it was trained on: weights trained on raw
+    visibility (error-model takes, or rendered takes with ``confidence = 'visibility'``) get
+    ``visibility`` (T, 15) where it is given, instead of ``conf``."""
+    from .hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator, trained_confidence
 
     check_device(device)
-    model, _ = load_generator(weights or SHIPPED_WEIGHTS)
+    model, meta = load_generator(weights or SHIPPED_WEIGHTS)
+    if visibility is not None and trained_confidence(meta) == "visibility":
+        conf = visibility
     return correct_motion(quats_init, conf, model.to(device), cancel=cancel)
 
 
@@ -195,9 +202,11 @@ def solve_stages(
     options: CaptureOptions,
     progress: ProgressFn | None = None,
     cancel: CancelFn | None = None,
+    visibility: np.ndarray | None = None,
 ) -> StageResult:
     """The capture's solving stages on detections: keypoints (T, 15, 2) px, undistorted, with
-    confidence (T, 15); silhouettes (in distorted image space, as detected) or None."""
+    confidence (T, 15); silhouettes (in distorted image space, as detected) or None; the
+    detector's raw visibility (T, 15) for HybridNet weights trained on it (run_hybridnet)."""
     progress = progress or no_progress
     timings: dict[str, float] = {}
     tick = time.perf_counter()
@@ -218,7 +227,9 @@ def solve_stages(
     if "hybrid" in options.stages:
         progress("hybrid", 0, 1)
         tick = time.perf_counter()
-        quats = run_hybridnet(quats_init, confidence, options.hybridnet.weights, options.hybridnet.device, cancel)
+        quats = run_hybridnet(
+            quats_init, confidence, options.hybridnet.weights, options.hybridnet.device, cancel, visibility
+        )
         timings["hybrid"] = time.perf_counter() - tick
         extras["quats_hybrid"] = quats
         progress("hybrid", 1, 1)
@@ -303,14 +314,16 @@ def capture(
     timings["template"] = time.perf_counter() - tick
     check_cancel(cancel)
     want_masks = options.silhouettes and "refine" in options.stages
-    silhouettes, world = None, None
+    calibrated = options.confidence == "calibrated" and not options.keypoints_dir
+    silhouettes, world, detected_masks = None, None, None
     if options.keypoints_dir:
         tick = time.perf_counter()
         kp_raw, conf = load_openpose(options.keypoints_dir, frames)
         timings["keypoints"] = time.perf_counter() - tick
     else:
-        found = detect_keypoints(video, frames, progress, cancel, segmentation=want_masks)
-        kp_raw, conf, silhouettes, world = found.keypoints, found.confidence, found.silhouettes, found.world
+        found = detect_keypoints(video, frames, progress, cancel, segmentation=want_masks or calibrated)
+        kp_raw, conf, detected_masks, world = found.keypoints, found.confidence, found.silhouettes, found.world
+        silhouettes = detected_masks if want_masks else None
         timings.update(found.timings)
         frames = frames[: len(kp_raw)]
     check_cancel(cancel)
@@ -320,6 +333,9 @@ def capture(
         kp_raw, conf, flips = fix_label_flips(kp_raw, conf)
     else:
         flips = np.zeros(len(kp_raw), bool)
+    visibility = conf
+    if calibrated:
+        conf = calibrated_confidence(kp_raw, visibility, mirror_world(world, flips), flips, detected_masks)
     if want_masks and silhouettes is None:
         tick = time.perf_counter()
         silhouettes = masks_from_background(
@@ -327,7 +343,7 @@ def capture(
         )
         timings["silhouettes"] = time.perf_counter() - tick
     solved = solve_stages(
-        template, camera, camera.undistort_pixels(kp_raw), conf, silhouettes, options, progress, cancel
+        template, camera, camera.undistort_pixels(kp_raw), conf, silhouettes, options, progress, cancel, visibility
     )
     timings.update(solved.timings)
     quats, root_t = solved.quats, solved.root_t
@@ -350,6 +366,7 @@ def capture(
             "fitted": result.fitted,
             "fit_cost": result.cost,
             "label_flips": flips,
+            "keypoints_visibility": visibility,
             "source_video": np.array(str(video.resolve())),
             "stages": np.array(",".join(options.stages)),
             "options": np.array(json.dumps(record)),

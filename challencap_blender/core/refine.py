@@ -11,9 +11,11 @@ over the skeletal poses S_t = (θ_t, R_t, t_t) of all T frames at once (camera f
 
 * E_3D = Σ_t ‖S_t − M(Q̂_t, t_t)‖²: stay with the network's motion (joint angles and the root
   rotation, chordal distance); residuals in units of ``sigma_angle`` radians.
-* E_2D = Σ_t 1/|C_t| Σ_{i∈C_t} ‖Π(J_i(S_t)) − p_t^i‖²: reprojection onto the keypoints whose
-  detector confidence (mediapipe's visibility score: in view or not, not a position error) is
-  ≥ 0.8 (C_t); residuals in units of ``sigma_2d`` × the person's median 2D height.
+* E_2D = Σ_t 1/|C_t| Σ_{i∈C_t} c_t^i ‖Π(J_i(S_t)) − p_t^i‖²: reprojection onto the keypoints whose
+  confidence c is ≥ ``min_confidence`` (C_t), each weighted by its confidence (capture's default
+  c is the calibrated P(keypoint right), core/confidence.py; with mediapipe's raw visibility,
+  which says in view or not, c ≈ 1 and this is the paper's unweighted sum); residuals in units
+  of ``sigma_2d`` × the person's median 2D height.
 * E_T = Σ_t ‖S_t − S_{t+1}‖²: adjacent frames close (angles and root rotation in ``sigma_angle``
   radians, translation in ``sigma_translation`` metres).
 * E_S (MonoPerfCap's silhouette term, both directions, 2D units as E_2D): boundary vertices of the
@@ -234,7 +236,7 @@ class _Problem:
     R_hat: np.ndarray  # (T, 3, 3)
     theta_hat: np.ndarray  # (T, 30), inside the limits
     kp: np.ndarray  # (T, 15, 2) px
-    w2d: np.ndarray  # (T, 15) per-joint weights of E_2D (0 or 1/|C_t|)
+    w2d: np.ndarray  # (T, 15) per-joint weights of E_2D (0, or c / |C_t| on the gated keypoints)
     unit_px: float
     opts: RefineOptions
     surface: SurfaceModel | None = None
@@ -511,7 +513,7 @@ def _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o: R
     theta_hat, rv_hat = skeleton.quats_to_angles(quats_hat)
     theta_hat = np.clip(theta_hat, skeleton.lower, skeleton.upper)
     use = (conf >= o.min_confidence) & np.isfinite(kp).all(-1)
-    w2d = np.where(use, 1.0 / np.maximum(use.sum(1, keepdims=True), 1), 0.0)
+    w2d = np.where(use, conf / np.maximum(use.sum(1, keepdims=True), 1), 0.0)
     p = _Problem(
         skeleton,
         np.asarray(K, float),

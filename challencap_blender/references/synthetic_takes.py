@@ -240,17 +240,22 @@ RENDER_LONG_SIDE = 720
 
 
 def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, main: Camera, seed: int,
-                    long_side: int = RENDER_LONG_SIDE) -> dict:  # fmt: skip
+                    long_side: int = RENDER_LONG_SIDE, confidence: str = "calibrated") -> dict:  # fmt: skip
     """The main view rendered (references/render.py, a random look from ``seed``) at
     ``long_side`` px and seen by capture's own detection pass (core.pipeline.detect_frames:
-    mediapipe with segmentation) and its label-flip fix. quats (T, 15, 4), root_t (T, 3) in
-    ``main``'s frame. Returns keypoints (T, 15, 2) in ``main``'s pixels, conf (T, 15), world
-    (T, 15, 3) mediapipe's world landmarks (NaN where nobody), label_flips (T,) bool, and the
-    detector's masks (T, h, w) bool at MASK_MAX_SIDE."""
+    mediapipe with segmentation), its label-flip fix and its confidence (``confidence``
+    'calibrated': core.confidence's model; 'visibility': mediapipe's score). quats (T, 15, 4),
+    root_t (T, 3) in ``main``'s frame. Returns keypoints (T, 15, 2) in ``main``'s pixels, conf
+    (T, 15), visibility (T, 15), the confidence model's features (T, 15, F) float32, world (T, 15,
+    3) mediapipe's world landmarks (NaN where nobody; mirrored with the flipped frames),
+    label_flips (T,) bool, and the detector's masks (T, h, w) bool at MASK_MAX_SIDE."""
+    from ..core.confidence import confidence_features, mirror_world, shipped_model
     from ..core.keypoints import fix_label_flips
     from ..core.pipeline import detect_frames
     from .render import PersonRenderer, random_appearance
 
+    if confidence not in ("calibrated", "visibility"):
+        raise ValueError(f"confidence must be 'calibrated' or 'visibility', got {confidence!r}")
     scale = long_side / max(main.width, main.height)
     size = (int(round(main.width * scale)), int(round(main.height * scale)))
     K = main.K.copy()
@@ -261,9 +266,12 @@ def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, m
     vertices = template.skin(quats, root_t)
     frames = (renderer.render(v)[0] for v in vertices)
     found = detect_frames(frames, len(vertices), size)
-    kp = (found.keypoints + 0.5) / scale - 0.5
-    kp, conf, flips = fix_label_flips(kp, found.confidence)
-    return {"keypoints": kp, "conf": conf, "world": found.world, "label_flips": flips,
+    kp, vis, flips = fix_label_flips(found.keypoints, found.confidence)
+    world = mirror_world(found.world, flips)
+    features = confidence_features(kp, vis, world, flips, found.silhouettes)
+    conf = shipped_model().predict(features, vis > 0) if confidence == "calibrated" else vis
+    return {"keypoints": (kp + 0.5) / scale - 0.5, "conf": conf, "visibility": vis,
+            "features": features.astype(np.float32), "world": world, "label_flips": flips,
             "detected_masks": found.silhouettes.masks, "background": np.array(look.background)}  # fmt: skip
 
 
@@ -274,14 +282,16 @@ def make_synthetic_take(
     rig: RigSpec = RigSpec(),
     silhouettes: bool = False,
     detector: str = "model",
+    confidence: str = "calibrated",
 ) -> dict:
     """One synthetic take (see module docstring) as a dict of arrays, with the main view's
     detections (``keypoints`` (T, 15, 2) px) and, if ``silhouettes``, its true person masks
     (``masks`` (T, h, w) bool at ``mask_scale`` mask px per image px: the template rasterized
     at the true pose, i.e. a perfect segmentation). ``detector`` 'model' draws the main view's
     detections from the error model; 'render' renders the main view and runs the real detector
-    on it (detect_rendered; also adds world, label_flips, detected_masks). The reference views
-    of L_sv stay on the error model either way."""
+    on it (detect_rendered with ``confidence``; also adds visibility, features, world,
+    label_flips, detected_masks). The reference views of L_sv stay on the error model either
+    way. ``joints2d`` (T, 15, 2) are the true joints projected into the main view."""
     if detector not in ("model", "render"):
         raise ValueError(f"detector must be 'model' or 'render', got {detector!r}")
     rng = np.random.default_rng(spec.seed)
@@ -301,7 +311,7 @@ def make_synthetic_take(
     kp, conf, vis = _detections(template, quats_gt, root_t_gt, local_cams, model, rng)
     real = {}
     if detector == "render":
-        real = detect_rendered(template, quats_gt, root_t_gt, local_cams[0], spec.seed)
+        real = detect_rendered(template, quats_gt, root_t_gt, local_cams[0], spec.seed, confidence=confidence)
         kp[:, 0], conf[:, 0] = real.pop("keypoints"), real.pop("conf")
     try:
         init = fit_monocular(skeleton, local_cams[0].K, kp[:, 0], conf[:, 0])
@@ -311,7 +321,7 @@ def make_synthetic_take(
         raise NobodyDetected(f"{spec.clip} take (seed {spec.seed}): {exc}") from None
     sv = fit_multiview(skeleton, local_cams, kp, conf)
     quats_init = canonical_hemisphere(init.quats(skeleton))
-    video = {"keypoints": kp[:, 0]}
+    video = {"keypoints": kp[:, 0], "joints2d": local_cams[0].project(skeleton.joints_from_quats(quats_gt, root_t_gt))}
     if silhouettes:
         from ..core.silhouette import render_masks
 

@@ -35,6 +35,8 @@ TEST_BODIES = (
     dict(gender=0.7, age=0.9, muscle=0.9, weight=0.6, height=0.5, proportions=0.3),
 )
 TAKE_KEYS = ("quats_init", "conf", "root_t_init", "quats_sv", "root_t_sv", "quats_gt", "root_t_gt", "visible")
+#: kept too where the takes have them (rendered takes): what the confidence model sees and the truth
+DETECTOR_KEYS = ("visibility", "features", "keypoints", "joints2d")
 
 
 @dataclass
@@ -54,15 +56,25 @@ class DataConfig:
     random_takes: int = 120  # extra training takes of random spline motions (takes.random_performance)
     #: the main view's detections: 'model' (the error model) or 'render' (rendered, real detector)
     detector: str = "model"
+    #: the rendered takes' confidence: 'calibrated' (core.confidence's model) or 'visibility'
+    #: (mediapipe's score); the error model's takes always have its simulated visibility
+    confidence: str = "calibrated"
 
     def key(self) -> str:
-        """A short hash naming the sets this config builds (plus the detector model's)."""
+        """A short hash naming the sets this config builds (plus the detector model's, and for
+        calibrated rendered takes the confidence model's)."""
+        from ..core.confidence import CONFIDENCE_MODEL
         from ..references.synthetic_takes import load_detector_model
 
         fields = asdict(self)
-        if fields["detector"] == "model":  # the sets built before the choice existed keep their name
+        extra = ""
+        if fields["detector"] == "model":  # the sets built before these choices existed keep their name
             del fields["detector"]
-        blob = json.dumps(fields, sort_keys=True) + json.dumps(load_detector_model().to_dict(), sort_keys=True)
+        if fields["detector"] != "render" or fields["confidence"] == "visibility":
+            del fields["confidence"]
+        else:
+            extra = hashlib.sha1(CONFIDENCE_MODEL.read_bytes()).hexdigest()
+        blob = json.dumps(fields, sort_keys=True) + json.dumps(load_detector_model().to_dict(), sort_keys=True) + extra
         return hashlib.sha1(blob.encode()).hexdigest()[:10]
 
 
@@ -147,15 +159,16 @@ def _init_worker() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def _take_or_skip(spec, body, detector: str, silhouettes: bool = False) -> dict | None:
-    """One take, or None (with a warning naming it) where the real detector found nobody to
-    fit (detector 'render')."""
+def _take_or_skip(spec, body, detector: str, confidence: str = "calibrated", silhouettes: bool = False):
+    """One take (a dict), or None (with a warning naming it) where the real detector found
+    nobody to fit (detector 'render')."""
     from ..references.synthetic_takes import NobodyDetected, load_detector_model, make_synthetic_take
 
     try:
         return make_synthetic_take(
-            spec, _template(body), load_detector_model(), silhouettes=silhouettes, detector=detector
-        )
+            spec, _template(body), load_detector_model(), silhouettes=silhouettes, detector=detector,
+            confidence=confidence,
+        )  # fmt: skip
     except NobodyDetected as exc:
         warnings.warn(f"skipped: {exc}", stacklevel=1)
         return None
@@ -166,8 +179,8 @@ def _make_take(args):
 
 
 def _make_video_take(args):
-    spec, body, detector = args
-    take = _take_or_skip(spec, body, detector, silhouettes=True)
+    body = args[1]
+    take = _take_or_skip(*args, silhouettes=True)
     if take is not None:
         take["phenotype"] = np.array([body.get(k, 0.5) for k in PHENOTYPE_ORDER])
     return take
@@ -231,7 +244,7 @@ class TakeSet:
     def load(cls, path: str | Path) -> "TakeSet":
         with np.load(path, allow_pickle=False) as d:
             return cls(
-                {k: d[k] for k in TAKE_KEYS},
+                {k: d[k] for k in TAKE_KEYS + DETECTOR_KEYS if k in d.files},
                 d["offsets"],
                 d["clips"].tolist(),
                 d["rest_joints"],
@@ -260,7 +273,7 @@ def build_split(
     import multiprocessing as mp
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
-        for take in pool.map(_make_take, [(s, b, config.detector) for s, b in specs], chunksize=2):
+        for take in pool.map(_make_take, [(s, b, config.detector, config.confidence) for s, b in specs], chunksize=2):
             if take is not None:  # None: the real detector found nobody (a warning says which)
                 takes.append(take)
             done += 1
@@ -274,7 +287,7 @@ def build_split(
     lengths = [len(t["quats_init"]) for t in takes]
     mlen = [len(m) for m in markers]
     return TakeSet(
-        {k: np.concatenate([t[k] for t in takes]) for k in TAKE_KEYS},
+        {k: np.concatenate([t[k] for t in takes]) for k in TAKE_KEYS + DETECTOR_KEYS if k in takes[0]},
         np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
         [str(t["clip"]) for t in takes],
         np.stack([t["rest_joints"] for t in takes]),
@@ -299,7 +312,11 @@ def load_or_build_video_takes(split: str, config: DataConfig, workers: int = 2, 
 
     specs = take_specs(split, config)[::every]
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
-        takes = [t for t in pool.map(_make_video_take, [(s, b, config.detector) for s, b in specs]) if t is not None]
+        takes = [
+            t
+            for t in pool.map(_make_video_take, [(s, b, config.detector, config.confidence) for s, b in specs])
+            if t is not None
+        ]
     with atomic_write(path) as tmp:
         np.savez_compressed(tmp, count=len(takes), **{f"{i}/{k}": v for i, t in enumerate(takes) for k, v in t.items()})
     return takes
