@@ -37,6 +37,7 @@ def main() -> None:
     parser.add_argument("--grid", nargs="*", default=["sigma_angle=0.05,0.1,0.2", "sigma_2d=0.005,0.01,0.02"])
     parser.add_argument("--config", default=DEFAULT_CONFIG, help="the training config whose takes to tune on")
     parser.add_argument("--weights", default=SHIPPED_WEIGHTS, help="HybridNet weights")
+    parser.add_argument("--visibility", action="store_true", help="E_2D with the detector's raw visibility as C")
     args = parser.parse_args()
     takes = load_or_build_video_takes("train", load_config(args.config).data, every=args.every)
     G, meta = load_generator(args.weights)
@@ -72,7 +73,8 @@ def main() -> None:
         options = RefineOptions(**dict(zip(names, combo)))
         preds = []
         for t, tpl, sil, q, _ in prepared:
-            r = refine_motion(tpl.skeleton, t["K"], q, t["root_t_init"], t["keypoints"], t["conf"], sil, tpl, options)
+            c = t["visibility"] if args.visibility else t["conf"]
+            r = refine_motion(tpl.skeleton, t["K"], q, t["root_t_init"], t["keypoints"], c, sil, tpl, options)
             preds.append(tpl.skeleton.joints_from_quats(r.quats, r.root_t))
         p = np.concatenate(preds)
         print(

@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 
@@ -35,6 +37,10 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
         # the performer stands 2-5 m in front of the calibrated camera
         assert 2.0 < data["root_t"][:, 2].mean() < 5.0
         np.testing.assert_allclose(np.linalg.norm(data["quats"], axis=-1), 1.0, atol=1e-9)
+        # C is the calibrated confidence; mediapipe's own score is kept beside it
+        conf, visibility = data["keypoints_conf"], data["keypoints_visibility"]
+        assert visibility.shape == (T, 15) and ((0 <= conf) & (conf <= 1)).all()
+        assert np.abs(conf - visibility).max() > 0.1
     motion = Motion.load(out / "motion.npz")
     np.testing.assert_allclose(motion.joints3d(), np.load(out / "motion.npz")["joints3d_cam"], atol=1e-12)
     # the fitted skeleton reprojects onto the detections
@@ -61,6 +67,15 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
     cap = cv2.VideoCapture(str(out / "overlay.mp4"))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 10
     cap.release()
+
+
+def test_the_confidence_option_keeps_mediapipes_visibility_as_c(tmp_path):
+    code = main(["capture", "--demo", "--out", str(tmp_path), "--frames", "40:44", "--stages", "init",
+                 "--confidence", "visibility", "--quiet", "--no-blender"])  # fmt: skip
+    assert code == 0
+    with np.load(tmp_path / "motion.npz") as data:
+        np.testing.assert_array_equal(data["keypoints_conf"], data["keypoints_visibility"])
+        assert json.loads(str(data["options"]))["options"]["confidence"] == "visibility"
 
 
 def test_capture_stages_are_validated_and_ordered():

@@ -122,7 +122,9 @@ def test_a_detector_finds_the_rendered_person_where_the_joints_project(template,
 def test_a_synthetic_take_seen_by_the_real_detector(template):
     """detector='render': the main view is rendered and detected by capture's own pass; its
     keypoints land on the true joints where the detector is right, the extra streams (world
-    landmarks, label flips, masks) come along, and the reference views stay on the model."""
+    landmarks, label flips, masks, the confidence's features) come along, the calibrated
+    confidence scores wrong keypoints lower than right ones, and the reference views stay on
+    the model."""
     from challencap_blender.core.metrics import mpjpe
     from challencap_blender.core.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, Skeleton
     from challencap_blender.references.synthetic_takes import (
@@ -137,12 +139,15 @@ def test_a_synthetic_take_seen_by_the_real_detector(template):
     assert take["keypoints"].shape == (T, 15, 2) and take["conf"].shape == (T, 15)
     assert take["world"].shape == (T, 15, 3) and take["label_flips"].shape == (T,)
     assert take["detected_masks"].shape[0] == T and take["detected_masks"].any(axis=(1, 2)).mean() > 0.9
+    assert take["features"].shape[:2] == (T, 15) and take["visibility"].shape == (T, 15)
+    assert ((take["conf"] >= 0) & (take["conf"] <= 1)).all()
     skeleton = Skeleton(take["rest_joints"])
     joints = skeleton.joints_from_quats(take["quats_gt"], take["root_t_gt"])
     K = take["K"]
     uv = joints[..., :2] / joints[..., 2:] * K[[0, 1], [0, 1]] + K[:2, 2]
     torso = np.linalg.norm(uv[:, JOINT_INDEX["neck"]] - uv[:, JOINT_INDEX["pelvis"]], axis=-1)[:, None]
-    found = take["conf"] > 0.5
+    np.testing.assert_allclose(take["joints2d"], uv, atol=1e-6)
+    found = take["visibility"] > 0.5
     err = (
         np.minimum(
             np.linalg.norm(take["keypoints"] - uv, axis=-1),
@@ -151,6 +156,8 @@ def test_a_synthetic_take_seen_by_the_real_detector(template):
         / torso
     )
     assert found.mean() > 0.8 and np.median(err[found]) < 0.15
+    wrong = np.linalg.norm(take["keypoints"] - uv, axis=-1) / torso > 0.2
+    assert take["conf"][found & wrong].mean() < take["conf"][found & ~wrong].mean() - 0.1
     zero = np.zeros((T, 3))
     sv = mpjpe(skeleton.joints_from_quats(take["quats_sv"], zero), skeleton.joints_from_quats(take["quats_gt"], zero))
     assert sv < 0.05  # L_sv's 4-view reference, from the error model, as before
@@ -163,7 +170,7 @@ def test_a_take_the_real_detector_cannot_see_is_skipped_with_a_warning(template,
     from challencap_blender.references.synthetic_takes import NobodyDetected, SyntheticTakeSpec
     from challencap_blender.training import dataset
 
-    def nobody(template, quats, root_t, main, seed):
+    def nobody(template, quats, root_t, main, seed, confidence="calibrated"):
         T = len(quats)
         return {"keypoints": np.zeros((T, 15, 2)), "conf": np.zeros((T, 15)), "world": np.full((T, 15, 3), np.nan),
                 "label_flips": np.zeros(T, bool)}  # fmt: skip

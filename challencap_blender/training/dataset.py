@@ -70,7 +70,7 @@ class DataConfig:
         extra = ""
         if fields["detector"] == "model":  # the sets built before these choices existed keep their name
             del fields["detector"]
-        if fields["detector"] != "render" or fields["confidence"] == "visibility":
+        if self.detector != "render" or self.confidence == "visibility":
             del fields["confidence"]
         else:
             extra = hashlib.sha1(CONFIDENCE_MODEL.read_bytes()).hexdigest()
