@@ -289,7 +289,9 @@ def detector_table() -> str:
 def _refined(take: dict, quats: np.ndarray, conf: np.ndarray, templates: dict) -> tuple[np.ndarray, np.ndarray]:
     tpl = _template_of(take, templates)
     sil = Silhouettes(take["masks"], float(take["mask_scale"]), tuple(int(v) for v in take["image_size"]))
-    r = refine_motion(tpl.skeleton, take["K"], quats, take["root_t_init"], take["keypoints"], conf, sil, tpl)
+    r = refine_motion(
+        tpl.skeleton, take["K"], quats, take["root_t_init"], take["keypoints"], conf, sil, tpl, world=take.get("world")
+    )
     return r.quats, r.root_t
 
 

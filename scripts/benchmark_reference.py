@@ -107,15 +107,16 @@ def main() -> None:
         ref_cam = cam.world_to_camera(ref)  # the reference in this view's camera frame
         options = CaptureOptions.from_dict({"weights": args.weights, "confidence": args.confidence})
         c = d["calibrated"] if args.confidence == "calibrated" else d["conf"]
-        full = solve_stages(template, cam, d["kp"], c, d["sil"], options, visibility=d["conf"])
+        full = solve_stages(template, cam, d["kp"], c, d["sil"], options, visibility=d["conf"], world=d["world"])
         no_sil = solve_stages(
             template,
             cam,
             d["kp"],
             c,
             d["sil"],
-            CaptureOptions.from_dict({"terms": ("3d", "2d", "temporal")}, options),
+            CaptureOptions.from_dict({"terms": ("3d", "2d", "temporal", "world")}, options),
             visibility=d["conf"],
+            world=d["world"],
         )
         skel = template.skeleton
         motions = {

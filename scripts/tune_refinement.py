@@ -74,7 +74,9 @@ def main() -> None:
         preds = []
         for t, tpl, sil, q, _ in prepared:
             c = t["visibility"] if args.visibility else t["conf"]
-            r = refine_motion(tpl.skeleton, t["K"], q, t["root_t_init"], t["keypoints"], c, sil, tpl, options)
+            r = refine_motion(
+                tpl.skeleton, t["K"], q, t["root_t_init"], t["keypoints"], c, sil, tpl, options, world=t.get("world")
+            )
             preds.append(tpl.skeleton.joints_from_quats(r.quats, r.root_t))
         p = np.concatenate(preds)
         print(

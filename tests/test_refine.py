@@ -50,10 +50,14 @@ def _moved(pose, k, eps):
     return theta, rv, t
 
 
-@pytest.mark.parametrize("term", ["3d", "2d", "temporal", "silhouette"])
+@pytest.mark.parametrize("term", ["3d", "2d", "temporal", "silhouette", "world"])
 def test_each_energy_gradient_matches_finite_differences(template, small_scene, term):
     sk, cam, kp, conf, sil, pose, quats_hat = small_scene
-    terms = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template)
+    # world landmarks: the true joints root-relative, bent a little
+    world = cam.world_to_camera(sk.joints_from_quats(quats_hat, np.zeros((3, 3))))
+    world = world + np.random.default_rng(3).normal(0, 0.03, world.shape)
+    opts = RefineOptions(lambda_w=1.0)
+    terms = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template, opts, world=world)
     r, J = terms[term]
     assert np.abs(r).sum() > 0  # the check is not vacuous
     grad = 2 * J.T @ r
@@ -61,8 +65,10 @@ def test_each_energy_gradient_matches_finite_differences(template, small_scene, 
     fd = np.empty_like(grad)
     for k in range(len(grad)):
         # the silhouette boundary stays the one selected at ``pose`` (fixed correspondences)
-        plus = energy_terms(sk, cam.K, quats_hat, kp, conf, _moved(pose, k, eps), sil, template, boundary_from=pose)
-        minus = energy_terms(sk, cam.K, quats_hat, kp, conf, _moved(pose, k, -eps), sil, template, boundary_from=pose)
+        plus, minus = (
+            energy_terms(sk, cam.K, quats_hat, kp, conf, _moved(pose, k, e), sil, template, opts, pose, world)
+            for e in (eps, -eps)
+        )
         fd[k] = ((plus[term][0] ** 2).sum() - (minus[term][0] ** 2).sum()) / (2 * eps)
     np.testing.assert_allclose(grad, fd, atol=1e-6 * np.abs(fd).max())
 

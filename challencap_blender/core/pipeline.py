@@ -203,10 +203,12 @@ def solve_stages(
     progress: ProgressFn | None = None,
     cancel: CancelFn | None = None,
     visibility: np.ndarray | None = None,
+    world: np.ndarray | None = None,
 ) -> StageResult:
     """The capture's solving stages on detections: keypoints (T, 15, 2) px, undistorted, with
     confidence (T, 15); silhouettes (in distorted image space, as detected) or None; the
-    detector's raw visibility (T, 15) for HybridNet weights trained on it (run_hybridnet)."""
+    detector's raw visibility (T, 15) for HybridNet weights trained on it (run_hybridnet);
+    mediapipe's world joints (T, 15, 3) m, label flips undone, for E_W (or None)."""
     progress = progress or no_progress
     timings: dict[str, float] = {}
     tick = time.perf_counter()
@@ -253,6 +255,7 @@ def solve_stages(
             template,
             options.optimization,
             progress=stage_progress(progress, "refine", cancel),
+            world=world,
         )
         timings["refine"] = time.perf_counter() - tick
         quats, root_t = refinement.quats, refinement.root_t
@@ -334,8 +337,10 @@ def capture(
     else:
         flips = np.zeros(len(kp_raw), bool)
     visibility = conf
+    if world is not None:
+        world = mirror_world(world, flips)  # the label-flip fix applies to the world joints too
     if calibrated:
-        conf = calibrated_confidence(kp_raw, visibility, mirror_world(world, flips), flips, detected_masks)
+        conf = calibrated_confidence(kp_raw, visibility, world, flips, detected_masks)
     if want_masks and silhouettes is None:
         tick = time.perf_counter()
         silhouettes = masks_from_background(
@@ -343,7 +348,16 @@ def capture(
         )
         timings["silhouettes"] = time.perf_counter() - tick
     solved = solve_stages(
-        template, camera, camera.undistort_pixels(kp_raw), conf, silhouettes, options, progress, cancel, visibility
+        template,
+        camera,
+        camera.undistort_pixels(kp_raw),
+        conf,
+        silhouettes,
+        options,
+        progress,
+        cancel,
+        visibility,
+        world,
     )
     timings.update(solved.timings)
     quats, root_t = solved.quats, solved.root_t

@@ -23,6 +23,10 @@ over the skeletal poses S_t = (θ_t, R_t, t_t) of all T frames at once (camera f
   mask's distance transform, and points sampled along the mask's contour against the contour line
   through their nearest model boundary vertex (point to line, so sparse vertices slide along).
   Boundaries and matches are re-selected once per LM round (ICP-style).
+* E_W (not in the paper; off unless ``lambda_w`` > 0): each bone's unit direction towards the
+  same bone of mediapipe's world landmarks (metric, hip-centred, camera-aligned: the 3D the
+  detection pass returns for free), weighted by the lower confidence of its two ends, with a
+  Cauchy loss (weights re-computed per LM round) so mirrored or guessed landmarks count less.
 
 Each term is a per-frame energy (the paper divides E_2D by T; here no term does, so the weights
 mean the same for a 10-frame and a 10,000-frame capture). Joint angles stay inside the
@@ -48,13 +52,17 @@ from .skeleton import (
     DOF_JOINT,
     NUM_JOINTS,
     OBSERVABLE_DOF,
+    PARENTS,
     Skeleton,
     rotmat_to_rotvec,
     rotvec_to_rotmat,
 )
 
 Progress = Callable[[int, int], None]
-TERMS = ("3d", "2d", "temporal", "silhouette")
+TERMS = ("3d", "2d", "temporal", "silhouette", "world")
+#: E_W's bones: every joint but the root, from its parent
+_W_CHILD = np.arange(1, NUM_JOINTS)
+_W_PARENT = np.array(PARENTS[1:])
 
 
 @dataclass
@@ -91,6 +99,20 @@ class RefineOptions(OptionGroup):
     )
     silhouette_cutoff: float = option(
         0.15, help="share of 2D height: farther silhouette residuals are ignored", min=0.0, advanced=True
+    )
+    lambda_w: float = option(
+        0.0,
+        help="weight of E_W: the bones' directions towards mediapipe's world landmarks (0: off)",
+        min=0.0,
+    )
+    sigma_w: float = option(
+        0.2, help="unit of E_W: the chord between unit bone directions (about radians)", min=1e-9, advanced=True
+    )
+    world_outlier: float = option(
+        0.5,
+        help="E_W's robust scale: bones whose direction is off by more than this chord count less (Cauchy)",
+        min=1e-9,
+        advanced=True,
     )
     terms: tuple[str, ...] = option(
         TERMS, help="energy terms used (switch terms off for ablations)", choices=TERMS, advanced=True
@@ -248,6 +270,9 @@ class _Problem:
     matches: np.ndarray | None = None  # (T, M) boundary slot matched to each contour point
     match_ok: np.ndarray | None = None  # (T, M)
     match_normal: np.ndarray | None = None  # (T, M, 2) model contour normal at the match
+    world_dir: np.ndarray | None = None  # (T, 14, 3) unit bone directions of the world landmarks
+    world_weight: np.ndarray | None = None  # (T, 14) E_W's per-bone weights (confidence / 14)
+    world_robust: np.ndarray | None = None  # (T, 14) Cauchy weights, re-computed per LM round
 
     def uses(self, term: str) -> bool:
         weight = {
@@ -255,8 +280,11 @@ class _Problem:
             "2d": self.opts.lambda_2d,
             "temporal": self.opts.lambda_t,
             "silhouette": self.opts.lambda_s,
+            "world": self.opts.lambda_w,
         }[term]
         if term == "silhouette" and self.surface is None:
+            return False
+        if term == "world" and self.world_dir is None:
             return False
         return term in self.opts.terms and weight > 0
 
@@ -307,9 +335,11 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
             J[:, np.arange(len(OBSERVABLE_DOF)), 6 + np.arange(len(OBSERVABLE_DOF))] = s_ang
             J[:, len(OBSERVABLE_DOF) :, 0:3] = _skew_columns(pose.R) * s_ang
         single.append(("3d", r, J))
-    need_fk = p.uses("2d") or p.uses("silhouette")
+    need_fk = p.uses("2d") or p.uses("silhouette") or p.uses("world")
     if need_fk:
         pos, axes = fk_with_axes(p.skeleton, pose.R, pose.t, pose.theta)
+    if p.uses("world"):
+        single.append(("world", *_world_term(p, pose, pos, axes, jac)))
     if p.uses("2d"):
         uv, D = _projection_jacobian(pos, p.K)
         scale = np.sqrt(o.lambda_2d * p.w2d)[..., None] / p.unit_px  # (T, 15, 1)
@@ -344,6 +374,53 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
             Jb[:, n_obs + 9 + np.arange(3), 3 + np.arange(3)] = -lam * s_t
         coupled.append(("temporal", r, Ja, Jb))
     return single, coupled
+
+
+def _bone_directions(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """E_W's bones of joints (T, 15, 3): unit directions (T, 14, 3), lengths (T, 14, 1), vectors."""
+    v = pos[:, _W_CHILD] - pos[:, _W_PARENT]
+    length = np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+    return v / length, length, v
+
+
+def _world_term(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):
+    """E_W's residuals (T, 42) and Jacobian (T, 42, 28): each bone's unit direction (camera
+    frame) minus the world landmarks' (mediapipe's axes are the camera's: x right, y down, z
+    away), in units of ``sigma_w``, weighted by confidence and the robust weights."""
+    o = p.opts
+    T = len(pos)
+    u, length, _ = _bone_directions(pos)
+    scale = (np.sqrt(o.lambda_w * p.world_weight * p.world_robust) / o.sigma_w)[..., None]  # (T, 14, 1)
+    r = ((u - p.world_dir) * scale).reshape(T, -1)
+    if not jac:
+        return r, None
+    Jpos = pose_jacobian(pos, axes, pose.t)  # (T, 15, 3, 28)
+    dv = Jpos[:, _W_CHILD] - Jpos[:, _W_PARENT]  # (T, 14, 3, 28)
+    project = (np.eye(3) - u[..., :, None] * u[..., None, :]) / length[..., None]  # (T, 14, 3, 3)
+    J = (project @ dv) * scale[..., None]
+    return r, J.reshape(T, -1, POSE_PARAMS)
+
+
+def _reweight_world(p: _Problem, pose: _Pose) -> None:
+    """E_W's Cauchy weights at ``pose``: 1 / (1 + (e / world_outlier)^2), e the bone direction error."""
+    if p.world_dir is None:
+        return
+    pos = p.skeleton.joints_from_angles(pose.theta, rotmat_to_rotvec(pose.R), pose.t)
+    u, _, _ = _bone_directions(pos)
+    e = np.linalg.norm(u - p.world_dir, axis=-1)
+    p.world_robust = 1.0 / (1.0 + (e / p.opts.world_outlier) ** 2)
+
+
+def world_targets(world: np.ndarray, confidence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """E_W's targets from mediapipe's world joints (T, 15, 3) m (NaN where nobody; label flips
+    already undone) and the keypoints' confidence (T, 15): unit bone directions (T, 14, 3) and
+    per-bone weights (T, 14) = the lower confidence of the bone's two ends / 14 (0 where missing)."""
+    world = np.asarray(world, float)
+    u, length, v = _bone_directions(np.nan_to_num(world))
+    ok = np.isfinite(world).all(-1)
+    ok = ok[:, _W_CHILD] & ok[:, _W_PARENT] & (length[..., 0] > 1e-6)
+    c = np.minimum(confidence[:, _W_CHILD], confidence[:, _W_PARENT])
+    return np.where(ok[..., None], u, 0.0), np.where(ok, c, 0.0) / len(_W_CHILD)
 
 
 def _select_boundary(p: _Problem, pose: _Pose) -> None:
@@ -509,7 +586,7 @@ def person_height_px(
     return 100.0
 
 
-def _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o: RefineOptions) -> _Problem:
+def _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o: RefineOptions, world=None) -> _Problem:
     theta_hat, rv_hat = skeleton.quats_to_angles(quats_hat)
     theta_hat = np.clip(theta_hat, skeleton.lower, skeleton.upper)
     use = (conf >= o.min_confidence) & np.isfinite(kp).all(-1)
@@ -533,6 +610,9 @@ def _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o: R
             p.distance = silhouettes.subset(frames).distance_outside()
             p.mask_scale = silhouettes.scale
             p.contour = contour[frames]
+    if world is not None and "world" in o.terms and o.lambda_w > 0:
+        p.world_dir, p.world_weight = world_targets(world, conf)
+        p.world_robust = np.ones_like(p.world_weight)
     return p
 
 
@@ -547,13 +627,16 @@ def refine_motion(
     template=None,
     options: RefineOptions | None = None,
     progress: Progress | None = None,
+    world: np.ndarray | None = None,
 ) -> RefineResult:
     """Robust optimization of a motion against its video.
 
     quats_hat (T, 15, 4) wxyz: HybridNet's motion map (the E_3D target and the start);
     root_t (T, 3) m: the initial fit's translation (camera frame); keypoints (T, 15, 2) px
     (undistorted) with confidence (T, 15); K (3, 3). ``silhouettes`` (one per frame) and the
-    ``template`` whose surface they are compared with enable E_S; without them it is off."""
+    ``template`` whose surface they are compared with enable E_S; without them it is off.
+    ``world`` (T, 15, 3) m: mediapipe's world joints (label flips undone; NaN where nobody)
+    enable E_W (with ``lambda_w`` > 0)."""
     o = options or RefineOptions()
     quats_hat = np.asarray(quats_hat, float)
     T = len(quats_hat)
@@ -575,7 +658,9 @@ def refine_motion(
         raise ValueError("nothing to refine: the motion has no frames")
     if silhouettes is not None and len(silhouettes) != T:
         raise ValueError(f"{len(silhouettes)} silhouettes for {T} frames")
-    p = _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o)
+    if world is not None and np.shape(world) != (T, NUM_JOINTS, 3):
+        raise ValueError(f"world joints must be (T, 15, 3) for T = {T}, got {np.shape(world)}")
+    p = _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o, world)
     pose = _Pose(p.R_hat.copy(), root_t.copy(), p.theta_hat.copy())
     if p.surface is not None:
         _select_boundary(p, pose)
@@ -600,6 +685,7 @@ def refine_motion(
             if p.surface is not None and not first:
                 _select_boundary(p, pose)
             first = False
+            _reweight_world(p, pose)
             before = done[0]
             pose = _levenberg_marquardt(p, pose, cols, its, tick)
             done[0] = before + its
@@ -625,6 +711,7 @@ def energy_terms(
     template=None,
     options: RefineOptions | None = None,
     boundary_from=None,
+    world: np.ndarray | None = None,
 ):
     """The refinement's residual vector and Jacobian per term at ``pose`` = (theta (T, 30),
     root_rotvec (T, 3), root_t (T, 3)), for checks: {term: (residuals (m,), Jacobian (m, T*28))}
@@ -640,6 +727,7 @@ def energy_terms(
         silhouettes,
         template,
         o,
+        world,
     )
     theta, rv, t = pose
     state = _Pose(rotvec_to_rotmat(np.asarray(rv, float)), np.asarray(t, float), np.asarray(theta, float))

@@ -36,7 +36,7 @@ TEST_BODIES = (
 )
 TAKE_KEYS = ("quats_init", "conf", "root_t_init", "quats_sv", "root_t_sv", "quats_gt", "root_t_gt", "visible")
 #: kept too where the takes have them (rendered takes): what the confidence model sees and the truth
-DETECTOR_KEYS = ("visibility", "features", "keypoints", "joints2d")
+DETECTOR_KEYS = ("visibility", "features", "keypoints", "joints2d", "world")
 
 
 @dataclass
