@@ -181,3 +181,37 @@ def test_silhouette_helpers_on_known_shapes(tmp_path):
     truth[30:90, 20 + 3 * 30 : 60 + 3 * 30] = True
     inter, union = (masks.masks[30] & truth).sum(), (masks.masks[30] | truth).sum()
     assert inter / union > 0.7
+
+
+def test_world_landmarks_pull_the_bones_to_their_directions_and_outliers_count_less(skeleton, rng):
+    """E_W alone (with E_3D/E_T): the bones turn towards the world joints' directions; frames
+    whose landmarks are wrong move the motion less than without the robust loss."""
+    T = 20
+    theta, rv, t, cam, quats = _scene(skeleton, rng, T)
+    truth = skeleton.joints_from_quats(quats, t)  # camera frame
+    wobble = 0.25 * np.sin(np.arange(T)[:, None] / 5 + rng.uniform(0, 6, 30))
+    quats_hat = skeleton.angles_to_quats(np.clip(theta + wobble, skeleton.lower, skeleton.upper), rv)
+    world = truth - truth[:, :1]
+    kp, conf = cam.project(truth), np.full((T, 15), 0.9)
+    opts = RefineOptions(lambda_w=10.0, terms=("3d", "temporal", "world"))
+    before = mpjpe(skeleton.joints_from_quats(quats_hat, t), truth)
+    result = refine_motion(skeleton, cam.K, quats_hat, t, kp, conf, options=opts, world=world)
+    after = mpjpe(skeleton.joints_from_quats(result.quats, result.root_t), truth)
+    assert after < 0.5 * before, (before, after)
+    assert result.energies["world"][1] < 0.2 * result.energies["world"][0]
+    # frames 8-11's landmarks turned 90 degrees (a wrong guess): with the Cauchy loss they pull
+    # those frames off less than a plain least-squares E_W would
+    from scipy.spatial.transform import Rotation
+
+    bad = world.copy()
+    bad[8:12] = Rotation.from_euler("y", 90, degrees=True).apply(world[8:12].reshape(-1, 3)).reshape(4, 15, 3)
+    robust = refine_motion(skeleton, cam.K, quats_hat, t, kp, conf, options=opts, world=bad)
+    plain_opts = RefineOptions(lambda_w=10.0, terms=("3d", "temporal", "world"), world_outlier=1e6)
+    plain = refine_motion(skeleton, cam.K, quats_hat, t, kp, conf, options=plain_opts, world=bad)
+
+    def err(r):
+        return mpjpe(skeleton.joints_from_quats(r.quats, r.root_t)[8:12], truth[8:12])
+
+    assert err(robust) < 0.8 * err(plain), (err(robust), err(plain))
+    with pytest.raises(ValueError, match="world joints must be"):
+        refine_motion(skeleton, cam.K, quats_hat, t, kp, conf, options=opts, world=world[:5])
