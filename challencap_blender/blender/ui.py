@@ -7,7 +7,10 @@ from ..core.options import option_leaves
 from .props import panel_leaves
 
 #: options drawn in the main boxes, in this order; every other panel option goes under Advanced
-_MAIN = {"video": ("keypoints_dir", "fix_label_flips"), "stages": ("silhouettes", "lambda_2d", "lambda_t", "lambda_s")}
+_MAIN = {
+    "video": ("keypoints_dir", "fix_label_flips"),
+    "stages": ("silhouettes", "lambda_2d", "lambda_t", "lambda_s", "lambda_w"),
+}
 
 
 def _leaves(group: str):
