@@ -3,11 +3,12 @@
 (the kind of comparison of the paper's Tab. 3; the second table is our per-term ablation, not
 the paper's Tab. 2), written to out/benchmark/accuracy.md (+ a plot per clip).
 
-    .venv/bin/python scripts/benchmark_accuracy.py [--config challencap_blender/training/configs/hybridnet.toml]
-        [--weights challencap_blender/weights/hybridnet.pt] [--ablations out/ablations] [--retrain] [--jobs 2]
-        [--skip-ablations] [--skip-detector]
-        [--detector-config challencap_blender/training/configs/hybridnet_detector.toml]
-        [--detector-weights challencap_blender/weights/hybridnet_detector.pt]
+    .venv/bin/python scripts/benchmark_accuracy.py
+        [--config challencap_blender/training/configs/hybridnet_error_model.toml]
+        [--weights challencap_blender/weights/hybridnet_error_model.pt] [--ablations out/ablations] [--retrain]
+        [--jobs 2] [--skip-ablations] [--skip-detector] [--only-detector]
+        [--detector-config challencap_blender/training/configs/hybridnet.toml]
+        [--detector-weights challencap_blender/weights/hybridnet.pt]
         [--detector-visibility-weights out/ablations/detector-visibility.pt]
         [--out out/benchmark]
 
@@ -15,8 +16,10 @@ Held out: whole clips (backflip, cartwheel, roll, spinkick) on body shapes never
 training (training/dataset.py). Rows: the initial monocular fit; the same + One-Euro smoothing
 (its two parameters chosen by grid search on training takes, the best a VIBE/ROMP user could
 tune); an encoder-decoder without attention pooling; HybridNet trained with L_sv only, with
-L_adv only, and with both (the shipped weights), all with the symmetry ensemble
-(core/hybridnet.correct_motion), and the shipped weights in a single pass. The ablations train with the shipped config
+L_adv only, and with both (``--weights``: the error-model model, the default until issue 13),
+all with the symmetry ensemble (core/hybridnet.correct_motion), and that model in a single
+pass. These two tables are on error-model takes (the takes that model and its ablations were
+trained on; the shipped default is in the third table). The ablations train with ``--config``
 (only the ablated setting changed) and are cached under --ablations. The 4-view fit that
 supervises L_sv is listed as the reference it learns from. Metrics on root-aligned joints of
 the true skeleton: MPJPE and PA-MPJPE (mm), PCK@0.5 / PCK@0.3 (% of joints within that share
@@ -35,7 +38,7 @@ confidence of core/confidence.py): the initial fit with mediapipe's visibility o
 calibrated confidence as C; HybridNet trained on the error model's takes (``--weights``, fed
 visibility as it was trained), on detector takes with visibility as C
 (``--detector-visibility-weights``, if present: the detector config with ``confidence =
-"visibility"``), and on detector takes with the calibrated C (``--detector-weights``); and the
+"visibility"``), and on detector takes with the calibrated C (``--detector-weights``: the shipped default); and the
 robust optimization after each (true silhouettes).
 """
 
@@ -140,7 +143,7 @@ def optimization_table(video_takes: list[dict], hybrid: list[np.ndarray]) -> tup
     templates: dict = {}
     rows: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {
         "initial fit": [(t["quats_init"], t["root_t_init"]) for t in video_takes],
-        "HybridNet (shipped)": [(q, t["root_t_init"]) for t, q in zip(video_takes, hybrid)],
+        "HybridNet (error-model takes)": [(q, t["root_t_init"]) for t, q in zip(video_takes, hybrid)],
     }
     timing = {}
     for name, (start, overrides) in OPTIMIZATION_ROWS.items():
@@ -167,7 +170,7 @@ def optimization_table(video_takes: list[dict], hybrid: list[np.ndarray]) -> tup
     ]
     with_iou = (
         "initial fit",
-        "HybridNet (shipped)",
+        "HybridNet (error-model takes)",
         "HybridNet + robust optimization (full pipeline)",
         "  without E_S",
     )
@@ -225,8 +228,15 @@ def tune_one_euro(train_takes: list[dict]) -> tuple[float, float]:
 
 
 def _same_run(a: dict, b: dict) -> bool:
-    """Configs equal up to settings that only change speed (CPU threads)."""
-    strip = lambda c: {**c, "train": {k: v for k, v in c["train"].items() if k != "threads"}}  # noqa: E731
+    """Configs equal up to settings that only change speed (CPU threads); weights saved before
+    the data's ``detector`` and ``confidence`` existed were error-model takes."""
+
+    def strip(c):
+        data = {"detector": "model", **c["data"]}
+        if data["detector"] == "model":
+            data.pop("confidence", None)
+        return {**c, "data": data, "train": {k: v for k, v in c["train"].items() if k != "threads"}}
+
     return strip(a) == strip(b)
 
 
@@ -286,11 +296,13 @@ def detector_table() -> str:
     return "\n".join(rows)
 
 
-def _refined(take: dict, quats: np.ndarray, conf: np.ndarray, templates: dict) -> tuple[np.ndarray, np.ndarray]:
+def _refined(take: dict, quats, root_t, conf, templates: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The robust optimization of (quats (T, 15, 4), root_t (T, 3)) on a video take's keypoints
+    with confidence ``conf`` (T, 15) and its true silhouettes."""
     tpl = _template_of(take, templates)
     sil = Silhouettes(take["masks"], float(take["mask_scale"]), tuple(int(v) for v in take["image_size"]))
     r = refine_motion(
-        tpl.skeleton, take["K"], quats, take["root_t_init"], take["keypoints"], conf, sil, tpl, world=take.get("world")
+        tpl.skeleton, take["K"], quats, root_t, take["keypoints"], conf, sil, tpl, world=take.get("world")
     )
     return r.quats, r.root_t
 
@@ -301,12 +313,18 @@ def detector_section(args, emit) -> None:
     visibility_config = DataConfig(**{**calibrated_config.__dict__, "confidence": "visibility"})
     cal = load_or_build("test", calibrated_config, workers=args.workers)
     vis = load_or_build("test", visibility_config, workers=args.workers)
-    if cal.clips != vis.clips or not np.array_equal(cal.offsets, vis.offsets):
-        raise RuntimeError("the detector takes with visibility and with the calibrated confidence differ")
     cal_takes = [cal.take(i) for i in range(len(cal))]
-    vis_takes = [vis.take(i) for i in range(len(vis))]
+    # the same takes with visibility as C (a take the fit could not use with one C is skipped with
+    # it, so match them by their true path)
+    by_truth = {vis.take(i)["root_t_gt"].tobytes(): vis.take(i) for i in range(len(vis))}
+    cal_takes = [t for t in cal_takes if t["root_t_gt"].tobytes() in by_truth]
+    vis_takes = [by_truth[t["root_t_gt"].tobytes()] for t in cal_takes]
     video = load_or_build_video_takes("test", calibrated_config, workers=args.workers)
-    if not all(np.array_equal(a["quats_init"], b["quats_init"]) for a, b in zip(cal_takes, video)):
+    kept = {t["root_t_gt"].tobytes() for t in cal_takes}
+    video = [v for v in video if v["root_t_gt"].tobytes() in kept]
+    if len(video) != len(cal_takes) or not all(
+        np.array_equal(a["quats_init"], b["quats_init"]) for a, b in zip(cal_takes, video)
+    ):
         raise RuntimeError("the rendered held-out takes with keypoints and masks differ from the cached set")
     for take, v in zip(cal_takes, video):
         v["clip"] = take["clip"]
@@ -317,7 +335,7 @@ def detector_section(args, emit) -> None:
     nets = [("HybridNet trained on error-model takes", args.weights, cal_takes, "visibility", "conf")]
     if args.detector_visibility_weights.exists():
         nets.append(("HybridNet trained on detector takes, C = visibility", args.detector_visibility_weights,
-                     vis_takes, "visibility", "visibility"))  # fmt: skip
+                     vis_takes, "conf", "visibility"))  # fmt: skip
     nets.append(
         ("HybridNet trained on detector takes, C = calibrated", args.detector_weights, cal_takes, "conf", "conf")
     )
@@ -326,12 +344,13 @@ def detector_section(args, emit) -> None:
         G, _ = load_generator(path)
         preds = [correct_motion(t["quats_init"], t[c_net], G) for t in takes]
         rows[name] = (preds, None)
-        refined = [_refined(v, q, v[c_2d], templates) for v, q in zip(video, preds)]
-        rows[f"  + robust optimization (E_2D with C = {'calibrated' if c_2d == 'conf' else 'visibility'})"] = (
-            [q for q, _ in refined], refined)  # fmt: skip
+        refined = [_refined(v, q, t["root_t_init"], v[c_2d], templates) for v, q, t in zip(video, preds, takes)]
+        c_name = "calibrated" if c_2d == "conf" else "visibility"
+        rows[f"{name} + robust optimization (E_2D with C = {c_name})"] = ([q for q, _ in refined], refined)
         print(f"detector rows of '{name}' done", file=sys.stderr)
     base = scores(cal_takes, rows["initial fit, C = mediapipe visibility"][0])["MPJPE"]
-    emit(f"Held-out takes seen by the real detector ({len(cal_takes)} takes, {cal.offsets[-1]} frames; main view "
+    frames = sum(len(t["quats_gt"]) for t in cal_takes)
+    emit(f"Held-out takes seen by the real detector ({len(cal_takes)} takes, {frames} frames; main view "
          "rendered, mediapipe, label-flip fix; true silhouettes for E_S):")  # fmt: skip
     emit()
     emit(
@@ -351,8 +370,9 @@ def detector_section(args, emit) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
-    parser.add_argument("--weights", type=Path, default=SHIPPED_WEIGHTS)
+    package = ROOT / "challencap_blender"
+    parser.add_argument("--config", type=Path, default=package / "training" / "configs" / "hybridnet_error_model.toml")
+    parser.add_argument("--weights", type=Path, default=package / "weights" / "hybridnet_error_model.pt")
     parser.add_argument("--ablations", type=Path, default=ROOT / "out" / "ablations")
     parser.add_argument("--retrain", action="store_true", help="retrain the ablations even if cached")
     parser.add_argument(
@@ -361,14 +381,9 @@ def main() -> None:
         help="leave out the rows of the trained ablations (no training: a quick rerun)",
     )
     parser.add_argument("--skip-detector", action="store_true", help="leave out the detector takes' table")
-    parser.add_argument(
-        "--detector-config",
-        type=Path,
-        default=ROOT / "challencap_blender" / "training" / "configs" / "hybridnet_detector.toml",
-    )
-    parser.add_argument(
-        "--detector-weights", type=Path, default=ROOT / "challencap_blender" / "weights" / "hybridnet_detector.pt"
-    )
+    parser.add_argument("--only-detector", action="store_true", help="only the detector takes' table")
+    parser.add_argument("--detector-config", type=Path, default=DEFAULT_CONFIG)
+    parser.add_argument("--detector-weights", type=Path, default=SHIPPED_WEIGHTS)
     parser.add_argument(
         "--detector-visibility-weights", type=Path, default=ROOT / "out" / "ablations" / "detector-visibility.pt"
     )
@@ -382,6 +397,9 @@ def main() -> None:
         print(line)
         report.append(line)
 
+    if args.only_detector:
+        detector_section(args, emit)
+        return
     config = load_config(args.config)
     tick = time.perf_counter()
     test = load_or_build("test", config.data, workers=args.workers)
@@ -402,7 +420,7 @@ def main() -> None:
         ],
     }
     models = {} if args.skip_ablations else ablation_weights(args.config, args.ablations, args.retrain, args.jobs)
-    models["HybridNet, L_sv + L_adv (shipped)"] = args.weights
+    models["HybridNet, L_sv + L_adv (error-model takes)"] = args.weights
     timing = {}
     for name, path in models.items():
         G, _ = load_generator(path)
@@ -410,7 +428,7 @@ def main() -> None:
         rows[name] = [correct_motion(t["quats_init"], t["conf"], G) for t in takes]
         timing[name] = (time.perf_counter() - start) / test.offsets[-1]
         if path == args.weights:
-            rows["HybridNet (shipped), one pass: no symmetry ensemble"] = [
+            rows["HybridNet (error-model takes), one pass: no symmetry ensemble"] = [
                 correct_motion(t["quats_init"], t["conf"], G, ensemble=False) for t in takes
             ]
     rows["(reference: 4-view fit, the L_sv supervision)"] = [t["quats_sv"] for t in takes]
@@ -430,7 +448,7 @@ def main() -> None:
         raise RuntimeError("the held-out takes with keypoints and masks differ from the cached set: clear the cache")
     for take, video in zip(takes, video_takes):
         video["clip"] = take["clip"]
-    shipped = "HybridNet, L_sv + L_adv (shipped)"
+    shipped = "HybridNet, L_sv + L_adv (error-model takes)"
     table, opt_rows = optimization_table(video_takes, rows[shipped])
     emit("Robust optimization on the held-out takes (main view's keypoints + true silhouettes):")
     emit()
@@ -462,7 +480,7 @@ def main() -> None:
     seen_mpjpe = {k: scores(tuning, v)["MPJPE"] for k, v in seen.items()}
     emit(
         f"In distribution, on {len(tuning)} training takes (every 8th): MPJPE initial fit "
-        f"{seen_mpjpe['initial fit']:.1f} mm, shipped HybridNet one pass {seen_mpjpe['one pass']:.1f} "
+        f"{seen_mpjpe['initial fit']:.1f} mm, error-model HybridNet one pass {seen_mpjpe['one pass']:.1f} "
         f"({100 * (seen_mpjpe['one pass'] / seen_mpjpe['initial fit'] - 1):+.0f}%), ensemble "
         f"{seen_mpjpe['ensemble']:.1f} ({100 * (seen_mpjpe['ensemble'] / seen_mpjpe['initial fit'] - 1):+.0f}%)"
     )

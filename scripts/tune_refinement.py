@@ -2,7 +2,7 @@
 """Choose the robust optimization's residual units on TRAINING takes (never the held-out ones).
 
     .venv/bin/python scripts/tune_refinement.py [--every 16] [--grid sigma_angle=0.05,0.1,0.2 sigma_2d=0.005,0.01]
-        [--config challencap_blender/training/configs/hybridnet_detector.toml] [--weights PT]
+        [--config challencap_blender/training/configs/hybridnet_error_model.toml] [--weights PT]
 
 The paper's weights (λ_2D 1, λ_T 20, λ_S 0.3) stay; what a reimplementation must choose is the
 unit each residual is measured in (core/refine.py). Every ``--every``-th training take is

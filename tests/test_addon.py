@@ -140,7 +140,12 @@ def test_built_extension_registers_under_blenders_extension_namespace(tmp_path):
         names = zf.namelist()
         manifest = tomllib.loads(zf.read("blender_manifest.toml").decode())
         zf.extractall(tmp_path / "user_default" / "challencap_blender")
-    assert "__init__.py" in names and "weights/hybridnet.pt" in names and "blender/ui.py" in names
+    assert (
+        "__init__.py" in names
+        and "weights/hybridnet.pt" in names
+        and "weights/confidence.json" in names
+        and "blender/ui.py" in names
+    )
     assert not any("__pycache__" in n for n in names)
     source = tomllib.loads((root / "addon_manifest.toml").read_text())
     assert manifest["schema_version"] == "1.0.0" and manifest["id"] == source["id"] == "challencap_blender"

@@ -54,8 +54,9 @@ class DataConfig:
     tumble_share: float = 0.5  # training takes whose body also tumbles (augment.tumble)
     tumble_rate: float = 0.15  # their max angular speed, rad/frame
     random_takes: int = 120  # extra training takes of random spline motions (takes.random_performance)
-    #: the main view's detections: 'model' (the error model) or 'render' (rendered, real detector)
-    detector: str = "model"
+    #: the main view's detections: 'render' (rendered, seen by the real detector) or 'model' (the
+    #: detector error model: fast, but far kinder than mediapipe on acrobatics)
+    detector: str = "render"
     #: the rendered takes' confidence: 'calibrated' (core.confidence's model) or 'visibility'
     #: (mediapipe's score); the error model's takes always have its simulated visibility
     confidence: str = "calibrated"
