@@ -1,6 +1,7 @@
 #!/usr/bin/env python
 """Real video, the paper's reference-view check: capture pose2sim's Demo_SinglePerson from each
-of its four calibrated views alone, and score it against a 3D reference triangulated from all four.
+of its four calibrated views alone, and score it against a 3D reference triangulated from all
+four, and against one from the other three views only.
 
     .venv/bin/python scripts/benchmark_reference.py [--frames A:B] [--views cam01,cam02,...]
 
@@ -11,6 +12,9 @@ the monocular input, and each method is scored on the frames where every joint w
 from 2+ views (14 joints; the spine is a derived point):
 
 * MPJPE root-aligned in that camera's frame, PA-MPJPE (per-frame similarity alignment), both mm;
+* the same two against a leave-one-out reference, triangulated from the other 3 views only (the
+  4-view reference contains the scored view's own detections, which favours whatever stays
+  close to them), on the frames where it has every joint from 2+ of them;
 * acceleration error of the root-aligned joints (mm/frame^2, the jitter an animator cleans up);
 * PCK@0.3 of its reprojection in the 3 views it never saw, against their detections (the
   paper's reference-view verification; needs a global position);
@@ -105,6 +109,12 @@ def main() -> None:
         cam = cams[name]
         d = det[name]
         ref_cam = cam.world_to_camera(ref)  # the reference in this view's camera frame
+        # the leave-one-out reference: triangulated from the 3 other views only, so the scored
+        # view's own detections are not in it
+        others = [i for i, n in enumerate(names) if n != name]
+        ref_loo, used_loo = robust_triangulation([cams[names[i]] for i in others], kp[:, others], conf[:, others], 0.5)
+        ok_loo = np.all(used_loo[:, JOINTS] >= 2, axis=1)
+        loo_cam = cam.world_to_camera(ref_loo)
         options = CaptureOptions.from_dict({"weights": args.weights, "confidence": args.confidence})
         c = d["calibrated"] if args.confidence == "calibrated" else d["conf"]
         full = solve_stages(template, cam, d["kp"], c, d["sil"], options, visibility=d["conf"], world=d["world"])
@@ -142,6 +152,10 @@ def main() -> None:
             row.setdefault("PA-MPJPE (mm)", []).append(1000 * pa_mpjpe(P, R))
             rel = lambda x: x - x[:, PELVIS : PELVIS + 1]  # noqa: E731
             row.setdefault("accel error (mm/frame^2)", []).append(1000 * acceleration_error(rel(P), rel(R)))
+            loo = ok_loo & np.isfinite(pred_cam).all(axis=(1, 2))
+            P3, R3 = pred_cam[loo][:, JOINTS], loo_cam[loo][:, JOINTS]
+            row.setdefault("MPJPE root-aligned, 3-view reference (mm)", []).append(1000 * mpjpe(P3, R3, root=PELVIS))
+            row.setdefault("PA-MPJPE, 3-view reference (mm)", []).append(1000 * pa_mpjpe(P3, R3))
             if method in motions:
                 world_pts = (pred_cam - cam.t) @ cam.R  # camera -> world
                 scores = []

@@ -189,9 +189,11 @@ def test_ctrl_c_stops_the_command_line_capture_and_writes_nothing(tmp_path):
         text=True,
     )
     seen = ""
-    while "detect" not in seen and proc.poll() is None:  # the progress bars go to stderr
+    # the progress bars go to stderr; wait for frames being detected (not just the bar: under
+    # load mediapipe's start-up can outlast a fixed sleep, and a signal then lands before it runs)
+    while "5/100" not in seen and proc.poll() is None:
         seen += proc.stderr.read(1)
-    time.sleep(1.0)  # well inside the 100-frame detection
+    time.sleep(0.3)  # well inside the 100-frame detection
     start = time.monotonic()
     proc.send_signal(signal.SIGINT)
     rest = proc.communicate(timeout=60)[1]
