@@ -1,0 +1,84 @@
+#!/usr/bin/env python
+"""How wrong mediapipe's world landmarks are, measured where the truth is known: synthetic takes
+whose main view was rendered and seen by capture's detection pass (issue 14, lever 1).
+
+    .venv/bin/python scripts/world_landmarks_error.py [--split train] [--every 16]
+
+The takes are the default config's video takes (training/dataset.py load_or_build_video_takes:
+rendered main view, mediapipe, label-flip fix applied to the world joints too, the calibrated
+confidence). mediapipe's world joints are hip-centred and camera-aligned, so they are compared
+with the true joints in the camera frame minus the true pelvis, with no rotation: per joint the
+mean error (mm) in-plane (x, y) and in depth (z); then against the calibrated confidence
+(quartile bins); in frames the flip fix mirrored; and how often the depth-mirrored landmarks
+(z -> -z) would be closer to the truth than the landmarks themselves. Training takes by default:
+weights chosen from this must not look at the held-out ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from challencap_blender.core.skeleton import JOINT_INDEX, JOINT_NAMES, Skeleton  # noqa: E402
+from challencap_blender.training.dataset import load_or_build_video_takes  # noqa: E402
+from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--split", default="train", choices=("train", "test"))
+    parser.add_argument("--every", type=int, default=16, help="every k-th take of the split")
+    args = parser.parse_args()
+    takes = load_or_build_video_takes(args.split, load_config(DEFAULT_CONFIG).data, every=args.every)
+    P = JOINT_INDEX["pelvis"]
+    errs, conf, mirrored, depth_flip_better, frames = [], [], [], [], 0
+    for t in takes:
+        world = t["world"]
+        found = np.isfinite(world).all(axis=(1, 2))
+        truth = Skeleton(t["rest_joints"]).joints_from_quats(t["quats_gt"], t["root_t_gt"])
+        rel = (truth - truth[:, P : P + 1])[found]
+        w = world[found] - world[found, P : P + 1]
+        errs.append(w - rel)
+        conf.append(t["conf"][found])
+        mirrored.append(np.repeat(t["label_flips"][found][:, None], len(JOINT_NAMES), 1))
+        flipped = w * np.array([1.0, 1.0, -1.0])
+        depth_flip_better.append(
+            np.linalg.norm(flipped - rel, axis=-1).mean(1) + 0.01 < np.linalg.norm(w - rel, axis=-1).mean(1)
+        )
+        frames += int(found.sum())
+    e, c, m = np.concatenate(errs), np.concatenate(conf), np.concatenate(mirrored)
+    norm = np.linalg.norm(e, axis=-1)
+    print(f"{len(takes)} {args.split} takes (every {args.every}), {frames} frames with world landmarks; "
+          f"root-aligned error {1000 * norm[:, 1:].mean():.1f} mm over the 14 non-root joints; "
+          f"depth-mirrored landmarks closer to the truth in {100 * np.concatenate(depth_flip_better).mean():.1f} % "
+          "of frames")  # fmt: skip
+    print()
+    print("| joint | error (mm) | in-plane (mm) | depth (mm) | median (mm) |")
+    print("|---|---:|---:|---:|---:|")
+    for j, name in enumerate(JOINT_NAMES):
+        if j == P:
+            continue
+        plane = np.linalg.norm(e[:, j, :2], axis=-1)
+        print(f"| {name} | {1000 * norm[:, j].mean():.1f} | {1000 * plane.mean():.1f} | "
+              f"{1000 * np.abs(e[:, j, 2]).mean():.1f} | {1000 * np.median(norm[:, j]):.1f} |")  # fmt: skip
+    print()
+    joints = np.arange(len(JOINT_NAMES)) != P
+    cj, nj, mj = c[:, joints].ravel(), norm[:, joints].ravel(), m[:, joints].ravel()
+    edges = np.quantile(cj, [0, 0.25, 0.5, 0.75, 1.0])
+    print("| calibrated confidence of the 2D keypoint | joints | world landmark error (mm) |")
+    print("|---|---:|---:|")
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        inside = (cj >= lo) & (cj <= hi)
+        print(f"| {lo:.2f}–{hi:.2f} | {int(inside.sum())} | {1000 * nj[inside].mean():.1f} |")
+    print(
+        f"| frames the flip fix mirrored | {int(mj.sum())} | {1000 * nj[mj].mean() if mj.any() else float('nan'):.1f} |"
+    )
+
+
+if __name__ == "__main__":
+    main()
