@@ -24,6 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from challencap_blender.core.metrics import pa_mpjpe  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_INDEX, JOINT_NAMES, Skeleton  # noqa: E402
 from challencap_blender.training.dataset import load_or_build_video_takes  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402
@@ -36,7 +37,7 @@ def main() -> None:
     args = parser.parse_args()
     takes = load_or_build_video_takes(args.split, load_config(DEFAULT_CONFIG).data, every=args.every)
     P = JOINT_INDEX["pelvis"]
-    errs, conf, mirrored, depth_flip_better, frames = [], [], [], [], 0
+    errs, conf, mirrored, depth_flip_better, frames, pa = [], [], [], [], 0, []
     for t in takes:
         world = t["world"]
         found = np.isfinite(world).all(axis=(1, 2))
@@ -44,6 +45,7 @@ def main() -> None:
         rel = (truth - truth[:, P : P + 1])[found]
         w = world[found] - world[found, P : P + 1]
         errs.append(w - rel)
+        pa.append((pa_mpjpe(w[:, 1:], rel[:, 1:]), len(w)))
         conf.append(t["conf"][found])
         mirrored.append(np.repeat(t["label_flips"][found][:, None], len(JOINT_NAMES), 1))
         flipped = w * np.array([1.0, 1.0, -1.0])
@@ -54,7 +56,8 @@ def main() -> None:
     e, c, m = np.concatenate(errs), np.concatenate(conf), np.concatenate(mirrored)
     norm = np.linalg.norm(e, axis=-1)
     print(f"{len(takes)} {args.split} takes (every {args.every}), {frames} frames with world landmarks; "
-          f"root-aligned error {1000 * norm[:, 1:].mean():.1f} mm over the 14 non-root joints; "
+          f"root-aligned error {1000 * norm[:, 1:].mean():.1f} mm over the 14 non-root joints "
+          f"(PA-MPJPE {1000 * sum(v * n for v, n in pa) / frames:.1f}); "
           f"depth-mirrored landmarks closer to the truth in {100 * np.concatenate(depth_flip_better).mean():.1f} % "
           "of frames")  # fmt: skip
     print()
