@@ -187,10 +187,12 @@ def test_ctrl_c_stops_the_command_line_capture_and_writes_nothing(tmp_path):
         [sys.executable, "-m", "challencap_blender", "capture", "--demo", "--out", str(out)],
         stderr=subprocess.PIPE,
         text=True,
+        # as from a terminal: a test run started in the background (`cmd &`, nohup) ignores
+        # SIGINT, the child would inherit that, and Python then installs no KeyboardInterrupt
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     seen = ""
-    # the progress bars go to stderr; wait for frames being detected (not just the bar: under
-    # load mediapipe's start-up can outlast a fixed sleep, and a signal then lands before it runs)
+    # the progress bars go to stderr; wait for frames being detected, not just the bar
     while "5/100" not in seen and proc.poll() is None:
         seen += proc.stderr.read(1)
     time.sleep(0.3)  # well inside the 100-frame detection
