@@ -268,8 +268,9 @@ def run_capture(args: argparse.Namespace) -> int:
             blender_paths = write_blender_outputs(
                 result, args.out, fbx_preset=options.export.fbx_preset, progress=progress
             )
-            paths.update({k: v for k, v in blender_paths.items() if k != "checks"})
-            paths.update({p.stem: p for p in blender_paths["checks"]})
+            checks = ("checks", "side_checks")
+            paths.update({k: v for k, v in blender_paths.items() if k not in checks})
+            paths.update({p.stem: p for key in checks for p in blender_paths[key]})
     finally:
         progress.close()
     t = result.timings

@@ -20,8 +20,17 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
         "capture.bvh",
     ):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
-    checks = sorted(out.glob("check_*.png"))
+    checks = sorted(out.glob("check_0*.png"))
     assert len(checks) == 4
+    # the side views: the body (its check colour) standing on a grey ground under a light sky
+    import cv2
+
+    sides = sorted(out.glob("check_side_*.png"))
+    assert len(sides) == 4
+    side = cv2.imread(str(sides[0]))
+    body = (side[..., 0] > side[..., 2] + 40).mean()  # bluish (BGR)
+    assert 0.01 < body < 0.5
+    assert side[5, side.shape[1] // 2].mean() > side[-5, side.shape[1] // 2].mean() + 40  # sky over ground
     assert not list(out.glob("*.part*"))
     with np.load(out / "motion.npz") as data:
         for key in REQUIRED_KEYS:
@@ -133,7 +142,7 @@ def test_check_renders_overlay_the_performer(demo_capture):
 
     motion = Motion.load(demo_capture / "motion.npz")
     video, _ = demo_clip()
-    checks = {int(p.stem.split("_")[1]): p for p in demo_capture.glob("check_*.png")}
+    checks = {int(p.stem.split("_")[1]): p for p in demo_capture.glob("check_0*.png")}
     frames = dict(f for f in iter_frames(video, range(min(checks), max(checks) + 1), rgb=False) if f[0] in checks)
     for frame, path in checks.items():
         image = cv2.imread(str(path)).astype(int)

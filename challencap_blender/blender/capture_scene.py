@@ -14,7 +14,7 @@ from ..core.skeleton import JOINT_INDEX
 from .armature import build_rig
 from .bake import bake_motion
 from .export import export_bvh, export_fbx, export_gltf
-from .scene import add_capture_camera, render_check_frames
+from .scene import add_capture_camera, render_check_frames, render_side_frames
 
 
 def template_foot_height(template) -> float:
@@ -56,7 +56,8 @@ def write_blender_outputs(
     result: CaptureResult, out_dir: str | Path, fbx_preset: str = "unity", checks: int = 4, progress=None
 ) -> dict[str, Path]:
     """In a fresh empty scene: build the capture scene, render ``checks`` check frames of the
-    skinned mesh over the video (check_*.png) and write capture.blend/.fbx/.glb/.bvh."""
+    skinned mesh over the video (check_*.png) and from beside the camera on the ground plane
+    (check_side_*.png), and write capture.blend/.fbx/.glb/.bvh."""
     import bpy
 
     from ..core.video import iter_frames
@@ -87,6 +88,9 @@ def write_blender_outputs(
             scene=scene,
         )
     }
+    paths["side_checks"] = render_side_frames(
+        [1 + p for p in picks], [out / f"check_side_{result.frames[p]:05d}.png" for p in picks], cam, mesh, scene=scene
+    )
     report("blender", 1, len(steps))
     paths["blend"] = _atomic(
         out / "capture.blend", lambda p: bpy.ops.wm.save_as_mainfile(filepath=str(p), copy=True, check_existing=False)

@@ -102,3 +102,73 @@ def render_check_frames(
         ) = saved
         scene.frame_set(frame_now)
     return written
+
+
+#: colours of the side view: the body as in the check renders, the ground a light grey
+_SIDE_BODY = (0.35, 0.75, 0.95, 1.0)
+_SIDE_GROUND = (0.62, 0.62, 0.6, 1.0)
+
+
+def render_side_frames(
+    scene_frames: list[int], out_paths: list[Path], capture_camera, body, scale: float = 0.5, scene=None
+) -> list[Path]:
+    """Render the capture from 90 degrees beside ``capture_camera`` (same distance from the
+    performer, who stands on Blender's ground plane near the origin), with a ground plane at
+    Z = 0, so lean, depth and the feet show at a glance. ``body`` is the skinned mesh object.
+    A temporary camera and plane are added and removed again; writes the PNGs ``out_paths``."""
+    import bpy
+    from mathutils import Vector
+
+    scene = scene or bpy.context.scene
+    cam_pos = np.array(capture_camera.matrix_world.translation)
+    horizontal = np.hypot(cam_pos[0], cam_pos[1])
+    angle = np.arctan2(cam_pos[1], cam_pos[0]) + np.pi / 2
+    height = max(float(cam_pos[2]), 1.0)
+    data = bpy.data.cameras.new("SideCheck")
+    data.lens, data.sensor_width, data.clip_start, data.clip_end = 30.0, 36.0, 0.05, 200.0
+    cam = bpy.data.objects.new("SideCheck", data)
+    scene.collection.objects.link(cam)
+    cam.location = (max(horizontal, 3.0) * np.cos(angle), max(horizontal, 3.0) * np.sin(angle), height)
+    direction = Vector((0.0, 0.0, 0.9)) - cam.location
+    cam.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
+    mesh = bpy.data.meshes.new("SideGround")
+    mesh.from_pydata([(-6, -6, 0), (6, -6, 0), (6, 6, 0), (-6, 6, 0)], [], [(0, 1, 2, 3)])
+    ground = bpy.data.objects.new("SideGround", mesh)
+    scene.collection.objects.link(ground)
+    ground.color, body_color = _SIDE_GROUND, tuple(body.color)
+    body.color = _SIDE_BODY
+    world_before = scene.world
+    world = bpy.data.worlds.new("SideSky")
+    world.color = (0.8, 0.84, 0.9)  # a light sky, so the horizon and the ground read
+    scene.world = world
+    render, shading = scene.render, scene.display.shading
+    saved = (scene.camera, render.engine, render.film_transparent, render.resolution_percentage, render.filepath,
+             render.image_settings.file_format, render.image_settings.color_mode, shading.light, shading.color_type,
+             scene.frame_current)  # fmt: skip
+    scene.camera = cam
+    render.engine, render.film_transparent = "BLENDER_WORKBENCH", False
+    render.resolution_percentage = int(round(100 * scale))
+    render.image_settings.file_format, render.image_settings.color_mode = "PNG", "RGB"
+    shading.light, shading.color_type = "STUDIO", "OBJECT"
+    written = []
+    try:
+        for frame, out in zip(scene_frames, out_paths):
+            scene.frame_set(frame)
+            with tempfile.TemporaryDirectory() as tmp:
+                render.filepath = str(Path(tmp) / "side.png")
+                bpy.ops.render.render(write_still=True)
+                Path(out).write_bytes(Path(render.filepath).read_bytes())
+            written.append(Path(out))
+    finally:
+        (scene.camera, render.engine, render.film_transparent, render.resolution_percentage, render.filepath,
+         render.image_settings.file_format, render.image_settings.color_mode, shading.light, shading.color_type,
+         frame_now) = saved  # fmt: skip
+        scene.frame_set(frame_now)
+        body.color = body_color
+        scene.world = world_before
+        bpy.data.worlds.remove(world)
+        bpy.data.objects.remove(cam)
+        bpy.data.cameras.remove(data)
+        bpy.data.objects.remove(ground)
+        bpy.data.meshes.remove(mesh)
+    return written
