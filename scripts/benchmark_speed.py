@@ -145,17 +145,18 @@ def main() -> None:
     print()
     print("| stage | ms/frame | frames/s |")
     print("|---|---:|---:|")
-    for stage in ("decode", "detect", "detect (keypoints only)", "fit", "hybrid", "refine", "overlay"):
+    for stage in ("decode", "detect", "detect (keypoints only)", "confidence", "fit", "hybrid", "refine", "overlay"):
         label = {
             "detect": "detect (keypoints + masks, as capture runs it)",
+            "confidence": "calibrated confidence (core/confidence.py)",
             "hybrid": "HybridNet (16-pass ensemble)",
             "refine": "robust optimization (with silhouettes)",
         }.get(stage, stage)
         print(f"| {label} | {1000 * t[stage] / T:.1f} | {T / t[stage]:.0f} |")
-    whole = sum(t[s] for s in ("decode", "detect", "fit", "hybrid", "refine"))
+    whole = sum(t[s] for s in ("decode", "detect", "confidence", "fit", "hybrid", "refine"))
     print(
-        f"| **whole capture** (decode + detect + fit + HybridNet + optimization) | {1000 * whole / T:.1f} | "
-        f"{T / whole:.1f} |"
+        "| **whole capture** (decode + detect + confidence + fit + HybridNet + optimization) | "
+        f"{1000 * whole / T:.1f} | {T / whole:.1f} |"
     )
     print()
     alone = t["decode"] + t["detect"]

@@ -340,7 +340,9 @@ def capture(
     if world is not None:
         world = mirror_world(world, flips)  # the label-flip fix applies to the world joints too
     if calibrated:
+        tick = time.perf_counter()
         conf = calibrated_confidence(kp_raw, visibility, world, flips, detected_masks)
+        timings["confidence"] = time.perf_counter() - tick
     if want_masks and silhouettes is None:
         tick = time.perf_counter()
         silhouettes = masks_from_background(
