@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, NUM_JOINTS, PARENTS
+from .skeleton import JOINT_INDEX, JOINT_NAMES, LEFT_RIGHT_SWAP, NUM_JOINTS, PARENTS
 
 #: a keypoint is 'right' within this many torso lengths (neck to pelvis, 2D) of the true joint
 RIGHT_WITHIN = 0.2
@@ -56,14 +56,15 @@ JOINT_REGION = np.array([0, 0, 0, 1, 1, 1, 1, 1, 1, 2, 2, 2, 2, 2, 2])
 _EPS = 1e-3
 _P, _N = JOINT_INDEX["pelvis"], JOINT_INDEX["neck"]
 _TORSO_QUAD = [JOINT_INDEX[n] for n in ("l_shoulder", "r_shoulder", "r_hip", "l_hip")]
-# the bone whose length checks a joint: to its parent; pelvis and neck, whose parents are
-# derived points, use the hip / shoulder width
-_BONE_END = np.array([JOINT_INDEX["l_hip"], _P, _P, *PARENTS[3:]])
-_BONE_END[_P] = JOINT_INDEX["r_hip"]
-_BONE_START = np.arange(NUM_JOINTS)
-_BONE_START[_P] = JOINT_INDEX["l_hip"]
-_BONE_START[_N], _BONE_END[_N] = JOINT_INDEX["l_shoulder"], JOINT_INDEX["r_shoulder"]
-_BONE_START[JOINT_INDEX["spine"]], _BONE_END[JOINT_INDEX["spine"]] = _P, _N
+# the bone whose 2D length checks each joint: its own, to its parent; for the derived points
+# pelvis, spine and neck the hip width, the torso and the shoulder width
+_DERIVED_BONES = {"pelvis": ("l_hip", "r_hip"), "spine": ("pelvis", "neck"), "neck": ("l_shoulder", "r_shoulder")}
+_BONE_START = np.array(
+    [JOINT_INDEX[_DERIVED_BONES[n][0]] if n in _DERIVED_BONES else j for j, n in enumerate(JOINT_NAMES)]
+)
+_BONE_END = np.array(
+    [JOINT_INDEX[_DERIVED_BONES[n][1]] if n in _DERIVED_BONES else PARENTS[j] for j, n in enumerate(JOINT_NAMES)]
+)
 
 
 def _logit(p: np.ndarray) -> np.ndarray:
