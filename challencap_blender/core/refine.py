@@ -376,11 +376,11 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
     return single, coupled
 
 
-def _bone_directions(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """E_W's bones of joints (T, 15, 3): unit directions (T, 14, 3), lengths (T, 14, 1), vectors."""
+def _bone_directions(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """E_W's bones of joints (T, 15, 3): unit directions (T, 14, 3) and lengths (T, 14, 1)."""
     v = pos[:, _W_CHILD] - pos[:, _W_PARENT]
     length = np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
-    return v / length, length, v
+    return v / length, length
 
 
 def _world_term(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):
@@ -389,7 +389,7 @@ def _world_term(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac
     away), in units of ``sigma_w``, weighted by confidence and the robust weights."""
     o = p.opts
     T = len(pos)
-    u, length, _ = _bone_directions(pos)
+    u, length = _bone_directions(pos)
     scale = (np.sqrt(o.lambda_w * p.world_weight * p.world_robust) / o.sigma_w)[..., None]  # (T, 14, 1)
     r = ((u - p.world_dir) * scale).reshape(T, -1)
     if not jac:
@@ -406,7 +406,7 @@ def _reweight_world(p: _Problem, pose: _Pose) -> None:
     if p.world_dir is None:
         return
     pos = p.skeleton.joints_from_angles(pose.theta, rotmat_to_rotvec(pose.R), pose.t)
-    u, _, _ = _bone_directions(pos)
+    u, _ = _bone_directions(pos)
     e = np.linalg.norm(u - p.world_dir, axis=-1)
     p.world_robust = 1.0 / (1.0 + (e / p.opts.world_outlier) ** 2)
 
@@ -416,7 +416,7 @@ def world_targets(world: np.ndarray, confidence: np.ndarray) -> tuple[np.ndarray
     already undone) and the keypoints' confidence (T, 15): unit bone directions (T, 14, 3) and
     per-bone weights (T, 14) = the lower confidence of the bone's two ends / 14 (0 where missing)."""
     world = np.asarray(world, float)
-    u, length, v = _bone_directions(np.nan_to_num(world))
+    u, length = _bone_directions(np.nan_to_num(world))
     ok = np.isfinite(world).all(-1)
     ok = ok[:, _W_CHILD] & ok[:, _W_PARENT] & (length[..., 0] > 1e-6)
     c = np.minimum(confidence[:, _W_CHILD], confidence[:, _W_PARENT])
