@@ -38,11 +38,15 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.camera import load_qualisys_calibration  # noqa: E402
-from challencap_blender.core.confidence import calibrated_confidence, mirror_world  # noqa: E402
 from challencap_blender.core.fit import fit_multiview  # noqa: E402
-from challencap_blender.core.keypoints import fix_label_flips  # noqa: E402
 from challencap_blender.core.metrics import acceleration_error, mask_iou, mpjpe, pa_mpjpe, pck  # noqa: E402
-from challencap_blender.core.pipeline import CaptureOptions, demo_clip, detect_keypoints, solve_stages  # noqa: E402
+from challencap_blender.core.pipeline import (  # noqa: E402
+    CaptureOptions,
+    demo_clip,
+    detect_keypoints,
+    score_detections,
+    solve_stages,
+)
 from challencap_blender.core.silhouette import render_masks  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_INDEX  # noqa: E402
 from challencap_blender.core.video import parse_frame_range, probe  # noqa: E402
@@ -66,11 +70,16 @@ def detections(cams, frames):
     out = {}
     for name, cam in cams.items():
         found = detect_keypoints(cams_video(name), frames)
-        kp, conf, flips = fix_label_flips(found.keypoints, found.confidence)
-        world = mirror_world(found.world, flips)  # the same fix for the peer
-        calibrated = calibrated_confidence(kp, conf, world, flips, found.silhouettes)
-        out[name] = dict(kp_raw=kp, kp=cam.undistort_pixels(kp), conf=conf, calibrated=calibrated,
-                         sil=found.silhouettes, world=world)  # fmt: skip
+        # as capture does: the label-flip fix (the peer's world joints get it too) and C
+        d = score_detections(found.keypoints, found.confidence, found.world, found.silhouettes)
+        out[name] = dict(
+            kp_raw=d.keypoints,
+            kp=cam.undistort_pixels(d.keypoints),
+            conf=d.visibility,
+            calibrated=d.confidence,
+            sil=found.silhouettes,
+            world=d.world,
+        )
     return out
 
 

@@ -252,12 +252,14 @@ def shipped_model() -> ConfidenceModel:
 
 
 def calibrated_confidence(
-    kp, visibility, world, mirrored, silhouettes=None, model: ConfidenceModel | None = None
+    kp, visibility, world, mirrored, silhouettes=None, model: ConfidenceModel | None = None, features=None
 ) -> np.ndarray:
     """(T, 15) P(keypoint within RIGHT_WITHIN torso lengths of the joint) for one take's mediapipe
-    detections (arguments as confidence_features); 0 where the detector found nothing."""
+    detections (arguments as confidence_features, whose result ``features`` may be passed in
+    where it is already computed); 0 where the detector found nothing."""
     model = model or shipped_model()
-    features = confidence_features(kp, visibility, world, mirrored, silhouettes)
+    if features is None:
+        features = confidence_features(kp, visibility, world, mirrored, silhouettes)
     return model.predict(features, np.asarray(visibility) > 0)
 
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from .body import Template, anny_template
 from .camera import Camera, intrinsics_from_fov, intrinsics_from_lens, load_qualisys_calibration, parse_intrinsics
-from .confidence import calibrated_confidence, mirror_world
+from .confidence import calibrated_confidence, confidence_features, mirror_world
 from .files import atomic_write
 from .fit import FitResult, fit_monocular
 from .keypoints import MediaPipeDetector, fix_label_flips, load_openpose
@@ -143,6 +143,52 @@ def detect_frames(
             progress("detect", t + 1, T)
     sil = None if masks is None else Silhouettes(masks[:n], scale, (int(image_size[0]), int(image_size[1])))
     return Detections(kp[:n], conf[:n], sil, world[:n], timings)
+
+
+@dataclass
+class ScoredDetections:
+    """Detections after capture's label-flip fix and confidence: keypoints (T, 15, 2) px, C
+    (T, 15), the detector's visibility (T, 15), its world joints (T, 15, 3) m mirrored with the
+    keypoints (None without), the mirrored frames (T,) bool, and core.confidence's features
+    (T, 15, F) where they were computed (None otherwise)."""
+
+    keypoints: np.ndarray
+    confidence: np.ndarray
+    visibility: np.ndarray
+    world: np.ndarray | None
+    flips: np.ndarray
+    features: np.ndarray | None
+
+
+def score_detections(
+    keypoints: np.ndarray,
+    visibility: np.ndarray,
+    world: np.ndarray | None = None,
+    silhouettes: Silhouettes | None = None,
+    fix_flips: bool = True,
+    confidence: str = "calibrated",
+    features: bool = False,
+) -> ScoredDetections:
+    """Capture's steps between detection and the fit, shared by everything that must see what
+    capture sees (the rendered training takes, the benchmarks): the label-flip fix on keypoints
+    (T, 15, 2), visibility (T, 15) and world joints (T, 15, 3), then the confidence C
+    ('calibrated': core/confidence.py, which needs the world joints; 'visibility': the
+    detector's score). ``features``: also return the confidence's features."""
+    if fix_flips:
+        keypoints, visibility, flips = fix_label_flips(keypoints, visibility)
+    else:
+        flips = np.zeros(len(keypoints), bool)
+    if world is not None:
+        world = mirror_world(world, flips)
+    f = None
+    if confidence == "calibrated" or features:
+        f = confidence_features(keypoints, visibility, world, flips, silhouettes)
+    conf = (
+        calibrated_confidence(keypoints, visibility, world, flips, features=f)
+        if confidence == "calibrated"
+        else visibility
+    )
+    return ScoredDetections(keypoints, conf, visibility, world, flips, f if features else None)
 
 
 def check_device(device: str) -> None:
@@ -332,16 +378,14 @@ def capture(
     check_cancel(cancel)
     if not (conf > 0).any():
         raise ValueError(f"{video}: no person was detected in frames {frames.start}:{frames.stop}")
-    if options.fix_label_flips:
-        kp_raw, conf, flips = fix_label_flips(kp_raw, conf)
-    else:
-        flips = np.zeros(len(kp_raw), bool)
-    visibility = conf
-    if world is not None:
-        world = mirror_world(world, flips)  # the label-flip fix applies to the world joints too
+    tick = time.perf_counter()
+    scored = score_detections(
+        kp_raw, conf, world, detected_masks, options.fix_label_flips, "calibrated" if calibrated else "visibility"
+    )
+    kp_raw, conf, visibility, world, flips = (
+        scored.keypoints, scored.confidence, scored.visibility, scored.world, scored.flips
+    )  # fmt: skip
     if calibrated:
-        tick = time.perf_counter()
-        conf = calibrated_confidence(kp_raw, visibility, world, flips, detected_masks)
         timings["confidence"] = time.perf_counter() - tick
     if want_masks and silhouettes is None:
         tick = time.perf_counter()

@@ -249,9 +249,7 @@ def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, m
     (T, 15), visibility (T, 15), the confidence model's features (T, 15, F) float32, world (T, 15,
     3) mediapipe's world landmarks (NaN where nobody; mirrored with the flipped frames),
     label_flips (T,) bool, and the detector's masks (T, h, w) bool at MASK_MAX_SIDE."""
-    from ..core.confidence import confidence_features, mirror_world, shipped_model
-    from ..core.keypoints import fix_label_flips
-    from ..core.pipeline import detect_frames
+    from ..core.pipeline import detect_frames, score_detections
     from .render import PersonRenderer, random_appearance
 
     if confidence not in ("calibrated", "visibility"):
@@ -266,12 +264,10 @@ def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, m
     vertices = template.skin(quats, root_t)
     frames = (renderer.render(v)[0] for v in vertices)
     found = detect_frames(frames, len(vertices), size)
-    kp, vis, flips = fix_label_flips(found.keypoints, found.confidence)
-    world = mirror_world(found.world, flips)
-    features = confidence_features(kp, vis, world, flips, found.silhouettes)
-    conf = shipped_model().predict(features, vis > 0) if confidence == "calibrated" else vis
-    return {"keypoints": (kp + 0.5) / scale - 0.5, "conf": conf, "visibility": vis,
-            "features": features.astype(np.float32), "world": world, "label_flips": flips,
+    d = score_detections(found.keypoints, found.confidence, found.world, found.silhouettes,
+                         confidence=confidence, features=True)  # fmt: skip
+    return {"keypoints": (d.keypoints + 0.5) / scale - 0.5, "conf": d.confidence, "visibility": d.visibility,
+            "features": d.features.astype(np.float32), "world": d.world, "label_flips": d.flips,
             "detected_masks": found.silhouettes.masks, "background": np.array(look.background)}  # fmt: skip
 
 
