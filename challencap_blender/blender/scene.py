@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +51,31 @@ def add_capture_camera(
     return obj
 
 
+@contextmanager
+def _render_settings(scene, settings: dict):
+    """Set ``settings`` {dotted path below ``scene``: value} (e.g. 'render.engine') for the
+    block; afterwards they, the render file path and the current frame are as they were."""
+    paths = [*settings, "render.filepath"]
+
+    def owner(path):
+        *parents, name = path.split(".")
+        obj = scene
+        for part in parents:
+            obj = getattr(obj, part)
+        return obj, name
+
+    saved = [getattr(*owner(path)) for path in paths]
+    frame = scene.frame_current
+    for path, value in settings.items():
+        setattr(*owner(path), value)
+    try:
+        yield
+    finally:
+        for path, value in zip(paths, saved):
+            setattr(*owner(path), value)
+        scene.frame_set(frame)
+
+
 def render_check_frames(
     scene_frames: list[int], backgrounds_bgr: list[np.ndarray], out_paths: list[Path], scale: float = 0.5, scene=None
 ) -> list[Path]:
@@ -59,48 +85,24 @@ def render_check_frames(
     import cv2
 
     scene = scene or bpy.context.scene
-    render = scene.render
-    saved = (
-        render.engine,
-        render.film_transparent,
-        render.resolution_percentage,
-        render.filepath,
-        render.image_settings.file_format,
-        render.image_settings.color_mode,
-        scene.frame_current,
-    )
-    render.engine = "BLENDER_WORKBENCH"
-    render.film_transparent = True
-    render.resolution_percentage = int(round(100 * scale))
-    render.image_settings.file_format = "PNG"
-    render.image_settings.color_mode = "RGBA"
     shading = scene.display.shading
     shading.light, shading.color_type = "STUDIO", "SINGLE"
     shading.single_color = (0.35, 0.75, 0.95)
     written = []
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            for frame, bg, out in zip(scene_frames, backgrounds_bgr, out_paths):
-                scene.frame_set(frame)
-                render.filepath = str(Path(tmp) / f"r{frame}.png")
-                bpy.ops.render.render(write_still=True)
-                rgba = cv2.imread(render.filepath, cv2.IMREAD_UNCHANGED)
-                base = cv2.resize(bg, (rgba.shape[1], rgba.shape[0]), interpolation=cv2.INTER_AREA)
-                alpha = rgba[..., 3:4].astype(np.float32) / 255.0 * 0.7
-                comp = (rgba[..., :3] * alpha + base * (1 - alpha)).astype(np.uint8)
-                cv2.imwrite(str(out), comp)
-                written.append(Path(out))
-    finally:
-        (
-            render.engine,
-            render.film_transparent,
-            render.resolution_percentage,
-            render.filepath,
-            render.image_settings.file_format,
-            render.image_settings.color_mode,
-            frame_now,
-        ) = saved
-        scene.frame_set(frame_now)
+    workbench = {"render.engine": "BLENDER_WORKBENCH", "render.film_transparent": True,
+                 "render.resolution_percentage": int(round(100 * scale)),
+                 "render.image_settings.file_format": "PNG", "render.image_settings.color_mode": "RGBA"}  # fmt: skip
+    with _render_settings(scene, workbench), tempfile.TemporaryDirectory() as tmp:
+        for frame, bg, out in zip(scene_frames, backgrounds_bgr, out_paths):
+            scene.frame_set(frame)
+            scene.render.filepath = str(Path(tmp) / f"r{frame}.png")
+            bpy.ops.render.render(write_still=True)
+            rgba = cv2.imread(scene.render.filepath, cv2.IMREAD_UNCHANGED)
+            base = cv2.resize(bg, (rgba.shape[1], rgba.shape[0]), interpolation=cv2.INTER_AREA)
+            alpha = rgba[..., 3:4].astype(np.float32) / 255.0 * 0.7
+            comp = (rgba[..., :3] * alpha + base * (1 - alpha)).astype(np.uint8)
+            cv2.imwrite(str(out), comp)
+            written.append(Path(out))
     return written
 
 
@@ -115,7 +117,7 @@ def render_side_frames(
     """Render the capture from 90 degrees beside ``capture_camera`` (same distance from the
     performer, who stands on Blender's ground plane near the origin), with a ground plane at
     Z = 0, so lean, depth and the feet show at a glance. ``body`` is the skinned mesh object.
-    A temporary camera and plane are added and removed again; writes the PNGs ``out_paths``."""
+    A temporary camera, plane and sky are added and removed again; writes the PNGs ``out_paths``."""
     import bpy
     from mathutils import Vector
 
@@ -137,35 +139,24 @@ def render_side_frames(
     scene.collection.objects.link(ground)
     ground.color, body_color = _SIDE_GROUND, tuple(body.color)
     body.color = _SIDE_BODY
-    world_before = scene.world
     world = bpy.data.worlds.new("SideSky")
     world.color = (0.8, 0.84, 0.9)  # a light sky, so the horizon and the ground read
-    scene.world = world
-    render, shading = scene.render, scene.display.shading
-    saved = (scene.camera, render.engine, render.film_transparent, render.resolution_percentage, render.filepath,
-             render.image_settings.file_format, render.image_settings.color_mode, shading.light, shading.color_type,
-             scene.frame_current)  # fmt: skip
-    scene.camera = cam
-    render.engine, render.film_transparent = "BLENDER_WORKBENCH", False
-    render.resolution_percentage = int(round(100 * scale))
-    render.image_settings.file_format, render.image_settings.color_mode = "PNG", "RGB"
-    shading.light, shading.color_type = "STUDIO", "OBJECT"
+    side = {"camera": cam, "world": world, "render.engine": "BLENDER_WORKBENCH", "render.film_transparent": False,
+            "render.resolution_percentage": int(round(100 * scale)), "render.image_settings.file_format": "PNG",
+            "render.image_settings.color_mode": "RGB", "display.shading.light": "STUDIO",
+            "display.shading.color_type": "OBJECT"}  # fmt: skip
     written = []
     try:
-        for frame, out in zip(scene_frames, out_paths):
-            scene.frame_set(frame)
-            with tempfile.TemporaryDirectory() as tmp:
-                render.filepath = str(Path(tmp) / "side.png")
-                bpy.ops.render.render(write_still=True)
-                Path(out).write_bytes(Path(render.filepath).read_bytes())
-            written.append(Path(out))
+        with _render_settings(scene, side):
+            for frame, out in zip(scene_frames, out_paths):
+                scene.frame_set(frame)
+                with tempfile.TemporaryDirectory() as tmp:
+                    scene.render.filepath = str(Path(tmp) / "side.png")
+                    bpy.ops.render.render(write_still=True)
+                    Path(out).write_bytes(Path(scene.render.filepath).read_bytes())
+                written.append(Path(out))
     finally:
-        (scene.camera, render.engine, render.film_transparent, render.resolution_percentage, render.filepath,
-         render.image_settings.file_format, render.image_settings.color_mode, shading.light, shading.color_type,
-         frame_now) = saved  # fmt: skip
-        scene.frame_set(frame_now)
         body.color = body_color
-        scene.world = world_before
         bpy.data.worlds.remove(world)
         bpy.data.objects.remove(cam)
         bpy.data.cameras.remove(data)
