@@ -69,7 +69,7 @@ class DataConfig:
 
         fields = asdict(self)
         extra = ""
-        if fields["detector"] == "model":  # the sets built before these choices existed keep their name
+        if self.detector == "model":  # the sets built before these choices existed keep their name
             del fields["detector"]
         if self.detector != "render" or self.confidence == "visibility":
             del fields["confidence"]
