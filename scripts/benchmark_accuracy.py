@@ -55,9 +55,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.body import anny_template  # noqa: E402
+from challencap_blender.core.contacts import HEELS, foot_offsets, motion_foot_positions  # noqa: E402
 from challencap_blender.core.filters import one_euro_quats  # noqa: E402
 from challencap_blender.core.hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator  # noqa: E402
 from challencap_blender.core.metrics import acceleration_error, foot_sliding, mask_iou, mpjpe, pa_mpjpe, pck  # noqa: E402
+from challencap_blender.core.pipeline import take_contacts  # noqa: E402
 from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
 from challencap_blender.core.silhouette import Silhouettes, render_masks  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_NAMES, Skeleton  # noqa: E402
@@ -111,10 +113,12 @@ def _template_of(take: dict, cache: dict):
 
 
 def full_scores(
-    takes: list[dict], templates: dict, motions: list[tuple[np.ndarray, np.ndarray]], iou: bool
+    takes: list[dict], templates: dict, motions: list[tuple[np.ndarray, np.ndarray]], iou: bool, feet: bool = False
 ) -> dict[str, float]:
-    """Metrics that need the global position too, pooled over the takes' frames."""
-    abs_err, acc, slide, ious, n = [], [], [], [], []
+    """Metrics that need the global position too, pooled over the takes' frames; with ``feet``
+    also the foot float: the median distance (mm) of the heels from the motion's own ground
+    plane (capture's, from the take's contacts) in the frames where the true ankle is still."""
+    abs_err, acc, slide, ious, n, float_mm = [], [], [], [], [], []
     for take, (q, t) in zip(takes, motions):
         tpl = _template_of(take, templates)
         sk = tpl.skeleton
@@ -126,6 +130,12 @@ def full_scores(
         contact = np.zeros((len(gt), 2), bool)
         contact[1:] = np.linalg.norm(np.diff(ankles, axis=0), axis=-1) < 0.005
         slide.append(foot_sliding(pred, contact) if contact[1:].any() else np.nan)
+        if feet:
+            contacts, plane = take_contacts(
+                tpl, q, t, take["landmarks"], take["landmarks_world"], take["keypoints"], FPS
+            )
+            heels = motion_foot_positions(sk, q, t, foot_offsets(tpl))[:, HEELS]
+            float_mm.append(np.abs(heels @ plane[:3] + plane[3])[contact])
         if iou:
             masks = render_masks(tpl.skin(q, t), tpl.faces, take["K"], tuple(take["image_size"]))
             ious.append(mask_iou(masks.masks, take["masks"]))
@@ -133,6 +143,8 @@ def full_scores(
     w = np.array(n, float)
     avg = lambda v: float(np.nansum(np.array(v) * w) / w[np.isfinite(v)].sum())  # noqa: E731
     out = {"abs MPJPE": 1000 * avg(abs_err), "accel": 1000 * avg(acc), "foot sliding": 1000 * avg(slide)}
+    if feet:
+        out["foot float"] = 1000 * float(np.median(np.concatenate(float_mm)))
     if iou:
         out["IoU"] = avg(ious)
     return out
@@ -296,14 +308,19 @@ def detector_table() -> str:
     return "\n".join(rows)
 
 
-def _refined(take: dict, quats, root_t, conf, templates: dict) -> tuple[np.ndarray, np.ndarray]:
+def _refined(take: dict, quats, root_t, conf, templates: dict, options: RefineOptions | None = None):
     """The robust optimization of (quats (T, 15, 4), root_t (T, 3)) on a video take's keypoints
-    with confidence ``conf`` (T, 15) and its true silhouettes."""
+    with confidence ``conf`` (T, 15), its true silhouettes, mediapipe's world joints and the
+    feet's contacts from its landmarks (as capture makes them): (quats, root_t)."""
     tpl = _template_of(take, templates)
     sil = Silhouettes(take["masks"], float(take["mask_scale"]), tuple(int(v) for v in take["image_size"]))
-    r = refine_motion(
-        tpl.skeleton, take["K"], quats, root_t, take["keypoints"], conf, sil, tpl, world=take.get("world")
+    contacts, ground = take_contacts(
+        tpl, quats, root_t, take.get("landmarks"), take.get("landmarks_world"), take["keypoints"], FPS
     )
+    r = refine_motion(
+        tpl.skeleton, take["K"], quats, root_t, take["keypoints"], conf, sil, tpl, options,
+        world=take.get("world"), contacts=contacts, ground=ground,
+    )  # fmt: skip
     return r.quats, r.root_t
 
 
@@ -347,6 +364,13 @@ def detector_section(args, emit) -> None:
         refined = [_refined(v, q, t["root_t_init"], v[c_2d], templates) for v, q, t in zip(video, preds, takes)]
         c_name = "calibrated" if c_2d == "conf" else "visibility"
         rows[f"{name} + robust optimization (E_2D with C = {c_name})"] = ([q for q, _ in refined], refined)
+        if path == args.detector_weights:  # the shipped pipeline, each new term off in turn
+            for term in ("contact",):
+                off = RefineOptions(terms=tuple(k for k in RefineOptions().terms if k != term))
+                refined = [
+                    _refined(v, q, t["root_t_init"], v[c_2d], templates, off) for v, q, t in zip(video, preds, takes)
+                ]
+                rows[f"  ... without E_{term[0].upper()}"] = ([q for q, _ in refined], refined)
         print(f"detector rows of '{name}' done", file=sys.stderr)
     base = scores(cal_takes, rows["initial fit, C = mediapipe visibility"][0])["MPJPE"]
     frames = sum(len(t["quats_gt"]) for t in cal_takes)
@@ -354,17 +378,17 @@ def detector_section(args, emit) -> None:
          "rendered, mediapipe, label-flip fix; true silhouettes for E_S):")  # fmt: skip
     emit()
     emit(
-        "| method | MPJPE (mm) | vs initial | PA-MPJPE (mm) | PCK@0.5 (%) | absolute MPJPE (mm) | accel (mm/frame^2) |"
+        "| method | MPJPE (mm) | vs initial | PA-MPJPE (mm) | PCK@0.5 (%) | absolute MPJPE (mm) | accel (mm/frame^2) "
+        "| foot sliding (mm/frame) | foot float (mm) |"
     )
-    emit("|---|---:|---:|---:|---:|---:|---:|")
+    emit("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, (preds, motions) in rows.items():
         s = scores(cal_takes, preds)
-        f = full_scores(video, templates, motions, iou=False) if motions else {}
-        absolute = f"{f['abs MPJPE']:.1f}" if f else "-"
-        accel = f"{f['accel']:.1f}" if f else "-"
+        f = full_scores(video, templates, motions, iou=False, feet=True) if motions else {}
+        cell = lambda k: f"{f[k]:.1f}" if f else "-"  # noqa: E731
         change = 100 * (s["MPJPE"] / base - 1)
         emit(f"| {name} | {s['MPJPE']:.1f} | {change:+.0f}% | {s['PA-MPJPE']:.1f} | {s['PCK@0.5']:.1f} | "
-             f"{absolute} | {accel} |")  # fmt: skip
+             f"{cell('abs MPJPE')} | {cell('accel')} | {cell('foot sliding')} | {cell('foot float')} |")  # fmt: skip
     emit()
 
 

@@ -24,11 +24,20 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.body import anny_template  # noqa: E402
 from challencap_blender.core.hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator, trained_confidence  # noqa: E402,E501
-from challencap_blender.core.metrics import mpjpe  # noqa: E402
+from challencap_blender.core.metrics import foot_sliding, mpjpe  # noqa: E402
+from challencap_blender.core.pipeline import take_contacts  # noqa: E402
 from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
 from challencap_blender.core.silhouette import Silhouettes  # noqa: E402
+from challencap_blender.references.synthetic_takes import FPS  # noqa: E402
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402
+
+
+def still_ankles(joints: np.ndarray) -> np.ndarray:
+    """(T, 2) where the true ankles of joints (T, 15, 3) move under 5 mm/frame (benchmark_accuracy's contacts)."""
+    contact = np.zeros((len(joints), 2), bool)
+    contact[1:] = np.linalg.norm(np.diff(joints[:, [11, 14]], axis=0), axis=-1) < 0.005
+    return contact
 
 
 def main() -> None:
@@ -67,21 +76,27 @@ def main() -> None:
     print(f"{len(takes)} training takes ({len(gts)} frames)")
     hybrid = np.concatenate([tpl.skeleton.joints_from_quats(q, t["root_t_init"]) for t, tpl, _, q, _ in prepared])
     print(f"HybridNet alone: MPJPE {1000 * mpjpe(hybrid, gts):.1f}, absolute {1000 * mpjpe(hybrid, gts, None):.1f}")
-    print("| " + " | ".join(names) + " | MPJPE (mm) | absolute MPJPE (mm) |")
-    print("|" + "---:|" * (len(names) + 2))
+    print("| " + " | ".join(names) + " | MPJPE (mm) | absolute MPJPE (mm) | foot sliding (mm/frame) |")
+    print("|" + "---:|" * (len(names) + 3))
     for combo in itertools.product(*values):
         options = RefineOptions(**dict(zip(names, combo)))
         preds = []
         for t, tpl, sil, q, _ in prepared:
             c = t["visibility"] if args.visibility else t["conf"]
-            r = refine_motion(
-                tpl.skeleton, t["K"], q, t["root_t_init"], t["keypoints"], c, sil, tpl, options, world=t.get("world")
+            contacts, ground = take_contacts(
+                tpl, q, t["root_t_init"], t.get("landmarks"), t.get("landmarks_world"), t["keypoints"], FPS
             )
+            r = refine_motion(
+                tpl.skeleton, t["K"], q, t["root_t_init"], t["keypoints"], c, sil, tpl, options,
+                world=t.get("world"), contacts=contacts, ground=ground,
+            )  # fmt: skip
             preds.append(tpl.skeleton.joints_from_quats(r.quats, r.root_t))
         p = np.concatenate(preds)
+        slides = [foot_sliding(pred, still_ankles(gt)) for pred, (*_, gt) in zip(preds, prepared)]
+        planted = [(still_ankles(gt)[1:] & still_ankles(gt)[:-1]).sum() for *_, gt in prepared]
         print(
             "| " + " | ".join(f"{v:g}" for v in combo) + f" | {1000 * mpjpe(p, gts):.1f} | "
-            f"{1000 * mpjpe(p, gts, None):.1f} |",
+            f"{1000 * mpjpe(p, gts, None):.1f} | {1000 * np.average(slides, weights=planted):.1f} |",
             flush=True,
         )
 

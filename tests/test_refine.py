@@ -50,14 +50,20 @@ def _moved(pose, k, eps):
     return theta, rv, t
 
 
-@pytest.mark.parametrize("term", ["3d", "2d", "temporal", "silhouette", "world"])
+@pytest.mark.parametrize("term", ["3d", "2d", "temporal", "silhouette", "world", "contact"])
 def test_each_energy_gradient_matches_finite_differences(template, small_scene, term):
     sk, cam, kp, conf, sil, pose, quats_hat = small_scene
     # world landmarks: the true joints root-relative, bent a little
     world = cam.world_to_camera(sk.joints_from_quats(quats_hat, np.zeros((3, 3))))
     world = world + np.random.default_rng(3).normal(0, 0.03, world.shape)
-    opts = RefineOptions(lambda_w=1.0)
-    terms = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template, opts, world=world)
+    # feet in contact (some more than others) with a tilted ground plane below the body
+    contacts = np.array([[0.9, 0.5, 0.2, 0.1], [0.8, 0.4, 0.7, 0.3], [0.6, 0.2, 0.9, 0.9]])
+    n = np.array([0.1, -0.95, 0.2])
+    n /= np.linalg.norm(n)
+    ground = np.concatenate([n, [-n @ np.array([0.0, 0.9, 3.5])]])
+    extra = dict(world=world, contacts=contacts, ground=ground)
+    opts = RefineOptions(lambda_w=1.0, lambda_c=1.0)
+    terms = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template, opts, **extra)
     r, J = terms[term]
     assert np.abs(r).sum() > 0  # the check is not vacuous
     grad = 2 * J.T @ r
@@ -66,7 +72,7 @@ def test_each_energy_gradient_matches_finite_differences(template, small_scene, 
     for k in range(len(grad)):
         # the silhouette boundary stays the one selected at ``pose`` (fixed correspondences)
         plus, minus = (
-            energy_terms(sk, cam.K, quats_hat, kp, conf, _moved(pose, k, e), sil, template, opts, pose, world)
+            energy_terms(sk, cam.K, quats_hat, kp, conf, _moved(pose, k, e), sil, template, opts, pose, **extra)
             for e in (eps, -eps)
         )
         fd[k] = ((plus[term][0] ** 2).sum() - (minus[term][0] ** 2).sum()) / (2 * eps)
@@ -215,3 +221,45 @@ def test_world_landmarks_pull_the_bones_to_their_directions_and_outliers_count_l
     assert err(robust) < 0.8 * err(plain), (err(robust), err(plain))
     with pytest.raises(ValueError, match="world joints must be"):
         refine_motion(skeleton, cam.K, quats_hat, t, kp, conf, options=opts, world=world[:5])
+
+
+def test_feet_in_contact_stay_still_on_the_ground_plane(template, rng):
+    """E_C with E_3D/E_T only: where the heels are in contact, a target motion whose ankles
+    slide and float is pulled to still ankles at their rest height over a tilted ground; where
+    the contact probability is 0 the term is off."""
+    from challencap_blender.core.contacts import ankle_heights
+
+    sk = template.skeleton
+    T = 20
+    theta, rv, t, cam, quats = _scene(sk, rng, T, yaw=0.0)
+    t = t + np.sin(np.arange(T) / 3)[:, None] * np.array([0.03, 0.02, 0.04])  # root wobble: ankles slide
+    ankles = sk.joints_from_quats(quats, t)[:, [11, 14]]
+    n = np.array([0.05, -0.97, 0.2])
+    n /= np.linalg.norm(n)
+    h = ankle_heights(template)
+    ground = np.concatenate([n, [-float(np.median(ankles @ n - h))]])
+    contacts = np.zeros((T, 4))
+    contacts[:, [0, 2]] = 1.0
+    kp, conf = cam.project(sk.joints_from_quats(quats, t)), np.zeros((T, 15))
+    opts = RefineOptions(lambda_c=10.0, terms=("3d", "temporal", "contact"))
+
+    def slide_and_height(r):
+        a = sk.joints_from_quats(r.quats if hasattr(r, "quats") else r[0], r.root_t if hasattr(r, "root_t") else r[1])
+        a = a[:, [11, 14]]
+        return np.linalg.norm(np.diff(a, axis=0), axis=-1).mean(), np.abs(a @ n + ground[3] - h).mean()
+
+    slide0, height0 = slide_and_height((quats, t))
+    result = refine_motion(
+        sk, cam.K, quats, t, kp, conf, template=template, options=opts, contacts=contacts, ground=ground
+    )
+    slide1, height1 = slide_and_height(result)
+    assert slide1 < 0.3 * slide0 and height1 < 0.3 * height0, (slide0, slide1, height0, height1)
+    free = refine_motion(
+        sk, cam.K, quats, t, kp, conf, template=template, options=opts, contacts=0 * contacts, ground=ground
+    )
+    off = refine_motion(sk, cam.K, quats, t, kp, conf, options=RefineOptions(terms=("3d", "temporal")))
+    np.testing.assert_allclose(free.root_t, off.root_t, atol=1e-9)
+    with pytest.raises(ValueError, match="needs both"):
+        refine_motion(sk, cam.K, quats, t, kp, conf, options=opts, contacts=contacts)
+    with pytest.raises(ValueError, match="contacts must be"):
+        refine_motion(sk, cam.K, quats, t, kp, conf, options=opts, contacts=contacts[:3], ground=ground)

@@ -31,7 +31,9 @@ def build_capture_scene(result: CaptureResult, name: str | None = None, scene=No
     scene = scene or bpy.context.scene
     name = name or result.video.path.stem
     motion = result.motion
-    camera_matrix = ground_camera_matrix(motion.joints3d(), template_foot_height(result.template))
+    # the ground under the feet in contact (core/contacts.py) where the capture found one
+    plane = motion.extras.get("ground_plane")
+    camera_matrix = ground_camera_matrix(motion.joints3d(), template_foot_height(result.template), plane)
     arm, mesh = build_rig(result.template, name=name, collection=scene.collection)
     action = bake_motion(arm, motion, camera_matrix, name=name, frame_start=1, scene=scene)
     cam = add_capture_camera(

@@ -15,27 +15,38 @@ from .skeleton import JOINT_INDEX, hemisphere_continuous, quat_multiply, rotmat_
 BODY_TO_BLENDER = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
 
 
-def ground_camera_matrix(joints_cam: np.ndarray, foot_height: float = 0.0) -> np.ndarray:
+def ground_camera_matrix(
+    joints_cam: np.ndarray, foot_height: float = 0.0, ground_plane: np.ndarray | None = None
+) -> np.ndarray:
     """Blender ``matrix_world`` (4, 4) of the capture camera such that the performer stands on
     Blender's ground plane (Z up) near the origin, with the camera looking along +Y.
 
-    joints_cam (T, 15, 3): the capture in the OpenCV camera frame. "Up" is the mean torso
-    direction (pelvis -> neck); the ground is the 2nd-percentile ankle height minus
-    ``foot_height`` (the template's ankle height above its soles), metres."""
+    joints_cam (T, 15, 3): the capture in the OpenCV camera frame. With ``ground_plane`` (4,)
+    [n, d] (the capture's, from its foot contacts: n·X + d = height over the ground, camera
+    frame) that plane becomes Z = 0 and n becomes +Z, so the feet in contact stand on it.
+    Without, "up" is the mean torso direction (pelvis -> neck) and the ground the
+    2nd-percentile ankle height minus ``foot_height`` (the template's ankle height above its
+    soles), metres."""
     pelvis, neck = joints_cam[:, JOINT_INDEX["pelvis"]], joints_cam[:, JOINT_INDEX["neck"]]
-    torso = neck - pelvis
-    up = np.mean(torso / np.maximum(np.linalg.norm(torso, axis=-1, keepdims=True), 1e-9), axis=0)
-    if np.linalg.norm(up) < 0.3:  # rolling on the floor: no dominant torso direction
-        up = np.array([0.0, -1.0, 0.0])
-    up /= np.linalg.norm(up)
+    if ground_plane is not None:
+        plane = np.asarray(ground_plane, float)
+        up = plane[:3] / np.linalg.norm(plane[:3])
+        ground = -plane[3] / np.linalg.norm(plane[:3])
+    else:
+        torso = neck - pelvis
+        up = np.mean(torso / np.maximum(np.linalg.norm(torso, axis=-1, keepdims=True), 1e-9), axis=0)
+        if np.linalg.norm(up) < 0.3:  # rolling on the floor: no dominant torso direction
+            up = np.array([0.0, -1.0, 0.0])
+        up /= np.linalg.norm(up)
     view = np.array([0.0, 0.0, 1.0])
     forward = view - up * up.dot(view)
     if np.linalg.norm(forward) < 1e-6:  # camera looking straight down
         forward = np.array([0.0, -1.0, 0.0]) - up * up.dot([0.0, -1.0, 0.0])
     forward /= np.linalg.norm(forward)
     M = np.stack([np.cross(forward, up), forward, up])  # rows: world x, y, z in camera coords
-    ankles = joints_cam[:, [JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]]].reshape(-1, 3) @ up
-    ground = np.percentile(ankles, 2) - foot_height
+    if ground_plane is None:
+        ankles = joints_cam[:, [JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]]].reshape(-1, 3) @ up
+        ground = np.percentile(ankles, 2) - foot_height
     centre = np.median(pelvis, axis=0)
     origin = centre - up * (centre.dot(up) - ground)
     out = np.eye(4)

@@ -46,6 +46,29 @@ MEDIAPIPE_LANDMARKS = {
     "l_ankle": 27,
     "r_ankle": 28,
 }
+#: mediapipe pose's 33 landmarks, in its order (motion.npz's ``landmarks2d`` / ``landmarks3d_cam``)
+MEDIAPIPE_LANDMARK_NAMES: tuple[str, ...] = (
+    "nose", "l_eye_inner", "l_eye", "l_eye_outer", "r_eye_inner", "r_eye", "r_eye_outer", "l_ear", "r_ear",
+    "mouth_left", "mouth_right", "l_shoulder", "r_shoulder", "l_elbow", "r_elbow", "l_wrist", "r_wrist",
+    "l_pinky", "r_pinky", "l_index", "r_index", "l_thumb", "r_thumb", "l_hip", "r_hip", "l_knee", "r_knee",
+    "l_ankle", "r_ankle", "l_heel", "r_heel", "l_foot_index", "r_foot_index",
+)  # fmt: skip
+NUM_LANDMARKS = len(MEDIAPIPE_LANDMARK_NAMES)
+_LANDMARK_INDEX = {n: i for i, n in enumerate(MEDIAPIPE_LANDMARK_NAMES)}
+
+
+def _twin(name: str) -> str:
+    for a, b in (("l_", "r_"), ("r_", "l_"), ("_left", "_right"), ("_right", "_left")):
+        if name.startswith(a) or name.endswith(a):
+            return name.replace(a, b, 1) if name.startswith(a) else name[: -len(a)] + b
+    return name
+
+
+#: the landmark permutation of a left/right label swap
+LANDMARK_SWAP = np.array([_LANDMARK_INDEX[_twin(n)] for n in MEDIAPIPE_LANDMARK_NAMES])
+#: the foot points of contacts (T, 4): heel and toe (foot index), left then right
+FOOT_LANDMARKS = np.array([_LANDMARK_INDEX[n] for n in ("l_heel", "l_foot_index", "r_heel", "r_foot_index")])
+
 BODY25 = {
     "neck": 1,
     "r_shoulder": 2,
@@ -151,6 +174,12 @@ class SubjectTracker:
         return best
 
 
+def _no_landmarks() -> np.ndarray:
+    out = np.zeros((NUM_LANDMARKS, 3))
+    out[:, :2] = np.nan
+    return out
+
+
 class MediaPipeDetector:
     """mediapipe pose in video mode, tracking the main subject (see SubjectTracker).
 
@@ -182,6 +211,10 @@ class MediaPipeDetector:
         #: camera-aligned axes (what BlendArMocap bakes; NaN when nobody)
         self.last_mask: np.ndarray | None = None
         self.last_world = np.full((NUM_JOINTS, 3), np.nan)
+        #: all 33 of mediapipe's landmarks: (33, 3) [x px, y px, visibility] (visibility 0 when
+        #: nobody) and their world positions (33, 3) m (NaN when nobody)
+        self.last_landmarks = _no_landmarks()
+        self.last_landmarks_world = np.full((NUM_LANDMARKS, 3), np.nan)
 
     def close(self) -> None:
         self._video.close()
@@ -205,9 +238,10 @@ class MediaPipeDetector:
         vis = np.array([p.visibility for p in lm])
         kp, conf = from_landmarks(pts, vis, MEDIAPIPE_LANDMARKS)
         world = np.full((NUM_JOINTS, 3), np.nan)
+        landmarks_world = np.full((NUM_LANDMARKS, 3), np.nan)
         if result.pose_world_landmarks is not None:
-            wl = np.array([[p.x, p.y, p.z] for p in result.pose_world_landmarks.landmark])
-            world, _ = from_landmarks(wl, vis, MEDIAPIPE_LANDMARKS)
+            landmarks_world = np.array([[p.x, p.y, p.z] for p in result.pose_world_landmarks.landmark])
+            world, _ = from_landmarks(landmarks_world, vis, MEDIAPIPE_LANDMARKS)
         mask = None
         if getattr(result, "segmentation_mask", None) is not None:
             from .silhouette import downsample_mask
@@ -219,11 +253,12 @@ class MediaPipeDetector:
                 full[y0 : y0 + seg.shape[0], x0 : x0 + seg.shape[1]] = seg
                 seg = full
             mask = downsample_mask(seg)
-        return kp, conf, mask, world
+        landmarks = np.concatenate([pts, np.clip(np.nan_to_num(vis), 0.0, 1.0)[:, None]], axis=1)
+        return kp, conf, mask, world, landmarks, landmarks_world
 
     def detect(self, frame_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One RGB frame (H, W, 3) uint8 -> keypoints (15, 2) px, conf (15,) (zeros: nobody).
-        Also sets ``last_mask`` and ``last_world``."""
+        Also sets ``last_mask``, ``last_world``, ``last_landmarks`` and ``last_landmarks_world``."""
         h, w = frame_rgb.shape[:2]
         candidates = []
         tracked = self._convert(self._video.process(frame_rgb), w, h)
@@ -239,8 +274,9 @@ class MediaPipeDetector:
                 pick = None if pick is None else len(candidates) - 1
         if pick is None:
             self.last_mask, self.last_world = None, np.full((NUM_JOINTS, 3), np.nan)
+            self.last_landmarks, self.last_landmarks_world = _no_landmarks(), np.full((NUM_LANDMARKS, 3), np.nan)
             return np.zeros((NUM_JOINTS, 2)), np.zeros(NUM_JOINTS)
-        kp, conf, self.last_mask, self.last_world = candidates[pick]
+        kp, conf, self.last_mask, self.last_world, self.last_landmarks, self.last_landmarks_world = candidates[pick]
         return kp, conf
 
     def _search_near(self, frame_rgb: np.ndarray, box: np.ndarray):
@@ -289,6 +325,14 @@ def fix_label_flips(kp: np.ndarray, conf: np.ndarray, ratio: float = 0.5, min_ju
                     flipped[t] = True
         prev = (kp[t].copy(), conf[t].copy())
     return kp, conf, flipped
+
+
+def mirror_landmarks(landmarks: np.ndarray, mirrored: np.ndarray) -> np.ndarray:
+    """mediapipe's landmarks (T, 33, D) with the left/right labels of the ``mirrored`` frames
+    (T,) bool swapped, as fix_label_flips swaps the keypoints."""
+    out = np.array(landmarks, dtype=np.float64, copy=True)
+    out[mirrored] = out[mirrored][:, LANDMARK_SWAP]
+    return out
 
 
 # --- OpenPose BODY_25 JSON --------------------------------------------------------------------

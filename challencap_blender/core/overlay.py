@@ -119,3 +119,57 @@ class VideoWriter:
             os.replace(self.tmp, self.path)
         else:
             self.tmp.unlink(missing_ok=True)
+
+
+def foot_contact_plot(
+    heights: np.ndarray, contacts: np.ndarray, fps: float, size: tuple[int, int] = (1400, 640)
+) -> np.ndarray:
+    """A chart (H, W, 3) BGR uint8 of the feet over time, one panel per foot: the heel's and the
+    toe's height over the ground plane (heights (T, 4) m, contacts' order: left heel, left toe,
+    right heel, right toe) as lines, their contact probabilities (T, 4) as shaded bands under
+    them, time in seconds at ``fps`` along x."""
+    import cv2
+
+    heights = np.nan_to_num(np.asarray(heights, float))
+    contacts = np.clip(np.nan_to_num(np.asarray(contacts, float)), 0, 1)
+    T = len(heights)
+    w, h = size
+    img = np.full((h, w, 3), 255, np.uint8)
+    left, right, top, gap = 80, 20, 40, 50
+    panel = (h - top - gap - 40) // 2
+    top_cm = max(10.0, float(np.ceil(np.percentile(heights, 99) * 100 / 10) * 10))
+    bottom_cm = min(-5.0, float(np.floor(heights.min() * 100 / 5) * 5))
+    x = left + np.arange(T) * (w - left - right) / max(T - 1, 1)
+    colours = {"heel": (200, 90, 20), "toe": (30, 130, 230)}  # BGR: blue heel, orange toe
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    cv2.putText(img, "feet: height over the ground plane (cm) and contact probability (bands)", (left, 25), font,
+                0.6, (0, 0, 0), 1, cv2.LINE_AA)  # fmt: skip
+    for side, name in enumerate(("left foot", "right foot")):
+        y0 = top + side * (panel + gap)
+        to_y = lambda cm: y0 + panel * (top_cm - cm) / (top_cm - bottom_cm)  # noqa: E731
+        # contact bands: heel on the upper half of the strip under the zero line, toe on the lower
+        for k, part in enumerate(("heel", "toe")):
+            col = 2 * side + k
+            band_top, band_h = y0 + panel + 4 + k * 9, 8
+            for t in range(T):
+                if contacts[t, col] > 0.05:
+                    shade = tuple(int(255 - contacts[t, col] * (255 - c)) for c in colours[part])
+                    x1 = int(x[t + 1]) if t + 1 < T else int(x[t]) + 1
+                    cv2.rectangle(img, (int(x[t]), band_top), (max(x1, int(x[t]) + 1), band_top + band_h), shade, -1)
+        cv2.rectangle(img, (left, y0), (w - right, y0 + panel), (180, 180, 180), 1)
+        for cm in np.arange(bottom_cm, top_cm + 1e-9, 5 if top_cm - bottom_cm <= 40 else 10):
+            y = int(round(to_y(cm)))
+            cv2.line(img, (left, y), (w - right, y), (120, 120, 120) if cm == 0 else (225, 225, 225), 1)
+            cv2.putText(img, f"{cm:.0f}", (left - 40, y + 5), font, 0.45, (80, 80, 80), 1, cv2.LINE_AA)
+        cv2.putText(img, name, (left + 8, y0 + 20), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+        for k, part in enumerate(("heel", "toe")):
+            pts = np.stack([x, [to_y(v * 100) for v in heights[:, 2 * side + k]]], 1).round().astype(np.int32)
+            cv2.polylines(img, [pts], False, colours[part], 2, cv2.LINE_AA)
+            cv2.putText(img, part, (w - right - 90 + 45 * k, y0 + 20), font, 0.5, colours[part], 1, cv2.LINE_AA)
+    seconds = T / max(fps, 1e-9)
+    step = max(1, int(np.ceil(seconds / 10)))
+    for s in range(0, int(seconds) + 1, step):
+        xs = int(round(left + s * fps * (w - left - right) / max(T - 1, 1)))
+        if xs <= w - right:
+            cv2.putText(img, f"{s} s", (xs - 10, h - 12), font, 0.45, (80, 80, 80), 1, cv2.LINE_AA)
+    return img

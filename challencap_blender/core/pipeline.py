@@ -19,15 +19,23 @@ import numpy as np
 from .body import Template, anny_template
 from .camera import Camera, intrinsics_from_fov, intrinsics_from_lens, load_qualisys_calibration, parse_intrinsics
 from .confidence import calibrated_confidence, confidence_features, mirror_world
+from .contacts import (
+    HEELS,
+    ankle_heights,
+    body_up,
+    contact_probabilities,
+    ground_from_ankles,
+    torso_lengths_px,
+)
 from .files import atomic_write
 from .fit import FitResult, fit_monocular
-from .keypoints import MediaPipeDetector, fix_label_flips, load_openpose
+from .keypoints import NUM_LANDMARKS, MediaPipeDetector, fix_label_flips, load_openpose, mirror_landmarks
 from .motion import Motion
 from .options import BLENDER_SENSOR_MM, STAGES, CaptureOptions, parse_stages, provenance
 from .progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress, stage_progress
 from .refine import RefineResult, refine_motion
 from .silhouette import Silhouettes, mask_shape, masks_from_background
-from .skeleton import NUM_JOINTS
+from .skeleton import JOINT_INDEX, NUM_JOINTS
 from .video import VideoInfo, iter_frames, parse_frame_range, probe
 
 __all__ = ["STAGES", "CaptureOptions", "Cancelled", "parse_stages", "capture", "solve_stages", "write_outputs"]
@@ -83,13 +91,16 @@ def demo_clip() -> tuple[Path, Camera]:
 class Detections:
     """What the detection pass over a video found: keypoints (T, 15, 2) px, confidence (T, 15),
     silhouettes (None without segmentation), mediapipe's world joints (T, 15, 3) m (NaN where
-    nobody), and the seconds spent decoding and detecting."""
+    nobody), the seconds spent decoding and detecting, and all 33 of mediapipe's landmarks:
+    ``landmarks`` (T, 33, 3) [x px, y px, visibility] and ``landmarks_world`` (T, 33, 3) m."""
 
     keypoints: np.ndarray
     confidence: np.ndarray
     silhouettes: Silhouettes | None
     world: np.ndarray
     timings: dict[str, float]
+    landmarks: np.ndarray | None = None
+    landmarks_world: np.ndarray | None = None
 
 
 def detect_keypoints(
@@ -120,6 +131,8 @@ def detect_frames(
     kp = np.zeros((T, NUM_JOINTS, 2))
     conf = np.zeros((T, NUM_JOINTS))
     world = np.full((T, NUM_JOINTS, 3), np.nan)
+    landmarks = np.zeros((T, NUM_LANDMARKS, 3))
+    landmarks_world = np.full((T, NUM_LANDMARKS, 3), np.nan)
     (h, w), scale = mask_shape(image_size)
     masks = np.zeros((T, h, w), bool) if segmentation else None
     timings = {"decode": 0.0, "detect": 0.0}
@@ -135,6 +148,7 @@ def detect_frames(
             check_cancel(cancel)
             kp[t], conf[t] = detector.detect(frame)
             world[t] = detector.last_world
+            landmarks[t], landmarks_world[t] = detector.last_landmarks, detector.last_landmarks_world
             if masks is not None and detector.last_mask is not None:
                 masks[t] = detector.last_mask
             n = t + 1
@@ -142,7 +156,7 @@ def detect_frames(
             timings["detect"] += tick - now
             progress("detect", t + 1, T)
     sil = None if masks is None else Silhouettes(masks[:n], scale, (int(image_size[0]), int(image_size[1])))
-    return Detections(kp[:n], conf[:n], sil, world[:n], timings)
+    return Detections(kp[:n], conf[:n], sil, world[:n], timings, landmarks[:n], landmarks_world[:n])
 
 
 @dataclass
@@ -150,7 +164,9 @@ class ScoredDetections:
     """Detections after capture's label-flip fix and confidence: keypoints (T, 15, 2) px, C
     (T, 15), the detector's visibility (T, 15), its world joints (T, 15, 3) m mirrored with the
     keypoints (None without), the mirrored frames (T,) bool, and core.confidence's features
-    (T, 15, F) where they were computed (None otherwise)."""
+    (T, 15, F) where they were computed (None otherwise), and mediapipe's 33 landmarks (T, 33,
+    3) [px, px, visibility] and their world positions (T, 33, 3) m, mirrored likewise (None
+    where not given)."""
 
     keypoints: np.ndarray
     confidence: np.ndarray
@@ -158,6 +174,9 @@ class ScoredDetections:
     world: np.ndarray | None
     flips: np.ndarray
     features: np.ndarray | None
+    landmarks: np.ndarray | None = None
+    landmarks_world: np.ndarray | None = None
+    contacts: np.ndarray | None = None
 
 
 def score_detections(
@@ -168,18 +187,27 @@ def score_detections(
     fix_flips: bool = True,
     confidence: str = "calibrated",
     features: bool = False,
+    landmarks: np.ndarray | None = None,
+    landmarks_world: np.ndarray | None = None,
+    fps: float | None = None,
 ) -> ScoredDetections:
     """Capture's steps between detection and the fit, shared by everything that must see what
     capture sees (the rendered training takes, the benchmarks): the label-flip fix on keypoints
     (T, 15, 2), visibility (T, 15) and world joints (T, 15, 3), then the confidence C
     ('calibrated': core/confidence.py, which needs the world joints; 'visibility': the
-    detector's score). ``features``: also return the confidence's features."""
+    detector's score). ``features``: also return the confidence's features. mediapipe's 33
+    ``landmarks`` (T, 33, 3) and ``landmarks_world`` (T, 33, 3), where given, are mirrored in
+    the same frames; with them and the video's ``fps``, also the feet's contact probabilities
+    (T, 4) (core/contacts.py)."""
     if fix_flips:
         keypoints, visibility, flips = fix_label_flips(keypoints, visibility)
     else:
         flips = np.zeros(len(keypoints), bool)
     if world is not None:
         world = mirror_world(world, flips)
+    landmarks, landmarks_world = (
+        None if a is None else mirror_landmarks(a, flips) for a in (landmarks, landmarks_world)
+    )
     f = None
     if confidence == "calibrated" or features:
         f = confidence_features(keypoints, visibility, world, flips, silhouettes)
@@ -188,7 +216,12 @@ def score_detections(
         if confidence == "calibrated"
         else visibility
     )
-    return ScoredDetections(keypoints, conf, visibility, world, flips, f if features else None)
+    contacts = None
+    if landmarks is not None and landmarks_world is not None and fps:
+        contacts = contact_probabilities(landmarks, landmarks_world, torso_lengths_px(keypoints), fps)
+    return ScoredDetections(
+        keypoints, conf, visibility, world, flips, f if features else None, landmarks, landmarks_world, contacts
+    )
 
 
 def check_device(device: str) -> None:
@@ -250,11 +283,15 @@ def solve_stages(
     cancel: CancelFn | None = None,
     visibility: np.ndarray | None = None,
     world: np.ndarray | None = None,
+    contacts: np.ndarray | None = None,
 ) -> StageResult:
     """The capture's solving stages on detections: keypoints (T, 15, 2) px, undistorted, with
     confidence (T, 15); silhouettes (in distorted image space, as detected) or None; the
     detector's raw visibility (T, 15) for HybridNet weights trained on it (run_hybridnet);
-    mediapipe's world joints (T, 15, 3) m, label flips undone, for E_W (or None)."""
+    mediapipe's world joints (T, 15, 3) m, label flips undone, for E_W (or None); the feet's
+    contact probabilities (T, 4) (core/contacts.py) for E_C and the ground plane (or None).
+    With contacts, ``extras`` also holds them and ``ground_plane`` (4,), fitted to the final
+    motion's ankles."""
     progress = progress or no_progress
     timings: dict[str, float] = {}
     tick = time.perf_counter()
@@ -290,6 +327,9 @@ def solve_stages(
             silhouettes = silhouettes.undistort(camera.K, camera.dist)  # into the keypoints' pixel space
 
         tick = time.perf_counter()
+        ground = None
+        if contacts is not None:  # E_C's plane, from the motion so far
+            ground = ground_plane(template, quats, root_t, contacts)
         refinement = refine_motion(
             template.skeleton,
             camera.K,
@@ -302,14 +342,58 @@ def solve_stages(
             options.optimization,
             progress=stage_progress(progress, "refine", cancel),
             world=world,
+            contacts=contacts,
+            ground=ground,
         )
         timings["refine"] = time.perf_counter() - tick
         quats, root_t = refinement.quats, refinement.root_t
         extras["refine_energies"] = np.array(
             [[*refinement.energies.get(k, (0.0, 0.0))] for k in ("3d", "2d", "temporal", "silhouette")]
         )
+    if contacts is not None:
+        extras["contacts"] = np.asarray(contacts, float)
+        extras["ground_plane"] = ground_plane(template, quats, root_t, contacts)
     check_cancel(cancel)
     return StageResult(quats, root_t, result, refinement, extras, timings)
+
+
+def ground_plane(template: Template, quats: np.ndarray, root_t: np.ndarray, contacts: np.ndarray) -> np.ndarray:
+    """The ground plane (4,) [n, d] (camera frame; n·X + d = height, m) under a motion (quats
+    (T, 15, 4) wxyz, root_t (T, 3) m): through its ankles where the heels are in contact
+    (contacts (T, 4)), lowered by the template's ankle heights (core.contacts.ground_from_ankles)."""
+    joints = template.skeleton.joints_from_quats(quats, root_t)
+    ankles = joints[:, [JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]]]
+    return ground_from_ankles(ankles, np.asarray(contacts)[:, HEELS], ankle_heights(template), body_up(joints))
+
+
+def take_contacts(
+    template: Template,
+    quats: np.ndarray,
+    root_t: np.ndarray,
+    landmarks: np.ndarray | None,
+    landmarks_world: np.ndarray | None,
+    keypoints: np.ndarray,
+    fps: float,
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """E_C's inputs as capture makes them, for takes that skip capture (benchmarks, tuning):
+    the contact probabilities (T, 4) from mediapipe's landmarks (T, 33, 3) and world landmarks
+    (T, 33, 3) (label flips undone) with the keypoints (T, 15, 2) px, and the ground plane (4,)
+    under the motion so far (quats (T, 15, 4), root_t (T, 3)); (None, None) without landmarks."""
+    if landmarks is None or landmarks_world is None:
+        return None, None
+    contacts = contact_probabilities(landmarks, landmarks_world, torso_lengths_px(keypoints), fps)
+    return contacts, ground_plane(template, quats, root_t, contacts)
+
+
+def motion_foot_heights(result: CaptureResult) -> tuple[np.ndarray, np.ndarray]:
+    """The captured heel and toe points' heights (T, 4) m over the capture's ground plane, and
+    their contact probabilities (T, 4)."""
+    from .contacts import foot_offsets, motion_foot_positions
+
+    m = result.motion
+    points = motion_foot_positions(result.template.skeleton, m.quats, m.root_t, foot_offsets(result.template))
+    plane = np.asarray(m.extras["ground_plane"], float)
+    return points @ plane[:3] + plane[3], np.asarray(m.extras["contacts"], float)
 
 
 def preflight(options: CaptureOptions) -> None:
@@ -364,7 +448,7 @@ def capture(
     check_cancel(cancel)
     want_masks = options.silhouettes and "refine" in options.stages
     calibrated = options.confidence == "calibrated" and not options.keypoints_dir
-    silhouettes, world, detected_masks = None, None, None
+    silhouettes, world, detected_masks, landmarks, landmarks_world = None, None, None, None, None
     if options.keypoints_dir:
         tick = time.perf_counter()
         kp_raw, conf = load_openpose(options.keypoints_dir, frames)
@@ -372,6 +456,7 @@ def capture(
     else:
         found = detect_keypoints(video, frames, progress, cancel, segmentation=want_masks or calibrated)
         kp_raw, conf, detected_masks, world = found.keypoints, found.confidence, found.silhouettes, found.world
+        landmarks, landmarks_world = found.landmarks, found.landmarks_world
         silhouettes = detected_masks if want_masks else None
         timings.update(found.timings)
         frames = frames[: len(kp_raw)]
@@ -380,8 +465,17 @@ def capture(
         raise ValueError(f"{video}: no person was detected in frames {frames.start}:{frames.stop}")
     tick = time.perf_counter()
     scored = score_detections(
-        kp_raw, conf, world, detected_masks, options.fix_label_flips, "calibrated" if calibrated else "visibility"
+        kp_raw,
+        conf,
+        world,
+        detected_masks,
+        options.fix_label_flips,
+        "calibrated" if calibrated else "visibility",
+        landmarks=landmarks,
+        landmarks_world=landmarks_world,
+        fps=info.fps / frames.step,
     )
+    landmarks, landmarks_world = scored.landmarks, scored.landmarks_world
     kp_raw, conf, visibility, world, flips = (
         scored.keypoints, scored.confidence, scored.visibility, scored.world, scored.flips
     )  # fmt: skip
@@ -404,6 +498,7 @@ def capture(
         cancel,
         visibility,
         world,
+        scored.contacts,
     )
     timings.update(solved.timings)
     quats, root_t = solved.quats, solved.root_t
@@ -427,6 +522,15 @@ def capture(
             "fit_cost": result.cost,
             "label_flips": flips,
             "keypoints_visibility": visibility,
+            **(
+                {}
+                if landmarks is None
+                else {
+                    "landmarks2d": landmarks[..., :2],
+                    "landmarks_visibility": landmarks[..., 2],
+                    "landmarks_world": landmarks_world,
+                }
+            ),
             "source_video": np.array(str(video.resolve())),
             "stages": np.array(",".join(options.stages)),
             "options": np.array(json.dumps(record)),
@@ -447,11 +551,12 @@ def write_outputs(
     overlay_max_side: int = 1280,
 ) -> dict[str, Path]:
     """Write motion.npz, overlay.mp4 (fitted skeleton over the video, longer side at most
-    ``overlay_max_side`` px) and contact_sheet.png into ``out_dir``. Each file appears only when
+    ``overlay_max_side`` px), contact_sheet.png and, where the capture has foot contacts,
+    foot_contacts.png (overlay.foot_contact_plot) into ``out_dir``. Each file appears only when
     complete; a cancel leaves earlier files of a previous run untouched."""
     import cv2
 
-    from .overlay import VideoWriter, contact_sheet, draw_skeleton, fit_within
+    from .overlay import VideoWriter, contact_sheet, draw_skeleton, fit_within, foot_contact_plot
 
     progress = progress or no_progress
     out = Path(out_dir)
@@ -480,6 +585,9 @@ def write_outputs(
             progress("overlay", t + 1, T)
         if writer is None:
             raise ValueError("no frames to draw")
+        if "contacts" in motion.extras and "ground_plane" in motion.extras:
+            with atomic_write(out / "foot_contacts.png") as plot_tmp:
+                cv2.imwrite(str(plot_tmp), foot_contact_plot(*motion_foot_heights(result), motion.fps))
         # the motion last, so a complete motion.npz means a complete run
         with atomic_write(out / "contact_sheet.png") as sheet_tmp:
             cv2.imwrite(str(sheet_tmp), contact_sheet(tiles))
@@ -489,4 +597,7 @@ def write_outputs(
     finally:
         if writer is not None:
             writer.close(keep=False)
-    return {"motion": out / "motion.npz", "overlay": out / "overlay.mp4", "contact_sheet": out / "contact_sheet.png"}
+    written = {"motion": out / "motion.npz", "overlay": out / "overlay.mp4", "contact_sheet": out / "contact_sheet.png"}
+    if (out / "foot_contacts.png").exists() and "contacts" in motion.extras:
+        written["foot_contacts"] = out / "foot_contacts.png"
+    return written

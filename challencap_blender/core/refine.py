@@ -27,6 +27,11 @@ over the skeletal poses S_t = (θ_t, R_t, t_t) of all T frames at once (camera f
   same bone of mediapipe's world landmarks (metric, hip-centred, camera-aligned: the 3D the
   detection pass returns for free), weighted by the lower confidence of its two ends, with a
   Cauchy loss (weights re-computed per LM round) so mirrored or guessed landmarks count less.
+* E_C (not in the paper; feet on the ground, core/contacts.py): where a heel is in contact
+  (its probability p), the ankle stays still from frame to frame and at its rest height over
+  the ground plane: Σ_t Σ_feet min(p_t, p_t+1)‖A_t − A_t+1‖² + p_t (n·A_t + d − h)², residuals
+  in ``sigma_contact`` metres. The ankle, not the heel, because the template's ankle angles are
+  leaves no keypoint observes: a planted foot's ankle is still whatever the foot's pitch.
 
 Each term is a per-frame energy (the paper divides E_2D by T; here no term does, so the weights
 mean the same for a 10-frame and a 10,000-frame capture). Joint angles stay inside the
@@ -50,6 +55,7 @@ from .schema import OptionGroup, option
 from .silhouette import Silhouettes
 from .skeleton import (
     DOF_JOINT,
+    JOINT_INDEX,
     NUM_JOINTS,
     OBSERVABLE_DOF,
     PARENTS,
@@ -59,7 +65,8 @@ from .skeleton import (
 )
 
 Progress = Callable[[int, int], None]
-TERMS = ("3d", "2d", "temporal", "silhouette", "world")
+TERMS = ("3d", "2d", "temporal", "silhouette", "world", "contact")
+_ANKLES = np.array([JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]])
 #: E_W's bones: every joint but the root, from its parent
 _W_CHILD = np.arange(1, NUM_JOINTS)
 _W_PARENT = np.array(PARENTS[1:])
@@ -113,6 +120,14 @@ class RefineOptions(OptionGroup):
         help="E_W's robust scale: bones whose direction is off by more than this chord count less (Cauchy)",
         min=1e-9,
         advanced=True,
+    )
+    lambda_c: float = option(
+        1.0,
+        help="weight of E_C: ankles of feet in contact still and at their height over the ground plane (0: off)",
+        min=0.0,
+    )
+    sigma_contact: float = option(
+        0.01, help="metres: unit of E_C's slide (per frame) and height residuals", min=1e-9, advanced=True
     )
     terms: tuple[str, ...] = option(
         TERMS, help="energy terms used (switch terms off for ablations)", choices=TERMS, advanced=True
@@ -273,6 +288,9 @@ class _Problem:
     world_dir: np.ndarray | None = None  # (T, 14, 3) unit bone directions of the world landmarks
     world_weight: np.ndarray | None = None  # (T, 14) E_W's per-bone weights (confidence / 14)
     world_robust: np.ndarray | None = None  # (T, 14) Cauchy weights, re-computed per LM round
+    contact_weight: np.ndarray | None = None  # (T, 2) heel contact probabilities, left and right
+    ground: np.ndarray | None = None  # (4,) [n, d]: n·X + d is the height over the ground, m
+    ankle_height: np.ndarray | None = None  # (2,) the ankles' rest heights over the soles, m
 
     def uses(self, term: str) -> bool:
         weight = {
@@ -281,10 +299,13 @@ class _Problem:
             "temporal": self.opts.lambda_t,
             "silhouette": self.opts.lambda_s,
             "world": self.opts.lambda_w,
+            "contact": self.opts.lambda_c,
         }[term]
         if term == "silhouette" and self.surface is None:
             return False
         if term == "world" and self.world_dir is None:
+            return False
+        if term == "contact" and self.contact_weight is None:
             return False
         return term in self.opts.terms and weight > 0
 
@@ -335,11 +356,16 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
             J[:, np.arange(len(OBSERVABLE_DOF)), 6 + np.arange(len(OBSERVABLE_DOF))] = s_ang
             J[:, len(OBSERVABLE_DOF) :, 0:3] = _skew_columns(pose.R) * s_ang
         single.append(("3d", r, J))
-    need_fk = p.uses("2d") or p.uses("silhouette") or p.uses("world")
+    need_fk = p.uses("2d") or p.uses("silhouette") or p.uses("world") or p.uses("contact")
     if need_fk:
         pos, axes = fk_with_axes(p.skeleton, pose.R, pose.t, pose.theta)
     if p.uses("world"):
         single.append(("world", *_world_term(p, pose, pos, axes, jac)))
+    if p.uses("contact"):
+        height, slide = _contact_terms(p, pose, pos, axes, jac)
+        single.append(height)
+        if slide is not None:
+            coupled.append(slide)
     if p.uses("2d"):
         uv, D = _projection_jacobian(pos, p.K)
         scale = np.sqrt(o.lambda_2d * p.w2d)[..., None] / p.unit_px  # (T, 15, 1)
@@ -374,6 +400,28 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
             Jb[:, n_obs + 9 + np.arange(3), 3 + np.arange(3)] = -lam * s_t
         coupled.append(("temporal", r, Ja, Jb))
     return single, coupled
+
+
+def _contact_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):
+    """E_C's blocks: the ankles' heights over the ground (T, 2) as a per-frame block, and
+    their frame-to-frame slides (T-1, 6) as a coupled one (None for a single frame)."""
+    o = p.opts
+    T = len(pos)
+    A = pos[:, _ANKLES]  # (T, 2, 3)
+    n, d = p.ground[:3], p.ground[3]
+    s_h = np.sqrt(o.lambda_c * p.contact_weight) / o.sigma_contact  # (T, 2)
+    r_h = s_h * (A @ n + d - p.ankle_height)
+    Jpos = pose_jacobian(pos, axes, pose.t)[:, _ANKLES] if jac else None  # (T, 2, 3, 28)
+    J_h = (np.einsum("a,tkap->tkp", n, Jpos) * s_h[..., None]) if jac else None
+    if T < 2:
+        return ("contact", r_h, J_h), None
+    s_s = np.sqrt(o.lambda_c * np.minimum(p.contact_weight[:-1], p.contact_weight[1:])) / o.sigma_contact
+    r_s = (s_s[..., None] * (A[:-1] - A[1:])).reshape(T - 1, 6)
+    Ja = Jb = None
+    if jac:
+        Ja = (s_s[..., None, None] * Jpos[:-1]).reshape(T - 1, 6, POSE_PARAMS)
+        Jb = (-s_s[..., None, None] * Jpos[1:]).reshape(T - 1, 6, POSE_PARAMS)
+    return ("contact", r_h, J_h), ("contact", r_s, Ja, Jb)
 
 
 def _bone_directions(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -586,7 +634,9 @@ def person_height_px(
     return 100.0
 
 
-def _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o: RefineOptions, world=None) -> _Problem:
+def _build_problem(
+    skeleton, K, quats_hat, kp, conf, silhouettes, template, o: RefineOptions, world=None, contacts=None, ground=None
+) -> _Problem:
     theta_hat, rv_hat = skeleton.quats_to_angles(quats_hat)
     theta_hat = np.clip(theta_hat, skeleton.lower, skeleton.upper)
     use = (conf >= o.min_confidence) & np.isfinite(kp).all(-1)
@@ -613,6 +663,12 @@ def _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o: R
     if world is not None and "world" in o.terms and o.lambda_w > 0:
         p.world_dir, p.world_weight = world_targets(world, conf)
         p.world_robust = np.ones_like(p.world_weight)
+    if contacts is not None and ground is not None and "contact" in o.terms and o.lambda_c > 0:
+        from .contacts import HEELS, ankle_heights
+
+        p.contact_weight = np.clip(np.nan_to_num(np.asarray(contacts, float)[:, HEELS]), 0.0, 1.0)
+        p.ground = np.asarray(ground, float)
+        p.ankle_height = ankle_heights(template) if template is not None else ankle_heights(None)
     return p
 
 
@@ -628,6 +684,8 @@ def refine_motion(
     options: RefineOptions | None = None,
     progress: Progress | None = None,
     world: np.ndarray | None = None,
+    contacts: np.ndarray | None = None,
+    ground: np.ndarray | None = None,
 ) -> RefineResult:
     """Robust optimization of a motion against its video.
 
@@ -636,7 +694,9 @@ def refine_motion(
     (undistorted) with confidence (T, 15); K (3, 3). ``silhouettes`` (one per frame) and the
     ``template`` whose surface they are compared with enable E_S; without them it is off.
     ``world`` (T, 15, 3) m: mediapipe's world joints (label flips undone; NaN where nobody)
-    enable E_W (with ``lambda_w`` > 0)."""
+    enable E_W (with ``lambda_w`` > 0). ``contacts`` (T, 4) heel/toe contact probabilities
+    (core/contacts.py) with the ``ground`` plane (4,) in the camera frame enable E_C (with
+    ``lambda_c`` > 0; the ankles' rest heights come from ``template``)."""
     o = options or RefineOptions()
     quats_hat = np.asarray(quats_hat, float)
     T = len(quats_hat)
@@ -660,7 +720,13 @@ def refine_motion(
         raise ValueError(f"{len(silhouettes)} silhouettes for {T} frames")
     if world is not None and np.shape(world) != (T, NUM_JOINTS, 3):
         raise ValueError(f"world joints must be (T, 15, 3) for T = {T}, got {np.shape(world)}")
-    p = _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o, world)
+    if contacts is not None and np.shape(contacts) != (T, 4):
+        raise ValueError(f"contacts must be (T, 4) for T = {T}, got {np.shape(contacts)}")
+    if (contacts is None) != (ground is None):
+        raise ValueError("E_C needs both the contacts and the ground plane")
+    if ground is not None and np.shape(ground) != (4,):
+        raise ValueError(f"the ground plane must be (4,) [n, d], got {np.shape(ground)}")
+    p = _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o, world, contacts, ground)
     pose = _Pose(p.R_hat.copy(), root_t.copy(), p.theta_hat.copy())
     if p.surface is not None:
         _select_boundary(p, pose)
@@ -712,6 +778,8 @@ def energy_terms(
     options: RefineOptions | None = None,
     boundary_from=None,
     world: np.ndarray | None = None,
+    contacts: np.ndarray | None = None,
+    ground: np.ndarray | None = None,
 ):
     """The refinement's residual vector and Jacobian per term at ``pose`` = (theta (T, 30),
     root_rotvec (T, 3), root_t (T, 3)), for checks: {term: (residuals (m,), Jacobian (m, T*28))}
@@ -728,6 +796,8 @@ def energy_terms(
         template,
         o,
         world,
+        contacts,
+        ground,
     )
     theta, rv, t = pose
     state = _Pose(rotvec_to_rotmat(np.asarray(rv, float)), np.asarray(t, float), np.asarray(theta, float))

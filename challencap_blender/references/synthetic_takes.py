@@ -105,6 +105,13 @@ def camera_rig(rng: np.random.Generator, joints_world: np.ndarray, spec: RigSpec
     return cams
 
 
+def floor_plane(camera: Camera) -> np.ndarray:
+    """The world's floor (Y = 0) in ``camera``'s frame: (4,) [n, d] with n the unit up
+    direction, so n·X + d is a camera-frame point's height over the floor, metres."""
+    n = camera.R @ UP
+    return np.concatenate([n, [-float(n @ camera.t)]])
+
+
 def relative_to(cams: list[Camera], main: Camera) -> list[Camera]:
     """The cameras re-expressed with ``main``'s camera frame as the world."""
     out = []
@@ -248,7 +255,9 @@ def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, m
     root_t (T, 3) in ``main``'s frame. Returns keypoints (T, 15, 2) in ``main``'s pixels, conf
     (T, 15), visibility (T, 15), the confidence model's features (T, 15, F) float32, world (T, 15,
     3) mediapipe's world landmarks (NaN where nobody; mirrored with the flipped frames),
-    label_flips (T,) bool, and the detector's masks (T, h, w) bool at MASK_MAX_SIDE."""
+    label_flips (T,) bool, the detector's masks (T, h, w) bool at MASK_MAX_SIDE, and all 33 of
+    its landmarks: landmarks (T, 33, 3) [x, y in main's pixels, visibility] and landmarks_world
+    (T, 33, 3) m, mirrored likewise (float32)."""
     from ..core.pipeline import detect_frames, score_detections
     from .render import PersonRenderer, random_appearance
 
@@ -265,10 +274,15 @@ def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, m
     frames = (renderer.render(v)[0] for v in vertices)
     found = detect_frames(frames, len(vertices), size)
     d = score_detections(found.keypoints, found.confidence, found.world, found.silhouettes,
-                         confidence=confidence, features=True)  # fmt: skip
+                         confidence=confidence, features=True, landmarks=found.landmarks,
+                         landmarks_world=found.landmarks_world)  # fmt: skip
+    landmarks = d.landmarks.copy()
+    landmarks[..., :2] = (landmarks[..., :2] + 0.5) / scale - 0.5
     return {"keypoints": (d.keypoints + 0.5) / scale - 0.5, "conf": d.confidence, "visibility": d.visibility,
             "features": d.features.astype(np.float32), "world": d.world, "label_flips": d.flips,
-            "detected_masks": found.silhouettes.masks, "background": np.array(look.background)}  # fmt: skip
+            "detected_masks": found.silhouettes.masks, "background": np.array(look.background),
+            "landmarks": landmarks.astype(np.float32),
+            "landmarks_world": d.landmarks_world.astype(np.float32)}  # fmt: skip
 
 
 def make_synthetic_take(
@@ -286,8 +300,9 @@ def make_synthetic_take(
     at the true pose, i.e. a perfect segmentation). ``detector`` 'model' draws the main view's
     detections from the error model; 'render' renders the main view and runs the real detector
     on it (detect_rendered with ``confidence``; also adds visibility, features, world,
-    label_flips, detected_masks). The reference views of L_sv stay on the error model either
-    way. ``joints2d`` (T, 15, 2) are the true joints projected into the main view."""
+    label_flips, detected_masks, landmarks, landmarks_world). The reference views of L_sv stay
+    on the error model either way. ``joints2d`` (T, 15, 2) are the true joints projected into
+    the main view; ``ground`` (4,) the floor in the main camera's frame (floor_plane)."""
     if detector not in ("model", "render"):
         raise ValueError(f"detector must be 'model' or 'render', got {detector!r}")
     rng = np.random.default_rng(spec.seed)
@@ -336,6 +351,7 @@ def make_synthetic_take(
         rest_joints=skeleton.rest_joints,
         visible=vis[:, 0],
         clip=np.array(spec.clip),
+        ground=floor_plane(main),
         K=local_cams[0].K,
         image_size=np.array([main.width, main.height]),
         phenotype=np.array([spec.phenotype.get(k, 0.5) for k in sorted(spec.phenotype)]),

@@ -303,8 +303,9 @@ def load_or_build_video_takes(split: str, config: DataConfig, workers: int = 2, 
     phenotype (``anny_template(**dict(zip(PHENOTYPE_ORDER, take['phenotype'])))`` rebuilds it).
     Synthesized again from the same seeds (the motion maps equal the cached set's), cached;
     ``every`` k-th take only (e.g. a tuning subset of the training takes)."""
-    # v2: masks from the z-buffer rasterizer (v1's had even-odd holes)
-    path = cache_dir() / f"{split}-video-v2{'' if every == 1 else f'-every{every}'}-{config.key()}.npz"
+    # v2: masks from the z-buffer rasterizer (v1's had even-odd holes); v3: + mediapipe's 33
+    # landmarks and the floor plane
+    path = cache_dir() / f"{split}-video-v3{'' if every == 1 else f'-every{every}'}-{config.key()}.npz"
     if path.exists():
         with np.load(path) as d:
             n = int(d["count"])
