@@ -129,3 +129,29 @@ def test_blender_ground_is_the_capture_ground_plane(rng):
     np.testing.assert_allclose(world[:, 2], 0.0, atol=1e-9)
     above = camera_to_blender_world(on_plane + 0.5 * n, cam)
     np.testing.assert_allclose(above[:, 2], 0.5, atol=1e-9)
+
+
+def test_flatten_feet_lays_the_soles_on_the_ground_without_moving_a_joint(template, rng):
+    """Shanks tilted every which way: where both heel and toe are in contact the sole's normal
+    becomes the ground's (or the limit allows no closer), elsewhere nothing changes, and no
+    capture joint moves."""
+    from challencap_blender.core import synthetic
+    from challencap_blender.core.skeleton import quat_to_rotmat
+
+    sk = template.skeleton
+    T = 12
+    theta = synthetic.random_poses(rng, T, 0.4, skeleton=sk)
+    quats = sk.angles_to_quats(theta, np.tile([np.pi, 0, 0], (T, 1)) + rng.normal(0, 0.1, (T, 3)))
+    t = np.tile([0.0, 0.3, 3.0], (T, 1))
+    ground = _plane([0.05, -1.0, 0.1], [0, 1.2, 3.0])
+    c = np.zeros((T, 4))
+    c[: T // 2] = 1.0
+    flat = contacts.flatten_feet(sk, quats, t, c, ground)
+    np.testing.assert_allclose(sk.joints_from_quats(flat, t), sk.joints_from_quats(quats, t), atol=1e-9)
+    np.testing.assert_allclose(flat[T // 2 :], quats[T // 2 :], atol=1e-12)
+    _, glob0 = sk.forward(quat_to_rotmat(quats), t)
+    _, glob1 = sk.forward(quat_to_rotmat(flat), t)
+    for j in (11, 14):
+        before = np.degrees(np.arccos(np.clip(glob0[: T // 2, j, :, 1] @ ground[:3], -1, 1)))
+        after = np.degrees(np.arccos(np.clip(glob1[: T // 2, j, :, 1] @ ground[:3], -1, 1)))
+        assert (after <= before + 1e-6).all() and np.median(after) < 5.0, (before, after)

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .keypoints import FOOT_LANDMARKS, NUM_LANDMARKS
-from .skeleton import JOINT_INDEX
+from .skeleton import JOINT_INDEX, PARENTS
 
 FOOT_POINT_NAMES = ("l_heel", "l_toe", "r_heel", "r_toe")
 #: the joint carrying each foot point
@@ -313,3 +313,46 @@ def body_up(joints: np.ndarray) -> np.ndarray:
     torso = joints[:, JOINT_INDEX["neck"]] - joints[:, JOINT_INDEX["pelvis"]]
     up = np.mean(torso / np.maximum(np.linalg.norm(torso, axis=-1, keepdims=True), 1e-9), axis=0)
     return up / max(np.linalg.norm(up), 1e-12)
+
+
+def flatten_feet(
+    skeleton, quats: np.ndarray, root_t: np.ndarray, contacts: np.ndarray, ground: np.ndarray
+) -> np.ndarray:
+    """quats (T, 15, 4) wxyz with each ankle turned (within its joint limits) so that its sole
+    lies flat on ``ground`` (4,) where the foot is in contact, blended by the lower of its heel
+    and toe probabilities (contacts (T, 4)) so the edges are soft. The ankle angles are leaves
+    no keypoint observes, so the fitted motion's joints do not move; only the feet stop
+    digging into the floor or hovering over it on their heels. root_t (T, 3) m."""
+    from .skeleton import JOINT_DOF_START, quat_to_rotmat, rotmat_to_quat
+
+    quats = np.array(quats, dtype=np.float64, copy=True)
+    n = np.asarray(ground[:3], float) / np.linalg.norm(ground[:3])
+    theta, _ = skeleton.quats_to_angles(quats)
+    _, glob = skeleton.forward(quat_to_rotmat(quats), np.asarray(root_t, float))
+    up = np.array([0.0, 1.0, 0.0])  # the rest sole's normal: the body frame's up
+    for side, ankle in enumerate(("l_ankle", "r_ankle")):
+        j = JOINT_INDEX[ankle]
+        weight = np.clip(np.minimum(contacts[:, 2 * side], contacts[:, 2 * side + 1]), 0.0, 1.0)
+        if not (weight > 1e-3).any():
+            continue
+        dofs = JOINT_DOF_START[j] + np.arange(2)
+        lo, hi = skeleton.lower[dofs], skeleton.upper[dofs]
+        parent = glob[:, PARENTS[j]]  # (T, 3, 3): the shank's global rotation
+
+        def sole_normal(angles):
+            th = np.zeros((len(angles), theta.shape[1]))
+            th[:, dofs] = angles
+            return parent @ skeleton.local_rotations(th)[:, j] @ up
+
+        angles = np.clip(theta[:, dofs], lo, hi)
+        for _ in range(10):  # Gauss-Newton on |normal - n|², numeric Jacobian, projected on the limits
+            r = sole_normal(angles) - n
+            J = np.stack([(sole_normal(angles + 1e-5 * e) - n - r) / 1e-5 for e in np.eye(2)], axis=-1)
+            H = J.transpose(0, 2, 1) @ J + 1e-6 * np.eye(2)
+            step = np.linalg.solve(H, (J.transpose(0, 2, 1) @ r[..., None]))[..., 0]
+            angles = np.clip(angles - step, lo, hi)
+        blended = theta[:, dofs] + weight[:, None] * (angles - theta[:, dofs])
+        th = np.zeros_like(theta)
+        th[:, dofs] = blended
+        quats[:, j] = rotmat_to_quat(skeleton.local_rotations(th)[:, j])
+    return quats

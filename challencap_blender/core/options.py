@@ -150,6 +150,10 @@ class CaptureOptions(OptionGroup):
     silhouettes: bool = option(
         True, help="use E_S: person masks from mediapipe (or background subtraction for a keypoint folder)"
     )
+    feet_on_ground: bool = option(
+        True,
+        help="feet on the ground (mediapipe only): foot contacts, the ground plane, E_C and flat soles in contact",
+    )
     body: BodyOptions = group(BodyOptions, help="the default body's shape (anny's phenotype sliders)", prefix="body_")
     camera: CameraOptions = group(CameraOptions, help="the capture camera")
     hybridnet: HybridNetOptions = group(HybridNetOptions, help="HybridNet")

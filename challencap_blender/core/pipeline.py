@@ -24,6 +24,7 @@ from .contacts import (
     ankle_heights,
     body_up,
     contact_probabilities,
+    flatten_feet,
     ground_from_ankles,
     torso_lengths_px,
 )
@@ -291,7 +292,7 @@ def solve_stages(
     mediapipe's world joints (T, 15, 3) m, label flips undone, for E_W (or None); the feet's
     contact probabilities (T, 4) (core/contacts.py) for E_C and the ground plane (or None).
     With contacts, ``extras`` also holds them and ``ground_plane`` (4,), fitted to the final
-    motion's ankles."""
+    motion's ankles, and the feet in contact are turned flat on it (contacts.flatten_feet)."""
     progress = progress or no_progress
     timings: dict[str, float] = {}
     tick = time.perf_counter()
@@ -353,6 +354,7 @@ def solve_stages(
     if contacts is not None:
         extras["contacts"] = np.asarray(contacts, float)
         extras["ground_plane"] = ground_plane(template, quats, root_t, contacts)
+        quats = flatten_feet(template.skeleton, quats, root_t, contacts, extras["ground_plane"])
     check_cancel(cancel)
     return StageResult(quats, root_t, result, refinement, extras, timings)
 
@@ -498,7 +500,7 @@ def capture(
         cancel,
         visibility,
         world,
-        scored.contacts,
+        scored.contacts if options.feet_on_ground else None,
     )
     timings.update(solved.timings)
     quats, root_t = solved.quats, solved.root_t
