@@ -38,8 +38,13 @@ confidence of core/confidence.py): the initial fit with mediapipe's visibility o
 calibrated confidence as C; HybridNet trained on the error model's takes (``--weights``, fed
 visibility as it was trained), on detector takes with visibility as C
 (``--detector-visibility-weights``, if present: the detector config with ``confidence =
-"visibility"``), and on detector takes with the calibrated C (``--detector-weights``: the shipped default); and the
-robust optimization after each (true silhouettes).
+"visibility"``), and on detector takes with the calibrated C (``--detector-weights``: the
+shipped default); the paper's Tab. 3 ablations (no attention pooling, L_sv only, L_adv only)
+trained on the detector takes (cached under --ablations/detector); and the robust
+optimization after each (true silhouettes, mediapipe's world joints, the feet's contacts from
+its landmarks), as the paper runs its ablations, plus the shipped pipeline without E_C. Foot
+sliding (mm/frame where the true ankle moves under 5 mm/frame) and foot float (the heels'
+median distance from the capture's own ground plane in those frames, mm) show the feet.
 """
 
 from __future__ import annotations
@@ -356,6 +361,11 @@ def detector_section(args, emit) -> None:
     nets.append(
         ("HybridNet trained on detector takes, C = calibrated", args.detector_weights, cal_takes, "conf", "conf")
     )
+    if not args.skip_ablations:  # paper Tab. 3's ablations, trained on the detector takes, through the optimization
+        for name, path in ablation_weights(
+            args.detector_config, args.ablations / "detector", args.retrain, args.jobs
+        ).items():
+            nets.append((f"{name} (detector takes)", path, cal_takes, "conf", "conf"))
     templates: dict = {}
     for name, path, takes, c_net, c_2d in nets:
         G, _ = load_generator(path)
@@ -364,7 +374,7 @@ def detector_section(args, emit) -> None:
         refined = [_refined(v, q, t["root_t_init"], v[c_2d], templates) for v, q, t in zip(video, preds, takes)]
         c_name = "calibrated" if c_2d == "conf" else "visibility"
         rows[f"{name} + robust optimization (E_2D with C = {c_name})"] = ([q for q, _ in refined], refined)
-        if path == args.detector_weights:  # the shipped pipeline, each new term off in turn
+        if path == args.detector_weights and not args.skip_ablations:  # the shipped pipeline, new terms off in turn
             for term in ("contact",):
                 off = RefineOptions(terms=tuple(k for k in RefineOptions().terms if k != term))
                 refined = [

@@ -22,9 +22,10 @@ from 2+ views (14 joints; the spine is a derived point):
 
 Methods: mediapipe's own ``pose_world_landmarks`` from that view (hip-centred metric 3D in
 camera-aligned axes: what BlendArMocap bakes; given capture's flip fix too), our initial fit,
-+ HybridNet, + robust optimization (the shipped pipeline), and the full pipeline without the
-silhouette term. The template is the default anny body, not the performer's scan; the last
-row fits it to all four views, the floor its joint definitions and proportions allow."""
++ HybridNet, + robust optimization (the shipped pipeline, feet on the ground included), and
+the full pipeline without the silhouette term, and without the contact term. The template is
+the default anny body, not the performer's scan; the last row fits it to all four views, the
+floor its joint definitions and proportions allow."""
 
 from __future__ import annotations
 
@@ -47,6 +48,7 @@ from challencap_blender.core.pipeline import (  # noqa: E402
     score_detections,
     solve_stages,
 )
+from challencap_blender.core.refine import TERMS  # noqa: E402
 from challencap_blender.core.silhouette import render_masks  # noqa: E402
 from challencap_blender.core.skeleton import JOINT_INDEX  # noqa: E402
 from challencap_blender.core.video import parse_frame_range, probe  # noqa: E402
@@ -62,6 +64,7 @@ METHODS = (
     "+ HybridNet",
     "+ robust optimization (ours)",
     "ours without E_S",
+    "ours without E_C",
     FLOOR,
 )
 
@@ -71,7 +74,10 @@ def detections(cams, frames):
     for name, cam in cams.items():
         found = detect_keypoints(cams_video(name), frames)
         # as capture does: the label-flip fix (the peer's world joints get it too) and C
-        d = score_detections(found.keypoints, found.confidence, found.world, found.silhouettes)
+        d = score_detections(
+            found.keypoints, found.confidence, found.world, found.silhouettes,
+            landmarks=found.landmarks, landmarks_world=found.landmarks_world, fps=probe(cams_video(name)).fps,
+        )  # fmt: skip
         out[name] = dict(
             kp_raw=d.keypoints,
             kp=cam.undistort_pixels(d.keypoints),
@@ -79,6 +85,7 @@ def detections(cams, frames):
             calibrated=d.confidence,
             sil=found.silhouettes,
             world=d.world,
+            contacts=d.contacts,
         )
     return out
 
@@ -126,23 +133,22 @@ def main() -> None:
         loo_cam = cam.world_to_camera(ref_loo)
         options = CaptureOptions.from_dict({"weights": args.weights, "confidence": args.confidence})
         c = d["calibrated"] if args.confidence == "calibrated" else d["conf"]
-        full = solve_stages(template, cam, d["kp"], c, d["sil"], options, visibility=d["conf"], world=d["world"])
-        no_sil = solve_stages(
-            template,
-            cam,
-            d["kp"],
-            c,
-            d["sil"],
-            CaptureOptions.from_dict({"terms": ("3d", "2d", "temporal", "world")}, options),
-            visibility=d["conf"],
-            world=d["world"],
-        )
+        inputs = dict(visibility=d["conf"], world=d["world"], contacts=d["contacts"])
+        full = solve_stages(template, cam, d["kp"], c, d["sil"], options, **inputs)
+        without = {
+            term: solve_stages(
+                template, cam, d["kp"], c, d["sil"],
+                CaptureOptions.from_dict({"terms": tuple(k for k in TERMS if k != term)}, options), **inputs,
+            )
+            for term in ("silhouette", "contact")
+        }  # fmt: skip
         skel = template.skeleton
         motions = {
             "initial fit": (full.extras["quats_init"], full.extras["root_t_init"]),
             "+ HybridNet": (full.extras["quats_hybrid"], full.extras["root_t_init"]),
             "+ robust optimization (ours)": (full.quats, full.root_t),
-            "ours without E_S": (no_sil.quats, no_sil.root_t),
+            "ours without E_S": (without["silhouette"].quats, without["silhouette"].root_t),
+            "ours without E_C": (without["contact"].quats, without["contact"].root_t),
         }
         sil = d["sil"].undistort(cam.K, cam.dist) if cam.has_distortion else d["sil"]
         for method in METHODS:

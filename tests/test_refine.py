@@ -62,7 +62,7 @@ def test_each_energy_gradient_matches_finite_differences(template, small_scene, 
     n /= np.linalg.norm(n)
     ground = np.concatenate([n, [-n @ np.array([0.0, 0.9, 3.5])]])
     extra = dict(world=world, contacts=contacts, ground=ground)
-    opts = RefineOptions(lambda_w=1.0, lambda_c=1.0)
+    opts = RefineOptions(lambda_w=1.0, lambda_c=1.0, lambda_g=1.0)
     terms = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template, opts, **extra)
     r, J = terms[term]
     assert np.abs(r).sum() > 0  # the check is not vacuous
@@ -241,7 +241,7 @@ def test_feet_in_contact_stay_still_on_the_ground_plane(template, rng):
     contacts = np.zeros((T, 4))
     contacts[:, [0, 2]] = 1.0
     kp, conf = cam.project(sk.joints_from_quats(quats, t)), np.zeros((T, 15))
-    opts = RefineOptions(lambda_c=10.0, terms=("3d", "temporal", "contact"))
+    opts = RefineOptions(lambda_c=10.0, lambda_g=10.0, terms=("3d", "temporal", "contact"))
 
     def slide_and_height(r):
         a = sk.joints_from_quats(r.quats if hasattr(r, "quats") else r[0], r.root_t if hasattr(r, "root_t") else r[1])

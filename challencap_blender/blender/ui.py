@@ -9,7 +9,16 @@ from .props import panel_leaves
 #: options drawn in the main boxes, in this order; every other panel option goes under Advanced
 _MAIN = {
     "video": ("keypoints_dir", "fix_label_flips"),
-    "stages": ("silhouettes", "lambda_2d", "lambda_t", "lambda_s", "lambda_w"),
+    "stages": (
+        "silhouettes",
+        "feet_on_ground",
+        "lambda_2d",
+        "lambda_t",
+        "lambda_s",
+        "lambda_w",
+        "lambda_c",
+        "lambda_g",
+    ),
 }
 
 

@@ -28,9 +28,10 @@ over the skeletal poses S_t = (θ_t, R_t, t_t) of all T frames at once (camera f
   detection pass returns for free), weighted by the lower confidence of its two ends, with a
   Cauchy loss (weights re-computed per LM round) so mirrored or guessed landmarks count less.
 * E_C (not in the paper; feet on the ground, core/contacts.py): where a heel is in contact
-  (its probability p), the ankle stays still from frame to frame and at its rest height over
-  the ground plane: Σ_t Σ_feet min(p_t, p_t+1)‖A_t − A_t+1‖² + p_t (n·A_t + d − h)², residuals
-  in ``sigma_contact`` metres. The ankle, not the heel, because the template's ankle angles are
+  (weight w = its probability through ``contact_gate``), the ankle A stays still from frame to
+  frame (``lambda_c``) and, with ``lambda_g`` > 0, at its rest height h over the ground plane
+  (n, d): Σ_t Σ_feet λ_c min(w_t, w_t+1)‖A_t − A_t+1‖² + λ_g w_t (n·A_t + d − h)², residuals in
+  ``sigma_contact`` metres. The ankle, not the heel, because the template's ankle angles are
   leaves no keypoint observes: a planted foot's ankle is still whatever the foot's pitch.
 
 Each term is a per-frame energy (the paper divides E_2D by T; here no term does, so the weights
@@ -122,9 +123,19 @@ class RefineOptions(OptionGroup):
         advanced=True,
     )
     lambda_c: float = option(
-        1.0,
-        help="weight of E_C: ankles of feet in contact still and at their height over the ground plane (0: off)",
+        10.0, help="weight of E_C's stillness: the ankles of feet in contact stay put (0: off)", min=0.0
+    )
+    lambda_g: float = option(
+        0.3,
+        help="weight of E_C's ground: the ankles of feet in contact at their rest height over the ground plane",
         min=0.0,
+    )
+    contact_gate: float = option(
+        0.5,
+        help="E_C weighs a foot by (p - gate) / (1 - gate), clipped to [0, 1], p its heel's contact probability",
+        min=0.0,
+        max=0.99,
+        advanced=True,
     )
     sigma_contact: float = option(
         0.01, help="metres: unit of E_C's slide (per frame) and height residuals", min=1e-9, advanced=True
@@ -299,7 +310,7 @@ class _Problem:
             "temporal": self.opts.lambda_t,
             "silhouette": self.opts.lambda_s,
             "world": self.opts.lambda_w,
-            "contact": self.opts.lambda_c,
+            "contact": self.opts.lambda_c + self.opts.lambda_g,
         }[term]
         if term == "silhouette" and self.surface is None:
             return False
@@ -409,7 +420,7 @@ def _contact_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, 
     T = len(pos)
     A = pos[:, _ANKLES]  # (T, 2, 3)
     n, d = p.ground[:3], p.ground[3]
-    s_h = np.sqrt(o.lambda_c * p.contact_weight) / o.sigma_contact  # (T, 2)
+    s_h = np.sqrt(o.lambda_g * p.contact_weight) / o.sigma_contact  # (T, 2)
     r_h = s_h * (A @ n + d - p.ankle_height)
     Jpos = pose_jacobian(pos, axes, pose.t)[:, _ANKLES] if jac else None  # (T, 2, 3, 28)
     J_h = (np.einsum("a,tkap->tkp", n, Jpos) * s_h[..., None]) if jac else None
@@ -663,10 +674,11 @@ def _build_problem(
     if world is not None and "world" in o.terms and o.lambda_w > 0:
         p.world_dir, p.world_weight = world_targets(world, conf)
         p.world_robust = np.ones_like(p.world_weight)
-    if contacts is not None and ground is not None and "contact" in o.terms and o.lambda_c > 0:
+    if contacts is not None and ground is not None and "contact" in o.terms and o.lambda_c + o.lambda_g > 0:
         from .contacts import HEELS, ankle_heights
 
-        p.contact_weight = np.clip(np.nan_to_num(np.asarray(contacts, float)[:, HEELS]), 0.0, 1.0)
+        heel = np.nan_to_num(np.asarray(contacts, float)[:, HEELS])
+        p.contact_weight = np.clip((heel - o.contact_gate) / (1.0 - o.contact_gate), 0.0, 1.0)
         p.ground = np.asarray(ground, float)
         p.ankle_height = ankle_heights(template) if template is not None else ankle_heights(None)
     return p
@@ -696,7 +708,7 @@ def refine_motion(
     ``world`` (T, 15, 3) m: mediapipe's world joints (label flips undone; NaN where nobody)
     enable E_W (with ``lambda_w`` > 0). ``contacts`` (T, 4) heel/toe contact probabilities
     (core/contacts.py) with the ``ground`` plane (4,) in the camera frame enable E_C (with
-    ``lambda_c`` > 0; the ankles' rest heights come from ``template``)."""
+    ``lambda_c`` or ``lambda_g`` > 0; the ankles' rest heights come from ``template``)."""
     o = options or RefineOptions()
     quats_hat = np.asarray(quats_hat, float)
     T = len(quats_hat)
