@@ -23,7 +23,15 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.body import anny_template  # noqa: E402
-from challencap_blender.core.hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator, trained_confidence  # noqa: E402,E501
+from challencap_blender.core.fit import fit_monocular  # noqa: E402
+from challencap_blender.core.hybridnet import (  # noqa: E402,E501
+    SHIPPED_WEIGHTS,
+    canonical_hemisphere,  # noqa: E402
+    correct_motion,
+    load_generator,
+    trained_confidence,
+)
+from challencap_blender.core.landmarks import keypoint_offsets  # noqa: E402
 from challencap_blender.core.metrics import foot_sliding, mpjpe  # noqa: E402
 from challencap_blender.core.pipeline import take_contacts  # noqa: E402
 from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
@@ -31,6 +39,11 @@ from challencap_blender.core.silhouette import Silhouettes  # noqa: E402
 from challencap_blender.references.synthetic_takes import FPS  # noqa: E402
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402
+
+
+def _value(kind: str, text: str):
+    """A grid value of an option of type ``kind`` ('int', 'float', 'str')."""
+    return int(text) if kind == "int" else text if kind == "str" else float(text)
 
 
 def still_ankles(joints: np.ndarray) -> np.ndarray:
@@ -47,6 +60,11 @@ def main() -> None:
     parser.add_argument("--config", default=DEFAULT_CONFIG, help="the training config whose takes to tune on")
     parser.add_argument("--weights", default=SHIPPED_WEIGHTS, help="HybridNet weights")
     parser.add_argument("--visibility", action="store_true", help="E_2D with the detector's raw visibility as C")
+    parser.add_argument(
+        "--refit-init",
+        action="store_true",
+        help="redo the takes' initial fit with the detector's keypoint definitions (core.landmarks.keypoint_offsets)",
+    )
     args = parser.parse_args()
     takes = load_or_build_video_takes("train", load_config(args.config).data, every=args.every)
     G, meta = load_generator(args.weights)
@@ -61,14 +79,21 @@ def main() -> None:
         sil = Silhouettes(t["masks"], float(t["mask_scale"]), tuple(int(v) for v in t["image_size"]))
         gt = tpl.skeleton.joints_from_quats(t["quats_gt"], t["root_t_gt"])
         c = t.get(hybrid_conf, t["conf"])  # error-model takes have only their simulated visibility
+        if args.refit_init:
+            fit = fit_monocular(tpl.skeleton, t["K"], t["keypoints"], t["conf"], keypoint_offsets=keypoint_offsets(tpl))
+            t = {**t, "quats_init": canonical_hemisphere(fit.quats(tpl.skeleton)), "root_t_init": fit.root_t}
         prepared.append((t, tpl, sil, correct_motion(t["quats_init"], c, G), gt))
+    inits = np.concatenate(
+        [tpl.skeleton.joints_from_quats(t["quats_init"], t["root_t_init"]) for t, tpl, *_ in prepared]
+    )
+    print(f"initial fit: MPJPE {1000 * mpjpe(inits, np.concatenate([p[4] for p in prepared])):.1f}")
     gts = np.concatenate([p[4] for p in prepared])
     fields = RefineOptions.__dataclass_fields__
     names, values = zip(
         *[
             (
                 g.split("=")[0],
-                [fields[g.split("=")[0]].type == "int" and int(v) or float(v) for v in g.split("=")[1].split(",")],
+                [_value(fields[g.split("=")[0]].type, v) for v in g.split("=")[1].split(",")],
             )
             for g in args.grid
         ]
@@ -95,7 +120,9 @@ def main() -> None:
         slides = [foot_sliding(pred, still_ankles(gt)) for pred, (*_, gt) in zip(preds, prepared)]
         planted = [(still_ankles(gt)[1:] & still_ankles(gt)[:-1]).sum() for *_, gt in prepared]
         print(
-            "| " + " | ".join(f"{v:g}" for v in combo) + f" | {1000 * mpjpe(p, gts):.1f} | "
+            "| "
+            + " | ".join(f"{v:g}" if not isinstance(v, str) else v for v in combo)
+            + f" | {1000 * mpjpe(p, gts):.1f} | "
             f"{1000 * mpjpe(p, gts, None):.1f} | {1000 * np.average(slides, weights=planted):.1f} |",
             flush=True,
         )

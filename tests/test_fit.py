@@ -114,3 +114,46 @@ def test_solving_in_blocks_changes_nothing(skeleton, rng):
     blocks = fit_monocular(skeleton, cam.K, kp, np.ones((30, 15)), FitOptions(max_batch=7))
     np.testing.assert_allclose(blocks.theta, whole.theta, atol=1e-10)
     np.testing.assert_allclose(blocks.root_t, whole.root_t, atol=1e-10)
+
+
+def test_offset_keypoints_have_exact_jacobians_and_are_fitted_as_defined(template, rng):
+    """Keypoints carried rigidly by the parent bones (the detector's definitions,
+    core.landmarks.keypoint_offsets): pose_jacobian with the joints as pivots matches finite
+    differences, and a fit told the offsets recovers a motion whose keypoints are those points
+    better than one that takes them for the joints."""
+    from challencap_blender.core.kinematics import POSE_PARAMS, fk_with_axes, offset_points, pose_jacobian
+    from challencap_blender.core.landmarks import keypoint_offsets
+    from challencap_blender.core.skeleton import OBSERVABLE_DOF, rotvec_to_rotmat
+
+    sk = template.skeleton
+    offsets = keypoint_offsets(template)
+    assert offsets.shape == (15, 3) and 0.005 < np.abs(offsets).max() < 0.1
+    theta = np.clip(rng.normal(0, 0.4, (1, 30)), sk.lower, sk.upper)
+    R, t = rotvec_to_rotmat(rng.normal(0, 1, (1, 3))), rng.normal(0, 1, (1, 3))
+
+    def points(R, t, theta):
+        pos, _, glob = fk_with_axes(sk, R, t, theta, rotations=True)
+        return offset_points(pos, glob, offsets)
+
+    pos, axes, glob = fk_with_axes(sk, R, t, theta, rotations=True)
+    J = pose_jacobian(offset_points(pos, glob, offsets), axes, t, pos)[0]
+    eps = 1e-6
+    for k in range(POSE_PARAMS):
+        d = np.zeros(POSE_PARAMS)
+        d[k] = eps
+        th = theta.copy()
+        th[0, OBSERVABLE_DOF] += d[6:]
+        moved = points(rotvec_to_rotmat(d[None, :3]) @ R, t + d[3:6], th)[0]
+        np.testing.assert_allclose((moved - points(R, t, theta)[0]) / eps, J[..., k], atol=1e-5)
+    cam = synthetic.portrait_camera()
+    T = 40
+    keys = synthetic.frontal_poses(rng, T // 10 + 2)
+    theta = synthetic.smooth_motion(keys, 10)[:T]
+    root = synthetic.facing_camera(np.zeros(T))
+    t = np.tile([0.0, 0.1, 3.0], (T, 1))
+    p, _, g = fk_with_axes(sk, rotvec_to_rotmat(root), t, theta, rotations=True)
+    kp = project_points(offset_points(p, g, offsets), cam.K)
+    with_offsets = fit_monocular(sk, cam.K, kp, np.ones((T, 15)), keypoint_offsets=offsets)
+    plain = fit_monocular(sk, cam.K, kp, np.ones((T, 15)))
+    err = lambda r: root_aligned_mpjpe(sk.joints_from_angles(r.theta, r.root_rotvec, r.root_t), p)  # noqa: E731
+    assert err(with_offsets) < 0.5 * err(plain), (err(with_offsets), err(plain))

@@ -22,13 +22,14 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import copy
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
 
 from .camera import Camera
-from .kinematics import POSE_PARAMS, fk_with_axes, pose_jacobian
+from .kinematics import POSE_PARAMS, fk_with_axes, offset_points, pose_jacobian
 from .progress import CancelFn, check_cancel
 from .schema import OptionGroup, option
 from .skeleton import (
@@ -153,6 +154,7 @@ class _State:
     cam: np.ndarray  # (B, V, 15, 3) camera-frame joints
     err: np.ndarray  # (B, V, 15, 2) reprojection error in focal units
     cost: np.ndarray  # (B,)
+    pivots: np.ndarray  # (B, 15, 3) world joint positions (= pos unless the keypoints are offset)
 
     def take(self, mask: np.ndarray, other: "_State") -> None:
         """Replace the rows where ``mask`` is True by ``other``'s."""
@@ -178,13 +180,19 @@ def _huber(norm: np.ndarray, delta: float) -> np.ndarray:
 
 def _evaluate(views: _Views, skeleton: Skeleton, R, t, theta, kp, conf, opts: FitOptions) -> _State:
     """FK, projection and energy of B poses against kp (B, V, 15, 2) px, conf (B, V, 15)."""
-    pos, axes = fk_with_axes(skeleton, R, t, theta)
+    offsets = getattr(opts, "keypoint_offsets", None)
+    if offsets is None:
+        pos, axes = fk_with_axes(skeleton, R, t, theta)
+        pivots = pos
+    else:  # the detector's keypoint definitions: points carried by the parent bones
+        pivots, axes, glob = fk_with_axes(skeleton, R, t, theta, rotations=True)
+        pos = offset_points(pivots, glob, offsets)
     cam = pos[:, None] @ np.swapaxes(views.R, 1, 2)[None] + views.t[None, :, None]
     z = np.maximum(cam[..., 2], 1e-3)
     err = cam[..., :2] / z[..., None] + (views.c[None, :, None] - kp) / views.f[None, :, None]
     norm = np.sqrt((err**2).sum(-1))
     cost = (conf * _huber(norm, opts.huber)).sum(axis=(1, 2)) + _prior_cost(theta, opts)
-    return _State(R, t, theta, pos, axes, cam, err, cost)
+    return _State(R, t, theta, pos, axes, cam, err, cost, pivots)
 
 
 def _normal_equations(s: _State, views: _Views, conf, opts: FitOptions, n_active: int):
@@ -197,7 +205,7 @@ def _normal_equations(s: _State, views: _Views, conf, opts: FitOptions, n_active
     dproj[..., 1, 1] = inv_z
     dproj[..., :, 2] = -s.cam[..., :2] * (inv_z**2)[..., None]
     dproj = dproj @ views.R[None, :, None]  # d err / d world position (B, V, 15, 2, 3)
-    J = dproj @ pose_jacobian(s.pos, s.axes, s.t)[:, None, ..., :n_active]  # (B, V, 15, 2, n)
+    J = dproj @ pose_jacobian(s.pos, s.axes, s.t, s.pivots)[:, None, ..., :n_active]  # (B, V, 15, 2, n)
     J = J.reshape(len(J), -1, n_active)
     wr = np.repeat(w.reshape(len(w), -1), 2, axis=1)  # per residual row
     Jt_w = np.swapaxes(J, 1, 2) * wr[:, None]
@@ -597,6 +605,16 @@ def _solve(
     return FitResult(full_theta, full_rv, full_t, full_cost, fitted)
 
 
+def _with_offsets(opts: FitOptions, offsets: np.ndarray | None) -> FitOptions:
+    """A copy of ``opts`` that carries the keypoint offsets (15, 3) to _evaluate (they are an
+    array of the template, not a user option, so they ride on a private attribute)."""
+    if offsets is None:
+        return opts
+    out = copy.copy(opts)
+    object.__setattr__(out, "keypoint_offsets", np.asarray(offsets, float))
+    return out
+
+
 def fit_monocular(
     skeleton: Skeleton,
     K: np.ndarray,
@@ -605,11 +623,14 @@ def fit_monocular(
     options: FitOptions | None = None,
     progress: Progress | None = None,
     cancel: CancelFn | None = None,
+    keypoint_offsets: np.ndarray | None = None,
 ) -> FitResult:
     """Initial monocular fit. keypoints (T, 15, 2) px (undistorted), confidence (T, 15), K (3, 3).
     Result in the camera frame (OpenCV axes). Frames with too few keypoints are interpolated.
-    ``cancel`` is checked every LM iteration (core.progress.Cancelled)."""
-    opts = options or FitOptions()
+    ``cancel`` is checked every LM iteration (core.progress.Cancelled). ``keypoint_offsets``
+    (15, 3) m: where the keypoints sit relative to the joints at rest, carried by the parent
+    bones (core.landmarks.keypoint_offsets: the detector's definitions); None: the joints."""
+    opts = _with_offsets(options or FitOptions(), keypoint_offsets)
     kp = np.asarray(keypoints, dtype=np.float64)
     conf = np.where(np.asarray(confidence, dtype=np.float64) >= opts.min_confidence, confidence, 0.0)
     _check_shapes(kp, conf)

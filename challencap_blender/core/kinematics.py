@@ -59,9 +59,10 @@ def dof_rotations(theta: np.ndarray) -> np.ndarray:
     return rot
 
 
-def fk_with_axes(skeleton: Skeleton, R: np.ndarray, t: np.ndarray, theta: np.ndarray):
+def fk_with_axes(skeleton: Skeleton, R: np.ndarray, t: np.ndarray, theta: np.ndarray, rotations: bool = False):
     """Positions (B, 15, 3) and the world axis (B, 30, 3) of every non-leaf DoF (leaf joints
-    move no capture joint, so their axes stay zero)."""
+    move no capture joint, so their axes stay zero); with ``rotations`` also the global
+    rotations (B, 15, 3, 3) of the root and the non-leaf joints (the leaves' are undefined)."""
     B = len(R)
     offsets = skeleton.offsets
     glob = np.empty((B, NUM_JOINTS, 3, 3))
@@ -80,18 +81,29 @@ def fk_with_axes(skeleton: Skeleton, R: np.ndarray, t: np.ndarray, theta: np.nda
             axes[:, start + k] = frame[:, :, k]
             frame = frame @ rots[:, start + k]
         glob[:, j] = frame @ skeleton.bases[j].T
-    return pos, axes
+    return (pos, axes, glob) if rotations else (pos, axes)
 
 
-def pose_jacobian(pos: np.ndarray, axes: np.ndarray, t: np.ndarray) -> np.ndarray:
+def offset_points(pos: np.ndarray, glob: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(B, 15, 3) points carried rigidly by each joint's parent bone: joint positions (B, 15,
+    3) plus the parent's global rotation (B, 15, 3, 3) times ``offsets`` (15, 3) (body frame,
+    at rest; the root's by its own rotation). pose_jacobian(points, ..., pivots=pos) is their
+    exact Jacobian: they move with the same DoF as their joint."""
+    parent = np.array([0] + list(PARENTS[1:]))
+    return pos + np.einsum("bjac,jc->bja", glob[:, parent], offsets)
+
+
+def pose_jacobian(pos: np.ndarray, axes: np.ndarray, t: np.ndarray, pivots: np.ndarray | None = None) -> np.ndarray:
     """d position / d parameters (B, 15, 3, P): a rotation about world axis w through joint j
-    moves every joint k below j by w x (p_k - p_j)."""
+    moves every joint k below j by w x (p_k - p_j). ``pivots`` (B, 15, 3): the joint positions
+    when ``pos`` are offset_points rather than the joints themselves."""
     B = len(pos)
+    pivots = pos if pivots is None else pivots
     J = np.empty((B, NUM_JOINTS, 3, POSE_PARAMS))
     rel_root = pos - t[:, None]
     J[..., 0:3] = np.cross(np.eye(3)[None, None], rel_root[:, :, None]).swapaxes(2, 3)
     J[..., 3:6] = np.eye(3)
-    rel = pos[:, :, None] - pos[:, DOF_JOINT[OBSERVABLE_DOF]][:, None]  # (B, 15, 22, 3)
+    rel = pos[:, :, None] - pivots[:, DOF_JOINT[OBSERVABLE_DOF]][:, None]  # (B, 15, 22, 3)
     cols = np.cross(axes[:, OBSERVABLE_DOF][:, None], rel) * _OBSERVED_MOVES[None, :, :, None]
     J[..., 6:] = cols.swapaxes(2, 3)
     return J

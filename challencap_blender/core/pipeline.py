@@ -31,6 +31,7 @@ from .contacts import (
 from .files import atomic_write
 from .fit import FitResult, fit_monocular
 from .keypoints import NUM_LANDMARKS, MediaPipeDetector, fix_label_flips, load_openpose, mirror_landmarks
+from .landmarks import keypoint_offsets, posed_landmarks, regressor_for
 from .motion import Motion
 from .options import BLENDER_SENSOR_MM, STAGES, CaptureOptions, parse_stages, provenance
 from .progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress, stage_progress
@@ -292,10 +293,13 @@ def solve_stages(
     mediapipe's world joints (T, 15, 3) m, label flips undone, for E_W (or None); the feet's
     contact probabilities (T, 4) (core/contacts.py) for E_C and the ground plane (or None).
     With contacts, ``extras`` also holds them and ``ground_plane`` (4,), fitted to the final
-    motion's ankles, and the feet in contact are turned flat on it (contacts.flatten_feet)."""
+    motion's ankles, and the feet in contact are turned flat on it (contacts.flatten_feet).
+    For an anny-topology template ``extras`` has ``landmarks3d_cam`` (T, 33, 3): mediapipe's
+    landmarks on the captured body (core/landmarks.py), metres, camera frame."""
     progress = progress or no_progress
     timings: dict[str, float] = {}
     tick = time.perf_counter()
+    landmark_keypoints = options.optimization.keypoint_model == "landmarks"
     result = fit_monocular(
         template.skeleton,
         camera.K,
@@ -304,6 +308,7 @@ def solve_stages(
         options.fit,
         progress=stage_progress(progress, "fit", cancel),
         cancel=cancel,
+        keypoint_offsets=keypoint_offsets(template) if landmark_keypoints else None,
     )
     timings["fit"] = time.perf_counter() - tick
     check_cancel(cancel)
@@ -351,6 +356,9 @@ def solve_stages(
         extras["refine_energies"] = np.array(
             [[*refinement.energies.get(k, (0.0, 0.0))] for k in ("3d", "2d", "temporal", "silhouette")]
         )
+    regressor = regressor_for(template)
+    if regressor is not None:  # the detector's 33 landmarks on the captured body
+        extras["landmarks3d_cam"] = posed_landmarks(template, quats, root_t, regressor)
     if contacts is not None:
         extras["contacts"] = np.asarray(contacts, float)
         extras["ground_plane"] = ground_plane(template, quats, root_t, contacts)

@@ -140,6 +140,13 @@ class RefineOptions(OptionGroup):
     sigma_contact: float = option(
         0.01, help="metres: unit of E_C's slide (per frame) and height residuals", min=1e-9, advanced=True
     )
+    keypoint_model: str = option(
+        "landmarks",
+        help="what E_2D (and the initial fit) project: 'landmarks' (mediapipe's own landmark definitions on "
+        "the template's surface, core/landmarks.py; anny bodies only) or 'joints' (the template's joint centres)",
+        choices=("landmarks", "joints"),
+        advanced=True,
+    )
     terms: tuple[str, ...] = option(
         TERMS, help="energy terms used (switch terms off for ablations)", choices=TERMS, advanced=True
     )
@@ -173,15 +180,17 @@ class SurfaceModel:
     rest_joints: np.ndarray
 
     @classmethod
-    def from_template(cls, template, count: int = 1500) -> "SurfaceModel":
-        """Every k-th vertex of ``template`` (about ``count`` of them) with area-weighted normals."""
+    def from_template(cls, template, count: int = 1500, pick: np.ndarray | None = None) -> "SurfaceModel":
+        """Every k-th vertex of ``template`` (about ``count`` of them), or the vertices ``pick``,
+        with area-weighted normals."""
         v, f = template.vertices, template.faces
         face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
         normals = np.zeros_like(v)
         for k in range(3):
             np.add.at(normals, f[:, k], face_n)
         normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-        pick = np.arange(0, len(v), max(1, len(v) // count))
+        if pick is None:
+            pick = np.arange(0, len(v), max(1, len(v) // count))
         w = template.weights[pick]
         bones = np.argsort(-w, axis=1)[:, :4]
         top = np.take_along_axis(w, bones, axis=1)
@@ -299,6 +308,8 @@ class _Problem:
     world_dir: np.ndarray | None = None  # (T, 14, 3) unit bone directions of the world landmarks
     world_weight: np.ndarray | None = None  # (T, 14) E_W's per-bone weights (confidence / 14)
     world_robust: np.ndarray | None = None  # (T, 14) Cauchy weights, re-computed per LM round
+    kp_surface: SurfaceModel | None = None  # the landmark regressor's vertices (E_2D on landmarks)
+    kp_regressor: np.ndarray | None = None  # (15, n) each keypoint's weights over kp_surface's vertices
     contact_weight: np.ndarray | None = None  # (T, 2) heel contact probabilities, left and right
     ground: np.ndarray | None = None  # (4,) [n, d]: n·X + d is the height over the ground, m
     ankle_height: np.ndarray | None = None  # (2,) the ankles' rest heights over the soles, m
@@ -378,12 +389,13 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
         if slide is not None:
             coupled.append(slide)
     if p.uses("2d"):
-        uv, D = _projection_jacobian(pos, p.K)
+        points, Jpoints = _keypoint_points(p, pose, pos, axes, jac)
+        uv, D = _projection_jacobian(points, p.K)
         scale = np.sqrt(o.lambda_2d * p.w2d)[..., None] / p.unit_px  # (T, 15, 1)
         r = ((uv - p.kp) * scale).reshape(T, -1)
         J = None
         if jac:
-            J = ((D @ pose_jacobian(pos, axes, pose.t)) * scale[..., None]).reshape(T, -1, POSE_PARAMS)
+            J = ((D @ Jpoints) * scale[..., None]).reshape(T, -1, POSE_PARAMS)
         single.append(("2d", r, J))
     if p.uses("silhouette"):
         single.extend(_silhouette_terms(p, pose, pos, axes, jac))
@@ -411,6 +423,25 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
             Jb[:, n_obs + 9 + np.arange(3), 3 + np.arange(3)] = -lam * s_t
         coupled.append(("temporal", r, Ja, Jb))
     return single, coupled
+
+
+def _keypoint_points(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):
+    """The model points E_2D projects (T, 15, 3) and their Jacobian (T, 15, 3, 28) (None
+    without ``jac``): the joint centres, or the landmark regressor's blend of posed vertices."""
+    if p.kp_surface is None:
+        return pos, (pose_jacobian(pos, axes, pose.t) if jac else None)
+    local = np.array(p.skeleton.local_rotations(pose.theta))
+    local[:, 0] = pose.R
+    _, glob = p.skeleton.forward(local, pose.t)
+    n = len(p.kp_surface.rest)
+    rows = np.broadcast_to(np.arange(n), (len(pos), n))
+    copies, verts = p.kp_surface.pose_rows(glob, pos, rows)
+    points = np.einsum("jn,tna->tja", p.kp_regressor, verts)
+    if not jac:
+        return points, None
+    s = p.kp_surface
+    Jv = _vertex_jacobian(copies, s.weights[rows], s.bones[rows], verts, pose.t, pos, axes)
+    return points, np.einsum("jn,tnap->tjap", p.kp_regressor, Jv)
 
 
 def _contact_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):
@@ -662,6 +693,13 @@ def _build_problem(
         o.sigma_2d * person_height_px(kp, conf, silhouettes=silhouettes),
         o,
     )
+    if template is not None and o.keypoint_model == "landmarks":
+        from .landmarks import keypoint_regressor
+
+        found = keypoint_regressor(template)
+        if found is not None:
+            vertices, p.kp_regressor = found
+            p.kp_surface = SurfaceModel.from_template(template, pick=vertices)
     if silhouettes is not None and template is not None and "silhouette" in o.terms and o.lambda_s > 0:
         contour, ok = silhouettes.contour_points(o.contour_points)
         frames = np.flatnonzero(ok & silhouettes.valid & (np.arange(len(silhouettes)) % o.silhouette_stride == 0))

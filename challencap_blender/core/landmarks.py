@@ -1,0 +1,133 @@
+"""mediapipe's 33 landmarks on the template's surface: a sparse, non-negative vertex regressor
+(like SMPL's joint regressors) that says where, on the posed anny mesh, the detector puts each
+of its landmarks - its own definitions of hip, shoulder, ankle and wrist, which are not anny's
+joint centres.
+
+``weights/landmark_regressor.json`` holds, per landmark in mediapipe's order
+(keypoints.MEDIAPIPE_LANDMARK_NAMES), a few anny vertex indices and their weights (≥ 0, summing
+to 1). scripts/fit_landmark_regressor.py fits it on rendered training takes, where the posed
+mesh is known and mediapipe saw the render. It applies to templates with anny's topology (the
+default body at any phenotype); for other templates (rigs, scans) ``regressor_for`` is None and
+capture keeps the joint centres.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .keypoints import MEDIAPIPE_LANDMARK_NAMES, NUM_LANDMARKS
+from .skeleton import quat_to_rotmat
+
+LANDMARK_REGRESSOR = Path(__file__).resolve().parent.parent / "weights" / "landmark_regressor.json"
+
+
+@dataclass
+class LandmarkRegressor:
+    """Sparse vertex weights: ``vertices`` (33, K) int and ``weights`` (33, K) float (zero-padded,
+    rows sum to 1) over a mesh of ``vertex_count`` vertices."""
+
+    vertices: np.ndarray
+    weights: np.ndarray
+    vertex_count: int
+
+    def to_dict(self) -> dict:
+        return {
+            "vertex_count": self.vertex_count,
+            "landmarks": {
+                name: {
+                    "vertices": [int(v) for v, w in zip(vs, ws) if w > 0],
+                    "weights": [round(float(w), 6) for w in ws if w > 0],
+                }
+                for name, vs, ws in zip(MEDIAPIPE_LANDMARK_NAMES, self.vertices, self.weights)
+            },
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "LandmarkRegressor":
+        rows = [d["landmarks"][name] for name in MEDIAPIPE_LANDMARK_NAMES]
+        K = max(len(r["vertices"]) for r in rows)
+        verts = np.zeros((NUM_LANDMARKS, K), np.int64)
+        weights = np.zeros((NUM_LANDMARKS, K))
+        for i, r in enumerate(rows):
+            n = len(r["vertices"])
+            verts[i, :n], weights[i, :n] = r["vertices"], r["weights"]
+        weights /= weights.sum(1, keepdims=True)
+        return cls(verts, weights, int(d["vertex_count"]))
+
+    def apply(self, vertices: np.ndarray) -> np.ndarray:
+        """Landmarks (..., 33, 3) of posed vertices (..., V, 3)."""
+        return np.einsum("...lkc,lk->...lc", vertices[..., self.vertices, :], self.weights)
+
+
+def load_landmark_regressor(path: str | Path = LANDMARK_REGRESSOR) -> LandmarkRegressor:
+    """The shipped regressor (scripts/fit_landmark_regressor.py writes it)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no landmark regressor; run scripts/fit_landmark_regressor.py")
+    return LandmarkRegressor.from_dict(json.loads(path.read_text()))
+
+
+def regressor_for(template) -> LandmarkRegressor | None:
+    """The shipped regressor if ``template`` has its mesh's topology (anny's), else None."""
+    try:
+        reg = load_landmark_regressor()
+    except FileNotFoundError:
+        return None
+    return reg if len(template.vertices) == reg.vertex_count else None
+
+
+def posed_landmarks(template, quats: np.ndarray, root_t: np.ndarray, regressor: LandmarkRegressor) -> np.ndarray:
+    """(T, 33, 3) mediapipe's landmarks on the template posed by quats (T, 15, 4) wxyz and
+    root_t (T, 3) m, in the motion's frame: LBS of the regressor's vertices only."""
+    used = np.unique(regressor.vertices)
+    index = np.searchsorted(used, regressor.vertices)
+    skeleton = template.skeleton
+    pos, glob = skeleton.forward(quat_to_rotmat(np.asarray(quats, float)), np.asarray(root_t, float))
+    trans = pos - np.einsum("tjab,jb->tja", glob, template.joints)
+    w = template.weights[used]  # (n, 15)
+    rot = np.einsum("vj,tjab->tvab", w, glob)
+    verts = np.einsum("tvab,vb->tva", rot, template.vertices[used]) + np.einsum("vj,tja->tva", w, trans)
+    return np.einsum("tlkc,lk->tlc", verts[:, index], regressor.weights)
+
+
+def keypoint_regressor(template) -> tuple[np.ndarray, np.ndarray] | None:
+    """The 15 capture keypoints as the detector defines them, on ``template``'s surface: the
+    vertices used (n,) and each keypoint's weights over them (15, n) - the regressor's landmark
+    for the 12 mapped joints, and as keypoints.complete_torso derives them, the pelvis and neck
+    as midpoints of the hips and shoulders and the spine as the midpoint of those. None where
+    the template does not have the regressor's topology."""
+    from .keypoints import MEDIAPIPE_LANDMARKS
+    from .skeleton import JOINT_INDEX, NUM_JOINTS
+
+    reg = regressor_for(template)
+    if reg is None:
+        return None
+    used = np.unique(reg.vertices[reg.weights > 0])
+    dense = np.zeros((NUM_LANDMARKS, len(used)))
+    for lm in range(NUM_LANDMARKS):
+        keep = reg.weights[lm] > 0
+        np.add.at(dense[lm], np.searchsorted(used, reg.vertices[lm, keep]), reg.weights[lm, keep])
+    W = np.zeros((NUM_JOINTS, len(used)))
+    for joint, lm in MEDIAPIPE_LANDMARKS.items():
+        W[JOINT_INDEX[joint]] = dense[lm]
+    J = JOINT_INDEX
+    W[J["pelvis"]] = 0.5 * (W[J["l_hip"]] + W[J["r_hip"]])
+    W[J["neck"]] = 0.5 * (W[J["l_shoulder"]] + W[J["r_shoulder"]])
+    W[J["spine"]] = 0.5 * (W[J["pelvis"]] + W[J["neck"]])
+    return used, W
+
+
+def keypoint_offsets(template) -> np.ndarray | None:
+    """(15, 3) where the detector's keypoints sit relative to the template's joints at rest
+    (body frame, metres): keypoint_regressor's points minus the joints; the initial fit carries
+    them rigidly with each joint's parent bone (kinematics.offset_points). None where the
+    template does not have the regressor's topology."""
+    found = keypoint_regressor(template)
+    if found is None:
+        return None
+    used, W = found
+    return W @ template.vertices[used] - template.joints
