@@ -126,7 +126,7 @@ def test_offset_keypoints_have_exact_jacobians_and_are_fitted_as_defined(templat
     from challencap_blender.core.skeleton import OBSERVABLE_DOF, rotvec_to_rotmat
 
     sk = template.skeleton
-    offsets = keypoint_offsets(template)
+    offsets = keypoint_offsets(template, joints=None)
     assert offsets.shape == (15, 3) and 0.005 < np.abs(offsets).max() < 0.1
     theta = np.clip(rng.normal(0, 0.4, (1, 30)), sk.lower, sk.upper)
     R, t = rotvec_to_rotmat(rng.normal(0, 1, (1, 3))), rng.normal(0, 1, (1, 3))

@@ -121,13 +121,27 @@ def keypoint_regressor(template) -> tuple[np.ndarray, np.ndarray] | None:
     return used, W
 
 
-def keypoint_offsets(template) -> np.ndarray | None:
+#: the keypoints whose offsets the initial fit uses: the limbs'. With the torso's too (hips,
+#: shoulders and the points between them) the fit got worse on the 34 tuning takes (12 of them:
+#: MPJPE 210.4 -> 230.1 mm, absolute 644 -> 857 mm); with the limbs' only it got better (206.8,
+#: 613): the torso placement of the cold starts is tuned to the joint centres.
+FIT_OFFSET_JOINTS = ("l_elbow", "l_wrist", "r_elbow", "r_wrist", "l_knee", "l_ankle", "r_knee", "r_ankle")
+
+
+def keypoint_offsets(template, joints: tuple[str, ...] | None = FIT_OFFSET_JOINTS) -> np.ndarray | None:
     """(15, 3) where the detector's keypoints sit relative to the template's joints at rest
-    (body frame, metres): keypoint_regressor's points minus the joints; the initial fit carries
-    them rigidly with each joint's parent bone (kinematics.offset_points). None where the
-    template does not have the regressor's topology."""
+    (body frame, metres): keypoint_regressor's points minus the joints, for ``joints`` (None:
+    all; the others 0); the initial fit carries them rigidly with each joint's parent bone
+    (kinematics.offset_points). None where the template does not have the regressor's topology."""
+    from .skeleton import JOINT_INDEX
+
     found = keypoint_regressor(template)
     if found is None:
         return None
     used, W = found
-    return W @ template.vertices[used] - template.joints
+    offsets = W @ template.vertices[used] - template.joints
+    if joints is not None:
+        keep = np.zeros(len(offsets), bool)
+        keep[[JOINT_INDEX[n] for n in joints]] = True
+        offsets[~keep] = 0.0
+    return offsets
