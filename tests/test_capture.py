@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from challencap_blender.cli import main
+from challencap_blender.core.camera import project_points
 from challencap_blender.core.motion import REQUIRED_KEYS, Motion
 
 
@@ -14,6 +15,7 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
         "motion.npz",
         "overlay.mp4",
         "contact_sheet.png",
+        "foot_contacts.png",
         "capture.blend",
         "capture.fbx",
         "capture.glb",
@@ -50,11 +52,21 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
         conf, visibility = data["keypoints_conf"], data["keypoints_visibility"]
         assert visibility.shape == (T, 15) and ((0 <= conf) & (conf <= 1)).all()
         assert np.abs(conf - visibility).max() > 0.1
+        # mediapipe's 33 landmarks, flip-fixed; the same on the captured body; the feet
+        assert data["landmarks2d"].shape == (T, 33, 2) and data["landmarks_world"].shape == (T, 33, 3)
+        assert data["landmarks3d_cam"].shape == (T, 33, 3) and np.isfinite(data["landmarks3d_cam"]).all()
+        lm_px = project_points(data["landmarks3d_cam"], data["K"])
+        seen = data["landmarks_visibility"] > 0.8
+        assert np.median(np.linalg.norm(lm_px - data["landmarks2d"], axis=-1)[seen]) < 40.0
+        contacts, plane = data["contacts"], data["ground_plane"]
+        assert contacts.shape == (T, 4) and ((0 <= contacts) & (contacts <= 1)).all()
+        assert plane.shape == (4,) and abs(np.linalg.norm(plane[:3]) - 1) < 1e-9
+        # the ground is under the performer: the pelvis is 0.6-1.3 m over it, up is towards -y (image up)
+        assert 0.6 < np.median(data["joints3d_cam"][:, 0] @ plane[:3] + plane[3]) < 1.3
+        assert plane[1] < -0.5
     motion = Motion.load(out / "motion.npz")
     np.testing.assert_allclose(motion.joints3d(), np.load(out / "motion.npz")["joints3d_cam"], atol=1e-12)
     # the fitted skeleton reprojects onto the detections
-    from challencap_blender.core.camera import project_points
-
     confident = motion.keypoints_conf > 0.5
     assert str(motion.extras["stages"]) == "init,hybrid,refine"
     root_init = motion.extras["root_t_init"]
