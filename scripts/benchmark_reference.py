@@ -3,7 +3,7 @@
 of its four calibrated views alone, and score it against a 3D reference triangulated from all
 four, and against one from the other three views only.
 
-    .venv/bin/python scripts/benchmark_reference.py [--frames A:B] [--views cam01,cam02,...]
+    .venv/bin/python scripts/benchmark_reference.py [--frames A:B] [--views cam01,cam02,...] [--set KEY=VALUE ...]
 
 Every view's mediapipe detections (+ capture's left/right flip fix) and segmentation masks are
 computed once. The reference is a triangulation of all four views that drops a view when
@@ -102,6 +102,8 @@ def main() -> None:
     parser.add_argument("--weights", default=None, help="HybridNet weights (default: the shipped ones)")
     parser.add_argument("--confidence", default="calibrated", choices=("calibrated", "visibility"),
                         help="capture's keypoint confidence (reference and scoring use visibility)")  # fmt: skip
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="capture options for every run, e.g. keypoint_model=joints (ablations)")  # fmt: skip
     args = parser.parse_args()
     video, _ = demo_clip()
     cams = load_qualisys_calibration(video.parent.parent / "calibration" / "Calib.qca.txt")
@@ -131,7 +133,9 @@ def main() -> None:
         ref_loo, used_loo = robust_triangulation([cams[names[i]] for i in others], kp[:, others], conf[:, others], 0.5)
         ok_loo = np.all(used_loo[:, JOINTS] >= 2, axis=1)
         loo_cam = cam.world_to_camera(ref_loo)
-        options = CaptureOptions.from_dict({"weights": args.weights, "confidence": args.confidence})
+        options = CaptureOptions.from_dict(
+            {"weights": args.weights, "confidence": args.confidence, **dict(kv.split("=", 1) for kv in args.set)}
+        )
         c = d["calibrated"] if args.confidence == "calibrated" else d["conf"]
         inputs = dict(visibility=d["conf"], world=d["world"], contacts=d["contacts"])
         full = solve_stages(template, cam, d["kp"], c, d["sil"], options, **inputs)
