@@ -27,12 +27,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from challencap_blender.core.contacts import contact_probabilities, flatten_feet, torso_lengths_px  # noqa: E402
 from challencap_blender.core.fit import fit_monocular  # noqa: E402
+from challencap_blender.core.landmarks import keypoint_offsets, posed_landmarks, regressor_for  # noqa: E402
 from challencap_blender.core.pipeline import (  # noqa: E402
     CaptureOptions,
     capture,
     demo_clip,
     detect_keypoints,
+    ground_plane,  # noqa: E402
     run_hybridnet,
     write_outputs,
 )
@@ -86,12 +89,31 @@ def main() -> None:
     conf = motion.keypoints_conf
     sil = result.silhouettes.undistort(camera.K, camera.dist) if camera.has_distortion else result.silhouettes
     quats_hybrid, root_init = motion.extras["quats_hybrid"], motion.extras["root_t_init"]
-    t["fit"] = best_of(args.repeats, lambda: fit_monocular(template.skeleton, camera.K, kp, conf))
+    offsets = keypoint_offsets(template)
+    t["fit"] = best_of(
+        args.repeats, lambda: fit_monocular(template.skeleton, camera.K, kp, conf, keypoint_offsets=offsets)
+    )
     t["hybrid"] = best_of(args.repeats, lambda: run_hybridnet(motion.extras["quats_init"], conf))
+    contacts = motion.extras["contacts"]
+    ground = ground_plane(template, quats_hybrid, root_init, contacts)
     t["refine"] = best_of(
         args.repeats,
-        lambda: refine_motion(template.skeleton, camera.K, quats_hybrid, root_init, kp, conf, sil, template),
-    )
+        lambda: refine_motion(
+            template.skeleton, camera.K, quats_hybrid, root_init, kp, conf, sil, template,
+            world=result.world_landmarks, contacts=contacts, ground=ground,
+        ),
+    )  # fmt: skip
+
+    def feet():
+        lm = np.concatenate([motion.extras["landmarks2d"], motion.extras["landmarks_visibility"][..., None]], -1)
+        c = contact_probabilities(
+            lm, motion.extras["landmarks_world"], torso_lengths_px(motion.keypoints2d), motion.fps
+        )
+        g = ground_plane(template, motion.quats, motion.root_t, c)
+        flatten_feet(template.skeleton, motion.quats, motion.root_t, c, g)
+        posed_landmarks(template, motion.quats, motion.root_t, regressor_for(template))
+
+    t["feet"] = best_of(args.repeats, feet)
     with tempfile.TemporaryDirectory() as tmp:
         tick = time.perf_counter()
         write_outputs(result, tmp)
@@ -145,17 +167,28 @@ def main() -> None:
     print()
     print("| stage | ms/frame | frames/s |")
     print("|---|---:|---:|")
-    for stage in ("decode", "detect", "detect (keypoints only)", "confidence", "fit", "hybrid", "refine", "overlay"):
+    for stage in (
+        "decode",
+        "detect",
+        "detect (keypoints only)",
+        "confidence",
+        "fit",
+        "hybrid",
+        "refine",
+        "feet",
+        "overlay",
+    ):
         label = {
             "detect": "detect (keypoints + masks, as capture runs it)",
             "confidence": "calibrated confidence (core/confidence.py)",
             "hybrid": "HybridNet (16-pass ensemble)",
-            "refine": "robust optimization (with silhouettes)",
+            "refine": "robust optimization (with silhouettes, world joints and contacts)",
+            "feet": "contacts, ground plane, flat feet, landmarks3d_cam",
         }.get(stage, stage)
         print(f"| {label} | {1000 * t[stage] / T:.1f} | {T / t[stage]:.0f} |")
-    whole = sum(t[s] for s in ("decode", "detect", "confidence", "fit", "hybrid", "refine"))
+    whole = sum(t[s] for s in ("decode", "detect", "confidence", "fit", "hybrid", "refine", "feet"))
     print(
-        "| **whole capture** (decode + detect + confidence + fit + HybridNet + optimization) | "
+        "| **whole capture** (decode + detect + confidence + fit + HybridNet + optimization + feet) | "
         f"{1000 * whole / T:.1f} | {T / whole:.1f} |"
     )
     print()

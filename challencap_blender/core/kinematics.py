@@ -61,8 +61,8 @@ def dof_rotations(theta: np.ndarray) -> np.ndarray:
 
 def fk_with_axes(skeleton: Skeleton, R: np.ndarray, t: np.ndarray, theta: np.ndarray, rotations: bool = False):
     """Positions (B, 15, 3) and the world axis (B, 30, 3) of every non-leaf DoF (leaf joints
-    move no capture joint, so their axes stay zero); with ``rotations`` also the global
-    rotations (B, 15, 3, 3) of the root and the non-leaf joints (the leaves' are undefined)."""
+    move no capture joint, so their axes stay zero); with ``rotations`` also every joint's
+    global rotation (B, 15, 3, 3)."""
     B = len(R)
     offsets = skeleton.offsets
     glob = np.empty((B, NUM_JOINTS, 3, 3))
@@ -73,12 +73,14 @@ def fk_with_axes(skeleton: Skeleton, R: np.ndarray, t: np.ndarray, theta: np.nda
     for j in range(1, NUM_JOINTS):
         p = PARENTS[j]
         pos[:, j] = pos[:, p] + glob[:, p] @ offsets[j]
-        if j not in _NONLEAF:
+        leaf = j not in _NONLEAF
+        if leaf and not rotations:
             continue
         frame = glob[:, p] @ skeleton.bases[j]  # parent rotation times DoF basis
         start = JOINT_DOF_START[j]
         for k in range(JOINT_NUM_DOF[j]):
-            axes[:, start + k] = frame[:, :, k]
+            if not leaf:  # a leaf's DoF move no capture joint: their axes stay zero
+                axes[:, start + k] = frame[:, :, k]
             frame = frame @ rots[:, start + k]
         glob[:, j] = frame @ skeleton.bases[j].T
     return (pos, axes, glob) if rotations else (pos, axes)

@@ -118,7 +118,8 @@ def keypoint_regressor(template) -> tuple[np.ndarray, np.ndarray] | None:
     W[J["pelvis"]] = 0.5 * (W[J["l_hip"]] + W[J["r_hip"]])
     W[J["neck"]] = 0.5 * (W[J["l_shoulder"]] + W[J["r_shoulder"]])
     W[J["spine"]] = 0.5 * (W[J["pelvis"]] + W[J["neck"]])
-    return used, W
+    needed = W.any(0)  # the face, hands and feet landmarks' vertices are not keypoints
+    return used[needed], W[:, needed]
 
 
 #: the keypoints whose offsets the initial fit uses: the limbs'. With the torso's too (hips,

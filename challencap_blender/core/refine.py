@@ -379,7 +379,10 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
             J[:, len(OBSERVABLE_DOF) :, 0:3] = _skew_columns(pose.R) * s_ang
         single.append(("3d", r, J))
     need_fk = p.uses("2d") or p.uses("silhouette") or p.uses("world") or p.uses("contact")
-    if need_fk:
+    glob = None
+    if need_fk and p.kp_surface is not None and p.uses("2d"):
+        pos, axes, glob = fk_with_axes(p.skeleton, pose.R, pose.t, pose.theta, rotations=True)
+    elif need_fk:
         pos, axes = fk_with_axes(p.skeleton, pose.R, pose.t, pose.theta)
     if p.uses("world"):
         single.append(("world", *_world_term(p, pose, pos, axes, jac)))
@@ -389,7 +392,7 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
         if slide is not None:
             coupled.append(slide)
     if p.uses("2d"):
-        points, Jpoints = _keypoint_points(p, pose, pos, axes, jac)
+        points, Jpoints = _keypoint_points(p, pose, pos, axes, jac, glob)
         uv, D = _projection_jacobian(points, p.K)
         scale = np.sqrt(o.lambda_2d * p.w2d)[..., None] / p.unit_px  # (T, 15, 1)
         r = ((uv - p.kp) * scale).reshape(T, -1)
@@ -425,23 +428,25 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
     return single, coupled
 
 
-def _keypoint_points(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):
+def _keypoint_points(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None, glob=None):
     """The model points E_2D projects (T, 15, 3) and their Jacobian (T, 15, 3, 28) (None
-    without ``jac``): the joint centres, or the landmark regressor's blend of posed vertices."""
+    without ``jac``): the joint centres, or the landmark regressor's blend of posed vertices
+    (``glob`` (T, 15, 3, 3): the global joint rotations)."""
     if p.kp_surface is None:
         return pos, (pose_jacobian(pos, axes, pose.t) if jac else None)
-    local = np.array(p.skeleton.local_rotations(pose.theta))
-    local[:, 0] = pose.R
-    _, glob = p.skeleton.forward(local, pose.t)
-    n = len(p.kp_surface.rest)
-    rows = np.broadcast_to(np.arange(n), (len(pos), n))
+    T, n = len(pos), len(p.kp_surface.rest)
+    rows = np.broadcast_to(np.arange(n), (T, n))
     copies, verts = p.kp_surface.pose_rows(glob, pos, rows)
-    points = np.einsum("jn,tna->tja", p.kp_regressor, verts)
+    points = np.matmul(p.kp_regressor, verts)  # (T, 15, 3)
     if not jac:
         return points, None
+    if jac == "translation":  # a translation moves every point rigidly
+        J = np.zeros(points.shape + (POSE_PARAMS,))
+        J[..., 3:6] = np.eye(3)
+        return points, J
     s = p.kp_surface
     Jv = _vertex_jacobian(copies, s.weights[rows], s.bones[rows], verts, pose.t, pos, axes)
-    return points, np.einsum("jn,tnap->tjap", p.kp_regressor, Jv)
+    return points, np.matmul(p.kp_regressor, Jv.reshape(T, n, -1)).reshape(T, NUM_JOINTS, 3, POSE_PARAMS)
 
 
 def _contact_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):
