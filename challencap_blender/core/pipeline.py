@@ -293,7 +293,8 @@ def solve_stages(
     mediapipe's world joints (T, 15, 3) m, label flips undone, for E_W (or None); the feet's
     contact probabilities (T, 4) (core/contacts.py) for E_C and the ground plane (or None).
     With contacts, ``extras`` also holds them and ``ground_plane`` (4,), fitted to the final
-    motion's ankles, and the feet in contact are turned flat on it (contacts.flatten_feet).
+    motion's ankles, and after the optimization the feet in contact are turned flat on it
+    (contacts.flatten_feet).
     For an anny-topology template ``extras`` has ``landmarks3d_cam`` (T, 33, 3): mediapipe's
     landmarks on the captured body (core/landmarks.py), metres, camera frame."""
     progress = progress or no_progress
@@ -362,7 +363,8 @@ def solve_stages(
     if contacts is not None:
         extras["contacts"] = np.asarray(contacts, float)
         extras["ground_plane"] = ground_plane(template, quats, root_t, contacts)
-        quats = flatten_feet(template.skeleton, quats, root_t, contacts, extras["ground_plane"])
+        if refinement is not None:  # the optimization's finish; earlier stages stay as they came
+            quats = flatten_feet(template.skeleton, quats, root_t, contacts, extras["ground_plane"])
     check_cancel(cancel)
     return StageResult(quats, root_t, result, refinement, extras, timings)
 
