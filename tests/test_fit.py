@@ -157,3 +157,30 @@ def test_offset_keypoints_have_exact_jacobians_and_are_fitted_as_defined(templat
     plain = fit_monocular(sk, cam.K, kp, np.ones((T, 15)))
     err = lambda r: root_aligned_mpjpe(sk.joints_from_angles(r.theta, r.root_rotvec, r.root_t), p)  # noqa: E731
     assert err(with_offsets) < 0.5 * err(plain), (err(with_offsets), err(plain))
+
+
+def test_world_landmarks_choose_the_right_depth_twin(skeleton, rng):
+    """Poses turned out of the image plane, seen by one camera, where the 2D cost can hardly
+    tell a torso from its depth twin: mediapipe-like world joints (the truth, root-relative, a
+    little noisy) steer the choice. World joints mirrored in depth steer it the wrong way (so the
+    cue is used), the true ones do no harm, and without world joints nothing changes."""
+    from challencap_blender.core.metrics import mpjpe
+
+    T = 30
+    theta = synthetic.smooth_motion(synthetic.random_poses(rng, T // 10 + 2, 0.4, skeleton=skeleton), 10)[:T]
+    root = synthetic.facing_camera(np.linspace(-1.2, 1.2, T))
+    t = np.tile([0.0, 0.1, 3.0], (T, 1))
+    joints = skeleton.joints_from_angles(theta, root, t)
+    cam = synthetic.portrait_camera()
+    kp = project_points(joints, cam.K) + rng.normal(0, 1.0, (T, 15, 2))
+    world = joints - joints[:, :1] + rng.normal(0, 0.02, joints.shape)
+    mirrored = world * np.array([1.0, 1.0, -1.0])
+
+    def err(options, w=None):
+        r = fit_monocular(skeleton, cam.K, kp, np.ones((T, 15)), options, world=w)
+        return mpjpe(skeleton.joints_from_angles(r.theta, r.root_rotvec, r.root_t), joints)
+
+    plain = err(FitOptions(world_choice=0.0))
+    assert err(FitOptions(world_choice=1.0), world) <= plain + 1e-3
+    assert err(FitOptions(world_choice=1.0), mirrored) > plain + 0.01
+    assert err(FitOptions(world_choice=1.0)) == plain

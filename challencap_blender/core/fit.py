@@ -84,6 +84,12 @@ class FitOptions(OptionGroup):
     yaw_starts: int = option(2, help="root orientations tried per frame on a cold start", min=1, advanced=True)
     max_batch: int = option(2048, help="problems solved at once (memory grows linearly with it)", min=1, advanced=True)
     depth_flip: bool = option(True, help="also try each solution's torso mirrored in depth (monocular)", advanced=True)
+    world_choice: float = option(
+        0.01,
+        help="weight of mediapipe's world landmarks (bone directions) when choosing between a torso and its depth twin",
+        min=0.0,
+        advanced=True,
+    )
 
 
 @dataclass
@@ -461,7 +467,25 @@ def _per_joint_cost(state: _State, conf: np.ndarray, opts: FitOptions) -> np.nda
     return (conf * _huber(np.sqrt((state.err**2).sum(-1)), opts.huber)).sum(axis=1)
 
 
-def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions) -> _State:
+def _world_disagreement(state: _State, world) -> np.ndarray:
+    """(B,) Σ_bones w_b ‖u_b − û_b‖²: the state's unit bone directions (from its joints) against
+    the world landmarks' (world = (directions (B, 14, 3), weights (B, 14)))."""
+    from .refine import _bone_directions
+
+    u, _ = _bone_directions(state.pivots)
+    directions, weights = world
+    return (weights * ((u - directions) ** 2).sum(-1)).sum(-1)
+
+
+def _choice_cost(state: _State, world, opts: FitOptions) -> np.ndarray:
+    """The cost candidates are chosen by: the fit's energy, plus ``world_choice`` × the world
+    landmarks' disagreement where they are given."""
+    if world is None or opts.world_choice <= 0:
+        return state.cost
+    return state.cost + opts.world_choice * _world_disagreement(state, world)
+
+
+def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None) -> _State:
     """Solve n frames from scratch. R0 (n, S, 3, 3), t0 (n, S, 3): root starts per frame.
 
     1) The rest torso is placed rigidly (root only, torso keypoints) from each root start, and
@@ -513,8 +537,8 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions) -> _State:
         )
         if result is None:
             result = refined
-        else:
-            result.take(refined.cost < result.cost, refined)
+        else:  # the depth twin: where the 2D cost can hardly tell, the world landmarks can
+            result.take(_choice_cost(refined, world, opts) < _choice_cost(result, world, opts), refined)
     return result
 
 
@@ -527,8 +551,10 @@ def _solve(
     t0,
     opts: FitOptions,
     progress: Progress | None,
+    world=None,
 ) -> FitResult:
-    """kp (T, V, 15, 2), conf (T, V, 15) already thresholded; R0 (T, S, 3, 3), t0 (T, S, 3)."""
+    """kp (T, V, 15, 2), conf (T, V, 15) already thresholded; R0 (T, S, 3, 3), t0 (T, S, 3);
+    world: (bone directions (T, 14, 3), weights (T, 14)) of the world landmarks, or None."""
     T, S = R0.shape[:2]
     fitted = (conf > 0).any(axis=1).sum(axis=1) >= opts.min_joints
     if not fitted.any():
@@ -541,7 +567,9 @@ def _solve(
     total_steps = 3 + 2 * opts.sweeps
     tick = _Ticker(progress, total_steps)
     # 1) cold starts on keyframes
-    state = _cold_start(views, skeleton, kp_f[keys], conf_f[keys], R0[sel][keys], t0[sel][keys], opts)
+    world_f = None if world is None else tuple(a[sel] for a in world)
+    pick = lambda rows: None if world_f is None else tuple(a[rows] for a in world_f)  # noqa: E731
+    state = _cold_start(views, skeleton, kp_f[keys], conf_f[keys], R0[sel][keys], t0[sel][keys], opts, pick(keys))
     # every frame starts as a copy of the keyframe at or before it
     state = state.subset(np.searchsorted(keys, np.arange(n), side="right") - 1)
     tick()
@@ -565,8 +593,8 @@ def _solve(
     bad = np.flatnonzero(_relative_rms(state, conf_f, views, kp_f) > opts.restart_error)
     bad = bad[~np.isin(bad, keys)]
     if len(bad):
-        cold = _cold_start(views, skeleton, kp_f[bad], conf_f[bad], R0[sel][bad], t0[sel][bad], opts)
-        better = cold.cost < state.cost[bad]
+        cold = _cold_start(views, skeleton, kp_f[bad], conf_f[bad], R0[sel][bad], t0[sel][bad], opts, pick(bad))
+        better = _choice_cost(cold, pick(bad), opts) < _choice_cost(state.subset(bad), pick(bad), opts)
         state.put(bad[better], cold.subset(np.flatnonzero(better)))
     tick()
     # 4) sweeps: every frame also tries its neighbours' solutions, forward then backward
@@ -624,12 +652,15 @@ def fit_monocular(
     progress: Progress | None = None,
     cancel: CancelFn | None = None,
     keypoint_offsets: np.ndarray | None = None,
+    world: np.ndarray | None = None,
 ) -> FitResult:
     """Initial monocular fit. keypoints (T, 15, 2) px (undistorted), confidence (T, 15), K (3, 3).
     Result in the camera frame (OpenCV axes). Frames with too few keypoints are interpolated.
     ``cancel`` is checked every LM iteration (core.progress.Cancelled). ``keypoint_offsets``
     (15, 3) m: where the keypoints sit relative to the joints at rest, carried by the parent
-    bones (core.landmarks.keypoint_offsets: the detector's definitions); None: the joints."""
+    bones (core.landmarks.keypoint_offsets: the detector's definitions); None: the joints.
+    ``world`` (T, 15, 3) m: mediapipe's world joints (label flips undone, NaN where nobody),
+    which with ``world_choice`` > 0 help choose between a torso and its depth twin."""
     opts = _with_offsets(options or FitOptions(), keypoint_offsets)
     kp = np.asarray(keypoints, dtype=np.float64)
     conf = np.where(np.asarray(confidence, dtype=np.float64) >= opts.min_confidence, confidence, 0.0)
@@ -642,7 +673,12 @@ def fit_monocular(
         np.asarray(K, float)[[0, 1], [2, 2]][None],
     )
     with _cancel_checks(cancel):
-        return _solve(views, skeleton, kp[:, None], conf[:, None], R0, t0, opts, progress)
+        targets = None
+        if world is not None and opts.world_choice > 0:
+            from .refine import world_targets
+
+            targets = world_targets(np.asarray(world, float), conf)
+        return _solve(views, skeleton, kp[:, None], conf[:, None], R0, t0, opts, progress, targets)
 
 
 def fit_multiview(

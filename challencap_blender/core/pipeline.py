@@ -310,6 +310,7 @@ def solve_stages(
         progress=stage_progress(progress, "fit", cancel),
         cancel=cancel,
         keypoint_offsets=keypoint_offsets(template) if landmark_keypoints else None,
+        world=world,
     )
     timings["fit"] = time.perf_counter() - tick
     check_cancel(cancel)
