@@ -606,7 +606,10 @@ def _solve(
             warm = _levenberg_marquardt(
                 views, skeleton, state.R[src], state.t[src], state.theta[src], kp_f, conf_f, opts, opts.sweep_iterations
             )
-            state.take(warm.cost < state.cost - 1e-12, warm)
+            everyone = np.arange(n)
+            state.take(
+                _choice_cost(warm, pick(everyone), opts) < _choice_cost(state, pick(everyone), opts) - 1e-12, warm
+            )
             tick()
     tick()
     full_theta = np.zeros((T, NUM_DOF))
