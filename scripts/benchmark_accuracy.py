@@ -63,7 +63,15 @@ from challencap_blender.core.body import anny_template  # noqa: E402
 from challencap_blender.core.contacts import HEELS, foot_offsets, motion_foot_positions  # noqa: E402
 from challencap_blender.core.filters import one_euro_quats  # noqa: E402
 from challencap_blender.core.hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator  # noqa: E402
-from challencap_blender.core.metrics import acceleration_error, foot_sliding, mask_iou, mpjpe, pa_mpjpe, pck  # noqa: E402
+from challencap_blender.core.metrics import (  # noqa: E402
+    acceleration_error,
+    foot_sliding,
+    mask_iou,
+    mpjpe,
+    pa_mpjpe,
+    pck,
+    still_ankles,
+)
 from challencap_blender.core.pipeline import take_contacts  # noqa: E402
 from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
 from challencap_blender.core.silhouette import Silhouettes, render_masks  # noqa: E402
@@ -131,9 +139,7 @@ def full_scores(
         abs_err.append(np.linalg.norm(pred - gt, axis=-1).mean())
         rel = lambda x: x - x[:, :1]  # noqa: E731
         acc.append(acceleration_error(rel(pred), rel(gt)))
-        ankles = gt[:, [11, 14]]
-        contact = np.zeros((len(gt), 2), bool)
-        contact[1:] = np.linalg.norm(np.diff(ankles, axis=0), axis=-1) < 0.005
+        contact = still_ankles(gt)
         slide.append(foot_sliding(pred, contact) if contact[1:].any() else np.nan)
         if feet:
             contacts, plane = take_contacts(

@@ -23,9 +23,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.metrics import acceleration_error, foot_sliding, mpjpe, pa_mpjpe, pck  # noqa: E402
+from challencap_blender.core.metrics import acceleration_error, foot_sliding, mpjpe, pa_mpjpe, pck, still_ankles  # noqa: E402,E501
 from challencap_blender.core.motion import Motion  # noqa: E402
-from challencap_blender.core.skeleton import JOINT_INDEX, JOINT_NAMES, Skeleton  # noqa: E402
+from challencap_blender.core.skeleton import JOINT_NAMES, Skeleton  # noqa: E402
 
 TRUTH_KEYS = ("joints3d_cam", "joint_names", "quats", "root_t", "K", "fps", "phenotype", "rest_joints")
 
@@ -62,9 +62,7 @@ def stage_motions(motion: Motion) -> dict[str, np.ndarray]:
 
 def score(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
     """The metrics of ``pred`` against ``truth`` (both (T, 15, 3) camera frame, metres)."""
-    ankles = truth[:, [JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]]]
-    contact = np.zeros((len(truth), 2), bool)
-    contact[1:] = np.linalg.norm(np.diff(ankles, axis=0), axis=-1) < 0.005
+    contact = still_ankles(truth)
     rel = lambda x: x - x[:, :1]  # noqa: E731
     return {
         "MPJPE": 1000 * mpjpe(pred, truth),

@@ -32,7 +32,7 @@ from challencap_blender.core.hybridnet import (  # noqa: E402,E501
     trained_confidence,
 )
 from challencap_blender.core.landmarks import keypoint_offsets  # noqa: E402
-from challencap_blender.core.metrics import foot_sliding, mpjpe  # noqa: E402
+from challencap_blender.core.metrics import foot_sliding, mpjpe, still_ankles  # noqa: E402
 from challencap_blender.core.pipeline import take_contacts  # noqa: E402
 from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
 from challencap_blender.core.silhouette import Silhouettes  # noqa: E402
@@ -44,13 +44,6 @@ from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noq
 def _value(kind: str, text: str):
     """A grid value of an option of type ``kind`` ('int', 'float', 'str')."""
     return int(text) if kind == "int" else text if kind == "str" else float(text)
-
-
-def still_ankles(joints: np.ndarray) -> np.ndarray:
-    """(T, 2) where the true ankles of joints (T, 15, 3) move under 5 mm/frame (benchmark_accuracy's contacts)."""
-    contact = np.zeros((len(joints), 2), bool)
-    contact[1:] = np.linalg.norm(np.diff(joints[:, [11, 14]], axis=0), axis=-1) < 0.005
-    return contact
 
 
 def main() -> None:

@@ -47,6 +47,9 @@ def test_acceleration_foot_sliding_and_iou():
     walk = np.zeros((4, 15, 3))
     walk[:, 2] = [0, 1, 0]  # neck up: up = +y
     walk[:, 11, 0] = [0, 0.01, 0.02, 0.02]  # left ankle slides 1 cm twice while planted
+    still = np.zeros((4, 15, 3))
+    still[:, 14, 0] = [0.0, 0.001, 0.01, 0.012]  # the right ankle: a step of 9 mm between 1 and 2
+    assert metrics.still_ankles(still).tolist() == [[False, False], [True, True], [True, False], [True, True]]
     contact = np.array([[True, True]] * 4)
     assert metrics.foot_sliding(walk, contact) == pytest.approx((0.01 + 0.01 + 0 + 0 + 0 + 0) / 6)
     a = np.zeros((1, 4, 4), bool)

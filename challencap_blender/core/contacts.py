@@ -6,16 +6,19 @@ right toe - mediapipe's heel and foot-index landmarks, and on the template the b
 front of each sole (``template_foot_points``), carried rigidly by the ankle joint.
 
 The contact probability is a logistic regression (``weights/contacts.json``, fitted by
-scripts/fit_contacts.py on rendered training takes) on cues of the detector's landmarks:
-their 2D and 3D speed (per second, so frame rates do not matter), their height over the lowest
-foot point of the frame (in the image and in mediapipe's world landmarks), their visibility
-and whether the point is the lowest. Probabilities are smoothed over ``SMOOTH_SECONDS`` so a
+scripts/fit_contacts.py on rendered training takes) on cues of the detector's landmarks
+(CONTACT_FEATURES): their 2D speed (instantaneous and over 0.2 s) and 3D speed (per second, so
+frame rates do not matter), their height over the frame's lowest foot point, over the lowest
+one in a WINDOW_SECONDS window and over the other foot (image), their height over the lowest
+and their depth below the hips (world landmarks), their visibility, whether the point is the
+lowest, and whether it is a toe. Probabilities are smoothed over ``SMOOTH_SECONDS`` so a
 contact's edges are soft.
 
-The ground plane (``fit_ground_plane``) is (4,) [n, d] in the camera frame: n the unit up
-direction, n·X + d the height of X over the ground (metres). It is fitted to the foot points
-where they are in contact, robustly, and leans towards the body's mean up direction only where
-the contacts leave it undetermined (a line of footprints), so a tilted camera is fine.
+The ground plane is (4,) [n, d] in the camera frame: n the unit up direction, n·X + d the
+height of X over the ground (metres). ``ground_from_ankles`` fits it (fit_ground_plane) to the
+ankles where their heels are in contact, robustly, leaning towards the body's mean up
+direction only where the contacts leave it undetermined (a line of footprints), so a tilted
+camera is fine, and lowers it by the ankles' rest height.
 """
 
 from __future__ import annotations
@@ -96,13 +99,9 @@ def ground_from_ankles(
     return plane + np.array([0.0, 0.0, 0.0, h])
 
 
-def foot_offsets(template_or_points, rest_joints: np.ndarray | None = None) -> np.ndarray:
-    """(4, 3) each foot point relative to its ankle in the rest pose (body frame, metres)."""
-    if rest_joints is None:
-        points, rest_joints = template_foot_points(template_or_points), template_or_points.joints
-    else:
-        points = np.asarray(template_or_points, float)
-    return points - np.asarray(rest_joints)[FOOT_JOINTS]
+def foot_offsets(template) -> np.ndarray:
+    """(4, 3) each of the template's foot points relative to its ankle in the rest pose (body frame, metres)."""
+    return template_foot_points(template) - template.joints[FOOT_JOINTS]
 
 
 def foot_positions(positions: np.ndarray, rotations: np.ndarray, offsets: np.ndarray) -> np.ndarray:
@@ -125,6 +124,11 @@ def torso_lengths_px(keypoints: np.ndarray) -> np.ndarray:
     d = np.linalg.norm(keypoints[:, JOINT_INDEX["neck"]] - keypoints[:, JOINT_INDEX["pelvis"]], axis=-1)
     ok = np.isfinite(d) & (d > 1)
     return np.where(ok, d, np.median(d[ok]) if ok.any() else 100.0)
+
+
+def _edge_padded(x: np.ndarray, k: int) -> np.ndarray:
+    """x (T, ...) with its first and last frames repeated ``k`` times before and after."""
+    return np.pad(x, [(k, k)] + [(0, 0)] * (x.ndim - 1), mode="edge")
 
 
 def _speed(x: np.ndarray, fps: float) -> np.ndarray:
@@ -163,14 +167,14 @@ def contact_features(
     torso = np.broadcast_to(np.maximum(np.asarray(torso_px, float), 1.0), (T,))[:, None]
     speed2d = _speed(uv, fps) / torso  # torso lengths per second
     k = max(1, int(round(0.1 * fps)))  # over 0.2 s: less of the detector's jitter
-    padded = np.concatenate([uv[:1].repeat(k, 0), uv, uv[-1:].repeat(k, 0)])
+    padded = _edge_padded(uv, k)
     speed2d_slow = np.linalg.norm(padded[2 * k :] - padded[: -2 * k], axis=-1) * fps / (2 * k) / torso
     speed3d = _speed(world, fps)  # m/s, relative to the hips
     v = uv[..., 1]  # image y points down
     lowest_now = v.max(1, keepdims=True)
     half = max(1, int(round(WINDOW_SECONDS * fps / 2)))
-    padded = np.concatenate([lowest_now[:1].repeat(half, 0), lowest_now, lowest_now[-1:].repeat(half, 0)])
-    lowest_window = np.lib.stride_tricks.sliding_window_view(padded[:, 0], 2 * half + 1).max(-1)[:, None]
+    window = np.lib.stride_tricks.sliding_window_view(_edge_padded(lowest_now[:, 0], half), 2 * half + 1)
+    lowest_window = window.max(-1)[:, None]
     other = v[:, [2, 3, 0, 1]]  # the same point of the other foot
     height3d = np.where(seen, world[..., 1].max(1, keepdims=True) - world[..., 1], 0.0)  # mediapipe's y too
     below = np.where(seen, world[..., 1], 0.0)  # world landmarks are hip-centred, y down
@@ -256,8 +260,7 @@ def fit_contact_model(features: np.ndarray, labels: np.ndarray, l2: float = 1e-3
 def smooth_over_time(values: np.ndarray, fps: float, seconds: float = SMOOTH_SECONDS) -> np.ndarray:
     """A centred moving average (T, ...) over ``seconds`` (at least one frame each side)."""
     half = max(1, int(round(seconds * fps / 2)))
-    padded = np.concatenate([values[:1].repeat(half, 0), values, values[-1:].repeat(half, 0)])
-    c = np.cumsum(np.concatenate([np.zeros_like(values[:1]), padded]), axis=0)
+    c = np.cumsum(np.concatenate([np.zeros_like(values[:1]), _edge_padded(values, half)]), axis=0)
     return (c[2 * half + 1 :] - c[: -2 * half - 1]) / (2 * half + 1)
 
 

@@ -470,9 +470,9 @@ def _per_joint_cost(state: _State, conf: np.ndarray, opts: FitOptions) -> np.nda
 def _world_disagreement(state: _State, world) -> np.ndarray:
     """(B,) Σ_bones w_b ‖u_b − û_b‖²: the state's unit bone directions (from its joints) against
     the world landmarks' (world = (directions (B, 14, 3), weights (B, 14)))."""
-    from .refine import _bone_directions
+    from .refine import bone_directions
 
-    u, _ = _bone_directions(state.pivots)
+    u, _ = bone_directions(state.pivots)
     directions, weights = world
     return (weights * ((u - directions) ** 2).sum(-1)).sum(-1)
 

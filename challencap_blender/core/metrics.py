@@ -69,6 +69,16 @@ def acceleration_error(pred: np.ndarray, ref: np.ndarray, fps: float = 1.0) -> f
     return float(np.linalg.norm(acc(np.asarray(pred, float)) - acc(np.asarray(ref, float)), axis=-1).mean())
 
 
+def still_ankles(joints: np.ndarray, threshold: float = 0.005) -> np.ndarray:
+    """(T, 2) bool, left and right ankle: where the true ankle of joints (T, 15, 3) moved less than
+    ``threshold`` metres since the previous frame (the first frame: False) - the benchmarks'
+    "foot planted" frames for foot_sliding."""
+    ankles = np.asarray(joints, float)[:, [JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]]]
+    contact = np.zeros((len(ankles), 2), bool)
+    contact[1:] = np.linalg.norm(np.diff(ankles, axis=0), axis=-1) < threshold
+    return contact
+
+
 def foot_sliding(pred: np.ndarray, contact: np.ndarray, up: np.ndarray | None = None) -> float:
     """Mean horizontal displacement of the ankles between consecutive frames where the
     reference says the foot is planted. pred (T, 15, 3); contact (T, 2) bool for (left, right)

@@ -471,7 +471,7 @@ def _contact_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, 
     return ("contact", r_h, J_h), ("contact", r_s, Ja, Jb)
 
 
-def _bone_directions(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def bone_directions(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """E_W's bones of joints (T, 15, 3): unit directions (T, 14, 3) and lengths (T, 14, 1)."""
     v = pos[:, _W_CHILD] - pos[:, _W_PARENT]
     length = np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
@@ -484,7 +484,7 @@ def _world_term(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac
     away), in units of ``sigma_w``, weighted by confidence and the robust weights."""
     o = p.opts
     T = len(pos)
-    u, length = _bone_directions(pos)
+    u, length = bone_directions(pos)
     scale = (np.sqrt(o.lambda_w * p.world_weight * p.world_robust) / o.sigma_w)[..., None]  # (T, 14, 1)
     r = ((u - p.world_dir) * scale).reshape(T, -1)
     if not jac:
@@ -501,7 +501,7 @@ def _reweight_world(p: _Problem, pose: _Pose) -> None:
     if p.world_dir is None:
         return
     pos = p.skeleton.joints_from_angles(pose.theta, rotmat_to_rotvec(pose.R), pose.t)
-    u, _ = _bone_directions(pos)
+    u, _ = bone_directions(pos)
     e = np.linalg.norm(u - p.world_dir, axis=-1)
     p.world_robust = 1.0 / (1.0 + (e / p.opts.world_outlier) ** 2)
 
@@ -511,7 +511,7 @@ def world_targets(world: np.ndarray, confidence: np.ndarray) -> tuple[np.ndarray
     already undone) and the keypoints' confidence (T, 15): unit bone directions (T, 14, 3) and
     per-bone weights (T, 14) = the lower confidence of the bone's two ends / 14 (0 where missing)."""
     world = np.asarray(world, float)
-    u, length = _bone_directions(np.nan_to_num(world))
+    u, length = bone_directions(np.nan_to_num(world))
     ok = np.isfinite(world).all(-1)
     ok = ok[:, _W_CHILD] & ok[:, _W_PARENT] & (length[..., 0] > 1e-6)
     c = np.minimum(confidence[:, _W_CHILD], confidence[:, _W_PARENT])
@@ -723,7 +723,7 @@ def _build_problem(
         heel = np.nan_to_num(np.asarray(contacts, float)[:, HEELS])
         p.contact_weight = np.clip((heel - o.contact_gate) / (1.0 - o.contact_gate), 0.0, 1.0)
         p.ground = np.asarray(ground, float)
-        p.ankle_height = ankle_heights(template) if template is not None else ankle_heights(None)
+        p.ankle_height = ankle_heights(template)
     return p
 
 
