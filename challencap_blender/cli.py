@@ -280,6 +280,10 @@ def run_capture(args: argparse.Namespace) -> int:
         f"(fit {1000 * t['fit'] / n:.1f} ms/frame); wrote:",
         file=sys.stderr,
     )
+    if "template_phenotype" in result.motion.extras:
+        from .core.shape import body_summary
+
+        print(body_summary(str(result.motion.extras["template_phenotype"])), file=sys.stderr)
     for p in paths.values():
         print(f"  {p}")
     return 0

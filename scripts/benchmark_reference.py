@@ -65,6 +65,7 @@ METHODS = (
     "+ robust optimization (ours)",
     "ours without E_S",
     "ours without E_C",
+    "ours with the default body's shape kept",
     FLOOR,
 )
 
@@ -146,19 +147,29 @@ def main() -> None:
             )
             for term in ("silhouette", "contact")
         }  # fmt: skip
-        skel = template.skeleton
+        kept = solve_stages(
+            template, cam, d["kp"], c, d["sil"], CaptureOptions.from_dict({"keep_shape": True}, options), **inputs
+        )
+        if full.shape is not None:
+            print(f"{name}: {full.shape.summary()}", file=sys.stderr)
+        # each motion with the body it is on (the fitted one after core/shape.py)
         motions = {
-            "initial fit": (full.extras["quats_init"], full.extras["root_t_init"]),
-            "+ HybridNet": (full.extras["quats_hybrid"], full.extras["root_t_init"]),
-            "+ robust optimization (ours)": (full.quats, full.root_t),
-            "ours without E_S": (without["silhouette"].quats, without["silhouette"].root_t),
-            "ours without E_C": (without["contact"].quats, without["contact"].root_t),
+            "initial fit": (full.extras["quats_init"], full.extras["root_t_init"], template),
+            "+ HybridNet": (full.extras["quats_hybrid"], full.extras["root_t_init"], template),
+            "+ robust optimization (ours)": (full.quats, full.root_t, full.template),
+            "ours without E_S": (
+                without["silhouette"].quats,
+                without["silhouette"].root_t,
+                without["silhouette"].template,
+            ),
+            "ours without E_C": (without["contact"].quats, without["contact"].root_t, without["contact"].template),
+            "ours with the default body's shape kept": (kept.quats, kept.root_t, kept.template),
         }
         sil = d["sil"].undistort(cam.K, cam.dist) if cam.has_distortion else d["sil"]
         for method in METHODS:
             if method in motions:
-                q, t = motions[method]
-                pred_cam = skel.joints_from_quats(q, t)
+                q, t, body = motions[method]
+                pred_cam = body.skeleton.joints_from_quats(q, t)
             elif method == FLOOR:
                 pred_cam = cam.world_to_camera(floor_world)
             else:
@@ -185,7 +196,7 @@ def main() -> None:
                     seen = det[other]["conf"] > 0.5
                     scores.append(pck(uv, det[other]["kp"], 0.3, root=None, visible=seen & ok[:, None]))
                 row.setdefault("reprojection PCK@0.3 in the 3 unseen views (%)", []).append(float(np.mean(scores)))
-                masks = render_masks(template.skin(*motions[method]), template.faces, cam.K, sil.image_size)
+                masks = render_masks(body.skin(q, t), body.faces, cam.K, sil.image_size)
                 both = sil.valid
                 row.setdefault("silhouette IoU, own view (%)", []).append(mask_iou(masks.masks[both], sil.masks[both]))
         print(f"{name}: done ({ok.sum()} scored frames)", file=sys.stderr)

@@ -111,7 +111,7 @@ def test_failed_and_cancelled_captures_leave_the_scene_unchanged(addon, tmp_path
         str(video), CaptureOptions.from_dict({"frames": "40:45", "fov_deg": 35.0, "stages": "init"})
     ).start()
     job.wait(300)
-    assert job.error is None and job.stage in ("fit", "detect") and np.isfinite(job.fps)
+    assert job.error is None and job.stage in ("fit", "shape", "detect") and np.isfinite(job.fps)
     job.result.motion.quats[:] = np.nan  # a broken result: baking must fail cleanly
     status, message = apply_capture(bpy.context, job)
     assert status == {"CANCELLED"} and "could not be baked" in message, message

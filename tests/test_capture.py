@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from challencap_blender.cli import main
+from challencap_blender.core.body import PHENOTYPES, anny_template
 from challencap_blender.core.camera import project_points
 from challencap_blender.core.motion import REQUIRED_KEYS, Motion
 
@@ -64,6 +65,13 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
         # the ground is under the performer: the pelvis is 0.6-1.3 m over it, up is towards -y (image up)
         assert 0.6 < np.median(data["joints3d_cam"][:, 0] @ plane[:3] + plane[3]) < 1.3
         assert plane[1] < -0.5
+        # the default body's proportions were fitted to the clip; the motion is on that body
+        body = json.loads(str(data["template_phenotype"]))
+        assert body["fitted"] is True and set(body["phenotype"]) == set(PHENOTYPES)
+        assert body["reprojection_after"] <= body["reprojection_before"]
+        fitted = anny_template(**body["phenotype"])
+        np.testing.assert_allclose(data["rest_joints"], fitted.joints, atol=1e-9)
+        assert abs(body["height_m"] - fitted.height) < 1e-3
     motion = Motion.load(out / "motion.npz")
     np.testing.assert_allclose(motion.joints3d(), np.load(out / "motion.npz")["joints3d_cam"], atol=1e-12)
     # the fitted skeleton reprojects onto the detections

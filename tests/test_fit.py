@@ -184,3 +184,18 @@ def test_world_landmarks_choose_the_right_depth_twin(skeleton, rng):
     assert err(FitOptions(world_choice=1.0), world) <= plain + 1e-3
     assert err(FitOptions(world_choice=1.0), mirrored) > plain + 0.01
     assert err(FitOptions(world_choice=1.0)) == plain
+
+
+def test_frames_the_keypoints_barely_see_do_not_break_the_fit(template):
+    """Eight real frames (a held-out take rendered and seen by mediapipe) whose keypoints are
+    all but unconfident once stopped the cold start's solver with a singular matrix; now they fit."""
+    from pathlib import Path
+
+    from challencap_blender.core.landmarks import keypoint_offsets
+
+    d = np.load(Path(__file__).parent / "data" / "unseen_frames_fit.npz")
+    fit = fit_monocular(
+        template.skeleton, d["K"], d["keypoints"].astype(float), d["conf"].astype(float),
+        keypoint_offsets=keypoint_offsets(template), world=d["world"].astype(float),
+    )  # fmt: skip
+    assert np.isfinite(fit.quats(template.skeleton)).all() and np.isfinite(fit.root_t).all()

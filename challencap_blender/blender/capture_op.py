@@ -54,7 +54,12 @@ def apply_capture(context, job: BackgroundJob) -> tuple[set, str]:
         scene.render.fps, scene.render.fps_base, scene.frame_start, scene.frame_end = timing
         return {"CANCELLED"}, f"Capture could not be baked: {exc}"
     T = len(job.result.motion)
-    return {"FINISHED"}, f"Captured {T} frames of {job.result.video.path.name} onto {arm.name} (action {action.name})"
+    message = f"Captured {T} frames of {job.result.video.path.name} onto {arm.name} (action {action.name})"
+    if "template_phenotype" in job.result.motion.extras:
+        from ..core.shape import body_summary
+
+        message += "; " + body_summary(str(job.result.motion.extras["template_phenotype"]))
+    return {"FINISHED"}, message
 
 
 def _job_from_settings(context) -> BackgroundJob:

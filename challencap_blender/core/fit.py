@@ -264,8 +264,8 @@ def _levenberg_marquardt(views, skeleton, R, t, theta, kp, conf, opts, iteration
         JtJ, g = _normal_equations(sub, views, c, opts, n_active)
         diag = np.einsum("bii->bi", JtJ)
         # Marquardt scaling, floored: a DoF the keypoints barely see (tiny diagonal) must not
-        # get an undamped, huge step
-        diag = np.maximum(diag, 1e-3 * diag.mean(axis=1, keepdims=True))
+        # get an undamped, huge step; nor may a frame the keypoints do not see at all (all zero)
+        diag = np.maximum(diag, np.maximum(1e-3 * diag.mean(axis=1, keepdims=True), 1e-12))
         A = JtJ + mu[active, None, None] * (diag[:, :, None] * eye)
         step = -np.linalg.solve(A, g[..., None])[..., 0]
         theta_new = sub.theta.copy()

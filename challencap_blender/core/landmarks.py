@@ -85,13 +85,30 @@ def posed_landmarks(template, quats: np.ndarray, root_t: np.ndarray, regressor: 
     root_t (T, 3) m, in the motion's frame: LBS of the regressor's vertices only."""
     used = np.unique(regressor.vertices)
     index = np.searchsorted(used, regressor.vertices)
+    verts = posed_vertices(template, quats, root_t, used)
+    return np.einsum("tlkc,lk->tlc", verts[:, index], regressor.weights)
+
+
+def posed_vertices(template, quats: np.ndarray, root_t: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """(T, n, 3) the template's vertices ``used`` (n,) posed by quats (T, 15, 4) wxyz and root_t
+    (T, 3) m (linear blend skinning of those vertices only)."""
     skeleton = template.skeleton
     pos, glob = skeleton.forward(quat_to_rotmat(np.asarray(quats, float)), np.asarray(root_t, float))
     trans = pos - np.einsum("tjab,jb->tja", glob, template.joints)
     w = template.weights[used]  # (n, 15)
     rot = np.einsum("vj,tjab->tvab", w, glob)
-    verts = np.einsum("tvab,vb->tva", rot, template.vertices[used]) + np.einsum("vj,tja->tva", w, trans)
-    return np.einsum("tlkc,lk->tlc", verts[:, index], regressor.weights)
+    return np.einsum("tvab,vb->tva", rot, template.vertices[used]) + np.einsum("vj,tja->tva", w, trans)
+
+
+def posed_keypoints(template, quats: np.ndarray, root_t: np.ndarray, model: str = "landmarks") -> np.ndarray:
+    """(T, 15, 3) the capture keypoints on the posed template (quats (T, 15, 4) wxyz, root_t
+    (T, 3) m): the detector's definitions (keypoint_regressor) for ``model`` 'landmarks' and an
+    anny-topology template, else the joint centres."""
+    found = keypoint_regressor(template) if model == "landmarks" else None
+    if found is None:
+        return template.skeleton.joints_from_quats(quats, root_t)
+    used, W = found
+    return np.einsum("jv,tvc->tjc", W, posed_vertices(template, quats, root_t, used))
 
 
 def keypoint_regressor(template) -> tuple[np.ndarray, np.ndarray] | None:

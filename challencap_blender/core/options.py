@@ -41,7 +41,8 @@ def parse_stages(text: str | tuple | list) -> tuple[str, ...]:
 
 @dataclass
 class BodyOptions(OptionGroup):
-    """anny's phenotype sliders for the default body (each 0-1; 0.5 is anny's average adult)."""
+    """anny's phenotype sliders for the default body (each 0-1; 0.5 is anny's average adult), and
+    whether capture fits them to the performer (``keep_shape`` False, the default)."""
 
     gender: float = option(0.5, help="anny's gender slider (0 female - 1 male)", min=0.0, max=1.0)
     age: float = option(0.5, help="anny's age slider", min=0.0, max=1.0)
@@ -49,6 +50,13 @@ class BodyOptions(OptionGroup):
     weight: float = option(0.5, help="anny's weight slider", min=0.0, max=1.0)
     height: float = option(0.5, help="anny's height slider (0 short - 1 tall)", min=0.0, max=1.0)
     proportions: float = option(0.5, help="anny's proportions slider", min=0.0, max=1.0)
+    keep_shape: bool = option(
+        False,
+        help="use the sliders as they are; otherwise they start the fit of the performer's proportions "
+        "to the clip before the robust optimization (core/shape.py)",
+        flag="--keep-shape",
+        aliases=("keep_shape",),
+    )
 
     def phenotype(self) -> dict[str, float]:
         """The sliders as anny_template's keyword arguments."""

@@ -16,7 +16,7 @@ from typing import Iterable
 
 import numpy as np
 
-from .body import Template, anny_template
+from .body import PHENOTYPES, Template, anny_template
 from .camera import Camera, intrinsics_from_fov, intrinsics_from_lens, load_qualisys_calibration, parse_intrinsics
 from .confidence import calibrated_confidence, confidence_features, mirror_world
 from .contacts import (
@@ -36,6 +36,7 @@ from .motion import Motion
 from .options import BLENDER_SENSOR_MM, STAGES, CaptureOptions, parse_stages, provenance
 from .progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress, stage_progress
 from .refine import RefineResult, refine_motion
+from .shape import ShapeFit, fit_phenotype, unfitted_phenotype_json
 from .silhouette import Silhouettes, mask_shape, masks_from_background
 from .skeleton import JOINT_INDEX, NUM_JOINTS
 from .video import VideoInfo, iter_frames, parse_frame_range, probe
@@ -264,7 +265,9 @@ def run_hybridnet(
 class StageResult:
     """The motion after the chosen stages: quats (T, 15, 4) wxyz and root_t (T, 3) m in the
     camera frame; the initial fit; the refinement (None if not run); per-stage motions in
-    ``extras`` (quats_init, root_t_init, quats_hybrid, refine_energies); seconds per stage."""
+    ``extras`` (quats_init, root_t_init, quats_hybrid, refine_energies, template_phenotype);
+    seconds per stage; the template the motion is on (the body fitted by core/shape.py where
+    ``fits_shape``, else the one given) and that fit (or None)."""
 
     quats: np.ndarray
     root_t: np.ndarray
@@ -272,6 +275,8 @@ class StageResult:
     refinement: RefineResult | None
     extras: dict[str, np.ndarray]
     timings: dict[str, float]
+    template: Template  # the body the motion is on: the fitted one where core.shape ran
+    shape: ShapeFit | None = None
 
 
 def solve_stages(
@@ -295,6 +300,10 @@ def solve_stages(
     With contacts, ``extras`` also holds them and ``ground_plane`` (4,), fitted to the final
     motion's ankles, and after the optimization the feet in contact are turned flat on it
     (contacts.flatten_feet).
+    For the default body (``fits_shape``) the body's proportions are fitted to the clip after
+    HybridNet (core/shape.py), and the optimization and everything after it use that body;
+    ``extras['template_phenotype']`` (JSON) says which body it is. The initial fit and HybridNet
+    ran on the given body (quats_init, root_t_init stay as they found them).
     For an anny-topology template ``extras`` has ``landmarks3d_cam`` (T, 33, 3): mediapipe's
     landmarks on the captured body (core/landmarks.py), metres, camera frame."""
     progress = progress or no_progress
@@ -327,6 +336,23 @@ def solve_stages(
         extras["quats_hybrid"] = quats
         progress("hybrid", 1, 1)
         check_cancel(cancel)
+    shape = None
+    if fits_shape(template, options):
+        progress("shape", 0, 1)
+        tick = time.perf_counter()
+        try:
+            shape = fit_phenotype(
+                quats, root_t, keypoints, confidence, camera.K, start=template.phenotype, world=world,
+                keypoint_model=options.optimization.keypoint_model,
+            )  # fmt: skip
+        except ValueError:  # too few confident frames: the body stays as it was
+            shape = None
+        if shape is not None:
+            template, root_t = shape.template, shape.root_t
+        timings["shape"] = time.perf_counter() - tick
+        progress("shape", 1, 1)
+        check_cancel(cancel)
+    extras["template_phenotype"] = np.array(shape.to_json() if shape else unfitted_phenotype_json(template))
     refinement = None
     if "refine" in options.stages:
         if not options.silhouettes:
@@ -367,7 +393,18 @@ def solve_stages(
         if refinement is not None:  # the optimization's finish; earlier stages stay as they came
             quats = flatten_feet(template.skeleton, quats, root_t, contacts, extras["ground_plane"])
     check_cancel(cancel)
-    return StageResult(quats, root_t, result, refinement, extras, timings)
+    return StageResult(quats, root_t, result, refinement, extras, timings, template, shape)
+
+
+def fits_shape(template: Template, options: CaptureOptions) -> bool:
+    """Whether capture fits the body's proportions to the clip (core/shape.py): for the default
+    anny body, unless ``body.keep_shape``; rigs, scans and saved templates keep their shape."""
+    return (
+        options.template == "anny"
+        and not options.body.keep_shape
+        and template.name == "anny"
+        and set(template.phenotype) == set(PHENOTYPES)
+    )
 
 
 def ground_plane(template: Template, quats: np.ndarray, root_t: np.ndarray, contacts: np.ndarray) -> np.ndarray:
@@ -514,7 +551,7 @@ def capture(
         scored.contacts if options.feet_on_ground else None,
     )
     timings.update(solved.timings)
-    quats, root_t = solved.quats, solved.root_t
+    quats, root_t, template = solved.quats, solved.root_t, solved.template
     result, refinement = solved.fit, solved.refinement
     extras = dict(solved.extras)
     record = provenance(options, video, demo=calibrated_camera is not None)

@@ -21,6 +21,7 @@ STAGE_UNITS = {
     "detect": "frame",
     "fit": "block",
     "hybrid": "pass",
+    "shape": "step",
     "refine": "iteration",
     "silhouettes": "frame",
     "overlay": "frame",
