@@ -42,21 +42,15 @@ from challencap_blender.core.pipeline import take_contacts  # noqa: E402
 from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
 from challencap_blender.core.shape import fit_phenotype  # noqa: E402
 from challencap_blender.core.silhouette import Silhouettes  # noqa: E402
-from challencap_blender.core.skeleton import PARENTS  # noqa: E402
 from challencap_blender.references.synthetic_takes import FPS  # noqa: E402
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402
 
 
-def bone_lengths(joints: np.ndarray) -> np.ndarray:
-    """(14,) the rest skeleton's bone lengths (m)."""
-    return np.linalg.norm(joints[1:] - joints[list(PARENTS[1:])], axis=-1)
-
-
 def body_errors(fitted, true) -> tuple[float, float, float]:
     """Bone-length error (mm, mean over bones), the same with the fitted skeleton scaled to the
     true one's total bone length (the proportions), and the height error (mm, absolute)."""
-    a, b = bone_lengths(fitted.joints), bone_lengths(true.joints)
+    a, b = fitted.skeleton.bone_lengths[1:], true.skeleton.bone_lengths[1:]
     return (
         1000 * float(np.abs(a - b).mean()),
         1000 * float(np.abs(a * b.sum() / a.sum() - b).mean()),

@@ -346,8 +346,8 @@ def solve_stages(
                 keypoint_model=options.optimization.keypoint_model,
             )  # fmt: skip
         except ValueError:  # too few confident frames: the body stays as it was
-            shape = None
-        if shape is not None:
+            pass
+        else:
             template, root_t = shape.template, shape.root_t
         timings["shape"] = time.perf_counter() - tick
         progress("shape", 1, 1)

@@ -58,6 +58,7 @@ SHAPE_BONES = tuple(
         ("neck", "pelvis"),
     )
 )
+_BONE_ENDS = tuple(np.array(ends) for ends in zip(*SHAPE_BONES))
 #: keypoints at least this confident enter the fit
 MIN_CONFIDENCE = 0.5
 #: the reprojection residual's unit (torso lengths): about the detector's noise on a good frame
@@ -87,7 +88,7 @@ NOISE_HEIGHT = 0.005
 class ShapeFit:
     """A fitted body: ``phenotype`` the sliders, ``template`` anny's body for them, ``root_t``
     (T, 3) m the motion's root translation rescaled to it, and the median reprojection error of
-    the confident keypoints (torso lengths) on the fitted frames before and after."""
+    the confident keypoints (torso lengths) on the ``frames`` fitted frames before and after."""
 
     phenotype: dict[str, float]
     template: Template
@@ -142,20 +143,28 @@ def _pick_frames(confidence: np.ndarray, keypoints: np.ndarray, count: int) -> n
     return np.unique(idx[np.linspace(0, len(idx) - 1, min(count, len(idx))).round().astype(int)])
 
 
+def shape_bone_lengths(points: np.ndarray) -> np.ndarray:
+    """(..., len(SHAPE_BONES)) the shape bones' lengths in points (..., 15, D), in their unit."""
+    return np.linalg.norm(points[..., _BONE_ENDS[0], :] - points[..., _BONE_ENDS[1], :], axis=-1)
+
+
+def _over_clip(lengths: np.ndarray, confidence: np.ndarray, statistic) -> np.ndarray:
+    """(B,) ``statistic`` of each bone's per-frame lengths (T, B) over the frames where they are
+    finite and both ends confident (confidence (T, 15)); NaN where that is under 5 frames."""
+    ok = (np.minimum(confidence[:, _BONE_ENDS[0]], confidence[:, _BONE_ENDS[1]]) >= MIN_CONFIDENCE) & np.isfinite(
+        lengths
+    )
+    return np.array(
+        [float(statistic(lengths[ok[:, b], b])) if ok[:, b].sum() >= 5 else np.nan for b in range(ok.shape[1])]
+    )
+
+
 def world_bone_lengths(world: np.ndarray | None, confidence: np.ndarray) -> np.ndarray:
     """(len(SHAPE_BONES),) the median length (m) of each shape bone in mediapipe's world joints
     (T, 15, 3) over the frames where both ends are confident; NaN where never (or no world)."""
-    out = np.full(len(SHAPE_BONES), np.nan)
     if world is None:
-        return out
-    world = np.asarray(world, float)
-    for b, (i, j) in enumerate(SHAPE_BONES):
-        ok = (np.minimum(confidence[:, i], confidence[:, j]) >= MIN_CONFIDENCE) & np.isfinite(world[:, [i, j]]).all(
-            (1, 2)
-        )
-        if ok.sum() >= 5:
-            out[b] = float(np.median(np.linalg.norm(world[ok, i] - world[ok, j], axis=-1)))
-    return out
+        return np.full(len(SHAPE_BONES), np.nan)
+    return _over_clip(shape_bone_lengths(np.asarray(world, float)), confidence, np.median)
 
 
 def image_bone_lengths(
@@ -165,18 +174,9 @@ def image_bone_lengths(
     ``percentile`` of its projected length over the frames where both ends are confident,
     each frame's pixels turned into metres at the body's depth (``depth`` (T,) m, the root's
     z); a bone seen side-on at some time shows its whole length. NaN where seen in < 5 frames."""
-    out = np.full(len(SHAPE_BONES), np.nan)
     focal = 0.5 * (K[0, 0] + K[1, 1])
-    for b, (i, j) in enumerate(SHAPE_BONES):
-        ok = (
-            (np.minimum(confidence[:, i], confidence[:, j]) >= MIN_CONFIDENCE)
-            & np.isfinite(keypoints[:, [i, j]]).all((1, 2))
-            & (depth > 0)
-        )
-        if ok.sum() >= 5:
-            px = np.linalg.norm(keypoints[ok, i] - keypoints[ok, j], axis=-1)
-            out[b] = float(np.percentile(px * depth[ok] / focal, percentile))
-    return out
+    metres = shape_bone_lengths(np.asarray(keypoints, float)) * np.where(depth > 0, depth, np.nan)[:, None] / focal
+    return _over_clip(metres, confidence, lambda v: np.percentile(v, percentile))
 
 
 def _soft_l1(r: np.ndarray) -> np.ndarray:
@@ -247,12 +247,13 @@ def fit_phenotype(
     scale_2d = weight[..., None] / (NOISE_2D * torso[:, None, None] * np.sqrt(F))  # (F, 15, 1)
     # the bones' shares of their total (proportions, not size), as measured, with their weights
     share_targets = []
-    for lengths, lam in (
-        (world_bone_lengths(world, confidence), lambda_bones),
-        (image_bone_lengths(keypoints, confidence, root_t[:, 2], K), lambda_image),
+    for measure, lam in (
+        (lambda: world_bone_lengths(world, confidence), lambda_bones),
+        (lambda: image_bone_lengths(keypoints, confidence, root_t[:, 2], K), lambda_image),
     ):
+        lengths = measure() if lam > 0 else np.full(len(SHAPE_BONES), np.nan)
         seen = np.isfinite(lengths)
-        if lam > 0 and seen.sum() >= 2:
+        if seen.sum() >= 2:
             share_targets.append((seen, lengths[seen] / lengths[seen].sum(), lam))
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     mu = np.array([prior[k] for k in PHENOTYPES])
@@ -285,8 +286,7 @@ def fit_phenotype(
             P = P0 + np.einsum("k,kfjc->fjc", d, dP) + tt[:, None]
             out = [_soft_l1(((project(P) - kp) * scale_2d).ravel())]
             if share_targets:
-                rest = R0 + np.einsum("k,kjc->jc", d, dR)
-                lengths = np.array([np.linalg.norm(rest[i] - rest[j]) for i, j in SHAPE_BONES])
+                lengths = shape_bone_lengths(R0 + np.einsum("k,kjc->jc", d, dR))
                 for seen, shares, lam in share_targets:
                     mine = lengths[seen] / lengths[seen].sum()
                     out.append(np.sqrt(lam) * (mine / shares - 1.0) / NOISE_BONE)
