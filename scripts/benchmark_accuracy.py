@@ -62,7 +62,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from challencap_blender.core.body import anny_template  # noqa: E402
 from challencap_blender.core.contacts import HEELS, foot_offsets, motion_foot_positions  # noqa: E402
 from challencap_blender.core.filters import one_euro_quats  # noqa: E402
-from challencap_blender.core.hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator  # noqa: E402
+from challencap_blender.core.hybridnet import (  # noqa: E402
+    SHIPPED_WEIGHTS,
+    correct_motion,
+    load_generator,
+    take_world_map,
+)
 from challencap_blender.core.metrics import (  # noqa: E402
     acceleration_error,
     foot_sliding,
@@ -375,7 +380,7 @@ def detector_section(args, emit) -> None:
     templates: dict = {}
     for name, path, takes, c_net, c_2d in nets:
         G, _ = load_generator(path)
-        preds = [correct_motion(t["quats_init"], t[c_net], G) for t in takes]
+        preds = [correct_motion(t["quats_init"], t[c_net], G, world=take_world_map(t)) for t in takes]
         rows[name] = (preds, None)
         refined = [_refined(v, q, t["root_t_init"], v[c_2d], templates) for v, q, t in zip(video, preds, takes)]
         c_name = "calibrated" if c_2d == "conf" else "visibility"

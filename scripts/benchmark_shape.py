@@ -35,6 +35,7 @@ from challencap_blender.core.hybridnet import (  # noqa: E402
     canonical_hemisphere,
     correct_motion,
     load_generator,
+    take_world_map,
 )
 from challencap_blender.core.landmarks import keypoint_offsets  # noqa: E402
 from challencap_blender.core.metrics import mpjpe, pa_mpjpe  # noqa: E402
@@ -69,7 +70,7 @@ def prepare(takes: list[dict], weights: str) -> list[dict]:
             world=t.get("world"),
         )  # fmt: skip
         q_init = canonical_hemisphere(fit.quats(default.skeleton))
-        q = correct_motion(q_init, t["conf"], G)
+        q = correct_motion(q_init, t["conf"], G, world=take_world_map(t, default.skeleton))
         true = anny_template(**dict(zip(PHENOTYPE_ORDER, t["phenotype"].tolist())))
         out.append({"take": t, "quats": q, "root_t": fit.root_t, "true": true})
         print(f"prepared take {i + 1}/{len(takes)}", file=sys.stderr, flush=True)

@@ -29,6 +29,7 @@ from challencap_blender.core.hybridnet import (  # noqa: E402,E501
     canonical_hemisphere,  # noqa: E402
     correct_motion,
     load_generator,
+    take_world_map,
     trained_confidence,
 )
 from challencap_blender.core.landmarks import keypoint_offsets  # noqa: E402
@@ -75,7 +76,7 @@ def main() -> None:
         if args.refit_init:
             fit = fit_monocular(tpl.skeleton, t["K"], t["keypoints"], t["conf"], keypoint_offsets=keypoint_offsets(tpl))
             t = {**t, "quats_init": canonical_hemisphere(fit.quats(tpl.skeleton)), "root_t_init": fit.root_t}
-        prepared.append((t, tpl, sil, correct_motion(t["quats_init"], c, G), gt))
+        prepared.append((t, tpl, sil, correct_motion(t["quats_init"], c, G, world=take_world_map(t, tpl.skeleton)), gt))
     inits = np.concatenate(
         [tpl.skeleton.joints_from_quats(t["quats_init"], t["root_t_init"]) for t, tpl, *_ in prepared]
     )

@@ -186,6 +186,34 @@ def test_world_landmarks_choose_the_right_depth_twin(skeleton, rng):
     assert err(FitOptions(world_choice=1.0)) == plain
 
 
+def test_world_landmarks_vote_on_each_limbs_start(skeleton, rng):
+    """Cold starts (every frame a keyframe) on general poses: each limb's start is chosen with the
+    world joints' bone directions too (``world_limbs``). The true ones (a little noisy) do no
+    harm; ones mirrored in depth steer the limbs wrong (so the vote is used; the torso's twin
+    vote is off); without world joints nothing changes."""
+    from challencap_blender.core.metrics import mpjpe
+
+    T = 40
+    theta = synthetic.random_poses(rng, T, 0.6, skeleton=skeleton)
+    joints = skeleton.joints_from_angles(
+        theta, synthetic.facing_camera(rng.uniform(-0.5, 0.5, T)), np.tile([0, 0.1, 3.0], (T, 1))
+    )
+    cam = synthetic.portrait_camera()
+    kp = project_points(joints, cam.K) + rng.normal(0, 1.0, (T, 15, 2))
+    world = joints - joints[:, :1] + rng.normal(0, 0.02, joints.shape)
+    mirrored = world * np.array([1.0, 1.0, -1.0])
+
+    def err(world_limbs, w=None):
+        opts = FitOptions(world_choice=0.0, world_limbs=world_limbs, keyframe_step=1, sweeps=0)
+        r = fit_monocular(skeleton, cam.K, kp, np.ones((T, 15)), opts, world=w)
+        return mpjpe(skeleton.joints_from_angles(r.theta, r.root_rotvec, r.root_t), joints)
+
+    plain = err(0.0)
+    assert err(1.0, world) <= plain + 1e-3
+    assert err(1.0, mirrored) > plain + 0.005
+    assert err(1.0) == plain
+
+
 def test_frames_the_keypoints_barely_see_do_not_break_the_fit(template):
     """Eight real frames (a held-out take rendered and seen by mediapipe) whose keypoints are
     all but unconfident once stopped the cold start's solver with a singular matrix; now they fit."""

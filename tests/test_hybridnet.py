@@ -31,6 +31,25 @@ def test_shapes_and_unit_quaternions(pooling):
     np.testing.assert_allclose(np.linalg.norm(unit, axis=-1), 1.0, atol=1e-5)
 
 
+def test_the_world_map_is_a_second_input():
+    """A generator with world_input reads Q_W and V_W: they change its output, and a call
+    without them equals one with every frame marked as having no landmarks."""
+    torch.manual_seed(0)
+    G = HybridGenerator(16, 4, 32, world_input=True).eval()
+    q, c = _random_map(2, 20, seed=1)
+    qw, _ = _random_map(2, 20, seed=2)
+    vw = torch.ones(2, 20, 15)
+    with torch.no_grad():
+        a, b = G(q, c, qw, vw), G(q, c, qw, 0 * vw)
+        rest = torch.zeros(2, 20, 15, 4)
+        rest[..., 0] = 1
+        none = G(q, c)
+        missing = G(q, c, rest.reshape(2, 20, 60), 0 * vw)
+    assert (a - b).abs().max() > 1e-4
+    torch.testing.assert_close(none, missing)
+    assert infer(G, q[0].reshape(20, 15, 4).numpy(), c[0].numpy()).shape == (20, 15, 4)
+
+
 def test_window_blending_equals_one_window_on_short_motions():
     torch.manual_seed(1)
     G = HybridGenerator()

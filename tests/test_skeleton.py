@@ -146,3 +146,37 @@ def test_hinge_limits_are_anatomical_whatever_the_rest_bend(skeleton):
         f = j[JOINT_INDEX[child]] - j[JOINT_INDEX[hinge]]
         assert np.dot(u, f) / np.linalg.norm(u) / np.linalg.norm(f) > 0.9999
         assert skeleton.lower[d] == pytest.approx(sk.DOF_LOWER[d] - bend[d])
+
+
+def _bone_directions(joints):
+    d = joints[:, 1:] - joints[:, list(sk.PARENTS[1:])]
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def test_quats_from_joints_points_every_bone_like_the_positions(template, rng):
+    """IK on bone directions: this skeleton's own poses come back with every bone's direction;
+    another body's (other proportions) with every single-child bone's exact and the pelvis's
+    and neck's children within a few degrees; non-finite frames give the rest pose."""
+    from challencap_blender.core.body import anny_template
+    from challencap_blender.core.synthetic import random_poses
+
+    ours = template.skeleton
+    other = anny_template(height=0.9, weight=0.2, proportions=0.8).skeleton
+    theta = random_poses(rng, 40)
+    root, t = rng.normal(0, 1.0, (40, 3)), rng.normal(0, 1, (40, 3))
+    for source_skeleton, single_deg, multi_deg in ((ours, 0.05, 0.2), (other, 0.05, 6.0)):
+        source = source_skeleton.joints_from_angles(theta, root, t)
+        source[5] = np.nan
+        quats = ours.quats_from_joints(source)
+        assert quats.shape == (40, 15, 4)
+        np.testing.assert_allclose(np.linalg.norm(quats, axis=-1), 1.0, atol=1e-9)
+        posed = ours.joints_from_quats(quats, np.zeros((40, 3)))
+        ok = np.arange(40) != 5
+        cos = (_bone_directions(posed) * _bone_directions(source)).sum(-1)[ok]
+        angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))  # (39, 14) per bone (child joint j + 1)
+        multi = [c - 1 for c in range(1, 15) if sum(p == sk.PARENTS[c] for p in sk.PARENTS) > 1]
+        single = [b for b in range(14) if b not in multi]
+        assert angle[:, single].max() < single_deg
+        assert angle[:, multi].max() < multi_deg
+        np.testing.assert_allclose(quats[5], np.tile([1.0, 0, 0, 0], (15, 1)), atol=1e-9)
+        np.testing.assert_allclose(np.abs(quats[:, list(sk.LEAF_JOINTS), 0]), 1.0, atol=1e-9)

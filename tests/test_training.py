@@ -10,6 +10,7 @@ from challencap_blender.core.hybridnet import (
     canonical_hemisphere,
     correct_motion,
     load_generator,
+    world_map,
 )
 from challencap_blender.core.metrics import mpjpe
 from challencap_blender.core.skeleton import quat_to_rotmat
@@ -163,6 +164,31 @@ def test_training_writes_loadable_weights_and_resumes(tmp_path, takes):
 
 
 @pytest.mark.slow
+def test_training_with_the_world_map(tmp_path, takes, skeleton):
+    """A generator with the world landmarks' map trains on takes that have them, its weights say
+    so, and it uses them; takes without them get a clear error."""
+    data = _takeset(takes, np.concatenate([t["quats_gt"] for t in takes]))
+    cfg = Config(train=TrainConfig(epochs=1, iterations_per_epoch=2, batch=4, window=12))
+    cfg.model.global_channels, cfg.model.joint_channels, cfg.model.hidden = 16, 4, 32
+    cfg.model.world_input = True
+    with pytest.raises(ValueError, match="world landmarks"):
+        train(cfg, tmp_path / "w.pt", data=data, progress=False, log=lambda m: None)
+    # the true joints, hip-centred in the camera frame, stand in for mediapipe's world landmarks
+    world = [_joints(skeleton, t["quats_gt"]) for t in takes]
+    world[0][3] = np.nan  # a frame where nobody was found
+    data.arrays["world"] = np.concatenate(world)
+    G, meta = load_generator(train(cfg, tmp_path / "w.pt", data=data, progress=False, log=lambda m: None))
+    assert G.world_input and meta["config"]["model"]["world_input"]
+    t0 = takes[0]
+    maps = world_map(skeleton, world[0])
+    assert maps[1][3].max() == 0 and maps[1][2].min() == 1
+    with_world = correct_motion(t0["quats_init"], t0["conf"], G, window=12, overlap=3, world=maps)
+    without = correct_motion(t0["quats_init"], t0["conf"], G, window=12, overlap=3)
+    np.testing.assert_allclose(np.linalg.norm(with_world, axis=-1), 1.0, atol=1e-5)
+    assert np.abs(np.abs((with_world * without).sum(-1)) - 1).max() > 1e-4
+
+
+@pytest.mark.slow
 def test_shipped_weights_are_small_and_improve_held_out_takes():
     """The shipped model on fresh takes of the four held-out clips by a held-out body (neither
     seen in training; seeds unlike the benchmark's), seen by the real detector as it was trained."""
@@ -252,3 +278,15 @@ def test_the_symmetry_ensemble_is_equivariant(rng, skeleton):
     # a single pass is not (so the ensemble is doing the averaging)
     single = correct_motion(q, conf, G, window=12, overlap=3, ensemble=False)
     assert np.abs(np.abs((single * out).sum(-1)) - 1).max() > 1e-3
+    # and so does the ensemble of a generator with the world map, the map transformed alike
+    torch.manual_seed(1)
+    Gw = HybridGenerator(16, 4, 32, world_input=True).eval()
+    qw = rng.normal(size=(20, 15, 4))
+    qw /= np.linalg.norm(qw, axis=-1, keepdims=True)
+    vw = (rng.random((20, 15)) < 0.8).astype(float)
+    run = lambda q_, c_, w_: correct_motion(q_, c_, Gw, window=12, overlap=3, world=w_)  # noqa: E731
+    out = run(q, conf, (qw, vw))
+    swap = LEFT_RIGHT_SWAP
+    same(run(mirror_camera(q), conf[:, swap], (mirror_camera(qw), vw[:, swap])), mirror_camera(out))
+    same(run(roll_camera(q, np.pi / 2), conf, (roll_camera(qw, np.pi / 2), vw)), roll_camera(out, np.pi / 2))
+    same(run(q[::-1], conf[::-1], (qw[::-1], vw[::-1])), out[::-1])

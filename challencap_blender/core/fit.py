@@ -43,6 +43,7 @@ from .skeleton import (
     OBSERVABLE_DOF,
     Skeleton,
     _axis_rotmats,
+    rotation_from_covariance,
     rotmat_to_rotvec,
     rotvec_to_rotmat,
 )
@@ -87,6 +88,12 @@ class FitOptions(OptionGroup):
     world_choice: float = option(
         0.01,
         help="weight of mediapipe's world landmarks (bone directions) when choosing between a torso and its depth twin",
+        min=0.0,
+        advanced=True,
+    )
+    world_limbs: float = option(
+        0.01,
+        help="weight of mediapipe's world landmarks (bone directions) when choosing each limb's start on a cold start",
         min=0.0,
         advanced=True,
     )
@@ -395,12 +402,7 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray) -> np.ndarray
     w = weights[..., None]
     src_c = src - (w * src).sum(1, keepdims=True) / np.maximum(w.sum(1, keepdims=True), 1e-9)
     dst_c = dst - (w * dst).sum(1, keepdims=True) / np.maximum(w.sum(1, keepdims=True), 1e-9)
-    H = np.einsum("tni,tnj->tij", w * src_c, dst_c)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)))
-    D = np.tile(np.eye(3), (len(H), 1, 1))
-    D[:, 2, 2] = d
-    return np.swapaxes(Vt, 1, 2) @ D @ np.swapaxes(U, 1, 2)
+    return rotation_from_covariance(np.einsum("tni,tnj->tij", w * src_c, dst_c))
 
 
 # --- the fits -----------------------------------------------------------------------------------
@@ -477,6 +479,17 @@ def _world_disagreement(state: _State, world) -> np.ndarray:
     return (weights * ((u - directions) ** 2).sum(-1)).sum(-1)
 
 
+def _limb_world_cost(state: _State, world, rows: np.ndarray) -> np.ndarray:
+    """(B, 4) the world landmarks' disagreement (_world_disagreement) over each limb's bones (the
+    bones ending at its joints), the world given for each state row's frame (``rows``)."""
+    from .refine import bone_directions
+
+    u, _ = bone_directions(state.pivots)
+    directions, weights = (a[rows] for a in world)
+    per_bone = weights * ((u - directions) ** 2).sum(-1)  # (B, 14): bone b ends at joint b + 1
+    return np.stack([per_bone[:, joints - 1].sum(-1) for joints, _ in _LIMBS], axis=-1)
+
+
 def _choice_cost(state: _State, world, opts: FitOptions) -> np.ndarray:
     """The cost candidates are chosen by: the fit's energy, plus ``world_choice`` × the world
     landmarks' disagreement where they are given."""
@@ -527,9 +540,15 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None)
         joint_cost = _per_joint_cost(trials, _tile(conf, L), opts).reshape(n, L, NUM_JOINTS)
         theta = trials.theta.reshape(n, L, NUM_DOF)
         composed = theta[np.arange(n), trials.cost.reshape(n, L).argmin(axis=1)].copy()
-        for part_joints, part_dofs in _LIMBS:
+        limb_world = 0.0
+        if world is not None and opts.world_limbs > 0:  # the world landmarks' vote on each limb
+            limb_world = opts.world_limbs * _limb_world_cost(trials, world, np.repeat(np.arange(n), L)).reshape(
+                n, L, -1
+            )
+        for k, (part_joints, part_dofs) in enumerate(_LIMBS):
             prior = ((opts.pose_prior * PRIOR_SCALE[part_dofs] * theta[..., part_dofs]) ** 2).sum(-1)
-            pick = (joint_cost[..., part_joints].sum(-1) + prior).argmin(axis=1)
+            vote = limb_world[..., k] if np.ndim(limb_world) else 0.0
+            pick = (joint_cost[..., part_joints].sum(-1) + prior + vote).argmin(axis=1)
             composed[:, part_dofs] = theta[np.arange(n), pick][:, part_dofs]
         whole = trials.cost.reshape(n, L).argmin(axis=1) + np.arange(n) * L
         refined = _levenberg_marquardt(
@@ -663,7 +682,8 @@ def fit_monocular(
     (15, 3) m: where the keypoints sit relative to the joints at rest, carried by the parent
     bones (core.landmarks.keypoint_offsets: the detector's definitions); None: the joints.
     ``world`` (T, 15, 3) m: mediapipe's world joints (label flips undone, NaN where nobody),
-    which with ``world_choice`` > 0 help choose between a torso and its depth twin."""
+    which with ``world_choice`` > 0 help choose between a torso and its depth twin, and with
+    ``world_limbs`` > 0 each limb's start on a cold start."""
     opts = _with_offsets(options or FitOptions(), keypoint_offsets)
     kp = np.asarray(keypoints, dtype=np.float64)
     conf = np.where(np.asarray(confidence, dtype=np.float64) >= opts.min_confidence, confidence, 0.0)
@@ -677,7 +697,7 @@ def fit_monocular(
     )
     with _cancel_checks(cancel):
         targets = None
-        if world is not None and opts.world_choice > 0:
+        if world is not None and (opts.world_choice > 0 or opts.world_limbs > 0):
             from .refine import world_targets
 
             targets = world_targets(np.asarray(world, float), conf)

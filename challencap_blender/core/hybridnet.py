@@ -1,7 +1,11 @@
 """HybridNet (paper Sec. 4.1, Fig. 3): generator G and motion discriminator D.
 
 G takes the motion map Q (B, T, 4*15) - wxyz quaternions of the 15 joints - concatenated with
-the confidence map C (B, T, 15), and returns a corrected motion map Q_hat (B, T, 60):
+the confidence map C (B, T, 15), and returns a corrected motion map Q_hat (B, T, 60). A
+generator built with ``world_input`` also takes a second map beside them (issue 14, lever 1b):
+Q_W (B, T, 60), the skeleton posed along mediapipe's world landmarks (``world_map``), with its
+validity V_W (B, T, 15) (0 where the detector gave none); each joint's track then has 10
+numbers instead of 5.
   * global branch: three Conv1d (kernel 7) over time on the whole map, BatchNorm + ELU after
     the first two (the last feeds the decoder unactivated, as in the paper);
   * local branch: each joint's quaternion + confidence track encoded by its own Conv1d
@@ -47,9 +51,10 @@ def _conv(cin: int, cout: int, groups: int = 1, act: bool = True) -> nn.Sequenti
 
 
 class HybridGenerator(nn.Module):
-    """G: (Q (B, T, 60), C (B, T, 15)) -> Q_hat (B, T, 60). ``attention_pooling=False`` gives
-    the ablation without the local branch's hierarchical pooling (the joints' features are
-    concatenated instead)."""
+    """G: (Q (B, T, 60), C (B, T, 15)[, Q_W (B, T, 60), V_W (B, T, 15)]) -> Q_hat (B, T, 60).
+    ``attention_pooling=False`` gives the ablation without the local branch's hierarchical
+    pooling (the joints' features are concatenated instead); ``world_input`` adds the world
+    landmarks' map and its validity as inputs."""
 
     def __init__(
         self,
@@ -58,17 +63,21 @@ class HybridGenerator(nn.Module):
         hidden: int = 256,
         attention_pooling: bool = True,
         dropout: float = 0.1,
+        world_input: bool = False,
     ):
         super().__init__()
         self.attention_pooling = attention_pooling
-        cin = QUAT_DIM + NUM_JOINTS
+        self.world_input = world_input
+        per_joint = 10 if world_input else 5
+        cin = per_joint * NUM_JOINTS
         self.global_branch = nn.Sequential(
             _conv(cin, global_channels),
             _conv(global_channels, global_channels),
             _conv(global_channels, global_channels, act=False),
         )
-        # each joint: its 4 quaternion numbers + its confidence, own weights (groups = joints)
-        self.joint_encoder = _conv(5 * NUM_JOINTS, joint_channels * NUM_JOINTS, groups=NUM_JOINTS)
+        # each joint: its 4 quaternion numbers + its confidence (+ the world map's 4 + validity),
+        # own weights (groups = joints)
+        self.joint_encoder = _conv(per_joint * NUM_JOINTS, joint_channels * NUM_JOINTS, groups=NUM_JOINTS)
         self.joint_channels = joint_channels
         if attention_pooling:
             self.pool = nn.ModuleDict(
@@ -85,11 +94,22 @@ class HybridGenerator(nn.Module):
             nn.Linear(hidden, hidden), nn.ELU(), nn.Linear(hidden, hidden), nn.ELU(), nn.Linear(hidden, QUAT_DIM)
         )
 
-    def forward(self, quats: torch.Tensor, conf: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        quats: torch.Tensor,
+        conf: torch.Tensor,
+        world_quats: torch.Tensor | None = None,
+        world_valid: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         B, T, _ = quats.shape
-        x = torch.cat([quats, conf], dim=-1).transpose(1, 2)  # (B, 75, T)
-        g = self.global_branch(x)
-        per_joint = torch.cat([quats.reshape(B, T, NUM_JOINTS, 4), conf[..., None]], dim=-1)  # (B, T, 15, 5)
+        maps = [quats, conf]
+        if self.world_input:
+            if world_quats is None:  # no world landmarks at all: the map as where none were found
+                world_quats, world_valid = _no_world(quats)
+            maps += [world_quats, world_valid]
+        g = self.global_branch(torch.cat(maps, dim=-1).transpose(1, 2))  # (B, 75 or 150, T) in
+        tracks = [m.reshape(B, T, NUM_JOINTS, -1) for m in maps]
+        per_joint = torch.cat(tracks, dim=-1)  # (B, T, 15, 5 or 10)
         local = self.joint_encoder(per_joint.reshape(B, T, -1).transpose(1, 2))  # (B, 15*C, T)
         feats = local.reshape(B, NUM_JOINTS, self.joint_channels, T)
         if self.attention_pooling:
@@ -106,6 +126,37 @@ class HybridGenerator(nn.Module):
         h, _ = self.gru(z)
         # a residual on the input map: G learns the correction
         return quats + self.head(h)
+
+
+def _no_world(quats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The world map of frames without world landmarks (world_map): rest pose, validity 0."""
+    B, T, _ = quats.shape
+    rest = torch.zeros(B, T, NUM_JOINTS, 4, dtype=quats.dtype, device=quats.device)
+    rest[..., 0] = 1.0
+    return rest.reshape(B, T, QUAT_DIM), torch.zeros(B, T, NUM_JOINTS, dtype=quats.dtype, device=quats.device)
+
+
+def world_map(skeleton, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """HybridNet's second input map from mediapipe's world joints (T, 15, 3) m (hip-centred,
+    camera-aligned, label flips undone, NaN where nobody): (Q_W (T, 15, 4) wxyz, the skeleton
+    posed along the landmarks' bone directions (Skeleton.quats_from_joints) in HybridNet's sign
+    convention; V_W (T, 15) 1 where the frame has landmarks, else 0 with Q_W at rest)."""
+    world = np.asarray(world, dtype=np.float64)
+    valid = np.isfinite(world).all(axis=(1, 2))
+    quats = canonical_hemisphere(skeleton.quats_from_joints(world))
+    return quats, np.repeat(valid[:, None], NUM_JOINTS, axis=1).astype(np.float64)
+
+
+def take_world_map(take: dict, skeleton=None) -> tuple[np.ndarray, np.ndarray] | None:
+    """world_map of a synthetic take's mediapipe world joints (``take['world']``) on ``skeleton``
+    (default: the take's own, ``take['rest_joints']``), or None for a take without them."""
+    if take.get("world") is None:
+        return None
+    if skeleton is None:
+        from .skeleton import Skeleton
+
+        skeleton = Skeleton(take["rest_joints"])
+    return world_map(skeleton, take["world"])
 
 
 class MotionDiscriminator(nn.Module):
@@ -133,19 +184,30 @@ WINDOW_BATCH = 512
 
 @torch.no_grad()
 def infer(
-    model: HybridGenerator, quats: np.ndarray, conf: np.ndarray, window: int = 64, overlap: int = 16, cancel=None
+    model: HybridGenerator,
+    quats: np.ndarray,
+    conf: np.ndarray,
+    window: int = 64,
+    overlap: int = 16,
+    cancel=None,
+    world: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Run G on a motion of any length: quats (T, 15, 4) wxyz, conf (T, 15) -> (T, 15, 4) unit
     quaternions. Windows of ``window`` frames overlapping by ``overlap`` are blended with linear
     cross-fades; deterministic (eval mode). A motion shorter than a window is one window.
+    ``world`` (world_map's (Q_W (T, 15, 4), V_W (T, 15))) feeds a generator built with
+    ``world_input`` (ignored by one without; missing: no landmarks in any frame).
     ``cancel`` is checked before every WINDOW_BATCH windows (core.progress.Cancelled)."""
     model.eval()
     device = next(model.parameters()).device
     T = len(quats)
-    q = torch.as_tensor(np.asarray(quats, np.float32).reshape(T, QUAT_DIM), device=device)
-    c = torch.as_tensor(np.asarray(conf, np.float32), device=device)
+    as_map = lambda a: torch.as_tensor(np.asarray(a, np.float32).reshape(T, -1), device=device)  # noqa: E731
+    maps = [as_map(quats), as_map(conf)]
+    if getattr(model, "world_input", False) and world is not None:
+        maps += [as_map(world[0]), as_map(world[1])]
     if T <= window:
-        return normalize_quats(model(q[None], c[None])[0]).cpu().numpy().reshape(T, NUM_JOINTS, 4).astype(np.float64)
+        out = model(*(m[None] for m in maps))[0]
+        return normalize_quats(out).cpu().numpy().reshape(T, NUM_JOINTS, 4).astype(np.float64)
     step = window - overlap
     starts = list(range(0, T - window + 1, step))
     if starts[-1] != T - window:
@@ -160,9 +222,7 @@ def infer(
     for first in range(0, len(starts), WINDOW_BATCH):
         check_cancel(cancel)
         chunk = starts[first : first + WINDOW_BATCH]
-        preds.append(
-            model(torch.stack([q[s : s + window] for s in chunk]), torch.stack([c[s : s + window] for s in chunk]))
-        )
+        preds.append(model(*(torch.stack([m[s : s + window] for s in chunk]) for m in maps)))
     pred = torch.cat(preds).cpu()
     for i, s in enumerate(starts):
         w = ramp.clone()
@@ -213,6 +273,7 @@ def load_generator(path: str | Path = SHIPPED_WEIGHTS) -> tuple[HybridGenerator,
         settings["hidden"],
         settings["attention_pooling"],
         settings["dropout"],
+        settings.get("world_input", False),  # weights from before the world map have none
     )
     model.load_state_dict(state["generator"])
     model.training_window = int(state["config"]["train"]["window"])  # refine's default window
@@ -259,9 +320,12 @@ def correct_motion(
     overlap: int | None = None,
     ensemble: bool = True,
     cancel=None,
+    world: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """HybridNet's correction of an initial motion map: quats (T, 15, 4) wxyz and confidences
-    (T, 15) -> corrected (T, 15, 4) unit quaternions, hemisphere-continuous in time. ``model``
+    (T, 15) -> corrected (T, 15, 4) unit quaternions, hemisphere-continuous in time. ``world``:
+    world_map's (Q_W, V_W), for a model with ``world_input`` (transformed with the input under
+    the ensemble's symmetries, as a camera-frame map is). ``model``
     defaults to the shipped weights; ``window`` to the model's training window (32 frames for
     a model not loaded from a file), ``overlap`` to a quarter of it; ``cancel`` is checked
     before every pass (core.progress.Cancelled).
@@ -281,16 +345,24 @@ def correct_motion(
         if ensemble
         else [(False, False, 0.0)]
     )
+    use_world = world is not None and getattr(model, "world_input", False)
+    world_q, world_v = (canonical_hemisphere(world[0]), np.asarray(world[1], np.float64)) if use_world else (None, None)
     total = np.zeros_like(base)
     reference = None
     for mirrored, reverse, angle in variants:
         check_cancel(cancel)
         q, c = (mirror_camera(base), conf[:, LEFT_RIGHT_SWAP]) if mirrored else (base, conf)
+        wq, wv = world_q, world_v
+        if use_world and mirrored:
+            wq, wv = mirror_camera(wq), wv[:, LEFT_RIGHT_SWAP]
         if reverse:
             q, c = q[::-1], c[::-1]
+            wq, wv = (wq[::-1], wv[::-1]) if use_world else (None, None)
+        w = (canonical_hemisphere(roll_camera(wq, angle)), wv) if use_world else None
         out = infer(
-            model, canonical_hemisphere(roll_camera(q, angle)), c, window=window, overlap=overlap, cancel=cancel
-        )
+            model, canonical_hemisphere(roll_camera(q, angle)), c, window=window, overlap=overlap, cancel=cancel,
+            world=w,
+        )  # fmt: skip
         out = roll_camera(out, -angle)
         if reverse:
             out = out[::-1]

@@ -38,7 +38,7 @@ from .progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress
 from .refine import RefineResult, refine_motion
 from .shape import ShapeFit, fit_phenotype, unfitted_phenotype_json
 from .silhouette import Silhouettes, mask_shape, masks_from_background
-from .skeleton import JOINT_INDEX, NUM_JOINTS
+from .skeleton import JOINT_INDEX, NUM_JOINTS, Skeleton
 from .video import VideoInfo, iter_frames, parse_frame_range, probe
 
 __all__ = ["STAGES", "CaptureOptions", "Cancelled", "parse_stages", "capture", "solve_stages", "write_outputs"]
@@ -245,20 +245,25 @@ def run_hybridnet(
     device: str = "cpu",
     cancel: CancelFn | None = None,
     visibility: np.ndarray | None = None,
+    world: np.ndarray | None = None,
+    skeleton: Skeleton | None = None,
 ) -> np.ndarray:
     """HybridNet's corrected motion map (T, 15, 4) wxyz for an initial fit's (T, 15, 4) and its
     keypoint confidences (T, 15); ``weights`` a .pt file, None for the shipped model; ``device``
     'cpu' or 'cuda' (a clear error where torch sees no GPU); ``cancel`` checked between passes.
     The network's C input is the kind of confidence it was trained on: weights trained on raw
     visibility (error-model takes, or rendered takes with ``confidence = 'visibility'``) get
-    ``visibility`` (T, 15) where it is given, instead of ``conf``."""
-    from .hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator, trained_confidence
+    ``visibility`` (T, 15) where it is given, instead of ``conf``. Weights trained with the world
+    map get mediapipe's world joints ``world`` (T, 15, 3) m (label flips undone) posed on
+    ``skeleton`` (hybridnet.world_map), where both are given."""
+    from .hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator, trained_confidence, world_map
 
     check_device(device)
     model, meta = load_generator(weights or SHIPPED_WEIGHTS)
     if visibility is not None and trained_confidence(meta) == "visibility":
         conf = visibility
-    return correct_motion(quats_init, conf, model.to(device), cancel=cancel)
+    maps = world_map(skeleton, world) if model.world_input and world is not None and skeleton is not None else None
+    return correct_motion(quats_init, conf, model.to(device), cancel=cancel, world=maps)
 
 
 @dataclass
@@ -330,8 +335,9 @@ def solve_stages(
         progress("hybrid", 0, 1)
         tick = time.perf_counter()
         quats = run_hybridnet(
-            quats_init, confidence, options.hybridnet.weights, options.hybridnet.device, cancel, visibility
-        )
+            quats_init, confidence, options.hybridnet.weights, options.hybridnet.device, cancel, visibility,
+            world=world, skeleton=template.skeleton,
+        )  # fmt: skip
         timings["hybrid"] = time.perf_counter() - tick
         extras["quats_hybrid"] = quats
         progress("hybrid", 1, 1)

@@ -234,6 +234,27 @@ def rotmat_to_rotvec(mats: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(m.reshape(-1, 3, 3)).as_rotvec().reshape(*m.shape[:-2], 3)
 
 
+def rotation_from_covariance(H: np.ndarray) -> np.ndarray:
+    """The rotations R (..., 3, 3) maximizing tr(R H) for cross-covariances H (..., 3, 3) =
+    Σ w a bᵀ, i.e. best mapping the a's onto the b's (Kabsch: SVD, reflections excluded)."""
+    U, _, Vt = np.linalg.svd(H)
+    V, Ut = np.swapaxes(Vt, -1, -2), np.swapaxes(U, -1, -2)
+    D = np.broadcast_to(np.eye(3), H.shape).copy()
+    D[..., 2, 2] = np.sign(np.linalg.det(V @ Ut))
+    return V @ D @ Ut
+
+
+def _minimal_rotations(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotations (T, 3, 3) turning the unit vector a (3,) onto the unit vectors b
+    (T, 3); half a turn about an axis perpendicular to a where b is opposite to it."""
+    axis = np.cross(a, b)
+    s, c = np.linalg.norm(axis, axis=-1), b @ a
+    perpendicular = np.cross(a, np.eye(3)[np.argmin(np.abs(a))])
+    perpendicular /= np.linalg.norm(perpendicular)
+    axis = np.where((s > 1e-9)[:, None], axis / np.maximum(s, 1e-12)[:, None], perpendicular)
+    return rotvec_to_rotmat(axis * np.arctan2(s, c)[:, None])
+
+
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of wxyz quaternions (..., 4), broadcasting: the rotation b, then a."""
     aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
@@ -431,3 +452,40 @@ class Skeleton:
     def joints_from_quats(self, quats, root_t):
         """Joint positions (..., 15, 3) for quats (..., 15, 4) wxyz and root translation (..., 3)."""
         return self.forward(quat_to_rotmat(quats), root_t)[0]
+
+    def quats_from_joints(self, joints: np.ndarray, stiffness: float = 0.002) -> np.ndarray:
+        """Inverse kinematics on bone directions: joint positions (T, 15, 3) (any bone lengths,
+        the root's orientation in their frame) -> quats (T, 15, 4) wxyz whose FK on this
+        skeleton points the bones the way the positions do. Joint by joint from the root, in
+        the parent's frame: the minimal swing turning the first child bone onto its target
+        (exact), then the twist about it that best turns the other child bones (pelvis: the
+        hips; neck: the right shoulder) onto theirs, pulled towards none by ``stiffness`` x
+        their squared lengths, which settles a twist the bones can hardly show. Single-child
+        joints get their swing only, leaf joints (wrists, ankles) stay at rest; non-finite
+        frames give the rest pose."""
+        joints = np.asarray(joints, dtype=np.float64)
+        T = len(joints)
+        finite = np.isfinite(joints).all(axis=(1, 2))
+        joints = np.where(finite[:, None, None], joints, self.rest_joints)
+        offsets = self.offsets
+        local = np.broadcast_to(np.eye(3), (T, NUM_JOINTS, 3, 3)).copy()
+        glob = np.empty_like(local)
+        for j in range(NUM_JOINTS):
+            children = [c for c in range(NUM_JOINTS) if PARENTS[c] == j]
+            parent = glob[:, PARENTS[j]] if j else np.broadcast_to(np.eye(3), (T, 3, 3))
+            if children:
+                d = joints[:, children] - joints[:, j : j + 1]
+                d = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+                target = np.einsum("tji,tcj->tci", parent, d)  # unit directions, the parent's frame
+                rest = offsets[children] / np.maximum(np.linalg.norm(offsets[children], axis=-1, keepdims=True), 1e-12)
+                swing = _minimal_rotations(rest[0], target[:, 0])
+                if len(children) > 1:
+                    axis = target[:, 0]
+                    moved = np.einsum("tij,cj->tci", swing, offsets[children[1:]])
+                    aim = target[:, 1:] * self.bone_lengths[children[1:], None]
+                    cos = (moved * aim).sum((-1, -2)) + stiffness * (self.bone_lengths[children[1:]] ** 2).sum()
+                    sin = (axis[:, None] * np.cross(moved, aim)).sum((-1, -2))
+                    swing = rotvec_to_rotmat(axis * np.arctan2(sin, cos)[:, None]) @ swing
+                local[:, j] = swing
+            glob[:, j] = parent @ local[:, j]
+        return rotmat_to_quat(local)

@@ -18,9 +18,16 @@ import numpy as np
 import torch
 
 from ..core.files import atomic_write
-from ..core.hybridnet import WEIGHTS_FORMAT, HybridGenerator, MotionDiscriminator, normalize_quats, roll_camera
+from ..core.hybridnet import (
+    WEIGHTS_FORMAT,
+    HybridGenerator,
+    MotionDiscriminator,
+    normalize_quats,
+    roll_camera,
+    world_map,
+)
 from ..core.progress import TerminalProgress
-from ..core.skeleton import NUM_JOINTS
+from ..core.skeleton import NUM_JOINTS, Skeleton
 from .dataset import DataConfig, TakeSet, load_or_build
 from .losses import discriminator_loss, generator_loss, sparse_view_loss
 
@@ -35,6 +42,9 @@ class ModelConfig:
     attention_pooling: bool = True
     dropout: float = 0.1
     discriminator_hidden: int = 128
+    #: a second input map beside Q_init and C: the skeleton posed along mediapipe's world
+    #: landmarks (core.hybridnet.world_map); needs takes with ``world`` (rendered takes)
+    world_input: bool = False
 
 
 @dataclass
@@ -91,14 +101,20 @@ def load_config(path: str | Path = DEFAULT_CONFIG, **overrides) -> Config:
 
 def build_generator(model: ModelConfig) -> HybridGenerator:
     return HybridGenerator(
-        model.global_channels, model.joint_channels, model.hidden, model.attention_pooling, model.dropout
+        model.global_channels,
+        model.joint_channels,
+        model.hidden,
+        model.attention_pooling,
+        model.dropout,
+        model.world_input,
     )
 
 
 class _Batches:
-    """Random fixed-length windows of the training takes and the marker references."""
+    """Random fixed-length windows of the training takes and the marker references (and, with
+    ``world``, of the takes' world maps: core.hybridnet.world_map on each take's skeleton)."""
 
-    def __init__(self, data: TakeSet, window: int, rng: np.random.Generator):
+    def __init__(self, data: TakeSet, window: int, rng: np.random.Generator, world: bool = False):
         self.rng = rng
         rows = data.windows(window)
         if not len(rows):
@@ -108,6 +124,19 @@ class _Batches:
         f32 = lambda a: torch.as_tensor(a.reshape(len(a), -1), dtype=torch.float32)  # noqa: E731
         self.q_init, self.conf = f32(data.arrays["quats_init"]), f32(data.arrays["conf"])
         self.q_sv = f32(data.arrays["quats_sv"])
+        self.q_w = self.v_w = None
+        if world:
+            if "world" not in data.arrays:
+                raise ValueError(
+                    "world_input needs takes with mediapipe's world landmarks ('world'): rendered takes "
+                    "(detector = 'render') built since they were kept; delete the cached set to build it again"
+                )
+            maps = [
+                world_map(Skeleton(data.rest_joints[i]), data.arrays["world"][data.offsets[i] : data.offsets[i + 1]])
+                for i in range(len(data))
+            ]
+            self.q_w = f32(np.concatenate([m[0] for m in maps]))
+            self.v_w = f32(np.concatenate([m[1] for m in maps]))
         self.q_mb = f32(data.markers) if len(data.markers) else None
         self.idx = torch.arange(window)
 
@@ -120,6 +149,10 @@ class _Batches:
             out.append(_roll(self.q_mb[m], self._roll_angles(batch, roll_share)))
         else:
             out.append(None)
+        if self.q_w is not None:  # the same camera roll as the motion map: it is a camera-frame map too
+            out += [_roll(self.q_w[s], roll), self.v_w[s]]
+        else:
+            out += [None, None]
         return out
 
     def _roll_angles(self, batch: int, share: float) -> torch.Tensor:
@@ -167,7 +200,7 @@ def train(
         bar = TerminalProgress(enabled=progress)
         data = load_or_build("train", config.data, progress=bar.stage("takes"))
         bar.close()
-    batches = _Batches(data, tc.window, rng)
+    batches = _Batches(data, tc.window, rng, world=config.model.world_input)
     if tc.use_adv and batches.q_mb is None:
         raise ValueError("adversarial training needs marker references in the training set")
     G = build_generator(config.model).to(device)
@@ -206,10 +239,10 @@ def train(
         D.train()
         sums = np.zeros(3)
         for it in range(tc.iterations_per_epoch):
-            q_init, conf, q_sv, q_mb = (
+            q_init, conf, q_sv, q_mb, q_w, v_w = (
                 x.to(device) if x is not None else None for x in batches.sample(tc.batch, tc.roll_share)
             )
-            q_hat = G(q_init, conf)
+            q_hat = G(q_init, conf, q_w, v_w)
             loss_d = torch.zeros(())
             if tc.use_adv:
                 d_loss = discriminator_loss(D(q_mb), D(normalize_quats(q_hat).detach()))
