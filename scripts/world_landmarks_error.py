@@ -12,6 +12,10 @@ mean error (mm) in-plane (x, y) and in depth (z); then against the calibrated co
 (quartile bins); in frames the flip fix mirrored; and how often the depth-mirrored landmarks
 (z -> -z) would be closer to the truth than the landmarks themselves. Training takes by default:
 weights chosen from this must not look at the held-out ones.
+
+Last, the bones' direction errors (the chord between unit directions, what E_W measures) per
+bone and confidence quartile: the error model of core/world_error.py, which ``--write PATH``
+saves (the shipped one: ``--write challencap_blender/weights/world_error.json``, training takes).
 """
 
 from __future__ import annotations
@@ -25,7 +29,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from challencap_blender.core.metrics import pa_mpjpe  # noqa: E402
-from challencap_blender.core.skeleton import JOINT_INDEX, JOINT_NAMES, Skeleton  # noqa: E402
+from challencap_blender.core.refine import bone_directions  # noqa: E402
+from challencap_blender.core.skeleton import JOINT_INDEX, JOINT_NAMES, PARENTS, Skeleton  # noqa: E402
+from challencap_blender.core.world_error import fit_world_error_model  # noqa: E402
 from challencap_blender.training.dataset import load_or_build_video_takes  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402
 
@@ -34,10 +40,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--split", default="train", choices=("train", "test"))
     parser.add_argument("--every", type=int, default=16, help="every k-th take of the split")
+    parser.add_argument("--write", default=None, help="save the bones' error model (core/world_error.py) here")
     args = parser.parse_args()
     takes = load_or_build_video_takes(args.split, load_config(DEFAULT_CONFIG).data, every=args.every)
     P = JOINT_INDEX["pelvis"]
     errs, conf, mirrored, depth_flip_better, frames, pa = [], [], [], [], 0, []
+    chords, bone_conf = [], []
     for t in takes:
         world = t["world"]
         found = np.isfinite(world).all(axis=(1, 2))
@@ -53,6 +61,11 @@ def main() -> None:
             np.linalg.norm(flipped - rel, axis=-1).mean(1) + 0.01 < np.linalg.norm(w - rel, axis=-1).mean(1)
         )
         frames += int(found.sum())
+        u_true, _ = bone_directions(rel)
+        u_world, _ = bone_directions(w)
+        chords.append(np.linalg.norm(u_world - u_true, axis=-1))
+        c_found = t["conf"][found]
+        bone_conf.append(np.minimum(c_found[:, 1:], c_found[:, list(PARENTS[1:])]))
     e, c, m = np.concatenate(errs), np.concatenate(conf), np.concatenate(mirrored)
     norm = np.linalg.norm(e, axis=-1)
     print(f"{len(takes)} {args.split} takes (every {args.every}), {frames} frames with world landmarks; "
@@ -81,6 +94,22 @@ def main() -> None:
     print(
         f"| frames the flip fix mirrored | {int(mj.sum())} | {1000 * nj[mj].mean() if mj.any() else float('nan'):.1f} |"
     )
+    model = fit_world_error_model(
+        np.concatenate(chords), np.concatenate(bone_conf),
+        meta={"split": args.split, "every": args.every, "takes": len(takes), "frames": frames,
+              "script": "scripts/world_landmarks_error.py"},
+    )  # fmt: skip
+    print()
+    bins = [f"{lo:.2f}–{hi:.2f}" for lo, hi in zip(model.edges[:-1], model.edges[1:])]
+    print("| bone (child joint) | " + " | ".join(f"RMS chord, conf {b}" for b in bins) + " | weight, top bin |")
+    print("|---|" + "---:|" * (len(bins) + 1))
+    for b in range(len(JOINT_NAMES) - 1):
+        cells = " | ".join(f"{np.sqrt(v):.2f}" for v in model.chord2[b])
+        print(f"| {JOINT_NAMES[b + 1]} | {cells} | {model.overall / model.chord2[b, -1]:.2f} |")
+    print(f"\nRMS chord over every bone: {np.sqrt(model.overall):.3f}")
+    if args.write:
+        model.save(args.write)
+        print(f"wrote {args.write}")
 
 
 if __name__ == "__main__":

@@ -506,15 +506,19 @@ def _reweight_world(p: _Problem, pose: _Pose) -> None:
     p.world_robust = 1.0 / (1.0 + (e / p.opts.world_outlier) ** 2)
 
 
-def world_targets(world: np.ndarray, confidence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def world_targets(world: np.ndarray, confidence: np.ndarray, error_model=None) -> tuple[np.ndarray, np.ndarray]:
     """E_W's targets from mediapipe's world joints (T, 15, 3) m (NaN where nobody; label flips
     already undone) and the keypoints' confidence (T, 15): unit bone directions (T, 14, 3) and
-    per-bone weights (T, 14) = the lower confidence of the bone's two ends / 14 (0 where missing)."""
+    per-bone weights (T, 14) = the lower confidence of the bone's two ends / 14 (0 where missing),
+    or with ``error_model`` (core.world_error.WorldErrorModel) its inverse-error weight for that
+    bone at that confidence / 14."""
     world = np.asarray(world, float)
     u, length = bone_directions(np.nan_to_num(world))
     ok = np.isfinite(world).all(-1)
     ok = ok[:, _W_CHILD] & ok[:, _W_PARENT] & (length[..., 0] > 1e-6)
     c = np.minimum(confidence[:, _W_CHILD], confidence[:, _W_PARENT])
+    if error_model is not None:
+        c = error_model.weights(c)
     return np.where(ok[..., None], u, 0.0), np.where(ok, c, 0.0) / len(_W_CHILD)
 
 
@@ -715,7 +719,9 @@ def _build_problem(
             p.mask_scale = silhouettes.scale
             p.contour = contour[frames]
     if world is not None and "world" in o.terms and o.lambda_w > 0:
-        p.world_dir, p.world_weight = world_targets(world, conf)
+        from .world_error import shipped_world_error_model
+
+        p.world_dir, p.world_weight = world_targets(world, conf, shipped_world_error_model())
         p.world_robust = np.ones_like(p.world_weight)
     if contacts is not None and ground is not None and "contact" in o.terms and o.lambda_c + o.lambda_g > 0:
         from .contacts import HEELS, ankle_heights
