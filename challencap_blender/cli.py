@@ -225,6 +225,7 @@ def run_train(args: argparse.Namespace) -> int:
             data=data,
             progress=not args.quiet,
             log=lambda m: print(m, file=sys.stderr),
+            cache_init_fits=True,  # the set is the config's own
         )
     except KeyboardInterrupt:
         print(f"interrupted: the last finished epoch is in {args.out}.ckpt (continue with --resume)", file=sys.stderr)

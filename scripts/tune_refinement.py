@@ -57,7 +57,8 @@ def main() -> None:
     parser.add_argument(
         "--refit-init",
         action="store_true",
-        help="redo the takes' initial fit with the detector's keypoint definitions (core.landmarks.keypoint_offsets)",
+        help="redo the takes' initial fit as capture does: the detector's keypoint definitions "
+        "(core.landmarks.keypoint_offsets) and the world landmarks' votes",
     )
     args = parser.parse_args()
     takes = load_or_build_video_takes("train", load_config(args.config).data, every=args.every)
@@ -74,7 +75,10 @@ def main() -> None:
         gt = tpl.skeleton.joints_from_quats(t["quats_gt"], t["root_t_gt"])
         c = t.get(hybrid_conf, t["conf"])  # error-model takes have only their simulated visibility
         if args.refit_init:
-            fit = fit_monocular(tpl.skeleton, t["K"], t["keypoints"], t["conf"], keypoint_offsets=keypoint_offsets(tpl))
+            fit = fit_monocular(
+                tpl.skeleton, t["K"], t["keypoints"], t["conf"], keypoint_offsets=keypoint_offsets(tpl),
+                world=t.get("world"),
+            )  # fmt: skip
             t = {**t, "quats_init": canonical_hemisphere(fit.quats(tpl.skeleton)), "root_t_init": fit.root_t}
         prepared.append((t, tpl, sil, correct_motion(t["quats_init"], c, G, world=take_world_map(t, tpl.skeleton)), gt))
     inits = np.concatenate(

@@ -10,6 +10,7 @@ from challencap_blender.core.hybridnet import (
     canonical_hemisphere,
     correct_motion,
     load_generator,
+    take_world_map,
     world_map,
 )
 from challencap_blender.core.metrics import mpjpe
@@ -143,8 +144,9 @@ def test_config_rejects_unknown_settings(tmp_path):
 
 def test_training_writes_loadable_weights_and_resumes(tmp_path, takes):
     data = _takeset(takes, np.concatenate([t["quats_gt"] for t in takes]))
-    cfg = Config(train=TrainConfig(epochs=2, iterations_per_epoch=3, batch=4, window=12))
+    cfg = Config(train=TrainConfig(epochs=2, iterations_per_epoch=3, batch=4, window=12, init_fit="stored"))
     cfg.model.global_channels, cfg.model.joint_channels, cfg.model.hidden = 16, 4, 32
+    cfg.model.world_input = False
     out = train(cfg, tmp_path / "g.pt", data=data, progress=False, log=lambda m: None)
     G, meta = load_generator(out)
     assert len(meta["history"]) == 2 and meta["config"]["train"]["window"] == 12
@@ -168,9 +170,8 @@ def test_training_with_the_world_map(tmp_path, takes, skeleton):
     """A generator with the world landmarks' map trains on takes that have them, its weights say
     so, and it uses them; takes without them get a clear error."""
     data = _takeset(takes, np.concatenate([t["quats_gt"] for t in takes]))
-    cfg = Config(train=TrainConfig(epochs=1, iterations_per_epoch=2, batch=4, window=12))
+    cfg = Config(train=TrainConfig(epochs=1, iterations_per_epoch=2, batch=4, window=12, init_fit="stored"))
     cfg.model.global_channels, cfg.model.joint_channels, cfg.model.hidden = 16, 4, 32
-    cfg.model.world_input = True
     with pytest.raises(ValueError, match="world landmarks"):
         train(cfg, tmp_path / "w.pt", data=data, progress=False, log=lambda m: None)
     # the true joints, hip-centred in the camera frame, stand in for mediapipe's world landmarks
@@ -186,6 +187,35 @@ def test_training_with_the_world_map(tmp_path, takes, skeleton):
     without = correct_motion(t0["quats_init"], t0["conf"], G, window=12, overlap=3)
     np.testing.assert_allclose(np.linalg.norm(with_world, axis=-1), 1.0, atol=1e-5)
     assert np.abs(np.abs((with_world * without).sum(-1)) - 1).max() > 1e-4
+
+
+def test_capture_initial_fits_redo_the_takes_fit_as_capture_does(takes, template):
+    """A stored take keeps no camera: its focal length comes back exactly from the truth; the
+    refit is capture's initial fit on the default body (same as calling it directly)."""
+    from challencap_blender.core.fit import fit_monocular
+    from challencap_blender.core.landmarks import keypoint_offsets
+    from challencap_blender.core.skeleton import Skeleton
+
+    data = _takeset(takes[:2], takes[0]["quats_gt"])
+    for k in ("keypoints", "joints2d"):
+        data.arrays[k] = np.concatenate([t[k] for t in takes[:2]])
+    data.arrays["world"] = np.concatenate([_joints(template.skeleton, t["quats_gt"]) for t in takes[:2]])
+    take = data.take(1)
+    K = dataset.main_intrinsics(take)
+    truth = Skeleton(take["rest_joints"]).joints_from_quats(take["quats_gt"], take["root_t_gt"])
+    np.testing.assert_allclose(truth[..., :2] / truth[..., 2:] * K[0, 0] + K[:2, 2], take["joints2d"], atol=1e-6)
+    refit = dataset.capture_initial_fits(data, workers=1)
+    fit = fit_monocular(
+        template.skeleton, K, take["keypoints"], take["conf"], keypoint_offsets=keypoint_offsets(template),
+        world=take["world"],
+    )  # fmt: skip
+    np.testing.assert_allclose(refit.take(1)["root_t_init"], fit.root_t)
+    same = np.abs((refit.take(1)["quats_init"] * fit.quats(template.skeleton)).sum(-1))
+    np.testing.assert_allclose(same, 1, atol=1e-9)
+    np.testing.assert_array_equal(refit.arrays["quats_sv"], data.arrays["quats_sv"])
+    del data.arrays["world"]
+    with pytest.raises(ValueError, match="world landmarks"):
+        dataset.capture_initial_fits(data, workers=1)
 
 
 @pytest.mark.slow
@@ -207,7 +237,7 @@ def test_shipped_weights_are_small_and_improve_held_out_takes():
         )
         truth.append(_joints(sk, take["quats_gt"]))
         init.append(_joints(sk, take["quats_init"]))
-        q = correct_motion(take["quats_init"], take["conf"])
+        q = correct_motion(take["quats_init"], take["conf"], world=take_world_map(take, sk))
         np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
         refined.append(_joints(sk, q))
     truth, init, refined = (np.concatenate(x) for x in (truth, init, refined))

@@ -105,7 +105,7 @@ class HybridGenerator(nn.Module):
         maps = [quats, conf]
         if self.world_input:
             if world_quats is None:  # no world landmarks at all: the map as where none were found
-                world_quats, world_valid = _no_world(quats)
+                world_quats, world_valid = no_world_map(quats)
             maps += [world_quats, world_valid]
         g = self.global_branch(torch.cat(maps, dim=-1).transpose(1, 2))  # (B, 75 or 150, T) in
         tracks = [m.reshape(B, T, NUM_JOINTS, -1) for m in maps]
@@ -128,7 +128,7 @@ class HybridGenerator(nn.Module):
         return quats + self.head(h)
 
 
-def _no_world(quats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def no_world_map(quats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The world map of frames without world landmarks (world_map): rest pose, validity 0."""
     B, T, _ = quats.shape
     rest = torch.zeros(B, T, NUM_JOINTS, 4, dtype=quats.dtype, device=quats.device)

@@ -324,6 +324,79 @@ def load_or_build_video_takes(split: str, config: DataConfig, workers: int = 2, 
     return takes
 
 
+#: the main camera's principal point (references.synthetic_takes.camera_rig: always portrait)
+_MAIN_CENTRE = np.array([540.0, 960.0])
+
+
+def main_intrinsics(take: dict) -> np.ndarray:
+    """The main camera's K (3, 3) of a stored take, which keeps no camera: its focal length is the
+    least-squares one projecting the true joints (camera frame) onto ``joints2d`` (exact, the
+    truth is noise-free), about the portrait principal point."""
+    from ..core.skeleton import Skeleton
+
+    joints = Skeleton(take["rest_joints"]).joints_from_quats(take["quats_gt"], take["root_t_gt"])
+    ray = joints[..., :2] / joints[..., 2:]
+    f = float((ray * (take["joints2d"] - _MAIN_CENTRE)).sum() / (ray**2).sum())
+    return np.array([[f, 0, _MAIN_CENTRE[0]], [0, f, _MAIN_CENTRE[1]], [0, 0, 1]])
+
+
+_DEFAULT_BODY: dict = {}
+
+
+def _capture_fit(take: dict) -> tuple[np.ndarray, np.ndarray]:
+    """One take's initial fit as capture does it (see capture_initial_fits)."""
+    from ..core.body import anny_template
+    from ..core.fit import fit_monocular
+    from ..core.hybridnet import canonical_hemisphere
+    from ..core.landmarks import keypoint_offsets
+
+    if not _DEFAULT_BODY:
+        body = anny_template()
+        _DEFAULT_BODY.update(skeleton=body.skeleton, offsets=keypoint_offsets(body))
+    sk = _DEFAULT_BODY["skeleton"]
+    fit = fit_monocular(
+        sk, main_intrinsics(take), take["keypoints"], take["conf"], keypoint_offsets=_DEFAULT_BODY["offsets"],
+        world=take["world"],
+    )  # fmt: skip
+    return canonical_hemisphere(fit.quats(sk)), fit.root_t
+
+
+def capture_initial_fits(data: TakeSet, cache: Path | None = None, workers: int = 2) -> TakeSet:
+    """The set with every take's initial fit (quats_init, root_t_init) redone as capture does it:
+    on the default body (anny's average; capture fits the performer's proportions only after
+    HybridNet), with the detector's keypoint definitions (core.landmarks.keypoint_offsets) and
+    mediapipe's world landmarks voting (core.fit FitOptions' defaults), so that HybridNet trains
+    on the motion maps it will be given. The takes were built with a plainer fit on their true
+    body. Needs rendered takes with ``world``; cached in ``cache`` (.npz) when given; ``workers``
+    processes (1: this one)."""
+    if "world" not in data.arrays:
+        raise ValueError("capture's initial fit needs takes with mediapipe's world landmarks ('world')")
+    if cache is not None and cache.exists():
+        with np.load(cache) as d:
+            if len(d["quats_init"]) == len(data.arrays["quats_init"]):
+                return _with_init(data, d["quats_init"], d["root_t_init"])
+    import multiprocessing as mp
+
+    takes = [{k: data.take(i)[k] for k in ("keypoints", "conf", "world", "rest_joints", "quats_gt", "root_t_gt",
+                                          "joints2d")} for i in range(len(data))]  # fmt: skip
+    if workers <= 1:
+        fits = [_capture_fit(t) for t in takes]
+    else:
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
+            fits = list(pool.map(_capture_fit, takes, chunksize=4))
+    quats = np.concatenate([q for q, _ in fits])
+    root_t = np.concatenate([t for _, t in fits])
+    if cache is not None:
+        with atomic_write(cache) as tmp:
+            np.savez_compressed(tmp, quats_init=quats, root_t_init=root_t)
+    return _with_init(data, quats, root_t)
+
+
+def _with_init(data: TakeSet, quats: np.ndarray, root_t: np.ndarray) -> TakeSet:
+    arrays = {**data.arrays, "quats_init": quats, "root_t_init": root_t}
+    return TakeSet(arrays, data.offsets, data.clips, data.rest_joints, data.markers, data.marker_offsets)
+
+
 def cache_dir() -> Path:
     return Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap")) / "takes"
 

@@ -22,13 +22,14 @@ from ..core.hybridnet import (
     WEIGHTS_FORMAT,
     HybridGenerator,
     MotionDiscriminator,
+    no_world_map,
     normalize_quats,
     roll_camera,
     world_map,
 )
 from ..core.progress import TerminalProgress
 from ..core.skeleton import NUM_JOINTS, Skeleton
-from .dataset import DataConfig, TakeSet, load_or_build
+from .dataset import DataConfig, TakeSet, cache_dir, capture_initial_fits, load_or_build
 from .losses import discriminator_loss, generator_loss, sparse_view_loss
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "hybridnet.toml"
@@ -44,7 +45,7 @@ class ModelConfig:
     discriminator_hidden: int = 128
     #: a second input map beside Q_init and C: the skeleton posed along mediapipe's world
     #: landmarks (core.hybridnet.world_map); needs takes with ``world`` (rendered takes)
-    world_input: bool = False
+    world_input: bool = True
 
 
 @dataclass
@@ -61,6 +62,13 @@ class TrainConfig:
     use_adv: bool = True
     roll_share: float = 0.5  # windows whose camera is rolled about its optical axis (see _roll)
     threads: int = 0  # torch CPU threads (0: torch's default)
+    #: the motion maps G learns to correct: 'capture' redoes each take's initial fit as capture
+    #: does (dataset.capture_initial_fits: default body, the detector's keypoint definitions,
+    #: the world landmarks' votes; needs rendered takes), 'stored' keeps the takes' own
+    init_fit: str = "stored"
+    #: windows whose world map is blanked (validity 0, rest pose), so G does not lean on
+    #: landmarks that are often wrong and copes without them
+    world_dropout: float = 0.0
 
 
 @dataclass
@@ -114,7 +122,7 @@ class _Batches:
     """Random fixed-length windows of the training takes and the marker references (and, with
     ``world``, of the takes' world maps: core.hybridnet.world_map on each take's skeleton)."""
 
-    def __init__(self, data: TakeSet, window: int, rng: np.random.Generator, world: bool = False):
+    def __init__(self, data: TakeSet, window: int, rng: np.random.Generator, world: bool = False, skeleton=None):
         self.rng = rng
         rows = data.windows(window)
         if not len(rows):
@@ -132,7 +140,10 @@ class _Batches:
                     "(detector = 'render') built since they were kept; delete the cached set to build it again"
                 )
             maps = [
-                world_map(Skeleton(data.rest_joints[i]), data.arrays["world"][data.offsets[i] : data.offsets[i + 1]])
+                world_map(
+                    skeleton or Skeleton(data.rest_joints[i]),
+                    data.arrays["world"][data.offsets[i] : data.offsets[i + 1]],
+                )
                 for i in range(len(data))
             ]
             self.q_w = f32(np.concatenate([m[0] for m in maps]))
@@ -140,7 +151,7 @@ class _Batches:
         self.q_mb = f32(data.markers) if len(data.markers) else None
         self.idx = torch.arange(window)
 
-    def sample(self, batch: int, roll_share: float = 0.0):
+    def sample(self, batch: int, roll_share: float = 0.0, world_dropout: float = 0.0):
         s = torch.as_tensor(self.start[self.rng.integers(len(self.start), size=batch)])[:, None] + self.idx
         roll = self._roll_angles(batch, roll_share)
         out = [_roll(self.q_init[s], roll), self.conf[s], _roll(self.q_sv[s], roll)]
@@ -150,7 +161,13 @@ class _Batches:
         else:
             out.append(None)
         if self.q_w is not None:  # the same camera roll as the motion map: it is a camera-frame map too
-            out += [_roll(self.q_w[s], roll), self.v_w[s]]
+            q_w, v_w = _roll(self.q_w[s], roll), self.v_w[s].clone()
+            blank = torch.as_tensor(self.rng.random(batch) < world_dropout)
+            if blank.any():
+                q_w = q_w.clone()
+                q_w[blank] = no_world_map(q_w[blank])[0]
+                v_w[blank] = 0.0
+            out += [q_w, v_w]
         else:
             out += [None, None]
         return out
@@ -182,9 +199,12 @@ def train(
     data: TakeSet | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    cache_init_fits: bool = False,
 ) -> Path:
     """Train G (and D when ``use_adv``) and write the generator to ``out`` (.pt): its weights,
-    the config, and the training log. Checkpoints go next to it (``out`` + '.ckpt')."""
+    the config, and the training log. Checkpoints go next to it (``out`` + '.ckpt'). With
+    ``init_fit = 'capture'`` the takes' initial fits are redone first, and cached next to the
+    takes where the set is the config's own (``data`` None, or ``cache_init_fits``)."""
     from tqdm import tqdm
 
     out = Path(out)
@@ -196,11 +216,20 @@ def train(
         torch.set_num_threads(tc.threads)
     torch.manual_seed(tc.seed)
     rng = np.random.default_rng(tc.seed)
+    from_cache = data is None or cache_init_fits
     if data is None:
         bar = TerminalProgress(enabled=progress)
         data = load_or_build("train", config.data, progress=bar.stage("takes"))
         bar.close()
-    batches = _Batches(data, tc.window, rng, world=config.model.world_input)
+    skeleton = None
+    if tc.init_fit == "capture":
+        data = capture_initial_fits(data, _init_cache(config) if from_cache else None, workers=max(1, tc.threads or 2))
+        from ..core.body import anny_template
+
+        skeleton = anny_template().skeleton  # capture's initial fit and HybridNet run on the default body
+    elif tc.init_fit != "stored":
+        raise ValueError(f"init_fit must be 'capture' or 'stored', got {tc.init_fit!r}")
+    batches = _Batches(data, tc.window, rng, world=config.model.world_input, skeleton=skeleton)
     if tc.use_adv and batches.q_mb is None:
         raise ValueError("adversarial training needs marker references in the training set")
     G = build_generator(config.model).to(device)
@@ -239,9 +268,8 @@ def train(
         D.train()
         sums = np.zeros(3)
         for it in range(tc.iterations_per_epoch):
-            q_init, conf, q_sv, q_mb, q_w, v_w = (
-                x.to(device) if x is not None else None for x in batches.sample(tc.batch, tc.roll_share)
-            )
+            sample = batches.sample(tc.batch, tc.roll_share, tc.world_dropout)
+            q_init, conf, q_sv, q_mb, q_w, v_w = (x.to(device) if x is not None else None for x in sample)
             q_hat = G(q_init, conf, q_w, v_w)
             loss_d = torch.zeros(())
             if tc.use_adv:
@@ -288,6 +316,19 @@ def train(
     bar.close()
     save_generator(G, config, history, out)
     return out
+
+
+def _init_cache(config: Config) -> Path:
+    """Where capture_initial_fits keeps the training set's refits: named by the set and by the
+    fit's settings and keypoint definitions, so a change to either fits again."""
+    import hashlib
+    import json
+
+    from ..core.fit import FitOptions
+    from ..core.landmarks import LANDMARK_REGRESSOR
+
+    blob = json.dumps(asdict(FitOptions()), sort_keys=True, default=str).encode() + LANDMARK_REGRESSOR.read_bytes()
+    return cache_dir() / f"train-{config.data.key()}-capture-init-{hashlib.sha1(blob).hexdigest()[:10]}.npz"
 
 
 def save_generator(G: HybridGenerator, config: Config, history: list, path: str | Path) -> Path:
