@@ -186,7 +186,8 @@ def test_training_with_the_world_map(tmp_path, takes, skeleton):
     with_world = correct_motion(t0["quats_init"], t0["conf"], G, window=12, overlap=3, world=maps)
     without = correct_motion(t0["quats_init"], t0["conf"], G, window=12, overlap=3)
     np.testing.assert_allclose(np.linalg.norm(with_world, axis=-1), 1.0, atol=1e-5)
-    assert np.abs(np.abs((with_world * without).sum(-1)) - 1).max() > 1e-4
+    # the map reaches the output (a barely trained net: a small but clear difference)
+    assert np.abs(align_hemisphere(with_world, without) - without).max() > 1e-3
 
 
 def test_capture_initial_fits_redo_the_takes_fit_as_capture_does(takes, template):

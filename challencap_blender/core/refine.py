@@ -109,7 +109,7 @@ class RefineOptions(OptionGroup):
         0.15, help="share of 2D height: farther silhouette residuals are ignored", min=0.0, advanced=True
     )
     lambda_w: float = option(
-        0.0,
+        3.0,
         help="weight of E_W: the bones' directions towards mediapipe's world landmarks (0: off)",
         min=0.0,
     )
