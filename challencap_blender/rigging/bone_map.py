@@ -1,0 +1,219 @@
+"""Which bones of an animator's armature the capture's 15 joints drive (issue 15, groundwork for
+the retarget bake; no Blender here, so it is testable and shared by the CLI and the panel).
+
+A bone map sends each capture joint (core.skeleton.JOINT_NAMES) to a chain of target bones that
+share its rotation (e.g. our one ``spine`` joint onto Mixamo's Spine and Spine1), or to none (the
+bone stays as the animator left it), and names the bone that carries the root motion. Presets
+cover our own armature, Rigify's generated rig (its FK controls, so the animator keeps editing
+with the controls Rigify shows; the DEF bones follow them), Mixamo and Unreal's mannequin;
+``auto`` picks the preset whose bones the armature has most of. Custom maps are JSON.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..core.skeleton import JOINT_NAMES
+
+FORMAT = "challencap-bone-map/1"
+
+
+def _sided(table: dict[str, list[str]], left: str, right: str) -> dict[str, list[str]]:
+    """Expand ``{side}`` in a table of the left joints' bones into both sides' joints."""
+    out = {}
+    for joint, bones in table.items():
+        if joint.startswith("x_"):
+            out["l_" + joint[2:]] = [b.format(side=left) for b in bones]
+            out["r_" + joint[2:]] = [b.format(side=right) for b in bones]
+        else:
+            out[joint] = bones
+    return out
+
+
+_LIMBS = ("x_shoulder", "x_elbow", "x_wrist", "x_hip", "x_knee", "x_ankle")
+
+#: preset name -> (joint -> bone chain, root-motion bone)
+PRESETS: dict[str, tuple[dict[str, list[str]], str]] = {
+    "ours": (
+        _sided(
+            {"pelvis": ["pelvis"], "spine": ["spine"], "neck": ["neck"]}
+            | dict(
+                zip(
+                    _LIMBS,
+                    [
+                        ["upper_arm{side}"],
+                        ["forearm{side}"],
+                        ["hand{side}"],
+                        ["thigh{side}"],
+                        ["shin{side}"],
+                        ["foot{side}"],
+                    ],
+                )
+            ),  # fmt: skip
+            ".L",
+            ".R",
+        ),
+        "pelvis",
+    ),
+    "rigify": (
+        _sided(
+            {"pelvis": ["torso"], "spine": ["spine_fk.001", "spine_fk.002"], "neck": ["spine_fk.003"]}
+            | dict(
+                zip(
+                    _LIMBS,
+                    [
+                        ["upper_arm_fk{side}"],
+                        ["forearm_fk{side}"],
+                        ["hand_fk{side}"],
+                        ["thigh_fk{side}"],
+                        ["shin_fk{side}"],
+                        ["foot_fk{side}"],
+                    ],
+                )
+            ),  # fmt: skip
+            ".L",
+            ".R",
+        ),
+        "torso",
+    ),
+    "mixamo": (
+        _sided(
+            {
+                "pelvis": ["mixamorig:Hips"],
+                "spine": ["mixamorig:Spine", "mixamorig:Spine1"],
+                "neck": ["mixamorig:Spine2"],
+            }  # fmt: skip
+            | dict(
+                zip(
+                    _LIMBS,
+                    [
+                        ["mixamorig:{side}Arm"],
+                        ["mixamorig:{side}ForeArm"],
+                        ["mixamorig:{side}Hand"],
+                        ["mixamorig:{side}UpLeg"],
+                        ["mixamorig:{side}Leg"],
+                        ["mixamorig:{side}Foot"],
+                    ],
+                )
+            ),  # fmt: skip
+            "Left",
+            "Right",
+        ),
+        "mixamorig:Hips",
+    ),
+    "ue5": (
+        _sided(
+            {"pelvis": ["pelvis"], "spine": ["spine_01", "spine_02", "spine_03"], "neck": ["spine_04", "spine_05"]}
+            | dict(
+                zip(
+                    _LIMBS,
+                    [
+                        ["upperarm{side}"],
+                        ["lowerarm{side}"],
+                        ["hand{side}"],
+                        ["thigh{side}"],
+                        ["calf{side}"],
+                        ["foot{side}"],
+                    ],
+                )
+            ),  # fmt: skip
+            "_l",
+            "_r",
+        ),
+        "pelvis",
+    ),
+}
+
+
+@dataclass
+class BoneMap:
+    """joints: capture joint -> target bone chain (empty: not driven); root: the bone that takes
+    the root motion; name: where it came from (a preset's name, or a file)."""
+
+    joints: dict[str, list[str]]
+    root: str
+    name: str = "custom"
+    missing: list[str] = field(default_factory=list)  # bones the map names that the armature lacks
+
+    def bones(self) -> list[str]:
+        """Every bone the map drives (the root first)."""
+        out = [self.root]
+        for chain in self.joints.values():
+            out += [b for b in chain if b not in out]
+        return out
+
+    def to_json(self) -> dict:
+        return {"format": FORMAT, "name": self.name, "root": self.root, "joints": self.joints}
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_json(), indent=1) + "\n")
+
+
+def preset(name: str) -> BoneMap:
+    """A copy of a preset map ('ours', 'rigify', 'mixamo', 'ue5')."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown bone map {name!r}: one of auto, {', '.join(PRESETS)}, or a .json file")
+    joints, root = PRESETS[name]
+    return BoneMap({j: list(joints.get(j, [])) for j in JOINT_NAMES}, root, name)
+
+
+def load_bone_map(path: str | Path) -> BoneMap:
+    """A custom map saved by BoneMap.save (or written by hand: joints may be left out)."""
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not a readable bone map ({exc})") from None
+    if not isinstance(d, dict) or d.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a ChallenCap bone map ({FORMAT})")
+    unknown = set(d.get("joints", {})) - set(JOINT_NAMES)
+    if unknown:
+        raise ValueError(
+            f"{path}: unknown capture joints {', '.join(sorted(unknown))} (known: {', '.join(JOINT_NAMES)})"
+        )
+    joints = {j: [str(b) for b in d.get("joints", {}).get(j, [])] for j in JOINT_NAMES}
+    return BoneMap(joints, str(d.get("root") or ""), d.get("name", Path(path).stem))
+
+
+def detect_preset(bone_names) -> str | None:
+    """The preset whose bones the armature (its bone names) has most of, if it has at least
+    three quarters of them; None for an armature no preset recognises."""
+    names = set(bone_names)
+    best, share = None, 0.0
+    for key in PRESETS:
+        wanted = preset(key).bones()
+        found = sum(b in names for b in wanted) / len(wanted)
+        if found > share:
+            best, share = key, found
+    return best if share >= 0.75 else None
+
+
+def resolve_bone_map(spec: str, bone_names) -> BoneMap:
+    """The map for an armature with these bone names: ``spec`` is 'auto', a preset's name or a
+    .json file. Clear errors: no humanoid bones recognised (auto), a map whose root or limbs'
+    bones the armature lacks; bones of spine chains it lacks are dropped (their rotation goes
+    to the chain's other bones), listed in ``missing``."""
+    names = set(bone_names)
+    if spec == "auto":
+        found = detect_preset(names)
+        if found is None:
+            raise ValueError(
+                "no humanoid bones recognised on this armature (tried the presets "
+                f"{', '.join(PRESETS)}); pass --map MAP.json naming its bones"
+            )
+        spec = found
+    bone_map = load_bone_map(spec) if str(spec).endswith(".json") else preset(spec)
+    if bone_map.root not in names:
+        raise ValueError(f"bone map {bone_map.name!r}: the root bone {bone_map.root!r} is not on the armature")
+    lost = []
+    for joint, chain in bone_map.joints.items():
+        kept = [b for b in chain if b in names]
+        lost += [b for b in chain if b not in names]
+        if chain and not kept:
+            raise ValueError(
+                f"bone map {bone_map.name!r}: the armature has none of the bones for {joint} ({', '.join(chain)})"
+            )
+        bone_map.joints[joint] = kept
+    bone_map.missing = lost
+    return bone_map
