@@ -469,25 +469,20 @@ def _per_joint_cost(state: _State, conf: np.ndarray, opts: FitOptions) -> np.nda
     return (conf * _huber(np.sqrt((state.err**2).sum(-1)), opts.huber)).sum(axis=1)
 
 
-def _world_disagreement(state: _State, world) -> np.ndarray:
-    """(B,) Σ_bones w_b ‖u_b − û_b‖²: the state's unit bone directions (from its joints) against
-    the world landmarks' (world = (directions (B, 14, 3), weights (B, 14)))."""
+def _bone_disagreement(state: _State, world) -> np.ndarray:
+    """(B, 14) w_b ‖u_b − û_b‖² per bone (bone b ends at joint b + 1): the state's unit bone
+    directions (from its joints) against the world landmarks' (world = (directions (B, 14, 3),
+    weights (B, 14)), one row per state row)."""
     from .refine import bone_directions
 
     u, _ = bone_directions(state.pivots)
     directions, weights = world
-    return (weights * ((u - directions) ** 2).sum(-1)).sum(-1)
+    return weights * ((u - directions) ** 2).sum(-1)
 
 
-def _limb_world_cost(state: _State, world, rows: np.ndarray) -> np.ndarray:
-    """(B, 4) the world landmarks' disagreement (_world_disagreement) over each limb's bones (the
-    bones ending at its joints), the world given for each state row's frame (``rows``)."""
-    from .refine import bone_directions
-
-    u, _ = bone_directions(state.pivots)
-    directions, weights = (a[rows] for a in world)
-    per_bone = weights * ((u - directions) ** 2).sum(-1)  # (B, 14): bone b ends at joint b + 1
-    return np.stack([per_bone[:, joints - 1].sum(-1) for joints, _ in _LIMBS], axis=-1)
+def _world_disagreement(state: _State, world) -> np.ndarray:
+    """(B,) the world landmarks' disagreement summed over the bones (_bone_disagreement)."""
+    return _bone_disagreement(state, world).sum(-1)
 
 
 def _choice_cost(state: _State, world, opts: FitOptions) -> np.ndarray:
@@ -540,14 +535,14 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None)
         joint_cost = _per_joint_cost(trials, _tile(conf, L), opts).reshape(n, L, NUM_JOINTS)
         theta = trials.theta.reshape(n, L, NUM_DOF)
         composed = theta[np.arange(n), trials.cost.reshape(n, L).argmin(axis=1)].copy()
-        limb_world = 0.0
-        if world is not None and opts.world_limbs > 0:  # the world landmarks' vote on each limb
-            limb_world = opts.world_limbs * _limb_world_cost(trials, world, np.repeat(np.arange(n), L)).reshape(
-                n, L, -1
-            )
-        for k, (part_joints, part_dofs) in enumerate(_LIMBS):
+        # the world landmarks' vote on each limb: their disagreement over the limb's bones
+        per_bone = np.zeros((n, L, NUM_JOINTS - 1))
+        if world is not None and opts.world_limbs > 0:
+            tiled = tuple(_tile(a, L) for a in world)  # each frame's landmarks for each of its L trials
+            per_bone = opts.world_limbs * _bone_disagreement(trials, tiled).reshape(n, L, -1)
+        for part_joints, part_dofs in _LIMBS:
             prior = ((opts.pose_prior * PRIOR_SCALE[part_dofs] * theta[..., part_dofs]) ** 2).sum(-1)
-            vote = limb_world[..., k] if np.ndim(limb_world) else 0.0
+            vote = per_bone[..., part_joints - 1].sum(-1)
             pick = (joint_cost[..., part_joints].sum(-1) + prior + vote).argmin(axis=1)
             composed[:, part_dofs] = theta[np.arange(n), pick][:, part_dofs]
         whole = trials.cost.reshape(n, L).argmin(axis=1) + np.arange(n) * L

@@ -312,6 +312,15 @@ def mirror_camera(quats: np.ndarray) -> np.ndarray:
     return np.asarray(quats, dtype=np.float64)[:, LEFT_RIGHT_SWAP] * _MIRROR_SIGNS
 
 
+def _seen_as(quats: np.ndarray, conf: np.ndarray, mirrored: bool, reverse: bool):
+    """A motion map (T, 15, 4) and its per-joint track (T, 15) as the ensemble's variant sees
+    them: mirrored left-right in the image (mirror_camera, the joints' tracks exchanged) and/or
+    played backwards."""
+    if mirrored:
+        quats, conf = mirror_camera(quats), conf[:, LEFT_RIGHT_SWAP]
+    return (quats[::-1], conf[::-1]) if reverse else (quats, conf)
+
+
 def correct_motion(
     quats_init: np.ndarray,
     conf: np.ndarray,
@@ -346,19 +355,17 @@ def correct_motion(
         else [(False, False, 0.0)]
     )
     use_world = world is not None and getattr(model, "world_input", False)
-    world_q, world_v = (canonical_hemisphere(world[0]), np.asarray(world[1], np.float64)) if use_world else (None, None)
+    if use_world:
+        world_q, world_v = canonical_hemisphere(world[0]), np.asarray(world[1], np.float64)
     total = np.zeros_like(base)
     reference = None
     for mirrored, reverse, angle in variants:
         check_cancel(cancel)
-        q, c = (mirror_camera(base), conf[:, LEFT_RIGHT_SWAP]) if mirrored else (base, conf)
-        wq, wv = world_q, world_v
-        if use_world and mirrored:
-            wq, wv = mirror_camera(wq), wv[:, LEFT_RIGHT_SWAP]
-        if reverse:
-            q, c = q[::-1], c[::-1]
-            wq, wv = (wq[::-1], wv[::-1]) if use_world else (None, None)
-        w = (canonical_hemisphere(roll_camera(wq, angle)), wv) if use_world else None
+        q, c = _seen_as(base, conf, mirrored, reverse)
+        w = None
+        if use_world:  # the world map is a camera-frame map too: the same symmetry
+            wq, wv = _seen_as(world_q, world_v, mirrored, reverse)
+            w = (canonical_hemisphere(roll_camera(wq, angle)), wv)
         out = infer(
             model, canonical_hemisphere(roll_camera(q, angle)), c, window=window, overlap=overlap, cancel=cancel,
             world=w,
