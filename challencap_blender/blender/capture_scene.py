@@ -7,20 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.blender_space import ground_camera_matrix
+from ..core.blender_space import motion_camera_matrix, template_foot_height  # noqa: F401 (re-exported)
 from ..core.files import atomic_write
 from ..core.pipeline import CaptureResult
-from ..core.skeleton import JOINT_INDEX
 from .armature import build_rig
 from .bake import bake_motion
 from .export import export_bvh, export_fbx, export_gltf
 from .scene import add_capture_camera, render_check_frames, render_side_frames
-
-
-def template_foot_height(template) -> float:
-    """Ankle height above the soles of the rest template (m)."""
-    ankle = template.joints[[JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]], 1].mean()
-    return float(ankle - template.vertices[:, 1].min())
 
 
 def build_capture_scene(result: CaptureResult, name: str | None = None, scene=None):
@@ -31,9 +24,7 @@ def build_capture_scene(result: CaptureResult, name: str | None = None, scene=No
     scene = scene or bpy.context.scene
     name = name or result.video.path.stem
     motion = result.motion
-    # the ground under the feet in contact (core/contacts.py) where the capture found one
-    plane = motion.extras.get("ground_plane")
-    camera_matrix = ground_camera_matrix(motion.joints3d(), template_foot_height(result.template), plane)
+    camera_matrix = motion_camera_matrix(motion, template_foot_height(result.template))
     arm, mesh = build_rig(result.template, name=name, collection=scene.collection)
     action = bake_motion(arm, motion, camera_matrix, name=name, frame_start=1, scene=scene)
     cam = add_capture_camera(

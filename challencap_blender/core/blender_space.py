@@ -55,6 +55,31 @@ def ground_camera_matrix(
     return out
 
 
+def template_foot_height(template) -> float:
+    """Ankle height above the soles of the rest template (m)."""
+    ankle = template.joints[[JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]], 1].mean()
+    return float(ankle - template.vertices[:, 1].min())
+
+
+def motion_foot_height(motion) -> float:
+    """The capture template's ankle height above its soles (m): saved with the capture
+    (``template_foot_height``); for motion files from before, 9 % of the legs' length."""
+    if "template_foot_height" in motion.extras:
+        return float(motion.extras["template_foot_height"])
+    j = np.asarray(motion.rest_joints, float)
+    leg = np.linalg.norm(j[JOINT_INDEX["l_knee"]] - j[JOINT_INDEX["l_hip"]])
+    leg += np.linalg.norm(j[JOINT_INDEX["l_ankle"]] - j[JOINT_INDEX["l_knee"]])
+    return 0.09 * float(leg)
+
+
+def motion_camera_matrix(motion, foot_height: float | None = None) -> np.ndarray:
+    """The capture camera's Blender matrix_world (4, 4) for a core.motion.Motion: the performer
+    on the ground under the feet in contact where the capture found it (core/contacts.py), else
+    on the ground below the ankles (ground_camera_matrix)."""
+    height = motion_foot_height(motion) if foot_height is None else foot_height
+    return ground_camera_matrix(motion.joints3d(), height, motion.extras.get("ground_plane"))
+
+
 def bone_space_quats(quats: np.ndarray, bone_rest: np.ndarray, camera_matrix: np.ndarray) -> np.ndarray:
     """Capture quats (T, 15, 4) -> pose-bone ``rotation_quaternion`` values (T, 15, 4) wxyz.
 

@@ -16,6 +16,7 @@ from typing import Iterable
 
 import numpy as np
 
+from .blender_space import template_foot_height
 from .body import PHENOTYPES, Template, anny_template
 from .camera import Camera, intrinsics_from_fov, intrinsics_from_lens, load_qualisys_calibration, parse_intrinsics
 from .confidence import calibrated_confidence, confidence_features, mirror_world
@@ -359,6 +360,7 @@ def solve_stages(
         progress("shape", 1, 1)
         check_cancel(cancel)
     extras["template_phenotype"] = np.array(shape.to_json() if shape else unfitted_phenotype_json(template))
+    extras["template_foot_height"] = np.float64(template_foot_height(template))  # for retargets of motion.npz
     refinement = None
     if "refine" in options.stages:
         if not options.silhouettes:

@@ -244,7 +244,7 @@ def rotation_from_covariance(H: np.ndarray) -> np.ndarray:
     return V @ D @ Ut
 
 
-def _minimal_rotations(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def minimal_rotations(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The smallest rotations (T, 3, 3) turning the unit vector a (3,) onto the unit vectors b
     (T, 3); half a turn about an axis perpendicular to a where b is opposite to it."""
     axis = np.cross(a, b)
@@ -478,7 +478,7 @@ class Skeleton:
                 d = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
                 target = np.einsum("tji,tcj->tci", parent, d)  # unit directions, the parent's frame
                 rest = offsets[children] / np.maximum(np.linalg.norm(offsets[children], axis=-1, keepdims=True), 1e-12)
-                swing = _minimal_rotations(rest[0], target[:, 0])
+                swing = minimal_rotations(rest[0], target[:, 0])
                 if len(children) > 1:
                     axis = target[:, 0]
                     moved = np.einsum("tij,cj->tci", swing, offsets[children[1:]])

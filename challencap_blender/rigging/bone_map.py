@@ -59,7 +59,7 @@ PRESETS: dict[str, tuple[dict[str, list[str]], str]] = {
     ),
     "rigify": (
         _sided(
-            {"pelvis": ["torso"], "spine": ["spine_fk.001", "spine_fk.002"], "neck": ["spine_fk.003"]}
+            {"pelvis": ["torso"], "spine": ["spine_fk.002"], "neck": ["spine_fk.003"]}
             | dict(
                 zip(
                     _LIMBS,
@@ -127,15 +127,24 @@ PRESETS: dict[str, tuple[dict[str, list[str]], str]] = {
 }
 
 
+#: custom properties a preset sets on the armature while it bakes (Rigify: the limbs in FK, so
+#: the deforming bones follow the FK controls the bake keys)
+PRESET_PROPERTIES: dict[str, dict[str, dict[str, float]]] = {
+    "rigify": {f"{limb}_parent.{side}": {"IK_FK": 1.0} for limb in ("upper_arm", "thigh") for side in "LR"},
+}
+
+
 @dataclass
 class BoneMap:
     """joints: capture joint -> target bone chain (empty: not driven); root: the bone that takes
-    the root motion; name: where it came from (a preset's name, or a file)."""
+    the root motion; name: where it came from (a preset's name, or a file); properties: custom
+    properties {bone: {name: value}} the bake sets and keys (Rigify's IK/FK switches)."""
 
     joints: dict[str, list[str]]
     root: str
     name: str = "custom"
     missing: list[str] = field(default_factory=list)  # bones the map names that the armature lacks
+    properties: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def bones(self) -> list[str]:
         """Every bone the map drives (the root first)."""
@@ -145,7 +154,8 @@ class BoneMap:
         return out
 
     def to_json(self) -> dict:
-        return {"format": FORMAT, "name": self.name, "root": self.root, "joints": self.joints}
+        out = {"format": FORMAT, "name": self.name, "root": self.root, "joints": self.joints}
+        return out | ({"properties": self.properties} if self.properties else {})
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_json(), indent=1) + "\n")
@@ -156,7 +166,8 @@ def preset(name: str) -> BoneMap:
     if name not in PRESETS:
         raise ValueError(f"unknown bone map {name!r}: one of auto, {', '.join(PRESETS)}, or a .json file")
     joints, root = PRESETS[name]
-    return BoneMap({j: list(joints.get(j, [])) for j in JOINT_NAMES}, root, name)
+    properties = {bone: dict(values) for bone, values in PRESET_PROPERTIES.get(name, {}).items()}
+    return BoneMap({j: list(joints.get(j, [])) for j in JOINT_NAMES}, root, name, properties=properties)
 
 
 def load_bone_map(path: str | Path) -> BoneMap:
@@ -173,7 +184,11 @@ def load_bone_map(path: str | Path) -> BoneMap:
             f"{path}: unknown capture joints {', '.join(sorted(unknown))} (known: {', '.join(JOINT_NAMES)})"
         )
     joints = {j: [str(b) for b in d.get("joints", {}).get(j, [])] for j in JOINT_NAMES}
-    return BoneMap(joints, str(d.get("root") or ""), d.get("name", Path(path).stem))
+    try:
+        properties = {str(b): {str(k): float(v) for k, v in p.items()} for b, p in d.get("properties", {}).items()}
+    except (AttributeError, TypeError, ValueError):
+        raise ValueError(f"{path}: 'properties' must map bone -> {{property: number}}") from None
+    return BoneMap(joints, str(d.get("root") or ""), d.get("name", Path(path).stem), properties=properties)
 
 
 def detect_preset(bone_names) -> str | None:
@@ -189,12 +204,15 @@ def detect_preset(bone_names) -> str | None:
     return best if share >= 0.75 else None
 
 
-def resolve_bone_map(spec: str, bone_names) -> BoneMap:
-    """The map for an armature with these bone names: ``spec`` is 'auto', a preset's name or a
-    .json file. Clear errors: no humanoid bones recognised (auto), a map whose root or limbs'
+def resolve_bone_map(spec: "str | BoneMap", bone_names) -> BoneMap:
+    """The map for an armature with these bone names: ``spec`` is 'auto', a preset's name, a
+    .json file or a BoneMap (copied). Clear errors: no humanoid bones recognised (auto), a map whose root or limbs'
     bones the armature lacks; bones of spine chains it lacks are dropped (their rotation goes
     to the chain's other bones), listed in ``missing``."""
     names = set(bone_names)
+    if isinstance(spec, BoneMap):
+        return _resolve(BoneMap({j: list(c) for j, c in spec.joints.items()}, spec.root, spec.name,
+                                properties={b: dict(p) for b, p in spec.properties.items()}), names)  # fmt: skip
     if spec == "auto":
         found = detect_preset(names)
         if found is None:
@@ -203,7 +221,10 @@ def resolve_bone_map(spec: str, bone_names) -> BoneMap:
                 f"{', '.join(PRESETS)}); pass --map MAP.json naming its bones"
             )
         spec = found
-    bone_map = load_bone_map(spec) if str(spec).endswith(".json") else preset(spec)
+    return _resolve(load_bone_map(spec) if str(spec).endswith(".json") else preset(spec), names)
+
+
+def _resolve(bone_map: BoneMap, names: set[str]) -> BoneMap:
     if bone_map.root not in names:
         raise ValueError(f"bone map {bone_map.name!r}: the root bone {bone_map.root!r} is not on the armature")
     lost = []
@@ -216,4 +237,5 @@ def resolve_bone_map(spec: str, bone_names) -> BoneMap:
             )
         bone_map.joints[joint] = kept
     bone_map.missing = lost
+    bone_map.properties = {b: p for b, p in bone_map.properties.items() if b in names}
     return bone_map

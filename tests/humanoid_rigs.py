@@ -1,0 +1,99 @@
+"""Humanoid armatures built from a bone table, named the Mixamo or the Unreal-mannequin way, in
+a T- or an A-pose, facing -Y or +Y, with rolls of their own: targets for the retarget tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+# body frame (x = the character's left, y up, z forward), metres, a 1.8 m character
+_SPINE = {"mixamo": [1.04, 1.16, 1.30], "ue5": [1.02, 1.10, 1.19, 1.29, 1.39]}
+
+
+def _arm(side: float, pose: str) -> list[np.ndarray]:
+    start = np.array([0.18 * side, 1.44, -0.02])
+    angle = 0.0 if pose == "T" else np.radians(40.0)
+    along = np.array([np.cos(angle) * side, -np.sin(angle), 0.0])
+    return [start, start + 0.29 * along, start + 0.55 * along, start + 0.72 * along]
+
+
+def _leg(side: float) -> list[np.ndarray]:
+    return [np.array(p) for p in ([0.1 * side, 0.93, 0.0], [0.1 * side, 0.51, 0.02], [0.1 * side, 0.09, -0.02],
+                                  [0.1 * side, 0.02, 0.13], [0.1 * side, 0.01, 0.2])]  # fmt: skip
+
+
+def humanoid_bones(naming: str = "mixamo", pose: str = "T", facing: str = "+Y") -> list[tuple]:
+    """Rows (name, parent, head, tail, roll) in armature space (Z up) for ArmatureRest.from_bones
+    and for building the armature in Blender."""
+    rows: list[tuple] = []
+
+    def add(name, parent, head, tail):
+        rows.append((name, parent, np.asarray(head, float), np.asarray(tail, float), 0.37 * (len(rows) % 5) - 0.6))
+
+    spine = [np.array([0.0, y, -0.01]) for y in _SPINE[naming]]
+    neck, head, top = np.array([0.0, 1.52, 0.0]), np.array([0.0, 1.63, 0.02]), np.array([0.0, 1.8, 0.02])
+    pelvis = np.array([0.0, 0.95, 0.0])
+    if naming == "mixamo":
+        n = lambda part, side="": f"mixamorig:{side}{part}"  # noqa: E731
+        add(n("Hips"), None, pelvis, spine[0])
+        names = [n("Spine"), n("Spine1"), n("Spine2")]
+        for k, name in enumerate(names):
+            add(name, rows[-1][0], spine[k], spine[k + 1] if k + 1 < len(spine) else neck)
+        add(n("Neck"), names[-1], neck, head)
+        add(n("Head"), n("Neck"), head, top)
+        for side, s in (("Left", 1.0), ("Right", -1.0)):
+            a = _arm(s, pose)
+            add(n("Shoulder", side), names[-1], [0.03 * s, 1.42, -0.02], a[0])
+            parent = n("Shoulder", side)
+            for part, h, t in zip(("Arm", "ForeArm", "Hand"), a[:-1], a[1:]):
+                add(n(part, side), parent, h, t)
+                parent = n(part, side)
+            leg = _leg(s)
+            parent = n("Hips")
+            for part, h, t in zip(("UpLeg", "Leg", "Foot", "ToeBase"), leg[:-1], leg[1:]):
+                add(n(part, side), parent, h, t)
+                parent = n(part, side)
+    else:
+        add("root", None, [0.0, 0.0, 0.0], [0.0, 0.0, 0.25])
+        add("pelvis", "root", pelvis, spine[0])
+        names = [f"spine_0{k + 1}" for k in range(len(spine))]
+        for k, name in enumerate(names):
+            add(name, rows[-1][0], spine[k], spine[k + 1] if k + 1 < len(spine) else neck)
+        add("neck_01", names[-1], neck, head)
+        add("head", "neck_01", head, top)
+        for side, s in (("l", 1.0), ("r", -1.0)):
+            a = _arm(s, pose)
+            add(f"clavicle_{side}", names[-1], [0.03 * s, 1.42, -0.02], a[0])
+            parent = f"clavicle_{side}"
+            for part, h, t in zip(("upperarm", "lowerarm", "hand"), a[:-1], a[1:]):
+                add(f"{part}_{side}", parent, h, t)
+                parent = f"{part}_{side}"
+            leg = _leg(s)
+            parent = "pelvis"
+            for part, h, t in zip(("thigh", "calf", "foot", "ball"), leg[:-1], leg[1:]):
+                add(f"{part}_{side}", parent, h, t)
+                parent = f"{part}_{side}"
+    # body frame -> armature space: Z up, the character facing -Y (Blender's front) or +Y
+    to_arm = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+    if facing == "+Y":
+        to_arm = np.diag([-1.0, -1.0, 1.0]) @ to_arm
+    return [(name, parent, to_arm @ h, to_arm @ t, roll) for name, parent, h, t, roll in rows]
+
+
+def build_in_blender(rows: list[tuple], name: str = "Target"):
+    """The bone table as a Blender armature object (at the identity) in the current scene."""
+    import bpy
+    from mathutils import Vector
+
+    data = bpy.data.armatures.new(name)
+    obj = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    for bone, parent, head, tail, roll in rows:
+        eb = data.edit_bones.new(bone)
+        eb.head, eb.tail, eb.roll = Vector(head), Vector(tail), roll
+        if parent is not None:
+            eb.parent = data.edit_bones[parent]
+            eb.use_connect = bool(np.allclose(eb.parent.tail, eb.head, atol=1e-6))
+    bpy.ops.object.mode_set(mode="OBJECT")
+    return obj

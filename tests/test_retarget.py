@@ -1,0 +1,106 @@
+"""The retarget's maths (rigging/retarget.py, no Blender): onto Mixamo- and UE-named rigs in
+other rest poses, facings and rolls, the target's limbs and spine point where the capture's do."""
+
+import numpy as np
+import pytest
+from humanoid_rigs import humanoid_bones
+
+from challencap_blender.core import synthetic
+from challencap_blender.core.blender_space import ground_camera_matrix
+from challencap_blender.core.motion import Motion
+from challencap_blender.core.skeleton import JOINT_INDEX, quat_to_rotmat
+from challencap_blender.rigging.bone_map import resolve_bone_map
+from challencap_blender.rigging.retarget import (
+    LIMB_AND_SPINE_BONES,
+    ArmatureRest,
+    bone_matrix,
+    direction_errors,
+    evaluate_pose,
+    joints_of,
+    retarget,
+    source_motion,
+)
+
+
+@pytest.fixture(scope="module")
+def motion(template):
+    rng = np.random.default_rng(11)
+    keys = synthetic.random_poses(rng, 6, fraction=0.6)
+    theta = synthetic.smooth_motion(keys, 8)
+    T = len(theta)
+    root = synthetic.facing_camera(np.linspace(-0.8, 2.4, T))
+    t = np.stack([np.linspace(-0.4, 0.4, T), np.full(T, 0.1), np.linspace(3.0, 3.8, T)], 1)
+    quats = template.skeleton.angles_to_quats(theta, root)
+    return Motion(quats=quats, root_t=t, conf=np.ones((T, 15)), fps=30.0, rest_joints=template.joints)
+
+
+@pytest.fixture(scope="module")
+def source(motion):
+    return source_motion(motion, ground_camera_matrix(motion.joints3d(), 0.08), 0.08)
+
+
+def test_bone_matrix_is_blenders_convention():
+    # +Y along the bone; roll turns the bone's X about it; a bone straight down is half a turn about Z
+    m = bone_matrix(np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.0)
+    assert np.allclose(m[:3, 1], [0, 0, 1]) and np.allclose(m[:3, 0], [1, 0, 0])
+    r = bone_matrix(np.zeros(3), np.array([0.0, 0.0, 1.0]), np.pi / 2)
+    assert np.allclose(r[:3, 1], [0, 0, 1]) and np.allclose(r[:3, 0], -m[:3, 2])
+    assert np.allclose(bone_matrix(np.zeros(3), np.array([0.0, -1.0, 0.0]), 0.0)[:3, :3], np.diag([-1, -1, 1.0]))
+
+
+def _retarget_onto(source, rows, spec):
+    rest = ArmatureRest.from_bones(rows)
+    bone_map = resolve_bone_map(spec, rest.names)
+    result = retarget(source, rest, bone_map)
+    basis = {b: quat_to_rotmat(result.quats[:, k]) for k, b in enumerate(result.bones)}
+    heads, _ = evaluate_pose(rest, basis, result.root, result.root_location)
+    joints, mask = joints_of(bone_map, rest, heads)
+    return result, rest, joints, mask
+
+
+@pytest.mark.parametrize(
+    "naming,pose,facing", [("mixamo", "T", "+Y"), ("ue5", "A", "-Y"), ("mixamo", "A", "-Y"), ("ue5", "T", "+Y")]
+)
+def test_limbs_and_spine_follow_the_capture(source, motion, naming, pose, facing):
+    result, rest, joints, mask = _retarget_onto(source, humanoid_bones(naming, pose, facing), "auto")
+    assert mask.all()
+    err = direction_errors(joints, motion.joints3d())
+    assert np.nanmedian(err) <= 5.0 and np.nanpercentile(err, 95) <= 15.0, (np.nanmedian(err), np.nanmax(err))
+    # in the target's own frame (placement: the capture's world turned to the target's facing)
+    # the limbs and the spine (its chain shares the rotation and ends where the capture's does)
+    # point exactly as the capture's
+    facing = result.placement[:3, :3] / result.scale
+    for k, (p, c) in enumerate(LIMB_AND_SPINE_BONES):
+        i, j = JOINT_INDEX[p], JOINT_INDEX[c]
+        u = joints[:, j] - joints[:, i]
+        v = (source.joints[:, j] - source.joints[:, i]) @ facing.T
+        cos = np.sum(u * v, axis=1) / np.linalg.norm(u, axis=1) / np.linalg.norm(v, axis=1)
+        angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+        assert angle.max() < 1e-3, (p, c, angle.max())
+
+
+def test_root_motion_is_scaled_by_the_legs_and_stands_on_the_targets_ground(source, motion):
+    result, rest, joints, _ = _retarget_onto(source, humanoid_bones("mixamo", "T", "+Y"), "mixamo")
+    src = source.rest_joints
+    src_leg = np.linalg.norm(src[10] - src[9]) + np.linalg.norm(src[11] - src[10])
+    assert result.scale == pytest.approx(0.84 / src_leg, rel=0.02)  # the table's legs: 0.42 + 0.42 m
+    # the pelvis travels as the capture's, scaled and turned to the target's facing (+Y: half a turn)
+    facing = result.placement[:3, :3] / result.scale
+    assert np.allclose(facing[:2, :2], -np.eye(2), atol=0.1)
+    travel = joints[:, JOINT_INDEX["pelvis"]] - joints[0, JOINT_INDEX["pelvis"]]
+    src_travel = source.joints[:, JOINT_INDEX["pelvis"]] - source.joints[0, JOINT_INDEX["pelvis"]]
+    assert np.abs(travel - result.scale * src_travel @ facing.T).max() < 1e-6
+    # on the target's ground (its rest ankles less the scaled foot height), as high as the capture's
+    up = facing[:, 2]
+    feet = [rest.heads[rest.index(f"mixamorig:{side}Foot")] @ up for side in ("Left", "Right")]
+    ground = min(feet) - result.scale * source.foot_height
+    height = joints[:, JOINT_INDEX["pelvis"]] @ up - ground
+    assert np.allclose(height, result.scale * source.joints[:, JOINT_INDEX["pelvis"], 2], atol=1e-6)
+
+
+def test_placement_maps_the_capture_world_onto_the_target(source, motion):
+    result, rest, joints, _ = _retarget_onto(source, humanoid_bones("ue5", "A", "+Y"), "ue5")
+    P = result.placement
+    pelvis = source.joints[:, JOINT_INDEX["pelvis"]] @ P[:3, :3].T + P[:3, 3]
+    assert np.abs(pelvis - joints[:, JOINT_INDEX["pelvis"]]).max() < 1e-6
+    assert np.allclose(P[:3, :3] @ P[:3, :3].T, result.scale**2 * np.eye(3))

@@ -1,0 +1,114 @@
+"""Baking a capture onto other armatures in Blender (blender/retarget.py): a generated Rigify
+rig (its FK controls, the DEF bones following), Mixamo- and UE-named rigs built from a bone
+table, the Rig Template armature (its rest is the scan's pose); clear errors for bad input."""
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from humanoid_rigs import build_in_blender, humanoid_bones  # noqa: E402
+
+from challencap_blender.blender.bake import STASH_TRACK  # noqa: E402
+from challencap_blender.blender.retarget import retarget_motion  # noqa: E402
+from challencap_blender.core import synthetic  # noqa: E402
+from challencap_blender.core.motion import Motion  # noqa: E402
+from challencap_blender.rigging.retarget import direction_errors, joints_of  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def motion(template):
+    rng = np.random.default_rng(5)
+    theta = synthetic.smooth_motion(synthetic.random_poses(rng, 5, fraction=0.6), 6)
+    T = len(theta)
+    root = synthetic.facing_camera(np.linspace(-0.6, 2.0, T))
+    t = np.stack([np.linspace(-0.3, 0.3, T), np.full(T, 0.15), np.linspace(3.2, 3.6, T)], 1)
+    quats = template.skeleton.angles_to_quats(theta, root)
+    return Motion(quats=quats, root_t=t, conf=np.ones((T, 15)), fps=24.0, rest_joints=template.joints)
+
+
+def _posed_heads(arm, names, T):
+    scene = bpy.context.scene
+    out = []
+    for f in range(1, T + 1):
+        scene.frame_set(f)
+        out.append([np.array(arm.pose.bones[n].head) for n in names])
+    return np.array(out)
+
+
+def _proof(arm, motion, keys, bone_map):
+    from challencap_blender.blender.retarget import armature_rest
+
+    rest = armature_rest(arm)
+    heads = _posed_heads(arm, rest.names, len(motion))
+    joints, mask = joints_of(bone_map, rest, heads)
+    err = direction_errors(joints, motion.joints3d())
+    return err, heads, rest
+
+
+@pytest.fixture(scope="module")
+def rigify_rig():
+    import addon_utils
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    addon_utils.enable("rigify", default_set=True, persistent=True)
+    bpy.ops.object.armature_human_metarig_add()
+    bpy.ops.pose.rigify_generate()
+    return next(o for o in bpy.data.objects if o.type == "ARMATURE" and o.name != "metarig")
+
+
+def test_rigify_fk_controls_follow_and_the_deform_bones_follow_them(rigify_rig, motion):
+    arm = rigify_rig
+    old = bpy.data.actions.new("animators_own")
+    arm.animation_data_create().action = old
+    action, keys, bone_map = retarget_motion(arm, motion, "auto", name="capture")
+    assert bone_map.name == "rigify" and "torso" in keys.bones and "upper_arm_fk.L" in keys.bones
+    assert arm.animation_data.action == action and old.use_fake_user
+    assert arm.animation_data.nla_tracks[STASH_TRACK].strips[0].action == old
+    err, heads, rest = _proof(arm, motion, keys, bone_map)
+    assert np.nanmedian(err) <= 5.0 and np.nanpercentile(err, 95) <= 15.0, (np.nanmedian(err), np.nanmax(err))
+    # the limbs are in FK (keyed), so the deforming bones sit on the FK controls
+    for side in "LR":
+        assert arm.pose.bones[f"upper_arm_parent.{side}"]["IK_FK"] == 1.0
+        for part in ("upper_arm", "forearm", "thigh", "shin"):
+            fk, deform = rest.index(f"{part}_fk.{side}"), rest.index(f"DEF-{part}.{side}")
+            assert np.abs(heads[:, fk] - heads[:, deform]).max() < 1e-4, part
+
+
+@pytest.mark.parametrize("naming,pose,facing", [("mixamo", "T", "+Y"), ("ue5", "A", "-Y")])
+def test_bone_table_rigs_follow_the_capture_as_the_maths_says(motion, naming, pose, facing):
+    from challencap_blender.core.skeleton import quat_to_rotmat
+    from challencap_blender.rigging.retarget import evaluate_pose
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    arm = build_in_blender(humanoid_bones(naming, pose, facing))
+    arm.location = (3.0, -1.0, 0.0)  # anywhere: the bake works in armature space
+    action, keys, bone_map = retarget_motion(arm, motion, "auto")
+    assert bone_map.name == naming
+    err, heads, rest = _proof(arm, motion, keys, bone_map)
+    assert np.nanmedian(err) <= 5.0 and np.nanpercentile(err, 95) <= 15.0, (np.nanmedian(err), np.nanmax(err))
+    basis = {b: quat_to_rotmat(keys.quats[:, k]) for k, b in enumerate(keys.bones)}
+    expected, _ = evaluate_pose(rest, basis, keys.root, keys.root_location)
+    assert np.abs(heads - expected).max() < 1e-4  # Blender evaluates the keys as the maths does
+    assert bpy.context.scene.render.fps == 24 and bpy.context.scene.frame_end == len(motion)
+
+
+def test_bad_armatures_and_maps_say_what_is_wrong(motion, tmp_path):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    rows = [(f"bone{k}", None if k == 0 else f"bone{k - 1}", (0, 0, k), (0, 0, k + 1), 0.0) for k in range(4)]
+    plain = build_in_blender(rows, "Plain")
+    with pytest.raises(ValueError, match="no humanoid bones"):
+        retarget_motion(plain, motion, "auto")
+    mixamo = build_in_blender(humanoid_bones("mixamo"), "Mixamo")
+    with pytest.raises(ValueError, match="root bone 'pelvis' is not on the armature"):
+        retarget_motion(mixamo, motion, "ue5")
+    from challencap_blender.rigging.bone_map import preset
+
+    custom = preset("mixamo")
+    custom.joints["l_knee"] = ["mixamorig:LeftKnee"]
+    custom.save(tmp_path / "map.json")
+    with pytest.raises(ValueError, match=r"none of the bones for l_knee \(mixamorig:LeftKnee\)"):
+        retarget_motion(mixamo, motion, str(tmp_path / "map.json"))
+    with pytest.raises(ValueError, match="not an armature"):
+        retarget_motion(None, motion)
+    assert mixamo.animation_data is None  # nothing was baked
