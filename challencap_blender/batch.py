@@ -170,7 +170,10 @@ def run_take(take: TakeJob, out: Path) -> dict:
     result = capture(take.video, options, resolve_template=template_resolver(options.body.phenotype(), scan_readers()))
     write_outputs(result, folder)
     if options.export.blender:
-        write_blender_outputs(result, folder, fbx_preset=options.export.fbx_preset)
+        write_blender_outputs(
+            result, folder, fbx_preset=options.export.fbx_preset, target=options.export.target,
+            bone_map=options.export.bone_map,
+        )  # fmt: skip
     motion = result.motion
     ok = motion.keypoints_conf > 0.5
     err = np.linalg.norm(project_points(motion.joints3d(), motion.K, motion.dist) - motion.keypoints2d, axis=-1)

@@ -10,7 +10,7 @@ from pathlib import Path
 from .core.progress import Cancelled, TerminalProgress
 
 
-def add_option_flags(parser: argparse.ArgumentParser) -> None:
+def add_option_flags(parser: argparse.ArgumentParser, only: tuple[str, ...] | None = None) -> None:
     """One flag per capture option, generated from the schema (core/options.py), grouped as the
     schema groups them. Every flag defaults to 'not given', so only what the user typed overrides
     the defaults or ``--options-from``; values are checked by the schema, not by argparse."""
@@ -20,6 +20,8 @@ def add_option_flags(parser: argparse.ArgumentParser) -> None:
     titles = {name: g["help"] for name, g in groups(CaptureOptions).items()}
     arg_groups = {"": parser.add_argument_group("capture options")}
     for leaf in option_leaves():
+        if only is not None and leaf.key not in only:
+            continue
         if leaf.group not in arg_groups:
             arg_groups[leaf.group] = parser.add_argument_group(f"{leaf.group} options", titles[leaf.group])
         flag = leaf.meta["flag"] or "--" + leaf.key.replace("_", "-")
@@ -115,6 +117,23 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--size", default="1280x720", metavar="WxH", help="video size in px (default 1280x720)")
     syn.add_argument("--seed", type=int, default=0, help="seed of the look: clothes, light, background, blur, noise")
     syn.add_argument("--quiet", action="store_true", help="no progress bars")
+    ret = sub.add_parser(
+        "retarget",
+        help="bake a capture's motion.npz onto an armature of a .blend (Rigify, Mixamo, UE, ours)",
+        description="Retarget a motion.npz onto an animator's armature, bone by bone in world space "
+        "(blender/retarget.py), as a new action (the old one stashed); save the scene and export it.",
+    )
+    ret.add_argument("motion", type=Path, help="a capture's motion.npz")
+    ret.add_argument("--blend", type=Path, required=True, help="the .blend holding the character")
+    ret.add_argument("--armature", required=True, help="the armature object's name in it")
+    add_option_flags(ret, only=("bone_map",))
+    ret.add_argument("--out", type=Path, required=True, help="the .blend to write (the scene with the new action)")
+    ret.add_argument("--fbx", type=Path, help="also export the armature and its meshes to this FBX")
+    ret.add_argument("--fbx-preset", choices=("unity", "unreal"), default="unity", help="axes of the FBX")
+    ret.add_argument("--glb", type=Path, help="also export to this binary glTF")
+    ret.add_argument("--bvh", type=Path, help="also export the armature's motion to this BVH")
+    ret.add_argument("--save-map", type=Path, metavar="MAP_JSON", help="write the bone map used, to edit and reuse")
+    ret.add_argument("--name", help="the new action's name (default: the motion's folder name)")
     rig = sub.add_parser(
         "rig",
         help="rig a scan: fit the anny body and transfer its skin weights",
@@ -169,6 +188,51 @@ def run_rig(args: argparse.Namespace) -> int:
         f"vertices weighted directly, the rest inpainted; wrote {args.out}",
         file=sys.stderr,
     )
+    return 0
+
+
+def run_retarget(args: argparse.Namespace) -> int:
+    import bpy
+
+    from .blender.export import export_bvh, export_fbx, export_gltf, skinned_meshes
+    from .blender.retarget import open_target_armature, retarget_motion
+    from .core.files import atomic_write
+    from .core.motion import Motion
+
+    if args.out.suffix != ".blend":
+        raise ValueError(f"--out must be a .blend file, got {args.out}")
+    bone_map = options_from_args(args).export.bone_map
+    motion = Motion.load(args.motion)
+    start = time.perf_counter()
+    arm = open_target_armature(args.blend, args.armature)
+    name = args.name or args.motion.resolve().parent.name
+    action, keys, used = retarget_motion(arm, motion, bone_map, name=name)
+    seconds = time.perf_counter() - start
+    meshes = skinned_meshes(arm)
+    scene = bpy.context.scene
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    writes = [(args.out, lambda p: bpy.ops.wm.save_as_mainfile(filepath=str(p), copy=True, check_existing=False))]
+    if args.fbx:
+        writes.append((args.fbx, lambda p: export_fbx(p, arm, meshes, args.fbx_preset)))
+    if args.glb:
+        writes.append((args.glb, lambda p: export_gltf(p, arm, meshes)))
+    if args.bvh:
+        writes.append((args.bvh, lambda p: export_bvh(p, arm, scene.frame_start, scene.frame_end)))
+    for path, write in writes:
+        with atomic_write(path) as tmp:
+            write(tmp)
+    if args.save_map:
+        used.save(args.save_map)
+    missing = f"; bones the map names that {arm.name} lacks: {', '.join(used.missing)}" if used.missing else ""
+    print(
+        f"baked {len(motion)} frames onto {arm.name} ({used.name} map, {len(keys.bones)} bones, root motion on "
+        f"{keys.root} x {keys.scale:.2f}) as action {action.name} in {seconds:.1f} s{missing}; wrote:",
+        file=sys.stderr,
+    )
+    for path, _ in writes:
+        print(f"  {path}")
+    if args.save_map:
+        print(f"  {args.save_map}")
     return 0
 
 
@@ -267,7 +331,12 @@ def run_capture(args: argparse.Namespace) -> int:
             from .blender.capture_scene import write_blender_outputs
 
             blender_paths = write_blender_outputs(
-                result, args.out, fbx_preset=options.export.fbx_preset, progress=progress
+                result,
+                args.out,
+                fbx_preset=options.export.fbx_preset,
+                progress=progress,
+                target=options.export.target,
+                bone_map=options.export.bone_map,
             )
             checks = ("checks", "side_checks")
             paths.update({k: v for k, v in blender_paths.items() if k not in checks})
@@ -298,6 +367,8 @@ def main(argv: list[str] | None = None) -> int:
             return run_capture(args)
         if args.command == "rig":
             return run_rig(args)
+        if args.command == "retarget":
+            return run_retarget(args)
         if args.command == "synth":
             return run_synth(args)
         if args.command == "train":

@@ -47,14 +47,24 @@ def _proof(arm, motion, keys, bone_map):
 
 
 @pytest.fixture(scope="module")
-def rigify_rig():
+def rigify_blend(tmp_path_factory):
+    """A .blend holding a Rigify rig generated from Blender's human metarig, and the rig's name."""
     import addon_utils
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     addon_utils.enable("rigify", default_set=True, persistent=True)
     bpy.ops.object.armature_human_metarig_add()
     bpy.ops.pose.rigify_generate()
-    return next(o for o in bpy.data.objects if o.type == "ARMATURE" and o.name != "metarig")
+    rig = next(o for o in bpy.data.objects if o.type == "ARMATURE" and o.name != "metarig")
+    path = tmp_path_factory.mktemp("rigify") / "character.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return path, rig.name
+
+
+@pytest.fixture
+def rigify_rig(rigify_blend):
+    bpy.ops.wm.open_mainfile(filepath=str(rigify_blend[0]))
+    return bpy.data.objects[rigify_blend[1]]
 
 
 def test_rigify_fk_controls_follow_and_the_deform_bones_follow_them(rigify_rig, motion):
@@ -112,3 +122,52 @@ def test_bad_armatures_and_maps_say_what_is_wrong(motion, tmp_path):
     with pytest.raises(ValueError, match="not an armature"):
         retarget_motion(None, motion)
     assert mixamo.animation_data is None  # nothing was baked
+
+
+def test_retarget_command_bakes_saves_and_exports(rigify_blend, motion, tmp_path, capsys):
+    from challencap_blender.cli import main
+
+    blend, rig = rigify_blend
+    motion_file = motion.save(tmp_path / "take" / "motion.npz")
+    out = tmp_path / "out"
+    args = ["retarget", str(motion_file), "--blend", str(blend), "--armature", rig, "--out", str(out / "anim.blend")]
+    extra = ["--fbx", str(out / "anim.fbx"), "--glb", str(out / "anim.glb"), "--bvh", str(out / "anim.bvh")]
+    assert main(args + extra + ["--save-map", str(out / "map.json")]) == 0
+    assert all((out / f).stat().st_size > 0 for f in ("anim.blend", "anim.fbx", "anim.glb", "anim.bvh", "map.json"))
+    assert "rigify map" in capsys.readouterr().err
+    bpy.ops.wm.open_mainfile(filepath=str(out / "anim.blend"))
+    arm = bpy.data.objects[rig]
+    assert arm.animation_data.action.name == "take"
+    # the saved map bakes the same keys again
+    assert main(args[:-1] + [str(out / "again.blend"), "--map", str(out / "map.json")]) == 0
+    # bad input: clear errors, exit 2, nothing written
+    np.savez(tmp_path / "other.npz", x=np.zeros(3))
+    assert main(["retarget", str(tmp_path / "other.npz")] + args[2:]) == 2
+    assert "not a ChallenCap motion file" in capsys.readouterr().err
+    (tmp_path / "text.npz").write_text("hello")
+    assert main(["retarget", str(tmp_path / "text.npz")] + args[2:]) == 2
+    assert "not a ChallenCap motion file" in capsys.readouterr().err
+    bad = args[:5] + ["NoSuchRig"] + args[6:-1] + [str(tmp_path / "x.blend")]
+    assert main(bad) == 2
+    assert "has no armature 'NoSuchRig'" in capsys.readouterr().err and not (tmp_path / "x.blend").exists()
+
+
+def test_retarget_operator_bakes_onto_the_active_armature(motion, tmp_path):
+    import challencap_blender
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    challencap_blender.register()
+    try:
+        arm = build_in_blender(humanoid_bones("ue5", "T", "-Y"), "Mannequin")
+        bpy.context.view_layer.objects.active = arm
+        path = motion.save(tmp_path / "jump" / "motion.npz")
+        assert bpy.context.scene.challencap.bone_map == "auto"
+        assert bpy.ops.challencap.retarget(filepath=str(path)) == {"FINISHED"}
+        assert arm.animation_data.action.name == "jump"
+        assert arm.pose.bones["thigh_l"].rotation_mode == "QUATERNION"
+        bpy.context.scene.challencap.bone_map = "mixamo"  # the panel's map: wrong for this rig
+        with pytest.raises(RuntimeError, match="root bone 'mixamorig:Hips' is not on the armature"):
+            bpy.ops.challencap.retarget(filepath=str(path))  # reported as an error (ops raise it headless)
+        assert arm.animation_data.action.name == "jump"  # nothing changed
+    finally:
+        challencap_blender.unregister()

@@ -47,8 +47,14 @@ def apply_capture(context, job: BackgroundJob) -> tuple[set, str]:
     scene = context.scene
     before = datablocks()
     timing = (scene.render.fps, scene.render.fps_base, scene.frame_start, scene.frame_end)
+    target = getattr(scene.challencap, "target_armature", None)
     try:
-        arm, mesh, cam, action = build_capture_scene(job.result, name=job.name, scene=scene)
+        if target is not None:
+            from .retarget import build_target_scene
+
+            arm, _, cam, action = build_target_scene(job.result, target, scene.challencap.bone_map, job.name, scene)
+        else:
+            arm, mesh, cam, action = build_capture_scene(job.result, name=job.name, scene=scene)
     except Exception as exc:
         remove_new(before)
         scene.render.fps, scene.render.fps_base, scene.frame_start, scene.frame_end = timing
@@ -130,7 +136,9 @@ class CHALLENCAP_OT_export(bpy.types.Operator):
         from .export import export_bvh, export_fbx, export_gltf
 
         arm = context.active_object
-        meshes = [c for c in arm.children if c.type == "MESH"]
+        from .export import skinned_meshes
+
+        meshes = skinned_meshes(arm) or [c for c in arm.children if c.type == "MESH"]
         if not meshes:
             self.report({"ERROR"}, f"{arm.name} has no skinned mesh to export")
             return {"CANCELLED"}
@@ -140,12 +148,52 @@ class CHALLENCAP_OT_export(bpy.types.Operator):
         out.mkdir(parents=True, exist_ok=True)
         scene = context.scene
         paths = [
-            export_fbx(out / f"{arm.name}.fbx", arm, meshes[0], preset),
-            export_gltf(out / f"{arm.name}.glb", arm, meshes[0]),
+            export_fbx(out / f"{arm.name}.fbx", arm, meshes, preset),
+            export_gltf(out / f"{arm.name}.glb", arm, meshes),
             export_bvh(out / f"{arm.name}.bvh", arm, scene.frame_start, scene.frame_end),
         ]
         self.report({"INFO"}, "Exported " + ", ".join(p.name for p in paths) + f" to {out}")
         return {"FINISHED"}
 
 
-classes = (CHALLENCAP_OT_capture, CHALLENCAP_OT_export)
+class CHALLENCAP_OT_retarget(bpy.types.Operator):
+    """Bake a capture's motion.npz onto the active armature as a new action (the old one is stashed)"""
+
+    bl_idname = "challencap.retarget"
+    bl_label = "Retarget"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filepath: bpy.props.StringProperty(name="Motion", subtype="FILE_PATH", description="a capture's motion.npz")
+    filter_glob: bpy.props.StringProperty(default="*.npz", options={"HIDDEN"})
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        return obj is not None and obj.type == "ARMATURE" and context.mode in ("OBJECT", "POSE")
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        from ..core.motion import Motion
+        from .retarget import retarget_motion
+
+        arm = context.active_object
+        try:
+            motion = Motion.load(bpy.path.abspath(self.filepath))
+            action, keys, used = retarget_motion(
+                arm, motion, context.scene.challencap.bone_map, name=Path(self.filepath).parent.name or "capture"
+            )
+        except (OSError, ValueError) as exc:
+            self.report({"ERROR"}, f"Retarget: {exc}")
+            return {"CANCELLED"}
+        self.report(
+            {"INFO"},
+            f"Baked {len(motion)} frames onto {arm.name} ({used.name} map, {len(keys.bones)} bones) "
+            f"as action {action.name}",
+        )
+        return {"FINISHED"}
+
+
+classes = (CHALLENCAP_OT_capture, CHALLENCAP_OT_export, CHALLENCAP_OT_retarget)

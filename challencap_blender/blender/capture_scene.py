@@ -46,20 +46,35 @@ def _atomic(path: Path, write) -> Path:
 
 
 def write_blender_outputs(
-    result: CaptureResult, out_dir: str | Path, fbx_preset: str = "unity", checks: int = 4, progress=None
+    result: CaptureResult,
+    out_dir: str | Path,
+    fbx_preset: str = "unity",
+    checks: int = 4,
+    progress=None,
+    target: str | None = None,
+    bone_map: str = "auto",
 ) -> dict[str, Path]:
-    """In a fresh empty scene: build the capture scene, render ``checks`` check frames of the
-    skinned mesh over the video (check_*.png) and from beside the camera on the ground plane
-    (check_side_*.png), and write capture.blend/.fbx/.glb/.bvh."""
+    """In a fresh empty scene, or with ``target`` ('SCENE.blend:ARMATURE') in that scene on the
+    animator's armature (``bone_map``: blender/retarget.py): build the capture scene, render
+    ``checks`` check frames of the skinned mesh over the video (check_*.png) and from beside
+    the camera on the ground plane (check_side_*.png), and write capture.blend/.fbx/.glb/.bvh."""
     import bpy
 
     from ..core.video import iter_frames
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    scene = bpy.context.scene
-    arm, mesh, cam, action = build_capture_scene(result, scene=scene)
+    if target:
+        from .retarget import build_target_scene, open_target_armature, parse_target
+
+        arm = open_target_armature(*parse_target(target))
+        scene = bpy.context.scene
+        arm, meshes, cam, action = build_target_scene(result, arm, bone_map, scene=scene)
+        mesh = meshes or None
+    else:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        scene = bpy.context.scene
+        arm, mesh, cam, action = build_capture_scene(result, scene=scene)
     T = len(result.motion)
     steps = ["checks", "blend", "fbx", "glb", "bvh"]
     report = progress or (lambda *a: None)
@@ -72,7 +87,7 @@ def write_blender_outputs(
             backgrounds[wanted[index]] = frame
         if len(backgrounds) == len(wanted):
             break
-    picks = [p for p in picks if p in backgrounds]
+    picks = [p for p in picks if p in backgrounds and mesh is not None]  # an armature alone shows nothing
     paths = {
         "checks": render_check_frames(
             [1 + p for p in picks],
@@ -82,7 +97,11 @@ def write_blender_outputs(
         )
     }
     paths["side_checks"] = render_side_frames(
-        [1 + p for p in picks], [out / f"check_side_{result.frames[p]:05d}.png" for p in picks], cam, mesh, scene=scene
+        [1 + p for p in picks],
+        [out / f"check_side_{result.frames[p]:05d}.png" for p in picks],
+        cam,
+        mesh[0] if isinstance(mesh, list) else mesh,
+        scene=scene,
     )
     report("blender", 1, len(steps))
     paths["blend"] = _atomic(

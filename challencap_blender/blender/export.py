@@ -32,6 +32,22 @@ FBX_PRESETS = {
 }
 
 
+def _meshes(mesh_obj) -> list:
+    """One mesh object, a list of them, or None (the armature alone)."""
+    if mesh_obj is None:
+        return []
+    return list(mesh_obj) if isinstance(mesh_obj, (list, tuple)) else [mesh_obj]
+
+
+def skinned_meshes(arm_obj) -> list:
+    """The mesh objects an armature deforms (an Armature modifier pointing at it), e.g. an
+    animator's character and its clothes."""
+    import bpy
+
+    return [o for o in bpy.data.objects if o.type == "MESH"
+            and any(m.type == "ARMATURE" and m.object == arm_obj for m in o.modifiers)]  # fmt: skip
+
+
 def _select_only(objects) -> None:
     import bpy
 
@@ -43,21 +59,23 @@ def _select_only(objects) -> None:
 
 
 def export_fbx(path: str | Path, arm_obj, mesh_obj, preset: str = "unity") -> Path:
-    """FBX of the armature + skinned mesh with the active action baked."""
+    """FBX of the armature + its skinned mesh (one object, a list, or None) with the active
+    action baked."""
     import bpy
 
     if preset not in FBX_PRESETS:
         raise ValueError(f"FBX preset must be one of {', '.join(FBX_PRESETS)}, got {preset!r}")
-    _select_only([arm_obj, mesh_obj])
+    _select_only([arm_obj, *_meshes(mesh_obj)])
     bpy.ops.export_scene.fbx(filepath=str(path), **FBX_COMMON, **FBX_PRESETS[preset])
     return Path(path)
 
 
 def export_gltf(path: str | Path, arm_obj, mesh_obj) -> Path:
-    """Binary glTF (.glb) with the active action only, sampled at every frame."""
+    """Binary glTF (.glb) of the armature + its skinned mesh (one object, a list, or None)
+    with the active action only, sampled at every frame."""
     import bpy
 
-    _select_only([arm_obj, mesh_obj])
+    _select_only([arm_obj, *_meshes(mesh_obj)])
     bpy.ops.export_scene.gltf(
         filepath=str(path),
         export_format="GLB",

@@ -72,6 +72,13 @@ def _settings_annotations() -> dict:
             name="Mesh", type=bpy.types.Object, poll=lambda self, obj: obj.type == "MESH"
         ),
         template_file=bpy.props.StringProperty(name="File", subtype="FILE_PATH"),
+        target_armature=bpy.props.PointerProperty(
+            name="Target Armature",
+            type=bpy.types.Object,
+            poll=lambda self, obj: obj.type == "ARMATURE",
+            description="the character Capture bakes onto (Rigify, Mixamo, UE, Rig Template); empty: a new "
+            "armature with the template's mesh",
+        ),
         video=bpy.props.StringProperty(
             name="Video", subtype="FILE_PATH", description="the performance, any format OpenCV reads"
         ),

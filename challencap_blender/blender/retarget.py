@@ -4,6 +4,8 @@ new action (the old one stashed), and place the capture camera relative to the c
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from ..core.blender_space import motion_camera_matrix, motion_foot_height
@@ -93,3 +95,51 @@ def target_camera_matrix(arm_obj, motion, keys: Retargeted) -> np.ndarray:
     m = np.array(arm_obj.matrix_world) @ keys.placement @ motion_camera_matrix(motion)
     m[:3, :3] /= np.linalg.norm(m[:3, :3], axis=0, keepdims=True)
     return m
+
+
+def open_target_armature(blend: str | Path, armature: str):
+    """Open ``blend`` (replacing the current file) and return its armature object ``armature``;
+    FileNotFoundError / ValueError (naming the armatures it has) otherwise."""
+    import bpy
+
+    blend = Path(blend)
+    if not blend.is_file():
+        raise FileNotFoundError(f"{blend}: no such .blend file")
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    arm = bpy.data.objects.get(armature)
+    if arm is None or arm.type != "ARMATURE":
+        have = sorted(o.name for o in bpy.data.objects if o.type == "ARMATURE")
+        raise ValueError(f"{blend.name} has no armature {armature!r} (its armatures: {', '.join(have) or 'none'})")
+    return arm
+
+
+def parse_target(target: str) -> tuple[Path, str]:
+    """'SCENE.blend:ARMATURE' -> (the .blend, the armature's name)."""
+    blend, sep, name = str(target).rpartition(":")
+    if not sep or not blend.endswith(".blend") or not name:
+        raise ValueError(f"the target is SCENE.blend:ARMATURE, got {target!r}")
+    return Path(blend), name
+
+
+def build_target_scene(result, arm_obj, bone_map: str = "auto", name: str | None = None, scene=None):
+    """A capture (core.pipeline.CaptureResult) baked onto the animator's ``arm_obj`` in its
+    scene, with the capture camera over the video placed relative to the character; returns
+    (armature, its skinned meshes, camera, action)."""
+    import bpy
+
+    from .export import skinned_meshes
+    from .scene import add_capture_camera
+
+    scene = scene or bpy.context.scene
+    name = name or result.video.path.stem
+    action, keys, _ = retarget_motion(arm_obj, result.motion, bone_map, name=name, frame_start=1, scene=scene)
+    cam = add_capture_camera(
+        result.camera,
+        target_camera_matrix(arm_obj, result.motion, keys),
+        result.video.path,
+        scene_frame_start=1,
+        first_video_frame=result.frames.start,
+        name=f"{name}_camera",
+        scene=scene,
+    )
+    return arm_obj, skinned_meshes(arm_obj), cam, action

@@ -89,6 +89,11 @@ class CHALLENCAP_PT_main(bpy.types.Panel):
                     group = leaf.group
                     box.label(text={"fit": "Initial fit", "optimization": "Robust optimization"}.get(group, group))
                 box.prop(s, leaf.key)
+        box = layout.box()
+        box.label(text="Character", icon="POSE_HLT")
+        box.prop(s, "target_armature")
+        box.prop(s, "bone_map")
+        box.operator("challencap.retarget", icon="ACTION")
         if s.status:
             layout.label(text=s.status, icon="TIME")
         layout.operator("challencap.capture", icon="REC")

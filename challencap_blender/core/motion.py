@@ -111,7 +111,15 @@ class Motion:
     @classmethod
     def load(cls, path: str | Path) -> "Motion":
         """Read a ``motion.npz``; raises ValueError naming any missing key."""
-        with np.load(Path(path), allow_pickle=False) as data:
+        try:
+            archive = np.load(Path(path), allow_pickle=False)
+        except FileNotFoundError:
+            raise
+        except (OSError, ValueError, EOFError) as exc:
+            raise ValueError(f"{path}: not a ChallenCap motion file (not an .npz archive: {exc})") from None
+        if not hasattr(archive, "files"):
+            raise ValueError(f"{path}: not a ChallenCap motion file (a bare array, not an .npz archive)")
+        with archive as data:
             missing = [k for k in REQUIRED_KEYS + ("rest_joints",) if k not in data]
             if missing:
                 raise ValueError(f"{path}: not a ChallenCap motion file, missing {', '.join(missing)}")

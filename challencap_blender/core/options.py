@@ -125,6 +125,19 @@ class ExportOptions(OptionGroup):
 
     fbx_preset: str = option("unity", help="axes and scale of capture.fbx", choices=("unity", "unreal"))
     blender: bool = option(True, help="write the Blender scene, check renders and FBX/glTF/BVH exports")
+    target: str | None = option(
+        None,
+        help="bake onto an armature of a .blend (the animator's character) instead of our own: "
+        "SCENE.blend:ARMATURE; capture.blend is that scene with the new action",
+        metavar="BLEND:ARMATURE",
+    )
+    bone_map: str = option(
+        "auto",
+        help="which bones of the target armature the capture drives: auto (recognised by their names), "
+        "rigify (its FK controls), mixamo, ue5, ours, or a MAP.json (rigging/bone_map.py)",
+        flag="--map",
+        metavar="MAP",
+    )
 
 
 @dataclass
@@ -209,7 +222,10 @@ FRONT_ENDS: dict[str, dict[str, str]] = {
 }
 #: Options a front end cannot set, with the reason.
 UNREACHABLE: dict[str, dict[str, str]] = {
-    "panel": {"blender": "the panel bakes into the open scene; its Export button writes the files"},
+    "panel": {
+        "blender": "the panel bakes into the open scene; its Export button writes the files",
+        "target": "the panel bakes onto its Target Armature field, an armature of the open scene",
+    },
 }
 
 
