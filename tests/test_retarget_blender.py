@@ -171,3 +171,49 @@ def test_retarget_operator_bakes_onto_the_active_armature(motion, tmp_path):
         assert arm.animation_data.action.name == "jump"  # nothing changed
     finally:
         challencap_blender.unregister()
+
+
+@pytest.mark.slow
+def test_rig_template_armature_deforms_the_scan_as_the_capture_template_does():
+    """An armature made by Rig Template keeps the scan's pose (a T-pose here) as its rest; the
+    bake applies the stored rest-to-scan rotations, so the scan deforms as the capture's own
+    template (the scan unposed to the canonical rest) posed by the motion."""
+    from challencap_blender.blender.operators import apply_rig
+    from challencap_blender.blender.synthetic_scans import make_scan
+    from challencap_blender.core.skeleton import rotation_from_covariance
+    from challencap_blender.rigging.rig import rig_scan
+    from challencap_blender.rigging.scan import normalize_scan
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    s = make_scan(dict(gender=0.5, age=0.5, muscle=0.5, weight=0.5, height=0.5, proportions=0.5), "T", voxel_size=0.013)
+    mesh = bpy.data.meshes.new("performer")
+    mesh.from_pydata(s.vertices.tolist(), [], s.faces.tolist())
+    obj = bpy.data.objects.new("performer", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.location = (2.0, 1.0, 0.0)
+    bpy.context.view_layer.update()
+    world = np.array([obj.matrix_world @ v.co for v in mesh.vertices])
+    rig = rig_scan(normalize_scan(world, s.faces, units="m", up="z", source="performer"))
+    arm = apply_rig(obj, rig)
+    template = rig.template()
+    rng = np.random.default_rng(3)
+    theta = synthetic.smooth_motion(synthetic.random_poses(rng, 4, fraction=0.6), 4)
+    T = len(theta)
+    root = synthetic.facing_camera(np.linspace(-0.6, 2.0, T))
+    t = np.stack([np.linspace(-0.3, 0.3, T), np.full(T, 0.15), np.linspace(3.2, 3.6, T)], 1)
+    motion = Motion(template.skeleton.angles_to_quats(theta, root), t, np.ones((T, 15)), 24.0, template.joints)
+    _, keys, bone_map = retarget_motion(arm, motion, "auto")
+    assert bone_map.name == "ours" and keys.scale == pytest.approx(1.0, abs=0.01)
+    expected = template.skin(motion.quats, motion.root_t)
+    errors = []
+    for f in range(1, T + 1, 3):
+        bpy.context.scene.frame_set(f)
+        evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        posed = evaluated.to_mesh()
+        v = np.array([obj.matrix_world @ x.co for x in posed.vertices])
+        evaluated.to_mesh_clear()
+        a, b = v - v.mean(0), expected[f - 1] - expected[f - 1].mean(0)
+        errors.append(np.linalg.norm(a @ rotation_from_covariance(a.T @ b).T - b, axis=1))
+    errors = np.array(errors)
+    # measured 8.3 mm mean, 15.6 mm p95 (without the rest-to-scan rotations: 63 / 248 mm)
+    assert errors.mean() < 0.015 and np.percentile(errors, 95) < 0.03, (errors.mean(), np.percentile(errors, 95))
