@@ -97,3 +97,40 @@ def build_in_blender(rows: list[tuple], name: str = "Target"):
             eb.use_connect = bool(np.allclose(eb.parent.tail, eb.head, atol=1e-6))
     bpy.ops.object.mode_set(mode="OBJECT")
     return obj
+
+
+def rigify_character(path) -> str:
+    """A .blend with a Rigify rig generated from Blender's human metarig and a stand-in
+    character (a cylinder per limb and spine deform bone, automatic weights); returns the rig's name."""
+    import addon_utils
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    addon_utils.enable("rigify", default_set=True, persistent=True)
+    bpy.ops.object.armature_human_metarig_add()
+    bpy.ops.pose.rigify_generate()
+    rig = next(o for o in bpy.data.objects if o.type == "ARMATURE" and o.name != "metarig")
+    bpy.data.objects.remove(bpy.data.objects["metarig"])
+    parts = []
+    for bone in rig.data.bones:
+        stem = bone.name.removeprefix("DEF-").split(".")[0]
+        if not bone.name.startswith("DEF-") or stem not in ("spine", "upper_arm", "forearm", "hand", "thigh", "shin"):
+            continue
+        h, t = bone.head_local, bone.tail_local
+        bpy.ops.mesh.primitive_cylinder_add(vertices=8, radius=0.05, depth=(t - h).length, location=(h + t) / 2)
+        part = bpy.context.active_object
+        part.rotation_mode = "QUATERNION"
+        part.rotation_quaternion = (t - h).to_track_quat("Z", "Y")
+        parts.append(part)
+    bpy.ops.object.select_all(action="DESELECT")
+    for part in parts:
+        part.select_set(True)
+    bpy.context.view_layer.objects.active = parts[0]
+    bpy.ops.object.join()
+    body = bpy.context.active_object
+    body.name = "character"
+    rig.select_set(True)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.parent_set(type="ARMATURE_AUTO")
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return rig.name

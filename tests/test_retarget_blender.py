@@ -217,3 +217,27 @@ def test_rig_template_armature_deforms_the_scan_as_the_capture_template_does():
     errors = np.array(errors)
     # measured 8.3 mm mean, 15.6 mm p95 (without the rest-to-scan rotations: 63 / 248 mm)
     assert errors.mean() < 0.015 and np.percentile(errors, 95) < 0.03, (errors.mean(), np.percentile(errors, 95))
+
+
+@pytest.mark.slow
+def test_capture_bakes_onto_the_animators_character(tmp_path):
+    from humanoid_rigs import rigify_character
+
+    from challencap_blender.cli import main
+
+    rig = rigify_character(tmp_path / "character.blend")
+    out = tmp_path / "capture"
+    target = f"{tmp_path / 'character.blend'}:{rig}"
+    assert main(["capture", "--demo", "--frames", "40:44", "--out", str(out), "--target", target, "--quiet"]) == 0
+    checks = sorted(out.glob("check_0*.png"))
+    assert len(checks) == 4 and all((out / f"capture.{ext}").stat().st_size > 0 for ext in ("fbx", "glb", "bvh"))
+    import cv2
+
+    still = cv2.imread(str(checks[0]))
+    assert still.shape[:2] == (960, 540)  # half the demo video's size, the character drawn over it
+    bpy.ops.wm.open_mainfile(filepath=str(out / "capture.blend"))
+    arm = bpy.data.objects[rig]
+    assert arm.animation_data.action is not None and bpy.data.objects["character"].parent == arm
+    assert any(o.type == "CAMERA" for o in bpy.data.objects)
+    provenance = Motion.load(out / "motion.npz").extras
+    assert "template_foot_height" in provenance
