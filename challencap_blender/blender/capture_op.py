@@ -133,11 +133,9 @@ class CHALLENCAP_OT_export(bpy.types.Operator):
         return obj is not None and obj.type == "ARMATURE" and context.mode == "OBJECT"
 
     def execute(self, context):
-        from .export import export_bvh, export_fbx, export_gltf
+        from .export import export_bvh, export_fbx, export_gltf, skinned_meshes
 
         arm = context.active_object
-        from .export import skinned_meshes
-
         meshes = skinned_meshes(arm) or [c for c in arm.children if c.type == "MESH"]
         if not meshes:
             self.report({"ERROR"}, f"{arm.name} has no skinned mesh to export")

@@ -70,11 +70,11 @@ def write_blender_outputs(
         arm = open_target_armature(*parse_target(target))
         scene = bpy.context.scene
         arm, meshes, cam, action = build_target_scene(result, arm, bone_map, scene=scene)
-        mesh = meshes or None
     else:
         bpy.ops.wm.read_factory_settings(use_empty=True)
         scene = bpy.context.scene
         arm, mesh, cam, action = build_capture_scene(result, scene=scene)
+        meshes = [mesh]
     T = len(result.motion)
     steps = ["checks", "blend", "fbx", "glb", "bvh"]
     report = progress or (lambda *a: None)
@@ -87,7 +87,7 @@ def write_blender_outputs(
             backgrounds[wanted[index]] = frame
         if len(backgrounds) == len(wanted):
             break
-    picks = [p for p in picks if p in backgrounds and mesh is not None]  # an armature alone shows nothing
+    picks = [p for p in picks if p in backgrounds and meshes]  # an armature alone shows nothing
     paths = {
         "checks": render_check_frames(
             [1 + p for p in picks],
@@ -100,7 +100,7 @@ def write_blender_outputs(
         [1 + p for p in picks],
         [out / f"check_side_{result.frames[p]:05d}.png" for p in picks],
         cam,
-        mesh[0] if isinstance(mesh, list) else mesh,
+        meshes[0] if meshes else None,
         scene=scene,
     )
     report("blender", 1, len(steps))
@@ -108,9 +108,9 @@ def write_blender_outputs(
         out / "capture.blend", lambda p: bpy.ops.wm.save_as_mainfile(filepath=str(p), copy=True, check_existing=False)
     )
     report("blender", 2, len(steps))
-    paths["fbx"] = _atomic(out / "capture.fbx", lambda p: export_fbx(p, arm, mesh, fbx_preset))
+    paths["fbx"] = _atomic(out / "capture.fbx", lambda p: export_fbx(p, arm, meshes, fbx_preset))
     report("blender", 3, len(steps))
-    paths["glb"] = _atomic(out / "capture.glb", lambda p: export_gltf(p, arm, mesh))
+    paths["glb"] = _atomic(out / "capture.glb", lambda p: export_gltf(p, arm, meshes))
     report("blender", 4, len(steps))
     paths["bvh"] = _atomic(out / "capture.bvh", lambda p: export_bvh(p, arm, scene.frame_start, scene.frame_end))
     report("blender", 5, len(steps))

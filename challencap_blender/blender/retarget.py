@@ -87,12 +87,11 @@ def retarget_motion(
     return action, keys, resolved
 
 
-def target_camera_matrix(arm_obj, motion, keys: Retargeted) -> np.ndarray:
+def target_camera_matrix(arm_obj, keys: Retargeted) -> np.ndarray:
     """The capture camera's matrix_world (4, 4) for a capture retargeted onto ``arm_obj``: the
-    capture's camera carried by the retarget's placement (a similarity) and the armature's
-    world matrix, its scale taken out (scaling a scene and its camera together leaves the
-    image as it was)."""
-    m = np.array(arm_obj.matrix_world) @ keys.placement @ motion_camera_matrix(motion)
+    retarget's camera (in the armature's space) carried by the armature's world matrix, any
+    object scale taken out."""
+    m = np.array(arm_obj.matrix_world) @ keys.camera_matrix
     m[:3, :3] /= np.linalg.norm(m[:3, :3], axis=0, keepdims=True)
     return m
 
@@ -135,7 +134,7 @@ def build_target_scene(result, arm_obj, bone_map: str = "auto", name: str | None
     action, keys, _ = retarget_motion(arm_obj, result.motion, bone_map, name=name, frame_start=1, scene=scene)
     cam = add_capture_camera(
         result.camera,
-        target_camera_matrix(arm_obj, result.motion, keys),
+        target_camera_matrix(arm_obj, keys),
         result.video.path,
         scene_frame_start=1,
         first_video_frame=result.frames.start,

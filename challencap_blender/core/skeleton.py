@@ -245,12 +245,13 @@ def rotation_from_covariance(H: np.ndarray) -> np.ndarray:
 
 
 def minimal_rotations(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotations (T, 3, 3) turning the unit vector a (3,) onto the unit vectors b
-    (T, 3); half a turn about an axis perpendicular to a where b is opposite to it."""
+    """The smallest rotations (T, 3, 3) turning the unit vector a (3,), or each of the unit
+    vectors a (T, 3), onto the unit vectors b (T, 3); half a turn about an axis perpendicular
+    to a where b is opposite to it."""
     axis = np.cross(a, b)
-    s, c = np.linalg.norm(axis, axis=-1), b @ a
-    perpendicular = np.cross(a, np.eye(3)[np.argmin(np.abs(a))])
-    perpendicular /= np.linalg.norm(perpendicular)
+    s, c = np.linalg.norm(axis, axis=-1), np.sum(a * b, axis=-1)
+    perpendicular = np.cross(a, np.eye(3)[np.argmin(np.abs(a), axis=-1)])
+    perpendicular /= np.linalg.norm(perpendicular, axis=-1, keepdims=True)
     axis = np.where((s > 1e-9)[:, None], axis / np.maximum(s, 1e-12)[:, None], perpendicular)
     return rotvec_to_rotmat(axis * np.arctan2(s, c)[:, None])
 

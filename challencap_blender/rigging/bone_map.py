@@ -11,6 +11,7 @@ with the controls Rigify shows; the DEF bones follow them), Mixamo and Unreal's 
 
 from __future__ import annotations
 
+import copy
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -211,8 +212,7 @@ def resolve_bone_map(spec: "str | BoneMap", bone_names) -> BoneMap:
     to the chain's other bones), listed in ``missing``."""
     names = set(bone_names)
     if isinstance(spec, BoneMap):
-        return _resolve(BoneMap({j: list(c) for j, c in spec.joints.items()}, spec.root, spec.name,
-                                properties={b: dict(p) for b, p in spec.properties.items()}), names)  # fmt: skip
+        return _resolve(copy.deepcopy(spec), names)
     if spec == "auto":
         found = detect_preset(names)
         if found is None:

@@ -55,14 +55,15 @@ END_JOINTS = ("l_wrist", "r_wrist", "l_ankle", "r_ankle")
 #: the capture's bones whose direction both skeletons define by the same two joints (the proof
 #: of a retarget measures them; neck -> shoulder and pelvis -> hip depend on where a rig puts
 #: its chest and hip bones)
-LIMB_AND_SPINE_BONES = tuple((p, c) for p, c in ALONG.items())
+LIMB_AND_SPINE_BONES = tuple(ALONG.items())
 
 
 @dataclass
 class ArmatureRest:
     """A target armature at rest. names (B,); parents (B,) index or -1; matrices (B, 4, 4) each
     bone's rest in armature space (Blender's ``Bone.matrix_local``: Y along the bone, metres);
-    tails (B, 3); inherit_rotation (B,) bool."""
+    tails (B, 3); inherit_rotation (B,) bool. Parents come before their children, as in
+    Blender's ``Armature.bones``."""
 
     names: list[str]
     parents: np.ndarray
@@ -75,6 +76,8 @@ class ArmatureRest:
         self.matrices = np.asarray(self.matrices, float)
         self.tails = np.asarray(self.tails, float)
         self.inherit_rotation = np.asarray(self.inherit_rotation, bool)
+        if (self.parents >= np.arange(len(self.parents))).any():
+            raise ValueError("an armature's bones must come after their parents")
         self._index = {n: i for i, n in enumerate(self.names)}
 
     @property
@@ -115,12 +118,14 @@ def bone_matrix(head: np.ndarray, tail: np.ndarray, roll: float) -> np.ndarray:
 class SourceMotion:
     """The capture in Blender's world. rotations (T, 15, 3, 3): each bone from its rest in our
     armature space to its pose in the world; joints (T, 15, 3) m; rest_joints (15, 3) our
-    armature space; foot_height: the template's ankles above its soles at rest (m)."""
+    armature space; foot_height: the template's ankles above its soles at rest (m);
+    camera_matrix (4, 4): the capture camera's Blender matrix_world in that world."""
 
     rotations: np.ndarray
     joints: np.ndarray
     rest_joints: np.ndarray
     foot_height: float
+    camera_matrix: np.ndarray
 
 
 def source_motion(motion, camera_matrix: np.ndarray, foot_height: float) -> SourceMotion:
@@ -134,6 +139,7 @@ def source_motion(motion, camera_matrix: np.ndarray, foot_height: float) -> Sour
         camera_to_blender_world(pos, camera_matrix),
         np.asarray(motion.rest_joints, float) @ BODY_TO_BLENDER.T,
         float(foot_height),
+        np.asarray(camera_matrix, float),
     )
 
 
@@ -143,7 +149,9 @@ class Retargeted:
     (T, K, 4) wxyz their ``rotation_quaternion``; root and root_location (T, 3): the root
     bone's ``location``; at_rest: bones between driven ones whose pose must be the rest;
     placement (4, 4): the similarity from the capture's Blender world to the target's armature
-    space (x -> scale · R x + t), e.g. for the capture camera; scale: the legs' length ratio."""
+    space (x -> scale · R x + t); camera_matrix (4, 4): the capture camera carried there, its
+    scale taken out (scaling a scene and its camera together leaves the image as it was);
+    scale: the legs' length ratio."""
 
     bones: list[str]
     quats: np.ndarray
@@ -151,20 +159,13 @@ class Retargeted:
     root_location: np.ndarray
     at_rest: list[str]
     placement: np.ndarray
+    camera_matrix: np.ndarray
     scale: float
     properties: dict[str, dict[str, float]] = field(default_factory=dict)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
-
-
-def _swings(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(T, 3, 3) the smallest rotations turning each a (T, 3) towards its b (T, 3)."""
-    a, b = _unit(a), _unit(b)
-    axis = np.cross(a, b)
-    angle = np.arctan2(np.linalg.norm(axis, axis=-1), np.sum(a * b, axis=-1))
-    return rotvec_to_rotmat(_unit(axis) * angle[:, None])
 
 
 def _body_frame(joints: dict[str, np.ndarray]) -> np.ndarray:
@@ -260,7 +261,7 @@ def retarget(
             points = [heads[rest.index(b)] for b in chain] + [target_joint[child]]
             reached = sum(share @ S[ji] @ (b - a) for share, a, b in zip(shares, points[:-1], points[1:]))
             wanted = D[:, ji] @ S[ji] @ (points[-1] - points[0])
-            correction = _swings(reached, wanted)
+            correction = minimal_rotations(_unit(reached), _unit(wanted))
             shares = [correction @ share for share in shares]
         for bone, share in zip(chain, shares):
             desired[bone] = share @ S[ji] @ rest.matrices[rest.index(bone), :3, :3]
@@ -272,13 +273,7 @@ def retarget(
         while b >= 0 and b not in needed:
             needed.add(b)
             b = rest.parents[b]
-    depth = {b: 0 for b in needed}
-    for b in needed:
-        p, d = rest.parents[b], 0
-        while p >= 0:
-            p, d = rest.parents[p], d + 1
-        depth[b] = d
-    order = sorted(needed, key=lambda b: (depth[b], b))
+    order = sorted(needed)  # parents first (ArmatureRest)
     R = rest.matrices[:, :3, :3]
     pose: dict[int, np.ndarray] = {}
     basis: dict[str, np.ndarray] = {}
@@ -313,8 +308,15 @@ def retarget(
     root = rest.index(bone_map.root)
     root_location = (pelvis_path - pelvis) @ R[root]  # R_root^T (x - head), row-vector form
     at_rest = [rest.names[b] for b in order if rest.names[b] not in desired]
-    return Retargeted(bones, quats, bone_map.root, root_location, at_rest, placement, scale,
-                      dict(bone_map.properties))  # fmt: skip
+    return Retargeted(bones, quats, bone_map.root, root_location, at_rest, placement,
+                      _without_scale(placement @ source.camera_matrix), scale, dict(bone_map.properties))  # fmt: skip
+
+
+def _without_scale(matrix: np.ndarray) -> np.ndarray:
+    """A (4, 4) similarity with its rotation's columns made unit length."""
+    out = np.array(matrix, float)
+    out[:3, :3] /= np.linalg.norm(out[:3, :3], axis=0, keepdims=True)
+    return out
 
 
 def evaluate_pose(rest: ArmatureRest, basis: dict[str, np.ndarray], root: str, root_location: np.ndarray):
