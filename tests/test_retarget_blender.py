@@ -241,3 +241,11 @@ def test_capture_bakes_onto_the_animators_character(tmp_path):
     assert any(o.type == "CAMERA" for o in bpy.data.objects)
     provenance = Motion.load(out / "motion.npz").extras
     assert "template_foot_height" in provenance
+    # a bare armature (no mesh to show): baked and exported, no check images
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    build_in_blender(humanoid_bones("mixamo"), "Bare")
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "bare.blend"))
+    bare = tmp_path / "bare"
+    target = f"{tmp_path / 'bare.blend'}:Bare"
+    assert main(["capture", "--demo", "--frames", "40:44", "--out", str(bare), "--target", target, "--quiet"]) == 0
+    assert not list(bare.glob("check_*.png")) and (bare / "capture.bvh").stat().st_size > 0

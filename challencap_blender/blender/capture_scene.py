@@ -96,12 +96,16 @@ def write_blender_outputs(
             scene=scene,
         )
     }
-    paths["side_checks"] = render_side_frames(
-        [1 + p for p in picks],
-        [out / f"check_side_{result.frames[p]:05d}.png" for p in picks],
-        cam,
-        meshes[0] if meshes else None,
-        scene=scene,
+    paths["side_checks"] = (
+        render_side_frames(
+            [1 + p for p in picks],
+            [out / f"check_side_{result.frames[p]:05d}.png" for p in picks],
+            cam,
+            meshes[0],
+            scene=scene,
+        )  # fmt: skip
+        if meshes
+        else []
     )
     report("blender", 1, len(steps))
     paths["blend"] = _atomic(
