@@ -9,7 +9,8 @@ segmentation masks as capture runs it), and once more without segmentation (keyp
 what a keypoint-only tool such as BlendArMocap pays). fit, hybrid (HybridNet's 16-pass symmetry
 ensemble, shipped weights) and refine (robust optimization with silhouettes) are timed on the
 detections, best of N repeats (all deterministic). The 1,000-frame row refines the demo's
-detections and masks repeated to 1,000 frames. Last, the cancel latency of every long stage:
+detections and masks repeated to 1,000 frames. The hand landmarker of --hands is timed in a
+second detection pass, against the whole capture without it. Last, the cancel latency of every long stage:
 seconds from the cancel flag, raised halfway through the stage, to the stage stopping."""
 
 from __future__ import annotations
@@ -85,6 +86,7 @@ def main() -> None:
     t = dict(result.timings)
     plain = detect_keypoints(video, result.frames, segmentation=False)
     t["detect (keypoints only)"] = plain.timings["detect"]
+    t["hands"] = detect_keypoints(video, result.frames, segmentation=True, hands=True).timings["hands"]
     kp = camera.undistort_pixels(motion.keypoints2d)
     conf = motion.keypoints_conf
     sil = result.silhouettes.undistort(camera.K, camera.dist) if camera.has_distortion else result.silhouettes
@@ -173,10 +175,12 @@ def main() -> None:
         "detect (keypoints only)",
         "confidence",
         "fit",
+        "hands_feet",
         "hybrid",
         "refine",
         "feet",
         "overlay",
+        "hands",
     ):
         label = {
             "detect": "detect (keypoints + masks, as capture runs it)",
@@ -184,13 +188,17 @@ def main() -> None:
             "hybrid": "HybridNet (16-pass ensemble)",
             "refine": "robust optimization (with silhouettes, world joints and contacts)",
             "feet": "contacts, ground plane, flat feet, landmarks3d_cam",
+            "hands_feet": "wrists and ankles from the hand and foot landmarks (twice)",
+            "hands": "--hands: the hand landmarker on both hands (off by default)",
         }.get(stage, stage)
         print(f"| {label} | {1000 * t[stage] / T:.1f} | {T / t[stage]:.0f} |")
-    whole = sum(t[s] for s in ("decode", "detect", "confidence", "fit", "hybrid", "refine", "feet"))
+    whole = sum(t[s] for s in ("decode", "detect", "confidence", "fit", "hands_feet", "hybrid", "refine", "feet"))
     print(
-        "| **whole capture** (decode + detect + confidence + fit + HybridNet + optimization + feet) | "
+        "| **whole capture** (decode + detect + confidence + fit + hands and feet + HybridNet + optimization + feet) | "
         f"{1000 * whole / T:.1f} | {T / whole:.1f} |"
     )
+    print()
+    print(f"--hands adds {100 * t['hands'] / whole:.0f} % to the whole capture ({1000 * t['hands'] / T:.1f} ms/frame)")
     print()
     alone = t["decode"] + t["detect"]
     alone_plain = t["decode"] + t["detect (keypoints only)"]

@@ -21,9 +21,38 @@ def _leg(side: float) -> list[np.ndarray]:
                                   [0.1 * side, 0.02, 0.13], [0.1 * side, 0.01, 0.2])]  # fmt: skip
 
 
-def humanoid_bones(naming: str = "mixamo", pose: str = "T", facing: str = "+Y") -> list[tuple]:
+FINGER_NAMES = ("thumb", "index", "middle", "ring", "pinky")
+#: each finger bone's rest bend towards the palm (radians): real rigs' fingers are rarely straight
+FINGER_REST_BEND = 0.15
+
+
+def _fingers(hand_head: np.ndarray, hand_tail: np.ndarray, side: float) -> dict[str, list[np.ndarray]]:
+    """Per finger, four points (three bones) from the palm out, the palm facing down (-y) when
+    the arm is level, each joint bent FINGER_REST_BEND towards the palm."""
+    along = (hand_tail - hand_head) / np.linalg.norm(hand_tail - hand_head)
+    down = np.array([0.0, -1.0, 0.0])
+    palm = down - along * (down @ along)
+    palm /= np.linalg.norm(palm)
+    forward = np.cross(along, palm) * -side  # +z, the character's front, on both sides
+    out = {}
+    for k, finger in enumerate(FINGER_NAMES):
+        if finger == "thumb":
+            start = hand_head + 0.3 * (hand_tail - hand_head) + 0.025 * forward
+            direction = (along + forward) / np.sqrt(2.0)
+        else:
+            start = hand_tail + 0.022 * (2.5 - k) * forward
+            direction = along
+        points = [start]
+        for length, bend in zip((0.04, 0.028, 0.022), (1, 2, 3)):
+            d = np.cos(FINGER_REST_BEND * bend) * direction + np.sin(FINGER_REST_BEND * bend) * palm
+            points.append(points[-1] + length * d / np.linalg.norm(d))
+        out[finger] = points
+    return out
+
+
+def humanoid_bones(naming: str = "mixamo", pose: str = "T", facing: str = "+Y", fingers: bool = False) -> list[tuple]:
     """Rows (name, parent, head, tail, roll) in armature space (Z up) for ArmatureRest.from_bones
-    and for building the armature in Blender."""
+    and for building the armature in Blender; with ``fingers`` also three bones per finger."""
     rows: list[tuple] = []
 
     def add(name, parent, head, tail):
@@ -47,6 +76,11 @@ def humanoid_bones(naming: str = "mixamo", pose: str = "T", facing: str = "+Y") 
             for part, h, t in zip(("Arm", "ForeArm", "Hand"), a[:-1], a[1:]):
                 add(n(part, side), parent, h, t)
                 parent = n(part, side)
+            for finger, points in (_fingers(a[2], a[3], s) if fingers else {}).items():
+                parent = n("Hand", side)
+                for k in range(3):
+                    add(n(f"Hand{finger.title()}{k + 1}", side), parent, points[k], points[k + 1])
+                    parent = n(f"Hand{finger.title()}{k + 1}", side)
             leg = _leg(s)
             parent = n("Hips")
             for part, h, t in zip(("UpLeg", "Leg", "Foot", "ToeBase"), leg[:-1], leg[1:]):
@@ -67,6 +101,11 @@ def humanoid_bones(naming: str = "mixamo", pose: str = "T", facing: str = "+Y") 
             for part, h, t in zip(("upperarm", "lowerarm", "hand"), a[:-1], a[1:]):
                 add(f"{part}_{side}", parent, h, t)
                 parent = f"{part}_{side}"
+            for finger, points in (_fingers(a[2], a[3], s) if fingers else {}).items():
+                parent = f"hand_{side}"
+                for k in range(3):
+                    add(f"{finger}_0{k + 1}_{side}", parent, points[k], points[k + 1])
+                    parent = f"{finger}_0{k + 1}_{side}"
             leg = _leg(s)
             parent = "pelvis"
             for part, h, t in zip(("thigh", "calf", "foot", "ball"), leg[:-1], leg[1:]):

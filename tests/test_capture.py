@@ -72,6 +72,21 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
         fitted = anny_template(**body["phenotype"])
         np.testing.assert_allclose(data["rest_joints"], fitted.joints, atol=1e-9)
         assert abs(body["height_m"] - fitted.height) < 1e-3
+        # the wrists and ankles turned to the detector's hand and foot landmarks: those landmarks
+        # on the captured body reproject closer to the detections than with them at rest
+        from challencap_blender.core.extremities import END_JOINT_INDICES, END_LANDMARKS, _landmark_indices
+        from challencap_blender.core.landmarks import load_landmark_regressor, posed_landmarks
+
+        assert data["hands_feet_evidence"].shape == (T, 4) and (data["hands_feet_evidence"] > 0).any()
+        assert not np.allclose(np.abs(data["quats"][:, END_JOINT_INDICES, 0]), 1.0)
+        at_rest = data["quats"].copy()
+        at_rest[:, END_JOINT_INDICES] = [1.0, 0.0, 0.0, 0.0]
+        rest_px = project_points(posed_landmarks(fitted, at_rest, data["root_t"], load_landmark_regressor()), data["K"])
+        ends = np.concatenate([_landmark_indices(j)[1:] for j in END_LANDMARKS])
+        seen_ends = seen[:, ends]
+        solved_err = np.linalg.norm(lm_px[:, ends] - data["landmarks2d"][:, ends], axis=-1)[seen_ends]
+        rest_err = np.linalg.norm(rest_px[:, ends] - data["landmarks2d"][:, ends], axis=-1)[seen_ends]
+        assert np.median(solved_err) < np.median(rest_err), (np.median(solved_err), np.median(rest_err))
     motion = Motion.load(out / "motion.npz")
     np.testing.assert_allclose(motion.joints3d(), np.load(out / "motion.npz")["joints3d_cam"], atol=1e-12)
     # the fitted skeleton reprojects onto the detections
@@ -105,6 +120,34 @@ def test_the_confidence_option_keeps_mediapipes_visibility_as_c(tmp_path):
     with np.load(tmp_path / "motion.npz") as data:
         np.testing.assert_array_equal(data["keypoints_conf"], data["keypoints_visibility"])
         assert json.loads(str(data["options"]))["options"]["confidence"] == "visibility"
+
+
+def test_hands_capture_finger_curls_of_the_subjects_hands(tmp_path):
+    """--hands: mediapipe's hand landmarker on the tracked person's hands; each finger's curls,
+    bridged and smoothed, inside their limits, and the hands found where the pose's wrists are."""
+    from challencap_blender.core.fingers import CURL_LIMITS
+    from challencap_blender.core.keypoints import MEDIAPIPE_LANDMARK_NAMES
+
+    code = main(["capture", "--demo", "--out", str(tmp_path), "--frames", "40:48", "--stages", "init",
+                 "--hands", "--quiet", "--no-blender"])  # fmt: skip
+    assert code == 0
+    with np.load(tmp_path / "motion.npz") as data:
+        T = 8
+        assert data["hands_world"].shape == (T, 2, 21, 3) and data["hands2d"].shape == (T, 2, 21, 2)
+        curls = data["finger_curls"]
+        assert curls.shape == (T, 2, 5, 3) and np.isfinite(curls).all()
+        assert ((curls >= CURL_LIMITS[0]) & (curls <= CURL_LIMITS[1])).all()
+        found = np.isfinite(data["hands2d"][..., 0, 0])
+        assert found.sum() >= T // 2, found
+        wrists = data["landmarks2d"][:, [MEDIAPIPE_LANDMARK_NAMES.index(n) for n in ("l_wrist", "r_wrist")]]
+        gap = np.linalg.norm(data["hands2d"][:, :, 0] - wrists, axis=-1)[found]
+        assert np.median(gap) < 40.0, gap  # px, on a 1080 x 1920 clip
+        assert json.loads(str(data["options"]))["options"]["hands"] is True
+    with pytest.raises(ValueError, match="--hands runs mediapipe"):
+        from challencap_blender.core.options import CaptureOptions
+        from challencap_blender.core.pipeline import preflight
+
+        preflight(CaptureOptions.from_dict({"hands": True, "keypoints_dir": str(tmp_path)}))
 
 
 def test_capture_stages_are_validated_and_ordered():

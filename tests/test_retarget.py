@@ -104,3 +104,49 @@ def test_placement_maps_the_capture_world_onto_the_target(source, motion):
     pelvis = source.joints[:, JOINT_INDEX["pelvis"]] @ P[:3, :3].T + P[:3, 3]
     assert np.abs(pelvis - joints[:, JOINT_INDEX["pelvis"]]).max() < 1e-6
     assert np.allclose(P[:3, :3] @ P[:3, :3].T, result.scale**2 * np.eye(3))
+
+
+@pytest.mark.parametrize("naming,pose,facing", [("mixamo", "T", "+Y"), ("ue5", "A", "-Y")])
+def test_finger_curls_bend_the_rigs_fingers(source, naming, pose, facing):
+    """--hands' curls on a rig with finger bones (whose rest fingers are bent): after the bake
+    every driven joint of every finger bends by the curl, towards the palm, with the hand
+    turned by the capture; the thumb's metacarpal stays as the rig has it."""
+    from dataclasses import replace
+
+    from humanoid_rigs import FINGER_NAMES
+
+    from challencap_blender.core.fingers import DRIVEN_CURLS, flexion_axes, palm_direction, signed_bends
+
+    T = len(source.rotations)
+    curls = np.random.default_rng(3).uniform(0.0, 1.5, (T, 2, 5, 3))
+    curls[:5] = 0.0  # straight fingers: the rig's rest bend undone
+    rows = humanoid_bones(naming, pose, facing, fingers=True)
+    rest = ArmatureRest.from_bones(rows)
+    bone_map = resolve_bone_map("auto", rest.names)
+    assert len(bone_map.fingers) == 10
+    result = retarget(replace(source, finger_curls=curls), rest, bone_map)
+    basis = {b: quat_to_rotmat(result.quats[:, k]) for k, b in enumerate(result.bones)}
+    heads, rotations = evaluate_pose(rest, basis, result.root, result.root_location)
+    for s, side in enumerate("lr"):
+        hand = heads[:, rest.index(bone_map.joints[f"{side}_wrist"][-1])]
+        chains = []
+        for finger in FINGER_NAMES:
+            idx = [rest.index(b) for b in bone_map.fingers[f"{side}_{finger}"]]
+            offset = rest.tails[idx[-1]] - rest.heads[idx[-1]]
+            tail = heads[:, idx[-1]] + np.einsum(
+                "tab,b->ta", rotations[:, idx[-1]] @ rest.matrices[idx[-1], :3, :3].T, offset
+            )
+            chains.append(np.stack([hand, *(heads[:, i] for i in idx), tail], axis=1))
+        chains = np.stack(chains, axis=1)  # (T, 5, 5, 3), posed
+        palm = palm_direction(chains[:, 1, 1] - chains[:, 1, 0], chains[:, 4, 1] - chains[:, 4, 0], side)
+        bends = signed_bends(chains, flexion_axes(chains, palm))
+        for f, finger in enumerate(FINGER_NAMES):
+            for k in range(3):
+                if DRIVEN_CURLS[finger][k]:
+                    np.testing.assert_allclose(
+                        bends[:, f, k], curls[:, s, f, k], atol=1e-6, err_msg=f"{side} {finger} {k}"
+                    )
+                else:  # the thumb's CMC: the rig's own, as at rest
+                    assert np.ptp(bends[:, f, k]) < 1e-6
+        # the hand itself turned with the capture (the fingers ride on it)
+        assert np.ptp(palm, axis=0).max() > 0.1

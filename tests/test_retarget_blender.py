@@ -85,6 +85,40 @@ def test_rigify_fk_controls_follow_and_the_deform_bones_follow_them(rigify_rig, 
             assert np.abs(heads[:, fk] - heads[:, deform]).max() < 1e-4, part
 
 
+def test_rigify_fingers_curl_as_captured(rigify_rig, motion):
+    """--hands' curls keyed on Rigify's finger FK controls: the deforming finger bones bend by
+    the captured curls, towards the palm, the thumb's base as the rig has it."""
+    from dataclasses import replace
+
+    from challencap_blender.core.fingers import DRIVEN_CURLS, FINGERS, flexion_axes, palm_direction, signed_bends
+
+    T = len(motion)
+    curls = np.random.default_rng(8).uniform(0.0, 1.4, (T, 2, 5, 3))
+    curls[0] = 0.0  # straight fingers
+    captured = replace(motion, extras={**motion.extras, "finger_curls": curls})
+    arm = rigify_rig
+    _, keys, bone_map = retarget_motion(arm, captured, "rigify")
+    assert "f_index.01.L" in keys.bones and "thumb.01.L" not in keys.bones
+    scene = bpy.context.scene
+    for f in range(1, T + 1):
+        scene.frame_set(f)
+        for s, side in enumerate("LR"):
+            hand = np.array(arm.pose.bones[f"hand_fk.{side}"].head)
+            chains = []
+            for finger in FINGERS:
+                bones = [
+                    arm.pose.bones[f"DEF-{'thumb' if finger == 'thumb' else 'f_' + finger}.0{k}.{side}"]
+                    for k in (1, 2, 3)
+                ]
+                chains.append([hand, *(np.array(b.head) for b in bones), np.array(bones[-1].tail)])
+            chains = np.array(chains)
+            palm = palm_direction(chains[1, 1] - chains[1, 0], chains[4, 1] - chains[4, 0], side.lower())
+            bends = signed_bends(chains, flexion_axes(chains, palm))
+            driven = np.array([DRIVEN_CURLS[finger] for finger in FINGERS])
+            err = np.degrees(np.abs(bends - curls[f - 1, s]))[driven]
+            assert err.max() < 1.0, (f, side, err.max())
+
+
 @pytest.mark.parametrize("naming,pose,facing", [("mixamo", "T", "+Y"), ("ue5", "A", "-Y")])
 def test_bone_table_rigs_follow_the_capture_as_the_maths_says(motion, naming, pose, facing):
     from challencap_blender.core.skeleton import quat_to_rotmat

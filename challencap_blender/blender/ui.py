@@ -12,6 +12,8 @@ _MAIN = {
     "stages": (
         "silhouettes",
         "feet_on_ground",
+        "hands_feet",
+        "hands",
         "lambda_2d",
         "lambda_t",
         "lambda_s",

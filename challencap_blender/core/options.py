@@ -17,6 +17,7 @@ from typing import Any
 
 from . import schema
 from .body import PHENOTYPES
+from .extremities import HandsFeetOptions
 from .fit import FitOptions
 from .refine import RefineOptions
 from .schema import OptionGroup, group, option
@@ -175,11 +176,23 @@ class CaptureOptions(OptionGroup):
         True,
         help="feet on the ground (mediapipe only): foot contacts, the ground plane, E_C and flat soles in contact",
     )
+    hands_feet: bool = option(
+        True,
+        help="turn the wrists and ankles to mediapipe's hand and foot landmarks (mediapipe only; core/extremities.py)",
+    )
+    hands: bool = option(
+        False,
+        help="fingers: mediapipe's hand landmarker on the subject's hands, finger curls baked onto rigs with finger "
+        "bones (Rigify, Mixamo, UE); adds ~HANDS_COST to the capture time",
+    )
     body: BodyOptions = group(BodyOptions, help="the default body's shape (anny's phenotype sliders)", prefix="body_")
     camera: CameraOptions = group(CameraOptions, help="the capture camera")
     hybridnet: HybridNetOptions = group(HybridNetOptions, help="HybridNet")
     fit: FitOptions = group(FitOptions, help="the initial monocular fit (solver settings)", prefix="fit_")
     optimization: RefineOptions = group(RefineOptions, help="the robust optimization: energy weights and solver")
+    extremities: HandsFeetOptions = group(
+        HandsFeetOptions, help="the wrist and ankle solve (hands_feet)", prefix="hands_feet_"
+    )
     export: ExportOptions = group(ExportOptions, help="headless outputs")
 
     def __post_init__(self):

@@ -7,6 +7,7 @@ Every stage is a function of arrays with a ``progress(stage, done, total)`` call
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import time
@@ -29,7 +30,9 @@ from .contacts import (
     ground_from_ankles,
     torso_lengths_px,
 )
+from .extremities import END_JOINT_INDICES, end_point_offsets, solve_end_joints
 from .files import atomic_write
+from .fingers import NUM_HAND_LANDMARKS, HandDetector, finalize_curls, finger_curls
 from .fit import FitResult, fit_monocular
 from .keypoints import NUM_LANDMARKS, MediaPipeDetector, fix_label_flips, load_openpose, mirror_landmarks
 from .landmarks import keypoint_offsets, posed_landmarks, regressor_for
@@ -105,6 +108,8 @@ class Detections:
     timings: dict[str, float]
     landmarks: np.ndarray | None = None
     landmarks_world: np.ndarray | None = None
+    hands_world: np.ndarray | None = None  # (T, 2, 21, 3) m, left and right hand (core/fingers.py)
+    hands_pixels: np.ndarray | None = None  # (T, 2, 21, 2) px
 
 
 def detect_keypoints(
@@ -113,11 +118,13 @@ def detect_keypoints(
     progress: ProgressFn = no_progress,
     cancel: CancelFn | None = None,
     segmentation: bool = True,
+    hands: bool = False,
 ) -> Detections:
-    """mediapipe keypoints (and, with ``segmentation``, the subject's masks) for ``frames`` of ``video``."""
+    """mediapipe keypoints (and, with ``segmentation``, the subject's masks; with ``hands``, its
+    hands' landmarks) for ``frames`` of ``video``."""
     info = probe(video)
     images = (frame for _, frame in iter_frames(video, frames))
-    return detect_frames(images, len(frames), (info.width, info.height), progress, cancel, segmentation)
+    return detect_frames(images, len(frames), (info.width, info.height), progress, cancel, segmentation, hands)
 
 
 def detect_frames(
@@ -127,10 +134,12 @@ def detect_frames(
     progress: ProgressFn = no_progress,
     cancel: CancelFn | None = None,
     segmentation: bool = True,
+    hands: bool = False,
 ) -> Detections:
     """Capture's detection pass on RGB frames (H, W, 3) uint8 of ``image_size`` = (width,
     height): at most ``count`` of them, in order (mediapipe's video-mode tracking). The time
-    spent waiting for the next frame is reported as 'decode'."""
+    spent waiting for the next frame is reported as 'decode'. With ``hands``, mediapipe's hand
+    landmarker also runs on the subject's hands (core/fingers.py), timed as 'hands'."""
     T = count
     kp = np.zeros((T, NUM_JOINTS, 2))
     conf = np.zeros((T, NUM_JOINTS))
@@ -139,9 +148,14 @@ def detect_frames(
     landmarks_world = np.full((T, NUM_LANDMARKS, 3), np.nan)
     (h, w), scale = mask_shape(image_size)
     masks = np.zeros((T, h, w), bool) if segmentation else None
-    timings = {"decode": 0.0, "detect": 0.0}
+    timings = {"decode": 0.0, "detect": 0.0} | ({"hands": 0.0} if hands else {})
+    hands_world = np.full((T, 2, NUM_HAND_LANDMARKS, 3), np.nan) if hands else None
+    hands_pixels = np.full((T, 2, NUM_HAND_LANDMARKS, 2), np.nan) if hands else None
     n = 0
-    with MediaPipeDetector(segmentation=segmentation) as detector:
+    with (
+        MediaPipeDetector(segmentation=segmentation) as detector,
+        HandDetector() if hands else contextlib.nullcontext() as hand_detector,
+    ):
         progress("detect", 0, T)
         tick = time.perf_counter()
         for t, frame in enumerate(images):
@@ -158,9 +172,16 @@ def detect_frames(
             n = t + 1
             tick = time.perf_counter()
             timings["detect"] += tick - now
+            if hand_detector is not None:
+                hands_world[t], hands_pixels[t] = hand_detector.detect(frame, detector.last_landmarks)
+                now, tick = tick, time.perf_counter()
+                timings["hands"] += tick - now
             progress("detect", t + 1, T)
     sil = None if masks is None else Silhouettes(masks[:n], scale, (int(image_size[0]), int(image_size[1])))
-    return Detections(kp[:n], conf[:n], sil, world[:n], timings, landmarks[:n], landmarks_world[:n])
+    return Detections(
+        kp[:n], conf[:n], sil, world[:n], timings, landmarks[:n], landmarks_world[:n],
+        None if hands_world is None else hands_world[:n], None if hands_pixels is None else hands_pixels[:n],
+    )  # fmt: skip
 
 
 @dataclass
@@ -297,6 +318,8 @@ def solve_stages(
     visibility: np.ndarray | None = None,
     world: np.ndarray | None = None,
     contacts: np.ndarray | None = None,
+    landmarks: np.ndarray | None = None,
+    landmarks_world: np.ndarray | None = None,
 ) -> StageResult:
     """The capture's solving stages on detections: keypoints (T, 15, 2) px, undistorted, with
     confidence (T, 15); silhouettes (in distorted image space, as detected) or None; the
@@ -311,7 +334,12 @@ def solve_stages(
     ``extras['template_phenotype']`` (JSON) says which body it is. The initial fit and HybridNet
     ran on the given body (quats_init, root_t_init stay as they found them).
     For an anny-topology template ``extras`` has ``landmarks3d_cam`` (T, 33, 3): mediapipe's
-    landmarks on the captured body (core/landmarks.py), metres, camera frame."""
+    landmarks on the captured body (core/landmarks.py), metres, camera frame.
+    With mediapipe's 33 ``landmarks`` (T, 33, 3) [x, y undistorted px, visibility] and
+    ``landmarks_world`` (T, 33, 3) m, label flips undone, and ``options.hands_feet``, the wrists
+    and ankles are solved from the hand and foot landmarks (core/extremities.py) after the
+    initial fit and again on the final motion; ``extras['hands_feet_evidence']`` (T, 4) says how
+    much each saw."""
     progress = progress or no_progress
     timings: dict[str, float] = {}
     tick = time.perf_counter()
@@ -331,16 +359,34 @@ def solve_stages(
     check_cancel(cancel)
     quats = quats_init = result.quats(template.skeleton)
     root_t = result.root_t
+    turn_ends = options.hands_feet and landmarks is not None
+
+    def solve_ends(template, quats, root_t):
+        tick = time.perf_counter()
+        quats, evidence = solve_end_joints(
+            template.skeleton, quats, root_t, camera.K, landmarks, landmarks_world,
+            end_point_offsets(template), options.extremities,
+        )  # fmt: skip
+        timings["hands_feet"] = timings.get("hands_feet", 0.0) + time.perf_counter() - tick
+        return quats, evidence
+
+    quats_fit = quats  # HybridNet's input as it was trained: the fit's leaf joints at rest
+    if turn_ends:
+        quats, extras_ends = solve_ends(template, quats, root_t)
+        quats_init = quats
     extras = {"quats_init": quats_init, "root_t_init": result.root_t}
     if "hybrid" in options.stages:
         progress("hybrid", 0, 1)
         tick = time.perf_counter()
         quats = run_hybridnet(
-            quats_init, confidence, options.hybridnet.weights, options.hybridnet.device, cancel, visibility,
+            quats_fit, confidence, options.hybridnet.weights, options.hybridnet.device, cancel, visibility,
             world=world, skeleton=template.skeleton,
         )  # fmt: skip
         timings["hybrid"] = time.perf_counter() - tick
         extras["quats_hybrid"] = quats
+        if turn_ends:  # the hands and feet as solved on the fit; the final solve starts there
+            quats = quats.copy()
+            quats[:, END_JOINT_INDICES] = quats_init[:, END_JOINT_INDICES]
         progress("hybrid", 1, 1)
         check_cancel(cancel)
     shape = None
@@ -392,6 +438,11 @@ def solve_stages(
         extras["refine_energies"] = np.array(
             [[*refinement.energies.get(k, (0.0, 0.0))] for k in ("3d", "2d", "temporal", "silhouette")]
         )
+    if turn_ends:
+        if {"hybrid", "refine"} & set(options.stages):  # again on the final limbs (module docstring)
+            quats, extras_ends = solve_ends(template, quats, root_t)
+        extras["hands_feet_evidence"] = extras_ends
+        check_cancel(cancel)
     regressor = regressor_for(template)
     if regressor is not None:  # the detector's 33 landmarks on the captured body
         extras["landmarks3d_cam"] = posed_landmarks(template, quats, root_t, regressor)
@@ -402,6 +453,13 @@ def solve_stages(
             quats = flatten_feet(template.skeleton, quats, root_t, contacts, extras["ground_plane"])
     check_cancel(cancel)
     return StageResult(quats, root_t, result, refinement, extras, timings, template, shape)
+
+
+def _undistorted_landmarks(camera: Camera, landmarks: np.ndarray) -> np.ndarray:
+    """mediapipe's landmarks (T, 33, 3) [x px, y px, visibility] with the pixels undistorted."""
+    out = np.array(landmarks, dtype=np.float64, copy=True)
+    out[..., :2] = camera.undistort_pixels(out[..., :2])
+    return out
 
 
 def fits_shape(template: Template, options: CaptureOptions) -> bool:
@@ -463,6 +521,10 @@ def preflight(options: CaptureOptions) -> None:
             raise FileNotFoundError(f"HybridNet weights {options.hybridnet.weights}: no such file")
     if options.keypoints_dir is not None and not Path(options.keypoints_dir).is_dir():
         raise FileNotFoundError(f"keypoint folder {options.keypoints_dir}: no such folder")
+    if options.hands and options.keypoints_dir is not None:
+        raise ValueError(
+            "--hands runs mediapipe's hand landmarker in the detection pass; an OpenPose --keypoints folder skips it"
+        )
 
 
 def default_body(options: CaptureOptions):
@@ -507,12 +569,15 @@ def capture(
     want_masks = options.silhouettes and "refine" in options.stages
     calibrated = options.confidence == "calibrated" and not options.keypoints_dir
     silhouettes, world, detected_masks, landmarks, landmarks_world = None, None, None, None, None
+    found = None
     if options.keypoints_dir:
         tick = time.perf_counter()
         kp_raw, conf = load_openpose(options.keypoints_dir, frames)
         timings["keypoints"] = time.perf_counter() - tick
     else:
-        found = detect_keypoints(video, frames, progress, cancel, segmentation=want_masks or calibrated)
+        found = detect_keypoints(
+            video, frames, progress, cancel, segmentation=want_masks or calibrated, hands=options.hands
+        )
         kp_raw, conf, detected_masks, world = found.keypoints, found.confidence, found.silhouettes, found.world
         landmarks, landmarks_world = found.landmarks, found.landmarks_world
         silhouettes = detected_masks if want_masks else None
@@ -557,9 +622,20 @@ def capture(
         visibility,
         world,
         scored.contacts if options.feet_on_ground else None,
+        None if landmarks is None else _undistorted_landmarks(camera, landmarks),
+        landmarks_world,
     )
     timings.update(solved.timings)
     quats, root_t, template = solved.quats, solved.root_t, solved.template
+    fingers = {}
+    if found is not None and found.hands_world is not None:  # --hands: the sides follow the flip fix
+        hands_world = np.where(flips[:, None, None, None], found.hands_world[:, ::-1], found.hands_world)
+        hands_pixels = np.where(flips[:, None, None, None], found.hands_pixels[:, ::-1], found.hands_pixels)
+        fingers = {
+            "hands_world": hands_world,
+            "hands2d": hands_pixels,
+            "finger_curls": finalize_curls(finger_curls(hands_world), info.fps / frames.step),
+        }
     result, refinement = solved.fit, solved.refinement
     extras = dict(solved.extras)
     record = provenance(options, video, demo=calibrated_camera is not None)
@@ -592,6 +668,7 @@ def capture(
             "source_video": np.array(str(video.resolve())),
             "stages": np.array(",".join(options.stages)),
             "options": np.array(json.dumps(record)),
+            **fingers,
             **extras,
         },
     )

@@ -19,6 +19,8 @@ from pathlib import Path
 from ..core.skeleton import JOINT_NAMES
 
 FORMAT = "challencap-bone-map/1"
+FINGER_NAMES = ("thumb", "index", "middle", "ring", "pinky")  # core.fingers.FINGERS
+FINGER_KEYS = tuple(f"{s}_{f}" for s in "lr" for f in FINGER_NAMES)
 
 
 def _sided(table: dict[str, list[str]], left: str, right: str) -> dict[str, list[str]]:
@@ -128,6 +130,36 @@ PRESETS: dict[str, tuple[dict[str, list[str]], str]] = {
 }
 
 
+#: per preset, each finger's three bones from the palm out (core/fingers.py's curl joints: the
+#: bend at each bone's head), left side with {side}; the thumb's first bone (its metacarpal)
+#: is not driven (fingers.DRIVEN_CURLS)
+_FINGER_TABLES: dict[str, tuple[dict[str, list[str]], str, str]] = {
+    "rigify": (
+        {"thumb": ["thumb.0{k}{side}"]} | {f: [f"f_{f}.0{{k}}{{side}}"] for f in ("index", "middle", "ring", "pinky")},
+        ".L",
+        ".R",
+    ),
+    "mixamo": (
+        {f: [f"mixamorig:{{side}}Hand{f.title()}{{k}}"] for f in ("thumb", "index", "middle", "ring", "pinky")},
+        "Left",
+        "Right",
+    ),
+    "ue5": ({f: [f"{f}_0{{k}}{{side}}"] for f in ("thumb", "index", "middle", "ring", "pinky")}, "_l", "_r"),
+}
+
+
+def _finger_preset(name: str) -> dict[str, list[str]]:
+    """{'l_index': [three bones], ...} of a preset (empty for one without fingers)."""
+    if name not in _FINGER_TABLES:
+        return {}
+    table, left, right = _FINGER_TABLES[name]
+    return {
+        f"{s}_{finger}": [pattern[0].format(k=k, side=side) for k in (1, 2, 3)]
+        for finger, pattern in table.items()
+        for s, side in (("l", left), ("r", right))
+    }
+
+
 #: custom properties a preset sets on the armature while it bakes (Rigify: the limbs in FK, so
 #: the deforming bones follow the FK controls the bake keys)
 PRESET_PROPERTIES: dict[str, dict[str, dict[str, float]]] = {
@@ -146,6 +178,8 @@ class BoneMap:
     name: str = "custom"
     missing: list[str] = field(default_factory=list)  # bones the map names that the armature lacks
     properties: dict[str, dict[str, float]] = field(default_factory=dict)
+    #: 'l_index' ... 'r_pinky' -> the finger's three bones from the palm out (--hands' curls)
+    fingers: dict[str, list[str]] = field(default_factory=dict)
 
     def bones(self) -> list[str]:
         """Every bone the map drives (the root first)."""
@@ -156,7 +190,8 @@ class BoneMap:
 
     def to_json(self) -> dict:
         out = {"format": FORMAT, "name": self.name, "root": self.root, "joints": self.joints}
-        return out | ({"properties": self.properties} if self.properties else {})
+        out |= {"properties": self.properties} if self.properties else {}
+        return out | ({"fingers": self.fingers} if self.fingers else {})
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_json(), indent=1) + "\n")
@@ -168,7 +203,13 @@ def preset(name: str) -> BoneMap:
         raise ValueError(f"unknown bone map {name!r}: one of auto, {', '.join(PRESETS)}, or a .json file")
     joints, root = PRESETS[name]
     properties = {bone: dict(values) for bone, values in PRESET_PROPERTIES.get(name, {}).items()}
-    return BoneMap({j: list(joints.get(j, [])) for j in JOINT_NAMES}, root, name, properties=properties)
+    return BoneMap(
+        {j: list(joints.get(j, [])) for j in JOINT_NAMES},
+        root,
+        name,
+        properties=properties,
+        fingers=_finger_preset(name),
+    )
 
 
 def load_bone_map(path: str | Path) -> BoneMap:
@@ -189,7 +230,15 @@ def load_bone_map(path: str | Path) -> BoneMap:
         properties = {str(b): {str(k): float(v) for k, v in p.items()} for b, p in d.get("properties", {}).items()}
     except (AttributeError, TypeError, ValueError):
         raise ValueError(f"{path}: 'properties' must map bone -> {{property: number}}") from None
-    return BoneMap(joints, str(d.get("root") or ""), d.get("name", Path(path).stem), properties=properties)
+    fingers = d.get("fingers", {})
+    if not isinstance(fingers, dict) or any(
+        k not in FINGER_KEYS or not isinstance(v, list) or len(v) != 3 for k, v in fingers.items()
+    ):
+        raise ValueError(f"{path}: 'fingers' must map {', '.join(FINGER_KEYS[:2])}, ... to three bones each")
+    fingers = {k: [str(b) for b in v] for k, v in fingers.items()}
+    return BoneMap(
+        joints, str(d.get("root") or ""), d.get("name", Path(path).stem), properties=properties, fingers=fingers
+    )
 
 
 def detect_preset(bone_names) -> str | None:
@@ -238,4 +287,6 @@ def _resolve(bone_map: BoneMap, names: set[str]) -> BoneMap:
         bone_map.joints[joint] = kept
     bone_map.missing = lost
     bone_map.properties = {b: p for b, p in bone_map.properties.items() if b in names}
+    # fingers are optional: a finger whose three bones the armature lacks is not driven
+    bone_map.fingers = {k: v for k, v in bone_map.fingers.items() if all(b in names for b in v)}
     return bone_map

@@ -31,6 +31,7 @@ import numpy as np
 
 from ..core.blender_space import BODY_TO_BLENDER
 from ..core.camera import CV_TO_BLENDER_CAMERA, camera_to_blender_world
+from ..core.fingers import CURL_LIMITS, DRIVEN_CURLS, FINGERS, flexion_axes, palm_direction, signed_bends
 from ..core.skeleton import (
     JOINT_INDEX,
     JOINT_NAMES,
@@ -126,6 +127,8 @@ class SourceMotion:
     rest_joints: np.ndarray
     foot_height: float
     camera_matrix: np.ndarray
+    #: (T, 2, 5, 3) radians, --hands' finger curls (core/fingers.py), or None
+    finger_curls: np.ndarray | None = None
 
 
 def source_motion(motion, camera_matrix: np.ndarray, foot_height: float) -> SourceMotion:
@@ -140,6 +143,7 @@ def source_motion(motion, camera_matrix: np.ndarray, foot_height: float) -> Sour
         np.asarray(motion.rest_joints, float) @ BODY_TO_BLENDER.T,
         float(foot_height),
         np.asarray(camera_matrix, float),
+        motion.extras.get("finger_curls"),
     )
 
 
@@ -308,8 +312,53 @@ def retarget(
     root = rest.index(bone_map.root)
     root_location = (pelvis_path - pelvis) @ R[root]  # R_root^T (x - head), row-vector form
     at_rest = [rest.names[b] for b in order if rest.names[b] not in desired]
+    if source.finger_curls is not None and bone_map.fingers:
+        fingers = finger_rotations(rest, bone_map, source.finger_curls)
+        bones += list(fingers)
+        quats = np.concatenate([quats, np.stack(list(fingers.values()), axis=1)], axis=1) if fingers else quats
     return Retargeted(bones, quats, bone_map.root, root_location, at_rest, placement,
                       _without_scale(placement @ source.camera_matrix), scale, dict(bone_map.properties))  # fmt: skip
+
+
+def _finger_chains(rest: ArmatureRest, bone_map: BoneMap, side: str) -> np.ndarray | None:
+    """(5, 5, 3) the rig's hand head and each finger's three heads and last tail at rest
+    (core/fingers.py's chains), or None unless the hand and all five fingers are mapped."""
+    wrist = bone_map.joints.get(f"{side}_wrist")
+    chains = [bone_map.fingers.get(f"{side}_{f}") for f in FINGERS]
+    if not wrist or not all(chains):
+        return None
+    hand = rest.heads[rest.index(wrist[-1])]
+    out = []
+    for chain in chains:
+        idx = [rest.index(b) for b in chain]
+        out.append([hand, *rest.heads[idx], rest.tails[idx[-1]]])
+    return np.array(out)
+
+
+def finger_rotations(rest: ArmatureRest, bone_map: BoneMap, curls: np.ndarray) -> dict[str, np.ndarray]:
+    """Pose-bone rotations {bone: (T, 4) wxyz} of the map's finger bones for curls (T, 2, 5, 3)
+    radians (core/fingers.py): each bone turns, relative to its parent, about its finger's
+    flexion axis (from the rig's rest hand, as core.fingers.finger_curls takes it from
+    mediapipe's) by its joint's curl less the rig's own rest bend there, so the rig's fingers
+    bend as the captured ones whatever their rest. Joints the capture does not drive (the
+    thumb's CMC) and hands without all five fingers mapped stay at rest."""
+    curls = np.clip(np.asarray(curls, float), *CURL_LIMITS)
+    out: dict[str, np.ndarray] = {}
+    for s, side in enumerate(("l", "r")):
+        chains = _finger_chains(rest, bone_map, side)
+        if chains is None:
+            continue
+        palm = palm_direction(chains[1, 1] - chains[1, 0], chains[4, 1] - chains[4, 0], side)
+        axes = flexion_axes(chains, palm)
+        rest_bends = signed_bends(chains, axes)
+        for f, finger in enumerate(FINGERS):
+            for k, bone in enumerate(bone_map.fingers[f"{side}_{finger}"]):
+                if not DRIVEN_CURLS[finger][k]:
+                    continue
+                delta = curls[:, s, f, k] - rest_bends[f, k]
+                local_axis = rest.matrices[rest.index(bone), :3, :3].T @ axes[f]
+                out[bone] = np.concatenate([np.cos(delta / 2)[:, None], np.sin(delta / 2)[:, None] * local_axis], 1)
+    return out
 
 
 def _without_scale(matrix: np.ndarray) -> np.ndarray:

@@ -1,0 +1,188 @@
+"""Fingers (``--hands``): mediapipe's hand landmarker on the tracked person's hands, and each
+finger's curl.
+
+The pose landmarker already knows where the subject's hands are (its wrist, pinky, index and
+thumb landmarks). Each hand is cropped from the frame around those, square and upright, and
+mediapipe's hand landmarker (``solutions.hands``, whose palm detector and landmark models ship
+inside the wheel: offline) runs on the crop, one tracker per hand, so a bystander's hand or the
+subject's other hand is not taken for it (a result whose wrist is far from the pose's wrist is
+dropped). It returns 21 landmarks per hand (HAND_LANDMARKS' order), in pixels and in metres.
+
+Curls are bends between the finger's bones, from the metric landmarks: for each finger
+(FINGERS) the angle at each of its three joints from the bone before to the bone after it,
+about the finger's flexion axis (across its metacarpal and the palm's direction; sideways
+spread does not count): the thumb at CMC, MCP and IP (the bake leaves the CMC's turn as the
+rig has it), the other fingers at MCP, PIP and DIP; radians, 0 for a straight finger, + towards
+the palm. They are smoothed over time and gaps are bridged (``finalize_curls``); a
+hand never seen stays straight. The bake turns each finger bone of the target rig about the
+axis across its palm by the curl less the rig's own rest bend (rigging/retarget.py).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .keypoints import MEDIAPIPE_LANDMARK_NAMES
+
+FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "pinky")
+#: mediapipe's hand landmarks: 0 the wrist, then four per finger from the palm out
+HAND_LANDMARKS: tuple[str, ...] = ("wrist",) + tuple(
+    f"{finger}_{k}"
+    for finger in FINGERS
+    for k in (("cmc", "mcp", "ip", "tip") if finger == "thumb" else ("mcp", "pip", "dip", "tip"))
+)
+NUM_HAND_LANDMARKS = len(HAND_LANDMARKS)  # 21
+#: per finger, the landmark chain whose consecutive bones meet at its three curl joints
+FINGER_CHAINS = np.array([[0, 1 + 4 * f, 2 + 4 * f, 3 + 4 * f, 4 + 4 * f] for f in range(5)])
+SIDES = ("l", "r")
+#: which of each finger's three curl joints the bake drives: not the thumb's CMC, whose turn
+#: is no bend across the palm
+DRIVEN_CURLS = {f: (f != "thumb", True, True) for f in FINGERS}
+#: a curl's range (radians): fingers do not bend backwards much, nor past ~110 degrees a joint
+CURL_LIMITS = (-0.2, 1.9)
+_POSE = {n: i for i, n in enumerate(MEDIAPIPE_LANDMARK_NAMES)}
+
+
+def hand_box(pose_landmarks: np.ndarray, side: str, image_size: tuple[int, int]) -> np.ndarray | None:
+    """The square crop (4,) [x0, y0, x1, y1] px around the ``side`` ('l'/'r') hand of one
+    frame's pose landmarks (33, 3) [x px, y px, visibility]: centred on the hand's landmarks,
+    4 x the wrist-to-knuckles distance across (at least 48 px), inside the image; None where
+    the pose does not see that hand."""
+    names = [f"{side}_wrist", f"{side}_pinky", f"{side}_index", f"{side}_thumb"]
+    pts = pose_landmarks[[_POSE[n] for n in names]]
+    if not np.isfinite(pts[:, :2]).all() or pts[0, 2] < 0.1:
+        return None
+    wrist, knuckles = pts[0, :2], pts[1:3, :2].mean(0)
+    centre = wrist + 0.9 * (knuckles - wrist)  # the pose's knuckles sit short of the fingertips
+    half = max(2.0 * np.linalg.norm(knuckles - wrist), 24.0)
+    w, h = image_size
+    x0, y0 = np.clip(centre - half, 0, [w, h])
+    x1, y1 = np.clip(centre + half, 0, [w, h])
+    if x1 - x0 < 16 or y1 - y0 < 16:
+        return None
+    return np.array([x0, y0, x1, y1])
+
+
+class HandDetector:
+    """mediapipe's hand landmarker on the tracked person's two hands (module docstring)."""
+
+    CROP_SIDE = 224  # px the crop is resized to (the landmark model's own input size)
+
+    def __init__(self, min_confidence: float = 0.5):
+        os.environ.setdefault("GLOG_minloglevel", "2")
+        import mediapipe as mp
+
+        self._hands = {
+            side: mp.solutions.hands.Hands(
+                static_image_mode=False,
+                max_num_hands=1,
+                model_complexity=1,
+                min_detection_confidence=min_confidence,
+                min_tracking_confidence=min_confidence,
+            )  # fmt: skip
+            for side in SIDES
+        }
+
+    def close(self) -> None:
+        for hands in self._hands.values():
+            hands.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def detect(self, frame_rgb: np.ndarray, pose_landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One RGB frame (H, W, 3) uint8 and its pose landmarks (33, 3) -> the hands' landmarks
+        (2, 21, 3) m (hand-centred, camera-aligned axes; NaN where not found) and (2, 21, 2) px."""
+        import cv2
+
+        h, w = frame_rgb.shape[:2]
+        world = np.full((2, NUM_HAND_LANDMARKS, 3), np.nan)
+        pixels = np.full((2, NUM_HAND_LANDMARKS, 2), np.nan)
+        for s, side in enumerate(SIDES):
+            box = hand_box(pose_landmarks, side, (w, h))
+            if box is None:
+                continue
+            x0, y0, x1, y1 = box.astype(int)
+            crop = cv2.resize(np.ascontiguousarray(frame_rgb[y0:y1, x0:x1]), (self.CROP_SIDE, self.CROP_SIDE))
+            result = self._hands[side].process(crop)
+            if not result.multi_hand_landmarks:
+                continue
+            lm = result.multi_hand_landmarks[0].landmark
+            px = np.array([[p.x * (x1 - x0) + x0, p.y * (y1 - y0) + y0] for p in lm])
+            wrist = pose_landmarks[_POSE[f"{side}_wrist"], :2]
+            if np.linalg.norm(px[0] - wrist) > 0.35 * (x1 - x0):  # another hand in the crop
+                continue
+            pixels[s] = px
+            world[s] = [[p.x, p.y, p.z] for p in result.multi_hand_world_landmarks[0].landmark]
+        return world, pixels
+
+
+def palm_direction(index_base: np.ndarray, pinky_base: np.ndarray, side: str) -> np.ndarray:
+    """(..., 3) unit: the way a ``side`` ('l'/'r') palm faces, from the index's and the pinky's
+    first joints (..., 3) relative to the wrist: for a left hand index x pinky is the back of the
+    hand, for a right hand the palm (any right-handed frame: mediapipe's camera axes, Blender's)."""
+    n = np.cross(index_base, pinky_base)
+    n = -n if side == "l" else n
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+
+
+def flexion_axes(chains: np.ndarray, palm: np.ndarray) -> np.ndarray:
+    """(..., 5, 3) each finger's flexion axis: turning about it by + bends the finger towards
+    the palm. chains (..., 5, 5, 3): per finger the wrist and its four points from the palm out
+    (FINGER_CHAINS' order); palm (..., 3). The axis is across the finger's metacarpal (wrist to
+    its base; the thumb: its CMC to MCP bone) and the palm's direction, so it does not move as
+    the finger curls."""
+    metacarpal = chains[..., :, 2, :] - chains[..., :, 1, :]
+    fingers = chains[..., 1:, 1, :] - chains[..., 1:, 0, :]
+    metacarpal = np.concatenate([metacarpal[..., :1, :], fingers], axis=-2)
+    axis = np.cross(metacarpal, palm[..., None, :])
+    return axis / np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-12)
+
+
+def signed_bends(chains: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """(..., 5, 3) radians: at each finger's three joints the angle from the bone before to the
+    bone after, about the finger's flexion axis (..., 5, 3), in the plane across it (+ towards
+    the palm; the finger's sideways spread does not count)."""
+    bones = np.diff(chains, axis=-2)  # (..., 5, 4, 3)
+    a = axes[..., None, :]
+    bones = bones - a * np.sum(bones * a, axis=-1, keepdims=True)
+    before, after = bones[..., :-1, :], bones[..., 1:, :]
+    sin = np.sum(a * np.cross(before, after), axis=-1)
+    return np.arctan2(sin, np.sum(before * after, axis=-1))
+
+
+def finger_curls(hand_world: np.ndarray) -> np.ndarray:
+    """Curls (..., 2, 5, 3) radians of both hands' landmarks (..., 2, 21, 3) m (left, right):
+    per finger (FINGERS) the signed bend at each of its three joints about its flexion axis
+    (NaN where the hand was not found)."""
+    hands = np.asarray(hand_world, float)
+    out = []
+    for s, side in enumerate(SIDES):
+        h = hands[..., s, :, :]
+        chains = h[..., FINGER_CHAINS, :]  # (..., 5, 5, 3)
+        palm = palm_direction(h[..., 5, :] - h[..., 0, :], h[..., 17, :] - h[..., 0, :], side)
+        out.append(signed_bends(chains, flexion_axes(chains, palm)))
+    return np.stack(out, axis=-3)
+
+
+def finalize_curls(curls: np.ndarray, fps: float, min_cutoff: float = 2.0) -> np.ndarray:
+    """Curls (T, 2, 5, 3) with NaN gaps -> the bake's curls: gaps bridged linearly between the
+    frames that saw the hand (held at the ends), a hand never seen straight (0), One-Euro
+    smoothed at ``min_cutoff`` Hz, inside CURL_LIMITS."""
+    from .filters import one_euro
+
+    c = np.array(curls, dtype=np.float64, copy=True)
+    T = len(c)
+    flat = c.reshape(T, -1)
+    frames = np.arange(T)
+    for k in range(flat.shape[1]):
+        seen = np.isfinite(flat[:, k])
+        flat[:, k] = np.interp(frames, frames[seen], flat[seen, k]) if seen.any() else 0.0
+    if T > 1:
+        flat = one_euro(flat, fps, min_cutoff=min_cutoff, beta=0.5)
+    return np.clip(flat.reshape(c.shape), *CURL_LIMITS)
