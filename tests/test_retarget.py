@@ -8,7 +8,7 @@ from humanoid_rigs import humanoid_bones
 from challencap_blender.core import synthetic
 from challencap_blender.core.blender_space import ground_camera_matrix
 from challencap_blender.core.motion import Motion
-from challencap_blender.core.skeleton import JOINT_INDEX, quat_to_rotmat
+from challencap_blender.core.skeleton import JOINT_INDEX, JOINT_NAMES, quat_to_rotmat
 from challencap_blender.rigging.bone_map import resolve_bone_map
 from challencap_blender.rigging.retarget import (
     LIMB_AND_SPINE_BONES,
@@ -150,3 +150,35 @@ def test_finger_curls_bend_the_rigs_fingers(source, naming, pose, facing):
                     assert np.ptp(bends[:, f, k]) < 1e-6
         # the hand itself turned with the capture (the fingers ride on it)
         assert np.ptp(palm, axis=0).max() > 0.1
+
+
+def test_hands_and_feet_turn_on_the_target_as_the_capture_s(template, motion):
+    """The solved wrists and ankles reach the target: each hand (foot) bone turns relative to its
+    forearm (shin) by exactly the capture's wrist (ankle) rotation, whatever the rig's rest."""
+    from dataclasses import replace
+
+    from challencap_blender.core.extremities import END_JOINT_INDICES, END_JOINTS
+    from challencap_blender.core.skeleton import JOINT_DOF_START, PARENTS
+
+    sk = template.skeleton
+    theta, root = sk.quats_to_angles(motion.quats)
+    rng = np.random.default_rng(4)
+    for j in END_JOINT_INDICES:
+        dofs = JOINT_DOF_START[j] + np.arange(2)
+        theta[:, dofs] = rng.uniform(0.7 * sk.lower[dofs], 0.7 * sk.upper[dofs], (len(theta), 2))
+    turned = replace(motion, quats=sk.angles_to_quats(theta, root))
+    source = source_motion(turned, ground_camera_matrix(turned.joints3d(), 0.08), 0.08)
+    expected = np.degrees(2 * np.arccos(np.clip(np.abs(turned.quats[:, END_JOINT_INDICES, 0]), 0, 1)))
+    assert expected.mean() > 10.0
+    for naming, pose, facing in (("mixamo", "T", "+Y"), ("ue5", "A", "-Y")):
+        result, rest, _, _ = _retarget_onto(source, humanoid_bones(naming, pose, facing), "auto")
+        bone_map = resolve_bone_map("auto", rest.names)
+        basis = {b: quat_to_rotmat(result.quats[:, k]) for k, b in enumerate(result.bones)}
+        _, rotations = evaluate_pose(rest, basis, result.root, result.root_location)
+        for n, joint in enumerate(END_JOINTS):
+            end = rest.index(bone_map.joints[joint][0])
+            parent = rest.index(bone_map.joints[JOINT_NAMES[PARENTS[JOINT_INDEX[joint]]]][-1])
+            delta = lambda b: rotations[:, b] @ rest.matrices[b, :3, :3].T  # noqa: E731
+            relative = delta(end) @ np.swapaxes(delta(parent), -1, -2)
+            angle = np.degrees(np.arccos(np.clip((np.trace(relative, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
+            np.testing.assert_allclose(angle, expected[:, n], atol=1e-4, err_msg=f"{naming} {joint}")

@@ -183,7 +183,7 @@ class CaptureOptions(OptionGroup):
     hands: bool = option(
         False,
         help="fingers: mediapipe's hand landmarker on the subject's hands, finger curls baked onto rigs with finger "
-        "bones (Rigify, Mixamo, UE); adds ~HANDS_COST to the capture time",
+        "bones (Rigify, Mixamo, UE); adds ~50 % to the capture time (scripts/benchmark_speed.py), so off by default",
     )
     body: BodyOptions = group(BodyOptions, help="the default body's shape (anny's phenotype sliders)", prefix="body_")
     camera: CameraOptions = group(CameraOptions, help="the capture camera")
