@@ -263,3 +263,43 @@ def test_feet_in_contact_stay_still_on_the_ground_plane(template, rng):
         refine_motion(sk, cam.K, quats, t, kp, conf, options=opts, contacts=contacts)
     with pytest.raises(ValueError, match="contacts must be"):
         refine_motion(sk, cam.K, quats, t, kp, conf, options=opts, contacts=contacts[:3], ground=ground)
+
+
+def test_smoothness_trades_jitter_for_following_the_keypoints(skeleton, rng):
+    """--smoothness scales E_T (core/options.py): on jittery keypoints a higher S gives a motion
+    that accelerates less, a lower S one that follows the keypoints more closely; 0.5 keeps the
+    chosen λ_T."""
+    from dataclasses import replace
+
+    from challencap_blender.core.metrics import acceleration_error
+    from challencap_blender.core.options import CaptureOptions, smoothness_factor, solver_options
+
+    assert smoothness_factor(0.5) == 1.0 and smoothness_factor(0.0) == pytest.approx(0.01)
+    assert smoothness_factor(1.0) == pytest.approx(100.0)
+    with pytest.raises(ValueError, match="smoothness"):
+        smoothness_factor(1.5)
+    with pytest.raises(ValueError, match="smoothness"):
+        CaptureOptions.from_dict({"smoothness": -0.1})
+    default = CaptureOptions()
+    refine, ends = solver_options(default)
+    assert refine == default.optimization and ends == default.extremities
+    smooth_refine, smooth_ends = solver_options(CaptureOptions.from_dict({"smoothness": 0.75}))
+    assert smooth_refine.lambda_t == pytest.approx(10 * default.optimization.lambda_t)
+    assert smooth_ends.sigma_step == pytest.approx(default.extremities.sigma_step / np.sqrt(10))
+
+    T = 40
+    theta, rv, t, cam, quats = _scene(skeleton, rng, T)
+    joints = skeleton.joints_from_quats(quats, t)
+    kp = cam.project(joints) + rng.normal(0, 6.0, (T, 15, 2))
+    conf = np.full((T, 15), 0.9)
+    results = {}
+    for s in (0.25, 0.5, 0.75):
+        opts = replace(RefineOptions(), lambda_t=RefineOptions().lambda_t * smoothness_factor(s))
+        r = refine_motion(skeleton, cam.K, quats, t, kp, conf, options=opts)
+        pred = skeleton.joints_from_quats(r.quats, r.root_t)
+        reprojection = np.linalg.norm(cam.project(pred) - kp, axis=-1).mean()
+        results[s] = (acceleration_error(pred, joints), reprojection)
+    accel = [results[s][0] for s in (0.25, 0.5, 0.75)]
+    follow = [results[s][1] for s in (0.25, 0.5, 0.75)]
+    assert accel[0] > accel[1] > accel[2], results
+    assert follow[0] < follow[1] < follow[2], results

@@ -9,11 +9,10 @@ from .props import panel_leaves
 #: options drawn in the main boxes, in this order; every other panel option goes under Advanced
 _MAIN = {
     "video": ("keypoints_dir", "fix_label_flips"),
+    "toggles": ("feet_on_ground", "hands_feet", "hands"),
     "stages": (
+        "smoothness",
         "silhouettes",
-        "feet_on_ground",
-        "hands_feet",
-        "hands",
         "lambda_2d",
         "lambda_t",
         "lambda_s",
@@ -73,11 +72,14 @@ class CHALLENCAP_PT_main(bpy.types.Panel):
         box.label(text="Stages", icon="MODIFIER")
         box.prop(s, "use_hybrid")
         box.prop(s, "use_refine")
+        for key in _MAIN["toggles"]:
+            box.prop(s, key)
+        box.prop(s, "smoothness", slider=True)
         if s.use_refine:
             box.prop(s, "silhouettes")
             col = box.column(align=True)
             col.label(text="Energy weights")
-            for key in _MAIN["stages"][1:]:
+            for key in _MAIN["stages"][2:]:
                 col.prop(s, key)
         box = layout.box()
         box.prop(s, "show_advanced", icon="TRIA_DOWN" if s.show_advanced else "TRIA_RIGHT", emboss=False)

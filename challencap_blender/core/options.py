@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +26,10 @@ from .schema import OptionGroup, group, option
 STAGES = ("init", "hybrid", "refine")
 #: Blender's default sensor width (mm), used with a focal length when no sensor is given
 BLENDER_SENSOR_MM = 36.0
+
+
+#: --smoothness's default: the temporal weights as chosen (core/refine.py, core/extremities.py)
+DEFAULT_SMOOTHNESS = 0.5
 
 
 def parse_stages(text: str | tuple | list) -> tuple[str, ...]:
@@ -176,6 +180,14 @@ class CaptureOptions(OptionGroup):
         True,
         help="feet on the ground (mediapipe only): foot contacts, the ground plane, E_C and flat soles in contact",
     )
+    smoothness: float = option(
+        DEFAULT_SMOOTHNESS,
+        help="how smooth the motion is, 0-1: scales the temporal weights (E_T's lambda_t, the wrists' and ankles' "
+        "smoothness) by 100^(2S-1): 0.5 keeps them, 0 divides by 100 (each frame nearly on its own), 1 multiplies "
+        "by 100 (heavily smoothed)",
+        min=0.0,
+        max=1.0,
+    )
     hands_feet: bool = option(
         True,
         help="turn the wrists and ankles to mediapipe's hand and foot landmarks (mediapipe only; core/extremities.py)",
@@ -208,6 +220,25 @@ class CaptureOptions(OptionGroup):
     def to_dict(self) -> dict[str, Any]:
         """The resolved options as nested plain data (what motion.npz and take.json keep)."""
         return schema.to_dict(self)
+
+
+def smoothness_factor(smoothness: float) -> float:
+    """The factor ``--smoothness`` S (0-1) puts on the temporal weights: 100^(2S - 1) (1 at the
+    default 0.5, 1/100 at 0, 100 at 1)."""
+    if not 0.0 <= smoothness <= 1.0:
+        raise ValueError(f"smoothness must be within 0-1, got {smoothness}")
+    return 100.0 ** (2.0 * smoothness - 1.0)
+
+
+def solver_options(options: "CaptureOptions") -> tuple[RefineOptions, HandsFeetOptions]:
+    """The optimization's and the wrist/ankle solve's options with ``options.smoothness``
+    applied: lambda_t times smoothness_factor, the wrists' and ankles' frame-to-frame sigma
+    divided by its square root (a weight is 1/sigma²)."""
+    factor = smoothness_factor(options.smoothness)
+    return (
+        replace(options.optimization, lambda_t=options.optimization.lambda_t * factor),
+        replace(options.extremities, sigma_step=options.extremities.sigma_step / factor**0.5),
+    )
 
 
 def option_leaves() -> list[schema.Leaf]:

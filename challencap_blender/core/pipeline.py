@@ -37,7 +37,7 @@ from .fit import FitResult, fit_monocular
 from .keypoints import NUM_LANDMARKS, MediaPipeDetector, fix_label_flips, load_openpose, mirror_landmarks
 from .landmarks import keypoint_offsets, posed_landmarks, regressor_for
 from .motion import Motion
-from .options import BLENDER_SENSOR_MM, STAGES, CaptureOptions, parse_stages, provenance
+from .options import BLENDER_SENSOR_MM, STAGES, CaptureOptions, parse_stages, provenance, solver_options
 from .progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress, stage_progress
 from .refine import RefineResult, refine_motion
 from .shape import ShapeFit, fit_phenotype, unfitted_phenotype_json
@@ -360,12 +360,13 @@ def solve_stages(
     quats = quats_init = result.quats(template.skeleton)
     root_t = result.root_t
     turn_ends = options.hands_feet and landmarks is not None
+    refine_options, ends_options = solver_options(options)  # --smoothness applied
 
     def solve_ends(template, quats, root_t):
         tick = time.perf_counter()
         quats, evidence = solve_end_joints(
             template.skeleton, quats, root_t, camera.K, landmarks, landmarks_world,
-            end_point_offsets(template), options.extremities,
+            end_point_offsets(template), ends_options,
         )  # fmt: skip
         timings["hands_feet"] = timings.get("hands_feet", 0.0) + time.perf_counter() - tick
         return quats, evidence
@@ -427,7 +428,7 @@ def solve_stages(
             confidence,
             silhouettes,
             template,
-            options.optimization,
+            refine_options,
             progress=stage_progress(progress, "refine", cancel),
             world=world,
             contacts=contacts,
