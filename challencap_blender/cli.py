@@ -42,10 +42,16 @@ def add_option_flags(parser: argparse.ArgumentParser, only: tuple[str, ...] | No
 def options_from_args(args: argparse.Namespace, base=None):
     """CaptureOptions from ``base`` (default: the defaults) and the option flags given on the
     command line."""
-    from .core.options import CaptureOptions, option_leaves
+    from .core.options import CaptureOptions
 
-    given = {leaf.key: getattr(args, leaf.key) for leaf in option_leaves() if hasattr(args, leaf.key)}
-    return CaptureOptions.from_dict(given, base=base)
+    return CaptureOptions.from_dict(given_options(args), base=base)
+
+
+def given_options(args: argparse.Namespace) -> dict:
+    """{key: value} of the option flags given on the command line (the others are absent)."""
+    from .core.options import option_leaves
+
+    return {leaf.key: getattr(args, leaf.key) for leaf in option_leaves() if hasattr(args, leaf.key)}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,7 +66,14 @@ def build_parser() -> argparse.ArgumentParser:
     cap.add_argument(
         "--demo", action="store_true", help="use the built-in demo clip (pose2sim Demo_SinglePerson cam01, calibrated)"
     )
-    cap.add_argument("--out", type=Path, required=True, help="output folder (created if missing)")
+    cap.add_argument("--out", type=Path, help="output folder (created if missing; with --refine-only, DIR itself)")
+    cap.add_argument(
+        "--refine-only",
+        type=Path,
+        metavar="DIR",
+        help="rerun only the robust optimization of the capture in DIR (its saved detections and HybridNet "
+        "output) with the option flags given: weights, --smoothness, --no-silhouettes, --no-feet-on-ground ...",
+    )
     cap.add_argument(
         "--options-from",
         type=Path,
@@ -300,8 +313,13 @@ def run_train(args: argparse.Namespace) -> int:
 
 def run_capture(args: argparse.Namespace) -> int:
     from .core.options import load_provenance
-    from .core.pipeline import CaptureOptions, capture, demo_clip, write_outputs
+    from .core.pipeline import CaptureOptions, capture, demo_clip
     from .templates import template_resolver
+
+    if args.refine_only is not None:
+        return run_refine_only(args)
+    if args.out is None:
+        raise ValueError("give --out DIR, the folder to write the capture into")
 
     base, video, demo = None, args.video, args.demo
     if args.options_from is not None:
@@ -326,21 +344,7 @@ def run_capture(args: argparse.Namespace) -> int:
 
         resolver = template_resolver(options.body.phenotype(), scan_readers(), progress)
         result = capture(video, options, progress=progress, calibrated_camera=calibrated, resolve_template=resolver)
-        paths = write_outputs(result, args.out, progress=progress)
-        if options.export.blender:
-            from .blender.capture_scene import write_blender_outputs
-
-            blender_paths = write_blender_outputs(
-                result,
-                args.out,
-                fbx_preset=options.export.fbx_preset,
-                progress=progress,
-                target=options.export.target,
-                bone_map=options.export.bone_map,
-            )
-            checks = ("checks", "side_checks")
-            paths.update({k: v for k, v in blender_paths.items() if k not in checks})
-            paths.update({p.stem: p for key in checks for p in blender_paths[key]})
+        paths = _write_all(result, args.out, options, progress)
     finally:
         progress.close()
     t = result.timings
@@ -354,6 +358,55 @@ def run_capture(args: argparse.Namespace) -> int:
         from .core.shape import body_summary
 
         print(body_summary(str(result.motion.extras["template_phenotype"])), file=sys.stderr)
+    for p in paths.values():
+        print(f"  {p}")
+    return 0
+
+
+def _write_all(result, out: Path, options, progress) -> dict:
+    """motion.npz, overlay, sheets and, unless --no-blender, the Blender scene and exports."""
+    from .core.pipeline import write_outputs
+
+    paths = write_outputs(result, out, progress=progress)
+    if options.export.blender:
+        from .blender.capture_scene import write_blender_outputs
+
+        blender_paths = write_blender_outputs(
+            result, out, fbx_preset=options.export.fbx_preset, progress=progress, target=options.export.target,
+            bone_map=options.export.bone_map,
+        )  # fmt: skip
+        checks = ("checks", "side_checks")
+        paths.update({k: v for k, v in blender_paths.items() if k not in checks})
+        paths.update({p.stem: p for key in checks for p in blender_paths[key]})
+    return paths
+
+
+def run_refine_only(args: argparse.Namespace) -> int:
+    """``capture --refine-only DIR``: the robust optimization again, from DIR's saved detections."""
+    from .core.pipeline import CaptureOptions, refine_again
+
+    if args.video is not None or args.demo or args.options_from is not None:
+        raise ValueError(
+            "--refine-only DIR takes its video and options from DIR's capture: no VIDEO, --demo or --options-from"
+        )
+    folder = args.refine_only
+    if not (folder / "motion.npz").is_file():
+        raise FileNotFoundError(f"{folder}: no capture there (no motion.npz)")
+    out = args.out or folder
+    progress = TerminalProgress(enabled=not args.quiet)
+    start = time.perf_counter()
+    try:
+        result = refine_again(folder, given_options(args), progress=progress)
+        options = CaptureOptions.from_dict(result.provenance["options"])
+        paths = _write_all(result, out, options, progress)
+    finally:
+        progress.close()
+    n = len(result.motion)
+    print(
+        f"refined {n} frames again in {time.perf_counter() - start:.1f} s "
+        f"(optimization {result.timings.get('refine', 0.0):.1f} s); wrote:",
+        file=sys.stderr,
+    )
     for p in paths.values():
         print(f"  {p}")
     return 0

@@ -37,6 +37,7 @@ from challencap_blender.core.pipeline import (  # noqa: E402
     demo_clip,
     detect_keypoints,
     ground_plane,  # noqa: E402
+    refine_again,
     run_hybridnet,
     write_outputs,
 )
@@ -120,6 +121,12 @@ def main() -> None:
         tick = time.perf_counter()
         write_outputs(result, tmp)
         t["overlay"] = time.perf_counter() - tick
+        # Refine Again: the optimization alone from the folder's saved detections, then its files
+        tick = time.perf_counter()
+        again = refine_again(tmp, {"smoothness": 0.7})
+        refine_only = {"solve": time.perf_counter() - tick}
+        write_outputs(again, tmp)
+        refine_only["with outputs"] = time.perf_counter() - tick
     # 1,000 frames: the demo's detections and masks, repeated (there and back, so it stays smooth)
     order = np.concatenate([np.arange(T), np.arange(T)[::-1]])
     idx = np.resize(order, 1000)
@@ -199,6 +206,11 @@ def main() -> None:
     )
     print()
     print(f"--hands adds {100 * t['hands'] / whole:.0f} % to the whole capture ({1000 * t['hands'] / T:.1f} ms/frame)")
+    print(
+        f"Refine Again (capture --refine-only; no detection, no HybridNet): {refine_only['solve']:.2f} s for the "
+        f"optimization from the saved detections, {refine_only['with outputs']:.2f} s with motion.npz, overlay and "
+        f"sheet (a whole capture of the clip: {whole:.1f} s)"
+    )
     print()
     alone = t["decode"] + t["detect"]
     alone_plain = t["decode"] + t["detect (keypoints only)"]

@@ -1,6 +1,9 @@
 """The add-on in Blender (bpy module): registration, the panel's settings, the Capture operator
 end to end on 10 demo frames, and a cancelled or failing capture leaving the scene unchanged."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -77,6 +80,26 @@ def test_capture_operator_bakes_a_new_action_on_10_demo_frames(addon, tmp_path):
     for suffix in (".fbx", ".glb", ".bvh"):
         path = tmp_path / f"{new_arms[0].name}{suffix}"
         assert path.is_file() and path.stat().st_size > 0, suffix
+    # Refine Again: the saved capture's optimization only, with a new smoothness: a new action on
+    # the same armature, the capture's one stashed, the camera still the capture's
+    from challencap_blender.blender.bake import STASH_TRACK
+    from challencap_blender.blender.capture_op import CAPTURE_DIR_PROP
+
+    arm = new_arms[0]
+    assert (Path(arm[CAPTURE_DIR_PROP]) / "detections.npz").is_file()
+    s.smoothness = 0.9
+    objects = set(bpy.data.objects.keys())
+    assert bpy.ops.challencap.refine_again() == {"FINISHED"}
+    refined = arm.animation_data.action
+    assert refined is not None and refined != action and set(bpy.data.objects.keys()) == objects
+    assert any(st.action == action for st in arm.animation_data.nla_tracks[STASH_TRACK].strips)
+    saved = json.loads(str(np.load(Path(arm[CAPTURE_DIR_PROP]) / "motion.npz")["options"]))
+    assert saved["options"]["smoothness"] == pytest.approx(0.9)
+    # a change Refine Again cannot make is a clear error, and the scene stays as it was
+    s.frame_start = 41
+    with pytest.raises(RuntimeError, match="frames needs a new capture"):
+        bpy.ops.challencap.refine_again()
+    assert arm.animation_data.action == refined
 
 
 @pytest.mark.slow

@@ -14,6 +14,7 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
     out = demo_capture
     for name in (
         "motion.npz",
+        "detections.npz",
         "overlay.mp4",
         "contact_sheet.png",
         "foot_contacts.png",
@@ -148,6 +149,40 @@ def test_hands_capture_finger_curls_of_the_subjects_hands(tmp_path):
         from challencap_blender.core.pipeline import preflight
 
         preflight(CaptureOptions.from_dict({"hands": True, "keypoints_dir": str(tmp_path)}))
+
+
+def test_refine_only_reruns_the_optimization_from_the_saved_detections(demo_capture, tmp_path, capsys):
+    """capture --refine-only DIR: the same options give the same motion exactly; new ones are
+    recorded and change it; what would need a new capture, a folder without saved detections
+    and one without a capture are clear errors."""
+    import shutil
+
+    folder = tmp_path / "cap"
+    shutil.copytree(demo_capture, folder)
+    before = Motion.load(folder / "motion.npz")
+    assert main(["capture", "--refine-only", str(folder), "--no-blender", "--quiet"]) == 0
+    same = Motion.load(folder / "motion.npz")
+    np.testing.assert_array_equal(same.quats, before.quats)
+    np.testing.assert_array_equal(same.root_t, before.root_t)
+    np.testing.assert_array_equal(same.extras["quats_hybrid"], before.extras["quats_hybrid"])
+    assert main(["capture", "--refine-only", str(folder), "--smoothness", "1", "--lambda-2d", "0.5",
+                 "--no-blender", "--quiet", "--out", str(tmp_path / "smooth")]) == 0  # fmt: skip
+    smooth = Motion.load(tmp_path / "smooth" / "motion.npz")
+    options = json.loads(str(smooth.extras["options"]))["options"]
+    assert options["smoothness"] == 1.0 and options["optimization"]["lambda_2d"] == 0.5
+    assert not np.allclose(smooth.quats, before.quats)
+    accel = lambda m: np.abs(np.diff(m.joints3d(), n=2, axis=0)).mean()  # noqa: E731
+    assert accel(smooth) < accel(before)
+    np.testing.assert_array_equal(smooth.extras["quats_init"], before.extras["quats_init"])
+    assert (tmp_path / "smooth" / "overlay.mp4").is_file()
+    capsys.readouterr()
+    assert main(["capture", "--refine-only", str(folder), "--fov", "50", "--quiet"]) == 2
+    assert "fov_deg needs a new capture" in capsys.readouterr().err
+    (folder / "detections.npz").unlink()
+    assert main(["capture", "--refine-only", str(folder), "--quiet"]) == 2
+    assert "no saved detections" in capsys.readouterr().err
+    assert main(["capture", "--refine-only", str(tmp_path / "nothing"), "--quiet"]) == 2
+    assert "no capture there" in capsys.readouterr().err
 
 
 def test_capture_stages_are_validated_and_ordered():

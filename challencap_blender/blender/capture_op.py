@@ -12,15 +12,49 @@ import bpy
 
 from .jobs import BackgroundJob, JobOperator, datablocks, remove_new, unsuccessful
 
+#: the armature's custom properties naming its capture's saved state (Refine Again) and camera
+CAPTURE_DIR_PROP = "challencap_capture"
+CAMERA_PROP = "challencap_camera"
+
+
+def capture_state_dir(name: str) -> Path:
+    """Where a panel capture keeps what Refine Again needs (its motion.npz and detections.npz):
+    beside the saved .blend (//challencap/NAME-TIME), else under ~/.cache/challencap/captures."""
+    import os
+    import time
+
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    if bpy.data.filepath:
+        return Path(bpy.path.abspath("//")) / "challencap" / f"{name}-{stamp}"
+    root = Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap"))
+    return root / "captures" / f"{name}-{stamp}"
+
+
+def save_capture_state(result, folder: Path) -> None:
+    """The capture's motion.npz and detections.npz in ``folder`` (Refine Again reads them)."""
+    from ..core.pipeline import REFINE_INPUTS
+
+    if result.refine_inputs is not None:
+        result.refine_inputs.save(folder / REFINE_INPUTS)
+    result.motion.save(folder / "motion.npz")
+
 
 def capture_job(
-    video: str, options, template=None, scan=None, template_name: str = "template", name: str = "capture"
-) -> BackgroundJob:
+    video: str, options, template=None, scan=None, template_name: str = "template", name: str = "capture",
+    state_dir: Path | None = None,
+) -> BackgroundJob:  # fmt: skip
     """A job capturing ``video`` with ``options`` (core.options.CaptureOptions) onto ``template``
     (a core.body.Template), or onto ``scan`` (a rigging.scan.Scan) rigged first inside the job,
-    or onto the template ``options`` name; the result is a core.pipeline.CaptureResult."""
+    or onto the template ``options`` name; the result is a core.pipeline.CaptureResult. With
+    ``state_dir`` the job also saves what Refine Again needs there (``job.state_dir``)."""
 
     def work(progress, cancel):
+        result = _capture(progress, cancel)
+        if state_dir is not None:
+            save_capture_state(result, state_dir)
+        return result
+
+    def _capture(progress, cancel):
         from ..core.pipeline import capture
         from ..templates import template_resolver
         from .scan_import import scan_readers
@@ -33,7 +67,9 @@ def capture_job(
         resolver = template_resolver(options.body.phenotype(), scan_readers(), progress, cancel)
         return capture(video, options, progress=progress, cancel=cancel, template=body, resolve_template=resolver)
 
-    return BackgroundJob(work, "ChallenCap", name)
+    job = BackgroundJob(work, "ChallenCap", name)
+    job.state_dir = state_dir
+    return job
 
 
 def apply_capture(context, job: BackgroundJob) -> tuple[set, str]:
@@ -59,6 +95,10 @@ def apply_capture(context, job: BackgroundJob) -> tuple[set, str]:
         remove_new(before)
         scene.render.fps, scene.render.fps_base, scene.frame_start, scene.frame_end = timing
         return {"CANCELLED"}, f"Capture could not be baked: {exc}"
+    state_dir = getattr(job, "state_dir", None)
+    if state_dir is not None:
+        arm[CAPTURE_DIR_PROP] = str(state_dir)
+        arm[CAMERA_PROP] = cam.name
     T = len(job.result.motion)
     message = f"Captured {T} frames of {job.result.video.path.name} onto {arm.name} (action {action.name})"
     if "template_phenotype" in job.result.motion.extras:
@@ -91,7 +131,10 @@ def _job_from_settings(context) -> BackgroundJob:
         import torch
 
         torch.set_num_threads(prefs.threads)
-    return capture_job(video, options, scan=scan, template_name=name, name=Path(video).stem)
+    stem = Path(video).stem
+    return capture_job(
+        video, options, scan=scan, template_name=name, name=stem, state_dir=capture_state_dir(stem)
+    )  # fmt: skip
 
 
 class CHALLENCAP_OT_capture(JobOperator, bpy.types.Operator):
@@ -111,6 +154,85 @@ class CHALLENCAP_OT_capture(JobOperator, bpy.types.Operator):
 
     def apply(self, context, job: BackgroundJob) -> tuple[set, str]:
         return apply_capture(context, job)
+
+
+def refine_again_job(arm_obj, settings, prefs) -> BackgroundJob:
+    """A job running the robust optimization of ``arm_obj``'s capture again with the panel's
+    optimization settings (core.pipeline.refine_again); the new motion replaces the saved one."""
+    from ..core import schema
+    from ..core.pipeline import refine_again
+    from .props import capture_options
+
+    folder = arm_obj.get(CAPTURE_DIR_PROP)
+    if not folder:
+        raise ValueError(f"{arm_obj.name} was not captured by this panel (no saved capture to refine again)")
+    folder = Path(folder)
+    # everything the panel says, but the scene's and the machine's settings, which are not the
+    # capture's: refine_again says which of the rest would need a new capture
+    scene_keys = {"target", "bone_map", "blender", "fbx_preset", "device", "weights", "template"}
+    flat = schema.flatten(capture_options(settings, prefs))
+    overrides = {k: v for k, v in flat.items() if k not in scene_keys}
+
+    def work(progress, cancel):
+        result = refine_again(folder, overrides, progress=progress, cancel=cancel)
+        result.motion.save(folder / "motion.npz")
+        return result
+
+    return BackgroundJob(work, "ChallenCap", arm_obj.name)
+
+
+def apply_refine_again(context, job: BackgroundJob, arm_obj, bone_map: str) -> tuple[set, str]:
+    """The refined motion onto ``arm_obj`` as a new action (the previous one stashed): baked
+    on our own capture armature, retargeted onto an animator's; the capture camera follows the
+    new ground plane."""
+    from ..core.blender_space import motion_camera_matrix, template_foot_height
+    from .bake import BONES, bake_motion
+
+    result = job.result
+    name = f"{arm_obj.name}_refined"
+    if all(b in arm_obj.data.bones for b in BONES) and "challencap_rest_to_scan_quats" not in arm_obj:
+        camera_matrix = motion_camera_matrix(result.motion, template_foot_height(result.template))
+        action = bake_motion(arm_obj, result.motion, camera_matrix, name=name, scene=context.scene)
+    else:
+        from .retarget import retarget_motion, target_camera_matrix
+
+        action, keys, _ = retarget_motion(arm_obj, result.motion, bone_map, name=name, scene=context.scene)
+        camera_matrix = target_camera_matrix(arm_obj, keys)
+    cam = bpy.data.objects.get(arm_obj.get(CAMERA_PROP, ""))
+    if cam is not None and cam.type == "CAMERA":
+        from mathutils import Matrix
+
+        cam.matrix_world = Matrix(camera_matrix.tolist())
+    seconds = result.timings.get("refine", 0.0)
+    return {"FINISHED"}, f"Refined {len(result.motion)} frames again in {seconds:.1f} s: action {action.name}"
+
+
+class CHALLENCAP_OT_refine_again(JobOperator, bpy.types.Operator):
+    """Rerun only the optimization of the active armature's capture with the panel's weights (a new action)"""
+
+    bl_idname = "challencap.refine_again"
+    bl_label = "Refine Again"
+    bl_options = {"REGISTER", "UNDO"}
+    job_label = "Refine Again"
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        return (
+            context.mode == "OBJECT" and obj is not None and obj.type == "ARMATURE" and CAPTURE_DIR_PROP in obj.keys()
+        )
+
+    def make_job(self, context) -> BackgroundJob:
+        from .props import preferences
+
+        self._arm_name = context.active_object.name
+        return refine_again_job(context.active_object, context.scene.challencap, preferences(context))
+
+    def apply(self, context, job: BackgroundJob) -> tuple[set, str]:
+        arm = bpy.data.objects.get(self._arm_name)
+        if arm is None:
+            return {"CANCELLED"}, f"the armature {self._arm_name} is gone"
+        return apply_refine_again(context, job, arm, context.scene.challencap.bone_map)
 
 
 class CHALLENCAP_OT_export(bpy.types.Operator):
@@ -194,4 +316,4 @@ class CHALLENCAP_OT_retarget(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (CHALLENCAP_OT_capture, CHALLENCAP_OT_export, CHALLENCAP_OT_retarget)
+classes = (CHALLENCAP_OT_capture, CHALLENCAP_OT_refine_again, CHALLENCAP_OT_export, CHALLENCAP_OT_retarget)

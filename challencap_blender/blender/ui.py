@@ -100,7 +100,9 @@ class CHALLENCAP_PT_main(bpy.types.Panel):
         box.operator("challencap.retarget", icon="ACTION")
         if s.status:
             layout.label(text=s.status, icon="TIME")
-        layout.operator("challencap.capture", icon="REC")
+        row = layout.row(align=True)
+        row.operator("challencap.capture", icon="REC")
+        row.operator("challencap.refine_again", icon="FILE_REFRESH")
         col = layout.column(align=True)
         col.prop(s, "output_dir")
         col.prop(s, "fbx_preset")

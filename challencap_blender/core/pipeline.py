@@ -61,6 +61,7 @@ class CaptureResult:
     refinement: RefineResult | None = None
     world_landmarks: np.ndarray | None = None  # (T, 15, 3) mediapipe's own 3D joints (peer baseline)
     provenance: dict | None = None  # options.provenance: resolved options, version, weights hash
+    refine_inputs: "RefineInputs | None" = None  # what the optimization started from (detections.npz)
 
 
 def resolve_camera(info: VideoInfo, options: CaptureOptions, calibrated: Camera | None = None) -> Camera:
@@ -304,6 +305,7 @@ class StageResult:
     timings: dict[str, float]
     template: Template  # the body the motion is on: the fitted one where core.shape ran
     shape: ShapeFit | None = None
+    inputs: "RefineInputs | None" = None  # what the optimization started from (Refine Again)
 
 
 def solve_stages(
@@ -408,6 +410,131 @@ def solve_stages(
         check_cancel(cancel)
     extras["template_phenotype"] = np.array(shape.to_json() if shape else unfitted_phenotype_json(template))
     extras["template_foot_height"] = np.float64(template_foot_height(template))  # for retargets of motion.npz
+    inputs = RefineInputs(
+        template, camera.K, camera.dist, (camera.width, camera.height), quats, root_t, keypoints, confidence,
+        silhouettes, world, contacts, landmarks, landmarks_world,
+    )  # fmt: skip
+    quats, root_t, refinement, finished = finish_stages(
+        inputs, options, progress, cancel, resolve_ends=bool({"hybrid", "refine"} & set(options.stages)),
+        timings=timings, evidence=extras_ends if turn_ends else None,
+    )  # fmt: skip
+    extras.update(finished)
+    check_cancel(cancel)
+    return StageResult(quats, root_t, result, refinement, extras, timings, template, shape, inputs)
+
+
+#: the file in a capture folder with what the optimization started from (Refine Again)
+REFINE_INPUTS = "detections.npz"
+_REFINE_INPUTS_FORMAT = "challencap-refine-inputs/1"
+
+
+@dataclass
+class RefineInputs:
+    """What capture's robust optimization starts from, saved in the capture folder so it can
+    run again alone (``refine_again``): the body the motion is on; the camera (K (3, 3) px,
+    dist, image_size (w, h)); the motion entering the optimization (quats (T, 15, 4) wxyz after
+    HybridNet, with the hands and feet as solved on the fit; root_t (T, 3) m, on the fitted
+    body); the detections: keypoints (T, 15, 2) undistorted px and confidence (T, 15), the
+    silhouettes as detected (distorted image space) or None, mediapipe's world joints (T, 15, 3),
+    the feet's contact probabilities (T, 4) whatever ``feet_on_ground`` said, and its 33
+    landmarks (T, 33, 3) [undistorted px, visibility] and world landmarks (T, 33, 3) (None where
+    the source had none)."""
+
+    template: Template
+    K: np.ndarray
+    dist: np.ndarray
+    image_size: tuple[int, int]
+    quats: np.ndarray
+    root_t: np.ndarray
+    keypoints: np.ndarray
+    confidence: np.ndarray
+    silhouettes: Silhouettes | None = None
+    world: np.ndarray | None = None
+    contacts: np.ndarray | None = None
+    landmarks: np.ndarray | None = None
+    landmarks_world: np.ndarray | None = None
+
+    _ARRAYS = ("quats", "root_t", "keypoints", "confidence", "world", "contacts", "landmarks", "landmarks_world")
+
+    def camera(self) -> Camera:
+        return Camera(K=self.K, width=int(self.image_size[0]), height=int(self.image_size[1]), dist=self.dist)
+
+    def save(self, path: str | Path) -> None:
+        """One compressed .npz (atomic: a partial file never takes the name)."""
+        t = self.template
+        arrays = {k: getattr(self, k) for k in self._ARRAYS if getattr(self, k) is not None}
+        arrays |= {"template_" + k: getattr(t, k) for k in ("vertices", "faces", "joints", "weights")}
+        arrays |= {"K": self.K, "dist": self.dist, "image_size": np.array(self.image_size)}
+        if self.silhouettes is not None:
+            sil = self.silhouettes
+            arrays |= {"sil_masks": sil.masks, "sil_scale": np.array(sil.scale)}
+            arrays |= {"sil_image_size": np.array(sil.image_size)}
+            arrays |= {"sil_valid": sil.valid} if sil.valid is not None else {}
+        meta = {"format": _REFINE_INPUTS_FORMAT, "template_name": t.name, "template_phenotype": t.phenotype}
+        with atomic_write(Path(path)) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, meta=np.array(json.dumps(meta)), **arrays)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "RefineInputs":
+        """Read what ``save`` wrote; FileNotFoundError / ValueError saying what is wrong."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"{path.parent}: no saved detections ({REFINE_INPUTS}); Refine Again needs a capture made "
+                "with this version (capture it once more)"
+            )
+        try:
+            with np.load(path, allow_pickle=False) as d:
+                meta = json.loads(str(d["meta"]))
+                if meta.get("format") != _REFINE_INPUTS_FORMAT:
+                    raise ValueError(f"{path}: not ChallenCap's saved detections")
+                data = {k: d[k] for k in d.files}
+        except (OSError, KeyError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path}: not readable saved detections ({exc})") from None
+        template = Template(
+            data["template_vertices"], data["template_faces"], data["template_joints"], data["template_weights"],
+            name=meta.get("template_name", "template"), phenotype=meta.get("template_phenotype") or {},
+        )  # fmt: skip
+        sil = None
+        if "sil_masks" in data:
+            sil = Silhouettes(
+                data["sil_masks"], float(data["sil_scale"]), tuple(int(v) for v in data["sil_image_size"]),
+                data.get("sil_valid"),
+            )  # fmt: skip
+        return cls(
+            template, data["K"], data["dist"], tuple(int(v) for v in data["image_size"]),
+            silhouettes=sil, **{k: data.get(k) for k in cls._ARRAYS},
+        )  # fmt: skip
+
+
+def finish_stages(
+    inputs: "RefineInputs",
+    options: CaptureOptions,
+    progress: ProgressFn | None = None,
+    cancel: CancelFn | None = None,
+    resolve_ends: bool = True,
+    timings: dict[str, float] | None = None,
+    evidence: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, RefineResult | None, dict[str, np.ndarray]]:
+    """Capture's stages from the robust optimization on, from ``inputs`` (what HybridNet and
+    the body fit left): the optimization (where ``options.stages`` has 'refine'), the wrists and
+    ankles on the final limbs (``resolve_ends``; with mediapipe's landmarks and
+    ``options.hands_feet``), mediapipe's landmarks on the body, the ground plane and flat feet
+    (with contacts and ``options.feet_on_ground``). Returns (quats, root_t, the optimization's
+    result or None, extras: refine_energies, hands_feet_evidence, landmarks3d_cam, contacts,
+    ground_plane, as far as they apply). ``timings`` is filled in; ``evidence``: the hands'
+    and feet's from the fit, kept where they are not solved again. capture and refine_again
+    share it."""
+    progress = progress or no_progress
+    timings = {} if timings is None else timings
+    template, quats, root_t = inputs.template, inputs.quats, inputs.root_t
+    camera = inputs.camera()
+    keypoints, confidence, world = inputs.keypoints, inputs.confidence, inputs.world
+    silhouettes, landmarks, landmarks_world = inputs.silhouettes, inputs.landmarks, inputs.landmarks_world
+    contacts = inputs.contacts if options.feet_on_ground else None
+    refine_options, ends_options = solver_options(options)  # --smoothness applied
+    extras: dict[str, np.ndarray] = {}
     refinement = None
     if "refine" in options.stages:
         if not options.silhouettes:
@@ -439,10 +566,16 @@ def solve_stages(
         extras["refine_energies"] = np.array(
             [[*refinement.energies.get(k, (0.0, 0.0))] for k in ("3d", "2d", "temporal", "silhouette")]
         )
-    if turn_ends:
-        if {"hybrid", "refine"} & set(options.stages):  # again on the final limbs (module docstring)
-            quats, extras_ends = solve_ends(template, quats, root_t)
-        extras["hands_feet_evidence"] = extras_ends
+    if options.hands_feet and landmarks is not None:
+        if resolve_ends:  # again on the final limbs (core/extremities.py's docstring)
+            tick = time.perf_counter()
+            quats, evidence = solve_end_joints(
+                template.skeleton, quats, root_t, camera.K, landmarks, landmarks_world,
+                end_point_offsets(template), ends_options,
+            )  # fmt: skip
+            timings["hands_feet"] = timings.get("hands_feet", 0.0) + time.perf_counter() - tick
+        if evidence is not None:
+            extras["hands_feet_evidence"] = evidence
         check_cancel(cancel)
     regressor = regressor_for(template)
     if regressor is not None:  # the detector's 33 landmarks on the captured body
@@ -453,7 +586,7 @@ def solve_stages(
         if refinement is not None:  # the optimization's finish; earlier stages stay as they came
             quats = flatten_feet(template.skeleton, quats, root_t, contacts, extras["ground_plane"])
     check_cancel(cancel)
-    return StageResult(quats, root_t, result, refinement, extras, timings, template, shape)
+    return quats, root_t, refinement, extras
 
 
 def _undistorted_landmarks(camera: Camera, landmarks: np.ndarray) -> np.ndarray:
@@ -622,7 +755,7 @@ def capture(
         cancel,
         visibility,
         world,
-        scored.contacts if options.feet_on_ground else None,
+        scored.contacts,  # kept for Refine Again even with --no-feet-on-ground, which finish_stages applies
         None if landmarks is None else _undistorted_landmarks(camera, landmarks),
         landmarks_world,
     )
@@ -674,8 +807,93 @@ def capture(
         },
     )
     return CaptureResult(
-        motion, template, camera, info, frames, result, timings, silhouettes, refinement, world, record
-    )
+        motion, template, camera, info, frames, result, timings, silhouettes, refinement, world, record,
+        solved.inputs,
+    )  # fmt: skip
+
+
+#: the options Refine Again may change: the optimization's and the wrist/ankle solve's weights,
+#: the smoothness, which terms run, and the outputs; anything else needs a new detection pass,
+#: fit or HybridNet (a new capture)
+REFINE_AGAIN_GROUPS = ("optimization", "extremities", "export")
+REFINE_AGAIN_KEYS = ("smoothness", "silhouettes", "feet_on_ground", "hands_feet")
+
+
+def refine_again(
+    folder: str | Path,
+    overrides: dict | None = None,
+    progress: ProgressFn | None = None,
+    cancel: CancelFn | None = None,
+) -> CaptureResult:
+    """Run a capture's robust optimization again, alone, from what its folder saved (motion.npz
+    and detections.npz: no detection, no fit, no HybridNet), with ``overrides`` (option keys as
+    CaptureOptions.from_dict takes them) over the capture's own options. Only the optimization's
+    weights, the smoothness, silhouettes / feet on ground / hands and feet and the outputs may
+    change (REFINE_AGAIN_*); ValueError names any other. Returns the new CaptureResult (its
+    motion keeps every earlier stage's keys, with the new options recorded); write it with
+    write_outputs."""
+    from dataclasses import replace as dc_replace
+
+    from . import schema
+
+    folder = Path(folder)
+    inputs = RefineInputs.load(folder / REFINE_INPUTS)
+    motion = Motion.load(folder / "motion.npz")
+    record = json.loads(str(motion.extras["options"]))
+    base = CaptureOptions.from_dict(record["options"])
+    options = CaptureOptions.from_dict(dict(overrides or {}), base)
+    allowed = set(REFINE_AGAIN_KEYS) | {leaf.key for leaf in option_leaves_of(REFINE_AGAIN_GROUPS)}
+    before, after = schema.flatten(base), schema.flatten(options)
+    before["stages"], after["stages"] = (tuple(x for x in d["stages"] if x != "refine") for d in (before, after))
+    changed = sorted(k for k in after if k not in allowed and not _same_option(after[k], before[k]))
+    if changed:
+        raise ValueError(
+            f"Refine Again reruns only the robust optimization; {', '.join(changed)} "
+            "needs a new capture (detection, fit or HybridNet)"
+        )
+    options.stages = parse_stages(tuple(sorted(set(options.stages) | {"refine"}, key=STAGES.index)))
+    video = Path(str(motion.extras.get("source_video", "")))
+    if not video.is_file():
+        raise FileNotFoundError(f"the capture's video {video} is gone: Refine Again redraws its overlay from it")
+    info = probe(video)
+    idx = np.asarray(motion.frame_indices)
+    step = int(idx[1] - idx[0]) if len(idx) > 1 else 1
+    frames = range(int(idx[0]), int(idx[-1]) + 1, step)
+    timings: dict[str, float] = {}
+    quats, root_t, refinement, finished = finish_stages(
+        inputs, options, progress, cancel, resolve_ends=True, timings=timings,
+        evidence=motion.extras.get("hands_feet_evidence"),
+    )  # fmt: skip
+    extras = {
+        k: v
+        for k, v in motion.extras.items()
+        if k not in ("refine_energies", "hands_feet_evidence", "landmarks3d_cam", "contacts", "ground_plane")
+    }
+    new_record = provenance(options, record.get("video"), demo=bool(record.get("demo")))
+    extras |= finished | {"options": np.array(json.dumps(new_record)), "stages": np.array(",".join(options.stages))}
+    new_motion = dc_replace(motion, quats=quats, root_t=root_t, extras=extras)
+    camera = inputs.camera()
+    fit = FitResult(*motion.skeleton.quats_to_angles(motion.extras["quats_init"]), motion.extras["root_t_init"],
+                    np.asarray(motion.extras.get("fit_cost", np.zeros(len(motion)))),
+                    np.asarray(motion.extras.get("fitted", np.ones(len(motion), bool))))  # fmt: skip
+    return CaptureResult(
+        new_motion, inputs.template, camera, info, frames, fit, timings, inputs.silhouettes, refinement,
+        inputs.world, new_record, inputs,
+    )  # fmt: skip
+
+
+def _same_option(a, b) -> bool:
+    """Equal option values, floats to single precision (the panel stores float32)."""
+    if isinstance(a, float) and isinstance(b, float):
+        return abs(a - b) <= 1e-6 * max(1.0, abs(a), abs(b))
+    return a == b
+
+
+def option_leaves_of(groups: tuple[str, ...]) -> list:
+    """The schema's option leaves of these top-level groups."""
+    from .options import option_leaves
+
+    return [leaf for leaf in option_leaves() if leaf.group in groups]
 
 
 def write_outputs(
@@ -729,11 +947,15 @@ def write_outputs(
             cv2.imwrite(str(sheet_tmp), contact_sheet(tiles))
             writer.close(keep=True)
             writer = None
+        if result.refine_inputs is not None:  # for Refine Again
+            result.refine_inputs.save(out / REFINE_INPUTS)
         motion.save(out / "motion.npz")
     finally:
         if writer is not None:
             writer.close(keep=False)
     written = {"motion": out / "motion.npz", "overlay": out / "overlay.mp4", "contact_sheet": out / "contact_sheet.png"}
+    if result.refine_inputs is not None:
+        written["detections"] = out / REFINE_INPUTS
     if (out / "foot_contacts.png").exists() and "contacts" in motion.extras:
         written["foot_contacts"] = out / "foot_contacts.png"
     return written
