@@ -186,7 +186,8 @@ def run_take(take: TakeJob, out: Path) -> dict:
         ",".join(options.stages),
     )
     # last: a take.json means a complete take; it keeps the provenance beside the summary row
-    atomic_write_text(folder / "take.json", json.dumps({**row, "options": result.provenance}, indent=2))
+    record = {**row, "warnings": result.warnings, "options": result.provenance}
+    atomic_write_text(folder / "take.json", json.dumps(record, indent=2))
     return row
 
 

@@ -354,6 +354,8 @@ def run_capture(args: argparse.Namespace) -> int:
         f"(fit {1000 * t['fit'] / n:.1f} ms/frame); wrote:",
         file=sys.stderr,
     )
+    for warning in result.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
     if "template_phenotype" in result.motion.extras:
         from .core.shape import body_summary
 

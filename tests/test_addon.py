@@ -298,3 +298,16 @@ def test_the_panel_draws_every_generated_option(addon):
             CHALLENCAP_PT_main.draw(SimpleNamespace(layout=_Layout(drawn)), bpy.context)
     assert {leaf.key for leaf in panel_leaves()} <= set(drawn)
     assert {"challencap.capture", "challencap.export", "challencap.rig_template"} <= set(drawn)
+
+
+def test_find_people_shows_them_numbered_and_a_pick_sets_the_person(addon):
+    video, _ = demo_clip()
+    s = addon.challencap
+    s.video, s.frame_start, s.frame_end = str(video), 0, 60
+    assert bpy.ops.challencap.find_people() == {"FINISHED"}
+    image = bpy.data.images["ChallenCap People"]
+    assert s.people_found >= 2 and 512 in tuple(image.size)
+    assert bpy.ops.challencap.pick_person(index=2) == {"FINISHED"} and s.person == "2"
+    s.person = str(s.people_found + 1)
+    with pytest.raises(RuntimeError, match=f"no person {s.people_found + 1}"):
+        bpy.ops.challencap.find_people()

@@ -105,6 +105,8 @@ def apply_capture(context, job: BackgroundJob) -> tuple[set, str]:
         from ..core.shape import body_summary
 
         message += "; " + body_summary(str(job.result.motion.extras["template_phenotype"]))
+    for warning in job.result.warnings:
+        message += f"; warning: {warning}"
     return {"FINISHED"}, message
 
 
@@ -235,6 +237,87 @@ class CHALLENCAP_OT_refine_again(JobOperator, bpy.types.Operator):
         return apply_refine_again(context, job, arm, context.scene.challencap.bone_map)
 
 
+#: the image the panel shows the first second's people in
+PEOPLE_IMAGE = "ChallenCap People"
+
+
+def people_preview(video: str, frames: range, fps: float, people, chosen: int, path: Path) -> Path:
+    """The first scanned frame of ``video`` with each person's box drawn and numbered as
+    --person counts them (1 = leftmost; the current choice in green), as a PNG at ``path``."""
+    import cv2
+
+    from ..core.video import iter_frames
+
+    _, frame = next(iter_frames(video, range(frames.start, frames.start + 1), rgb=False))
+    for k, person in enumerate(people):
+        colour = (80, 220, 80) if k == chosen else (60, 160, 255)
+        x0, y0, x1, y1 = person.box.astype(int)
+        thick = max(2, frame.shape[0] // 300)
+        cv2.rectangle(frame, (x0, y0), (x1, y1), colour, thick)
+        cv2.putText(frame, str(k + 1), (x0 + 4, y0 + 12 * thick), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * thick, colour, thick)
+    scale = 512 / max(frame.shape[:2])
+    small = cv2.resize(frame, (int(frame.shape[1] * scale), int(frame.shape[0] * scale)))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), small)
+    return path
+
+
+class CHALLENCAP_OT_find_people(bpy.types.Operator):
+    """Find the people in the video's first second and show them numbered; pick one with the buttons below"""
+
+    bl_idname = "challencap.find_people"
+    bl_label = "Find People"
+
+    def execute(self, context):
+        import tempfile
+
+        from ..core.pipeline import find_subject
+        from ..core.video import parse_frame_range, probe
+        from .props import capture_options
+
+        settings = context.scene.challencap
+        try:
+            if not settings.video or not Path(bpy.path.abspath(settings.video)).is_file():
+                raise ValueError("choose a video first")
+            video = bpy.path.abspath(settings.video)
+            options = capture_options(settings)
+            info = probe(video)
+            frames = parse_frame_range(options.frames, info.frame_count)
+            people, chosen = find_subject(Path(video), frames, info.fps / frames.step, options.person)
+        except (ValueError, FileNotFoundError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        path = people_preview(
+            video, frames, info.fps, people, chosen, Path(tempfile.gettempdir()) / "challencap_people.png"
+        )
+        image = bpy.data.images.get(PEOPLE_IMAGE)
+        if image is None:
+            image = bpy.data.images.load(str(path))
+            image.name = PEOPLE_IMAGE
+        else:
+            image.filepath = str(path)
+            image.reload()
+        image.preview_ensure()
+        settings.people_found = len(people)
+        self.report(
+            {"INFO"}, f"{len(people)} people in the first second; --person {options.person} is number {chosen + 1}"
+        )
+        return {"FINISHED"}
+
+
+class CHALLENCAP_OT_pick_person(bpy.types.Operator):
+    """Follow this person (numbered from the left in the picture above)"""
+
+    bl_idname = "challencap.pick_person"
+    bl_label = "Pick Person"
+
+    index: bpy.props.IntProperty(name="Person", min=1, default=1)
+
+    def execute(self, context):
+        context.scene.challencap.person = str(self.index)
+        return bpy.ops.challencap.find_people()
+
+
 class CHALLENCAP_OT_export(bpy.types.Operator):
     """Export the active captured armature and its mesh to FBX, glTF and BVH"""
 
@@ -316,4 +399,11 @@ class CHALLENCAP_OT_retarget(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (CHALLENCAP_OT_capture, CHALLENCAP_OT_refine_again, CHALLENCAP_OT_export, CHALLENCAP_OT_retarget)
+classes = (
+    CHALLENCAP_OT_capture,
+    CHALLENCAP_OT_refine_again,
+    CHALLENCAP_OT_find_people,
+    CHALLENCAP_OT_pick_person,
+    CHALLENCAP_OT_export,
+    CHALLENCAP_OT_retarget,
+)

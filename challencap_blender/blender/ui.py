@@ -8,7 +8,7 @@ from .props import panel_leaves
 
 #: options drawn in the main boxes, in this order; every other panel option goes under Advanced
 _MAIN = {
-    "video": ("keypoints_dir", "fix_label_flips"),
+    "video": ("keypoints_dir", "fix_label_flips", "person"),
     "toggles": ("feet_on_ground", "hands_feet", "hands"),
     "stages": (
         "smoothness",
@@ -66,8 +66,17 @@ class CHALLENCAP_PT_main(bpy.types.Panel):
         row = box.row(align=True)
         row.prop(s, "frame_start")
         row.prop(s, "frame_end")
-        for key in _MAIN["video"]:
+        for key in _MAIN["video"][:2]:
             box.prop(s, key)
+        row = box.row(align=True)
+        row.prop(s, "person")
+        row.operator("challencap.find_people", text="", icon="VIEWZOOM")
+        image = bpy.data.images.get("ChallenCap People")
+        if image is not None and s.people_found:
+            box.template_icon(icon_value=image.preview_ensure().icon_id, scale=10)
+            row = box.row(align=True)
+            for k in range(s.people_found):
+                row.operator("challencap.pick_person", text=str(k + 1)).index = k + 1
         box = layout.box()
         box.label(text="Stages", icon="MODIFIER")
         box.prop(s, "use_hybrid")

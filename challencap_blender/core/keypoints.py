@@ -145,10 +145,12 @@ class SubjectTracker:
     max_missed: int = 30  # frames without the subject before the largest person is taken again
     last_box: np.ndarray | None = field(default=None, repr=False)
     missed: int = 0
+    #: a chosen subject (--person): never given up for the largest person, however long it is hidden
+    keep: bool = False
 
     def choose(self, candidates: list[tuple[np.ndarray, np.ndarray]]) -> int | None:
         """Index of the subject among (keypoints (15, 2), conf (15,)) candidates, or None."""
-        if self.missed >= self.max_missed:
+        if self.missed >= self.max_missed and not self.keep:
             self.last_box, self.missed = None, 0
         boxes = [bounding_box(kp, c) for kp, c in candidates]
         scored = []
@@ -188,7 +190,11 @@ class MediaPipeDetector:
     replaces the performer."""
 
     def __init__(
-        self, min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5, segmentation: bool = True
+        self,
+        min_detection_confidence: float = 0.5,
+        min_tracking_confidence: float = 0.5,
+        segmentation: bool = True,
+        subject_box: np.ndarray | None = None,
     ):
         os.environ.setdefault("GLOG_minloglevel", "2")  # mediapipe's C++ info/warning chatter
         os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
@@ -206,6 +212,10 @@ class MediaPipeDetector:
         self._still = None
         self.tracker = SubjectTracker()
         self.redetections = 0
+        #: a chosen subject (core/people.py): the video-mode tracker runs on a crop following them
+        self.follow_crop = subject_box is not None
+        if subject_box is not None:
+            self.tracker.last_box, self.tracker.keep = np.asarray(subject_box, float), True
         #: after each detect(): the subject's mask (h, w) bool at silhouette.MASK_MAX_SIDE (None
         #: without segmentation or nobody), and mediapipe's own 3D joints (15, 3) m, hip-centred,
         #: camera-aligned axes (what BlendArMocap bakes; NaN when nobody)
@@ -261,7 +271,10 @@ class MediaPipeDetector:
         Also sets ``last_mask``, ``last_world``, ``last_landmarks`` and ``last_landmarks_world``."""
         h, w = frame_rgb.shape[:2]
         candidates = []
-        tracked = self._convert(self._video.process(frame_rgb), w, h)
+        if self.follow_crop:
+            tracked = self._track_in_crop(frame_rgb, self.tracker.last_box)
+        else:
+            tracked = self._convert(self._video.process(frame_rgb), w, h)
         if tracked is not None:
             candidates.append(tracked)
         previous = self.tracker.last_box
@@ -278,6 +291,47 @@ class MediaPipeDetector:
             return np.zeros((NUM_JOINTS, 2)), np.zeros(NUM_JOINTS)
         kp, conf, self.last_mask, self.last_world, self.last_landmarks, self.last_landmarks_world = candidates[pick]
         return kp, conf
+
+    CROP_SIDE = 512  # px the followed subject's crop is resized to (a fixed size keeps mediapipe's ROI steady)
+
+    def _track_in_crop(self, frame_rgb: np.ndarray, box: np.ndarray):
+        """The video-mode tracker on a square crop centred on the subject's last ``box`` (1.6 x
+        its longer side, padded black outside the frame), resized to CROP_SIDE: the subject stays
+        in the middle of what it sees, so it keeps tracking them whoever else is larger."""
+        import cv2
+
+        h, w = frame_rgb.shape[:2]
+        centre = (box[:2] + box[2:]) / 2
+        side = int(max(1.6 * float(np.max(box[2:] - box[:2])), 64.0))
+        x0, y0 = (int(round(c - side / 2)) for c in centre)
+        canvas = np.zeros((side, side, 3), frame_rgb.dtype)
+        sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x0 + side, w), min(y0 + side, h)
+        if sx1 <= sx0 or sy1 <= sy0:
+            return None
+        canvas[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = frame_rgb[sy0:sy1, sx0:sx1]
+        result = self._video.process(cv2.resize(canvas, (self.CROP_SIDE, self.CROP_SIDE)))
+        found = self._convert(result, side, side, offset=(x0, y0), frame_size=None)
+        if found is None:
+            return None
+        kp, conf, _, world, landmarks, landmarks_world = found
+        mask = None
+        if getattr(result, "segmentation_mask", None) is not None:  # back into the whole frame
+            from .silhouette import downsample_mask
+
+            seg = cv2.resize(result.segmentation_mask, (side, side))
+            full = np.zeros((h, w), np.float32)
+            full[sy0:sy1, sx0:sx1] = seg[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0]
+            mask = downsample_mask(full)
+        return kp, conf, mask, world, landmarks, landmarks_world
+
+    def detect_still(self, frame_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The still-image detector's most prominent person in ``frame_rgb``: (keypoints (15, 2)
+        px, conf (15,)), or None (core.people.people_in_frame runs it again and again)."""
+        if self._still is None:
+            self._still = self._mp_pose.Pose(static_image_mode=True, **self._kwargs)
+        h, w = frame_rgb.shape[:2]
+        found = self._convert(self._still.process(np.ascontiguousarray(frame_rgb)), w, h)
+        return None if found is None else found[:2]
 
     def _search_near(self, frame_rgb: np.ndarray, box: np.ndarray):
         h, w = frame_rgb.shape[:2]
@@ -372,12 +426,26 @@ def _read_people(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def load_openpose(folder: str | Path, frames: range | None = None) -> tuple[np.ndarray, np.ndarray]:
+def openpose_people(folder: str | Path, frames: range, scan: list[int]) -> list[tuple[int, list[np.ndarray]]]:
+    """[(index within ``frames``, the boxes of the people in that frame's file)] for the frame
+    indices ``scan`` (core.people.match_people's input)."""
+    by_frame = _openpose_files(Path(folder))
+    out = []
+    for i in scan:
+        frame = frames[i]
+        people = _read_people(by_frame[frame]) if frame in by_frame else []
+        out.append((i, [b for b in (bounding_box(kp, c) for kp, c in people) if b is not None]))
+    return out
+
+
+def load_openpose(
+    folder: str | Path, frames: range | None = None, subject_box: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """An OpenPose BODY_25 JSON folder (one ``*_keypoints.json`` per frame) -> keypoints
     (T, 15, 2) px, conf (T, 15) for the video frames ``frames`` (default: every file). Files are
     matched to frames by the frame number in their name (OpenPose's own naming), else by order;
     a frame without a file has nobody in it. The main subject is kept when several people are
-    in a frame."""
+    in a frame (``subject_box``: the chosen person's first box, core/people.py)."""
     by_frame = _openpose_files(Path(folder))
     wanted = list(frames) if frames is not None else list(by_frame)
     if not any(f in by_frame for f in wanted):
@@ -386,6 +454,8 @@ def load_openpose(folder: str | Path, frames: range | None = None) -> tuple[np.n
             f"(files cover {min(by_frame)}..{max(by_frame)})"
         )
     tracker = SubjectTracker()
+    if subject_box is not None:
+        tracker.last_box, tracker.keep = np.asarray(subject_box, float), True
     kp = np.zeros((len(wanted), NUM_JOINTS, 2))
     conf = np.zeros((len(wanted), NUM_JOINTS))
     for t, frame in enumerate(wanted):

@@ -159,6 +159,12 @@ class CaptureOptions(OptionGroup):
         metavar="OPENPOSE_DIR",
         aliases=("keypoints",),
     )
+    person: str = option(
+        "largest",
+        help="who to follow: largest (the largest box over the first second), center, N (the N-th from the left, "
+        "1-based) or X,Y (the person nearest that pixel in the first frame they appear)",
+        metavar="WHO",
+    )
     fix_label_flips: bool = option(True, help="undo the detector's whole-body left/right label flips")
     confidence: str = option(
         "calibrated",
@@ -210,6 +216,9 @@ class CaptureOptions(OptionGroup):
     def __post_init__(self):
         super().__post_init__()
         self.stages = parse_stages(self.stages)
+        from .people import parse_person
+
+        parse_person(self.person)  # a clear error now, not after the scan
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], base: "CaptureOptions | None" = None) -> "CaptureOptions":

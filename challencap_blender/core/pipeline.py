@@ -11,7 +11,7 @@ import contextlib
 import importlib.util
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
 
@@ -34,10 +34,18 @@ from .extremities import END_JOINT_INDICES, end_point_offsets, solve_end_joints
 from .files import atomic_write
 from .fingers import NUM_HAND_LANDMARKS, HandDetector, finalize_curls, finger_curls
 from .fit import FitResult, fit_monocular
-from .keypoints import NUM_LANDMARKS, MediaPipeDetector, fix_label_flips, load_openpose, mirror_landmarks
+from .keypoints import (
+    NUM_LANDMARKS,
+    MediaPipeDetector,
+    fix_label_flips,
+    load_openpose,
+    mirror_landmarks,
+    openpose_people,
+)
 from .landmarks import keypoint_offsets, posed_landmarks, regressor_for
 from .motion import Motion
 from .options import BLENDER_SENSOR_MM, STAGES, CaptureOptions, parse_stages, provenance, solver_options
+from .people import identity_switches
 from .progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress, stage_progress
 from .refine import RefineResult, refine_motion
 from .shape import ShapeFit, fit_phenotype, unfitted_phenotype_json
@@ -62,6 +70,7 @@ class CaptureResult:
     world_landmarks: np.ndarray | None = None  # (T, 15, 3) mediapipe's own 3D joints (peer baseline)
     provenance: dict | None = None  # options.provenance: resolved options, version, weights hash
     refine_inputs: "RefineInputs | None" = None  # what the optimization started from (detections.npz)
+    warnings: list[str] = field(default_factory=list)  # what the user should check (identity switches)
 
 
 def resolve_camera(info: VideoInfo, options: CaptureOptions, calibrated: Camera | None = None) -> Camera:
@@ -120,12 +129,16 @@ def detect_keypoints(
     cancel: CancelFn | None = None,
     segmentation: bool = True,
     hands: bool = False,
+    subject_box: np.ndarray | None = None,
 ) -> Detections:
     """mediapipe keypoints (and, with ``segmentation``, the subject's masks; with ``hands``, its
-    hands' landmarks) for ``frames`` of ``video``."""
+    hands' landmarks) for ``frames`` of ``video``; ``subject_box``: the chosen person's first
+    box (core/people.py), followed whoever else is in the frame."""
     info = probe(video)
     images = (frame for _, frame in iter_frames(video, frames))
-    return detect_frames(images, len(frames), (info.width, info.height), progress, cancel, segmentation, hands)
+    return detect_frames(
+        images, len(frames), (info.width, info.height), progress, cancel, segmentation, hands, subject_box
+    )
 
 
 def detect_frames(
@@ -136,6 +149,7 @@ def detect_frames(
     cancel: CancelFn | None = None,
     segmentation: bool = True,
     hands: bool = False,
+    subject_box: np.ndarray | None = None,
 ) -> Detections:
     """Capture's detection pass on RGB frames (H, W, 3) uint8 of ``image_size`` = (width,
     height): at most ``count`` of them, in order (mediapipe's video-mode tracking). The time
@@ -154,7 +168,7 @@ def detect_frames(
     hands_pixels = np.full((T, 2, NUM_HAND_LANDMARKS, 2), np.nan) if hands else None
     n = 0
     with (
-        MediaPipeDetector(segmentation=segmentation) as detector,
+        MediaPipeDetector(segmentation=segmentation, subject_box=subject_box) as detector,
         HandDetector() if hands else contextlib.nullcontext() as hand_detector,
     ):
         progress("detect", 0, T)
@@ -646,6 +660,29 @@ def motion_foot_heights(result: CaptureResult) -> tuple[np.ndarray, np.ndarray]:
     return points @ plane[:3] + plane[3], np.asarray(m.extras["contacts"], float)
 
 
+def find_subject(
+    video: Path, frames: range, fps: float, spec: str, keypoints_dir: str | None = None
+) -> tuple[list, int]:
+    """The people of the clip's first second (core/people.py; from mediapipe, or from an OpenPose
+    folder's files) and the index of the one ``--person`` ``spec`` picks."""
+    from .people import choose_person, match_people, people_in_frame, scan_frame_indices
+
+    scan = scan_frame_indices(len(frames), fps)
+    if keypoints_dir:
+        per_frame = openpose_people(keypoints_dir, frames, scan)
+    else:
+        wanted = {frames[i]: i for i in scan}
+        per_frame = []
+        with MediaPipeDetector(segmentation=False) as detector:
+            for number, image in iter_frames(video, range(frames[scan[0]], frames[scan[-1]] + 1, frames.step)):
+                if number in wanted:
+                    first = not per_frame
+                    per_frame.append((wanted[number], people_in_frame(detector.detect_still, image, tiles=first)))
+    people = match_people(per_frame)
+    info = probe(video)
+    return people, choose_person(people, spec, (info.width, info.height))
+
+
 def preflight(options: CaptureOptions) -> None:
     """Check what would otherwise fail only after detection and the fit: the HybridNet device
     and weights file (when the stage runs) and the keypoint folder (clear errors)."""
@@ -704,14 +741,23 @@ def capture(
     calibrated = options.confidence == "calibrated" and not options.keypoints_dir
     silhouettes, world, detected_masks, landmarks, landmarks_world = None, None, None, None, None
     found = None
+    tick = time.perf_counter()
+    progress("people", 0, 1)
+    people, chosen = find_subject(video, frames, info.fps / frames.step, options.person, options.keypoints_dir)
+    progress("people", 1, 1)
+    timings["people"] = time.perf_counter() - tick
+    check_cancel(cancel)
+    # one person: mediapipe's own whole-frame tracking; several: follow the chosen one's crop
+    subject_box = people[chosen].box if len(people) > 1 or options.person != "largest" else None
     if options.keypoints_dir:
         tick = time.perf_counter()
-        kp_raw, conf = load_openpose(options.keypoints_dir, frames)
+        kp_raw, conf = load_openpose(options.keypoints_dir, frames, subject_box)
         timings["keypoints"] = time.perf_counter() - tick
     else:
         found = detect_keypoints(
-            video, frames, progress, cancel, segmentation=want_masks or calibrated, hands=options.hands
-        )
+            video, frames, progress, cancel, segmentation=want_masks or calibrated, hands=options.hands,
+            subject_box=subject_box,
+        )  # fmt: skip
         kp_raw, conf, detected_masks, world = found.keypoints, found.confidence, found.silhouettes, found.world
         landmarks, landmarks_world = found.landmarks, found.landmarks_world
         silhouettes = detected_masks if want_masks else None
@@ -720,6 +766,15 @@ def capture(
     check_cancel(cancel)
     if not (conf > 0).any():
         raise ValueError(f"{video}: no person was detected in frames {frames.start}:{frames.stop}")
+    hidden = ~(conf > 0).any(axis=1)  # the subject not seen: interpolated by the fit
+    switches = identity_switches(kp_raw, conf)
+    warnings = []
+    if len(switches):
+        shown = ", ".join(str(frames[i]) for i in switches[:10]) + (" ..." if len(switches) > 10 else "")
+        warnings.append(
+            f"the tracked person may have changed at frame{'s' if len(switches) > 1 else ''} {shown} "
+            "(a jump of their torso); check the overlay, or pick them with --person"
+        )
     tick = time.perf_counter()
     scored = score_detections(
         kp_raw,
@@ -799,6 +854,11 @@ def capture(
                     "landmarks_world": landmarks_world,
                 }
             ),
+            "people_boxes": np.array([p.box for p in people]).reshape(-1, 4),
+            "people_first_frames": np.array([frames[p.first_frame] for p in people], dtype=int),
+            "person_index": np.array(chosen),
+            "subject_hidden": hidden,
+            "identity_switches": np.array([frames[i] for i in switches], dtype=int),
             "source_video": np.array(str(video.resolve())),
             "stages": np.array(",".join(options.stages)),
             "options": np.array(json.dumps(record)),
@@ -808,7 +868,7 @@ def capture(
     )
     return CaptureResult(
         motion, template, camera, info, frames, result, timings, silhouettes, refinement, world, record,
-        solved.inputs,
+        solved.inputs, warnings,
     )  # fmt: skip
 
 
