@@ -177,6 +177,7 @@ def main() -> None:
     print("| stage | ms/frame | frames/s |")
     print("|---|---:|---:|")
     for stage in (
+        "people",
         "decode",
         "detect",
         "detect (keypoints only)",
@@ -196,12 +197,15 @@ def main() -> None:
             "refine": "robust optimization (with silhouettes, world joints and contacts)",
             "feet": "contacts, ground plane, flat feet, landmarks3d_cam",
             "hands_feet": "wrists and ankles from the hand and foot landmarks (twice)",
+            "people": "the people of the first second (--person's scan; once per clip)",
             "hands": "--hands: the hand landmarker on both hands (off by default)",
         }.get(stage, stage)
         print(f"| {label} | {1000 * t[stage] / T:.1f} | {T / t[stage]:.0f} |")
-    whole = sum(t[s] for s in ("decode", "detect", "confidence", "fit", "hands_feet", "hybrid", "refine", "feet"))
+    stages = ("people", "decode", "detect", "confidence", "fit", "hands_feet", "hybrid", "refine", "feet")
+    whole = sum(t[s] for s in stages)
     print(
-        "| **whole capture** (decode + detect + confidence + fit + hands and feet + HybridNet + optimization + feet) | "
+        "| **whole capture** (people + decode + detect + confidence + fit + hands and feet + HybridNet + optimization"
+        " + feet) | "
         f"{1000 * whole / T:.1f} | {T / whole:.1f} |"
     )
     print()

@@ -27,7 +27,8 @@ def _sample(leaf, tmp_path: Path):
     if leaf.meta["choices"] is not None:
         return next(c for c in leaf.meta["choices"] if c != leaf.default)
     if leaf.kind == "str":
-        return {"frames": "3:9", "intrinsics": "1000,1000,540,960"}.get(leaf.key, str(tmp_path / f"{leaf.key}.dat"))
+        samples = {"frames": "3:9", "intrinsics": "1000,1000,540,960", "person": "640,360"}
+        return samples.get(leaf.key, str(tmp_path / f"{leaf.key}.dat"))
     lo, hi = leaf.meta["min"], leaf.meta["max"]
     base = leaf.default if leaf.default is not None else leaf.meta["panel_default"] or 1.0
     value = base + 1 if leaf.kind == "int" else base * 0.5 if base else 0.25
