@@ -152,10 +152,34 @@ def build(out: Path, platform: str, with_wheels: bool = True, log=print) -> Path
     return target
 
 
+#: the first Blender with extensions (and ``blender --command extension validate``)
+EXTENSIONS_SINCE = (4, 2)
+
+
+def blender_version(exe: str) -> tuple[int, int] | None:
+    """(major, minor) of the Blender binary ``exe`` from ``exe --version``, or None if it does
+    not say (or does not run)."""
+    import re
+
+    try:
+        out = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=120).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    m = re.search(r"Blender\s+(\d+)\.(\d+)", out)
+    return (int(m.group(1)), int(m.group(2))) if m else None
+
+
 def validate(zip_path: Path, blender: str | None) -> None:
+    """``blender --command extension validate`` on the zip, where a Blender 4.2+ is given or on
+    PATH; an older Blender (no extensions) or none is skipped with a one-line message."""
     exe = blender or shutil.which("blender")
     if not exe:
         print("no Blender binary on PATH: skipped `blender --command extension validate`")
+        return
+    version = blender_version(exe)
+    if version is None or version < EXTENSIONS_SINCE:
+        found = "an unknown version" if version is None else f"Blender {version[0]}.{version[1]}"
+        print(f"{exe} is {found}, older than 4.2 (no extensions): skipped `extension validate`; the zip is written")
         return
     subprocess.run([exe, "--command", "extension", "validate", str(zip_path)], check=True)
 
