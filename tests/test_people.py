@@ -49,7 +49,8 @@ def test_people_are_matched_across_the_first_second_left_to_right():
     assert len(people) == 2
     assert np.allclose(people[0].box, b) and people[0].first_frame == 14  # the left one came in later
     assert np.allclose(people[1].box, a) and people[1].first_frame == 0
-    assert scan_frame_indices(100, 30.0) == [0, 14, 29] and scan_frame_indices(1, 30.0) == [0]
+    assert scan_frame_indices(100, 30.0) == [0, 14, 28] and scan_frame_indices(1, 30.0) == [0]
+    assert scan_frame_indices(2, 30.0) == [0, 1]
 
 
 def test_identity_switches_are_the_torso_jumping_to_someone_else():

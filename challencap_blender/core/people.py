@@ -68,9 +68,12 @@ def parse_person(text: str) -> str | int | tuple[float, float]:
 
 
 def scan_frame_indices(frame_count: int, fps: float) -> list[int]:
-    """Up to SCAN_FRAMES indices (within the captured frames) spread over the first SCAN_SECONDS."""
+    """Up to SCAN_FRAMES evenly stepped indices (within the captured frames) over the first
+    SCAN_SECONDS (evenly stepped, so the video is decoded once up to the last of them)."""
     n = max(1, min(frame_count, int(round(SCAN_SECONDS * fps))))
-    return sorted({int(round(i)) for i in np.linspace(0, n - 1, min(SCAN_FRAMES, n))})
+    k = min(SCAN_FRAMES, n)
+    step = max(1, (n - 1) // max(k - 1, 1))
+    return [i * step for i in range(k)]
 
 
 def people_in_frame(

@@ -661,10 +661,13 @@ def motion_foot_heights(result: CaptureResult) -> tuple[np.ndarray, np.ndarray]:
 
 
 def find_subject(
-    video: Path, frames: range, fps: float, spec: str, keypoints_dir: str | None = None
+    video: Path, frames: range, fps: float, spec: str, keypoints_dir: str | None = None, tiles: bool | None = None
 ) -> tuple[list, int]:
     """The people of the clip's first second (core/people.py; from mediapipe, or from an OpenPose
-    folder's files) and the index of the one ``--person`` ``spec`` picks."""
+    folder's files) and the index of the one ``--person`` ``spec`` picks. ``tiles``: also look
+    for small people in tiles of the first frame (default: unless ``spec`` is 'largest', which
+    a person too small for the detector's whole-frame view would not be; the panel's Find People
+    always looks, so its numbers are the ones N counts)."""
     from .people import choose_person, match_people, people_in_frame, scan_frame_indices
 
     scan = scan_frame_indices(len(frames), fps)
@@ -674,9 +677,10 @@ def find_subject(
         wanted = {frames[i]: i for i in scan}
         per_frame = []
         with MediaPipeDetector(segmentation=False) as detector:
-            for number, image in iter_frames(video, range(frames[scan[0]], frames[scan[-1]] + 1, frames.step)):
+            gap = max(1, (scan[1] - scan[0]) if len(scan) > 1 else 1) * frames.step  # only the scanned frames
+            for number, image in iter_frames(video, range(frames[scan[0]], frames[scan[-1]] + 1, gap)):
                 if number in wanted:
-                    first = not per_frame
+                    first = not per_frame and (tiles if tiles is not None else spec.strip().lower() != "largest")
                     per_frame.append((wanted[number], people_in_frame(detector.detect_still, image, tiles=first)))
     people = match_people(per_frame)
     info = probe(video)

@@ -87,10 +87,13 @@ def iter_frames(path: str | Path, frames: range | None = None, rgb: bool = True)
         stop = frames.stop if frames is not None else None
         yielded = 0
         while stop is None or index < stop:
-            ok, frame = cap.read()
-            if not ok:
+            wanted = frames is None or (index - frames.start) % frames.step == 0
+            if not cap.grab():  # frames skipped by a step are decoded but never converted
                 break
-            if frames is None or (index - frames.start) % frames.step == 0:
+            if wanted:
+                ok, frame = cap.retrieve()
+                if not ok:
+                    break
                 yield index, (cv2.cvtColor(frame, cv2.COLOR_BGR2RGB) if rgb else frame)
                 yielded += 1
             index += 1
