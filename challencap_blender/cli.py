@@ -312,14 +312,27 @@ def run_train(args: argparse.Namespace) -> int:
 
 
 def run_capture(args: argparse.Namespace) -> int:
-    from .core.options import load_provenance
-    from .core.pipeline import CaptureOptions, capture, demo_clip
-    from .templates import template_resolver
-
+    """``capture``: the output folder checked first (and removed again if the run fails while
+    it is still empty), then the capture; ``--refine-only`` goes to run_refine_only."""
     if args.refine_only is not None:
         return run_refine_only(args)
     if args.out is None:
         raise ValueError("give --out DIR, the folder to write the capture into")
+    from .core.files import check_output_folder, remove_if_empty
+
+    created = check_output_folder(args.out)  # before any work, not after it
+    try:
+        return _run_capture(args)
+    except BaseException:
+        if created:
+            remove_if_empty(args.out)
+        raise
+
+
+def _run_capture(args: argparse.Namespace) -> int:
+    from .core.options import load_provenance
+    from .core.pipeline import CaptureOptions, capture, demo_clip
+    from .templates import template_resolver
 
     base, video, demo = None, args.video, args.demo
     if args.options_from is not None:
@@ -440,8 +453,18 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, Cancelled):  # the run's finally closed its bars; its outputs are atomic
         print("cancelled: nothing new was written", file=sys.stderr)
         return 130
-    except (FileNotFoundError, ValueError, OSError) as exc:
+    except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # the disk: say which file and what to do, in one line
+        import errno
+
+        where = exc.filename or "the output"
+        if exc.errno == errno.ENOSPC:
+            print(f"error: the disk is full writing {where}: free some space or choose another --out "
+                  "(nothing partial was kept)", file=sys.stderr)  # fmt: skip
+        else:
+            print(f"error: {where}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     parser.error(f"unknown command {args.command}")
     return 2

@@ -35,3 +35,31 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     with atomic_write(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
     return Path(path)
+
+
+def check_output_folder(path: str | Path, flag: str = "--out") -> bool:
+    """Make sure ``path`` is a folder this process can write into, before any work: created if
+    missing (returns True then, so a failed run can remove it again). ValueError saying what to
+    do for a file in its place, or a folder that cannot be written."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{p} is a file, not a folder: give {flag} a folder")
+    created = not p.exists()
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        probe = p / ".challencap-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(
+            f"cannot write into {p} ({exc.strerror or exc}): give {flag} a folder you can write to"
+        ) from None
+    return created
+
+
+def remove_if_empty(path: str | Path) -> None:
+    """Remove the folder ``path`` if it is empty (a failed run leaves no trace)."""
+    try:
+        Path(path).rmdir()
+    except OSError:
+        pass

@@ -664,7 +664,8 @@ def find_subject(
     video: Path, frames: range, fps: float, spec: str, keypoints_dir: str | None = None, tiles: bool | None = None
 ) -> tuple[list, int]:
     """The people of the clip's first second (core/people.py; from mediapipe, or from an OpenPose
-    folder's files) and the index of the one ``--person`` ``spec`` picks. ``tiles``: also look
+    folder's files) and the index of the one ``--person`` ``spec`` picks (-1 where nobody is in
+    the first second and ``spec`` is 'largest': whoever comes is followed). ``tiles``: also look
     for small people in tiles of the first frame (default: unless ``spec`` is 'largest', which
     a person too small for the detector's whole-frame view would not be; the panel's Find People
     always looks, so its numbers are the ones N counts)."""
@@ -684,6 +685,13 @@ def find_subject(
                     per_frame.append((wanted[number], people_in_frame(detector.detect_still, image, tiles=first)))
     people = match_people(per_frame)
     info = probe(video)
+    if not people:
+        if spec.strip().lower() == "largest":  # nobody yet: whoever comes, as mediapipe finds them
+            return people, -1
+        raise ValueError(
+            f"{video}: nobody in the first second of frames {frames.start}:{frames.stop} to pick --person {spec} "
+            "from; start the frame range where they are (--frames)"
+        )
     return people, choose_person(people, spec, (info.width, info.height))
 
 
@@ -752,7 +760,7 @@ def capture(
     timings["people"] = time.perf_counter() - tick
     check_cancel(cancel)
     # one person: mediapipe's own whole-frame tracking; several: follow the chosen one's crop
-    subject_box = people[chosen].box if len(people) > 1 or options.person != "largest" else None
+    subject_box = people[chosen].box if people and (len(people) > 1 or options.person != "largest") else None
     if options.keypoints_dir:
         tick = time.perf_counter()
         kp_raw, conf = load_openpose(options.keypoints_dir, frames, subject_box)
