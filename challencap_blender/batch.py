@@ -112,7 +112,7 @@ def load_jobs(path: str | Path) -> Batch:
     with path.open("rb") as f:
         try:
             data = tomllib.load(f)
-        except tomllib.TOMLDecodeError as exc:
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ValueError(f"{path}: not valid TOML: {exc}") from None
     base = path.parent
     unknown = set(data) - {"out", "workers", "defaults", "take", "folder"}

@@ -33,11 +33,19 @@ def resolve_template(
     if not path.exists():
         raise FileNotFoundError(f"template {spec!r}: no such file (use 'anny' for the default body)")
     if path.suffix.lower() == ".npz":
-        with np.load(path, allow_pickle=False) as data:
-            is_rig = "to_body" in data
-        if not is_rig:
-            return Template.load(path)
-        return RiggedScan.load(path).template(name=path.stem)
+        import zipfile
+
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                is_rig = "to_body" in data
+            if not is_rig:
+                return Template.load(path)
+            return RiggedScan.load(path).template(name=path.stem)
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            reason = str(exc).replace(str(path), "").strip(": ") or type(exc).__name__
+            raise ValueError(
+                f"{path}: not a ChallenCap template or rig file ({reason}); make one with `rig`, or use 'anny'"
+            ) from None
     return rig_file_cached(path, readers=scan_readers, progress=progress, cancel=cancel).template(name=path.stem)
 
 

@@ -97,3 +97,75 @@ def test_a_full_disk_is_one_line_and_leaves_no_partial_file(tmp_path, capsys, mo
     leftovers = sorted(p.name for p in out.rglob("*")) if out.exists() else []
     # no temporary twins, and no motion.npz: it is written last, so it means a complete run
     assert not [n for n in leftovers if ".part" in n or n == "motion.npz"], leftovers
+
+
+@pytest.fixture(scope="module")
+def demo_people(tmp_path_factory):
+    """The demo's frames 40:46 as (keypoints, conf) per frame, from a short keypoint-only capture."""
+    from challencap_blender.core.motion import Motion
+
+    out = tmp_path_factory.mktemp("demo_kp")
+    assert main(["capture", "--demo", "--frames", "40:46", "--stages", "init", "--out", str(out), "--quiet",
+                 "--no-blender"]) == 0  # fmt: skip
+    m = Motion.load(out / "motion.npz")
+    return [(k, c) for k, c in zip(m.keypoints2d, m.keypoints_conf)]
+
+
+def _openpose_capture(capsys, folder, out):
+    return _run(capsys, "capture", "--demo", "--frames", "40:46", "--keypoints", str(folder), "--stages", "init",
+                "--out", str(out), "--quiet", "--no-blender")  # fmt: skip
+
+
+def test_openpose_folders_with_nan_extra_people_or_no_matching_frame(demo_people, tmp_path, capsys):
+    import json
+
+    from challencap_blender.core.keypoints import save_openpose
+
+    # NaN coordinates count as undetected joints: the capture runs, everything finite
+    nan = tmp_path / "nan"
+    save_openpose(nan, [[p] for p in demo_people], first_frame=40)
+    for path in sorted(nan.glob("*.json"))[::2]:
+        d = json.loads(path.read_text())
+        d["people"][0]["pose_keypoints_2d"][3:6] = [float("nan")] * 3
+        path.write_text(json.dumps(d))
+    code, err = _openpose_capture(capsys, nan, tmp_path / "o1")
+    assert code == 0, err
+    with np.load(tmp_path / "o1" / "motion.npz") as data:
+        assert np.isfinite(data["quats"]).all() and np.isfinite(data["keypoints2d"]).all()
+    # an extra, smaller person beside the subject: the subject is followed
+    extra = tmp_path / "extra"
+    save_openpose(extra, [[p, (p[0] * 0.5 + 600, p[1])] for p in demo_people], first_frame=40)
+    code, err = _openpose_capture(capsys, extra, tmp_path / "o2")
+    assert code == 0, err
+    with np.load(tmp_path / "o2" / "motion.npz") as data:
+        kp = np.array([k for k, _ in demo_people])
+        assert np.median(np.linalg.norm(data["keypoints2d"] - kp, axis=-1)) < 1.0
+    # files for other frames, or a file that is not JSON: one line naming the folder or file
+    other = tmp_path / "other"
+    save_openpose(other, [[p] for p in demo_people], first_frame=5000)
+    code, err = _openpose_capture(capsys, other, tmp_path / "o3")
+    line = _one_line_error(err)
+    assert code == 2 and str(other) in line and "no keypoint file for frames 40..45" in line
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "frame_000000000040_keypoints.json").write_text("{not json")
+    code, err = _openpose_capture(capsys, broken, tmp_path / "o4")
+    line = _one_line_error(err)
+    assert code == 2 and "frame_000000000040_keypoints.json: not an OpenPose JSON file" in line
+
+
+@pytest.mark.parametrize("kind", ["bvh", "jobs", "rig", "weights"])
+def test_malformed_files_are_one_line_errors_naming_them(tmp_path, capsys, kind):
+    bad = tmp_path / {"bvh": "bad.bvh", "jobs": "jobs.toml", "rig": "rig.npz", "weights": "w.pt"}[kind]
+    bad.write_bytes(np.random.default_rng(0).bytes(300))
+    out = tmp_path / "out"
+    argv = {
+        "bvh": ["synth", "--bvh", str(bad), "--out", str(out), "--quiet"],
+        "jobs": ["bake", "--jobs", str(bad)],
+        "rig": ["capture", "--demo", "--template", str(bad), "--out", str(out), "--quiet"],
+        "weights": ["capture", "--demo", "--weights", str(bad), "--out", str(out), "--quiet"],
+    }[kind]
+    code, err = _run(capsys, *argv)
+    line = _one_line_error(err)
+    assert code == 2 and str(bad) in line, line
+    assert not out.exists() or not any(out.iterdir())

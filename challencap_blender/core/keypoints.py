@@ -420,7 +420,8 @@ def _read_people(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
             if flat.size:
                 raise ValueError(f"{path}: pose_keypoints_2d has {flat.size} numbers, BODY_25 needs 75")
             continue
-        arr = flat[:75].reshape(25, 3)
+        arr = flat[:75].reshape(25, 3).copy()
+        arr[~np.isfinite(arr).all(axis=1)] = 0.0  # a NaN or inf coordinate or score: not detected
         kp, conf = from_landmarks(arr[:, :2], arr[:, 2], BODY25, have_pelvis=True, have_neck=True)
         out.append((kp, conf))
     return out
