@@ -34,6 +34,7 @@ def resolve_template(
         raise FileNotFoundError(f"template {spec!r}: no such file (use 'anny' for the default body)")
     if path.suffix.lower() == ".npz":
         import zipfile
+        import zlib
 
         try:
             with np.load(path, allow_pickle=False) as data:
@@ -41,7 +42,7 @@ def resolve_template(
             if not is_rig:
                 return Template.load(path)
             return RiggedScan.load(path).template(name=path.stem)
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        except (OSError, ValueError, KeyError, EOFError, NotImplementedError, zipfile.BadZipFile, zlib.error) as exc:
             reason = str(exc).replace(str(path), "").strip(": ") or type(exc).__name__
             raise ValueError(
                 f"{path}: not a ChallenCap template or rig file ({reason}); make one with `rig`, or use 'anny'"

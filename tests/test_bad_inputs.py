@@ -169,3 +169,37 @@ def test_malformed_files_are_one_line_errors_naming_them(tmp_path, capsys, kind)
     line = _one_line_error(err)
     assert code == 2 and str(bad) in line, line
     assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("frames", ["40:41", "40:42"])
+def test_clips_of_one_and_two_frames_capture_through_every_stage(tmp_path, capsys, frames):
+    code, err = _run(capsys, "capture", "--demo", "--frames", frames, "--out", str(tmp_path), "--quiet", "--no-blender")
+    assert code == 0, err
+    with np.load(tmp_path / "motion.npz") as data:
+        T = int(frames.split(":")[1]) - int(frames.split(":")[0])
+        assert data["quats"].shape == (T, 15, 4) and np.isfinite(data["quats"]).all()
+        assert str(data["stages"]) == "init,hybrid,refine"
+
+
+@pytest.mark.slow
+def test_a_320x240_video_captures(tmp_path, capsys):
+    """A small input (the demo scaled to 240 x 320 px, its intrinsics scaled with it)."""
+    import cv2
+
+    from challencap_blender.core.pipeline import demo_clip
+    from challencap_blender.core.video import iter_frames
+
+    demo, camera = demo_clip()
+    small = tmp_path / "small.mp4"
+    writer = cv2.VideoWriter(str(small), cv2.VideoWriter_fourcc(*"mp4v"), 30, (240, 320))
+    for _, frame in iter_frames(demo, range(40, 52), rgb=False):
+        writer.write(cv2.resize(frame, (240, 320), interpolation=cv2.INTER_AREA))
+    writer.release()
+    s = 240 / camera.width
+    intrinsics = f"{camera.K[0, 0] * s},{camera.K[1, 1] * s},{camera.K[0, 2] * s},{camera.K[1, 2] * s}"
+    code, err = _run(capsys, "capture", str(small), "--intrinsics", intrinsics, "--out", str(tmp_path / "o"),
+                     "--quiet", "--no-blender")  # fmt: skip
+    assert code == 0, err
+    with np.load(tmp_path / "o" / "motion.npz") as data:
+        assert np.isfinite(data["joints3d_cam"]).all() and (data["keypoints_conf"] > 0.5).mean() > 0.5

@@ -110,7 +110,18 @@ class Motion:
 
     @classmethod
     def load(cls, path: str | Path) -> "Motion":
-        """Read a ``motion.npz``; raises ValueError naming any missing key."""
+        """Read a ``motion.npz``; raises ValueError naming any missing key, or saying the file is
+        damaged (a truncated or corrupted archive)."""
+        import zipfile
+        import zlib
+
+        try:
+            return cls._load(path)
+        except (zipfile.BadZipFile, zlib.error, EOFError, KeyError, TypeError, NotImplementedError) as exc:
+            raise ValueError(f"{path}: not a ChallenCap motion file (damaged: {exc})") from None
+
+    @classmethod
+    def _load(cls, path: str | Path) -> "Motion":
         try:
             archive = np.load(Path(path), allow_pickle=False)
         except FileNotFoundError:

@@ -492,6 +492,9 @@ class RefineInputs:
     @classmethod
     def load(cls, path: str | Path) -> "RefineInputs":
         """Read what ``save`` wrote; FileNotFoundError / ValueError saying what is wrong."""
+        import zipfile
+        import zlib
+
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(
@@ -504,7 +507,7 @@ class RefineInputs:
                 if meta.get("format") != _REFINE_INPUTS_FORMAT:
                     raise ValueError(f"{path}: not ChallenCap's saved detections")
                 data = {k: d[k] for k in d.files}
-        except (OSError, KeyError, json.JSONDecodeError) as exc:
+        except (OSError, KeyError, EOFError, ValueError, NotImplementedError, zipfile.BadZipFile, zlib.error) as exc:
             raise ValueError(f"{path}: not readable saved detections ({exc})") from None
         template = Template(
             data["template_vertices"], data["template_faces"], data["template_joints"], data["template_weights"],

@@ -48,7 +48,15 @@ class BvhMotion:
 def load_bvh(path: str | Path, scale: float | None = None, up: str = "y") -> BvhMotion:
     """Parse a BVH file and run its forward kinematics. ``scale`` converts file units to
     metres (default: from the hips' rest height, cm when it is above 3 units); ``up`` is the
-    file's up axis ('y', the BVH convention, or 'z' as Blender writes it)."""
+    file's up axis ('y', the BVH convention, or 'z' as Blender writes it). A malformed file is a
+    ValueError naming it."""
+    try:
+        return _load_bvh(path, scale, up)
+    except (IndexError, KeyError, TypeError, ZeroDivisionError) as exc:  # a hierarchy or motion cut short
+        raise ValueError(f"{path}: not a readable BVH file (malformed: {type(exc).__name__} {exc})") from None
+
+
+def _load_bvh(path: str | Path, scale: float | None, up: str) -> BvhMotion:
     text = Path(path).read_text(errors="replace")
     if "HIERARCHY" not in text or "MOTION" not in text:
         raise ValueError(f"{path}: not a BVH file (no HIERARCHY / MOTION sections)")

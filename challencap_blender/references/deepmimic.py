@@ -105,10 +105,12 @@ def load_clip(path_or_name: str | Path) -> Clip:
     path = clip_path(str(path_or_name)) if str(path_or_name) in CLIPS else Path(path_or_name)
     try:
         frames = np.asarray(json.loads(path.read_text())["Frames"], dtype=np.float64)
-    except (OSError, KeyError, json.JSONDecodeError, ValueError) as exc:
+    except (OSError, KeyError, TypeError, json.JSONDecodeError, ValueError) as exc:  # TypeError: not a JSON object
         raise ValueError(f"{path}: not a DeepMimic motion file ({exc})") from None
-    if frames.ndim != 2 or frames.shape[1] != 44:
+    if frames.ndim != 2 or frames.shape[1] != 44 or len(frames) == 0:
         raise ValueError(f"{path}: frames must have 44 values (the humanoid's), got {frames.shape}")
+    if not np.isfinite(frames).all() or not np.median(frames[:, 0]) > 0:  # (the last frame's may be 0)
+        raise ValueError(f"{path}: frames must be finite, with positive frame durations")
     fps = 1.0 / float(np.median(frames[:, 0]))
     values, col = {}, 1
     for name, n in LAYOUT:
