@@ -1,0 +1,88 @@
+#!/usr/bin/env python
+"""Long takes: peak memory and time of capture's solving stages against the take's length.
+
+    .venv/bin/python scripts/benchmark_long_takes.py [--frames 1000,10000,36000,108000] [--source DIR]
+
+The demo clip's detections (a capture folder's ``detections.npz`` and ``motion.npz``; by default
+a fresh ``capture --demo --no-blender`` into a temporary folder) are looped back and forth to
+each length, then every stage after detection runs on them as capture runs it, silhouettes
+aside (their masks would be the demo's 100 repeated): the initial fit, HybridNet, the wrists
+and ankles, the robust optimization with world landmarks and contacts, the ground plane and
+flat feet. Each length runs in a fresh process, so its peak RSS (``ru_maxrss``) is its own.
+Detection streams frame by frame and is not part of this (its memory does not grow with the
+take). Prints a markdown table: frames, peak RSS (MB), seconds, ms per frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+
+def run_one(source: Path, frames: int) -> dict:
+    """The solving stages on ``frames`` looped frames (in this process)."""
+    import resource
+
+    import numpy as np
+
+    from challencap_blender.core.options import CaptureOptions
+    from challencap_blender.core.pipeline import RefineInputs, solve_stages
+
+    inputs = RefineInputs.load(source / "detections.npz")
+    T0 = len(inputs.keypoints)
+    order = np.concatenate([np.arange(T0), np.arange(T0)[::-1]])
+    idx = np.resize(order, frames)
+
+    def loop(a):
+        return None if a is None else np.asarray(a)[idx]
+
+    options = CaptureOptions.from_dict({"silhouettes": False})
+    tick = time.perf_counter()
+    solve_stages(
+        inputs.template, inputs.camera(), loop(inputs.keypoints), loop(inputs.confidence), None, options,
+        world=loop(inputs.world), contacts=loop(inputs.contacts), landmarks=loop(inputs.landmarks),
+        landmarks_world=loop(inputs.landmarks_world),
+    )  # fmt: skip
+    seconds = time.perf_counter() - tick
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: kB
+    return {"frames": frames, "peak_mb": peak_mb, "seconds": seconds}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", default="1000,10000,36000,108000")
+    parser.add_argument("--source", type=Path, default=None, help="a capture folder (default: capture the demo)")
+    parser.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # the child process
+    args = parser.parse_args()
+    if args.one is not None:
+        print(json.dumps(run_one(args.source, args.one)))
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        source = args.source
+        if source is None:
+            source = Path(tmp) / "demo"
+            subprocess.run(
+                [sys.executable, "-m", "challencap_blender", "capture", "--demo", "--out", str(source), "--quiet",
+                 "--no-blender"], check=True, cwd=ROOT, capture_output=True,
+            )  # fmt: skip
+        print("| frames | peak RSS (MB) | seconds | ms/frame |")
+        print("|---:|---:|---:|---:|")
+        for n in (int(v) for v in args.frames.split(",")):
+            out = subprocess.run(
+                [sys.executable, __file__, "--source", str(source), "--one", str(n)],
+                check=True, capture_output=True, text=True,
+            )  # fmt: skip
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            print(f"| {n:,} | {r['peak_mb']:.0f} | {r['seconds']:.1f} | {1000 * r['seconds'] / n:.2f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
