@@ -68,6 +68,8 @@ from .skeleton import (
 Progress = Callable[[int, int], None]
 TERMS = ("3d", "2d", "temporal", "silhouette", "world", "contact")
 _ANKLES = np.array([JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]])
+#: frames per chunk where a term's intermediate Jacobians are much larger than its result
+_JACOBIAN_CHUNK = 512
 #: E_W's bones: every joint but the root, from its parent
 _W_CHILD = np.arange(1, NUM_JOINTS)
 _W_PARENT = np.array(PARENTS[1:])
@@ -445,8 +447,12 @@ def _keypoint_points(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray
         J[..., 3:6] = np.eye(3)
         return points, J
     s = p.kp_surface
-    Jv = _vertex_jacobian(copies, s.weights[rows], s.bones[rows], verts, pose.t, pos, axes)
-    return points, np.matmul(p.kp_regressor, Jv.reshape(T, n, -1)).reshape(T, NUM_JOINTS, 3, POSE_PARAMS)
+    J = np.empty((T, NUM_JOINTS, 3, POSE_PARAMS))
+    for a in range(0, T, _JACOBIAN_CHUNK):  # in chunks of frames: the vertices' Jacobians are large
+        f = slice(a, min(T, a + _JACOBIAN_CHUNK))
+        Jv = _vertex_jacobian(copies[f], s.weights[rows[f]], s.bones[rows[f]], verts[f], pose.t[f], pos[f], axes[f])
+        J[f] = np.matmul(p.kp_regressor, Jv.reshape(len(Jv), n, -1)).reshape(len(Jv), NUM_JOINTS, 3, POSE_PARAMS)
+    return points, J
 
 
 def _contact_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):
