@@ -203,3 +203,24 @@ def test_a_320x240_video_captures(tmp_path, capsys):
     assert code == 0, err
     with np.load(tmp_path / "o" / "motion.npz") as data:
         assert np.isfinite(data["joints3d_cam"]).all() and (data["keypoints_conf"] > 0.5).mean() > 0.5
+
+
+def test_empty_degenerate_and_wrongly_scaled_scans_say_what_is_wrong(tmp_path, capsys, template):
+    """rig SCAN: a mesh with no triangles, a degenerate handful of vertices, and a body in
+    millimetres declared as metres; each one line naming the scan, before any body fit."""
+    (tmp_path / "empty.obj").write_text("")
+    (tmp_path / "degenerate.obj").write_text("v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n")
+    with open(tmp_path / "body_mm.obj", "w") as f:
+        f.writelines(f"v {x:.2f} {y:.2f} {z:.2f}\n" for x, y, z in template.vertices * 1000)
+        f.writelines(f"f {a} {b} {c}\n" for a, b, c in template.faces + 1)
+    for name, units, message in (
+        ("empty.obj", "m", "has no triangles"),
+        ("degenerate.obj", "m", "a body scan has thousands"),
+        ("body_mm.obj", "m", "not a plausible person"),
+    ):
+        out = tmp_path / f"{name}.npz"
+        code, err = _run(capsys, "rig", str(tmp_path / name), "--units", units, "--up", "y", "--out", str(out),
+                         "--quiet")  # fmt: skip
+        line = _one_line_error(err)
+        assert code == 2 and name in line and message in line, line
+        assert not out.exists()
