@@ -283,7 +283,7 @@ class CHALLENCAP_OT_find_people(bpy.types.Operator):
             options = capture_options(settings)
             info = probe(video)
             frames = parse_frame_range(options.frames, info.frame_count)
-            people, chosen = find_subject(Path(video), frames, info.fps / frames.step, options.person, tiles=True)
+            people, chosen = find_subject(Path(video), frames, info, options.person, tiles=True)
             if not people:
                 raise ValueError(f"nobody in the first second of {Path(video).name} (start the range where they are)")
         except (ValueError, FileNotFoundError) as exc:

@@ -288,23 +288,14 @@ def solve_end_joints(
     if landmarks.shape != (len(quats), len(MEDIAPIPE_LANDMARK_NAMES), 3):
         raise ValueError(f"landmarks must be (T, 33, 3) for T = {len(quats)} frames, got {landmarks.shape}")
     pos, glob = skeleton.forward(quat_to_rotmat(quats), np.asarray(root_t, float))
+    theta, _ = skeleton.quats_to_angles(quats)  # the current angles: the solve's start
     torso = torso_lengths_from_landmarks(landmarks)
     evidence = np.zeros((len(quats), len(END_JOINTS)))
     for n, joint in enumerate(END_JOINTS):
         j = JOINT_INDEX[joint]
         dofs = JOINT_DOF_START[j] + np.arange(2)
         problem = _EndJoint(skeleton, joint, pos, glob, K, landmarks, landmarks_world, offsets[joint], torso, opts)
-        start = _current_angles(problem, quats[:, j])
-        angles = _solve_angles(problem, start, skeleton.lower[dofs], skeleton.upper[dofs], opts)
+        angles = _solve_angles(problem, theta[:, dofs], skeleton.lower[dofs], skeleton.upper[dofs], opts)
         quats[:, j] = rotmat_to_quat(problem.local(angles))
         evidence[:, n] = problem.evidence
     return quats, evidence
-
-
-def _current_angles(problem: _EndJoint, quats: np.ndarray) -> np.ndarray:
-    """(T, 2) the joint's current angles (XY Euler in its basis), the solve's start."""
-    from scipy.spatial.transform import Rotation
-
-    local = quat_to_rotmat(quats)
-    in_basis = problem.basis.T @ local @ problem.basis
-    return Rotation.from_matrix(in_basis).as_euler("XYZ")[:, :2]

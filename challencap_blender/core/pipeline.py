@@ -376,20 +376,11 @@ def solve_stages(
     quats = quats_init = result.quats(template.skeleton)
     root_t = result.root_t
     turn_ends = options.hands_feet and landmarks is not None
-    refine_options, ends_options = solver_options(options)  # --smoothness applied
-
-    def solve_ends(template, quats, root_t):
-        tick = time.perf_counter()
-        quats, evidence = solve_end_joints(
-            template.skeleton, quats, root_t, camera.K, landmarks, landmarks_world,
-            end_point_offsets(template), ends_options,
-        )  # fmt: skip
-        timings["hands_feet"] = timings.get("hands_feet", 0.0) + time.perf_counter() - tick
-        return quats, evidence
-
     quats_fit = quats  # HybridNet's input as it was trained: the fit's leaf joints at rest
     if turn_ends:
-        quats, extras_ends = solve_ends(template, quats, root_t)
+        quats, extras_ends = _solve_ends(
+            template, camera.K, quats, root_t, landmarks, landmarks_world, solver_options(options)[1], timings
+        )
         quats_init = quats
     extras = {"quats_init": quats_init, "root_t_init": result.root_t}
     if "hybrid" in options.stages:
@@ -585,12 +576,9 @@ def finish_stages(
         )
     if options.hands_feet and landmarks is not None:
         if resolve_ends:  # again on the final limbs (core/extremities.py's docstring)
-            tick = time.perf_counter()
-            quats, evidence = solve_end_joints(
-                template.skeleton, quats, root_t, camera.K, landmarks, landmarks_world,
-                end_point_offsets(template), ends_options,
-            )  # fmt: skip
-            timings["hands_feet"] = timings.get("hands_feet", 0.0) + time.perf_counter() - tick
+            quats, evidence = _solve_ends(
+                template, camera.K, quats, root_t, landmarks, landmarks_world, ends_options, timings
+            )
         if evidence is not None:
             extras["hands_feet_evidence"] = evidence
         check_cancel(cancel)
@@ -604,6 +592,16 @@ def finish_stages(
             quats = flatten_feet(template.skeleton, quats, root_t, contacts, extras["ground_plane"])
     check_cancel(cancel)
     return quats, root_t, refinement, extras
+
+
+def _solve_ends(template, K, quats, root_t, landmarks, landmarks_world, ends_options, timings):
+    """solve_end_joints on ``template``'s landmark offsets, its time added to timings['hands_feet']."""
+    tick = time.perf_counter()
+    quats, evidence = solve_end_joints(
+        template.skeleton, quats, root_t, K, landmarks, landmarks_world, end_point_offsets(template), ends_options
+    )
+    timings["hands_feet"] = timings.get("hands_feet", 0.0) + time.perf_counter() - tick
+    return quats, evidence
 
 
 def _undistorted_landmarks(camera: Camera, landmarks: np.ndarray) -> np.ndarray:
@@ -664,7 +662,7 @@ def motion_foot_heights(result: CaptureResult) -> tuple[np.ndarray, np.ndarray]:
 
 
 def find_subject(
-    video: Path, frames: range, fps: float, spec: str, keypoints_dir: str | None = None, tiles: bool | None = None
+    video: Path, frames: range, info: VideoInfo, spec: str, keypoints_dir: str | None = None, tiles: bool | None = None
 ) -> tuple[list, int]:
     """The people of the clip's first second (core/people.py; from mediapipe, or from an OpenPose
     folder's files) and the index of the one ``--person`` ``spec`` picks (-1 where nobody is in
@@ -674,7 +672,7 @@ def find_subject(
     always looks, so its numbers are the ones N counts)."""
     from .people import choose_person, match_people, people_in_frame, scan_frame_indices
 
-    scan = scan_frame_indices(len(frames), fps)
+    scan = scan_frame_indices(len(frames), info.fps / frames.step)
     if keypoints_dir:
         per_frame = openpose_people(keypoints_dir, frames, scan)
     else:
@@ -687,7 +685,6 @@ def find_subject(
                     first = not per_frame and (tiles if tiles is not None else spec.strip().lower() != "largest")
                     per_frame.append((wanted[number], people_in_frame(detector.detect_still, image, tiles=first)))
     people = match_people(per_frame)
-    info = probe(video)
     if not people:
         if spec.strip().lower() == "largest":  # nobody yet: whoever comes, as mediapipe finds them
             return people, -1
@@ -758,7 +755,7 @@ def capture(
     found = None
     tick = time.perf_counter()
     progress("people", 0, 1)
-    people, chosen = find_subject(video, frames, info.fps / frames.step, options.person, options.keypoints_dir)
+    people, chosen = find_subject(video, frames, info, options.person, options.keypoints_dir)
     progress("people", 1, 1)
     timings["people"] = time.perf_counter() - tick
     check_cancel(cancel)
