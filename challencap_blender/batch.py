@@ -19,7 +19,9 @@ The jobs file (TOML; paths relative to it)::
     pattern = "*.mp4"
 
 Resumable: a take whose folder holds ``take.json`` (written last) is skipped, every output is
-written under a temporary name and renamed, so an interrupted take is simply redone. The run
+written under a temporary name and renamed, and an interrupted take continues from the stages
+it finished (their checkpoints, core/checkpoints.py). With several takes at a time, each take's
+detection runs in one stream (``detect_workers = 1``) unless its job sets it. The run
 ends with ``summary.json`` and ``summary.csv`` in ``out``: status, seconds, frames and fit
 quality (median reprojection error of the final motion, px) of every take. Each take.json also
 keeps the capture's provenance (``options``: resolved options, version, HybridNet weights hash).
@@ -160,6 +162,7 @@ def run_take(take: TakeJob, out: Path) -> dict:
     from .blender.capture_scene import write_blender_outputs
     from .blender.scan_import import scan_readers
     from .core.camera import project_points
+    from .core.checkpoints import Checkpoints
     from .core.files import atomic_write_text
     from .core.pipeline import capture, write_outputs
     from .templates import template_resolver
@@ -167,7 +170,16 @@ def run_take(take: TakeJob, out: Path) -> dict:
     folder = out / take.name
     options = capture_options(take)
     start = time.perf_counter()
-    result = capture(take.video, options, resolve_template=template_resolver(options.body.phenotype(), scan_readers()))
+    # a take interrupted before (a crash, Ctrl-C) continues from the stages it finished
+    checkpoints = Checkpoints.in_output(folder, resume=True)
+    try:
+        result = capture(
+            take.video, options, resolve_template=template_resolver(options.body.phenotype(), scan_readers()),
+            checkpoints=checkpoints,
+        )  # fmt: skip
+    except (ValueError, FileNotFoundError):  # a bad input: nothing of it is kept
+        checkpoints.clear()
+        raise
     write_outputs(result, folder)
     if options.export.blender:
         write_blender_outputs(
@@ -188,6 +200,7 @@ def run_take(take: TakeJob, out: Path) -> dict:
     # last: a take.json means a complete take; it keeps the provenance beside the summary row
     record = {**row, "warnings": result.warnings, "options": result.provenance}
     atomic_write_text(folder / "take.json", json.dumps(record, indent=2))
+    checkpoints.clear()
     return row
 
 
@@ -225,7 +238,11 @@ def run_batch(
     workers = max(1, workers or batch.workers)
     log(f"{len(batch.takes)} takes: {len(rows)} done before, {len(todo)} to capture, {workers} at a time")
     if workers > 1 and len(todo) > 1:
+        import dataclasses
         import multiprocessing as mp
+
+        # the takes share the cores: each detects in one stream unless its job says otherwise
+        todo = [dataclasses.replace(t, options={"detect_workers": 1} | t.options) for t in todo]
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(

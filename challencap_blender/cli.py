@@ -75,6 +75,12 @@ def build_parser() -> argparse.ArgumentParser:
         "output) with the option flags given: weights, --smoothness, --no-silhouettes, --no-feet-on-ground ...",
     )
     cap.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue a capture into --out that crashed or was cancelled, from the stages it finished "
+        "(kept in OUT/.challencap-resume; the same video and options, or the stages are computed again)",
+    )
+    cap.add_argument(
         "--options-from",
         type=Path,
         metavar="MOTION_NPZ",
@@ -318,18 +324,40 @@ def run_capture(args: argparse.Namespace) -> int:
         return run_refine_only(args)
     if args.out is None:
         raise ValueError("give --out DIR, the folder to write the capture into")
+    from .core.checkpoints import Checkpoints
     from .core.files import check_output_folder, remove_if_empty
 
     created = check_output_folder(args.out)  # before any work, not after it
+    checkpoints = Checkpoints.in_output(args.out, resume=args.resume)
+    if args.resume and not checkpoints.stages():
+        raise ValueError(
+            f"{args.out}: nothing to resume (no stages of an interrupted capture there); run it without --resume"
+        )
     try:
-        return _run_capture(args)
-    except BaseException:
+        code = _run_capture(args, checkpoints)
+    except (ValueError, FileNotFoundError):  # a bad input: nothing of the run is kept
+        checkpoints.clear()
         if created:
             remove_if_empty(args.out)
         raise
+    except BaseException as exc:  # a cancel or a crash: the finished stages stay for --resume
+        if checkpoints.stages():
+            what = "cancelled" if isinstance(exc, (KeyboardInterrupt, Cancelled)) else "stopped"
+            print(
+                f"{what}: the stages it finished are kept in {checkpoints.folder}; "
+                "the same command with --resume continues from there",
+                file=sys.stderr,
+            )
+            if what == "cancelled":
+                return 130
+        elif created:
+            remove_if_empty(args.out)
+        raise
+    checkpoints.clear()  # every output is written: the checkpoints have served
+    return code
 
 
-def _run_capture(args: argparse.Namespace) -> int:
+def _run_capture(args: argparse.Namespace, checkpoints) -> int:
     from .core.options import load_provenance
     from .core.pipeline import CaptureOptions, capture, demo_clip
     from .templates import template_resolver
@@ -356,7 +384,10 @@ def _run_capture(args: argparse.Namespace) -> int:
         from .blender.scan_import import scan_readers
 
         resolver = template_resolver(options.body.phenotype(), scan_readers(), progress)
-        result = capture(video, options, progress=progress, calibrated_camera=calibrated, resolve_template=resolver)
+        result = capture(
+            video, options, progress=progress, calibrated_camera=calibrated, resolve_template=resolver,
+            checkpoints=checkpoints,
+        )  # fmt: skip
         paths = _write_all(result, args.out, options, progress)
     finally:
         progress.close()
@@ -364,9 +395,15 @@ def _run_capture(args: argparse.Namespace) -> int:
     n = len(result.motion)
     print(
         f"captured {n} frames of {video.name} in {time.perf_counter() - start:.1f} s "
-        f"(fit {1000 * t['fit'] / n:.1f} ms/frame); wrote:",
+        + (f"(fit {1000 * t['fit'] / n:.1f} ms/frame); wrote:" if "fit" in t else "(resumed after the fit); wrote:"),
         file=sys.stderr,
     )
+    if checkpoints.loaded:
+        chunks = sum(s.startswith("detect-") for s in checkpoints.loaded)
+        names = {"fit": "initial fit", "hybrid": "HybridNet", "shape": "body fit", "refine": "optimization"}
+        taken = [names.get(s, s) for s in checkpoints.loaded if not s.startswith("detect-")]
+        taken = ([f"{chunks} detection chunk{'s' if chunks > 1 else ''}"] if chunks else []) + taken
+        print(f"resumed: {', '.join(taken)} taken from the interrupted run", file=sys.stderr)
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     if "template_phenotype" in result.motion.extras:

@@ -30,6 +30,17 @@ def capture_state_dir(name: str) -> Path:
     return root / "captures" / f"{name}-{stamp}"
 
 
+def resume_dir(video: str | Path) -> Path:
+    """Where the panel keeps a capture's stage checkpoints until it completes (one folder per
+    video; core/checkpoints.py's keys tell other options or another body apart)."""
+    import os
+
+    from ..core.checkpoints import digest
+
+    root = Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap"))
+    return root / "resume" / digest(str(Path(video).resolve()))[:16]
+
+
 def save_capture_state(result, folder: Path) -> None:
     """The capture's motion.npz and detections.npz in ``folder`` (Refine Again reads them)."""
     from ..core.pipeline import REFINE_INPUTS
@@ -49,12 +60,21 @@ def capture_job(
     ``state_dir`` the job also saves what Refine Again needs there (``job.state_dir``)."""
 
     def work(progress, cancel):
-        result = _capture(progress, cancel)
+        from ..core.checkpoints import Checkpoints
+
+        # Capture again after an Esc or a crash continues from the stages that run finished
+        checkpoints = Checkpoints(resume_dir(video), resume=True)
+        try:
+            result = _capture(progress, cancel, checkpoints)
+        except (ValueError, FileNotFoundError):  # a bad input: nothing of it is kept
+            checkpoints.clear()
+            raise
         if state_dir is not None:
             save_capture_state(result, state_dir)
+        checkpoints.clear()
         return result
 
-    def _capture(progress, cancel):
+    def _capture(progress, cancel, checkpoints):
         from ..core.pipeline import capture
         from ..templates import template_resolver
         from .scan_import import scan_readers
@@ -65,7 +85,10 @@ def capture_job(
 
             body = rig_scan(scan, progress=progress, cancel=cancel).template(name=template_name)
         resolver = template_resolver(options.body.phenotype(), scan_readers(), progress, cancel)
-        return capture(video, options, progress=progress, cancel=cancel, template=body, resolve_template=resolver)
+        return capture(
+            video, options, progress=progress, cancel=cancel, template=body, resolve_template=resolver,
+            checkpoints=checkpoints,
+        )  # fmt: skip
 
     job = BackgroundJob(work, "ChallenCap", name)
     job.state_dir = state_dir

@@ -203,6 +203,14 @@ class CaptureOptions(OptionGroup):
         help="fingers: mediapipe's hand landmarker on the subject's hands, finger curls baked onto rigs with finger "
         "bones (Rigify, Mixamo, UE); adds ~50 % to the capture time (scripts/benchmark_speed.py), so off by default",
     )
+    detect_workers: int = option(
+        0,
+        help="processes for the detection pass over overlapping chunks: 0 = one per core (up to 4) for clips of "
+        "300 frames or more, 1 = one stream (core/detection.py)",
+        min=0,
+        max=32,
+        advanced=True,
+    )
     body: BodyOptions = group(BodyOptions, help="the default body's shape (anny's phenotype sliders)", prefix="body_")
     camera: CameraOptions = group(CameraOptions, help="the capture camera")
     hybridnet: HybridNetOptions = group(HybridNetOptions, help="HybridNet")

@@ -7,19 +7,18 @@ Every stage is a function of arrays with a ``progress(stage, done, total)`` call
 
 from __future__ import annotations
 
-import contextlib
 import importlib.util
 import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 
 from .blender_space import template_foot_height
 from .body import PHENOTYPES, Template, anny_template
 from .camera import Camera, intrinsics_from_fov, intrinsics_from_lens, load_qualisys_calibration, parse_intrinsics
+from .checkpoints import digest
 from .confidence import calibrated_confidence, confidence_features, mirror_world
 from .contacts import (
     HEELS,
@@ -30,12 +29,12 @@ from .contacts import (
     ground_from_ankles,
     torso_lengths_px,
 )
+from .detection import Detections, detect_frames, detect_keypoints, detect_video
 from .extremities import END_JOINT_INDICES, end_point_offsets, solve_end_joints
 from .files import atomic_write
-from .fingers import NUM_HAND_LANDMARKS, HandDetector, finalize_curls, finger_curls
+from .fingers import finalize_curls, finger_curls
 from .fit import FitResult, fit_monocular
 from .keypoints import (
-    NUM_LANDMARKS,
     MediaPipeDetector,
     fix_label_flips,
     load_openpose,
@@ -49,11 +48,14 @@ from .people import identity_switches
 from .progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress, stage_progress
 from .refine import RefineResult, refine_motion
 from .shape import ShapeFit, fit_phenotype, unfitted_phenotype_json
-from .silhouette import Silhouettes, mask_shape, masks_from_background
-from .skeleton import JOINT_INDEX, NUM_JOINTS, Skeleton
+from .silhouette import Silhouettes, masks_from_background
+from .skeleton import JOINT_INDEX, Skeleton
 from .video import VideoInfo, iter_frames, parse_frame_range, probe
 
-__all__ = ["STAGES", "CaptureOptions", "Cancelled", "parse_stages", "capture", "solve_stages", "write_outputs"]
+__all__ = [
+    "STAGES", "CaptureOptions", "Cancelled", "Detections", "detect_frames", "detect_keypoints", "parse_stages",
+    "capture", "solve_stages", "write_outputs",
+]  # fmt: skip
 
 
 @dataclass
@@ -102,101 +104,6 @@ def demo_clip() -> tuple[Path, Camera]:
     if not video.is_file() or not calib.is_file():
         raise FileNotFoundError(f"pose2sim's demo data is incomplete under {root}")
     return video, load_qualisys_calibration(calib)["cam01"]
-
-
-@dataclass
-class Detections:
-    """What the detection pass over a video found: keypoints (T, 15, 2) px, confidence (T, 15),
-    silhouettes (None without segmentation), mediapipe's world joints (T, 15, 3) m (NaN where
-    nobody), the seconds spent decoding and detecting, and all 33 of mediapipe's landmarks:
-    ``landmarks`` (T, 33, 3) [x px, y px, visibility] and ``landmarks_world`` (T, 33, 3) m."""
-
-    keypoints: np.ndarray
-    confidence: np.ndarray
-    silhouettes: Silhouettes | None
-    world: np.ndarray
-    timings: dict[str, float]
-    landmarks: np.ndarray | None = None
-    landmarks_world: np.ndarray | None = None
-    hands_world: np.ndarray | None = None  # (T, 2, 21, 3) m, left and right hand (core/fingers.py)
-    hands_pixels: np.ndarray | None = None  # (T, 2, 21, 2) px
-
-
-def detect_keypoints(
-    video: Path,
-    frames: range,
-    progress: ProgressFn = no_progress,
-    cancel: CancelFn | None = None,
-    segmentation: bool = True,
-    hands: bool = False,
-    subject_box: np.ndarray | None = None,
-) -> Detections:
-    """mediapipe keypoints (and, with ``segmentation``, the subject's masks; with ``hands``, its
-    hands' landmarks) for ``frames`` of ``video``; ``subject_box``: the chosen person's first
-    box (core/people.py), followed whoever else is in the frame."""
-    info = probe(video)
-    images = (frame for _, frame in iter_frames(video, frames))
-    return detect_frames(
-        images, len(frames), (info.width, info.height), progress, cancel, segmentation, hands, subject_box
-    )
-
-
-def detect_frames(
-    images: Iterable[np.ndarray],
-    count: int,
-    image_size: tuple[int, int],
-    progress: ProgressFn = no_progress,
-    cancel: CancelFn | None = None,
-    segmentation: bool = True,
-    hands: bool = False,
-    subject_box: np.ndarray | None = None,
-) -> Detections:
-    """Capture's detection pass on RGB frames (H, W, 3) uint8 of ``image_size`` = (width,
-    height): at most ``count`` of them, in order (mediapipe's video-mode tracking). The time
-    spent waiting for the next frame is reported as 'decode'. With ``hands``, mediapipe's hand
-    landmarker also runs on the subject's hands (core/fingers.py), timed as 'hands'."""
-    T = count
-    kp = np.zeros((T, NUM_JOINTS, 2))
-    conf = np.zeros((T, NUM_JOINTS))
-    world = np.full((T, NUM_JOINTS, 3), np.nan)
-    landmarks = np.zeros((T, NUM_LANDMARKS, 3))
-    landmarks_world = np.full((T, NUM_LANDMARKS, 3), np.nan)
-    (h, w), scale = mask_shape(image_size)
-    masks = np.zeros((T, h, w), bool) if segmentation else None
-    timings = {"decode": 0.0, "detect": 0.0} | ({"hands": 0.0} if hands else {})
-    hands_world = np.full((T, 2, NUM_HAND_LANDMARKS, 3), np.nan) if hands else None
-    hands_pixels = np.full((T, 2, NUM_HAND_LANDMARKS, 2), np.nan) if hands else None
-    n = 0
-    with (
-        MediaPipeDetector(segmentation=segmentation, subject_box=subject_box) as detector,
-        HandDetector() if hands else contextlib.nullcontext() as hand_detector,
-    ):
-        progress("detect", 0, T)
-        tick = time.perf_counter()
-        for t, frame in enumerate(images):
-            if t >= T:
-                break
-            now = time.perf_counter()
-            timings["decode"] += now - tick
-            check_cancel(cancel)
-            kp[t], conf[t] = detector.detect(frame)
-            world[t] = detector.last_world
-            landmarks[t], landmarks_world[t] = detector.last_landmarks, detector.last_landmarks_world
-            if masks is not None and detector.last_mask is not None:
-                masks[t] = detector.last_mask
-            n = t + 1
-            tick = time.perf_counter()
-            timings["detect"] += tick - now
-            if hand_detector is not None:
-                hands_world[t], hands_pixels[t] = hand_detector.detect(frame, detector.last_landmarks)
-                now, tick = tick, time.perf_counter()
-                timings["hands"] += tick - now
-            progress("detect", t + 1, T)
-    sil = None if masks is None else Silhouettes(masks[:n], scale, (int(image_size[0]), int(image_size[1])))
-    return Detections(
-        kp[:n], conf[:n], sil, world[:n], timings, landmarks[:n], landmarks_world[:n],
-        None if hands_world is None else hands_world[:n], None if hands_pixels is None else hands_pixels[:n],
-    )  # fmt: skip
 
 
 @dataclass
@@ -336,6 +243,8 @@ def solve_stages(
     contacts: np.ndarray | None = None,
     landmarks: np.ndarray | None = None,
     landmarks_world: np.ndarray | None = None,
+    checkpoints=None,
+    key: str = "",
 ) -> StageResult:
     """The capture's solving stages on detections: keypoints (T, 15, 2) px, undistorted, with
     confidence (T, 15); silhouettes (in distorted image space, as detected) or None; the
@@ -355,42 +264,62 @@ def solve_stages(
     ``landmarks_world`` (T, 33, 3) m, label flips undone, and ``options.hands_feet``, the wrists
     and ankles are solved from the hand and foot landmarks (core/extremities.py) after the
     initial fit and again on the final motion; ``extras['hands_feet_evidence']`` (T, 4) says how
-    much each saw."""
+    much each saw.
+    ``checkpoints`` (core/checkpoints.Checkpoints): each stage's result is saved under ``key``
+    (a digest of these inputs and the options), and where it resumes, taken back instead of
+    computed (fit, HybridNet, the body fit with the optimization's inputs, the optimization); once one stage is
+    computed again, every later one is too."""
     progress = progress or no_progress
     timings: dict[str, float] = {}
-    tick = time.perf_counter()
-    landmark_keypoints = options.optimization.keypoint_model == "landmarks"
-    result = fit_monocular(
-        template.skeleton,
-        camera.K,
-        keypoints,
-        confidence,
-        options.fit,
-        progress=stage_progress(progress, "fit", cancel),
-        cancel=cancel,
-        keypoint_offsets=keypoint_offsets(template) if landmark_keypoints else None,
-        world=world,
-    )
-    timings["fit"] = time.perf_counter() - tick
+    store = _StageStore(checkpoints, key)
+    turn_ends = options.hands_feet and landmarks is not None
+    saved = store.load("fit")
+    if saved is not None:
+        result = FitResult(*(saved[k] for k in ("theta", "root_rotvec", "root_t", "cost", "fitted")))
+    else:
+        tick = time.perf_counter()
+        landmark_keypoints = options.optimization.keypoint_model == "landmarks"
+        result = fit_monocular(
+            template.skeleton,
+            camera.K,
+            keypoints,
+            confidence,
+            options.fit,
+            progress=stage_progress(progress, "fit", cancel),
+            cancel=cancel,
+            keypoint_offsets=keypoint_offsets(template) if landmark_keypoints else None,
+            world=world,
+        )
+        timings["fit"] = time.perf_counter() - tick
     check_cancel(cancel)
     quats = quats_init = result.quats(template.skeleton)
     root_t = result.root_t
-    turn_ends = options.hands_feet and landmarks is not None
     quats_fit = quats  # HybridNet's input as it was trained: the fit's leaf joints at rest
-    if turn_ends:
+    extras_ends = None
+    if turn_ends and saved is not None:
+        quats = quats_init = saved["quats_init"]
+        extras_ends = saved["hands_feet_evidence"]
+    elif turn_ends:
         quats, extras_ends = _solve_ends(
             template, camera.K, quats, root_t, landmarks, landmarks_world, solver_options(options)[1], timings
         )
         quats_init = quats
+    if saved is None:
+        store.save("fit", {**vars(result), "quats_init": quats_init, "hands_feet_evidence": extras_ends})
     extras = {"quats_init": quats_init, "root_t_init": result.root_t}
     if "hybrid" in options.stages:
         progress("hybrid", 0, 1)
-        tick = time.perf_counter()
-        quats = run_hybridnet(
-            quats_fit, confidence, options.hybridnet.weights, options.hybridnet.device, cancel, visibility,
-            world=world, skeleton=template.skeleton,
-        )  # fmt: skip
-        timings["hybrid"] = time.perf_counter() - tick
+        saved = store.load("hybrid")
+        if saved is not None:
+            quats = saved["quats_hybrid"]
+        else:
+            tick = time.perf_counter()
+            quats = run_hybridnet(
+                quats_fit, confidence, options.hybridnet.weights, options.hybridnet.device, cancel, visibility,
+                world=world, skeleton=template.skeleton,
+            )  # fmt: skip
+            timings["hybrid"] = time.perf_counter() - tick
+            store.save("hybrid", {"quats_hybrid": quats})
         extras["quats_hybrid"] = quats
         if turn_ends:  # the hands and feet as solved on the fit; the final solve starts there
             quats = quats.copy()
@@ -398,6 +327,13 @@ def solve_stages(
         progress("hybrid", 1, 1)
         check_cancel(cancel)
     shape = None
+    saved = store.load("shape")
+    if saved is not None:  # the body fit's result, as the optimization took it
+        meta = saved.pop("__meta__")
+        inputs = RefineInputs.from_arrays(saved, meta)
+        extras["template_phenotype"] = np.array(meta["extras_template_phenotype"])
+        extras["template_foot_height"] = np.float64(template_foot_height(inputs.template))
+        return _finish_from(store, inputs, options, progress, cancel, result, extras, timings, extras_ends)
     if fits_shape(template, options):
         progress("shape", 0, 1)
         tick = time.perf_counter()
@@ -419,13 +355,55 @@ def solve_stages(
         template, camera.K, camera.dist, (camera.width, camera.height), quats, root_t, keypoints, confidence,
         silhouettes, world, contacts, landmarks, landmarks_world,
     )  # fmt: skip
-    quats, root_t, refinement, finished = finish_stages(
-        inputs, options, progress, cancel, resolve_ends=bool({"hybrid", "refine"} & set(options.stages)),
-        timings=timings, evidence=extras_ends if turn_ends else None,
-    )  # fmt: skip
+    arrays, meta = inputs.arrays()
+    store.save("shape", arrays, meta | {"extras_template_phenotype": str(extras["template_phenotype"])})
+    return _finish_from(store, inputs, options, progress, cancel, result, extras, timings, extras_ends, shape)
+
+
+def _finish_from(store, inputs, options, progress, cancel, result, extras, timings, evidence, shape=None):
+    """solve_stages' end: finish_stages on ``inputs`` (or its checkpoint), into a StageResult."""
+    saved = store.load("refine")
+    if saved is not None:
+        meta = saved.pop("__meta__")
+        quats, root_t = saved.pop("quats"), saved.pop("root_t")
+        refinement = None
+        if meta.get("refined"):
+            energies = {k: tuple(v) for k, v in meta["energies"].items()}
+            refinement = RefineResult(quats, root_t, saved.pop("theta"), saved.pop("root_rotvec"), energies)
+        finished = {k.removeprefix("extra_"): v for k, v in saved.items() if k.startswith("extra_")}
+    else:
+        quats, root_t, refinement, finished = finish_stages(
+            inputs, options, progress, cancel, resolve_ends=bool({"hybrid", "refine"} & set(options.stages)),
+            timings=timings, evidence=evidence,
+        )  # fmt: skip
+        arrays = {"quats": quats, "root_t": root_t} | {"extra_" + k: v for k, v in finished.items()}
+        meta = {"refined": refinement is not None}
+        if refinement is not None:
+            arrays |= {"theta": refinement.theta, "root_rotvec": refinement.root_rotvec}
+            meta["energies"] = {k: list(v) for k, v in refinement.energies.items()}
+        store.save("refine", arrays, meta)
     extras.update(finished)
     check_cancel(cancel)
-    return StageResult(quats, root_t, result, refinement, extras, timings, template, shape, inputs)
+    return StageResult(quats, root_t, result, refinement, extras, timings, inputs.template, shape, inputs)
+
+
+class _StageStore:
+    """solve_stages' view of the checkpoints: ``load`` gives a stage's arrays (its JSON meta
+    under '__meta__') until one stage had to be computed, then nothing (later stages depend on it)."""
+
+    def __init__(self, checkpoints, key: str):
+        self.checkpoints, self.key, self.fresh = checkpoints, key, checkpoints is None
+
+    def load(self, stage: str) -> dict | None:
+        saved = None if self.fresh else self.checkpoints.load(stage, self.key)
+        if saved is None:
+            self.fresh = True
+            return None
+        return saved[0] | {"__meta__": saved[1]}
+
+    def save(self, stage: str, arrays: dict, meta: dict | None = None) -> None:
+        if self.checkpoints is not None:
+            self.checkpoints.save(stage, self.key, arrays, meta)
 
 
 #: the file in a capture folder with what the optimization started from (Refine Again)
@@ -464,8 +442,8 @@ class RefineInputs:
     def camera(self) -> Camera:
         return Camera(K=self.K, width=int(self.image_size[0]), height=int(self.image_size[1]), dist=self.dist)
 
-    def save(self, path: str | Path) -> None:
-        """One compressed .npz (atomic: a partial file never takes the name)."""
+    def arrays(self) -> tuple[dict[str, np.ndarray], dict]:
+        """(arrays, JSON meta) of everything here (``from_arrays`` reads them back)."""
         t = self.template
         arrays = {k: getattr(self, k) for k in self._ARRAYS if getattr(self, k) is not None}
         arrays |= {"template_" + k: getattr(t, k) for k in ("vertices", "faces", "joints", "weights")}
@@ -475,10 +453,32 @@ class RefineInputs:
             arrays |= {"sil_masks": sil.masks, "sil_scale": np.array(sil.scale)}
             arrays |= {"sil_image_size": np.array(sil.image_size)}
             arrays |= {"sil_valid": sil.valid} if sil.valid is not None else {}
-        meta = {"format": _REFINE_INPUTS_FORMAT, "template_name": t.name, "template_phenotype": t.phenotype}
+        return arrays, {"format": _REFINE_INPUTS_FORMAT, "template_name": t.name, "template_phenotype": t.phenotype}
+
+    def save(self, path: str | Path) -> None:
+        """One compressed .npz (atomic: a partial file never takes the name)."""
+        arrays, meta = self.arrays()
         with atomic_write(Path(path)) as tmp:
             with open(tmp, "wb") as f:
                 np.savez_compressed(f, meta=np.array(json.dumps(meta)), **arrays)
+
+    @classmethod
+    def from_arrays(cls, data: dict[str, np.ndarray], meta: dict) -> "RefineInputs":
+        """The RefineInputs whose ``arrays()`` these are."""
+        template = Template(
+            data["template_vertices"], data["template_faces"], data["template_joints"], data["template_weights"],
+            name=meta.get("template_name", "template"), phenotype=meta.get("template_phenotype") or {},
+        )  # fmt: skip
+        sil = None
+        if "sil_masks" in data:
+            sil = Silhouettes(
+                data["sil_masks"], float(data["sil_scale"]), tuple(int(v) for v in data["sil_image_size"]),
+                data.get("sil_valid"),
+            )  # fmt: skip
+        return cls(
+            template, data["K"], data["dist"], tuple(int(v) for v in data["image_size"]),
+            silhouettes=sil, **{k: data.get(k) for k in cls._ARRAYS},
+        )  # fmt: skip
 
     @classmethod
     def load(cls, path: str | Path) -> "RefineInputs":
@@ -500,20 +500,7 @@ class RefineInputs:
                 data = {k: d[k] for k in d.files}
         except (OSError, KeyError, EOFError, ValueError, NotImplementedError, zipfile.BadZipFile, zlib.error) as exc:
             raise ValueError(f"{path}: not readable saved detections ({exc})") from None
-        template = Template(
-            data["template_vertices"], data["template_faces"], data["template_joints"], data["template_weights"],
-            name=meta.get("template_name", "template"), phenotype=meta.get("template_phenotype") or {},
-        )  # fmt: skip
-        sil = None
-        if "sil_masks" in data:
-            sil = Silhouettes(
-                data["sil_masks"], float(data["sil_scale"]), tuple(int(v) for v in data["sil_image_size"]),
-                data.get("sil_valid"),
-            )  # fmt: skip
-        return cls(
-            template, data["K"], data["dist"], tuple(int(v) for v in data["image_size"]),
-            silhouettes=sil, **{k: data.get(k) for k in cls._ARRAYS},
-        )  # fmt: skip
+        return cls.from_arrays(data, meta)
 
 
 def finish_stages(
@@ -730,12 +717,16 @@ def capture(
     calibrated_camera: Camera | None = None,
     template: Template | None = None,
     resolve_template=None,
+    checkpoints=None,
 ) -> CaptureResult:
     """Capture a motion from a monocular video: keypoints (mediapipe, or an OpenPose folder) and
     silhouettes, the initial fit, HybridNet, the robust optimization (``options.stages``).
     ``template`` a ready Template, else ``resolve_template(options.template)`` (default: the
     anny body only; see templates.py). Returns the Motion in the camera frame with everything
-    that made it; its extras hold the provenance (resolved options, version, weights hash)."""
+    that made it; its extras hold the provenance (resolved options, version, weights hash).
+    ``checkpoints`` (core/checkpoints.Checkpoints): each stage's result is saved there as it
+    finishes, and with ``checkpoints.resume`` the stages saved for the same video, frames and
+    options are taken back instead of computed (``capture --resume``)."""
     options = options or CaptureOptions()
     progress = progress or no_progress
     video = Path(video)
@@ -766,9 +757,10 @@ def capture(
         kp_raw, conf = load_openpose(options.keypoints_dir, frames, subject_box)
         timings["keypoints"] = time.perf_counter() - tick
     else:
-        found = detect_keypoints(
+        found = detect_video(
             video, frames, progress, cancel, segmentation=want_masks or calibrated, hands=options.hands,
-            subject_box=subject_box,
+            subject_box=subject_box, workers=options.detect_workers, checkpoints=checkpoints,
+            key=digest(_inputs_key(video, frames, template), want_masks or calibrated, options.hands, subject_box),
         )  # fmt: skip
         kp_raw, conf, detected_masks, world = found.keypoints, found.confidence, found.silhouettes, found.world
         landmarks, landmarks_world = found.landmarks, found.landmarks_world
@@ -825,6 +817,8 @@ def capture(
         scored.contacts,  # kept for Refine Again even with --no-feet-on-ground, which finish_stages applies
         None if landmarks is None else _undistorted_landmarks(camera, landmarks),
         landmarks_world,
+        checkpoints,
+        digest(_inputs_key(video, frames, template), kp_raw, conf, camera.K, camera.dist, _solve_options_key(options)),
     )
     timings.update(solved.timings)
     quats, root_t, template = solved.quats, solved.root_t, solved.template
@@ -882,6 +876,24 @@ def capture(
         motion, template, camera, info, frames, result, timings, silhouettes, refinement, world, record,
         solved.inputs, warnings,
     )  # fmt: skip
+
+
+def _inputs_key(video: Path, frames: range, template: Template) -> str:
+    """The checkpoints' digest of what every stage depends on: the video file, the frames, the
+    package version and the body the capture starts from."""
+    from .. import __version__
+    from .checkpoints import video_fingerprint
+
+    body = digest(template.vertices, template.joints, template.name, template.phenotype)
+    return digest(video_fingerprint(video), [frames.start, frames.stop, frames.step], __version__, body)
+
+
+def _solve_options_key(options: CaptureOptions) -> dict:
+    """The options the solving stages' checkpoints depend on: all but the outputs' and the
+    detection's processes, with the HybridNet weights' hash."""
+    record = provenance(options)
+    record["options"] = {k: v for k, v in record["options"].items() if k not in ("export", "detect_workers")}
+    return {k: record[k] for k in ("options", "hybridnet_weights", "hybridnet_weights_sha256")}
 
 
 #: the options Refine Again may change: the optimization's and the wrist/ankle solve's weights,

@@ -1,0 +1,422 @@
+"""The detection pass: mediapipe's pose (and hand) landmarks and the subject's masks on every
+frame of a clip, in one video-mode stream, or for a long clip in several processes over
+overlapping chunks (``detect_video``).
+
+Chunks: the frames are cut into consecutive chunks, each detected by its own process with
+its own video-mode tracker. A chunk's process starts WARMUP_FRAMES before the chunk, so
+mediapipe's tracking and landmark smoothing settle before its first kept frame; those warm-up
+frames are the previous chunk's last ones, and they are how the chunks are stitched: where
+both saw someone there, the two must have seen the same person (torso within SAME_PERSON
+torso lengths), else the chunk is detected again following the previous chunk's person
+(identity kept). Each finished chunk is a checkpoint (core/checkpoints.py), so a resumed capture
+detects only the chunks it had not finished.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from .fingers import NUM_HAND_LANDMARKS, HandDetector
+from .keypoints import NUM_LANDMARKS, MediaPipeDetector, bounding_box
+from .progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress
+from .silhouette import Silhouettes, mask_shape
+from .skeleton import NUM_JOINTS
+from .video import iter_frames, probe
+
+
+@dataclass
+class Detections:
+    """What the detection pass over a video found: keypoints (T, 15, 2) px, confidence (T, 15),
+    silhouettes (None without segmentation), mediapipe's world joints (T, 15, 3) m (NaN where
+    nobody), the seconds spent decoding and detecting, and all 33 of mediapipe's landmarks:
+    ``landmarks`` (T, 33, 3) [x px, y px, visibility] and ``landmarks_world`` (T, 33, 3) m."""
+
+    keypoints: np.ndarray
+    confidence: np.ndarray
+    silhouettes: Silhouettes | None
+    world: np.ndarray
+    timings: dict[str, float]
+    landmarks: np.ndarray | None = None
+    landmarks_world: np.ndarray | None = None
+    hands_world: np.ndarray | None = None  # (T, 2, 21, 3) m, left and right hand (core/fingers.py)
+    hands_pixels: np.ndarray | None = None  # (T, 2, 21, 2) px
+
+
+def detect_keypoints(
+    video: Path,
+    frames: range,
+    progress: ProgressFn = no_progress,
+    cancel: CancelFn | None = None,
+    segmentation: bool = True,
+    hands: bool = False,
+    subject_box: np.ndarray | None = None,
+) -> Detections:
+    """mediapipe keypoints (and, with ``segmentation``, the subject's masks; with ``hands``, its
+    hands' landmarks) for ``frames`` of ``video``; ``subject_box``: the chosen person's first
+    box (core/people.py), followed whoever else is in the frame."""
+    info = probe(video)
+    images = (frame for _, frame in iter_frames(video, frames))
+    return detect_frames(
+        images, len(frames), (info.width, info.height), progress, cancel, segmentation, hands, subject_box
+    )
+
+
+def detect_frames(
+    images: Iterable[np.ndarray],
+    count: int,
+    image_size: tuple[int, int],
+    progress: ProgressFn = no_progress,
+    cancel: CancelFn | None = None,
+    segmentation: bool = True,
+    hands: bool = False,
+    subject_box: np.ndarray | None = None,
+) -> Detections:
+    """Capture's detection pass on RGB frames (H, W, 3) uint8 of ``image_size`` = (width,
+    height): at most ``count`` of them, in order (mediapipe's video-mode tracking). The time
+    spent waiting for the next frame is reported as 'decode'. With ``hands``, mediapipe's hand
+    landmarker also runs on the subject's hands (core/fingers.py), timed as 'hands'."""
+    T = count
+    kp = np.zeros((T, NUM_JOINTS, 2))
+    conf = np.zeros((T, NUM_JOINTS))
+    world = np.full((T, NUM_JOINTS, 3), np.nan)
+    landmarks = np.zeros((T, NUM_LANDMARKS, 3))
+    landmarks_world = np.full((T, NUM_LANDMARKS, 3), np.nan)
+    (h, w), scale = mask_shape(image_size)
+    masks = np.zeros((T, h, w), bool) if segmentation else None
+    timings = {"decode": 0.0, "detect": 0.0} | ({"hands": 0.0} if hands else {})
+    hands_world = np.full((T, 2, NUM_HAND_LANDMARKS, 3), np.nan) if hands else None
+    hands_pixels = np.full((T, 2, NUM_HAND_LANDMARKS, 2), np.nan) if hands else None
+    n = 0
+    with (
+        MediaPipeDetector(segmentation=segmentation, subject_box=subject_box) as detector,
+        HandDetector() if hands else contextlib.nullcontext() as hand_detector,
+    ):
+        progress("detect", 0, T)
+        tick = time.perf_counter()
+        for t, frame in enumerate(images):
+            if t >= T:
+                break
+            now = time.perf_counter()
+            timings["decode"] += now - tick
+            check_cancel(cancel)
+            kp[t], conf[t] = detector.detect(frame)
+            world[t] = detector.last_world
+            landmarks[t], landmarks_world[t] = detector.last_landmarks, detector.last_landmarks_world
+            if masks is not None and detector.last_mask is not None:
+                masks[t] = detector.last_mask
+            n = t + 1
+            tick = time.perf_counter()
+            timings["detect"] += tick - now
+            if hand_detector is not None:
+                hands_world[t], hands_pixels[t] = hand_detector.detect(frame, detector.last_landmarks)
+                now, tick = tick, time.perf_counter()
+                timings["hands"] += tick - now
+            progress("detect", t + 1, T)
+    sil = None if masks is None else Silhouettes(masks[:n], scale, (int(image_size[0]), int(image_size[1])))
+    return Detections(
+        kp[:n], conf[:n], sil, world[:n], timings, landmarks[:n], landmarks_world[:n],
+        None if hands_world is None else hands_world[:n], None if hands_pixels is None else hands_pixels[:n],
+    )  # fmt: skip
+
+
+# --- long clips: overlapping chunks in several processes ---------------------------------------
+
+#: frames each chunk's process detects before its first kept frame (1 s at 30 fps): mediapipe's
+#: tracker and landmark smoothing settle there, and the chunks are stitched on them
+WARMUP_FRAMES = 30
+#: the most frames in one chunk (5 min at 30 fps): a long take is checkpointed at least this often
+CHUNK_FRAMES = 9000
+#: clips shorter than this are detected in one stream whatever the workers (a process's start,
+#: mediapipe's models loaded again, costs about as much as 40 frames)
+PARALLEL_MIN_FRAMES = 300
+#: the torso distance (torso lengths, median over the shared frames) under which two chunks'
+#: detections in their overlap are the same person
+SAME_PERSON = 0.5
+#: a worker process for each core, at most this many (mediapipe uses more than one thread itself)
+MAX_AUTO_WORKERS = 4
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One chunk of the detection pass, in positions within the captured frames: ``keep`` the
+    positions it supplies, ``start`` the first it decodes (``keep.start`` - the warm-up)."""
+
+    start: int
+    keep: range
+
+    @property
+    def name(self) -> str:
+        return f"detect-{self.keep.start:07d}-{self.keep.stop:07d}"
+
+
+def auto_workers(count: int, workers: int = 0) -> int:
+    """The detection processes for a clip of ``count`` frames: ``workers`` where given (> 0),
+    else one per core up to MAX_AUTO_WORKERS; always 1 below PARALLEL_MIN_FRAMES."""
+    if count < PARALLEL_MIN_FRAMES:
+        return 1
+    if workers > 0:
+        return workers
+    return max(1, min(os.cpu_count() or 1, MAX_AUTO_WORKERS))
+
+
+def plan_chunks(count: int, workers: int, chunk_frames: int = CHUNK_FRAMES, warmup: int = WARMUP_FRAMES) -> list[Chunk]:
+    """Consecutive chunks covering ``count`` frames: as many as ``workers`` (rounded up to a
+    multiple of it so no process idles at the end), more where a chunk would exceed
+    ``chunk_frames``; each but the first decodes ``warmup`` frames before its own."""
+    n = max(1, workers, math.ceil(count / max(chunk_frames, 1)))
+    if workers > 1:
+        n = workers * math.ceil(n / workers)
+    n = min(n, max(1, count // max(2 * warmup, 1)))  # a chunk at least twice its warm-up
+    edges = np.linspace(0, count, n + 1).round().astype(int)
+    return [
+        Chunk(max(0, int(a) - (warmup if i else 0)), range(int(a), int(b)))
+        for i, (a, b) in enumerate(zip(edges[:-1], edges[1:]))
+    ]
+
+
+def _subset(d: Detections, rows: slice) -> Detections:
+    """The detections of positions ``rows`` (a slice) of ``d``."""
+    cut = lambda a: None if a is None else a[rows]  # noqa: E731
+    sil = None if d.silhouettes is None else d.silhouettes.subset(rows)
+    return Detections(
+        d.keypoints[rows], d.confidence[rows], sil, d.world[rows], dict(d.timings), cut(d.landmarks),
+        cut(d.landmarks_world), cut(d.hands_world), cut(d.hands_pixels),
+    )  # fmt: skip
+
+
+def _concat(parts: list[Detections], timings: dict[str, float]) -> Detections:
+    """Consecutive detections joined into one."""
+    join = lambda name: None if getattr(parts[0], name) is None else np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
+    sil = None
+    if parts[0].silhouettes is not None:
+        s0 = parts[0].silhouettes
+        sil = Silhouettes(
+            np.concatenate([p.silhouettes.masks for p in parts]), s0.scale, s0.image_size,
+            np.concatenate([p.silhouettes.valid for p in parts]),
+        )  # fmt: skip
+    return Detections(
+        join("keypoints"), join("confidence"), sil, join("world"), timings, join("landmarks"),
+        join("landmarks_world"), join("hands_world"), join("hands_pixels"),
+    )  # fmt: skip
+
+
+def detections_arrays(d: Detections) -> dict[str, np.ndarray | None]:
+    """The arrays of ``d`` for a checkpoint (``detections_from_arrays`` reads them back)."""
+    out = {k: getattr(d, k) for k in ("keypoints", "confidence", "world", "landmarks", "landmarks_world")}
+    out |= {"hands_world": d.hands_world, "hands_pixels": d.hands_pixels}
+    if d.silhouettes is not None:
+        s = d.silhouettes
+        out |= {"sil_masks": s.masks, "sil_valid": s.valid, "sil_scale": np.float64(s.scale)}
+        out |= {"sil_image_size": np.array(s.image_size)}
+    out["timings"] = np.array([d.timings.get("decode", 0.0), d.timings.get("detect", 0.0), d.timings.get("hands", 0.0)])
+    return out
+
+
+def detections_from_arrays(a: dict[str, np.ndarray]) -> Detections:
+    """The Detections ``detections_arrays`` saved."""
+    sil = None
+    if "sil_masks" in a:
+        sil = Silhouettes(
+            a["sil_masks"], float(a["sil_scale"]), tuple(int(v) for v in a["sil_image_size"]), a["sil_valid"]
+        )
+    decode, detect, hands = (float(v) for v in a["timings"])
+    timings = {"decode": decode, "detect": detect} | ({"hands": hands} if "hands_world" in a else {})
+    return Detections(
+        a["keypoints"], a["confidence"], sil, a["world"], timings, a.get("landmarks"), a.get("landmarks_world"),
+        a.get("hands_world"), a.get("hands_pixels"),
+    )  # fmt: skip
+
+
+def same_person(a: Detections, b: Detections) -> bool | None:
+    """Whether two detections of the same frames saw the same person: their torsos' median
+    distance, over the frames where both saw one, under SAME_PERSON torso lengths. None where
+    no frame shows a torso in both (nothing to compare)."""
+    from .people import torso_boxes
+
+    ca, la = torso_boxes(a.keypoints, a.confidence)
+    cb, lb = torso_boxes(b.keypoints, b.confidence)
+    both = np.isfinite(la) & np.isfinite(lb) & (la > 1.0) & (lb > 1.0)
+    if not both.any():
+        return None
+    gap = np.linalg.norm(ca[both] - cb[both], axis=-1) / np.maximum(la[both], lb[both])
+    return bool(np.median(gap) < SAME_PERSON)
+
+
+def _last_box(d: Detections) -> np.ndarray | None:
+    """The bounding box (4,) px of the last frame of ``d`` in which someone was seen."""
+    for t in range(len(d.keypoints) - 1, -1, -1):
+        box = bounding_box(d.keypoints[t], d.confidence[t])
+        if box is not None:
+            return box
+    return None
+
+
+def _box_at(previous: Detections, warmup: int) -> np.ndarray | None:
+    """The person ``previous`` (a chunk) followed, where the next chunk's warm-up of ``warmup``
+    frames starts: their box in the last frame at or before it that saw them."""
+    return _last_box(_subset(previous, slice(0, len(previous.keypoints) - warmup + 1)))
+
+
+_shared: dict = {}  # in a worker process: its progress counters and the cancel flag
+
+
+def _init_worker(counts, cancelled) -> None:
+    _shared["counts"], _shared["cancelled"] = counts, cancelled
+
+
+def _detect_chunk(job: tuple) -> Detections:
+    """One chunk in a worker process: (index, video, video frame range, segmentation, hands,
+    subject box or None, whether to look for the subject near that box first)."""
+    index, video, frames, segmentation, hands, box, near = job
+    counts, cancelled = _shared.get("counts"), _shared.get("cancelled")
+
+    def progress(_stage, done, _total):
+        if counts is not None:
+            counts[index] = done
+
+    cancel = (lambda: cancelled.is_set()) if cancelled is not None else None
+    if near and box is not None:
+        box = _nearest_person(video, frames.start, box)
+    return detect_keypoints(video, frames, progress, cancel, segmentation, hands, box)
+
+
+def _nearest_person(video: Path, frame: int, box: np.ndarray) -> np.ndarray | None:
+    """The box of the person in ``frame`` most like ``box`` (overlap, then centre distance and
+    size), among those core.people finds; None where nobody is there (then whoever comes)."""
+    from .keypoints import box_iou
+    from .people import people_in_frame
+
+    with MediaPipeDetector(segmentation=False) as detector:
+        image = next((im for _, im in iter_frames(video, range(frame, frame + 1))), None)
+        boxes = [] if image is None else people_in_frame(detector.detect_still, image, tiles=False)
+    if not boxes:
+        return None
+    size = float(np.sqrt(np.prod(box[2:] - box[:2])))
+    score = [
+        box_iou(b, box) - np.linalg.norm((b[:2] + b[2:] - box[:2] - box[2:]) / 2) / max(size, 1.0)
+        - abs(np.log(max(float(np.sqrt(np.prod(b[2:] - b[:2]))), 1.0) / max(size, 1.0)))
+        for b in boxes
+    ]  # fmt: skip
+    return boxes[int(np.argmax(score))]
+
+
+def detect_video(
+    video: Path,
+    frames: range,
+    progress: ProgressFn = no_progress,
+    cancel: CancelFn | None = None,
+    segmentation: bool = True,
+    hands: bool = False,
+    subject_box: np.ndarray | None = None,
+    workers: int = 0,
+    checkpoints=None,
+    key: str = "",
+) -> Detections:
+    """detect_keypoints for a whole clip, in ``workers`` processes over overlapping chunks
+    (module docstring; 0 = auto_workers, 1 = in this process); the result matches one stream's
+    within mediapipe's noise. ``checkpoints`` (core/checkpoints.Checkpoints) keeps each finished
+    chunk under ``key`` + the chunk, and a resumed run takes those back instead of detecting them.
+    ``timings``: one stream's 'decode', 'detect' (and 'hands'); for several chunks 'detect' the
+    wall time of the whole pass and 'decode' 0 (inside it); 'chunks', and 'redetected_chunks'
+    (those detected again to keep the person)."""
+    from .checkpoints import digest
+
+    count = len(frames)
+    n_workers = auto_workers(count, workers)
+    chunks = plan_chunks(count, n_workers, CHUNK_FRAMES, WARMUP_FRAMES)
+    video_range = lambda c: range(frames[c.start], frames[c.keep.stop - 1] + 1, frames.step)  # noqa: E731
+    chunk_key = lambda c: digest(key, c.start, c.keep.start, c.keep.stop)  # noqa: E731
+    results: dict[int, Detections] = {}
+    if checkpoints is not None:
+        for i, c in enumerate(chunks):
+            saved = checkpoints.load(c.name, chunk_key(c))
+            if saved is not None:
+                results[i] = detections_from_arrays(saved[0])
+    todo = [i for i in range(len(chunks)) if i not in results]
+    wall = time.perf_counter()
+    total = sum(len(video_range(c)) for c in chunks)
+    done_before = sum(len(video_range(chunks[i])) for i in results)
+
+    def finished(i: int, d: Detections) -> None:
+        results[i] = d
+        if checkpoints is not None:
+            checkpoints.save(chunks[i].name, chunk_key(chunks[i]), detections_arrays(d))
+
+    if n_workers == 1 or len(todo) <= 1:
+        offset = done_before
+        for i in todo:
+            c = chunks[i]
+            box = subject_box  # nobody chosen: each chunk follows whoever mediapipe finds, as one stream does
+            if subject_box is not None and i > 0:  # the chosen person where this chunk's warm-up starts
+                box = _box_at(results[i - 1], c.keep.start - c.start) if i - 1 in results else subject_box
+            report = lambda _s, d, _n: progress("detect", offset + d, total)  # noqa: E731
+            finished(i, detect_keypoints(video, video_range(c), report, cancel, segmentation, hands, box))
+            offset += len(video_range(c))
+    else:
+        _detect_in_processes(
+            video, chunks, todo, video_range, n_workers, progress, cancel, segmentation, hands, subject_box,
+            done_before, total, finished,
+        )  # fmt: skip
+    # stitch: each chunk's warm-up must show the previous chunk's person, else it is detected again
+    parts, redetected = [], 0
+    for i, c in enumerate(chunks):
+        d = results[i]
+        if i > 0 and c.keep.start > c.start:
+            prev = results[i - 1]
+            n = c.keep.start - c.start
+            if same_person(_subset(prev, slice(len(prev.keypoints) - n, None)), _subset(d, slice(0, n))) is False:
+                check_cancel(cancel)
+                box = _box_at(prev, n)
+                d = detect_keypoints(video, video_range(c), no_progress, cancel, segmentation, hands, box)
+                finished(i, d)
+                redetected += 1
+            d = _subset(d, slice(n, None))
+        parts.append(d)
+    progress("detect", total, total)
+    timings = {"decode": 0.0, "detect": time.perf_counter() - wall}  # several chunks: wall time, decode inside
+    if len(chunks) == 1:  # one stream: its own split of decoding, detecting and the hands
+        timings = dict(parts[0].timings)
+    return _concat(parts, timings | {"chunks": float(len(chunks)), "redetected_chunks": float(redetected)})
+
+
+def _detect_in_processes(
+    video, chunks, todo, video_range, n_workers, progress, cancel, segmentation, hands, subject_box,
+    done_before, total, finished,
+) -> None:  # fmt: skip
+    """Run the ``todo`` chunks in ``n_workers`` spawned processes, reporting their summed
+    progress and checking ``cancel`` every 0.2 s (a cancel stops every process: Cancelled)."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    ctx = multiprocessing.get_context("spawn")  # mediapipe and torch threads do not survive fork
+    counts = ctx.Array("l", len(chunks), lock=False)
+    cancelled = ctx.Event()
+    pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=(counts, cancelled))
+    try:
+        pending = {
+            pool.submit(
+                _detect_chunk,
+                (i, video, video_range(chunks[i]), segmentation, hands, subject_box, chunks[i].start > 0),
+            ): i
+            for i in todo
+        }  # fmt: skip
+        while pending:
+            done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            for future in done:
+                finished(pending.pop(future), future.result())
+            progress("detect", done_before + sum(counts[i] for i in todo), total)
+            try:
+                check_cancel(cancel)
+            except Cancelled:
+                cancelled.set()
+                raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)

@@ -1,0 +1,132 @@
+#!/usr/bin/env python
+"""The detection pass in one stream against overlapping chunks in several processes.
+
+    .venv/bin/python scripts/benchmark_detection.py [--frames 600] [--workers 2] [--clips walk,kick,...]
+
+Two clips, each detected twice (``detect_video`` with workers=1, then with ``--workers``):
+- **demo, looped**: the demo clip (real footage) played forth and back to ``--frames`` frames;
+  the time of each pass and how far the chunked pass's keypoints are from the single stream's;
+- **synthetic, with truth**: DeepMimic clips filmed by ``synth`` (other bodies, clothes, light
+  and cameras; none of them the demo) one after the other; each pass's 2D error against the
+  projected true joints, so a difference between the passes can be judged against the
+  detector's own error.
+Prints a markdown table. Each pass is timed from the call to its return (the processes' start
+and mediapipe's model loading included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+#: the confidence above which a keypoint counts in the comparisons
+CONFIDENT = 0.5
+
+
+def looped_demo(out: Path, frames: int) -> Path:
+    """The demo clip forth and back (a continuous motion) to ``frames`` frames, as an .mp4."""
+    import cv2
+
+    from challencap_blender.core.pipeline import demo_clip
+    from challencap_blender.core.video import iter_frames, probe
+
+    video, _ = demo_clip()
+    info = probe(video)
+    images = [im for _, im in iter_frames(video, rgb=False)]
+    order = list(range(len(images))) + list(range(len(images) - 2, 0, -1))
+    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), info.fps, (info.width, info.height))
+    for t in range(frames):
+        writer.write(images[order[t % len(order)]])
+    writer.release()
+    return out
+
+
+def synthetic_clips(folder: Path, clips: list[str]) -> tuple[Path, np.ndarray]:
+    """``synth`` films of ``clips`` (seed = their order) joined into one .mp4, and the true
+    joints' pixels (T, 15, 2) of every frame."""
+    import cv2
+
+    from challencap_blender.core.camera import project_points
+    from challencap_blender.core.video import iter_frames, probe
+
+    truth, writer, out = [], None, folder / "synthetic.mp4"
+    for seed, clip in enumerate(clips):
+        take = folder / clip
+        subprocess.run(
+            [sys.executable, "-m", "challencap_blender", "synth", "--clip", clip, "--out", str(take), "--seed",
+             str(seed), "--quiet"], check=True, capture_output=True,
+        )  # fmt: skip
+        with np.load(take / "truth.npz") as d:
+            truth.append(project_points(d["joints3d_cam"], d["K"]))
+        info = probe(take / "video.mp4")
+        if writer is None:
+            writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), info.fps, (info.width, info.height))
+        for _, image in iter_frames(take / "video.mp4", rgb=False):
+            writer.write(image)
+    writer.release()
+    return out, np.concatenate(truth)
+
+
+def timed_pass(video: Path, workers: int):
+    from challencap_blender.core.detection import detect_video
+    from challencap_blender.core.video import probe
+
+    frames = range(probe(video).frame_count)
+    tick = time.perf_counter()
+    found = detect_video(video, frames, workers=workers)
+    return found, time.perf_counter() - tick
+
+
+def px_gap(a, b) -> np.ndarray:
+    """Distances (px) between two passes' keypoints where both are confident."""
+    ok = (a.confidence > CONFIDENT) & (b.confidence > CONFIDENT)
+    return np.linalg.norm(a.keypoints - b.keypoints, axis=-1)[ok]
+
+
+def truth_error(found, truth: np.ndarray) -> float:
+    """Median 2D error (px) of a pass's confident keypoints against the true joints."""
+    n = min(len(found.keypoints), len(truth))
+    ok = found.confidence[:n] > CONFIDENT
+    return float(np.median(np.linalg.norm(found.keypoints[:n] - truth[:n], axis=-1)[ok]))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument("--frames", type=int, default=600, help="frames of the looped demo clip")
+    parser.add_argument("--workers", type=int, default=2, help="processes of the chunked pass")
+    parser.add_argument("--clips", default="walk,kick,dance_a,cartwheel,punch,run,spin,jump,roll,dance_b")
+    args = parser.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        demo = looped_demo(tmp / "demo.mp4", args.frames)
+        synthetic, truth = synthetic_clips(tmp, args.clips.split(","))
+        for name, video, true_px in (("demo, looped", demo, None), ("synthetic", synthetic, truth)):
+            one, t_one = timed_pass(video, 1)
+            many, t_many = timed_pass(video, args.workers)
+            gap = px_gap(one, many)
+            rows.append(
+                (name, len(one.keypoints), int(many.timings.get("chunks", 1)), t_one, t_many, np.median(gap),
+                 np.percentile(gap, 95),
+                 *((truth_error(one, true_px), truth_error(many, true_px)) if true_px is not None else ("", ""))),
+            )  # fmt: skip
+    print(f"\nworkers = {args.workers}; time from the call to its return, model loading included\n")
+    print("| clip | frames | chunks | one stream (s) | chunked (s) | ratio | chunked - one stream, median / p95 (px) "
+          "| 2D error vs truth, one stream / chunked (px) |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for name, T, chunks, t1, tn, med, p95, e1, en in rows:
+        err = f"{e1:.1f} / {en:.1f}" if e1 != "" else "-"
+        print(f"| {name} | {T} | {chunks} | {t1:.1f} | {tn:.1f} | {tn / t1:.2f} | {med:.2f} / {p95:.1f} | {err} |")
+
+
+if __name__ == "__main__":
+    main()
