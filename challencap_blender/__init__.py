@@ -5,7 +5,19 @@ only then); as a Python package, ``challencap_blender.core`` and ``challencap_bl
 are plain libraries and ``python -m challencap_blender`` the command line.
 """
 
-__version__ = "0.1.0"  # also in pyproject.toml and addon_manifest.toml (a test keeps them equal)
+__version__ = "0.1.0"  # also in pyproject.toml, addon_manifest.toml and bl_info (a test keeps them equal)
+
+#: the legacy add-on path (Blender before 4.2, or an add-on folder on the scripts path); 4.2 and
+#: later install the extension zip, whose blender_manifest.toml replaces this
+bl_info = {
+    "name": "ChallenCap",
+    "author": "ChallenCap for Blender developers",
+    "version": (0, 1, 0),
+    "blender": (3, 4, 0),
+    "location": "3D Viewport > Sidebar (N) > ChallenCap",
+    "description": "Monocular capture of challenging human motion onto your own rig",
+    "category": "Animation",
+}
 
 
 def register():

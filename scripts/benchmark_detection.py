@@ -10,7 +10,9 @@ Two clips, each detected twice (``detect_video`` with workers=1, then with ``--w
   and cameras; none of them the demo) one after the other; each pass's 2D error against the
   projected true joints, so a difference between the passes can be judged against the
   detector's own error.
-Prints a markdown table. Each pass is timed from the call to its return (the processes' start
+Then the whole capture of the looped demo clip (every stage, as ``capture`` runs it with
+``--workers`` detection processes; no outputs written) against the one-stream detection pass.
+Prints markdown tables. Each pass is timed from the call to its return (the processes' start
 and mediapipe's model loading included).
 """
 
@@ -119,6 +121,15 @@ def main() -> None:
                  np.percentile(gap, 95),
                  *((truth_error(one, true_px), truth_error(many, true_px)) if true_px is not None else ("", ""))),
             )  # fmt: skip
+        from challencap_blender.core.body import anny_template
+        from challencap_blender.core.options import CaptureOptions
+        from challencap_blender.core.pipeline import capture, demo_clip
+
+        body = anny_template()
+        tick = time.perf_counter()
+        whole = capture(demo, CaptureOptions.from_dict({"detect_workers": args.workers}),
+                        calibrated_camera=demo_clip()[1], template=body)  # fmt: skip
+        t_whole = time.perf_counter() - tick
     print(f"\nworkers = {args.workers}; time from the call to its return, model loading included\n")
     print("| clip | frames | chunks | one stream (s) | chunked (s) | ratio | chunked - one stream, median / p95 (px) "
           "| 2D error vs truth, one stream / chunked (px) |")  # fmt: skip
@@ -126,6 +137,13 @@ def main() -> None:
     for name, T, chunks, t1, tn, med, p95, e1, en in rows:
         err = f"{e1:.1f} / {en:.1f}" if e1 != "" else "-"
         print(f"| {name} | {T} | {chunks} | {t1:.1f} | {tn:.1f} | {tn / t1:.2f} | {med:.2f} / {p95:.1f} | {err} |")
+    t_one = rows[0][3]
+    stages = ", ".join(f"{k} {v:.1f}" for k, v in whole.timings.items() if v >= 0.05 and k not in ("chunks",))
+    print(f"\n| whole capture, demo looped, {args.workers} detection processes (s) | one stream's detection (s) "
+          "| ratio |")  # fmt: skip
+    print("|---:|---:|---:|")
+    print(f"| {t_whole:.1f} | {t_one:.1f} | {t_whole / t_one:.2f} |")
+    print(f"\nwhole capture's stages (s): {stages}")
 
 
 if __name__ == "__main__":

@@ -12,6 +12,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 os.chdir(ROOT)
+# the repo's .venv (scripts/setup.sh) where it is built for this Blender's Python: its pinned
+# set ahead of the system's packages (a distribution's Blender sees /usr/lib/python3's numpy);
+# Blender's own bpy is built in, so the venv's pip bpy is never imported here
+_site = ROOT / ".venv" / "lib" / f"python{sys.version_info[0]}.{sys.version_info[1]}" / "site-packages"
+if _site.is_dir():
+    sys.path.insert(1, str(_site))
 
 import pytest  # noqa: E402
 

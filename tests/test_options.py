@@ -175,6 +175,9 @@ def test_version_is_one_everywhere():
     pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
     manifest = tomllib.loads((ROOT / "addon_manifest.toml").read_text())
     assert challencap_blender.__version__ == pyproject["project"]["version"] == manifest["version"]
+    legacy = ".".join(str(v) for v in challencap_blender.bl_info["version"])
+    assert legacy == challencap_blender.__version__
+    assert manifest["tagline"] == challencap_blender.bl_info["description"]
 
 
 @pytest.mark.slow

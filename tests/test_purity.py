@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "challencap_blender"
-PURE = ["core", "rigging", "references", "training", "templates"]
+PURE = ["core", "rigging", "references", "training", "templates", "worker"]
 FORBIDDEN = {"bpy", "mathutils", "bmesh", "gpu", "bl_math"}
 #: what each part of the package may import from the package (besides itself and the root
 #: package's ``__version__``): core is the bottom; blender, batch and cli the top
@@ -17,7 +17,8 @@ ALLOWED = {
     "references": {"core"},
     "training": {"core", "references"},
     "templates": {"core", "rigging"},
-    "blender": {"core", "rigging", "references", "templates"},
+    "worker": {"core", "rigging", "templates"},
+    "blender": {"core", "rigging", "references", "templates", "worker"},
     "batch": {"core", "rigging", "references", "templates", "blender"},
     "cli": {"core", "rigging", "references", "training", "templates", "blender", "batch"},
     "__main__": {"cli"},

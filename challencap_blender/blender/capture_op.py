@@ -30,68 +30,36 @@ def capture_state_dir(name: str) -> Path:
     return root / "captures" / f"{name}-{stamp}"
 
 
-def resume_dir(video: str | Path) -> Path:
-    """Where the panel keeps a capture's stage checkpoints until it completes (one folder per
-    video; core/checkpoints.py's keys tell other options or another body apart)."""
-    import os
-
-    from ..core.checkpoints import digest
-
-    root = Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap"))
-    return root / "resume" / digest(str(Path(video).resolve()))[:16]
-
-
-def save_capture_state(result, folder: Path) -> None:
-    """The capture's motion.npz and detections.npz in ``folder`` (Refine Again reads them)."""
-    from ..core.pipeline import REFINE_INPUTS
-
-    if result.refine_inputs is not None:
-        result.refine_inputs.save(folder / REFINE_INPUTS)
-    result.motion.save(folder / "motion.npz")
-
-
 def capture_job(
     video: str, options, template=None, scan=None, template_name: str = "template", name: str = "capture",
-    state_dir: Path | None = None,
+    state_dir: Path | None = None, in_subprocess: bool = False, threads: int = 0,
 ) -> BackgroundJob:  # fmt: skip
     """A job capturing ``video`` with ``options`` (core.options.CaptureOptions) onto ``template``
     (a core.body.Template), or onto ``scan`` (a rigging.scan.Scan) rigged first inside the job,
     or onto the template ``options`` name; the result is a core.pipeline.CaptureResult. With
-    ``state_dir`` the job also saves what Refine Again needs there (``job.state_dir``)."""
+    ``state_dir`` the job also saves what Refine Again needs there (``job.state_dir``).
+    ``in_subprocess``: the work runs in a child Python process (worker.py), so the UI never
+    waits for the GIL, where one can be started and no Blender importer is needed (an FBX
+    template file); otherwise in the job's thread."""
+    from ..worker import capture_work, child_python, run_in_subprocess
+    from .scan_import import scan_readers
+
+    readers = scan_readers()
+    needs_blender = Path(str(options.template)).suffix.lower() in readers
+    child = in_subprocess and not needs_blender and child_python() is not None
+    kwargs = dict(
+        video=video, options=options, template=template, scan=scan, template_name=template_name,
+        state_dir=state_dir, threads=threads,
+    )  # fmt: skip
 
     def work(progress, cancel):
-        from ..core.checkpoints import Checkpoints
-
-        # Capture again after an Esc or a crash continues from the stages that run finished
-        checkpoints = Checkpoints(resume_dir(video), resume=True)
-        try:
-            result = _capture(progress, cancel, checkpoints)
-        except (ValueError, FileNotFoundError):  # a bad input: nothing of it is kept
-            checkpoints.clear()
-            raise
-        if state_dir is not None:
-            save_capture_state(result, state_dir)
-        checkpoints.clear()
-        return result
-
-    def _capture(progress, cancel, checkpoints):
-        from ..core.pipeline import capture
-        from ..templates import template_resolver
-        from .scan_import import scan_readers
-
-        body = template
-        if scan is not None:
-            from ..rigging.rig import rig_scan
-
-            body = rig_scan(scan, progress=progress, cancel=cancel).template(name=template_name)
-        resolver = template_resolver(options.body.phenotype(), scan_readers(), progress, cancel)
-        return capture(
-            video, options, progress=progress, cancel=cancel, template=body, resolve_template=resolver,
-            checkpoints=checkpoints,
-        )  # fmt: skip
+        if child:
+            return run_in_subprocess(capture_work, kwargs | {"lean": True}, progress, cancel)
+        return capture_work(**kwargs, scan_readers=readers, progress=progress, cancel=cancel)
 
     job = BackgroundJob(work, "ChallenCap", name)
     job.state_dir = state_dir
+    job.in_subprocess = child
     return job
 
 
@@ -152,13 +120,11 @@ def _job_from_settings(context) -> BackgroundJob:
         if obj is None:
             raise ValueError("choose the template mesh")
         scan, name = scan_from_object(obj), obj.name  # read here: bpy stays on the main thread
-    if prefs is not None and prefs.threads:
-        import torch
-
-        torch.set_num_threads(prefs.threads)
+    threads = prefs.threads if prefs is not None and prefs.threads else 0
     stem = Path(video).stem
     return capture_job(
-        video, options, scan=scan, template_name=name, name=stem, state_dir=capture_state_dir(stem)
+        video, options, scan=scan, template_name=name, name=stem, state_dir=capture_state_dir(stem),
+        in_subprocess=not bpy.app.background, threads=threads,
     )  # fmt: skip
 
 

@@ -1,0 +1,191 @@
+"""The add-on's capture work, and a child process to run it in, so Blender's UI thread never
+waits for the GIL (no bpy here: the child is plain Python).
+
+``capture_work`` is what the panel's Capture job does (rig a scan, resolve the body, capture
+with checkpoints, save the state Refine Again needs); the add-on runs it in a thread in
+background mode and tests, and through ``run_in_subprocess`` in the UI:
+
+- the child is ``sys.executable -m challencap_blender.worker JOB_DIR`` with the parent's
+  ``sys.path`` as its PYTHONPATH, so it imports exactly the packages Blender's Python does;
+- JOB_DIR/job.pkl holds the call; progress comes back as marked lines on the child's stdout
+  (anything else a library prints there is ignored); its stderr goes to JOB_DIR/stderr.txt;
+- cancel: the parent creates JOB_DIR/cancel, which the child's ``cancel()`` sees at its next
+  check (and a child whose parent has died stops the same way);
+- the result (or the exception, re-raised in the parent as itself) comes back in
+  JOB_DIR/result.pkl, written atomically; the folder is removed afterwards.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import queue
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+from typing import Any, Callable
+
+from .core.files import atomic_write
+from .core.progress import Cancelled
+
+#: the prefix of the child's progress lines on its stdout
+MARK = "\x1echallencap-progress "
+
+
+def resume_dir(video: str | Path) -> Path:
+    """Where the panel keeps a capture's stage checkpoints until it completes (one folder per
+    video; core/checkpoints.py's keys tell other options or another body apart)."""
+    from .core.checkpoints import digest
+
+    root = Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap"))
+    return root / "resume" / digest(str(Path(video).resolve()))[:16]
+
+
+def save_capture_state(result, folder: Path) -> None:
+    """The capture's motion.npz and detections.npz in ``folder`` (Refine Again reads them)."""
+    from .core.pipeline import REFINE_INPUTS
+
+    if result.refine_inputs is not None:
+        result.refine_inputs.save(folder / REFINE_INPUTS)
+    result.motion.save(folder / "motion.npz")
+
+
+def capture_work(
+    video: str, options, template=None, scan=None, template_name: str = "template", state_dir: Path | None = None,
+    scan_readers: dict | None = None, threads: int = 0, lean: bool = False, progress=None, cancel=None,
+):  # fmt: skip
+    """The panel's capture: ``scan`` (a rigging.scan.Scan) rigged first, or ``template``, or the
+    one ``options`` names; capture with checkpoints (Capture again after an Esc or a crash
+    continues from the finished stages); Refine Again's state saved in ``state_dir``. ``lean``:
+    drop what the scene does not need from the result (silhouettes, the optimization's inputs:
+    they are in state_dir), for a result sent across processes. Returns the CaptureResult."""
+    from .core.checkpoints import Checkpoints
+    from .core.pipeline import capture
+    from .templates import template_resolver
+
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+    body = template
+    if scan is not None:
+        from .rigging.rig import rig_scan
+
+        body = rig_scan(scan, progress=progress, cancel=cancel).template(name=template_name)
+    resolver = template_resolver(options.body.phenotype(), scan_readers or {}, progress, cancel)
+    checkpoints = Checkpoints(resume_dir(video), resume=True)
+    try:
+        result = capture(
+            video, options, progress=progress, cancel=cancel, template=body, resolve_template=resolver,
+            checkpoints=checkpoints,
+        )  # fmt: skip
+    except (ValueError, FileNotFoundError):  # a bad input: nothing of it is kept
+        checkpoints.clear()
+        raise
+    if state_dir is not None:
+        save_capture_state(result, state_dir)
+    checkpoints.clear()
+    if lean:
+        result.silhouettes, result.refine_inputs = None, None
+    return result
+
+
+def child_python() -> str | None:
+    """The Python interpreter a child can run (Blender's own, or the venv's), or None where
+    ``sys.executable`` is not one (some Blender builds name the blender binary)."""
+    exe = sys.executable
+    return exe if exe and "python" in Path(exe).name.lower() and Path(exe).exists() else None
+
+
+def run_in_subprocess(
+    function: Callable, kwargs: dict[str, Any], progress: Callable, cancel: Callable[[], bool]
+) -> Any:
+    """``function(**kwargs, progress=..., cancel=...)`` in a child process (module docstring):
+    its progress reaches ``progress(stage, done, total)``; ``cancel()`` is polled every 0.1 s
+    and stops the child at its next check (Cancelled here); the child's exception is raised
+    here as itself. ``function`` must be importable by its module and name."""
+    python = child_python()
+    if python is None:
+        raise RuntimeError("no Python interpreter to run the capture in (sys.executable is not one)")
+    job = Path(tempfile.mkdtemp(prefix="challencap-job-"))
+    try:
+        with open(job / "job.pkl", "wb") as f:
+            pickle.dump((function.__module__, function.__qualname__, kwargs), f)
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p and Path(p).exists())
+        env.setdefault("GLOG_minloglevel", "2")
+        with open(job / "stderr.txt", "wb") as err:
+            proc = subprocess.Popen(
+                [python, "-m", "challencap_blender.worker", str(job)], stdout=subprocess.PIPE, stderr=err,
+                stdin=subprocess.DEVNULL, env=env, text=True, errors="replace",
+            )  # fmt: skip
+            lines: queue.Queue = queue.Queue()
+            reader = threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True)
+            reader.start()
+            cancelled = False
+            while proc.poll() is None or not lines.empty() or reader.is_alive():
+                try:
+                    line = lines.get(timeout=0.1)
+                except queue.Empty:
+                    line = None
+                if line is not None and line.startswith(MARK):
+                    stage, done, total = line[len(MARK) :].rsplit(" ", 2)
+                    progress(stage, int(done), int(total))
+                if not cancelled and cancel():
+                    (job / "cancel").touch()
+                    cancelled = True
+                if proc.poll() is not None and lines.empty() and not reader.is_alive():
+                    break
+            proc.wait()
+        result_file = job / "result.pkl"
+        if not result_file.is_file():
+            tail = (job / "stderr.txt").read_text(errors="replace").strip().splitlines()[-5:]
+            raise RuntimeError(f"the capture process stopped (exit code {proc.returncode}): " + " | ".join(tail))
+        with open(result_file, "rb") as f:
+            ok, value = pickle.load(f)
+        if not ok:
+            raise value
+        return value
+    finally:
+        shutil.rmtree(job, ignore_errors=True)
+
+
+def _child(job: Path) -> int:
+    """The child's side: run job.pkl's call, write result.pkl."""
+    import importlib
+
+    with open(job / "job.pkl", "rb") as f:
+        module, name, kwargs = pickle.load(f)
+    function = importlib.import_module(module)
+    for part in name.split("."):
+        function = getattr(function, part)
+    parent = os.getppid()
+
+    def progress(stage: str, done: int, total: int) -> None:
+        print(f"{MARK}{stage} {int(done)} {int(total)}", flush=True)
+
+    def cancel() -> bool:
+        return (job / "cancel").exists() or os.getppid() != parent
+
+    try:
+        outcome = (True, function(**kwargs, progress=progress, cancel=cancel))
+    except (Cancelled, KeyboardInterrupt):
+        outcome = (False, Cancelled())
+    except Exception as exc:  # re-raised in the parent as itself
+        outcome = (False, exc)
+    with atomic_write(job / "result.pkl") as tmp:
+        with open(tmp, "wb") as f:
+            try:
+                pickle.dump(outcome, f)
+            except Exception as exc:  # an exception that cannot be pickled: its message
+                f.seek(0)
+                f.truncate()
+                pickle.dump((False, RuntimeError(f"{type(outcome[1]).__name__}: {outcome[1]} ({exc})")), f)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_child(Path(sys.argv[1])))
