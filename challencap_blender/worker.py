@@ -9,6 +9,7 @@ background mode and tests, and through ``run_in_subprocess`` in the UI:
   ``sys.path`` as its PYTHONPATH, so it imports exactly the packages Blender's Python does;
 - JOB_DIR/job.pkl holds the call; progress comes back as marked lines on the child's stdout
   (anything else a library prints there is ignored); its stderr goes to JOB_DIR/stderr.txt;
+- the child runs at a lower priority (nice 10), so Blender's drawing never waits for it;
 - cancel: the parent creates JOB_DIR/cancel, which the child's ``cancel()`` sees at its next
   check (and a child whose parent has died stops the same way);
 - the result (or the exception, re-raised in the parent as itself) comes back in
@@ -157,6 +158,8 @@ def _child(job: Path) -> int:
     """The child's side: run job.pkl's call, write result.pkl."""
     import importlib
 
+    if hasattr(os, "nice"):  # the UI first: Blender draws (in software, even) while this works
+        os.nice(10)
     with open(job / "job.pkl", "rb") as f:
         module, name, kwargs = pickle.load(f)
     function = importlib.import_module(module)

@@ -16,6 +16,7 @@ script itself failed)."""
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -36,6 +37,7 @@ FRAMES = (40, 70)  # the demo slice each capture takes
 report: dict = {"blender": bpy.app.version_string, "steps": []}
 ticks: list[float] = []  # when the latency timer fired (the UI thread was free)
 drawn: list[float] = []  # when the ChallenCap panel drew
+jobs: list = []  # the capture jobs the panel made
 
 
 def log(message: str) -> None:
@@ -63,14 +65,16 @@ def pointer_at(win, region, dx: float = 0.5, dy: float = 0.5) -> None:
     """The X pointer over a region of the window (Blender's y is from the window's bottom)."""
     x = int(region.x + dx * region.width)
     y = int(win.height - (region.y + dy * region.height))
-    xdotool("mousemove", "--sync", str(x), str(y))
+    xdotool("mousemove", str(x), str(y))  # not --sync: it waits forever where the pointer already is
 
 
 def screenshot(name: str) -> Path:
     win, area, region, _ = view3d()
     path = OUT / name
+    tick = time.perf_counter()
     with bpy.context.temp_override(window=win, area=area, region=region):
         bpy.ops.screen.screenshot(filepath=str(path))
+    log(f"screenshot {name} in {time.perf_counter() - tick:.2f} s")
     return path
 
 
@@ -117,7 +121,17 @@ def steps():
     def recording_modal(self, context, event):
         key = f"{event.type}:{event.value}"
         events[key] = events.get(key, 0) + 1
-        return original_modal(self, context, event)
+        out = original_modal(self, context, event)
+        if event.type == "ESC":
+            job = self._job
+            report["esc_job"] = {
+                "job": id(job),
+                "cancel_set": job.cancel_event.is_set(),
+                "jobs": [id(j) for j in jobs],
+                "finished": job.finished,
+                "returned": sorted(out),
+            }
+        return out
 
     job_module.JobOperator.modal = recording_modal
     # the legacy add-on path: bl_info, found in BLENDER_USER_SCRIPTS/addons
@@ -139,7 +153,7 @@ def steps():
     for attempt, dy in enumerate(range(10, min(sidebar.height, 600), 16)):
         if drawn:
             break
-        xdotool("mousemove", "--sync", str(x), str(top + dy), "click", "1")
+        xdotool("mousemove", str(x), str(top + dy), "click", "1")
         yield 0.4
     report["tab_clicks"] = attempt
     report["panel_drawn"] = len(drawn) > 0
@@ -151,7 +165,6 @@ def steps():
 
     from challencap_blender.blender import capture_op
 
-    jobs = []
     make_job = capture_op.capture_job
 
     def recording_job(*args, **kwargs):
@@ -208,12 +221,15 @@ def steps():
     after_capture = state()
     win, area, region, sidebar = view3d()
     pointer_at(win, region)
+    log("Ctrl+Z")
     xdotool("key", "ctrl+z")
     yield 1.5
+    log("after Ctrl+Z")
     report["undo"] = {"restored": state() == before, "state": state(), "before": before, "after": after_capture}
     log(f"Ctrl+Z restored the scene: {report['undo']['restored']}")
 
     s = settings()
+    s.frame_end = FRAMES[1] + 60  # long enough that Esc comes before the end
     before = state()
     win, area, region, sidebar = view3d()
     with bpy.context.temp_override(window=win, area=area, region=region):
@@ -221,7 +237,8 @@ def steps():
     start, cancelled_in = time.perf_counter(), None
     while time.perf_counter() - start < 120:
         yield 0.25
-        if s.status and "detect" in s.status.lower() or (s.status and time.perf_counter() - start > 3):
+        log(f"second capture: {s.status!r}")
+        if re.search(r"detect [1-9]", s.status or ""):  # Esc once detection is under way
             cancelled_in = s.status
             pointer_at(win, region)
             xdotool("keydown", "Escape")

@@ -6,7 +6,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from challencap_blender.blender.armature import BONES, WEIGHT_STEPS, build_rig  # noqa: E402
-from challencap_blender.blender.bake import STASH_TRACK, bake_motion, set_scene_timing  # noqa: E402
+from challencap_blender.blender.bake import STASH_TRACK, action_fcurves, bake_motion, set_scene_timing  # noqa: E402
 from challencap_blender.blender.capture_scene import template_foot_height  # noqa: E402
 from challencap_blender.blender.export import export_bvh, export_fbx, export_gltf  # noqa: E402
 from challencap_blender.core import synthetic  # noqa: E402
@@ -66,9 +66,9 @@ def test_baked_armature_reproduces_the_motion(empty_scene, template, motion):
     assert empty_scene.render.fps == 30 and (empty_scene.frame_start, empty_scene.frame_end) == (1, len(motion))
     assert action.name == "clip" and action.use_fake_user
     # whole F-curves: 15 bones x 4 quaternion channels + root location, one key per frame, LINEAR
-    bag = action.layers[0].strips[0].channelbag(arm.animation_data.action_slot)
-    assert len(bag.fcurves) == 63
-    for fc in bag.fcurves:
+    fcurves = action_fcurves(arm)
+    assert len(fcurves) == 63
+    for fc in fcurves:
         assert len(fc.keyframe_points) == len(motion)
         assert {k.interpolation for k in fc.keyframe_points} == {"LINEAR"}
     # quaternion keys are hemisphere-continuous
@@ -76,7 +76,7 @@ def test_baked_armature_reproduces_the_motion(empty_scene, template, motion):
         q = np.array(
             [
                 [
-                    bag.fcurves.find(f'pose.bones["{bone}"].rotation_quaternion', index=c).keyframe_points[t].co[1]
+                    fcurves.find(f'pose.bones["{bone}"].rotation_quaternion', index=c).keyframe_points[t].co[1]
                     for c in range(4)
                 ]
                 for t in range(len(motion))
@@ -167,6 +167,15 @@ def exported(tmp_path_factory, template, motion):
 SAMPLES = [0, 13, 27, 40]
 
 
+#: Blender 3.4's own glTF and BVH importers, which the round trips read back with, fail on the
+#: Python 3.11 and numpy it runs on (Debian's build): np.bool, open(..., 'rU'); the exports
+#: themselves are written by its exporters as on 4.2+
+OLD_IMPORTERS = pytest.mark.skipif(
+    bpy.app.version < (3, 6, 0), reason="Blender < 3.6's glTF/BVH importers break on Python 3.11 + numpy 1.24+"
+)
+
+
+@OLD_IMPORTERS
 def test_gltf_round_trip(exported, motion):
     paths, expected = exported
     scene, arm = _reimport(bpy.ops.import_scene.gltf, paths["glb"], fps=FPS)
@@ -177,6 +186,7 @@ def test_gltf_round_trip(exported, motion):
     assert np.abs(heads - expected[SAMPLES]).max() < 1e-3
 
 
+@OLD_IMPORTERS
 def test_bvh_round_trip(exported, motion):
     paths, expected = exported
     text = paths["bvh"].read_text()

@@ -43,6 +43,17 @@ class _ChannelBag:
         return fc
 
 
+def action_fcurves(obj):
+    """The F-curves of ``obj``'s action as baked here, on any Blender: its slot's channelbag
+    (4.4+), or ``Action.fcurves`` before."""
+    import bpy
+
+    anim = obj.animation_data
+    if bpy.app.version >= (4, 4, 0):
+        return anim.action.layers[0].strips[0].channelbag(anim.action_slot).fcurves
+    return anim.action.fcurves
+
+
 def write_fcurve(fcurve, frames: np.ndarray, values: np.ndarray) -> None:
     """Fill an empty F-curve with (frames, values) in one go, LINEAR keys (mocap is sampled
     every frame; linear keeps sub-frame evaluation between the samples)."""

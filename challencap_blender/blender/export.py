@@ -76,7 +76,7 @@ def export_gltf(path: str | Path, arm_obj, mesh_obj) -> Path:
     import bpy
 
     _select_only([arm_obj, *_meshes(mesh_obj)])
-    bpy.ops.export_scene.gltf(
+    settings = dict(
         filepath=str(path),
         export_format="GLB",
         use_selection=True,
@@ -93,6 +93,10 @@ def export_gltf(path: str | Path, arm_obj, mesh_obj) -> Path:
         export_apply=False,
         export_yup=True,
     )
+    known = {p.identifier for p in bpy.ops.export_scene.gltf.get_rna_type().properties}
+    if "export_animation_mode" not in known:  # before 3.6: the active actions, NLA strips not merged
+        settings["export_nla_strips"] = False
+    bpy.ops.export_scene.gltf(**{k: v for k, v in settings.items() if k in known})
     return Path(path)
 
 

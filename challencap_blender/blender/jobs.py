@@ -184,11 +184,15 @@ class JobOperator:
             context.window_manager.progress_update(int(100 * job.progress.fraction))
             text = job.status() if not job.cancel_event.is_set() else f"{self.job_label}: cancelling..."
             context.workspace.status_text_set(text)
-            if hasattr(context.scene, "challencap"):
+            if hasattr(context.scene, "challencap") and context.scene.challencap.status != text:
                 context.scene.challencap.status = text
+            # only the sidebars showing the panel: a whole 3D view redrawn five times a second
+            # costs the UI most of its time where it draws in software (a VM, Xvfb)
             for area in context.screen.areas:
                 if area.type == "VIEW_3D":
-                    area.tag_redraw()
+                    for region in area.regions:
+                        if region.type == "UI":
+                            region.tag_redraw()
             return {"RUNNING_MODAL"}
         self._end(context)
         return self._report(job, *self.finish(context, job))
