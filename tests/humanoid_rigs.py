@@ -138,14 +138,22 @@ def build_in_blender(rows: list[tuple], name: str = "Target"):
     return obj
 
 
+def enable_rigify() -> None:
+    """Rigify enabled where it is not yet (enabling it twice fails in Blender 3.4)."""
+    import addon_utils
+
+    if addon_utils.check("rigify")[1]:
+        return
+    addon_utils.enable("rigify", default_set=True, persistent=True)
+
+
 def rigify_character(path) -> str:
     """A .blend with a Rigify rig generated from Blender's human metarig and a stand-in
     character (a cylinder per limb and spine deform bone, automatic weights); returns the rig's name."""
-    import addon_utils
     import bpy
 
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    addon_utils.enable("rigify", default_set=True, persistent=True)
+    bpy.ops.wm.read_homefile(use_empty=True)  # not read_factory_settings: it would disable Rigify again
+    enable_rigify()
     bpy.ops.object.armature_human_metarig_add()
     bpy.ops.pose.rigify_generate()
     rig = next(o for o in bpy.data.objects if o.type == "ARMATURE" and o.name != "metarig")

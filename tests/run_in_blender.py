@@ -3,7 +3,7 @@
     blender -b --factory-startup --python-exit-code 1 -P tests/run_in_blender.py -- [pytest args]
 
 The same tests the README's command runs under pip's bpy; here `import bpy` is the real
-Blender's. The exit code is pytest's (Blender passes it on with --python-exit-code)."""
+Blender's. The exit code is pytest's: the script leaves Blender with it as soon as pytest ends."""
 
 import os
 import sys
@@ -23,5 +23,8 @@ import pytest  # noqa: E402
 
 args = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else []
 code = pytest.main(args or ["-q", "tests"])
-if code:
-    sys.exit(int(code))
+# leave now, with pytest's code: Blender 3.4's own teardown (addon_utils.disable_all at quit)
+# can crash after tests that enabled and reset add-ons, which would hide the result
+sys.stdout.flush()
+sys.stderr.flush()
+os._exit(int(code))

@@ -74,6 +74,43 @@ def test_an_output_that_is_a_file_fails_before_any_work(tmp_path, capsys):
     assert file.read_text() == "x"
 
 
+def test_an_unwritable_output_folder_fails_before_any_work(tmp_path, capsys, monkeypatch):
+    """A folder that cannot be written (as root here, where permissions do not stop writes,
+    the filesystem's refusal is simulated at the write)."""
+    import os
+    import pathlib
+
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    if os.geteuid() == 0:
+        original_write, original_mkdir = pathlib.Path.write_bytes, pathlib.Path.mkdir
+
+        def refuse(path):
+            if locked in path.parents:
+                raise PermissionError(13, "Permission denied", str(path))
+
+        def write_bytes(self, *args):
+            refuse(self)
+            return original_write(self, *args)
+
+        def mkdir(self, *args, **kwargs):
+            refuse(self)
+            return original_mkdir(self, *args, **kwargs)
+
+        monkeypatch.setattr(pathlib.Path, "write_bytes", write_bytes)
+        monkeypatch.setattr(pathlib.Path, "mkdir", mkdir)
+    else:
+        locked.chmod(0o500)
+    try:
+        for out in (locked, locked / "new"):
+            code, err = _run(capsys, "capture", "--demo", "--out", str(out), "--quiet", "--no-blender")
+            line = _one_line_error(err)
+            assert code == 2 and "cannot write into" in line and "Permission denied" in line, line
+    finally:
+        locked.chmod(0o700)
+    assert list(locked.iterdir()) == []
+
+
 def test_a_full_disk_is_one_line_and_leaves_no_partial_file(tmp_path, capsys, monkeypatch):
     """Every output is written under a temporary name and renamed; a disk that fills up (ENOSPC
     at the rename, as a write hook) leaves no temporary twin and no motion.npz (files finished
@@ -224,3 +261,134 @@ def test_empty_degenerate_and_wrongly_scaled_scans_say_what_is_wrong(tmp_path, c
         line = _one_line_error(err)
         assert code == 2 and name in line and message in line, line
         assert not out.exists()
+
+
+def _write(path, frames, fps=30.0):
+    """An mp4 of BGR frames (OpenCV's mp4v writer: its moov box follows the media data)."""
+    import cv2
+
+    h, w = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    for frame in frames:
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+@pytest.mark.parametrize("degrees", [90, 180, 270])
+def test_rotation_metadata_turns_frames_upright(tmp_path, degrees):
+    """A phone's portrait clip is stored sideways with a display rotation: probe and every
+    frame come out as displayed (OpenCV's own auto-rotation is off, so no backend turns twice)."""
+    import cv2
+    from mp4_edit import set_rotation
+
+    from challencap_blender.core.video import iter_frames, probe
+
+    upright = np.zeros((96, 64, 3), np.uint8)  # portrait, as displayed: a white block top-left
+    upright[:24, :16] = 255
+    undo = {90: cv2.ROTATE_90_COUNTERCLOCKWISE, 180: cv2.ROTATE_180, 270: cv2.ROTATE_90_CLOCKWISE}[degrees]
+    path = _write(tmp_path / "phone.mp4", [cv2.rotate(upright, undo)] * 5)
+    set_rotation(path, degrees)
+    info = probe(path)
+    assert (info.width, info.height, info.rotation) == (64, 96, degrees)
+    for _, frame in iter_frames(path, rgb=False):
+        assert frame.shape == (96, 64, 3)
+        assert frame[:24, :16].mean() > 200 and frame[48:, 32:].mean() < 40  # the block where it was shot
+
+
+def test_a_variable_frame_rate_is_detected_from_the_frame_times(tmp_path):
+    from mp4_edit import set_sample_durations, timescale
+
+    from challencap_blender.core.detection import frame_rate_spread
+    from challencap_blender.core.video import iter_frames
+
+    frames = [np.full((48, 64, 3), 10 * i, np.uint8) for i in range(20)]
+    steady = _write(tmp_path / "steady.mp4", frames)
+    times: list = []
+    assert len(list(iter_frames(steady, times=times))) == 20
+    assert np.allclose(np.diff(times), 1 / 30, atol=1e-3) and frame_rate_spread(np.array(times)) is None
+    dropped = np.arange(300) / 30.0
+    dropped[100:] += 1 / 30
+    dropped[200:] += 1 / 30  # two dropped frames in ten seconds of a steady stream: not a variable rate
+    assert frame_rate_spread(dropped) is None
+    vfr = _write(tmp_path / "vfr.mp4", frames)
+    tick = timescale(vfr) // 60  # a phone's 1/60 s and 1/20 s frames, the same total length
+    set_sample_durations(vfr, [tick, 3 * tick] * 10)
+    times = []
+    assert len(list(iter_frames(vfr, times=times))) == 20
+    shortest, longest = frame_rate_spread(np.array(times))
+    assert shortest == pytest.approx(1 / 60, abs=2e-3) and longest == pytest.approx(1 / 20, abs=2e-3)
+
+
+@pytest.fixture(scope="module")
+def demo_variants(tmp_path_factory):
+    """Demo frames 40:70 re-encoded: as they are; stored sideways with a 90° rotation tag (a
+    phone's portrait); at a variable frame rate; upscaled to 4K; with the performer gone from
+    frames 10-19 (the background of another frame pasted in: they leave and come back)."""
+    import cv2
+    from mp4_edit import set_rotation, set_sample_durations, timescale
+
+    from challencap_blender.core.pipeline import demo_clip
+    from challencap_blender.core.video import iter_frames
+
+    folder = tmp_path_factory.mktemp("variants")
+    demo, camera = demo_clip()
+    frames = [f for _, f in iter_frames(demo, range(40, 70), rgb=False)]
+    empty = np.full_like(frames[0], np.median(frames[0].reshape(-1, 3), axis=0).astype(np.uint8))
+    paths = {"plain": _write(folder / "plain.mp4", frames)}
+    paths["rotated"] = _write(folder / "rotated.mp4", [cv2.rotate(f, cv2.ROTATE_90_COUNTERCLOCKWISE) for f in frames])
+    set_rotation(paths["rotated"], 90)
+    paths["vfr"] = _write(folder / "vfr.mp4", frames)
+    tick = timescale(paths["vfr"]) // 60
+    set_sample_durations(paths["vfr"], [tick, 3 * tick] * 15)
+    paths["4k"] = _write(folder / "4k.mp4", [cv2.resize(f, (2160, 3840)) for f in frames[:6]])
+    paths["leaves"] = _write(folder / "leaves.mp4", [empty if 10 <= i < 20 else f for i, f in enumerate(frames)])
+    return paths, camera
+
+
+def _capture(capsys, video, out, *flags):
+    code, err = _run(capsys, "capture", str(video), "--out", str(out), "--quiet", "--no-blender", "--fov", "40",
+                     *flags)  # fmt: skip
+    assert code == 0, err
+    with np.load(out / "motion.npz") as data:
+        return {k: data[k] for k in data.files}, err
+
+
+@pytest.mark.slow
+def test_a_portrait_clip_with_rotation_metadata_captures_upright(demo_variants, tmp_path, capsys):
+    paths, _ = demo_variants
+    plain, _ = _capture(capsys, paths["plain"], tmp_path / "plain", "--stages", "init")
+    turned, _ = _capture(capsys, paths["rotated"], tmp_path / "rotated", "--stages", "init")
+    assert tuple(turned["image_size"]) == tuple(plain["image_size"])  # as displayed, not as stored
+    ok = (plain["keypoints_conf"] > 0.5) & (turned["keypoints_conf"] > 0.5)
+    gap = np.linalg.norm(plain["keypoints2d"] - turned["keypoints2d"], axis=-1)[ok]
+    assert ok.mean() > 0.8 and np.median(gap) < 5.0  # the same person, the same pixels (re-encoding aside)
+
+
+@pytest.mark.slow
+def test_a_variable_frame_rate_clip_captures_with_a_warning_and_its_frame_times(demo_variants, tmp_path, capsys):
+    paths, _ = demo_variants
+    motion, err = _capture(capsys, paths["vfr"], tmp_path / "vfr", "--stages", "init")
+    assert "variable frame rate" in err and "re-encode" in err
+    assert len(motion["frame_times"]) == 30 and len(set(np.round(np.diff(motion["frame_times"]), 3))) == 2
+    plain, err = _capture(capsys, paths["plain"], tmp_path / "plain", "--stages", "init")
+    assert "variable frame rate" not in err
+
+
+@pytest.mark.slow
+def test_a_4k_clip_captures(demo_variants, tmp_path, capsys):
+    paths, _ = demo_variants
+    motion, _ = _capture(capsys, paths["4k"], tmp_path / "4k")
+    assert tuple(motion["image_size"]) == (2160, 3840)
+    assert np.isfinite(motion["joints3d_cam"]).all() and (motion["keypoints_conf"] > 0.5).mean() > 0.5
+
+
+@pytest.mark.slow
+def test_a_performer_who_leaves_and_comes_back_is_followed_again(demo_variants, tmp_path, capsys):
+    paths, _ = demo_variants
+    motion, _ = _capture(capsys, paths["leaves"], tmp_path / "leaves")
+    hidden = motion["subject_hidden"]
+    assert hidden[10:20].all() and not hidden[:10].any() and not hidden[22:].any()
+    assert not motion["fitted"][10:20].any() and motion["fitted"][22:].all()  # gone: interpolated
+    assert np.isfinite(motion["joints3d_cam"]).all()
+    assert motion["identity_switches"].size == 0

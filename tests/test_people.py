@@ -119,3 +119,40 @@ def test_a_person_that_does_not_exist_is_a_clear_error(two_people, tmp_path, cap
     for who, message in (("3", "there is no person 3; 2 found"), ("5000,10", "outside the 1280x720 frame")):
         assert main(["capture", str(path), "--out", str(tmp_path), "--person", who, "--quiet"]) == 2
         assert message in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def crossing(template, tmp_path_factory):
+    from two_people import two_people_clip
+
+    path = tmp_path_factory.mktemp("crossing") / "crossing.mp4"
+    return path, two_people_clip(template, path, frames=60, cross=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("who,follows", [("2", "far"), ("1", "near")])
+def test_two_people_crossing_keep_their_identities(crossing, tmp_path, capsys, who, follows):
+    """The far performer walks behind the near one, hidden for a few frames: whoever is chosen
+    is still the one followed after they cross, and no frame is taken from the other one
+    (where the chosen one is hidden, the frame is marked hidden and interpolated instead)."""
+    from two_people import K
+
+    from challencap_blender.cli import main
+
+    path, truth = crossing
+    intrinsics = f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"
+    out = tmp_path / who
+    argv = ["capture", str(path), "--out", str(out), "--stages", "init", "--no-blender", "--quiet",
+            "--person", who, "--intrinsics", intrinsics]  # fmt: skip
+    assert main(argv) == 0, capsys.readouterr().err
+    other = "near" if follows == "far" else "far"
+    with np.load(out / "motion.npz") as data:
+        kp, conf = data["keypoints2d"], data["keypoints_conf"]
+    seen = conf > 0.3
+    gap = {name: np.linalg.norm(kp - joints, axis=-1) for name, joints in truth.items()}
+    per_frame = {name: np.array([np.nanmedian(g[t][seen[t]]) if seen[t].any() else np.nan for t in range(len(kp))])
+                 for name, g in gap.items()}  # fmt: skip
+    after = slice(-12, None)  # once they have crossed
+    assert np.nanmedian(per_frame[follows][after]) < 30.0, per_frame[follows]
+    taken = (per_frame[other] < 30.0) & ~(per_frame[follows] < 30.0)  # frames of the other person
+    assert taken.sum() <= 2, np.flatnonzero(taken)

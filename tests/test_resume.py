@@ -123,3 +123,28 @@ def test_the_command_line_keeps_a_cancelled_capture_for_resume_then_finishes_it(
     assert main(argv + ["--resume"]) == 2  # nothing left to resume
     err = capsys.readouterr().err
     assert "nothing to resume" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("where", ["detect", "fit", "hybrid", "refine", "overlay"])
+def test_ctrl_c_in_any_stage_exits_130_with_no_partial_output(where, tmp_path, monkeypatch, capsys):
+    from challencap_blender.cli import main
+    from challencap_blender.core import overlay, pipeline
+
+    def interrupt(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    owner, name = {
+        "detect": (keypoints.MediaPipeDetector, "detect"),
+        "fit": (pipeline, "fit_monocular"),
+        "hybrid": (pipeline, "run_hybridnet"),
+        "refine": (pipeline, "refine_motion"),
+        "overlay": (overlay, "draw_skeleton"),
+    }[where]
+    monkeypatch.setattr(owner, name, interrupt)
+    out = tmp_path / "take"
+    assert main(["capture", "--demo", "--frames", "40:50", "--out", str(out), "--no-blender", "--quiet"]) == 130
+    err = capsys.readouterr().err
+    assert "cancelled" in err and "Traceback" not in err
+    visible = sorted(p.name for p in out.iterdir()) if out.exists() else []
+    assert visible == ([".challencap-resume"] if where != "detect" else []), visible  # nothing under a final name
+    assert ("--resume" in err) == (where != "detect")

@@ -19,9 +19,17 @@ FAR = np.array([0.35, 0.35, 6.0])
 NEAR_ENTERS = 4
 
 
-def two_people_clip(template, path: Path, frames: int = 30, seed: int = 3) -> dict[str, np.ndarray]:
+#: with ``cross``: the far performer walks from this x (m, camera frame) to the other, passing
+#: behind the near one (hidden by them for a few frames)
+CROSS_FROM, CROSS_TO = 1.2, -2.6
+
+
+def two_people_clip(
+    template, path: Path, frames: int = 30, seed: int = 3, cross: bool = False
+) -> dict[str, np.ndarray]:
     """Render the clip to ``path`` (mp4, 30 fps); returns each performer's projected joints
-    {'near': (T, 15, 2), 'far': (T, 15, 2)} px (the near one's before NEAR_ENTERS: NaN)."""
+    {'near': (T, 15, 2), 'far': (T, 15, 2)} px (the near one's before NEAR_ENTERS: NaN).
+    ``cross``: the far performer walks across behind the near one (CROSS_FROM to CROSS_TO)."""
     import cv2
 
     from challencap_blender.core import synthetic
@@ -35,6 +43,8 @@ def two_people_clip(template, path: Path, frames: int = 30, seed: int = 3) -> di
         theta = synthetic.smooth_motion(synthetic.frontal_poses(rng, frames // 10 + 2, 0.1, sk), 10)[:frames]
         rv = synthetic.facing_camera(np.full(frames, yaw))
         t = root + np.linspace(0, 0.15, frames)[:, None] * np.array([1.0, 0, 0])
+        if cross and name == "far":
+            t = root + np.linspace(CROSS_FROM - root[0], CROSS_TO - root[0], frames)[:, None] * np.array([1.0, 0, 0])
         quats = sk.angles_to_quats(theta, rv)
         joints = sk.joints_from_quats(quats, t)
         out[name] = (joints[..., :2] / joints[..., 2:]) * np.diag(K)[:2] + K[:2, 2]

@@ -48,6 +48,7 @@ class Detections:
     landmarks_world: np.ndarray | None = None
     hands_world: np.ndarray | None = None  # (T, 2, 21, 3) m, left and right hand (core/fingers.py)
     hands_pixels: np.ndarray | None = None  # (T, 2, 21, 2) px
+    times: np.ndarray | None = None  # (T,) s, each frame's timestamp in the container (NaN: none)
 
 
 def detect_keypoints(
@@ -63,10 +64,13 @@ def detect_keypoints(
     hands' landmarks) for ``frames`` of ``video``; ``subject_box``: the chosen person's first
     box (core/people.py), followed whoever else is in the frame."""
     info = probe(video)
-    images = (frame for _, frame in iter_frames(video, frames))
-    return detect_frames(
+    times: list[float] = []
+    images = (frame for _, frame in iter_frames(video, frames, times=times))
+    found = detect_frames(
         images, len(frames), (info.width, info.height), progress, cancel, segmentation, hands, subject_box
     )
+    found.times = np.array(times[: len(found.keypoints)], float)
+    return found
 
 
 def detect_frames(
@@ -188,7 +192,7 @@ def _subset(d: Detections, rows: slice) -> Detections:
     sil = None if d.silhouettes is None else d.silhouettes.subset(rows)
     return Detections(
         d.keypoints[rows], d.confidence[rows], sil, d.world[rows], dict(d.timings), cut(d.landmarks),
-        cut(d.landmarks_world), cut(d.hands_world), cut(d.hands_pixels),
+        cut(d.landmarks_world), cut(d.hands_world), cut(d.hands_pixels), cut(d.times),
     )  # fmt: skip
 
 
@@ -204,14 +208,14 @@ def _concat(parts: list[Detections], timings: dict[str, float]) -> Detections:
         )  # fmt: skip
     return Detections(
         join("keypoints"), join("confidence"), sil, join("world"), timings, join("landmarks"),
-        join("landmarks_world"), join("hands_world"), join("hands_pixels"),
+        join("landmarks_world"), join("hands_world"), join("hands_pixels"), join("times"),
     )  # fmt: skip
 
 
 def detections_arrays(d: Detections) -> dict[str, np.ndarray | None]:
     """The arrays of ``d`` for a checkpoint (``detections_from_arrays`` reads them back)."""
     out = {k: getattr(d, k) for k in ("keypoints", "confidence", "world", "landmarks", "landmarks_world")}
-    out |= {"hands_world": d.hands_world, "hands_pixels": d.hands_pixels}
+    out |= {"hands_world": d.hands_world, "hands_pixels": d.hands_pixels, "times": d.times}
     if d.silhouettes is not None:
         s = d.silhouettes
         out |= {"sil_masks": s.masks, "sil_valid": s.valid, "sil_scale": np.float64(s.scale)}
@@ -231,8 +235,29 @@ def detections_from_arrays(a: dict[str, np.ndarray]) -> Detections:
     timings = {"decode": decode, "detect": detect} | ({"hands": hands} if "hands_world" in a else {})
     return Detections(
         a["keypoints"], a["confidence"], sil, a["world"], timings, a.get("landmarks"), a.get("landmarks_world"),
-        a.get("hands_world"), a.get("hands_pixels"),
+        a.get("hands_world"), a.get("hands_pixels"), a.get("times"),
     )  # fmt: skip
+
+
+#: a clip whose frame intervals stray more than VFR_TOLERANCE from their median in at least
+#: VFR_SHARE of them (and at least 3) has a variable frame rate (a phone's; a dropped frame is not that)
+VFR_TOLERANCE = 0.25
+VFR_SHARE = 0.05
+
+
+def frame_rate_spread(times: np.ndarray | None) -> tuple[float, float] | None:
+    """(shortest, longest) frame interval (s) of a variable-frame-rate clip's timestamps (T,)
+    s, or None where the rate is constant (or there are too few timestamps to tell)."""
+    if times is None:
+        return None
+    dt = np.diff(np.asarray(times, float))
+    dt = dt[np.isfinite(dt) & (dt > 0)]
+    if len(dt) < 4:
+        return None
+    median = float(np.median(dt))
+    off = np.abs(dt - median) > VFR_TOLERANCE * median
+    variable = off.sum() >= max(3, VFR_SHARE * len(dt))
+    return (float(dt.min()), float(dt.max())) if variable else None
 
 
 def same_person(a: Detections, b: Detections) -> bool | None:

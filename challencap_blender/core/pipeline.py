@@ -29,7 +29,7 @@ from .contacts import (
     ground_from_ankles,
     torso_lengths_px,
 )
-from .detection import Detections, detect_frames, detect_keypoints, detect_video
+from .detection import Detections, detect_frames, detect_keypoints, detect_video, frame_rate_spread
 from .extremities import END_JOINT_INDICES, end_point_offsets, solve_end_joints
 from .files import atomic_write
 from .fingers import finalize_curls, finger_curls
@@ -779,6 +779,13 @@ def capture(
             f"the tracked person may have changed at frame{'s' if len(switches) > 1 else ''} {shown} "
             "(a jump of their torso); check the overlay, or pick them with --person"
         )
+    spread = frame_rate_spread(found.times) if found is not None else None
+    if spread is not None:
+        warnings.append(
+            f"{video.name} has a variable frame rate (frames {1000 * spread[0]:.0f}-{1000 * spread[1]:.0f} ms apart): "
+            f"the motion is timed at a constant {info.fps / frames.step:g} fps, so its timing drifts; re-encode the "
+            "video at a constant rate (e.g. ffmpeg -i IN -fps_mode cfr OUT.mp4) for true timing"
+        )
     tick = time.perf_counter()
     scored = score_detections(
         kp_raw,
@@ -866,6 +873,7 @@ def capture(
             "subject_hidden": hidden,
             "identity_switches": np.array([frames[i] for i in switches], dtype=int),
             "source_video": np.array(str(video.resolve())),
+            **({"frame_times": found.times} if found is not None and found.times is not None else {}),
             "stages": np.array(",".join(options.stages)),
             "options": np.array(json.dumps(record)),
             **fingers,

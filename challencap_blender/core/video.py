@@ -15,11 +15,37 @@ class VideoError(ValueError):
 
 @dataclass(frozen=True)
 class VideoInfo:
+    """A video's size as displayed (px, after its rotation metadata), frame rate, frame count
+    (as the container reports it: may be an estimate), and ``rotation``: the clockwise
+    degrees (0, 90, 180, 270) its frames are turned by to display them (a phone's portrait)."""
+
     path: Path
     width: int
     height: int
     fps: float
-    frame_count: int  # as the container reports it (may be an estimate)
+    frame_count: int
+    rotation: int = 0
+
+
+def _rotation(cap) -> int:
+    """The clockwise display rotation (0/90/180/270) a capture's metadata asks for; OpenCV's
+    own automatic rotation is switched off, so every backend is turned here the same way."""
+    import cv2
+
+    if hasattr(cv2, "CAP_PROP_ORIENTATION_AUTO"):
+        cap.set(cv2.CAP_PROP_ORIENTATION_AUTO, 0)
+    meta = cap.get(cv2.CAP_PROP_ORIENTATION_META) if hasattr(cv2, "CAP_PROP_ORIENTATION_META") else 0.0
+    return int(round((meta if np.isfinite(meta) else 0.0) / 90.0)) % 4 * 90
+
+
+def _upright(frame: np.ndarray, rotation: int) -> np.ndarray:
+    """A decoded frame turned as it is displayed."""
+    import cv2
+
+    if rotation == 0:
+        return frame
+    code = {90: cv2.ROTATE_90_CLOCKWISE, 180: cv2.ROTATE_180, 270: cv2.ROTATE_90_COUNTERCLOCKWISE}[rotation]
+    return cv2.rotate(frame, code)
 
 
 def _open(path: Path):
@@ -43,17 +69,18 @@ def probe(path: str | Path) -> VideoInfo:
     path = Path(path)
     cap = _open(path)
     try:
+        rotation = _rotation(cap)
         ok, frame = cap.read()
         if not ok or frame is None:
             raise VideoError(f"{path}: the video has no decodable frames")
-        height, width = frame.shape[:2]
+        height, width = _upright(frame, rotation).shape[:2]
         fps = cap.get(cv2.CAP_PROP_FPS)
         count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     finally:
         cap.release()
     if not np.isfinite(fps) or fps <= 0 or fps > 1000:
         fps = 30.0  # containers without a frame rate: the common default, stated in the log
-    return VideoInfo(path, width, height, float(fps), max(count, 1))
+    return VideoInfo(path, width, height, float(fps), max(count, 1), rotation)
 
 
 def parse_frame_range(text: str | None, frame_count: int) -> range:
@@ -72,14 +99,19 @@ def parse_frame_range(text: str | None, frame_count: int) -> range:
     return r
 
 
-def iter_frames(path: str | Path, frames: range | None = None, rgb: bool = True) -> Iterator[tuple[int, np.ndarray]]:
+def iter_frames(
+    path: str | Path, frames: range | None = None, rgb: bool = True, times: list | None = None
+) -> Iterator[tuple[int, np.ndarray]]:
     """Yield (frame index, image (H, W, 3) uint8) for the frames in ``frames`` (default all),
-    decoding one at a time. RGB by default (mediapipe's order), BGR with ``rgb=False``."""
+    decoding one at a time, turned upright by the video's rotation metadata. RGB by default
+    (mediapipe's order), BGR with ``rgb=False``. ``times``: a list that gets each yielded
+    frame's timestamp (seconds, from the container; NaN where it gives none)."""
     import cv2
 
     path = Path(path)
     cap = _open(path)
     try:
+        rotation = _rotation(cap)
         start = frames.start if frames is not None else 0
         if start:
             cap.set(cv2.CAP_PROP_POS_FRAMES, start)
@@ -94,6 +126,10 @@ def iter_frames(path: str | Path, frames: range | None = None, rgb: bool = True)
                 ok, frame = cap.retrieve()
                 if not ok:
                     break
+                if times is not None:
+                    msec = cap.get(cv2.CAP_PROP_POS_MSEC)
+                    times.append(msec / 1000.0 if np.isfinite(msec) and msec >= 0 else float("nan"))
+                frame = _upright(frame, rotation)
                 yield index, (cv2.cvtColor(frame, cv2.COLOR_BGR2RGB) if rgb else frame)
                 yielded += 1
             index += 1
