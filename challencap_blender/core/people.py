@@ -179,19 +179,23 @@ def torso_boxes(keypoints: np.ndarray, confidence: np.ndarray, min_confidence: f
     return centre, length
 
 
-def identity_switches(keypoints: np.ndarray, confidence: np.ndarray, max_gap: int = 3) -> np.ndarray:
+def identity_switches(
+    keypoints: np.ndarray, confidence: np.ndarray, max_gap: int = 3, max_scale_gap: int = 15
+) -> np.ndarray:
     """Frame indices (within the track) where the tracked person seems to become someone else:
-    from one seen frame to the next (at most ``max_gap`` frames apart) the torso jumps more than
-    SWITCH_JUMP torso lengths or changes length by more than SWITCH_SCALE x. keypoints (T, 15, 2)
-    px, confidence (T, 15)."""
+    from one seen frame to the next, the torso jumps more than SWITCH_JUMP torso lengths per
+    frame (at most ``max_gap`` frames apart), or changes length by more than SWITCH_SCALE x (at
+    most ``max_scale_gap`` frames apart: nobody doubles in size in half a second, but someone
+    nearer who hid them for a few frames does). keypoints (T, 15, 2) px, confidence (T, 15)."""
     centre, length = torso_boxes(np.asarray(keypoints, float), np.asarray(confidence, float))
     seen = np.flatnonzero(np.isfinite(length) & (length > 1.0))
     out = []
     for a, b in zip(seen[:-1], seen[1:]):
-        if b - a > max_gap:
+        if b - a > max(max_gap, max_scale_gap):
             continue
         scale = length[b] / length[a]
         jump = np.linalg.norm(centre[b] - centre[a]) / max(length[a], length[b])
-        if jump > SWITCH_JUMP * (b - a) or not (1 / SWITCH_SCALE <= scale <= SWITCH_SCALE):
+        jumped = b - a <= max_gap and jump > SWITCH_JUMP * (b - a)
+        if jumped or not (1 / SWITCH_SCALE <= scale <= SWITCH_SCALE):
             out.append(int(b))
     return np.array(out, dtype=int)

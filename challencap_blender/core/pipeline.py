@@ -771,14 +771,7 @@ def capture(
     if not (conf > 0).any():
         raise ValueError(f"{video}: no person was detected in frames {frames.start}:{frames.stop}")
     hidden = ~(conf > 0).any(axis=1)  # the subject not seen: interpolated by the fit
-    switches = identity_switches(kp_raw, conf)
     warnings = []
-    if len(switches):
-        shown = ", ".join(str(frames[i]) for i in switches[:10]) + (" ..." if len(switches) > 10 else "")
-        warnings.append(
-            f"the tracked person may have changed at frame{'s' if len(switches) > 1 else ''} {shown} "
-            "(a jump of their torso); check the overlay, or pick them with --person"
-        )
     spread = frame_rate_spread(found.times) if found is not None else None
     if spread is not None:
         warnings.append(
@@ -804,6 +797,15 @@ def capture(
     )  # fmt: skip
     if calibrated:
         timings["confidence"] = time.perf_counter() - tick
+    # on the scored confidence: where the subject is hidden behind someone, mediapipe's
+    # visibility stays high on the wrong body, the calibrated confidence does not
+    switches = identity_switches(kp_raw, conf)
+    if len(switches):
+        shown = ", ".join(str(frames[i]) for i in switches[:10]) + (" ..." if len(switches) > 10 else "")
+        warnings.append(
+            f"the tracked person may have changed at frame{'s' if len(switches) > 1 else ''} {shown} "
+            "(a jump of their torso); check the overlay, or pick them with --person"
+        )
     if want_masks and silhouettes is None:
         tick = time.perf_counter()
         silhouettes = masks_from_background(
