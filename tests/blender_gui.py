@@ -168,6 +168,8 @@ def steps():
     make_job = capture_op.capture_job
 
     def recording_job(*args, **kwargs):
+        if os.environ.get("CHALLENCAP_GUI_THREAD"):  # to measure the UI with the work in a thread instead
+            kwargs["in_subprocess"] = False
         jobs.append(make_job(*args, **kwargs))
         return jobs[-1]
 
