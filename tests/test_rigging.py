@@ -303,3 +303,17 @@ def test_rig_template_operator_rigs_the_selected_mesh():
         assert moved[near_left_hand].mean() > 0.95 and moved[near_pelvis].mean() < 0.05
     finally:
         challencap_blender.unregister()
+
+
+def test_closest_points_in_chunks_match_one_pass(template, monkeypatch):
+    """A scan of millions of vertices is matched to the body in chunks (bounded memory): the
+    chunked answer is the one-pass answer, exactly."""
+    from challencap_blender.rigging import transfer
+
+    rng = np.random.default_rng(3)
+    points = template.vertices[rng.integers(0, len(template.vertices), 2500)] + rng.normal(0, 0.01, (2500, 3))
+    whole = closest_points(points, template.vertices, template.faces)
+    monkeypatch.setattr(transfer, "CLOSEST_CHUNK", 333)
+    chunked = closest_points(points, template.vertices, template.faces)
+    for a, b in zip(whole, chunked):
+        np.testing.assert_array_equal(a, b)

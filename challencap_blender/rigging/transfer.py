@@ -29,19 +29,32 @@ class TransferOptions:
     candidates: int = 8  # nearest triangles tested per point
 
 
+#: points handled at once by closest_points: its (N, k, 3) candidates, several arrays of them,
+#: would take gigabytes for a scan of millions of vertices
+CLOSEST_CHUNK = 100_000
+
+
 def closest_points(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, k: int = 8):
     """Closest points of ``points`` (N, 3) on a triangle mesh: (face index (N,), barycentric
-    coordinates (N, 3), distance (N,)). Exact among the ``k`` triangles nearest by centroid."""
+    coordinates (N, 3), distance (N,)). Exact among the ``k`` triangles nearest by centroid;
+    in chunks of CLOSEST_CHUNK points (the same result, bounded memory)."""
     tri = vertices[faces]
-    centroids = tri.mean(1)
-    _, cand = cKDTree(centroids).query(points, k=min(k, len(faces)))
-    cand = cand.reshape(len(points), -1)
-    a, b, c = (tri[cand, i] for i in range(3))  # (N, k, 3)
-    closest, bary = _closest_on_triangles(points[:, None], a, b, c)
-    dist = np.linalg.norm(closest - points[:, None], axis=-1)
-    best = dist.argmin(1)
-    rows = np.arange(len(points))
-    return cand[rows, best], bary[rows, best], dist[rows, best]
+    tree = cKDTree(tri.mean(1))
+    k = min(k, len(faces))
+    N = len(points)
+    face, bary, dist = np.empty(N, np.int64), np.empty((N, 3)), np.empty(N)
+    for lo in range(0, N, CLOSEST_CHUNK):
+        p = points[lo : lo + CLOSEST_CHUNK]
+        cand = tree.query(p, k=k)[1].reshape(len(p), -1)
+        a, b, c = (tri[cand, i] for i in range(3))  # (n, k, 3)
+        closest, bc = _closest_on_triangles(p[:, None], a, b, c)
+        d = np.linalg.norm(closest - p[:, None], axis=-1)
+        best = d.argmin(1)
+        rows = np.arange(len(p))
+        face[lo : lo + len(p)], bary[lo : lo + len(p)], dist[lo : lo + len(p)] = (
+            cand[rows, best], bc[rows, best], d[rows, best]
+        )  # fmt: skip
+    return face, bary, dist
 
 
 def _closest_on_triangles(p, a, b, c):
