@@ -101,13 +101,27 @@ def child_python() -> str | None:
     return exe if exe and "python" in Path(exe).name.lower() and Path(exe).exists() else None
 
 
+def child_environment() -> dict[str, str]:
+    """The child's environment: this one, with this Python's ``sys.path`` as PYTHONPATH. Build
+    it on the main thread (Blender 3.4 once crashed reading os.environ in a job's thread)."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p and Path(p).exists())
+    env.setdefault("GLOG_minloglevel", "2")
+    return env
+
+
 def run_in_subprocess(
-    function: Callable, kwargs: dict[str, Any], progress: Callable, cancel: Callable[[], bool]
+    function: Callable,
+    kwargs: dict[str, Any],
+    progress: Callable,
+    cancel: Callable[[], bool],
+    env: dict[str, str] | None = None,
 ) -> Any:
     """``function(**kwargs, progress=..., cancel=...)`` in a child process (module docstring):
     its progress reaches ``progress(stage, done, total)``; ``cancel()`` is polled every 0.1 s
     and stops the child at its next check (Cancelled here); the child's exception is raised
-    here as itself. ``function`` must be importable by its module and name."""
+    here as itself. ``function`` must be importable by its module and name; ``env`` the
+    child's environment (default: child_environment())."""
     python = child_python()
     if python is None:
         raise RuntimeError("no Python interpreter to run the capture in (sys.executable is not one)")
@@ -115,9 +129,7 @@ def run_in_subprocess(
     try:
         with open(job / "job.pkl", "wb") as f:
             pickle.dump((function.__module__, function.__qualname__, kwargs), f)
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p and Path(p).exists())
-        env.setdefault("GLOG_minloglevel", "2")
+        env = env if env is not None else child_environment()
         with open(job / "stderr.txt", "wb") as err:
             proc = subprocess.Popen(
                 [python, "-m", "challencap_blender.worker", str(job)], stdout=subprocess.PIPE, stderr=err,

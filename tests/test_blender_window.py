@@ -49,7 +49,15 @@ def window_run(tmp_path_factory):
         "-p", "0", "0", "1600", "1000", "-P", str(ROOT / "tests" / "blender_gui.py"), "--", str(out),
     ]  # fmt: skip
     proc = subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
+    crashed = proc.returncode in (139, -11) and not (out / "gui.json").is_file()
+    if crashed:  # Blender 3.4 itself segfaulted (seen once in 5 runs): once more, the crash kept
+        report = Path("/tmp/blender.crash.txt")  # where Blender writes its backtrace
+        if report.is_file():
+            shutil.copy(report, out / "first-run-crash.txt")
+        proc = subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    for crash in out.glob("*.txt"):
+        shutil.copy(crash, ARTIFACTS / crash.name)
     for png in out.glob("*.png"):
         shutil.copy(png, ARTIFACTS / png.name)
     (ARTIFACTS / "blender.log").write_text(proc.stdout[-20000:] + proc.stderr[-20000:])

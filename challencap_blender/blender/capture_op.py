@@ -41,7 +41,7 @@ def capture_job(
     ``in_subprocess``: the work runs in a child Python process (worker.py), so the UI never
     waits for the GIL, where one can be started and no Blender importer is needed (an FBX
     template file); otherwise in the job's thread."""
-    from ..worker import capture_work, child_python, run_in_subprocess
+    from ..worker import capture_work, child_environment, child_python, run_in_subprocess
     from .scan_import import scan_readers
 
     readers = scan_readers()
@@ -52,9 +52,11 @@ def capture_job(
         state_dir=state_dir, threads=threads,
     )  # fmt: skip
 
+    env = child_environment() if child else None  # here, on the main thread
+
     def work(progress, cancel):
         if child:
-            return run_in_subprocess(capture_work, kwargs | {"lean": True}, progress, cancel)
+            return run_in_subprocess(capture_work, kwargs | {"lean": True}, progress, cancel, env)
         return capture_work(**kwargs, scan_readers=readers, progress=progress, cancel=cancel)
 
     job = BackgroundJob(work, "ChallenCap", name)
