@@ -752,6 +752,7 @@ def capture(
     check_cancel(cancel)
     # one person: mediapipe's own whole-frame tracking; several: follow the chosen one's crop
     subject_box = people[chosen].box if people and (len(people) > 1 or options.person != "largest") else None
+    inputs_key = _inputs_key(video, frames, template)  # the checkpoints' common part (the body hashed once)
     if options.keypoints_dir:
         tick = time.perf_counter()
         kp_raw, conf = load_openpose(options.keypoints_dir, frames, subject_box)
@@ -760,7 +761,7 @@ def capture(
         found = detect_video(
             video, frames, progress, cancel, segmentation=want_masks or calibrated, hands=options.hands,
             subject_box=subject_box, workers=options.detect_workers, checkpoints=checkpoints,
-            key=digest(_inputs_key(video, frames, template), want_masks or calibrated, options.hands, subject_box),
+            key=digest(inputs_key, want_masks or calibrated, options.hands, subject_box),
         )  # fmt: skip
         kp_raw, conf, detected_masks, world = found.keypoints, found.confidence, found.silhouettes, found.world
         landmarks, landmarks_world = found.landmarks, found.landmarks_world
@@ -827,7 +828,7 @@ def capture(
         None if landmarks is None else _undistorted_landmarks(camera, landmarks),
         landmarks_world,
         checkpoints,
-        digest(_inputs_key(video, frames, template), kp_raw, conf, camera.K, camera.dist, _solve_options_key(options)),
+        digest(inputs_key, kp_raw, conf, camera.K, camera.dist, _solve_options_key(options)),
     )
     timings.update(solved.timings)
     quats, root_t, template = solved.quats, solved.root_t, solved.template
