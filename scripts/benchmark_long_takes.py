@@ -10,7 +10,8 @@ aside (their masks would be the demo's 100 repeated): the initial fit, HybridNet
 and ankles, the robust optimization with world landmarks and contacts, the ground plane and
 flat feet. Each length runs in a fresh process, so its peak RSS (``ru_maxrss``) is its own.
 Detection streams frame by frame and is not part of this (its memory does not grow with the
-take). Prints a markdown table: frames, peak RSS (MB), seconds, ms per frame.
+take). Prints a markdown table: frames, peak RSS (MB), seconds, ms per frame, and the
+seconds of the fit, HybridNet, the body fit and the optimization.
 """
 
 from __future__ import annotations
@@ -46,14 +47,14 @@ def run_one(source: Path, frames: int) -> dict:
 
     options = CaptureOptions.from_dict({"silhouettes": False})
     tick = time.perf_counter()
-    solve_stages(
+    stages = solve_stages(
         inputs.template, inputs.camera(), loop(inputs.keypoints), loop(inputs.confidence), None, options,
         world=loop(inputs.world), contacts=loop(inputs.contacts), landmarks=loop(inputs.landmarks),
         landmarks_world=loop(inputs.landmarks_world),
     )  # fmt: skip
     seconds = time.perf_counter() - tick
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: kB
-    return {"frames": frames, "peak_mb": peak_mb, "seconds": seconds}
+    return {"frames": frames, "peak_mb": peak_mb, "seconds": seconds, "timings": stages.timings}
 
 
 def main() -> None:
@@ -73,15 +74,19 @@ def main() -> None:
                 [sys.executable, "-m", "challencap_blender", "capture", "--demo", "--out", str(source), "--quiet",
                  "--no-blender"], check=True, cwd=ROOT, capture_output=True,
             )  # fmt: skip
-        print("| frames | peak RSS (MB) | seconds | ms/frame |")
-        print("|---:|---:|---:|---:|")
+        print("| frames | peak RSS (MB) | seconds | ms/frame | fit s | HybridNet s | body s | optimization s |")
+        print("|---:|---:|---:|---:|---:|---:|---:|---:|")
         for n in (int(v) for v in args.frames.split(",")):
             out = subprocess.run(
                 [sys.executable, __file__, "--source", str(source), "--one", str(n)],
                 check=True, capture_output=True, text=True,
             )  # fmt: skip
             r = json.loads(out.stdout.strip().splitlines()[-1])
-            print(f"| {n:,} | {r['peak_mb']:.0f} | {r['seconds']:.1f} | {1000 * r['seconds'] / n:.2f} |", flush=True)
+            stage = " | ".join(f"{r['timings'].get(k, 0.0):.1f}" for k in ("fit", "hybrid", "shape", "refine"))
+            print(
+                f"| {n:,} | {r['peak_mb']:.0f} | {r['seconds']:.1f} | {1000 * r['seconds'] / n:.2f} | {stage} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -116,6 +116,30 @@ def test_solving_in_blocks_changes_nothing(skeleton, rng):
     np.testing.assert_allclose(blocks.root_t, whole.root_t, atol=1e-10)
 
 
+def test_fitting_in_windows_changes_nothing(skeleton, rng):
+    """Long takes are fitted in overlapping windows (bounded memory): each window keeps only
+    frames its neighbour sweeps cannot reach past, so the answer is the whole take's, gaps
+    across a window's edge and a ragged last window included."""
+    from challencap_blender.core.fit import fit_windows
+
+    joints, _ = _frontal_sequence(skeleton, rng, T=150)
+    cam = synthetic.portrait_camera()
+    kp = project_points(joints, cam.K) + rng.normal(0, 2.0, joints.shape[:2] + (2,))
+    conf = np.ones((150, 15))
+    conf[52:61] = 0.0  # nobody across the first window's edge
+    conf[::17, 3] = 0.0  # a keypoint the detector drops now and then
+    whole = fit_monocular(skeleton, cam.K, kp, conf, FitOptions(window_frames=0))
+    windows = fit_windows(int(whole.fitted.sum()), 48, 8, align=4)
+    assert len(windows) > 3
+    kept = np.concatenate([np.arange(a, b) for _, _, a, b in windows])
+    np.testing.assert_array_equal(kept, np.arange(whole.fitted.sum()))  # the kept ranges tile the take
+    for first, last, keep_first, keep_last in windows:
+        assert first % 4 == 0 and first <= keep_first - min(8, keep_first) and last >= min(keep_last + 8, len(kept))
+    windowed = fit_monocular(skeleton, cam.K, kp, conf, FitOptions(window_frames=48))
+    for name in ("theta", "root_rotvec", "root_t", "cost", "fitted"):
+        np.testing.assert_allclose(getattr(windowed, name), getattr(whole, name), atol=1e-10, err_msg=name)
+
+
 def test_offset_keypoints_have_exact_jacobians_and_are_fitted_as_defined(template, rng):
     """Keypoints carried rigidly by the parent bones (the detector's definitions,
     core.landmarks.keypoint_offsets): pose_jacobian with the joints as pivots matches finite

@@ -100,6 +100,41 @@ def test_refinement_recovers_a_perturbed_ground_truth_motion(skeleton, rng):
     assert result.energies["2d"][1] < 0.1 * result.energies["2d"][0]
 
 
+def test_long_takes_solved_in_windows_match_one_solve_and_stay_smooth_at_the_seams(skeleton, rng):
+    """Takes longer than window_frames are solved in overlapping windows, cross-faded: within
+    millimetres of one solve of every frame, no jump where windows meet, progress to the end."""
+    from challencap_blender.core.refine import refine_windows
+
+    T = 260
+    theta, rv, t, cam, quats = _scene(skeleton, rng, T, yaw=1.0)
+    joints = skeleton.joints_from_quats(quats, t)
+    kp = cam.project(joints) + rng.normal(0, 2.0, (T, 15, 2))
+    conf = np.full((T, 15), 0.9)
+    wobble = 0.15 * np.sin(np.arange(T)[:, None] / 6 + rng.uniform(0, 6, 30))
+    quats_hat = skeleton.angles_to_quats(np.clip(theta + wobble, skeleton.lower, skeleton.upper), rv + 0.05)
+    t0 = t + np.array([0.05, -0.04, 0.25])
+    windows = refine_windows(T, 100, 32)
+    assert windows[0][0] == 0 and windows[-1][1] == T and len(windows) == 4
+    assert all(b[0] <= a[1] - 32 for a, b in zip(windows, windows[1:]))
+    whole = refine_motion(skeleton, cam.K, quats_hat, t0, kp, conf, options=RefineOptions(window_frames=0))
+    seen = []
+    windowed = refine_motion(
+        skeleton, cam.K, quats_hat, t0, kp, conf, options=RefineOptions(window_frames=100, window_overlap=32),
+        progress=lambda d, n: seen.append((d, n)),
+    )  # fmt: skip
+    assert seen[-1][0] == seen[-1][1] and [d for d, _ in seen] == sorted(d for d, _ in seen)
+    J_whole = skeleton.joints_from_quats(whole.quats, whole.root_t)
+    J_win = skeleton.joints_from_quats(windowed.quats, windowed.root_t)
+    np.testing.assert_allclose(windowed.quats, skeleton.angles_to_quats(windowed.theta, windowed.root_rotvec))
+    assert np.linalg.norm(J_win - J_whole, axis=-1).max() < 0.005
+    assert mpjpe(J_win, joints, root=None) < 1.05 * mpjpe(J_whole, joints, root=None)
+    accel = np.linalg.norm(np.diff(J_win, 2, axis=0), axis=-1).max(1)
+    accel_whole = np.linalg.norm(np.diff(J_whole, 2, axis=0), axis=-1).max(1)
+    assert accel.max() < 1.1 * accel_whole.max()
+    for k, (start, end) in windowed.energies.items():
+        assert abs(end - whole.energies[k][1]) < 0.1 * whole.energies[k][1] + 1e-6, k
+
+
 def test_joint_limits_are_never_violated(skeleton, rng):
     T = 20
     theta, rv, t, cam, quats = _scene(skeleton, rng, T)

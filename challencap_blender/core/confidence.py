@@ -149,12 +149,8 @@ def confidence_features(
     else:
         f[..., 6] = np.log(_EPS + 1.0)
     if silhouettes is not None:
-        distance = silhouettes.distance_outside()
-        h, wd = distance.shape[1:]
-        px = np.clip(np.round((kp + 0.5) * silhouettes.scale - 0.5).astype(int), 0, [wd - 1, h - 1])
-        d = distance[np.arange(T)[:, None], px[..., 1], px[..., 0]] / silhouettes.scale
-        valid = silhouettes.valid[:, None]
-        f[..., 9] = np.where(valid, np.log1p(d / L / 0.05), 0.0)
+        d = silhouettes.distance_at(kp) / silhouettes.scale
+        f[..., 9] = np.where(np.isfinite(d), np.log1p(np.nan_to_num(d) / L / 0.05), 0.0)
     f[..., 10] = np.asarray(mirrored, float)[:, None]
     f[~found] = 0.0
     return f

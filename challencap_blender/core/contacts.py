@@ -326,6 +326,16 @@ def flatten_feet(
     and toe probabilities (contacts (T, 4)) so the edges are soft. The ankle angles are leaves
     no keypoint observes, so the fitted motion's joints do not move; only the feet stop
     digging into the floor or hovering over it on their heels. root_t (T, 3) m."""
+    from .frames import in_frame_chunks
+
+    return in_frame_chunks(
+        lambda q, t, c: _flatten_feet(skeleton, q, t, c, ground),
+        np.asarray(quats, float), np.asarray(root_t, float), np.asarray(contacts, float),
+    )  # fmt: skip
+
+
+def _flatten_feet(skeleton, quats, root_t, contacts, ground) -> np.ndarray:
+    """flatten_feet on one chunk of frames."""
     from .skeleton import JOINT_DOF_START, quat_to_rotmat, rotmat_to_quat
 
     quats = np.array(quats, dtype=np.float64, copy=True)

@@ -84,6 +84,13 @@ class FitOptions(OptionGroup):
     )
     yaw_starts: int = option(2, help="root orientations tried per frame on a cold start", min=1, advanced=True)
     max_batch: int = option(2048, help="problems solved at once (memory grows linearly with it)", min=1, advanced=True)
+    window_frames: int = option(
+        2048,
+        help="longer takes are fitted in windows of this many frames, overlapping by a margin the neighbour "
+        "sweeps cannot cross (bounds memory on hour-long takes; 0: the whole take at once)",
+        min=0,
+        advanced=True,
+    )
     depth_flip: bool = option(True, help="also try each solution's torso mirrored in depth (monocular)", advanced=True)
     world_choice: float = option(
         0.01,
@@ -556,34 +563,38 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None)
     return result
 
 
-def _solve(
-    views: _Views,
-    skeleton: Skeleton,
-    kp: np.ndarray,
-    conf: np.ndarray,
-    R0,
-    t0,
-    opts: FitOptions,
-    progress: Progress | None,
-    world=None,
-) -> FitResult:
-    """kp (T, V, 15, 2), conf (T, V, 15) already thresholded; R0 (T, S, 3, 3), t0 (T, S, 3);
-    world: (bone directions (T, 14, 3), weights (T, 14)) of the world landmarks, or None."""
-    T, S = R0.shape[:2]
-    fitted = (conf > 0).any(axis=1).sum(axis=1) >= opts.min_joints
-    if not fitted.any():
-        raise ValueError(f"no frame has {opts.min_joints} or more confident keypoints: nobody to fit")
-    sel = np.flatnonzero(fitted)
-    n = len(sel)
-    kp_f, conf_f = kp[sel], conf[sel]
+def _window_margin(opts: FitOptions) -> int:
+    """Frames a fitting window reaches past the ones it keeps: farther than a keyframe's warm
+    starts and the neighbour sweeps carry a solution (a frame's result depends on no frame beyond)."""
+    return opts.keyframe_step + 2 * opts.sweeps + 2
+
+
+def fit_windows(n: int, window: int, margin: int, align: int = 1) -> list[tuple[int, int, int, int]]:
+    """Overlapping windows over ``n`` frames: (first, last, keep_first, keep_last) each, the
+    window solving frames [first, last) and keeping [keep_first, keep_last); the kept ranges
+    tile [0, n), each sits at least ``margin`` frames inside its window where the take goes
+    on, and each window starts on a multiple of ``align`` (the keyframe grid). ``window`` 0
+    (or n <= window): one window."""
+    if window <= 0 or n <= window:
+        return [(0, n, 0, n)]
+    keep = max(window - 2 * margin - align, 1)
+    out = []
+    for keep_first in range(0, n, keep):
+        keep_last = min(keep_first + keep, n)
+        first = max(keep_first - margin, 0) // align * align
+        out.append((first, min(keep_last + margin, n), keep_first, keep_last))
+    return out
+
+
+def _solve_frames(views, skeleton, kp_f, conf_f, R0, t0, opts: FitOptions, tick, world=None) -> _State:
+    """Steps 1-4 of _solve on frames that all have enough keypoints: kp_f (n, V, 15, 2),
+    conf_f (n, V, 15), cold starts R0 (n, S, 3, 3), t0 (n, S, 3); world as in _solve, on these frames."""
+    n = len(kp_f)
     step = max(1, opts.keyframe_step)
     keys = np.unique(np.r_[np.arange(0, n, step), n - 1])
-    total_steps = 3 + 2 * opts.sweeps
-    tick = _Ticker(progress, total_steps)
     # 1) cold starts on keyframes
-    world_f = None if world is None else tuple(a[sel] for a in world)
-    pick = lambda rows: None if world_f is None else tuple(a[rows] for a in world_f)  # noqa: E731
-    state = _cold_start(views, skeleton, kp_f[keys], conf_f[keys], R0[sel][keys], t0[sel][keys], opts, pick(keys))
+    pick = lambda rows: None if world is None else tuple(a[rows] for a in world)  # noqa: E731
+    state = _cold_start(views, skeleton, kp_f[keys], conf_f[keys], R0[keys], t0[keys], opts, pick(keys))
     # every frame starts as a copy of the keyframe at or before it
     state = state.subset(np.searchsorted(keys, np.arange(n), side="right") - 1)
     tick()
@@ -607,7 +618,7 @@ def _solve(
     bad = np.flatnonzero(_relative_rms(state, conf_f, views, kp_f) > opts.restart_error)
     bad = bad[~np.isin(bad, keys)]
     if len(bad):
-        cold = _cold_start(views, skeleton, kp_f[bad], conf_f[bad], R0[sel][bad], t0[sel][bad], opts, pick(bad))
+        cold = _cold_start(views, skeleton, kp_f[bad], conf_f[bad], R0[bad], t0[bad], opts, pick(bad))
         better = _choice_cost(cold, pick(bad), opts) < _choice_cost(state.subset(bad), pick(bad), opts)
         state.put(bad[better], cold.subset(np.flatnonzero(better)))
     tick()
@@ -625,17 +636,46 @@ def _solve(
                 _choice_cost(warm, pick(everyone), opts) < _choice_cost(state, pick(everyone), opts) - 1e-12, warm
             )
             tick()
+    return state
+
+
+def _solve(
+    views: _Views,
+    skeleton: Skeleton,
+    kp: np.ndarray,
+    conf: np.ndarray,
+    R0,
+    t0,
+    opts: FitOptions,
+    progress: Progress | None,
+    world=None,
+) -> FitResult:
+    """kp (T, V, 15, 2), conf (T, V, 15) already thresholded; R0 (T, S, 3, 3), t0 (T, S, 3);
+    world: (bone directions (T, 14, 3), weights (T, 14)) of the world landmarks, or None."""
+    T, S = R0.shape[:2]
+    fitted = (conf > 0).any(axis=1).sum(axis=1) >= opts.min_joints
+    if not fitted.any():
+        raise ValueError(f"no frame has {opts.min_joints} or more confident keypoints: nobody to fit")
+    sel = np.flatnonzero(fitted)
+    n = len(sel)
+    windows = fit_windows(n, opts.window_frames, _window_margin(opts), max(1, opts.keyframe_step))
+    tick = _Ticker(progress, len(windows) * (2 + 2 * opts.sweeps) + 1)
+    theta, rotvec, trans, cost = np.zeros((n, NUM_DOF)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
+    for first, last, keep_first, keep_last in windows:
+        rows = sel[first:last]
+        state = _solve_frames(
+            views, skeleton, kp[rows], conf[rows], R0[rows], t0[rows], opts, tick,
+            None if world is None else tuple(a[rows] for a in world),
+        )  # fmt: skip
+        keep = slice(keep_first - first, keep_last - first)
+        theta[keep_first:keep_last], trans[keep_first:keep_last] = state.theta[keep], state.t[keep]
+        rotvec[keep_first:keep_last], cost[keep_first:keep_last] = rotmat_to_rotvec(state.R[keep]), state.cost[keep]
     tick()
     full_theta = np.zeros((T, NUM_DOF))
     full_rv = np.zeros((T, 3))
     full_t = np.zeros((T, 3))
     full_cost = np.full(T, np.nan)
-    full_theta[sel], full_rv[sel], full_t[sel], full_cost[sel] = (
-        state.theta,
-        rotmat_to_rotvec(state.R),
-        state.t,
-        state.cost,
-    )
+    full_theta[sel], full_rv[sel], full_t[sel], full_cost[sel] = theta, rotvec, trans, cost
     if not fitted.all():
         from scipy.spatial.transform import Rotation, Slerp
 

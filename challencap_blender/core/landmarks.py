@@ -83,10 +83,15 @@ def regressor_for(template) -> LandmarkRegressor | None:
 def posed_landmarks(template, quats: np.ndarray, root_t: np.ndarray, regressor: LandmarkRegressor) -> np.ndarray:
     """(T, 33, 3) mediapipe's landmarks on the template posed by quats (T, 15, 4) wxyz and
     root_t (T, 3) m, in the motion's frame: LBS of the regressor's vertices only."""
+    from .frames import in_frame_chunks
+
     used = np.unique(regressor.vertices)
     index = np.searchsorted(used, regressor.vertices)
-    verts = posed_vertices(template, quats, root_t, used)
-    return np.einsum("tlkc,lk->tlc", verts[:, index], regressor.weights)
+
+    def landmarks(q, t):
+        return np.einsum("tlkc,lk->tlc", posed_vertices(template, q, t, used)[:, index], regressor.weights)
+
+    return in_frame_chunks(landmarks, np.asarray(quats, float), np.asarray(root_t, float))
 
 
 def posed_vertices(template, quats: np.ndarray, root_t: np.ndarray, used: np.ndarray) -> np.ndarray:

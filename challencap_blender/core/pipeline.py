@@ -34,6 +34,7 @@ from .extremities import END_JOINT_INDICES, end_point_offsets, solve_end_joints
 from .files import atomic_write
 from .fingers import finalize_curls, finger_curls
 from .fit import FitResult, fit_monocular
+from .frames import in_frame_chunks
 from .keypoints import (
     MediaPipeDetector,
     fix_label_flips,
@@ -613,7 +614,7 @@ def ground_plane(template: Template, quats: np.ndarray, root_t: np.ndarray, cont
     """The ground plane (4,) [n, d] (camera frame; n·X + d = height, m) under a motion (quats
     (T, 15, 4) wxyz, root_t (T, 3) m): through its ankles where the heels are in contact
     (contacts (T, 4)), lowered by the template's ankle heights (core.contacts.ground_from_ankles)."""
-    joints = template.skeleton.joints_from_quats(quats, root_t)
+    joints = in_frame_chunks(template.skeleton.joints_from_quats, np.asarray(quats, float), np.asarray(root_t, float))
     ankles = joints[:, [JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]]]
     return ground_from_ankles(ankles, np.asarray(contacts)[:, HEELS], ankle_heights(template), body_up(joints))
 

@@ -57,6 +57,7 @@ from .silhouette import Silhouettes
 from .skeleton import (
     DOF_JOINT,
     JOINT_INDEX,
+    NUM_DOF,
     NUM_JOINTS,
     OBSERVABLE_DOF,
     PARENTS,
@@ -151,6 +152,16 @@ class RefineOptions(OptionGroup):
     )
     terms: tuple[str, ...] = option(
         TERMS, help="energy terms used (switch terms off for ablations)", choices=TERMS, advanced=True
+    )
+    window_frames: int = option(
+        2000,
+        help="longer takes are solved in overlapping windows of this many frames, cross-faded where they "
+        "overlap (bounds memory on hour-long takes; 0: every frame in one solve)",
+        min=0,
+        advanced=True,
+    )
+    window_overlap: int = option(
+        60, help="frames neighbouring windows share (their middle half is cross-faded)", min=4, advanced=True
     )
 
 
@@ -793,6 +804,83 @@ def refine_motion(
         raise ValueError("E_C needs both the contacts and the ground plane")
     if ground is not None and np.shape(ground) != (4,):
         raise ValueError(f"the ground plane must be (4,) [n, d], got {np.shape(ground)}")
+    args = (skeleton, K, quats_hat, root_t, kp, conf, silhouettes, template, o, progress, world, contacts, ground)
+    return _refine_in_windows(*args) if o.window_frames and T > o.window_frames else _refine_one(*args)
+
+
+def refine_windows(T: int, window: int, overlap: int) -> list[tuple[int, int]]:
+    """The [first, last) frame ranges a take of T frames is solved in: ``window`` frames each,
+    neighbours sharing at least ``overlap`` (the last one more, where T does not divide evenly)."""
+    if window <= 0 or T <= window:
+        return [(0, T)]
+    overlap = min(overlap, window // 2)
+    starts = list(range(0, T - window + 1, window - overlap))
+    if starts[-1] != T - window:
+        starts.append(T - window)
+    return [(s, s + window) for s in starts]
+
+
+def _cross_fade(n: int) -> np.ndarray:
+    """(n,) the next window's share across an overlap of n frames: 0 over its first quarter
+    (the frames where the next window starts, least settled), rising linearly over the middle half, 1
+    over the last quarter."""
+    margin = n // 4
+    return np.clip((np.arange(n) - margin + 0.5) / max(n - 2 * margin, 1), 0.0, 1.0)
+
+
+def _refine_in_windows(
+    skeleton, K, quats_hat, root_t, kp, conf, silhouettes, template, o, progress, world, contacts, ground
+) -> RefineResult:
+    """refine_motion over refine_windows, each solved alone (memory bounded by the window) and
+    cross-faded into its predecessor: joint angles and translations linearly, the root
+    rotation by normalized quaternion blending. Energies: each window's, weighted by the share of
+    its frames it keeps."""
+    from scipy.spatial.transform import Rotation
+
+    T = len(quats_hat)
+    windows = refine_windows(T, o.window_frames, o.window_overlap)
+    theta, trans, root = np.zeros((T, NUM_DOF)), np.zeros((T, 3)), np.zeros((T, 4))
+    energies: dict[str, list[float]] = {}
+    done_to = 0  # frames [0, done_to) hold the windows so far
+    for i, (first, last) in enumerate(windows):
+        step = None
+        if progress:
+            step = lambda d, n, i=i: progress(i * n + d, len(windows) * n)  # noqa: E731
+        cut = slice(first, last)
+        sil = None if silhouettes is None else silhouettes.subset(cut)
+        r = _refine_one(
+            skeleton, K, quats_hat[cut], root_t[cut], kp[cut], conf[cut], sil, template, o, step,
+            None if world is None else world[cut], None if contacts is None else contacts[cut], ground,
+        )  # fmt: skip
+        q = Rotation.from_rotvec(r.root_rotvec).as_quat()  # xyzw; only blended, never returned as is
+        shared = done_to - first
+        fade = _cross_fade(shared)
+        if shared:
+            old = root[first:done_to]
+            q[:shared] *= np.where((q[:shared] * old).sum(-1, keepdims=True) < 0, -1.0, 1.0)
+            w = fade[:, None]
+            theta[first:done_to] = (1 - w) * theta[first:done_to] + w * r.theta[:shared]
+            trans[first:done_to] = (1 - w) * trans[first:done_to] + w * r.root_t[:shared]
+            blend = (1 - w) * old + w * q[:shared]
+            root[first:done_to] = blend / np.linalg.norm(blend, axis=-1, keepdims=True)
+        theta[done_to:last], trans[done_to:last], root[done_to:last] = r.theta[shared:], r.root_t[shared:], q[shared:]
+        following = windows[i + 1][0] if i + 1 < len(windows) else last
+        kept = (last - first) - shared / 2 - (last - following) / 2
+        for k, (start, end) in r.energies.items():
+            acc = energies.setdefault(k, [0.0, 0.0])
+            acc[0] += start * kept / (last - first)
+            acc[1] += end * kept / (last - first)
+        done_to = last
+    rotvec = Rotation.from_quat(root).as_rotvec()
+    return RefineResult(
+        skeleton.angles_to_quats(theta, rotvec), trans, theta, rotvec, {k: tuple(v) for k, v in energies.items()}
+    )
+
+
+def _refine_one(
+    skeleton, K, quats_hat, root_t, kp, conf, silhouettes, template, o, progress, world, contacts, ground
+) -> RefineResult:
+    """refine_motion's solve of every frame at once (inputs checked)."""
     p = _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o, world, contacts, ground)
     pose = _Pose(p.R_hat.copy(), root_t.copy(), p.theta_hat.copy())
     if p.surface is not None:
@@ -822,6 +910,8 @@ def refine_motion(
             before = done[0]
             pose = _levenberg_marquardt(p, pose, cols, its, tick)
             done[0] = before + its
+    if progress:  # LM stops early once converged
+        progress(total, total)
     end = _energies(*_terms(p, pose, None))  # with the last round's boundary
     rotvec = rotmat_to_rotvec(pose.R)
     return RefineResult(

@@ -70,6 +70,19 @@ class Silhouettes:
                 out[t] = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 5)
         return out
 
+    def distance_at(self, points: np.ndarray) -> np.ndarray:
+        """(T, n) distance (mask px) from image points (T, n, 2) px to each frame's mask (0
+        inside; NaN on frames without a silhouette), one frame's distance map at a time."""
+        import cv2
+
+        h, w = self.masks.shape[1:]
+        px = np.clip(np.round((np.asarray(points, float) + 0.5) * self.scale - 0.5).astype(int), 0, [w - 1, h - 1])
+        out = np.full(px.shape[:2], np.nan)
+        for t in np.flatnonzero(self.valid):
+            d = cv2.distanceTransform((~self.masks[t]).astype(np.uint8), cv2.DIST_L2, 5)
+            out[t] = d[px[t, :, 1], px[t, :, 0]]
+        return out
+
     def contour_points(self, count: int = 64) -> tuple[np.ndarray, np.ndarray]:
         """Points evenly spaced along each frame's outer contours: (T, count, 2) image px and
         (T,) whether the frame has any."""
