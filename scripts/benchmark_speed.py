@@ -43,7 +43,6 @@ from challencap_blender.core.pipeline import (  # noqa: E402
 )
 from challencap_blender.core.progress import Cancelled, stage_progress  # noqa: E402
 from challencap_blender.core.refine import refine_motion  # noqa: E402
-from challencap_blender.core.silhouette import Silhouettes  # noqa: E402
 from challencap_blender.rigging.rig import rig_scan  # noqa: E402
 from challencap_blender.rigging.scan import normalize_scan  # noqa: E402
 
@@ -130,7 +129,7 @@ def main() -> None:
     # 1,000 frames: the demo's detections and masks, repeated (there and back, so it stays smooth)
     order = np.concatenate([np.arange(T), np.arange(T)[::-1]])
     idx = np.resize(order, 1000)
-    long_sil = Silhouettes(sil.masks[idx], sil.scale, sil.image_size, sil.valid[idx])
+    long_sil = sil.subset(idx)
     t_long = best_of(
         1,
         lambda: refine_motion(

@@ -189,6 +189,32 @@ def test_bad_input_is_a_clear_error(skeleton):
         RefineOptions(lambda_t=-1)
 
 
+def test_silhouettes_are_held_bit_packed_and_read_back_exactly(rng):
+    """Masks are held 8 to a byte (an hour-long take's in ~0.5 GB): every way in and out gives
+    the same masks, widths that are no multiple of 8 included, and old unpacked files still load."""
+    masks = rng.uniform(size=(5, 7, 13)) < 0.3
+    masks[2] = False
+    sil = Silhouettes(masks, 0.5, (26, 14))
+    assert sil.packed.shape == (5, 7, 2) and sil.shape == (5, 7, 13)
+    np.testing.assert_array_equal(sil.masks, masks)
+    np.testing.assert_array_equal(sil.frame(3), masks[3])
+    assert sil.valid.tolist() == [True, True, False, True, True]
+    np.testing.assert_array_equal(sil.subset(slice(1, 4)).masks, masks[1:4])
+    np.testing.assert_array_equal(sil.rows_seen(), masks.any(axis=2))
+    joined = Silhouettes.concatenate([sil.subset(slice(0, 2)), sil.subset(slice(2, 5))])
+    np.testing.assert_array_equal(joined.masks, masks)
+    back = Silhouettes.from_arrays(sil.arrays())
+    np.testing.assert_array_equal(back.masks, masks)
+    assert (back.scale, back.image_size, back.valid.tolist()) == (0.5, (26, 14), sil.valid.tolist())
+    old = {"sil_masks": masks, "sil_scale": 0.5, "sil_image_size": np.array([26, 14]), "sil_valid": sil.valid}
+    np.testing.assert_array_equal(Silhouettes.from_arrays(old).masks, masks)
+    assert Silhouettes.from_arrays({"keypoints": np.zeros(3)}) is None
+    with pytest.raises(ValueError, match="packed masks"):
+        Silhouettes(None, 0.5, (26, 14), packed=sil.packed, width=17)
+    with pytest.raises(ValueError, match=r"\(T, h, w\)"):
+        Silhouettes(masks[0], 0.5, (26, 14))
+
+
 def test_silhouette_helpers_on_known_shapes(tmp_path):
     import cv2
 

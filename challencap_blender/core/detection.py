@@ -94,7 +94,7 @@ def detect_frames(
     landmarks = np.zeros((T, NUM_LANDMARKS, 3))
     landmarks_world = np.full((T, NUM_LANDMARKS, 3), np.nan)
     (h, w), scale = mask_shape(image_size)
-    masks = np.zeros((T, h, w), bool) if segmentation else None
+    masks = np.zeros((T, h, (w + 7) // 8), np.uint8) if segmentation else None  # bit-packed rows
     timings = {"decode": 0.0, "detect": 0.0} | ({"hands": 0.0} if hands else {})
     hands_world = np.full((T, 2, NUM_HAND_LANDMARKS, 3), np.nan) if hands else None
     hands_pixels = np.full((T, 2, NUM_HAND_LANDMARKS, 2), np.nan) if hands else None
@@ -115,7 +115,7 @@ def detect_frames(
             world[t] = detector.last_world
             landmarks[t], landmarks_world[t] = detector.last_landmarks, detector.last_landmarks_world
             if masks is not None and detector.last_mask is not None:
-                masks[t] = detector.last_mask
+                masks[t] = np.packbits(detector.last_mask, axis=-1)
             n = t + 1
             tick = time.perf_counter()
             timings["detect"] += tick - now
@@ -124,7 +124,7 @@ def detect_frames(
                 now, tick = tick, time.perf_counter()
                 timings["hands"] += tick - now
             progress("detect", t + 1, T)
-    sil = None if masks is None else Silhouettes(masks[:n], scale, (int(image_size[0]), int(image_size[1])))
+    sil = None if masks is None else Silhouettes(None, scale, image_size, packed=masks[:n], width=w)
     return Detections(
         kp[:n], conf[:n], sil, world[:n], timings, landmarks[:n], landmarks_world[:n],
         None if hands_world is None else hands_world[:n], None if hands_pixels is None else hands_pixels[:n],
@@ -199,13 +199,7 @@ def _subset(d: Detections, rows: slice) -> Detections:
 def _concat(parts: list[Detections], timings: dict[str, float]) -> Detections:
     """Consecutive detections joined into one."""
     join = lambda name: None if getattr(parts[0], name) is None else np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
-    sil = None
-    if parts[0].silhouettes is not None:
-        s0 = parts[0].silhouettes
-        sil = Silhouettes(
-            np.concatenate([p.silhouettes.masks for p in parts]), s0.scale, s0.image_size,
-            np.concatenate([p.silhouettes.valid for p in parts]),
-        )  # fmt: skip
+    sil = None if parts[0].silhouettes is None else Silhouettes.concatenate([p.silhouettes for p in parts])
     return Detections(
         join("keypoints"), join("confidence"), sil, join("world"), timings, join("landmarks"),
         join("landmarks_world"), join("hands_world"), join("hands_pixels"), join("times"),
@@ -217,20 +211,14 @@ def detections_arrays(d: Detections) -> dict[str, np.ndarray | None]:
     out = {k: getattr(d, k) for k in ("keypoints", "confidence", "world", "landmarks", "landmarks_world")}
     out |= {"hands_world": d.hands_world, "hands_pixels": d.hands_pixels, "times": d.times}
     if d.silhouettes is not None:
-        s = d.silhouettes
-        out |= {"sil_masks": s.masks, "sil_valid": s.valid, "sil_scale": np.float64(s.scale)}
-        out |= {"sil_image_size": np.array(s.image_size)}
+        out |= d.silhouettes.arrays()
     out["timings"] = np.array([d.timings.get("decode", 0.0), d.timings.get("detect", 0.0), d.timings.get("hands", 0.0)])
     return out
 
 
 def detections_from_arrays(a: dict[str, np.ndarray]) -> Detections:
     """The Detections ``detections_arrays`` saved."""
-    sil = None
-    if "sil_masks" in a:
-        sil = Silhouettes(
-            a["sil_masks"], float(a["sil_scale"]), tuple(int(v) for v in a["sil_image_size"]), a["sil_valid"]
-        )
+    sil = Silhouettes.from_arrays(a)
     decode, detect, hands = (float(v) for v in a["timings"])
     timings = {"decode": decode, "detect": detect} | ({"hands": hands} if "hands_world" in a else {})
     return Detections(

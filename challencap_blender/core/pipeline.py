@@ -450,10 +450,7 @@ class RefineInputs:
         arrays |= {"template_" + k: getattr(t, k) for k in ("vertices", "faces", "joints", "weights")}
         arrays |= {"K": self.K, "dist": self.dist, "image_size": np.array(self.image_size)}
         if self.silhouettes is not None:
-            sil = self.silhouettes
-            arrays |= {"sil_masks": sil.masks, "sil_scale": np.array(sil.scale)}
-            arrays |= {"sil_image_size": np.array(sil.image_size)}
-            arrays |= {"sil_valid": sil.valid} if sil.valid is not None else {}
+            arrays |= self.silhouettes.arrays()
         return arrays, {"format": _REFINE_INPUTS_FORMAT, "template_name": t.name, "template_phenotype": t.phenotype}
 
     def save(self, path: str | Path) -> None:
@@ -470,12 +467,7 @@ class RefineInputs:
             data["template_vertices"], data["template_faces"], data["template_joints"], data["template_weights"],
             name=meta.get("template_name", "template"), phenotype=meta.get("template_phenotype") or {},
         )  # fmt: skip
-        sil = None
-        if "sil_masks" in data:
-            sil = Silhouettes(
-                data["sil_masks"], float(data["sil_scale"]), tuple(int(v) for v in data["sil_image_size"]),
-                data.get("sil_valid"),
-            )  # fmt: skip
+        sil = Silhouettes.from_arrays(data)
         return cls(
             template, data["K"], data["dist"], tuple(int(v) for v in data["image_size"]),
             silhouettes=sil, **{k: data.get(k) for k in cls._ARRAYS},

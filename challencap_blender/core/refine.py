@@ -696,7 +696,7 @@ def person_height_px(
     if len(ext):
         return float(np.median(ext))
     if silhouettes is not None and silhouettes.valid.any():
-        rows = silhouettes.masks[silhouettes.valid].any(axis=2)  # (n, h)
+        rows = silhouettes.rows_seen()[silhouettes.valid]  # (n, h)
         top, bottom = rows.argmax(1), rows.shape[1] - rows[:, ::-1].argmax(1)
         return float(np.median(bottom - top) / silhouettes.scale)
     return 100.0

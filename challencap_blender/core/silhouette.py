@@ -10,7 +10,6 @@ mask pixels per image pixel.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,38 +35,88 @@ def downsample_mask(mask: np.ndarray, max_side: int = MASK_MAX_SIDE, threshold: 
     return small >= threshold
 
 
-@dataclass
 class Silhouettes:
-    """masks (T, h, w) bool at ``scale`` mask px per image px of an image ``image_size`` =
-    (width, height); ``valid`` (T,) False where the frame has no silhouette (nobody detected)."""
+    """Masks (T, h, w) bool at ``scale`` mask px per image px of an image ``image_size`` =
+    (width, height); ``valid`` (T,) False where the frame has no silhouette (nobody detected).
+    Held bit-packed along the rows (``packed`` (T, h, ceil(w / 8)) uint8, 4.6 KB a frame at
+    the stored size), so an hour-long take's masks fit in about 0.5 GB; ``frame(t)`` and
+    ``masks`` unpack."""
 
-    masks: np.ndarray
-    scale: float
-    image_size: tuple[int, int]
-    valid: np.ndarray | None = None
+    def __init__(self, masks, scale: float, image_size, valid=None, *, packed=None, width: int | None = None):
+        if packed is None:
+            masks = np.asarray(masks, bool)
+            if masks.ndim != 3:
+                raise ValueError(f"masks must be (T, h, w), got {masks.shape}")
+            packed, width = np.packbits(masks, axis=-1), masks.shape[-1]
+        packed = np.asarray(packed, np.uint8)
+        if packed.ndim != 3 or width is None or not 8 * (packed.shape[-1] - 1) < width <= 8 * packed.shape[-1]:
+            raise ValueError(f"packed masks must be (T, h, ceil(w / 8)) for their width w, got {packed.shape}, {width}")
+        self.packed, self.width = packed, int(width)
+        self.scale, self.image_size = float(scale), (int(image_size[0]), int(image_size[1]))
+        seen = packed.any(axis=(1, 2))  # the padding bits are zero
+        self.valid = seen if valid is None else np.asarray(valid, bool) & seen
 
-    def __post_init__(self):
-        self.masks = np.asarray(self.masks, bool)
-        if self.masks.ndim != 3:
-            raise ValueError(f"masks must be (T, h, w), got {self.masks.shape}")
-        if self.valid is None:
-            self.valid = self.masks.any(axis=(1, 2))
-        self.valid = np.asarray(self.valid, bool) & self.masks.any(axis=(1, 2))
+    @classmethod
+    def concatenate(cls, parts: list["Silhouettes"]) -> "Silhouettes":
+        """One take's silhouettes from consecutive parts of it (same mask size)."""
+        s0 = parts[0]
+        return cls(
+            None, s0.scale, s0.image_size, np.concatenate([p.valid for p in parts]),
+            packed=np.concatenate([p.packed for p in parts]), width=s0.width,
+        )  # fmt: skip
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(T, h, w) of the unpacked masks."""
+        return (len(self.packed), self.packed.shape[1], self.width)
+
+    @property
+    def masks(self) -> np.ndarray:
+        """(T, h, w) bool: every frame unpacked (36 KB a frame; per frame, use ``frame``)."""
+        return np.unpackbits(self.packed, axis=-1, count=self.width).view(bool)
+
+    def frame(self, t: int) -> np.ndarray:
+        """(h, w) bool: frame t's mask."""
+        return np.unpackbits(self.packed[t], axis=-1, count=self.width).view(bool)
 
     def __len__(self) -> int:
-        return len(self.masks)
+        return len(self.packed)
 
     def subset(self, rows) -> "Silhouettes":
-        return Silhouettes(self.masks[rows], self.scale, self.image_size, self.valid[rows])
+        rows_packed, valid = self.packed[rows], self.valid[rows]
+        return Silhouettes(None, self.scale, self.image_size, valid, packed=rows_packed, width=self.width)
+
+    def arrays(self, prefix: str = "sil_") -> dict[str, np.ndarray]:
+        """These silhouettes as named arrays for an .npz (``from_arrays`` reads them back)."""
+        return {
+            prefix + "packed": self.packed, prefix + "width": np.int64(self.width), prefix + "valid": self.valid,
+            prefix + "scale": np.float64(self.scale), prefix + "image_size": np.array(self.image_size),
+        }  # fmt: skip
+
+    @classmethod
+    def from_arrays(cls, a, prefix: str = "sil_") -> "Silhouettes | None":
+        """The silhouettes ``arrays`` wrote into ``a`` (a dict or an open .npz), or None where it
+        has none; also reads the unpacked bool masks of files written before they were packed."""
+        if prefix + "packed" not in a and prefix + "masks" not in a:
+            return None
+        size, valid = tuple(int(v) for v in a[prefix + "image_size"]), a.get(prefix + "valid")
+        if prefix + "packed" not in a:
+            return cls(a[prefix + "masks"], float(a[prefix + "scale"]), size, valid)
+        return cls(
+            None, float(a[prefix + "scale"]), size, valid, packed=a[prefix + "packed"], width=int(a[prefix + "width"])
+        )
+
+    def rows_seen(self) -> np.ndarray:
+        """(T, h) bool: which mask rows have any mask pixel."""
+        return self.packed.any(axis=2)
 
     def distance_outside(self) -> np.ndarray:
         """(T, h, w) float32: distance (mask px) from each pixel to the nearest mask pixel (0 inside)."""
         import cv2
 
-        out = np.zeros(self.masks.shape, np.float32)
-        for t, m in enumerate(self.masks):
-            if self.valid[t]:
-                out[t] = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 5)
+        out = np.zeros(self.shape, np.float32)
+        for t in np.flatnonzero(self.valid):
+            out[t] = cv2.distanceTransform((~self.frame(t)).astype(np.uint8), cv2.DIST_L2, 5)
         return out
 
     def distance_at(self, points: np.ndarray) -> np.ndarray:
@@ -75,11 +124,11 @@ class Silhouettes:
         inside; NaN on frames without a silhouette), one frame's distance map at a time."""
         import cv2
 
-        h, w = self.masks.shape[1:]
+        h, w = self.shape[1:]
         px = np.clip(np.round((np.asarray(points, float) + 0.5) * self.scale - 0.5).astype(int), 0, [w - 1, h - 1])
         out = np.full(px.shape[:2], np.nan)
         for t in np.flatnonzero(self.valid):
-            d = cv2.distanceTransform((~self.masks[t]).astype(np.uint8), cv2.DIST_L2, 5)
+            d = cv2.distanceTransform((~self.frame(t)).astype(np.uint8), cv2.DIST_L2, 5)
             out[t] = d[px[t, :, 1], px[t, :, 0]]
         return out
 
@@ -90,10 +139,8 @@ class Silhouettes:
 
         pts = np.zeros((len(self), count, 2))
         ok = np.zeros(len(self), bool)
-        for t, m in enumerate(self.masks):
-            if not self.valid[t]:
-                continue
-            contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        for t in np.flatnonzero(self.valid):
+            contours, _ = cv2.findContours(self.frame(t).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
             if not contours:
                 continue
             ring = np.concatenate([c[:, 0] for c in contours]).astype(float)
@@ -109,19 +156,21 @@ class Silhouettes:
         distortion coefficients ``dist`` (the space undistorted keypoints live in)."""
         import cv2
 
-        h, w = self.masks.shape[1:]
+        h, w = self.shape[1:]
         Ks = np.asarray(K, float).copy()
         Ks[:2] *= self.scale
         Ks[:2, 2] += 0.5 * self.scale - 0.5  # pixel centres
         mx, my = cv2.initUndistortRectifyMap(Ks, np.asarray(dist, float), None, Ks, (w, h), cv2.CV_32FC1)
-        out = np.stack([cv2.remap(m.astype(np.uint8), mx, my, cv2.INTER_NEAREST) for m in self.masks]).astype(bool)
-        return Silhouettes(out, self.scale, self.image_size, self.valid)
+        out = np.zeros_like(self.packed)
+        for t in np.flatnonzero(self.valid):
+            out[t] = np.packbits(cv2.remap(self.frame(t).astype(np.uint8), mx, my, cv2.INTER_NEAREST) > 0, axis=-1)
+        return Silhouettes(None, self.scale, self.image_size, self.valid, packed=out, width=self.width)
 
     def save(self, path: str | Path) -> None:
         np.savez_compressed(
             path,
-            masks=np.packbits(self.masks, axis=-1),
-            shape=np.array(self.masks.shape),
+            masks=self.packed,
+            shape=np.array(self.shape),
             scale=self.scale,
             image_size=np.array(self.image_size),
             valid=self.valid,
@@ -130,9 +179,8 @@ class Silhouettes:
     @classmethod
     def load(cls, path: str | Path) -> "Silhouettes":
         with np.load(path) as d:
-            shape = tuple(d["shape"])
-            masks = np.unpackbits(d["masks"], axis=-1)[..., : shape[-1]].astype(bool)
-            return cls(masks, float(d["scale"]), tuple(int(v) for v in d["image_size"]), d["valid"])
+            width = int(d["shape"][-1])
+            return cls(None, float(d["scale"]), tuple(d["image_size"]), d["valid"], packed=d["masks"], width=width)
 
 
 def render_masks(
