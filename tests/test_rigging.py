@@ -317,3 +317,36 @@ def test_closest_points_in_chunks_match_one_pass(template, monkeypatch):
     chunked = closest_points(points, template.vertices, template.faces)
     for a, b in zip(whole, chunked):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.slow
+def test_a_non_manifold_scan_with_debris_rigs_like_its_clean_self(tmp_path):
+    """What scanners and hand edits leave: flipped and duplicated triangles, fins (edges with
+    four faces), loose vertices and a scrap of floor beside the person. The rig fits on the
+    person and still weights every vertex of the mesh as given."""
+    phenotype, pose, scan_opts, axes, units = CASES["average_A_m_facing_away"]
+    s = make_scan(phenotype, pose, seed=3, **scan_opts)
+    rng = np.random.default_rng(5)
+    faces = s.faces.copy()
+    flip = rng.uniform(size=len(faces)) < 0.1
+    faces[flip] = faces[flip][:, ::-1]
+    n = len(s.vertices)
+    a, b = s.faces[:40, 0], s.faces[:40, 1]
+    apex = 0.5 * (s.vertices[a] + s.vertices[b]) + rng.normal(0, 0.01, (40, 3))
+    fins = np.concatenate([np.stack([a, b, n + np.arange(40)], 1)] * 2)  # two more faces on each edge
+    loose = rng.uniform(-2.0, 2.0, (30, 3))  # referenced by no face
+    floor = np.array([[1.2, -0.9, 0.3], [1.5, -0.9, 0.3], [1.2, -0.9, 0.6], [1.5, -0.9, 0.6]]) @ axes
+    m = n + 40 + 30
+    vertices = np.concatenate([s.vertices, apex, loose, floor])
+    faces = np.concatenate([
+        faces, faces[rng.choice(len(faces), 300, replace=False)], fins, [[m, m + 1, m + 2], [m + 1, m + 3, m + 2]],
+    ])  # fmt: skip
+    clean_scan = normalize_scan(s.vertices @ axes.T * units, s.faces, source="clean")
+    scan = normalize_scan(vertices @ axes.T * units, faces, source="messy")
+    assert (scan.units, scan.up, scan.person.sum()) == (clean_scan.units, clean_scan.up, n + 40)
+    assert any("34 loose or debris vertices" in note for note in scan.notes), scan.notes
+    clean, messy = rig_scan(clean_scan), rig_scan(scan)
+    assert messy.weights.shape == (len(vertices), 15)
+    np.testing.assert_allclose(messy.weights.sum(1), 1.0, atol=1e-9)
+    assert np.linalg.norm(messy.joints - clean.joints, axis=1).max() < 0.02
+    assert np.abs(messy.weights[:n] - clean.weights).sum(1).mean() < 0.05

@@ -113,7 +113,7 @@ def rig_scan(
         progress(stage, done, total)
 
     to_anny = scan.to_anny
-    body = fit_anny(scan.vertices @ to_anny.T, fit, report)
+    body = fit_anny(scan.person_vertices @ to_anny.T, fit, report)
     check_cancel(cancel)
     # the fitted body back in the scan's axes
     body_vertices = body.vertices @ to_anny

@@ -38,11 +38,49 @@ class Scan:
     to_anny: np.ndarray
     source: str = ""
     notes: list[str] = field(default_factory=list)
+    person: np.ndarray | None = None  # (V,) bool: the vertices of the person (person_vertices); None: all
+
+    @property
+    def person_vertices(self) -> np.ndarray:
+        """(n, 3) the vertices the body is fitted to: the person, without loose vertices and debris."""
+        return self.vertices if self.person is None else self.vertices[self.person]
 
     @property
     def height(self) -> float:
-        """Extent along the up axis, metres."""
-        return float(np.ptp(self.vertices @ self.to_anny[2]))
+        """The person's extent along the up axis, metres."""
+        return float(np.ptp(self.person_vertices @ self.to_anny[2]))
+
+
+#: a piece of the mesh beside the largest one is debris (a scrap of floor, a stand) unless at
+#: least this share of its vertices lies within the largest one's box, grown by DEBRIS_MARGIN
+DEBRIS_INSIDE = 0.5
+DEBRIS_MARGIN = 0.05  # of the largest piece's longest side
+
+
+def person_vertices(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V,) bool: the vertices of the person in a raw mesh (V, 3), (F, 3): those on triangles,
+    in the largest connected piece or in pieces that sit mostly inside its bounding box
+    (hair, shoes, a separate clothing layer); loose vertices and pieces away from it (a scrap
+    of floor, scanner debris) are left out. Any winding, duplicated or non-manifold triangles."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    V = len(vertices)
+    f = np.asarray(faces, np.int64)
+    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(V, V))
+    _, label = connected_components(graph, directed=False)
+    used = np.zeros(V, bool)
+    used[f.ravel()] = True
+    sizes = np.bincount(label[used], minlength=label.max() + 1)
+    main = label == int(np.argmax(sizes))
+    lo, hi = vertices[main].min(0), vertices[main].max(0)
+    grow = DEBRIS_MARGIN * float((hi - lo).max())
+    inside = ((vertices >= lo - grow) & (vertices <= hi + grow)).all(1)
+    share = np.bincount(label, weights=inside.astype(float), minlength=len(sizes)) / np.maximum(
+        np.bincount(label, minlength=len(sizes)), 1
+    )
+    return used & (share[label] >= DEBRIS_INSIDE)
 
 
 def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -98,7 +136,12 @@ def normalize_scan(
     if f.min() < 0 or f.max() >= len(v):
         raise ScanError(f"{name}: faces index vertices that do not exist")
     notes = []
-    extent = float(np.ptp(v, axis=0).max())
+    person = person_vertices(v, f)
+    if person.sum() < MIN_VERTICES:
+        raise ScanError(f"{name}: only {int(person.sum())} vertices on its largest piece; a body scan has thousands")
+    if not person.all():
+        notes.append(f"left out of the body fit: {int((~person).sum())} loose or debris vertices (still weighted)")
+    extent = float(np.ptp(v[person], axis=0).max())
     if units is None:
         for unit, (lo, hi) in (("m", (0.5, 3.0)), ("cm", (50.0, 300.0)), ("mm", (500.0, 3000.0))):
             if lo <= extent <= hi:
@@ -113,16 +156,16 @@ def normalize_scan(
     elif units not in UNIT_SCALES:
         raise ScanError(f"units must be one of {', '.join(UNIT_SCALES)}, got {units!r}")
     v = v * UNIT_SCALES[units]
-    size = float(np.ptp(v, axis=0).max())
+    size = float(np.ptp(v[person], axis=0).max())
     if not 0.3 <= size <= 3.5:
         raise ScanError(f"{name}: {size:.2f} m across in {units} - not a plausible person")
     if up is None:
-        ext = np.ptp(v, axis=0)
+        ext = np.ptp(v[person], axis=0)
         up = "y" if ext[1] >= ext[2] else "z"
         notes.append(f"up: +{up} (extents x {ext[0]:.2f}, y {ext[1]:.2f}, z {ext[2]:.2f} m)")
     elif up not in UP_AXES:
         raise ScanError(f"up must be one of {', '.join(UP_AXES)}, got {up!r}")
-    return Scan(v, f, units, up, up_rotation(up), source, notes)
+    return Scan(v, f, units, up, up_rotation(up), source, notes, None if person.all() else person)
 
 
 def load_scan(path: str | Path, units: str | None = None, up: str | None = None) -> Scan:
