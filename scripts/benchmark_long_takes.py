@@ -2,11 +2,12 @@
 """Long takes: peak memory and time of capture's solving stages against the take's length.
 
     .venv/bin/python scripts/benchmark_long_takes.py [--frames 1000,10000,36000,108000] [--source DIR]
+        [--silhouettes] [--options JSON]
 
 The demo clip's detections (a capture folder's ``detections.npz`` and ``motion.npz``; by default
 a fresh ``capture --demo --no-blender`` into a temporary folder) are looped back and forth to
-each length, then every stage after detection runs on them as capture runs it, silhouettes
-aside (their masks would be the demo's 100 repeated): the initial fit, HybridNet, the wrists
+each length, then every stage after detection runs on them as capture runs it (with
+``--silhouettes`` the demo's masks looped alike feed E_S; otherwise it is off): the initial fit, HybridNet, the wrists
 and ankles, the robust optimization with world landmarks and contacts, the ground plane and
 flat feet. Each length runs in a fresh process, so its peak RSS (``ru_maxrss``) is its own.
 Detection streams frame by frame and is not part of this (its memory does not grow with the
@@ -28,8 +29,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
-def run_one(source: Path, frames: int) -> dict:
-    """The solving stages on ``frames`` looped frames (in this process)."""
+def run_one(source: Path, frames: int, silhouettes: bool, overrides: dict) -> dict:
+    """The solving stages on ``frames`` looped frames (in this process), with the demo's masks
+    looped alike where ``silhouettes``; ``overrides``: further options (CaptureOptions.from_dict)."""
     import resource
 
     import numpy as np
@@ -45,10 +47,11 @@ def run_one(source: Path, frames: int) -> dict:
     def loop(a):
         return None if a is None else np.asarray(a)[idx]
 
-    options = CaptureOptions.from_dict({"silhouettes": False})
+    options = CaptureOptions.from_dict({"silhouettes": silhouettes} | overrides)
+    masks = inputs.silhouettes.subset(idx) if silhouettes and inputs.silhouettes is not None else None
     tick = time.perf_counter()
     stages = solve_stages(
-        inputs.template, inputs.camera(), loop(inputs.keypoints), loop(inputs.confidence), None, options,
+        inputs.template, inputs.camera(), loop(inputs.keypoints), loop(inputs.confidence), masks, options,
         world=loop(inputs.world), contacts=loop(inputs.contacts), landmarks=loop(inputs.landmarks),
         landmarks_world=loop(inputs.landmarks_world),
     )  # fmt: skip
@@ -61,10 +64,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", default="1000,10000,36000,108000")
     parser.add_argument("--source", type=Path, default=None, help="a capture folder (default: capture the demo)")
+    parser.add_argument("--silhouettes", action="store_true", help="with E_S on the demo's masks, looped alike")
+    parser.add_argument("--options", default="{}", help="JSON options over the defaults, e.g. refine.window_frames")
     parser.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # the child process
     args = parser.parse_args()
     if args.one is not None:
-        print(json.dumps(run_one(args.source, args.one)))
+        print(json.dumps(run_one(args.source, args.one, args.silhouettes, json.loads(args.options))))
         return
     with tempfile.TemporaryDirectory() as tmp:
         source = args.source
@@ -78,7 +83,8 @@ def main() -> None:
         print("|---:|---:|---:|---:|---:|---:|---:|---:|")
         for n in (int(v) for v in args.frames.split(",")):
             out = subprocess.run(
-                [sys.executable, __file__, "--source", str(source), "--one", str(n)],
+                [sys.executable, __file__, "--source", str(source), "--one", str(n), "--options", args.options]
+                + ["--silhouettes"] * args.silhouettes,
                 check=True, capture_output=True, text=True,
             )  # fmt: skip
             r = json.loads(out.stdout.strip().splitlines()[-1])

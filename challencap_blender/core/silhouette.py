@@ -3,8 +3,8 @@ subtraction (OpenCV MOG2, the fallback), at reduced resolution, with what the si
 the refinement needs (distance transforms, contour samples), and a rasterizer for the posed
 template's own mask (silhouette IoU, synthetic masks, tests).
 
-Masks are stored at ``MASK_MAX_SIDE`` pixels on the longer side: a 1000-frame capture keeps its
-silhouettes in ~60 MB, and the boundary term is a few-pixel alignment in any case. ``scale`` is
+Masks are stored at ``MASK_MAX_SIDE`` pixels on the longer side, 8 pixels to a byte: a 1000-frame
+capture keeps its silhouettes in ~5 MB, and the boundary term is a few-pixel alignment in any case. ``scale`` is
 mask pixels per image pixel.
 """
 
