@@ -29,3 +29,23 @@ def demo_capture(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     assert main(["capture", "--demo", "--out", str(out), "--frames", "40:50", "--quiet"]) == 0
     return out
+
+
+@pytest.fixture(scope="session")
+def bad_videos(tmp_path_factory):
+    """A folder of broken videos: zero.mp4 (empty), text.mp4, truncated.mp4 (the demo cut at
+    20 kB), nobody.mp4 (10 grey frames)."""
+    import cv2
+
+    from challencap_blender.core.pipeline import demo_clip
+
+    folder = tmp_path_factory.mktemp("bad")
+    (folder / "zero.mp4").write_bytes(b"")
+    (folder / "text.mp4").write_text("this is not a video\n")
+    demo, _ = demo_clip()
+    (folder / "truncated.mp4").write_bytes(demo.read_bytes()[:20000])
+    writer = cv2.VideoWriter(str(folder / "nobody.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30, (320, 240))
+    for _ in range(10):
+        writer.write(np.full((240, 320, 3), 120, np.uint8))
+    writer.release()
+    return folder

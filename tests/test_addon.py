@@ -141,6 +141,40 @@ def test_failed_and_cancelled_captures_leave_the_scene_unchanged(addon, tmp_path
     assert _state() == before
 
 
+@pytest.mark.parametrize(
+    "video,template_file,message",
+    [
+        ("missing.mp4", None, "does not exist"),
+        ("zero.mp4", None, "not a video"),
+        ("text.mp4", None, "not a video"),
+        ("truncated.mp4", None, "not a video"),
+        ("nobody.mp4", None, "no person was detected"),
+        ("demo", "garbage.npz", "garbage.npz"),
+        ("demo", "empty.obj", "has no triangles"),
+        ("demo", "degenerate.obj", "a body scan has thousands"),
+    ],
+)
+def test_each_bad_input_is_reported_and_leaves_the_scene_unchanged(
+    addon, bad_videos, tmp_path, video, template_file, message
+):
+    """The bad-input matrix from the panel: the operator reports what is wrong (in scripts it
+    raises), Blender carries on, and nothing is added to the scene."""
+    s = addon.challencap
+    s.video = str(demo_clip()[0] if video == "demo" else bad_videos / video)
+    if video == "demo":
+        s.frame_start, s.frame_end = 40, 45
+    if template_file:
+        (tmp_path / "garbage.npz").write_bytes(np.random.default_rng(0).bytes(3000))
+        (tmp_path / "empty.obj").write_text("")
+        (tmp_path / "degenerate.obj").write_text("v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n")
+        s.template_source, s.template_file = "FILE", str(tmp_path / template_file)
+    bpy.ops.mesh.primitive_cube_add()  # the user's scene
+    before = _state()
+    with pytest.raises(RuntimeError, match=message):
+        bpy.ops.challencap.capture()
+    assert _state() == before and bpy.context.mode == "OBJECT"
+
+
 def test_built_extension_registers_under_blenders_extension_namespace(tmp_path):
     """scripts/build_extension.py's zip (code only here; the wheels are the same pip set) holds
     a valid manifest, and the package registers from it as bl_ext.<repo>.challencap_blender."""

@@ -21,24 +21,6 @@ def _one_line_error(err: str) -> str:
     return lines[0]
 
 
-@pytest.fixture(scope="module")
-def bad_videos(tmp_path_factory):
-    import cv2
-
-    from challencap_blender.core.pipeline import demo_clip
-
-    folder = tmp_path_factory.mktemp("bad")
-    (folder / "zero.mp4").write_bytes(b"")
-    (folder / "text.mp4").write_text("this is not a video\n")
-    demo, _ = demo_clip()
-    (folder / "truncated.mp4").write_bytes(demo.read_bytes()[:20000])
-    writer = cv2.VideoWriter(str(folder / "nobody.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30, (320, 240))
-    for _ in range(10):
-        writer.write(np.full((240, 320, 3), 120, np.uint8))
-    writer.release()
-    return folder
-
-
 @pytest.mark.parametrize(
     "name,message",
     [

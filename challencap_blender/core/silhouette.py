@@ -220,28 +220,38 @@ def masks_from_background(
 
     info = probe(video)
     (h, w), scale = mask_shape((info.width, info.height), max_side)
-    small_frames = []
-    for t, (_, frame) in enumerate(iter_frames(video, frames, rgb=False)):
-        check_cancel(cancel)
-        small_frames.append(cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA))
+
+    def small_frames():  # one pass over the clip, frame by frame (a long take is never held whole)
+        for _, frame in iter_frames(video, frames, rgb=False):
+            check_cancel(cancel)
+            yield cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA)
+
+    # pass 1: the per-pixel median of up to 60 frames spread over the clip
+    expected = max(1, min(len(frames), info.frame_count or len(frames)))
+    samples = set(np.linspace(0, expected - 1, min(expected, 60)).astype(int).tolist())
+    picked, T = [], 0
+    for T, small in enumerate(small_frames(), start=1):
+        if T - 1 in samples:
+            picked.append(small)
         if progress:
-            progress(t + 1, 2 * len(frames))
-    if not small_frames:
+            progress(T, 2 * expected)
+    if not T:
         raise ValueError(f"{video}: no frames in {frames.start}:{frames.stop}")
-    stack = np.stack(small_frames)
-    background = np.median(stack[np.linspace(0, len(stack) - 1, min(len(stack), 60)).astype(int)], axis=0)
+    background = np.median(np.stack(picked), axis=0)
     subtractor = cv2.createBackgroundSubtractorMOG2(detectShadows=True)
     for _ in range(30):
         subtractor.apply(background.astype(np.uint8), learningRate=0.1)
-    masks = np.zeros((len(stack), h, w), bool)
+    # pass 2: the subtractor over every frame, the largest foreground blob kept, bit-packed
+    packed = np.zeros((T, h, (w + 7) // 8), np.uint8)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
-    for t, small in enumerate(stack):
+    for t, small in enumerate(small_frames()):
+        if t >= T:
+            break
         fg = (subtractor.apply(small, learningRate=learning_rate) == 255).astype(np.uint8)  # 127 = shadow
         fg = cv2.morphologyEx(cv2.morphologyEx(fg, cv2.MORPH_OPEN, kernel), cv2.MORPH_CLOSE, kernel)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(fg)
         if n > 1:
-            masks[t] = labels == 1 + np.argmax(stats[1:, cv2.CC_STAT_AREA])
-        check_cancel(cancel)
+            packed[t] = np.packbits(labels == 1 + np.argmax(stats[1:, cv2.CC_STAT_AREA]), axis=-1)
         if progress:
-            progress(len(stack) + t + 1, 2 * len(stack))
-    return Silhouettes(masks, scale, (info.width, info.height))
+            progress(T + t + 1, 2 * T)
+    return Silhouettes(None, scale, (info.width, info.height), packed=packed, width=w)
