@@ -50,6 +50,10 @@ class Detections:
     hands_pixels: np.ndarray | None = None  # (T, 2, 21, 2) px
     times: np.ndarray | None = None  # (T,) s, each frame's timestamp in the container (NaN: none)
 
+    #: the per-frame arrays (T, ...) among the fields (silhouettes are per frame too, held apart)
+    FRAME_ARRAYS = ("keypoints", "confidence", "world", "landmarks", "landmarks_world", "hands_world",
+                    "hands_pixels", "times")  # fmt: skip
+
 
 def detect_keypoints(
     video: Path,
@@ -188,28 +192,24 @@ def plan_chunks(count: int, workers: int, chunk_frames: int = CHUNK_FRAMES, warm
 
 def _subset(d: Detections, rows: slice) -> Detections:
     """The detections of positions ``rows`` (a slice) of ``d``."""
-    cut = lambda a: None if a is None else a[rows]  # noqa: E731
+    arrays = {k: None if getattr(d, k) is None else getattr(d, k)[rows] for k in Detections.FRAME_ARRAYS}
     sil = None if d.silhouettes is None else d.silhouettes.subset(rows)
-    return Detections(
-        d.keypoints[rows], d.confidence[rows], sil, d.world[rows], dict(d.timings), cut(d.landmarks),
-        cut(d.landmarks_world), cut(d.hands_world), cut(d.hands_pixels), cut(d.times),
-    )  # fmt: skip
+    return Detections(silhouettes=sil, timings=dict(d.timings), **arrays)
 
 
 def _concat(parts: list[Detections], timings: dict[str, float]) -> Detections:
     """Consecutive detections joined into one."""
-    join = lambda name: None if getattr(parts[0], name) is None else np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
+    arrays = {
+        k: None if getattr(parts[0], k) is None else np.concatenate([getattr(p, k) for p in parts])
+        for k in Detections.FRAME_ARRAYS
+    }
     sil = None if parts[0].silhouettes is None else Silhouettes.concatenate([p.silhouettes for p in parts])
-    return Detections(
-        join("keypoints"), join("confidence"), sil, join("world"), timings, join("landmarks"),
-        join("landmarks_world"), join("hands_world"), join("hands_pixels"), join("times"),
-    )  # fmt: skip
+    return Detections(silhouettes=sil, timings=timings, **arrays)
 
 
 def detections_arrays(d: Detections) -> dict[str, np.ndarray | None]:
     """The arrays of ``d`` for a checkpoint (``detections_from_arrays`` reads them back)."""
-    out = {k: getattr(d, k) for k in ("keypoints", "confidence", "world", "landmarks", "landmarks_world")}
-    out |= {"hands_world": d.hands_world, "hands_pixels": d.hands_pixels, "times": d.times}
+    out = {k: getattr(d, k) for k in Detections.FRAME_ARRAYS}
     if d.silhouettes is not None:
         out |= d.silhouettes.arrays()
     out["timings"] = np.array([d.timings.get("decode", 0.0), d.timings.get("detect", 0.0), d.timings.get("hands", 0.0)])
@@ -221,10 +221,7 @@ def detections_from_arrays(a: dict[str, np.ndarray]) -> Detections:
     sil = Silhouettes.from_arrays(a)
     decode, detect, hands = (float(v) for v in a["timings"])
     timings = {"decode": decode, "detect": detect} | ({"hands": hands} if "hands_world" in a else {})
-    return Detections(
-        a["keypoints"], a["confidence"], sil, a["world"], timings, a.get("landmarks"), a.get("landmarks_world"),
-        a.get("hands_world"), a.get("hands_pixels"), a.get("times"),
-    )  # fmt: skip
+    return Detections(silhouettes=sil, timings=timings, **{k: a.get(k) for k in Detections.FRAME_ARRAYS})
 
 
 #: a clip whose frame intervals stray more than VFR_TOLERANCE from their median in at least

@@ -274,7 +274,7 @@ def solve_stages(
     timings: dict[str, float] = {}
     store = _StageStore(checkpoints, key)
     turn_ends = options.hands_feet and landmarks is not None
-    saved = store.load("fit")
+    saved, _ = store.load("fit")
     if saved is not None:
         result = FitResult(*(saved[k] for k in ("theta", "root_rotvec", "root_t", "cost", "fitted")))
     else:
@@ -310,7 +310,7 @@ def solve_stages(
     extras = {"quats_init": quats_init, "root_t_init": result.root_t}
     if "hybrid" in options.stages:
         progress("hybrid", 0, 1)
-        saved = store.load("hybrid")
+        saved, _ = store.load("hybrid")
         if saved is not None:
             quats = saved["quats_hybrid"]
         else:
@@ -328,9 +328,8 @@ def solve_stages(
         progress("hybrid", 1, 1)
         check_cancel(cancel)
     shape = None
-    saved = store.load("shape")
+    saved, meta = store.load("shape")
     if saved is not None:  # the body fit's result, as the optimization took it
-        meta = saved.pop("__meta__")
         inputs = RefineInputs.from_arrays(saved, meta)
         extras["template_phenotype"] = np.array(meta["extras_template_phenotype"])
         extras["template_foot_height"] = np.float64(template_foot_height(inputs.template))
@@ -363,9 +362,8 @@ def solve_stages(
 
 def _finish_from(store, inputs, options, progress, cancel, result, extras, timings, evidence, shape=None):
     """solve_stages' end: finish_stages on ``inputs`` (or its checkpoint), into a StageResult."""
-    saved = store.load("refine")
+    saved, meta = store.load("refine")
     if saved is not None:
-        meta = saved.pop("__meta__")
         quats, root_t = saved.pop("quats"), saved.pop("root_t")
         refinement = None
         if meta.get("refined"):
@@ -389,18 +387,18 @@ def _finish_from(store, inputs, options, progress, cancel, result, extras, timin
 
 
 class _StageStore:
-    """solve_stages' view of the checkpoints: ``load`` gives a stage's arrays (its JSON meta
-    under '__meta__') until one stage had to be computed, then nothing (later stages depend on it)."""
+    """solve_stages' view of the checkpoints: ``load`` gives a stage's (arrays, JSON meta) until
+    one stage had to be computed, then (None, None) (later stages depend on it)."""
 
     def __init__(self, checkpoints, key: str):
         self.checkpoints, self.key, self.fresh = checkpoints, key, checkpoints is None
 
-    def load(self, stage: str) -> dict | None:
+    def load(self, stage: str) -> tuple[dict | None, dict | None]:
         saved = None if self.fresh else self.checkpoints.load(stage, self.key)
         if saved is None:
             self.fresh = True
-            return None
-        return saved[0] | {"__meta__": saved[1]}
+            return None, None
+        return saved
 
     def save(self, stage: str, arrays: dict, meta: dict | None = None) -> None:
         if self.checkpoints is not None:
