@@ -26,7 +26,9 @@ def add_option_flags(parser: argparse.ArgumentParser, only: tuple[str, ...] | No
             arg_groups[leaf.group] = parser.add_argument_group(f"{leaf.group} options", titles[leaf.group])
         flag = leaf.meta["flag"] or "--" + leaf.key.replace("_", "-")
         shown = leaf.default if not isinstance(leaf.default, tuple) else ",".join(leaf.default)
-        help_text = f"{leaf.help} (default: {'none' if shown is None else shown})"
+        help_text = f"{leaf.help} (default: {'none' if shown is None else shown})".replace(
+            "%", "%%"
+        )  # argparse formats it
         kwargs = dict(dest=leaf.key, default=argparse.SUPPRESS, help=help_text)
         if leaf.kind == "bool":
             arg_groups[leaf.group].add_argument(flag, action=argparse.BooleanOptionalAction, **kwargs)

@@ -107,6 +107,20 @@ def test_every_option_reaches_the_command_line(tmp_path):
         assert flatten(options_from_args(args))[leaf.key] == value, leaf.key
 
 
+@pytest.mark.parametrize("command", ["capture", "bake", "synth", "rig", "retarget", "train"])
+def test_every_commands_help_prints_and_lists_its_options(command, capsys):
+    """--help exits 0 with every option's flag (argparse %-formats help: a '50 %' in an option's
+    help once made `capture --help` a traceback)."""
+    with pytest.raises(SystemExit) as exit_:
+        main([command, "--help"])
+    out = capsys.readouterr().out
+    assert exit_.value.code == 0 and "usage:" in out
+    if command == "capture":
+        for leaf in option_leaves():
+            if leaf.key not in UNREACHABLE.get("cli", {}):
+                assert (leaf.meta["flag"] or "--" + leaf.key.replace("_", "-")) in out, leaf.key
+
+
 def test_every_option_reaches_the_batch_jobs_file(tmp_path):
     from challencap_blender.batch import capture_options, load_jobs
 
