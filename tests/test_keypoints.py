@@ -105,6 +105,33 @@ def test_subject_tracker_first_pick_is_the_largest_person(rng):
     assert tracker.choose([_person(rng, (610, 700), 900), small][::-1]) == 1
 
 
+def test_subject_tracker_refuses_whoever_walks_in_front_and_finds_the_subject_where_they_went(rng):
+    """A subject walking left at 8 px a frame; a nearer person (torso 1.8x) steps in front and
+    the subject is hidden for 12 frames: the nearer one is never taken, neither at once nor
+    creeping up over several frames, and the subject is found again where their speed took them.
+    A bow (the torso shortened to 40 %) is still the subject."""
+    tracker = SubjectTracker(keep=True)
+    x = 600.0
+    for _ in range(10):
+        assert tracker.choose([_person(rng, (x, 400), 300)]) == 0
+        x -= 8.0
+    assert abs(tracker.velocity[0] + 8.0) < 2.0
+    near = _person(rng, (x, 420), 540)
+    assert tracker.choose([near]) is None  # in front of them: larger
+    for k in range(1, 5):  # the video tracker sliding from one onto the other: a first step is like growing
+        took = tracker.choose([_person(rng, (x - 3 * k, 400 + 5 * k), 300 + 60 * k)])
+        assert took is None or k == 1
+    for _ in range(7):
+        assert tracker.choose([]) is None
+    x -= 12 * 8.0
+    expected = tracker.expected_box()
+    assert abs((expected[0] + expected[2]) / 2 - x) < 40.0  # where they should be by now
+    assert tracker.choose([near, _person(rng, (x, 400), 300)]) == 1
+    kp, conf = _person(rng, (x - 8, 400), 300)
+    kp[[3, 6], 1] = 0.4 * kp[[3, 6], 1] + 0.6 * kp[[9, 12], 1]  # a bow: shoulders towards the hips, 40 % left
+    assert tracker.choose([(kp, conf)]) == 0
+
+
 @pytest.fixture(scope="module")
 def demo_frames():
     from challencap_blender.core.pipeline import demo_clip

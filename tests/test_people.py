@@ -132,10 +132,11 @@ def crossing(template, tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.parametrize("who,follows", [("2", "far"), ("1", "near")])
 def test_two_people_crossing_keep_their_identities(crossing, tmp_path, capsys, who, follows):
-    """The far performer walks behind the near one, hidden for a few frames. The near one is
-    followed throughout. The far one is not yet: where they reappear, the tracker has the near
-    one; but the capture says so (an identity switch at the crossing, with the frame), so an
-    animator is told to check the overlay or pick the frames instead of getting a silent swap."""
+    """The far performer walks behind the near one, hidden for a dozen frames. The near one is
+    followed throughout. The far one is never swapped for the near one (who is larger: the
+    tracker refuses a torso that grows by more than a third): while hidden they have no
+    detection, and where they come out on the other side they are found again (the search
+    looks where their speed takes them, with the near one painted out)."""
     from two_people import K
 
     from challencap_blender.cli import main
@@ -159,6 +160,9 @@ def test_two_people_crossing_keep_their_identities(crossing, tmp_path, capsys, w
     taken = np.flatnonzero((per_frame[other] < 30.0) & ~(per_frame[follows] < 30.0))  # the other one's frames
     if follows == "near":
         assert np.nanmedian(per_frame[follows][-12:]) < 30.0 and len(taken) <= 2, taken
-    else:  # the known failure, stated: every swapped frame comes after a flagged switch
-        assert len(switches) >= 1 and (len(taken) == 0 or switches.min() <= taken.min() + 1), (switches, taken)
-        assert "the tracked person may have changed at frame" in err
+    else:
+        assert len(taken) == 0 and len(switches) == 0, (taken, switches)
+        last = slice(-8, None)
+        seen_last = np.isfinite(per_frame[follows][last])
+        closer = per_frame[follows][last] < per_frame[other][last]
+        assert seen_last.sum() >= 6 and closer[seen_last].all(), (per_frame[follows][last], per_frame[other][last])

@@ -134,46 +134,129 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> float:
     return inter / union if union > 0 else 0.0
 
 
+def torso_boxes(keypoints: np.ndarray, confidence: np.ndarray, min_confidence: float = 0.3):
+    """Per frame the torso's centre (T, 2) px and length (T,) px (mid-shoulders to mid-hips),
+    NaN where a shoulder or hip is not confident."""
+    i = [JOINT_INDEX[n] for n in ("l_shoulder", "r_shoulder", "l_hip", "r_hip")]
+    ok = (confidence[:, i] >= min_confidence).all(1)
+    shoulders = keypoints[:, i[:2]].mean(1)
+    hips = keypoints[:, i[2:]].mean(1)
+    centre = np.where(ok[:, None], (shoulders + hips) / 2, np.nan)
+    length = np.where(ok, np.linalg.norm(shoulders - hips, axis=-1), np.nan)
+    return centre, length
+
+
 @dataclass
 class SubjectTracker:
     """Keeps the main subject across frames: the first pick is the largest x most confident
-    person; afterwards only a candidate of similar size (0.5-2x) overlapping the subject's last
-    box (IoU >= min_iou, or a centre within half a box height) can be the subject, and a frame
-    with only other people gets none."""
+    person; afterwards only a candidate of similar size overlapping where the subject is
+    expected (its last box moved on at its recent speed; IoU >= min_iou, or a centre within half
+    a box height) can be the subject, and a frame with only other people gets none. Similar
+    size: where both torsos are seen, the torso's length within ``torso_step`` x its full
+    length (the 80th percentile of its last TORSO_FRAMES, which one frame's slide onto someone
+    else cannot move) and not under a quarter of it (leaning to or from the camera shortens a
+    torso, nothing lengthens it); else the box's size within ``box_step`` x of the last one.
+    Both allowances grow 5 % a frame the subject is hidden (to 2x). Nobody grows by a third in
+    half a second, but the nearer person who walks in front of them does."""
 
     min_iou: float = 0.1
     max_missed: int = 30  # frames without the subject before the largest person is taken again
+    torso_step: float = 1.3
+    box_step: float = 1.6
     last_box: np.ndarray | None = field(default=None, repr=False)
     missed: int = 0
     #: a chosen subject (--person): never given up for the largest person, however long it is hidden
     keep: bool = False
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2), repr=False)  # px per frame, the box centre
+    torsos: list = field(default_factory=list, repr=False)  # the last TORSO_FRAMES torso lengths seen, px
+    steps: list = field(default_factory=list, repr=False)  # the box centre's last STEP_FRAMES steps, px per frame
 
-    def choose(self, candidates: list[tuple[np.ndarray, np.ndarray]]) -> int | None:
-        """Index of the subject among (keypoints (15, 2), conf (15,)) candidates, or None."""
-        if self.missed >= self.max_missed and not self.keep:
-            self.last_box, self.missed = None, 0
-        boxes = [bounding_box(kp, c) for kp, c in candidates]
+    TORSO_FRAMES = 60
+    STEP_FRAMES = 15
+
+    def expected_box(self) -> np.ndarray | None:
+        """Where the subject's box should be in the frame being chosen for (x0, y0, x1, y1) px."""
+        if self.last_box is None:
+            return None
+        return self.last_box + np.tile(self.velocity * (self.missed + 1), 2)
+
+    def _scores(self, candidates: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple[float, int, np.ndarray, float]]:
+        """(score, index, box, torso length) of the candidates that may be the subject."""
+        lost = self.last_box is None or (self.missed >= self.max_missed and not self.keep)
+        expected = None if lost else self.expected_box()
         scored = []
-        for i, (box, (_, c)) in enumerate(zip(boxes, candidates)):
+        for i, (kp, c) in enumerate(candidates):
+            box = bounding_box(kp, c)
             if box is None:
                 continue
+            torso = float(torso_boxes(kp[None], c[None])[1][0])
             size = float(np.sqrt(np.prod(box[2:] - box[:2]) + 1e-9))
-            if self.last_box is None:
-                scored.append((size * float(c.mean()), i))
+            if expected is None:
+                scored.append((size * float(c.mean()), i, box, torso))
                 continue
-            iou = box_iou(box, self.last_box)
-            height = max(float(self.last_box[3] - self.last_box[1]), 1.0)
-            last_size = float(np.sqrt(np.prod(self.last_box[2:] - self.last_box[:2]) + 1e-9))
-            dist = float(np.linalg.norm((box[:2] + box[2:]) / 2 - (self.last_box[:2] + self.last_box[2:]) / 2))
-            similar_size = 0.5 <= size / max(last_size, 1e-6) <= 2.0
+            iou = box_iou(box, expected)
+            height = max(float(expected[3] - expected[1]), 1.0)
+            last_size = float(np.sqrt(np.prod(expected[2:] - expected[:2]) + 1e-9))
+            dist = float(np.linalg.norm((box[:2] + box[2:]) / 2 - (expected[:2] + expected[2:]) / 2))
+            growth = 1.05**self.missed
+            if self.torsos and np.isfinite(torso) and torso > 1.0:
+                # a torso looks shorter when it leans to or from the camera, never longer than it is
+                full = float(np.percentile(self.torsos, 80))
+                similar_size = full / 4 <= torso <= min(self.torso_step * growth, 2.0) * full
+            else:  # the box, which a pose or a partial view changes faster than the torso
+                allowed = min(self.box_step * growth, 2.0)
+                similar_size = 1 / allowed <= size / max(last_size, 1e-6) <= allowed
             if similar_size and (iou >= self.min_iou or dist <= 0.5 * height):
-                scored.append((iou - dist / height, i))
+                scored.append((iou - dist / height, i, box, torso))
+        return scored
+
+    def would_choose(self, candidates: list[tuple[np.ndarray, np.ndarray]]) -> bool:
+        """Whether ``choose`` would find the subject among these candidates (changes nothing)."""
+        return bool(self._scores(candidates))
+
+    def choose(self, candidates: list[tuple[np.ndarray, np.ndarray]]) -> int | None:
+        """Index of the subject among (keypoints (15, 2), conf (15,)) candidates, or None; call
+        it once per frame (a frame without candidates too: the subject was not seen)."""
+        if self.missed >= self.max_missed and not self.keep:
+            self.last_box, self.missed, self.torsos, self.steps = None, 0, [], []
+            self.velocity = np.zeros(2)
+        scored = self._scores(candidates)
         if not scored:
             self.missed += 1
             return None
-        best = max(scored)[1]
-        self.last_box, self.missed = boxes[best], 0
+        _, best, box, torso = max(scored, key=lambda s: s[0])
+        if self.last_box is not None:  # the centre's speed: the median of its recent steps (frames hidden count)
+            step = ((box[:2] + box[2:]) - (self.last_box[:2] + self.last_box[2:])) / 2 / (self.missed + 1)
+            self.steps = [*self.steps[-(self.STEP_FRAMES - 1) :], step]
+            self.velocity = np.median(self.steps, axis=0)
+        self.last_box, self.missed = box, 0
+        if np.isfinite(torso) and torso > 1.0:
+            self.torsos = [*self.torsos[-(self.TORSO_FRAMES - 1) :], torso]
         return best
+
+
+def _blanked(frame_rgb: np.ndarray, others: list) -> np.ndarray:
+    """A copy of the frame with other people painted out in its mean colour: each detection in
+    ``others`` (keypoints, conf, mask, ...) by its mask grown a little, or without one its
+    keypoints' box grown by a fifth, so a still detector looks past whoever hides the subject."""
+    import cv2
+
+    h, w = frame_rgb.shape[:2]
+    out = frame_rgb.copy()
+    fill = frame_rgb.reshape(-1, 3).mean(0).astype(frame_rgb.dtype)
+    for kp, conf, mask, *_ in others:
+        if mask is not None:
+            region = cv2.resize(mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
+            grow = max(3, int(0.02 * max(h, w))) | 1
+            out[cv2.dilate(region, np.ones((grow, grow), np.uint8)) > 0] = fill
+            continue
+        box = bounding_box(kp, conf)
+        if box is not None:
+            pad = 0.1 * (box[2:] - box[:2])
+            x0, y0 = np.maximum(box[:2] - pad, 0).astype(int)
+            x1, y1 = np.minimum(box[2:] + pad, [w, h]).astype(int)
+            out[y0:y1, x0:x1] = fill
+    return out
 
 
 def _no_landmarks() -> np.ndarray:
@@ -271,20 +354,20 @@ class MediaPipeDetector:
         Also sets ``last_mask``, ``last_world``, ``last_landmarks`` and ``last_landmarks_world``."""
         h, w = frame_rgb.shape[:2]
         candidates = []
+        expected = self.tracker.expected_box()
         if self.follow_crop:
-            tracked = self._track_in_crop(frame_rgb, self.tracker.last_box)
+            tracked = self._track_in_crop(frame_rgb, expected)
         else:
             tracked = self._convert(self._video.process(frame_rgb), w, h)
         if tracked is not None:
             candidates.append(tracked)
-        previous = self.tracker.last_box
-        pick = self.tracker.choose([c[:2] for c in candidates]) if candidates else None
-        if pick is None and previous is not None:
-            found = self._search_near(frame_rgb, previous)
+        if expected is not None and not self.tracker.would_choose([c[:2] for c in candidates]):
+            found = self._search_near(frame_rgb, expected)  # the video tracker lost them, or took someone else
+            if found is not None and not self.tracker.would_choose([found[:2]]):  # someone else, in front?
+                found = self._search_near(_blanked(frame_rgb, [*candidates, found]), expected) or found
             if found is not None:
                 candidates.append(found)
-                pick = self.tracker.choose([found[:2]])
-                pick = None if pick is None else len(candidates) - 1
+        pick = self.tracker.choose([c[:2] for c in candidates])
         if pick is None:
             self.last_mask, self.last_world = None, np.full((NUM_JOINTS, 3), np.nan)
             self.last_landmarks, self.last_landmarks_world = _no_landmarks(), np.full((NUM_LANDMARKS, 3), np.nan)
@@ -461,7 +544,7 @@ def load_openpose(
     conf = np.zeros((len(wanted), NUM_JOINTS))
     for t, frame in enumerate(wanted):
         people = _read_people(by_frame[frame]) if frame in by_frame else []
-        pick = tracker.choose(people) if people else None
+        pick = tracker.choose(people)
         if pick is not None:
             kp[t], conf[t] = people[pick]
     return kp, conf

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .keypoints import bounding_box, box_iou
+from .keypoints import bounding_box, box_iou, torso_boxes
 
 MAX_PEOPLE = 4
 SCAN_SECONDS = 1.0
@@ -163,20 +163,6 @@ def choose_person(people: list[Person], spec: str, image_size: tuple[int, int]) 
     pixel = np.array([x, y])
     gaps = [float(np.linalg.norm(np.maximum(np.maximum(p.box[:2] - pixel, pixel - p.box[2:]), 0.0))) for p in people]
     return int(np.argmin(gaps))
-
-
-def torso_boxes(keypoints: np.ndarray, confidence: np.ndarray, min_confidence: float = 0.3):
-    """Per frame the torso's centre (T, 2) px and length (T,) px (mid-shoulders to mid-hips),
-    NaN where a shoulder or hip is not confident."""
-    from .skeleton import JOINT_INDEX
-
-    i = [JOINT_INDEX[n] for n in ("l_shoulder", "r_shoulder", "l_hip", "r_hip")]
-    ok = (confidence[:, i] >= min_confidence).all(1)
-    shoulders = keypoints[:, i[:2]].mean(1)
-    hips = keypoints[:, i[2:]].mean(1)
-    centre = np.where(ok[:, None], (shoulders + hips) / 2, np.nan)
-    length = np.where(ok, np.linalg.norm(shoulders - hips, axis=-1), np.nan)
-    return centre, length
 
 
 def identity_switches(
