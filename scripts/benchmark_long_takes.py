@@ -2,17 +2,21 @@
 """Long takes: peak memory and time of capture's solving stages against the take's length.
 
     .venv/bin/python scripts/benchmark_long_takes.py [--frames 1000,10000,36000,108000] [--source DIR]
-        [--silhouettes] [--options JSON]
+        [--silhouettes] [--options JSON] [--capture]
 
 The demo clip's detections (a capture folder's ``detections.npz`` and ``motion.npz``; by default
 a fresh ``capture --demo --no-blender`` into a temporary folder) are looped back and forth to
 each length, then every stage after detection runs on them as capture runs it (with
-``--silhouettes`` the demo's masks looped alike feed E_S; otherwise it is off): the initial fit, HybridNet, the wrists
-and ankles, the robust optimization with world landmarks and contacts, the ground plane and
-flat feet. Each length runs in a fresh process, so its peak RSS (``ru_maxrss``) is its own.
-Detection streams frame by frame and is not part of this (its memory does not grow with the
-take). Prints a markdown table: frames, peak RSS (MB), seconds, ms per frame, and the
-seconds of the fit, HybridNet, the body fit and the optimization.
+``--silhouettes`` the demo's masks, looped alike, feed E_S; otherwise it is off): the initial
+fit, HybridNet, the wrists and ankles, the robust optimization with world landmarks and
+contacts, the ground plane and flat feet. Each length runs in a fresh process, so its peak RSS
+(``ru_maxrss``) is its own. Detection is not part of this table. Prints a markdown table:
+frames, peak RSS (MB), seconds, ms per frame, and the seconds of the fit, HybridNet, the body
+fit and the optimization.
+
+``--capture`` measures the whole ``capture`` instead: the demo video looped to each length,
+detection in the capture's own process (``--detect-workers 1``, so its memory is counted),
+every stage and every output (motion.npz, detections.npz, the overlay video, the contact sheet).
 """
 
 from __future__ import annotations
@@ -60,16 +64,61 @@ def run_one(source: Path, frames: int, silhouettes: bool, overrides: dict) -> di
     return {"frames": frames, "peak_mb": peak_mb, "seconds": seconds, "timings": stages.timings}
 
 
+def capture_one(frames: int, overrides: dict) -> dict:
+    """The whole ``capture`` (detection in this process, every stage, every output) of the demo
+    clip looped forth and back to ``frames`` frames (in this process)."""
+    import resource
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from benchmark_detection import looped_demo
+
+    from challencap_blender.cli import main as cli
+    from challencap_blender.core.pipeline import demo_clip
+
+    with tempfile.TemporaryDirectory() as tmp:
+        video = looped_demo(Path(tmp) / "looped.mp4", frames)
+        K = demo_clip()[1].K
+        argv = ["capture", str(video), "--out", str(Path(tmp) / "out"), "--quiet", "--no-blender",
+                "--detect-workers", "1", "--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"]  # fmt: skip
+        for key, value in overrides.items():
+            argv += ["--" + key.replace("_", "-"), str(value)]
+        tick = time.perf_counter()
+        code = cli(argv)
+        seconds = time.perf_counter() - tick
+    if code != 0:
+        raise SystemExit(f"capture failed with exit code {code}")
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: kB
+    return {"frames": frames, "peak_mb": peak_mb, "seconds": seconds}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", default="1000,10000,36000,108000")
     parser.add_argument("--source", type=Path, default=None, help="a capture folder (default: capture the demo)")
     parser.add_argument("--silhouettes", action="store_true", help="with E_S on the demo's masks, looped alike")
     parser.add_argument("--options", default="{}", help="JSON options over the defaults, e.g. refine.window_frames")
+    parser.add_argument(
+        "--capture", action="store_true",
+        help="the whole capture of the looped demo video instead (detection in one process; --options: flat CLI keys)",
+    )  # fmt: skip
     parser.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # the child process
     args = parser.parse_args()
     if args.one is not None:
-        print(json.dumps(run_one(args.source, args.one, args.silhouettes, json.loads(args.options))))
+        if args.capture:
+            print(json.dumps(capture_one(args.one, json.loads(args.options))))
+        else:
+            print(json.dumps(run_one(args.source, args.one, args.silhouettes, json.loads(args.options))))
+        return
+    if args.capture:
+        print("| frames | peak RSS (MB) | seconds | ms/frame |")
+        print("|---:|---:|---:|---:|")
+        for n in (int(v) for v in args.frames.split(",")):
+            out = subprocess.run(
+                [sys.executable, __file__, "--capture", "--one", str(n), "--options", args.options],
+                check=True, capture_output=True, text=True,
+            )  # fmt: skip
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            print(f"| {n:,} | {r['peak_mb']:.0f} | {r['seconds']:.1f} | {1000 * r['seconds'] / n:.2f} |", flush=True)
         return
     with tempfile.TemporaryDirectory() as tmp:
         source = args.source
