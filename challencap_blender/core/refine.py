@@ -154,7 +154,7 @@ class RefineOptions(OptionGroup):
         TERMS, help="energy terms used (switch terms off for ablations)", choices=TERMS, advanced=True
     )
     window_frames: int = option(
-        2000,
+        1000,
         help="longer takes are solved in overlapping windows of this many frames, cross-faded where they "
         "overlap (bounds memory on hour-long takes; 0: every frame in one solve)",
         min=0,
