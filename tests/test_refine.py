@@ -19,6 +19,17 @@ def _scene(skeleton, rng, T, out_of_plane=0.2, yaw=0.3):
     return theta, rv, t, cam, quats
 
 
+def _perturbed_take(skeleton, rng, T, yaw=0.3):
+    """A synthetic take (_scene) with noisy keypoints and a wobbling, offset start: (joints
+    (T, 15, 3), K, keypoints (T, 15, 2), confidence (T, 15), quats_hat, root_t start)."""
+    theta, rv, t, cam, quats = _scene(skeleton, rng, T, yaw=yaw)
+    joints = skeleton.joints_from_quats(quats, t)
+    kp = cam.project(joints) + rng.normal(0, 2.0, (T, 15, 2))
+    wobble = 0.15 * np.sin(np.arange(T)[:, None] / 6 + rng.uniform(0, 6, 30))
+    quats_hat = skeleton.angles_to_quats(np.clip(theta + wobble, skeleton.lower, skeleton.upper), rv + 0.05)
+    return joints, cam.K, kp, np.full((T, 15), 0.9), quats_hat, t + np.array([0.05, -0.04, 0.25])
+
+
 @pytest.fixture(scope="module")
 def small_scene(template):
     rng = np.random.default_rng(7)
@@ -80,16 +91,9 @@ def test_each_energy_gradient_matches_finite_differences(template, small_scene, 
 
 
 def test_refinement_recovers_a_perturbed_ground_truth_motion(skeleton, rng):
-    T = 60
-    theta, rv, t, cam, quats = _scene(skeleton, rng, T)
-    joints = skeleton.joints_from_quats(quats, t)
-    kp = cam.project(joints) + rng.normal(0, 2.0, (T, 15, 2))
-    conf = np.full((T, 15), 0.9)
-    wobble = 0.15 * np.sin(np.arange(T)[:, None] / 6 + rng.uniform(0, 6, 30))
-    quats_hat = skeleton.angles_to_quats(np.clip(theta + wobble, skeleton.lower, skeleton.upper), rv + 0.05)
-    t0 = t + np.array([0.05, -0.04, 0.25])
+    joints, K, kp, conf, quats_hat, t0 = _perturbed_take(skeleton, rng, 60)
     before = mpjpe(skeleton.joints_from_quats(quats_hat, t0), joints, root=None)
-    result = refine_motion(skeleton, cam.K, quats_hat, t0, kp, conf)
+    result = refine_motion(skeleton, K, quats_hat, t0, kp, conf)
     after = mpjpe(skeleton.joints_from_quats(result.quats, result.root_t), joints, root=None)
     assert before > 0.25 and after < 0.2 * before, (before, after)
     aligned_before = mpjpe(skeleton.joints_from_quats(quats_hat, t0), joints)
@@ -106,20 +110,14 @@ def test_long_takes_solved_in_windows_match_one_solve_and_stay_smooth_at_the_sea
     from challencap_blender.core.refine import refine_windows
 
     T = 260
-    theta, rv, t, cam, quats = _scene(skeleton, rng, T, yaw=1.0)
-    joints = skeleton.joints_from_quats(quats, t)
-    kp = cam.project(joints) + rng.normal(0, 2.0, (T, 15, 2))
-    conf = np.full((T, 15), 0.9)
-    wobble = 0.15 * np.sin(np.arange(T)[:, None] / 6 + rng.uniform(0, 6, 30))
-    quats_hat = skeleton.angles_to_quats(np.clip(theta + wobble, skeleton.lower, skeleton.upper), rv + 0.05)
-    t0 = t + np.array([0.05, -0.04, 0.25])
+    joints, K, kp, conf, quats_hat, t0 = _perturbed_take(skeleton, rng, T, yaw=1.0)
     windows = refine_windows(T, 100, 32)
     assert windows[0][0] == 0 and windows[-1][1] == T and len(windows) == 4
     assert all(b[0] <= a[1] - 32 for a, b in zip(windows, windows[1:]))
-    whole = refine_motion(skeleton, cam.K, quats_hat, t0, kp, conf, options=RefineOptions(window_frames=0))
+    whole = refine_motion(skeleton, K, quats_hat, t0, kp, conf, options=RefineOptions(window_frames=0))
     seen = []
     windowed = refine_motion(
-        skeleton, cam.K, quats_hat, t0, kp, conf, options=RefineOptions(window_frames=100, window_overlap=32),
+        skeleton, K, quats_hat, t0, kp, conf, options=RefineOptions(window_frames=100, window_overlap=32),
         progress=lambda d, n: seen.append((d, n)),
     )  # fmt: skip
     assert seen[-1][0] == seen[-1][1] and [d for d, _ in seen] == sorted(d for d, _ in seen)
