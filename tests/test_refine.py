@@ -177,6 +177,24 @@ def test_silhouette_term_moves_a_shifted_model_back_onto_its_mask(template, rng)
     assert mask_iou(refit.masks, sil.masks) > mask_iou(shifted.masks, sil.masks) + 10
 
 
+def test_distorted_masks_are_undistorted_window_by_window_with_the_same_result(template, rng):
+    """refine_motion undistorts the masks itself (one window at a time on long takes, so a take's
+    masks are never held twice): the same motion as refining on masks undistorted beforehand."""
+    sk = template.skeleton
+    T = 8
+    theta, rv, t, cam, quats = _scene(sk, rng, T)
+    sil = render_masks(template.skin(quats, t), template.faces, cam.K, (cam.width, cam.height))
+    kp = cam.project(sk.joints_from_quats(quats, t))
+    dist = np.array([0.12, -0.05, 0.0, 0.0, 0.0])
+    for window in (0, 4):
+        o = RefineOptions(window_frames=window, window_overlap=4, pose_iterations=3, translation_iterations=2)
+        args = (sk, cam.K, quats, t + 0.02, kp, np.full((T, 15), 0.9))
+        before = refine_motion(*args, sil.undistort(cam.K, dist), template, o)
+        inside = refine_motion(*args, sil, template, o, silhouette_distortion=dist)
+        np.testing.assert_allclose(inside.quats, before.quats, atol=1e-12)
+        np.testing.assert_allclose(inside.root_t, before.root_t, atol=1e-12)
+
+
 def test_bad_input_is_a_clear_error(skeleton):
     K = synthetic.portrait_camera().K
     with pytest.raises(ValueError, match="same T"):

@@ -525,8 +525,6 @@ def finish_stages(
     if "refine" in options.stages:
         if not options.silhouettes:
             silhouettes = None
-        if silhouettes is not None and camera.has_distortion:
-            silhouettes = silhouettes.undistort(camera.K, camera.dist)  # into the keypoints' pixel space
 
         tick = time.perf_counter()
         ground = None
@@ -546,6 +544,7 @@ def finish_stages(
             world=world,
             contacts=contacts,
             ground=ground,
+            silhouette_distortion=camera.dist if camera.has_distortion else None,  # into the keypoints' px
         )
         timings["refine"] = time.perf_counter() - tick
         quats, root_t = refinement.quats, refinement.root_t

@@ -764,6 +764,7 @@ def refine_motion(
     world: np.ndarray | None = None,
     contacts: np.ndarray | None = None,
     ground: np.ndarray | None = None,
+    silhouette_distortion: np.ndarray | None = None,
 ) -> RefineResult:
     """Robust optimization of a motion against its video.
 
@@ -774,7 +775,10 @@ def refine_motion(
     ``world`` (T, 15, 3) m: mediapipe's world joints (label flips undone; NaN where nobody)
     enable E_W (with ``lambda_w`` > 0). ``contacts`` (T, 4) heel/toe contact probabilities
     (core/contacts.py) with the ``ground`` plane (4,) in the camera frame enable E_C (with
-    ``lambda_c`` or ``lambda_g`` > 0; the ankles' rest heights come from ``template``)."""
+    ``lambda_c`` or ``lambda_g`` > 0; the ankles' rest heights come from ``template``).
+    ``silhouette_distortion``: OpenCV distortion coefficients of the camera (K) the masks were
+    seen by; they are moved into the keypoints' undistorted pixel space one window at a time
+    (an undistorted copy of a long take's masks would double their memory)."""
     o = options or RefineOptions()
     quats_hat = np.asarray(quats_hat, float)
     T = len(quats_hat)
@@ -804,7 +808,8 @@ def refine_motion(
         raise ValueError("E_C needs both the contacts and the ground plane")
     if ground is not None and np.shape(ground) != (4,):
         raise ValueError(f"the ground plane must be (4,) [n, d], got {np.shape(ground)}")
-    args = (skeleton, K, quats_hat, root_t, kp, conf, silhouettes, template, o, progress, world, contacts, ground)
+    args = (skeleton, K, quats_hat, root_t, kp, conf, silhouettes, template, o, progress, world, contacts, ground,
+            silhouette_distortion)  # fmt: skip
     return _refine_in_windows(*args) if o.window_frames and T > o.window_frames else _refine_one(*args)
 
 
@@ -829,7 +834,7 @@ def _cross_fade(n: int) -> np.ndarray:
 
 
 def _refine_in_windows(
-    skeleton, K, quats_hat, root_t, kp, conf, silhouettes, template, o, progress, world, contacts, ground
+    skeleton, K, quats_hat, root_t, kp, conf, silhouettes, template, o, progress, world, contacts, ground, distortion
 ) -> RefineResult:
     """refine_motion over refine_windows, each solved alone (memory bounded by the window) and
     cross-faded into its predecessor: joint angles and translations linearly, the root
@@ -850,7 +855,7 @@ def _refine_in_windows(
         sil = None if silhouettes is None else silhouettes.subset(cut)
         r = _refine_one(
             skeleton, K, quats_hat[cut], root_t[cut], kp[cut], conf[cut], sil, template, o, step,
-            None if world is None else world[cut], None if contacts is None else contacts[cut], ground,
+            None if world is None else world[cut], None if contacts is None else contacts[cut], ground, distortion,
         )  # fmt: skip
         q = Rotation.from_rotvec(r.root_rotvec).as_quat()  # xyzw; only blended, never returned as is
         shared = done_to - first
@@ -878,9 +883,11 @@ def _refine_in_windows(
 
 
 def _refine_one(
-    skeleton, K, quats_hat, root_t, kp, conf, silhouettes, template, o, progress, world, contacts, ground
+    skeleton, K, quats_hat, root_t, kp, conf, silhouettes, template, o, progress, world, contacts, ground, distortion
 ) -> RefineResult:
     """refine_motion's solve of every frame at once (inputs checked)."""
+    if silhouettes is not None and distortion is not None:
+        silhouettes = silhouettes.undistort(K, distortion)
     p = _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o, world, contacts, ground)
     pose = _Pose(p.R_hat.copy(), root_t.copy(), p.theta_hat.copy())
     if p.surface is not None:
