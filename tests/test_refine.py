@@ -6,7 +6,7 @@ import pytest
 from challencap_blender.core import synthetic
 from challencap_blender.core.metrics import mpjpe
 from challencap_blender.core.refine import RefineOptions, energy_terms, refine_motion
-from challencap_blender.core.silhouette import Silhouettes, masks_from_background, render_masks
+from challencap_blender.core.silhouette import Silhouettes, SilhouetteWriter, masks_from_background, render_masks
 from challencap_blender.core.skeleton import OBSERVABLE_DOF, rotmat_to_rotvec, rotvec_to_rotmat
 
 
@@ -205,9 +205,10 @@ def test_bad_input_is_a_clear_error(skeleton):
         RefineOptions(lambda_t=-1)
 
 
-def test_silhouettes_are_held_bit_packed_and_read_back_exactly(rng):
-    """Masks are held 8 to a byte (an hour-long take's in ~0.5 GB): every way in and out gives
-    the same masks, widths that are no multiple of 8 included, and old unpacked files still load."""
+def test_silhouettes_are_held_compressed_and_read_back_exactly(rng):
+    """Masks are held as their boxes, bit-packed and compressed (an hour-long take's in tens of
+    MB): every way in and out gives the same masks, widths that are no multiple of 8 included,
+    and files written with full packed or unpacked masks still load."""
     masks = rng.uniform(size=(5, 7, 13)) < 0.3
     masks[2] = False
     sil = Silhouettes(masks, 0.5, (26, 14))
@@ -222,9 +223,28 @@ def test_silhouettes_are_held_bit_packed_and_read_back_exactly(rng):
     back = Silhouettes.from_arrays(sil.arrays())
     np.testing.assert_array_equal(back.masks, masks)
     assert (back.scale, back.image_size, back.valid.tolist()) == (0.5, (26, 14), sil.valid.tolist())
+    np.testing.assert_array_equal(sil.subset(np.array([4, 0, 3, 3])).masks, masks[[4, 0, 3, 3]])
+    np.testing.assert_array_equal(sil.subset(sil.valid).masks, masks[sil.valid])
     old = {"sil_masks": masks, "sil_scale": 0.5, "sil_image_size": np.array([26, 14]), "sil_valid": sil.valid}
     np.testing.assert_array_equal(Silhouettes.from_arrays(old).masks, masks)
+    old = {k: v for k, v in old.items() if k != "sil_masks"} | {"sil_packed": sil.packed, "sil_width": 13}
+    np.testing.assert_array_equal(Silhouettes.from_arrays(old).masks, masks)
+    writer = SilhouetteWriter(7, 13)
+    for m in masks:
+        writer.add(m if m.any() else None)
+    np.testing.assert_array_equal(writer.build(0.5, (26, 14)).masks, masks)
+    # a person-sized blob in a mostly empty frame costs a small fraction of its packed size
+    yy, xx = np.mgrid[:256, :144]
+    blob = np.repeat((((xx - 70) / 20) ** 2 + ((yy - 120) / 60) ** 2 <= 1)[None], 50, axis=0)
+    held = Silhouettes(blob, 1.0, (144, 256))
+    assert held.data.nbytes < 0.05 * held.packed.nbytes
+    np.testing.assert_array_equal(held.frame(7), blob[7])
     assert Silhouettes.from_arrays({"keypoints": np.zeros(3)}) is None
+    broken = sil.arrays() | {"sil_data": sil.data[::-1].copy()}
+    with pytest.raises(ValueError, match="frame 0's silhouette is corrupt"):
+        Silhouettes.from_arrays(broken).frame(0)
+    with pytest.raises(ValueError, match="do not fit"):
+        Silhouettes.from_arrays(sil.arrays() | {"sil_offsets": sil.offsets[:-1]})
     with pytest.raises(ValueError, match="packed masks"):
         Silhouettes(None, 0.5, (26, 14), packed=sil.packed, width=17)
     with pytest.raises(ValueError, match=r"\(T, h, w\)"):

@@ -27,7 +27,7 @@ import numpy as np
 from .fingers import NUM_HAND_LANDMARKS, HandDetector
 from .keypoints import NUM_LANDMARKS, MediaPipeDetector, bounding_box
 from .progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress
-from .silhouette import Silhouettes, mask_shape
+from .silhouette import Silhouettes, SilhouetteWriter, mask_shape
 from .skeleton import NUM_JOINTS
 from .video import iter_frames, probe
 
@@ -98,7 +98,7 @@ def detect_frames(
     landmarks = np.zeros((T, NUM_LANDMARKS, 3))
     landmarks_world = np.full((T, NUM_LANDMARKS, 3), np.nan)
     (h, w), scale = mask_shape(image_size)
-    masks = np.zeros((T, h, (w + 7) // 8), np.uint8) if segmentation else None  # bit-packed rows
+    masks = SilhouetteWriter(h, w) if segmentation else None  # each frame's box, packed and compressed
     timings = {"decode": 0.0, "detect": 0.0} | ({"hands": 0.0} if hands else {})
     hands_world = np.full((T, 2, NUM_HAND_LANDMARKS, 3), np.nan) if hands else None
     hands_pixels = np.full((T, 2, NUM_HAND_LANDMARKS, 2), np.nan) if hands else None
@@ -118,8 +118,8 @@ def detect_frames(
             kp[t], conf[t] = detector.detect(frame)
             world[t] = detector.last_world
             landmarks[t], landmarks_world[t] = detector.last_landmarks, detector.last_landmarks_world
-            if masks is not None and detector.last_mask is not None:
-                masks[t] = np.packbits(detector.last_mask, axis=-1)
+            if masks is not None:
+                masks.add(detector.last_mask)
             n = t + 1
             tick = time.perf_counter()
             timings["detect"] += tick - now
@@ -128,7 +128,7 @@ def detect_frames(
                 now, tick = tick, time.perf_counter()
                 timings["hands"] += tick - now
             progress("detect", t + 1, T)
-    sil = None if masks is None else Silhouettes(None, scale, image_size, packed=masks[:n], width=w)
+    sil = None if masks is None else masks.build(scale, image_size)
     return Detections(
         kp[:n], conf[:n], sil, world[:n], timings, landmarks[:n], landmarks_world[:n],
         None if hands_world is None else hands_world[:n], None if hands_pixels is None else hands_pixels[:n],
