@@ -132,6 +132,30 @@ def test_subject_tracker_refuses_whoever_walks_in_front_and_finds_the_subject_wh
     assert tracker.choose([(kp, conf)]) == 0
 
 
+def test_subject_tracker_finds_the_subject_again_after_only_part_of_them_was_seen(rng):
+    """Passing behind someone, the subject is seen only from the hips up for a few frames,
+    then as scraps of detections around their head: where they are expected keeps their full
+    size, so they are found again where they come out (were it the last scrap's box, the whole
+    person would overlap it too little)."""
+    tracker = SubjectTracker(keep=True)
+    x = 600.0
+    for _ in range(20):
+        assert tracker.choose([_person(rng, (x, 400), 300)]) == 0
+        x -= 8.0
+    for _ in range(3):  # only the upper body: the legs have no confidence
+        kp, conf = _person(rng, (x, 400), 300)
+        conf[[10, 11, 13, 14]] = 0.0
+        assert tracker.choose([(kp, conf)]) == 0
+        x -= 8.0
+    for _ in range(10):
+        kp, conf = _person(rng, (x, 330), 80)  # a scrap where the head was (its torso a quarter of theirs)
+        tracker.choose([(kp, conf)])
+        x -= 8.0
+    expected = tracker.expected_box()
+    assert expected[3] - expected[1] > 200  # their full height (240 px), not the last glimpse's
+    assert tracker.choose([_person(rng, (x, 400), 300)]) == 0
+
+
 @pytest.fixture(scope="module")
 def demo_frames():
     from challencap_blender.core.pipeline import demo_clip

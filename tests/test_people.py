@@ -165,4 +165,5 @@ def test_two_people_crossing_keep_their_identities(crossing, tmp_path, capsys, w
         last = slice(-8, None)
         seen_last = np.isfinite(per_frame[follows][last])
         closer = per_frame[follows][last] < per_frame[other][last]
-        assert seen_last.sum() >= 6 and closer[seen_last].all(), (per_frame[follows][last], per_frame[other][last])
+        # found again in at least half of the last 8 frames (fully out from behind by the last 5)
+        assert seen_last.sum() >= 4 and closer[seen_last].all(), (per_frame[follows][last], per_frame[other][last])

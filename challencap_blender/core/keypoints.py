@@ -156,8 +156,12 @@ class SubjectTracker:
     length (the 80th percentile of its last TORSO_FRAMES, which one frame's slide onto someone
     else cannot move) and not under a quarter of it (leaning to or from the camera shortens a
     torso, nothing lengthens it); else the box's size within ``box_step`` x of the last one.
-    Both allowances grow 5 % a frame the subject is hidden (to 2x). Nobody grows by a third in
-    half a second, but the nearer person who walks in front of them does."""
+    Both allowances grow 2 % a frame the subject is hidden (to 2x; someone walking towards the
+    camera grows about 1 % a frame). Nobody grows by a third in
+    half a second, but the nearer person who walks in front of them does. Where they are
+    expected is never smaller than their full extent (the 80th percentile of their last
+    TORSO_FRAMES boxes' widths and heights): a partial view while they pass behind someone, a
+    head and shoulders, must not shrink the search so far that they are not found again."""
 
     min_iou: float = 0.1
     max_missed: int = 30  # frames without the subject before the largest person is taken again
@@ -170,6 +174,7 @@ class SubjectTracker:
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(2), repr=False)  # px per frame, the box centre
     torsos: list = field(default_factory=list, repr=False)  # the last TORSO_FRAMES torso lengths seen, px
     steps: list = field(default_factory=list, repr=False)  # the box centre's last STEP_FRAMES steps, px per frame
+    extents: list = field(default_factory=list, repr=False)  # the last TORSO_FRAMES boxes' (width, height), px
 
     TORSO_FRAMES = 60
     STEP_FRAMES = 15
@@ -178,7 +183,11 @@ class SubjectTracker:
         """Where the subject's box should be in the frame being chosen for (x0, y0, x1, y1) px."""
         if self.last_box is None:
             return None
-        return self.last_box + np.tile(self.velocity * (self.missed + 1), 2)
+        centre = (self.last_box[:2] + self.last_box[2:]) / 2 + self.velocity * (self.missed + 1)
+        size = self.last_box[2:] - self.last_box[:2]
+        if self.extents:
+            size = np.maximum(size, np.percentile(self.extents, 80, axis=0))
+        return np.concatenate([centre - size / 2, centre + size / 2])
 
     def _scores(self, candidates: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple[float, int, np.ndarray, float]]:
         """(score, index, box, torso length) of the candidates that may be the subject."""
@@ -198,7 +207,7 @@ class SubjectTracker:
             height = max(float(expected[3] - expected[1]), 1.0)
             last_size = float(np.sqrt(np.prod(expected[2:] - expected[:2]) + 1e-9))
             dist = float(np.linalg.norm((box[:2] + box[2:]) / 2 - (expected[:2] + expected[2:]) / 2))
-            growth = 1.05**self.missed
+            growth = 1.02**self.missed
             if self.torsos and np.isfinite(torso) and torso > 1.0:
                 # a torso looks shorter when it leans to or from the camera, never longer than it is
                 full = float(np.percentile(self.torsos, 80))
@@ -218,7 +227,7 @@ class SubjectTracker:
         """Index of the subject among (keypoints (15, 2), conf (15,)) candidates, or None; call
         it once per frame (a frame without candidates too: the subject was not seen)."""
         if self.missed >= self.max_missed and not self.keep:
-            self.last_box, self.missed, self.torsos, self.steps = None, 0, [], []
+            self.last_box, self.missed, self.torsos, self.steps, self.extents = None, 0, [], [], []
             self.velocity = np.zeros(2)
         scored = self._scores(candidates)
         if not scored:
@@ -230,6 +239,7 @@ class SubjectTracker:
             self.steps = [*self.steps[-(self.STEP_FRAMES - 1) :], step]
             self.velocity = np.median(self.steps, axis=0)
         self.last_box, self.missed = box, 0
+        self.extents = [*self.extents[-(self.TORSO_FRAMES - 1) :], box[2:] - box[:2]]
         if np.isfinite(torso) and torso > 1.0:
             self.torsos = [*self.torsos[-(self.TORSO_FRAMES - 1) :], torso]
         return best
