@@ -91,3 +91,29 @@ def test_a_tiny_overfit_run_drives_the_sparse_view_loss_down():
         loss.backward()
         opt.step()
     assert loss.item() < 0.2 * first
+
+
+@pytest.mark.parametrize("T", [250, 263])
+def test_the_ensemble_in_chunks_of_frames_is_the_whole_take(monkeypatch, T):
+    """correct_motion corrects a long take a chunk of frames at a time (its intermediates stay
+    bounded): the same motion as in one piece (to the network's float32 rounding, which varies
+    with how many windows run at once), with the world map, windows that do
+    not divide the take, and a root turning twice about the camera's axis (its canonical track
+    passes through w < 0, which a chunk alone would see with the other sign)."""
+    from challencap_blender.core import hybridnet
+
+    torch.manual_seed(0)
+    G = HybridGenerator(16, 4, 32, world_input=True).eval()
+    q, c = _random_map(1, T, seed=3)
+    quats = 0.3 * q[0].reshape(T, 15, 4).numpy() + np.array([1.0, 0, 0, 0])
+    angle = np.linspace(0, 4 * np.pi, T)
+    quats[:, 0] = np.stack([np.cos(angle / 2), 0 * angle, 0 * angle, np.sin(angle / 2)], axis=1)
+    quats /= np.linalg.norm(quats, axis=-1, keepdims=True)
+    qw, cw = _random_map(1, T, seed=4)
+    world = (qw[0].reshape(T, 15, 4).numpy(), (cw[0].numpy() > 0.2).astype(float))
+    conf = c[0].numpy()
+    whole = hybridnet.correct_motion(quats, conf, G, window=12, overlap=3, world=world)
+    monkeypatch.setattr(hybridnet, "ENSEMBLE_CHUNK", 40)
+    assert len(hybridnet._ensemble_chunks(T, 12, 9)) > 4
+    chunked = hybridnet.correct_motion(quats, conf, G, window=12, overlap=3, world=world)
+    np.testing.assert_allclose(chunked, whole, atol=1e-6)

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .frames import in_frame_chunks
 from .progress import check_cancel
 from .skeleton import (
     BODY_PARTS,
@@ -143,7 +144,7 @@ def world_map(skeleton, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     convention; V_W (T, 15) 1 where the frame has landmarks, else 0 with Q_W at rest)."""
     world = np.asarray(world, dtype=np.float64)
     valid = np.isfinite(world).all(axis=(1, 2))
-    quats = canonical_hemisphere(skeleton.quats_from_joints(world))
+    quats = canonical_hemisphere(in_frame_chunks(skeleton.quats_from_joints, world))
     return quats, np.repeat(valid[:, None], NUM_JOINTS, axis=1).astype(np.float64)
 
 
@@ -355,27 +356,73 @@ def correct_motion(
         else [(False, False, 0.0)]
     )
     use_world = world is not None and getattr(model, "world_input", False)
-    if use_world:
-        world_q, world_v = canonical_hemisphere(world[0]), np.asarray(world[1], np.float64)
-    total = np.zeros_like(base)
-    reference = None
-    for mirrored, reverse, angle in variants:
-        check_cancel(cancel)
-        q, c = _seen_as(base, conf, mirrored, reverse)
-        w = None
-        if use_world:  # the world map is a camera-frame map too: the same symmetry
-            wq, wv = _seen_as(world_q, world_v, mirrored, reverse)
-            w = (canonical_hemisphere(roll_camera(wq, angle)), wv)
-        out = infer(
-            model, canonical_hemisphere(roll_camera(q, angle)), c, window=window, overlap=overlap, cancel=cancel,
-            world=w,
-        )  # fmt: skip
-        out = roll_camera(out, -angle)
-        if reverse:
-            out = out[::-1]
-        if mirrored:
-            out = mirror_camera(out)
-        reference = out if reference is None else reference
-        total += align_hemisphere(out, reference)
-    q = total / np.linalg.norm(total, axis=-1, keepdims=True)  # unit to float64 precision
-    return hemisphere_continuous(q)
+    maps = [base] + ([canonical_hemisphere(world[0])] if use_world else [])
+    tracks = [conf] + ([np.asarray(world[1], np.float64)] if use_world else [])
+    # canonical_hemisphere's root track is continuous over the whole take: each variant's
+    # signs, taken once, let every chunk see exactly the input the whole take would
+    signs = [[_root_signs(m, mirrored, reverse, angle) for m in maps] for mirrored, reverse, angle in variants]
+    T, step = len(base), max(window - overlap, 1)
+    out = np.empty_like(base)
+    for s, e, a, b in _ensemble_chunks(T, window, step):
+        total, reference = np.zeros((e - s, *base.shape[1:])), None
+        for (mirrored, reverse, angle), sign in zip(variants, signs):
+            check_cancel(cancel)
+            seen = [
+                _variant_input(m[s:e], t[s:e], k[s:e], mirrored, reverse, angle) for m, t, k in zip(maps, tracks, sign)
+            ]
+            world_seen = seen[1] if use_world else None
+            pred = infer(model, *seen[0], window=window, overlap=overlap, cancel=cancel, world=world_seen)
+            pred = roll_camera(pred, -angle)
+            if reverse:
+                pred = pred[::-1]
+            if mirrored:
+                pred = mirror_camera(pred)
+            reference = pred if reference is None else reference
+            total += align_hemisphere(pred, reference)
+        out[a:b] = (total / np.linalg.norm(total, axis=-1, keepdims=True))[a - s : b - s]  # unit to float64 precision
+    return hemisphere_continuous(out)
+
+
+#: frames the ensemble corrects at once (with a window's margin each side): bounds its
+#: intermediates, a few KB a frame, on hour-long takes
+ENSEMBLE_CHUNK = 4096
+
+
+def _ensemble_chunks(T: int, window: int, step: int) -> list[tuple[int, int, int, int]]:
+    """(s, e, a, b): run on frames [s, e), keep [a, b). The [a, b) tile the take; each [s, e)
+    reaches a window past its [a, b) (or the take's end) and starts on a multiple of ``step``
+    and ends a multiple of it before T, so infer's windows forwards and backwards are the
+    whole take's, and every kept frame is blended from the same windows in the same order."""
+    if T <= ENSEMBLE_CHUNK + 2 * window:
+        return [(0, T, 0, T)]
+    out = []
+    for a in range(0, T, ENSEMBLE_CHUNK):
+        b = min(a + ENSEMBLE_CHUNK, T)
+        s = max(0, (a - window) // step * step)
+        k = (T - b - window) // step
+        e = T if k < 0 else T - k * step
+        out.append((s, e, a, b))
+    return out
+
+
+def _root_signs(quats: np.ndarray, mirrored: bool, reverse: bool, angle: float) -> np.ndarray:
+    """(T,) +-1: how the ensemble variant's canonical root track (canonical_hemisphere over the
+    whole take) differs from its frames taken one at a time, in the original frame order."""
+    root = quats[:, :1] * _MIRROR_SIGNS if mirrored else quats[:, :1]  # mirror_camera's root (its own mirror)
+    rolled = roll_camera(root[::-1] if reverse else root, angle)[:, 0]
+    whole = hemisphere_continuous(rolled)
+    if len(whole) and whole[0, 0] < 0:
+        whole = -whole
+    sign = np.where((whole * rolled).sum(-1) < 0, -1, 1).astype(np.int8)
+    return sign[::-1] if reverse else sign
+
+
+def _variant_input(quats, track, sign, mirrored: bool, reverse: bool, angle: float):
+    """One ensemble variant's input for a run of frames: the map (n, 15, 4) and its track
+    (n, 15) mirrored / reversed / rolled (canonical_hemisphere, the root's signs ``sign`` (n,)
+    from _root_signs instead of its own), and the track as seen."""
+    q, t = _seen_as(quats, track, mirrored, reverse)
+    rolled = roll_camera(q, angle)
+    out = canonical_hemisphere(rolled)
+    out[:, 0] = rolled[:, 0] * (sign[::-1] if reverse else sign)[:, None]
+    return out, t
