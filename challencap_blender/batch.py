@@ -1,6 +1,7 @@
 """Headless batch capture: a jobs file -> per take motion.npz, .blend, .fbx, .glb, .bvh.
 
     python -m challencap_blender bake --jobs jobs.toml [--workers N] [--limit N] [--force]
+        [--engine local|ray] [--address ADDR]
     blender -b -P scripts/batch_bake.py -- --jobs jobs.toml
 
 The jobs file (TOML; paths relative to it)::
@@ -25,6 +26,15 @@ detection runs in one stream (``detect_workers = 1``) unless its job sets it. Th
 ends with ``summary.json`` and ``summary.csv`` in ``out``: status, seconds, frames and fit
 quality (median reprojection error of the final motion, px) of every take. Each take.json also
 keeps the capture's provenance (``options``: resolved options, version, HybridNet weights hash).
+
+Engines: ``local`` (the default) captures ``workers`` takes at once in a process pool on this
+machine. ``ray`` makes each take a Ray task (``--address``: a running cluster's, e.g.
+``ray://head:10001`` or ``auto``; none: a local cluster of this machine's cores), declared
+with TAKE_CPUS CPUs, TAKE_MEMORY bytes and a GPU where its HybridNet runs on one
+(``device = "cuda"``); Ray schedules them on whichever node has those free and retries a take
+whose worker died (MAX_RETRIES times; it resumes from the stages it checkpointed). ``out``
+must then be storage every node sees (NFS, a mounted bucket): each node writes its takes'
+outputs there, atomically. The summary is the same, with each row's ``engine``.
 """
 
 from __future__ import annotations
@@ -40,7 +50,16 @@ from pathlib import Path
 
 #: options that are paths: relative to the jobs file
 PATH_OPTIONS = ("template", "keypoints_dir", "weights")
-SUMMARY_FIELDS = ("take", "video", "status", "frames", "seconds", "median_reprojection_px", "stages", "error")
+SUMMARY_FIELDS = (
+    "take", "video", "status", "frames", "seconds", "median_reprojection_px", "stages", "engine", "error",
+)  # fmt: skip
+ENGINES = ("local", "ray")
+#: what a take declares to Ray: its detection runs in one stream (mediapipe's own threads, then
+#: the optimization's), and the solving stages peak under 2 GB even on hour-long takes
+TAKE_CPUS = 1
+TAKE_MEMORY = 3 * 1024**3
+#: a take whose worker died (a node lost, the OOM killer) is run again this often
+MAX_RETRIES = 3
 VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm"}
 
 
@@ -69,6 +88,7 @@ def summary_row(
     median_reprojection_px: float | None = None,
     stages: str = "",
     error: str = "",
+    engine: str = "local",
 ) -> dict:
     """One row of summary.json/.csv (SUMMARY_FIELDS), for any outcome of a take."""
     return {
@@ -79,6 +99,7 @@ def summary_row(
         "seconds": seconds,
         "median_reprojection_px": median_reprojection_px,
         "stages": stages,
+        "engine": engine,
         "error": error,
     }
 
@@ -154,9 +175,10 @@ def load_jobs(path: str | Path) -> Batch:
     return Batch((base / data.get("out", "captures")).resolve(), takes, int(data.get("workers", 1)))
 
 
-def run_take(take: TakeJob, out: Path) -> dict:
+def run_take(take: TakeJob, out: Path, engine: str = "local") -> dict:
     """Capture one take into ``out / take.name`` (motion.npz, overlay, .blend/.fbx/.glb/.bvh);
-    returns its summary row. Runs in a worker process: everything it needs is in its arguments."""
+    returns its summary row (run by ``engine``). Runs in a worker process: everything it needs
+    is in its arguments."""
     import numpy as np
 
     from .blender.capture_scene import write_blender_outputs
@@ -196,6 +218,7 @@ def run_take(take: TakeJob, out: Path) -> dict:
         round(time.perf_counter() - start, 2),
         round(float(np.median(err[ok])), 2) if ok.any() else None,
         ",".join(options.stages),
+        engine=engine,
     )
     # last: a take.json means a complete take; it keeps the provenance beside the summary row
     record = {**row, "warnings": result.warnings, "options": result.provenance}
@@ -205,11 +228,52 @@ def run_take(take: TakeJob, out: Path) -> dict:
 
 
 def _run_take_safe(args) -> dict:
-    take, out = args
+    take, out, *engine = args
+    engine = engine[0] if engine else "local"
     try:
-        return run_take(take, out)
+        return run_take(take, out, engine)
     except Exception as exc:  # one bad take never stops the batch
-        return summary_row(take, "failed", error=f"{type(exc).__name__}: {exc}")
+        return summary_row(take, "failed", error=f"{type(exc).__name__}: {exc}", engine=engine)
+
+
+def _ray_take(take: TakeJob, out: Path) -> dict:
+    """One take as a Ray task (in a Ray worker process)."""
+    _worker_init()
+    return _run_take_safe((take, out, "ray"))
+
+
+def take_resources(take: TakeJob) -> dict:
+    """The resources a take declares to Ray: CPUs, memory (bytes) and a GPU where its HybridNet
+    runs on one."""
+    gpu = capture_options(take).hybridnet.device == "cuda"
+    return {"num_cpus": TAKE_CPUS, "memory": TAKE_MEMORY, "num_gpus": 1 if gpu else 0}
+
+
+def _on_ray(todo: list[TakeJob], out: Path, address: str | None, log):
+    """Each take of ``todo`` as a Ray task on the cluster at ``address`` (None: a local one);
+    yields their summary rows as they finish."""
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("--engine ray needs Ray: scripts/setup.sh installs it (pip install ray)") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, include_dashboard=False, logging_level="WARNING", log_to_driver=False)
+    try:
+        log(f"ray: {ray.cluster_resources().get('CPU', 0):.0f} CPUs in the cluster")
+        task = ray.remote(max_retries=MAX_RETRIES, retry_exceptions=False)(_ray_take)
+        refs = {task.options(**take_resources(t)).remote(t, out): t for t in todo}
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            try:
+                yield ray.get(ready[0])
+            except ray.exceptions.RayError as exc:  # its retries spent, or the cluster gone
+                take = refs[ready[0]]
+                yield summary_row(take, "failed", error=f"{type(exc).__name__}: {exc}".splitlines()[0], engine="ray")
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def _worker_init() -> None:
@@ -219,10 +283,19 @@ def _worker_init() -> None:
 
 
 def run_batch(
-    batch: Batch, workers: int | None = None, limit: int | None = None, force: bool = False, log=print
+    batch: Batch,
+    workers: int | None = None,
+    limit: int | None = None,
+    force: bool = False,
+    log=print,
+    engine: str = "local",
+    address: str | None = None,
 ) -> list[dict]:
-    """Capture every take not yet done (``force``: redo all), ``workers`` at a time, at most
-    ``limit`` of them this run; write summary.json/.csv; return the summary rows."""
+    """Capture every take not yet done (``force``: redo all), at most ``limit`` of them this
+    run, on ``engine`` (module docstring: 'local', ``workers`` at a time, or 'ray', on the
+    cluster at ``address``); write summary.json/.csv; return the summary rows."""
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}: one of {', '.join(ENGINES)}")
     batch.out.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict] = {}
     todo = []
@@ -230,15 +303,23 @@ def run_batch(
         marker = batch.out / take.name / "take.json"
         if marker.is_file() and not force:
             done = json.loads(marker.read_text())
-            rows[take.name] = {**{k: done.get(k) for k in SUMMARY_FIELDS}, "status": "skipped (done before)"}
+            row = {k: done.get(k) for k in SUMMARY_FIELDS} | {"engine": done.get("engine") or "local"}
+            rows[take.name] = {**row, "status": "skipped (done before)"}
         else:
             todo.append(take)
     if limit is not None:
         todo = todo[:limit]
     workers = max(1, workers or batch.workers)
-    log(f"{len(batch.takes)} takes: {len(rows)} done before, {len(todo)} to capture, {workers} at a time")
-    if workers > 1 and len(todo) > 1:
-        import dataclasses
+    at_once = "as the cluster fits them" if engine == "ray" else f"{workers} at a time"
+    log(f"{len(batch.takes)} takes: {len(rows)} done before, {len(todo)} to capture, {at_once}")
+    import dataclasses
+
+    if engine == "ray" and todo:
+        todo = [dataclasses.replace(t, options={"detect_workers": 1} | t.options) for t in todo]
+        for row in _on_ray(todo, batch.out, address, log):
+            rows[row["take"]] = row
+            log(f"{row['take']}: {row['status']} {row['error']}".rstrip())
+    elif workers > 1 and len(todo) > 1:
         import multiprocessing as mp
 
         # the takes share the cores: each detects in one stream unless its job says otherwise
@@ -274,6 +355,18 @@ def _write_summary(out: Path, rows: list[dict]) -> None:
         writer.writerows(rows)
 
 
+def add_engine_arguments(parser) -> None:
+    """``--engine`` and ``--address`` of ``bake`` (this module's parser and the CLI's)."""
+    parser.add_argument(
+        "--engine", choices=ENGINES, default="local",
+        help="local: a process pool on this machine (default); ray: each take a Ray task",
+    )  # fmt: skip
+    parser.add_argument(
+        "--address", default=None,
+        help="--engine ray: the cluster to run on (ray://HOST:10001, auto); default: a local one",
+    )  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     """`bake` from the command line (also what scripts/batch_bake.py calls inside Blender)."""
     import argparse
@@ -283,10 +376,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=None, help="takes at once (default: the jobs file's, or 1)")
     parser.add_argument("--limit", type=int, default=None, help="capture at most N takes this run")
     parser.add_argument("--force", action="store_true", help="redo takes that are already done")
+    add_engine_arguments(parser)
     args = parser.parse_args(argv)
     try:
         batch = load_jobs(args.jobs)
-        rows = run_batch(batch, args.workers, args.limit, args.force, log=lambda m: print(m, file=sys.stderr))
+        rows = run_batch(
+            batch, args.workers, args.limit, args.force, log=lambda m: print(m, file=sys.stderr),
+            engine=args.engine, address=args.address,
+        )  # fmt: skip
     except (FileNotFoundError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+from .batch import add_engine_arguments
 from .core.progress import Cancelled, TerminalProgress
 
 
@@ -117,6 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--workers", type=int, default=None, help="takes at once, each in its own process")
     bake.add_argument("--limit", type=int, default=None, help="capture at most N takes this run")
     bake.add_argument("--force", action="store_true", help="redo takes that are already done")
+    add_engine_arguments(bake)
     syn = sub.add_parser(
         "synth",
         help="film a mocap clip on the default body: a test video with its 3D truth",
@@ -488,6 +490,8 @@ def main(argv: list[str] | None = None) -> int:
                 + (["--workers", str(args.workers)] if args.workers else [])
                 + (["--limit", str(args.limit)] if args.limit is not None else [])
                 + (["--force"] if args.force else [])
+                + ["--engine", args.engine]
+                + (["--address", args.address] if args.address else [])
             )
     except (KeyboardInterrupt, Cancelled):  # the run's finally closed its bars; its outputs are atomic
         print("cancelled: nothing new was written", file=sys.stderr)

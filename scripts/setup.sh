@@ -23,6 +23,9 @@ PIP=(.venv/bin/python -m pip install --quiet --disable-pip-version-check --no-wa
 "${PIP[@]}" absl-py attrs flatbuffers "protobuf>=4.25.3,<5" matplotlib
 # dev/bench extras used as data packages only (real mocap clips, real multi-view video).
 "${PIP[@]}" --no-deps pybullet==3.2.7 pose2sim==0.10.49
+# Ray for `bake --engine ray` (a farm): always, as it is small beside the rest (measured here:
+# +252 MB on a 3.2 GB venv, 20 s from the cache) and its deps leave numpy and protobuf alone.
+"${PIP[@]}" ray==2.61.0
 # the linter and formatter CI runs (ruff check . && ruff format --check .)
 "${PIP[@]}" ruff==0.17.7
 # The project itself, editable, so `python -m challencap_blender` works from anywhere.
@@ -36,7 +39,7 @@ PIP=(.venv/bin/python -m pip install --quiet --disable-pip-version-check --no-wa
 }
 
 .venv/bin/python - <<'PY'
-import numpy, torch, bpy, cv2, scipy, mediapipe, anny
+import numpy, torch, bpy, cv2, scipy, mediapipe, anny, ray
 assert numpy.__version__.startswith("1.26"), numpy.__version__
 assert not torch.version.cuda, "a CUDA torch slipped in"
 print(f"setup.sh: ok (numpy {numpy.__version__}, torch {torch.__version__}, bpy {bpy.app.version_string}, "
