@@ -197,7 +197,7 @@ def run_take(take: TakeJob, out: Path, engine: str = "local") -> dict:
     try:
         result = capture(
             take.video, options, resolve_template=template_resolver(options.body.phenotype(), scan_readers()),
-            checkpoints=checkpoints,
+            checkpoints=checkpoints, detect_runner=ray_runner if engine == "ray" else None,
         )  # fmt: skip
     except (ValueError, FileNotFoundError):  # a bad input: nothing of it is kept
         checkpoints.clear()
@@ -240,6 +240,28 @@ def _ray_take(take: TakeJob, out: Path) -> dict:
     """One take as a Ray task (in a Ray worker process)."""
     _worker_init()
     return _run_take_safe((take, out, "ray"))
+
+
+def _call(fn, job):
+    return fn(job)
+
+
+def ray_runner(fn, jobs: list):
+    """Run ``fn(job)`` for each job as a Ray task (1 CPU, retried where its worker dies) on the
+    cluster this process is connected to; yields (job, result) as each finishes. Waiting in
+    ray.wait lends the caller's own CPU back to the cluster meanwhile."""
+    import ray
+
+    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(_call)
+    refs = {task.remote(fn, job): job for job in jobs}
+    pending = list(refs)
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield refs[ready[0]], ray.get(ready[0])
+    finally:
+        for ref in pending:  # cancelled or failed: the other chunks are not needed
+            ray.cancel(ref)
 
 
 def take_resources(take: TakeJob) -> dict:
@@ -314,8 +336,7 @@ def run_batch(
     log(f"{len(batch.takes)} takes: {len(rows)} done before, {len(todo)} to capture, {at_once}")
     import dataclasses
 
-    if engine == "ray" and todo:
-        todo = [dataclasses.replace(t, options={"detect_workers": 1} | t.options) for t in todo]
+    if engine == "ray" and todo:  # a long take's detection chunks are tasks of their own (ray_runner)
         for row in _on_ray(todo, batch.out, address, log):
             rows[row["take"]] = row
             log(f"{row['take']}: {row['status']} {row['error']}".rstrip())

@@ -329,11 +329,15 @@ def detect_video(
     workers: int = 0,
     checkpoints=None,
     key: str = "",
+    runner=None,
 ) -> Detections:
     """detect_keypoints for a whole clip, in ``workers`` processes over overlapping chunks
     (module docstring; 0 = auto_workers, 1 = in this process); the result matches one stream's
-    within mediapipe's noise. ``checkpoints`` (core/checkpoints.Checkpoints) keeps each finished
-    chunk under ``key`` + the chunk, and a resumed run takes those back instead of detecting them.
+    within mediapipe's noise. ``runner(fn, jobs)``, where given, runs the chunks instead of
+    this machine's processes (a cluster's tasks: batch.py's Ray engine): it calls ``fn(job)``
+    for each job, anywhere, and yields (job, result) as each finishes. ``checkpoints``
+    (core/checkpoints.Checkpoints) keeps each finished chunk under ``key`` + the chunk, and a
+    resumed run takes those back instead of detecting them.
     ``timings``: one stream's 'decode', 'detect' (and 'hands'); for several chunks 'detect' the
     wall time of the whole pass and 'decode' 0 (inside it); 'chunks', and 'redetected_chunks'
     (those detected again to keep the person)."""
@@ -360,7 +364,15 @@ def detect_video(
         if checkpoints is not None:
             checkpoints.save(chunks[i].name, chunk_key(chunks[i]), detections_arrays(d))
 
-    if n_workers == 1 or len(todo) <= 1:
+    if runner is not None and n_workers > 1 and len(todo) > 1:
+        offset = done_before
+        jobs = [(i, video, video_range(chunks[i]), segmentation, hands, subject_box, chunks[i].start > 0) for i in todo]
+        for job, d in runner(_detect_chunk, jobs):
+            finished(job[0], d)
+            offset += len(video_range(chunks[job[0]]))
+            progress("detect", offset, total)
+            check_cancel(cancel)
+    elif n_workers == 1 or len(todo) <= 1:
         offset = done_before
         for i in todo:
             c = chunks[i]

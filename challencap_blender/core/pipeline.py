@@ -708,6 +708,7 @@ def capture(
     template: Template | None = None,
     resolve_template=None,
     checkpoints=None,
+    detect_runner=None,
 ) -> CaptureResult:
     """Capture a motion from a monocular video: keypoints (mediapipe, or an OpenPose folder) and
     silhouettes, the initial fit, HybridNet, the robust optimization (``options.stages``).
@@ -716,7 +717,8 @@ def capture(
     that made it; its extras hold the provenance (resolved options, version, weights hash).
     ``checkpoints`` (core/checkpoints.Checkpoints): each stage's result is saved there as it
     finishes, and with ``checkpoints.resume`` the stages saved for the same video, frames and
-    options are taken back instead of computed (``capture --resume``)."""
+    options are taken back instead of computed (``capture --resume``). ``detect_runner``: where
+    a long clip's detection chunks run (core.detection.detect_video; default: processes here)."""
     options = options or CaptureOptions()
     progress = progress or no_progress
     video = Path(video)
@@ -751,7 +753,7 @@ def capture(
         found = detect_video(
             video, frames, progress, cancel, segmentation=want_masks or calibrated, hands=options.hands,
             subject_box=subject_box, workers=options.detect_workers, checkpoints=checkpoints,
-            key=digest(inputs_key, want_masks or calibrated, options.hands, subject_box),
+            key=digest(inputs_key, want_masks or calibrated, options.hands, subject_box), runner=detect_runner,
         )  # fmt: skip
         kp_raw, conf, detected_masks, world = found.keypoints, found.confidence, found.silhouettes, found.world
         landmarks, landmarks_world = found.landmarks, found.landmarks_world
