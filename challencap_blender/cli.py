@@ -108,6 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     tr.add_argument("--workers", type=int, default=2, help="processes synthesizing takes (default 2)")
     tr.add_argument("--resume", action="store_true", help="continue from OUT.ckpt if it exists")
+    tr.add_argument(
+        "--ddp", type=int, default=1, metavar="N",
+        help="train in N processes with DistributedDataParallel (gloo on CPU, NCCL with --device cuda); default 1",
+    )  # fmt: skip
     tr.add_argument("--quiet", action="store_true", help="no progress bars")
     bake = sub.add_parser(
         "bake",
@@ -313,6 +317,7 @@ def run_train(args: argparse.Namespace) -> int:
             progress=not args.quiet,
             log=lambda m: print(m, file=sys.stderr),
             cache_init_fits=True,  # the set is the config's own
+            ddp=args.ddp,
         )
     except KeyboardInterrupt:
         print(f"interrupted: the last finished epoch is in {args.out}.ckpt (continue with --resume)", file=sys.stderr)

@@ -321,3 +321,24 @@ def test_the_symmetry_ensemble_is_equivariant(rng, skeleton):
     same(run(mirror_camera(q), conf[:, swap], (mirror_camera(qw), vw[:, swap])), mirror_camera(out))
     same(run(roll_camera(q, np.pi / 2), conf, (roll_camera(qw, np.pi / 2), vw)), roll_camera(out, np.pi / 2))
     same(run(q[::-1], conf[::-1], (qw[::-1], vw[::-1])), out[::-1])
+
+
+@pytest.mark.slow
+def test_two_ddp_processes_train_as_one_process_on_the_same_global_batch(tmp_path, takes):
+    """train(ddp=2): two gloo processes, each on half of the same global batch, their gradients
+    averaged: the same loss curve as one process within noise (with dropout off, what differs
+    is G's BatchNorm statistics, per process on CPU): far closer to it than one process with
+    another seed is; a batch that does not divide is a clear error."""
+    data = _takeset(takes, np.concatenate([t["quats_gt"] for t in takes]))
+    cfg = Config(train=TrainConfig(epochs=2, iterations_per_epoch=4, batch=8, window=12, init_fit="stored"))
+    cfg.model.global_channels, cfg.model.joint_channels, cfg.model.hidden = 16, 4, 32
+    cfg.model.world_input, cfg.model.dropout = False, 0.0
+    one = train(cfg, tmp_path / "one.pt", data=data, progress=False, log=lambda m: None)
+    two = train(cfg, tmp_path / "two.pt", data=data, progress=False, log=lambda m: None, ddp=2)
+    cfg.train.seed = 1
+    other = train(cfg, tmp_path / "other.pt", data=data, progress=False, log=lambda m: None)
+    curves = [np.array([h["L_sv"] for h in load_generator(p)[1]["history"]]) for p in (one, two, other)]
+    gap, noise = np.abs(curves[1] - curves[0]).max(), np.abs(curves[2] - curves[0]).max()
+    assert gap < 0.01 * curves[0].max() and gap < 0.25 * noise, (curves, gap, noise)
+    with pytest.raises(ValueError, match="divide"):
+        train(cfg, tmp_path / "three.pt", data=data, progress=False, log=lambda m: None, ddp=3)

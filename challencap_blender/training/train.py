@@ -8,6 +8,8 @@ up); the configuration is a TOML file (training/configs/hybridnet.toml) with [da
 
 from __future__ import annotations
 
+import os
+import sys
 import time
 import tomllib
 from dataclasses import asdict, dataclass, field, fields
@@ -200,22 +202,29 @@ def train(
     progress: bool = True,
     log: Callable[[str], None] = print,
     cache_init_fits: bool = False,
+    ddp: int = 1,
 ) -> Path:
     """Train G (and D when ``use_adv``) and write the generator to ``out`` (.pt): its weights,
     the config, and the training log. Checkpoints go next to it (``out`` + '.ckpt'). With
     ``init_fit = 'capture'`` the takes' initial fits are redone first, and cached next to the
-    takes where the set is the config's own (``data`` None, or ``cache_init_fits``)."""
-    from tqdm import tqdm
+    takes where the set is the config's own (``data`` None, or ``cache_init_fits``).
 
+    ``ddp`` > 1 trains in that many processes with torch DistributedDataParallel (gloo on CPU,
+    NCCL on CUDA, one GPU per process): every process draws the same global batch of
+    ``batch`` windows and trains on its share (``batch`` must divide by ``ddp``), the gradients
+    are averaged, so a step is one process's step on the whole batch, but for the dropout
+    masks, drawn apart, and on CPU G's BatchNorm statistics, taken over each process's share
+    (on CUDA SyncBatchNorm takes them over the whole batch). Process 0 logs (to stderr),
+    checkpoints and writes ``out``."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tc = config.train
     if device == "cuda" and not torch.cuda.is_available():
         raise RuntimeError("--device cuda: no CUDA device is available to torch")
-    if tc.threads:
-        torch.set_num_threads(tc.threads)
-    torch.manual_seed(tc.seed)
-    rng = np.random.default_rng(tc.seed)
+    if ddp < 1 or tc.batch % ddp:
+        raise ValueError(f"--ddp {ddp}: the batch of {tc.batch} windows must divide into {ddp} equal shares")
+    if device == "cuda" and ddp > torch.cuda.device_count():
+        raise RuntimeError(f"--ddp {ddp} on CUDA needs {ddp} GPUs; torch sees {torch.cuda.device_count()}")
     from_cache = data is None or cache_init_fits
     if data is None:
         bar = TerminalProgress(enabled=progress)
@@ -229,6 +238,48 @@ def train(
         skeleton = anny_template().skeleton  # capture's initial fit and HybridNet run on the default body
     elif tc.init_fit != "stored":
         raise ValueError(f"init_fit must be 'capture' or 'stored', got {tc.init_fit!r}")
+    if ddp == 1:
+        _train_process(0, 1, "", config, out, device, resume, data, skeleton, progress, log)
+        return out
+    import socket
+
+    import torch.multiprocessing as tmp
+
+    with socket.socket() as sock:  # a free port for the processes' rendezvous
+        sock.bind(("127.0.0.1", 0))
+        address = f"tcp://127.0.0.1:{sock.getsockname()[1]}"
+    args = (ddp, address, config, out, device, resume, data, skeleton, progress, None)
+    tmp.start_processes(_train_process, args=args, nprocs=ddp, start_method="spawn")
+    return out
+
+
+def _train_process(rank, world, address, config, out, device, resume, data, skeleton, progress, log) -> None:
+    """train's loop in process ``rank`` of ``world`` (1: this process alone, no process group)."""
+    from tqdm import tqdm
+
+    tc = config.train
+    log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    threads = tc.threads
+    if world > 1:
+        backend = "nccl" if device == "cuda" else "gloo"
+        torch.distributed.init_process_group(backend, init_method=address, rank=rank, world_size=world)
+        if device == "cuda":
+            torch.cuda.set_device(rank)
+            device = f"cuda:{rank}"
+        threads = threads or max(1, (os.cpu_count() or 1) // world)  # the cores shared out
+    if threads:
+        torch.set_num_threads(threads)
+    try:
+        _train_loop(rank, world, config, out, device, resume, data, skeleton, progress and rank == 0, log, tqdm)
+    finally:
+        if world > 1:
+            torch.distributed.destroy_process_group()
+
+
+def _train_loop(rank, world, config, out, device, resume, data, skeleton, progress, log, tqdm) -> None:
+    tc = config.train
+    torch.manual_seed(tc.seed)  # the same G and D on every process
+    rng = np.random.default_rng(tc.seed)  # the same global batches on every process
     batches = _Batches(data, tc.window, rng, world=config.model.world_input, skeleton=skeleton)
     if tc.use_adv and batches.q_mb is None:
         raise ValueError("adversarial training needs marker references in the training set")
@@ -247,7 +298,17 @@ def train(
         start_epoch, history = state["epoch"], state["history"]
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
-        log(f"resumed from {ckpt} after epoch {start_epoch}")
+        if rank == 0:
+            log(f"resumed from {ckpt} after epoch {start_epoch}")
+    D_plain = D  # G's adversarial term: D's weights take no step from it, so no gradient exchange
+    share = slice(rank * tc.batch // world, (rank + 1) * tc.batch // world)
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        torch.manual_seed(tc.seed + 1 + rank + 1000 * start_epoch)  # each process its own dropout masks
+        if device.startswith("cuda"):  # batch statistics over the whole batch (SyncBatchNorm needs a GPU)
+            G = torch.nn.SyncBatchNorm.convert_sync_batchnorm(G)
+        G, D = DistributedDataParallel(G), DistributedDataParallel(D)
     decay_from = int(np.ceil(0.8 * tc.epochs))
     tick = time.perf_counter()
     bar = tqdm(
@@ -266,28 +327,36 @@ def train(
             g["lr"] = tc.lr_discriminator * scale
         G.train()
         D.train()
-        sums = np.zeros(3)
+        sums = torch.zeros(3, dtype=torch.float64)
         for it in range(tc.iterations_per_epoch):
             sample = batches.sample(tc.batch, tc.roll_share, tc.world_dropout)
-            q_init, conf, q_sv, q_mb, q_w, v_w = (x.to(device) if x is not None else None for x in sample)
+            q_init, conf, q_sv, q_mb, q_w, v_w = (x[share].to(device) if x is not None else None for x in sample)
             q_hat = G(q_init, conf, q_w, v_w)
             loss_d = torch.zeros(())
             if tc.use_adv:
-                d_loss = discriminator_loss(D(q_mb), D(normalize_quats(q_hat).detach()))
+                fake = normalize_quats(q_hat).detach()
+                if world > 1:  # one forward through the wrapped D per backward
+                    scores = D(torch.cat([q_mb, fake]))
+                    d_loss = discriminator_loss(scores[: len(q_mb)], scores[len(q_mb) :])
+                else:
+                    d_loss = discriminator_loss(D(q_mb), D(fake))
                 opt_d.zero_grad()
                 d_loss.backward()
                 opt_d.step()
                 loss_d = d_loss.detach()
-            d_fake = D(normalize_quats(q_hat)) if tc.use_adv else None
+            d_fake = D_plain(normalize_quats(q_hat)) if tc.use_adv else None
             loss_g = generator_loss(q_hat, q_sv, d_fake, use_sv=tc.use_sv, use_adv=tc.use_adv)
             opt_g.zero_grad()
             loss_g.backward()
             opt_g.step()
             with torch.no_grad():
-                sums += [sparse_view_loss(q_hat, q_sv).item(), loss_g.item(), loss_d.item()]
+                sums += torch.tensor([sparse_view_loss(q_hat, q_sv).item(), loss_g.item(), loss_d.item()])
             bar.update()
-            bar.set_postfix(epoch=epoch + 1, L_sv=f"{sums[0] / (it + 1):.3f}")  # this epoch's running mean
-        mean = sums / tc.iterations_per_epoch
+            bar.set_postfix(epoch=epoch + 1, L_sv=f"{sums[0].item() / (it + 1):.3f}")  # this epoch's running mean
+        if world > 1:  # every process's share: the whole batch's mean
+            torch.distributed.all_reduce(sums)
+            sums /= world
+        mean = sums.numpy() / tc.iterations_per_epoch
         history.append(
             {
                 "epoch": epoch + 1,
@@ -297,12 +366,15 @@ def train(
                 "seconds": time.perf_counter() - tick,
             }
         )
+        if rank:
+            continue
         log(f"epoch {epoch + 1}/{tc.epochs}: L_sv {mean[0]:.4f}  L_G {mean[1]:.4f}  L_D {mean[2]:.4f}")
+        plain = G.module if world > 1 else G
         with atomic_write(ckpt) as tmp:
             torch.save(
                 {
-                    "generator": G.state_dict(),
-                    "discriminator": D.state_dict(),
+                    "generator": plain.state_dict(),
+                    "discriminator": D_plain.state_dict(),
                     "opt_g": opt_g.state_dict(),
                     "opt_d": opt_d.state_dict(),
                     "epoch": epoch + 1,
@@ -314,8 +386,8 @@ def train(
                 tmp,
             )
     bar.close()
-    save_generator(G, config, history, out)
-    return out
+    if rank == 0:
+        save_generator(G.module if world > 1 else G, config, history, out)
 
 
 def _init_cache(config: Config) -> Path:
