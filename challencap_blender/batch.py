@@ -286,13 +286,14 @@ def _on_ray(todo: list[TakeJob], out: Path, address: str | None, log):
         task = ray.remote(max_retries=MAX_RETRIES, retry_exceptions=False)(_ray_take)
         refs = {task.options(**take_resources(t)).remote(t, out): t for t in todo}
         pending = list(refs)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            try:
-                yield ray.get(ready[0])
-            except ray.exceptions.RayError as exc:  # its retries spent, or the cluster gone
-                take = refs[ready[0]]
-                yield summary_row(take, "failed", error=f"{type(exc).__name__}: {exc}".splitlines()[0], engine="ray")
+        while pending:  # whatever finished within a second, at most 256 (one wait per take is quadratic)
+            ready, pending = ray.wait(pending, num_returns=min(len(pending), 256), timeout=1.0)
+            for ref in ready:
+                try:
+                    yield ray.get(ref)
+                except ray.exceptions.RayError as exc:  # its retries spent, or the cluster gone
+                    error = f"{type(exc).__name__}: {exc}".splitlines()[0]
+                    yield summary_row(refs[ref], "failed", error=error, engine="ray")
     finally:
         if started:
             ray.shutdown()
