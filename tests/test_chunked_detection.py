@@ -35,31 +35,14 @@ def _gap(found, joints) -> float:
 
 
 def test_two_chunks_give_one_streams_keypoints_of_the_demo_clip(small_chunks, tmp_path):
-    import cv2
 
-    from challencap_blender.core.pipeline import demo_clip
-    from challencap_blender.core.video import iter_frames, probe
+    from looped_demo import assert_like_one_stream, looped_demo
 
-    video, _ = demo_clip()  # forth and back to 120 frames: a continuous motion, real footage
-    info = probe(video)
-    images = [im for _, im in iter_frames(video, rgb=False)]
-    order = (list(range(len(images))) + list(range(len(images) - 2, 0, -1)))[:FRAMES]
-    path = tmp_path / "looped.mp4"
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), info.fps, (info.width, info.height))
-    for i in order:
-        writer.write(images[i])
-    writer.release()
-
+    path = looped_demo(tmp_path / "looped.mp4", FRAMES)  # forth and back: a continuous motion, real footage
     one = detect_video(path, range(FRAMES), workers=1)
     two = detect_video(path, range(FRAMES), workers=2)
     assert two.timings["chunks"] == 2 and one.timings["chunks"] == 1
-    assert len(two.keypoints) == FRAMES and len(two.silhouettes) == FRAMES
-    ok = (one.confidence > 0.5) & (two.confidence > 0.5)
-    assert ok.mean() > 0.8
-    gap = np.linalg.norm(one.keypoints - two.keypoints, axis=-1)[ok]
-    torso = float(np.median(np.ptp(one.keypoints[:, :, 1], axis=1)))  # the body's height in px
-    assert np.median(gap) < 0.01 * torso, np.median(gap)  # mediapipe's noise, not another track
-    np.testing.assert_array_equal(one.keypoints[:60], two.keypoints[:60])  # the first chunk is one stream's
+    assert_like_one_stream(one, two, first_chunk=60)
 
 
 @pytest.mark.parametrize("follow", ["far", "near", None])

@@ -102,23 +102,14 @@ def test_a_long_takes_detection_chunks_run_as_ray_tasks_and_match_one_stream(clu
     """The chunks of the detection pass go to Ray tasks (batch.ray_runner) and are stitched
     here before the take's one optimization: the same keypoints as one stream, within the
     detector's noise (as tests/test_chunked_detection.py holds the process pool to)."""
-    import cv2
+    from looped_demo import assert_like_one_stream, looped_demo
 
     from challencap_blender.batch import ray_runner
     from challencap_blender.core import detection
-    from challencap_blender.core.video import iter_frames, probe
 
     monkeypatch.setattr(detection, "PARALLEL_MIN_FRAMES", 10)  # here, where the chunks are planned
     monkeypatch.setattr(detection, "WARMUP_FRAMES", 15)
-    video, _ = demo_clip()
-    info = probe(video)
-    images = [im for _, im in iter_frames(video, rgb=False)]
-    order = (list(range(len(images))) + list(range(len(images) - 2, 0, -1)))[:120]
-    path = tmp_path / "looped.mp4"
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), info.fps, (info.width, info.height))
-    for i in order:
-        writer.write(images[i])
-    writer.release()
+    path = looped_demo(tmp_path / "looped.mp4", 120)
     ran = []
 
     def runner(fn, jobs):
@@ -129,10 +120,4 @@ def test_a_long_takes_detection_chunks_run_as_ray_tasks_and_match_one_stream(clu
     one = detection.detect_video(path, range(120), workers=1)
     two = detection.detect_video(path, range(120), workers=2, runner=runner)
     assert sorted(ran) == [0, 1] and two.timings["chunks"] == 2
-    assert len(two.keypoints) == 120 and len(two.silhouettes) == 120
-    ok = (one.confidence > 0.5) & (two.confidence > 0.5)
-    assert ok.mean() > 0.8
-    gap = np.linalg.norm(one.keypoints - two.keypoints, axis=-1)[ok]
-    torso = float(np.median(np.ptp(one.keypoints[:, :, 1], axis=1)))  # the body's height in px
-    assert np.median(gap) < 0.01 * torso, np.median(gap)  # mediapipe's noise, not another track
-    np.testing.assert_array_equal(one.keypoints[:60], two.keypoints[:60])  # the first chunk is one stream's
+    assert_like_one_stream(one, two, first_chunk=60)
