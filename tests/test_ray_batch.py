@@ -18,6 +18,7 @@ ray = pytest.importorskip("ray")
 pytest.importorskip("bpy")
 
 from challencap_blender.batch import load_jobs, run_batch  # noqa: E402
+from challencap_blender.cli import main  # noqa: E402
 from challencap_blender.core.pipeline import demo_clip  # noqa: E402
 
 
@@ -49,7 +50,8 @@ def test_two_takes_on_ray_then_a_rerun_skips_them_and_the_local_engine_agrees(cl
     summary = json.loads((tmp_path / "on_ray" / "summary.json").read_text())
     assert [r["engine"] for r in summary] == ["ray", "ray"]
     assert "engine" in (tmp_path / "on_ray" / "summary.csv").read_text().splitlines()[0]
-    again = run_batch(load_jobs(_jobs(tmp_path, "on_ray", takes)), engine="ray", log=lambda m: None)
+    assert main(["bake", "--jobs", str(_jobs(tmp_path, "on_ray", takes)), "--engine", "ray"]) == 0  # the CLI's way
+    again = json.loads((tmp_path / "on_ray" / "summary.json").read_text())
     assert [(r["status"], r["engine"]) for r in again] == [("skipped (done before)", "ray")] * 2
     local = run_batch(load_jobs(_jobs(tmp_path, "local", takes)), workers=2, log=lambda m: None)
     assert [(r["status"], r["engine"]) for r in local] == [("done", "local")] * 2
