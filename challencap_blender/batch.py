@@ -228,8 +228,7 @@ def run_take(take: TakeJob, out: Path, engine: str = "local") -> dict:
 
 
 def _run_take_safe(args) -> dict:
-    take, out, *engine = args
-    engine = engine[0] if engine else "local"
+    take, out, engine = args
     try:
         return run_take(take, out, engine)
     except Exception as exc:  # one bad take never stops the batch
@@ -337,10 +336,13 @@ def run_batch(
     log(f"{len(batch.takes)} takes: {len(rows)} done before, {len(todo)} to capture, {at_once}")
     import dataclasses
 
+    def record(row: dict) -> None:
+        rows[row["take"]] = row
+        log(f"{row['take']}: {row['status']} {row['error']}".rstrip())
+
     if engine == "ray" and todo:  # a long take's detection chunks are tasks of their own (ray_runner)
         for row in _on_ray(todo, batch.out, address, log):
-            rows[row["take"]] = row
-            log(f"{row['take']}: {row['status']} {row['error']}".rstrip())
+            record(row)
     elif workers > 1 and len(todo) > 1:
         import multiprocessing as mp
 
@@ -351,14 +353,11 @@ def run_batch(
         with ProcessPoolExecutor(
             max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init
         ) as pool:
-            for row in pool.map(_run_take_safe, [(t, batch.out) for t in todo]):
-                rows[row["take"]] = row
-                log(f"{row['take']}: {row['status']} {row['error']}".rstrip())
+            for row in pool.map(_run_take_safe, [(t, batch.out, "local") for t in todo]):
+                record(row)
     else:
         for take in todo:
-            row = _run_take_safe((take, batch.out))
-            rows[row["take"]] = row
-            log(f"{row['take']}: {row['status']} {row['error']}".rstrip())
+            record(_run_take_safe((take, batch.out, "local")))
     ordered = [rows[t.name] for t in batch.takes if t.name in rows]
     for t in batch.takes:
         if t.name not in rows:
