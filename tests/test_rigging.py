@@ -350,3 +350,37 @@ def test_a_non_manifold_scan_with_debris_rigs_like_its_clean_self(tmp_path):
     np.testing.assert_allclose(messy.weights.sum(1), 1.0, atol=1e-9)
     assert np.linalg.norm(messy.joints - clean.joints, axis=1).max() < 0.02
     assert np.abs(messy.weights[:n] - clean.weights).sum(1).mean() < 0.05
+
+
+def test_weight_transfer_in_chunks_matches_one_pass(template, monkeypatch):
+    """The per-vertex work of transfer_weights runs in chunks and its Laplacian is built only
+    around the inpainted vertices (bounded memory for photogrammetry scans): the same weights.
+    Ground truth: those rows of the whole mesh's Laplacian, and an argsort influence limit."""
+    from challencap_blender.rigging import transfer
+    from challencap_blender.rigging.scan import vertex_normals
+
+    rng = np.random.default_rng(4)
+    scan = template.vertices + rng.normal(0, 0.002, template.vertices.shape)
+    scan[template.vertices[:, 1] > 1.45] *= 1.05  # the head off the body: inpainted
+    normals = vertex_normals(scan, template.faces)
+    body_normals = vertex_normals(template.vertices, template.faces)
+    args = (scan, template.faces, normals, template.vertices, template.faces, body_normals, template.weights)
+    whole, known = transfer_weights(*args, TransferOptions(max_influences=3))
+    assert 0.02 < (~known).mean() < 0.5
+    monkeypatch.setattr(transfer, "CLOSEST_CHUNK", 777)
+    chunked, known_chunked = transfer_weights(*args, TransferOptions(max_influences=3))
+    np.testing.assert_array_equal(known, known_chunked)
+    np.testing.assert_allclose(chunked, whole, atol=1e-12)
+    assert ((whole > 0).sum(1) <= 3).all()
+
+    unknown = np.flatnonzero(~known)
+    around = (~known)[template.faces].any(1)
+    full = transfer.cotangent_laplacian(scan, template.faces)[unknown]
+    local = transfer.cotangent_laplacian(scan, template.faces[around])[unknown]
+    assert abs(full - local).max() < 1e-9 * abs(full).max()
+
+    w = rng.uniform(size=(2000, 15))
+    expected = w.copy()
+    np.put_along_axis(expected, np.argsort(w, axis=1)[:, :-4], 0.0, axis=1)
+    transfer.keep_largest(w, 4)
+    np.testing.assert_array_equal(w, expected)

@@ -28,7 +28,7 @@ from ..core.progress import CancelFn, ProgressFn, check_cancel, no_progress
 from ..core.skeleton import JOINT_NAMES
 from .fit_body import BodyFitOptions, fit_anny
 from .scan import Scan, vertex_normals
-from .transfer import TransferOptions, transfer_weights
+from .transfer import CLOSEST_CHUNK, TransferOptions, transfer_weights
 
 
 @dataclass(eq=False)
@@ -162,12 +162,15 @@ def _unpose(scan: Scan, body, weights: np.ndarray):
     rotations (15, 4) wxyz from that rest to the scan's pose."""
     from ..core.skeleton import PARENTS, rotmat_to_quat
 
-    q = scan.vertices @ scan.to_anny.T
-    canonical = (q - body.translation) @ body.rotation / body.scale  # the fit's frame, unscaled
-    blend = np.einsum("vj,jab->vab", weights, body.joint_transforms)  # (V, 4, 4)
-    A, b = blend[:, :3, :3], blend[:, :3, 3]
-    rest = np.linalg.solve(A, (canonical - b)[..., None])[..., 0]
-    rest_vertices = body.scale * rest @ ANNY_TO_BODY.T
+    rest_vertices = np.empty_like(scan.vertices)
+    for lo in range(0, len(rest_vertices), CLOSEST_CHUNK):  # (n, 4, 4) blends, bounded
+        rows = slice(lo, lo + CLOSEST_CHUNK)
+        q = scan.vertices[rows] @ scan.to_anny.T
+        canonical = (q - body.translation) @ body.rotation / body.scale  # the fit's frame, unscaled
+        blend = np.einsum("vj,jab->vab", weights[rows], body.joint_transforms)
+        A, b = blend[:, :3, :3], blend[:, :3, 3]
+        rest = np.linalg.solve(A, (canonical - b)[..., None])[..., 0]
+        rest_vertices[rows] = body.scale * rest @ ANNY_TO_BODY.T
     rest_joints = body.scale * body.rest_joints @ ANNY_TO_BODY.T
     glob = ANNY_TO_BODY @ body.joint_transforms[:, :3, :3] @ ANNY_TO_BODY.T
     local = np.array([glob[j] if PARENTS[j] < 0 else glob[PARENTS[j]].T @ glob[j] for j in range(len(glob))])

@@ -67,8 +67,13 @@ def person_vertices(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
     V = len(vertices)
     f = np.asarray(faces, np.int64)
-    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(V, V))
+    # two edges of each triangle connect all three corners; int32 and bool keep a scan of
+    # millions of vertices in a few hundred MB
+    index = np.int32 if V < 2**31 else np.int64
+    rows = np.concatenate([f[:, 0], f[:, 1]]).astype(index)
+    cols = np.concatenate([f[:, 1], f[:, 2]]).astype(index)
+    graph = coo_matrix((np.ones(len(rows), bool), (rows, cols)), shape=(V, V))
+    del rows, cols
     _, label = connected_components(graph, directed=False)
     used = np.zeros(V, bool)
     used[f.ravel()] = True
@@ -178,8 +183,10 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V, 3) area-weighted unit vertex normals (zero for unreferenced vertices)."""
     tri = vertices[faces]
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
+    del tri
+    corners = faces.ravel()
+    n = np.stack(
+        [np.bincount(corners, np.repeat(fn[:, d], 3), minlength=len(vertices)) for d in range(3)], 1
+    )  # fmt: skip
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)

@@ -29,8 +29,8 @@ class TransferOptions:
     candidates: int = 8  # nearest triangles tested per point
 
 
-#: points handled at once by closest_points: its (N, k, 3) candidates, several arrays of them,
-#: would take gigabytes for a scan of millions of vertices
+#: points handled at once by closest_points, interpolate and the influence limit: their (N, k, 3)
+#: candidates or (N, 3, J) corner weights would take gigabytes for a scan of millions of vertices
 CLOSEST_CHUNK = 100_000
 
 
@@ -55,6 +55,24 @@ def closest_points(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, 
             cand[rows, best], bc[rows, best], d[rows, best]
         )  # fmt: skip
     return face, bary, dist
+
+
+def interpolate(values: np.ndarray, faces: np.ndarray, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """Per-vertex ``values`` (Vb, C) at points on a mesh given by their triangle ``face`` (N,) and
+    barycentric coordinates ``bary`` (N, 3): (N, C), in chunks of CLOSEST_CHUNK points."""
+    out = np.empty((len(face), values.shape[1]))
+    for lo in range(0, len(face), CLOSEST_CHUNK):
+        rows = slice(lo, lo + CLOSEST_CHUNK)
+        out[rows] = np.einsum("nk,nkc->nc", bary[rows], values[faces[face[rows]]])
+    return out
+
+
+def keep_largest(weights: np.ndarray, count: int) -> None:
+    """Zero all but the ``count`` largest entries of each row of ``weights`` (V, J), in place."""
+    for lo in range(0, len(weights), CLOSEST_CHUNK):
+        block = weights[lo : lo + CLOSEST_CHUNK]
+        drop = np.argpartition(block, -count, axis=1)[:, :-count]
+        np.put_along_axis(block, drop, 0.0, axis=1)
 
 
 def _closest_on_triangles(p, a, b, c):
@@ -122,36 +140,40 @@ def transfer_weights(
     body_weights: np.ndarray,
     options: TransferOptions | None = None,
 ):
-    """Weights (V, J) for the scan and the mask (V,) of vertices taken directly from the body."""
+    """Weights (V, J) for the scan and the mask (V,) of vertices taken directly from the body.
+    Memory beyond the (V, J) result stays bounded for scans of millions of vertices: the
+    per-point work runs in chunks, and the Laplacian is built only around the inpainted vertices."""
     opts = options or TransferOptions()
     face, bary, dist = closest_points(scan_vertices, body_vertices, body_faces, opts.candidates)
-    corners = body_faces[face]
-    w_close = np.einsum("nk,nkj->nj", bary, body_weights[corners])
-    n_close = np.einsum("nk,nkd->nd", bary, body_normals[corners])
+    n_close = interpolate(body_normals, body_faces, face, bary)
     n_close /= np.maximum(np.linalg.norm(n_close, axis=1, keepdims=True), 1e-12)
     agree = (n_close * scan_normals).sum(1) >= np.cos(np.radians(opts.max_angle_deg))
+    del n_close
     known = (dist <= opts.max_distance) & agree
     if not known.any():
         raise ValueError("no scan vertex lies on the fitted body: the body fit failed")
-    weights = np.empty_like(w_close)
-    weights[known] = w_close[known]
+    weights = interpolate(body_weights, body_faces, face, bary)  # the body's, kept where known
     unknown = np.flatnonzero(~known)
+    w_close_unknown = weights[unknown]  # the fallback of an inpainted vertex that ends up weightless
     if len(unknown):
-        L = cotangent_laplacian(scan_vertices, scan_faces)
+        # an unknown vertex's Laplacian row needs only the triangles around it
+        around = (~known)[scan_faces].any(1)
+        L = cotangent_laplacian(scan_vertices, scan_faces[around])[unknown]
         kn = np.flatnonzero(known)
-        L_uu = L[unknown][:, unknown]
-        L_uk = L[unknown][:, kn]
+        L_uu = L[:, unknown]
+        L_uk = L[:, kn]
         # screening towards the nearest accepted vertex: negligible where the harmonic solve is
         # well posed, decisive for parts with no accepted vertex
         nearest = kn[cKDTree(scan_vertices[kn]).query(scan_vertices[unknown])[1]]
-        eps = 1e-6 * max(float(np.abs(L.diagonal()).mean()), 1e-12)
+        eps = 1e-6 * max(float(np.abs(L_uu.diagonal()).mean()), 1e-12)
         A = (L_uu + eps * sp.identity(len(unknown))).tocsc()
         rhs = -(L_uk @ weights[kn]) + eps * weights[nearest]
         weights[unknown] = splu(A).solve(np.asarray(rhs))
-    weights = np.clip(weights, 0.0, None)
+    np.clip(weights, 0.0, None, out=weights)
     if opts.max_influences:
-        drop = np.argsort(weights, axis=1)[:, : -opts.max_influences]
-        np.put_along_axis(weights, drop, 0.0, axis=1)
+        keep_largest(weights, opts.max_influences)
     total = weights.sum(1, keepdims=True)
-    weights = np.where(total > 1e-12, weights / np.maximum(total, 1e-12), w_close)
+    weights /= np.maximum(total, 1e-12)
+    weightless = np.flatnonzero(total[unknown, 0] <= 1e-12)
+    weights[unknown[weightless]] = w_close_unknown[weightless]
     return weights, known
