@@ -227,9 +227,12 @@ class SurfaceModel:
         """Posed copies per bone (T, n, 4, 3) and blended vertices (T, n, 3) of the vertices
         ``rows`` (T, n) of each frame."""
         bones, w = self.bones[rows], self.weights[rows]  # (T, n, 4)
-        tt = np.arange(len(glob))[:, None, None]
-        local = self.rest[rows][:, :, None] - self.rest_joints[bones]
-        copies = (glob[tt, bones] * local[..., None, :]).sum(-1) + pos[tt, bones]
+        local = (self.rest[rows][:, :, None] - self.rest_joints[bones]).reshape(-1, 3)
+        # one flat gather of the (frame, bone) rotations: several times faster than glob[t, bones]
+        flat = (np.arange(len(glob))[:, None, None] * NUM_JOINTS + bones).ravel()
+        rotations = glob.reshape(-1, 9).take(flat, axis=0).reshape(-1, 3, 3)
+        copies = np.einsum("kij,kj->ki", rotations, local) + pos.reshape(-1, 3).take(flat, axis=0)
+        copies = copies.reshape(bones.shape + (3,))
         return copies, (w[..., None] * copies).sum(2)
 
 
@@ -251,17 +254,25 @@ _MOVES_VERTEX = (
 ).astype(float)
 
 
-def _vertex_jacobian(copies, weights, bones, verts, t, pos, axes) -> np.ndarray:
+def _vertex_jacobian(copies, weights, bones, verts, t, pos, axes, regressor=None) -> np.ndarray:
     """d vertex / d parameters (T, n, 3, 28) for posed copies (T, n, 4, 3), their weights and
     bones (T, n, 4), blended vertices (T, n, 3), root translation (T, 3), joint positions
-    (T, 15, 3) and DoF axes (T, 30, 3)."""
-    T, n = verts.shape[:2]
-    J = np.empty((T, n, 3, POSE_PARAMS))
-    rel_root = verts - t[:, None]
-    J[..., 0:3] = np.cross(np.eye(3)[None, None], rel_root[:, :, None]).swapaxes(2, 3)
-    J[..., 3:6] = np.eye(3)
+    (T, 15, 3) and DoF axes (T, 30, 3). With a ``regressor`` (k, n): the Jacobian (T, k, 3, 28)
+    of the points ``regressor @ verts`` instead, exactly; every term is linear in the vertex,
+    so it is blended before the cross products and the (T, n, 3, 28) array is never made."""
     wm = weights[..., None] * _MOVES_VERTEX[bones]  # (T, n, 4, 22)
     moved = np.matmul(wm.swapaxes(-1, -2), copies) - wm.sum(2)[..., None] * pos[:, DOF_JOINT[OBSERVABLE_DOF]][:, None]
+    share = np.ones((verts.shape[1], 1))  # each point's sum of vertex weights
+    if regressor is not None:
+        T, n = moved.shape[:2]
+        moved = np.matmul(regressor, moved.reshape(T, n, -1)).reshape(T, len(regressor), *moved.shape[2:])
+        verts = np.matmul(regressor, verts)
+        share = regressor.sum(1)[:, None]
+    T, n = verts.shape[:2]
+    J = np.empty((T, n, 3, POSE_PARAMS))
+    rel_root = verts - share[None] * t[:, None]
+    J[..., 0:3] = np.cross(np.eye(3)[None, None], rel_root[:, :, None]).swapaxes(2, 3)
+    J[..., 3:6] = share[None, :, :, None] * np.eye(3)
     J[..., 6:] = _cross(axes[:, OBSERVABLE_DOF][:, None], moved).swapaxes(2, 3)
     return J
 
@@ -459,10 +470,11 @@ def _keypoint_points(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray
         return points, J
     s = p.kp_surface
     J = np.empty((T, NUM_JOINTS, 3, POSE_PARAMS))
-    for a in range(0, T, _JACOBIAN_CHUNK):  # in chunks of frames: the vertices' Jacobians are large
+    for a in range(0, T, _JACOBIAN_CHUNK):  # in chunks of frames: the vertices' terms are large
         f = slice(a, min(T, a + _JACOBIAN_CHUNK))
-        Jv = _vertex_jacobian(copies[f], s.weights[rows[f]], s.bones[rows[f]], verts[f], pose.t[f], pos[f], axes[f])
-        J[f] = np.matmul(p.kp_regressor, Jv.reshape(len(Jv), n, -1)).reshape(len(Jv), NUM_JOINTS, 3, POSE_PARAMS)
+        J[f] = _vertex_jacobian(
+            copies[f], s.weights[rows[f]], s.bones[rows[f]], verts[f], pose.t[f], pos[f], axes[f], p.kp_regressor
+        )
     return points, J
 
 
