@@ -400,3 +400,26 @@ def test_smoothness_trades_jitter_for_following_the_keypoints(skeleton, rng):
     follow = [results[s][1] for s in (0.25, 0.5, 0.75)]
     assert accel[0] > accel[1] > accel[2], results
     assert follow[0] < follow[1] < follow[2], results
+
+
+def test_the_block_tridiagonal_solve_matches_a_dense_solve_and_rejects_indefinite_systems():
+    """The LM step's block Cholesky against numpy's dense solve of the same (T n x T n) system,
+    for one frame and many; a system that is not positive definite raises LinAlgError (the LM
+    loop then raises its damping)."""
+    from challencap_blender.core.refine import _solve_banded
+
+    rng = np.random.default_rng(11)
+    for T, n in ((1, 5), (2, 3), (40, 7)):
+        frame = np.arange(T * n) // n
+        A = rng.normal(size=(T * n, T * n)) * (np.abs(np.subtract.outer(frame, frame)) <= 1)
+        A = A + A.T + np.eye(T * n) * 2 * np.abs(A).sum(1).max()  # symmetric, diagonally dominant
+        D = np.stack([A[t * n : (t + 1) * n, t * n : (t + 1) * n] for t in range(T)])
+        B = np.zeros((T - 1, n, n))
+        for t in range(T - 1):
+            B[t] = A[t * n : (t + 1) * n, (t + 1) * n : (t + 2) * n]
+        g = rng.normal(size=(T, n))
+        x = _solve_banded(D, B, g)
+        np.testing.assert_allclose(x.ravel(), np.linalg.solve(A, g.ravel()), rtol=1e-10, atol=1e-12)
+    D[3] = -np.eye(n)
+    with pytest.raises(np.linalg.LinAlgError):
+        _solve_banded(D, B, g)

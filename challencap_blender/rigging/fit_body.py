@@ -38,6 +38,11 @@ POSE_BONES = (
     "lowerleg01.L",
     "lowerleg01.R",
 )
+#: scan points the body is fitted to, at most (a random sample of denser scans): the nearest scan
+#: point to a body vertex still away from the surface costs a KD-tree search through every point
+#: in that gap, seconds per refresh on millions of points; 100k points lie ~4 mm apart on a
+#: person, far finer than the fit's robust scales
+FIT_POINTS = 100_000
 #: anny 'local-ref' rotation vectors that raise the A-pose arms to a T-pose
 T_POSE = {"upperarm01.L": (0.0, -0.78, 0.0), "upperarm01.R": (0.0, 0.78, 0.0)}
 
@@ -157,7 +162,11 @@ def fit_anny(points: np.ndarray, options: BodyFitOptions | None = None, progress
     model = anny_model(local_changes=opts.local_changes)
     dtype = model.dtype
     n_local = len(model.local_change_labels)
-    scan = _Correspondences(np.asarray(points, dtype=np.float64), rng)
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) > FIT_POINTS:  # a photogrammetry scan: a spread-out sample is as good, and fast
+        keep = np.random.default_rng(opts.seed).choice(len(points), FIT_POINTS, replace=False)
+        points = points[np.sort(keep)]
+    scan = _Correspondences(points, rng)
     height = np.ptp(scan.points[:, 2])
     report = progress or (lambda *a: None)
 

@@ -32,6 +32,7 @@ class TransferOptions:
 #: points handled at once by closest_points, interpolate and the influence limit: their (N, k, 3)
 #: candidates or (N, 3, J) corner weights would take gigabytes for a scan of millions of vertices
 CLOSEST_CHUNK = 100_000
+NEAREST_POINTS = 100_000
 
 
 def closest_points(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, k: int = 8):
@@ -164,7 +165,10 @@ def transfer_weights(
         L_uk = L[:, kn]
         # screening towards the nearest accepted vertex: negligible where the harmonic solve is
         # well posed, decisive for parts with no accepted vertex
-        nearest = kn[cKDTree(scan_vertices[kn]).query(scan_vertices[unknown])[1]]
+        # (among at most NEAREST_POINTS of them: a search from far off the surface visits every
+        # point in the gap, and this target only needs a nearby accepted weight)
+        pool = kn if len(kn) <= NEAREST_POINTS else kn[:: -(-len(kn) // NEAREST_POINTS)]
+        nearest = pool[cKDTree(scan_vertices[pool]).query(scan_vertices[unknown])[1]]
         eps = 1e-6 * max(float(np.abs(L_uu.diagonal()).mean()), 1e-12)
         A = (L_uu + eps * sp.identity(len(unknown))).tocsc()
         rhs = -(L_uk @ weights[kn]) + eps * weights[nearest]
