@@ -384,3 +384,21 @@ def test_weight_transfer_in_chunks_matches_one_pass(template, monkeypatch):
     np.put_along_axis(expected, np.argsort(w, axis=1)[:, :-4], 0.0, axis=1)
     transfer.keep_largest(w, 4)
     np.testing.assert_array_equal(w, expected)
+
+
+def test_a_dense_scan_is_fitted_to_a_sample_that_covers_it_and_a_small_one_to_every_point(template):
+    """Scans over FIT_POINTS vertices (photogrammetry) are fitted to a random sample of them,
+    which covers the whole body; smaller scans are fitted to every vertex, as before."""
+    from challencap_blender.rigging.fit_body import fit_sample
+
+    rng = np.random.default_rng(2)
+    small = template.vertices
+    assert fit_sample(small, len(small)) is small
+    dense = np.repeat(template.vertices, 8, axis=0) + rng.normal(0, 0.003, (8 * len(small), 3))
+    sample = fit_sample(dense, len(small))
+    assert len(sample) == len(small) and len(np.unique(sample, axis=0)) == len(small)
+    np.testing.assert_array_equal(sample, fit_sample(dense, len(small)))  # seeded: the same fit every run
+    # every 5 cm cell of the body holding 50 or more points keeps some of them
+    cells, counts = np.unique(np.floor(dense / 0.05).astype(int), axis=0, return_counts=True)
+    kept = {tuple(c) for c in np.floor(sample / 0.05).astype(int)}
+    assert all(tuple(c) in kept for c in cells[counts >= 50])

@@ -152,6 +152,15 @@ def _gm(d2, sigma):
     return d2 / (d2 + sigma**2)
 
 
+def fit_sample(points: np.ndarray, limit: int, seed: int = 0) -> np.ndarray:
+    """The scan points (N, 3) the body is fitted to: all of them up to ``limit``, else a random
+    sample of ``limit`` in their original order (a photogrammetry scan: as good, and fast)."""
+    if len(points) <= limit:
+        return points
+    keep = np.random.default_rng(seed).choice(len(points), limit, replace=False)
+    return points[np.sort(keep)]
+
+
 def fit_anny(points: np.ndarray, options: BodyFitOptions | None = None, progress=None) -> FittedBody:
     """Fit anny to scan points (N, 3) given in anny's frame (Z up), metres."""
     import torch
@@ -162,11 +171,7 @@ def fit_anny(points: np.ndarray, options: BodyFitOptions | None = None, progress
     model = anny_model(local_changes=opts.local_changes)
     dtype = model.dtype
     n_local = len(model.local_change_labels)
-    points = np.asarray(points, dtype=np.float64)
-    if len(points) > FIT_POINTS:  # a photogrammetry scan: a spread-out sample is as good, and fast
-        keep = np.random.default_rng(opts.seed).choice(len(points), FIT_POINTS, replace=False)
-        points = points[np.sort(keep)]
-    scan = _Correspondences(points, rng)
+    scan = _Correspondences(fit_sample(np.asarray(points, dtype=np.float64), FIT_POINTS, opts.seed), rng)
     height = np.ptp(scan.points[:, 2])
     report = progress or (lambda *a: None)
 
