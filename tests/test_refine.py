@@ -423,3 +423,45 @@ def test_the_block_tridiagonal_solve_matches_a_dense_solve_and_rejects_indefinit
     D[3] = -np.eye(n)
     with pytest.raises(np.linalg.LinAlgError):
         _solve_banded(D, B, g)
+
+
+def _beside_in_child(queue):
+    from challencap_blender.core import refine
+
+    queue.put(refine._beside(refine.THREAD_FRAMES, sum, [1, 2, 3]).result(timeout=20))
+
+
+def test_the_silhouette_thread_works_in_a_forked_child_too():
+    """E_S runs on a second thread (refine._beside). A child forked after the parent made its
+    thread (a process pool with fork) must get its own, not wait forever on the parent's."""
+    import multiprocessing
+
+    from challencap_blender.core import refine
+
+    assert refine._beside(refine.THREAD_FRAMES, sum, [4, 5]).result(timeout=20) == 9
+    assert refine._beside(refine.THREAD_FRAMES, sum, [4, 5]).result(timeout=20) == 9  # the same thread again
+    assert refine._beside(1, sum, [4, 5]).result() == 9  # short solves stay on this thread
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_beside_in_child, args=(queue,))
+    child.start()
+    try:
+        assert queue.get(timeout=30) == 6
+    finally:
+        child.join(30)
+        if child.is_alive():
+            child.kill()
+
+
+def test_silhouette_terms_on_their_thread_are_the_same_as_inline(template, small_scene, monkeypatch):
+    """E_S computed beside the other terms gives the very same residuals and Jacobians."""
+    from challencap_blender.core import refine
+
+    sk, cam, kp, conf, sil, pose, quats_hat = small_scene
+    inline = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template, RefineOptions())
+    monkeypatch.setattr(refine, "THREAD_FRAMES", 1)
+    threaded = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template, RefineOptions())
+    assert set(threaded) == set(inline) and "silhouette" in inline
+    for name in inline:
+        np.testing.assert_array_equal(threaded[name][0], inline[name][0])
+        np.testing.assert_array_equal(threaded[name][1], inline[name][1])

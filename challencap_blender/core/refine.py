@@ -45,6 +45,7 @@ all frames together: the cost is linear in T.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -379,6 +380,27 @@ def _skew_columns(R: np.ndarray) -> np.ndarray:
     return out
 
 
+#: frames from which a term is worth a thread of its own (below, the hand-over costs more)
+THREAD_FRAMES = 64
+_SECOND_CORE: dict = {}  # process id -> a one-thread pool (a forked child needs its own)
+
+
+def _beside(frames: int, fn, *args):
+    """``fn(*args)`` on a second thread where ``frames`` make it worth it and this process may
+    use a second core; else now. Returns an object whose ``result()`` is fn's value."""
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if frames >= THREAD_FRAMES and cores > 1:
+        pool = _SECOND_CORE.get(os.getpid())
+        if pool is None:
+            pool = _SECOND_CORE[os.getpid()] = ThreadPoolExecutor(1, thread_name_prefix="refine")
+        return pool.submit(fn, *args)
+    done = Future()
+    done.set_result(fn(*args))
+    return done
+
+
 def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
     """Residuals and Jacobians of every active term: (per-frame blocks [(name, r (T, m), J (T, m, 28))],
     coupled blocks [(name, r (T-1, m), Ja, Jb)] with Ja/Jb the Jacobians wrt frames t and t+1).
@@ -408,6 +430,9 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
         pos, axes, glob = fk_with_axes(p.skeleton, pose.R, pose.t, pose.theta, rotations=True)
     elif need_fk:
         pos, axes = fk_with_axes(p.skeleton, pose.R, pose.t, pose.theta)
+    silhouette = None
+    if p.uses("silhouette"):  # on a second core while this one does the other terms (numpy frees the GIL)
+        silhouette = _beside(len(p.sil_frames), _silhouette_terms, p, pose, pos, axes, jac)
     if p.uses("world"):
         single.append(("world", *_world_term(p, pose, pos, axes, jac)))
     if p.uses("contact"):
@@ -424,8 +449,8 @@ def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
         if jac:
             J = ((D @ Jpoints) * scale[..., None]).reshape(T, -1, POSE_PARAMS)
         single.append(("2d", r, J))
-    if p.uses("silhouette"):
-        single.extend(_silhouette_terms(p, pose, pos, axes, jac))
+    if silhouette is not None:
+        single.extend(silhouette.result())
     if p.uses("temporal") and T > 1:
         s_t = 1.0 / o.sigma_translation
         lam = np.sqrt(o.lambda_t)
