@@ -72,3 +72,33 @@ def test_rigging_stops_within_one_body_fit_step(template):
     with pytest.raises(Cancelled):
         rig_scan(scan, progress=progress, cancel=flag.is_set)
     assert steps[-1] == 2  # the step after the cancel never reported: it raised at its check
+
+
+def test_rigging_reports_and_stops_inside_the_weight_transfer(template, monkeypatch):
+    """The weight transfer (minutes on a photogrammetry scan) reports its own stage up to its
+    total, and a cancel there stops it at the next report."""
+    from challencap_blender.rigging import transfer
+    from challencap_blender.rigging.fit_body import BodyFitOptions
+    from challencap_blender.rigging.rig import rig_scan
+    from challencap_blender.rigging.scan import normalize_scan
+
+    monkeypatch.setattr(transfer, "CLOSEST_CHUNK", 4000)  # several chunks on the template's body
+    scan = normalize_scan(template.vertices, template.faces, units="m", up="y")
+    quick = BodyFitOptions(stage1_steps=1, stage2_steps=1, stage3_steps=1, local_changes=False)
+    reports = []
+    rig_scan(scan, quick, progress=lambda stage, done, total: reports.append((stage, done, total)))
+    moves = [(done, total) for stage, done, total in reports if stage == "transfer weights"]
+    assert len(moves) >= 3 and moves[-1][0] == moves[-1][1]
+    assert all(b[0] >= a[0] for a, b in zip(moves, moves[1:]))
+
+    flag = threading.Event()
+    seen = []
+
+    def progress(stage, done, total):
+        if stage == "transfer weights":
+            seen.append(done)
+            flag.set()
+
+    with pytest.raises(Cancelled):
+        rig_scan(scan, quick, progress=progress, cancel=flag.is_set)
+    assert len(seen) == 1

@@ -27,6 +27,7 @@ STAGE_UNITS = {
     "overlay": "frame",
     "blender": "file",
     "fit body": "step",
+    "transfer weights": "step",
     "takes": "take",
     "rig": "step",
 }

@@ -104,8 +104,9 @@ def rig_scan(
     cancel: CancelFn | None = None,
 ) -> RiggedScan:
     """Fit anny to the scan, transfer its weights, and take the skeleton from the fitted body.
-    ``progress('fit body', done, total)`` after every fitting step; ``cancel`` is checked there
-    (Cancelled, nothing kept)."""
+    ``progress('fit body', done, total)`` after every fitting step, then ``progress('transfer
+    weights', done, total)`` through the weight transfer (minutes on a scan of millions of
+    vertices); ``cancel`` is checked at each (Cancelled, nothing kept)."""
     progress = progress or no_progress
 
     def report(stage: str, done: int, total: int) -> None:
@@ -127,6 +128,7 @@ def rig_scan(
         vertex_normals(body_vertices, body.faces),
         body.weights,
         transfer,
+        lambda done, total: report("transfer weights", done, total),
     )
     # scan axes -> anny canonical (undo the fit's rotation, keep metres) -> body frame
     to_body = ANNY_TO_BODY @ body.rotation.T @ to_anny

@@ -35,10 +35,11 @@ CLOSEST_CHUNK = 100_000
 NEAREST_POINTS = 100_000
 
 
-def closest_points(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, k: int = 8):
+def closest_points(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, k: int = 8, progress=None):
     """Closest points of ``points`` (N, 3) on a triangle mesh: (face index (N,), barycentric
     coordinates (N, 3), distance (N,)). Exact among the ``k`` triangles nearest by centroid;
-    in chunks of CLOSEST_CHUNK points (the same result, bounded memory)."""
+    in chunks of CLOSEST_CHUNK points (the same result, bounded memory), ``progress(done,
+    total)`` after each."""
     tri = vertices[faces]
     tree = cKDTree(tri.mean(1))
     k = min(k, len(faces))
@@ -55,6 +56,8 @@ def closest_points(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, 
         face[lo : lo + len(p)], bary[lo : lo + len(p)], dist[lo : lo + len(p)] = (
             cand[rows, best], bc[rows, best], d[rows, best]
         )  # fmt: skip
+        if progress is not None:
+            progress(lo + len(p), N)
     return face, bary, dist
 
 
@@ -140,12 +143,20 @@ def transfer_weights(
     body_normals: np.ndarray,
     body_weights: np.ndarray,
     options: TransferOptions | None = None,
+    progress=None,
 ):
     """Weights (V, J) for the scan and the mask (V,) of vertices taken directly from the body.
     Memory beyond the (V, J) result stays bounded for scans of millions of vertices: the
-    per-point work runs in chunks, and the Laplacian is built only around the inpainted vertices."""
+    per-point work runs in chunks, and the Laplacian is built only around the inpainted vertices.
+    ``progress(done, total)``: the closest points' chunks, then the inpainting's two steps (a
+    caller's cancel check goes there)."""
     opts = options or TransferOptions()
-    face, bary, dist = closest_points(scan_vertices, body_vertices, body_faces, opts.candidates)
+    chunks = -(-len(scan_vertices) // CLOSEST_CHUNK)
+    report = (lambda done: progress(done, chunks + 2)) if progress is not None else (lambda done: None)
+    face, bary, dist = closest_points(
+        scan_vertices, body_vertices, body_faces, opts.candidates,
+        lambda done, total: report(-(-done // CLOSEST_CHUNK)),
+    )  # fmt: skip
     n_close = interpolate(body_normals, body_faces, face, bary)
     n_close /= np.maximum(np.linalg.norm(n_close, axis=1, keepdims=True), 1e-12)
     agree = (n_close * scan_normals).sum(1) >= np.cos(np.radians(opts.max_angle_deg))
@@ -160,6 +171,7 @@ def transfer_weights(
         # an unknown vertex's Laplacian row needs only the triangles around it
         around = (~known)[scan_faces].any(1)
         L = cotangent_laplacian(scan_vertices, scan_faces[around])[unknown]
+        report(chunks + 1)
         kn = np.flatnonzero(known)
         L_uu = L[:, unknown]
         L_uk = L[:, kn]
@@ -173,6 +185,7 @@ def transfer_weights(
         A = (L_uu + eps * sp.identity(len(unknown))).tocsc()
         rhs = -(L_uk @ weights[kn]) + eps * weights[nearest]
         weights[unknown] = splu(A).solve(np.asarray(rhs))
+    report(chunks + 2)
     np.clip(weights, 0.0, None, out=weights)
     if opts.max_influences:
         keep_largest(weights, opts.max_influences)
