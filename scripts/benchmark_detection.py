@@ -34,24 +34,6 @@ sys.path.insert(0, str(ROOT))
 CONFIDENT = 0.5
 
 
-def looped_demo(out: Path, frames: int) -> Path:
-    """The demo clip forth and back (a continuous motion) to ``frames`` frames, as an .mp4."""
-    import cv2
-
-    from challencap_blender.core.pipeline import demo_clip
-    from challencap_blender.core.video import iter_frames, probe
-
-    video, _ = demo_clip()
-    info = probe(video)
-    images = [im for _, im in iter_frames(video, rgb=False)]
-    order = list(range(len(images))) + list(range(len(images) - 2, 0, -1))
-    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), info.fps, (info.width, info.height))
-    for t in range(frames):
-        writer.write(images[order[t % len(order)]])
-    writer.release()
-    return out
-
-
 def synthetic_clips(folder: Path, clips: list[str]) -> tuple[Path, np.ndarray]:
     """``synth`` films of ``clips`` (seed = their order) joined into one .mp4, and the true
     joints' pixels (T, 15, 2) of every frame."""
@@ -110,7 +92,9 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        demo = looped_demo(tmp / "demo.mp4", args.frames)
+        from challencap_blender.core.pipeline import capture, demo_clip, looped_demo_clip
+
+        demo = looped_demo_clip(tmp / "demo.mp4", args.frames)
         synthetic, truth = synthetic_clips(tmp, args.clips.split(","))
         for name, video, true_px in (("demo, looped", demo, None), ("synthetic", synthetic, truth)):
             one, t_one = timed_pass(video, 1)
@@ -123,7 +107,6 @@ def main() -> None:
             )  # fmt: skip
         from challencap_blender.core.body import anny_template
         from challencap_blender.core.options import CaptureOptions
-        from challencap_blender.core.pipeline import capture, demo_clip
 
         body = anny_template()
         tick = time.perf_counter()

@@ -69,14 +69,11 @@ def capture_one(frames: int, overrides: dict) -> dict:
     clip looped forth and back to ``frames`` frames (in this process)."""
     import resource
 
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from benchmark_detection import looped_demo
-
     from challencap_blender.cli import main as cli
-    from challencap_blender.core.pipeline import demo_clip
+    from challencap_blender.core.pipeline import demo_clip, looped_demo_clip
 
     with tempfile.TemporaryDirectory() as tmp:
-        video = looped_demo(Path(tmp) / "looped.mp4", frames)
+        video = looped_demo_clip(Path(tmp) / "looped.mp4", frames)
         K = demo_clip()[1].K
         argv = ["capture", str(video), "--out", str(Path(tmp) / "out"), "--quiet", "--no-blender",
                 "--detect-workers", "1", "--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"]  # fmt: skip

@@ -1,27 +1,7 @@
-"""The demo clip played forth and back (real footage, a continuous motion) for the chunked
-detection tests, and their one check: chunks give one stream's keypoints."""
-
-from pathlib import Path
+"""The chunked detection tests' one check, on the looped demo clip
+(core.pipeline.looped_demo_clip): chunks give one stream's keypoints."""
 
 import numpy as np
-
-
-def looped_demo(path: Path, frames: int) -> Path:
-    """The demo clip forth and back to ``frames`` frames, written to ``path`` (.mp4)."""
-    import cv2
-
-    from challencap_blender.core.pipeline import demo_clip
-    from challencap_blender.core.video import iter_frames, probe
-
-    video, _ = demo_clip()
-    info = probe(video)
-    images = [im for _, im in iter_frames(video, rgb=False)]
-    order = (list(range(len(images))) + list(range(len(images) - 2, 0, -1)))[:frames]
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), info.fps, (info.width, info.height))
-    for i in order:
-        writer.write(images[i])
-    writer.release()
-    return path
 
 
 def assert_like_one_stream(one, chunked, first_chunk: int) -> None:

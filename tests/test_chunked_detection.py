@@ -35,10 +35,11 @@ def _gap(found, joints) -> float:
 
 
 def test_two_chunks_give_one_streams_keypoints_of_the_demo_clip(small_chunks, tmp_path):
+    from looped_demo import assert_like_one_stream
 
-    from looped_demo import assert_like_one_stream, looped_demo
+    from challencap_blender.core.pipeline import looped_demo_clip
 
-    path = looped_demo(tmp_path / "looped.mp4", FRAMES)  # forth and back: a continuous motion, real footage
+    path = looped_demo_clip(tmp_path / "looped.mp4", FRAMES)  # forth and back: a continuous motion, real footage
     one = detect_video(path, range(FRAMES), workers=1)
     two = detect_video(path, range(FRAMES), workers=2)
     assert two.timings["chunks"] == 2 and one.timings["chunks"] == 1

@@ -104,14 +104,15 @@ def test_a_long_takes_detection_chunks_run_as_ray_tasks_and_match_one_stream(clu
     """The chunks of the detection pass go to Ray tasks (batch.ray_runner) and are stitched
     here before the take's one optimization: the same keypoints as one stream, within the
     detector's noise (as tests/test_chunked_detection.py holds the process pool to)."""
-    from looped_demo import assert_like_one_stream, looped_demo
+    from looped_demo import assert_like_one_stream
 
     from challencap_blender.batch import ray_runner
     from challencap_blender.core import detection
+    from challencap_blender.core.pipeline import looped_demo_clip
 
     monkeypatch.setattr(detection, "PARALLEL_MIN_FRAMES", 10)  # here, where the chunks are planned
     monkeypatch.setattr(detection, "WARMUP_FRAMES", 15)
-    path = looped_demo(tmp_path / "looped.mp4", 120)
+    path = looped_demo_clip(tmp_path / "looped.mp4", 120)
     ran = []
 
     def runner(fn, jobs):

@@ -107,6 +107,22 @@ def demo_clip() -> tuple[Path, Camera]:
     return video, load_qualisys_calibration(calib)["cam01"]
 
 
+def looped_demo_clip(out: str | Path, frames: int) -> Path:
+    """The demo clip played forth and back (a continuous motion, real footage) to ``frames``
+    frames, written to ``out`` (.mp4): a long take for the benchmarks and the chunked tests."""
+    from .overlay import VideoWriter
+
+    video, _ = demo_clip()
+    info = probe(video)
+    images = [im for _, im in iter_frames(video, rgb=False)]
+    order = list(range(len(images))) + list(range(len(images) - 2, 0, -1))
+    writer = VideoWriter(out, info.fps, (info.width, info.height))
+    for t in range(frames):
+        writer.write(images[order[t % len(order)]])
+    writer.close()
+    return Path(out)
+
+
 @dataclass
 class ScoredDetections:
     """Detections after capture's label-flip fix and confidence: keypoints (T, 15, 2) px, C
