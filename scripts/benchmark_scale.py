@@ -59,7 +59,8 @@ def batch_rates(takes: int, frames: int) -> list[tuple[str, int, float]]:
 
 
 def training_rates(iterations: int) -> list[tuple[int, float]]:
-    """(processes, seconds per step) of the shipped configuration's training on random maps."""
+    """(processes, seconds per step, global batch) of the shipped configuration's training on
+    random maps."""
     from challencap_blender.core.body import anny_template
     from challencap_blender.training.dataset import TakeSet
     from challencap_blender.training.train import load_config, train
