@@ -202,6 +202,34 @@ def test_mediapipe_mask_and_world_joints_belong_to_the_performer(demo_frames):
             assert 0.4 < world[J["pelvis"], 1] - world[J["neck"], 1] < 0.7
 
 
+def test_frames_are_shrunk_for_the_tracker_but_answered_in_the_frames_own_pixels(demo_frames):
+    """Shrunk to 960 px for the tracker (``input_max_side``), the keypoints and mask are still
+    those of the decoded frame, within a few pixels of the tracker fed the whole 1080 x 1920."""
+    from challencap_blender.core.keypoints import shrunk_frame
+    from challencap_blender.core.silhouette import mask_shape
+
+    frame, side = demo_frames[0], 960
+    small = shrunk_frame(frame, side)
+    assert max(small.shape[:2]) == side < max(frame.shape[:2])
+    assert small.shape[0] / small.shape[1] == pytest.approx(frame.shape[0] / frame.shape[1], rel=0.01)
+    assert shrunk_frame(small, side) is small and shrunk_frame(frame, 0) is frame
+    odd = np.ascontiguousarray(frame[:1917, :1001])  # sizes that do not halve evenly
+    found = {}
+    for side in (0, side):
+        with MediaPipeDetector(input_max_side=side) as det:
+            for f in demo_frames[:3]:
+                kp, conf = det.detect(f)
+            found[side] = kp, conf, det.last_mask
+        with MediaPipeDetector(input_max_side=side) as det:
+            det.detect(odd)
+            assert det.last_mask.shape == mask_shape((1001, 1917))[0]
+    (kp0, conf0, mask0), (kp1, conf1, mask1) = found[0], found[side]
+    ok = (conf0 > 0.5) & (conf1 > 0.5)
+    assert ok.sum() >= 12
+    assert np.median(np.linalg.norm(kp1 - kp0, axis=-1)[ok]) < 5.0  # px of the 1920 px frame
+    assert (mask0 & mask1).sum() / (mask0 | mask1).sum() > 0.9
+
+
 def test_whole_body_label_flips_are_undone_but_real_turns_kept(rng):
     from challencap_blender.core.keypoints import fix_label_flips
 

@@ -286,6 +286,27 @@ def test_silhouette_helpers_on_known_shapes(tmp_path):
     assert inter / union > 0.7
 
 
+def test_a_large_mask_is_stored_as_averaging_every_pixel_would_store_it(rng):
+    """downsample_mask samples a 1080 x 1920 probability mask down to twice the stored size
+    before averaging: the same stored mask as averaging it all, to a few boundary pixels."""
+    import cv2
+
+    from challencap_blender.core.silhouette import downsample_mask, mask_shape
+
+    (h, w), _ = mask_shape((1080, 1920))
+    for blur in (3, 12):  # a sharp-edged mask and one as soft as mediapipe's
+        field = cv2.GaussianBlur((rng.random((24, 14)) > 0.5).astype(np.float32), (0, 0), 1.0)
+        mask = cv2.GaussianBlur(cv2.resize(field, (1080, 1920)), (0, 0), blur)
+        stored = downsample_mask(mask)
+        exact = cv2.resize(mask, (w, h), interpolation=cv2.INTER_AREA) >= 0.5
+        assert stored.shape == (h, w) == downsample_mask(mask[::2, ::2], image_size=(1080, 1920)).shape
+        assert 0.1 < exact.mean() < 0.9
+        assert (stored & exact).sum() / (stored | exact).sum() > 0.97
+    small = rng.random((70, 42)) > 0.5  # under twice the stored size (40 x 24): averaged as before
+    assert np.array_equal(downsample_mask(small, max_side=40), cv2.resize(small.astype(np.float32), (24, 40),
+                          interpolation=cv2.INTER_AREA) >= 0.5)  # fmt: skip
+
+
 def test_world_landmarks_pull_the_bones_to_their_directions_and_outliers_count_less(skeleton, rng):
     """E_W alone (with E_3D/E_T): the bones turn towards the world joints' directions; frames
     whose landmarks are wrong move the motion less than without the robust loss."""

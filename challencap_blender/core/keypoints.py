@@ -269,6 +269,27 @@ def _blanked(frame_rgb: np.ndarray, others: list) -> np.ndarray:
     return out
 
 
+#: px on the longer side that whole frames are shrunk to (INTER_AREA) before mediapipe's video-mode
+#: tracker; 0: never. Its networks see 224 px (the person detector) and a 256 px crop around the
+#: person, yet it is more accurate on the whole frame: on synth takes (scripts/
+#: benchmark_detector_input.py) 1080p shrunk to 960 px costs 6 % of the median 2D error and 26 %
+#: of its 90th percentile for 40 % less time, and 4K shrunk to 1920 px 4 % and 18 % for 40 %.
+#: Most of the time saved is the segmentation mask, which mediapipe warps back to the input's size.
+DETECTOR_INPUT_SIDE = 0
+
+
+def shrunk_frame(frame: np.ndarray, max_side: int) -> np.ndarray:
+    """``frame`` (H, W, C) resized (INTER_AREA) so its longer side is ``max_side`` px; the frame
+    itself where it is no larger, or ``max_side`` is 0."""
+    import cv2
+
+    h, w = frame.shape[:2]
+    if max_side <= 0 or max(h, w) <= max_side:
+        return frame
+    scale = max_side / max(h, w)
+    return cv2.resize(frame, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+
+
 def _no_landmarks() -> np.ndarray:
     out = np.zeros((NUM_LANDMARKS, 3))
     out[:, :2] = np.nan
@@ -288,6 +309,7 @@ class MediaPipeDetector:
         min_tracking_confidence: float = 0.5,
         segmentation: bool = True,
         subject_box: np.ndarray | None = None,
+        input_max_side: int | None = None,
     ):
         os.environ.setdefault("GLOG_minloglevel", "2")  # mediapipe's C++ info/warning chatter
         os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
@@ -303,6 +325,9 @@ class MediaPipeDetector:
         )
         self._video = self._mp_pose.Pose(static_image_mode=False, **self._kwargs)
         self._still = None
+        #: whole frames are shrunk to this many px on their longer side before the video-mode
+        #: tracker sees them (0: never); see DETECTOR_INPUT_SIDE
+        self.input_max_side = DETECTOR_INPUT_SIDE if input_max_side is None else int(input_max_side)
         self.tracker = SubjectTracker()
         self.redetections = 0
         #: a chosen subject (core/people.py): the video-mode tracker runs on a crop following them
@@ -355,7 +380,7 @@ class MediaPipeDetector:
                 x0, y0 = int(offset[0]), int(offset[1])
                 full[y0 : y0 + seg.shape[0], x0 : x0 + seg.shape[1]] = seg
                 seg = full
-            mask = downsample_mask(seg)
+            mask = downsample_mask(seg, image_size=frame_size or (width, height))
         landmarks = np.concatenate([pts, np.clip(np.nan_to_num(vis), 0.0, 1.0)[:, None]], axis=1)
         return kp, conf, mask, world, landmarks, landmarks_world
 
@@ -368,7 +393,7 @@ class MediaPipeDetector:
         if self.follow_crop:
             tracked = self._track_in_crop(frame_rgb, expected)
         else:
-            tracked = self._convert(self._video.process(frame_rgb), w, h)
+            tracked = self._convert(self._video.process(shrunk_frame(frame_rgb, self.input_max_side)), w, h)
         if tracked is not None:
             candidates.append(tracked)
         if expected is not None and not self.tracker.would_choose([c[:2] for c in candidates]):

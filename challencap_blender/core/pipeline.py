@@ -107,16 +107,22 @@ def demo_clip() -> tuple[Path, Camera]:
     return video, load_qualisys_calibration(calib)["cam01"]
 
 
-def looped_demo_clip(out: str | Path, frames: int) -> Path:
+def looped_demo_clip(out: str | Path, frames: int, scale: float = 1.0) -> Path:
     """The demo clip played forth and back (a continuous motion, real footage) to ``frames``
-    frames, written to ``out`` (.mp4): a long take for the benchmarks and the chunked tests."""
+    frames, written to ``out`` (.mp4): a long take for the benchmarks and the chunked tests.
+    ``scale``: each frame resized by it (INTER_AREA; the demo's own camera then needs K scaled
+    alike)."""
+    import cv2
+
     from .overlay import VideoWriter
 
     video, _ = demo_clip()
     info = probe(video)
-    images = [im for _, im in iter_frames(video, rgb=False)]
+    size = (round(info.width * scale), round(info.height * scale))
+    images = [im if scale == 1.0 else cv2.resize(im, size, interpolation=cv2.INTER_AREA)
+              for _, im in iter_frames(video, rgb=False)]  # fmt: skip
     order = list(range(len(images))) + list(range(len(images) - 2, 0, -1))
-    writer = VideoWriter(out, info.fps, (info.width, info.height))
+    writer = VideoWriter(out, info.fps, size)
     for t in range(frames):
         writer.write(images[order[t % len(order)]])
     writer.close()

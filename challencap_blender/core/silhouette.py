@@ -28,13 +28,21 @@ def mask_shape(image_size: tuple[int, int], max_side: int = MASK_MAX_SIDE) -> tu
     return (max(1, round(height * scale)), max(1, round(width * scale))), scale
 
 
-def downsample_mask(mask: np.ndarray, max_side: int = MASK_MAX_SIDE, threshold: float = 0.5) -> np.ndarray:
-    """A full-resolution mask (H, W) (bool or a [0, 1] probability) -> bool (h, w) at the stored size."""
+def downsample_mask(
+    mask: np.ndarray, max_side: int = MASK_MAX_SIDE, threshold: float = 0.5, image_size: tuple[int, int] | None = None
+) -> np.ndarray:
+    """A mask (H, W) (bool or a [0, 1] probability) -> bool (h, w) at the stored size of an image
+    of ``image_size`` = (width, height) px (default: the mask's own size; give it where the mask
+    came from a shrunk frame). A mask over twice that size is first sampled (bilinear) down to
+    twice it: mediapipe's masks are smooth, warped up from its 256 px crop, and averaging every
+    pixel of a 1080p one cost 3-5 ms a frame (the same masks to IoU 0.99)."""
     import cv2
 
-    (h, w), _ = mask_shape((mask.shape[1], mask.shape[0]), max_side)
-    small = cv2.resize(np.asarray(mask, np.float32), (w, h), interpolation=cv2.INTER_AREA)
-    return small >= threshold
+    (h, w), _ = mask_shape(image_size or (mask.shape[1], mask.shape[0]), max_side)
+    mask = np.asarray(mask, np.float32)
+    if mask.shape[0] > 2 * h and mask.shape[1] > 2 * w:
+        mask = cv2.resize(mask, (2 * w, 2 * h), interpolation=cv2.INTER_LINEAR)
+    return cv2.resize(mask, (w, h), interpolation=cv2.INTER_AREA) >= threshold
 
 
 class SilhouetteWriter:
