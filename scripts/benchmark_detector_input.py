@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""What the size of the frames mediapipe sees costs and changes (keypoints.DETECTOR_INPUT_SIDE).
+"""What the size of the frames mediapipe sees costs and changes (the detect_max_side option).
 
     .venv/bin/python scripts/benchmark_detector_input.py [--sides 0,1280,960,640] [--size 1920x1080]
         [--clips walk,kick,...]
@@ -48,15 +48,13 @@ def film(folder: Path, clips: list[str], size: str) -> list[Path]:
 def detect_take(take: Path, side: int):
     """The detection pass on a take's video with frames shrunk to ``side``: (Detections, wall
     seconds of detecting, CPU seconds)."""
-    from challencap_blender.core import keypoints
     from challencap_blender.core.detection import detect_frames
     from challencap_blender.core.video import iter_frames, probe
 
-    keypoints.DETECTOR_INPUT_SIDE = side
     info = probe(take / "video.mp4")
     images = [image for _, image in iter_frames(take / "video.mp4")]
     cpu = time.process_time()
-    found = detect_frames(images, len(images), (info.width, info.height), segmentation=True)
+    found = detect_frames(images, len(images), (info.width, info.height), segmentation=True, input_max_side=side)
     return found, found.timings["detect"], time.process_time() - cpu
 
 

@@ -34,14 +34,17 @@ def _gap(found, joints) -> float:
     return float(np.nanmedian(np.linalg.norm(found.keypoints - joints, axis=-1)[seen]))
 
 
-def test_two_chunks_give_one_streams_keypoints_of_the_demo_clip(small_chunks, tmp_path):
+@pytest.mark.parametrize("side", [0, 640], ids=["as decoded", "shrunk"])
+def test_two_chunks_give_one_streams_keypoints_of_the_demo_clip(side, small_chunks, tmp_path):
+    """Also with the frames shrunk for the tracker (detect_max_side): the workers shrink them as
+    the one stream does (its first chunk is the one stream's exactly)."""
     from looped_demo import assert_like_one_stream
 
     from challencap_blender.core.pipeline import looped_demo_clip
 
     path = looped_demo_clip(tmp_path / "looped.mp4", FRAMES)  # forth and back: a continuous motion, real footage
-    one = detect_video(path, range(FRAMES), workers=1)
-    two = detect_video(path, range(FRAMES), workers=2)
+    one = detect_video(path, range(FRAMES), workers=1, input_max_side=side)
+    two = detect_video(path, range(FRAMES), workers=2, input_max_side=side)
     assert two.timings["chunks"] == 2 and one.timings["chunks"] == 1
     assert_like_one_stream(one, two, first_chunk=60)
 

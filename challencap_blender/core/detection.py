@@ -63,16 +63,19 @@ def detect_keypoints(
     segmentation: bool = True,
     hands: bool = False,
     subject_box: np.ndarray | None = None,
+    input_max_side: int = 0,
 ) -> Detections:
     """mediapipe keypoints (and, with ``segmentation``, the subject's masks; with ``hands``, its
     hands' landmarks) for ``frames`` of ``video``; ``subject_box``: the chosen person's first
-    box (core/people.py), followed whoever else is in the frame."""
+    box (core/people.py), followed whoever else is in the frame; ``input_max_side``: px the
+    tracker's frames are shrunk to (0: as decoded; the detect_max_side option)."""
     info = probe(video)
     times: list[float] = []
     images = (frame for _, frame in iter_frames(video, frames, times=times))
     found = detect_frames(
-        images, len(frames), (info.width, info.height), progress, cancel, segmentation, hands, subject_box
-    )
+        images, len(frames), (info.width, info.height), progress, cancel, segmentation, hands, subject_box,
+        input_max_side,
+    )  # fmt: skip
     found.times = np.array(times[: len(found.keypoints)], float)
     return found
 
@@ -86,6 +89,7 @@ def detect_frames(
     segmentation: bool = True,
     hands: bool = False,
     subject_box: np.ndarray | None = None,
+    input_max_side: int = 0,
 ) -> Detections:
     """Capture's detection pass on RGB frames (H, W, 3) uint8 of ``image_size`` = (width,
     height): at most ``count`` of them, in order (mediapipe's video-mode tracking). The time
@@ -104,7 +108,7 @@ def detect_frames(
     hands_pixels = np.full((T, 2, NUM_HAND_LANDMARKS, 2), np.nan) if hands else None
     n = 0
     with (
-        MediaPipeDetector(segmentation=segmentation, subject_box=subject_box) as detector,
+        MediaPipeDetector(segmentation=segmentation, subject_box=subject_box, input_max_side=input_max_side) as det,
         HandDetector() if hands else contextlib.nullcontext() as hand_detector,
     ):
         progress("detect", 0, T)
@@ -115,16 +119,16 @@ def detect_frames(
             now = time.perf_counter()
             timings["decode"] += now - tick
             check_cancel(cancel)
-            kp[t], conf[t] = detector.detect(frame)
-            world[t] = detector.last_world
-            landmarks[t], landmarks_world[t] = detector.last_landmarks, detector.last_landmarks_world
+            kp[t], conf[t] = det.detect(frame)
+            world[t] = det.last_world
+            landmarks[t], landmarks_world[t] = det.last_landmarks, det.last_landmarks_world
             if masks is not None:
-                masks.add(detector.last_mask)
+                masks.add(det.last_mask)
             n = t + 1
             tick = time.perf_counter()
             timings["detect"] += tick - now
             if hand_detector is not None:
-                hands_world[t], hands_pixels[t] = hand_detector.detect(frame, detector.last_landmarks)
+                hands_world[t], hands_pixels[t] = hand_detector.detect(frame, det.last_landmarks)
                 now, tick = tick, time.perf_counter()
                 timings["hands"] += tick - now
             progress("detect", t + 1, T)
@@ -284,8 +288,8 @@ def _init_worker(counts, cancelled) -> None:
 
 def _detect_chunk(job: tuple) -> Detections:
     """One chunk in a worker process: (index, video, video frame range, segmentation, hands,
-    subject box or None, whether to look for the subject near that box first)."""
-    index, video, frames, segmentation, hands, box, near = job
+    subject box or None, whether to look for the subject near that box first, input_max_side)."""
+    index, video, frames, segmentation, hands, box, near, side = job
     counts, cancelled = _shared.get("counts"), _shared.get("cancelled")
 
     def progress(_stage, done, _total):
@@ -295,7 +299,7 @@ def _detect_chunk(job: tuple) -> Detections:
     cancel = (lambda: cancelled.is_set()) if cancelled is not None else None
     if near and box is not None:
         box = _nearest_person(video, frames.start, box)
-    return detect_keypoints(video, frames, progress, cancel, segmentation, hands, box)
+    return detect_keypoints(video, frames, progress, cancel, segmentation, hands, box, side)
 
 
 def _nearest_person(video: Path, frame: int, box: np.ndarray) -> np.ndarray | None:
@@ -330,6 +334,7 @@ def detect_video(
     checkpoints=None,
     key: str = "",
     runner=None,
+    input_max_side: int = 0,
 ) -> Detections:
     """detect_keypoints for a whole clip, in ``workers`` processes over overlapping chunks
     (module docstring; 0 = auto_workers, 1 = in this process); the result matches one stream's
@@ -337,7 +342,8 @@ def detect_video(
     this machine's processes (a cluster's tasks: batch.py's Ray engine): it calls ``fn(job)``
     for each job, anywhere, and yields (job, result) as each finishes. ``checkpoints``
     (core/checkpoints.Checkpoints) keeps each finished chunk under ``key`` + the chunk, and a
-    resumed run takes those back instead of detecting them.
+    resumed run takes those back instead of detecting them. ``input_max_side``: as in
+    detect_keypoints.
     ``timings``: one stream's 'decode', 'detect' (and 'hands'); for several chunks 'detect' the
     wall time of the whole pass and 'decode' 0 (inside it); 'chunks', and 'redetected_chunks'
     (those detected again to keep the person)."""
@@ -364,9 +370,14 @@ def detect_video(
         if checkpoints is not None:
             checkpoints.save(chunks[i].name, chunk_key(chunks[i]), detections_arrays(d))
 
+    # _detect_chunk's jobs (a chunk after the first looks for the chosen person near their box first)
+    jobs = [(i, video, video_range(chunks[i]), segmentation, hands, subject_box, chunks[i].start > 0, input_max_side)
+            for i in todo]  # fmt: skip
+    detect = lambda c, report, box: detect_keypoints(  # noqa: E731
+        video, video_range(c), report, cancel, segmentation, hands, box, input_max_side
+    )
     if runner is not None and n_workers > 1 and len(todo) > 1:
         offset = done_before
-        jobs = [(i, video, video_range(chunks[i]), segmentation, hands, subject_box, chunks[i].start > 0) for i in todo]
         for job, d in runner(_detect_chunk, jobs):
             finished(job[0], d)
             offset += len(video_range(chunks[job[0]]))
@@ -380,13 +391,10 @@ def detect_video(
             if subject_box is not None and i > 0:  # the chosen person where this chunk's warm-up starts
                 box = _box_at(results[i - 1], c.keep.start - c.start) if i - 1 in results else subject_box
             report = lambda _s, d, _n: progress("detect", offset + d, total)  # noqa: E731
-            finished(i, detect_keypoints(video, video_range(c), report, cancel, segmentation, hands, box))
+            finished(i, detect(c, report, box))
             offset += len(video_range(c))
     else:
-        _detect_in_processes(
-            video, chunks, todo, video_range, n_workers, progress, cancel, segmentation, hands, subject_box,
-            done_before, total, finished,
-        )  # fmt: skip
+        _detect_in_processes(jobs, len(chunks), n_workers, progress, cancel, done_before, total, finished)
     # stitch: each chunk's warm-up must show the previous chunk's person, else it is detected again
     parts, redetected = [], 0
     for i, c in enumerate(chunks):
@@ -397,7 +405,7 @@ def detect_video(
             if same_person(_subset(prev, slice(len(prev.keypoints) - n, None)), _subset(d, slice(0, n))) is False:
                 check_cancel(cancel)
                 box = _box_at(prev, n)
-                d = detect_keypoints(video, video_range(c), no_progress, cancel, segmentation, hands, box)
+                d = detect(c, no_progress, box)
                 finished(i, d)
                 redetected += 1
             d = _subset(d, slice(n, None))
@@ -409,32 +417,24 @@ def detect_video(
     return _concat(parts, timings | {"chunks": float(len(chunks)), "redetected_chunks": float(redetected)})
 
 
-def _detect_in_processes(
-    video, chunks, todo, video_range, n_workers, progress, cancel, segmentation, hands, subject_box,
-    done_before, total, finished,
-) -> None:  # fmt: skip
-    """Run the ``todo`` chunks in ``n_workers`` spawned processes, reporting their summed
-    progress and checking ``cancel`` every 0.2 s (a cancel stops every process: Cancelled)."""
+def _detect_in_processes(jobs, n_chunks, n_workers, progress, cancel, done_before, total, finished) -> None:
+    """Run the chunks' ``jobs`` (_detect_chunk's) in ``n_workers`` spawned processes, reporting
+    their summed progress and checking ``cancel`` every 0.2 s (a cancel stops every process:
+    Cancelled); ``finished(index, detections)`` as each chunk ends."""
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     ctx = multiprocessing.get_context("spawn")  # mediapipe and torch threads do not survive fork
-    counts = ctx.Array("l", len(chunks), lock=False)
+    counts = ctx.Array("l", n_chunks, lock=False)
     cancelled = ctx.Event()
     pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=(counts, cancelled))
     try:
-        pending = {
-            pool.submit(
-                _detect_chunk,
-                (i, video, video_range(chunks[i]), segmentation, hands, subject_box, chunks[i].start > 0),
-            ): i
-            for i in todo
-        }  # fmt: skip
+        pending = {pool.submit(_detect_chunk, job): job[0] for job in jobs}
         while pending:
             done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
             for future in done:
                 finished(pending.pop(future), future.result())
-            progress("detect", done_before + sum(counts[i] for i in todo), total)
+            progress("detect", done_before + sum(counts[job[0]] for job in jobs), total)
             try:
                 check_cancel(cancel)
             except Cancelled:

@@ -269,15 +269,6 @@ def _blanked(frame_rgb: np.ndarray, others: list) -> np.ndarray:
     return out
 
 
-#: px on the longer side that whole frames are shrunk to (INTER_AREA) before mediapipe's video-mode
-#: tracker; 0: never. Its networks see 224 px (the person detector) and a 256 px crop around the
-#: person, yet it is more accurate on the whole frame: on synth takes (scripts/
-#: benchmark_detector_input.py) 1080p shrunk to 960 px costs 6 % of the median 2D error and 26 %
-#: of its 90th percentile for 40 % less time, and 4K shrunk to 1920 px 4 % and 18 % for 40 %.
-#: Most of the time saved is the segmentation mask, which mediapipe warps back to the input's size.
-DETECTOR_INPUT_SIDE = 0
-
-
 def shrunk_frame(frame: np.ndarray, max_side: int) -> np.ndarray:
     """``frame`` (H, W, C) resized (INTER_AREA) so its longer side is ``max_side`` px; the frame
     itself where it is no larger, or ``max_side`` is 0."""
@@ -309,7 +300,7 @@ class MediaPipeDetector:
         min_tracking_confidence: float = 0.5,
         segmentation: bool = True,
         subject_box: np.ndarray | None = None,
-        input_max_side: int | None = None,
+        input_max_side: int = 0,
     ):
         os.environ.setdefault("GLOG_minloglevel", "2")  # mediapipe's C++ info/warning chatter
         os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
@@ -326,8 +317,8 @@ class MediaPipeDetector:
         self._video = self._mp_pose.Pose(static_image_mode=False, **self._kwargs)
         self._still = None
         #: whole frames are shrunk to this many px on their longer side before the video-mode
-        #: tracker sees them (0: never); see DETECTOR_INPUT_SIDE
-        self.input_max_side = DETECTOR_INPUT_SIDE if input_max_side is None else int(input_max_side)
+        #: tracker sees them (0: never; the detect_max_side option says what it costs)
+        self.input_max_side = int(input_max_side)
         self.tracker = SubjectTracker()
         self.redetections = 0
         #: a chosen subject (core/people.py): the video-mode tracker runs on a crop following them

@@ -211,6 +211,15 @@ class CaptureOptions(OptionGroup):
         max=32,
         advanced=True,
     )
+    detect_max_side: int = option(
+        0,
+        help="shrink the frames to this many px on their longer side before mediapipe's tracker sees them (0 = as "
+        "decoded): faster, less accurate; on synth takes 4K shrunk to 1920 takes 40 % less detection time and "
+        "adds 4 % to the median 2D error, 18 % to its 90th percentile (scripts/benchmark_detector_input.py)",
+        min=0,
+        max=16384,
+        advanced=True,
+    )
     body: BodyOptions = group(BodyOptions, help="the default body's shape (anny's phenotype sliders)", prefix="body_")
     camera: CameraOptions = group(CameraOptions, help="the capture camera")
     hybridnet: HybridNetOptions = group(HybridNetOptions, help="HybridNet")

@@ -775,7 +775,8 @@ def capture(
         found = detect_video(
             video, frames, progress, cancel, segmentation=want_masks or calibrated, hands=options.hands,
             subject_box=subject_box, workers=options.detect_workers, checkpoints=checkpoints,
-            key=digest(inputs_key, want_masks or calibrated, options.hands, subject_box), runner=detect_runner,
+            key=digest(inputs_key, want_masks or calibrated, options.hands, subject_box, options.detect_max_side),
+            runner=detect_runner, input_max_side=options.detect_max_side,
         )  # fmt: skip
         kp_raw, conf, detected_masks, world = found.keypoints, found.confidence, found.silhouettes, found.world
         landmarks, landmarks_world = found.landmarks, found.landmarks_world
