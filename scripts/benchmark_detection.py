@@ -13,12 +13,15 @@ Two clips, each detected twice (``detect_video`` with workers=1, then with ``--w
 Then the whole capture of the looped demo clip (every stage, as ``capture`` runs it with
 ``--workers`` detection processes; no outputs written) against the one-stream detection pass.
 Prints markdown tables. Each pass is timed from the call to its return (the processes' start
-and mediapipe's model loading included).
+and mediapipe's model loading included), with the CPU seconds of every process over it: the
+whole capture's CPU seconds over the cores is the least time it could take with every core
+busy throughout, its floor.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -60,14 +63,23 @@ def synthetic_clips(folder: Path, clips: list[str]) -> tuple[Path, np.ndarray]:
     return out, np.concatenate(truth)
 
 
+def cpu_seconds() -> float:
+    """User + system CPU seconds of this process and its finished children so far."""
+    import resource
+
+    mine, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return mine.ru_utime + mine.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def timed_pass(video: Path, workers: int):
+    """(detections, wall seconds, CPU seconds of every process) of one detection pass."""
     from challencap_blender.core.detection import detect_video
     from challencap_blender.core.video import probe
 
     frames = range(probe(video).frame_count)
-    tick = time.perf_counter()
+    tick, cpu = time.perf_counter(), cpu_seconds()
     found = detect_video(video, frames, workers=workers)
-    return found, time.perf_counter() - tick
+    return found, time.perf_counter() - tick, cpu_seconds() - cpu
 
 
 def px_gap(a, b) -> np.ndarray:
@@ -97,35 +109,38 @@ def main() -> None:
         demo = looped_demo_clip(tmp / "demo.mp4", args.frames)
         synthetic, truth = synthetic_clips(tmp, args.clips.split(","))
         for name, video, true_px in (("demo, looped", demo, None), ("synthetic", synthetic, truth)):
-            one, t_one = timed_pass(video, 1)
-            many, t_many = timed_pass(video, args.workers)
+            one, t_one, cpu_one = timed_pass(video, 1)
+            many, t_many, cpu_many = timed_pass(video, args.workers)
             gap = px_gap(one, many)
             rows.append(
-                (name, len(one.keypoints), int(many.timings.get("chunks", 1)), t_one, t_many, np.median(gap),
-                 np.percentile(gap, 95),
+                (name, len(one.keypoints), int(many.timings.get("chunks", 1)), t_one, t_many, cpu_one, cpu_many,
+                 np.median(gap), np.percentile(gap, 95),
                  *((truth_error(one, true_px), truth_error(many, true_px)) if true_px is not None else ("", ""))),
             )  # fmt: skip
         from challencap_blender.core.body import anny_template
         from challencap_blender.core.options import CaptureOptions
 
         body = anny_template()
-        tick = time.perf_counter()
+        tick, cpu = time.perf_counter(), cpu_seconds()
         whole = capture(demo, CaptureOptions.from_dict({"detect_workers": args.workers}),
                         calibrated_camera=demo_clip()[1], template=body)  # fmt: skip
-        t_whole = time.perf_counter() - tick
+        t_whole, cpu_whole = time.perf_counter() - tick, cpu_seconds() - cpu
     print(f"\nworkers = {args.workers}; time from the call to its return, model loading included\n")
-    print("| clip | frames | chunks | one stream (s) | chunked (s) | ratio | chunked - one stream, median / p95 (px) "
-          "| 2D error vs truth, one stream / chunked (px) |")  # fmt: skip
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
-    for name, T, chunks, t1, tn, med, p95, e1, en in rows:
+    print("| clip | frames | chunks | one stream (s) | chunked (s) | ratio | CPU s, one stream / chunked "
+          "| chunked - one stream, median / p95 (px) | 2D error vs truth, one stream / chunked (px) |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, T, chunks, t1, tn, c1, cn, med, p95, e1, en in rows:
         err = f"{e1:.1f} / {en:.1f}" if e1 != "" else "-"
-        print(f"| {name} | {T} | {chunks} | {t1:.1f} | {tn:.1f} | {tn / t1:.2f} | {med:.2f} / {p95:.1f} | {err} |")
+        print(f"| {name} | {T} | {chunks} | {t1:.1f} | {tn:.1f} | {tn / t1:.2f} | {c1:.1f} / {cn:.1f} "
+              f"| {med:.2f} / {p95:.1f} | {err} |")  # fmt: skip
     t_one = rows[0][3]
     stages = ", ".join(f"{k} {v:.1f}" for k, v in whole.timings.items() if v >= 0.05 and k not in ("chunks",))
+    cores = len(os.sched_getaffinity(0))
+    floor = cpu_whole / cores  # every core busy from the call to its return
     print(f"\n| whole capture, demo looped, {args.workers} detection processes (s) | one stream's detection (s) "
-          "| ratio |")  # fmt: skip
-    print("|---:|---:|---:|")
-    print(f"| {t_whole:.1f} | {t_one:.1f} | {t_whole / t_one:.2f} |")
+          f"| ratio | CPU s | CPU s / {cores} cores, as a ratio (the floor) |")  # fmt: skip
+    print("|---:|---:|---:|---:|---:|")
+    print(f"| {t_whole:.1f} | {t_one:.1f} | {t_whole / t_one:.2f} | {cpu_whole:.1f} | {floor / t_one:.2f} |")
     print(f"\nwhole capture's stages (s): {stages}")
 
 
