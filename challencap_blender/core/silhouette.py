@@ -35,7 +35,7 @@ def downsample_mask(
     of ``image_size`` = (width, height) px (default: the mask's own size; give it where the mask
     came from a shrunk frame). A mask over twice that size is first sampled (bilinear) down to
     twice it: mediapipe's masks are smooth, warped up from its 256 px crop, and averaging every
-    pixel of a 1080p one cost 3-5 ms a frame (the same masks to IoU 0.99)."""
+    pixel of a 1080p one cost 3-5 ms a frame (IoU 0.997 with those masks)."""
     import cv2
 
     (h, w), _ = mask_shape(image_size or (mask.shape[1], mask.shape[0]), max_side)
