@@ -71,6 +71,8 @@ def test_chunks_cover_every_frame_once_with_a_warm_up_before_each_but_the_first(
     if workers > 1 and count >= 2 * 60 * workers:
         assert len(chunks) % workers == 0  # no process idles while the last chunks run
     assert len({c.name for c in chunks}) == len(chunks)
+    decoded = [c.keep.stop - c.start for c in chunks]  # every process decodes as many frames
+    assert max(decoded) - min(decoded) <= 1, decoded
 
 
 def test_short_clips_stay_in_one_stream(monkeypatch):

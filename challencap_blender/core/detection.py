@@ -182,12 +182,16 @@ def auto_workers(count: int, workers: int = 0) -> int:
 def plan_chunks(count: int, workers: int, chunk_frames: int = CHUNK_FRAMES, warmup: int = WARMUP_FRAMES) -> list[Chunk]:
     """Consecutive chunks covering ``count`` frames: as many as ``workers`` (rounded up to a
     multiple of it so no process idles at the end), more where a chunk would exceed
-    ``chunk_frames``; each but the first decodes ``warmup`` frames before its own."""
-    n = max(1, workers, math.ceil(count / max(chunk_frames, 1)))
+    ``chunk_frames``; each but the first decodes ``warmup`` frames before its own, so the first
+    keeps that many more frames than the others and every process decodes as many."""
+    w = max(warmup, 0)
+    n = max(1, workers, math.ceil((count - w) / max(chunk_frames - w, 1)))
     if workers > 1:
         n = workers * math.ceil(n / workers)
-    n = min(n, max(1, count // max(2 * warmup, 1)))  # a chunk at least twice its warm-up
-    edges = np.linspace(0, count, n + 1).round().astype(int)
+    n = min(n, max(1, (count - w) // max(2 * w, 1)))  # each chunk keeps at least twice its warm-up
+    # decoded frames per chunk: (count + (n - 1) w) / n; the first keeps them all, the others w fewer
+    edges = np.r_[0, w + np.arange(1, n + 1) * (count - w) / n].round().astype(int)
+    edges[-1] = count
     return [
         Chunk(max(0, int(a) - (warmup if i else 0)), range(int(a), int(b)))
         for i, (a, b) in enumerate(zip(edges[:-1], edges[1:]))
