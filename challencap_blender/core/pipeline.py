@@ -811,6 +811,11 @@ def capture(
     kp_raw, conf, visibility, world, flips = (
         scored.keypoints, scored.confidence, scored.visibility, scored.world, scored.flips
     )  # fmt: skip
+    # the scored arrays are copies: keep of the detections only what is used below, so a long
+    # take does not hold its keypoints and landmarks twice (~250 MB an hour at 30 fps)
+    frame_times = found.times if found is not None else None
+    hands_found = None if found is None or found.hands_world is None else (found.hands_world, found.hands_pixels)
+    found = None
     if calibrated:
         timings["confidence"] = time.perf_counter() - tick
     # on the scored confidence: where the subject is hidden behind someone, mediapipe's
@@ -848,9 +853,8 @@ def capture(
     timings.update(solved.timings)
     quats, root_t, template = solved.quats, solved.root_t, solved.template
     fingers = {}
-    if found is not None and found.hands_world is not None:  # --hands: the sides follow the flip fix
-        hands_world = np.where(flips[:, None, None, None], found.hands_world[:, ::-1], found.hands_world)
-        hands_pixels = np.where(flips[:, None, None, None], found.hands_pixels[:, ::-1], found.hands_pixels)
+    if hands_found is not None:  # --hands: the sides follow the flip fix
+        hands_world, hands_pixels = (np.where(flips[:, None, None, None], a[:, ::-1], a) for a in hands_found)
         fingers = {
             "hands_world": hands_world,
             "hands2d": hands_pixels,
@@ -891,7 +895,7 @@ def capture(
             "subject_hidden": hidden,
             "identity_switches": np.array([frames[i] for i in switches], dtype=int),
             "source_video": np.array(str(video.resolve())),
-            **({"frame_times": found.times} if found is not None and found.times is not None else {}),
+            **({"frame_times": frame_times} if frame_times is not None else {}),
             "stages": np.array(",".join(options.stages)),
             "options": np.array(json.dumps(record)),
             **fingers,
