@@ -604,7 +604,10 @@ def _solve_ends(template, K, quats, root_t, landmarks, landmarks_world, ends_opt
 
 
 def _undistorted_landmarks(camera: Camera, landmarks: np.ndarray) -> np.ndarray:
-    """mediapipe's landmarks (T, 33, 3) [x px, y px, visibility] with the pixels undistorted."""
+    """mediapipe's landmarks (T, 33, 3) [x px, y px, visibility] with the pixels undistorted
+    (the same array without distortion: no stage writes into it, and an hour's copy is 86 MB)."""
+    if not camera.has_distortion:
+        return np.asarray(landmarks, dtype=np.float64)
     out = np.array(landmarks, dtype=np.float64, copy=True)
     out[..., :2] = camera.undistort_pixels(out[..., :2])
     return out
