@@ -205,14 +205,14 @@ def test_mediapipe_mask_and_world_joints_belong_to_the_performer(demo_frames):
 def test_frames_are_shrunk_for_the_tracker_but_answered_in_the_frames_own_pixels(demo_frames):
     """Shrunk to 960 px for the tracker (``input_max_side``), the keypoints and mask are still
     those of the decoded frame, within a few pixels of the tracker fed the whole 1080 x 1920."""
-    from challencap_blender.core.keypoints import shrunk_frame
+    from challencap_blender.core.overlay import fit_within
     from challencap_blender.core.silhouette import mask_shape
 
     frame, side = demo_frames[0], 960
-    small = shrunk_frame(frame, side)
+    small = fit_within(frame, side)
     assert max(small.shape[:2]) == side < max(frame.shape[:2])
     assert small.shape[0] / small.shape[1] == pytest.approx(frame.shape[0] / frame.shape[1], rel=0.01)
-    assert shrunk_frame(small, side) is small and shrunk_frame(frame, 0) is frame
+    assert fit_within(small, side) is small
     odd = np.ascontiguousarray(frame[:1917, :1001])  # sizes that do not halve evenly
     found = {}
     for side in (0, side):

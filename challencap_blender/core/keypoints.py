@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .overlay import fit_within
 from .skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, NUM_JOINTS
 
 SPINE_CONFIDENCE_SCALE = 0.5
@@ -269,18 +270,6 @@ def _blanked(frame_rgb: np.ndarray, others: list) -> np.ndarray:
     return out
 
 
-def shrunk_frame(frame: np.ndarray, max_side: int) -> np.ndarray:
-    """``frame`` (H, W, C) resized (INTER_AREA) so its longer side is ``max_side`` px; the frame
-    itself where it is no larger, or ``max_side`` is 0."""
-    import cv2
-
-    h, w = frame.shape[:2]
-    if max_side <= 0 or max(h, w) <= max_side:
-        return frame
-    scale = max_side / max(h, w)
-    return cv2.resize(frame, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
-
-
 def _no_landmarks() -> np.ndarray:
     out = np.zeros((NUM_LANDMARKS, 3))
     out[:, :2] = np.nan
@@ -384,7 +373,8 @@ class MediaPipeDetector:
         if self.follow_crop:
             tracked = self._track_in_crop(frame_rgb, expected)
         else:
-            tracked = self._convert(self._video.process(shrunk_frame(frame_rgb, self.input_max_side)), w, h)
+            side = self.input_max_side
+            tracked = self._convert(self._video.process(fit_within(frame_rgb, side) if side else frame_rgb), w, h)
         if tracked is not None:
             candidates.append(tracked)
         if expected is not None and not self.tracker.would_choose([c[:2] for c in candidates]):
