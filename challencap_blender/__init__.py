@@ -5,7 +5,9 @@ only then); as a Python package, ``challencap_blender.core`` and ``challencap_bl
 are plain libraries and ``python -m challencap_blender`` the command line.
 """
 
-__version__ = "0.1.0"  # also in pyproject.toml, addon_manifest.toml and bl_info (a test keeps them equal)
+from ._version import __version__
+
+__all__ = ["__version__", "bl_info", "register", "unregister"]
 
 #: the legacy add-on path (Blender before 4.2, or an add-on folder on the scripts path); 4.2 and
 #: later install the extension zip, whose blender_manifest.toml replaces this

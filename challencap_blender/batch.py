@@ -107,7 +107,7 @@ def summary_row(
 def _check_options(where: str, options: dict, base: Path) -> dict:
     """The entry's options, checked against the schema (a clear error names the entry and the
     bad key), with path options made absolute relative to the jobs file."""
-    from .core.options import CaptureOptions
+    from .core.pipeline.options import CaptureOptions
 
     options = dict(options)
     for key in PATH_OPTIONS:
@@ -122,7 +122,7 @@ def _check_options(where: str, options: dict, base: Path) -> dict:
 
 def capture_options(take: TakeJob):
     """The take's resolved CaptureOptions."""
-    from .core.options import CaptureOptions
+    from .core.pipeline.options import CaptureOptions
 
     return CaptureOptions.from_dict(take.options)
 
@@ -183,10 +183,10 @@ def run_take(take: TakeJob, out: Path, engine: str = "local") -> dict:
 
     from .blender.capture_scene import write_blender_outputs
     from .blender.scan_import import scan_readers
-    from .core.camera import project_points
-    from .core.checkpoints import Checkpoints
-    from .core.files import atomic_write_text
-    from .core.pipeline import capture, write_outputs
+    from .core.io.checkpoints import Checkpoints
+    from .core.model.camera import project_points
+    from .core.pipeline.capture import capture, write_outputs
+    from .core.util.files import atomic_write_text
     from .templates import template_resolver
 
     folder = out / take.name
@@ -367,7 +367,7 @@ def run_batch(
 
 
 def _write_summary(out: Path, rows: list[dict]) -> None:
-    from .core.files import atomic_write, atomic_write_text
+    from .core.util.files import atomic_write, atomic_write_text
 
     atomic_write_text(out / "summary.json", json.dumps(rows, indent=2))
     with atomic_write(out / "summary.csv") as tmp, tmp.open("w", newline="") as f:

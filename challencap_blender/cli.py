@@ -8,15 +8,15 @@ import time
 from pathlib import Path
 
 from .batch import add_engine_arguments
-from .core.progress import Cancelled, TerminalProgress
+from .core.util.progress import Cancelled, TerminalProgress
 
 
 def add_option_flags(parser: argparse.ArgumentParser, only: tuple[str, ...] | None = None) -> None:
     """One flag per capture option, generated from the schema (core/options.py), grouped as the
     schema groups them. Every flag defaults to 'not given', so only what the user typed overrides
     the defaults or ``--options-from``; values are checked by the schema, not by argparse."""
-    from .core.options import CaptureOptions, option_leaves
-    from .core.schema import groups
+    from .core.pipeline.options import CaptureOptions, option_leaves
+    from .core.util.schema import groups
 
     titles = {name: g["help"] for name, g in groups(CaptureOptions).items()}
     arg_groups = {"": parser.add_argument_group("capture options")}
@@ -45,14 +45,14 @@ def add_option_flags(parser: argparse.ArgumentParser, only: tuple[str, ...] | No
 def options_from_args(args: argparse.Namespace, base=None):
     """CaptureOptions from ``base`` (default: the defaults) and the option flags given on the
     command line."""
-    from .core.options import CaptureOptions
+    from .core.pipeline.options import CaptureOptions
 
     return CaptureOptions.from_dict(given_options(args), base=base)
 
 
 def given_options(args: argparse.Namespace) -> dict:
     """{key: value} of the option flags given on the command line (the others are absent)."""
-    from .core.options import option_leaves
+    from .core.pipeline.options import option_leaves
 
     return {leaf.key: getattr(args, leaf.key) for leaf in option_leaves() if hasattr(args, leaf.key)}
 
@@ -223,8 +223,8 @@ def run_retarget(args: argparse.Namespace) -> int:
 
     from .blender.export import export_bvh, export_fbx, export_gltf, skinned_meshes
     from .blender.retarget import open_target_armature, retarget_motion
-    from .core.files import atomic_write
-    from .core.motion import Motion
+    from .core.io.motion import Motion
+    from .core.util.files import atomic_write
 
     if args.out.suffix != ".blend":
         raise ValueError(f"--out must be a .blend file, got {args.out}")
@@ -333,8 +333,8 @@ def run_capture(args: argparse.Namespace) -> int:
         return run_refine_only(args)
     if args.out is None:
         raise ValueError("give --out DIR, the folder to write the capture into")
-    from .core.checkpoints import Checkpoints
-    from .core.files import check_output_folder, remove_if_empty
+    from .core.io.checkpoints import Checkpoints
+    from .core.util.files import check_output_folder, remove_if_empty
 
     created = check_output_folder(args.out)  # before any work, not after it
     checkpoints = Checkpoints.in_output(args.out, resume=args.resume)
@@ -367,8 +367,8 @@ def run_capture(args: argparse.Namespace) -> int:
 
 
 def _run_capture(args: argparse.Namespace, checkpoints) -> int:
-    from .core.options import load_provenance
-    from .core.pipeline import CaptureOptions, capture, demo_clip
+    from .core.pipeline.capture import CaptureOptions, capture, demo_clip
+    from .core.pipeline.options import load_provenance
     from .templates import template_resolver
 
     base, video, demo = None, args.video, args.demo
@@ -416,7 +416,7 @@ def _run_capture(args: argparse.Namespace, checkpoints) -> int:
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     if "template_phenotype" in result.motion.extras:
-        from .core.shape import body_summary
+        from .core.fit.shape import body_summary
 
         print(body_summary(str(result.motion.extras["template_phenotype"])), file=sys.stderr)
     for p in paths.values():
@@ -426,7 +426,7 @@ def _run_capture(args: argparse.Namespace, checkpoints) -> int:
 
 def _write_all(result, out: Path, options, progress) -> dict:
     """motion.npz, overlay, sheets and, unless --no-blender, the Blender scene and exports."""
-    from .core.pipeline import write_outputs
+    from .core.pipeline.capture import write_outputs
 
     paths = write_outputs(result, out, progress=progress)
     if options.export.blender:
@@ -444,7 +444,7 @@ def _write_all(result, out: Path, options, progress) -> dict:
 
 def run_refine_only(args: argparse.Namespace) -> int:
     """``capture --refine-only DIR``: the robust optimization again, from DIR's saved detections."""
-    from .core.pipeline import CaptureOptions, refine_again
+    from .core.pipeline.capture import CaptureOptions, refine_again
 
     if args.video is not None or args.demo or args.options_from is not None:
         raise ValueError(

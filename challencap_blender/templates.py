@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .core.body import Template, anny_template
+from .core.model.body import Template, anny_template
 from .rigging.rig import RiggedScan, ScanReaders, rig_file_cached
 
 

@@ -29,8 +29,8 @@ import threading
 from pathlib import Path
 from typing import Any, Callable
 
-from .core.files import atomic_write
-from .core.progress import Cancelled
+from .core.util.files import atomic_write
+from .core.util.progress import Cancelled
 
 #: the prefix of the child's progress lines on its stdout
 MARK = "\x1echallencap-progress "
@@ -39,15 +39,15 @@ MARK = "\x1echallencap-progress "
 def resume_dir(video: str | Path) -> Path:
     """Where the panel keeps a capture's stage checkpoints until it completes (one folder per
     video; core/checkpoints.py's keys tell other options or another body apart)."""
-    from .core.checkpoints import digest
+    from .core.util.digest import digest
+    from .core.util.paths import cache_root
 
-    root = Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap"))
-    return root / "resume" / digest(str(Path(video).resolve()))[:16]
+    return cache_root() / "resume" / digest(str(Path(video).resolve()))[:16]
 
 
 def save_capture_state(result, folder: Path) -> None:
     """The capture's motion.npz and detections.npz in ``folder`` (Refine Again reads them)."""
-    from .core.pipeline import REFINE_INPUTS
+    from .core.pipeline.capture import REFINE_INPUTS
 
     if result.refine_inputs is not None:
         result.refine_inputs.save(folder / REFINE_INPUTS)
@@ -63,8 +63,8 @@ def capture_work(
     continues from the finished stages); Refine Again's state saved in ``state_dir``. ``lean``:
     drop what the scene does not need from the result (silhouettes, the optimization's inputs:
     they are in state_dir), for a result sent across processes. Returns the CaptureResult."""
-    from .core.checkpoints import Checkpoints
-    from .core.pipeline import capture
+    from .core.io.checkpoints import Checkpoints
+    from .core.pipeline.capture import capture
     from .templates import template_resolver
 
     if threads:

@@ -59,16 +59,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.body import anny_template  # noqa: E402
-from challencap_blender.core.contacts import HEELS, foot_offsets, motion_foot_positions  # noqa: E402
-from challencap_blender.core.filters import one_euro_quats  # noqa: E402
-from challencap_blender.core.hybridnet import (  # noqa: E402
-    SHIPPED_WEIGHTS,
-    correct_motion,
-    load_generator,
-    take_world_map,
-)
-from challencap_blender.core.metrics import (  # noqa: E402
+from challencap_blender.core.detect.contacts import HEELS, foot_offsets, motion_foot_positions  # noqa: E402
+from challencap_blender.core.detect.silhouette import Silhouettes  # noqa: E402
+from challencap_blender.core.hybridnet.network import SHIPPED_WEIGHTS, correct_motion, load_generator, take_world_map
+from challencap_blender.core.model.body import anny_template  # noqa: E402
+from challencap_blender.core.model.filters import one_euro_quats  # noqa: E402
+from challencap_blender.core.model.metrics import (
     acceleration_error,
     foot_sliding,
     mask_iou,
@@ -77,17 +73,12 @@ from challencap_blender.core.metrics import (  # noqa: E402
     pck,
     still_ankles,
 )
-from challencap_blender.core.pipeline import take_contacts  # noqa: E402
-from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
-from challencap_blender.core.silhouette import Silhouettes, render_masks  # noqa: E402
-from challencap_blender.core.skeleton import JOINT_NAMES, Skeleton  # noqa: E402
+from challencap_blender.core.model.skeleton import JOINT_NAMES, Skeleton  # noqa: E402
+from challencap_blender.core.optimize.refine import RefineOptions, refine_motion  # noqa: E402
+from challencap_blender.core.pipeline.capture import take_contacts  # noqa: E402
+from challencap_blender.core.render.masks import render_masks  # noqa: E402
 from challencap_blender.references.synthetic_takes import DETECTOR_MODEL, FPS, load_detector_model  # noqa: E402
-from challencap_blender.training.dataset import (  # noqa: E402
-    PHENOTYPE_ORDER,
-    DataConfig,
-    load_or_build,
-    load_or_build_video_takes,
-)
+from challencap_blender.training.dataset import PHENOTYPE_ORDER, DataConfig, load_or_build, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent

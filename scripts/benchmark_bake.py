@@ -22,10 +22,10 @@ import bpy  # noqa: E402
 
 from challencap_blender.blender.armature import BONES, build_rig  # noqa: E402
 from challencap_blender.blender.bake import bake_motion, write_fcurve  # noqa: E402
-from challencap_blender.core import synthetic  # noqa: E402
-from challencap_blender.core.blender_space import ground_camera_matrix  # noqa: E402
-from challencap_blender.core.body import anny_template  # noqa: E402
-from challencap_blender.core.motion import Motion  # noqa: E402
+from challencap_blender.core.io.motion import Motion  # noqa: E402
+from challencap_blender.core.model.blender_space import ground_camera_matrix  # noqa: E402
+from challencap_blender.core.model.body import anny_template  # noqa: E402
+from challencap_blender.references import synthetic_motion as synthetic  # noqa: E402
 
 
 def make_motion(template, T: int) -> Motion:

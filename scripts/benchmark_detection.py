@@ -42,8 +42,8 @@ def synthetic_clips(folder: Path, clips: list[str]) -> tuple[Path, np.ndarray]:
     joints' pixels (T, 15, 2) of every frame."""
     import cv2
 
-    from challencap_blender.core.camera import project_points
-    from challencap_blender.core.video import iter_frames, probe
+    from challencap_blender.core.detect.video import iter_frames, probe
+    from challencap_blender.core.model.camera import project_points
 
     truth, writer, out = [], None, folder / "synthetic.mp4"
     for seed, clip in enumerate(clips):
@@ -73,8 +73,8 @@ def cpu_seconds() -> float:
 
 def timed_pass(video: Path, workers: int):
     """(detections, wall seconds, CPU seconds of every process) of one detection pass."""
-    from challencap_blender.core.detection import detect_video
-    from challencap_blender.core.video import probe
+    from challencap_blender.core.detect.detection import detect_video
+    from challencap_blender.core.detect.video import probe
 
     frames = range(probe(video).frame_count)
     tick, cpu = time.perf_counter(), cpu_seconds()
@@ -104,7 +104,7 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        from challencap_blender.core.pipeline import capture, demo_clip, looped_demo_clip
+        from challencap_blender.core.pipeline.capture import capture, demo_clip, looped_demo_clip
 
         demo = looped_demo_clip(tmp / "demo.mp4", args.frames)
         synthetic, truth = synthetic_clips(tmp, args.clips.split(","))
@@ -117,8 +117,8 @@ def main() -> None:
                  np.median(gap), np.percentile(gap, 95),
                  *((truth_error(one, true_px), truth_error(many, true_px)) if true_px is not None else ("", ""))),
             )  # fmt: skip
-        from challencap_blender.core.body import anny_template
-        from challencap_blender.core.options import CaptureOptions
+        from challencap_blender.core.model.body import anny_template
+        from challencap_blender.core.pipeline.options import CaptureOptions
 
         body = anny_template()
         tick, cpu = time.perf_counter(), cpu_seconds()

@@ -48,8 +48,8 @@ def film(folder: Path, clips: list[str], size: str) -> list[Path]:
 def detect_take(take: Path, side: int):
     """The detection pass on a take's video with frames shrunk to ``side``: (Detections, wall
     seconds of detecting, CPU seconds)."""
-    from challencap_blender.core.detection import detect_frames
-    from challencap_blender.core.video import iter_frames, probe
+    from challencap_blender.core.detect.detection import detect_frames
+    from challencap_blender.core.detect.video import iter_frames, probe
 
     info = probe(take / "video.mp4")
     images = [image for _, image in iter_frames(take / "video.mp4")]
@@ -60,8 +60,8 @@ def detect_take(take: Path, side: int):
 
 def scores(found, truth) -> dict[str, float]:
     """Errors of one take's detections against its truth.npz."""
-    from challencap_blender.core.camera import project_points
-    from challencap_blender.core.skeleton import JOINT_INDEX
+    from challencap_blender.core.model.camera import project_points
+    from challencap_blender.core.model.skeleton import JOINT_INDEX
 
     true_px = project_points(truth["joints3d_cam"], truth["K"])
     ok = found.confidence > CONFIDENT

@@ -20,10 +20,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core import synthetic  # noqa: E402
-from challencap_blender.core.body import anny_template  # noqa: E402
-from challencap_blender.core.camera import project_points  # noqa: E402
-from challencap_blender.core.fit import FitOptions, fit_monocular, fit_multiview  # noqa: E402
+from challencap_blender.core.fit.monocular import FitOptions, fit_monocular, fit_multiview  # noqa: E402
+from challencap_blender.core.model.body import anny_template  # noqa: E402
+from challencap_blender.core.model.camera import project_points  # noqa: E402
+from challencap_blender.references import synthetic_motion as synthetic  # noqa: E402
 
 
 def scene(skeleton, rng, kind: str, smooth: bool, T: int):

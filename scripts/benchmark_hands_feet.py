@@ -38,14 +38,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.extremities import (  # noqa: E402
+from challencap_blender.core.model.skeleton import JOINT_DOF_START, JOINT_INDEX, quat_to_rotmat  # noqa: E402
+from challencap_blender.core.optimize.extremities import (
     END_JOINT_INDICES,
     END_JOINTS,
     HandsFeetOptions,
     end_point_offsets,
     solve_end_joints,
 )
-from challencap_blender.core.skeleton import JOINT_DOF_START, JOINT_INDEX, quat_to_rotmat  # noqa: E402
 
 VERSION = "v1"
 #: each end joint's "direction" point pair, as landmark names of its own END_LANDMARKS
@@ -54,7 +54,7 @@ HAND_FOOT_TIPS = {"wrist": (1, 2), "ankle": (2,)}
 
 @functools.cache
 def _template():
-    from challencap_blender.core.body import anny_template
+    from challencap_blender.core.model.body import anny_template
 
     return anny_template()
 
@@ -62,12 +62,7 @@ def _template():
 def make_take(seed: int, frames: int, long_side: int = 720) -> dict:
     """One rendered take with turning hands and feet (cached)."""
     from challencap_blender.references import augment
-    from challencap_blender.references.synthetic_takes import (
-        _to_main,
-        camera_rig,
-        detect_rendered,
-        random_performance,
-    )
+    from challencap_blender.references.synthetic_takes import _to_main, camera_rig, detect_rendered, random_performance
     from challencap_blender.training.dataset import cache_dir
 
     path = cache_dir() / f"hands-feet-{VERSION}-{seed}-{frames}{'' if long_side == 720 else f'-{long_side}px'}.npz"
@@ -103,8 +98,8 @@ def make_take(seed: int, frames: int, long_side: int = 720) -> dict:
 
 def initial_fit(take: dict) -> tuple[np.ndarray, np.ndarray]:
     """Capture's initial fit on the take's detections (leaf joints at rest)."""
-    from challencap_blender.core.fit import fit_monocular
-    from challencap_blender.core.landmarks import keypoint_offsets
+    from challencap_blender.core.fit.monocular import fit_monocular
+    from challencap_blender.core.model.landmarks import keypoint_offsets
 
     template = _template()
     world = take["world"]

@@ -45,8 +45,8 @@ def run_one(source: Path, frames: int, silhouettes: bool, overrides: dict) -> di
 
     import numpy as np
 
-    from challencap_blender.core.options import CaptureOptions
-    from challencap_blender.core.pipeline import RefineInputs, solve_stages
+    from challencap_blender.core.pipeline.capture import RefineInputs, solve_stages
+    from challencap_blender.core.pipeline.options import CaptureOptions
 
     inputs = RefineInputs.load(source / "detections.npz")
     T0 = len(inputs.keypoints)
@@ -107,7 +107,7 @@ def capture_one(frames: int, overrides: dict, scale: float = 1.0, workers: int =
     import resource
 
     from challencap_blender.cli import main as cli
-    from challencap_blender.core.pipeline import demo_clip, looped_demo_clip
+    from challencap_blender.core.pipeline.capture import demo_clip, looped_demo_clip
 
     stop = threading.Event()
     if log is not None:

@@ -38,20 +38,20 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.camera import load_qualisys_calibration  # noqa: E402
-from challencap_blender.core.fit import fit_multiview  # noqa: E402
-from challencap_blender.core.metrics import acceleration_error, mask_iou, mpjpe, pa_mpjpe, pck  # noqa: E402
-from challencap_blender.core.pipeline import (  # noqa: E402
+from challencap_blender.core.detect.video import parse_frame_range, probe  # noqa: E402
+from challencap_blender.core.fit.monocular import fit_multiview  # noqa: E402
+from challencap_blender.core.model.camera import load_qualisys_calibration  # noqa: E402
+from challencap_blender.core.model.metrics import acceleration_error, mask_iou, mpjpe, pa_mpjpe, pck  # noqa: E402
+from challencap_blender.core.model.skeleton import JOINT_INDEX  # noqa: E402
+from challencap_blender.core.optimize.refine import TERMS  # noqa: E402
+from challencap_blender.core.pipeline.capture import (
     CaptureOptions,
     demo_clip,
     detect_keypoints,
     score_detections,
     solve_stages,
 )
-from challencap_blender.core.refine import TERMS  # noqa: E402
-from challencap_blender.core.silhouette import render_masks  # noqa: E402
-from challencap_blender.core.skeleton import JOINT_INDEX  # noqa: E402
-from challencap_blender.core.video import parse_frame_range, probe  # noqa: E402
+from challencap_blender.core.render.masks import render_masks  # noqa: E402
 from challencap_blender.references.detector_model import robust_triangulation  # noqa: E402
 from challencap_blender.templates import resolve_template  # noqa: E402
 

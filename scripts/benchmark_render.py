@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.keypoints import MediaPipeDetector  # noqa: E402
+from challencap_blender.core.detect.keypoints import MediaPipeDetector  # noqa: E402
 from challencap_blender.references.deepmimic import load_clip, to_capture_joints  # noqa: E402
 from challencap_blender.references.synth import SynthCamera, SynthOptions, synthesize  # noqa: E402
 

@@ -28,10 +28,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 import bpy  # noqa: E402
 
 from challencap_blender.blender.retarget import armature_rest, retarget_motion  # noqa: E402
-from challencap_blender.core import synthetic  # noqa: E402
-from challencap_blender.core.blender_space import motion_camera_matrix, motion_foot_height  # noqa: E402
-from challencap_blender.core.body import anny_template  # noqa: E402
-from challencap_blender.core.motion import Motion  # noqa: E402
+from challencap_blender.core.io.motion import Motion  # noqa: E402
+from challencap_blender.core.model.blender_space import motion_camera_matrix, motion_foot_height  # noqa: E402
+from challencap_blender.core.model.body import anny_template  # noqa: E402
+from challencap_blender.references import synthetic_motion as synthetic  # noqa: E402
 from challencap_blender.rigging.bone_map import resolve_bone_map  # noqa: E402
 from challencap_blender.rigging.retarget import direction_errors, joints_of, retarget, source_motion  # noqa: E402
 

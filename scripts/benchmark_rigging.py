@@ -78,7 +78,7 @@ def _split_in_four(v, f, most_vertices: int | None = None):
 def subdivided_body(levels: int):
     """Anny's default body (body frame, y up) with every triangle split in four ``levels`` times:
     vertices (V, 3), faces (F, 3), the body's joints (15, 3)."""
-    from challencap_blender.core.body import anny_template
+    from challencap_blender.core.model.body import anny_template
 
     body = anny_template()
     v, f = body.vertices, body.faces

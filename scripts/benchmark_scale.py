@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 def batch_rates(takes: int, frames: int) -> list[tuple[str, int, float]]:
     """(engine, workers, seconds) of one batch of ``takes`` demo slices on each engine."""
     from challencap_blender.batch import load_jobs, run_batch
-    from challencap_blender.core.pipeline import demo_clip
+    from challencap_blender.core.pipeline.capture import demo_clip
 
     video, _ = demo_clip()
     out = []
@@ -61,7 +61,7 @@ def batch_rates(takes: int, frames: int) -> list[tuple[str, int, float]]:
 def training_rates(iterations: int) -> list[tuple[int, float]]:
     """(processes, seconds per step, global batch) of the shipped configuration's training on
     random maps."""
-    from challencap_blender.core.body import anny_template
+    from challencap_blender.core.model.body import anny_template
     from challencap_blender.training.dataset import TakeSet
     from challencap_blender.training.train import load_config, train
 

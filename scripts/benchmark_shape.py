@@ -28,21 +28,21 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.body import PHENOTYPES, anny_template  # noqa: E402
-from challencap_blender.core.fit import fit_monocular  # noqa: E402
-from challencap_blender.core.hybridnet import (  # noqa: E402
+from challencap_blender.core.detect.silhouette import Silhouettes  # noqa: E402
+from challencap_blender.core.fit.monocular import fit_monocular  # noqa: E402
+from challencap_blender.core.fit.shape import fit_phenotype  # noqa: E402
+from challencap_blender.core.hybridnet.network import (
     SHIPPED_WEIGHTS,
     canonical_hemisphere,
     correct_motion,
     load_generator,
     take_world_map,
 )
-from challencap_blender.core.landmarks import keypoint_offsets  # noqa: E402
-from challencap_blender.core.metrics import mpjpe, pa_mpjpe  # noqa: E402
-from challencap_blender.core.pipeline import take_contacts  # noqa: E402
-from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
-from challencap_blender.core.shape import fit_phenotype  # noqa: E402
-from challencap_blender.core.silhouette import Silhouettes  # noqa: E402
+from challencap_blender.core.model.body import PHENOTYPES, anny_template  # noqa: E402
+from challencap_blender.core.model.landmarks import keypoint_offsets  # noqa: E402
+from challencap_blender.core.model.metrics import mpjpe, pa_mpjpe  # noqa: E402
+from challencap_blender.core.optimize.refine import RefineOptions, refine_motion  # noqa: E402
+from challencap_blender.core.pipeline.capture import take_contacts  # noqa: E402
 from challencap_blender.references.synthetic_takes import FPS  # noqa: E402
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402

@@ -23,19 +23,19 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from challencap_blender.core.body import anny_template  # noqa: E402
-from challencap_blender.core.hybridnet import (  # noqa: E402
+from challencap_blender.core.detect.silhouette import Silhouettes  # noqa: E402
+from challencap_blender.core.hybridnet.network import (  # noqa: E402
     SHIPPED_WEIGHTS,
     correct_motion,
     load_generator,
     take_world_map,
     trained_confidence,
 )
-from challencap_blender.core.metrics import acceleration_error, foot_sliding, mpjpe, still_ankles  # noqa: E402
-from challencap_blender.core.options import smoothness_factor  # noqa: E402
-from challencap_blender.core.pipeline import take_contacts  # noqa: E402
-from challencap_blender.core.refine import RefineOptions, refine_motion  # noqa: E402
-from challencap_blender.core.silhouette import Silhouettes  # noqa: E402
+from challencap_blender.core.model.body import anny_template  # noqa: E402
+from challencap_blender.core.model.metrics import acceleration_error, foot_sliding, mpjpe, still_ankles  # noqa: E402
+from challencap_blender.core.optimize.refine import RefineOptions, refine_motion  # noqa: E402
+from challencap_blender.core.pipeline.capture import take_contacts  # noqa: E402
+from challencap_blender.core.pipeline.options import smoothness_factor  # noqa: E402
 from challencap_blender.references.synthetic_takes import FPS  # noqa: E402
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402

@@ -28,21 +28,21 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.contacts import contact_probabilities, flatten_feet, torso_lengths_px  # noqa: E402
-from challencap_blender.core.fit import fit_monocular  # noqa: E402
-from challencap_blender.core.landmarks import keypoint_offsets, posed_landmarks, regressor_for  # noqa: E402
-from challencap_blender.core.pipeline import (  # noqa: E402
+from challencap_blender.core.detect.contacts import contact_probabilities, flatten_feet, torso_lengths_px  # noqa: E402
+from challencap_blender.core.fit.monocular import fit_monocular  # noqa: E402
+from challencap_blender.core.model.landmarks import keypoint_offsets, posed_landmarks, regressor_for  # noqa: E402
+from challencap_blender.core.optimize.refine import refine_motion  # noqa: E402
+from challencap_blender.core.pipeline.capture import (
     CaptureOptions,
     capture,
     demo_clip,
     detect_keypoints,
-    ground_plane,  # noqa: E402
+    ground_plane,
     refine_again,
     run_hybridnet,
     write_outputs,
 )
-from challencap_blender.core.progress import Cancelled, stage_progress  # noqa: E402
-from challencap_blender.core.refine import refine_motion  # noqa: E402
+from challencap_blender.core.util.progress import Cancelled, stage_progress  # noqa: E402
 from challencap_blender.rigging.rig import rig_scan  # noqa: E402
 from challencap_blender.rigging.scan import normalize_scan  # noqa: E402
 

@@ -20,18 +20,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.body import anny_template  # noqa: E402
-from challencap_blender.core.camera import load_qualisys_calibration  # noqa: E402
-from challencap_blender.core.fit import fit_multiview, triangulate  # noqa: E402
-from challencap_blender.core.keypoints import fix_label_flips  # noqa: E402
-from challencap_blender.core.pipeline import demo_clip, detect_keypoints  # noqa: E402
-from challencap_blender.core.skeleton import JOINT_INDEX, JOINT_NAMES  # noqa: E402
-from challencap_blender.core.video import probe  # noqa: E402
-from challencap_blender.references.detector_model import (  # noqa: E402
-    leave_one_out_residuals,
-    measure,
-    visibility,
-)
+from challencap_blender.core.detect.keypoints import fix_label_flips  # noqa: E402
+from challencap_blender.core.detect.video import probe  # noqa: E402
+from challencap_blender.core.fit.monocular import fit_multiview, triangulate  # noqa: E402
+from challencap_blender.core.model.body import anny_template  # noqa: E402
+from challencap_blender.core.model.camera import load_qualisys_calibration  # noqa: E402
+from challencap_blender.core.model.skeleton import JOINT_INDEX, JOINT_NAMES  # noqa: E402
+from challencap_blender.core.pipeline.capture import demo_clip, detect_keypoints  # noqa: E402
+from challencap_blender.references.detector_model import leave_one_out_residuals, measure, visibility
 
 DEFAULT_OUT = Path(__file__).resolve().parent.parent / "challencap_blender" / "references" / "detector_model.json"
 

@@ -24,9 +24,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.body import anny_template  # noqa: E402
-from challencap_blender.core.metrics import mpjpe, roc_auc  # noqa: E402
-from challencap_blender.core.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, Skeleton  # noqa: E402
+from challencap_blender.core.model.body import anny_template  # noqa: E402
+from challencap_blender.core.model.metrics import mpjpe, roc_auc  # noqa: E402
+from challencap_blender.core.model.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, Skeleton  # noqa: E402
 from challencap_blender.references.synthetic_takes import load_detector_model, make_synthetic_take  # noqa: E402
 from challencap_blender.training.dataset import DataConfig, take_specs  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402

@@ -27,15 +27,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.confidence import (  # noqa: E402
-    CONFIDENCE_MODEL,
-    FEATURES,
-    RIGHT_WITHIN,
-    fit_confidence_model,
-)
-from challencap_blender.core.files import atomic_write  # noqa: E402
-from challencap_blender.core.metrics import expected_calibration_error, roc_auc  # noqa: E402
-from challencap_blender.core.skeleton import JOINT_INDEX  # noqa: E402
+from challencap_blender.core.detect.confidence import CONFIDENCE_MODEL, FEATURES, RIGHT_WITHIN, fit_confidence_model
+from challencap_blender.core.model.metrics import expected_calibration_error, roc_auc  # noqa: E402
+from challencap_blender.core.model.skeleton import JOINT_INDEX  # noqa: E402
+from challencap_blender.core.util.files import atomic_write  # noqa: E402
 from challencap_blender.training import dataset  # noqa: E402
 from challencap_blender.training.dataset import DataConfig, take_specs  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402

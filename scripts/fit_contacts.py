@@ -31,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.contacts import (  # noqa: E402
+from challencap_blender.core.detect.contacts import (
     CONTACT_FEATURES,
     CONTACT_MODEL,
     FOOT_JOINTS,
@@ -44,8 +44,8 @@ from challencap_blender.core.contacts import (  # noqa: E402
     torso_lengths_px,
     true_contacts,
 )
-from challencap_blender.core.files import atomic_write  # noqa: E402
-from challencap_blender.core.metrics import expected_calibration_error, roc_auc  # noqa: E402
+from challencap_blender.core.model.metrics import expected_calibration_error, roc_auc  # noqa: E402
+from challencap_blender.core.util.files import atomic_write  # noqa: E402
 from challencap_blender.references.synthetic_takes import FPS  # noqa: E402
 from challencap_blender.training import dataset  # noqa: E402
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, _template, take_specs  # noqa: E402

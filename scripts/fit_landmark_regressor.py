@@ -27,10 +27,16 @@ from scipy.optimize import nnls
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.files import atomic_write  # noqa: E402
-from challencap_blender.core.keypoints import MEDIAPIPE_LANDMARK_NAMES, MEDIAPIPE_LANDMARKS, NUM_LANDMARKS  # noqa: E402
-from challencap_blender.core.landmarks import LANDMARK_REGRESSOR, LandmarkRegressor, posed_landmarks  # noqa: E402
-from challencap_blender.core.skeleton import JOINT_INDEX  # noqa: E402
+from challencap_blender.core.model.landmarks import (  # noqa: E402  # noqa: E402
+    LANDMARK_REGRESSOR,
+    MEDIAPIPE_LANDMARK_NAMES,
+    MEDIAPIPE_LANDMARKS,
+    NUM_LANDMARKS,
+    LandmarkRegressor,
+    posed_landmarks,
+)
+from challencap_blender.core.model.skeleton import JOINT_INDEX  # noqa: E402
+from challencap_blender.core.util.files import atomic_write  # noqa: E402
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, _template, load_or_build_video_takes  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402
 

@@ -55,9 +55,9 @@ def main() -> None:
     from mathutils import Vector
 
     from challencap_blender.blender.armature import BONES, bone_rest_rotations, build_rig
-    from challencap_blender.core.blender_space import BODY_TO_BLENDER, bone_space_quats
-    from challencap_blender.core.camera import CV_TO_BLENDER_CAMERA
-    from challencap_blender.core.skeleton import DOF_NAMES, NUM_DOF
+    from challencap_blender.core.model.blender_space import BODY_TO_BLENDER, bone_space_quats
+    from challencap_blender.core.model.camera import CV_TO_BLENDER_CAMERA
+    from challencap_blender.core.model.skeleton import DOF_NAMES, NUM_DOF
     from challencap_blender.rigging.rig import RiggedScan, rig_scan
 
     if args.rig:

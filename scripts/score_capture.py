@@ -23,9 +23,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.metrics import acceleration_error, foot_sliding, mpjpe, pa_mpjpe, pck, still_ankles  # noqa: E402,E501
-from challencap_blender.core.motion import Motion  # noqa: E402
-from challencap_blender.core.skeleton import JOINT_NAMES, Skeleton  # noqa: E402
+from challencap_blender.core.io.motion import Motion  # noqa: E402
+from challencap_blender.core.model.metrics import acceleration_error, foot_sliding, mpjpe, pa_mpjpe, pck, still_ankles  # noqa: E402,E501
+from challencap_blender.core.model.skeleton import JOINT_NAMES, Skeleton  # noqa: E402
 
 TRUTH_KEYS = ("joints3d_cam", "joint_names", "quats", "root_t", "K", "fps", "phenotype", "rest_joints")
 

@@ -24,10 +24,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.body import anny_template  # noqa: E402
-from challencap_blender.core.fit import FitOptions, fit_monocular  # noqa: E402
-from challencap_blender.core.landmarks import keypoint_offsets  # noqa: E402
-from challencap_blender.core.metrics import mpjpe, pa_mpjpe  # noqa: E402
+from challencap_blender.core.fit.monocular import FitOptions, fit_monocular  # noqa: E402
+from challencap_blender.core.model.body import anny_template  # noqa: E402
+from challencap_blender.core.model.landmarks import keypoint_offsets  # noqa: E402
+from challencap_blender.core.model.metrics import mpjpe, pa_mpjpe  # noqa: E402
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402
 

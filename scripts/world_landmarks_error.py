@@ -28,10 +28,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from challencap_blender.core.metrics import pa_mpjpe  # noqa: E402
-from challencap_blender.core.refine import bone_directions  # noqa: E402
-from challencap_blender.core.skeleton import JOINT_INDEX, JOINT_NAMES, PARENTS, Skeleton  # noqa: E402
-from challencap_blender.core.world_error import fit_world_error_model  # noqa: E402
+from challencap_blender.core.model.kinematics import bone_directions  # noqa: E402
+from challencap_blender.core.model.metrics import pa_mpjpe  # noqa: E402
+from challencap_blender.core.model.skeleton import JOINT_INDEX, JOINT_NAMES, PARENTS, Skeleton  # noqa: E402
+from challencap_blender.core.optimize.world_error import fit_world_error_model  # noqa: E402
 from challencap_blender.training.dataset import load_or_build_video_takes  # noqa: E402
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config  # noqa: E402
 

@@ -97,7 +97,7 @@ def steps():
     """The script as a generator: each yield is the seconds until the next step."""
     import addon_utils
 
-    from challencap_blender.core.pipeline import demo_clip
+    from challencap_blender.core.pipeline.capture import demo_clip
 
     win, area, region, sidebar = view3d()
     pointer_at(win, region, 0.1, 0.5)

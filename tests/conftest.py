@@ -5,7 +5,7 @@ import pytest
 @pytest.fixture(scope="session")
 def template():
     """The default anny body, built once per test session (anny's first build takes minutes)."""
-    from challencap_blender.core.body import anny_template
+    from challencap_blender.core.model.body import anny_template
 
     return anny_template()
 
@@ -37,7 +37,7 @@ def bad_videos(tmp_path_factory):
     20 kB), nobody.mp4 (10 grey frames)."""
     import cv2
 
-    from challencap_blender.core.pipeline import demo_clip
+    from challencap_blender.core.pipeline.capture import demo_clip
 
     folder = tmp_path_factory.mktemp("bad")
     (folder / "zero.mp4").write_bytes(b"")

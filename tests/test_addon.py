@@ -10,7 +10,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 import challencap_blender  # noqa: E402
-from challencap_blender.core.pipeline import demo_clip  # noqa: E402
+from challencap_blender.core.pipeline.capture import demo_clip  # noqa: E402
 
 
 @pytest.fixture
@@ -105,7 +105,7 @@ def test_capture_operator_bakes_a_new_action_on_10_demo_frames(addon, tmp_path):
 @pytest.mark.slow
 def test_failed_and_cancelled_captures_leave_the_scene_unchanged(addon, tmp_path):
     from challencap_blender.blender.capture_op import apply_capture, capture_job
-    from challencap_blender.core.options import CaptureOptions
+    from challencap_blender.core.pipeline.options import CaptureOptions
 
     s = addon.challencap
     bad = tmp_path / "broken.mp4"

@@ -99,7 +99,7 @@ def test_a_full_disk_is_one_line_and_leaves_no_partial_file(tmp_path, capsys, mo
     before it, such as the overlay, may stay: each is complete)."""
     import os
 
-    from challencap_blender.core import files
+    from challencap_blender.core.util import files
 
     real = os.replace
 
@@ -121,7 +121,7 @@ def test_a_full_disk_is_one_line_and_leaves_no_partial_file(tmp_path, capsys, mo
 @pytest.fixture(scope="module")
 def demo_people(tmp_path_factory):
     """The demo's frames 40:46 as (keypoints, conf) per frame, from a short keypoint-only capture."""
-    from challencap_blender.core.motion import Motion
+    from challencap_blender.core.io.motion import Motion
 
     out = tmp_path_factory.mktemp("demo_kp")
     assert main(["capture", "--demo", "--frames", "40:46", "--stages", "init", "--out", str(out), "--quiet",
@@ -138,7 +138,7 @@ def _openpose_capture(capsys, folder, out):
 def test_openpose_folders_with_nan_extra_people_or_no_matching_frame(demo_people, tmp_path, capsys):
     import json
 
-    from challencap_blender.core.keypoints import save_openpose
+    from challencap_blender.core.detect.keypoints import save_openpose
 
     # NaN coordinates count as undetected joints: the capture runs, everything finite
     nan = tmp_path / "nan"
@@ -206,8 +206,8 @@ def test_a_320x240_video_captures(tmp_path, capsys):
     """A small input (the demo scaled to 240 x 320 px, its intrinsics scaled with it)."""
     import cv2
 
-    from challencap_blender.core.pipeline import demo_clip
-    from challencap_blender.core.video import iter_frames
+    from challencap_blender.core.detect.video import iter_frames
+    from challencap_blender.core.pipeline.capture import demo_clip
 
     demo, camera = demo_clip()
     small = tmp_path / "small.mp4"
@@ -264,7 +264,7 @@ def test_rotation_metadata_turns_frames_upright(tmp_path, degrees):
     import cv2
     from mp4_edit import set_rotation
 
-    from challencap_blender.core.video import iter_frames, probe
+    from challencap_blender.core.detect.video import iter_frames, probe
 
     upright = np.zeros((96, 64, 3), np.uint8)  # portrait, as displayed: a white block top-left
     upright[:24, :16] = 255
@@ -281,8 +281,8 @@ def test_rotation_metadata_turns_frames_upright(tmp_path, degrees):
 def test_a_variable_frame_rate_is_detected_from_the_frame_times(tmp_path):
     from mp4_edit import set_sample_durations, timescale
 
-    from challencap_blender.core.detection import frame_rate_spread
-    from challencap_blender.core.video import iter_frames
+    from challencap_blender.core.detect.detection import frame_rate_spread
+    from challencap_blender.core.detect.video import iter_frames
 
     frames = [np.full((48, 64, 3), 10 * i, np.uint8) for i in range(20)]
     steady = _write(tmp_path / "steady.mp4", frames)
@@ -310,8 +310,8 @@ def demo_variants(tmp_path_factory):
     import cv2
     from mp4_edit import set_rotation, set_sample_durations, timescale
 
-    from challencap_blender.core.pipeline import demo_clip
-    from challencap_blender.core.video import iter_frames
+    from challencap_blender.core.detect.video import iter_frames
+    from challencap_blender.core.pipeline.capture import demo_clip
 
     folder = tmp_path_factory.mktemp("variants")
     demo, camera = demo_clip()

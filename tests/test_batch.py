@@ -12,7 +12,7 @@ pytest.importorskip("bpy")
 
 from challencap_blender.batch import load_jobs, run_batch  # noqa: E402
 from challencap_blender.cli import main  # noqa: E402
-from challencap_blender.core.pipeline import demo_clip  # noqa: E402
+from challencap_blender.core.pipeline.capture import demo_clip  # noqa: E402
 
 OUTPUTS = ("motion.npz", "overlay.mp4", "capture.blend", "capture.fbx", "capture.glb", "capture.bvh", "take.json")
 

@@ -9,10 +9,10 @@ from challencap_blender.blender.armature import BONES, WEIGHT_STEPS, build_rig  
 from challencap_blender.blender.bake import STASH_TRACK, action_fcurves, bake_motion, set_scene_timing  # noqa: E402
 from challencap_blender.blender.capture_scene import template_foot_height  # noqa: E402
 from challencap_blender.blender.export import export_bvh, export_fbx, export_gltf  # noqa: E402
-from challencap_blender.core import synthetic  # noqa: E402
-from challencap_blender.core.blender_space import ground_camera_matrix  # noqa: E402
-from challencap_blender.core.camera import camera_to_blender_world  # noqa: E402
-from challencap_blender.core.motion import Motion  # noqa: E402
+from challencap_blender.core.io.motion import Motion  # noqa: E402
+from challencap_blender.core.model.blender_space import ground_camera_matrix  # noqa: E402
+from challencap_blender.core.model.camera import camera_to_blender_world  # noqa: E402
+from challencap_blender.references import synthetic_motion as synthetic  # noqa: E402
 
 FPS = 30.0
 

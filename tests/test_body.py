@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from challencap_blender.core.body import anny_template
-from challencap_blender.core.skeleton import JOINT_DOF_START, JOINT_INDEX, NUM_DOF
+from challencap_blender.core.model.body import anny_template
+from challencap_blender.core.model.skeleton import JOINT_DOF_START, JOINT_INDEX, NUM_DOF
 from challencap_blender.templates import resolve_template
 
 

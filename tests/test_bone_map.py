@@ -2,15 +2,8 @@
 
 import pytest
 
-from challencap_blender.core.skeleton import JOINT_NAMES
-from challencap_blender.rigging.bone_map import (
-    PRESETS,
-    BoneMap,
-    detect_preset,
-    load_bone_map,
-    preset,
-    resolve_bone_map,
-)
+from challencap_blender.core.model.skeleton import JOINT_NAMES
+from challencap_blender.rigging.bone_map import PRESETS, BoneMap, detect_preset, load_bone_map, preset, resolve_bone_map
 
 #: the FK controls and torso bones of a Rigify rig generated from the human metarig (bpy 5.0.1)
 RIGIFY_BONES = ["root", "torso", "hips", "chest", "spine_fk", "spine_fk.001", "spine_fk.002", "spine_fk.003",

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from challencap_blender.core.camera import (
+from challencap_blender.core.model.camera import (
     DEFAULT_LONG_SIDE_FOV_DEG,
     Camera,
     camera_to_blender_world,
@@ -65,12 +65,12 @@ def test_camera_frame_to_blender_world_is_the_one_conversion():
 
 
 def test_demo_calibration_reads_four_cameras_looking_at_the_subject():
-    from challencap_blender.core.pipeline import demo_clip
+    from challencap_blender.core.pipeline.capture import demo_clip
 
     video, cam = demo_clip()
     assert video.is_file() and cam.name == "cam01"
     assert cam.K[0, 0] == pytest.approx(1681.24, abs=0.1)
-    from challencap_blender.core.camera import load_qualisys_calibration
+    from challencap_blender.core.model.camera import load_qualisys_calibration
 
     cams = load_qualisys_calibration(video.parent.parent / "calibration" / "Calib.qca.txt")
     assert list(cams) == ["cam01", "cam02", "cam03", "cam04"]

@@ -7,10 +7,13 @@ import threading
 
 import pytest
 
-from challencap_blender.core import fit, hybridnet, keypoints, refine
-from challencap_blender.core.options import CaptureOptions
-from challencap_blender.core.pipeline import capture, demo_clip
-from challencap_blender.core.progress import Cancelled
+from challencap_blender.core.detect import keypoints
+from challencap_blender.core.fit import monocular as fit
+from challencap_blender.core.hybridnet import network as hybridnet
+from challencap_blender.core.optimize import refine
+from challencap_blender.core.pipeline.capture import capture, demo_clip
+from challencap_blender.core.pipeline.options import CaptureOptions
+from challencap_blender.core.util.progress import Cancelled
 
 pytestmark = pytest.mark.slow  # end to end on the real demo video
 

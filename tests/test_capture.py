@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from challencap_blender.cli import main
-from challencap_blender.core.body import PHENOTYPES, anny_template
-from challencap_blender.core.camera import project_points
-from challencap_blender.core.motion import REQUIRED_KEYS, Motion
+from challencap_blender.core.io.motion import REQUIRED_KEYS, Motion
+from challencap_blender.core.model.body import PHENOTYPES, anny_template
+from challencap_blender.core.model.camera import project_points
 
 
 @pytest.mark.slow
@@ -75,8 +75,8 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
         assert abs(body["height_m"] - fitted.height) < 1e-3
         # the wrists and ankles turned to the detector's hand and foot landmarks: those landmarks
         # on the captured body reproject closer to the detections than with them at rest
-        from challencap_blender.core.extremities import END_JOINT_INDICES, END_LANDMARKS, _landmark_indices
-        from challencap_blender.core.landmarks import load_landmark_regressor, posed_landmarks
+        from challencap_blender.core.model.landmarks import load_landmark_regressor, posed_landmarks
+        from challencap_blender.core.optimize.extremities import END_JOINT_INDICES, END_LANDMARKS, _landmark_indices
 
         assert data["hands_feet_evidence"].shape == (T, 4) and (data["hands_feet_evidence"] > 0).any()
         assert not np.allclose(np.abs(data["quats"][:, END_JOINT_INDICES, 0]), 1.0)
@@ -126,8 +126,8 @@ def test_the_confidence_option_keeps_mediapipes_visibility_as_c(tmp_path):
 def test_hands_capture_finger_curls_of_the_subjects_hands(tmp_path):
     """--hands: mediapipe's hand landmarker on the tracked person's hands; each finger's curls,
     bridged and smoothed, inside their limits, and the hands found where the pose's wrists are."""
-    from challencap_blender.core.fingers import CURL_LIMITS
-    from challencap_blender.core.keypoints import MEDIAPIPE_LANDMARK_NAMES
+    from challencap_blender.core.detect.fingers import CURL_LIMITS
+    from challencap_blender.core.model.landmarks import MEDIAPIPE_LANDMARK_NAMES
 
     code = main(["capture", "--demo", "--out", str(tmp_path), "--frames", "40:48", "--stages", "init",
                  "--hands", "--quiet", "--no-blender"])  # fmt: skip
@@ -145,8 +145,8 @@ def test_hands_capture_finger_curls_of_the_subjects_hands(tmp_path):
         assert np.median(gap) < 40.0, gap  # px, on a 1080 x 1920 clip
         assert json.loads(str(data["options"]))["options"]["hands"] is True
     with pytest.raises(ValueError, match="--hands runs mediapipe"):
-        from challencap_blender.core.options import CaptureOptions
-        from challencap_blender.core.pipeline import preflight
+        from challencap_blender.core.pipeline.capture import preflight
+        from challencap_blender.core.pipeline.options import CaptureOptions
 
         preflight(CaptureOptions.from_dict({"hands": True, "keypoints_dir": str(tmp_path)}))
 
@@ -186,7 +186,7 @@ def test_refine_only_reruns_the_optimization_from_the_saved_detections(demo_capt
 
 
 def test_capture_stages_are_validated_and_ordered():
-    from challencap_blender.core.pipeline import parse_stages
+    from challencap_blender.core.pipeline.capture import parse_stages
 
     assert parse_stages("refine, init") == ("init", "refine")
     with pytest.raises(ValueError, match="include 'init'"):
@@ -198,12 +198,12 @@ def test_capture_stages_are_validated_and_ordered():
 
 @pytest.mark.slow
 def test_capture_with_openpose_keypoints(tmp_path, demo_capture):
-    from challencap_blender.core.keypoints import save_openpose
+    from challencap_blender.core.detect.keypoints import save_openpose
 
     motion = Motion.load(demo_capture / "motion.npz")
     folder = tmp_path / "openpose"
     save_openpose(folder, [[(k, c)] for k, c in zip(motion.keypoints2d, motion.keypoints_conf)], first_frame=40)
-    from challencap_blender.core.pipeline import demo_clip
+    from challencap_blender.core.pipeline.capture import demo_clip
 
     video, _ = demo_clip()
     code = main(
@@ -235,8 +235,8 @@ def test_check_renders_overlay_the_performer(demo_capture):
     leaves most of the frame (the background) as the video."""
     import cv2
 
-    from challencap_blender.core.pipeline import demo_clip
-    from challencap_blender.core.video import iter_frames
+    from challencap_blender.core.detect.video import iter_frames
+    from challencap_blender.core.pipeline.capture import demo_clip
 
     motion = Motion.load(demo_capture / "motion.npz")
     video, _ = demo_clip()
@@ -269,7 +269,7 @@ def test_capture_bad_inputs_are_clear_errors(tmp_path, capsys):
 def test_hybridnet_device_choice():
     import torch
 
-    from challencap_blender.core.pipeline import run_hybridnet
+    from challencap_blender.core.pipeline.capture import run_hybridnet
 
     q = np.tile(np.array([1.0, 0, 0, 0]), (8, 15, 1))
     conf = np.ones((8, 15))

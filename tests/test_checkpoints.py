@@ -5,9 +5,8 @@ detections' round trip through a checkpoint."""
 import numpy as np
 import pytest
 
-from challencap_blender.core import detection
-from challencap_blender.core.checkpoints import CHECKPOINT_FOLDER, Checkpoints, digest
-from challencap_blender.core.detection import (
+from challencap_blender.core.detect import detection
+from challencap_blender.core.detect.detection import (
     Detections,
     auto_workers,
     detections_arrays,
@@ -15,8 +14,10 @@ from challencap_blender.core.detection import (
     plan_chunks,
     same_person,
 )
-from challencap_blender.core.silhouette import Silhouettes
-from challencap_blender.core.skeleton import JOINT_INDEX, NUM_JOINTS
+from challencap_blender.core.detect.silhouette import Silhouettes
+from challencap_blender.core.io.checkpoints import CHECKPOINT_FOLDER, Checkpoints
+from challencap_blender.core.model.skeleton import JOINT_INDEX, NUM_JOINTS
+from challencap_blender.core.util.digest import digest
 
 
 def test_a_checkpoint_comes_back_only_for_its_own_key_and_only_when_resuming(tmp_path):

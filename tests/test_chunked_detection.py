@@ -6,8 +6,8 @@ following the previous chunk's person. (Its speed: scripts/benchmark_detection.p
 import numpy as np
 import pytest
 
-from challencap_blender.core import detection
-from challencap_blender.core.detection import detect_video
+from challencap_blender.core.detect import detection
+from challencap_blender.core.detect.detection import detect_video
 
 pytestmark = pytest.mark.slow  # real video, mediapipe in spawned processes
 
@@ -40,7 +40,7 @@ def test_two_chunks_give_one_streams_keypoints_of_the_demo_clip(side, small_chun
     the one stream does (its first chunk is the one stream's exactly)."""
     from looped_demo import assert_like_one_stream
 
-    from challencap_blender.core.pipeline import looped_demo_clip
+    from challencap_blender.core.pipeline.capture import looped_demo_clip
 
     path = looped_demo_clip(tmp_path / "looped.mp4", FRAMES)  # forth and back: a continuous motion, real footage
     one = detect_video(path, range(FRAMES), workers=1, input_max_side=side)

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from challencap_blender.core.confidence import (
+from challencap_blender.core.detect.confidence import (
     CONFIDENCE_MODEL,
     FEATURES,
     NUM_FEATURES,
@@ -16,10 +16,10 @@ from challencap_blender.core.confidence import (
     fit_confidence_model,
     mirror_world,
 )
-from challencap_blender.core.hybridnet import trained_confidence
-from challencap_blender.core.metrics import expected_calibration_error, roc_auc
-from challencap_blender.core.silhouette import Silhouettes
-from challencap_blender.core.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, NUM_JOINTS
+from challencap_blender.core.detect.silhouette import Silhouettes
+from challencap_blender.core.hybridnet.network import trained_confidence
+from challencap_blender.core.model.metrics import expected_calibration_error, roc_auc
+from challencap_blender.core.model.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, NUM_JOINTS
 
 F = {name: i for i, name in enumerate(FEATURES)}
 

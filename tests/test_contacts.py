@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from challencap_blender.core import contacts
-from challencap_blender.core.keypoints import FOOT_LANDMARKS, NUM_LANDMARKS
-from challencap_blender.core.skeleton import JOINT_INDEX
+from challencap_blender.core.detect import contacts
+from challencap_blender.core.model.landmarks import FOOT_LANDMARKS, NUM_LANDMARKS
+from challencap_blender.core.model.skeleton import JOINT_INDEX
 
 
 def test_template_foot_points_are_heels_and_toes_under_the_ankles(template):
@@ -114,8 +114,8 @@ def test_contact_model_round_trips_and_refuses_other_features():
 def test_blender_ground_is_the_capture_ground_plane(rng):
     """ground_camera_matrix with a capture's ground plane: the plane's points land on Blender's
     Z = 0 and its normal becomes +Z, whatever the camera's tilt."""
-    from challencap_blender.core.blender_space import ground_camera_matrix
-    from challencap_blender.core.camera import camera_to_blender_world
+    from challencap_blender.core.model.blender_space import ground_camera_matrix
+    from challencap_blender.core.model.camera import camera_to_blender_world
 
     plane = _plane([0.1, -0.8, -0.4], [0.2, 1.1, 3.5])
     joints = np.array([0.2, 0.0, 3.5]) + rng.normal(0, 0.3, (10, 15, 3))
@@ -135,8 +135,8 @@ def test_flatten_feet_lays_the_soles_on_the_ground_without_moving_a_joint(templa
     """Shanks tilted every which way: where both heel and toe are in contact the sole's normal
     becomes the ground's (or the limit allows no closer), elsewhere nothing changes, and no
     capture joint moves."""
-    from challencap_blender.core import synthetic
-    from challencap_blender.core.skeleton import quat_to_rotmat
+    from challencap_blender.core.model.skeleton import quat_to_rotmat
+    from challencap_blender.references import synthetic_motion as synthetic
 
     sk = template.skeleton
     T = 12

@@ -4,8 +4,8 @@ multi-view detections, measure them back."""
 import numpy as np
 import pytest
 
-from challencap_blender.core import synthetic
-from challencap_blender.core.skeleton import JOINT_INDEX
+from challencap_blender.core.model.skeleton import JOINT_INDEX
+from challencap_blender.references import synthetic_motion as synthetic
 from challencap_blender.references.detector_model import DetectorErrorModel, measure, visibility
 
 

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from challencap_blender.core import extremities as ex
-from challencap_blender.core.body import Template
-from challencap_blender.core.camera import project_points
-from challencap_blender.core.landmarks import load_landmark_regressor, posed_landmarks
-from challencap_blender.core.skeleton import JOINT_DOF_START, NUM_JOINTS
-from challencap_blender.core.synthetic import random_poses, smooth_motion
+from challencap_blender.core.model.body import Template
+from challencap_blender.core.model.camera import project_points
+from challencap_blender.core.model.landmarks import load_landmark_regressor, posed_landmarks
+from challencap_blender.core.model.skeleton import JOINT_DOF_START, NUM_JOINTS
+from challencap_blender.core.optimize import extremities as ex
+from challencap_blender.references.synthetic_motion import random_poses, smooth_motion
 
 K = np.array([[1500.0, 0, 960], [0, 1500.0, 540], [0, 0, 1]])
 END_DOFS = np.concatenate([JOINT_DOF_START[j] + np.arange(2) for j in ex.END_JOINT_INDICES])

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from challencap_blender.core import synthetic
-from challencap_blender.core.camera import project_points
-from challencap_blender.core.fit import FitOptions, fit_monocular, fit_multiview, triangulate
+from challencap_blender.core.fit.monocular import FitOptions, fit_monocular, fit_multiview, triangulate
+from challencap_blender.core.model.camera import project_points
+from challencap_blender.references import synthetic_motion as synthetic
 
 
 def root_aligned_mpjpe(a, b):
@@ -47,7 +47,7 @@ def test_monocular_fit_of_unrelated_frames_from_cold_starts(skeleton, rng):
 
 
 def test_fit_respects_joint_limits_and_ignores_unconfident_joints(skeleton, rng):
-    from challencap_blender.core.skeleton import JOINT_INDEX
+    from challencap_blender.core.model.skeleton import JOINT_INDEX
 
     joints, _ = _frontal_sequence(skeleton, rng, T=30)
     cam = synthetic.portrait_camera()
@@ -120,7 +120,7 @@ def test_fitting_in_windows_changes_nothing(skeleton, rng):
     """Long takes are fitted in overlapping windows (bounded memory): each window keeps only
     frames its neighbour sweeps cannot reach past, so the answer is the whole take's, gaps
     across a window's edge and a ragged last window included."""
-    from challencap_blender.core.fit import fit_windows
+    from challencap_blender.core.fit.monocular import fit_windows
 
     joints, _ = _frontal_sequence(skeleton, rng, T=150)
     cam = synthetic.portrait_camera()
@@ -145,9 +145,9 @@ def test_offset_keypoints_have_exact_jacobians_and_are_fitted_as_defined(templat
     core.landmarks.keypoint_offsets): pose_jacobian with the joints as pivots matches finite
     differences, and a fit told the offsets recovers a motion whose keypoints are those points
     better than one that takes them for the joints."""
-    from challencap_blender.core.kinematics import POSE_PARAMS, fk_with_axes, offset_points, pose_jacobian
-    from challencap_blender.core.landmarks import keypoint_offsets
-    from challencap_blender.core.skeleton import OBSERVABLE_DOF, rotvec_to_rotmat
+    from challencap_blender.core.model.kinematics import POSE_PARAMS, fk_with_axes, offset_points, pose_jacobian
+    from challencap_blender.core.model.landmarks import keypoint_offsets
+    from challencap_blender.core.model.skeleton import OBSERVABLE_DOF, rotvec_to_rotmat
 
     sk = template.skeleton
     offsets = keypoint_offsets(template, joints=None)
@@ -188,7 +188,7 @@ def test_world_landmarks_choose_the_right_depth_twin(skeleton, rng):
     tell a torso from its depth twin: mediapipe-like world joints (the truth, root-relative, a
     little noisy) steer the choice. World joints mirrored in depth steer it the wrong way (so the
     cue is used), the true ones do no harm, and without world joints nothing changes."""
-    from challencap_blender.core.metrics import mpjpe
+    from challencap_blender.core.model.metrics import mpjpe
 
     T = 30
     theta = synthetic.smooth_motion(synthetic.random_poses(rng, T // 10 + 2, 0.4, skeleton=skeleton), 10)[:T]
@@ -215,7 +215,7 @@ def test_world_landmarks_vote_on_each_limbs_start(skeleton, rng):
     world joints' bone directions too (``world_limbs``). The true ones (a little noisy) do no
     harm; ones mirrored in depth steer the limbs wrong (so the vote is used; the torso's twin
     vote is off); without world joints nothing changes."""
-    from challencap_blender.core.metrics import mpjpe
+    from challencap_blender.core.model.metrics import mpjpe
 
     T = 40
     theta = synthetic.random_poses(rng, T, 0.6, skeleton=skeleton)
@@ -243,7 +243,7 @@ def test_frames_the_keypoints_barely_see_do_not_break_the_fit(template):
     all but unconfident once stopped the cold start's solver with a singular matrix; now they fit."""
     from pathlib import Path
 
-    from challencap_blender.core.landmarks import keypoint_offsets
+    from challencap_blender.core.model.landmarks import keypoint_offsets
 
     d = np.load(Path(__file__).parent / "data" / "unseen_frames_fit.npz")
     fit = fit_monocular(

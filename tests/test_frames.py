@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from challencap_blender.core import frames, synthetic
+from challencap_blender.core.util import frames
+from challencap_blender.references import synthetic_motion as synthetic
 
 
 def test_chunks_give_the_one_call_answer_and_refuse_ragged_inputs():
@@ -18,7 +19,9 @@ def test_chunks_give_the_one_call_answer_and_refuse_ragged_inputs():
 
 def test_landmarks_flat_feet_and_ground_are_the_same_in_chunks(template, rng, monkeypatch):
     """The long-take stages that pose the body per frame give the same answer chunked."""
-    from challencap_blender.core import contacts, landmarks, pipeline
+    from challencap_blender.core.detect import contacts
+    from challencap_blender.core.model import landmarks
+    from challencap_blender.core.pipeline import capture as pipeline
 
     sk = template.skeleton
     T = 11

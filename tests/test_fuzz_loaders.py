@@ -9,8 +9,8 @@ from contextlib import contextmanager
 import numpy as np
 import pytest
 
-from challencap_blender.core.keypoints import load_openpose, save_openpose
-from challencap_blender.core.motion import Motion
+from challencap_blender.core.detect.keypoints import load_openpose, save_openpose
+from challencap_blender.core.io.motion import Motion
 from challencap_blender.references.bvh import load_bvh
 from challencap_blender.references.deepmimic import load_clip
 from challencap_blender.rigging.bone_map import load_bone_map, preset
@@ -38,8 +38,8 @@ def hang_guard(seconds: int = 30):
 def _valid_files(tmp_path) -> dict[str, tuple]:
     """name -> (a valid file's bytes, suffix, loader(path))."""
     from challencap_blender.batch import load_jobs
-    from challencap_blender.core.body import Template
-    from challencap_blender.core.pipeline import RefineInputs
+    from challencap_blender.core.model.body import Template
+    from challencap_blender.core.pipeline.capture import RefineInputs
     from challencap_blender.templates import resolve_template
 
     T = 4

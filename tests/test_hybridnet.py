@@ -2,13 +2,8 @@ import numpy as np
 import pytest
 import torch
 
-from challencap_blender.core.hybridnet import HybridGenerator, MotionDiscriminator, infer, normalize_quats
-from challencap_blender.training.losses import (
-    adversarial_loss,
-    discriminator_loss,
-    generator_loss,
-    sparse_view_loss,
-)
+from challencap_blender.core.hybridnet.network import HybridGenerator, MotionDiscriminator, infer, normalize_quats
+from challencap_blender.training.losses import adversarial_loss, discriminator_loss, generator_loss, sparse_view_loss
 
 
 def _random_map(B, T, seed=0):
@@ -100,7 +95,7 @@ def test_the_ensemble_in_chunks_of_frames_is_the_whole_take(monkeypatch, T):
     with how many windows run at once), with the world map, windows that do
     not divide the take, and a root turning twice about the camera's axis (its canonical track
     passes through w < 0, which a chunk alone would see with the other sign)."""
-    from challencap_blender.core import hybridnet
+    from challencap_blender.core.hybridnet import network as hybridnet
 
     torch.manual_seed(0)
     G = HybridGenerator(16, 4, 32, world_input=True).eval()

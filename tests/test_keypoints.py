@@ -3,14 +3,14 @@ import json
 import numpy as np
 import pytest
 
-from challencap_blender.core.keypoints import (
+from challencap_blender.core.detect.keypoints import (
     SPINE_CONFIDENCE_SCALE,
     MediaPipeDetector,
     SubjectTracker,
     load_openpose,
     save_openpose,
 )
-from challencap_blender.core.skeleton import JOINT_INDEX, NUM_JOINTS
+from challencap_blender.core.model.skeleton import JOINT_INDEX, NUM_JOINTS
 
 J = JOINT_INDEX
 
@@ -158,8 +158,8 @@ def test_subject_tracker_finds_the_subject_again_after_only_part_of_them_was_see
 
 @pytest.fixture(scope="module")
 def demo_frames():
-    from challencap_blender.core.pipeline import demo_clip
-    from challencap_blender.core.video import iter_frames
+    from challencap_blender.core.detect.video import iter_frames
+    from challencap_blender.core.pipeline.capture import demo_clip
 
     video, _ = demo_clip()
     return [f for _, f in iter_frames(video, range(0, 6))]
@@ -183,7 +183,7 @@ def test_mediapipe_finds_the_performer_and_nobody_in_a_blank_frame(demo_frames):
 
 
 def test_mediapipe_mask_and_world_joints_belong_to_the_performer(demo_frames):
-    from challencap_blender.core.silhouette import mask_shape
+    from challencap_blender.core.detect.silhouette import mask_shape
 
     h, w = demo_frames[0].shape[:2]
     (mh, mw), scale = mask_shape((w, h))
@@ -205,8 +205,8 @@ def test_mediapipe_mask_and_world_joints_belong_to_the_performer(demo_frames):
 def test_frames_are_shrunk_for_the_tracker_but_answered_in_the_frames_own_pixels(demo_frames):
     """Shrunk to 960 px for the tracker (``input_max_side``), the keypoints and mask are still
     those of the decoded frame, within a few pixels of the tracker fed the whole 1080 x 1920."""
-    from challencap_blender.core.overlay import fit_within
-    from challencap_blender.core.silhouette import mask_shape
+    from challencap_blender.core.detect.silhouette import mask_shape
+    from challencap_blender.core.util.images import fit_within
 
     frame, side = demo_frames[0], 960
     small = fit_within(frame, side)
@@ -231,7 +231,7 @@ def test_frames_are_shrunk_for_the_tracker_but_answered_in_the_frames_own_pixels
 
 
 def test_whole_body_label_flips_are_undone_but_real_turns_kept(rng):
-    from challencap_blender.core.keypoints import fix_label_flips
+    from challencap_blender.core.detect.keypoints import fix_label_flips
 
     T = 60
     frames = [_person(rng, (500 + 2 * t, 700), 900) for t in range(T)]

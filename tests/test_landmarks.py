@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from challencap_blender.core import landmarks
-from challencap_blender.core.keypoints import MEDIAPIPE_LANDMARK_NAMES, MEDIAPIPE_LANDMARKS
-from challencap_blender.core.skeleton import JOINT_INDEX
+from challencap_blender.core.model import landmarks
+from challencap_blender.core.model.landmarks import MEDIAPIPE_LANDMARK_NAMES, MEDIAPIPE_LANDMARKS
+from challencap_blender.core.model.skeleton import JOINT_INDEX
 
 
 def test_regressor_round_trips_and_fits_only_its_topology(template):
@@ -33,7 +33,7 @@ def test_landmarks_sit_where_the_detector_puts_them_on_the_rest_body(template):
 
 
 def test_posed_landmarks_follow_the_skinned_mesh(template, rng):
-    from challencap_blender.core import synthetic
+    from challencap_blender.references import synthetic_motion as synthetic
 
     sk = template.skeleton
     theta = synthetic.random_poses(rng, 3, 0.5, skeleton=sk)

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from challencap_blender.core import metrics
-from challencap_blender.core.skeleton import rotvec_to_rotmat
+from challencap_blender.core.model import metrics
+from challencap_blender.core.model.skeleton import rotvec_to_rotmat
 
 
 def test_mpjpe_hand_checked():
@@ -60,7 +60,7 @@ def test_acceleration_foot_sliding_and_iou():
 
 
 def test_one_euro_smooths_noise_and_follows_a_step():
-    from challencap_blender.core.filters import one_euro, one_euro_quats
+    from challencap_blender.core.model.filters import one_euro, one_euro_quats
 
     rng = np.random.default_rng(0)
     # a still signal: the noise is smoothed away (a 0.5 Hz first-order low-pass keeps ~1/4 of it)

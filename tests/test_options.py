@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from challencap_blender.cli import build_parser, main, options_from_args
-from challencap_blender.core.options import FRONT_ENDS, UNREACHABLE, CaptureOptions, file_sha256, option_leaves
-from challencap_blender.core.schema import flatten
+from challencap_blender.core.pipeline.options import FRONT_ENDS, UNREACHABLE, CaptureOptions, file_sha256, option_leaves
+from challencap_blender.core.util.schema import flatten
 
 ROOT = Path(__file__).resolve().parent.parent
 #: options that are only valid together with another one
@@ -196,8 +196,8 @@ def test_version_is_one_everywhere():
 
 @pytest.mark.slow
 def test_motion_keeps_its_provenance_and_reruns_from_it(demo_capture, tmp_path):
-    from challencap_blender.core.hybridnet import SHIPPED_WEIGHTS
-    from challencap_blender.core.motion import Motion
+    from challencap_blender.core.hybridnet.network import SHIPPED_WEIGHTS
+    from challencap_blender.core.io.motion import Motion
 
     record = json.loads(str(Motion.load(demo_capture / "motion.npz").extras["options"]))
     assert record["version"] == "0.1.0" and record["demo"] is True
@@ -235,7 +235,7 @@ def test_motion_keeps_its_provenance_and_reruns_from_it(demo_capture, tmp_path):
 def test_device_is_checked_before_detection(monkeypatch, tmp_path):
     import torch
 
-    from challencap_blender.core import pipeline
+    from challencap_blender.core.pipeline import capture as pipeline
 
     if torch.cuda.is_available():
         pytest.skip("this machine has a GPU")

@@ -4,7 +4,7 @@ identity switches; end to end on a rendered clip with two performers."""
 import numpy as np
 import pytest
 
-from challencap_blender.core.people import (
+from challencap_blender.core.detect.people import (
     Person,
     choose_person,
     identity_switches,
@@ -37,7 +37,7 @@ def test_each_choice_picks_its_person_and_bad_choices_say_why():
         with pytest.raises(ValueError, match="--person"):
             parse_person(bad)
     assert parse_person("Centre") == "center" and parse_person(" 12.5, 40 ") == (12.5, 40.0)
-    from challencap_blender.core.options import CaptureOptions
+    from challencap_blender.core.pipeline.options import CaptureOptions
 
     with pytest.raises(ValueError, match="--person"):
         CaptureOptions.from_dict({"person": "tallest"})
@@ -54,7 +54,7 @@ def test_people_are_matched_across_the_first_second_left_to_right():
 
 
 def test_identity_switches_are_the_torso_jumping_to_someone_else():
-    from challencap_blender.core.skeleton import JOINT_INDEX
+    from challencap_blender.core.model.skeleton import JOINT_INDEX
 
     T = 40
     kp = np.zeros((T, 15, 2))

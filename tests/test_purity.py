@@ -9,27 +9,41 @@ import pytest
 PACKAGE = Path(__file__).resolve().parent.parent / "challencap_blender"
 PURE = ["core", "rigging", "references", "training", "templates", "worker"]
 FORBIDDEN = {"bpy", "mathutils", "bmesh", "gpu", "bl_math"}
-#: what each part of the package may import from the package (besides itself and the root
-#: package's ``__version__``): core is the bottom; blender, batch and cli the top
+#: the subpackages of core in the order of the data flow: each may import only those before it
+CORE_FLOW = ("util", "model", "detect", "io", "fit", "hybridnet", "optimize", "render", "pipeline")
+CORE = {f"core.{sub}" for sub in CORE_FLOW}
+#: what each part of the package may import from the package (besides itself and ``_version``):
+#: core is the bottom, in the order of CORE_FLOW; blender, batch and cli the top
 ALLOWED = {
-    "core": set(),
-    "rigging": {"core"},
-    "references": {"core"},
-    "training": {"core", "references"},
-    "templates": {"core", "rigging"},
-    "worker": {"core", "rigging", "templates"},
-    "blender": {"core", "rigging", "references", "templates", "worker"},
-    "batch": {"core", "rigging", "references", "templates", "blender"},
-    "cli": {"core", "rigging", "references", "training", "templates", "blender", "batch"},
+    **{f"core.{sub}": {f"core.{s}" for s in CORE_FLOW[:i]} for i, sub in enumerate(CORE_FLOW)},
+    "core": set(),  # core/__init__.py
+    "_version": set(),
+    "rigging": CORE,
+    "references": CORE,
+    "training": CORE | {"references"},
+    "templates": CORE | {"rigging"},
+    "worker": CORE | {"rigging", "templates"},
+    "blender": CORE | {"rigging", "references", "templates", "worker"},
+    "batch": CORE | {"rigging", "references", "templates", "blender"},
+    "cli": CORE | {"rigging", "references", "training", "templates", "blender", "batch"},
     "__main__": {"cli"},
     "__init__": {"blender"},
 }
 
 
 def _part(path: Path) -> str:
-    """The layer-table entry a file belongs to: 'core', 'cli', ..."""
+    """The layer-table entry a file belongs to: 'core.fit', 'cli', ..."""
     rel = path.relative_to(PACKAGE)
+    if rel.parts[0] == "core" and len(rel.parts) > 2:
+        return f"core.{rel.parts[1]}"
     return rel.parts[0] if len(rel.parts) > 1 else rel.stem
+
+
+def _layer(parts: list[str]) -> str:
+    """The layer-table entry of an in-package module path ['challencap_blender', 'core', 'fit', ...]."""
+    if parts[1] == "core" and len(parts) > 2:
+        return f"core.{parts[2]}"
+    return parts[1]
 
 
 def _imports(path: Path):
@@ -43,7 +57,7 @@ def _imports(path: Path):
         if isinstance(node, ast.Import):
             for a in node.names:
                 parts = a.name.split(".")
-                yield parts[0], parts[1] if parts[0] == PACKAGE.name and len(parts) > 1 else None
+                yield parts[0], _layer(parts) if parts[0] == PACKAGE.name and len(parts) > 1 else None
         elif isinstance(node, ast.ImportFrom):
             if node.level == 0:
                 parts = (node.module or "").split(".")
@@ -52,11 +66,11 @@ def _imports(path: Path):
                 parts = base + (node.module.split(".") if node.module else [])
             if parts[0] != PACKAGE.name:
                 yield parts[0], None
-            elif len(parts) > 1:
-                yield PACKAGE.name, parts[1]
-            else:  # "from .. import x": the names are modules of the root package (or __version__)
+            elif len(parts) > 2 or (len(parts) == 2 and parts[1] != "core"):
+                yield PACKAGE.name, _layer(parts)
+            else:  # "from .. import x" / "from ..core import x": the names are modules or subpackages
                 for a in node.names:
-                    yield PACKAGE.name, None if a.name == "__version__" else a.name
+                    yield PACKAGE.name, _layer(parts + [a.name])
 
 
 def _violations(files) -> dict[str, list[str]]:
@@ -65,9 +79,9 @@ def _violations(files) -> dict[str, list[str]]:
         part = _part(path)
         bad = []
         for top, inner in _imports(path):
-            if part in PURE and top in FORBIDDEN:
+            if part.split(".")[0] in PURE and top in FORBIDDEN:
                 bad.append(top)
-            if inner is not None and inner != part and inner not in ALLOWED.get(part, set()):
+            if inner not in (None, part, "_version") and inner not in ALLOWED.get(part, set()):
                 bad.append(f"{PACKAGE.name}.{inner}")
         if bad:
             out[str(path.relative_to(PACKAGE))] = sorted(set(bad))
@@ -94,6 +108,10 @@ def test_imports_point_down_the_layer_table():
         ("from challencap_blender.cli import main\n", "core", "challencap_blender.cli"),
         ("from .. import batch\n", "training", "challencap_blender.batch"),
         ("from ..training import train\n", "references", "challencap_blender.training"),
+        ("from ..optimize.refine import refine_motion\n", "core/fit", "challencap_blender.core.optimize"),
+        ("from ..render.overlay import fit_within\n", "core/detect", "challencap_blender.core.render"),
+        ("from ...core.pipeline import capture\n", "core/util", "challencap_blender.core.pipeline"),
+        ("from challencap_blender.core.io.motion import Motion\n", "core/model", "challencap_blender.core.io"),
     ],
 )
 def test_the_layer_check_catches_a_violation(tmp_path, monkeypatch, source, part, offender):
@@ -105,13 +123,17 @@ def test_the_layer_check_catches_a_violation(tmp_path, monkeypatch, source, part
     assert _violations([bad]) == {f"{part}/bad.py": [offender]}
 
 
-def test_core_imports_without_blender():
+def test_pure_packages_import_without_blender():
     import subprocess
     import sys
 
+    pure = [
+        ".".join(p.relative_to(PACKAGE.parent).with_suffix("").parts).removesuffix(".__init__")
+        for part in ("core", "rigging", "references", "training")
+        for p in sorted((PACKAGE / part).rglob("*.py"))
+    ]
     code = (
         "import sys; sys.modules['bpy'] = None; sys.modules['mathutils'] = None\n"
-        "import challencap_blender.core.pipeline, challencap_blender.core.fit, challencap_blender.cli, "
-        "challencap_blender.templates, challencap_blender.batch"
+        f"import {', '.join(pure)}, challencap_blender.cli, challencap_blender.templates, challencap_blender.batch"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

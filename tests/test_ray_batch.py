@@ -19,7 +19,7 @@ pytest.importorskip("bpy")
 
 from challencap_blender.batch import load_jobs, run_batch  # noqa: E402
 from challencap_blender.cli import main  # noqa: E402
-from challencap_blender.core.pipeline import demo_clip  # noqa: E402
+from challencap_blender.core.pipeline.capture import demo_clip  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -107,8 +107,8 @@ def test_a_long_takes_detection_chunks_run_as_ray_tasks_and_match_one_stream(clu
     from looped_demo import assert_like_one_stream
 
     from challencap_blender.batch import ray_runner
-    from challencap_blender.core import detection
-    from challencap_blender.core.pipeline import looped_demo_clip
+    from challencap_blender.core.detect import detection
+    from challencap_blender.core.pipeline.capture import looped_demo_clip
 
     monkeypatch.setattr(detection, "PARALLEL_MIN_FRAMES", 10)  # here, where the chunks are planned
     monkeypatch.setattr(detection, "WARMUP_FRAMES", 15)

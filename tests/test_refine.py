@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
-from challencap_blender.core import synthetic
-from challencap_blender.core.metrics import mpjpe
-from challencap_blender.core.refine import RefineOptions, energy_terms, refine_motion
-from challencap_blender.core.silhouette import Silhouettes, SilhouetteWriter, masks_from_background, render_masks
-from challencap_blender.core.skeleton import OBSERVABLE_DOF, rotmat_to_rotvec, rotvec_to_rotmat
+from challencap_blender.core.detect.silhouette import Silhouettes, SilhouetteWriter, masks_from_background
+from challencap_blender.core.model.metrics import mpjpe
+from challencap_blender.core.model.skeleton import OBSERVABLE_DOF, rotmat_to_rotvec, rotvec_to_rotmat
+from challencap_blender.core.optimize.refine import RefineOptions, energy_terms, refine_motion
+from challencap_blender.core.render.masks import render_masks
+from challencap_blender.references import synthetic_motion as synthetic
 
 
 def _scene(skeleton, rng, T, out_of_plane=0.2, yaw=0.3):
@@ -107,7 +108,7 @@ def test_refinement_recovers_a_perturbed_ground_truth_motion(skeleton, rng):
 def test_long_takes_solved_in_windows_match_one_solve_and_stay_smooth_at_the_seams(skeleton, rng):
     """Takes longer than window_frames are solved in overlapping windows, cross-faded: within
     millimetres of one solve of every frame, no jump where windows meet, progress to the end."""
-    from challencap_blender.core.refine import refine_windows
+    from challencap_blender.core.optimize.refine import refine_windows
 
     T = 260
     joints, K, kp, conf, quats_hat, t0 = _perturbed_take(skeleton, rng, T, yaw=1.0)
@@ -172,7 +173,7 @@ def test_silhouette_term_moves_a_shifted_model_back_onto_its_mask(template, rng)
     assert error.max() < 0.2 * np.linalg.norm(shift[:2]), error
     refit = render_masks(template.skin(result.quats, result.root_t), template.faces, cam.K, (cam.width, cam.height))
     shifted = render_masks(template.skin(quats, t + shift), template.faces, cam.K, (cam.width, cam.height))
-    from challencap_blender.core.metrics import mask_iou
+    from challencap_blender.core.model.metrics import mask_iou
 
     assert mask_iou(refit.masks, sil.masks) > mask_iou(shifted.masks, sil.masks) + 10
 
@@ -291,7 +292,7 @@ def test_a_large_mask_is_stored_as_averaging_every_pixel_would_store_it(rng):
     before averaging: the same stored mask as averaging it all, to a few boundary pixels."""
     import cv2
 
-    from challencap_blender.core.silhouette import downsample_mask, mask_shape
+    from challencap_blender.core.detect.silhouette import downsample_mask, mask_shape
 
     (h, w), _ = mask_shape((1080, 1920))
     for blur in (3, 12):  # a sharp-edged mask and one as soft as mediapipe's
@@ -345,7 +346,7 @@ def test_feet_in_contact_stay_still_on_the_ground_plane(template, rng):
     """E_C with E_3D/E_T only: where the heels are in contact, a target motion whose ankles
     slide and float is pulled to still ankles at their rest height over a tilted ground; where
     the contact probability is 0 the term is off."""
-    from challencap_blender.core.contacts import ankle_heights
+    from challencap_blender.core.detect.contacts import ankle_heights
 
     sk = template.skeleton
     T = 20
@@ -389,8 +390,8 @@ def test_smoothness_trades_jitter_for_following_the_keypoints(skeleton, rng):
     chosen λ_T."""
     from dataclasses import replace
 
-    from challencap_blender.core.metrics import acceleration_error
-    from challencap_blender.core.options import CaptureOptions, smoothness_factor, solver_options
+    from challencap_blender.core.model.metrics import acceleration_error
+    from challencap_blender.core.pipeline.options import CaptureOptions, smoothness_factor, solver_options
 
     assert smoothness_factor(0.5) == 1.0 and smoothness_factor(0.0) == pytest.approx(0.01)
     assert smoothness_factor(1.0) == pytest.approx(100.0)
@@ -427,7 +428,7 @@ def test_the_block_tridiagonal_solve_matches_a_dense_solve_and_rejects_indefinit
     """The LM step's block Cholesky against numpy's dense solve of the same (T n x T n) system,
     for one frame and many; a system that is not positive definite raises LinAlgError (the LM
     loop then raises its damping)."""
-    from challencap_blender.core.refine import _solve_banded
+    from challencap_blender.core.optimize.refine import _solve_banded
 
     rng = np.random.default_rng(11)
     for T, n in ((1, 5), (2, 3), (40, 7)):
@@ -447,7 +448,7 @@ def test_the_block_tridiagonal_solve_matches_a_dense_solve_and_rejects_indefinit
 
 
 def _beside_in_child(queue):
-    from challencap_blender.core import refine
+    from challencap_blender.core.optimize import refine
 
     queue.put(refine._beside(refine.THREAD_FRAMES, sum, [1, 2, 3]).result(timeout=20))
 
@@ -457,7 +458,7 @@ def test_the_silhouette_thread_works_in_a_forked_child_too():
     thread (a process pool with fork) must get its own, not wait forever on the parent's."""
     import multiprocessing
 
-    from challencap_blender.core import refine
+    from challencap_blender.core.optimize import refine
 
     assert refine._beside(refine.THREAD_FRAMES, sum, [4, 5]).result(timeout=20) == 9
     assert refine._beside(refine.THREAD_FRAMES, sum, [4, 5]).result(timeout=20) == 9  # the same thread again
@@ -476,7 +477,7 @@ def test_the_silhouette_thread_works_in_a_forked_child_too():
 
 def test_silhouette_terms_on_their_thread_are_the_same_as_inline(template, small_scene, monkeypatch):
     """E_S computed beside the other terms gives the very same residuals and Jacobians."""
-    from challencap_blender.core import refine
+    from challencap_blender.core.optimize import refine
 
     sk, cam, kp, conf, sil, pose, quats_hat = small_scene
     inline = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template, RefineOptions())

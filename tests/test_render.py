@@ -4,8 +4,9 @@ without holes, and renders a real detector reads as the person they show."""
 import numpy as np
 import pytest
 
-from challencap_blender.core.raster import project, rasterize
-from challencap_blender.core.silhouette import mask_shape, render_masks
+from challencap_blender.core.detect.silhouette import mask_shape
+from challencap_blender.core.render.masks import render_masks
+from challencap_blender.core.render.raster import project, rasterize
 
 
 def test_coverage_is_the_pixel_centres_inside_and_winding_does_not_matter():
@@ -95,8 +96,8 @@ def test_the_renderers_silhouette_is_the_template_mask(template, frontal):
 
 
 def test_a_detector_finds_the_rendered_person_where_the_joints_project(template, frontal):
-    from challencap_blender.core.keypoints import MediaPipeDetector
-    from challencap_blender.core.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP
+    from challencap_blender.core.detect.keypoints import MediaPipeDetector
+    from challencap_blender.core.model.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP
     from challencap_blender.references.render import PersonRenderer, random_appearance
 
     vertices, K = frontal
@@ -125,8 +126,8 @@ def test_a_synthetic_take_seen_by_the_real_detector(template):
     landmarks, label flips, masks, the confidence's features) come along, the calibrated
     confidence scores wrong keypoints lower than right ones, and the reference views stay on
     the model."""
-    from challencap_blender.core.metrics import mpjpe
-    from challencap_blender.core.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, Skeleton
+    from challencap_blender.core.model.metrics import mpjpe
+    from challencap_blender.core.model.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, Skeleton
     from challencap_blender.references.synthetic_takes import (
         SyntheticTakeSpec,
         load_detector_model,

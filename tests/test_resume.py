@@ -8,11 +8,14 @@ import threading
 import numpy as np
 import pytest
 
-from challencap_blender.core import fit, hybridnet, keypoints, refine
-from challencap_blender.core.checkpoints import Checkpoints
-from challencap_blender.core.options import CaptureOptions
-from challencap_blender.core.pipeline import capture, demo_clip
-from challencap_blender.core.progress import Cancelled
+from challencap_blender.core.detect import keypoints
+from challencap_blender.core.fit import monocular as fit
+from challencap_blender.core.hybridnet import network as hybridnet
+from challencap_blender.core.io.checkpoints import Checkpoints
+from challencap_blender.core.optimize import refine
+from challencap_blender.core.pipeline.capture import capture, demo_clip
+from challencap_blender.core.pipeline.options import CaptureOptions
+from challencap_blender.core.util.progress import Cancelled
 
 pytestmark = pytest.mark.slow  # end to end on the real demo video
 
@@ -97,7 +100,7 @@ def test_other_options_on_resume_compute_the_solving_stages_again_but_not_detect
 
 def test_the_command_line_keeps_a_cancelled_capture_for_resume_then_finishes_it(tmp_path, monkeypatch, capsys):
     from challencap_blender.cli import main
-    from challencap_blender.core import pipeline
+    from challencap_blender.core.pipeline import capture as pipeline
 
     out = tmp_path / "take"
     original = pipeline.refine_motion
@@ -128,7 +131,8 @@ def test_the_command_line_keeps_a_cancelled_capture_for_resume_then_finishes_it(
 @pytest.mark.parametrize("where", ["detect", "fit", "hybrid", "refine", "overlay"])
 def test_ctrl_c_in_any_stage_exits_130_with_no_partial_output(where, tmp_path, monkeypatch, capsys):
     from challencap_blender.cli import main
-    from challencap_blender.core import overlay, pipeline
+    from challencap_blender.core.pipeline import capture as pipeline
+    from challencap_blender.core.render import overlay
 
     def interrupt(*args, **kwargs):
         raise KeyboardInterrupt

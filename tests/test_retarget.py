@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from humanoid_rigs import humanoid_bones
 
-from challencap_blender.core import synthetic
-from challencap_blender.core.blender_space import ground_camera_matrix
-from challencap_blender.core.motion import Motion
-from challencap_blender.core.skeleton import JOINT_INDEX, JOINT_NAMES, quat_to_rotmat
+from challencap_blender.core.io.motion import Motion
+from challencap_blender.core.model.blender_space import ground_camera_matrix
+from challencap_blender.core.model.skeleton import JOINT_INDEX, JOINT_NAMES, quat_to_rotmat
+from challencap_blender.references import synthetic_motion as synthetic
 from challencap_blender.rigging.bone_map import resolve_bone_map
 from challencap_blender.rigging.retarget import (
     LIMB_AND_SPINE_BONES,
@@ -115,7 +115,7 @@ def test_finger_curls_bend_the_rigs_fingers(source, naming, pose, facing):
 
     from humanoid_rigs import FINGER_NAMES
 
-    from challencap_blender.core.fingers import DRIVEN_CURLS, flexion_axes, palm_direction, signed_bends
+    from challencap_blender.core.detect.fingers import DRIVEN_CURLS, flexion_axes, palm_direction, signed_bends
 
     T = len(source.rotations)
     curls = np.random.default_rng(3).uniform(0.0, 1.5, (T, 2, 5, 3))
@@ -157,8 +157,8 @@ def test_hands_and_feet_turn_on_the_target_as_the_capture_s(template, motion):
     forearm (shin) by exactly the capture's wrist (ankle) rotation, whatever the rig's rest."""
     from dataclasses import replace
 
-    from challencap_blender.core.extremities import END_JOINT_INDICES, END_JOINTS
-    from challencap_blender.core.skeleton import JOINT_DOF_START, PARENTS
+    from challencap_blender.core.model.skeleton import JOINT_DOF_START, PARENTS
+    from challencap_blender.core.optimize.extremities import END_JOINT_INDICES, END_JOINTS
 
     sk = template.skeleton
     theta, root = sk.quats_to_angles(motion.quats)

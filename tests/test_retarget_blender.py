@@ -11,8 +11,8 @@ from humanoid_rigs import build_in_blender, humanoid_bones  # noqa: E402
 
 from challencap_blender.blender.bake import STASH_TRACK  # noqa: E402
 from challencap_blender.blender.retarget import retarget_motion  # noqa: E402
-from challencap_blender.core import synthetic  # noqa: E402
-from challencap_blender.core.motion import Motion  # noqa: E402
+from challencap_blender.core.io.motion import Motion  # noqa: E402
+from challencap_blender.references import synthetic_motion as synthetic  # noqa: E402
 from challencap_blender.rigging.retarget import direction_errors, joints_of  # noqa: E402
 
 
@@ -90,7 +90,7 @@ def test_rigify_fingers_curl_as_captured(rigify_rig, motion):
     the captured curls, towards the palm, the thumb's base as the rig has it."""
     from dataclasses import replace
 
-    from challencap_blender.core.fingers import DRIVEN_CURLS, FINGERS, flexion_axes, palm_direction, signed_bends
+    from challencap_blender.core.detect.fingers import DRIVEN_CURLS, FINGERS, flexion_axes, palm_direction, signed_bends
 
     T = len(motion)
     curls = np.random.default_rng(8).uniform(0.0, 1.4, (T, 2, 5, 3))
@@ -121,7 +121,7 @@ def test_rigify_fingers_curl_as_captured(rigify_rig, motion):
 
 @pytest.mark.parametrize("naming,pose,facing", [("mixamo", "T", "+Y"), ("ue5", "A", "-Y")])
 def test_bone_table_rigs_follow_the_capture_as_the_maths_says(motion, naming, pose, facing):
-    from challencap_blender.core.skeleton import quat_to_rotmat
+    from challencap_blender.core.model.skeleton import quat_to_rotmat
     from challencap_blender.rigging.retarget import evaluate_pose
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -214,7 +214,7 @@ def test_rig_template_armature_deforms_the_scan_as_the_capture_template_does():
     template (the scan unposed to the canonical rest) posed by the motion."""
     from challencap_blender.blender.operators import apply_rig
     from challencap_blender.blender.synthetic_scans import make_scan
-    from challencap_blender.core.skeleton import rotation_from_covariance
+    from challencap_blender.core.model.skeleton import rotation_from_covariance
     from challencap_blender.rigging.rig import rig_scan
     from challencap_blender.rigging.scan import normalize_scan
 

@@ -8,8 +8,8 @@ import pytest
 pytest.importorskip("bpy")
 
 from challencap_blender.blender.synthetic_scans import make_scan  # noqa: E402
-from challencap_blender.core import synthetic  # noqa: E402
-from challencap_blender.core.body import ANNY_TO_BODY, Template  # noqa: E402
+from challencap_blender.core.model.body import ANNY_TO_BODY, Template  # noqa: E402
+from challencap_blender.references import synthetic_motion as synthetic  # noqa: E402
 from challencap_blender.rigging.rig import RiggedScan, rig_scan  # noqa: E402
 from challencap_blender.rigging.scan import ScanError, normalize_scan, up_rotation  # noqa: E402
 from challencap_blender.rigging.transfer import TransferOptions, closest_points, transfer_weights  # noqa: E402
@@ -246,7 +246,7 @@ def test_rig_cli_and_capture_with_a_scan_template(tmp_path, monkeypatch):
         )
         == 0
     )
-    from challencap_blender.core.motion import Motion
+    from challencap_blender.core.io.motion import Motion
 
     motion = Motion.load(out / "motion.npz")
     np.testing.assert_allclose(motion.rest_joints, rig.template().joints)

@@ -3,13 +3,13 @@ import json
 import numpy as np
 import pytest
 
-from challencap_blender.core.body import PHENOTYPES, anny_template
-from challencap_blender.core.camera import project_points
-from challencap_blender.core.landmarks import posed_keypoints
-from challencap_blender.core.options import CaptureOptions
-from challencap_blender.core.pipeline import fits_shape
-from challencap_blender.core.shape import SHAPE_BONES, body_summary, fit_phenotype, unfitted_phenotype_json
-from challencap_blender.core.synthetic import random_poses
+from challencap_blender.core.fit.shape import SHAPE_BONES, body_summary, fit_phenotype, unfitted_phenotype_json
+from challencap_blender.core.model.body import PHENOTYPES, anny_template
+from challencap_blender.core.model.camera import project_points
+from challencap_blender.core.model.landmarks import posed_keypoints
+from challencap_blender.core.pipeline.capture import fits_shape
+from challencap_blender.core.pipeline.options import CaptureOptions
+from challencap_blender.references.synthetic_motion import random_poses
 
 K = np.array([[1000.0, 0, 640], [0, 1000.0, 360], [0, 0, 1]])
 #: a performer unlike anny's average: long-legged, slim, tall

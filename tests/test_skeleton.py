@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from challencap_blender.core import skeleton as sk
-from challencap_blender.core.skeleton import (
+from challencap_blender.core.model import skeleton as sk
+from challencap_blender.core.model.skeleton import (
     DOF_LOWER,
     DOF_UPPER,
     JOINT_INDEX,
@@ -157,8 +157,8 @@ def test_quats_from_joints_points_every_bone_like_the_positions(template, rng):
     """IK on bone directions: this skeleton's own poses come back with every bone's direction;
     another body's (other proportions) with every single-child bone's exact and the pelvis's
     and neck's children within a few degrees; non-finite frames give the rest pose."""
-    from challencap_blender.core.body import anny_template
-    from challencap_blender.core.synthetic import random_poses
+    from challencap_blender.core.model.body import anny_template
+    from challencap_blender.references.synthetic_motion import random_poses
 
     ours = template.skeleton
     other = anny_template(height=0.9, weight=0.2, proportions=0.8).skeleton

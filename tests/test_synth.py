@@ -86,8 +86,8 @@ def _round_trip(tmp_path, source_args, name):
 def test_synth_capture_score_round_trip_and_the_truth_contract(tmp_path, capsys):
     import cv2
 
-    from challencap_blender.core.motion import Motion
-    from challencap_blender.core.skeleton import JOINT_NAMES, Skeleton
+    from challencap_blender.core.io.motion import Motion
+    from challencap_blender.core.model.skeleton import JOINT_NAMES, Skeleton
 
     clip, cap = _round_trip(tmp_path, ["--clip", "walk", "--frames", "0:24", "--seed", "1"], "walk")
     with np.load(clip / "truth.npz") as truth:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from challencap_blender.core.hybridnet import (
+from challencap_blender.core.hybridnet.network import (
     SHIPPED_WEIGHTS,
     align_hemisphere,
     canonical_hemisphere,
@@ -13,8 +13,8 @@ from challencap_blender.core.hybridnet import (
     take_world_map,
     world_map,
 )
-from challencap_blender.core.metrics import mpjpe
-from challencap_blender.core.skeleton import quat_to_rotmat
+from challencap_blender.core.model.metrics import mpjpe
+from challencap_blender.core.model.skeleton import quat_to_rotmat
 from challencap_blender.references.synthetic_takes import (
     SyntheticTakeSpec,
     camera_rig,
@@ -193,9 +193,9 @@ def test_training_with_the_world_map(tmp_path, takes, skeleton):
 def test_capture_initial_fits_redo_the_takes_fit_as_capture_does(takes, template):
     """A stored take keeps no camera: its focal length comes back exactly from the truth; the
     refit is capture's initial fit on the default body (same as calling it directly)."""
-    from challencap_blender.core.fit import fit_monocular
-    from challencap_blender.core.landmarks import keypoint_offsets
-    from challencap_blender.core.skeleton import Skeleton
+    from challencap_blender.core.fit.monocular import fit_monocular
+    from challencap_blender.core.model.landmarks import keypoint_offsets
+    from challencap_blender.core.model.skeleton import Skeleton
 
     data = _takeset(takes[:2], takes[0]["quats_gt"])
     for k in ("keypoints", "joints2d"):
@@ -223,7 +223,7 @@ def test_capture_initial_fits_redo_the_takes_fit_as_capture_does(takes, template
 def test_shipped_weights_are_small_and_improve_held_out_takes():
     """The shipped model on fresh takes of the four held-out clips by a held-out body (neither
     seen in training; seeds unlike the benchmark's), seen by the real detector as it was trained."""
-    from challencap_blender.core.body import anny_template
+    from challencap_blender.core.model.body import anny_template
 
     assert SHIPPED_WEIGHTS.stat().st_size < 20e6
     body = anny_template(**dataset.TEST_BODIES[0])
@@ -242,7 +242,7 @@ def test_shipped_weights_are_small_and_improve_held_out_takes():
         np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
         refined.append(_joints(sk, q))
     truth, init, refined = (np.concatenate(x) for x in (truth, init, refined))
-    from challencap_blender.core.metrics import pa_mpjpe
+    from challencap_blender.core.model.metrics import pa_mpjpe
 
     # on these acrobatic renders (mediapipe ~25 % wrong) the pose's shape improves most: here
     # PA-MPJPE 186 -> 150 mm, root-aligned 283 -> 273
@@ -288,8 +288,8 @@ def test_augmentations_keep_the_body_rigid(rng, skeleton):
 
 
 def test_the_symmetry_ensemble_is_equivariant(rng, skeleton):
-    from challencap_blender.core.hybridnet import HybridGenerator, mirror_camera, roll_camera
-    from challencap_blender.core.skeleton import LEFT_RIGHT_SWAP
+    from challencap_blender.core.hybridnet.network import HybridGenerator, mirror_camera, roll_camera
+    from challencap_blender.core.model.skeleton import LEFT_RIGHT_SWAP
 
     # mirroring a motion map mirrors the body (the anny skeleton is left-right symmetric)
     q = rng.normal(size=(20, 15, 4))

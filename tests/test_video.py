@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from challencap_blender.core.video import VideoError, iter_frames, parse_frame_range, probe
+from challencap_blender.core.detect.video import VideoError, iter_frames, parse_frame_range, probe
 
 
 @pytest.fixture

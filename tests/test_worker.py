@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from challencap_blender.core.progress import Cancelled, check_cancel
+from challencap_blender.core.util.progress import Cancelled, check_cancel
 from challencap_blender.worker import child_python, run_in_subprocess
 
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from challencap_blender.core.refine import world_targets
-from challencap_blender.core.skeleton import LEFT_RIGHT_SWAP
-from challencap_blender.core.world_error import (
+from challencap_blender.core.model.kinematics import world_targets
+from challencap_blender.core.model.skeleton import LEFT_RIGHT_SWAP
+from challencap_blender.core.optimize.world_error import (
     WorldErrorModel,
     fit_world_error_model,
     shipped_world_error_model,

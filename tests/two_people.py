@@ -32,8 +32,8 @@ def two_people_clip(
     ``cross``: the far performer walks across behind the near one (CROSS_FROM to CROSS_TO)."""
     import cv2
 
-    from challencap_blender.core import synthetic
-    from challencap_blender.core.overlay import VideoWriter
+    from challencap_blender.core.render.overlay import VideoWriter
+    from challencap_blender.references import synthetic_motion as synthetic
     from challencap_blender.references.render import PersonRenderer, random_appearance
 
     rng = np.random.default_rng(seed)

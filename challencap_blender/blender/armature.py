@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.blender_space import BODY_TO_BLENDER
-from ..core.body import Template
-from ..core.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS
+from ..core.model.blender_space import BODY_TO_BLENDER
+from ..core.model.body import Template
+from ..core.model.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS
 
 #: capture joint -> bone name (Blender/Rigify style; .L/.R so X-mirror tools work)
 BONE_NAMES = {

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.blender_space import bone_space_quats
-from ..core.camera import camera_to_blender_world
-from ..core.motion import Motion
+from ..core.io.motion import Motion
+from ..core.model.blender_space import bone_space_quats
+from ..core.model.camera import camera_to_blender_world
 from .armature import BONES, bone_rest_rotations
 
 STASH_TRACK = "[Action Stash]"

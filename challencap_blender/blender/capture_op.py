@@ -20,14 +20,14 @@ CAMERA_PROP = "challencap_camera"
 def capture_state_dir(name: str) -> Path:
     """Where a panel capture keeps what Refine Again needs (its motion.npz and detections.npz):
     beside the saved .blend (//challencap/NAME-TIME), else under ~/.cache/challencap/captures."""
-    import os
     import time
 
     stamp = time.strftime("%Y%m%d-%H%M%S")
     if bpy.data.filepath:
         return Path(bpy.path.abspath("//")) / "challencap" / f"{name}-{stamp}"
-    root = Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap"))
-    return root / "captures" / f"{name}-{stamp}"
+    from ..core.util.paths import cache_root
+
+    return cache_root() / "captures" / f"{name}-{stamp}"
 
 
 def capture_job(
@@ -95,7 +95,7 @@ def apply_capture(context, job: BackgroundJob) -> tuple[set, str]:
     T = len(job.result.motion)
     message = f"Captured {T} frames of {job.result.video.path.name} onto {arm.name} (action {action.name})"
     if "template_phenotype" in job.result.motion.extras:
-        from ..core.shape import body_summary
+        from ..core.fit.shape import body_summary
 
         message += "; " + body_summary(str(job.result.motion.extras["template_phenotype"]))
     for warning in job.result.warnings:
@@ -152,8 +152,8 @@ class CHALLENCAP_OT_capture(JobOperator, bpy.types.Operator):
 def refine_again_job(arm_obj, settings, prefs) -> BackgroundJob:
     """A job running the robust optimization of ``arm_obj``'s capture again with the panel's
     optimization settings (core.pipeline.refine_again); the new motion replaces the saved one."""
-    from ..core import schema
-    from ..core.pipeline import refine_again
+    from ..core.pipeline.capture import refine_again
+    from ..core.util import schema
     from .props import capture_options
 
     folder = arm_obj.get(CAPTURE_DIR_PROP)
@@ -178,7 +178,7 @@ def apply_refine_again(context, job: BackgroundJob, arm_obj, bone_map: str) -> t
     """The refined motion onto ``arm_obj`` as a new action (the previous one stashed): baked
     on our own capture armature, retargeted onto an animator's; the capture camera follows the
     new ground plane."""
-    from ..core.blender_space import motion_camera_matrix, template_foot_height
+    from ..core.model.blender_space import motion_camera_matrix, template_foot_height
     from .bake import BONES, bake_motion
 
     result = job.result
@@ -237,7 +237,7 @@ def people_preview(video: str, frames: range, fps: float, people, chosen: int, p
     --person counts them (1 = leftmost; the current choice in green), as a PNG at ``path``."""
     import cv2
 
-    from ..core.video import iter_frames
+    from ..core.detect.video import iter_frames
 
     _, frame = next(iter_frames(video, range(frames.start, frames.start + 1), rgb=False))
     for k, person in enumerate(people):
@@ -262,8 +262,8 @@ class CHALLENCAP_OT_find_people(bpy.types.Operator):
     def execute(self, context):
         import tempfile
 
-        from ..core.pipeline import find_subject
-        from ..core.video import parse_frame_range, probe
+        from ..core.detect.video import parse_frame_range, probe
+        from ..core.pipeline.capture import find_subject
         from .props import capture_options
 
         settings = context.scene.challencap
@@ -372,7 +372,7 @@ class CHALLENCAP_OT_retarget(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def execute(self, context):
-        from ..core.motion import Motion
+        from ..core.io.motion import Motion
         from .retarget import retarget_motion
 
         arm = context.active_object

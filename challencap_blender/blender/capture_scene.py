@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.blender_space import motion_camera_matrix, template_foot_height  # noqa: F401 (re-exported)
-from ..core.files import atomic_write
-from ..core.pipeline import CaptureResult
+from ..core.model.blender_space import motion_camera_matrix, template_foot_height  # noqa: F401 (re-exported)
+from ..core.pipeline.capture import CaptureResult
+from ..core.util.files import atomic_write
 from .armature import build_rig
 from .bake import bake_motion
 from .export import export_bvh, export_fbx, export_gltf
@@ -60,7 +60,7 @@ def write_blender_outputs(
     the camera on the ground plane (check_side_*.png), and write capture.blend/.fbx/.glb/.bvh."""
     import bpy
 
-    from ..core.video import iter_frames
+    from ..core.detect.video import iter_frames
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

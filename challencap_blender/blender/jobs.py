@@ -13,7 +13,7 @@ from typing import Any, Callable
 
 import bpy
 
-from ..core.progress import Cancelled, ProgressState
+from ..core.util.progress import Cancelled, ProgressState
 
 #: the datablock kinds a job's apply may create: what a failed apply removes
 CREATED_KINDS = ("objects", "actions", "armatures", "meshes", "cameras", "images", "movieclips", "materials")

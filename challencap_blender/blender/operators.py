@@ -6,7 +6,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from ..core.blender_space import BODY_TO_BLENDER
+from ..core.model.blender_space import BODY_TO_BLENDER
 from .jobs import BackgroundJob, JobOperator
 
 

@@ -9,7 +9,7 @@ preferences (device, weights)."""
 
 import bpy
 
-from ..core.options import FRONT_ENDS, UNREACHABLE, option_leaves
+from ..core.pipeline.options import FRONT_ENDS, UNREACHABLE, option_leaves
 
 ADDON_PACKAGE = __package__.rpartition(".")[0]  # "challencap_blender", or bl_ext.<repo>.challencap_blender
 #: options kept in the add-on preferences (machine settings, not per scene)
@@ -169,7 +169,7 @@ def _value(leaf, prop):
 
 def capture_options(settings, prefs=None):
     """CaptureOptions (core.options) from the panel's settings and the preferences."""
-    from ..core.options import CaptureOptions
+    from ..core.pipeline.options import CaptureOptions
 
     values = {}
     for leaf in panel_leaves():

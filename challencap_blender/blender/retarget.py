@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.blender_space import motion_camera_matrix, motion_foot_height
+from ..core.model.blender_space import motion_camera_matrix, motion_foot_height
 from ..rigging.bone_map import BoneMap, resolve_bone_map
 from ..rigging.retarget import ArmatureRest, Retargeted, retarget, scan_rest_alignment, source_motion
 from .bake import _ChannelBag, _stash, set_scene_timing, write_fcurve

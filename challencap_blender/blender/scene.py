@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.camera import Camera, lens_from_intrinsics
+from ..core.model.camera import Camera, lens_from_intrinsics
 
 
 def add_capture_camera(

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.body import ANNY_JOINT_BONES, anny_capture_weights, anny_model, capture_joints_from_bones
+from ..core.model.body import ANNY_JOINT_BONES, anny_capture_weights, anny_model, capture_joints_from_bones
 from ..rigging.scan import vertex_normals
 
 
@@ -84,7 +84,7 @@ def make_scan(
     v, f, w, joints = posed_anny(phenotype, pose)
     shell = v.copy()
     if cloth:
-        from ..core.skeleton import JOINT_INDEX
+        from ..core.model.skeleton import JOINT_INDEX
 
         clothed = w[
             :, [JOINT_INDEX[j] for j in ("pelvis", "spine", "neck", "l_hip", "r_hip", "l_shoulder", "r_shoulder")]

@@ -3,7 +3,7 @@ rows come from the options schema (core/options.py), so a new option shows up he
 
 import bpy
 
-from ..core.options import option_leaves
+from ..core.pipeline.options import option_leaves
 from .props import panel_leaves
 
 #: options drawn in the main boxes, in this order; every other panel option goes under Advanced

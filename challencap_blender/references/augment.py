@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.skeleton import LEFT_RIGHT_SWAP as _SWAP
+from ..core.model.skeleton import LEFT_RIGHT_SWAP as _SWAP
 
 
 def mirror(joints: np.ndarray, confidence: np.ndarray | None = None):

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.skeleton import JOINT_INDEX, NUM_JOINTS, _axis_rotmats
+from ..core.model.skeleton import JOINT_INDEX, NUM_JOINTS, _axis_rotmats
 
 BVH_ALIASES = {
     "pelvis": ("hips", "pelvis", "hip", "root"),

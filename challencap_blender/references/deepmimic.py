@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.skeleton import _axis_rotmats, quat_to_rotmat
+from ..core.model.skeleton import _axis_rotmats, quat_to_rotmat
 
 #: joint -> (parent, rest offset from the parent in metres, humanoid frame)
 SKELETON = {
@@ -139,7 +139,7 @@ def load_clip(path_or_name: str | Path) -> Clip:
 def to_capture_joints(clip: Clip) -> np.ndarray:
     """(T, 15, 3) the capture skeleton's joint positions as the source defines them (pelvis =
     root = mid-hips, neck = mid-shoulders, spine = mid pelvis-neck; see core/body.py)."""
-    from ..core.skeleton import JOINT_INDEX, NUM_JOINTS
+    from ..core.model.skeleton import JOINT_INDEX, NUM_JOINTS
 
     src = {n: clip.positions[:, i] for i, n in enumerate(clip.joint_names)}
     out = np.zeros((len(clip.positions), NUM_JOINTS, 3))

@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..core.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS
+from ..core.model.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS
 
 LIMBS = {"arms": ("shoulder", "elbow", "wrist"), "legs": ("hip", "knee", "ankle")}
 CONF_BINS = np.linspace(0.0, 1.0, 11)
@@ -108,7 +108,7 @@ def robust_triangulation(cams, kp: np.ndarray, conf: np.ndarray, min_confidence:
     residual per degree of freedom. Also returns how many views the chosen subset has."""
     from itertools import combinations
 
-    from ..core.fit import triangulate
+    from ..core.fit.monocular import triangulate
 
     V = kp.shape[1]
     subsets = [tuple(range(V))] + ([c for c in combinations(range(V), V - 1)] if V > 2 else [])
@@ -148,7 +148,7 @@ def leave_one_out_residuals(cams, kp: np.ndarray, conf: np.ndarray, min_confiden
 def measure(cams, kp: np.ndarray, conf: np.ndarray, visible: np.ndarray, torso_px: np.ndarray) -> DetectorErrorModel:
     """Fit the model to real detections. kp (T, V, 15, 2) px and conf (T, V, 15) of V calibrated
     views, visible (T, V, 15) from a depth test, torso_px (T, V) the person's torso length."""
-    from ..core.fit import triangulate
+    from ..core.fit.monocular import triangulate
 
     res = leave_one_out_residuals(cams, kp, conf)
     rel = np.linalg.norm(res, axis=-1) / np.maximum(torso_px[..., None], 1.0)  # (T, V, 15)
@@ -222,7 +222,7 @@ def visibility(
     """(T, 15) whether each joint is visible: its depth against a coarse z-buffer of the posed
     body's vertices (T, V, 3) in the camera frame; a joint lies under the skin, so it counts as
     hidden only behind more than ``margin`` metres of body."""
-    from ..core.camera import project_points
+    from ..core.model.camera import project_points
 
     w, h = image_size
     gw, gh = w // cell + 1, h // cell + 1

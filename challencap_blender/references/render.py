@@ -16,9 +16,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..core.body import Template
-from ..core.raster import project, rasterize
-from ..core.skeleton import JOINT_INDEX
+from ..core.model.body import Template
+from ..core.model.skeleton import JOINT_INDEX
+from ..core.render.raster import project, rasterize
 
 REGIONS = ("skin", "hair", "top", "sleeve", "trousers", "shin", "shoes")
 _JOINT_REGION = {
@@ -97,7 +97,7 @@ def video_plates() -> tuple[np.ndarray, ...]:
     import importlib.util
     from pathlib import Path
 
-    from ..core.video import iter_frames, probe
+    from ..core.detect.video import iter_frames, probe
 
     spec = importlib.util.find_spec("Pose2Sim")
     if spec is None or not spec.submodule_search_locations:

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.camera import Camera
-from ..core.fit import FitOptions, fit_multiview
-from ..core.motion import Motion
-from ..core.skeleton import JOINT_INDEX, NUM_JOINTS, PARENTS, Skeleton
+from ..core.fit.monocular import FitOptions, fit_multiview
+from ..core.io.motion import Motion
+from ..core.model.camera import Camera
+from ..core.model.skeleton import JOINT_INDEX, NUM_JOINTS, PARENTS, Skeleton
 
 _LEG = [("l_hip", "l_knee"), ("l_knee", "l_ankle")]
 

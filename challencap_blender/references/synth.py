@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.body import PHENOTYPES, anny_template
-from ..core.camera import intrinsics_from_fov
-from ..core.files import atomic_write, atomic_write_text
-from ..core.progress import CancelFn, ProgressFn, check_cancel, no_progress
-from ..core.skeleton import JOINT_INDEX, JOINT_NAMES, quat_to_rotmat, rotmat_to_quat
+from ..core.model.body import PHENOTYPES, anny_template
+from ..core.model.camera import intrinsics_from_fov
+from ..core.model.skeleton import JOINT_INDEX, JOINT_NAMES, quat_to_rotmat, rotmat_to_quat
+from ..core.util.files import atomic_write, atomic_write_text
+from ..core.util.progress import CancelFn, ProgressFn, check_cancel, no_progress
 from . import augment
 from .retarget import retarget
 from .synthetic_takes import look_at
@@ -131,7 +131,7 @@ def load_source(clip: str | None = None, bvh: str | Path | None = None) -> tuple
 
 
 def _slice(text: str | None, n: int) -> range:
-    from ..core.video import parse_frame_range
+    from ..core.detect.video import parse_frame_range
 
     try:
         frames = parse_frame_range(text, n)
@@ -242,8 +242,8 @@ def write_synth(film: Film, out: str | Path) -> dict[str, Path]:
     truth.npz last)."""
     import cv2
 
-    from ..core.overlay import VideoWriter
-    from ..core.silhouette import mask_shape
+    from ..core.detect.silhouette import mask_shape
+    from ..core.render.overlay import VideoWriter
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

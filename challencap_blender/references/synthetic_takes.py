@@ -23,15 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.body import Template
-from ..core.camera import Camera
-from ..core.fit import fit_monocular, fit_multiview
-from ..core.hybridnet import align_hemisphere, canonical_hemisphere
-from ..core.skeleton import (
-    JOINT_INDEX,
-    quat_multiply,
-    rotmat_to_quat,
-)
+from ..core.fit.monocular import fit_monocular, fit_multiview
+from ..core.hybridnet.network import align_hemisphere, canonical_hemisphere
+from ..core.model.body import Template
+from ..core.model.camera import Camera
+from ..core.model.skeleton import JOINT_INDEX, quat_multiply, rotmat_to_quat
 from . import augment
 from .deepmimic import load_clip, to_capture_joints
 from .detector_model import DetectorErrorModel, visibility
@@ -185,7 +181,7 @@ def random_performance(
     axis from N(0, tumble^2) rad/frame). Widens the poses HybridNet sees beyond the clips'."""
     from scipy.spatial.transform import Rotation
 
-    from ..core.synthetic import random_poses, smooth_motion
+    from .synthetic_motion import random_poses, smooth_motion
 
     T = int(rng.integers(*frames))
     step = int(rng.integers(8, 21))
@@ -258,7 +254,7 @@ def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, m
     label_flips (T,) bool, the detector's masks (T, h, w) bool at MASK_MAX_SIDE, and all 33 of
     its landmarks: landmarks (T, 33, 3) [x, y in main's pixels, visibility] and landmarks_world
     (T, 33, 3) m, mirrored likewise (float32)."""
-    from ..core.pipeline import detect_frames, score_detections
+    from ..core.pipeline.capture import detect_frames, score_detections
     from .render import PersonRenderer, random_appearance
 
     if confidence not in ("calibrated", "visibility"):
@@ -334,7 +330,7 @@ def make_synthetic_take(
     quats_init = canonical_hemisphere(init.quats(skeleton))
     video = {"keypoints": kp[:, 0], "joints2d": local_cams[0].project(skeleton.joints_from_quats(quats_gt, root_t_gt))}
     if silhouettes:
-        from ..core.silhouette import render_masks
+        from ..core.render.masks import render_masks
 
         sil = render_masks(template.skin(quats_gt, root_t_gt), template.faces, main.K, (main.width, main.height))
         video.update(masks=sil.masks, mask_scale=np.array(sil.scale))

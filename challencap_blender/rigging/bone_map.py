@@ -16,7 +16,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..core.skeleton import JOINT_NAMES
+from ..core.model.skeleton import JOINT_NAMES
 
 FORMAT = "challencap-bone-map/1"
 FINGER_NAMES = ("thumb", "index", "middle", "ring", "pinky")  # core.fingers.FINGERS

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..core.body import ANNY_JOINT_BONES, PHENOTYPES, anny_capture_weights, anny_model, capture_joints_from_bones
-from ..core.skeleton import JOINT_NAMES
+from ..core.model.body import ANNY_JOINT_BONES, PHENOTYPES, anny_capture_weights, anny_model, capture_joints_from_bones
+from ..core.model.skeleton import JOINT_NAMES
 
 #: the anny bone whose skinning transform a capture joint's region follows
 JOINT_DRIVER_BONES = {"pelvis": "root", "spine": "spine02", "neck": "neck01", **ANNY_JOINT_BONES}

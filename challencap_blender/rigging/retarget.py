@@ -29,10 +29,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.blender_space import BODY_TO_BLENDER
-from ..core.camera import CV_TO_BLENDER_CAMERA, camera_to_blender_world
-from ..core.fingers import CURL_LIMITS, DRIVEN_CURLS, FINGERS, flexion_axes, palm_direction, signed_bends
-from ..core.skeleton import (
+from ..core.detect.fingers import CURL_LIMITS, DRIVEN_CURLS, FINGERS, flexion_axes, palm_direction, signed_bends
+from ..core.model.blender_space import BODY_TO_BLENDER
+from ..core.model.camera import CV_TO_BLENDER_CAMERA, camera_to_blender_world
+from ..core.model.skeleton import (
     JOINT_INDEX,
     JOINT_NAMES,
     NUM_JOINTS,
@@ -208,7 +208,7 @@ def scan_rest_alignment(rest_to_scan_quats: np.ndarray, rest_joints: np.ndarray)
     """(15, 3, 3) S_j for our armature whose rest is a scan's pose: the rotation from each
     bone's scan-pose rest back to the canonical rest, in armature space. rest_to_scan_quats
     (15, 4) wxyz local (body frame); rest_joints (15, 3) the canonical rest, body frame."""
-    from ..core.skeleton import Skeleton
+    from ..core.model.skeleton import Skeleton
 
     _, glob = Skeleton(np.asarray(rest_joints, float)).forward(quat_to_rotmat(rest_to_scan_quats), np.zeros(3))
     A = BODY_TO_BLENDER

@@ -15,17 +15,16 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from ..core.body import ANNY_TO_BODY, Template
-from ..core.files import atomic_write
-from ..core.progress import CancelFn, ProgressFn, check_cancel, no_progress
-from ..core.skeleton import JOINT_NAMES
+from ..core.model.body import ANNY_TO_BODY, Template
+from ..core.model.skeleton import JOINT_NAMES
+from ..core.util.files import atomic_write
+from ..core.util.progress import CancelFn, ProgressFn, check_cancel, no_progress
 from .fit_body import BodyFitOptions, fit_anny
 from .scan import Scan, vertex_normals
 from .transfer import CLOSEST_CHUNK, TransferOptions, transfer_weights
@@ -162,7 +161,7 @@ def _unpose(scan: Scan, body, weights: np.ndarray):
     """The scan moved from its pose to the fitted body's canonical rest (inverse linear blend
     skinning with the transferred weights), in the body frame, metres; and the per-joint local
     rotations (15, 4) wxyz from that rest to the scan's pose."""
-    from ..core.skeleton import PARENTS, rotmat_to_quat
+    from ..core.model.skeleton import PARENTS, rotmat_to_quat
 
     rest_vertices = np.empty_like(scan.vertices)
     for lo in range(0, len(rest_vertices), CLOSEST_CHUNK):  # (n, 4, 4) blends, bounded
@@ -188,7 +187,10 @@ def file_digest(path: str | Path) -> str:
 
 
 def rig_cache_dir() -> Path:
-    return Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap")) / "rigs"
+    """Where rigged scans are cached by file hash."""
+    from ..core.util.paths import cache_root
+
+    return cache_root() / "rigs"
 
 
 #: readers for scan formats trimesh cannot open: suffix ('.fbx') -> reader(path) -> (vertices

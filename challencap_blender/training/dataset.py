@@ -22,8 +22,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..core.body import PHENOTYPES as PHENOTYPE_ORDER
-from ..core.files import atomic_write
+from ..core.model.body import PHENOTYPES as PHENOTYPE_ORDER
+from ..core.util.files import atomic_write
 from ..references.deepmimic import CLIPS
 
 HELD_OUT_CLIPS = ("backflip", "cartwheel", "roll", "spinkick")
@@ -64,7 +64,7 @@ class DataConfig:
     def key(self) -> str:
         """A short hash naming the sets this config builds (plus the detector model's, and for
         calibrated rendered takes the confidence model's)."""
-        from ..core.confidence import CONFIDENCE_MODEL
+        from ..core.detect.confidence import CONFIDENCE_MODEL
         from ..references.synthetic_takes import load_detector_model
 
         fields = asdict(self)
@@ -145,7 +145,7 @@ _TEMPLATES: dict = {}
 
 
 def _template(phenotype: dict[str, float]):
-    from ..core.body import anny_template
+    from ..core.model.body import anny_template
 
     key = tuple(sorted(phenotype.items()))
     if key not in _TEMPLATES:
@@ -332,7 +332,7 @@ def main_intrinsics(take: dict) -> np.ndarray:
     """The main camera's K (3, 3) of a stored take, which keeps no camera: its focal length is the
     least-squares one projecting the true joints (camera frame) onto ``joints2d`` (exact, the
     truth is noise-free), about the portrait principal point."""
-    from ..core.skeleton import Skeleton
+    from ..core.model.skeleton import Skeleton
 
     joints = Skeleton(take["rest_joints"]).joints_from_quats(take["quats_gt"], take["root_t_gt"])
     ray = joints[..., :2] / joints[..., 2:]
@@ -345,10 +345,10 @@ _DEFAULT_BODY: dict = {}
 
 def _capture_fit(take: dict) -> tuple[np.ndarray, np.ndarray]:
     """One take's initial fit as capture does it (see capture_initial_fits)."""
-    from ..core.body import anny_template
-    from ..core.fit import fit_monocular
-    from ..core.hybridnet import canonical_hemisphere
-    from ..core.landmarks import keypoint_offsets
+    from ..core.fit.monocular import fit_monocular
+    from ..core.hybridnet.network import canonical_hemisphere
+    from ..core.model.body import anny_template
+    from ..core.model.landmarks import keypoint_offsets
 
     if not _DEFAULT_BODY:
         body = anny_template()
@@ -398,7 +398,10 @@ def _with_init(data: TakeSet, quats: np.ndarray, root_t: np.ndarray) -> TakeSet:
 
 
 def cache_dir() -> Path:
-    return Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap")) / "takes"
+    """Where rendered training takes are cached."""
+    from ..core.util.paths import cache_root
+
+    return cache_root() / "takes"
 
 
 def load_or_build(

@@ -19,8 +19,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ..core.files import atomic_write
-from ..core.hybridnet import (
+from ..core.hybridnet.network import (
     WEIGHTS_FORMAT,
     HybridGenerator,
     MotionDiscriminator,
@@ -29,8 +28,9 @@ from ..core.hybridnet import (
     roll_camera,
     world_map,
 )
-from ..core.progress import TerminalProgress
-from ..core.skeleton import NUM_JOINTS, Skeleton
+from ..core.model.skeleton import NUM_JOINTS, Skeleton
+from ..core.util.files import atomic_write
+from ..core.util.progress import TerminalProgress
 from .dataset import DataConfig, TakeSet, cache_dir, capture_initial_fits, load_or_build
 from .losses import discriminator_loss, generator_loss, sparse_view_loss
 
@@ -233,7 +233,7 @@ def train(
     skeleton = None
     if tc.init_fit == "capture":
         data = capture_initial_fits(data, _init_cache(config) if from_cache else None, workers=max(1, tc.threads or 2))
-        from ..core.body import anny_template
+        from ..core.model.body import anny_template
 
         skeleton = anny_template().skeleton  # capture's initial fit and HybridNet run on the default body
     elif tc.init_fit != "stored":
@@ -396,8 +396,8 @@ def _init_cache(config: Config) -> Path:
     import hashlib
     import json
 
-    from ..core.fit import FitOptions
-    from ..core.landmarks import LANDMARK_REGRESSOR
+    from ..core.fit.monocular import FitOptions
+    from ..core.model.landmarks import LANDMARK_REGRESSOR
 
     blob = json.dumps(asdict(FitOptions()), sort_keys=True, default=str).encode() + LANDMARK_REGRESSOR.read_bytes()
     return cache_dir() / f"train-{config.data.key()}-capture-init-{hashlib.sha1(blob).hexdigest()[:10]}.npz"

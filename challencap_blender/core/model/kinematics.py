@@ -12,16 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .skeleton import (
-    DOF_JOINT,
-    JOINT_DOF_START,
-    JOINT_NUM_DOF,
-    NUM_DOF,
-    NUM_JOINTS,
-    OBSERVABLE_DOF,
-    PARENTS,
-    Skeleton,
-)
+from .skeleton import DOF_JOINT, JOINT_DOF_START, JOINT_NUM_DOF, NUM_DOF, NUM_JOINTS, OBSERVABLE_DOF, PARENTS, Skeleton
 
 #: parameters per frame: root rotation increment, translation, observable joint angles
 POSE_PARAMS = 6 + len(OBSERVABLE_DOF)
@@ -109,3 +100,31 @@ def pose_jacobian(pos: np.ndarray, axes: np.ndarray, t: np.ndarray, pivots: np.n
     cols = np.cross(axes[:, OBSERVABLE_DOF][:, None], rel) * _OBSERVED_MOVES[None, :, :, None]
     J[..., 6:] = cols.swapaxes(2, 3)
     return J
+
+
+#: every bone as (child, parent) joint indices
+BONE_CHILD = np.arange(1, NUM_JOINTS)
+BONE_PARENT = np.array(PARENTS[1:])
+
+
+def bone_directions(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """E_W's bones of joints (T, 15, 3): unit directions (T, 14, 3) and lengths (T, 14, 1)."""
+    v = pos[:, BONE_CHILD] - pos[:, BONE_PARENT]
+    length = np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+    return v / length, length
+
+
+def world_targets(world: np.ndarray, confidence: np.ndarray, error_model=None) -> tuple[np.ndarray, np.ndarray]:
+    """E_W's targets from mediapipe's world joints (T, 15, 3) m (NaN where nobody; label flips
+    already undone) and the keypoints' confidence (T, 15): unit bone directions (T, 14, 3) and
+    per-bone weights (T, 14) = the lower confidence of the bone's two ends / 14 (0 where missing),
+    or with ``error_model`` (core.world_error.WorldErrorModel) its inverse-error weight for that
+    bone at that confidence / 14."""
+    world = np.asarray(world, float)
+    u, length = bone_directions(np.nan_to_num(world))
+    ok = np.isfinite(world).all(-1)
+    ok = ok[:, BONE_CHILD] & ok[:, BONE_PARENT] & (length[..., 0] > 1e-6)
+    c = np.minimum(confidence[:, BONE_CHILD], confidence[:, BONE_PARENT])
+    if error_model is not None:
+        c = error_model.weights(c)
+    return np.where(ok[..., None], u, 0.0), np.where(ok, c, 0.0) / len(BONE_CHILD)

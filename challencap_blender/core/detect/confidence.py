@@ -31,11 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .skeleton import JOINT_INDEX, JOINT_NAMES, LEFT_RIGHT_SWAP, NUM_JOINTS, PARENTS
+from ..model.skeleton import JOINT_INDEX, JOINT_NAMES, LEFT_RIGHT_SWAP, NUM_JOINTS, PARENTS
+from ..util.paths import WEIGHTS
 
 #: a keypoint is 'right' within this many torso lengths (neck to pelvis, 2D) of the true joint
 RIGHT_WITHIN = 0.2
-CONFIDENCE_MODEL = Path(__file__).resolve().parent.parent / "weights" / "confidence.json"
+CONFIDENCE_MODEL = WEIGHTS / "confidence.json"
 
 FEATURES = (
     "visibility_logit",
@@ -188,7 +189,7 @@ class ConfidenceModel:
         }
 
     def save(self, path: str | Path) -> None:
-        from .files import atomic_write_text
+        from ..util.files import atomic_write_text
 
         atomic_write_text(path, json.dumps(self.to_json(), indent=1) + "\n")
 

@@ -29,8 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .keypoints import FOOT_LANDMARKS, NUM_LANDMARKS
-from .skeleton import JOINT_INDEX, PARENTS
+from ..model.landmarks import FOOT_LANDMARKS, NUM_LANDMARKS
+from ..model.skeleton import JOINT_INDEX, PARENTS
+from ..util.paths import WEIGHTS
 
 FOOT_POINT_NAMES = ("l_heel", "l_toe", "r_heel", "r_toe")
 #: the joint carrying each foot point
@@ -39,7 +40,7 @@ FOOT_JOINTS = np.array([JOINT_INDEX[n] for n in ("l_ankle", "l_ankle", "r_ankle"
 HEELS = np.array([0, 2])
 #: an ankle's rest height over its sole where no template says (anny's default body: ~0.08 m)
 DEFAULT_ANKLE_HEIGHT = 0.08
-CONTACT_MODEL = Path(__file__).resolve().parent.parent / "weights" / "contacts.json"
+CONTACT_MODEL = WEIGHTS / "contacts.json"
 CONTACT_FEATURES = (
     "visibility",
     "log speed 2d",
@@ -112,7 +113,7 @@ def foot_positions(positions: np.ndarray, rotations: np.ndarray, offsets: np.nda
 
 def motion_foot_positions(skeleton, quats: np.ndarray, root_t: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """Foot points (T, 4, 3) of a motion: quats (T, 15, 4) wxyz, root_t (T, 3) m."""
-    from .skeleton import quat_to_rotmat
+    from ..model.skeleton import quat_to_rotmat
 
     pos, glob = skeleton.forward(quat_to_rotmat(np.asarray(quats, float)), np.asarray(root_t, float))
     return foot_positions(pos, glob, offsets)
@@ -326,7 +327,7 @@ def flatten_feet(
     and toe probabilities (contacts (T, 4)) so the edges are soft. The ankle angles are leaves
     no keypoint observes, so the fitted motion's joints do not move; only the feet stop
     digging into the floor or hovering over it on their heels. root_t (T, 3) m."""
-    from .frames import in_frame_chunks
+    from ..util.frames import in_frame_chunks
 
     return in_frame_chunks(
         lambda q, t, c: _flatten_feet(skeleton, q, t, c, ground),
@@ -336,7 +337,7 @@ def flatten_feet(
 
 def _flatten_feet(skeleton, quats, root_t, contacts, ground) -> np.ndarray:
     """flatten_feet on one chunk of frames."""
-    from .skeleton import JOINT_DOF_START, quat_to_rotmat, rotmat_to_quat
+    from ..model.skeleton import JOINT_DOF_START, quat_to_rotmat, rotmat_to_quat
 
     quats = np.array(quats, dtype=np.float64, copy=True)
     n = np.asarray(ground[:3], float) / np.linalg.norm(ground[:3])

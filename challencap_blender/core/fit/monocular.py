@@ -28,11 +28,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .camera import Camera
-from .kinematics import POSE_PARAMS, fk_with_axes, offset_points, pose_jacobian
-from .progress import CancelFn, check_cancel
-from .schema import OptionGroup, option
-from .skeleton import (
+from ..model.camera import Camera
+from ..model.kinematics import POSE_PARAMS, fk_with_axes, offset_points, pose_jacobian
+from ..model.skeleton import (
     BODY_PARTS,
     DOF_JOINT,
     DOF_NAMES,
@@ -47,6 +45,8 @@ from .skeleton import (
     rotmat_to_rotvec,
     rotvec_to_rotmat,
 )
+from ..util.progress import CancelFn, check_cancel
+from ..util.schema import OptionGroup, option
 
 Progress = Callable[[int, int], None]
 
@@ -480,7 +480,7 @@ def _bone_disagreement(state: _State, world) -> np.ndarray:
     """(B, 14) w_b ‖u_b − û_b‖² per bone (bone b ends at joint b + 1): the state's unit bone
     directions (from its joints) against the world landmarks' (world = (directions (B, 14, 3),
     weights (B, 14)), one row per state row)."""
-    from .refine import bone_directions
+    from ..model.kinematics import bone_directions
 
     u, _ = bone_directions(state.pivots)
     directions, weights = world
@@ -733,7 +733,7 @@ def fit_monocular(
     with _cancel_checks(cancel):
         targets = None
         if world is not None and (opts.world_choice > 0 or opts.world_limbs > 0):
-            from .refine import world_targets
+            from ..model.kinematics import world_targets
 
             targets = world_targets(np.asarray(world, float), conf)
         return _solve(views, skeleton, kp[:, None], conf[:, None], R0, t0, opts, progress, targets)

@@ -15,12 +15,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from . import schema
-from .body import PHENOTYPES
-from .extremities import HandsFeetOptions
-from .fit import FitOptions
-from .refine import RefineOptions
-from .schema import OptionGroup, group, option
+from ..fit.monocular import FitOptions
+from ..model.body import PHENOTYPES
+from ..optimize.extremities import HandsFeetOptions
+from ..optimize.refine import RefineOptions
+from ..util import schema
+from ..util.schema import OptionGroup, group, option
 
 #: the solving stages in pipeline order: initial fit, HybridNet, robust optimization
 STAGES = ("init", "hybrid", "refine")
@@ -233,7 +233,7 @@ class CaptureOptions(OptionGroup):
     def __post_init__(self):
         super().__post_init__()
         self.stages = parse_stages(self.stages)
-        from .people import parse_person
+        from ..detect.people import parse_person
 
         parse_person(self.person)  # a clear error now, not after the scan
 
@@ -311,8 +311,8 @@ def file_sha256(path: str | Path) -> str:
 def provenance(options: CaptureOptions, video: str | Path | None = None, demo: bool = False) -> dict[str, Any]:
     """What made a capture: the resolved options, the package version, the HybridNet weights
     file and its SHA-256, and the input video (``demo``: the built-in calibrated demo clip)."""
-    from .. import __version__
-    from .hybridnet import SHIPPED_WEIGHTS
+    from ..._version import __version__
+    from ..hybridnet.network import SHIPPED_WEIGHTS
 
     weights = Path(options.hybridnet.weights or SHIPPED_WEIGHTS)
     return {

@@ -28,20 +28,15 @@ import numpy as np
 import torch
 from torch import nn
 
-from .frames import in_frame_chunks
-from .progress import check_cancel
-from .skeleton import (
-    BODY_PARTS,
-    LEFT_RIGHT_SWAP,
-    NUM_JOINTS,
-    hemisphere_continuous,
-    quat_multiply,
-)
+from ..model.skeleton import BODY_PARTS, LEFT_RIGHT_SWAP, NUM_JOINTS, hemisphere_continuous, quat_multiply
+from ..util.frames import in_frame_chunks
+from ..util.paths import WEIGHTS
+from ..util.progress import check_cancel
 
 QUAT_DIM = 4 * NUM_JOINTS
 WEIGHTS_FORMAT = "challencap-hybridnet/1"
 #: the weights shipped with the add-on (scripts: `python -m challencap_blender train`)
-SHIPPED_WEIGHTS = Path(__file__).resolve().parent.parent / "weights" / "hybridnet.pt"
+SHIPPED_WEIGHTS = WEIGHTS / "hybridnet.pt"
 
 
 def _conv(cin: int, cout: int, groups: int = 1, act: bool = True) -> nn.Sequential:
@@ -154,7 +149,7 @@ def take_world_map(take: dict, skeleton=None) -> tuple[np.ndarray, np.ndarray] |
     if take.get("world") is None:
         return None
     if skeleton is None:
-        from .skeleton import Skeleton
+        from ..model.skeleton import Skeleton
 
         skeleton = Skeleton(take["rest_joints"])
     return world_map(skeleton, take["world"])

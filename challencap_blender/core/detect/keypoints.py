@@ -26,49 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .overlay import fit_within
-from .skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, NUM_JOINTS
+from ..model.landmarks import LANDMARK_SWAP, MEDIAPIPE_LANDMARKS, NUM_LANDMARKS
+from ..model.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, NUM_JOINTS
+from ..util.images import fit_within
 
 SPINE_CONFIDENCE_SCALE = 0.5
 #: below this a keypoint is treated as not detected (for boxes and subject tracking)
 MIN_KEYPOINT_CONFIDENCE = 0.2
 
-MEDIAPIPE_LANDMARKS = {
-    "l_shoulder": 11,
-    "r_shoulder": 12,
-    "l_elbow": 13,
-    "r_elbow": 14,
-    "l_wrist": 15,
-    "r_wrist": 16,
-    "l_hip": 23,
-    "r_hip": 24,
-    "l_knee": 25,
-    "r_knee": 26,
-    "l_ankle": 27,
-    "r_ankle": 28,
-}
-#: mediapipe pose's 33 landmarks, in its order (motion.npz's ``landmarks2d`` / ``landmarks3d_cam``)
-MEDIAPIPE_LANDMARK_NAMES: tuple[str, ...] = (
-    "nose", "l_eye_inner", "l_eye", "l_eye_outer", "r_eye_inner", "r_eye", "r_eye_outer", "l_ear", "r_ear",
-    "mouth_left", "mouth_right", "l_shoulder", "r_shoulder", "l_elbow", "r_elbow", "l_wrist", "r_wrist",
-    "l_pinky", "r_pinky", "l_index", "r_index", "l_thumb", "r_thumb", "l_hip", "r_hip", "l_knee", "r_knee",
-    "l_ankle", "r_ankle", "l_heel", "r_heel", "l_foot_index", "r_foot_index",
-)  # fmt: skip
-NUM_LANDMARKS = len(MEDIAPIPE_LANDMARK_NAMES)
-_LANDMARK_INDEX = {n: i for i, n in enumerate(MEDIAPIPE_LANDMARK_NAMES)}
-
-
-def _twin(name: str) -> str:
-    for a, b in (("l_", "r_"), ("r_", "l_"), ("_left", "_right"), ("_right", "_left")):
-        if name.startswith(a) or name.endswith(a):
-            return name.replace(a, b, 1) if name.startswith(a) else name[: -len(a)] + b
-    return name
-
-
-#: the landmark permutation of a left/right label swap
-LANDMARK_SWAP = np.array([_LANDMARK_INDEX[_twin(n)] for n in MEDIAPIPE_LANDMARK_NAMES])
-#: the foot points of contacts (T, 4): heel and toe (foot index), left then right
-FOOT_LANDMARKS = np.array([_LANDMARK_INDEX[n] for n in ("l_heel", "l_foot_index", "r_heel", "r_foot_index")])
 
 BODY25 = {
     "neck": 1,

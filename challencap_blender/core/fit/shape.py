@@ -36,9 +36,9 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
-from .body import PHENOTYPES, Template, anny_template
-from .landmarks import posed_keypoints
-from .skeleton import JOINT_INDEX, NUM_JOINTS
+from ..model.body import PHENOTYPES, Template, anny_template
+from ..model.landmarks import posed_keypoints
+from ..model.skeleton import JOINT_INDEX, NUM_JOINTS
 
 #: bones whose lengths the world landmarks measure: upper and lower limbs, shoulder and hip
 #: widths, the trunk (neck to pelvis)
@@ -231,7 +231,7 @@ def fit_phenotype(
     average 0.5), mediapipe's world joints (T, 15, 3) m or None. ``hold_height`` keeps the
     starting body's height (the size one camera cannot see) and fits the proportions only.
     ValueError where no frame has enough confident keypoints."""
-    from .contacts import torso_lengths_px
+    from ..detect.contacts import torso_lengths_px
 
     prior = {k: 0.5 for k in PHENOTYPES} | dict(start or {})
     quats, root_t = np.asarray(quats, float), np.asarray(root_t, float)

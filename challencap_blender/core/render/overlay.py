@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .files import part_path
-from .skeleton import NUM_JOINTS, PARENTS
+from ..model.skeleton import NUM_JOINTS, PARENTS
+from ..util.files import part_path
 
 # BGR colours: torso white, left limbs blue-ish, right limbs orange (the usual mocap convention)
 _COLOURS = {"torso": (240, 240, 240), "l": (255, 160, 40), "r": (40, 140, 255)}
@@ -30,7 +30,7 @@ def draw_skeleton(
     crosses where their confidence is above 0.3."""
     import cv2
 
-    from .skeleton import JOINT_NAMES
+    from ..model.skeleton import JOINT_NAMES
 
     names = joint_names or JOINT_NAMES
     out = image_bgr.copy()
@@ -60,17 +60,6 @@ def draw_skeleton(
             cv2.LINE_AA,
         )
     return out
-
-
-def fit_within(image: np.ndarray, max_side: int) -> np.ndarray:
-    """Downscale (never upscale) so the longer side is at most ``max_side`` px."""
-    import cv2
-
-    h, w = image.shape[:2]
-    s = max_side / max(h, w)
-    if s >= 1.0:
-        return image
-    return cv2.resize(image, (int(round(w * s)), int(round(h * s))), interpolation=cv2.INTER_AREA)
 
 
 def contact_sheet(tiles: list[np.ndarray], columns: int = 4, tile_height: int = 360) -> np.ndarray:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import Camera
-from .skeleton import (
+from ..core.model.camera import Camera
+from ..core.model.skeleton import (
     DOF_LOWER,
     DOF_NAMES,
     DOF_UPPER,

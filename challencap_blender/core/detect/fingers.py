@@ -24,7 +24,7 @@ import os
 
 import numpy as np
 
-from .keypoints import MEDIAPIPE_LANDMARK_NAMES
+from ..model.landmarks import MEDIAPIPE_LANDMARK_NAMES
 
 FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "pinky")
 #: mediapipe's hand landmarks: 0 the wrist, then four per finger from the palm out
@@ -174,7 +174,7 @@ def finalize_curls(curls: np.ndarray, fps: float, min_cutoff: float = 2.0) -> np
     """Curls (T, 2, 5, 3) with NaN gaps -> the bake's curls: gaps bridged linearly between the
     frames that saw the hand (held at the ends), a hand never seen straight (0), One-Euro
     smoothed at ``min_cutoff`` Hz, inside CURL_LIMITS."""
-    from .filters import one_euro
+    from ..model.filters import one_euro
 
     c = np.array(curls, dtype=np.float64, copy=True)
     T = len(c)

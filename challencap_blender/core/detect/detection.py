@@ -24,11 +24,12 @@ from typing import Iterable
 
 import numpy as np
 
+from ..model.landmarks import NUM_LANDMARKS
+from ..model.skeleton import NUM_JOINTS
+from ..util.progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress
 from .fingers import NUM_HAND_LANDMARKS, HandDetector
-from .keypoints import NUM_LANDMARKS, MediaPipeDetector, bounding_box
-from .progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress
+from .keypoints import MediaPipeDetector, bounding_box
 from .silhouette import Silhouettes, SilhouetteWriter, mask_shape
-from .skeleton import NUM_JOINTS
 from .video import iter_frames, probe
 
 
@@ -351,7 +352,7 @@ def detect_video(
     ``timings``: one stream's 'decode', 'detect' (and 'hands'); for several chunks 'detect' the
     wall time of the whole pass and 'decode' 0 (inside it); 'chunks', and 'redetected_chunks'
     (those detected again to keep the person)."""
-    from .checkpoints import digest
+    from ..util.digest import digest
 
     count = len(frames)
     n_workers = auto_workers(count, workers)

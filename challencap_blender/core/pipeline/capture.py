@@ -15,12 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .blender_space import template_foot_height
-from .body import PHENOTYPES, Template, anny_template
-from .camera import Camera, intrinsics_from_fov, intrinsics_from_lens, load_qualisys_calibration, parse_intrinsics
-from .checkpoints import digest
-from .confidence import calibrated_confidence, confidence_features, mirror_world
-from .contacts import (
+from ..detect.confidence import calibrated_confidence, confidence_features, mirror_world
+from ..detect.contacts import (
     HEELS,
     ankle_heights,
     body_up,
@@ -29,29 +25,33 @@ from .contacts import (
     ground_from_ankles,
     torso_lengths_px,
 )
-from .detection import Detections, detect_frames, detect_keypoints, detect_video, frame_rate_spread
-from .extremities import END_JOINT_INDICES, end_point_offsets, solve_end_joints
-from .files import atomic_write
-from .fingers import finalize_curls, finger_curls
-from .fit import FitResult, fit_monocular
-from .frames import in_frame_chunks
-from .keypoints import (
-    MediaPipeDetector,
-    fix_label_flips,
-    load_openpose,
-    mirror_landmarks,
-    openpose_people,
+from ..detect.detection import Detections, detect_frames, detect_keypoints, detect_video, frame_rate_spread
+from ..detect.fingers import finalize_curls, finger_curls
+from ..detect.keypoints import MediaPipeDetector, fix_label_flips, load_openpose, mirror_landmarks, openpose_people
+from ..detect.people import identity_switches
+from ..detect.silhouette import Silhouettes, masks_from_background
+from ..detect.video import VideoInfo, iter_frames, parse_frame_range, probe
+from ..fit.monocular import FitResult, fit_monocular
+from ..fit.shape import ShapeFit, fit_phenotype, unfitted_phenotype_json
+from ..io.motion import Motion
+from ..model.blender_space import template_foot_height
+from ..model.body import PHENOTYPES, Template, anny_template
+from ..model.camera import (
+    Camera,
+    intrinsics_from_fov,
+    intrinsics_from_lens,
+    load_qualisys_calibration,
+    parse_intrinsics,
 )
-from .landmarks import keypoint_offsets, posed_landmarks, regressor_for
-from .motion import Motion
+from ..model.landmarks import keypoint_offsets, posed_landmarks, regressor_for
+from ..model.skeleton import JOINT_INDEX, Skeleton
+from ..optimize.extremities import END_JOINT_INDICES, end_point_offsets, solve_end_joints
+from ..optimize.refine import RefineResult, refine_motion
+from ..util.digest import digest
+from ..util.files import atomic_write
+from ..util.frames import in_frame_chunks
+from ..util.progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress, stage_progress
 from .options import BLENDER_SENSOR_MM, STAGES, CaptureOptions, parse_stages, provenance, solver_options
-from .people import identity_switches
-from .progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress, stage_progress
-from .refine import RefineResult, refine_motion
-from .shape import ShapeFit, fit_phenotype, unfitted_phenotype_json
-from .silhouette import Silhouettes, masks_from_background
-from .skeleton import JOINT_INDEX, Skeleton
-from .video import VideoInfo, iter_frames, parse_frame_range, probe
 
 __all__ = [
     "STAGES", "CaptureOptions", "Cancelled", "Detections", "detect_frames", "detect_keypoints", "parse_stages",
@@ -114,7 +114,7 @@ def looped_demo_clip(out: str | Path, frames: int, scale: float = 1.0) -> Path:
     alike)."""
     import cv2
 
-    from .overlay import VideoWriter
+    from ..render.overlay import VideoWriter
 
     video, _ = demo_clip()
     info = probe(video)
@@ -223,7 +223,7 @@ def run_hybridnet(
     ``visibility`` (T, 15) where it is given, instead of ``conf``. Weights trained with the world
     map get mediapipe's world joints ``world`` (T, 15, 3) m (label flips undone) posed on
     ``skeleton`` (hybridnet.world_map), where both are given."""
-    from .hybridnet import SHIPPED_WEIGHTS, correct_motion, load_generator, trained_confidence, world_map
+    from ..hybridnet.network import SHIPPED_WEIGHTS, correct_motion, load_generator, trained_confidence, world_map
 
     check_device(device)
     model, meta = load_generator(weights or SHIPPED_WEIGHTS)
@@ -655,7 +655,7 @@ def take_contacts(
 def motion_foot_heights(result: CaptureResult) -> tuple[np.ndarray, np.ndarray]:
     """The captured heel and toe points' heights (T, 4) m over the capture's ground plane, and
     their contact probabilities (T, 4)."""
-    from .contacts import foot_offsets, motion_foot_positions
+    from ..detect.contacts import foot_offsets, motion_foot_positions
 
     m = result.motion
     points = motion_foot_positions(result.template.skeleton, m.quats, m.root_t, foot_offsets(result.template))
@@ -672,7 +672,7 @@ def find_subject(
     for small people in tiles of the first frame (default: unless ``spec`` is 'largest', which
     a person too small for the detector's whole-frame view would not be; the panel's Find People
     always looks, so its numbers are the ones N counts)."""
-    from .people import choose_person, match_people, people_in_frame, scan_frame_indices
+    from ..detect.people import choose_person, match_people, people_in_frame, scan_frame_indices
 
     scan = scan_frame_indices(len(frames), info.fps / frames.step)
     if keypoints_dir:
@@ -914,8 +914,8 @@ def capture(
 def _inputs_key(video: Path, frames: range, template: Template) -> str:
     """The checkpoints' digest of what every stage depends on: the video file, the frames, the
     package version and the body the capture starts from."""
-    from .. import __version__
-    from .checkpoints import video_fingerprint
+    from ..._version import __version__
+    from ..util.digest import video_fingerprint
 
     body = digest(template.vertices, template.joints, template.name, template.phenotype)
     return digest(video_fingerprint(video), [frames.start, frames.stop, frames.step], __version__, body)
@@ -951,7 +951,7 @@ def refine_again(
     write_outputs."""
     from dataclasses import replace as dc_replace
 
-    from . import schema
+    from ..util import schema
 
     folder = Path(folder)
     inputs = RefineInputs.load(folder / REFINE_INPUTS)
@@ -1027,7 +1027,8 @@ def write_outputs(
     complete; a cancel leaves earlier files of a previous run untouched."""
     import cv2
 
-    from .overlay import VideoWriter, contact_sheet, draw_skeleton, fit_within, foot_contact_plot
+    from ..render.overlay import VideoWriter, contact_sheet, draw_skeleton, foot_contact_plot
+    from ..util.images import fit_within
 
     progress = progress or no_progress
     out = Path(out_dir)

@@ -18,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .skeleton import LEFT_RIGHT_SWAP
+from ..model.skeleton import LEFT_RIGHT_SWAP
+from ..util.paths import WEIGHTS
 
-WORLD_ERROR_MODEL = Path(__file__).resolve().parent.parent / "weights" / "world_error.json"
+WORLD_ERROR_MODEL = WEIGHTS / "world_error.json"
 FORMAT = "challencap-world-error/1"
 
 

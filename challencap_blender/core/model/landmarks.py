@@ -1,4 +1,5 @@
-"""mediapipe's 33 landmarks on the template's surface: a sparse, non-negative vertex regressor
+"""mediapipe's 33 landmarks: their names, left/right twins and foot points, and where they sit on
+the template's surface: a sparse, non-negative vertex regressor
 (like SMPL's joint regressors) that says where, on the posed anny mesh, the detector puts each
 of its landmarks - its own definitions of hip, shoulder, ankle and wrist, which are not anny's
 joint centres.
@@ -19,10 +20,57 @@ from pathlib import Path
 
 import numpy as np
 
-from .keypoints import MEDIAPIPE_LANDMARK_NAMES, NUM_LANDMARKS
+from ..util.paths import WEIGHTS
 from .skeleton import quat_to_rotmat
 
-LANDMARK_REGRESSOR = Path(__file__).resolve().parent.parent / "weights" / "landmark_regressor.json"
+#: the capture joints' mediapipe landmark indices
+MEDIAPIPE_LANDMARKS = {
+    "l_shoulder": 11,
+    "r_shoulder": 12,
+    "l_elbow": 13,
+    "r_elbow": 14,
+    "l_wrist": 15,
+    "r_wrist": 16,
+    "l_hip": 23,
+    "r_hip": 24,
+    "l_knee": 25,
+    "r_knee": 26,
+    "l_ankle": 27,
+    "r_ankle": 28,
+}
+
+
+#: mediapipe pose's 33 landmarks, in its order (motion.npz's ``landmarks2d`` / ``landmarks3d_cam``)
+MEDIAPIPE_LANDMARK_NAMES: tuple[str, ...] = (
+    "nose", "l_eye_inner", "l_eye", "l_eye_outer", "r_eye_inner", "r_eye", "r_eye_outer", "l_ear", "r_ear",
+    "mouth_left", "mouth_right", "l_shoulder", "r_shoulder", "l_elbow", "r_elbow", "l_wrist", "r_wrist",
+    "l_pinky", "r_pinky", "l_index", "r_index", "l_thumb", "r_thumb", "l_hip", "r_hip", "l_knee", "r_knee",
+    "l_ankle", "r_ankle", "l_heel", "r_heel", "l_foot_index", "r_foot_index",
+)  # fmt: skip
+
+
+NUM_LANDMARKS = len(MEDIAPIPE_LANDMARK_NAMES)
+
+
+_LANDMARK_INDEX = {n: i for i, n in enumerate(MEDIAPIPE_LANDMARK_NAMES)}
+
+
+def _twin(name: str) -> str:
+    for a, b in (("l_", "r_"), ("r_", "l_"), ("_left", "_right"), ("_right", "_left")):
+        if name.startswith(a) or name.endswith(a):
+            return name.replace(a, b, 1) if name.startswith(a) else name[: -len(a)] + b
+    return name
+
+
+#: the landmark permutation of a left/right label swap
+LANDMARK_SWAP = np.array([_LANDMARK_INDEX[_twin(n)] for n in MEDIAPIPE_LANDMARK_NAMES])
+
+
+#: the foot points of contacts (T, 4): heel and toe (foot index), left then right
+FOOT_LANDMARKS = np.array([_LANDMARK_INDEX[n] for n in ("l_heel", "l_foot_index", "r_heel", "r_foot_index")])
+
+
+LANDMARK_REGRESSOR = WEIGHTS / "landmark_regressor.json"
 
 
 @dataclass
@@ -83,7 +131,7 @@ def regressor_for(template) -> LandmarkRegressor | None:
 def posed_landmarks(template, quats: np.ndarray, root_t: np.ndarray, regressor: LandmarkRegressor) -> np.ndarray:
     """(T, 33, 3) mediapipe's landmarks on the template posed by quats (T, 15, 4) wxyz and
     root_t (T, 3) m, in the motion's frame: LBS of the regressor's vertices only."""
-    from .frames import in_frame_chunks
+    from ..util.frames import in_frame_chunks
 
     used = np.unique(regressor.vertices)
     index = np.searchsorted(used, regressor.vertices)
@@ -122,7 +170,7 @@ def keypoint_regressor(template) -> tuple[np.ndarray, np.ndarray] | None:
     for the 12 mapped joints, and as keypoints.complete_torso derives them, the pelvis and neck
     as midpoints of the hips and shoulders and the spine as the midpoint of those. None where
     the template does not have the regressor's topology."""
-    from .keypoints import MEDIAPIPE_LANDMARKS
+    from .landmarks import MEDIAPIPE_LANDMARKS
     from .skeleton import JOINT_INDEX, NUM_JOINTS
 
     reg = regressor_for(template)

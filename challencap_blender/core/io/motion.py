@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .files import atomic_write
-from .skeleton import JOINT_NAMES, NUM_JOINTS, Skeleton, hemisphere_continuous
+from ..model.skeleton import JOINT_NAMES, NUM_JOINTS, Skeleton, hemisphere_continuous
+from ..util.files import atomic_write
 
 REQUIRED_KEYS = ("joints3d_cam", "quats", "root_t", "conf", "joint_names", "fps", "K", "keypoints2d", "keypoints_conf")
 

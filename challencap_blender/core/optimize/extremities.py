@@ -34,9 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solveh_banded
 
-from .keypoints import MEDIAPIPE_LANDMARK_NAMES
-from .schema import OptionGroup, option
-from .skeleton import (
+from ..model.landmarks import MEDIAPIPE_LANDMARK_NAMES
+from ..model.skeleton import (
     JOINT_DOF_START,
     JOINT_INDEX,
     PARENTS,
@@ -45,6 +44,7 @@ from .skeleton import (
     quat_to_rotmat,
     rotmat_to_quat,
 )
+from ..util.schema import OptionGroup, option
 
 #: each end joint's landmarks: its own first (the reference), then its hand's or foot's
 END_LANDMARKS: dict[str, tuple[str, ...]] = {
@@ -133,7 +133,7 @@ def end_point_offsets(template) -> dict[str, np.ndarray]:
     (END_LANDMARKS order) from the joint: mediapipe's own definitions on the template's surface
     for anny's topology (core/landmarks.py), else DEFAULT_BASIS_OFFSETS scaled to the template's
     forearms and shanks (the same definitions, so a rig's hands and feet turn as anny's do)."""
-    from .landmarks import regressor_for
+    from ..model.landmarks import regressor_for
 
     regressor = regressor_for(template)
     if regressor is not None:

@@ -52,29 +52,34 @@ from typing import Callable
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dtrtrs
 
-from .kinematics import DESCENDANT, POSE_PARAMS, fk_with_axes, pose_jacobian
-from .schema import OptionGroup, option
-from .silhouette import Silhouettes
-from .skeleton import (
+from ..detect.silhouette import Silhouettes
+from ..model.kinematics import (
+    BONE_CHILD,
+    BONE_PARENT,
+    DESCENDANT,
+    POSE_PARAMS,
+    bone_directions,
+    fk_with_axes,
+    pose_jacobian,
+    world_targets,
+)
+from ..model.skeleton import (
     DOF_JOINT,
     JOINT_INDEX,
     NUM_DOF,
     NUM_JOINTS,
     OBSERVABLE_DOF,
-    PARENTS,
     Skeleton,
     rotmat_to_rotvec,
     rotvec_to_rotmat,
 )
+from ..util.schema import OptionGroup, option
 
 Progress = Callable[[int, int], None]
 TERMS = ("3d", "2d", "temporal", "silhouette", "world", "contact")
 _ANKLES = np.array([JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]])
 #: frames per chunk where a term's intermediate Jacobians are much larger than its result
 _JACOBIAN_CHUNK = 512
-#: E_W's bones: every joint but the root, from its parent
-_W_CHILD = np.arange(1, NUM_JOINTS)
-_W_PARENT = np.array(PARENTS[1:])
 
 
 @dataclass
@@ -525,13 +530,6 @@ def _contact_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, 
     return ("contact", r_h, J_h), ("contact", r_s, Ja, Jb)
 
 
-def bone_directions(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """E_W's bones of joints (T, 15, 3): unit directions (T, 14, 3) and lengths (T, 14, 1)."""
-    v = pos[:, _W_CHILD] - pos[:, _W_PARENT]
-    length = np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
-    return v / length, length
-
-
 def _world_term(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):
     """E_W's residuals (T, 42) and Jacobian (T, 42, 28): each bone's unit direction (camera
     frame) minus the world landmarks' (mediapipe's axes are the camera's: x right, y down, z
@@ -544,7 +542,7 @@ def _world_term(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac
     if not jac:
         return r, None
     Jpos = pose_jacobian(pos, axes, pose.t)  # (T, 15, 3, 28)
-    dv = Jpos[:, _W_CHILD] - Jpos[:, _W_PARENT]  # (T, 14, 3, 28)
+    dv = Jpos[:, BONE_CHILD] - Jpos[:, BONE_PARENT]  # (T, 14, 3, 28)
     project = (np.eye(3) - u[..., :, None] * u[..., None, :]) / length[..., None]  # (T, 14, 3, 3)
     J = (project @ dv) * scale[..., None]
     return r, J.reshape(T, -1, POSE_PARAMS)
@@ -558,22 +556,6 @@ def _reweight_world(p: _Problem, pose: _Pose) -> None:
     u, _ = bone_directions(pos)
     e = np.linalg.norm(u - p.world_dir, axis=-1)
     p.world_robust = 1.0 / (1.0 + (e / p.opts.world_outlier) ** 2)
-
-
-def world_targets(world: np.ndarray, confidence: np.ndarray, error_model=None) -> tuple[np.ndarray, np.ndarray]:
-    """E_W's targets from mediapipe's world joints (T, 15, 3) m (NaN where nobody; label flips
-    already undone) and the keypoints' confidence (T, 15): unit bone directions (T, 14, 3) and
-    per-bone weights (T, 14) = the lower confidence of the bone's two ends / 14 (0 where missing),
-    or with ``error_model`` (core.world_error.WorldErrorModel) its inverse-error weight for that
-    bone at that confidence / 14."""
-    world = np.asarray(world, float)
-    u, length = bone_directions(np.nan_to_num(world))
-    ok = np.isfinite(world).all(-1)
-    ok = ok[:, _W_CHILD] & ok[:, _W_PARENT] & (length[..., 0] > 1e-6)
-    c = np.minimum(confidence[:, _W_CHILD], confidence[:, _W_PARENT])
-    if error_model is not None:
-        c = error_model.weights(c)
-    return np.where(ok[..., None], u, 0.0), np.where(ok, c, 0.0) / len(_W_CHILD)
 
 
 def _select_boundary(p: _Problem, pose: _Pose) -> None:
@@ -770,7 +752,7 @@ def _build_problem(
         o,
     )
     if template is not None and o.keypoint_model == "landmarks":
-        from .landmarks import keypoint_regressor
+        from ..model.landmarks import keypoint_regressor
 
         found = keypoint_regressor(template)
         if found is not None:
@@ -791,7 +773,7 @@ def _build_problem(
         p.world_dir, p.world_weight = world_targets(world, conf, shipped_world_error_model())
         p.world_robust = np.ones_like(p.world_weight)
     if contacts is not None and ground is not None and "contact" in o.terms and o.lambda_c + o.lambda_g > 0:
-        from .contacts import HEELS, ankle_heights
+        from ..detect.contacts import HEELS, ankle_heights
 
         heel = np.nan_to_num(np.asarray(contacts, float)[:, HEELS])
         p.contact_weight = np.clip((heel - o.contact_gate) / (1.0 - o.contact_gate), 0.0, 1.0)
