@@ -185,7 +185,8 @@ def run_take(take: TakeJob, out: Path, engine: str = "local") -> dict:
     from .blender.scan_import import scan_readers
     from .core.io.checkpoints import Checkpoints
     from .core.model.camera import project_points
-    from .core.pipeline.capture import capture, write_outputs
+    from .core.pipeline.capture import capture
+    from .core.pipeline.outputs import write_outputs
     from .core.util.files import atomic_write_text
     from .templates import template_resolver
 

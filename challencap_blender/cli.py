@@ -367,8 +367,9 @@ def run_capture(args: argparse.Namespace) -> int:
 
 
 def _run_capture(args: argparse.Namespace, checkpoints) -> int:
-    from .core.pipeline.capture import CaptureOptions, capture, demo_clip
-    from .core.pipeline.options import load_provenance
+    from .core.pipeline.capture import capture
+    from .core.pipeline.demo import demo_clip
+    from .core.pipeline.options import CaptureOptions, load_provenance
     from .templates import template_resolver
 
     base, video, demo = None, args.video, args.demo
@@ -426,7 +427,7 @@ def _run_capture(args: argparse.Namespace, checkpoints) -> int:
 
 def _write_all(result, out: Path, options, progress) -> dict:
     """motion.npz, overlay, sheets and, unless --no-blender, the Blender scene and exports."""
-    from .core.pipeline.capture import write_outputs
+    from .core.pipeline.outputs import write_outputs
 
     paths = write_outputs(result, out, progress=progress)
     if options.export.blender:
@@ -444,7 +445,8 @@ def _write_all(result, out: Path, options, progress) -> dict:
 
 def run_refine_only(args: argparse.Namespace) -> int:
     """``capture --refine-only DIR``: the robust optimization again, from DIR's saved detections."""
-    from .core.pipeline.capture import CaptureOptions, refine_again
+    from .core.pipeline.options import CaptureOptions
+    from .core.pipeline.refine_again import refine_again
 
     if args.video is not None or args.demo or args.options_from is not None:
         raise ValueError(

@@ -47,7 +47,7 @@ def resume_dir(video: str | Path) -> Path:
 
 def save_capture_state(result, folder: Path) -> None:
     """The capture's motion.npz and detections.npz in ``folder`` (Refine Again reads them)."""
-    from .core.pipeline.capture import REFINE_INPUTS
+    from .core.io.detections import REFINE_INPUTS
 
     if result.refine_inputs is not None:
         result.refine_inputs.save(folder / REFINE_INPUTS)

@@ -37,7 +37,7 @@ def bad_videos(tmp_path_factory):
     20 kB), nobody.mp4 (10 grey frames)."""
     import cv2
 
-    from challencap_blender.core.pipeline.capture import demo_clip
+    from challencap_blender.core.pipeline.demo import demo_clip
 
     folder = tmp_path_factory.mktemp("bad")
     (folder / "zero.mp4").write_bytes(b"")

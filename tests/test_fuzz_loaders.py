@@ -38,8 +38,8 @@ def hang_guard(seconds: int = 30):
 def _valid_files(tmp_path) -> dict[str, tuple]:
     """name -> (a valid file's bytes, suffix, loader(path))."""
     from challencap_blender.batch import load_jobs
+    from challencap_blender.core.io.detections import RefineInputs
     from challencap_blender.core.model.body import Template
-    from challencap_blender.core.pipeline.capture import RefineInputs
     from challencap_blender.templates import resolve_template
 
     T = 4

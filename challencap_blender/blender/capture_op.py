@@ -152,7 +152,7 @@ class CHALLENCAP_OT_capture(JobOperator, bpy.types.Operator):
 def refine_again_job(arm_obj, settings, prefs) -> BackgroundJob:
     """A job running the robust optimization of ``arm_obj``'s capture again with the panel's
     optimization settings (core.pipeline.refine_again); the new motion replaces the saved one."""
-    from ..core.pipeline.capture import refine_again
+    from ..core.pipeline.refine_again import refine_again
     from ..core.util import schema
     from .props import capture_options
 

@@ -15,7 +15,7 @@ The noise comes from the all-view triangulation's residuals corrected for its de
 freedom (unbiased for Gaussian noise); outliers are judged on the leave-one-out residuals,
 whose reference carries its own error: outliers in the other views, and frames where occlusion
 leaves two nearly opposite views (an ill-conditioned reference), inflate the outlier rate by up
-to ~10 points (tests/test_detector_model.py bounds it).
+to ~10 points (tests/references/test_detector_model.py bounds it).
 """
 
 from __future__ import annotations

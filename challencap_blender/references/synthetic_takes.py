@@ -254,7 +254,8 @@ def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, m
     label_flips (T,) bool, the detector's masks (T, h, w) bool at MASK_MAX_SIDE, and all 33 of
     its landmarks: landmarks (T, 33, 3) [x, y in main's pixels, visibility] and landmarks_world
     (T, 33, 3) m, mirrored likewise (float32)."""
-    from ..core.pipeline.capture import detect_frames, score_detections
+    from ..core.detect.detection import detect_frames
+    from ..core.detect.observations import score_detections
     from .render import PersonRenderer, random_appearance
 
     if confidence not in ("calibrated", "visibility"):

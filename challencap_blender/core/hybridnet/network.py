@@ -304,7 +304,7 @@ def roll_camera(quats: np.ndarray, angles) -> np.ndarray:
 def mirror_camera(quats: np.ndarray) -> np.ndarray:
     """The motion map (T, 15, 4) wxyz mirrored left-right in the image (camera x -> -x): left and
     right joints exchange their rotations, each reflected, (w, x, y, z) -> (w, x, -y, -z). For a
-    left-right symmetric skeleton the joints are the mirror image (tests/test_training.py)."""
+    left-right symmetric skeleton the joints are the mirror image (tests/training/test_training.py)."""
     return np.asarray(quats, dtype=np.float64)[:, LEFT_RIGHT_SWAP] * _MIRROR_SIGNS
 
 

@@ -1,0 +1,218 @@
+#!/usr/bin/env python
+"""Real video, the paper's reference-view check: capture pose2sim's Demo_SinglePerson from each
+of its four calibrated views alone, and score it against a 3D reference triangulated from all
+four, and against one from the other three views only.
+
+    .venv/bin/python -m scripts.bench.reference [--frames A:B] [--views cam01,cam02,...] [--set KEY=VALUE ...]
+
+Every view's mediapipe detections (+ capture's left/right flip fix) and segmentation masks are
+computed once. The reference is a triangulation of all four views that drops a view when
+leaving it out explains the rest far better (robust to one bad view). Then each view in turn is
+the monocular input, and each method is scored on the frames where every joint was triangulated
+from 2+ views (14 joints; the spine is a derived point):
+
+* MPJPE root-aligned in that camera's frame, PA-MPJPE (per-frame similarity alignment), both mm;
+* the same two against a leave-one-out reference, triangulated from the other 3 views only (the
+  4-view reference contains the scored view's own detections, which favours whatever stays
+  close to them), on the frames where it has every joint from 2+ of them;
+* acceleration error of the root-aligned joints (mm/frame^2, the jitter an animator cleans up);
+* PCK@0.3 of its reprojection in the 3 views it never saw, against their detections (the
+  paper's reference-view verification; needs a global position);
+* silhouette IoU in its own view: the posed template's rasterized mask vs mediapipe's mask.
+
+Methods: mediapipe's own ``pose_world_landmarks`` from that view (hip-centred metric 3D in
+camera-aligned axes: what BlendArMocap bakes; given capture's flip fix too), our initial fit,
++ HybridNet, + robust optimization (the shipped pipeline, feet on the ground included), and
+the full pipeline without the silhouette term, and without the contact term. The template is
+the default anny body, not the performer's scan; the last row fits it to all four views, the
+floor its joint definitions and proportions allow."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from challencap_blender.core.detect.detection import detect_keypoints
+from challencap_blender.core.detect.observations import score_detections
+from challencap_blender.core.detect.video import parse_frame_range, probe
+from challencap_blender.core.fit.monocular import fit_multiview
+from challencap_blender.core.model.camera import load_qualisys_calibration
+from challencap_blender.core.model.metrics import acceleration_error, mask_iou, mpjpe, pa_mpjpe, pck
+from challencap_blender.core.model.skeleton import JOINT_INDEX
+from challencap_blender.core.optimize.refine import TERMS
+from challencap_blender.core.pipeline.demo import demo_clip
+from challencap_blender.core.pipeline.options import CaptureOptions
+from challencap_blender.core.pipeline.stages import solve_stages
+from challencap_blender.core.render.masks import render_masks
+from challencap_blender.references.detector_model import robust_triangulation
+from challencap_blender.templates import resolve_template
+from scripts.bench.harness import Results
+
+JOINTS = [j for j in range(15) if j != JOINT_INDEX["spine"]]
+PELVIS = JOINTS.index(JOINT_INDEX["pelvis"])
+FLOOR = "(floor: the same template fitted to all 4 views)"
+METHODS = (
+    "mediapipe world landmarks (BlendArMocap)",
+    "initial fit",
+    "+ HybridNet",
+    "+ robust optimization (ours)",
+    "ours without E_S",
+    "ours without E_C",
+    "ours with the default body's shape kept",
+    FLOOR,
+)
+
+
+def detections(cams, frames):
+    out = {}
+    for name, cam in cams.items():
+        found = detect_keypoints(cams_video(name), frames)
+        # as capture does: the label-flip fix (the peer's world joints get it too) and C
+        d = score_detections(
+            found.keypoints, found.confidence, found.world, found.silhouettes,
+            landmarks=found.landmarks, landmarks_world=found.landmarks_world, fps=probe(cams_video(name)).fps,
+        )  # fmt: skip
+        out[name] = dict(
+            kp_raw=d.keypoints,
+            kp=cam.undistort_pixels(d.keypoints),
+            conf=d.visibility,
+            calibrated=d.confidence,
+            sil=found.silhouettes,
+            world=d.world,
+            contacts=d.contacts,
+        )
+    return out
+
+
+def cams_video(name: str) -> Path:
+    video, _ = demo_clip()
+    return video.parent / f"{name}.mp4"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", default=None)
+    parser.add_argument("--views", default=None, help="comma-separated views to capture from (default: all 4)")
+    parser.add_argument("--weights", default=None, help="HybridNet weights (default: the shipped ones)")
+    parser.add_argument("--confidence", default="calibrated", choices=("calibrated", "visibility"),
+                        help="capture's keypoint confidence (reference and scoring use visibility)")  # fmt: skip
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="capture options for every run, e.g. keypoint_model=joints (ablations)")  # fmt: skip
+    args = parser.parse_args()
+    video, _ = demo_clip()
+    cams = load_qualisys_calibration(video.parent.parent / "calibration" / "Calib.qca.txt")
+    names = list(cams)
+    frames = parse_frame_range(args.frames, probe(video).frame_count)
+    tick = time.perf_counter()
+    det = detections(cams, frames)
+    print(f"detected 4 views x {len(frames)} frames in {time.perf_counter() - tick:.0f} s", file=sys.stderr)
+    kp = np.stack([det[n]["kp"] for n in names], 1)
+    conf = np.stack([det[n]["conf"] for n in names], 1)
+    ref, used = robust_triangulation(list(cams.values()), kp, conf, 0.5)
+    ok = np.all(used[:, JOINTS] >= 2, axis=1)
+    template = resolve_template("anny")
+    # how close this template's skeleton can get at all: its multi-view fit to the 4 views
+    # (joint definitions and proportions differ from mediapipe's, which the reference is made of)
+    multi = fit_multiview(template.skeleton, list(cams.values()), kp, conf)
+    floor_world = template.skeleton.joints_from_angles(multi.theta, multi.root_rotvec, multi.root_t)
+    views = args.views.split(",") if args.views else names
+    table: dict[str, dict[str, list[float]]] = {m: {} for m in METHODS}
+    for name in views:
+        cam = cams[name]
+        d = det[name]
+        ref_cam = cam.world_to_camera(ref)  # the reference in this view's camera frame
+        # the leave-one-out reference: triangulated from the 3 other views only, so the scored
+        # view's own detections are not in it
+        others = [i for i, n in enumerate(names) if n != name]
+        ref_loo, used_loo = robust_triangulation([cams[names[i]] for i in others], kp[:, others], conf[:, others], 0.5)
+        ok_loo = np.all(used_loo[:, JOINTS] >= 2, axis=1)
+        loo_cam = cam.world_to_camera(ref_loo)
+        options = CaptureOptions.from_dict(
+            {"weights": args.weights, "confidence": args.confidence, **dict(kv.split("=", 1) for kv in args.set)}
+        )
+        c = d["calibrated"] if args.confidence == "calibrated" else d["conf"]
+        inputs = dict(visibility=d["conf"], world=d["world"], contacts=d["contacts"])
+        full = solve_stages(template, cam, d["kp"], c, d["sil"], options, **inputs)
+        without = {
+            term: solve_stages(
+                template, cam, d["kp"], c, d["sil"],
+                CaptureOptions.from_dict({"terms": tuple(k for k in TERMS if k != term)}, options), **inputs,
+            )
+            for term in ("silhouette", "contact")
+        }  # fmt: skip
+        kept = solve_stages(
+            template, cam, d["kp"], c, d["sil"], CaptureOptions.from_dict({"keep_shape": True}, options), **inputs
+        )
+        if full.shape is not None:
+            print(f"{name}: {full.shape.summary()}", file=sys.stderr)
+        # each motion with the body it is on (the fitted one after core/shape.py)
+        motions = {
+            "initial fit": (full.extras["quats_init"], full.extras["root_t_init"], template),
+            "+ HybridNet": (full.extras["quats_hybrid"], full.extras["root_t_init"], template),
+            "+ robust optimization (ours)": (full.quats, full.root_t, full.template),
+            "ours without E_S": (
+                without["silhouette"].quats,
+                without["silhouette"].root_t,
+                without["silhouette"].template,
+            ),
+            "ours without E_C": (without["contact"].quats, without["contact"].root_t, without["contact"].template),
+            "ours with the default body's shape kept": (kept.quats, kept.root_t, kept.template),
+        }
+        sil = d["sil"].undistort(cam.K, cam.dist) if cam.has_distortion else d["sil"]
+        for method in METHODS:
+            if method in motions:
+                q, t, body = motions[method]
+                pred_cam = body.skeleton.joints_from_quats(q, t)
+            elif method == FLOOR:
+                pred_cam = cam.world_to_camera(floor_world)
+            else:
+                pred_cam = d["world"]  # hip-centred, camera-aligned axes
+            valid = ok & np.isfinite(pred_cam).all(axis=(1, 2))
+            P = pred_cam[valid][:, JOINTS]
+            R = ref_cam[valid][:, JOINTS]
+            row = table[method]
+            row.setdefault("MPJPE root-aligned (mm)", []).append(1000 * mpjpe(P, R, root=PELVIS))
+            row.setdefault("PA-MPJPE (mm)", []).append(1000 * pa_mpjpe(P, R))
+            rel = lambda x: x - x[:, PELVIS : PELVIS + 1]  # noqa: E731
+            row.setdefault("accel error (mm/frame^2)", []).append(1000 * acceleration_error(rel(P), rel(R)))
+            loo = ok_loo & np.isfinite(pred_cam).all(axis=(1, 2))
+            P3, R3 = pred_cam[loo][:, JOINTS], loo_cam[loo][:, JOINTS]
+            row.setdefault("MPJPE root-aligned, 3-view reference (mm)", []).append(1000 * mpjpe(P3, R3, root=PELVIS))
+            row.setdefault("PA-MPJPE, 3-view reference (mm)", []).append(1000 * pa_mpjpe(P3, R3))
+            if method in motions:
+                world_pts = (pred_cam - cam.t) @ cam.R  # camera -> world
+                scores = []
+                for other in names:
+                    if other == name:
+                        continue
+                    uv = cams[other].project(world_pts)
+                    seen = det[other]["conf"] > 0.5
+                    scores.append(pck(uv, det[other]["kp"], 0.3, root=None, visible=seen & ok[:, None]))
+                row.setdefault("reprojection PCK@0.3 in the 3 unseen views (%)", []).append(float(np.mean(scores)))
+                masks = render_masks(body.skin(q, t), body.faces, cam.K, sil.image_size)
+                both = sil.valid
+                row.setdefault("silhouette IoU, own view (%)", []).append(mask_iou(masks.masks[both], sil.masks[both]))
+        print(f"{name}: done ({ok.sum()} scored frames)", file=sys.stderr)
+    metrics = list(table["+ robust optimization (ours)"])
+    results = Results("reference", args)
+    mean = results.table(
+        f"demo: {len(frames)} frames x {len(views)} views ({', '.join(views)}) each captured alone; "
+        f"{ok.sum()} frames with every joint triangulated from 2+ views. Mean over views:",
+        ["method", *metrics],
+    )
+    for method in METHODS:
+        mean.add(method, *(float(np.mean(table[method][m])) if m in table[method] else None for m in metrics))
+    mean.print()
+    per_view = results.table("Per view, PA-MPJPE (mm):", ["method", *views])
+    for method in METHODS:
+        per_view.add(method, *(float(v) for v in table[method]["PA-MPJPE (mm)"]))
+    per_view.print()
+    results.write()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,231 @@
+#!/usr/bin/env python
+"""Time of every capture stage on the demo clip, the whole capture in frames/s, and its ratio to
+detection alone; plus the robust optimization on 1,000 frames.
+
+    .venv/bin/python scripts/benchmark_speed.py [--frames A:B] [--repeats N]
+
+decode and detect are timed inside one streaming pass (mediapipe, model_complexity=1, with
+segmentation masks as capture runs it), and once more without segmentation (keypoints only:
+what a keypoint-only tool such as BlendArMocap pays). fit, hybrid (HybridNet's 16-pass symmetry
+ensemble, shipped weights) and refine (robust optimization with silhouettes) are timed on the
+detections, best of N repeats (all deterministic). The 1,000-frame row refines the demo's
+detections and masks repeated to 1,000 frames. The hand landmarker of --hands is timed in a
+second detection pass, against the whole capture without it. Last, the cancel latency of every long stage:
+seconds from the cancel flag, raised halfway through the stage, to the stage stopping."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+from challencap_blender.core.detect.contacts import contact_probabilities, flatten_feet, torso_lengths_px
+from challencap_blender.core.detect.detection import detect_keypoints
+from challencap_blender.core.fit.monocular import fit_monocular
+from challencap_blender.core.model.landmarks import keypoint_offsets, posed_landmarks, regressor_for
+from challencap_blender.core.optimize.refine import refine_motion
+from challencap_blender.core.pipeline.capture import capture
+from challencap_blender.core.pipeline.demo import demo_clip
+from challencap_blender.core.pipeline.options import CaptureOptions
+from challencap_blender.core.pipeline.outputs import write_outputs
+from challencap_blender.core.pipeline.refine_again import refine_again
+from challencap_blender.core.pipeline.stages import ground_plane, run_hybridnet
+from challencap_blender.core.util.progress import Cancelled, stage_progress
+from challencap_blender.rigging.rig import rig_scan
+from challencap_blender.rigging.scan import normalize_scan
+
+
+def best_of(repeats: int, fn) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        tick = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - tick)
+    return best
+
+
+def cancel_latency(run, stage: str) -> float:
+    """Seconds from the cancel flag (raised halfway through ``stage``, as a user pressing Esc)
+    to the stage raising Cancelled; ``run(progress, cancel)`` runs the work."""
+    flag = threading.Event()
+    raised_at = {}
+
+    def progress(name: str, done: int, total: int) -> None:
+        if name == stage and not flag.is_set() and done >= total / 2:
+            raised_at["t"] = time.perf_counter()
+            flag.set()
+
+    try:
+        run(progress, flag.is_set)
+    except Cancelled:
+        return time.perf_counter() - raised_at["t"]
+    raise RuntimeError(f"{stage} finished without honouring the cancel")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", default=None, help="frame range of the demo clip (default: all 100)")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    video, camera = demo_clip()
+    result = capture(video, CaptureOptions.from_dict({"frames": args.frames}), calibrated_camera=camera)
+    motion, template = result.motion, result.template
+    T = len(motion)
+    t = dict(result.timings)
+    plain = detect_keypoints(video, result.frames, segmentation=False)
+    t["detect (keypoints only)"] = plain.timings["detect"]
+    t["hands"] = detect_keypoints(video, result.frames, segmentation=True, hands=True).timings["hands"]
+    kp = camera.undistort_pixels(motion.keypoints2d)
+    conf = motion.keypoints_conf
+    sil = result.silhouettes.undistort(camera.K, camera.dist) if camera.has_distortion else result.silhouettes
+    quats_hybrid, root_init = motion.extras["quats_hybrid"], motion.extras["root_t_init"]
+    offsets = keypoint_offsets(template)
+    t["fit"] = best_of(
+        args.repeats, lambda: fit_monocular(template.skeleton, camera.K, kp, conf, keypoint_offsets=offsets)
+    )
+    t["hybrid"] = best_of(args.repeats, lambda: run_hybridnet(motion.extras["quats_init"], conf))
+    contacts = motion.extras["contacts"]
+    ground = ground_plane(template, quats_hybrid, root_init, contacts)
+    t["refine"] = best_of(
+        args.repeats,
+        lambda: refine_motion(
+            template.skeleton, camera.K, quats_hybrid, root_init, kp, conf, sil, template,
+            world=result.world_landmarks, contacts=contacts, ground=ground,
+        ),
+    )  # fmt: skip
+
+    def feet():
+        lm = np.concatenate([motion.extras["landmarks2d"], motion.extras["landmarks_visibility"][..., None]], -1)
+        c = contact_probabilities(
+            lm, motion.extras["landmarks_world"], torso_lengths_px(motion.keypoints2d), motion.fps
+        )
+        g = ground_plane(template, motion.quats, motion.root_t, c)
+        flatten_feet(template.skeleton, motion.quats, motion.root_t, c, g)
+        posed_landmarks(template, motion.quats, motion.root_t, regressor_for(template))
+
+    t["feet"] = best_of(args.repeats, feet)
+    with tempfile.TemporaryDirectory() as tmp:
+        tick = time.perf_counter()
+        write_outputs(result, tmp)
+        t["overlay"] = time.perf_counter() - tick
+        # Refine Again: the optimization alone from the folder's saved detections, then its files
+        tick = time.perf_counter()
+        again = refine_again(tmp, {"smoothness": 0.7})
+        refine_only = {"solve": time.perf_counter() - tick}
+        write_outputs(again, tmp)
+        refine_only["with outputs"] = time.perf_counter() - tick
+    # 1,000 frames: the demo's detections and masks, repeated (there and back, so it stays smooth)
+    order = np.concatenate([np.arange(T), np.arange(T)[::-1]])
+    idx = np.resize(order, 1000)
+    long_sil = sil.subset(idx)
+    t_long = best_of(
+        1,
+        lambda: refine_motion(
+            template.skeleton, camera.K, quats_hybrid[idx], root_init[idx], kp[idx], conf[idx], long_sil, template
+        ),
+    )
+    t_long_nosil = best_of(
+        1, lambda: refine_motion(template.skeleton, camera.K, quats_hybrid[idx], root_init[idx], kp[idx], conf[idx])
+    )
+
+    # cancel: from Esc (the flag raised halfway through a stage) to the stage stopping
+    latency = {}
+    for stage in ("detect", "fit", "hybrid", "refine"):
+        latency[stage] = cancel_latency(
+            lambda progress, cancel: capture(
+                video, CaptureOptions.from_dict({"frames": args.frames}), progress, cancel, camera, template
+            ),
+            stage,
+        )
+    latency["refine, 1,000 frames"] = cancel_latency(
+        lambda progress, cancel: refine_motion(
+            template.skeleton,
+            camera.K,
+            quats_hybrid[idx],
+            root_init[idx],
+            kp[idx],
+            conf[idx],
+            long_sil,
+            template,
+            progress=stage_progress(progress, "refine", cancel),
+        ),
+        "refine",
+    )
+    scan = normalize_scan(template.vertices, template.faces, units="m", up="y")
+    latency["rigging a scan (body fit)"] = cancel_latency(
+        lambda progress, cancel: rig_scan(scan, progress=progress, cancel=cancel), "fit body"
+    )
+
+    print(
+        f"demo clip: {video.name}, {T} frames {result.video.width}x{result.video.height}; "
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    )
+    print()
+    print("| stage | ms/frame | frames/s |")
+    print("|---|---:|---:|")
+    for stage in (
+        "people",
+        "decode",
+        "detect",
+        "detect (keypoints only)",
+        "confidence",
+        "fit",
+        "hands_feet",
+        "hybrid",
+        "refine",
+        "feet",
+        "overlay",
+        "hands",
+    ):
+        label = {
+            "detect": "detect (keypoints + masks, as capture runs it)",
+            "confidence": "calibrated confidence (core/confidence.py)",
+            "hybrid": "HybridNet (16-pass ensemble)",
+            "refine": "robust optimization (with silhouettes, world joints and contacts)",
+            "feet": "contacts, ground plane, flat feet, landmarks3d_cam",
+            "hands_feet": "wrists and ankles from the hand and foot landmarks (twice)",
+            "people": "the people of the first second (--person's scan; once per clip)",
+            "hands": "--hands: the hand landmarker on both hands (off by default)",
+        }.get(stage, stage)
+        print(f"| {label} | {1000 * t[stage] / T:.1f} | {T / t[stage]:.0f} |")
+    stages = ("people", "decode", "detect", "confidence", "fit", "hands_feet", "hybrid", "refine", "feet")
+    whole = sum(t[s] for s in stages)
+    print(
+        "| **whole capture** (people + decode + detect + confidence + fit + hands and feet + HybridNet + optimization"
+        " + feet) | "
+        f"{1000 * whole / T:.1f} | {T / whole:.1f} |"
+    )
+    print()
+    print(f"--hands adds {100 * t['hands'] / whole:.0f} % to the whole capture ({1000 * t['hands'] / T:.1f} ms/frame)")
+    print(
+        f"Refine Again (capture --refine-only; no detection, no HybridNet): {refine_only['solve']:.2f} s for the "
+        f"optimization from the saved detections, {refine_only['with outputs']:.2f} s with motion.npz, overlay and "
+        f"sheet (a whole capture of the clip: {whole:.1f} s)"
+    )
+    print()
+    alone = t["decode"] + t["detect"]
+    alone_plain = t["decode"] + t["detect (keypoints only)"]
+    print(
+        f"whole capture / detection alone: {whole / alone:.2f}x (detection with masks, decode included); "
+        f"{whole / alone_plain:.2f}x against keypoint-only detection"
+    )
+    print(f"robust optimization of 1,000 frames: {t_long:.1f} s with silhouettes, {t_long_nosil:.1f} s without")
+    print()
+    print("| cancelled during | seconds from Esc to stop |")
+    print("|---|---:|")
+    for stage, seconds in latency.items():
+        print(f"| {stage} | {seconds:.3f} |")
+    print()
+    print(
+        f"(template load, once per run: {t['template']:.2f} s; fit, hybrid and refine: best of {args.repeats}; "
+        f"hybrid includes loading the weights)"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,126 @@
+#!/usr/bin/env python
+"""Choose the robust optimization's residual units on TRAINING takes (never the held-out ones).
+
+    .venv/bin/python scripts/tune_refinement.py [--every 16] [--grid sigma_angle=0.05,0.1,0.2 sigma_2d=0.005,0.01]
+        [--config challencap_blender/training/configs/hybridnet_error_model.toml] [--weights PT]
+
+The paper's weights (λ_2D 1, λ_T 20, λ_S 0.3) stay; what a reimplementation must choose is the
+unit each residual is measured in (core/refine.py). Every ``--every``-th training take is
+synthesized with its keypoints and silhouettes, HybridNet (shipped) refines it, and each grid
+point's robust optimization is scored: root-aligned and absolute MPJPE (mm). ``--config``
+picks the takes (its [data]: e.g. rendered and seen by the real detector, with the calibrated
+confidence), ``--weights`` the HybridNet (fed the confidence it was trained on)."""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+
+import numpy as np
+
+from challencap_blender.core.detect.silhouette import Silhouettes
+from challencap_blender.core.fit.monocular import fit_monocular
+from challencap_blender.core.hybridnet.network import (
+    SHIPPED_WEIGHTS,
+    canonical_hemisphere,
+    correct_motion,
+    load_generator,
+    take_world_map,
+    trained_confidence,
+)
+from challencap_blender.core.model.body import anny_template
+from challencap_blender.core.model.landmarks import keypoint_offsets
+from challencap_blender.core.model.metrics import foot_sliding, mpjpe, still_ankles
+from challencap_blender.core.optimize.refine import RefineOptions, refine_motion
+from challencap_blender.core.pipeline.stages import take_contacts
+from challencap_blender.references.synthetic_takes import FPS
+from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
+from challencap_blender.training.train import DEFAULT_CONFIG, load_config
+
+
+def _value(kind: str, text: str):
+    """A grid value of an option of type ``kind`` ('int', 'float', 'str')."""
+    return int(text) if kind == "int" else text if kind == "str" else float(text)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--every", type=int, default=16)
+    parser.add_argument("--grid", nargs="*", default=["sigma_angle=0.05,0.1,0.2", "sigma_2d=0.005,0.01,0.02"])
+    parser.add_argument("--config", default=DEFAULT_CONFIG, help="the training config whose takes to tune on")
+    parser.add_argument("--weights", default=SHIPPED_WEIGHTS, help="HybridNet weights")
+    parser.add_argument("--visibility", action="store_true", help="E_2D with the detector's raw visibility as C")
+    parser.add_argument(
+        "--refit-init",
+        action="store_true",
+        help="redo the takes' initial fit as capture does: the detector's keypoint definitions "
+        "(core.landmarks.keypoint_offsets) and the world landmarks' votes",
+    )
+    args = parser.parse_args()
+    takes = load_or_build_video_takes("train", load_config(args.config).data, every=args.every)
+    G, meta = load_generator(args.weights)
+    hybrid_conf = "conf" if trained_confidence(meta) == "calibrated" else "visibility"
+    templates = {}
+    prepared = []
+    for t in takes:
+        key = tuple(t["phenotype"].tolist())
+        if key not in templates:
+            templates[key] = anny_template(**dict(zip(PHENOTYPE_ORDER, key)))
+        tpl = templates[key]
+        sil = Silhouettes(t["masks"], float(t["mask_scale"]), tuple(int(v) for v in t["image_size"]))
+        gt = tpl.skeleton.joints_from_quats(t["quats_gt"], t["root_t_gt"])
+        c = t.get(hybrid_conf, t["conf"])  # error-model takes have only their simulated visibility
+        if args.refit_init:
+            fit = fit_monocular(
+                tpl.skeleton, t["K"], t["keypoints"], t["conf"], keypoint_offsets=keypoint_offsets(tpl),
+                world=t.get("world"),
+            )  # fmt: skip
+            t = {**t, "quats_init": canonical_hemisphere(fit.quats(tpl.skeleton)), "root_t_init": fit.root_t}
+        prepared.append((t, tpl, sil, correct_motion(t["quats_init"], c, G, world=take_world_map(t, tpl.skeleton)), gt))
+    inits = np.concatenate(
+        [tpl.skeleton.joints_from_quats(t["quats_init"], t["root_t_init"]) for t, tpl, *_ in prepared]
+    )
+    print(f"initial fit: MPJPE {1000 * mpjpe(inits, np.concatenate([p[4] for p in prepared])):.1f}")
+    gts = np.concatenate([p[4] for p in prepared])
+    fields = RefineOptions.__dataclass_fields__
+    names, values = zip(
+        *[
+            (
+                g.split("=")[0],
+                [_value(fields[g.split("=")[0]].type, v) for v in g.split("=")[1].split(",")],
+            )
+            for g in args.grid
+        ]
+    )
+    print(f"{len(takes)} training takes ({len(gts)} frames)")
+    hybrid = np.concatenate([tpl.skeleton.joints_from_quats(q, t["root_t_init"]) for t, tpl, _, q, _ in prepared])
+    print(f"HybridNet alone: MPJPE {1000 * mpjpe(hybrid, gts):.1f}, absolute {1000 * mpjpe(hybrid, gts, None):.1f}")
+    print("| " + " | ".join(names) + " | MPJPE (mm) | absolute MPJPE (mm) | foot sliding (mm/frame) |")
+    print("|" + "---:|" * (len(names) + 3))
+    for combo in itertools.product(*values):
+        options = RefineOptions(**dict(zip(names, combo)))
+        preds = []
+        for t, tpl, sil, q, _ in prepared:
+            c = t["visibility"] if args.visibility else t["conf"]
+            contacts, ground = take_contacts(
+                tpl, q, t["root_t_init"], t.get("landmarks"), t.get("landmarks_world"), t["keypoints"], FPS
+            )
+            r = refine_motion(
+                tpl.skeleton, t["K"], q, t["root_t_init"], t["keypoints"], c, sil, tpl, options,
+                world=t.get("world"), contacts=contacts, ground=ground,
+            )  # fmt: skip
+            preds.append(tpl.skeleton.joints_from_quats(r.quats, r.root_t))
+        p = np.concatenate(preds)
+        slides = [foot_sliding(pred, still_ankles(gt)) for pred, (*_, gt) in zip(preds, prepared)]
+        planted = [(still_ankles(gt)[1:] & still_ankles(gt)[:-1]).sum() for *_, gt in prepared]
+        print(
+            "| "
+            + " | ".join(f"{v:g}" if not isinstance(v, str) else v for v in combo)
+            + f" | {1000 * mpjpe(p, gts):.1f} | "
+            f"{1000 * mpjpe(p, gts, None):.1f} | {1000 * np.average(slides, weights=planted):.1f} |",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()

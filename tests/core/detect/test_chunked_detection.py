@@ -1,0 +1,75 @@
+"""The detection pass over overlapping chunks in two processes, on real decoding and mediapipe:
+the same keypoints as one stream where one person is in view, and the same person kept across
+every seam where two are, whether a chunk's process finds them itself or is detected again
+following the previous chunk's person. (Its speed: scripts/benchmark_detection.py.)"""
+
+import numpy as np
+import pytest
+
+from challencap_blender.core.detect import detection
+from challencap_blender.core.detect.detection import detect_video
+
+pytestmark = pytest.mark.slow  # real video, mediapipe in spawned processes
+
+FRAMES = 120
+
+
+@pytest.fixture
+def small_chunks(monkeypatch):
+    """Chunks of a 120-frame clip: two of 60 frames, the second's process starting 15 earlier."""
+    monkeypatch.setattr(detection, "PARALLEL_MIN_FRAMES", 10)
+    monkeypatch.setattr(detection, "WARMUP_FRAMES", 15)
+
+
+@pytest.fixture(scope="module")
+def two_people(template, tmp_path_factory):
+    from support.two_people import two_people_clip
+
+    path = tmp_path_factory.mktemp("two") / "two_people.mp4"
+    return path, two_people_clip(template, path, frames=FRAMES)
+
+
+def _gap(found, joints) -> float:
+    seen = found.confidence > 0.3
+    return float(np.nanmedian(np.linalg.norm(found.keypoints - joints, axis=-1)[seen]))
+
+
+@pytest.mark.parametrize("side", [0, 640], ids=["as decoded", "shrunk"])
+def test_two_chunks_give_one_streams_keypoints_of_the_demo_clip(side, small_chunks, tmp_path):
+    """Also with the frames shrunk for the tracker (detect_max_side): the workers shrink them as
+    the one stream does (its first chunk is the one stream's exactly)."""
+    from support.looped_demo import assert_like_one_stream
+
+    from challencap_blender.core.pipeline.demo import looped_demo_clip
+
+    path = looped_demo_clip(tmp_path / "looped.mp4", FRAMES)  # forth and back: a continuous motion, real footage
+    one = detect_video(path, range(FRAMES), workers=1, input_max_side=side)
+    two = detect_video(path, range(FRAMES), workers=2, input_max_side=side)
+    assert two.timings["chunks"] == 2 and one.timings["chunks"] == 1
+    assert_like_one_stream(one, two, first_chunk=60)
+
+
+@pytest.mark.parametrize("follow", ["far", "near", None])
+def test_every_chunk_follows_the_same_person(follow, small_chunks, two_people):
+    """None: nobody chosen, mediapipe's tracker locks on the far performer (alone at first); the
+    second chunk's process, starting where both are in view, may find the near one, and is
+    then detected again following the far one."""
+    from support.two_people import NEAR_ENTERS
+
+    path, truth = two_people
+    box = None
+    if follow is not None:
+        start = NEAR_ENTERS + 2 if follow == "near" else 0
+        joints = truth[follow][start]
+        box = np.concatenate([joints.min(0), joints.max(0)])
+    frames = range(NEAR_ENTERS + 2 if follow == "near" else 0, FRAMES)
+    found = detect_video(path, frames, workers=2, subject_box=box)
+    if follow is None:  # the pinned mediapipe's second-chunk tracker takes the near performer: redone
+        assert found.timings["redetected_chunks"] == 1
+    expected = follow or "far"
+    other = "near" if expected == "far" else "far"
+    for name, rows in (("first chunk", slice(0, 50)), ("second chunk", slice(-50, None))):
+        part = detection._subset(found, rows)
+        wanted, elsewhere = truth[expected][frames][rows], truth[other][frames][rows]
+        # the far performer is small: one stream's own error on them is ~20 px late in the clip
+        assert _gap(part, wanted) < 40.0 and _gap(part, elsewhere) > 150.0, (name, follow)
