@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.fit.monocular import FitOptions, fit_multiview
+from ..core.fit.monocular import fit_multiview
+from ..core.fit.options import FitOptions
 from ..core.io.motion import Motion
 from ..core.model.camera import Camera
 from ..core.model.skeleton import JOINT_INDEX, NUM_JOINTS, PARENTS, Skeleton

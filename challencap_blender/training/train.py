@@ -396,7 +396,7 @@ def _init_cache(config: Config) -> Path:
     import hashlib
     import json
 
-    from ..core.fit.monocular import FitOptions
+    from ..core.fit.options import FitOptions
     from ..core.model.landmarks import LANDMARK_REGRESSOR
 
     blob = json.dumps(asdict(FitOptions()), sort_keys=True, default=str).encode() + LANDMARK_REGRESSOR.read_bytes()

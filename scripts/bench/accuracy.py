@@ -72,7 +72,8 @@ from challencap_blender.core.model.metrics import (
     still_ankles,
 )
 from challencap_blender.core.model.skeleton import JOINT_NAMES, Skeleton
-from challencap_blender.core.optimize.refine import RefineOptions, refine_motion
+from challencap_blender.core.optimize.options import RefineOptions
+from challencap_blender.core.optimize.refine import refine_motion
 from challencap_blender.core.pipeline.stages import take_contacts
 from challencap_blender.core.render.masks import render_masks
 from challencap_blender.references.synthetic_takes import DETECTOR_MODEL, FPS, load_detector_model

@@ -16,7 +16,8 @@ import time
 
 import numpy as np
 
-from challencap_blender.core.fit.monocular import FitOptions, fit_monocular, fit_multiview
+from challencap_blender.core.fit.monocular import fit_monocular, fit_multiview
+from challencap_blender.core.fit.options import FitOptions
 from challencap_blender.core.model.body import anny_template
 from challencap_blender.core.model.camera import project_points
 from challencap_blender.references import synthetic_motion as synthetic

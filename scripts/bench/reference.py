@@ -43,7 +43,7 @@ from challencap_blender.core.fit.monocular import fit_multiview
 from challencap_blender.core.model.camera import load_qualisys_calibration
 from challencap_blender.core.model.metrics import acceleration_error, mask_iou, mpjpe, pa_mpjpe, pck
 from challencap_blender.core.model.skeleton import JOINT_INDEX
-from challencap_blender.core.optimize.refine import TERMS
+from challencap_blender.core.optimize.options import TERMS
 from challencap_blender.core.pipeline.demo import demo_clip
 from challencap_blender.core.pipeline.options import CaptureOptions
 from challencap_blender.core.pipeline.stages import solve_stages

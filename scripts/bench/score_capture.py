@@ -22,14 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from challencap_blender.core.io.motion import Motion
-from challencap_blender.core.model.metrics import (
-    acceleration_error,
-    foot_sliding,
-    mpjpe,
-    pa_mpjpe,
-    pck,
-    still_ankles,
-)
+from challencap_blender.core.model.metrics import acceleration_error, foot_sliding, mpjpe, pa_mpjpe, pck, still_ankles
 from challencap_blender.core.model.skeleton import JOINT_NAMES, Skeleton
 
 TRUTH_KEYS = ("joints3d_cam", "joint_names", "quats", "root_t", "K", "fps", "phenotype", "rest_joints")

@@ -39,7 +39,8 @@ from challencap_blender.core.hybridnet.network import (
 from challencap_blender.core.model.body import PHENOTYPES, anny_template
 from challencap_blender.core.model.landmarks import keypoint_offsets
 from challencap_blender.core.model.metrics import mpjpe, pa_mpjpe
-from challencap_blender.core.optimize.refine import RefineOptions, refine_motion
+from challencap_blender.core.optimize.options import RefineOptions
+from challencap_blender.core.optimize.refine import refine_motion
 from challencap_blender.core.pipeline.stages import take_contacts
 from challencap_blender.references.synthetic_takes import FPS
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes

@@ -20,7 +20,8 @@ import time
 
 import numpy as np
 
-from challencap_blender.core.fit.monocular import FitOptions, fit_monocular
+from challencap_blender.core.fit.monocular import fit_monocular
+from challencap_blender.core.fit.options import FitOptions
 from challencap_blender.core.model.body import anny_template
 from challencap_blender.core.model.landmarks import keypoint_offsets
 from challencap_blender.core.model.metrics import mpjpe, pa_mpjpe

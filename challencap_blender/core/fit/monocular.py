@@ -20,282 +20,29 @@ frame, starting from a triangulation; the sparse-view reference of HybridNet use
 
 from __future__ import annotations
 
-import contextlib
-import contextvars
 import copy
-from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
 
 from ..model.camera import Camera
-from ..model.kinematics import POSE_PARAMS, fk_with_axes, offset_points, pose_jacobian
 from ..model.skeleton import (
     BODY_PARTS,
     DOF_JOINT,
-    DOF_NAMES,
     JOINT_DOF_START,
     JOINT_INDEX,
     NUM_DOF,
     NUM_JOINTS,
-    OBSERVABLE_DOF,
     Skeleton,
     _axis_rotmats,
     rotation_from_covariance,
     rotmat_to_rotvec,
-    rotvec_to_rotmat,
 )
-from ..util.progress import CancelFn, check_cancel
-from ..util.schema import OptionGroup, option
+from ..util.progress import CancelFn
+from .options import PRIOR_SCALE, FitOptions, FitResult
+from .solver import FitState, Views, cancel_checks, huber, levenberg_marquardt
 
 Progress = Callable[[int, int], None]
-
-
-@dataclass
-class FitOptions(OptionGroup):
-    """Weights and solver settings of the initial fit (units: residuals are pixels / focal)."""
-
-    min_confidence: float = option(
-        0.3, help="keypoints below this confidence are ignored", min=0.0, max=1.0, advanced=True
-    )
-    min_joints: int = option(
-        6, help="frames with fewer confident joints are interpolated", min=1, max=15, advanced=True
-    )
-    pose_prior: float = option(
-        3e-3, help="sigma_pose: per-radian cost of leaving the rest pose", min=0.0, advanced=True
-    )
-    huber: float = option(
-        0.03, help="robust loss threshold, in focal lengths (~50 px at f = 1700 px)", min=0.0, advanced=True
-    )
-    tolerance: float = option(
-        1e-3, help="a problem stops when a step gains less than this fraction", min=0.0, advanced=True
-    )
-    start_iterations: int = option(
-        6, help="LM iterations from each cold start, before keeping the best", min=0, advanced=True
-    )
-    iterations: int = option(20, help="further LM iterations from the best start", min=0, advanced=True)
-    sweep_iterations: int = option(8, help="LM iterations of each neighbour warm start", min=0, advanced=True)
-    sweeps: int = option(1, help="forward+backward neighbour warm-start sweeps", min=0, advanced=True)
-    keyframe_step: int = option(
-        4, help="cold-start every k-th frame; the others warm-start from neighbours", min=1, advanced=True
-    )
-    restart_error: float = option(
-        0.02, help="... unless their RMS error exceeds this share of body height", min=0.0, advanced=True
-    )
-    yaw_starts: int = option(2, help="root orientations tried per frame on a cold start", min=1, advanced=True)
-    max_batch: int = option(2048, help="problems solved at once (memory grows linearly with it)", min=1, advanced=True)
-    window_frames: int = option(
-        2048,
-        help="longer takes are fitted in windows of this many frames, overlapping by a margin the neighbour "
-        "sweeps cannot cross (bounds memory on hour-long takes; 0: the whole take at once)",
-        min=0,
-        advanced=True,
-    )
-    depth_flip: bool = option(True, help="also try each solution's torso mirrored in depth (monocular)", advanced=True)
-    world_choice: float = option(
-        0.01,
-        help="weight of mediapipe's world landmarks (bone directions) when choosing between a torso and its depth twin",
-        min=0.0,
-        advanced=True,
-    )
-    world_limbs: float = option(
-        0.01,
-        help="weight of mediapipe's world landmarks (bone directions) when choosing each limb's start on a cold start",
-        min=0.0,
-        advanced=True,
-    )
-
-
-@dataclass
-class FitResult:
-    """theta (T, 30) radians, root_rotvec (T, 3), root_t (T, 3) metres (camera frame for a
-    monocular fit, world frame for multi-view), cost (T,) final energy, fitted (T,) False where
-    the frame had too few keypoints and was interpolated."""
-
-    theta: np.ndarray
-    root_rotvec: np.ndarray
-    root_t: np.ndarray
-    cost: np.ndarray
-    fitted: np.ndarray
-
-    def quats(self, skeleton: Skeleton) -> np.ndarray:
-        """The quaternion motion map Q_init (T, 15, 4) wxyz."""
-        return skeleton.angles_to_quats(self.theta, self.root_rotvec)
-
-
-#: Per-DoF multipliers of the pose prior: twists about a limb's own axis and the neck's
-#: pitch (which moves no keypoint) are the least observable, so they cost more to use.
-PRIOR_SCALE = np.ones(NUM_DOF)
-for _name, _scale in (
-    ("neck.x", 10.0),
-    ("l_shoulder.y", 3.0),
-    ("r_shoulder.y", 3.0),
-    ("l_hip.y", 3.0),
-    ("r_hip.y", 3.0),
-    ("spine.y", 2.0),
-    ("neck.y", 2.0),
-    ("spine.x", 5.0),
-    ("l_hip.x", 3.0),
-    ("r_hip.x", 3.0),
-    ("l_shoulder.x", 2.0),
-    ("r_shoulder.x", 2.0),
-):
-    PRIOR_SCALE[DOF_NAMES.index(_name)] = _scale
-
-
-@dataclass
-class _Views:
-    """Stacked cameras: R (V, 3, 3), t (V, 3), fx, fy, cx, cy (V,)."""
-
-    R: np.ndarray
-    t: np.ndarray
-    f: np.ndarray  # (V, 2)
-    c: np.ndarray  # (V, 2)
-
-    @classmethod
-    def from_cameras(cls, cams: Sequence[Camera]) -> "_Views":
-        return cls(
-            np.stack([c.R for c in cams]),
-            np.stack([c.t for c in cams]),
-            np.stack([c.K[[0, 1], [0, 1]] for c in cams]),
-            np.stack([c.K[[0, 1], [2, 2]] for c in cams]),
-        )
-
-
-@dataclass
-class _State:
-    """A batch of B candidate poses and everything the solver derives from them."""
-
-    R: np.ndarray  # (B, 3, 3)
-    t: np.ndarray  # (B, 3)
-    theta: np.ndarray  # (B, 30)
-    pos: np.ndarray  # (B, 15, 3) world
-    axes: np.ndarray  # (B, 30, 3) world DoF axes
-    cam: np.ndarray  # (B, V, 15, 3) camera-frame joints
-    err: np.ndarray  # (B, V, 15, 2) reprojection error in focal units
-    cost: np.ndarray  # (B,)
-    pivots: np.ndarray  # (B, 15, 3) world joint positions (= pos unless the keypoints are offset)
-
-    def take(self, mask: np.ndarray, other: "_State") -> None:
-        """Replace the rows where ``mask`` is True by ``other``'s."""
-        for name in self.__dataclass_fields__:
-            getattr(self, name)[mask] = getattr(other, name)[mask]
-
-    def subset(self, rows: np.ndarray) -> "_State":
-        return _State(**{name: getattr(self, name)[rows] for name in self.__dataclass_fields__})
-
-    def put(self, rows: np.ndarray, other: "_State") -> None:
-        for name in self.__dataclass_fields__:
-            getattr(self, name)[rows] = getattr(other, name)
-
-
-def _prior_cost(theta: np.ndarray, opts: FitOptions) -> np.ndarray:
-    """(B,) pose prior energy of joint angles (B, 30)."""
-    return ((opts.pose_prior * PRIOR_SCALE[OBSERVABLE_DOF] * theta[:, OBSERVABLE_DOF]) ** 2).sum(1)
-
-
-def _huber(norm: np.ndarray, delta: float) -> np.ndarray:
-    return np.where(norm <= delta, norm**2, 2 * delta * norm - delta**2)
-
-
-def _evaluate(views: _Views, skeleton: Skeleton, R, t, theta, kp, conf, opts: FitOptions) -> _State:
-    """FK, projection and energy of B poses against kp (B, V, 15, 2) px, conf (B, V, 15)."""
-    offsets = getattr(opts, "keypoint_offsets", None)
-    if offsets is None:
-        pos, axes = fk_with_axes(skeleton, R, t, theta)
-        pivots = pos
-    else:  # the detector's keypoint definitions: points carried by the parent bones
-        pivots, axes, glob = fk_with_axes(skeleton, R, t, theta, rotations=True)
-        pos = offset_points(pivots, glob, offsets)
-    cam = pos[:, None] @ np.swapaxes(views.R, 1, 2)[None] + views.t[None, :, None]
-    z = np.maximum(cam[..., 2], 1e-3)
-    err = cam[..., :2] / z[..., None] + (views.c[None, :, None] - kp) / views.f[None, :, None]
-    norm = np.sqrt((err**2).sum(-1))
-    cost = (conf * _huber(norm, opts.huber)).sum(axis=(1, 2)) + _prior_cost(theta, opts)
-    return _State(R, t, theta, pos, axes, cam, err, cost, pivots)
-
-
-def _normal_equations(s: _State, views: _Views, conf, opts: FitOptions, n_active: int):
-    """Gauss-Newton normal equations (B, n, n), (B, n) of the robust energy (IRLS weights)."""
-    norm = np.sqrt((s.err**2).sum(-1))
-    w = conf * np.where(norm <= opts.huber, 1.0, opts.huber / np.maximum(norm, 1e-12))
-    inv_z = 1.0 / np.maximum(s.cam[..., 2], 1e-3)
-    dproj = np.zeros(s.cam.shape[:-1] + (2, 3))
-    dproj[..., 0, 0] = inv_z
-    dproj[..., 1, 1] = inv_z
-    dproj[..., :, 2] = -s.cam[..., :2] * (inv_z**2)[..., None]
-    dproj = dproj @ views.R[None, :, None]  # d err / d world position (B, V, 15, 2, 3)
-    J = dproj @ pose_jacobian(s.pos, s.axes, s.t, s.pivots)[:, None, ..., :n_active]  # (B, V, 15, 2, n)
-    J = J.reshape(len(J), -1, n_active)
-    wr = np.repeat(w.reshape(len(w), -1), 2, axis=1)  # per residual row
-    Jt_w = np.swapaxes(J, 1, 2) * wr[:, None]
-    JtJ = Jt_w @ J
-    g = (Jt_w @ s.err.reshape(len(J), -1, 1))[..., 0]
-    if n_active > 6:  # the pose prior on the observable angles
-        idx = 6 + np.arange(len(OBSERVABLE_DOF))
-        weight = (opts.pose_prior * PRIOR_SCALE[OBSERVABLE_DOF]) ** 2
-        JtJ[:, idx, idx] += weight
-        g[:, 6:] += weight * s.theta[:, OBSERVABLE_DOF]
-    return JtJ, g
-
-
-def _levenberg_marquardt(views, skeleton, R, t, theta, kp, conf, opts, iterations, root_only=False):
-    """Batched LM over B independent problems; returns their improved _State.
-    ``root_only`` solves for the root rotation and translation alone (pose held). A problem
-    stops once a step gains less than ``opts.tolerance`` of its energy (or damping saturates),
-    and later iterations only work on the ones still moving."""
-    if len(R) > opts.max_batch:  # bounded memory on long videos: solve in blocks
-        parts = [
-            _levenberg_marquardt(
-                views,
-                skeleton,
-                R[i : i + opts.max_batch],
-                t[i : i + opts.max_batch],
-                theta[i : i + opts.max_batch],
-                kp[i : i + opts.max_batch],
-                conf[i : i + opts.max_batch],
-                opts,
-                iterations,
-                root_only,
-            )
-            for i in range(0, len(R), opts.max_batch)
-        ]
-        return _State(
-            **{name: np.concatenate([getattr(p, name) for p in parts]) for name in _State.__dataclass_fields__}
-        )
-    state = _evaluate(views, skeleton, R.copy(), t.copy(), theta.copy(), kp, conf, opts)
-    mu = np.full(len(R), 1e-3)
-    n_active = 6 if root_only else POSE_PARAMS
-    eye = np.eye(n_active)
-    active = np.arange(len(R))
-    lower, upper = skeleton.lower[OBSERVABLE_DOF], skeleton.upper[OBSERVABLE_DOF]
-    for _ in range(iterations):
-        if not len(active):
-            break
-        check_cancel(_CANCEL.get())  # one iteration of one block takes well under a second
-        sub = state.subset(active)
-        k, c = kp[active], conf[active]
-        JtJ, g = _normal_equations(sub, views, c, opts, n_active)
-        diag = np.einsum("bii->bi", JtJ)
-        # Marquardt scaling, floored: a DoF the keypoints barely see (tiny diagonal) must not
-        # get an undamped, huge step; nor may a frame the keypoints do not see at all (all zero)
-        diag = np.maximum(diag, np.maximum(1e-3 * diag.mean(axis=1, keepdims=True), 1e-12))
-        A = JtJ + mu[active, None, None] * (diag[:, :, None] * eye)
-        step = -np.linalg.solve(A, g[..., None])[..., 0]
-        theta_new = sub.theta.copy()
-        if not root_only:
-            theta_new[:, OBSERVABLE_DOF] = np.clip(sub.theta[:, OBSERVABLE_DOF] + step[:, 6:], lower, upper)
-        cand = _evaluate(
-            views, skeleton, rotvec_to_rotmat(step[:, :3]) @ sub.R, sub.t + step[:, 3:6], theta_new, k, c, opts
-        )
-        better = cand.cost < sub.cost
-        gain = (sub.cost - cand.cost) / np.maximum(sub.cost, 1e-300)
-        sub.take(better, cand)
-        state.put(active, sub)
-        mu[active] = np.clip(np.where(better, mu[active] / 3.0, mu[active] * 4.0), 1e-7, 1e7)
-        done = (better & (gain < opts.tolerance)) | (mu[active] >= 1e4)
-        active = active[~done]
-    return state
 
 
 # --- initialisation -----------------------------------------------------------------------------
@@ -427,21 +174,6 @@ def _interpolate_missing(values: np.ndarray, fitted: np.ndarray) -> np.ndarray:
     return out.reshape(values.shape)
 
 
-#: the running fit's cancel check, seen by every LM iteration without threading it through each
-#: helper; set by fit_monocular / fit_multiview for the duration of their call (per thread)
-_CANCEL: contextvars.ContextVar[CancelFn | None] = contextvars.ContextVar("fit_cancel", default=None)
-
-
-@contextlib.contextmanager
-def _cancel_checks(cancel: CancelFn | None):
-    """Every LM iteration inside the block checks ``cancel``."""
-    token = _CANCEL.set(cancel)
-    try:
-        yield
-    finally:
-        _CANCEL.reset(token)
-
-
 class _Ticker:
     """Reports solver stages to a progress(done, total) callback."""
 
@@ -456,7 +188,7 @@ class _Ticker:
             self.progress(self.done, self.total)
 
 
-def _relative_rms(state: _State, conf: np.ndarray, views: _Views, kp: np.ndarray) -> np.ndarray:
+def _relative_rms(state: FitState, conf: np.ndarray, views: Views, kp: np.ndarray) -> np.ndarray:
     """(B,) confidence-weighted RMS reprojection error relative to the person's 2D height."""
     err_px = state.err * views.f[None, :, None]
     rms = np.sqrt((conf * (err_px**2).sum(-1)).sum((1, 2)) / np.maximum(conf.sum((1, 2)), 1e-9))
@@ -471,12 +203,12 @@ def _tile(x: np.ndarray, k: int) -> np.ndarray:
     return np.repeat(x, k, axis=0)
 
 
-def _per_joint_cost(state: _State, conf: np.ndarray, opts: FitOptions) -> np.ndarray:
+def _per_joint_cost(state: FitState, conf: np.ndarray, opts: FitOptions) -> np.ndarray:
     """(B, 15) robust 2D energy of each joint, summed over views."""
-    return (conf * _huber(np.sqrt((state.err**2).sum(-1)), opts.huber)).sum(axis=1)
+    return (conf * huber(np.sqrt((state.err**2).sum(-1)), opts.huber)).sum(axis=1)
 
 
-def _bone_disagreement(state: _State, world) -> np.ndarray:
+def _bone_disagreement(state: FitState, world) -> np.ndarray:
     """(B, 14) w_b ‖u_b − û_b‖² per bone (bone b ends at joint b + 1): the state's unit bone
     directions (from its joints) against the world landmarks' (world = (directions (B, 14, 3),
     weights (B, 14)), one row per state row)."""
@@ -487,12 +219,12 @@ def _bone_disagreement(state: _State, world) -> np.ndarray:
     return weights * ((u - directions) ** 2).sum(-1)
 
 
-def _world_disagreement(state: _State, world) -> np.ndarray:
+def _world_disagreement(state: FitState, world) -> np.ndarray:
     """(B,) the world landmarks' disagreement summed over the bones (_bone_disagreement)."""
     return _bone_disagreement(state, world).sum(-1)
 
 
-def _choice_cost(state: _State, world, opts: FitOptions) -> np.ndarray:
+def _choice_cost(state: FitState, world, opts: FitOptions) -> np.ndarray:
     """The cost candidates are chosen by: the fit's energy, plus ``world_choice`` × the world
     landmarks' disagreement where they are given."""
     if world is None or opts.world_choice <= 0:
@@ -500,7 +232,7 @@ def _choice_cost(state: _State, world, opts: FitOptions) -> np.ndarray:
     return state.cost + opts.world_choice * _world_disagreement(state, world)
 
 
-def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None) -> _State:
+def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None) -> FitState:
     """Solve n frames from scratch. R0 (n, S, 3, 3), t0 (n, S, 3): root starts per frame.
 
     1) The rest torso is placed rigidly (root only, torso keypoints) from each root start, and
@@ -511,7 +243,7 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None)
     n, S = R0.shape[:2]
     theta0 = np.tile(_cold_start_theta(skeleton), (n * S, 1))
     limb_starts = _limb_starts(skeleton)
-    placed = _levenberg_marquardt(
+    placed = levenberg_marquardt(
         views,
         skeleton,
         R0.reshape(-1, 3, 3),
@@ -536,7 +268,7 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None)
     result = None
     for R, t in zip(roots_R, roots_t):
         starts = np.tile(limb_starts, (n, 1))  # (n * L, 30)
-        trials = _levenberg_marquardt(
+        trials = levenberg_marquardt(
             views, skeleton, _tile(R, L), _tile(t, L), starts, _tile(kp, L), _tile(conf, L), opts, opts.start_iterations
         )
         joint_cost = _per_joint_cost(trials, _tile(conf, L), opts).reshape(n, L, NUM_JOINTS)
@@ -553,7 +285,7 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None)
             pick = (joint_cost[..., part_joints].sum(-1) + prior + vote).argmin(axis=1)
             composed[:, part_dofs] = theta[np.arange(n), pick][:, part_dofs]
         whole = trials.cost.reshape(n, L).argmin(axis=1) + np.arange(n) * L
-        refined = _levenberg_marquardt(
+        refined = levenberg_marquardt(
             views, skeleton, trials.R[whole], trials.t[whole], composed, kp, conf, opts, opts.iterations
         )
         if result is None:
@@ -586,7 +318,7 @@ def fit_windows(n: int, window: int, margin: int, align: int = 1) -> list[tuple[
     return out
 
 
-def _solve_frames(views, skeleton, kp_f, conf_f, R0, t0, opts: FitOptions, tick, world=None) -> _State:
+def _solve_frames(views, skeleton, kp_f, conf_f, R0, t0, opts: FitOptions, tick, world=None) -> FitState:
     """Steps 1-4 of _solve on frames that all have enough keypoints: kp_f (n, V, 15, 2),
     conf_f (n, V, 15), cold starts R0 (n, S, 3, 3), t0 (n, S, 3); world as in _solve, on these frames."""
     n = len(kp_f)
@@ -602,7 +334,7 @@ def _solve_frames(views, skeleton, kp_f, conf_f, R0, t0, opts: FitOptions, tick,
     for offset in range(1, step):
         rows = (keys[:-1] + offset)[(keys[:-1] + offset) < keys[1:]]
         if len(rows):
-            warm = _levenberg_marquardt(
+            warm = levenberg_marquardt(
                 views,
                 skeleton,
                 state.R[rows - 1],
@@ -628,7 +360,7 @@ def _solve_frames(views, skeleton, kp_f, conf_f, R0, t0, opts: FitOptions, tick,
             if n < 2:
                 break
             src = np.clip(np.arange(n) - shift, 0, n - 1)
-            warm = _levenberg_marquardt(
+            warm = levenberg_marquardt(
                 views, skeleton, state.R[src], state.t[src], state.theta[src], kp_f, conf_f, opts, opts.sweep_iterations
             )
             everyone = np.arange(n)
@@ -640,7 +372,7 @@ def _solve_frames(views, skeleton, kp_f, conf_f, R0, t0, opts: FitOptions, tick,
 
 
 def _solve(
-    views: _Views,
+    views: Views,
     skeleton: Skeleton,
     kp: np.ndarray,
     conf: np.ndarray,
@@ -691,7 +423,7 @@ def _solve(
 
 
 def _with_offsets(opts: FitOptions, offsets: np.ndarray | None) -> FitOptions:
-    """A copy of ``opts`` that carries the keypoint offsets (15, 3) to _evaluate (they are an
+    """A copy of ``opts`` that carries the keypoint offsets (15, 3) to evaluate (they are an
     array of the template, not a user option, so they ride on a private attribute)."""
     if offsets is None:
         return opts
@@ -724,13 +456,13 @@ def fit_monocular(
     conf = np.where(np.asarray(confidence, dtype=np.float64) >= opts.min_confidence, confidence, 0.0)
     _check_shapes(kp, conf)
     R0, t0 = _monocular_starts(skeleton, np.asarray(K, float), kp, conf, opts)
-    views = _Views(
+    views = Views(
         np.eye(3)[None],
         np.zeros((1, 3)),
         np.asarray(K, float)[[0, 1], [0, 1]][None],
         np.asarray(K, float)[[0, 1], [2, 2]][None],
     )
-    with _cancel_checks(cancel):
+    with cancel_checks(cancel):
         targets = None
         if world is not None and (opts.world_choice > 0 or opts.world_limbs > 0):
             from ..model.kinematics import world_targets
@@ -766,9 +498,9 @@ def fit_multiview(
     centre_src = (w[..., None] * rest[torso]).sum(1) / np.maximum(w.sum(1), 1e-9)[:, None]
     centre_dst = (w[..., None] * np.nan_to_num(pts[:, torso])).sum(1) / np.maximum(w.sum(1), 1e-9)[:, None]
     t0 = centre_dst - np.einsum("tab,tb->ta", R0, centre_src)
-    views = _Views.from_cameras(cameras)
+    views = Views.from_cameras(cameras)
     single = FitOptions(**{**opts.__dict__, "yaw_starts": 1})
-    with _cancel_checks(cancel):
+    with cancel_checks(cancel):
         return _solve(views, skeleton, kp, conf, R0[:, None], t0[:, None], single, progress)
 
 

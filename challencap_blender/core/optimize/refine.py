@@ -45,130 +45,20 @@ all frames together: the cost is linear in T.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf, dtrtrs
 
 from ..detect.silhouette import Silhouettes
-from ..model.kinematics import (
-    BONE_CHILD,
-    BONE_PARENT,
-    DESCENDANT,
-    POSE_PARAMS,
-    bone_directions,
-    fk_with_axes,
-    pose_jacobian,
-    world_targets,
-)
-from ..model.skeleton import (
-    DOF_JOINT,
-    JOINT_INDEX,
-    NUM_DOF,
-    NUM_JOINTS,
-    OBSERVABLE_DOF,
-    Skeleton,
-    rotmat_to_rotvec,
-    rotvec_to_rotmat,
-)
-from ..util.schema import OptionGroup, option
+from ..model.kinematics import POSE_PARAMS, world_targets
+from ..model.skeleton import NUM_DOF, NUM_JOINTS, Skeleton, rotmat_to_rotvec, rotvec_to_rotmat
+from .energies import Pose, Problem, evaluate_terms, reweight_world, select_boundary, term_energies
+from .options import TERMS, RefineOptions
+from .solver import levenberg_marquardt
+from .surface import SurfaceModel
 
 Progress = Callable[[int, int], None]
-TERMS = ("3d", "2d", "temporal", "silhouette", "world", "contact")
-_ANKLES = np.array([JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]])
-#: frames per chunk where a term's intermediate Jacobians are much larger than its result
-_JACOBIAN_CHUNK = 512
-
-
-@dataclass
-class RefineOptions(OptionGroup):
-    """Weights, units and solver settings of the robust optimization (see the module docstring)."""
-
-    lambda_2d: float = option(1.0, help="weight of E_2D, the reprojection onto the keypoints", min=0.0)
-    lambda_t: float = option(20.0, help="weight of E_T, the temporal smoothness", min=0.0)
-    lambda_s: float = option(0.3, help="weight of E_S, the silhouette term", min=0.0)
-    min_confidence: float = option(
-        0.8,
-        help="keypoints below this confidence are left to E_3D (the paper's thred)",
-        min=0.0,
-        max=1.0,
-        advanced=True,
-    )
-    sigma_angle: float = option(0.2, help="radians: unit of the E_3D and E_T angle residuals", min=1e-9, advanced=True)
-    sigma_translation: float = option(0.05, help="metres: unit of E_T's translation residuals", min=1e-9, advanced=True)
-    sigma_2d: float = option(
-        0.005, help="share of the person's 2D height: unit of E_2D and E_S", min=1e-9, advanced=True
-    )
-    translation_iterations: int = option(
-        6, help="LM iterations of stage 1: the translation of all frames", min=0, advanced=True
-    )
-    pose_iterations: int = option(12, help="LM iterations of stage 2: the whole pose", min=0, advanced=True)
-    silhouette_rounds: int = option(
-        2, help="boundary re-selections per stage (LM iterations split among them)", min=1, advanced=True
-    )
-    boundary_vertices: int = option(64, help="model boundary vertices per frame (E_S)", min=1, advanced=True)
-    contour_points: int = option(48, help="mask contour samples per frame (E_S)", min=1, advanced=True)
-    surface_vertices: int = option(800, help="template vertices the boundary is chosen from", min=1, advanced=True)
-    silhouette_stride: int = option(
-        2, help="E_S on every k-th frame (E_T carries it to the others)", min=1, advanced=True
-    )
-    silhouette_cutoff: float = option(
-        0.15, help="share of 2D height: farther silhouette residuals are ignored", min=0.0, advanced=True
-    )
-    lambda_w: float = option(
-        3.0,
-        help="weight of E_W: the bones' directions towards mediapipe's world landmarks (0: off)",
-        min=0.0,
-    )
-    sigma_w: float = option(
-        0.2, help="unit of E_W: the chord between unit bone directions (about radians)", min=1e-9, advanced=True
-    )
-    world_outlier: float = option(
-        0.5,
-        help="E_W's robust scale: bones whose direction is off by more than this chord count less (Cauchy)",
-        min=1e-9,
-        advanced=True,
-    )
-    lambda_c: float = option(
-        10.0, help="weight of E_C's stillness: the ankles of feet in contact stay put (0: off)", min=0.0
-    )
-    lambda_g: float = option(
-        0.3,
-        help="weight of E_C's ground: the ankles of feet in contact at their rest height over the ground plane",
-        min=0.0,
-    )
-    contact_gate: float = option(
-        0.5,
-        help="E_C weighs a foot by (p - gate) / (1 - gate), clipped to [0, 1], p its heel's contact probability",
-        min=0.0,
-        max=0.99,
-        advanced=True,
-    )
-    sigma_contact: float = option(
-        0.01, help="metres: unit of E_C's slide (per frame) and height residuals", min=1e-9, advanced=True
-    )
-    keypoint_model: str = option(
-        "landmarks",
-        help="what E_2D (and the initial fit) project: 'landmarks' (mediapipe's own landmark definitions on "
-        "the template's surface, core/landmarks.py; anny bodies only) or 'joints' (the template's joint centres)",
-        choices=("landmarks", "joints"),
-        advanced=True,
-    )
-    terms: tuple[str, ...] = option(
-        TERMS, help="energy terms used (switch terms off for ablations)", choices=TERMS, advanced=True
-    )
-    window_frames: int = option(
-        1000,
-        help="longer takes are solved in overlapping windows of this many frames, cross-faded where they "
-        "overlap (bounds memory on hour-long takes; 0: every frame in one solve)",
-        min=0,
-        advanced=True,
-    )
-    window_overlap: int = option(
-        60, help="frames neighbouring windows share (their middle half is cross-faded)", min=4, advanced=True
-    )
 
 
 @dataclass
@@ -184,536 +74,6 @@ class RefineResult:
 
 
 # --- the silhouette model: a vertex subset of the template, LBS on its top-4 bones ---------------
-
-
-@dataclass
-class SurfaceModel:
-    """The template's surface as E_S sees it: ``rest`` (N, 3) vertices of the body frame,
-    ``normals`` (N, 3) rest normals, ``bones`` (N, 4) and ``weights`` (N, 4) their four largest
-    skin weights (renormalized)."""
-
-    rest: np.ndarray
-    normals: np.ndarray
-    bones: np.ndarray
-    weights: np.ndarray
-    rest_joints: np.ndarray
-
-    @classmethod
-    def from_template(cls, template, count: int = 1500, pick: np.ndarray | None = None) -> "SurfaceModel":
-        """Every k-th vertex of ``template`` (about ``count`` of them), or the vertices ``pick``,
-        with area-weighted normals."""
-        v, f = template.vertices, template.faces
-        face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-        normals = np.zeros_like(v)
-        for k in range(3):
-            np.add.at(normals, f[:, k], face_n)
-        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-        if pick is None:
-            pick = np.arange(0, len(v), max(1, len(v) // count))
-        w = template.weights[pick]
-        bones = np.argsort(-w, axis=1)[:, :4]
-        top = np.take_along_axis(w, bones, axis=1)
-        return cls(v[pick], normals[pick], bones, top / top.sum(1, keepdims=True), template.joints)
-
-    def pose_all(self, glob: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Posed vertices (T, N, 3) and normals (T, N, 3) for global joint rotations
-        (T, 15, 3, 3) and positions (T, 15, 3): LBS as one matrix product over the bones."""
-        T = len(glob)
-        dense = np.zeros((len(self.rest), NUM_JOINTS))
-        np.put_along_axis(dense, self.bones, self.weights, axis=1)
-        trans = pos - np.einsum("tjab,jb->tja", glob, self.rest_joints)
-        affine = np.concatenate([glob, trans[..., None]], axis=-1).reshape(T, NUM_JOINTS, 12)
-        A = np.matmul(dense[None], affine).reshape(T, -1, 3, 4)
-        verts = (A[..., :3] * self.rest[None, :, None]).sum(-1) + A[..., 3]
-        normals = (A[..., :3] * self.normals[None, :, None]).sum(-1)
-        normals /= np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-12)
-        return verts, normals
-
-    def pose_rows(self, glob: np.ndarray, pos: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Posed copies per bone (T, n, 4, 3) and blended vertices (T, n, 3) of the vertices
-        ``rows`` (T, n) of each frame."""
-        bones, w = self.bones[rows], self.weights[rows]  # (T, n, 4)
-        local = (self.rest[rows][:, :, None] - self.rest_joints[bones]).reshape(-1, 3)
-        # one flat gather of the (frame, bone) rotations: several times faster than glob[t, bones]
-        flat = (np.arange(len(glob))[:, None, None] * NUM_JOINTS + bones).ravel()
-        rotations = glob.reshape(-1, 9).take(flat, axis=0).reshape(-1, 3, 3)
-        copies = np.einsum("kij,kj->ki", rotations, local) + pos.reshape(-1, 3).take(flat, axis=0)
-        copies = copies.reshape(bones.shape + (3,))
-        return copies, (w[..., None] * copies).sum(2)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis (broadcasting), faster than np.cross on big batches."""
-    return np.stack(
-        [
-            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-        ],
-        axis=-1,
-    )
-
-
-# a vertex skinned to bone j moves with DoF d if j is d's joint or below it
-_MOVES_VERTEX = (
-    DESCENDANT[:, DOF_JOINT[OBSERVABLE_DOF]] | (np.arange(NUM_JOINTS)[:, None] == DOF_JOINT[OBSERVABLE_DOF][None])
-).astype(float)
-
-
-def _vertex_jacobian(copies, weights, bones, verts, t, pos, axes, regressor=None) -> np.ndarray:
-    """d vertex / d parameters (T, n, 3, 28) for posed copies (T, n, 4, 3), their weights and
-    bones (T, n, 4), blended vertices (T, n, 3), root translation (T, 3), joint positions
-    (T, 15, 3) and DoF axes (T, 30, 3). With a ``regressor`` (k, n): the Jacobian (T, k, 3, 28)
-    of the points ``regressor @ verts`` instead, exactly; every term is linear in the vertex,
-    so it is blended before the cross products and the (T, n, 3, 28) array is never made."""
-    wm = weights[..., None] * _MOVES_VERTEX[bones]  # (T, n, 4, 22)
-    moved = np.matmul(wm.swapaxes(-1, -2), copies) - wm.sum(2)[..., None] * pos[:, DOF_JOINT[OBSERVABLE_DOF]][:, None]
-    share = np.ones((verts.shape[1], 1))  # each point's sum of vertex weights
-    if regressor is not None:
-        T, n = moved.shape[:2]
-        moved = np.matmul(regressor, moved.reshape(T, n, -1)).reshape(T, len(regressor), *moved.shape[2:])
-        verts = np.matmul(regressor, verts)
-        share = regressor.sum(1)[:, None]
-    T, n = verts.shape[:2]
-    J = np.empty((T, n, 3, POSE_PARAMS))
-    rel_root = verts - share[None] * t[:, None]
-    J[..., 0:3] = np.cross(np.eye(3)[None, None], rel_root[:, :, None]).swapaxes(2, 3)
-    J[..., 3:6] = share[None, :, :, None] * np.eye(3)
-    J[..., 6:] = _cross(axes[:, OBSERVABLE_DOF][:, None], moved).swapaxes(2, 3)
-    return J
-
-
-def _projection_jacobian(X: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels (..., 2) of camera-frame points X (..., 3) and d pixel / d X (..., 2, 3)."""
-    z = np.maximum(X[..., 2], 1e-3)
-    f, c = K[[0, 1], [0, 1]], K[:2, 2]
-    uv = X[..., :2] / z[..., None] * f + c
-    D = np.zeros(X.shape[:-1] + (2, 3))
-    D[..., 0, 0] = f[0] / z
-    D[..., 1, 1] = f[1] / z
-    D[..., :, 2] = -(uv - c) / z[..., None]
-    return uv, D
-
-
-def _bilinear(img: np.ndarray, grid_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bilinear samples of images (T, h, w) at (T, n, 2) pixel positions and their exact
-    gradient (T, n, 2) (clamped at the border)."""
-    T, h, w = img.shape
-    x = np.clip(grid_xy[..., 0], 0, w - 1.000001)
-    y = np.clip(grid_xy[..., 1], 0, h - 1.000001)
-    inside_x = (grid_xy[..., 0] >= 0) & (grid_xy[..., 0] <= w - 1.000001)
-    inside_y = (grid_xy[..., 1] >= 0) & (grid_xy[..., 1] <= h - 1.000001)
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    fx, fy = x - x0, y - y0
-    tt = np.arange(T)[:, None]
-    a, b = img[tt, y0, x0], img[tt, y0, x0 + 1]
-    c, d = img[tt, y0 + 1, x0], img[tt, y0 + 1, x0 + 1]
-    val = a * (1 - fx) * (1 - fy) + b * fx * (1 - fy) + c * (1 - fx) * fy + d * fx * fy
-    gx = ((b - a) * (1 - fy) + (d - c) * fy) * inside_x
-    gy = ((c - a) * (1 - fx) + (d - b) * fx) * inside_y
-    return val, np.stack([gx, gy], -1)
-
-
-@dataclass
-class _Problem:
-    """Everything fixed during one refinement: targets, observations, units."""
-
-    skeleton: Skeleton
-    K: np.ndarray
-    R_hat: np.ndarray  # (T, 3, 3)
-    theta_hat: np.ndarray  # (T, 30), inside the limits
-    kp: np.ndarray  # (T, 15, 2) px
-    w2d: np.ndarray  # (T, 15) per-joint weights of E_2D (0, or c / |C_t| on the gated keypoints)
-    unit_px: float
-    opts: RefineOptions
-    surface: SurfaceModel | None = None
-    distance: np.ndarray | None = None  # (S, h, w) float: distance outside the mask, mask px
-    mask_scale: float = 1.0
-    contour: np.ndarray | None = None  # (S, M, 2) px
-    sil_frames: np.ndarray | None = None  # (S,) frames E_S looks at (with a silhouette)
-    boundary: np.ndarray | None = None  # (T, n) selected surface vertices (re-selected per round)
-    matches: np.ndarray | None = None  # (T, M) boundary slot matched to each contour point
-    match_ok: np.ndarray | None = None  # (T, M)
-    match_normal: np.ndarray | None = None  # (T, M, 2) model contour normal at the match
-    world_dir: np.ndarray | None = None  # (T, 14, 3) unit bone directions of the world landmarks
-    world_weight: np.ndarray | None = None  # (T, 14) E_W's per-bone weights (confidence / 14)
-    world_robust: np.ndarray | None = None  # (T, 14) Cauchy weights, re-computed per LM round
-    kp_surface: SurfaceModel | None = None  # the landmark regressor's vertices (E_2D on landmarks)
-    kp_regressor: np.ndarray | None = None  # (15, n) each keypoint's weights over kp_surface's vertices
-    contact_weight: np.ndarray | None = None  # (T, 2) heel contact probabilities, left and right
-    ground: np.ndarray | None = None  # (4,) [n, d]: n·X + d is the height over the ground, m
-    ankle_height: np.ndarray | None = None  # (2,) the ankles' rest heights over the soles, m
-
-    def uses(self, term: str) -> bool:
-        weight = {
-            "3d": 1.0,
-            "2d": self.opts.lambda_2d,
-            "temporal": self.opts.lambda_t,
-            "silhouette": self.opts.lambda_s,
-            "world": self.opts.lambda_w,
-            "contact": self.opts.lambda_c + self.opts.lambda_g,
-        }[term]
-        if term == "silhouette" and self.surface is None:
-            return False
-        if term == "world" and self.world_dir is None:
-            return False
-        if term == "contact" and self.contact_weight is None:
-            return False
-        return term in self.opts.terms and weight > 0
-
-
-@dataclass
-class _Pose:
-    R: np.ndarray  # (T, 3, 3)
-    t: np.ndarray  # (T, 3)
-    theta: np.ndarray  # (T, 30)
-
-    def step(self, delta: np.ndarray, skeleton: Skeleton) -> "_Pose":
-        """The pose moved by delta (T, 28) = (root rotation increment, translation, angles), clipped to the limits."""
-        theta = self.theta.copy()
-        theta[:, OBSERVABLE_DOF] = np.clip(
-            theta[:, OBSERVABLE_DOF] + delta[:, 6:], skeleton.lower[OBSERVABLE_DOF], skeleton.upper[OBSERVABLE_DOF]
-        )
-        return _Pose(rotvec_to_rotmat(delta[:, :3]) @ self.R, self.t + delta[:, 3:6], theta)
-
-
-def _skew_columns(R: np.ndarray) -> np.ndarray:
-    """d vec(exp(δ)R) / dδ at δ = 0, (T, 9, 3): column k is vec([e_k]x R) (row-major)."""
-    out = np.empty(R.shape[:-2] + (9, 3))
-    for k, e in enumerate(np.eye(3)):
-        out[..., k] = np.cross(e, np.swapaxes(R, -1, -2)).swapaxes(-1, -2).reshape(*R.shape[:-2], 9)
-    return out
-
-
-#: frames from which a term is worth a thread of its own (below, the hand-over costs more)
-THREAD_FRAMES = 64
-_SECOND_CORE: dict = {}  # process id -> a one-thread pool (a forked child needs its own)
-
-
-def _beside(frames: int, fn, *args):
-    """``fn(*args)`` on a second thread where ``frames`` make it worth it and this process may
-    use a second core; else now. Returns an object whose ``result()`` is fn's value."""
-    from concurrent.futures import Future, ThreadPoolExecutor
-
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    if frames >= THREAD_FRAMES and cores > 1:
-        pool = _SECOND_CORE.get(os.getpid())
-        if pool is None:
-            pool = _SECOND_CORE[os.getpid()] = ThreadPoolExecutor(1, thread_name_prefix="refine")
-        return pool.submit(fn, *args)
-    done = Future()
-    done.set_result(fn(*args))
-    return done
-
-
-def _terms(p: _Problem, pose: _Pose, jac: str | None = "pose"):
-    """Residuals and Jacobians of every active term: (per-frame blocks [(name, r (T, m), J (T, m, 28))],
-    coupled blocks [(name, r (T-1, m), Ja, Jb)] with Ja/Jb the Jacobians wrt frames t and t+1).
-    ``jac``: "pose" (all 28 columns), "translation" (only columns 3:6 are filled; cheaper for
-    the silhouette) or None (residuals only; Jacobians are None)."""
-    o = p.opts
-    T = len(pose.R)
-    single, coupled = [], []
-    s_ang = 1.0 / o.sigma_angle
-    if p.uses("3d"):
-        r = np.concatenate(
-            [
-                (pose.theta[:, OBSERVABLE_DOF] - p.theta_hat[:, OBSERVABLE_DOF]) * s_ang,
-                (pose.R - p.R_hat).reshape(T, 9) * s_ang,
-            ],
-            axis=1,
-        )
-        J = None
-        if jac:
-            J = np.zeros((T, r.shape[1], POSE_PARAMS))
-            J[:, np.arange(len(OBSERVABLE_DOF)), 6 + np.arange(len(OBSERVABLE_DOF))] = s_ang
-            J[:, len(OBSERVABLE_DOF) :, 0:3] = _skew_columns(pose.R) * s_ang
-        single.append(("3d", r, J))
-    need_fk = p.uses("2d") or p.uses("silhouette") or p.uses("world") or p.uses("contact")
-    glob = None
-    if need_fk and p.kp_surface is not None and p.uses("2d"):
-        pos, axes, glob = fk_with_axes(p.skeleton, pose.R, pose.t, pose.theta, rotations=True)
-    elif need_fk:
-        pos, axes = fk_with_axes(p.skeleton, pose.R, pose.t, pose.theta)
-    silhouette = None
-    if p.uses("silhouette"):  # on a second core while this one does the other terms (numpy frees the GIL)
-        silhouette = _beside(len(p.sil_frames), _silhouette_terms, p, pose, pos, axes, jac)
-    if p.uses("world"):
-        single.append(("world", *_world_term(p, pose, pos, axes, jac)))
-    if p.uses("contact"):
-        height, slide = _contact_terms(p, pose, pos, axes, jac)
-        single.append(height)
-        if slide is not None:
-            coupled.append(slide)
-    if p.uses("2d"):
-        points, Jpoints = _keypoint_points(p, pose, pos, axes, jac, glob)
-        uv, D = _projection_jacobian(points, p.K)
-        scale = np.sqrt(o.lambda_2d * p.w2d)[..., None] / p.unit_px  # (T, 15, 1)
-        r = ((uv - p.kp) * scale).reshape(T, -1)
-        J = None
-        if jac:
-            J = ((D @ Jpoints) * scale[..., None]).reshape(T, -1, POSE_PARAMS)
-        single.append(("2d", r, J))
-    if silhouette is not None:
-        single.extend(silhouette.result())
-    if p.uses("temporal") and T > 1:
-        s_t = 1.0 / o.sigma_translation
-        lam = np.sqrt(o.lambda_t)
-        r = lam * np.concatenate(
-            [
-                (pose.theta[:-1, OBSERVABLE_DOF] - pose.theta[1:, OBSERVABLE_DOF]) * s_ang,
-                (pose.R[:-1] - pose.R[1:]).reshape(T - 1, 9) * s_ang,
-                (pose.t[:-1] - pose.t[1:]) * s_t,
-            ],
-            axis=1,
-        )
-        Ja = Jb = None
-        if jac:
-            m, n_obs = r.shape[1], len(OBSERVABLE_DOF)
-            dR = _skew_columns(pose.R)  # (T, 9, 3)
-            Ja, Jb = np.zeros((T - 1, m, POSE_PARAMS)), np.zeros((T - 1, m, POSE_PARAMS))
-            Ja[:, np.arange(n_obs), 6 + np.arange(n_obs)] = lam * s_ang
-            Jb[:, np.arange(n_obs), 6 + np.arange(n_obs)] = -lam * s_ang
-            Ja[:, n_obs : n_obs + 9, 0:3] = lam * s_ang * dR[:-1]
-            Jb[:, n_obs : n_obs + 9, 0:3] = -lam * s_ang * dR[1:]
-            Ja[:, n_obs + 9 + np.arange(3), 3 + np.arange(3)] = lam * s_t
-            Jb[:, n_obs + 9 + np.arange(3), 3 + np.arange(3)] = -lam * s_t
-        coupled.append(("temporal", r, Ja, Jb))
-    return single, coupled
-
-
-def _keypoint_points(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None, glob=None):
-    """The model points E_2D projects (T, 15, 3) and their Jacobian (T, 15, 3, 28) (None
-    without ``jac``): the joint centres, or the landmark regressor's blend of posed vertices
-    (``glob`` (T, 15, 3, 3): the global joint rotations)."""
-    if p.kp_surface is None:
-        return pos, (pose_jacobian(pos, axes, pose.t) if jac else None)
-    T, n = len(pos), len(p.kp_surface.rest)
-    rows = np.broadcast_to(np.arange(n), (T, n))
-    copies, verts = p.kp_surface.pose_rows(glob, pos, rows)
-    points = np.matmul(p.kp_regressor, verts)  # (T, 15, 3)
-    if not jac:
-        return points, None
-    if jac == "translation":  # a translation moves every point rigidly
-        J = np.zeros(points.shape + (POSE_PARAMS,))
-        J[..., 3:6] = np.eye(3)
-        return points, J
-    s = p.kp_surface
-    J = np.empty((T, NUM_JOINTS, 3, POSE_PARAMS))
-    for a in range(0, T, _JACOBIAN_CHUNK):  # in chunks of frames: the vertices' terms are large
-        f = slice(a, min(T, a + _JACOBIAN_CHUNK))
-        J[f] = _vertex_jacobian(
-            copies[f], s.weights[rows[f]], s.bones[rows[f]], verts[f], pose.t[f], pos[f], axes[f], p.kp_regressor
-        )
-    return points, J
-
-
-def _contact_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):
-    """E_C's blocks: the ankles' heights over the ground (T, 2) as a per-frame block, and
-    their frame-to-frame slides (T-1, 6) as a coupled one (None for a single frame)."""
-    o = p.opts
-    T = len(pos)
-    A = pos[:, _ANKLES]  # (T, 2, 3)
-    n, d = p.ground[:3], p.ground[3]
-    s_h = np.sqrt(o.lambda_g * p.contact_weight) / o.sigma_contact  # (T, 2)
-    r_h = s_h * (A @ n + d - p.ankle_height)
-    Jpos = pose_jacobian(pos, axes, pose.t)[:, _ANKLES] if jac else None  # (T, 2, 3, 28)
-    J_h = (np.einsum("a,tkap->tkp", n, Jpos) * s_h[..., None]) if jac else None
-    if T < 2:
-        return ("contact", r_h, J_h), None
-    s_s = np.sqrt(o.lambda_c * np.minimum(p.contact_weight[:-1], p.contact_weight[1:])) / o.sigma_contact
-    r_s = (s_s[..., None] * (A[:-1] - A[1:])).reshape(T - 1, 6)
-    Ja = Jb = None
-    if jac:
-        Ja = (s_s[..., None, None] * Jpos[:-1]).reshape(T - 1, 6, POSE_PARAMS)
-        Jb = (-s_s[..., None, None] * Jpos[1:]).reshape(T - 1, 6, POSE_PARAMS)
-    return ("contact", r_h, J_h), ("contact", r_s, Ja, Jb)
-
-
-def _world_term(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):
-    """E_W's residuals (T, 42) and Jacobian (T, 42, 28): each bone's unit direction (camera
-    frame) minus the world landmarks' (mediapipe's axes are the camera's: x right, y down, z
-    away), in units of ``sigma_w``, weighted by confidence and the robust weights."""
-    o = p.opts
-    T = len(pos)
-    u, length = bone_directions(pos)
-    scale = (np.sqrt(o.lambda_w * p.world_weight * p.world_robust) / o.sigma_w)[..., None]  # (T, 14, 1)
-    r = ((u - p.world_dir) * scale).reshape(T, -1)
-    if not jac:
-        return r, None
-    Jpos = pose_jacobian(pos, axes, pose.t)  # (T, 15, 3, 28)
-    dv = Jpos[:, BONE_CHILD] - Jpos[:, BONE_PARENT]  # (T, 14, 3, 28)
-    project = (np.eye(3) - u[..., :, None] * u[..., None, :]) / length[..., None]  # (T, 14, 3, 3)
-    J = (project @ dv) * scale[..., None]
-    return r, J.reshape(T, -1, POSE_PARAMS)
-
-
-def _reweight_world(p: _Problem, pose: _Pose) -> None:
-    """E_W's Cauchy weights at ``pose``: 1 / (1 + (e / world_outlier)^2), e the bone direction error."""
-    if p.world_dir is None:
-        return
-    pos = p.skeleton.joints_from_angles(pose.theta, rotmat_to_rotvec(pose.R), pose.t)
-    u, _ = bone_directions(pos)
-    e = np.linalg.norm(u - p.world_dir, axis=-1)
-    p.world_robust = 1.0 / (1.0 + (e / p.opts.world_outlier) ** 2)
-
-
-def _select_boundary(p: _Problem, pose: _Pose) -> None:
-    """Choose each frame's model boundary vertices (normal most perpendicular to the view ray)
-    and match every mask contour sample to its nearest projected boundary vertex."""
-    S = p.sil_frames
-    local = np.array(p.skeleton.local_rotations(pose.theta[S]))
-    local[:, 0] = pose.R[S]
-    pos, glob = p.skeleton.forward(local, pose.t[S])
-    verts, normals = p.surface.pose_all(glob, pos)
-    view = verts / np.maximum(np.linalg.norm(verts, axis=-1, keepdims=True), 1e-9)
-    grazing = np.abs((normals * view).sum(-1))
-    n = min(p.opts.boundary_vertices, verts.shape[1])
-    p.boundary = np.argpartition(grazing, n - 1, axis=1)[:, :n]
-    chosen = np.take_along_axis(verts, p.boundary[..., None], axis=1)
-    uv, D = _projection_jacobian(chosen, p.K)
-    # the image-space outward normal of the model contour at each boundary vertex
-    n2d = (D @ np.take_along_axis(normals, p.boundary[..., None], axis=1)[..., None])[..., 0]
-    n2d /= np.maximum(np.linalg.norm(n2d, axis=-1, keepdims=True), 1e-12)
-    d = np.linalg.norm(p.contour[:, :, None] - uv[:, None], axis=-1)  # (T, M, n)
-    p.matches = d.argmin(axis=2)
-    p.match_normal = np.take_along_axis(n2d, p.matches[..., None], axis=1)
-    p.match_ok = d.min(axis=2) <= p.opts.silhouette_cutoff * p.unit_px / p.opts.sigma_2d
-
-
-def _silhouette_terms(p: _Problem, pose: _Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None = "pose"):
-    """E_S's two directions for the current boundary selection (on the frames p.sil_frames;
-    the other frames' rows are zero)."""
-    o = p.opts
-    T = len(pose.R)
-    S = p.sil_frames
-    local = np.array(p.skeleton.local_rotations(pose.theta[S]))
-    local[:, 0] = pose.R[S]
-    _, glob = p.skeleton.forward(local, pose.t[S])
-    pos, axes, t = pos[S], axes[S], pose.t[S]
-    rows = p.boundary
-    copies, verts = p.surface.pose_rows(glob, pos, rows)
-    uv, D = _projection_jacobian(verts, p.K)  # (S, n, 2), (S, n, 2, 3)
-    Juv = None
-    if jac == "pose":
-        Jv = _vertex_jacobian(copies, p.surface.weights[rows], p.surface.bones[rows], verts, t, pos, axes)
-        Juv = D @ Jv  # (S, n, 2, 28)
-    elif jac:
-        Juv = np.zeros(D.shape[:-1] + (POSE_PARAMS,))
-        Juv[..., 3:6] = D  # a translation moves every vertex rigidly
-    cutoff = o.silhouette_cutoff * p.unit_px / o.sigma_2d  # px
-    # model -> mask: distance (image px) of each boundary vertex outside the detected mask
-    dist, grad = _bilinear(p.distance, (uv + 0.5) * p.mask_scale - 0.5)
-    dist = dist / p.mask_scale
-    w1 = np.sqrt(o.lambda_s / rows.shape[1]) / p.unit_px * (dist < cutoff)
-    # mask -> model: each contour sample to its matched boundary vertex, point to contour line
-    w2 = np.sqrt(o.lambda_s / p.contour.shape[1]) / p.unit_px * p.match_ok
-    ss = np.arange(len(S))[:, None]
-    r1, r2 = np.zeros((T, rows.shape[1])), np.zeros((T, p.contour.shape[1]))
-    r1[S] = dist * w1
-    r2[S] = ((uv[ss, p.matches] - p.contour) * p.match_normal).sum(-1) * w2
-    J1 = J2 = None
-    if Juv is not None:
-        J1, J2 = np.zeros(r1.shape + (POSE_PARAMS,)), np.zeros(r2.shape + (POSE_PARAMS,))
-        J1[S] = np.matmul(grad[..., None, :], Juv)[..., 0, :] * w1[..., None]
-        J2[S] = np.matmul(p.match_normal[..., None, :], Juv[ss, p.matches])[..., 0, :] * w2[..., None]
-    return [("silhouette", r1, J1), ("silhouette", r2, J2)]
-
-
-def _energies(single, coupled) -> dict[str, float]:
-    out: dict[str, float] = {}
-    for name, r, *_ in single + coupled:
-        out[name] = out.get(name, 0.0) + float((r**2).sum())
-    return out
-
-
-def _normal_equations(single, coupled, cols: np.ndarray, T: int):
-    """Block-tridiagonal Gauss-Newton system on the active parameter columns: diagonal blocks
-    (T, n, n), off-diagonal blocks (T-1, n, n) between frames t and t+1, gradient (T, n)."""
-    n = len(cols)
-    B = np.zeros((max(T - 1, 0), n, n))
-    J = np.concatenate([J[..., cols] for _, _, J in single], axis=1) if single else np.zeros((T, 0, n))
-    r = np.concatenate([r for _, r, _ in single], axis=1) if single else np.zeros((T, 0))
-    Jt = J.transpose(0, 2, 1)
-    D = np.matmul(Jt, J)  # batched BLAS, much faster than einsum here
-    g = np.matmul(Jt, r[..., None])[..., 0]
-    for _, r, Ja, Jb in coupled:
-        A, Bm = Ja[..., cols], Jb[..., cols]
-        At, Bt = A.transpose(0, 2, 1), Bm.transpose(0, 2, 1)
-        D[:-1] += np.matmul(At, A)
-        D[1:] += np.matmul(Bt, Bm)
-        B += np.matmul(At, Bm)
-        g[:-1] += np.matmul(At, r[..., None])[..., 0]
-        g[1:] += np.matmul(Bt, r[..., None])[..., 0]
-    return D, B, g
-
-
-def _solve_banded(D: np.ndarray, B: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """Solve the symmetric block-tridiagonal system [D (T, n, n), B (T-1, n, n)] x = g (T, n):
-    a block Cholesky frame after frame (LAPACK potrf/trtrs on n x n blocks), the same factor
-    as a banded Cholesky of bandwidth 2n - 1 at a third of scipy's banded solver's time.
-    np.linalg.LinAlgError where the system is not positive definite."""
-    T, n, _ = D.shape
-    factors = np.empty_like(D)  # L_t, lower: D_t - W_{t-1}^T W_{t-1} = L_t L_t^T
-    coupling = np.empty((max(T - 1, 0), n, n))  # W_t = L_t^-1 B_t
-    y = np.empty((T, n))
-    for t in range(T):
-        S, rhs = D[t], g[t]
-        if t:
-            W = coupling[t - 1]
-            S, rhs = S - W.T @ W, rhs - W.T @ y[t - 1]
-        L, info = dpotrf(S, lower=1, clean=1)
-        if info:
-            raise np.linalg.LinAlgError(f"the normal equations are not positive definite (frame {t})")
-        factors[t] = L
-        y[t] = dtrtrs(L, rhs, lower=1)[0]
-        if t + 1 < T:
-            coupling[t] = dtrtrs(L, B[t], lower=1)[0]
-    x = np.empty((T, n))
-    x[-1] = dtrtrs(factors[-1], y[-1], lower=1, trans=1)[0]
-    for t in range(T - 2, -1, -1):
-        x[t] = dtrtrs(factors[t], y[t] - coupling[t] @ x[t + 1], lower=1, trans=1)[0]
-    return x
-
-
-def _levenberg_marquardt(
-    p: _Problem, pose: _Pose, cols: np.ndarray, iterations: int, tick: Callable[[], None]
-) -> _Pose:
-    """Projected LM on the parameter columns ``cols`` of every frame at once."""
-    T = len(pose.R)
-    mode = "translation" if set(cols.tolist()) <= {3, 4, 5} else "pose"
-    single, coupled = _terms(p, pose, mode)
-    cost = sum(_energies(single, coupled).values())
-    mu = 1e-3
-    idx = np.arange(len(cols))
-    for _ in range(iterations):
-        D, B, g = _normal_equations(single, coupled, cols, T)
-        diag = np.einsum("tii->ti", D)
-        floor = 1e-6 * max(float(diag.mean()), 1e-12)
-        D[:, idx, idx] += mu * np.maximum(diag, floor) + 1e-12
-        try:
-            step = -_solve_banded(D, B, g)
-        except np.linalg.LinAlgError:
-            mu *= 10
-            tick()
-            continue
-        delta = np.zeros((T, POSE_PARAMS))
-        delta[:, cols] = step
-        cand = pose.step(delta, p.skeleton)
-        c_cost = sum(_energies(*_terms(p, cand, None)).values())
-        tick()
-        if c_cost < cost:
-            gain = (cost - c_cost) / max(cost, 1e-300)
-            pose, cost = cand, c_cost
-            mu = max(mu / 3, 1e-9)
-            if gain < 1e-5:
-                break
-            single, coupled = _terms(p, pose, mode)
-        else:
-            mu *= 4
-            if mu > 1e6:
-                break
-    return pose
 
 
 def person_height_px(
@@ -736,12 +96,12 @@ def person_height_px(
 
 def _build_problem(
     skeleton, K, quats_hat, kp, conf, silhouettes, template, o: RefineOptions, world=None, contacts=None, ground=None
-) -> _Problem:
+) -> Problem:
     theta_hat, rv_hat = skeleton.quats_to_angles(quats_hat)
     theta_hat = np.clip(theta_hat, skeleton.lower, skeleton.upper)
     use = (conf >= o.min_confidence) & np.isfinite(kp).all(-1)
     w2d = np.where(use, conf / np.maximum(use.sum(1, keepdims=True), 1), 0.0)
-    p = _Problem(
+    p = Problem(
         skeleton,
         np.asarray(K, float),
         rotvec_to_rotmat(rv_hat),
@@ -921,10 +281,10 @@ def _refine_one(
     if silhouettes is not None and distortion is not None:
         silhouettes = silhouettes.undistort(K, distortion)
     p = _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o, world, contacts, ground)
-    pose = _Pose(p.R_hat.copy(), root_t.copy(), p.theta_hat.copy())
+    pose = Pose(p.R_hat.copy(), root_t.copy(), p.theta_hat.copy())
     if p.surface is not None:
-        _select_boundary(p, pose)
-    start = _energies(*_terms(p, pose, None))
+        select_boundary(p, pose)
+    start = term_energies(*evaluate_terms(p, pose, None))
     rounds = o.silhouette_rounds if p.surface is not None else 1
     total = o.translation_iterations + o.pose_iterations
     done = [0]
@@ -943,15 +303,15 @@ def _refine_one(
             if its == 0:
                 continue
             if p.surface is not None and not first:
-                _select_boundary(p, pose)
+                select_boundary(p, pose)
             first = False
-            _reweight_world(p, pose)
+            reweight_world(p, pose)
             before = done[0]
-            pose = _levenberg_marquardt(p, pose, cols, its, tick)
+            pose = levenberg_marquardt(p, pose, cols, its, tick)
             done[0] = before + its
     if progress:  # LM stops early once converged
         progress(total, total)
-    end = _energies(*_terms(p, pose, None))  # with the last round's boundary
+    end = term_energies(*evaluate_terms(p, pose, None))  # with the last round's boundary
     rotvec = rotmat_to_rotvec(pose.R)
     return RefineResult(
         skeleton.angles_to_quats(pose.theta, rotvec),
@@ -996,13 +356,13 @@ def energy_terms(
         ground,
     )
     theta, rv, t = pose
-    state = _Pose(rotvec_to_rotmat(np.asarray(rv, float)), np.asarray(t, float), np.asarray(theta, float))
+    state = Pose(rotvec_to_rotmat(np.asarray(rv, float)), np.asarray(t, float), np.asarray(theta, float))
     if p.surface is not None:
         b = boundary_from or pose
-        _select_boundary(
-            p, _Pose(rotvec_to_rotmat(np.asarray(b[1], float)), np.asarray(b[2], float), np.asarray(b[0], float))
+        select_boundary(
+            p, Pose(rotvec_to_rotmat(np.asarray(b[1], float)), np.asarray(b[2], float), np.asarray(b[0], float))
         )
-    single, coupled = _terms(p, state)
+    single, coupled = evaluate_terms(p, state)
     T = len(state.R)
     out: dict[str, list] = {}
     for name, r, J in single:

@@ -21,7 +21,7 @@ from ..detect.observations import score_detections
 from ..detect.people import identity_switches
 from ..detect.silhouette import Silhouettes, masks_from_background
 from ..detect.video import VideoInfo, iter_frames, parse_frame_range, probe
-from ..fit.monocular import FitResult
+from ..fit.options import FitResult
 from ..io.detections import RefineInputs
 from ..io.motion import Motion
 from ..model.body import Template, anny_template

@@ -15,10 +15,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from ..fit.monocular import FitOptions
+from ..fit.options import FitOptions
 from ..model.body import PHENOTYPES
 from ..optimize.extremities import HandsFeetOptions
-from ..optimize.refine import RefineOptions
+from ..optimize.options import RefineOptions
 from ..util import schema
 from ..util.schema import OptionGroup, group, option
 

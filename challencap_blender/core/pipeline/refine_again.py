@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..detect.video import probe
-from ..fit.monocular import FitResult
+from ..fit.options import FitResult
 from ..io.detections import REFINE_INPUTS, RefineInputs
 from ..io.motion import Motion
 from ..util.progress import CancelFn, ProgressFn

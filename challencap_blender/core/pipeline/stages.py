@@ -18,7 +18,8 @@ from ..detect.contacts import (
     torso_lengths_px,
 )
 from ..detect.silhouette import Silhouettes
-from ..fit.monocular import FitResult, fit_monocular
+from ..fit.monocular import fit_monocular
+from ..fit.options import FitResult
 from ..fit.shape import ShapeFit, fit_phenotype, unfitted_phenotype_json
 from ..io.detections import RefineInputs
 from ..model.blender_space import template_foot_height

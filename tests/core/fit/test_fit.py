@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 from support.paths import DATA
 
-from challencap_blender.core.fit.monocular import FitOptions, fit_monocular, fit_multiview, triangulate
+from challencap_blender.core.fit.monocular import fit_monocular, fit_multiview, triangulate
+from challencap_blender.core.fit.options import FitOptions
 from challencap_blender.core.model.camera import project_points
 from challencap_blender.references import synthetic_motion as synthetic
 

@@ -6,7 +6,8 @@ import pytest
 from challencap_blender.core.detect.silhouette import Silhouettes, SilhouetteWriter, masks_from_background
 from challencap_blender.core.model.metrics import mpjpe
 from challencap_blender.core.model.skeleton import OBSERVABLE_DOF, rotmat_to_rotvec, rotvec_to_rotmat
-from challencap_blender.core.optimize.refine import RefineOptions, energy_terms, refine_motion
+from challencap_blender.core.optimize.options import RefineOptions
+from challencap_blender.core.optimize.refine import energy_terms, refine_motion
 from challencap_blender.core.render.masks import render_masks
 from challencap_blender.references import synthetic_motion as synthetic
 
@@ -428,7 +429,7 @@ def test_the_block_tridiagonal_solve_matches_a_dense_solve_and_rejects_indefinit
     """The LM step's block Cholesky against numpy's dense solve of the same (T n x T n) system,
     for one frame and many; a system that is not positive definite raises LinAlgError (the LM
     loop then raises its damping)."""
-    from challencap_blender.core.optimize.refine import _solve_banded
+    from challencap_blender.core.optimize.solver import solve_block_tridiagonal
 
     rng = np.random.default_rng(11)
     for T, n in ((1, 5), (2, 3), (40, 7)):
@@ -440,29 +441,29 @@ def test_the_block_tridiagonal_solve_matches_a_dense_solve_and_rejects_indefinit
         for t in range(T - 1):
             B[t] = A[t * n : (t + 1) * n, (t + 1) * n : (t + 2) * n]
         g = rng.normal(size=(T, n))
-        x = _solve_banded(D, B, g)
+        x = solve_block_tridiagonal(D, B, g)
         np.testing.assert_allclose(x.ravel(), np.linalg.solve(A, g.ravel()), rtol=1e-10, atol=1e-12)
     D[3] = -np.eye(n)
     with pytest.raises(np.linalg.LinAlgError):
-        _solve_banded(D, B, g)
+        solve_block_tridiagonal(D, B, g)
 
 
 def _beside_in_child(queue):
-    from challencap_blender.core.optimize import refine
+    from challencap_blender.core.optimize import energies
 
-    queue.put(refine._beside(refine.THREAD_FRAMES, sum, [1, 2, 3]).result(timeout=20))
+    queue.put(energies.beside(energies.THREAD_FRAMES, sum, [1, 2, 3]).result(timeout=20))
 
 
 def test_the_silhouette_thread_works_in_a_forked_child_too():
-    """E_S runs on a second thread (refine._beside). A child forked after the parent made its
+    """E_S runs on a second thread (energies.beside). A child forked after the parent made its
     thread (a process pool with fork) must get its own, not wait forever on the parent's."""
     import multiprocessing
 
-    from challencap_blender.core.optimize import refine
+    from challencap_blender.core.optimize import energies
 
-    assert refine._beside(refine.THREAD_FRAMES, sum, [4, 5]).result(timeout=20) == 9
-    assert refine._beside(refine.THREAD_FRAMES, sum, [4, 5]).result(timeout=20) == 9  # the same thread again
-    assert refine._beside(1, sum, [4, 5]).result() == 9  # short solves stay on this thread
+    assert energies.beside(energies.THREAD_FRAMES, sum, [4, 5]).result(timeout=20) == 9
+    assert energies.beside(energies.THREAD_FRAMES, sum, [4, 5]).result(timeout=20) == 9  # the same thread again
+    assert energies.beside(1, sum, [4, 5]).result() == 9  # short solves stay on this thread
     ctx = multiprocessing.get_context("fork")
     queue = ctx.Queue()
     child = ctx.Process(target=_beside_in_child, args=(queue,))
@@ -477,11 +478,11 @@ def test_the_silhouette_thread_works_in_a_forked_child_too():
 
 def test_silhouette_terms_on_their_thread_are_the_same_as_inline(template, small_scene, monkeypatch):
     """E_S computed beside the other terms gives the very same residuals and Jacobians."""
-    from challencap_blender.core.optimize import refine
+    from challencap_blender.core.optimize import energies
 
     sk, cam, kp, conf, sil, pose, quats_hat = small_scene
     inline = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template, RefineOptions())
-    monkeypatch.setattr(refine, "THREAD_FRAMES", 1)
+    monkeypatch.setattr(energies, "THREAD_FRAMES", 1)
     threaded = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template, RefineOptions())
     assert set(threaded) == set(inline) and "silhouette" in inline
     for name in inline:

@@ -10,7 +10,7 @@ import pytest
 from challencap_blender.core.detect import keypoints
 from challencap_blender.core.fit import monocular as fit
 from challencap_blender.core.hybridnet import network as hybridnet
-from challencap_blender.core.optimize import refine
+from challencap_blender.core.optimize import solver
 from challencap_blender.core.pipeline.capture import capture
 from challencap_blender.core.pipeline.demo import demo_clip
 from challencap_blender.core.pipeline.options import CaptureOptions
@@ -21,9 +21,9 @@ pytestmark = pytest.mark.slow  # end to end on the real demo video
 #: the stage, and the function one unit of its work calls once (counted after the cancel)
 UNITS = {
     "detect": (keypoints.MediaPipeDetector, "detect"),
-    "fit": (fit, "_levenberg_marquardt"),
+    "fit": (fit, "levenberg_marquardt"),
     "hybrid": (hybridnet, "infer"),
-    "refine": (refine, "_normal_equations"),
+    "refine": (solver, "normal_equations"),
 }
 
 

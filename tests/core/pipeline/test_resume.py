@@ -12,7 +12,7 @@ from challencap_blender.core.detect import keypoints
 from challencap_blender.core.fit import monocular as fit
 from challencap_blender.core.hybridnet import network as hybridnet
 from challencap_blender.core.io.checkpoints import Checkpoints
-from challencap_blender.core.optimize import refine
+from challencap_blender.core.optimize import solver
 from challencap_blender.core.pipeline.capture import capture
 from challencap_blender.core.pipeline.demo import demo_clip
 from challencap_blender.core.pipeline.options import CaptureOptions
@@ -24,9 +24,9 @@ FRAMES = "30:60"
 #: each stage, and a function its work calls (so a resumed run can be seen not to redo it)
 WORK = {
     "detect": (keypoints.MediaPipeDetector, "detect"),
-    "fit": (fit, "_levenberg_marquardt"),
+    "fit": (fit, "levenberg_marquardt"),
     "hybrid": (hybridnet, "infer"),
-    "refine": (refine, "_normal_equations"),
+    "refine": (solver, "normal_equations"),
 }
 ORDER = list(WORK)
 
