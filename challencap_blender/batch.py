@@ -197,7 +197,7 @@ def run_take(take: TakeJob, out: Path, engine: str = "local") -> dict:
     checkpoints = Checkpoints.in_output(folder, resume=True)
     try:
         result = capture(
-            take.video, options, resolve_template=template_resolver(options.body.phenotype(), scan_readers()),
+            take.video, options, template=template_resolver(options.body.phenotype(), scan_readers()),
             checkpoints=checkpoints, detect_runner=ray_runner if engine == "ray" else None,
         )  # fmt: skip
     except (ValueError, FileNotFoundError):  # a bad input: nothing of it is kept
@@ -389,17 +389,22 @@ def add_engine_arguments(parser) -> None:
     )  # fmt: skip
 
 
-def main(argv: list[str] | None = None) -> int:
-    """`bake` from the command line (also what scripts/batch_bake.py calls inside Blender)."""
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="python -m challencap_blender bake", description=__doc__.splitlines()[0])
+def add_bake_arguments(parser) -> None:
+    """``bake``'s arguments: this module's own parser (scripts/batch_bake.py) and the CLI's."""
     parser.add_argument("--jobs", type=Path, required=True, help="the jobs file (TOML)")
-    parser.add_argument("--workers", type=int, default=None, help="takes at once (default: the jobs file's, or 1)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="takes at once, each in its own process (default: the jobs file's, or 1)",
+    )
     parser.add_argument("--limit", type=int, default=None, help="capture at most N takes this run")
     parser.add_argument("--force", action="store_true", help="redo takes that are already done")
     add_engine_arguments(parser)
-    args = parser.parse_args(argv)
+
+
+def run_bake(args) -> int:
+    """The batch for parsed ``bake`` arguments; its exit code (1 if a take failed, 2: a bad jobs file)."""
     try:
         batch = load_jobs(args.jobs)
         rows = run_batch(
@@ -412,6 +417,15 @@ def main(argv: list[str] | None = None) -> int:
     failed = [r for r in rows if r["status"] == "failed"]
     print(f"summary: {batch.out / 'summary.csv'} ({len(rows) - len(failed)} ok, {len(failed)} failed)")
     return 1 if failed else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`bake` from the command line (also what scripts/batch_bake.py calls inside Blender)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m challencap_blender bake", description=__doc__.splitlines()[0])
+    add_bake_arguments(parser)
+    return run_bake(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

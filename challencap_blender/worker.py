@@ -26,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -54,42 +55,57 @@ def save_capture_state(result, folder: Path) -> None:
     result.motion.save(folder / "motion.npz")
 
 
-def capture_work(
-    video: str, options, template=None, scan=None, template_name: str = "template", state_dir: Path | None = None,
-    scan_readers: dict | None = None, threads: int = 0, lean: bool = False, progress=None, cancel=None,
-):  # fmt: skip
-    """The panel's capture: ``scan`` (a rigging.scan.Scan) rigged first, or ``template``, or the
-    one ``options`` names; capture with checkpoints (Capture again after an Esc or a crash
-    continues from the finished stages); Refine Again's state saved in ``state_dir``. ``lean``:
-    drop what the scene does not need from the result (silhouettes, the optimization's inputs:
-    they are in state_dir), for a result sent across processes. Returns the CaptureResult."""
+@dataclass
+class CaptureWork:
+    """The panel's capture as it crosses into the worker: the ``video`` and its ``options``; the
+    body: ``scan`` (a rigging.scan.Scan) rigged first under ``template_name``, or ``template``
+    (a core.model.body.Template), or the one ``options`` names; ``state_dir`` where Refine
+    Again's state goes; the ``scan_readers`` (Blender's importers, in-process only); torch
+    ``threads`` (0: its default); ``lean``: drop what the scene does not need from the result
+    (silhouettes, the optimization's inputs: they are in state_dir), for a result sent across
+    processes."""
+
+    video: str
+    options: Any
+    template: Any = None
+    scan: Any = None
+    template_name: str = "template"
+    state_dir: Path | None = None
+    scan_readers: dict | None = None
+    threads: int = 0
+    lean: bool = False
+
+
+def capture_work(work: CaptureWork, progress=None, cancel=None):
+    """The panel's capture (CaptureWork), with checkpoints (Capture again after an Esc or a
+    crash continues from the finished stages). Returns the CaptureResult."""
     from .core.io.checkpoints import Checkpoints
     from .core.pipeline.capture import capture
     from .templates import template_resolver
 
-    if threads:
+    if work.threads:
         import torch
 
-        torch.set_num_threads(threads)
-    body = template
-    if scan is not None:
+        torch.set_num_threads(work.threads)
+    body = work.template
+    if work.scan is not None:
         from .rigging.rig import rig_scan
 
-        body = rig_scan(scan, progress=progress, cancel=cancel).template(name=template_name)
-    resolver = template_resolver(options.body.phenotype(), scan_readers or {}, progress, cancel)
-    checkpoints = Checkpoints(resume_dir(video), resume=True)
+        body = rig_scan(work.scan, progress=progress, cancel=cancel).template(name=work.template_name)
+    resolver = template_resolver(work.options.body.phenotype(), work.scan_readers or {}, progress, cancel)
+    checkpoints = Checkpoints(resume_dir(work.video), resume=True)
     try:
         result = capture(
-            video, options, progress=progress, cancel=cancel, template=body, resolve_template=resolver,
+            work.video, work.options, progress=progress, cancel=cancel, template=body or resolver,
             checkpoints=checkpoints,
         )  # fmt: skip
     except (ValueError, FileNotFoundError):  # a bad input: nothing of it is kept
         checkpoints.clear()
         raise
-    if state_dir is not None:
-        save_capture_state(result, state_dir)
+    if work.state_dir is not None:
+        save_capture_state(result, work.state_dir)
     checkpoints.clear()
-    if lean:
+    if work.lean:
         result.silhouettes, result.refine_inputs = None, None
     return result
 

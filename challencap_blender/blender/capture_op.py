@@ -10,6 +10,7 @@ from pathlib import Path
 
 import bpy
 
+from ..core.pipeline.options import DEFAULT_FBX_PRESET, FBX_PRESETS
 from .jobs import BackgroundJob, JobOperator, datablocks, remove_new, unsuccessful
 
 #: the armature's custom properties naming its capture's saved state (Refine Again) and camera
@@ -30,37 +31,29 @@ def capture_state_dir(name: str) -> Path:
     return cache_root() / "captures" / f"{name}-{stamp}"
 
 
-def capture_job(
-    video: str, options, template=None, scan=None, template_name: str = "template", name: str = "capture",
-    state_dir: Path | None = None, in_subprocess: bool = False, threads: int = 0,
-) -> BackgroundJob:  # fmt: skip
-    """A job capturing ``video`` with ``options`` (core.options.CaptureOptions) onto ``template``
-    (a core.body.Template), or onto ``scan`` (a rigging.scan.Scan) rigged first inside the job,
-    or onto the template ``options`` name; the result is a core.pipeline.CaptureResult. With
-    ``state_dir`` the job also saves what Refine Again needs there (``job.state_dir``).
-    ``in_subprocess``: the work runs in a child Python process (worker.py), so the UI never
-    waits for the GIL, where one can be started and no Blender importer is needed (an FBX
-    template file); otherwise in the job's thread."""
+def capture_job(task, name: str = "capture", in_subprocess: bool = False) -> BackgroundJob:
+    """A job doing ``task`` (worker.CaptureWork: the video, its options, the body); the result is
+    a core.pipeline.capture.CaptureResult. With ``task.state_dir`` the job also saves what Refine
+    Again needs there (``job.state_dir``). ``in_subprocess``: the work runs in a child Python
+    process (worker.py), so the UI never waits for the GIL, where one can be started and no
+    Blender importer is needed (an FBX template file); otherwise in the job's thread."""
+    from dataclasses import replace
+
     from ..worker import capture_work, child_environment, child_python, run_in_subprocess
     from .scan_import import scan_readers
 
     readers = scan_readers()
-    needs_blender = Path(str(options.template)).suffix.lower() in readers
+    needs_blender = Path(str(task.options.template)).suffix.lower() in readers
     child = in_subprocess and not needs_blender and child_python() is not None
-    kwargs = dict(
-        video=video, options=options, template=template, scan=scan, template_name=template_name,
-        state_dir=state_dir, threads=threads,
-    )  # fmt: skip
-
     env = child_environment() if child else None  # here, on the main thread
 
     def work(progress, cancel):
         if child:
-            return run_in_subprocess(capture_work, kwargs | {"lean": True}, progress, cancel, env)
-        return capture_work(**kwargs, scan_readers=readers, progress=progress, cancel=cancel)
+            return run_in_subprocess(capture_work, {"work": replace(task, lean=True)}, progress, cancel, env)
+        return capture_work(replace(task, scan_readers=readers), progress=progress, cancel=cancel)
 
     job = BackgroundJob(work, "ChallenCap", name)
-    job.state_dir = state_dir
+    job.state_dir = task.state_dir
     job.in_subprocess = child
     return job
 
@@ -105,6 +98,7 @@ def apply_capture(context, job: BackgroundJob) -> tuple[set, str]:
 
 def _job_from_settings(context) -> BackgroundJob:
     """A job for the scene's settings (raises ValueError with what to fix)."""
+    from ..worker import CaptureWork
     from .operators import scan_from_object
     from .props import capture_options, preferences
 
@@ -124,10 +118,10 @@ def _job_from_settings(context) -> BackgroundJob:
         scan, name = scan_from_object(obj), obj.name  # read here: bpy stays on the main thread
     threads = prefs.threads if prefs is not None and prefs.threads else 0
     stem = Path(video).stem
-    return capture_job(
-        video, options, scan=scan, template_name=name, name=stem, state_dir=capture_state_dir(stem),
-        in_subprocess=not bpy.app.background, threads=threads,
-    )  # fmt: skip
+    task = CaptureWork(
+        video, options, scan=scan, template_name=name, state_dir=capture_state_dir(stem), threads=threads
+    )
+    return capture_job(task, name=stem, in_subprocess=not bpy.app.background)
 
 
 class CHALLENCAP_OT_capture(JobOperator, bpy.types.Operator):
@@ -320,8 +314,8 @@ class CHALLENCAP_OT_export(bpy.types.Operator):
 
     fbx_preset: bpy.props.EnumProperty(
         name="FBX",
-        default="unity",
-        items=[("unity", "Unity", "Y up, -Z forward"), ("unreal", "Unreal", "Z up, X forward")],
+        default=DEFAULT_FBX_PRESET,
+        items=[(name, label, axes) for name, (label, axes) in FBX_PRESETS.items()],
         description="axes and scale of the FBX (default: the panel's FBX Preset)",
     )
 

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..core.model.blender_space import motion_camera_matrix, template_foot_height  # noqa: F401 (re-exported)
 from ..core.pipeline.capture import CaptureResult
+from ..core.pipeline.options import DEFAULT_FBX_PRESET
 from ..core.util.files import atomic_write
 from .armature import build_rig
 from .bake import bake_motion
@@ -48,7 +49,7 @@ def _atomic(path: Path, write) -> Path:
 def write_blender_outputs(
     result: CaptureResult,
     out_dir: str | Path,
-    fbx_preset: str = "unity",
+    fbx_preset: str = DEFAULT_FBX_PRESET,
     checks: int = 4,
     progress=None,
     target: str | None = None,

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..core.pipeline.options import DEFAULT_FBX_PRESET, FBX_PRESETS
+
 #: FBX settings per target. Common to all: deform bones only, no leaf bones, the active action
 #: baked at every frame without simplification (Blender's defaults would export every action,
 #: NLA strips and extra leaf bones, and thin out the keys).
@@ -24,12 +26,14 @@ FBX_COMMON = dict(
     use_mesh_modifiers=False,
     mesh_smooth_type="FACE",
 )
-FBX_PRESETS = {
+#: each FBX preset's exporter settings (core.pipeline.options.FBX_PRESETS names them)
+FBX_PRESET_SETTINGS = {
     # Unity: Y up, -Z forward, 1 unit = 1 m with the unit scale applied to the transforms
     "unity": dict(axis_forward="-Z", axis_up="Y", apply_unit_scale=True, apply_scale_options="FBX_SCALE_ALL"),
     # Unreal: Z up, X forward (its own axes), centimetre scale from the FBX unit, not baked in
     "unreal": dict(axis_forward="X", axis_up="Z", apply_unit_scale=True, apply_scale_options="FBX_SCALE_NONE"),
 }
+assert set(FBX_PRESET_SETTINGS) == set(FBX_PRESETS), "every FBX preset the options name has its exporter settings"
 
 
 def _meshes(mesh_obj) -> list:
@@ -58,15 +62,15 @@ def _select_only(objects) -> None:
     bpy.context.view_layer.objects.active = objects[0]
 
 
-def export_fbx(path: str | Path, arm_obj, mesh_obj, preset: str = "unity") -> Path:
+def export_fbx(path: str | Path, arm_obj, mesh_obj, preset: str = DEFAULT_FBX_PRESET) -> Path:
     """FBX of the armature + its skinned mesh (one object, a list, or None) with the active
     action baked."""
     import bpy
 
-    if preset not in FBX_PRESETS:
-        raise ValueError(f"FBX preset must be one of {', '.join(FBX_PRESETS)}, got {preset!r}")
+    if preset not in FBX_PRESET_SETTINGS:
+        raise ValueError(f"FBX preset must be one of {', '.join(FBX_PRESET_SETTINGS)}, got {preset!r}")
     _select_only([arm_obj, *_meshes(mesh_obj)])
-    bpy.ops.export_scene.fbx(filepath=str(path), **FBX_COMMON, **FBX_PRESETS[preset])
+    bpy.ops.export_scene.fbx(filepath=str(path), **FBX_COMMON, **FBX_PRESET_SETTINGS[preset])
     return Path(path)
 
 

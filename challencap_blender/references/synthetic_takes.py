@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.detect.observations import Observations
 from ..core.fit.monocular import fit_monocular, fit_multiview
 from ..core.hybridnet.network import align_hemisphere, canonical_hemisphere
 from ..core.model.body import Template
@@ -270,9 +271,7 @@ def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, m
     vertices = template.skin(quats, root_t)
     frames = (renderer.render(v)[0] for v in vertices)
     found = detect_frames(frames, len(vertices), size)
-    d = score_detections(found.keypoints, found.confidence, found.world, found.silhouettes,
-                         confidence=confidence, features=True, landmarks=found.landmarks,
-                         landmarks_world=found.landmarks_world)  # fmt: skip
+    d = score_detections(found, confidence=confidence, features=True)
     landmarks = d.landmarks.copy()
     landmarks[..., :2] = (landmarks[..., :2] + 0.5) / scale - 0.5
     return {"keypoints": (d.keypoints + 0.5) / scale - 0.5, "conf": d.confidence, "visibility": d.visibility,
@@ -322,7 +321,7 @@ def make_synthetic_take(
         real = detect_rendered(template, quats_gt, root_t_gt, local_cams[0], spec.seed, confidence=confidence)
         kp[:, 0], conf[:, 0] = real.pop("keypoints"), real.pop("conf")
     try:
-        init = fit_monocular(skeleton, local_cams[0].K, kp[:, 0], conf[:, 0])
+        init = fit_monocular(skeleton, local_cams[0].K, Observations(kp[:, 0], conf[:, 0]))
     except ValueError as exc:
         if detector != "render":
             raise

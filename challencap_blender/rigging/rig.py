@@ -27,7 +27,7 @@ from ..core.util.files import atomic_write
 from ..core.util.progress import CancelFn, ProgressFn, check_cancel, no_progress
 from .fit_body import BodyFitOptions, fit_anny
 from .scan import Scan, vertex_normals
-from .transfer import CLOSEST_CHUNK, TransferOptions, transfer_weights
+from .transfer import CLOSEST_CHUNK, Surface, TransferOptions, transfer_weights
 
 
 @dataclass(eq=False)
@@ -119,12 +119,8 @@ def rig_scan(
     body_vertices = body.vertices @ to_anny
     joints = body.joints @ to_anny
     weights, accepted = transfer_weights(
-        scan.vertices,
-        scan.faces,
-        vertex_normals(scan.vertices, scan.faces),
-        body_vertices,
-        body.faces,
-        vertex_normals(body_vertices, body.faces),
+        Surface(scan.vertices, scan.faces, vertex_normals(scan.vertices, scan.faces)),
+        Surface(body_vertices, body.faces, vertex_normals(body_vertices, body.faces)),
         body.weights,
         transfer,
         lambda done, total: report("transfer weights", done, total),

@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -134,23 +135,30 @@ def cotangent_laplacian(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matri
     return (sp.diags(np.asarray(W.sum(1)).ravel()) - W).tocsr()
 
 
+class Surface(NamedTuple):
+    """A triangle mesh with its vertex normals: vertices (V, 3), faces (F, 3), normals (V, 3)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+
+
 def transfer_weights(
-    scan_vertices: np.ndarray,
-    scan_faces: np.ndarray,
-    scan_normals: np.ndarray,
-    body_vertices: np.ndarray,
-    body_faces: np.ndarray,
-    body_normals: np.ndarray,
+    scan: Surface,
+    body: Surface,
     body_weights: np.ndarray,
     options: TransferOptions | None = None,
     progress=None,
 ):
-    """Weights (V, J) for the scan and the mask (V,) of vertices taken directly from the body.
+    """Weights (V, J) for the ``scan`` and the mask (V,) of vertices taken directly from the fitted
+    ``body``'s (its ``body_weights`` (B, J), interpolated at the scan's closest body points).
     Memory beyond the (V, J) result stays bounded for scans of millions of vertices: the
     per-point work runs in chunks, and the Laplacian is built only around the inpainted vertices.
     ``progress(done, total)``: the closest points' chunks, then the inpainting's two steps (a
     caller's cancel check goes there)."""
     opts = options or TransferOptions()
+    scan_vertices, scan_faces, scan_normals = scan
+    body_vertices, body_faces, body_normals = body
     chunks = -(-len(scan_vertices) // CLOSEST_CHUNK)
     report = (lambda done: progress(done, chunks + 2)) if progress is not None else (lambda done: None)
     face, bary, dist = closest_points(

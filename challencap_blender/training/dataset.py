@@ -22,8 +22,10 @@ from typing import Callable
 
 import numpy as np
 
+from ..core.detect.observations import Observations
 from ..core.model.body import PHENOTYPES as PHENOTYPE_ORDER
 from ..core.util.files import atomic_write
+from ..core.util.schema import OptionGroup, option
 from ..references.deepmimic import CLIPS
 
 HELD_OUT_CLIPS = ("backflip", "cartwheel", "roll", "spinkick")
@@ -40,26 +42,34 @@ DETECTOR_KEYS = ("visibility", "features", "keypoints", "joints2d", "world")
 
 
 @dataclass
-class DataConfig:
+class DataConfig(OptionGroup):
     """How many takes, and their augmentation ranges."""
 
-    seed: int = 0
-    train_bodies: int = 8
-    takes_per_clip: int = 40  # training takes per training clip
-    test_takes_per_clip_body: int = 2  # held-out takes per (held-out clip, test body)
-    markers_per_clip: int = 8
-    speed: tuple[float, float] = (0.6, 1.4)
-    wobble: float = 0.3
-    perturb_sigma: float = 0.08
-    tumble_share: float = 0.5  # training takes whose body also tumbles (augment.tumble)
-    tumble_rate: float = 0.15  # their max angular speed, rad/frame
-    random_takes: int = 120  # extra training takes of random spline motions (takes.random_performance)
-    #: the main view's detections: 'render' (rendered, seen by the real detector) or 'model' (the
-    #: detector error model: fast, but far kinder than mediapipe on acrobatics)
-    detector: str = "render"
-    #: the rendered takes' confidence: 'calibrated' (core.confidence's model) or 'visibility'
-    #: (mediapipe's score); the error model's takes always have its simulated visibility
-    confidence: str = "calibrated"
+    seed: int = option(0, help="seed of the bodies, takes and augmentations", min=0)
+    train_bodies: int = option(8, help="training bodies: the default body and draws from the seed", min=1)
+    takes_per_clip: int = option(40, help="training takes per training clip", min=0)
+    test_takes_per_clip_body: int = option(2, help="held-out takes per (held-out clip, test body)", min=0)
+    markers_per_clip: int = option(8, help="unpaired marker references per training clip", min=0)
+    speed: tuple[float, float] = option((0.6, 1.4), help="playback speed range of the takes", min=0.01)
+    wobble: float = option(0.3, help="the camera's wobble (augment.py)", min=0.0)
+    perturb_sigma: float = option(0.08, help="the initial fit's perturbation, rad", min=0.0)
+    tumble_share: float = option(0.5, help="training takes whose body also tumbles (augment.tumble)", min=0.0, max=1.0)
+    tumble_rate: float = option(0.15, help="the tumbling takes' max angular speed, rad/frame", min=0.0)
+    random_takes: int = option(
+        120, help="extra training takes of random spline motions (takes.random_performance)", min=0
+    )
+    detector: str = option(
+        "render",
+        help="the main view's detections: 'render' (rendered, seen by the real detector) or 'model' (the detector "
+        "error model: fast, but far kinder than mediapipe on acrobatics)",
+        choices=("render", "model"),
+    )
+    confidence: str = option(
+        "calibrated",
+        help="the rendered takes' confidence: 'calibrated' (core.confidence's model) or 'visibility' (mediapipe's "
+        "score); the error model's takes always have its simulated visibility",
+        choices=("calibrated", "visibility"),
+    )
 
     def key(self) -> str:
         """A short hash naming the sets this config builds (plus the detector model's, and for
@@ -355,9 +365,11 @@ def _capture_fit(take: dict) -> tuple[np.ndarray, np.ndarray]:
         _DEFAULT_BODY.update(skeleton=body.skeleton, offsets=keypoint_offsets(body))
     sk = _DEFAULT_BODY["skeleton"]
     fit = fit_monocular(
-        sk, main_intrinsics(take), take["keypoints"], take["conf"], keypoint_offsets=_DEFAULT_BODY["offsets"],
-        world=take["world"],
-    )  # fmt: skip
+        sk,
+        main_intrinsics(take),
+        Observations(take["keypoints"], take["conf"], world=take["world"]),
+        keypoint_offsets=_DEFAULT_BODY["offsets"],
+    )
     return canonical_hemisphere(fit.quats(sk)), fit.root_t
 
 

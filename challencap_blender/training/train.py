@@ -12,7 +12,7 @@ import os
 import sys
 import time
 import tomllib
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -29,8 +29,10 @@ from ..core.hybridnet.network import (
     world_map,
 )
 from ..core.model.skeleton import NUM_JOINTS, Skeleton
+from ..core.util import schema
 from ..core.util.files import atomic_write
 from ..core.util.progress import TerminalProgress
+from ..core.util.schema import OptionGroup, group, option
 from .dataset import DataConfig, TakeSet, cache_dir, capture_initial_fits, load_or_build
 from .losses import discriminator_loss, generator_loss, sparse_view_loss
 
@@ -38,67 +40,72 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "hybridnet.toml"
 
 
 @dataclass
-class ModelConfig:
-    global_channels: int = 96
-    joint_channels: int = 24
-    hidden: int = 192
-    attention_pooling: bool = True
-    dropout: float = 0.1
-    discriminator_hidden: int = 128
-    #: a second input map beside Q_init and C: the skeleton posed along mediapipe's world
-    #: landmarks (core.hybridnet.world_map); needs takes with ``world`` (rendered takes)
-    world_input: bool = True
+class ModelConfig(OptionGroup):
+    """HybridNet's architecture (core/hybridnet)."""
+
+    global_channels: int = option(96, help="global branch channels (3 x Conv1d, kernel 7)", min=1)
+    joint_channels: int = option(24, help="local branch features per joint", min=1)
+    hidden: int = option(192, help="the GRU decoder's width (2 layers)", min=1)
+    attention_pooling: bool = option(True, help="pool the joints into body parts by attention")
+    dropout: float = option(0.1, help="dropout rate", min=0.0, max=1.0)
+    discriminator_hidden: int = option(128, help="the motion discriminator's width", min=1)
+    world_input: bool = option(
+        True,
+        help="a second input map beside Q_init and C: the skeleton posed along mediapipe's world landmarks "
+        "(core.hybridnet.world_map); needs takes with world joints (rendered takes)",
+    )
 
 
 @dataclass
-class TrainConfig:
-    seed: int = 0
-    epochs: int = 30
-    iterations_per_epoch: int = 100
-    batch: int = 32
-    window: int = 32  # frames per training window (inference blends windows of this length)
-    lr_generator: float = 1e-3
-    lr_discriminator: float = 1e-2
-    lr_decay: float = 0.1  # applied for the last fifth of the epochs
-    use_sv: bool = True
-    use_adv: bool = True
-    roll_share: float = 0.5  # windows whose camera is rolled about its optical axis (see _roll)
-    threads: int = 0  # torch CPU threads (0: torch's default)
-    #: the motion maps G learns to correct: 'capture' redoes each take's initial fit as capture
-    #: does (dataset.capture_initial_fits: default body, the detector's keypoint definitions,
-    #: the world landmarks' votes; needs rendered takes), 'stored' keeps the takes' own
-    init_fit: str = "stored"
-    #: windows whose world map is blanked (validity 0, rest pose), so G does not lean on
-    #: landmarks that are often wrong and copes without them
-    world_dropout: float = 0.0
+class TrainConfig(OptionGroup):
+    """The training loop."""
+
+    seed: int = option(0, help="seed of the networks' initialization and the batches", min=0)
+    epochs: int = option(30, help="epochs", min=1)
+    iterations_per_epoch: int = option(100, help="steps per epoch", min=1)
+    batch: int = option(32, help="windows per step", min=1)
+    window: int = option(32, help="frames per training window (inference blends windows of this length)", min=2)
+    lr_generator: float = option(1e-3, help="the generator's learning rate", min=0.0)
+    lr_discriminator: float = option(1e-2, help="the discriminator's learning rate", min=0.0)
+    lr_decay: float = option(0.1, help="the learning rates' factor for the last fifth of the epochs", min=0.0)
+    use_sv: bool = option(True, help="the sparse-view loss L_sv")
+    use_adv: bool = option(True, help="the adversarial loss against the marker references")
+    roll_share: float = option(
+        0.5, help="windows whose camera is rolled about its optical axis (see _roll)", min=0.0, max=1.0
+    )
+    threads: int = option(0, help="torch CPU threads (0: torch's default)", min=0)
+    init_fit: str = option(
+        "stored",
+        help="the motion maps G learns to correct: 'capture' redoes each take's initial fit as capture does "
+        "(dataset.capture_initial_fits; needs rendered takes), 'stored' keeps the takes' own",
+        choices=("capture", "stored"),
+    )
+    world_dropout: float = option(
+        0.0,
+        help="windows whose world map is blanked (validity 0, rest pose), so G copes without the landmarks",
+        min=0.0,
+        max=1.0,
+    )
 
 
 @dataclass
-class Config:
-    data: DataConfig = field(default_factory=DataConfig)
-    model: ModelConfig = field(default_factory=ModelConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
+class Config(OptionGroup):
+    """A HybridNet training run's settings, on the capture options' schema (core.util.schema):
+    a TOML file's [data], [model] and [train] sections."""
+
+    data: DataConfig = group(DataConfig, help="the synthetic takes", prefix="data_")
+    model: ModelConfig = group(ModelConfig, help="the network", prefix="model_")
+    train: TrainConfig = group(TrainConfig, help="the training loop", prefix="train_")
 
     def to_dict(self) -> dict:
+        """The settings as nested plain data (what the weights file keeps)."""
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Config":
-        def build(kind, values):
-            known = {f.name for f in fields(kind)}
-            unknown = set(values) - known
-            if unknown:
-                raise ValueError(f"unknown {kind.__name__} settings: {', '.join(sorted(unknown))}")
-            return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
-
-        unknown = set(d) - {"data", "model", "train"}
-        if unknown:
-            raise ValueError(f"unknown config sections: {', '.join(sorted(unknown))} (expected data, model, train)")
-        return cls(
-            build(DataConfig, d.get("data", {})),
-            build(ModelConfig, d.get("model", {})),
-            build(TrainConfig, d.get("train", {})),
-        )
+    def from_dict(cls, d: dict) -> Config:
+        """A config from nested sections ({'train': {...}}) or flat prefixed keys ('train_epochs');
+        an unknown section or setting is a ValueError naming it (schema.from_dict)."""
+        return schema.from_dict(cls, d)
 
 
 def load_config(path: str | Path = DEFAULT_CONFIG, **overrides) -> Config:
@@ -193,41 +200,65 @@ def _roll(motion_map: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
     return torch.as_tensor(q.reshape(B, W, -1), dtype=motion_map.dtype)
 
 
+@dataclass
+class TrainRun:
+    """How a training run runs, not what it learns: ``device`` 'cpu' or 'cuda'; ``resume`` from
+    the checkpoint beside the output; ``progress`` bars on stderr; ``ddp`` processes (torch
+    DistributedDataParallel); ``cache_init_fits``: the set is the config's own, so its redone
+    initial fits may be cached next to the takes."""
+
+    device: str = "cpu"
+    resume: bool = False
+    progress: bool = True
+    ddp: int = 1
+    cache_init_fits: bool = False
+
+
+@dataclass
+class _Job:
+    """What every training process needs: the config, the output, the run settings, the takes,
+    the skeleton the initial fits were made on (or None) and the log."""
+
+    config: Config
+    out: Path
+    run: TrainRun
+    data: TakeSet
+    skeleton: Skeleton | None
+    log: Callable[[str], None] | None
+
+
 def train(
     config: Config,
     out: str | Path,
-    device: str = "cpu",
-    resume: bool = False,
     data: TakeSet | None = None,
-    progress: bool = True,
+    run: TrainRun | None = None,
     log: Callable[[str], None] = print,
-    cache_init_fits: bool = False,
-    ddp: int = 1,
 ) -> Path:
     """Train G (and D when ``use_adv``) and write the generator to ``out`` (.pt): its weights,
     the config, and the training log. Checkpoints go next to it (``out`` + '.ckpt'). With
     ``init_fit = 'capture'`` the takes' initial fits are redone first, and cached next to the
-    takes where the set is the config's own (``data`` None, or ``cache_init_fits``).
+    takes where the set is the config's own (``data`` None, or ``run.cache_init_fits``).
 
-    ``ddp`` > 1 trains in that many processes with torch DistributedDataParallel (gloo on CPU,
-    NCCL on CUDA, one GPU per process): every process draws the same global batch of
+    ``run.ddp`` > 1 trains in that many processes with torch DistributedDataParallel (gloo on
+    CPU, NCCL on CUDA, one GPU per process): every process draws the same global batch of
     ``batch`` windows and trains on its share (``batch`` must divide by ``ddp``), the gradients
     are averaged, so a step is one process's step on the whole batch, but for the dropout
     masks, drawn apart, and on CPU G's BatchNorm statistics, taken over each process's share
     (on CUDA SyncBatchNorm takes them over the whole batch). Process 0 logs (to stderr),
     checkpoints and writes ``out``."""
+    run = run or TrainRun()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tc = config.train
+    tc, device, ddp = config.train, run.device, run.ddp
     if device == "cuda" and not torch.cuda.is_available():
         raise RuntimeError("--device cuda: no CUDA device is available to torch")
     if ddp < 1 or tc.batch % ddp:
         raise ValueError(f"--ddp {ddp}: the batch of {tc.batch} windows must divide into {ddp} equal shares")
     if device == "cuda" and ddp > torch.cuda.device_count():
         raise RuntimeError(f"--ddp {ddp} on CUDA needs {ddp} GPUs; torch sees {torch.cuda.device_count()}")
-    from_cache = data is None or cache_init_fits
+    from_cache = data is None or run.cache_init_fits
     if data is None:
-        bar = TerminalProgress(enabled=progress)
+        bar = TerminalProgress(enabled=run.progress)
         data = load_or_build("train", config.data, progress=bar.stage("takes"))
         bar.close()
     skeleton = None
@@ -236,10 +267,8 @@ def train(
         from ..core.model.body import anny_template
 
         skeleton = anny_template().skeleton  # capture's initial fit and HybridNet run on the default body
-    elif tc.init_fit != "stored":
-        raise ValueError(f"init_fit must be 'capture' or 'stored', got {tc.init_fit!r}")
     if ddp == 1:
-        _train_process(0, 1, "", config, out, device, resume, data, skeleton, progress, log)
+        _train_process(0, 1, "", _Job(config, out, run, data, skeleton, log))
         return out
     import socket
 
@@ -248,17 +277,15 @@ def train(
     with socket.socket() as sock:  # a free port for the processes' rendezvous
         sock.bind(("127.0.0.1", 0))
         address = f"tcp://127.0.0.1:{sock.getsockname()[1]}"
-    args = (ddp, address, config, out, device, resume, data, skeleton, progress, None)
+    args = (ddp, address, _Job(config, out, run, data, skeleton, None))
     tmp.start_processes(_train_process, args=args, nprocs=ddp, start_method="spawn")
     return out
 
 
-def _train_process(rank, world, address, config, out, device, resume, data, skeleton, progress, log) -> None:
+def _train_process(rank: int, world: int, address: str, job: _Job) -> None:
     """train's loop in process ``rank`` of ``world`` (1: this process alone, no process group)."""
-    from tqdm import tqdm
-
-    tc = config.train
-    log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    tc, device = job.config.train, job.run.device
+    log = job.log or (lambda m: print(m, file=sys.stderr, flush=True))
     threads = tc.threads
     if world > 1:
         backend = "nccl" if device == "cuda" else "gloo"
@@ -270,124 +297,153 @@ def _train_process(rank, world, address, config, out, device, resume, data, skel
     if threads:
         torch.set_num_threads(threads)
     try:
-        _train_loop(rank, world, config, out, device, resume, data, skeleton, progress and rank == 0, log, tqdm)
+        _Trainer(job, rank, world, device, log).train(job.run.progress and rank == 0)
     finally:
         if world > 1:
             torch.distributed.destroy_process_group()
 
 
-def _train_loop(rank, world, config, out, device, resume, data, skeleton, progress, log, tqdm) -> None:
-    tc = config.train
-    torch.manual_seed(tc.seed)  # the same G and D on every process
-    rng = np.random.default_rng(tc.seed)  # the same global batches on every process
-    batches = _Batches(data, tc.window, rng, world=config.model.world_input, skeleton=skeleton)
-    if tc.use_adv and batches.q_mb is None:
-        raise ValueError("adversarial training needs marker references in the training set")
-    G = build_generator(config.model).to(device)
-    D = MotionDiscriminator(config.model.discriminator_hidden).to(device)
-    opt_g = torch.optim.Adam(G.parameters(), lr=tc.lr_generator)
-    opt_d = torch.optim.Adam(D.parameters(), lr=tc.lr_discriminator)
-    ckpt = out.with_name(out.name + ".ckpt")
-    start_epoch, history = 0, []
-    if resume and ckpt.exists():
-        state = torch.load(ckpt, map_location=device, weights_only=False)
-        G.load_state_dict(state["generator"])
-        D.load_state_dict(state["discriminator"])
-        opt_g.load_state_dict(state["opt_g"])
-        opt_d.load_state_dict(state["opt_d"])
-        start_epoch, history = state["epoch"], state["history"]
-        rng.bit_generator.state = state["rng"]
-        torch.set_rng_state(state["torch_rng"])
-        if rank == 0:
-            log(f"resumed from {ckpt} after epoch {start_epoch}")
-    D_plain = D  # G's adversarial term: D's weights take no step from it, so no gradient exchange
-    share = slice(rank * tc.batch // world, (rank + 1) * tc.batch // world)
-    if world > 1:
-        from torch.nn.parallel import DistributedDataParallel
+class _Trainer:
+    """One process's training: G, D and their optimizers, the batches and the history."""
 
-        torch.manual_seed(tc.seed + 1 + rank + 1000 * start_epoch)  # each process its own dropout masks
-        if device.startswith("cuda"):  # batch statistics over the whole batch (SyncBatchNorm needs a GPU)
-            G = torch.nn.SyncBatchNorm.convert_sync_batchnorm(G)
-        G, D = DistributedDataParallel(G), DistributedDataParallel(D)
-    decay_from = int(np.ceil(0.8 * tc.epochs))
-    tick = time.perf_counter()
-    bar = tqdm(
-        total=tc.epochs * tc.iterations_per_epoch,
-        initial=start_epoch * tc.iterations_per_epoch,
-        desc="train",
-        unit="it",
-        disable=not progress,
-        dynamic_ncols=True,
-    )
-    for epoch in range(start_epoch, tc.epochs):
-        scale = tc.lr_decay if epoch >= decay_from else 1.0
-        for g in opt_g.param_groups:
+    def __init__(self, job: _Job, rank: int, world: int, device: str, log):
+        config = job.config
+        tc = self.tc = config.train
+        self.job, self.rank, self.world, self.device, self.log = job, rank, world, device, log
+        torch.manual_seed(tc.seed)  # the same G and D on every process
+        self.rng = np.random.default_rng(tc.seed)  # the same global batches on every process
+        self.batches = _Batches(job.data, tc.window, self.rng, world=config.model.world_input, skeleton=job.skeleton)
+        if tc.use_adv and self.batches.q_mb is None:
+            raise ValueError("adversarial training needs marker references in the training set")
+        self.G = build_generator(config.model).to(device)
+        self.D = MotionDiscriminator(config.model.discriminator_hidden).to(device)
+        self.opt_g = torch.optim.Adam(self.G.parameters(), lr=tc.lr_generator)
+        self.opt_d = torch.optim.Adam(self.D.parameters(), lr=tc.lr_discriminator)
+        self.ckpt = job.out.with_name(job.out.name + ".ckpt")
+        self.start_epoch, self.history = 0, []
+        if job.run.resume and self.ckpt.exists():
+            self._restore()
+        self.D_plain = self.D  # G's adversarial term: D's weights take no step from it, so no gradient exchange
+        self.share = slice(rank * tc.batch // world, (rank + 1) * tc.batch // world)
+        if world > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            torch.manual_seed(tc.seed + 1 + rank + 1000 * self.start_epoch)  # each process its own dropout masks
+            if device.startswith("cuda"):  # batch statistics over the whole batch (SyncBatchNorm needs a GPU)
+                self.G = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.G)
+            self.G, self.D = DistributedDataParallel(self.G), DistributedDataParallel(self.D)
+
+    def _restore(self) -> None:
+        state = torch.load(self.ckpt, map_location=self.device, weights_only=False)
+        self.G.load_state_dict(state["generator"])
+        self.D.load_state_dict(state["discriminator"])
+        self.opt_g.load_state_dict(state["opt_g"])
+        self.opt_d.load_state_dict(state["opt_d"])
+        self.start_epoch, self.history = state["epoch"], state["history"]
+        self.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        if self.rank == 0:
+            self.log(f"resumed from {self.ckpt} after epoch {self.start_epoch}")
+
+    def train(self, progress: bool) -> None:
+        """Every epoch from the start (or the checkpoint); process 0 logs, checkpoints and writes
+        the generator."""
+        from tqdm import tqdm
+
+        tc = self.tc
+        tick = time.perf_counter()
+        bar = tqdm(
+            total=tc.epochs * tc.iterations_per_epoch,
+            initial=self.start_epoch * tc.iterations_per_epoch,
+            desc="train",
+            unit="it",
+            disable=not progress,
+            dynamic_ncols=True,
+        )
+        for epoch in range(self.start_epoch, tc.epochs):
+            mean = self._epoch(epoch, bar)
+            self.history.append(
+                {
+                    "epoch": epoch + 1,
+                    "L_sv": float(mean[0]),
+                    "L_G": float(mean[1]),
+                    "L_D": float(mean[2]),
+                    "seconds": time.perf_counter() - tick,
+                }
+            )
+            if self.rank:
+                continue
+            self.log(f"epoch {epoch + 1}/{tc.epochs}: L_sv {mean[0]:.4f}  L_G {mean[1]:.4f}  L_D {mean[2]:.4f}")
+            self._checkpoint(epoch)
+        bar.close()
+        if self.rank == 0:
+            save_generator(self.G.module if self.world > 1 else self.G, self.job.config, self.history, self.job.out)
+
+    def _epoch(self, epoch: int, bar) -> np.ndarray:
+        """One epoch's steps; the mean (L_sv, L_G, L_D) over them (and over the processes)."""
+        tc = self.tc
+        scale = tc.lr_decay if epoch >= int(np.ceil(0.8 * tc.epochs)) else 1.0
+        for g in self.opt_g.param_groups:
             g["lr"] = tc.lr_generator * scale
-        for g in opt_d.param_groups:
+        for g in self.opt_d.param_groups:
             g["lr"] = tc.lr_discriminator * scale
-        G.train()
-        D.train()
+        self.G.train()
+        self.D.train()
         sums = torch.zeros(3, dtype=torch.float64)
         for it in range(tc.iterations_per_epoch):
-            sample = batches.sample(tc.batch, tc.roll_share, tc.world_dropout)
-            q_init, conf, q_sv, q_mb, q_w, v_w = (x[share].to(device) if x is not None else None for x in sample)
-            q_hat = G(q_init, conf, q_w, v_w)
-            loss_d = torch.zeros(())
-            if tc.use_adv:
-                fake = normalize_quats(q_hat).detach()
-                if world > 1:  # one forward through the wrapped D per backward
-                    scores = D(torch.cat([q_mb, fake]))
-                    d_loss = discriminator_loss(scores[: len(q_mb)], scores[len(q_mb) :])
-                else:
-                    d_loss = discriminator_loss(D(q_mb), D(fake))
-                opt_d.zero_grad()
-                d_loss.backward()
-                opt_d.step()
-                loss_d = d_loss.detach()
-            d_fake = D_plain(normalize_quats(q_hat)) if tc.use_adv else None
-            loss_g = generator_loss(q_hat, q_sv, d_fake, use_sv=tc.use_sv, use_adv=tc.use_adv)
-            opt_g.zero_grad()
-            loss_g.backward()
-            opt_g.step()
-            with torch.no_grad():
-                sums += torch.tensor([sparse_view_loss(q_hat, q_sv).item(), loss_g.item(), loss_d.item()])
+            sums += self._step()
             bar.update()
             bar.set_postfix(epoch=epoch + 1, L_sv=f"{sums[0].item() / (it + 1):.3f}")  # this epoch's running mean
-        if world > 1:  # every process's share: the whole batch's mean
+        if self.world > 1:  # every process's share: the whole batch's mean
             torch.distributed.all_reduce(sums)
-            sums /= world
-        mean = sums.numpy() / tc.iterations_per_epoch
-        history.append(
-            {
-                "epoch": epoch + 1,
-                "L_sv": float(mean[0]),
-                "L_G": float(mean[1]),
-                "L_D": float(mean[2]),
-                "seconds": time.perf_counter() - tick,
-            }
-        )
-        if rank:
-            continue
-        log(f"epoch {epoch + 1}/{tc.epochs}: L_sv {mean[0]:.4f}  L_G {mean[1]:.4f}  L_D {mean[2]:.4f}")
-        plain = G.module if world > 1 else G
-        with atomic_write(ckpt) as tmp:
+            sums /= self.world
+        return sums.numpy() / tc.iterations_per_epoch
+
+    def _step(self) -> torch.Tensor:
+        """One step of D (adversarial training) then G on this process's share of a batch:
+        (L_sv, L_G, L_D)."""
+        tc, G, D = self.tc, self.G, self.D
+        sample = self.batches.sample(tc.batch, tc.roll_share, tc.world_dropout)
+        q_init, conf, q_sv, q_mb, q_w, v_w = (x[self.share].to(self.device) if x is not None else None for x in sample)
+        q_hat = G(q_init, conf, q_w, v_w)
+        loss_d = torch.zeros(())
+        if tc.use_adv:
+            fake = normalize_quats(q_hat).detach()
+            if self.world > 1:  # one forward through the wrapped D per backward
+                scores = D(torch.cat([q_mb, fake]))
+                d_loss = discriminator_loss(scores[: len(q_mb)], scores[len(q_mb) :])
+            else:
+                d_loss = discriminator_loss(D(q_mb), D(fake))
+            self.opt_d.zero_grad()
+            d_loss.backward()
+            self.opt_d.step()
+            loss_d = d_loss.detach()
+        d_fake = self.D_plain(normalize_quats(q_hat)) if tc.use_adv else None
+        loss_g = generator_loss(q_hat, q_sv, d_fake, use_sv=tc.use_sv, use_adv=tc.use_adv)
+        self.opt_g.zero_grad()
+        loss_g.backward()
+        self.opt_g.step()
+        with torch.no_grad():
+            return torch.tensor([sparse_view_loss(q_hat, q_sv).item(), loss_g.item(), loss_d.item()])
+
+    def _checkpoint(self, epoch: int) -> None:
+        """Everything a resumed run needs after ``epoch``, atomically."""
+        plain = self.G.module if self.world > 1 else self.G
+        with atomic_write(self.ckpt) as tmp:
             torch.save(
                 {
                     "generator": plain.state_dict(),
-                    "discriminator": D_plain.state_dict(),
-                    "opt_g": opt_g.state_dict(),
-                    "opt_d": opt_d.state_dict(),
+                    "discriminator": self.D_plain.state_dict(),
+                    "opt_g": self.opt_g.state_dict(),
+                    "opt_d": self.opt_d.state_dict(),
                     "epoch": epoch + 1,
-                    "history": history,
-                    "rng": rng.bit_generator.state,
+                    "history": self.history,
+                    "rng": self.rng.bit_generator.state,
                     "torch_rng": torch.get_rng_state(),
-                    "config": config.to_dict(),
+                    "config": self.job.config.to_dict(),
                 },
                 tmp,
             )
-    bar.close()
-    if rank == 0:
-        save_generator(G.module if world > 1 else G, config, history, out)
 
 
 def _init_cache(config: Config) -> Path:

@@ -58,6 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from challencap_blender.core.detect.contacts import HEELS, foot_offsets, motion_foot_positions
+from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.detect.silhouette import Silhouettes
 from challencap_blender.core.hybridnet.network import SHIPPED_WEIGHTS, correct_motion, load_generator, take_world_map
 from challencap_blender.core.model.body import anny_template
@@ -78,7 +79,7 @@ from challencap_blender.core.pipeline.stages import take_contacts
 from challencap_blender.core.render.masks import render_masks
 from challencap_blender.references.synthetic_takes import DETECTOR_MODEL, FPS, load_detector_model
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, DataConfig, load_or_build, load_or_build_video_takes
-from challencap_blender.training.train import DEFAULT_CONFIG, load_config, train
+from challencap_blender.training.train import DEFAULT_CONFIG, TrainRun, load_config, train
 
 ROOT = Path(__file__).resolve().parents[2]
 ABLATIONS = {
@@ -173,7 +174,12 @@ def optimization_table(video_takes: list[dict], hybrid: list[np.ndarray]) -> tup
             sil = Silhouettes(take["masks"], float(take["mask_scale"]), tuple(int(v) for v in take["image_size"]))
             q0 = q_h if start == "hybrid" else take["quats_init"]
             r = refine_motion(
-                tpl.skeleton, take["K"], q0, take["root_t_init"], take["keypoints"], take["conf"], sil, tpl, options
+                tpl,
+                take["K"],
+                q0,
+                take["root_t_init"],
+                Observations(take["keypoints"], take["conf"], silhouettes=sil),
+                options=options,
             )
             motions.append((r.quats, r.root_t))
             frames += len(q0)
@@ -263,7 +269,7 @@ def _train_ablation(job) -> Path:
     import torch
 
     torch.set_num_threads(config.train.threads or torch.get_num_threads())
-    return train(config, path, progress=False, log=lambda m: print(f"{path.stem}: {m}", file=sys.stderr))
+    return train(config, path, run=TrainRun(progress=False), log=lambda m: print(f"{path.stem}: {m}", file=sys.stderr))
 
 
 def ablation_weights(config_path: Path, folder: Path, retrain: bool, jobs: int) -> dict[str, Path]:
@@ -324,9 +330,14 @@ def _refined(take: dict, quats, root_t, conf, templates: dict, options: RefineOp
         tpl, quats, root_t, take.get("landmarks"), take.get("landmarks_world"), take["keypoints"], FPS
     )
     r = refine_motion(
-        tpl.skeleton, take["K"], quats, root_t, take["keypoints"], conf, sil, tpl, options,
-        world=take.get("world"), contacts=contacts, ground=ground,
-    )  # fmt: skip
+        tpl,
+        take["K"],
+        quats,
+        root_t,
+        Observations(take["keypoints"], conf, silhouettes=sil, world=take.get("world"), contacts=contacts),
+        options=options,
+        ground=ground,
+    )
     return r.quats, r.root_t
 
 

@@ -72,12 +72,12 @@ def cpu_seconds() -> float:
 
 def timed_pass(video: Path, workers: int):
     """(detections, wall seconds, CPU seconds of every process) of one detection pass."""
-    from challencap_blender.core.detect.detection import detect_video
+    from challencap_blender.core.detect.detection import DetectOptions, detect_video
     from challencap_blender.core.detect.video import probe
 
     frames = range(probe(video).frame_count)
     tick, cpu = time.perf_counter(), cpu_seconds()
-    found = detect_video(video, frames, workers=workers)
+    found = detect_video(video, frames, DetectOptions(workers=workers))
     return found, time.perf_counter() - tick, cpu_seconds() - cpu
 
 

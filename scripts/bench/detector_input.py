@@ -47,13 +47,13 @@ def film(folder: Path, clips: list[str], size: str) -> list[Path]:
 def detect_take(take: Path, side: int):
     """The detection pass on a take's video with frames shrunk to ``side``: (Detections, wall
     seconds of detecting, CPU seconds)."""
-    from challencap_blender.core.detect.detection import detect_frames
+    from challencap_blender.core.detect.detection import DetectOptions, detect_frames
     from challencap_blender.core.detect.video import iter_frames, probe
 
     info = probe(take / "video.mp4")
     images = [image for _, image in iter_frames(take / "video.mp4")]
     cpu = time.process_time()
-    found = detect_frames(images, len(images), (info.width, info.height), segmentation=True, input_max_side=side)
+    found = detect_frames(images, len(images), (info.width, info.height), settings=DetectOptions(input_max_side=side))
     return found, found.timings["detect"], time.process_time() - cpu
 
 

@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.fit.monocular import fit_monocular, fit_multiview
 from challencap_blender.core.fit.options import FitOptions
 from challencap_blender.core.model.body import anny_template
@@ -61,7 +62,7 @@ def main() -> None:
             kp = project_points(truth, cam.K) + rng.normal(0, args.noise, truth.shape[:2] + (2,))
             opts = FitOptions() if smooth else FitOptions(keyframe_step=1)
             tick = time.perf_counter()
-            r = fit_monocular(skeleton, cam.K, kp, np.ones(truth.shape[:2]), opts)
+            r = fit_monocular(skeleton, cam.K, Observations(kp, np.ones(truth.shape[:2])), opts)
             dt = time.perf_counter() - tick
             ra, ab = errors(skeleton.joints_from_angles(r.theta, r.root_rotvec, r.root_t), truth)
             print(

@@ -34,6 +34,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.model.skeleton import JOINT_DOF_START, JOINT_INDEX, quat_to_rotmat
 from challencap_blender.core.optimize.extremities import (
     END_JOINT_INDICES,
@@ -100,9 +101,11 @@ def initial_fit(take: dict) -> tuple[np.ndarray, np.ndarray]:
     template = _template()
     world = take["world"]
     fit = fit_monocular(
-        template.skeleton, take["K"], take["keypoints"], take["conf"],
-        keypoint_offsets=keypoint_offsets(template), world=world,
-    )  # fmt: skip
+        template.skeleton,
+        take["K"],
+        Observations(take["keypoints"], take["conf"], world=world),
+        keypoint_offsets=keypoint_offsets(template),
+    )
     return fit.quats(template.skeleton), fit.root_t
 
 

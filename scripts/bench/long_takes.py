@@ -44,12 +44,14 @@ def run_one(source: Path, frames: int, silhouettes: bool, overrides: dict) -> di
 
     import numpy as np
 
+    from challencap_blender.core.detect.observations import Observations
     from challencap_blender.core.io.detections import RefineInputs
     from challencap_blender.core.pipeline.options import CaptureOptions
     from challencap_blender.core.pipeline.stages import solve_stages
 
     inputs = RefineInputs.load(source / "detections.npz")
-    T0 = len(inputs.keypoints)
+    seen = inputs.observations
+    T0 = len(seen)
     order = np.concatenate([np.arange(T0), np.arange(T0)[::-1]])
     idx = np.resize(order, frames)
 
@@ -57,13 +59,13 @@ def run_one(source: Path, frames: int, silhouettes: bool, overrides: dict) -> di
         return None if a is None else np.asarray(a)[idx]
 
     options = CaptureOptions.from_dict({"silhouettes": silhouettes} | overrides)
-    masks = inputs.silhouettes.subset(idx) if silhouettes and inputs.silhouettes is not None else None
-    tick = time.perf_counter()
-    stages = solve_stages(
-        inputs.template, inputs.camera(), loop(inputs.keypoints), loop(inputs.confidence), masks, options,
-        world=loop(inputs.world), contacts=loop(inputs.contacts), landmarks=loop(inputs.landmarks),
-        landmarks_world=loop(inputs.landmarks_world),
+    looped = Observations(
+        loop(seen.keypoints), loop(seen.confidence), world=loop(seen.world), contacts=loop(seen.contacts),
+        landmarks=loop(seen.landmarks), landmarks_world=loop(seen.landmarks_world), distortion=seen.distortion,
+        silhouettes=seen.silhouettes.subset(idx) if silhouettes and seen.silhouettes is not None else None,
     )  # fmt: skip
+    tick = time.perf_counter()
+    stages = solve_stages(inputs.template, inputs.camera, looped, options)
     seconds = time.perf_counter() - tick
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: kB
     return {"frames": frames, "peak_mb": peak_mb, "seconds": seconds, "timings": stages.timings}

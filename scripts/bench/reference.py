@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -68,22 +69,16 @@ METHODS = (
 
 
 def detections(cams, frames):
+    """Each view's detections scored as capture scores them (the label-flip fix, which the
+    peer's world joints get too, and C): the Observations in that camera's undistorted pixels
+    (without the landmarks, as this benchmark has always solved), and the raw keypoints."""
     out = {}
     for name, cam in cams.items():
         found = detect_keypoints(cams_video(name), frames)
-        # as capture does: the label-flip fix (the peer's world joints get it too) and C
-        d = score_detections(
-            found.keypoints, found.confidence, found.world, found.silhouettes,
-            landmarks=found.landmarks, landmarks_world=found.landmarks_world, fps=probe(cams_video(name)).fps,
-        )  # fmt: skip
+        seen = score_detections(found, probe(cams_video(name)).fps)
         out[name] = dict(
-            kp_raw=d.keypoints,
-            kp=cam.undistort_pixels(d.keypoints),
-            conf=d.visibility,
-            calibrated=d.confidence,
-            sil=found.silhouettes,
-            world=d.world,
-            contacts=d.contacts,
+            kp_raw=seen.keypoints,
+            observations=replace(seen.undistorted(cam), landmarks=None, landmarks_world=None),
         )
     return out
 
@@ -110,8 +105,8 @@ def main() -> None:
     tick = time.perf_counter()
     det = detections(cams, frames)
     print(f"detected 4 views x {len(frames)} frames in {time.perf_counter() - tick:.0f} s", file=sys.stderr)
-    kp = np.stack([det[n]["kp"] for n in names], 1)
-    conf = np.stack([det[n]["conf"] for n in names], 1)
+    kp = np.stack([det[n]["observations"].keypoints for n in names], 1)
+    conf = np.stack([det[n]["observations"].visibility for n in names], 1)
     ref, used = robust_triangulation(list(cams.values()), kp, conf, 0.5)
     ok = np.all(used[:, JOINTS] >= 2, axis=1)
     template = resolve_template("anny")
@@ -134,19 +129,20 @@ def main() -> None:
         options = CaptureOptions.from_dict(
             {"weights": args.weights, "confidence": args.confidence, **dict(kv.split("=", 1) for kv in args.set)}
         )
-        c = d["calibrated"] if args.confidence == "calibrated" else d["conf"]
-        inputs = dict(visibility=d["conf"], world=d["world"], contacts=d["contacts"])
-        full = solve_stages(template, cam, d["kp"], c, d["sil"], options, **inputs)
+        observed = d["observations"]
+        if args.confidence != "calibrated":
+            observed = replace(observed, confidence=observed.visibility)
+        full = solve_stages(template, cam, observed, options)
         without = {
             term: solve_stages(
-                template, cam, d["kp"], c, d["sil"],
-                CaptureOptions.from_dict({"terms": tuple(k for k in TERMS if k != term)}, options), **inputs,
+                template,
+                cam,
+                observed,
+                CaptureOptions.from_dict({"terms": tuple(k for k in TERMS if k != term)}, options),
             )
             for term in ("silhouette", "contact")
-        }  # fmt: skip
-        kept = solve_stages(
-            template, cam, d["kp"], c, d["sil"], CaptureOptions.from_dict({"keep_shape": True}, options), **inputs
-        )
+        }
+        kept = solve_stages(template, cam, observed, CaptureOptions.from_dict({"keep_shape": True}, options))
         if full.shape is not None:
             print(f"{name}: {full.shape.summary()}", file=sys.stderr)
         # each motion with the body it is on (the fitted one after core/shape.py)
@@ -162,7 +158,7 @@ def main() -> None:
             "ours without E_C": (without["contact"].quats, without["contact"].root_t, without["contact"].template),
             "ours with the default body's shape kept": (kept.quats, kept.root_t, kept.template),
         }
-        sil = d["sil"].undistort(cam.K, cam.dist) if cam.has_distortion else d["sil"]
+        sil = observed.silhouettes.undistort(cam.K, cam.dist) if cam.has_distortion else observed.silhouettes
         for method in METHODS:
             if method in motions:
                 q, t, body = motions[method]
@@ -170,7 +166,7 @@ def main() -> None:
             elif method == FLOOR:
                 pred_cam = cam.world_to_camera(floor_world)
             else:
-                pred_cam = d["world"]  # hip-centred, camera-aligned axes
+                pred_cam = observed.world  # hip-centred, camera-aligned axes
             valid = ok & np.isfinite(pred_cam).all(axis=(1, 2))
             P = pred_cam[valid][:, JOINTS]
             R = ref_cam[valid][:, JOINTS]
@@ -190,8 +186,10 @@ def main() -> None:
                     if other == name:
                         continue
                     uv = cams[other].project(world_pts)
-                    seen = det[other]["conf"] > 0.5
-                    scores.append(pck(uv, det[other]["kp"], 0.3, root=None, visible=seen & ok[:, None]))
+                    seen = det[other]["observations"].visibility > 0.5
+                    scores.append(
+                        pck(uv, det[other]["observations"].keypoints, 0.3, root=None, visible=seen & ok[:, None])
+                    )
                 row.setdefault("reprojection PCK@0.3 in the 3 unseen views (%)", []).append(float(np.mean(scores)))
                 masks = render_masks(body.skin(q, t), body.faces, cam.K, sil.image_size)
                 both = sil.valid

@@ -26,9 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.detect.silhouette import Silhouettes
 from challencap_blender.core.fit.monocular import fit_monocular
-from challencap_blender.core.fit.shape import fit_phenotype
+from challencap_blender.core.fit.shape import ShapeFitOptions, fit_phenotype
 from challencap_blender.core.hybridnet.network import (
     SHIPPED_WEIGHTS,
     canonical_hemisphere,
@@ -65,9 +66,11 @@ def prepare(takes: list[dict], weights: str) -> list[dict]:
     out = []
     for i, t in enumerate(takes):
         fit = fit_monocular(
-            default.skeleton, t["K"], t["keypoints"], t["conf"], keypoint_offsets=keypoint_offsets(default),
-            world=t.get("world"),
-        )  # fmt: skip
+            default.skeleton,
+            t["K"],
+            Observations(t["keypoints"], t["conf"], world=t.get("world")),
+            keypoint_offsets=keypoint_offsets(default),
+        )
         q_init = canonical_hemisphere(fit.quats(default.skeleton))
         q = correct_motion(q_init, t["conf"], G, world=take_world_map(t, default.skeleton))
         true = anny_template(**dict(zip(PHENOTYPE_ORDER, t["phenotype"].tolist())))
@@ -84,9 +87,14 @@ def refined(p: dict, template, root_t: np.ndarray) -> np.ndarray:
         template, p["quats"], root_t, t.get("landmarks"), t.get("landmarks_world"), t["keypoints"], FPS
     )
     r = refine_motion(
-        template.skeleton, t["K"], p["quats"], root_t, t["keypoints"], t["conf"], sil, template, RefineOptions(),
-        world=t.get("world"), contacts=contacts, ground=ground,
-    )  # fmt: skip
+        template,
+        t["K"],
+        p["quats"],
+        root_t,
+        Observations(t["keypoints"], t["conf"], silhouettes=sil, world=t.get("world"), contacts=contacts),
+        options=RefineOptions(),
+        ground=ground,
+    )
     return template.skeleton.joints_from_quats(r.quats, r.root_t)
 
 
@@ -132,12 +140,10 @@ def main() -> None:
             fit_phenotype(
                 p["quats"],
                 p["root_t"],
-                p["take"]["keypoints"],
-                p["take"]["conf"],
+                Observations(p["take"]["keypoints"], p["take"]["conf"], world=p["take"].get("world")),
                 p["take"]["K"],
-                world=p["take"].get("world"),
-                **kw,
-            )  # fmt: skip
+                options=ShapeFitOptions(**kw),
+            )
             for p in prepared
         ]
         took = (time.perf_counter() - tick) / len(prepared)

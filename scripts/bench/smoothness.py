@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.detect.silhouette import Silhouettes
 from challencap_blender.core.hybridnet.network import (
     SHIPPED_WEIGHTS,
@@ -68,9 +69,14 @@ def score(prepared: list[tuple], smoothness: float) -> dict[str, float]:
             tpl, q, t["root_t_init"], t.get("landmarks"), t.get("landmarks_world"), t["keypoints"], FPS
         )
         r = refine_motion(
-            tpl.skeleton, t["K"], q, t["root_t_init"], t["keypoints"], t["conf"], sil, tpl, options,
-            world=t.get("world"), contacts=contacts, ground=ground,
-        )  # fmt: skip
+            tpl,
+            t["K"],
+            q,
+            t["root_t_init"],
+            Observations(t["keypoints"], t["conf"], silhouettes=sil, world=t.get("world"), contacts=contacts),
+            options=options,
+            ground=ground,
+        )
         pred = tpl.skeleton.joints_from_quats(r.quats, r.root_t)
         preds.append(pred)
         accel.append((acceleration_error(pred, gt), len(gt)))

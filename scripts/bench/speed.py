@@ -25,7 +25,8 @@ import time
 import numpy as np
 
 from challencap_blender.core.detect.contacts import contact_probabilities, flatten_feet, torso_lengths_px
-from challencap_blender.core.detect.detection import detect_keypoints
+from challencap_blender.core.detect.detection import DetectOptions, detect_keypoints
+from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.fit.monocular import fit_monocular
 from challencap_blender.core.model.landmarks import keypoint_offsets, posed_landmarks, regressor_for
 from challencap_blender.core.optimize.refine import refine_motion
@@ -77,25 +78,26 @@ def main() -> None:
     motion, template = result.motion, result.template
     T = len(motion)
     t = dict(result.timings)
-    plain = detect_keypoints(video, result.frames, segmentation=False)
+    plain = detect_keypoints(video, result.frames, settings=DetectOptions(segmentation=False))
     t["detect (keypoints only)"] = plain.timings["detect"]
-    t["hands"] = detect_keypoints(video, result.frames, segmentation=True, hands=True).timings["hands"]
+    t["hands"] = detect_keypoints(video, result.frames, settings=DetectOptions(hands=True)).timings["hands"]
     kp = camera.undistort_pixels(motion.keypoints2d)
     conf = motion.keypoints_conf
     sil = result.silhouettes.undistort(camera.K, camera.dist) if camera.has_distortion else result.silhouettes
     quats_hybrid, root_init = motion.extras["quats_hybrid"], motion.extras["root_t_init"]
     offsets = keypoint_offsets(template)
     t["fit"] = best_of(
-        args.repeats, lambda: fit_monocular(template.skeleton, camera.K, kp, conf, keypoint_offsets=offsets)
+        args.repeats,
+        lambda: fit_monocular(template.skeleton, camera.K, Observations(kp, conf), keypoint_offsets=offsets),
     )
-    t["hybrid"] = best_of(args.repeats, lambda: run_hybridnet(motion.extras["quats_init"], conf))
+    t["hybrid"] = best_of(args.repeats, lambda: run_hybridnet(motion.extras["quats_init"], Observations(kp, conf)))
     contacts = motion.extras["contacts"]
     ground = ground_plane(template, quats_hybrid, root_init, contacts)
     t["refine"] = best_of(
         args.repeats,
         lambda: refine_motion(
-            template.skeleton, camera.K, quats_hybrid, root_init, kp, conf, sil, template,
-            world=result.world_landmarks, contacts=contacts, ground=ground,
+            template, camera.K, quats_hybrid, root_init,
+            Observations(kp, conf, silhouettes=sil, world=result.world_landmarks, contacts=contacts), ground=ground,
         ),
     )  # fmt: skip
 
@@ -126,11 +128,18 @@ def main() -> None:
     t_long = best_of(
         1,
         lambda: refine_motion(
-            template.skeleton, camera.K, quats_hybrid[idx], root_init[idx], kp[idx], conf[idx], long_sil, template
+            template,
+            camera.K,
+            quats_hybrid[idx],
+            root_init[idx],
+            Observations(kp[idx], conf[idx], silhouettes=long_sil),
         ),
     )
     t_long_nosil = best_of(
-        1, lambda: refine_motion(template.skeleton, camera.K, quats_hybrid[idx], root_init[idx], kp[idx], conf[idx])
+        1,
+        lambda: refine_motion(
+            template.skeleton, camera.K, quats_hybrid[idx], root_init[idx], Observations(kp[idx], conf[idx])
+        ),
     )
 
     # cancel: from Esc (the flag raised halfway through a stage) to the stage stopping
@@ -144,14 +153,11 @@ def main() -> None:
         )
     latency["refine, 1,000 frames"] = cancel_latency(
         lambda progress, cancel: refine_motion(
-            template.skeleton,
+            template,
             camera.K,
             quats_hybrid[idx],
             root_init[idx],
-            kp[idx],
-            conf[idx],
-            long_sil,
-            template,
+            Observations(kp[idx], conf[idx], silhouettes=long_sil),
             progress=stage_progress(progress, "refine", cancel),
         ),
         "refine",

@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 
+from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.fit.monocular import fit_monocular
 from challencap_blender.core.fit.options import FitOptions
 from challencap_blender.core.model.body import anny_template
@@ -69,7 +70,11 @@ def main() -> None:
         fitted = []
         for t in takes:
             r = fit_monocular(
-                default.skeleton, t["K"], t["keypoints"], t["conf"], opts, keypoint_offsets=offsets, world=t["world"]
+                default.skeleton,
+                t["K"],
+                Observations(t["keypoints"], t["conf"], world=t["world"]),
+                opts,
+                keypoint_offsets=offsets,
             )
             fitted.append(default.skeleton.joints_from_angles(r.theta, r.root_rotvec, r.root_t))
         took = (time.perf_counter() - tick) / len(takes)

@@ -18,6 +18,7 @@ import itertools
 
 import numpy as np
 
+from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.detect.silhouette import Silhouettes
 from challencap_blender.core.fit.monocular import fit_monocular
 from challencap_blender.core.hybridnet.network import (
@@ -73,9 +74,11 @@ def main() -> None:
         c = t.get(hybrid_conf, t["conf"])  # error-model takes have only their simulated visibility
         if args.refit_init:
             fit = fit_monocular(
-                tpl.skeleton, t["K"], t["keypoints"], t["conf"], keypoint_offsets=keypoint_offsets(tpl),
-                world=t.get("world"),
-            )  # fmt: skip
+                tpl.skeleton,
+                t["K"],
+                Observations(t["keypoints"], t["conf"], world=t.get("world")),
+                keypoint_offsets=keypoint_offsets(tpl),
+            )
             t = {**t, "quats_init": canonical_hemisphere(fit.quats(tpl.skeleton)), "root_t_init": fit.root_t}
         prepared.append((t, tpl, sil, correct_motion(t["quats_init"], c, G, world=take_world_map(t, tpl.skeleton)), gt))
     inits = np.concatenate(
@@ -107,9 +110,14 @@ def main() -> None:
                 tpl, q, t["root_t_init"], t.get("landmarks"), t.get("landmarks_world"), t["keypoints"], FPS
             )
             r = refine_motion(
-                tpl.skeleton, t["K"], q, t["root_t_init"], t["keypoints"], c, sil, tpl, options,
-                world=t.get("world"), contacts=contacts, ground=ground,
-            )  # fmt: skip
+                tpl,
+                t["K"],
+                q,
+                t["root_t_init"],
+                Observations(t["keypoints"], c, silhouettes=sil, world=t.get("world"), contacts=contacts),
+                options=options,
+                ground=ground,
+            )
             preds.append(tpl.skeleton.joints_from_quats(r.quats, r.root_t))
         p = np.concatenate(preds)
         slides = [foot_sliding(pred, still_ankles(gt)) for pred, (*_, gt) in zip(preds, prepared)]

@@ -108,6 +108,7 @@ def test_capture_operator_bakes_a_new_action_on_10_demo_frames(addon, tmp_path):
 def test_failed_and_cancelled_captures_leave_the_scene_unchanged(addon, tmp_path):
     from challencap_blender.blender.capture_op import apply_capture, capture_job
     from challencap_blender.core.pipeline.options import CaptureOptions
+    from challencap_blender.worker import CaptureWork
 
     s = addon.challencap
     bad = tmp_path / "broken.mp4"
@@ -124,7 +125,7 @@ def test_failed_and_cancelled_captures_leave_the_scene_unchanged(addon, tmp_path
     assert _state() == before
     # the worker cancelled while it runs: apply reports it and touches nothing
     video, _ = demo_clip()
-    job = capture_job(str(video), CaptureOptions.from_dict({"frames": "0:60", "fov_deg": 35.0})).start()
+    job = capture_job(CaptureWork(str(video), CaptureOptions.from_dict({"frames": "0:60", "fov_deg": 35.0}))).start()
     job.cancel()
     job.wait(120)
     assert job.finished
@@ -132,9 +133,8 @@ def test_failed_and_cancelled_captures_leave_the_scene_unchanged(addon, tmp_path
     assert status == {"CANCELLED"} and "cancelled" in message
     assert _state() == before
     # a finished worker's result bakes; a baking failure removes what it made
-    job = capture_job(
-        str(video), CaptureOptions.from_dict({"frames": "40:45", "fov_deg": 35.0, "stages": "init"})
-    ).start()
+    options = CaptureOptions.from_dict({"frames": "40:45", "fov_deg": 35.0, "stages": "init"})
+    job = capture_job(CaptureWork(str(video), options)).start()
     job.wait(300)
     assert job.error is None and job.stage in ("fit", "shape", "detect") and np.isfinite(job.fps)
     job.result.motion.quats[:] = np.nan  # a broken result: baking must fail cleanly

@@ -12,7 +12,7 @@ from challencap_blender.core.model.body import ANNY_TO_BODY, Template  # noqa: E
 from challencap_blender.references import synthetic_motion as synthetic  # noqa: E402
 from challencap_blender.rigging.rig import RiggedScan, rig_scan  # noqa: E402
 from challencap_blender.rigging.scan import ScanError, normalize_scan, up_rotation  # noqa: E402
-from challencap_blender.rigging.transfer import TransferOptions, closest_points, transfer_weights  # noqa: E402
+from challencap_blender.rigging.transfer import Surface, TransferOptions, closest_points, transfer_weights  # noqa: E402
 from challencap_blender.templates import resolve_template  # noqa: E402
 
 Z_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
@@ -193,9 +193,8 @@ def test_inpainting_fills_what_the_body_does_not_reach():
     normals = np.tile([0.0, 0, 1], (n * n, 1))
     from challencap_blender.rigging.scan import vertex_normals
 
-    w, known = transfer_weights(
-        scan, quads, vertex_normals(scan, quads), grid, quads, normals, body_w, TransferOptions(max_distance=0.05)
-    )
+    surfaces = (Surface(scan, quads, vertex_normals(scan, quads)), Surface(grid, quads, normals))
+    w, known = transfer_weights(*surfaces, body_w, TransferOptions(max_distance=0.05))
     assert known[grid[:, 0] < 0.6].all() and not known[grid[:, 0] > 0.9].any()
     np.testing.assert_allclose(w.sum(1), 1.0, atol=1e-9)
     # harmonic: smooth across the attachment (no seam) and bounded by the weights at the root
@@ -205,9 +204,7 @@ def test_inpainting_fills_what_the_body_does_not_reach():
     flap = grid[:, 0] > 0.9
     assert abs(w[flap, 1].mean() - 0.5) < 0.02
     assert (w[flap, 1].max() < 1.0) and (w[flap, 1].min() > 0.0)
-    w4, _ = transfer_weights(
-        scan, quads, vertex_normals(scan, quads), grid, quads, normals, body_w, TransferOptions(max_influences=1)
-    )
+    w4, _ = transfer_weights(*surfaces, body_w, TransferOptions(max_influences=1))
     assert ((w4 > 0).sum(1) == 1).all()
 
 
@@ -364,7 +361,11 @@ def test_weight_transfer_in_chunks_matches_one_pass(template, monkeypatch):
     scan[template.vertices[:, 1] > 1.45] *= 1.05  # the head off the body: inpainted
     normals = vertex_normals(scan, template.faces)
     body_normals = vertex_normals(template.vertices, template.faces)
-    args = (scan, template.faces, normals, template.vertices, template.faces, body_normals, template.weights)
+    args = (
+        Surface(scan, template.faces, normals),
+        Surface(template.vertices, template.faces, body_normals),
+        template.weights,
+    )
     whole, known = transfer_weights(*args, TransferOptions(max_influences=3))
     assert 0.02 < (~known).mean() < 0.5
     monkeypatch.setattr(transfer, "CLOSEST_CHUNK", 777)

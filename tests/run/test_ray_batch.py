@@ -120,7 +120,7 @@ def test_a_long_takes_detection_chunks_run_as_ray_tasks_and_match_one_stream(clu
             ran.append(job[0])
             yield job, result
 
-    one = detection.detect_video(path, range(120), workers=1)
-    two = detection.detect_video(path, range(120), workers=2, runner=runner)
+    one = detection.detect_video(path, range(120), detection.DetectOptions(workers=1))
+    two = detection.detect_video(path, range(120), detection.DetectOptions(workers=2), runner=runner)
     assert sorted(ran) == [0, 1] and two.timings["chunks"] == 2
     assert_like_one_stream(one, two, first_chunk=60)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.hybridnet.network import (
     SHIPPED_WEIGHTS,
     align_hemisphere,
@@ -23,7 +24,9 @@ from challencap_blender.references.synthetic_takes import (
 )
 from challencap_blender.training import dataset
 from challencap_blender.training.dataset import DataConfig, TakeSet
-from challencap_blender.training.train import Config, TrainConfig, load_config, train
+from challencap_blender.training.train import Config, TrainConfig, TrainRun, load_config, train
+
+QUIET = TrainRun(progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -147,13 +150,13 @@ def test_training_writes_loadable_weights_and_resumes(tmp_path, takes):
     cfg = Config(train=TrainConfig(epochs=2, iterations_per_epoch=3, batch=4, window=12, init_fit="stored"))
     cfg.model.global_channels, cfg.model.joint_channels, cfg.model.hidden = 16, 4, 32
     cfg.model.world_input = False
-    out = train(cfg, tmp_path / "g.pt", data=data, progress=False, log=lambda m: None)
+    out = train(cfg, tmp_path / "g.pt", data, QUIET, log=lambda m: None)
     G, meta = load_generator(out)
     assert len(meta["history"]) == 2 and meta["config"]["train"]["window"] == 12
     q = correct_motion(takes[0]["quats_init"], takes[0]["conf"], G, window=12, overlap=3)
     np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
     # resuming a finished run trains nothing more and reproduces the same weights
-    again = train(cfg, tmp_path / "g.pt", data=data, resume=True, progress=False, log=lambda m: None)
+    again = train(cfg, tmp_path / "g.pt", data, TrainRun(resume=True, progress=False), log=lambda m: None)
     G2, _ = load_generator(again)
     for a, b in zip(G.state_dict().values(), G2.state_dict().values()):
         assert torch.equal(a, b)
@@ -173,12 +176,12 @@ def test_training_with_the_world_map(tmp_path, takes, skeleton):
     cfg = Config(train=TrainConfig(epochs=1, iterations_per_epoch=2, batch=4, window=12, init_fit="stored"))
     cfg.model.global_channels, cfg.model.joint_channels, cfg.model.hidden = 16, 4, 32
     with pytest.raises(ValueError, match="world landmarks"):
-        train(cfg, tmp_path / "w.pt", data=data, progress=False, log=lambda m: None)
+        train(cfg, tmp_path / "w.pt", data, QUIET, log=lambda m: None)
     # the true joints, hip-centred in the camera frame, stand in for mediapipe's world landmarks
     world = [_joints(skeleton, t["quats_gt"]) for t in takes]
     world[0][3] = np.nan  # a frame where nobody was found
     data.arrays["world"] = np.concatenate(world)
-    G, meta = load_generator(train(cfg, tmp_path / "w.pt", data=data, progress=False, log=lambda m: None))
+    G, meta = load_generator(train(cfg, tmp_path / "w.pt", data, QUIET, log=lambda m: None))
     assert G.world_input and meta["config"]["model"]["world_input"]
     t0 = takes[0]
     maps = world_map(skeleton, world[0])
@@ -207,9 +210,11 @@ def test_capture_initial_fits_redo_the_takes_fit_as_capture_does(takes, template
     np.testing.assert_allclose(truth[..., :2] / truth[..., 2:] * K[0, 0] + K[:2, 2], take["joints2d"], atol=1e-6)
     refit = dataset.capture_initial_fits(data, workers=1)
     fit = fit_monocular(
-        template.skeleton, K, take["keypoints"], take["conf"], keypoint_offsets=keypoint_offsets(template),
-        world=take["world"],
-    )  # fmt: skip
+        template.skeleton,
+        K,
+        Observations(take["keypoints"], take["conf"], world=take["world"]),
+        keypoint_offsets=keypoint_offsets(template),
+    )
     np.testing.assert_allclose(refit.take(1)["root_t_init"], fit.root_t)
     same = np.abs((refit.take(1)["quats_init"] * fit.quats(template.skeleton)).sum(-1))
     np.testing.assert_allclose(same, 1, atol=1e-9)
@@ -325,7 +330,7 @@ def test_the_symmetry_ensemble_is_equivariant(rng, skeleton):
 
 @pytest.mark.slow
 def test_two_ddp_processes_train_as_one_process_on_the_same_global_batch(tmp_path, takes):
-    """train(ddp=2): two gloo processes, each on half of the same global batch, their gradients
+    """train with ddp=2: two gloo processes, each on half of the same global batch, their gradients
     averaged: the same loss curve as one process within noise (with dropout off, what differs
     is G's BatchNorm statistics, per process on CPU): far closer to it than one process with
     another seed is; a batch that does not divide is a clear error."""
@@ -333,12 +338,12 @@ def test_two_ddp_processes_train_as_one_process_on_the_same_global_batch(tmp_pat
     cfg = Config(train=TrainConfig(epochs=2, iterations_per_epoch=4, batch=8, window=12, init_fit="stored"))
     cfg.model.global_channels, cfg.model.joint_channels, cfg.model.hidden = 16, 4, 32
     cfg.model.world_input, cfg.model.dropout = False, 0.0
-    one = train(cfg, tmp_path / "one.pt", data=data, progress=False, log=lambda m: None)
-    two = train(cfg, tmp_path / "two.pt", data=data, progress=False, log=lambda m: None, ddp=2)
+    one = train(cfg, tmp_path / "one.pt", data, QUIET, log=lambda m: None)
+    two = train(cfg, tmp_path / "two.pt", data, TrainRun(progress=False, ddp=2), log=lambda m: None)
     cfg.train.seed = 1
-    other = train(cfg, tmp_path / "other.pt", data=data, progress=False, log=lambda m: None)
+    other = train(cfg, tmp_path / "other.pt", data, QUIET, log=lambda m: None)
     curves = [np.array([h["L_sv"] for h in load_generator(p)[1]["history"]]) for p in (one, two, other)]
     gap, noise = np.abs(curves[1] - curves[0]).max(), np.abs(curves[2] - curves[0]).max()
     assert gap < 0.01 * curves[0].max() and gap < 0.25 * noise, (curves, gap, noise)
     with pytest.raises(ValueError, match="divide"):
-        train(cfg, tmp_path / "three.pt", data=data, progress=False, log=lambda m: None, ddp=3)
+        train(cfg, tmp_path / "three.pt", data, TrainRun(progress=False, ddp=3), log=lambda m: None)

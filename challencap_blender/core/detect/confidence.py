@@ -258,11 +258,3 @@ def calibrated_confidence(
     if features is None:
         features = confidence_features(kp, visibility, world, mirrored, silhouettes)
     return model.predict(features, np.asarray(visibility) > 0)
-
-
-def mirror_world(world: np.ndarray, mirrored: np.ndarray) -> np.ndarray:
-    """World joints (T, 15, 3) with the left/right labels of the ``mirrored`` frames (T,) swapped,
-    as capture's label-flip fix swaps the keypoints."""
-    out = np.array(world, copy=True)
-    out[mirrored] = out[mirrored][:, LEFT_RIGHT_SWAP]
-    return out

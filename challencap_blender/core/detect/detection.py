@@ -18,7 +18,7 @@ import contextlib
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable
 
@@ -27,6 +27,7 @@ import numpy as np
 from ..model.landmarks import NUM_LANDMARKS
 from ..model.skeleton import NUM_JOINTS
 from ..util.progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress
+from ..util.windows import Block, blocks
 from .fingers import NUM_HAND_LANDMARKS, HandDetector
 from .keypoints import MediaPipeDetector, bounding_box
 from .silhouette import Silhouettes, SilhouetteWriter, mask_shape
@@ -56,27 +57,35 @@ class Detections:
                     "hands_pixels", "times")  # fmt: skip
 
 
+@dataclass
+class DetectOptions:
+    """How a detection pass runs: ``segmentation`` (the subject's masks), ``hands`` (mediapipe's
+    hand landmarker on the subject's hands, core/fingers.py), ``subject_box`` (the chosen
+    person's first box (4,) px, core/people.py, followed whoever else is in the frame; None:
+    whoever mediapipe finds), ``input_max_side`` (px the tracker's frames are shrunk to, 0: as
+    decoded; the detect_max_side option) and ``workers`` (processes for a long clip's chunks:
+    0 = auto_workers, 1 = one stream; detect_video only)."""
+
+    segmentation: bool = True
+    hands: bool = False
+    subject_box: np.ndarray | None = None
+    input_max_side: int = 0
+    workers: int = 0
+
+
 def detect_keypoints(
     video: Path,
     frames: range,
     progress: ProgressFn = no_progress,
     cancel: CancelFn | None = None,
-    segmentation: bool = True,
-    hands: bool = False,
-    subject_box: np.ndarray | None = None,
-    input_max_side: int = 0,
+    settings: DetectOptions | None = None,
 ) -> Detections:
-    """mediapipe keypoints (and, with ``segmentation``, the subject's masks; with ``hands``, its
-    hands' landmarks) for ``frames`` of ``video``; ``subject_box``: the chosen person's first
-    box (core/people.py), followed whoever else is in the frame; ``input_max_side``: px the
-    tracker's frames are shrunk to (0: as decoded; the detect_max_side option)."""
+    """mediapipe keypoints (and, as ``settings`` say, the subject's masks and its hands'
+    landmarks) for ``frames`` of ``video``, in one stream."""
     info = probe(video)
     times: list[float] = []
     images = (frame for _, frame in iter_frames(video, frames, times=times))
-    found = detect_frames(
-        images, len(frames), (info.width, info.height), progress, cancel, segmentation, hands, subject_box,
-        input_max_side,
-    )  # fmt: skip
+    found = detect_frames(images, len(frames), (info.width, info.height), progress, cancel, settings)
     found.times = np.array(times[: len(found.keypoints)], float)
     return found
 
@@ -87,15 +96,15 @@ def detect_frames(
     image_size: tuple[int, int],
     progress: ProgressFn = no_progress,
     cancel: CancelFn | None = None,
-    segmentation: bool = True,
-    hands: bool = False,
-    subject_box: np.ndarray | None = None,
-    input_max_side: int = 0,
+    settings: DetectOptions | None = None,
 ) -> Detections:
     """Capture's detection pass on RGB frames (H, W, 3) uint8 of ``image_size`` = (width,
     height): at most ``count`` of them, in order (mediapipe's video-mode tracking). The time
-    spent waiting for the next frame is reported as 'decode'. With ``hands``, mediapipe's hand
-    landmarker also runs on the subject's hands (core/fingers.py), timed as 'hands'."""
+    spent waiting for the next frame is reported as 'decode'. With ``settings.hands``,
+    mediapipe's hand landmarker also runs on the subject's hands (core/fingers.py), timed as
+    'hands'."""
+    settings = settings or DetectOptions()
+    segmentation, hands = settings.segmentation, settings.hands
     T = count
     kp = np.zeros((T, NUM_JOINTS, 2))
     conf = np.zeros((T, NUM_JOINTS))
@@ -109,7 +118,9 @@ def detect_frames(
     hands_pixels = np.full((T, 2, NUM_HAND_LANDMARKS, 2), np.nan) if hands else None
     n = 0
     with (
-        MediaPipeDetector(segmentation=segmentation, subject_box=subject_box, input_max_side=input_max_side) as det,
+        MediaPipeDetector(
+            segmentation=segmentation, subject_box=settings.subject_box, input_max_side=settings.input_max_side
+        ) as det,
         HandDetector() if hands else contextlib.nullcontext() as hand_detector,
     ):
         progress("detect", 0, T)
@@ -157,19 +168,6 @@ SAME_PERSON = 0.5
 MAX_AUTO_WORKERS = 4
 
 
-@dataclass(frozen=True)
-class Chunk:
-    """One chunk of the detection pass, in positions within the captured frames: ``keep`` the
-    positions it supplies, ``start`` the first it decodes (``keep.start`` - the warm-up)."""
-
-    start: int
-    keep: range
-
-    @property
-    def name(self) -> str:
-        return f"detect-{self.keep.start:07d}-{self.keep.stop:07d}"
-
-
 def auto_workers(count: int, workers: int = 0) -> int:
     """The detection processes for a clip of ``count`` frames: ``workers`` where given (> 0),
     else one per core up to MAX_AUTO_WORKERS; always 1 below PARALLEL_MIN_FRAMES."""
@@ -180,7 +178,7 @@ def auto_workers(count: int, workers: int = 0) -> int:
     return max(1, min(os.cpu_count() or 1, MAX_AUTO_WORKERS))
 
 
-def plan_chunks(count: int, workers: int, chunk_frames: int = CHUNK_FRAMES, warmup: int = WARMUP_FRAMES) -> list[Chunk]:
+def plan_chunks(count: int, workers: int, chunk_frames: int = CHUNK_FRAMES, warmup: int = WARMUP_FRAMES) -> list[Block]:
     """Consecutive chunks covering ``count`` frames: as many as ``workers`` (rounded up to a
     multiple of it so no process idles at the end), more where a chunk would exceed
     ``chunk_frames``; each but the first decodes ``warmup`` frames before its own, so the first
@@ -193,10 +191,7 @@ def plan_chunks(count: int, workers: int, chunk_frames: int = CHUNK_FRAMES, warm
     # decoded frames per chunk: (count + (n - 1) w) / n; the first keeps them all, the others w fewer
     edges = np.r_[0, w + np.arange(1, n + 1) * (count - w) / n].round().astype(int)
     edges[-1] = count
-    return [
-        Chunk(max(0, int(a) - (warmup if i else 0)), range(int(a), int(b)))
-        for i, (a, b) in enumerate(zip(edges[:-1], edges[1:]))
-    ]
+    return blocks([int(e) for e in edges], count, before=max(warmup, 0))
 
 
 def _subset(d: Detections, rows: slice) -> Detections:
@@ -292,9 +287,9 @@ def _init_worker(counts, cancelled) -> None:
 
 
 def _detect_chunk(job: tuple) -> Detections:
-    """One chunk in a worker process: (index, video, video frame range, segmentation, hands,
-    subject box or None, whether to look for the subject near that box first, input_max_side)."""
-    index, video, frames, segmentation, hands, box, near, side = job
+    """One chunk in a worker process: (index, video, video frame range, DetectOptions, whether to
+    look for the subject near its box first)."""
+    index, video, frames, settings, near = job
     counts, cancelled = _shared.get("counts"), _shared.get("cancelled")
 
     def progress(_stage, done, _total):
@@ -302,9 +297,9 @@ def _detect_chunk(job: tuple) -> Detections:
             counts[index] = done
 
     cancel = (lambda: cancelled.is_set()) if cancelled is not None else None
-    if near and box is not None:
-        box = _nearest_person(video, frames.start, box)
-    return detect_keypoints(video, frames, progress, cancel, segmentation, hands, box, side)
+    if near and settings.subject_box is not None:
+        settings = replace(settings, subject_box=_nearest_person(video, frames.start, settings.subject_box))
+    return detect_keypoints(video, frames, progress, cancel, settings)
 
 
 def _nearest_person(video: Path, frame: int, box: np.ndarray) -> np.ndarray | None:
@@ -330,96 +325,113 @@ def _nearest_person(video: Path, frame: int, box: np.ndarray) -> np.ndarray | No
 def detect_video(
     video: Path,
     frames: range,
+    settings: DetectOptions | None = None,
     progress: ProgressFn = no_progress,
     cancel: CancelFn | None = None,
-    segmentation: bool = True,
-    hands: bool = False,
-    subject_box: np.ndarray | None = None,
-    workers: int = 0,
     checkpoints=None,
     key: str = "",
     runner=None,
-    input_max_side: int = 0,
 ) -> Detections:
-    """detect_keypoints for a whole clip, in ``workers`` processes over overlapping chunks
-    (module docstring; 0 = auto_workers, 1 = in this process); the result matches one stream's
-    within mediapipe's noise. ``runner(fn, jobs)``, where given, runs the chunks instead of
-    this machine's processes (a cluster's tasks: batch.py's Ray engine): it calls ``fn(job)``
+    """detect_keypoints for a whole clip, in ``settings.workers`` processes over overlapping
+    chunks (module docstring; 0 = auto_workers, 1 = in this process); the result matches one
+    stream's within mediapipe's noise. ``runner(fn, jobs)``, where given, runs the chunks instead
+    of this machine's processes (a cluster's tasks: batch.py's Ray engine): it calls ``fn(job)``
     for each job, anywhere, and yields (job, result) as each finishes. ``checkpoints``
-    (core/checkpoints.Checkpoints) keeps each finished chunk under ``key`` + the chunk, and a
-    resumed run takes those back instead of detecting them. ``input_max_side``: as in
-    detect_keypoints.
+    (core/io/checkpoints.Checkpoints) keeps each finished chunk under ``key`` + the chunk, and a
+    resumed run takes those back instead of detecting them.
     ``timings``: one stream's 'decode', 'detect' (and 'hands'); for several chunks 'detect' the
     wall time of the whole pass and 'decode' 0 (inside it); 'chunks', and 'redetected_chunks'
     (those detected again to keep the person)."""
-    from ..util.digest import digest
-
+    settings = settings or DetectOptions()
     count = len(frames)
-    n_workers = auto_workers(count, workers)
+    n_workers = auto_workers(count, settings.workers)
     chunks = plan_chunks(count, n_workers, CHUNK_FRAMES, WARMUP_FRAMES)
-    video_range = lambda c: range(frames[c.start], frames[c.keep.stop - 1] + 1, frames.step)  # noqa: E731
-    chunk_key = lambda c: digest(key, c.start, c.keep.start, c.keep.stop)  # noqa: E731
-    results: dict[int, Detections] = {}
-    if checkpoints is not None:
-        for i, c in enumerate(chunks):
-            saved = checkpoints.load(c.name, chunk_key(c))
-            if saved is not None:
-                results[i] = detections_from_arrays(saved[0])
-    todo = [i for i in range(len(chunks)) if i not in results]
+    pass_ = _ChunkedPass(video, frames, settings, chunks, cancel, checkpoints, key)
+    todo = [i for i in range(len(chunks)) if i not in pass_.results]
     wall = time.perf_counter()
-    total = sum(len(video_range(c)) for c in chunks)
-    done_before = sum(len(video_range(chunks[i])) for i in results)
-
-    def finished(i: int, d: Detections) -> None:
-        results[i] = d
-        if checkpoints is not None:
-            checkpoints.save(chunks[i].name, chunk_key(chunks[i]), detections_arrays(d))
-
+    total = sum(len(pass_.video_range(c)) for c in chunks)
+    done_before = sum(len(pass_.video_range(chunks[i])) for i in pass_.results)
     # _detect_chunk's jobs (a chunk after the first looks for the chosen person near their box first)
-    jobs = [(i, video, video_range(chunks[i]), segmentation, hands, subject_box, chunks[i].start > 0, input_max_side)
-            for i in todo]  # fmt: skip
-    detect = lambda c, report, box: detect_keypoints(  # noqa: E731
-        video, video_range(c), report, cancel, segmentation, hands, box, input_max_side
-    )
+    jobs = [(i, video, pass_.video_range(chunks[i]), settings, chunks[i].first > 0) for i in todo]
     if runner is not None and n_workers > 1 and len(todo) > 1:
         offset = done_before
         for job, d in runner(_detect_chunk, jobs):
-            finished(job[0], d)
-            offset += len(video_range(chunks[job[0]]))
+            pass_.finished(job[0], d)
+            offset += len(pass_.video_range(chunks[job[0]]))
             progress("detect", offset, total)
             check_cancel(cancel)
     elif n_workers == 1 or len(todo) <= 1:
-        offset = done_before
-        for i in todo:
-            c = chunks[i]
-            box = subject_box  # nobody chosen: each chunk follows whoever mediapipe finds, as one stream does
-            if subject_box is not None and i > 0:  # the chosen person where this chunk's warm-up starts
-                box = _box_at(results[i - 1], c.keep.start - c.start) if i - 1 in results else subject_box
-            report = lambda _s, d, _n: progress("detect", offset + d, total)  # noqa: E731
-            finished(i, detect(c, report, box))
-            offset += len(video_range(c))
+        pass_.in_this_process(todo, lambda done: progress("detect", done_before + done, total))
     else:
-        _detect_in_processes(jobs, len(chunks), n_workers, progress, cancel, done_before, total, finished)
-    # stitch: each chunk's warm-up must show the previous chunk's person, else it is detected again
-    parts, redetected = [], 0
-    for i, c in enumerate(chunks):
-        d = results[i]
-        if i > 0 and c.keep.start > c.start:
-            prev = results[i - 1]
-            n = c.keep.start - c.start
-            if same_person(_subset(prev, slice(len(prev.keypoints) - n, None)), _subset(d, slice(0, n))) is False:
-                check_cancel(cancel)
-                box = _box_at(prev, n)
-                d = detect(c, no_progress, box)
-                finished(i, d)
-                redetected += 1
-            d = _subset(d, slice(n, None))
-        parts.append(d)
+        _detect_in_processes(jobs, len(chunks), n_workers, progress, cancel, done_before, total, pass_.finished)
+    parts, redetected = pass_.stitched()
     progress("detect", total, total)
     timings = {"decode": 0.0, "detect": time.perf_counter() - wall}  # several chunks: wall time, decode inside
     if len(chunks) == 1:  # one stream: its own split of decoding, detecting and the hands
         timings = dict(parts[0].timings)
     return _concat(parts, timings | {"chunks": float(len(chunks)), "redetected_chunks": float(redetected)})
+
+
+class _ChunkedPass:
+    """detect_video's chunks: their video frame ranges, their results so far (checkpointed as
+    each finishes) and the stitching of the chunks into one take."""
+
+    def __init__(self, video, frames, settings: DetectOptions, chunks, cancel, checkpoints, key: str):
+        from ..util.digest import digest
+
+        self.video, self.frames, self.settings, self.chunks = video, frames, settings, chunks
+        self.cancel, self.checkpoints = cancel, checkpoints
+        self.keys = [digest(key, c.first, c.keep.start, c.keep.stop) for c in chunks]
+        self.results: dict[int, Detections] = {}
+        if checkpoints is not None:
+            for i, c in enumerate(chunks):
+                saved = checkpoints.load(c.name, self.keys[i])
+                if saved is not None:
+                    self.results[i] = detections_from_arrays(saved[0])
+
+    def video_range(self, c: Block) -> range:
+        """The video frames a chunk decodes, its warm-up included."""
+        return range(self.frames[c.first], self.frames[c.keep.stop - 1] + 1, self.frames.step)
+
+    def finished(self, i: int, d: Detections) -> None:
+        """Chunk ``i``'s detections, kept (and checkpointed)."""
+        self.results[i] = d
+        if self.checkpoints is not None:
+            self.checkpoints.save(self.chunks[i].name, self.keys[i], detections_arrays(d))
+
+    def detect(self, c: Block, report, box) -> Detections:
+        """One chunk detected here, following the person in ``box`` (or whoever mediapipe finds)."""
+        settings = replace(self.settings, subject_box=box)
+        return detect_keypoints(self.video, self.video_range(c), report, self.cancel, settings)
+
+    def in_this_process(self, todo: list[int], report) -> None:
+        """The chunks ``todo`` one after another in this process; ``report(frames done)``."""
+        offset, subject_box = 0, self.settings.subject_box
+        for i in todo:
+            c = self.chunks[i]
+            box = subject_box  # nobody chosen: each chunk follows whoever mediapipe finds, as one stream does
+            if subject_box is not None and i > 0:  # the chosen person where this chunk's warm-up starts
+                box = _box_at(self.results[i - 1], c.keep.start - c.first) if i - 1 in self.results else subject_box
+            self.finished(i, self.detect(c, lambda _s, d, _n, base=offset: report(base + d), box))
+            offset += len(self.video_range(c))
+
+    def stitched(self) -> tuple[list[Detections], int]:
+        """Each chunk's kept frames, in order, and how many chunks were detected again: a chunk's
+        warm-up must show the previous chunk's person, else it is detected again following them."""
+        parts, redetected = [], 0
+        for i, c in enumerate(self.chunks):
+            d = self.results[i]
+            if i > 0 and c.keep.start > c.first:
+                prev = self.results[i - 1]
+                n = c.keep.start - c.first
+                if same_person(_subset(prev, slice(len(prev.keypoints) - n, None)), _subset(d, slice(0, n))) is False:
+                    check_cancel(self.cancel)
+                    d = self.detect(c, no_progress, _box_at(prev, n))
+                    self.finished(i, d)
+                    redetected += 1
+                d = _subset(d, slice(n, None))
+            parts.append(d)
+        return parts, redetected
 
 
 def _detect_in_processes(jobs, n_chunks, n_workers, progress, cancel, done_before, total, finished) -> None:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..model.landmarks import LANDMARK_SWAP, MEDIAPIPE_LANDMARKS, NUM_LANDMARKS
+from ..model.landmarks import MEDIAPIPE_LANDMARKS, NUM_LANDMARKS
 from ..model.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, NUM_JOINTS
 from ..util.images import fit_within
 
@@ -443,14 +443,6 @@ def fix_label_flips(kp: np.ndarray, conf: np.ndarray, ratio: float = 0.5, min_ju
                     flipped[t] = True
         prev = (kp[t].copy(), conf[t].copy())
     return kp, conf, flipped
-
-
-def mirror_landmarks(landmarks: np.ndarray, mirrored: np.ndarray) -> np.ndarray:
-    """mediapipe's landmarks (T, 33, D) with the left/right labels of the ``mirrored`` frames
-    (T,) bool swapped, as fix_label_flips swaps the keypoints."""
-    out = np.array(landmarks, dtype=np.float64, copy=True)
-    out[mirrored] = out[mirrored][:, LANDMARK_SWAP]
-    return out
 
 
 # --- OpenPose BODY_25 JSON --------------------------------------------------------------------

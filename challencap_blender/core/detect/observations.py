@@ -1,70 +1,121 @@
-"""Observations: what detection found and what capture's scoring made of it (label flips undone,
-calibrated confidence, contact probabilities), as the fit, HybridNet and the optimization take it."""
+"""Observations: what detection found in a take and what capture's scoring made of it (label flips
+undone, calibrated confidence, contact probabilities), one object from detection to the initial
+fit, HybridNet and the robust optimization."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from .confidence import calibrated_confidence, confidence_features, mirror_world
+from ..model.landmarks import LANDMARK_SWAP
+from ..model.skeleton import LEFT_RIGHT_SWAP, swap_sides
+from .confidence import calibrated_confidence, confidence_features
 from .contacts import contact_probabilities, torso_lengths_px
-from .keypoints import fix_label_flips, mirror_landmarks
+from .keypoints import fix_label_flips
 from .silhouette import Silhouettes
+
+#: the two hands' order swapped (core/fingers.py: left, right)
+HANDS_SWAP = np.array([1, 0])
 
 
 @dataclass
-class ScoredDetections:
-    """Detections after capture's label-flip fix and confidence: keypoints (T, 15, 2) px, C
-    (T, 15), the detector's visibility (T, 15), its world joints (T, 15, 3) m mirrored with the
-    keypoints (None without), the mirrored frames (T,) bool, and core.confidence's features
-    (T, 15, F) where they were computed (None otherwise), and mediapipe's 33 landmarks (T, 33,
-    3) [px, px, visibility] and their world positions (T, 33, 3) m, mirrored likewise (None
-    where not given)."""
+class Observations:
+    """What the solving stages see of T frames. Per frame:
+
+    * ``keypoints`` (T, 15, 2) px and ``confidence`` (T, 15): capture's C (core/confidence.py's
+      calibrated P(right), or the detector's score);
+    * ``visibility`` (T, 15): the detector's own score (HybridNet weights trained on it take it);
+    * ``world`` (T, 15, 3) m: mediapipe's metric, hip-centred joints (NaN where nobody);
+    * ``landmarks`` (T, 33, 3) [x px, y px, visibility] and ``landmarks_world`` (T, 33, 3) m:
+      all of mediapipe's landmarks;
+    * ``silhouettes``: the person's masks, always in the video's own (distorted) pixels;
+    * ``contacts`` (T, 4): heel and toe contact probabilities, left then right (core/contacts.py);
+    * ``hands``: ((T, 2, 21, 3) m, (T, 2, 21, 2) px), the left and right hand's landmarks;
+    * ``frame_times`` (T,) s: each frame's timestamp in the video (NaN: none);
+    * ``flips`` (T,) bool: the frames whose left/right labels the flip fix swapped;
+    * ``features`` (T, 15, F): the confidence model's inputs, where asked for.
+
+    ``distortion``: the lens distortion between the silhouettes' pixels and the keypoints' (set by
+    ``undistorted``; None where they share one pixel space). Anything not observed is None."""
 
     keypoints: np.ndarray
     confidence: np.ndarray
-    visibility: np.ndarray
-    world: np.ndarray | None
-    flips: np.ndarray
-    features: np.ndarray | None
+    visibility: np.ndarray | None = None
+    world: np.ndarray | None = None
     landmarks: np.ndarray | None = None
     landmarks_world: np.ndarray | None = None
+    silhouettes: Silhouettes | None = None
     contacts: np.ndarray | None = None
+    hands: tuple[np.ndarray, np.ndarray] | None = None
+    frame_times: np.ndarray | None = None
+    flips: np.ndarray | None = None
+    features: np.ndarray | None = None
+    distortion: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.keypoints)
+
+    def undistorted(self, camera) -> Observations:
+        """The keypoints and landmarks in ``camera``'s undistorted pixels (the solving stages'
+        pinhole K); the silhouettes stay as detected, with ``distortion`` saying how to move them.
+        Without distortion, the same arrays (no stage writes into them)."""
+        if not camera.has_distortion:
+            return self
+        landmarks = None
+        if self.landmarks is not None:
+            landmarks = np.array(self.landmarks, dtype=np.float64, copy=True)
+            landmarks[..., :2] = camera.undistort_pixels(landmarks[..., :2])
+        return replace(
+            self, keypoints=camera.undistort_pixels(self.keypoints), landmarks=landmarks, distortion=camera.dist
+        )
+
+    def frames(self, rows: slice) -> Observations:
+        """These observations over the frames ``rows`` only (views of the arrays)."""
+        out = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if value is None or f.name == "distortion":
+                out[f.name] = value
+            elif f.name == "silhouettes":
+                out[f.name] = value.subset(rows)
+            elif f.name == "hands":
+                out[f.name] = tuple(a[rows] for a in value)
+            else:
+                out[f.name] = value[rows]
+        return Observations(**out)
 
 
 def score_detections(
-    keypoints: np.ndarray,
-    visibility: np.ndarray,
-    world: np.ndarray | None = None,
-    silhouettes: Silhouettes | None = None,
+    found,
+    fps: float | None = None,
     fix_flips: bool = True,
     confidence: str = "calibrated",
     features: bool = False,
-    landmarks: np.ndarray | None = None,
-    landmarks_world: np.ndarray | None = None,
-    fps: float | None = None,
-) -> ScoredDetections:
+) -> Observations:
     """Capture's steps between detection and the fit, shared by everything that must see what
-    capture sees (the rendered training takes, the benchmarks): the label-flip fix on keypoints
-    (T, 15, 2), visibility (T, 15) and world joints (T, 15, 3), then the confidence C
-    ('calibrated': core/confidence.py, which needs the world joints; 'visibility': the
-    detector's score). ``features``: also return the confidence's features. mediapipe's 33
-    ``landmarks`` (T, 33, 3) and ``landmarks_world`` (T, 33, 3), where given, are mirrored in
-    the same frames; with them and the video's ``fps``, also the feet's contact probabilities
-    (T, 4) (core/contacts.py)."""
+    capture sees (the rendered training takes, the benchmarks). ``found``: what the detection
+    pass returned (core.detection.Detections: keypoints (T, 15, 2), the detector's scores (T, 15),
+    and where it had them its world joints, masks, 33 landmarks, hands and frame times). The
+    label-flip fix swaps every per-frame side at once; then the confidence C ('calibrated':
+    core/confidence.py, which needs the world joints; 'visibility': the detector's score), with
+    its ``features`` kept where asked; with the landmarks and the video's ``fps``, the feet's
+    contact probabilities (T, 4) (core/contacts.py)."""
+    keypoints, visibility = found.keypoints, found.confidence
     if fix_flips:
         keypoints, visibility, flips = fix_label_flips(keypoints, visibility)
     else:
         flips = np.zeros(len(keypoints), bool)
-    if world is not None:
-        world = mirror_world(world, flips)
+    world = None if found.world is None else swap_sides(found.world, flips, LEFT_RIGHT_SWAP)
     landmarks, landmarks_world = (
-        None if a is None else mirror_landmarks(a, flips) for a in (landmarks, landmarks_world)
+        None if a is None else swap_sides(a, flips, LANDMARK_SWAP) for a in (found.landmarks, found.landmarks_world)
     )
+    hands = None
+    if getattr(found, "hands_world", None) is not None:
+        hands = tuple(swap_sides(a, flips, HANDS_SWAP) for a in (found.hands_world, found.hands_pixels))
     f = None
     if confidence == "calibrated" or features:
-        f = confidence_features(keypoints, visibility, world, flips, silhouettes)
+        f = confidence_features(keypoints, visibility, world, flips, found.silhouettes)
     conf = (
         calibrated_confidence(keypoints, visibility, world, flips, features=f)
         if confidence == "calibrated"
@@ -73,6 +124,7 @@ def score_detections(
     contacts = None
     if landmarks is not None and landmarks_world is not None and fps:
         contacts = contact_probabilities(landmarks, landmarks_world, torso_lengths_px(keypoints), fps)
-    return ScoredDetections(
-        keypoints, conf, visibility, world, flips, f if features else None, landmarks, landmarks_world, contacts
-    )
+    return Observations(
+        keypoints, conf, visibility, world, landmarks, landmarks_world, found.silhouettes, contacts, hands,
+        getattr(found, "times", None), flips, f if features else None,
+    )  # fmt: skip

@@ -25,6 +25,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ..detect.observations import Observations
 from ..model.camera import Camera
 from ..model.skeleton import (
     BODY_PARTS,
@@ -39,6 +40,7 @@ from ..model.skeleton import (
     rotmat_to_rotvec,
 )
 from ..util.progress import CancelFn
+from ..util.windows import blocks, even_edges
 from .options import PRIOR_SCALE, FitOptions, FitResult
 from .solver import FitState, Views, cancel_checks, huber, levenberg_marquardt
 
@@ -246,9 +248,7 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None)
     placed = levenberg_marquardt(
         views,
         skeleton,
-        R0.reshape(-1, 3, 3),
-        t0.reshape(-1, 3),
-        theta0,
+        (R0.reshape(-1, 3, 3), t0.reshape(-1, 3), theta0),
         _tile(kp, S),
         _tile(conf, S) * _TORSO_MASK,
         opts,
@@ -269,7 +269,13 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None)
     for R, t in zip(roots_R, roots_t):
         starts = np.tile(limb_starts, (n, 1))  # (n * L, 30)
         trials = levenberg_marquardt(
-            views, skeleton, _tile(R, L), _tile(t, L), starts, _tile(kp, L), _tile(conf, L), opts, opts.start_iterations
+            views,
+            skeleton,
+            (_tile(R, L), _tile(t, L), starts),
+            _tile(kp, L),
+            _tile(conf, L),
+            opts,
+            opts.start_iterations,
         )
         joint_cost = _per_joint_cost(trials, _tile(conf, L), opts).reshape(n, L, NUM_JOINTS)
         theta = trials.theta.reshape(n, L, NUM_DOF)
@@ -286,7 +292,7 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None)
             composed[:, part_dofs] = theta[np.arange(n), pick][:, part_dofs]
         whole = trials.cost.reshape(n, L).argmin(axis=1) + np.arange(n) * L
         refined = levenberg_marquardt(
-            views, skeleton, trials.R[whole], trials.t[whole], composed, kp, conf, opts, opts.iterations
+            views, skeleton, (trials.R[whole], trials.t[whole], composed), kp, conf, opts, opts.iterations
         )
         if result is None:
             result = refined
@@ -310,17 +316,15 @@ def fit_windows(n: int, window: int, margin: int, align: int = 1) -> list[tuple[
     if window <= 0 or n <= window:
         return [(0, n, 0, n)]
     keep = max(window - 2 * margin - align, 1)
-    out = []
-    for keep_first in range(0, n, keep):
-        keep_last = min(keep_first + keep, n)
-        first = max(keep_first - margin, 0) // align * align
-        out.append((first, min(keep_last + margin, n), keep_first, keep_last))
-    return out
+    plan = blocks(even_edges(n, keep), n, before=margin, after=margin, align=align)
+    return [(b.first, b.last, b.keep.start, b.keep.stop) for b in plan]
 
 
-def _solve_frames(views, skeleton, kp_f, conf_f, R0, t0, opts: FitOptions, tick, world=None) -> FitState:
+def _solve_frames(views, skeleton, kp_f, conf_f, starts, opts: FitOptions, tick, world=None) -> FitState:
     """Steps 1-4 of _solve on frames that all have enough keypoints: kp_f (n, V, 15, 2),
-    conf_f (n, V, 15), cold starts R0 (n, S, 3, 3), t0 (n, S, 3); world as in _solve, on these frames."""
+    conf_f (n, V, 15), cold ``starts`` (R0 (n, S, 3, 3), t0 (n, S, 3)); world as in _solve, on
+    these frames."""
+    R0, t0 = starts
     n = len(kp_f)
     step = max(1, opts.keyframe_step)
     keys = np.unique(np.r_[np.arange(0, n, step), n - 1])
@@ -337,9 +341,7 @@ def _solve_frames(views, skeleton, kp_f, conf_f, R0, t0, opts: FitOptions, tick,
             warm = levenberg_marquardt(
                 views,
                 skeleton,
-                state.R[rows - 1],
-                state.t[rows - 1],
-                state.theta[rows - 1],
+                (state.R[rows - 1], state.t[rows - 1], state.theta[rows - 1]),
                 kp_f[rows],
                 conf_f[rows],
                 opts,
@@ -361,7 +363,13 @@ def _solve_frames(views, skeleton, kp_f, conf_f, R0, t0, opts: FitOptions, tick,
                 break
             src = np.clip(np.arange(n) - shift, 0, n - 1)
             warm = levenberg_marquardt(
-                views, skeleton, state.R[src], state.t[src], state.theta[src], kp_f, conf_f, opts, opts.sweep_iterations
+                views,
+                skeleton,
+                (state.R[src], state.t[src], state.theta[src]),
+                kp_f,
+                conf_f,
+                opts,
+                opts.sweep_iterations,
             )
             everyone = np.arange(n)
             state.take(
@@ -376,14 +384,14 @@ def _solve(
     skeleton: Skeleton,
     kp: np.ndarray,
     conf: np.ndarray,
-    R0,
-    t0,
+    starts: tuple[np.ndarray, np.ndarray],
     opts: FitOptions,
     progress: Progress | None,
     world=None,
 ) -> FitResult:
-    """kp (T, V, 15, 2), conf (T, V, 15) already thresholded; R0 (T, S, 3, 3), t0 (T, S, 3);
-    world: (bone directions (T, 14, 3), weights (T, 14)) of the world landmarks, or None."""
+    """kp (T, V, 15, 2), conf (T, V, 15) already thresholded; ``starts`` (R0 (T, S, 3, 3), t0
+    (T, S, 3)); world: (bone directions (T, 14, 3), weights (T, 14)) of the world landmarks, or None."""
+    R0, t0 = starts
     T, S = R0.shape[:2]
     fitted = (conf > 0).any(axis=1).sum(axis=1) >= opts.min_joints
     if not fitted.any():
@@ -396,7 +404,7 @@ def _solve(
     for first, last, keep_first, keep_last in windows:
         rows = sel[first:last]
         state = _solve_frames(
-            views, skeleton, kp[rows], conf[rows], R0[rows], t0[rows], opts, tick,
+            views, skeleton, kp[rows], conf[rows], (R0[rows], t0[rows]), opts, tick,
             None if world is None else tuple(a[rows] for a in world),
         )  # fmt: skip
         keep = slice(keep_first - first, keep_last - first)
@@ -435,22 +443,22 @@ def _with_offsets(opts: FitOptions, offsets: np.ndarray | None) -> FitOptions:
 def fit_monocular(
     skeleton: Skeleton,
     K: np.ndarray,
-    keypoints: np.ndarray,
-    confidence: np.ndarray,
+    observations: Observations,
     options: FitOptions | None = None,
     progress: Progress | None = None,
     cancel: CancelFn | None = None,
     keypoint_offsets: np.ndarray | None = None,
-    world: np.ndarray | None = None,
 ) -> FitResult:
-    """Initial monocular fit. keypoints (T, 15, 2) px (undistorted), confidence (T, 15), K (3, 3).
-    Result in the camera frame (OpenCV axes). Frames with too few keypoints are interpolated.
-    ``cancel`` is checked every LM iteration (core.progress.Cancelled). ``keypoint_offsets``
-    (15, 3) m: where the keypoints sit relative to the joints at rest, carried by the parent
-    bones (core.landmarks.keypoint_offsets: the detector's definitions); None: the joints.
-    ``world`` (T, 15, 3) m: mediapipe's world joints (label flips undone, NaN where nobody),
-    which with ``world_choice`` > 0 help choose between a torso and its depth twin, and with
+    """Initial monocular fit to the observations' keypoints (T, 15, 2) px (undistorted) and
+    confidence (T, 15), K (3, 3). Result in the camera frame (OpenCV axes). Frames with too few
+    keypoints are interpolated. ``cancel`` is checked every LM iteration
+    (core.util.progress.Cancelled). ``keypoint_offsets`` (15, 3) m: where the keypoints sit
+    relative to the joints at rest, carried by the parent bones (core.model.landmarks
+    .keypoint_offsets: the detector's definitions); None: the joints. The observations' world
+    joints (T, 15, 3) m (mediapipe's, label flips undone, NaN where nobody), where observed, help
+    with ``world_choice`` > 0 to choose between a torso and its depth twin, and with
     ``world_limbs`` > 0 each limb's start on a cold start."""
+    keypoints, confidence, world = observations.keypoints, observations.confidence, observations.world
     opts = _with_offsets(options or FitOptions(), keypoint_offsets)
     kp = np.asarray(keypoints, dtype=np.float64)
     conf = np.where(np.asarray(confidence, dtype=np.float64) >= opts.min_confidence, confidence, 0.0)
@@ -468,7 +476,7 @@ def fit_monocular(
             from ..model.kinematics import world_targets
 
             targets = world_targets(np.asarray(world, float), conf)
-        return _solve(views, skeleton, kp[:, None], conf[:, None], R0, t0, opts, progress, targets)
+        return _solve(views, skeleton, kp[:, None], conf[:, None], (R0, t0), opts, progress, targets)
 
 
 def fit_multiview(
@@ -501,7 +509,7 @@ def fit_multiview(
     views = Views.from_cameras(cameras)
     single = FitOptions(**{**opts.__dict__, "yaw_starts": 1})
     with cancel_checks(cancel):
-        return _solve(views, skeleton, kp, conf, R0[:, None], t0[:, None], single, progress)
+        return _solve(views, skeleton, kp, conf, (R0[:, None], t0[:, None]), single, progress)
 
 
 def _check_shapes(kp: np.ndarray, conf: np.ndarray) -> None:

@@ -39,6 +39,7 @@ from scipy.sparse import lil_matrix
 from ..model.body import PHENOTYPES, Template, anny_template
 from ..model.landmarks import posed_keypoints
 from ..model.skeleton import JOINT_INDEX, NUM_JOINTS
+from ..util.schema import OptionGroup, option
 
 #: bones whose lengths the world landmarks measure: upper and lower limbs, shoulder and hip
 #: widths, the trunk (neck to pelvis)
@@ -208,29 +209,39 @@ def _linearized(phenotype: dict[str, float], quats: np.ndarray, keypoint_model: 
     return P0, R0, h0, np.stack(dP), np.stack(dR), np.array(dh)
 
 
+@dataclass
+class ShapeFitOptions(OptionGroup):
+    """The body fit's settings (defaults chosen on the training takes, see the constants above)."""
+
+    max_frames: int = option(60, help="frames the fit uses at most (spread over the clip)", min=1)
+    iterations: int = option(ITERATIONS, help="linearize-and-solve rounds", min=1)
+    sigma_prior: float = option(SIGMA_PRIOR, help="the sliders' prior's width (slider units)", min=1e-6)
+    lambda_bones: float = option(LAMBDA_BONES, help="weight of the world joints' bone shares", min=0.0)
+    lambda_image: float = option(LAMBDA_IMAGE, help="weight of the image bone lengths' shares", min=0.0)
+    hold_height: bool = option(True, help="keep the starting body's height (one camera cannot see size)")
+    step: float = option(0.05, help="the finite-difference step of the linearization (slider units)", min=1e-6)
+
+
 def fit_phenotype(
     quats: np.ndarray,
     root_t: np.ndarray,
-    keypoints: np.ndarray,
-    confidence: np.ndarray,
+    observations,
     K: np.ndarray,
     start: dict[str, float] | None = None,
-    world: np.ndarray | None = None,
     keypoint_model: str = "landmarks",
-    max_frames: int = 60,
-    iterations: int = ITERATIONS,
-    sigma_prior: float = SIGMA_PRIOR,
-    lambda_bones: float = LAMBDA_BONES,
-    lambda_image: float = LAMBDA_IMAGE,
-    hold_height: bool = True,
-    step: float = 0.05,
+    options: ShapeFitOptions | None = None,
 ) -> ShapeFit:
     """anny's phenotype for a clip (module docstring): the motion so far (quats (T, 15, 4) wxyz,
-    root_t (T, 3) m, camera frame), the undistorted keypoints (T, 15, 2) px with confidence
-    (T, 15), intrinsics K (3, 3), the starting sliders (also the prior's mean; default anny's
-    average 0.5), mediapipe's world joints (T, 15, 3) m or None. ``hold_height`` keeps the
-    starting body's height (the size one camera cannot see) and fits the proportions only.
-    ValueError where no frame has enough confident keypoints."""
+    root_t (T, 3) m, camera frame), the observations (detect/observations.py: the undistorted
+    keypoints (T, 15, 2) px with confidence (T, 15), and mediapipe's world joints (T, 15, 3) m
+    where observed), intrinsics K (3, 3), the starting sliders (also the prior's mean; default
+    anny's average 0.5). ``options.hold_height`` keeps the starting body's height (the size one
+    camera cannot see) and fits the proportions only. ValueError where no frame has enough
+    confident keypoints."""
+    o = options or ShapeFitOptions()
+    keypoints, confidence, world = observations.keypoints, observations.confidence, observations.world
+    max_frames, iterations, sigma_prior, step = o.max_frames, o.iterations, o.sigma_prior, o.step
+    lambda_bones, lambda_image, hold_height = o.lambda_bones, o.lambda_image, o.hold_height
     from ..detect.contacts import torso_lengths_px
 
     prior = {k: 0.5 for k in PHENOTYPES} | dict(start or {})

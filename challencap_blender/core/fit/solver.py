@@ -128,19 +128,19 @@ def _normal_equations(s: FitState, views: Views, conf, opts: FitOptions, n_activ
     return JtJ, g
 
 
-def levenberg_marquardt(views, skeleton, R, t, theta, kp, conf, opts, iterations, root_only=False):
-    """Batched LM over B independent problems; returns their improved FitState.
-    ``root_only`` solves for the root rotation and translation alone (pose held). A problem
-    stops once a step gains less than ``opts.tolerance`` of its energy (or damping saturates),
-    and later iterations only work on the ones still moving."""
+def levenberg_marquardt(views, skeleton, start, kp, conf, opts, iterations, root_only=False):
+    """Batched LM over B independent problems from ``start`` = (R (B, 3, 3), t (B, 3), theta
+    (B, 30)); returns their improved FitState. ``root_only`` solves for the root rotation and
+    translation alone (pose held). A problem stops once a step gains less than
+    ``opts.tolerance`` of its energy (or damping saturates), and later iterations only work on
+    the ones still moving."""
+    R, t, theta = start
     if len(R) > opts.max_batch:  # bounded memory on long videos: solve in blocks
         parts = [
             levenberg_marquardt(
                 views,
                 skeleton,
-                R[i : i + opts.max_batch],
-                t[i : i + opts.max_batch],
-                theta[i : i + opts.max_batch],
+                tuple(a[i : i + opts.max_batch] for a in start),
                 kp[i : i + opts.max_batch],
                 conf[i : i + opts.max_batch],
                 opts,

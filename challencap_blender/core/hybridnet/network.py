@@ -32,6 +32,7 @@ from ..model.skeleton import BODY_PARTS, LEFT_RIGHT_SWAP, NUM_JOINTS, hemisphere
 from ..util.frames import in_frame_chunks
 from ..util.paths import WEIGHTS
 from ..util.progress import check_cancel
+from ..util.windows import blocks, even_edges, sliding_windows
 
 QUAT_DIM = 4 * NUM_JOINTS
 WEIGHTS_FORMAT = "challencap-hybridnet/1"
@@ -204,10 +205,7 @@ def infer(
     if T <= window:
         out = model(*(m[None] for m in maps))[0]
         return normalize_quats(out).cpu().numpy().reshape(T, NUM_JOINTS, 4).astype(np.float64)
-    step = window - overlap
-    starts = list(range(0, T - window + 1, step))
-    if starts[-1] != T - window:
-        starts.append(T - window)
+    starts = [s for s, _ in sliding_windows(T, window, window - overlap)]
     out = torch.zeros(T, QUAT_DIM)
     weight = torch.zeros(T, 1)
     ramp = torch.ones(window, 1)
@@ -390,14 +388,8 @@ def _ensemble_chunks(T: int, window: int, step: int) -> list[tuple[int, int, int
     whole take's, and every kept frame is blended from the same windows in the same order."""
     if T <= ENSEMBLE_CHUNK + 2 * window:
         return [(0, T, 0, T)]
-    out = []
-    for a in range(0, T, ENSEMBLE_CHUNK):
-        b = min(a + ENSEMBLE_CHUNK, T)
-        s = max(0, (a - window) // step * step)
-        k = (T - b - window) // step
-        e = T if k < 0 else T - k * step
-        out.append((s, e, a, b))
-    return out
+    plan = blocks(even_edges(T, ENSEMBLE_CHUNK), T, before=window, after=window, align=step, align_end=True)
+    return [(c.first, c.last, c.keep.start, c.keep.stop) for c in plan]
 
 
 def _root_signs(quats: np.ndarray, mirrored: bool, reverse: bool, angle: float) -> np.ndarray:

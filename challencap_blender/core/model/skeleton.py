@@ -121,6 +121,17 @@ LEFT_RIGHT_SWAP = np.array(
     ]
 )
 
+
+def swap_sides(values: np.ndarray, mirrored: np.ndarray, permutation: np.ndarray) -> np.ndarray:
+    """A float64 copy of per-frame ``values`` (T, N, ...) whose left/right labels are swapped in the
+    ``mirrored`` frames (T,) bool: axis 1 reordered by ``permutation`` (N,) there (LEFT_RIGHT_SWAP
+    for the 15 joints, landmarks.LANDMARK_SWAP for mediapipe's 33, [1, 0] for the two hands). The
+    one place capture's label-flip fix relabels anything."""
+    out = np.array(values, dtype=np.float64, copy=True)
+    out[mirrored] = out[mirrored][:, permutation]
+    return out
+
+
 HINGE_JOINTS = tuple(JOINT_INDEX[n] for n in ("l_elbow", "r_elbow", "l_knee", "r_knee"))
 
 MIRROR = np.diag([-1.0, 1.0, 1.0])  # reflection through the body's sagittal plane

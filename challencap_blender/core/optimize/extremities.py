@@ -164,7 +164,11 @@ def _project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
 class _EndJoint:
     """One end joint's residuals over all frames, for the Gauss-Newton solve."""
 
-    def __init__(self, skeleton, joint, pos, glob, K, landmarks, world, offsets, torso, opts: HandsFeetOptions):
+    def __init__(self, skeleton, joint: str, posed, K, seen, offsets, torso, opts: HandsFeetOptions):
+        """``posed``: the motion's joints (T, 15, 3) and global rotations (T, 15, 3, 3); ``seen``:
+        mediapipe's landmarks (T, 33, 3) and world landmarks (T, 33, 3) or None; ``offsets`` the
+        joint's end points (K, 3) m; ``torso`` (T,) px."""
+        (pos, glob), (landmarks, world) = posed, seen
         j = JOINT_INDEX[joint]
         self.basis = skeleton.bases[j]
         self.parent = glob[:, PARENTS[j]]  # (T, 3, 3)
@@ -294,7 +298,7 @@ def solve_end_joints(
     for n, joint in enumerate(END_JOINTS):
         j = JOINT_INDEX[joint]
         dofs = JOINT_DOF_START[j] + np.arange(2)
-        problem = _EndJoint(skeleton, joint, pos, glob, K, landmarks, landmarks_world, offsets[joint], torso, opts)
+        problem = _EndJoint(skeleton, joint, (pos, glob), K, (landmarks, landmarks_world), offsets[joint], torso, opts)
         angles = _solve_angles(problem, theta[:, dofs], skeleton.lower[dofs], skeleton.upper[dofs], opts)
         quats[:, j] = rotmat_to_quat(problem.local(angles))
         evidence[:, n] = problem.evidence

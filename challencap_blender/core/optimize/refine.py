@@ -45,14 +45,16 @@ all frames together: the cost is linear in T.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
 
+from ..detect.observations import Observations
 from ..detect.silhouette import Silhouettes
 from ..model.kinematics import POSE_PARAMS, world_targets
 from ..model.skeleton import NUM_DOF, NUM_JOINTS, Skeleton, rotmat_to_rotvec, rotvec_to_rotmat
+from ..util.windows import sliding_windows
 from .energies import Pose, Problem, evaluate_terms, reweight_world, select_boundary, term_energies
 from .options import TERMS, RefineOptions
 from .solver import levenberg_marquardt
@@ -95,8 +97,9 @@ def person_height_px(
 
 
 def _build_problem(
-    skeleton, K, quats_hat, kp, conf, silhouettes, template, o: RefineOptions, world=None, contacts=None, ground=None
+    skeleton: Skeleton, K, quats_hat, seen: Observations, template, o: RefineOptions, ground=None
 ) -> Problem:
+    kp, conf, silhouettes = seen.keypoints, seen.confidence, seen.silhouettes
     theta_hat, rv_hat = skeleton.quats_to_angles(quats_hat)
     theta_hat = np.clip(theta_hat, skeleton.lower, skeleton.upper)
     use = (conf >= o.min_confidence) & np.isfinite(kp).all(-1)
@@ -127,11 +130,12 @@ def _build_problem(
             p.distance = silhouettes.subset(frames).distance_outside()
             p.mask_scale = silhouettes.scale
             p.contour = contour[frames]
-    if world is not None and "world" in o.terms and o.lambda_w > 0:
+    if seen.world is not None and "world" in o.terms and o.lambda_w > 0:
         from .world_error import shipped_world_error_model
 
-        p.world_dir, p.world_weight = world_targets(world, conf, shipped_world_error_model())
+        p.world_dir, p.world_weight = world_targets(seen.world, conf, shipped_world_error_model())
         p.world_robust = np.ones_like(p.world_weight)
+    contacts = seen.contacts
     if contacts is not None and ground is not None and "contact" in o.terms and o.lambda_c + o.lambda_g > 0:
         from ..detect.contacts import HEELS, ankle_heights
 
@@ -142,41 +146,66 @@ def _build_problem(
     return p
 
 
+@dataclass
+class _Solve:
+    """One robust optimization's fixed parts: the body, the camera's K (3, 3), the options, the
+    E_C ground plane or None."""
+
+    skeleton: Skeleton
+    template: object | None
+    K: np.ndarray
+    options: RefineOptions
+    ground: np.ndarray | None
+
+
+def _split_body(body) -> tuple[Skeleton, object | None]:
+    """(skeleton, template or None) of a Template (anything with a ``skeleton``) or a bare Skeleton."""
+    skeleton = getattr(body, "skeleton", None)
+    return (body, None) if skeleton is None else (skeleton, body)
+
+
 def refine_motion(
-    skeleton: Skeleton,
+    body,
     K: np.ndarray,
     quats_hat: np.ndarray,
     root_t: np.ndarray,
-    keypoints: np.ndarray,
-    confidence: np.ndarray,
-    silhouettes: Silhouettes | None = None,
-    template=None,
+    observations: Observations,
     options: RefineOptions | None = None,
     progress: Progress | None = None,
-    world: np.ndarray | None = None,
-    contacts: np.ndarray | None = None,
     ground: np.ndarray | None = None,
-    silhouette_distortion: np.ndarray | None = None,
 ) -> RefineResult:
     """Robust optimization of a motion against its video.
 
-    quats_hat (T, 15, 4) wxyz: HybridNet's motion map (the E_3D target and the start);
-    root_t (T, 3) m: the initial fit's translation (camera frame); keypoints (T, 15, 2) px
-    (undistorted) with confidence (T, 15); K (3, 3). ``silhouettes`` (one per frame) and the
-    ``template`` whose surface they are compared with enable E_S; without them it is off.
-    ``world`` (T, 15, 3) m: mediapipe's world joints (label flips undone; NaN where nobody)
-    enable E_W (with ``lambda_w`` > 0). ``contacts`` (T, 4) heel/toe contact probabilities
-    (core/contacts.py) with the ``ground`` plane (4,) in the camera frame enable E_C (with
-    ``lambda_c`` or ``lambda_g`` > 0; the ankles' rest heights come from ``template``).
-    ``silhouette_distortion``: OpenCV distortion coefficients of the camera (K) the masks were
-    seen by; they are moved into the keypoints' undistorted pixel space one window at a time
-    (an undistorted copy of a long take's masks would double their memory)."""
+    ``body``: the Template the motion is on (its surface gives E_S and the landmark keypoints,
+    its ankles E_C's rest heights) or a bare Skeleton (no surface terms). quats_hat (T, 15, 4)
+    wxyz: HybridNet's motion map (the E_3D target and the start); root_t (T, 3) m: the initial
+    fit's translation (camera frame); K (3, 3). ``observations`` (detect/observations.py):
+    keypoints (T, 15, 2) px (undistorted) with confidence (T, 15); its silhouettes enable E_S
+    (with a template); its world joints (T, 15, 3) m (label flips undone; NaN where nobody) E_W
+    (with ``lambda_w`` > 0); its contacts (T, 4) with the ``ground`` plane (4,) in the camera
+    frame E_C (with ``lambda_c`` or ``lambda_g`` > 0). The silhouettes stay in the video's
+    pixels; with the observations' ``distortion`` they are moved into the keypoints' undistorted
+    pixel space one window at a time (an undistorted copy of a long take's masks would double
+    their memory)."""
     o = options or RefineOptions()
     quats_hat = np.asarray(quats_hat, float)
     T = len(quats_hat)
-    kp = np.asarray(keypoints, float)
-    conf = np.asarray(confidence, float)
+    seen = replace(
+        observations, keypoints=np.asarray(observations.keypoints, float),
+        confidence=np.asarray(observations.confidence, float),
+    )  # fmt: skip
     root_t = np.asarray(root_t, float)
+    _check_inputs(quats_hat, root_t, seen, ground)
+    skeleton, template = _split_body(body)
+    solve = _Solve(skeleton, template, K, o, ground)
+    if o.window_frames and T > o.window_frames:
+        return _refine_in_windows(solve, quats_hat, root_t, seen, progress)
+    return _refine_one(solve, quats_hat, root_t, seen, progress)
+
+
+def _check_inputs(quats_hat: np.ndarray, root_t: np.ndarray, seen: Observations, ground) -> None:
+    """ValueError unless refine_motion's inputs agree on T and their shapes."""
+    T, kp, conf = len(quats_hat), seen.keypoints, seen.confidence
     if (
         quats_hat.shape != (T, NUM_JOINTS, 4)
         or root_t.shape != (T, 3)
@@ -190,31 +219,22 @@ def refine_motion(
         )
     if T == 0:
         raise ValueError("nothing to refine: the motion has no frames")
-    if silhouettes is not None and len(silhouettes) != T:
-        raise ValueError(f"{len(silhouettes)} silhouettes for {T} frames")
-    if world is not None and np.shape(world) != (T, NUM_JOINTS, 3):
-        raise ValueError(f"world joints must be (T, 15, 3) for T = {T}, got {np.shape(world)}")
-    if contacts is not None and np.shape(contacts) != (T, 4):
-        raise ValueError(f"contacts must be (T, 4) for T = {T}, got {np.shape(contacts)}")
-    if (contacts is None) != (ground is None):
+    if seen.silhouettes is not None and len(seen.silhouettes) != T:
+        raise ValueError(f"{len(seen.silhouettes)} silhouettes for {T} frames")
+    if seen.world is not None and np.shape(seen.world) != (T, NUM_JOINTS, 3):
+        raise ValueError(f"world joints must be (T, 15, 3) for T = {T}, got {np.shape(seen.world)}")
+    if seen.contacts is not None and np.shape(seen.contacts) != (T, 4):
+        raise ValueError(f"contacts must be (T, 4) for T = {T}, got {np.shape(seen.contacts)}")
+    if (seen.contacts is None) != (ground is None):
         raise ValueError("E_C needs both the contacts and the ground plane")
     if ground is not None and np.shape(ground) != (4,):
         raise ValueError(f"the ground plane must be (4,) [n, d], got {np.shape(ground)}")
-    args = (skeleton, K, quats_hat, root_t, kp, conf, silhouettes, template, o, progress, world, contacts, ground,
-            silhouette_distortion)  # fmt: skip
-    return _refine_in_windows(*args) if o.window_frames and T > o.window_frames else _refine_one(*args)
 
 
 def refine_windows(T: int, window: int, overlap: int) -> list[tuple[int, int]]:
     """The [first, last) frame ranges a take of T frames is solved in: ``window`` frames each,
     neighbours sharing at least ``overlap`` (the last one more, where T does not divide evenly)."""
-    if window <= 0 or T <= window:
-        return [(0, T)]
-    overlap = min(overlap, window // 2)
-    starts = list(range(0, T - window + 1, window - overlap))
-    if starts[-1] != T - window:
-        starts.append(T - window)
-    return [(s, s + window) for s in starts]
+    return sliding_windows(T, window, window - min(overlap, window // 2))
 
 
 def _cross_fade(n: int) -> np.ndarray:
@@ -226,7 +246,7 @@ def _cross_fade(n: int) -> np.ndarray:
 
 
 def _refine_in_windows(
-    skeleton, K, quats_hat, root_t, kp, conf, silhouettes, template, o, progress, world, contacts, ground, distortion
+    solve: _Solve, quats_hat: np.ndarray, root_t: np.ndarray, seen: Observations, progress
 ) -> RefineResult:
     """refine_motion over refine_windows, each solved alone (memory bounded by the window) and
     cross-faded into its predecessor: joint angles and translations linearly, the root
@@ -234,7 +254,7 @@ def _refine_in_windows(
     its frames it keeps."""
     from scipy.spatial.transform import Rotation
 
-    T = len(quats_hat)
+    T, o = len(quats_hat), solve.options
     windows = refine_windows(T, o.window_frames, o.window_overlap)
     theta, trans, root = np.zeros((T, NUM_DOF)), np.zeros((T, 3)), np.zeros((T, 4))
     energies: dict[str, list[float]] = {}
@@ -244,11 +264,7 @@ def _refine_in_windows(
         if progress:
             step = lambda d, n, i=i: progress(i * n + d, len(windows) * n)  # noqa: E731
         cut = slice(first, last)
-        sil = None if silhouettes is None else silhouettes.subset(cut)
-        r = _refine_one(
-            skeleton, K, quats_hat[cut], root_t[cut], kp[cut], conf[cut], sil, template, o, step,
-            None if world is None else world[cut], None if contacts is None else contacts[cut], ground, distortion,
-        )  # fmt: skip
+        r = _refine_one(solve, quats_hat[cut], root_t[cut], seen.frames(cut), step)
         q = Rotation.from_rotvec(r.root_rotvec).as_quat()  # xyzw; only blended, never returned as is
         shared = done_to - first
         fade = _cross_fade(shared)
@@ -270,17 +286,16 @@ def _refine_in_windows(
         done_to = last
     rotvec = Rotation.from_quat(root).as_rotvec()
     return RefineResult(
-        skeleton.angles_to_quats(theta, rotvec), trans, theta, rotvec, {k: tuple(v) for k, v in energies.items()}
+        solve.skeleton.angles_to_quats(theta, rotvec), trans, theta, rotvec, {k: tuple(v) for k, v in energies.items()}
     )
 
 
-def _refine_one(
-    skeleton, K, quats_hat, root_t, kp, conf, silhouettes, template, o, progress, world, contacts, ground, distortion
-) -> RefineResult:
+def _refine_one(solve: _Solve, quats_hat: np.ndarray, root_t: np.ndarray, seen: Observations, progress) -> RefineResult:
     """refine_motion's solve of every frame at once (inputs checked)."""
-    if silhouettes is not None and distortion is not None:
-        silhouettes = silhouettes.undistort(K, distortion)
-    p = _build_problem(skeleton, K, quats_hat, kp, conf, silhouettes, template, o, world, contacts, ground)
+    o, skeleton = solve.options, solve.skeleton
+    if seen.silhouettes is not None and seen.distortion is not None:
+        seen = replace(seen, silhouettes=seen.silhouettes.undistort(solve.K, seen.distortion))
+    p = _build_problem(skeleton, solve.K, quats_hat, seen, solve.template, o, solve.ground)
     pose = Pose(p.R_hat.copy(), root_t.copy(), p.theta_hat.copy())
     if p.surface is not None:
         select_boundary(p, pose)
@@ -323,38 +338,27 @@ def _refine_one(
 
 
 def energy_terms(
-    skeleton: Skeleton,
+    body,
     K: np.ndarray,
     quats_hat: np.ndarray,
-    keypoints: np.ndarray,
-    confidence: np.ndarray,
+    observations: Observations,
     pose: tuple[np.ndarray, np.ndarray, np.ndarray],
-    silhouettes: Silhouettes | None = None,
-    template=None,
     options: RefineOptions | None = None,
     boundary_from=None,
-    world: np.ndarray | None = None,
-    contacts: np.ndarray | None = None,
     ground: np.ndarray | None = None,
 ):
     """The refinement's residual vector and Jacobian per term at ``pose`` = (theta (T, 30),
     root_rotvec (T, 3), root_t (T, 3)), for checks: {term: (residuals (m,), Jacobian (m, T*28))}
     with the Jacobian w.r.t. (root rotation increment, translation, observable angles) per frame.
-    The silhouette boundary is selected at ``boundary_from`` (a pose tuple; default ``pose``)."""
+    ``body`` and ``observations`` as refine_motion takes them. The silhouette boundary is
+    selected at ``boundary_from`` (a pose tuple; default ``pose``)."""
     o = options or RefineOptions()
-    p = _build_problem(
-        skeleton,
-        K,
-        np.asarray(quats_hat, float),
-        np.asarray(keypoints, float),
-        np.asarray(confidence, float),
-        silhouettes,
-        template,
-        o,
-        world,
-        contacts,
-        ground,
-    )
+    skeleton, template = _split_body(body)
+    seen = replace(
+        observations, keypoints=np.asarray(observations.keypoints, float),
+        confidence=np.asarray(observations.confidence, float),
+    )  # fmt: skip
+    p = _build_problem(skeleton, K, np.asarray(quats_hat, float), seen, template, o, ground)
     theta, rv, t = pose
     state = Pose(rotvec_to_rotmat(np.asarray(rv, float)), np.asarray(t, float), np.asarray(theta, float))
     if p.surface is not None:

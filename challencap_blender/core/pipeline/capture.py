@@ -9,15 +9,16 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..detect.detection import detect_video, frame_rate_spread
+from ..detect.detection import Detections, DetectOptions, detect_video, frame_rate_spread
 from ..detect.fingers import finalize_curls, finger_curls
 from ..detect.keypoints import MediaPipeDetector, load_openpose, openpose_people
-from ..detect.observations import score_detections
+from ..detect.observations import Observations, score_detections
 from ..detect.people import identity_switches
 from ..detect.silhouette import Silhouettes, masks_from_background
 from ..detect.video import VideoInfo, iter_frames, parse_frame_range, probe
@@ -28,7 +29,7 @@ from ..model.body import Template, anny_template
 from ..model.camera import Camera, intrinsics_from_fov, intrinsics_from_lens, parse_intrinsics
 from ..optimize.refine import RefineResult
 from ..util.digest import digest
-from ..util.progress import CancelFn, ProgressFn, check_cancel, no_progress
+from ..util.progress import CancelFn, ProgressFn, check_cancel, no_progress, timed
 from .options import BLENDER_SENSOR_MM, CaptureOptions, provenance
 from .stages import check_device, solve_stages
 
@@ -65,16 +66,6 @@ def resolve_camera(info: VideoInfo, options: CaptureOptions, calibrated: Camera 
     else:
         K = intrinsics_from_fov(w, h, None)
     return Camera(K=K, width=w, height=h)
-
-
-def _undistorted_landmarks(camera: Camera, landmarks: np.ndarray) -> np.ndarray:
-    """mediapipe's landmarks (T, 33, 3) [x px, y px, visibility] with the pixels undistorted
-    (the same array without distortion: no stage writes into it, and an hour's copy is 86 MB)."""
-    if not camera.has_distortion:
-        return np.asarray(landmarks, dtype=np.float64)
-    out = np.array(landmarks, dtype=np.float64, copy=True)
-    out[..., :2] = camera.undistort_pixels(out[..., :2])
-    return out
 
 
 def find_subject(
@@ -138,190 +129,182 @@ def default_body(options: CaptureOptions):
     return resolve
 
 
+@dataclass
+class _Job:
+    """One capture's fixed parts, shared by its steps."""
+
+    video: Path
+    info: VideoInfo
+    options: CaptureOptions
+    progress: ProgressFn
+    cancel: CancelFn | None
+    checkpoints: object | None
+    timings: dict[str, float] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    switches: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # frames where the subject may change
+
+
 def capture(
     video: str | Path,
     options: CaptureOptions | None = None,
     progress: ProgressFn | None = None,
     cancel: CancelFn | None = None,
     calibrated_camera: Camera | None = None,
-    template: Template | None = None,
-    resolve_template=None,
+    template: Template | Callable[[str], Template] | None = None,
     checkpoints=None,
     detect_runner=None,
 ) -> CaptureResult:
     """Capture a motion from a monocular video: keypoints (mediapipe, or an OpenPose folder) and
     silhouettes, the initial fit, HybridNet, the robust optimization (``options.stages``).
-    ``template`` a ready Template, else ``resolve_template(options.template)`` (default: the
-    anny body only; see templates.py). Returns the Motion in the camera frame with everything
-    that made it; its extras hold the provenance (resolved options, version, weights hash).
-    ``checkpoints`` (core/checkpoints.Checkpoints): each stage's result is saved there as it
-    finishes, and with ``checkpoints.resume`` the stages saved for the same video, frames and
+    ``template`` a ready Template, or a ``spec -> Template`` resolver of ``options.template``
+    (default: the anny body only; see templates.py). Returns the Motion in the camera frame with
+    everything that made it; its extras hold the provenance (resolved options, version, weights
+    hash). ``checkpoints`` (core/io/checkpoints.Checkpoints): each stage's result is saved there as
+    it finishes, and with ``checkpoints.resume`` the stages saved for the same video, frames and
     options are taken back instead of computed (``capture --resume``). ``detect_runner``: where
-    a long clip's detection chunks run (core.detection.detect_video; default: processes here)."""
+    a long clip's detection chunks run (core.detect.detection.detect_video; default: processes
+    here)."""
     options = options or CaptureOptions()
-    progress = progress or no_progress
     video = Path(video)
     info = probe(video)
     frames = parse_frame_range(options.frames, info.frame_count)
     camera = resolve_camera(info, options, calibrated_camera)
     preflight(options)
     check_cancel(cancel)
-    timings: dict[str, float] = {}
-    tick = time.perf_counter()
-    template = template or (resolve_template or default_body(options))(options.template)
-    timings["template"] = time.perf_counter() - tick
+    job = _Job(video, info, options, progress or no_progress, cancel, checkpoints)
+    with timed(job.timings, "template"):
+        if not isinstance(template, Template):
+            template = (template or default_body(options))(options.template)
     check_cancel(cancel)
+    inputs_key = _inputs_key(video, frames, template)  # the checkpoints' common part (the body hashed once)
+    people, chosen, frames, seen = _observe(job, frames, inputs_key, detect_runner)
+    solved = solve_stages(
+        template, camera, seen.undistorted(camera), options, job.progress, cancel, checkpoints,
+        digest(inputs_key, seen.keypoints, seen.confidence, camera.K, camera.dist, _solve_options_key(options)),
+    )  # fmt: skip
+    job.timings.update(solved.timings)
+    record = provenance(options, video, demo=calibrated_camera is not None)
+    motion = _motion(job, camera, frames, seen, solved, record, (people, chosen))
+    return CaptureResult(
+        motion, solved.template, camera, info, frames, solved.fit, job.timings, seen.silhouettes, solved.refinement,
+        seen.world, record, solved.inputs, job.warnings,
+    )  # fmt: skip
+
+
+def _observe(job: _Job, frames: range, inputs_key: str, detect_runner) -> tuple[list, int, range, Observations]:
+    """The subject found, detected and scored: (the people of the first second, the chosen one's
+    index, the frames detected, the Observations in the video's pixels, with the silhouettes
+    the optimization uses or None). Warnings for the user go to ``job.warnings``."""
+    video, options, cancel = job.video, job.options, job.cancel
     want_masks = options.silhouettes and "refine" in options.stages
     calibrated = options.confidence == "calibrated" and not options.keypoints_dir
-    silhouettes, world, detected_masks, landmarks, landmarks_world = None, None, None, None, None
-    found = None
-    tick = time.perf_counter()
-    progress("people", 0, 1)
-    people, chosen = find_subject(video, frames, info, options.person, options.keypoints_dir)
-    progress("people", 1, 1)
-    timings["people"] = time.perf_counter() - tick
+    with timed(job.timings, "people"):
+        job.progress("people", 0, 1)
+        people, chosen = find_subject(video, frames, job.info, options.person, options.keypoints_dir)
+        job.progress("people", 1, 1)
     check_cancel(cancel)
     # one person: mediapipe's own whole-frame tracking; several: follow the chosen one's crop
     subject_box = people[chosen].box if people and (len(people) > 1 or options.person != "largest") else None
-    inputs_key = _inputs_key(video, frames, template)  # the checkpoints' common part (the body hashed once)
     if options.keypoints_dir:
-        tick = time.perf_counter()
-        kp_raw, conf = load_openpose(options.keypoints_dir, frames, subject_box)
-        timings["keypoints"] = time.perf_counter() - tick
+        with timed(job.timings, "keypoints"):
+            keypoints, visibility = load_openpose(options.keypoints_dir, frames, subject_box)
+        found = Detections(keypoints, visibility, None, None, {})
     else:
-        found = detect_video(
-            video, frames, progress, cancel, segmentation=want_masks or calibrated, hands=options.hands,
-            subject_box=subject_box, workers=options.detect_workers, checkpoints=checkpoints,
-            key=digest(inputs_key, want_masks or calibrated, options.hands, subject_box, options.detect_max_side),
-            runner=detect_runner, input_max_side=options.detect_max_side,
-        )  # fmt: skip
-        kp_raw, conf, detected_masks, world = found.keypoints, found.confidence, found.silhouettes, found.world
-        landmarks, landmarks_world = found.landmarks, found.landmarks_world
-        silhouettes = detected_masks if want_masks else None
-        timings.update(found.timings)
-        frames = frames[: len(kp_raw)]
-    check_cancel(cancel)
-    if not (conf > 0).any():
-        raise ValueError(f"{video}: no person was detected in frames {frames.start}:{frames.stop}")
-    hidden = ~(conf > 0).any(axis=1)  # the subject not seen: interpolated by the fit
-    warnings = []
-    spread = frame_rate_spread(found.times) if found is not None else None
-    if spread is not None:
-        warnings.append(
-            f"{video.name} has a variable frame rate (frames {1000 * spread[0]:.0f}-{1000 * spread[1]:.0f} ms apart): "
-            f"the motion is timed at a constant {info.fps / frames.step:g} fps, so its timing drifts; re-encode the "
-            "video at a constant rate (e.g. ffmpeg -i IN -fps_mode cfr OUT.mp4) for true timing"
+        settings = DetectOptions(
+            want_masks or calibrated, options.hands, subject_box, options.detect_max_side, options.detect_workers
         )
+        key = digest(inputs_key, want_masks or calibrated, options.hands, subject_box, options.detect_max_side)
+        found = detect_video(video, frames, settings, job.progress, cancel, job.checkpoints, key, detect_runner)
+        job.timings.update(found.timings)
+        frames = frames[: len(found.keypoints)]
+    check_cancel(cancel)
+    if not (found.confidence > 0).any():
+        raise ValueError(f"{video}: no person was detected in frames {frames.start}:{frames.stop}")
+    _warn_frame_rate(job, found.times)
     tick = time.perf_counter()
-    scored = score_detections(
-        kp_raw,
-        conf,
-        world,
-        detected_masks,
-        options.fix_label_flips,
-        "calibrated" if calibrated else "visibility",
-        landmarks=landmarks,
-        landmarks_world=landmarks_world,
-        fps=info.fps / frames.step,
+    seen = score_detections(
+        found, job.info.fps / frames.step, options.fix_label_flips, "calibrated" if calibrated else "visibility"
     )
-    landmarks, landmarks_world = scored.landmarks, scored.landmarks_world
-    kp_raw, conf, visibility, world, flips = (
-        scored.keypoints, scored.confidence, scored.visibility, scored.world, scored.flips
-    )  # fmt: skip
-    # the scored arrays are copies: keep of the detections only what is used below, so a long
-    # take does not hold its keypoints and landmarks twice (~250 MB an hour at 30 fps)
-    frame_times = found.times if found is not None else None
-    hands_found = None if found is None or found.hands_world is None else (found.hands_world, found.hands_pixels)
-    found = None
     if calibrated:
-        timings["confidence"] = time.perf_counter() - tick
-    # on the scored confidence: where the subject is hidden behind someone, mediapipe's
-    # visibility stays high on the wrong body, the calibrated confidence does not
-    switches = identity_switches(kp_raw, conf)
+        job.timings["confidence"] = time.perf_counter() - tick
+    seen.silhouettes = seen.silhouettes if want_masks else None
+    _warn_identity_switches(job, frames, seen)
+    if want_masks and seen.silhouettes is None:
+        with timed(job.timings, "silhouettes"):
+            seen.silhouettes = masks_from_background(
+                video, frames, progress=lambda d, n: job.progress("silhouettes", d, n), cancel=cancel
+            )
+    return people, chosen, frames, seen
+
+
+def _warn_frame_rate(job: _Job, times: np.ndarray | None) -> None:
+    """A warning where the video's frames are not evenly spaced (its timing would drift)."""
+    spread = frame_rate_spread(times)
+    if spread is not None:
+        step = parse_frame_range(job.options.frames, job.info.frame_count).step
+        job.warnings.append(
+            f"{job.video.name} has a variable frame rate (frames {1000 * spread[0]:.0f}-{1000 * spread[1]:.0f} ms "
+            f"apart): the motion is timed at a constant {job.info.fps / step:g} fps, so its timing drifts; re-encode "
+            "the video at a constant rate (e.g. ffmpeg -i IN -fps_mode cfr OUT.mp4) for true timing"
+        )
+
+
+def _warn_identity_switches(job: _Job, frames: range, seen: Observations) -> None:
+    """A warning where the tracked torso jumps: on the scored confidence, because where the
+    subject is hidden behind someone, mediapipe's visibility stays high on the wrong body and
+    the calibrated confidence does not."""
+    switches = identity_switches(seen.keypoints, seen.confidence)
+    job.switches = switches
     if len(switches):
         shown = ", ".join(str(frames[i]) for i in switches[:10]) + (" ..." if len(switches) > 10 else "")
-        warnings.append(
+        job.warnings.append(
             f"the tracked person may have changed at frame{'s' if len(switches) > 1 else ''} {shown} "
             "(a jump of their torso); check the overlay, or pick them with --person"
         )
-    if want_masks and silhouettes is None:
-        tick = time.perf_counter()
-        silhouettes = masks_from_background(
-            video, frames, progress=lambda d, n: progress("silhouettes", d, n), cancel=cancel
-        )
-        timings["silhouettes"] = time.perf_counter() - tick
-    solved = solve_stages(
-        template,
-        camera,
-        camera.undistort_pixels(kp_raw),
-        conf,
-        silhouettes,
-        options,
-        progress,
-        cancel,
-        visibility,
-        world,
-        scored.contacts,  # kept for Refine Again even with --no-feet-on-ground, which finish_stages applies
-        None if landmarks is None else _undistorted_landmarks(camera, landmarks),
-        landmarks_world,
-        checkpoints,
-        digest(inputs_key, kp_raw, conf, camera.K, camera.dist, _solve_options_key(options)),
-    )
-    timings.update(solved.timings)
-    quats, root_t, template = solved.quats, solved.root_t, solved.template
+
+
+def _motion(job: _Job, camera: Camera, frames: range, seen: Observations, solved, record: dict, people) -> Motion:
+    """motion.npz's Motion: the solved motion with what made it (the detections in the video's
+    pixels, the people, the provenance, every stage's extras)."""
+    people, chosen = people
+    fps = job.info.fps / frames.step
     fingers = {}
-    if hands_found is not None:  # --hands: the sides follow the flip fix
-        hands_world, hands_pixels = (np.where(flips[:, None, None, None], a[:, ::-1], a) for a in hands_found)
+    if seen.hands is not None:  # --hands: the sides follow the flip fix
+        hands_world, hands_pixels = seen.hands
         fingers = {
             "hands_world": hands_world,
             "hands2d": hands_pixels,
-            "finger_curls": finalize_curls(finger_curls(hands_world), info.fps / frames.step),
+            "finger_curls": finalize_curls(finger_curls(hands_world), fps),
         }
-    result, refinement = solved.fit, solved.refinement
-    extras = dict(solved.extras)
-    record = provenance(options, video, demo=calibrated_camera is not None)
-    motion = Motion(
-        quats=quats,
-        root_t=root_t,
-        conf=conf,
-        fps=info.fps / frames.step,
-        rest_joints=template.joints,
-        K=camera.K,
-        keypoints2d=kp_raw,
-        keypoints_conf=conf,
-        frame_indices=np.array(frames),
-        image_size=(info.width, info.height),
-        dist=camera.dist,
-        extras={
-            "fitted": result.fitted,
-            "fit_cost": result.cost,
-            "label_flips": flips,
-            "keypoints_visibility": visibility,
-            **(
-                {}
-                if landmarks is None
-                else {
-                    "landmarks2d": landmarks[..., :2],
-                    "landmarks_visibility": landmarks[..., 2],
-                    "landmarks_world": landmarks_world,
-                }
-            ),
-            "people_boxes": np.array([p.box for p in people]).reshape(-1, 4),
-            "people_first_frames": np.array([frames[p.first_frame] for p in people], dtype=int),
-            "person_index": np.array(chosen),
-            "subject_hidden": hidden,
-            "identity_switches": np.array([frames[i] for i in switches], dtype=int),
-            "source_video": np.array(str(video.resolve())),
-            **({"frame_times": frame_times} if frame_times is not None else {}),
-            "stages": np.array(",".join(options.stages)),
-            "options": np.array(json.dumps(record)),
-            **fingers,
-            **extras,
-        },
-    )
-    return CaptureResult(
-        motion, template, camera, info, frames, result, timings, silhouettes, refinement, world, record,
-        solved.inputs, warnings,
+    landmarks = {}
+    if seen.landmarks is not None:
+        landmarks = {
+            "landmarks2d": seen.landmarks[..., :2],
+            "landmarks_visibility": seen.landmarks[..., 2],
+            "landmarks_world": seen.landmarks_world,
+        }
+    extras = {
+        "fitted": solved.fit.fitted,
+        "fit_cost": solved.fit.cost,
+        "label_flips": seen.flips,
+        "keypoints_visibility": seen.visibility,
+        **landmarks,
+        "people_boxes": np.array([p.box for p in people]).reshape(-1, 4),
+        "people_first_frames": np.array([frames[p.first_frame] for p in people], dtype=int),
+        "person_index": np.array(chosen),
+        "subject_hidden": ~(seen.visibility > 0).any(axis=1),  # not seen: interpolated by the fit
+        "identity_switches": np.array([frames[i] for i in job.switches], dtype=int),
+        "source_video": np.array(str(job.video.resolve())),
+        **({"frame_times": seen.frame_times} if seen.frame_times is not None else {}),
+        "stages": np.array(",".join(job.options.stages)),
+        "options": np.array(json.dumps(record)),
+        **fingers,
+        **solved.extras,
+    }
+    return Motion(
+        quats=solved.quats, root_t=solved.root_t, conf=seen.confidence, fps=fps, rest_joints=solved.template.joints,
+        K=camera.K, keypoints2d=seen.keypoints, keypoints_conf=seen.confidence, frame_indices=np.array(frames),
+        image_size=(job.info.width, job.info.height), dist=camera.dist, extras=extras,
     )  # fmt: skip
 
 

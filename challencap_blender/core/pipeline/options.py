@@ -124,11 +124,16 @@ class HybridNetOptions(OptionGroup):
     device: str = option("cpu", help="where HybridNet runs", choices=("cpu", "cuda"))
 
 
+#: the FBX presets, name -> (label, axes and scale); blender/export.py holds each one's exporter settings
+FBX_PRESETS = {"unity": ("Unity", "Y up, -Z forward, metres"), "unreal": ("Unreal", "Z up, X forward, centimetres")}
+DEFAULT_FBX_PRESET = "unity"
+
+
 @dataclass
 class ExportOptions(OptionGroup):
     """Files a headless capture writes besides motion.npz and the overlay."""
 
-    fbx_preset: str = option("unity", help="axes and scale of capture.fbx", choices=("unity", "unreal"))
+    fbx_preset: str = option(DEFAULT_FBX_PRESET, help="axes and scale of capture.fbx", choices=tuple(FBX_PRESETS))
     blender: bool = option(True, help="write the Blender scene, check renders and FBX/glTF/BVH exports")
     target: str | None = option(
         None,

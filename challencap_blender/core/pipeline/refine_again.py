@@ -79,13 +79,13 @@ def refine_again(
     new_record = provenance(options, record.get("video"), demo=bool(record.get("demo")))
     extras |= finished | {"options": np.array(json.dumps(new_record)), "stages": np.array(",".join(options.stages))}
     new_motion = dc_replace(motion, quats=quats, root_t=root_t, extras=extras)
-    camera = inputs.camera()
+    camera = inputs.camera
     fit = FitResult(*motion.skeleton.quats_to_angles(motion.extras["quats_init"]), motion.extras["root_t_init"],
                     np.asarray(motion.extras.get("fit_cost", np.zeros(len(motion)))),
                     np.asarray(motion.extras.get("fitted", np.ones(len(motion), bool))))  # fmt: skip
     return CaptureResult(
-        new_motion, inputs.template, camera, info, frames, fit, timings, inputs.silhouettes, refinement,
-        inputs.world, new_record, inputs,
+        new_motion, inputs.template, camera, info, frames, fit, timings, inputs.observations.silhouettes, refinement,
+        inputs.observations.world, new_record, inputs,
     )  # fmt: skip
 
 

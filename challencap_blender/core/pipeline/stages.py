@@ -3,8 +3,7 @@ robust optimization -> hands and feet, ground and flat feet, each checkpointed f
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -17,7 +16,7 @@ from ..detect.contacts import (
     ground_from_ankles,
     torso_lengths_px,
 )
-from ..detect.silhouette import Silhouettes
+from ..detect.observations import Observations
 from ..fit.monocular import fit_monocular
 from ..fit.options import FitResult
 from ..fit.shape import ShapeFit, fit_phenotype, unfitted_phenotype_json
@@ -30,8 +29,8 @@ from ..model.skeleton import JOINT_INDEX, Skeleton
 from ..optimize.extremities import END_JOINT_INDICES, end_point_offsets, solve_end_joints
 from ..optimize.refine import RefineResult, refine_motion
 from ..util.frames import in_frame_chunks
-from ..util.progress import CancelFn, ProgressFn, check_cancel, no_progress, stage_progress
-from .options import CaptureOptions, solver_options
+from ..util.progress import CancelFn, ProgressFn, check_cancel, no_progress, stage_progress, timed
+from .options import CaptureOptions, HybridNetOptions, solver_options
 
 
 def check_device(device: str) -> None:
@@ -47,30 +46,29 @@ def check_device(device: str) -> None:
 
 def run_hybridnet(
     quats_init: np.ndarray,
-    conf: np.ndarray,
-    weights: str | None = None,
-    device: str = "cpu",
-    cancel: CancelFn | None = None,
-    visibility: np.ndarray | None = None,
-    world: np.ndarray | None = None,
+    observations: Observations,
+    options: HybridNetOptions | None = None,
     skeleton: Skeleton | None = None,
+    cancel: CancelFn | None = None,
 ) -> np.ndarray:
-    """HybridNet's corrected motion map (T, 15, 4) wxyz for an initial fit's (T, 15, 4) and its
-    keypoint confidences (T, 15); ``weights`` a .pt file, None for the shipped model; ``device``
-    'cpu' or 'cuda' (a clear error where torch sees no GPU); ``cancel`` checked between passes.
-    The network's C input is the kind of confidence it was trained on: weights trained on raw
-    visibility (error-model takes, or rendered takes with ``confidence = 'visibility'``) get
-    ``visibility`` (T, 15) where it is given, instead of ``conf``. Weights trained with the world
-    map get mediapipe's world joints ``world`` (T, 15, 3) m (label flips undone) posed on
-    ``skeleton`` (hybridnet.world_map), where both are given."""
+    """HybridNet's corrected motion map (T, 15, 4) wxyz for an initial fit's (T, 15, 4) and the
+    observations' keypoint confidences (T, 15); ``options.weights`` a .pt file, None for the
+    shipped model; ``options.device`` 'cpu' or 'cuda' (a clear error where torch sees no GPU);
+    ``cancel`` checked between passes. The network's C input is the kind of confidence it was
+    trained on: weights trained on raw visibility (error-model takes, or rendered takes with
+    ``confidence = 'visibility'``) get the detector's visibility where it is observed. Weights
+    trained with the world map get mediapipe's world joints posed on ``skeleton``
+    (hybridnet.world_map), where both are given."""
     from ..hybridnet.network import SHIPPED_WEIGHTS, correct_motion, load_generator, trained_confidence, world_map
 
-    check_device(device)
-    model, meta = load_generator(weights or SHIPPED_WEIGHTS)
-    if visibility is not None and trained_confidence(meta) == "visibility":
-        conf = visibility
+    options = options or HybridNetOptions()
+    check_device(options.device)
+    model, meta = load_generator(options.weights or SHIPPED_WEIGHTS)
+    conf, world = observations.confidence, observations.world
+    if observations.visibility is not None and trained_confidence(meta) == "visibility":
+        conf = observations.visibility
     maps = world_map(skeleton, world) if model.world_input and world is not None and skeleton is not None else None
-    return correct_motion(quats_init, conf, model.to(device), cancel=cancel, world=maps)
+    return correct_motion(quats_init, conf, model.to(options.device), cancel=cancel, world=maps)
 
 
 @dataclass
@@ -89,142 +87,141 @@ class StageResult:
     timings: dict[str, float]
     template: Template  # the body the motion is on: the fitted one where core.shape ran
     shape: ShapeFit | None = None
-    inputs: "RefineInputs | None" = None  # what the optimization started from (Refine Again)
+    inputs: RefineInputs | None = None  # what the optimization started from (Refine Again)
+
+
+@dataclass
+class _Run:
+    """What every solving stage of one capture shares: the options, the progress and cancel
+    callbacks, the checkpoints and the seconds per stage."""
+
+    options: CaptureOptions
+    progress: ProgressFn
+    cancel: CancelFn | None
+    store: _StageStore
+    timings: dict[str, float]
+
+    def check(self) -> None:
+        check_cancel(self.cancel)
 
 
 def solve_stages(
     template: Template,
     camera: Camera,
-    keypoints: np.ndarray,
-    confidence: np.ndarray,
-    silhouettes: Silhouettes | None,
+    observations: Observations,
     options: CaptureOptions,
     progress: ProgressFn | None = None,
     cancel: CancelFn | None = None,
-    visibility: np.ndarray | None = None,
-    world: np.ndarray | None = None,
-    contacts: np.ndarray | None = None,
-    landmarks: np.ndarray | None = None,
-    landmarks_world: np.ndarray | None = None,
     checkpoints=None,
     key: str = "",
 ) -> StageResult:
-    """The capture's solving stages on detections: keypoints (T, 15, 2) px, undistorted, with
-    confidence (T, 15); silhouettes (in distorted image space, as detected) or None; the
-    detector's raw visibility (T, 15) for HybridNet weights trained on it (run_hybridnet);
-    mediapipe's world joints (T, 15, 3) m, label flips undone, for E_W (or None); the feet's
-    contact probabilities (T, 4) (core/contacts.py) for E_C and the ground plane (or None).
-    With contacts, ``extras`` also holds them and ``ground_plane`` (4,), fitted to the final
-    motion's ankles, and after the optimization the feet in contact are turned flat on it
-    (contacts.flatten_feet).
-    For the default body (``fits_shape``) the body's proportions are fitted to the clip after
-    HybridNet (core/shape.py), and the optimization and everything after it use that body;
-    ``extras['template_phenotype']`` (JSON) says which body it is. The initial fit and HybridNet
-    ran on the given body (quats_init, root_t_init stay as they found them).
-    For an anny-topology template ``extras`` has ``landmarks3d_cam`` (T, 33, 3): mediapipe's
-    landmarks on the captured body (core/landmarks.py), metres, camera frame.
-    With mediapipe's 33 ``landmarks`` (T, 33, 3) [x, y undistorted px, visibility] and
-    ``landmarks_world`` (T, 33, 3) m, label flips undone, and ``options.hands_feet``, the wrists
-    and ankles are solved from the hand and foot landmarks (core/extremities.py) after the
-    initial fit and again on the final motion; ``extras['hands_feet_evidence']`` (T, 4) says how
-    much each saw.
+    """The capture's solving stages on ``observations`` (detect/observations.py; keypoints and
+    landmarks in undistorted pixels, silhouettes as detected or None): the initial fit, the
+    wrists and ankles from the hand and foot landmarks (with ``options.hands_feet``,
+    core/extremities.py), HybridNet, the body's proportions fitted to the clip for the default
+    body (``fits_shape``; core/shape.py; the optimization and everything after it use that body,
+    and ``extras['template_phenotype']`` (JSON) says which), then finish_stages.
+    The initial fit and HybridNet run on the given body (quats_init, root_t_init stay as they
+    found them). With contacts, ``extras`` also holds them and ``ground_plane`` (4,).
     ``checkpoints`` (core/checkpoints.Checkpoints): each stage's result is saved under ``key``
     (a digest of these inputs and the options), and where it resumes, taken back instead of
-    computed (fit, HybridNet, the body fit with the optimization's inputs, the optimization); once one stage is
-    computed again, every later one is too."""
-    progress = progress or no_progress
-    timings: dict[str, float] = {}
-    store = _StageStore(checkpoints, key)
-    turn_ends = options.hands_feet and landmarks is not None
-    saved, _ = store.load("fit")
-    if saved is not None:
-        result = FitResult(*(saved[k] for k in ("theta", "root_rotvec", "root_t", "cost", "fitted")))
-    else:
-        tick = time.perf_counter()
-        landmark_keypoints = options.optimization.keypoint_model == "landmarks"
-        result = fit_monocular(
-            template.skeleton,
-            camera.K,
-            keypoints,
-            confidence,
-            options.fit,
-            progress=stage_progress(progress, "fit", cancel),
-            cancel=cancel,
-            keypoint_offsets=keypoint_offsets(template) if landmark_keypoints else None,
-            world=world,
-        )
-        timings["fit"] = time.perf_counter() - tick
-    check_cancel(cancel)
-    quats = quats_init = result.quats(template.skeleton)
-    root_t = result.root_t
-    quats_fit = quats  # HybridNet's input as it was trained: the fit's leaf joints at rest
-    extras_ends = None
-    if turn_ends and saved is not None:
-        quats = quats_init = saved["quats_init"]
-        extras_ends = saved["hands_feet_evidence"]
-    elif turn_ends:
-        quats, extras_ends = _solve_ends(
-            template, camera.K, quats, root_t, landmarks, landmarks_world, solver_options(options)[1], timings
-        )
-        quats_init = quats
-    if saved is None:
-        store.save("fit", {**vars(result), "quats_init": quats_init, "hands_feet_evidence": extras_ends})
+    computed (fit, HybridNet, the body fit with the optimization's inputs, the optimization);
+    once one stage is computed again, every later one is too."""
+    run = _Run(options, progress or no_progress, cancel, _StageStore(checkpoints, key), {})
+    turn_ends = options.hands_feet and observations.landmarks is not None
+    result, quats_init, evidence = _initial_fit(run, template, camera, observations, turn_ends)
     extras = {"quats_init": quats_init, "root_t_init": result.root_t}
+    quats = quats_init
     if "hybrid" in options.stages:
-        progress("hybrid", 0, 1)
-        saved, _ = store.load("hybrid")
-        if saved is not None:
-            quats = saved["quats_hybrid"]
-        else:
-            tick = time.perf_counter()
-            quats = run_hybridnet(
-                quats_fit, confidence, options.hybridnet.weights, options.hybridnet.device, cancel, visibility,
-                world=world, skeleton=template.skeleton,
-            )  # fmt: skip
-            timings["hybrid"] = time.perf_counter() - tick
-            store.save("hybrid", {"quats_hybrid": quats})
-        extras["quats_hybrid"] = quats
+        quats = extras["quats_hybrid"] = _hybrid(run, template, observations, result.quats(template.skeleton))
         if turn_ends:  # the hands and feet as solved on the fit; the final solve starts there
             quats = quats.copy()
             quats[:, END_JOINT_INDICES] = quats_init[:, END_JOINT_INDICES]
-        progress("hybrid", 1, 1)
-        check_cancel(cancel)
-    shape = None
-    saved, meta = store.load("shape")
+        run.check()
+    saved, meta = run.store.load("shape")
     if saved is not None:  # the body fit's result, as the optimization took it
         inputs = RefineInputs.from_arrays(saved, meta)
         extras["template_phenotype"] = np.array(meta["extras_template_phenotype"])
         extras["template_foot_height"] = np.float64(template_foot_height(inputs.template))
-        return _finish_from(store, inputs, options, progress, cancel, result, extras, timings, extras_ends)
-    if fits_shape(template, options):
-        progress("shape", 0, 1)
-        tick = time.perf_counter()
+        return _finish_from(run, inputs, result, extras, evidence)
+    template, root_t, shape = _body_fit(run, template, camera, observations, quats, result.root_t)
+    extras["template_phenotype"] = np.array(shape.to_json() if shape else unfitted_phenotype_json(template))
+    extras["template_foot_height"] = np.float64(template_foot_height(template))  # for retargets of motion.npz
+    inputs = RefineInputs(template, camera, quats, root_t, replace(observations, visibility=None))
+    arrays, meta = inputs.arrays()
+    run.store.save("shape", arrays, meta | {"extras_template_phenotype": str(extras["template_phenotype"])})
+    return _finish_from(run, inputs, result, extras, evidence, shape)
+
+
+def _initial_fit(
+    run: _Run, template: Template, camera: Camera, seen: Observations, turn_ends: bool
+) -> tuple[FitResult, np.ndarray, np.ndarray | None]:
+    """The initial fit (or its checkpoint), with the wrists and ankles solved on it where
+    ``turn_ends``: (the fit, its motion (T, 15, 4), the hands' and feet's evidence or None)."""
+    options = run.options
+    saved, _ = run.store.load("fit")
+    if saved is not None:
+        result = FitResult(*(saved[k] for k in ("theta", "root_rotvec", "root_t", "cost", "fitted")))
+    else:
+        with timed(run.timings, "fit"):
+            landmark_keypoints = options.optimization.keypoint_model == "landmarks"
+            result = fit_monocular(
+                template.skeleton, camera.K, seen, options.fit, stage_progress(run.progress, "fit", run.cancel),
+                cancel=run.cancel, keypoint_offsets=keypoint_offsets(template) if landmark_keypoints else None,
+            )  # fmt: skip
+    run.check()
+    quats_init, evidence = result.quats(template.skeleton), None
+    if turn_ends and saved is not None:
+        quats_init, evidence = saved["quats_init"], saved["hands_feet_evidence"]
+    elif turn_ends:
+        quats_init, evidence = _solve_ends(template, camera.K, quats_init, result.root_t, seen, run)
+    if saved is None:
+        run.store.save("fit", {**vars(result), "quats_init": quats_init, "hands_feet_evidence": evidence})
+    return result, quats_init, evidence
+
+
+def _hybrid(run: _Run, template: Template, seen: Observations, quats_fit: np.ndarray) -> np.ndarray:
+    """HybridNet on the fit's motion as it was trained (its leaf joints at rest), or its checkpoint."""
+    run.progress("hybrid", 0, 1)
+    saved, _ = run.store.load("hybrid")
+    if saved is not None:
+        quats = saved["quats_hybrid"]
+    else:
+        with timed(run.timings, "hybrid"):
+            quats = run_hybridnet(quats_fit, seen, run.options.hybridnet, template.skeleton, run.cancel)
+        run.store.save("hybrid", {"quats_hybrid": quats})
+    run.progress("hybrid", 1, 1)
+    return quats
+
+
+def _body_fit(
+    run: _Run, template: Template, camera: Camera, seen: Observations, quats: np.ndarray, root_t: np.ndarray
+) -> tuple[Template, np.ndarray, ShapeFit | None]:
+    """The default body's proportions fitted to the clip where ``fits_shape``: (the body, the
+    root translation on it, the fit or None); other bodies, and clips with too few confident
+    frames, keep the body as it was."""
+    if not fits_shape(template, run.options):
+        return template, root_t, None
+    run.progress("shape", 0, 1)
+    shape = None
+    with timed(run.timings, "shape"):
         try:
             shape = fit_phenotype(
-                quats, root_t, keypoints, confidence, camera.K, start=template.phenotype, world=world,
-                keypoint_model=options.optimization.keypoint_model,
+                quats, root_t, seen, camera.K, start=template.phenotype,
+                keypoint_model=run.options.optimization.keypoint_model,
             )  # fmt: skip
         except ValueError:  # too few confident frames: the body stays as it was
             pass
         else:
             template, root_t = shape.template, shape.root_t
-        timings["shape"] = time.perf_counter() - tick
-        progress("shape", 1, 1)
-        check_cancel(cancel)
-    extras["template_phenotype"] = np.array(shape.to_json() if shape else unfitted_phenotype_json(template))
-    extras["template_foot_height"] = np.float64(template_foot_height(template))  # for retargets of motion.npz
-    inputs = RefineInputs(
-        template, camera.K, camera.dist, (camera.width, camera.height), quats, root_t, keypoints, confidence,
-        silhouettes, world, contacts, landmarks, landmarks_world,
-    )  # fmt: skip
-    arrays, meta = inputs.arrays()
-    store.save("shape", arrays, meta | {"extras_template_phenotype": str(extras["template_phenotype"])})
-    return _finish_from(store, inputs, options, progress, cancel, result, extras, timings, extras_ends, shape)
+    run.progress("shape", 1, 1)
+    run.check()
+    return template, root_t, shape
 
 
-def _finish_from(store, inputs, options, progress, cancel, result, extras, timings, evidence, shape=None):
+def _finish_from(run: _Run, inputs: RefineInputs, result: FitResult, extras, evidence, shape=None) -> StageResult:
     """solve_stages' end: finish_stages on ``inputs`` (or its checkpoint), into a StageResult."""
-    saved, meta = store.load("refine")
+    saved, meta = run.store.load("refine")
     if saved is not None:
         quats, root_t = saved.pop("quats"), saved.pop("root_t")
         refinement = None
@@ -234,18 +231,18 @@ def _finish_from(store, inputs, options, progress, cancel, result, extras, timin
         finished = {k.removeprefix("extra_"): v for k, v in saved.items() if k.startswith("extra_")}
     else:
         quats, root_t, refinement, finished = finish_stages(
-            inputs, options, progress, cancel, resolve_ends=bool({"hybrid", "refine"} & set(options.stages)),
-            timings=timings, evidence=evidence,
+            inputs, run.options, run.progress, run.cancel,
+            resolve_ends=bool({"hybrid", "refine"} & set(run.options.stages)), timings=run.timings, evidence=evidence,
         )  # fmt: skip
         arrays = {"quats": quats, "root_t": root_t} | {"extra_" + k: v for k, v in finished.items()}
         meta = {"refined": refinement is not None}
         if refinement is not None:
             arrays |= {"theta": refinement.theta, "root_rotvec": refinement.root_rotvec}
             meta["energies"] = {k: list(v) for k, v in refinement.energies.items()}
-        store.save("refine", arrays, meta)
+        run.store.save("refine", arrays, meta)
     extras.update(finished)
-    check_cancel(cancel)
-    return StageResult(quats, root_t, result, refinement, extras, timings, inputs.template, shape, inputs)
+    run.check()
+    return StageResult(quats, root_t, result, refinement, extras, run.timings, inputs.template, shape, inputs)
 
 
 class _StageStore:
@@ -268,7 +265,7 @@ class _StageStore:
 
 
 def finish_stages(
-    inputs: "RefineInputs",
+    inputs: RefineInputs,
     options: CaptureOptions,
     progress: ProgressFn | None = None,
     cancel: CancelFn | None = None,
@@ -285,53 +282,24 @@ def finish_stages(
     ground_plane, as far as they apply). ``timings`` is filled in; ``evidence``: the hands'
     and feet's from the fit, kept where they are not solved again. capture and refine_again
     share it."""
-    progress = progress or no_progress
     timings = {} if timings is None else timings
-    template, quats, root_t = inputs.template, inputs.quats, inputs.root_t
-    camera = inputs.camera()
-    keypoints, confidence, world = inputs.keypoints, inputs.confidence, inputs.world
-    silhouettes, landmarks, landmarks_world = inputs.silhouettes, inputs.landmarks, inputs.landmarks_world
-    contacts = inputs.contacts if options.feet_on_ground else None
-    refine_options, ends_options = solver_options(options)  # --smoothness applied
+    run = _Run(options, progress or no_progress, cancel, _StageStore(None, ""), timings)
+    template, quats, root_t, seen = inputs.template, inputs.quats, inputs.root_t, inputs.observations
+    contacts = seen.contacts if options.feet_on_ground else None
     extras: dict[str, np.ndarray] = {}
     refinement = None
     if "refine" in options.stages:
-        if not options.silhouettes:
-            silhouettes = None
-
-        tick = time.perf_counter()
-        ground = None
-        if contacts is not None:  # E_C's plane, from the motion so far
-            ground = ground_plane(template, quats, root_t, contacts)
-        refinement = refine_motion(
-            template.skeleton,
-            camera.K,
-            quats,
-            root_t,
-            keypoints,
-            confidence,
-            silhouettes,
-            template,
-            refine_options,
-            progress=stage_progress(progress, "refine", cancel),
-            world=world,
-            contacts=contacts,
-            ground=ground,
-            silhouette_distortion=camera.dist if camera.has_distortion else None,  # into the keypoints' px
-        )
-        timings["refine"] = time.perf_counter() - tick
+        refinement = _optimize(run, inputs, contacts)
         quats, root_t = refinement.quats, refinement.root_t
         extras["refine_energies"] = np.array(
             [[*refinement.energies.get(k, (0.0, 0.0))] for k in ("3d", "2d", "temporal", "silhouette")]
         )
-    if options.hands_feet and landmarks is not None:
+    if options.hands_feet and seen.landmarks is not None:
         if resolve_ends:  # again on the final limbs (core/extremities.py's docstring)
-            quats, evidence = _solve_ends(
-                template, camera.K, quats, root_t, landmarks, landmarks_world, ends_options, timings
-            )
+            quats, evidence = _solve_ends(template, inputs.camera.K, quats, root_t, seen, run)
         if evidence is not None:
             extras["hands_feet_evidence"] = evidence
-        check_cancel(cancel)
+        run.check()
     regressor = regressor_for(template)
     if regressor is not None:  # the detector's 33 landmarks on the captured body
         extras["landmarks3d_cam"] = posed_landmarks(template, quats, root_t, regressor)
@@ -340,18 +308,37 @@ def finish_stages(
         extras["ground_plane"] = ground_plane(template, quats, root_t, contacts)
         if refinement is not None:  # the optimization's finish; earlier stages stay as they came
             quats = flatten_feet(template.skeleton, quats, root_t, contacts, extras["ground_plane"])
-    check_cancel(cancel)
+    run.check()
     return quats, root_t, refinement, extras
 
 
-def _solve_ends(template, K, quats, root_t, landmarks, landmarks_world, ends_options, timings):
-    """solve_end_joints on ``template``'s landmark offsets, its time added to timings['hands_feet']."""
-    tick = time.perf_counter()
-    quats, evidence = solve_end_joints(
-        template.skeleton, quats, root_t, K, landmarks, landmarks_world, end_point_offsets(template), ends_options
+def _optimize(run: _Run, inputs: RefineInputs, contacts: np.ndarray | None) -> RefineResult:
+    """The robust optimization of ``inputs``' motion (--smoothness applied), with E_C's ground
+    plane from the motion so far where ``contacts`` are used."""
+    refine_options, _ = solver_options(run.options)
+    seen = replace(
+        inputs.observations,
+        silhouettes=inputs.observations.silhouettes if run.options.silhouettes else None,
+        contacts=contacts,
     )
-    timings["hands_feet"] = timings.get("hands_feet", 0.0) + time.perf_counter() - tick
-    return quats, evidence
+    with timed(run.timings, "refine"):
+        ground = None
+        if contacts is not None:  # E_C's plane, from the motion so far
+            ground = ground_plane(inputs.template, inputs.quats, inputs.root_t, contacts)
+        return refine_motion(
+            inputs.template, inputs.camera.K, inputs.quats, inputs.root_t, seen, refine_options,
+            progress=stage_progress(run.progress, "refine", run.cancel), ground=ground,
+        )  # fmt: skip
+
+
+def _solve_ends(template, K, quats, root_t, seen: Observations, run: _Run):
+    """solve_end_joints on ``template``'s landmark offsets, its time added to timings['hands_feet']."""
+    _, ends_options = solver_options(run.options)  # --smoothness applied
+    with timed(run.timings, "hands_feet"):
+        return solve_end_joints(
+            template.skeleton, quats, root_t, K, seen.landmarks, seen.landmarks_world, end_point_offsets(template),
+            ends_options,
+        )  # fmt: skip
 
 
 def fits_shape(template: Template, options: CaptureOptions) -> bool:

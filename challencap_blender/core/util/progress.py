@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 ProgressFn = Callable[[str, int, int], None]
 CancelFn = Callable[[], bool]
@@ -41,6 +42,16 @@ def check_cancel(cancel: CancelFn | None) -> None:
     """Raise Cancelled if ``cancel`` says so (None: never)."""
     if cancel is not None and cancel():
         raise Cancelled("cancelled")
+
+
+@contextmanager
+def timed(timings: dict[str, float], stage: str) -> Iterator[None]:
+    """Add the wall-clock seconds the block takes to ``timings[stage]``."""
+    tick = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - tick
 
 
 def no_progress(stage: str, done: int, total: int) -> None:

@@ -15,6 +15,9 @@ import typing
 from dataclasses import MISSING, dataclass
 from typing import Any
 
+#: how an option is presented by the front ends, with each setting's default (``option``'s **front)
+FRONT_END_SETTINGS = {"flag": None, "metavar": None, "aliases": (), "panel_default": None, "advanced": False}
+
 
 def option(
     default: Any = MISSING,
@@ -23,27 +26,18 @@ def option(
     min: float | None = None,
     max: float | None = None,
     choices: tuple | None = None,
-    flag: str | None = None,
-    metavar: str | None = None,
-    aliases: tuple[str, ...] = (),
-    panel_default: Any = None,
-    advanced: bool = False,
+    **front: Any,
 ):
     """A schema field: ``default``, one-line ``help`` (units included), an inclusive ``min``/``max``
-    range, ``choices``; ``flag`` overrides the CLI flag ('--fov'), ``aliases`` are older key names
-    still accepted, ``panel_default`` the add-on's value for an optional (None-default) number,
-    ``advanced`` puts it under the panel's Advanced box."""
-    meta = {
-        "help": help,
-        "min": min,
-        "max": max,
-        "choices": choices,
-        "flag": flag,
-        "metavar": metavar,
-        "aliases": tuple(aliases),
-        "panel_default": panel_default,
-        "advanced": advanced,
-    }
+    range, ``choices``; and how the front ends present it (FRONT_END_SETTINGS): ``flag``
+    overrides the CLI flag ('--fov'), ``metavar`` its placeholder, ``aliases`` are older key
+    names still accepted, ``panel_default`` the add-on's value for an optional (None-default)
+    number, ``advanced`` puts it under the panel's Advanced box."""
+    unknown = set(front) - set(FRONT_END_SETTINGS)
+    if unknown:
+        raise TypeError(f"option() got unknown settings {sorted(unknown)}; known: {sorted(FRONT_END_SETTINGS)}")
+    meta = {"help": help, "min": min, "max": max, "choices": choices} | FRONT_END_SETTINGS | front
+    meta["aliases"] = tuple(meta["aliases"])
     if isinstance(default, (list, dict, set)):
         raise TypeError("use a tuple for a sequence default")
     return dataclasses.field(default=default, metadata={"option": meta})
@@ -118,6 +112,16 @@ class Leaf:
                 value = str(value)
             if not isinstance(value, str):
                 raise ValueError(f"{where} is text, got {value!r}")
+        elif self.kind == "floats":
+            if isinstance(value, str):
+                value = [v.strip() for v in value.split(",") if v.strip()]
+            try:
+                value = tuple(float(v) for v in value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{where} is a list of numbers, got {value!r}") from None
+            lo, hi = self.meta["min"], self.meta["max"]
+            if any((lo is not None and v < lo) or (hi is not None and v > hi) for v in value):
+                raise ValueError(f"{where}: every number must be in {lo}..{hi}, got {value}")
         elif self.kind == "strs":
             if isinstance(value, str):
                 value = [v.strip() for v in value.split(",") if v.strip()]
@@ -151,6 +155,8 @@ def _kind(tp) -> tuple[str, bool]:
         return "str", optional
     if typing.get_origin(tp) is tuple and typing.get_args(tp)[:1] == (str,):
         return "strs", optional
+    if typing.get_origin(tp) is tuple and typing.get_args(tp)[:1] == (float,):
+        return "floats", optional
     raise TypeError(f"unsupported option type {tp}")
 
 

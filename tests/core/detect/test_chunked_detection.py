@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from challencap_blender.core.detect import detection
-from challencap_blender.core.detect.detection import detect_video
+from challencap_blender.core.detect.detection import DetectOptions, detect_video
 
 pytestmark = pytest.mark.slow  # real video, mediapipe in spawned processes
 
@@ -43,8 +43,8 @@ def test_two_chunks_give_one_streams_keypoints_of_the_demo_clip(side, small_chun
     from challencap_blender.core.pipeline.demo import looped_demo_clip
 
     path = looped_demo_clip(tmp_path / "looped.mp4", FRAMES)  # forth and back: a continuous motion, real footage
-    one = detect_video(path, range(FRAMES), workers=1, input_max_side=side)
-    two = detect_video(path, range(FRAMES), workers=2, input_max_side=side)
+    one = detect_video(path, range(FRAMES), DetectOptions(input_max_side=side, workers=1))
+    two = detect_video(path, range(FRAMES), DetectOptions(input_max_side=side, workers=2))
     assert two.timings["chunks"] == 2 and one.timings["chunks"] == 1
     assert_like_one_stream(one, two, first_chunk=60)
 
@@ -63,7 +63,7 @@ def test_every_chunk_follows_the_same_person(follow, small_chunks, two_people):
         joints = truth[follow][start]
         box = np.concatenate([joints.min(0), joints.max(0)])
     frames = range(NEAR_ENTERS + 2 if follow == "near" else 0, FRAMES)
-    found = detect_video(path, frames, workers=2, subject_box=box)
+    found = detect_video(path, frames, DetectOptions(subject_box=box, workers=2))
     if follow is None:  # the pinned mediapipe's second-chunk tracker takes the near performer: redone
         assert found.timings["redetected_chunks"] == 1
     expected = follow or "far"

@@ -14,12 +14,11 @@ from challencap_blender.core.detect.confidence import (
     calibrated_confidence,
     confidence_features,
     fit_confidence_model,
-    mirror_world,
 )
 from challencap_blender.core.detect.silhouette import Silhouettes
 from challencap_blender.core.hybridnet.network import trained_confidence
 from challencap_blender.core.model.metrics import expected_calibration_error, roc_auc
-from challencap_blender.core.model.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, NUM_JOINTS
+from challencap_blender.core.model.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, NUM_JOINTS, swap_sides
 
 F = {name: i for i, name in enumerate(FEATURES)}
 
@@ -134,7 +133,7 @@ def test_mirrored_frames_swap_the_world_joints_labels(person):
     _, _, world = person
     flips = np.zeros(len(world), bool)
     flips[3] = True
-    out = mirror_world(world, flips)
+    out = swap_sides(world, flips, LEFT_RIGHT_SWAP)
     np.testing.assert_array_equal(out[3], world[3][LEFT_RIGHT_SWAP])
     np.testing.assert_array_equal(out[4], world[4])
 

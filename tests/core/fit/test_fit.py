@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 from support.paths import DATA
 
+from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.fit.monocular import fit_monocular, fit_multiview, triangulate
 from challencap_blender.core.fit.options import FitOptions
 from challencap_blender.core.model.camera import project_points
@@ -25,7 +26,7 @@ def test_monocular_fit_recovers_frontal_motion(skeleton, rng):
     joints, _ = _frontal_sequence(skeleton, rng)
     cam = synthetic.portrait_camera()
     kp = project_points(joints, cam.K) + rng.normal(0, 2.0, joints.shape[:2] + (2,))
-    result = fit_monocular(skeleton, cam.K, kp, np.ones(joints.shape[:2]))
+    result = fit_monocular(skeleton, cam.K, Observations(kp, np.ones(joints.shape[:2])))
     fitted = skeleton.joints_from_angles(result.theta, result.root_rotvec, result.root_t)
     assert root_aligned_mpjpe(fitted, joints) < 0.025
     # the absolute position is right too (depth from the template's bone lengths)
@@ -43,7 +44,7 @@ def test_monocular_fit_of_unrelated_frames_from_cold_starts(skeleton, rng):
     joints = skeleton.joints_from_angles(theta, root, t)
     cam = synthetic.portrait_camera()
     kp = project_points(joints, cam.K) + rng.normal(0, 2.0, joints.shape[:2] + (2,))
-    result = fit_monocular(skeleton, cam.K, kp, np.ones((60, 15)), FitOptions(keyframe_step=1))
+    result = fit_monocular(skeleton, cam.K, Observations(kp, np.ones((60, 15))), FitOptions(keyframe_step=1))
     fitted = skeleton.joints_from_angles(result.theta, result.root_rotvec, result.root_t)
     assert root_aligned_mpjpe(fitted, joints) < 0.025
 
@@ -58,7 +59,7 @@ def test_fit_respects_joint_limits_and_ignores_unconfident_joints(skeleton, rng)
     wrist = JOINT_INDEX["l_wrist"]
     kp[:, wrist] += 400.0  # a wild detection ...
     conf[:, wrist] = 0.1  # ... that the detector itself doubts
-    result = fit_monocular(skeleton, cam.K, kp, conf)
+    result = fit_monocular(skeleton, cam.K, Observations(kp, conf))
     assert np.all(result.theta >= skeleton.lower - 1e-12) and np.all(result.theta <= skeleton.upper + 1e-12)
     fitted = skeleton.joints_from_angles(result.theta, result.root_rotvec, result.root_t)
     others = [j for j in range(15) if j != wrist]
@@ -72,7 +73,7 @@ def test_frames_without_a_person_are_interpolated_and_flagged(skeleton, rng):
     kp = project_points(joints, cam.K)
     conf = np.ones((40, 15))
     conf[10:14] = 0.0
-    result = fit_monocular(skeleton, cam.K, kp, conf)
+    result = fit_monocular(skeleton, cam.K, Observations(kp, conf))
     assert not result.fitted[10:14].any() and result.fitted[:10].all() and result.fitted[14:].all()
     fitted = skeleton.joints_from_angles(result.theta, result.root_rotvec, result.root_t)
     assert np.isfinite(fitted).all()
@@ -82,9 +83,9 @@ def test_frames_without_a_person_are_interpolated_and_flagged(skeleton, rng):
 
 def test_fit_with_nobody_is_a_clear_error(skeleton):
     with pytest.raises(ValueError, match="nobody to fit"):
-        fit_monocular(skeleton, synthetic.portrait_camera().K, np.zeros((5, 15, 2)), np.zeros((5, 15)))
+        fit_monocular(skeleton, synthetic.portrait_camera().K, Observations(np.zeros((5, 15, 2)), np.zeros((5, 15))))
     with pytest.raises(ValueError, match=r"\(T, 15, 2\)"):
-        fit_monocular(skeleton, synthetic.portrait_camera().K, np.zeros((5, 14, 2)), np.zeros((5, 14)))
+        fit_monocular(skeleton, synthetic.portrait_camera().K, Observations(np.zeros((5, 14, 2)), np.zeros((5, 14))))
 
 
 def test_multiview_fit_is_accurate(skeleton, rng):
@@ -112,8 +113,8 @@ def test_solving_in_blocks_changes_nothing(skeleton, rng):
     joints, _ = _frontal_sequence(skeleton, rng, T=30)
     cam = synthetic.portrait_camera()
     kp = project_points(joints, cam.K) + rng.normal(0, 2.0, joints.shape[:2] + (2,))
-    whole = fit_monocular(skeleton, cam.K, kp, np.ones((30, 15)))
-    blocks = fit_monocular(skeleton, cam.K, kp, np.ones((30, 15)), FitOptions(max_batch=7))
+    whole = fit_monocular(skeleton, cam.K, Observations(kp, np.ones((30, 15))))
+    blocks = fit_monocular(skeleton, cam.K, Observations(kp, np.ones((30, 15))), FitOptions(max_batch=7))
     np.testing.assert_allclose(blocks.theta, whole.theta, atol=1e-10)
     np.testing.assert_allclose(blocks.root_t, whole.root_t, atol=1e-10)
 
@@ -130,14 +131,14 @@ def test_fitting_in_windows_changes_nothing(skeleton, rng):
     conf = np.ones((150, 15))
     conf[52:61] = 0.0  # nobody across the first window's edge
     conf[::17, 3] = 0.0  # a keypoint the detector drops now and then
-    whole = fit_monocular(skeleton, cam.K, kp, conf, FitOptions(window_frames=0))
+    whole = fit_monocular(skeleton, cam.K, Observations(kp, conf), FitOptions(window_frames=0))
     windows = fit_windows(int(whole.fitted.sum()), 48, 8, align=4)
     assert len(windows) > 3
     kept = np.concatenate([np.arange(a, b) for _, _, a, b in windows])
     np.testing.assert_array_equal(kept, np.arange(whole.fitted.sum()))  # the kept ranges tile the take
     for first, last, keep_first, keep_last in windows:
         assert first % 4 == 0 and first <= keep_first - min(8, keep_first) and last >= min(keep_last + 8, len(kept))
-    windowed = fit_monocular(skeleton, cam.K, kp, conf, FitOptions(window_frames=48))
+    windowed = fit_monocular(skeleton, cam.K, Observations(kp, conf), FitOptions(window_frames=48))
     for name in ("theta", "root_rotvec", "root_t", "cost", "fitted"):
         np.testing.assert_allclose(getattr(windowed, name), getattr(whole, name), atol=1e-10, err_msg=name)
 
@@ -179,8 +180,8 @@ def test_offset_keypoints_have_exact_jacobians_and_are_fitted_as_defined(templat
     t = np.tile([0.0, 0.1, 3.0], (T, 1))
     p, _, g = fk_with_axes(sk, rotvec_to_rotmat(root), t, theta, rotations=True)
     kp = project_points(offset_points(p, g, offsets), cam.K)
-    with_offsets = fit_monocular(sk, cam.K, kp, np.ones((T, 15)), keypoint_offsets=offsets)
-    plain = fit_monocular(sk, cam.K, kp, np.ones((T, 15)))
+    with_offsets = fit_monocular(sk, cam.K, Observations(kp, np.ones((T, 15))), keypoint_offsets=offsets)
+    plain = fit_monocular(sk, cam.K, Observations(kp, np.ones((T, 15))))
     err = lambda r: root_aligned_mpjpe(sk.joints_from_angles(r.theta, r.root_rotvec, r.root_t), p)  # noqa: E731
     assert err(with_offsets) < 0.5 * err(plain), (err(with_offsets), err(plain))
 
@@ -203,7 +204,7 @@ def test_world_landmarks_choose_the_right_depth_twin(skeleton, rng):
     mirrored = world * np.array([1.0, 1.0, -1.0])
 
     def err(options, w=None):
-        r = fit_monocular(skeleton, cam.K, kp, np.ones((T, 15)), options, world=w)
+        r = fit_monocular(skeleton, cam.K, Observations(kp, np.ones((T, 15)), world=w), options)
         return mpjpe(skeleton.joints_from_angles(r.theta, r.root_rotvec, r.root_t), joints)
 
     plain = err(FitOptions(world_choice=0.0))
@@ -231,7 +232,7 @@ def test_world_landmarks_vote_on_each_limbs_start(skeleton, rng):
 
     def err(world_limbs, w=None):
         opts = FitOptions(world_choice=0.0, world_limbs=world_limbs, keyframe_step=1, sweeps=0)
-        r = fit_monocular(skeleton, cam.K, kp, np.ones((T, 15)), opts, world=w)
+        r = fit_monocular(skeleton, cam.K, Observations(kp, np.ones((T, 15)), world=w), opts)
         return mpjpe(skeleton.joints_from_angles(r.theta, r.root_rotvec, r.root_t), joints)
 
     plain = err(0.0)
@@ -248,7 +249,9 @@ def test_frames_the_keypoints_barely_see_do_not_break_the_fit(template):
 
     d = np.load(DATA / "unseen_frames_fit.npz")
     fit = fit_monocular(
-        template.skeleton, d["K"], d["keypoints"].astype(float), d["conf"].astype(float),
-        keypoint_offsets=keypoint_offsets(template), world=d["world"].astype(float),
-    )  # fmt: skip
+        template.skeleton,
+        d["K"],
+        Observations(d["keypoints"].astype(float), d["conf"].astype(float), world=d["world"].astype(float)),
+        keypoint_offsets=keypoint_offsets(template),
+    )
     assert np.isfinite(fit.quats(template.skeleton)).all() and np.isfinite(fit.root_t).all()

@@ -3,7 +3,14 @@ import json
 import numpy as np
 import pytest
 
-from challencap_blender.core.fit.shape import SHAPE_BONES, body_summary, fit_phenotype, unfitted_phenotype_json
+from challencap_blender.core.detect.observations import Observations
+from challencap_blender.core.fit.shape import (
+    SHAPE_BONES,
+    ShapeFitOptions,
+    body_summary,
+    fit_phenotype,
+    unfitted_phenotype_json,
+)
 from challencap_blender.core.model.body import PHENOTYPES, anny_template
 from challencap_blender.core.model.camera import project_points
 from challencap_blender.core.model.landmarks import posed_keypoints
@@ -43,13 +50,19 @@ def test_the_fit_recovers_a_performers_proportions_from_their_keypoints(template
     start_t = root_t * 0.9  # the earlier stages' depth is off with the wrong body
     # without the height held, exact keypoints give the body back, size included (anny's height
     # slider changes the proportions too)
-    free = fit_phenotype(quats, start_t, kp, conf, K, sigma_prior=10.0, iterations=4, hold_height=False)
+    free = fit_phenotype(
+        quats,
+        start_t,
+        Observations(kp, conf),
+        K,
+        options=ShapeFitOptions(iterations=4, sigma_prior=10.0, hold_height=False),
+    )
     assert _proportions_error(free.template, true) < 0.05 * _proportions_error(template, true)
     assert abs(free.height - true.height) < 0.01
     assert free.reprojection_after < 0.05 * free.reprojection_before
     # the shipped settings (a strong prior: real detections say little): proportions closer,
     # the starting height kept
-    fit = fit_phenotype(quats, start_t, kp, conf, K)
+    fit = fit_phenotype(quats, start_t, Observations(kp, conf), K)
     assert _proportions_error(fit.template, true) < 0.9 * _proportions_error(template, true)
     assert abs(fit.height - template.height) < 0.01
     assert fit.reprojection_after < 0.5 * fit.reprojection_before
@@ -67,18 +80,20 @@ def test_the_world_landmarks_bone_shares_tell_proportions_the_keypoints_miss(rng
     quats, root_t, kp, world = _clip(rng, true, frames=6)
     noisy = kp + rng.normal(scale=15.0, size=kp.shape)
     conf = np.full(kp.shape[:2], 0.9)
-    blind = fit_phenotype(quats, root_t, noisy, conf, K, lambda_bones=0.0)
-    told = fit_phenotype(quats, root_t, noisy, conf, K, world=world, lambda_bones=3.0)
+    blind = fit_phenotype(quats, root_t, Observations(noisy, conf), K, options=ShapeFitOptions(lambda_bones=0.0))
+    told = fit_phenotype(
+        quats, root_t, Observations(noisy, conf, world=world), K, options=ShapeFitOptions(lambda_bones=3.0)
+    )
     assert _proportions_error(told.template, true) < 0.8 * _proportions_error(blind.template, true)
 
 
 def test_the_prior_holds_the_starting_sliders_where_nothing_is_seen(rng):
     quats, root_t, kp, _ = _clip(rng, anny_template(), frames=12)
     start = dict.fromkeys(PHENOTYPES, 0.5) | {"gender": 0.2}
-    fit = fit_phenotype(quats, root_t, kp, np.full(kp.shape[:2], 0.9), K, start=start)
+    fit = fit_phenotype(quats, root_t, Observations(kp, np.full(kp.shape[:2], 0.9)), K, start=start)
     assert abs(fit.phenotype["gender"] - 0.2) < 0.25
     with pytest.raises(ValueError, match="confident keypoints"):
-        fit_phenotype(quats, root_t, kp, np.zeros(kp.shape[:2]), K)
+        fit_phenotype(quats, root_t, Observations(kp, np.zeros(kp.shape[:2])), K)
 
 
 def test_only_the_default_body_is_fitted_and_keep_shape_turns_it_off(template):

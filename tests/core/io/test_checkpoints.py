@@ -64,15 +64,15 @@ def test_chunks_cover_every_frame_once_with_a_warm_up_before_each_but_the_first(
     chunks = plan_chunks(count, workers, chunk_frames=9000, warmup=30)
     kept = [i for c in chunks for i in c.keep]
     assert kept == list(range(count))
-    assert chunks[0].start == 0
+    assert chunks[0].first == 0
     for c in chunks[1:]:
-        assert c.start == c.keep.start - 30
+        assert c.first == c.keep.start - 30
         assert len(c.keep) >= 60  # longer than twice its warm-up
     assert max(len(c.keep) for c in chunks) <= 9000 or len(chunks) == 1
     if workers > 1 and count >= 2 * 60 * workers:
         assert len(chunks) % workers == 0  # no process idles while the last chunks run
     assert len({c.name for c in chunks}) == len(chunks)
-    decoded = [c.keep.stop - c.start for c in chunks]  # every process decodes as many frames
+    decoded = [c.keep.stop - c.first for c in chunks]  # every process decodes as many frames
     assert max(decoded) - min(decoded) <= 1, decoded
 
 

@@ -1,8 +1,11 @@
 """Robust motion optimization (core/refine.py) and silhouettes (core/silhouette.py)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.detect.silhouette import Silhouettes, SilhouetteWriter, masks_from_background
 from challencap_blender.core.model.metrics import mpjpe
 from challencap_blender.core.model.skeleton import OBSERVABLE_DOF, rotmat_to_rotvec, rotvec_to_rotmat
@@ -74,9 +77,9 @@ def test_each_energy_gradient_matches_finite_differences(template, small_scene, 
     n = np.array([0.1, -0.95, 0.2])
     n /= np.linalg.norm(n)
     ground = np.concatenate([n, [-n @ np.array([0.0, 0.9, 3.5])]])
-    extra = dict(world=world, contacts=contacts, ground=ground)
+    seen = Observations(kp, conf, world=world, silhouettes=sil, contacts=contacts)
     opts = RefineOptions(lambda_w=1.0, lambda_c=1.0, lambda_g=1.0)
-    terms = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template, opts, **extra)
+    terms = energy_terms(template, cam.K, quats_hat, seen, pose, opts, ground=ground)
     r, J = terms[term]
     assert np.abs(r).sum() > 0  # the check is not vacuous
     grad = 2 * J.T @ r
@@ -85,7 +88,7 @@ def test_each_energy_gradient_matches_finite_differences(template, small_scene, 
     for k in range(len(grad)):
         # the silhouette boundary stays the one selected at ``pose`` (fixed correspondences)
         plus, minus = (
-            energy_terms(sk, cam.K, quats_hat, kp, conf, _moved(pose, k, e), sil, template, opts, pose, **extra)
+            energy_terms(template, cam.K, quats_hat, seen, _moved(pose, k, e), opts, pose, ground=ground)
             for e in (eps, -eps)
         )
         fd[k] = ((plus[term][0] ** 2).sum() - (minus[term][0] ** 2).sum()) / (2 * eps)
@@ -95,7 +98,7 @@ def test_each_energy_gradient_matches_finite_differences(template, small_scene, 
 def test_refinement_recovers_a_perturbed_ground_truth_motion(skeleton, rng):
     joints, K, kp, conf, quats_hat, t0 = _perturbed_take(skeleton, rng, 60)
     before = mpjpe(skeleton.joints_from_quats(quats_hat, t0), joints, root=None)
-    result = refine_motion(skeleton, K, quats_hat, t0, kp, conf)
+    result = refine_motion(skeleton, K, quats_hat, t0, Observations(kp, conf))
     after = mpjpe(skeleton.joints_from_quats(result.quats, result.root_t), joints, root=None)
     assert before > 0.25 and after < 0.2 * before, (before, after)
     aligned_before = mpjpe(skeleton.joints_from_quats(quats_hat, t0), joints)
@@ -116,10 +119,10 @@ def test_long_takes_solved_in_windows_match_one_solve_and_stay_smooth_at_the_sea
     windows = refine_windows(T, 100, 32)
     assert windows[0][0] == 0 and windows[-1][1] == T and len(windows) == 4
     assert all(b[0] <= a[1] - 32 for a, b in zip(windows, windows[1:]))
-    whole = refine_motion(skeleton, K, quats_hat, t0, kp, conf, options=RefineOptions(window_frames=0))
+    whole = refine_motion(skeleton, K, quats_hat, t0, Observations(kp, conf), RefineOptions(window_frames=0))
     seen = []
     windowed = refine_motion(
-        skeleton, K, quats_hat, t0, kp, conf, options=RefineOptions(window_frames=100, window_overlap=32),
+        skeleton, K, quats_hat, t0, Observations(kp, conf), RefineOptions(window_frames=100, window_overlap=32),
         progress=lambda d, n: seen.append((d, n)),
     )  # fmt: skip
     assert seen[-1][0] == seen[-1][1] and [d for d, _ in seen] == sorted(d for d, _ in seen)
@@ -147,7 +150,7 @@ def test_joint_limits_are_never_violated(skeleton, rng):
     )
     kp = cam.project(skeleton.joints_from_angles(wild, rv, t))
     quats_hat = skeleton.angles_to_quats(wild, rv)
-    result = refine_motion(skeleton, cam.K, quats_hat, t, kp, np.full((T, 15), 0.95))
+    result = refine_motion(skeleton, cam.K, quats_hat, t, Observations(kp, np.full((T, 15), 0.95)))
     assert np.all(result.theta >= skeleton.lower - 1e-9) and np.all(result.theta <= skeleton.upper + 1e-9)
     back, _ = skeleton.quats_to_angles(result.quats)
     assert np.all(back[:, OBSERVABLE_DOF] >= skeleton.lower[OBSERVABLE_DOF] - 1e-6) and np.all(
@@ -168,7 +171,12 @@ def test_silhouette_term_moves_a_shifted_model_back_onto_its_mask(template, rng)
     )
     no_keypoints = np.zeros((T, 15))
     result = refine_motion(
-        sk, cam.K, quats, t + shift, cam.project(sk.joints_from_quats(quats, t)), no_keypoints, sil, template, options
+        template,
+        cam.K,
+        quats,
+        t + shift,
+        Observations(cam.project(sk.joints_from_quats(quats, t)), no_keypoints, silhouettes=sil),
+        options,
     )
     error = np.linalg.norm(result.root_t[:, :2] - t[:, :2], axis=1)  # in the image plane
     assert error.max() < 0.2 * np.linalg.norm(shift[:2]), error
@@ -190,9 +198,10 @@ def test_distorted_masks_are_undistorted_window_by_window_with_the_same_result(t
     dist = np.array([0.12, -0.05, 0.0, 0.0, 0.0])
     for window in (0, 4):
         o = RefineOptions(window_frames=window, window_overlap=4, pose_iterations=3, translation_iterations=2)
-        args = (sk, cam.K, quats, t + 0.02, kp, np.full((T, 15), 0.9))
-        before = refine_motion(*args, sil.undistort(cam.K, dist), template, o)
-        inside = refine_motion(*args, sil, template, o, silhouette_distortion=dist)
+        seen = Observations(kp, np.full((T, 15), 0.9), silhouettes=sil)
+        args = (template, cam.K, quats, t + 0.02)
+        before = refine_motion(*args, replace(seen, silhouettes=sil.undistort(cam.K, dist)), o)
+        inside = refine_motion(*args, replace(seen, distortion=dist), o)
         np.testing.assert_allclose(inside.quats, before.quats, atol=1e-12)
         np.testing.assert_allclose(inside.root_t, before.root_t, atol=1e-12)
 
@@ -200,7 +209,9 @@ def test_distorted_masks_are_undistorted_window_by_window_with_the_same_result(t
 def test_bad_input_is_a_clear_error(skeleton):
     K = synthetic.portrait_camera().K
     with pytest.raises(ValueError, match="same T"):
-        refine_motion(skeleton, K, np.zeros((5, 15, 4)), np.zeros((4, 3)), np.zeros((5, 15, 2)), np.zeros((5, 15)))
+        refine_motion(
+            skeleton, K, np.zeros((5, 15, 4)), np.zeros((4, 3)), Observations(np.zeros((5, 15, 2)), np.zeros((5, 15)))
+        )
     with pytest.raises(ValueError, match="not one of"):
         RefineOptions(terms=("3d", "silhuette"))
     with pytest.raises(ValueError, match="lambda_t"):
@@ -321,7 +332,7 @@ def test_world_landmarks_pull_the_bones_to_their_directions_and_outliers_count_l
     kp, conf = cam.project(truth), np.full((T, 15), 0.9)
     opts = RefineOptions(lambda_w=10.0, terms=("3d", "temporal", "world"))
     before = mpjpe(skeleton.joints_from_quats(quats_hat, t), truth)
-    result = refine_motion(skeleton, cam.K, quats_hat, t, kp, conf, options=opts, world=world)
+    result = refine_motion(skeleton, cam.K, quats_hat, t, Observations(kp, conf, world=world), opts)
     after = mpjpe(skeleton.joints_from_quats(result.quats, result.root_t), truth)
     assert after < 0.5 * before, (before, after)
     assert result.energies["world"][1] < 0.2 * result.energies["world"][0]
@@ -331,16 +342,16 @@ def test_world_landmarks_pull_the_bones_to_their_directions_and_outliers_count_l
 
     bad = world.copy()
     bad[8:12] = Rotation.from_euler("y", 90, degrees=True).apply(world[8:12].reshape(-1, 3)).reshape(4, 15, 3)
-    robust = refine_motion(skeleton, cam.K, quats_hat, t, kp, conf, options=opts, world=bad)
+    robust = refine_motion(skeleton, cam.K, quats_hat, t, Observations(kp, conf, world=bad), opts)
     plain_opts = RefineOptions(lambda_w=10.0, terms=("3d", "temporal", "world"), world_outlier=1e6)
-    plain = refine_motion(skeleton, cam.K, quats_hat, t, kp, conf, options=plain_opts, world=bad)
+    plain = refine_motion(skeleton, cam.K, quats_hat, t, Observations(kp, conf, world=bad), plain_opts)
 
     def err(r):
         return mpjpe(skeleton.joints_from_quats(r.quats, r.root_t)[8:12], truth[8:12])
 
     assert err(robust) < 0.8 * err(plain), (err(robust), err(plain))
     with pytest.raises(ValueError, match="world joints must be"):
-        refine_motion(skeleton, cam.K, quats_hat, t, kp, conf, options=opts, world=world[:5])
+        refine_motion(skeleton, cam.K, quats_hat, t, Observations(kp, conf, world=world[:5]), opts)
 
 
 def test_feet_in_contact_stay_still_on_the_ground_plane(template, rng):
@@ -369,20 +380,16 @@ def test_feet_in_contact_stay_still_on_the_ground_plane(template, rng):
         return np.linalg.norm(np.diff(a, axis=0), axis=-1).mean(), np.abs(a @ n + ground[3] - h).mean()
 
     slide0, height0 = slide_and_height((quats, t))
-    result = refine_motion(
-        sk, cam.K, quats, t, kp, conf, template=template, options=opts, contacts=contacts, ground=ground
-    )
+    result = refine_motion(template, cam.K, quats, t, Observations(kp, conf, contacts=contacts), opts, ground=ground)
     slide1, height1 = slide_and_height(result)
     assert slide1 < 0.3 * slide0 and height1 < 0.3 * height0, (slide0, slide1, height0, height1)
-    free = refine_motion(
-        sk, cam.K, quats, t, kp, conf, template=template, options=opts, contacts=0 * contacts, ground=ground
-    )
-    off = refine_motion(sk, cam.K, quats, t, kp, conf, options=RefineOptions(terms=("3d", "temporal")))
+    free = refine_motion(template, cam.K, quats, t, Observations(kp, conf, contacts=0 * contacts), opts, ground=ground)
+    off = refine_motion(sk, cam.K, quats, t, Observations(kp, conf), RefineOptions(terms=("3d", "temporal")))
     np.testing.assert_allclose(free.root_t, off.root_t, atol=1e-9)
     with pytest.raises(ValueError, match="needs both"):
-        refine_motion(sk, cam.K, quats, t, kp, conf, options=opts, contacts=contacts)
+        refine_motion(sk, cam.K, quats, t, Observations(kp, conf, contacts=contacts), opts)
     with pytest.raises(ValueError, match="contacts must be"):
-        refine_motion(sk, cam.K, quats, t, kp, conf, options=opts, contacts=contacts[:3], ground=ground)
+        refine_motion(sk, cam.K, quats, t, Observations(kp, conf, contacts=contacts[:3]), opts, ground=ground)
 
 
 def test_smoothness_trades_jitter_for_following_the_keypoints(skeleton, rng):
@@ -415,7 +422,7 @@ def test_smoothness_trades_jitter_for_following_the_keypoints(skeleton, rng):
     results = {}
     for s in (0.25, 0.5, 0.75):
         opts = replace(RefineOptions(), lambda_t=RefineOptions().lambda_t * smoothness_factor(s))
-        r = refine_motion(skeleton, cam.K, quats, t, kp, conf, options=opts)
+        r = refine_motion(skeleton, cam.K, quats, t, Observations(kp, conf), opts)
         pred = skeleton.joints_from_quats(r.quats, r.root_t)
         reprojection = np.linalg.norm(cam.project(pred) - kp, axis=-1).mean()
         results[s] = (acceleration_error(pred, joints), reprojection)
@@ -481,9 +488,9 @@ def test_silhouette_terms_on_their_thread_are_the_same_as_inline(template, small
     from challencap_blender.core.optimize import energies
 
     sk, cam, kp, conf, sil, pose, quats_hat = small_scene
-    inline = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template, RefineOptions())
+    inline = energy_terms(template, cam.K, quats_hat, Observations(kp, conf, silhouettes=sil), pose, RefineOptions())
     monkeypatch.setattr(energies, "THREAD_FRAMES", 1)
-    threaded = energy_terms(sk, cam.K, quats_hat, kp, conf, pose, sil, template, RefineOptions())
+    threaded = energy_terms(template, cam.K, quats_hat, Observations(kp, conf, silhouettes=sil), pose, RefineOptions())
     assert set(threaded) == set(inline) and "silhouette" in inline
     for name in inline:
         np.testing.assert_array_equal(threaded[name][0], inline[name][0])

@@ -269,17 +269,22 @@ def test_capture_bad_inputs_are_clear_errors(tmp_path, capsys):
 def test_hybridnet_device_choice():
     import torch
 
-    from challencap_blender.core.pipeline.stages import run_hybridnet
+    from challencap_blender.core.detect.observations import Observations
+    from challencap_blender.core.pipeline.options import HybridNetOptions
+    from challencap_blender.core.pipeline.stages import check_device, run_hybridnet
 
     q = np.tile(np.array([1.0, 0, 0, 0]), (8, 15, 1))
-    conf = np.ones((8, 15))
+    seen = Observations(np.zeros((8, 15, 2)), np.ones((8, 15)))
     with pytest.raises(ValueError, match="device must be"):
-        run_hybridnet(q, conf, device="tpu")
+        check_device("tpu")
+    with pytest.raises(ValueError, match="tpu"):
+        HybridNetOptions(device="tpu")
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="sees no CUDA GPU"):
-            run_hybridnet(q, conf, device="cuda")
+            run_hybridnet(q, seen, HybridNetOptions(device="cuda"))
     else:  # the same answer on the GPU, to float32 precision
-        np.testing.assert_allclose(run_hybridnet(q, conf, device="cuda"), run_hybridnet(q, conf), atol=1e-4)
+        on_gpu = run_hybridnet(q, seen, HybridNetOptions(device="cuda"))
+        np.testing.assert_allclose(on_gpu, run_hybridnet(q, seen), atol=1e-4)
 
 
 @pytest.mark.slow
