@@ -26,12 +26,13 @@ import subprocess
 import sys
 import tempfile
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from .core.util.files import atomic_write
-from .core.util.progress import Cancelled
+from .core.util.progress import CancelledError
 
 #: the prefix of the child's progress lines on its stdout
 MARK = "\x1echallencap-progress "
@@ -135,7 +136,7 @@ def run_in_subprocess(
 ) -> Any:
     """``function(**kwargs, progress=..., cancel=...)`` in a child process (module docstring):
     its progress reaches ``progress(stage, done, total)``; ``cancel()`` is polled every 0.1 s
-    and stops the child at its next check (Cancelled here); the child's exception is raised
+    and stops the child at its next check (CancelledError here); the child's exception is raised
     here as itself. ``function`` must be importable by its module and name; ``env`` the
     child's environment (default: child_environment())."""
     python = child_python()
@@ -203,18 +204,17 @@ def _child(job: Path) -> int:
 
     try:
         outcome = (True, function(**kwargs, progress=progress, cancel=cancel))
-    except (Cancelled, KeyboardInterrupt):
-        outcome = (False, Cancelled())
+    except (CancelledError, KeyboardInterrupt):
+        outcome = (False, CancelledError())
     except Exception as exc:  # re-raised in the parent as itself
         outcome = (False, exc)
-    with atomic_write(job / "result.pkl") as tmp:
-        with open(tmp, "wb") as f:
-            try:
-                pickle.dump(outcome, f)
-            except Exception as exc:  # an exception that cannot be pickled: its message
-                f.seek(0)
-                f.truncate()
-                pickle.dump((False, RuntimeError(f"{type(outcome[1]).__name__}: {outcome[1]} ({exc})")), f)
+    with atomic_write(job / "result.pkl") as tmp, open(tmp, "wb") as f:
+        try:
+            pickle.dump(outcome, f)
+        except Exception as exc:  # an exception that cannot be pickled: its message
+            f.seek(0)
+            f.truncate()
+            pickle.dump((False, RuntimeError(f"{type(outcome[1]).__name__}: {outcome[1]} ({exc})")), f)
     return 0
 
 

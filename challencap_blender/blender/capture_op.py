@@ -205,9 +205,7 @@ class CHALLENCAP_OT_refine_again(JobOperator, bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         obj = context.active_object
-        return (
-            context.mode == "OBJECT" and obj is not None and obj.type == "ARMATURE" and CAPTURE_DIR_PROP in obj.keys()
-        )
+        return context.mode == "OBJECT" and obj is not None and obj.type == "ARMATURE" and CAPTURE_DIR_PROP in obj
 
     def make_job(self, context) -> BackgroundJob:
         from .props import preferences

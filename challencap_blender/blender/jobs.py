@@ -1,7 +1,7 @@
 """One background job and one modal operator mixin for every long operator (Capture, Rig
 Template): the pure work runs in a worker thread on plain Python/numpy inputs and never touches
 bpy; a modal timer polls it, shows progress in the status bar and the panel, and Esc sets its
-cancel flag (every stage checks it at least once a second and raises core.progress.Cancelled).
+cancel flag (every stage checks it at least once a second and raises core.progress.CancelledError).
 Only a finished job's result is applied to the scene, and an apply that fails removes whatever
 it created, so a cancel or an error leaves the scene as it was. Under ``blender -b`` (no timers
 while a script runs) ``execute`` runs the same job synchronously."""
@@ -9,11 +9,12 @@ while a script runs) ``execute`` runs the same job synchronously."""
 from __future__ import annotations
 
 import threading
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import bpy
 
-from ..core.util.progress import Cancelled, ProgressState
+from ..core.util.progress import CancelledError, ProgressState
 
 #: the datablock kinds a job's apply may create: what a failed apply removes
 CREATED_KINDS = ("objects", "actions", "armatures", "meshes", "cameras", "images", "movieclips", "materials")
@@ -31,7 +32,7 @@ class BackgroundJob:
         self.error: BaseException | None = None
         self._thread: threading.Thread | None = None
 
-    def start(self) -> "BackgroundJob":
+    def start(self) -> BackgroundJob:
         self._thread = threading.Thread(target=self.run, name=f"challencap-{self.name}", daemon=True)
         self._thread.start()
         return self
@@ -48,7 +49,7 @@ class BackgroundJob:
 
     @property
     def cancelled(self) -> bool:
-        return isinstance(self.error, (Cancelled, KeyboardInterrupt))
+        return isinstance(self.error, (CancelledError, KeyboardInterrupt))
 
     @property
     def finished(self) -> bool:

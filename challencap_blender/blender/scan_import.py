@@ -58,7 +58,7 @@ def read_fbx_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
             raise ValueError(f"{path.name}: the FBX file has no mesh")
         offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
         vertices = np.concatenate([v for v, _ in parts])
-        faces = np.concatenate([f + o for (_, f), o in zip(parts, offsets)])
+        faces = np.concatenate([f + o for (_, f), o in zip(parts, offsets, strict=False)])
         for o in new:
             bpy.data.objects.remove(o, do_unlink=True)
         return vertices, faces

@@ -71,7 +71,7 @@ def _render_settings(scene, settings: dict):
     try:
         yield
     finally:
-        for path, value in zip(paths, saved):
+        for path, value in zip(paths, saved, strict=False):
             setattr(*owner(path), value)
         scene.frame_set(frame)
 
@@ -93,7 +93,7 @@ def render_check_frames(
                  "render.resolution_percentage": int(round(100 * scale)),
                  "render.image_settings.file_format": "PNG", "render.image_settings.color_mode": "RGBA"}  # fmt: skip
     with _render_settings(scene, workbench), tempfile.TemporaryDirectory() as tmp:
-        for frame, bg, out in zip(scene_frames, backgrounds_bgr, out_paths):
+        for frame, bg, out in zip(scene_frames, backgrounds_bgr, out_paths, strict=False):
             scene.frame_set(frame)
             scene.render.filepath = str(Path(tmp) / f"r{frame}.png")
             bpy.ops.render.render(write_still=True)
@@ -148,7 +148,7 @@ def render_side_frames(
     written = []
     try:
         with _render_settings(scene, side):
-            for frame, out in zip(scene_frames, out_paths):
+            for frame, out in zip(scene_frames, out_paths, strict=False):
                 scene.frame_set(frame)
                 with tempfile.TemporaryDirectory() as tmp:
                     scene.render.filepath = str(Path(tmp) / "side.png")

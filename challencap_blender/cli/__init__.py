@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..core.util.progress import Cancelled
+from ..core.util.progress import CancelledError
 from . import bake, capture, retarget, rig, synth, train
 from .flags import add_option_flags, given_options, options_from_args
 
@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command].run(args)
-    except (KeyboardInterrupt, Cancelled):  # the run's finally closed its bars; its outputs are atomic
+    except (KeyboardInterrupt, CancelledError):  # the run's finally closed its bars; its outputs are atomic
         print("cancelled: nothing new was written", file=sys.stderr)
         return 130
     except (FileNotFoundError, ValueError) as exc:

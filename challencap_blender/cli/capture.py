@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..core.util.progress import Cancelled, TerminalProgress
+from ..core.util.progress import CancelledError, TerminalProgress
 from .flags import add_option_flags, given_options, options_from_args
 
 
@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         raise
     except BaseException as exc:  # a cancel or a crash: the finished stages stay for --resume
         if checkpoints.stages():
-            what = "cancelled" if isinstance(exc, (KeyboardInterrupt, Cancelled)) else "stopped"
+            what = "cancelled" if isinstance(exc, (KeyboardInterrupt, CancelledError)) else "stopped"
             print(
                 f"{what}: the stages it finished are kept in {checkpoints.folder}; "
                 "the same command with --resume continues from there",

@@ -61,41 +61,7 @@ def _load_bvh(path: str | Path, scale: float | None, up: str) -> BvhMotion:
     if "HIERARCHY" not in text or "MOTION" not in text:
         raise ValueError(f"{path}: not a BVH file (no HIERARCHY / MOTION sections)")
     head, motion = text.split("MOTION", 1)
-    tokens = re.findall(r"[^\s{}]+|[{}]", head.split("HIERARCHY", 1)[1])
-    names, parents, offsets, channels = [], [], [], []
-    stack, i, pending = [], 0, None
-    while i < len(tokens):
-        tok = tokens[i]
-        if tok in ("ROOT", "JOINT"):
-            pending = tokens[i + 1]
-            i += 2
-        elif tok == "End":
-            pending = None  # an End Site: parsed for its braces, not kept
-            i += 2
-        elif tok == "{":
-            if pending is not None:
-                names.append(pending)
-                parents.append(stack[-1] if stack else -1)
-                offsets.append(np.zeros(3))
-                channels.append([])
-                stack.append(len(names) - 1)
-            else:
-                stack.append(None)
-            pending = None
-            i += 1
-        elif tok == "}":
-            stack.pop()
-            i += 1
-        elif tok == "OFFSET":
-            if stack and stack[-1] is not None:
-                offsets[stack[-1]] = np.array([float(v) for v in tokens[i + 1 : i + 4]])
-            i += 4
-        elif tok == "CHANNELS":
-            n = int(tokens[i + 1])
-            channels[stack[-1]] = [c.lower() for c in tokens[i + 2 : i + 2 + n]]
-            i += 2 + n
-        else:
-            i += 1
+    names, parents, offsets, channels = _hierarchy(re.findall(r"[^\s{}]+|[{}]", head.split("HIERARCHY", 1)[1]))
     if not names:
         raise ValueError(f"{path}: the BVH hierarchy has no joints")
     frames_m = re.search(r"Frames:\s*(\d+)", motion)
@@ -113,8 +79,49 @@ def _load_bvh(path: str | Path, scale: float | None, up: str) -> BvhMotion:
     if scale is None:
         rest_height = np.abs(offsets[[j for j in range(len(names)) if parents[j] >= 0], :]).sum(0).max()
         scale = 0.01 if rest_height > 3.0 else 1.0
-    glob = np.empty((T, len(names), 3, 3))
-    pos = np.empty((T, len(names), 3))
+    pos = _joint_positions(parents, offsets, channels, values)
+    R = _UP[up]
+    return BvhMotion(names, parents, (pos * scale) @ R.T, 1.0 / float(time_m.group(1)))
+
+
+def _hierarchy(tokens: list[str]) -> tuple[list[str], list[int], list[np.ndarray], list[list[str]]]:
+    """The joints of a BVH HIERARCHY's tokens: (names, parent indices (-1: a root), offsets (3,),
+    channel names, lower case); End Sites are parsed for their braces, not kept."""
+    names, parents, offsets, channels = [], [], [], []
+    stack, i, pending = [], 0, None
+    while i < len(tokens):
+        tok = tokens[i]
+        if tok in ("ROOT", "JOINT", "End"):
+            pending = tokens[i + 1] if tok != "End" else None
+            i += 2
+            continue
+        if tok == "{":
+            if pending is not None:
+                names.append(pending)
+                parents.append(stack[-1] if stack else -1)
+                offsets.append(np.zeros(3))
+                channels.append([])
+            stack.append(len(names) - 1 if pending is not None else None)
+            pending = None
+        elif tok == "}":
+            stack.pop()
+        elif tok == "OFFSET":
+            if stack and stack[-1] is not None:
+                offsets[stack[-1]] = np.array([float(v) for v in tokens[i + 1 : i + 4]])
+            i += 3
+        elif tok == "CHANNELS":
+            n = int(tokens[i + 1])
+            channels[stack[-1]] = [c.lower() for c in tokens[i + 2 : i + 2 + n]]
+            i += 1 + n
+        i += 1
+    return names, parents, offsets, channels
+
+
+def _joint_positions(parents: list[int], offsets: np.ndarray, channels: list[list[str]], values: np.ndarray):
+    """Every joint's position (T, J, 3), in the file's units and axes, from the channels' values (T, C)."""
+    T, J = len(values), len(parents)
+    glob = np.empty((T, J, 3, 3))
+    pos = np.empty((T, J, 3))
     col = 0
     for j, chans in enumerate(channels):
         local = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
@@ -133,8 +140,7 @@ def _load_bvh(path: str | Path, scale: float | None, up: str) -> BvhMotion:
         else:
             glob[:, j] = glob[:, p] @ local
             pos[:, j] = pos[:, p] + (glob[:, p] @ translation[..., None])[..., 0]
-    R = _UP[up]
-    return BvhMotion(names, parents, (pos * scale) @ R.T, 1.0 / float(time_m.group(1)))
+    return pos
 
 
 def to_capture_joints(bvh: BvhMotion) -> tuple[np.ndarray, np.ndarray]:

@@ -50,7 +50,7 @@ class DetectorErrorModel:
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(self).items()}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "DetectorErrorModel":
+    def from_dict(cls, d: dict) -> DetectorErrorModel:
         return cls(**{k: (np.asarray(v) if isinstance(v, list) else v) for k, v in d.items()})
 
     def apply(

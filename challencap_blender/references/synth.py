@@ -83,7 +83,7 @@ def parse_camera(text: str | None, size: tuple[int, int] = (1280, 720)) -> Synth
     if len(parts) > 3:
         raise ValueError(f"--camera is distance,height,fov; got {text!r}")
     names = ("distance", "height", "fov")
-    for name, value in zip(names, parts):
+    for name, value in zip(names, parts, strict=False):
         if value in ("", "auto"):
             continue
         try:
@@ -170,7 +170,7 @@ def _place_camera(joints_world: np.ndarray, root_rot0: np.ndarray, cam: SynthCam
 
 
 def synthesize(source: np.ndarray, confidence: np.ndarray, source_fps: float, options: SynthOptions,
-               progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> "Film":  # fmt: skip
+               progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> Film:  # fmt: skip
     """Film ``source`` (T, 15, 3) Y-up joints with ``confidence`` (T, 15) at ``source_fps``:
     the retargeted motion and the camera are computed now (``Film.truth``); iterating the Film
     renders the frames."""

@@ -73,7 +73,11 @@ class RigSpec:
     fill: float = 0.85  # the whole performance fits this share of the image
 
 
-def camera_rig(rng: np.random.Generator, joints_world: np.ndarray, spec: RigSpec = RigSpec()) -> list[Camera]:
+#: the reference cameras' default arrangement
+DEFAULT_RIG = RigSpec()
+
+
+def camera_rig(rng: np.random.Generator, joints_world: np.ndarray, spec: RigSpec = DEFAULT_RIG) -> list[Camera]:
     """Four cameras (main first) around a performance ``joints_world`` (T, 15, 3), Y up: the main
     camera in front (-Z side is arbitrary: the performance's heading is randomized), references at
     ~90, 180 and 270 degrees, random distance, height and focal length, portrait or landscape;
@@ -235,7 +239,7 @@ def _detections(
     return np.stack(kps, 1), np.stack(confs, 1), np.stack(vis_all, 1)
 
 
-class NobodyDetected(ValueError):
+class NobodyDetectedError(ValueError):
     """The real detector found too little of the rendered performer to fit: the take is unusable."""
 
 
@@ -285,7 +289,7 @@ def make_synthetic_take(
     spec: SyntheticTakeSpec,
     template: Template,
     model: DetectorErrorModel,
-    rig: RigSpec = RigSpec(),
+    rig: RigSpec = DEFAULT_RIG,
     silhouettes: bool = False,
     detector: str = "model",
     confidence: str = "calibrated",
@@ -325,7 +329,7 @@ def make_synthetic_take(
     except ValueError as exc:
         if detector != "render":
             raise
-        raise NobodyDetected(f"{spec.clip} take (seed {spec.seed}): {exc}") from None
+        raise NobodyDetectedError(f"{spec.clip} take (seed {spec.seed}): {exc}") from None
     sv = fit_multiview(skeleton, local_cams, kp, conf)
     quats_init = canonical_hemisphere(init.quats(skeleton))
     video = {"keypoints": kp[:, 0], "joints2d": local_cams[0].project(skeleton.joints_from_quats(quats_gt, root_t_gt))}

@@ -53,6 +53,7 @@ PRESETS: dict[str, tuple[dict[str, list[str]], str]] = {
                         ["shin{side}"],
                         ["foot{side}"],
                     ],
+                    strict=False,
                 )
             ),  # fmt: skip
             ".L",
@@ -74,6 +75,7 @@ PRESETS: dict[str, tuple[dict[str, list[str]], str]] = {
                         ["shin_fk{side}"],
                         ["foot_fk{side}"],
                     ],
+                    strict=False,
                 )
             ),  # fmt: skip
             ".L",
@@ -99,6 +101,7 @@ PRESETS: dict[str, tuple[dict[str, list[str]], str]] = {
                         ["mixamorig:{side}Leg"],
                         ["mixamorig:{side}Foot"],
                     ],
+                    strict=False,
                 )
             ),  # fmt: skip
             "Left",
@@ -120,6 +123,7 @@ PRESETS: dict[str, tuple[dict[str, list[str]], str]] = {
                         ["calf{side}"],
                         ["foot{side}"],
                     ],
+                    strict=False,
                 )
             ),  # fmt: skip
             "_l",
@@ -254,7 +258,7 @@ def detect_preset(bone_names) -> str | None:
     return best if share >= 0.75 else None
 
 
-def resolve_bone_map(spec: "str | BoneMap", bone_names) -> BoneMap:
+def resolve_bone_map(spec: str | BoneMap, bone_names) -> BoneMap:
     """The map for an armature with these bone names: ``spec`` is 'auto', a preset's name, a
     .json file or a BoneMap (copied). Clear errors: no humanoid bones recognised (auto), a map whose root or limbs'
     bones the armature lacks; bones of spine chains it lacks are dropped (their rotation goes

@@ -180,7 +180,18 @@ def fit_anny(points: np.ndarray, options: BodyFitOptions | None = None, progress
         lc = torch.tanh(local)[None] if local is not None and n_local else None
         return model(pose_parameters=_pose_dict(model, pose_rv), phenotype_kwargs=ph, local_changes_kwargs=lc)
 
-    # -- stage 1: rigid + scale from 4 headings x 2 arm poses, on the fixed rest shape ----------
+    best, total = _rigid_start(run, scan, height, opts, report, dtype)
+    log_s, rot, trans, logits, pose, local = _fit_everything(run, best, scan, opts, (report, total), n_local, dtype)
+    return _fitted_body(
+        model, run, (log_s, rot, trans, logits, pose, local), best, scan, n_local, time.perf_counter() - started
+    )
+
+
+def _rigid_start(run, scan, height: float, opts: BodyFitOptions, report, dtype):
+    """Stage 1: rigid + scale from 4 headings x 2 arm poses, on the fixed rest shape; the best
+    start and the fit's total steps (for progress)."""
+    import torch
+
     zero_logits = torch.zeros(len(PHENOTYPES), dtype=dtype)
     candidates = []
     for pose_name in ("A", "T"):
@@ -192,14 +203,23 @@ def fit_anny(points: np.ndarray, options: BodyFitOptions | None = None, progress
             verts0 = run(zero_logits, rv)["vertices"][0]
         for yaw in np.arange(4) * np.pi / 2:
             candidates.append((pose_name, yaw, rv, verts0))
+    total = len(candidates) + opts.stage2_steps + opts.stage3_steps
     best = None
     for k, (pose_name, yaw, rv, verts0) in enumerate(candidates):
         state = _rigid_fit(verts0, scan, yaw, height, opts)
         if best is None or state["loss"] < best["loss"]:
             best = dict(state, pose_name=pose_name, rv=rv)
-        report("fit body", k + 1, len(candidates) + opts.stage2_steps + opts.stage3_steps)
+        report("fit body", k + 1, total)
+    best["candidates"] = len(candidates)
+    return best, total
 
-    # -- stages 2-3: everything, coarse then fine ----------------------------------------------
+
+def _fit_everything(run, best: dict, scan, opts: BodyFitOptions, progress, n_local: int, dtype):
+    """Stages 2-3: everything (scale, rotation, translation, phenotype logits, pose, local
+    changes), coarse then fine, from ``best``; ``progress`` = (report, total steps)."""
+    import torch
+
+    report, total = progress
     log_s = torch.tensor(best["log_s"], dtype=dtype, requires_grad=True)
     rot = torch.tensor(best["rot"], dtype=dtype, requires_grad=True)
     trans = torch.tensor(best["trans"], dtype=dtype, requires_grad=True)
@@ -217,7 +237,7 @@ def fit_anny(points: np.ndarray, options: BodyFitOptions | None = None, progress
     steps = [(opts.points_coarse, opts.sigma_coarse)] * opts.stage2_steps + [
         (opts.points_fine, opts.sigma_fine)
     ] * opts.stage3_steps
-    done = len(candidates)
+    done = best["candidates"]
     for step, (n_points, sigma) in enumerate(steps):
         fine = step >= opts.stage2_steps  # local changes only once the body is roughly in place
         out = run(logits, pose, local if fine and n_local else None)
@@ -231,8 +251,15 @@ def fit_anny(points: np.ndarray, options: BodyFitOptions | None = None, progress
         loss.backward()
         optim.step()
         done += 1
-        report("fit body", done, len(candidates) + len(steps))
+        report("fit body", done, total)
+    return log_s, rot, trans, logits, pose, local
 
+
+def _fitted_body(model, run, params, best: dict, scan, n_local: int, seconds: float) -> FittedBody:
+    """The FittedBody at the fit's final ``params`` (log_s, rot, trans, logits, pose, local)."""
+    import torch
+
+    log_s, rot, trans, logits, pose, local = params
     with torch.no_grad():
         out = run(logits, pose, local if n_local else None)
         s = float(torch.exp(log_s))
@@ -269,7 +296,7 @@ def fit_anny(points: np.ndarray, options: BodyFitOptions | None = None, progress
             "scan_to_body_mean_m": float(d_scan.mean()),
             "scan_to_body_p90_m": float(np.percentile(d_scan, 90)),
             "body_to_scan_mean_m": float(d_body.mean()),
-            "seconds": round(time.perf_counter() - started, 2),
+            "seconds": round(seconds, 2),
         },
     )
 

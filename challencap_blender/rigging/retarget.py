@@ -89,7 +89,7 @@ class ArmatureRest:
         return self._index[name]
 
     @classmethod
-    def from_bones(cls, bones: list[tuple[str, str | None, tuple, tuple, float]]) -> "ArmatureRest":
+    def from_bones(cls, bones: list[tuple[str, str | None, tuple, tuple, float]]) -> ArmatureRest:
         """From rows (name, parent name or None, head (3,), tail (3,), roll radians), parents
         before children, the way Blender builds ``matrix_local`` from an edit bone."""
         names = [b[0] for b in bones]
@@ -223,34 +223,52 @@ def retarget(
     exact S_j (scan_rest_alignment) for our own armature, whose facing is then ours."""
     chains = {j: bone_map.joints.get(j, []) for j in JOINT_NAMES}
     mapped = [j for j in JOINT_NAMES if chains[j]]
-    heads, tails = rest.heads, rest.tails
-    target_joint = {j: heads[rest.index(chains[j][0])] for j in mapped}
+    target_joint = {j: rest.heads[rest.index(chains[j][0])] for j in mapped}
     source_joint = {j: source.rest_joints[JOINT_INDEX[j]] for j in JOINT_NAMES}
-    T = len(source.rotations)
-
     if rest_alignment is not None:
-        F = np.eye(3)
-        S = np.asarray(rest_alignment, float)
+        F, S = np.eye(3), np.asarray(rest_alignment, float)
     else:
         F = _body_frame(target_joint) @ _body_frame({j: source_joint[j] for j in mapped}).T
-        src_dirs = _source_rest_directions(source.rest_joints) @ F.T
-        S = np.broadcast_to(np.eye(3), (NUM_JOINTS, 3, 3)).copy()
-        for j in mapped:
-            first, last = rest.index(chains[j][0]), rest.index(chains[j][-1])
-            child = ALONG.get(j)
-            if child is not None and chains[child]:
-                u = target_joint[child] - heads[first]
-            elif j in ALONG or j == "neck":
-                u = tails[last] - heads[first]
-            else:
-                continue
-            S[JOINT_INDEX[j]] = minimal_rotations(_unit(u), src_dirs[JOINT_INDEX[j]][None])[0]
-        for j in END_JOINTS:  # the parent's alignment: hands and feet keep their rest angle
-            S[JOINT_INDEX[j]] = S[PARENTS[JOINT_INDEX[j]]]
+        S = _rest_alignments(source, rest, chains, target_joint, F)
+    desired = _desired_rotations(F @ source.rotations @ F.T, rest, chains, target_joint, S)
+    bones, quats, order = _bone_keys(rest, desired, len(source.rotations))
+    scale, placement, root_location = _root_motion(source, rest, bone_map, (target_joint, source_joint), F)
+    at_rest = [rest.names[b] for b in order if rest.names[b] not in desired]
+    if source.finger_curls is not None and bone_map.fingers:
+        fingers = finger_rotations(rest, bone_map, source.finger_curls)
+        bones += list(fingers)
+        quats = np.concatenate([quats, np.stack(list(fingers.values()), axis=1)], axis=1) if fingers else quats
+    return Retargeted(bones, quats, bone_map.root, root_location, at_rest, placement,
+                      _without_scale(placement @ source.camera_matrix), scale, dict(bone_map.properties))  # fmt: skip
 
-    D = F @ source.rotations @ F.T  # (T, 15, 3, 3) world deltas in the target's armature space
-    desired: dict[str, np.ndarray] = {}  # bone -> (T, 3, 3) pose rotation in armature space
-    for j in mapped:
+
+def _rest_alignments(source: SourceMotion, rest: ArmatureRest, chains: dict, target_joint: dict, F) -> np.ndarray:
+    """S_j (15, 3, 3): the rotation taking each source bone's rest direction (in the target's
+    frame, ``F``) onto its target chain's; hands and feet keep their parent's."""
+    heads, tails = rest.heads, rest.tails
+    src_dirs = _source_rest_directions(source.rest_joints) @ F.T
+    S = np.broadcast_to(np.eye(3), (NUM_JOINTS, 3, 3)).copy()
+    for j in (j for j in JOINT_NAMES if chains[j]):
+        first, last = rest.index(chains[j][0]), rest.index(chains[j][-1])
+        child = ALONG.get(j)
+        if child is not None and chains[child]:
+            u = target_joint[child] - heads[first]
+        elif j in ALONG or j == "neck":
+            u = tails[last] - heads[first]
+        else:
+            continue
+        S[JOINT_INDEX[j]] = minimal_rotations(_unit(u), src_dirs[JOINT_INDEX[j]][None])[0]
+    for j in END_JOINTS:  # the parent's alignment: hands and feet keep their rest angle
+        S[JOINT_INDEX[j]] = S[PARENTS[JOINT_INDEX[j]]]
+    return S
+
+
+def _desired_rotations(D: np.ndarray, rest: ArmatureRest, chains: dict, target_joint: dict, S) -> dict:
+    """bone -> (T, 3, 3) pose rotation in armature space, from the world deltas ``D`` (T, 15, 3,
+    3) in the target's armature space: a joint's rotation shared along its chain of bones."""
+    heads = rest.heads
+    desired: dict[str, np.ndarray] = {}
+    for j in (j for j in JOINT_NAMES if chains[j]):
         ji = JOINT_INDEX[j]
         chain = chains[j]
         parent = PARENTS[ji]
@@ -263,14 +281,18 @@ def retarget(
         if len(shares) > 1 and child is not None and chains[child]:
             # the shared chain ends where the joint's own rotation would put it: one swing for all
             points = [heads[rest.index(b)] for b in chain] + [target_joint[child]]
-            reached = sum(share @ S[ji] @ (b - a) for share, a, b in zip(shares, points[:-1], points[1:]))
+            reached = sum(share @ S[ji] @ (b - a) for share, a, b in zip(shares, points[:-1], points[1:], strict=False))
             wanted = D[:, ji] @ S[ji] @ (points[-1] - points[0])
             correction = minimal_rotations(_unit(reached), _unit(wanted))
             shares = [correction @ share for share in shares]
-        for bone, share in zip(chain, shares):
+        for bone, share in zip(chain, shares, strict=False):
             desired[bone] = share @ S[ji] @ rest.matrices[rest.index(bone), :3, :3]
+    return desired
 
-    # the driven bones, their ancestors, in hierarchy order
+
+def _bone_keys(rest: ArmatureRest, desired: dict, T: int) -> tuple[list[str], np.ndarray, list[int]]:
+    """The driven bones' local rotations (T, B, 4) wxyz, hemisphere-continuous: (their names, the
+    quaternions, every bone needed, driven or an ancestor, in hierarchy order)."""
     needed: set[int] = set()
     for bone in desired:
         b = rest.index(bone)
@@ -291,9 +313,14 @@ def retarget(
         else:
             pose[b] = pose[p] @ (R[p].T @ R[b]) if inherit else np.broadcast_to(R[b], (T, 3, 3))
     bones = [rest.names[b] for b in order if rest.names[b] in desired]
-    quats = hemisphere_continuous(rotmat_to_quat(np.stack([basis[n] for n in bones], axis=1)))
+    return bones, hemisphere_continuous(rotmat_to_quat(np.stack([basis[n] for n in bones], axis=1))), order
 
-    # root motion: the capture's pelvis, scaled by the legs, on the target's ground
+
+def _root_motion(source: SourceMotion, rest: ArmatureRest, bone_map: BoneMap, joints, F):
+    """The capture's pelvis, scaled by the legs, on the target's ground: (scale, placement (4, 4),
+    the root bone's location (T, 3)); ``joints`` = (the target's, the source's rest joints)."""
+    target_joint, source_joint = joints
+    mapped = [j for j in JOINT_NAMES if j in target_joint]
     src_leg = _leg_length({j: source_joint[j] for j in mapped})
     tgt_leg = _leg_length(target_joint)
     scale = tgt_leg / src_leg if src_leg and tgt_leg else 1.0
@@ -309,15 +336,8 @@ def retarget(
     placement[:3, :3] = scale * F
     placement[:3, 3] = offset
     pelvis_path = offset + scale * source.joints[:, JOINT_INDEX["pelvis"]] @ F.T
-    root = rest.index(bone_map.root)
-    root_location = (pelvis_path - pelvis) @ R[root]  # R_root^T (x - head), row-vector form
-    at_rest = [rest.names[b] for b in order if rest.names[b] not in desired]
-    if source.finger_curls is not None and bone_map.fingers:
-        fingers = finger_rotations(rest, bone_map, source.finger_curls)
-        bones += list(fingers)
-        quats = np.concatenate([quats, np.stack(list(fingers.values()), axis=1)], axis=1) if fingers else quats
-    return Retargeted(bones, quats, bone_map.root, root_location, at_rest, placement,
-                      _without_scale(placement @ source.camera_matrix), scale, dict(bone_map.properties))  # fmt: skip
+    R_root = rest.matrices[rest.index(bone_map.root), :3, :3]
+    return scale, placement, (pelvis_path - pelvis) @ R_root  # R_root^T (x - head), row-vector form
 
 
 def _finger_chains(rest: ArmatureRest, bone_map: BoneMap, side: str) -> np.ndarray | None:

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -77,7 +77,7 @@ class RiggedScan:
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> "RiggedScan":
+    def load(cls, path: str | Path) -> RiggedScan:
         with np.load(path, allow_pickle=False) as d:
             if "to_body" not in d:
                 raise ValueError(f"{path}: not a rig file (no to_body)")
@@ -105,7 +105,7 @@ def rig_scan(
     """Fit anny to the scan, transfer its weights, and take the skeleton from the fitted body.
     ``progress('fit body', done, total)`` after every fitting step, then ``progress('transfer
     weights', done, total)`` through the weight transfer (minutes on a scan of millions of
-    vertices); ``cancel`` is checked at each (Cancelled, nothing kept)."""
+    vertices); ``cancel`` is checked at each (CancelledError, nothing kept)."""
     progress = progress or no_progress
 
     def report(stage: str, done: int, total: int) -> None:

@@ -15,10 +15,10 @@ import hashlib
 import json
 import os
 import warnings
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -173,14 +173,14 @@ def _init_worker() -> None:
 def _take_or_skip(spec, body, detector: str, confidence: str = "calibrated", silhouettes: bool = False):
     """One take (a dict), or None (with a warning naming it) where the real detector found
     nobody to fit (detector 'render')."""
-    from ..references.synthetic_takes import NobodyDetected, load_detector_model, make_synthetic_take
+    from ..references.synthetic_takes import NobodyDetectedError, load_detector_model, make_synthetic_take
 
     try:
         return make_synthetic_take(
             spec, _template(body), load_detector_model(), silhouettes=silhouettes, detector=detector,
             confidence=confidence,
         )  # fmt: skip
-    except NobodyDetected as exc:
+    except NobodyDetectedError as exc:
         warnings.warn(f"skipped: {exc}", stacklevel=1)
         return None
 
@@ -252,7 +252,7 @@ class TakeSet:
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> "TakeSet":
+    def load(cls, path: str | Path) -> TakeSet:
         with np.load(path, allow_pickle=False) as d:
             return cls(
                 {k: d[k] for k in TAKE_KEYS + DETECTOR_KEYS if k in d.files},

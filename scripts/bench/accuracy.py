@@ -104,7 +104,7 @@ def joints(take: dict, quats: np.ndarray) -> np.ndarray:
 
 def scores(takes: list[dict], preds: list[np.ndarray]) -> dict[str, float]:
     """Metrics pooled over every frame of every take."""
-    p = np.concatenate([joints(t, q) for t, q in zip(takes, preds)])
+    p = np.concatenate([joints(t, q) for t, q in zip(takes, preds, strict=False)])
     g = np.concatenate([joints(t, t["quats_gt"]) for t in takes])
     return {
         "MPJPE": 1000 * mpjpe(p, g),
@@ -117,7 +117,7 @@ def scores(takes: list[dict], preds: list[np.ndarray]) -> dict[str, float]:
 def _template_of(take: dict, cache: dict):
     key = tuple(np.asarray(take["phenotype"]).tolist())
     if key not in cache:
-        cache[key] = anny_template(**dict(zip(PHENOTYPE_ORDER, key)))
+        cache[key] = anny_template(**dict(zip(PHENOTYPE_ORDER, key, strict=False)))
     return cache[key]
 
 
@@ -128,7 +128,7 @@ def full_scores(
     also the foot float: the median distance (mm) of the heels from the motion's own ground
     plane (capture's, from the take's contacts) in the frames where the true ankle is still."""
     abs_err, acc, slide, ious, n, float_mm = [], [], [], [], [], []
-    for take, (q, t) in zip(takes, motions):
+    for take, (q, t) in zip(takes, motions, strict=False):
         tpl = _template_of(take, templates)
         sk = tpl.skeleton
         pred, gt = sk.joints_from_quats(q, t), sk.joints_from_quats(take["quats_gt"], take["root_t_gt"])
@@ -162,14 +162,14 @@ def optimization_table(video_takes: list[dict], hybrid: list[np.ndarray]) -> tup
     templates: dict = {}
     rows: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {
         "initial fit": [(t["quats_init"], t["root_t_init"]) for t in video_takes],
-        "HybridNet (error-model takes)": [(q, t["root_t_init"]) for t, q in zip(video_takes, hybrid)],
+        "HybridNet (error-model takes)": [(q, t["root_t_init"]) for t, q in zip(video_takes, hybrid, strict=False)],
     }
     timing = {}
     for name, (start, overrides) in OPTIMIZATION_ROWS.items():
         options = RefineOptions(**overrides)
         motions = []
         tick, frames = time.perf_counter(), 0
-        for take, q_h in zip(video_takes, hybrid):
+        for take, q_h in zip(video_takes, hybrid, strict=False):
             tpl = _template_of(take, templates)
             sil = Silhouettes(take["masks"], float(take["mask_scale"]), tuple(int(v) for v in take["image_size"]))
             q0 = q_h if start == "hybrid" else take["quats_init"]
@@ -357,10 +357,10 @@ def detector_section(args, emit) -> None:
     kept = {t["root_t_gt"].tobytes() for t in cal_takes}
     video = [v for v in video if v["root_t_gt"].tobytes() in kept]
     if len(video) != len(cal_takes) or not all(
-        np.array_equal(a["quats_init"], b["quats_init"]) for a, b in zip(cal_takes, video)
+        np.array_equal(a["quats_init"], b["quats_init"]) for a, b in zip(cal_takes, video, strict=False)
     ):
         raise RuntimeError("the rendered held-out takes with keypoints and masks differ from the cached set")
-    for take, v in zip(cal_takes, video):
+    for take, v in zip(cal_takes, video, strict=False):
         v["clip"] = take["clip"]
     rows = {
         "initial fit, C = mediapipe visibility": ([t["quats_init"] for t in vis_takes], None),
@@ -383,14 +383,17 @@ def detector_section(args, emit) -> None:
         G, _ = load_generator(path)
         preds = [correct_motion(t["quats_init"], t[c_net], G, world=take_world_map(t)) for t in takes]
         rows[name] = (preds, None)
-        refined = [_refined(v, q, t["root_t_init"], v[c_2d], templates) for v, q, t in zip(video, preds, takes)]
+        refined = [
+            _refined(v, q, t["root_t_init"], v[c_2d], templates) for v, q, t in zip(video, preds, takes, strict=False)
+        ]
         c_name = "calibrated" if c_2d == "conf" else "visibility"
         rows[f"{name} + robust optimization (E_2D with C = {c_name})"] = ([q for q, _ in refined], refined)
         if path == args.detector_weights and not args.skip_ablations:  # the shipped pipeline, new terms off in turn
             for term in ("contact",):
                 off = RefineOptions(terms=tuple(k for k in RefineOptions().terms if k != term))
                 refined = [
-                    _refined(v, q, t["root_t_init"], v[c_2d], templates, off) for v, q, t in zip(video, preds, takes)
+                    _refined(v, q, t["root_t_init"], v[c_2d], templates, off)
+                    for v, q, t in zip(video, preds, takes, strict=False)
                 ]
                 rows[f"  ... without E_{term[0].upper()}"] = ([q for q, _ in refined], refined)
         print(f"detector rows of '{name}' done", file=sys.stderr)
@@ -407,7 +410,7 @@ def detector_section(args, emit) -> None:
     for name, (preds, motions) in rows.items():
         s = scores(cal_takes, preds)
         f = full_scores(video, templates, motions, iou=False, feet=True) if motions else {}
-        cell = lambda k: f"{f[k]:.1f}" if f else "-"  # noqa: E731
+        cell = lambda k, f=f: f"{f[k]:.1f}" if f else "-"  # noqa: E731
         change = 100 * (s["MPJPE"] / base - 1)
         emit(f"| {name} | {s['MPJPE']:.1f} | {change:+.0f}% | {s['PA-MPJPE']:.1f} | {s['PCK@0.5']:.1f} | "
              f"{cell('abs MPJPE')} | {cell('accel')} | {cell('foot sliding')} | {cell('foot float')} |")  # fmt: skip
@@ -490,9 +493,9 @@ def main() -> None:
         )
     emit()
     video_takes = load_or_build_video_takes("test", config.data, workers=args.workers)
-    if not all(np.array_equal(a["quats_init"], b["quats_init"]) for a, b in zip(takes, video_takes)):
+    if not all(np.array_equal(a["quats_init"], b["quats_init"]) for a, b in zip(takes, video_takes, strict=False)):
         raise RuntimeError("the held-out takes with keypoints and masks differ from the cached set: clear the cache")
-    for take, video in zip(takes, video_takes):
+    for take, video in zip(takes, video_takes, strict=False):
         video["clip"] = take["clip"]
     shipped = "HybridNet, L_sv + L_adv (error-model takes)"
     table, opt_rows = optimization_table(video_takes, rows[shipped])

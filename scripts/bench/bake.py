@@ -58,7 +58,7 @@ def raw_write(template, T: int) -> float:
     frames = np.arange(1, T + 1, dtype=np.float64)
     values = np.random.default_rng(0).normal(size=(len(curves), T))
     tick = time.perf_counter()
-    for fc, v in zip(curves, values):
+    for fc, v in zip(curves, values, strict=False):
         write_fcurve(fc, frames, v)
     return time.perf_counter() - tick
 

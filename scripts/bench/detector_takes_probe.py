@@ -64,7 +64,7 @@ def main() -> None:
             err = np.linalg.norm(t["keypoints"] - uv, axis=-1) / np.maximum(torso, 1.0)
             swapped = np.linalg.norm(t["keypoints"][:, LEFT_RIGHT_SWAP] - uv, axis=-1) / np.maximum(torso, 1.0)
             mirrored.append(
-                (np.nanmean(np.where(found, swapped, np.nan), 1) + 0.05 < np.nanmean(np.where(found, err, np.nan), 1))
+                np.nanmean(np.where(found, swapped, np.nan), 1) + 0.05 < np.nanmean(np.where(found, err, np.nan), 1)
             )
             errs.append(err[found])
             confs.append(t["conf"][found])

@@ -216,11 +216,11 @@ def main(argv=None) -> int:
         }
         best = None
         for values in itertools.product(*grid.values()):
-            trial = replace(opts, **dict(zip(grid, values)))
+            trial = replace(opts, **dict(zip(grid, values, strict=False)))
             score = _score(evaluate(train, trial))
             if best is None or score < best[0]:
                 best = (score, trial)
-            print(f"{dict(zip(grid, values))}: {score:.2f} deg", flush=True)
+            print(f"{dict(zip(grid, values, strict=False))}: {score:.2f} deg", flush=True)
         opts = best[1]
         print(f"at rest: {_score(evaluate(train, opts), 'rest'):.2f} deg")
         print(

@@ -97,7 +97,9 @@ class Table:
         head = "| " + " | ".join(self.columns) + " |"
         rule = "|" + "|".join("---" if i == 0 else "---:" for i in range(len(self.columns))) + "|"
         body = [
-            "| " + " | ".join(format(v, f) if f and v is not None else _cell(v) for v, f in zip(r, fmt)) + " |"
+            "| "
+            + " | ".join(format(v, f) if f and v is not None else _cell(v) for v, f in zip(r, fmt, strict=False))
+            + " |"
             for r in self.rows
         ]
         return "\n".join([self.title, "", head, rule, *body])
@@ -139,7 +141,7 @@ class Results:
             "command": f"python -m scripts.bench.{self.name} " + " ".join(sys.argv[1:]),
             "commit": commit(),
             "machine": machine(),
-            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "arguments": self.args,
             "tables": [t.as_dict() for t in self.tables],
             "notes": self.notes,

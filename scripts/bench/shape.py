@@ -73,7 +73,7 @@ def prepare(takes: list[dict], weights: str) -> list[dict]:
         )
         q_init = canonical_hemisphere(fit.quats(default.skeleton))
         q = correct_motion(q_init, t["conf"], G, world=take_world_map(t, default.skeleton))
-        true = anny_template(**dict(zip(PHENOTYPE_ORDER, t["phenotype"].tolist())))
+        true = anny_template(**dict(zip(PHENOTYPE_ORDER, t["phenotype"].tolist(), strict=False)))
         out.append({"take": t, "quats": q, "root_t": fit.root_t, "true": true})
         print(f"prepared take {i + 1}/{len(takes)}", file=sys.stderr, flush=True)
     return out
@@ -116,7 +116,8 @@ def main() -> None:
         *[
             (g.split("=")[0], [kinds.get(g.split("=")[0], float)(v) for v in g.split("=")[1].split(",")])
             for g in args.grid
-        ]
+        ],
+        strict=False,
     )
     default = anny_template()
     lines = [f"{len(prepared)} {args.split} takes ({sum(len(p['quats']) for p in prepared)} frames)", ""]
@@ -134,7 +135,7 @@ def main() -> None:
     )
     fits = {}
     for combo in itertools.product(*values):
-        kw = dict(zip(names, combo))
+        kw = dict(zip(names, combo, strict=False))
         tick = time.perf_counter()
         found = [
             fit_phenotype(
@@ -148,7 +149,7 @@ def main() -> None:
         ]
         took = (time.perf_counter() - tick) / len(prepared)
         fits[combo] = found
-        err = np.mean([body_errors(f.template, p["true"]) for f, p in zip(found, prepared)], 0)
+        err = np.mean([body_errors(f.template, p["true"]) for f, p in zip(found, prepared, strict=False)], 0)
         lines.append(
             "| fitted | "
             + " | ".join(f"{v:g}" if not isinstance(v, bool) else str(v) for v in combo)
@@ -164,8 +165,8 @@ def main() -> None:
         )
         rows = {
             "default body": [refined(p, default, p["root_t"]) for p in prepared],
-            f"fitted body ({', '.join(f'{n} {v:g}' for n, v in zip(names, next(iter(fits))))})": [
-                refined(p, f.template, f.root_t) for p, f in zip(prepared, first)
+            f"fitted body ({', '.join(f'{n} {v:g}' for n, v in zip(names, next(iter(fits)), strict=False))})": [
+                refined(p, f.template, f.root_t) for p, f in zip(prepared, first, strict=False)
             ],
             "true body (oracle)": [refined(p, p["true"], p["root_t"]) for p in prepared],
         }

@@ -50,7 +50,7 @@ def prepare(every: int) -> list[tuple]:
     for t in takes:
         key = tuple(t["phenotype"].tolist())
         if key not in templates:
-            templates[key] = anny_template(**dict(zip(PHENOTYPE_ORDER, key)))
+            templates[key] = anny_template(**dict(zip(PHENOTYPE_ORDER, key, strict=False)))
         tpl = templates[key]
         sil = Silhouettes(t["masks"], float(t["mask_scale"]), tuple(int(v) for v in t["image_size"]))
         q = correct_motion(t["quats_init"], t.get(hybrid_conf, t["conf"]), G, world=take_world_map(t, tpl.skeleton))

@@ -36,7 +36,7 @@ from challencap_blender.core.pipeline.options import CaptureOptions
 from challencap_blender.core.pipeline.outputs import write_outputs
 from challencap_blender.core.pipeline.refine_again import refine_again
 from challencap_blender.core.pipeline.stages import ground_plane, run_hybridnet
-from challencap_blender.core.util.progress import Cancelled, stage_progress
+from challencap_blender.core.util.progress import CancelledError, stage_progress
 from challencap_blender.rigging.rig import rig_scan
 from challencap_blender.rigging.scan import normalize_scan
 
@@ -52,7 +52,7 @@ def best_of(repeats: int, fn) -> float:
 
 def cancel_latency(run, stage: str) -> float:
     """Seconds from the cancel flag (raised halfway through ``stage``, as a user pressing Esc)
-    to the stage raising Cancelled; ``run(progress, cancel)`` runs the work."""
+    to the stage raising CancelledError; ``run(progress, cancel)`` runs the work."""
     flag = threading.Event()
     raised_at = {}
 
@@ -63,7 +63,7 @@ def cancel_latency(run, stage: str) -> float:
 
     try:
         run(progress, flag.is_set)
-    except Cancelled:
+    except CancelledError:
         return time.perf_counter() - raised_at["t"]
     raise RuntimeError(f"{stage} finished without honouring the cancel")
 

@@ -37,7 +37,9 @@ def grid_points(grid: list[str]) -> tuple[list[str], list[tuple]]:
     for n in names:
         if not hasattr(defaults, n):
             raise SystemExit(f"--grid: FitOptions has no setting {n!r}")
-    values = [[type(getattr(defaults, n))(v) for v in g.split("=")[1].split(",")] for n, g in zip(names, grid)]
+    values = [
+        [type(getattr(defaults, n))(v) for v in g.split("=")[1].split(",")] for n, g in zip(names, grid, strict=False)
+    ]
     return names, list(itertools.product(*values))
 
 
@@ -55,9 +57,9 @@ def main() -> None:
     offsets = keypoint_offsets(default)
     truth = np.concatenate(
         [
-            anny_template(**dict(zip(PHENOTYPE_ORDER, t["phenotype"].tolist()))).skeleton.joints_from_quats(
-                t["quats_gt"], t["root_t_gt"]
-            )
+            anny_template(
+                **dict(zip(PHENOTYPE_ORDER, t["phenotype"].tolist(), strict=False))
+            ).skeleton.joints_from_quats(t["quats_gt"], t["root_t_gt"])
             for t in takes
         ]
     )
@@ -65,7 +67,7 @@ def main() -> None:
     print("| " + " | ".join(names) + " | root-aligned MPJPE (mm) | PA-MPJPE (mm) | absolute MPJPE (mm) | s/take |")
     print("|" + "---:|" * (len(names) + 4))
     for combo in combos:
-        opts = FitOptions(**dict(zip(names, combo)))
+        opts = FitOptions(**dict(zip(names, combo, strict=False)))
         tick = time.perf_counter()
         fitted = []
         for t in takes:

@@ -67,7 +67,7 @@ def main() -> None:
     for t in takes:
         key = tuple(t["phenotype"].tolist())
         if key not in templates:
-            templates[key] = anny_template(**dict(zip(PHENOTYPE_ORDER, key)))
+            templates[key] = anny_template(**dict(zip(PHENOTYPE_ORDER, key, strict=False)))
         tpl = templates[key]
         sil = Silhouettes(t["masks"], float(t["mask_scale"]), tuple(int(v) for v in t["image_size"]))
         gt = tpl.skeleton.joints_from_quats(t["quats_gt"], t["root_t_gt"])
@@ -94,7 +94,8 @@ def main() -> None:
                 [_value(fields[g.split("=")[0]].type, v) for v in g.split("=")[1].split(",")],
             )
             for g in args.grid
-        ]
+        ],
+        strict=False,
     )
     print(f"{len(takes)} training takes ({len(gts)} frames)")
     hybrid = np.concatenate([tpl.skeleton.joints_from_quats(q, t["root_t_init"]) for t, tpl, _, q, _ in prepared])
@@ -102,7 +103,7 @@ def main() -> None:
     print("| " + " | ".join(names) + " | MPJPE (mm) | absolute MPJPE (mm) | foot sliding (mm/frame) |")
     print("|" + "---:|" * (len(names) + 3))
     for combo in itertools.product(*values):
-        options = RefineOptions(**dict(zip(names, combo)))
+        options = RefineOptions(**dict(zip(names, combo, strict=False)))
         preds = []
         for t, tpl, sil, q, _ in prepared:
             c = t["visibility"] if args.visibility else t["conf"]
@@ -120,7 +121,7 @@ def main() -> None:
             )
             preds.append(tpl.skeleton.joints_from_quats(r.quats, r.root_t))
         p = np.concatenate(preds)
-        slides = [foot_sliding(pred, still_ankles(gt)) for pred, (*_, gt) in zip(preds, prepared)]
+        slides = [foot_sliding(pred, still_ankles(gt)) for pred, (*_, gt) in zip(preds, prepared, strict=False)]
         planted = [(still_ankles(gt)[1:] & still_ankles(gt)[:-1]).sum() for *_, gt in prepared]
         print(
             "| "

@@ -94,7 +94,7 @@ def choose_l2(train: dict, grid=(1e-4, 1e-3, 1e-2, 1e-1)) -> float:
     for l2 in grid:
         model = fit_confidence_model(train["features"][even], train["right"][even], l2)
         losses.append(_log_loss(model.predict(train["features"][~even]), train["right"][~even]))
-    print("L2 on the training takes (log loss):", dict(zip(grid, np.round(losses, 4))), file=sys.stderr)
+    print("L2 on the training takes (log loss):", dict(zip(grid, np.round(losses, 4), strict=False)), file=sys.stderr)
     return grid[int(np.argmin(losses))]
 
 

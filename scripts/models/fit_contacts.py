@@ -112,7 +112,7 @@ def collect(split: str, every: int, workers: int) -> dict[str, np.ndarray]:
             )
     out: dict[str, list] = {"features": [], "truth": [], "take": []}
     for i, tk in enumerate(takes):
-        template = _template(dict(zip(PHENOTYPE_ORDER, tk["phenotype"].tolist())))
+        template = _template(dict(zip(PHENOTYPE_ORDER, tk["phenotype"].tolist(), strict=False)))
         ankles = template.skeleton.joints_from_quats(tk["quats_gt"], tk["root_t_gt"])[:, FOOT_JOINTS[HEELS]]
         h = ankle_heights(template)
         feet = true_contacts(ankles, take_floor(ankles, tk["ground"], h), h, FPS)

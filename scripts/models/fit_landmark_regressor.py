@@ -46,7 +46,7 @@ def _torso_px(take) -> np.ndarray:
 
 
 def _posed(take):
-    template = _template(dict(zip(PHENOTYPE_ORDER, take["phenotype"].tolist())))
+    template = _template(dict(zip(PHENOTYPE_ORDER, take["phenotype"].tolist(), strict=False)))
     return template, template.skin(take["quats_gt"], take["root_t_gt"])
 
 
@@ -115,7 +115,7 @@ def report(takes: list[dict], reg: LandmarkRegressor) -> None:
     err_reg = [[] for _ in range(NUM_LANDMARKS)]
     err_joint = [[] for _ in range(NUM_LANDMARKS)]
     for tk in takes:
-        template = _template(dict(zip(PHENOTYPE_ORDER, tk["phenotype"].tolist())))
+        template = _template(dict(zip(PHENOTYPE_ORDER, tk["phenotype"].tolist(), strict=False)))
         lm3 = posed_landmarks(template, tk["quats_gt"], tk["root_t_gt"], reg)
         uv = _project(lm3, tk["K"])
         torso = _torso_px(tk)

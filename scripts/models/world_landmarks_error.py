@@ -84,7 +84,7 @@ def main() -> None:
     edges = np.quantile(cj, [0, 0.25, 0.5, 0.75, 1.0])
     print("| calibrated confidence of the 2D keypoint | joints | world landmark error (mm) |")
     print("|---|---:|---:|")
-    for lo, hi in zip(edges[:-1], edges[1:]):
+    for lo, hi in zip(edges[:-1], edges[1:], strict=False):
         inside = (cj >= lo) & (cj <= hi)
         print(f"| {lo:.2f}–{hi:.2f} | {int(inside.sum())} | {1000 * nj[inside].mean():.1f} |")
     print(
@@ -96,7 +96,7 @@ def main() -> None:
               "script": "scripts/world_landmarks_error.py"},
     )  # fmt: skip
     print()
-    bins = [f"{lo:.2f}–{hi:.2f}" for lo, hi in zip(model.edges[:-1], model.edges[1:])]
+    bins = [f"{lo:.2f}–{hi:.2f}" for lo, hi in zip(model.edges[:-1], model.edges[1:], strict=False)]
     print("| bone (child joint) | " + " | ".join(f"RMS chord, conf {b}" for b in bins) + " | weight, top bin |")
     print("|---|" + "---:|" * (len(bins) + 1))
     for b in range(len(JOINT_NAMES) - 1):

@@ -70,7 +70,7 @@ def test_limbs_and_spine_follow_the_capture(source, motion, naming, pose, facing
     # the limbs and the spine (its chain shares the rotation and ends where the capture's does)
     # point exactly as the capture's
     facing = result.placement[:3, :3] / result.scale
-    for k, (p, c) in enumerate(LIMB_AND_SPINE_BONES):
+    for _k, (p, c) in enumerate(LIMB_AND_SPINE_BONES):
         i, j = JOINT_INDEX[p], JOINT_INDEX[c]
         u = joints[:, j] - joints[:, i]
         v = (source.joints[:, j] - source.joints[:, i]) @ facing.T
@@ -178,7 +178,7 @@ def test_hands_and_feet_turn_on_the_target_as_the_capture_s(template, motion):
         for n, joint in enumerate(END_JOINTS):
             end = rest.index(bone_map.joints[joint][0])
             parent = rest.index(bone_map.joints[JOINT_NAMES[PARENTS[JOINT_INDEX[joint]]]][-1])
-            delta = lambda b: rotations[:, b] @ rest.matrices[b, :3, :3].T  # noqa: E731
+            delta = lambda b, rotations=rotations, rest=rest: rotations[:, b] @ rest.matrices[b, :3, :3].T  # noqa: E731
             relative = delta(end) @ np.swapaxes(delta(parent), -1, -2)
             angle = np.degrees(np.arccos(np.clip((np.trace(relative, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
             np.testing.assert_allclose(angle, expected[:, n], atol=1e-4, err_msg=f"{naming} {joint}")

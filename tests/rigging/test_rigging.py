@@ -312,7 +312,7 @@ def test_closest_points_in_chunks_match_one_pass(template, monkeypatch):
     whole = closest_points(points, template.vertices, template.faces)
     monkeypatch.setattr(transfer, "CLOSEST_CHUNK", 333)
     chunked = closest_points(points, template.vertices, template.faces)
-    for a, b in zip(whole, chunked):
+    for a, b in zip(whole, chunked, strict=False):
         np.testing.assert_array_equal(a, b)
 
 

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from challencap_blender.core.util.progress import Cancelled, check_cancel
+from challencap_blender.core.util.progress import CancelledError, check_cancel
 from challencap_blender.worker import child_python, run_in_subprocess
 
 
@@ -46,7 +46,7 @@ def test_the_childs_exception_is_raised_as_itself():
 
 def test_a_cancel_stops_the_child_at_its_next_check():
     seen = []
-    with pytest.raises(Cancelled):
+    with pytest.raises(CancelledError):
         run_in_subprocess(add_up, {"n": 10_000}, lambda *a: seen.append(a), lambda: len(seen) >= 3)
     assert len(seen) < 100  # it stopped within a few steps (0.1 s polls), not after 10,000
 

@@ -93,17 +93,8 @@ def latency_tick():
     return 0.05
 
 
-def steps():
-    """The script as a generator: each yield is the seconds until the next step."""
-    import addon_utils
-
-    from challencap_blender.core.pipeline.demo import demo_clip
-
-    win, area, region, sidebar = view3d()
-    pointer_at(win, region, 0.1, 0.5)
-    xdotool("key", "Escape")  # close the splash screen, which takes every event while it is up
-    yield 0.5
-    # Blender calls the draw function a panel class had when it was registered: record it first
+def _record_panel_draws() -> None:
+    """Every draw of the ChallenCap panel appends its time to ``drawn``."""
     from challencap_blender.blender import ui
 
     original_draw = ui.CHALLENCAP_PT_main.draw
@@ -113,6 +104,10 @@ def steps():
         return original_draw(self, context)
 
     ui.CHALLENCAP_PT_main.draw = recording_draw
+
+
+def _record_modal_events() -> None:
+    """The job operators' modal events counted in ``report['modal_events']``, and what Esc did."""
     from challencap_blender.blender import jobs as job_module
 
     original_modal = job_module.JobOperator.modal
@@ -134,6 +129,21 @@ def steps():
         return out
 
     job_module.JobOperator.modal = recording_modal
+
+
+def steps():
+    """The script as a generator: each yield is the seconds until the next step."""
+    import addon_utils
+
+    from challencap_blender.core.pipeline.demo import demo_clip
+
+    win, area, region, sidebar = view3d()
+    pointer_at(win, region, 0.1, 0.5)
+    xdotool("key", "Escape")  # close the splash screen, which takes every event while it is up
+    yield 0.5
+    # Blender calls the draw function a panel class had when it was registered: record it first
+    _record_panel_draws()
+    _record_modal_events()
     # the legacy add-on path: bl_info, found in BLENDER_USER_SCRIPTS/addons
     addon_utils.enable("challencap_blender", default_set=True, handle_error=None)
     loaded_default, loaded_state = addon_utils.check("challencap_blender")
@@ -150,9 +160,11 @@ def steps():
     # down the strip until the ChallenCap panel draws
     top = win.height - (sidebar.y + sidebar.height)
     x = sidebar.x + sidebar.width - 10
-    for attempt, dy in enumerate(range(10, min(sidebar.height, 600), 16)):
+    attempt = 0  # clicks down the tabs
+    for dy in range(10, min(sidebar.height, 600), 16):
         if drawn:
             break
+        attempt += 1
         xdotool("mousemove", str(x), str(top + dy), "click", "1")
         yield 0.4
     report["tab_clicks"] = attempt
@@ -205,12 +217,12 @@ def steps():
             break
     run_seconds = time.perf_counter() - start
     bpy.app.timers.unregister(latency_tick)
-    gaps = [b - a for a, b in zip(ticks, ticks[1:])]
+    gaps = [b - a for a, b in zip(ticks, ticks[1:], strict=False)]
     status_at = lambda t: next((x for s_, x in reversed(timeline) if s_ <= t - start), "")  # noqa: E731
     report["capture"] = {
         "in_subprocess": bool(jobs and getattr(jobs[0], "in_subprocess", False)),
         "seconds": run_seconds,
-        "long_gaps": [(round(b - a, 2), status_at(a)) for a, b in zip(ticks, ticks[1:]) if b - a > 0.3],
+        "long_gaps": [(round(b - a, 2), status_at(a)) for a, b in zip(ticks, ticks[1:], strict=False) if b - a > 0.3],
         "statuses": statuses,
         "timer_ticks": len(ticks),
         "timer_gap_max_s": max(gaps) if gaps else None,

@@ -43,7 +43,7 @@ def _fingers(hand_head: np.ndarray, hand_tail: np.ndarray, side: float) -> dict[
             start = hand_tail + 0.022 * (2.5 - k) * forward
             direction = along
         points = [start]
-        for length, bend in zip((0.04, 0.028, 0.022), (1, 2, 3)):
+        for length, bend in zip((0.04, 0.028, 0.022), (1, 2, 3), strict=False):
             d = np.cos(FINGER_REST_BEND * bend) * direction + np.sin(FINGER_REST_BEND * bend) * palm
             points.append(points[-1] + length * d / np.linalg.norm(d))
         out[finger] = points
@@ -57,6 +57,12 @@ def humanoid_bones(naming: str = "mixamo", pose: str = "T", facing: str = "+Y", 
 
     def add(name, parent, head, tail):
         rows.append((name, parent, np.asarray(head, float), np.asarray(tail, float), 0.37 * (len(rows) % 5) - 0.6))
+
+    def chain(names, parent, points):
+        """Bones ``names`` one after another from ``parent``, joint to joint along ``points``."""
+        for name, h, t in zip(names, points[:-1], points[1:], strict=False):
+            add(name, parent, h, t)
+            parent = name
 
     spine = [np.array([0.0, y, -0.01]) for y in _SPINE[naming]]
     neck, head, top = np.array([0.0, 1.52, 0.0]), np.array([0.0, 1.63, 0.02]), np.array([0.0, 1.8, 0.02])
@@ -72,20 +78,10 @@ def humanoid_bones(naming: str = "mixamo", pose: str = "T", facing: str = "+Y", 
         for side, s in (("Left", 1.0), ("Right", -1.0)):
             a = _arm(s, pose)
             add(n("Shoulder", side), names[-1], [0.03 * s, 1.42, -0.02], a[0])
-            parent = n("Shoulder", side)
-            for part, h, t in zip(("Arm", "ForeArm", "Hand"), a[:-1], a[1:]):
-                add(n(part, side), parent, h, t)
-                parent = n(part, side)
+            chain([n(part, side) for part in ("Arm", "ForeArm", "Hand")], n("Shoulder", side), a)
             for finger, points in (_fingers(a[2], a[3], s) if fingers else {}).items():
-                parent = n("Hand", side)
-                for k in range(3):
-                    add(n(f"Hand{finger.title()}{k + 1}", side), parent, points[k], points[k + 1])
-                    parent = n(f"Hand{finger.title()}{k + 1}", side)
-            leg = _leg(s)
-            parent = n("Hips")
-            for part, h, t in zip(("UpLeg", "Leg", "Foot", "ToeBase"), leg[:-1], leg[1:]):
-                add(n(part, side), parent, h, t)
-                parent = n(part, side)
+                chain([n(f"Hand{finger.title()}{k + 1}", side) for k in range(3)], n("Hand", side), points)
+            chain([n(part, side) for part in ("UpLeg", "Leg", "Foot", "ToeBase")], n("Hips"), _leg(s))
     else:
         add("root", None, [0.0, 0.0, 0.0], [0.0, 0.0, 0.25])
         add("pelvis", "root", pelvis, spine[0])
@@ -97,20 +93,10 @@ def humanoid_bones(naming: str = "mixamo", pose: str = "T", facing: str = "+Y", 
         for side, s in (("l", 1.0), ("r", -1.0)):
             a = _arm(s, pose)
             add(f"clavicle_{side}", names[-1], [0.03 * s, 1.42, -0.02], a[0])
-            parent = f"clavicle_{side}"
-            for part, h, t in zip(("upperarm", "lowerarm", "hand"), a[:-1], a[1:]):
-                add(f"{part}_{side}", parent, h, t)
-                parent = f"{part}_{side}"
+            chain([f"{part}_{side}" for part in ("upperarm", "lowerarm", "hand")], f"clavicle_{side}", a)
             for finger, points in (_fingers(a[2], a[3], s) if fingers else {}).items():
-                parent = f"hand_{side}"
-                for k in range(3):
-                    add(f"{finger}_0{k + 1}_{side}", parent, points[k], points[k + 1])
-                    parent = f"{finger}_0{k + 1}_{side}"
-            leg = _leg(s)
-            parent = "pelvis"
-            for part, h, t in zip(("thigh", "calf", "foot", "ball"), leg[:-1], leg[1:]):
-                add(f"{part}_{side}", parent, h, t)
-                parent = f"{part}_{side}"
+                chain([f"{finger}_0{k + 1}_{side}" for k in range(3)], f"hand_{side}", points)
+            chain([f"{part}_{side}" for part in ("thigh", "calf", "foot", "ball")], "pelvis", _leg(s))
     # body frame -> armature space: Z up, the character facing -Y (Blender's front) or +Y
     to_arm = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
     if facing == "+Y":

@@ -158,7 +158,7 @@ def test_training_writes_loadable_weights_and_resumes(tmp_path, takes):
     # resuming a finished run trains nothing more and reproduces the same weights
     again = train(cfg, tmp_path / "g.pt", data, TrainRun(resume=True, progress=False), log=lambda m: None)
     G2, _ = load_generator(again)
-    for a, b in zip(G.state_dict().values(), G2.state_dict().values()):
+    for a, b in zip(G.state_dict().values(), G2.state_dict().values(), strict=False):
         assert torch.equal(a, b)
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not weights")

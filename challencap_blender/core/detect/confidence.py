@@ -130,7 +130,7 @@ def confidence_features(
     f[..., 3] = _log_ratio(bone, median[None])
     f[..., 4] = _log_ratio(bone, bone[:, LEFT_RIGHT_SWAP])
     twin = np.linalg.norm(kp - kp[:, LEFT_RIGHT_SWAP], axis=-1) / L
-    f[..., 5] = np.where(LEFT_RIGHT_SWAP != np.arange(NUM_JOINTS), np.log(_EPS + twin), np.log(_EPS + 1.0))
+    f[..., 5] = np.where(np.arange(NUM_JOINTS) != LEFT_RIGHT_SWAP, np.log(_EPS + twin), np.log(_EPS + 1.0))
     # the world landmarks: in-plane agreement (a scale + shift, least squares) and depth
     w = np.asarray(world, float)
     has_world = np.isfinite(w).all(axis=(1, 2)) & found
@@ -194,7 +194,7 @@ class ConfidenceModel:
         atomic_write_text(path, json.dumps(self.to_json(), indent=1) + "\n")
 
     @classmethod
-    def load(cls, path: str | Path = CONFIDENCE_MODEL) -> "ConfidenceModel":
+    def load(cls, path: str | Path = CONFIDENCE_MODEL) -> ConfidenceModel:
         data = json.loads(Path(path).read_text())
         if tuple(data["features"]) != FEATURES:
             raise ValueError(

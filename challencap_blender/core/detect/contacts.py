@@ -223,7 +223,7 @@ class ContactModel:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ContactModel":
+    def from_dict(cls, d: dict) -> ContactModel:
         if list(d["features"]) != list(CONTACT_FEATURES):
             raise ValueError(f"contact model features {d['features']} are not this version's {CONTACT_FEATURES}")
         return cls(np.array(d["mean"]), np.array(d["scale"]), np.array(d["weights"]), float(d["bias"]))
@@ -353,7 +353,7 @@ def _flatten_feet(skeleton, quats, root_t, contacts, ground) -> np.ndarray:
         lo, hi = skeleton.lower[dofs], skeleton.upper[dofs]
         parent = glob[:, PARENTS[j]]  # (T, 3, 3): the shank's global rotation
 
-        def sole_normal(angles):
+        def sole_normal(angles, dofs=dofs, parent=parent, j=j):
             th = np.zeros((len(angles), theta.shape[1]))
             th[:, dofs] = angles
             return parent @ skeleton.local_rotations(th)[:, j] @ up

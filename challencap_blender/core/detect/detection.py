@@ -18,15 +18,15 @@ import contextlib
 import math
 import os
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 
 from ..model.landmarks import NUM_LANDMARKS
 from ..model.skeleton import NUM_JOINTS
-from ..util.progress import CancelFn, Cancelled, ProgressFn, check_cancel, no_progress
+from ..util.progress import CancelFn, CancelledError, ProgressFn, check_cancel, no_progress
 from ..util.windows import Block, blocks
 from .fingers import NUM_HAND_LANDMARKS, HandDetector
 from .keypoints import MediaPipeDetector, bounding_box
@@ -437,7 +437,7 @@ class _ChunkedPass:
 def _detect_in_processes(jobs, n_chunks, n_workers, progress, cancel, done_before, total, finished) -> None:
     """Run the chunks' ``jobs`` (_detect_chunk's) in ``n_workers`` spawned processes, reporting
     their summed progress and checking ``cancel`` every 0.2 s (a cancel stops every process:
-    Cancelled); ``finished(index, detections)`` as each chunk ends."""
+    CancelledError); ``finished(index, detections)`` as each chunk ends."""
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
@@ -454,7 +454,7 @@ def _detect_in_processes(jobs, n_chunks, n_workers, progress, cancel, done_befor
             progress("detect", done_before + sum(counts[job[0]] for job in jobs), total)
             try:
                 check_cancel(cancel)
-            except Cancelled:
+            except CancelledError:
                 cancelled.set()
                 raise
     finally:

@@ -460,7 +460,7 @@ def _openpose_files(folder: Path) -> dict[int, Path]:
         raise ValueError(f"{folder}: no OpenPose *.json files")
     numbers = [_FRAME_NUMBER.search(p.name) for p in files]
     if all(numbers) and len({int(m.group(1)) for m in numbers}) == len(files):
-        return dict(sorted((int(m.group(1)), p) for m, p in zip(numbers, files)))
+        return dict(sorted((int(m.group(1)), p) for m, p in zip(numbers, files, strict=False)))
     return dict(enumerate(files))
 
 

@@ -176,7 +176,7 @@ def identity_switches(
     centre, length = torso_boxes(np.asarray(keypoints, float), np.asarray(confidence, float))
     seen = np.flatnonzero(np.isfinite(length) & (length > 1.0))
     out = []
-    for a, b in zip(seen[:-1], seen[1:]):
+    for a, b in zip(seen[:-1], seen[1:], strict=False):
         if b - a > max(max_gap, max_scale_gap):
             continue
         scale = length[b] / length[a]

@@ -76,7 +76,7 @@ class SilhouetteWriter:
     def __len__(self) -> int:
         return len(self._boxes)
 
-    def build(self, scale: float, image_size, valid=None) -> "Silhouettes":
+    def build(self, scale: float, image_size, valid=None) -> Silhouettes:
         """The Silhouettes of the frames added so far."""
         offsets = np.zeros(len(self._chunks) + 1, np.int64)
         np.cumsum([len(c) for c in self._chunks], out=offsets[1:])
@@ -116,7 +116,7 @@ class Silhouettes:
         self._hold(built.boxes, built.data, built.offsets, height, width, scale, image_size, valid)
 
     @classmethod
-    def _of(cls, boxes, data, offsets, height, width, scale, image_size, valid=None) -> "Silhouettes":
+    def _of(cls, boxes, data, offsets, height, width, scale, image_size, valid=None) -> Silhouettes:
         """Silhouettes of their stored arrays (see the class)."""
         self = cls.__new__(cls)
         self._hold(boxes, data, offsets, height, width, scale, image_size, valid)
@@ -139,11 +139,11 @@ class Silhouettes:
         self.valid = seen if valid is None else np.asarray(valid, bool) & seen
 
     @classmethod
-    def concatenate(cls, parts: list["Silhouettes"]) -> "Silhouettes":
+    def concatenate(cls, parts: list[Silhouettes]) -> Silhouettes:
         """One take's silhouettes from consecutive parts of it (same mask size)."""
         s0 = parts[0]
         sizes = np.cumsum([0] + [p.offsets[-1] for p in parts[:-1]])
-        offsets = np.concatenate([[0]] + [p.offsets[1:] + base for p, base in zip(parts, sizes)])
+        offsets = np.concatenate([[0]] + [p.offsets[1:] + base for p, base in zip(parts, sizes, strict=False)])
         return cls._of(
             np.concatenate([p.boxes for p in parts]), np.concatenate([p.data for p in parts]), offsets,
             s0.height, s0.width, s0.scale, s0.image_size, np.concatenate([p.valid for p in parts]),
@@ -186,7 +186,7 @@ class Silhouettes:
     def __len__(self) -> int:
         return len(self.boxes)
 
-    def subset(self, rows) -> "Silhouettes":
+    def subset(self, rows) -> Silhouettes:
         """The silhouettes of frames ``rows`` (indices, a boolean mask or a slice), in that order."""
         picked = np.arange(len(self))[rows]
         starts, stops = self.offsets[picked], self.offsets[picked + 1]
@@ -209,7 +209,7 @@ class Silhouettes:
         }  # fmt: skip
 
     @classmethod
-    def from_arrays(cls, a, prefix: str = "sil_") -> "Silhouettes | None":
+    def from_arrays(cls, a, prefix: str = "sil_") -> Silhouettes | None:
         """The silhouettes ``arrays`` wrote into ``a`` (a dict or an open .npz), or None where it
         has none; also reads the full packed masks, and the unpacked bool masks, of files
         written before."""
@@ -274,7 +274,7 @@ class Silhouettes:
             ok[t] = True
         return pts, ok
 
-    def undistort(self, K: np.ndarray, dist: np.ndarray) -> "Silhouettes":
+    def undistort(self, K: np.ndarray, dist: np.ndarray) -> Silhouettes:
         """The masks moved into undistorted pixel space of camera K (3, 3) with OpenCV
         distortion coefficients ``dist`` (the space undistorted keypoints live in)."""
         import cv2
@@ -295,7 +295,7 @@ class Silhouettes:
         np.savez_compressed(path, **self.arrays())
 
     @classmethod
-    def load(cls, path: str | Path) -> "Silhouettes":
+    def load(cls, path: str | Path) -> Silhouettes:
         """The silhouettes ``save`` wrote to ``path``."""
         with np.load(path) as d:
             return cls.from_arrays(d)

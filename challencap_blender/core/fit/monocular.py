@@ -21,7 +21,7 @@ frame, starting from a triangulation; the sparse-view reference of HybridNet use
 from __future__ import annotations
 
 import copy
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -88,7 +88,7 @@ def _limb_starts(skeleton: Skeleton) -> np.ndarray:
     arm = [(0.0, 0.0), (0.0, 1.5), (-1.5, 0.0), (-2.6, 0.6), (0.7, 0.3)]  # shoulder (x, z)
     leg = [(0.0, 0.0), (0.0, 0.8), (-1.3, 0.0), (-1.8, 0.4), (0.4, 0.2)]  # hip (x, z)
     starts = np.tile(_cold_start_theta(skeleton), (len(arm), 1))
-    for k, ((ax, az), (lx, lz)) in enumerate(zip(arm, leg)):
+    for k, ((ax, az), (lx, lz)) in enumerate(zip(arm, leg, strict=False)):
         for side in ("l_", "r_"):
             for joint, (x, z) in ((side + "shoulder", (ax, az)), (side + "hip", (lx, lz))):
                 start = JOINT_DOF_START[JOINT_INDEX[joint]]
@@ -266,7 +266,7 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None)
         roots_t.append(placed.t[best])
     L = len(limb_starts)
     result = None
-    for R, t in zip(roots_R, roots_t):
+    for R, t in zip(roots_R, roots_t, strict=False):
         starts = np.tile(limb_starts, (n, 1))  # (n * L, 30)
         trials = levenberg_marquardt(
             views,
@@ -452,7 +452,7 @@ def fit_monocular(
     """Initial monocular fit to the observations' keypoints (T, 15, 2) px (undistorted) and
     confidence (T, 15), K (3, 3). Result in the camera frame (OpenCV axes). Frames with too few
     keypoints are interpolated. ``cancel`` is checked every LM iteration
-    (core.util.progress.Cancelled). ``keypoint_offsets`` (15, 3) m: where the keypoints sit
+    (core.util.progress.CancelledError). ``keypoint_offsets`` (15, 3) m: where the keypoints sit
     relative to the joints at rest, carried by the parent bones (core.model.landmarks
     .keypoint_offsets: the detector's definitions); None: the joints. The observations' world
     joints (T, 15, 3) m (mediapipe's, label flips undone, NaN where nobody), where observed, help

@@ -59,7 +59,7 @@ SHAPE_BONES = tuple(
         ("neck", "pelvis"),
     )
 )
-_BONE_ENDS = tuple(np.array(ends) for ends in zip(*SHAPE_BONES))
+_BONE_ENDS = tuple(np.array(ends) for ends in zip(*SHAPE_BONES, strict=False))
 #: keypoints at least this confident enter the fit
 MIN_CONFIDENCE = 0.5
 #: the reprojection residual's unit (torso lengths): about the detector's noise on a good frame
@@ -222,6 +222,39 @@ class ShapeFitOptions(OptionGroup):
     step: float = option(0.05, help="the finite-difference step of the linearization (slider units)", min=1e-6)
 
 
+def _share_targets(seen, root_t: np.ndarray, K: np.ndarray, o: ShapeFitOptions) -> list:
+    """The bones' shares of their total (proportions, not size) as measured, with their weights:
+    [(which SHAPE_BONES were measured, their shares, lambda)] from the world joints and from the
+    image bone lengths, where weighted and measured on two bones or more."""
+    keypoints, confidence = np.asarray(seen.keypoints, float), np.asarray(seen.confidence, float)
+    targets = []
+    for measure, lam in (
+        (lambda: world_bone_lengths(seen.world, confidence), o.lambda_bones),
+        (lambda: image_bone_lengths(keypoints, confidence, root_t[:, 2], K), o.lambda_image),
+    ):
+        lengths = measure() if lam > 0 else np.full(len(SHAPE_BONES), np.nan)
+        measured = np.isfinite(lengths)
+        if measured.sum() >= 2:
+            targets.append((measured, lengths[measured] / lengths[measured].sum(), lam))
+    return targets
+
+
+def _jacobian_sparsity(rows: int, n_ph: int, F: int) -> lil_matrix:
+    """Which residuals move with which unknowns (the sliders: all; each frame's translation: its
+    own 2D residuals)."""
+    sparsity = lil_matrix((rows, n_ph + 3 * F), dtype=int)
+    sparsity[:, :n_ph] = 1
+    for f in range(F):
+        sparsity[f * NUM_JOINTS * 2 : (f + 1) * NUM_JOINTS * 2, n_ph + 3 * f : n_ph + 3 * f + 3] = 1
+    return sparsity
+
+
+def _pinhole(P: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Camera-frame points (..., 3) m projected by K (3, 3) into px (..., 2) (depth floored at 1 mm)."""
+    z = np.maximum(P[..., 2], 1e-3)
+    return np.stack([K[0, 0] * P[..., 0] / z + K[0, 2], K[1, 1] * P[..., 1] / z + K[1, 2]], -1)
+
+
 def fit_phenotype(
     quats: np.ndarray,
     root_t: np.ndarray,
@@ -239,15 +272,12 @@ def fit_phenotype(
     camera cannot see) and fits the proportions only. ValueError where no frame has enough
     confident keypoints."""
     o = options or ShapeFitOptions()
-    keypoints, confidence, world = observations.keypoints, observations.confidence, observations.world
-    max_frames, iterations, sigma_prior, step = o.max_frames, o.iterations, o.sigma_prior, o.step
-    lambda_bones, lambda_image, hold_height = o.lambda_bones, o.lambda_image, o.hold_height
     from ..detect.contacts import torso_lengths_px
 
     prior = {k: 0.5 for k in PHENOTYPES} | dict(start or {})
     quats, root_t = np.asarray(quats, float), np.asarray(root_t, float)
-    keypoints, confidence = np.asarray(keypoints, float), np.asarray(confidence, float)
-    idx = _pick_frames(confidence, keypoints, max_frames)
+    keypoints, confidence = np.asarray(observations.keypoints, float), np.asarray(observations.confidence, float)
+    idx = _pick_frames(confidence, keypoints, o.max_frames)
     if len(idx) == 0:
         raise ValueError("no frame has enough confident keypoints to fit the body's proportions")
     F = len(idx)
@@ -256,23 +286,12 @@ def fit_phenotype(
     weight = np.where(confidence[idx] >= MIN_CONFIDENCE, np.sqrt(confidence[idx]), 0.0)
     kp = np.where(np.isfinite(kp), kp, 0.0)
     scale_2d = weight[..., None] / (NOISE_2D * torso[:, None, None] * np.sqrt(F))  # (F, 15, 1)
-    # the bones' shares of their total (proportions, not size), as measured, with their weights
-    share_targets = []
-    for measure, lam in (
-        (lambda: world_bone_lengths(world, confidence), lambda_bones),
-        (lambda: image_bone_lengths(keypoints, confidence, root_t[:, 2], K), lambda_image),
-    ):
-        lengths = measure() if lam > 0 else np.full(len(SHAPE_BONES), np.nan)
-        seen = np.isfinite(lengths)
-        if seen.sum() >= 2:
-            share_targets.append((seen, lengths[seen] / lengths[seen].sum(), lam))
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    share_targets = _share_targets(observations, root_t, K, o)
     mu = np.array([prior[k] for k in PHENOTYPES])
     n_ph = len(PHENOTYPES)
 
     def project(P):
-        z = np.maximum(P[..., 2], 1e-3)
-        return np.stack([fx * P[..., 0] / z + cx, fy * P[..., 1] / z + cy], -1)
+        return _pinhole(P, K)
 
     def reprojection(P) -> float:
         err = np.linalg.norm(project(P) - kp, axis=-1) / torso[:, None]
@@ -281,18 +300,16 @@ def fit_phenotype(
     phenotype = dict(prior)
     t = root_t[idx].copy()
     before, target_height = None, None
-    rows = F * NUM_JOINTS * 2 + sum(int(seen.sum()) for seen, _, _ in share_targets) + n_ph + int(hold_height)
-    sparsity = lil_matrix((rows, n_ph + 3 * F), dtype=int)
-    sparsity[:, :n_ph] = 1
-    for f in range(F):
-        sparsity[f * NUM_JOINTS * 2 : (f + 1) * NUM_JOINTS * 2, n_ph + 3 * f : n_ph + 3 * f + 3] = 1
-    for _ in range(iterations):
-        P0, R0, h0, dP, dR, dh = _linearized(phenotype, quats[idx], keypoint_model, step)
+    rows = F * NUM_JOINTS * 2 + sum(int(seen.sum()) for seen, _, _ in share_targets) + n_ph + int(o.hold_height)
+    sparsity = _jacobian_sparsity(rows, n_ph, F)
+    for _ in range(o.iterations):
+        P0, R0, h0, dP, dR, dh = _linearized(phenotype, quats[idx], keypoint_model, o.step)
         if before is None:
             before, target_height = reprojection(P0 + t[:, None]), h0
         phi0 = np.array([phenotype[k] for k in PHENOTYPES])
 
-        def residuals(x, P0=P0, R0=R0, h0=h0, dP=dP, dR=dR, dh=dh, phi0=phi0):
+        def residuals(x, lin=(P0, R0, h0, dP, dR, dh, phi0, target_height)):
+            P0, R0, h0, dP, dR, dh, phi0, target_height = lin
             d, tt = x[:n_ph], x[n_ph:].reshape(F, 3)
             P = P0 + np.einsum("k,kfjc->fjc", d, dP) + tt[:, None]
             out = [_soft_l1(((project(P) - kp) * scale_2d).ravel())]
@@ -301,8 +318,8 @@ def fit_phenotype(
                 for seen, shares, lam in share_targets:
                     mine = lengths[seen] / lengths[seen].sum()
                     out.append(np.sqrt(lam) * (mine / shares - 1.0) / NOISE_BONE)
-            out.append((phi0 + d - mu) / sigma_prior)
-            if hold_height:
+            out.append((phi0 + d - mu) / o.sigma_prior)
+            if o.hold_height:
                 out.append(np.atleast_1d((h0 + dh @ d - target_height) / NOISE_HEIGHT))
             return np.concatenate(out)
 
@@ -310,7 +327,7 @@ def fit_phenotype(
         lower = np.concatenate([-phi0, np.full(3 * F, -np.inf)])
         upper = np.concatenate([1.0 - phi0, np.full(3 * F, np.inf)])
         sol = least_squares(residuals, x0, jac_sparsity=sparsity, bounds=(lower, upper), x_scale="jac", max_nfev=50)
-        phenotype = {k: float(np.clip(v, 0.0, 1.0)) for k, v in zip(PHENOTYPES, phi0 + sol.x[:n_ph])}
+        phenotype = {k: float(np.clip(v, 0.0, 1.0)) for k, v in zip(PHENOTYPES, phi0 + sol.x[:n_ph], strict=False)}
         t = sol.x[n_ph:].reshape(F, 3)
     template = anny_template(**phenotype)
     P = posed_keypoints(template, quats[idx], np.zeros((F, 3)), keypoint_model)

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -42,7 +42,7 @@ class Views:
     c: np.ndarray  # (V, 2)
 
     @classmethod
-    def from_cameras(cls, cams: Sequence[Camera]) -> "Views":
+    def from_cameras(cls, cams: Sequence[Camera]) -> Views:
         return cls(
             np.stack([c.R for c in cams]),
             np.stack([c.t for c in cams]),
@@ -65,15 +65,15 @@ class FitState:
     cost: np.ndarray  # (B,)
     pivots: np.ndarray  # (B, 15, 3) world joint positions (= pos unless the keypoints are offset)
 
-    def take(self, mask: np.ndarray, other: "FitState") -> None:
+    def take(self, mask: np.ndarray, other: FitState) -> None:
         """Replace the rows where ``mask`` is True by ``other``'s."""
         for name in self.__dataclass_fields__:
             getattr(self, name)[mask] = getattr(other, name)[mask]
 
-    def subset(self, rows: np.ndarray) -> "FitState":
+    def subset(self, rows: np.ndarray) -> FitState:
         return FitState(**{name: getattr(self, name)[rows] for name in self.__dataclass_fields__})
 
-    def put(self, rows: np.ndarray, other: "FitState") -> None:
+    def put(self, rows: np.ndarray, other: FitState) -> None:
         for name in self.__dataclass_fields__:
             getattr(self, name)[rows] = getattr(other, name)
 

@@ -194,7 +194,7 @@ def infer(
     cross-fades; deterministic (eval mode). A motion shorter than a window is one window.
     ``world`` (world_map's (Q_W (T, 15, 4), V_W (T, 15))) feeds a generator built with
     ``world_input`` (ignored by one without; missing: no landmarks in any frame).
-    ``cancel`` is checked before every WINDOW_BATCH windows (core.progress.Cancelled)."""
+    ``cancel`` is checked before every WINDOW_BATCH windows (core.progress.CancelledError)."""
     model.eval()
     device = next(model.parameters()).device
     T = len(quats)
@@ -202,7 +202,7 @@ def infer(
     maps = [as_map(quats), as_map(conf)]
     if getattr(model, "world_input", False) and world is not None:
         maps += [as_map(world[0]), as_map(world[1])]
-    if T <= window:
+    if window >= T:
         out = model(*(m[None] for m in maps))[0]
         return normalize_quats(out).cpu().numpy().reshape(T, NUM_JOINTS, 4).astype(np.float64)
     starts = [s for s, _ in sliding_windows(T, window, window - overlap)]
@@ -331,7 +331,7 @@ def correct_motion(
     the ensemble's symmetries, as a camera-frame map is). ``model``
     defaults to the shipped weights; ``window`` to the model's training window (32 frames for
     a model not loaded from a file), ``overlap`` to a quarter of it; ``cancel`` is checked
-    before every pass (core.progress.Cancelled).
+    before every pass (core.progress.CancelledError).
 
     ``ensemble`` runs G on the 16 versions of the input that the monocular problem cannot tell
     apart - 4 camera rolls about the optical axis x mirrored or not x played forwards or
@@ -358,10 +358,11 @@ def correct_motion(
     out = np.empty_like(base)
     for s, e, a, b in _ensemble_chunks(T, window, step):
         total, reference = np.zeros((e - s, *base.shape[1:])), None
-        for (mirrored, reverse, angle), sign in zip(variants, signs):
+        for (mirrored, reverse, angle), sign in zip(variants, signs, strict=False):
             check_cancel(cancel)
             seen = [
-                _variant_input(m[s:e], t[s:e], k[s:e], mirrored, reverse, angle) for m, t, k in zip(maps, tracks, sign)
+                _variant_input(m[s:e], t[s:e], k[s:e], mirrored, reverse, angle)
+                for m, t, k in zip(maps, tracks, sign, strict=False)
             ]
             world_seen = seen[1] if use_world else None
             pred = infer(model, *seen[0], window=window, overlap=overlap, cancel=cancel, world=world_seen)
@@ -386,7 +387,7 @@ def _ensemble_chunks(T: int, window: int, step: int) -> list[tuple[int, int, int
     reaches a window past its [a, b) (or the take's end) and starts on a multiple of ``step``
     and ends a multiple of it before T, so infer's windows forwards and backwards are the
     whole take's, and every kept frame is blended from the same windows in the same order."""
-    if T <= ENSEMBLE_CHUNK + 2 * window:
+    if ENSEMBLE_CHUNK + 2 * window >= T:
         return [(0, T, 0, T)]
     plan = blocks(even_edges(T, ENSEMBLE_CHUNK), T, before=window, after=window, align=step, align_end=True)
     return [(c.first, c.last, c.keep.start, c.keep.stop) for c in plan]

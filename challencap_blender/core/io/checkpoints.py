@@ -37,7 +37,7 @@ class Checkpoints:
         self.loaded: list[str] = []  # the stages taken from disk this run, in order
 
     @classmethod
-    def in_output(cls, out_dir: str | Path, resume: bool = False) -> "Checkpoints":
+    def in_output(cls, out_dir: str | Path, resume: bool = False) -> Checkpoints:
         return cls(Path(out_dir) / CHECKPOINT_FOLDER, resume)
 
     def path(self, stage: str) -> Path:
@@ -53,9 +53,8 @@ class Checkpoints:
         """Save one stage's arrays (None values are left out) under ``key``; JSON ``meta`` beside."""
         record = {"format": _FORMAT, "stage": stage, "key": key, "meta": meta or {}}
         data = {k: np.asarray(v) for k, v in arrays.items() if v is not None}
-        with atomic_write(self.path(stage)) as tmp:
-            with open(tmp, "wb") as f:
-                np.savez_compressed(f, __checkpoint__=np.array(json.dumps(record)), **data)
+        with atomic_write(self.path(stage)) as tmp, open(tmp, "wb") as f:
+            np.savez_compressed(f, __checkpoint__=np.array(json.dumps(record)), **data)
 
     def load(self, stage: str, key: str) -> tuple[dict[str, np.ndarray], dict] | None:
         """(arrays, meta) of a saved stage whose key is ``key``; None when not resuming, or the

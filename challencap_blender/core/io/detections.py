@@ -53,9 +53,8 @@ class RefineInputs:
     def save(self, path: str | Path) -> None:
         """One compressed .npz (atomic: a partial file never takes the name)."""
         arrays, meta = self.arrays()
-        with atomic_write(Path(path)) as tmp:
-            with open(tmp, "wb") as f:
-                np.savez_compressed(f, meta=np.array(json.dumps(meta)), **arrays)
+        with atomic_write(Path(path)) as tmp, open(tmp, "wb") as f:
+            np.savez_compressed(f, meta=np.array(json.dumps(meta)), **arrays)
 
     @classmethod
     def from_arrays(cls, data: dict[str, np.ndarray], meta: dict) -> RefineInputs:

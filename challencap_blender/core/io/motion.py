@@ -109,7 +109,7 @@ class Motion:
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> "Motion":
+    def load(cls, path: str | Path) -> Motion:
         """Read a ``motion.npz``; raises ValueError naming any missing key, or saying the file is
         damaged (a truncated or corrupted archive)."""
         import zipfile
@@ -121,7 +121,7 @@ class Motion:
             raise ValueError(f"{path}: not a ChallenCap motion file (damaged: {exc})") from None
 
     @classmethod
-    def _load(cls, path: str | Path) -> "Motion":
+    def _load(cls, path: str | Path) -> Motion:
         try:
             archive = np.load(Path(path), allow_pickle=False)
         except FileNotFoundError:
@@ -155,7 +155,7 @@ class Motion:
                 K=data["K"],
                 keypoints2d=data["keypoints2d"],
                 keypoints_conf=data["keypoints_conf"],
-                frame_indices=data["frame_indices"] if "frame_indices" in data else None,
+                frame_indices=data.get("frame_indices", None),
                 image_size=tuple(int(v) for v in data["image_size"]) if "image_size" in data else (0, 0),
                 dist=data["dist"] if "dist" in data else np.zeros(0),
                 extras=extras,

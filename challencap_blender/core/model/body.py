@@ -125,7 +125,7 @@ class Template:
         )
 
     @classmethod
-    def load(cls, path: str | Path) -> "Template":
+    def load(cls, path: str | Path) -> Template:
         with np.load(path, allow_pickle=False) as d:
             return cls(
                 d["vertices"],
@@ -133,7 +133,7 @@ class Template:
                 d["joints"],
                 d["weights"],
                 str(d["name"]),
-                dict(zip(d["phenotype_keys"].tolist(), d["phenotype_values"].tolist())),
+                dict(zip(d["phenotype_keys"].tolist(), d["phenotype_values"].tolist(), strict=False)),
             )
 
 

@@ -41,7 +41,7 @@ def dof_rotations(theta: np.ndarray) -> np.ndarray:
     c, s = np.cos(theta), np.sin(theta)
     rot = np.zeros(theta.shape + (3, 3))
     for axis, ((a0, a1), (b0, b1), (c0, c1), (d0, d1)) in _ROT_INDEX.items():
-        d = _AXIS_OF_DOF == axis
+        d = axis == _AXIS_OF_DOF
         rot[:, d, axis, axis] = 1.0
         rot[:, d, a0, a1] = c[:, d]
         rot[:, d, b0, b1] = -s[:, d]

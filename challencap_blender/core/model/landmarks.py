@@ -87,15 +87,15 @@ class LandmarkRegressor:
             "vertex_count": self.vertex_count,
             "landmarks": {
                 name: {
-                    "vertices": [int(v) for v, w in zip(vs, ws) if w > 0],
+                    "vertices": [int(v) for v, w in zip(vs, ws, strict=False) if w > 0],
                     "weights": [round(float(w), 6) for w in ws if w > 0],
                 }
-                for name, vs, ws in zip(MEDIAPIPE_LANDMARK_NAMES, self.vertices, self.weights)
+                for name, vs, ws in zip(MEDIAPIPE_LANDMARK_NAMES, self.vertices, self.weights, strict=False)
             },
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "LandmarkRegressor":
+    def from_dict(cls, d: dict) -> LandmarkRegressor:
         rows = [d["landmarks"][name] for name in MEDIAPIPE_LANDMARK_NAMES]
         K = max(len(r["vertices"]) for r in rows)
         verts = np.zeros((NUM_LANDMARKS, K), np.int64)

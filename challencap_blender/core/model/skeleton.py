@@ -109,7 +109,7 @@ DOF_NAMES = tuple(f"{row[0]}.{row[1]}" for row in JOINT_LIMITS)
 #: number of DoF per joint (0 for the root, whose rotation is R)
 JOINT_NUM_DOF = np.bincount(DOF_JOINT, minlength=NUM_JOINTS)
 #: index of each joint's first DoF in theta (-1 for the root)
-JOINT_DOF_START = np.array([int(np.argmax(DOF_JOINT == j)) if j else -1 for j in range(NUM_JOINTS)])
+JOINT_DOF_START = np.array([int(np.argmax(j == DOF_JOINT)) if j else -1 for j in range(NUM_JOINTS)])
 #: the DoF a 2D joint fit can observe (all but the leaf joints')
 OBSERVABLE_DOF = np.array([d for d in range(NUM_DOF) if DOF_JOINT[d] not in LEAF_JOINTS])
 

@@ -74,7 +74,7 @@ class Pose:
     t: np.ndarray  # (T, 3)
     theta: np.ndarray  # (T, 30)
 
-    def step(self, delta: np.ndarray, skeleton: Skeleton) -> "Pose":
+    def step(self, delta: np.ndarray, skeleton: Skeleton) -> Pose:
         """The pose moved by delta (T, 28) = (root rotation increment, translation, angles), clipped to the limits."""
         theta = self.theta.copy()
         theta[:, OBSERVABLE_DOF] = np.clip(

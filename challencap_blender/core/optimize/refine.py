@@ -45,8 +45,8 @@ all frames together: the cost is linear in T.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Callable
 
 import numpy as np
 
@@ -198,7 +198,7 @@ def refine_motion(
     _check_inputs(quats_hat, root_t, seen, ground)
     skeleton, template = _split_body(body)
     solve = _Solve(skeleton, template, K, o, ground)
-    if o.window_frames and T > o.window_frames:
+    if o.window_frames and o.window_frames < T:
         return _refine_in_windows(solve, quats_hat, root_t, seen, progress)
     return _refine_one(solve, quats_hat, root_t, seen, progress)
 

@@ -4,7 +4,7 @@ solves them in time linear in T."""
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dtrtrs

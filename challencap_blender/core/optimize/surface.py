@@ -24,7 +24,7 @@ class SurfaceModel:
     rest_joints: np.ndarray
 
     @classmethod
-    def from_template(cls, template, count: int = 1500, pick: np.ndarray | None = None) -> "SurfaceModel":
+    def from_template(cls, template, count: int = 1500, pick: np.ndarray | None = None) -> SurfaceModel:
         """Every k-th vertex of ``template`` (about ``count`` of them), or the vertices ``pick``,
         with area-weighted normals."""
         v, f = template.vertices, template.faces

@@ -55,7 +55,7 @@ class WorldErrorModel:
         Path(path).write_text(json.dumps(self.to_json(), indent=1) + "\n")
 
     @classmethod
-    def load(cls, path: str | Path = WORLD_ERROR_MODEL) -> "WorldErrorModel":
+    def load(cls, path: str | Path = WORLD_ERROR_MODEL) -> WorldErrorModel:
         d = json.loads(Path(path).read_text())
         if d.get("format") != FORMAT:
             raise ValueError(f"{path}: not a world-landmark error model ({FORMAT})")

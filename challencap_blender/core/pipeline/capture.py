@@ -2,7 +2,7 @@
 robust optimization -> Motion (+ check outputs).
 
 Every stage is a function of arrays with a ``progress(stage, done, total)`` callback and a
-``cancel()`` check (core.progress: raise Cancelled); nothing here touches Blender.
+``cancel()`` check (core.progress: raise CancelledError); nothing here touches Blender.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ class CaptureResult:
     refinement: RefineResult | None = None
     world_landmarks: np.ndarray | None = None  # (T, 15, 3) mediapipe's own 3D joints (peer baseline)
     provenance: dict | None = None  # options.provenance: resolved options, version, weights hash
-    refine_inputs: "RefineInputs | None" = None  # what the optimization started from (detections.npz)
+    refine_inputs: RefineInputs | None = None  # what the optimization started from (detections.npz)
     warnings: list[str] = field(default_factory=list)  # what the user should check (identity switches)
 
 

@@ -243,7 +243,7 @@ class CaptureOptions(OptionGroup):
         parse_person(self.person)  # a clear error now, not after the scan
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], base: "CaptureOptions | None" = None) -> "CaptureOptions":
+    def from_dict(cls, data: dict[str, Any], base: CaptureOptions | None = None) -> CaptureOptions:
         """Options from flat keys or nested groups over ``base`` (default: the defaults); an
         unknown key is an error naming it and listing the allowed ones (schema.from_dict)."""
         return schema.from_dict(cls, data, base)
@@ -261,7 +261,7 @@ def smoothness_factor(smoothness: float) -> float:
     return 100.0 ** (2.0 * smoothness - 1.0)
 
 
-def solver_options(options: "CaptureOptions") -> tuple[RefineOptions, HandsFeetOptions]:
+def solver_options(options: CaptureOptions) -> tuple[RefineOptions, HandsFeetOptions]:
     """The optimization's and the wrist/ankle solve's options with ``options.smoothness``
     applied: lambda_t times smoothness_factor, the wrists' and ankles' frame-to-frame sigma
     divided by its square root (a weight is 1/sigma²)."""

@@ -135,7 +135,7 @@ def foot_contact_plot(
                 0.6, (0, 0, 0), 1, cv2.LINE_AA)  # fmt: skip
     for side, name in enumerate(("left foot", "right foot")):
         y0 = top + side * (panel + gap)
-        to_y = lambda cm: y0 + panel * (top_cm - cm) / (top_cm - bottom_cm)  # noqa: E731
+        to_y = lambda cm, y0=y0: y0 + panel * (top_cm - cm) / (top_cm - bottom_cm)  # noqa: E731
         # contact bands: heel on the upper half of the strip under the zero line, toe on the lower
         for k, part in enumerate(("heel", "toe")):
             col = 2 * side + k

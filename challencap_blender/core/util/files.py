@@ -4,9 +4,9 @@ the final name: write ``NAME.part.SUFFIX`` beside it, then rename (atomic on one
 from __future__ import annotations
 
 import os
-from contextlib import contextmanager
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
 from pathlib import Path
-from typing import Iterator
 
 
 def part_path(path: str | Path) -> Path:
@@ -59,7 +59,5 @@ def check_output_folder(path: str | Path, flag: str = "--out") -> bool:
 
 def remove_if_empty(path: str | Path) -> None:
     """Remove the folder ``path`` if it is empty (a failed run leaves no trace)."""
-    try:
+    with suppress(OSError):
         Path(path).rmdir()
-    except OSError:
-        pass

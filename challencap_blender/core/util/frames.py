@@ -3,7 +3,7 @@ intermediates (posed vertices, rotation stacks) bounded by the chunk instead of 
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -20,9 +20,9 @@ def in_frame_chunks(fn: Callable, *arrays: np.ndarray, chunk: int | None = None,
     T = len(arrays[0])
     if any(len(a) != T for a in arrays):
         raise ValueError(f"per-frame arrays of different lengths: {[len(a) for a in arrays]}")
-    if T <= chunk:
+    if chunk >= T:
         return fn(*arrays, **kwargs)
     parts = [fn(*(a[i : i + chunk] for a in arrays), **kwargs) for i in range(0, T, chunk)]
     if isinstance(parts[0], tuple):
-        return tuple(np.concatenate(p) for p in zip(*parts))
+        return tuple(np.concatenate(p) for p in zip(*parts, strict=False))
     return np.concatenate(parts)

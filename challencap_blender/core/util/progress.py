@@ -2,7 +2,7 @@
 
 A stage reports ``progress(stage, done, total)`` and calls ``check_cancel(cancel)`` between
 units of work (a frame, an LM iteration, a HybridNet pass, a body-fit step); ``cancel()``
-returns True once the user pressed Esc (Blender) and the stage raises ``Cancelled``. Ctrl-C
+returns True once the user pressed Esc (Blender) and the stage raises ``CancelledError``. Ctrl-C
 arrives as KeyboardInterrupt on the command line. ``ProgressState`` keeps the latest report
 and formats it for Blender's status bar; ``TerminalProgress`` draws it as a bar on stderr.
 """
@@ -34,14 +34,14 @@ STAGE_UNITS = {
 }
 
 
-class Cancelled(Exception):
+class CancelledError(Exception):
     """The user cancelled (Esc in Blender, or a cancel callback); nothing new was kept."""
 
 
 def check_cancel(cancel: CancelFn | None) -> None:
-    """Raise Cancelled if ``cancel`` says so (None: never)."""
+    """Raise CancelledError if ``cancel`` says so (None: never)."""
     if cancel is not None and cancel():
-        raise Cancelled("cancelled")
+        raise CancelledError("cancelled")
 
 
 @contextmanager

@@ -75,65 +75,88 @@ class Leaf:
             if not self.optional:
                 raise ValueError(f"{where} needs a value")
             return None
-        if self.kind == "bool":
-            if isinstance(value, str) and value.strip().lower() in (
-                "true",
-                "yes",
-                "on",
-                "1",
-                "false",
-                "no",
-                "off",
-                "0",
-            ):
-                value = value.strip().lower() in ("true", "yes", "on", "1")
-            if not isinstance(value, bool):
-                raise ValueError(f"{where} is true or false, got {value!r}")
-        elif self.kind in ("int", "float"):
-            if isinstance(value, str):
-                try:
-                    value = float(value.strip())
-                except ValueError:
-                    raise ValueError(f"{where} is a number, got {value!r}") from None
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
-                raise ValueError(f"{where} is a number, got {value!r}")
-            if self.kind == "int":
-                if float(value) != int(value):
-                    raise ValueError(f"{where} is a whole number, got {value!r}")
-                value = int(value)
-            else:
-                value = float(value)
-            lo, hi = self.meta["min"], self.meta["max"]
-            if (lo is not None and value < lo) or (hi is not None and value > hi):
-                span = f"{lo if lo is not None else '-inf'}..{hi if hi is not None else 'inf'}"
-                raise ValueError(f"{where} must be in {span}, got {value}")
-        elif self.kind == "str":
-            if hasattr(value, "__fspath__"):
-                value = str(value)
-            if not isinstance(value, str):
-                raise ValueError(f"{where} is text, got {value!r}")
-        elif self.kind == "floats":
-            if isinstance(value, str):
-                value = [v.strip() for v in value.split(",") if v.strip()]
-            try:
-                value = tuple(float(v) for v in value)
-            except (TypeError, ValueError):
-                raise ValueError(f"{where} is a list of numbers, got {value!r}") from None
-            lo, hi = self.meta["min"], self.meta["max"]
-            if any((lo is not None and v < lo) or (hi is not None and v > hi) for v in value):
-                raise ValueError(f"{where}: every number must be in {lo}..{hi}, got {value}")
-        elif self.kind == "strs":
-            if isinstance(value, str):
-                value = [v.strip() for v in value.split(",") if v.strip()]
-            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-                raise ValueError(f"{where} is a list of names, got {value!r}")
-            value = tuple(value)
+        value = _COERCE[self.kind](value, where, self.meta)
         choices = self.meta["choices"]
         if choices is not None:
             bad = [v for v in (value if self.kind == "strs" else (value,)) if v not in choices]
             if bad:
                 raise ValueError(f"{where}: {', '.join(map(repr, bad))} is not one of {', '.join(map(str, choices))}")
         return value
+
+
+_TRUE, _FALSE = ("true", "yes", "on", "1"), ("false", "no", "off", "0")
+
+
+def _as_bool(value: Any, where: str, meta: dict) -> bool:
+    if isinstance(value, str) and value.strip().lower() in _TRUE + _FALSE:
+        value = value.strip().lower() in _TRUE
+    if not isinstance(value, bool):
+        raise ValueError(f"{where} is true or false, got {value!r}")
+    return value
+
+
+def _in_range(value: float, where: str, meta: dict) -> None:
+    lo, hi = meta["min"], meta["max"]
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        span = f"{lo if lo is not None else '-inf'}..{hi if hi is not None else 'inf'}"
+        raise ValueError(f"{where} must be in {span}, got {value}")
+
+
+def _as_number(value: Any, where: str, meta: dict, whole: bool = False) -> float | int:
+    if isinstance(value, str):
+        try:
+            value = float(value.strip())
+        except ValueError:
+            raise ValueError(f"{where} is a number, got {value!r}") from None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
+        raise ValueError(f"{where} is a number, got {value!r}")
+    if whole:
+        if float(value) != int(value):
+            raise ValueError(f"{where} is a whole number, got {value!r}")
+        value = int(value)
+    else:
+        value = float(value)
+    _in_range(value, where, meta)
+    return value
+
+
+def _as_text(value: Any, where: str, meta: dict) -> str:
+    if hasattr(value, "__fspath__"):
+        value = str(value)
+    if not isinstance(value, str):
+        raise ValueError(f"{where} is text, got {value!r}")
+    return value
+
+
+def _as_numbers(value: Any, where: str, meta: dict) -> tuple[float, ...]:
+    if isinstance(value, str):
+        value = [v.strip() for v in value.split(",") if v.strip()]
+    try:
+        value = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where} is a list of numbers, got {value!r}") from None
+    for v in value:
+        _in_range(v, where, meta)
+    return value
+
+
+def _as_names(value: Any, where: str, meta: dict) -> tuple[str, ...]:
+    if isinstance(value, str):
+        value = [v.strip() for v in value.split(",") if v.strip()]
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+        raise ValueError(f"{where} is a list of names, got {value!r}")
+    return tuple(value)
+
+
+#: each option kind's parser and check: (value, where, meta) -> the value as that kind
+_COERCE = {
+    "bool": _as_bool,
+    "int": lambda value, where, meta: _as_number(value, where, meta, whole=True),
+    "float": _as_number,
+    "str": _as_text,
+    "floats": _as_numbers,
+    "strs": _as_names,
+}
 
 
 def _kind(tp) -> tuple[str, bool]:

@@ -85,7 +85,7 @@ def test_frames_without_a_person_have_no_features_and_zero_confidence(person):
     f = confidence_features(kp, vis, world, np.zeros(len(kp), bool))
     assert (f[5] == 0).all()
     c = calibrated_confidence(kp, vis, world, np.zeros(len(kp), bool))
-    assert (c[5] == 0).all() and (c[4] > 0).all() and ((0 <= c) & (c <= 1)).all()
+    assert (c[5] == 0).all() and (c[4] > 0).all() and ((c >= 0) & (c <= 1)).all()
 
 
 def test_the_fit_recovers_a_known_dependence_and_is_calibrated(rng):

@@ -215,12 +215,12 @@ def test_frames_are_shrunk_for_the_tracker_but_answered_in_the_frames_own_pixels
     assert fit_within(small, side) is small
     odd = np.ascontiguousarray(frame[:1917, :1001])  # sizes that do not halve evenly
     found = {}
-    for side in (0, side):
-        with MediaPipeDetector(input_max_side=side) as det:
+    for max_side in (0, side):
+        with MediaPipeDetector(input_max_side=max_side) as det:
             for f in demo_frames[:3]:
                 kp, conf = det.detect(f)
-            found[side] = kp, conf, det.last_mask
-        with MediaPipeDetector(input_max_side=side) as det:
+            found[max_side] = kp, conf, det.last_mask
+        with MediaPipeDetector(input_max_side=max_side) as det:
             det.detect(odd)
             assert det.last_mask.shape == mask_shape((1001, 1917))[0]
     (kp0, conf0, mask0), (kp1, conf1, mask1) = found[0], found[side]

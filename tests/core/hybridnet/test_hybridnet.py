@@ -79,7 +79,7 @@ def test_a_tiny_overfit_run_drives_the_sparse_view_loss_down():
     target = normalize_quats(noisy + 0.3 * torch.randn_like(noisy))
     opt = torch.optim.Adam(G.parameters(), lr=3e-3)
     first = None
-    for step in range(200):
+    for _step in range(200):
         loss = sparse_view_loss(G(noisy, c), target)
         first = loss.item() if first is None else first
         opt.zero_grad()

@@ -81,7 +81,7 @@ def test_hinges_bend_the_natural_way(skeleton):
         rest = skeleton.joints_from_angles(np.zeros(NUM_DOF), np.zeros(3), np.zeros(3))
         bent = skeleton.joints_from_angles(theta, np.zeros(3), np.zeros(3))
         assert sign * (bent[JOINT_INDEX[child], 2] - rest[JOINT_INDEX[child], 2]) > 0.03
-        reach = lambda j: np.linalg.norm(j[JOINT_INDEX[child]] - j[grand])  # noqa: E731
+        reach = lambda j, child=child, grand=grand: np.linalg.norm(j[JOINT_INDEX[child]] - j[grand])  # noqa: E731
         assert reach(bent) < reach(rest) - 0.05
 
 

@@ -118,7 +118,7 @@ def test_long_takes_solved_in_windows_match_one_solve_and_stay_smooth_at_the_sea
     joints, K, kp, conf, quats_hat, t0 = _perturbed_take(skeleton, rng, T, yaw=1.0)
     windows = refine_windows(T, 100, 32)
     assert windows[0][0] == 0 and windows[-1][1] == T and len(windows) == 4
-    assert all(b[0] <= a[1] - 32 for a, b in zip(windows, windows[1:]))
+    assert all(b[0] <= a[1] - 32 for a, b in zip(windows, windows[1:], strict=False))
     whole = refine_motion(skeleton, K, quats_hat, t0, Observations(kp, conf), RefineOptions(window_frames=0))
     seen = []
     windowed = refine_motion(
@@ -134,7 +134,7 @@ def test_long_takes_solved_in_windows_match_one_solve_and_stay_smooth_at_the_sea
     accel = np.linalg.norm(np.diff(J_win, 2, axis=0), axis=-1).max(1)
     accel_whole = np.linalg.norm(np.diff(J_whole, 2, axis=0), axis=-1).max(1)
     assert accel.max() < 1.1 * accel_whole.max()
-    for k, (start, end) in windowed.energies.items():
+    for k, (_start, end) in windowed.energies.items():
         assert abs(end - whole.energies[k][1]) < 0.1 * whole.energies[k][1] + 1e-6, k
 
 

@@ -127,7 +127,7 @@ def demo_people(tmp_path_factory):
     assert main(["capture", "--demo", "--frames", "40:46", "--stages", "init", "--out", str(out), "--quiet",
                  "--no-blender"]) == 0  # fmt: skip
     m = Motion.load(out / "motion.npz")
-    return [(k, c) for k, c in zip(m.keypoints2d, m.keypoints_conf)]
+    return [(k, c) for k, c in zip(m.keypoints2d, m.keypoints_conf, strict=False)]
 
 
 def _openpose_capture(capsys, folder, out):

@@ -1,6 +1,6 @@
 """Cancel reaches every long stage: once the cancel flag is up, each stage stops at its next
 check - within one unit of its work (a frame, an LM iteration, a HybridNet pass, a body-fit
-step) - raises Cancelled, and nothing after it runs. (The seconds that unit takes are measured
+step) - raises CancelledError, and nothing after it runs. (The seconds that unit takes are measured
 in scripts/benchmark_speed.py, not asserted here.)"""
 
 import threading
@@ -14,7 +14,7 @@ from challencap_blender.core.optimize import solver
 from challencap_blender.core.pipeline.capture import capture
 from challencap_blender.core.pipeline.demo import demo_clip
 from challencap_blender.core.pipeline.options import CaptureOptions
-from challencap_blender.core.util.progress import Cancelled
+from challencap_blender.core.util.progress import CancelledError
 
 pytestmark = pytest.mark.slow  # end to end on the real demo video
 
@@ -54,7 +54,7 @@ def test_a_cancelled_stage_stops_within_one_unit_of_work(stage, monkeypatch, tem
             flag.set()  # the user presses Esc as the stage starts
 
     options = CaptureOptions.from_dict({"frames": "30:70"})
-    with pytest.raises(Cancelled):
+    with pytest.raises(CancelledError):
         capture(video, options, progress=progress, cancel=flag.is_set, calibrated_camera=camera, template=template)
     assert len(units) <= 1, f"{stage} did {len(units)} more units of work after the cancel"
     assert reported_after == []
@@ -73,7 +73,7 @@ def test_rigging_stops_within_one_body_fit_step(template):
         if done >= 2:
             flag.set()
 
-    with pytest.raises(Cancelled):
+    with pytest.raises(CancelledError):
         rig_scan(scan, progress=progress, cancel=flag.is_set)
     assert steps[-1] == 2  # the step after the cancel never reported: it raised at its check
 
@@ -93,7 +93,7 @@ def test_rigging_reports_and_stops_inside_the_weight_transfer(template, monkeypa
     rig_scan(scan, quick, progress=lambda stage, done, total: reports.append((stage, done, total)))
     moves = [(done, total) for stage, done, total in reports if stage == "transfer weights"]
     assert len(moves) >= 3 and moves[-1][0] == moves[-1][1]
-    assert all(b[0] >= a[0] for a, b in zip(moves, moves[1:]))
+    assert all(b[0] >= a[0] for a, b in zip(moves, moves[1:], strict=False))
 
     flag = threading.Event()
     seen = []
@@ -103,6 +103,6 @@ def test_rigging_reports_and_stops_inside_the_weight_transfer(template, monkeypa
             seen.append(done)
             flag.set()
 
-    with pytest.raises(Cancelled):
+    with pytest.raises(CancelledError):
         rig_scan(scan, quick, progress=progress, cancel=flag.is_set)
     assert len(seen) == 1

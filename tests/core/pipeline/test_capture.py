@@ -52,7 +52,7 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
         np.testing.assert_allclose(np.linalg.norm(data["quats"], axis=-1), 1.0, atol=1e-9)
         # C is the calibrated confidence; mediapipe's own score is kept beside it
         conf, visibility = data["keypoints_conf"], data["keypoints_visibility"]
-        assert visibility.shape == (T, 15) and ((0 <= conf) & (conf <= 1)).all()
+        assert visibility.shape == (T, 15) and ((conf >= 0) & (conf <= 1)).all()
         assert np.abs(conf - visibility).max() > 0.1
         # mediapipe's 33 landmarks, flip-fixed; the same on the captured body; the feet
         assert data["landmarks2d"].shape == (T, 33, 2) and data["landmarks_world"].shape == (T, 33, 3)
@@ -61,7 +61,7 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
         seen = data["landmarks_visibility"] > 0.8
         assert np.median(np.linalg.norm(lm_px - data["landmarks2d"], axis=-1)[seen]) < 40.0
         contacts, plane = data["contacts"], data["ground_plane"]
-        assert contacts.shape == (T, 4) and ((0 <= contacts) & (contacts <= 1)).all()
+        assert contacts.shape == (T, 4) and ((contacts >= 0) & (contacts <= 1)).all()
         assert plane.shape == (4,) and abs(np.linalg.norm(plane[:3]) - 1) < 1e-9
         # the ground is under the performer: the pelvis is 0.6-1.3 m over it, up is towards -y (image up)
         assert 0.6 < np.median(data["joints3d_cam"][:, 0] @ plane[:3] + plane[3]) < 1.3
@@ -202,7 +202,9 @@ def test_capture_with_openpose_keypoints(tmp_path, demo_capture):
 
     motion = Motion.load(demo_capture / "motion.npz")
     folder = tmp_path / "openpose"
-    save_openpose(folder, [[(k, c)] for k, c in zip(motion.keypoints2d, motion.keypoints_conf)], first_frame=40)
+    save_openpose(
+        folder, [[(k, c)] for k, c in zip(motion.keypoints2d, motion.keypoints_conf, strict=False)], first_frame=40
+    )
     from challencap_blender.core.pipeline.demo import demo_clip
 
     video, _ = demo_clip()

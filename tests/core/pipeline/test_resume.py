@@ -16,7 +16,7 @@ from challencap_blender.core.optimize import solver
 from challencap_blender.core.pipeline.capture import capture
 from challencap_blender.core.pipeline.demo import demo_clip
 from challencap_blender.core.pipeline.options import CaptureOptions
-from challencap_blender.core.util.progress import Cancelled
+from challencap_blender.core.util.progress import CancelledError
 
 pytestmark = pytest.mark.slow  # end to end on the real demo video
 
@@ -60,7 +60,7 @@ def test_a_resumed_capture_redoes_nothing_it_finished_and_matches_an_uninterrupt
         if stage == cancelled_in:
             flag.set()  # Esc as the stage starts
 
-    with pytest.raises(Cancelled):
+    with pytest.raises(CancelledError):
         capture(
             video, options, progress=progress, cancel=flag.is_set, calibrated_camera=camera, template=template,
             checkpoints=Checkpoints(tmp_path, resume=False),

@@ -168,7 +168,7 @@ def test_a_synthetic_take_seen_by_the_real_detector(template):
 
 def test_a_take_the_real_detector_cannot_see_is_skipped_with_a_warning(template, monkeypatch):
     from challencap_blender.references import synthetic_takes
-    from challencap_blender.references.synthetic_takes import NobodyDetected, SyntheticTakeSpec
+    from challencap_blender.references.synthetic_takes import NobodyDetectedError, SyntheticTakeSpec
     from challencap_blender.training import dataset
 
     def nobody(template, quats, root_t, main, seed, confidence="calibrated"):
@@ -178,7 +178,7 @@ def test_a_take_the_real_detector_cannot_see_is_skipped_with_a_warning(template,
 
     monkeypatch.setattr(synthetic_takes, "detect_rendered", nobody)
     spec = SyntheticTakeSpec("walk", seed=3, wobble=0.0)
-    with pytest.raises(NobodyDetected, match="walk take"):
+    with pytest.raises(NobodyDetectedError, match="walk take"):
         synthetic_takes.make_synthetic_take(spec, template, synthetic_takes.load_detector_model(), detector="render")
     monkeypatch.setattr(dataset, "_template", lambda body: template)
     with pytest.warns(UserWarning, match="skipped: walk take"):

@@ -11,7 +11,7 @@ def test_chunks_give_the_one_call_answer_and_refuse_ragged_inputs():
     a, b = np.arange(23.0)[:, None] * np.ones((1, 3)), np.arange(23)
     one = frames.in_frame_chunks(lambda x, y: (x * 2, x.sum(1) + y), a, b, chunk=100)
     chunked = frames.in_frame_chunks(lambda x, y: (x * 2, x.sum(1) + y), a, b, chunk=5)
-    for u, v in zip(one, chunked):
+    for u, v in zip(one, chunked, strict=False):
         np.testing.assert_array_equal(u, v)
     with pytest.raises(ValueError, match="different lengths"):
         frames.in_frame_chunks(lambda x, y: x, a, b[:-1])
