@@ -8,7 +8,7 @@ The jobs file (TOML; paths relative to it)::
 
     out = "captures"            # one folder per take under it
     workers = 2                 # takes captured at once, each in its own process (default 1)
-    [defaults]                  # any capture option by its key (core/options.py; the same names as
+    [defaults]                  # any capture option by its key (core/pipeline/options.py; the same names as
     fov_deg = 60                #   the CLI flags with '_' for '-'), flat or as a group table
     lambda_t = 10.0             #   such as [defaults.optimization]
     [[take]]
@@ -21,7 +21,7 @@ The jobs file (TOML; paths relative to it)::
 
 Resumable: a take whose folder holds ``take.json`` (written last) is skipped, every output is
 written under a temporary name and renamed, and an interrupted take continues from the stages
-it finished (their checkpoints, core/checkpoints.py). With several takes at a time, each take's
+it finished (their checkpoints, core/io/checkpoints.py). With several takes at a time, each take's
 detection runs in one stream (``detect_workers = 1``) unless its job sets it. The run
 ends with ``summary.json`` and ``summary.csv`` in ``out``: status, seconds, frames and fit
 quality (median reprojection error of the final motion, px) of every take. Each take.json also

@@ -40,7 +40,7 @@ MARK = "\x1echallencap-progress "
 
 def resume_dir(video: str | Path) -> Path:
     """Where the panel keeps a capture's stage checkpoints until it completes (one folder per
-    video; core/checkpoints.py's keys tell other options or another body apart)."""
+    video; core/io/checkpoints.py's keys tell other options or another body apart)."""
     from .core.util.digest import digest
     from .core.util.paths import cache_root
 

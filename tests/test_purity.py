@@ -32,7 +32,7 @@ ALLOWED = {
 
 
 def _part(path: Path) -> str:
-    """The layer-table entry a file belongs to: 'core.fit', 'cli', ..."""
+    """The layer-table entry a file belongs to: 'core.fit.monocular', 'cli', ..."""
     rel = path.relative_to(PACKAGE)
     if rel.parts[0] == "core" and len(rel.parts) > 2:
         return f"core.{rel.parts[1]}"

@@ -1,7 +1,7 @@
 """One background job and one modal operator mixin for every long operator (Capture, Rig
 Template): the pure work runs in a worker thread on plain Python/numpy inputs and never touches
 bpy; a modal timer polls it, shows progress in the status bar and the panel, and Esc sets its
-cancel flag (every stage checks it at least once a second and raises core.progress.CancelledError).
+cancel flag (every stage checks it at least once a second and raises core.util.progress.CancelledError).
 Only a finished job's result is applied to the scene, and an apply that fails removes whatever
 it created, so a cancel or an error leaves the scene as it was. Under ``blender -b`` (no timers
 while a script runs) ``execute`` runs the same job synchronously."""

@@ -1,9 +1,9 @@
 """The add-on's settings: a PropertyGroup on the scene (what the panel edits) and the add-on
 preferences (device, weights, threads), both generated from the options schema
-(core/options.py), and the one function that turns them into the pipeline's CaptureOptions.
+(core/pipeline/options.py), and the one function that turns them into the pipeline's CaptureOptions.
 
 Every capture option becomes a property of its own key (``fov_deg``, ``lambda_t``,
-``fit_iterations``...), except the few that core.options.FRONT_ENDS['panel'] maps onto the
+``fit_iterations``...), except the few that core.pipeline.options.FRONT_ENDS['panel'] maps onto the
 panel's own controls (template source, frame range, stage toggles, camera mode) or onto the
 preferences (device, weights)."""
 
@@ -168,7 +168,7 @@ def _value(leaf, prop):
 
 
 def capture_options(settings, prefs=None):
-    """CaptureOptions (core.options) from the panel's settings and the preferences."""
+    """CaptureOptions (core.pipeline.options) from the panel's settings and the preferences."""
     from ..core.pipeline.options import CaptureOptions
 
     values = {}

@@ -44,7 +44,7 @@ def _rest_alignment(arm_obj, bone_map: BoneMap, motion) -> np.ndarray | None:
 def retarget_motion(
     arm_obj, motion, bone_map: str | BoneMap = "auto", name: str = "capture", frame_start: int = 1, scene=None
 ) -> tuple[object, Retargeted, BoneMap]:
-    """Bake ``motion`` (core.motion.Motion) onto ``arm_obj`` as a new action named ``name``
+    """Bake ``motion`` (core.io.motion.Motion) onto ``arm_obj`` as a new action named ``name``
     (the previous action is stashed): each mapped bone's ``rotation_quaternion`` (the bone is
     switched to quaternions), the root bone's ``location``, the map's properties (Rigify: FK).
     ``bone_map``: 'auto', a preset, a .json file or a BoneMap. Returns (action, the
@@ -121,7 +121,7 @@ def parse_target(target: str) -> tuple[Path, str]:
 
 
 def build_target_scene(result, arm_obj, bone_map: str = "auto", name: str | None = None, scene=None):
-    """A capture (core.pipeline.CaptureResult) baked onto the animator's ``arm_obj`` in its
+    """A capture (core.pipeline.capture.CaptureResult) baked onto the animator's ``arm_obj`` in its
     scene, with the capture camera over the video placed relative to the character; returns
     (armature, its skinned meshes, camera, action)."""
     import bpy

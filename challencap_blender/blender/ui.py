@@ -1,5 +1,5 @@
 """The ChallenCap panel in the 3D viewport's sidebar (N panel, "ChallenCap" tab). Its option
-rows come from the options schema (core/options.py), so a new option shows up here by itself."""
+rows come from the options schema (core/pipeline/options.py), so a new option shows up here by itself."""
 
 import bpy
 

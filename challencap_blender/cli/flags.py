@@ -6,7 +6,7 @@ import argparse
 
 
 def add_option_flags(parser: argparse.ArgumentParser, only: tuple[str, ...] | None = None) -> None:
-    """One flag per capture option, generated from the schema (core/options.py), grouped as the
+    """One flag per capture option, generated from the schema (core/pipeline/options.py), grouped as the
     schema groups them. Every flag defaults to 'not given', so only what the user typed overrides
     the defaults or ``--options-from``; values are checked by the schema, not by argparse."""
     from ..core.pipeline.options import CaptureOptions, option_leaves
@@ -19,7 +19,7 @@ def add_option_flags(parser: argparse.ArgumentParser, only: tuple[str, ...] | No
             continue
         if leaf.group not in arg_groups:
             arg_groups[leaf.group] = parser.add_argument_group(f"{leaf.group} options", titles[leaf.group])
-        flag = leaf.meta["flag"] or "--" + leaf.key.replace("_", "-")
+        flag = leaf.flag
         shown = leaf.default if not isinstance(leaf.default, tuple) else ",".join(leaf.default)
         help_text = f"{leaf.help} (default: {'none' if shown is None else shown})".replace(
             "%", "%%"

@@ -3,7 +3,7 @@
 A small parser of the HIERARCHY / MOTION format (any channel order, positions on any joint, End
 Sites) and forward kinematics. Joints are matched to the capture skeleton by name (BVH_ALIASES:
 Mixamo/CMU/Rokoko conventions and this add-on's own bone names); pelvis, neck and spine are
-derived as in core/body.py when the file lacks them. Joints no alias matches are reported as
+derived as in core/model/body.py when the file lacks them. Joints no alias matches are reported as
 missing (confidence 0), and stay at rest when retargeted.
 """
 

@@ -138,7 +138,7 @@ def load_clip(path_or_name: str | Path) -> Clip:
 
 def to_capture_joints(clip: Clip) -> np.ndarray:
     """(T, 15, 3) the capture skeleton's joint positions as the source defines them (pelvis =
-    root = mid-hips, neck = mid-shoulders, spine = mid pelvis-neck; see core/body.py)."""
+    root = mid-hips, neck = mid-shoulders, spine = mid pelvis-neck; see core/model/body.py)."""
     from ..core.model.skeleton import JOINT_INDEX, NUM_JOINTS
 
     src = {n: clip.positions[:, i] for i, n in enumerate(clip.joint_names)}

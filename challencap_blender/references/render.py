@@ -1,8 +1,8 @@
 """A fast renderer of the posed template that reads as a person to a detector: clothing-like
 colour regions from the skin weights, smooth Lambert shading under a random light, a
 background (plain, gradient, texture or a real video plate), optional motion blur and sensor
-noise. Pure numpy/OpenCV on top of core.raster: no bpy, ~20-30 ms a 720 px frame on one core
-(scripts/benchmark_render.py).
+noise. Pure numpy/OpenCV on top of core.render.raster: no bpy, ~20-30 ms a 720 px frame on one core
+(scripts/bench/render.py).
 
 Regions (``REGIONS``) come from each vertex's dominant capture joint, and the head from its
 height above the neck: a take draws one colour per garment (top, trousers, shoes), a skin tone

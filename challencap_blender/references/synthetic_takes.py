@@ -40,10 +40,10 @@ UP = np.array([0.0, 1.0, 0.0])
 
 
 def load_detector_model(path: str | Path = DETECTOR_MODEL) -> DetectorErrorModel:
-    """The detector error model (JSON written by scripts/detector_error_model.py)."""
+    """The detector error model (JSON written by scripts/models/detector_error_model.py)."""
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no detector error model; run scripts/detector_error_model.py")
+        raise FileNotFoundError(f"{path}: no detector error model; run scripts/models/detector_error_model.py")
     d = json.loads(path.read_text())
     d.pop("real_residuals", None)  # the measurements it was fitted to, kept for the benchmark
     return DetectorErrorModel.from_dict(d)
@@ -250,9 +250,9 @@ RENDER_LONG_SIDE = 720
 def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, main: Camera, seed: int,
                     long_side: int = RENDER_LONG_SIDE, confidence: str = "calibrated") -> dict:  # fmt: skip
     """The main view rendered (references/render.py, a random look from ``seed``) at
-    ``long_side`` px and seen by capture's own detection pass (core.pipeline.detect_frames:
+    ``long_side`` px and seen by capture's own detection pass (core.detect.detection.detect_frames:
     mediapipe with segmentation), its label-flip fix and its confidence (``confidence``
-    'calibrated': core.confidence's model; 'visibility': mediapipe's score). quats (T, 15, 4),
+    'calibrated': core.detect.confidence's model; 'visibility': mediapipe's score). quats (T, 15, 4),
     root_t (T, 3) in ``main``'s frame. Returns keypoints (T, 15, 2) in ``main``'s pixels, conf
     (T, 15), visibility (T, 15), the confidence model's features (T, 15, F) float32, world (T, 15,
     3) mediapipe's world landmarks (NaN where nobody; mirrored with the flipped frames),

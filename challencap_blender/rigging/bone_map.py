@@ -1,7 +1,7 @@
 """Which bones of an animator's armature the capture's 15 joints drive (issue 15, groundwork for
 the retarget bake; no Blender here, so it is testable and shared by the CLI and the panel).
 
-A bone map sends each capture joint (core.skeleton.JOINT_NAMES) to a chain of target bones that
+A bone map sends each capture joint (core.model.skeleton.JOINT_NAMES) to a chain of target bones that
 share its rotation (e.g. our one ``spine`` joint onto Mixamo's Spine and Spine1), or to none (the
 bone stays as the animator left it), and names the bone that carries the root motion. Presets
 cover our own armature, Rigify's generated rig (its FK controls, so the animator keeps editing
@@ -19,7 +19,7 @@ from pathlib import Path
 from ..core.model.skeleton import JOINT_NAMES
 
 FORMAT = "challencap-bone-map/1"
-FINGER_NAMES = ("thumb", "index", "middle", "ring", "pinky")  # core.fingers.FINGERS
+FINGER_NAMES = ("thumb", "index", "middle", "ring", "pinky")  # core.detect.fingers.FINGERS
 FINGER_KEYS = tuple(f"{s}_{f}" for s in "lr" for f in FINGER_NAMES)
 
 
@@ -134,7 +134,7 @@ PRESETS: dict[str, tuple[dict[str, list[str]], str]] = {
 }
 
 
-#: per preset, each finger's three bones from the palm out (core/fingers.py's curl joints: the
+#: per preset, each finger's three bones from the palm out (core/detect/fingers.py's curl joints: the
 #: bend at each bone's head), left side with {side}; the thumb's first bone (its metacarpal)
 #: is not driven (fingers.DRIVEN_CURLS)
 _FINGER_TABLES: dict[str, tuple[dict[str, list[str]], str, str]] = {

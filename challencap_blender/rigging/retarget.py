@@ -127,13 +127,13 @@ class SourceMotion:
     rest_joints: np.ndarray
     foot_height: float
     camera_matrix: np.ndarray
-    #: (T, 2, 5, 3) radians, --hands' finger curls (core/fingers.py), or None
+    #: (T, 2, 5, 3) radians, --hands' finger curls (core/detect/fingers.py), or None
     finger_curls: np.ndarray | None = None
 
 
 def source_motion(motion, camera_matrix: np.ndarray, foot_height: float) -> SourceMotion:
-    """A core.motion.Motion seen by the capture camera at ``camera_matrix`` (4, 4 Blender
-    matrix_world, from core.blender_space.ground_camera_matrix)."""
+    """A core.io.motion.Motion seen by the capture camera at ``camera_matrix`` (4, 4 Blender
+    matrix_world, from core.model.blender_space.ground_camera_matrix)."""
     pos, glob = motion.skeleton.forward(quat_to_rotmat(motion.quats), motion.root_t)
     world_from_cam = np.asarray(camera_matrix, float)[:3, :3] @ CV_TO_BLENDER_CAMERA
     rotations = world_from_cam @ glob @ BODY_TO_BLENDER.T
@@ -342,7 +342,7 @@ def _root_motion(source: SourceMotion, rest: ArmatureRest, bone_map: BoneMap, jo
 
 def _finger_chains(rest: ArmatureRest, bone_map: BoneMap, side: str) -> np.ndarray | None:
     """(5, 5, 3) the rig's hand head and each finger's three heads and last tail at rest
-    (core/fingers.py's chains), or None unless the hand and all five fingers are mapped."""
+    (core/detect/fingers.py's chains), or None unless the hand and all five fingers are mapped."""
     wrist = bone_map.joints.get(f"{side}_wrist")
     chains = [bone_map.fingers.get(f"{side}_{f}") for f in FINGERS]
     if not wrist or not all(chains):
@@ -357,8 +357,8 @@ def _finger_chains(rest: ArmatureRest, bone_map: BoneMap, side: str) -> np.ndarr
 
 def finger_rotations(rest: ArmatureRest, bone_map: BoneMap, curls: np.ndarray) -> dict[str, np.ndarray]:
     """Pose-bone rotations {bone: (T, 4) wxyz} of the map's finger bones for curls (T, 2, 5, 3)
-    radians (core/fingers.py): each bone turns, relative to its parent, about its finger's
-    flexion axis (from the rig's rest hand, as core.fingers.finger_curls takes it from
+    radians (core/detect/fingers.py): each bone turns, relative to its parent, about its finger's
+    flexion axis (from the rig's rest hand, as core.detect.fingers.finger_curls takes it from
     mediapipe's) by its joint's curl less the rig's own rest bend there, so the rig's fingers
     bend as the captured ones whatever their rest. Joints the capture does not drive (the
     thumb's CMC) and hands without all five fingers mapped stay at rest."""

@@ -66,8 +66,8 @@ class DataConfig(OptionGroup):
     )
     confidence: str = option(
         "calibrated",
-        help="the rendered takes' confidence: 'calibrated' (core.confidence's model) or 'visibility' (mediapipe's "
-        "score); the error model's takes always have its simulated visibility",
+        help="the rendered takes' confidence: 'calibrated' (core.detect.confidence's model) or 'visibility' "
+        "(mediapipe's score); the error model's takes always have its simulated visibility",
         choices=("calibrated", "visibility"),
     )
 
@@ -376,8 +376,8 @@ def _capture_fit(take: dict) -> tuple[np.ndarray, np.ndarray]:
 def capture_initial_fits(data: TakeSet, cache: Path | None = None, workers: int = 2) -> TakeSet:
     """The set with every take's initial fit (quats_init, root_t_init) redone as capture does it:
     on the default body (anny's average; capture fits the performer's proportions only after
-    HybridNet), with the detector's keypoint definitions (core.landmarks.keypoint_offsets) and
-    mediapipe's world landmarks voting (core.fit FitOptions' defaults), so that HybridNet trains
+    HybridNet), with the detector's keypoint definitions (core.model.landmarks.keypoint_offsets) and
+    mediapipe's world landmarks voting (core.fit.monocular FitOptions' defaults), so that HybridNet trains
     on the motion maps it will be given. The takes were built with a plainer fit on their true
     body. Needs rendered takes with ``world``; cached in ``cache`` (.npz) when given; ``workers``
     processes (1: this one)."""

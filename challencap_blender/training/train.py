@@ -52,7 +52,7 @@ class ModelConfig(OptionGroup):
     world_input: bool = option(
         True,
         help="a second input map beside Q_init and C: the skeleton posed along mediapipe's world landmarks "
-        "(core.hybridnet.world_map); needs takes with world joints (rendered takes)",
+        "(core.hybridnet.network.world_map); needs takes with world joints (rendered takes)",
     )
 
 
@@ -129,7 +129,7 @@ def build_generator(model: ModelConfig) -> HybridGenerator:
 
 class _Batches:
     """Random fixed-length windows of the training takes and the marker references (and, with
-    ``world``, of the takes' world maps: core.hybridnet.world_map on each take's skeleton)."""
+    ``world``, of the takes' world maps: core.hybridnet.network.world_map on each take's skeleton)."""
 
     def __init__(self, data: TakeSet, window: int, rng: np.random.Generator, world: bool = False, skeleton=None):
         self.rng = rng
@@ -188,7 +188,7 @@ class _Batches:
 
 def _roll(motion_map: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
     """Roll the camera of each window (B, W, 60) by ``angles`` (B,) radians about its optical
-    axis (core.hybridnet.roll_camera). A monocular fit's errors (depth along the optical axis)
+    axis (core.hybridnet.network.roll_camera). A monocular fit's errors (depth along the optical axis)
     roll with the camera, so this is an exact symmetry of the problem; it shows the network
     bodies at every in-image angle, as a cartwheel seen from the front."""
     if not torch.any(angles != 0):
@@ -334,7 +334,7 @@ class _Trainer:
             self.G, self.D = DistributedDataParallel(self.G), DistributedDataParallel(self.D)
 
     def _restore(self) -> None:
-        state = torch.load(self.ckpt, map_location=self.device, weights_only=False)
+        state = torch.load(self.ckpt, map_location=self.device, weights_only=True)
         self.G.load_state_dict(state["generator"])
         self.D.load_state_dict(state["discriminator"])
         self.opt_g.load_state_dict(state["opt_g"])

@@ -3,7 +3,7 @@
 (the kind of comparison of the paper's Tab. 3; the second table is our per-term ablation, not
 the paper's Tab. 2), written to out/benchmark/accuracy.md (+ a plot per clip).
 
-    .venv/bin/python scripts/benchmark_accuracy.py
+    .venv/bin/python -m scripts.bench.accuracy
         [--config challencap_blender/training/configs/hybridnet_error_model.toml]
         [--weights challencap_blender/weights/hybridnet_error_model.pt] [--ablations out/ablations] [--retrain]
         [--jobs 2] [--skip-ablations] [--skip-detector] [--only-detector]
@@ -25,7 +25,7 @@ supervises L_sv is listed as the reference it learns from. Metrics on root-align
 the true skeleton: MPJPE and PA-MPJPE (mm), PCK@0.5 / PCK@0.3 (% of joints within that share
 of the torso length). Also prints the detector error model next to the real residuals.
 
-Second table, the robust optimization (core/refine.py) on HybridNet's output with the main
+Second table, the robust optimization (core/optimize/refine.py) on HybridNet's output with the main
 view's keypoints and silhouettes (perfect masks: the true body rasterized, so E_S is an upper
 bound here), with each energy term switched off in turn, and without HybridNet. Metrics there
 also need the global position: absolute MPJPE (no alignment), acceleration error (mm/frame^2),
@@ -34,7 +34,7 @@ IoU against the true mask.
 
 Third table, the same held-out takes with their main view rendered and seen by the real
 detector (synthetic_takes.detect_rendered: mediapipe, the label-flip fix, the calibrated
-confidence of core/confidence.py): the initial fit with mediapipe's visibility or the
+confidence of core/detect/confidence.py): the initial fit with mediapipe's visibility or the
 calibrated confidence as C; HybridNet trained on the error model's takes (``--weights``, fed
 visibility as it was trained), on detector takes with visibility as C
 (``--detector-visibility-weights``, if present: the detector config with ``confidence =
@@ -80,6 +80,7 @@ from challencap_blender.core.render.masks import render_masks
 from challencap_blender.references.synthetic_takes import DETECTOR_MODEL, FPS, load_detector_model
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, DataConfig, load_or_build, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, TrainRun, load_config, train
+from scripts.bench.harness import recorded
 
 ROOT = Path(__file__).resolve().parents[2]
 ABLATIONS = {
@@ -315,7 +316,7 @@ def detector_table() -> str:
     rows.append(
         "left/right swaps: "
         + ", ".join(f"{k} {100 * v:.2f}%" for k, v in model.swap_rate.items())
-        + f"; fitted on {model.samples} real detections (scripts/detector_error_model.py)"
+        + f"; fitted on {model.samples} real detections (scripts/models/detector_error_model.py)"
     )
     return "\n".join(rows)
 
@@ -417,7 +418,64 @@ def detector_section(args, emit) -> None:
     emit()
 
 
-def main() -> None:
+def _motion_rows(args, takes, tuning, test) -> tuple[dict, dict]:
+    """Each method's motions on the held-out takes (the initial fit, One-Euro, the ablations,
+    the shipped error-model HybridNet, one pass and ensembled, the 4-view reference) and
+    HybridNet's seconds per frame."""
+    cutoff, beta = tune_one_euro(tuning)
+    rows = {
+        "initial fit (monocular)": [t["quats_init"] for t in takes],
+        f"initial fit + One-Euro (min cutoff {cutoff} Hz, beta {beta})": [
+            one_euro_quats(t["quats_init"], FPS, cutoff, beta) for t in takes
+        ],
+    }
+    models = {} if args.skip_ablations else ablation_weights(args.config, args.ablations, args.retrain, args.jobs)
+    models["HybridNet, L_sv + L_adv (error-model takes)"] = args.weights
+    timing = {}
+    for name, path in models.items():
+        G, _ = load_generator(path)
+        start = time.perf_counter()
+        rows[name] = [correct_motion(t["quats_init"], t["conf"], G) for t in takes]
+        timing[name] = (time.perf_counter() - start) / test.offsets[-1]
+        if path == args.weights:
+            rows["HybridNet (error-model takes), one pass: no symmetry ensemble"] = [
+                correct_motion(t["quats_init"], t["conf"], G, ensemble=False) for t in takes
+            ]
+    rows["(reference: 4-view fit, the L_sv supervision)"] = [t["quats_sv"] for t in takes]
+    return rows, timing
+
+
+def _per_clip(emit, takes, rows: dict, show: list[str], clips: list[str]) -> None:
+    """The MPJPE of the ``show`` methods on each held-out clip."""
+    emit("Per held-out clip, MPJPE (mm):")
+    emit("| clip | frames | " + " | ".join(show) + " |")
+    emit("|---|---:|" + "---:|" * len(show))
+    for clip in clips:
+        idx = [i for i, t in enumerate(takes) if t["clip"] == clip]
+        sub = [takes[i] for i in idx]
+        vals = [scores(sub, [rows[k][i] for i in idx])["MPJPE"] for k in show]
+        emit(f"| {clip} | {sum(len(t['quats_gt']) for t in sub)} | " + " | ".join(f"{v:.1f}" for v in vals) + " |")
+
+
+def _in_distribution(emit, weights, tuning) -> None:
+    """The error-model HybridNet on training takes (every 8th), one pass and ensembled."""
+    G, _ = load_generator(weights)
+    seen = {
+        "initial fit": [t["quats_init"] for t in tuning],
+        "one pass": [correct_motion(t["quats_init"], t["conf"], G, ensemble=False) for t in tuning],
+        "ensemble": [correct_motion(t["quats_init"], t["conf"], G) for t in tuning],
+    }
+    seen_mpjpe = {k: scores(tuning, v)["MPJPE"] for k, v in seen.items()}
+    emit(
+        f"In distribution, on {len(tuning)} training takes (every 8th): MPJPE initial fit "
+        f"{seen_mpjpe['initial fit']:.1f} mm, error-model HybridNet one pass {seen_mpjpe['one pass']:.1f} "
+        f"({100 * (seen_mpjpe['one pass'] / seen_mpjpe['initial fit'] - 1):+.0f}%), ensemble "
+        f"{seen_mpjpe['ensemble']:.1f} ({100 * (seen_mpjpe['ensemble'] / seen_mpjpe['initial fit'] - 1):+.0f}%)"
+    )
+
+
+def _arguments() -> argparse.Namespace:
+    """The command line."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     package = ROOT / "challencap_blender"
     parser.add_argument("--config", type=Path, default=package / "training" / "configs" / "hybridnet_error_model.toml")
@@ -439,7 +497,11 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="processes building takes if not cached")
     parser.add_argument("--jobs", type=int, default=1, help="ablations trained at once (1 CPU thread each)")
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "benchmark", help="where accuracy.md and plots go")
-    args = parser.parse_args()
+    return parser.parse_args()
+
+
+def main() -> None:
+    args = _arguments()
     report: list[str] = []
 
     def emit(line: str = "") -> None:
@@ -461,27 +523,7 @@ def main() -> None:
         file=sys.stderr,
     )
 
-    cutoff, beta = tune_one_euro(tuning)
-    rows = {
-        "initial fit (monocular)": [t["quats_init"] for t in takes],
-        f"initial fit + One-Euro (min cutoff {cutoff} Hz, beta {beta})": [
-            one_euro_quats(t["quats_init"], FPS, cutoff, beta) for t in takes
-        ],
-    }
-    models = {} if args.skip_ablations else ablation_weights(args.config, args.ablations, args.retrain, args.jobs)
-    models["HybridNet, L_sv + L_adv (error-model takes)"] = args.weights
-    timing = {}
-    for name, path in models.items():
-        G, _ = load_generator(path)
-        start = time.perf_counter()
-        rows[name] = [correct_motion(t["quats_init"], t["conf"], G) for t in takes]
-        timing[name] = (time.perf_counter() - start) / test.offsets[-1]
-        if path == args.weights:
-            rows["HybridNet (error-model takes), one pass: no symmetry ensemble"] = [
-                correct_motion(t["quats_init"], t["conf"], G, ensemble=False) for t in takes
-            ]
-    rows["(reference: 4-view fit, the L_sv supervision)"] = [t["quats_sv"] for t in takes]
-
+    rows, timing = _motion_rows(args, takes, tuning, test)
     base = scores(takes, rows["initial fit (monocular)"])["MPJPE"]
     emit("| method | MPJPE (mm) | vs initial | PA-MPJPE (mm) | PCK@0.5 (%) | PCK@0.3 (%) |")
     emit("|---|---:|---:|---:|---:|---:|")
@@ -505,34 +547,14 @@ def main() -> None:
     emit()
     full = "HybridNet + robust optimization (full pipeline)"
     rows[full] = [q for q, _ in opt_rows[full]]
-    emit("Per held-out clip, MPJPE (mm):")
-    clips = sorted(set(test.clips))
     show = ["initial fit (monocular)", next(k for k in rows if "One-Euro" in k), shipped, full]
-    emit("| clip | frames | " + " | ".join(show) + " |")
-    emit("|---|---:|" + "---:|" * len(show))
-    for clip in clips:
-        idx = [i for i, t in enumerate(takes) if t["clip"] == clip]
-        sub = [takes[i] for i in idx]
-        vals = [scores(sub, [rows[k][i] for i in idx])["MPJPE"] for k in show]
-        emit(f"| {clip} | {sum(len(t['quats_gt']) for t in sub)} | " + " | ".join(f"{v:.1f}" for v in vals) + " |")
+    _per_clip(emit, takes, rows, show, sorted(set(test.clips)))
     emit()
     args.out.mkdir(parents=True, exist_ok=True)
     plot_clips(takes, {k: rows[k] for k in show}, args.out / "accuracy_per_clip.png")
     emit(f"(plot: {args.out / 'accuracy_per_clip.png'})")
     emit()
-    G, _ = load_generator(args.weights)
-    seen = {
-        "initial fit": [t["quats_init"] for t in tuning],
-        "one pass": [correct_motion(t["quats_init"], t["conf"], G, ensemble=False) for t in tuning],
-        "ensemble": [correct_motion(t["quats_init"], t["conf"], G) for t in tuning],
-    }
-    seen_mpjpe = {k: scores(tuning, v)["MPJPE"] for k, v in seen.items()}
-    emit(
-        f"In distribution, on {len(tuning)} training takes (every 8th): MPJPE initial fit "
-        f"{seen_mpjpe['initial fit']:.1f} mm, error-model HybridNet one pass {seen_mpjpe['one pass']:.1f} "
-        f"({100 * (seen_mpjpe['one pass'] / seen_mpjpe['initial fit'] - 1):+.0f}%), ensemble "
-        f"{seen_mpjpe['ensemble']:.1f} ({100 * (seen_mpjpe['ensemble'] / seen_mpjpe['initial fit'] - 1):+.0f}%)"
-    )
+    _in_distribution(emit, args.weights, tuning)
     emit()
     if not args.skip_detector:
         detector_section(args, emit)
@@ -545,4 +567,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("accuracy"):
+        main()

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Bulk bake (whole F-curves via foreach_set) vs a keyframe_insert loop, headless Blender.
 
-    .venv/bin/python scripts/benchmark_bake.py
+    .venv/bin/python -m scripts.bench.bake
 
 Rows: the full ``bake_motion`` (bone-space conversion, root, action/slot/channelbag setup,
 63 F-curves: 15 bones x 4 quaternion channels + root location) at 1k, 3k and 10k frames; the
@@ -21,6 +21,7 @@ from challencap_blender.core.io.motion import Motion
 from challencap_blender.core.model.blender_space import ground_camera_matrix
 from challencap_blender.core.model.body import anny_template
 from challencap_blender.references import synthetic_motion as synthetic
+from scripts.bench.harness import recorded
 
 
 def make_motion(template, T: int) -> Motion:
@@ -99,4 +100,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("bake"):
+        main()

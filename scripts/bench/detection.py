@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """The detection pass in one stream against overlapping chunks in several processes.
 
-    .venv/bin/python scripts/benchmark_detection.py [--frames 600] [--workers 2] [--clips walk,kick,...]
+    .venv/bin/python -m scripts.bench.detection [--frames 600] [--workers 2] [--clips walk,kick,...]
 
 Two clips, each detected twice (``detect_video`` with workers=1, then with ``--workers``):
 - **demo, looped**: the demo clip (real footage) played forth and back to ``--frames`` frames;
@@ -29,6 +29,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from scripts.bench.harness import recorded
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -145,4 +147,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("detection"):
+        main()

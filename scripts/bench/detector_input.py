@@ -1,11 +1,11 @@
 #!/usr/bin/env python
 """What the size of the frames mediapipe sees costs and changes (the detect_max_side option).
 
-    .venv/bin/python scripts/benchmark_detector_input.py [--sides 0,1280,960,640] [--size 1920x1080]
+    .venv/bin/python -m scripts.bench.detector_input [--sides 0,1280,960,640] [--size 1920x1080]
         [--clips walk,kick,...]
 
 DeepMimic clips filmed by ``synth`` at ``--size`` (other bodies, clothes, light and cameras
-for each seed; none of them the demo), each detected as capture detects it (core.detection.
+for each seed; none of them the demo), each detected as capture detects it (core.detect.detection.
 detect_frames, segmentation on) with the frames shrunk to each of ``--sides`` px on their
 longer side (0: as decoded). Against the truth: the median and 90th-percentile 2D error of the
 confident keypoints (px in the video), the share of joints found, the median error of
@@ -24,6 +24,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from scripts.bench.harness import recorded
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -112,4 +114,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("detector_input"):
+        main()

@@ -3,7 +3,7 @@
 how far mediapipe's keypoints are from the truth, how often it mirrors the whole body, what
 its confidence says about hidden and wrong joints (ROC AUC), and the initial fit on each.
 
-    .venv/bin/python scripts/detector_takes_probe.py [--split test] [--takes 8] [--every 3]
+    .venv/bin/python -m scripts.bench.detector_takes_probe [--split test] [--takes 8] [--every 3]
 
 Takes are the dataset's own (training/dataset.py take_specs), every ``--every``-th of the
 split, first ``--takes`` of them; the main view is rendered at 720 px (references/render.py)
@@ -27,6 +27,7 @@ from challencap_blender.core.model.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP,
 from challencap_blender.references.synthetic_takes import load_detector_model, make_synthetic_take
 from challencap_blender.training.dataset import DataConfig, take_specs
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
+from scripts.bench.harness import recorded
 
 
 def main() -> None:
@@ -82,4 +83,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("detector_takes_probe"):
+        main()

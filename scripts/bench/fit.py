@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Accuracy of the initial fit on synthetic ground truth (the anny template's skeleton).
 
-    .venv/bin/python scripts/benchmark_fit.py [--frames N] [--noise PX] [--seed S]
+    .venv/bin/python -m scripts.bench.fit [--frames N] [--noise PX] [--seed S]
 
 Poses: 'frontal' (coronal-plane motion, synthetic.FRONTAL_RANGES) and 'general' (uniform in 40%
 of every joint limit), as smooth motions (cubic splines through a key pose every 15 frames) and
@@ -22,6 +22,7 @@ from challencap_blender.core.fit.options import FitOptions
 from challencap_blender.core.model.body import anny_template
 from challencap_blender.core.model.camera import project_points
 from challencap_blender.references import synthetic_motion as synthetic
+from scripts.bench.harness import recorded
 
 
 def scene(skeleton, rng, kind: str, smooth: bool, T: int):
@@ -82,4 +83,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("fit"):
+        main()

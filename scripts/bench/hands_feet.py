@@ -1,8 +1,8 @@
 #!/usr/bin/env python
-"""How well capture turns the hands and feet (core/extremities.py), on rendered takes seen by the
+"""How well capture turns the hands and feet (core/optimize/extremities.py), on rendered takes seen by the
 real detector.
 
-    .venv/bin/python scripts/benchmark_hands_feet.py [--takes 6] [--frames 90] [--workers 2] [--tune]
+    .venv/bin/python -m scripts.bench.hands_feet [--takes 6] [--frames 90] [--workers 2] [--tune]
 
 Each take is a random performance (references/synthetic_takes.random_performance) whose wrists
 and ankles also turn: cubic splines through random angles within 80 % of their limits, a key
@@ -43,6 +43,7 @@ from challencap_blender.core.optimize.extremities import (
     end_point_offsets,
     solve_end_joints,
 )
+from scripts.bench.harness import recorded
 
 VERSION = "v1"
 #: each end joint's "direction" point pair, as landmark names of its own END_LANDMARKS
@@ -246,4 +247,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    with recorded("hands_feet"):
+        code = main()
+    raise SystemExit(code)

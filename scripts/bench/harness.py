@@ -4,10 +4,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
+import io
 import json
 import os
 import platform
+import re
 import subprocess
 import sys
 from dataclasses import dataclass, field
@@ -149,3 +152,61 @@ class Results:
         path.write_text(json.dumps(record, indent=1, default=str) + "\n")
         print(f"wrote {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}", file=sys.stderr)
         return path
+
+
+def _number(cell: str):
+    """A table cell as a number where it is one ('12.5', '+3%', '1,000'), else the text."""
+    text = cell.strip().strip("*")
+    plain = text.replace(",", "").rstrip("%")
+    if re.fullmatch(r"[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?", plain):
+        return float(plain) if any(c in plain for c in ".eE") else int(plain)
+    return None if text == "-" else text
+
+
+def parse_markdown(name: str, text: str, args: dict | None = None) -> Results:
+    """A Results from a report printed as markdown: every table (its title the line above it)
+    with its cells as numbers where they are numbers, and every other line as a note."""
+    results = Results(name, args or {})
+    lines = text.splitlines()
+    i = 0
+    while i < len(lines):
+        if lines[i].startswith("|") and i + 1 < len(lines) and re.fullmatch(r"\|[\s:|-]+\|?", lines[i + 1]):
+            title = next((lines[k] for k in range(i - 1, -1, -1) if lines[k].strip()), "")
+            if results.notes and results.notes[-1] == title:
+                results.notes.pop()
+            columns = [c.strip() for c in lines[i].strip().strip("|").split("|")]
+            table = Table(title, columns)
+            i += 2
+            while i < len(lines) and lines[i].startswith("|"):
+                cells = [_number(c) for c in lines[i].strip().strip("|").split("|")]
+                table.rows.append(cells)
+                i += 1
+            results.tables.append(table)
+            continue
+        if lines[i].strip():
+            results.notes.append(lines[i])
+        i += 1
+    return results
+
+
+class _Tee(io.TextIOBase):
+    def __init__(self, stream):
+        self.stream, self.buffer_ = stream, io.StringIO()
+
+    def write(self, text: str) -> int:
+        self.buffer_.write(text)
+        return self.stream.write(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+@contextlib.contextmanager
+def recorded(name: str):
+    """Run a benchmark that prints its report as markdown: what it prints still goes to stdout,
+    and on success its tables and lines are kept in results/NAME.json (parse_markdown), with the
+    command line it ran with."""
+    tee = _Tee(sys.stdout)
+    with contextlib.redirect_stdout(tee):
+        yield
+    parse_markdown(name, tee.buffer_.getvalue(), {"argv": sys.argv[1:]}).write()

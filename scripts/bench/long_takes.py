@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Long takes: peak memory and time of capture's solving stages against the take's length.
 
-    .venv/bin/python scripts/benchmark_long_takes.py [--frames 1000,10000,36000,108000] [--source DIR]
+    .venv/bin/python -m scripts.bench.long_takes [--frames 1000,10000,36000,108000] [--source DIR]
         [--silhouettes] [--options JSON] [--capture [--scale S] [--workers N] [--log FILE]]
 
 The demo clip's detections (a capture folder's ``detections.npz`` and ``motion.npz``; by default
@@ -33,6 +33,8 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+
+from scripts.bench.harness import recorded
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -193,4 +195,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("long_takes"):
+        main()

@@ -118,47 +118,12 @@ def main() -> None:
     table: dict[str, dict[str, list[float]]] = {m: {} for m in METHODS}
     for name in views:
         cam = cams[name]
-        d = det[name]
-        ref_cam = cam.world_to_camera(ref)  # the reference in this view's camera frame
         # the leave-one-out reference: triangulated from the 3 other views only, so the scored
         # view's own detections are not in it
         others = [i for i, n in enumerate(names) if n != name]
         ref_loo, used_loo = robust_triangulation([cams[names[i]] for i in others], kp[:, others], conf[:, others], 0.5)
-        ok_loo = np.all(used_loo[:, JOINTS] >= 2, axis=1)
-        loo_cam = cam.world_to_camera(ref_loo)
-        options = CaptureOptions.from_dict(
-            {"weights": args.weights, "confidence": args.confidence, **dict(kv.split("=", 1) for kv in args.set)}
-        )
-        observed = d["observations"]
-        if args.confidence != "calibrated":
-            observed = replace(observed, confidence=observed.visibility)
-        full = solve_stages(template, cam, observed, options)
-        without = {
-            term: solve_stages(
-                template,
-                cam,
-                observed,
-                CaptureOptions.from_dict({"terms": tuple(k for k in TERMS if k != term)}, options),
-            )
-            for term in ("silhouette", "contact")
-        }
-        kept = solve_stages(template, cam, observed, CaptureOptions.from_dict({"keep_shape": True}, options))
-        if full.shape is not None:
-            print(f"{name}: {full.shape.summary()}", file=sys.stderr)
-        # each motion with the body it is on (the fitted one after core/shape.py)
-        motions = {
-            "initial fit": (full.extras["quats_init"], full.extras["root_t_init"], template),
-            "+ HybridNet": (full.extras["quats_hybrid"], full.extras["root_t_init"], template),
-            "+ robust optimization (ours)": (full.quats, full.root_t, full.template),
-            "ours without E_S": (
-                without["silhouette"].quats,
-                without["silhouette"].root_t,
-                without["silhouette"].template,
-            ),
-            "ours without E_C": (without["contact"].quats, without["contact"].root_t, without["contact"].template),
-            "ours with the default body's shape kept": (kept.quats, kept.root_t, kept.template),
-        }
-        sil = observed.silhouettes.undistort(cam.K, cam.dist) if cam.has_distortion else observed.silhouettes
+        references = (cam.world_to_camera(ref), ok, cam.world_to_camera(ref_loo), np.all(used_loo[:, JOINTS] >= 2, 1))
+        observed, motions = _captures(args, name, template, cam, det[name]["observations"])
         for method in METHODS:
             if method in motions:
                 q, t, body = motions[method]
@@ -167,34 +132,80 @@ def main() -> None:
                 pred_cam = cam.world_to_camera(floor_world)
             else:
                 pred_cam = observed.world  # hip-centred, camera-aligned axes
-            valid = ok & np.isfinite(pred_cam).all(axis=(1, 2))
-            P = pred_cam[valid][:, JOINTS]
-            R = ref_cam[valid][:, JOINTS]
-            row = table[method]
-            row.setdefault("MPJPE root-aligned (mm)", []).append(1000 * mpjpe(P, R, root=PELVIS))
-            row.setdefault("PA-MPJPE (mm)", []).append(1000 * pa_mpjpe(P, R))
-            rel = lambda x: x - x[:, PELVIS : PELVIS + 1]  # noqa: E731
-            row.setdefault("accel error (mm/frame^2)", []).append(1000 * acceleration_error(rel(P), rel(R)))
-            loo = ok_loo & np.isfinite(pred_cam).all(axis=(1, 2))
-            P3, R3 = pred_cam[loo][:, JOINTS], loo_cam[loo][:, JOINTS]
-            row.setdefault("MPJPE root-aligned, 3-view reference (mm)", []).append(1000 * mpjpe(P3, R3, root=PELVIS))
-            row.setdefault("PA-MPJPE, 3-view reference (mm)", []).append(1000 * pa_mpjpe(P3, R3))
+            _score_3d(table[method], pred_cam, references)
             if method in motions:
-                world_pts = (pred_cam - cam.t) @ cam.R  # camera -> world
-                scores = []
-                for other in names:
-                    if other == name:
-                        continue
-                    uv = cams[other].project(world_pts)
-                    seen = det[other]["observations"].visibility > 0.5
-                    scores.append(
-                        pck(uv, det[other]["observations"].keypoints, 0.3, root=None, visible=seen & ok[:, None])
-                    )
-                row.setdefault("reprojection PCK@0.3 in the 3 unseen views (%)", []).append(float(np.mean(scores)))
-                masks = render_masks(body.skin(q, t), body.faces, cam.K, sil.image_size)
-                both = sil.valid
-                row.setdefault("silhouette IoU, own view (%)", []).append(mask_iou(masks.masks[both], sil.masks[both]))
+                _score_in_images(table[method], (q, t, body), (name, cams, det, ok), observed)
         print(f"{name}: done ({ok.sum()} scored frames)", file=sys.stderr)
+    _report(args, table, frames, views, ok)
+
+
+def _captures(args, name, template, cam, observed):
+    """The view's observations as the solve takes them, and each method's (quats, root_t, body)."""
+    options = CaptureOptions.from_dict(
+        {"weights": args.weights, "confidence": args.confidence, **dict(kv.split("=", 1) for kv in args.set)}
+    )
+    if args.confidence != "calibrated":
+        observed = replace(observed, confidence=observed.visibility)
+    full = solve_stages(template, cam, observed, options)
+    without = {
+        term: solve_stages(
+            template, cam, observed, CaptureOptions.from_dict({"terms": tuple(k for k in TERMS if k != term)}, options)
+        )
+        for term in ("silhouette", "contact")
+    }
+    kept = solve_stages(template, cam, observed, CaptureOptions.from_dict({"keep_shape": True}, options))
+    if full.shape is not None:
+        print(f"{name}: {full.shape.summary()}", file=sys.stderr)
+    # each motion with the body it is on (the fitted one after core/fit/shape.py)
+    return observed, {
+        "initial fit": (full.extras["quats_init"], full.extras["root_t_init"], template),
+        "+ HybridNet": (full.extras["quats_hybrid"], full.extras["root_t_init"], template),
+        "+ robust optimization (ours)": (full.quats, full.root_t, full.template),
+        "ours without E_S": (without["silhouette"].quats, without["silhouette"].root_t, without["silhouette"].template),
+        "ours without E_C": (without["contact"].quats, without["contact"].root_t, without["contact"].template),
+        "ours with the default body's shape kept": (kept.quats, kept.root_t, kept.template),
+    }
+
+
+def _score_3d(row: dict, pred_cam, references) -> None:
+    """MPJPE, PA-MPJPE and acceleration error against the 4-view reference, and the first two
+    against the leave-one-out one; ``references`` = (reference, its frames, 3-view one, its frames)."""
+    ref_cam, ok, loo_cam, ok_loo = references
+    valid = ok & np.isfinite(pred_cam).all(axis=(1, 2))
+    P = pred_cam[valid][:, JOINTS]
+    R = ref_cam[valid][:, JOINTS]
+    row.setdefault("MPJPE root-aligned (mm)", []).append(1000 * mpjpe(P, R, root=PELVIS))
+    row.setdefault("PA-MPJPE (mm)", []).append(1000 * pa_mpjpe(P, R))
+    rel = lambda x: x - x[:, PELVIS : PELVIS + 1]  # noqa: E731
+    row.setdefault("accel error (mm/frame^2)", []).append(1000 * acceleration_error(rel(P), rel(R)))
+    loo = ok_loo & np.isfinite(pred_cam).all(axis=(1, 2))
+    P3, R3 = pred_cam[loo][:, JOINTS], loo_cam[loo][:, JOINTS]
+    row.setdefault("MPJPE root-aligned, 3-view reference (mm)", []).append(1000 * mpjpe(P3, R3, root=PELVIS))
+    row.setdefault("PA-MPJPE, 3-view reference (mm)", []).append(1000 * pa_mpjpe(P3, R3))
+
+
+def _score_in_images(row: dict, motion, views, observed) -> None:
+    """PCK@0.3 of the motion reprojected in the views it never saw, and its silhouette IoU in its own."""
+    (q, t, body), (name, cams, det, ok) = motion, views
+    cam = cams[name]
+    pred_cam = body.skeleton.joints_from_quats(q, t)
+    world_pts = (pred_cam - cam.t) @ cam.R  # camera -> world
+    scores = []
+    for other in cams:
+        if other == name:
+            continue
+        uv = cams[other].project(world_pts)
+        seen = det[other]["observations"].visibility > 0.5
+        scores.append(pck(uv, det[other]["observations"].keypoints, 0.3, root=None, visible=seen & ok[:, None]))
+    row.setdefault("reprojection PCK@0.3 in the 3 unseen views (%)", []).append(float(np.mean(scores)))
+    sil = observed.silhouettes.undistort(cam.K, cam.dist) if cam.has_distortion else observed.silhouettes
+    masks = render_masks(body.skin(q, t), body.faces, cam.K, sil.image_size)
+    both = sil.valid
+    row.setdefault("silhouette IoU, own view (%)", []).append(mask_iou(masks.masks[both], sil.masks[both]))
+
+
+def _report(args, table: dict, frames, views, ok) -> None:
+    """The mean and per-view tables, printed and kept in results/reference.json."""
     metrics = list(table["+ robust optimization (ours)"])
     results = Results("reference", args)
     mean = results.table(

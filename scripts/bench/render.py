@@ -3,9 +3,9 @@
 mediapipe's detection on the renders (keypoints only, and with segmentation, as capture runs
 it), and of the two together, on one cartwheel take at the sizes mediapipe sees well.
 
-    .venv/bin/python scripts/benchmark_render.py [--frames 60] [--sizes 720x405,1280x720]
+    .venv/bin/python -m scripts.bench.render [--frames 60] [--sizes 720x405,1280x720]
 
-The renderer is core.raster (a vectorized numpy z-buffer) + references.render (regions,
+The renderer is core.render.raster (a vectorized numpy z-buffer) + references.render (regions,
 shading, background, blur, noise): no bpy. Blender's Workbench through bpy, the alternative
 measured when the renderer was chosen, is timed once per size for comparison (``--no-bpy``
 skips it)."""
@@ -24,6 +24,7 @@ import numpy as np
 from challencap_blender.core.detect.keypoints import MediaPipeDetector
 from challencap_blender.references.deepmimic import load_clip, to_capture_joints
 from challencap_blender.references.synth import SynthCamera, SynthOptions, synthesize
+from scripts.bench.harness import recorded
 
 
 def workbench_seconds(film, frames: int) -> float:
@@ -93,4 +94,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("render"):
+        main()

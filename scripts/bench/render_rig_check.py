@@ -3,7 +3,7 @@
 by eye: elbows, knees, hips and shoulders folded, a twisting spine - no candy-wrapper, no torn
 cloth.
 
-    .venv/bin/python scripts/render_rig_check.py --out check.png [--rig RIG.npz]
+    .venv/bin/python -m scripts.bench.render_rig_check --out check.png [--rig RIG.npz]
 
 Without --rig a synthetic clothed, voxel-remeshed scan is made and rigged first."""
 

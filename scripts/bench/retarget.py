@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Retarget of a long capture onto a generated Rigify rig (706 bones), headless Blender.
 
-    .venv/bin/python scripts/benchmark_retarget.py [--frames 1000,10000]
+    .venv/bin/python -m scripts.bench.retarget [--frames 1000,10000]
 
 Rows per length: the retarget maths alone (rigging/retarget.py: world rotations, rest
 alignment, the rig's hierarchy, root motion), the whole bake (blender/retarget.py: that, plus
@@ -28,6 +28,7 @@ from challencap_blender.core.model.body import anny_template
 from challencap_blender.references import synthetic_motion as synthetic
 from challencap_blender.rigging.bone_map import resolve_bone_map
 from challencap_blender.rigging.retarget import direction_errors, joints_of, retarget, source_motion
+from scripts.bench.harness import recorded
 
 
 def make_motion(template, T: int) -> Motion:
@@ -105,4 +106,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("retarget"):
+        main()

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Time and peak memory to rig synthetic scans of ~20k and ~100k vertices (2-core CPU).
 
-    .venv/bin/python scripts/benchmark_rigging.py [--sizes 20000 100000] [--subdivide 2 3 4]
+    .venv/bin/python -m scripts.bench.rigging [--sizes 20000 100000] [--subdivide 2 3 4]
 
 Each size runs in its own process (a clean peak RSS): a clothed, noisy anny scan voxel-remeshed
 by Blender to about that many vertices, then ``rig_scan`` (load excluded; fit, transfer and
@@ -20,6 +20,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+from scripts.bench.harness import recorded
 
 VOXEL_FOR = {20000: 0.0116, 100000: 0.0052}  # m, measured to give ~20k / ~100k vertices
 
@@ -203,4 +205,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("rigging"):
+        main()

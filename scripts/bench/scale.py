@@ -2,7 +2,7 @@
 """Scale on this machine: the batch's takes per hour on 1 and 2 workers (the local process pool
 and Ray), and HybridNet training's throughput in 1 and 2 DistributedDataParallel processes.
 
-    .venv/bin/python scripts/benchmark_scale.py [--takes 4] [--frames 60] [--iterations 20]
+    .venv/bin/python -m scripts.bench.scale [--takes 4] [--frames 60] [--iterations 20]
 
 Batch: ``--takes`` slices of ``--frames`` frames of the demo clip, every stage and every output
 (.blend/.fbx/.glb/.bvh included), as ``bake`` runs them: once with ``--workers 1``, once with
@@ -21,6 +21,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from scripts.bench.harness import recorded
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -115,4 +117,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("scale"):
+        main()

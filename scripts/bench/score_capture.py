@@ -3,7 +3,7 @@
 
     python -m challencap_blender synth --clip cartwheel --out clip
     python -m challencap_blender capture clip/video.mp4 --intrinsics $(cat clip/intrinsics.txt) --out cap
-    .venv/bin/python scripts/score_capture.py --truth clip/truth.npz --motion cap/motion.npz
+    .venv/bin/python -m scripts.bench.score_capture --truth clip/truth.npz --motion cap/motion.npz
 
 Frames are matched by video frame index (motion.npz's frame_indices). Metrics, over matched
 frames: root-aligned MPJPE and PA-MPJPE (mm), PCK@0.5 and @0.3 (% of joints within that share
@@ -24,6 +24,7 @@ import numpy as np
 from challencap_blender.core.io.motion import Motion
 from challencap_blender.core.model.metrics import acceleration_error, foot_sliding, mpjpe, pa_mpjpe, pck, still_ankles
 from challencap_blender.core.model.skeleton import JOINT_NAMES, Skeleton
+from scripts.bench.harness import recorded
 
 TRUTH_KEYS = ("joints3d_cam", "joint_names", "quats", "root_t", "K", "fps", "phenotype", "rest_joints")
 
@@ -107,4 +108,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    with recorded("score_capture"):
+        code = main()
+    raise SystemExit(code)

@@ -1,8 +1,8 @@
 #!/usr/bin/env python
-"""The performer's proportions (core/shape.py) on synthetic takes of known bodies: choose the
+"""The performer's proportions (core/fit/shape.py) on synthetic takes of known bodies: choose the
 fit's weights on TRAINING takes, report them on the held-out ones.
 
-    .venv/bin/python scripts/benchmark_shape.py [--split train|test] [--every 1]
+    .venv/bin/python -m scripts.bench.shape [--split train|test] [--every 1]
         [--grid sigma_prior=0.15,0.3,0.6 lambda_bones=0,1 hold_height=1 iterations=3] [--refine]
         [--out out/benchmark/shape.md]
 
@@ -46,6 +46,7 @@ from challencap_blender.core.pipeline.stages import take_contacts
 from challencap_blender.references.synthetic_takes import FPS
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
+from scripts.bench.harness import recorded
 
 
 def body_errors(fitted, true) -> tuple[float, float, float]:
@@ -98,7 +99,35 @@ def refined(p: dict, template, root_t: np.ndarray) -> np.ndarray:
     return template.skeleton.joints_from_quats(r.quats, r.root_t)
 
 
-def main() -> None:
+def _refined_rows(prepared, default, fits: dict, names) -> list[str]:
+    """The robust optimization on the default, the first fitted and the true body: a markdown table."""
+    first = fits[next(iter(fits))]
+    gts = np.concatenate(
+        [p["true"].skeleton.joints_from_quats(p["take"]["quats_gt"], p["take"]["root_t_gt"]) for p in prepared]
+    )
+    rows = {
+        "default body": [refined(p, default, p["root_t"]) for p in prepared],
+        f"fitted body ({', '.join(f'{n} {v:g}' for n, v in zip(names, next(iter(fits)), strict=False))})": [
+            refined(p, f.template, f.root_t) for p, f in zip(prepared, first, strict=False)
+        ],
+        "true body (oracle)": [refined(p, p["true"], p["root_t"]) for p in prepared],
+    }
+    lines = [
+        "",
+        "| robust optimization on | MPJPE (mm) | PA-MPJPE (mm) | absolute MPJPE (mm) |",
+        "|---|---:|---:|---:|",
+    ]
+    for name, preds in rows.items():
+        pred = np.concatenate(preds)
+        lines.append(
+            f"| {name} | {1000 * mpjpe(pred, gts):.1f} | {1000 * pa_mpjpe(pred, gts):.1f} | "
+            f"{1000 * mpjpe(pred, gts, None):.1f} |"
+        )
+    return lines
+
+
+def _arguments() -> argparse.Namespace:
+    """The command line."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--split", choices=("train", "test"), default="train")
     parser.add_argument("--every", type=int, default=1, help="every k-th take of the split's video takes")
@@ -107,7 +136,11 @@ def main() -> None:
     parser.add_argument("--weights", default=SHIPPED_WEIGHTS)
     parser.add_argument("--refine", action="store_true")
     parser.add_argument("--out", default=None, help="also write the tables to this markdown file")
-    args = parser.parse_args()
+    return parser.parse_args()
+
+
+def main() -> None:
+    args = _arguments()
     config = load_config(args.config).data
     takes = load_or_build_video_takes(args.split, config, every=16 if args.split == "train" else 1)[:: args.every]
     prepared = prepare(takes, args.weights)
@@ -159,28 +192,7 @@ def main() -> None:
         )
         print(lines[-1], file=sys.stderr, flush=True)
     if args.refine:
-        first = fits[next(iter(fits))]
-        gts = np.concatenate(
-            [p["true"].skeleton.joints_from_quats(p["take"]["quats_gt"], p["take"]["root_t_gt"]) for p in prepared]
-        )
-        rows = {
-            "default body": [refined(p, default, p["root_t"]) for p in prepared],
-            f"fitted body ({', '.join(f'{n} {v:g}' for n, v in zip(names, next(iter(fits)), strict=False))})": [
-                refined(p, f.template, f.root_t) for p, f in zip(prepared, first, strict=False)
-            ],
-            "true body (oracle)": [refined(p, p["true"], p["root_t"]) for p in prepared],
-        }
-        lines += [
-            "",
-            "| robust optimization on | MPJPE (mm) | PA-MPJPE (mm) | absolute MPJPE (mm) |",
-            "|---|---:|---:|---:|",
-        ]
-        for name, preds in rows.items():
-            pred = np.concatenate(preds)
-            lines.append(
-                f"| {name} | {1000 * mpjpe(pred, gts):.1f} | {1000 * pa_mpjpe(pred, gts):.1f} | "
-                f"{1000 * mpjpe(pred, gts, None):.1f} |"
-            )
+        lines += _refined_rows(prepared, default, fits, names)
     sliders = {k: np.mean([f.phenotype[k] for f in fits[next(iter(fits))]]) for k in PHENOTYPES}
     lines += ["", "mean fitted sliders (first grid point): " + ", ".join(f"{k} {v:.2f}" for k, v in sliders.items())]
     text = "\n".join(lines)
@@ -191,4 +203,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("shape"):
+        main()

@@ -2,12 +2,12 @@
 """What ``--smoothness`` does: MPJPE and acceleration error of the robust optimization against S,
 on held-out rendered takes.
 
-    .venv/bin/python scripts/benchmark_smoothness.py [--every 2] [--values 0,0.25,0.5,0.75,1] [--out out/benchmark]
+    .venv/bin/python -m scripts.bench.smoothness [--every 2] [--values 0,0.25,0.5,0.75,1] [--out out/benchmark]
 
 The held-out takes of the default training config (rendered, seen by the real detector, the
 calibrated confidence; cached), HybridNet (shipped) on their initial fits, then the robust
 optimization as capture runs it (silhouettes, world landmarks, contacts) with λ_T scaled by
-``smoothness_factor(S)`` (core/options.py). Prints a markdown table (root-aligned MPJPE, mm;
+``smoothness_factor(S)`` (core/pipeline/options.py). Prints a markdown table (root-aligned MPJPE, mm;
 acceleration error, mm/frame²; foot sliding, mm/frame) and writes ``smoothness.png``.
 """
 
@@ -37,6 +37,7 @@ from challencap_blender.core.pipeline.stages import take_contacts
 from challencap_blender.references.synthetic_takes import FPS
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
+from scripts.bench.harness import recorded
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -136,4 +137,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("smoothness"):
+        main()

@@ -2,7 +2,7 @@
 """Time of every capture stage on the demo clip, the whole capture in frames/s, and its ratio to
 detection alone; plus the robust optimization on 1,000 frames.
 
-    .venv/bin/python scripts/benchmark_speed.py [--frames A:B] [--repeats N]
+    .venv/bin/python -m scripts.bench.speed [--frames A:B] [--repeats N]
 
 decode and detect are timed inside one streaming pass (mediapipe, model_complexity=1, with
 segmentation masks as capture runs it), and once more without segmentation (keypoints only:
@@ -16,8 +16,6 @@ seconds from the cancel flag, raised halfway through the stage, to the stage sto
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import tempfile
 import threading
 import time
@@ -39,6 +37,7 @@ from challencap_blender.core.pipeline.stages import ground_plane, run_hybridnet
 from challencap_blender.core.util.progress import CancelledError, stage_progress
 from challencap_blender.rigging.rig import rig_scan
 from challencap_blender.rigging.scan import normalize_scan
+from scripts.bench.harness import Results
 
 
 def best_of(repeats: int, fn) -> float:
@@ -68,6 +67,24 @@ def cancel_latency(run, stage: str) -> float:
     raise RuntimeError(f"{stage} finished without honouring the cancel")
 
 
+STAGE_LABELS = {
+    "people": "the people of the first second (--person's scan; once per clip)",
+    "decode": "decode",
+    "detect": "detect (keypoints + masks, as capture runs it)",
+    "detect (keypoints only)": "detect (keypoints only)",
+    "confidence": "calibrated confidence (core/detect/confidence.py)",
+    "fit": "fit",
+    "hands_feet": "wrists and ankles from the hand and foot landmarks (twice)",
+    "hybrid": "HybridNet (16-pass ensemble)",
+    "refine": "robust optimization (with silhouettes, world joints and contacts)",
+    "feet": "contacts, ground plane, flat feet, landmarks3d_cam",
+    "overlay": "overlay",
+    "hands": "--hands: the hand landmarker on both hands (off by default)",
+}
+#: the stages of a whole capture (the others are alternatives or outputs)
+WHOLE = ("people", "decode", "detect", "confidence", "fit", "hands_feet", "hybrid", "refine", "feet")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", default=None, help="frame range of the demo clip (default: all 100)")
@@ -75,42 +92,11 @@ def main() -> None:
     args = parser.parse_args()
     video, camera = demo_clip()
     result = capture(video, CaptureOptions.from_dict({"frames": args.frames}), calibrated_camera=camera)
-    motion, template = result.motion, result.template
-    T = len(motion)
     t = dict(result.timings)
     plain = detect_keypoints(video, result.frames, settings=DetectOptions(segmentation=False))
     t["detect (keypoints only)"] = plain.timings["detect"]
     t["hands"] = detect_keypoints(video, result.frames, settings=DetectOptions(hands=True)).timings["hands"]
-    kp = camera.undistort_pixels(motion.keypoints2d)
-    conf = motion.keypoints_conf
-    sil = result.silhouettes.undistort(camera.K, camera.dist) if camera.has_distortion else result.silhouettes
-    quats_hybrid, root_init = motion.extras["quats_hybrid"], motion.extras["root_t_init"]
-    offsets = keypoint_offsets(template)
-    t["fit"] = best_of(
-        args.repeats,
-        lambda: fit_monocular(template.skeleton, camera.K, Observations(kp, conf), keypoint_offsets=offsets),
-    )
-    t["hybrid"] = best_of(args.repeats, lambda: run_hybridnet(motion.extras["quats_init"], Observations(kp, conf)))
-    contacts = motion.extras["contacts"]
-    ground = ground_plane(template, quats_hybrid, root_init, contacts)
-    t["refine"] = best_of(
-        args.repeats,
-        lambda: refine_motion(
-            template, camera.K, quats_hybrid, root_init,
-            Observations(kp, conf, silhouettes=sil, world=result.world_landmarks, contacts=contacts), ground=ground,
-        ),
-    )  # fmt: skip
-
-    def feet():
-        lm = np.concatenate([motion.extras["landmarks2d"], motion.extras["landmarks_visibility"][..., None]], -1)
-        c = contact_probabilities(
-            lm, motion.extras["landmarks_world"], torso_lengths_px(motion.keypoints2d), motion.fps
-        )
-        g = ground_plane(template, motion.quats, motion.root_t, c)
-        flatten_feet(template.skeleton, motion.quats, motion.root_t, c, g)
-        posed_landmarks(template, motion.quats, motion.root_t, regressor_for(template))
-
-    t["feet"] = best_of(args.repeats, feet)
+    t |= _solving_stages(result, camera, args.repeats)
     with tempfile.TemporaryDirectory() as tmp:
         tick = time.perf_counter()
         write_outputs(result, tmp)
@@ -121,44 +107,82 @@ def main() -> None:
         refine_only = {"solve": time.perf_counter() - tick}
         write_outputs(again, tmp)
         refine_only["with outputs"] = time.perf_counter() - tick
-    # 1,000 frames: the demo's detections and masks, repeated (there and back, so it stays smooth)
-    order = np.concatenate([np.arange(T), np.arange(T)[::-1]])
-    idx = np.resize(order, 1000)
-    long_sil = sil.subset(idx)
-    t_long = best_of(
-        1,
-        lambda: refine_motion(
-            template,
-            camera.K,
-            quats_hybrid[idx],
-            root_init[idx],
-            Observations(kp[idx], conf[idx], silhouettes=long_sil),
+    long = _long_take(result, camera)
+    latency = _cancel_latencies(video, camera, args.frames, result.template, long)
+    _report(args, result, t, refine_only, long, latency)
+
+
+def _observations(result, camera):
+    """The capture's observations as its optimization took them (undistorted keypoints and masks)."""
+    motion = result.motion
+    kp = camera.undistort_pixels(motion.keypoints2d)
+    sil = result.silhouettes.undistort(camera.K, camera.dist) if camera.has_distortion else result.silhouettes
+    return kp, motion.keypoints_conf, sil
+
+
+def _solving_stages(result, camera, repeats: int) -> dict[str, float]:
+    """fit, hybrid, refine and the feet's steps on the capture's detections: best of ``repeats``."""
+    motion, template = result.motion, result.template
+    kp, conf, sil = _observations(result, camera)
+    quats_hybrid, root_init = motion.extras["quats_hybrid"], motion.extras["root_t_init"]
+    offsets = keypoint_offsets(template)
+    t = {
+        "fit": best_of(
+            repeats,
+            lambda: fit_monocular(template.skeleton, camera.K, Observations(kp, conf), keypoint_offsets=offsets),
         ),
-    )
-    t_long_nosil = best_of(
-        1,
-        lambda: refine_motion(
-            template.skeleton, camera.K, quats_hybrid[idx], root_init[idx], Observations(kp[idx], conf[idx])
-        ),
+        "hybrid": best_of(repeats, lambda: run_hybridnet(motion.extras["quats_init"], Observations(kp, conf))),
+    }
+    contacts = motion.extras["contacts"]
+    ground = ground_plane(template, quats_hybrid, root_init, contacts)
+    seen = Observations(kp, conf, silhouettes=sil, world=result.world_landmarks, contacts=contacts)
+    t["refine"] = best_of(
+        repeats, lambda: refine_motion(template, camera.K, quats_hybrid, root_init, seen, ground=ground)
     )
 
-    # cancel: from Esc (the flag raised halfway through a stage) to the stage stopping
+    def feet():
+        lm = np.concatenate([motion.extras["landmarks2d"], motion.extras["landmarks_visibility"][..., None]], -1)
+        c = contact_probabilities(
+            lm, motion.extras["landmarks_world"], torso_lengths_px(motion.keypoints2d), motion.fps
+        )
+        g = ground_plane(template, motion.quats, motion.root_t, c)
+        flatten_feet(template.skeleton, motion.quats, motion.root_t, c, g)
+        posed_landmarks(template, motion.quats, motion.root_t, regressor_for(template))
+
+    t["feet"] = best_of(repeats, feet)
+    return t
+
+
+def _long_take(result, camera) -> dict:
+    """The robust optimization of 1,000 frames: the demo's detections and masks, repeated
+    (there and back, so it stays smooth), with and without silhouettes."""
+    motion, template = result.motion, result.template
+    kp, conf, sil = _observations(result, camera)
+    T = len(motion)
+    idx = np.resize(np.concatenate([np.arange(T), np.arange(T)[::-1]]), 1000)
+    args = (camera.K, motion.extras["quats_hybrid"][idx], motion.extras["root_t_init"][idx])
+    seen = Observations(kp[idx], conf[idx], silhouettes=sil.subset(idx))
+    return {
+        "args": args,
+        "observations": seen,
+        "with silhouettes": best_of(1, lambda: refine_motion(template, *args, seen)),
+        "without": best_of(1, lambda: refine_motion(template.skeleton, *args, Observations(kp[idx], conf[idx]))),
+    }
+
+
+def _cancel_latencies(video, camera, frames, template, long: dict) -> dict[str, float]:
+    """Seconds from Esc (the flag raised halfway through a stage) to the stage stopping."""
     latency = {}
     for stage in ("detect", "fit", "hybrid", "refine"):
         latency[stage] = cancel_latency(
             lambda progress, cancel: capture(
-                video, CaptureOptions.from_dict({"frames": args.frames}), progress, cancel, camera, template
+                video, CaptureOptions.from_dict({"frames": frames}), progress, cancel, camera, template
             ),
             stage,
         )
     latency["refine, 1,000 frames"] = cancel_latency(
         lambda progress, cancel: refine_motion(
-            template,
-            camera.K,
-            quats_hybrid[idx],
-            root_init[idx],
-            Observations(kp[idx], conf[idx], silhouettes=long_sil),
-            progress=stage_progress(progress, "refine", cancel),
+            template, *long["args"], long["observations"], progress=stage_progress(progress, "refine", cancel)
         ),
         "refine",
     )
@@ -166,71 +190,51 @@ def main() -> None:
     latency["rigging a scan (body fit)"] = cancel_latency(
         lambda progress, cancel: rig_scan(scan, progress=progress, cancel=cancel), "fit body"
     )
+    return latency
 
-    print(
-        f"demo clip: {video.name}, {T} frames {result.video.width}x{result.video.height}; "
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+def _report(args, result, t: dict, refine_only: dict, long: dict, latency: dict) -> None:
+    """The tables, printed and kept in results/speed.json."""
+    T = len(result.motion)
+    results = Results("speed", args)
+    stages = results.table(
+        f"demo clip: {result.video.path.name}, {T} frames {result.video.width}x{result.video.height}",
+        ["stage", "ms/frame", "frames/s"],
+        {"ms/frame": ".1f", "frames/s": ".1f"},
     )
-    print()
-    print("| stage | ms/frame | frames/s |")
-    print("|---|---:|---:|")
-    for stage in (
-        "people",
-        "decode",
-        "detect",
-        "detect (keypoints only)",
-        "confidence",
-        "fit",
-        "hands_feet",
-        "hybrid",
-        "refine",
-        "feet",
-        "overlay",
-        "hands",
-    ):
-        label = {
-            "detect": "detect (keypoints + masks, as capture runs it)",
-            "confidence": "calibrated confidence (core/confidence.py)",
-            "hybrid": "HybridNet (16-pass ensemble)",
-            "refine": "robust optimization (with silhouettes, world joints and contacts)",
-            "feet": "contacts, ground plane, flat feet, landmarks3d_cam",
-            "hands_feet": "wrists and ankles from the hand and foot landmarks (twice)",
-            "people": "the people of the first second (--person's scan; once per clip)",
-            "hands": "--hands: the hand landmarker on both hands (off by default)",
-        }.get(stage, stage)
-        print(f"| {label} | {1000 * t[stage] / T:.1f} | {T / t[stage]:.0f} |")
-    stages = ("people", "decode", "detect", "confidence", "fit", "hands_feet", "hybrid", "refine", "feet")
-    whole = sum(t[s] for s in stages)
-    print(
-        "| **whole capture** (people + decode + detect + confidence + fit + hands and feet + HybridNet + optimization"
-        " + feet) | "
-        f"{1000 * whole / T:.1f} | {T / whole:.1f} |"
+    for stage, label in STAGE_LABELS.items():
+        stages.add(label, 1000 * t[stage] / T, T / t[stage])
+    whole = sum(t[s] for s in WHOLE)
+    stages.add("**whole capture** (" + " + ".join(WHOLE) + ")", 1000 * whole / T, T / whole)
+    stages.print()
+    alone, alone_plain = t["decode"] + t["detect"], t["decode"] + t["detect (keypoints only)"]
+    results.note(
+        f"--hands adds {100 * t['hands'] / whole:.0f} % to the whole capture ({1000 * t['hands'] / T:.1f} ms/frame)"
     )
-    print()
-    print(f"--hands adds {100 * t['hands'] / whole:.0f} % to the whole capture ({1000 * t['hands'] / T:.1f} ms/frame)")
-    print(
+    results.note(
         f"Refine Again (capture --refine-only; no detection, no HybridNet): {refine_only['solve']:.2f} s for the "
         f"optimization from the saved detections, {refine_only['with outputs']:.2f} s with motion.npz, overlay and "
         f"sheet (a whole capture of the clip: {whole:.1f} s)"
     )
-    print()
-    alone = t["decode"] + t["detect"]
-    alone_plain = t["decode"] + t["detect (keypoints only)"]
-    print(
+    results.note(
         f"whole capture / detection alone: {whole / alone:.2f}x (detection with masks, decode included); "
         f"{whole / alone_plain:.2f}x against keypoint-only detection"
     )
-    print(f"robust optimization of 1,000 frames: {t_long:.1f} s with silhouettes, {t_long_nosil:.1f} s without")
-    print()
-    print("| cancelled during | seconds from Esc to stop |")
-    print("|---|---:|")
+    results.note(
+        f"robust optimization of 1,000 frames: {long['with silhouettes']:.1f} s with silhouettes, "
+        f"{long['without']:.1f} s without"
+    )
+    cancel = results.table(
+        "Cancel latency", ["cancelled during", "seconds from Esc to stop"], {"seconds from Esc to stop": ".3f"}
+    )
     for stage, seconds in latency.items():
-        print(f"| {stage} | {seconds:.3f} |")
-    print()
-    print(
+        cancel.add(stage, seconds)
+    cancel.print()
+    results.note(
         f"(template load, once per run: {t['template']:.2f} s; fit, hybrid and refine: best of {args.repeats}; "
         f"hybrid includes loading the weights)"
     )
+    results.write()
 
 
 if __name__ == "__main__":

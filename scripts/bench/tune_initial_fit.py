@@ -1,14 +1,14 @@
 #!/usr/bin/env python
-"""Choose the initial fit's settings (core/fit.py FitOptions) on TRAINING takes, or report them on
+"""Choose the initial fit's settings (core/fit/monocular.py FitOptions) on TRAINING takes, or report them on
 the held-out ones.
 
-    .venv/bin/python scripts/tune_initial_fit.py [--split train|test] [--every 2]
+    .venv/bin/python -m scripts.bench.tune_initial_fit [--split train|test] [--every 2]
         [--grid world_choice=0,0.01 world_limbs=0,0.01,0.1]
 
 Each take (rendered, seen by the real detector, label flips undone, the calibrated confidence;
 training/dataset.py load_or_build_video_takes: every 16th training take, then every
 ``--every``-th of those) is fitted as capture does: the monocular fit on the DEFAULT body (no
-scan), with the detector's keypoint definitions (core.landmarks.keypoint_offsets) and
+scan), with the detector's keypoint definitions (core.model.landmarks.keypoint_offsets) and
 mediapipe's world joints. Each grid point is scored against the true joints (the take's own
 body): root-aligned MPJPE, PA-MPJPE and absolute MPJPE (mm), all frames of all takes."""
 
@@ -28,6 +28,7 @@ from challencap_blender.core.model.landmarks import keypoint_offsets
 from challencap_blender.core.model.metrics import mpjpe, pa_mpjpe
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
+from scripts.bench.harness import recorded
 
 
 def grid_points(grid: list[str]) -> tuple[list[str], list[tuple]]:
@@ -87,4 +88,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("tune_initial_fit"):
+        main()

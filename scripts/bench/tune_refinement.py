@@ -1,11 +1,11 @@
 #!/usr/bin/env python
 """Choose the robust optimization's residual units on TRAINING takes (never the held-out ones).
 
-    .venv/bin/python scripts/tune_refinement.py [--every 16] [--grid sigma_angle=0.05,0.1,0.2 sigma_2d=0.005,0.01]
+    .venv/bin/python -m scripts.bench.tune_refinement [--every 16] [--grid sigma_angle=0.05,0.1,0.2 sigma_2d=0.005,0.01]
         [--config challencap_blender/training/configs/hybridnet_error_model.toml] [--weights PT]
 
 The paper's weights (λ_2D 1, λ_T 20, λ_S 0.3) stay; what a reimplementation must choose is the
-unit each residual is measured in (core/refine.py). Every ``--every``-th training take is
+unit each residual is measured in (core/optimize/refine.py). Every ``--every``-th training take is
 synthesized with its keypoints and silhouettes, HybridNet (shipped) refines it, and each grid
 point's robust optimization is scored: root-aligned and absolute MPJPE (mm). ``--config``
 picks the takes (its [data]: e.g. rendered and seen by the real detector, with the calibrated
@@ -38,6 +38,7 @@ from challencap_blender.core.pipeline.stages import take_contacts
 from challencap_blender.references.synthetic_takes import FPS
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
+from scripts.bench.harness import recorded
 
 
 def _value(kind: str, text: str):
@@ -45,7 +46,8 @@ def _value(kind: str, text: str):
     return int(text) if kind == "int" else text if kind == "str" else float(text)
 
 
-def main() -> None:
+def _arguments() -> argparse.Namespace:
+    """The command line."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--every", type=int, default=16)
     parser.add_argument("--grid", nargs="*", default=["sigma_angle=0.05,0.1,0.2", "sigma_2d=0.005,0.01,0.02"])
@@ -56,9 +58,13 @@ def main() -> None:
         "--refit-init",
         action="store_true",
         help="redo the takes' initial fit as capture does: the detector's keypoint definitions "
-        "(core.landmarks.keypoint_offsets) and the world landmarks' votes",
+        "(core.model.landmarks.keypoint_offsets) and the world landmarks' votes",
     )
-    args = parser.parse_args()
+    return parser.parse_args()
+
+
+def main() -> None:
+    args = _arguments()
     takes = load_or_build_video_takes("train", load_config(args.config).data, every=args.every)
     G, meta = load_generator(args.weights)
     hybrid_conf = "conf" if trained_confidence(meta) == "calibrated" else "visibility"
@@ -133,4 +139,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("tune_refinement"):
+        main()

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Measure mediapipe's error model on the real 4-view pose2sim demo and save it.
 
-    .venv/bin/python scripts/detector_error_model.py [--out challencap_blender/references/detector_model.json]
+    .venv/bin/python -m scripts.models.detector_error_model [--out challencap_blender/references/detector_model.json]
 
 mediapipe runs on all four calibrated views (whole-body label flips undone, as in capture);
 each view's detections are compared with the
@@ -26,6 +26,7 @@ from challencap_blender.core.model.camera import load_qualisys_calibration
 from challencap_blender.core.model.skeleton import JOINT_INDEX, JOINT_NAMES
 from challencap_blender.core.pipeline.demo import demo_clip
 from challencap_blender.references.detector_model import leave_one_out_residuals, measure, visibility
+from scripts.bench.harness import recorded
 
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / "challencap_blender" / "references" / "detector_model.json"
 
@@ -94,7 +95,7 @@ def main() -> None:
         )
     print()
     print(model.table())
-    # the real residuals the model was fitted to, in torso lengths, for benchmark_accuracy.py
+    # the real residuals the model was fitted to, in torso lengths, for scripts/bench/accuracy.py
     rel = res / np.maximum(torso_px[..., None], 1.0)
     real = {"median": [], "p90": []}
     for j in range(len(JOINT_NAMES)):
@@ -106,4 +107,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("models-detector_error_model"):
+        main()

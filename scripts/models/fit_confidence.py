@@ -1,8 +1,8 @@
 #!/usr/bin/env python
-"""Fit the calibrated keypoint confidence (core/confidence.py) on rendered training takes and
+"""Fit the calibrated keypoint confidence (core/detect/confidence.py) on rendered training takes and
 report how it separates on the held-out takes, against mediapipe's visibility.
 
-    .venv/bin/python scripts/fit_confidence.py [--every 6] [--workers 2] [--out weights/confidence.json]
+    .venv/bin/python -m scripts.models.fit_confidence [--every 6] [--workers 2] [--out weights/confidence.json]
 
 The takes are the dataset's own (training/dataset.py take_specs; every ``--every``-th training
 take, all held-out ones), their main view rendered and seen by capture's detection pass
@@ -32,6 +32,7 @@ from challencap_blender.core.util.files import atomic_write
 from challencap_blender.training import dataset
 from challencap_blender.training.dataset import DataConfig, take_specs
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
+from scripts.bench.harness import recorded
 
 _KEEP = ("features", "visibility", "keypoints", "joints2d", "visible")
 
@@ -153,4 +154,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("models-fit_confidence"):
+        main()

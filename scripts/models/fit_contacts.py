@@ -1,8 +1,9 @@
 #!/usr/bin/env python
-"""Fit the foot-contact classifier (core/contacts.py) on rendered training takes and report it on
+"""Fit the foot-contact classifier (core/detect/contacts.py) on rendered training takes and report it on
 the held-out takes.
 
-    .venv/bin/python scripts/fit_contacts.py [--every 8] [--workers 2] [--out challencap_blender/weights/contacts.json]
+    .venv/bin/python -m scripts.models.fit_contacts [--every 8] [--workers 2]
+        [--out challencap_blender/weights/contacts.json]
 
 The takes are the default config's (training/dataset.py take_specs) performed as their clip
 was - no joint-angle perturbation and no tumbling, which make planted feet skate - of the
@@ -48,6 +49,7 @@ from challencap_blender.references.synthetic_takes import FPS
 from challencap_blender.training import dataset
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, _template, take_specs
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
+from scripts.bench.harness import recorded
 
 
 def take_floor(ankles: np.ndarray, ground: np.ndarray, ankle_height: np.ndarray) -> np.ndarray:
@@ -179,4 +181,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("models-fit_contacts"):
+        main()

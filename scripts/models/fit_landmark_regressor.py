@@ -1,8 +1,8 @@
 #!/usr/bin/env python
-"""Fit the landmark regressor (core/landmarks.py): where on the posed anny mesh mediapipe puts each
+"""Fit the landmark regressor (core/model/landmarks.py): where on the posed anny mesh mediapipe puts each
 of its 33 landmarks, from rendered training takes; report it on the held-out takes.
 
-    .venv/bin/python scripts/fit_landmark_regressor.py [--every 16] [--candidates 60]
+    .venv/bin/python -m scripts.models.fit_landmark_regressor [--every 16] [--candidates 60]
         [--out challencap_blender/weights/landmark_regressor.json]
 
 The takes are the default config's video takes (training/dataset.py load_or_build_video_takes:
@@ -36,6 +36,7 @@ from challencap_blender.core.model.skeleton import JOINT_INDEX
 from challencap_blender.core.util.files import atomic_write
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, _template, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
+from scripts.bench.harness import recorded
 
 MIN_VISIBILITY = 0.5
 
@@ -159,4 +160,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("models-fit_landmark_regressor"):
+        main()

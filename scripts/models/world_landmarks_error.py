@@ -2,7 +2,7 @@
 """How wrong mediapipe's world landmarks are, measured where the truth is known: synthetic takes
 whose main view was rendered and seen by capture's detection pass (issue 14, lever 1).
 
-    .venv/bin/python scripts/world_landmarks_error.py [--split train] [--every 16]
+    .venv/bin/python -m scripts.models.world_landmarks_error [--split train] [--every 16]
 
 The takes are the default config's video takes (training/dataset.py load_or_build_video_takes:
 rendered main view, mediapipe, label-flip fix applied to the world joints too, the calibrated
@@ -14,7 +14,7 @@ mean error (mm) in-plane (x, y) and in depth (z); then against the calibrated co
 weights chosen from this must not look at the held-out ones.
 
 Last, the bones' direction errors (the chord between unit directions, what E_W measures) per
-bone and confidence quartile: the error model of core/world_error.py, which ``--write PATH``
+bone and confidence quartile: the error model of core/optimize/world_error.py, which ``--write PATH``
 saves (the shipped one: ``--write challencap_blender/weights/world_error.json``, training takes).
 """
 
@@ -30,13 +30,14 @@ from challencap_blender.core.model.skeleton import JOINT_INDEX, JOINT_NAMES, PAR
 from challencap_blender.core.optimize.world_error import fit_world_error_model
 from challencap_blender.training.dataset import load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
+from scripts.bench.harness import recorded
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--split", default="train", choices=("train", "test"))
     parser.add_argument("--every", type=int, default=16, help="every k-th take of the split")
-    parser.add_argument("--write", default=None, help="save the bones' error model (core/world_error.py) here")
+    parser.add_argument("--write", default=None, help="save the bones' error model (core/optimize/world_error.py) here")
     args = parser.parse_args()
     takes = load_or_build_video_takes(args.split, load_config(DEFAULT_CONFIG).data, every=args.every)
     P = JOINT_INDEX["pelvis"]
@@ -93,7 +94,7 @@ def main() -> None:
     model = fit_world_error_model(
         np.concatenate(chords), np.concatenate(bone_conf),
         meta={"split": args.split, "every": args.every, "takes": len(takes), "frames": frames,
-              "script": "scripts/world_landmarks_error.py"},
+              "script": "scripts/models/world_landmarks_error.py"},
     )  # fmt: skip
     print()
     bins = [f"{lo:.2f}–{hi:.2f}" for lo, hi in zip(model.edges[:-1], model.edges[1:], strict=False)]
@@ -109,4 +110,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with recorded("models-world_landmarks_error"):
+        main()

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.blender
 bpy = pytest.importorskip("bpy")
 
 from challencap_blender.blender.armature import BONES, WEIGHT_STEPS, build_rig  # noqa: E402

@@ -17,7 +17,7 @@ import pytest
 from support.paths import ROOT
 
 ARTIFACTS = ROOT / "out" / "artifacts" / "blender_window"
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.blender, pytest.mark.window]
 
 
 def _blender_version(exe: str) -> tuple[int, ...] | None:

@@ -5,6 +5,7 @@ table, the Rig Template armature (its rest is the scan's pose); clear errors for
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.blender
 bpy = pytest.importorskip("bpy")
 
 from support.humanoid_rigs import build_in_blender, humanoid_bones  # noqa: E402

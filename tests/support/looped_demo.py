@@ -1,5 +1,5 @@
 """The chunked detection tests' one check, on the looped demo clip
-(core.pipeline.looped_demo_clip): chunks give one stream's keypoints."""
+(core.pipeline.demo.looped_demo_clip): chunks give one stream's keypoints."""
 
 import numpy as np
 

@@ -4,7 +4,7 @@ mediapipe's ``visibility`` says whether a joint is in the frame, not whether it 
 where it was guessed: on rendered takes ~94 % of occluded joints score >= 0.8. This module turns
 what the detection pass returns into a probability that the keypoint lies within
 ``RIGHT_WITHIN`` torso lengths of the true joint, learnt on renders where the truth is known
-(``scripts/fit_confidence.py`` fits it and ships ``weights/confidence.json``). The cues, per
+(``scripts/models/fit_confidence.py`` fits it and ships ``weights/confidence.json``). The cues, per
 joint and frame (``FEATURES``):
 
 * the detector's own score: visibility (as a logit). (Its ``presence`` would be the other
@@ -110,7 +110,7 @@ def confidence_features(
     """(T, 15, NUM_FEATURES) the cues of ``FEATURES`` for one take's detections: keypoints
     (T, 15, 2) px and visibility (T, 15) after capture's label-flip fix, mediapipe's world
     joints (T, 15, 3) m (NaN where nobody; mirrored like the keypoints), the flip fix's mirrored
-    frames (T,) bool, and the detector's masks (core.silhouette.Silhouettes, same image space as
+    frames (T,) bool, and the detector's masks (core.detect.silhouette.Silhouettes, same image space as
     kp) or None. Frames without a detection get zeros."""
     kp = np.asarray(kp, float)
     T = len(kp)

@@ -6,7 +6,7 @@ right toe - mediapipe's heel and foot-index landmarks, and on the template the b
 front of each sole (``template_foot_points``), carried rigidly by the ankle joint.
 
 The contact probability is a logistic regression (``weights/contacts.json``, fitted by
-scripts/fit_contacts.py on rendered training takes) on cues of the detector's landmarks
+scripts/models/fit_contacts.py on rendered training takes) on cues of the detector's landmarks
 (CONTACT_FEATURES): their 2D speed (instantaneous and over 0.2 s) and 3D speed (per second, so
 frame rates do not matter), their height over the frame's lowest foot point, over the lowest
 one in a WINDOW_SECONDS window and over the other foot (image), their height over the lowest
@@ -230,10 +230,10 @@ class ContactModel:
 
 
 def load_contact_model(path: str | Path = CONTACT_MODEL) -> ContactModel:
-    """The shipped contact classifier (scripts/fit_contacts.py writes it)."""
+    """The shipped contact classifier (scripts/models/fit_contacts.py writes it)."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no contact model; run scripts/fit_contacts.py")
+        raise FileNotFoundError(f"{path}: no contact model; run scripts/models/fit_contacts.py")
     return ContactModel.from_dict(json.loads(path.read_text()))
 
 

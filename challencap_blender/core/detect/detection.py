@@ -8,7 +8,7 @@ mediapipe's tracking and landmark smoothing settle before its first kept frame; 
 frames are the previous chunk's last ones, and they are how the chunks are stitched: where
 both saw someone there, the two must have seen the same person (torso within SAME_PERSON
 torso lengths), else the chunk is detected again following the previous chunk's person
-(identity kept). Each finished chunk is a checkpoint (core/checkpoints.py), so a resumed capture
+(identity kept). Each finished chunk is a checkpoint (core/io/checkpoints.py), so a resumed capture
 detects only the chunks it had not finished.
 """
 
@@ -48,7 +48,7 @@ class Detections:
     timings: dict[str, float]
     landmarks: np.ndarray | None = None
     landmarks_world: np.ndarray | None = None
-    hands_world: np.ndarray | None = None  # (T, 2, 21, 3) m, left and right hand (core/fingers.py)
+    hands_world: np.ndarray | None = None  # (T, 2, 21, 3) m, left and right hand (core/detect/fingers.py)
     hands_pixels: np.ndarray | None = None  # (T, 2, 21, 2) px
     times: np.ndarray | None = None  # (T,) s, each frame's timestamp in the container (NaN: none)
 
@@ -60,8 +60,8 @@ class Detections:
 @dataclass
 class DetectOptions:
     """How a detection pass runs: ``segmentation`` (the subject's masks), ``hands`` (mediapipe's
-    hand landmarker on the subject's hands, core/fingers.py), ``subject_box`` (the chosen
-    person's first box (4,) px, core/people.py, followed whoever else is in the frame; None:
+    hand landmarker on the subject's hands, core/detect/fingers.py), ``subject_box`` (the chosen
+    person's first box (4,) px, core/detect/people.py, followed whoever else is in the frame; None:
     whoever mediapipe finds), ``input_max_side`` (px the tracker's frames are shrunk to, 0: as
     decoded; the detect_max_side option) and ``workers`` (processes for a long clip's chunks:
     0 = auto_workers, 1 = one stream; detect_video only)."""
@@ -101,7 +101,7 @@ def detect_frames(
     """Capture's detection pass on RGB frames (H, W, 3) uint8 of ``image_size`` = (width,
     height): at most ``count`` of them, in order (mediapipe's video-mode tracking). The time
     spent waiting for the next frame is reported as 'decode'. With ``settings.hands``,
-    mediapipe's hand landmarker also runs on the subject's hands (core/fingers.py), timed as
+    mediapipe's hand landmarker also runs on the subject's hands (core/detect/fingers.py), timed as
     'hands'."""
     settings = settings or DetectOptions()
     segmentation, hands = settings.segmentation, settings.hands
@@ -304,7 +304,7 @@ def _detect_chunk(job: tuple) -> Detections:
 
 def _nearest_person(video: Path, frame: int, box: np.ndarray) -> np.ndarray | None:
     """The box of the person in ``frame`` most like ``box`` (overlap, then centre distance and
-    size), among those core.people finds; None where nobody is there (then whoever comes)."""
+    size), among those core.detect.people finds; None where nobody is there (then whoever comes)."""
     from .keypoints import box_iou
     from .people import people_in_frame
 

@@ -275,7 +275,7 @@ class MediaPipeDetector:
         self.input_max_side = int(input_max_side)
         self.tracker = SubjectTracker()
         self.redetections = 0
-        #: a chosen subject (core/people.py): the video-mode tracker runs on a crop following them
+        #: a chosen subject (core/detect/people.py): the video-mode tracker runs on a crop following them
         self.follow_crop = subject_box is not None
         if subject_box is not None:
             self.tracker.last_box, self.tracker.keep = np.asarray(subject_box, float), True
@@ -390,7 +390,7 @@ class MediaPipeDetector:
 
     def detect_still(self, frame_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """The still-image detector's most prominent person in ``frame_rgb``: (keypoints (15, 2)
-        px, conf (15,)), or None (core.people.people_in_frame runs it again and again)."""
+        px, conf (15,)), or None (core.detect.people.people_in_frame runs it again and again)."""
         if self._still is None:
             self._still = self._mp_pose.Pose(static_image_mode=True, **self._kwargs)
         h, w = frame_rgb.shape[:2]
@@ -485,7 +485,7 @@ def _read_people(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
 
 def openpose_people(folder: str | Path, frames: range, scan: list[int]) -> list[tuple[int, list[np.ndarray]]]:
     """[(index within ``frames``, the boxes of the people in that frame's file)] for the frame
-    indices ``scan`` (core.people.match_people's input)."""
+    indices ``scan`` (core.detect.people.match_people's input)."""
     by_frame = _openpose_files(Path(folder))
     out = []
     for i in scan:
@@ -502,7 +502,7 @@ def load_openpose(
     (T, 15, 2) px, conf (T, 15) for the video frames ``frames`` (default: every file). Files are
     matched to frames by the frame number in their name (OpenPose's own naming), else by order;
     a frame without a file has nobody in it. The main subject is kept when several people are
-    in a frame (``subject_box``: the chosen person's first box, core/people.py)."""
+    in a frame (``subject_box``: the chosen person's first box, core/detect/people.py)."""
     by_frame = _openpose_files(Path(folder))
     wanted = list(frames) if frames is not None else list(by_frame)
     if not any(f in by_frame for f in wanted):

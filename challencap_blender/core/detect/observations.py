@@ -15,7 +15,7 @@ from .contacts import contact_probabilities, torso_lengths_px
 from .keypoints import fix_label_flips
 from .silhouette import Silhouettes
 
-#: the two hands' order swapped (core/fingers.py: left, right)
+#: the two hands' order swapped (core/detect/fingers.py: left, right)
 HANDS_SWAP = np.array([1, 0])
 
 
@@ -23,14 +23,14 @@ HANDS_SWAP = np.array([1, 0])
 class Observations:
     """What the solving stages see of T frames. Per frame:
 
-    * ``keypoints`` (T, 15, 2) px and ``confidence`` (T, 15): capture's C (core/confidence.py's
+    * ``keypoints`` (T, 15, 2) px and ``confidence`` (T, 15): capture's C (core/detect/confidence.py's
       calibrated P(right), or the detector's score);
     * ``visibility`` (T, 15): the detector's own score (HybridNet weights trained on it take it);
     * ``world`` (T, 15, 3) m: mediapipe's metric, hip-centred joints (NaN where nobody);
     * ``landmarks`` (T, 33, 3) [x px, y px, visibility] and ``landmarks_world`` (T, 33, 3) m:
       all of mediapipe's landmarks;
     * ``silhouettes``: the person's masks, always in the video's own (distorted) pixels;
-    * ``contacts`` (T, 4): heel and toe contact probabilities, left then right (core/contacts.py);
+    * ``contacts`` (T, 4): heel and toe contact probabilities, left then right (core/detect/contacts.py);
     * ``hands``: ((T, 2, 21, 3) m, (T, 2, 21, 2) px), the left and right hand's landmarks;
     * ``frame_times`` (T,) s: each frame's timestamp in the video (NaN: none);
     * ``flips`` (T,) bool: the frames whose left/right labels the flip fix swapped;
@@ -95,12 +95,12 @@ def score_detections(
 ) -> Observations:
     """Capture's steps between detection and the fit, shared by everything that must see what
     capture sees (the rendered training takes, the benchmarks). ``found``: what the detection
-    pass returned (core.detection.Detections: keypoints (T, 15, 2), the detector's scores (T, 15),
+    pass returned (core.detect.detection.Detections: keypoints (T, 15, 2), the detector's scores (T, 15),
     and where it had them its world joints, masks, 33 landmarks, hands and frame times). The
     label-flip fix swaps every per-frame side at once; then the confidence C ('calibrated':
-    core/confidence.py, which needs the world joints; 'visibility': the detector's score), with
+    core/detect/confidence.py, which needs the world joints; 'visibility': the detector's score), with
     its ``features`` kept where asked; with the landmarks and the video's ``fps``, the feet's
-    contact probabilities (T, 4) (core/contacts.py)."""
+    contact probabilities (T, 4) (core/detect/contacts.py)."""
     keypoints, visibility = found.keypoints, found.confidence
     if fix_flips:
         keypoints, visibility, flips = fix_label_flips(keypoints, visibility)

@@ -6,7 +6,7 @@ wrong bones. ``fit_phenotype`` estimates the six sliders (gender, age, muscle, w
 proportions) from the motion so far, before the robust optimization:
 
 - the pose (quats) stays as the earlier stages found it; on up to ``max_frames`` confident
-  frames the posed keypoints (the detector's definitions, core/landmarks.py) are a linear
+  frames the posed keypoints (the detector's definitions, core/model/landmarks.py) are a linear
   function of the sliders around the current body (anny's own shape, differenced per slider)
   plus one root translation per frame;
 - the energy is the robust reprojection error of the confident keypoints (soft-L1, in tenths of
@@ -20,11 +20,11 @@ proportions) from the motion so far, before the robust optimization:
 
 One camera cannot tell a body s times larger and s times farther from the original: the
 keypoints fix the proportions, not the size. mediapipe's world landmarks do not know the size
-either (their bone lengths hardly follow the performer's: scripts/world_landmarks_error.py),
+either (their bone lengths hardly follow the performer's: scripts/models/world_landmarks_error.py),
 so only their proportions are used and the height stays the starting body's (the body's
 ``height`` slider, which a user who knows the performer sets). The root translation is
 rescaled by the fitted depth so the motion stays where it projects. The weights (SIGMA_PRIOR,
-LAMBDA_BONES) were chosen on the training takes by scripts/benchmark_shape.py.
+LAMBDA_BONES) were chosen on the training takes by scripts/bench/shape.py.
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ NOISE_2D = 0.1
 #: the bone-length residual's unit (relative error of a bone's length)
 NOISE_BONE = 0.1
 #: the prior's standard deviation per slider (slider units); chosen on 17 training takes
-#: (scripts/benchmark_shape.py --every 2): proportions error 8.6 mm with anny's average body,
+#: (scripts/bench/shape.py --every 2): proportions error 8.6 mm with anny's average body,
 #: 8.0 at 0.15, 9.9 at 0.3, 13.9 at 1 - the detections say little about proportions
 SIGMA_PRIOR = 0.15
 #: the world landmarks' bone-length shares' weight against the reprojection: off, as chosen on

@@ -194,7 +194,7 @@ def infer(
     cross-fades; deterministic (eval mode). A motion shorter than a window is one window.
     ``world`` (world_map's (Q_W (T, 15, 4), V_W (T, 15))) feeds a generator built with
     ``world_input`` (ignored by one without; missing: no landmarks in any frame).
-    ``cancel`` is checked before every WINDOW_BATCH windows (core.progress.CancelledError)."""
+    ``cancel`` is checked before every WINDOW_BATCH windows (core.util.progress.CancelledError)."""
     model.eval()
     device = next(model.parameters()).device
     T = len(quats)
@@ -255,7 +255,7 @@ def load_generator(path: str | Path = SHIPPED_WEIGHTS) -> tuple[HybridGenerator,
     if not path.exists():
         raise FileNotFoundError(f"{path}: no HybridNet weights (train them: python -m challencap_blender train)")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        state = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain data only
     except Exception as exc:  # torch raises many kinds on a corrupt or foreign file
         raise ValueError(f"{path}: not a readable HybridNet weights file ({exc})") from None
     if not isinstance(state, dict) or state.get("format") != WEIGHTS_FORMAT:
@@ -277,7 +277,7 @@ def load_generator(path: str | Path = SHIPPED_WEIGHTS) -> tuple[HybridGenerator,
 def trained_confidence(meta: dict) -> str:
     """The kind of keypoint confidence a generator was trained on, from its metadata
     (load_generator): 'calibrated' for rendered takes with the calibrated confidence
-    (core/confidence.py), else 'visibility' (mediapipe's score, or the error model's imitation)."""
+    (core/detect/confidence.py), else 'visibility' (mediapipe's score, or the error model's imitation)."""
     data = meta.get("config", {}).get("data", {})
     return "calibrated" if data.get("detector") == "render" and data.get("confidence") == "calibrated" else "visibility"
 
@@ -331,7 +331,7 @@ def correct_motion(
     the ensemble's symmetries, as a camera-frame map is). ``model``
     defaults to the shipped weights; ``window`` to the model's training window (32 frames for
     a model not loaded from a file), ``overlap`` to a quarter of it; ``cancel`` is checked
-    before every pass (core.progress.CancelledError).
+    before every pass (core.util.progress.CancelledError).
 
     ``ensemble`` runs G on the 16 versions of the input that the monocular problem cannot tell
     apart - 4 camera rolls about the optical axis x mirrored or not x played forwards or

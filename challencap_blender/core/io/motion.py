@@ -13,8 +13,8 @@ A mediapipe capture also writes the detector's own 33 landmarks in its order
 (keypoints.MEDIAPIPE_LANDMARK_NAMES; label flips undone): landmarks2d (T, 33, 2) px,
 landmarks_visibility (T, 33), landmarks_world (T, 33, 3) m (hip-centred, NaN where nobody);
 with the anny body, landmarks3d_cam (T, 33, 3) m: those landmarks on the captured body, in
-the detector's own definitions (core/landmarks.py), camera frame;
-and the feet (core/contacts.py): contacts (T, 4) P(contact) of left heel, left toe, right heel,
+the detector's own definitions (core/model/landmarks.py), camera frame;
+and the feet (core/detect/contacts.py): contacts (T, 4) P(contact) of left heel, left toe, right heel,
 right toe, and ground_plane (4,) [n, d] in the camera frame (n·X + d = height over it, m).
 """
 

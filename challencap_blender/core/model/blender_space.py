@@ -73,8 +73,8 @@ def motion_foot_height(motion) -> float:
 
 
 def motion_camera_matrix(motion, foot_height: float | None = None) -> np.ndarray:
-    """The capture camera's Blender matrix_world (4, 4) for a core.motion.Motion: the performer
-    on the ground under the feet in contact where the capture found it (core/contacts.py), else
+    """The capture camera's Blender matrix_world (4, 4) for a core.io.motion.Motion: the performer
+    on the ground under the feet in contact where the capture found it (core/detect/contacts.py), else
     on the ground below the ankles (ground_camera_matrix)."""
     height = motion_foot_height(motion) if foot_height is None else foot_height
     return ground_camera_matrix(motion.joints3d(), height, motion.extras.get("ground_plane"))

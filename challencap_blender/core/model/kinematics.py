@@ -1,5 +1,5 @@
 """Forward kinematics of the capture skeleton with analytic Jacobians, shared by the initial
-fit (core/fit.py) and the robust optimization (core/refine.py).
+fit (core/fit/monocular.py) and the robust optimization (core/optimize/refine.py).
 
 A pose is the root rotation R (B, 3, 3), the root translation t (B, 3) metres and the joint
 angles theta (B, 30) radians (skeleton.DOF_NAMES). The solvers' parameter vector per frame has
@@ -118,7 +118,7 @@ def world_targets(world: np.ndarray, confidence: np.ndarray, error_model=None) -
     """E_W's targets from mediapipe's world joints (T, 15, 3) m (NaN where nobody; label flips
     already undone) and the keypoints' confidence (T, 15): unit bone directions (T, 14, 3) and
     per-bone weights (T, 14) = the lower confidence of the bone's two ends / 14 (0 where missing),
-    or with ``error_model`` (core.world_error.WorldErrorModel) its inverse-error weight for that
+    or with ``error_model`` (core.optimize.world_error.WorldErrorModel) its inverse-error weight for that
     bone at that confidence / 14."""
     world = np.asarray(world, float)
     u, length = bone_directions(np.nan_to_num(world))

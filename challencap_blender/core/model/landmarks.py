@@ -6,7 +6,7 @@ joint centres.
 
 ``weights/landmark_regressor.json`` holds, per landmark in mediapipe's order
 (keypoints.MEDIAPIPE_LANDMARK_NAMES), a few anny vertex indices and their weights (≥ 0, summing
-to 1). scripts/fit_landmark_regressor.py fits it on rendered training takes, where the posed
+to 1). scripts/models/fit_landmark_regressor.py fits it on rendered training takes, where the posed
 mesh is known and mediapipe saw the render. It applies to templates with anny's topology (the
 default body at any phenotype); for other templates (rigs, scans) ``regressor_for`` is None and
 capture keeps the joint centres.
@@ -112,10 +112,10 @@ class LandmarkRegressor:
 
 
 def load_landmark_regressor(path: str | Path = LANDMARK_REGRESSOR) -> LandmarkRegressor:
-    """The shipped regressor (scripts/fit_landmark_regressor.py writes it)."""
+    """The shipped regressor (scripts/models/fit_landmark_regressor.py writes it)."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no landmark regressor; run scripts/fit_landmark_regressor.py")
+        raise FileNotFoundError(f"{path}: no landmark regressor; run scripts/models/fit_landmark_regressor.py")
     return LandmarkRegressor.from_dict(json.loads(path.read_text()))
 
 

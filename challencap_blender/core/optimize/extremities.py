@@ -70,7 +70,7 @@ DEFAULT_BASIS_OFFSETS: dict[str, np.ndarray] = {
 
 @dataclass
 class HandsFeetOptions(OptionGroup):
-    """Weights of the wrist and ankle solve (core/extremities.py); chosen on synthetic takes."""
+    """Weights of the wrist and ankle solve (core/optimize/extremities.py); chosen on synthetic takes."""
 
     sigma_2d: float = option(
         0.02, help="image residual unit, as a share of the torso's length in pixels", min=1e-4, advanced=True
@@ -131,7 +131,7 @@ def _from_basis(skeleton: Skeleton, joint: str, coords: np.ndarray) -> np.ndarra
 def end_point_offsets(template) -> dict[str, np.ndarray]:
     """Per end joint, the rest offsets (K, 3) (body frame, metres) of its landmarks
     (END_LANDMARKS order) from the joint: mediapipe's own definitions on the template's surface
-    for anny's topology (core/landmarks.py), else DEFAULT_BASIS_OFFSETS scaled to the template's
+    for anny's topology (core/model/landmarks.py), else DEFAULT_BASIS_OFFSETS scaled to the template's
     forearms and shanks (the same definitions, so a rig's hands and feet turn as anny's do)."""
     from ..model.landmarks import regressor_for
 

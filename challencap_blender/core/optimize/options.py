@@ -80,7 +80,7 @@ class RefineOptions(OptionGroup):
     keypoint_model: str = option(
         "landmarks",
         help="what E_2D (and the initial fit) project: 'landmarks' (mediapipe's own landmark definitions on "
-        "the template's surface, core/landmarks.py; anny bodies only) or 'joints' (the template's joint centres)",
+        "the template's surface, core/model/landmarks.py; anny bodies only) or 'joints' (the template's joint centres)",
         choices=("landmarks", "joints"),
         advanced=True,
     )

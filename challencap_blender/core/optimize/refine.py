@@ -13,7 +13,7 @@ over the skeletal poses S_t = (θ_t, R_t, t_t) of all T frames at once (camera f
   rotation, chordal distance); residuals in units of ``sigma_angle`` radians.
 * E_2D = Σ_t 1/|C_t| Σ_{i∈C_t} c_t^i ‖Π(J_i(S_t)) − p_t^i‖²: reprojection onto the keypoints whose
   confidence c is ≥ ``min_confidence`` (C_t), each weighted by its confidence (capture's default
-  c is the calibrated P(keypoint right), core/confidence.py; with mediapipe's raw visibility,
+  c is the calibrated P(keypoint right), core/detect/confidence.py; with mediapipe's raw visibility,
   which says in view or not, c ≈ 1 and this is the paper's unweighted sum); residuals in units
   of ``sigma_2d`` × the person's median 2D height.
 * E_T = Σ_t ‖S_t − S_{t+1}‖²: adjacent frames close (angles and root rotation in ``sigma_angle``
@@ -27,7 +27,7 @@ over the skeletal poses S_t = (θ_t, R_t, t_t) of all T frames at once (camera f
   same bone of mediapipe's world landmarks (metric, hip-centred, camera-aligned: the 3D the
   detection pass returns for free), weighted by the lower confidence of its two ends, with a
   Cauchy loss (weights re-computed per LM round) so mirrored or guessed landmarks count less.
-* E_C (not in the paper; feet on the ground, core/contacts.py): where a heel is in contact
+* E_C (not in the paper; feet on the ground, core/detect/contacts.py): where a heel is in contact
   (weight w = its probability through ``contact_gate``), the ankle A stays still from frame to
   frame (``lambda_c``) and, with ``lambda_g`` > 0, at its rest height h over the ground plane
   (n, d): Σ_t Σ_feet λ_c min(w_t, w_t+1)‖A_t − A_t+1‖² + λ_g w_t (n·A_t + d − h)², residuals in

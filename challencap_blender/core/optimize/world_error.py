@@ -1,7 +1,7 @@
 """How wrong mediapipe's world landmarks are, bone by bone: the error model that weighs E_W
 (issue 14, lever 1c).
 
-Measured on rendered training takes where the truth is known (``scripts/world_landmarks_error.py
+Measured on rendered training takes where the truth is known (``scripts/models/world_landmarks_error.py
 --write``): for each of the 14 capture bones and each confidence bin (the lower calibrated
 confidence of the bone's two keypoints, bins at the training quartiles), the mean squared chord
 between the landmarks' unit bone direction and the true one, a bone and its mirror twin pooled.

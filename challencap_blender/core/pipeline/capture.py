@@ -2,7 +2,7 @@
 robust optimization -> Motion (+ check outputs).
 
 Every stage is a function of arrays with a ``progress(stage, done, total)`` callback and a
-``cancel()`` check (core.progress: raise CancelledError); nothing here touches Blender.
+``cancel()`` check (core.util.progress: raise CancelledError); nothing here touches Blender.
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def resolve_camera(info: VideoInfo, options: CaptureOptions, calibrated: Camera 
 def find_subject(
     video: Path, frames: range, info: VideoInfo, spec: str, keypoints_dir: str | None = None, tiles: bool | None = None
 ) -> tuple[list, int]:
-    """The people of the clip's first second (core/people.py; from mediapipe, or from an OpenPose
+    """The people of the clip's first second (core/detect/people.py; from mediapipe, or from an OpenPose
     folder's files) and the index of the one ``--person`` ``spec`` picks (-1 where nobody is in
     the first second and ``spec`` is 'largest': whoever comes is followed). ``tiles``: also look
     for small people in tiles of the first frame (default: unless ``spec`` is 'largest', which

@@ -28,7 +28,7 @@ STAGES = ("init", "hybrid", "refine")
 BLENDER_SENSOR_MM = 36.0
 
 
-#: --smoothness's default: the temporal weights as chosen (core/refine.py, core/extremities.py)
+#: --smoothness's default: the temporal weights as chosen (core/optimize/refine.py, core/optimize/extremities.py)
 DEFAULT_SMOOTHNESS = 0.5
 
 
@@ -58,7 +58,7 @@ class BodyOptions(OptionGroup):
     keep_shape: bool = option(
         False,
         help="use the sliders as they are; otherwise they start the fit of the performer's proportions "
-        "to the clip before the robust optimization (core/shape.py)",
+        "to the clip before the robust optimization (core/fit/shape.py)",
         flag="--keep-shape",
         aliases=("keep_shape",),
     )
@@ -173,7 +173,7 @@ class CaptureOptions(OptionGroup):
     fix_label_flips: bool = option(True, help="undo the detector's whole-body left/right label flips")
     confidence: str = option(
         "calibrated",
-        help="keypoint confidence C: 'calibrated' (P(keypoint right) from mediapipe's cues, core/confidence.py) "
+        help="keypoint confidence C: 'calibrated' (P(keypoint right) from mediapipe's cues, core/detect/confidence.py) "
         "or 'visibility' (mediapipe's score); an OpenPose folder keeps its own scores",
         choices=("calibrated", "visibility"),
         advanced=True,
@@ -201,17 +201,18 @@ class CaptureOptions(OptionGroup):
     )
     hands_feet: bool = option(
         True,
-        help="turn the wrists and ankles to mediapipe's hand and foot landmarks (mediapipe only; core/extremities.py)",
+        help="turn the wrists and ankles to mediapipe's hand and foot landmarks (mediapipe only; "
+        "core/optimize/extremities.py)",
     )
     hands: bool = option(
         False,
         help="fingers: mediapipe's hand landmarker on the subject's hands, finger curls baked onto rigs with finger "
-        "bones (Rigify, Mixamo, UE); adds ~50 % to the capture time (scripts/benchmark_speed.py), so off by default",
+        "bones (Rigify, Mixamo, UE); a second detector on every frame, so off by default (docs/benchmarks.md)",
     )
     detect_workers: int = option(
         0,
         help="processes for the detection pass over overlapping chunks: 0 = one per core (up to 4) for clips of "
-        "300 frames or more, 1 = one stream (core/detection.py)",
+        "300 frames or more, 1 = one stream (core/detect/detection.py)",
         min=0,
         max=32,
         advanced=True,
@@ -219,8 +220,7 @@ class CaptureOptions(OptionGroup):
     detect_max_side: int = option(
         0,
         help="shrink the frames to this many px on their longer side before mediapipe's tracker sees them (0 = as "
-        "decoded): faster, less accurate; on synth takes 4K shrunk to 1920 takes 40 % less detection time and "
-        "adds 4 % to the median 2D error, 18 % to its 90th percentile (scripts/benchmark_detector_input.py)",
+        "decoded): faster detection of 4K video for some 2D accuracy (docs/benchmarks.md)",
         min=0,
         max=16384,
         advanced=True,
@@ -352,3 +352,35 @@ def load_provenance(path: str | Path) -> dict[str, Any]:
     if not isinstance(record, dict) or not isinstance(record.get("options"), dict):
         raise ValueError(f"{path} has no saved options")
     return record["options"]
+
+
+def options_markdown() -> str:
+    """docs/options.md: every capture option, group by group, as the schema declares it (its
+    key in batch jobs and motion.npz, its CLI flag, default, range or choices, and help)."""
+    titles = {name: g["help"] for name, g in schema.groups(CaptureOptions).items()}
+    out = [
+        "# Capture options",
+        "",
+        "Generated from the options schema (`challencap_blender/core/pipeline/options.py`) by",
+        "`.venv/bin/python -m scripts.options_doc`; a test fails when this page is stale. Every option",
+        "is a CLI flag of `capture`, a key of a batch job (`jobs.toml`) and, unless noted in",
+        "[panel.md](panel.md), a property of the Blender panel; the resolved options are saved in every",
+        "capture's `motion.npz` (`options`).",
+    ]
+    group = None
+    for leaf in option_leaves():
+        if leaf.group != group:
+            group = leaf.group
+            out += [
+                "",
+                f"## {titles[group].capitalize() if group else 'General'}" + (f" (`{group}`)" if group else ""),
+                "",
+            ]
+            out += ["| key | flag | default | values | what it does |", "|---|---|---|---|---|"]
+        lo, hi, choices = leaf.meta["min"], leaf.meta["max"], leaf.meta["choices"]
+        values = ", ".join(map(str, choices)) if choices else leaf.kind
+        if lo is not None or hi is not None:
+            values += f" in [{'' if lo is None else lo}, {'' if hi is None else hi}]"
+        help_text = leaf.help.replace("|", "\\|") + (" (advanced)" if leaf.meta["advanced"] else "")
+        out.append(f"| `{leaf.key}` | `{leaf.flag}` | `{leaf.shown_default}` | {values} | {help_text} |")
+    return "\n".join(out) + "\n"

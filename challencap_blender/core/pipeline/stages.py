@@ -76,7 +76,7 @@ class StageResult:
     """The motion after the chosen stages: quats (T, 15, 4) wxyz and root_t (T, 3) m in the
     camera frame; the initial fit; the refinement (None if not run); per-stage motions in
     ``extras`` (quats_init, root_t_init, quats_hybrid, refine_energies, template_phenotype);
-    seconds per stage; the template the motion is on (the body fitted by core/shape.py where
+    seconds per stage; the template the motion is on (the body fitted by core/fit/shape.py where
     ``fits_shape``, else the one given) and that fit (or None)."""
 
     quats: np.ndarray
@@ -85,7 +85,7 @@ class StageResult:
     refinement: RefineResult | None
     extras: dict[str, np.ndarray]
     timings: dict[str, float]
-    template: Template  # the body the motion is on: the fitted one where core.shape ran
+    template: Template  # the body the motion is on: the fitted one where core.fit.shape ran
     shape: ShapeFit | None = None
     inputs: RefineInputs | None = None  # what the optimization started from (Refine Again)
 
@@ -118,8 +118,8 @@ def solve_stages(
     """The capture's solving stages on ``observations`` (detect/observations.py; keypoints and
     landmarks in undistorted pixels, silhouettes as detected or None): the initial fit, the
     wrists and ankles from the hand and foot landmarks (with ``options.hands_feet``,
-    core/extremities.py), HybridNet, the body's proportions fitted to the clip for the default
-    body (``fits_shape``; core/shape.py; the optimization and everything after it use that body,
+    core/optimize/extremities.py), HybridNet, the body's proportions fitted to the clip for the default
+    body (``fits_shape``; core/fit/shape.py; the optimization and everything after it use that body,
     and ``extras['template_phenotype']`` (JSON) says which), then finish_stages.
     The initial fit and HybridNet run on the given body (quats_init, root_t_init stay as they
     found them). With contacts, ``extras`` also holds them and ``ground_plane`` (4,).
@@ -295,7 +295,7 @@ def finish_stages(
             [[*refinement.energies.get(k, (0.0, 0.0))] for k in ("3d", "2d", "temporal", "silhouette")]
         )
     if options.hands_feet and seen.landmarks is not None:
-        if resolve_ends:  # again on the final limbs (core/extremities.py's docstring)
+        if resolve_ends:  # again on the final limbs (core/optimize/extremities.py's docstring)
             quats, evidence = _solve_ends(template, inputs.camera.K, quats, root_t, seen, run)
         if evidence is not None:
             extras["hands_feet_evidence"] = evidence
@@ -342,7 +342,7 @@ def _solve_ends(template, K, quats, root_t, seen: Observations, run: _Run):
 
 
 def fits_shape(template: Template, options: CaptureOptions) -> bool:
-    """Whether capture fits the body's proportions to the clip (core/shape.py): for the default
+    """Whether capture fits the body's proportions to the clip (core/fit/shape.py): for the default
     anny body, unless ``body.keep_shape``; rigs, scans and saved templates keep their shape."""
     return (
         options.template == "anny"
@@ -355,7 +355,7 @@ def fits_shape(template: Template, options: CaptureOptions) -> bool:
 def ground_plane(template: Template, quats: np.ndarray, root_t: np.ndarray, contacts: np.ndarray) -> np.ndarray:
     """The ground plane (4,) [n, d] (camera frame; n·X + d = height, m) under a motion (quats
     (T, 15, 4) wxyz, root_t (T, 3) m): through its ankles where the heels are in contact
-    (contacts (T, 4)), lowered by the template's ankle heights (core.contacts.ground_from_ankles)."""
+    (contacts (T, 4)), lowered by the template's ankle heights (core.detect.contacts.ground_from_ankles)."""
     joints = in_frame_chunks(template.skeleton.joints_from_quats, np.asarray(quats, float), np.asarray(root_t, float))
     ankles = joints[:, [JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]]]
     return ground_from_ankles(ankles, np.asarray(contacts)[:, HEELS], ankle_heights(template), body_up(joints))

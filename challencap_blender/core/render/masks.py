@@ -13,7 +13,7 @@ def render_masks(
     vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, image_size: tuple[int, int], max_side: int = MASK_MAX_SIDE
 ) -> Silhouettes:
     """Rasterize posed meshes: vertices (T, V, 3) camera frame (OpenCV axes, metres), faces
-    (F, 3), K (3, 3) -> their silhouettes at the stored size (core.raster's z-buffer coverage;
+    (F, 3), K (3, 3) -> their silhouettes at the stored size (core.render.raster's z-buffer coverage;
     a single cv2.fillPoly of all triangles would fill overlapping ones even-odd, with holes)."""
     (h, w), scale = mask_shape(image_size, max_side)
     verts = np.asarray(vertices, float)

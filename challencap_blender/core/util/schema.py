@@ -67,6 +67,20 @@ class Leaf:
     def help(self) -> str:
         return self.meta["help"]
 
+    @property
+    def flag(self) -> str:
+        """The command line's flag for it: the declared one, else '--' + the key with dashes."""
+        return self.meta["flag"] or "--" + self.key.replace("_", "-")
+
+    @property
+    def shown_default(self) -> str:
+        """The default as a user types it ('none', 'a,b' for a list)."""
+        if self.default is None:
+            return "none"
+        if isinstance(self.default, tuple):
+            return ",".join(map(str, self.default))
+        return str(self.default).lower() if isinstance(self.default, bool) else str(self.default)
+
     def coerce(self, value: Any) -> Any:
         """``value`` as this option's type, checked against its range and choices (ValueError
         naming the option otherwise). Strings are parsed: numbers, 'true'/'false', 'a,b' lists."""

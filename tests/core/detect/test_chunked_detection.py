@@ -1,7 +1,7 @@
 """The detection pass over overlapping chunks in two processes, on real decoding and mediapipe:
 the same keypoints as one stream where one person is in view, and the same person kept across
 every seam where two are, whether a chunk's process finds them itself or is detected again
-following the previous chunk's person. (Its speed: scripts/benchmark_detection.py.)"""
+following the previous chunk's person. (Its speed: scripts/bench/detection.py.)"""
 
 import numpy as np
 import pytest

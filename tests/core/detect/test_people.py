@@ -1,4 +1,4 @@
-"""Who capture follows (--person, core/people.py): the people of the first second, the choice,
+"""Who capture follows (--person, core/detect/people.py): the people of the first second, the choice,
 identity switches; end to end on a rendered clip with two performers."""
 
 import numpy as np

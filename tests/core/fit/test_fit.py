@@ -145,7 +145,7 @@ def test_fitting_in_windows_changes_nothing(skeleton, rng):
 
 def test_offset_keypoints_have_exact_jacobians_and_are_fitted_as_defined(template, rng):
     """Keypoints carried rigidly by the parent bones (the detector's definitions,
-    core.landmarks.keypoint_offsets): pose_jacobian with the joints as pivots matches finite
+    core.model.landmarks.keypoint_offsets): pose_jacobian with the joints as pivots matches finite
     differences, and a fit told the offsets recovers a motion whose keypoints are those points
     better than one that takes them for the joints."""
     from challencap_blender.core.model.kinematics import POSE_PARAMS, fk_with_axes, offset_points, pose_jacobian

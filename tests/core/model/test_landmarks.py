@@ -1,4 +1,4 @@
-"""mediapipe's landmarks on the template's surface (core/landmarks.py)."""
+"""mediapipe's landmarks on the template's surface (core/model/landmarks.py)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Wrists and ankles solved from mediapipe's hand and foot landmarks (core/extremities.py)."""
+"""Wrists and ankles solved from mediapipe's hand and foot landmarks (core/optimize/extremities.py)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Robust motion optimization (core/refine.py) and silhouettes (core/silhouette.py)."""
+"""Robust motion optimization (core/optimize/refine.py) and silhouettes (core/detect/silhouette.py)."""
 
 from dataclasses import replace
 
@@ -393,7 +393,7 @@ def test_feet_in_contact_stay_still_on_the_ground_plane(template, rng):
 
 
 def test_smoothness_trades_jitter_for_following_the_keypoints(skeleton, rng):
-    """--smoothness scales E_T (core/options.py): on jittery keypoints a higher S gives a motion
+    """--smoothness scales E_T (core/pipeline/options.py): on jittery keypoints a higher S gives a motion
     that accelerates less, a lower S one that follows the keypoints more closely; 0.5 keeps the
     chosen λ_T."""
     from dataclasses import replace

@@ -1,4 +1,4 @@
-"""The world landmarks' error model (core/world_error.py) that weighs E_W."""
+"""The world landmarks' error model (core/optimize/world_error.py) that weighs E_W."""
 
 import numpy as np
 import pytest

@@ -8,40 +8,16 @@ from challencap_blender.core.io.motion import REQUIRED_KEYS, Motion
 from challencap_blender.core.model.body import PHENOTYPES, anny_template
 from challencap_blender.core.model.camera import project_points
 
+T_DEMO = 10  # conftest's demo_capture: frames 40:50
 
-@pytest.mark.slow
-def test_capture_demo_writes_every_output_with_finite_values(demo_capture, template):
-    out = demo_capture
-    for name in (
-        "motion.npz",
-        "detections.npz",
-        "overlay.mp4",
-        "contact_sheet.png",
-        "foot_contacts.png",
-        "capture.blend",
-        "capture.fbx",
-        "capture.glb",
-        "capture.bvh",
-    ):
-        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
-    checks = sorted(out.glob("check_0*.png"))
-    assert len(checks) == 4
-    # the side views: the body (its check colour) standing on a grey ground under a light sky
-    import cv2
 
-    sides = sorted(out.glob("check_side_*.png"))
-    assert len(sides) == 4
-    side = cv2.imread(str(sides[0]))
-    body = (side[..., 0] > side[..., 2] + 40).mean()  # bluish (BGR)
-    assert 0.01 < body < 0.5
-    assert side[5, side.shape[1] // 2].mean() > side[-5, side.shape[1] // 2].mean() + 40  # sky over ground
-    assert not list(out.glob("*.part*"))
+def _motion_npz(out):
     with np.load(out / "motion.npz") as data:
         for key in REQUIRED_KEYS:
             assert key in data
             if data[key].dtype.kind == "f":
                 assert np.isfinite(data[key]).all(), key
-        T = 10
+        T = T_DEMO
         assert data["joints3d_cam"].shape == (T, 15, 3) and data["quats"].shape == (T, 15, 4)
         assert data["root_t"].shape == (T, 3) and data["conf"].shape == (T, 15)
         assert data["keypoints2d"].shape == (T, 15, 2) and data["keypoints_conf"].shape == (T, 15)
@@ -54,6 +30,89 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
         conf, visibility = data["keypoints_conf"], data["keypoints_visibility"]
         assert visibility.shape == (T, 15) and ((conf >= 0) & (conf <= 1)).all()
         assert np.abs(conf - visibility).max() > 0.1
+    motion = Motion.load(out / "motion.npz")
+    np.testing.assert_allclose(motion.joints3d(), np.load(out / "motion.npz")["joints3d_cam"], atol=1e-12)
+
+
+def _detections_npz(out):
+    from challencap_blender.core.io.detections import RefineInputs
+
+    inputs = RefineInputs.load(out / "detections.npz")
+    assert len(inputs.observations) == T_DEMO and inputs.quats.shape == (T_DEMO, 15, 4)
+    assert inputs.observations.silhouettes is not None and inputs.observations.contacts.shape == (T_DEMO, 4)
+
+
+def _overlay(out):
+    import cv2
+
+    cap = cv2.VideoCapture(str(out / "overlay.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == T_DEMO
+    cap.release()
+
+
+def _image(name):
+    def check(out):
+        import cv2
+
+        image = cv2.imread(str(out / name))
+        assert image is not None and image.std() > 1.0, name  # not blank
+
+    return check
+
+
+def _checks(out):
+    import cv2
+
+    checks = sorted(out.glob("check_0*.png"))
+    assert len(checks) == 4 and all(cv2.imread(str(c)) is not None for c in checks)
+
+
+def _side_checks(out):
+    # the side views: the body (its check colour) standing on a grey ground under a light sky
+    import cv2
+
+    sides = sorted(out.glob("check_side_*.png"))
+    assert len(sides) == 4
+    side = cv2.imread(str(sides[0]))
+    body = (side[..., 0] > side[..., 2] + 40).mean()  # bluish (BGR)
+    assert 0.01 < body < 0.5
+    assert side[5, side.shape[1] // 2].mean() > side[-5, side.shape[1] // 2].mean() + 40  # sky over ground
+
+
+def _exported(name):
+    def check(out):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+
+    return check
+
+
+#: every file the demo capture writes, and what makes it right
+DEMO_OUTPUTS = {
+    "motion.npz": _motion_npz,
+    "detections.npz": _detections_npz,
+    "overlay.mp4": _overlay,
+    "contact_sheet.png": _image("contact_sheet.png"),
+    "foot_contacts.png": _image("foot_contacts.png"),
+    "check_*.png": _checks,
+    "check_side_*.png": _side_checks,
+    "capture.blend": _exported("capture.blend"),
+    "capture.fbx": _exported("capture.fbx"),
+    "capture.glb": _exported("capture.glb"),
+    "capture.bvh": _exported("capture.bvh"),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("output", list(DEMO_OUTPUTS))
+def test_capture_demo_writes_the_output(demo_capture, output):
+    DEMO_OUTPUTS[output](demo_capture)
+    assert not list(demo_capture.glob("*.part*"))  # no temporary twin is left behind
+
+
+@pytest.mark.slow
+def test_demo_landmarks_reproject_and_the_ground_is_under_the_feet(demo_capture):
+    with np.load(demo_capture / "motion.npz") as data:
+        T = T_DEMO
         # mediapipe's 33 landmarks, flip-fixed; the same on the captured body; the feet
         assert data["landmarks2d"].shape == (T, 33, 2) and data["landmarks_world"].shape == (T, 33, 3)
         assert data["landmarks3d_cam"].shape == (T, 33, 3) and np.isfinite(data["landmarks3d_cam"]).all()
@@ -66,6 +125,11 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
         # the ground is under the performer: the pelvis is 0.6-1.3 m over it, up is towards -y (image up)
         assert 0.6 < np.median(data["joints3d_cam"][:, 0] @ plane[:3] + plane[3]) < 1.3
         assert plane[1] < -0.5
+
+
+@pytest.mark.slow
+def test_demo_body_is_fitted_to_the_clip(demo_capture):
+    with np.load(demo_capture / "motion.npz") as data:
         # the default body's proportions were fitted to the clip; the motion is on that body
         body = json.loads(str(data["template_phenotype"]))
         assert body["fitted"] is True and set(body["phenotype"]) == set(PHENOTYPES)
@@ -73,24 +137,35 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
         fitted = anny_template(**body["phenotype"])
         np.testing.assert_allclose(data["rest_joints"], fitted.joints, atol=1e-9)
         assert abs(body["height_m"] - fitted.height) < 1e-3
-        # the wrists and ankles turned to the detector's hand and foot landmarks: those landmarks
-        # on the captured body reproject closer to the detections than with them at rest
-        from challencap_blender.core.model.landmarks import load_landmark_regressor, posed_landmarks
-        from challencap_blender.core.optimize.extremities import END_JOINT_INDICES, END_LANDMARKS, _landmark_indices
 
-        assert data["hands_feet_evidence"].shape == (T, 4) and (data["hands_feet_evidence"] > 0).any()
+
+@pytest.mark.slow
+def test_demo_wrists_and_ankles_follow_the_hand_and_foot_landmarks(demo_capture):
+    """Those landmarks on the captured body reproject closer to the detections than with the
+    wrists and ankles at rest."""
+    from challencap_blender.core.model.landmarks import load_landmark_regressor, posed_landmarks
+    from challencap_blender.core.optimize.extremities import END_JOINT_INDICES, END_LANDMARKS, _landmark_indices
+
+    with np.load(demo_capture / "motion.npz") as data:
+        fitted = anny_template(**json.loads(str(data["template_phenotype"]))["phenotype"])
+        assert data["hands_feet_evidence"].shape == (T_DEMO, 4) and (data["hands_feet_evidence"] > 0).any()
         assert not np.allclose(np.abs(data["quats"][:, END_JOINT_INDICES, 0]), 1.0)
         at_rest = data["quats"].copy()
         at_rest[:, END_JOINT_INDICES] = [1.0, 0.0, 0.0, 0.0]
+        lm_px = project_points(data["landmarks3d_cam"], data["K"])
         rest_px = project_points(posed_landmarks(fitted, at_rest, data["root_t"], load_landmark_regressor()), data["K"])
         ends = np.concatenate([_landmark_indices(j)[1:] for j in END_LANDMARKS])
-        seen_ends = seen[:, ends]
+        seen_ends = (data["landmarks_visibility"] > 0.8)[:, ends]
         solved_err = np.linalg.norm(lm_px[:, ends] - data["landmarks2d"][:, ends], axis=-1)[seen_ends]
         rest_err = np.linalg.norm(rest_px[:, ends] - data["landmarks2d"][:, ends], axis=-1)[seen_ends]
         assert np.median(solved_err) < np.median(rest_err), (np.median(solved_err), np.median(rest_err))
-    motion = Motion.load(out / "motion.npz")
-    np.testing.assert_allclose(motion.joints3d(), np.load(out / "motion.npz")["joints3d_cam"], atol=1e-12)
-    # the fitted skeleton reprojects onto the detections
+
+
+@pytest.mark.slow
+def test_demo_stages_reproject_onto_the_detections(demo_capture):
+    """Each stage is saved; the initial fit reprojects onto the detections, HybridNet stays near
+    them, and the robust optimization (E_2D) brings the motion back onto them."""
+    motion = Motion.load(demo_capture / "motion.npz")
     confident = motion.keypoints_conf > 0.5
     assert str(motion.extras["stages"]) == "init,hybrid,refine"
     root_init = motion.extras["root_t_init"]
@@ -99,19 +174,12 @@ def test_capture_demo_writes_every_output_with_finite_values(demo_capture, templ
         joints = motion.skeleton.joints_from_quats(quats, root_t)
         return np.median(np.linalg.norm(project_points(joints, motion.K) - motion.keypoints2d, axis=-1)[confident])
 
-    # each stage is saved; the initial fit reprojects onto the detections, HybridNet stays near
-    # them, and the robust optimization (E_2D) brings the motion back onto them
     init = reprojection(motion.extras["quats_init"], root_init)
     hybrid = reprojection(motion.extras["quats_hybrid"], root_init)
     final = reprojection(motion.quats, motion.root_t)
     assert init < 15.0 and hybrid < 40.0
     assert not np.allclose(motion.extras["quats_init"], motion.extras["quats_hybrid"])
     assert final < hybrid and final < 20.0, (init, hybrid, final)
-    import cv2
-
-    cap = cv2.VideoCapture(str(out / "overlay.mp4"))
-    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 10
-    cap.release()
 
 
 def test_the_confidence_option_keeps_mediapipes_visibility_as_c(tmp_path):

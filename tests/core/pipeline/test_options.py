@@ -96,7 +96,7 @@ def test_every_option_reaches_the_command_line(tmp_path):
         if leaf.key in UNREACHABLE.get("cli", {}):
             continue
         value = _sample(leaf, tmp_path)
-        flag = leaf.meta["flag"] or "--" + leaf.key.replace("_", "-")
+        flag = leaf.flag
         if leaf.kind == "bool":
             argv = [flag if value else "--no-" + flag[2:]]
         else:
@@ -118,7 +118,7 @@ def test_every_commands_help_prints_and_lists_its_options(command, capsys):
     if command == "capture":
         for leaf in option_leaves():
             if leaf.key not in UNREACHABLE.get("cli", {}):
-                assert (leaf.meta["flag"] or "--" + leaf.key.replace("_", "-")) in out, leaf.key
+                assert leaf.flag in out, leaf.key
 
 
 def test_every_option_reaches_the_batch_jobs_file(tmp_path):

@@ -1,4 +1,4 @@
-"""Per-frame work on long takes in chunks of frames (core/frames.py): the same answer."""
+"""Per-frame work on long takes in chunks of frames (core/util/frames.py): the same answer."""
 
 import numpy as np
 import pytest
