@@ -20,10 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.io.truth import save_truth
 from ..core.model.body import PHENOTYPES, anny_template
 from ..core.model.camera import intrinsics_from_fov
 from ..core.model.skeleton import JOINT_INDEX, JOINT_NAMES, quat_to_rotmat, rotmat_to_quat
-from ..core.util.files import atomic_write, atomic_write_text
+from ..core.util.files import atomic_write_text
 from ..core.util.progress import CancelFn, ProgressFn, check_cancel, no_progress
 from . import augment
 from .retarget import retarget
@@ -261,6 +262,5 @@ def write_synth(film: Film, out: str | Path) -> dict[str, Path]:
         raise
     K = film.K
     atomic_write_text(out / "intrinsics.txt", f"{K[0, 0]:.6f},{K[1, 1]:.6f},{K[0, 2]:.6f},{K[1, 2]:.6f}\n")
-    with atomic_write(out / "truth.npz") as tmp:
-        np.savez_compressed(tmp, masks=np.stack(masks), mask_scale=np.float64(scale), **film.truth)
+    save_truth(out / "truth.npz", film.truth, np.stack(masks), scale)
     return {"video": out / "video.mp4", "truth": out / "truth.npz", "intrinsics": out / "intrinsics.txt"}

@@ -96,6 +96,10 @@ class Table:
 
     def markdown(self) -> str:
         """The table as markdown, its title above it."""
+        return "\n".join([self.title, "", self.body_markdown()])
+
+    def body_markdown(self) -> str:
+        """The table alone as markdown (header, rule, rows): what the docs copy."""
         fmt = [self.formats.get(c) for c in self.columns]
         head = "| " + " | ".join(self.columns) + " |"
         rule = "|" + "|".join("---" if i == 0 else "---:" for i in range(len(self.columns))) + "|"
@@ -105,13 +109,18 @@ class Table:
             + " |"
             for r in self.rows
         ]
-        return "\n".join([self.title, "", head, rule, *body])
+        return "\n".join([head, rule, *body])
 
     def print(self) -> None:
         print(self.markdown() + "\n", flush=True)
 
     def as_dict(self) -> dict:
-        return {"title": self.title, "columns": self.columns, "rows": self.rows}
+        return {"title": self.title, "columns": self.columns, "formats": self.formats, "rows": self.rows}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Table:
+        """The Table a results file keeps (``as_dict``)."""
+        return cls(d["title"], list(d["columns"]), dict(d.get("formats") or {}), [list(r) for r in d["rows"]])
 
 
 class Results:
@@ -120,6 +129,7 @@ class Results:
 
     def __init__(self, name: str, args: argparse.Namespace | dict | None = None):
         self.name, self.tables, self.notes = name, [], []
+        self.commit = commit()  # the code that runs, taken before it runs
         self.args = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args or {}).items()} if not isinstance(
             args, dict
         ) else args  # fmt: skip
@@ -142,7 +152,7 @@ class Results:
         record = {
             "benchmark": self.name,
             "command": f"python -m scripts.bench.{self.name} " + " ".join(sys.argv[1:]),
-            "commit": commit(),
+            "commit": self.commit,
             "machine": machine(),
             "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "arguments": self.args,
@@ -206,7 +216,67 @@ def recorded(name: str):
     """Run a benchmark that prints its report as markdown: what it prints still goes to stdout,
     and on success its tables and lines are kept in results/NAME.json (parse_markdown), with the
     command line it ran with."""
-    tee = _Tee(sys.stdout)
+    tee, started_at = _Tee(sys.stdout), commit()
     with contextlib.redirect_stdout(tee):
         yield
-    parse_markdown(name, tee.buffer_.getvalue(), {"argv": sys.argv[1:]}).write()
+    results = parse_markdown(name, tee.buffer_.getvalue(), {"argv": sys.argv[1:]})
+    results.commit = started_at
+    results.write()
+
+
+#: where a docs page copies a results table: ``<!-- results: results/NAME.json#INDEX -->``
+_MARKER = re.compile(r"<!-- results: (results/[\w.-]+\.json)#(\d+) -->")
+
+
+def results_tables(text: str) -> list[tuple[str, int, str, str]]:
+    """The results tables a markdown page copies: (results file, table index, the command line
+    that names them, the table as the page has it), in the page's order."""
+    lines, out = text.splitlines(), []
+    for i, line in enumerate(lines):
+        m = _MARKER.search(line)
+        if not m:
+            continue
+        j = i + 1
+        command = lines[j] if j < len(lines) else ""
+        while j < len(lines) and not lines[j].startswith("|"):
+            j += 1
+        k = j
+        while k < len(lines) and lines[k].startswith("|"):
+            k += 1
+        out.append((m.group(1), int(m.group(2)), command, "\n".join(lines[j:k])))
+    return out
+
+
+def refresh_tables(path: Path) -> str:
+    """``path``'s text with every results table it copies rewritten from its results file, and the
+    line under each marker naming the command and the file."""
+    lines = path.read_text().splitlines()
+    out, i = [], 0
+    while i < len(lines):
+        m = _MARKER.search(lines[i])
+        out.append(lines[i])
+        i += 1
+        if not m:
+            continue
+        record = json.loads((ROOT / m.group(1)).read_text())
+        table = Table.from_dict(record["tables"][int(m.group(2))])
+        machine = record["machine"]
+        made = f"{record['commit'][:7]}, {machine['cpu']}, {machine['cores']} cores, {record['date'][:10]}"
+        out.append(f"`.venv/bin/{record['command'].strip()}` → `{m.group(1)}` ({made})")
+        out.append("")
+        if i < len(lines) and lines[i].startswith("`.venv/bin/python -m scripts.bench."):
+            i += 1  # the command line this wrote before
+        while i < len(lines) and not lines[i].strip() and i + 1 < len(lines) and lines[i + 1].startswith("|"):
+            i += 1
+        while i < len(lines) and lines[i].startswith("|"):
+            i += 1
+        out.extend(table.body_markdown().splitlines())
+        if i < len(lines) and lines[i].strip():
+            out.append("")
+    return "\n".join(out) + "\n"
+
+
+if __name__ == "__main__":  # python -m scripts.bench.harness PAGE.md ...: refresh the pages' results tables
+    for page in sys.argv[1:]:
+        Path(page).write_text(refresh_tables(Path(page)))
+        print(f"refreshed {page}")

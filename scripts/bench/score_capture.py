@@ -22,25 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from challencap_blender.core.io.motion import Motion
+from challencap_blender.core.io.truth import load_truth
 from challencap_blender.core.model.metrics import acceleration_error, foot_sliding, mpjpe, pa_mpjpe, pck, still_ankles
-from challencap_blender.core.model.skeleton import JOINT_NAMES, Skeleton
+from challencap_blender.core.model.skeleton import Skeleton
 from scripts.bench.harness import recorded
-
-TRUTH_KEYS = ("joints3d_cam", "joint_names", "quats", "root_t", "K", "fps", "phenotype", "rest_joints")
-
-
-def load_truth(path: Path) -> dict[str, np.ndarray]:
-    """truth.npz as a dict, checked against its contract (ValueError naming what is missing)."""
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such file (synth writes DIR/truth.npz)")
-    with np.load(path, allow_pickle=False) as data:
-        truth = {k: data[k] for k in data.files}
-    missing = [k for k in TRUTH_KEYS if k not in truth]
-    if missing:
-        raise ValueError(f"{path}: not a synth truth file (missing {', '.join(missing)})")
-    if list(truth["joint_names"]) != list(JOINT_NAMES):
-        raise ValueError(f"{path}: joint_names differ from the capture skeleton's")
-    return truth
 
 
 def stage_motions(motion: Motion) -> dict[str, np.ndarray]:

@@ -3,7 +3,6 @@ the truth.npz contract; clear errors for bad input."""
 
 import numpy as np
 import pytest
-from support.paths import ROOT
 
 from challencap_blender.cli import main
 
@@ -110,11 +109,8 @@ def test_synth_capture_score_round_trip_and_the_truth_contract(tmp_path, capsys)
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == T and int(video.get(cv2.CAP_PROP_FRAME_WIDTH)) == 640
     video.release()
     # the capture scores against the truth, every stage it saved
-    import importlib.util
+    from scripts.bench import score_capture as score
 
-    spec = importlib.util.spec_from_file_location("score_capture", ROOT / "scripts" / "bench" / "score_capture.py")
-    score = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(score)
     capsys.readouterr()
     assert (
         score.main(

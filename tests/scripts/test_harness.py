@@ -32,7 +32,7 @@ def test_results_are_written_with_commit_machine_arguments_and_rows(tmp_path):
     assert record["benchmark"] == "demo" and record["arguments"] == {"frames": "0:10"}
     assert record["machine"]["cores"] >= 1 and record["machine"]["cpu"]
     assert record["commit"] and record["date"] and record["command"].startswith("python -m scripts.bench.demo")
-    assert record["tables"] == [{"title": "t", "columns": ["a", "b"], "rows": [["x", 1.5]]}]
+    assert record["tables"] == [{"title": "t", "columns": ["a", "b"], "formats": {}, "rows": [["x", 1.5]]}]
     assert record["notes"] == ["a line"]
 
 
