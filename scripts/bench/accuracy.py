@@ -80,7 +80,7 @@ from challencap_blender.core.render.masks import render_masks
 from challencap_blender.references.synthetic_takes import DETECTOR_MODEL, FPS, load_detector_model
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, DataConfig, load_or_build, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, TrainRun, load_config, train
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_out, recorded
 
 ROOT = Path(__file__).resolve().parents[2]
 ABLATIONS = {
@@ -496,7 +496,7 @@ def _arguments() -> argparse.Namespace:
     )
     parser.add_argument("--workers", type=int, default=2, help="processes building takes if not cached")
     parser.add_argument("--jobs", type=int, default=1, help="ablations trained at once (1 CPU thread each)")
-    parser.add_argument("--out", type=Path, default=ROOT / "out" / "benchmark", help="where accuracy.md and plots go")
+    add_out(parser, ROOT / "out" / "benchmark", "where accuracy.md and plots go")
     return parser.parse_args()
 
 

@@ -22,15 +22,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_frames, film, recorded
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -47,12 +45,7 @@ def synthetic_clips(folder: Path, clips: list[str]) -> tuple[Path, np.ndarray]:
     from challencap_blender.core.model.camera import project_points
 
     truth, writer, out = [], None, folder / "synthetic.mp4"
-    for seed, clip in enumerate(clips):
-        take = folder / clip
-        subprocess.run(
-            [sys.executable, "-m", "challencap_blender", "synth", "--clip", clip, "--out", str(take), "--seed",
-             str(seed), "--quiet"], check=True, capture_output=True,
-        )  # fmt: skip
+    for take in film(folder, clips):
         with np.load(take / "truth.npz") as d:
             truth.append(project_points(d["joints3d_cam"], d["K"]))
         info = probe(take / "video.mp4")
@@ -98,7 +91,7 @@ def truth_error(found, truth: np.ndarray) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument("--frames", type=int, default=600, help="frames of the looped demo clip")
+    add_frames(parser, 600, "frames of the looped demo clip")
     parser.add_argument("--workers", type=int, default=2, help="processes of the chunked pass")
     parser.add_argument("--clips", default="walk,kick,dance_a,cartwheel,punch,run,spin,jump,roll,dance_b")
     args = parser.parse_args()

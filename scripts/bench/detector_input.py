@@ -17,33 +17,18 @@ CPU seconds over it. Prints a markdown table.
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from scripts.bench.harness import recorded
+from scripts.bench.harness import film, recorded
 
 ROOT = Path(__file__).resolve().parents[2]
 
 #: the confidence above which a keypoint counts as found
 CONFIDENT = 0.5
-
-
-def film(folder: Path, clips: list[str], size: str) -> list[Path]:
-    """``synth`` takes of ``clips`` at ``size`` (seed = their order)."""
-    takes = []
-    for seed, clip in enumerate(clips):
-        take = folder / clip
-        subprocess.run(
-            [sys.executable, "-m", "challencap_blender", "synth", "--clip", clip, "--out", str(take), "--seed",
-             str(seed), "--size", size, "--quiet"], check=True, capture_output=True,
-        )  # fmt: skip
-        takes.append(take)
-    return takes
 
 
 def detect_take(take: Path, side: int):

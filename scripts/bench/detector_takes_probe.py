@@ -27,14 +27,14 @@ from challencap_blender.core.model.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP,
 from challencap_blender.references.synthetic_takes import load_detector_model, make_synthetic_take
 from challencap_blender.training.dataset import DataConfig, take_specs
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_every, recorded
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--split", default="test")
     parser.add_argument("--takes", type=int, default=8)
-    parser.add_argument("--every", type=int, default=3)
+    add_every(parser, 3)
     args = parser.parse_args()
     config: DataConfig = load_config(DEFAULT_CONFIG).data
     specs = take_specs(args.split, config)[:: args.every][: args.takes]

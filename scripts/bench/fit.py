@@ -22,7 +22,7 @@ from challencap_blender.core.fit.options import FitOptions
 from challencap_blender.core.model.body import anny_template
 from challencap_blender.core.model.camera import project_points
 from challencap_blender.references import synthetic_motion as synthetic
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_frames, recorded
 
 
 def scene(skeleton, rng, kind: str, smooth: bool, T: int):
@@ -46,7 +46,7 @@ def errors(fitted, truth):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=300)
+    add_frames(parser, 300)
     parser.add_argument("--noise", type=float, default=2.0, help="keypoint noise, px (std)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()

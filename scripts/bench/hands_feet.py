@@ -43,7 +43,7 @@ from challencap_blender.core.optimize.extremities import (
     end_point_offsets,
     solve_end_joints,
 )
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_frames, recorded
 
 VERSION = "v1"
 #: each end joint's "direction" point pair, as landmark names of its own END_LANDMARKS
@@ -198,7 +198,7 @@ def prepare(seeds, frames, workers, long_side=720) -> list:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--takes", type=int, default=6, help="test takes (and as many training takes with --tune)")
-    p.add_argument("--frames", type=int, default=90)
+    add_frames(p, 90)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--long-side", type=int, default=720, help="px the takes are rendered at (720: the training takes')")
     p.add_argument("--tune", action="store_true", help="grid-search the weights on training takes first")

@@ -277,6 +277,8 @@ def refresh_tables(path: Path) -> str:
 
 
 if __name__ == "__main__":  # python -m scripts.bench.harness PAGE.md ...: refresh the pages' results tables
+    if not sys.argv[1:] or sys.argv[1] in ("-h", "--help"):
+        raise SystemExit("usage: python -m scripts.bench.harness PAGE.md ...  (rewrites their results tables)")
     for page in sys.argv[1:]:
         Path(page).write_text(refresh_tables(Path(page)))
         print(f"refreshed {page}")

@@ -34,7 +34,7 @@ import threading
 import time
 from pathlib import Path
 
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_frames, recorded
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -136,7 +136,7 @@ def capture_one(frames: int, overrides: dict, scale: float = 1.0, workers: int =
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", default="1000,10000,36000,108000")
+    add_frames(parser, "1000,10000,36000,108000")
     parser.add_argument("--source", type=Path, default=None, help="a capture folder (default: capture the demo)")
     parser.add_argument("--silhouettes", action="store_true", help="with E_S on the demo's masks, looped alike")
     parser.add_argument("--options", default="{}", help="JSON options over the defaults, e.g. refine.window_frames")

@@ -51,7 +51,7 @@ from challencap_blender.core.pipeline.stages import solve_stages
 from challencap_blender.core.render.masks import render_masks
 from challencap_blender.references.detector_model import robust_triangulation
 from challencap_blender.templates import resolve_template
-from scripts.bench.harness import Results
+from scripts.bench.harness import Results, add_frames
 
 JOINTS = [j for j in range(15) if j != JOINT_INDEX["spine"]]
 PELVIS = JOINTS.index(JOINT_INDEX["pelvis"])
@@ -90,7 +90,7 @@ def cams_video(name: str) -> Path:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", default=None)
+    add_frames(parser, None)
     parser.add_argument("--views", default=None, help="comma-separated views to capture from (default: all 4)")
     parser.add_argument("--weights", default=None, help="HybridNet weights (default: the shipped ones)")
     parser.add_argument("--confidence", default="calibrated", choices=("calibrated", "visibility"),

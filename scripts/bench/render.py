@@ -24,7 +24,7 @@ import numpy as np
 from challencap_blender.core.detect.keypoints import MediaPipeDetector
 from challencap_blender.references.deepmimic import load_clip, to_capture_joints
 from challencap_blender.references.synth import SynthCamera, SynthOptions, synthesize
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_frames, recorded
 
 
 def workbench_seconds(film, frames: int) -> float:
@@ -60,7 +60,7 @@ def workbench_seconds(film, frames: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=60)
+    add_frames(parser, 60)
     parser.add_argument("--sizes", default="720x405,405x720,1280x720")
     parser.add_argument("--no-bpy", action="store_true", help="skip the Workbench comparison")
     args = parser.parse_args()

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from scripts.bench.harness import add_out
+
 POSES = {
     "crouch, arms folded": {
         "spine.x": 0.5,
@@ -44,7 +46,7 @@ POSES = {
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
+    add_out(parser)
     parser.add_argument("--rig", type=Path)
     args = parser.parse_args()
     import bpy
@@ -60,8 +62,8 @@ def main() -> None:
     if args.rig:
         rig = RiggedScan.load(args.rig)
     else:
-        from challencap_blender.blender.synthetic_scans import make_scan
         from challencap_blender.rigging.scan import normalize_scan
+        from tests.support.synthetic_scans import make_scan
 
         s = make_scan(
             dict(gender=0.4, age=0.5, muscle=0.5, weight=0.6, height=0.5, proportions=0.5),

@@ -28,7 +28,7 @@ from challencap_blender.core.model.body import anny_template
 from challencap_blender.references import synthetic_motion as synthetic
 from challencap_blender.rigging.bone_map import resolve_bone_map
 from challencap_blender.rigging.retarget import direction_errors, joints_of, retarget, source_motion
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_frames, recorded
 
 
 def make_motion(template, T: int) -> Motion:
@@ -51,7 +51,7 @@ def rigify_rig():
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", default="1000,10000", help="comma-separated lengths")
+    add_frames(parser, "1000,10000", "comma-separated lengths")
     args = parser.parse_args()
     lengths = [int(v) for v in args.frames.split(",")]
     template = anny_template()

@@ -29,9 +29,9 @@ VOXEL_FOR = {20000: 0.0116, 100000: 0.0052}  # m, measured to give ~20k / ~100k 
 def one(size: int) -> dict:
     import numpy as np
 
-    from challencap_blender.blender.synthetic_scans import make_scan
     from challencap_blender.rigging.rig import rig_scan
     from challencap_blender.rigging.scan import normalize_scan
+    from tests.support.synthetic_scans import make_scan
 
     voxel = VOXEL_FOR.get(size, 0.0116 * (20000 / size) ** 0.5)
     s = make_scan(

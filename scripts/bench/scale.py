@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_frames, recorded
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -98,7 +98,7 @@ def training_rates(iterations: int) -> list[tuple[int, float]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--takes", type=int, default=4)
-    parser.add_argument("--frames", type=int, default=60)
+    add_frames(parser, 60)
     parser.add_argument("--iterations", type=int, default=20)
     args = parser.parse_args()
     print(f"Batch: {args.takes} takes of {args.frames} frames, every stage and output\n")

@@ -46,7 +46,7 @@ from challencap_blender.core.pipeline.stages import take_contacts
 from challencap_blender.references.synthetic_takes import FPS
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_every, recorded
 
 
 def body_errors(fitted, true) -> tuple[float, float, float]:
@@ -130,7 +130,7 @@ def _arguments() -> argparse.Namespace:
     """The command line."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--split", choices=("train", "test"), default="train")
-    parser.add_argument("--every", type=int, default=1, help="every k-th take of the split's video takes")
+    add_every(parser, 1, "every k-th take of the split's video takes")
     parser.add_argument("--grid", nargs="*", default=["sigma_prior=0.15,0.3,0.6", "lambda_bones=0,1"])
     parser.add_argument("--config", default=DEFAULT_CONFIG)
     parser.add_argument("--weights", default=SHIPPED_WEIGHTS)

@@ -37,7 +37,7 @@ from challencap_blender.core.pipeline.stages import take_contacts
 from challencap_blender.references.synthetic_takes import FPS
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_every, add_out, recorded
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -115,9 +115,9 @@ def plot(rows: dict[float, dict[str, float]], path: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--every", type=int, default=2, help="every k-th held-out take")
+    add_every(parser, 2, "every k-th held-out take")
     parser.add_argument("--values", default="0,0.25,0.5,0.75,1")
-    parser.add_argument("--out", type=Path, default=ROOT / "out" / "benchmark")
+    add_out(parser, ROOT / "out" / "benchmark")
     args = parser.parse_args()
     prepared = prepare(args.every)
     values = [float(v) for v in args.values.split(",")]

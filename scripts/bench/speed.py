@@ -37,7 +37,7 @@ from challencap_blender.core.pipeline.stages import ground_plane, run_hybridnet
 from challencap_blender.core.util.progress import CancelledError, stage_progress
 from challencap_blender.rigging.rig import rig_scan
 from challencap_blender.rigging.scan import normalize_scan
-from scripts.bench.harness import Results
+from scripts.bench.harness import Results, add_frames
 
 
 def best_of(repeats: int, fn) -> float:
@@ -87,7 +87,7 @@ WHOLE = ("people", "decode", "detect", "confidence", "fit", "hands_feet", "hybri
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", default=None, help="frame range of the demo clip (default: all 100)")
+    add_frames(parser, None, "frame range of the demo clip (default: all 100)")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     video, camera = demo_clip()

@@ -28,7 +28,7 @@ from challencap_blender.core.model.landmarks import keypoint_offsets
 from challencap_blender.core.model.metrics import mpjpe, pa_mpjpe
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_every, recorded
 
 
 def grid_points(grid: list[str]) -> tuple[list[str], list[tuple]]:
@@ -47,7 +47,7 @@ def grid_points(grid: list[str]) -> tuple[list[str], list[tuple]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--split", choices=("train", "test"), default="train")
-    parser.add_argument("--every", type=int, default=2, help="every k-th of the split's video takes")
+    add_every(parser, 2, "every k-th of the split's video takes")
     parser.add_argument("--grid", nargs="*", default=["world_choice=0,0.01", "world_limbs=0,0.01,0.1"])
     parser.add_argument("--config", default=DEFAULT_CONFIG)
     args = parser.parse_args()

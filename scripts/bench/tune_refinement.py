@@ -38,7 +38,7 @@ from challencap_blender.core.pipeline.stages import take_contacts
 from challencap_blender.references.synthetic_takes import FPS
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_every, recorded
 
 
 def _value(kind: str, text: str):
@@ -49,7 +49,7 @@ def _value(kind: str, text: str):
 def _arguments() -> argparse.Namespace:
     """The command line."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--every", type=int, default=16)
+    add_every(parser, 16)
     parser.add_argument("--grid", nargs="*", default=["sigma_angle=0.05,0.1,0.2", "sigma_2d=0.005,0.01,0.02"])
     parser.add_argument("--config", default=DEFAULT_CONFIG, help="the training config whose takes to tune on")
     parser.add_argument("--weights", default=SHIPPED_WEIGHTS, help="HybridNet weights")

@@ -26,14 +26,14 @@ from challencap_blender.core.model.camera import load_qualisys_calibration
 from challencap_blender.core.model.skeleton import JOINT_INDEX, JOINT_NAMES
 from challencap_blender.core.pipeline.demo import demo_clip
 from challencap_blender.references.detector_model import leave_one_out_residuals, measure, visibility
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_out, recorded
 
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / "challencap_blender" / "references" / "detector_model.json"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    add_out(parser, DEFAULT_OUT)
     args = parser.parse_args()
     video, _ = demo_clip()
     cams = load_qualisys_calibration(video.parent.parent / "calibration" / "Calib.qca.txt")

@@ -21,7 +21,6 @@ import multiprocessing as mp
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 import numpy as np
 
@@ -32,7 +31,7 @@ from challencap_blender.core.util.files import atomic_write
 from challencap_blender.training import dataset
 from challencap_blender.training.dataset import DataConfig, take_specs
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_every, add_out, recorded
 
 _KEEP = ("features", "visibility", "keypoints", "joints2d", "visible")
 
@@ -114,9 +113,9 @@ def scores_row(name: str, p: np.ndarray, data: dict) -> tuple[str, dict]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--every", type=int, default=6, help="every k-th training take (default 6: 93 takes)")
+    add_every(parser, 6, "every k-th training take (default 6: 93 takes)")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", type=Path, default=CONFIDENCE_MODEL, help="where the model goes ('' to not write)")
+    add_out(parser, CONFIDENCE_MODEL, "where the model goes ('' to not write)")
     parser.add_argument("--ablations", action="store_true", help="also a row per left-out feature")
     args = parser.parse_args()
     train = collect("train", args.every, args.workers)

@@ -49,7 +49,7 @@ from challencap_blender.references.synthetic_takes import FPS
 from challencap_blender.training import dataset
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, _template, take_specs
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_every, add_out, recorded
 
 
 def take_floor(ankles: np.ndarray, ground: np.ndarray, ankle_height: np.ndarray) -> np.ndarray:
@@ -147,9 +147,9 @@ def report(name: str, p: np.ndarray, truth: np.ndarray) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--every", type=int, default=8, help="every k-th standing training take")
+    add_every(ap, 8, "every k-th standing training take")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=CONTACT_MODEL)
+    add_out(ap, CONTACT_MODEL)
     args = ap.parse_args()
     train, test = collect("train", args.every, args.workers), collect("test", 1, args.workers)
     flat = lambda d: (d["features"].reshape(-1, len(CONTACT_FEATURES)), d["truth"].reshape(-1))  # noqa: E731

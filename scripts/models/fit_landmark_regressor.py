@@ -36,7 +36,7 @@ from challencap_blender.core.model.skeleton import JOINT_INDEX
 from challencap_blender.core.util.files import atomic_write
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, _template, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_every, add_out, recorded
 
 MIN_VISIBILITY = 0.5
 
@@ -141,9 +141,9 @@ def report(takes: list[dict], reg: LandmarkRegressor) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--every", type=int, default=16)
+    add_every(ap, 16)
     ap.add_argument("--candidates", type=int, default=60)
-    ap.add_argument("--out", type=Path, default=LANDMARK_REGRESSOR)
+    add_out(ap, LANDMARK_REGRESSOR)
     args = ap.parse_args()
     config = load_config(DEFAULT_CONFIG).data
     train = load_or_build_video_takes("train", config, every=args.every)

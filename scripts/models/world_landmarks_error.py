@@ -30,13 +30,13 @@ from challencap_blender.core.model.skeleton import JOINT_INDEX, JOINT_NAMES, PAR
 from challencap_blender.core.optimize.world_error import fit_world_error_model
 from challencap_blender.training.dataset import load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import recorded
+from scripts.bench.harness import add_every, recorded
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--split", default="train", choices=("train", "test"))
-    parser.add_argument("--every", type=int, default=16, help="every k-th take of the split")
+    add_every(parser, 16, "every k-th take of the split")
     parser.add_argument("--write", default=None, help="save the bones' error model (core/optimize/world_error.py) here")
     args = parser.parse_args()
     takes = load_or_build_video_takes(args.split, load_config(DEFAULT_CONFIG).data, every=args.every)

@@ -213,8 +213,9 @@ def test_rig_template_armature_deforms_the_scan_as_the_capture_template_does():
     """An armature made by Rig Template keeps the scan's pose (a T-pose here) as its rest; the
     bake applies the stored rest-to-scan rotations, so the scan deforms as the capture's own
     template (the scan unposed to the canonical rest) posed by the motion."""
+    from support.synthetic_scans import make_scan
+
     from challencap_blender.blender.operators import apply_rig
-    from challencap_blender.blender.synthetic_scans import make_scan
     from challencap_blender.core.model.skeleton import rotation_from_covariance
     from challencap_blender.rigging.rig import rig_scan
     from challencap_blender.rigging.scan import normalize_scan

@@ -7,7 +7,8 @@ import pytest
 
 pytest.importorskip("bpy")
 
-from challencap_blender.blender.synthetic_scans import make_scan  # noqa: E402
+from support.synthetic_scans import make_scan  # noqa: E402
+
 from challencap_blender.core.model.body import ANNY_TO_BODY, Template  # noqa: E402
 from challencap_blender.references import synthetic_motion as synthetic  # noqa: E402
 from challencap_blender.rigging.rig import RiggedScan, rig_scan  # noqa: E402
@@ -108,7 +109,7 @@ def test_the_capture_template_is_the_scan_unposed_to_the_canonical_rest(rigged):
     """Scanned in a T-pose or an A-pose, the capture template stands in anny's A-pose: up to a
     rigid placement (the fit may lean the pelvis a few degrees), its joints and surface match
     the true body's canonical rest."""
-    from challencap_blender.blender.synthetic_scans import posed_anny
+    from support.synthetic_scans import posed_anny
 
     name, s, axes, rig = rigged
     phenotype = CASES[name][0]

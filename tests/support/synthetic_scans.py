@@ -8,8 +8,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.model.body import ANNY_JOINT_BONES, anny_capture_weights, anny_model, capture_joints_from_bones
-from ..rigging.scan import vertex_normals
+from challencap_blender.core.model.body import (
+    ANNY_JOINT_BONES,
+    anny_capture_weights,
+    anny_model,
+    capture_joints_from_bones,
+)
+from challencap_blender.rigging.scan import vertex_normals
 
 
 @dataclass
