@@ -80,7 +80,7 @@ from challencap_blender.core.render.masks import render_masks
 from challencap_blender.references.synthetic_takes import DETECTOR_MODEL, FPS, load_detector_model
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, DataConfig, load_or_build, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, TrainRun, load_config, train
-from scripts.bench.harness import add_out, recorded
+from scripts.bench.harness import add_out, recorded, refine_take
 
 ROOT = Path(__file__).resolve().parents[2]
 ABLATIONS = {
@@ -325,20 +325,7 @@ def _refined(take: dict, quats, root_t, conf, templates: dict, options: RefineOp
     """The robust optimization of (quats (T, 15, 4), root_t (T, 3)) on a video take's keypoints
     with confidence ``conf`` (T, 15), its true silhouettes, mediapipe's world joints and the
     feet's contacts from its landmarks (as capture makes them): (quats, root_t)."""
-    tpl = _template_of(take, templates)
-    sil = Silhouettes(take["masks"], float(take["mask_scale"]), tuple(int(v) for v in take["image_size"]))
-    contacts, ground = take_contacts(
-        tpl, quats, root_t, take.get("landmarks"), take.get("landmarks_world"), take["keypoints"], FPS
-    )
-    r = refine_motion(
-        tpl,
-        take["K"],
-        quats,
-        root_t,
-        Observations(take["keypoints"], conf, silhouettes=sil, world=take.get("world"), contacts=contacts),
-        options=options,
-        ground=ground,
-    )
+    r = refine_take(take, _template_of(take, templates), (quats, root_t), conf, options)
     return r.quats, r.root_t
 
 

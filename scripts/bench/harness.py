@@ -48,6 +48,30 @@ def film(folder: Path, clips: list[str], size: str | None = None) -> list[Path]:
     return takes
 
 
+def refine_take(take: dict, template, motion, confidence=None, options=None, silhouettes=None):
+    """The robust optimization of ``motion`` = (quats (T, 15, 4), root_t (T, 3)) on a rendered
+    take (training.dataset's video takes) as capture runs it: the take's keypoints with
+    ``confidence`` (T, 15) (default: its C), its true silhouettes (or ``silhouettes``),
+    mediapipe's world joints, and the feet's contacts from its landmarks. The RefineResult."""
+    from challencap_blender.core.detect.observations import Observations
+    from challencap_blender.core.detect.silhouette import Silhouettes
+    from challencap_blender.core.optimize.refine import refine_motion
+    from challencap_blender.core.pipeline.stages import take_contacts
+    from challencap_blender.references.synthetic_takes import FPS
+
+    quats, root_t = motion
+    if silhouettes is None:
+        silhouettes = Silhouettes(take["masks"], float(take["mask_scale"]), tuple(int(v) for v in take["image_size"]))
+    contacts, ground = take_contacts(
+        template, quats, root_t, take.get("landmarks"), take.get("landmarks_world"), take["keypoints"], FPS
+    )
+    seen = Observations(
+        take["keypoints"], take["conf"] if confidence is None else confidence, world=take.get("world"),
+        silhouettes=silhouettes, contacts=contacts,
+    )  # fmt: skip
+    return refine_motion(template, take["K"], quats, root_t, seen, options=options, ground=ground)
+
+
 def commit() -> str:
     """The checkout's commit (with '+changes' where the tree is dirty), or 'unknown'."""
     try:

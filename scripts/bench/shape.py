@@ -27,7 +27,6 @@ from pathlib import Path
 import numpy as np
 
 from challencap_blender.core.detect.observations import Observations
-from challencap_blender.core.detect.silhouette import Silhouettes
 from challencap_blender.core.fit.monocular import fit_monocular
 from challencap_blender.core.fit.shape import ShapeFitOptions, fit_phenotype
 from challencap_blender.core.hybridnet.network import (
@@ -41,12 +40,9 @@ from challencap_blender.core.model.body import PHENOTYPES, anny_template
 from challencap_blender.core.model.landmarks import keypoint_offsets
 from challencap_blender.core.model.metrics import mpjpe, pa_mpjpe
 from challencap_blender.core.optimize.options import RefineOptions
-from challencap_blender.core.optimize.refine import refine_motion
-from challencap_blender.core.pipeline.stages import take_contacts
-from challencap_blender.references.synthetic_takes import FPS
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import add_every, recorded
+from scripts.bench.harness import add_every, recorded, refine_take
 
 
 def body_errors(fitted, true) -> tuple[float, float, float]:
@@ -82,20 +78,7 @@ def prepare(takes: list[dict], weights: str) -> list[dict]:
 
 def refined(p: dict, template, root_t: np.ndarray) -> np.ndarray:
     """The robust optimization's joints (T, 15, 3) on ``template`` from the prepared motion."""
-    t = p["take"]
-    sil = Silhouettes(t["masks"], float(t["mask_scale"]), tuple(int(v) for v in t["image_size"]))
-    contacts, ground = take_contacts(
-        template, p["quats"], root_t, t.get("landmarks"), t.get("landmarks_world"), t["keypoints"], FPS
-    )
-    r = refine_motion(
-        template,
-        t["K"],
-        p["quats"],
-        root_t,
-        Observations(t["keypoints"], t["conf"], silhouettes=sil, world=t.get("world"), contacts=contacts),
-        options=RefineOptions(),
-        ground=ground,
-    )
+    r = refine_take(p["take"], template, (p["quats"], root_t), options=RefineOptions())
     return template.skeleton.joints_from_quats(r.quats, r.root_t)
 
 

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.detect.silhouette import Silhouettes
 from challencap_blender.core.hybridnet.network import (
     SHIPPED_WEIGHTS,
@@ -31,13 +30,10 @@ from challencap_blender.core.hybridnet.network import (
 from challencap_blender.core.model.body import anny_template
 from challencap_blender.core.model.metrics import acceleration_error, foot_sliding, mpjpe, still_ankles
 from challencap_blender.core.optimize.options import RefineOptions
-from challencap_blender.core.optimize.refine import refine_motion
 from challencap_blender.core.pipeline.options import smoothness_factor
-from challencap_blender.core.pipeline.stages import take_contacts
-from challencap_blender.references.synthetic_takes import FPS
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import add_every, add_out, recorded
+from scripts.bench.harness import add_every, add_out, recorded, refine_take
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -66,18 +62,7 @@ def score(prepared: list[tuple], smoothness: float) -> dict[str, float]:
     options = replace(options, lambda_t=options.lambda_t * smoothness_factor(smoothness))
     preds, accel, slides, planted = [], [], [], []
     for t, tpl, sil, q, gt in prepared:
-        contacts, ground = take_contacts(
-            tpl, q, t["root_t_init"], t.get("landmarks"), t.get("landmarks_world"), t["keypoints"], FPS
-        )
-        r = refine_motion(
-            tpl,
-            t["K"],
-            q,
-            t["root_t_init"],
-            Observations(t["keypoints"], t["conf"], silhouettes=sil, world=t.get("world"), contacts=contacts),
-            options=options,
-            ground=ground,
-        )
+        r = refine_take(t, tpl, (q, t["root_t_init"]), options=options, silhouettes=sil)
         pred = tpl.skeleton.joints_from_quats(r.quats, r.root_t)
         preds.append(pred)
         accel.append((acceleration_error(pred, gt), len(gt)))

@@ -33,12 +33,9 @@ from challencap_blender.core.model.body import anny_template
 from challencap_blender.core.model.landmarks import keypoint_offsets
 from challencap_blender.core.model.metrics import foot_sliding, mpjpe, still_ankles
 from challencap_blender.core.optimize.options import RefineOptions
-from challencap_blender.core.optimize.refine import refine_motion
-from challencap_blender.core.pipeline.stages import take_contacts
-from challencap_blender.references.synthetic_takes import FPS
 from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import add_every, recorded
+from scripts.bench.harness import add_every, recorded, refine_take
 
 
 def _value(kind: str, text: str):
@@ -113,18 +110,7 @@ def main() -> None:
         preds = []
         for t, tpl, sil, q, _ in prepared:
             c = t["visibility"] if args.visibility else t["conf"]
-            contacts, ground = take_contacts(
-                tpl, q, t["root_t_init"], t.get("landmarks"), t.get("landmarks_world"), t["keypoints"], FPS
-            )
-            r = refine_motion(
-                tpl,
-                t["K"],
-                q,
-                t["root_t_init"],
-                Observations(t["keypoints"], c, silhouettes=sil, world=t.get("world"), contacts=contacts),
-                options=options,
-                ground=ground,
-            )
+            r = refine_take(t, tpl, (q, t["root_t_init"]), c, options, silhouettes=sil)
             preds.append(tpl.skeleton.joints_from_quats(r.quats, r.root_t))
         p = np.concatenate(preds)
         slides = [foot_sliding(pred, still_ankles(gt)) for pred, (*_, gt) in zip(preds, prepared, strict=False)]
