@@ -57,7 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
-from challencap_blender.core.detect.contacts import HEELS, foot_offsets, motion_foot_positions
+from challencap_blender.core.detect.contacts import HEELS
 from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.detect.silhouette import Silhouettes
 from challencap_blender.core.hybridnet.network import SHIPPED_WEIGHTS, correct_motion, load_generator, take_world_map
@@ -73,6 +73,7 @@ from challencap_blender.core.model.metrics import (
     still_ankles,
 )
 from challencap_blender.core.model.skeleton import JOINT_NAMES, Skeleton
+from challencap_blender.core.optimize.ground import foot_offsets, motion_foot_positions
 from challencap_blender.core.optimize.options import RefineOptions
 from challencap_blender.core.optimize.refine import refine_motion
 from challencap_blender.core.pipeline.stages import take_contacts

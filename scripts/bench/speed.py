@@ -22,11 +22,12 @@ import time
 
 import numpy as np
 
-from challencap_blender.core.detect.contacts import contact_probabilities, flatten_feet, torso_lengths_px
+from challencap_blender.core.detect.contacts import contact_probabilities, torso_lengths_px
 from challencap_blender.core.detect.detection import DetectOptions, detect_keypoints
 from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.fit.monocular import fit_monocular
 from challencap_blender.core.model.landmarks import keypoint_offsets, posed_landmarks, regressor_for
+from challencap_blender.core.optimize.ground import flatten_feet
 from challencap_blender.core.optimize.refine import refine_motion
 from challencap_blender.core.pipeline.capture import capture
 from challencap_blender.core.pipeline.demo import demo_clip

@@ -36,7 +36,6 @@ from challencap_blender.core.detect.contacts import (
     FOOT_JOINTS,
     FOOT_POINT_NAMES,
     HEELS,
-    ankle_heights,
     contact_features,
     fit_contact_model,
     smooth_over_time,
@@ -44,6 +43,7 @@ from challencap_blender.core.detect.contacts import (
     true_contacts,
 )
 from challencap_blender.core.model.metrics import expected_calibration_error, roc_auc
+from challencap_blender.core.optimize.ground import ankle_heights
 from challencap_blender.core.util.files import atomic_write
 from challencap_blender.references.synthetic_takes import FPS
 from challencap_blender.training import dataset

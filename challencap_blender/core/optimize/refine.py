@@ -137,7 +137,8 @@ def _build_problem(
         p.world_robust = np.ones_like(p.world_weight)
     contacts = seen.contacts
     if contacts is not None and ground is not None and "contact" in o.terms and o.lambda_c + o.lambda_g > 0:
-        from ..detect.contacts import HEELS, ankle_heights
+        from ..detect.contacts import HEELS
+        from .ground import ankle_heights
 
         heel = np.nan_to_num(np.asarray(contacts, float)[:, HEELS])
         p.contact_weight = np.clip((heel - o.contact_gate) / (1.0 - o.contact_gate), 0.0, 1.0)

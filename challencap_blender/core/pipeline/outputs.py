@@ -16,7 +16,7 @@ from .capture import CaptureResult
 def motion_foot_heights(result: CaptureResult) -> tuple[np.ndarray, np.ndarray]:
     """The captured heel and toe points' heights (T, 4) m over the capture's ground plane, and
     their contact probabilities (T, 4)."""
-    from ..detect.contacts import foot_offsets, motion_foot_positions
+    from ..optimize.ground import foot_offsets, motion_foot_positions
 
     m = result.motion
     points = motion_foot_positions(result.template.skeleton, m.quats, m.root_t, foot_offsets(result.template))

@@ -7,15 +7,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..detect.contacts import (
-    HEELS,
-    ankle_heights,
-    body_up,
-    contact_probabilities,
-    flatten_feet,
-    ground_from_ankles,
-    torso_lengths_px,
-)
+from ..detect.contacts import HEELS, contact_probabilities, torso_lengths_px
 from ..detect.observations import Observations
 from ..fit.monocular import fit_monocular
 from ..fit.options import FitResult
@@ -27,6 +19,7 @@ from ..model.camera import Camera
 from ..model.landmarks import keypoint_offsets, posed_landmarks, regressor_for
 from ..model.skeleton import JOINT_INDEX, Skeleton
 from ..optimize.extremities import END_JOINT_INDICES, end_point_offsets, solve_end_joints
+from ..optimize.ground import ankle_heights, body_up, flatten_feet, ground_from_ankles
 from ..optimize.refine import RefineResult, refine_motion
 from ..util.frames import in_frame_chunks
 from ..util.progress import CancelFn, ProgressFn, check_cancel, no_progress, stage_progress, timed

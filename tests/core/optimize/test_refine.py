@@ -358,7 +358,7 @@ def test_feet_in_contact_stay_still_on_the_ground_plane(template, rng):
     """E_C with E_3D/E_T only: where the heels are in contact, a target motion whose ankles
     slide and float is pulled to still ankles at their rest height over a tilted ground; where
     the contact probability is 0 the term is off."""
-    from challencap_blender.core.detect.contacts import ankle_heights
+    from challencap_blender.core.optimize.ground import ankle_heights
 
     sk = template.skeleton
     T = 20
