@@ -348,7 +348,7 @@ def fits_shape(template: Template, options: CaptureOptions) -> bool:
 def ground_plane(template: Template, quats: np.ndarray, root_t: np.ndarray, contacts: np.ndarray) -> np.ndarray:
     """The ground plane (4,) [n, d] (camera frame; n·X + d = height, m) under a motion (quats
     (T, 15, 4) wxyz, root_t (T, 3) m): through its ankles where the heels are in contact
-    (contacts (T, 4)), lowered by the template's ankle heights (core.detect.contacts.ground_from_ankles)."""
+    (contacts (T, 4)), lowered by the template's ankle heights (core.optimize.ground.ground_from_ankles)."""
     joints = in_frame_chunks(template.skeleton.joints_from_quats, np.asarray(quats, float), np.asarray(root_t, float))
     ankles = joints[:, [JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]]]
     return ground_from_ankles(ankles, np.asarray(contacts)[:, HEELS], ankle_heights(template), body_up(joints))

@@ -6,10 +6,11 @@ import pytest
 from challencap_blender.core.detect import contacts
 from challencap_blender.core.model.landmarks import FOOT_LANDMARKS, NUM_LANDMARKS
 from challencap_blender.core.model.skeleton import JOINT_INDEX
+from challencap_blender.core.optimize import ground as floor
 
 
 def test_template_foot_points_are_heels_and_toes_under_the_ankles(template):
-    points = contacts.template_foot_points(template)
+    points = floor.template_foot_points(template)
     for side, ankle in ((0, "l_ankle"), (1, "r_ankle")):
         a = template.joints[JOINT_INDEX[ankle]]
         heel, toe = points[2 * side], points[2 * side + 1]
@@ -17,10 +18,10 @@ def test_template_foot_points_are_heels_and_toes_under_the_ankles(template):
         assert 0.12 < toe[2] - heel[2] < 0.35  # a foot's length
         assert 0.03 < a[1] - heel[1] < 0.15 and abs(toe[1] - heel[1]) < 0.03  # flat sole under the ankle
         assert np.sign(heel[0]) == (1 if side == 0 else -1)  # x = the subject's left
-    np.testing.assert_allclose(contacts.ankle_heights(template), template.joints[[11, 14], 1] - points[[0, 2], 1])
-    posed = contacts.motion_foot_positions(
+    np.testing.assert_allclose(floor.ankle_heights(template), template.joints[[11, 14], 1] - points[[0, 2], 1])
+    posed = floor.motion_foot_positions(
         template.skeleton, np.tile([1.0, 0, 0, 0], (2, 15, 1)), np.array([[0, 0, 0], [1.0, 2, 3]]),
-        contacts.foot_offsets(template),
+        floor.foot_offsets(template),
     )  # fmt: skip
     np.testing.assert_allclose(posed[0], points - template.joints[0], atol=1e-9)
     np.testing.assert_allclose(posed[1] - posed[0], np.broadcast_to([1.0, 2, 3], (4, 3)), atol=1e-9)
@@ -41,16 +42,16 @@ def test_ground_plane_recovers_a_tilted_floor_despite_outliers(rng):
     pts += rng.normal(0, 0.005, pts.shape)
     pts[:20] += 0.3 * n  # a foot in the air, wrongly called in contact
     w = np.ones(len(pts))
-    plane = contacts.fit_ground_plane(pts.reshape(50, 4, 3), w.reshape(50, 4), up_hint=np.array([0, -1.0, 0]))
+    plane = floor.fit_ground_plane(pts.reshape(50, 4, 3), w.reshape(50, 4), up_hint=np.array([0, -1.0, 0]))
     assert np.degrees(np.arccos(min(plane[:3] @ n, 1.0))) < 1.0
     assert abs(plane[3] - truth[3]) < 0.01
     # footprints on a line leave the tilt about that line free: it stays with the up hint
     line = np.array([0.0, 1.0, 3.0]) + np.linspace(-1, 1, 40)[:, None] * np.array([0.0, 0, 1.0])
-    plane = contacts.fit_ground_plane(line[:, None], np.ones((40, 1)), up_hint=np.array([0.3, -1.0, 0]))
+    plane = floor.fit_ground_plane(line[:, None], np.ones((40, 1)), up_hint=np.array([0.3, -1.0, 0]))
     hint = np.array([0.3, -1.0, 0]) / np.linalg.norm([0.3, -1.0, 0])
     assert plane[:3] @ hint > 0.999 and abs(line @ plane[:3] + plane[3]).max() < 1e-6
     # no contact at all: the up hint through the lowest point
-    plane = contacts.fit_ground_plane(line[:, None], np.zeros((40, 1)), up_hint=np.array([0, -1.0, 0]))
+    plane = floor.fit_ground_plane(line[:, None], np.zeros((40, 1)), up_hint=np.array([0, -1.0, 0]))
     np.testing.assert_allclose(plane, [0, -1.0, 0, 1.0], atol=1e-9)
 
 
@@ -146,7 +147,7 @@ def test_flatten_feet_lays_the_soles_on_the_ground_without_moving_a_joint(templa
     ground = _plane([0.05, -1.0, 0.1], [0, 1.2, 3.0])
     c = np.zeros((T, 4))
     c[: T // 2] = 1.0
-    flat = contacts.flatten_feet(sk, quats, t, c, ground)
+    flat = floor.flatten_feet(sk, quats, t, c, ground)
     np.testing.assert_allclose(sk.joints_from_quats(flat, t), sk.joints_from_quats(quats, t), atol=1e-9)
     np.testing.assert_allclose(flat[T // 2 :], quats[T // 2 :], atol=1e-12)
     _, glob0 = sk.forward(quat_to_rotmat(quats), t)

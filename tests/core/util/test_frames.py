@@ -19,8 +19,8 @@ def test_chunks_give_the_one_call_answer_and_refuse_ragged_inputs():
 
 def test_landmarks_flat_feet_and_ground_are_the_same_in_chunks(template, rng, monkeypatch):
     """The long-take stages that pose the body per frame give the same answer chunked."""
-    from challencap_blender.core.detect import contacts
     from challencap_blender.core.model import landmarks
+    from challencap_blender.core.optimize import ground as floor
     from challencap_blender.core.pipeline import stages
 
     sk = template.skeleton
@@ -30,8 +30,8 @@ def test_landmarks_flat_feet_and_ground_are_the_same_in_chunks(template, rng, mo
     c = rng.uniform(0, 1, (T, 4))
     reg = landmarks.load_landmark_regressor()
     ground = stages.ground_plane(template, quats, t, c)
-    whole = (landmarks.posed_landmarks(template, quats, t, reg), contacts.flatten_feet(sk, quats, t, c, ground))
+    whole = (landmarks.posed_landmarks(template, quats, t, reg), floor.flatten_feet(sk, quats, t, c, ground))
     monkeypatch.setattr(frames, "FRAME_CHUNK", 4)
     np.testing.assert_allclose(stages.ground_plane(template, quats, t, c), ground, atol=1e-12)
     np.testing.assert_allclose(landmarks.posed_landmarks(template, quats, t, reg), whole[0], atol=1e-12)
-    np.testing.assert_allclose(contacts.flatten_feet(sk, quats, t, c, ground), whole[1], atol=1e-12)
+    np.testing.assert_allclose(floor.flatten_feet(sk, quats, t, c, ground), whole[1], atol=1e-12)
