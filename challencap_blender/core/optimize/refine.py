@@ -27,9 +27,9 @@ over the skeletal poses S_t = (θ_t, R_t, t_t) of all T frames at once (camera f
   same bone of mediapipe's world landmarks (metric, hip-centred, camera-aligned: the 3D the
   detection pass returns for free), weighted by the lower confidence of its two ends, with a
   Cauchy loss (weights re-computed per LM round) so mirrored or guessed landmarks count less.
-* E_C (not in the paper; feet on the ground, core/detect/contacts.py): where a heel is in contact
-  (weight w = its probability through ``contact_gate``), the ankle A stays still from frame to
-  frame (``lambda_c``) and, with ``lambda_g`` > 0, at its rest height h over the ground plane
+* E_C (not in the paper; feet on the ground, core/detect/contacts.py and core/optimize/ground.py):
+  where a heel is in contact (weight w = its probability through ``contact_gate``), the ankle A
+  stays still from frame to frame (``lambda_c``) and, with ``lambda_g`` > 0, at its rest height h over the ground plane
   (n, d): Σ_t Σ_feet λ_c min(w_t, w_t+1)‖A_t − A_t+1‖² + λ_g w_t (n·A_t + d − h)², residuals in
   ``sigma_contact`` metres. The ankle, not the heel, because the template's ankle angles are
   leaves no keypoint observes: a planted foot's ankle is still whatever the foot's pitch.

@@ -1,4 +1,5 @@
-"""Feet on the ground (core/detect/contacts.py): foot points, contact probabilities, the ground plane."""
+"""Feet on the ground (core/detect/contacts.py, core/optimize/ground.py): foot points, contact
+probabilities, the ground plane."""
 
 import numpy as np
 import pytest
