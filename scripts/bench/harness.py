@@ -48,6 +48,43 @@ def film(folder: Path, clips: list[str], size: str | None = None) -> list[Path]:
     return takes
 
 
+def prepared_takes(takes: list[dict], weights, refit_init: bool = False) -> list[tuple]:
+    """Rendered takes (training.dataset's video takes) made ready for the robust optimization as
+    capture would reach it: (take, its body, its true silhouettes, HybridNet's motion on its
+    initial fit, its true joints (T, 15, 3)) each. ``refit_init`` redoes the take's initial fit
+    as capture does (the detector's keypoint definitions and the world landmarks' votes)."""
+    from challencap_blender.core.detect.observations import Observations
+    from challencap_blender.core.detect.silhouette import Silhouettes
+    from challencap_blender.core.fit.monocular import fit_monocular
+    from challencap_blender.core.hybridnet.network import (
+        canonical_hemisphere,
+        correct_motion,
+        load_generator,
+        take_world_map,
+        trained_confidence,
+    )  # fmt: skip
+    from challencap_blender.core.model.body import PHENOTYPES, anny_template
+    from challencap_blender.core.model.landmarks import keypoint_offsets
+
+    G, meta = load_generator(weights)
+    hybrid_conf = "conf" if trained_confidence(meta) == "calibrated" else "visibility"
+    bodies, out = {}, []
+    for t in takes:
+        key = tuple(t["phenotype"].tolist())
+        if key not in bodies:
+            bodies[key] = anny_template(**dict(zip(PHENOTYPES, key, strict=True)))
+        body = bodies[key]
+        sil = Silhouettes(t["masks"], float(t["mask_scale"]), tuple(int(v) for v in t["image_size"]))
+        if refit_init:
+            seen = Observations(t["keypoints"], t["conf"], world=t.get("world"))
+            fit = fit_monocular(body.skeleton, t["K"], seen, keypoint_offsets=keypoint_offsets(body))
+            t = {**t, "quats_init": canonical_hemisphere(fit.quats(body.skeleton)), "root_t_init": fit.root_t}
+        c = t.get(hybrid_conf, t["conf"])  # error-model takes have only their simulated visibility
+        q = correct_motion(t["quats_init"], c, G, world=take_world_map(t, body.skeleton))
+        out.append((t, body, sil, q, body.skeleton.joints_from_quats(t["quats_gt"], t["root_t_gt"])))
+    return out
+
+
 def refine_take(take: dict, template, motion, confidence=None, options=None, silhouettes=None):
     """The robust optimization of ``motion`` = (quats (T, 15, 4), root_t (T, 3)) on a rendered
     take (training.dataset's video takes) as capture runs it: the take's keypoints with

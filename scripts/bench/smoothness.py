@@ -19,40 +19,22 @@ from pathlib import Path
 
 import numpy as np
 
-from challencap_blender.core.detect.silhouette import Silhouettes
 from challencap_blender.core.hybridnet.network import (
     SHIPPED_WEIGHTS,
-    correct_motion,
-    load_generator,
-    take_world_map,
-    trained_confidence,
 )
-from challencap_blender.core.model.body import anny_template
 from challencap_blender.core.model.metrics import acceleration_error, foot_sliding, mpjpe, still_ankles
 from challencap_blender.core.optimize.options import RefineOptions
 from challencap_blender.core.pipeline.options import smoothness_factor
-from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
+from challencap_blender.training.dataset import load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import add_every, add_out, recorded, refine_take
+from scripts.bench.harness import add_every, add_out, prepared_takes, recorded, refine_take
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def prepare(every: int) -> list[tuple]:
     """(take, template, silhouettes, HybridNet's quats, true joints) per held-out take."""
-    takes = load_or_build_video_takes("test", load_config(DEFAULT_CONFIG).data)[::every]
-    G, meta = load_generator(SHIPPED_WEIGHTS)
-    hybrid_conf = "conf" if trained_confidence(meta) == "calibrated" else "visibility"
-    templates, out = {}, []
-    for t in takes:
-        key = tuple(t["phenotype"].tolist())
-        if key not in templates:
-            templates[key] = anny_template(**dict(zip(PHENOTYPE_ORDER, key, strict=False)))
-        tpl = templates[key]
-        sil = Silhouettes(t["masks"], float(t["mask_scale"]), tuple(int(v) for v in t["image_size"]))
-        q = correct_motion(t["quats_init"], t.get(hybrid_conf, t["conf"]), G, world=take_world_map(t, tpl.skeleton))
-        out.append((t, tpl, sil, q, tpl.skeleton.joints_from_quats(t["quats_gt"], t["root_t_gt"])))
-    return out
+    return prepared_takes(load_or_build_video_takes("test", load_config(DEFAULT_CONFIG).data)[::every], SHIPPED_WEIGHTS)
 
 
 def score(prepared: list[tuple], smoothness: float) -> dict[str, float]:

@@ -18,24 +18,14 @@ import itertools
 
 import numpy as np
 
-from challencap_blender.core.detect.observations import Observations
-from challencap_blender.core.detect.silhouette import Silhouettes
-from challencap_blender.core.fit.monocular import fit_monocular
 from challencap_blender.core.hybridnet.network import (
     SHIPPED_WEIGHTS,
-    canonical_hemisphere,
-    correct_motion,
-    load_generator,
-    take_world_map,
-    trained_confidence,
 )
-from challencap_blender.core.model.body import anny_template
-from challencap_blender.core.model.landmarks import keypoint_offsets
 from challencap_blender.core.model.metrics import foot_sliding, mpjpe, still_ankles
 from challencap_blender.core.optimize.options import RefineOptions
-from challencap_blender.training.dataset import PHENOTYPE_ORDER, load_or_build_video_takes
+from challencap_blender.training.dataset import load_or_build_video_takes
 from challencap_blender.training.train import DEFAULT_CONFIG, load_config
-from scripts.bench.harness import add_every, recorded, refine_take
+from scripts.bench.harness import add_every, prepared_takes, recorded, refine_take
 
 
 def _value(kind: str, text: str):
@@ -63,27 +53,7 @@ def _arguments() -> argparse.Namespace:
 def main() -> None:
     args = _arguments()
     takes = load_or_build_video_takes("train", load_config(args.config).data, every=args.every)
-    G, meta = load_generator(args.weights)
-    hybrid_conf = "conf" if trained_confidence(meta) == "calibrated" else "visibility"
-    templates = {}
-    prepared = []
-    for t in takes:
-        key = tuple(t["phenotype"].tolist())
-        if key not in templates:
-            templates[key] = anny_template(**dict(zip(PHENOTYPE_ORDER, key, strict=False)))
-        tpl = templates[key]
-        sil = Silhouettes(t["masks"], float(t["mask_scale"]), tuple(int(v) for v in t["image_size"]))
-        gt = tpl.skeleton.joints_from_quats(t["quats_gt"], t["root_t_gt"])
-        c = t.get(hybrid_conf, t["conf"])  # error-model takes have only their simulated visibility
-        if args.refit_init:
-            fit = fit_monocular(
-                tpl.skeleton,
-                t["K"],
-                Observations(t["keypoints"], t["conf"], world=t.get("world")),
-                keypoint_offsets=keypoint_offsets(tpl),
-            )
-            t = {**t, "quats_init": canonical_hemisphere(fit.quats(tpl.skeleton)), "root_t_init": fit.root_t}
-        prepared.append((t, tpl, sil, correct_motion(t["quats_init"], c, G, world=take_world_map(t, tpl.skeleton)), gt))
+    prepared = prepared_takes(takes, args.weights, refit_init=args.refit_init)
     inits = np.concatenate(
         [tpl.skeleton.joints_from_quats(t["quats_init"], t["root_t_init"]) for t, tpl, *_ in prepared]
     )
