@@ -32,9 +32,9 @@ PIP=(.venv/bin/python -m pip install --quiet --disable-pip-version-check --no-wa
 "${PIP[@]}" --no-deps -e .
 
 # anny builds its model cache on first use (minutes); do it now, once, not inside a test.
-.venv/bin/python -c "from challencap_blender.core.body import anny_model, anny_template; anny_template(); anny_model(local_changes=True)" >/dev/null 2>&1 || {
+.venv/bin/python -c "from challencap_blender.core.model.body import anny_model, anny_template; anny_template(); anny_model(local_changes=True)" >/dev/null 2>&1 || {
     echo "setup.sh: building the anny body failed; rerun to see why:" >&2
-    echo "  .venv/bin/python -c 'from challencap_blender.core.body import anny_template; anny_template()'" >&2
+    echo "  .venv/bin/python -c 'from challencap_blender.core.model.body import anny_template; anny_template()'" >&2
     exit 1
 }
 
