@@ -33,7 +33,7 @@ def posed_anny(phenotype: dict[str, float], pose: str = "A"):
     """anny's vertices, faces, capture weights and capture joints for a phenotype, A or T pose."""
     import torch
 
-    from ..rigging.fit_body import POSE_BONES, T_POSE, _pose_dict, _posed_heads
+    from challencap_blender.rigging.fit_body import POSE_BONES, T_POSE, _pose_dict, _posed_heads
 
     model = anny_model()
     rv = torch.zeros(len(POSE_BONES), 3, dtype=model.dtype)
@@ -55,7 +55,7 @@ def remesh(vertices: np.ndarray, faces: np.ndarray, voxel_size: float, decimate:
     """Blender voxel remesh (+ optional collapse decimation) of a triangle mesh."""
     import bpy
 
-    from .scan_import import mesh_arrays
+    from challencap_blender.blender.scan_import import mesh_arrays
 
     mesh = bpy.data.meshes.new("synthetic_scan")
     mesh.from_pydata(vertices.tolist(), [], faces.tolist())
@@ -89,7 +89,7 @@ def make_scan(
     v, f, w, joints = posed_anny(phenotype, pose)
     shell = v.copy()
     if cloth:
-        from ..core.model.skeleton import JOINT_INDEX
+        from challencap_blender.core.model.skeleton import JOINT_INDEX
 
         clothed = w[
             :, [JOINT_INDEX[j] for j in ("pelvis", "spine", "neck", "l_hip", "r_hip", "l_shoulder", "r_shoulder")]
