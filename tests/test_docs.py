@@ -32,12 +32,21 @@ def test_the_ci_runs_the_readmes_test_command():
     assert ".venv/bin/python -m pytest" in (ROOT / ".ci" / "run").read_text()
 
 
+def _anchors(page: Path) -> set[str]:
+    """The heading anchors of a markdown page, as GitHub makes them."""
+    heads = re.findall(r"^#+ (.+)$", page.read_text(), flags=re.M)
+    return {re.sub(r"[^\w\- ]", "", h.lower()).replace(" ", "-") for h in heads}
+
+
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
-def test_every_relative_link_leads_to_a_file(page):
-    for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+def test_every_relative_link_leads_to_a_file_and_heading(page):
+    for target, anchor in re.findall(r"\]\(([^)#\s]*)(?:#([^)\s]*))?\)", page.read_text()):
         if "://" in target:
             continue
-        assert (page.parent / target).exists(), f"{page.name}: {target}"
+        linked = page.parent / target if target else page
+        assert linked.exists(), f"{page.name}: {target}"
+        if anchor and linked.suffix == ".md":
+            assert anchor in _anchors(linked), f"{page.name}: {target}#{anchor}"
 
 
 def test_options_md_is_the_schemas():
