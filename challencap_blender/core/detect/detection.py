@@ -168,6 +168,11 @@ SAME_PERSON = 0.5
 MAX_AUTO_WORKERS = 4
 
 
+def chunk_name(c: Block) -> str:
+    """A detection chunk's checkpoint name, from what it keeps ('detect-0000300-0000600')."""
+    return f"detect-{c.keep.start:07d}-{c.keep.stop:07d}"
+
+
 def auto_workers(count: int, workers: int = 0) -> int:
     """The detection processes for a clip of ``count`` frames: ``workers`` where given (> 0),
     else one per core up to MAX_AUTO_WORKERS; always 1 below PARALLEL_MIN_FRAMES."""
@@ -385,7 +390,7 @@ class _ChunkedPass:
         self.results: dict[int, Detections] = {}
         if checkpoints is not None:
             for i, c in enumerate(chunks):
-                saved = checkpoints.load(c.name, self.keys[i])
+                saved = checkpoints.load(chunk_name(c), self.keys[i])
                 if saved is not None:
                     self.results[i] = detections_from_arrays(saved[0])
 
@@ -397,7 +402,7 @@ class _ChunkedPass:
         """Chunk ``i``'s detections, kept (and checkpointed)."""
         self.results[i] = d
         if self.checkpoints is not None:
-            self.checkpoints.save(self.chunks[i].name, self.keys[i], detections_arrays(d))
+            self.checkpoints.save(chunk_name(self.chunks[i]), self.keys[i], detections_arrays(d))
 
     def detect(self, c: Block, report, box) -> Detections:
         """One chunk detected here, following the person in ``box`` (or whoever mediapipe finds)."""

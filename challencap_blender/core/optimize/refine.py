@@ -159,6 +159,15 @@ class _Solve:
     ground: np.ndarray | None
 
 
+def _as_float(observations: Observations) -> Observations:
+    """The observations with float keypoints and confidence (the solve's own dtype)."""
+    return replace(
+        observations,
+        keypoints=np.asarray(observations.keypoints, float),
+        confidence=np.asarray(observations.confidence, float),
+    )
+
+
 def _split_body(body) -> tuple[Skeleton, object | None]:
     """(skeleton, template or None) of a Template (anything with a ``skeleton``) or a bare Skeleton."""
     skeleton = getattr(body, "skeleton", None)
@@ -191,10 +200,7 @@ def refine_motion(
     o = options or RefineOptions()
     quats_hat = np.asarray(quats_hat, float)
     T = len(quats_hat)
-    seen = replace(
-        observations, keypoints=np.asarray(observations.keypoints, float),
-        confidence=np.asarray(observations.confidence, float),
-    )  # fmt: skip
+    seen = _as_float(observations)
     root_t = np.asarray(root_t, float)
     _check_inputs(quats_hat, root_t, seen, ground)
     skeleton, template = _split_body(body)
@@ -355,10 +361,7 @@ def energy_terms(
     selected at ``boundary_from`` (a pose tuple; default ``pose``)."""
     o = options or RefineOptions()
     skeleton, template = _split_body(body)
-    seen = replace(
-        observations, keypoints=np.asarray(observations.keypoints, float),
-        confidence=np.asarray(observations.confidence, float),
-    )  # fmt: skip
+    seen = _as_float(observations)
     p = _build_problem(skeleton, K, np.asarray(quats_hat, float), seen, template, o, ground)
     theta, rv, t = pose
     state = Pose(rotvec_to_rotmat(np.asarray(rv, float)), np.asarray(t, float), np.asarray(theta, float))

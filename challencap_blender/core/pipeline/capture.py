@@ -220,7 +220,7 @@ def _observe(job: _Job, frames: range, inputs_key: str, detect_runner) -> tuple[
     check_cancel(cancel)
     if not (found.confidence > 0).any():
         raise ValueError(f"{video}: no person was detected in frames {frames.start}:{frames.stop}")
-    _warn_frame_rate(job, found.times)
+    _warn_frame_rate(job, frames, found.times)
     tick = time.perf_counter()
     seen = score_detections(
         found, job.info.fps / frames.step, options.fix_label_flips, "calibrated" if calibrated else "visibility"
@@ -237,11 +237,11 @@ def _observe(job: _Job, frames: range, inputs_key: str, detect_runner) -> tuple[
     return people, chosen, frames, seen
 
 
-def _warn_frame_rate(job: _Job, times: np.ndarray | None) -> None:
+def _warn_frame_rate(job: _Job, frames: range, times: np.ndarray | None) -> None:
     """A warning where the video's frames are not evenly spaced (its timing would drift)."""
     spread = frame_rate_spread(times)
     if spread is not None:
-        step = parse_frame_range(job.options.frames, job.info.frame_count).step
+        step = frames.step
         job.warnings.append(
             f"{job.video.name} has a variable frame rate (frames {1000 * spread[0]:.0f}-{1000 * spread[1]:.0f} ms "
             f"apart): the motion is timed at a constant {job.info.fps / step:g} fps, so its timing drifts; re-encode "

@@ -16,11 +16,6 @@ class Block:
     last: int
     keep: range
 
-    @property
-    def name(self) -> str:
-        """A stable name of what it keeps ('detect-0000300-0000600'), for checkpoints."""
-        return f"detect-{self.keep.start:07d}-{self.keep.stop:07d}"
-
 
 def even_edges(n: int, size: int) -> list[int]:
     """Edges [0, size, 2 size, ..., n] cutting n frames into kept ranges of ``size`` (the last shorter)."""

@@ -9,6 +9,7 @@ from challencap_blender.core.detect import detection
 from challencap_blender.core.detect.detection import (
     Detections,
     auto_workers,
+    chunk_name,
     detections_arrays,
     detections_from_arrays,
     plan_chunks,
@@ -71,7 +72,7 @@ def test_chunks_cover_every_frame_once_with_a_warm_up_before_each_but_the_first(
     assert max(len(c.keep) for c in chunks) <= 9000 or len(chunks) == 1
     if workers > 1 and count >= 2 * 60 * workers:
         assert len(chunks) % workers == 0  # no process idles while the last chunks run
-    assert len({c.name for c in chunks}) == len(chunks)
+    assert len({chunk_name(c) for c in chunks}) == len(chunks)
     decoded = [c.keep.stop - c.first for c in chunks]  # every process decodes as many frames
     assert max(decoded) - min(decoded) <= 1, decoded
 
