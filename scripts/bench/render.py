@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from challencap_blender.core.detect.keypoints import MediaPipeDetector
+from challencap_blender.core.detect.keypoints import PoseDetector
 from challencap_blender.references.deepmimic import load_clip, to_capture_joints
 from challencap_blender.references.synth import SynthCamera, SynthOptions, synthesize
 from scripts.bench.harness import add_frames, recorded
@@ -82,7 +82,7 @@ def main() -> None:
         render = (time.perf_counter() - start) / len(film.quats)
         rates = {}
         for segmentation in (False, True):
-            with MediaPipeDetector(segmentation=segmentation) as detector:
+            with PoseDetector(segmentation=segmentation) as detector:
                 detector.detect(images[0])
                 start = time.perf_counter()
                 for image in images:

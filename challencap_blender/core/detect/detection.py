@@ -29,7 +29,7 @@ from ..model.skeleton import NUM_JOINTS
 from ..util.progress import CancelFn, CancelledError, ProgressFn, check_cancel, no_progress
 from ..util.windows import Block, blocks
 from .fingers import NUM_HAND_LANDMARKS, HandDetector
-from .keypoints import MediaPipeDetector, bounding_box
+from .keypoints import PoseDetector, bounding_box
 from .silhouette import Silhouettes, SilhouetteWriter, mask_shape
 from .video import iter_frames, probe
 
@@ -118,7 +118,7 @@ def detect_frames(
     hands_pixels = np.full((T, 2, NUM_HAND_LANDMARKS, 2), np.nan) if hands else None
     n = 0
     with (
-        MediaPipeDetector(
+        PoseDetector(
             segmentation=segmentation, subject_box=settings.subject_box, input_max_side=settings.input_max_side
         ) as det,
         HandDetector() if hands else contextlib.nullcontext() as hand_detector,
@@ -313,7 +313,7 @@ def _nearest_person(video: Path, frame: int, box: np.ndarray) -> np.ndarray | No
     from .keypoints import box_iou
     from .people import people_in_frame
 
-    with MediaPipeDetector(segmentation=False) as detector:
+    with PoseDetector(segmentation=False) as detector:
         image = next((im for _, im in iter_frames(video, range(frame, frame + 1))), None)
         boxes = [] if image is None else people_in_frame(detector.detect_still, image, tiles=False)
     if not boxes:

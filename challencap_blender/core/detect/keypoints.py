@@ -1,7 +1,8 @@
 """2D keypoints on the 15 capture joints (pixels + a confidence in [0, 1] per joint).
 
-Sources: mediapipe pose (legacy ``solutions.pose``, video mode, ``model_complexity=1``, whose model
-ships inside the wheel - fully offline) and OpenPose BODY_25 per-frame JSON folders.
+Sources: BlazePose (Google's pose networks run by our own runtime, core/detect/blazepose: the
+graph of mediapipe's legacy ``solutions.pose`` in video mode; model lite, full or heavy, pinned
+files shipped with the package - fully offline) and OpenPose BODY_25 per-frame JSON folders.
 
 Mapping to the capture joints (the same definitions body.py uses for the template):
   shoulders, elbows, wrists, hips, knees, ankles: the detector's landmarks of those names;
@@ -19,9 +20,8 @@ and later frames take whoever overlaps that subject's last box (SubjectTracker).
 from __future__ import annotations
 
 import json
-import os
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -241,8 +241,9 @@ def _no_landmarks() -> np.ndarray:
     return out
 
 
-class MediaPipeDetector:
-    """mediapipe pose in video mode, tracking the main subject (see SubjectTracker).
+class PoseDetector:
+    """BlazePose in video mode (``model``: 'lite', 'full' or 'heavy'), tracking the main
+    subject (see SubjectTracker).
 
     When the video-mode tracker jumps to someone else, or loses the subject, the region around
     the subject's last box is searched again with a still-image detector, so a bystander never
@@ -255,20 +256,21 @@ class MediaPipeDetector:
         segmentation: bool = True,
         subject_box: np.ndarray | None = None,
         input_max_side: int = 0,
+        model: str = "full",
+        device: str | None = None,
     ):
-        os.environ.setdefault("GLOG_minloglevel", "2")  # mediapipe's C++ info/warning chatter
-        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-        import mediapipe as mp
+        from .blazepose.solution import BlazePose, PoseSettings
+        from .silhouette import MASK_MAX_SIDE
 
-        self._mp_pose = mp.solutions.pose
-        self._kwargs = dict(
-            model_complexity=1,
-            smooth_landmarks=True,
+        settings = PoseSettings(
+            model=model,
             enable_segmentation=segmentation,
             min_detection_confidence=min_detection_confidence,
             min_tracking_confidence=min_tracking_confidence,
+            mask_max_side=2 * MASK_MAX_SIDE,  # what downsample_mask needs, not a 1080p float mask
         )
-        self._video = self._mp_pose.Pose(static_image_mode=False, **self._kwargs)
+        self._still_pose = lambda: BlazePose(replace(settings, static_image_mode=True), device=device)
+        self._video = BlazePose(settings, device=device)
         self._still = None
         #: whole frames are shrunk to this many px on their longer side before the video-mode
         #: tracker sees them (0: never; the detect_max_side option says what it costs)
@@ -280,11 +282,11 @@ class MediaPipeDetector:
         if subject_box is not None:
             self.tracker.last_box, self.tracker.keep = np.asarray(subject_box, float), True
         #: after each detect(): the subject's mask (h, w) bool at silhouette.MASK_MAX_SIDE (None
-        #: without segmentation or nobody), and mediapipe's own 3D joints (15, 3) m, hip-centred,
+        #: without segmentation or nobody), and BlazePose's own 3D joints (15, 3) m, hip-centred,
         #: camera-aligned axes (what BlendArMocap bakes; NaN when nobody)
         self.last_mask: np.ndarray | None = None
         self.last_world = np.full((NUM_JOINTS, 3), np.nan)
-        #: all 33 of mediapipe's landmarks: (33, 3) [x px, y px, visibility] (visibility 0 when
+        #: all 33 of BlazePose's landmarks: (33, 3) [x px, y px, visibility] (visibility 0 when
         #: nobody) and their world positions (33, 3) m (NaN when nobody)
         self.last_landmarks = _no_landmarks()
         self.last_landmarks_world = np.full((NUM_LANDMARKS, 3), np.nan)
@@ -302,28 +304,27 @@ class MediaPipeDetector:
 
     @staticmethod
     def _convert(result, width: int, height: int, offset=(0.0, 0.0), frame_size=None):
-        """(keypoints, conf, mask, world) of a mediapipe result, or None if nobody; ``offset`` and
-        ``frame_size`` (w, h) place a crop's result in the whole frame."""
-        if result is None or result.pose_landmarks is None:
+        """(keypoints, conf, mask, world, landmarks, landmarks_world) of a BlazePose result, or
+        None if nobody; ``offset`` and ``frame_size`` (w, h) place a crop's result in the whole
+        frame."""
+        if result is None:
             return None
-        lm = result.pose_landmarks.landmark
-        pts = np.array([[p.x * width + offset[0], p.y * height + offset[1]] for p in lm])
-        vis = np.array([p.visibility for p in lm])
+        pts = result.landmarks[:, :2] * [width, height] + np.asarray(offset, float)
+        vis = np.asarray(result.visibility, float)
         kp, conf = from_landmarks(pts, vis, MEDIAPIPE_LANDMARKS)
-        world = np.full((NUM_JOINTS, 3), np.nan)
-        landmarks_world = np.full((NUM_LANDMARKS, 3), np.nan)
-        if result.pose_world_landmarks is not None:
-            landmarks_world = np.array([[p.x, p.y, p.z] for p in result.pose_world_landmarks.landmark])
-            world, _ = from_landmarks(landmarks_world, vis, MEDIAPIPE_LANDMARKS)
+        landmarks_world = np.asarray(result.world, float)
+        world, _ = from_landmarks(landmarks_world, vis, MEDIAPIPE_LANDMARKS)
         mask = None
-        if getattr(result, "segmentation_mask", None) is not None:
+        if result.mask is not None:
             from .silhouette import downsample_mask
 
-            seg = result.segmentation_mask
-            if frame_size is not None:  # a crop: paste it into the whole frame
-                full = np.zeros((frame_size[1], frame_size[0]), np.float32)
-                x0, y0 = int(offset[0]), int(offset[1])
-                full[y0 : y0 + seg.shape[0], x0 : x0 + seg.shape[1]] = seg
+            seg = result.mask
+            if frame_size is not None:  # a crop: paste it into the whole frame, on the mask's grid
+                sx, sy = seg.shape[1] / width, seg.shape[0] / height
+                full = np.zeros((max(1, round(frame_size[1] * sy)), max(1, round(frame_size[0] * sx))), np.float32)
+                x0, y0 = round(offset[0] * sx), round(offset[1] * sy)
+                part = full[y0 : y0 + seg.shape[0], x0 : x0 + seg.shape[1]]
+                part[...] = seg[: part.shape[0], : part.shape[1]]
                 seg = full
             mask = downsample_mask(seg, image_size=frame_size or (width, height))
         landmarks = np.concatenate([pts, np.clip(np.nan_to_num(vis), 0.0, 1.0)[:, None]], axis=1)
@@ -356,7 +357,7 @@ class MediaPipeDetector:
         kp, conf, self.last_mask, self.last_world, self.last_landmarks, self.last_landmarks_world = candidates[pick]
         return kp, conf
 
-    CROP_SIDE = 512  # px the followed subject's crop is resized to (a fixed size keeps mediapipe's ROI steady)
+    CROP_SIDE = 512  # px the followed subject's crop is resized to (a fixed size keeps the tracker's ROI steady)
 
     def _track_in_crop(self, frame_rgb: np.ndarray, box: np.ndarray):
         """The video-mode tracker on a square crop centred on the subject's last ``box`` (1.6 x
@@ -379,10 +380,10 @@ class MediaPipeDetector:
             return None
         kp, conf, _, world, landmarks, landmarks_world = found
         mask = None
-        if getattr(result, "segmentation_mask", None) is not None:  # back into the whole frame
+        if result.mask is not None:  # back into the whole frame
             from .silhouette import downsample_mask
 
-            seg = cv2.resize(result.segmentation_mask, (side, side))
+            seg = cv2.resize(result.mask, (side, side))
             full = np.zeros((h, w), np.float32)
             full[sy0:sy1, sx0:sx1] = seg[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0]
             mask = downsample_mask(full)
@@ -392,7 +393,7 @@ class MediaPipeDetector:
         """The still-image detector's most prominent person in ``frame_rgb``: (keypoints (15, 2)
         px, conf (15,)), or None (core.detect.people.people_in_frame runs it again and again)."""
         if self._still is None:
-            self._still = self._mp_pose.Pose(static_image_mode=True, **self._kwargs)
+            self._still = self._still_pose()
         h, w = frame_rgb.shape[:2]
         found = self._convert(self._still.process(np.ascontiguousarray(frame_rgb)), w, h)
         return None if found is None else found[:2]
@@ -406,7 +407,7 @@ class MediaPipeDetector:
         if x1 - x0 < 32 or y1 - y0 < 32:
             return None
         if self._still is None:
-            self._still = self._mp_pose.Pose(static_image_mode=True, **self._kwargs)
+            self._still = self._still_pose()
         self.redetections += 1
         crop = np.ascontiguousarray(frame_rgb[y0:y1, x0:x1])
         return self._convert(self._still.process(crop), x1 - x0, y1 - y0, offset=(x0, y0), frame_size=(w, h))

@@ -15,7 +15,7 @@ they appear in.
 - ``N``: the N-th from the left, 1-based, as the panel numbers them.
 - ``X,Y``: the person nearest that pixel (0 inside their box), in the first frame they appear.
 
-The keypoint tracker (keypoints.MediaPipeDetector) then starts from that person's box and
+The keypoint tracker (keypoints.PoseDetector) then starts from that person's box and
 follows it, even where someone else is larger or more prominent to the detector.
 """
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..detect.detection import Detections, DetectOptions, detect_video, frame_rate_spread
 from ..detect.fingers import finalize_curls, finger_curls
-from ..detect.keypoints import MediaPipeDetector, load_openpose, openpose_people
+from ..detect.keypoints import PoseDetector, load_openpose, openpose_people
 from ..detect.observations import Observations, score_detections
 from ..detect.people import identity_switches
 from ..detect.silhouette import Silhouettes, masks_from_background
@@ -85,7 +85,7 @@ def find_subject(
     else:
         wanted = {frames[i]: i for i in scan}
         per_frame = []
-        with MediaPipeDetector(segmentation=False) as detector:
+        with PoseDetector(segmentation=False) as detector:
             gap = max(1, (scan[1] - scan[0]) if len(scan) > 1 else 1) * frames.step  # only the scanned frames
             for number, image in iter_frames(video, range(frames[scan[0]], frames[scan[-1]] + 1, gap)):
                 if number in wanted:

@@ -5,7 +5,7 @@ import pytest
 
 from challencap_blender.core.detect.keypoints import (
     SPINE_CONFIDENCE_SCALE,
-    MediaPipeDetector,
+    PoseDetector,
     SubjectTracker,
     load_openpose,
     save_openpose,
@@ -166,7 +166,7 @@ def demo_frames():
 
 
 def test_mediapipe_finds_the_performer_and_nobody_in_a_blank_frame(demo_frames):
-    with MediaPipeDetector() as det:
+    with PoseDetector() as det:
         results = [det.detect(f) for f in demo_frames]
         blank_kp, blank_conf = det.detect(np.zeros_like(demo_frames[0]))
     for kp, conf in results:
@@ -176,7 +176,7 @@ def test_mediapipe_finds_the_performer_and_nobody_in_a_blank_frame(demo_frames):
         assert kp[J["neck"], 1] < kp[J["pelvis"], 1] < kp[J["l_ankle"], 1]
         # facing the camera: the left shoulder is on the image's right
         assert kp[J["l_shoulder"], 0] > kp[J["r_shoulder"], 0]
-    with MediaPipeDetector() as det:
+    with PoseDetector() as det:
         kp, conf = det.detect(np.zeros_like(demo_frames[0]))
     assert (conf == 0).all() and np.isfinite(kp).all()
     assert det.last_mask is None and np.isnan(det.last_world).all()
@@ -187,7 +187,7 @@ def test_mediapipe_mask_and_world_joints_belong_to_the_performer(demo_frames):
 
     h, w = demo_frames[0].shape[:2]
     (mh, mw), scale = mask_shape((w, h))
-    with MediaPipeDetector() as det:
+    with PoseDetector() as det:
         for frame in demo_frames[:3]:
             kp, conf = det.detect(frame)
             mask, world = det.last_mask, det.last_world
@@ -216,11 +216,11 @@ def test_frames_are_shrunk_for_the_tracker_but_answered_in_the_frames_own_pixels
     odd = np.ascontiguousarray(frame[:1917, :1001])  # sizes that do not halve evenly
     found = {}
     for max_side in (0, side):
-        with MediaPipeDetector(input_max_side=max_side) as det:
+        with PoseDetector(input_max_side=max_side) as det:
             for f in demo_frames[:3]:
                 kp, conf = det.detect(f)
             found[max_side] = kp, conf, det.last_mask
-        with MediaPipeDetector(input_max_side=max_side) as det:
+        with PoseDetector(input_max_side=max_side) as det:
             det.detect(odd)
             assert det.last_mask.shape == mask_shape((1001, 1917))[0]
     (kp0, conf0, mask0), (kp1, conf1, mask1) = found[0], found[side]

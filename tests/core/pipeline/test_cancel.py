@@ -20,7 +20,7 @@ pytestmark = pytest.mark.slow  # end to end on the real demo video
 
 #: the stage, and the function one unit of its work calls once (counted after the cancel)
 UNITS = {
-    "detect": (keypoints.MediaPipeDetector, "detect"),
+    "detect": (keypoints.PoseDetector, "detect"),
     "fit": (fit, "levenberg_marquardt"),
     "hybrid": (hybridnet, "infer"),
     "refine": (solver, "normal_equations"),

@@ -23,7 +23,7 @@ pytestmark = pytest.mark.slow  # end to end on the real demo video
 FRAMES = "30:60"
 #: each stage, and a function its work calls (so a resumed run can be seen not to redo it)
 WORK = {
-    "detect": (keypoints.MediaPipeDetector, "detect"),
+    "detect": (keypoints.PoseDetector, "detect"),
     "fit": (fit, "levenberg_marquardt"),
     "hybrid": (hybridnet, "infer"),
     "refine": (solver, "normal_equations"),
@@ -139,7 +139,7 @@ def test_ctrl_c_in_any_stage_exits_130_with_no_partial_output(where, tmp_path, m
         raise KeyboardInterrupt
 
     owner, name = {
-        "detect": (keypoints.MediaPipeDetector, "detect"),
+        "detect": (keypoints.PoseDetector, "detect"),
         "fit": (stages, "fit_monocular"),
         "hybrid": (stages, "run_hybridnet"),
         "refine": (stages, "refine_motion"),

@@ -96,7 +96,7 @@ def test_the_renderers_silhouette_is_the_template_mask(template, frontal):
 
 
 def test_a_detector_finds_the_rendered_person_where_the_joints_project(template, frontal):
-    from challencap_blender.core.detect.keypoints import MediaPipeDetector
+    from challencap_blender.core.detect.keypoints import PoseDetector
     from challencap_blender.core.model.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP
     from challencap_blender.references.render import PersonRenderer, random_appearance
 
@@ -104,7 +104,7 @@ def test_a_detector_finds_the_rendered_person_where_the_joints_project(template,
     joints = template.joints @ np.diag([1.0, -1.0, -1.0]).T + [0.0, 0.0, 3.2]
     truth, _ = project(joints, K)
     torso = np.linalg.norm(truth[JOINT_INDEX["neck"]] - truth[JOINT_INDEX["pelvis"]])
-    with MediaPipeDetector(segmentation=False) as detector:
+    with PoseDetector(segmentation=False) as detector:
         for seed in range(2):
             look = random_appearance(np.random.default_rng(seed), blur=False)
             image, _ = PersonRenderer(template, K, (405, 720), look, seed).render(vertices)

@@ -1,0 +1,211 @@
+"""BlazePose as mediapipe's legacy ``solutions.pose`` runs it (pose_landmark_cpu.pbtxt), on our
+own runtime: in video mode the detector runs only when no person is tracked, the next frame's
+ROI comes from the smoothed auxiliary landmarks, and tracking is dropped when the landmark
+model's presence falls under ``min_tracking_confidence``. Several independent streams step
+together (``process_batch``), their crops through each network in one batch."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import graph
+from .filters import LandmarkSmoother, OneEuro, object_scale, smooth_mask
+from .models import pose_networks
+
+NUM_BODY = 33
+FRAME_SECONDS = 1.0 / 30.0  # mediapipe's Python solution stamps frames 33333 us apart
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    """float32 logistic without overflow warnings for large negative logits."""
+    return (0.5 * (1.0 + np.tanh(0.5 * x))).astype(np.float32)
+
+
+@dataclass
+class PoseResult:
+    """One frame's pose: ``landmarks`` (33, 3) normalized image x, y and z (z in the same
+    scale as x), ``visibility`` and ``presence`` (33,), ``world`` (33, 3) m (hip-centred,
+    camera-aligned axes), ``mask`` (H, W) float32 person probability over the whole image (a
+    coarser grid with ``mask_max_side``; None without segmentation) and the ``rect`` the
+    landmark model saw."""
+
+    landmarks: np.ndarray
+    visibility: np.ndarray
+    presence: np.ndarray
+    world: np.ndarray
+    mask: np.ndarray | None
+    rect: graph.Rect
+
+
+@dataclass
+class _Stream:
+    """What one video-mode stream carries from frame to frame."""
+
+    roi: graph.Rect | None = None
+    time: float = 0.0
+    mask: np.ndarray | None = None
+    image: LandmarkSmoother = field(default_factory=lambda: LandmarkSmoother(0.05, 80.0, scaled=True))
+    world: LandmarkSmoother = field(default_factory=lambda: LandmarkSmoother(0.1, 40.0, scaled=False))
+    aux: LandmarkSmoother = field(default_factory=lambda: LandmarkSmoother(0.01, 10.0, scaled=True))
+
+    def lose(self) -> None:
+        self.roi, self.mask = None, None
+        for f in (self.image, self.world, self.aux):
+            f.reset()
+
+
+@dataclass(frozen=True)
+class PoseSettings:
+    """How the pose solution runs (mediapipe's ``Pose`` arguments): ``model`` 'lite' | 'full'
+    | 'heavy'; ``static_image_mode``: detect every frame afresh, smooth nothing;
+    ``smooth_segmentation`` off by default, as mediapipe 0.10.21's Python solution returns its
+    masks unsmoothed (measured: every pixel equals the unsmoothed one); ``mask_max_side``: sample
+    masks on a grid at most this many px on its longer side (0: the image's own size, as
+    mediapipe does; a 1080p float mask costs ~13 ms a frame)."""
+
+    model: str = "full"
+    static_image_mode: bool = False
+    smooth_landmarks: bool = True
+    enable_segmentation: bool = True
+    smooth_segmentation: bool = False
+    min_detection_confidence: float = 0.5
+    min_tracking_confidence: float = 0.5
+    mask_max_side: int = 0
+
+
+class BlazePose:
+    """The pose solution. ``process(frame)`` runs one RGB frame (H, W, 3) uint8 through stream
+    0; ``process_batch(frames)`` runs frame i through stream i (``streams`` of them), batched;
+    ``device``: torch's ('cuda' where it has a GPU, else 'cpu', by default)."""
+
+    def __init__(self, settings: PoseSettings | None = None, streams: int = 1, device: str | None = None):
+        settings = settings or PoseSettings()
+        self.settings = settings
+        self.detector, self.landmarker, self.device = pose_networks(settings.model, device)
+        self.anchors = graph.ssd_anchors()
+        self.static = settings.static_image_mode
+        self.smooth = settings.smooth_landmarks and not self.static
+        self.segmentation = settings.enable_segmentation
+        self.smooth_segmentation = settings.smooth_segmentation and not self.static
+        self.min_detection, self.min_tracking = settings.min_detection_confidence, settings.min_tracking_confidence
+        self.mask_max_side = int(settings.mask_max_side)
+        self.streams = [_Stream() for _ in range(streams)]
+
+    def close(self) -> None:
+        """Nothing to release (kept for the mediapipe solution's interface)."""
+
+    def reset(self) -> None:
+        """Forget every stream's tracking and smoothing."""
+        self.streams = [_Stream() for _ in self.streams]
+
+    def process(self, frame: np.ndarray) -> PoseResult | None:
+        """One RGB frame (H, W, 3) uint8 through stream 0 -> its pose, or None if nobody."""
+        return self.process_batch([frame])[0]
+
+    def _run(self, network, batch: list[np.ndarray]) -> list[np.ndarray]:
+        import torch
+
+        x = torch.from_numpy(np.stack(batch)).to(self.device)
+        return [o.float().cpu().numpy() for o in network(x)]
+
+    def detect_rois(self, frames: list[np.ndarray]) -> list[graph.Rect | None]:
+        """The detector on whole frames (letterboxed, batched) -> the best person's landmark
+        ROI per frame, or None."""
+        if not frames:
+            return []
+        tensors, paddings = [], []
+        for frame in frames:
+            h, w = frame.shape[:2]
+            rect, padding = graph.letterbox((w, h), graph.DETECTOR_SIZE)
+            tensors.append(graph.crop(frame, rect, graph.DETECTOR_SIZE, (-1.0, 1.0), zero_border=True))
+            paddings.append(padding)
+        boxes, scores = self._run(self.detector, tensors)
+        rois = []
+        for frame, padding, b, s in zip(frames, paddings, boxes, scores, strict=True):
+            box, kp, score = graph.decode_detections(b, s, self.anchors, self.min_detection)
+            _, kp, score = graph.weighted_nms(box, kp, score)
+            if not len(score):
+                rois.append(None)
+                continue
+            kp = graph.remove_letterbox(kp[0], padding)
+            h, w = frame.shape[:2]
+            rois.append(graph.roi_from_points(kp[0], kp[1], (w, h)))
+        return rois
+
+    def process_batch(self, frames: list[np.ndarray]) -> list[PoseResult | None]:
+        """Frame i through stream i (fewer frames than streams: the first ones step)."""
+        if len(frames) > len(self.streams):
+            raise ValueError(f"{len(frames)} frames for {len(self.streams)} streams")
+        streams = self.streams[: len(frames)]
+        for s in streams:
+            s.time += FRAME_SECONDS
+            if self.static:
+                s.lose()
+        need = [i for i, s in enumerate(streams) if s.roi is None]
+        for i, roi in zip(need, self.detect_rois([frames[i] for i in need]), strict=True):
+            streams[i].roi = roi
+        live = [i for i, s in enumerate(streams) if s.roi is not None]
+        results: list[PoseResult | None] = [None] * len(frames)
+        for i in set(range(len(frames))) - set(live):
+            streams[i].lose()
+        if not live:
+            return results
+        crops = [
+            graph.crop(frames[i], graph.pad_roi(streams[i].roi, frames[i].shape[1::-1], graph.LANDMARK_SIZE)[0],
+                       graph.LANDMARK_SIZE, (0.0, 1.0), zero_border=False)
+            for i in live
+        ]  # fmt: skip
+        outputs = self._run(self.landmarker, crops)
+        for k, i in enumerate(live):
+            results[i] = self._landmarks(streams[i], frames[i], [o[k] for o in outputs])
+        return results
+
+    def _mask_size(self, w: int, h: int) -> tuple[int, int]:
+        side = self.mask_max_side
+        if not side or max(w, h) <= side:
+            return w, h
+        scale = side / max(w, h)
+        return max(1, round(w * scale)), max(1, round(h * scale))
+
+    def _landmarks(self, stream: _Stream, frame: np.ndarray, out: list[np.ndarray]) -> PoseResult | None:
+        """One crop's network outputs (landmarks, flag, mask, heatmap, world) -> the pose,
+        decoded, projected, smoothed; updates the stream's next ROI."""
+        raw, flag, mask, heatmap, world = out
+        if float(flag.ravel()[0]) < self.min_tracking:
+            stream.lose()
+            return None
+        h, w = frame.shape[:2]
+        rect = stream.roi
+        raw = raw.reshape(graph.NUM_POSE_LANDMARKS, 5).astype(np.float32)
+        visibility, presence = _sigmoid(raw[:, 3]), _sigmoid(raw[:, 4])
+        points = raw[:, :3] / graph.LANDMARK_SIZE
+        points[:, :2] = graph.refine_from_heatmap(points[:, :2], heatmap)
+        image = graph.project_landmarks(points, rect)
+        world_points = graph.rotate_world(world.reshape(graph.NUM_POSE_LANDMARKS, 3)[:NUM_BODY], rect.rotation)
+        aux = image[NUM_BODY : NUM_BODY + 2]
+        scale_rect = graph.alignment_rect(aux[0], aux[1], (w, h))
+        scale = object_scale(scale_rect, (w, h))
+        body, body_vis = image[:NUM_BODY], visibility[:NUM_BODY]
+        px = np.array([w, h, w], np.float64)
+        t = stream.time
+        if self.smooth:
+            filtered, body_vis = stream.image(t, body * px, body_vis, scale)
+            body = filtered / px
+            world_points, _ = stream.world(t, world_points, visibility[:NUM_BODY])
+        if not self.static:  # the ROI's own filter runs whether or not the landmarks are smoothed
+            aux_px, _ = stream.aux(t, aux * px, visibility[NUM_BODY : NUM_BODY + 2], scale)
+            aux = aux_px / px
+        stream.roi = None if self.static else graph.roi_from_points(aux[0], aux[1], (w, h))
+        full_mask = None
+        if self.segmentation:
+            padded = graph.pad_roi(rect, (w, h), graph.LANDMARK_SIZE)[0]
+            full_mask = graph.mask_to_image(_sigmoid(mask[..., 0]), padded, (w, h), self._mask_size(w, h))
+            if self.smooth_segmentation:
+                full_mask = smooth_mask(full_mask, stream.mask)
+            stream.mask = full_mask
+        return PoseResult(body, body_vis, presence[:NUM_BODY], world_points, full_mask, rect)
+
+
+__all__ = ["BlazePose", "OneEuro", "PoseResult", "PoseSettings"]
