@@ -1,10 +1,11 @@
-"""Fingers (``--hands``): mediapipe's hand landmarker on the tracked person's hands, and each
+"""Fingers (``--hands``): the BlazePose hand landmarker (mediapipe's legacy ``solutions.hands``
+graph on our runtime, core/detect/blazepose/hands.py) on the tracked person's hands, and each
 finger's curl.
 
 The pose landmarker already knows where the subject's hands are (its wrist, pinky, index and
 thumb landmarks). Each hand is cropped from the frame around those, square and upright, and
-mediapipe's hand landmarker (``solutions.hands``, whose palm detector and landmark models ship
-inside the wheel: offline) runs on the crop, one tracker per hand, so a bystander's hand or the
+the hand landmarker (palm detector and Full landmark model, pinned files shipped with the
+package: offline) runs on the crop, one tracker per hand, so a bystander's hand or the
 subject's other hand is not taken for it (a result whose wrist is far from the pose's wrist is
 dropped). It returns 21 landmarks per hand (HAND_LANDMARKS' order), in pixels and in metres.
 
@@ -19,8 +20,6 @@ axis across its palm by the curl less the rig's own rest bend (rigging/retarget.
 """
 
 from __future__ import annotations
-
-import os
 
 import numpy as np
 
@@ -66,24 +65,14 @@ def hand_box(pose_landmarks: np.ndarray, side: str, image_size: tuple[int, int])
 
 
 class HandDetector:
-    """mediapipe's hand landmarker on the tracked person's two hands (module docstring)."""
+    """The hand landmarker on the tracked person's two hands (module docstring)."""
 
     CROP_SIDE = 224  # px the crop is resized to (the landmark model's own input size)
 
-    def __init__(self, min_confidence: float = 0.5):
-        os.environ.setdefault("GLOG_minloglevel", "2")
-        import mediapipe as mp
+    def __init__(self, min_confidence: float = 0.5, device: str | None = None):
+        from .blazepose.hands import BlazeHand
 
-        self._hands = {
-            side: mp.solutions.hands.Hands(
-                static_image_mode=False,
-                max_num_hands=1,
-                model_complexity=1,
-                min_detection_confidence=min_confidence,
-                min_tracking_confidence=min_confidence,
-            )  # fmt: skip
-            for side in SIDES
-        }
+        self._hands = {side: BlazeHand(min_confidence, min_confidence, device=device) for side in SIDES}
 
     def close(self) -> None:
         for hands in self._hands.values():
@@ -110,15 +99,14 @@ class HandDetector:
             x0, y0, x1, y1 = box.astype(int)
             crop = cv2.resize(np.ascontiguousarray(frame_rgb[y0:y1, x0:x1]), (self.CROP_SIDE, self.CROP_SIDE))
             result = self._hands[side].process(crop)
-            if not result.multi_hand_landmarks:
+            if result is None:
                 continue
-            lm = result.multi_hand_landmarks[0].landmark
-            px = np.array([[p.x * (x1 - x0) + x0, p.y * (y1 - y0) + y0] for p in lm])
+            px = result.landmarks[:, :2] * [x1 - x0, y1 - y0] + [x0, y0]
             wrist = pose_landmarks[_POSE[f"{side}_wrist"], :2]
             if np.linalg.norm(px[0] - wrist) > 0.35 * (x1 - x0):  # another hand in the crop
                 continue
             pixels[s] = px
-            world[s] = [[p.x, p.y, p.z] for p in result.multi_hand_world_landmarks[0].landmark]
+            world[s] = result.world
         return world, pixels
 
 

@@ -192,7 +192,7 @@ def test_the_confidence_option_keeps_mediapipes_visibility_as_c(tmp_path):
 
 
 def test_hands_capture_finger_curls_of_the_subjects_hands(tmp_path):
-    """--hands: mediapipe's hand landmarker on the tracked person's hands; each finger's curls,
+    """--hands: the hand landmarker on the tracked person's hands; each finger's curls,
     bridged and smoothed, inside their limits, and the hands found where the pose's wrists are."""
     from challencap_blender.core.detect.fingers import CURL_LIMITS
     from challencap_blender.core.model.landmarks import MEDIAPIPE_LANDMARK_NAMES

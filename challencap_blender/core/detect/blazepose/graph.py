@@ -18,8 +18,8 @@ LANDMARK_SIZE = 256
 NUM_POSE_LANDMARKS = 39  # 33 body + 2 auxiliary (alignment) + 4 unused
 ROI_SCALE = 1.25  # RectTransformationCalculator scale_x/scale_y, square_long
 MIN_SUPPRESSION_IOU = 0.3
-#: the refinement window: mediapipe 0.10.21's graph leaves kernel_size at its proto default, 9
-#: (later .pbtxt files say 7); 9 reproduces its landmarks to 0.02 px, 7 only to 3 px
+#: the refinement window: mediapipe 0.10.21's .pbtxt says 7, but its wheel behaves as the proto
+#: default, 9 (measured: 9 reproduces its landmarks to 0.02 px, 7 only to 3 px)
 HEATMAP_KERNEL = 9
 MIN_CONFIDENCE_TO_REFINE = 0.5
 
@@ -109,18 +109,19 @@ def crop(image: np.ndarray, rect: Rect, tensor_size: int, value_range: tuple[flo
 
 
 def decode_detections(
-    boxes: np.ndarray, scores: np.ndarray, anchors: np.ndarray, min_score: float
+    boxes: np.ndarray, scores: np.ndarray, anchors: np.ndarray, min_score: float, size: int = DETECTOR_SIZE
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The detector's raw (A, 12) boxes and (A, 1) scores -> the kept detections' boxes
-    (K, 4) [xmin, ymin, xmax, ymax], keypoints (K, 4, 2) and scores (K,), normalized to the
-    letterboxed tensor (TensorsToDetections: reverse order, scale 224, sigmoid score clipped at 100)."""
+    """An SSD detector's raw (A, 4 + 2K) boxes and (A, 1) scores -> the kept detections' boxes
+    (D, 4) [xmin, ymin, xmax, ymax], keypoints (D, K, 2) and scores (D,), normalized to the
+    letterboxed tensor (TensorsToDetections: reverse order, coordinates in tensor px of
+    ``size``, fixed 1 x 1 anchors, sigmoid score clipped at 100)."""
     score = 1.0 / (1.0 + np.exp(-np.clip(scores[:, 0], -100.0, 100.0).astype(np.float64)))
     keep = score >= min_score
-    raw, anchor, score = boxes[keep] / DETECTOR_SIZE, anchors[keep], score[keep]
+    raw, anchor, score = boxes[keep] / size, anchors[keep], score[keep]
     centre = raw[:, :2] + anchor
     half = raw[:, 2:4] / 2
     box = np.concatenate([centre - half, centre + half], axis=1)
-    keypoints = raw[:, 4:12].reshape(-1, 4, 2) + anchor[:, None, :]
+    keypoints = raw[:, 4:].reshape(len(raw), (boxes.shape[1] - 4) // 2, 2) + anchor[:, None, :]
     return box, keypoints, score
 
 
@@ -136,7 +137,7 @@ def _iou(box: np.ndarray, others: np.ndarray) -> np.ndarray:
 def weighted_nms(box: np.ndarray, keypoints: np.ndarray, score: np.ndarray, iou: float = MIN_SUPPRESSION_IOU):
     """mediapipe's WEIGHTED non-max suppression: repeatedly the best remaining detection, its
     box and keypoints the score-weighted mean of all it overlaps by more than ``iou`` (itself
-    included). Returns boxes (D, 4), keypoints (D, 4, 2), scores (D,), best first."""
+    included). Returns boxes (D, 4), keypoints (D, K, 2), scores (D,), best first."""
     order = np.argsort(-score, kind="stable")
     out_box, out_kp, out_score = [], [], []
     while order.size:
@@ -152,7 +153,7 @@ def weighted_nms(box: np.ndarray, keypoints: np.ndarray, score: np.ndarray, iou:
             out_kp.append(keypoints[top])
         out_score.append(score[top])
     if not out_score:
-        return np.zeros((0, 4)), np.zeros((0, 4, 2)), np.zeros(0)
+        return np.zeros((0, 4)), np.zeros((0, *keypoints.shape[1:])), np.zeros(0)
     return np.array(out_box), np.array(out_kp), np.array(out_score)
 
 
@@ -173,11 +174,19 @@ def alignment_rect(start: np.ndarray, end: np.ndarray, image_size: tuple[int, in
     return Rect(x0 / w, y0 / h, side / w, side / h, rotation)
 
 
-def scale_rect(rect: Rect, image_size: tuple[int, int], scale: float = ROI_SCALE) -> Rect:
-    """RectTransformationCalculator: square on the long side in px, then scaled."""
+def scale_rect(rect: Rect, image_size: tuple[int, int], scale: float = ROI_SCALE, shift_y: float = 0.0) -> Rect:
+    """RectTransformationCalculator: shifted by ``shift_y`` of its height along its own
+    (rotated) y axis, squared on the long side in px, then scaled."""
     w, h = image_size
+    x, y = rect.x_center, rect.y_center
+    if shift_y:
+        if rect.rotation == 0.0:
+            y += rect.height * shift_y
+        else:
+            x += -h * rect.height * shift_y * math.sin(rect.rotation) / w
+            y += h * rect.height * shift_y * math.cos(rect.rotation) / h
     long_side = max(rect.width * w, rect.height * h)
-    return Rect(rect.x_center, rect.y_center, long_side / w * scale, long_side / h * scale, rect.rotation)
+    return Rect(x, y, long_side / w * scale, long_side / h * scale, rect.rotation)
 
 
 def roi_from_points(start: np.ndarray, end: np.ndarray, image_size: tuple[int, int]) -> Rect:

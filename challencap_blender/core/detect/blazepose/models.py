@@ -93,3 +93,9 @@ def pose_networks(model: str = "full", device: str | None = None):
         raise ValueError(f"pose model {model!r}: choose one of {', '.join(POSE_MODELS)}")
     device = device or default_device()
     return network("pose_detection.tflite", device), network(f"pose_landmark_{model}.tflite", device), device
+
+
+def hand_networks(device: str | None = None):
+    """(palm detector, hand landmark network, device): the Full hand models."""
+    device = device or default_device()
+    return network("palm_detection_full.tflite", device), network("hand_landmark_full.tflite", device), device
