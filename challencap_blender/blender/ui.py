@@ -8,7 +8,7 @@ from .props import panel_leaves
 
 #: options drawn in the main boxes, in this order; every other panel option goes under Advanced
 _MAIN = {
-    "video": ("keypoints_dir", "fix_label_flips", "person"),
+    "video": ("keypoints_dir", "pose_model", "fix_label_flips", "person"),
     "toggles": ("feet_on_ground", "hands_feet", "hands"),
     "stages": (
         "smoothness",

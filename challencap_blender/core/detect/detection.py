@@ -59,18 +59,20 @@ class Detections:
 
 @dataclass
 class DetectOptions:
-    """How a detection pass runs: ``segmentation`` (the subject's masks), ``hands`` (mediapipe's
+    """How a detection pass runs: ``segmentation`` (the subject's masks), ``hands`` (the
     hand landmarker on the subject's hands, core/detect/fingers.py), ``subject_box`` (the chosen
     person's first box (4,) px, core/detect/people.py, followed whoever else is in the frame; None:
-    whoever mediapipe finds), ``input_max_side`` (px the tracker's frames are shrunk to, 0: as
-    decoded; the detect_max_side option) and ``workers`` (processes for a long clip's chunks:
-    0 = auto_workers, 1 = one stream; detect_video only)."""
+    whoever the tracker finds), ``input_max_side`` (px the tracker's frames are shrunk to, 0: as
+    decoded; the detect_max_side option), ``workers`` (processes for a long clip's chunks:
+    0 = auto_workers, 1 = one stream; detect_video only) and ``pose_model`` (the BlazePose
+    landmark model: 'lite', 'full' or 'heavy')."""
 
     segmentation: bool = True
     hands: bool = False
     subject_box: np.ndarray | None = None
     input_max_side: int = 0
     workers: int = 0
+    pose_model: str = "full"
 
 
 def detect_keypoints(
@@ -119,7 +121,10 @@ def detect_frames(
     n = 0
     with (
         PoseDetector(
-            segmentation=segmentation, subject_box=settings.subject_box, input_max_side=settings.input_max_side
+            segmentation=segmentation,
+            subject_box=settings.subject_box,
+            input_max_side=settings.input_max_side,
+            model=settings.pose_model,
         ) as det,
         HandDetector() if hands else contextlib.nullcontext() as hand_detector,
     ):
@@ -405,7 +410,7 @@ class _ChunkedPass:
             self.checkpoints.save(chunk_name(self.chunks[i]), self.keys[i], detections_arrays(d))
 
     def detect(self, c: Block, report, box) -> Detections:
-        """One chunk detected here, following the person in ``box`` (or whoever mediapipe finds)."""
+        """One chunk detected here, following the person in ``box`` (or whoever the tracker finds)."""
         settings = replace(self.settings, subject_box=box)
         return detect_keypoints(self.video, self.video_range(c), report, self.cancel, settings)
 

@@ -211,9 +211,16 @@ def _observe(job: _Job, frames: range, inputs_key: str, detect_runner) -> tuple[
         found = Detections(keypoints, visibility, None, None, {})
     else:
         settings = DetectOptions(
-            want_masks or calibrated, options.hands, subject_box, options.detect_max_side, options.detect_workers
+            want_masks or calibrated,
+            options.hands,
+            subject_box,
+            options.detect_max_side,
+            options.detect_workers,
+            options.pose_model,
         )
         key = digest(inputs_key, want_masks or calibrated, options.hands, subject_box, options.detect_max_side)
+        if options.pose_model != "full":  # keys of Full detections stay those resumable captures have
+            key = digest(key, options.pose_model)
         found = detect_video(video, frames, settings, job.progress, cancel, job.checkpoints, key, detect_runner)
         job.timings.update(found.timings)
         frames = frames[: len(found.keypoints)]

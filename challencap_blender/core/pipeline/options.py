@@ -204,6 +204,12 @@ class CaptureOptions(OptionGroup):
         help="turn the wrists and ankles to mediapipe's hand and foot landmarks (mediapipe only; "
         "core/optimize/extremities.py)",
     )
+    pose_model: str = option(
+        "full",
+        help="the BlazePose landmark model: lite (fastest), full or heavy (the most accurate on hard poses, "
+        "the slowest; docs/benchmarks.md)",
+        choices=("lite", "full", "heavy"),
+    )
     hands: bool = option(
         False,
         help="fingers: mediapipe's hand landmarker on the subject's hands, finger curls baked onto rigs with finger "
