@@ -1,3 +1,5 @@
+import importlib.util
+
 import numpy as np
 import pytest
 
@@ -27,7 +29,8 @@ def demo_capture(tmp_path_factory):
     from challencap_blender.cli import main
 
     out = tmp_path_factory.mktemp("demo")
-    assert main(["capture", "--demo", "--out", str(out), "--frames", "40:50", "--quiet"]) == 0
+    blender = [] if importlib.util.find_spec("bpy") else ["--no-blender"]  # the NumPy 2 tier has no bpy
+    assert main(["capture", "--demo", "--out", str(out), "--frames", "40:50", "--quiet", *blender]) == 0
     return out
 
 

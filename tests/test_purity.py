@@ -137,3 +137,24 @@ def test_pure_packages_import_without_blender():
         f"import {', '.join(pure)}, challencap_blender.cli, challencap_blender.templates, challencap_blender.batch"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+#: mediapipe is only a test oracle (tests/core/detect/blazepose): no module of the package, nor any
+#: script a user or the build runs, imports it
+ORACLE_ONLY = {"mediapipe"}
+
+
+def test_no_code_path_imports_mediapipe():
+    scripts = Path(__file__).resolve().parent.parent / "scripts"
+    files = sorted(PACKAGE.rglob("*.py")) + sorted(scripts.rglob("*.py"))
+    offenders = [str(p) for p in files if any(top in ORACLE_ONLY for top, _ in _imports(p))]
+    assert not offenders, offenders
+
+
+def test_the_mediapipe_check_catches_an_import(tmp_path, monkeypatch):
+    fake = tmp_path / PACKAGE.name
+    (fake / "core" / "detect").mkdir(parents=True)
+    bad = fake / "core" / "detect" / "bad.py"
+    bad.write_text("def f():\n    import mediapipe as mp\n    return mp\n")
+    monkeypatch.setattr(__import__(__name__), "PACKAGE", fake)
+    assert [top for top, _ in _imports(bad)] == ["mediapipe"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 import time
 from pathlib import Path
@@ -104,6 +105,11 @@ def _run_capture(args: argparse.Namespace, checkpoints) -> int:
     if demo == (video is not None):
         raise ValueError("give a VIDEO or --demo (not both)")
     options = options_from_args(args, base)
+    if options.export.blender and importlib.util.find_spec("bpy") is None:  # say so now, not after the capture
+        raise ValueError(
+            "the Blender scene and exports need Blender's bpy module (run inside Blender, or pip install bpy); "
+            "--no-blender writes motion.npz and the previews only"
+        )
     calibrated = None
     if demo:
         video, calibrated = demo_clip()

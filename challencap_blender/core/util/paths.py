@@ -14,6 +14,7 @@ def cache_root() -> Path:
     ``$CHALLENCAP_CACHE``, else ``~/.cache/challencap``."""
     return Path(os.environ.get("CHALLENCAP_CACHE", Path.home() / ".cache" / "challencap"))
 
+
 #: pinned third-party model files (the BlazePose tflite networks), put there by
 #: scripts/fetch_models.py (setup.sh runs it) and carried by the extension zip
 MODELS = Path(__file__).resolve().parents[2] / "models"

@@ -181,8 +181,8 @@ def test_malformed_files_are_one_line_errors_naming_them(tmp_path, capsys, kind)
     argv = {
         "bvh": ["synth", "--bvh", str(bad), "--out", str(out), "--quiet"],
         "jobs": ["bake", "--jobs", str(bad)],
-        "rig": ["capture", "--demo", "--template", str(bad), "--out", str(out), "--quiet"],
-        "weights": ["capture", "--demo", "--weights", str(bad), "--out", str(out), "--quiet"],
+        "rig": ["capture", "--demo", "--template", str(bad), "--out", str(out), "--quiet", "--no-blender"],
+        "weights": ["capture", "--demo", "--weights", str(bad), "--out", str(out), "--quiet", "--no-blender"],
     }[kind]
     code, err = _run(capsys, *argv)
     line = _one_line_error(err)

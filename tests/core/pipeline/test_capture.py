@@ -325,11 +325,12 @@ def test_check_renders_overlay_the_performer(demo_capture):
 
 
 def test_capture_bad_inputs_are_clear_errors(tmp_path, capsys):
-    assert main(["capture", str(tmp_path / "missing.mp4"), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    out = ["--out", str(tmp_path / "o"), "--quiet", "--no-blender"]  # --no-blender: the same with or without bpy
+    assert main(["capture", str(tmp_path / "missing.mp4"), *out]) == 2
     assert "video not found" in capsys.readouterr().err
     bad = tmp_path / "bad.mp4"
     bad.write_text("nope")
-    assert main(["capture", str(bad), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert main(["capture", str(bad), *out]) == 2
     assert "cannot open" in capsys.readouterr().err or "no decodable" in capsys.readouterr().err
     assert main(["capture", "--out", str(tmp_path / "o"), "--quiet"]) == 2
     assert "VIDEO or --demo" in capsys.readouterr().err
