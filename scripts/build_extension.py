@@ -81,20 +81,19 @@ BLENDERS = {
     "4.2-5.0": BlenderLine("3.11", "numpy==1.26.4", "4.2.0", "5.1.0"),
     "5.1+": BlenderLine("3.13", "numpy>=2.2,<3", "5.1.0", None),
 }
-#: torch 2.13's macOS wheels need macOS 14 (Sonoma) or later
+#: Blender needs glibc 2.28 on Linux; torch 2.13's macOS wheels need macOS 14 (Sonoma)
+_MANYLINUX = tuple(f"manylinux_2_{m}_x86_64" for m in range(28, 4, -1)) + (
+    "manylinux2014_x86_64", "manylinux2010_x86_64", "manylinux1_x86_64", "linux_x86_64")  # fmt: skip
+_MACOS = tuple(
+    f"macosx_{v}_{arch}"
+    for v in ("14_0", "13_0", "12_0", "11_0", *(f"10_{m}" for m in range(16, 8, -1)))
+    for arch in ("arm64", "universal2")
+)
 PLATFORMS = {
-    "linux-x64": Platform(
-        "x86_64-manylinux_2_28",
-        ("manylinux_2_28_x86_64", "manylinux_2_27_x86_64", "manylinux_2_17_x86_64", "manylinux2014_x86_64",
-         "manylinux_2_5_x86_64", "manylinux1_x86_64", "linux_x86_64"),
-    ),
+    "linux-x64": Platform("x86_64-manylinux_2_28", _MANYLINUX),
     "windows-x64": Platform("x86_64-pc-windows-msvc", ("win_amd64",)),
-    "macos-arm64": Platform(
-        "aarch64-apple-darwin",
-        tuple(f"macosx_{v}_{a}" for v in ("14_0", "13_0", "12_0", "11_0") for a in ("arm64", "universal2")),
-        (("MACOSX_DEPLOYMENT_TARGET", "14.0"),),
-    ),
-}  # fmt: skip
+    "macos-arm64": Platform("aarch64-apple-darwin", _MACOS, (("MACOSX_DEPLOYMENT_TARGET", "14.0"),)),
+}
 
 
 def lock_path(blender: str, platform: str) -> Path:

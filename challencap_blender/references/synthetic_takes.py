@@ -252,10 +252,10 @@ def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, m
     """The main view rendered (references/render.py, a random look from ``seed``) at
     ``long_side`` px and seen by capture's own detection pass (core.detect.detection.detect_frames:
     mediapipe with segmentation), its label-flip fix and its confidence (``confidence``
-    'calibrated': core.detect.confidence's model; 'visibility': mediapipe's score). quats (T, 15, 4),
+    'calibrated': core.detect.confidence's model; 'visibility': BlazePose's score). quats (T, 15, 4),
     root_t (T, 3) in ``main``'s frame. Returns keypoints (T, 15, 2) in ``main``'s pixels, conf
     (T, 15), visibility (T, 15), the confidence model's features (T, 15, F) float32, world (T, 15,
-    3) mediapipe's world landmarks (NaN where nobody; mirrored with the flipped frames),
+    3) BlazePose's world landmarks (NaN where nobody; mirrored with the flipped frames),
     label_flips (T,) bool, the detector's masks (T, h, w) bool at MASK_MAX_SIDE, and all 33 of
     its landmarks: landmarks (T, 33, 3) [x, y in main's pixels, visibility] and landmarks_world
     (T, 33, 3) m, mirrored likewise (float32)."""

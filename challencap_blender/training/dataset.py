@@ -67,7 +67,7 @@ class DataConfig(OptionGroup):
     confidence: str = option(
         "calibrated",
         help="the rendered takes' confidence: 'calibrated' (core.detect.confidence's model) or 'visibility' "
-        "(mediapipe's score); the error model's takes always have its simulated visibility",
+        "(BlazePose's score); the error model's takes always have its simulated visibility",
         choices=("calibrated", "visibility"),
     )
 
@@ -377,12 +377,12 @@ def capture_initial_fits(data: TakeSet, cache: Path | None = None, workers: int 
     """The set with every take's initial fit (quats_init, root_t_init) redone as capture does it:
     on the default body (anny's average; capture fits the performer's proportions only after
     HybridNet), with the detector's keypoint definitions (core.model.landmarks.keypoint_offsets) and
-    mediapipe's world landmarks voting (core.fit.monocular FitOptions' defaults), so that HybridNet trains
+    BlazePose's world landmarks voting (core.fit.monocular FitOptions' defaults), so that HybridNet trains
     on the motion maps it will be given. The takes were built with a plainer fit on their true
     body. Needs rendered takes with ``world``; cached in ``cache`` (.npz) when given; ``workers``
     processes (1: this one)."""
     if "world" not in data.arrays:
-        raise ValueError("capture's initial fit needs takes with mediapipe's world landmarks ('world')")
+        raise ValueError("capture's initial fit needs takes with BlazePose's world landmarks ('world')")
     if cache is not None and cache.exists():
         with np.load(cache) as d:
             if len(d["quats_init"]) == len(data.arrays["quats_init"]):

@@ -51,7 +51,7 @@ class ModelConfig(OptionGroup):
     discriminator_hidden: int = option(128, help="the motion discriminator's width", min=1)
     world_input: bool = option(
         True,
-        help="a second input map beside Q_init and C: the skeleton posed along mediapipe's world landmarks "
+        help="a second input map beside Q_init and C: the skeleton posed along BlazePose's world landmarks "
         "(core.hybridnet.network.world_map); needs takes with world joints (rendered takes)",
     )
 
@@ -145,7 +145,7 @@ class _Batches:
         if world:
             if "world" not in data.arrays:
                 raise ValueError(
-                    "world_input needs takes with mediapipe's world landmarks ('world'): rendered takes "
+                    "world_input needs takes with BlazePose's world landmarks ('world'): rendered takes "
                     "(detector = 'render') built since they were kept; delete the cached set to build it again"
                 )
             maps = [

@@ -79,6 +79,9 @@ def test_wheel_tags_are_checked_against_the_target():
     assert fits("opencv_python_headless-4.11.0.86-cp37-abi3-win_amd64.whl", "3.13", "windows-x64")
     assert not fits("opencv_python_headless-4.11.0.86-cp37-abi3-macosx_13_0_x86_64.whl", "3.13", "macos-arm64")
     assert fits("tqdm-4.70.2-py3-none-any.whl", "3.11", "macos-arm64")
+    assert fits("charset_normalizer-3.5.3-cp311-cp311-macosx_10_9_universal2.whl", "3.11", "macos-arm64")
+    assert fits("nvidia_cuda_cupti-13.0.85-py3-none-manylinux_2_25_x86_64.whl", "3.13", "linux-x64")
+    assert not fits("x-1.0-cp313-cp313-manylinux_2_34_x86_64.whl", "3.13", "linux-x64")  # newer than glibc 2.28
 
 
 def test_a_lock_that_pins_mediapipe_is_refused_by_name(tmp_path, monkeypatch):

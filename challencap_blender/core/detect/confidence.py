@@ -1,4 +1,4 @@
-"""A calibrated per-joint confidence for mediapipe's keypoints: P(the keypoint is right).
+"""A calibrated per-joint confidence for BlazePose's keypoints: P(the keypoint is right).
 
 mediapipe's ``visibility`` says whether a joint is in the frame, not whether it is hidden or
 where it was guessed: on rendered takes ~94 % of occluded joints score >= 0.8. This module turns
@@ -108,7 +108,7 @@ def confidence_features(
     silhouettes=None,
 ) -> np.ndarray:
     """(T, 15, NUM_FEATURES) the cues of ``FEATURES`` for one take's detections: keypoints
-    (T, 15, 2) px and visibility (T, 15) after capture's label-flip fix, mediapipe's world
+    (T, 15, 2) px and visibility (T, 15) after capture's label-flip fix, BlazePose's world
     joints (T, 15, 3) m (NaN where nobody; mirrored like the keypoints), the flip fix's mirrored
     frames (T,) bool, and the detector's masks (core.detect.silhouette.Silhouettes, same image space as
     kp) or None. Frames without a detection get zeros."""

@@ -2,7 +2,7 @@
 toes (the ground plane and the template's foot points are the optimization's: optimize/ground.py).
 
 Foot points, in the order of ``contacts`` (T, 4) everywhere: left heel, left toe, right heel,
-right toe - mediapipe's heel and foot-index landmarks, and on the template the back and the
+right toe - BlazePose's heel and foot-index landmarks, and on the template the back and the
 front of each sole (``template_foot_points``), carried rigidly by the ankle joint.
 
 The contact probability is a logistic regression (``weights/contacts.json``, fitted by
@@ -96,7 +96,7 @@ def true_contacts(ankles: np.ndarray, ground: np.ndarray, ankle_height: np.ndarr
 def contact_features(
     landmarks: np.ndarray, landmarks_world: np.ndarray, torso_px: np.ndarray | float, fps: float
 ) -> np.ndarray:
-    """(T, 4, F) the classifier's cues (CONTACT_FEATURES) from mediapipe's landmarks (T, 33, 3)
+    """(T, 4, F) the classifier's cues (CONTACT_FEATURES) from BlazePose's landmarks (T, 33, 3)
     [x px, y px, visibility] and world landmarks (T, 33, 3) m (NaN where nobody; label flips
     undone), with the person's torso length in pixels (T,) or a scalar, at ``fps``."""
     landmarks = np.asarray(landmarks, float)

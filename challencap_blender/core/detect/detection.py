@@ -1,10 +1,10 @@
-"""The detection pass: mediapipe's pose (and hand) landmarks and the subject's masks on every
+"""The detection pass: BlazePose (and hand) landmarks and the subject's masks on every
 frame of a clip, in one video-mode stream, or for a long clip in several processes over
 overlapping chunks (``detect_video``).
 
 Chunks: the frames are cut into consecutive chunks, each detected by its own process with
 its own video-mode tracker. A chunk's process starts WARMUP_FRAMES before the chunk, so
-mediapipe's tracking and landmark smoothing settle before its first kept frame; those warm-up
+BlazePose's tracking and landmark smoothing settle before its first kept frame; those warm-up
 frames are the previous chunk's last ones, and they are how the chunks are stitched: where
 both saw someone there, the two must have seen the same person (torso within SAME_PERSON
 torso lengths), else the chunk is detected again following the previous chunk's person
@@ -37,8 +37,8 @@ from .video import iter_frames, probe
 @dataclass
 class Detections:
     """What the detection pass over a video found: keypoints (T, 15, 2) px, confidence (T, 15),
-    silhouettes (None without segmentation), mediapipe's world joints (T, 15, 3) m (NaN where
-    nobody), the seconds spent decoding and detecting, and all 33 of mediapipe's landmarks:
+    silhouettes (None without segmentation), BlazePose's world joints (T, 15, 3) m (NaN where
+    nobody), the seconds spent decoding and detecting, and all 33 of BlazePose's landmarks:
     ``landmarks`` (T, 33, 3) [x px, y px, visibility] and ``landmarks_world`` (T, 33, 3) m."""
 
     keypoints: np.ndarray
@@ -82,7 +82,7 @@ def detect_keypoints(
     cancel: CancelFn | None = None,
     settings: DetectOptions | None = None,
 ) -> Detections:
-    """mediapipe keypoints (and, as ``settings`` say, the subject's masks and its hands'
+    """BlazePose keypoints (and, as ``settings`` say, the subject's masks and its hands'
     landmarks) for ``frames`` of ``video``, in one stream."""
     info = probe(video)
     times: list[float] = []
@@ -101,9 +101,9 @@ def detect_frames(
     settings: DetectOptions | None = None,
 ) -> Detections:
     """Capture's detection pass on RGB frames (H, W, 3) uint8 of ``image_size`` = (width,
-    height): at most ``count`` of them, in order (mediapipe's video-mode tracking). The time
+    height): at most ``count`` of them, in order (BlazePose's video-mode tracking). The time
     spent waiting for the next frame is reported as 'decode'. With ``settings.hands``,
-    mediapipe's hand landmarker also runs on the subject's hands (core/detect/fingers.py), timed as
+    the hand landmarker also runs on the subject's hands (core/detect/fingers.py), timed as
     'hands'."""
     settings = settings or DetectOptions()
     segmentation, hands = settings.segmentation, settings.hands
@@ -158,18 +158,18 @@ def detect_frames(
 
 # --- long clips: overlapping chunks in several processes ---------------------------------------
 
-#: frames each chunk's process detects before its first kept frame (1 s at 30 fps): mediapipe's
+#: frames each chunk's process detects before its first kept frame (1 s at 30 fps): BlazePose's
 #: tracker and landmark smoothing settle there, and the chunks are stitched on them
 WARMUP_FRAMES = 30
 #: the most frames in one chunk (5 min at 30 fps): a long take is checkpointed at least this often
 CHUNK_FRAMES = 9000
 #: clips shorter than this are detected in one stream whatever the workers (a process's start,
-#: mediapipe's models loaded again, costs about as much as 40 frames)
+#: the networks loaded again, costs about as much as 40 frames)
 PARALLEL_MIN_FRAMES = 300
 #: the torso distance (torso lengths, median over the shared frames) under which two chunks'
 #: detections in their overlap are the same person
 SAME_PERSON = 0.5
-#: a worker process for each core, at most this many (mediapipe uses more than one thread itself)
+#: a worker process for each core, at most this many (torch uses more than one thread itself)
 MAX_AUTO_WORKERS = 4
 
 
@@ -292,8 +292,14 @@ def _box_at(previous: Detections, warmup: int) -> np.ndarray | None:
 _shared: dict = {}  # in a worker process: its progress counters and the cancel flag
 
 
-def _init_worker(counts, cancelled) -> None:
+def _init_worker(counts, cancelled, threads: int = 0) -> None:
+    """A chunk process's shared progress counters and cancel flag; ``threads``: torch's
+    intra-op threads there (the cores shared out among the processes, not each taking them all)."""
     _shared["counts"], _shared["cancelled"] = counts, cancelled
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
 
 
 def _detect_chunk(job: tuple) -> Detections:
@@ -344,7 +350,7 @@ def detect_video(
 ) -> Detections:
     """detect_keypoints for a whole clip, in ``settings.workers`` processes over overlapping
     chunks (module docstring; 0 = auto_workers, 1 = in this process); the result matches one
-    stream's within mediapipe's noise. ``runner(fn, jobs)``, where given, runs the chunks instead
+    stream's within the tracker's float noise. ``runner(fn, jobs)``, where given, runs the chunks instead
     of this machine's processes (a cluster's tasks: batch.py's Ray engine): it calls ``fn(job)``
     for each job, anywhere, and yields (job, result) as each finishes. ``checkpoints``
     (core/io/checkpoints.Checkpoints) keeps each finished chunk under ``key`` + the chunk, and a
@@ -419,7 +425,7 @@ class _ChunkedPass:
         offset, subject_box = 0, self.settings.subject_box
         for i in todo:
             c = self.chunks[i]
-            box = subject_box  # nobody chosen: each chunk follows whoever mediapipe finds, as one stream does
+            box = subject_box  # nobody chosen: each chunk follows whoever BlazePose finds, as one stream does
             if subject_box is not None and i > 0:  # the chosen person where this chunk's warm-up starts
                 box = _box_at(self.results[i - 1], c.keep.start - c.first) if i - 1 in self.results else subject_box
             self.finished(i, self.detect(c, lambda _s, d, _n, base=offset: report(base + d), box))
@@ -451,10 +457,13 @@ def _detect_in_processes(jobs, n_chunks, n_workers, progress, cancel, done_befor
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    ctx = multiprocessing.get_context("spawn")  # mediapipe and torch threads do not survive fork
+    ctx = multiprocessing.get_context("spawn")  # torch's threads do not survive fork
     counts = ctx.Array("l", n_chunks, lock=False)
     cancelled = ctx.Event()
-    pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=(counts, cancelled))
+    threads = max(1, (os.cpu_count() or 1) // n_workers)
+    pool = ProcessPoolExecutor(
+        n_workers, mp_context=ctx, initializer=_init_worker, initargs=(counts, cancelled, threads)
+    )
     try:
         pending = {pool.submit(_detect_chunk, job): job[0] for job in jobs}
         while pending:

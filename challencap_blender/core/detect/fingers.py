@@ -26,7 +26,7 @@ import numpy as np
 from ..model.landmarks import MEDIAPIPE_LANDMARK_NAMES
 
 FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "pinky")
-#: mediapipe's hand landmarks: 0 the wrist, then four per finger from the palm out
+#: BlazePose's hand landmarks: 0 the wrist, then four per finger from the palm out
 HAND_LANDMARKS: tuple[str, ...] = ("wrist",) + tuple(
     f"{finger}_{k}"
     for finger in FINGERS
@@ -113,7 +113,7 @@ class HandDetector:
 def palm_direction(index_base: np.ndarray, pinky_base: np.ndarray, side: str) -> np.ndarray:
     """(..., 3) unit: the way a ``side`` ('l'/'r') palm faces, from the index's and the pinky's
     first joints (..., 3) relative to the wrist: for a left hand index x pinky is the back of the
-    hand, for a right hand the palm (any right-handed frame: mediapipe's camera axes, Blender's)."""
+    hand, for a right hand the palm (any right-handed frame: BlazePose's camera axes, Blender's)."""
     n = np.cross(index_base, pinky_base)
     n = -n if side == "l" else n
     return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)

@@ -11,7 +11,7 @@ Mapping to the capture joints (the same definitions body.py uses for the templat
   spine = midpoint of pelvis and neck, confidence = SPINE_CONFIDENCE_SCALE x the lower of the two
     (it is a derived point that is off when the back bends, so it counts less).
 A frame without a person has confidence 0 on every joint (keypoints 0): never an error.
-Whole-body left/right label flips (mediapipe mistaking the performer's back for their front)
+Whole-body left/right label flips (BlazePose mistaking the performer's back for their front)
 are undone by ``fix_label_flips``, which capture applies to every source.
 Several people: the main subject - at the start the largest, most confident person - is kept,
 and later frames take whoever overlaps that subject's last box (SubjectTracker).
@@ -417,7 +417,7 @@ class PoseDetector:
 
 
 def fix_label_flips(kp: np.ndarray, conf: np.ndarray, ratio: float = 0.5, min_jump: float = 0.15):
-    """Undo whole-body left/right label flips of a 2D detector (mediapipe flips every label
+    """Undo whole-body left/right label flips of a 2D detector (BlazePose flips every label
     when it mistakes a performer's back for their front). A flip is an instant jump: the frame
     is far from the previous one (median joint distance > ``min_jump`` torso lengths) while its
     mirror labelling is close (< ``ratio`` of that). A real turn is gradual and never triggers.

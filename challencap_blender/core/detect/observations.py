@@ -26,9 +26,9 @@ class Observations:
     * ``keypoints`` (T, 15, 2) px and ``confidence`` (T, 15): capture's C (core/detect/confidence.py's
       calibrated P(right), or the detector's score);
     * ``visibility`` (T, 15): the detector's own score (HybridNet weights trained on it take it);
-    * ``world`` (T, 15, 3) m: mediapipe's metric, hip-centred joints (NaN where nobody);
+    * ``world`` (T, 15, 3) m: BlazePose's metric, hip-centred joints (NaN where nobody);
     * ``landmarks`` (T, 33, 3) [x px, y px, visibility] and ``landmarks_world`` (T, 33, 3) m:
-      all of mediapipe's landmarks;
+      all of BlazePose's landmarks;
     * ``silhouettes``: the person's masks, always in the video's own (distorted) pixels;
     * ``contacts`` (T, 4): heel and toe contact probabilities, left then right (core/detect/contacts.py);
     * ``hands``: ((T, 2, 21, 3) m, (T, 2, 21, 2) px), the left and right hand's landmarks;

@@ -2,7 +2,7 @@
 them, and identity switches in the tracked keypoints.
 
 ``find_subject`` (core/pipeline/capture.py) looks at SCAN_FRAMES frames spread over the first second. In
-each it runs mediapipe's pose detector again and again (still-image mode), painting over each
+each it runs BlazePose detector again and again (still-image mode), painting over each
 person it finds, so the next-most-prominent person comes out (``people_in_frame``; in the first
 of them also in four tiles, for small people); up to MAX_PEOPLE. The people are matched across those
 frames by their boxes' overlap. A person's box is the bounding box of their confident

@@ -1,4 +1,4 @@
-"""Person silhouettes: masks from the detector (mediapipe's segmentation) or from background
+"""Person silhouettes: masks from the detector (BlazePose's segmentation) or from background
 subtraction (OpenCV MOG2, the fallback), at reduced resolution, with what the silhouette term of
 the refinement needs (distance transforms, contour samples), and a rasterizer for the posed
 template's own mask (silhouette IoU, synthetic masks, tests).

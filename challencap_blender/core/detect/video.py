@@ -104,7 +104,7 @@ def iter_frames(
 ) -> Iterator[tuple[int, np.ndarray]]:
     """Yield (frame index, image (H, W, 3) uint8) for the frames in ``frames`` (default all),
     decoding one at a time, turned upright by the video's rotation metadata. RGB by default
-    (mediapipe's order), BGR with ``rgb=False``. ``times``: a list that gets each yielded
+    (BlazePose's order), BGR with ``rgb=False``. ``times``: a list that gets each yielded
     frame's timestamp (seconds, from the container; NaN where it gives none)."""
     import cv2
 

@@ -53,13 +53,13 @@ class FitOptions(OptionGroup):
     depth_flip: bool = option(True, help="also try each solution's torso mirrored in depth (monocular)", advanced=True)
     world_choice: float = option(
         0.01,
-        help="weight of mediapipe's world landmarks (bone directions) when choosing between a torso and its depth twin",
+        help="weight of BlazePose's world landmarks (bone directions) when choosing between a torso and its depth twin",
         min=0.0,
         advanced=True,
     )
     world_limbs: float = option(
         0.01,
-        help="weight of mediapipe's world landmarks (bone directions) when choosing each limb's start on a cold start",
+        help="weight of BlazePose's world landmarks (bone directions) when choosing each limb's start on a cold start",
         min=0.0,
         advanced=True,
     )

@@ -11,7 +11,7 @@ proportions) from the motion so far, before the robust optimization:
   plus one root translation per frame;
 - the energy is the robust reprojection error of the confident keypoints (soft-L1, in tenths of
   the torso length, averaged over the frames); each bone's share of the total bone length as
-  mediapipe's world landmarks measure it (median) and as the images show it (the clip's 90th
+  BlazePose's world landmarks measure it (median) and as the images show it (the clip's 90th
   percentile of its projected length at the body's depth: a bone seen side-on shows its whole
   length), as relative errors; a Gaussian prior towards the starting sliders (the body
   options); and the starting body's height held;
@@ -19,7 +19,7 @@ proportions) from the motion so far, before the robust optimization:
   result and solved again (ITERATIONS rounds).
 
 One camera cannot tell a body s times larger and s times farther from the original: the
-keypoints fix the proportions, not the size. mediapipe's world landmarks do not know the size
+keypoints fix the proportions, not the size. BlazePose's world landmarks do not know the size
 either (their bone lengths hardly follow the performer's: scripts/models/world_landmarks_error.py),
 so only their proportions are used and the height stays the starting body's (the body's
 ``height`` slider, which a user who knows the performer sets). The root translation is
@@ -161,7 +161,7 @@ def _over_clip(lengths: np.ndarray, confidence: np.ndarray, statistic) -> np.nda
 
 
 def world_bone_lengths(world: np.ndarray | None, confidence: np.ndarray) -> np.ndarray:
-    """(len(SHAPE_BONES),) the median length (m) of each shape bone in mediapipe's world joints
+    """(len(SHAPE_BONES),) the median length (m) of each shape bone in BlazePose's world joints
     (T, 15, 3) over the frames where both ends are confident; NaN where never (or no world)."""
     if world is None:
         return np.full(len(SHAPE_BONES), np.nan)
@@ -266,7 +266,7 @@ def fit_phenotype(
 ) -> ShapeFit:
     """anny's phenotype for a clip (module docstring): the motion so far (quats (T, 15, 4) wxyz,
     root_t (T, 3) m, camera frame), the observations (detect/observations.py: the undistorted
-    keypoints (T, 15, 2) px with confidence (T, 15), and mediapipe's world joints (T, 15, 3) m
+    keypoints (T, 15, 2) px with confidence (T, 15), and BlazePose's world joints (T, 15, 3) m
     where observed), intrinsics K (3, 3), the starting sliders (also the prior's mean; default
     anny's average 0.5). ``options.hold_height`` keeps the starting body's height (the size one
     camera cannot see) and fits the proportions only. ValueError where no frame has enough

@@ -3,7 +3,7 @@
 G takes the motion map Q (B, T, 4*15) - wxyz quaternions of the 15 joints - concatenated with
 the confidence map C (B, T, 15), and returns a corrected motion map Q_hat (B, T, 60). A
 generator built with ``world_input`` also takes a second map beside them (issue 14, lever 1b):
-Q_W (B, T, 60), the skeleton posed along mediapipe's world landmarks (``world_map``), with its
+Q_W (B, T, 60), the skeleton posed along BlazePose's world landmarks (``world_map``), with its
 validity V_W (B, T, 15) (0 where the detector gave none); each joint's track then has 10
 numbers instead of 5.
   * global branch: three Conv1d (kernel 7) over time on the whole map, BatchNorm + ELU after
@@ -134,7 +134,7 @@ def no_world_map(quats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def world_map(skeleton, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """HybridNet's second input map from mediapipe's world joints (T, 15, 3) m (hip-centred,
+    """HybridNet's second input map from BlazePose's world joints (T, 15, 3) m (hip-centred,
     camera-aligned, label flips undone, NaN where nobody): (Q_W (T, 15, 4) wxyz, the skeleton
     posed along the landmarks' bone directions (Skeleton.quats_from_joints) in HybridNet's sign
     convention; V_W (T, 15) 1 where the frame has landmarks, else 0 with Q_W at rest)."""
@@ -277,7 +277,7 @@ def load_generator(path: str | Path = SHIPPED_WEIGHTS) -> tuple[HybridGenerator,
 def trained_confidence(meta: dict) -> str:
     """The kind of keypoint confidence a generator was trained on, from its metadata
     (load_generator): 'calibrated' for rendered takes with the calibrated confidence
-    (core/detect/confidence.py), else 'visibility' (mediapipe's score, or the error model's imitation)."""
+    (core/detect/confidence.py), else 'visibility' (BlazePose's score, or the error model's imitation)."""
     data = meta.get("config", {}).get("data", {})
     return "calibrated" if data.get("detector") == "render" and data.get("confidence") == "calibrated" else "visibility"
 

@@ -9,7 +9,7 @@ Keys every ``motion.npz`` has (later stages add keys, never rename these):
   keypoints2d (T, 15, 2) px and keypoints_conf (T, 15): the 2D detections the fit used
 Also written: rest_joints (15, 3) body frame, frame_indices (T,), image_size (2,) = (width,
 height) px, dist (k,) OpenCV distortion, theta (T, 30) joint angles, root_rotvec (T, 3).
-A mediapipe capture also writes the detector's own 33 landmarks in its order
+A BlazePose capture also writes the detector's own 33 landmarks in its order
 (keypoints.MEDIAPIPE_LANDMARK_NAMES; label flips undone): landmarks2d (T, 33, 2) px,
 landmarks_visibility (T, 33), landmarks_world (T, 33, 3) m (hip-centred, NaN where nobody);
 with the anny body, landmarks3d_cam (T, 33, 3) m: those landmarks on the captured body, in

@@ -115,7 +115,7 @@ def bone_directions(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def world_targets(world: np.ndarray, confidence: np.ndarray, error_model=None) -> tuple[np.ndarray, np.ndarray]:
-    """E_W's targets from mediapipe's world joints (T, 15, 3) m (NaN where nobody; label flips
+    """E_W's targets from BlazePose's world joints (T, 15, 3) m (NaN where nobody; label flips
     already undone) and the keypoints' confidence (T, 15): unit bone directions (T, 14, 3) and
     per-bone weights (T, 14) = the lower confidence of the bone's two ends / 14 (0 where missing),
     or with ``error_model`` (core.optimize.world_error.WorldErrorModel) its inverse-error weight for that

@@ -1,10 +1,10 @@
-"""mediapipe's 33 landmarks: their names, left/right twins and foot points, and where they sit on
+"""BlazePose's 33 landmarks: their names, left/right twins and foot points, and where they sit on
 the template's surface: a sparse, non-negative vertex regressor
 (like SMPL's joint regressors) that says where, on the posed anny mesh, the detector puts each
 of its landmarks - its own definitions of hip, shoulder, ankle and wrist, which are not anny's
 joint centres.
 
-``weights/landmark_regressor.json`` holds, per landmark in mediapipe's order
+``weights/landmark_regressor.json`` holds, per landmark in BlazePose's order
 (keypoints.MEDIAPIPE_LANDMARK_NAMES), a few anny vertex indices and their weights (≥ 0, summing
 to 1). scripts/models/fit_landmark_regressor.py fits it on rendered training takes, where the posed
 mesh is known and mediapipe saw the render. It applies to templates with anny's topology (the
@@ -129,7 +129,7 @@ def regressor_for(template) -> LandmarkRegressor | None:
 
 
 def posed_landmarks(template, quats: np.ndarray, root_t: np.ndarray, regressor: LandmarkRegressor) -> np.ndarray:
-    """(T, 33, 3) mediapipe's landmarks on the template posed by quats (T, 15, 4) wxyz and
+    """(T, 33, 3) BlazePose's landmarks on the template posed by quats (T, 15, 4) wxyz and
     root_t (T, 3) m, in the motion's frame: LBS of the regressor's vertices only."""
     from ..util.frames import in_frame_chunks
 

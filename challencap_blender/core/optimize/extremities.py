@@ -1,7 +1,7 @@
-"""Hands and feet that turn: the wrist and ankle angles from mediapipe's hand and foot landmarks.
+"""Hands and feet that turn: the wrist and ankle angles from BlazePose's hand and foot landmarks.
 
 The 15 capture keypoints cannot see the wrists and ankles turn (they are leaf joints: no
-keypoint moves with them), so the fits leave them at rest. mediapipe's pose gives more per side:
+keypoint moves with them), so the fits leave them at rest. BlazePose gives more per side:
 the pinky, index and thumb knuckles and the heel and foot-index (toe) landmarks. Carried rigidly
 by the wrist and ankle, they observe both DoF of each (wrist flexion and deviation; ankle
 plantar flexion and inversion).
@@ -77,7 +77,7 @@ class HandsFeetOptions(OptionGroup):
     )
     lambda_world: float = option(
         0.0,
-        help="weight of mediapipe's world landmarks (which way out of the image; off: 30-45 deg off on hands and feet)",
+        help="weight of BlazePose's world landmarks (which way out of the image; off: 30-45 deg off on hands and feet)",
         min=0.0,
         advanced=True,
     )
@@ -166,7 +166,7 @@ class _EndJoint:
 
     def __init__(self, skeleton, joint: str, posed, K, seen, offsets, torso, opts: HandsFeetOptions):
         """``posed``: the motion's joints (T, 15, 3) and global rotations (T, 15, 3, 3); ``seen``:
-        mediapipe's landmarks (T, 33, 3) and world landmarks (T, 33, 3) or None; ``offsets`` the
+        BlazePose's landmarks (T, 33, 3) and world landmarks (T, 33, 3) or None; ``offsets`` the
         joint's end points (K, 3) m; ``torso`` (T,) px."""
         (pos, glob), (landmarks, world) = posed, seen
         j = JOINT_INDEX[joint]

@@ -47,7 +47,7 @@ class RefineOptions(OptionGroup):
     )
     lambda_w: float = option(
         3.0,
-        help="weight of E_W: the bones' directions towards mediapipe's world landmarks (0: off)",
+        help="weight of E_W: the bones' directions towards BlazePose's world landmarks (0: off)",
         min=0.0,
     )
     sigma_w: float = option(

@@ -24,7 +24,7 @@ over the skeletal poses S_t = (θ_t, R_t, t_t) of all T frames at once (camera f
   through their nearest model boundary vertex (point to line, so sparse vertices slide along).
   Boundaries and matches are re-selected once per LM round (ICP-style).
 * E_W (not in the paper; off unless ``lambda_w`` > 0): each bone's unit direction towards the
-  same bone of mediapipe's world landmarks (metric, hip-centred, camera-aligned: the 3D the
+  same bone of BlazePose's world landmarks (metric, hip-centred, camera-aligned: the 3D the
   detection pass returns for free), weighted by the lower confidence of its two ends, with a
   Cauchy loss (weights re-computed per LM round) so mirrored or guessed landmarks count less.
 * E_C (not in the paper; feet on the ground, core/detect/contacts.py and core/optimize/ground.py):

@@ -1,4 +1,4 @@
-"""How wrong mediapipe's world landmarks are, bone by bone: the error model that weighs E_W
+"""How wrong BlazePose's world landmarks are, bone by bone: the error model that weighs E_W
 (issue 14, lever 1c).
 
 Measured on rendered training takes where the truth is known (``scripts/models/world_landmarks_error.py

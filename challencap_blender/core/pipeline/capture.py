@@ -45,7 +45,7 @@ class CaptureResult:
     timings: dict[str, float]  # seconds per stage
     silhouettes: Silhouettes | None = None
     refinement: RefineResult | None = None
-    world_landmarks: np.ndarray | None = None  # (T, 15, 3) mediapipe's own 3D joints (peer baseline)
+    world_landmarks: np.ndarray | None = None  # (T, 15, 3) BlazePose's own 3D joints (peer baseline)
     provenance: dict | None = None  # options.provenance: resolved options, version, weights hash
     refine_inputs: RefineInputs | None = None  # what the optimization started from (detections.npz)
     warnings: list[str] = field(default_factory=list)  # what the user should check (identity switches)
@@ -71,7 +71,7 @@ def resolve_camera(info: VideoInfo, options: CaptureOptions, calibrated: Camera 
 def find_subject(
     video: Path, frames: range, info: VideoInfo, spec: str, keypoints_dir: str | None = None, tiles: bool | None = None
 ) -> tuple[list, int]:
-    """The people of the clip's first second (core/detect/people.py; from mediapipe, or from an OpenPose
+    """The people of the clip's first second (core/detect/people.py; from BlazePose, or from an OpenPose
     folder's files) and the index of the one ``--person`` ``spec`` picks (-1 where nobody is in
     the first second and ``spec`` is 'largest': whoever comes is followed). ``tiles``: also look
     for small people in tiles of the first frame (default: unless ``spec`` is 'largest', which
@@ -93,7 +93,7 @@ def find_subject(
                     per_frame.append((wanted[number], people_in_frame(detector.detect_still, image, tiles=first)))
     people = match_people(per_frame)
     if not people:
-        if spec.strip().lower() == "largest":  # nobody yet: whoever comes, as mediapipe finds them
+        if spec.strip().lower() == "largest":  # nobody yet: whoever comes, as BlazePose finds them
             return people, -1
         raise ValueError(
             f"{video}: nobody in the first second of frames {frames.start}:{frames.stop} to pick --person {spec} "
@@ -113,7 +113,7 @@ def preflight(options: CaptureOptions) -> None:
         raise FileNotFoundError(f"keypoint folder {options.keypoints_dir}: no such folder")
     if options.hands and options.keypoints_dir is not None:
         raise ValueError(
-            "--hands runs mediapipe's hand landmarker in the detection pass; an OpenPose --keypoints folder skips it"
+            "--hands runs the hand landmarker in the detection pass; an OpenPose --keypoints folder skips it"
         )
 
 
@@ -154,7 +154,7 @@ def capture(
     checkpoints=None,
     detect_runner=None,
 ) -> CaptureResult:
-    """Capture a motion from a monocular video: keypoints (mediapipe, or an OpenPose folder) and
+    """Capture a motion from a monocular video: keypoints (BlazePose, or an OpenPose folder) and
     silhouettes, the initial fit, HybridNet, the robust optimization (``options.stages``).
     ``template`` a ready Template, or a ``spec -> Template`` resolver of ``options.template``
     (default: the anny body only; see templates.py). Returns the Motion in the camera frame with
@@ -203,7 +203,7 @@ def _observe(job: _Job, frames: range, inputs_key: str, detect_runner) -> tuple[
         people, chosen = find_subject(video, frames, job.info, options.person, options.keypoints_dir)
         job.progress("people", 1, 1)
     check_cancel(cancel)
-    # one person: mediapipe's own whole-frame tracking; several: follow the chosen one's crop
+    # one person: BlazePose's own whole-frame tracking; several: follow the chosen one's crop
     subject_box = people[chosen].box if people and (len(people) > 1 or options.person != "largest") else None
     if options.keypoints_dir:
         with timed(job.timings, "keypoints"):
@@ -258,7 +258,7 @@ def _warn_frame_rate(job: _Job, frames: range, times: np.ndarray | None) -> None
 
 def _warn_identity_switches(job: _Job, frames: range, seen: Observations) -> None:
     """A warning where the tracked torso jumps: on the scored confidence, because where the
-    subject is hidden behind someone, mediapipe's visibility stays high on the wrong body and
+    subject is hidden behind someone, BlazePose's visibility stays high on the wrong body and
     the calibrated confidence does not."""
     switches = identity_switches(seen.keypoints, seen.confidence)
     job.switches = switches

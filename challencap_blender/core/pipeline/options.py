@@ -159,7 +159,7 @@ class CaptureOptions(OptionGroup):
     frames: str | None = option(None, help="frame range, Python slice style 'A:B' (B exclusive)", metavar="A:B")
     keypoints_dir: str | None = option(
         None,
-        help="an OpenPose BODY_25 JSON folder to use instead of mediapipe",
+        help="an OpenPose BODY_25 JSON folder to use instead of BlazePose",
         flag="--keypoints",
         metavar="OPENPOSE_DIR",
         aliases=("keypoints",),
@@ -173,8 +173,9 @@ class CaptureOptions(OptionGroup):
     fix_label_flips: bool = option(True, help="undo the detector's whole-body left/right label flips")
     confidence: str = option(
         "calibrated",
-        help="keypoint confidence C: 'calibrated' (P(keypoint right) from mediapipe's cues, core/detect/confidence.py) "
-        "or 'visibility' (mediapipe's score); an OpenPose folder keeps its own scores",
+        help="keypoint confidence C: 'calibrated' (P(keypoint right) from the detector's cues, "
+        "core/detect/confidence.py) "
+        "or 'visibility' (BlazePose's score); an OpenPose folder keeps its own scores",
         choices=("calibrated", "visibility"),
         advanced=True,
     )
@@ -185,11 +186,11 @@ class CaptureOptions(OptionGroup):
         metavar="LIST",
     )
     silhouettes: bool = option(
-        True, help="use E_S: person masks from mediapipe (or background subtraction for a keypoint folder)"
+        True, help="use E_S: person masks from BlazePose (or background subtraction for a keypoint folder)"
     )
     feet_on_ground: bool = option(
         True,
-        help="feet on the ground (mediapipe only): foot contacts, the ground plane, E_C and flat soles in contact",
+        help="feet on the ground (BlazePose only): foot contacts, the ground plane, E_C and flat soles in contact",
     )
     smoothness: float = option(
         DEFAULT_SMOOTHNESS,
@@ -201,7 +202,7 @@ class CaptureOptions(OptionGroup):
     )
     hands_feet: bool = option(
         True,
-        help="turn the wrists and ankles to mediapipe's hand and foot landmarks (mediapipe only; "
+        help="turn the wrists and ankles to BlazePose's hand and foot landmarks (BlazePose only; "
         "core/optimize/extremities.py)",
     )
     pose_model: str = option(
@@ -212,7 +213,7 @@ class CaptureOptions(OptionGroup):
     )
     hands: bool = option(
         False,
-        help="fingers: mediapipe's hand landmarker on the subject's hands, finger curls baked onto rigs with finger "
+        help="fingers: the hand landmarker on the subject's hands, finger curls baked onto rigs with finger "
         "bones (Rigify, Mixamo, UE); a second detector on every frame, so off by default (docs/benchmarks.md)",
     )
     detect_workers: int = option(
@@ -225,7 +226,7 @@ class CaptureOptions(OptionGroup):
     )
     detect_max_side: int = option(
         0,
-        help="shrink the frames to this many px on their longer side before mediapipe's tracker sees them (0 = as "
+        help="shrink the frames to this many px on their longer side before BlazePose's tracker sees them (0 = as "
         "decoded): faster detection of 4K video for some 2D accuracy (docs/benchmarks.md)",
         min=0,
         max=16384,

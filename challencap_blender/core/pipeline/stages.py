@@ -50,7 +50,7 @@ def run_hybridnet(
     ``cancel`` checked between passes. The network's C input is the kind of confidence it was
     trained on: weights trained on raw visibility (error-model takes, or rendered takes with
     ``confidence = 'visibility'``) get the detector's visibility where it is observed. Weights
-    trained with the world map get mediapipe's world joints posed on ``skeleton``
+    trained with the world map get BlazePose's world joints posed on ``skeleton``
     (hybridnet.world_map), where both are given."""
     from ..hybridnet.network import SHIPPED_WEIGHTS, correct_motion, load_generator, trained_confidence, world_map
 
@@ -268,8 +268,8 @@ def finish_stages(
 ) -> tuple[np.ndarray, np.ndarray, RefineResult | None, dict[str, np.ndarray]]:
     """Capture's stages from the robust optimization on, from ``inputs`` (what HybridNet and
     the body fit left): the optimization (where ``options.stages`` has 'refine'), the wrists and
-    ankles on the final limbs (``resolve_ends``; with mediapipe's landmarks and
-    ``options.hands_feet``), mediapipe's landmarks on the body, the ground plane and flat feet
+    ankles on the final limbs (``resolve_ends``; with BlazePose's landmarks and
+    ``options.hands_feet``), BlazePose's landmarks on the body, the ground plane and flat feet
     (with contacts and ``options.feet_on_ground``). Returns (quats, root_t, the optimization's
     result or None, extras: refine_energies, hands_feet_evidence, landmarks3d_cam, contacts,
     ground_plane, as far as they apply). ``timings`` is filled in; ``evidence``: the hands'
@@ -364,7 +364,7 @@ def take_contacts(
     fps: float,
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """E_C's inputs as capture makes them, for takes that skip capture (benchmarks, tuning):
-    the contact probabilities (T, 4) from mediapipe's landmarks (T, 33, 3) and world landmarks
+    the contact probabilities (T, 4) from BlazePose's landmarks (T, 33, 3) and world landmarks
     (T, 33, 3) (label flips undone) with the keypoints (T, 15, 2) px, and the ground plane (4,)
     under the motion so far (quats (T, 15, 4), root_t (T, 3)); (None, None) without landmarks."""
     if landmarks is None or landmarks_world is None:
