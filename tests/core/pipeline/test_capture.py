@@ -387,3 +387,14 @@ def test_ctrl_c_stops_the_command_line_capture_and_writes_nothing(tmp_path):
     assert "cancelled: nothing new was written" in rest and "Traceback" not in rest
     assert not (out / "motion.npz").exists() and not list(out.glob("*.part*"))
     print(f"Ctrl-C to exit: {stopped_after:.2f} s")
+
+
+def test_without_bpy_the_blender_outputs_are_refused_before_the_capture_runs(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "bpy" else real(name, *a))
+    assert main(["capture", "--demo", "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "bpy" in err and "--no-blender" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import graph
-from .filters import LandmarkSmoother, OneEuro, object_scale, smooth_mask
+from .filters import LandmarkSmoother, object_scale, smooth_mask
 from .models import pose_networks
 
 NUM_BODY = 33
@@ -138,28 +138,36 @@ class BlazePose:
         """Frame i through stream i (fewer frames than streams: the first ones step)."""
         if len(frames) > len(self.streams):
             raise ValueError(f"{len(frames)} frames for {len(self.streams)} streams")
-        streams = self.streams[: len(frames)]
-        for s in streams:
-            s.time += FRAME_SECONDS
+        found = self.process_streams(dict(enumerate(frames)))
+        return [found[i] for i in range(len(frames))]
+
+    def process_streams(self, frames: dict[int, np.ndarray]) -> dict[int, PoseResult | None]:
+        """Each stream's next frame ({stream index: RGB frame}), the streams not named standing
+        still; the detector and the landmark network each run once, on all their crops."""
+        for i in frames:
+            if not 0 <= i < len(self.streams):
+                raise ValueError(f"stream {i}: this BlazePose has {len(self.streams)}")
+        for i in frames:
+            self.streams[i].time += FRAME_SECONDS
             if self.static:
-                s.lose()
-        need = [i for i, s in enumerate(streams) if s.roi is None]
+                self.streams[i].lose()
+        need = [i for i in frames if self.streams[i].roi is None]
         for i, roi in zip(need, self.detect_rois([frames[i] for i in need]), strict=True):
-            streams[i].roi = roi
-        live = [i for i, s in enumerate(streams) if s.roi is not None]
-        results: list[PoseResult | None] = [None] * len(frames)
-        for i in set(range(len(frames))) - set(live):
-            streams[i].lose()
+            self.streams[i].roi = roi
+        results: dict[int, PoseResult | None] = dict.fromkeys(frames)
+        live = [i for i in frames if self.streams[i].roi is not None]
+        for i in frames:
+            if self.streams[i].roi is None:
+                self.streams[i].lose()
         if not live:
             return results
-        crops = [
-            graph.crop(frames[i], graph.pad_roi(streams[i].roi, frames[i].shape[1::-1], graph.LANDMARK_SIZE)[0],
-                       graph.LANDMARK_SIZE, (0.0, 1.0), zero_border=False)
-            for i in live
-        ]  # fmt: skip
+        crops = []
+        for i in live:
+            padded = graph.pad_roi(self.streams[i].roi, frames[i].shape[1::-1], graph.LANDMARK_SIZE)[0]
+            crops.append(graph.crop(frames[i], padded, graph.LANDMARK_SIZE, (0.0, 1.0), zero_border=False))
         outputs = self._run(self.landmarker, crops)
         for k, i in enumerate(live):
-            results[i] = self._landmarks(streams[i], frames[i], [o[k] for o in outputs])
+            results[i] = self._landmarks(self.streams[i], frames[i], [o[k] for o in outputs])
         return results
 
     def _mask_size(self, w: int, h: int) -> tuple[int, int]:
@@ -208,4 +216,4 @@ class BlazePose:
         return PoseResult(body, body_vis, presence[:NUM_BODY], world_points, full_mask, rect)
 
 
-__all__ = ["BlazePose", "OneEuro", "PoseResult", "PoseSettings"]
+__all__ = ["BlazePose", "PoseResult", "PoseSettings"]

@@ -100,3 +100,22 @@ def test_hand_roi_from_landmarks_is_centred_on_the_hand_and_turned_along_it():
     rect = hands.landmarks_rect(points, (224, 224))
     assert abs(graph.normalize_radians(rect.rotation)) < 0.3
     assert 0.3 < rect.y_center < 0.7 and rect.width > 0.4
+
+
+def test_streams_stepped_together_equal_each_stream_alone():
+    from challencap_blender.core.detect.blazepose.solution import BlazePose
+    from challencap_blender.core.detect.video import iter_frames
+    from challencap_blender.core.pipeline.demo import demo_clip
+
+    frames = [f for _, f in iter_frames(demo_clip()[0], range(12))]
+    alone = [BlazePose(), BlazePose()]
+    together = BlazePose(streams=2)
+    for t in range(6):
+        pair = [frames[t], frames[6 + t]]  # two chunks of the clip, stepped in lockstep
+        a = [alone[k].process(pair[k]) for k in range(2)]
+        b = together.process_streams({0: pair[0], 1: pair[1]})
+        for k in range(2):
+            assert np.allclose(a[k].landmarks, b[k].landmarks, atol=2e-4)  # batch float order only
+    assert together.process_streams({1: frames[0]})[1] is not None  # one stream steps, the other waits
+    with pytest.raises(ValueError, match="stream 2"):
+        together.process_streams({2: frames[0]})
