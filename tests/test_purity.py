@@ -140,13 +140,15 @@ def test_pure_packages_import_without_blender():
 
 
 #: mediapipe is only a test oracle (tests/core/detect/blazepose): no module of the package, nor any
-#: script a user or the build runs, imports it
+#: script a user or the build runs, imports it; only the benchmarks that measure us against it do
 ORACLE_ONLY = {"mediapipe"}
+ORACLE_BENCHMARKS = {"blazepose_parity.py", "detection_runtime.py"}
 
 
 def test_no_code_path_imports_mediapipe():
     scripts = Path(__file__).resolve().parent.parent / "scripts"
-    files = sorted(PACKAGE.rglob("*.py")) + sorted(scripts.rglob("*.py"))
+    oracle = {scripts / "bench" / name for name in ORACLE_BENCHMARKS}
+    files = sorted(PACKAGE.rglob("*.py")) + sorted(p for p in scripts.rglob("*.py") if p not in oracle)
     offenders = [str(p) for p in files if any(top in ORACLE_ONLY for top, _ in _imports(p))]
     assert not offenders, offenders
 

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from challencap_blender.core.detect.detection import detect_keypoints
+from challencap_blender.core.detect.detection import DetectOptions, detect_keypoints
 from challencap_blender.core.detect.observations import score_detections
 from challencap_blender.core.detect.video import parse_frame_range, probe
 from challencap_blender.core.fit.monocular import fit_multiview
@@ -68,18 +68,20 @@ METHODS = (
 )
 
 
-def detections(cams, frames):
+def detections(cams, frames, pose_model: str = "full"):
     """Each view's detections scored as capture scores them (the label-flip fix, which the
     peer's world joints get too, and C): the Observations in that camera's undistorted pixels
-    (without the landmarks, as this benchmark has always solved), and the raw keypoints."""
+    (without the landmarks, as this benchmark has always solved), and the raw keypoints. The
+    raw keypoints, which the reference is triangulated from, are always the Full model's, so the
+    yardstick stays put; ``pose_model`` gives the Observations each view is captured from."""
     out = {}
     for name, cam in cams.items():
-        found = detect_keypoints(cams_video(name), frames)
-        seen = score_detections(found, probe(cams_video(name)).fps)
-        out[name] = dict(
-            kp_raw=seen.keypoints,
-            observations=replace(seen.undistorted(cam), landmarks=None, landmarks_world=None),
-        )
+        for model in dict.fromkeys(("full", pose_model)):
+            found = detect_keypoints(cams_video(name), frames, settings=DetectOptions(pose_model=model))
+            seen = score_detections(found, probe(cams_video(name)).fps)
+            view = dict(kp_raw=seen.keypoints) if model == "full" else {}
+            view["observations"] = replace(seen.undistorted(cam), landmarks=None, landmarks_world=None)
+            out[name] = out.get(name, {}) | view
     return out
 
 
@@ -95,6 +97,8 @@ def main() -> None:
     parser.add_argument("--weights", default=None, help="HybridNet weights (default: the shipped ones)")
     parser.add_argument("--confidence", default="calibrated", choices=("calibrated", "visibility"),
                         help="capture's keypoint confidence (reference and scoring use visibility)")  # fmt: skip
+    parser.add_argument("--pose-model", default="full", choices=("lite", "full", "heavy"),
+                        help="the landmark model each view is captured from (the reference stays Full's)")  # fmt: skip
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                         help="capture options for every run, e.g. keypoint_model=joints (ablations)")  # fmt: skip
     args = parser.parse_args()
@@ -103,7 +107,7 @@ def main() -> None:
     names = list(cams)
     frames = parse_frame_range(args.frames, probe(video).frame_count)
     tick = time.perf_counter()
-    det = detections(cams, frames)
+    det = detections(cams, frames, args.pose_model)
     print(f"detected 4 views x {len(frames)} frames in {time.perf_counter() - tick:.0f} s", file=sys.stderr)
     kp = np.stack([det[n]["observations"].keypoints for n in names], 1)
     conf = np.stack([det[n]["observations"].visibility for n in names], 1)
@@ -207,7 +211,7 @@ def _score_in_images(row: dict, motion, views, observed) -> None:
 def _report(args, table: dict, frames, views, ok) -> None:
     """The mean and per-view tables, printed and kept in results/reference.json."""
     metrics = list(table["+ robust optimization (ours)"])
-    results = Results("reference", args)
+    results = Results("reference" if args.pose_model == "full" else f"reference_{args.pose_model}", args)
     mean = results.table(
         f"demo: {len(frames)} frames x {len(views)} views ({', '.join(views)}) each captured alone; "
         f"{ok.sum()} frames with every joint triangulated from 2+ views. Mean over views:",

@@ -28,6 +28,7 @@ from ..model.landmarks import NUM_LANDMARKS
 from ..model.skeleton import NUM_JOINTS
 from ..util.progress import CancelFn, CancelledError, ProgressFn, check_cancel, no_progress
 from ..util.windows import Block, blocks
+from .blazepose.models import DEFAULT_POSE_MODEL
 from .fingers import NUM_HAND_LANDMARKS, HandDetector
 from .keypoints import PoseDetector, bounding_box
 from .silhouette import Silhouettes, SilhouetteWriter, mask_shape
@@ -72,7 +73,7 @@ class DetectOptions:
     subject_box: np.ndarray | None = None
     input_max_side: int = 0
     workers: int = 0
-    pose_model: str = "full"
+    pose_model: str = DEFAULT_POSE_MODEL
 
 
 def detect_keypoints(

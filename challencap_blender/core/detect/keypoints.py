@@ -256,14 +256,15 @@ class PoseDetector:
         segmentation: bool = True,
         subject_box: np.ndarray | None = None,
         input_max_side: int = 0,
-        model: str = "full",
+        model: str | None = None,
         device: str | None = None,
     ):
+        from .blazepose.models import DEFAULT_POSE_MODEL
         from .blazepose.solution import BlazePose, PoseSettings
         from .silhouette import MASK_MAX_SIDE
 
         settings = PoseSettings(
-            model=model,
+            model=model or DEFAULT_POSE_MODEL,
             enable_segmentation=segmentation,
             min_detection_confidence=min_detection_confidence,
             min_tracking_confidence=min_tracking_confidence,

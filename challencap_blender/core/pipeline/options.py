@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from ..detect.blazepose.models import DEFAULT_POSE_MODEL, POSE_MODELS
 from ..fit.options import FitOptions
 from ..model.body import PHENOTYPES
 from ..optimize.extremities import HandsFeetOptions
@@ -206,10 +207,10 @@ class CaptureOptions(OptionGroup):
         "core/optimize/extremities.py)",
     )
     pose_model: str = option(
-        "full",
+        DEFAULT_POSE_MODEL,
         help="the BlazePose landmark model: lite (fastest), full or heavy (the most accurate on hard poses, "
         "the slowest; docs/benchmarks.md)",
-        choices=("lite", "full", "heavy"),
+        choices=POSE_MODELS,
     )
     hands: bool = option(
         False,

@@ -44,6 +44,8 @@ FILES = {
     )
 }  # fmt: skip
 POSE_MODELS = ("lite", "full", "heavy")
+#: the landmark model capture uses unless told otherwise (chosen on training takes: docs/benchmarks.md)
+DEFAULT_POSE_MODEL = "full"
 
 
 class ModelMissingError(FileNotFoundError):
@@ -87,7 +89,7 @@ def network(name: str, device: str):
     return TfliteNetwork.from_file(model_path(name)).to(device)
 
 
-def pose_networks(model: str = "full", device: str | None = None):
+def pose_networks(model: str = DEFAULT_POSE_MODEL, device: str | None = None):
     """(detector, landmark network, device) for a pose model 'lite' | 'full' | 'heavy'."""
     if model not in POSE_MODELS:
         raise ValueError(f"pose model {model!r}: choose one of {', '.join(POSE_MODELS)}")

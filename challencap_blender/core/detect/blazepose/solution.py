@@ -12,7 +12,7 @@ import numpy as np
 
 from . import graph
 from .filters import LandmarkSmoother, object_scale, smooth_mask
-from .models import pose_networks
+from .models import DEFAULT_POSE_MODEL, pose_networks
 
 NUM_BODY = 33
 FRAME_SECONDS = 1.0 / 30.0  # mediapipe's Python solution stamps frames 33333 us apart
@@ -65,7 +65,7 @@ class PoseSettings:
     masks on a grid at most this many px on its longer side (0: the image's own size, as
     mediapipe does; a 1080p float mask costs ~13 ms a frame)."""
 
-    model: str = "full"
+    model: str = DEFAULT_POSE_MODEL
     static_image_mode: bool = False
     smooth_landmarks: bool = True
     enable_segmentation: bool = True
