@@ -75,7 +75,7 @@ def _draw_video(layout, s) -> None:
     row = box.row(align=True)
     row.prop(s, "frame_start")
     row.prop(s, "frame_end")
-    for key in _MAIN["video"][:2]:
+    for key in _MAIN["video"][:-1]:  # the person last, with its Find People button
         box.prop(s, key)
     row = box.row(align=True)
     row.prop(s, "person")

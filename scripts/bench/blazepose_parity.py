@@ -147,6 +147,7 @@ def two_performer_clip(folder: Path) -> Path:
 
 def demo_capture(out: Path, commit: str | None, nudged: bool = False) -> Path:
     """``capture --demo --no-blender`` at ``commit`` (a worktree; None: this tree) -> motion.npz."""
+    out = out.resolve()  # the capture runs in a scratch folder
     argv = ["capture", "--demo", "--no-blender", "--quiet", "--out", str(out)]
     env = dict(os.environ)
     with tempfile.TemporaryDirectory() as tmp:
@@ -198,6 +199,7 @@ def main() -> None:
                   r["only one"], f["px median"], f["px p99"], f["mask IoU min"])  # fmt: skip
         print(table.markdown().splitlines()[-1], flush=True)
     table.print()
+    results.write()  # the clips' table is kept even if a capture below fails
     if not args.skip_capture:
         base = demo_capture(args.out / "capture_baseline", args.baseline_commit)
         ours = demo_capture(args.out / "capture_ours", None)

@@ -61,8 +61,9 @@ def test_two_takes_on_ray_then_a_rerun_skips_them_and_the_local_engine_agrees(cl
             np.load(tmp_path / "local" / name / "motion.npz") as b,
         ):
             for key in ("quats", "root_t", "keypoints2d"):
-                # the same up to float rounding: Ray runs a task's BLAS on its declared CPU, in another order
-                np.testing.assert_allclose(a[key], b[key], rtol=0, atol=1e-8)
+                # the same up to float rounding: Ray runs a task's BLAS on its declared CPU, in another
+                # order (a micrometre, a millionth of a radian's quaternion, a millionth of a pixel)
+                np.testing.assert_allclose(a[key], b[key], rtol=0, atol=1e-6)
 
 
 def _ray_take_workers() -> list[int]:

@@ -170,7 +170,7 @@ PARALLEL_MIN_FRAMES = 300
 #: the torso distance (torso lengths, median over the shared frames) under which two chunks'
 #: detections in their overlap are the same person
 SAME_PERSON = 0.5
-#: a worker process for each core, at most this many (torch uses more than one thread itself)
+#: a worker process for each core, at most this many (the networks use more than one thread themselves)
 MAX_AUTO_WORKERS = 4
 
 
@@ -293,14 +293,8 @@ def _box_at(previous: Detections, warmup: int) -> np.ndarray | None:
 _shared: dict = {}  # in a worker process: its progress counters and the cancel flag
 
 
-def _init_worker(counts, cancelled, threads: int = 0) -> None:
-    """A chunk process's shared progress counters and cancel flag; ``threads``: torch's
-    intra-op threads there (the cores shared out among the processes, not each taking them all)."""
+def _init_worker(counts, cancelled) -> None:
     _shared["counts"], _shared["cancelled"] = counts, cancelled
-    if threads:
-        import torch
-
-        torch.set_num_threads(threads)
 
 
 def _detect_chunk(job: tuple) -> Detections:
@@ -461,10 +455,7 @@ def _detect_in_processes(jobs, n_chunks, n_workers, progress, cancel, done_befor
     ctx = multiprocessing.get_context("spawn")  # torch's threads do not survive fork
     counts = ctx.Array("l", n_chunks, lock=False)
     cancelled = ctx.Event()
-    threads = max(1, (os.cpu_count() or 1) // n_workers)
-    pool = ProcessPoolExecutor(
-        n_workers, mp_context=ctx, initializer=_init_worker, initargs=(counts, cancelled, threads)
-    )
+    pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=(counts, cancelled))
     try:
         pending = {pool.submit(_detect_chunk, job): job[0] for job in jobs}
         while pending:

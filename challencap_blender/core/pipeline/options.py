@@ -208,8 +208,8 @@ class CaptureOptions(OptionGroup):
     )
     pose_model: str = option(
         DEFAULT_POSE_MODEL,
-        help="the BlazePose landmark model: lite (fastest), full or heavy (the most accurate on hard poses, "
-        "the slowest; docs/benchmarks.md)",
+        help="the BlazePose landmark model: lite (the fastest), full, or heavy (2.3x full's detection time; the "
+        "best 2D on upright moves, but it mirrors the body through cartwheels and rolls: docs/benchmarks.md)",
         choices=POSE_MODELS,
     )
     hands: bool = option(

@@ -212,7 +212,7 @@ def test_hands_capture_finger_curls_of_the_subjects_hands(tmp_path):
         gap = np.linalg.norm(data["hands2d"][:, :, 0] - wrists, axis=-1)[found]
         assert np.median(gap) < 40.0, gap  # px, on a 1080 x 1920 clip
         assert json.loads(str(data["options"]))["options"]["hands"] is True
-    with pytest.raises(ValueError, match="--hands runs mediapipe"):
+    with pytest.raises(ValueError, match="--hands runs the hand landmarker"):
         from challencap_blender.core.pipeline.capture import preflight
         from challencap_blender.core.pipeline.options import CaptureOptions
 

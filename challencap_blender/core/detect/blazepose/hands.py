@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import graph
-from .models import hand_networks
+from .models import hand_networks, run_network
 
 PALM_SIZE = 192
 HAND_SIZE = 224
@@ -78,9 +78,7 @@ class BlazeHand:
         """Nothing to release (kept for the mediapipe solution's interface)."""
 
     def _run(self, network, tensor: np.ndarray) -> list[np.ndarray]:
-        import torch
-
-        return [o[0].float().cpu().numpy() for o in network(torch.from_numpy(tensor[None]).to(self.device))]
+        return [o[0] for o in run_network(network, [tensor], self.device)]
 
     def detect_roi(self, frame: np.ndarray) -> graph.Rect | None:
         """The palm detector on the whole frame -> the best palm's hand ROI, or None."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,6 +73,29 @@ def model_path(name: str, folder: Path = MODELS) -> Path:
     if sha256(path) != spec.sha256:
         raise ModelMissingError(f"{path} is not the pinned file (SHA-256 differs): {fix}")
     return path
+
+
+#: torch threads the networks always run on (a convolution's float sums depend on how many
+#: threads share it): so one stream, a chunk's process and a Ray task on one machine give the
+#: same detections bit for bit, whatever thread count their process was started with
+NETWORK_THREADS = max(1, min(os.cpu_count() or 1, 8))
+
+
+def run_network(network, batch: list, device: str) -> list:
+    """The network on a batch of (H, W, C) float32 inputs -> its outputs as float32 numpy
+    arrays (N, ...), on NETWORK_THREADS threads (restored afterwards)."""
+    import numpy as np
+    import torch
+
+    before = torch.get_num_threads()
+    if before != NETWORK_THREADS:
+        torch.set_num_threads(NETWORK_THREADS)
+    try:
+        x = torch.from_numpy(np.stack(batch)).to(device)
+        return [o.float().cpu().numpy() for o in network(x)]
+    finally:
+        if before != NETWORK_THREADS:
+            torch.set_num_threads(before)
 
 
 def default_device() -> str:

@@ -12,7 +12,7 @@ import numpy as np
 
 from . import graph
 from .filters import LandmarkSmoother, object_scale, smooth_mask
-from .models import DEFAULT_POSE_MODEL, pose_networks
+from .models import DEFAULT_POSE_MODEL, pose_networks, run_network
 
 NUM_BODY = 33
 FRAME_SECONDS = 1.0 / 30.0  # mediapipe's Python solution stamps frames 33333 us apart
@@ -105,10 +105,7 @@ class BlazePose:
         return self.process_batch([frame])[0]
 
     def _run(self, network, batch: list[np.ndarray]) -> list[np.ndarray]:
-        import torch
-
-        x = torch.from_numpy(np.stack(batch)).to(self.device)
-        return [o.float().cpu().numpy() for o in network(x)]
+        return run_network(network, batch, self.device)
 
     def detect_rois(self, frames: list[np.ndarray]) -> list[graph.Rect | None]:
         """The detector on whole frames (letterboxed, batched) -> the best person's landmark
