@@ -89,16 +89,22 @@ class HandDetector:
         (2, 21, 3) m (hand-centred, camera-aligned axes; NaN where not found) and (2, 21, 2) px."""
         import cv2
 
+        from .blazepose.hands import process_hands
+
         h, w = frame_rgb.shape[:2]
         world = np.full((2, NUM_HAND_LANDMARKS, 3), np.nan)
         pixels = np.full((2, NUM_HAND_LANDMARKS, 2), np.nan)
+        sides, boxes, crops = [], [], []
         for s, side in enumerate(SIDES):
             box = hand_box(pose_landmarks, side, (w, h))
             if box is None:
                 continue
             x0, y0, x1, y1 = box.astype(int)
-            crop = cv2.resize(np.ascontiguousarray(frame_rgb[y0:y1, x0:x1]), (self.CROP_SIDE, self.CROP_SIDE))
-            result = self._hands[side].process(crop)
+            crops.append(cv2.resize(np.ascontiguousarray(frame_rgb[y0:y1, x0:x1]), (self.CROP_SIDE, self.CROP_SIDE)))
+            sides.append((s, side))
+            boxes.append((x0, y0, x1, y1))
+        found = process_hands([self._hands[side] for _, side in sides], crops)  # both hands in one batch
+        for (s, side), (x0, y0, x1, y1), result in zip(sides, boxes, found, strict=True):
             if result is None:
                 continue
             px = result.landmarks[:, :2] * [x1 - x0, y1 - y0] + [x0, y0]

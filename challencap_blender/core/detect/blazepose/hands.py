@@ -77,39 +77,66 @@ class BlazeHand:
     def close(self) -> None:
         """Nothing to release (kept for the mediapipe solution's interface)."""
 
-    def _run(self, network, tensor: np.ndarray) -> list[np.ndarray]:
-        return [o[0] for o in run_network(network, [tensor], self.device)]
-
-    def detect_roi(self, frame: np.ndarray) -> graph.Rect | None:
-        """The palm detector on the whole frame -> the best palm's hand ROI, or None."""
-        h, w = frame.shape[:2]
-        rect, padding = graph.letterbox((w, h), PALM_SIZE)
-        boxes, scores = self._run(self.palm, graph.crop(frame, rect, PALM_SIZE, (0.0, 1.0), zero_border=True))
-        box, kp, score = graph.decode_detections(boxes, scores, self.anchors, self.min_detection, PALM_SIZE)
-        box, kp, score = graph.weighted_nms(box, kp, score)
-        if not len(score):
-            return None
-        corners = graph.remove_letterbox(box[0].reshape(2, 2), padding).ravel()
-        return palm_rect(corners, graph.remove_letterbox(kp[0], padding), (w, h))
+    def detect_rois(self, frames: list[np.ndarray]) -> list[graph.Rect | None]:
+        """The palm detector on whole frames (one batch) -> each frame's best palm's hand ROI, or None."""
+        if not frames:
+            return []
+        tensors, paddings = [], []
+        for frame in frames:
+            rect, padding = graph.letterbox(frame.shape[1::-1], PALM_SIZE)
+            tensors.append(graph.crop(frame, rect, PALM_SIZE, (0.0, 1.0), zero_border=True))
+            paddings.append(padding)
+        rois = []
+        for frame, padding, boxes, scores in zip(frames, paddings, *run_network(self.palm, tensors, self.device),
+                                                 strict=True):  # fmt: skip
+            box, kp, score = graph.decode_detections(boxes, scores, self.anchors, self.min_detection, PALM_SIZE)
+            box, kp, score = graph.weighted_nms(box, kp, score)
+            if not len(score):
+                rois.append(None)
+                continue
+            corners = graph.remove_letterbox(box[0].reshape(2, 2), padding).ravel()
+            rois.append(palm_rect(corners, graph.remove_letterbox(kp[0], padding), frame.shape[1::-1]))
+        return rois
 
     def process(self, frame: np.ndarray) -> HandResult | None:
         """One RGB frame (H, W, 3) uint8 -> the tracked hand, or None."""
-        h, w = frame.shape[:2]
-        if self.roi is None:
-            self.roi = self.detect_roi(frame)
-            if self.roi is None:
-                return None
-        rect = self.roi
-        padded = graph.pad_roi(rect, (w, h), HAND_SIZE)[0]
-        raw, flag, _handedness, world = self._run(
-            self.landmarker, graph.crop(frame, padded, HAND_SIZE, (0.0, 1.0), zero_border=False)
-        )
+        return process_hands([self], [frame])[0]
+
+    def _landmarks(self, frame: np.ndarray, out: list[np.ndarray]) -> HandResult | None:
+        """One crop's network outputs (landmarks, flag, handedness, world) -> the hand, and the
+        next frame's ROI."""
+        raw, flag, _handedness, world = out
         if float(flag.ravel()[0]) < self.min_tracking:
             self.roi = None
             return None
+        rect = self.roi
         points = raw.reshape(NUM_HAND, 3).astype(np.float64) / HAND_SIZE
         points[:, 2] /= 0.4  # TensorsToLandmarks normalize_z
         image = graph.project_landmarks(points, rect)
         world = graph.rotate_world(world.reshape(NUM_HAND, 3).astype(np.float64), rect.rotation)
-        self.roi = landmarks_rect(image, (w, h))
+        self.roi = landmarks_rect(image, frame.shape[1::-1])
         return HandResult(image, world, float(flag.ravel()[0]))
+
+
+def process_hands(trackers: list[BlazeHand], frames: list[np.ndarray]) -> list[HandResult | None]:
+    """Tracker i on frame i, all at once: the palm detector once on the frames of the trackers
+    that hold no hand, the landmark network once on every crop (the trackers share networks:
+    the first one's run them)."""
+    if not trackers:
+        return []
+    first = trackers[0]
+    need = [i for i, t in enumerate(trackers) if t.roi is None]
+    for i, roi in zip(need, first.detect_rois([frames[i] for i in need]), strict=True):
+        trackers[i].roi = roi
+    live = [i for i, t in enumerate(trackers) if t.roi is not None]
+    results: list[HandResult | None] = [None] * len(trackers)
+    if not live:
+        return results
+    crops = []
+    for i in live:
+        padded = graph.pad_roi(trackers[i].roi, frames[i].shape[1::-1], HAND_SIZE)[0]
+        crops.append(graph.crop(frames[i], padded, HAND_SIZE, (0.0, 1.0), zero_border=False))
+    outputs = run_network(first.landmarker, crops, first.device)
+    for k, i in enumerate(live):
+        results[i] = trackers[i]._landmarks(frames[i], [o[k] for o in outputs])
+    return results
