@@ -188,8 +188,9 @@ class Results:
     """A benchmark's record: its tables and notes, written to ``results/NAME.json`` with the
     commit, the machine, the arguments and the date."""
 
-    def __init__(self, name: str, args: argparse.Namespace | dict | None = None):
+    def __init__(self, name: str, args: argparse.Namespace | dict | None = None, module: str | None = None):
         self.name, self.tables, self.notes = name, [], []
+        self.module = module or name  # the benchmark's module, where ``name`` adds a variant's suffix
         self.commit = commit()  # the code that runs, taken before it runs
         self.args = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args or {}).items()} if not isinstance(
             args, dict
@@ -212,7 +213,7 @@ class Results:
         path = folder / f"{self.name}.json"
         record = {
             "benchmark": self.name,
-            "command": f"python -m scripts.bench.{self.name} " + " ".join(sys.argv[1:]),
+            "command": f"python -m scripts.bench.{self.module} " + " ".join(sys.argv[1:]),
             "commit": self.commit,
             "machine": machine(),
             "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),

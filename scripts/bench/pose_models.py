@@ -72,7 +72,8 @@ def main() -> None:
     clips = {"train": list(TRAIN_CLIPS), "held-out": list(HELD_OUT_CLIPS)}.get(args.clips) or args.clips.split(",")
     models = args.models.split(",")
     takes = film(args.out / "takes", clips)
-    results = Results(f"pose_models{'' if args.clips == 'train' else '_' + args.clips.replace(',', '_')}", args)
+    suffix = "" if args.clips == "train" else "_" + args.clips.replace(",", "_")
+    results = Results(f"pose_models{suffix}", args, module="pose_models")
     per_take = results.table(
         f"Each take ({args.clips} clips), each model",
         ["take", "model", "2D median (px)", "2D p90 (px)", "wrong (%)", "mirrored (%)", "MPJPE (mm)", "PA (mm)"],

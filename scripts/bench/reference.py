@@ -71,16 +71,19 @@ METHODS = (
 def detections(cams, frames, pose_model: str = "full"):
     """Each view's detections scored as capture scores them (the label-flip fix, which the
     peer's world joints get too, and C): the Observations in that camera's undistorted pixels
-    (without the landmarks, as this benchmark has always solved), and the raw keypoints. The
-    raw keypoints, which the reference is triangulated from, are always the Full model's, so the
-    yardstick stays put; ``pose_model`` gives the Observations each view is captured from."""
+    (without the landmarks, as this benchmark has always solved). ``observations``: what the
+    view is captured from (``pose_model``'s); ``reference``: the Full model's, which the 3D
+    reference is triangulated from and the unseen views are scored against, so the yardstick
+    stays put whichever model is captured."""
     out = {}
     for name, cam in cams.items():
         for model in dict.fromkeys(("full", pose_model)):
             found = detect_keypoints(cams_video(name), frames, settings=DetectOptions(pose_model=model))
-            seen = score_detections(found, probe(cams_video(name)).fps)
-            view = dict(kp_raw=seen.keypoints) if model == "full" else {}
-            view["observations"] = replace(seen.undistorted(cam), landmarks=None, landmarks_world=None)
+            seen = replace(score_detections(found, probe(cams_video(name)).fps).undistorted(cam),
+                           landmarks=None, landmarks_world=None)  # fmt: skip
+            view = {"reference": seen} if model == "full" else {}
+            if model == pose_model:
+                view["observations"] = seen
             out[name] = out.get(name, {}) | view
     return out
 
@@ -109,8 +112,8 @@ def main() -> None:
     tick = time.perf_counter()
     det = detections(cams, frames, args.pose_model)
     print(f"detected 4 views x {len(frames)} frames in {time.perf_counter() - tick:.0f} s", file=sys.stderr)
-    kp = np.stack([det[n]["observations"].keypoints for n in names], 1)
-    conf = np.stack([det[n]["observations"].visibility for n in names], 1)
+    kp = np.stack([det[n]["reference"].keypoints for n in names], 1)
+    conf = np.stack([det[n]["reference"].visibility for n in names], 1)
     ref, used = robust_triangulation(list(cams.values()), kp, conf, 0.5)
     ok = np.all(used[:, JOINTS] >= 2, axis=1)
     template = resolve_template("anny")
@@ -199,8 +202,8 @@ def _score_in_images(row: dict, motion, views, observed) -> None:
         if other == name:
             continue
         uv = cams[other].project(world_pts)
-        seen = det[other]["observations"].visibility > 0.5
-        scores.append(pck(uv, det[other]["observations"].keypoints, 0.3, root=None, visible=seen & ok[:, None]))
+        seen = det[other]["reference"].visibility > 0.5
+        scores.append(pck(uv, det[other]["reference"].keypoints, 0.3, root=None, visible=seen & ok[:, None]))
     row.setdefault("reprojection PCK@0.3 in the 3 unseen views (%)", []).append(float(np.mean(scores)))
     sil = observed.silhouettes.undistort(cam.K, cam.dist) if cam.has_distortion else observed.silhouettes
     masks = render_masks(body.skin(q, t), body.faces, cam.K, sil.image_size)
@@ -211,7 +214,8 @@ def _score_in_images(row: dict, motion, views, observed) -> None:
 def _report(args, table: dict, frames, views, ok) -> None:
     """The mean and per-view tables, printed and kept in results/reference.json."""
     metrics = list(table["+ robust optimization (ours)"])
-    results = Results("reference" if args.pose_model == "full" else f"reference_{args.pose_model}", args)
+    name = "reference" if args.pose_model == "full" else f"reference_{args.pose_model}"
+    results = Results(name, args, module="reference")
     mean = results.table(
         f"demo: {len(frames)} frames x {len(views)} views ({', '.join(views)}) each captured alone; "
         f"{ok.sum()} frames with every joint triangulated from 2+ views. Mean over views:",
