@@ -31,7 +31,8 @@ def _property(leaf):
     meta, name = leaf.meta, _title(leaf.key)
     default = leaf.default if leaf.default is not None else meta["panel_default"]
     if meta["choices"] is not None and leaf.kind == "str":
-        items = [(c, c.upper() if len(c) <= 4 else c.title(), f"{leaf.help}: {c}") for c in meta["choices"]]
+        acronyms = all(len(c) <= 4 for c in meta["choices"])  # FBX, GLB; but Lite, Full, Heavy alike
+        items = [(c, c.upper() if acronyms else c.title(), f"{leaf.help}: {c}") for c in meta["choices"]]
         return bpy.props.EnumProperty(name=name, description=leaf.help, items=items, default=leaf.default)
     if leaf.kind == "strs":
         items = [(c, c, c) for c in meta["choices"]]
