@@ -150,7 +150,7 @@ def wheel_fits(filename: str, python: str, platform: str) -> bool:
     return False
 
 
-def gather_wheels(folder: Path, blender: str, platform: str, log=print) -> list[str]:
+def gather_wheels(folder: Path, blender: str, platform: str) -> list[str]:
     """Download the target's locked wheels into ``folder`` (pip, --no-deps, the target's Python
     and platform tags) and check each fits; returns the wheel names. A failed download is one
     line naming the package and the target."""
@@ -236,7 +236,7 @@ def build(out: Path, blender: str, platform: str, with_wheels: bool = True, log=
         wheels = []
         if with_wheels:
             tick = time.perf_counter()
-            wheels = gather_wheels(stage / "wheels", blender, platform, log)
+            wheels = gather_wheels(stage / "wheels", blender, platform)
             size = sum(p.stat().st_size for p in (stage / "wheels").glob("*.whl")) / 1e6
             log(f"gathered {len(wheels)} wheels ({size:.0f} MB) in {time.perf_counter() - tick:.0f} s")
         manifest = write_manifest(

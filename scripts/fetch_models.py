@@ -14,6 +14,7 @@ pinned by SHA-256 too. Runs on any Python >= 3.11 with only the standard library
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.util
 import os
 import shutil
@@ -32,6 +33,7 @@ WHEEL = ("mediapipe-0.10.21-cp311-cp311-manylinux_2_28_x86_64.whl",
 NPM_TARBALL = ("mediapipe-pose-0.5.1675469404.tgz", "8bb349a7b3a3ba699df23be804ddd3b3eab810b50b15406894be257859388a84")
 
 
+@functools.cache
 def _models():
     """core/detect/blazepose/models.py (the table of files and their hashes): it needs only the
     standard library, so this runs before the venv has numpy."""

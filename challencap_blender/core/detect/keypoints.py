@@ -29,6 +29,7 @@ import numpy as np
 from ..model.landmarks import MEDIAPIPE_LANDMARKS, NUM_LANDMARKS
 from ..model.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, NUM_JOINTS
 from ..util.images import fit_within
+from .blazepose.models import DEFAULT_POSE_MODEL
 
 SPINE_CONFIDENCE_SCALE = 0.5
 #: below this a keypoint is treated as not detected (for boxes and subject tracking)
@@ -256,15 +257,14 @@ class PoseDetector:
         segmentation: bool = True,
         subject_box: np.ndarray | None = None,
         input_max_side: int = 0,
-        model: str | None = None,
+        model: str = DEFAULT_POSE_MODEL,
         device: str | None = None,
     ):
-        from .blazepose.models import DEFAULT_POSE_MODEL
         from .blazepose.solution import BlazePose, PoseSettings
         from .silhouette import MASK_MAX_SIDE
 
         settings = PoseSettings(
-            model=model or DEFAULT_POSE_MODEL,
+            model=model,
             enable_segmentation=segmentation,
             min_detection_confidence=min_detection_confidence,
             min_tracking_confidence=min_tracking_confidence,

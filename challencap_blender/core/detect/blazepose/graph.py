@@ -40,12 +40,10 @@ def normalize_radians(angle: float) -> float:
     return angle - 2 * math.pi * math.floor((angle + math.pi) / (2 * math.pi))
 
 
-def ssd_anchors(
-    input_size: int = DETECTOR_SIZE, strides=(8, 16, 32, 32, 32), min_scale=0.1484375, max_scale=0.75
-) -> np.ndarray:
+def ssd_anchors(input_size: int = DETECTOR_SIZE, strides=(8, 16, 32, 32, 32)) -> np.ndarray:
     """(A, 2) anchor centres (x, y), normalized (SsdAnchorsCalculator with fixed_anchor_size,
-    aspect ratio 1 and its interpolated second anchor per layer: 2254 for the pose detector)."""
-    del min_scale, max_scale  # with fixed_anchor_size every anchor is 1 x 1: only the count matters
+    aspect ratio 1 and its interpolated second anchor per layer: 2254 for the pose detector).
+    With fixed_anchor_size every anchor is 1 x 1, so its min/max scales do not matter."""
     centres, layer = [], 0
     while layer < len(strides):
         last = layer
@@ -60,15 +58,15 @@ def ssd_anchors(
     return np.concatenate(centres).astype(np.float32)
 
 
-def letterbox(image_size: tuple[int, int], tensor_size: int) -> tuple[Rect, np.ndarray]:
+def letterbox(image_size: tuple[int, int]) -> tuple[Rect, np.ndarray]:
     """The whole image as a square ROI (PadRoi of keep_aspect_ratio) and its letterbox padding
     [left, top, right, bottom] as fractions of the tensor."""
-    w, h = image_size
-    return pad_roi(Rect(0.5, 0.5, 1.0, 1.0), image_size, tensor_size)
+    return pad_roi(Rect(0.5, 0.5, 1.0, 1.0), image_size)
 
 
-def pad_roi(rect: Rect, image_size: tuple[int, int], tensor_size: int) -> tuple[Rect, np.ndarray]:
-    """Grow a ROI to the tensor's (square) aspect ratio: (padded rect, [l, t, r, b] padding)."""
+def pad_roi(rect: Rect, image_size: tuple[int, int]) -> tuple[Rect, np.ndarray]:
+    """Grow a ROI to a square tensor's aspect ratio (every BlazePose tensor is square):
+    (padded rect, [l, t, r, b] padding)."""
     w, h = image_size
     rw, rh = rect.width * w, rect.height * h
     roi_aspect = rh / rw
@@ -79,7 +77,6 @@ def pad_roi(rect: Rect, image_size: tuple[int, int], tensor_size: int) -> tuple[
     else:
         new_w, new_h = rh, rh
         pad_h = (1.0 - 1.0 / roi_aspect) / 2.0
-    del tensor_size  # both BlazePose tensors are square
     padded = Rect(rect.x_center, rect.y_center, new_w / w, new_h / h, rect.rotation)
     return padded, np.array([pad_h, pad_v, pad_h, pad_v])
 

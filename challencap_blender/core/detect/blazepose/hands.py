@@ -83,7 +83,7 @@ class BlazeHand:
             return []
         tensors, paddings = [], []
         for frame in frames:
-            rect, padding = graph.letterbox(frame.shape[1::-1], PALM_SIZE)
+            rect, padding = graph.letterbox(frame.shape[1::-1])
             tensors.append(graph.crop(frame, rect, PALM_SIZE, (0.0, 1.0), zero_border=True))
             paddings.append(padding)
         rois = []
@@ -134,7 +134,7 @@ def process_hands(trackers: list[BlazeHand], frames: list[np.ndarray]) -> list[H
         return results
     crops = []
     for i in live:
-        padded = graph.pad_roi(trackers[i].roi, frames[i].shape[1::-1], HAND_SIZE)[0]
+        padded = graph.pad_roi(trackers[i].roi, frames[i].shape[1::-1])[0]
         crops.append(graph.crop(frames[i], padded, HAND_SIZE, (0.0, 1.0), zero_border=False))
     outputs = run_network(first.landmarker, crops, first.device)
     for k, i in enumerate(live):

@@ -56,10 +56,6 @@ class TfliteNetwork(torch.nn.Module):
         self._weights = {}  # per op index: prepared torch weights (NCHW layouts)
         for k, op in enumerate(graph.operators):
             self._weights[k] = self._prepare(op)
-        for k, tensors in self._weights.items():  # registered so .to(device) moves them
-            for j, t in enumerate(tensors):
-                if isinstance(t, torch.Tensor):
-                    self.register_buffer(f"w{k}_{j}", t, persistent=False)
 
     @classmethod
     def from_file(cls, path) -> TfliteNetwork:
@@ -171,7 +167,7 @@ class TfliteNetwork(torch.nn.Module):
             values[op.outputs[0]] = self._run(k, op, values)
         return [_to_nhwc(values[i]) for i in self.graph.outputs]
 
-    def _apply(self, fn, recurse=True):  # keep the op weights and folded constants on the device too
+    def _apply(self, fn, recurse=True):  # .to(device) moves the op weights and folded constants
         super()._apply(fn, recurse)
         self._weights = {k: tuple(fn(t) if isinstance(t, torch.Tensor) else t for t in ws)
                          for k, ws in self._weights.items()}  # fmt: skip

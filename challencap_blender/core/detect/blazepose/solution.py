@@ -115,7 +115,7 @@ class BlazePose:
         tensors, paddings = [], []
         for frame in frames:
             h, w = frame.shape[:2]
-            rect, padding = graph.letterbox((w, h), graph.DETECTOR_SIZE)
+            rect, padding = graph.letterbox((w, h))
             tensors.append(graph.crop(frame, rect, graph.DETECTOR_SIZE, (-1.0, 1.0), zero_border=True))
             paddings.append(padding)
         boxes, scores = self._run(self.detector, tensors)
@@ -133,8 +133,6 @@ class BlazePose:
 
     def process_batch(self, frames: list[np.ndarray]) -> list[PoseResult | None]:
         """Frame i through stream i (fewer frames than streams: the first ones step)."""
-        if len(frames) > len(self.streams):
-            raise ValueError(f"{len(frames)} frames for {len(self.streams)} streams")
         found = self.process_streams(dict(enumerate(frames)))
         return [found[i] for i in range(len(frames))]
 
@@ -160,7 +158,7 @@ class BlazePose:
             return results
         crops = []
         for i in live:
-            padded = graph.pad_roi(self.streams[i].roi, frames[i].shape[1::-1], graph.LANDMARK_SIZE)[0]
+            padded = graph.pad_roi(self.streams[i].roi, frames[i].shape[1::-1])[0]
             crops.append(graph.crop(frames[i], padded, graph.LANDMARK_SIZE, (0.0, 1.0), zero_border=False))
         outputs = self._run(self.landmarker, crops)
         for k, i in enumerate(live):
@@ -205,7 +203,7 @@ class BlazePose:
         stream.roi = None if self.static else graph.roi_from_points(aux[0], aux[1], (w, h))
         full_mask = None
         if self.segmentation:
-            padded = graph.pad_roi(rect, (w, h), graph.LANDMARK_SIZE)[0]
+            padded = graph.pad_roi(rect, (w, h))[0]
             full_mask = graph.mask_to_image(_sigmoid(mask[..., 0]), padded, (w, h), self._mask_size(w, h))
             if self.smooth_segmentation:
                 full_mask = smooth_mask(full_mask, stream.mask)
