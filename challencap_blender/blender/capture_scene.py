@@ -7,7 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.model.blender_space import motion_camera_matrix, template_foot_height  # noqa: F401 (re-exported)
+from ..core.model.blender_space import (  # noqa: F401 (template_foot_height re-exported)
+    motion_camera_matrix,
+    support_meshes,
+    template_foot_height,
+)
 from ..core.pipeline.capture import CaptureResult
 from ..core.pipeline.options import DEFAULT_FBX_PRESET
 from ..core.util.files import atomic_write
@@ -18,8 +22,10 @@ from .scene import add_capture_camera, render_check_frames, render_side_frames
 
 
 def build_capture_scene(result: CaptureResult, name: str | None = None, scene=None):
-    """Rig, bake and camera for a capture in the current scene; returns (armature, mesh, camera,
-    action). The performer stands on the ground plane; the camera sees them as the video did."""
+    """Rig, bake and camera for a capture in the current scene, and a mesh for each support
+    level it stood on (a ground plane, boxes for the higher ones); returns (armature, mesh,
+    camera, action). The performer stands on the lowest level at Z = 0, with gravity along -Z;
+    the camera sees them as the video did."""
     import bpy
 
     scene = scene or bpy.context.scene
@@ -37,7 +43,30 @@ def build_capture_scene(result: CaptureResult, name: str | None = None, scene=No
         name=f"{name}_camera",
         scene=scene,
     )
+    add_support_levels(motion, camera_matrix, scene)
     return arm, mesh, cam, action
+
+
+def add_support_levels(motion, camera_matrix, scene) -> list:
+    """The capture's support levels (core/model/blender_space.support_meshes) as mesh objects in a
+    'ChallenCap Ground' collection of ``scene``; returns them."""
+    import bpy
+
+    meshes = support_meshes(motion, camera_matrix)
+    if not meshes:
+        return []
+    collection = bpy.data.collections.new("ChallenCap Ground")
+    scene.collection.children.link(collection)
+    objects = []
+    for label, vertices, faces in meshes:
+        data = bpy.data.meshes.new(label)
+        data.from_pydata([tuple(v) for v in vertices], [], faces)
+        data.update()
+        obj = bpy.data.objects.new(label, data)
+        obj.color = (0.55, 0.55, 0.52, 1.0)
+        collection.objects.link(obj)
+        objects.append(obj)
+    return objects
 
 
 def _atomic(path: Path, write) -> Path:

@@ -9,7 +9,7 @@ from .props import panel_leaves
 #: options drawn in the main boxes, in this order; every other panel option goes under Advanced
 _MAIN = {
     "video": ("keypoints_dir", "pose_model", "fix_label_flips", "person"),
-    "toggles": ("feet_on_ground", "hands_feet", "hands"),
+    "toggles": ("feet_on_ground", "up", "support_levels", "hands_feet", "hands"),
     "stages": (
         "smoothness",
         "silhouettes",
@@ -19,6 +19,7 @@ _MAIN = {
         "lambda_w",
         "lambda_c",
         "lambda_g",
+        "lambda_flight",
     ),
 }
 
@@ -117,7 +118,7 @@ def _draw_advanced(layout, s) -> None:
                 continue
             if leaf.group != group:
                 group = leaf.group
-                box.label(text={"fit": "Initial fit", "optimization": "Robust optimization"}.get(group, group))
+                box.label(text={"fit": "Initial fit", "optimization": "Robust optimization", "world": "World"}.get(group, group))
             box.prop(s, leaf.key)
 
 

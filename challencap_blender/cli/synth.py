@@ -27,8 +27,15 @@ def add_parser(sub) -> None:
     syn.add_argument("--body", metavar="gender=..,height=..", help="anny phenotype sliders, 0-1 (default 0.5)")
     syn.add_argument(
         "--camera",
-        metavar="DIST,HEIGHT,FOV",
-        help="camera distance (m; 'auto'), lens height (m), horizontal fov (deg); default auto,1.2,60",
+        metavar="DIST,HEIGHT,FOV[,PITCH,ROLL]",
+        help="camera distance (m; 'auto'), lens height (m), horizontal fov (deg), and optionally its pitch down at "
+        "the performer and roll (deg; the pitch sets the height); default auto,1.2,60,,0",
+    )
+    syn.add_argument(
+        "--stage",
+        metavar="KIND[:H]",
+        help="a prop: flat (default), drop:H (the clip's longest flight falls from an H m box onto the floor) or "
+        "step-up:H (onto an H m box), under true gravity",
     )
     syn.add_argument("--size", default="1280x720", metavar="WxH", help="video size in px (default 1280x720)")
     syn.add_argument("--seed", type=int, default=0, help="seed of the look: clothes, light, background, blur, noise")
@@ -48,8 +55,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--fps must be within 1-240, got {args.fps}")
     options = SynthOptions(
         fps=args.fps, frames=args.frames, body=parse_body(args.body), camera=parse_camera(args.camera, (w, h)),
-        seed=args.seed,
+        seed=args.seed, stage=args.stage,
     )  # fmt: skip
+    from ..references.props import parse_stage
+
+    parse_stage(args.stage)  # a clear error before the clip loads
     joints, conf, fps, name = load_source(args.clip, args.bvh)
     progress = TerminalProgress(enabled=not args.quiet)
     start = time.perf_counter()

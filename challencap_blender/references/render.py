@@ -151,12 +151,16 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 class PersonRenderer:
     """Renders one take: ``template`` posed by LBS, seen by ``K`` (3, 3) at ``size`` = (width,
     height) px, with ``appearance``. ``render(vertices)`` takes camera-frame vertices (V, 3)
-    and returns the RGB frame (H, W, 3) uint8 and the person's mask (H, W) bool; frames are
-    rendered in order (motion blur blends the previous one)."""
+    and returns the RGB frame (H, W, 3) uint8 and the person's mask (H, W) bool (where the
+    person is seen, props in front of them hidden); frames are rendered in order (motion blur
+    blends the previous one). ``props``: still meshes [(vertices (n, 3) camera frame, faces
+    (m, 3))] drawn in a flat light grey with the same light, occluding and occluded."""
 
     def __init__(self, template: Template, K: np.ndarray, size: tuple[int, int], appearance: Appearance,
-                 seed: int = 0):  # fmt: skip
+                 seed: int = 0, props: list | None = None):  # fmt: skip
         self.faces = np.asarray(template.faces)
+        self.props = props or []
+        self.body_faces = len(self.faces)
         self.K, self.size, self.look = np.asarray(K, float), (int(size[0]), int(size[1])), appearance
         self.albedo = appearance.colors[body_regions(template)].astype(np.float32)  # (V, 3)
         self.background = make_background(appearance.background, self.size, appearance.background_seed)
@@ -170,14 +174,28 @@ class PersonRenderer:
         )
 
     def render(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        faces, n_body = self.faces, len(vertices)
+        if self.props:
+            vertices = np.concatenate([vertices] + [v for v, _ in self.props])
+            offsets = np.cumsum([n_body] + [len(v) for v, _ in self.props])[:-1]
+            faces = np.concatenate([faces] + [f + o for (_, f), o in zip(self.props, offsets, strict=True)])
         uv, z = project(vertices, self.K)
-        raster = rasterize(uv, z, self.faces, self.size)
-        mask = raster.mask
+        raster = rasterize(uv, z, faces, self.size)
+        covered = raster.mask
+        mask = covered & (raster.face < self.body_faces) if self.props else covered
         image = self.background.copy()
+        prop = covered & ~mask
+        if prop.any():  # flat-shaded props: one grey, lit by the face normal
+            tri = vertices[faces[raster.face[prop]]]
+            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+            n *= np.where(n[:, 2:] > 0, -1.0, 1.0)
+            lambert = np.clip(n @ self.look.light, 0.0, 1.0)
+            image[prop] = np.clip(190.0 * (0.45 + 0.55 * lambert), 0, 255).astype(np.uint8)[:, None]
         if mask.any():
-            tri = self.faces[raster.face[mask]]  # (N, 3) the covering triangles' vertices
+            tri = faces[raster.face[mask]]  # (N, 3) the covering triangles' vertices
             bary = raster.bary[mask][..., None]  # (N, 3, 1)
-            normals = vertex_normals(vertices, self.faces).astype(np.float32)
+            normals = vertex_normals(vertices[:n_body], self.faces).astype(np.float32)
             n = (normals[tri] * bary).sum(1)
             n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
             n *= np.where(n[:, 2:] > 0, -1.0, 1.0).astype(np.float32)  # two-sided: normals face the camera

@@ -27,6 +27,7 @@ from ..core.model.skeleton import JOINT_INDEX, JOINT_NAMES, quat_to_rotmat, rotm
 from ..core.util.files import atomic_write_text
 from ..core.util.progress import CancelFn, ProgressFn, check_cancel, no_progress
 from . import augment
+from .props import parse_stage, stage_motion
 from .retarget import retarget
 from .synthetic_takes import look_at
 
@@ -35,12 +36,16 @@ from .synthetic_takes import look_at
 class SynthCamera:
     """The camera: ``distance`` (m, horizontal, from the performance's centre; None: far enough
     that the whole performance fills at most 80 % of the frame), ``height`` of the lens above
-    the ground (m), horizontal ``fov`` (degrees) and the image ``size`` (width, height) px."""
+    the ground (m), horizontal ``fov`` (degrees) and the image ``size`` (width, height) px;
+    ``pitch`` (degrees down at the performance's centre; None: from ``height``, which it then
+    replaces) and ``roll`` (degrees about the view axis), so gravity need not be the image's -y."""
 
     distance: float | None = None
     height: float = 1.2
     fov: float = 60.0
     size: tuple[int, int] = (1280, 720)
+    pitch: float | None = None
+    roll: float = 0.0
 
 
 @dataclass
@@ -56,6 +61,7 @@ class SynthOptions:
     seed: int = 0
     blur: bool = True
     noise: bool = True
+    stage: str | None = None  # props.parse_stage: 'flat', 'drop:H', 'step-up:H'
 
 
 def parse_body(text: str | None) -> dict[str, float]:
@@ -76,14 +82,14 @@ def parse_body(text: str | None) -> dict[str, float]:
 
 
 def parse_camera(text: str | None, size: tuple[int, int] = (1280, 720)) -> SynthCamera:
-    """'distance,height,fov' (any may be empty: 'auto' or '') -> SynthCamera."""
+    """'distance,height,fov[,pitch,roll]' (any may be empty: 'auto' or '') -> SynthCamera."""
     cam = SynthCamera(size=size)
     if not text:
         return cam
     parts = [p.strip() for p in text.split(",")]
-    if len(parts) > 3:
-        raise ValueError(f"--camera is distance,height,fov; got {text!r}")
-    names = ("distance", "height", "fov")
+    if len(parts) > 5:
+        raise ValueError(f"--camera is distance,height,fov[,pitch,roll]; got {text!r}")
+    names = ("distance", "height", "fov", "pitch", "roll")
     for name, value in zip(names, parts, strict=False):
         if value in ("", "auto"):
             continue
@@ -95,6 +101,10 @@ def parse_camera(text: str | None, size: tuple[int, int] = (1280, 720)) -> Synth
         raise ValueError(f"--camera: the distance must be more than 0.3 m, got {cam.distance}")
     if not 1.0 <= cam.fov <= 170.0:
         raise ValueError(f"--camera: the fov must be within 1-170 degrees, got {cam.fov}")
+    if cam.pitch is not None and not -60.0 <= cam.pitch <= 80.0:
+        raise ValueError(f"--camera: the pitch must be within -60-80 degrees, got {cam.pitch}")
+    if not -45.0 <= cam.roll <= 45.0:
+        raise ValueError(f"--camera: the roll must be within -45-45 degrees, got {cam.roll}")
     return cam
 
 
@@ -143,9 +153,10 @@ def _slice(text: str | None, n: int) -> range:
     return frames
 
 
-def _place_camera(joints_world: np.ndarray, root_rot0: np.ndarray, cam: SynthCamera):
+def _place_camera(joints_world: np.ndarray, root_rot0: np.ndarray, cam: SynthCamera, floor: float | None = None):
     """World -> camera R, t, and K: the camera in front of the performer's first facing
-    direction, at ``cam.height``, looking at the performance's centre."""
+    direction, at ``cam.height`` over the ``floor`` (default: under the lowest ankles), looking
+    at the performance's centre (or down at it by ``cam.pitch``), rolled by ``cam.roll``."""
     w, h = cam.size
     K = intrinsics_from_fov(w, h, cam.fov)
     centre = 0.5 * (joints_world.reshape(-1, 3).min(0) + joints_world.reshape(-1, 3).max(0))
@@ -165,9 +176,13 @@ def _place_camera(joints_world: np.ndarray, root_rot0: np.ndarray, cam: SynthCam
     position = centre + distance * forward
     # the ground: the lowest ankles, less an ankle's height above the floor
     ground = np.percentile(joints_world[:, [JOINT_INDEX["l_ankle"], JOINT_INDEX["r_ankle"]], 1].min(1), 2) - 0.08
-    position[1] = ground + cam.height
+    position[1] = (ground if floor is None else floor) + cam.height
+    if cam.pitch is not None:
+        position[1] = centre[1] + distance * np.tan(np.radians(cam.pitch))
     R, t = look_at(position, centre)
-    return R, t, K
+    c, s = np.cos(np.radians(cam.roll)), np.sin(np.radians(cam.roll))
+    roll = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return roll @ R, roll @ t, K
 
 
 def synthesize(source: np.ndarray, confidence: np.ndarray, source_fps: float, options: SynthOptions,
@@ -197,11 +212,18 @@ class Film:
         motion = retarget(joints, self.template.skeleton, options.fps, conf, name="synth")
         progress("retarget", 1, 1)
         check_cancel(cancel)
-        world = motion.joints3d()
-        R, t, K = _place_camera(world, quat_to_rotmat(motion.quats[0, 0]), options.camera)
-        quats = motion.quats.copy()
-        quats[:, 0] = rotmat_to_quat(R @ quat_to_rotmat(motion.quats[:, 0]))
-        root_t = motion.root_t @ R.T + t
+        kind, box_height = parse_stage(options.stage)
+        world_q, world_t, self.boxes, flight, levels = stage_motion(
+            self.template.skeleton, motion.quats, motion.root_t, options.fps, kind, box_height
+        )
+        world = self.template.skeleton.joints_from_quats(world_q, world_t)
+        R, t, K = _place_camera(world, quat_to_rotmat(world_q[0, 0]), options.camera, floor=levels[0])
+        quats = world_q.copy()
+        quats[:, 0] = rotmat_to_quat(R @ quat_to_rotmat(world_q[:, 0]))
+        root_t = world_t @ R.T + t
+        up = R @ np.array([0.0, 1.0, 0.0])
+        n_src = len(source_frames)
+        source_frames = np.interp(np.linspace(0, n_src - 1, len(quats)), np.arange(n_src), source_frames)
         self.quats, self.root_t, self.K = quats, root_t, K
         self.options, self.progress, self.cancel = options, progress, cancel
         self.truth = {
@@ -218,6 +240,10 @@ class Film:
             "source_frames": source_frames,
             "camera_R": R,
             "camera_t": t,
+            "gravity_cam": -up,  # unit, the camera frame
+            "support_planes": np.array([np.concatenate([up, [-(up @ t + h)]]) for h in levels]),  # (K, 4) [n, d]
+            "flight": flight,  # (T,) bool: the frames of a free fall
+            "boxes": np.array([[b.low, b.high] for b in self.boxes]).reshape(-1, 2, 3),  # world Y up
         }
 
     def __iter__(self):
@@ -225,7 +251,9 @@ class Film:
 
         rng = np.random.default_rng(self.options.seed)
         look = random_appearance(rng, blur=self.options.blur, noise=self.options.noise)
-        renderer = PersonRenderer(self.template, self.K, self.options.camera.size, look, self.options.seed)
+        R, t = self.truth["camera_R"], self.truth["camera_t"]
+        props = [(v @ R.T + t, f) for v, f in (b.mesh() for b in self.boxes)]
+        renderer = PersonRenderer(self.template, self.K, self.options.camera.size, look, self.options.seed, props)
         self.truth["appearance"] = np.array(json.dumps({"background": look.background, "blur": look.blur,
                                                         "noise": look.noise, "ambient": look.ambient}))  # fmt: skip
         T = len(self.quats)

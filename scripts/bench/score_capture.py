@@ -59,6 +59,87 @@ def score(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
     }
 
 
+def motion_up(motion: Motion) -> np.ndarray:
+    """The capture's up (3,) in the camera frame: its gravity's opposite, or for captures from
+    before gravity its ground plane's normal."""
+    if "gravity" in motion.extras:
+        return -np.asarray(motion.extras["gravity"], float)
+    plane = np.asarray(motion.extras["ground_plane"], float)
+    return plane[:3] / np.linalg.norm(plane[:3])
+
+
+def world_scores(motion: Motion, truth: dict, frames: np.ndarray) -> dict[str, float]:
+    """The world's scores of a capture against a truth with its world (synth's gravity_cam,
+    support_planes, flight): gravity angle (deg); each true level's height over the floor
+    against the nearest captured level's (worst, cm; a level the capture lacks counts in full);
+    the share of true contact frames whose captured level is the right one (%); the captured
+    CoM's downward acceleration over the true flight frames (m/s², and its error as % of G);
+    absolute MPJPE (mm) overall and in flight with PA-MPJPE there; the root's (pelvis's)
+    trajectory error (mm); the contact feet's float over their level and their sliding (mm)."""
+    from challencap_blender.core.model.body import PHENOTYPES, anny_template
+    from challencap_blender.core.model.mass import centre_of_mass
+    from challencap_blender.core.optimize.gravity import G, angle, fit_acceleration
+    from challencap_blender.core.optimize.ground import foot_offsets, motion_foot_positions
+
+    out: dict[str, float] = {}
+    up_true = -np.asarray(truth["gravity_cam"], float)
+    up = motion_up(motion)
+    out["gravity error (deg)"] = float(np.degrees(angle(up, up_true)))
+    pred, gt = motion.joints3d()[: len(frames)], truth["joints3d_cam"][frames]
+    out["absolute MPJPE (mm)"] = 1000 * mpjpe(pred, gt, root=None)
+    out["root error (mm)"] = 1000 * float(np.linalg.norm(pred[:, 0] - gt[:, 0], axis=-1).mean())
+    flight = np.asarray(truth["flight"], bool)[frames]
+    if flight.sum() >= 4:
+        out["flight absolute MPJPE (mm)"] = 1000 * mpjpe(pred[flight], gt[flight], root=None)
+        out["flight PA-MPJPE (mm)"] = 1000 * pa_mpjpe(pred[flight], gt[flight])
+        idx = np.flatnonzero(flight)
+        runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+        longest = max(runs, key=len)
+        acc, _ = fit_acceleration(centre_of_mass(pred[longest]), float(truth["fps"]))
+        down = float(-acc @ up_true)
+        out["flight CoM accel (m/s²)"] = down
+        out["flight CoM accel error (% of g)"] = 100 * abs(down - G) / G
+    planes = np.asarray(truth["support_planes"], float)
+    true_rel = -(planes[:, 3] - planes[0, 3])  # each level's height over the floor
+    template = anny_template(**dict(zip(PHENOTYPES, truth["phenotype"], strict=True)))
+    offsets = foot_offsets(template)
+    true_points = motion_foot_positions(template.skeleton, truth["quats"][frames], truth["root_t"][frames], offsets)
+    true_h = true_points @ planes[:, :3].T + planes[:, 3] - 0.0  # (T, 4, K) over each true level
+    true_level = np.where(np.abs(true_h) < 0.05, np.arange(len(planes)), len(planes)).min(-1)  # K: none
+    true_level = np.where(flight[:, None], len(planes), true_level)
+    if "support_levels" in motion.extras:
+        levels = np.asarray(motion.extras["support_levels"], float)
+        cap_rel = levels[:, 0]
+        errors = [np.min(np.abs(cap_rel - h)) if len(cap_rel) else h for h in true_rel]
+        out["level height error (cm)"] = 100 * float(np.max(errors))
+        mapping = np.array([np.argmin(np.abs(true_rel - h)) for h in cap_rel])
+        level_of = np.asarray(motion.extras["support_level_of"])[: len(frames)]
+        on = (true_level < len(planes)) & (level_of >= 0)
+        out["contacts on the right level (%)"] = (
+            100 * float((mapping[level_of[on]] == true_level[on]).mean()) if on.any() else float("nan")
+        )
+        cap_points = motion_foot_positions(Skeleton(motion.rest_joints), motion.quats[: len(frames)],
+                                           motion.root_t[: len(frames)], offsets)  # fmt: skip
+        cap_h = cap_points @ up + levels[np.maximum(level_of, 0), 1] * (level_of >= 0)
+        truth_on = true_level < len(planes)
+        rows = truth_on & (level_of >= 0)
+        out["foot float (mm)"] = 1000 * float(np.abs(cap_h[rows]).mean()) if rows.any() else float("nan")
+    else:  # one ground plane
+        plane = np.asarray(motion.extras["ground_plane"], float)
+        out["level height error (cm)"] = 100 * float(np.max(np.abs(true_rel))) if len(true_rel) > 1 else 0.0
+        cap_points = motion_foot_positions(Skeleton(motion.rest_joints), motion.quats[: len(frames)],
+                                           motion.root_t[: len(frames)], offsets)  # fmt: skip
+        cap_h = cap_points @ plane[:3] + plane[3]
+        truth_on = true_level < len(planes)
+        out["contacts on the right level (%)"] = (
+            100 * float((true_level[truth_on] == 0).mean()) if truth_on.any() else float("nan")
+        )
+        out["foot float (mm)"] = 1000 * float(np.abs(cap_h[truth_on]).mean()) if truth_on.any() else float("nan")
+    contact = still_ankles(gt)
+    out["foot sliding (mm/frame)"] = 1000 * foot_sliding(pred, contact, up) if contact[1:].any() else float("nan")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--truth", type=Path, required=True, help="truth.npz written by synth")
@@ -80,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     gt = truth["joints3d_cam"][frames[keep]]
     rows = {name: score(joints[keep], gt) for name, joints in stage_motions(motion).items()}
+    world = world_scores(motion, truth, frames[keep]) if "gravity_cam" in truth else None
     cols = list(next(iter(rows.values())))
     units = {"PCK@0.5": "%", "PCK@0.3": "%", "accel error": "mm/frame²", "foot sliding": "mm/frame"}
     print(f"{args.motion} against {args.truth}: {int(keep.sum())} frames")
@@ -87,8 +169,12 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|" + "---:|" * len(cols))
     for name, s in rows.items():
         print(f"| {name} | " + " | ".join(f"{s[c]:.1f}" for c in cols) + " |")
+    if world is not None:
+        print("\n| world | value |\n|---|---:|")
+        for name, value in world.items():
+            print(f"| {name} | {value:.1f} |")
     if args.json:
-        args.json.write_text(json.dumps({"frames": int(keep.sum()), "stages": rows}, indent=2))
+        args.json.write_text(json.dumps({"frames": int(keep.sum()), "stages": rows, "world": world}, indent=2))
     return 0
 
 

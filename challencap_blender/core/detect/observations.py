@@ -36,6 +36,9 @@ class Observations:
     * ``flips`` (T,) bool: the frames whose left/right labels the flip fix swapped;
     * ``features`` (T, 15, F): the confidence model's inputs, where asked for.
 
+    For the whole take: ``fps``, its frame rate; ``image_up`` (4,): the scene's vertical
+    vanishing direction (unit, camera frame, undistorted) and its sigma in radians
+    (core/optimize/gravity.image_lines_cue), where the background had straight vertical lines.
     ``distortion``: the lens distortion between the silhouettes' pixels and the keypoints' (set by
     ``undistorted``; None where they share one pixel space). Anything not observed is None."""
 
@@ -52,6 +55,11 @@ class Observations:
     flips: np.ndarray | None = None
     features: np.ndarray | None = None
     distortion: np.ndarray | None = None
+    fps: float | None = None
+    image_up: np.ndarray | None = None
+
+    #: fields that are the whole take's, not per frame
+    _WHOLE_TAKE = ("distortion", "fps", "image_up")
 
     def __len__(self) -> int:
         return len(self.keypoints)
@@ -75,7 +83,7 @@ class Observations:
         out = {}
         for f in fields(self):
             value = getattr(self, f.name)
-            if value is None or f.name == "distortion":
+            if value is None or f.name in self._WHOLE_TAKE:
                 out[f.name] = value
             elif f.name == "silhouettes":
                 out[f.name] = value.subset(rows)
@@ -126,5 +134,5 @@ def score_detections(
         contacts = contact_probabilities(landmarks, landmarks_world, torso_lengths_px(keypoints), fps)
     return Observations(
         keypoints, conf, visibility, world, landmarks, landmarks_world, found.silhouettes, contacts, hands,
-        getattr(found, "times", None), flips, f if features else None,
+        getattr(found, "times", None), flips, f if features else None, fps=float(fps) if fps else None,
     )  # fmt: skip

@@ -37,13 +37,15 @@ class RefineInputs:
     observations: Observations
 
     _MOTION = ("quats", "root_t")
-    _OBSERVED = ("keypoints", "confidence", "world", "contacts", "landmarks", "landmarks_world")
+    _OBSERVED = ("keypoints", "confidence", "world", "contacts", "landmarks", "landmarks_world", "image_up")
 
     def arrays(self) -> tuple[dict[str, np.ndarray], dict]:
         """(arrays, JSON meta) of everything here (``from_arrays`` reads them back)."""
         t, seen, cam = self.template, self.observations, self.camera
         arrays = {k: getattr(self, k) for k in self._MOTION}
         arrays |= {k: getattr(seen, k) for k in self._OBSERVED if getattr(seen, k) is not None}
+        if seen.fps:
+            arrays["fps"] = np.float64(seen.fps)
         arrays |= {"template_" + k: getattr(t, k) for k in ("vertices", "faces", "joints", "weights")}
         arrays |= {"K": cam.K, "dist": cam.dist, "image_size": np.array((cam.width, cam.height))}
         if seen.silhouettes is not None:
@@ -68,6 +70,7 @@ class RefineInputs:
         seen = Observations(
             silhouettes=Silhouettes.from_arrays(data),
             distortion=camera.dist if camera.has_distortion else None,
+            fps=float(data["fps"]) if "fps" in data else None,
             **{k: data.get(k) for k in cls._OBSERVED},
         )
         return cls(template, camera, data["quats"], data["root_t"], seen)

@@ -96,3 +96,28 @@ def bone_space_quats(quats: np.ndarray, bone_rest: np.ndarray, camera_matrix: np
     local = quat_multiply(quat_multiply(rotmat_to_quat(left)[None], quats), rotmat_to_quat(right)[None])
     local /= np.linalg.norm(local, axis=-1, keepdims=True)
     return hemisphere_continuous(local)
+
+
+def support_meshes(motion, camera_matrix: np.ndarray) -> list[tuple[str, np.ndarray, list[tuple[int, ...]]]]:
+    """One mesh per support level of a capture (motion.npz's support_footprints), in Blender's
+    world under ``camera_matrix`` (4, 4): the lowest level as a plane of its footprint, each
+    higher one as a box from the lowest level up to its top (a box, a stage, a step). Returns
+    [(name, vertices (n, 3) m, faces as vertex-index tuples)]; empty without levels."""
+    from .camera import camera_to_blender_world
+
+    if "support_footprints" not in motion.extras:
+        return []
+    corners = np.asarray(motion.extras["support_footprints"], float)
+    out = []
+    floor = None
+    for k, quad in enumerate(corners):
+        top = camera_to_blender_world(quad, camera_matrix)  # (4, 3)
+        if floor is None:
+            floor = float(top[:, 2].mean())
+            out.append(("ChallenCap Ground", top, [(0, 1, 2, 3)]))
+            continue
+        bottom = top.copy()
+        bottom[:, 2] = floor
+        faces = [(0, 1, 2, 3), (7, 6, 5, 4), (0, 4, 5, 1), (1, 5, 6, 2), (2, 6, 7, 3), (3, 7, 4, 0)]
+        out.append((f"ChallenCap Level {k} ({top[:, 2].mean() - floor:.2f} m)", np.concatenate([top, bottom]), faces))
+    return out

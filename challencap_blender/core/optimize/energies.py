@@ -1,4 +1,4 @@
-"""The robust optimization's energy terms (E_3D, E_2D, E_T, E_S, E_W, E_C) as residuals and
+"""The robust optimization's energy terms (E_3D, E_2D, E_T, E_S, E_W, E_C, E_G) as residuals and
 analytic Jacobians over all frames of a problem: refine.py's docstring defines them."""
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.kinematics import BONE_CHILD, BONE_PARENT, POSE_PARAMS, bone_directions, fk_with_axes, pose_jacobian
+from ..model.mass import COM_WEIGHTS
 from ..model.skeleton import JOINT_INDEX, NUM_JOINTS, OBSERVABLE_DOF, Skeleton, rotmat_to_rotvec, rotvec_to_rotmat
 from .options import RefineOptions
 from .surface import SurfaceModel, bilinear, projection_jacobian, vertex_jacobian
@@ -48,7 +49,12 @@ class Problem:
     kp_regressor: np.ndarray | None = None  # (15, n) each keypoint's weights over kp_surface's vertices
     contact_weight: np.ndarray | None = None  # (T, 2) heel contact probabilities, left and right
     ground: np.ndarray | None = None  # (4,) [n, d]: n·X + d is the height over the ground, m
+    ground_d: np.ndarray | None = None  # (T, 2) per heel the plane offset d of its support level (else ground's)
     ankle_height: np.ndarray | None = None  # (2,) the ankles' rest heights over the soles, m
+    flight_phase: np.ndarray | None = None  # (T,) int: each frame's flight phase, -1 on the ground (E_G)
+    flight_target: np.ndarray | None = None  # (T, 3) the free-fall parabola of the CoM (refit per round)
+    up: np.ndarray | None = None  # (3,) unit, camera frame (E_G's gravity is -G·up)
+    fps: float = 30.0
 
     def uses(self, term: str) -> bool:
         weight = {
@@ -58,12 +64,15 @@ class Problem:
             "silhouette": self.opts.lambda_s,
             "world": self.opts.lambda_w,
             "contact": self.opts.lambda_c + self.opts.lambda_g,
+            "flight": self.opts.lambda_flight,
         }[term]
         if term == "silhouette" and self.surface is None:
             return False
         if term == "world" and self.world_dir is None:
             return False
         if term == "contact" and self.contact_weight is None:
+            return False
+        if term == "flight" and (self.flight_target is None or not (self.flight_phase >= 0).any()):
             return False
         return term in self.opts.terms and weight > 0
 
@@ -135,7 +144,7 @@ def evaluate_terms(p: Problem, pose: Pose, jac: str | None = "pose"):
             J[:, np.arange(len(OBSERVABLE_DOF)), 6 + np.arange(len(OBSERVABLE_DOF))] = s_ang
             J[:, len(OBSERVABLE_DOF) :, 0:3] = skew_columns(pose.R) * s_ang
         single.append(("3d", r, J))
-    need_fk = p.uses("2d") or p.uses("silhouette") or p.uses("world") or p.uses("contact")
+    need_fk = p.uses("2d") or p.uses("silhouette") or p.uses("world") or p.uses("contact") or p.uses("flight")
     glob = None
     if need_fk and p.kp_surface is not None and p.uses("2d"):
         pos, axes, glob = fk_with_axes(p.skeleton, pose.R, pose.t, pose.theta, rotations=True)
@@ -151,6 +160,8 @@ def evaluate_terms(p: Problem, pose: Pose, jac: str | None = "pose"):
         single.append(height)
         if slide is not None:
             coupled.append(slide)
+    if p.uses("flight"):
+        single.append(("flight", *flight_term(p, pose, pos, axes, jac)))
     if p.uses("2d"):
         points, Jpoints = keypoint_points(p, pose, pos, axes, jac, glob)
         uv, D = projection_jacobian(points, p.K)
@@ -220,7 +231,7 @@ def contact_terms(p: Problem, pose: Pose, pos: np.ndarray, axes: np.ndarray, jac
     o = p.opts
     T = len(pos)
     A = pos[:, ANKLES]  # (T, 2, 3)
-    n, d = p.ground[:3], p.ground[3]
+    n, d = p.ground[:3], (p.ground[3] if p.ground_d is None else p.ground_d)
     s_h = np.sqrt(o.lambda_g * p.contact_weight) / o.sigma_contact  # (T, 2)
     r_h = s_h * (A @ n + d - p.ankle_height)
     Jpos = pose_jacobian(pos, axes, pose.t)[:, ANKLES] if jac else None  # (T, 2, 3, 28)
@@ -234,6 +245,35 @@ def contact_terms(p: Problem, pose: Pose, pos: np.ndarray, axes: np.ndarray, jac
         Ja = (s_s[..., None, None] * Jpos[:-1]).reshape(T - 1, 6, POSE_PARAMS)
         Jb = (-s_s[..., None, None] * Jpos[1:]).reshape(T - 1, 6, POSE_PARAMS)
     return ("contact", r_h, J_h), ("contact", r_s, Ja, Jb)
+
+
+def flight_term(p: Problem, pose: Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):
+    """E_G's residuals (T, 3) and Jacobian (T, 3, 28): in flight frames, the centre of mass
+    (core/model/mass.py) minus its free-fall parabola (``flight_target``, refit each round by
+    ``retarget_flight``), in units of ``sigma_flight`` metres; zero on the ground."""
+    o = p.opts
+    scale = np.where(p.flight_phase >= 0, np.sqrt(o.lambda_flight) / o.sigma_flight, 0.0)[:, None]  # (T, 1)
+    com = np.einsum("j,tja->ta", COM_WEIGHTS, pos)
+    r = (com - np.nan_to_num(p.flight_target)) * scale
+    if not jac:
+        return r, None
+    Jpos = pose_jacobian(pos, axes, pose.t)  # (T, 15, 3, 28)
+    return r, np.einsum("j,tjap->tap", COM_WEIGHTS, Jpos) * scale[..., None]
+
+
+def retarget_flight(p: Problem, pose: Pose) -> None:
+    """E_G's targets at ``pose``: each flight phase's free-fall parabola nearest its CoM path."""
+    if p.flight_phase is None or not (p.flight_phase >= 0).any():
+        return
+    from .flight import ballistic_targets
+
+    pos = p.skeleton.joints_from_angles(pose.theta, rotmat_to_rotvec(pose.R), pose.t)
+    com = np.einsum("j,tja->ta", COM_WEIGHTS, pos)
+    phases = []
+    for k in np.unique(p.flight_phase[p.flight_phase >= 0]):
+        idx = np.flatnonzero(p.flight_phase == k)
+        phases.append((int(idx[0]), int(idx[-1]) + 1))
+    p.flight_target = ballistic_targets(com, phases, p.fps, p.up)
 
 
 def world_term(p: Problem, pose: Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from ..util.schema import OptionGroup, option
 
-TERMS = ("3d", "2d", "temporal", "silhouette", "world", "contact")
+TERMS = ("3d", "2d", "temporal", "silhouette", "world", "contact", "flight")
 
 
 @dataclass
@@ -77,6 +77,12 @@ class RefineOptions(OptionGroup):
     sigma_contact: float = option(
         0.01, help="metres: unit of E_C's slide (per frame) and height residuals", min=1e-9, advanced=True
     )
+    lambda_flight: float = option(
+        1.0,
+        help="weight of E_G: in flight (no foot or hand in contact) the centre of mass falls at 9.81 m/s² (0: off)",
+        min=0.0,
+    )
+    sigma_flight: float = option(0.02, help="metres: unit of E_G's centre-of-mass residuals", min=1e-9, advanced=True)
     keypoint_model: str = option(
         "landmarks",
         help="what E_2D (and the initial fit) project: 'landmarks' (mediapipe's own landmark definitions on "

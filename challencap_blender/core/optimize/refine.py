@@ -33,6 +33,13 @@ over the skeletal poses S_t = (θ_t, R_t, t_t) of all T frames at once (camera f
   (n, d): Σ_t Σ_feet λ_c min(w_t, w_t+1)‖A_t − A_t+1‖² + λ_g w_t (n·A_t + d − h)², residuals in
   ``sigma_contact`` metres. The ankle, not the heel, because the template's ankle angles are
   leaves no keypoint observes: a planted foot's ankle is still whatever the foot's pitch.
+  With the capture's world (core/optimize/world.py) each heel's plane is the support level it
+  stands on, perpendicular to gravity, rather than one ground plane.
+* E_G (not in the paper; flight, core/optimize/flight.py): in a flight phase the centre of mass
+  c_t (core/model/mass.py) stays on the free-fall parabola P_t (acceleration -G·up) nearest its
+  path: Σ_flight λ_flight ‖c_t − P_t‖², residuals in ``sigma_flight`` metres. P is refit to the
+  motion at the start of each round (the LM rounds alternate with the fit, ICP-style, so E_G
+  keeps the solver's block-tridiagonal shape; at least FLIGHT_ROUNDS rounds where it is used).
 
 Each term is a per-frame energy (the paper divides E_2D by T; here no term does, so the weights
 mean the same for a 10-frame and a 10,000-frame capture). Joint angles stay inside the
@@ -55,12 +62,22 @@ from ..detect.silhouette import Silhouettes
 from ..model.kinematics import POSE_PARAMS, world_targets
 from ..model.skeleton import NUM_DOF, NUM_JOINTS, Skeleton, rotmat_to_rotvec, rotvec_to_rotmat
 from ..util.windows import sliding_windows
-from .energies import Pose, Problem, evaluate_terms, reweight_world, select_boundary, term_energies
+from .energies import (
+    Pose,
+    Problem,
+    evaluate_terms,
+    retarget_flight,
+    reweight_world,
+    select_boundary,
+    term_energies,
+)
 from .options import TERMS, RefineOptions
 from .solver import levenberg_marquardt
 from .surface import SurfaceModel
 
 Progress = Callable[[int, int], None]
+#: the fewest LM rounds per stage where E_G is used (its parabolas are refit between rounds)
+FLIGHT_ROUNDS = 3
 
 
 @dataclass
@@ -97,7 +114,7 @@ def person_height_px(
 
 
 def _build_problem(
-    skeleton: Skeleton, K, quats_hat, seen: Observations, template, o: RefineOptions, ground=None
+    skeleton: Skeleton, K, quats_hat, seen: Observations, template, o: RefineOptions, ground=None, world=None
 ) -> Problem:
     kp, conf, silhouettes = seen.keypoints, seen.confidence, seen.silhouettes
     theta_hat, rv_hat = skeleton.quats_to_angles(quats_hat)
@@ -136,6 +153,12 @@ def _build_problem(
         p.world_dir, p.world_weight = world_targets(seen.world, conf, shipped_world_error_model())
         p.world_robust = np.ones_like(p.world_weight)
     contacts = seen.contacts
+    if world is not None:
+        ground = world.ground if ground is None else ground
+        p.up, p.fps = np.asarray(world.up, float), world.fps
+        if "flight" in o.terms and o.lambda_flight > 0 and (world.phase >= 0).any():
+            p.flight_phase = world.phase
+            p.flight_target = np.zeros((len(world.phase), 3))
     if contacts is not None and ground is not None and "contact" in o.terms and o.lambda_c + o.lambda_g > 0:
         from ..detect.contacts import HEELS
         from .ground import ankle_heights
@@ -143,6 +166,7 @@ def _build_problem(
         heel = np.nan_to_num(np.asarray(contacts, float)[:, HEELS])
         p.contact_weight = np.clip((heel - o.contact_gate) / (1.0 - o.contact_gate), 0.0, 1.0)
         p.ground = np.asarray(ground, float)
+        p.ground_d = None if world is None else np.asarray(world.heel_d, float)
         p.ankle_height = ankle_heights(template)
     return p
 
@@ -150,13 +174,14 @@ def _build_problem(
 @dataclass
 class _Solve:
     """One robust optimization's fixed parts: the body, the camera's K (3, 3), the options, the
-    E_C ground plane or None."""
+    E_C ground plane or None, the world's terms (core/optimize/world.WorldTerms) or None."""
 
     skeleton: Skeleton
     template: object | None
     K: np.ndarray
     options: RefineOptions
     ground: np.ndarray | None
+    world: object | None = None
 
 
 def _as_float(observations: Observations) -> Observations:
@@ -182,7 +207,7 @@ def refine_motion(
     observations: Observations,
     options: RefineOptions | None = None,
     progress: Progress | None = None,
-    ground: np.ndarray | None = None,
+    ground=None,
 ) -> RefineResult:
     """Robust optimization of a motion against its video.
 
@@ -193,7 +218,9 @@ def refine_motion(
     keypoints (T, 15, 2) px (undistorted) with confidence (T, 15); its silhouettes enable E_S
     (with a template); its world joints (T, 15, 3) m (label flips undone; NaN where nobody) E_W
     (with ``lambda_w`` > 0); its contacts (T, 4) with the ``ground`` plane (4,) in the camera
-    frame E_C (with ``lambda_c`` or ``lambda_g`` > 0). The silhouettes stay in the video's
+    frame E_C (with ``lambda_c`` or ``lambda_g`` > 0); or ``ground`` the world's terms
+    (core/optimize/world.WorldTerms): gravity, each heel's support level (E_C) and the flight
+    phases (E_G, with ``lambda_flight`` > 0). The silhouettes stay in the video's
     pixels; with the observations' ``distortion`` they are moved into the keypoints' undistorted
     pixel space one window at a time (an undistorted copy of a long take's masks would double
     their memory)."""
@@ -202,15 +229,23 @@ def refine_motion(
     T = len(quats_hat)
     seen = _as_float(observations)
     root_t = np.asarray(root_t, float)
-    _check_inputs(quats_hat, root_t, seen, ground)
+    ground, world = _ground_and_world(ground)
+    _check_inputs(quats_hat, root_t, seen, ground, world)
     skeleton, template = _split_body(body)
-    solve = _Solve(skeleton, template, K, o, ground)
+    solve = _Solve(skeleton, template, K, o, ground, world)
     if o.window_frames and o.window_frames < T:
         return _refine_in_windows(solve, quats_hat, root_t, seen, progress)
     return _refine_one(solve, quats_hat, root_t, seen, progress)
 
 
-def _check_inputs(quats_hat: np.ndarray, root_t: np.ndarray, seen: Observations, ground) -> None:
+def _ground_and_world(ground):
+    """(plane (4,) or None, WorldTerms or None) of refine_motion's ``ground``."""
+    if ground is not None and hasattr(ground, "heel_d"):
+        return None, ground
+    return ground, None
+
+
+def _check_inputs(quats_hat: np.ndarray, root_t: np.ndarray, seen: Observations, ground, world=None) -> None:
     """ValueError unless refine_motion's inputs agree on T and their shapes."""
     T, kp, conf = len(quats_hat), seen.keypoints, seen.confidence
     if (
@@ -232,8 +267,10 @@ def _check_inputs(quats_hat: np.ndarray, root_t: np.ndarray, seen: Observations,
         raise ValueError(f"world joints must be (T, 15, 3) for T = {T}, got {np.shape(seen.world)}")
     if seen.contacts is not None and np.shape(seen.contacts) != (T, 4):
         raise ValueError(f"contacts must be (T, 4) for T = {T}, got {np.shape(seen.contacts)}")
-    if (seen.contacts is None) != (ground is None):
-        raise ValueError("E_C needs both the contacts and the ground plane")
+    if world is not None and (np.shape(world.heel_d) != (T, 2) or np.shape(world.phase) != (T,)):
+        raise ValueError(f"the world's terms must cover the motion's {T} frames, got {len(world.phase)}")
+    if (seen.contacts is None) != (ground is None and world is None):
+        raise ValueError("E_C needs both the contacts and the ground plane (or the world's support levels)")
     if ground is not None and np.shape(ground) != (4,):
         raise ValueError(f"the ground plane must be (4,) [n, d], got {np.shape(ground)}")
 
@@ -271,7 +308,8 @@ def _refine_in_windows(
         if progress:
             step = lambda d, n, i=i: progress(i * n + d, len(windows) * n)  # noqa: E731
         cut = slice(first, last)
-        r = _refine_one(solve, quats_hat[cut], root_t[cut], seen.frames(cut), step)
+        part = solve if solve.world is None else replace(solve, world=solve.world.frames(cut))
+        r = _refine_one(part, quats_hat[cut], root_t[cut], seen.frames(cut), step)
         q = Rotation.from_rotvec(r.root_rotvec).as_quat()  # xyzw; only blended, never returned as is
         shared = done_to - first
         fade = _cross_fade(shared)
@@ -302,12 +340,15 @@ def _refine_one(solve: _Solve, quats_hat: np.ndarray, root_t: np.ndarray, seen: 
     o, skeleton = solve.options, solve.skeleton
     if seen.silhouettes is not None and seen.distortion is not None:
         seen = replace(seen, silhouettes=seen.silhouettes.undistort(solve.K, seen.distortion))
-    p = _build_problem(skeleton, solve.K, quats_hat, seen, solve.template, o, solve.ground)
+    p = _build_problem(skeleton, solve.K, quats_hat, seen, solve.template, o, solve.ground, solve.world)
     pose = Pose(p.R_hat.copy(), root_t.copy(), p.theta_hat.copy())
     if p.surface is not None:
         select_boundary(p, pose)
+    retarget_flight(p, pose)
     start = term_energies(*evaluate_terms(p, pose, None))
     rounds = o.silhouette_rounds if p.surface is not None else 1
+    if p.uses("flight"):
+        rounds = max(rounds, FLIGHT_ROUNDS)
     total = o.translation_iterations + o.pose_iterations
     done = [0]
 
@@ -328,6 +369,7 @@ def _refine_one(solve: _Solve, quats_hat: np.ndarray, root_t: np.ndarray, seen: 
                 select_boundary(p, pose)
             first = False
             reweight_world(p, pose)
+            retarget_flight(p, pose)
             before = done[0]
             pose = levenberg_marquardt(p, pose, cols, its, tick)
             done[0] = before + its
@@ -352,19 +394,21 @@ def energy_terms(
     pose: tuple[np.ndarray, np.ndarray, np.ndarray],
     options: RefineOptions | None = None,
     boundary_from=None,
-    ground: np.ndarray | None = None,
+    ground=None,
 ):
     """The refinement's residual vector and Jacobian per term at ``pose`` = (theta (T, 30),
     root_rotvec (T, 3), root_t (T, 3)), for checks: {term: (residuals (m,), Jacobian (m, T*28))}
     with the Jacobian w.r.t. (root rotation increment, translation, observable angles) per frame.
     ``body`` and ``observations`` as refine_motion takes them. The silhouette boundary is
-    selected at ``boundary_from`` (a pose tuple; default ``pose``)."""
+    selected at ``boundary_from`` (a pose tuple; default ``pose``); ``ground`` as refine_motion takes it."""
     o = options or RefineOptions()
     skeleton, template = _split_body(body)
     seen = _as_float(observations)
-    p = _build_problem(skeleton, K, np.asarray(quats_hat, float), seen, template, o, ground)
+    ground, world = _ground_and_world(ground)
+    p = _build_problem(skeleton, K, np.asarray(quats_hat, float), seen, template, o, ground, world)
     theta, rv, t = pose
     state = Pose(rotvec_to_rotmat(np.asarray(rv, float)), np.asarray(t, float), np.asarray(theta, float))
+    retarget_flight(p, state)
     if p.surface is not None:
         b = boundary_from or pose
         select_boundary(

@@ -27,6 +27,7 @@ from ..io.detections import RefineInputs
 from ..io.motion import Motion
 from ..model.body import Template, anny_template
 from ..model.camera import Camera, intrinsics_from_fov, intrinsics_from_lens, parse_intrinsics
+from ..optimize.gravity import background_vertical
 from ..optimize.refine import RefineResult
 from ..util.digest import digest
 from ..util.progress import CancelFn, ProgressFn, check_cancel, no_progress, timed
@@ -178,11 +179,16 @@ def capture(
     check_cancel(cancel)
     inputs_key = _inputs_key(video, frames, template)  # the checkpoints' common part (the body hashed once)
     people, chosen, frames, seen = _observe(job, frames, inputs_key, detect_runner)
+    if options.feet_on_ground and options.world.image_lines:
+        with timed(job.timings, "scene lines"):
+            seen.image_up = background_vertical(video, frames, camera, seen.keypoints, seen.confidence)
     solved = solve_stages(
         template, camera, seen.undistorted(camera), options, job.progress, cancel, checkpoints,
         digest(inputs_key, seen.keypoints, seen.confidence, camera.K, camera.dist, _solve_options_key(options)),
     )  # fmt: skip
     job.timings.update(solved.timings)
+    if "gravity_cues" in solved.extras:
+        job.warnings.extend(json.loads(str(solved.extras["gravity_cues"]))["warnings"])
     record = provenance(options, video, demo=calibrated_camera is not None)
     motion = _motion(job, camera, frames, seen, solved, record, (people, chosen))
     return CaptureResult(

@@ -20,6 +20,7 @@ from ..fit.options import FitOptions
 from ..model.body import PHENOTYPES
 from ..optimize.extremities import HandsFeetOptions
 from ..optimize.options import RefineOptions
+from ..optimize.world import WorldOptions
 from ..util import schema
 from ..util.schema import OptionGroup, group, option
 
@@ -238,6 +239,7 @@ class CaptureOptions(OptionGroup):
     hybridnet: HybridNetOptions = group(HybridNetOptions, help="HybridNet")
     fit: FitOptions = group(FitOptions, help="the initial monocular fit (solver settings)", prefix="fit_")
     optimization: RefineOptions = group(RefineOptions, help="the robust optimization: energy weights and solver")
+    world: WorldOptions = group(WorldOptions, help="the world: gravity, support levels and flight")
     extremities: HandsFeetOptions = group(
         HandsFeetOptions, help="the wrist and ankle solve (hands_feet)", prefix="hands_feet_"
     )

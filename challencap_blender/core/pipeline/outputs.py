@@ -70,7 +70,12 @@ def write_outputs(
             raise ValueError("no frames to draw")
         if "contacts" in motion.extras and "ground_plane" in motion.extras:
             with atomic_write(out / "foot_contacts.png") as plot_tmp:
-                cv2.imwrite(str(plot_tmp), foot_contact_plot(*motion_foot_heights(result), motion.fps))
+                levels = motion.extras.get("support_levels")
+                plot = foot_contact_plot(
+                    *motion_foot_heights(result), motion.fps, levels=None if levels is None else levels[:, 0],
+                    flights=motion.extras.get("flight_phases"),
+                )  # fmt: skip
+                cv2.imwrite(str(plot_tmp), plot)
         # the motion last, so a complete motion.npz means a complete run
         with atomic_write(out / "contact_sheet.png") as sheet_tmp:
             cv2.imwrite(str(sheet_tmp), contact_sheet(tiles))

@@ -75,6 +75,7 @@ def refine_again(
         k: v
         for k, v in motion.extras.items()
         if k not in ("refine_energies", "hands_feet_evidence", "landmarks3d_cam", "contacts", "ground_plane")
+        and k not in WORLD_ARRAYS
     }
     new_record = provenance(options, record.get("video"), demo=bool(record.get("demo")))
     extras |= finished | {"options": np.array(json.dumps(new_record)), "stages": np.array(",".join(options.stages))}
@@ -87,6 +88,11 @@ def refine_again(
         new_motion, inputs.template, camera, info, frames, fit, timings, inputs.observations.silhouettes, refinement,
         inputs.observations.world, new_record, inputs,
     )  # fmt: skip
+
+
+#: motion.npz's world arrays (core/optimize/world.World.arrays): made again by every solve
+WORLD_ARRAYS = ("gravity", "gravity_cues", "gravity_residuals", "flight_phases", "flight_scale", "support_levels",
+                "support_level_of", "support_footprints")  # fmt: skip
 
 
 def _same_option(a, b) -> bool:

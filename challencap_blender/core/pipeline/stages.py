@@ -19,8 +19,10 @@ from ..model.camera import Camera
 from ..model.landmarks import keypoint_offsets, posed_landmarks, regressor_for
 from ..model.skeleton import JOINT_INDEX, Skeleton
 from ..optimize.extremities import END_JOINT_INDICES, end_point_offsets, solve_end_joints
-from ..optimize.ground import ankle_heights, body_up, flatten_feet, ground_from_ankles
+from ..optimize.gravity import Cue
+from ..optimize.ground import ankle_heights, body_up, fit_ground_plane, flatten_feet, ground_from_ankles
 from ..optimize.refine import RefineResult, refine_motion
+from ..optimize.world import World, estimate_world, world_terms
 from ..util.frames import in_frame_chunks
 from ..util.progress import CancelFn, ProgressFn, check_cancel, no_progress, stage_progress, timed
 from .options import CaptureOptions, HybridNetOptions, solver_options
@@ -269,20 +271,28 @@ def finish_stages(
     """Capture's stages from the robust optimization on, from ``inputs`` (what HybridNet and
     the body fit left): the optimization (where ``options.stages`` has 'refine'), the wrists and
     ankles on the final limbs (``resolve_ends``; with BlazePose's landmarks and
-    ``options.hands_feet``), BlazePose's landmarks on the body, the ground plane and flat feet
-    (with contacts and ``options.feet_on_ground``). Returns (quats, root_t, the optimization's
-    result or None, extras: refine_energies, hands_feet_evidence, landmarks3d_cam, contacts,
-    ground_plane, as far as they apply). ``timings`` is filled in; ``evidence``: the hands'
-    and feet's from the fit, kept where they are not solved again. capture and refine_again
-    share it."""
+    ``options.hands_feet``), BlazePose's landmarks on the body, and with contacts and
+    ``options.feet_on_ground`` the world (core/optimize/world.py: gravity voted on the motion
+    entering the optimization, the support levels and flight phases, which E_C and E_G use; the
+    levels found again under the final motion) and flat feet. Returns (quats, root_t, the
+    optimization's result or None, extras: refine_energies, hands_feet_evidence, landmarks3d_cam,
+    contacts, ground_plane (the lowest level's), World.arrays(), as far as they apply).
+    ``timings`` is filled in; ``evidence``: the hands' and feet's from the fit, kept where they
+    are not solved again. capture and refine_again share it."""
     timings = {} if timings is None else timings
     run = _Run(options, progress or no_progress, cancel, _StageStore(None, ""), timings)
     template, quats, root_t, seen = inputs.template, inputs.quats, inputs.root_t, inputs.observations
     contacts = seen.contacts if options.feet_on_ground else None
     extras: dict[str, np.ndarray] = {}
     refinement = None
+    world = None
+    fps = float(seen.fps) if seen.fps else 30.0
+    if contacts is not None:
+        with timed(timings, "world"):
+            world = estimate_world(template, quats, root_t, contacts, fps, options.world, image_cues(seen))
     if "refine" in options.stages:
-        refinement = _optimize(run, inputs, contacts)
+        terms = None if world is None else world_terms(world, template, quats, root_t, fps)
+        refinement = _optimize(run, inputs, contacts, terms)
         quats, root_t = refinement.quats, refinement.root_t
         extras["refine_energies"] = np.array(
             [[*refinement.energies.get(k, (0.0, 0.0))] for k in ("3d", "2d", "temporal", "silhouette")]
@@ -298,16 +308,38 @@ def finish_stages(
         extras["landmarks3d_cam"] = posed_landmarks(template, quats, root_t, regressor)
     if contacts is not None:
         extras["contacts"] = np.asarray(contacts, float)
-        extras["ground_plane"] = ground_plane(template, quats, root_t, contacts)
+        world = estimate_world(template, quats, root_t, contacts, fps, options.world, gravity=world.gravity)
+        extras |= world.arrays()
+        extras["ground_plane"] = world_ground(world, template, quats, root_t)
         if refinement is not None:  # the optimization's finish; earlier stages stay as they came
             quats = flatten_feet(template.skeleton, quats, root_t, contacts, extras["ground_plane"])
     run.check()
     return quats, root_t, refinement, extras
 
 
-def _optimize(run: _Run, inputs: RefineInputs, contacts: np.ndarray | None) -> RefineResult:
-    """The robust optimization of ``inputs``' motion (--smoothness applied), with E_C's ground
-    plane from the motion so far where ``contacts`` are used."""
+def image_cues(seen: Observations) -> list[Cue]:
+    """The scene's candidate verticals as gravity cues, where the observations carry them."""
+    if seen.image_up is None:
+        return []
+    rows = np.asarray(seen.image_up, float).reshape(-1, 4)
+    return [Cue("image lines", r[:3], float(r[3]), 0) for r in rows if np.isfinite(r).all()]
+
+
+def world_ground(world: World, template: Template, quats: np.ndarray, root_t: np.ndarray) -> np.ndarray:
+    """The ground plane (4,) [n, d] of a world: its lowest support level, or without levels the
+    plane perpendicular to gravity under the motion's lowest foot point."""
+    if world.ground_plane is not None:
+        return world.ground_plane
+    from ..optimize.world import motion_points
+
+    _, points = motion_points(template, quats, root_t)
+    return fit_ground_plane(points, np.zeros(points.shape[:2]), world.gravity.up)
+
+
+def _optimize(run: _Run, inputs: RefineInputs, contacts: np.ndarray | None, world=None) -> RefineResult:
+    """The robust optimization of ``inputs``' motion (--smoothness applied), with E_C's support
+    levels and E_G's flight phases from ``world`` (core/optimize/world.WorldTerms), or without
+    it E_C's ground plane from the motion so far, where ``contacts`` are used."""
     refine_options, _ = solver_options(run.options)
     seen = replace(
         inputs.observations,
@@ -316,11 +348,11 @@ def _optimize(run: _Run, inputs: RefineInputs, contacts: np.ndarray | None) -> R
     )
     with timed(run.timings, "refine"):
         ground = None
-        if contacts is not None:  # E_C's plane, from the motion so far
+        if contacts is not None and world is None:  # E_C's plane, from the motion so far
             ground = ground_plane(inputs.template, inputs.quats, inputs.root_t, contacts)
         return refine_motion(
             inputs.template, inputs.camera.K, inputs.quats, inputs.root_t, seen, refine_options,
-            progress=stage_progress(run.progress, "refine", run.cancel), ground=ground,
+            progress=stage_progress(run.progress, "refine", run.cancel), ground=world if world is not None else ground,
         )  # fmt: skip
 
 

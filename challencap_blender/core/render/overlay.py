@@ -111,12 +111,14 @@ class VideoWriter:
 
 
 def foot_contact_plot(
-    heights: np.ndarray, contacts: np.ndarray, fps: float, size: tuple[int, int] = (1400, 640)
-) -> np.ndarray:
+    heights: np.ndarray, contacts: np.ndarray, fps: float, size: tuple[int, int] = (1400, 640),
+    levels: np.ndarray | None = None, flights: np.ndarray | None = None,
+) -> np.ndarray:  # fmt: skip
     """A chart (H, W, 3) BGR uint8 of the feet over time, one panel per foot: the heel's and the
     toe's height over the ground plane (heights (T, 4) m, contacts' order: left heel, left toe,
     right heel, right toe) as lines, their contact probabilities (T, 4) as shaded bands under
-    them, time in seconds at ``fps`` along x."""
+    them, time in seconds at ``fps`` along x; the support ``levels`` (K,) m over the ground as
+    green lines, and the flight phases ``flights`` (P, 2) [first, last) as sky-blue spans."""
     import cv2
 
     heights = np.nan_to_num(np.asarray(heights, float))
@@ -126,13 +128,14 @@ def foot_contact_plot(
     img = np.full((h, w, 3), 255, np.uint8)
     left, right, top, gap = 80, 20, 40, 50
     panel = (h - top - gap - 40) // 2
-    top_cm = max(10.0, float(np.ceil(np.percentile(heights, 99) * 100 / 10) * 10))
+    levels = np.zeros(0) if levels is None else np.asarray(levels, float)
+    top_cm = max(10.0, float(np.ceil(max(np.percentile(heights, 99), levels.max(initial=0) + 0.05) * 100 / 10) * 10))
     bottom_cm = min(-5.0, float(np.floor(heights.min() * 100 / 5) * 5))
     x = left + np.arange(T) * (w - left - right) / max(T - 1, 1)
     colours = {"heel": (200, 90, 20), "toe": (30, 130, 230)}  # BGR: blue heel, orange toe
     font = cv2.FONT_HERSHEY_SIMPLEX
-    cv2.putText(img, "feet: height over the ground plane (cm) and contact probability (bands)", (left, 25), font,
-                0.6, (0, 0, 0), 1, cv2.LINE_AA)  # fmt: skip
+    title = "feet: height over the ground (cm), contact probability (bands), support levels, flight"
+    cv2.putText(img, title, (left, 25), font, 0.6, (0, 0, 0), 1, cv2.LINE_AA)  # fmt: skip
     for side, name in enumerate(("left foot", "right foot")):
         y0 = top + side * (panel + gap)
         to_y = lambda cm, y0=y0: y0 + panel * (top_cm - cm) / (top_cm - bottom_cm)  # noqa: E731
@@ -145,12 +148,19 @@ def foot_contact_plot(
                     shade = tuple(int(255 - contacts[t, col] * (255 - c)) for c in colours[part])
                     x1 = int(x[t + 1]) if t + 1 < T else int(x[t]) + 1
                     cv2.rectangle(img, (int(x[t]), band_top), (max(x1, int(x[t]) + 1), band_top + band_h), shade, -1)
+        for a, b in [] if flights is None else np.asarray(flights, int).reshape(-1, 2):
+            cv2.rectangle(img, (int(x[min(a, T - 1)]), y0), (int(x[min(b, T) - 1]), y0 + panel), (250, 225, 190), -1)
         cv2.rectangle(img, (left, y0), (w - right, y0 + panel), (180, 180, 180), 1)
         for cm in np.arange(bottom_cm, top_cm + 1e-9, 5 if top_cm - bottom_cm <= 40 else 10):
             y = int(round(to_y(cm)))
             cv2.line(img, (left, y), (w - right, y), (120, 120, 120) if cm == 0 else (225, 225, 225), 1)
             cv2.putText(img, f"{cm:.0f}", (left - 40, y + 5), font, 0.45, (80, 80, 80), 1, cv2.LINE_AA)
         cv2.putText(img, name, (left + 8, y0 + 20), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+        for k, level in enumerate(levels):
+            y = int(round(to_y(level * 100)))
+            cv2.line(img, (left, y), (w - right, y), (60, 160, 60), 2)
+            cv2.putText(img, f"level {k}: {level * 100:.0f} cm", (left + 140, y - 5), font, 0.45, (60, 140, 60), 1,
+                        cv2.LINE_AA)  # fmt: skip
         for k, part in enumerate(("heel", "toe")):
             pts = np.stack([x, [to_y(v * 100) for v in heights[:, 2 * side + k]]], 1).round().astype(np.int32)
             cv2.polylines(img, [pts], False, colours[part], 2, cv2.LINE_AA)

@@ -27,7 +27,7 @@ def _sample(leaf, tmp_path: Path):
     if leaf.meta["choices"] is not None:
         return next(c for c in leaf.meta["choices"] if c != leaf.default)
     if leaf.kind == "str":
-        samples = {"frames": "3:9", "intrinsics": "1000,1000,540,960", "person": "640,360"}
+        samples = {"frames": "3:9", "intrinsics": "1000,1000,540,960", "person": "640,360", "up": "0,-1,0.2"}
         return samples.get(leaf.key, str(tmp_path / f"{leaf.key}.dat"))
     lo, hi = leaf.meta["min"], leaf.meta["max"]
     base = leaf.default if leaf.default is not None else leaf.meta["panel_default"] or 1.0
