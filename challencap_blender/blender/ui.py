@@ -118,7 +118,8 @@ def _draw_advanced(layout, s) -> None:
                 continue
             if leaf.group != group:
                 group = leaf.group
-                box.label(text={"fit": "Initial fit", "optimization": "Robust optimization", "world": "World"}.get(group, group))
+                titles = {"fit": "Initial fit", "optimization": "Robust optimization", "world": "World"}
+                box.label(text=titles.get(group, group))
             box.prop(s, leaf.key)
 
 

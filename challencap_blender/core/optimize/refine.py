@@ -399,8 +399,9 @@ def energy_terms(
     """The refinement's residual vector and Jacobian per term at ``pose`` = (theta (T, 30),
     root_rotvec (T, 3), root_t (T, 3)), for checks: {term: (residuals (m,), Jacobian (m, T*28))}
     with the Jacobian w.r.t. (root rotation increment, translation, observable angles) per frame.
-    ``body`` and ``observations`` as refine_motion takes them. The silhouette boundary is
-    selected at ``boundary_from`` (a pose tuple; default ``pose``); ``ground`` as refine_motion takes it."""
+    ``body``, ``observations`` and ``ground`` as refine_motion takes them. The silhouette
+    boundary is selected, and E_G's parabolas fitted, at ``boundary_from`` (a pose tuple;
+    default ``pose``)."""
     o = options or RefineOptions()
     skeleton, template = _split_body(body)
     seen = _as_float(observations)
@@ -408,7 +409,10 @@ def energy_terms(
     p = _build_problem(skeleton, K, np.asarray(quats_hat, float), seen, template, o, ground, world)
     theta, rv, t = pose
     state = Pose(rotvec_to_rotmat(np.asarray(rv, float)), np.asarray(t, float), np.asarray(theta, float))
-    retarget_flight(p, state)
+    b = boundary_from or pose  # E_G's parabola is fitted there too (fixed, as within an LM round)
+    retarget_flight(
+        p, Pose(rotvec_to_rotmat(np.asarray(b[1], float)), np.asarray(b[2], float), np.asarray(b[0], float))
+    )
     if p.surface is not None:
         b = boundary_from or pose
         select_boundary(

@@ -66,7 +66,7 @@ def _moved(pose, k, eps):
     return theta, rv, t
 
 
-@pytest.mark.parametrize("term", ["3d", "2d", "temporal", "silhouette", "world", "contact"])
+@pytest.mark.parametrize("term", ["3d", "2d", "temporal", "silhouette", "world", "contact", "flight", "levels"])
 def test_each_energy_gradient_matches_finite_differences(template, small_scene, term):
     sk, cam, kp, conf, sil, pose, quats_hat = small_scene
     # world landmarks: the true joints root-relative, bent a little
@@ -78,7 +78,13 @@ def test_each_energy_gradient_matches_finite_differences(template, small_scene, 
     n /= np.linalg.norm(n)
     ground = np.concatenate([n, [-n @ np.array([0.0, 0.9, 3.5])]])
     seen = Observations(kp, conf, world=world, silhouettes=sil, contacts=contacts)
-    opts = RefineOptions(lambda_w=1.0, lambda_c=1.0, lambda_g=1.0)
+    opts = RefineOptions(lambda_w=1.0, lambda_c=1.0, lambda_g=1.0, lambda_flight=1.0)
+    if term in ("flight", "levels"):  # the world's terms: each heel on its own level, all 3 frames in flight
+        from challencap_blender.core.optimize.world import WorldTerms
+
+        heel_d = ground[3] + np.array([[0.0, 0.1], [0.3, 0.0], [0.0, 0.0]])
+        ground = WorldTerms(n, heel_d, np.zeros(3, int) if term == "flight" else np.full(3, -1), 30.0)
+        term = "contact" if term == "levels" else term
     terms = energy_terms(template, cam.K, quats_hat, seen, pose, opts, ground=ground)
     r, J = terms[term]
     assert np.abs(r).sum() > 0  # the check is not vacuous

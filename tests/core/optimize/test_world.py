@@ -224,3 +224,66 @@ def test_image_lines_find_the_vertical_among_the_floors_edges():
     assert pick_image_cue(candidates, body) is best
     assert pick_image_cue([], body) is None
     assert image_lines_cue(np.full((200, 300), 128, np.uint8), K) == []  # a blank wall: no candidate
+
+
+def rest_motion(template, T, root_t, lying=False):
+    """T frames of the rest pose at root_t (T, 3), upright in an OpenCV camera (or lying)."""
+    from challencap_blender.core.model.skeleton import rotmat_to_quat
+
+    q = np.zeros((T, 15, 4))
+    q[..., 0] = 1.0
+    R = np.diag([1.0, -1.0, -1.0])  # body y up -> camera -y
+    if lying:
+        R = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) @ R  # the body's up along the view
+    q[:, 0] = rotmat_to_quat(R)
+    return q, np.asarray(root_t, float)
+
+
+def test_no_upright_frame_and_no_contact_falls_back_with_a_warning(template):
+    from challencap_blender.core.optimize.world import estimate_world
+
+    T = 40
+    q, t = rest_motion(template, T, np.tile([0.0, 0.5, 4.0], (T, 1)), lying=True)
+    world = estimate_world(template, q, t, np.zeros((T, 4)), 30.0)
+    assert world.gravity.source == "fallback" and np.allclose(world.gravity.up, CAMERA_UP)
+    assert any("camera's vertical" in w for w in world.warnings)
+    assert world.levels is None and world.phases == []
+    assert world.ground_plane is None
+    arrays = world.arrays()
+    assert np.allclose(arrays["gravity"], [0, 1, 0]) and arrays["flight_phases"].shape == (0, 2)
+
+
+def test_a_trampoline_flight_that_never_lands_is_found_and_scaled(template):
+    from challencap_blender.core.optimize.world import estimate_world
+
+    T, fps = 24, 30.0
+    up = np.array([0.0, -1.0, 0.0])
+    t = np.arange(T)[:, None] / fps
+    root = np.array([0.0, 0.2, 4.0]) + t * np.array([0.0, -3.5, 0.0]) - 0.5 * G * t**2 * up  # up, then down
+    q, root = rest_motion(template, T, root)
+    world = estimate_world(template, q, root, np.zeros((T, 4)), fps)
+    assert world.phases == [(0, T)]  # in the air from the first frame to the last
+    s, sd = world.scales[0]
+    assert s == pytest.approx(1.0, abs=0.01)
+    assert world.gravity.source == "vote" and np.degrees(angle(world.gravity.up, up)) < 2.0  # the flight says so
+
+
+def test_the_world_terms_hold_each_heel_on_its_level(template, rng):
+    from challencap_blender.core.optimize.world import estimate_world, world_terms
+
+    T = 60
+    root = np.tile([0.0, 0.2, 4.0], (T, 1))
+    root[40:] += [0.0, 0.8, -1.0]  # a drop of 0.8 m (camera y is down), one metre nearer
+    q, root = rest_motion(template, T, root)
+    contacts = np.ones((T, 4))
+    contacts[25:40] = 0.0
+    root[25:40] = np.linspace(root[24], root[40], 17)[1:-1]  # no free fall: a missed stance, not a flight
+    world = estimate_world(template, q, root, contacts, 30.0, gravity=vote([], given=CAMERA_UP))
+    assert len(world.levels) == 2
+    assert world.levels.relative_heights[1] == pytest.approx(0.8, abs=0.01)
+    assert world.phases == []  # it did not fall freely
+    terms = world_terms(world, template, q, root, 30.0)
+    assert terms.heel_d.shape == (T, 2) and (terms.phase == -1).all()
+    assert np.allclose(np.abs(terms.heel_d[:15] - terms.heel_d[45:]), 0.8, atol=0.01)  # the box, then the floor
+    part = terms.frames(slice(10, 20))
+    assert part.heel_d.shape == (10, 2) and part.phase.shape == (10,)
