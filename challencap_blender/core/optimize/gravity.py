@@ -67,8 +67,8 @@ class Gravity:
         """(3,) gravity's unit direction in the camera frame (down)."""
         return -self.up
 
-    def to_json(self) -> str:
-        """The cues as JSON: motion.npz's ``gravity_cues``."""
+    def to_json(self, warnings: list[str] | None = None) -> str:
+        """The cues as JSON: motion.npz's ``gravity_cues`` (with ``warnings``, default the vote's)."""
         return json.dumps(
             {
                 "source": self.source,
@@ -78,7 +78,7 @@ class Gravity:
                      "residual_deg": round(float(np.degrees(r)), 3), "agreed": bool(a)}
                     for c, r, a in zip(self.cues, self.residuals, self.agreed, strict=True)
                 ],
-                "warnings": self.warnings,
+                "warnings": self.warnings if warnings is None else warnings,
             }
         )  # fmt: skip
 
@@ -122,8 +122,9 @@ def balance_cue(
     """Up from balance: a body standing on its feet and not accelerating holds its centre of
     mass com (T, 3) over the centre of its foot contacts (the contact-weighted mean of the foot
     points (T, 4, 3) whose probabilities (T, 4) exceed 0.5), so the line from one to the other
-    is vertical; over the frames with a foot down and the CoM accelerating less than 4 m/s²
-    (smoothed over 5 frames). None with fewer than ``min_frames`` such frames. Its sigma: the
+    is vertical; over the frames with a foot down and the CoM accelerating less than 8 m/s²
+    (smoothed over 0.3 s: the motion before the optimization jitters in depth; window and
+    threshold chosen on the training takes). None with fewer than ``min_frames`` such frames. Its sigma: the
     lines' spread over the square root of their number, times 3, and at least 5° (a single
     view leaves the lean towards the camera loose)."""
     from scipy.ndimage import uniform_filter1d
@@ -135,9 +136,10 @@ def balance_cue(
     if down.sum() < min_frames:
         return None
     centre = (w[..., None] * np.nan_to_num(P)).sum(1) / np.maximum(w.sum(1), 1e-9)[:, None]
-    smooth = uniform_filter1d(np.nan_to_num(com), 5, axis=0, mode="nearest")
+    window = max(3, int(round(0.3 * fps)) | 1)
+    smooth = uniform_filter1d(np.nan_to_num(com), window, axis=0, mode="nearest")
     accel = np.linalg.norm(np.gradient(np.gradient(smooth, axis=0), axis=0), axis=1) * fps**2
-    ok = down & (accel < 4.0)
+    ok = down & (accel < 8.0)
     if ok.sum() < min_frames:
         return None
     mean, spread = spherical_mean((com - centre)[ok])
@@ -167,7 +169,8 @@ def flight_cue(com: np.ndarray, phases: list[tuple[int, int]], fps: float, min_f
         return None
     transverse = np.trace(cov) - unit(acc) @ cov @ unit(acc)
     sigma = float(np.arctan(np.sqrt(max(transverse, 0.0) / 2) / size))
-    return Cue("flight", -acc / size, max(sigma, np.radians(2.0)), sum(b - a for a, b in phases))
+    # at least 8°: a single view's depth bends the path it fits (the fit's own spread misses that)
+    return Cue("flight", -acc / size, max(sigma, np.radians(8.0)), sum(b - a for a, b in phases))
 
 
 def fit_acceleration(points: np.ndarray, fps: float) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -248,7 +251,7 @@ def image_lines_cue(
         up = unit(np.linalg.inv(K) @ vp)
         up = up if up[1] < 0 else -up  # the vanishing direction that points up the image
         sigma = np.median(residuals(vp)[inliers]) / np.sqrt(inliers.sum()) * 4.0
-        candidates.append(Cue("image lines", up, max(float(sigma), np.radians(1.0)), int(inliers.sum())))
+        candidates.append(Cue("image lines", up, max(float(sigma), np.radians(2.0)), int(inliers.sum())))
     return candidates
 
 
@@ -341,10 +344,12 @@ def background_vertical(
     """The scene's candidate verticals for Observations.image_up (k, 4) [up (3,), sigma] or None: image_lines_cue
     on the per-pixel median of ``samples`` frames spread over the clip (a still camera's
     background: the moving performer mostly drops out), undistorted by ``camera``, with the
-    performer's boxes (confident keypoints (T, 15, 2) px of ``frames``, a tenth wider) masked."""
+    performer's limbs (the bones between confident keypoints (T, 15, 2) px of ``frames``, drawn
+    an eighth of their height thick) masked."""
     import cv2
 
     from ..detect.video import iter_frames
+    from ..model.kinematics import BONE_CHILD, BONE_PARENT
 
     T = len(frames)
     picks = np.unique(np.linspace(0, T - 1, min(samples, T)).round().astype(int))
@@ -356,32 +361,36 @@ def background_vertical(
             continue
         images.append(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY))
         if ignore is None:
-            ignore = np.zeros(images[0].shape, bool)
-        seen = confidence[wanted[number]] > 0.3
-        if seen.sum() >= 3:
-            (x0, y0), (x1, y1) = keypoints[wanted[number]][seen].min(0), keypoints[wanted[number]][seen].max(0)
-            pad_x, pad_y = 0.1 * (x1 - x0) + 10, 0.1 * (y1 - y0) + 10
-            h, w = ignore.shape
-            ignore[
-                max(0, int(y0 - pad_y)) : min(h, int(y1 + pad_y)), max(0, int(x0 - pad_x)) : min(w, int(x1 + pad_x))
-            ] = True
+            ignore = np.zeros(images[0].shape, np.uint8)
+        kp, seen = keypoints[wanted[number]], confidence[wanted[number]] > 0.3
+        if seen.sum() >= 3:  # the performer's limbs, drawn thick: their straight edges are not the scene's
+            height = float(np.ptp(kp[seen, 1]))
+            width = max(12, int(0.12 * height))
+            for parent, child in zip(BONE_PARENT, BONE_CHILD, strict=True):
+                if seen[parent] and seen[child]:
+                    a, b = (tuple(int(v) for v in kp[j]) for j in (parent, child))
+                    cv2.line(ignore, a, b, 1, width)
+            for j in np.flatnonzero(seen):
+                cv2.circle(ignore, tuple(int(v) for v in kp[j]), width, 1, -1)
     if not images:
         return None
     background = np.median(np.stack(images), axis=0).astype(np.uint8)
     if camera.has_distortion:
         background = cv2.undistort(background, camera.K, camera.dist)
-        ignore = cv2.undistort(ignore.astype(np.uint8), camera.K, camera.dist) > 0
+        ignore = cv2.undistort(ignore, camera.K, camera.dist)
+    ignore = ignore > 0
     cues = image_lines_cue(background, camera.K, ignore)
     return np.array([np.concatenate([c.up, [c.sigma]]) for c in cues]) if cues else None
 
 
 def pick_image_cue(candidates: list[Cue], body: Cue | None) -> Cue | None:
-    """The image-lines candidate the vote hears: the one nearest the body's own cue where one
-    lies within 25° of it, else the strongest (first); None without candidates."""
+    """The image-lines candidate the vote hears: with a body cue, the one nearest it where one
+    agrees with it (within three of its sigmas, or AGREE_DEG), else none (the scene's straight
+    lines are not its verticals: a slanted roof, trees, a backdrop); without, the strongest
+    (first). None without candidates."""
     if not candidates:
         return None
     if body is not None:
         near = min(candidates, key=lambda c: angle(c.up, body.up))
-        if angle(near.up, body.up) < np.radians(25.0):
-            return near
+        return near if angle(near.up, body.up) <= max(3.0 * body.sigma, np.radians(AGREE_DEG)) else None
     return candidates[0]

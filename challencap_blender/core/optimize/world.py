@@ -19,6 +19,7 @@ from .gravity import (
     Cue,
     G,
     Gravity,
+    angle,
     balance_cue,
     flight_cue,
     parse_up,
@@ -83,12 +84,13 @@ class World:
         return None if self.levels is None else self.levels.plane(0)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """motion.npz's world arrays: gravity (3,) (unit, camera frame, down), gravity_cues (JSON),
+        """motion.npz's world arrays: gravity (3,) (unit, camera frame, down), gravity_cues (JSON,
+        with the world's warnings),
         gravity_residuals (K,) degrees, flight_phases (P, 2), flight_scale (P, 2) and the levels'
         (support.SupportLevels.arrays)."""
         out = {
             "gravity": self.gravity.vector,
-            "gravity_cues": np.array(self.gravity.to_json()),
+            "gravity_cues": np.array(self.gravity.to_json(self.warnings)),
             "gravity_residuals": np.degrees(self.gravity.residuals),
             "flight_phases": np.array(self.phases, dtype=int).reshape(-1, 2),
             "flight_scale": np.asarray(self.scales, float).reshape(-1, 2),
@@ -146,7 +148,7 @@ def estimate_world(
     phases = flight_phases(contacts, hand_contacts(joints, levels, up), o.flight_min_frames)
     phases = [p for p in phases if falls_freely(com, p, fps, up)]  # not a missed stance
     scales = np.array([flight_scale(com, p, fps, up) for p in phases]).reshape(-1, 2)
-    warnings = list(gravity.warnings)
+    warnings = list(gravity.warnings) + camera_motion_warning(com, points, contacts, fps)
     for (a, b), (s, sd) in zip(phases, scales, strict=True):
         if np.isfinite(s) and sd < 0.1 and abs(s - 1.0) > max(3 * sd, 0.15):
             warnings.append(
@@ -154,6 +156,37 @@ def estimate_world(
                 f"proportions say (± {sd:.2f}): check the focal length (--fov / --intrinsics) or the body's height"
             )
     return World(gravity, levels, phases, scales, warnings)
+
+
+#: degrees: the body's vertical in the clip's first and second halves further apart than this says the camera moved
+CAMERA_MOTION_DEG = 15.0
+
+
+def camera_motion_warning(com: np.ndarray, points: np.ndarray, contacts: np.ndarray, fps: float) -> list[str]:
+    """A warning where the balance cue of the clip's first half and of its second half disagree
+    by more than CAMERA_MOTION_DEG: the camera turned (a handheld pan or tilt), and one up
+    direction cannot hold for the whole clip."""
+    half = len(com) // 2
+    first = balance_cue(com[:half], points[:half], contacts[:half], fps)
+    second = balance_cue(com[half:], points[half:], contacts[half:], fps)
+    if first is None or second is None:
+        return []
+    gap = float(np.degrees(angle(first.up, second.up)))
+    if gap <= CAMERA_MOTION_DEG:
+        return []
+    return [
+        f"the body's vertical turns by {gap:.0f}° between the clip's halves: the camera seems to move (a pan or "
+        "tilt); capture assumes a still camera, so up is the clip's average and the world may lean in parts"
+    ]
+
+
+def world_warnings(extras: dict) -> list[str]:
+    """The world's warnings saved in a capture's extras (motion.npz's gravity_cues)."""
+    import json
+
+    if "gravity_cues" not in extras:  # a capture without feet on the ground, or from before
+        return []
+    return list(json.loads(str(extras["gravity_cues"])).get("warnings", []))
 
 
 def _falls_somewhere(com: np.ndarray, phase: tuple[int, int], fps: float) -> bool:

@@ -29,6 +29,7 @@ from ..model.body import Template, anny_template
 from ..model.camera import Camera, intrinsics_from_fov, intrinsics_from_lens, parse_intrinsics
 from ..optimize.gravity import background_vertical
 from ..optimize.refine import RefineResult
+from ..optimize.world import world_warnings
 from ..util.digest import digest
 from ..util.progress import CancelFn, ProgressFn, check_cancel, no_progress, timed
 from .options import BLENDER_SENSOR_MM, CaptureOptions, provenance
@@ -187,8 +188,7 @@ def capture(
         digest(inputs_key, seen.keypoints, seen.confidence, camera.K, camera.dist, _solve_options_key(options)),
     )  # fmt: skip
     job.timings.update(solved.timings)
-    if "gravity_cues" in solved.extras:
-        job.warnings.extend(json.loads(str(solved.extras["gravity_cues"]))["warnings"])
+    job.warnings.extend(world_warnings(solved.extras))
     record = provenance(options, video, demo=calibrated_camera is not None)
     motion = _motion(job, camera, frames, seen, solved, record, (people, chosen))
     return CaptureResult(

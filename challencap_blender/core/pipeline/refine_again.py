@@ -12,6 +12,7 @@ from ..detect.video import probe
 from ..fit.options import FitResult
 from ..io.detections import REFINE_INPUTS, RefineInputs
 from ..io.motion import Motion
+from ..optimize.world import world_warnings
 from ..util.progress import CancelFn, ProgressFn
 from .capture import CaptureResult
 from .options import STAGES, CaptureOptions, parse_stages, provenance
@@ -86,7 +87,7 @@ def refine_again(
                     np.asarray(motion.extras.get("fitted", np.ones(len(motion), bool))))  # fmt: skip
     return CaptureResult(
         new_motion, inputs.template, camera, info, frames, fit, timings, inputs.observations.silhouettes, refinement,
-        inputs.observations.world, new_record, inputs,
+        inputs.observations.world, new_record, inputs, world_warnings(finished),
     )  # fmt: skip
 
 

@@ -223,6 +223,9 @@ def test_image_lines_find_the_vertical_among_the_floors_edges():
     body = Cue("balance", unit(up + [0.05, 0.0, 0.05]), np.radians(5), 30)
     assert pick_image_cue(candidates, body) is best
     assert pick_image_cue([], body) is None
+    far = Cue("balance", tilted_up(-30, 20), np.radians(5), 30)  # the lines are not the body's verticals
+    assert pick_image_cue(candidates, far) is None
+    assert pick_image_cue(candidates, None) is candidates[0]
     assert image_lines_cue(np.full((200, 300), 128, np.uint8), K) == []  # a blank wall: no candidate
 
 
@@ -287,3 +290,40 @@ def test_the_world_terms_hold_each_heel_on_its_level(template, rng):
     assert np.allclose(np.abs(terms.heel_d[:15] - terms.heel_d[45:]), 0.8, atol=0.01)  # the box, then the floor
     part = terms.frames(slice(10, 20))
     assert part.heel_d.shape == (10, 2) and part.phase.shape == (10,)
+
+
+def test_a_camera_that_turns_during_the_clip_is_warned_about(template):
+    from challencap_blender.core.model.skeleton import quat_multiply, rotmat_to_quat
+    from challencap_blender.core.optimize.world import estimate_world, world_warnings
+
+    T = 60
+    q, t = rest_motion(template, T, np.tile([0.0, 0.2, 4.0], (T, 1)))
+    c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
+    roll = rotmat_to_quat(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]))  # the camera rolls 30° half-way
+    q[30:, 0] = quat_multiply(roll[None], q[30:, 0])
+    t[30:] = t[30:] @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]).T
+    world = estimate_world(template, q, t, np.ones((T, 4)), 30.0)
+    assert any("camera seems to move" in w for w in world.warnings)
+    assert any("camera seems to move" in w for w in world_warnings(world.arrays()))
+    still, _ = rest_motion(template, T, np.tile([0.0, 0.2, 4.0], (T, 1)))
+    calm = estimate_world(template, still, np.tile([0.0, 0.2, 4.0], (T, 1)), np.ones((T, 4)), 30.0)
+    assert not any("camera seems to move" in w for w in calm.warnings)
+
+
+def test_a_tripod_on_a_slope_sees_a_tilted_world_and_finds_its_up(template, rng):
+    from challencap_blender.core.model.skeleton import quat_multiply, rotmat_to_quat
+    from challencap_blender.core.optimize.world import estimate_world
+
+    T = 60
+    up = tilted_up(25, 8)  # the camera pitched down 25° and rolled 8°
+    x = unit(np.cross(up, [0.0, 0.0, 1.0]))
+    R_tilt = np.stack([x, -up, np.cross(x, -up)], axis=1)  # camera <- a level camera's frame
+    q, t = rest_motion(template, T, np.tile([0.0, 0.2, 4.0], (T, 1)) + rng.normal(0, 0.003, (T, 3)))
+    q[:, 0] = quat_multiply(rotmat_to_quat(R_tilt)[None], q[:, 0])
+    t = t @ R_tilt.T
+    world = estimate_world(template, q, t, np.ones((T, 4)), 30.0)
+    assert world.gravity.source == "vote"
+    # within the balance cue's own 5° (the rest pose's CoM is 3 cm behind its mid-foot)
+    assert np.degrees(angle(world.gravity.up, up)) < 5.0
+    assert np.degrees(angle(CAMERA_UP, up)) > 20.0  # the fallback would have tipped it
+    assert len(world.levels) == 1

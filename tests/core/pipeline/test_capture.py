@@ -125,6 +125,33 @@ def test_demo_landmarks_reproject_and_the_ground_is_under_the_feet(demo_capture)
         # the ground is under the performer: the pelvis is 0.6-1.3 m over it, up is towards -y (image up)
         assert 0.6 < np.median(data["joints3d_cam"][:, 0] @ plane[:3] + plane[3]) < 1.3
         assert plane[1] < -0.5
+        # the world: gravity against the demo camera's calibration (its world's Z is up), the
+        # floor perpendicular to it, the cues that voted
+        from challencap_blender.core.pipeline.demo import demo_clip
+
+        _, camera = demo_clip()
+        true_up = camera.R @ np.array([0.0, 0.0, 1.0])
+        gravity = data["gravity"]
+        assert abs(np.linalg.norm(gravity) - 1) < 1e-9 and np.allclose(plane[:3], -gravity)
+        assert np.degrees(np.arccos(-gravity @ true_up)) < 8.0
+        cues = json.loads(str(data["gravity_cues"]))
+        assert cues["source"] == "vote" and any(c["agreed"] for c in cues["cues"])
+        assert data["support_levels"].shape[1] == 2 and data["support_levels"][0, 0] == 0.0
+        assert data["support_level_of"].shape == (T, 4) and data["support_footprints"].shape[1:] == (4, 3)
+        assert data["flight_phases"].shape == (0, 2)  # lunges: never in the air
+
+
+def test_the_blender_scene_has_a_mesh_for_each_support_level(demo_capture):
+    pytest.importorskip("bpy")
+    import bpy
+
+    levels = len(np.load(demo_capture / "motion.npz")["support_levels"])
+    bpy.ops.wm.open_mainfile(filepath=str(demo_capture / "capture.blend"))
+    ground = bpy.data.collections["ChallenCap Ground"]
+    assert len(ground.objects) == levels and ground.objects[0].name == "ChallenCap Ground"
+    z = [v.co.z for v in ground.objects[0].data.vertices]
+    assert np.allclose(z, 0.0, atol=0.03)  # the lowest level is Blender's ground, Z = 0
+    bpy.ops.wm.read_factory_settings(use_empty=True)
 
 
 @pytest.mark.slow
