@@ -54,9 +54,10 @@ def flight_phases(
 
 def falls_freely(com: np.ndarray, phase: tuple[int, int], fps: float, up: np.ndarray) -> bool:
     """Whether the CoM com (T, 3) m accelerates downwards at more than G/2 (along ``up``) over
-    ``phase``, with a standard error under G/2: the check that a run of frames without
-    detected contacts is a flight, not a stance the contact model missed (a lunge, a squat:
-    their CoM barely accelerates)."""
+    ``phase``, with a standard error under G/2, and sideways at less than G: the check that a
+    run of frames without detected contacts is a flight, not a stance the contact model missed
+    (a lunge, a squat: their CoM barely accelerates downwards, or a single view's depth jitter
+    throws it about sideways, as on the demo clip's lunge: 15 m/s² down, 52 sideways)."""
     from .gravity import fit_acceleration
 
     a, b = phase
@@ -64,7 +65,8 @@ def falls_freely(com: np.ndarray, phase: tuple[int, int], fps: float, up: np.nda
     if acc is None:
         return False
     n = unit(up)
-    return float(acc @ n) < -G / 2 and float(np.sqrt(n @ cov @ n)) < G / 2  # and the fit says so clearly
+    down, sideways = float(acc @ n), float(np.linalg.norm(acc - (acc @ n) * n))
+    return down < -G / 2 and float(np.sqrt(n @ cov @ n)) < G / 2 and sideways < G  # and the fit says so clearly
 
 
 def ballistic_targets(com: np.ndarray, phases: list[tuple[int, int]], fps: float, up: np.ndarray) -> np.ndarray:

@@ -159,7 +159,7 @@ def estimate_world(
 
 
 #: degrees: the body's vertical in the clip's first and second halves further apart than this says the camera moved
-CAMERA_MOTION_DEG = 15.0
+CAMERA_MOTION_DEG = 25.0  # still cameras gave up to 21° (a synthetic cartwheel) and 16° (the demo's cam01)
 
 
 def camera_motion_warning(com: np.ndarray, points: np.ndarray, contacts: np.ndarray, fps: float) -> list[str]:

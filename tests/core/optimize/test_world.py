@@ -177,6 +177,10 @@ def test_free_fall_is_told_from_a_missed_stance():
     assert falls_freely(com, (0, 40), 30.0, up)
     still = np.array([0.0, 0.0, 5.0]) + 0.02 * np.sin(np.arange(40))[:, None] * up  # a lunge's CoM barely moves
     assert not falls_freely(still, (0, 40), 30.0, up)
+    # falling, but thrown about in depth far harder than it falls (one view's jitter): not a flight
+    e1, _ = basis(up)
+    thrown = com + 0.5 * 3.0 * G * (np.arange(40) / 30.0)[:, None] ** 2 * e1
+    assert not falls_freely(thrown, (0, 40), 30.0, up)
     acc, _ = fit_acceleration(com, 30.0)
     assert np.allclose(acc, -G * up, atol=1e-6)
 
