@@ -125,7 +125,7 @@ def demo_views() -> list[dict]:
             "view": name, "gravity error (deg)": float(np.degrees(angle(up, true_up))),
             "camera vertical error (deg)": float(np.degrees(angle(np.array([0.0, -1.0, 0.0]), true_up))),
             "cues": ", ".join(f"{c['name']} {np.degrees(angle(np.array(c['up']), true_up)):.1f}°"
-                              f"{'' if c['agreed'] else ' (outvoted)'}" for c in cues["cues"]) or "none",
+                              f"{'' if c['agreed'] else ' (not heard)'}" for c in cues["cues"]) or "none",
         })  # fmt: skip
     return rows
 

@@ -69,6 +69,28 @@ def falls_freely(com: np.ndarray, phase: tuple[int, int], fps: float, up: np.nda
     return down < -G / 2 and float(np.sqrt(n @ cov @ n)) < G / 2 and sideways < G  # and the fit says so clearly
 
 
+#: metres: in a flight's middle third every foot point is at least this far over the level below it
+FLIGHT_CLEARANCE = 0.05
+
+
+def feet_leave_ground(points: np.ndarray, levels, phase: tuple[int, int]) -> bool:
+    """Whether the foot points (T, 4, 3) m are all more than FLIGHT_CLEARANCE over the support
+    level below them (support.SupportLevels) through the middle third of ``phase``: a body in
+    the air has left the ground, where a stance the contact model missed keeps a foot on it
+    (the demo's lunge: 5 frames without contacts, the CoM dropping at 6 m/s²). True without
+    levels (nothing to leave, as on a trampoline seen only in the air)."""
+    if levels is None or not len(levels):
+        return True
+    a, b = phase
+    third = max((b - a) // 3, 1)
+    mid = slice(a + (b - a - third) // 2, a + (b - a - third) // 2 + third)
+    P = np.asarray(points, float)[mid]
+    h = P @ levels.up
+    below = np.where(levels.heights[None, None] <= h[..., None] + FLIGHT_CLEARANCE, levels.heights, -np.inf).max(-1)
+    clearance = h - np.where(np.isfinite(below), below, levels.heights[0])  # under every level: in the ground
+    return bool(np.nanmedian(clearance.min(1)) > FLIGHT_CLEARANCE)
+
+
 def ballistic_targets(com: np.ndarray, phases: list[tuple[int, int]], fps: float, up: np.ndarray) -> np.ndarray:
     """(T, 3) the free-fall parabola nearest the CoM path com (T, 3) m in each phase (least
     squares over c0 and v0 with the acceleration fixed at -G·up); NaN outside the phases."""

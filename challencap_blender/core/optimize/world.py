@@ -12,7 +12,14 @@ from ..detect.contacts import HEELS
 from ..model.mass import centre_of_mass
 from ..util.frames import in_frame_chunks
 from ..util.schema import OptionGroup, option
-from .flight import FLIGHT_MIN_FRAMES, falls_freely, flight_phases, flight_scale, hand_contacts
+from .flight import (
+    FLIGHT_MIN_FRAMES,
+    falls_freely,
+    feet_leave_ground,
+    flight_phases,
+    flight_scale,
+    hand_contacts,
+)
 from .gravity import (
     CAMERA_UP,
     LEVEL_HINT_SIGMA_DEG,
@@ -146,7 +153,7 @@ def estimate_world(
     up = gravity.up
     levels = find_levels(points, contacts, up, o.level_tolerance, o.level_min_frames, o.support_levels)
     phases = flight_phases(contacts, hand_contacts(joints, levels, up), o.flight_min_frames)
-    phases = [p for p in phases if falls_freely(com, p, fps, up)]  # not a missed stance
+    phases = [p for p in phases if falls_freely(com, p, fps, up) and feet_leave_ground(points, levels, p)]
     scales = np.array([flight_scale(com, p, fps, up) for p in phases]).reshape(-1, 2)
     warnings = list(gravity.warnings) + camera_motion_warning(com, points, contacts, fps)
     for (a, b), (s, sd) in zip(phases, scales, strict=True):

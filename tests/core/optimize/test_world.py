@@ -7,6 +7,7 @@ from challencap_blender.core.model.mass import COM_WEIGHTS, SEGMENTS, centre_of_
 from challencap_blender.core.optimize.flight import (
     ballistic_targets,
     falls_freely,
+    feet_leave_ground,
     flight_phases,
     flight_scale,
 )
@@ -136,6 +137,12 @@ def test_a_jump_off_a_box_gives_two_levels_and_no_tipped_floor(rng):
     # each footprint lies in its level's plane
     for k in range(2):
         assert np.allclose(levels.footprints[k] @ up + levels.plane(k)[3], 0.0, atol=1e-9)
+    # in the air the feet have left both levels; a stance the contact model missed has not
+    assert feet_leave_ground(points, levels, (30, 40))
+    missed = points.copy()
+    missed[30:40] = points[29]  # still on the box top, but no contact seen
+    assert not feet_leave_ground(missed, levels, (30, 40))
+    assert feet_leave_ground(missed, None, (30, 40))  # without levels nothing says otherwise
 
 
 def test_one_floor_stays_one_level(rng):
