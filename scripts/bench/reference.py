@@ -5,7 +5,7 @@ four, and against one from the other three views only.
 
     .venv/bin/python -m scripts.bench.reference [--frames A:B] [--views cam01,cam02,...] [--set KEY=VALUE ...]
 
-Every view's mediapipe detections (+ capture's left/right flip fix) and segmentation masks are
+Every view's mediapipe detections (+ capture's left/right flip fix), segmentation masks and scene lines are
 computed once. The reference is a triangulation of all four views that drops a view when
 leaving it out explains the rest far better (robust to one bad view). Then each view in turn is
 the monocular input, and each method is scored on the frames where every joint was triangulated
@@ -44,6 +44,7 @@ from challencap_blender.core.fit.monocular import fit_multiview
 from challencap_blender.core.model.camera import load_qualisys_calibration
 from challencap_blender.core.model.metrics import acceleration_error, mask_iou, mpjpe, pa_mpjpe, pck
 from challencap_blender.core.model.skeleton import JOINT_INDEX
+from challencap_blender.core.optimize.gravity import background_vertical
 from challencap_blender.core.optimize.options import TERMS
 from challencap_blender.core.pipeline.demo import demo_clip
 from challencap_blender.core.pipeline.options import CaptureOptions
@@ -79,8 +80,10 @@ def detections(cams, frames, pose_model: str = "full"):
     for name, cam in cams.items():
         for model in dict.fromkeys(("full", pose_model)):
             found = detect_keypoints(cams_video(name), frames, settings=DetectOptions(pose_model=model))
-            seen = replace(score_detections(found, probe(cams_video(name)).fps).undistorted(cam),
-                           landmarks=None, landmarks_world=None)  # fmt: skip
+            raw = score_detections(found, probe(cams_video(name)).fps)
+            seen = replace(raw.undistorted(cam), landmarks=None, landmarks_world=None)
+            # the scene's verticals, as capture finds them (the world's image-lines cue)
+            seen.image_up = background_vertical(cams_video(name), frames, cam, raw.keypoints, raw.confidence)
             view = {"reference": seen} if model == "full" else {}
             if model == pose_model:
                 view["observations"] = seen

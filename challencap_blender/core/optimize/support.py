@@ -60,6 +60,19 @@ class SupportLevels:
         below = np.where(np.isfinite(below), below, self.heights[0])
         return np.where(self.level_of >= 0, self.heights[np.maximum(self.level_of, 0)], below)
 
+    def over(self, points: np.ndarray) -> np.ndarray:
+        """(..., K) bool: whether each point (..., 3) is over each level's footprint (seen along
+        up); the lowest level is the floor and reaches everywhere."""
+        X = np.asarray(points, float)[..., None, :] - self.footprints[:, 0]  # (..., K, 3)
+        inside = np.ones(X.shape[:-1], bool)
+        for corner in (1, 3):
+            edge = self.footprints[:, corner] - self.footprints[:, 0]  # (K, 3)
+            length = np.linalg.norm(edge, axis=-1)
+            u = (X * edge).sum(-1) / np.maximum(length, 1e-12)
+            inside &= (u >= 0.0) & (u <= length)
+        inside[..., 0] = True
+        return inside
+
     def arrays(self) -> dict[str, np.ndarray]:
         """motion.npz's arrays: support_levels (K, 2) [height over the lowest, plane d],
         support_level_of (T, 4), support_footprints (K, 4, 3)."""

@@ -143,6 +143,11 @@ def test_a_jump_off_a_box_gives_two_levels_and_no_tipped_floor(rng):
     missed[30:40] = points[29]  # still on the box top, but no contact seen
     assert not feet_leave_ground(missed, levels, (30, 40))
     assert feet_leave_ground(missed, None, (30, 40))  # without levels nothing says otherwise
+    _, e2 = basis(up)
+    beside = missed.copy()
+    beside[30:40] += 1.2 * e2 + 0.02 * up  # at the box top's height, but past its edge: in the air
+    assert not levels.over(beside[35])[:, 1].any() and levels.over(beside[35])[:, 0].all()
+    assert feet_leave_ground(beside, levels, (30, 40))
 
 
 def test_one_floor_stays_one_level(rng):
