@@ -70,7 +70,8 @@ def falls_freely(com: np.ndarray, phase: tuple[int, int], fps: float, up: np.nda
 
 
 #: metres: in a flight's middle third every foot point is at least this far over the level below it
-FLIGHT_CLEARANCE = 0.05
+#: (the training jump off a box: 4-9 cm for the lowest toe before the optimization; a stance: 0)
+FLIGHT_CLEARANCE = 0.02
 
 
 def feet_leave_ground(points: np.ndarray, levels, phase: tuple[int, int]) -> bool:
@@ -78,7 +79,7 @@ def feet_leave_ground(points: np.ndarray, levels, phase: tuple[int, int]) -> boo
     level below them (support.SupportLevels: the highest one whose footprint they are over)
     through the middle third of ``phase``: a body in
     the air has left the ground, where a stance the contact model missed keeps a foot on it
-    (the demo's lunge: 5 frames without contacts, the CoM dropping at 6 m/s²). True without
+    (the demo's lunge: 5 frames without contacts, the CoM dropping at 6 m/s², a foot 0 cm over the floor). True without
     levels (nothing to leave, as on a trampoline seen only in the air)."""
     if levels is None or not len(levels):
         return True
