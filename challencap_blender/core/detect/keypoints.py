@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..model.landmarks import MEDIAPIPE_LANDMARKS, NUM_LANDMARKS
-from ..model.skeleton import JOINT_INDEX, LEFT_RIGHT_SWAP, NUM_JOINTS
+from ..model.skeleton import JOINT_INDEX, NUM_JOINTS
 from ..util.images import fit_within
 from .blazepose.models import DEFAULT_POSE_MODEL
 
@@ -417,34 +417,84 @@ class PoseDetector:
 # --- temporal label consistency ---------------------------------------------------------------
 
 
-def fix_label_flips(kp: np.ndarray, conf: np.ndarray, ratio: float = 0.5, min_jump: float = 0.15):
-    """Undo whole-body left/right label flips of a 2D detector (BlazePose flips every label
-    when it mistakes a performer's back for their front). A flip is an instant jump: the frame
-    is far from the previous one (median joint distance > ``min_jump`` torso lengths) while its
-    mirror labelling is close (< ``ratio`` of that). A real turn is gradual and never triggers.
-    Returns corrected keypoints (T, 15, 2), confidences (T, 15) and the flipped mask (T,)."""
+#: torso lengths charged per frame a half's labels are swapped: the fix prefers the detector's
+#: labels unless swapping them spares jumps (a swap's jump is ~0.5-1 torso lengths)
+RELABEL_COST = 0.01
+#: ...and per frame the two halves are labelled differently: a detector swaps the whole body
+#: far more often than one half, which it does for a frame or two (BlazePose in a crop)
+SPLIT_COST = 0.1
+
+
+def fix_label_flips(
+    kp: np.ndarray, conf: np.ndarray, relabel_cost: float = RELABEL_COST, split_cost: float = SPLIT_COST
+):
+    """Undo a 2D detector's left/right label swaps (BlazePose swaps every label when it mistakes
+    a performer's back for their front; tracking a crop, it may swap the arms and the legs a
+    frame apart). Each frame's upper body and legs (skeleton.UPPER_SWAP, LEGS_SWAP) are labelled
+    as detected or swapped by dynamic programming (Viterbi over the four combinations): the path
+    whose labels jump least between consecutive frames (each half's mean joint jump over its
+    confident joints, in torso lengths), charged ``relabel_cost`` per half and frame swapped and
+    ``split_cost`` per frame the halves differ. A swap is an instant jump that the swapped
+    labels do not make; a real turn is gradual and never pays off. kp (T, 15, 2) px, conf
+    (T, 15). Returns the corrected keypoints and confidences and the swapped halves (T, 2) bool
+    [upper body, legs]."""
+    from ..model.skeleton import LEGS_SWAP, UPPER_SWAP, swap_halves
+
     kp = np.array(kp, dtype=np.float64, copy=True)
     conf = np.array(conf, dtype=np.float64, copy=True)
-    flipped = np.zeros(len(kp), bool)
-    prev = None
     P, N = JOINT_INDEX["pelvis"], JOINT_INDEX["neck"]
-    for t in range(len(kp)):
-        ok = conf[t] > MIN_KEYPOINT_CONFIDENCE
-        if ok.sum() < 6:
-            continue
-        if prev is not None:
-            pk, pc = prev
-            torso = max(np.linalg.norm(pk[N] - pk[P]), 1.0)
-            both = ok & (pc > MIN_KEYPOINT_CONFIDENCE)
-            swapped_ok = ok[LEFT_RIGHT_SWAP] & (pc > MIN_KEYPOINT_CONFIDENCE)
-            if both.sum() >= 6 and swapped_ok.sum() >= 6:
-                same = np.median(np.linalg.norm(kp[t] - pk, axis=-1)[both]) / torso
-                mirror = np.median(np.linalg.norm(kp[t][LEFT_RIGHT_SWAP] - pk, axis=-1)[swapped_ok]) / torso
-                if same > min_jump and mirror < ratio * same:
-                    kp[t], conf[t] = kp[t][LEFT_RIGHT_SWAP], conf[t][LEFT_RIGHT_SWAP]
-                    flipped[t] = True
-        prev = (kp[t].copy(), conf[t].copy())
-    return kp, conf, flipped
+    seen = (conf[:, P] > MIN_KEYPOINT_CONFIDENCE) & (conf[:, N] > MIN_KEYPOINT_CONFIDENCE)
+    torso = np.linalg.norm(kp[:, N] - kp[:, P], axis=-1)
+    fallback = float(np.median(torso[seen])) if seen.any() else 1.0
+    torso = np.maximum(np.where(seen, torso, fallback), 1.0)
+    halves = []
+    for perm in (UPPER_SWAP, LEGS_SWAP):
+        moved = np.flatnonzero(perm != np.arange(len(perm)))
+        labels = np.stack([kp[:, moved], kp[:, perm[moved]]], axis=1)  # (T, 2 labellings, n, 2)
+        sure = np.stack([conf[:, moved], conf[:, perm[moved]]], axis=1) > MIN_KEYPOINT_CONFIDENCE
+        halves.append((labels, sure))
+    flips = _cheapest_labels(halves, torso, relabel_cost, split_cost)
+    return swap_halves(kp, flips, UPPER_SWAP, LEGS_SWAP), swap_halves(conf, flips, UPPER_SWAP, LEGS_SWAP), flips
+
+
+#: the four states of fix_label_flips: (upper body swapped, legs swapped)
+_STATES = np.array([(0, 0), (1, 0), (0, 1), (1, 1)])
+
+
+def _cheapest_labels(halves, torso: np.ndarray, relabel_cost: float, split_cost: float) -> np.ndarray:
+    """(T, 2) bool: the Viterbi path of fix_label_flips over the frames where each half
+    [(labels (T, 2, n, 2), sure (T, 2, n))] has 2 sure joints in both labellings; a frame
+    between them keeps the state of the last one before it."""
+    T = len(torso)
+    usable = np.flatnonzero(np.all([(sure.sum(-1) >= 2).all(1) for _, sure in halves], axis=0))
+    out = np.zeros((T, 2), bool)
+    if len(usable) < 2:
+        return out
+    unary = relabel_cost * _STATES.sum(1) + split_cost * (_STATES[:, 0] != _STATES[:, 1])
+    cost = unary.copy()
+    back = np.zeros((len(usable), 4), int)
+    for k in range(1, len(usable)):
+        a, b = usable[k - 1], usable[k]
+        jump = np.zeros((4, 4))  # [previous state, this state]
+        for h, (labels, sure) in enumerate(halves):
+            per = np.zeros((2, 2))
+            for i in range(2):
+                for j in range(2):
+                    both = sure[a, i] & sure[b, j]
+                    d = np.linalg.norm(labels[b, j] - labels[a, i], axis=-1)[both]
+                    per[i, j] = d.mean() / torso[b] if len(d) else 0.0
+            jump += per[_STATES[:, h][:, None], _STATES[:, h][None, :]]
+        total = cost[:, None] + jump
+        back[k] = np.argmin(total, axis=0)
+        cost = total[back[k], np.arange(4)] + unary
+    path = np.zeros(len(usable), int)
+    path[-1] = int(np.argmin(cost))
+    for k in range(len(usable) - 1, 0, -1):
+        path[k - 1] = back[k, path[k]]
+    for k, t in enumerate(usable):
+        end = usable[k + 1] if k + 1 < len(usable) else T
+        out[t:end] = _STATES[path[k]].astype(bool)
+    return out
 
 
 # --- OpenPose BODY_25 JSON --------------------------------------------------------------------

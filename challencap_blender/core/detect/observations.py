@@ -8,8 +8,8 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from ..model.landmarks import LANDMARK_SWAP
-from ..model.skeleton import LEFT_RIGHT_SWAP, swap_sides
+from ..model.landmarks import LANDMARK_LEGS_SWAP, LANDMARK_UPPER_SWAP
+from ..model.skeleton import LEGS_SWAP, UPPER_SWAP, swap_halves, swap_sides
 from .confidence import calibrated_confidence, confidence_features
 from .contacts import contact_probabilities, torso_lengths_px
 from .keypoints import fix_label_flips
@@ -111,16 +111,18 @@ def score_detections(
     contact probabilities (T, 4) (core/detect/contacts.py)."""
     keypoints, visibility = found.keypoints, found.confidence
     if fix_flips:
-        keypoints, visibility, flips = fix_label_flips(keypoints, visibility)
+        keypoints, visibility, halves = fix_label_flips(keypoints, visibility)
     else:
-        flips = np.zeros(len(keypoints), bool)
-    world = None if found.world is None else swap_sides(found.world, flips, LEFT_RIGHT_SWAP)
+        halves = np.zeros((len(keypoints), 2), bool)
+    flips = halves.any(1)
+    world = None if found.world is None else swap_halves(found.world, halves, UPPER_SWAP, LEGS_SWAP)
     landmarks, landmarks_world = (
-        None if a is None else swap_sides(a, flips, LANDMARK_SWAP) for a in (found.landmarks, found.landmarks_world)
+        None if a is None else swap_halves(a, halves, LANDMARK_UPPER_SWAP, LANDMARK_LEGS_SWAP)
+        for a in (found.landmarks, found.landmarks_world)
     )
     hands = None
-    if getattr(found, "hands_world", None) is not None:
-        hands = tuple(swap_sides(a, flips, HANDS_SWAP) for a in (found.hands_world, found.hands_pixels))
+    if getattr(found, "hands_world", None) is not None:  # the hands go with the upper body
+        hands = tuple(swap_sides(a, halves[:, 0], HANDS_SWAP) for a in (found.hands_world, found.hands_pixels))
     f = None
     if confidence == "calibrated" or features:
         f = confidence_features(keypoints, visibility, world, flips, found.silhouettes)

@@ -64,6 +64,13 @@ def _twin(name: str) -> str:
 
 #: the landmark permutation of a left/right label swap
 LANDMARK_SWAP = np.array([_LANDMARK_INDEX[_twin(n)] for n in MEDIAPIPE_LANDMARK_NAMES])
+#: the legs' landmarks (hips, knees, ankles, heels, toes); the face, arms and hands are the upper body
+LANDMARK_LEGS = np.array(
+    [any(w in n for w in ("hip", "knee", "ankle", "heel", "foot_index")) for n in MEDIAPIPE_LANDMARK_NAMES]
+)
+#: the permutations swapping only the upper body's, or only the legs', landmarks (skeleton.swap_halves)
+LANDMARK_UPPER_SWAP = np.where(LANDMARK_LEGS, np.arange(len(LANDMARK_SWAP)), LANDMARK_SWAP)
+LANDMARK_LEGS_SWAP = np.where(LANDMARK_LEGS, LANDMARK_SWAP, np.arange(len(LANDMARK_SWAP)))
 
 
 #: the foot points of contacts (T, 4): heel and toe (foot index), left then right

@@ -122,6 +122,28 @@ LEFT_RIGHT_SWAP = np.array(
 )
 
 
+def partial_swap(permutation: np.ndarray, moved: np.ndarray) -> np.ndarray:
+    """The permutation (N,) that swaps only the indices ``moved`` (N,) bool with their twins
+    under the left/right ``permutation`` (N,) and leaves the rest where they are."""
+    out = np.arange(len(permutation))
+    out[moved] = np.asarray(permutation)[moved]
+    return out
+
+
+#: the legs (hips, knees, ankles) and the upper body (the rest) of the 15 joints: a detector can
+#: swap the labels of one half without the other (BlazePose tracking a crop swaps the arms a
+#: frame before the legs), so the label-flip fix relabels each half on its own
+LEG_JOINTS = np.array([n.endswith(("hip", "knee", "ankle")) for n in JOINT_NAMES])
+UPPER_SWAP = partial_swap(LEFT_RIGHT_SWAP, ~LEG_JOINTS)
+LEGS_SWAP = partial_swap(LEFT_RIGHT_SWAP, LEG_JOINTS)
+
+
+def swap_halves(values: np.ndarray, flips: np.ndarray, upper: np.ndarray, legs: np.ndarray) -> np.ndarray:
+    """swap_sides for each half: ``values`` (T, N, ...) relabelled by ``upper`` (N,) where
+    ``flips`` (T, 2) bool says the upper body was swapped and by ``legs`` where the legs were."""
+    return swap_sides(swap_sides(values, flips[:, 0], upper), flips[:, 1], legs)
+
+
 def swap_sides(values: np.ndarray, mirrored: np.ndarray, permutation: np.ndarray) -> np.ndarray:
     """A float64 copy of per-frame ``values`` (T, N, ...) whose left/right labels are swapped in the
     ``mirrored`` frames (T,) bool: axis 1 reordered by ``permutation`` (N,) there (LEFT_RIGHT_SWAP

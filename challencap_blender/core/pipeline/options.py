@@ -172,7 +172,9 @@ class CaptureOptions(OptionGroup):
         "1-based) or X,Y (the person nearest that pixel in the first frame they appear)",
         metavar="WHO",
     )
-    fix_label_flips: bool = option(True, help="undo the detector's whole-body left/right label flips")
+    fix_label_flips: bool = option(
+        True, help="undo the detector's left/right label swaps (of the whole body, or of the arms or legs alone)"
+    )
     confidence: str = option(
         "calibrated",
         help="keypoint confidence C: 'calibrated' (P(keypoint right) from the detector's cues, "

@@ -230,28 +230,65 @@ def test_frames_are_shrunk_for_the_tracker_but_answered_in_the_frames_own_pixels
     assert (mask0 & mask1).sum() / (mask0 | mask1).sum() > 0.9
 
 
-def test_whole_body_label_flips_are_undone_but_real_turns_kept(rng):
-    from challencap_blender.core.detect.keypoints import fix_label_flips
-
-    T = 60
-    frames = [_person(rng, (500 + 2 * t, 700), 900) for t in range(T)]
+def _walking_person(rng, T=80):
+    """A person walking across the frame, arms and legs swinging: (T, 15, 2) px, (T, 15)."""
+    frames = [_person(rng, (500 + 4 * t, 700), 900) for t in range(T)]
     kp = np.stack([k for k, _ in frames])
     conf = np.stack([c for _, c in frames])
-    swap = np.array(
-        [
-            J["r_" + n[2:]] if n.startswith("l_") else J["l_" + n[2:]] if n.startswith("r_") else i
-            for i, n in enumerate(J)
-        ]
-    )
+    swing = 60 * np.sin(np.arange(T) / 6)
+    for side, sign in (("l", 1), ("r", -1)):
+        kp[:, J[f"{side}_wrist"], 0] += sign * swing
+        kp[:, J[f"{side}_ankle"], 0] -= sign * swing
+        kp[:, J[f"{side}_knee"], 0] -= 0.5 * sign * swing
+    return kp, conf
+
+
+def test_label_swaps_are_undone_per_half_but_real_turns_kept(rng):
+    from challencap_blender.core.detect.keypoints import fix_label_flips
+    from challencap_blender.core.model.skeleton import LEFT_RIGHT_SWAP, LEGS_SWAP, UPPER_SWAP
+
+    kp, conf = _walking_person(rng)
     bad = kp.copy()
-    bad[20:35] = bad[20:35][:, swap]  # the detector flips every label for 15 frames
-    fixed, _, flipped = fix_label_flips(bad, conf)
+    bad[20:35] = bad[20:35][:, LEFT_RIGHT_SWAP]  # the whole body, 15 frames (whole-frame BlazePose)
+    bad[41] = bad[41][UPPER_SWAP]  # the crop path: the arms a frame before the legs...
+    bad[42:60] = bad[42:60][:, LEFT_RIGHT_SWAP]  # ...then the whole body
+    bad[66:70] = bad[66:70][:, LEGS_SWAP]  # the legs alone
+    low = conf.copy()
+    low[50] = 0.05  # a frame the detector is unsure of, inside a run
+    fixed, _, flips = fix_label_flips(bad, low)
+    sure = low.min(1) > 0.1
+    np.testing.assert_allclose(fixed[sure], kp[sure])
+    want = np.zeros((len(kp), 2), bool)
+    want[20:35] = want[42:60] = True
+    want[41, 0] = True
+    want[66:70, 1] = True
+    np.testing.assert_array_equal(flips, want)
+    # a clip that starts swapped: the short run is the odd one out
+    start = kp.copy()
+    start[:12] = start[:12][:, LEFT_RIGHT_SWAP]
+    fixed, _, flips = fix_label_flips(start, conf)
     np.testing.assert_allclose(fixed, kp)
-    assert flipped[20] and not flipped[:20].any()
-    # a performer turning round slowly: left and right genuinely change sides, nothing is flipped
-    angles = np.linspace(0, np.pi, T)
+    # a performer turning round slowly: left and right genuinely change sides, nothing is swapped
+    angles = np.linspace(0, np.pi, len(kp))
     turning = kp.copy()
     centre = turning[:, :1, 0]
     turning[..., 0] = centre + (turning[..., 0] - centre) * np.cos(angles)[:, None]
-    _, _, flipped = fix_label_flips(turning, conf)
-    assert not flipped.any()
+    _, _, flips = fix_label_flips(turning, conf)
+    assert not flips.any()
+
+
+def test_openpose_keypoints_get_the_same_fix(rng, tmp_path):
+    from challencap_blender.core.detect.detection import Detections
+    from challencap_blender.core.detect.keypoints import load_openpose, save_openpose
+    from challencap_blender.core.detect.observations import score_detections
+    from challencap_blender.core.model.skeleton import LEFT_RIGHT_SWAP
+
+    kp, conf = _walking_person(rng, 40)
+    bad = kp.copy()
+    bad[10:25] = bad[10:25][:, LEFT_RIGHT_SWAP]
+    save_openpose(tmp_path, [[(k, c)] for k, c in zip(bad, conf, strict=True)])
+    loaded, visibility = load_openpose(tmp_path, range(40))
+    seen = score_detections(Detections(loaded, visibility, None, None, {}), 30.0, confidence="visibility")
+    ok = conf > 0.1
+    assert np.median(np.linalg.norm(seen.keypoints - kp, axis=-1)[ok]) < 2.0
+    np.testing.assert_array_equal(seen.flips, np.isin(np.arange(40), np.arange(10, 25)))
