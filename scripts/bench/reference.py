@@ -3,10 +3,17 @@
 of its four calibrated views alone, and score it against a 3D reference triangulated from all
 four, and against one from the other three views only.
 
-    .venv/bin/python -m scripts.bench.reference [--frames A:B] [--views cam01,cam02,...] [--set KEY=VALUE ...]
+    .venv/bin/python -m scripts.bench.reference [--path capture|solver] [--frames A:B] [--views cam01,cam02,...]
+        [--set KEY=VALUE ...]
 
-Every view's mediapipe detections (+ capture's left/right flip fix), segmentation masks and scene lines are
-computed once. The reference is a triangulation of all four views that drops a view when
+``--path capture`` (the default) captures each view as a user does, from its video file:
+``capture VIDEO --intrinsics FX,FY,CX,CY`` (the person scan, the crop capture follows where it
+finds several people, the label-flip fix, the scene's lines, every stage), once per method
+with that method's flags (``--terms``, ``--keep-shape``); the peer's row is the detector's own
+world joints from that same capture. ``--path solver`` (results/reference_solver.json) skips
+the person path: every view's whole-frame detections (+ the label-flip fix), masks and scene
+lines computed once and solve_stages called directly. Either way, the reference is the
+whole-frame Full detections of all four views, triangulated, dropping a view when
 leaving it out explains the rest far better (robust to one bad view). Then each view in turn is
 the monocular input, and each method is scored on the frames where every joint was triangulated
 from 2+ views (14 joints; the spine is a derived point):
@@ -105,6 +112,10 @@ def main() -> None:
                         help="capture's keypoint confidence (reference and scoring use visibility)")  # fmt: skip
     parser.add_argument("--pose-model", default="full", choices=("lite", "full", "heavy"),
                         help="the landmark model each view is captured from (the reference stays Full's)")  # fmt: skip
+    parser.add_argument("--path", default="capture", choices=("capture", "solver"),
+                        help="capture: each view through the CLI, as a user runs it; solver: detections scored and "
+                        "solve_stages called directly (results/reference_solver.json)")  # fmt: skip
+    parser.add_argument("--out", type=Path, default=Path("out") / "reference", help="the CLI captures (--path capture)")
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                         help="capture options for every run, e.g. keypoint_model=joints (ablations)")  # fmt: skip
     args = parser.parse_args()
@@ -133,7 +144,10 @@ def main() -> None:
         others = [i for i, n in enumerate(names) if n != name]
         ref_loo, used_loo = robust_triangulation([cams[names[i]] for i in others], kp[:, others], conf[:, others], 0.5)
         references = (cam.world_to_camera(ref), ok, cam.world_to_camera(ref_loo), np.all(used_loo[:, JOINTS] >= 2, 1))
-        observed, motions = _captures(args, name, template, cam, det[name]["observations"])
+        if args.path == "capture":
+            observed, motions = _user_captures(args, name, cam, template)
+        else:
+            observed, motions = _captures(args, name, template, cam, det[name]["observations"])
         for method in METHODS:
             if method in motions:
                 q, t, body = motions[method]
@@ -177,6 +191,45 @@ def _captures(args, name, template, cam, observed):
     }
 
 
+#: the capture flags of each method run through the CLI (--path capture)
+USER_RUNS = {
+    "+ robust optimization (ours)": ("ours", []),
+    "ours without E_S": ("no-silhouette", ["--terms", ",".join(t for t in TERMS if t != "silhouette")]),
+    "ours without E_C": ("no-contact", ["--terms", ",".join(t for t in TERMS if t != "contact")]),
+    "ours with the default body's shape kept": ("keep-shape", ["--keep-shape"]),
+}
+
+
+def _user_captures(args, name, cam, template):
+    """Each method as a user captures the view: ``capture VIDEO --intrinsics FX,FY,CX,CY`` from
+    the video file (the person scan, the crop it follows where it finds several people, the
+    label-flip fix, the scene's lines, every stage), cached under ``args.out``; the observations
+    (RefineInputs: the detector's world joints, the silhouettes) and each method's (quats,
+    root_t, body). The initial fit and HybridNet rows are the shipped capture's own stages."""
+    import subprocess
+
+    from challencap_blender.core.io.detections import REFINE_INPUTS, RefineInputs
+    from challencap_blender.core.io.motion import Motion
+
+    K = cam.K
+    motions, observed = {}, None
+    for method, (slug, flags) in USER_RUNS.items():
+        out = args.out / f"{name}-{slug}"
+        if not (out / "motion.npz").is_file():
+            command = [sys.executable, "-m", "challencap_blender", "capture", str(cams_video(name)), "--intrinsics",
+                       f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", "--out", str(out), "--no-blender", "--quiet",
+                       "--pose-model", args.pose_model, *flags, *(f"--{kv.split('=', 1)[0].replace('_', '-')}="
+                       f"{kv.split('=', 1)[1]}" for kv in args.set)]  # fmt: skip
+            subprocess.run(command, check=True, capture_output=True)
+        motion, inputs = Motion.load(out / "motion.npz"), RefineInputs.load(out / REFINE_INPUTS)
+        motions[method] = (motion.quats, motion.root_t, inputs.template)
+        if method == "+ robust optimization (ours)":
+            observed = inputs.observations
+            motions["initial fit"] = (motion.extras["quats_init"], motion.extras["root_t_init"], template)
+            motions["+ HybridNet"] = (motion.extras["quats_hybrid"], motion.extras["root_t_init"], template)
+    return observed, motions
+
+
 def _score_3d(row: dict, pred_cam, references) -> None:
     """MPJPE, PA-MPJPE and acceleration error against the 4-view reference, and the first two
     against the leave-one-out one; ``references`` = (reference, its frames, 3-view one, its frames)."""
@@ -218,6 +271,7 @@ def _report(args, table: dict, frames, views, ok) -> None:
     """The mean and per-view tables, printed and kept in results/reference.json."""
     metrics = list(table["+ robust optimization (ours)"])
     name = "reference" if args.pose_model == "full" else f"reference_{args.pose_model}"
+    name += "_solver" if args.path == "solver" else ""
     results = Results(name, args, module="reference")
     mean = results.table(
         f"demo: {len(frames)} frames x {len(views)} views ({', '.join(views)}) each captured alone; "

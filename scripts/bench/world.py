@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[2]
 TAKES = {
     "train": [
         ("jump", "drop:0.6", "auto,,60,15,4", 0),
+        ("jump", "step-up:0.2", "auto,,60,18,6", 4),
         ("jump", "flat", "auto,,60,25,-8", 1),
         ("walk", "flat", "auto,,60,20,8", 2),
         ("run", "flat", "auto,,60,8,-3", 3),
