@@ -67,6 +67,37 @@ def captured(video: Path, K: np.ndarray, out: Path, fix: bool) -> tuple[np.ndarr
         return m["keypoints2d"], m["keypoints_conf"], len(m["people_boxes"])
 
 
+#: held-out acrobatic clips (training.dataset's split), filmed by synth as the world benchmark
+#: films them: (clip, camera 'distance,height,fov,pitch,roll', seed)
+SYNTH_TAKES = (
+    ("backflip", "auto,,60,28,-7", 11),
+    ("cartwheel", "auto,,60,12,9", 12),
+    ("spinkick", "auto,,60,18,-4", 13),
+    ("roll", "auto,,60,30,2", 14),
+)
+
+
+def synth_rows(table, out: Path) -> None:
+    """The held-out takes: synth's video captured with and without the fix, against its truth."""
+    from challencap_blender.core.io.truth import load_truth
+    from challencap_blender.core.model.camera import project_points
+
+    for clip, camera, seed in SYNTH_TAKES:
+        take = out / "takes" / f"{clip}-{seed}"
+        if not (take / "truth.npz").is_file():
+            command = [sys.executable, "-m", "challencap_blender", "synth", "--clip", clip, "--camera", camera,
+                       "--seed", str(seed), "--out", str(take), "--quiet"]  # fmt: skip
+            subprocess.run(command, check=True, capture_output=True, cwd=ROOT)
+        truth = load_truth(take / "truth.npz")
+        K = np.array([float(v) for v in (take / "intrinsics.txt").read_text().split(",")])
+        pixels = project_points(truth["joints3d_cam"], truth["K"])
+        for fix in (False, True):
+            kp, conf, people = captured(take / "video.mp4", np.array([[K[0], 0, K[2]], [0, K[1], K[3]], [0, 0, 1]]),
+                                        out / f"{clip}-{seed}-{'fix' if fix else 'raw'}", fix)  # fmt: skip
+            rates = [100.0 * swapped(kp, conf, pixels[: len(kp)], joints).mean() for joints in PARTS.values()]
+            table.add(f"{clip} (synth, held-out)", "capture (the user's path)", people, "on" if fix else "off", *rates)
+
+
 def main() -> None:
     from challencap_blender.core.detect.detection import DetectOptions, detect_keypoints
     from challencap_blender.core.detect.keypoints import fix_label_flips
@@ -84,7 +115,8 @@ def main() -> None:
     frames = range(probe(video).frame_count)
     ref = reference(cams, frames)
     table = results.table(
-        "demo clip: frames with left and right swapped against the 4-view reference (%)",
+        "frames with left and right swapped (%): the demo clip against its 4-view reference, synth takes against "
+        "their truth",
         ["view", "path", "people found", "fix", *PARTS],
     )
     for name in args.views.split(",") if args.views else list(cams):
@@ -101,6 +133,7 @@ def main() -> None:
         for path, people, fix, kp, conf in rows:
             rates = [100.0 * swapped(kp, conf, truth[: len(kp)], joints).mean() for joints in PARTS.values()]
             table.add(name, path, people, "on" if fix else "off", *rates)
+    synth_rows(table, args.out)
     table.print()
     results.write()
 

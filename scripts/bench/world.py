@@ -150,7 +150,7 @@ def main() -> None:
     results = Results("world", args)
     variants = {"ours": []}
     if args.tune:
-        variants |= {f"lambda_flight {w:g}": ["--lambda-flight", str(w)] for w in (0.0, 1.0, 3.0, 10.0)}
+        variants |= {f"lambda_flight {w:g}": ["--lambda-flight", str(w)] for w in (0.3, 1.0, 3.0, 10.0)}
     for split, takes in TAKES.items():
         if split not in args.splits.split(","):
             continue

@@ -78,9 +78,10 @@ class RefineOptions(OptionGroup):
         0.01, help="metres: unit of E_C's slide (per frame) and height residuals", min=1e-9, advanced=True
     )
     lambda_flight: float = option(
-        0.3,
-        help="weight of E_G: in flight (no foot or hand in contact) the centre of mass falls at 9.81 m/s² (0: off; "
-        "chosen on the training takes, scripts/bench/world.py --tune)",
+        0.0,
+        help="weight of E_G: in flight (no foot or hand in contact) the centre of mass falls at 9.81 m/s² (0: off, "
+        "the best on the training takes, scripts/bench/world.py --tune: the flights' depth and scale are too far "
+        "off for metric g to help yet)",
         min=0.0,
     )
     sigma_flight: float = option(0.02, help="metres: unit of E_G's centre-of-mass residuals", min=1e-9, advanced=True)
