@@ -77,20 +77,17 @@ FLIGHT_CLEARANCE = 0.02
 def feet_leave_ground(points: np.ndarray, levels, phase: tuple[int, int]) -> bool:
     """Whether the foot points (T, 4, 3) m are all more than FLIGHT_CLEARANCE over the support
     level below them (support.SupportLevels: the highest one whose footprint they are over)
-    through the middle third of ``phase``: a body in
-    the air has left the ground, where a stance the contact model missed keeps a foot on it
-    (the demo's lunge: 5 frames without contacts, the CoM dropping at 6 m/s², a foot 0 cm over the floor). True without
-    levels (nothing to leave, as on a trampoline seen only in the air)."""
+    through the middle third of ``phase``: a body in the air has left the ground, where a
+    stance the contact model missed keeps a foot on it (the demo's lunge: 5 frames without
+    contacts, the CoM dropping at 6 m/s², a foot 0 cm over the floor). True without levels
+    (nothing to leave, as on a trampoline seen only in the air)."""
     if levels is None or not len(levels):
         return True
     a, b = phase
     third = max((b - a) // 3, 1)
     mid = slice(a + (b - a - third) // 2, a + (b - a - third) // 2 + third)
     P = np.asarray(points, float)[mid]
-    h = P @ levels.up
-    under = (levels.heights <= h[..., None] + FLIGHT_CLEARANCE) & levels.over(P)  # (n, 4, K)
-    below = np.where(under, levels.heights, -np.inf).max(-1)
-    clearance = h - np.where(np.isfinite(below), below, levels.heights[0])  # under every level: in the ground
+    clearance = P @ levels.up - levels.height_below(P, FLIGHT_CLEARANCE, footprints=True)  # (n, 4)
     return bool(np.nanmedian(clearance.min(1)) > FLIGHT_CLEARANCE)
 
 

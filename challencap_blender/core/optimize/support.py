@@ -55,10 +55,20 @@ class SupportLevels:
     def offsets(self, points: np.ndarray) -> np.ndarray:
         """(T, 4) the height (m) the foot points (T, 4, 3) stand at: their level's, and where
         they are not in contact the nearest level below them (or the lowest)."""
-        h = np.asarray(points, float) @ self.up
-        below = np.where(self.heights[None, None] <= h[..., None] + LEVEL_TOLERANCE, self.heights, -np.inf).max(-1)
-        below = np.where(np.isfinite(below), below, self.heights[0])
+        below = self.height_below(points, LEVEL_TOLERANCE)
         return np.where(self.level_of >= 0, self.heights[np.maximum(self.level_of, 0)], below)
+
+    def height_below(self, points: np.ndarray, margin: float, footprints: bool = False) -> np.ndarray:
+        """(...,) the height (m) of the highest level at most ``margin`` above each point (..., 3)
+        (with ``footprints``, only levels whose footprint the point is over), or of the lowest
+        level where none is."""
+        P = np.asarray(points, float)
+        h = P @ self.up
+        under = self.heights <= h[..., None] + margin
+        if footprints:
+            under &= self.over(P)
+        below = np.where(under, self.heights, -np.inf).max(-1)
+        return np.where(np.isfinite(below), below, self.heights[0])
 
     def over(self, points: np.ndarray) -> np.ndarray:
         """(..., K) bool: whether each point (..., 3) is over each level's footprint (seen along

@@ -338,8 +338,8 @@ def world_ground(world: World, template: Template, quats: np.ndarray, root_t: np
 
 def _optimize(run: _Run, inputs: RefineInputs, contacts: np.ndarray | None, world=None) -> RefineResult:
     """The robust optimization of ``inputs``' motion (--smoothness applied), with E_C's support
-    levels and E_G's flight phases from ``world`` (core/optimize/world.WorldTerms), or without
-    it E_C's ground plane from the motion so far, where ``contacts`` are used."""
+    levels and E_G's flight phases from ``world`` (core/optimize/world.WorldTerms; finish_stages
+    gives one wherever it gives ``contacts``)."""
     refine_options, _ = solver_options(run.options)
     seen = replace(
         inputs.observations,
@@ -347,12 +347,9 @@ def _optimize(run: _Run, inputs: RefineInputs, contacts: np.ndarray | None, worl
         contacts=contacts,
     )
     with timed(run.timings, "refine"):
-        ground = None
-        if contacts is not None and world is None:  # E_C's plane, from the motion so far
-            ground = ground_plane(inputs.template, inputs.quats, inputs.root_t, contacts)
         return refine_motion(
             inputs.template, inputs.camera.K, inputs.quats, inputs.root_t, seen, refine_options,
-            progress=stage_progress(run.progress, "refine", run.cancel), ground=world if world is not None else ground,
+            progress=stage_progress(run.progress, "refine", run.cancel), ground=world,
         )  # fmt: skip
 
 
