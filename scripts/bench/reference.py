@@ -23,6 +23,9 @@ from 2+ views (14 joints; the spine is a derived point):
   4-view reference contains the scored view's own detections, which favours whatever stays
   close to them), on the frames where it has every joint from 2+ of them;
 * acceleration error of the root-aligned joints (mm/frame^2, the jitter an animator cleans up);
+* the frames whose whole body lies nearer the reference mirrored in depth than the reference,
+  and the limb-frames whose arm or leg lies nearer one of its depth twins (%;
+  core/model/depth_twins.py);
 * PCK@0.3 of its reprojection in the 3 views it never saw, against their detections (the
   paper's reference-view verification; needs a global position);
 * silhouette IoU in its own view: the posed template's rasterized mask vs mediapipe's mask.
@@ -49,6 +52,7 @@ from challencap_blender.core.detect.observations import score_detections
 from challencap_blender.core.detect.video import parse_frame_range, probe
 from challencap_blender.core.fit.monocular import fit_multiview
 from challencap_blender.core.model.camera import load_qualisys_calibration
+from challencap_blender.core.model.depth_twins import body_twin_frames, limb_twin_frames
 from challencap_blender.core.model.metrics import acceleration_error, mask_iou, mpjpe, pa_mpjpe, pck
 from challencap_blender.core.model.skeleton import JOINT_INDEX
 from challencap_blender.core.optimize.gravity import background_vertical
@@ -241,6 +245,12 @@ def _score_3d(row: dict, pred_cam, references) -> None:
     row.setdefault("PA-MPJPE (mm)", []).append(1000 * pa_mpjpe(P, R))
     rel = lambda x: x - x[:, PELVIS : PELVIS + 1]  # noqa: E731
     row.setdefault("accel error (mm/frame^2)", []).append(1000 * acceleration_error(rel(P), rel(R)))
+    row.setdefault("body mirrored in depth (%)", []).append(
+        100 * float(body_twin_frames(pred_cam[valid], ref_cam[valid]).mean())
+    )
+    row.setdefault("limbs on a depth twin (%)", []).append(
+        100 * float(limb_twin_frames(pred_cam[valid], ref_cam[valid]).mean())
+    )
     loo = ok_loo & np.isfinite(pred_cam).all(axis=(1, 2))
     P3, R3 = pred_cam[loo][:, JOINTS], loo_cam[loo][:, JOINTS]
     row.setdefault("MPJPE root-aligned, 3-view reference (mm)", []).append(1000 * mpjpe(P3, R3, root=PELVIS))
@@ -281,10 +291,11 @@ def _report(args, table: dict, frames, views, ok) -> None:
     for method in METHODS:
         mean.add(method, *(float(np.mean(table[method][m])) if m in table[method] else None for m in metrics))
     mean.print()
-    per_view = results.table("Per view, PA-MPJPE (mm):", ["method", *views])
-    for method in METHODS:
-        per_view.add(method, *(float(v) for v in table[method]["PA-MPJPE (mm)"]))
-    per_view.print()
+    for metric in ("PA-MPJPE (mm)", "MPJPE root-aligned (mm)", "body mirrored in depth (%)"):
+        per_view = results.table(f"Per view, {metric}:", ["method", *views])
+        for method in METHODS:
+            per_view.add(method, *(float(v) for v in table[method][metric]))
+        per_view.print()
     results.write()
 
 

@@ -29,6 +29,7 @@ import numpy as np
 from ..model.landmarks import MEDIAPIPE_LANDMARKS, NUM_LANDMARKS
 from ..model.skeleton import JOINT_INDEX, NUM_JOINTS
 from ..util.images import fit_within
+from ..util.viterbi import viterbi
 from .blazepose.models import DEFAULT_POSE_MODEL
 
 SPINE_CONFIDENCE_SCALE = 0.5
@@ -471,11 +472,9 @@ def _cheapest_labels(halves, torso: np.ndarray, relabel_cost: float, split_cost:
     if len(usable) < 2:
         return out
     unary = relabel_cost * _STATES.sum(1) + split_cost * (_STATES[:, 0] != _STATES[:, 1])
-    cost = unary.copy()
-    back = np.zeros((len(usable), 4), int)
+    jumps = np.zeros((len(usable) - 1, 4, 4))  # [step, previous state, this state]
     for k in range(1, len(usable)):
         a, b = usable[k - 1], usable[k]
-        jump = np.zeros((4, 4))  # [previous state, this state]
         for h, (labels, sure) in enumerate(halves):
             per = np.zeros((2, 2))
             for i in range(2):
@@ -483,14 +482,8 @@ def _cheapest_labels(halves, torso: np.ndarray, relabel_cost: float, split_cost:
                     both = sure[a, i] & sure[b, j]
                     d = np.linalg.norm(labels[b, j] - labels[a, i], axis=-1)[both]
                     per[i, j] = d.mean() / torso[b] if len(d) else 0.0
-            jump += per[_STATES[:, h][:, None], _STATES[:, h][None, :]]
-        total = cost[:, None] + jump
-        back[k] = np.argmin(total, axis=0)
-        cost = total[back[k], np.arange(4)] + unary
-    path = np.zeros(len(usable), int)
-    path[-1] = int(np.argmin(cost))
-    for k in range(len(usable) - 1, 0, -1):
-        path[k - 1] = back[k, path[k]]
+            jumps[k - 1] += per[_STATES[:, h][:, None], _STATES[:, h][None, :]]
+    path = viterbi(np.tile(unary, (len(usable), 1)), jumps)
     for k, t in enumerate(usable):
         end = usable[k + 1] if k + 1 < len(usable) else T
         out[t:end] = _STATES[path[k]].astype(bool)

@@ -22,11 +22,13 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from ..detect.observations import Observations
 from ..model.camera import Camera
+from ..model.depth_twins import LIMB_CHAINS
 from ..model.skeleton import (
     BODY_PARTS,
     DOF_JOINT,
@@ -43,6 +45,7 @@ from ..util.progress import CancelFn
 from ..util.windows import blocks, even_edges
 from .options import PRIOR_SCALE, FitOptions, FitResult
 from .solver import FitState, Views, cancel_checks, huber, levenberg_marquardt
+from .twins import choose_twin_path
 
 Progress = Callable[[int, int], None]
 
@@ -253,7 +256,7 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None)
         _tile(conf, S) * _TORSO_MASK,
         opts,
         opts.start_iterations,
-        root_only=True,
+        free="root",
     )
     best = placed.cost.reshape(n, S).argmin(axis=1) + np.arange(n) * S
     roots_R, roots_t = [placed.R[best]], [placed.t[best]]
@@ -320,10 +323,10 @@ def fit_windows(n: int, window: int, margin: int, align: int = 1) -> list[tuple[
     return [(b.first, b.last, b.keep.start, b.keep.stop) for b in plan]
 
 
-def _solve_frames(views, skeleton, kp_f, conf_f, starts, opts: FitOptions, tick, world=None) -> FitState:
-    """Steps 1-4 of _solve on frames that all have enough keypoints: kp_f (n, V, 15, 2),
+def _solve_frames(views, skeleton, kp_f, conf_f, starts, opts: FitOptions, tick, world=None):
+    """Steps 1-5 of _solve on frames that all have enough keypoints: kp_f (n, V, 15, 2),
     conf_f (n, V, 15), cold ``starts`` (R0 (n, S, 3, 3), t0 (n, S, 3)); world as in _solve, on
-    these frames."""
+    these frames. Returns the FitState and the twins each frame took (n, 5) bool (core.fit.twins)."""
     R0, t0 = starts
     n = len(kp_f)
     step = max(1, opts.keyframe_step)
@@ -376,7 +379,22 @@ def _solve_frames(views, skeleton, kp_f, conf_f, starts, opts: FitOptions, tick,
                 _choice_cost(warm, pick(everyone), opts) < _choice_cost(state, pick(everyone), opts) - 1e-12, warm
             )
             tick()
-    return state
+    if opts.twin_path and len(views.R) == 1:
+        state, took = _twin_path(views, skeleton, kp_f, conf_f, state, opts, world)
+        tick()
+        return state, took
+    return state, np.zeros((n, 1 + len(LIMB_CHAINS)), bool)
+
+
+def _twin_path(views, skeleton, kp_f, conf_f, state: FitState, opts: FitOptions, world):
+    """Step 5 of _solve_frames: the take's path through each frame's depth twins (core.fit.twins),
+    the body twin solved from every frame's torso mirrored in depth as a cold start would."""
+    body_twin = None
+    if opts.depth_flip:
+        flip = np.diag([1.0, 1.0, -1.0])
+        start = (flip @ state.R @ flip)[:, None], state.t[:, None]
+        body_twin = _cold_start(views, skeleton, kp_f, conf_f, *start, replace(opts, depth_flip=False), world)
+    return choose_twin_path(views, skeleton, kp_f, conf_f, state, body_twin, opts, world)
 
 
 def _solve(
@@ -399,15 +417,18 @@ def _solve(
     sel = np.flatnonzero(fitted)
     n = len(sel)
     windows = fit_windows(n, opts.window_frames, _window_margin(opts), max(1, opts.keyframe_step))
-    tick = _Ticker(progress, len(windows) * (2 + 2 * opts.sweeps) + 1)
+    twin_step = int(opts.twin_path and len(views.R) == 1)
+    tick = _Ticker(progress, len(windows) * (2 + 2 * opts.sweeps + twin_step) + 1)
     theta, rotvec, trans, cost = np.zeros((n, NUM_DOF)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
+    twins = np.zeros((n, 1 + len(LIMB_CHAINS)), bool)
     for first, last, keep_first, keep_last in windows:
         rows = sel[first:last]
-        state = _solve_frames(
+        state, took = _solve_frames(
             views, skeleton, kp[rows], conf[rows], (R0[rows], t0[rows]), opts, tick,
             None if world is None else tuple(a[rows] for a in world),
         )  # fmt: skip
         keep = slice(keep_first - first, keep_last - first)
+        twins[keep_first:keep_last] = took[keep]
         theta[keep_first:keep_last], trans[keep_first:keep_last] = state.theta[keep], state.t[keep]
         rotvec[keep_first:keep_last], cost[keep_first:keep_last] = rotmat_to_rotvec(state.R[keep]), state.cost[keep]
     tick()
@@ -416,6 +437,8 @@ def _solve(
     full_t = np.zeros((T, 3))
     full_cost = np.full(T, np.nan)
     full_theta[sel], full_rv[sel], full_t[sel], full_cost[sel] = theta, rotvec, trans, cost
+    full_twins = np.zeros((T, twins.shape[1]), bool)
+    full_twins[sel] = twins
     if not fitted.all():
         from scipy.spatial.transform import Rotation, Slerp
 
@@ -427,7 +450,7 @@ def _solve(
             if n > 1
             else np.repeat(full_rv[sel], T, axis=0)
         )
-    return FitResult(full_theta, full_rv, full_t, full_cost, fitted)
+    return FitResult(full_theta, full_rv, full_t, full_cost, fitted, full_twins)
 
 
 def _with_offsets(opts: FitOptions, offsets: np.ndarray | None) -> FitOptions:

@@ -51,6 +51,44 @@ class FitOptions(OptionGroup):
         advanced=True,
     )
     depth_flip: bool = option(True, help="also try each solution's torso mirrored in depth (monocular)", advanced=True)
+    twin_path: bool = option(
+        True,
+        help="choose between each frame's fit and its body twin (mirrored in depth, limbs re-solved) over the "
+        "whole take, by the smoothest plausible path, not frame by frame (monocular)",
+        advanced=True,
+    )
+    twin_limbs: bool = option(
+        False,
+        help="on the twin path, also choose each arm's and leg's depth twins (its bend turned about the limb's "
+        "line, the limb mirrored in depth, both) over the take (off: on the training takes it cost the initial "
+        "fit 0.9 mm, docs/benchmarks.md)",
+        advanced=True,
+    )
+    twin_velocity: float = option(
+        0.01,
+        help="cost per m² of joint motion (relative to the pelvis) between frames when choosing the twin path",
+        min=0.0,
+        advanced=True,
+    )
+    twin_acceleration: float = option(
+        0.03,
+        help="cost per m² of joint acceleration (per frame², relative to the pelvis) when choosing the twin path",
+        min=0.0,
+        advanced=True,
+    )
+    twin_jump: float = option(
+        0.3,
+        help="metres: on the twin path, joint motion or acceleration past this is charged as this much "
+        "(a jump the fit makes anyway must not buy a wrong twin for many frames)",
+        min=1e-6,
+        advanced=True,
+    )
+    twin_world: float = option(
+        0.01,
+        help="weight of BlazePose's world landmarks (bone directions) when choosing the twin path",
+        min=0.0,
+        advanced=True,
+    )
     world_choice: float = option(
         0.01,
         help="weight of BlazePose's world landmarks (bone directions) when choosing between a torso and its depth twin",
@@ -69,13 +107,16 @@ class FitOptions(OptionGroup):
 class FitResult:
     """theta (T, 30) radians, root_rotvec (T, 3), root_t (T, 3) metres (camera frame for a
     monocular fit, world frame for multi-view), cost (T,) final energy, fitted (T,) False where
-    the frame had too few keypoints and was interpolated."""
+    the frame had too few keypoints and was interpolated, twins as below."""
 
     theta: np.ndarray
     root_rotvec: np.ndarray
     root_t: np.ndarray
     cost: np.ndarray
     fitted: np.ndarray
+    #: (T, 5) bool: frames where the twin path took the body twin, then each limb's twin
+    #: (core.model.depth_twins.LIMB_CHAINS), over the per-frame fit; None: not chosen
+    twins: np.ndarray | None = None
 
     def quats(self, skeleton: Skeleton) -> np.ndarray:
         """The quaternion motion map Q_init (T, 15, 4) wxyz."""

@@ -128,10 +128,11 @@ def _normal_equations(s: FitState, views: Views, conf, opts: FitOptions, n_activ
     return JtJ, g
 
 
-def levenberg_marquardt(views, skeleton, start, kp, conf, opts, iterations, root_only=False):
+def levenberg_marquardt(views, skeleton, start, kp, conf, opts, iterations, free=None):
     """Batched LM over B independent problems from ``start`` = (R (B, 3, 3), t (B, 3), theta
-    (B, 30)); returns their improved FitState. ``root_only`` solves for the root rotation and
-    translation alone (pose held). A problem stops once a step gains less than
+    (B, 30)); returns their improved FitState. ``free``: what is solved for - None everything,
+    "root" the root rotation and translation alone (pose held), a (30,) bool mask those joint
+    angles alone (the root and the other angles held). A problem stops once a step gains less than
     ``opts.tolerance`` of its energy (or damping saturates), and later iterations only work on
     the ones still moving."""
     R, t, theta = start
@@ -145,7 +146,7 @@ def levenberg_marquardt(views, skeleton, start, kp, conf, opts, iterations, root
                 conf[i : i + opts.max_batch],
                 opts,
                 iterations,
-                root_only,
+                free,
             )
             for i in range(0, len(R), opts.max_batch)
         ]
@@ -154,10 +155,14 @@ def levenberg_marquardt(views, skeleton, start, kp, conf, opts, iterations, root
         )
     state = evaluate(views, skeleton, R.copy(), t.copy(), theta.copy(), kp, conf, opts)
     mu = np.full(len(R), 1e-3)
+    root_only = isinstance(free, str) and free == "root"
     n_active = 6 if root_only else POSE_PARAMS
     eye = np.eye(n_active)
     active = np.arange(len(R))
     lower, upper = skeleton.lower[OBSERVABLE_DOF], skeleton.upper[OBSERVABLE_DOF]
+    held = None
+    if free is not None and not root_only:
+        held = np.flatnonzero(np.r_[np.ones(6, bool), ~np.asarray(free, bool)[OBSERVABLE_DOF]])
     for _ in range(iterations):
         if not len(active):
             break
@@ -165,6 +170,11 @@ def levenberg_marquardt(views, skeleton, start, kp, conf, opts, iterations, root
         sub = state.subset(active)
         k, c = kp[active], conf[active]
         JtJ, g = _normal_equations(sub, views, c, opts, n_active)
+        if held is not None:  # held parameters: an identity row and no gradient, so no step
+            JtJ[:, held, :] = 0.0
+            JtJ[:, :, held] = 0.0
+            JtJ[:, held, held] = 1.0
+            g[:, held] = 0.0
         diag = np.einsum("bii->bi", JtJ)
         # Marquardt scaling, floored: a DoF the keypoints barely see (tiny diagonal) must not
         # get an undamped, huge step; nor may a frame the keypoints do not see at all (all zero)

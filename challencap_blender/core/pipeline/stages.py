@@ -126,6 +126,8 @@ def solve_stages(
     turn_ends = options.hands_feet and observations.landmarks is not None
     result, quats_init, evidence = _initial_fit(run, template, camera, observations, turn_ends)
     extras = {"quats_init": quats_init, "root_t_init": result.root_t}
+    if result.twins is not None:
+        extras["depth_twins"] = result.twins
     quats = quats_init
     if "hybrid" in options.stages:
         quats = extras["quats_hybrid"] = _hybrid(run, template, observations, result.quats(template.skeleton))
@@ -157,6 +159,7 @@ def _initial_fit(
     saved, _ = run.store.load("fit")
     if saved is not None:
         result = FitResult(*(saved[k] for k in ("theta", "root_rotvec", "root_t", "cost", "fitted")))
+        result.twins = saved.get("twins")
     else:
         with timed(run.timings, "fit"):
             landmark_keypoints = options.optimization.keypoint_model == "landmarks"
