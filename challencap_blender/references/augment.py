@@ -1,6 +1,6 @@
 """Augmenting reference joint trajectories (T, 15, 3), Y up, before retargeting: mirroring,
-heading, speed, smooth time-warps and tumbling. Body shape is augmented by retargeting onto templates of
-other phenotypes (retarget.py)."""
+heading, speed, smooth time-warps, tumbling, and new motions made of two clips (splice, blend).
+Body shape is augmented by retargeting onto templates of other phenotypes (retarget.py)."""
 
 from __future__ import annotations
 
@@ -45,6 +45,47 @@ def time_warp(
     i0 = np.floor(t).astype(int).clip(0, T - 2)
     w = (t - i0)[:, None, None]
     return (1 - w) * src[i0] + w * src[i0 + 1]
+
+
+def splice(first: np.ndarray, second: np.ndarray, seam: int, start: int, fade: int = 8, root: int = 0) -> np.ndarray:
+    """One performance of two: ``first`` (T1, 15, 3) up to frame ``seam``, then ``second`` (T2, 15,
+    3) from frame ``start`` on, carried along the floor (x, z) so its pelvis takes over where
+    the first's is at the seam, and its heading turned onto the first's; over ``fade`` frames
+    the poses (relative to the pelvis) cross-fade. Returns (seam + T2 - start, 15, 3)."""
+    a = np.asarray(first, dtype=np.float64)[:seam]
+    b = np.asarray(second, dtype=np.float64)[start:]
+    if len(a) < 2 or len(b) < 2:
+        raise ValueError(f"a splice needs 2+ frames of each clip, got {len(a)} and {len(b)}")
+
+    def heading(x):  # the hips' facing about Y at one frame
+        across = x[9] - x[12] if x.shape[0] > 12 else x[3] - x[6]
+        return np.arctan2(across[0], across[2])
+
+    b = turn(b - b[:1, root : root + 1], heading(a[-1]) - heading(b[0])) + b[:1, root : root + 1]
+    shift = a[-1, root] - b[0, root]
+    shift[1] = 0.0  # heights stay each clip's own
+    b = b + shift
+    fade = int(min(fade, len(a) - 1, len(b) - 1))
+    if fade > 0:  # the last ``fade`` frames of a become a blend into b's first poses
+        w = np.linspace(0.0, 1.0, fade + 2)[1:-1, None, None]
+        rel_a = a[-fade:] - a[-fade:, root : root + 1]
+        rel_b = b[:fade] - b[:fade, root : root + 1]
+        a = a.copy()
+        a[-fade:] = a[-fade:, root : root + 1] + (1 - w) * rel_a + w * rel_b
+    return np.concatenate([a, b[1:]])
+
+
+def blend(first: np.ndarray, second: np.ndarray, weight: float, root: int = 0) -> np.ndarray:
+    """Two performances at once: both resampled to the shorter one's length, the poses relative
+    to the pelvis mixed ``(1 - weight) * first + weight * second``, along the first's root path.
+    (The bones' lengths shrink a little where the two poses differ; the retarget keeps only
+    their directions.)"""
+    a, b = np.asarray(first, dtype=np.float64), np.asarray(second, dtype=np.float64)
+    n = min(len(a), len(b))
+    a = time_warp(a, speed=(len(a) - 1) / max(n - 1, 1))[:n]
+    b = time_warp(b, speed=(len(b) - 1) / max(n - 1, 1))[:n]
+    rel = (1 - weight) * (a - a[:, root : root + 1]) + weight * (b - b[:, root : root + 1])
+    return a[:, root : root + 1] + rel
 
 
 def tumble(joints: np.ndarray, rate: float, rng: np.random.Generator, root: int = 0) -> np.ndarray:

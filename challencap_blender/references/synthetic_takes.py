@@ -160,10 +160,19 @@ def source_joints(
     tumble: float = 0.0,
 ) -> np.ndarray:
     """The clip's capture-joint trajectories (T, 15, 3), Y up, resampled to 30 fps at ``speed``,
-    time-warped, mirrored, tumbled (when ``tumble`` > 0) and turned."""
-    clip = load_clip(clip_name)
-    joints = to_capture_joints(clip)
-    joints = augment.time_warp(joints, speed=speed * clip.fps / FPS, wobble=wobble, rng=rng)
+    time-warped, mirrored, tumbled (when ``tumble`` > 0) and turned. A name ``splice:A:B`` is
+    clip A running into clip B (augment.splice: A's first part, B from a random frame on),
+    ``blend:A:B`` the two at once (augment.blend, B's share drawn in [0.3, 0.7])."""
+    if clip_name.startswith(("splice:", "blend:")):
+        kind, first, second = clip_name.split(":")
+        a, b = (_resampled(name, speed, wobble, rng) for name in (first, second))
+        if kind == "splice":
+            joints = augment.splice(a, b, int(rng.integers(len(a) // 3, max(len(a) * 2 // 3, len(a) // 3 + 1))),
+                                    int(rng.integers(0, max(len(b) // 3, 1))))  # fmt: skip
+        else:
+            joints = augment.blend(a, b, float(rng.uniform(0.3, 0.7)))
+    else:
+        joints = _resampled(clip_name, speed, wobble, rng)
     if mirror:
         joints = augment.mirror(joints)
     if tumble > 0:
@@ -171,6 +180,12 @@ def source_joints(
         # lift the tumbling body so no joint goes below the floor (cameras aim at its middle)
         joints[..., 1] += max(0.0, 0.1 - joints[..., 1].min())
     return augment.turn(joints, heading)
+
+
+def _resampled(clip_name: str, speed: float, wobble: float, rng: np.random.Generator) -> np.ndarray:
+    """A DeepMimic clip's capture joints (T, 15, 3) at 30 fps, ``speed`` and ``wobble`` (augment.time_warp)."""
+    clip = load_clip(clip_name)
+    return augment.time_warp(to_capture_joints(clip), speed=speed * clip.fps / FPS, wobble=wobble, rng=rng)
 
 
 RANDOM_CLIP = "random"

@@ -58,6 +58,10 @@ class DataConfig(OptionGroup):
     random_takes: int = option(
         120, help="extra training takes of random spline motions (takes.random_performance)", min=0
     )
+    splice_takes: int = option(
+        0, help="extra training takes of one training clip running into another (augment.splice)", min=0
+    )
+    blend_takes: int = option(0, help="extra training takes of two training clips at once (augment.blend)", min=0)
     detector: str = option(
         "render",
         help="the main view's detections: 'render' (rendered, seen by the real detector) or 'model' (the detector "
@@ -81,6 +85,9 @@ class DataConfig(OptionGroup):
         extra = ""
         if self.detector == "model":  # the sets built before these choices existed keep their name
             del fields["detector"]
+        for name in ("splice_takes", "blend_takes"):
+            if not fields[name]:
+                del fields[name]
         if self.detector != "render" or self.confidence == "visibility":
             del fields["confidence"]
         else:
@@ -107,11 +114,45 @@ def take_specs(split: str, config: DataConfig):
     specs = _specs(split, config, random_takes=0)
     if split == "train" and config.random_takes:
         specs += _specs(split, config, config.random_takes)[-config.random_takes :]
+    if split == "train" and (config.splice_takes or config.blend_takes):
+        specs += _two_clip_specs(config)
     return specs
 
 
+def _two_clip_specs(config: DataConfig):
+    """The splice and blend takes: two distinct training clips each, drawn from their own seed
+    (so the other takes stay as they were), augmented like the clips' takes."""
+    rng = np.random.default_rng(config.seed + 3)
+    bodies = train_bodies(config)
+    plan = [("splice", n) for n in range(config.splice_takes)] + [("blend", n) for n in range(config.blend_takes)]
+    specs = []
+    for kind, _ in plan:
+        first, second = rng.choice(len(TRAIN_CLIPS), 2, replace=False)
+        body = bodies[int(rng.integers(len(bodies)))]
+        specs.append((_spec(f"{kind}:{TRAIN_CLIPS[first]}:{TRAIN_CLIPS[second]}", body, rng, config, True), body))
+    return specs
+
+
+def _spec(clip: str, body: dict, rng: np.random.Generator, config: DataConfig, train: bool):
+    """One take's spec, its augmentation drawn from ``rng`` in _specs' order."""
+    from ..references.synthetic_takes import SyntheticTakeSpec
+
+    tumbles = train and rng.random() < config.tumble_share
+    return SyntheticTakeSpec(
+        clip=clip,
+        seed=int(rng.integers(2**31)),
+        mirror=bool(rng.random() < 0.5),
+        heading=float(rng.uniform(0, 2 * np.pi)),
+        speed=float(rng.uniform(*config.speed)),
+        wobble=config.wobble,
+        perturb_sigma=config.perturb_sigma,
+        tumble=config.tumble_rate if tumbles else 0.0,
+        phenotype=body,
+    )
+
+
 def _specs(split: str, config: DataConfig, random_takes: int):
-    from ..references.synthetic_takes import RANDOM_CLIP, SyntheticTakeSpec
+    from ..references.synthetic_takes import RANDOM_CLIP
 
     rng = np.random.default_rng(config.seed + (0 if split == "train" else 1))
     if split == "train":
@@ -129,26 +170,7 @@ def _specs(split: str, config: DataConfig, random_takes: int):
         ]
     else:
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
-    specs = []
-    for clip, body in plan:
-        tumbles = split == "train" and rng.random() < config.tumble_share
-        specs.append(
-            (
-                SyntheticTakeSpec(
-                    clip=clip,
-                    seed=int(rng.integers(2**31)),
-                    mirror=bool(rng.random() < 0.5),
-                    heading=float(rng.uniform(0, 2 * np.pi)),
-                    speed=float(rng.uniform(*config.speed)),
-                    wobble=config.wobble,
-                    perturb_sigma=config.perturb_sigma,
-                    tumble=config.tumble_rate if tumbles else 0.0,
-                    phenotype=body,
-                ),
-                body,
-            )
-        )
-    return specs
+    return [(_spec(clip, body, rng, config, split == "train"), body) for clip, body in plan]
 
 
 _TEMPLATES: dict = {}

@@ -64,3 +64,43 @@ def test_augmentations():
     assert not np.allclose(warped, j)
     with pytest.raises(ValueError, match="speed"):
         time_warp(j, speed=0)
+
+
+def test_two_clips_make_one_performance_by_splice_or_blend():
+    from challencap_blender.references.augment import blend, splice
+
+    walk, kick = (to_capture_joints(load_clip(name)) for name in ("walk", "kick"))
+    joined = splice(walk, kick, seam=20, start=5, fade=6)
+    assert len(joined) == 20 + len(kick) - 5 - 1
+    np.testing.assert_allclose(joined[:14], walk[:14])  # the first clip, untouched before the fade
+    step = np.linalg.norm(np.diff(joined[:, 0], axis=0), axis=-1)
+    assert step.max() < 3 * np.median(step) + 0.02  # the pelvis carries on at the seam: no jump
+    rel = lambda x: x - x[:, :1]  # noqa: E731
+    bone = lambda x: np.linalg.norm(x[:, 4] - x[:, 3], axis=-1)  # noqa: E731
+    np.testing.assert_allclose(bone(joined[20:]), bone(kick[6:]), atol=1e-9)  # the second clip's poses, turned
+    mixed = blend(walk, kick, 0.5)
+    n = min(len(walk), len(kick))
+    assert mixed.shape == (n, 15, 3)
+    np.testing.assert_allclose(blend(walk, kick, 0.0)[[0, -1]], walk[[0, -1]], atol=1e-9)  # the first, retimed
+    np.testing.assert_allclose(rel(blend(walk, walk, 0.3)), rel(walk), atol=1e-9)
+    with pytest.raises(ValueError, match="2\\+ frames"):
+        splice(walk, kick, seam=1, start=0)
+
+
+def test_splice_and_blend_takes_add_to_the_training_set_without_changing_it():
+    from dataclasses import replace
+
+    from challencap_blender.references.synthetic_takes import source_joints
+    from challencap_blender.training.dataset import DataConfig, take_specs
+
+    config = DataConfig(takes_per_clip=1, random_takes=2)
+    plain = take_specs("train", config)
+    wider = take_specs("train", replace(config, splice_takes=3, blend_takes=2))
+    assert [s for s, _ in wider[: len(plain)]] == [s for s, _ in plain]
+    assert config.key() == replace(config, splice_takes=0).key() != replace(config, splice_takes=3).key()
+    extra = [s for s, _ in wider[len(plain) :]]
+    assert [s.clip.split(":")[0] for s in extra] == ["splice"] * 3 + ["blend"] * 2
+    for spec in extra:
+        joints = source_joints(spec.clip, spec.speed, spec.wobble, spec.mirror, spec.heading,
+                               np.random.default_rng(spec.seed), spec.tumble)  # fmt: skip
+        assert joints.shape[1:] == (15, 3) and len(joints) > 20 and np.isfinite(joints).all()
