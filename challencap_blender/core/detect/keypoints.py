@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..model.landmarks import MEDIAPIPE_LANDMARKS, NUM_LANDMARKS
-from ..model.skeleton import JOINT_INDEX, NUM_JOINTS
+from ..model.skeleton import JOINT_INDEX, LEGS_SWAP, NUM_JOINTS, UPPER_SWAP, swap_halves
 from ..util.images import fit_within
 from ..util.viterbi import viterbi
 from .blazepose.models import DEFAULT_POSE_MODEL
@@ -439,8 +439,6 @@ def fix_label_flips(
     labels do not make; a real turn is gradual and never pays off. kp (T, 15, 2) px, conf
     (T, 15). Returns the corrected keypoints and confidences and the swapped halves (T, 2) bool
     [upper body, legs]."""
-    from ..model.skeleton import LEGS_SWAP, UPPER_SWAP, swap_halves
-
     kp = np.array(kp, dtype=np.float64, copy=True)
     conf = np.array(conf, dtype=np.float64, copy=True)
     P, N = JOINT_INDEX["pelvis"], JOINT_INDEX["neck"]

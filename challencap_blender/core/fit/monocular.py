@@ -44,7 +44,7 @@ from ..model.skeleton import (
 from ..util.progress import CancelFn
 from ..util.windows import blocks, even_edges
 from .options import PRIOR_SCALE, FitOptions, FitResult
-from .solver import FitState, Views, cancel_checks, huber, levenberg_marquardt
+from .solver import FitState, Views, bone_disagreement, cancel_checks, huber, levenberg_marquardt, world_disagreement
 from .twins import choose_twin_path
 
 Progress = Callable[[int, int], None]
@@ -53,6 +53,8 @@ Progress = Callable[[int, int], None]
 # --- initialisation -----------------------------------------------------------------------------
 
 _FACING_CAMERA = np.diag([1.0, -1.0, -1.0])  # body (x left, y up, z fwd) -> camera, facing it
+#: conjugating a root rotation by this mirrors the torso in depth: its depth twin
+_DEPTH_FLIP = np.diag([1.0, 1.0, -1.0])
 _SCALE_BONES = [
     ("pelvis", "neck"),
     ("l_shoulder", "r_shoulder"),
@@ -213,28 +215,12 @@ def _per_joint_cost(state: FitState, conf: np.ndarray, opts: FitOptions) -> np.n
     return (conf * huber(np.sqrt((state.err**2).sum(-1)), opts.huber)).sum(axis=1)
 
 
-def _bone_disagreement(state: FitState, world) -> np.ndarray:
-    """(B, 14) w_b ‖u_b − û_b‖² per bone (bone b ends at joint b + 1): the state's unit bone
-    directions (from its joints) against the world landmarks' (world = (directions (B, 14, 3),
-    weights (B, 14)), one row per state row)."""
-    from ..model.kinematics import bone_directions
-
-    u, _ = bone_directions(state.pivots)
-    directions, weights = world
-    return weights * ((u - directions) ** 2).sum(-1)
-
-
-def _world_disagreement(state: FitState, world) -> np.ndarray:
-    """(B,) the world landmarks' disagreement summed over the bones (_bone_disagreement)."""
-    return _bone_disagreement(state, world).sum(-1)
-
-
 def _choice_cost(state: FitState, world, opts: FitOptions) -> np.ndarray:
     """The cost candidates are chosen by: the fit's energy, plus ``world_choice`` × the world
     landmarks' disagreement where they are given."""
     if world is None or opts.world_choice <= 0:
         return state.cost
-    return state.cost + opts.world_choice * _world_disagreement(state, world)
+    return state.cost + opts.world_choice * world_disagreement(state, world)
 
 
 def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None) -> FitState:
@@ -264,8 +250,7 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None)
         # The torso's joints are nearly coplanar, so its orientation mirrored in depth (turned
         # towards vs away from the camera) projects almost the same: LM cannot cross from one
         # to the other, so both are tried.
-        flip = np.diag([1.0, 1.0, -1.0])
-        roots_R.append(flip @ placed.R[best] @ flip)
+        roots_R.append(_DEPTH_FLIP @ placed.R[best] @ _DEPTH_FLIP)
         roots_t.append(placed.t[best])
     L = len(limb_starts)
     result = None
@@ -287,7 +272,7 @@ def _cold_start(views, skeleton, kp, conf, R0, t0, opts: FitOptions, world=None)
         per_bone = np.zeros((n, L, NUM_JOINTS - 1))
         if world is not None and opts.world_limbs > 0:
             tiled = tuple(_tile(a, L) for a in world)  # each frame's landmarks for each of its L trials
-            per_bone = opts.world_limbs * _bone_disagreement(trials, tiled).reshape(n, L, -1)
+            per_bone = opts.world_limbs * bone_disagreement(trials, tiled).reshape(n, L, -1)
         for part_joints, part_dofs in _LIMBS:
             prior = ((opts.pose_prior * PRIOR_SCALE[part_dofs] * theta[..., part_dofs]) ** 2).sum(-1)
             vote = per_bone[..., part_joints - 1].sum(-1)
@@ -391,8 +376,7 @@ def _twin_path(views, skeleton, kp_f, conf_f, state: FitState, opts: FitOptions,
     the body twin solved from every frame's torso mirrored in depth as a cold start would."""
     body_twin = None
     if opts.depth_flip:
-        flip = np.diag([1.0, 1.0, -1.0])
-        start = (flip @ state.R @ flip)[:, None], state.t[:, None]
+        start = (_DEPTH_FLIP @ state.R @ _DEPTH_FLIP)[:, None], state.t[:, None]
         body_twin = _cold_start(views, skeleton, kp_f, conf_f, *start, replace(opts, depth_flip=False), world)
     return choose_twin_path(views, skeleton, kp_f, conf_f, state, body_twin, opts, world)
 

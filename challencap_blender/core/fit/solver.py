@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.camera import Camera
-from ..model.kinematics import POSE_PARAMS, fk_with_axes, offset_points, pose_jacobian
+from ..model.kinematics import POSE_PARAMS, bone_directions, fk_with_axes, offset_points, pose_jacobian
 from ..model.skeleton import OBSERVABLE_DOF, Skeleton, rotvec_to_rotmat
 from ..util.progress import CancelFn, check_cancel
 from .options import PRIOR_SCALE, FitOptions
@@ -81,6 +81,20 @@ class FitState:
 def prior_cost(theta: np.ndarray, opts: FitOptions) -> np.ndarray:
     """(B,) pose prior energy of joint angles (B, 30)."""
     return ((opts.pose_prior * PRIOR_SCALE[OBSERVABLE_DOF] * theta[:, OBSERVABLE_DOF]) ** 2).sum(1)
+
+
+def bone_disagreement(state: FitState, world) -> np.ndarray:
+    """(B, 14) w_b ‖u_b − û_b‖² per bone (bone b ends at joint b + 1): the state's unit bone
+    directions (from its joints) against the world landmarks' (world = (directions (B, 14, 3),
+    weights (B, 14)), one row per state row)."""
+    u, _ = bone_directions(state.pivots)
+    directions, weights = world
+    return weights * ((u - directions) ** 2).sum(-1)
+
+
+def world_disagreement(state: FitState, world) -> np.ndarray:
+    """(B,) the world landmarks' disagreement summed over the bones (bone_disagreement)."""
+    return bone_disagreement(state, world).sum(-1)
 
 
 def huber(norm: np.ndarray, delta: float) -> np.ndarray:

@@ -22,20 +22,18 @@ from __future__ import annotations
 import numpy as np
 
 from ..model.depth_twins import LIMB_CHAINS, LIMB_TWINS, mirror_limb
-from ..model.kinematics import bone_directions, fk_with_axes
+from ..model.kinematics import fk_with_axes
 from ..model.skeleton import DOF_JOINT, PARENTS, Skeleton, minimal_rotations, rotmat_to_quat
 from ..util.viterbi import viterbi, viterbi_second_order
 from .options import FitOptions
-from .solver import FitState, Views, levenberg_marquardt
+from .solver import FitState, Views, levenberg_marquardt, world_disagreement
 
 
 def _world_vote(state: FitState, world, weight: float) -> np.ndarray:
     """(B,) ``weight`` x the world landmarks' disagreement with the state's bone directions."""
     if world is None or weight <= 0:
         return np.zeros(len(state.cost))
-    u, _ = bone_directions(state.pivots)
-    directions, weights = world
-    return weight * (weights * ((u - directions) ** 2).sum(-1)).sum(-1)
+    return weight * world_disagreement(state, world)
 
 
 def _relative(points: np.ndarray) -> np.ndarray:
