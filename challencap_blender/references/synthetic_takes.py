@@ -262,6 +262,34 @@ class NobodyDetectedError(ValueError):
 RENDER_LONG_SIDE = 720
 
 
+class RenderedView:
+    """The main view as detect_rendered renders it: ``long_side`` px (``size`` (w, h), ``K`` scaled
+    from ``main``'s by ``scale``), a random look from ``seed``; iterate for (RGB frame (h, w, 3)
+    uint8, person mask (h, w) bool) of quats (T, 15, 4) and root_t (T, 3) in ``main``'s frame."""
+
+    def __init__(self, template: Template, quats: np.ndarray, root_t: np.ndarray, main: Camera, seed: int,
+                 long_side: int = RENDER_LONG_SIDE):  # fmt: skip
+        from .render import random_appearance
+
+        self.scale = long_side / max(main.width, main.height)
+        self.size = (int(round(main.width * self.scale)), int(round(main.height * self.scale)))
+        self.K = main.K.copy()
+        self.K[:2, :2] *= self.scale
+        self.K[:2, 2] = (self.K[:2, 2] + 0.5) * self.scale - 0.5  # pixel centres stay pixel centres
+        self.look = random_appearance(np.random.default_rng(seed))
+        self.template, self.quats, self.root_t, self.seed = template, quats, root_t, seed
+
+    def __len__(self) -> int:
+        return len(self.quats)
+
+    def __iter__(self):
+        from .render import PersonRenderer
+
+        renderer = PersonRenderer(self.template, self.K, self.size, self.look, self.seed)
+        for v in self.template.skin(self.quats, self.root_t):
+            yield renderer.render(v)
+
+
 def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, main: Camera, seed: int,
                     long_side: int = RENDER_LONG_SIDE, confidence: str = "calibrated") -> dict:  # fmt: skip
     """The main view rendered (references/render.py, a random look from ``seed``) at
@@ -276,20 +304,12 @@ def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, m
     (T, 33, 3) m, mirrored likewise (float32)."""
     from ..core.detect.detection import detect_frames
     from ..core.detect.observations import score_detections
-    from .render import PersonRenderer, random_appearance
 
     if confidence not in ("calibrated", "visibility"):
         raise ValueError(f"confidence must be 'calibrated' or 'visibility', got {confidence!r}")
-    scale = long_side / max(main.width, main.height)
-    size = (int(round(main.width * scale)), int(round(main.height * scale)))
-    K = main.K.copy()
-    K[:2, :2] *= scale
-    K[:2, 2] = (K[:2, 2] + 0.5) * scale - 0.5  # pixel centres stay pixel centres
-    look = random_appearance(np.random.default_rng(seed))
-    renderer = PersonRenderer(template, K, size, look, seed)
-    vertices = template.skin(quats, root_t)
-    frames = (renderer.render(v)[0] for v in vertices)
-    found = detect_frames(frames, len(vertices), size)
+    view = RenderedView(template, quats, root_t, main, seed, long_side)
+    scale, look = view.scale, view.look
+    found = detect_frames((image for image, _ in view), len(view), view.size)
     d = score_detections(found, confidence=confidence, features=True)
     landmarks = d.landmarks.copy()
     landmarks[..., :2] = (landmarks[..., :2] + 0.5) / scale - 0.5
@@ -298,6 +318,27 @@ def detect_rendered(template: Template, quats: np.ndarray, root_t: np.ndarray, m
             "detected_masks": found.silhouettes.masks, "background": np.array(look.background),
             "landmarks": landmarks.astype(np.float32),
             "landmarks_world": d.landmarks_world.astype(np.float32)}  # fmt: skip
+
+
+def take_performance(
+    spec: SyntheticTakeSpec, template: Template, rig: RigSpec = DEFAULT_RIG
+) -> tuple[np.ndarray, np.ndarray, list[Camera], np.random.Generator]:
+    """The performance of one take, as make_synthetic_take films it: quats (T, 15, 4) wxyz and
+    root_t (T, 3) m in the main camera's frame, the rig's cameras (world frame; the main one
+    first) and the take's generator, left where the detections draw from it next."""
+    rng = np.random.default_rng(spec.seed)
+    skeleton = template.skeleton
+    if spec.clip == RANDOM_CLIP:
+        quats_world, root_t_world = random_performance(skeleton, rng, spec.tumble)
+    else:
+        src = source_joints(spec.clip, spec.speed, spec.wobble, spec.mirror, spec.heading, rng, spec.tumble)
+        performance = retarget(src, skeleton, FPS, name=spec.clip)
+        quats_world = perturb(performance.quats, skeleton, rng, spec.perturb_sigma)
+        root_t_world = performance.root_t
+    joints_world = skeleton.joints_from_quats(quats_world, root_t_world)
+    cams = camera_rig(rng, joints_world, rig)
+    quats_gt, root_t_gt = _to_main(quats_world, root_t_world, cams[0])
+    return quats_gt, root_t_gt, cams, rng
 
 
 def make_synthetic_take(
@@ -320,19 +361,9 @@ def make_synthetic_take(
     the main view; ``ground`` (4,) the floor in the main camera's frame (floor_plane)."""
     if detector not in ("model", "render"):
         raise ValueError(f"detector must be 'model' or 'render', got {detector!r}")
-    rng = np.random.default_rng(spec.seed)
     skeleton = template.skeleton
-    if spec.clip == RANDOM_CLIP:
-        quats_world, root_t_world = random_performance(skeleton, rng, spec.tumble)
-    else:
-        src = source_joints(spec.clip, spec.speed, spec.wobble, spec.mirror, spec.heading, rng, spec.tumble)
-        performance = retarget(src, skeleton, FPS, name=spec.clip)
-        quats_world = perturb(performance.quats, skeleton, rng, spec.perturb_sigma)
-        root_t_world = performance.root_t
-    joints_world = skeleton.joints_from_quats(quats_world, root_t_world)
-    cams = camera_rig(rng, joints_world, rig)
+    quats_gt, root_t_gt, cams, rng = take_performance(spec, template, rig)
     main = cams[0]
-    quats_gt, root_t_gt = _to_main(quats_world, root_t_world, main)
     local_cams = relative_to(cams, main)
     kp, conf, vis = _detections(template, quats_gt, root_t_gt, local_cams, model, rng)
     real = {}

@@ -1,0 +1,125 @@
+#!/usr/bin/env python
+"""The held-out rendered takes through capture, as a user runs it: the hard-motion accuracy of
+the whole pipeline on the user's path.
+
+    .venv/bin/python -m scripts.bench.held_out [--baseline COMMIT] [--every 1] [--out out/held_out]
+
+The takes are the held-out split of the shipped training config (training/dataset.py: backflip,
+cartwheel, roll and spinkick on the three test bodies, two takes each, with their speed, mirror,
+heading, camera wobble and perturbation), each rendered as the dataset renders it for the real
+detector (synthetic_takes.RenderedView: 720 px long side, the take's random look) and written
+as a ``synth`` folder (video.mp4, truth.npz, intrinsics.txt; cached under ``--out``/takes).
+Each is then captured from its video file by the CLI (``capture --intrinsics``: the person
+scan, the label-flip fix, the twin path and every stage), from a git worktree of this checkout's
+commit, and with ``--baseline``'s code beside it ("today": the commit before the issue's work).
+Scored against the truth on the frames capture fitted (scripts/bench/twins.py's take_rows):
+root-aligned MPJPE and PA-MPJPE (mm), absolute MPJPE (final, mm), the frames whose whole body
+lies nearer the truth mirrored in depth (%), the limb-frames on a depth twin (%), and the
+frames fitted (%); the peer is mediapipe's world landmarks from the same capture (pelvis on the
+truth's). Writes results/held_out.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from scripts.bench.harness import Results
+from scripts.bench.twins import COLUMNS, take_rows
+from scripts.bench.world import ROOT, baseline_tree, capture
+
+
+def film_take(spec, body: dict, folder: Path) -> Path:
+    """One held-out take rendered into ``folder`` as a synth take (cached by its truth.npz)."""
+    if (folder / "truth.npz").is_file():
+        return folder
+    import cv2
+
+    from challencap_blender.core.detect.silhouette import mask_shape
+    from challencap_blender.core.io.truth import save_truth
+    from challencap_blender.core.model.body import PHENOTYPES, anny_template
+    from challencap_blender.core.model.skeleton import JOINT_NAMES
+    from challencap_blender.core.render.overlay import VideoWriter
+    from challencap_blender.core.util.files import atomic_write_text
+    from challencap_blender.references.synthetic_takes import FPS, RenderedView, relative_to, take_performance
+
+    template = anny_template(**body)
+    quats, root_t, cams, _ = take_performance(spec, template)
+    view = RenderedView(template, quats, root_t, relative_to(cams, cams[0])[0], spec.seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    (mh, mw), mask_scale = mask_shape(view.size)
+    masks = []
+    writer = VideoWriter(folder / "video.mp4", FPS, view.size)
+    try:
+        for image, mask in view:
+            writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+            masks.append(cv2.resize(mask.astype(np.uint8), (mw, mh), interpolation=cv2.INTER_AREA) > 0)
+        writer.close(keep=True)
+    except BaseException:
+        writer.close(keep=False)
+        raise
+    K = view.K
+    atomic_write_text(folder / "intrinsics.txt", f"{K[0, 0]:.6f},{K[1, 1]:.6f},{K[0, 2]:.6f},{K[1, 2]:.6f}\n")
+    truth = {
+        "joints3d_cam": template.skeleton.joints_from_quats(quats, root_t),
+        "joint_names": np.array(JOINT_NAMES),
+        "quats": quats,
+        "root_t": root_t,
+        "K": K,
+        "fps": np.float64(FPS),
+        "phenotype": np.array([template.phenotype[n] for n in PHENOTYPES]),
+        "phenotype_names": np.array(PHENOTYPES),
+        "rest_joints": template.joints,
+        "image_size": np.array(view.size),
+    }
+    save_truth(folder / "truth.npz", truth, np.stack(masks), mask_scale)
+    return folder
+
+
+def fitted_share(motion_path: Path) -> float:
+    """The share of the take's frames capture fitted (%)."""
+    from challencap_blender.core.io.motion import Motion
+
+    return 100 * float(np.mean(Motion.load(motion_path).extras["fitted"]))
+
+
+def main() -> None:
+    from challencap_blender.training.dataset import take_specs
+    from challencap_blender.training.train import DEFAULT_CONFIG, load_config
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=ROOT / "out" / "held_out", help="takes and captures")
+    parser.add_argument("--baseline", help="a commit to capture the same takes with (today's code)")
+    parser.add_argument("--every", type=int, default=1, help="every k-th held-out take only")
+    args = parser.parse_args()
+    results = Results("held_out", args)
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True, check=True)
+    sources = {"ours": baseline_tree(head.stdout.strip(), args.out)}
+    if args.baseline:
+        sources[f"today ({args.baseline[:7]})"] = baseline_tree(args.baseline, args.out)
+    specs = take_specs("test", load_config(DEFAULT_CONFIG).data)[:: args.every]
+    takes = [film_take(s, b, args.out / "takes" / f"{s.clip}-{i:02d}") for i, (s, b) in enumerate(specs)]
+    columns = [*COLUMNS, "frames fitted (%)"]
+    per_take = results.table("held-out rendered takes, each", ["take", "code", "method", *columns])
+    means: dict[tuple[str, str], list[list[float]]] = {}
+    for code, tree in sources.items():
+        for take in takes:
+            motion = capture(take, args.out / code.split(" ")[0] / take.name, [], tree)
+            share = fitted_share(motion)
+            for stage, row in take_rows(take, motion, peer=code == "ours").items():
+                method = "mediapipe world landmarks" if stage == "mediapipe" else stage
+                per_take.add(take.name, "-" if stage == "mediapipe" else code, method, *row, share)
+                means.setdefault(("-" if stage == "mediapipe" else code, method), []).append([*row, share])
+    mean = results.table(f"held-out rendered takes (mean over {len(takes)} takes)", ["code", "method", *columns])
+    for (code, method), rows in means.items():
+        mean.add(code, method, *(float(np.nanmean(c)) if np.isfinite(c).any() else None for c in np.array(rows).T))
+    mean.print()
+    per_take.print()
+    results.write()
+
+
+if __name__ == "__main__":
+    main()
