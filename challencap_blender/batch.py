@@ -48,6 +48,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .core.util.console import terminal
+
 #: options that are paths: relative to the jobs file
 PATH_OPTIONS = ("template", "keypoints_dir", "weights")
 SUMMARY_FIELDS = (
@@ -408,14 +410,17 @@ def run_bake(args) -> int:
     try:
         batch = load_jobs(args.jobs)
         rows = run_batch(
-            batch, args.workers, args.limit, args.force, log=lambda m: print(m, file=sys.stderr),
+            batch, args.workers, args.limit, args.force, log=lambda m: print(m, file=terminal()),
             engine=args.engine, address=args.address,
         )  # fmt: skip
     except (FileNotFoundError, ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {exc}", file=terminal())
         return 2
     failed = [r for r in rows if r["status"] == "failed"]
-    print(f"summary: {batch.out / 'summary.csv'} ({len(rows) - len(failed)} ok, {len(failed)} failed)")
+    print(
+        f"summary: {batch.out / 'summary.csv'} ({len(rows) - len(failed)} ok, {len(failed)} failed)",
+        file=terminal(False),
+    )
     return 1 if failed else 0
 
 

@@ -23,15 +23,29 @@ def rng():
 
 
 @pytest.fixture(scope="session")
-def demo_capture(tmp_path_factory):
-    """One whole capture of the demo clip's frames 40:50 through the command line (every stage,
-    every output file), shared by the end-to-end tests that only read what it wrote."""
-    from challencap_blender.cli import main
+def demo_run(tmp_path_factory):
+    """One whole capture of the demo clip's frames 40:50 run as a user runs it, a command in its
+    own process with progress bars (every stage, every output file): the completed process,
+    whose ``stdout`` and ``stderr`` are what the terminal showed, and ``out``, its folder."""
+    import subprocess
+    import sys
+
+    from support.paths import ROOT
 
     out = tmp_path_factory.mktemp("demo")
     blender = [] if importlib.util.find_spec("bpy") else ["--no-blender"]  # the NumPy 2 tier has no bpy
-    assert main(["capture", "--demo", "--out", str(out), "--frames", "40:50", "--quiet", *blender]) == 0
-    return out
+    command = [sys.executable, "-m", "challencap_blender", "capture", "--demo", "--out", str(out), "--frames", "40:50"]
+    run = subprocess.run([*command, *blender], capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    run.out = out
+    return run
+
+
+@pytest.fixture(scope="session")
+def demo_capture(demo_run):
+    """The folder of the demo capture (demo_run), shared by the end-to-end tests that only read
+    what it wrote."""
+    return demo_run.out
 
 
 @pytest.fixture(scope="session")

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import sys
 import time
 from pathlib import Path
 
+from ..core.util.console import terminal
 from ..core.util.progress import CancelledError, TerminalProgress
 from .flags import add_option_flags, given_options, options_from_args
 
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
             print(
                 f"{what}: the stages it finished are kept in {checkpoints.folder}; "
                 "the same command with --resume continues from there",
-                file=sys.stderr,
+                file=terminal(),
             )
             if what == "cancelled":
                 return 130
@@ -131,22 +131,22 @@ def _run_capture(args: argparse.Namespace, checkpoints) -> int:
     print(
         f"captured {n} frames of {video.name} in {time.perf_counter() - start:.1f} s "
         + (f"(fit {1000 * t['fit'] / n:.1f} ms/frame); wrote:" if "fit" in t else "(resumed after the fit); wrote:"),
-        file=sys.stderr,
+        file=terminal(),
     )
     if checkpoints.loaded:
         chunks = sum(s.startswith("detect-") for s in checkpoints.loaded)
         names = {"fit": "initial fit", "hybrid": "HybridNet", "shape": "body fit", "refine": "optimization"}
         taken = [names.get(s, s) for s in checkpoints.loaded if not s.startswith("detect-")]
         taken = ([f"{chunks} detection chunk{'s' if chunks > 1 else ''}"] if chunks else []) + taken
-        print(f"resumed: {', '.join(taken)} taken from the interrupted run", file=sys.stderr)
+        print(f"resumed: {', '.join(taken)} taken from the interrupted run", file=terminal())
     for warning in result.warnings:
-        print(f"warning: {warning}", file=sys.stderr)
+        print(f"warning: {warning}", file=terminal())
     if "template_phenotype" in result.motion.extras:
         from ..core.fit.shape import body_summary
 
-        print(body_summary(str(result.motion.extras["template_phenotype"])), file=sys.stderr)
+        print(body_summary(str(result.motion.extras["template_phenotype"])), file=terminal())
     for p in paths.values():
-        print(f"  {p}")
+        print(f"  {p}", file=terminal(False))
     return 0
 
 
@@ -193,8 +193,8 @@ def run_refine_only(args: argparse.Namespace) -> int:
     print(
         f"refined {n} frames again in {time.perf_counter() - start:.1f} s "
         f"(optimization {result.timings.get('refine', 0.0):.1f} s); wrote:",
-        file=sys.stderr,
+        file=terminal(),
     )
     for p in paths.values():
-        print(f"  {p}")
+        print(f"  {p}", file=terminal(False))
     return 0

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 from ..core.pipeline.options import DEFAULT_FBX_PRESET, FBX_PRESETS
+from ..core.util.console import terminal
 from .flags import add_option_flags, options_from_args
 
 
@@ -68,10 +68,10 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"baked {len(motion)} frames onto {arm.name} ({used.name} map, {len(keys.bones)} bones, root motion on "
         f"{keys.root} x {keys.scale:.2f}) as action {action.name} in {seconds:.1f} s{missing}; wrote:",
-        file=sys.stderr,
+        file=terminal(),
     )
     for path, _ in writes:
-        print(f"  {path}")
+        print(f"  {path}", file=terminal(False))
     if args.save_map:
-        print(f"  {args.save_map}")
+        print(f"  {args.save_map}", file=terminal(False))
     return 0

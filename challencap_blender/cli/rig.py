@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
+from ..core.util.console import terminal
 from ..core.util.progress import TerminalProgress
 
 
@@ -48,11 +48,11 @@ def run(args: argparse.Namespace) -> int:
 
         scan = load_any_scan(args.scan, args.units, args.up, readers=scan_readers())
         for note in scan.notes:
-            print(f"{args.scan.name}: {note}", file=sys.stderr)
+            print(f"{args.scan.name}: {note}", file=terminal())
         rig = rig_scan(scan, transfer=TransferOptions(max_influences=args.max_influences), progress=progress)
     except KeyboardInterrupt:
         progress.close()
-        print("cancelled: nothing was written", file=sys.stderr)
+        print("cancelled: nothing was written", file=terminal())
         return 130
     finally:
         progress.close()
@@ -63,6 +63,6 @@ def run(args: argparse.Namespace) -> int:
         f"rigged {args.scan.name} ({r['vertices']} vertices) in {time.perf_counter() - start:.1f} s: "
         f"body fit {1000 * r['scan_to_body_mean_m']:.1f} mm mean, {100 * r['accepted_fraction']:.0f}% of "
         f"vertices weighted directly, the rest inpainted; wrote {args.out}",
-        file=sys.stderr,
+        file=terminal(),
     )
     return 0

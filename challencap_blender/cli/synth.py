@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
+from ..core.util.console import terminal
 from ..core.util.progress import TerminalProgress
 
 
@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         progress.close()
     seconds = time.perf_counter() - start
-    print(f"filmed {name}: {len(film.quats)} frames at {options.fps:g} fps in {seconds:.1f} s; wrote:", file=sys.stderr)
+    print(f"filmed {name}: {len(film.quats)} frames at {options.fps:g} fps in {seconds:.1f} s; wrote:", file=terminal())
     for p in paths.values():
-        print(f"  {p}")
+        print(f"  {p}", file=terminal(False))
     return 0

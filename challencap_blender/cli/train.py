@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
+from ..core.util.console import terminal
 from ..core.util.progress import TerminalProgress
 
 
@@ -46,13 +46,13 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{len(data)} training takes, {data.offsets[-1]} frames, {len(data.markers)} marker frames "
         f"({time.perf_counter() - start:.0f} s)",
-        file=sys.stderr,
+        file=terminal(),
     )
     try:
         run = TrainRun(args.device, args.resume, not args.quiet, args.ddp, cache_init_fits=True)  # the config's own set
-        out = train(config, args.out, data, run, log=lambda m: print(m, file=sys.stderr))
+        out = train(config, args.out, data, run, log=lambda m: print(m, file=terminal()))
     except KeyboardInterrupt:
-        print(f"interrupted: the last finished epoch is in {args.out}.ckpt (continue with --resume)", file=sys.stderr)
+        print(f"interrupted: the last finished epoch is in {args.out}.ckpt (continue with --resume)", file=terminal())
         return 130
-    print(f"trained in {time.perf_counter() - start:.0f} s; wrote {out}", file=sys.stderr)
+    print(f"trained in {time.perf_counter() - start:.0f} s; wrote {out}", file=terminal())
     return 0

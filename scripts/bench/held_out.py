@@ -16,7 +16,8 @@ Scored against the truth on the frames capture fitted (scripts/bench/twins.py's 
 root-aligned MPJPE and PA-MPJPE (mm), absolute MPJPE (final, mm), the frames whose whole body
 lies nearer the truth mirrored in depth (%), the limb-frames on a depth twin (%), and the
 frames fitted (%); the peer is mediapipe's world landmarks from the same capture (pelvis on the
-truth's). Writes results/held_out.json.
+truth's). A take where capture stops (no person detected) is noted and left out of every row.
+Writes results/held_out.json.
 """
 
 from __future__ import annotations
@@ -105,15 +106,25 @@ def main() -> None:
     columns = [*COLUMNS, "frames fitted (%)"]
     per_take = results.table("held-out rendered takes, each", ["take", "code", "method", *columns])
     means: dict[tuple[str, str], list[list[float]]] = {}
+    captured = {}
     for code, tree in sources.items():
         for take in takes:
-            motion = capture(take, args.out / code.split(" ")[0] / take.name, [], tree)
+            try:
+                captured[code, take] = capture(take, args.out / code.split(" ")[0] / take.name, [], tree)
+            except subprocess.CalledProcessError as exc:  # capture said why in one line (no person seen...)
+                reason = exc.stderr.decode(errors="replace").strip().splitlines()[-1]
+                results.note(f"{take.name} ({code}): {reason}")
+    scored = [t for t in takes if all((code, t) in captured for code in sources)]
+    for code in sources:
+        for take in scored:
+            motion = captured[code, take]
             share = fitted_share(motion)
             for stage, row in take_rows(take, motion, peer=code == "ours").items():
                 method = "mediapipe world landmarks" if stage == "mediapipe" else stage
                 per_take.add(take.name, "-" if stage == "mediapipe" else code, method, *row, share)
                 means.setdefault(("-" if stage == "mediapipe" else code, method), []).append([*row, share])
-    mean = results.table(f"held-out rendered takes (mean over {len(takes)} takes)", ["code", "method", *columns])
+    title = f"held-out rendered takes (mean over the {len(scored)} of {len(takes)} takes every code captured)"
+    mean = results.table(title, ["code", "method", *columns])
     for (code, method), rows in means.items():
         mean.add(code, method, *(float(np.nanmean(c)) if np.isfinite(c).any() else None for c in np.array(rows).T))
     mean.print()

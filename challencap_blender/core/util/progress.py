@@ -9,10 +9,11 @@ and formats it for Blender's status bar; ``TerminalProgress`` draws it as a bar 
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+
+from .console import terminal
 
 ProgressFn = Callable[[str, int, int], None]
 CancelFn = Callable[[], bool]
@@ -100,8 +101,9 @@ class ProgressState:
 
 
 class TerminalProgress:
-    """A tqdm bar per stage on stderr (stage name, done / total, rate); ``enabled=False`` draws
-    nothing. Also usable as a ``(done, total)`` callback through ``stage(name)``."""
+    """A tqdm bar per stage on the terminal's stderr (core.util.console.terminal): stage name,
+    done / total, rate; ``enabled=False`` draws nothing. Also usable as a ``(done, total)``
+    callback through ``stage(name)``."""
 
     def __init__(self, enabled: bool = True):
         self.enabled = enabled
@@ -120,7 +122,7 @@ class TerminalProgress:
                 total=total,
                 desc=f"{stage:>8}",
                 unit=STAGE_UNITS.get(stage, "it"),
-                file=sys.stderr,
+                file=terminal(),
                 dynamic_ncols=True,
                 leave=True,
             )
