@@ -58,10 +58,9 @@ def run(args: argparse.Namespace) -> int:
 
     created = check_output_folder(args.out)  # before any work, not after it
     checkpoints = Checkpoints.in_output(args.out, resume=args.resume)
-    if args.resume and not checkpoints.stages():
-        raise ValueError(
-            f"{args.out}: nothing to resume (no stages of an interrupted capture there); run it without --resume"
-        )
+    if args.resume and not checkpoints.stages():  # a run killed before its first checkpoint: start afresh
+        print(f"note: nothing to resume in {args.out} (no stages of an interrupted capture); starting afresh",
+              file=terminal())  # fmt: skip
     try:
         code = _run_capture(args, checkpoints)
     except (ValueError, FileNotFoundError):  # a bad input: nothing of the run is kept

@@ -124,9 +124,11 @@ def test_the_command_line_keeps_a_cancelled_capture_for_resume_then_finishes_it(
     assert (out / "motion.npz").is_file()
     assert not Checkpoints.in_output(out).folder.exists()  # complete: the checkpoints are gone
 
-    assert main(argv + ["--resume"]) == 2  # nothing left to resume
+    (out / "motion.npz").unlink()
+    assert main(argv + ["--resume"]) == 0  # nothing left to resume: a fresh capture, with a note
     err = capsys.readouterr().err
-    assert "nothing to resume" in err and len(err.strip().splitlines()) == 1
+    assert "nothing to resume" in err and "starting afresh" in err and "resumed:" not in err
+    assert (out / "motion.npz").is_file()
 
 
 @pytest.mark.parametrize("where", ["detect", "fit", "hybrid", "refine", "overlay"])

@@ -15,6 +15,7 @@ OUR_STDERR = (
     r"body (fitted to the clip|kept as given).*",
     r"warning: .*",
     r"resumed: .*",
+    r"note: .*",
 )
 
 
