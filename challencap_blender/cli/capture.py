@@ -133,10 +133,14 @@ def _run_capture(args: argparse.Namespace, checkpoints) -> int:
         file=terminal(),
     )
     if checkpoints.loaded:
-        chunks = sum(s.startswith("detect-") for s in checkpoints.loaded)
+        segments = sum(s.startswith("detect-") and "-seg-" in s for s in checkpoints.loaded)
+        chunks = sum(s.startswith("detect-") for s in checkpoints.loaded) - segments
         names = {"fit": "initial fit", "hybrid": "HybridNet", "shape": "body fit", "refine": "optimization"}
         taken = [names.get(s, s) for s in checkpoints.loaded if not s.startswith("detect-")]
-        taken = ([f"{chunks} detection chunk{'s' if chunks > 1 else ''}"] if chunks else []) + taken
+        plural = lambda n, what: f"{n} {what}{'s' if n > 1 else ''}"  # noqa: E731
+        taken = [
+            plural(n, what) for n, what in ((chunks, "detection chunk"), (segments, "detection segment")) if n
+        ] + taken
         print(f"resumed: {', '.join(taken)} taken from the interrupted run", file=terminal())
     for warning in result.warnings:
         print(f"warning: {warning}", file=terminal())

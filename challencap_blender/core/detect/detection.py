@@ -18,7 +18,7 @@ import contextlib
 import math
 import os
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -26,6 +26,7 @@ import numpy as np
 
 from ..model.landmarks import NUM_LANDMARKS
 from ..model.skeleton import NUM_JOINTS
+from ..util.digest import digest
 from ..util.progress import CancelFn, CancelledError, ProgressFn, check_cancel, no_progress
 from ..util.windows import Block, blocks
 from .blazepose.models import DEFAULT_POSE_MODEL
@@ -82,13 +83,21 @@ def detect_keypoints(
     progress: ProgressFn = no_progress,
     cancel: CancelFn | None = None,
     settings: DetectOptions | None = None,
+    on_segment: Callable[[int, Detections], None] | None = None,
 ) -> Detections:
     """BlazePose keypoints (and, as ``settings`` say, the subject's masks and its hands'
-    landmarks) for ``frames`` of ``video``, in one stream."""
+    landmarks) for ``frames`` of ``video``, in one stream; ``on_segment`` as detect_frames'."""
     info = probe(video)
     times: list[float] = []
     images = (frame for _, frame in iter_frames(video, frames, times=times))
-    found = detect_frames(images, len(frames), (info.width, info.height), progress, cancel, settings)
+    segment = None
+    if on_segment is not None:
+
+        def segment(start: int, d: Detections) -> None:
+            d.times = np.array(times[start : start + len(d.keypoints)], float)
+            on_segment(start, d)
+
+    found = detect_frames(images, len(frames), (info.width, info.height), progress, cancel, settings, segment)
     found.times = np.array(times[: len(found.keypoints)], float)
     return found
 
@@ -100,12 +109,15 @@ def detect_frames(
     progress: ProgressFn = no_progress,
     cancel: CancelFn | None = None,
     settings: DetectOptions | None = None,
+    on_segment: Callable[[int, Detections], None] | None = None,
 ) -> Detections:
     """Capture's detection pass on RGB frames (H, W, 3) uint8 of ``image_size`` = (width,
     height): at most ``count`` of them, in order (BlazePose's video-mode tracking). The time
     spent waiting for the next frame is reported as 'decode'. With ``settings.hands``,
     the hand landmarker also runs on the subject's hands (core/detect/fingers.py), timed as
-    'hands'."""
+    'hands'. ``on_segment(start, detections)``, where given, receives the frames detected since
+    the last segment every SEGMENT_SECONDS of work (start: the first one's position), so a
+    killed stream can be taken up where its last segment ends (detect_resumable)."""
     settings = settings or DetectOptions()
     segmentation, hands = settings.segmentation, settings.hands
     T = count
@@ -131,6 +143,7 @@ def detect_frames(
     ):
         progress("detect", 0, T)
         tick = time.perf_counter()
+        segment_start, segment_clock = 0, tick
         for t, frame in enumerate(images):
             if t >= T:
                 break
@@ -150,6 +163,16 @@ def detect_frames(
                 now, tick = tick, time.perf_counter()
                 timings["hands"] += tick - now
             progress("detect", t + 1, T)
+            if on_segment is not None and tick - segment_clock >= SEGMENT_SECONDS and n < T:
+                rows = slice(segment_start, n)
+                sil = None if masks is None else masks.build(scale, image_size).subset(rows)
+                on_segment(segment_start, Detections(
+                    kp[rows].copy(), conf[rows].copy(), sil, world[rows].copy(), dict(timings),
+                    landmarks[rows].copy(), landmarks_world[rows].copy(),
+                    None if hands_world is None else hands_world[rows].copy(),
+                    None if hands_pixels is None else hands_pixels[rows].copy(),
+                ))  # fmt: skip
+                segment_start, segment_clock = n, time.perf_counter()
     sil = None if masks is None else masks.build(scale, image_size)
     return Detections(
         kp[:n], conf[:n], sil, world[:n], timings, landmarks[:n], landmarks_world[:n],
@@ -159,6 +182,8 @@ def detect_frames(
 
 # --- long clips: overlapping chunks in several processes ---------------------------------------
 
+#: a stream with checkpoints saves what it detected at least this often (s of work): a kill loses no more
+SEGMENT_SECONDS = 10.0
 #: frames each chunk's process detects before its first kept frame (1 s at 30 fps): BlazePose's
 #: tracker and landmark smoothing settle there, and the chunks are stitched on them
 WARMUP_FRAMES = 30
@@ -290,6 +315,77 @@ def _box_at(previous: Detections, warmup: int) -> np.ndarray | None:
     return _last_box(_subset(previous, slice(0, len(previous.keypoints) - warmup + 1)))
 
 
+def _segment_name(name: str, start: int, stop: int) -> str:
+    return f"{name}-seg-{start:07d}-{stop:07d}"
+
+
+def _saved_segments(checkpoints, name: str, key: str) -> Detections | None:
+    """The segments of stream ``name`` saved from its first frame on, joined (None: none): each
+    next one must start at or before where the joined ones end (a resumed stream's segments
+    overlap by its warm-up) and is taken from there."""
+    spans = []
+    for stage in checkpoints.stages():
+        head, _, span = stage.rpartition("-seg-")
+        if head == name and len(span.split("-")) == 2:
+            spans.append(tuple(int(v) for v in span.split("-")))
+    parts, end = [], 0
+    for start, stop in sorted(spans):
+        if start > end or stop <= end:
+            continue
+        saved = checkpoints.load(_segment_name(name, start, stop), digest(key, start, stop))
+        if saved is None:
+            break
+        parts.append(_subset(detections_from_arrays(saved[0]), slice(end - start, None)))
+        end = stop
+    return _concat(parts, dict(parts[-1].timings)) if parts else None
+
+
+def detect_resumable(
+    video: Path,
+    frames: range,
+    progress: ProgressFn = no_progress,
+    cancel: CancelFn | None = None,
+    settings: DetectOptions | None = None,
+    checkpoints=None,
+    name: str = "detect",
+    key: str = "",
+) -> Detections:
+    """detect_keypoints that keeps its work as it goes: every SEGMENT_SECONDS the frames detected
+    since the last segment are saved into ``checkpoints`` (stage ``name``-seg-A-B, positions in
+    ``frames``, under ``key`` and the person followed). Resuming, the segments saved from the
+    first frame on are taken back and only the rest is detected, from WARMUP_FRAMES before it so
+    the tracker settles there; where those warm-up frames show another person than the segments,
+    the whole range is detected again. Without ``checkpoints``: detect_keypoints."""
+
+    settings = settings or DetectOptions()
+    if checkpoints is None:
+        return detect_keypoints(video, frames, progress, cancel, settings)
+    box = None if settings.subject_box is None else np.asarray(settings.subject_box, float)
+    key = digest(key, box)
+
+    def run(start: int, settings: DetectOptions) -> Detections:
+        def save(first: int, d: Detections) -> None:
+            a, b = start + first, start + first + len(d.keypoints)
+            checkpoints.save(_segment_name(name, a, b), digest(key, a, b), detections_arrays(d))
+
+        report = lambda stage, done, _total: progress(stage, start + done, len(frames))  # noqa: E731
+        return detect_keypoints(video, frames[start:], report, cancel, settings, save)
+
+    done = _saved_segments(checkpoints, name, key)
+    if done is None:
+        return run(0, settings)
+    k = len(done.keypoints)
+    if k >= len(frames):
+        return _subset(done, slice(0, len(frames)))
+    start = max(k - WARMUP_FRAMES, 0)
+    follow = _box_at(done, k - start) if box is not None else None
+    rest = run(start, replace(settings, subject_box=follow if follow is not None else settings.subject_box))
+    n = k - start
+    if n and same_person(_subset(done, slice(start, k)), _subset(rest, slice(0, n))) is False:
+        return run(0, settings)
+    return _concat([done, _subset(rest, slice(n, None))], dict(rest.timings))
+
+
 _shared: dict = {}  # in a worker process: its progress counters and the cancel flag
 
 
@@ -299,8 +395,8 @@ def _init_worker(counts, cancelled) -> None:
 
 def _detect_chunk(job: tuple) -> Detections:
     """One chunk in a worker process: (index, video, video frame range, DetectOptions, whether to
-    look for the subject near its box first)."""
-    index, video, frames, settings, near = job
+    look for the subject near its box first, Checkpoints or None, the chunk's name, its key)."""
+    index, video, frames, settings, near, checkpoints, name, key = job
     counts, cancelled = _shared.get("counts"), _shared.get("cancelled")
 
     def progress(_stage, done, _total):
@@ -310,7 +406,7 @@ def _detect_chunk(job: tuple) -> Detections:
     cancel = (lambda: cancelled.is_set()) if cancelled is not None else None
     if near and settings.subject_box is not None:
         settings = replace(settings, subject_box=_nearest_person(video, frames.start, settings.subject_box))
-    return detect_keypoints(video, frames, progress, cancel, settings)
+    return detect_resumable(video, frames, progress, cancel, settings, checkpoints, name, key)
 
 
 def _nearest_person(video: Path, frame: int, box: np.ndarray) -> np.ndarray | None:
@@ -363,10 +459,12 @@ def detect_video(
     total = sum(len(pass_.video_range(c)) for c in chunks)
     done_before = sum(len(pass_.video_range(chunks[i])) for i in pass_.results)
     # _detect_chunk's jobs (a chunk after the first looks for the chosen person near their box first)
-    jobs = [(i, video, pass_.video_range(chunks[i]), settings, chunks[i].first > 0) for i in todo]
+    jobs = [(i, video, pass_.video_range(chunks[i]), settings, chunks[i].first > 0, checkpoints,
+             chunk_name(chunks[i]), pass_.keys[i]) for i in todo]  # fmt: skip
     if runner is not None and n_workers > 1 and len(todo) > 1:
         offset = done_before
-        for job, d in runner(_detect_chunk, jobs):
+        remote = [(*job[:5], None, *job[6:]) for job in jobs]  # a cluster's task may not see this disk
+        for job, d in runner(_detect_chunk, remote):
             pass_.finished(job[0], d)
             offset += len(pass_.video_range(chunks[job[0]]))
             progress("detect", offset, total)
@@ -388,7 +486,6 @@ class _ChunkedPass:
     each finishes) and the stitching of the chunks into one take."""
 
     def __init__(self, video, frames, settings: DetectOptions, chunks, cancel, checkpoints, key: str):
-        from ..util.digest import digest
 
         self.video, self.frames, self.settings, self.chunks = video, frames, settings, chunks
         self.cancel, self.checkpoints = cancel, checkpoints
@@ -409,11 +506,15 @@ class _ChunkedPass:
         self.results[i] = d
         if self.checkpoints is not None:
             self.checkpoints.save(chunk_name(self.chunks[i]), self.keys[i], detections_arrays(d))
+            self.checkpoints.discard(f"{chunk_name(self.chunks[i])}-seg-")  # the whole chunk holds them
 
     def detect(self, c: Block, report, box) -> Detections:
-        """One chunk detected here, following the person in ``box`` (or whoever the tracker finds)."""
+        """One chunk detected here, following the person in ``box`` (or whoever the tracker finds),
+        its work saved as it goes (detect_resumable)."""
         settings = replace(self.settings, subject_box=box)
-        return detect_keypoints(self.video, self.video_range(c), report, self.cancel, settings)
+        i = self.chunks.index(c)
+        return detect_resumable(self.video, self.video_range(c), report, self.cancel, settings,
+                                self.checkpoints, chunk_name(c), self.keys[i])  # fmt: skip
 
     def in_this_process(self, todo: list[int], report) -> None:
         """The chunks ``todo`` one after another in this process; ``report(frames done)``."""

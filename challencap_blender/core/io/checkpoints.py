@@ -78,6 +78,12 @@ class Checkpoints:
         self.loaded.append(stage)
         return arrays, record.get("meta", {})
 
+    def discard(self, prefix: str) -> None:
+        """Remove the saved stages whose names start with ``prefix`` (superseded by a whole one)."""
+        for stage in self.stages():
+            if stage.startswith(prefix):
+                self.path(stage).unlink(missing_ok=True)
+
     def clear(self) -> None:
         """Remove the folder and everything in it (the capture is complete, or was a bad input)."""
         shutil.rmtree(self.folder, ignore_errors=True)

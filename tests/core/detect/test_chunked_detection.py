@@ -73,3 +73,48 @@ def test_every_chunk_follows_the_same_person(follow, small_chunks, two_people):
         wanted, elsewhere = truth[expected][frames][rows], truth[other][frames][rows]
         # the far performer is small: one stream's own error on them is ~20 px late in the clip
         assert _gap(part, wanted) < 40.0 and _gap(part, elsewhere) > 150.0, (name, follow)
+
+
+def test_a_stream_killed_mid_detection_resumes_from_its_last_segment(monkeypatch, tmp_path):
+    """One chunk (a clip under PARALLEL_MIN_FRAMES) saves its work every SEGMENT_SECONDS; killed
+    after 70 of 120 frames, a resumed pass takes the saved frames back (the one stream's, bit for
+    bit), detects only the rest from WARMUP_FRAMES before it, and matches one stream's keypoints."""
+    from support.looped_demo import assert_like_one_stream
+
+    from challencap_blender.core.io.checkpoints import Checkpoints
+    from challencap_blender.core.pipeline.demo import looped_demo_clip
+    from challencap_blender.core.util.progress import CancelledError
+
+    monkeypatch.setattr(detection, "SEGMENT_SECONDS", 0.3)
+    monkeypatch.setattr(detection, "WARMUP_FRAMES", 15)
+    path = looped_demo_clip(tmp_path / "looped.mp4", FRAMES)
+    one = detect_video(path, range(FRAMES), DetectOptions(workers=1))
+
+    seen = []
+
+    def killed_at_70(_stage, done, _total):
+        seen.append(done)
+        if done >= 70:
+            raise CancelledError("killed")
+
+    with pytest.raises(CancelledError):
+        detect_video(path, range(FRAMES), DetectOptions(workers=1), progress=killed_at_70,
+                     checkpoints=Checkpoints(tmp_path / "ck"), key="take")  # fmt: skip
+    store = Checkpoints(tmp_path / "ck", resume=True)
+    segments = [s for s in store.stages() if "-seg-" in s]
+    assert segments and all(s.startswith("detect-0000000-0000120-seg-") for s in segments)
+    saved_until = max(int(s.rsplit("-", 1)[1]) for s in segments)
+    assert 15 < saved_until <= 70
+
+    first_frames, original = [], detection.detect_keypoints
+
+    def counted(video, frames, *args, **kwargs):
+        first_frames.append(frames.start)
+        return original(video, frames, *args, **kwargs)
+
+    monkeypatch.setattr(detection, "detect_keypoints", counted)
+    resumed = detect_video(path, range(FRAMES), DetectOptions(workers=1), checkpoints=store, key="take")
+    assert first_frames == [saved_until - 15]  # only the rest, with its warm-up
+    assert any("-seg-" in s for s in store.loaded)
+    assert_like_one_stream(one, resumed, first_chunk=saved_until)
+    assert [s for s in store.stages() if "-seg-" in s] == [] and "detect-0000000-0000120" in store.stages()
