@@ -181,24 +181,11 @@ def load_contact_model(path: str | Path = CONTACT_MODEL) -> ContactModel:
 
 
 def fit_contact_model(features: np.ndarray, labels: np.ndarray, l2: float = 1e-3) -> ContactModel:
-    """Fit the logistic regression on features (N, F) and labels (N,) bool (scipy L-BFGS,
-    ``l2`` on the standardized weights)."""
-    from scipy.optimize import minimize
+    """Fit the logistic regression on features (N, F) and labels (N,) bool (util.logistic:
+    scipy L-BFGS, ``l2`` on the standardized weights)."""
+    from ..util.logistic import fit_logistic
 
-    x = np.asarray(features, float)
-    y = np.asarray(labels, float)
-    mean, scale = x.mean(0), np.maximum(x.std(0), 1e-6)
-    z = (x - mean) / scale
-
-    def loss(p):
-        s = z @ p[:-1] + p[-1]
-        prob = 1.0 / (1.0 + np.exp(-s))
-        nll = np.mean(np.logaddexp(0.0, s) - y * s) + l2 * (p[:-1] @ p[:-1])
-        g = np.concatenate([z.T @ (prob - y) / len(y) + 2 * l2 * p[:-1], [np.mean(prob - y)]])
-        return nll, g
-
-    res = minimize(loss, np.zeros(z.shape[1] + 1), jac=True, method="L-BFGS-B")
-    return ContactModel(mean, scale, res.x[:-1], float(res.x[-1]))
+    return ContactModel(*fit_logistic(features, labels, l2))
 
 
 def smooth_over_time(values: np.ndarray, fps: float, seconds: float = SMOOTH_SECONDS) -> np.ndarray:
