@@ -3,9 +3,9 @@ operators and the panel (MolecularNodes-style: each module lists its classes).""
 
 import bpy
 
-from . import capture_op, operators, props, ui
+from . import capture_op, operators, props, review, ui
 
-CLASSES = operators.classes + capture_op.classes + ui.classes
+CLASSES = operators.classes + capture_op.classes + review.classes + ui.classes
 
 
 def register():

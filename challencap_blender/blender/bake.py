@@ -105,7 +105,8 @@ def bake_motion(
 ):
     """Write ``motion`` onto ``arm_obj`` (built by build_rig, at the identity transform) as a new
     action named ``name`` (Blender makes it unique); the previous action is stashed, never lost.
-    camera_matrix (4, 4): the capture camera's Blender matrix_world. Returns the action."""
+    camera_matrix (4, 4): the capture camera's Blender matrix_world. The motion's trust is keyed
+    too, and the scene's doubtful-frame markers replaced (review.py). Returns the action."""
     import bpy
 
     scene = scene or bpy.context.scene
@@ -128,5 +129,9 @@ def bake_motion(
             write_fcurve(bag.new(path, c, bone), frames, rot[:, j, c])
     for c in range(3):
         write_fcurve(bag.new(f'pose.bones["{BONES[0]}"].location', c, BONES[0]), frames, root_loc[:, c])
+    from .review import add_trust, mark_doubtful_frames
+
+    add_trust(arm_obj, bag, frames, motion, write_fcurve)  # its trust curve, and markers where it doubts
+    mark_doubtful_frames(scene, motion, frame_start)
     set_scene_timing(scene, motion.fps, frame_start, T)
     return action

@@ -148,9 +148,17 @@ def _run_capture(args: argparse.Namespace, checkpoints) -> int:
         from ..core.fit.shape import body_summary
 
         print(body_summary(str(result.motion.extras["template_phenotype"])), file=terminal())
+    _print_review(result.motion)
     for p in paths.values():
         print(f"  {p}", file=terminal(False))
     return 0
+
+
+def _print_review(motion) -> None:
+    """The capture's review in one line: doubtful stretches, identity switches, flights, levels."""
+    from ..core.pipeline.trust import capture_report, report_line
+
+    print(f"review: {report_line(capture_report(motion))}", file=terminal())
 
 
 def _write_all(result, out: Path, options, progress) -> dict:
@@ -198,6 +206,7 @@ def run_refine_only(args: argparse.Namespace) -> int:
         f"(optimization {result.timings.get('refine', 0.0):.1f} s); wrote:",
         file=terminal(),
     )
+    _print_review(result.motion)
     for p in paths.values():
         print(f"  {p}", file=terminal(False))
     return 0

@@ -234,3 +234,40 @@ def test_our_bvh_reads_back_as_a_reference(exported, motion):
     # the spine of other rigs is not ours: the reader derives it as mid pelvis-neck
     truth[:, 1] = 0.5 * (truth[:, 0] + truth[:, 2])
     np.testing.assert_allclose(joints, truth, atol=1e-3)
+
+
+def test_the_trust_is_a_curve_and_its_doubtful_stretches_are_markers_to_jump_between(empty_scene, template, motion):
+    from dataclasses import replace
+
+    from challencap_blender.blender.review import MARKER_PREFIX, TRUST_PROPERTY, CHALLENCAP_OT_doubtful_frame, report_of
+
+    T = len(motion)
+    trust = np.full(T, 0.9)
+    trust[5:9] = [0.4, 0.2, 0.3, 0.45]  # worst at row 6: scene frame 7
+    trust[30] = 0.1  # scene frame 31
+    scored = replace(motion, extras={"trust": trust})
+    arm, _ = build_rig(template)
+    cam, _ = _world_joints(motion, template)
+    empty_scene.timeline_markers.new("a note of the animator's", frame=3)
+    bake_motion(arm, scored, cam, name="clip")
+    curve = next(fc for fc in action_fcurves(arm) if fc.data_path == f'["{TRUST_PROPERTY}"]')
+    np.testing.assert_allclose([curve.evaluate(f) for f in range(1, T + 1)], trust, atol=1e-6)
+    ours = sorted((m.frame, m.name) for m in empty_scene.timeline_markers if m.name.startswith(MARKER_PREFIX))
+    assert ours == [(7, f"{MARKER_PREFIX} 0.20"), (31, f"{MARKER_PREFIX} 0.10")]
+    report = report_of(arm)
+    assert report["doubtful_seconds"] == round(5 / FPS, 2) and len(report["doubtful_stretches"]) == 2
+
+    bpy.utils.register_class(CHALLENCAP_OT_doubtful_frame)
+    try:
+        empty_scene.frame_set(1)
+        assert bpy.ops.challencap.doubtful_frame(direction="NEXT") == {"FINISHED"} and empty_scene.frame_current == 7
+        assert bpy.ops.challencap.doubtful_frame(direction="NEXT") == {"FINISHED"} and empty_scene.frame_current == 31
+        assert bpy.ops.challencap.doubtful_frame(direction="NEXT") == {"CANCELLED"} and empty_scene.frame_current == 31
+        assert (
+            bpy.ops.challencap.doubtful_frame(direction="PREVIOUS") == {"FINISHED"} and empty_scene.frame_current == 7
+        )
+    finally:
+        bpy.utils.unregister_class(CHALLENCAP_OT_doubtful_frame)
+
+    bake_motion(arm, replace(motion, extras={"trust": np.full(T, 0.9)}), cam, name="clip")  # Refine Again: all trusted
+    assert [m.name for m in empty_scene.timeline_markers] == ["a note of the animator's"]

@@ -34,6 +34,7 @@ from ..util.digest import digest
 from ..util.progress import CancelFn, ProgressFn, check_cancel, no_progress, timed
 from .options import BLENDER_SENSOR_MM, CaptureOptions, provenance
 from .stages import check_device, solve_stages
+from .trust import frame_trust
 
 
 @dataclass
@@ -314,11 +315,13 @@ def _motion(job: _Job, camera: Camera, frames: range, seen: Observations, solved
         **fingers,
         **solved.extras,
     }
-    return Motion(
+    motion = Motion(
         quats=solved.quats, root_t=solved.root_t, conf=seen.confidence, fps=fps, rest_joints=solved.template.joints,
         K=camera.K, keypoints2d=seen.keypoints, keypoints_conf=seen.confidence, frame_indices=np.array(frames),
         image_size=(job.info.width, job.info.height), dist=camera.dist, extras=extras,
     )  # fmt: skip
+    motion.extras["trust"] = frame_trust(motion)
+    return motion
 
 
 def _inputs_key(video: Path, frames: range, template: Template) -> str:

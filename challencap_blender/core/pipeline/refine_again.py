@@ -17,6 +17,7 @@ from ..util.progress import CancelFn, ProgressFn
 from .capture import CaptureResult
 from .options import STAGES, CaptureOptions, parse_stages, provenance
 from .stages import finish_stages
+from .trust import frame_trust
 
 #: the options Refine Again may change: the optimization's and the wrist/ankle solve's weights,
 #: the smoothness, which terms run, and the outputs; anything else needs a new detection pass,
@@ -81,6 +82,7 @@ def refine_again(
     new_record = provenance(options, record.get("video"), demo=bool(record.get("demo")))
     extras |= finished | {"options": np.array(json.dumps(new_record)), "stages": np.array(",".join(options.stages))}
     new_motion = dc_replace(motion, quats=quats, root_t=root_t, extras=extras)
+    new_motion.extras["trust"] = frame_trust(new_motion)
     camera = inputs.camera
     fit = FitResult(*motion.skeleton.quats_to_angles(motion.extras["quats_init"]), motion.extras["root_t_init"],
                     np.asarray(motion.extras.get("fit_cost", np.zeros(len(motion)))),

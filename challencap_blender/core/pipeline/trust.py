@@ -155,3 +155,34 @@ def doubtful_stretches(trust: np.ndarray, threshold: float = DOUBTFUL, gap: int 
     cuts = np.flatnonzero(np.diff(low) > gap + 1)
     runs = np.split(low, cuts + 1)
     return [(int(r[0]), int(r[-1]), int(r[np.argmin(np.asarray(trust)[r])])) for r in runs]
+
+
+def capture_report(motion: Motion) -> dict:
+    """A capture's summary for the panel and the command line: its doubtful stretches (first,
+    last, worst video frame) and seconds, identity switches, flight phases and support levels."""
+    trust = np.asarray(motion.extras["trust"], float) if "trust" in motion.extras else frame_trust(motion)
+    frames = np.asarray(motion.frame_indices)
+    stretches = doubtful_stretches(trust)
+    return {
+        "frames": len(motion),
+        "doubtful_seconds": round(float((trust < DOUBTFUL).sum() / motion.fps), 2),
+        "doubtful_stretches": [[int(frames[a]), int(frames[b]), int(frames[w])] for a, b, w in stretches],
+        "identity_switches": int(len(np.asarray(motion.extras.get("identity_switches", [])))),
+        "flight_phases": int(len(np.asarray(motion.extras.get("flight_phases", np.zeros((0, 2)))).reshape(-1, 2))),
+        "support_levels": int(len(np.asarray(motion.extras.get("support_levels", np.zeros((0, 2)))).reshape(-1, 2))),
+    }
+
+
+def report_line(report: dict) -> str:
+    """capture_report in one line of text."""
+    stretches = report["doubtful_stretches"]
+    where = ", ".join(f"{a}-{b}" if a != b else f"{a}" for a, b, _ in stretches[:6]) + (
+        " ..." if len(stretches) > 6 else ""
+    )
+    doubt = (
+        f"{report['doubtful_seconds']:g} s doubtful in {len(stretches)} stretches (frames {where})"
+        if stretches
+        else "no doubtful frames"
+    )
+    return (f"{doubt}; {report['identity_switches']} identity switches, {report['flight_phases']} flight phases, "
+            f"{report['support_levels']} support levels")  # fmt: skip

@@ -16,6 +16,7 @@ OUR_STDERR = (
     r"warning: .*",
     r"resumed: .*",
     r"note: .*",
+    r"review: .*",
 )
 
 
