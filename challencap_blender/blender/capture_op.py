@@ -85,6 +85,7 @@ def apply_capture(context, job: BackgroundJob) -> tuple[set, str]:
     if state_dir is not None:
         arm[CAPTURE_DIR_PROP] = str(state_dir)
         arm[CAMERA_PROP] = cam.name
+    show_capture(context, arm, cam)
     T = len(job.result.motion)
     message = f"Captured {T} frames of {job.result.video.path.name} onto {arm.name} (action {action.name})"
     if "template_phenotype" in job.result.motion.extras:
@@ -94,6 +95,31 @@ def apply_capture(context, job: BackgroundJob) -> tuple[set, str]:
     for warning in job.result.warnings:
         message += f"; warning: {warning}"
     return {"FINISHED"}, message
+
+
+def _is_startup_cube(obj) -> bool:
+    """The factory startup file's cube, untouched (a user's own cube is left alone)."""
+    return (obj.name == "Cube" and obj.type == "MESH" and len(obj.data.vertices) == 8
+            and tuple(obj.location) == (0.0, 0.0, 0.0) and tuple(obj.scale) == (1.0, 1.0, 1.0))  # fmt: skip
+
+
+def show_capture(context, arm, cam) -> None:
+    """The result ready to play: the capture camera active and every 3D view looking through it
+    (the video as its background), the armature selected and active, the startup cube hidden,
+    the timeline at the clip's first frame, playback dropping frames to keep the clip's speed."""
+    scene = context.scene
+    scene.camera = cam
+    for obj in context.view_layer.objects:
+        obj.select_set(obj == arm)
+        if _is_startup_cube(obj):
+            obj.hide_set(True)
+    context.view_layer.objects.active = arm
+    scene.frame_set(scene.frame_start)
+    scene.sync_mode = "FRAME_DROP"
+    screen = getattr(context, "screen", None)
+    for area in screen.areas if screen is not None else ():
+        if area.type == "VIEW_3D":
+            area.spaces.active.region_3d.view_perspective = "CAMERA"
 
 
 def _job_from_settings(context) -> BackgroundJob:

@@ -9,7 +9,7 @@ preferences (device, weights)."""
 
 import bpy
 
-from ..core.pipeline.options import FRONT_ENDS, UNREACHABLE, option_leaves
+from ..core.pipeline.options import FRONT_ENDS, QUALITY_PRESETS, UNREACHABLE, option_leaves, quality_summary
 
 ADDON_PACKAGE = __package__.rpartition(".")[0]  # "challencap_blender", or bl_ext.<repo>.challencap_blender
 #: options kept in the add-on preferences (machine settings, not per scene)
@@ -33,6 +33,12 @@ def _property(leaf):
     if meta["choices"] is not None and leaf.kind == "str":
         acronyms = all(len(c) <= 4 for c in meta["choices"])  # FBX, GLB; but Lite, Full, Heavy alike
         items = [(c, c.upper() if acronyms else c.title(), f"{leaf.help}: {c}") for c in meta["choices"]]
+        if leaf.key == "quality":  # choosing a preset sets its options' controls
+            items = [(c, c.title(), quality_summary(c)) for c in meta["choices"]]
+            return bpy.props.EnumProperty(
+                name=name, description="a preset of the detector and the stages", items=items, default=leaf.default,
+                update=_apply_quality,
+            )  # fmt: skip
         return bpy.props.EnumProperty(name=name, description=leaf.help, items=items, default=leaf.default)
     if leaf.kind == "strs":
         items = [(c, c, c) for c in meta["choices"]]
@@ -49,6 +55,12 @@ def _property(leaf):
     if leaf.kind == "int":
         return bpy.props.IntProperty(name=name, description=leaf.help, default=default, **limits)
     return bpy.props.FloatProperty(name=name, description=leaf.help, default=default, precision=4, **limits)
+
+
+def _apply_quality(settings, _context) -> None:
+    """The chosen quality preset's values onto the panel's controls (each can still be changed)."""
+    for key, value in QUALITY_PRESETS[settings.quality].items():
+        setattr(settings, key, value)
 
 
 def panel_leaves():
@@ -89,8 +101,8 @@ def _settings_annotations() -> dict:
             items=[
                 ("DEFAULT", "Phone (60°)", "assume a phone's main camera: 60° across the longer image side"),
                 ("FOV", "Field of View", "horizontal field of view of the image width"),
-                ("LENS", "Focal Length", "lens focal length and sensor width, Blender's convention"),
-                ("INTRINSICS", "Intrinsics", "calibrated intrinsics in pixels"),
+                ("LENS", "Lens (mm)", "the lens's focal length and the sensor's width in mm, as Blender's camera"),
+                ("INTRINSICS", "I Have Calibration", "calibrated intrinsics in pixels: fx, fy, cx, cy"),
             ],
         ),
         frame_start=bpy.props.IntProperty(name="Start", default=0, min=0, description="first video frame"),
@@ -102,9 +114,6 @@ def _settings_annotations() -> dict:
         ),
         use_refine=bpy.props.BoolProperty(
             name="Robust Optimization", default=True, description="solve the motion against keypoints and silhouettes"
-        ),
-        show_advanced=bpy.props.BoolProperty(
-            name="Advanced", default=False, description="the solvers' settings (initial fit, optimization)"
         ),
         output_dir=bpy.props.StringProperty(
             name="Export To",

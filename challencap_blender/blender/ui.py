@@ -1,27 +1,23 @@
-"""The ChallenCap panel in the 3D viewport's sidebar (N panel, "ChallenCap" tab). Its option
-rows come from the options schema (core/pipeline/options.py), so a new option shows up here by itself."""
+"""The ChallenCap panel in the 3D viewport's sidebar (N panel, "ChallenCap" tab), in the order an
+animator works: Video, Character, Quality, Capture, Review, Export; every other setting under
+the Advanced sub-panel, closed until opened. Its option rows come from the options schema
+(core/pipeline/options.py), so a new option shows up under Advanced by itself."""
 
 import bpy
 
-from ..core.pipeline.options import option_leaves
+from ..core.pipeline.options import QUALITY_PRESETS, option_leaves, quality_summary
 from .props import panel_leaves
 
-#: options drawn in the main boxes, in this order; every other panel option goes under Advanced
-_MAIN = {
-    "video": ("keypoints_dir", "pose_model", "fix_label_flips", "person"),
-    "toggles": ("feet_on_ground", "up", "support_levels", "hands_feet", "hands"),
-    "stages": (
-        "smoothness",
-        "silhouettes",
-        "lambda_2d",
-        "lambda_t",
-        "lambda_s",
-        "lambda_w",
-        "lambda_c",
-        "lambda_g",
-        "lambda_flight",
-    ),
-}
+#: options the main panel draws itself; every other panel option goes under Advanced
+MAIN_KEYS = ("video", "person", "quality", "smoothness")
+#: Advanced's boxes: a title and the options in it, in this order (then every other option by group)
+ADVANCED_BOXES = (
+    ("Stages", ("use_hybrid", "use_refine", "silhouettes", "hands_feet", "hands", "pose_model", "fix_label_flips")),
+    ("World", ("feet_on_ground", "up", "support_levels")),
+    ("Energy weights", ("lambda_2d", "lambda_t", "lambda_s", "lambda_w", "lambda_c", "lambda_g", "lambda_flight")),
+    ("Input", ("keypoints_dir",)),
+)
+GROUP_TITLES = {"fit": "Initial fit", "optimization": "Robust optimization", "world": "World"}
 
 
 def _leaves(group: str):
@@ -29,7 +25,7 @@ def _leaves(group: str):
 
 
 class CHALLENCAP_PT_main(bpy.types.Panel):
-    """Template, video, camera, frames, stages, advanced settings; Rig Template, Capture, Export."""
+    """Video, Character, Quality, Capture, Review, Export (Advanced is its sub-panel)."""
 
     bl_label = "ChallenCap"
     bl_idname = "CHALLENCAP_PT_main"
@@ -39,31 +35,35 @@ class CHALLENCAP_PT_main(bpy.types.Panel):
 
     def draw(self, context):
         s = context.scene.challencap
-        for section in (_draw_template, _draw_video, _draw_stages, _draw_advanced, _draw_character_and_actions):
+        for section in (_draw_video, _draw_character, _draw_quality, _draw_capture):
             section(self.layout, s)
+        _draw_review(self.layout, context)
+        _draw_export(self.layout, s)
 
 
-def _draw_template(layout, s) -> None:
-    """The template: the default body's sliders, a mesh to rig, or a file."""
-    box = layout.box()
-    box.label(text="Template", icon="OUTLINER_OB_ARMATURE")
-    box.prop(s, "template_source", text="")
-    if s.template_source == "ANNY":
-        col = box.column(align=True)
-        for leaf in _leaves("body"):
-            col.prop(s, leaf.key, slider=True)
-    elif s.template_source == "OBJECT":
-        box.prop(s, "template_object")
-        box.operator("challencap.rig_template", icon="ARMATURE_DATA")
-    else:
-        box.prop(s, "template_file")
+class CHALLENCAP_PT_advanced(bpy.types.Panel):
+    """The stages, the world, the energy weights, the body's sliders and the solvers' settings."""
+
+    bl_label = "Advanced"
+    bl_idname = "CHALLENCAP_PT_advanced"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "ChallenCap"
+    bl_parent_id = "CHALLENCAP_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        _draw_advanced(self.layout, context.scene.challencap)
 
 
 def _draw_video(layout, s) -> None:
-    """The video, its camera, frames and person."""
+    """The video, its frames, its camera and the person to follow."""
     box = layout.box()
     box.label(text="Video", icon="FILE_MOVIE")
     box.prop(s, "video", text="")
+    row = box.row(align=True)
+    row.prop(s, "frame_start")
+    row.prop(s, "frame_end")
     box.prop(s, "camera_mode")
     if s.camera_mode == "FOV":
         box.prop(s, "fov_deg")
@@ -73,11 +73,6 @@ def _draw_video(layout, s) -> None:
         row.prop(s, "sensor_mm")
     elif s.camera_mode == "INTRINSICS":
         box.prop(s, "intrinsics")
-    row = box.row(align=True)
-    row.prop(s, "frame_start")
-    row.prop(s, "frame_end")
-    for key in _MAIN["video"][:-1]:  # the person last, with its Find People button
-        box.prop(s, key)
     row = box.row(align=True)
     row.prop(s, "person")
     row.operator("challencap.find_people", text="", icon="VIEWZOOM")
@@ -89,56 +84,97 @@ def _draw_video(layout, s) -> None:
             row.operator("challencap.pick_person", text=str(k + 1)).index = k + 1
 
 
-def _draw_stages(layout, s) -> None:
-    """The stages and their main weights."""
+def _draw_character(layout, s) -> None:
+    """Who the motion goes on: the default body, a scan to rig or a rig file, and a target armature."""
     box = layout.box()
-    box.label(text="Stages", icon="MODIFIER")
-    box.prop(s, "use_hybrid")
-    box.prop(s, "use_refine")
-    for key in _MAIN["toggles"]:
-        box.prop(s, key)
-    box.prop(s, "smoothness", slider=True)
-    if s.use_refine:
-        box.prop(s, "silhouettes")
+    box.label(text="Character", icon="POSE_HLT")
+    box.prop(s, "template_source", text="")
+    if s.template_source == "OBJECT":
+        box.prop(s, "template_object")
+        box.operator("challencap.rig_template", icon="ARMATURE_DATA")
+    elif s.template_source == "FILE":
+        box.prop(s, "template_file")
+    box.prop(s, "target_armature")
+    if s.target_armature is not None:
+        box.prop(s, "bone_map")
+        box.operator("challencap.retarget", icon="ACTION")
+
+
+def _draw_quality(layout, s) -> None:
+    """The quality preset, what it sets, and the smoothness."""
+    box = layout.box()
+    box.label(text="Quality", icon="SETTINGS")
+    box.row().prop(s, "quality", expand=True)
+    if s.quality in QUALITY_PRESETS:
         col = box.column(align=True)
-        col.label(text="Energy weights")
-        for key in _MAIN["stages"][2:]:
-            col.prop(s, key)
+        for part in quality_summary(s.quality).split(", "):
+            col.label(text=part)
+    box.prop(s, "smoothness", slider=True)
+
+
+def _draw_capture(layout, s) -> None:
+    """Capture (large), Refine Again and the running job's status."""
+    col = layout.column(align=True)
+    row = col.row(align=True)
+    row.scale_y = 2.0
+    row.operator("challencap.capture", icon="REC")
+    col.operator("challencap.refine_again", icon="FILE_REFRESH")
+    if s.status:
+        layout.label(text=s.status, icon="TIME")
+
+
+def _draw_review(layout, context) -> None:
+    """The active capture's report and the doubtful frames' jumps."""
+    from .review import report_of
+
+    report = report_of(context.active_object)
+    if report is None:
+        return
+    box = layout.box()
+    box.label(text="Review", icon="VIEWZOOM")
+    col = box.column(align=True)
+    stretches = report["doubtful_stretches"]
+    col.label(text=f"Doubtful: {report['doubtful_seconds']:g} s in {len(stretches)} stretches")
+    col.label(text=f"Identity switches: {report['identity_switches']}")
+    col.label(text=f"Flight phases: {report['flight_phases']}, support levels: {report['support_levels']}")
+    row = box.row(align=True)
+    row.operator("challencap.doubtful_frame", text="Previous", icon="TRIA_LEFT").direction = "PREVIOUS"
+    row.operator("challencap.doubtful_frame", text="Next", icon="TRIA_RIGHT").direction = "NEXT"
+
+
+def _draw_export(layout, s) -> None:
+    box = layout.box()
+    box.label(text="Export", icon="EXPORT")
+    box.prop(s, "output_dir")
+    box.prop(s, "fbx_preset")
+    box.operator("challencap.export", icon="EXPORT")
 
 
 def _draw_advanced(layout, s) -> None:
-    """Every other option, under Advanced."""
+    """Advanced's boxes, the default body's sliders, then every other option by group."""
+    shown = set(MAIN_KEYS)
+    for title, keys in ADVANCED_BOXES:
+        box = layout.box()
+        box.label(text=title)
+        col = box.column(align=True)
+        for key in keys:
+            col.prop(s, key)
+        shown.update(keys)
+    if s.template_source == "ANNY":
+        box = layout.box()
+        box.label(text="Default body")
+        col = box.column(align=True)
+        for leaf in _leaves("body"):
+            col.prop(s, leaf.key, slider=True)
+    group = None
     box = layout.box()
-    box.prop(s, "show_advanced", icon="TRIA_DOWN" if s.show_advanced else "TRIA_RIGHT", emboss=False)
-    if s.show_advanced:
-        shown = {k for keys in _MAIN.values() for k in keys}
-        group = None
-        for leaf in panel_leaves():
-            if leaf.key in shown or leaf.group in ("body", "camera", "export") or not leaf.meta["advanced"]:
-                continue
-            if leaf.group != group:
-                group = leaf.group
-                titles = {"fit": "Initial fit", "optimization": "Robust optimization", "world": "World"}
-                box.label(text=titles.get(group, group))
-            box.prop(s, leaf.key)
+    for leaf in panel_leaves():
+        if leaf.key in shown or leaf.group in ("body", "camera", "export"):
+            continue
+        if leaf.group != group:
+            group = leaf.group
+            box.label(text=GROUP_TITLES.get(group, group))
+        box.prop(s, leaf.key)
 
 
-def _draw_character_and_actions(layout, s) -> None:
-    """The target character, the status and the buttons."""
-    box = layout.box()
-    box.label(text="Character", icon="POSE_HLT")
-    box.prop(s, "target_armature")
-    box.prop(s, "bone_map")
-    box.operator("challencap.retarget", icon="ACTION")
-    if s.status:
-        layout.label(text=s.status, icon="TIME")
-    row = layout.row(align=True)
-    row.operator("challencap.capture", icon="REC")
-    row.operator("challencap.refine_again", icon="FILE_REFRESH")
-    col = layout.column(align=True)
-    col.prop(s, "output_dir")
-    col.prop(s, "fbx_preset")
-    col.operator("challencap.export", icon="EXPORT")
-
-
-classes = (CHALLENCAP_PT_main,)
+classes = (CHALLENCAP_PT_main, CHALLENCAP_PT_advanced)

@@ -322,17 +322,43 @@ def test_the_panel_draws_every_generated_option(addon):
     from types import SimpleNamespace
 
     from challencap_blender.blender.props import panel_leaves
-    from challencap_blender.blender.ui import CHALLENCAP_PT_main
+    from challencap_blender.blender.ui import classes
 
     s = addon.challencap
     drawn: list = []
-    s.show_advanced = True
+    s.target_armature = bpy.data.objects.new("target", bpy.data.armatures.new("target"))
     for source in ("ANNY", "OBJECT", "FILE"):
         for mode in ("DEFAULT", "FOV", "LENS", "INTRINSICS"):
             s.template_source, s.camera_mode = source, mode
-            CHALLENCAP_PT_main.draw(SimpleNamespace(layout=_Layout(drawn)), bpy.context)
+            for panel in classes:  # the main panel and Advanced
+                panel.draw(SimpleNamespace(layout=_Layout(drawn)), bpy.context)
+    s.target_armature = None
     assert {leaf.key for leaf in panel_leaves()} <= set(drawn)
-    assert {"challencap.capture", "challencap.export", "challencap.rig_template"} <= set(drawn)
+    assert {"challencap.capture", "challencap.export", "challencap.rig_template", "challencap.retarget"} <= set(drawn)
+
+
+def test_the_panel_is_in_the_animators_order_with_advanced_closed(addon):
+    from types import SimpleNamespace
+
+    from challencap_blender.blender.ui import CHALLENCAP_PT_advanced, CHALLENCAP_PT_main
+
+    drawn: list = []
+    CHALLENCAP_PT_main.draw(SimpleNamespace(layout=_Layout(drawn)), bpy.context)
+    order = [drawn.index(k) for k in ("video", "template_source", "quality", "challencap.capture", "challencap.export")]
+    assert order == sorted(order), drawn
+    assert "lambda_t" not in drawn and "body_height" not in drawn  # the raw weights and sliders are Advanced's
+    assert CHALLENCAP_PT_advanced.bl_parent_id == CHALLENCAP_PT_main.bl_idname
+    assert "DEFAULT_CLOSED" in CHALLENCAP_PT_advanced.bl_options
+
+
+def test_a_quality_preset_sets_the_panels_controls(addon):
+    from challencap_blender.core.pipeline.options import QUALITY_PRESETS
+
+    s = addon.challencap
+    for name, preset in QUALITY_PRESETS.items():
+        s.quality = name
+        assert all(getattr(s, k) == v for k, v in preset.items()), name
+    s.quality = "balanced"
 
 
 def test_find_people_shows_them_numbered_and_a_pick_sets_the_person(addon):

@@ -88,6 +88,11 @@ def test_the_addon_loads_through_the_legacy_path_and_its_panel_draws(window_run)
     assert np.abs(drawn - crop(before)).mean() > 5.0  # other contents than the tab it replaced
 
 
+def test_the_panel_is_in_the_animators_order_and_advanced_is_closed(window_run):
+    assert window_run["sections"] == ["video", "character", "quality", "capture", "review", "export"]
+    assert window_run["advanced_draws"] == 0  # only its header was drawn until someone opens it
+
+
 def test_capture_advances_in_the_status_bar_while_the_ui_keeps_running(window_run):
     run = window_run["capture"]
     assert run["in_subprocess"]  # the heavy stages in a child process, not a thread holding the GIL
@@ -96,6 +101,14 @@ def test_capture_advances_in_the_status_bar_while_the_ui_keeps_running(window_ru
     assert {"people", "detect", "refine"} <= stages and len(run["statuses"]) >= 6, run["statuses"]
     assert run["timer_gap_max_s"] <= 0.5, run["long_gaps"]  # timers kept firing: the UI responded
     assert {"cam01", "cam01_camera"} <= set(run["new_objects"])
+
+
+def test_after_a_capture_the_viewport_looks_through_the_capture_camera_ready_to_play(window_run):
+    shown = window_run["shown"]
+    assert shown["camera"] == "cam01_camera" and shown["perspective"] == "CAMERA", shown
+    assert shown["active"] == "cam01" and shown["cube_hidden"], shown
+    assert shown["frame"][0] == shown["frame"][1] and shown["frame"][2] > shown["frame"][1], shown
+    assert any(shown["background_images"]), shown  # the video behind the performer
 
 
 def test_ctrl_z_undoes_a_finished_capture(window_run):

@@ -104,6 +104,24 @@ def _record_panel_draws() -> None:
         return original_draw(self, context)
 
     ui.CHALLENCAP_PT_main.draw = recording_draw
+    sections = report.setdefault("sections", [])  # the main panel's boxes, in the order its first draw drew them
+    for name in ("_draw_video", "_draw_character", "_draw_quality", "_draw_capture", "_draw_review", "_draw_export"):
+        original = getattr(ui, name)
+
+        def recording_section(*args, _original=original, _name=name):
+            if len(drawn) == 1:
+                sections.append(_name.removeprefix("_draw_"))
+            return _original(*args)
+
+        setattr(ui, name, recording_section)
+    report["advanced_draws"] = 0  # a closed sub-panel draws its header only
+    original_advanced = ui.CHALLENCAP_PT_advanced.draw
+
+    def recording_advanced(self, context):
+        report["advanced_draws"] += 1
+        return original_advanced(self, context)
+
+    ui.CHALLENCAP_PT_advanced.draw = recording_advanced
 
 
 def _record_modal_events() -> None:
@@ -232,6 +250,19 @@ def steps():
     log(f"capture finished in {run_seconds:.1f} s; largest timer gap {report['capture']['timer_gap_max_s']}")
     yield 1.0
     screenshot("captured.png")
+    scene = bpy.context.scene
+    _, area, _, _ = view3d()
+    cube = scene.objects.get("Cube")
+    report["shown"] = {
+        "camera": scene.camera.name if scene.camera else None,
+        "perspective": area.spaces.active.region_3d.view_perspective,
+        "active": bpy.context.view_layer.objects.active.name if bpy.context.view_layer.objects.active else None,
+        "frame": [scene.frame_current, scene.frame_start, scene.frame_end],
+        "cube_hidden": cube is None or cube.hide_get(),
+        "background_images": [bool(b.clip or b.image) for b in scene.camera.data.background_images]
+        if scene.camera
+        else [],
+    }
     after_capture = state()
     win, area, region, sidebar = view3d()
     pointer_at(win, region)

@@ -152,11 +152,43 @@ class ExportOptions(OptionGroup):
     )
 
 
+#: what each --quality preset sets, where the option itself is not given (the panel's Quality)
+QUALITY_PRESETS = {
+    "fast": {"pose_model": "lite", "silhouettes": False, "hands_feet": False, "hands": False, "detect_max_side": 960},
+    "balanced": {
+        "pose_model": DEFAULT_POSE_MODEL,
+        "silhouettes": True,
+        "hands_feet": True,
+        "hands": False,
+        "detect_max_side": 0,
+    },
+    "best": {"pose_model": "full", "silhouettes": True, "hands_feet": True, "hands": True, "detect_max_side": 0},
+}
+
+
+def quality_summary(preset: str) -> str:
+    """What a quality preset sets, in words (the option's and the panel's help)."""
+    values = QUALITY_PRESETS[preset]
+    model = f"BlazePose {values['pose_model'].title()}"
+    parts = [model, "silhouettes (E_S)" if values["silhouettes"] else "no silhouettes",
+             "wrists and ankles from the hand and foot landmarks" if values["hands_feet"] else "wrists, ankles at rest",
+             "finger curls" if values["hands"] else "no fingers"]  # fmt: skip
+    if values["detect_max_side"]:
+        parts.append(f"frames shrunk to {values['detect_max_side']} px for the tracker")
+    return ", ".join(parts)
+
+
 @dataclass
 class CaptureOptions(OptionGroup):
     """Everything ``capture`` needs besides the video: the input, the template, the camera, the
     stages, and each stage's settings (module docstring)."""
 
+    quality: str = option(
+        "balanced",
+        help="a preset of the detector and the stages, each overridden by its own option where given: "
+        + "; ".join(f"{k}: {quality_summary(k)}" for k in QUALITY_PRESETS),
+        choices=tuple(QUALITY_PRESETS),
+    )
     template: str = option("anny", help="'anny' (the default body), a rig/template .npz or a scan file")
     frames: str | None = option(None, help="frame range, Python slice style 'A:B' (B exclusive)", metavar="A:B")
     keypoints_dir: str | None = option(
@@ -257,7 +289,10 @@ class CaptureOptions(OptionGroup):
     @classmethod
     def from_dict(cls, data: dict[str, Any], base: CaptureOptions | None = None) -> CaptureOptions:
         """Options from flat keys or nested groups over ``base`` (default: the defaults); an
-        unknown key is an error naming it and listing the allowed ones (schema.from_dict)."""
+        unknown key is an error naming it and listing the allowed ones (schema.from_dict). A
+        ``quality`` given sets its preset's options (QUALITY_PRESETS) that ``data`` does not give."""
+        if "quality" in data and data["quality"] in QUALITY_PRESETS:
+            data = {**QUALITY_PRESETS[data["quality"]], **data}
         return schema.from_dict(cls, data, base)
 
     def to_dict(self) -> dict[str, Any]:

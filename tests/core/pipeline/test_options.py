@@ -90,6 +90,22 @@ def test_from_dict_is_strict_and_round_trips():
     assert c.optimization.lambda_s == 0.1 and c.optimization.lambda_t == 10.0
 
 
+def test_a_quality_preset_sets_its_options_unless_they_are_given():
+    from challencap_blender.core.pipeline.options import QUALITY_PRESETS
+
+    assert CaptureOptions.from_dict({"quality": "balanced"}) == CaptureOptions()  # the defaults
+    for name, preset in QUALITY_PRESETS.items():
+        o = CaptureOptions.from_dict({"quality": name})
+        assert o.quality == name and all(getattr(o, k) == v for k, v in preset.items()), name
+    fast = CaptureOptions.from_dict({"quality": "fast", "pose_model": "heavy"})
+    assert fast.pose_model == "heavy" and not fast.silhouettes  # the option given wins over the preset
+    again = CaptureOptions.from_dict(json.loads(json.dumps(fast.to_dict())))  # a saved capture reruns as it ran
+    assert again == fast
+    assert CaptureOptions.from_dict({"quality": "fast"}, base=fast).pose_model == "lite"
+    with pytest.raises(ValueError, match="'quality'.*not one of fast, balanced, best"):
+        CaptureOptions.from_dict({"quality": "ultra"})
+
+
 def test_every_option_reaches_the_command_line(tmp_path):
     parser = build_parser()
     for leaf in option_leaves():
