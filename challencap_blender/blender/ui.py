@@ -107,7 +107,7 @@ def _draw_quality(layout, s) -> None:
     box.row().prop(s, "quality", expand=True)
     if s.quality in QUALITY_PRESETS:
         col = box.column(align=True)
-        for part in quality_summary(s.quality).split(", "):
+        for part in quality_summary(s.quality).split("; "):
             col.label(text=part)
     box.prop(s, "smoothness", slider=True)
 
@@ -136,7 +136,8 @@ def _draw_review(layout, context) -> None:
     stretches = report["doubtful_stretches"]
     col.label(text=f"Doubtful: {report['doubtful_seconds']:g} s in {len(stretches)} stretches")
     col.label(text=f"Identity switches: {report['identity_switches']}")
-    col.label(text=f"Flight phases: {report['flight_phases']}, support levels: {report['support_levels']}")
+    col.label(text=f"Flight phases: {report['flight_phases']}")
+    col.label(text=f"Support levels: {report['support_levels']}")
     row = box.row(align=True)
     row.operator("challencap.doubtful_frame", text="Previous", icon="TRIA_LEFT").direction = "PREVIOUS"
     row.operator("challencap.doubtful_frame", text="Next", icon="TRIA_RIGHT").direction = "NEXT"

@@ -167,15 +167,17 @@ QUALITY_PRESETS = {
 
 
 def quality_summary(preset: str) -> str:
-    """What a quality preset sets, in words (the option's and the panel's help)."""
+    """What a quality preset sets, in short words (the option's help; the panel lists them)."""
     values = QUALITY_PRESETS[preset]
-    model = f"BlazePose {values['pose_model'].title()}"
-    parts = [model, "silhouettes (E_S)" if values["silhouettes"] else "no silhouettes",
-             "wrists and ankles from the hand and foot landmarks" if values["hands_feet"] else "wrists, ankles at rest",
-             "finger curls" if values["hands"] else "no fingers"]  # fmt: skip
+    parts = [
+        f"BlazePose {values['pose_model'].title()}",
+        "silhouettes" if values["silhouettes"] else "no silhouettes",
+        "wrists, ankles solved" if values["hands_feet"] else "wrists, ankles at rest",
+        "finger curls" if values["hands"] else "no fingers",
+    ]
     if values["detect_max_side"]:
-        parts.append(f"frames shrunk to {values['detect_max_side']} px for the tracker")
-    return ", ".join(parts)
+        parts.append(f"{values['detect_max_side']} px frames")
+    return "; ".join(parts)
 
 
 @dataclass
@@ -186,7 +188,7 @@ class CaptureOptions(OptionGroup):
     quality: str = option(
         "balanced",
         help="a preset of the detector and the stages, each overridden by its own option where given: "
-        + "; ".join(f"{k}: {quality_summary(k)}" for k in QUALITY_PRESETS),
+        + " | ".join(f"{k}: {quality_summary(k)}" for k in QUALITY_PRESETS),
         choices=tuple(QUALITY_PRESETS),
     )
     template: str = option("anny", help="'anny' (the default body), a rig/template .npz or a scan file")
