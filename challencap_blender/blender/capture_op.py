@@ -141,7 +141,7 @@ def _job_from_settings(context) -> BackgroundJob:
         obj = settings.template_object
         if obj is None:
             raise ValueError("choose the template mesh")
-        scan, name = scan_from_object(obj), obj.name  # read here: bpy stays on the main thread
+        scan, name = scan_from_object(obj, settings.template_height), obj.name  # read here: bpy on the main thread
     threads = prefs.threads if prefs is not None and prefs.threads else 0
     stem = Path(video).stem
     task = CaptureWork(

@@ -10,13 +10,16 @@ from ..core.model.blender_space import BODY_TO_BLENDER
 from .jobs import BackgroundJob, JobOperator
 
 
-def scan_from_object(obj):
-    """A Scan of the object's own mesh (world space, Blender units: Z up, metres)."""
+def scan_from_object(obj, height: float = 0.0):
+    """A Scan of the object's own mesh (world space, Blender units: Z up, metres; ``height`` > 0:
+    scaled to stand that many metres tall, for a character modelled at any size)."""
     from ..rigging.scan import normalize_scan
     from .scan_import import mesh_arrays
 
     vertices, faces = mesh_arrays(obj, evaluated=False)
     unit = bpy.context.scene.unit_settings.scale_length or 1.0
+    if height > 0:
+        return normalize_scan(vertices, faces, up="z", source=obj.name, height=height)
     return normalize_scan(vertices * unit, faces, units="m", up="z", source=obj.name)
 
 
@@ -64,7 +67,7 @@ class CHALLENCAP_OT_rig_template(JobOperator, bpy.types.Operator):
         from ..rigging.transfer import TransferOptions
 
         obj = context.active_object
-        scan = scan_from_object(obj)  # read here: bpy stays on the main thread
+        scan = scan_from_object(obj, context.scene.challencap.template_height)  # bpy on the main thread
         transfer = TransferOptions(max_influences=self.max_influences or None)
         self._object_name = obj.name
         return BackgroundJob(

@@ -91,6 +91,7 @@ def _draw_character(layout, s) -> None:
     box.prop(s, "template_source", text="")
     if s.template_source == "OBJECT":
         box.prop(s, "template_object")
+        box.prop(s, "template_height")
         box.operator("challencap.rig_template", icon="ARMATURE_DATA")
     elif s.template_source == "FILE":
         box.prop(s, "template_file")

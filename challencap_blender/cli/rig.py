@@ -20,6 +20,15 @@ def add_parser(sub) -> None:
     rig.add_argument("scan", type=Path, help="the scan mesh")
     rig.add_argument("--out", type=Path, required=True, help="rig file to write (.npz)")
     rig.add_argument("--units", choices=("m", "cm", "mm"), help="scan units (default: detected from its size)")
+    size = rig.add_mutually_exclusive_group()
+    size.add_argument(
+        "--height",
+        type=float,
+        metavar="M",
+        help="the character's height in metres: a mesh in any units is scaled to it (instead of --units)",
+    )
+    size.add_argument("--scale", type=float, metavar="M_PER_UNIT",
+                      help="metres per file unit, for a mesh in any units (instead of --units)")  # fmt: skip
     rig.add_argument(
         "--up", choices=("y", "z", "-y", "-z", "x", "-x"), help="the scan's up axis (default: the longer of y and z)"
     )
@@ -46,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         from ..blender.scan_import import scan_readers
 
-        scan = load_any_scan(args.scan, args.units, args.up, readers=scan_readers())
+        scan = load_any_scan(args.scan, args.units, args.up, scan_readers(), args.height, args.scale)
         for note in scan.notes:
             print(f"{args.scan.name}: {note}", file=terminal())
         rig = rig_scan(scan, transfer=TransferOptions(max_influences=args.max_influences), progress=progress)
@@ -59,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     rig.save(args.out)
     r = rig.report
+    for warning in r.get("warnings", []):
+        print(f"warning: {args.scan.name}: {warning}", file=terminal())
     print(
         f"rigged {args.scan.name} ({r['vertices']} vertices) in {time.perf_counter() - start:.1f} s: "
         f"body fit {1000 * r['scan_to_body_mean_m']:.1f} mm mean, {100 * r['accepted_fraction']:.0f}% of "

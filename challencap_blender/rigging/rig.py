@@ -139,6 +139,7 @@ def rig_scan(
         accepted_fraction=float(accepted.mean()),
         vertices=int(len(scan.vertices)),
     )
+    report["warnings"] = proportion_warnings(report)
     return RiggedScan(
         scan.vertices,
         scan.faces,
@@ -151,6 +152,25 @@ def rig_scan(
         rest_quats,
         report,
     )
+
+
+#: a body fit further than this from the mesh on average (m), or fewer of its vertices weighted
+#: directly than this share, says the character is not built like a person (human scans, clothed
+#: and noisy, fit within 2 cm with over 80 % weighted directly: tests/rigging/test_rigging.py)
+FAR_FROM_HUMAN_M = 0.03
+FEW_ACCEPTED = 0.6
+
+
+def proportion_warnings(report: dict) -> list[str]:
+    """What to check on a character whose build the human body fit could not follow (big head,
+    short legs...): rigged anyway, with the joints where the nearest human build has them."""
+    if report["scan_to_body_mean_m"] <= FAR_FROM_HUMAN_M and report["accepted_fraction"] >= FEW_ACCEPTED:
+        return []
+    return [
+        f"its proportions are far from a human's (the body fit lies {1000 * report['scan_to_body_mean_m']:.0f} mm "
+        f"off on average, {100 * report['accepted_fraction']:.0f} % of the vertices took weights directly, the "
+        "rest were inpainted): check the elbows, knees and neck in a bent pose"
+    ]
 
 
 def _unpose(scan: Scan, body, weights: np.ndarray):
@@ -216,8 +236,9 @@ def rig_file_cached(
 
 
 def load_any_scan(
-    path: str | Path, units: str | None = None, up: str | None = None, readers: ScanReaders | None = None
-) -> Scan:
+    path: str | Path, units: str | None = None, up: str | None = None, readers: ScanReaders | None = None,
+    height: float | None = None, scale: float | None = None,
+) -> Scan:  # fmt: skip
     """A scan from OBJ / PLY / glTF / GLB / STL / OFF (trimesh), or from a format one of
     ``readers`` opens (FBX through Blender's importer: the front ends pass it)."""
     from .scan import load_scan, normalize_scan
@@ -228,10 +249,10 @@ def load_any_scan(
         if not Path(path).is_file():
             raise FileNotFoundError(f"scan {path}: no such file")
         vertices, faces = reader(Path(path))
-        return normalize_scan(vertices, faces, units or "m", up or "z", source=Path(path).name)
+        return normalize_scan(vertices, faces, units or "m", up or "z", Path(path).name, height, scale)
     if suffix == ".fbx":
         raise ValueError(
             f"{path}: FBX scans are read through Blender's importer; pass it as a reader "
             "(the command line and the add-on do) or export the scan as OBJ/PLY/glTF"
         )
-    return load_scan(path, units, up)
+    return load_scan(path, units, up, height, scale)

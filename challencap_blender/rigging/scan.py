@@ -126,9 +126,17 @@ def up_rotation(up: str) -> np.ndarray:
 
 
 def normalize_scan(
-    vertices: np.ndarray, faces: np.ndarray, units: str | None = None, up: str | None = None, source: str = ""
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    units: str | None = None,
+    up: str | None = None,
+    source: str = "",
+    height: float | None = None,
+    scale: float | None = None,
 ) -> Scan:
-    """Check a raw mesh and bring it to metres with a known up axis (module heuristics)."""
+    """Check a raw mesh and bring it to metres with a known up axis (module heuristics). A
+    character in any units: ``height`` (m) scales it so it stands that tall along its up axis,
+    or ``scale`` gives the metres per file unit; either replaces ``units``."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     name = source or "scan"
@@ -147,7 +155,10 @@ def normalize_scan(
     if not person.all():
         notes.append(f"left out of the body fit: {int((~person).sum())} loose or debris vertices (still weighted)")
     extent = float(np.ptp(v[person], axis=0).max())
-    if units is None:
+    if height is not None or scale is not None:
+        units, scale = _any_units(v[person], up, height, scale, name)
+        notes.append(f"units: {scale:g} m per file unit ({units})")
+    elif units is None:
         for unit, (lo, hi) in (("m", (0.5, 3.0)), ("cm", (50.0, 300.0)), ("mm", (500.0, 3000.0))):
             if lo <= extent <= hi:
                 units = unit
@@ -155,12 +166,12 @@ def normalize_scan(
         else:
             raise ScanError(
                 f"{name}: its longest side is {extent:g} file units - not a person in m, cm or mm; "
-                "give the units (--units m|cm|mm)"
+                "give the units (--units m|cm|mm), or its height (--height M) or scale (--scale M_PER_UNIT)"
             )
         notes.append(f"units: {units} (longest side {extent:g} file units)")
     elif units not in UNIT_SCALES:
         raise ScanError(f"units must be one of {', '.join(UNIT_SCALES)}, got {units!r}")
-    v = v * UNIT_SCALES[units]
+    v = v * (scale if scale is not None else UNIT_SCALES[units])
     size = float(np.ptp(v[person], axis=0).max())
     if not 0.3 <= size <= 3.5:
         raise ScanError(f"{name}: {size:.2f} m across in {units} - not a plausible person")
@@ -173,10 +184,29 @@ def normalize_scan(
     return Scan(v, f, units, up, up_rotation(up), source, notes, None if person.all() else person)
 
 
-def load_scan(path: str | Path, units: str | None = None, up: str | None = None) -> Scan:
+def _any_units(points: np.ndarray, up: str | None, height: float | None, scale: float | None, name: str):
+    """(label, metres per file unit) from a ``height`` (m, along the up axis: ``up``, or the
+    longer of y and z) or a ``scale``; ValueError for both, or for a value that is not positive."""
+    if height is not None and scale is not None:
+        raise ScanError(f"{name}: give its height or its scale, not both")
+    if scale is not None:
+        if not scale > 0:
+            raise ScanError(f"{name}: the scale must be positive (metres per file unit), got {scale}")
+        return f"scale {scale:g}", float(scale)
+    if not height > 0:
+        raise ScanError(f"{name}: the height must be positive (metres), got {height}")
+    ext = np.ptp(points, axis=0)
+    axis = "xyz".index((up or ("y" if ext[1] >= ext[2] else "z")).lstrip("-"))
+    return f"{ext[axis]:.3g} file units tall made {height:g} m", float(height / ext[axis])
+
+
+def load_scan(
+    path: str | Path, units: str | None = None, up: str | None = None, height: float | None = None,
+    scale: float | None = None,
+) -> Scan:  # fmt: skip
     """Read and normalize a scan file (see the module docstring for the heuristics)."""
     vertices, faces = read_mesh(path)
-    return normalize_scan(vertices, faces, units, up, source=Path(path).name)
+    return normalize_scan(vertices, faces, units, up, source=Path(path).name, height=height, scale=scale)
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -155,6 +155,19 @@ def test_units_up_and_bad_meshes():
         normalize_scan(v * 1e5, f)
     with pytest.raises(ScanError, match="plausible"):
         normalize_scan(v * 0.01, f, units="m")
+    # a character in any units: its height or its scale instead of the units
+    odd = v * 10.7 / 1.7  # 10.7 units tall, in no unit of length
+    with pytest.raises(ScanError, match="--height"):
+        normalize_scan(odd, f)
+    tall = normalize_scan(odd, f, height=1.2)
+    assert tall.up == "y" and np.ptp(tall.vertices[:, 1]) == pytest.approx(1.2)
+    assert "10.7 file units tall made 1.2 m" in tall.units
+    scaled = normalize_scan(odd, f, scale=0.1)
+    np.testing.assert_allclose(scaled.vertices, odd * 0.1)
+    with pytest.raises(ScanError, match="not both"):
+        normalize_scan(odd, f, height=1.2, scale=0.1)
+    with pytest.raises(ScanError, match="positive"):
+        normalize_scan(odd, f, height=-1.0)
 
 
 def test_closest_points_match_brute_force():
@@ -404,3 +417,26 @@ def test_a_dense_scan_is_fitted_to_a_sample_that_covers_it_and_a_small_one_to_ev
     cells, counts = np.unique(np.floor(dense / 0.05).astype(int), axis=0, return_counts=True)
     kept = {tuple(c) for c in np.floor(sample / 0.05).astype(int)}
     assert all(tuple(c) in kept for c in cells[counts >= 50])
+
+
+@pytest.mark.slow
+def test_a_stylized_character_in_arbitrary_units_rigs_with_a_warning_not_a_refusal():
+    """A big-headed, short-legged humanoid 10 units tall (no unit of length), Y up: refused
+    without a size, rigged with --height and a warning; its joints keep their order along the
+    body and its ankles are the character's own (its joints moved with the mesh)."""
+    from support.synthetic_scans import stylized_humanoid
+
+    from challencap_blender.core.model.skeleton import JOINT_INDEX as J
+
+    v, f, true_joints = stylized_humanoid(units_tall=10.0)
+    with pytest.raises(ScanError, match="--height"):
+        normalize_scan(v @ Z_TO_Y_UP.T, f)
+    rig = rig_scan(normalize_scan(v @ Z_TO_Y_UP.T, f, height=1.2, source="toon"))
+    assert rig.report["warnings"] and "far from a human" in rig.report["warnings"][0]
+    up = rig.joints[:, 1]  # metres, Y up
+    for a, b in (("neck", "pelvis"), ("l_hip", "l_knee"), ("l_knee", "l_ankle"), ("r_hip", "r_knee"),
+                 ("r_knee", "r_ankle"), ("l_shoulder", "l_elbow"), ("r_shoulder", "r_elbow")):  # fmt: skip
+        assert up[J[a]] > up[J[b]], (a, b, up.round(3))
+    truth = true_joints @ Z_TO_Y_UP.T * 1.2 / 10.0
+    ankles = [J["l_ankle"], J["r_ankle"]]  # (the hips and the neck land where a human's would: ~20 cm high)
+    assert np.linalg.norm(rig.joints[ankles] - truth[ankles], axis=1).max() < 0.03

@@ -106,3 +106,27 @@ def make_scan(
             keep &= np.linalg.norm(tri_centre - c, axis=1) > 0.02
         sf = sf[keep]
     return SyntheticScan(sv, sf, v, f, w, joints)
+
+
+def stylized_humanoid(units_tall: float = 10.0, head: float = 1.8, legs: float = 0.55):
+    """A cartoon-proportioned character from the average anny body: the head ``head`` times as
+    large about the neck, the legs ``legs`` times as long below the hips, the whole ``units_tall``
+    file units tall (no unit of length), Z up. Returns (vertices, faces, joints (15, 3) in the
+    same units: the true neck, hips, knees... moved with the mesh)."""
+    from challencap_blender.core.model.skeleton import JOINT_INDEX
+
+    v, f, _, joints = posed_anny(dict.fromkeys(("gender", "age", "muscle", "weight", "height", "proportions"), 0.5))
+    neck = joints[JOINT_INDEX["neck"]]
+    hip_z = joints[[JOINT_INDEX["l_hip"], JOINT_INDEX["r_hip"]], 2].mean()
+
+    def styled(p):
+        p = p.copy()
+        k = np.clip((p[:, 2] - neck[2]) / 0.06, 0, 1)[:, None]  # 0 below the neck, 1 a little above it
+        p = neck + (p - neck) * (1 + (head - 1) * k)
+        low = p[:, 2] < hip_z
+        p[low, 2] = hip_z - legs * (hip_z - p[low, 2])
+        return p
+
+    v, joints = styled(v), styled(joints)
+    floor, scale = v[:, 2].min(), units_tall / np.ptp(v[:, 2])
+    return (v - [0, 0, floor]) * scale, f, (joints - [0, 0, floor]) * scale
