@@ -30,6 +30,13 @@ def add_parser(sub) -> None:
         "output) with the option flags given: weights, --smoothness, --no-silhouettes, --no-feet-on-ground ...",
     )
     cap.add_argument(
+        "--pins",
+        type=Path,
+        metavar="PINS_JSON",
+        help="with --refine-only: poses an animator pinned on some frames (core/io/pins.py), held by E_pin while "
+        "the whole clip is solved again; kept as DIR/pins.json, so later refines hold them too",
+    )
+    cap.add_argument(
         "--resume",
         action="store_true",
         help="continue a capture into --out that crashed or was cancelled, from the stages it finished "
@@ -51,6 +58,8 @@ def run(args: argparse.Namespace) -> int:
     it is still empty), then the capture; ``--refine-only`` goes to run_refine_only."""
     if args.refine_only is not None:
         return run_refine_only(args)
+    if args.pins is not None:
+        raise ValueError("--pins goes with --refine-only DIR (pins are set on a finished capture)")
     if args.out is None:
         raise ValueError("give --out DIR, the folder to write the capture into")
     from ..core.io.checkpoints import Checkpoints
@@ -194,10 +203,19 @@ def run_refine_only(args: argparse.Namespace) -> int:
     out = args.out or folder
     progress = TerminalProgress(enabled=not args.quiet)
     start = time.perf_counter()
+    pins = None
+    if args.pins is not None:
+        from ..core.io.pins import load_pins
+
+        pins = load_pins(args.pins)
     try:
-        result = refine_again(folder, given_options(args), progress=progress)
+        result = refine_again(folder, given_options(args), progress=progress, pins=pins)
         options = CaptureOptions.from_dict(result.provenance["options"])
         paths = _write_all(result, out, options, progress)
+        if pins is not None:
+            from ..core.io.pins import PINS_FILE, save_pins
+
+            paths["pins"] = save_pins(Path(out) / PINS_FILE, pins)
     finally:
         progress.close()
     n = len(result.motion)

@@ -57,6 +57,7 @@ class Observations:
     distortion: np.ndarray | None = None
     fps: float | None = None
     image_up: np.ndarray | None = None
+    pins: tuple[np.ndarray, np.ndarray] | None = None
 
     #: fields that are the whole take's, not per frame
     _WHOLE_TAKE = ("distortion", "fps", "image_up")
@@ -87,7 +88,7 @@ class Observations:
                 out[f.name] = value
             elif f.name == "silhouettes":
                 out[f.name] = value.subset(rows)
-            elif f.name == "hands":
+            elif f.name in ("hands", "pins"):
                 out[f.name] = tuple(a[rows] for a in value)
             else:
                 out[f.name] = value[rows]

@@ -55,6 +55,7 @@ class Problem:
     flight_target: np.ndarray | None = None  # (T, 3) the free-fall parabola of the CoM (refit per round)
     up: np.ndarray | None = None  # (3,) unit, camera frame (E_G's gravity is -G·up)
     fps: float = 30.0
+    pin_joints: np.ndarray | None = None  # (T, 15, 3) the pinned poses' joints, camera frame (NaN: not pinned)
 
     def uses(self, term: str) -> bool:
         weight = {
@@ -65,6 +66,7 @@ class Problem:
             "world": self.opts.lambda_w,
             "contact": self.opts.lambda_c + self.opts.lambda_g,
             "flight": self.opts.lambda_flight,
+            "pin": self.opts.lambda_pin,
         }[term]
         if term == "silhouette" and self.surface is None:
             return False
@@ -73,6 +75,8 @@ class Problem:
         if term == "contact" and self.contact_weight is None:
             return False
         if term == "flight" and (self.flight_target is None or not (self.flight_phase >= 0).any()):
+            return False
+        if term == "pin" and self.pin_joints is None:
             return False
         return term in self.opts.terms and weight > 0
 
@@ -121,6 +125,25 @@ def beside(frames: int, fn, *args):
     return done
 
 
+def target_term(p: Problem, pose: Pose, jac: str | None):
+    """E_3D's residuals (T, m) and Jacobian (T, m, 28): the observable joint angles and the root
+    rotation (chordal) minus HybridNet's, in units of ``sigma_angle`` radians."""
+    T, s_ang = len(pose.R), 1.0 / p.opts.sigma_angle
+    r = np.concatenate(
+        [
+            (pose.theta[:, OBSERVABLE_DOF] - p.theta_hat[:, OBSERVABLE_DOF]) * s_ang,
+            (pose.R - p.R_hat).reshape(T, 9) * s_ang,
+        ],
+        axis=1,
+    )
+    J = None
+    if jac:
+        J = np.zeros((T, r.shape[1], POSE_PARAMS))
+        J[:, np.arange(len(OBSERVABLE_DOF)), 6 + np.arange(len(OBSERVABLE_DOF))] = s_ang
+        J[:, len(OBSERVABLE_DOF) :, 0:3] = skew_columns(pose.R) * s_ang
+    return r, J
+
+
 def evaluate_terms(p: Problem, pose: Pose, jac: str | None = "pose"):
     """Residuals and Jacobians of every active term: (per-frame blocks [(name, r (T, m), J (T, m, 28))],
     coupled blocks [(name, r (T-1, m), Ja, Jb)] with Ja/Jb the Jacobians wrt frames t and t+1).
@@ -131,20 +154,8 @@ def evaluate_terms(p: Problem, pose: Pose, jac: str | None = "pose"):
     single, coupled = [], []
     s_ang = 1.0 / o.sigma_angle
     if p.uses("3d"):
-        r = np.concatenate(
-            [
-                (pose.theta[:, OBSERVABLE_DOF] - p.theta_hat[:, OBSERVABLE_DOF]) * s_ang,
-                (pose.R - p.R_hat).reshape(T, 9) * s_ang,
-            ],
-            axis=1,
-        )
-        J = None
-        if jac:
-            J = np.zeros((T, r.shape[1], POSE_PARAMS))
-            J[:, np.arange(len(OBSERVABLE_DOF)), 6 + np.arange(len(OBSERVABLE_DOF))] = s_ang
-            J[:, len(OBSERVABLE_DOF) :, 0:3] = skew_columns(pose.R) * s_ang
-        single.append(("3d", r, J))
-    need_fk = p.uses("2d") or p.uses("silhouette") or p.uses("world") or p.uses("contact") or p.uses("flight")
+        single.append(("3d", *target_term(p, pose, jac)))
+    need_fk = any(p.uses(term) for term in ("2d", "silhouette", "world", "contact", "flight", "pin"))
     glob = None
     if need_fk and p.kp_surface is not None and p.uses("2d"):
         pos, axes, glob = fk_with_axes(p.skeleton, pose.R, pose.t, pose.theta, rotations=True)
@@ -162,6 +173,8 @@ def evaluate_terms(p: Problem, pose: Pose, jac: str | None = "pose"):
             coupled.append(slide)
     if p.uses("flight"):
         single.append(("flight", *flight_term(p, pose, pos, axes, jac)))
+    if p.uses("pin"):
+        single.append(("pin", *pin_term(p, pose, pos, axes, jac)))
     if p.uses("2d"):
         points, Jpoints = keypoint_points(p, pose, pos, axes, jac, glob)
         uv, D = projection_jacobian(points, p.K)
@@ -259,6 +272,18 @@ def flight_term(p: Problem, pose: Pose, pos: np.ndarray, axes: np.ndarray, jac: 
         return r, None
     Jpos = pose_jacobian(pos, axes, pose.t)  # (T, 15, 3, 28)
     return r, np.einsum("j,tjap->tap", COM_WEIGHTS, Jpos) * scale[..., None]
+
+
+def pin_term(p: Problem, pose: Pose, pos: np.ndarray, axes: np.ndarray, jac: str | None):
+    """E_pin's residuals (T, 45) and Jacobian (T, 45, 28): on pinned frames the joints minus
+    the pinned pose's, in units of ``sigma_pin`` metres, weighted by ``lambda_pin``; zero on the others."""
+    o = p.opts
+    pinned = np.isfinite(p.pin_joints).all(axis=(1, 2))
+    scale = np.where(pinned, np.sqrt(o.lambda_pin) / o.sigma_pin, 0.0)[:, None, None]  # (T, 1, 1)
+    r = ((pos - np.nan_to_num(p.pin_joints)) * scale).reshape(len(pos), -1)
+    if not jac:
+        return r, None
+    return r, (pose_jacobian(pos, axes, pose.t) * scale[..., None]).reshape(len(pos), -1, POSE_PARAMS)
 
 
 def retarget_flight(p: Problem, pose: Pose) -> None:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from ..util.schema import OptionGroup, option
 
-TERMS = ("3d", "2d", "temporal", "silhouette", "world", "contact", "flight")
+TERMS = ("3d", "2d", "temporal", "silhouette", "world", "contact", "flight", "pin")
 
 
 @dataclass
@@ -85,6 +85,20 @@ class RefineOptions(OptionGroup):
         min=0.0,
     )
     sigma_flight: float = option(0.02, help="metres: unit of E_G's centre-of-mass residuals", min=1e-9, advanced=True)
+    lambda_pin: float = option(
+        100.0,
+        help="weight of E_pin: on the frames an animator pinned (--pins), the joints stay at the pinned pose's "
+        "(strong: the animator's word wins over the keypoints and the feet's contacts)",
+        min=0.0,
+    )
+    sigma_pin: float = option(0.01, help="metres: unit of E_pin's joint residuals", min=1e-9, advanced=True)
+    pin_reach: float = option(
+        0.5,
+        help="seconds either side of a pin over which its correction of HybridNet's pose fades out (E_3D's "
+        "target and the start follow it there, so the neighbouring frames move with the pin)",
+        min=0.0,
+        advanced=True,
+    )
     keypoint_model: str = option(
         "landmarks",
         help="what E_2D (and the initial fit) project: 'landmarks' (mediapipe's own landmark definitions on "

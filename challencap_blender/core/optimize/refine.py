@@ -182,6 +182,41 @@ class _Solve:
     options: RefineOptions
     ground: np.ndarray | None
     world: object | None = None
+    pin_joints: np.ndarray | None = None  # (T, 15, 3) E_pin's targets, NaN where not pinned
+
+
+def pinned_targets(skeleton: Skeleton, quats_hat: np.ndarray, root_t: np.ndarray, pin_quats: np.ndarray,
+                   pin_root_t: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """HybridNet's motion (T, 15, 4) and the translation (T, 3) moved towards the pins (T, 15, 4)
+    and (T, 3) (NaN rows: not pinned): each pin's correction (joint angles, root rotation,
+    translation) weighted 1 at the pin and falling linearly to 0 ``reach`` frames away, the
+    weights of pins in reach of a frame normalized where they sum over 1 (so between two pins the
+    corrections blend); the pinned frames take the pins themselves. Returns them with the pinned
+    poses' joints (T, 15, 3), NaN where not pinned."""
+    from scipy.spatial.transform import Rotation
+
+    T = len(quats_hat)
+    pinned = np.flatnonzero(np.isfinite(pin_quats).all(axis=(1, 2)) & np.isfinite(pin_root_t).all(axis=1))
+    joints = np.full((T, NUM_JOINTS, 3), np.nan)
+    if not len(pinned):
+        return quats_hat, root_t, joints
+    theta, rv = skeleton.quats_to_angles(quats_hat)
+    pin_theta, pin_rv = skeleton.quats_to_angles(pin_quats[pinned])
+    turn = (Rotation.from_rotvec(pin_rv) * Rotation.from_rotvec(rv[pinned]).inv()).as_rotvec()  # (P, 3)
+    d_theta, d_t = pin_theta - theta[pinned], pin_root_t[pinned] - root_t[pinned]
+    w = np.clip(1.0 - np.abs(np.arange(T)[:, None] - pinned[None]) / max(reach, 1), 0.0, None)  # (T, P)
+    w /= np.maximum(w.sum(1, keepdims=True), 1.0)
+    theta = np.clip(theta + w @ d_theta, skeleton.lower, skeleton.upper)
+    rv = (Rotation.from_rotvec(w @ turn) * Rotation.from_rotvec(rv)).as_rotvec()
+    root_t = root_t + w @ d_t
+    theta[pinned], rv[pinned], root_t[pinned] = (
+        np.clip(pin_theta, skeleton.lower, skeleton.upper),
+        pin_rv,
+        pin_root_t[pinned],
+    )
+    quats = skeleton.angles_to_quats(theta, rv)
+    joints[pinned] = skeleton.joints_from_quats(quats[pinned], root_t[pinned])
+    return quats, root_t, joints
 
 
 def _as_float(observations: Observations) -> Observations:
@@ -223,7 +258,9 @@ def refine_motion(
     phases (E_G, with ``lambda_flight`` > 0). The silhouettes stay in the video's
     pixels; with the observations' ``distortion`` they are moved into the keypoints' undistorted
     pixel space one window at a time (an undistorted copy of a long take's masks would double
-    their memory)."""
+    their memory). The observations' ``pins`` (an animator's poses: quats (T, 15, 4), root_t
+    (T, 3), NaN on the frames not pinned) are held by E_pin on their joints, with HybridNet's pose
+    corrected towards them over ``pin_reach`` seconds either side (pinned_targets)."""
     o = options or RefineOptions()
     quats_hat = np.asarray(quats_hat, float)
     T = len(quats_hat)
@@ -232,7 +269,11 @@ def refine_motion(
     ground, world = _ground_and_world(ground)
     _check_inputs(quats_hat, root_t, seen, ground, world)
     skeleton, template = _split_body(body)
-    solve = _Solve(skeleton, template, K, o, ground, world)
+    pin_joints = None
+    if seen.pins is not None and "pin" in o.terms and o.lambda_pin > 0:
+        reach = int(round(o.pin_reach * (float(seen.fps) if seen.fps else 30.0)))
+        quats_hat, root_t, pin_joints = pinned_targets(skeleton, quats_hat, root_t, *seen.pins, reach=reach)
+    solve = _Solve(skeleton, template, K, o, ground, world, pin_joints)
     if o.window_frames and o.window_frames < T:
         return _refine_in_windows(solve, quats_hat, root_t, seen, progress)
     return _refine_one(solve, quats_hat, root_t, seen, progress)
@@ -309,6 +350,8 @@ def _refine_in_windows(
             step = lambda d, n, i=i: progress(i * n + d, len(windows) * n)  # noqa: E731
         cut = slice(first, last)
         part = solve if solve.world is None else replace(solve, world=solve.world.frames(cut))
+        if solve.pin_joints is not None:
+            part = replace(part, pin_joints=solve.pin_joints[cut])
         r = _refine_one(part, quats_hat[cut], root_t[cut], seen.frames(cut), step)
         q = Rotation.from_rotvec(r.root_rotvec).as_quat()  # xyzw; only blended, never returned as is
         shared = done_to - first
@@ -341,6 +384,7 @@ def _refine_one(solve: _Solve, quats_hat: np.ndarray, root_t: np.ndarray, seen: 
     if seen.silhouettes is not None and seen.distortion is not None:
         seen = replace(seen, silhouettes=seen.silhouettes.undistort(solve.K, seen.distortion))
     p = _build_problem(skeleton, solve.K, quats_hat, seen, solve.template, o, solve.ground, solve.world)
+    p.pin_joints = solve.pin_joints
     pose = Pose(p.R_hat.copy(), root_t.copy(), p.theta_hat.copy())
     if p.surface is not None:
         select_boundary(p, pose)
@@ -408,6 +452,8 @@ def energy_terms(
     ground, world = _ground_and_world(ground)
     p = _build_problem(skeleton, K, np.asarray(quats_hat, float), seen, template, o, ground, world)
     theta, rv, t = pose
+    if seen.pins is not None:  # E_pin's targets: the pinned poses' joints
+        p.pin_joints = pinned_targets(skeleton, np.asarray(quats_hat, float), np.asarray(t, float), *seen.pins, 0)[2]
     state = Pose(rotvec_to_rotmat(np.asarray(rv, float)), np.asarray(t, float), np.asarray(theta, float))
     b = boundary_from or pose  # E_G's parabola is fitted there too (fixed, as within an LM round)
     retarget_flight(

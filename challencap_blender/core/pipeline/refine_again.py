@@ -12,6 +12,7 @@ from ..detect.video import probe
 from ..fit.options import FitResult
 from ..io.detections import REFINE_INPUTS, RefineInputs
 from ..io.motion import Motion
+from ..io.pins import PINS_FILE, load_pins, pin_arrays
 from ..optimize.world import world_warnings
 from ..util.progress import CancelFn, ProgressFn
 from .capture import CaptureResult
@@ -33,12 +34,15 @@ def refine_again(
     overrides: dict | None = None,
     progress: ProgressFn | None = None,
     cancel: CancelFn | None = None,
+    pins: dict | None = None,
 ) -> CaptureResult:
     """Run a capture's robust optimization again, alone, from what its folder saved (motion.npz
     and detections.npz: no detection, no fit, no HybridNet), with ``overrides`` (option keys as
     CaptureOptions.from_dict takes them) over the capture's own options. Only the optimization's
     weights, the smoothness, silhouettes / feet on ground / hands and feet and the outputs may
-    change (REFINE_AGAIN_*); ValueError names any other. Returns the new CaptureResult (its
+    change (REFINE_AGAIN_*); ValueError names any other. ``pins`` ({video frame: (quats (15, 4),
+    root_t (3,))}, core/io/pins.py; default: the folder's own pins.json, if any) are held by E_pin,
+    and the motion records their frames (``pinned_frames``). Returns the new CaptureResult (its
     motion keeps every earlier stage's keys, with the new options recorded); write it with
     write_outputs."""
     from dataclasses import replace as dc_replace
@@ -48,6 +52,11 @@ def refine_again(
     folder = Path(folder)
     inputs = RefineInputs.load(folder / REFINE_INPUTS)
     motion = Motion.load(folder / "motion.npz")
+    if pins is None and (folder / PINS_FILE).is_file():
+        pins = load_pins(folder / PINS_FILE)  # pins survive every later Refine Again
+    if pins:
+        seen = inputs.observations
+        inputs = dc_replace(inputs, observations=dc_replace(seen, pins=pin_arrays(pins, motion.frame_indices)))
     record = json.loads(str(motion.extras["options"]))
     base = CaptureOptions.from_dict(record["options"])
     options = CaptureOptions.from_dict(dict(overrides or {}), base)
@@ -61,6 +70,8 @@ def refine_again(
             "needs a new capture (detection, fit or HybridNet)"
         )
     options.stages = parse_stages(tuple(sorted(set(options.stages) | {"refine"}, key=STAGES.index)))
+    if pins and "pin" not in options.optimization.terms:  # a capture saved before E_pin existed
+        options.optimization.terms = (*options.optimization.terms, "pin")
     video = Path(str(motion.extras.get("source_video", "")))
     if not video.is_file():
         raise FileNotFoundError(f"the capture's video {video} is gone: Refine Again redraws its overlay from it")
@@ -81,6 +92,7 @@ def refine_again(
     }
     new_record = provenance(options, record.get("video"), demo=bool(record.get("demo")))
     extras |= finished | {"options": np.array(json.dumps(new_record)), "stages": np.array(",".join(options.stages))}
+    extras["pinned_frames"] = np.array(sorted(pins or ()), dtype=int)
     new_motion = dc_replace(motion, quats=quats, root_t=root_t, extras=extras)
     new_motion.extras["trust"] = frame_trust(new_motion)
     camera = inputs.camera

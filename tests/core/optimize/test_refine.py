@@ -66,7 +66,7 @@ def _moved(pose, k, eps):
     return theta, rv, t
 
 
-@pytest.mark.parametrize("term", ["3d", "2d", "temporal", "silhouette", "world", "contact", "flight", "levels"])
+@pytest.mark.parametrize("term", ["3d", "2d", "temporal", "silhouette", "world", "contact", "flight", "levels", "pin"])
 def test_each_energy_gradient_matches_finite_differences(template, small_scene, term):
     sk, cam, kp, conf, sil, pose, quats_hat = small_scene
     # world landmarks: the true joints root-relative, bent a little
@@ -77,7 +77,9 @@ def test_each_energy_gradient_matches_finite_differences(template, small_scene, 
     n = np.array([0.1, -0.95, 0.2])
     n /= np.linalg.norm(n)
     ground = np.concatenate([n, [-n @ np.array([0.0, 0.9, 3.5])]])
-    seen = Observations(kp, conf, world=world, silhouettes=sil, contacts=contacts)
+    pin_quats, pin_t = np.full((3, 15, 4), np.nan), np.full((3, 3), np.nan)
+    pin_quats[1], pin_t[1] = quats_hat[1], pose[2][1] + 0.05  # frame 1 pinned a little away
+    seen = Observations(kp, conf, world=world, silhouettes=sil, contacts=contacts, pins=(pin_quats, pin_t))
     opts = RefineOptions(lambda_w=1.0, lambda_c=1.0, lambda_g=1.0, lambda_flight=1.0)
     if term in ("flight", "levels"):  # the world's terms: each heel on its own level, all 3 frames in flight
         from challencap_blender.core.optimize.world import WorldTerms
@@ -113,6 +115,32 @@ def test_refinement_recovers_a_perturbed_ground_truth_motion(skeleton, rng):
     for name, (start, end) in result.energies.items():
         assert np.isfinite(start) and np.isfinite(end), name
     assert result.energies["2d"][1] < 0.1 * result.energies["2d"][0]
+
+
+def test_pinned_poses_are_held_and_their_stretch_follows_while_the_rest_stays(skeleton, rng):
+    """The truth pinned on two frames of a wrong stretch: those frames land on it, the stretch
+    between them comes nearer the truth, and no frame beyond the pins' reach gets worse by 2 mm."""
+    joints, K, kp, conf, quats_hat, t0 = _perturbed_take(skeleton, rng, 90)
+    theta, rv, t, _, truth_quats = _scene(skeleton, np.random.default_rng(1234), 90)  # _perturbed_take's truth
+    np.testing.assert_allclose(skeleton.joints_from_quats(truth_quats, t), joints, atol=1e-9)
+    bad = slice(40, 52)
+    quats_hat = quats_hat.copy()
+    quats_hat[bad] = skeleton.angles_to_quats(np.clip(theta[bad] + 0.6, skeleton.lower, skeleton.upper), rv[bad])
+    kp = kp.copy()
+    conf = conf.copy()
+    conf[bad] = 0.0  # the detector lost the stretch: only the pins can mend it
+    seen = Observations(kp, conf, fps=30.0)
+    plain = refine_motion(skeleton, K, quats_hat, t0, seen)
+    pin_quats, pin_t = np.full((90, 15, 4), np.nan), np.full((90, 3), np.nan)
+    for f in (42, 49):
+        pin_quats[f], pin_t[f] = truth_quats[f], t[f]
+    pinned = refine_motion(skeleton, K, quats_hat, t0, replace(seen, pins=(pin_quats, pin_t)))
+    err = lambda r: np.linalg.norm(skeleton.joints_from_quats(r.quats, r.root_t) - joints, axis=-1).mean(1)  # noqa: E731
+    e_plain, e_pinned = err(plain), err(pinned)
+    assert e_pinned[[42, 49]].max() < 0.01, e_pinned[[42, 49]]
+    assert e_pinned[bad].mean() < 0.5 * e_plain[bad].mean(), (e_plain[bad].mean(), e_pinned[bad].mean())
+    far = np.r_[0:20, 72:90]  # beyond the 0.5 s reach of both pins: none worse by 2 mm
+    assert (e_pinned[far] - e_plain[far]).max() < 0.002, (e_pinned[far] - e_plain[far]).max()
 
 
 def test_long_takes_solved_in_windows_match_one_solve_and_stay_smooth_at_the_seams(skeleton, rng):
