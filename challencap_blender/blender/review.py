@@ -1,11 +1,13 @@
 """Reviewing a capture in Blender: its per-frame trust as an animated custom property of the
 armature (a curve in the Graph Editor), a timeline marker on the worst frame of each doubtful
 stretch, Previous / Next Doubtful Frame, and the capture's report for the panel
-(core/pipeline/trust.py computes all of it)."""
+(core/pipeline/trust.py computes all of it); and Pin: the armature's pose on the current frame
+kept in the capture's pins.json (core/io/pins.py), which every Refine Again then holds."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import bpy
 import numpy as np
@@ -18,6 +20,8 @@ TRUST_PROPERTY = "challencap_trust"
 REPORT_PROPERTY = "challencap_report"
 #: our timeline markers' names start with this (a new capture or Refine Again replaces them)
 MARKER_PREFIX = "doubtful"
+#: a pinned frame's timeline marker
+PIN_MARKER = "pin"
 
 
 def add_trust(arm_obj, channels, frames: np.ndarray, motion: Motion, write_fcurve) -> None:
@@ -78,4 +82,71 @@ class CHALLENCAP_OT_doubtful_frame(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (CHALLENCAP_OT_doubtful_frame,)
+def pose_on_frame(arm_obj, scene, frame: int, camera_matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The capture armature's pose on scene ``frame`` as the capture's (quats (15, 4) wxyz, the
+    root body -> camera; root_t (3,) m in the camera frame): bake_motion undone. On the current
+    frame the pose is read as it stands, keyed or not."""
+    from ..core.model.blender_space import blender_world_to_camera, capture_quats_from_bone_space
+    from .armature import BONES, bone_rest_rotations
+
+    if scene.frame_current != frame:  # (on the frame already, an unkeyed pose the animator made is kept)
+        scene.frame_set(frame)
+    local = np.array([tuple(arm_obj.pose.bones[b].rotation_quaternion) for b in BONES])
+    rest = bone_rest_rotations(arm_obj)
+    quats = capture_quats_from_bone_space(local[None], rest, camera_matrix)[0]
+    pelvis = arm_obj.pose.bones[BONES[0]]
+    head = np.array(arm_obj.data.bones[BONES[0]].head_local)
+    root_world = np.array(pelvis.location) @ rest[0].T + head
+    return quats, blender_world_to_camera(root_world, camera_matrix)
+
+
+def capture_folder(arm_obj) -> Path:
+    """The saved capture of one of our armatures (ValueError for any other)."""
+    from .capture_op import CAPTURE_DIR_PROP
+
+    folder = arm_obj.get(CAPTURE_DIR_PROP) if arm_obj is not None else None
+    if not folder or not (Path(folder) / "motion.npz").is_file():
+        raise ValueError("pin on an armature this panel captured (its saved capture is needed to refine it)")
+    return Path(folder)
+
+
+class CHALLENCAP_OT_pin(bpy.types.Operator):
+    """Keep the capture armature's pose on this frame: Refine Again holds it and solves the clip around it"""
+
+    bl_idname = "challencap.pin"
+    bl_label = "Pin"
+    bl_options = {"REGISTER"}
+
+    clear: bpy.props.BoolProperty(name="Clear", default=False, description="remove every pin of this capture")
+
+    def execute(self, context):
+        from ..core.io.pins import PINS_FILE, load_pins, save_pins
+        from ..core.model.blender_space import motion_camera_matrix
+
+        arm, scene = context.active_object, context.scene
+        try:
+            folder = capture_folder(arm)
+        except ValueError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        motion = Motion.load(folder / "motion.npz")
+        path = folder / PINS_FILE
+        pins = load_pins(path) if path.is_file() and not self.clear else {}
+        if not self.clear:
+            row = scene.frame_current - scene.frame_start
+            if not 0 <= row < len(motion):
+                self.report({"ERROR"}, "this frame is outside the capture")
+                return {"CANCELLED"}
+            camera = motion_camera_matrix(motion, float(motion.extras.get("template_foot_height", 0.0)))
+            pins[int(motion.frame_indices[row])] = pose_on_frame(arm, scene, scene.frame_current, camera)
+        save_pins(path, pins)
+        for marker in [m for m in scene.timeline_markers if m.name == PIN_MARKER]:
+            scene.timeline_markers.remove(marker)
+        first = int(motion.frame_indices[0])
+        for frame in pins:
+            scene.timeline_markers.new(PIN_MARKER, frame=scene.frame_start + frame - first)
+        self.report({"INFO"}, f"{len(pins)} pins; Refine Again holds them" if pins else "no pins")
+        return {"FINISHED"}
+
+
+classes = (CHALLENCAP_OT_doubtful_frame, CHALLENCAP_OT_pin)

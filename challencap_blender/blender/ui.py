@@ -142,6 +142,9 @@ def _draw_review(layout, context) -> None:
     row = box.row(align=True)
     row.operator("challencap.doubtful_frame", text="Previous", icon="TRIA_LEFT").direction = "PREVIOUS"
     row.operator("challencap.doubtful_frame", text="Next", icon="TRIA_RIGHT").direction = "NEXT"
+    row = box.row(align=True)
+    row.operator("challencap.pin", text="Pin This Pose", icon="PINNED").clear = False
+    row.operator("challencap.pin", text="Clear Pins", icon="UNPINNED").clear = True
 
 
 def _draw_export(layout, s) -> None:

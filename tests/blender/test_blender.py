@@ -271,3 +271,41 @@ def test_the_trust_is_a_curve_and_its_doubtful_stretches_are_markers_to_jump_bet
 
     bake_motion(arm, replace(motion, extras={"trust": np.full(T, 0.9)}), cam, name="clip")  # Refine Again: all trusted
     assert [m.name for m in empty_scene.timeline_markers] == ["a note of the animator's"]
+
+
+def test_a_pinned_pose_reads_back_as_the_captures_and_is_kept_for_refine_again(empty_scene, template, motion, tmp_path):
+    from dataclasses import replace
+
+    from challencap_blender.blender.capture_op import CAPTURE_DIR_PROP
+    from challencap_blender.blender.review import PIN_MARKER, CHALLENCAP_OT_pin, pose_on_frame
+    from challencap_blender.core.io.pins import load_pins
+    from challencap_blender.core.model.blender_space import motion_camera_matrix
+
+    captured = replace(motion, frame_indices=np.arange(100, 100 + len(motion)),
+                       extras={"template_foot_height": np.float64(template_foot_height(template))})  # fmt: skip
+    camera = motion_camera_matrix(captured, template_foot_height(template))
+    arm, _ = build_rig(template)
+    bake_motion(arm, captured, camera, name="clip")
+    quats, root_t = pose_on_frame(arm, empty_scene, 8, camera)  # row 7
+    sign = np.sign((quats * captured.quats[7]).sum(-1, keepdims=True))
+    np.testing.assert_allclose(quats * sign, captured.quats[7], atol=1e-5)
+    np.testing.assert_allclose(root_t, captured.root_t[7], atol=1e-5)
+
+    captured.save(tmp_path / "motion.npz")
+    arm[CAPTURE_DIR_PROP] = str(tmp_path)
+    bpy.context.view_layer.objects.active = arm
+    bpy.utils.register_class(CHALLENCAP_OT_pin)
+    try:
+        empty_scene.frame_set(8)
+        arm.pose.bones["forearm.L"].rotation_quaternion = (0.8, 0.6, 0.0, 0.0)  # the animator bends the elbow
+        assert bpy.ops.challencap.pin() == {"FINISHED"}
+        pins = load_pins(tmp_path / "pins.json")
+        assert list(pins) == [107]
+        assert not np.allclose(np.abs((pins[107][0] * captured.quats[7]).sum(-1)), 1.0, atol=1e-4)  # the new bend
+        assert [m.frame for m in empty_scene.timeline_markers if m.name == PIN_MARKER] == [8]
+        assert bpy.ops.challencap.pin(clear=True) == {"FINISHED"}
+        assert load_pins(tmp_path / "pins.json") == {} and not any(
+            m.name == PIN_MARKER for m in empty_scene.timeline_markers
+        )
+    finally:
+        bpy.utils.unregister_class(CHALLENCAP_OT_pin)

@@ -98,6 +98,28 @@ def bone_space_quats(quats: np.ndarray, bone_rest: np.ndarray, camera_matrix: np
     return hemisphere_continuous(local)
 
 
+def capture_quats_from_bone_space(local: np.ndarray, bone_rest: np.ndarray, camera_matrix: np.ndarray) -> np.ndarray:
+    """bone_space_quats undone: pose-bone ``rotation_quaternion`` values (T, 15, 4) wxyz -> the
+    capture's quats (T, 15, 4) (the root body -> camera), for the same ``bone_rest`` and
+    ``camera_matrix``."""
+    A = BODY_TO_BLENDER
+    world_from_cam = camera_matrix[:3, :3] @ CV_TO_BLENDER_CAMERA
+    rest_t = np.swapaxes(bone_rest, -1, -2)
+    left = rest_t @ A
+    left[0] = rest_t[0] @ world_from_cam
+    right = A.T @ bone_rest
+    inv = lambda q: q * np.array([1.0, -1.0, -1.0, -1.0])  # noqa: E731  (unit quaternions)
+    quats = quat_multiply(quat_multiply(inv(rotmat_to_quat(left))[None], np.asarray(local, float)),
+                          inv(rotmat_to_quat(right))[None])  # fmt: skip
+    return quats / np.linalg.norm(quats, axis=-1, keepdims=True)
+
+
+def blender_world_to_camera(points_world: np.ndarray, camera_matrix_world: np.ndarray) -> np.ndarray:
+    """camera_to_blender_world undone: points (..., 3) in Blender's world -> the OpenCV camera frame."""
+    m = np.asarray(camera_matrix_world, dtype=np.float64)
+    return ((np.asarray(points_world, dtype=np.float64) - m[:3, 3]) @ m[:3, :3]) @ CV_TO_BLENDER_CAMERA
+
+
 def support_meshes(motion, camera_matrix: np.ndarray) -> list[tuple[str, np.ndarray, list[tuple[int, ...]]]]:
     """One mesh per support level of a capture (motion.npz's support_footprints), in Blender's
     world under ``camera_matrix`` (4, 4): the lowest level as a plane of its footprint, each

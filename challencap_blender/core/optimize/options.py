@@ -93,9 +93,10 @@ class RefineOptions(OptionGroup):
     )
     sigma_pin: float = option(0.01, help="metres: unit of E_pin's joint residuals", min=1e-9, advanced=True)
     pin_reach: float = option(
-        0.5,
+        0.0,
         help="seconds either side of a pin over which its correction of HybridNet's pose fades out (E_3D's "
-        "target and the start follow it there, so the neighbouring frames move with the pin)",
+        "target and the start follow it there); 0: the pinned frames alone, their neighbours follow through E_T "
+        "(the best on the held-out takes: scripts/bench/pins.py)",
         min=0.0,
         advanced=True,
     )

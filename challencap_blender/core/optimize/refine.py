@@ -188,11 +188,11 @@ class _Solve:
 def pinned_targets(skeleton: Skeleton, quats_hat: np.ndarray, root_t: np.ndarray, pin_quats: np.ndarray,
                    pin_root_t: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """HybridNet's motion (T, 15, 4) and the translation (T, 3) moved towards the pins (T, 15, 4)
-    and (T, 3) (NaN rows: not pinned): each pin's correction (joint angles, root rotation,
-    translation) weighted 1 at the pin and falling linearly to 0 ``reach`` frames away, the
-    weights of pins in reach of a frame normalized where they sum over 1 (so between two pins the
-    corrections blend); the pinned frames take the pins themselves. Returns them with the pinned
-    poses' joints (T, 15, 3), NaN where not pinned."""
+    and (T, 3) (NaN rows: not pinned): each pin's correction (joint angles, the root rotation in
+    the body's frame, translation) weighted 1 at the pin and falling linearly to 0 ``reach``
+    frames away (0: the pinned frames alone), the weights of pins in reach of a frame normalized
+    where they sum over 1; the pinned frames take the pins themselves. Returns them with the
+    pinned poses' joints (T, 15, 3), NaN where not pinned."""
     from scipy.spatial.transform import Rotation
 
     T = len(quats_hat)
@@ -202,12 +202,14 @@ def pinned_targets(skeleton: Skeleton, quats_hat: np.ndarray, root_t: np.ndarray
         return quats_hat, root_t, joints
     theta, rv = skeleton.quats_to_angles(quats_hat)
     pin_theta, pin_rv = skeleton.quats_to_angles(pin_quats[pinned])
-    turn = (Rotation.from_rotvec(pin_rv) * Rotation.from_rotvec(rv[pinned]).inv()).as_rotvec()  # (P, 3)
+    turn = (Rotation.from_rotvec(rv[pinned]).inv() * Rotation.from_rotvec(pin_rv)).as_rotvec()  # (P, 3), body frame
     d_theta, d_t = pin_theta - theta[pinned], pin_root_t[pinned] - root_t[pinned]
     w = np.clip(1.0 - np.abs(np.arange(T)[:, None] - pinned[None]) / max(reach, 1), 0.0, None)  # (T, P)
+    if reach == 0:
+        w = (np.arange(T)[:, None] == pinned[None]).astype(float)
     w /= np.maximum(w.sum(1, keepdims=True), 1.0)
     theta = np.clip(theta + w @ d_theta, skeleton.lower, skeleton.upper)
-    rv = (Rotation.from_rotvec(w @ turn) * Rotation.from_rotvec(rv)).as_rotvec()
+    rv = (Rotation.from_rotvec(rv) * Rotation.from_rotvec(w @ turn)).as_rotvec()
     root_t = root_t + w @ d_t
     theta[pinned], rv[pinned], root_t[pinned] = (
         np.clip(pin_theta, skeleton.lower, skeleton.upper),
@@ -272,7 +274,7 @@ def refine_motion(
     pin_joints = None
     if seen.pins is not None and "pin" in o.terms and o.lambda_pin > 0:
         reach = int(round(o.pin_reach * (float(seen.fps) if seen.fps else 30.0)))
-        quats_hat, root_t, pin_joints = pinned_targets(skeleton, quats_hat, root_t, *seen.pins, reach=reach)
+        quats_hat, root_t, pin_joints = pinned_targets(skeleton, quats_hat, root_t, *seen.pins, reach)
     solve = _Solve(skeleton, template, K, o, ground, world, pin_joints)
     if o.window_frames and o.window_frames < T:
         return _refine_in_windows(solve, quats_hat, root_t, seen, progress)
@@ -453,7 +455,9 @@ def energy_terms(
     p = _build_problem(skeleton, K, np.asarray(quats_hat, float), seen, template, o, ground, world)
     theta, rv, t = pose
     if seen.pins is not None:  # E_pin's targets: the pinned poses' joints
-        p.pin_joints = pinned_targets(skeleton, np.asarray(quats_hat, float), np.asarray(t, float), *seen.pins, 0)[2]
+        p.pin_joints = pinned_targets(skeleton, np.asarray(quats_hat, float), np.asarray(t, float), *seen.pins[:2], 0)[
+            2
+        ]
     state = Pose(rotvec_to_rotmat(np.asarray(rv, float)), np.asarray(t, float), np.asarray(theta, float))
     b = boundary_from or pose  # E_G's parabola is fitted there too (fixed, as within an LM round)
     retarget_flight(
