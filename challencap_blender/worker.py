@@ -18,6 +18,7 @@ background mode and tests, and through ``run_in_subprocess`` in the UI:
 
 from __future__ import annotations
 
+import atexit
 import os
 import pickle
 import queue
@@ -36,6 +37,9 @@ from .core.util.progress import CancelledError
 
 #: the prefix of the child's progress lines on its stdout
 MARK = "\x1echallencap-progress "
+#: the warm engine's lines on its stdout: ready after its warm-up, and each job's end
+READY = "\x1echallencap-ready"
+DONE = "\x1echallencap-done "
 
 
 def resume_dir(video: str | Path) -> Path:
@@ -170,31 +174,151 @@ def run_in_subprocess(
                 if proc.poll() is not None and lines.empty() and not reader.is_alive():
                     break
             proc.wait()
-        result_file = job / "result.pkl"
-        if not result_file.is_file():
-            tail = (job / "stderr.txt").read_text(errors="replace").strip().splitlines()[-5:]
-            raise RuntimeError(f"the capture process stopped (exit code {proc.returncode}): " + " | ".join(tail))
-        with open(result_file, "rb") as f:
-            ok, value = pickle.load(f)
-        if not ok:
-            raise value
-        return value
+        return _job_result(job, proc.returncode, job / "stderr.txt")
     finally:
         shutil.rmtree(job, ignore_errors=True)
 
 
+class Engine:
+    """One warm worker process for the session (``--serve``): started ahead of the first job
+    (``start``, which returns at once), reused by every job after it, started again when it has
+    died, stopped with Blender (``stop``, and it ends by itself when its stdin closes). ``run``
+    is run_in_subprocess's call on it: progress, cancel and the result cross the same way."""
+
+    def __init__(self):
+        self._proc = None
+        self._lines: queue.Queue = queue.Queue()
+        self._lock = threading.Lock()
+        self._log = Path(tempfile.gettempdir()) / f"challencap-engine-{os.getpid()}.txt"
+
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None
+
+    def start(self, env: dict[str, str] | None = None) -> bool:
+        """Start the process if none runs (no wait for its warm-up); False where no Python can run it."""
+        python = child_python()
+        if python is None:
+            return False
+        if self.alive():
+            return True
+        self._lines = queue.Queue()
+        with open(self._log, "wb") as err:
+            self._proc = subprocess.Popen(
+                [python, "-m", "challencap_blender.worker", "--serve"], stdout=subprocess.PIPE, stdin=subprocess.PIPE,
+                stderr=err, env=env if env is not None else child_environment(), text=True, errors="replace",
+            )  # fmt: skip
+        proc, lines = self._proc, self._lines
+        threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True).start()
+        return True
+
+    def stop(self) -> None:
+        if self.alive():
+            self._proc.stdin.close()
+            try:
+                self._proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+        self._proc = None
+
+    def run(self, function: Callable, kwargs: dict[str, Any], progress: Callable, cancel: Callable[[], bool],
+            env: dict[str, str] | None = None) -> Any:  # fmt: skip
+        """``function(**kwargs, progress=..., cancel=...)`` on the engine (started if need be)."""
+        with self._lock:  # one job at a time
+            if not self.start(env):
+                raise RuntimeError("no Python interpreter to run the capture in (sys.executable is not one)")
+            job = Path(tempfile.mkdtemp(prefix="challencap-job-"))
+            try:
+                with open(job / "job.pkl", "wb") as f:
+                    pickle.dump((function.__module__, function.__qualname__, kwargs), f)
+                self._proc.stdin.write(f"{job}\n")
+                self._proc.stdin.flush()
+                self._pump(job, progress, cancel)
+                return _job_result(job, self._proc.returncode, self._log)
+            finally:
+                shutil.rmtree(job, ignore_errors=True)
+
+    def _pump(self, job: Path, progress: Callable, cancel: Callable[[], bool]) -> None:
+        cancelled = False
+        while True:
+            try:
+                line = self._lines.get(timeout=0.1)
+            except queue.Empty:
+                line = None
+                if not self.alive():  # it died in the job: the next job starts a new one
+                    self._proc.wait()
+                    return
+            if line is not None and line.startswith(MARK):
+                stage, done, total = line[len(MARK) :].rsplit(" ", 2)
+                progress(stage, int(done), int(total))
+            elif line is not None and line.rstrip("\n") == f"{DONE}{job}":  # (strip() would eat the \x1e)
+                return
+            if not cancelled and cancel():
+                (job / "cancel").touch()
+                cancelled = True
+
+
+def _job_result(job: Path, returncode, log: Path) -> Any:
+    """A job folder's result.pkl: its value, or its exception raised here."""
+    result_file = job / "result.pkl"
+    if not result_file.is_file():
+        tail = log.read_text(errors="replace").strip().splitlines()[-5:] if log.is_file() else []
+        raise RuntimeError(f"the capture process stopped (exit code {returncode}): " + " | ".join(tail))
+    with open(result_file, "rb") as f:
+        ok, value = pickle.load(f)
+    if not ok:
+        raise value
+    return value
+
+
+#: the session's warm engine (the panel starts it; atexit stops it)
+ENGINE = Engine()
+atexit.register(ENGINE.stop)
+
+
 def _child(job: Path) -> int:
     """The child's side: run job.pkl's call, write result.pkl."""
-    import importlib
-
     if hasattr(os, "nice"):  # the UI first: Blender draws (in software, even) while this works
         os.nice(10)
+    return _run_job(job, os.getppid())
+
+
+def warm_up() -> None:
+    """What every capture loads first, done ahead of it: the pipeline's imports (torch, OpenCV,
+    SciPy, anny) and the pose networks."""
+    import torch  # noqa: F401
+
+    from .core.detect.keypoints import PoseDetector
+    from .core.pipeline import capture, refine_again  # noqa: F401
+
+    with PoseDetector(segmentation=True):
+        pass
+
+
+def _serve() -> int:
+    """The warm engine's side (``-m challencap_blender.worker --serve``): warm up, say READY,
+    then run each job folder named on a line of stdin, one at a time, saying DONE after each;
+    it ends when stdin closes (its parent, Blender, has gone)."""
+    if hasattr(os, "nice"):
+        os.nice(10)
+    parent = os.getppid()
+    warm_up()
+    print(READY, flush=True)
+    while line := sys.stdin.readline():  # (not ``for line in sys.stdin``: it reads ahead, waiting for more)
+        if line.strip():
+            _run_job(Path(line.strip()), parent)
+            print(f"{DONE}{line.strip()}", flush=True)
+    return 0
+
+
+def _run_job(job: Path, parent: int) -> int:
+    """Run job.pkl's call, its progress as MARK lines on stdout, and write result.pkl."""
+    import importlib
+
     with open(job / "job.pkl", "rb") as f:
         module, name, kwargs = pickle.load(f)
     function = importlib.import_module(module)
     for part in name.split("."):
         function = getattr(function, part)
-    parent = os.getppid()
 
     def progress(stage: str, done: int, total: int) -> None:
         print(f"{MARK}{stage} {int(done)} {int(total)}", flush=True)
@@ -219,4 +343,4 @@ def _child(job: Path) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(_child(Path(sys.argv[1])))
+    sys.exit(_serve() if sys.argv[1:] == ["--serve"] else _child(Path(sys.argv[1])))

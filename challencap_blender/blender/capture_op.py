@@ -34,12 +34,13 @@ def capture_state_dir(name: str) -> Path:
 def capture_job(task, name: str = "capture", in_subprocess: bool = False) -> BackgroundJob:
     """A job doing ``task`` (worker.CaptureWork: the video, its options, the body); the result is
     a core.pipeline.capture.CaptureResult. With ``task.state_dir`` the job also saves what Refine
-    Again needs there (``job.state_dir``). ``in_subprocess``: the work runs in a child Python
-    process (worker.py), so the UI never waits for the GIL, where one can be started and no
-    Blender importer is needed (an FBX template file); otherwise in the job's thread."""
+    Again needs there (``job.state_dir``). ``in_subprocess``: the work runs in the session's warm
+    child Python process (worker.ENGINE), so the UI never waits for the GIL and no capture waits
+    for the imports again, where one can be started and no Blender importer is needed (an FBX
+    template file); otherwise in the job's thread."""
     from dataclasses import replace
 
-    from ..worker import capture_work, child_environment, child_python, run_in_subprocess
+    from ..worker import ENGINE, capture_work, child_environment, child_python
     from .scan_import import scan_readers
 
     readers = scan_readers()
@@ -48,8 +49,8 @@ def capture_job(task, name: str = "capture", in_subprocess: bool = False) -> Bac
     env = child_environment() if child else None  # here, on the main thread
 
     def work(progress, cancel):
-        if child:
-            return run_in_subprocess(capture_work, {"work": replace(task, lean=True)}, progress, cancel, env)
+        if child:  # on the session's warm engine (worker.ENGINE), started now if it is not running
+            return ENGINE.run(capture_work, {"work": replace(task, lean=True)}, progress, cancel, env)
         return capture_work(replace(task, scan_readers=readers), progress=progress, cancel=cancel)
 
     job = BackgroundJob(work, "ChallenCap", name)

@@ -35,10 +35,28 @@ class CHALLENCAP_PT_main(bpy.types.Panel):
 
     def draw(self, context):
         s = context.scene.challencap
+        _warm_the_engine()
         for section in (_draw_video, _draw_character, _draw_quality, _draw_capture):
             section(self.layout, s)
         _draw_review(self.layout, context)
         _draw_export(self.layout, s)
+
+
+def _warm_the_engine() -> None:
+    """Once the panel shows, start the warm engine (worker.ENGINE) from a timer (a draw must not
+    start processes), so the first Capture finds the imports and the networks loaded."""
+    from ..worker import ENGINE
+
+    if bpy.app.background or ENGINE.alive() or bpy.app.timers.is_registered(_start_engine):
+        return
+    bpy.app.timers.register(_start_engine, first_interval=0.2)
+
+
+def _start_engine():
+    from ..worker import ENGINE, child_environment
+
+    ENGINE.start(child_environment())  # a timer runs on the main thread: the environment is read here
+    return None
 
 
 class CHALLENCAP_PT_advanced(bpy.types.Panel):

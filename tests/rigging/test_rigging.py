@@ -440,3 +440,21 @@ def test_a_stylized_character_in_arbitrary_units_rigs_with_a_warning_not_a_refus
     truth = true_joints @ Z_TO_Y_UP.T * 1.2 / 10.0
     ankles = [J["l_ankle"], J["r_ankle"]]  # (the hips and the neck land where a human's would: ~20 cm high)
     assert np.linalg.norm(rig.joints[ankles] - truth[ankles], axis=1).max() < 0.03
+
+
+@pytest.mark.slow
+def test_a_body_and_its_remeshed_noisy_copy_rig_to_the_same_joints():
+    """Rigging precision (issue 35): the same body, clean and as a scanner leaves it (voxel
+    remeshed, subdivided, 3 mm noise, 8 holes), both in cm and Y up, rig to joints within 10 mm
+    on average and 25 mm at worst."""
+    phenotype = dict(gender=0.3, age=0.5, muscle=0.6, weight=0.4, height=0.6, proportions=0.5)
+    from support.synthetic_scans import remesh
+
+    s = make_scan(phenotype, "A", voxel_size=0.008, noise=0.003, holes=8, seed=1)
+    vertices, faces = remesh(s.vertices, s.faces, None, subdivide=1)  # every triangle split in four
+    assert len(vertices) > 2 * len(s.true_vertices)  # nothing like the clean mesh's topology
+    clean = rig_scan(normalize_scan(s.true_vertices @ Z_TO_Y_UP.T * 100, s.true_faces, source="clean"))
+    noisy = rig_scan(normalize_scan(vertices @ Z_TO_Y_UP.T * 100, faces, source="noisy"))
+    assert clean.report["units"] == noisy.report["units"] == "cm"
+    gap = np.linalg.norm(clean.joints - noisy.joints, axis=1)
+    assert gap.mean() < 0.010 and gap.max() < 0.025, (1000 * gap).round(1)

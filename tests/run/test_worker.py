@@ -54,3 +54,36 @@ def test_a_cancel_stops_the_child_at_its_next_check():
 def test_a_child_that_dies_is_an_error_naming_its_exit_code():
     with pytest.raises(RuntimeError, match="exit code 3"):
         run_in_subprocess(dies, {}, lambda *a: None, lambda: False)
+
+
+@pytest.fixture
+def engine():
+    from challencap_blender.worker import Engine
+
+    warm = Engine()
+    yield warm
+    warm.stop()
+
+
+def test_the_warm_engine_runs_job_after_job_in_one_process(engine):
+    assert engine.start() and engine.alive()
+    seen = []
+    (first, pid), (second, again) = (
+        engine.run(add_up, {"n": n}, lambda *a: seen.append(a), lambda: False) for n in (5, 8)
+    )
+    assert (first, second) == (sum(range(5)), sum(range(8))) and pid == again != os.getpid()
+    assert seen[-1] == ("add", 8, 8)
+    with pytest.raises(ValueError, match="the video has no frames"):
+        engine.run(fails, {"message": "the video has no frames"}, lambda *a: None, lambda: False)
+    with pytest.raises(CancelledError):
+        engine.run(add_up, {"n": 10_000}, lambda *a: seen.append(a), lambda: len(seen) >= 20)
+    assert engine.run(add_up, {"n": 2}, lambda *a: None, lambda: False)[1] == pid  # still the same, warm
+    engine.stop()
+    assert not engine.alive()
+
+
+def test_an_engine_that_dies_is_an_error_and_the_next_job_starts_a_new_one(engine):
+    with pytest.raises(RuntimeError, match="exit code 3"):
+        engine.run(dies, {}, lambda *a: None, lambda: False)
+    total, pid = engine.run(add_up, {"n": 3}, lambda *a: None, lambda: False)
+    assert total == 3 and engine.alive()

@@ -214,6 +214,9 @@ def steps():
 
     s = settings()
     before = state()
+    from challencap_blender.worker import ENGINE
+
+    ENGINE.stop()  # the first capture starts cold: the panel's draw may have warmed one already
     ticks.clear()
     bpy.app.timers.register(latency_tick, first_interval=0.05)
     with bpy.context.temp_override(window=win, area=area, region=region):
@@ -237,7 +240,9 @@ def steps():
     bpy.app.timers.unregister(latency_tick)
     gaps = [b - a for a, b in zip(ticks, ticks[1:], strict=False)]
     status_at = lambda t: next((x for s_, x in reversed(timeline) if s_ <= t - start), "")  # noqa: E731
+    first_frame = next((t for t, x in timeline if re.search(r"detect [1-9]", x or "")), None)
     report["capture"] = {
+        "first_frame_s": first_frame,  # from Capture to the first detected frame, the engine cold
         "in_subprocess": bool(jobs and getattr(jobs[0], "in_subprocess", False)),
         "seconds": run_seconds,
         "long_gaps": [(round(b - a, 2), status_at(a)) for a, b in zip(ticks, ticks[1:], strict=False) if b - a > 0.3],
@@ -295,6 +300,7 @@ def steps():
         yield 0.25
     yield 1.0
     report["esc"] = {
+        "first_frame_s": end - start if cancelled_in else None,  # the same, on the warm engine
         "cancelled_in": cancelled_in,
         "seconds_to_stop": time.perf_counter() - end - 1.0,
         "unchanged": state() == before,

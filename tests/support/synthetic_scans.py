@@ -51,8 +51,10 @@ def posed_anny(phenotype: dict[str, float], pose: str = "A"):
     return (out["vertices"][0].numpy(), model.get_triangular_faces().cpu().numpy(), anny_capture_weights(model), joints)
 
 
-def remesh(vertices: np.ndarray, faces: np.ndarray, voxel_size: float, decimate: float | None = None):
-    """Blender voxel remesh (+ optional collapse decimation) of a triangle mesh."""
+def remesh(vertices: np.ndarray, faces: np.ndarray, voxel_size: float | None, decimate: float | None = None,
+           subdivide: int = 0):  # fmt: skip
+    """Blender voxel remesh (``voxel_size`` None: none), optional collapse decimation, then
+    ``subdivide`` levels of simple subdivision, of a triangle mesh."""
     import bpy
 
     from challencap_blender.blender.scan_import import mesh_arrays
@@ -62,11 +64,15 @@ def remesh(vertices: np.ndarray, faces: np.ndarray, voxel_size: float, decimate:
     obj = bpy.data.objects.new("synthetic_scan", mesh)
     bpy.context.scene.collection.objects.link(obj)
     try:
-        mod = obj.modifiers.new("remesh", "REMESH")
-        mod.mode, mod.voxel_size, mod.use_smooth_shade = "VOXEL", voxel_size, True
+        if voxel_size:
+            mod = obj.modifiers.new("remesh", "REMESH")
+            mod.mode, mod.voxel_size, mod.use_smooth_shade = "VOXEL", voxel_size, True
         if decimate:
             dec = obj.modifiers.new("decimate", "DECIMATE")
             dec.ratio = decimate
+        if subdivide:
+            sub = obj.modifiers.new("subdivide", "SUBSURF")
+            sub.subdivision_type, sub.levels = "SIMPLE", subdivide
         return mesh_arrays(obj)
     finally:
         bpy.data.objects.remove(obj, do_unlink=True)
