@@ -199,8 +199,8 @@ def run_take(take: TakeJob, out: Path, engine: str = "local") -> dict:
     checkpoints = Checkpoints.in_output(folder, resume=True)
     try:
         result = capture(
-            take.video, options, template=template_resolver(options.body.phenotype(), scan_readers()),
-            checkpoints=checkpoints, detect_runner=ray_runner if engine == "ray" else None,
+            take.video, options, checkpoints=checkpoints, detect_runner=ray_runner if engine == "ray" else None,
+            template=template_resolver(options.body.phenotype(), scan_readers(), height=options.template_height),
         )  # fmt: skip
     except (ValueError, FileNotFoundError):  # a bad input: nothing of it is kept
         checkpoints.clear()

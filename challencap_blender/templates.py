@@ -23,10 +23,12 @@ def resolve_template(
     scan_readers: ScanReaders | None = None,
     progress=None,
     cancel=None,
+    height: float = 0.0,
 ) -> Template:
     """The Template for ``spec`` (module docstring); ``phenotype`` the anny sliders (each in [0, 1])
     for 'anny'; ``scan_readers`` maps a suffix ('.fbx') to ``reader(path) -> (vertices (V, 3),
-    faces (F, 3))`` in metres, Z up; ``progress``/``cancel`` reach the rigging of a scan."""
+    faces (F, 3))`` in metres, Z up; ``progress``/``cancel`` reach the rigging of a scan, which
+    ``height`` (m; 0: its own units) scales first (the template_height option)."""
     if spec == "anny":
         return anny_template(**(phenotype or {}))
     path = Path(spec)
@@ -47,12 +49,14 @@ def resolve_template(
             raise ValueError(
                 f"{path}: not a ChallenCap template or rig file ({reason}); make one with `rig`, or use 'anny'"
             ) from None
-    return rig_file_cached(path, readers=scan_readers, progress=progress, cancel=cancel).template(name=path.stem)
+    rig = rig_file_cached(path, readers=scan_readers, progress=progress, cancel=cancel, height=height or None)
+    return rig.template(name=path.stem)
 
 
 def template_resolver(
-    phenotype: dict[str, float] | None = None, scan_readers: ScanReaders | None = None, progress=None, cancel=None
-):
+    phenotype: dict[str, float] | None = None, scan_readers: ScanReaders | None = None, progress=None, cancel=None,
+    height: float = 0.0,
+):  # fmt: skip
     """``resolve_template`` with these arguments bound: the ``spec -> Template`` callable that
     core.pipeline.capture takes."""
-    return lambda spec: resolve_template(spec, phenotype, scan_readers, progress, cancel)
+    return lambda spec: resolve_template(spec, phenotype, scan_readers, progress, cancel, height)

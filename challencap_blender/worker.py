@@ -97,7 +97,9 @@ def capture_work(work: CaptureWork, progress=None, cancel=None):
         from .rigging.rig import rig_scan
 
         body = rig_scan(work.scan, progress=progress, cancel=cancel).template(name=work.template_name)
-    resolver = template_resolver(work.options.body.phenotype(), work.scan_readers or {}, progress, cancel)
+    resolver = template_resolver(
+        work.options.body.phenotype(), work.scan_readers or {}, progress, cancel, work.options.template_height
+    )
     checkpoints = Checkpoints(resume_dir(work.video), resume=True)
     try:
         result = capture(

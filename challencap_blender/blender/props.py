@@ -85,15 +85,6 @@ def _settings_annotations() -> dict:
             name="Mesh", type=bpy.types.Object, poll=lambda self, obj: obj.type == "MESH"
         ),
         template_file=bpy.props.StringProperty(name="File", subtype="FILE_PATH"),
-        template_height=bpy.props.FloatProperty(
-            name="Height (m)",
-            default=0.0,
-            min=0.0,
-            max=3.5,
-            unit="LENGTH",
-            description="how tall the character stands, in metres: a mesh modelled at any size is scaled to it "
-            "(0: as modelled, in the scene's units)",
-        ),  # fmt: skip
         target_armature=bpy.props.PointerProperty(
             name="Target Armature",
             type=bpy.types.Object,

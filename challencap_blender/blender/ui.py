@@ -9,7 +9,7 @@ from ..core.pipeline.options import QUALITY_PRESETS, option_leaves, quality_summ
 from .props import panel_leaves
 
 #: options the main panel draws itself; every other panel option goes under Advanced
-MAIN_KEYS = ("video", "person", "quality", "smoothness")
+MAIN_KEYS = ("video", "person", "quality", "smoothness", "template_height")
 #: Advanced's boxes: a title and the options in it, in this order (then every other option by group)
 ADVANCED_BOXES = (
     ("Stages", ("use_hybrid", "use_refine", "silhouettes", "hands_feet", "hands", "pose_model", "fix_label_flips")),
@@ -113,6 +113,7 @@ def _draw_character(layout, s) -> None:
         box.operator("challencap.rig_template", icon="ARMATURE_DATA")
     elif s.template_source == "FILE":
         box.prop(s, "template_file")
+        box.prop(s, "template_height")
     box.prop(s, "target_armature")
     if s.target_armature is not None:
         box.prop(s, "bone_map")

@@ -126,7 +126,7 @@ def _run_capture(args: argparse.Namespace, checkpoints) -> int:
     try:
         from ..blender.scan_import import scan_readers
 
-        resolver = template_resolver(options.body.phenotype(), scan_readers(), progress)
+        resolver = template_resolver(options.body.phenotype(), scan_readers(), progress, height=options.template_height)
         result = capture(
             video, options, progress=progress, calibrated_camera=calibrated, template=resolver,
             checkpoints=checkpoints,

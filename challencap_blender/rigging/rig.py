@@ -222,13 +222,15 @@ def rig_file_cached(
     progress: ProgressFn | None = None,
     readers: ScanReaders | None = None,
     cancel: CancelFn | None = None,
+    height: float | None = None,
 ) -> RiggedScan:
-    """Rig a scan file, reusing an earlier rig of the same bytes and options."""
-    key = f"{file_digest(path)}_{units or 'auto'}_{up or 'auto'}"
+    """Rig a scan file (``height``: scaled to stand that many metres tall first), reusing an
+    earlier rig of the same bytes and options."""
+    key = f"{file_digest(path)}_{units or 'auto'}_{up or 'auto'}" + (f"_h{height:g}" if height else "")
     cached = rig_cache_dir() / f"{key}.npz"
     if cached.is_file():
         return RiggedScan.load(cached)
-    scan = load_any_scan(path, units, up, readers)
+    scan = load_any_scan(path, units, up, readers, height)
     rig = rig_scan(scan, progress=progress, cancel=cancel)
     cached.parent.mkdir(parents=True, exist_ok=True)
     rig.save(cached)

@@ -458,3 +458,25 @@ def test_a_body_and_its_remeshed_noisy_copy_rig_to_the_same_joints():
     assert clean.report["units"] == noisy.report["units"] == "cm"
     gap = np.linalg.norm(clean.joints - noisy.joints, axis=1)
     assert gap.mean() < 0.010 and gap.max() < 0.025, (1000 * gap).round(1)
+
+
+def test_the_template_height_option_reaches_the_rigging_of_a_scan_file(tmp_path, monkeypatch):
+    from challencap_blender.rigging import rig as rig_module
+
+    seen = {}
+
+    class StopError(Exception):
+        pass
+
+    def spy(path, units=None, up=None, readers=None, height=None, scale=None):
+        seen["height"] = height
+        raise StopError
+
+    monkeypatch.setattr(rig_module, "load_any_scan", spy)
+    monkeypatch.setenv("CHALLENCAP_CACHE", str(tmp_path / "cache"))
+    scan = tmp_path / "toon.obj"
+    scan.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    for height, expected in ((1.2, 1.2), (0.0, None)):
+        with pytest.raises(StopError):
+            resolve_template(str(scan), height=height)
+        assert seen["height"] == expected

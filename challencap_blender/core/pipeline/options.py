@@ -192,6 +192,13 @@ class CaptureOptions(OptionGroup):
         choices=tuple(QUALITY_PRESETS),
     )
     template: str = option("anny", help="'anny' (the default body), a rig/template .npz or a scan file")
+    template_height: float = option(
+        0.0,
+        help="metres: a scan template (or the panel's selected mesh) modelled in any units is scaled to stand this "
+        "tall before it is rigged (0: its units, m, cm or mm, are found from its size)",
+        min=0.0,
+        max=3.5,
+    )
     frames: str | None = option(None, help="frame range, Python slice style 'A:B' (B exclusive)", metavar="A:B")
     keypoints_dir: str | None = option(
         None,
