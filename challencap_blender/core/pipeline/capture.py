@@ -71,6 +71,36 @@ def resolve_camera(info: VideoInfo, options: CaptureOptions, calibrated: Camera 
     return Camera(K=K, width=w, height=h)
 
 
+#: the person scans this process has made, newest last (a warm engine captures the same clip again and again)
+_SCANS: dict[str, list] = {}
+_SCANS_KEPT = 8
+
+
+def _scan_people(video: Path, frames: range, scan: list[int], tiles: bool) -> list:
+    """[(scan position, boxes)] of the people in the scanned frames (the first also in tiles),
+    remembered by the video file's fingerprint and the frames, so capturing the same clip again
+    in this process does not scan it again."""
+    from ..detect.people import people_in_frame
+    from ..util.digest import video_fingerprint
+
+    key = digest(video_fingerprint(video), frames.start, frames.step, scan, tiles)
+    if key in _SCANS:
+        return _SCANS[key]
+    wanted = {frames[i]: i for i in scan}
+    per_frame: list = []
+    with PoseDetector(segmentation=False) as detector:
+        gap = max(1, (scan[1] - scan[0]) if len(scan) > 1 else 1) * frames.step  # only the scanned frames
+        for number, image in iter_frames(video, range(frames[scan[0]], frames[scan[-1]] + 1, gap)):
+            if number in wanted:
+                per_frame.append(
+                    (wanted[number], people_in_frame(detector.detect_still, image, tiles=tiles and not per_frame))
+                )
+    _SCANS[key] = per_frame
+    while len(_SCANS) > _SCANS_KEPT:
+        _SCANS.pop(next(iter(_SCANS)))
+    return per_frame
+
+
 def find_subject(
     video: Path, frames: range, info: VideoInfo, spec: str, keypoints_dir: str | None = None, tiles: bool | None = None
 ) -> tuple[list, int]:
@@ -80,20 +110,13 @@ def find_subject(
     for small people in tiles of the first frame (default: unless ``spec`` is 'largest', which
     a person too small for the detector's whole-frame view would not be; the panel's Find People
     always looks, so its numbers are the ones N counts)."""
-    from ..detect.people import choose_person, match_people, people_in_frame, scan_frame_indices
+    from ..detect.people import choose_person, match_people, scan_frame_indices
 
     scan = scan_frame_indices(len(frames), info.fps / frames.step)
     if keypoints_dir:
         per_frame = openpose_people(keypoints_dir, frames, scan)
     else:
-        wanted = {frames[i]: i for i in scan}
-        per_frame = []
-        with PoseDetector(segmentation=False) as detector:
-            gap = max(1, (scan[1] - scan[0]) if len(scan) > 1 else 1) * frames.step  # only the scanned frames
-            for number, image in iter_frames(video, range(frames[scan[0]], frames[scan[-1]] + 1, gap)):
-                if number in wanted:
-                    first = not per_frame and (tiles if tiles is not None else spec.strip().lower() != "largest")
-                    per_frame.append((wanted[number], people_in_frame(detector.detect_still, image, tiles=first)))
+        per_frame = _scan_people(video, frames, scan, tiles if tiles is not None else spec.strip().lower() != "largest")
     people = match_people(per_frame)
     if not people:
         if spec.strip().lower() == "largest":  # nobody yet: whoever comes, as BlazePose finds them

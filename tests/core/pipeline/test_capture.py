@@ -425,3 +425,25 @@ def test_without_bpy_the_blender_outputs_are_refused_before_the_capture_runs(tmp
     err = capsys.readouterr().err
     assert "bpy" in err and "--no-blender" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_the_same_clip_is_scanned_for_people_once_per_process(monkeypatch):
+    """A warm engine captures the same clip again and again: its person scan is remembered,
+    keyed by the video file's fingerprint and the frames."""
+    from challencap_blender.core.detect import people as people_module
+    from challencap_blender.core.detect.video import probe
+    from challencap_blender.core.pipeline import capture as capture_module
+    from challencap_blender.core.pipeline.demo import demo_clip
+
+    video, _ = demo_clip()
+    calls = []
+    original = people_module.people_in_frame
+    monkeypatch.setattr(people_module, "people_in_frame", lambda *a, **k: calls.append(1) or original(*a, **k))
+    monkeypatch.setattr(capture_module, "_SCANS", {})
+    info = probe(video)
+    first = capture_module.find_subject(video, range(40, 52), info, "largest")
+    scanned = len(calls)
+    again = capture_module.find_subject(video, range(40, 52), info, "largest")
+    assert scanned > 0 and len(calls) == scanned and again[1] == first[1]
+    capture_module.find_subject(video, range(41, 53), info, "largest")  # other frames: scanned anew
+    assert len(calls) > scanned
