@@ -111,10 +111,12 @@ def test_after_a_capture_the_viewport_looks_through_the_capture_camera_ready_to_
     assert any(shown["background_images"]), shown  # the video behind the performer
 
 
-def test_a_capture_on_the_warm_engine_reaches_its_first_frame_sooner(window_run):
+def test_capturing_the_clip_again_on_the_warm_engine_reaches_its_first_frame_sooner(window_run):
+    """The second capture of the same slice runs on the warm engine (imports, networks and the
+    person scan are not paid again)."""
     cold, warm = window_run["capture"]["first_frame_s"], window_run["esc"]["first_frame_s"]
     assert cold is not None and warm is not None, (cold, warm)
-    assert warm < cold - 2.0, (cold, warm)  # the imports and the networks' loading are not paid again
+    assert warm < cold - 2.0, (cold, warm)
 
 
 def test_ctrl_z_undoes_a_finished_capture(window_run):

@@ -214,9 +214,12 @@ def steps():
 
     s = settings()
     before = state()
+    from challencap_blender.blender import ui
     from challencap_blender.worker import ENGINE
 
-    ENGINE.stop()  # the first capture starts cold: the panel's draw may have warmed one already
+    warm_the_engine = ui._warm_the_engine
+    ui._warm_the_engine = lambda: None  # the first capture starts cold: no draw may warm one now
+    ENGINE.stop()  # (nor one the panel's first draws started)
     ticks.clear()
     bpy.app.timers.register(latency_tick, first_interval=0.05)
     with bpy.context.temp_override(window=win, area=area, region=region):
@@ -237,6 +240,7 @@ def steps():
         if state()["objects"] != before["objects"]:
             break
     run_seconds = time.perf_counter() - start
+    ui._warm_the_engine = warm_the_engine
     bpy.app.timers.unregister(latency_tick)
     gaps = [b - a for a, b in zip(ticks, ticks[1:], strict=False)]
     status_at = lambda t: next((x for s_, x in reversed(timeline) if s_ <= t - start), "")  # noqa: E731
@@ -279,7 +283,8 @@ def steps():
     log(f"Ctrl+Z restored the scene: {report['undo']['restored']}")
 
     s = settings()
-    s.frame_end = FRAMES[1] + 60  # long enough that Esc comes before the end
+    # the same slice again, as an animator captures it again after a change: Esc comes at its
+    # first detected frames, long before its 30 frames are done
     before = state()
     win, area, region, sidebar = view3d()
     with bpy.context.temp_override(window=win, area=area, region=region):
