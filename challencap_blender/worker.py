@@ -167,9 +167,8 @@ def run_in_subprocess(
                     line = lines.get(timeout=0.1)
                 except queue.Empty:
                     line = None
-                if line is not None and line.startswith(MARK):
-                    stage, done, total = line[len(MARK) :].rsplit(" ", 2)
-                    progress(stage, int(done), int(total))
+                if line is not None:
+                    _report(line, progress)
                 if not cancelled and cancel():
                     (job / "cancel").touch()
                     cancelled = True
@@ -249,14 +248,20 @@ class Engine:
                 if not self.alive():  # it died in the job: the next job starts a new one
                     self._proc.wait()
                     return
-            if line is not None and line.startswith(MARK):
-                stage, done, total = line[len(MARK) :].rsplit(" ", 2)
-                progress(stage, int(done), int(total))
-            elif line is not None and line.rstrip("\n") == f"{DONE}{job}":  # (strip() would eat the \x1e)
+            if line is not None and line.rstrip("\n") == f"{DONE}{job}":  # (strip() would eat the \x1e)
                 return
+            if line is not None:
+                _report(line, progress)
             if not cancelled and cancel():
                 (job / "cancel").touch()
                 cancelled = True
+
+
+def _report(line: str, progress: Callable) -> None:
+    """A child's MARK line as ``progress(stage, done, total)``; any other line is a library's and ignored."""
+    if line.startswith(MARK):
+        stage, done, total = line[len(MARK) :].rsplit(" ", 2)
+        progress(stage, int(done), int(total))
 
 
 def _job_result(job: Path, returncode, log: Path) -> Any:

@@ -24,14 +24,19 @@ def _leaves(group: str):
     return [leaf for leaf in option_leaves() if leaf.group == group]
 
 
-class CHALLENCAP_PT_main(bpy.types.Panel):
+class _Sidebar:
+    """Where the panels live: the 3D viewport's sidebar, the ChallenCap tab."""
+
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "ChallenCap"
+
+
+class CHALLENCAP_PT_main(_Sidebar, bpy.types.Panel):
     """Video, Character, Quality, Capture, Review, Export (Advanced is its sub-panel)."""
 
     bl_label = "ChallenCap"
     bl_idname = "CHALLENCAP_PT_main"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "ChallenCap"
 
     def draw(self, context):
         s = context.scene.challencap
@@ -59,14 +64,11 @@ def _start_engine():
     return None
 
 
-class CHALLENCAP_PT_advanced(bpy.types.Panel):
+class CHALLENCAP_PT_advanced(_Sidebar, bpy.types.Panel):
     """The stages, the world, the energy weights, the body's sliders and the solvers' settings."""
 
     bl_label = "Advanced"
     bl_idname = "CHALLENCAP_PT_advanced"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "ChallenCap"
     bl_parent_id = "CHALLENCAP_PT_main"
     bl_options = {"DEFAULT_CLOSED"}
 

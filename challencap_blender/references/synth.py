@@ -269,6 +269,17 @@ class Film:
 def write_synth(film: Film, out: str | Path) -> dict[str, Path]:
     """Render ``film`` into ``out``: video.mp4, truth.npz, intrinsics.txt (each appears whole,
     truth.npz last)."""
+    frames = ((image, mask) for _, image, mask in film)
+    return write_take(out, frames, film.options.fps, film.options.camera.size, film.K, film.truth)
+
+
+def write_take(
+    out: str | Path, frames, fps: float, size: tuple[int, int], K: np.ndarray, truth: dict
+) -> dict[str, Path]:
+    """A synth folder from rendered ``frames`` ((RGB (h, w, 3) uint8, person mask (h, w) bool)
+    of ``size`` (w, h)) at ``fps``: video.mp4, intrinsics.txt of ``K``, and truth.npz of
+    ``truth`` (read after the frames, which may add to it) with the masks; each appears whole,
+    truth.npz last."""
     import cv2
 
     from ..core.detect.silhouette import mask_shape
@@ -276,19 +287,17 @@ def write_synth(film: Film, out: str | Path) -> dict[str, Path]:
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    w, h = film.options.camera.size
-    (mh, mw), scale = mask_shape((w, h))
+    (mh, mw), scale = mask_shape(size)
     masks = []
-    writer = VideoWriter(out / "video.mp4", film.options.fps, (w, h))
+    writer = VideoWriter(out / "video.mp4", fps, size)
     try:
-        for _, image, mask in film:
+        for image, mask in frames:
             writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
             masks.append(cv2.resize(mask.astype(np.uint8), (mw, mh), interpolation=cv2.INTER_AREA) > 0)
         writer.close(keep=True)
     except BaseException:
         writer.close(keep=False)
         raise
-    K = film.K
     atomic_write_text(out / "intrinsics.txt", f"{K[0, 0]:.6f},{K[1, 1]:.6f},{K[0, 2]:.6f},{K[1, 2]:.6f}\n")
-    save_truth(out / "truth.npz", film.truth, np.stack(masks), scale)
+    save_truth(out / "truth.npz", truth, np.stack(masks), scale)
     return {"video": out / "video.mp4", "truth": out / "truth.npz", "intrinsics": out / "intrinsics.txt"}

@@ -109,6 +109,13 @@ def refine_take(take: dict, template, motion, confidence=None, options=None, sil
     return refine_motion(template, take["K"], quats, root_t, seen, options=options, ground=ground)
 
 
+def column_means(rows: list[list[float]]) -> list[float | None]:
+    """Each column's mean over ``rows``, NaNs left out; None for a column with no number."""
+    import numpy as np
+
+    return [float(np.nanmean(c)) if np.isfinite(c).any() else None for c in np.array(rows, float).T]
+
+
 def commit() -> str:
     """The checkout's commit (with '+changes' where the tree is dirty), or 'unknown'."""
     try:

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scripts.bench.harness import Results
+from scripts.bench.harness import Results, column_means
 from scripts.bench.twins import COLUMNS, take_rows
 from scripts.bench.world import ROOT, baseline_tree, capture
 
@@ -37,46 +37,27 @@ def film_take(spec, body: dict, folder: Path) -> Path:
     """One held-out take rendered into ``folder`` as a synth take (cached by its truth.npz)."""
     if (folder / "truth.npz").is_file():
         return folder
-    import cv2
-
-    from challencap_blender.core.detect.silhouette import mask_shape
-    from challencap_blender.core.io.truth import save_truth
     from challencap_blender.core.model.body import PHENOTYPES, anny_template
     from challencap_blender.core.model.skeleton import JOINT_NAMES
-    from challencap_blender.core.render.overlay import VideoWriter
-    from challencap_blender.core.util.files import atomic_write_text
+    from challencap_blender.references.synth import write_take
     from challencap_blender.references.synthetic_takes import FPS, RenderedView, relative_to, take_performance
 
     template = anny_template(**body)
     quats, root_t, cams, _ = take_performance(spec, template)
     view = RenderedView(template, quats, root_t, relative_to(cams, cams[0])[0], spec.seed)
-    folder.mkdir(parents=True, exist_ok=True)
-    (mh, mw), mask_scale = mask_shape(view.size)
-    masks = []
-    writer = VideoWriter(folder / "video.mp4", FPS, view.size)
-    try:
-        for image, mask in view:
-            writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-            masks.append(cv2.resize(mask.astype(np.uint8), (mw, mh), interpolation=cv2.INTER_AREA) > 0)
-        writer.close(keep=True)
-    except BaseException:
-        writer.close(keep=False)
-        raise
-    K = view.K
-    atomic_write_text(folder / "intrinsics.txt", f"{K[0, 0]:.6f},{K[1, 1]:.6f},{K[0, 2]:.6f},{K[1, 2]:.6f}\n")
     truth = {
         "joints3d_cam": template.skeleton.joints_from_quats(quats, root_t),
         "joint_names": np.array(JOINT_NAMES),
         "quats": quats,
         "root_t": root_t,
-        "K": K,
+        "K": view.K,
         "fps": np.float64(FPS),
         "phenotype": np.array([template.phenotype[n] for n in PHENOTYPES]),
         "phenotype_names": np.array(PHENOTYPES),
         "rest_joints": template.joints,
         "image_size": np.array(view.size),
     }
-    save_truth(folder / "truth.npz", truth, np.stack(masks), mask_scale)
+    write_take(folder, view, FPS, view.size, view.K, truth)
     return folder
 
 
@@ -126,7 +107,7 @@ def main() -> None:
     title = f"held-out rendered takes (mean over the {len(scored)} of {len(takes)} takes every code captured)"
     mean = results.table(title, ["code", "method", *columns])
     for (code, method), rows in means.items():
-        mean.add(code, method, *(float(np.nanmean(c)) if np.isfinite(c).any() else None for c in np.array(rows).T))
+        mean.add(code, method, *column_means(rows))
     mean.print()
     per_take.print()
     results.write()

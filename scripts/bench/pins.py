@@ -33,9 +33,9 @@ AROUND = 30
 
 def root_aligned_error(motion, truth) -> np.ndarray:
     """(T,) mm: each frame's mean joint distance to the truth, both root-aligned."""
-    pred = motion.joints3d()
-    ref = truth["joints3d_cam"][np.asarray(motion.frame_indices)]
-    return 1000 * np.linalg.norm((pred - pred[:, :1]) - (ref - ref[:, :1]), axis=-1).mean(1)
+    from challencap_blender.core.model.metrics import frame_mpjpe
+
+    return 1000 * frame_mpjpe(motion.joints3d(), truth["joints3d_cam"][np.asarray(motion.frame_indices)])
 
 
 def bad_stretches(error: np.ndarray, limit: float, most: int = 2) -> list[tuple[int, int]]:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scripts.bench.harness import Results
+from scripts.bench.harness import Results, column_means
 from scripts.bench.world import ROOT, TAKES, capture, film
 
 VARIANTS = {
@@ -99,7 +99,7 @@ def main() -> None:
         title = f"depth twins, {split} takes (mean over {len(filmed)} takes)"
         mean = results.table(title, ["variant", "stage", *COLUMNS])
         for (label, stage), rows in means.items():
-            mean.add(label, stage, *(float(np.nanmean(c)) if np.isfinite(c).any() else None for c in np.array(rows).T))
+            mean.add(label, stage, *column_means(rows))
         mean.print()
         per_take.print()
     results.write()

@@ -31,14 +31,14 @@ def frame_errors(take: Path, motion_path: Path) -> tuple[np.ndarray, np.ndarray]
     on the frames the truth covers."""
     from challencap_blender.core.io.motion import Motion
     from challencap_blender.core.io.truth import load_truth
+    from challencap_blender.core.model.metrics import frame_mpjpe
     from challencap_blender.core.pipeline.trust import trust_features
 
     truth = load_truth(take / "truth.npz")
     motion = Motion.load(motion_path)
     frames = np.asarray(motion.frame_indices)
     inside = frames < len(truth["joints3d_cam"])
-    ref, pred = truth["joints3d_cam"][frames[inside]], motion.joints3d()[inside]
-    error = 1000 * np.linalg.norm((pred - pred[:, :1]) - (ref - ref[:, :1]), axis=-1).mean(1)
+    error = 1000 * frame_mpjpe(motion.joints3d()[inside], truth["joints3d_cam"][frames[inside]])
     return trust_features(motion)[inside], error
 
 

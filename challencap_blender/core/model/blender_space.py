@@ -80,6 +80,16 @@ def motion_camera_matrix(motion, foot_height: float | None = None) -> np.ndarray
     return ground_camera_matrix(motion.joints3d(), height, motion.extras.get("ground_plane"))
 
 
+def _bone_space_sides(bone_rest: np.ndarray, camera_matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The quaternions (15, 4) either side of a capture quat in its pose-bone value (bone_space_quats)."""
+    A = BODY_TO_BLENDER
+    world_from_cam = camera_matrix[:3, :3] @ CV_TO_BLENDER_CAMERA
+    rest_t = np.swapaxes(bone_rest, -1, -2)
+    left = rest_t @ A
+    left[0] = rest_t[0] @ world_from_cam
+    return rotmat_to_quat(left), rotmat_to_quat(A.T @ bone_rest)
+
+
 def bone_space_quats(quats: np.ndarray, bone_rest: np.ndarray, camera_matrix: np.ndarray) -> np.ndarray:
     """Capture quats (T, 15, 4) -> pose-bone ``rotation_quaternion`` values (T, 15, 4) wxyz.
 
@@ -87,13 +97,8 @@ def bone_space_quats(quats: np.ndarray, bone_rest: np.ndarray, camera_matrix: np
     camera_matrix (4, 4): the capture camera's Blender matrix_world (armature at identity).
     Local joints: R_b^T · A q A^T · R_b; the root: R_b^T · (world <- camera) · q_root · A^T · R_b,
     done as quaternion products (A = BODY_TO_BLENDER). Hemisphere-continuous over time."""
-    A = BODY_TO_BLENDER
-    world_from_cam = camera_matrix[:3, :3] @ CV_TO_BLENDER_CAMERA
-    rest_t = np.swapaxes(bone_rest, -1, -2)
-    left = rest_t @ A
-    left[0] = rest_t[0] @ world_from_cam
-    right = A.T @ bone_rest
-    local = quat_multiply(quat_multiply(rotmat_to_quat(left)[None], quats), rotmat_to_quat(right)[None])
+    left, right = _bone_space_sides(bone_rest, camera_matrix)
+    local = quat_multiply(quat_multiply(left[None], quats), right[None])
     local /= np.linalg.norm(local, axis=-1, keepdims=True)
     return hemisphere_continuous(local)
 
@@ -102,15 +107,9 @@ def capture_quats_from_bone_space(local: np.ndarray, bone_rest: np.ndarray, came
     """bone_space_quats undone: pose-bone ``rotation_quaternion`` values (T, 15, 4) wxyz -> the
     capture's quats (T, 15, 4) (the root body -> camera), for the same ``bone_rest`` and
     ``camera_matrix``."""
-    A = BODY_TO_BLENDER
-    world_from_cam = camera_matrix[:3, :3] @ CV_TO_BLENDER_CAMERA
-    rest_t = np.swapaxes(bone_rest, -1, -2)
-    left = rest_t @ A
-    left[0] = rest_t[0] @ world_from_cam
-    right = A.T @ bone_rest
-    inv = lambda q: q * np.array([1.0, -1.0, -1.0, -1.0])  # noqa: E731  (unit quaternions)
-    quats = quat_multiply(quat_multiply(inv(rotmat_to_quat(left))[None], np.asarray(local, float)),
-                          inv(rotmat_to_quat(right))[None])  # fmt: skip
+    left, right = _bone_space_sides(bone_rest, camera_matrix)
+    conjugate = np.array([1.0, -1.0, -1.0, -1.0])  # the inverse of a unit quaternion
+    quats = quat_multiply(quat_multiply((left * conjugate)[None], np.asarray(local, float)), (right * conjugate)[None])
     return quats / np.linalg.norm(quats, axis=-1, keepdims=True)
 
 

@@ -11,14 +11,24 @@ import numpy as np
 from .skeleton import JOINT_INDEX
 
 
-def mpjpe(pred: np.ndarray, ref: np.ndarray, root: int | None = 0) -> float:
-    """Mean per-joint position error (same units as the input); ``root`` aligns both at that
-    joint first (root-aligned MPJPE), ``None`` compares absolute positions."""
+def _joint_errors(pred: np.ndarray, ref: np.ndarray, root: int | None) -> np.ndarray:
+    """(T, J) distances of each joint of ``pred`` to ``ref`` (T, J, 3), both aligned at ``root`` first."""
     pred, ref = np.asarray(pred, float), np.asarray(ref, float)
     if root is not None:
         pred = pred - pred[:, root : root + 1]
         ref = ref - ref[:, root : root + 1]
-    return float(np.linalg.norm(pred - ref, axis=-1).mean())
+    return np.linalg.norm(pred - ref, axis=-1)
+
+
+def mpjpe(pred: np.ndarray, ref: np.ndarray, root: int | None = 0) -> float:
+    """Mean per-joint position error (same units as the input); ``root`` aligns both at that
+    joint first (root-aligned MPJPE), ``None`` compares absolute positions."""
+    return float(_joint_errors(pred, ref, root).mean())
+
+
+def frame_mpjpe(pred: np.ndarray, ref: np.ndarray, root: int | None = 0) -> np.ndarray:
+    """mpjpe of each frame (T,), same units and alignment."""
+    return _joint_errors(pred, ref, root).mean(1)
 
 
 def procrustes_align(pred: np.ndarray, ref: np.ndarray) -> np.ndarray:

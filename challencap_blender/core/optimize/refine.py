@@ -205,8 +205,6 @@ def pinned_targets(skeleton: Skeleton, quats_hat: np.ndarray, root_t: np.ndarray
     turn = (Rotation.from_rotvec(rv[pinned]).inv() * Rotation.from_rotvec(pin_rv)).as_rotvec()  # (P, 3), body frame
     d_theta, d_t = pin_theta - theta[pinned], pin_root_t[pinned] - root_t[pinned]
     w = np.clip(1.0 - np.abs(np.arange(T)[:, None] - pinned[None]) / max(reach, 1), 0.0, None)  # (T, P)
-    if reach == 0:
-        w = (np.arange(T)[:, None] == pinned[None]).astype(float)
     w /= np.maximum(w.sum(1, keepdims=True), 1.0)
     theta = np.clip(theta + w @ d_theta, skeleton.lower, skeleton.upper)
     rv = (Rotation.from_rotvec(rv) * Rotation.from_rotvec(w @ turn)).as_rotvec()
