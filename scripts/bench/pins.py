@@ -46,6 +46,15 @@ def bad_stretches(error: np.ndarray, limit: float, most: int = 2) -> list[tuple[
     return sorted(sorted(runs, key=lambda r: r[0] - r[1])[:most])
 
 
+def pin_rows(error: np.ndarray, first: int, last: int, placement: str, count: int = 2) -> np.ndarray:
+    """The ``count`` rows of the stretch first..last to pin: its worst (``worst``), or the worst
+    of each of ``count`` equal parts (``parts``, as an animator spaces keys)."""
+    rows = np.arange(first, last + 1)
+    if placement == "parts" and len(rows) >= 2 * count:
+        return np.array([part[np.argmax(error[part])] for part in np.array_split(rows, count)])
+    return np.sort(rows[np.argsort(error[rows])[-count:]])
+
+
 def main() -> None:
     from challencap_blender.core.io.motion import Motion
     from challencap_blender.core.io.pins import save_pins
@@ -55,9 +64,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--held-out", type=Path, default=ROOT / "out" / "held_out", help="held_out.py's folder")
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "pins_bench", help="refined copies")
+    parser.add_argument(
+        "--placement",
+        choices=("worst", "parts"),
+        default="worst",
+        help="worst: the stretch's worst frames (the issue's protocol; often neighbours); "
+        "parts: the worst frame of each of --per-stretch equal parts, as an animator spaces keys",
+    )
+    parser.add_argument("--per-stretch", type=int, default=2, help="pins on each stretch")  # fmt: skip
     parser.add_argument("--flags", default="", help="more refine-only flags, e.g. '--pin-reach 0 --lambda-pin 10'")
     args = parser.parse_args()
-    results = Results("pins", args)
+    variant = "" if (args.placement, args.per_stretch) == ("worst", 2) else f"_{args.placement}{args.per_stretch}"
+    results = Results(f"pins{variant}", args, module="pins")
     columns = ["stretch frames", "stretch before (mm)", "stretch after (mm)", "stretch change (%)",
                f"±{AROUND} before (mm)", f"±{AROUND} after (mm)", f"±{AROUND} worst change (mm)"]  # fmt: skip
     table = results.table("pins on the two worst frames of each bad stretch, held-out rendered takes",
@@ -78,7 +96,7 @@ def main() -> None:
         frames = np.asarray(motion.frame_indices)
         pins = {}
         for a, b in stretches:
-            worst = a + np.argsort(error[a : b + 1])[-2:]
+            worst = pin_rows(error, a, b, args.placement, args.per_stretch)
             for row in worst:  # the true pose where the capture has the body (one view cannot see its depth)
                 pins[int(frames[row])] = (truth["quats"][frames[row]], motion.root_t[row])
         save_pins(folder / "truth_pins.json", pins)

@@ -100,6 +100,14 @@ class RefineOptions(OptionGroup):
         min=0.0,
         advanced=True,
     )
+    pin_bridge: float = option(
+        1.0,
+        help="seconds: between two pins at most this far apart, their corrections of HybridNet's pose are "
+        "interpolated (the animator's keys as a layer over the capture: E_3D's target and the start follow it); "
+        "0: no interpolation (pins spaced over a bad stretch: -44.8 % against -38.5 % without, scripts/bench/pins.py)",
+        min=0.0,
+        advanced=True,
+    )
     keypoint_model: str = option(
         "landmarks",
         help="what E_2D (and the initial fit) project: 'landmarks' (mediapipe's own landmark definitions on "

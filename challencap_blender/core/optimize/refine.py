@@ -186,13 +186,15 @@ class _Solve:
 
 
 def pinned_targets(skeleton: Skeleton, quats_hat: np.ndarray, root_t: np.ndarray, pin_quats: np.ndarray,
-                   pin_root_t: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+                   pin_root_t: np.ndarray, reach: int,
+                   bridge: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """HybridNet's motion (T, 15, 4) and the translation (T, 3) moved towards the pins (T, 15, 4)
-    and (T, 3) (NaN rows: not pinned): each pin's correction (joint angles, the root rotation in
-    the body's frame, translation) weighted 1 at the pin and falling linearly to 0 ``reach``
-    frames away (0: the pinned frames alone), the weights of pins in reach of a frame normalized
-    where they sum over 1; the pinned frames take the pins themselves. Returns them with the
-    pinned poses' joints (T, 15, 3), NaN where not pinned."""
+    and (T, 3) (NaN rows: not pinned), as a layer over the capture: each pin's correction (joint
+    angles, the root rotation in the body's frame, translation) is interpolated linearly over the
+    frames between two pins at most ``bridge`` frames apart, and elsewhere weighted 1 at the pin,
+    falling linearly to 0 ``reach`` frames away (0: the pinned frames alone), the weights of pins
+    in reach of a frame normalized where they sum over 1; the pinned frames take the pins
+    themselves. Returns them with the pinned poses' joints (T, 15, 3), NaN where not pinned."""
     from scipy.spatial.transform import Rotation
 
     T = len(quats_hat)
@@ -204,8 +206,7 @@ def pinned_targets(skeleton: Skeleton, quats_hat: np.ndarray, root_t: np.ndarray
     pin_theta, pin_rv = skeleton.quats_to_angles(pin_quats[pinned])
     turn = (Rotation.from_rotvec(rv[pinned]).inv() * Rotation.from_rotvec(pin_rv)).as_rotvec()  # (P, 3), body frame
     d_theta, d_t = pin_theta - theta[pinned], pin_root_t[pinned] - root_t[pinned]
-    w = np.clip(1.0 - np.abs(np.arange(T)[:, None] - pinned[None]) / max(reach, 1), 0.0, None)  # (T, P)
-    w /= np.maximum(w.sum(1, keepdims=True), 1.0)
+    w = pin_weights(T, pinned, reach, bridge)
     theta = np.clip(theta + w @ d_theta, skeleton.lower, skeleton.upper)
     rv = (Rotation.from_rotvec(rv) * Rotation.from_rotvec(w @ turn)).as_rotvec()
     root_t = root_t + w @ d_t
@@ -217,6 +218,21 @@ def pinned_targets(skeleton: Skeleton, quats_hat: np.ndarray, root_t: np.ndarray
     quats = skeleton.angles_to_quats(theta, rv)
     joints[pinned] = skeleton.joints_from_quats(quats[pinned], root_t[pinned])
     return quats, root_t, joints
+
+
+def pin_weights(T: int, pinned: np.ndarray, reach: int, bridge: int = 0) -> np.ndarray:
+    """(T, P) each frame's share of each pin's correction (pinned_targets): linear between
+    consecutive pins at most ``bridge`` frames apart, else a linear fade over ``reach`` frames."""
+    frames = np.arange(T)
+    w = np.clip(1.0 - np.abs(frames[:, None] - pinned[None]) / max(reach, 1), 0.0, None) if reach else (
+        (frames[:, None] == pinned[None]).astype(float))  # fmt: skip
+    w /= np.maximum(w.sum(1, keepdims=True), 1.0)
+    for i in np.flatnonzero((np.diff(pinned) <= bridge) & (np.diff(pinned) > 1)):
+        a, b = pinned[i], pinned[i + 1]
+        s = (frames[a + 1 : b] - a) / (b - a)
+        w[a + 1 : b] = 0.0
+        w[a + 1 : b, i], w[a + 1 : b, i + 1] = 1.0 - s, s
+    return w
 
 
 def _as_float(observations: Observations) -> Observations:
@@ -271,8 +287,9 @@ def refine_motion(
     skeleton, template = _split_body(body)
     pin_joints = None
     if seen.pins is not None and "pin" in o.terms and o.lambda_pin > 0:
-        reach = int(round(o.pin_reach * (float(seen.fps) if seen.fps else 30.0)))
-        quats_hat, root_t, pin_joints = pinned_targets(skeleton, quats_hat, root_t, *seen.pins, reach)
+        fps = float(seen.fps) if seen.fps else 30.0
+        reach, bridge = int(round(o.pin_reach * fps)), int(round(o.pin_bridge * fps))
+        quats_hat, root_t, pin_joints = pinned_targets(skeleton, quats_hat, root_t, *seen.pins, reach, bridge)
     solve = _Solve(skeleton, template, K, o, ground, world, pin_joints)
     if o.window_frames and o.window_frames < T:
         return _refine_in_windows(solve, quats_hat, root_t, seen, progress)

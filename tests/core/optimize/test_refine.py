@@ -529,3 +529,20 @@ def test_silhouette_terms_on_their_thread_are_the_same_as_inline(template, small
     for name in inline:
         np.testing.assert_array_equal(threaded[name][0], inline[name][0])
         np.testing.assert_array_equal(threaded[name][1], inline[name][1])
+
+
+def test_pin_weights_interpolate_between_close_pins_and_leave_the_rest_alone():
+    """Between two pins at most ``bridge`` frames apart each frame takes a linear blend of their
+    corrections (summing to 1); pins further apart, and frames beyond the outer pins, take none."""
+    from challencap_blender.core.optimize.refine import pin_weights
+
+    pinned = np.array([10, 16, 40])
+    w = pin_weights(50, pinned, reach=0, bridge=10)
+    np.testing.assert_allclose(w[pinned], np.eye(3))
+    np.testing.assert_allclose(w[13], [0.5, 0.5, 0.0])
+    np.testing.assert_allclose(w[11:16].sum(1), 1.0)
+    np.testing.assert_allclose(w[11:16, 1], np.arange(1, 6) / 6)
+    assert not w[np.r_[0:10, 17:40, 41:50]].any()  # 16 -> 40 is beyond the bridge
+    faded = pin_weights(50, pinned, reach=4, bridge=10)
+    np.testing.assert_allclose(faded[11:16], w[11:16])  # the bridge wins over the fade between its pins
+    np.testing.assert_allclose(faded[[8, 18, 43]], [[0.5, 0, 0], [0, 0.5, 0], [0, 0, 0.25]])
