@@ -291,14 +291,17 @@ def _child(job: Path) -> int:
 
 def warm_up() -> None:
     """What every capture loads first, done ahead of it: the pipeline's imports (torch, OpenCV,
-    SciPy, anny) and the pose networks."""
+    SciPy), the pose networks, and the anny model every default body is made from (importing
+    anny alone takes ~2 s: it pulls in torch's compiler)."""
     import torch  # noqa: F401
 
     from .core.detect.keypoints import PoseDetector
+    from .core.model.body import anny_model
     from .core.pipeline import capture, refine_again  # noqa: F401
 
     with PoseDetector(segmentation=True):
         pass
+    anny_model()
 
 
 def _serve() -> int:

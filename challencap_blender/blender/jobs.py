@@ -16,6 +16,17 @@ import bpy
 
 from ..core.util.progress import CancelledError, ProgressState
 
+#: the running job's status line, which the panel shows: kept here, not in a scene property,
+#: because writing one redraws the whole window and updates the scene five times a second
+#: (where Blender draws in software, that took both cores from the capture)
+_STATUS = {"text": ""}
+
+
+def current_status() -> str:
+    """The running job's status line ('' when none runs)."""
+    return _STATUS["text"]
+
+
 #: the datablock kinds a job's apply may create: what a failed apply removes
 CREATED_KINDS = ("objects", "actions", "armatures", "meshes", "cameras", "images", "movieclips", "materials")
 
@@ -161,7 +172,7 @@ class JobOperator:
             return {"CANCELLED"}
         self._job = job.start()
         wm = context.window_manager
-        self._timer = wm.event_timer_add(0.2, window=context.window)
+        self._timer = wm.event_timer_add(0.5, window=context.window)
         wm.progress_begin(0, 100)
         wm.modal_handler_add(self)
         return {"RUNNING_MODAL"}
@@ -171,8 +182,7 @@ class JobOperator:
         wm.event_timer_remove(self._timer)
         wm.progress_end()
         context.workspace.status_text_set(None)
-        if hasattr(context.scene, "challencap"):
-            context.scene.challencap.status = ""
+        _STATUS["text"] = ""
 
     def modal(self, context, event):
         job = self._job
@@ -185,8 +195,7 @@ class JobOperator:
             context.window_manager.progress_update(int(100 * job.progress.fraction))
             text = job.status() if not job.cancel_event.is_set() else f"{self.job_label}: cancelling..."
             context.workspace.status_text_set(text)
-            if hasattr(context.scene, "challencap") and context.scene.challencap.status != text:
-                context.scene.challencap.status = text
+            _STATUS["text"] = text
             # only the sidebars showing the panel: a whole 3D view redrawn five times a second
             # costs the UI most of its time where it draws in software (a VM, Xvfb)
             for area in context.screen.areas:

@@ -121,7 +121,6 @@ def _settings_annotations() -> dict:
             default="//challencap",
             description="folder for Export (FBX, glTF, BVH)",
         ),
-        status=bpy.props.StringProperty(name="Status", default=""),  # shown by the panel while a job runs
         people_found=bpy.props.IntProperty(name="People Found", default=0, min=0),  # by Find People
     )
     return notes

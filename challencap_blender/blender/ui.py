@@ -141,8 +141,10 @@ def _draw_capture(layout, s) -> None:
     row.scale_y = 2.0
     row.operator("challencap.capture", icon="REC")
     col.operator("challencap.refine_again", icon="FILE_REFRESH")
-    if s.status:
-        layout.label(text=s.status, icon="TIME")
+    from .jobs import current_status
+
+    if current_status():
+        layout.label(text=current_status(), icon="TIME")
 
 
 def _draw_review(layout, context) -> None:

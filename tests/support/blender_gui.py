@@ -212,9 +212,10 @@ def steps():
         s.camera_mode, s.fov_deg = "FOV", 35.0
         return s
 
-    s = settings()
+    settings()
     before = state()
     from challencap_blender.blender import ui
+    from challencap_blender.blender.jobs import current_status
     from challencap_blender.worker import ENGINE
 
     warm_the_engine = ui._warm_the_engine
@@ -230,7 +231,7 @@ def steps():
     timeline = []  # (seconds, status) as the panel showed it
     while time.perf_counter() - start < 300:
         yield 0.25
-        text = s.status
+        text = current_status()
         timeline.append((round(time.perf_counter() - start, 2), text))
         if text and (not statuses or statuses[-1] != text):
             statuses.append(text)
@@ -282,7 +283,7 @@ def steps():
     report["undo"] = {"restored": state() == before, "state": state(), "before": before, "after": after_capture}
     log(f"Ctrl+Z restored the scene: {report['undo']['restored']}")
 
-    s = settings()
+    settings()  # the undo replaced the scene: the slice is set on the new one
     # the same slice again, as an animator captures it again after a change: Esc comes at its
     # first detected frames, long before its 30 frames are done
     before = state()
@@ -292,16 +293,16 @@ def steps():
     start, cancelled_in = time.perf_counter(), None
     while time.perf_counter() - start < 120:
         yield 0.25
-        log(f"second capture: {s.status!r}")
-        if re.search(r"detect [1-9]", s.status or ""):  # Esc once detection is under way
-            cancelled_in = s.status
+        log(f"second capture: {current_status()!r}")
+        if re.search(r"detect [1-9]", current_status() or ""):  # Esc once detection is under way
+            cancelled_in = current_status()
             pointer_at(win, region)
             xdotool("keydown", "Escape")
             yield 0.1
             xdotool("keyup", "Escape")
             break
     end = time.perf_counter()
-    while time.perf_counter() - end < 60 and s.status:
+    while time.perf_counter() - end < 60 and current_status():
         yield 0.25
     yield 1.0
     report["esc"] = {
