@@ -86,6 +86,10 @@ def apply_capture(context, job: BackgroundJob) -> tuple[set, str]:
     if state_dir is not None:
         arm[CAPTURE_DIR_PROP] = str(state_dir)
         arm[CAMERA_PROP] = cam.name
+        if target is not None:  # Pin maps the rig's pose back through the same map
+            from .review import BONE_MAP_PROPERTY
+
+            arm[BONE_MAP_PROPERTY] = str(scene.challencap.bone_map)
     show_capture(context, arm, cam)
     T = len(job.result.motion)
     message = f"Captured {T} frames of {job.result.video.path.name} onto {arm.name} (action {action.name})"

@@ -100,6 +100,36 @@ def pose_on_frame(arm_obj, scene, frame: int, camera_matrix: np.ndarray) -> tupl
     return quats, blender_world_to_camera(root_world, camera_matrix)
 
 
+#: the bone map a capture was retargeted with (on the animator's armature; Pin maps back through it)
+BONE_MAP_PROPERTY = "challencap_bone_map"
+
+
+def target_pose_on_frame(arm_obj, scene, frame: int, motion: Motion, row: int, bone_map: str = "auto"):
+    """A retargeted rig's pose on scene ``frame`` (the capture's ``row``) as the capture's
+    (quats (15, 4), root_t (3,) m in the capture camera's frame): each mapped joint's bone head
+    (rigging/retarget.joints_of) carried back through the retarget's placement and the capture
+    camera, and the capture skeleton's bones turned along them (Skeleton.quats_from_joints: its
+    own bone lengths, the rig's directions); joints the map leaves out keep the capture's."""
+    from ..core.model.blender_space import blender_world_to_camera, motion_camera_matrix, motion_foot_height
+    from ..core.model.skeleton import JOINT_INDEX
+    from ..rigging.bone_map import resolve_bone_map
+    from ..rigging.retarget import joints_of, retarget, source_motion
+    from .retarget import _rest_alignment, armature_rest
+
+    rest = armature_rest(arm_obj)
+    resolved = resolve_bone_map(bone_map, rest.names)
+    source = source_motion(motion, motion_camera_matrix(motion), motion_foot_height(motion))
+    keys = retarget(source, rest, resolved, _rest_alignment(arm_obj, resolved, motion))
+    if scene.frame_current != frame:
+        scene.frame_set(frame)
+    heads = np.array([tuple(arm_obj.pose.bones[name].head) for name in rest.names])[None]
+    joints, mask = joints_of(resolved, rest, heads)
+    inverse = np.linalg.inv(keys.placement)
+    world = np.nan_to_num(joints[0]) @ inverse[:3, :3].T + inverse[:3, 3]  # the rig's space -> the capture's world
+    posed = np.where(mask[:, None], blender_world_to_camera(world, source.camera_matrix), motion.joints3d()[row])
+    return motion.skeleton.quats_from_joints(posed[None])[0], posed[JOINT_INDEX["pelvis"]].copy()
+
+
 def capture_folder(arm_obj) -> Path:
     """The saved capture of one of our armatures (ValueError for any other)."""
     from .capture_op import CAPTURE_DIR_PROP
@@ -111,7 +141,7 @@ def capture_folder(arm_obj) -> Path:
 
 
 class CHALLENCAP_OT_pin(bpy.types.Operator):
-    """Keep the capture armature's pose on this frame: Refine Again holds it and solves the clip around it"""
+    """Keep the capture's pose on this frame (our armature or the rig it was retargeted onto): Refine Again holds it"""
 
     bl_idname = "challencap.pin"
     bl_label = "Pin"
@@ -137,8 +167,12 @@ class CHALLENCAP_OT_pin(bpy.types.Operator):
             if not 0 <= row < len(motion):
                 self.report({"ERROR"}, "this frame is outside the capture")
                 return {"CANCELLED"}
-            camera = motion_camera_matrix(motion, float(motion.extras.get("template_foot_height", 0.0)))
-            pins[int(motion.frame_indices[row])] = pose_on_frame(arm, scene, scene.frame_current, camera)
+            if BONE_MAP_PROPERTY in arm:  # the capture retargeted onto the animator's rig
+                pose = target_pose_on_frame(arm, scene, scene.frame_current, motion, row, str(arm[BONE_MAP_PROPERTY]))
+            else:
+                camera = motion_camera_matrix(motion, float(motion.extras.get("template_foot_height", 0.0)))
+                pose = pose_on_frame(arm, scene, scene.frame_current, camera)
+            pins[int(motion.frame_indices[row])] = pose
         save_pins(path, pins)
         for marker in [m for m in scene.timeline_markers if m.name == PIN_MARKER]:
             scene.timeline_markers.remove(marker)

@@ -290,3 +290,39 @@ def test_capture_bakes_onto_the_animators_character(tmp_path):
     target = f"{tmp_path / 'bare.blend'}:Bare"
     assert main(["capture", "--demo", "--frames", "40:44", "--out", str(bare), "--target", target, "--quiet"]) == 0
     assert not list(bare.glob("check_*.png")) and (bare / "capture.bvh").stat().st_size > 0
+
+
+def test_a_pose_pinned_on_a_retargeted_rig_maps_back_through_the_bone_map(motion):
+    """Pin on the animator's rig: its pose read back as the capture's (the bone directions
+    within the retarget's own error, the pelvis where the capture had it), and a bend the
+    animator adds on the rig's forearm reaches the pin's forearm."""
+    from challencap_blender.blender.review import target_pose_on_frame
+    from challencap_blender.core.model.skeleton import JOINT_INDEX
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    arm = build_in_blender(humanoid_bones("mixamo", "T", "+Y"))
+    arm.location = (3.0, -1.0, 0.0)
+    retarget_motion(arm, motion, "mixamo", frame_start=1, scene=scene)
+    row = 4
+    quats, root_t = target_pose_on_frame(arm, scene, row + 1, motion, row, "mixamo")
+    skeleton = motion.skeleton
+    pinned = skeleton.joints_from_quats(quats[None], root_t[None])
+    err = direction_errors(pinned, motion.joints3d()[row : row + 1])
+    assert np.nanmedian(err) <= 5.0 and np.nanmax(err) <= 8.0, err
+    assert np.linalg.norm(root_t - motion.root_t[row]) < 0.05, (root_t, motion.root_t[row])
+
+    def forearm(joints):
+        d = joints[0, JOINT_INDEX["l_wrist"]] - joints[0, JOINT_INDEX["l_elbow"]]
+        return d / np.linalg.norm(d)
+
+    bone = arm.pose.bones["mixamorig:LeftForeArm"]
+    bone.rotation_mode = "QUATERNION"
+    bone.rotation_quaternion = tuple(np.array([np.cos(0.6), 0.0, 0.0, np.sin(0.6)]) * 1.0)  # the animator bends it
+    bpy.context.view_layer.update()
+    bent_quats, bent_root = target_pose_on_frame(arm, scene, row + 1, motion, row, "mixamo")
+    bent = skeleton.joints_from_quats(bent_quats[None], bent_root[None])
+    turned = np.degrees(np.arccos(np.clip(forearm(bent) @ forearm(pinned), -1, 1)))
+    assert turned > 30.0, turned  # the pin follows the rig's new bend
+    others = [JOINT_INDEX[j] for j in ("r_wrist", "l_knee", "r_ankle", "neck")]
+    assert np.linalg.norm(bent[0, others] - pinned[0, others], axis=1).max() < 0.02  # and nothing else moved
