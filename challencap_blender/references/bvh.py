@@ -1,10 +1,9 @@
 """BVH files (a user's Vicon / Rokoko / Mixamo / CMU library) as reference joint positions.
 
 A small parser of the HIERARCHY / MOTION format (any channel order, positions on any joint, End
-Sites) and forward kinematics. Joints are matched to the capture skeleton by name (BVH_ALIASES:
-Mixamo/CMU/Rokoko conventions and this add-on's own bone names); pelvis, neck and spine are
-derived as in core/model/body.py when the file lacks them. Joints no alias matches are reported as
-missing (confidence 0), and stay at rest when retargeted.
+Sites) and forward kinematics. The capture skeleton's limbs are found by the file's naming
+convention, or else its hierarchy (mocap_names.py); pelvis, neck and spine are derived from them
+as in core/model/body.py.
 """
 
 from __future__ import annotations
@@ -16,33 +15,21 @@ from pathlib import Path
 import numpy as np
 
 from ..core.model.skeleton import JOINT_INDEX, NUM_JOINTS, _axis_rotmats
+from .mocap_names import SkeletonMap, skeleton_map
 
-BVH_ALIASES = {
-    "pelvis": ("hips", "pelvis", "hip", "root"),
-    "l_shoulder": ("leftarm", "upper_arm.l", "leftupperarm", "l_upperarm", "lshoulder"),
-    "l_elbow": ("leftforearm", "forearm.l", "leftlowerarm", "l_forearm", "lelbow"),
-    "l_wrist": ("lefthand", "hand.l", "l_hand", "lwrist"),
-    "r_shoulder": ("rightarm", "upper_arm.r", "rightupperarm", "r_upperarm", "rshoulder"),
-    "r_elbow": ("rightforearm", "forearm.r", "rightlowerarm", "r_forearm", "relbow"),
-    "r_wrist": ("righthand", "hand.r", "r_hand", "rwrist"),
-    "l_hip": ("leftupleg", "thigh.l", "leftupperleg", "leftthigh", "l_thigh", "lhip"),
-    "l_knee": ("leftleg", "shin.l", "leftlowerleg", "leftshin", "l_calf", "lknee"),
-    "l_ankle": ("leftfoot", "foot.l", "l_foot", "lankle"),
-    "r_hip": ("rightupleg", "thigh.r", "rightupperleg", "rightthigh", "r_thigh", "rhip"),
-    "r_knee": ("rightleg", "shin.r", "rightlowerleg", "rightshin", "r_calf", "rknee"),
-    "r_ankle": ("rightfoot", "foot.r", "r_foot", "rankle"),
-}
 _UP = {"y": np.eye(3), "z": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])}  # file axes -> Y up
 
 
 @dataclass
 class BvhMotion:
-    """Joint positions (T, J, 3) of every BVH joint (Y up, metres), names, parents, fps."""
+    """Joint positions (T, J, 3) of every BVH joint (Y up, metres), names, parents, fps, and
+    the rest pose's joint positions (J, 3) (the hierarchy's offsets, same axes and units)."""
 
     names: list[str]
     parents: list[int]
     positions: np.ndarray
     fps: float
+    rest: np.ndarray
 
 
 def load_bvh(path: str | Path, scale: float | None = None, up: str = "y") -> BvhMotion:
@@ -61,7 +48,11 @@ def _load_bvh(path: str | Path, scale: float | None, up: str) -> BvhMotion:
     if "HIERARCHY" not in text or "MOTION" not in text:
         raise ValueError(f"{path}: not a BVH file (no HIERARCHY / MOTION sections)")
     head, motion = text.split("MOTION", 1)
+    # a joint's name is the rest of its line (3ds Max writes "JOINT Bip01 L Thigh"): spaces kept as \x00
+    head = re.sub(r"(?m)^(\s*(?:ROOT|JOINT)\s+)([^{\n]*?)[ \t]*(\{?)[ \t]*$",
+                  lambda m: m.group(1) + m.group(2).replace(" ", "\x00") + " " + m.group(3), head)  # fmt: skip
     names, parents, offsets, channels = _hierarchy(re.findall(r"[^\s{}]+|[{}]", head.split("HIERARCHY", 1)[1]))
+    names = [n.replace("\x00", " ") for n in names]
     if not names:
         raise ValueError(f"{path}: the BVH hierarchy has no joints")
     frames_m = re.search(r"Frames:\s*(\d+)", motion)
@@ -81,7 +72,10 @@ def _load_bvh(path: str | Path, scale: float | None, up: str) -> BvhMotion:
         scale = 0.01 if rest_height > 3.0 else 1.0
     pos = _joint_positions(parents, offsets, channels, values)
     R = _UP[up]
-    return BvhMotion(names, parents, (pos * scale) @ R.T, 1.0 / float(time_m.group(1)))
+    rest = np.zeros_like(offsets)
+    for j, p in enumerate(parents):
+        rest[j] = offsets[j] + (rest[p] if p >= 0 else 0.0)
+    return BvhMotion(names, parents, (pos * scale) @ R.T, 1.0 / float(time_m.group(1)), (rest * scale) @ R.T)
 
 
 def _hierarchy(tokens: list[str]) -> tuple[list[str], list[int], list[np.ndarray], list[list[str]]]:
@@ -144,27 +138,21 @@ def _joint_positions(parents: list[int], offsets: np.ndarray, channels: list[lis
 
 
 def to_capture_joints(bvh: BvhMotion) -> tuple[np.ndarray, np.ndarray]:
-    """(T, 15, 3) capture joints and (T, 15) confidence (0 for joints the file lacks)."""
-    lookup = {re.sub(r"^.*:", "", n).lower(): i for i, n in enumerate(bvh.names)}  # drop "mixamorig:"
-    T = len(bvh.positions)
-    out = np.zeros((T, NUM_JOINTS, 3))
-    conf = np.zeros((T, NUM_JOINTS))
-    for joint, aliases in BVH_ALIASES.items():
-        for alias in aliases:
-            if alias in lookup:
-                out[:, JOINT_INDEX[joint]] = bvh.positions[:, lookup[alias]]
-                conf[:, JOINT_INDEX[joint]] = 1.0
-                break
+    """(T, 15, 3) capture joints and (T, 15) confidence (1: every joint, the limbs found by
+    skeleton_map, the pelvis, spine and neck derived); ValueError when the file has no humanoid
+    skeleton."""
+    return capture_joints_of(bvh.positions, skeleton_map(bvh.names, bvh.parents, bvh.rest))
+
+
+def capture_joints_of(positions: np.ndarray, found: SkeletonMap) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 15, 3) capture joints and (T, 15) confidence from a mocap skeleton's joint positions
+    (T, J, 3) and its SkeletonMap: the limbs as found, the pelvis between the hips, the neck
+    between the shoulders, the spine halfway (core/model/body.py's definitions)."""
     J = JOINT_INDEX
-    if conf[0, J["l_hip"]] and conf[0, J["r_hip"]]:
-        out[:, J["pelvis"]] = 0.5 * (out[:, J["l_hip"]] + out[:, J["r_hip"]])
-        conf[:, J["pelvis"]] = 1.0
-    if conf[0, J["l_shoulder"]] and conf[0, J["r_shoulder"]]:
-        out[:, J["neck"]] = 0.5 * (out[:, J["l_shoulder"]] + out[:, J["r_shoulder"]])
-        conf[:, J["neck"]] = 1.0
-    if conf[0, J["pelvis"]] and conf[0, J["neck"]]:
-        out[:, J["spine"]] = 0.5 * (out[:, J["pelvis"]] + out[:, J["neck"]])
-        conf[:, J["spine"]] = 1.0
-    if not conf[0].any():
-        raise ValueError("no BVH joint name matches the capture skeleton (see BVH_ALIASES)")
-    return out, conf
+    out = np.zeros((len(positions), NUM_JOINTS, 3))
+    for joint, index in found.joints.items():
+        out[:, J[joint]] = positions[:, index]
+    out[:, J["pelvis"]] = 0.5 * (out[:, J["l_hip"]] + out[:, J["r_hip"]])
+    out[:, J["neck"]] = 0.5 * (out[:, J["l_shoulder"]] + out[:, J["r_shoulder"]])
+    out[:, J["spine"]] = 0.5 * (out[:, J["pelvis"]] + out[:, J["neck"]])
+    return out, np.ones(out.shape[:2])

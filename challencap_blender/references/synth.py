@@ -110,8 +110,10 @@ def parse_camera(text: str | None, size: tuple[int, int] = (1280, 720)) -> Synth
 
 def load_source(clip: str | None = None, bvh: str | Path | None = None) -> tuple[np.ndarray, np.ndarray, float, str]:
     """The source motion as capture joints (T, 15, 3) Y up, metres, their confidence (T, 15)
-    (0: the source lacks the joint), its frame rate and a name."""
-    from .bvh import load_bvh, to_capture_joints
+    (0: the source lacks the joint), its frame rate and a name (a BVH file's says how its joints
+    were found: mocap_names.SkeletonMap.describe)."""
+    from .bvh import capture_joints_of, load_bvh
+    from .mocap_names import skeleton_map
 
     if (clip is None) == (bvh is None):
         raise ValueError("give --clip NAME or --bvh FILE (one of them)")
@@ -129,16 +131,16 @@ def load_source(clip: str | None = None, bvh: str | Path | None = None) -> tuple
     if not path.is_file():
         raise FileNotFoundError(f"BVH file {path}: no such file")
     motion = load_bvh(path)
-    joints, conf = to_capture_joints(motion)
+    try:
+        found = skeleton_map(motion.names, motion.parents, motion.rest)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    joints, conf = capture_joints_of(motion.positions, found)
     torso = (joints[:, JOINT_INDEX["neck"]] - joints[:, JOINT_INDEX["pelvis"]]).mean(0)
-    if conf[0, JOINT_INDEX["neck"]] and abs(torso[2]) > 2 * abs(torso[1]):  # a Z-up file (Blender's, 3ds Max's)
+    if abs(torso[2]) > 2 * abs(torso[1]):  # a Z-up file (Blender's, 3ds Max's)
         motion = load_bvh(path, up="z")
-        joints, conf = to_capture_joints(motion)
-    needed = ("pelvis", "l_hip", "r_hip", "l_knee", "r_knee", "l_shoulder", "r_shoulder")
-    missing = [n for n in needed if not conf[0, JOINT_INDEX[n]]]
-    if missing:
-        raise ValueError(f"{path}: no humanoid joints for {', '.join(missing)} (names known: references/bvh.py)")
-    return joints, conf, motion.fps, path.stem
+        joints, conf = capture_joints_of(motion.positions, found)
+    return joints, conf, motion.fps, f"{path.stem} ({found.describe()})"
 
 
 def _slice(text: str | None, n: int) -> range:

@@ -159,11 +159,14 @@ def test_a_z_up_bvh_stands_upright(tmp_path):
 
 
 def test_bad_synth_input_is_a_clear_error(tmp_path, capsys):
-    names = {role: f"Bone{i}" for i, role in enumerate(MIXAMO)}
-    bad = _write_bvh(tmp_path / "robot.bvh", names, frames=5)
+    bad = tmp_path / "snake.bvh"  # a chain of three bones: no legs, no arms
+    bad.write_text("HIERARCHY\nROOT a\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition Zrotation "
+                   "Xrotation Yrotation\n JOINT b\n {\n  OFFSET 0 10 0\n  CHANNELS 3 Zrotation Xrotation Yrotation\n"
+                   "  End Site\n  {\n   OFFSET 0 10 0\n  }\n }\n}\nMOTION\nFrames: 2\nFrame Time: 0.033\n"
+                   + "0 0 0 0 0 0 0 0 0\n" * 2)  # fmt: skip
     out = str(tmp_path / "o")
     assert main(["synth", "--bvh", str(bad), "--out", out, "--quiet"]) == 2
-    assert "no BVH joint name matches" in capsys.readouterr().err
+    assert "snake.bvh: no humanoid skeleton" in capsys.readouterr().err
     assert main(["synth", "--clip", "moonwalk", "--out", out, "--quiet"]) == 2
     assert "unknown DeepMimic clip 'moonwalk'" in capsys.readouterr().err
     assert main(["synth", "--clip", "walk", "--frames", "10:10", "--out", out, "--quiet"]) == 2
