@@ -334,7 +334,9 @@ class _Trainer:
             self.G, self.D = DistributedDataParallel(self.G), DistributedDataParallel(self.D)
 
     def _restore(self) -> None:
-        state = torch.load(self.ckpt, map_location=self.device, weights_only=True)
+        from ..core.hybridnet.network import load_data_only
+
+        state = load_data_only(self.ckpt, "training checkpoint (delete it to start afresh)", self.device)
         self.G.load_state_dict(state["generator"])
         self.D.load_state_dict(state["discriminator"])
         self.opt_g.load_state_dict(state["opt_g"])

@@ -247,19 +247,36 @@ def align_hemisphere(quats: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return q * np.where((q * reference).sum(-1, keepdims=True) < 0, -1.0, 1.0)
 
 
+def load_data_only(path: str | Path, what: str, map_location: str = "cpu"):
+    """A torch file's tensors and plain data, with torch's ``weights_only`` unpickler: it refuses
+    every other object, so a crafted file's payload never runs. ValueError in one line (naming
+    ``what`` the file should have been) for a corrupt, foreign or crafted file."""
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # torch raises many kinds on a corrupt, foreign or crafted file
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+        raise ValueError(f"{path}: not a readable {what} ({reason})") from None
+
+
+def read_weights(path: str | Path) -> dict:
+    """A HybridNet weights file's contents (tensors and plain data), read without running any
+    code it holds: torch's ``weights_only`` unpickler refuses every object but tensors and plain
+    containers, so a crafted file is an error, never a program. FileNotFoundError, or ValueError
+    in one line for a file that is not ChallenCap weights."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no HybridNet weights (train them: python -m challencap_blender train)")
+    state = load_data_only(path, "HybridNet weights file")
+    if not isinstance(state, dict) or state.get("format") != WEIGHTS_FORMAT:
+        raise ValueError(f"{path}: not a ChallenCap HybridNet weights file")
+    return state
+
+
 def load_generator(path: str | Path = SHIPPED_WEIGHTS) -> tuple[HybridGenerator, dict]:
     """A trained generator (eval mode, CPU; ``training_window``: the window length in frames it
     was trained on, refine's default) and the metadata saved with it (``config``: the training
     configuration, ``history``: the per-epoch losses, ``data_key``: the training set's hash)."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no HybridNet weights (train them: python -m challencap_blender train)")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain data only
-    except Exception as exc:  # torch raises many kinds on a corrupt or foreign file
-        raise ValueError(f"{path}: not a readable HybridNet weights file ({exc})") from None
-    if not isinstance(state, dict) or state.get("format") != WEIGHTS_FORMAT:
-        raise ValueError(f"{path}: not a ChallenCap HybridNet weights file")
+    state = read_weights(path)
     settings = state["config"]["model"]
     model = HybridGenerator(
         settings["global_channels"],

@@ -133,8 +133,10 @@ def preflight(options: CaptureOptions) -> None:
     and weights file (when the stage runs) and the keypoint folder (clear errors)."""
     if "hybrid" in options.stages:
         check_device(options.hybridnet.device)
-        if options.hybridnet.weights is not None and not Path(options.hybridnet.weights).is_file():
-            raise FileNotFoundError(f"HybridNet weights {options.hybridnet.weights}: no such file")
+        if options.hybridnet.weights is not None:
+            from ..hybridnet.network import read_weights
+
+            read_weights(options.hybridnet.weights)  # data only: a crafted file is refused before it runs
     if options.keypoints_dir is not None and not Path(options.keypoints_dir).is_dir():
         raise FileNotFoundError(f"keypoint folder {options.keypoints_dir}: no such folder")
     if options.hands and options.keypoints_dir is not None:
