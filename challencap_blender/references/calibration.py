@@ -50,8 +50,9 @@ def _camera(name: str, K, dist, rotation, translation, size) -> Camera:
     rotation = np.asarray(rotation, float)
     R = rotation.reshape(3, 3) if rotation.size == 9 else cv2.Rodrigues(rotation.reshape(3, 1))[0]
     width, height = (int(round(float(v))) for v in np.asarray(size, float).ravel()[:2])
-    return Camera(K=np.asarray(K, float).reshape(3, 3), width=width, height=height, R=R,
-                  t=np.asarray(translation, float).ravel()[:3], dist=np.asarray(dist, float).ravel(), name=name)  # fmt: skip
+    t = np.asarray(translation, float).ravel()[:3]
+    return Camera(K=np.asarray(K, float).reshape(3, 3), width=width, height=height, R=R, t=t,
+                  dist=np.asarray(dist, float).ravel(), name=name)  # fmt: skip
 
 
 def _load_toml(path: Path) -> dict[str, Camera]:
@@ -116,7 +117,8 @@ def save_calibration(cameras: dict[str, Camera], path: str | Path, error_px: flo
         lines += [f"[{_table_name(name)}]", f'name = "{name}"', f"size = {row([cam.width, cam.height])}",
                   f"matrix = [ {row(K[0])}, {row(K[1])}, {row(K[2])}]",
                   f"distortions = {row(cam.dist if cam.dist.size else np.zeros(4))}",
-                  f"rotation = {row(cv2.Rodrigues(cam.R)[0])}", f"translation = {row(cam.t)}", "fisheye = false", ""]  # fmt: skip
+                  f"rotation = {row(cv2.Rodrigues(cam.R)[0])}", f"translation = {row(cam.t)}",
+                  "fisheye = false", ""]  # fmt: skip
     lines += ["[metadata]", "adjusted = false", f"error = {float(error_px or 0.0):.6g}", ""]
     return atomic_write_text(path, "\n".join(lines))
 
