@@ -9,10 +9,11 @@ from pathlib import Path
 
 from ..core.util.console import quiet_console, terminal
 from ..core.util.progress import CancelledError
-from . import bake, capture, retarget, rig, synth, train
+from . import bake, capture, references, retarget, rig, synth, train
 from .flags import add_option_flags, given_options, options_from_args
 
-COMMANDS = {"capture": capture, "train": train, "bake": bake, "synth": synth, "retarget": retarget, "rig": rig}
+COMMANDS = {"capture": capture, "train": train, "bake": bake, "synth": synth, "retarget": retarget, "rig": rig,
+            "references": references}  # fmt: skip
 __all__ = ["COMMANDS", "add_option_flags", "build_parser", "given_options", "main", "options_from_args"]
 
 

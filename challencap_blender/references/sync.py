@@ -78,7 +78,7 @@ def _low_pass(x: np.ndarray, fps: float) -> np.ndarray:
 def find_offset(reference: np.ndarray, other: np.ndarray, max_lag: int, min_overlap: int = 30) -> Offset:
     """The sub-frame offset of ``other``'s motion_signal (T2, J) against ``reference``'s (T1, J)
     (see Offset), searched over integer lags of at most ``max_lag`` frames whose overlap is at
-    least ``min_overlap`` frames (the joints' mean Pearson correlation over the overlap), refined
+    least ``min_overlap`` frames (the joints' pooled Pearson correlation over the overlap), refined
     by a parabola through the peak. ValueError when no lag correlates over MIN_CORRELATION."""
     a, b = np.asarray(reference, float), np.asarray(other, float)
     lags = np.arange(-max_lag, max_lag + 1)
@@ -101,18 +101,16 @@ def find_offset(reference: np.ndarray, other: np.ndarray, max_lag: int, min_over
 
 
 def _correlation(a: np.ndarray, b: np.ndarray, lag: int, min_overlap: int) -> float:
-    """The mean over joints of the Pearson correlation of a[t + lag] and b[t] (T, J) over their
-    overlap, joints still in either left out (NaN when under min_overlap or none moves)."""
+    """The Pearson correlation of a[t + lag] and b[t] (T, J) over their overlap, pooled over the
+    joints (each joint weighs by how much it moves: a swinging arm speaks, a still hip's
+    jitter does not); NaN when under min_overlap or nothing moves."""
     start, stop = max(0, -lag), min(len(b), len(a) - lag)
     if stop - start < min_overlap:
         return np.nan
     x, y = a[start + lag : stop + lag], b[start:stop]
-    sx, sy = x.std(0), y.std(0)
-    moving = (sx > 1e-9) & (sy > 1e-9)
-    if not moving.any():
-        return np.nan
-    x, y = x[:, moving], y[:, moving]
-    return float((((x - x.mean(0)) * (y - y.mean(0))).mean(0) / (sx[moving] * sy[moving])).mean())
+    x, y = x - x.mean(0), y - y.mean(0)
+    scale = np.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / scale) if scale > 1e-18 else np.nan
 
 
 def synchronize(signals: list[np.ndarray], fps: float, max_lag_seconds: float = 5.0) -> list[Offset]:

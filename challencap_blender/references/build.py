@@ -1,0 +1,241 @@
+"""``references build``: a reference session (references/session.py) made into HybridNet
+training takes, written to an output folder only once everything succeeded:
+
+- ``takes.npz`` (training/dataset.TakeSet): one take per view, its network input as capture
+  makes it (initial fit, calibrated confidence, BlazePose's world joints) and its L_sv target
+  (the multi-view fit in that view's camera frame), with the mocap as marker references;
+- ``calibration.toml`` (pose2sim's format): the cameras used;
+- ``session.json``: the views, how they were calibrated and synchronized (each view's offset,
+  sub-frame, and its correlation), the frames kept and the multi-view fit's reprojection error.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..core.model.camera import Camera
+from ..core.util.progress import CancelFn, ProgressFn, check_cancel, no_progress
+from .calibration import reprojection_error, save_calibration
+from .session import (
+    CALIBRATION_FILE,
+    MAX_SESSION_ERROR,
+    SHARED_JOINTS,
+    TAKES_FILE,
+    BuildOptions,
+    Session,
+    common_frames,
+    find_session,
+    seen_together,
+    session_cameras,
+    write_report,
+)
+
+
+@dataclass
+class View:
+    """One view captured as a user captures it: its Observations (undistorted keypoints,
+    calibrated confidence, world joints) and initial fit (quats (T, 15, 4), root_t (T, 3)) on
+    its video's frames, and its frame rate."""
+
+    name: str
+    observations: object
+    quats_init: np.ndarray
+    root_t_init: np.ndarray
+    fps: float
+
+
+def capture_view(video: Path, camera: Camera, progress: ProgressFn | None = None, cancel: CancelFn | None = None):
+    """A view's capture up to the initial fit (capture's own path: person scan, detection,
+    label flips, calibrated confidence), with the session's calibrated camera."""
+    from ..core.pipeline.capture import capture
+    from ..core.pipeline.options import CaptureOptions
+
+    options = CaptureOptions.from_dict({"stages": "init", "silhouettes": False})
+    result = capture(video, options, progress=progress, calibrated_camera=camera, cancel=cancel)
+    seen = result.refine_inputs.observations
+    extras = result.motion.extras
+    return View(video.stem, seen, np.asarray(extras["quats_init"]), np.asarray(extras["root_t_init"]),
+                float(result.video.fps) / max(result.frames.step, 1))  # fmt: skip
+
+
+def build_session(folder: str | Path, out: str | Path, options: BuildOptions | None = None,
+                  progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> dict:  # fmt: skip
+    """Build ``folder``'s session into ``out`` (see the module docstring); returns the report
+    (session.json's contents). Nothing is written where it fails (ValueError saying why)."""
+    options = options or BuildOptions()
+    progress = progress or no_progress
+    session = find_session(folder)
+    cams, calibrated_by, board_error = session_cameras(session, options)
+    views = []
+    for k, (video, cam) in enumerate(zip(session.videos, cams, strict=True)):
+        progress("views", k, len(cams))
+        views.append(capture_view(video, cam, progress, cancel))
+    progress("views", len(cams), len(cams))
+    check_cancel(cancel)
+    fps = _same_rate(views)
+    offsets = _offsets(views, fps, options)
+    first, stop = _frames(views, offsets, fps, options)
+    kp, conf = _gathered(views, offsets, first, stop)
+    together = int(seen_together(conf).sum())
+    if together < options.min_seconds * fps / 2:
+        need = options.min_seconds * fps / 2
+        raise ValueError(f"{session.folder}: the views never see the performer together: {together} frames where "
+                         f"two views each see {SHARED_JOINTS} joints (need {need:.0f})")  # fmt: skip
+    from ..core.fit.monocular import fit_multiview
+    from ..core.model.body import anny_template
+
+    skeleton = anny_template().skeleton  # the body capture's initial fit and HybridNet run on
+    progress("multi-view fit", 0, 1)
+    sv = fit_multiview(skeleton, cams, kp, conf, cancel=cancel)
+    progress("multi-view fit", 1, 1)
+    joints = skeleton.joints_from_quats(sv.quats(skeleton), sv.root_t)
+    error = reprojection_error(cams, joints, kp.transpose(1, 0, 2, 3), conf.transpose(1, 0, 2))
+    limit = MAX_SESSION_ERROR * min(float(np.hypot(c.width, c.height)) for c in cams)
+    if not error <= limit:
+        raise ValueError(f"calibration failed: the multi-view fit's reprojection error is {error:.1f} px "
+                         f"(over {limit:.0f} px): the calibration does not fit these views")  # fmt: skip
+    takes = _takes(session, views, cams, (sv.quats(skeleton), sv.root_t), [_rows(o, first, stop) for o in offsets],
+                   skeleton)  # fmt: skip
+    markers = _markers(session, skeleton, fps)
+    report = {
+        "format": "challencap-reference-session/1", "session": str(session.folder.resolve()),
+        "views": session.names, "calibration": calibrated_by, "board_error_px": board_error,
+        "fps": fps, "offsets_frames": [round(float(o), 3) for o in offsets],
+        "frames": [int(first), int(stop)], "seconds": (stop - first) / fps,
+        "reprojection_error_px": round(float(error), 3), "mocap": [p.name for p in session.mocap],
+        "marker_frames": int(len(markers)),
+    }  # fmt: skip
+    _write(Path(out), takes, markers, cams, session, report, board_error)
+    return report
+
+
+def _same_rate(views: list[View]) -> float:
+    rates = [v.fps for v in views]
+    if max(rates) > 1.01 * min(rates):
+        shown = ", ".join(f"{v.name} {v.fps:g}" for v in views)
+        raise ValueError(f"the views run at different frame rates ({shown} fps): re-encode them at one rate")
+    return float(rates[0])
+
+
+def _offsets(views: list[View], fps: float, options: BuildOptions) -> list[float]:
+    """Each view's offset against the first (0 for synchronized views)."""
+    if options.synchronized:
+        return [0.0] * len(views)
+    from .sync import motion_signal, synchronize
+
+    signals = [motion_signal(v.observations.keypoints, v.observations.confidence, fps) for v in views]
+    return [o.frames for o in synchronize(signals, fps, options.max_offset_s)]
+
+
+def _frames(views: list[View], offsets: list[float], fps: float, options: BuildOptions) -> tuple[int, int]:
+    """The reference view's frames every view has, within ``options.frames``; ValueError under min_seconds."""
+    from ..core.detect.video import parse_frame_range
+
+    first, stop = common_frames(offsets, [len(v.quats_init) for v in views])
+    if options.frames:
+        wanted = parse_frame_range(options.frames, stop)
+        first, stop = max(first, wanted.start), min(stop, wanted.stop)
+    if stop - first < options.min_seconds * fps:
+        raise ValueError(f"the session's views share {max(stop - first, 0) / fps:.2f} s of footage "
+                         f"(need {options.min_seconds:g} s)")  # fmt: skip
+    return first, stop
+
+
+def _rows(offset: float, first: int, stop: int) -> np.ndarray:
+    """A view's own rows showing the reference's frames first..stop-1."""
+    return np.arange(first, stop) - int(round(offset))
+
+
+def _gathered(views: list[View], offsets: list[float], first: int, stop: int):
+    """keypoints (T, V, 15, 2) and confidence (T, V, 15) over the common frames."""
+    kp = np.stack([v.observations.keypoints[_rows(o, first, stop)] for v, o in zip(views, offsets, strict=True)], 1)
+    conf = np.stack([v.observations.confidence[_rows(o, first, stop)] for v, o in zip(views, offsets, strict=True)], 1)
+    return np.asarray(kp, float), np.asarray(conf, float)
+
+
+def _takes(session: Session, views, cams, fitted, rows_of, skeleton) -> list[dict]:
+    """One training take per view: its input ``rows_of`` it, the multi-view fit ``fitted``
+    (quats (T, 15, 4), root_t (T, 3), world frame) in its camera frame."""
+    from ..core.hybridnet.network import align_hemisphere, canonical_hemisphere
+    from .synthetic_takes import _to_main
+
+    takes = []
+    quats_sv, root_t_sv = fitted
+    for view, cam, rows in zip(views, cams, rows_of, strict=True):
+        seen = view.observations
+        q_init = canonical_hemisphere(view.quats_init[rows])
+        q_sv, t_sv = _to_main(quats_sv, root_t_sv, cam)
+        q_sv = align_hemisphere(canonical_hemisphere(q_sv), q_init)
+        world = seen.world[rows] if seen.world is not None else np.full((len(rows), 15, 3), np.nan)
+        takes.append({
+            "quats_init": q_init, "conf": np.asarray(seen.confidence[rows], float),
+            "root_t_init": view.root_t_init[rows], "quats_sv": q_sv, "root_t_sv": t_sv,
+            "quats_gt": q_sv, "root_t_gt": t_sv, "visible": np.asarray(seen.confidence[rows]) >= 0.3,
+            "world": np.asarray(world, float), "keypoints": np.asarray(seen.keypoints[rows], float),
+            "rest_joints": skeleton.rest_joints, "clip": f"{session.folder.name}:{view.name}",
+        })  # fmt: skip
+    return takes
+
+
+#: marker references made of each mocap file (each seen from another random camera and heading)
+MARKERS_PER_FILE = 4
+
+
+def _markers(session: Session, skeleton, fps: float) -> np.ndarray:
+    """(M, 15, 4) the session's mocap as unpaired marker references, as the shipped set makes
+    them (synthetic_takes.marker_motion): retargeted onto the skeleton at ``fps``, each seen from
+    a random main camera at a random heading, canonical hemisphere."""
+    from ..core.hybridnet.network import canonical_hemisphere
+    from .augment import time_warp
+    from .retarget import retarget
+    from .synth import load_source
+    from .synthetic_takes import _to_main, camera_rig
+
+    rng = np.random.default_rng(0)
+    out = []
+    for path in session.mocap:
+        joints, _, source_fps, _ = load_source(bvh=path)
+        joints = time_warp(joints, speed=source_fps / fps, wobble=0.0, rng=rng)
+        for _ in range(MARKERS_PER_FILE):
+            turn = rng.uniform(0, 2 * np.pi)
+            c, s_ = np.cos(turn), np.sin(turn)
+            turned = joints @ np.array([[c, 0, s_], [0, 1, 0], [-s_, 0, c]]).T
+            motion = retarget(turned, skeleton, fps, name=path.stem)
+            main = camera_rig(rng, skeleton.joints_from_quats(motion.quats, motion.root_t))[0]
+            out.append(canonical_hemisphere(_to_main(motion.quats, motion.root_t, main)[0]))
+    return np.concatenate(out) if out else np.zeros((0, 15, 4))
+
+
+def _write(out: Path, takes, markers, cams, session, report, board_error) -> None:
+    """The three files into ``out``, all or none (written in a sibling folder, then moved)."""
+    from ..training.dataset import DETECTOR_KEYS, TAKE_KEYS, TakeSet
+
+    lengths = [len(t["quats_init"]) for t in takes]
+    data = TakeSet(
+        {k: np.concatenate([t[k] for t in takes]) for k in TAKE_KEYS + DETECTOR_KEYS if k in takes[0]},
+        np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+        [t["clip"] for t in takes],
+        np.stack([t["rest_joints"] for t in takes]),
+        markers,
+        np.array([0, len(markers)], np.int64),
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}-", dir=out.parent))
+    try:
+        data.save(staging / TAKES_FILE)
+        save_calibration(dict(zip(session.names, cams, strict=True)), staging / CALIBRATION_FILE, board_error)
+        write_report(staging, report)
+        if out.exists():
+            shutil.rmtree(out)
+        staging.rename(out)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(out, 0o777 & ~umask)  # (mkdtemp made it private)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)

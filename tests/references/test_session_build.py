@@ -1,0 +1,179 @@
+"""references build: a session's views (synthetic here, seen by calibrated cameras, the clips
+started apart) made into training takes whose L_sv target is the performance in each view's
+frame; every bad session is a one-line error and writes nothing. The real 4-view demo: see
+test_the_real_demo_builds_from_three_views."""
+
+import json
+
+import numpy as np
+import pytest
+
+from challencap_blender.core.detect.observations import Observations
+from challencap_blender.core.model.camera import Camera
+from challencap_blender.references import build as build_module
+from challencap_blender.references import synthetic_motion as synthetic
+from challencap_blender.references.build import View, build_session
+from challencap_blender.references.calibration import load_calibration, save_calibration
+from challencap_blender.references.session import BuildOptions, find_session
+from challencap_blender.training.dataset import TakeSet
+
+FPS, T = 30.0, 150
+STARTS = {"cam_a": 20, "cam_b": 27, "cam_c": 14}  # each clip's first frame of the performance
+
+
+def _cameras():
+    cams = {}
+    for name, yaw in zip(STARTS, (0.0, 1.6, -1.9), strict=True):
+        c, s = np.cos(yaw), np.sin(yaw)
+        R = np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])  # looking at the origin from 3.5 m
+        cams[name] = Camera(K=np.array([[1200.0, 0, 640], [0, 1200.0, 480], [0, 0, 1]]), width=1280, height=960,
+                            R=R, t=np.array([0.0, 0.2, 3.5]), name=name)  # fmt: skip
+    return cams
+
+
+@pytest.fixture(scope="module")
+def performance(skeleton):
+    rng = np.random.default_rng(3)
+    theta = synthetic.smooth_motion(synthetic.random_poses(rng, 20, fraction=0.7), 14)[: T + 40]
+    rv = np.stack([np.zeros(len(theta)), np.linspace(0, 2.5, len(theta)), np.full(len(theta), np.pi)], 1)
+    quats = skeleton.angles_to_quats(theta, rv)
+    root = np.stack([np.sin(np.linspace(0, 3, len(theta))) * 0.3, np.zeros(len(theta)), np.zeros(len(theta))], 1)
+    return quats, root
+
+
+def _views(skeleton, performance, cams, blind=None):
+    """Each camera's View as capture_view would give it (exact keypoints, a noisy initial fit)."""
+    quats, root = performance
+    joints = skeleton.joints_from_quats(quats, root)
+    rng = np.random.default_rng(4)
+    out = {}
+    for name, cam in cams.items():
+        rows = slice(STARTS[name], STARTS[name] + T)
+        kp = cam.project(joints[rows]) + rng.normal(scale=1.0, size=(T, 15, 2))
+        conf = np.ones((T, 15))
+        if blind is not None and name in blind:
+            conf[blind[name]] = 0.0
+        world = joints[rows] - joints[rows, :1]
+        seen = Observations(kp, conf, world=world @ cam.R.T)
+        q_init = quats[rows].copy()
+        q_init[:, 4] = quats[rows][:, 4][:, [0, 2, 1, 3]]  # a wrong elbow: what HybridNet learns to mend
+        t_cam = root[rows] @ cam.R.T + cam.t
+        out[name] = View(name, seen, q_init / np.linalg.norm(q_init, axis=-1, keepdims=True), t_cam, FPS)
+    return out
+
+
+def _session(tmp_path, cams, names=None, calibration=True):
+    folder = tmp_path / "session"
+    folder.mkdir(parents=True)
+    for name in names or cams:
+        (folder / f"{name}.mp4").write_bytes(b"")  # capture_view is replaced: only the names matter
+    if calibration:
+        save_calibration(cams, folder / "Calib.toml")
+    return folder
+
+
+@pytest.fixture
+def fake_capture(monkeypatch):
+    def install(views):
+        monkeypatch.setattr(
+            build_module, "capture_view", lambda video, camera, progress=None, cancel=None: views[video.stem]
+        )
+
+    return install
+
+
+def test_a_session_builds_takes_with_each_views_multiview_target(tmp_path, skeleton, performance, fake_capture):
+    cams = _cameras()
+    views = _views(skeleton, performance, cams)
+    fake_capture(views)
+    folder = _session(tmp_path, cams)
+    report = build_session(folder, tmp_path / "refs", BuildOptions(max_offset_s=1.0))
+    # cam_b's frame f shows cam_a's f + 7 - ... : each view's offset against the first
+    expected = [0.0, STARTS["cam_b"] - STARTS["cam_a"], STARTS["cam_c"] - STARTS["cam_a"]]
+    assert np.abs(np.array(report["offsets_frames"]) - expected).max() < 0.3, report["offsets_frames"]
+    assert report["reprojection_error_px"] < 5.0 and report["calibration"] == "file Calib.toml"
+    data = TakeSet.load(tmp_path / "refs" / "takes.npz")
+    assert len(data) == 3 and data.clips[1] == "session:cam_b"
+    quats, root = performance
+    truth = skeleton.joints_from_quats(quats, root)
+    first, stop = report["frames"]
+    for k, (name, cam) in enumerate(cams.items()):
+        take = data.take(k)
+        assert len(take["quats_sv"]) == stop - first
+        own = slice(STARTS["cam_a"] + first, STARTS["cam_a"] + stop)  # the performance's frames kept
+        fitted = skeleton.joints_from_quats(take["quats_sv"], take["root_t_sv"])
+        assert np.linalg.norm(fitted - cam.world_to_camera(truth[own]), axis=-1).mean() < 0.02, name
+        np.testing.assert_allclose(take["conf"], 1.0)
+    assert json.loads((tmp_path / "refs" / "session.json").read_text())["views"] == list(cams)
+    assert set(load_calibration(tmp_path / "refs" / "calibration.toml")) == set(cams)
+
+
+def test_bad_sessions_say_why_and_write_nothing(tmp_path, skeleton, performance, fake_capture):
+    cams = _cameras()
+    fake_capture(_views(skeleton, performance, cams))
+    out = tmp_path / "refs"
+    one = tmp_path / "one"
+    one.mkdir()
+    (one / "cam_a.mp4").write_bytes(b"")
+    with pytest.raises(ValueError, match="needs 2-4 videos .* it has 1"):
+        build_session(one, out)
+    with pytest.raises(ValueError, match="no calibration"):
+        build_session(_session(tmp_path / "nocal", cams, calibration=False), out)
+    swapped = dict(zip(cams, [cams["cam_b"], cams["cam_a"], cams["cam_c"]], strict=True))
+    folder = _session(tmp_path / "swapped", {n: Camera(**{**c.__dict__, "name": n}) for n, c in swapped.items()})
+    with pytest.raises(ValueError, match=r"calibration failed: the multi-view fit's reprojection error is \d+"):
+        build_session(folder, out, BuildOptions(max_offset_s=1.0))
+    with pytest.raises(
+        ValueError, match=r"share 4.57 s of footage \(need 10 s\)"
+    ):  # frames 7-144 of cam_a: 137 at 30 fps
+        build_session(_session(tmp_path / "short", cams), out, BuildOptions(max_offset_s=1.0, min_seconds=10))
+    half = np.arange(T) < T // 2
+    blind = {"cam_a": half, "cam_b": ~half, "cam_c": np.ones(T, bool)}  # never two views at once
+    fake_capture(_views(skeleton, performance, cams, blind))
+    with pytest.raises(ValueError, match="never see the performer together"):
+        build_session(_session(tmp_path / "apart", cams), out, BuildOptions(synchronized=True))
+    other = _views(skeleton, (performance[0][::-1].copy(), performance[1]), cams)
+    fake_capture({**_views(skeleton, performance, cams), "cam_b": other["cam_b"]})
+    with pytest.raises(ValueError, match="cannot find the views' offset"):
+        build_session(_session(tmp_path / "unrelated", cams), out, BuildOptions(max_offset_s=1.0))
+    fake_capture(_views(skeleton, performance, cams))
+    folder = _session(tmp_path / "snake", cams)
+    snake = ("HIERARCHY\nROOT a\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n End Site\n {\n"
+             "  OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 1\nFrame Time: 0.03\n0 0 0\n")  # fmt: skip
+    (folder / "snake.bvh").write_text(snake)
+    with pytest.raises(ValueError, match="snake.bvh: no humanoid skeleton"):
+        build_session(folder, out, BuildOptions(max_offset_s=1.0))
+    assert not out.exists() and not list(tmp_path.glob(".refs-*"))
+
+
+def test_find_session_lists_views_calibration_and_mocap(tmp_path):
+    cams = _cameras()
+    folder = _session(tmp_path, cams)
+    (folder / "mocap").mkdir()
+    (folder / "mocap" / "flip.bvh").write_text("")
+    session = find_session(folder)
+    assert session.names == list(cams) and session.calibration.name == "Calib.toml"
+    assert [p.name for p in session.mocap] == ["flip.bvh"]
+
+
+@pytest.mark.slow
+def test_the_real_demo_builds_from_three_views(tmp_path):
+    """pose2sim's 4-view demo (synchronized, Qualisys-calibrated): three of its views built as a
+    user builds them, unsynchronized: the offsets found are within a frame and a half of 0, the
+    views' calibrated fit reprojects within 2 % of the image."""
+    from challencap_blender.cli import main
+    from challencap_blender.core.pipeline.demo import demo_clip
+
+    video, _ = demo_clip()
+    folder = tmp_path / "demo"
+    folder.mkdir()
+    for name in ("cam01", "cam02", "cam03"):
+        (folder / f"{name}.mp4").symlink_to(video.parent / f"{name}.mp4")
+    (folder / "Calib.qca.txt").symlink_to(video.parent.parent / "calibration" / "Calib.qca.txt")
+    assert main(["references", "build", str(folder), "--out", str(tmp_path / "refs"), "--min-seconds", "1",
+                 "--quiet"]) == 0  # fmt: skip
+    report = json.loads((tmp_path / "refs" / "session.json").read_text())
+    assert np.abs(report["offsets_frames"]).max() < 1.5, report["offsets_frames"]
+    assert report["frames"] == [0, 100] and report["reprojection_error_px"] < 0.02 * np.hypot(1088, 1920)
+    data = TakeSet.load(tmp_path / "refs" / "takes.npz")
+    assert len(data) == 3 and np.isfinite(data.arrays["quats_sv"]).all() and "world" in data.arrays
