@@ -32,9 +32,29 @@ def add_parser(sub) -> None:
         help="train in N processes with DistributedDataParallel (gloo on CPU, NCCL with --device cuda); default 1",
     )  # fmt: skip
     tr.add_argument("--quiet", action="store_true", help="no progress bars")
+    tr.add_argument(
+        "--finetune",
+        type=Path,
+        default=None,
+        metavar="WEIGHTS",
+        help="fine-tune these weights (e.g. challencap_blender/weights/hybridnet.pt) on --references "
+        "instead of training from the synthetic set",
+    )
+    tr.add_argument(
+        "--references",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="DIR",
+        help="folders 'references build' wrote (their takes.npz), for --finetune",
+    )
+    tr.add_argument("--epochs", type=int, default=None,
+                    help="--finetune: at most this many epochs (default 15)")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.finetune is not None or args.references:
+        return _finetune(args)
     from ..training.dataset import load_or_build
     from ..training.train import DEFAULT_CONFIG, TrainRun, load_config, train
 
@@ -55,4 +75,23 @@ def run(args: argparse.Namespace) -> int:
         print(f"interrupted: the last finished epoch is in {args.out}.ckpt (continue with --resume)", file=terminal())
         return 130
     print(f"trained in {time.perf_counter() - start:.0f} s; wrote {out}", file=terminal())
+    return 0
+
+
+def _finetune(args: argparse.Namespace) -> int:
+    """train --finetune WEIGHTS --references DIR...: fine-tune on the user's reference takes."""
+    from dataclasses import replace
+
+    from ..training.finetune import FinetuneOptions, finetune
+
+    if args.finetune is None or not args.references:
+        raise ValueError("fine-tuning takes both --finetune WEIGHTS and --references DIR...")
+    options = FinetuneOptions() if args.epochs is None else replace(FinetuneOptions(), epochs=args.epochs)
+    if options.epochs < 1:
+        raise ValueError(f"--epochs must be at least 1, got {options.epochs}")
+    start = time.perf_counter()
+    record = finetune(args.finetune, args.references, args.out, options, log=lambda m: print(m, file=terminal()))
+    before, after = record["held_out_L_sv_before"], record["held_out_L_sv"]
+    print(f"fine-tuned in {time.perf_counter() - start:.0f} s: held-out L_sv {before:.4f} -> {after:.4f} "
+          f"(epoch {record['best_epoch']}); wrote {args.out}", file=terminal())  # fmt: skip
     return 0

@@ -461,8 +461,11 @@ def _init_cache(config: Config) -> Path:
     return cache_dir() / f"train-{config.data.key()}-capture-init-{hashlib.sha1(blob).hexdigest()[:10]}.npz"
 
 
-def save_generator(G: HybridGenerator, config: Config, history: list, path: str | Path) -> Path:
-    """Write the generator's weights (float32, CPU), its config and training log to ``path``."""
+def save_generator(
+    G: HybridGenerator, config: Config, history: list, path: str | Path, extra: dict | None = None
+) -> Path:
+    """Write the generator's weights (float32, CPU), its config and training log to ``path``
+    (and ``extra``'s keys: a fine-tuning's record)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().float() if v.is_floating_point() else v.cpu() for k, v in G.state_dict().items()}
@@ -474,6 +477,7 @@ def save_generator(G: HybridGenerator, config: Config, history: list, path: str 
                 "config": config.to_dict(),
                 "history": history,
                 "data_key": config.data.key(),
+                **(extra or {}),
             },
             tmp,
         )

@@ -177,3 +177,29 @@ def test_the_real_demo_builds_from_three_views(tmp_path):
     assert report["frames"] == [0, 100] and report["reprojection_error_px"] < 0.02 * np.hypot(1088, 1920)
     data = TakeSet.load(tmp_path / "refs" / "takes.npz")
     assert len(data) == 3 and np.isfinite(data.arrays["quats_sv"]).all() and "world" in data.arrays
+
+
+@pytest.mark.slow
+def test_finetuning_on_a_built_session_learns_its_motion_and_records_it(tmp_path, skeleton, performance, fake_capture,
+                                                                        capsys):  # fmt: skip
+    """train --finetune on a session whose initial fits share one error (a twisted elbow): the
+    held-out frames' L_sv falls, the weights load for capture and name their base and references."""
+    from challencap_blender.cli import main
+    from challencap_blender.core.hybridnet.network import SHIPPED_WEIGHTS, load_generator
+    from challencap_blender.training.finetune import file_sha256
+
+    cams = _cameras()
+    fake_capture(_views(skeleton, performance, cams))
+    build_session(_session(tmp_path, cams), tmp_path / "refs", BuildOptions(max_offset_s=1.0))
+    out = tmp_path / "mine.pt"
+    assert main(["train", "--finetune", str(SHIPPED_WEIGHTS), "--references", str(tmp_path / "refs"), "--out", str(out),
+                 "--epochs", "4", "--quiet"]) == 0  # fmt: skip
+    _, meta = load_generator(out)
+    record = meta["finetune"]
+    assert record["base"]["sha256"] == file_sha256(SHIPPED_WEIGHTS)
+    assert record["references"][0]["sha256"] == file_sha256(tmp_path / "refs" / "takes.npz")
+    assert record["held_out_L_sv"] < 0.9 * record["held_out_L_sv_before"], record
+    assert "held-out L_sv" in capsys.readouterr().err
+    assert main(["train", "--references", str(tmp_path / "refs"), "--out", str(out)]) == 2
+    assert main(["train", "--finetune", str(SHIPPED_WEIGHTS), "--references", str(tmp_path), "--out", str(out)]) == 2
+    assert "no takes.npz" in capsys.readouterr().err

@@ -1,0 +1,207 @@
+"""Fine-tuning HybridNet on a user's reference sessions (``train --finetune W --references DIR...``):
+the paper trains its network on references of the challenging motion itself; here the shipped
+(or any) weights go on learning from takes ``references build`` made, mixed with a replay of the
+shipped training set (weights/replay.npz, scripts/models/make_replay.py) so the prior does not
+forget, stopping early on a held-out part of the sessions (each take's last frames).
+
+The weights written record what they learned from: the base weights' and every takes.npz's
+SHA-256, the sessions' views, and the held-out loss before and after.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..core.hybridnet.network import SHIPPED_WEIGHTS, MotionDiscriminator, normalize_quats, read_weights
+from ..core.util.paths import WEIGHTS
+from ..core.util.progress import CancelFn, check_cancel
+from .dataset import TakeSet
+from .losses import discriminator_loss, generator_loss, sparse_view_loss
+from .train import Config, _Batches, build_generator, save_generator
+
+#: the replay of the shipped training set mixed into every fine-tuning
+REPLAY = WEIGHTS / "replay.npz"
+
+
+@dataclass(frozen=True)
+class FinetuneOptions:
+    """``epochs`` (at most) of ``iterations`` steps at learning rate ``lr`` (the base's is
+    1e-3); ``holdout``: each reference take's share (its last frames) kept out to stop early,
+    after ``patience`` epochs without a better held-out loss; ``user_share``: the reference
+    takes' share of each batch's windows (the rest: the replay set)."""
+
+    epochs: int = 15
+    iterations: int = 40
+    lr: float = 2e-4
+    holdout: float = 0.2
+    patience: int = 3
+    user_share: float = 0.5
+    seed: int = 0
+
+
+def file_sha256(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def load_references(folders: list[str | Path]) -> tuple[TakeSet, list[dict]]:
+    """Every folder's takes.npz (references build's) as one TakeSet, and a record of each
+    (path, SHA-256, takes, frames, marker frames). FileNotFoundError naming a folder without one."""
+    sets, records = [], []
+    for folder in folders:
+        path = Path(folder) / "takes.npz"
+        if not path.is_file():
+            raise FileNotFoundError(f"{folder}: no takes.npz (make one with: references build SESSION --out {folder})")
+        data = TakeSet.load(path)
+        sets.append(data)
+        records.append({"path": str(path.resolve()), "sha256": file_sha256(path), "takes": len(data),
+                        "frames": int(data.offsets[-1]), "marker_frames": int(len(data.markers)),
+                        "views": list(data.clips)})  # fmt: skip
+    return concat(sets), records
+
+
+def concat(sets: list[TakeSet]) -> TakeSet:
+    """TakeSets one after another (the arrays all share; markers concatenated)."""
+    keys = [k for k in sets[0].arrays if all(k in s.arrays for s in sets)]
+    lengths = np.concatenate([np.diff(s.offsets) for s in sets])
+    mlengths = np.concatenate([np.diff(s.marker_offsets) for s in sets])
+    return TakeSet(
+        {k: np.concatenate([np.asarray(s.arrays[k], bool if k == "visible" else np.float32) for s in sets])
+         for k in keys},
+        np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+        [c for s in sets for c in s.clips],
+        np.concatenate([s.rest_joints for s in sets]),
+        np.concatenate([np.asarray(s.markers, np.float32).reshape(-1, 15, 4) for s in sets]),
+        np.concatenate([[0], np.cumsum(mlengths)]).astype(np.int64),
+    )  # fmt: skip
+
+
+def split_holdout(data: TakeSet, share: float, window: int) -> tuple[TakeSet, TakeSet]:
+    """(training part, held-out part): each take's last ``share`` of frames (at least a window
+    of them) held out, the rest and every marker kept for training. ValueError for takes too
+    short to leave a window on each side."""
+    train_rows, held_rows = [], []
+    for i in range(len(data)):
+        a, b = int(data.offsets[i]), int(data.offsets[i + 1])
+        held = max(window, int(math.ceil(share * (b - a))))
+        if b - a - held < window:
+            raise ValueError(f"reference take {data.clips[i]} has {b - a} frames: too short to hold out {held} "
+                             f"and train on {window} (record a longer session)")  # fmt: skip
+        train_rows.append((a, b - held))
+        held_rows.append((b - held, b))
+    return _rows(data, train_rows, True), _rows(data, held_rows, False)
+
+
+def _rows(data: TakeSet, spans: list[tuple[int, int]], markers: bool) -> TakeSet:
+    lengths = [b - a for a, b in spans]
+    return TakeSet(
+        {k: np.concatenate([v[a:b] for a, b in spans]) for k, v in data.arrays.items()},
+        np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+        list(data.clips),
+        data.rest_joints,
+        data.markers if markers else np.zeros((0, 15, 4), np.float32),
+        data.marker_offsets if markers else np.zeros(1, np.int64),
+    )
+
+
+def mixed(user: TakeSet, replay: TakeSet | None, user_share: float) -> TakeSet:
+    """The reference takes repeated so that they are about ``user_share`` of the frames next to the replay."""
+    if replay is None or user_share >= 1.0:
+        return user
+    repeat = max(1, round(user_share / max(1.0 - user_share, 1e-6) * replay.offsets[-1] / max(user.offsets[-1], 1)))
+    return concat([replay] + [user] * repeat)
+
+
+def _held_out_windows(batches: _Batches, window: int, most: int = 256):
+    """Every held-out window's network inputs and L_sv target (at most ``most``, evenly picked)."""
+    starts = batches.start[np.linspace(0, len(batches.start) - 1, min(most, len(batches.start))).astype(int)]
+    s = torch.as_tensor(starts)[:, None] + batches.idx
+    world = (batches.q_w[s], batches.v_w[s]) if batches.q_w is not None else (None, None)
+    return batches.q_init[s], batches.conf[s], batches.q_sv[s], *world
+
+
+def held_out_loss(G, windows) -> float:
+    """L_sv of the generator on the held-out windows."""
+    q_init, conf, q_sv, q_w, v_w = windows
+    G.eval()
+    with torch.no_grad():
+        return float(sparse_view_loss(G(q_init, conf, q_w, v_w), q_sv))
+
+
+def finetune(base: str | Path | None, references: list[str | Path], out: str | Path,
+             options: FinetuneOptions | None = None, log: Callable[[str], None] = print,
+             cancel: CancelFn | None = None) -> dict:  # fmt: skip
+    """Fine-tune ``base`` weights (None: the shipped ones) on the reference folders, write ``out``
+    (.pt); returns the record the weights keep (``finetune``)."""
+    options = options or FinetuneOptions()
+    base = Path(base or SHIPPED_WEIGHTS)
+    state = read_weights(base)
+    config = Config.from_dict(state["config"])
+    tc = config.train
+    user, records = load_references(references)
+    train_user, held = split_holdout(user, options.holdout, tc.window)
+    replay = TakeSet.load(REPLAY) if REPLAY.is_file() else None
+    data = mixed(train_user, replay, options.user_share)
+    rng = np.random.default_rng(options.seed)
+    torch.manual_seed(options.seed)
+    world = config.model.world_input
+    batches = _Batches(data, tc.window, rng, world=world)
+    held_windows = _held_out_windows(_Batches(held, tc.window, np.random.default_rng(0), world=world), tc.window)
+    G = build_generator(config.model)
+    G.load_state_dict(state["generator"])
+    use_adv = tc.use_adv and batches.q_mb is not None
+    D = MotionDiscriminator(config.model.discriminator_hidden)
+    opt_g = torch.optim.Adam(G.parameters(), lr=options.lr)
+    opt_d = torch.optim.Adam(D.parameters(), lr=tc.lr_discriminator * options.lr / tc.lr_generator)
+    before = best = held_out_loss(G, held_windows)
+    best_state, best_epoch, waited, history = {k: v.clone() for k, v in G.state_dict().items()}, 0, 0, []
+    log(f"held-out L_sv {before:.4f} before fine-tuning ({int(held.offsets[-1])} frames of {len(held)} takes)")
+    for epoch in range(1, options.epochs + 1):
+        G.train()
+        D.train()
+        losses = [_step(G, D, opt_g, opt_d, batches, tc, use_adv) for _ in range(options.iterations)]
+        check_cancel(cancel)
+        score = held_out_loss(G, held_windows)
+        history.append({"epoch": epoch, "L_sv": float(np.mean(losses)), "held_out_L_sv": score})
+        log(f"epoch {epoch}/{options.epochs}: L_sv {np.mean(losses):.4f}  held-out L_sv {score:.4f}")
+        if score < best - 1e-6:
+            best, best_epoch, waited = score, epoch, 0
+            best_state = {k: v.clone() for k, v in G.state_dict().items()}
+        else:
+            waited += 1
+            if waited >= options.patience:
+                log(f"stopped early: no better held-out loss for {options.patience} epochs")
+                break
+    G.load_state_dict(best_state)
+    record = {"base": {"path": str(base.resolve()), "sha256": file_sha256(base)}, "references": records,
+              "replay": {"path": str(REPLAY), "sha256": file_sha256(REPLAY)} if replay is not None else None,
+              "options": asdict(options), "best_epoch": best_epoch, "held_out_L_sv_before": before,
+              "held_out_L_sv": best}  # fmt: skip
+    save_generator(G, config, list(state.get("history", [])) + history, out, extra={"finetune": record})
+    return record
+
+
+def _step(G, D, opt_g, opt_d, batches: _Batches, tc, use_adv: bool) -> float:
+    """One step of D (with markers) then G on a batch; its L_sv."""
+    q_init, conf, q_sv, q_mb, q_w, v_w = batches.sample(tc.batch, tc.roll_share, tc.world_dropout)
+    q_hat = G(q_init, conf, q_w, v_w)
+    if use_adv:
+        d_loss = discriminator_loss(D(q_mb), D(normalize_quats(q_hat).detach()))
+        opt_d.zero_grad()
+        d_loss.backward()
+        opt_d.step()
+    loss = generator_loss(q_hat, q_sv, D(normalize_quats(q_hat)) if use_adv else None, use_sv=True, use_adv=use_adv)
+    opt_g.zero_grad()
+    loss.backward()
+    opt_g.step()
+    return float(sparse_view_loss(q_hat.detach(), q_sv))
