@@ -35,12 +35,17 @@ def main() -> None:
     specs = dataset.take_specs("train", config)[:: args.every]
     start = time.perf_counter()
     jobs = [(s, b, config.detector, config.confidence) for s, b in specs]
-    with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"), initializer=dataset._init_worker) as pool:
+    context = mp.get_context("spawn")
+    with ProcessPoolExecutor(args.workers, mp_context=context, initializer=dataset._init_worker) as pool:
         takes = [t for t in pool.map(dataset._make_take, jobs) if t is not None]
-        rng = np.random.default_rng(config.seed + 2)
+        rng = np.random.default_rng(config.seed + 2)  # build_split's marker draws, in its order
         bodies = dataset.train_bodies(config)
-        markers = [(clip, bodies[int(rng.integers(len(bodies)))], int(rng.integers(2**31)), float(rng.uniform(*config.speed)))
-                   for clip in dataset.TRAIN_CLIPS for _ in range(config.markers_per_clip)][:: args.markers_every]  # fmt: skip
+        markers = []
+        for clip in dataset.TRAIN_CLIPS:
+            for _ in range(config.markers_per_clip):
+                body = bodies[int(rng.integers(len(bodies)))]
+                markers.append((clip, body, int(rng.integers(2**31)), float(rng.uniform(*config.speed))))
+        markers = markers[:: args.markers_every]
         marker_motions = list(pool.map(dataset._make_marker, markers))
     lengths = [len(t["quats_init"]) for t in takes]
     data = dataset.TakeSet(
