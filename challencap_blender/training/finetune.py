@@ -88,18 +88,21 @@ def concat(sets: list[TakeSet]) -> TakeSet:
 
 def split_holdout(data: TakeSet, share: float, window: int) -> tuple[TakeSet, TakeSet]:
     """(training part, held-out part): each take's last ``share`` of frames (at least a window
-    of them) held out, the rest and every marker kept for training. ValueError for takes too
-    short to leave a window on each side."""
-    train_rows, held_rows = [], []
-    for i in range(len(data)):
-        a, b = int(data.offsets[i]), int(data.offsets[i + 1])
-        held = max(window, int(math.ceil(share * (b - a))))
-        if b - a - held < window:
-            raise ValueError(f"reference take {data.clips[i]} has {b - a} frames: too short to hold out {held} "
-                             f"and train on {window} (record a longer session)")  # fmt: skip
-        train_rows.append((a, b - held))
-        held_rows.append((b - held, b))
-    return _rows(data, train_rows, True), _rows(data, held_rows, False)
+    of them) held out, the rest and every marker kept for training; where a take is too short
+    to leave a window on each side, whole takes are held out instead (every third, at least
+    one, from the end: another view of the same performance). ValueError with one short take."""
+    spans = [(int(data.offsets[i]), int(data.offsets[i + 1])) for i in range(len(data))]
+    held_of = [max(window, int(math.ceil(share * (b - a)))) for a, b in spans]
+    if all(b - a - h >= window for (a, b), h in zip(spans, held_of, strict=True)):
+        return (_rows(data, [(a, b - h) for (a, b), h in zip(spans, held_of, strict=True)], True),
+                _rows(data, [(b - h, b) for (a, b), h in zip(spans, held_of, strict=True)], False))  # fmt: skip
+    usable = [i for i, (a, b) in enumerate(spans) if b - a >= window]
+    if len(usable) < 2:
+        raise ValueError(f"the references have {len(usable)} take(s) of {window} frames or more: too few to train "
+                         f"on one and hold another out (record a longer session)")  # fmt: skip
+    held = set(usable[::-3][: max(1, len(usable) // 3)])
+    return (_rows(data, [spans[i] for i in usable if i not in held], True),
+            _rows(data, [spans[i] for i in sorted(held)], False))  # fmt: skip
 
 
 def _rows(data: TakeSet, spans: list[tuple[int, int]], markers: bool) -> TakeSet:

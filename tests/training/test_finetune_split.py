@@ -1,0 +1,27 @@
+"""Holding out part of the reference takes for early stopping: the tail of each long take, or
+whole takes when they are short; too little is a clear error."""
+
+import numpy as np
+import pytest
+
+from challencap_blender.training.dataset import TakeSet
+from challencap_blender.training.finetune import split_holdout
+
+
+def _takes(lengths):
+    T = sum(lengths)
+    arrays = {"quats_init": np.arange(T, dtype=float)[:, None, None] * np.ones((1, 15, 4))}
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    clips = [f"v{i}" for i in range(len(lengths))]
+    return TakeSet(arrays, offsets, clips, np.zeros((len(lengths), 15, 3)), np.ones((10, 15, 4)), np.array([0, 10]))
+
+
+def test_long_takes_hold_out_their_tails_short_ones_whole_takes():
+    train, held = split_holdout(_takes([200, 100]), 0.2, 32)
+    assert list(np.diff(train.offsets)) == [160, 68] and list(np.diff(held.offsets)) == [40, 32]
+    assert held.arrays["quats_init"][0, 0, 0] == 160 and len(train.markers) == 10 and len(held.markers) == 0
+    train, held = split_holdout(_takes([60, 60, 60]), 0.2, 32)  # 60 frames cannot spare a 32-frame tail
+    assert list(np.diff(train.offsets)) == [60, 60] and list(np.diff(held.offsets)) == [60]
+    assert held.arrays["quats_init"][0, 0, 0] == 120  # the last view held out
+    with pytest.raises(ValueError, match="too few to train on one and hold another out"):
+        split_holdout(_takes([60, 20]), 0.2, 32)
