@@ -3,9 +3,9 @@ operators and the panel (MolecularNodes-style: each module lists its classes).""
 
 import bpy
 
-from . import capture_op, operators, props, review, ui
+from . import capture_op, operators, props, references_op, review, ui
 
-CLASSES = operators.classes + capture_op.classes + review.classes + ui.classes
+CLASSES = operators.classes + capture_op.classes + review.classes + references_op.classes + ui.classes
 
 
 def register():

@@ -122,6 +122,32 @@ def _settings_annotations() -> dict:
             description="folder for Export (FBX, glTF, BVH)",
         ),
         people_found=bpy.props.IntProperty(name="People Found", default=0, min=0),  # by Find People
+        # the References sub-panel (references build, train --finetune): a job's files, not capture options
+        references_session=bpy.props.StringProperty(
+            name="Session",
+            subtype="DIR_PATH",
+            default="",
+            description="a folder of 2-4 videos of one performance from different sides, with its calibration "
+            "file or board images, and any BVH mocap of such moves",
+        ),
+        references_board=bpy.props.StringProperty(
+            name="Board",
+            default="",
+            description="the checkerboard in the session's calibration/ images: inner corners and square in mm, "
+            "e.g. 4x7@60 (empty: the session has a calibration file)",
+        ),
+        references_out=bpy.props.StringProperty(
+            name="Takes",
+            subtype="DIR_PATH",
+            default="//challencap/references",
+            description="where Build writes the session's training takes (takes.npz, calibration.toml, session.json)",
+        ),
+        references_weights=bpy.props.StringProperty(
+            name="Weights",
+            subtype="FILE_PATH",
+            default="//challencap/finetuned.pt",
+            description="where Train writes the fine-tuned HybridNet weights (Use makes captures use them)",
+        ),
     )
     return notes
 

@@ -205,4 +205,25 @@ def _draw_advanced(layout, s) -> None:
         box.prop(s, leaf.key)
 
 
-classes = (CHALLENCAP_PT_main, CHALLENCAP_PT_advanced)
+class CHALLENCAP_PT_references(_Sidebar, bpy.types.Panel):
+    """Your own references: Build a multi-view session into training takes, Train, Use."""
+
+    bl_label = "References"
+    bl_idname = "CHALLENCAP_PT_references"
+    bl_parent_id = "CHALLENCAP_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s, layout = context.scene.challencap, self.layout
+        layout.label(text="Record the move from 2-4 sides once")
+        layout.prop(s, "references_session")
+        layout.prop(s, "references_board")
+        layout.prop(s, "references_out")
+        layout.operator("challencap.references_build", icon="IMPORT")
+        layout.prop(s, "references_weights")
+        row = layout.row(align=True)
+        row.operator("challencap.references_train", icon="PLAY")
+        row.operator("challencap.references_use", icon="CHECKMARK")
+
+
+classes = (CHALLENCAP_PT_main, CHALLENCAP_PT_advanced, CHALLENCAP_PT_references)

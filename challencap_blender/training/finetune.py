@@ -21,7 +21,7 @@ import torch
 
 from ..core.hybridnet.network import SHIPPED_WEIGHTS, MotionDiscriminator, normalize_quats, read_weights
 from ..core.util.paths import WEIGHTS
-from ..core.util.progress import CancelFn, check_cancel
+from ..core.util.progress import CancelFn, ProgressFn, check_cancel, no_progress
 from .dataset import TakeSet
 from .losses import discriminator_loss, generator_loss, sparse_view_loss
 from .train import Config, _Batches, build_generator, save_generator
@@ -143,10 +143,12 @@ def held_out_loss(G, windows) -> float:
 
 def finetune(base: str | Path | None, references: list[str | Path], out: str | Path,
              options: FinetuneOptions | None = None, log: Callable[[str], None] = print,
-             cancel: CancelFn | None = None) -> dict:  # fmt: skip
+             cancel: CancelFn | None = None, progress: ProgressFn | None = None) -> dict:  # fmt: skip
     """Fine-tune ``base`` weights (None: the shipped ones) on the reference folders, write ``out``
-    (.pt); returns the record the weights keep (``finetune``)."""
+    (.pt); returns the record the weights keep (``finetune``). ``progress('fine-tune', epoch,
+    epochs)`` after each epoch; ``cancel`` checked between epochs (CancelledError: nothing written)."""
     options = options or FinetuneOptions()
+    progress = progress or no_progress
     base = Path(base or SHIPPED_WEIGHTS)
     state = read_weights(base)
     config = Config.from_dict(state["config"])
@@ -172,8 +174,11 @@ def finetune(base: str | Path | None, references: list[str | Path], out: str | P
     for epoch in range(1, options.epochs + 1):
         G.train()
         D.train()
-        losses = [_step(G, D, opt_g, opt_d, batches, tc, use_adv) for _ in range(options.iterations)]
-        check_cancel(cancel)
+        losses = []
+        for _ in range(options.iterations):
+            losses.append(_step(G, D, opt_g, opt_d, batches, tc, use_adv))
+            check_cancel(cancel)
+        progress("fine-tune", epoch, options.epochs)
         score = held_out_loss(G, held_windows)
         history.append({"epoch": epoch, "L_sv": float(np.mean(losses)), "held_out_L_sv": score})
         log(f"epoch {epoch}/{options.epochs}: L_sv {np.mean(losses):.4f}  held-out L_sv {score:.4f}")

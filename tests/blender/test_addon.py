@@ -372,3 +372,52 @@ def test_find_people_shows_them_numbered_and_a_pick_sets_the_person(addon):
     s.person = str(s.people_found + 1)
     with pytest.raises(RuntimeError, match=f"no person {s.people_found + 1}"):
         bpy.ops.challencap.find_people()
+
+
+def test_the_references_sub_panel_builds_trains_and_uses_weights(addon, tmp_path, skeleton, monkeypatch):
+    """References: Build a session (its views' captures stand in: synthetic, see
+    support/reference_sessions.py), Train a short fine-tune, Use the weights; a missing session
+    and a Train before any Build are errors."""
+    from support import reference_sessions as sessions
+
+    from challencap_blender.core.hybridnet.network import read_weights
+    from challencap_blender.references import build as build_module
+    from challencap_blender.training import finetune as finetune_module
+
+    s = addon.challencap
+    assert "CHALLENCAP_PT_references" in dir(bpy.types) and bpy.types.CHALLENCAP_PT_references.bl_options == {
+        "DEFAULT_CLOSED"
+    }
+    s.references_out = str(tmp_path / "refs")
+    s.references_weights = str(tmp_path / "mine.pt")
+    with pytest.raises(RuntimeError, match="choose the session folder first"):
+        bpy.ops.challencap.references_build()
+    with pytest.raises(RuntimeError, match="Build the session first"):
+        bpy.ops.challencap.references_train()
+    cams = sessions.cameras()
+    views = sessions.views(skeleton, sessions.performance(skeleton), cams)
+
+    def capture_view(video, camera, progress=None, cancel=None):
+        return views[video.stem]
+
+    monkeypatch.setattr(build_module, "capture_view", capture_view)
+    short = finetune_module.FinetuneOptions(epochs=1, iterations=3)
+    monkeypatch.setattr(finetune_module, "FinetuneOptions", lambda: short)  # a short run: the path, not the learning
+    s.references_session = str(sessions.session_folder(tmp_path, cams))
+    assert bpy.ops.challencap.references_build() == {"FINISHED"}
+    assert (tmp_path / "refs" / "takes.npz").is_file()
+    assert bpy.ops.challencap.references_train() == {"FINISHED"}
+    record = read_weights(tmp_path / "mine.pt")["finetune"]
+    assert record["references"][0]["path"] == str((tmp_path / "refs" / "takes.npz").resolve())
+
+    class Prefs:  # the add-on's preferences (registered here as a module, not an enabled add-on)
+        weights = ""
+
+    prefs = Prefs()
+    monkeypatch.setattr("challencap_blender.blender.props.preferences", lambda context=None: prefs)
+    assert bpy.ops.challencap.references_use() == {"FINISHED"} and prefs.weights == str(tmp_path / "mine.pt")
+    (tmp_path / "evil.pt").write_bytes(b"not weights")
+    s.references_weights = str(tmp_path / "evil.pt")
+    with pytest.raises(RuntimeError, match="not a readable HybridNet weights file"):
+        bpy.ops.challencap.references_use()
+    assert prefs.weights == str(tmp_path / "mine.pt")

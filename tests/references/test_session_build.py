@@ -7,69 +7,32 @@ import json
 
 import numpy as np
 import pytest
+from support import reference_sessions as sessions
+from support.reference_sessions import STARTS, T
 
-from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.model.camera import Camera
 from challencap_blender.references import build as build_module
-from challencap_blender.references import synthetic_motion as synthetic
-from challencap_blender.references.build import View, build_session
-from challencap_blender.references.calibration import load_calibration, save_calibration
+from challencap_blender.references.build import build_session
+from challencap_blender.references.calibration import load_calibration
 from challencap_blender.references.session import BuildOptions, find_session
 from challencap_blender.training.dataset import TakeSet
-
-FPS, T = 30.0, 150
-STARTS = {"cam_a": 20, "cam_b": 27, "cam_c": 14}  # each clip's first frame of the performance
-
-
-def _cameras():
-    cams = {}
-    for name, yaw in zip(STARTS, (0.0, 1.6, -1.9), strict=True):
-        c, s = np.cos(yaw), np.sin(yaw)
-        R = np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])  # looking at the origin from 3.5 m
-        cams[name] = Camera(K=np.array([[1200.0, 0, 640], [0, 1200.0, 480], [0, 0, 1]]), width=1280, height=960,
-                            R=R, t=np.array([0.0, 0.2, 3.5]), name=name)  # fmt: skip
-    return cams
 
 
 @pytest.fixture(scope="module")
 def performance(skeleton):
-    rng = np.random.default_rng(3)
-    theta = synthetic.smooth_motion(synthetic.random_poses(rng, 20, fraction=0.7), 14)[: T + 40]
-    rv = np.stack([np.zeros(len(theta)), np.linspace(0, 2.5, len(theta)), np.full(len(theta), np.pi)], 1)
-    quats = skeleton.angles_to_quats(theta, rv)
-    root = np.stack([np.sin(np.linspace(0, 3, len(theta))) * 0.3, np.zeros(len(theta)), np.zeros(len(theta))], 1)
-    return quats, root
+    return sessions.performance(skeleton)
+
+
+def _cameras():
+    return sessions.cameras()
 
 
 def _views(skeleton, performance, cams, blind=None):
-    """Each camera's View as capture_view would give it (exact keypoints, a noisy initial fit)."""
-    quats, root = performance
-    joints = skeleton.joints_from_quats(quats, root)
-    rng = np.random.default_rng(4)
-    out = {}
-    for name, cam in cams.items():
-        rows = slice(STARTS[name], STARTS[name] + T)
-        kp = cam.project(joints[rows]) + rng.normal(scale=1.0, size=(T, 15, 2))
-        conf = np.ones((T, 15))
-        if blind is not None and name in blind:
-            conf[blind[name]] = 0.0
-        world = joints[rows] - joints[rows, :1]
-        seen = Observations(kp, conf, world=world @ cam.R.T)
-        q_init = quats[rows].copy()
-        q_init[:, 4] = quats[rows][:, 4][:, [0, 2, 1, 3]]  # a wrong elbow: what HybridNet learns to mend
-        t_cam = root[rows] @ cam.R.T + cam.t
-        out[name] = View(name, seen, q_init / np.linalg.norm(q_init, axis=-1, keepdims=True), t_cam, FPS)
-    return out
+    return sessions.views(skeleton, performance, cams, blind)
 
 
 def _session(tmp_path, cams, names=None, calibration=True):
-    folder = tmp_path / "session"
-    folder.mkdir(parents=True)
-    for name in names or cams:
-        (folder / f"{name}.mp4").write_bytes(b"")  # capture_view is replaced: only the names matter
-    if calibration:
-        save_calibration(cams, folder / "Calib.toml")
-    return folder
+    return sessions.session_folder(tmp_path, cams, names, calibration)
 
 
 @pytest.fixture
