@@ -118,11 +118,14 @@ def _rows(data: TakeSet, spans: list[tuple[int, int]], markers: bool) -> TakeSet
 
 
 def mixed(user: TakeSet, replay: TakeSet | None, user_share: float) -> TakeSet:
-    """The reference takes repeated so that they are about ``user_share`` of the frames next to the replay."""
+    """The reference takes and the replay, the smaller repeated so that the reference takes are
+    about ``user_share`` of the frames (windows are drawn evenly over frames)."""
     if replay is None or user_share >= 1.0:
         return user
-    repeat = max(1, round(user_share / max(1.0 - user_share, 1e-6) * replay.offsets[-1] / max(user.offsets[-1], 1)))
-    return concat([replay] + [user] * repeat)
+    ratio = user_share / max(1.0 - user_share, 1e-6) * replay.offsets[-1] / max(user.offsets[-1], 1)
+    if ratio >= 1.0:
+        return concat([replay] + [user] * max(1, round(ratio)))
+    return concat([replay] * max(1, round(1.0 / ratio)) + [user])
 
 
 def _held_out_windows(batches: _Batches, window: int, most: int = 256):

@@ -25,3 +25,14 @@ def test_long_takes_hold_out_their_tails_short_ones_whole_takes():
     assert held.arrays["quats_init"][0, 0, 0] == 120  # the last view held out
     with pytest.raises(ValueError, match="too few to train on one and hold another out"):
         split_holdout(_takes([60, 20]), 0.2, 32)
+
+
+def test_the_smaller_of_the_references_and_the_replay_is_repeated_to_the_share_asked():
+    from challencap_blender.training.finetune import mixed
+
+    small, large = _takes([50, 50]), _takes([400, 400])
+    for user, replay in ((small, large), (large, small)):
+        both = mixed(user, replay, 0.5)
+        user_frames = sum(n for n, c in zip(np.diff(both.offsets), both.clips, strict=True) if c in user.clips and
+                          n == np.diff(user.offsets)[0])  # fmt: skip
+        assert abs(user_frames / both.offsets[-1] - 0.5) < 0.1, (user_frames, both.offsets[-1])
