@@ -94,24 +94,27 @@ def split_holdout(data: TakeSet, share: float, window: int) -> tuple[TakeSet, Ta
     spans = [(int(data.offsets[i]), int(data.offsets[i + 1])) for i in range(len(data))]
     held_of = [max(window, int(math.ceil(share * (b - a)))) for a, b in spans]
     if all(b - a - h >= window for (a, b), h in zip(spans, held_of, strict=True)):
-        return (_rows(data, [(a, b - h) for (a, b), h in zip(spans, held_of, strict=True)], True),
-                _rows(data, [(b - h, b) for (a, b), h in zip(spans, held_of, strict=True)], False))  # fmt: skip
+        every = list(range(len(spans)))
+        return (_rows(data, [(a, b - h) for (a, b), h in zip(spans, held_of, strict=True)], every, True),
+                _rows(data, [(b - h, b) for (a, b), h in zip(spans, held_of, strict=True)], every, False))  # fmt: skip
     usable = [i for i, (a, b) in enumerate(spans) if b - a >= window]
     if len(usable) < 2:
         raise ValueError(f"the references have {len(usable)} take(s) of {window} frames or more: too few to train "
                          f"on one and hold another out (record a longer session)")  # fmt: skip
-    held = set(usable[::-3][: max(1, len(usable) // 3)])
-    return (_rows(data, [spans[i] for i in usable if i not in held], True),
-            _rows(data, [spans[i] for i in sorted(held)], False))  # fmt: skip
+    held = sorted(set(usable[::-3][: max(1, len(usable) // 3)]))
+    kept = [i for i in usable if i not in held]
+    return (_rows(data, [spans[i] for i in kept], kept, True),
+            _rows(data, [spans[i] for i in held], held, False))  # fmt: skip
 
 
-def _rows(data: TakeSet, spans: list[tuple[int, int]], markers: bool) -> TakeSet:
+def _rows(data: TakeSet, spans: list[tuple[int, int]], takes: list[int], markers: bool) -> TakeSet:
+    """The frames ``spans`` of the takes ``takes`` (one span each), with or without the markers."""
     lengths = [b - a for a, b in spans]
     return TakeSet(
         {k: np.concatenate([v[a:b] for a, b in spans]) for k, v in data.arrays.items()},
         np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
-        list(data.clips),
-        data.rest_joints,
+        [data.clips[i] for i in takes],
+        data.rest_joints[takes],
         data.markers if markers else np.zeros((0, 15, 4), np.float32),
         data.marker_offsets if markers else np.zeros(1, np.int64),
     )

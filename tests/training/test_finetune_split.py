@@ -22,7 +22,8 @@ def test_long_takes_hold_out_their_tails_short_ones_whole_takes():
     assert held.arrays["quats_init"][0, 0, 0] == 160 and len(train.markers) == 10 and len(held.markers) == 0
     train, held = split_holdout(_takes([60, 60, 60]), 0.2, 32)  # 60 frames cannot spare a 32-frame tail
     assert list(np.diff(train.offsets)) == [60, 60] and list(np.diff(held.offsets)) == [60]
-    assert held.arrays["quats_init"][0, 0, 0] == 120  # the last view held out
+    assert held.arrays["quats_init"][0, 0, 0] == 120 and held.clips == ["v2"]  # the last view held out
+    assert train.clips == ["v0", "v1"] and len(train.rest_joints) == 2 and len(train.windows(32)) == 2 * 29
     with pytest.raises(ValueError, match="too few to train on one and hold another out"):
         split_holdout(_takes([60, 20]), 0.2, 32)
 
