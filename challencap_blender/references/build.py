@@ -48,11 +48,14 @@ class View:
     quats_init: np.ndarray
     root_t_init: np.ndarray
     fps: float
+    camera: Camera | None = None
 
 
-def capture_view(video: Path, camera: Camera, progress: ProgressFn | None = None, cancel: CancelFn | None = None):
+def capture_view(video: Path, camera: Camera | None, progress: ProgressFn | None = None,
+                 cancel: CancelFn | None = None) -> View:  # fmt: skip
     """A view's capture up to the initial fit (capture's own path: person scan, detection,
-    label flips, calibrated confidence), with the session's calibrated camera."""
+    label flips, calibrated confidence), with the session's calibrated camera (None: capture's
+    default, a phone's, for self-calibration)."""
     from ..core.pipeline.capture import capture
     from ..core.pipeline.options import CaptureOptions
 
@@ -61,7 +64,7 @@ def capture_view(video: Path, camera: Camera, progress: ProgressFn | None = None
     seen = result.refine_inputs.observations
     extras = result.motion.extras
     return View(video.stem, seen, np.asarray(extras["quats_init"]), np.asarray(extras["root_t_init"]),
-                float(result.video.fps) / max(result.frames.step, 1))  # fmt: skip
+                float(result.video.fps) / max(result.frames.step, 1), result.camera)  # fmt: skip
 
 
 def build_session(folder: str | Path, out: str | Path, options: BuildOptions | None = None,
@@ -71,12 +74,12 @@ def build_session(folder: str | Path, out: str | Path, options: BuildOptions | N
     options = options or BuildOptions()
     progress = progress or no_progress
     session = find_session(folder)
-    cams, calibrated_by, board_error = session_cameras(session, options)
+    cams, calibrated_by, calibration_error = session_cameras(session, options)
     views = []
-    for k, (video, cam) in enumerate(zip(session.videos, cams, strict=True)):
-        progress("views", k, len(cams))
-        views.append(capture_view(video, cam, progress, cancel))
-    progress("views", len(cams), len(cams))
+    for k, video in enumerate(session.videos):
+        progress("views", k, len(session.videos))
+        views.append(capture_view(video, cams[k] if cams is not None else None, progress, cancel))
+    progress("views", len(views), len(views))
     check_cancel(cancel)
     fps = _same_rate(views)
     offsets = _offsets(views, fps, options)
@@ -91,6 +94,12 @@ def build_session(folder: str | Path, out: str | Path, options: BuildOptions | N
     from ..core.model.body import anny_template
 
     skeleton = anny_template().skeleton  # the body capture's initial fit and HybridNet run on
+    if cams is None:  # neither a calibration file nor a board: the performer calibrates the views
+        from .selfcal import self_calibrate
+
+        progress("self-calibration", 0, 1)
+        cams, calibration_error = self_calibrate([v.camera for v in views], kp, conf, skeleton.bone_lengths)
+        progress("self-calibration", 1, 1)
     progress("multi-view fit", 0, 1)
     sv = fit_multiview(skeleton, cams, kp, conf, cancel=cancel)
     progress("multi-view fit", 1, 1)
@@ -105,13 +114,13 @@ def build_session(folder: str | Path, out: str | Path, options: BuildOptions | N
     markers = _markers(session, skeleton, fps)
     report = {
         "format": "challencap-reference-session/1", "session": str(session.folder.resolve()),
-        "views": session.names, "calibration": calibrated_by, "board_error_px": board_error,
+        "views": session.names, "calibration": calibrated_by, "calibration_error_px": calibration_error,
         "fps": fps, "offsets_frames": [round(float(o), 3) for o in offsets],
         "frames": [int(first), int(stop)], "seconds": (stop - first) / fps,
         "reprojection_error_px": round(float(error), 3), "mocap": [p.name for p in session.mocap],
         "marker_frames": int(len(markers)),
     }  # fmt: skip
-    _write(Path(out), takes, markers, cams, session, report, board_error)
+    _write(Path(out), takes, markers, cams, session, report, calibration_error)
     return report
 
 
@@ -212,7 +221,7 @@ def _markers(session: Session, skeleton, fps: float) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros((0, 15, 4))
 
 
-def _write(out: Path, takes, markers, cams, session, report, board_error) -> None:
+def _write(out: Path, takes, markers, cams, session, report, calibration_error) -> None:
     """The three files into ``out``, all or none (written in a sibling folder, then moved)."""
     from ..training.dataset import DETECTOR_KEYS, TAKE_KEYS, TakeSet
 
@@ -229,7 +238,7 @@ def _write(out: Path, takes, markers, cams, session, report, board_error) -> Non
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}-", dir=out.parent))
     try:
         data.save(staging / TAKES_FILE)
-        save_calibration(dict(zip(session.names, cams, strict=True)), staging / CALIBRATION_FILE, board_error)
+        save_calibration(dict(zip(session.names, cams, strict=True)), staging / CALIBRATION_FILE, calibration_error)
         write_report(staging, report)
         if out.exists():
             shutil.rmtree(out)

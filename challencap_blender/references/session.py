@@ -92,10 +92,11 @@ def _calibration_file(folder: Path) -> Path | None:
     return next((p for pattern in CALIBRATION_PATTERNS for p in sorted(folder.glob(pattern))), None)
 
 
-def session_cameras(session: Session, options: BuildOptions) -> tuple[list[Camera], str, float | None]:
+def session_cameras(session: Session, options: BuildOptions) -> tuple[list[Camera] | None, str, float | None]:
     """The views' cameras in the videos' order, how they were found ('file NAME' or 'board'),
-    and the board's reprojection error (px; None for a file). A calibration's cameras are
-    matched to the videos by name, else in order where they are as many. ValueError otherwise."""
+    and the board's reprojection error (px; None for a file); (None, ...) where the session has
+    neither, for self-calibration. A calibration's cameras are matched to the videos by name,
+    else in order where they are as many. ValueError otherwise."""
     if session.calibration is not None:
         cams = load_calibration(session.calibration)
         return _match_cameras(cams, session), f"file {session.calibration.name}", None
@@ -114,10 +115,7 @@ def session_cameras(session: Session, options: BuildOptions) -> tuple[list[Camer
                 extrinsics[name] = read_images(ext)[0]
         cams, error = calibrate_with_board(intrinsics, extrinsics, board)
         return [cams[n] for n in session.names], "board", error
-    raise ValueError(
-        f"{session.folder}: no calibration: add a calibration file (pose2sim/Caliscope .toml, Qualisys .qca.txt, "
-        "EasyMocap intri.yml) or board images under calibration/intrinsics/VIEW/ and calibration/extrinsics/VIEW.png"
-    )
+    return None, "self-calibration from the performer", None
 
 
 def _match_cameras(cams: dict[str, Camera], session: Session) -> list[Camera]:

@@ -80,8 +80,11 @@ def test_bad_sessions_say_why_and_write_nothing(tmp_path, skeleton, performance,
     (one / "cam_a.mp4").write_bytes(b"")
     with pytest.raises(ValueError, match="needs 2-4 videos .* it has 1"):
         build_session(one, out)
-    with pytest.raises(ValueError, match="no calibration"):
-        build_session(_session(tmp_path / "nocal", cams, calibration=False), out)
+    report = build_session(
+        _session(tmp_path / "nocal", cams, calibration=False), tmp_path / "selfcal", BuildOptions(max_offset_s=1.0)
+    )  # neither a file nor a board: the performer calibrates
+    assert report["calibration"] == "self-calibration from the performer" and report["calibration_error_px"] < 3.0
+    assert report["reprojection_error_px"] < 5.0, report
     swapped = dict(zip(cams, [cams["cam_b"], cams["cam_a"], cams["cam_c"]], strict=True))
     folder = _session(tmp_path / "swapped", {n: Camera(**{**c.__dict__, "name": n}) for n, c in swapped.items()})
     with pytest.raises(ValueError, match=r"calibration failed: the multi-view fit's reprojection error is \d+"):
@@ -106,7 +109,7 @@ def test_bad_sessions_say_why_and_write_nothing(tmp_path, skeleton, performance,
     (folder / "snake.bvh").write_text(snake)
     with pytest.raises(ValueError, match="snake.bvh: no humanoid skeleton"):
         build_session(folder, out, BuildOptions(max_offset_s=1.0))
-    assert not out.exists() and not list(tmp_path.glob(".refs-*"))
+    assert not out.exists() and not list(tmp_path.glob(".refs-*"))  # (only the self-calibrated build wrote)
 
 
 def test_find_session_lists_views_calibration_and_mocap(tmp_path):

@@ -51,7 +51,8 @@ def views(skeleton, performance, cams, blind=None):
         q_init = quats[rows].copy()
         q_init[:, 4] = quats[rows][:, 4][:, [0, 2, 1, 3]]  # a wrong elbow: what HybridNet learns to mend
         t_cam = root[rows] @ cam.R.T + cam.t
-        out[name] = View(name, seen, q_init / np.linalg.norm(q_init, axis=-1, keepdims=True), t_cam, FPS)
+        unposed = Camera(K=cam.K, width=cam.width, height=cam.height, name=name)  # capture's own camera
+        out[name] = View(name, seen, q_init / np.linalg.norm(q_init, axis=-1, keepdims=True), t_cam, FPS, unposed)
     return out
 
 
