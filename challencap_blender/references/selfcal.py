@@ -19,6 +19,8 @@ from ..core.model.camera import Camera
 MIN_CONFIDENCE = 0.6
 #: correspondences a view pair needs for its essential matrix
 MIN_CORRESPONDENCES = 60
+#: frames the calibration uses at most (spread evenly over the session: poses do not need them all)
+MAX_FRAMES = 120
 
 
 def _normalized(cam: Camera, pixels: np.ndarray) -> np.ndarray:
@@ -47,13 +49,15 @@ def self_calibrate(cameras: list[Camera], keypoints: np.ndarray, confidence: np.
                    refine: bool = True) -> tuple[list[Camera], float]:  # fmt: skip
     """The views' cameras posed from the performer: ``cameras`` give the intrinsics (their poses
     are ignored), keypoints (T, V, 15, 2) undistorted px and confidence (T, V, 15) on the same
-    moments, ``bone_lengths`` (15,) m the capture skeleton's (core.model.skeleton.Skeleton).
+    moments (at most MAX_FRAMES of them, evenly spread, are used), ``bone_lengths`` (15,) m the
+    capture skeleton's (core.model.skeleton.Skeleton).
     Returns the posed cameras (world = the first view's frame, metres) and the RMS reprojection
     error (px). ValueError naming the view that cannot be posed."""
     from ..core.fit.monocular import triangulate
     from ..core.model.skeleton import PARENTS
 
-    kp, conf = np.asarray(keypoints, float), np.asarray(confidence, float)
+    every = np.unique(np.linspace(0, len(keypoints) - 1, min(len(keypoints), MAX_FRAMES)).astype(int))
+    kp, conf = np.asarray(keypoints, float)[every], np.asarray(confidence, float)[every]
     first = Camera(K=cameras[0].K, width=cameras[0].width, height=cameras[0].height, name=cameras[0].name)
     posed = [first]
     for v in range(1, len(cameras)):
