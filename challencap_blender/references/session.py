@@ -5,7 +5,8 @@ optionally:
 
 - a calibration file (references/calibration.py's formats), or ``calibration/intrinsics/VIEW/``
   (board photos or a video per view) with ``calibration/extrinsics/VIEW.png`` (the board lying
-  still, seen by every view) and the board's size (``--board``);
+  still, seen by every view) and the board's size (``--board``); with neither, the views are
+  calibrated from the performer (references/selfcal.py);
 - marker mocap of that kind of motion: ``*.bvh`` anywhere in the folder.
 
 build_session turns it into training takes for HybridNet (training/dataset.TakeSet), one per
