@@ -23,7 +23,7 @@ ALLOWED = {
     "training": CORE | {"references"},
     "templates": CORE | {"rigging"},
     "worker": CORE | {"rigging", "templates"},
-    "blender": CORE | {"rigging", "references", "templates", "worker"},
+    "blender": CORE | {"rigging", "references", "training", "templates", "worker"},  # (References: build, fine-tune)
     "batch": CORE | {"rigging", "references", "templates", "blender"},
     "cli": CORE | {"rigging", "references", "training", "templates", "blender", "batch"},
     "__main__": {"cli"},

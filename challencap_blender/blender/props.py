@@ -122,7 +122,15 @@ def _settings_annotations() -> dict:
             description="folder for Export (FBX, glTF, BVH)",
         ),
         people_found=bpy.props.IntProperty(name="People Found", default=0, min=0),  # by Find People
-        # the References sub-panel (references build, train --finetune): a job's files, not capture options
+    )
+    notes.update(_references_annotations())
+    return notes
+
+
+def _references_annotations() -> dict:
+    """The References sub-panel's fields (references build, train --finetune): a job's files,
+    not capture options."""
+    return dict(
         references_session=bpy.props.StringProperty(
             name="Session",
             subtype="DIR_PATH",
@@ -149,7 +157,6 @@ def _settings_annotations() -> dict:
             description="where Train writes the fine-tuned HybridNet weights (Use makes captures use them)",
         ),
     )
-    return notes
 
 
 CHALLENCAP_PG_settings = type(

@@ -43,8 +43,8 @@ class CHALLENCAP_OT_references_build(JobOperator, bpy.types.Operator):
     job_label = "Build References"
 
     def make_job(self, context) -> BackgroundJob:
-        from ..references.build import build_session
         from ..references.session import BuildOptions, find_session
+        from ..training.sessions import build_session
 
         s = context.scene.challencap
         session = _folder(s.references_session, "session folder")

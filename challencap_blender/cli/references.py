@@ -39,8 +39,8 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..references.build import build_session
     from ..references.session import BuildOptions
+    from ..training.sessions import build_session
 
     options = BuildOptions(args.board, args.synchronized, args.max_offset, args.min_seconds, args.frames)
     start = time.perf_counter()

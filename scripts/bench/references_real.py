@@ -34,9 +34,9 @@ def main() -> None:
     from challencap_blender.core.model.metrics import mpjpe, pa_mpjpe
     from challencap_blender.core.model.skeleton import JOINT_INDEX
     from challencap_blender.core.pipeline.demo import demo_clip
-    from challencap_blender.references.build import capture_view
     from challencap_blender.references.calibration import load_calibration
     from challencap_blender.references.detector_model import robust_triangulation
+    from challencap_blender.training.sessions import capture_view
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "references_real")

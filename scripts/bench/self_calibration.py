@@ -27,9 +27,9 @@ def main() -> None:
     from challencap_blender.core.model.body import anny_template
     from challencap_blender.core.model.camera import Camera
     from challencap_blender.core.pipeline.demo import demo_clip
-    from challencap_blender.references.build import capture_view
     from challencap_blender.references.calibration import load_calibration
     from challencap_blender.references.selfcal import self_calibrate
+    from challencap_blender.training.sessions import capture_view
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     args = parser.parse_args()

@@ -381,8 +381,8 @@ def test_the_references_sub_panel_builds_trains_and_uses_weights(addon, tmp_path
     from support import reference_sessions as sessions
 
     from challencap_blender.core.hybridnet.network import read_weights
-    from challencap_blender.references import build as build_module
     from challencap_blender.training import finetune as finetune_module
+    from challencap_blender.training import sessions as build_module
 
     s = addon.challencap
     assert "CHALLENCAP_PT_references" in dir(bpy.types) and bpy.types.CHALLENCAP_PT_references.bl_options == {

@@ -11,11 +11,11 @@ from support import reference_sessions as sessions
 from support.reference_sessions import STARTS, T
 
 from challencap_blender.core.model.camera import Camera
-from challencap_blender.references import build as build_module
-from challencap_blender.references.build import build_session
 from challencap_blender.references.calibration import load_calibration
 from challencap_blender.references.session import BuildOptions, find_session
+from challencap_blender.training import sessions as build_module
 from challencap_blender.training.dataset import TakeSet
+from challencap_blender.training.sessions import build_session
 
 
 @pytest.fixture(scope="module")
@@ -148,24 +148,26 @@ def test_the_real_demo_builds_from_three_views(tmp_path):
 @pytest.mark.slow
 def test_finetuning_on_a_built_session_learns_its_motion_and_records_it(tmp_path, skeleton, performance, fake_capture,
                                                                         capsys):  # fmt: skip
-    """train --finetune on a session whose initial fits share one error (a twisted elbow): the
-    held-out frames' L_sv falls, the weights load for capture and name their base and references."""
+    """Fine-tuning on a session whose initial fits share one error (a twisted elbow): the held-out
+    frames' L_sv falls, the weights load for capture and name their base and references; train
+    --finetune runs it, and says what is missing."""
     from challencap_blender.cli import main
     from challencap_blender.core.hybridnet.network import SHIPPED_WEIGHTS, load_generator
-    from challencap_blender.training.finetune import file_sha256
+    from challencap_blender.training.finetune import FinetuneOptions, file_sha256, finetune
 
     cams = _cameras()
     fake_capture(_views(skeleton, performance, cams))
     build_session(_session(tmp_path, cams), tmp_path / "refs", BuildOptions(max_offset_s=1.0))
     out = tmp_path / "mine.pt"
-    assert main(["train", "--finetune", str(SHIPPED_WEIGHTS), "--references", str(tmp_path / "refs"), "--out", str(out),
-                 "--epochs", "4", "--quiet"]) == 0  # fmt: skip
+    record = finetune(SHIPPED_WEIGHTS, [tmp_path / "refs"], out, FinetuneOptions(epochs=3, iterations=20), log=print)
     _, meta = load_generator(out)
-    record = meta["finetune"]
-    assert record["base"]["sha256"] == file_sha256(SHIPPED_WEIGHTS)
+    assert meta["finetune"] == record and record["base"]["sha256"] == file_sha256(SHIPPED_WEIGHTS)
     assert record["references"][0]["sha256"] == file_sha256(tmp_path / "refs" / "takes.npz")
     assert record["held_out_L_sv"] < 0.9 * record["held_out_L_sv_before"], record
-    assert "held-out L_sv" in capsys.readouterr().err
+    capsys.readouterr()
+    assert main(["train", "--finetune", str(SHIPPED_WEIGHTS), "--references", str(tmp_path / "refs"), "--out",
+                 str(tmp_path / "cli.pt"), "--epochs", "1", "--quiet"]) == 0  # fmt: skip
+    assert "held-out L_sv" in capsys.readouterr().err and (tmp_path / "cli.pt").is_file()
     assert main(["train", "--references", str(tmp_path / "refs"), "--out", str(out)]) == 2
     assert main(["train", "--finetune", str(SHIPPED_WEIGHTS), "--references", str(tmp_path), "--out", str(out)]) == 2
     assert "no takes.npz" in capsys.readouterr().err

@@ -1,5 +1,5 @@
 """A synthetic reference session: three calibrated cameras around a performance, each clip
-started at another moment, and each view as references/build.capture_view would give it
+started at another moment, and each view as training/sessions.capture_view would give it
 (exact keypoints with a pixel of noise, an initial fit sharing one error), for the session
 build and fine-tuning tests."""
 
@@ -8,8 +8,8 @@ import numpy as np
 from challencap_blender.core.detect.observations import Observations
 from challencap_blender.core.model.camera import Camera
 from challencap_blender.references import synthetic_motion as synthetic
-from challencap_blender.references.build import View
 from challencap_blender.references.calibration import save_calibration
+from challencap_blender.training.sessions import View
 
 FPS, T = 30.0, 150
 STARTS = {"cam_a": 20, "cam_b": 27, "cam_c": 14}  # each clip's first frame of the performance

@@ -1,5 +1,5 @@
 """``references build``: a reference session (references/session.py) made into HybridNet
-training takes, written to an output folder only once everything succeeded:
+training takes (here in training/, whose takes they are), written to an output folder only once everything succeeded:
 
 - ``takes.npz`` (training/dataset.TakeSet): one take per view, its network input as capture
   makes it (initial fit, calibrated confidence, BlazePose's world joints) and its L_sv target
@@ -21,8 +21,8 @@ import numpy as np
 
 from ..core.model.camera import Camera
 from ..core.util.progress import CancelFn, ProgressFn, check_cancel, no_progress
-from .calibration import reprojection_error, save_calibration
-from .session import (
+from ..references.calibration import reprojection_error, save_calibration
+from ..references.session import (
     CALIBRATION_FILE,
     MAX_SESSION_ERROR,
     SHARED_JOINTS,
@@ -95,7 +95,7 @@ def build_session(folder: str | Path, out: str | Path, options: BuildOptions | N
 
     skeleton = anny_template().skeleton  # the body capture's initial fit and HybridNet run on
     if cams is None:  # neither a calibration file nor a board: the performer calibrates the views
-        from .selfcal import self_calibrate
+        from ..references.selfcal import self_calibrate
 
         progress("self-calibration", 0, 1)
         cams, calibration_error = self_calibrate([v.camera for v in views], kp, conf, skeleton.bone_lengths)
@@ -136,7 +136,7 @@ def _offsets(views: list[View], fps: float, options: BuildOptions) -> list[float
     """Each view's offset against the first (0 for synchronized views)."""
     if options.synchronized:
         return [0.0] * len(views)
-    from .sync import motion_signal, synchronize
+    from ..references.sync import motion_signal, synchronize
 
     signals = [motion_signal(v.observations.keypoints, v.observations.confidence, fps) for v in views]
     return [o.frames for o in synchronize(signals, fps, options.max_offset_s)]
@@ -172,7 +172,7 @@ def _takes(session: Session, views, cams, fitted, rows_of, skeleton) -> list[dic
     """One training take per view: its input ``rows_of`` it, the multi-view fit ``fitted``
     (quats (T, 15, 4), root_t (T, 3), world frame) in its camera frame."""
     from ..core.hybridnet.network import align_hemisphere, canonical_hemisphere
-    from .synthetic_takes import _to_main
+    from ..references.synthetic_takes import _to_main
 
     takes = []
     quats_sv, root_t_sv = fitted
@@ -201,10 +201,10 @@ def _markers(session: Session, skeleton, fps: float) -> np.ndarray:
     them (synthetic_takes.marker_motion): retargeted onto the skeleton at ``fps``, each seen from
     a random main camera at a random heading, canonical hemisphere."""
     from ..core.hybridnet.network import canonical_hemisphere
-    from .augment import time_warp
-    from .retarget import retarget
-    from .synth import load_source
-    from .synthetic_takes import _to_main, camera_rig
+    from ..references.augment import time_warp
+    from ..references.retarget import retarget
+    from ..references.synth import load_source
+    from ..references.synthetic_takes import _to_main, camera_rig
 
     rng = np.random.default_rng(0)
     out = []
@@ -223,7 +223,7 @@ def _markers(session: Session, skeleton, fps: float) -> np.ndarray:
 
 def _write(out: Path, takes, markers, cams, session, report, calibration_error) -> None:
     """The three files into ``out``, all or none (written in a sibling folder, then moved)."""
-    from ..training.dataset import DETECTOR_KEYS, TAKE_KEYS, TakeSet
+    from .dataset import DETECTOR_KEYS, TAKE_KEYS, TakeSet
 
     lengths = [len(t["quats_init"]) for t in takes]
     data = TakeSet(
