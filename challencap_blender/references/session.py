@@ -9,7 +9,7 @@ optionally:
   calibrated from the performer (references/selfcal.py);
 - marker mocap of that kind of motion: ``*.bvh`` anywhere in the folder.
 
-build_session turns it into training takes for HybridNet (training/dataset.TakeSet), one per
+training/sessions.build_session turns it into training takes for HybridNet (training/dataset.TakeSet), one per
 view, as the synthetic takes are made: each view captured as a user captures it (its initial
 fit and calibrated confidence: the network's input; BlazePose's world joints: the world map),
 the views synchronized from the performer's motion (references/sync.py) unless told they are,
