@@ -49,7 +49,7 @@ def test_loading_a_crafted_weights_file_never_runs_its_payload(crafted):
 def test_capture_refuses_crafted_weights_before_any_work(crafted, tmp_path, capsys):
     evil, _, target = crafted
     out = tmp_path / "out"
-    assert main(["capture", "--demo", "--weights", str(evil), "--out", str(out), "--quiet"]) == 2
+    assert main(["capture", "--demo", "--weights", str(evil), "--out", str(out), "--no-blender", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "not a readable HybridNet weights file" in err and len(err.strip().splitlines()) == 1
     assert not target.exists() and not (out / "motion.npz").exists()
