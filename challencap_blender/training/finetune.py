@@ -10,7 +10,6 @@ SHA-256, the sessions' views, and the held-out loss before and after.
 
 from __future__ import annotations
 
-import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -20,6 +19,7 @@ import numpy as np
 import torch
 
 from ..core.hybridnet.network import SHIPPED_WEIGHTS, MotionDiscriminator, normalize_quats, read_weights
+from ..core.pipeline.options import file_sha256
 from ..core.util.paths import WEIGHTS
 from ..core.util.progress import CancelFn, ProgressFn, check_cancel, no_progress
 from .dataset import TakeSet
@@ -44,14 +44,6 @@ class FinetuneOptions:
     patience: int = 3
     user_share: float = 0.5
     seed: int = 0
-
-
-def file_sha256(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def load_references(folders: list[str | Path]) -> tuple[TakeSet, list[dict]]:
