@@ -49,15 +49,20 @@ def run(args: argparse.Namespace) -> int:
         report = build_session(args.session, args.out, options, progress=bar)
     finally:
         bar.close()
-    offsets = ", ".join(f"{v} {o:+.2f}" for v, o in zip(report["views"], report["offsets_frames"], strict=True))
     out = terminal()
-    first, stop = report["frames"]
-    print(f"built {len(report['views'])} views, {report['seconds']:.1f} s each ({stop - first} frames at "
-          f"{report['fps']:g} fps) in {time.perf_counter() - start:.0f} s", file=out)  # fmt: skip
-    error = report["reprojection_error_px"]
-    print(f"  calibration: {report['calibration']}; multi-view reprojection error {error:.1f} px", file=out)
-    print(f"  offsets (frames): {offsets}" + ("" if args.synchronized else " (from the performer's motion)"), file=out)
+    if report["views"]:
+        _say_views(report, args, time.perf_counter() - start, out)
     if report["mocap"]:
         print(f"  mocap: {', '.join(report['mocap'])} ({report['marker_frames']} marker frames)", file=out)
     print(f"wrote {args.out}", file=out)
     return 0
+
+
+def _say_views(report: dict, args: argparse.Namespace, seconds: float, out) -> None:
+    offsets = ", ".join(f"{v} {o:+.2f}" for v, o in zip(report["views"], report["offsets_frames"], strict=True))
+    first, stop = report["frames"]
+    print(f"built {len(report['views'])} views, {report['seconds']:.1f} s each ({stop - first} frames at "
+          f"{report['fps']:g} fps) in {seconds:.0f} s", file=out)  # fmt: skip
+    error = report["reprojection_error_px"]
+    print(f"  calibration: {report['calibration']}; multi-view reprojection error {error:.1f} px", file=out)
+    print(f"  offsets (frames): {offsets}" + ("" if args.synchronized else " (from the performer's motion)"), file=out)

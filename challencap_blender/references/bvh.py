@@ -156,3 +156,56 @@ def capture_joints_of(positions: np.ndarray, found: SkeletonMap) -> tuple[np.nda
     out[:, J["neck"]] = 0.5 * (out[:, J["l_shoulder"]] + out[:, J["r_shoulder"]])
     out[:, J["spine"]] = 0.5 * (out[:, J["pelvis"]] + out[:, J["neck"]])
     return out, np.ones(out.shape[:2])
+
+
+#: the capture joints' names in the BVH files save_bvh writes (Mixamo's / CMU's naming)
+BVH_NAMES = {"pelvis": "Hips", "spine": "Spine", "neck": "Neck", "l_shoulder": "LeftArm", "l_elbow": "LeftForeArm",
+             "l_wrist": "LeftHand", "r_shoulder": "RightArm", "r_elbow": "RightForeArm", "r_wrist": "RightHand",
+             "l_hip": "LeftUpLeg", "l_knee": "LeftLeg", "l_ankle": "LeftFoot", "r_hip": "RightUpLeg",
+             "r_knee": "RightLeg", "r_ankle": "RightFoot"}  # fmt: skip
+
+
+def save_bvh(path: str | Path, skeleton, quats: np.ndarray, root_t: np.ndarray, fps: float) -> Path:
+    """Write a motion of the capture skeleton (quats (T, 15, 4) wxyz local rotations, root_t
+    (T, 3) m, Y up) as a BVH file (cm, Y up, ZXY Euler channels, BVH_NAMES) that load_bvh reads
+    back to the same joint positions; atomically."""
+    from scipy.spatial.transform import Rotation
+
+    from ..core.model.skeleton import JOINT_NAMES, PARENTS
+    from ..core.util.files import atomic_write_text
+
+    quats, root_t = np.asarray(quats, float), np.asarray(root_t, float)
+    T = len(quats)
+    euler = Rotation.from_quat(quats.reshape(-1, 4)[:, [1, 2, 3, 0]]).as_euler("ZXY", degrees=True).reshape(T, -1, 3)
+    offsets = skeleton.offsets * 100.0
+    lines = ["HIERARCHY"]
+
+    def emit(j: int, depth: int) -> None:
+        pad = "  " * depth
+        lines.extend([f"{pad}{'ROOT' if j == 0 else 'JOINT'} {BVH_NAMES[JOINT_NAMES[j]]}", f"{pad}{{",
+                      f"{pad}  OFFSET {' '.join(f'{v:.5f}' for v in (offsets[j] if j else np.zeros(3)))}"])  # fmt: skip
+        position = "Xposition Yposition Zposition " if j == 0 else ""
+        lines.append(f"{pad}  CHANNELS {6 if j == 0 else 3} {position}Zrotation Xrotation Yrotation")
+        children = [c for c in range(len(PARENTS)) if PARENTS[c] == j]
+        for c in children:
+            emit(c, depth + 1)
+        if not children:  # a leaf's End Site: a tenth of its bone further on
+            tip = 0.1 * offsets[j]
+            lines.extend([f"{pad}  End Site", f"{pad}  {{", f"{pad}    OFFSET {' '.join(f'{v:.5f}' for v in tip)}",
+                          f"{pad}  }}"])  # fmt: skip
+        lines.append(f"{pad}}}")
+
+    order: list[int] = []
+
+    def visit(j: int) -> None:
+        order.append(j)
+        for c in (c for c in range(len(PARENTS)) if PARENTS[c] == j):
+            visit(c)
+
+    emit(0, 0)
+    visit(0)
+    lines += ["MOTION", f"Frames: {T}", f"Frame Time: {1.0 / fps:.8f}"]
+    for t in range(T):
+        values = [*(root_t[t] * 100.0), *euler[t, 0]] + [v for j in order[1:] for v in euler[t, j]]
+        lines.append(" ".join(f"{v:.5f}" for v in values))
+    return atomic_write_text(Path(path), "\n".join(lines) + "\n")

@@ -7,7 +7,8 @@ optionally:
   (board photos or a video per view) with ``calibration/extrinsics/VIEW.png`` (the board lying
   still, seen by every view) and the board's size (``--board``); with neither, the views are
   calibrated from the performer (references/selfcal.py);
-- marker mocap of that kind of motion: ``*.bvh`` anywhere in the folder.
+- marker mocap of that kind of motion: ``*.bvh`` anywhere in the folder. A folder of mocap
+  alone (no videos) is a session of unpaired references only (L_adv, no L_sv).
 
 training/sessions.build_session turns it into training takes for HybridNet (training/dataset.TakeSet), one per
 view, as the synthetic takes are made: each view captured as a user captures it (its initial
@@ -36,6 +37,8 @@ SHARED_JOINTS = 8
 #: calibration is taken to be wrong (the real 4-view demo, rightly calibrated: 22.8 px, 1.0 %:
 #: BlazePose's hips and shoulders are not the same body points from every side)
 MAX_SESSION_ERROR = 0.02
+#: the mocap files a session reads
+MOCAP_SUFFIXES = (".bvh",)
 TAKES_FILE, SESSION_FILE, CALIBRATION_FILE = "takes.npz", "session.json", "calibration.toml"
 
 
@@ -75,14 +78,16 @@ def find_session(folder: str | Path) -> Session:
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: no such session folder")
     videos = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES)
+    mocap = sorted(p for p in folder.rglob("*") if p.suffix.lower() in MOCAP_SUFFIXES)
+    if not videos and mocap:  # unpaired references only
+        return Session(folder, [], None, None, mocap)
     if len(videos) < MIN_VIEWS:
         raise ValueError(f"{folder}: a reference session needs {MIN_VIEWS}-{MAX_VIEWS} videos of the same "
-                         f"performance from different sides; it has {len(videos)}")  # fmt: skip
+                         f"performance from different sides (or mocap files alone); it has {len(videos)}")  # fmt: skip
     if len(videos) > MAX_VIEWS:
         raise ValueError(f"{folder}: {len(videos)} videos; a session takes {MIN_VIEWS}-{MAX_VIEWS} views")
     calibration = _calibration_file(folder) or _calibration_file(folder / "calibration")
     board_dir = folder / "calibration" if (folder / "calibration" / "intrinsics").is_dir() else None
-    mocap = sorted(p for p in folder.rglob("*") if p.suffix.lower() == ".bvh")
     return Session(folder, videos, calibration, board_dir, mocap)
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -114,13 +114,25 @@ def _rows(data: TakeSet, spans: list[tuple[int, int]], takes: list[int], markers
 
 def mixed(user: TakeSet, replay: TakeSet | None, user_share: float) -> TakeSet:
     """The reference takes and the replay, the smaller repeated so that the reference takes are
-    about ``user_share`` of the frames (windows are drawn evenly over frames)."""
+    about ``user_share`` of the frames (windows are drawn evenly over frames), and likewise the
+    references' marker frames among the replay's (the discriminator's real motion)."""
     if replay is None or user_share >= 1.0:
         return user
-    ratio = user_share / max(1.0 - user_share, 1e-6) * replay.offsets[-1] / max(user.offsets[-1], 1)
-    if ratio >= 1.0:
-        return concat([replay] + [user] * max(1, round(ratio)))
-    return concat([replay] * max(1, round(1.0 / ratio)) + [user])
+    mine, theirs = _repeats(int(user.offsets[-1]), int(replay.offsets[-1]), user_share)
+    takes = concat([replay] * theirs + [user] * mine)
+    mine, theirs = _repeats(len(user.markers), len(replay.markers), user_share)
+    sets = [replay] * theirs + [user] * mine
+    lengths = np.concatenate([np.diff(s.marker_offsets) for s in sets])
+    return replace(takes, markers=np.concatenate([s.markers for s in sets]).astype(np.float32),
+                   marker_offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64))  # fmt: skip
+
+
+def _repeats(mine: int, theirs: int, share: float) -> tuple[int, int]:
+    """How often to repeat ``mine`` and ``theirs`` (frames) so that mine are about ``share`` of them."""
+    if not mine:
+        return 0, 1
+    ratio = share / max(1.0 - share, 1e-6) * theirs / mine
+    return (max(1, round(ratio)), 1) if ratio >= 1.0 else (1, max(1, round(1.0 / ratio)))
 
 
 def _held_out_windows(batches: _Batches, window: int, most: int = 256):
@@ -152,8 +164,14 @@ def finetune(base: str | Path | None, references: list[str | Path], out: str | P
     config = Config.from_dict(state["config"])
     tc = config.train
     user, records = load_references(references)
-    train_user, held = split_holdout(user, options.holdout, tc.window)
     replay = TakeSet.load(REPLAY) if REPLAY.is_file() else None
+    if len(user):
+        train_user, held = split_holdout(user, options.holdout, tc.window)
+    elif len(user.markers) and replay is not None:  # mocap alone: the replay's own takes stop it early
+        replay, held = split_holdout(replay, options.holdout, tc.window)
+        train_user = user
+    else:
+        raise ValueError("the references hold neither takes nor marker mocap: nothing to fine-tune on")
     data = mixed(train_user, replay, options.user_share)
     rng = np.random.default_rng(options.seed)
     torch.manual_seed(options.seed)

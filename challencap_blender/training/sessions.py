@@ -74,6 +74,8 @@ def build_session(folder: str | Path, out: str | Path, options: BuildOptions | N
     options = options or BuildOptions()
     progress = progress or no_progress
     session = find_session(folder)
+    if not session.videos:
+        return _build_mocap_only(session, Path(out), progress)
     cams, calibrated_by, calibration_error = session_cameras(session, options)
     views = []
     for k, video in enumerate(session.videos):
@@ -112,15 +114,32 @@ def build_session(folder: str | Path, out: str | Path, options: BuildOptions | N
     takes = _takes(session, views, cams, (sv.quats(skeleton), sv.root_t), [_rows(o, first, stop) for o in offsets],
                    skeleton)  # fmt: skip
     markers = _markers(session, skeleton, fps)
+    cameras = dict(zip(session.names, cams, strict=True))
     report = {
         "format": "challencap-reference-session/1", "session": str(session.folder.resolve()),
         "views": session.names, "calibration": calibrated_by, "calibration_error_px": calibration_error,
         "fps": fps, "offsets_frames": [round(float(o), 3) for o in offsets],
         "frames": [int(first), int(stop)], "seconds": (stop - first) / fps,
         "reprojection_error_px": round(float(error), 3), "mocap": [p.name for p in session.mocap],
-        "marker_frames": int(len(markers)),
+        "marker_frames": int(len(markers[0])),
     }  # fmt: skip
-    _write(Path(out), takes, markers, cams, session, report, calibration_error)
+    _write(Path(out), takes, markers, cameras, report, calibration_error)
+    return report
+
+
+def _build_mocap_only(session: Session, out: Path, progress: ProgressFn) -> dict:
+    """A session of mocap files alone: unpaired marker references (no takes, no cameras)."""
+    from ..core.model.body import anny_template
+    from ..references.synthetic_takes import FPS
+
+    progress("mocap", 0, 1)
+    markers, marker_offsets = _markers(session, anny_template().skeleton, FPS)
+    progress("mocap", 1, 1)
+    report = {
+        "format": "challencap-reference-session/1", "session": str(session.folder.resolve()), "views": [],
+        "calibration": None, "fps": FPS, "mocap": [p.name for p in session.mocap], "marker_frames": int(len(markers)),
+    }  # fmt: skip
+    _write(out, [], (markers, marker_offsets), {}, report, None)
     return report
 
 
@@ -196,10 +215,11 @@ def _takes(session: Session, views, cams, fitted, rows_of, skeleton) -> list[dic
 MARKERS_PER_FILE = 4
 
 
-def _markers(session: Session, skeleton, fps: float) -> np.ndarray:
+def _markers(session: Session, skeleton, fps: float) -> tuple[np.ndarray, np.ndarray]:
     """(M, 15, 4) the session's mocap as unpaired marker references, as the shipped set makes
     them (synthetic_takes.marker_motion): retargeted onto the skeleton at ``fps``, each seen from
-    a random main camera at a random heading, canonical hemisphere."""
+    a random main camera at a random heading, canonical hemisphere; and the offsets (n + 1,) of
+    its n motions."""
     from ..core.hybridnet.network import canonical_hemisphere
     from ..references.augment import time_warp
     from ..references.retarget import retarget
@@ -218,27 +238,37 @@ def _markers(session: Session, skeleton, fps: float) -> np.ndarray:
             motion = retarget(turned, skeleton, fps, name=path.stem)
             main = camera_rig(rng, skeleton.joints_from_quats(motion.quats, motion.root_t))[0]
             out.append(canonical_hemisphere(_to_main(motion.quats, motion.root_t, main)[0]))
-    return np.concatenate(out) if out else np.zeros((0, 15, 4))
+    offsets = np.concatenate([[0], np.cumsum([len(m) for m in out])]).astype(np.int64)
+    return (np.concatenate(out) if out else np.zeros((0, 15, 4))), offsets
 
 
-def _write(out: Path, takes, markers, cams, session, report, calibration_error) -> None:
-    """The three files into ``out``, all or none (written in a sibling folder, then moved)."""
-    from .dataset import DETECTOR_KEYS, TAKE_KEYS, TakeSet
+#: a session's take arrays' shapes after the frame axis (mocap-only sessions have none of them)
+_TAKE_SHAPES = {"quats_init": (15, 4), "conf": (15,), "root_t_init": (3,), "quats_sv": (15, 4), "root_t_sv": (3,),
+                "quats_gt": (15, 4), "root_t_gt": (3,), "visible": (15,), "world": (15, 3),
+                "keypoints": (15, 2)}  # fmt: skip
+
+
+def _write(out: Path, takes, markers, cameras: dict[str, Camera], report, calibration_error) -> None:
+    """takes.npz (``markers``: (M, 15, 4) and their offsets), the ``cameras``' calibration.toml
+    (none without cameras) and session.json into ``out``, all or none (written in a sibling
+    folder, then moved)."""
+    from .dataset import TakeSet
 
     lengths = [len(t["quats_init"]) for t in takes]
     data = TakeSet(
-        {k: np.concatenate([t[k] for t in takes]) for k in TAKE_KEYS + DETECTOR_KEYS if k in takes[0]},
+        {k: np.concatenate([t[k] for t in takes]) if takes else np.zeros((0, *shape), bool if k == "visible" else float)
+         for k, shape in _TAKE_SHAPES.items()},
         np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
         [t["clip"] for t in takes],
-        np.stack([t["rest_joints"] for t in takes]),
-        markers,
-        np.array([0, len(markers)], np.int64),
-    )
+        np.stack([t["rest_joints"] for t in takes]) if takes else np.zeros((0, 15, 3)),
+        *markers,
+    )  # fmt: skip
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}-", dir=out.parent))
     try:
         data.save(staging / TAKES_FILE)
-        save_calibration(dict(zip(session.names, cams, strict=True)), staging / CALIBRATION_FILE, calibration_error)
+        if cameras:
+            save_calibration(cameras, staging / CALIBRATION_FILE, calibration_error)
         write_report(staging, report)
         if out.exists():
             shutil.rmtree(out)

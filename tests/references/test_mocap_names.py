@@ -175,3 +175,24 @@ def test_a_skeleton_that_is_no_humanoid_is_a_clear_error(tmp_path):
     path, _ = write_bvh(tmp_path / "legs.bvh", legs_only)
     with pytest.raises(ValueError, match="no humanoid skeleton"):
         to_capture_joints(load_bvh(path))
+
+
+def test_save_bvh_reads_back_to_the_same_joints(tmp_path, template):
+    """A capture-skeleton motion written by save_bvh loads (load_bvh, its naming found) to the
+    joints the skeleton's FK gives, to a micrometre, at its frame rate."""
+    from challencap_blender.references.bvh import save_bvh
+
+    rng = np.random.default_rng(3)
+    skeleton = template.skeleton
+    T = 12
+    quats = rng.normal(size=(T, 15, 4))
+    quats /= np.linalg.norm(quats, axis=-1, keepdims=True)
+    root_t = rng.normal(size=(T, 3)) + [0, 1, 3]
+    path = save_bvh(tmp_path / "motion.bvh", skeleton, quats, root_t, 25.0)
+    loaded = load_bvh(path)
+    truth = skeleton.joints_from_quats(quats, root_t)
+    assert loaded.fps == pytest.approx(25.0, rel=1e-6)
+    assert np.abs(loaded.positions - truth).max() < 1e-5
+    joints, _ = to_capture_joints(loaded)
+    limbs = [i for i in range(15) if i not in (0, 1, 2)]
+    assert np.abs(joints[:, limbs] - truth[:, limbs]).max() < 1e-5

@@ -171,3 +171,27 @@ def test_finetuning_on_a_built_session_learns_its_motion_and_records_it(tmp_path
     assert main(["train", "--references", str(tmp_path / "refs"), "--out", str(out)]) == 2
     assert main(["train", "--finetune", str(SHIPPED_WEIGHTS), "--references", str(tmp_path), "--out", str(out)]) == 2
     assert "no takes.npz" in capsys.readouterr().err
+
+
+def test_a_folder_of_mocap_alone_builds_marker_references_that_fine_tune(tmp_path, skeleton, performance):
+    """Mocap files alone (no videos) are unpaired references: the build keeps each file's
+    motions apart as marker takes and no views; fine-tuning on them alone (the replay's takes
+    stopping it early) writes weights recording them."""
+    from challencap_blender.references.bvh import save_bvh
+    from challencap_blender.training.finetune import FinetuneOptions, finetune
+
+    folder = tmp_path / "library"
+    folder.mkdir()
+    quats, root_t = performance
+    save_bvh(folder / "one.bvh", skeleton, quats, root_t, 30.0)
+    save_bvh(folder / "two.bvh", skeleton, quats[::-1].copy(), root_t[::-1].copy(), 30.0)
+    report = build_session(folder, tmp_path / "refs")
+    data = TakeSet.load(tmp_path / "refs" / "takes.npz")
+    assert report["views"] == [] and len(data) == 0 and data.offsets.tolist() == [0]
+    assert len(data.marker_offsets) == 2 * build_module.MARKERS_PER_FILE + 1
+    assert np.diff(data.marker_offsets).tolist() == [len(quats)] * 2 * build_module.MARKERS_PER_FILE
+    assert not (tmp_path / "refs" / "calibration.toml").exists()
+    record = finetune(None, [tmp_path / "refs"], tmp_path / "mine.pt", FinetuneOptions(epochs=1, iterations=3))
+    assert record["references"][0]["marker_frames"] == len(data.markers) and (tmp_path / "mine.pt").is_file()
+    with pytest.raises(ValueError, match="videos of the same performance"):
+        find_session(tmp_path / "refs")  # (takes.npz and session.json: neither videos nor mocap)

@@ -37,3 +37,17 @@ def test_the_smaller_of_the_references_and_the_replay_is_repeated_to_the_share_a
         user_frames = sum(n for n, c in zip(np.diff(both.offsets), both.clips, strict=True) if c in user.clips and
                           n == np.diff(user.offsets)[0])  # fmt: skip
         assert abs(user_frames / both.offsets[-1] - 0.5) < 0.1, (user_frames, both.offsets[-1])
+
+
+def test_the_references_marker_frames_are_mixed_to_the_share_asked_and_kept_apart():
+    """The discriminator's real motion: the references' marker frames repeated to about the share
+    asked among the replay's, each motion its own marker take; none of them: the replay's alone."""
+    from challencap_blender.training.finetune import mixed
+
+    user, replay = _takes([50, 50]), _takes([400, 400])
+    replay.markers, replay.marker_offsets = np.zeros((90, 15, 4)), np.array([0, 40, 90])
+    both = mixed(user, replay, 0.5)
+    assert abs(float(both.markers[:, 0, 0].mean()) - 0.5) < 0.1  # the user's are ones, the replay's zeros
+    assert both.marker_offsets[-1] == len(both.markers) and set(np.diff(both.marker_offsets)) == {10, 40, 50}
+    user.markers, user.marker_offsets = np.zeros((0, 15, 4)), np.zeros(1, np.int64)
+    assert len(mixed(user, replay, 0.5).markers) == 90
