@@ -50,6 +50,7 @@ RUNTIME = [
     "tqdm",
     "tflite==2.18.0",
     "flatbuffers==26.12.11",
+    "c3d==0.6.0",
 ]
 SKIP_WHEELS = ("numpy",)  # Blender's own
 NEVER = ("mediapipe",)  # a test oracle only: no zip carries it

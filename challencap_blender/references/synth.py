@@ -110,8 +110,9 @@ def parse_camera(text: str | None, size: tuple[int, int] = (1280, 720)) -> Synth
 
 def load_source(clip: str | None = None, bvh: str | Path | None = None) -> tuple[np.ndarray, np.ndarray, float, str]:
     """The source motion as capture joints (T, 15, 3) Y up, metres, their confidence (T, 15)
-    (0: the source lacks the joint), its frame rate and a name (a BVH file's says how its joints
-    were found: mocap_names.SkeletonMap.describe)."""
+    (0: the source lacks the joint), its frame rate and a name (a mocap file's says how its
+    joints were found: mocap_names.SkeletonMap.describe). ``bvh``: a BVH file, or a C3D marker
+    file (references/c3d_markers.py)."""
     from .bvh import capture_joints_of, load_bvh
     from .mocap_names import skeleton_map
 
@@ -129,7 +130,13 @@ def load_source(clip: str | None = None, bvh: str | Path | None = None) -> tuple
         return joints, np.ones(joints.shape[:2]), c.fps, c.name
     path = Path(bvh)
     if not path.is_file():
-        raise FileNotFoundError(f"BVH file {path}: no such file")
+        raise FileNotFoundError(f"mocap file {path}: no such file")
+    if path.suffix.lower() == ".c3d":
+        from .c3d_markers import c3d_capture_joints, load_c3d
+
+        points = load_c3d(path)
+        joints, conf, method = c3d_capture_joints(points, str(path))
+        return joints, conf, points.fps, f"{path.stem} ({method})"
     motion = load_bvh(path)
     try:
         found = skeleton_map(motion.names, motion.parents, motion.rest)

@@ -221,16 +221,19 @@ def _markers(session: Session, skeleton, fps: float) -> tuple[np.ndarray, np.nda
     a random main camera at a random heading, canonical hemisphere; and the offsets (n + 1,) of
     its n motions."""
     from ..core.hybridnet.network import canonical_hemisphere
-    from ..references.augment import time_warp
     from ..references.retarget import retarget
     from ..references.synth import load_source
     from ..references.synthetic_takes import _to_main, camera_rig
 
     rng = np.random.default_rng(0)
     out = []
+    runs = []
     for path in session.mocap:
-        joints, _, source_fps, _ = load_source(bvh=path)
-        joints = time_warp(joints, speed=source_fps / fps, wobble=0.0, rng=rng)
+        known = _known_runs(*load_source(bvh=path)[:3], fps, rng)
+        if not known:
+            raise ValueError(f"{path}: no stretch of a second or more where every joint is known")
+        runs += [(path, run) for run in known]
+    for path, joints in runs:
         for _ in range(MARKERS_PER_FILE):
             turn = rng.uniform(0, 2 * np.pi)
             c, s_ = np.cos(turn), np.sin(turn)
@@ -240,6 +243,17 @@ def _markers(session: Session, skeleton, fps: float) -> tuple[np.ndarray, np.nda
             out.append(canonical_hemisphere(_to_main(motion.quats, motion.root_t, main)[0]))
     offsets = np.concatenate([[0], np.cumsum([len(m) for m in out])]).astype(np.int64)
     return (np.concatenate(out) if out else np.zeros((0, 15, 4))), offsets
+
+
+def _known_runs(joints: np.ndarray, conf: np.ndarray, source_fps: float, fps: float, rng) -> list[np.ndarray]:
+    """A mocap file's capture joints (T, 15, 3) resampled to ``fps``, as the runs of frames where
+    every joint is known (a C3D file's long gaps split it), each a second or longer."""
+    from ..references.augment import time_warp
+
+    known = np.r_[False, (conf > 0).all(1), False].astype(int)
+    edges = np.flatnonzero(np.diff(known))
+    runs = [joints[a:b] for a, b in zip(edges[::2], edges[1::2], strict=True) if b - a >= source_fps]
+    return [time_warp(run, speed=source_fps / fps, wobble=0.0, rng=rng) for run in runs]
 
 
 #: a session's take arrays' shapes after the frame axis (mocap-only sessions have none of them)
