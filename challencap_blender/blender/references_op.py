@@ -5,6 +5,7 @@ jobs on the warm engine (worker.ENGINE), with progress and Esc, as Capture does.
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 
 import bpy
@@ -12,18 +13,21 @@ import bpy
 from .jobs import BackgroundJob, JobOperator
 
 
-def _engine_job(function, kwargs: dict, name: str) -> BackgroundJob:
+def _engine_job(function, kwargs: dict, name: str, prepare=None) -> BackgroundJob:
     """``function(**kwargs, progress=, cancel=)`` as a BackgroundJob: in the warm engine in the
-    UI, in the job's thread in background mode."""
+    UI, in the job's thread in background mode; ``prepare(kwargs, scratch folder)`` first in the
+    job's thread (the folder is removed after)."""
     from ..worker import ENGINE, child_environment, child_python
 
     child = not bpy.app.background and child_python() is not None
     env = child_environment() if child else None
 
     def work(progress, cancel):
-        if child:
-            return ENGINE.run(function, kwargs, progress, cancel, env)
-        return function(**kwargs, progress=progress, cancel=cancel)
+        with tempfile.TemporaryDirectory(prefix="challencap-") as scratch:
+            args = prepare(kwargs, Path(scratch)) if prepare else kwargs
+            if child:
+                return ENGINE.run(function, args, progress, cancel, env)
+            return function(**args, progress=progress, cancel=cancel)
 
     return BackgroundJob(work, "ChallenCap", name)
 
@@ -32,6 +36,14 @@ def _folder(path: str, what: str) -> Path:
     if not path:
         raise ValueError(f"choose the {what} first")
     return Path(bpy.path.abspath(path))
+
+
+def _with_fbx_as_bvh(kwargs: dict, scratch: Path) -> dict:
+    """The Build's arguments with the session's FBX mocap converted to BVH by a background
+    Blender (the artist's scene untouched)."""
+    from .mocap_fbx import convert_session_fbx
+
+    return {**kwargs, "mocap_bvh": convert_session_fbx(kwargs["folder"], scratch, in_background=True)}
 
 
 class CHALLENCAP_OT_references_build(JobOperator, bpy.types.Operator):
@@ -51,10 +63,12 @@ class CHALLENCAP_OT_references_build(JobOperator, bpy.types.Operator):
         find_session(session)  # a folder without 2-4 videos: said now, not after a start
         options = BuildOptions(board=s.references_board or None)
         kwargs = {"folder": str(session), "out": str(_folder(s.references_out, "takes folder")), "options": options}
-        return _engine_job(build_session, kwargs, "references")
+        return _engine_job(build_session, kwargs, "references", _with_fbx_as_bvh)
 
     def apply(self, context, job: BackgroundJob) -> tuple[set, str]:
         r = job.result
+        if not r["views"]:
+            return {"FINISHED"}, f"Built {len(r['mocap'])} mocap files ({r['marker_frames']} marker frames)"
         offsets = ", ".join(f"{v} {o:+.2f}" for v, o in zip(r["views"], r["offsets_frames"], strict=True))
         return {"FINISHED"}, (f"Built {len(r['views'])} views, {r['seconds']:.1f} s (offsets in frames: {offsets}; "
                               f"reprojection {r['reprojection_error_px']:.1f} px)")  # fmt: skip

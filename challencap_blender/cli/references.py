@@ -4,6 +4,7 @@ board, optional mocap) made into HybridNet training takes for ``train --finetune
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
 from pathlib import Path
 
@@ -46,7 +47,9 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     bar = TerminalProgress(enabled=not args.quiet)
     try:
-        report = build_session(args.session, args.out, options, progress=bar)
+        with tempfile.TemporaryDirectory(prefix="challencap-fbx-") as scratch:
+            report = build_session(args.session, args.out, options, progress=bar,
+                                   mocap_bvh=_fbx_as_bvh(args.session, Path(scratch)))  # fmt: skip
     finally:
         bar.close()
     out = terminal()
@@ -56,6 +59,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"  mocap: {', '.join(report['mocap'])} ({report['marker_frames']} marker frames)", file=out)
     print(f"wrote {args.out}", file=out)
     return 0
+
+
+def _fbx_as_bvh(session: str, scratch: Path) -> dict[str, str]:
+    """The session's FBX mocap converted to BVH here, by Blender's own importer and exporter
+    (with the bpy module installed; without it the build says how to go on)."""
+    from ..references.session import find_session
+
+    if not any(p.suffix.lower() == ".fbx" for p in find_session(session).mocap):
+        return {}
+    try:
+        from ..blender.mocap_fbx import convert_session_fbx
+    except ImportError:  # no bpy: build_session names the FBX file and the ways around it
+        return {}
+    return convert_session_fbx(session, scratch, in_background=False)
 
 
 def _say_views(report: dict, args: argparse.Namespace, seconds: float, out) -> None:

@@ -7,8 +7,8 @@ optionally:
   (board photos or a video per view) with ``calibration/extrinsics/VIEW.png`` (the board lying
   still, seen by every view) and the board's size (``--board``); with neither, the views are
   calibrated from the performer (references/selfcal.py);
-- marker mocap of that kind of motion: ``*.bvh`` or ``*.c3d`` (references/c3d_markers.py)
-  anywhere in the folder. A folder of mocap
+- marker mocap of that kind of motion: ``*.bvh``, ``*.c3d`` (references/c3d_markers.py) or
+  ``*.fbx`` (read through Blender: blender/mocap_fbx.py) anywhere in the folder. A folder of mocap
   alone (no videos) is a session of unpaired references only (L_adv, no L_sv).
 
 training/sessions.build_session turns it into training takes for HybridNet (training/dataset.TakeSet), one per
@@ -39,7 +39,7 @@ SHARED_JOINTS = 8
 #: BlazePose's hips and shoulders are not the same body points from every side)
 MAX_SESSION_ERROR = 0.02
 #: the mocap files a session reads
-MOCAP_SUFFIXES = (".bvh", ".c3d")
+MOCAP_SUFFIXES = (".bvh", ".c3d", ".fbx")
 TAKES_FILE, SESSION_FILE, CALIBRATION_FILE = "takes.npz", "session.json", "calibration.toml"
 
 

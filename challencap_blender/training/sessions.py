@@ -68,14 +68,17 @@ def capture_view(video: Path, camera: Camera | None, progress: ProgressFn | None
 
 
 def build_session(folder: str | Path, out: str | Path, options: BuildOptions | None = None,
-                  progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> dict:  # fmt: skip
+                  progress: ProgressFn | None = None, cancel: CancelFn | None = None,
+                  mocap_bvh: dict[str, str] | None = None) -> dict:  # fmt: skip
     """Build ``folder``'s session into ``out`` (see the module docstring); returns the report
-    (session.json's contents). Nothing is written where it fails (ValueError saying why)."""
+    (session.json's contents). ``mocap_bvh``: {FBX file: the BVH Blender wrote of it}
+    (blender/mocap_fbx.py). Nothing is written where it fails (ValueError saying why)."""
     options = options or BuildOptions()
     progress = progress or no_progress
     session = find_session(folder)
+    files = [_readable_mocap(p, mocap_bvh or {}) for p in session.mocap]
     if not session.videos:
-        return _build_mocap_only(session, Path(out), progress)
+        return _build_mocap_only(session, files, Path(out), progress)
     cams, calibrated_by, calibration_error = session_cameras(session, options)
     views = []
     for k, video in enumerate(session.videos):
@@ -113,7 +116,7 @@ def build_session(folder: str | Path, out: str | Path, options: BuildOptions | N
                          f"(over {limit:.0f} px): the calibration does not fit these views")  # fmt: skip
     takes = _takes(session, views, cams, (sv.quats(skeleton), sv.root_t), [_rows(o, first, stop) for o in offsets],
                    skeleton)  # fmt: skip
-    markers = _markers(session, skeleton, fps)
+    markers = _markers(files, skeleton, fps)
     cameras = dict(zip(session.names, cams, strict=True))
     report = {
         "format": "challencap-reference-session/1", "session": str(session.folder.resolve()),
@@ -127,13 +130,23 @@ def build_session(folder: str | Path, out: str | Path, options: BuildOptions | N
     return report
 
 
-def _build_mocap_only(session: Session, out: Path, progress: ProgressFn) -> dict:
+def _readable_mocap(path: Path, mocap_bvh: dict[str, str]) -> Path:
+    """The file the session build reads for a mocap file: an FBX file's BVH."""
+    if path.suffix.lower() != ".fbx":
+        return path
+    if str(path) not in mocap_bvh:
+        raise ValueError(f"{path}: FBX mocap is read through Blender: build this session in Blender's References "
+                         f"panel, or with the bpy module installed, or export the file as BVH")  # fmt: skip
+    return Path(mocap_bvh[str(path)])
+
+
+def _build_mocap_only(session: Session, files: list[Path], out: Path, progress: ProgressFn) -> dict:
     """A session of mocap files alone: unpaired marker references (no takes, no cameras)."""
     from ..core.model.body import anny_template
     from ..references.synthetic_takes import FPS
 
     progress("mocap", 0, 1)
-    markers, marker_offsets = _markers(session, anny_template().skeleton, FPS)
+    markers, marker_offsets = _markers(files, anny_template().skeleton, FPS)
     progress("mocap", 1, 1)
     report = {
         "format": "challencap-reference-session/1", "session": str(session.folder.resolve()), "views": [],
@@ -215,8 +228,8 @@ def _takes(session: Session, views, cams, fitted, rows_of, skeleton) -> list[dic
 MARKERS_PER_FILE = 4
 
 
-def _markers(session: Session, skeleton, fps: float) -> tuple[np.ndarray, np.ndarray]:
-    """(M, 15, 4) the session's mocap as unpaired marker references, as the shipped set makes
+def _markers(files: list[Path], skeleton, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 15, 4) the session's mocap ``files`` as unpaired marker references, as the shipped set makes
     them (synthetic_takes.marker_motion): retargeted onto the skeleton at ``fps``, each seen from
     a random main camera at a random heading, canonical hemisphere; and the offsets (n + 1,) of
     its n motions."""
@@ -228,7 +241,7 @@ def _markers(session: Session, skeleton, fps: float) -> tuple[np.ndarray, np.nda
     rng = np.random.default_rng(0)
     out = []
     runs = []
-    for path in session.mocap:
+    for path in files:
         known = _known_runs(*load_source(bvh=path)[:3], fps, rng)
         if not known:
             raise ValueError(f"{path}: no stretch of a second or more where every joint is known")
