@@ -4,6 +4,7 @@ is a clear error."""
 
 import numpy as np
 import pytest
+from support.bvh_files import hierarchy_lines
 
 from challencap_blender.core.model.skeleton import JOINT_INDEX
 from challencap_blender.references.bvh import load_bvh, to_capture_joints
@@ -104,27 +105,7 @@ def write_bvh(path, names, turn=0.0, frames=6):
     kept = [role for role, _, _ in TREE if names.get(role) is not None]
     parents = {role: named_parent(role) for role in kept}
     children = {role: [c for c in kept if parents[c] == role] for role in kept}
-    lines, order = ["HIERARCHY"], []
-
-    def emit(role, depth):
-        pad = "  " * depth
-        order.append(role)
-        lines.append(f"{pad}{'ROOT' if depth == 0 else 'JOINT'} {names[role]}")
-        lines.append(f"{pad}{{")
-        lines.append(f"{pad}  OFFSET {' '.join(f'{v:.4f}' for v in offset[role])}")
-        chans = (
-            "6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"
-            if depth == 0
-            else "3 Zrotation Xrotation Yrotation"
-        )
-        lines.append(f"{pad}  CHANNELS {chans}")
-        for child in children[role]:
-            emit(child, depth + 1)
-        if not children[role]:
-            lines.extend([f"{pad}  End Site", f"{pad}  {{", f"{pad}    OFFSET 0 1 0", f"{pad}  }}"])
-        lines.append(f"{pad}}}")
-
-    emit("hips", 0)
+    lines, order = hierarchy_lines("hips", children, names, offset)
     lines += ["MOTION", f"Frames: {frames}", "Frame Time: 0.033333"]
     for t in range(frames):
         lines.append(" ".join(["0", "95", str(t), "0", str(3 * t), "0"] + ["0 0 0"] * (len(order) - 1)))

@@ -3,6 +3,7 @@ the truth.npz contract; clear errors for bad input."""
 
 import numpy as np
 import pytest
+from support.bvh_files import hierarchy_lines
 
 from challencap_blender.cli import main
 
@@ -22,34 +23,7 @@ def _write_bvh(path, names, fps=60.0, frames=40, z_up=False):
     ]  # fmt: skip
     children = {role: [c for c, p, _ in tree if p == role] for role, _, _ in tree}
     offsets = {role: off for role, _, off in tree}
-    lines = ["HIERARCHY"]
-
-    def emit(role, depth):
-        pad = "  " * depth
-        lines.append(f"{pad}{'ROOT' if depth == 0 else 'JOINT'} {n[role]}")
-        lines.append(f"{pad}{{")
-        lines.append(f"{pad}  OFFSET {' '.join(f'{v:.2f}' for v in offsets[role])}")
-        chans = (
-            "6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"
-            if depth == 0
-            else "3 Zrotation Xrotation Yrotation"
-        )
-        lines.append(f"{pad}  CHANNELS {chans}")
-        for c in children[role]:
-            emit(c, depth + 1)
-        if not children[role]:
-            lines.extend([f"{pad}  End Site", f"{pad}  {{", f"{pad}    OFFSET 0 -5 0", f"{pad}  }}"])
-        lines.append(f"{pad}}}")
-
-    emit("hips", 0)
-    order = []
-
-    def walk(role):
-        order.append(role)
-        for c in children[role]:
-            walk(c)
-
-    walk("hips")
+    lines, order = hierarchy_lines("hips", children, n, offsets, end_site=(0, -5, 0))
     lines += ["MOTION", f"Frames: {frames}", f"Frame Time: {1 / fps:.6f}"]
     for t in range(frames):
         s = np.sin(2 * np.pi * t / frames)
