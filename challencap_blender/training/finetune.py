@@ -78,18 +78,30 @@ def concat(sets: list[TakeSet]) -> TakeSet:
     )  # fmt: skip
 
 
-def split_holdout(data: TakeSet, share: float, window: int) -> tuple[TakeSet, TakeSet]:
-    """(training part, held-out part): each take's last ``share`` of frames (at least a window
-    of them) held out, the rest and every marker kept for training; where a take is too short
-    to leave a window on each side, whole takes are held out instead (every third, at least
-    one, from the end: another view of the same performance). ValueError with one short take."""
+def split_holdout(
+    data: TakeSet, share: float, window: int, groups: np.ndarray | None = None
+) -> tuple[TakeSet, TakeSet]:
+    """(training part, held-out part). With takes from three or more sessions (``groups``: each
+    take's session), whole sessions are held out (every third, at least one, from the end): a
+    performance never trained on, as the captures to come are. Else each take's last ``share`` of
+    frames (at least a window of them) is held out, the rest and every marker kept for training;
+    where a take is too short to leave a window on each side, whole takes are held out instead
+    (every third, at least one, from the end: another view of the same performance). ValueError
+    with one short take."""
     spans = [(int(data.offsets[i]), int(data.offsets[i + 1])) for i in range(len(data))]
+    usable = [i for i, (a, b) in enumerate(spans) if b - a >= window]
+    sessions = sorted({int(groups[i]) for i in usable}) if groups is not None else []
+    if len(sessions) >= 3:
+        held_sessions = set(sessions[::-3][: max(1, len(sessions) // 3)])
+        held = [i for i in usable if groups[i] in held_sessions]
+        kept = [i for i in usable if groups[i] not in held_sessions]
+        return (_rows(data, [spans[i] for i in kept], kept, True),
+                _rows(data, [spans[i] for i in held], held, False))  # fmt: skip
     held_of = [max(window, int(math.ceil(share * (b - a)))) for a, b in spans]
     if all(b - a - h >= window for (a, b), h in zip(spans, held_of, strict=True)):
         every = list(range(len(spans)))
         return (_rows(data, [(a, b - h) for (a, b), h in zip(spans, held_of, strict=True)], every, True),
                 _rows(data, [(b - h, b) for (a, b), h in zip(spans, held_of, strict=True)], every, False))  # fmt: skip
-    usable = [i for i, (a, b) in enumerate(spans) if b - a >= window]
     if len(usable) < 2:
         raise ValueError(f"the references have {len(usable)} take(s) of {window} frames or more: too few to train "
                          f"on one and hold another out (record a longer session)")  # fmt: skip
@@ -166,7 +178,8 @@ def finetune(base: str | Path | None, references: list[str | Path], out: str | P
     user, records = load_references(references)
     replay = TakeSet.load(REPLAY) if REPLAY.is_file() else None
     if len(user):
-        train_user, held = split_holdout(user, options.holdout, tc.window)
+        groups = np.repeat(np.arange(len(records)), [r["takes"] for r in records])
+        train_user, held = split_holdout(user, options.holdout, tc.window, groups)
     elif len(user.markers) and replay is not None:  # mocap alone: the replay's own takes stop it early
         replay, held = split_holdout(replay, options.holdout, tc.window)
         train_user = user
@@ -184,8 +197,9 @@ def finetune(base: str | Path | None, references: list[str | Path], out: str | P
     D = MotionDiscriminator(config.model.discriminator_hidden)
     opt_g = torch.optim.Adam(G.parameters(), lr=options.lr)
     opt_d = torch.optim.Adam(D.parameters(), lr=tc.lr_discriminator * options.lr / tc.lr_generator)
-    before = best = held_out_loss(G, held_windows)
-    best_state, best_epoch, waited, history = {k: v.clone() for k, v in G.state_dict().items()}, 0, 0, []
+    before = held_out_loss(G, held_windows)
+    keeper = _BestEpoch(G, before, options.patience, FORGETTING_TOLERANCE if not len(user) else None)
+    history = []
     log(f"held-out L_sv {before:.4f} before fine-tuning ({int(held.offsets[-1])} frames of {len(held)} takes)")
     for epoch in range(1, options.epochs + 1):
         G.train()
@@ -198,21 +212,42 @@ def finetune(base: str | Path | None, references: list[str | Path], out: str | P
         score = held_out_loss(G, held_windows)
         history.append({"epoch": epoch, "L_sv": float(np.mean(losses)), "held_out_L_sv": score})
         log(f"epoch {epoch}/{options.epochs}: L_sv {np.mean(losses):.4f}  held-out L_sv {score:.4f}")
-        if score < best - 1e-6:
-            best, best_epoch, waited = score, epoch, 0
-            best_state = {k: v.clone() for k, v in G.state_dict().items()}
-        else:
-            waited += 1
-            if waited >= options.patience:
-                log(f"stopped early: no better held-out loss for {options.patience} epochs")
-                break
-    G.load_state_dict(best_state)
+        if keeper.offer(epoch, score, G):
+            log(f"stopped early: no better held-out loss for {options.patience} epochs")
+            break
+    G.load_state_dict(keeper.state)
+    best_epoch, best = keeper.epoch, keeper.score
     record = {"base": {"path": str(base.resolve()), "sha256": file_sha256(base)}, "references": records,
               "replay": {"path": str(REPLAY), "sha256": file_sha256(REPLAY)} if replay is not None else None,
               "options": asdict(options), "best_epoch": best_epoch, "held_out_L_sv_before": before,
               "held_out_L_sv": best}  # fmt: skip
     save_generator(G, config, list(state.get("history", [])) + history, out, extra={"finetune": record})
     return record
+
+
+#: with mocap alone, how much worse than the base's the replay's held-out L_sv may get
+FORGETTING_TOLERANCE = 0.05
+
+
+class _BestEpoch:
+    """Which epoch's weights to keep: the best held-out L_sv, stopping after ``patience`` epochs
+    without a better one; with mocap alone (a ``tolerance``), the latest epoch whose held-out L_sv
+    (the replay's) stays within ``tolerance`` of the base's ``before``: the discriminator's lesson
+    does not show in L_sv, which then only guards against forgetting."""
+
+    def __init__(self, G, before: float, patience: int, tolerance: float | None = None):
+        self.score, self.epoch, self.before, self.patience, self.tolerance = before, 0, before, patience, tolerance
+        self.state, self.waited = {k: v.clone() for k, v in G.state_dict().items()}, 0
+
+    def offer(self, epoch: int, score: float, G) -> bool:
+        """Take this epoch's weights if they are the ones to keep; True: stop now."""
+        within = self.tolerance is not None and score <= self.before * (1.0 + self.tolerance)
+        if within or (self.tolerance is None and score < self.score - 1e-6):
+            self.score, self.epoch, self.waited = score, epoch, 0
+            self.state = {k: v.clone() for k, v in G.state_dict().items()}
+            return False
+        self.waited += 1
+        return self.waited >= self.patience
 
 
 def _step(G, D, opt_g, opt_d, batches: _Batches, tc, use_adv: bool) -> float:

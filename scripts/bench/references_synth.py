@@ -47,12 +47,13 @@ ARMS = ("views", "mocap", "both")
 VIEWS = (1, 2, 3)  # the rig's reference cameras (0 is the main camera, in front)
 
 
-def session_specs(clip: str, body: dict, count: int, config) -> list:
+def session_specs(clip: str, body: dict, count: int, config, stream: int = 0) -> list:
     """``count`` new performances of ``clip`` by ``body`` (their own seeds, as the test takes
-    are drawn)."""
+    are drawn): ``stream`` 0 the sessions', 1 the extra held-out takes' (each the same whatever
+    the count)."""
     from challencap_blender.training.dataset import CLIPS, _spec
 
-    rng = np.random.default_rng([config.seed, 36, CLIPS.index(clip)])
+    rng = np.random.default_rng([config.seed, 36, CLIPS.index(clip), stream])
     return [_spec(clip, body, rng, config, False) for _ in range(count)]
 
 
@@ -178,9 +179,8 @@ def main() -> None:
                               ["class", "weights", *columns, "final change (%)", "held-out L_sv before",
                                "held-out L_sv after", "fine-tune (s)"])  # fmt: skip
     for clip in args.classes.split(","):
-        new = session_specs(clip, performer, args.sessions + args.extra_takes, config)
         sessions = [film_session(s, performer, args.out / f"session-{clip}-{i}")
-                    for i, s in enumerate(new[: args.sessions])]  # fmt: skip
+                    for i, s in enumerate(session_specs(clip, performer, args.sessions, config))]  # fmt: skip
         refs = {"views": [build(s, args.out / f"refs-{s.name}", not args.unsynchronized) for s in sessions]}
         library = write_mocap(clip, args.mocap, args.out / f"mocap-{clip}")
         refs["mocap"] = [build(library, args.out / f"refs-mocap-{clip}", True)]
@@ -192,7 +192,7 @@ def main() -> None:
         takes = [film_take(s, b, args.takes / f"{s.clip}-{i:02d}") for i, (s, b) in enumerate(specs)
                  if s.clip == clip and b == performer]  # fmt: skip
         takes += [film_take(s, performer, args.out / "takes" / f"{clip}-new{i}")
-                  for i, s in enumerate(new[args.sessions :])]  # fmt: skip
+                  for i, s in enumerate(session_specs(clip, performer, args.extra_takes, config, stream=1))]  # fmt: skip
         shipped = None
         for name, (path, record) in weights.items():
             rows = []

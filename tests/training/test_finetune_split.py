@@ -51,3 +51,28 @@ def test_the_references_marker_frames_are_mixed_to_the_share_asked_and_kept_apar
     assert both.marker_offsets[-1] == len(both.markers) and set(np.diff(both.marker_offsets)) == {10, 40, 50}
     user.markers, user.marker_offsets = np.zeros((0, 15, 4)), np.zeros(1, np.int64)
     assert len(mixed(user, replay, 0.5).markers) == 90
+
+
+def test_three_sessions_or_more_hold_out_a_whole_session():
+    """Several sessions (performances): the early stop is measured on a session never trained on,
+    every view of it; two sessions keep the tail split."""
+    data = _takes([200, 200, 200, 200, 200, 200, 200, 200, 200])  # three sessions of three views
+    groups = np.repeat([0, 1, 2], 3)
+    train, held = split_holdout(data, 0.2, 32, groups)
+    assert held.clips == ["v6", "v7", "v8"] and train.clips == [f"v{i}" for i in range(6)]
+    assert list(np.diff(held.offsets)) == [200] * 3 and len(train.markers) == 10
+    train, held = split_holdout(_takes([200] * 6), 0.2, 32, np.repeat([0, 1], 3))
+    assert list(np.diff(held.offsets)) == [40] * 6
+
+
+def test_with_mocap_alone_the_latest_epoch_within_the_forgetting_tolerance_is_kept():
+    import torch
+
+    from challencap_blender.training.finetune import _BestEpoch
+
+    G = torch.nn.Linear(2, 2)
+    keeper = _BestEpoch(G, 1.0, patience=2, tolerance=0.05)
+    assert not keeper.offer(1, 0.99, G) and not keeper.offer(2, 1.04, G) and keeper.epoch == 2
+    assert not keeper.offer(3, 1.2, G) and keeper.offer(4, 1.3, G) and keeper.epoch == 2
+    best = _BestEpoch(G, 1.0, patience=2)
+    assert not best.offer(1, 0.9, G) and not best.offer(2, 0.95, G) and best.offer(3, 0.92, G) and best.epoch == 1
