@@ -191,8 +191,8 @@ def main() -> None:
             weights[arm] = (path, finetune(refs[arm], path, args.epochs))
         takes = [film_take(s, b, args.takes / f"{s.clip}-{i:02d}") for i, (s, b) in enumerate(specs)
                  if s.clip == clip and b == performer]  # fmt: skip
-        extra = session_specs(clip, performer, args.extra_takes, config, stream=1)
-        takes += [film_take(s, performer, args.out / "takes" / f"{clip}-new{i}") for i, s in enumerate(extra)]
+        more = session_specs(clip, performer, args.extra_takes, config, stream=1)
+        takes += [film_take(s, performer, args.out / "takes" / f"{clip}-new{i}") for i, s in enumerate(more)]
         shipped = None
         for name, (path, record) in weights.items():
             rows = []
