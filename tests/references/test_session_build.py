@@ -173,7 +173,7 @@ def test_finetuning_on_a_built_session_learns_its_motion_and_records_it(tmp_path
     assert "no takes.npz" in capsys.readouterr().err
 
 
-def test_a_folder_of_mocap_alone_builds_marker_references_that_fine_tune(tmp_path, skeleton, performance):
+def test_a_folder_of_mocap_alone_builds_marker_references_that_fine_tune(tmp_path, skeleton, performance, capsys):
     """Mocap files alone (no videos) are unpaired references: the build keeps each file's
     motions apart as marker takes and no views; fine-tuning on them alone (the replay's takes
     stopping it early) writes weights recording them."""
@@ -191,6 +191,10 @@ def test_a_folder_of_mocap_alone_builds_marker_references_that_fine_tune(tmp_pat
     assert len(data.marker_offsets) == 2 * build_module.MARKERS_PER_FILE + 1
     assert np.diff(data.marker_offsets).tolist() == [len(quats)] * 2 * build_module.MARKERS_PER_FILE
     assert not (tmp_path / "refs" / "calibration.toml").exists()
+    from challencap_blender.cli import main
+
+    assert main(["references", "build", str(folder), "--out", str(tmp_path / "cli-refs"), "--quiet"]) == 0
+    assert "mocap: one.bvh, two.bvh" in capsys.readouterr().err
     record = finetune(None, [tmp_path / "refs"], tmp_path / "mine.pt", FinetuneOptions(epochs=1, iterations=3))
     assert record["references"][0]["marker_frames"] == len(data.markers) and (tmp_path / "mine.pt").is_file()
     with pytest.raises(ValueError, match="videos of the same performance"):
