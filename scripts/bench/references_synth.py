@@ -107,14 +107,21 @@ def write_mocap(clip: str, count: int, folder: Path) -> Path:
     return folder
 
 
-def _cli(*args: str) -> None:
-    subprocess.run([sys.executable, "-m", "challencap_blender", *args, "--quiet"], check=True, cwd=ROOT)
+def _cli(*args: str, quiet_errors: bool = False) -> None:
+    command = [sys.executable, "-m", "challencap_blender", *args, "--quiet"]
+    subprocess.run(command, check=True, cwd=ROOT, stderr=subprocess.PIPE if quiet_errors else None)
 
 
-def build(session: Path, refs: Path, synchronized: bool) -> Path:
+def build(session: Path, refs: Path, synchronized: bool, results: Results) -> Path | None:
+    """``references build`` (cached); None (noted) where it fails, as a user would record again."""
     if not (refs / "takes.npz").is_file():
-        _cli("references", "build", str(session), "--out", str(refs), "--min-seconds", "1",
-             *(["--synchronized"] if synchronized else []))  # fmt: skip
+        try:
+            _cli("references", "build", str(session), "--out", str(refs), "--min-seconds", "1",
+                 *(["--synchronized"] if synchronized else []), quiet_errors=True)  # fmt: skip
+        except subprocess.CalledProcessError as exc:
+            said = exc.stderr.decode(errors="replace").strip().splitlines()[-1]
+            results.note(f"{session.name}: not built ({said})")
+            return None
     return refs
 
 
@@ -181,9 +188,11 @@ def main() -> None:
     for clip in args.classes.split(","):
         sessions = [film_session(s, performer, args.out / f"session-{clip}-{i}")
                     for i, s in enumerate(session_specs(clip, performer, args.sessions, config))]  # fmt: skip
-        refs = {"views": [build(s, args.out / f"refs-{s.name}", not args.unsynchronized) for s in sessions]}
+        built = [(s, build(s, args.out / f"refs-{s.name}", not args.unsynchronized, results)) for s in sessions]
+        sessions = [s for s, r in built if r is not None]
+        refs = {"views": [r for _, r in built if r is not None]}
         library = write_mocap(clip, args.mocap, args.out / f"mocap-{clip}")
-        refs["mocap"] = [build(library, args.out / f"refs-mocap-{clip}", True)]
+        refs["mocap"] = [build(library, args.out / f"refs-mocap-{clip}", True, results)]
         refs["both"] = refs["views"] + refs["mocap"]
         weights = {"shipped": (None, {})}
         for arm in arms:
