@@ -50,6 +50,11 @@ def add_parser(sub) -> None:
     )
     tr.add_argument("--epochs", type=int, default=None,
                     help="--finetune: at most this many epochs (default 15)")  # fmt: skip
+    tr.add_argument("--lr", type=float, default=None, help="--finetune: the learning rate (default 2e-4)")
+    tr.add_argument("--user-share", type=float, default=None,
+                    help="--finetune: the references' share of a batch, the rest the replay (default 0.5)")  # fmt: skip
+    tr.add_argument("--patience", type=int, default=None,
+                    help="--finetune: stop after this many epochs without a better held-out loss (3)")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -86,9 +91,13 @@ def _finetune(args: argparse.Namespace) -> int:
 
     if args.finetune is None or not args.references:
         raise ValueError("fine-tuning takes both --finetune WEIGHTS and --references DIR...")
-    options = FinetuneOptions() if args.epochs is None else replace(FinetuneOptions(), epochs=args.epochs)
-    if options.epochs < 1:
-        raise ValueError(f"--epochs must be at least 1, got {options.epochs}")
+    given = {"epochs": args.epochs, "lr": args.lr, "user_share": args.user_share, "patience": args.patience}
+    options = replace(FinetuneOptions(), **{k: v for k, v in given.items() if v is not None})
+    if options.epochs < 1 or options.patience < 1:
+        raise ValueError(f"--epochs and --patience must be at least 1, got {options.epochs} and {options.patience}")
+    if not 0.0 < options.lr < 1.0 or not 0.0 < options.user_share <= 1.0:
+        raise ValueError(f"--lr must lie in (0, 1) and --user-share in (0, 1], "
+                         f"got {options.lr} and {options.user_share}")  # fmt: skip
     start = time.perf_counter()
     record = finetune(args.finetune, args.references, args.out, options, log=lambda m: print(m, file=terminal()))
     before, after = record["held_out_L_sv_before"], record["held_out_L_sv"]

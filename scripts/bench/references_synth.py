@@ -125,13 +125,13 @@ def build(session: Path, refs: Path, synchronized: bool, results: Results) -> Pa
     return refs
 
 
-def finetune(refs: list[Path], weights: Path, epochs: int) -> dict:
+def finetune(refs: list[Path], weights: Path, epochs: int, train_args: list[str]) -> dict:
     """``train --finetune`` (cached); the weights' fine-tune record and the seconds it took."""
     timing = weights.with_suffix(".seconds")
     if not weights.is_file():
         started = time.perf_counter()
         _cli("train", "--finetune", str(ROOT / "challencap_blender" / "weights" / "hybridnet.pt"), "--references",
-             *map(str, refs), "--out", str(weights), "--epochs", str(epochs))  # fmt: skip
+             *map(str, refs), "--out", str(weights), "--epochs", str(epochs), *train_args)  # fmt: skip
         timing.write_text(f"{time.perf_counter() - started:.1f}\n")
     seconds = float(timing.read_text()) if timing.is_file() else float("nan")
     from challencap_blender.core.hybridnet.network import load_generator
@@ -174,8 +174,10 @@ def main() -> None:
     parser.add_argument("--extra-takes", type=int, default=2, help="more held-out takes of the performer per class")
     parser.add_argument("--epochs", type=int, default=15)
     parser.add_argument("--unsynchronized", action="store_true", help="search the views' offsets as for phones")
+    parser.add_argument("--train-args", default="", help="more train --finetune flags for every arm ('--lr 1e-3')")
+    parser.add_argument("--tag", default="", help="names this variant's weights, captures and results file")
     args = parser.parse_args()
-    results = Results("references_synth", args)
+    results = Results("references_synth" + (f"_{args.tag}" if args.tag else ""), args)
     config = load_config(DEFAULT_CONFIG).data
     performer = TEST_BODIES[0]
     specs = take_specs("test", config)
@@ -196,8 +198,9 @@ def main() -> None:
         refs["both"] = refs["views"] + refs["mocap"]
         weights = {"shipped": (None, {})}
         for arm in arms:
-            path = args.out / f"finetuned-{clip}-{arm}.pt"
-            weights[arm] = (path, finetune(refs[arm], path, args.epochs))
+            name = f"{arm}-{args.tag}" if args.tag else arm
+            path = args.out / f"finetuned-{clip}-{name}.pt"
+            weights[name] = (path, finetune(refs[arm], path, args.epochs, args.train_args.split()))
         takes = [film_take(s, b, args.takes / f"{s.clip}-{i:02d}") for i, (s, b) in enumerate(specs)
                  if s.clip == clip and b == performer]  # fmt: skip
         more = session_specs(clip, performer, args.extra_takes, config, stream=1)

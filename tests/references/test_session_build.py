@@ -168,6 +168,9 @@ def test_finetuning_on_a_built_session_learns_its_motion_and_records_it(tmp_path
     assert main(["train", "--finetune", str(SHIPPED_WEIGHTS), "--references", str(tmp_path / "refs"), "--out",
                  str(tmp_path / "cli.pt"), "--epochs", "1", "--quiet"]) == 0  # fmt: skip
     assert "held-out L_sv" in capsys.readouterr().err and (tmp_path / "cli.pt").is_file()
+    assert main(["train", "--finetune", str(SHIPPED_WEIGHTS), "--references", str(tmp_path / "refs"), "--out",
+                 str(tmp_path / "bad.pt"), "--user-share", "1.5"]) == 2  # fmt: skip
+    assert "--user-share in (0, 1]" in capsys.readouterr().err and not (tmp_path / "bad.pt").exists()
     assert main(["train", "--references", str(tmp_path / "refs"), "--out", str(out)]) == 2
     assert main(["train", "--finetune", str(SHIPPED_WEIGHTS), "--references", str(tmp_path), "--out", str(out)]) == 2
     assert "no takes.npz" in capsys.readouterr().err
