@@ -3,7 +3,7 @@
 same performer and motion type, takes never trained on.
 
     .venv/bin/python -m scripts.bench.references_synth [--classes backflip,...] [--arms views,mocap,both]
-        [--sessions 2] [--epochs 15] [--out out/references_synth]
+        [--sessions 6] [--epochs 15] [--out out/references_synth]
 
 For each held-out motion class (training/dataset.HELD_OUT_CLIPS, none of them in the shipped
 prior's training), with the first test body as the performer:
@@ -169,7 +169,7 @@ def main() -> None:
     parser.add_argument("--takes", type=Path, default=ROOT / "out" / "held_out" / "takes", help="held-out renders")
     parser.add_argument("--classes", default=",".join(HELD_OUT_CLIPS))
     parser.add_argument("--arms", default=",".join(ARMS))
-    parser.add_argument("--sessions", type=int, default=2, help="reference sessions per class")
+    parser.add_argument("--sessions", type=int, default=6, help="reference sessions per class")
     parser.add_argument("--mocap", type=int, default=3, help="BVH files per class")
     parser.add_argument("--extra-takes", type=int, default=2, help="more held-out takes of the performer per class")
     parser.add_argument("--epochs", type=int, default=15)
