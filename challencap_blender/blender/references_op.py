@@ -70,8 +70,9 @@ class CHALLENCAP_OT_references_build(JobOperator, bpy.types.Operator):
         if not r["views"]:
             return {"FINISHED"}, f"Built {len(r['mocap'])} mocap files ({r['marker_frames']} marker frames)"
         offsets = ", ".join(f"{v} {o:+.2f}" for v, o in zip(r["views"], r["offsets_frames"], strict=True))
+        left_out = "".join(f"; left out {name}: {why}" for name, why in r.get("dropped_views", {}).items())
         return {"FINISHED"}, (f"Built {len(r['views'])} views, {r['seconds']:.1f} s (offsets in frames: {offsets}; "
-                              f"reprojection {r['reprojection_error_px']:.1f} px)")  # fmt: skip
+                              f"reprojection {r['reprojection_error_px']:.1f} px){left_out}")  # fmt: skip
 
 
 class CHALLENCAP_OT_references_train(JobOperator, bpy.types.Operator):

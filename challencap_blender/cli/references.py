@@ -83,3 +83,5 @@ def _say_views(report: dict, args: argparse.Namespace, seconds: float, out) -> N
     error = report["reprojection_error_px"]
     print(f"  calibration: {report['calibration']}; multi-view reprojection error {error:.1f} px", file=out)
     print(f"  offsets (frames): {offsets}" + ("" if args.synchronized else " (from the performer's motion)"), file=out)
+    for name, why in report.get("dropped_views", {}).items():
+        print(f"  warning: {name} left out: {why}", file=out)

@@ -80,12 +80,7 @@ def build_session(folder: str | Path, out: str | Path, options: BuildOptions | N
     if not session.videos:
         return _build_mocap_only(session, files, Path(out), progress)
     cams, calibrated_by, calibration_error = session_cameras(session, options)
-    views = []
-    for k, video in enumerate(session.videos):
-        progress("views", k, len(session.videos))
-        views.append(capture_view(video, cams[k] if cams is not None else None, progress, cancel))
-    progress("views", len(views), len(views))
-    check_cancel(cancel)
+    views, cams, dropped = _captured_views(session, cams, progress, cancel)
     fps = _same_rate(views)
     offsets = _offsets(views, fps, options)
     first, stop = _frames(views, offsets, fps, options)
@@ -117,10 +112,11 @@ def build_session(folder: str | Path, out: str | Path, options: BuildOptions | N
     takes = _takes(session, views, cams, (sv.quats(skeleton), sv.root_t), [_rows(o, first, stop) for o in offsets],
                    skeleton)  # fmt: skip
     markers = _markers(files, skeleton, fps)
-    cameras = dict(zip(session.names, cams, strict=True))
+    cameras = dict(zip([v.name for v in views], cams, strict=True))
     report = {
         "format": "challencap-reference-session/1", "session": str(session.folder.resolve()),
-        "views": session.names, "calibration": calibrated_by, "calibration_error_px": calibration_error,
+        "views": [v.name for v in views], "dropped_views": dropped, "calibration": calibrated_by,
+        "calibration_error_px": calibration_error,
         "fps": fps, "offsets_frames": [round(float(o), 3) for o in offsets],
         "frames": [int(first), int(stop)], "seconds": (stop - first) / fps,
         "reprojection_error_px": round(float(error), 3), "mocap": [p.name for p in session.mocap],
@@ -128,6 +124,29 @@ def build_session(folder: str | Path, out: str | Path, options: BuildOptions | N
     }  # fmt: skip
     _write(Path(out), takes, markers, cameras, report, calibration_error)
     return report
+
+
+def _captured_views(session: Session, cams, progress: ProgressFn, cancel: CancelFn | None):
+    """Each view captured (View), the cameras of those kept, and the views dropped because they
+    show nobody ({view: why}); ValueError where fewer than two views are left."""
+    from ..core.fit.monocular import NobodyToFitError
+    from ..references.session import MIN_VIEWS
+
+    views, kept, dropped = [], [], {}
+    for k, video in enumerate(session.videos):
+        progress("views", k, len(session.videos))
+        try:
+            views.append(capture_view(video, cams[k] if cams is not None else None, progress, cancel))
+            kept.append(k)
+        except NobodyToFitError as exc:
+            dropped[video.stem] = str(exc)
+    progress("views", len(session.videos), len(session.videos))
+    check_cancel(cancel)
+    if len(views) < MIN_VIEWS:
+        said = "; ".join(f"{name}: {why}" for name, why in dropped.items())
+        raise ValueError(f"{session.folder}: {len(views)} view(s) show the performer, a session needs {MIN_VIEWS} "
+                         f"({said})")  # fmt: skip
+    return views, [cams[k] for k in kept] if cams is not None else None, dropped
 
 
 def _readable_mocap(path: Path, mocap_bvh: dict[str, str]) -> Path:

@@ -202,3 +202,29 @@ def test_a_folder_of_mocap_alone_builds_marker_references_that_fine_tune(tmp_pat
     assert record["references"][0]["marker_frames"] == len(data.markers) and (tmp_path / "mine.pt").is_file()
     with pytest.raises(ValueError, match="videos of the same performance"):
         find_session(tmp_path / "refs")  # (takes.npz and session.json: neither videos nor mocap)
+
+
+def test_a_view_that_shows_nobody_is_left_out_while_two_remain(tmp_path, skeleton, performance, monkeypatch):
+    """A phone that missed the performer: its view is dropped with the reason (session.json and
+    the CLI's warning), the other two build; with one view left the build says so and writes nothing."""
+    from challencap_blender.core.fit.monocular import NobodyToFitError
+
+    cams = _cameras()
+    views = _views(skeleton, performance, cams)
+    blind = {"cam_c"}
+
+    def capture_view(video, camera, progress=None, cancel=None):
+        if video.stem in blind:
+            raise NobodyToFitError("no frame has 6 or more confident keypoints: nobody to fit")
+        return views[video.stem]
+
+    monkeypatch.setattr(build_module, "capture_view", capture_view)
+    folder = _session(tmp_path, cams)
+    report = build_session(folder, tmp_path / "refs", BuildOptions(max_offset_s=1.0))
+    assert report["views"] == ["cam_a", "cam_b"] and list(report["dropped_views"]) == ["cam_c"]
+    assert len(TakeSet.load(tmp_path / "refs" / "takes.npz")) == 2
+    assert set(load_calibration(tmp_path / "refs" / "calibration.toml")) == {"cam_a", "cam_b"}
+    blind.add("cam_b")
+    with pytest.raises(ValueError, match=r"1 view\(s\) show the performer, a session needs 2 \(cam_b: no frame"):
+        build_session(folder, tmp_path / "refs2", BuildOptions(max_offset_s=1.0))
+    assert not (tmp_path / "refs2").exists()

@@ -79,6 +79,10 @@ _TORSO_MASK = np.isin(
 _START_FLEXION = {"l_elbow": 1.0, "r_elbow": 1.0, "l_knee": 0.3, "r_knee": 0.3}  # from straight
 
 
+class NobodyToFitError(ValueError):
+    """No frame of the clip shows enough confident keypoints to fit anyone."""
+
+
 def _cold_start_theta(skeleton: Skeleton) -> np.ndarray:
     """(30,) the rest pose with the hinges bent _START_FLEXION from straight."""
     theta = np.zeros(NUM_DOF)
@@ -397,7 +401,7 @@ def _solve(
     T, S = R0.shape[:2]
     fitted = (conf > 0).any(axis=1).sum(axis=1) >= opts.min_joints
     if not fitted.any():
-        raise ValueError(f"no frame has {opts.min_joints} or more confident keypoints: nobody to fit")
+        raise NobodyToFitError(f"no frame has {opts.min_joints} or more confident keypoints: nobody to fit")
     sel = np.flatnonzero(fitted)
     n = len(sel)
     windows = fit_windows(n, opts.window_frames, _window_margin(opts), max(1, opts.keyframe_step))
