@@ -128,13 +128,23 @@ def _table_name(name: str) -> str:
     return safe or "cam"
 
 
-def reprojection_error(cameras: list[Camera], points: np.ndarray, pixels: np.ndarray, weights: np.ndarray) -> float:
+def reprojection_error(cameras: list[Camera], points: np.ndarray, pixels: np.ndarray, weights: np.ndarray,
+                       statistic: str = "rms") -> float:  # fmt: skip
     """The weighted RMS reprojection error (px) of world points (T, J, 3) against each view's
-    undistorted pixels (V, T, J, 2), weights (V, T, J) (0: not seen)."""
-    err, total = 0.0, 0.0
+    undistorted pixels (V, T, J, 2), weights (V, T, J) (0: not seen); ``statistic`` 'median
+    frame': the median over frames of each frame's weighted RMS (a few frames whose detections
+    disagree, as on a flip, do not make a right calibration look wrong; a wrong one is wrong on
+    every frame)."""
+    T = len(points)
+    err, total = np.zeros(T), np.zeros(T)
     for cam, px, w in zip(cameras, pixels, weights, strict=True):
         d = np.linalg.norm(cam.project(points) - px, axis=-1)
-        ok = (w > 0) & np.isfinite(d)
-        err += float((w[ok] * d[ok] ** 2).sum())
-        total += float(w[ok].sum())
-    return float(np.sqrt(err / total)) if total > 0 else float("nan")
+        w = np.where(np.isfinite(d) & (w > 0), w, 0.0)
+        err += (w * np.nan_to_num(d) ** 2).sum(-1)
+        total += w.sum(-1)
+    if statistic == "median frame":
+        seen = total > 0
+        return float(np.median(np.sqrt(err[seen] / total[seen]))) if seen.any() else float("nan")
+    if statistic != "rms":
+        raise ValueError(f"statistic must be 'rms' or 'median frame', got {statistic!r}")
+    return float(np.sqrt(err.sum() / total.sum())) if total.sum() > 0 else float("nan")

@@ -34,9 +34,10 @@ from .calibration import CALIBRATION_PATTERNS, load_calibration
 MIN_VIEWS, MAX_VIEWS = 2, 4
 #: frames where at least two views see this many confident joints count as seen together
 SHARED_JOINTS = 8
-#: the multi-view fit's RMS reprojection error, as a share of the image diagonal, over which the
-#: calibration is taken to be wrong (the real 4-view demo, rightly calibrated: 22.8 px, 1.0 %:
-#: BlazePose's hips and shoulders are not the same body points from every side)
+#: the multi-view fit's reprojection error on the median frame, as a share of the image diagonal,
+#: over which the calibration is taken to be wrong (the real 4-view demo, rightly calibrated: 22.8 px
+#: RMS, 1.0 %: BlazePose's hips and shoulders are not the same body points from every side; rendered
+#: flips, rightly calibrated, reach 2-4 % RMS on the frames whose detections disagree)
 MAX_SESSION_ERROR = 0.02
 #: the mocap files a session reads
 MOCAP_SUFFIXES = (".bvh", ".c3d", ".fbx")

@@ -104,11 +104,13 @@ def build_session(folder: str | Path, out: str | Path, options: BuildOptions | N
     sv = fit_multiview(skeleton, cams, kp, conf, cancel=cancel)
     progress("multi-view fit", 1, 1)
     joints = skeleton.joints_from_quats(sv.quats(skeleton), sv.root_t)
-    error = reprojection_error(cams, joints, kp.transpose(1, 0, 2, 3), conf.transpose(1, 0, 2))
+    seen = (cams, joints, kp.transpose(1, 0, 2, 3), conf.transpose(1, 0, 2))
+    error, typical = reprojection_error(*seen), reprojection_error(*seen, statistic="median frame")
     limit = MAX_SESSION_ERROR * min(float(np.hypot(c.width, c.height)) for c in cams)
-    if not error <= limit:
-        raise ValueError(f"calibration failed: the multi-view fit's reprojection error is {error:.1f} px "
-                         f"(over {limit:.0f} px): the calibration does not fit these views")  # fmt: skip
+    if not typical <= limit:
+        raise ValueError(f"calibration failed: the multi-view fit's reprojection error is {typical:.1f} px on the "
+                         f"median frame (over {limit:.0f} px): the calibration does not fit these views, or a view's "
+                         f"detections disagree with the others throughout")  # fmt: skip
     takes = _takes(session, views, cams, (sv.quats(skeleton), sv.root_t), [_rows(o, first, stop) for o in offsets],
                    skeleton)  # fmt: skip
     markers = _markers(files, skeleton, fps)
@@ -119,7 +121,8 @@ def build_session(folder: str | Path, out: str | Path, options: BuildOptions | N
         "calibration_error_px": calibration_error,
         "fps": fps, "offsets_frames": [round(float(o), 3) for o in offsets],
         "frames": [int(first), int(stop)], "seconds": (stop - first) / fps,
-        "reprojection_error_px": round(float(error), 3), "mocap": [p.name for p in session.mocap],
+        "reprojection_error_px": round(float(error), 3), "median_frame_error_px": round(float(typical), 3),
+        "mocap": [p.name for p in session.mocap],
         "marker_frames": int(len(markers[0])),
     }  # fmt: skip
     _write(Path(out), takes, markers, cameras, report, calibration_error)

@@ -84,3 +84,22 @@ def test_bad_calibration_files_say_what_is_wrong(tmp_path):
     (tmp_path / "d.toml").write_text("[cam_1]\nmatrix = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\nsize = [10, 10]\n")
     with pytest.raises(ValueError, match="not a readable calibration"):
         load_calibration(tmp_path / "d.toml")
+
+
+def test_the_median_frame_error_forgives_a_few_disagreeing_frames():
+    """A right calibration with a few frames of wrong detections (a flip's swapped labels): the
+    RMS grows with them, the median frame's error stays near the rest's."""
+    from challencap_blender.core.model.camera import Camera
+    from challencap_blender.references.calibration import reprojection_error
+
+    rng = np.random.default_rng(2)
+    cams = [Camera(K=np.array([[1000.0, 0, 500], [0, 1000.0, 500], [0, 0, 1]]), width=1000, height=1000,
+                   R=np.eye(3), t=np.array([x, 0.0, 4.0])) for x in (-0.5, 0.5)]  # fmt: skip
+    points = rng.normal(size=(40, 15, 3)) * 0.3
+    pixels = np.stack([c.project(points) for c in cams]) + rng.normal(size=(2, 40, 15, 2))
+    pixels[1, :4] += 80.0  # four frames of one view far off
+    weights = np.ones((2, 40, 15))
+    assert reprojection_error(cams, points, pixels, weights) > 20.0
+    assert reprojection_error(cams, points, pixels, weights, statistic="median frame") < 2.0
+    with pytest.raises(ValueError, match="statistic must be"):
+        reprojection_error(cams, points, pixels, weights, statistic="mean")

@@ -258,7 +258,9 @@ def _observe(job: _Job, frames: range, inputs_key: str, detect_runner) -> tuple[
         frames = frames[: len(found.keypoints)]
     check_cancel(cancel)
     if not (found.confidence > 0).any():
-        raise ValueError(f"{video}: no person was detected in frames {frames.start}:{frames.stop}")
+        from ..fit.monocular import NobodyToFitError
+
+        raise NobodyToFitError(f"{video}: no person was detected in frames {frames.start}:{frames.stop}")
     _warn_frame_rate(job, frames, found.times)
     tick = time.perf_counter()
     seen = score_detections(
