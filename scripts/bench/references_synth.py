@@ -142,17 +142,10 @@ def finetune(refs: list[Path], weights: Path, epochs: int, train_args: list[str]
 
 def scores(take: Path, motion_path: Path) -> list[float]:
     """[final MPJPE, final PA-MPJPE, HybridNet MPJPE, HybridNet PA-MPJPE] (mm) on the fitted frames."""
-    from challencap_blender.core.io.motion import Motion
-    from challencap_blender.core.io.truth import load_truth
     from challencap_blender.core.model.metrics import mpjpe, pa_mpjpe
-    from scripts.bench.score_capture import stage_motions
+    from scripts.bench.twins import fitted_stages
 
-    truth = load_truth(take / "truth.npz")
-    motion = Motion.load(motion_path)
-    frames = np.asarray(motion.frame_indices)
-    fitted = np.asarray(motion.extras["fitted"], bool) & (frames < len(truth["joints3d_cam"]))
-    ref = truth["joints3d_cam"][frames[fitted]]
-    stages = stage_motions(motion)
+    stages, fitted, ref = fitted_stages(take, motion_path)
     out = []
     for stage in ("+ robust optimization (final)", "+ HybridNet"):
         pred = stages[stage][fitted]

@@ -48,9 +48,9 @@ def _scores(pred: np.ndarray, ref: np.ndarray, absolute: bool) -> list[float]:
     ]
 
 
-def take_rows(take: Path, motion_path: Path, peer: bool) -> dict[str, list[float]]:
-    """Each stage's scores (COLUMNS) of one capture against its take's truth; with ``peer`` also
-    mediapipe's world landmarks' (from the capture's detections)."""
+def fitted_stages(take: Path, motion_path: Path) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """One capture's stages (score_capture.stage_motions: camera-frame joints (T, 15, 3)), the
+    frames it fitted that the take's truth has ((T,) bool) and the truth's joints (F, 15, 3) on them."""
     from challencap_blender.core.io.motion import Motion
     from challencap_blender.core.io.truth import load_truth
     from scripts.bench.score_capture import stage_motions
@@ -59,8 +59,13 @@ def take_rows(take: Path, motion_path: Path, peer: bool) -> dict[str, list[float
     motion = Motion.load(motion_path)
     frames = np.asarray(motion.frame_indices)
     fitted = np.asarray(motion.extras["fitted"], bool) & (frames < len(truth["joints3d_cam"]))
-    ref = truth["joints3d_cam"][frames[fitted]]
-    stages = stage_motions(motion)
+    return stage_motions(motion), fitted, truth["joints3d_cam"][frames[fitted]]
+
+
+def take_rows(take: Path, motion_path: Path, peer: bool) -> dict[str, list[float]]:
+    """Each stage's scores (COLUMNS) of one capture against its take's truth; with ``peer`` also
+    mediapipe's world landmarks' (from the capture's detections)."""
+    stages, fitted, ref = fitted_stages(take, motion_path)
     rows = {
         "initial fit": _scores(stages["initial fit"][fitted], ref, False),
         "final": _scores(stages["+ robust optimization (final)"][fitted], ref, True),
