@@ -52,44 +52,30 @@ def _object_motion_onto_bones(arm, start: int, end: int) -> None:
     keyed onto the bones instead: each bone keeps its world pose on every frame, the object stays
     where it is on the first frame."""
     import bpy
+    import numpy as np
 
     scene = bpy.context.scene
     frames = range(start, end + 1)
-    placements = []
+    bones = list(arm.pose.bones)  # parents before children (Blender's order)
+    placements, poses = [], []
     for f in frames:
         scene.frame_set(f)
         placements.append(arm.matrix_world.copy())
-    if all(_same(m, placements[0]) for m in placements):
+        poses.append([placements[-1] @ b.matrix for b in bones])
+    if all(np.allclose(m, placements[0], atol=1e-6) for m in placements):
         return
-    bones = list(arm.pose.bones)  # parents before children (Blender's order)
-    poses = []
-    for f, placement in zip(frames, placements, strict=True):
-        scene.frame_set(f)
-        poses.append([placement @ b.matrix for b in bones])
-    first = placements[0]
-    arm.animation_data.action = _bone_only_copy(arm.animation_data.action)
-    arm.matrix_world = first
-    inverse = first.inverted()
+    rotation = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}
+    arm.animation_data.action = bpy.data.actions.new(f"{arm.animation_data.action.name}-bones")  # the bones' keys
+    arm.matrix_world = placements[0]
+    inverse = placements[0].inverted()
     for f, pose in zip(frames, poses, strict=True):
         scene.frame_set(f)
         for bone, world in zip(bones, pose, strict=True):
             bone.matrix = inverse @ world
-            bpy.context.view_layer.update()
+            bpy.context.view_layer.update()  # the children's pose follows this bone's
             bone.keyframe_insert("location", frame=f)
-            rotation = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}
             bone.keyframe_insert(rotation.get(bone.rotation_mode, "rotation_euler"), frame=f)
             bone.keyframe_insert("scale", frame=f)
-
-
-def _same(a, b, tol: float = 1e-6) -> bool:
-    return all(abs(a[i][j] - b[i][j]) <= tol for i in range(4) for j in range(4))
-
-
-def _bone_only_copy(action):
-    """A new action for the bones' keys alone (the object's own keys left behind in ``action``)."""
-    import bpy
-
-    return bpy.data.actions.new(f"{action.name}-bones")
 
 
 def convert_session_fbx(folder: str | Path, into: str | Path, in_background: bool) -> dict[str, str]:

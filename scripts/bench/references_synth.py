@@ -218,9 +218,9 @@ def main() -> None:
                           record.get("held_out_L_sv", np.nan), record.get("seconds", np.nan))  # fmt: skip
         per_class.print()
         report = {s.name: json.loads((args.out / f"refs-{s.name}" / "session.json").read_text()) for s in sessions}
-        built = (f"{k} {v['seconds']:.1f} s, reprojection {v['reprojection_error_px']:.1f} px"
+        lines = (f"{k} {v['seconds']:.1f} s, reprojection {v['reprojection_error_px']:.1f} px"
                  for k, v in report.items())  # fmt: skip
-        results.note(f"{clip}: sessions " + "; ".join(built))
+        results.note(f"{clip}: sessions " + "; ".join(lines))
     per_take.print()
     results.write()
 
