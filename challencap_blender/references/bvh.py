@@ -178,10 +178,11 @@ def save_bvh(path: str | Path, skeleton, quats: np.ndarray, root_t: np.ndarray, 
     T = len(quats)
     euler = Rotation.from_quat(quats.reshape(-1, 4)[:, [1, 2, 3, 0]]).as_euler("ZXY", degrees=True).reshape(T, -1, 3)
     offsets = skeleton.offsets * 100.0
-    lines = ["HIERARCHY"]
+    lines, order = ["HIERARCHY"], []  # order: the joints in the file's channel order
 
     def emit(j: int, depth: int) -> None:
         pad = "  " * depth
+        order.append(j)
         lines.extend([f"{pad}{'ROOT' if j == 0 else 'JOINT'} {BVH_NAMES[JOINT_NAMES[j]]}", f"{pad}{{",
                       f"{pad}  OFFSET {' '.join(f'{v:.5f}' for v in (offsets[j] if j else np.zeros(3)))}"])  # fmt: skip
         position = "Xposition Yposition Zposition " if j == 0 else ""
@@ -195,15 +196,7 @@ def save_bvh(path: str | Path, skeleton, quats: np.ndarray, root_t: np.ndarray, 
                           f"{pad}  }}"])  # fmt: skip
         lines.append(f"{pad}}}")
 
-    order: list[int] = []
-
-    def visit(j: int) -> None:
-        order.append(j)
-        for c in (c for c in range(len(PARENTS)) if PARENTS[c] == j):
-            visit(c)
-
     emit(0, 0)
-    visit(0)
     lines += ["MOTION", f"Frames: {T}", f"Frame Time: {1.0 / fps:.8f}"]
     for t in range(T):
         values = [*(root_t[t] * 100.0), *euler[t, 0]] + [v for j in order[1:] for v in euler[t, j]]
