@@ -239,12 +239,15 @@ def _run_take_safe(args) -> dict:
 
 
 def _ray_take(take: TakeJob, out: Path) -> dict:
-    """One take as a Ray task (in a Ray worker process)."""
-    _worker_init()
+    """One take as a Ray task (in a Ray worker process), on the TAKE_CPUS threads it declared."""
+    _worker_init(TAKE_CPUS)
     return _run_take_safe((take, out, "ray"))
 
 
 def _call(fn, job):
+    from .core.util.threads import set_thread_budget
+
+    set_thread_budget(1)  # the one CPU ray_runner's tasks declare (a chunk sets its own networks' count)
     return fn(job)
 
 
@@ -301,10 +304,15 @@ def _on_ray(todo: list[TakeJob], out: Path, address: str | None, log):
             ray.shutdown()
 
 
-def _worker_init() -> None:
-    """A spawned worker inherits the parent's sys.path; once the parent has imported pip's bpy,
-    that holds Blender's scripts/modules, whose pure-Python ``bpy`` shadows the real one."""
+def _worker_init(threads: int | None = None) -> None:
+    """A worker's start: its share of the cores as its thread budget (core/util/threads.py;
+    None: what its parent handed it, else all), and its sys.path without pip bpy's scripts: a
+    spawned worker inherits the parent's, and once the parent has imported pip's bpy, that holds
+    Blender's scripts/modules, whose pure-Python ``bpy`` shadows the real one."""
+    from .core.util.threads import set_thread_budget
+
     sys.path[:] = [p for p in sys.path if f"{os.sep}bpy{os.sep}" not in p]
+    set_thread_budget(threads)
 
 
 def run_batch(
@@ -353,9 +361,15 @@ def run_batch(
         todo = [dataclasses.replace(t, options={"detect_workers": 1} | t.options) for t in todo]
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(
-            max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init
-        ) as pool:
+        from .core.util.threads import children_budget, share
+
+        threads = share(min(workers, len(todo)))  # the takes at once split the cores
+        with (
+            children_budget(threads),  # the pool's processes start inside map: their BLAS reads it
+            ProcessPoolExecutor(
+                max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init, initargs=(threads,)
+            ) as pool,
+        ):
             for row in pool.map(_run_take_safe, [(t, batch.out, "local") for t in todo]):
                 record(row)
     else:

@@ -65,10 +65,10 @@ class CaptureWork:
     """The panel's capture as it crosses into the worker: the ``video`` and its ``options``; the
     body: ``scan`` (a rigging.scan.Scan) rigged first under ``template_name``, or ``template``
     (a core.model.body.Template), or the one ``options`` names; ``state_dir`` where Refine
-    Again's state goes; the ``scan_readers`` (Blender's importers, in-process only); torch
-    ``threads`` (0: its default); ``lean``: drop what the scene does not need from the result
-    (silhouettes, the optimization's inputs: they are in state_dir), for a result sent across
-    processes."""
+    Again's state goes; the ``scan_readers`` (Blender's importers, in-process only); ``threads``:
+    its thread budget (core/util/threads.py; 0: this machine's cores); ``lean``: drop what the
+    scene does not need from the result (silhouettes, the optimization's inputs: they are in
+    state_dir), for a result sent across processes."""
 
     video: str
     options: Any
@@ -86,12 +86,10 @@ def capture_work(work: CaptureWork, progress=None, cancel=None):
     crash continues from the finished stages). Returns the CaptureResult."""
     from .core.io.checkpoints import Checkpoints
     from .core.pipeline.capture import capture
+    from .core.util.threads import set_thread_budget
     from .templates import template_resolver
 
-    if work.threads:
-        import torch
-
-        torch.set_num_threads(work.threads)
+    set_thread_budget(work.threads or None)  # the engine's whole share; its detection splits it (detect_video)
     body = work.template
     if work.scan is not None:
         from .rigging.rig import rig_scan

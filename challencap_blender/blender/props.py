@@ -185,7 +185,12 @@ CHALLENCAP_AP_preferences = type(
         "__annotations__": {
             **{leaf.key: _property(leaf) for leaf in option_leaves() if leaf.key in PREFERENCE_KEYS},
             "threads": bpy.props.IntProperty(
-                name="Threads", default=0, min=0, max=256, description="CPU threads for torch (0: all)"
+                name="Threads",
+                default=0,
+                min=0,
+                max=256,
+                description="CPU threads for a capture: torch, OpenCV and BLAS, split between its detection "
+                "processes (0: all cores)",
             ),
         },
     },

@@ -1,241 +1,219 @@
 #!/usr/bin/env python
-"""Time of every capture stage on the demo clip, the whole capture in frames/s, and its ratio to
-detection alone; plus the robust optimization on 1,000 frames.
+"""Speed as a user meets it: the CLI capture of a long clip against mediapipe's legacy pose (what
+BlendArMocap runs: Full, video mode) on the same frames, in the same run, on this machine's cores.
 
-    .venv/bin/python -m scripts.bench.speed [--frames A:B] [--repeats N]
+    .venv/bin/python -m scripts.bench.speed [--frames 600,3600] [--variants-frames 600] [--no-variants]
 
-decode and detect are timed inside one streaming pass (mediapipe, model_complexity=1, with
-segmentation masks as capture runs it), and once more without segmentation (keypoints only:
-what a keypoint-only tool such as BlendArMocap pays). fit, hybrid (HybridNet's 16-pass symmetry
-ensemble, shipped weights) and refine (robust optimization with silhouettes) are timed on the
-detections, best of N repeats (all deterministic). The 1,000-frame row refines the demo's
-detections and masks repeated to 1,000 frames. The hand landmarker of --hands is timed in a
-second detection pass, against the whole capture without it. Last, the cancel latency of every long stage:
-seconds from the cancel flag, raised halfway through the stage, to the stage stopping."""
+Each clip is the demo clip looped forth and back (real 1080x1920 footage, a continuous motion).
+The peer decodes every frame and runs mediapipe's stream on it, in a fresh process; its loop
+is its detection time. Ours is ``python -m challencap_blender capture CLIP --out DIR --no-blender
+--intrinsics (the demo's)`` with every other option at its default, in a fresh process: its
+detection (the capture's own 'decode' + 'detect': the chunk processes' start included) and the
+whole command's wall time (start-up, the person scan, detection, fit, HybridNet, the
+optimization, silhouettes and every output but the Blender scene), and the peak resident
+memory of its largest process. Ratios are ours / the peer's detection.
+
+The variants table times the detection pass alone (core.detect.detection.detect_video, as
+capture runs it: masks on) in one stream, in 2 and 4 chunk processes, each at its share of the
+thread budget, and without the budget (each process on every core: what ran before); plus our
+BlazePose stream alone on decoded frames, one stream against two batched in one process
+(BlazePose.process_streams).
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
 import tempfile
-import threading
 import time
+from pathlib import Path
 
-import numpy as np
-
-from challencap_blender.core.detect.contacts import contact_probabilities, torso_lengths_px
-from challencap_blender.core.detect.detection import DetectOptions, detect_keypoints
-from challencap_blender.core.detect.observations import Observations
-from challencap_blender.core.fit.monocular import fit_monocular
-from challencap_blender.core.model.landmarks import keypoint_offsets, posed_landmarks, regressor_for
-from challencap_blender.core.optimize.ground import flatten_feet
-from challencap_blender.core.optimize.refine import refine_motion
-from challencap_blender.core.pipeline.capture import capture
-from challencap_blender.core.pipeline.demo import demo_clip
-from challencap_blender.core.pipeline.options import CaptureOptions
-from challencap_blender.core.pipeline.outputs import write_outputs
-from challencap_blender.core.pipeline.refine_again import refine_again
-from challencap_blender.core.pipeline.stages import ground_plane, run_hybridnet
-from challencap_blender.core.util.progress import CancelledError, stage_progress
-from challencap_blender.rigging.rig import rig_scan
-from challencap_blender.rigging.scan import normalize_scan
-from scripts.bench.harness import Results, add_frames
+from scripts.bench.harness import ROOT, Results
 
 
-def best_of(repeats: int, fn) -> float:
-    best = float("inf")
-    for _ in range(repeats):
+def peer_seconds(video: Path) -> float:
+    """mediapipe 0.10.21's legacy pose (Full, video mode, no masks) over every frame of
+    ``video``, decode included: the loop's seconds (its import and model load left out)."""
+    import cv2
+    import mediapipe as mp  # the oracle, in the dev venv only
+
+    pose = mp.solutions.pose.Pose(static_image_mode=False, model_complexity=1, enable_segmentation=False)
+    capture = cv2.VideoCapture(str(video))
+    tick = time.perf_counter()
+    while True:
+        ok, frame = capture.read()
+        if not ok:
+            break
+        pose.process(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
+    return time.perf_counter() - tick
+
+
+def capture_child(video: Path, out: Path, report: Path, extra: list[str]) -> None:
+    """The CLI capture of ``video`` in this (fresh) process, as a user runs it; its stage
+    timings, the outputs' seconds and its provenance's thread counts go to ``report`` (JSON)."""
+    from challencap_blender.cli import main as cli
+    from challencap_blender.core.pipeline import capture as pipeline
+    from challencap_blender.core.pipeline import outputs
+    from challencap_blender.core.pipeline.demo import demo_clip
+
+    seen: dict = {}
+    run, write = pipeline.capture, outputs.write_outputs
+
+    def timed_capture(*args, **kwargs):
+        result = run(*args, **kwargs)
+        seen["timings"], seen["threads"] = dict(result.timings), result.provenance.get("threads")
+        return result
+
+    def timed_outputs(*args, **kwargs):
         tick = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - tick)
-    return best
+        try:
+            return write(*args, **kwargs)
+        finally:
+            seen["outputs"] = time.perf_counter() - tick
+
+    pipeline.capture, outputs.write_outputs = timed_capture, timed_outputs
+    K = demo_clip()[1].K
+    argv = ["capture", str(video), "--out", str(out), "--quiet", "--no-blender",
+            "--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", *extra]  # fmt: skip
+    code = cli(argv)
+    report.write_text(json.dumps(seen | {"exit": code}))
 
 
-def cancel_latency(run, stage: str) -> float:
-    """Seconds from the cancel flag (raised halfway through ``stage``, as a user pressing Esc)
-    to the stage raising CancelledError; ``run(progress, cancel)`` runs the work."""
-    flag = threading.Event()
-    raised_at = {}
-
-    def progress(name: str, done: int, total: int) -> None:
-        if name == stage and not flag.is_set() and done >= total / 2:
-            raised_at["t"] = time.perf_counter()
-            flag.set()
-
-    try:
-        run(progress, flag.is_set)
-    except CancelledError:
-        return time.perf_counter() - raised_at["t"]
-    raise RuntimeError(f"{stage} finished without honouring the cancel")
+def _fresh(args: list[str]) -> tuple[float, float]:
+    """``python -m scripts.bench.speed ARGS`` in a fresh process: (wall seconds, the peak RSS
+    in MB of its largest process, its workers included)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    tick = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "scripts.bench.speed", *args], cwd=ROOT, check=True)
+    wall = time.perf_counter() - tick
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # Linux: kB, the largest child so far
+    return wall, (peak if peak > before else float("nan")) / 1024
 
 
-STAGE_LABELS = {
-    "people": "the people of the first second (--person's scan; once per clip)",
-    "decode": "decode",
-    "detect": "detect (keypoints + masks, as capture runs it)",
-    "detect (keypoints only)": "detect (keypoints only)",
-    "confidence": "calibrated confidence (core/detect/confidence.py)",
-    "fit": "fit",
-    "hands_feet": "wrists and ankles from the hand and foot landmarks (twice)",
-    "hybrid": "HybridNet (16-pass ensemble)",
-    "refine": "robust optimization (with silhouettes, world joints and contacts)",
-    "feet": "contacts, ground plane, flat feet, landmarks3d_cam",
-    "overlay": "overlay",
-    "hands": "--hands: the hand landmarker on both hands (off by default)",
-}
-#: the stages of a whole capture (the others are alternatives or outputs)
-WHOLE = ("people", "decode", "detect", "confidence", "fit", "hands_feet", "hybrid", "refine", "feet")
+def measure_clip(frames: int, folder: Path, extra: list[str]) -> dict:
+    """The peer and our CLI capture of the demo looped to ``frames`` frames."""
+    from challencap_blender.core.pipeline.demo import looped_demo_clip
+
+    video = looped_demo_clip(folder / f"looped{frames}.mp4", frames)
+    peer_file = folder / f"peer{frames}.json"
+    _fresh(["--peer", str(video), str(peer_file)])
+    peer = json.loads(peer_file.read_text())["seconds"]
+    report = folder / f"ours{frames}.json"
+    wall, peak = _fresh(["--capture", str(video), str(folder / f"out{frames}"), str(report), "--", *extra])
+    ours = json.loads(report.read_text())
+    if ours["exit"] != 0:
+        raise SystemExit(f"capture of {frames} frames failed with exit code {ours['exit']}")
+    t = ours["timings"]
+    return {"frames": frames, "peer": peer, "detect": t.get("decode", 0.0) + t.get("detect", 0.0), "whole": wall,
+            "peak_mb": peak, "timings": t, "outputs": ours["outputs"], "threads": ours["threads"]}  # fmt: skip
+
+
+def detection_variants(frames: int, folder: Path) -> list[tuple[str, float, int]]:
+    """(variant, seconds, processes) of the detection pass over the demo looped to ``frames``."""
+    from challencap_blender.core.detect.detection import DetectOptions, detect_video
+    from challencap_blender.core.pipeline.demo import looped_demo_clip
+    from challencap_blender.core.util.threads import children_budget, scoped_budget, thread_budget
+
+    video = looped_demo_clip(folder / f"variants{frames}.mp4", frames)
+    cores = thread_budget()
+    rows = []
+    for label, workers, budget in (
+        (f"one stream, {cores} threads", 1, True),
+        (f"2 chunk processes, {max(1, cores // 2)} thread(s) each", 2, True),
+        (f"4 chunk processes, {max(1, cores // 4)} thread(s) each", 4, True),
+        (f"2 chunk processes, {cores} threads each (no budget: before)", 2, False),
+    ):
+        tick = time.perf_counter()
+        if budget:
+            detect_video(video, range(frames), DetectOptions(workers=workers))
+        else:  # each worker on every core, as NETWORK_THREADS had it
+            import challencap_blender.core.detect.detection as detection
+
+            share = detection.share
+            detection.share = lambda n, cores=None: thread_budget()
+            try:
+                with children_budget(cores), scoped_budget(cores):
+                    detect_video(video, range(frames), DetectOptions(workers=workers))
+            finally:
+                detection.share = share
+        rows.append((label, time.perf_counter() - tick, workers))
+    return rows
+
+
+def batched_streams(count: int = 120) -> list[tuple[str, float]]:
+    """Our BlazePose stream alone (Full, masks on) on ``count`` decoded demo frames: ms a frame in
+    one stream and in two streams stepped together in one process (process_streams)."""
+    from challencap_blender.core.detect.video import iter_frames
+    from challencap_blender.core.pipeline.demo import demo_clip
+    from scripts.bench.detection_runtime import ours_ms
+
+    frames = [f for _, (_, f) in zip(range(count), iter_frames(demo_clip()[0]), strict=False)]
+    return [(f"{k} stream{'s' if k > 1 else ''} in one process", ours_ms(frames, "full", k, "cpu")) for k in (1, 2)]
+
+
+def _report(args, clips: list[dict], variants, batched) -> None:
+    results = Results("speed", args)
+    table = results.table(
+        "CLI capture of the looped demo clip (1080x1920) against mediapipe's legacy pose on the same frames",
+        ["frames", "peer detection s", "our detection s", "detection / peer", "whole capture s",
+         "whole / peer", "peak RSS MB"],
+        {"peer detection s": ".1f", "our detection s": ".1f", "detection / peer": ".2f", "whole capture s": ".1f",
+         "whole / peer": ".2f", "peak RSS MB": ".0f"},
+    )  # fmt: skip
+    for c in clips:
+        table.add(c["frames"], c["peer"], c["detect"], c["detect"] / c["peer"], c["whole"], c["whole"] / c["peer"],
+                  c["peak_mb"])  # fmt: skip
+    table.print()
+    for c in clips:
+        t = c["timings"]
+        parts = {k: t[k] for k in ("template", "people", "fit", "hybrid", "shape", "refine", "silhouettes") if k in t}
+        rest = ", ".join(f"{k} {v:.1f}" for k, v in parts.items())
+        results.note(f"{c['frames']} frames, seconds: {rest}, outputs (overlay, sheet, motion.npz) {c['outputs']:.1f}; "
+                     f"threads {c['threads']}")  # fmt: skip
+    if variants:
+        v = results.table(
+            f"The detection pass alone ({args.variants_frames} frames, masks on), on {os.cpu_count()} cores",
+            ["variant", "seconds", "frames/s"],
+            {"seconds": ".1f", "frames/s": ".1f"},
+        )
+        for label, seconds, _ in variants:
+            v.add(label, seconds, args.variants_frames / seconds)
+        v.print()
+    if batched:
+        b = results.table(
+            "Our BlazePose stream alone on decoded frames (Full, masks on, this process's threads)",
+            ["streams", "ms/frame"],
+            {"ms/frame": ".1f"},
+        )
+        for label, ms in batched:
+            b.add(label, ms)
+        b.print()
+    results.write()
 
 
 def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--peer":
+        Path(sys.argv[3]).write_text(json.dumps({"seconds": peer_seconds(Path(sys.argv[2]))}))
+        return
+    if len(sys.argv) > 1 and sys.argv[1] == "--capture":
+        capture_child(Path(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4]), sys.argv[6:])
+        return
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_frames(parser, None, "frame range of the demo clip (default: all 100)")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--frames", default="600,3600", help="clip lengths (frames), comma-separated")
+    parser.add_argument("--variants-frames", type=int, default=600, help="frames of the detection variants table")
+    parser.add_argument("--no-variants", action="store_true", help="the CLI table alone")
+    parser.add_argument("--capture-args", default="", help="further capture flags, e.g. '--detect-workers 1'")
     args = parser.parse_args()
-    video, camera = demo_clip()
-    result = capture(video, CaptureOptions.from_dict({"frames": args.frames}), calibrated_camera=camera)
-    t = dict(result.timings)
-    plain = detect_keypoints(video, result.frames, settings=DetectOptions(segmentation=False))
-    t["detect (keypoints only)"] = plain.timings["detect"]
-    t["hands"] = detect_keypoints(video, result.frames, settings=DetectOptions(hands=True)).timings["hands"]
-    t |= _solving_stages(result, camera, args.repeats)
     with tempfile.TemporaryDirectory() as tmp:
-        tick = time.perf_counter()
-        write_outputs(result, tmp)
-        t["overlay"] = time.perf_counter() - tick
-        # Refine Again: the optimization alone from the folder's saved detections, then its files
-        tick = time.perf_counter()
-        again = refine_again(tmp, {"smoothness": 0.7})
-        refine_only = {"solve": time.perf_counter() - tick}
-        write_outputs(again, tmp)
-        refine_only["with outputs"] = time.perf_counter() - tick
-    long = _long_take(result, camera)
-    latency = _cancel_latencies(video, camera, args.frames, result.template, long)
-    _report(args, result, t, refine_only, long, latency)
-
-
-def _observations(result, camera):
-    """The capture's observations as its optimization took them (undistorted keypoints and masks)."""
-    motion = result.motion
-    kp = camera.undistort_pixels(motion.keypoints2d)
-    sil = result.silhouettes.undistort(camera.K, camera.dist) if camera.has_distortion else result.silhouettes
-    return kp, motion.keypoints_conf, sil
-
-
-def _solving_stages(result, camera, repeats: int) -> dict[str, float]:
-    """fit, hybrid, refine and the feet's steps on the capture's detections: best of ``repeats``."""
-    motion, template = result.motion, result.template
-    kp, conf, sil = _observations(result, camera)
-    quats_hybrid, root_init = motion.extras["quats_hybrid"], motion.extras["root_t_init"]
-    offsets = keypoint_offsets(template)
-    t = {
-        "fit": best_of(
-            repeats,
-            lambda: fit_monocular(template.skeleton, camera.K, Observations(kp, conf), keypoint_offsets=offsets),
-        ),
-        "hybrid": best_of(repeats, lambda: run_hybridnet(motion.extras["quats_init"], Observations(kp, conf))),
-    }
-    contacts = motion.extras["contacts"]
-    ground = ground_plane(template, quats_hybrid, root_init, contacts)
-    seen = Observations(kp, conf, silhouettes=sil, world=result.world_landmarks, contacts=contacts)
-    t["refine"] = best_of(
-        repeats, lambda: refine_motion(template, camera.K, quats_hybrid, root_init, seen, ground=ground)
-    )
-
-    def feet():
-        lm = np.concatenate([motion.extras["landmarks2d"], motion.extras["landmarks_visibility"][..., None]], -1)
-        c = contact_probabilities(
-            lm, motion.extras["landmarks_world"], torso_lengths_px(motion.keypoints2d), motion.fps
-        )
-        g = ground_plane(template, motion.quats, motion.root_t, c)
-        flatten_feet(template.skeleton, motion.quats, motion.root_t, c, g)
-        posed_landmarks(template, motion.quats, motion.root_t, regressor_for(template))
-
-    t["feet"] = best_of(repeats, feet)
-    return t
-
-
-def _long_take(result, camera) -> dict:
-    """The robust optimization of 1,000 frames: the demo's detections and masks, repeated
-    (there and back, so it stays smooth), with and without silhouettes."""
-    motion, template = result.motion, result.template
-    kp, conf, sil = _observations(result, camera)
-    T = len(motion)
-    idx = np.resize(np.concatenate([np.arange(T), np.arange(T)[::-1]]), 1000)
-    args = (camera.K, motion.extras["quats_hybrid"][idx], motion.extras["root_t_init"][idx])
-    seen = Observations(kp[idx], conf[idx], silhouettes=sil.subset(idx))
-    return {
-        "args": args,
-        "observations": seen,
-        "with silhouettes": best_of(1, lambda: refine_motion(template, *args, seen)),
-        "without": best_of(1, lambda: refine_motion(template.skeleton, *args, Observations(kp[idx], conf[idx]))),
-    }
-
-
-def _cancel_latencies(video, camera, frames, template, long: dict) -> dict[str, float]:
-    """Seconds from Esc (the flag raised halfway through a stage) to the stage stopping."""
-    latency = {}
-    for stage in ("detect", "fit", "hybrid", "refine"):
-        latency[stage] = cancel_latency(
-            lambda progress, cancel: capture(
-                video, CaptureOptions.from_dict({"frames": frames}), progress, cancel, camera, template
-            ),
-            stage,
-        )
-    latency["refine, 1,000 frames"] = cancel_latency(
-        lambda progress, cancel: refine_motion(
-            template, *long["args"], long["observations"], progress=stage_progress(progress, "refine", cancel)
-        ),
-        "refine",
-    )
-    scan = normalize_scan(template.vertices, template.faces, units="m", up="y")
-    latency["rigging a scan (body fit)"] = cancel_latency(
-        lambda progress, cancel: rig_scan(scan, progress=progress, cancel=cancel), "fit body"
-    )
-    return latency
-
-
-def _report(args, result, t: dict, refine_only: dict, long: dict, latency: dict) -> None:
-    """The tables, printed and kept in results/speed.json."""
-    T = len(result.motion)
-    results = Results("speed", args)
-    stages = results.table(
-        f"demo clip: {result.video.path.name}, {T} frames {result.video.width}x{result.video.height}",
-        ["stage", "ms/frame", "frames/s"],
-        {"ms/frame": ".1f", "frames/s": ".1f"},
-    )
-    for stage, label in STAGE_LABELS.items():
-        stages.add(label, 1000 * t[stage] / T, T / t[stage])
-    whole = sum(t[s] for s in WHOLE)
-    stages.add("**whole capture** (" + " + ".join(WHOLE) + ")", 1000 * whole / T, T / whole)
-    stages.print()
-    alone, alone_plain = t["decode"] + t["detect"], t["decode"] + t["detect (keypoints only)"]
-    results.note(
-        f"--hands adds {100 * t['hands'] / whole:.0f} % to the whole capture ({1000 * t['hands'] / T:.1f} ms/frame)"
-    )
-    results.note(
-        f"Refine Again (capture --refine-only; no detection, no HybridNet): {refine_only['solve']:.2f} s for the "
-        f"optimization from the saved detections, {refine_only['with outputs']:.2f} s with motion.npz, overlay and "
-        f"sheet (a whole capture of the clip: {whole:.1f} s)"
-    )
-    results.note(
-        f"whole capture / detection alone: {whole / alone:.2f}x (detection with masks, decode included); "
-        f"{whole / alone_plain:.2f}x against keypoint-only detection"
-    )
-    results.note(
-        f"robust optimization of 1,000 frames: {long['with silhouettes']:.1f} s with silhouettes, "
-        f"{long['without']:.1f} s without"
-    )
-    cancel = results.table(
-        "Cancel latency", ["cancelled during", "seconds from Esc to stop"], {"seconds from Esc to stop": ".3f"}
-    )
-    for stage, seconds in latency.items():
-        cancel.add(stage, seconds)
-    cancel.print()
-    results.note(
-        f"(template load, once per run: {t['template']:.2f} s; fit, hybrid and refine: best of {args.repeats}; "
-        f"hybrid includes loading the weights)"
-    )
-    results.write()
+        folder = Path(tmp)
+        clips = [measure_clip(int(n), folder, args.capture_args.split()) for n in args.frames.split(",")]
+        variants = None if args.no_variants else detection_variants(args.variants_frames, folder)
+        batched = None if args.no_variants else batched_streams()
+    _report(args, clips, variants, batched)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
@@ -28,6 +27,7 @@ from ..model.landmarks import NUM_LANDMARKS
 from ..model.skeleton import NUM_JOINTS
 from ..util.digest import digest
 from ..util.progress import CancelFn, CancelledError, ProgressFn, check_cancel, no_progress
+from ..util.threads import children_budget, scoped_budget, set_thread_budget, share, thread_budget
 from ..util.windows import Block, blocks
 from .blazepose.models import DEFAULT_POSE_MODEL
 from .fingers import NUM_HAND_LANDMARKS, HandDetector
@@ -206,12 +206,22 @@ def chunk_name(c: Block) -> str:
 
 def auto_workers(count: int, workers: int = 0) -> int:
     """The detection processes for a clip of ``count`` frames: ``workers`` where given (> 0),
-    else one per core up to MAX_AUTO_WORKERS; always 1 below PARALLEL_MIN_FRAMES."""
+    else one per core of this process's thread budget (core/util/threads.py) up to
+    MAX_AUTO_WORKERS; always 1 below PARALLEL_MIN_FRAMES. Each process then runs its networks
+    on one share of the budget (chunk_threads): on 2 cores, 2 processes of 1 thread detect 1.3-1.5x
+    faster than one stream on 2 threads, as BlazePose's small convolutions scale poorly."""
     if count < PARALLEL_MIN_FRAMES:
         return 1
     if workers > 0:
         return workers
-    return max(1, min(os.cpu_count() or 1, MAX_AUTO_WORKERS))
+    return max(1, min(thread_budget(), MAX_AUTO_WORKERS))
+
+
+def chunk_threads(n_workers: int) -> int:
+    """The threads each chunk's networks run on, wherever it runs (a worker, this process, a
+    Ray task): one stream takes the whole budget, ``n_workers`` processes a share each. The
+    float sums, and so the landmarks, depend on it: it is part of every detection's key."""
+    return thread_budget() if n_workers <= 1 else share(n_workers)
 
 
 def plan_chunks(count: int, workers: int, chunk_frames: int = CHUNK_FRAMES, warmup: int = WARMUP_FRAMES) -> list[Block]:
@@ -389,14 +399,21 @@ def detect_resumable(
 _shared: dict = {}  # in a worker process: its progress counters and the cancel flag
 
 
-def _init_worker(counts, cancelled) -> None:
+def _init_worker(counts, cancelled, threads: int) -> None:
     _shared["counts"], _shared["cancelled"] = counts, cancelled
+    set_thread_budget(threads)  # its BLAS already has it from the environment (children_budget)
 
 
 def _detect_chunk(job: tuple) -> Detections:
-    """One chunk in a worker process: (index, video, video frame range, DetectOptions, whether to
-    look for the subject near its box first, Checkpoints or None, the chunk's name, its key)."""
-    index, video, frames, settings, near, checkpoints, name, key = job
+    """One chunk in a worker process or a cluster's task: (index, video, video frame range,
+    DetectOptions, whether to look for the subject near its box first, Checkpoints or None, the
+    chunk's name, its key, its network threads: chunk_threads)."""
+    index, video, frames, settings, near, checkpoints, name, key, threads = job
+    with scoped_budget(threads):
+        return _detect_chunk_here(index, video, frames, settings, near, checkpoints, name, key)
+
+
+def _detect_chunk_here(index, video, frames, settings, near, checkpoints, name, key) -> Detections:
     counts, cancelled = _shared.get("counts"), _shared.get("cancelled")
 
     def progress(_stage, done, _total):
@@ -447,11 +464,25 @@ def detect_video(
     (core/io/checkpoints.Checkpoints) keeps each finished chunk under ``key`` + the chunk, and a
     resumed run takes those back instead of detecting them.
     ``timings``: one stream's 'decode', 'detect' (and 'hands'); for several chunks 'detect' the
-    wall time of the whole pass and 'decode' 0 (inside it); 'chunks', and 'redetected_chunks'
-    (those detected again to keep the person)."""
+    wall time of the whole pass and 'decode' 0 (inside it); 'chunks', 'redetected_chunks'
+    (those detected again to keep the person), 'processes' (n_workers) and 'threads' (each
+    chunk's network threads, chunk_threads: part of ``key``, as the landmarks depend on it)."""
     settings = settings or DetectOptions()
     count = len(frames)
     n_workers = auto_workers(count, settings.workers)
+    threads = chunk_threads(n_workers)
+    with scoped_budget(threads):
+        found = _detect_chunked(video, frames, settings, (progress, cancel), checkpoints, digest(key, threads),
+                                runner, n_workers)  # fmt: skip
+    found.timings |= {"threads": float(threads), "processes": float(n_workers)}
+    return found
+
+
+def _detect_chunked(video, frames, settings, report, checkpoints, key, runner, n_workers) -> Detections:
+    """detect_video's pass, on this process's budget of chunk_threads(n_workers) threads;
+    ``report``: (progress, cancel)."""
+    progress, cancel = report
+    count = len(frames)
     chunks = plan_chunks(count, n_workers, CHUNK_FRAMES, WARMUP_FRAMES)
     pass_ = _ChunkedPass(video, frames, settings, chunks, cancel, checkpoints, key)
     todo = [i for i in range(len(chunks)) if i not in pass_.results]
@@ -460,7 +491,7 @@ def detect_video(
     done_before = sum(len(pass_.video_range(chunks[i])) for i in pass_.results)
     # _detect_chunk's jobs (a chunk after the first looks for the chosen person near their box first)
     jobs = [(i, video, pass_.video_range(chunks[i]), settings, chunks[i].first > 0, checkpoints,
-             chunk_name(chunks[i]), pass_.keys[i]) for i in todo]  # fmt: skip
+             chunk_name(chunks[i]), pass_.keys[i], thread_budget()) for i in todo]  # fmt: skip
     if runner is not None and n_workers > 1 and len(todo) > 1:
         offset = done_before
         remote = [(*job[:5], None, *job[6:]) for job in jobs]  # a cluster's task may not see this disk
@@ -556,9 +587,12 @@ def _detect_in_processes(jobs, n_chunks, n_workers, progress, cancel, done_befor
     ctx = multiprocessing.get_context("spawn")  # torch's threads do not survive fork
     counts = ctx.Array("l", n_chunks, lock=False)
     cancelled = ctx.Event()
-    pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=(counts, cancelled))
+    threads = thread_budget()  # detect_video's share for each process (chunk_threads)
+    initargs = (counts, cancelled, threads)
+    pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=initargs)
     try:
-        pending = {pool.submit(_detect_chunk, job): job[0] for job in jobs}
+        with children_budget(threads):  # the workers start inside submit: their BLAS reads this
+            pending = {pool.submit(_detect_chunk, job): job[0] for job in jobs}
         while pending:
             done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
             for future in done:

@@ -216,6 +216,7 @@ def capture(
     job.timings.update(solved.timings)
     job.warnings.extend(world_warnings(solved.extras))
     record = provenance(options, video, demo=calibrated_camera is not None)
+    record["threads"] = _threads_record(job.timings)
     motion = _motion(job, camera, frames, seen, solved, record, (people, chosen))
     return CaptureResult(
         motion, solved.template, camera, info, frames, solved.fit, job.timings, seen.silhouettes, solved.refinement,
@@ -276,6 +277,19 @@ def _observe(job: _Job, frames: range, inputs_key: str, detect_runner) -> tuple[
                 video, frames, progress=lambda d, n: job.progress("silhouettes", d, n), cancel=cancel
             )
     return people, chosen, frames, seen
+
+
+def _threads_record(timings: dict[str, float]) -> dict[str, int]:
+    """The thread counts a capture ran on (core/util/threads.py): its process's budget, and the
+    detection's processes and each one's network threads (the landmarks depend on these; absent
+    where the detections came from a checkpoint saved before they were recorded, or from files)."""
+    from ..util.threads import thread_budget
+
+    out = {"budget": thread_budget()}
+    if "threads" in timings:
+        processes = int(timings.get("processes", 1))
+        out |= {"detect_processes": processes, "detect_network_threads": int(timings["threads"])}
+    return out
 
 
 def _warn_frame_rate(job: _Job, frames: range, times: np.ndarray | None) -> None:

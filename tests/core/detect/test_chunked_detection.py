@@ -8,6 +8,7 @@ import pytest
 
 from challencap_blender.core.detect import detection
 from challencap_blender.core.detect.detection import DetectOptions, detect_video
+from challencap_blender.core.util.threads import scoped_budget
 
 pytestmark = pytest.mark.slow  # real video, mediapipe in spawned processes
 
@@ -34,19 +35,45 @@ def _gap(found, joints) -> float:
     return float(np.nanmedian(np.linalg.norm(found.keypoints - joints, axis=-1)[seen]))
 
 
-@pytest.mark.parametrize("side", [0, 640], ids=["as decoded", "shrunk"])
-def test_two_chunks_give_one_streams_keypoints_of_the_demo_clip(side, small_chunks, tmp_path):
-    """Also with the frames shrunk for the tracker (detect_max_side): the workers shrink them as
-    the one stream does (its first chunk is the one stream's exactly)."""
-    from support.looped_demo import assert_like_one_stream
-
+@pytest.fixture(scope="module")
+def looped(tmp_path_factory):
     from challencap_blender.core.pipeline.demo import looped_demo_clip
 
-    path = looped_demo_clip(tmp_path / "looped.mp4", FRAMES)  # forth and back: a continuous motion, real footage
-    one = detect_video(path, range(FRAMES), DetectOptions(input_max_side=side, workers=1))
-    two = detect_video(path, range(FRAMES), DetectOptions(input_max_side=side, workers=2))
+    # forth and back: a continuous motion, real footage
+    return looped_demo_clip(tmp_path_factory.mktemp("looped") / "looped.mp4", FRAMES)
+
+
+@pytest.mark.parametrize("side", [0, 640], ids=["as decoded", "shrunk"])
+def test_two_chunks_give_one_streams_keypoints_of_the_demo_clip(side, small_chunks, looped):
+    """Also with the frames shrunk for the tracker (detect_max_side): the workers shrink them as
+    the one stream does (its first chunk is the one stream's exactly, at the same thread count)."""
+    from support.looped_demo import assert_like_one_stream
+
+    with scoped_budget(2):  # each chunk on 1 thread of 2: the one stream too, so the first chunk is its bit for bit
+        with scoped_budget(detection.chunk_threads(2)):
+            one = detect_video(looped, range(FRAMES), DetectOptions(input_max_side=side, workers=1))
+        two = detect_video(looped, range(FRAMES), DetectOptions(input_max_side=side, workers=2))
     assert two.timings["chunks"] == 2 and one.timings["chunks"] == 1
+    assert two.timings["threads"] == one.timings["threads"] == 1
     assert_like_one_stream(one, two, first_chunk=60)
+
+
+def test_the_default_pass_is_deterministic_and_one_streams_at_its_thread_count(small_chunks, looped):
+    """On 2 cores the default (detect_workers 0) is 2 processes of 1 thread each (the thread
+    budget split, not 2 threads each on 2 cores): twice the same landmarks bit for bit, and
+    within 0.01 px median of one stream's on the same thread count. (At another thread count
+    the float sums differ and video mode's tracking carries that on: ~0.2 px median.)"""
+    with scoped_budget(2):
+        first = detect_video(looped, range(FRAMES), DetectOptions())
+        again = detect_video(looped, range(FRAMES), DetectOptions())
+        with scoped_budget(1):
+            one = detect_video(looped, range(FRAMES), DetectOptions(workers=1))
+    assert first.timings["processes"] == 2 and first.timings["threads"] == 1 and one.timings["threads"] == 1
+    np.testing.assert_array_equal(first.landmarks, again.landmarks)
+    np.testing.assert_array_equal(first.confidence, again.confidence)
+    seen = (first.landmarks[..., 2] > 0.5) & (one.landmarks[..., 2] > 0.5)
+    gap = np.linalg.norm(first.landmarks[..., :2] - one.landmarks[..., :2], axis=-1)[seen]
+    assert seen.mean() > 0.8 and np.median(gap) < 0.01, np.median(gap)
 
 
 @pytest.mark.parametrize("follow", ["far", "near", None])

@@ -1,7 +1,7 @@
 """Cancel reaches every long stage: once the cancel flag is up, each stage stops at its next
 check - within one unit of its work (a frame, an LM iteration, a HybridNet pass, a body-fit
 step) - raises CancelledError, and nothing after it runs. (The seconds that unit takes are measured
-in scripts/bench/speed.py, not asserted here.)"""
+in scripts/bench/stages.py, not asserted here.)"""
 
 import threading
 

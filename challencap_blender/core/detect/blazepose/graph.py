@@ -196,20 +196,23 @@ def refine_from_heatmap(points: np.ndarray, heatmap: np.ndarray) -> np.ndarray:
     """RefineLandmarksFromHeatmap (kernel 9, min confidence 0.5): (L, 2) normalized crop points,
     heatmap (64, 64, L) logits -> refined (L, 2): the sigmoid-weighted mean cell of the 9 x 9
     window around each point, where that window's peak is confident enough."""
-    hh, hw, _ = heatmap.shape
+    hh, hw, n = heatmap.shape
     out = points.copy()
     off = (HEATMAP_KERNEL - 1) // 2
     cols = (points[:, 0] * hw).astype(np.int64)  # C++ float -> int truncates towards zero
     rows = (points[:, 1] * hh).astype(np.int64)
-    for i in np.flatnonzero((cols >= 0) & (cols < hw) & (rows >= 0) & (rows < hh)):
-        r0, r1 = max(0, rows[i] - off), min(hh, rows[i] + off + 1)
-        c0, c1 = max(0, cols[i] - off), min(hw, cols[i] + off + 1)
-        conf = 1.0 / (1.0 + np.exp(-heatmap[r0:r1, c0:c1, i].astype(np.float32)))
-        total = conf.sum()
-        if conf.max() >= MIN_CONFIDENCE_TO_REFINE and total > 0:
-            rr, cc = np.mgrid[r0:r1, c0:c1]
-            out[i, 0] = (cc * conf).sum() / hw / total
-            out[i, 1] = (rr * conf).sum() / hh / total
+    inside = (cols >= 0) & (cols < hw) & (rows >= 0) & (rows < hh)
+    # every point's window at once (L, k, k), cells off the heatmap weighing nothing
+    r = rows[:, None] + np.arange(-off, off + 1)
+    c = cols[:, None] + np.arange(-off, off + 1)
+    on = ((r >= 0) & (r < hh))[:, :, None] & ((c >= 0) & (c < hw))[:, None, :]
+    logits = heatmap[r.clip(0, hh - 1)[:, :, None], c.clip(0, hw - 1)[:, None, :], np.arange(n)[:, None, None]]
+    conf = np.where(on, 1.0 / (1.0 + np.exp(-logits.astype(np.float32))), np.float32(0.0))
+    total = conf.sum(axis=(1, 2), dtype=np.float64)
+    use = inside & (conf.max(axis=(1, 2)) >= MIN_CONFIDENCE_TO_REFINE) & (total > 0)
+    if use.any():
+        out[use, 0] = (c[:, None, :] * conf).sum(axis=(1, 2))[use] / hw / total[use]
+        out[use, 1] = (r[:, :, None] * conf).sum(axis=(1, 2))[use] / hh / total[use]
     return out
 
 

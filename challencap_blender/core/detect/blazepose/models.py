@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 from ...util.paths import MODELS
+from ...util.threads import thread_budget
 
 MEDIAPIPE_WHEEL = "mediapipe==0.10.21"
 NPM_POSE = "@mediapipe/pose@0.5.1675469404"
@@ -75,26 +75,22 @@ def model_path(name: str, folder: Path = MODELS) -> Path:
     return path
 
 
-#: torch threads the networks always run on (a convolution's float sums depend on how many
-#: threads share it): so one stream, a chunk's process and a Ray task on one machine give the
-#: same detections bit for bit, whatever thread count their process was started with
-NETWORK_THREADS = max(1, min(os.cpu_count() or 1, 8))
-
-
 def run_network(network, batch: list, device: str) -> list:
     """The network on a batch of (H, W, C) float32 inputs -> its outputs as float32 numpy
-    arrays (N, ...), on NETWORK_THREADS threads (restored afterwards)."""
+    arrays (N, ...), on this process's thread budget (core/util/threads.py; torch's own count
+    restored afterwards): its float sums, so its outputs, depend on that count."""
     import numpy as np
     import torch
 
+    threads = thread_budget()
     before = torch.get_num_threads()
-    if before != NETWORK_THREADS:
-        torch.set_num_threads(NETWORK_THREADS)
+    if before != threads:
+        torch.set_num_threads(threads)
     try:
         x = torch.from_numpy(np.stack(batch)).to(device)
         return [o.float().cpu().numpy() for o in network(x)]
     finally:
-        if before != NETWORK_THREADS:
+        if before != threads:
             torch.set_num_threads(before)
 
 

@@ -15,6 +15,9 @@ SUPPORTED = {
     "CONV_2D", "DEPTHWISE_CONV_2D", "ADD", "PAD", "MAX_POOL_2D", "RESIZE_BILINEAR", "DEPTH_TO_SPACE",
     "RESHAPE", "CONCATENATION", "LOGISTIC", "MEAN", "FULLY_CONNECTED", "PRELU",
 }  # fmt: skip
+#: the memory layout of 4-D activations and weights: NCHW by shape, NHWC in memory (tflite's own
+#: order), where torch's CPU convolutions skip a reorder per call: 1.6-2x faster on BlazePose
+CHANNELS_LAST = torch.channels_last
 #: an NHWC axis -> the NCHW axis holding it
 _NCHW_AXIS = {0: 0, 1: 2, 2: 3, 3: 1}
 
@@ -56,6 +59,38 @@ class TfliteNetwork(torch.nn.Module):
         self._weights = {}  # per op index: prepared torch weights (NCHW layouts)
         for k, op in enumerate(graph.operators):
             self._weights[k] = self._prepare(op)
+        self._conv_pads = self._fold_pads()
+        self._skipped = {k for k, op in enumerate(graph.operators) if op.name == "PAD" and self._folded(op)}
+
+    def _fold_pads(self) -> dict[int, tuple[int, tuple[int, int]]]:
+        """Convolutions whose input is an explicit spatial zero PAD, symmetric on each axis and
+        read by 'valid' convolutions alone: op index -> (the PAD's input, the padding). The
+        convolution pads instead, and the padded copy is never made (a copy of the whole
+        activation: ~10 % of the landmark model's time)."""
+        readers: dict[int, list[int]] = {}
+        for k, op in enumerate(self.graph.operators):
+            for i in op.inputs:
+                readers.setdefault(i, []).append(k)
+        folded = {}
+        for op in self.graph.operators:
+            if op.name != "PAD" or op.outputs[0] in self.graph.outputs:
+                continue
+            p = self._const(op.inputs[1])
+            if p is None or p.numel() != 8:
+                continue
+            (n0, n1), (top, bottom), (left, right), (c0, c1) = p.reshape(4, 2).tolist()
+            users = [self.graph.operators[j] for j in readers.get(op.outputs[0], [])]
+            if (n0, n1, c0, c1) != (0, 0, 0, 0) or top != bottom or left != right or not users:
+                continue
+            if all(u.name in ("CONV_2D", "DEPTHWISE_CONV_2D") and u.options["padding"] == "valid"
+                   and u.inputs[0] == op.outputs[0] for u in users):  # fmt: skip
+                for j in readers[op.outputs[0]]:
+                    folded[j] = (op.inputs[0], (top, left))
+        return folded
+
+    def _folded(self, pad) -> bool:
+        return any(source_pad == pad.inputs[0] and self.graph.operators[j].inputs[0] == pad.outputs[0]
+                   for j, (source_pad, _) in self._conv_pads.items())  # fmt: skip
 
     @classmethod
     def from_file(cls, path) -> TfliteNetwork:
@@ -69,9 +104,9 @@ class TfliteNetwork(torch.nn.Module):
         w = self._const(op.inputs[1]) if len(op.inputs) > 1 else None
         b = self._const(op.inputs[2]) if len(op.inputs) > 2 else None
         if op.name == "CONV_2D":
-            return (w.permute(0, 3, 1, 2).contiguous(), b)  # OHWI -> OIHW
+            return (w.permute(0, 3, 1, 2).contiguous(memory_format=CHANNELS_LAST), b)  # OHWI -> OIHW
         if op.name == "DEPTHWISE_CONV_2D":
-            return (w.permute(3, 0, 1, 2).contiguous(), b)  # 1HW(C*M) -> (C*M)1HW
+            return (w.permute(3, 0, 1, 2).contiguous(memory_format=CHANNELS_LAST), b)  # 1HW(C*M) -> (C*M)1HW
         if op.name == "PRELU":
             return (w.reshape(-1, 1, 1) if w.dim() == 3 else w,)  # (1, 1, C) -> (C, 1, 1)
         if op.name == "FULLY_CONNECTED":
@@ -89,12 +124,15 @@ class TfliteNetwork(torch.nn.Module):
         return F.pad(x, (left, right, top, bottom), value=fill)
 
     def _run(self, k: int, op, values: dict[int, torch.Tensor]) -> torch.Tensor:  # noqa: C901, PLR0911, PLR0912
-        x = values[op.inputs[0]]
+        x = values.get(op.inputs[0])  # None: a folded PAD's output (_fold_pads)
         opts = op.options
         if op.name in ("CONV_2D", "DEPTHWISE_CONV_2D"):
             w, b = self._weights[k]
             padding = 0
-            if opts["padding"] == "same":
+            if k in self._conv_pads:  # its PAD folded in (_fold_pads)
+                source, padding = self._conv_pads[k]
+                x = values[source]
+            elif opts["padding"] == "same":
                 stride, dilation = opts["stride"], opts["dilation"]
                 pads = [_same_pads(x.shape[2 + a], w.shape[2 + a], stride[a], dilation[a]) for a in (0, 1)]
                 if all(p[0] == p[1] for p in pads):  # symmetric: let the convolution pad
@@ -162,9 +200,10 @@ class TfliteNetwork(torch.nn.Module):
     @torch.inference_mode()
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
         x = images.permute(0, 3, 1, 2) if images.dim() == 4 else images
-        values = {self.graph.inputs[0]: x.contiguous()}
+        values = {self.graph.inputs[0]: x.contiguous(memory_format=CHANNELS_LAST) if x.dim() == 4 else x.contiguous()}
         for k, op in enumerate(self.graph.operators):
-            values[op.outputs[0]] = self._run(k, op, values)
+            if k not in self._skipped:
+                values[op.outputs[0]] = self._run(k, op, values)
         return [_to_nhwc(values[i]) for i in self.graph.outputs]
 
     def _apply(self, fn, recurse=True):  # .to(device) moves the op weights and folded constants

@@ -118,25 +118,25 @@ def densify(values: np.ndarray, shape: tuple[int, ...], sparsity) -> np.ndarray:
         raise NotImplementedError("tflite: block-sparse tensors are not supported")
     dense = np.zeros(shape, values.dtype)
     metas = [sparsity.DimMetadata(i) for i in range(sparsity.DimMetadataLength())]
-    # walk the traversal order level by level: each level holds (position, coordinates so far)
-    level = [(0, ())]
-    for depth, meta in enumerate(metas):
-        nxt = []
+    # walk the traversal order level by level, vectorized: each level holds every stored
+    # element's position in the next level's storage and its coordinates so far (n, depth)
+    pos, coords = np.zeros(1, np.int64), np.zeros((1, 0), np.int64)
+    for meta in metas:
         if meta.Format() == 0:  # DENSE
             size = meta.DenseSize()
-            for pos, coords in level:
-                nxt.extend((pos * size + i, (*coords, i)) for i in range(size))
+            inner = np.tile(np.arange(size), len(pos))
+            pos = (pos[:, None] * size + np.arange(size)).ravel()
+            coords = np.column_stack([np.repeat(coords, size, axis=0), inner])
         else:  # SPARSE_CSR
             segments, indices = _index_vector(meta, "Segments"), _index_vector(meta, "Indices")
-            for pos, coords in level:
-                nxt.extend((k, (*coords, int(indices[k]))) for k in range(segments[pos], segments[pos + 1]))
-        level = nxt
-        del depth
-    for pos, coords in level:
-        index = [0] * len(shape)
-        for dim, c in zip(order, coords, strict=True):
-            index[dim] = c
-        dense[tuple(index)] = values[pos]
+            counts = segments[pos + 1] - segments[pos]
+            first = np.repeat(segments[pos] - (np.cumsum(counts) - counts), counts)
+            pos = np.arange(int(counts.sum())) + first
+            coords = np.column_stack([np.repeat(coords, counts, axis=0), indices[pos]])
+    index = [None] * len(shape)
+    for depth, dim in enumerate(order):
+        index[dim] = coords[:, depth]
+    dense[tuple(index)] = values[pos]
     return dense
 
 
