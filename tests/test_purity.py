@@ -142,7 +142,7 @@ def test_pure_packages_import_without_blender():
 #: mediapipe is only a test oracle (tests/core/detect/blazepose): no module of the package, nor any
 #: script a user or the build runs, imports it; only the benchmarks that measure us against it do
 ORACLE_ONLY = {"mediapipe"}
-ORACLE_BENCHMARKS = {"blazepose_parity.py", "detection_runtime.py"}
+ORACLE_BENCHMARKS = {"blazepose_parity.py", "detection_runtime.py", "speed.py"}
 
 
 def test_no_code_path_imports_mediapipe():

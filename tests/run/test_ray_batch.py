@@ -121,7 +121,11 @@ def test_a_long_takes_detection_chunks_run_as_ray_tasks_and_match_one_stream(clu
             ran.append(job[0])
             yield job, result
 
-    one = detection.detect_video(path, range(120), detection.DetectOptions(workers=1))
-    two = detection.detect_video(path, range(120), detection.DetectOptions(workers=2), runner=runner)
+    from challencap_blender.core.util.threads import scoped_budget
+
+    with scoped_budget(2):  # each chunk's task on 1 thread of 2: the one stream too (the float sums depend on it)
+        with scoped_budget(detection.chunk_threads(2)):
+            one = detection.detect_video(path, range(120), detection.DetectOptions(workers=1))
+        two = detection.detect_video(path, range(120), detection.DetectOptions(workers=2), runner=runner)
     assert sorted(ran) == [0, 1] and two.timings["chunks"] == 2
     assert_like_one_stream(one, two, first_chunk=60)

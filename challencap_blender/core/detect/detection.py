@@ -26,8 +26,8 @@ import numpy as np
 from ..model.landmarks import NUM_LANDMARKS
 from ..model.skeleton import NUM_JOINTS
 from ..util.digest import digest
-from ..util.progress import CancelFn, CancelledError, ProgressFn, check_cancel, no_progress
-from ..util.threads import children_budget, scoped_budget, set_thread_budget, share, thread_budget
+from ..util.progress import CancelFn, ProgressFn, check_cancel, no_progress
+from ..util.threads import scoped_budget, share, thread_budget
 from ..util.windows import Block, blocks
 from .blazepose.models import DEFAULT_POSE_MODEL
 from .fingers import NUM_HAND_LANDMARKS, HandDetector
@@ -396,15 +396,7 @@ def detect_resumable(
     return _concat([done, _subset(rest, slice(n, None))], dict(rest.timings))
 
 
-_shared: dict = {}  # in a worker process: its progress counters and the cancel flag
-
-
-def _init_worker(counts, cancelled, threads: int) -> None:
-    _shared["counts"], _shared["cancelled"] = counts, cancelled
-    set_thread_budget(threads)  # its BLAS already has it from the environment (children_budget)
-
-
-def _detect_chunk(job: tuple) -> Detections:
+def detect_chunk(job: tuple) -> Detections:
     """One chunk in a worker process or a cluster's task: (index, video, video frame range,
     DetectOptions, whether to look for the subject near its box first, Checkpoints or None, the
     chunk's name, its key, its network threads: chunk_threads)."""
@@ -414,7 +406,9 @@ def _detect_chunk(job: tuple) -> Detections:
 
 
 def _detect_chunk_here(index, video, frames, settings, near, checkpoints, name, key) -> Detections:
-    counts, cancelled = _shared.get("counts"), _shared.get("cancelled")
+    from .workers import shared
+
+    counts, cancelled = shared.get("counts"), shared.get("cancelled")
 
     def progress(_stage, done, _total):
         if counts is not None:
@@ -446,7 +440,7 @@ def _nearest_person(video: Path, frame: int, box: np.ndarray) -> np.ndarray | No
     return boxes[int(np.argmax(score))]
 
 
-def detect_video(
+def detect_video(  # noqa: PLR0913 (the pass, its reporting, its checkpoints and where it runs)
     video: Path,
     frames: range,
     settings: DetectOptions | None = None,
@@ -455,12 +449,14 @@ def detect_video(
     checkpoints=None,
     key: str = "",
     runner=None,
+    pool=None,
 ) -> Detections:
     """detect_keypoints for a whole clip, in ``settings.workers`` processes over overlapping
     chunks (module docstring; 0 = auto_workers, 1 = in this process); the result matches one
     stream's within the tracker's float noise. ``runner(fn, jobs)``, where given, runs the chunks instead
     of this machine's processes (a cluster's tasks: batch.py's Ray engine): it calls ``fn(job)``
-    for each job, anywhere, and yields (job, result) as each finishes. ``checkpoints``
+    for each job, anywhere, and yields (job, result) as each finishes. ``pool``: processes
+    started ahead for the chunks (core.detect.workers.WorkerPool.start; the caller closes it). ``checkpoints``
     (core/io/checkpoints.Checkpoints) keeps each finished chunk under ``key`` + the chunk, and a
     resumed run takes those back instead of detecting them.
     ``timings``: one stream's 'decode', 'detect' (and 'hands'); for several chunks 'detect' the
@@ -473,15 +469,15 @@ def detect_video(
     threads = chunk_threads(n_workers)
     with scoped_budget(threads):
         found = _detect_chunked(video, frames, settings, (progress, cancel), checkpoints, digest(key, threads),
-                                runner, n_workers)  # fmt: skip
+                                (runner, pool), n_workers)  # fmt: skip
     found.timings |= {"threads": float(threads), "processes": float(n_workers)}
     return found
 
 
-def _detect_chunked(video, frames, settings, report, checkpoints, key, runner, n_workers) -> Detections:
+def _detect_chunked(video, frames, settings, report, checkpoints, key, where, n_workers) -> Detections:
     """detect_video's pass, on this process's budget of chunk_threads(n_workers) threads;
-    ``report``: (progress, cancel)."""
-    progress, cancel = report
+    ``report``: (progress, cancel); ``where``: (runner, pool)."""
+    (progress, cancel), (runner, pool) = report, where
     count = len(frames)
     chunks = plan_chunks(count, n_workers, CHUNK_FRAMES, WARMUP_FRAMES)
     pass_ = _ChunkedPass(video, frames, settings, chunks, cancel, checkpoints, key)
@@ -489,13 +485,13 @@ def _detect_chunked(video, frames, settings, report, checkpoints, key, runner, n
     wall = time.perf_counter()
     total = sum(len(pass_.video_range(c)) for c in chunks)
     done_before = sum(len(pass_.video_range(chunks[i])) for i in pass_.results)
-    # _detect_chunk's jobs (a chunk after the first looks for the chosen person near their box first)
+    # detect_chunk's jobs (a chunk after the first looks for the chosen person near their box first)
     jobs = [(i, video, pass_.video_range(chunks[i]), settings, chunks[i].first > 0, checkpoints,
              chunk_name(chunks[i]), pass_.keys[i], thread_budget()) for i in todo]  # fmt: skip
     if runner is not None and n_workers > 1 and len(todo) > 1:
         offset = done_before
         remote = [(*job[:5], None, *job[6:]) for job in jobs]  # a cluster's task may not see this disk
-        for job, d in runner(_detect_chunk, remote):
+        for job, d in runner(detect_chunk, remote):
             pass_.finished(job[0], d)
             offset += len(pass_.video_range(chunks[job[0]]))
             progress("detect", offset, total)
@@ -503,7 +499,10 @@ def _detect_chunked(video, frames, settings, report, checkpoints, key, runner, n
     elif n_workers == 1 or len(todo) <= 1:
         pass_.in_this_process(todo, lambda done: progress("detect", done_before + done, total))
     else:
-        _detect_in_processes(jobs, len(chunks), n_workers, progress, cancel, done_before, total, pass_.finished)
+        from .workers import detect_in_processes
+
+        detect_in_processes(jobs, len(chunks), n_workers, (progress, cancel), done_before, total, pass_.finished,
+                            pool)  # fmt: skip
     parts, redetected = pass_.stitched()
     progress("detect", total, total)
     timings = {"decode": 0.0, "detect": time.perf_counter() - wall}  # several chunks: wall time, decode inside
@@ -575,33 +574,3 @@ class _ChunkedPass:
                 d = _subset(d, slice(n, None))
             parts.append(d)
         return parts, redetected
-
-
-def _detect_in_processes(jobs, n_chunks, n_workers, progress, cancel, done_before, total, finished) -> None:
-    """Run the chunks' ``jobs`` (_detect_chunk's) in ``n_workers`` spawned processes, reporting
-    their summed progress and checking ``cancel`` every 0.2 s (a cancel stops every process:
-    CancelledError); ``finished(index, detections)`` as each chunk ends."""
-    import multiprocessing
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-    ctx = multiprocessing.get_context("spawn")  # torch's threads do not survive fork
-    counts = ctx.Array("l", n_chunks, lock=False)
-    cancelled = ctx.Event()
-    threads = thread_budget()  # detect_video's share for each process (chunk_threads)
-    initargs = (counts, cancelled, threads)
-    pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=initargs)
-    try:
-        with children_budget(threads):  # the workers start inside submit: their BLAS reads this
-            pending = {pool.submit(_detect_chunk, job): job[0] for job in jobs}
-        while pending:
-            done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            for future in done:
-                finished(pending.pop(future), future.result())
-            progress("detect", done_before + sum(counts[job[0]] for job in jobs), total)
-            try:
-                check_cancel(cancel)
-            except CancelledError:
-                cancelled.set()
-                raise
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)

@@ -22,6 +22,7 @@ from ..detect.observations import Observations, score_detections
 from ..detect.people import identity_switches
 from ..detect.silhouette import Silhouettes, masks_from_background
 from ..detect.video import VideoInfo, iter_frames, parse_frame_range, probe
+from ..detect.workers import WorkerPool
 from ..fit.options import FitResult
 from ..io.detections import RefineInputs
 from ..io.motion import Motion
@@ -137,6 +138,8 @@ def preflight(options: CaptureOptions) -> None:
             from ..hybridnet.network import read_weights
 
             read_weights(options.hybridnet.weights)  # data only: a crafted file is refused before it runs
+    if options.template != "anny" and not Path(options.template).exists():  # resolved after detection
+        raise FileNotFoundError(f"template {options.template!r}: no such file (use 'anny' for the default body)")
     if options.keypoints_dir is not None and not Path(options.keypoints_dir).is_dir():
         raise FileNotFoundError(f"keypoint folder {options.keypoints_dir}: no such folder")
     if options.hands and options.keypoints_dir is not None:
@@ -200,12 +203,17 @@ def capture(
     preflight(options)
     check_cancel(cancel)
     job = _Job(video, info, options, progress or no_progress, cancel, checkpoints)
+    video_key = _video_key(video, frames)
+    # the body's model loads (anny's import and build: seconds) while the video is detected
+    warming = _warm_body() if not isinstance(template, Template) and options.template == "anny" else None
+    people, chosen, frames, seen = _observe(job, frames, video_key, detect_runner)
     with timed(job.timings, "template"):
+        if warming is not None:
+            warming.join()
         if not isinstance(template, Template):
             template = (template or default_body(options))(options.template)
     check_cancel(cancel)
-    inputs_key = _inputs_key(video, frames, template)  # the checkpoints' common part (the body hashed once)
-    people, chosen, frames, seen = _observe(job, frames, inputs_key, detect_runner)
+    inputs_key = _inputs_key(video_key, template)  # the solving checkpoints' common part (the body hashed once)
     if options.feet_on_ground and options.world.image_lines:
         with timed(job.timings, "scene lines"):
             seen.image_up = background_vertical(video, frames, camera, seen.keypoints, seen.confidence)
@@ -231,32 +239,19 @@ def _observe(job: _Job, frames: range, inputs_key: str, detect_runner) -> tuple[
     video, options, cancel = job.video, job.options, job.cancel
     want_masks = options.silhouettes and "refine" in options.stages
     calibrated = options.confidence == "calibrated" and not options.keypoints_dir
-    with timed(job.timings, "people"):
-        job.progress("people", 0, 1)
-        people, chosen = find_subject(video, frames, job.info, options.person, options.keypoints_dir)
-        job.progress("people", 1, 1)
-    check_cancel(cancel)
-    # one person: BlazePose's own whole-frame tracking; several: follow the chosen one's crop
-    subject_box = people[chosen].box if people and (len(people) > 1 or options.person != "largest") else None
-    if options.keypoints_dir:
-        with timed(job.timings, "keypoints"):
-            keypoints, visibility = load_openpose(options.keypoints_dir, frames, subject_box)
-        found = Detections(keypoints, visibility, None, None, {})
-    else:
-        settings = DetectOptions(
-            want_masks or calibrated,
-            options.hands,
-            subject_box,
-            options.detect_max_side,
-            options.detect_workers,
-            options.pose_model,
-        )
-        key = digest(inputs_key, want_masks or calibrated, options.hands, subject_box, options.detect_max_side)
-        if options.pose_model != "full":  # keys of Full detections stay those resumable captures have
-            key = digest(key, options.pose_model)
-        found = detect_video(video, frames, settings, job.progress, cancel, job.checkpoints, key, detect_runner)
-        job.timings.update(found.timings)
-        frames = frames[: len(found.keypoints)]
+    # a long clip's detection processes start now, loading their networks during the person scan
+    pool = None if options.keypoints_dir or detect_runner else WorkerPool.start(len(frames), _detect_options(options))
+    try:
+        with timed(job.timings, "people"):
+            job.progress("people", 0, 1)
+            people, chosen = find_subject(video, frames, job.info, options.person, options.keypoints_dir)
+            job.progress("people", 1, 1)
+        check_cancel(cancel)
+        found = _detect(job, frames, inputs_key, detect_runner, (people, chosen), pool)
+    finally:
+        if pool is not None:
+            pool.close()
+    frames = frames[: len(found.keypoints)]
     check_cancel(cancel)
     if not (found.confidence > 0).any():
         from ..fit.monocular import NobodyToFitError
@@ -277,6 +272,36 @@ def _observe(job: _Job, frames: range, inputs_key: str, detect_runner) -> tuple[
                 video, frames, progress=lambda d, n: job.progress("silhouettes", d, n), cancel=cancel
             )
     return people, chosen, frames, seen
+
+
+def _detect_options(options: CaptureOptions, subject_box: np.ndarray | None = None) -> DetectOptions:
+    """The detection pass's settings for a capture's ``options``."""
+    want_masks = options.silhouettes and "refine" in options.stages
+    calibrated = options.confidence == "calibrated" and not options.keypoints_dir
+    return DetectOptions(
+        want_masks or calibrated, options.hands, subject_box, options.detect_max_side, options.detect_workers,
+        options.pose_model,
+    )  # fmt: skip
+
+
+def _detect(job: _Job, frames: range, inputs_key: str, detect_runner, subject, pool) -> Detections:
+    """The keypoints of ``frames``: from the OpenPose folder, or BlazePose following the person
+    ``subject`` = (people, chosen) names, in ``pool``'s processes where it has them."""
+    video, options, cancel = job.video, job.options, job.cancel
+    people, chosen = subject
+    # one person: BlazePose's own whole-frame tracking; several: follow the chosen one's crop
+    subject_box = people[chosen].box if people and (len(people) > 1 or options.person != "largest") else None
+    if options.keypoints_dir:
+        with timed(job.timings, "keypoints"):
+            keypoints, visibility = load_openpose(options.keypoints_dir, frames, subject_box)
+        return Detections(keypoints, visibility, None, None, {})
+    settings = _detect_options(options, subject_box)
+    key = digest(inputs_key, settings.segmentation, options.hands, subject_box, options.detect_max_side)
+    if options.pose_model != "full":  # keys of Full detections stay those resumable captures have
+        key = digest(key, options.pose_model)
+    found = detect_video(video, frames, settings, job.progress, cancel, job.checkpoints, key, detect_runner, pool)
+    job.timings.update(found.timings)
+    return found
 
 
 def _threads_record(timings: dict[str, float]) -> dict[str, int]:
@@ -365,14 +390,36 @@ def _motion(job: _Job, camera: Camera, frames: range, seen: Observations, solved
     return motion
 
 
-def _inputs_key(video: Path, frames: range, template: Template) -> str:
-    """The checkpoints' digest of what every stage depends on: the video file, the frames, the
-    package version and the body the capture starts from."""
+def _video_key(video: Path, frames: range) -> str:
+    """The checkpoints' digest of what every stage depends on: the video file, the frames and
+    the package version (the detection depends on nothing more of the capture's inputs)."""
     from ..._version import __version__
     from ..util.digest import video_fingerprint
 
-    body = digest(template.vertices, template.joints, template.name, template.phenotype)
-    return digest(video_fingerprint(video), [frames.start, frames.stop, frames.step], __version__, body)
+    return digest(video_fingerprint(video), [frames.start, frames.stop, frames.step], __version__)
+
+
+def _inputs_key(video_key: str, template: Template) -> str:
+    """What the solving stages depend on: the video's key and the body the capture starts from."""
+    return digest(video_key, digest(template.vertices, template.joints, template.name, template.phenotype))
+
+
+def _warm_body():
+    """A started thread that builds the default body's model (anny's import and construction, a
+    few seconds on one core that the detection, waiting on its processes or on torch, leaves
+    idle); anny_template then finds it built. A failure here is left for the real call to say."""
+    import contextlib
+    import threading
+
+    from ..model.body import anny_model
+
+    def build():
+        with contextlib.suppress(Exception):  # the same call on the main thread reports it
+            anny_model()
+
+    thread = threading.Thread(target=build, name="challencap-body", daemon=True)
+    thread.start()
+    return thread
 
 
 def _solve_options_key(options: CaptureOptions) -> dict:

@@ -263,8 +263,8 @@ class CaptureOptions(OptionGroup):
     )
     detect_workers: int = option(
         0,
-        help="processes for the detection pass over overlapping chunks: 0 = one per core (up to 4) for clips of "
-        "300 frames or more, 1 = one stream (core/detect/detection.py)",
+        help="processes for the detection pass over overlapping chunks, each on its share of the cores' threads: "
+        "0 = one per core (up to 4) for clips of 300 frames or more, 1 = one stream (core/detect/detection.py)",
         min=0,
         max=32,
         advanced=True,

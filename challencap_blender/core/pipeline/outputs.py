@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ import numpy as np
 from ..detect.video import iter_frames
 from ..io.detections import REFINE_INPUTS
 from ..util.files import atomic_write
+from ..util.pipelining import prefetched
 from ..util.progress import CancelFn, ProgressFn, check_cancel, no_progress
 from .capture import CaptureResult
 
@@ -52,20 +54,22 @@ def write_outputs(
     writer = None
     try:
         progress("overlay", 0, T)
-        for t, (index, frame) in enumerate(iter_frames(result.video.path, result.frames, rgb=False)):
-            if t >= T:
-                break
-            check_cancel(cancel)
-            drawn = draw_skeleton(
-                frame, joints_px[t], motion.keypoints2d[t], motion.keypoints_conf[t], label=f"frame {index}"
-            )
-            small = fit_within(drawn, overlay_max_side)
-            if writer is None:
-                writer = VideoWriter(out / "overlay.mp4", motion.fps, (small.shape[1], small.shape[0]))
-            writer.write(small)
-            if t in sheet_at:
-                tiles.append(small)
-            progress("overlay", t + 1, T)
+        decoded = prefetched(iter_frames(result.video.path, result.frames, rgb=False))  # decoding runs ahead
+        with contextlib.closing(decoded):
+            for t, (index, frame) in enumerate(decoded):
+                if t >= T:
+                    break
+                check_cancel(cancel)
+                drawn = draw_skeleton(
+                    frame, joints_px[t], motion.keypoints2d[t], motion.keypoints_conf[t], label=f"frame {index}"
+                )
+                small = fit_within(drawn, overlay_max_side, fast=True)
+                if writer is None:
+                    writer = VideoWriter(out / "overlay.mp4", motion.fps, (small.shape[1], small.shape[0]))
+                writer.write(small)
+                if t in sheet_at:
+                    tiles.append(small)
+                progress("overlay", t + 1, T)
         if writer is None:
             raise ValueError("no frames to draw")
         if "contacts" in motion.extras and "ground_plane" in motion.extras:

@@ -83,10 +83,14 @@ def contact_sheet(tiles: list[np.ndarray], columns: int = 4, tile_height: int = 
 
 class VideoWriter:
     """An mp4 writer (OpenCV, mp4v) that writes to ``files.part_path(path)`` and renames on close,
-    so a crash or cancel never leaves a truncated file under the final name."""
+    so a crash or cancel never leaves a truncated file under the final name. Frames are encoded
+    in a background thread a few frames behind ``write`` (the encoder releases the GIL: drawing
+    the next frame overlaps encoding this one)."""
 
     def __init__(self, path: str | Path, fps: float, size: tuple[int, int]):
         import cv2
+
+        from ..util.pipelining import Behind
 
         self.path = Path(path)
         self.tmp = part_path(self.path)
@@ -94,16 +98,23 @@ class VideoWriter:
         if not self._writer.isOpened():
             raise OSError(f"cannot write video {self.tmp}")
         self.size = size
+        self._behind = Behind(self._writer.write)
 
     def write(self, frame_bgr: np.ndarray) -> None:
         import cv2
 
         if (frame_bgr.shape[1], frame_bgr.shape[0]) != self.size:
             frame_bgr = cv2.resize(frame_bgr, self.size, interpolation=cv2.INTER_AREA)
-        self._writer.write(frame_bgr)
+        self._behind.put(frame_bgr)
 
     def close(self, keep: bool = True) -> None:
-        self._writer.release()
+        try:
+            if keep:
+                self._behind.finish()
+            else:
+                self._behind.abandon()
+        finally:
+            self._writer.release()
         if keep:
             os.replace(self.tmp, self.path)
         else:
