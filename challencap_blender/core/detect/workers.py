@@ -22,9 +22,10 @@ def _init_worker(counts, cancelled, threads: int, pose_model: str = DEFAULT_POSE
 
 class WorkerPool:
     """The spawned processes a chunked pass runs in, with their shared progress counters and
-    cancel flag. Started ahead (``start``, as soon as a capture knows it will chunk), each
-    process imports the runtime and loads the networks while the capture does its other first
-    steps (the person scan), so the pass finds them ready; ``close`` ends them."""
+    cancel flag. The processes start at once, each on its share of the budget, importing the
+    runtime and loading the networks; started ahead (``start``, as soon as a capture knows it
+    will chunk) they do that during the capture's other first steps (the person scan), so the
+    pass finds them ready; ``close`` ends them."""
 
     def __init__(self, n_chunks: int, n_workers: int, threads: int, pose_model: str = DEFAULT_POSE_MODEL):
         import multiprocessing
@@ -36,6 +37,9 @@ class WorkerPool:
         self.cancelled = ctx.Event()
         initargs = (self.counts, self.cancelled, threads, pose_model)
         self.executor = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=initargs)
+        with children_budget(threads):  # a process starts inside submit: its BLAS reads this
+            for _ in range(n_workers):
+                self.executor.submit(int)  # each process starts now, loading its networks
 
     @classmethod
     def start(cls, count: int, settings: DetectOptions) -> WorkerPool | None:
@@ -44,11 +48,7 @@ class WorkerPool:
         n_workers = auto_workers(count, settings.workers)
         if n_workers <= 1:
             return None
-        pool = cls(len(plan_chunks(count, n_workers)), n_workers, chunk_threads(n_workers), settings.pose_model)
-        with children_budget(pool.threads):  # each process starts inside submit: its BLAS reads this
-            for _ in range(n_workers):
-                pool.executor.submit(int)
-        return pool
+        return cls(len(plan_chunks(count, n_workers)), n_workers, chunk_threads(n_workers), settings.pose_model)
 
     def fits(self, n_chunks: int, n_workers: int, threads: int) -> bool:
         return (self.n_chunks, self.n_workers, self.threads) == (n_chunks, n_workers, threads)
@@ -70,8 +70,7 @@ def detect_in_processes(jobs, n_chunks, n_workers, report, done_before, total, f
     if own:
         pool = WorkerPool(n_chunks, n_workers, threads)
     try:
-        with children_budget(threads):  # the workers start inside submit: their BLAS reads this
-            pending = {pool.executor.submit(detect_chunk, job): job[0] for job in jobs}
+        pending = {pool.executor.submit(detect_chunk, job): job[0] for job in jobs}
         while pending:
             done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
             for future in done:

@@ -60,6 +60,7 @@ class Behind:
 
     def __init__(self, consume: Callable[[T], None], depth: int = 4):
         self._consume, self._slots, self._error = consume, queue.Queue(maxsize=max(1, depth)), None
+        self._dropping = threading.Event()  # abandon(): what is queued is skipped
         self._thread = threading.Thread(target=self._run, name="challencap-behind", daemon=True)
         self._thread.start()
 
@@ -68,7 +69,7 @@ class Behind:
             item = self._slots.get()
             if item is _DONE:
                 return
-            if self._error is None:
+            if self._error is None and not self._dropping.is_set():
                 try:
                     self._consume(item)
                 except BaseException as exc:  # noqa: BLE001 (raised in the caller's thread)
@@ -90,7 +91,7 @@ class Behind:
         self._raise()
 
     def abandon(self) -> None:
-        self._error = self._error or RuntimeError("abandoned")  # the thread skips what is queued
+        self._dropping.set()
         if self._thread.is_alive():
             self._slots.put(_DONE)
             self._thread.join()

@@ -109,16 +109,13 @@ def _apply(threads: int) -> None:
 @contextlib.contextmanager
 def scoped_budget(threads: int) -> Iterator[int]:
     """This process's budget is ``threads`` inside the block (a chunk of a chunked pass run
-    here, at the thread count its siblings run at elsewhere), the one before after it."""
+    here, at the thread count its siblings run at elsewhere); the budget and the environment
+    before it are back after it (a user's own OMP_NUM_THREADS included)."""
     global _budget
     before = _budget
-    try:
-        yield set_thread_budget(threads)
-    finally:
-        if before is None:
-            _budget = None
-            for key in child_environment(threads):
-                os.environ.pop(key, None)
+    with children_budget(threads):
+        try:
+            yield set_thread_budget(threads)
+        finally:
+            _budget = before
             _apply(thread_budget())
-        else:
-            set_thread_budget(before)

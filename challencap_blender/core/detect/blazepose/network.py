@@ -59,20 +59,19 @@ class TfliteNetwork(torch.nn.Module):
         self._weights = {}  # per op index: prepared torch weights (NCHW layouts)
         for k, op in enumerate(graph.operators):
             self._weights[k] = self._prepare(op)
-        self._conv_pads = self._fold_pads()
-        self._skipped = {k for k, op in enumerate(graph.operators) if op.name == "PAD" and self._folded(op)}
+        self._conv_pads, self._skipped = self._fold_pads()
 
-    def _fold_pads(self) -> dict[int, tuple[int, tuple[int, int]]]:
-        """Convolutions whose input is an explicit spatial zero PAD, symmetric on each axis and
-        read by 'valid' convolutions alone: op index -> (the PAD's input, the padding). The
-        convolution pads instead, and the padded copy is never made (a copy of the whole
-        activation: ~10 % of the landmark model's time)."""
+    def _fold_pads(self) -> tuple[dict[int, tuple[int, tuple[int, int]]], set[int]]:
+        """Explicit spatial zero PADs, symmetric on each axis and read by 'valid' convolutions
+        alone, folded into those convolutions: ({convolution's op index: (the PAD's input, the
+        padding)}, the PADs' op indices, never run). The convolution pads instead, and the padded
+        copy is never made (a copy of the whole activation: ~10 % of the landmark model's time)."""
         readers: dict[int, list[int]] = {}
         for k, op in enumerate(self.graph.operators):
             for i in op.inputs:
                 readers.setdefault(i, []).append(k)
-        folded = {}
-        for op in self.graph.operators:
+        folded, skipped = {}, set()
+        for index, op in enumerate(self.graph.operators):
             if op.name != "PAD" or op.outputs[0] in self.graph.outputs:
                 continue
             p = self._const(op.inputs[1])
@@ -86,11 +85,8 @@ class TfliteNetwork(torch.nn.Module):
                    and u.inputs[0] == op.outputs[0] for u in users):  # fmt: skip
                 for j in readers[op.outputs[0]]:
                     folded[j] = (op.inputs[0], (top, left))
-        return folded
-
-    def _folded(self, pad) -> bool:
-        return any(source_pad == pad.inputs[0] and self.graph.operators[j].inputs[0] == pad.outputs[0]
-                   for j, (source_pad, _) in self._conv_pads.items())  # fmt: skip
+                skipped.add(index)
+        return folded, skipped
 
     @classmethod
     def from_file(cls, path) -> TfliteNetwork:
