@@ -80,9 +80,9 @@ def test_chunks_cover_every_frame_once_with_a_warm_up_before_each_but_the_first(
 def test_short_clips_stay_in_one_stream(monkeypatch):
     assert auto_workers(detection.PARALLEL_MIN_FRAMES - 1, 8) == 1
     assert auto_workers(10_000, 3) == 3
-    monkeypatch.setattr(detection.os, "cpu_count", lambda: 16)
+    monkeypatch.setattr(detection, "thread_budget", lambda: 16)
     assert auto_workers(10_000) == detection.MAX_AUTO_WORKERS
-    monkeypatch.setattr(detection.os, "cpu_count", lambda: None)
+    monkeypatch.setattr(detection, "thread_budget", lambda: 1)  # a budget of one core: one stream
     assert auto_workers(10_000) == 1
 
 

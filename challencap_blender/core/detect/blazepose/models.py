@@ -10,7 +10,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ...util.paths import MODELS
-from ...util.threads import thread_budget
 
 MEDIAPIPE_WHEEL = "mediapipe==0.10.21"
 NPM_POSE = "@mediapipe/pose@0.5.1675469404"
@@ -81,6 +80,8 @@ def run_network(network, batch: list, device: str) -> list:
     restored afterwards): its float sums, so its outputs, depend on that count."""
     import numpy as np
     import torch
+
+    from ...util.threads import thread_budget  # here: scripts/fetch_models.py imports this module bare
 
     threads = thread_budget()
     before = torch.get_num_threads()
