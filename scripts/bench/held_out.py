@@ -68,6 +68,26 @@ def fitted_share(motion_path: Path) -> float:
     return 100 * float(np.mean(Motion.load(motion_path).extras["fitted"]))
 
 
+def turned_share(take: Path, motion_path: Path, stage: str) -> float:
+    """The share (%) of all the take's frames, fitted or bridged, on which ``stage``'s body is
+    turned more than 90 degrees from the truth's (metrics.body_turn: upside down where the truth
+    is upright, facing away where it faces the camera)."""
+    from challencap_blender.core.io.motion import Motion
+    from challencap_blender.core.io.truth import load_truth
+    from challencap_blender.core.model.metrics import body_turn
+    from scripts.bench.score_capture import stage_motions
+
+    truth = load_truth(take / "truth.npz")["joints3d_cam"]
+    motion = Motion.load(motion_path)
+    frames = np.asarray(motion.frame_indices)
+    keep = frames < len(truth)
+    joints = stage_motions(motion)[stage][keep]
+    return 100 * float(np.mean(body_turn(joints, truth[frames[keep]]) > np.pi / 2))
+
+
+STAGE_OF = {"initial fit": "initial fit", "final": "+ robust optimization (final)"}
+
+
 def main() -> None:
     from challencap_blender.training.dataset import take_specs
     from challencap_blender.training.train import DEFAULT_CONFIG, load_config
@@ -84,14 +104,14 @@ def main() -> None:
         sources[f"today ({args.baseline[:7]})"] = baseline_tree(args.baseline, args.out)
     specs = take_specs("test", load_config(DEFAULT_CONFIG).data)[:: args.every]
     takes = [film_take(s, b, args.out / "takes" / f"{s.clip}-{i:02d}") for i, (s, b) in enumerate(specs)]
-    columns = [*COLUMNS, "frames fitted (%)"]
+    columns = [*COLUMNS, "frames fitted (%)", "body turned > 90° (%)"]
     per_take = results.table("held-out rendered takes, each", ["take", "code", "method", *columns])
     means: dict[tuple[str, str], list[list[float]]] = {}
     captured = {}
     for code, tree in sources.items():
         for take in takes:
             try:
-                captured[code, take] = capture(take, args.out / code.split(" ")[0] / take.name, [], tree)
+                captured[code, take] = capture(take, args.out / "captures" / tree.name / take.name, [], tree)
             except subprocess.CalledProcessError as exc:  # capture said why in one line (no person seen...)
                 reason = exc.stderr.decode(errors="replace").strip().splitlines()[-1]
                 results.note(f"{take.name} ({code}): {reason}")
@@ -100,15 +120,24 @@ def main() -> None:
         for take in scored:
             motion = captured[code, take]
             share = fitted_share(motion)
+            clip = take.name.rsplit("-", 1)[0]
             for stage, row in take_rows(take, motion, peer=code == "ours").items():
                 method = "mediapipe world landmarks" if stage == "mediapipe" else stage
-                per_take.add(take.name, "-" if stage == "mediapipe" else code, method, *row, share)
-                means.setdefault(("-" if stage == "mediapipe" else code, method), []).append([*row, share])
+                turned = turned_share(take, motion, STAGE_OF[stage]) if stage in STAGE_OF else float("nan")
+                per_take.add(take.name, "-" if stage == "mediapipe" else code, method, *row, share, turned)
+                for group in ("all", clip):
+                    key = (group, "-" if stage == "mediapipe" else code, method)
+                    means.setdefault(key, []).append([*row, share, turned])
     title = f"held-out rendered takes (mean over the {len(scored)} of {len(takes)} takes every code captured)"
     mean = results.table(title, ["code", "method", *columns])
-    for (code, method), rows in means.items():
-        mean.add(code, method, *column_means(rows))
+    by_clip = results.table("held-out rendered takes, mean per clip", ["clip", "code", "method", *columns])
+    for (group, code, method), rows in means.items():
+        if group == "all":
+            mean.add(code, method, *column_means(rows))
+        else:
+            by_clip.add(group, code, method, *column_means(rows))
     mean.print()
+    by_clip.print()
     per_take.print()
     results.write()
 

@@ -51,6 +51,27 @@ def pa_mpjpe(pred: np.ndarray, ref: np.ndarray) -> float:
     return mpjpe(procrustes_align(pred, ref), ref, root=None)
 
 
+def torso_frames(joints: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) each frame's torso axes as columns (left: right hip to left hip, up: pelvis to
+    neck, made orthogonal; forward: their cross product) of joints (T, 15, 3)."""
+    joints = np.asarray(joints, float)
+    up = joints[:, JOINT_INDEX["neck"]] - joints[:, JOINT_INDEX["pelvis"]]
+    left = joints[:, JOINT_INDEX["l_hip"]] - joints[:, JOINT_INDEX["r_hip"]]
+    up = up / np.maximum(np.linalg.norm(up, axis=-1, keepdims=True), 1e-12)
+    left = left - (left * up).sum(-1, keepdims=True) * up
+    left = left / np.maximum(np.linalg.norm(left, axis=-1, keepdims=True), 1e-12)
+    return np.stack([left, up, np.cross(left, up)], axis=-1)
+
+
+def body_turn(pred: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """(T,) radians: the angle of the rotation between ``pred``'s and ``ref``'s torso axes
+    (torso_frames; both (T, 15, 3) in one frame): how far the whole body is turned from the
+    truth (pi: upside down or facing the other way)."""
+    relative = np.swapaxes(torso_frames(pred), 1, 2) @ torso_frames(ref)
+    cos = (np.trace(relative, axis1=1, axis2=2) - 1.0) / 2.0
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
 def torso_size(ref: np.ndarray) -> np.ndarray:
     """(T,) pelvis-to-neck distance of each reference frame: PCK's normalizer."""
     return np.linalg.norm(ref[:, JOINT_INDEX["neck"]] - ref[:, JOINT_INDEX["pelvis"]], axis=-1)

@@ -83,3 +83,19 @@ def test_one_euro_smooths_noise_and_follows_a_step():
     np.testing.assert_allclose(np.abs((a * b).sum(-1)), 1.0, atol=1e-9)
     with pytest.raises(ValueError):
         one_euro(noisy, 30.0, min_cutoff=0.0)
+
+
+def test_body_turn_is_the_angle_of_the_whole_body_rotation(rng):
+    from scipy.spatial.transform import Rotation
+
+    from challencap_blender.core.model.metrics import body_turn
+    from challencap_blender.core.model.skeleton import JOINT_INDEX
+
+    rest = rng.normal(size=(15, 3))
+    angles = np.radians([0.0, 30.0, 90.0, 135.0, 180.0])
+    turned = np.stack([Rotation.from_rotvec([a, 0.0, 0.0]).apply(rest) + [1.0, 2.0, 3.0] for a in angles])
+    np.testing.assert_allclose(body_turn(turned, np.repeat(rest[None], len(angles), 0)), angles, atol=1e-9)
+    # a pose change of the limbs alone does not turn the body
+    bent = rest.copy()
+    bent[JOINT_INDEX["l_wrist"]] += [0.2, 0.3, 0.1]
+    assert body_turn(bent[None], rest[None])[0] < 1e-6
