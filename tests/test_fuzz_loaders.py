@@ -9,7 +9,7 @@ from contextlib import contextmanager
 import numpy as np
 import pytest
 
-from challencap_blender.core.detect.keypoints import load_openpose, save_openpose
+from challencap_blender.core.detect.openpose import load_openpose, save_openpose
 from challencap_blender.core.io.motion import Motion
 from challencap_blender.references.bvh import load_bvh
 from challencap_blender.references.deepmimic import load_clip

@@ -9,7 +9,8 @@ cartwheel, roll and spinkick on the three test bodies, two takes each, with thei
 heading, camera wobble and perturbation), each rendered as the dataset renders it for the real
 detector (synthetic_takes.RenderedView: 720 px long side, the take's random look) and written
 as a ``synth`` folder (video.mp4, truth.npz, intrinsics.txt; cached under ``--out``/takes).
-Each is then captured from its video file by the CLI (``capture --intrinsics``: the person
+Each is then captured from its video file by the CLI (``capture --intrinsics``, with ``--person
+X,Y`` on the performer as a user picks them: the background photos hold people too; the person
 scan, the label-flip fix, the twin path and every stage), from a git worktree of this checkout's
 commit, and with ``--baseline``'s code beside it ("today": the commit before the issue's work).
 Scored against the truth on the frames capture fitted (scripts/bench/twins.py's take_rows):
@@ -59,6 +60,18 @@ def film_take(spec, body: dict, folder: Path) -> Path:
     }
     write_take(folder, view, FPS, view.size, view.K, truth)
     return folder
+
+
+def performer(take: Path) -> list[str]:
+    """``--person X,Y`` at the performer's pelvis in the take's first frame (px), as a user picks
+    them in the panel: the rendered takes' background photos hold people of their own, larger
+    than the performer on some takes, whom ``--person largest`` would follow."""
+    from challencap_blender.core.io.truth import load_truth
+
+    truth = load_truth(take / "truth.npz")
+    pelvis = truth["K"] @ truth["joints3d_cam"][0, 0]
+    x, y = pelvis[:2] / pelvis[2]
+    return ["--person", f"{x:.0f},{y:.0f}"]
 
 
 def fitted_share(motion_path: Path) -> float:
@@ -111,7 +124,8 @@ def main() -> None:
     for code, tree in sources.items():
         for take in takes:
             try:
-                captured[code, take] = capture(take, args.out / "captures" / tree.name / take.name, [], tree)
+                folder = args.out / "captures" / f"{tree.name}-performer" / take.name
+                captured[code, take] = capture(take, folder, performer(take), tree)
             except subprocess.CalledProcessError as exc:  # capture said why in one line (no person seen...)
                 reason = exc.stderr.decode(errors="replace").strip().splitlines()[-1]
                 results.note(f"{take.name} ({code}): {reason}")

@@ -66,8 +66,9 @@ class DetectOptions:
     person's first box (4,) px, core/detect/people.py, followed whoever else is in the frame; None:
     whoever the tracker finds), ``input_max_side`` (px the tracker's frames are shrunk to, 0: as
     decoded; the detect_max_side option), ``workers`` (processes for a long clip's chunks:
-    0 = auto_workers, 1 = one stream; detect_video only) and ``pose_model`` (the BlazePose
-    landmark model: 'lite', 'full' or 'heavy')."""
+    0 = auto_workers, 1 = one stream; detect_video only), ``pose_model`` (the BlazePose
+    landmark model: 'lite', 'full' or 'heavy') and ``turned`` (keep a tumbling body: the tracker's
+    ROI carried on at its spin and turned where it is lost, keypoints.PoseDetector)."""
 
     segmentation: bool = True
     hands: bool = False
@@ -75,6 +76,7 @@ class DetectOptions:
     input_max_side: int = 0
     workers: int = 0
     pose_model: str = DEFAULT_POSE_MODEL
+    turned: bool = True
 
 
 def detect_keypoints(
@@ -138,6 +140,7 @@ def detect_frames(
             subject_box=settings.subject_box,
             input_max_side=settings.input_max_side,
             model=settings.pose_model,
+            turned=settings.turned,
         ) as det,
         HandDetector() if hands else contextlib.nullcontext() as hand_detector,
     ):

@@ -2,7 +2,8 @@
 
 Sources: BlazePose (Google's pose networks run by our own runtime, core/detect/blazepose: the
 graph of mediapipe's legacy ``solutions.pose`` in video mode; model lite, full or heavy, pinned
-files shipped with the package - fully offline) and OpenPose BODY_25 per-frame JSON folders.
+files shipped with the package - fully offline) and OpenPose BODY_25 per-frame JSON folders
+(core/detect/openpose.py).
 
 Mapping to the capture joints (the same definitions body.py uses for the template):
   shoulders, elbows, wrists, hips, knees, ankles: the detector's landmarks of those names;
@@ -19,10 +20,7 @@ and later frames take whoever overlaps that subject's last box (SubjectTracker).
 
 from __future__ import annotations
 
-import json
-import re
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
@@ -37,22 +35,6 @@ SPINE_CONFIDENCE_SCALE = 0.5
 MIN_KEYPOINT_CONFIDENCE = 0.2
 
 
-BODY25 = {
-    "neck": 1,
-    "r_shoulder": 2,
-    "r_elbow": 3,
-    "r_wrist": 4,
-    "l_shoulder": 5,
-    "l_elbow": 6,
-    "l_wrist": 7,
-    "pelvis": 8,
-    "r_hip": 9,
-    "r_knee": 10,
-    "r_ankle": 11,
-    "l_hip": 12,
-    "l_knee": 13,
-    "l_ankle": 14,
-}
 _J = JOINT_INDEX
 
 
@@ -249,7 +231,14 @@ class PoseDetector:
 
     When the video-mode tracker jumps to someone else, or loses the subject, the region around
     the subject's last box is searched again with a still-image detector, so a bystander never
-    replaces the performer."""
+    replaces the performer. With ``turned`` (the default) a tumbling body is kept: the tracker
+    tries its ROI turned where the landmark model loses it (PoseSettings.turned_rois), and the
+    search near the last box runs on the crop turned in quarter turns too, at the lower
+    TURNED_DETECTION threshold (the person detector rarely finds a body upside down), the
+    surest turn seeding the tracker's next ROI."""
+
+    #: the still detector's threshold in the turned search near the last box
+    TURNED_DETECTION = 0.3
 
     def __init__(
         self,
@@ -260,6 +249,7 @@ class PoseDetector:
         input_max_side: int = 0,
         model: str = DEFAULT_POSE_MODEL,
         device: str | None = None,
+        turned: bool = True,
     ):
         from .blazepose.solution import BlazePose, PoseSettings
         from .silhouette import MASK_MAX_SIDE
@@ -270,9 +260,15 @@ class PoseDetector:
             min_detection_confidence=min_detection_confidence,
             min_tracking_confidence=min_tracking_confidence,
             mask_max_side=2 * MASK_MAX_SIDE,  # what downsample_mask needs, not a 1080p float mask
+            turned_rois=turned,
         )
-        self._still_pose = lambda: BlazePose(replace(settings, static_image_mode=True), device=device)
+        self.turned = turned
+        still = replace(settings, static_image_mode=True)
+        near = replace(still, min_detection_confidence=min(min_detection_confidence, self.TURNED_DETECTION))
+        self._still_pose = lambda: BlazePose(still, device=device)
+        self._near_pose = lambda: BlazePose(near if turned else still, device=device)
         self._video = BlazePose(settings, device=device)
+        self._near = None
         self._still = None
         #: whole frames are shrunk to this many px on their longer side before the video-mode
         #: tracker sees them (0: never; the detect_max_side option says what it costs)
@@ -294,9 +290,9 @@ class PoseDetector:
         self.last_landmarks_world = np.full((NUM_LANDMARKS, 3), np.nan)
 
     def close(self) -> None:
-        self._video.close()
-        if self._still is not None:
-            self._still.close()
+        for pose in (self._video, self._still, self._near):
+            if pose is not None:
+                pose.close()
 
     def __enter__(self):
         return self
@@ -345,17 +341,21 @@ class PoseDetector:
             tracked = self._convert(self._video.process(fit_within(frame_rgb, side) if side else frame_rgb), w, h)
         if tracked is not None:
             candidates.append(tracked)
+        seeds = [None] * len(candidates)
         if expected is not None and not self.tracker.would_choose([c[:2] for c in candidates]):
             found = self._search_near(frame_rgb, expected)  # the video tracker lost them, or took someone else
-            if found is not None and not self.tracker.would_choose([found[:2]]):  # someone else, in front?
-                found = self._search_near(_blanked(frame_rgb, [*candidates, found]), expected) or found
+            if found is not None and not self.tracker.would_choose([found[0][:2]]):  # someone else, in front?
+                found = self._search_near(_blanked(frame_rgb, [*candidates, found[0]]), expected) or found
             if found is not None:
-                candidates.append(found)
+                candidates.append(found[0])
+                seeds.append(found[1])
         pick = self.tracker.choose([c[:2] for c in candidates])
         if pick is None:
             self.last_mask, self.last_world = None, np.full((NUM_JOINTS, 3), np.nan)
             self.last_landmarks, self.last_landmarks_world = _no_landmarks(), np.full((NUM_LANDMARKS, 3), np.nan)
             return np.zeros((NUM_JOINTS, 2)), np.zeros(NUM_JOINTS)
+        if seeds[pick] is not None and not self.follow_crop:  # the tracker takes up the body the search found
+            self._video.track_from(seeds[pick])
         kp, conf, self.last_mask, self.last_world, self.last_landmarks, self.last_landmarks_world = candidates[pick]
         return kp, conf
 
@@ -401,6 +401,12 @@ class PoseDetector:
         return None if found is None else found[:2]
 
     def _search_near(self, frame_rgb: np.ndarray, box: np.ndarray):
+        """The still detector on a crop around ``box`` (x0, y0, x1, y1) px; with ``turned``, on
+        the crop in each quarter turn, keeping the surest: (the detection as _convert gives it,
+        the tracker's next ROI in the whole frame or None), or None."""
+        from .blazepose import graph
+        from .blazepose.solution import unturned
+
         h, w = frame_rgb.shape[:2]
         centre = (box[:2] + box[2:]) / 2
         half = 0.8 * max(box[2] - box[0], box[3] - box[1]) + 20
@@ -408,11 +414,23 @@ class PoseDetector:
         x1, y1 = min(int(centre[0] + half), w), min(int(centre[1] + half), h)
         if x1 - x0 < 32 or y1 - y0 < 32:
             return None
-        if self._still is None:
-            self._still = self._still_pose()
+        if self._near is None:
+            self._near = self._near_pose()
         self.redetections += 1
-        crop = np.ascontiguousarray(frame_rgb[y0:y1, x0:x1])
-        return self._convert(self._still.process(crop), x1 - x0, y1 - y0, offset=(x0, y0), frame_size=(w, h))
+        crop = frame_rgb[y0:y1, x0:x1]
+        best = None
+        for turns in range(4 if self.turned else 1):
+            result = self._near.process(np.ascontiguousarray(np.rot90(crop, turns)))
+            if result is not None and (best is None or result.score > best.score):
+                best = unturned(result, turns)
+        found = self._convert(best, x1 - x0, y1 - y0, offset=(x0, y0), frame_size=(w, h))
+        if found is None:
+            return None
+        seed = None
+        if best.aux is not None:  # the crop's alignment points, in the whole frame's normalized coordinates
+            aux = (best.aux[:, :2] * [x1 - x0, y1 - y0] + [x0, y0]) / [w, h]
+            seed = graph.roi_from_points(aux[0], aux[1], (w, h))
+        return found, seed
 
 
 # --- temporal label consistency ---------------------------------------------------------------
@@ -486,106 +504,3 @@ def _cheapest_labels(halves, torso: np.ndarray, relabel_cost: float, split_cost:
         end = usable[k + 1] if k + 1 < len(usable) else T
         out[t:end] = _STATES[path[k]].astype(bool)
     return out
-
-
-# --- OpenPose BODY_25 JSON --------------------------------------------------------------------
-
-_FRAME_NUMBER = re.compile(r"(\d+)(?=_keypoints\.json$)")
-
-
-def _openpose_files(folder: Path) -> dict[int, Path]:
-    """Frame number -> file. OpenPose names files ``<name>_<frame:012d>_keypoints.json``; for
-    other names the sorted position is the frame number."""
-    if not folder.is_dir():
-        raise FileNotFoundError(f"OpenPose keypoint folder not found: {folder}")
-    files = sorted(folder.glob("*.json"))
-    if not files:
-        raise ValueError(f"{folder}: no OpenPose *.json files")
-    numbers = [_FRAME_NUMBER.search(p.name) for p in files]
-    if all(numbers) and len({int(m.group(1)) for m in numbers}) == len(files):
-        return dict(sorted((int(m.group(1)), p) for m, p in zip(numbers, files, strict=False)))
-    return dict(enumerate(files))
-
-
-def _read_people(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
-    try:
-        people = json.loads(path.read_text()).get("people", [])
-    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError) as exc:
-        raise ValueError(f"{path}: not an OpenPose JSON file ({exc})") from None
-    out = []
-    for person in people:
-        flat = np.asarray(person.get("pose_keypoints_2d", []), dtype=np.float64)
-        if flat.size < 75:
-            if flat.size:
-                raise ValueError(f"{path}: pose_keypoints_2d has {flat.size} numbers, BODY_25 needs 75")
-            continue
-        arr = flat[:75].reshape(25, 3).copy()
-        arr[~np.isfinite(arr).all(axis=1)] = 0.0  # a NaN or inf coordinate or score: not detected
-        kp, conf = from_landmarks(arr[:, :2], arr[:, 2], BODY25, have_pelvis=True, have_neck=True)
-        out.append((kp, conf))
-    return out
-
-
-def openpose_people(folder: str | Path, frames: range, scan: list[int]) -> list[tuple[int, list[np.ndarray]]]:
-    """[(index within ``frames``, the boxes of the people in that frame's file)] for the frame
-    indices ``scan`` (core.detect.people.match_people's input)."""
-    by_frame = _openpose_files(Path(folder))
-    out = []
-    for i in scan:
-        frame = frames[i]
-        people = _read_people(by_frame[frame]) if frame in by_frame else []
-        out.append((i, [b for b in (bounding_box(kp, c) for kp, c in people) if b is not None]))
-    return out
-
-
-def load_openpose(
-    folder: str | Path, frames: range | None = None, subject_box: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """An OpenPose BODY_25 JSON folder (one ``*_keypoints.json`` per frame) -> keypoints
-    (T, 15, 2) px, conf (T, 15) for the video frames ``frames`` (default: every file). Files are
-    matched to frames by the frame number in their name (OpenPose's own naming), else by order;
-    a frame without a file has nobody in it. The main subject is kept when several people are
-    in a frame (``subject_box``: the chosen person's first box, core/detect/people.py)."""
-    by_frame = _openpose_files(Path(folder))
-    wanted = list(frames) if frames is not None else list(by_frame)
-    if not any(f in by_frame for f in wanted):
-        raise ValueError(
-            f"{folder}: no keypoint file for frames {wanted[0]}..{wanted[-1]} "
-            f"(files cover {min(by_frame)}..{max(by_frame)})"
-        )
-    tracker = SubjectTracker()
-    if subject_box is not None:
-        tracker.last_box, tracker.keep = np.asarray(subject_box, float), True
-    kp = np.zeros((len(wanted), NUM_JOINTS, 2))
-    conf = np.zeros((len(wanted), NUM_JOINTS))
-    for t, frame in enumerate(wanted):
-        people = _read_people(by_frame[frame]) if frame in by_frame else []
-        pick = tracker.choose(people)
-        if pick is not None:
-            kp[t], conf[t] = people[pick]
-    return kp, conf
-
-
-def save_openpose(
-    folder: str | Path,
-    people_per_frame: list[list[tuple[np.ndarray, np.ndarray]]],
-    stem: str = "frame",
-    first_frame: int = 0,
-) -> list[Path]:
-    """Write BODY_25 JSON files (``{stem}_{frame:012d}_keypoints.json``, frames numbered from
-    ``first_frame``) for lists of (keypoints (15, 2), conf (15,)) people per frame; joints
-    BODY_25 has but the capture skeleton lacks (face, feet) are written as 0."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for t, people in enumerate(people_per_frame):
-        entries = []
-        for kp, conf in people:
-            arr = np.zeros((25, 3))
-            for joint, i in BODY25.items():
-                arr[i] = (*kp[_J[joint]], conf[_J[joint]])
-            entries.append({"person_id": [-1], "pose_keypoints_2d": arr.ravel().round(4).tolist()})
-        path = folder / f"{stem}_{first_frame + t:012d}_keypoints.json"
-        path.write_text(json.dumps({"version": 1.3, "people": entries}))
-        paths.append(path)
-    return paths

@@ -43,6 +43,7 @@ from ..model.skeleton import (
 )
 from ..util.progress import CancelFn
 from ..util.windows import blocks, even_edges
+from .bridge import bridge_rotations
 from .options import PRIOR_SCALE, FitOptions, FitResult
 from .solver import FitState, Views, bone_disagreement, cancel_checks, huber, levenberg_marquardt, world_disagreement
 from .twins import choose_twin_path
@@ -433,11 +434,12 @@ def _solve(
         full_theta = _interpolate_missing(full_theta, fitted)
         full_t = _interpolate_missing(full_t, fitted)
         times = np.clip(np.arange(T), sel[0], sel[-1])
-        full_rv = (
-            Slerp(sel, Rotation.from_rotvec(full_rv[sel]))(times).as_rotvec()
-            if n > 1
-            else np.repeat(full_rv[sel], T, axis=0)
-        )
+        if opts.momentum_bridge:
+            full_rv = bridge_rotations(full_rv, fitted)
+        elif n > 1:
+            full_rv = Slerp(sel, Rotation.from_rotvec(full_rv[sel]))(times).as_rotvec()
+        else:
+            full_rv = np.repeat(full_rv[sel], T, axis=0)
     return FitResult(full_theta, full_rv, full_t, full_cost, fitted, full_twins)
 
 

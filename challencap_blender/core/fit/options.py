@@ -20,6 +20,13 @@ class FitOptions(OptionGroup):
     min_joints: int = option(
         6, help="frames with fewer confident joints are interpolated", min=1, max=15, advanced=True
     )
+    momentum_bridge: bool = option(
+        True,
+        help="bridge the root's rotation over unfitted frames with the body's angular velocity on both sides, "
+        "whole turns included (a flip lost upside down still turns over), not the shortest rotation "
+        "(core/fit/bridge.py)",
+        advanced=True,
+    )
     pose_prior: float = option(
         3e-3, help="sigma_pose: per-radian cost of leaving the rest pose", min=0.0, advanced=True
     )

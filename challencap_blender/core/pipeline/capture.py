@@ -17,8 +17,9 @@ import numpy as np
 
 from ..detect.detection import Detections, DetectOptions, detect_video, frame_rate_spread
 from ..detect.fingers import finalize_curls, finger_curls
-from ..detect.keypoints import PoseDetector, load_openpose, openpose_people
+from ..detect.keypoints import PoseDetector
 from ..detect.observations import Observations, score_detections
+from ..detect.openpose import load_openpose, openpose_people
 from ..detect.people import identity_switches
 from ..detect.silhouette import Silhouettes, masks_from_background
 from ..detect.video import VideoInfo, iter_frames, parse_frame_range, probe
@@ -280,7 +281,7 @@ def _detect_options(options: CaptureOptions, subject_box: np.ndarray | None = No
     calibrated = options.confidence == "calibrated" and not options.keypoints_dir
     return DetectOptions(
         want_masks or calibrated, options.hands, subject_box, options.detect_max_side, options.detect_workers,
-        options.pose_model,
+        options.pose_model, options.track_turns,
     )  # fmt: skip
 
 
@@ -299,6 +300,7 @@ def _detect(job: _Job, frames: range, inputs_key: str, detect_runner, subject, p
     key = digest(inputs_key, settings.segmentation, options.hands, subject_box, options.detect_max_side)
     if options.pose_model != "full":  # keys of Full detections stay those resumable captures have
         key = digest(key, options.pose_model)
+    key = digest(key, "turned" if options.track_turns else "as mediapipe")
     found = detect_video(video, frames, settings, job.progress, cancel, job.checkpoints, key, detect_runner, pool)
     job.timings.update(found.timings)
     return found

@@ -256,6 +256,12 @@ class CaptureOptions(OptionGroup):
         "best 2D on upright moves, but it mirrors the body through cartwheels and rolls: docs/benchmarks.md)",
         choices=POSE_MODELS,
     )
+    track_turns: bool = option(
+        True,
+        help="keep a tumbling body (flips, cartwheels, rolls): BlazePose's tracking ROI turned on at the body's "
+        "spin, tried turned by 90 and 180 degrees where it loses the body, and a lost body searched for again in "
+        "crops turned in quarter turns (off: mediapipe's own tracking graph)",
+    )
     hands: bool = option(
         False,
         help="fingers: the hand landmarker on the subject's hands, finger curls baked onto rigs with finger "

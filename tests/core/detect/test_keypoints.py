@@ -7,9 +7,8 @@ from challencap_blender.core.detect.keypoints import (
     SPINE_CONFIDENCE_SCALE,
     PoseDetector,
     SubjectTracker,
-    load_openpose,
-    save_openpose,
 )
+from challencap_blender.core.detect.openpose import load_openpose, save_openpose
 from challencap_blender.core.model.skeleton import JOINT_INDEX, NUM_JOINTS
 
 J = JOINT_INDEX
@@ -279,8 +278,8 @@ def test_label_swaps_are_undone_per_half_but_real_turns_kept(rng):
 
 def test_openpose_keypoints_get_the_same_fix(rng, tmp_path):
     from challencap_blender.core.detect.detection import Detections
-    from challencap_blender.core.detect.keypoints import load_openpose, save_openpose
     from challencap_blender.core.detect.observations import score_detections
+    from challencap_blender.core.detect.openpose import load_openpose, save_openpose
     from challencap_blender.core.model.skeleton import LEFT_RIGHT_SWAP
 
     kp, conf = _walking_person(rng, 40)
@@ -292,3 +291,78 @@ def test_openpose_keypoints_get_the_same_fix(rng, tmp_path):
     ok = conf > 0.1
     assert np.median(np.linalg.norm(seen.keypoints - kp, axis=-1)[ok]) < 2.0
     np.testing.assert_array_equal(seen.flips, np.isin(np.arange(40), np.arange(10, 25)))
+
+
+def _spun(frame: np.ndarray, degrees: float, side: int = 720):
+    """The frame shrunk to ``side`` px on its longer side, centred on a black square canvas and
+    turned by ``degrees`` about its centre: (image, the (2, 3) affine map from the shrunk frame's px)."""
+    import cv2
+
+    from challencap_blender.core.util.images import fit_within
+
+    small = fit_within(frame, side)
+    h, w = small.shape[:2]
+    canvas = np.zeros((side, side, 3), np.uint8)
+    x0, y0 = (side - w) // 2, (side - h) // 2
+    canvas[y0 : y0 + h, x0 : x0 + w] = small
+    turn = cv2.getRotationMatrix2D((side / 2, side / 2), degrees, 1.0)
+    shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+    return cv2.warpAffine(canvas, turn, (side, side)), (turn @ shift)
+
+
+@pytest.fixture(scope="module")
+def demo_clip_frames():
+    from challencap_blender.core.detect.video import iter_frames
+    from challencap_blender.core.pipeline.demo import demo_clip
+
+    video, _ = demo_clip()
+    return [f for _, f in iter_frames(video, range(0, 30))]
+
+
+def test_a_spinning_body_is_tracked_all_the_way_round(demo_clip_frames):
+    """The demo performer turned 20 degrees more each frame (a cartwheel's spin in the image):
+    the tracker carries its ROI on at the spin and keeps every frame within a few px of the
+    upright frame's keypoints turned with it; mediapipe's graph (turned=False) lags the spin
+    and loses the body's joints on many frames."""
+    from challencap_blender.core.util.images import fit_within
+
+    with PoseDetector(segmentation=False, turned=False) as upright:
+        reference = [upright.detect(fit_within(f, 720)) for f in demo_clip_frames]
+    good = {}
+    for turned in (True, False):
+        errors = []
+        with PoseDetector(segmentation=False, turned=turned) as det:
+            for i, frame in enumerate(demo_clip_frames):
+                image, to_image = _spun(frame, 20.0 * i)
+                kp, conf = det.detect(image)
+                kp0, conf0 = reference[i]
+                truth = kp0 @ to_image[:, :2].T + to_image[:, 2]
+                ok = (conf > 0.5) & (conf0 > 0.5)
+                errors.append(np.median(np.linalg.norm(kp - truth, axis=1)[ok]) if ok.sum() >= 8 else np.inf)
+        good[turned] = np.mean(np.array(errors) < 20.0)
+    assert good[True] >= 0.95, good
+    assert good[False] < good[True] - 0.15, good
+
+
+def test_a_pose_found_in_a_turned_image_is_put_back_in_the_image(demo_frames):
+    from challencap_blender.core.detect.blazepose.solution import BlazePose, PoseSettings, unturned
+    from challencap_blender.core.model.metrics import mask_iou
+
+    frame = fit_within_side(demo_frames[0], 640)
+    h, w = frame.shape[:2]
+    still = BlazePose(PoseSettings(static_image_mode=True, enable_segmentation=True, mask_max_side=160))
+    upright = still.process(frame)
+    for turns in (1, 2, 3):
+        found = unturned(still.process(np.ascontiguousarray(np.rot90(frame, turns))), turns)
+        px = np.linalg.norm((found.landmarks[:, :2] - upright.landmarks[:, :2]) * [w, h], axis=1)
+        assert np.median(px) < 4.0, turns
+        assert np.abs(found.world - upright.world).mean() < 0.03  # metres, the camera's own axes
+        assert found.mask.shape == upright.mask.shape
+        assert mask_iou(found.mask > 0.5, upright.mask > 0.5) > 0.8
+        np.testing.assert_allclose(found.aux[:, :2], upright.aux[:, :2], atol=8.0 / max(w, h))
+
+
+def fit_within_side(frame: np.ndarray, side: int) -> np.ndarray:
+    from challencap_blender.core.util.images import fit_within
+
+    return np.ascontiguousarray(fit_within(frame, side))

@@ -138,7 +138,7 @@ def _openpose_capture(capsys, folder, out):
 def test_openpose_folders_with_nan_extra_people_or_no_matching_frame(demo_people, tmp_path, capsys):
     import json
 
-    from challencap_blender.core.detect.keypoints import save_openpose
+    from challencap_blender.core.detect.openpose import save_openpose
 
     # NaN coordinates count as undetected joints: the capture runs, everything finite
     nan = tmp_path / "nan"

@@ -293,7 +293,7 @@ def test_capture_stages_are_validated_and_ordered():
 
 @pytest.mark.slow
 def test_capture_with_openpose_keypoints(tmp_path, demo_capture):
-    from challencap_blender.core.detect.keypoints import save_openpose
+    from challencap_blender.core.detect.openpose import save_openpose
 
     motion = Motion.load(demo_capture / "motion.npz")
     folder = tmp_path / "openpose"

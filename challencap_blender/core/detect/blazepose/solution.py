@@ -6,7 +6,8 @@ together (``process_batch``), their crops through each network in one batch."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -29,7 +30,9 @@ class PoseResult:
     scale as x), ``visibility`` and ``presence`` (33,), ``world`` (33, 3) m (hip-centred,
     camera-aligned axes), ``mask`` (H, W) float32 person probability over the whole image (a
     coarser grid with ``mask_max_side``; None without segmentation) and the ``rect`` the
-    landmark model saw."""
+    landmark model saw; ``score`` the landmark model's presence flag in [0, 1] and ``aux`` (2, 3)
+    its two alignment landmarks (normalized image x, y, z; smoothed in video mode), which give
+    the next frame's ROI (graph.roi_from_points)."""
 
     landmarks: np.ndarray
     visibility: np.ndarray
@@ -37,6 +40,8 @@ class PoseResult:
     world: np.ndarray
     mask: np.ndarray | None
     rect: graph.Rect
+    score: float = 1.0
+    aux: np.ndarray | None = None
 
 
 @dataclass
@@ -49,9 +54,10 @@ class _Stream:
     image: LandmarkSmoother = field(default_factory=lambda: LandmarkSmoother(0.05, 80.0, scaled=True))
     world: LandmarkSmoother = field(default_factory=lambda: LandmarkSmoother(0.1, 40.0, scaled=False))
     aux: LandmarkSmoother = field(default_factory=lambda: LandmarkSmoother(0.01, 10.0, scaled=True))
+    spin: list = field(default_factory=list)  # the rotations (rad) of the last two ROIs the landmark model kept
 
     def lose(self) -> None:
-        self.roi, self.mask = None, None
+        self.roi, self.mask, self.spin = None, None, []
         for f in (self.image, self.world, self.aux):
             f.reset()
 
@@ -63,7 +69,12 @@ class PoseSettings:
     ``smooth_segmentation`` off by default, as mediapipe 0.10.21's Python solution returns its
     masks unsmoothed (measured: every pixel equals the unsmoothed one); ``mask_max_side``: sample
     masks on a grid at most this many px on its longer side (0: the image's own size, as
-    mediapipe does; a 1080p float mask costs ~13 ms a frame)."""
+    mediapipe does; a 1080p float mask costs ~13 ms a frame); ``turned_rois`` (not mediapipe's):
+    in video mode, where the landmark model's flag falls under ``min_tracking_confidence``, try
+    the ROI again turned on at its last frames' spin and by +-90 and 180 degrees, in one batch,
+    and keep the turn the model is surest of (a tumbling body outturns the one-frame-late ROI,
+    and the person detector rarely finds one upside down); and a body spinning at
+    MIN_CARRIED_SPIN or more has its next ROI turned on at its spin."""
 
     model: str = DEFAULT_POSE_MODEL
     static_image_mode: bool = False
@@ -73,6 +84,14 @@ class PoseSettings:
     min_detection_confidence: float = 0.5
     min_tracking_confidence: float = 0.5
     mask_max_side: int = 0
+    turned_rois: bool = False
+
+
+#: the turns (rad) tried on a ROI the landmark model lost (turned_rois); the spin carried on comes first
+ROI_TURNS = (math.pi / 2, -math.pi / 2, math.pi)
+#: a body turning in the image by at least this much a frame (rad; 6 degrees) has its next ROI
+#: turned on by as much (turned_rois): the ROI from its last landmarks lags a spin by a frame
+MIN_CARRIED_SPIN = 0.1
 
 
 class BlazePose:
@@ -91,7 +110,10 @@ class BlazePose:
         self.smooth_segmentation = settings.smooth_segmentation and not self.static
         self.min_detection, self.min_tracking = settings.min_detection_confidence, settings.min_tracking_confidence
         self.mask_max_side = int(settings.mask_max_side)
+        self.turned = settings.turned_rois and not self.static
         self.streams = [_Stream() for _ in range(streams)]
+        #: the frames on which a turned ROI (turned_rois) kept a body the landmark model had lost
+        self.turned_frames = 0
 
     def close(self) -> None:
         """Nothing to release (kept for the mediapipe solution's interface)."""
@@ -99,6 +121,12 @@ class BlazePose:
     def reset(self) -> None:
         """Forget every stream's tracking and smoothing."""
         self.streams = [_Stream() for _ in self.streams]
+
+    def track_from(self, rect: graph.Rect, stream: int = 0) -> None:
+        """Track from ``rect`` (normalized, rotated) in ``stream``'s next frame: where something
+        else found the body (a re-detection), instead of the person detector's next try."""
+        if not self.static:
+            self.streams[stream].roi = rect
 
     def process(self, frame: np.ndarray) -> PoseResult | None:
         """One RGB frame (H, W, 3) uint8 through stream 0 -> its pose, or None if nobody."""
@@ -156,14 +184,50 @@ class BlazePose:
                 self.streams[i].lose()
         if not live:
             return results
-        crops = []
-        for i in live:
-            padded = graph.pad_roi(self.streams[i].roi, frames[i].shape[1::-1])[0]
-            crops.append(graph.crop(frames[i], padded, graph.LANDMARK_SIZE, (0.0, 1.0), zero_border=False))
-        outputs = self._run(self.landmarker, crops)
+        outputs = self._landmark_outputs([(frames[i], self.streams[i].roi) for i in live])
+        if self.turned:
+            self._try_turns(live, frames, outputs)
         for k, i in enumerate(live):
-            results[i] = self._landmarks(self.streams[i], frames[i], [o[k] for o in outputs])
+            results[i] = self._landmarks(self.streams[i], frames[i], outputs[k])
         return results
+
+    def _landmark_outputs(self, jobs: list[tuple[np.ndarray, graph.Rect]]) -> list[list[np.ndarray]]:
+        """The landmark network on each (frame, ROI), in one batch -> each one's outputs."""
+        crops = []
+        for frame, roi in jobs:
+            padded = graph.pad_roi(roi, frame.shape[1::-1])[0]
+            crops.append(graph.crop(frame, padded, graph.LANDMARK_SIZE, (0.0, 1.0), zero_border=False))
+        outputs = self._run(self.landmarker, crops)
+        return [[o[k] for o in outputs] for k in range(len(jobs))]
+
+    def _try_turns(self, live: list[int], frames: dict[int, np.ndarray], outputs: list[list[np.ndarray]]) -> None:
+        """turned_rois: each live stream whose flag fell under min_tracking gets its ROI turned
+        (the spin of its last two ROIs carried on, then ROI_TURNS), all in one batch; the surest
+        turn that passes replaces its ROI and outputs in place."""
+        jobs, owners = [], []
+        for k, i in enumerate(live):
+            if float(outputs[k][1].ravel()[0]) >= self.min_tracking:
+                continue
+            stream, roi = self.streams[i], self.streams[i].roi
+            turns = list(ROI_TURNS)
+            if len(stream.spin) == 2:
+                spin = graph.normalize_radians(stream.spin[1] - stream.spin[0])
+                turns.insert(0, spin)
+            for turn in turns:
+                jobs.append((frames[i], replace(roi, rotation=graph.normalize_radians(roi.rotation + turn))))
+                owners.append(k)
+        if not jobs:
+            return
+        tried = self._landmark_outputs(jobs)
+        best: dict[int, int] = {}
+        for j, k in enumerate(owners):
+            flag = float(tried[j][1].ravel()[0])
+            if flag >= self.min_tracking and (k not in best or flag > float(tried[best[k]][1].ravel()[0])):
+                best[k] = j
+        for k, j in best.items():
+            self.streams[live[k]].roi = jobs[j][1]
+            outputs[k] = tried[j]
+            self.turned_frames += 1
 
     def _mask_size(self, w: int, h: int) -> tuple[int, int]:
         side = self.mask_max_side
@@ -176,7 +240,8 @@ class BlazePose:
         """One crop's network outputs (landmarks, flag, mask, heatmap, world) -> the pose,
         decoded, projected, smoothed; updates the stream's next ROI."""
         raw, flag, mask, heatmap, world = out
-        if float(flag.ravel()[0]) < self.min_tracking:
+        score = float(flag.ravel()[0])
+        if score < self.min_tracking:
             stream.lose()
             return None
         h, w = frame.shape[:2]
@@ -188,8 +253,9 @@ class BlazePose:
         image = graph.project_landmarks(points, rect)
         world_points = graph.rotate_world(world.reshape(graph.NUM_POSE_LANDMARKS, 3)[:NUM_BODY], rect.rotation)
         aux = image[NUM_BODY : NUM_BODY + 2]
-        scale_rect = graph.alignment_rect(aux[0], aux[1], (w, h))
-        scale = object_scale(scale_rect, (w, h))
+        alignment = graph.alignment_rect(aux[0], aux[1], (w, h))
+        scale = object_scale(alignment, (w, h))
+        stream.spin = [*stream.spin[-1:], alignment.rotation]  # the body's own turn, for turned_rois
         body, body_vis = image[:NUM_BODY], visibility[:NUM_BODY]
         px = np.array([w, h, w], np.float64)
         t = stream.time
@@ -201,6 +267,10 @@ class BlazePose:
             aux_px, _ = stream.aux(t, aux * px, visibility[NUM_BODY : NUM_BODY + 2], scale)
             aux = aux_px / px
         stream.roi = None if self.static else graph.roi_from_points(aux[0], aux[1], (w, h))
+        if self.turned and len(stream.spin) == 2:  # a spinning body: its next ROI turned on at its spin
+            spin = graph.normalize_radians(stream.spin[1] - stream.spin[0])
+            if abs(spin) >= MIN_CARRIED_SPIN:
+                stream.roi = replace(stream.roi, rotation=graph.normalize_radians(stream.roi.rotation + spin))
         full_mask = None
         if self.segmentation:
             padded = graph.pad_roi(rect, (w, h))[0]
@@ -208,7 +278,23 @@ class BlazePose:
             if self.smooth_segmentation:
                 full_mask = smooth_mask(full_mask, stream.mask)
             stream.mask = full_mask
-        return PoseResult(body, body_vis, presence[:NUM_BODY], world_points, full_mask, rect)
+        return PoseResult(body, body_vis, presence[:NUM_BODY], world_points, full_mask, rect, score, aux)
 
 
-__all__ = ["BlazePose", "PoseResult", "PoseSettings"]
+def unturned(result: PoseResult, turns: int) -> PoseResult:
+    """A pose found in ``np.rot90(image, turns)`` (counter-clockwise quarter turns), in the
+    image's own coordinates: normalized points, world axes and mask turned back. ``rect`` stays
+    the ROI in the turned image."""
+    landmarks, world = result.landmarks.copy(), result.world.copy()
+    aux = None if result.aux is None else result.aux.copy()
+    mask = result.mask
+    for _ in range(turns % 4):  # each step undoes one quarter turn: (x, y) -> (1 - y, x)
+        for points in (landmarks, aux):
+            if points is not None:
+                points[:, 0], points[:, 1] = 1.0 - points[:, 1], points[:, 0].copy()
+        world[:, 0], world[:, 1] = -world[:, 1], world[:, 0].copy()
+        mask = None if mask is None else np.ascontiguousarray(np.rot90(mask, -1))
+    return replace(result, landmarks=landmarks, world=world, aux=aux, mask=mask)
+
+
+__all__ = ["BlazePose", "PoseResult", "PoseSettings", "unturned"]
