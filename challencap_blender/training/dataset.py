@@ -62,6 +62,13 @@ class DataConfig(OptionGroup):
         0, help="extra training takes of one training clip running into another (augment.splice)", min=0
     )
     blend_takes: int = option(0, help="extra training takes of two training clips at once (augment.blend)", min=0)
+    held_out_clip_takes: int = option(
+        0,
+        help="extra training takes of each held-out clip (backflip, cartwheel, roll, spinkick) on the training "
+        "bodies, so the prior has seen the moves (the shipped weights); the test bodies stay held out, and the "
+        "held-out benchmark's own weights keep 0",
+        min=0,
+    )
     detector: str = option(
         "render",
         help="the main view's detections: 'render' (rendered, seen by the real detector) or 'model' (the detector "
@@ -85,7 +92,7 @@ class DataConfig(OptionGroup):
         extra = ""
         if self.detector == "model":  # the sets built before these choices existed keep their name
             del fields["detector"]
-        for name in ("splice_takes", "blend_takes"):
+        for name in ("splice_takes", "blend_takes", "held_out_clip_takes"):
             if not fields[name]:
                 del fields[name]
         if self.detector != "render" or self.confidence == "visibility":
@@ -116,7 +123,20 @@ def take_specs(split: str, config: DataConfig):
         specs += _specs(split, config, config.random_takes)[-config.random_takes :]
     if split == "train" and (config.splice_takes or config.blend_takes):
         specs += _two_clip_specs(config)
+    if split == "train" and config.held_out_clip_takes:
+        specs += _held_out_clip_specs(config)
     return specs
+
+
+def _held_out_clip_specs(config: DataConfig):
+    """The held-out clips' training takes (held_out_clip_takes of each, on the training bodies),
+    drawn from their own seed so the other takes stay as they were, augmented like the others
+    (mirror, heading, speed, tumble)."""
+    rng = np.random.default_rng(config.seed + 4)
+    bodies = train_bodies(config)
+    plan = [(clip, bodies[int(rng.integers(len(bodies)))]) for clip in HELD_OUT_CLIPS
+            for _ in range(config.held_out_clip_takes)]  # fmt: skip
+    return [(_spec(clip, body, rng, config, True), body) for clip, body in plan]
 
 
 def _two_clip_specs(config: DataConfig):
@@ -246,6 +266,24 @@ class TakeSet:
         out["rest_joints"] = self.rest_joints[i]
         out["clip"] = self.clips[i]
         return out
+
+    def without_clips(self, clips: tuple[str, ...] | list[str]) -> TakeSet:
+        """These takes less those of ``clips`` (the marker references stay)."""
+        keep = [i for i, c in enumerate(self.clips) if c not in set(clips)]
+        if len(keep) == len(self):
+            return self
+        if not keep:
+            raise ValueError(f"leaving out {sorted(set(clips))} leaves no training take")
+        rows = np.concatenate([np.arange(self.offsets[i], self.offsets[i + 1]) for i in keep])
+        lengths = np.diff(self.offsets)[keep]
+        return TakeSet(
+            {k: v[rows] for k, v in self.arrays.items()},
+            np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+            [self.clips[i] for i in keep],
+            self.rest_joints[keep],
+            self.markers,
+            self.marker_offsets,
+        )
 
     def windows(self, length: int) -> np.ndarray:
         """(N, 2) [take, start] of every window of ``length`` frames inside one take."""

@@ -252,7 +252,7 @@ class _BestEpoch:
 
 def _step(G, D, opt_g, opt_d, batches: _Batches, tc, use_adv: bool) -> float:
     """One step of D (with markers) then G on a batch; its L_sv."""
-    q_init, conf, q_sv, q_mb, q_w, v_w = batches.sample(tc.batch, tc.roll_share, tc.world_dropout)
+    q_init, conf, q_sv, q_mb, q_w, v_w = batches.sample(tc.batch, tc.roll_share, tc.world_dropout, tc.gap_share)
     q_hat = G(q_init, conf, q_w, v_w)
     if use_adv:
         d_loss = discriminator_loss(D(q_mb), D(normalize_quats(q_hat).detach()))

@@ -86,6 +86,18 @@ class TrainConfig(OptionGroup):
         min=0.0,
         max=1.0,
     )
+    leave_out_clips: tuple[str, ...] = option(
+        (),
+        help="clips of the set G never trains on: the held-out benchmark's weights leave out the held-out "
+        "clips that the shipped set includes (the same cached set serves both)",
+    )
+    gap_share: float = option(
+        0.0,
+        help="windows whose inputs are dropped as the detector drops them (training/gaps.py: single frames "
+        "and a run at the move's fastest turn, confidence 0, bridged, no world map), so G learns to fill a gap",
+        min=0.0,
+        max=1.0,
+    )
 
 
 @dataclass
@@ -159,8 +171,22 @@ class _Batches:
             self.v_w = f32(np.concatenate([m[1] for m in maps]))
         self.q_mb = f32(data.markers) if len(data.markers) else None
         self.idx = torch.arange(window)
+        self.gaps: torch.Generator | None = None
 
-    def sample(self, batch: int, roll_share: float = 0.0, world_dropout: float = 0.0):
+    def sample(self, batch: int, roll_share: float = 0.0, world_dropout: float = 0.0, gap_share: float = 0.0):
+        """One batch: [q_init, conf, q_sv, q_mb, q_w, v_w] (None for what the set lacks), with
+        ``roll_share`` of the windows rolled, ``world_dropout`` blanked of their world map and
+        ``gap_share`` masked like the detector's gaps (training/gaps.py)."""
+        out = self._sample(batch, roll_share, world_dropout)
+        if gap_share > 0:
+            from .gaps import mask_windows
+
+            if self.gaps is None:  # drawn only when used, so runs without gaps keep their batches
+                self.gaps = torch.Generator().manual_seed(int(self.rng.integers(2**31)))
+            out[0], out[1], out[4], out[5] = mask_windows(out[0], out[1], out[4], out[5], out[2], gap_share, self.gaps)
+        return out
+
+    def _sample(self, batch: int, roll_share: float, world_dropout: float):
         s = torch.as_tensor(self.start[self.rng.integers(len(self.start), size=batch)])[:, None] + self.idx
         roll = self._roll_angles(batch, roll_share)
         out = [_roll(self.q_init[s], roll), self.conf[s], _roll(self.q_sv[s], roll)]
@@ -261,6 +287,7 @@ def train(
         bar = TerminalProgress(enabled=run.progress)
         data = load_or_build("train", config.data, progress=bar.stage("takes"))
         bar.close()
+    data = data.without_clips(tc.leave_out_clips)
     skeleton = None
     if tc.init_fit == "capture":
         data = capture_initial_fits(data, _init_cache(config) if from_cache else None, workers=max(1, tc.threads or 2))
@@ -344,6 +371,9 @@ class _Trainer:
         self.start_epoch, self.history = state["epoch"], state["history"]
         self.rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
+        if state.get("gaps_rng") is not None:
+            self.batches.gaps = torch.Generator()
+            self.batches.gaps.set_state(state["gaps_rng"])
         if self.rank == 0:
             self.log(f"resumed from {self.ckpt} after epoch {self.start_epoch}")
 
@@ -405,7 +435,7 @@ class _Trainer:
         """One step of D (adversarial training) then G on this process's share of a batch:
         (L_sv, L_G, L_D)."""
         tc, G, D = self.tc, self.G, self.D
-        sample = self.batches.sample(tc.batch, tc.roll_share, tc.world_dropout)
+        sample = self.batches.sample(tc.batch, tc.roll_share, tc.world_dropout, tc.gap_share)
         q_init, conf, q_sv, q_mb, q_w, v_w = (x[self.share].to(self.device) if x is not None else None for x in sample)
         q_hat = G(q_init, conf, q_w, v_w)
         loss_d = torch.zeros(())
@@ -442,6 +472,7 @@ class _Trainer:
                     "history": self.history,
                     "rng": self.rng.bit_generator.state,
                     "torch_rng": torch.get_rng_state(),
+                    "gaps_rng": None if self.batches.gaps is None else self.batches.gaps.get_state(),
                     "config": self.job.config.to_dict(),
                 },
                 tmp,

@@ -106,6 +106,12 @@ def test_the_split_holds_out_whole_clips_and_body_shapes():
     assert {s.clip for s, _ in train_specs[len(fewer) :]} == {"random"}
     with pytest.raises(ValueError, match="split"):
         dataset.take_specs("validation", config)
+    # the shipped prior's held-out clips: added after the others, on the training bodies only
+    seen = dataset.take_specs("train", dataclasses.replace(config, held_out_clip_takes=3))
+    assert [s for s, _ in seen[: len(train_specs)]] == [s for s, _ in train_specs]
+    extra = seen[len(train_specs) :]
+    assert sorted(s.clip for s, _ in extra) == sorted(3 * list(dataset.HELD_OUT_CLIPS))
+    assert not {tuple(sorted(b.items())) for _, b in extra} & test_bodies
 
 
 def _takeset(takes, markers):
