@@ -68,14 +68,35 @@ def motion_up(motion: Motion) -> np.ndarray:
     return plane[:3] / np.linalg.norm(plane[:3])
 
 
+def total_turn(joints: np.ndarray) -> float:
+    """Degrees the whole body turns over joints (T, 15, 3): the norm of its torso's frame-to-frame
+    rotations (metrics.torso_frames) summed as rotation vectors, so a flip's full turn counts
+    360, not the 0 between its first and last frames."""
+    from scipy.spatial.transform import Rotation
+
+    from challencap_blender.core.model.metrics import torso_frames
+
+    frames = Rotation.from_matrix(torso_frames(joints))
+    steps = (frames[1:] * frames[:-1].inv()).as_rotvec()
+    return float(np.degrees(np.linalg.norm(steps.sum(0))))
+
+
+def _deepest(heights: np.ndarray) -> float:
+    """mm: how far the deepest of these foot points (heights over their level, m) sinks under
+    it (0 where none does; NaN for none)."""
+    return 1000 * float(np.clip(-heights, 0.0, None).max()) if heights.size else float("nan")
+
+
 def world_scores(motion: Motion, truth: dict, frames: np.ndarray) -> dict[str, float]:
     """The world's scores of a capture against a truth with its world (synth's gravity_cam,
     support_planes, flight): gravity angle (deg); each true level's height over the floor
     against the nearest captured level's (worst, cm; a level the capture lacks counts in full);
     the share of true contact frames whose captured level is the right one (%); the captured
-    CoM's downward acceleration over the true flight frames (m/s², and its error as % of G);
+    CoM's downward acceleration over the true flight frames (m/s², and its error as % of G) and
+    the body's turn over them against the truth's (deg, total_turn);
     absolute MPJPE (mm) overall and in flight with PA-MPJPE there; the root's (pelvis's)
-    trajectory error (mm); the contact feet's float over their level and their sliding (mm)."""
+    trajectory error (mm); the contact feet's float over their level, the deepest one's sink
+    under it, and their sliding (mm)."""
     from challencap_blender.core.model.body import PHENOTYPES, anny_template
     from challencap_blender.core.model.mass import centre_of_mass
     from challencap_blender.core.optimize.gravity import G, angle, fit_acceleration
@@ -99,6 +120,7 @@ def world_scores(motion: Motion, truth: dict, frames: np.ndarray) -> dict[str, f
         down = float(-acc @ up_true)
         out["flight CoM accel (m/s²)"] = down
         out["flight CoM accel error (% of g)"] = 100 * abs(down - G) / G
+        out["flight rotation error (deg)"] = abs(total_turn(pred[longest]) - total_turn(gt[longest]))
     planes = np.asarray(truth["support_planes"], float)
     true_rel = -(planes[:, 3] - planes[0, 3])  # each level's height over the floor
     template = anny_template(**dict(zip(PHENOTYPES, truth["phenotype"], strict=True)))
@@ -124,6 +146,7 @@ def world_scores(motion: Motion, truth: dict, frames: np.ndarray) -> dict[str, f
         truth_on = true_level < len(planes)
         rows = truth_on & (level_of >= 0)
         out["foot float (mm)"] = 1000 * float(np.abs(cap_h[rows]).mean()) if rows.any() else float("nan")
+        out["deepest foot under its level (mm)"] = _deepest(cap_h[rows])
     else:  # one ground plane
         plane = np.asarray(motion.extras["ground_plane"], float)
         out["level height error (cm)"] = 100 * float(np.max(np.abs(true_rel))) if len(true_rel) > 1 else 0.0
@@ -135,6 +158,7 @@ def world_scores(motion: Motion, truth: dict, frames: np.ndarray) -> dict[str, f
             100 * float((true_level[truth_on] == 0).mean()) if truth_on.any() else float("nan")
         )
         out["foot float (mm)"] = 1000 * float(np.abs(cap_h[truth_on]).mean()) if truth_on.any() else float("nan")
+        out["deepest foot under its level (mm)"] = _deepest(cap_h[truth_on])
     contact = still_ankles(gt)
     out["foot sliding (mm/frame)"] = 1000 * foot_sliding(pred, contact, up) if contact[1:].any() else float("nan")
     return out

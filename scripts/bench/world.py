@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scripts.bench.harness import Results
+from scripts.bench.harness import Results, commit
 
 ROOT = Path(__file__).resolve().parents[2]
 #: (clip, stage, camera 'distance,height,fov,pitch,roll', seed): the clips are training.dataset's split
@@ -48,7 +48,7 @@ TAKES = {
 SHOWN = (
     "gravity error (deg)", "level height error (cm)", "contacts on the right level (%)", "flight CoM accel (m/s²)",
     "absolute MPJPE (mm)", "root error (mm)", "flight absolute MPJPE (mm)", "flight PA-MPJPE (mm)",
-    "foot float (mm)", "foot sliding (mm/frame)",
+    "flight rotation error (deg)", "foot float (mm)", "deepest foot under its level (mm)", "foot sliding (mm/frame)",
 )  # fmt: skip
 
 
@@ -160,7 +160,8 @@ def main() -> None:
             if split != "train" and name != "ours":
                 continue
             tag = name.replace(" ", "_")
-            per_variant[name] = [scores(t, capture(t, args.out / tag / t.name, extra)) for t in filmed]
+            here = args.out / f"captures-{commit()}" / tag  # a new commit captures afresh
+            per_variant[name] = [scores(t, capture(t, here / t.name, extra)) for t in filmed]
         if args.baseline:
             tree = baseline_tree(args.baseline, args.out)
             per_variant[f"today ({args.baseline[:7]})"] = [

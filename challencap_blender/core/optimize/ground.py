@@ -156,3 +156,36 @@ def _flatten_feet(skeleton, quats, root_t, contacts, ground) -> np.ndarray:
         th[:, dofs] = blended
         quats[:, j] = rotmat_to_quat(skeleton.local_rotations(th)[:, j])
     return quats
+
+
+#: metres a foot point in contact may sit under its level before lift_onto_levels raises the body
+SINK_ALLOWANCE = 0.005
+
+
+def lift_onto_levels(
+    skeleton, quats: np.ndarray, root_t: np.ndarray, offsets: np.ndarray, contacts: np.ndarray, levels, ground
+) -> np.ndarray:
+    """root_t (T, 3) m raised along up on the frames where a foot point in contact (contacts
+    (T, 4) >= support.CONTACT_THRESHOLD) sinks more than SINK_ALLOWANCE under its level
+    (``levels``: support.SupportLevels, or None for the one plane ``ground`` (4,)), by the
+    deepest such sink, eased in and out over a few frames so the body does not pop: the soft
+    contact term leaves a landing's feet in the floor where the 2D pulls them down. quats
+    (T, 15, 4) wxyz; offsets: foot_offsets (4, 3). A body over its levels is left as it was."""
+    from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+
+    from .support import CONTACT_THRESHOLD
+
+    root_t = np.asarray(root_t, float)
+    points = motion_foot_positions(skeleton, quats, root_t, offsets)  # (T, 4, 3)
+    if levels is not None:
+        up, floor = levels.up, levels.offsets(points)
+        height = points @ up
+    else:
+        up, floor = np.asarray(ground[:3], float), 0.0
+        height = points @ up + float(ground[3])
+    touching = np.nan_to_num(np.asarray(contacts, float)) >= CONTACT_THRESHOLD
+    sink = np.where(touching, floor - height - SINK_ALLOWANCE, 0.0).max(axis=1).clip(min=0.0)  # (T,)
+    if not (sink > 0).any():
+        return root_t
+    lift = np.maximum(gaussian_filter1d(maximum_filter1d(sink, 5), 1.0), sink)
+    return root_t + lift[:, None] * up

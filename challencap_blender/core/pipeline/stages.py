@@ -20,7 +20,15 @@ from ..model.landmarks import keypoint_offsets, posed_landmarks, regressor_for
 from ..model.skeleton import JOINT_INDEX, Skeleton
 from ..optimize.extremities import END_JOINT_INDICES, end_point_offsets, solve_end_joints
 from ..optimize.gravity import Cue
-from ..optimize.ground import ankle_heights, body_up, fit_ground_plane, flatten_feet, ground_from_ankles
+from ..optimize.ground import (
+    ankle_heights,
+    body_up,
+    fit_ground_plane,
+    flatten_feet,
+    foot_offsets,
+    ground_from_ankles,
+    lift_onto_levels,
+)
 from ..optimize.refine import RefineResult, refine_motion
 from ..optimize.world import World, estimate_world, world_terms
 from ..util.frames import in_frame_chunks
@@ -316,6 +324,9 @@ def finish_stages(
         extras["ground_plane"] = world_ground(world, template, quats, root_t)
         if refinement is not None:  # the optimization's finish; earlier stages stay as they came
             quats = flatten_feet(template.skeleton, quats, root_t, contacts, extras["ground_plane"])
+            root_t = lift_onto_levels(
+                template.skeleton, quats, root_t, foot_offsets(template), contacts, world.levels, extras["ground_plane"]
+            )
     run.check()
     return quats, root_t, refinement, extras
 

@@ -157,3 +157,32 @@ def test_flatten_feet_lays_the_soles_on_the_ground_without_moving_a_joint(templa
         before = np.degrees(np.arccos(np.clip(glob0[: T // 2, j, :, 1] @ ground[:3], -1, 1)))
         after = np.degrees(np.arccos(np.clip(glob1[: T // 2, j, :, 1] @ ground[:3], -1, 1)))
         assert (after <= before + 1e-6).all() and np.median(after) < 5.0, (before, after)
+
+
+def test_feet_sunk_into_their_level_are_lifted_onto_it_and_the_rest_left_alone(template, rng):
+    """A body standing on a plane, sunk 10 cm into it on a few frames with its feet in contact:
+    afterwards no foot point in contact is more than SINK_ALLOWANCE under the plane, the lift
+    eases in and out, and frames over the plane or out of contact keep their translation."""
+    from challencap_blender.references import synthetic_motion as synthetic
+
+    sk = template.skeleton
+    T = 30
+    quats = sk.angles_to_quats(synthetic.random_poses(rng, T, 0.05, skeleton=sk), np.tile([np.pi, 0, 0], (T, 1)))
+    offsets = floor.foot_offsets(template)
+    t = np.tile([0.0, 0.0, 3.0], (T, 1))
+    ground = _plane([0.0, -1.0, 0.0], [0, 0, 3.0])  # up is -y (the camera's up)
+    lowest = (floor.motion_foot_positions(sk, quats, t, offsets) @ ground[:3] + ground[3]).min(1)
+    t[:, 1] += lowest[:, None].ravel()  # every frame's lowest foot point on the plane
+    sunk = t.copy()
+    sunk[10:16, 1] += 0.10  # 10 cm down (y points down)
+    c = np.ones((T, 4))
+    c[25:] = 0.0
+    sunk[25:, 1] += 0.10  # sunk, but not in contact: left alone
+    lifted = floor.lift_onto_levels(sk, quats, sunk, offsets, c, None, ground)
+    height = floor.motion_foot_positions(sk, quats, lifted, offsets) @ ground[:3] + ground[3]
+    assert (height[:25].min(1) >= -floor.SINK_ALLOWANCE - 1e-6).all()
+    np.testing.assert_allclose(lifted[25:], sunk[25:])
+    np.testing.assert_allclose(lifted[:5], sunk[:5], atol=1e-3)  # far from the sink: within a mm
+    lift = (sunk - lifted)[:, 1]
+    assert np.abs(np.diff(lift)).max() < 0.06  # eased, not a 10 cm step
+    assert (lift >= -1e-12).all()  # only ever up
