@@ -4,8 +4,12 @@ Between two fitted frames a and b the root's rotation R_b R_a^T is reached by an
 angle phi + 2 pi k about its axis; the shortest (k = 0, a slerp) is what a body does only when
 it hardly turns. A tumbling body carries its angular velocity through the gap: the turn chosen
 is the one whose mean angular velocity over the gap is nearest the mean of the angular
-velocities measured on both sides of it (over up to ``span`` fitted frames each), so a backflip
-whose inverted frames were lost still turns over, and a slow body still takes the short way.
+velocities measured on both sides of it (net turns over up to ``span`` fitted frames each), so
+a backflip whose inverted frames were lost still turns over, and a slow body still takes the
+short way. A fit's root jitters (tens of degrees a frame on a cartwheel's weak frames), and a
+wrong extra turn is far worse than a missed one, so the long way is taken only where both sides
+measure a spin (MIN_SIDE_FRAMES each), agree on it (within AGREE_DEG and a factor
+AGREE_RATIO) and it ends nearer the long way by a quarter turn or more.
 Along the chosen turn the angle follows a cubic Hermite curve whose end slopes are those
 measured velocities, so the spin flows into and out of the gap. Before the first and after the
 last fitted frame the rotation is held.
@@ -19,7 +23,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 #: fitted frames on each side of a gap whose rotation measures the angular velocity
-MOMENTUM_SPAN = 3
+MOMENTUM_SPAN = 5
+#: the fewest fitted frames on a side for its spin to count
+MIN_SIDE_FRAMES = 3
+#: the two sides' spins agree within this angle (deg) and this ratio of their rates
+AGREE_DEG = 45.0
+AGREE_RATIO = 2.0
 #: most extra whole turns considered in one gap
 MAX_TURNS = 2
 
@@ -35,12 +44,20 @@ def angular_velocity(rotations: Rotation, fitted: np.ndarray, frame: int, side: 
     fitted ``frame``, from the contiguous fitted frames on its ``side`` (-1 before, +1 after),
     up to ``span`` of them; zeros where there are none."""
     other = frame
-    while 0 <= other + side < len(fitted) and fitted[other + side] and abs(other + side - frame) <= span:
+    while 0 <= other + side < len(fitted) and fitted[other + side] and abs(other + side - frame) < span:
         other += side
-    if other == frame:
+    if abs(other - frame) + 1 < MIN_SIDE_FRAMES:
         return np.zeros(3)
     first, last = (other, frame) if side < 0 else (frame, other)
     return (rotations[last] * rotations[first].inv()).as_rotvec() / (last - first)
+
+
+def _spins_agree(before: np.ndarray, after: np.ndarray) -> bool:
+    """Whether both sides measured a spin (3,) rad/frame and they agree (AGREE_DEG, AGREE_RATIO)."""
+    a, b = float(np.linalg.norm(before)), float(np.linalg.norm(after))
+    if a < 1e-6 or b < 1e-6 or max(a, b) > AGREE_RATIO * min(a, b):
+        return False
+    return float(before @ after) / (a * b) >= np.cos(np.radians(AGREE_DEG))
 
 
 def _hermite(u: np.ndarray, slope0: float, slope1: float) -> np.ndarray:
@@ -72,8 +89,13 @@ def bridge_rotations(rotvecs: np.ndarray, fitted: np.ndarray, span: int = MOMENT
         axis = step / phi if phi > 1e-9 else (expected / max(np.linalg.norm(expected), 1e-12))
         if not np.isfinite(axis).all() or np.linalg.norm(axis) < 0.5:
             axis = np.array([1.0, 0.0, 0.0])
-        turns = phi + 2 * np.pi * np.arange(-MAX_TURNS, MAX_TURNS + 1)
-        angle = float(turns[np.argmin(np.linalg.norm(turns[:, None] * axis - expected, axis=1))])
+        angle = phi
+        if _spins_agree(before, after):
+            turns = phi + 2 * np.pi * np.arange(-MAX_TURNS, MAX_TURNS + 1)
+            miss = np.linalg.norm(turns[:, None] * axis - expected, axis=1)
+            best = int(np.argmin(miss))
+            if miss[best] + np.pi / 2 <= miss[MAX_TURNS]:  # the long way, by a quarter turn or more
+                angle = float(turns[best])
         u = np.arange(1, frames) / frames
         if abs(angle) > 1e-9:  # the end slopes: each side's spin about the axis, as a share of the turn
             slope0 = np.clip(float(before @ axis) * frames / angle, 0.0, 3.0)

@@ -55,9 +55,10 @@ class _Stream:
     world: LandmarkSmoother = field(default_factory=lambda: LandmarkSmoother(0.1, 40.0, scaled=False))
     aux: LandmarkSmoother = field(default_factory=lambda: LandmarkSmoother(0.01, 10.0, scaled=True))
     spin: list = field(default_factory=list)  # the rotations (rad) of the last two ROIs the landmark model kept
+    carried_from: graph.Rect | None = None  # the next ROI before its spin was carried on (turned_rois)
 
     def lose(self) -> None:
-        self.roi, self.mask, self.spin = None, None, []
+        self.roi, self.mask, self.spin, self.carried_from = None, None, [], None
         for f in (self.image, self.world, self.aux):
             f.reset()
 
@@ -92,6 +93,8 @@ ROI_TURNS = (math.pi / 2, -math.pi / 2, math.pi)
 #: a body turning in the image by at least this much a frame (rad; 6 degrees) has its next ROI
 #: turned on by as much (turned_rois): the ROI from its last landmarks lags a spin by a frame
 MIN_CARRIED_SPIN = 0.1
+#: a tracked stream moves to a checked ROI only where the model's flag is this much higher there
+FLAG_MARGIN = 0.05
 
 
 class BlazePose:
@@ -201,30 +204,39 @@ class BlazePose:
         return [[o[k] for o in outputs] for k in range(len(jobs))]
 
     def _try_turns(self, live: list[int], frames: dict[int, np.ndarray], outputs: list[list[np.ndarray]]) -> None:
-        """turned_rois: each live stream whose flag fell under min_tracking gets its ROI turned
-        (the spin of its last two ROIs carried on, then ROI_TURNS), all in one batch; the surest
-        turn that passes replaces its ROI and outputs in place."""
+        """turned_rois, all in one batch: each live stream whose flag fell under min_tracking
+        gets its ROI turned (the spin of its last two ROIs carried on, then ROI_TURNS), and the
+        surest turn that passes replaces its ROI and outputs in place. A stream still tracked
+        whose ROI was turned on at a spin, or which reads the body upside down in the image, is
+        checked against its ROI without the carried spin and turned by 180 degrees, and moves
+        to one the model is surer of by FLAG_MARGIN: the model reads a body along its crop, so
+        a turned ROI would otherwise keep a spin that stopped, or a body read head down."""
         jobs, owners = [], []
         for k, i in enumerate(live):
-            if float(outputs[k][1].ravel()[0]) >= self.min_tracking:
-                continue
             stream, roi = self.streams[i], self.streams[i].roi
-            turns = list(ROI_TURNS)
-            if len(stream.spin) == 2:
-                spin = graph.normalize_radians(stream.spin[1] - stream.spin[0])
-                turns.insert(0, spin)
-            for turn in turns:
-                jobs.append((frames[i], replace(roi, rotation=graph.normalize_radians(roi.rotation + turn))))
-                owners.append(k)
+            flag = float(outputs[k][1].ravel()[0])
+            if flag >= self.min_tracking:
+                rois = [] if stream.carried_from is None else [stream.carried_from]
+                if stream.carried_from is not None or abs(roi.rotation) > math.pi / 2:
+                    rois.append(replace(roi, rotation=graph.normalize_radians(roi.rotation + math.pi)))
+            else:
+                turns = list(ROI_TURNS)
+                if len(stream.spin) == 2:
+                    turns.insert(0, graph.normalize_radians(stream.spin[1] - stream.spin[0]))
+                rois = [replace(roi, rotation=graph.normalize_radians(roi.rotation + t)) for t in turns]
+            jobs += [(frames[i], r) for r in rois]
+            owners += [k] * len(rois)
         if not jobs:
             return
         tried = self._landmark_outputs(jobs)
-        best: dict[int, int] = {}
+        best: dict[int, tuple[float, int]] = {}
         for j, k in enumerate(owners):
             flag = float(tried[j][1].ravel()[0])
-            if flag >= self.min_tracking and (k not in best or flag > float(tried[best[k]][1].ravel()[0])):
-                best[k] = j
-        for k, j in best.items():
+            now = float(outputs[k][1].ravel()[0])
+            floor = self.min_tracking if now < self.min_tracking else now + FLAG_MARGIN
+            if flag >= floor and (k not in best or flag > best[k][0]):
+                best[k] = (flag, j)
+        for k, (_, j) in best.items():
             self.streams[live[k]].roi = jobs[j][1]
             outputs[k] = tried[j]
             self.turned_frames += 1
@@ -267,9 +279,11 @@ class BlazePose:
             aux_px, _ = stream.aux(t, aux * px, visibility[NUM_BODY : NUM_BODY + 2], scale)
             aux = aux_px / px
         stream.roi = None if self.static else graph.roi_from_points(aux[0], aux[1], (w, h))
+        stream.carried_from = None
         if self.turned and len(stream.spin) == 2:  # a spinning body: its next ROI turned on at its spin
             spin = graph.normalize_radians(stream.spin[1] - stream.spin[0])
             if abs(spin) >= MIN_CARRIED_SPIN:
+                stream.carried_from = stream.roi
                 stream.roi = replace(stream.roi, rotation=graph.normalize_radians(stream.roi.rotation + spin))
         full_mask = None
         if self.segmentation:
