@@ -17,7 +17,9 @@ Scored against the truth on the frames capture fitted (scripts/bench/twins.py's 
 root-aligned MPJPE and PA-MPJPE (mm), absolute MPJPE (final, mm), the frames whose whole body
 lies nearer the truth mirrored in depth (%), the limb-frames on a depth twin (%), and the
 frames fitted (%); the peer is mediapipe's world landmarks from the same capture (pelvis on the
-truth's). A take where capture stops (no person detected) is noted and left out of every row.
+truth's). HybridNet runs on the held-out benchmark's own weights where the code has them
+(``weights/hybridnet_held_out.pt``: the shipped config without the held-out clips), else on the
+shipped ones; each row names them. A take where capture stops (no person detected) is noted and left out of every row.
 Writes results/held_out.json.
 """
 
@@ -74,6 +76,18 @@ def performer(take: Path) -> list[str]:
     return ["--person", f"{x:.0f},{y:.0f}"]
 
 
+#: the held-out benchmark's own HybridNet weights: the shipped config's, trained without the
+#: held-out clips (training/configs/hybridnet_held_out.toml), where they exist
+HELD_OUT_WEIGHTS = ROOT / "challencap_blender" / "weights" / "hybridnet_held_out.pt"
+
+
+def weights_for(tree: Path) -> tuple[list[str], str]:
+    """(capture's --weights arguments, the weights' name for the tables) for the code in ``tree``:
+    its own held-out weights where it has them, else its shipped ones."""
+    own = tree / HELD_OUT_WEIGHTS.relative_to(ROOT)
+    return (["--weights", str(own)], own.name) if own.is_file() else ([], "hybridnet.pt")
+
+
 def fitted_share(motion_path: Path) -> float:
     """The share of the take's frames capture fitted (%)."""
     from challencap_blender.core.io.motion import Motion
@@ -118,19 +132,20 @@ def main() -> None:
     specs = take_specs("test", load_config(DEFAULT_CONFIG).data)[:: args.every]
     takes = [film_take(s, b, args.out / "takes" / f"{s.clip}-{i:02d}") for i, (s, b) in enumerate(specs)]
     columns = [*COLUMNS, "frames fitted (%)", "body turned > 90° (%)"]
-    per_take = results.table("held-out rendered takes, each", ["take", "code", "method", *columns])
+    per_take = results.table("held-out rendered takes, each", ["take", "code", "weights", "method", *columns])
     means: dict[tuple[str, str], list[list[float]]] = {}
     captured = {}
     for code, tree in sources.items():
         for take in takes:
             try:
                 folder = args.out / "captures" / f"{tree.name}-performer" / take.name
-                captured[code, take] = capture(take, folder, performer(take), tree)
+                captured[code, take] = capture(take, folder, performer(take) + weights_for(tree)[0], tree)
             except subprocess.CalledProcessError as exc:  # capture said why in one line (no person seen...)
                 reason = exc.stderr.decode(errors="replace").strip().splitlines()[-1]
                 results.note(f"{take.name} ({code}): {reason}")
     scored = [t for t in takes if all((code, t) in captured for code in sources)]
-    for code in sources:
+    for code, tree in sources.items():
+        weights = weights_for(tree)[1]
         for take in scored:
             motion = captured[code, take]
             share = fitted_share(motion)
@@ -138,18 +153,19 @@ def main() -> None:
             for stage, row in take_rows(take, motion, peer=code == "ours").items():
                 method = "mediapipe world landmarks" if stage == "mediapipe" else stage
                 turned = turned_share(take, motion, STAGE_OF[stage]) if stage in STAGE_OF else float("nan")
-                per_take.add(take.name, "-" if stage == "mediapipe" else code, method, *row, share, turned)
+                who = "-" if stage == "mediapipe" else code
+                per_take.add(take.name, who, "-" if stage == "mediapipe" else weights, method, *row, share, turned)
                 for group in ("all", clip):
-                    key = (group, "-" if stage == "mediapipe" else code, method)
+                    key = (group, who, "-" if stage == "mediapipe" else weights, method)
                     means.setdefault(key, []).append([*row, share, turned])
     title = f"held-out rendered takes (mean over the {len(scored)} of {len(takes)} takes every code captured)"
-    mean = results.table(title, ["code", "method", *columns])
-    by_clip = results.table("held-out rendered takes, mean per clip", ["clip", "code", "method", *columns])
-    for (group, code, method), rows in means.items():
+    mean = results.table(title, ["code", "weights", "method", *columns])
+    by_clip = results.table("held-out rendered takes, mean per clip", ["clip", "code", "weights", "method", *columns])
+    for (group, code, weights, method), rows in means.items():
         if group == "all":
-            mean.add(code, method, *column_means(rows))
+            mean.add(code, weights, method, *column_means(rows))
         else:
-            by_clip.add(group, code, method, *column_means(rows))
+            by_clip.add(group, code, weights, method, *column_means(rows))
     mean.print()
     by_clip.print()
     per_take.print()
