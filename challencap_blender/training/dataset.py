@@ -83,9 +83,11 @@ class DataConfig(OptionGroup):
     )
 
     def key(self) -> str:
-        """A short hash naming the sets this config builds (plus the detector model's, and for
-        calibrated rendered takes the confidence model's)."""
+        """A short hash naming the sets this config builds (plus the detector model's, for
+        rendered takes the tracking's version, and for calibrated rendered takes the confidence
+        model's)."""
         from ..core.detect.confidence import CONFIDENCE_MODEL
+        from ..core.detect.keypoints import TRACKING_VERSION
         from ..references.synthetic_takes import load_detector_model
 
         fields = asdict(self)
@@ -99,6 +101,8 @@ class DataConfig(OptionGroup):
             del fields["confidence"]
         else:
             extra = hashlib.sha1(CONFIDENCE_MODEL.read_bytes()).hexdigest()
+        if self.detector == "render":
+            extra += TRACKING_VERSION
         blob = json.dumps(fields, sort_keys=True) + json.dumps(load_detector_model().to_dict(), sort_keys=True) + extra
         return hashlib.sha1(blob.encode()).hexdigest()[:10]
 

@@ -31,6 +31,9 @@ from ..util.viterbi import viterbi
 from .blazepose.models import DEFAULT_POSE_MODEL
 
 SPINE_CONFIDENCE_SCALE = 0.5
+#: the tracking's version (PoseDetector's ROIs and searches): the rendered training sets are keyed
+#: by it, so a set detected before the tracking changed is built again
+TRACKING_VERSION = "turned-rois-1"
 #: below this a keypoint is treated as not detected (for boxes and subject tracking)
 MIN_KEYPOINT_CONFIDENCE = 0.2
 
