@@ -74,8 +74,10 @@ class PoseSettings:
     in video mode, where the landmark model's flag falls under ``min_tracking_confidence``, try
     the ROI again turned on at its last frames' spin and by +-90 and 180 degrees, in one batch,
     and keep the turn the model is surest of (a tumbling body outturns the one-frame-late ROI,
-    and the person detector rarely finds one upside down); and a body spinning at
-    MIN_CARRIED_SPIN or more has its next ROI turned on at its spin."""
+    and the person detector rarely finds one upside down); a body spinning at MIN_CARRIED_SPIN
+    or more has its next ROI turned on at its spin; and a stream that carried a spin or reads
+    the body head down is checked against its ROI without the spin and turned 180 degrees
+    (BlazePose._try_turns)."""
 
     model: str = DEFAULT_POSE_MODEL
     static_image_mode: bool = False
