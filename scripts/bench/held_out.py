@@ -15,11 +15,14 @@ scan, the label-flip fix, the twin path and every stage), from a git worktree of
 commit, and with ``--baseline``'s code beside it ("today": the commit before the issue's work).
 Scored against the truth on the frames capture fitted (scripts/bench/twins.py's take_rows):
 root-aligned MPJPE and PA-MPJPE (mm), absolute MPJPE (final, mm), the frames whose whole body
-lies nearer the truth mirrored in depth (%), the limb-frames on a depth twin (%), and the
-frames fitted (%); the peer is mediapipe's world landmarks from the same capture (pelvis on the
-truth's). HybridNet runs on the held-out benchmark's own weights where the code has them
-(``weights/hybridnet_held_out.pt``: the shipped config without the held-out clips), else on the
-shipped ones; each row names them. A take where capture stops (no person detected) is noted and left out of every row.
+lies nearer the truth mirrored in depth (%), the limb-frames on a depth twin (%), the frames
+fitted (%); over all the take's frames, fitted or bridged, the share on which the body is turned
+more than 90 degrees from the truth (%, metrics.body_turn), and of the frames upside down in
+the truth the share on which the capture is upside down too (%). The peer is mediapipe's world
+landmarks from the same capture (pelvis on the truth's). HybridNet runs on the held-out
+benchmark's own weights where the code has them (``weights/hybridnet_held_out.pt``: the shipped
+config without the held-out clips), else on the shipped ones; each row names them. A take
+where capture stops (no person detected) is noted and left out of every row.
 Writes results/held_out.json.
 """
 
@@ -95,6 +98,25 @@ def fitted_share(motion_path: Path) -> float:
     return 100 * float(np.mean(Motion.load(motion_path).extras["fitted"]))
 
 
+def inverted_share(take: Path, motion_path: Path, stage: str) -> float:
+    """The share (%) of the take's frames whose true torso points down in the image (neck below
+    the pelvis, camera y down) on which ``stage``'s torso does too: the body passes upside down
+    where the truth does (NaN for a take never upside down)."""
+    from challencap_blender.core.io.motion import Motion
+    from challencap_blender.core.io.truth import load_truth
+    from challencap_blender.core.model.skeleton import JOINT_INDEX
+    from scripts.bench.score_capture import stage_motions
+
+    truth = load_truth(take / "truth.npz")["joints3d_cam"]
+    motion = Motion.load(motion_path)
+    frames = np.asarray(motion.frame_indices)
+    keep = frames < len(truth)
+    joints = stage_motions(motion)[stage][keep]
+    down = lambda j: j[:, JOINT_INDEX["neck"], 1] > j[:, JOINT_INDEX["pelvis"], 1]  # noqa: E731
+    inverted = down(truth[frames[keep]])
+    return 100 * float(down(joints)[inverted].mean()) if inverted.any() else float("nan")
+
+
 def turned_share(take: Path, motion_path: Path, stage: str) -> float:
     """The share (%) of all the take's frames, fitted or bridged, on which ``stage``'s body is
     turned more than 90 degrees from the truth's (metrics.body_turn: upside down where the truth
@@ -131,7 +153,7 @@ def main() -> None:
         sources[f"today ({args.baseline[:7]})"] = baseline_tree(args.baseline, args.out)
     specs = take_specs("test", load_config(DEFAULT_CONFIG).data)[:: args.every]
     takes = [film_take(s, b, args.out / "takes" / f"{s.clip}-{i:02d}") for i, (s, b) in enumerate(specs)]
-    columns = [*COLUMNS, "frames fitted (%)", "body turned > 90° (%)"]
+    columns = [*COLUMNS, "frames fitted (%)", "body turned > 90° (%)", "upside down where the truth is (%)"]
     per_take = results.table("held-out rendered takes, each", ["take", "code", "weights", "method", *columns])
     means: dict[tuple[str, str], list[list[float]]] = {}
     captured = {}
@@ -152,12 +174,15 @@ def main() -> None:
             clip = take.name.rsplit("-", 1)[0]
             for stage, row in take_rows(take, motion, peer=code == "ours").items():
                 method = "mediapipe world landmarks" if stage == "mediapipe" else stage
-                turned = turned_share(take, motion, STAGE_OF[stage]) if stage in STAGE_OF else float("nan")
+                ours = stage in STAGE_OF
+                turned = turned_share(take, motion, STAGE_OF[stage]) if ours else float("nan")
+                inverted = inverted_share(take, motion, STAGE_OF[stage]) if ours else float("nan")
                 who = "-" if stage == "mediapipe" else code
-                per_take.add(take.name, who, "-" if stage == "mediapipe" else weights, method, *row, share, turned)
+                cells = [*row, share, turned, inverted]
+                per_take.add(take.name, who, "-" if stage == "mediapipe" else weights, method, *cells)
                 for group in ("all", clip):
                     key = (group, who, "-" if stage == "mediapipe" else weights, method)
-                    means.setdefault(key, []).append([*row, share, turned])
+                    means.setdefault(key, []).append(cells)
     title = f"held-out rendered takes (mean over the {len(scored)} of {len(takes)} takes every code captured)"
     mean = results.table(title, ["code", "weights", "method", *columns])
     by_clip = results.table("held-out rendered takes, mean per clip", ["clip", "code", "weights", "method", *columns])
