@@ -273,11 +273,12 @@ class TakeSet:
 
     def without_clips(self, clips: tuple[str, ...] | list[str]) -> TakeSet:
         """These takes less those of ``clips`` (the marker references stay)."""
-        keep = [i for i, c in enumerate(self.clips) if c not in set(clips)]
+        left_out = set(clips)
+        keep = [i for i, c in enumerate(self.clips) if c not in left_out]
         if len(keep) == len(self):
             return self
         if not keep:
-            raise ValueError(f"leaving out {sorted(set(clips))} leaves no training take")
+            raise ValueError(f"leaving out {sorted(left_out)} leaves no training take")
         rows = np.concatenate([np.arange(self.offsets[i], self.offsets[i + 1]) for i in keep])
         lengths = np.diff(self.offsets)[keep]
         return TakeSet(

@@ -91,50 +91,39 @@ def weights_for(tree: Path) -> tuple[list[str], str]:
     return (["--weights", str(own)], own.name) if own.is_file() else ([], "hybridnet.pt")
 
 
-def fitted_share(motion_path: Path) -> float:
-    """The share of the take's frames capture fitted (%)."""
-    from challencap_blender.core.io.motion import Motion
-
-    return 100 * float(np.mean(Motion.load(motion_path).extras["fitted"]))
+#: the stages scored over all frames: the table's method name -> score_capture.stage_motions' name
+STAGE_OF = {"initial fit": "initial fit", "final": "+ robust optimization (final)"}
 
 
-def inverted_share(take: Path, motion_path: Path, stage: str) -> float:
-    """The share (%) of the take's frames whose true torso points down in the image (neck below
-    the pelvis, camera y down) on which ``stage``'s torso does too: the body passes upside down
-    where the truth does (NaN for a take never upside down)."""
+def all_frame_shares(take: Path, motion_path: Path) -> dict[str, tuple[float, float, float]]:
+    """Per stage name (STAGE_OF's keys): the shares (%) scored over all the take's frames, fitted
+    or bridged: (the frames capture fitted; the frames on which the body is turned more than 90
+    degrees from the truth's, metrics.body_turn: upside down where the truth is upright, facing
+    away where it faces the camera; of the frames whose true torso points down in the image, neck
+    below the pelvis with camera y down, the share on which the stage's does too, NaN for a take
+    never upside down). The motion, truth and stage joints are read once."""
     from challencap_blender.core.io.motion import Motion
     from challencap_blender.core.io.truth import load_truth
+    from challencap_blender.core.model.metrics import body_turn
     from challencap_blender.core.model.skeleton import JOINT_INDEX
     from scripts.bench.score_capture import stage_motions
 
     truth = load_truth(take / "truth.npz")["joints3d_cam"]
     motion = Motion.load(motion_path)
+    fitted = 100 * float(np.mean(motion.extras["fitted"]))
     frames = np.asarray(motion.frame_indices)
     keep = frames < len(truth)
-    joints = stage_motions(motion)[stage][keep]
+    ref = truth[frames[keep]]
     down = lambda j: j[:, JOINT_INDEX["neck"], 1] > j[:, JOINT_INDEX["pelvis"], 1]  # noqa: E731
-    inverted = down(truth[frames[keep]])
-    return 100 * float(down(joints)[inverted].mean()) if inverted.any() else float("nan")
-
-
-def turned_share(take: Path, motion_path: Path, stage: str) -> float:
-    """The share (%) of all the take's frames, fitted or bridged, on which ``stage``'s body is
-    turned more than 90 degrees from the truth's (metrics.body_turn: upside down where the truth
-    is upright, facing away where it faces the camera)."""
-    from challencap_blender.core.io.motion import Motion
-    from challencap_blender.core.io.truth import load_truth
-    from challencap_blender.core.model.metrics import body_turn
-    from scripts.bench.score_capture import stage_motions
-
-    truth = load_truth(take / "truth.npz")["joints3d_cam"]
-    motion = Motion.load(motion_path)
-    frames = np.asarray(motion.frame_indices)
-    keep = frames < len(truth)
-    joints = stage_motions(motion)[stage][keep]
-    return 100 * float(np.mean(body_turn(joints, truth[frames[keep]]) > np.pi / 2))
-
-
-STAGE_OF = {"initial fit": "initial fit", "final": "+ robust optimization (final)"}
+    inverted = down(ref)
+    stages = stage_motions(motion)
+    out = {}
+    for name, stage in STAGE_OF.items():
+        joints = stages[stage][keep]
+        turned = 100 * float(np.mean(body_turn(joints, ref) > np.pi / 2))
+        upside_down = 100 * float(down(joints)[inverted].mean()) if inverted.any() else float("nan")
+        out[name] = (fitted, turned, upside_down)
+    return out
 
 
 def main() -> None:
@@ -170,15 +159,14 @@ def main() -> None:
         weights = weights_for(tree)[1]
         for take in scored:
             motion = captured[code, take]
-            share = fitted_share(motion)
+            shares = all_frame_shares(take, motion)
             clip = take.name.rsplit("-", 1)[0]
             for stage, row in take_rows(take, motion, peer=code == "ours").items():
                 method = "mediapipe world landmarks" if stage == "mediapipe" else stage
-                ours = stage in STAGE_OF
-                turned = turned_share(take, motion, STAGE_OF[stage]) if ours else float("nan")
-                inverted = inverted_share(take, motion, STAGE_OF[stage]) if ours else float("nan")
+                fitted = shares["final"][0]  # the same frames for every stage, the peer's too
+                _, turned, inverted = shares.get(stage, (fitted, float("nan"), float("nan")))
                 who = "-" if stage == "mediapipe" else code
-                cells = [*row, share, turned, inverted]
+                cells = [*row, fitted, turned, inverted]
                 per_take.add(take.name, who, "-" if stage == "mediapipe" else weights, method, *cells)
                 for group in ("all", clip):
                     key = (group, who, "-" if stage == "mediapipe" else weights, method)

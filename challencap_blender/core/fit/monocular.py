@@ -433,10 +433,10 @@ def _solve(
 
         full_theta = _interpolate_missing(full_theta, fitted)
         full_t = _interpolate_missing(full_t, fitted)
-        times = np.clip(np.arange(T), sel[0], sel[-1])
         if opts.momentum_bridge:
             full_rv = bridge_rotations(full_rv, fitted)
         elif n > 1:
+            times = np.clip(np.arange(T), sel[0], sel[-1])
             full_rv = Slerp(sel, Rotation.from_rotvec(full_rv[sel]))(times).as_rotvec()
         else:
             full_rv = np.repeat(full_rv[sel], T, axis=0)

@@ -213,11 +213,11 @@ class BlazePose:
         checked against its ROI without the carried spin and turned by 180 degrees, and moves
         to one the model is surer of by FLAG_MARGIN: the model reads a body along its crop, so
         a turned ROI would otherwise keep a spin that stopped, or a body read head down."""
+        flags = [float(out[1].ravel()[0]) for out in outputs]
         jobs, owners = [], []
         for k, i in enumerate(live):
             stream, roi = self.streams[i], self.streams[i].roi
-            flag = float(outputs[k][1].ravel()[0])
-            if flag >= self.min_tracking:
+            if flags[k] >= self.min_tracking:
                 rois = [] if stream.carried_from is None else [stream.carried_from]
                 if stream.carried_from is not None or abs(roi.rotation) > math.pi / 2:
                     rois.append(replace(roi, rotation=graph.normalize_radians(roi.rotation + math.pi)))
@@ -234,8 +234,7 @@ class BlazePose:
         best: dict[int, tuple[float, int]] = {}
         for j, k in enumerate(owners):
             flag = float(tried[j][1].ravel()[0])
-            now = float(outputs[k][1].ravel()[0])
-            floor = self.min_tracking if now < self.min_tracking else now + FLAG_MARGIN
+            floor = self.min_tracking if flags[k] < self.min_tracking else flags[k] + FLAG_MARGIN
             if flag >= floor and (k not in best or flag > best[k][0]):
                 best[k] = (flag, j)
         for k, (_, j) in best.items():
