@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scripts.bench.harness import Results, column_means
+from scripts.bench.harness import Results, column_means, commit
 from scripts.bench.held_out import film_take
 from scripts.bench.world import ROOT, capture
 
@@ -204,7 +204,8 @@ def main() -> None:
             for take in takes:
                 extra = ["--weights", str(path)] if path else []
                 try:
-                    motion = capture(take, args.out / f"capture-{take.name}-{name}", extra)
+                    folder = args.out / f"captures-{commit()}" / f"capture-{take.name}-{name}"  # per commit
+                    motion = capture(take, folder, extra)
                 except subprocess.CalledProcessError as exc:  # capture said why in one line (no person seen...)
                     said = exc.stderr.decode(errors="replace").strip().splitlines()[-1]
                     results.note(f"{take.name} ({name}): {said}")

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scripts.bench.harness import Results, column_means
+from scripts.bench.harness import Results, column_means, commit
 from scripts.bench.world import ROOT, TAKES, capture, film
 
 VARIANTS = {
@@ -95,7 +95,7 @@ def main() -> None:
         for name, extra in VARIANTS.items():
             slug = name.split(" (")[0].replace(" ", "-").replace("+", "plus")
             for take in filmed:
-                motion = capture(take, args.out / slug / take.name, extra)
+                motion = capture(take, args.out / f"captures-{commit()}" / slug / take.name, extra)  # per commit
                 for stage, row in take_rows(take, motion, peer=name == "twin path (ours)").items():
                     label = "mediapipe world landmarks" if stage == "mediapipe" else name
                     stage = "-" if stage == "mediapipe" else stage
